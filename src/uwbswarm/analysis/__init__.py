@@ -1,0 +1,1 @@
+"""uwbswarm.analysis (see ARCHITECTURE.md)."""

@@ -1,0 +1,58 @@
+"""``uwbswarm info``: versions of the package, Python and its dependencies."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+from importlib import metadata
+from typing import Any
+
+from uwbswarm import __version__
+from uwbswarm.cli.common import add_format_option
+
+__all__ = ["collect_versions", "register"]
+
+_DEPENDENCIES = (
+    "numpy",
+    "scipy",
+    "pyserial",
+    "h5py",
+    "pandas",
+    "pyarrow",
+    "matplotlib",
+    "tqdm",
+    "pymap3d",
+    "gtsam",
+    "dask",
+    "distributed",
+)
+
+
+def collect_versions() -> dict[str, str]:
+    """Return ``{name: version}`` for uwbswarm, Python and each dependency ("not installed" if absent)."""
+    versions = {"uwbswarm": __version__, "python": platform.python_version()}
+    for name in _DEPENDENCIES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
+def _run(args: argparse.Namespace) -> int:
+    versions = collect_versions()
+    if args.format == "json":
+        print(json.dumps(versions, indent=2))
+    else:
+        width = max(map(len, versions))
+        for name, version in versions.items():
+            print(f"{name:<{width}}  {version}")
+    return 0
+
+
+def register(sub: Any) -> None:
+    """Add the ``info`` subcommand."""
+    parser = sub.add_parser("info", help="versions of uwbswarm and its dependencies")
+    add_format_option(parser)
+    parser.set_defaults(func=_run)

@@ -1,0 +1,64 @@
+"""Entry point of the ``uwbswarm`` command.
+
+Each subcommand lives in its own module ``uwbswarm.cli.<name>`` with a ``register(subparsers)`` function that
+adds its parser and sets ``func`` (a callable taking the parsed namespace and returning an exit code). This
+module only wires them together and turns a :class:`~uwbswarm.errors.UwbSwarmError` into one line on stderr
+and exit code 1 (usage errors exit 2 through argparse).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+from uwbswarm import __version__
+from uwbswarm.errors import UwbSwarmError
+
+__all__ = ["build_parser", "main"]
+
+#: Subcommand modules, in the order they appear in ``uwbswarm --help``.
+COMMANDS: tuple[str, ...] = ("info",)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Build the top-level parser with every registered subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="uwbswarm",
+        description="UWB cooperative navigation and positioning of UAV clusters.",
+    )
+    parser.add_argument("--version", action="version", version=f"uwbswarm {__version__}")
+    verbosity = parser.add_mutually_exclusive_group()
+    verbosity.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    verbosity.add_argument("-q", "--quiet", action="store_true", help="no progress bars, warnings only")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        module = importlib.import_module(f"uwbswarm.cli.{name}")
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; return the process exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        code: int = args.func(args)
+    except UwbSwarmError as err:
+        print(f"uwbswarm {args.command}: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"uwbswarm {args.command}: interrupted", file=sys.stderr)
+        return 130
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

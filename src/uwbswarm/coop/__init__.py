@@ -1,0 +1,1 @@
+"""uwbswarm.coop (see ARCHITECTURE.md)."""

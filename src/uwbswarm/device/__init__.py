@@ -1,0 +1,1 @@
+"""uwbswarm.device (see ARCHITECTURE.md)."""

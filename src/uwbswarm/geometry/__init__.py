@@ -1,0 +1,1 @@
+"""uwbswarm.geometry (see ARCHITECTURE.md)."""

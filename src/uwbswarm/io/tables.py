@@ -1,0 +1,380 @@
+"""Tidy tables: ranges, anchors, inter-tag ranges and truth, as CSV or Parquet.
+
+These are the formats every stage of uwbswarm exchanges with the outside world:
+
+=================  ==========================================================================
+table              columns (units)
+=================  ==========================================================================
+ranges             ``epoch`` (int) or ``t`` (s), ``tag_id``, ``anchor_id``, ``range_m`` (m),
+                   optional ``channel`` and quality columns (``rssi_db``, ``fp_rssi_db``, ...)
+anchors            ``anchor_id``, ``x``, ``y``, ``z`` (m)
+inter-tag ranges   ``epoch`` or ``t``, ``tag_a``, ``tag_b``, ``range_m`` (m)
+truth              ``epoch`` or ``t``, ``tag_id``, ``x``, ``y``, ``z`` (m)
+=================  ==========================================================================
+
+A file's format follows its suffix: ``.csv`` or ``.parquet`` (Parquet through pyarrow).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from uwbswarm.errors import DatasetError
+
+__all__ = [
+    "Anchors",
+    "InterRangeTable",
+    "RangeTable",
+    "TruthTable",
+    "read_anchors",
+    "read_table",
+    "time_column",
+    "write_anchors",
+    "write_table",
+]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+_TIME_COLUMNS = ("epoch", "t")
+
+
+def read_table(path: str | Path) -> pd.DataFrame:
+    """Read a CSV or Parquet file into a DataFrame, by suffix; errors name the path."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".csv", ".parquet"):
+        raise DatasetError(f"{path}: unknown table format {path.suffix!r}; expected .csv or .parquet")
+    if not path.is_file():
+        raise DatasetError(f"{path}: no such file")
+    try:
+        if suffix == ".csv":
+            return pd.read_csv(path)
+        return pd.read_parquet(path)
+    except (OSError, ValueError, pd.errors.ParserError) as err:
+        raise DatasetError(f"{path}: cannot read table: {err}") from err
+
+
+def write_table(frame: pd.DataFrame, path: str | Path) -> Path:
+    """Write a DataFrame as CSV or Parquet, by suffix; create the parent folder."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".csv", ".parquet"):
+        raise DatasetError(f"{path}: unknown table format {path.suffix!r}; expected .csv or .parquet")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if suffix == ".csv":
+        frame.to_csv(path, index=False)
+    else:
+        frame.to_parquet(path, index=False)
+    return path
+
+
+def time_column(frame: pd.DataFrame, source: str = "table") -> str:
+    """Return ``"epoch"`` or ``"t"``, whichever the table has (``epoch`` wins if both)."""
+    for name in _TIME_COLUMNS:
+        if name in frame.columns:
+            return name
+    raise DatasetError(f"{source}: no time column; expected 'epoch' or 't', found {list(frame.columns)}")
+
+
+def _require(frame: pd.DataFrame, columns: tuple[str, ...], source: str) -> None:
+    missing = [c for c in columns if c not in frame.columns]
+    if missing:
+        raise DatasetError(
+            f"{source}: missing column(s) {missing}; found {list(frame.columns)}, expected {list(columns)}"
+        )
+
+
+def _coerce(frame: pd.DataFrame, column: str, dtype: str, source: str) -> None:
+    try:
+        frame[column] = frame[column].astype(dtype)
+    except (ValueError, TypeError) as err:
+        bad = frame[column][pd.to_numeric(frame[column], errors="coerce").isna()].head(1).tolist()
+        raise DatasetError(f"{source}: column {column!r} must be {dtype}; bad value {bad}") from err
+
+
+@dataclass(frozen=True, slots=True)
+class Anchors:
+    """Anchor positions.
+
+    Attributes
+    ----------
+    ids : (M,) int64
+        Anchor identifiers as the data names them (e.g. 1..8 for the Zhang dataset).
+    positions : (M, 3) float64, m
+    """
+
+    ids: IntArray
+    positions: FloatArray
+
+    def __post_init__(self) -> None:
+        if self.positions.ndim != 2 or self.positions.shape[1] != 3:
+            raise DatasetError(f"anchors: positions have shape {self.positions.shape}; expected (M, 3)")
+        if self.ids.shape != (self.positions.shape[0],):
+            raise DatasetError(f"anchors: {self.ids.shape[0]} ids for {self.positions.shape[0]} positions")
+        if len(np.unique(self.ids)) != len(self.ids):
+            raise DatasetError(f"anchors: duplicate anchor_id in {self.ids.tolist()}")
+
+    def to_frame(self) -> pd.DataFrame:
+        """Anchors as a DataFrame with columns anchor_id, x, y, z."""
+        return pd.DataFrame(
+            {
+                "anchor_id": self.ids,
+                "x": self.positions[:, 0],
+                "y": self.positions[:, 1],
+                "z": self.positions[:, 2],
+            }
+        )
+
+    @classmethod
+    def from_frame(cls, frame: pd.DataFrame, source: str = "anchors") -> Anchors:
+        """Validate a DataFrame with columns anchor_id, x, y, z (m)."""
+        frame = frame.copy()
+        _require(frame, ("anchor_id", "x", "y", "z"), source)
+        _coerce(frame, "anchor_id", "int64", source)
+        for c in "xyz":
+            _coerce(frame, c, "float64", source)
+        pos = frame[["x", "y", "z"]].to_numpy(np.float64)
+        if not np.isfinite(pos).all():
+            row = int(np.flatnonzero(~np.isfinite(pos).all(axis=1))[0])
+            raise DatasetError(f"{source}: row {row} has a non-finite coordinate {pos[row].tolist()}")
+        if len(pos) == 0:
+            raise DatasetError(f"{source}: no anchors")
+        return cls(ids=frame["anchor_id"].to_numpy(np.int64), positions=pos)
+
+
+def read_anchors(path: str | Path) -> Anchors:
+    """Read anchors.csv / .parquet (anchor_id, x, y, z in metres)."""
+    return Anchors.from_frame(read_table(path), source=str(path))
+
+
+def write_anchors(anchors: Anchors, path: str | Path) -> Path:
+    """Write anchors as a table with columns anchor_id, x, y, z."""
+    return write_table(anchors.to_frame(), path)
+
+
+@dataclass(frozen=True, slots=True)
+class RangeTable:
+    """Tidy anchor-tag ranges: one row per (time, tag, anchor[, channel]) measurement.
+
+    Attributes
+    ----------
+    frame : DataFrame
+        Columns ``epoch`` (int64) or ``t`` (float64, s), ``tag_id`` (int64), ``anchor_id`` (int64),
+        ``range_m`` (float64, m; NaN for a missing range), optional ``channel`` (int64) and optional
+        quality columns.
+    """
+
+    frame: pd.DataFrame
+
+    @classmethod
+    def from_frame(cls, frame: pd.DataFrame, source: str = "ranges") -> RangeTable:
+        """Validate columns and dtypes; raise :class:`DatasetError` naming the column and a bad value."""
+        frame = frame.copy()
+        tcol = time_column(frame, source)
+        _require(frame, ("tag_id", "anchor_id", "range_m"), source)
+        _coerce(frame, tcol, "int64" if tcol == "epoch" else "float64", source)
+        for c in ("tag_id", "anchor_id"):
+            _coerce(frame, c, "int64", source)
+        _coerce(frame, "range_m", "float64", source)
+        if "channel" in frame.columns:
+            _coerce(frame, "channel", "int64", source)
+        return cls(frame=frame.reset_index(drop=True))
+
+    @classmethod
+    def read(cls, path: str | Path) -> RangeTable:
+        """Read ranges.csv / .parquet."""
+        return cls.from_frame(read_table(path), source=str(path))
+
+    def write(self, path: str | Path) -> Path:
+        """Write as CSV or Parquet, by suffix."""
+        return write_table(self.frame, path)
+
+    @property
+    def time_column(self) -> str:
+        """``"epoch"`` or ``"t"``."""
+        return time_column(self.frame)
+
+    @property
+    def channels(self) -> list[int]:
+        """Sorted channel numbers present (empty if the table has no channel column)."""
+        if "channel" not in self.frame.columns:
+            return []
+        return sorted(int(c) for c in self.frame["channel"].unique())
+
+    def to_array(
+        self,
+        anchor_ids: npt.ArrayLike,
+        tag_ids: npt.ArrayLike | None = None,
+        channel: int | None = None,
+    ) -> tuple[npt.NDArray[np.generic], IntArray, FloatArray]:
+        """Pivot to a dense range array.
+
+        Parameters
+        ----------
+        anchor_ids : (M,) int
+            Anchor order of the last axis (as in :class:`Anchors.ids`). Rows with other anchors are ignored.
+        tag_ids : (K,) int, optional
+            Tag order; default the sorted tags present.
+        channel : int, optional
+            Keep only this channel. Required when the table holds several channels.
+
+        Returns
+        -------
+        times : (N,)
+            The sorted epochs or times.
+        tag_ids : (K,) int64
+        ranges : (N, K, M) float64, m
+            NaN where no range came. If a (time, tag, anchor) appears twice the last row wins.
+        """
+        frame = self.frame
+        if channel is not None:
+            if "channel" not in frame.columns:
+                raise DatasetError(f"ranges: channel {channel} asked for but the table has no channel column")
+            frame = frame[frame["channel"] == channel]
+        elif len(self.channels) > 1:
+            raise DatasetError(f"ranges: table holds channels {self.channels}; choose one with channel=")
+        anchors = np.asarray(anchor_ids, dtype=np.int64)
+        tags = (
+            np.sort(frame["tag_id"].unique()).astype(np.int64)
+            if tag_ids is None
+            else np.asarray(tag_ids, dtype=np.int64)
+        )
+        tcol = self.time_column
+        times = np.sort(frame[tcol].unique())
+        out = np.full((len(times), len(tags), len(anchors)), np.nan)
+        ti = np.searchsorted(times, frame[tcol].to_numpy())
+        ki = _index_of(tags, frame["tag_id"].to_numpy(np.int64))
+        mi = _index_of(anchors, frame["anchor_id"].to_numpy(np.int64))
+        keep = (ki >= 0) & (mi >= 0)
+        out[ti[keep], ki[keep], mi[keep]] = frame["range_m"].to_numpy(np.float64)[keep]
+        return times, tags, out
+
+    @classmethod
+    def from_array(
+        cls,
+        times: npt.ArrayLike,
+        tag_ids: npt.ArrayLike,
+        anchor_ids: npt.ArrayLike,
+        ranges: npt.ArrayLike,
+        channel: int | None = None,
+        time_name: str = "epoch",
+    ) -> RangeTable:
+        """Build a table from a dense (N, K, M) array; NaN entries are left out."""
+        r = np.asarray(ranges, dtype=np.float64)
+        t = np.asarray(times)
+        tags = np.asarray(tag_ids, dtype=np.int64)
+        anchors = np.asarray(anchor_ids, dtype=np.int64)
+        if r.shape != (len(t), len(tags), len(anchors)):
+            raise DatasetError(
+                f"ranges: array shape {r.shape} does not match (times, tags, anchors) = "
+                f"({len(t)}, {len(tags)}, {len(anchors)})"
+            )
+        n, k, m = np.nonzero(np.isfinite(r))
+        data: dict[str, npt.ArrayLike] = {time_name: t[n], "tag_id": tags[k], "anchor_id": anchors[m]}
+        if channel is not None:
+            data["channel"] = np.full(len(n), channel, dtype=np.int64)
+        data["range_m"] = r[n, k, m]
+        return cls.from_frame(pd.DataFrame(data))
+
+
+def _index_of(sorted_or_not: IntArray, values: IntArray) -> IntArray:
+    """Position of each value in ``sorted_or_not`` (-1 where absent)."""
+    if len(sorted_or_not) == 0:
+        return np.full(len(values), -1, dtype=np.int64)
+    order = np.argsort(sorted_or_not, kind="stable")
+    ref = sorted_or_not[order]
+    pos = np.clip(np.searchsorted(ref, values), 0, len(ref) - 1)
+    return np.where(ref[pos] == values, order[pos], -1).astype(np.int64)
+
+
+@dataclass(frozen=True, slots=True)
+class InterRangeTable:
+    """Tag-tag ranges: columns ``epoch`` or ``t``, ``tag_a``, ``tag_b``, ``range_m`` (m)."""
+
+    frame: pd.DataFrame
+
+    @classmethod
+    def from_frame(cls, frame: pd.DataFrame, source: str = "inter-tag ranges") -> InterRangeTable:
+        """Validate columns and dtypes."""
+        frame = frame.copy()
+        tcol = time_column(frame, source)
+        _require(frame, ("tag_a", "tag_b", "range_m"), source)
+        _coerce(frame, tcol, "int64" if tcol == "epoch" else "float64", source)
+        for c in ("tag_a", "tag_b"):
+            _coerce(frame, c, "int64", source)
+        _coerce(frame, "range_m", "float64", source)
+        return cls(frame=frame.reset_index(drop=True))
+
+    @classmethod
+    def read(cls, path: str | Path) -> InterRangeTable:
+        """Read inter.csv / .parquet."""
+        return cls.from_frame(read_table(path), source=str(path))
+
+    def write(self, path: str | Path) -> Path:
+        """Write as CSV or Parquet, by suffix."""
+        return write_table(self.frame, path)
+
+    def to_array(self, times: npt.ArrayLike, tag_ids: npt.ArrayLike) -> FloatArray:
+        """Dense symmetric (N, K, K) array in the given time and tag order; NaN where missing."""
+        t = np.asarray(times)
+        tags = np.asarray(tag_ids, dtype=np.int64)
+        tcol = time_column(self.frame)
+        out = np.full((len(t), len(tags), len(tags)), np.nan)
+        f = self.frame
+        ti = np.searchsorted(t, f[tcol].to_numpy())
+        ti_ok = (ti < len(t)) & (t[np.clip(ti, 0, len(t) - 1)] == f[tcol].to_numpy()) if len(t) else ti < 0
+        a = _index_of(tags, f["tag_a"].to_numpy(np.int64))
+        b = _index_of(tags, f["tag_b"].to_numpy(np.int64))
+        keep = ti_ok & (a >= 0) & (b >= 0)
+        r = f["range_m"].to_numpy(np.float64)[keep]
+        out[ti[keep], a[keep], b[keep]] = r
+        out[ti[keep], b[keep], a[keep]] = r
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class TruthTable:
+    """True (or planned) positions: columns ``epoch`` or ``t``, ``tag_id``, ``x``, ``y``, ``z`` (m)."""
+
+    frame: pd.DataFrame
+
+    @classmethod
+    def from_frame(cls, frame: pd.DataFrame, source: str = "truth") -> TruthTable:
+        """Validate columns and dtypes."""
+        frame = frame.copy()
+        tcol = time_column(frame, source)
+        _require(frame, ("tag_id", "x", "y", "z"), source)
+        _coerce(frame, tcol, "int64" if tcol == "epoch" else "float64", source)
+        _coerce(frame, "tag_id", "int64", source)
+        for c in "xyz":
+            _coerce(frame, c, "float64", source)
+        return cls(frame=frame.reset_index(drop=True))
+
+    @classmethod
+    def read(cls, path: str | Path) -> TruthTable:
+        """Read truth.csv / .parquet."""
+        return cls.from_frame(read_table(path), source=str(path))
+
+    def write(self, path: str | Path) -> Path:
+        """Write as CSV or Parquet, by suffix."""
+        return write_table(self.frame, path)
+
+    def to_array(self, times: npt.ArrayLike, tag_ids: npt.ArrayLike) -> FloatArray:
+        """Dense (N, K, 3) positions in the given time and tag order; NaN where missing."""
+        t = np.asarray(times)
+        tags = np.asarray(tag_ids, dtype=np.int64)
+        tcol = time_column(self.frame)
+        f = self.frame
+        out = np.full((len(t), len(tags), 3), np.nan)
+        ti = np.searchsorted(t, f[tcol].to_numpy())
+        ti_ok = (ti < len(t)) & (t[np.clip(ti, 0, len(t) - 1)] == f[tcol].to_numpy()) if len(t) else ti < 0
+        k = _index_of(tags, f["tag_id"].to_numpy(np.int64))
+        keep = ti_ok & (k >= 0)
+        out[ti[keep], k[keep]] = f[["x", "y", "z"]].to_numpy(np.float64)[keep]
+        return out

@@ -1,0 +1,1 @@
+"""uwbswarm.live (see ARCHITECTURE.md)."""

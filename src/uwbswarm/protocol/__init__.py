@@ -1,0 +1,1 @@
+"""uwbswarm.protocol (see ARCHITECTURE.md)."""

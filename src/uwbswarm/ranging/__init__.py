@@ -1,0 +1,1 @@
+"""uwbswarm.ranging (see ARCHITECTURE.md)."""

@@ -1,0 +1,1 @@
+"""uwbswarm.sim (see ARCHITECTURE.md)."""

@@ -1,0 +1,1 @@
+"""uwbswarm.solvers (see ARCHITECTURE.md)."""

@@ -1,0 +1,1 @@
+"""uwbswarm.tracking (see ARCHITECTURE.md)."""
