@@ -20,7 +20,7 @@ from uwbswarm.errors import UwbSwarmError
 __all__ = ["build_parser", "main"]
 
 #: Subcommand modules, in the order they appear in ``uwbswarm --help``.
-COMMANDS: tuple[str, ...] = ("info",)
+COMMANDS: tuple[str, ...] = ("info", "evaluate", "record", "emulate", "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:

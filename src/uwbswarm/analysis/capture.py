@@ -1,0 +1,114 @@
+"""Check a recorded capture against what the emulator sent: frames intact, range table, range errors.
+
+This is the device stage of the demo: the emulator writes ANCHOR_FRAME0 frames onto a pseudo-terminal, the
+recorder stores what arrives, and here the capture is decoded in bulk (the positional view: block k = tag k)
+into a tidy :class:`~uwbswarm.io.tables.RangeTable` whose ranges are compared with the true distances of the
+emulated scene.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from uwbswarm.device import RoundtripResult, roundtrip
+from uwbswarm.io.tables import RangeTable
+from uwbswarm.protocol.bulk import decode_anchor_frames
+from uwbswarm.ranging.stats import ErrorStats, error_stats
+
+__all__ = ["CaptureCheck", "check_capture", "run_device_roundtrip"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class CaptureCheck:
+    """The decoded capture of an emulator round trip, compared with the emulator's truth.
+
+    Attributes
+    ----------
+    frames_sent, frames_decoded : int
+    bytes_sent, bytes_received : int
+    intact : bool
+        The capture equals the bytes sent.
+    ranges : RangeTable
+        Columns ``t`` (s, from the frame's local time), ``tag_id``, ``anchor_id`` (0-based, as on the wire),
+        ``range_m``, plus ``error_m`` (range minus true distance, m).
+    per_tag : DataFrame
+        One row per tag: ``tag_id``, ``ranges``, ``mean_m``, ``median_m``, ``std_m``, ``p95_m`` (|error|).
+    overall : ErrorStats
+        Range-error statistics over every range.
+    rate_hz : float
+        Frame rate the emulator achieved.
+    elapsed_s : float
+        Wall time of the round trip.
+    """
+
+    frames_sent: int
+    frames_decoded: int
+    bytes_sent: int
+    bytes_received: int
+    intact: bool
+    ranges: RangeTable
+    per_tag: pd.DataFrame
+    overall: ErrorStats
+    rate_hz: float
+    elapsed_s: float
+
+
+def check_capture(result: RoundtripResult) -> CaptureCheck:
+    """Decode ``result.capture`` in bulk and compare its ranges with the true distances of the scene."""
+    frames = decode_anchor_frames(Path(result.capture).read_bytes())
+    n_tags = result.truth_m.shape[1]
+    n = min(len(frames), result.truth_m.shape[0])
+    dis = frames.dis_m[:n, :n_tags, :]  # (n, K, 8) m, NaN where the wire holds 0
+    anchors = np.asarray(result.anchors_m, dtype=np.float64)
+    true = np.linalg.norm(result.truth_m[:n, :, None, :] - anchors[None, None, :, :], axis=-1)
+    t = frames.local_time_ms[:n].astype(np.float64) / 1000.0
+    tags = np.arange(n_tags, dtype=np.int64)
+    table = RangeTable.from_array(t, tags, np.arange(anchors.shape[0]), dis, time_name="t")
+    err_table = RangeTable.from_array(t, tags, np.arange(anchors.shape[0]), dis - true, time_name="t")
+    frame = table.frame.copy()
+    frame["error_m"] = err_table.frame["range_m"].to_numpy()
+    rows = []
+    for k in range(n_tags):
+        e = (dis - true)[:, k, :]
+        s = error_stats(e)
+        rows.append(
+            {
+                "tag_id": k,
+                "ranges": s.count,
+                "mean_m": s.mean_m,
+                "median_m": s.median_m,
+                "std_m": s.std_m,
+                "p95_m": s.p95_m,
+            }
+        )
+    return CaptureCheck(
+        frames_sent=len(result.frames_sent),
+        frames_decoded=len(frames),
+        bytes_sent=result.bytes_sent,
+        bytes_received=result.bytes_received,
+        intact=result.intact,
+        ranges=RangeTable(frame=frame),
+        per_tag=pd.DataFrame(rows),
+        overall=error_stats(dis - true),
+        rate_hz=result.achieved_rate_hz,
+        elapsed_s=result.elapsed_s,
+    )
+
+
+def run_device_roundtrip(
+    folder: str | Path, duration_s: float = 1.0, tags: int = 4, seed: int = 0, noise_std_m: float = 0.05
+) -> CaptureCheck:
+    """Emulate a LinkTrack for ``duration_s``, record it over a pseudo-terminal into ``folder``, check it."""
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    result = roundtrip(
+        duration_s=duration_s, tags=tags, seed=seed, output=out / "capture.bin", noise_std_m=noise_std_m
+    )
+    return check_capture(result)

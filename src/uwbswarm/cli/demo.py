@@ -1,0 +1,68 @@
+"""``uwbswarm demo``: the main job on the built-in default, with nothing to download or configure.
+
+It simulates the Zhang et al. campaign and the seed-001 experiments with fixed seeds, takes them through the
+real file formats and readers, runs every positioning method, writes a static HTML report and prints its
+summary table and path. The work is :func:`uwbswarm.analysis.demo.run_demo`; this module only wires options,
+progress bars and output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Iterable, Iterator
+from typing import TypeVar
+
+from uwbswarm.analysis.demo import DEFAULT_SEED, run_demo
+from uwbswarm.analysis.report import to_jsonable
+from uwbswarm.cli.common import add_format_option, progress, show_progress
+
+__all__ = ["register"]
+
+T = TypeVar("T")
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the ``demo`` subcommand."""
+    p = sub.add_parser(
+        "demo",
+        help="run the whole chain on simulated data and write an HTML report",
+        description=(
+            "Emulate a LinkTrack over a pseudo-terminal, simulate the Zhang et al. 2025 campaign (both "
+            "environments) and the seed-001 experiments, write and read back the synthetic Data_set, run "
+            "every positioning method and write a static HTML report."
+        ),
+    )
+    p.add_argument("-o", "--output", default="report", help="report folder (default: report/)")
+    p.add_argument("--quick", action="store_true", help="reduced size (for CI): fewer Monte Carlo runs")
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"master seed (default {DEFAULT_SEED})")
+    add_format_option(p)
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    def bar(items: Iterable[T], desc: str, total: int | None = None) -> Iterator[T]:
+        return progress(items, args, desc, total)
+
+    def stage(text: str) -> None:
+        if not getattr(args, "quiet", False) and (show_progress(args) or args.format == "text"):
+            print(f"uwbswarm demo: {text}", file=sys.stderr, flush=True)
+
+    result = run_demo(args.output, quick=args.quick, seed=args.seed, progress=bar, on_stage=stage)
+    if args.format == "json":
+        doc = {
+            "report": str(result.report.index),
+            "summary": result.summary.as_records(),
+            "timings_s": result.timings_s,
+        }
+        print(json.dumps(to_jsonable(doc), indent=2, allow_nan=False))
+        return 0
+    for table in result.tables:
+        print(table.to_text())
+        print()
+    print(result.summary.to_text())
+    print()
+    total = sum(result.timings_s.values())
+    print(f"report: {result.report.index}  ({total:.1f} s)")
+    return 0

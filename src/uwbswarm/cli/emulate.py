@@ -1,0 +1,121 @@
+"""``uwbswarm emulate``: an emulated LinkTrack on a pseudo-terminal.
+
+Prints the pseudo-terminal's path on stdout (one line, flushed at once, so a script can read it), then
+streams frames while a reader has the port open, until Ctrl-C, ``--duration`` or ``--count``. The frames
+come from the built-in moving scene (``--frame anchor|node2|node3``, ``--tags``, ``--seed``) or from a
+capture (``--replay``). A short report goes to stderr at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from uwbswarm.device.emulator import DEFAULT_RATE_HZ, Emulator
+from uwbswarm.device.scene import MAX_TAGS
+from uwbswarm.device.sources import FrameKind, Pacing
+
+__all__ = ["register"]
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.replay is not None:
+        emu = Emulator.from_capture(
+            args.replay,
+            rate_hz=args.rate,
+            pacing=args.pacing,
+            loop=args.loop,
+            count=args.count,
+            duration_s=args.duration,
+        )
+    else:
+        emu = Emulator.from_scene(
+            frame=args.frame,
+            tags=args.tags,
+            seed=args.seed,
+            rate_hz=args.rate,
+            noise_std_m=args.noise,
+            count=args.count,
+            duration_s=args.duration,
+        )
+    emu.start()
+    try:
+        print(emu.path, flush=True)
+        # Wake up regularly so Ctrl-C is handled promptly on every platform.
+        while not emu.wait(timeout_s=0.2):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emu.stop()
+    if not getattr(args, "quiet", False):
+        rate = emu.achieved_rate_hz()
+        shown = f"{rate:.2f} Hz" if math.isfinite(rate) else "n/a"
+        print(
+            f"uwbswarm emulate: sent {emu.frames_count} frames, {emu.bytes_sent} bytes, rate {shown}",
+            file=sys.stderr,
+        )
+    return 0
+
+
+def _count(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a frame count >= 1, got {text}")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return value
+
+
+def _tags(text: str) -> int:
+    value = int(text)
+    if not 1 <= value <= MAX_TAGS:
+        raise argparse.ArgumentTypeError(f"expected 1 to {MAX_TAGS} tags, got {text}")
+    return value
+
+
+def register(sub: Any) -> None:
+    """Add the ``emulate`` subcommand."""
+    parser = sub.add_parser(
+        "emulate",
+        help="emulate a LinkTrack on a pseudo-terminal (moving scene or replay)",
+        description=(
+            "Open a pseudo-terminal, print its path, and write LinkTrack frames into it at the device's rate "
+            "while a reader has it open. Point 'uwbswarm record' (or any serial program) at the path."
+        ),
+    )
+    parser.add_argument("--replay", type=Path, default=None, metavar="CAPTURE", help="replay this capture")
+    parser.add_argument(
+        "--rate", type=_positive, default=DEFAULT_RATE_HZ, help="frames per second (default 50)"
+    )
+    parser.add_argument(
+        "--pacing",
+        choices=[p.value for p in Pacing],
+        default=Pacing.RATE.value,
+        help="replay: fixed --rate, or the frames' own local_time clock",
+    )
+    parser.add_argument("--loop", action="store_true", help="replay: start over after the last frame")
+    parser.add_argument(
+        "--frame",
+        choices=[k.value for k in FrameKind],
+        default=FrameKind.ANCHOR.value,
+        help="scene: ANCHOR_FRAME0 (all tags) or NODE_FRAME2/3 of tag 0",
+    )
+    parser.add_argument("--tags", type=_tags, default=4, help=f"scene: number of tags, 1 to {MAX_TAGS}")
+    parser.add_argument("--seed", type=int, default=0, help="scene: seed of the range noise")
+    parser.add_argument(
+        "--noise", type=float, default=0.05, metavar="M", help="scene: range noise std, metres"
+    )
+    parser.add_argument(
+        "--duration", type=_positive, default=None, metavar="S", help="stop after S s of stream"
+    )
+    parser.add_argument("--count", type=_count, default=None, metavar="N", help="stop after N frames")
+    parser.set_defaults(func=_run)

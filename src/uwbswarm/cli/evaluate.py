@@ -1,0 +1,63 @@
+"""``uwbswarm evaluate``: position error metrics (and optionally a report) for any set of fixes."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from uwbswarm.analysis.evaluate import evaluate_fixes, metrics_table, write_evaluation_report
+from uwbswarm.analysis.metrics import Metric
+from uwbswarm.analysis.report import to_jsonable
+from uwbswarm.cli.common import add_format_option
+from uwbswarm.io.tables import TruthTable, read_table
+
+__all__ = ["register"]
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the ``evaluate`` subcommand."""
+    p = sub.add_parser(
+        "evaluate",
+        help="error metrics of fixes against truth",
+        description=(
+            "Match fixes (epoch|t, tag_id, x, y, z [, method, channel, flight]) to truth (epoch|t, tag_id, "
+            "x, y, z) and print mean, median, p95, CEP50/CEP95 per group. Metrics: authors = sqrt(|e|^2/3) "
+            "(Zhang et al. Eq. 10), 3d = |e|, xy = horizontal, z = vertical."
+        ),
+    )
+    p.add_argument("--fixes", required=True, help="fixes table (.csv or .parquet)")
+    p.add_argument("--truth", required=True, help="truth table (.csv or .parquet)")
+    p.add_argument(
+        "--metric",
+        action="append",
+        choices=[m.value for m in Metric],
+        help="metric to show (repeatable; default authors and 3d)",
+    )
+    p.add_argument(
+        "--group-by", action="append", help="group column (repeatable; default flight/method/channel)"
+    )
+    p.add_argument("-o", "--output", help="write an HTML report into this folder")
+    add_format_option(p)
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    metrics = args.metric or ["authors", "3d"]
+    fixes = read_table(args.fixes)
+    truth = TruthTable.read(args.truth)
+    ev = evaluate_fixes(fixes, truth, group_by=args.group_by, source=str(args.fixes))
+    table = metrics_table(ev, metrics, title=f"Position error of {args.fixes} against {args.truth}")
+    report = None
+    if args.output:
+        report = write_evaluation_report(ev, args.output, metrics, inputs=f"{args.fixes} vs {args.truth}")
+    if args.format == "json":
+        doc = {
+            "groups": [{"group": dict(g.key), **g.metrics.as_dict()} for g in ev.groups],
+            "report": str(report.index) if report else None,
+        }
+        print(json.dumps(to_jsonable(doc), indent=2, allow_nan=False))
+    else:
+        print(table.to_text())
+        if report:
+            print(f"report: {report.index}")
+    return 0

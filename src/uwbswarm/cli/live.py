@@ -1,0 +1,149 @@
+"""``uwbswarm live``: positions of every UAV in real time from a LinkTrack, the emulator or a replay.
+
+    uwbswarm live PORT --anchors anchors.csv [--method auto] [--track ekf] [--serve :8765]
+                  [--record capture.bin] [--json] [--udp HOST:PORT] [--mavlink udpout:HOST:PORT]
+                  [--duration S]
+    uwbswarm live --playback fixes.ndjson --serve :8765
+
+PORT is a serial device, the emulator's pseudo-terminal, or ``replay:capture.bin``. The live table goes to
+stdout (to stderr when ``--json`` puts the fixes on stdout, and only on a terminal); the run's summary goes
+to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import threading
+from pathlib import Path
+from typing import Any, BinaryIO, TextIO
+
+from uwbswarm.errors import ConfigError, DeviceError
+from uwbswarm.io.tables import read_anchors
+from uwbswarm.live.estimate import EstimatorConfig, TrackMode
+from uwbswarm.live.mavlink import MavlinkMessage, MavlinkSink
+from uwbswarm.live.pipeline import Pipeline, RunSummary, run_live
+from uwbswarm.live.records import read_fixes
+from uwbswarm.live.sinks import NdjsonSink, Sink, TerminalTable, UdpJsonSink, parse_host_port
+from uwbswarm.live.sources import open_source
+
+__all__ = ["register"]
+
+
+def _origin(text: str | None) -> tuple[float, float, float] | None:
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        lat, lon, height = (float(p) for p in parts)
+    except ValueError as err:
+        raise ConfigError(f"--origin {text!r}; expected LAT,LON,HEIGHT in degrees, degrees, metres") from err
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise ConfigError(f"--origin {text!r}: latitude or longitude out of range")
+    return lat, lon, height
+
+
+def _web_view(args: argparse.Namespace, anchors: Any, playback: list[dict[str, Any]] | None) -> Any:
+    from uwbswarm.live.server import WebView
+
+    host, port = parse_host_port(args.serve)
+    view = WebView(host, port, anchors=anchors, playback=playback)
+    print(f"uwbswarm live: web view on {view.url}", file=sys.stderr, flush=True)
+    return view
+
+
+def _serve_playback(args: argparse.Namespace) -> int:
+    if args.serve is None:
+        raise ConfigError("--playback needs --serve [HOST]:PORT to show the run")
+    view = _web_view(args, None, read_fixes(args.playback))
+    stop = threading.Event()
+    try:
+        stop.wait(args.duration)
+    finally:
+        view.close()
+    return 0
+
+
+def _summary(summary: RunSummary) -> str:
+    median, p99, worst = summary.latency_ms
+    return (
+        f"uwbswarm live: {summary.reason} after {summary.elapsed_s:.1f} s: {summary.frames} frames, "
+        f"{summary.fixes} fixes; latency median {median:.2f} ms, p99 {p99:.2f} ms, max {worst:.2f} ms"
+    )
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.playback is not None:
+        if args.port is not None:
+            raise ConfigError("give either PORT or --playback FILE, not both")
+        return _serve_playback(args)
+    if args.port is None:
+        raise ConfigError("PORT is missing: a serial device, a pseudo-terminal or replay:FILE")
+    anchors = read_anchors(args.anchors) if args.anchors is not None else None
+    config = EstimatorConfig(method=args.method, track=TrackMode.parse(args.track), sigma_m=args.sigma)
+    sinks: list[Sink] = []
+    with contextlib.ExitStack() as stack:
+        if args.json:
+            sinks.append(NdjsonSink(sys.stdout))
+        if args.output is not None:
+            handle: TextIO = stack.enter_context(Path(args.output).open("w", encoding="utf-8"))
+            sinks.append(NdjsonSink(handle, flush=False))
+        if args.udp is not None:
+            sinks.append(UdpJsonSink(args.udp))
+        if args.mavlink:
+            sinks.append(MavlinkSink(args.mavlink, MavlinkMessage.parse(args.mavlink_message), _origin(args.origin)))
+        table_stream = sys.stderr if args.json else sys.stdout
+        if not args.quiet and (not args.json or table_stream.isatty()):
+            sinks.append(TerminalTable(table_stream, ansi=table_stream.isatty()))
+        if args.serve is not None:
+            view = _web_view(args, None if anchors is None else (anchors.ids, anchors.positions), None)
+            stack.callback(view.close)
+            sinks.append(view)
+        record: BinaryIO | None = None
+        if args.record is not None:
+            try:
+                record = stack.enter_context(Path(args.record).open("wb", buffering=0))
+            except OSError as err:
+                raise DeviceError(f"--record {args.record}: cannot write: {err.strerror}") from err
+        pipeline = Pipeline(sinks, anchors, config, record)
+        source = open_source(args.port, baud=args.baud, stall_s=args.stall, clock=pipeline.elapsed)
+        stop = threading.Event()
+        try:
+            summary = run_live(source, pipeline, args.duration, stop)
+        except KeyboardInterrupt:
+            stop.set()
+            pipeline.close()
+            raise
+        pipeline.close()
+    print(_summary(summary), file=sys.stderr)
+    return 0
+
+
+def register(sub: Any) -> None:
+    """Add the ``live`` subcommand."""
+    parser = sub.add_parser(
+        "live",
+        help="real-time positions from a LinkTrack, the emulator or a replay",
+        description="Decode, solve and track in real time; print, stream (JSON, UDP, MAVLink) and serve a web view.",
+    )
+    parser.add_argument("port", nargs="?", help="serial device, pseudo-terminal, or replay:capture.bin")
+    parser.add_argument("--anchors", help="anchors table (CSV/Parquet: anchor_id, x, y, z in m)")
+    parser.add_argument("--method", default="auto", help="positioning method of uwbswarm.solvers (default auto)")
+    parser.add_argument("--track", default="ekf", choices=[m.value for m in TrackMode], help="filter per UAV")
+    parser.add_argument("--sigma", type=float, default=0.1, help="range standard deviation, m (default 0.1)")
+    parser.add_argument("--serve", metavar="[HOST]:PORT", help="serve the live web view (e.g. :8765)")
+    parser.add_argument("--record", metavar="FILE", help="write every byte read to a raw capture")
+    parser.add_argument("--json", action="store_true", help="newline-delimited JSON fixes on stdout")
+    parser.add_argument("-o", "--output", metavar="FILE", help="also write the JSON fixes to FILE (a fixes file)")
+    parser.add_argument("--udp", metavar="HOST:PORT", help="send each JSON fix as a UDP datagram")
+    parser.add_argument("--mavlink", action="append", metavar="[TAG=]udpout:HOST:PORT", help="MAVLink output")
+    parser.add_argument(
+        "--mavlink-message", default="vision", choices=[m.value for m in MavlinkMessage], help="MAVLink message"
+    )
+    parser.add_argument("--origin", metavar="LAT,LON,HEIGHT", help="geodetic origin of the anchors (for gps)")
+    parser.add_argument("--duration", type=float, help="stop after S seconds")
+    parser.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
+    parser.add_argument("--stall", type=float, default=1.0, help="report a stall after S s without data")
+    parser.add_argument("--playback", metavar="FIXES", help="serve a finished run (fixes file) instead of PORT")
+    parser.set_defaults(func=_run)

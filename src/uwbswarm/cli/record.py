@@ -1,0 +1,118 @@
+"""``uwbswarm record PORT -o capture.bin``: save a LinkTrack serial stream, decoding it live.
+
+The live summary (refreshed about once a second) goes to stderr; the final summary to stdout, as text or
+JSON. Ctrl-C ends the recording cleanly with the capture closed. A missing, busy or forbidden port is one
+line on stderr and exit code 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from uwbswarm.cli.common import add_format_option
+from uwbswarm.device.recorder import RecordResult, RecordSummary, StopReason, record
+from uwbswarm.device.serial_port import DEFAULT_BAUD
+
+__all__ = ["format_live", "format_result", "register"]
+
+
+def _rates(summary: RecordSummary) -> str:
+    if not summary.frames_by_type:
+        return "no frames yet"
+    return ", ".join(f"{name} {rate:.1f}/s" for name, rate in sorted(summary.rates_hz.items()))
+
+
+def _ids(ids: tuple[int, ...]) -> str:
+    return ",".join(map(str, ids)) if ids else "-"
+
+
+def format_live(summary: RecordSummary) -> str:
+    """One status line: elapsed time, bytes, frames/s per type, tags and anchors seen, skipped bytes."""
+    return (
+        f"{summary.elapsed_s:6.1f} s  {summary.bytes_in} B  {summary.frames} frames  [{_rates(summary)}]  "
+        f"tags {_ids(summary.tags_seen)}  anchors {_ids(summary.anchors_seen)}  "
+        f"skipped {summary.bytes_skipped} B  failed checks {summary.failed_checks}"
+    )
+
+
+def format_result(result: RecordResult) -> str:
+    """The final summary as a few lines of text."""
+    s = result.summary
+    lines = [
+        f"capture        {result.output}",
+        f"port           {result.port} at {result.baud} baud",
+        f"stopped by     {result.stop_reason.value} after {s.elapsed_s:.1f} s",
+        f"bytes          {result.bytes_written}",
+        f"frames         {s.frames}",
+    ]
+    for name, n in sorted(s.frames_by_type.items()):
+        lines.append(f"  {name:<13}{n} ({s.rates_hz.get(name, 0.0):.1f}/s)")
+    lines += [
+        f"tags seen      {_ids(s.tags_seen)}",
+        f"anchors seen   {_ids(s.anchors_seen)}",
+        f"bytes skipped  {s.bytes_skipped}",
+        f"failed checks  {s.failed_checks}",
+        f"partial tail   {result.truncated_tail_bytes} B",
+    ]
+    return "\n".join(lines)
+
+
+def _run(args: argparse.Namespace) -> int:
+    live = not args.quiet
+    tty = sys.stderr.isatty()
+
+    def on_update(summary: RecordSummary) -> None:
+        line = format_live(summary)
+        if tty:
+            sys.stderr.write("\r\x1b[2K" + line)
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+    result = record(
+        args.port,
+        args.output,
+        baud=args.baud,
+        duration_s=args.duration,
+        on_update=on_update if live else None,
+    )
+    if live and tty:
+        sys.stderr.write("\n")
+    if result.stop_reason is StopReason.DISCONNECTED:
+        print(f"uwbswarm record: warning: {result.port} stopped delivering data", file=sys.stderr)
+    if args.format == "json":
+        print(json.dumps(result.to_dict(), indent=2))
+    else:
+        print(format_result(result))
+    sys.stdout.flush()
+    return 0
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text}")
+    return value
+
+
+def register(sub: Any) -> None:
+    """Add the ``record`` subcommand."""
+    parser = sub.add_parser(
+        "record",
+        help="record a LinkTrack serial port to a raw capture, decoding live",
+        description=(
+            "Read PORT (a serial device, a pseudo-terminal such as the one 'uwbswarm emulate' prints, or a "
+            "pyserial URL), append the raw bytes to the capture as they arrive and show a live summary on "
+            "stderr. Ctrl-C ends the recording."
+        ),
+    )
+    parser.add_argument("port", metavar="PORT", help="serial port, e.g. /dev/ttyUSB0, COM3, /dev/pts/4")
+    parser.add_argument("-o", "--output", type=Path, required=True, help="capture file to write (raw bytes)")
+    parser.add_argument("--baud", type=int, default=DEFAULT_BAUD, help=f"baud rate (default {DEFAULT_BAUD})")
+    parser.add_argument("--duration", type=_positive, default=None, metavar="S", help="stop after S seconds")
+    add_format_option(parser)
+    parser.set_defaults(func=_run)

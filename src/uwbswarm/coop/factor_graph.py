@@ -1,0 +1,160 @@
+"""GTSAM backend of the joint cluster problem: the same cost as :func:`uwbswarm.coop.solve_cluster` as a
+factor graph, solved by GTSAM's Levenberg-Marquardt.
+
+Graph: one ``Point3`` variable per observable UAV (key ``k``); one unary factor per anchor range and one
+``RangeFactor3`` per inter-UAV range. The unary anchor factor is a ``CustomFactor`` (GTSAM has no range
+factor to a known point) whose error ``e(p) = |p - a| - z`` fills its 1x3 Jacobian ``(p - a)^T / |p - a|``
+only when GTSAM asks for it. Each factor carries ``Isotropic.Sigma(1, sigma)``, wrapped in
+``noiseModel.Robust`` with GTSAM's m-estimator of the same name and constant for a robust loss; GTSAM's
+Huber, Cauchy and Tukey costs are the same functions of the whitened residual as ours
+(:mod:`uwbswarm.coop._loss`), so both solvers minimise one cost. Marginal covariances come from
+``gtsam.Marginals``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gtsam
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.coop._loss import DEFAULT_SCALE, Loss, as_loss, loss_rho, loss_weights
+from uwbswarm.coop.joint import ClusterFix, ClusterLinks, _observable, _pack, build_links, cluster_residuals
+from uwbswarm.errors import ConfigError, GeometryError
+
+__all__ = ["anchor_range_factor", "range_noise", "solve_cluster_gtsam"]
+
+FloatArray = npt.NDArray[np.float64]
+
+_MIN_RANGE_M = 1e-9
+
+ErrorFunction = Callable[[gtsam.CustomFactor, gtsam.Values, list[FloatArray] | None], FloatArray]
+
+
+def range_noise(
+    sigma: float, loss: Loss | str = Loss.L2, loss_scale: float | None = None
+) -> gtsam.noiseModel.Base:
+    """A 1-D GTSAM noise model ``sigma`` (m), robust with the loss of the same name when not ``l2``."""
+    lossv = as_loss(loss)
+    base = gtsam.noiseModel.Isotropic.Sigma(1, float(sigma))
+    if lossv is Loss.L2:
+        return base
+    c = DEFAULT_SCALE[lossv] if loss_scale is None else float(loss_scale)
+    estimators: dict[Loss, Any] = {
+        Loss.HUBER: gtsam.noiseModel.mEstimator.Huber,
+        Loss.CAUCHY: gtsam.noiseModel.mEstimator.Cauchy,
+        Loss.TUKEY: gtsam.noiseModel.mEstimator.Tukey,
+    }
+    est = estimators[lossv].Create(c)
+    return gtsam.noiseModel.Robust.Create(est, base)
+
+
+def _anchor_error(anchor: FloatArray, measured: float) -> ErrorFunction:
+    def error(
+        this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[FloatArray] | None
+    ) -> FloatArray:
+        diff = values.atPoint3(this.keys()[0]) - anchor
+        dist = max(float(np.linalg.norm(diff)), _MIN_RANGE_M)
+        if jacobians is not None:
+            jacobians[0] = (diff / dist).reshape(1, 3)  # d|p - a|/dp
+        return np.array([dist - measured])
+
+    return error
+
+
+def anchor_range_factor(
+    key: int, anchor: npt.ArrayLike, measured: float, noise: gtsam.noiseModel.Base
+) -> gtsam.CustomFactor:
+    """Unary range factor from the ``Point3`` at ``key`` to a known anchor (3,) m, measured range in m."""
+    return gtsam.CustomFactor(
+        noise, [key], _anchor_error(np.asarray(anchor, dtype=np.float64), float(measured))
+    )
+
+
+def solve_cluster_gtsam(
+    anchors: npt.ArrayLike,
+    ranges: npt.ArrayLike,
+    inter_ranges: npt.ArrayLike | None = None,
+    *,
+    x0: npt.ArrayLike,
+    sigma: float | npt.ArrayLike = 0.1,
+    sigma_inter: float | npt.ArrayLike | None = None,
+    loss: Loss | str = Loss.L2,
+    loss_scale: float | None = None,
+    max_iter: int = 100,
+) -> ClusterFix:
+    """Solve one epoch of the cluster problem with GTSAM (same inputs and result as
+    :func:`uwbswarm.coop.solve_cluster`; residuals and weights are reported from our own loss at GTSAM's
+    optimum).
+
+    Parameters
+    ----------
+    anchors : (M, 3) float, m
+    ranges : (K, M) float, m
+    inter_ranges : (K, K) float, m, optional
+    x0 : (K, 3) float, m
+    sigma, sigma_inter : float or arrays, m
+    loss : {"l2", "huber", "cauchy", "tukey"}
+    loss_scale : float, optional
+    max_iter : int
+
+    Returns
+    -------
+    ClusterFix
+    """
+    lossv = as_loss(loss)
+    if max_iter < 1:
+        raise ConfigError(f"max_iter is {max_iter}; expected >= 1")
+    links = build_links(anchors, ranges, inter_ranges, sigma=sigma, sigma_inter=sigma_inter)
+    x = np.array(x0, dtype=np.float64, copy=True)
+    if x.shape != (links.n_uav, 3) or not np.all(np.isfinite(x)):
+        raise GeometryError(f"x0 has shape {x.shape} or non-finite rows; expected finite ({links.n_uav}, 3)")
+    obs = _observable(links)
+    graph, values = _build_graph(links, x, obs, lossv, loss_scale)
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(max_iter)
+    params.setRelativeErrorTol(1e-14)
+    params.setAbsoluteErrorTol(1e-14)
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    result = optimizer.optimize()
+    iterations = int(optimizer.iterations())
+    cov = np.full((links.n_uav, 3, 3), np.nan)
+    marginals = gtsam.Marginals(graph, result) if graph.size() else None
+    for k in np.nonzero(obs)[0]:
+        x[k] = result.atPoint3(int(k))
+        if marginals is not None:
+            cov[k] = marginals.marginalCovariance(int(k))
+    c = DEFAULT_SCALE[lossv] if loss_scale is None else float(loss_scale)
+    u = cluster_residuals(x, links)
+    fix = _pack(
+        links,
+        x,
+        u,
+        loss_weights(u, lossv, c),
+        cov,
+        obs,
+        iterations,
+        iterations < max_iter,
+        float(np.sum(loss_rho(u, lossv, c))),
+    )
+    return fix
+
+
+def _build_graph(
+    links: ClusterLinks, x: FloatArray, obs: npt.NDArray[np.bool_], loss: Loss, loss_scale: float | None
+) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    for k in np.nonzero(obs)[0]:
+        values.insert(int(k), x[k])
+    for k, m, z, s in zip(links.a_uav, links.a_anchor, links.a_range, links.a_sigma, strict=True):
+        if obs[k]:
+            graph.add(
+                anchor_range_factor(int(k), links.anchors[m], float(z), range_noise(s, loss, loss_scale))
+            )
+    for i, j, z, s in zip(links.i_uav, links.j_uav, links.i_range, links.i_sigma, strict=True):
+        if obs[i] and obs[j]:
+            graph.add(gtsam.RangeFactor3(int(i), int(j), float(z), range_noise(s, loss, loss_scale)))
+    return graph, values

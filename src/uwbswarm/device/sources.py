@@ -1,0 +1,252 @@
+"""Frame sources for the emulator: the built-in moving scene, and replay of a capture.
+
+A source yields :class:`SourceFrame` items (stream time, wire bytes, optional truth) in order; the emulator
+does the pacing and the writing.
+
+* :class:`SceneSource` encodes the noisy ranges of a :class:`~uwbswarm.device.scene.MovingScene` as the
+  frame an anchor/console (``ANCHOR_FRAME0``: every tag to A0..A7, centimetres) or a tag (``NODE_FRAME2`` or
+  ``NODE_FRAME3``: that tag to A0..A7, millimetres) would emit, frame ``i`` at ``t = i / rate``, with the
+  frames' local and system clocks counting the same milliseconds.
+* :class:`ReplaySource` cuts a capture into its verified frames (with the stream decoder, so garbage and
+  broken frames are left out) and yields each frame's original bytes, at a fixed rate or on the capture's
+  own ``local_time`` clock.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.device.framing import split_frames
+from uwbswarm.device.scene import MovingScene
+from uwbswarm.errors import ConfigError
+from uwbswarm.protocol.frames import encode_frame
+from uwbswarm.protocol.linktrack import AnchorFrame0
+from uwbswarm.protocol.node import NodeFrame2, NodeFrame3
+from uwbswarm.protocol.wire import Role
+
+__all__ = ["FrameKind", "FrameSource", "Pacing", "ReplaySource", "SceneSource", "SourceFrame"]
+
+FloatArray = npt.NDArray[np.float64]
+
+# Clock offset of the emulated system_time against local_time (a console's network clock starts earlier).
+_SYSTEM_CLOCK_OFFSET_MS = 123_456
+# Largest replayed gap between two frames' local_time before falling back to the fixed rate (seconds):
+# a jump this big is a clock wrap or a capture spliced from several sessions, not a pause worth replaying.
+_MAX_REPLAY_GAP_S = 5.0
+
+
+class _ChoiceEnum(enum.StrEnum):
+    """A string enum that accepts any case and lists the valid values when given a wrong one."""
+
+    @classmethod
+    def _missing_(cls, value: object) -> Any:
+        if isinstance(value, str):
+            for member in cls:
+                if member.value == value.strip().lower():
+                    return member
+        valid = ", ".join(m.value for m in cls)
+        raise ConfigError(f"{value!r} is not a valid {cls.__name__}; expected one of {valid}")
+
+
+class FrameKind(_ChoiceEnum):
+    """Which frame the emulated module emits."""
+
+    ANCHOR = "anchor"  # LINKTRACK_ANCHOR_FRAME0, as a console/anchor: all tags
+    NODE2 = "node2"  # LINKTRACK_NODE_FRAME2, as tag 0
+    NODE3 = "node3"  # LINKTRACK_NODE_FRAME3, as tag 0
+
+
+class Pacing(_ChoiceEnum):
+    """How a replay spaces its frames."""
+
+    RATE = "rate"  # a fixed rate
+    LOCAL_TIME = "local-time"  # the frames' own local_time clock
+
+
+@dataclass(frozen=True, slots=True)
+class SourceFrame:
+    """One frame from a source.
+
+    Attributes
+    ----------
+    time_s : float, seconds
+        Stream time the frame is due at.
+    data : bytes
+        The wire bytes.
+    truth_m : ndarray, shape (K, 3), metres, or None
+        True tag positions at ``time_s``, when the source knows them.
+    """
+
+    time_s: float
+    data: bytes
+    truth_m: FloatArray | None = None
+
+
+class FrameSource(Protocol):
+    """Anything that yields the frames of an emulated stream."""
+
+    def frames(self) -> Iterator[SourceFrame]:
+        """The frames in stream order (may be endless)."""
+        ...
+
+
+def _check_rate(rate_hz: float) -> float:
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ConfigError(f"emulator rate is {rate_hz} Hz; expected a positive frame rate")
+    return float(rate_hz)
+
+
+class SceneSource:
+    """Endless frames of a moving scene.
+
+    Parameters
+    ----------
+    scene : MovingScene
+        Must have 8 anchors (A0..A7 of the frames).
+    rng : numpy.random.Generator
+        Range noise.
+    kind : FrameKind or str
+        ``anchor`` (ANCHOR_FRAME0 with all K tags), ``node2`` or ``node3`` (the frames of tag ``tag_index``).
+    rate_hz : float, hertz
+    tag_index : int
+        The tag that emits NODE frames (its node id is ``tag_index``).
+    """
+
+    def __init__(
+        self,
+        scene: MovingScene,
+        rng: np.random.Generator,
+        *,
+        kind: FrameKind | str = FrameKind.ANCHOR,
+        rate_hz: float = 50.0,
+        tag_index: int = 0,
+    ) -> None:
+        if scene.n_anchors != 8:
+            raise ConfigError(
+                f"scene has {scene.n_anchors} anchors; LinkTrack frames carry exactly 8 (A0..A7)"
+            )
+        if not 0 <= tag_index < scene.n_tags:
+            raise ConfigError(f"tag_index is {tag_index}; the scene has tags 0..{scene.n_tags - 1}")
+        self.scene = scene
+        self.rng = rng
+        self.kind = FrameKind(kind)
+        self.rate_hz = _check_rate(rate_hz)
+        self.tag_index = tag_index
+
+    def frame_at(self, t_s: float) -> SourceFrame:
+        """Draw the ranges at ``t_s`` and encode them (consumes noise from the generator)."""
+        ranges = self.scene.measure([t_s], self.rng)[0]  # (K, 8)
+        truth = self.scene.positions([t_s])[0]  # (K, 3)
+        local_ms = round(t_s * 1000.0)
+        system_ms = local_ms + _SYSTEM_CLOCK_OFFSET_MS
+        frame: Any
+        if self.kind is FrameKind.ANCHOR:
+            frame = AnchorFrame0.from_ranges(
+                ranges, local_time_ms=local_ms, system_time_ms=system_ms, node_id=0, node_role=Role.ANCHOR
+            )
+        elif self.kind is FrameKind.NODE3:
+            frame = NodeFrame3.from_ranges(
+                node_id=self.tag_index,
+                anchor_ids=np.arange(8),
+                distances_m=ranges[self.tag_index],
+                local_time_ms=local_ms,
+                system_time_ms=system_ms,
+            )
+        else:
+            frame = NodeFrame2.from_ranges(
+                node_id=self.tag_index,
+                anchor_ids=np.arange(8),
+                distances_m=ranges[self.tag_index],
+                local_time_ms=local_ms,
+                system_time_ms=system_ms,
+            )
+        return SourceFrame(t_s, encode_frame(frame), truth)
+
+    def frames(self) -> Iterator[SourceFrame]:
+        i = 0
+        while True:
+            yield self.frame_at(i / self.rate_hz)
+            i += 1
+
+
+class ReplaySource:
+    """The verified frames of a capture, original bytes, paced by rate or by their local clock.
+
+    Parameters
+    ----------
+    capture : Path or bytes
+        A capture file (raw binary, or any form :func:`uwbswarm.protocol.capture.read_capture` reads) or its
+        bytes.
+    rate_hz : float, hertz
+        Fixed rate (``Pacing.RATE``), and the fallback step for frames without a usable local_time.
+    pacing : Pacing or str
+    loop : bool
+        Start again at the first frame after the last one (the stream times keep increasing).
+
+    Raises
+    ------
+    ConfigError
+        The capture holds no complete frame.
+    """
+
+    def __init__(
+        self,
+        capture: str | Path | bytes,
+        *,
+        rate_hz: float = 50.0,
+        pacing: Pacing | str = Pacing.RATE,
+        loop: bool = False,
+    ) -> None:
+        self.rate_hz = _check_rate(rate_hz)
+        self.pacing = Pacing(pacing)
+        self.loop = loop
+        if isinstance(capture, bytes | bytearray):
+            data = bytes(capture)
+        else:
+            # Imported here: reading the hex .mat form pulls in scipy/h5py, which a scene never needs.
+            from uwbswarm.protocol.capture import read_capture
+
+            data = read_capture(Path(capture))
+        name = "capture bytes" if isinstance(capture, bytes | bytearray) else str(capture)
+        pieces = split_frames(data)
+        if not pieces:
+            raise ConfigError(f"{name}: no complete NLink frame in {len(data)} byte(s); nothing to replay")
+        self.frames_data: tuple[bytes, ...] = tuple(p.data for p in pieces)
+        self.offsets: tuple[int, ...] = tuple(p.offset for p in pieces)
+        self._steps = self._steps_s([p.local_time_ms for p in pieces])
+
+    def _steps_s(self, local_ms: list[int | None]) -> FloatArray:
+        """Gap before each frame (the first is 0), seconds."""
+        step = 1.0 / self.rate_hz
+        gaps = np.full(len(local_ms), step)
+        gaps[0] = 0.0
+        if self.pacing is Pacing.LOCAL_TIME:
+            for i in range(1, len(local_ms)):
+                a, b = local_ms[i - 1], local_ms[i]
+                if a is not None and b is not None and 0 <= (b - a) / 1000.0 <= _MAX_REPLAY_GAP_S:
+                    gaps[i] = (b - a) / 1000.0
+        return gaps
+
+    def __len__(self) -> int:
+        return len(self.frames_data)
+
+    def frames(self) -> Iterator[SourceFrame]:
+        t = 0.0
+        n = 0
+        while True:
+            for i, data in enumerate(self.frames_data):
+                if n:
+                    # across the loop seam the capture's clock restarts, so use the fixed step there
+                    t += 1.0 / self.rate_hz if i == 0 else float(self._steps[i])
+                yield SourceFrame(t, data)
+                n += 1
+            if not self.loop:
+                return

@@ -1,0 +1,166 @@
+"""Small batched linear algebra for 2x2 and 3x3 symmetric matrices, plus the sigma(d) resolution rule.
+
+NumPy's batched ``inv`` / ``eigvalsh`` call LAPACK once per matrix, which costs about 0.7-1 microsecond per
+3x3 matrix; the solvers invert millions of 3x3 normal matrices per second, so the closed forms (cofactors
+for the inverse, the trigonometric method for symmetric eigenvalues) are written out here by hand and
+checked against NumPy in the tests.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.errors import GeometryError
+
+__all__ = [
+    "FloatArray",
+    "SigmaLike",
+    "cond_sym",
+    "eigvals_sym",
+    "inv_sym",
+    "range_sigma",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+#: A range standard deviation: a scalar (m), an array broadcastable to the ranges (m, NaN = no link), or a
+#: model ``sigma(d)`` mapping distances (m) to standard deviations (m).
+SigmaLike = float | npt.ArrayLike | Callable[[FloatArray], npt.ArrayLike]
+
+
+def range_sigma(sigma: SigmaLike, distances: FloatArray, name: str = "sigma") -> FloatArray:
+    """Resolve a scalar, array or ``sigma(d)`` model to per-range standard deviations.
+
+    Parameters
+    ----------
+    sigma : float, array_like or callable
+        Scalar (m); an array broadcastable to ``distances.shape`` (m; NaN marks a link that does not exist);
+        or a callable evaluated element-wise on ``distances``.
+    distances : (..., M) float, m
+        The distances the model is evaluated at (true distances for bounds, measured ranges for solvers).
+
+    Returns
+    -------
+    (..., M) float64, m
+        NaN where the link does not exist.
+
+    Raises
+    ------
+    GeometryError
+        If the shape does not broadcast or a value is zero or negative.
+    """
+    if callable(sigma):
+        with np.errstate(invalid="ignore"):
+            raw = np.asarray(sigma(np.asarray(distances, dtype=np.float64)), dtype=np.float64)
+    else:
+        raw = np.asarray(sigma, dtype=np.float64)
+    try:
+        out = np.broadcast_to(raw, distances.shape)
+    except ValueError as err:
+        raise GeometryError(
+            f"{name} has shape {raw.shape}; expected a scalar or an array broadcastable to {distances.shape}"
+        ) from err
+    with np.errstate(invalid="ignore"):
+        bad = out <= 0.0
+    if bad.any():
+        raise GeometryError(f"{name} must be positive (m); found {float(out[bad].flat[0])!r}")
+    return out
+
+
+def inv_sym(a: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Inverse and determinant of a stack of symmetric (D, D) matrices, D in {1, 2, 3}.
+
+    Parameters
+    ----------
+    a : (..., D, D) float
+        Symmetric matrices (only used as such: the inverse is the cofactor form of a symmetric matrix).
+
+    Returns
+    -------
+    inverse : (..., D, D) float64
+        ``inf``-free: singular matrices give NaN.
+    det : (...,) float64
+    """
+    d = a.shape[-1]
+    if d == 1:
+        det = a[..., 0, 0].copy()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = np.where(det != 0.0, 1.0 / det, np.nan)[..., None, None]
+        return inv, det
+    if d == 2:
+        a00, a01, a11 = a[..., 0, 0], a[..., 0, 1], a[..., 1, 1]
+        det = a00 * a11 - a01 * a01
+        cof = np.stack([np.stack([a11, -a01], -1), np.stack([-a01, a00], -1)], -2)
+    elif d == 3:
+        a00, a01, a02 = a[..., 0, 0], a[..., 0, 1], a[..., 0, 2]
+        a11, a12, a22 = a[..., 1, 1], a[..., 1, 2], a[..., 2, 2]
+        c00 = a11 * a22 - a12 * a12
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        c11 = a00 * a22 - a02 * a02
+        c12 = a01 * a02 - a00 * a12
+        c22 = a00 * a11 - a01 * a01
+        det = a00 * c00 + a01 * c01 + a02 * c02
+        cof = np.stack(
+            [np.stack([c00, c01, c02], -1), np.stack([c01, c11, c12], -1), np.stack([c02, c12, c22], -1)], -2
+        )
+    else:
+        det = np.linalg.det(a)
+        with np.errstate(invalid="ignore"):
+            return np.linalg.pinv(a, hermitian=True), det
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(det != 0.0, 1.0 / det, np.nan)
+    return cof * scale[..., None, None], det
+
+
+def eigvals_sym(a: FloatArray) -> FloatArray:
+    """Eigenvalues of symmetric (..., D, D) matrices in ascending order (closed form for D <= 3).
+
+    Returns
+    -------
+    (..., D) float64
+    """
+    d = a.shape[-1]
+    if d == 1:
+        return a[..., 0, :].copy()
+    if d == 2:
+        m = 0.5 * (a[..., 0, 0] + a[..., 1, 1])
+        h = np.hypot(0.5 * (a[..., 0, 0] - a[..., 1, 1]), a[..., 0, 1])
+        return np.stack([m - h, m + h], -1)
+    if d != 3:
+        return np.linalg.eigvalsh(a)
+    # Trigonometric solution of the characteristic cubic of a symmetric 3x3 matrix.
+    a00, a01, a02 = a[..., 0, 0], a[..., 0, 1], a[..., 0, 2]
+    a11, a12, a22 = a[..., 1, 1], a[..., 1, 2], a[..., 2, 2]
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1) / 6.0)
+    detb = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(p > 0.0, detb / (2.0 * p**3), 0.0)
+    phi = np.arccos(np.clip(r, -1.0, 1.0)) / 3.0
+    e_hi = q + 2.0 * p * np.cos(phi)
+    e_lo = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    e_mid = 3.0 * q - e_hi - e_lo
+    return np.stack([e_lo, e_mid, e_hi], -1)
+
+
+def cond_sym(a: FloatArray) -> FloatArray:
+    """2-norm condition number of symmetric positive semi-definite (..., D, D) matrices.
+
+    Returns
+    -------
+    (...,) float64
+        ``inf`` for singular matrices, NaN where the input holds NaN.
+    """
+    ev = eigvals_sym(a)
+    lo = np.abs(ev).min(axis=-1)
+    hi = np.abs(ev).max(axis=-1)
+    # The closed-form eigenvalues carry an absolute error of about eps * |A|, so anything below that is 0.
+    tiny = hi * 1e-13
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(lo > tiny, hi / lo, np.where(np.isnan(hi), np.nan, np.inf))

@@ -1,0 +1,209 @@
+"""MATLAB MAT-file variables with MATLAB's own shapes: v5 (scipy.io) and v7.3 (HDF5, h5py).
+
+Every variable comes back as a NumPy array whose shape is the shape MATLAB's ``size`` reports
+(at least two dimensions; an ``r×c`` char array is ``(r, c)`` of dtype ``<U1``), whatever the file version:
+
+===========  ==============================================  ==================================================
+version      how it is read                                  what needs care
+===========  ==============================================  ==================================================
+v5 / v7      :func:`scipy.io.loadmat` with                   scipy joins char rows into strings unless asked
+             ``chars_as_strings=False``                      not to; it already returns MATLAB's shape
+v7.3         :mod:`h5py`: one dataset per variable, with     HDF5 stores the column-major array with its
+             attribute ``MATLAB_class``                      dimensions reversed, so each array is transposed;
+                                                             chars are uint16 code units; empty arrays store
+                                                             their size instead of data (``MATLAB_empty``)
+===========  ==============================================  ==================================================
+
+The writers produce files MATLAB reads: :func:`save_mat` writes v5 (compressed, as MATLAB's default ``-v7``
+does) and :func:`save_mat_v73` writes the HDF5 layout of ``save -v7.3`` (512-byte MATLAB header as the HDF5
+user block, transposed datasets, ``MATLAB_class`` attributes).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+import h5py
+import numpy as np
+import numpy.typing as npt
+import scipy.io
+
+from uwbswarm.errors import DatasetError
+
+__all__ = [
+    "char_rows",
+    "is_v73",
+    "load_mat",
+    "matlab_class",
+    "save_mat",
+    "save_mat_v73",
+]
+
+#: NumPy dtype -> MATLAB class name, for messages and for the v7.3 writer.
+_MATLAB_CLASS = {
+    np.dtype(np.float64): "double",
+    np.dtype(np.float32): "single",
+    np.dtype(np.uint8): "uint8",
+    np.dtype(np.uint16): "uint16",
+    np.dtype(np.uint32): "uint32",
+    np.dtype(np.uint64): "uint64",
+    np.dtype(np.int8): "int8",
+    np.dtype(np.int16): "int16",
+    np.dtype(np.int32): "int32",
+    np.dtype(np.int64): "int64",
+    np.dtype(np.bool_): "logical",
+}
+_NUMPY_DTYPE = {name: dtype for dtype, name in _MATLAB_CLASS.items()}
+
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+_SKIPPED_H5 = ("#refs#", "#subsystem#")
+
+
+def matlab_class(array: npt.NDArray[np.generic]) -> str:
+    """MATLAB class name of an array as this module returns it (``'char'`` for ``<U1``)."""
+    if array.dtype.kind == "U":
+        return "char"
+    return _MATLAB_CLASS.get(array.dtype, str(array.dtype))
+
+
+def is_v73(path: str | Path) -> bool:
+    """True when the file is a MATLAB v7.3 (HDF5) MAT-file.
+
+    MATLAB writes the HDF5 file with a 512-byte user block holding its text header, so the HDF5 signature sits
+    at offset 512; plain HDF5 files have it at 0.
+    """
+    with open(path, "rb") as fh:
+        head = fh.read(520)
+    return head.startswith(b"MATLAB 7.3") or head[512:520] == _HDF5_SIGNATURE or head[:8] == _HDF5_SIGNATURE
+
+
+def load_mat(path: str | Path, names: Iterable[str] | None = None) -> dict[str, npt.NDArray[np.generic]]:
+    """Read the variables of a MAT-file (v5 or v7.3), each with MATLAB's shape.
+
+    Parameters
+    ----------
+    path : path-like
+    names : iterable of str, optional
+        Read only these variables (absent names are simply not returned).
+
+    Returns
+    -------
+    dict of str to ndarray
+        Numeric arrays keep their class (uint16 stays uint16); char arrays are ``<U1`` arrays of MATLAB's
+        shape, e.g. ``(896, 2)`` for 896 rows of two hex digits.
+
+    Raises
+    ------
+    DatasetError
+        The file is missing or cannot be parsed as a MAT-file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: no such file")
+    wanted = None if names is None else list(names)
+    try:
+        if is_v73(path):
+            return _load_v73(path, wanted)
+        raw = scipy.io.loadmat(path, chars_as_strings=False, variable_names=wanted)
+    except DatasetError:
+        raise
+    except (OSError, ValueError, TypeError, KeyError, NotImplementedError, EOFError) as err:
+        raise DatasetError(f"{path}: cannot read MAT-file: {err}") from err
+    return {k: np.asarray(v) for k, v in raw.items() if not k.startswith("__")}
+
+
+def _load_v73(path: Path, wanted: list[str] | None) -> dict[str, npt.NDArray[np.generic]]:
+    out: dict[str, npt.NDArray[np.generic]] = {}
+    with h5py.File(path, "r") as f:
+        for name in f:
+            if name in _SKIPPED_H5 or (wanted is not None and name not in wanted):
+                continue
+            node = f[name]
+            if not isinstance(node, h5py.Dataset):
+                raise DatasetError(f"{path}: variable {name!r} is a struct or cell; only plain arrays are read")
+            out[name] = _h5_array(path, name, node)
+    return out
+
+
+def _h5_array(path: Path, name: str, ds: h5py.Dataset) -> npt.NDArray[np.generic]:
+    cls = ds.attrs.get("MATLAB_class", b"double")
+    cls = cls.decode() if isinstance(cls, bytes) else str(cls)
+    if int(np.asarray(ds.attrs.get("MATLAB_empty", 0))):
+        # An empty variable stores its MATLAB size vector as the data.
+        size = tuple(int(s) for s in np.asarray(ds[()]).ravel())
+        dtype = np.dtype("<U1") if cls == "char" else _NUMPY_DTYPE.get(cls, np.dtype(np.float64))
+        return np.zeros(size, dtype=dtype)
+    data = np.asarray(ds[()])
+    # HDF5 holds the column-major MATLAB array with reversed dimensions: transposing restores MATLAB's shape.
+    data = np.ascontiguousarray(data.T)
+    if data.ndim < 2:
+        data = data.reshape(data.shape + (1,) * (2 - data.ndim))
+    if cls == "char":
+        return data.astype(np.uint32).view("<U1")
+    if cls == "logical":
+        return data.astype(np.bool_)
+    if cls not in _NUMPY_DTYPE:
+        raise DatasetError(f"{path}: variable {name!r} has MATLAB class {cls!r}; only numeric and char are read")
+    return data.astype(_NUMPY_DTYPE[cls], copy=False)
+
+
+def char_rows(array: npt.NDArray[np.generic]) -> npt.NDArray[np.str_]:
+    """Turn a MATLAB char array ``(r, c)`` of ``<U1`` into the ``(r,)`` array of ``<Uc`` strings savemat wants."""
+    a = np.ascontiguousarray(array, dtype="<U1")
+    if a.ndim != 2:
+        raise DatasetError(f"char array has shape {a.shape}; expected (rows, columns)")
+    return a.view(f"<U{a.shape[1]}").reshape(a.shape[0])
+
+
+def save_mat(path: str | Path, variables: Mapping[str, npt.NDArray[np.generic]]) -> Path:
+    """Write variables to a compressed v5 MAT-file (what MATLAB's default ``save`` produces).
+
+    Numeric arrays are written with their dtype and shape (``(8, 7)`` uint16 becomes MATLAB uint16 8×7);
+    ``<U1`` arrays of shape ``(r, c)`` become MATLAB char r×c.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    prepared: dict[str, npt.NDArray[np.generic]] = {}
+    for name, value in variables.items():
+        arr = np.asarray(value)
+        prepared[name] = char_rows(arr) if arr.dtype.kind == "U" else arr
+    scipy.io.savemat(path, prepared, format="5", do_compression=True, oned_as="column")
+    return path
+
+
+def save_mat_v73(path: str | Path, variables: Mapping[str, npt.NDArray[np.generic]]) -> Path:
+    """Write variables the way MATLAB's ``save -v7.3`` does (HDF5 with a MATLAB header user block).
+
+    Each variable becomes a dataset holding the transposed array (so HDF5's row-major reversed dimensions are
+    MATLAB's column-major ones) with a ``MATLAB_class`` attribute; chars are stored as uint16 code units with
+    ``MATLAB_int_decode = 2``.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with h5py.File(path, "w", userblock_size=512, libver="earliest") as f:
+        for name, value in variables.items():
+            arr = np.asarray(value)
+            if arr.ndim < 2:
+                arr = arr.reshape(arr.shape + (1,) * (2 - arr.ndim))
+            cls = matlab_class(arr)
+            if cls == "char":
+                data = np.ascontiguousarray(arr, dtype="<U1").view(np.uint32).astype(np.uint16)
+            elif cls == "logical":
+                data = arr.astype(np.uint8)
+            elif arr.dtype in _MATLAB_CLASS:
+                data = arr
+            else:
+                raise DatasetError(f"{path}: cannot store variable {name!r} of dtype {arr.dtype} in a MAT-file")
+            ds = f.create_dataset(name, data=np.ascontiguousarray(data.T))
+            ds.attrs["MATLAB_class"] = np.bytes_(cls)
+            if cls == "char":
+                ds.attrs["MATLAB_int_decode"] = np.int32(2)
+    stamp = time.strftime("%a %b %d %H:%M:%S %Y", time.gmtime())
+    text = f"MATLAB 7.3 MAT-file, Platform: uwbswarm, Created on: {stamp} HDF5 schema 1.00 .".encode()
+    # 116 bytes of text, 8 bytes of subsystem offset, version 0x0200 and the endian indicator 'IM'.
+    header = text.ljust(116, b" ")[:116] + b"\x00" * 8 + b"\x00\x02" + b"IM"
+    with open(path, "r+b") as fh:
+        fh.write(header.ljust(512, b"\x00"))
+    return path

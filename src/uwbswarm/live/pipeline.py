@@ -1,0 +1,290 @@
+"""The real-time pipeline: bytes -> frames -> ranges -> fixes (solve, track) -> sinks, timed per stage.
+
+:class:`Pipeline` is driven chunk by chunk (:meth:`Pipeline.feed`), so the same object serves a serial
+port, a pseudo-terminal, a replay and a test that feeds bytes by hand; :func:`run_live` is the loop over a
+:mod:`~uwbswarm.live.sources` source with a duration and a stop event. Everything runs in the caller's
+thread: one frame is decoded, solved, tracked and published before the next chunk is read, which keeps the
+latency from a frame's last byte to its fix at the cost of the stages alone (no queue to wait in). The
+stages of each frame are timed with ``time.perf_counter`` into :class:`~uwbswarm.live.records.StageTiming`.
+
+Anchor positions come from the anchors table or, when the device reports them, from SETTING_FRAME0 (the table
+wins when both exist; a disagreement is logged). Frames that arrive before any anchor is known are counted
+in :attr:`PipelineStats.frames_without_anchors`.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.errors import ConfigError
+from uwbswarm.io.tables import Anchors
+from uwbswarm.live.estimate import Estimator, EstimatorConfig
+from uwbswarm.live.ranges import anchors_from_setting, frame_ranges
+from uwbswarm.live.records import FixBatch, LinkState, LinkStatus, StageTiming
+from uwbswarm.live.sinks import Sink
+from uwbswarm.live.sources import Chunk, LinkSource
+from uwbswarm.protocol import SettingFrame0, StreamDecoder
+
+__all__ = ["Pipeline", "PipelineStats", "RunSummary", "run_live"]
+
+log = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+
+# Anchors reported by the device that differ from the table by more than this are logged (m).
+_ANCHOR_MISMATCH_M = 0.05
+
+
+@dataclass(slots=True)
+class PipelineStats:
+    """Counters and per-stage times of a run (mutable; read a copy through :meth:`Pipeline.stats`).
+
+    Attributes
+    ----------
+    chunks, bytes_in, frames, ranging_frames, fixes : int
+    frames_without_anchors : int
+        Ranging frames dropped because no anchor position was known yet.
+    dropped_ranges : int
+        Distances to anchors the table does not have.
+    timings : list of StageTiming
+        One per ranging frame (the last ``keep`` only).
+    """
+
+    chunks: int = 0
+    bytes_in: int = 0
+    frames: int = 0
+    ranging_frames: int = 0
+    fixes: int = 0
+    frames_without_anchors: int = 0
+    dropped_ranges: int = 0
+    timings: list[StageTiming] = field(default_factory=list)
+
+
+@dataclass(frozen=True, slots=True)
+class RunSummary:
+    """How a :func:`run_live` ended.
+
+    Attributes
+    ----------
+    reason : str
+        ``duration``, ``stopped`` or ``ended`` (the source ran out).
+    elapsed_s : float, s
+    frames, fixes : int
+    latency_ms : (3,) median, p99 and max of the last-byte-to-publish latency, ms (NaN without frames)
+    statuses : tuple of LinkStatus
+        Every link-state change, in order.
+    """
+
+    reason: str
+    elapsed_s: float
+    frames: int
+    fixes: int
+    latency_ms: tuple[float, float, float]
+    statuses: tuple[LinkStatus, ...]
+
+
+class Pipeline:
+    """Decode, solve, track and publish, one chunk of bytes at a time.
+
+    Parameters
+    ----------
+    sinks : sequence of Sink
+    anchors : Anchors, optional
+        The anchor table; without one, anchors must come from the device's SETTING_FRAME0.
+    config : EstimatorConfig
+        Solver method, tracking, range sigma.
+    record : BinaryIO, optional
+        Every byte read is written here unchanged (a raw capture for ``replay:``).
+    keep_timings : int
+        How many per-frame timings :attr:`stats` keeps.
+    clock : callable returning ``time.perf_counter`` seconds
+    """
+
+    def __init__(
+        self,
+        sinks: Sequence[Sink],
+        anchors: Anchors | None = None,
+        config: EstimatorConfig | None = None,
+        record: BinaryIO | None = None,
+        keep_timings: int = 100_000,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self.sinks = list(sinks)
+        self.config = config if config is not None else EstimatorConfig()
+        self._decoder = StreamDecoder()
+        self._record = record
+        self._keep = keep_timings
+        self._clock = clock
+        self._t0 = clock()
+        self._seq = 0
+        self._stats = PipelineStats()
+        self._table = anchors
+        self._estimator: Estimator | None = None
+        self.anchor_ids: npt.NDArray[np.int64] | None = None
+        self.anchor_positions: FloatArray | None = None
+        if anchors is not None:
+            self._set_anchors(anchors.ids, anchors.positions)
+
+    @property
+    def stats(self) -> PipelineStats:
+        """The counters so far (the live object; do not modify)."""
+        return self._stats
+
+    def elapsed(self) -> float:
+        """Seconds since the pipeline was made (the ``t`` of its records)."""
+        return self._clock() - self._t0
+
+    def _set_anchors(self, ids: npt.ArrayLike, positions: npt.ArrayLike) -> None:
+        order = np.argsort(np.asarray(ids))
+        self.anchor_ids = np.asarray(ids, dtype=np.int64)[order]
+        self.anchor_positions = np.asarray(positions, dtype=np.float64)[order]
+        self._estimator = Estimator(self.anchor_positions, self.config)
+        for sink in self.sinks:
+            announce = getattr(sink, "set_anchors", None)
+            if announce is not None:
+                announce(self.anchor_ids, self.anchor_positions)
+
+    def _device_anchors(self, frame: SettingFrame0) -> None:
+        ids, positions = anchors_from_setting(frame)
+        if len(ids) == 0:
+            return
+        if self._table is None:
+            if self.anchor_positions is None or not np.array_equal(positions, self.anchor_positions):
+                log.info("anchors from SETTING_FRAME0: %s", ids.tolist())
+                self._set_anchors(ids, positions)
+            return
+        known = self._table.positions[np.argsort(self._table.ids)]
+        n = min(len(known), len(positions))
+        if n and np.max(np.abs(known[:n] - positions[:n])) > _ANCHOR_MISMATCH_M:
+            log.warning("the device reports anchors %s that differ from the anchors table", positions.tolist())
+
+    def feed(self, chunk: Chunk) -> list[FixBatch]:
+        """Process one chunk: every frame it completes is solved, tracked and published; return the batches."""
+        if self._record is not None:
+            self._record.write(chunk.data)
+        self._stats.chunks += 1
+        self._stats.bytes_in += len(chunk.data)
+        start = self._clock()
+        frames = self._decoder.feed(chunk.data)
+        decode_s = (self._clock() - start) / max(len(frames), 1)
+        batches = []
+        for frame in frames:
+            self._stats.frames += 1
+            batch = self._frame(frame, chunk.arrival, decode_s)
+            if batch is not None:
+                batches.append(batch)
+        return batches
+
+    def _frame(self, frame: object, arrival: float, decode_s: float) -> FixBatch | None:
+        if isinstance(frame, SettingFrame0):
+            self._device_anchors(frame)
+            return None
+        t_ranges = self._clock()
+        n_anchors = 8 if self.anchor_positions is None else len(self.anchor_positions)
+        fr = frame_ranges(frame, n_anchors)
+        if fr is None:
+            return None
+        self._stats.ranging_frames += 1
+        if self._estimator is None:
+            self._stats.frames_without_anchors += 1
+            return None
+        self._stats.dropped_ranges += fr.dropped
+        t_solve = self._clock()
+        device_t = None if fr.local_time_ms is None else fr.local_time_ms / 1000.0
+        fixes, solve_s, track_s = self._estimator.estimate(
+            fr.tag_ids, fr.ranges, arrival - self._t0, device_t, self.anchor_ids
+        )
+        t_publish = self._clock()
+        timing = StageTiming(decode_s, t_solve - t_ranges, solve_s, track_s, 0.0, t_publish - arrival)
+        batch = FixBatch(self._seq, arrival - self._t0, type(frame).__name__, fixes, timing, arrival)
+        self._seq += 1
+        for sink in self.sinks:
+            sink.publish(batch)
+        done = self._clock()
+        timing = StageTiming(
+            decode_s, t_solve - t_ranges, solve_s, track_s, done - t_publish, done - arrival
+        )
+        self._stats.fixes += len(fixes)
+        self._stats.timings.append(timing)
+        if len(self._stats.timings) > self._keep:
+            del self._stats.timings[: len(self._stats.timings) - self._keep]
+        return batch
+
+    def link_status(self, status: LinkStatus) -> None:
+        """Pass a link-state change to every sink."""
+        for sink in self.sinks:
+            sink.status(status)
+
+    def close(self) -> None:
+        """Close every sink and flush the recording."""
+        for sink in self.sinks:
+            sink.close()
+        if self._record is not None:
+            self._record.flush()
+
+
+def _percentiles(timings: list[StageTiming]) -> tuple[float, float, float]:
+    if not timings:
+        return (float("nan"),) * 3  # type: ignore[return-value]
+    lat = np.array([t.latency for t in timings]) * 1e3
+    return float(np.median(lat)), float(np.percentile(lat, 99)), float(lat.max())
+
+
+def run_live(
+    source: LinkSource,
+    pipeline: Pipeline,
+    duration_s: float | None = None,
+    stop: threading.Event | None = None,
+    until_frames: int | None = None,
+) -> RunSummary:
+    """Feed ``source`` into ``pipeline`` until the duration, the stop event, a frame count or the source ends.
+
+    The sinks are not closed here (the caller owns them: :meth:`Pipeline.close`).
+    """
+    if duration_s is not None and not duration_s > 0:
+        raise ConfigError(f"--duration {duration_s} s; expected > 0")
+    stop = stop if stop is not None else threading.Event()
+    start = time.monotonic()
+    statuses: list[LinkStatus] = []
+    reason = "ended"
+    timer: threading.Timer | None = None
+    if duration_s is not None:
+        # The source blocks in reads of at most 50 ms, so a timer that sets the stop flag ends the run on time.
+        timer = threading.Timer(duration_s, stop.set)
+        timer.daemon = True
+        timer.start()
+    try:
+        for event in source.events(stop):
+            if isinstance(event, LinkStatus):
+                statuses.append(event)
+                pipeline.link_status(event)
+                if event.state is LinkState.ENDED:
+                    break
+                continue
+            pipeline.feed(event)
+            if until_frames is not None and pipeline.stats.ranging_frames >= until_frames:
+                reason = "frames"
+                break
+        else:
+            reason = "ended"
+        if stop.is_set():
+            reason = "duration" if duration_s is not None and time.monotonic() - start >= duration_s else "stopped"
+    finally:
+        if timer is not None:
+            timer.cancel()
+    elapsed = time.monotonic() - start
+    end = LinkStatus(pipeline.elapsed(), LinkState.ENDED, source.port, f"run ended ({reason})")
+    if not statuses or statuses[-1].state is not LinkState.ENDED:
+        statuses.append(end)
+        pipeline.link_status(end)
+    stats = pipeline.stats
+    return RunSummary(reason, elapsed, stats.ranging_frames, stats.fixes, _percentiles(stats.timings), tuple(statuses))

@@ -1,0 +1,222 @@
+"""Byte sources of the live pipeline: a serial port (or pseudo-terminal) that survives unplugging, or a replay.
+
+A source is iterated with :meth:`events` and yields two kinds of items: :class:`Chunk` (bytes with the
+instant ``read`` returned them, on the ``time.perf_counter`` clock) and :class:`~uwbswarm.live.records.
+LinkStatus` (the link changed state). The port given to ``uwbswarm live`` picks the source
+(:func:`open_source`):
+
+* a device path (``/dev/ttyUSB0``, a pseudo-terminal such as the emulator's ``/dev/pts/N``, a udev symlink)
+  or a pyserial URL: :class:`SerialLink`. A read error (the device was unplugged, the emulator closed) is
+  reported as ``disconnected`` and the port is reopened every ``reconnect_s`` until it comes back; no bytes
+  for ``stall_s`` is reported as ``stalled``, and the first bytes after that as ``running`` again.
+* ``replay:FILE``: :class:`ReplayLink` plays a capture's frames at its real rate (the frames' own
+  ``local_time`` clock), then reports ``ended``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import serial
+
+from uwbswarm.device.serial_port import DEFAULT_BAUD, open_serial
+from uwbswarm.device.sources import Pacing, ReplaySource
+from uwbswarm.errors import ConfigError, DeviceError
+from uwbswarm.live.records import LinkState, LinkStatus
+
+__all__ = ["REPLAY_PREFIX", "Chunk", "LinkSource", "ReplayLink", "SerialLink", "open_source"]
+
+log = logging.getLogger(__name__)
+
+#: Port prefix that selects a capture replay.
+REPLAY_PREFIX = "replay:"
+# Read timeout of the port: how often the loop looks at the stop flag and the stall clock (seconds).
+_READ_TIMEOUT_S = 0.05
+
+
+@dataclass(frozen=True, slots=True)
+class Chunk:
+    """Bytes as one read returned them; ``arrival`` is ``time.perf_counter()`` just after the read, s."""
+
+    data: bytes
+    arrival: float
+
+
+class LinkSource(Protocol):
+    """What the pipeline reads from."""
+
+    port: str
+
+    def events(self, stop: threading.Event) -> Iterator[Chunk | LinkStatus]:
+        """Yield chunks and link-state changes until ``stop`` is set or the source ends."""
+        ...
+
+
+class SerialLink:
+    """A serial port or pseudo-terminal, reopened after errors.
+
+    Parameters
+    ----------
+    port : str
+        Device path or pyserial URL.
+    baud : int, bit/s
+    stall_s : float, s
+        Silence after which the link is reported ``stalled``.
+    reconnect_s : float, s
+        Wait between attempts to reopen a lost port.
+    clock : callable returning seconds since the run started (time stamps of the status records)
+    opener : callable(port, baud, timeout) -> serial port, optional
+        Replaces :func:`uwbswarm.device.serial_port.open_serial` (tests).
+    """
+
+    def __init__(
+        self,
+        port: str,
+        baud: int = DEFAULT_BAUD,
+        stall_s: float = 1.0,
+        reconnect_s: float = 0.5,
+        clock: Callable[[], float] | None = None,
+        opener: Callable[[str, int, float], Any] | None = None,
+    ) -> None:
+        if not stall_s > 0 or not reconnect_s > 0:
+            raise ConfigError(f"stall time {stall_s} s and reconnect period {reconnect_s} s must be > 0")
+        self.port = port
+        self.baud = baud
+        self.stall_s = stall_s
+        self.reconnect_s = reconnect_s
+        start = time.monotonic()
+        self._clock = clock if clock is not None else (lambda: time.monotonic() - start)
+        self._open = opener if opener is not None else open_serial
+        self.reconnects = 0
+
+    def _status(self, state: LinkState, message: str = "") -> LinkStatus:
+        log.info("%s: %s %s", self.port, state.value, message)
+        return LinkStatus(self._clock(), state, self.port, message)
+
+    def _connect(self, stop: threading.Event, first: bool) -> Iterator[LinkStatus | Any]:
+        """Yield status changes while trying to open; the last item is the open port (None if stopped)."""
+        reported = False
+        if first:
+            yield self._status(LinkState.CONNECTING, f"opening at {self.baud} baud")
+        while not stop.is_set():
+            try:
+                handle = self._open(self.port, self.baud, _READ_TIMEOUT_S)
+            except DeviceError as err:
+                if not reported:
+                    yield self._status(LinkState.DISCONNECTED, f"{err}; retrying every {self.reconnect_s:g} s")
+                    reported = True
+                stop.wait(self.reconnect_s)
+                continue
+            if not first:
+                self.reconnects += 1
+            yield self._status(LinkState.RUNNING, "port open" if first else "reconnected")
+            yield handle
+            return
+        yield None
+
+    def events(self, stop: threading.Event) -> Iterator[Chunk | LinkStatus]:
+        """Read until ``stop`` is set, reconnecting after errors (see the class notes)."""
+        first = True
+        while not stop.is_set():
+            handle = None
+            for item in self._connect(stop, first):
+                if isinstance(item, LinkStatus):
+                    yield item
+                else:
+                    handle = item
+            first = False
+            if handle is None:
+                return
+            try:
+                yield from self._read(handle, stop)
+            finally:
+                try:
+                    handle.close()
+                except (OSError, serial.SerialException):
+                    pass  # the device is gone already; nothing more to release
+
+    def _read(self, handle: Any, stop: threading.Event) -> Iterator[Chunk | LinkStatus]:
+        last_data = time.monotonic()
+        stalled = False
+        while not stop.is_set():
+            try:
+                data = handle.read(handle.in_waiting or 1)
+                if data and handle.in_waiting:
+                    data += handle.read(handle.in_waiting)
+            except (OSError, serial.SerialException) as err:
+                detail = str(err).splitlines()[0] if str(err) else type(err).__name__
+                yield self._status(LinkState.DISCONNECTED, f"read failed: {detail}")
+                return
+            now = time.monotonic()
+            if data:
+                arrival = time.perf_counter()
+                last_data = now
+                if stalled:
+                    stalled = False
+                    yield self._status(LinkState.RUNNING, "data again")
+                yield Chunk(bytes(data), arrival)
+            elif not stalled and now - last_data >= self.stall_s:
+                stalled = True
+                yield self._status(LinkState.STALLED, f"no data for {self.stall_s:g} s")
+
+
+class ReplayLink:
+    """Replay the frames of a capture file at the rate they were recorded (their ``local_time`` clock).
+
+    Parameters
+    ----------
+    path : str or Path
+        The capture (raw bytes as ``uwbswarm record`` or ``live --record`` write them).
+    speed : float
+        Playback speed factor (1 = real time).
+    clock : callable returning seconds since the run started
+    """
+
+    def __init__(self, path: str | Path, speed: float = 1.0, clock: Callable[[], float] | None = None) -> None:
+        if not speed > 0:
+            raise ConfigError(f"replay speed {speed}; expected > 0")
+        self.path = Path(path)
+        self.port = f"{REPLAY_PREFIX}{path}"
+        if not self.path.is_file():
+            raise DeviceError(f"replay capture {self.path} does not exist")
+        self.speed = speed
+        self._source = ReplaySource(self.path, pacing=Pacing.LOCAL_TIME)
+        start = time.monotonic()
+        self._clock = clock if clock is not None else (lambda: time.monotonic() - start)
+
+    def __len__(self) -> int:
+        return len(self._source)
+
+    def events(self, stop: threading.Event) -> Iterator[Chunk | LinkStatus]:
+        """Yield each frame's bytes at its due time, then ``ended``."""
+        yield LinkStatus(self._clock(), LinkState.RUNNING, self.port, f"replaying {len(self)} frames")
+        t0 = time.monotonic()
+        for item in self._source.frames():
+            delay = t0 + item.time_s / self.speed - time.monotonic()
+            if delay > 0 and stop.wait(delay):
+                return
+            if stop.is_set():
+                return
+            yield Chunk(item.data, time.perf_counter())
+        yield LinkStatus(self._clock(), LinkState.ENDED, self.port, "end of capture")
+
+
+def open_source(
+    port: str,
+    baud: int = DEFAULT_BAUD,
+    stall_s: float = 1.0,
+    reconnect_s: float = 0.5,
+    clock: Callable[[], float] | None = None,
+) -> SerialLink | ReplayLink:
+    """The source for a ``live`` PORT argument: ``replay:FILE`` or a serial device / URL."""
+    if not port:
+        raise ConfigError("PORT is empty; expected a serial device, a pseudo-terminal or replay:FILE")
+    if port.startswith(REPLAY_PREFIX):
+        return ReplayLink(port[len(REPLAY_PREFIX) :], clock=clock)
+    return SerialLink(port, baud, stall_s, reconnect_s, clock)

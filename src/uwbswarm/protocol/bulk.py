@@ -1,0 +1,477 @@
+"""Bulk decoding of a whole capture into numpy arrays, for ANCHOR_FRAME0, NODE_FRAME2 and NODE_FRAME3.
+
+The stream decoder walks frames one by one in Python; here every step is one numpy pass over the capture:
+
+1. find the header pair candidates (``a == 0x55`` then the mark byte);
+2. verify them all at once: the 0xEE tail for ANCHOR_FRAME0; for NODE frames the length field against
+   fixed part + node count x block size + 1, and the sum check from a running byte sum taken modulo 256
+   (``sum(a[p:q]) & 0xFF == (S[q] - S[p]) & 0xFF`` with ``S`` the uint8 cumulative sum);
+3. drop candidates that start inside an earlier accepted frame (a Python loop, run only when two verified
+   candidates overlap, which real captures almost never show);
+4. cut the frames out through a strided window view (one row per frame, no per-byte index array) and read
+   the fields through a structured dtype, decoding int24 with shifts and a sign extension.
+
+Each decoder considers one frame type; in a capture that mixes types, a frame of another type is simply
+not matched. :func:`ranges_frame` turns a capture into the tidy range table.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from uwbswarm.protocol.wire import ANCHOR_TAIL, SPECS, FrameType
+
+__all__ = [
+    "ANCHOR_DTYPE",
+    "RANGE_COLUMNS",
+    "RSSI_COLUMNS",
+    "AnchorFrame0Array",
+    "NodeFrame2Array",
+    "NodeFrame3Array",
+    "View",
+    "as_uint8",
+    "decode_anchor_frames",
+    "decode_node_frame2",
+    "decode_node_frame3",
+    "ranges_frame",
+]
+
+U8 = npt.NDArray[np.uint8]
+I64 = npt.NDArray[np.int64]
+F64 = npt.NDArray[np.float64]
+
+_BLOCK_DTYPE = np.dtype([("id", "u1"), ("role", "u1"), ("pos", "u1", (9,)), ("dis", "<u2", (8,))])
+#: Structured dtype of one 896-byte ANCHOR_FRAME0.
+ANCHOR_DTYPE = np.dtype(
+    [
+        ("header", "u1", (2,)),
+        ("blocks", _BLOCK_DTYPE, (30,)),
+        ("reserved0", "u1", (67,)),
+        ("local_time", "<u4"),
+        ("reserved1", "u1", (4,)),
+        ("voltage", "<u2"),
+        ("system_time", "<u4"),
+        ("node_id", "u1"),
+        ("node_role", "u1"),
+        ("tail", "u1"),
+    ]
+)
+_NF3_HEAD = np.dtype(
+    [
+        ("head", "u1", (4,)),
+        ("role", "u1"),
+        ("id", "u1"),
+        ("local_time", "<u4"),
+        ("system_time", "<u4"),
+        ("reserved", "u1", (4,)),
+        ("voltage", "<u2"),
+        ("count", "u1"),
+    ]
+)
+_NF2_HEAD = np.dtype(
+    [
+        ("head", "u1", (4,)),
+        ("role", "u1"),
+        ("id", "u1"),
+        ("system_time", "<u4"),
+        ("eop", "u1", (3,)),
+        ("pos", "u1", (9,)),
+        ("vel", "u1", (9,)),
+        ("reserved0", "u1", (9,)),
+        ("gyro", "<f4", (3,)),
+        ("acc", "<f4", (3,)),
+        ("reserved1", "u1", (12,)),
+        ("angle", "<i2", (3,)),
+        ("quaternion", "<f4", (4,)),
+        ("reserved2", "u1", (4,)),
+        ("local_time", "<u4"),
+        ("reserved3", "u1", (10,)),
+        ("voltage", "<u2"),
+        ("count", "u1"),
+    ]
+)
+_RANGE_BLOCK = np.dtype([("role", "u1"), ("id", "u1"), ("dis", "u1", (3,)), ("fp", "u1"), ("rx", "u1")])
+_NF2_BLOCK = np.dtype([*_RANGE_BLOCK.descr, ("reserved", "u1", (6,))])
+assert ANCHOR_DTYPE.itemsize == 896 and _NF3_HEAD.itemsize == 21 and _NF2_HEAD.itemsize == 119
+
+
+def as_uint8(data: bytes | bytearray | memoryview | npt.NDArray[np.generic]) -> U8:
+    """A flat uint8 view of a capture (no copy for bytes, bytearray, memoryview or a uint8 array)."""
+    if isinstance(data, np.ndarray):
+        arr: U8 = np.ascontiguousarray(data).reshape(-1).view(np.uint8)
+        return arr
+    return np.frombuffer(data, dtype=np.uint8)
+
+
+def int24(raw: U8) -> npt.NDArray[np.int32]:
+    """Little-endian int24 from the last axis of size 3 (shape (..., 3) -> (...))."""
+    v = raw[..., 0].astype(np.int32) | raw[..., 1].astype(np.int32) << 8 | raw[..., 2].astype(np.int32) << 16
+    # Sign extension from bit 23.
+    out: npt.NDArray[np.int32] = (v ^ 0x800000) - 0x800000
+    return out
+
+
+def _windows(a: U8, starts: I64, size: int) -> U8:
+    """Rows ``a[s : s + size]`` for each start (copied), as an (n, size) array; every row must fit."""
+    if starts.size == 0:
+        return np.zeros((0, size), dtype=np.uint8)
+    view = np.lib.stride_tricks.as_strided(
+        a, shape=(a.size - size + 1, size), strides=(1, 1), writeable=False
+    )
+    rows: U8 = view[starts]
+    return rows
+
+
+def _non_overlapping(starts: I64, lengths: I64) -> I64:
+    """Indices of the candidates kept by a greedy left-to-right walk that skips overlapping ones."""
+    if starts.size < 2 or bool(np.all(starts[1:] >= starts[:-1] + lengths[:-1])):
+        every: I64 = np.arange(starts.size, dtype=np.int64)
+        return every
+    keep = []
+    end = -1
+    for i, (s, n) in enumerate(zip(starts.tolist(), lengths.tolist(), strict=True)):
+        if s >= end:
+            keep.append(i)
+            end = s + n
+    kept: I64 = np.asarray(keep, dtype=np.int64)
+    return kept
+
+
+def _pair_candidates(a: U8, ftype: FrameType, min_size: int) -> I64:
+    """Offsets of the header pair of ``ftype`` that leave at least ``min_size`` bytes."""
+    if a.size < min_size:
+        return np.zeros(0, dtype=np.int64)
+    idx = np.flatnonzero(a[: a.size - min_size + 1] == ftype.value >> 8)
+    hits: I64 = idx[a[idx + 1] == (ftype.value & 0xFF)].astype(np.int64)
+    return hits
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class AnchorFrame0Array:
+    """Every ANCHOR_FRAME0 of a capture as arrays (n frames, 30 blocks, 8 anchors).
+
+    Attributes
+    ----------
+    offsets : (n,) int64
+        Byte offset of each frame's header in the capture.
+    dis_cm : (n, 30, 8) uint16
+        Raw distances, centimetres (block k = tag k in the positional view; 0 = no distance).
+    block_id, block_role : (n, 30) uint8
+        Id (0xFF = invalid) and role bytes of each block.
+    pos_m : (n, 30, 3) float64
+        Tag positions, metres.
+    local_time_ms, system_time_ms : (n,) int64
+        Node clocks, milliseconds.
+    voltage_v : (n,) float64
+        Supply voltage, volts.
+    node_id, node_role : (n,) uint8
+        The outputting node.
+    """
+
+    offsets: I64
+    dis_cm: npt.NDArray[np.uint16]
+    block_id: U8
+    block_role: U8
+    pos_m: F64
+    local_time_ms: I64
+    system_time_ms: I64
+    voltage_v: F64
+    node_id: U8
+    node_role: U8
+
+    def __len__(self) -> int:
+        return int(self.offsets.size)
+
+    @property
+    def dis_m(self) -> F64:
+        """Distances (n, 30, 8) in metres with NaN where the wire holds 0 (no distance)."""
+        d = self.dis_cm.astype(np.float64) / 100.0
+        d[self.dis_cm == 0] = np.nan
+        return d
+
+
+def decode_anchor_frames(data: bytes | bytearray | memoryview | npt.NDArray[np.generic]) -> AnchorFrame0Array:
+    """Decode every ANCHOR_FRAME0 of a capture (misaligned start, garbage and torn frames allowed).
+
+    Parameters
+    ----------
+    data : bytes-like or uint8 array (N,)
+        The raw capture.
+
+    Returns
+    -------
+    AnchorFrame0Array
+        Frames in capture order; a candidate is kept when its tail is 0xEE and it does not start inside an
+        earlier kept frame (the same rule as :class:`~uwbswarm.protocol.stream.StreamDecoder`).
+    """
+    a = as_uint8(data)
+    size = ANCHOR_DTYPE.itemsize
+    idx = _pair_candidates(a, FrameType.ANCHOR_FRAME0, size)
+    idx = idx[a[idx + size - 1] == ANCHOR_TAIL]
+    idx = idx[_non_overlapping(idx, np.full(idx.size, size, dtype=np.int64))]
+    rec = _windows(a, idx, size).view(ANCHOR_DTYPE).reshape(-1)
+    blocks = rec["blocks"]
+    return AnchorFrame0Array(
+        offsets=idx,
+        dis_cm=np.ascontiguousarray(blocks["dis"]),
+        block_id=np.ascontiguousarray(blocks["id"]),
+        block_role=np.ascontiguousarray(blocks["role"]),
+        pos_m=int24(blocks["pos"].reshape(-1, 30, 3, 3)) / 1000.0,
+        local_time_ms=rec["local_time"].astype(np.int64),
+        system_time_ms=rec["system_time"].astype(np.int64),
+        voltage_v=rec["voltage"] / 1000.0,
+        node_id=rec["node_id"].copy(),
+        node_role=rec["node_role"].copy(),
+    )
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class NodeFrame3Array:
+    """Every NODE_FRAME3 of a capture: per-frame head arrays (n,) and flat per-block arrays (B,).
+
+    Attributes
+    ----------
+    offsets : (n,) int64
+        Byte offset of each frame.
+    role, id : (n,) uint8
+        The outputting node (a tag in LP modes).
+    local_time_ms, system_time_ms : (n,) int64
+        Node clocks, milliseconds.
+    voltage_v : (n,) float64
+        Volts.
+    node_count : (n,) int64
+        Blocks in each frame.
+    block_frame : (B,) int64
+        Index (into the n frames) of the frame each block belongs to.
+    block_role, block_id : (B,) uint8
+        The other node of each block.
+    dis_m : (B,) float64
+        Distance, metres.
+    fp_rssi_db, rx_rssi_db : (B,) float64
+        First-path and total received power, dB.
+    """
+
+    offsets: I64
+    role: U8
+    id: U8
+    local_time_ms: I64
+    system_time_ms: I64
+    voltage_v: F64
+    node_count: I64
+    block_frame: I64
+    block_role: U8
+    block_id: U8
+    dis_m: F64
+    fp_rssi_db: F64
+    rx_rssi_db: F64
+
+    def __len__(self) -> int:
+        return int(self.offsets.size)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class NodeFrame2Array(NodeFrame3Array):
+    """Every NODE_FRAME2 of a capture: the NODE_FRAME3 arrays plus the node's own solution and IMU.
+
+    Attributes
+    ----------
+    pos_m : (n, 3) float64, metres
+    vel_mps : (n, 3) float64, m/s
+    eop_m : (n, 3) float64, metres
+    gyro_radps, acc_mps2 : (n, 3) float64
+    angle_rad : (n, 3) float64, radians
+    quaternion : (n, 4) float64
+    """
+
+    pos_m: F64 = field(default_factory=lambda: np.zeros((0, 3)))
+    vel_mps: F64 = field(default_factory=lambda: np.zeros((0, 3)))
+    eop_m: F64 = field(default_factory=lambda: np.zeros((0, 3)))
+    gyro_radps: F64 = field(default_factory=lambda: np.zeros((0, 3)))
+    acc_mps2: F64 = field(default_factory=lambda: np.zeros((0, 3)))
+    angle_rad: F64 = field(default_factory=lambda: np.zeros((0, 3)))
+    quaternion: F64 = field(default_factory=lambda: np.zeros((0, 4)))
+
+
+def _node_frames(
+    a: U8, ftype: FrameType, head: np.dtype[np.void], block: np.dtype[np.void]
+) -> tuple[I64, npt.NDArray[np.void], I64, npt.NDArray[np.void]]:
+    """Verified non-overlapping frames of a fixed-block NODE type: offsets, heads, block frame, blocks."""
+    fixed = head.itemsize
+    spec = SPECS[ftype]
+    idx = _pair_candidates(a, ftype, spec.min_length)
+    length = a[idx + 2].astype(np.int64) | a[idx + 3].astype(np.int64) << 8
+    count = a[idx + fixed - 1].astype(np.int64)
+    ok = (length == fixed + count * block.itemsize + 1) & (idx + length <= a.size)
+    idx, length = idx[ok], length[ok]
+    if idx.size:
+        # Running sum modulo 256: the uint8 cumulative sum wraps exactly as the check byte does.
+        run = np.zeros(a.size + 1, dtype=np.uint8)
+        np.cumsum(a, dtype=np.uint8, out=run[1:])
+        last = idx + length - 1
+        ok = (run[last] - run[idx]).astype(np.uint8) == a[last]
+        idx, length = idx[ok], length[ok]
+    keep = _non_overlapping(idx, length)
+    idx = idx[keep]
+    heads = _windows(a, idx, fixed).view(head).reshape(-1)
+    count = heads["count"].astype(np.int64)
+    frame_of_block = np.repeat(np.arange(idx.size, dtype=np.int64), count)
+    first = np.cumsum(count) - count  # index of each frame's first block in the flat block list
+    within = np.arange(frame_of_block.size, dtype=np.int64) - np.repeat(first, count)
+    starts = idx[frame_of_block] + fixed + within * block.itemsize
+    blocks = _windows(a, starts, block.itemsize).view(block).reshape(-1)
+    return idx, heads, frame_of_block, blocks
+
+
+def _node_common(
+    idx: I64, heads: npt.NDArray[np.void], frame_of: I64, blocks: npt.NDArray[np.void]
+) -> dict[str, object]:
+    return {
+        "offsets": idx,
+        "role": heads["role"].copy(),
+        "id": heads["id"].copy(),
+        "local_time_ms": heads["local_time"].astype(np.int64),
+        "system_time_ms": heads["system_time"].astype(np.int64),
+        "voltage_v": heads["voltage"] / 1000.0,
+        "node_count": heads["count"].astype(np.int64),
+        "block_frame": frame_of,
+        "block_role": blocks["role"].copy(),
+        "block_id": blocks["id"].copy(),
+        "dis_m": int24(blocks["dis"]) / 1000.0,
+        "fp_rssi_db": blocks["fp"] / -2.0,
+        "rx_rssi_db": blocks["rx"] / -2.0,
+    }
+
+
+def decode_node_frame3(data: bytes | bytearray | memoryview | npt.NDArray[np.generic]) -> NodeFrame3Array:
+    """Decode every NODE_FRAME3 of a capture (length, node count and sum verified for each frame)."""
+    parts = _node_frames(as_uint8(data), FrameType.NODE_FRAME3, _NF3_HEAD, _RANGE_BLOCK)
+    return NodeFrame3Array(**_node_common(*parts))  # type: ignore[arg-type]
+
+
+def decode_node_frame2(data: bytes | bytearray | memoryview | npt.NDArray[np.generic]) -> NodeFrame2Array:
+    """Decode every NODE_FRAME2 of a capture (length, node count and sum verified for each frame)."""
+    idx, heads, frame_of, blocks = _node_frames(as_uint8(data), FrameType.NODE_FRAME2, _NF2_HEAD, _NF2_BLOCK)
+    return NodeFrame2Array(
+        **_node_common(idx, heads, frame_of, blocks),  # type: ignore[arg-type]
+        pos_m=int24(heads["pos"].reshape(-1, 3, 3)) / 1000.0,
+        vel_mps=int24(heads["vel"].reshape(-1, 3, 3)) / 10000.0,
+        eop_m=heads["eop"] / 100.0,
+        gyro_radps=heads["gyro"].astype(np.float64),
+        acc_mps2=heads["acc"].astype(np.float64),
+        angle_rad=heads["angle"] / (100.0 * (180.0 / np.pi)),  # same operation order as NodeFrame2
+        quaternion=heads["quaternion"].astype(np.float64),
+    )
+
+
+class View(enum.StrEnum):
+    """How ANCHOR_FRAME0 blocks map to tags: ``vendor`` (valid blocks, tag = id byte) or ``positional``
+    (every block, tag = block index k, as the Zhang dataset's UAV k+1)."""
+
+    VENDOR = "vendor"
+    POSITIONAL = "positional"
+
+    @classmethod
+    def _missing_(cls, value: object) -> View:
+        valid = ", ".join(v.value for v in cls)
+        raise ValueError(f"{value!r} is not a valid view; expected one of {valid}")
+
+
+#: Columns of :func:`ranges_frame` (the rssi columns only when NODE frames are present).
+RANGE_COLUMNS = ("frame_index", "offset", "frame_type", "time_s", "tag_id", "anchor_id", "range_m")
+RSSI_COLUMNS = ("fp_rssi_db", "rx_rssi_db")
+
+
+def _clock_s(system_ms: I64, local_ms: I64) -> F64:
+    """Seconds from system_time, or from local_time when no frame carries a system time."""
+    ms = system_ms if system_ms.size and bool(np.any(system_ms)) else local_ms
+    out: F64 = ms / 1000.0
+    return out
+
+
+def ranges_frame(
+    data: bytes | bytearray | memoryview | npt.NDArray[np.generic], view: View | str = View.VENDOR
+) -> pd.DataFrame:
+    """The tidy range table of a capture: one row per (frame, tag, anchor) distance.
+
+    ANCHOR_FRAME0 rows: in the vendor view the blocks whose id is not 0xFF with ``tag_id`` = id byte; in the
+    positional view every block with ``tag_id`` = block index; ``anchor_id`` = 0..7 (A0..A7); wire zeros
+    (no distance) are left out. NODE_FRAME2/3 rows: ``tag_id`` = the outputting node, ``anchor_id`` = the
+    block's node id, with ``fp_rssi_db`` and ``rx_rssi_db``.
+
+    Parameters
+    ----------
+    data : bytes-like or uint8 array (N,)
+        The raw capture.
+    view : View or str
+        ``"vendor"`` or ``"positional"`` (ANCHOR_FRAME0 only).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns :data:`RANGE_COLUMNS` (``frame_index`` counts frames of all three types in capture order,
+        ``offset`` is the frame's byte offset, ``time_s`` comes from system_time, or local_time when every
+        system_time is 0) plus :data:`RSSI_COLUMNS` when NODE frames are present; sorted by frame_index.
+    """
+    view = View(view)
+    a = as_uint8(data)
+    anchor = decode_anchor_frames(a)
+    nf2 = decode_node_frame2(a)
+    nf3 = decode_node_frame3(a)
+    parts: list[dict[str, npt.NDArray[np.generic]]] = []
+    if len(anchor):
+        dis = anchor.dis_cm
+        used = dis != 0
+        if view is View.VENDOR:
+            used &= (anchor.block_id != 0xFF)[:, :, None]
+        f, k, j = np.nonzero(used)
+        tag = anchor.block_id[f, k].astype(np.int64) if view is View.VENDOR else k.astype(np.int64)
+        parts.append(
+            {
+                "offset": anchor.offsets[f],
+                "frame_type": np.full(f.size, FrameType.ANCHOR_FRAME0.name),
+                "time_s": _clock_s(anchor.system_time_ms, anchor.local_time_ms)[f],
+                "tag_id": tag,
+                "anchor_id": j.astype(np.int64),
+                "range_m": dis[f, k, j] / 100.0,
+                "fp_rssi_db": np.full(f.size, np.nan),
+                "rx_rssi_db": np.full(f.size, np.nan),
+            }
+        )
+    for arr, ftype in ((nf2, FrameType.NODE_FRAME2), (nf3, FrameType.NODE_FRAME3)):
+        if len(arr) == 0:
+            continue
+        f = arr.block_frame
+        parts.append(
+            {
+                "offset": arr.offsets[f],
+                "frame_type": np.full(f.size, ftype.name),
+                "time_s": _clock_s(arr.system_time_ms, arr.local_time_ms)[f],
+                "tag_id": arr.id[f].astype(np.int64),
+                "anchor_id": arr.block_id.astype(np.int64),
+                "range_m": arr.dis_m,
+                "fp_rssi_db": arr.fp_rssi_db,
+                "rx_rssi_db": arr.rx_rssi_db,
+            }
+        )
+    columns = [*RANGE_COLUMNS, *RSSI_COLUMNS]
+    if not parts:
+        table = pd.DataFrame(
+            {c: np.zeros(0, dtype=np.float64 if c.endswith(("_s", "_m")) else np.int64) for c in columns}
+        )
+        table["frame_type"] = table["frame_type"].astype(str)
+    else:
+        table = pd.DataFrame(
+            {c: np.concatenate([p[c] for p in parts]) for c in columns if c != "frame_index"}
+        )
+        offsets = np.unique(np.concatenate([anchor.offsets, nf2.offsets, nf3.offsets]))
+        table.insert(0, "frame_index", np.searchsorted(offsets, table["offset"].to_numpy()))
+        table = table.sort_values(["frame_index", "tag_id", "anchor_id"], kind="stable", ignore_index=True)
+    if len(nf2) + len(nf3) == 0:
+        table = table.drop(columns=list(RSSI_COLUMNS))
+    table["frame_type"] = table["frame_type"].astype("category")
+    return table[[c for c in columns if c in table.columns]]

@@ -1,0 +1,274 @@
+"""Maximum-likelihood range positioning by batched Levenberg-Marquardt (Xianjia et al. 2021, Eq. 2).
+
+Cost of one fix, with weights ``w_i = 1 / sigma_i^2`` (or robust IRLS weights) over the usable ranges:
+
+    F(x) = sum_i w_i r_i(x)^2,     r_i(x) = d_i - |x - a_i|        (measured minus predicted)
+
+Jacobian of the residuals (one row per anchor; in 2-D mode the z column is absent and
+``|x - a_i|^2`` carries the constant ``(h - a_iz)^2``):
+
+    dr_i/dx = -u_i^T,   u_i = (x - a_i) / |x - a_i|
+
+    J = - [ u_1x  u_1y  u_1z ]
+          [ u_2x  u_2y  u_2z ]
+          [  ...             ]
+          [ u_Mx  u_My  u_Mz ]
+
+The damped normal equations ``(J^T W J + lambda diag(J^T W J)) delta = -J^T W r`` give the step. A step is
+kept only if it lowers F (otherwise lambda grows tenfold and the fix stays put), so F never increases;
+lambda shrinks tenfold after each success. All fixes of a batch iterate together and a fix leaves the
+active set once its step is below ``tol``. Each iteration evaluates the distances once: the trial point's
+distances are the next iteration's linearisation point.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.errors import GeometryError
+from uwbswarm.geometry import SigmaLike, inv_sym
+from uwbswarm.geometry.linalg import FloatArray
+from uwbswarm.solvers.linear import linear_initial
+from uwbswarm.solvers.result import (
+    FixResult,
+    FixStatus,
+    Problem,
+    finish,
+    information_matrix,
+    model_distances,
+    prepare,
+)
+
+__all__ = [
+    "lm_iterate",
+    "range_jacobian",
+    "range_residuals",
+    "solve_gauss_newton",
+]
+
+#: Initial and limiting Levenberg-Marquardt damping (relative to diag(J^T W J)).
+LAMBDA_START = 1e-4
+LAMBDA_MAX = 1e8
+
+#: Weight function of IRLS: (residuals (n, M), sigma (n, M)) -> weights (n, M); None = plain least squares.
+WeightFn = Callable[[FloatArray, FloatArray], FloatArray]
+
+
+def range_residuals(anchors: npt.ArrayLike, ranges: npt.ArrayLike, x: npt.ArrayLike) -> FloatArray:
+    """Residuals ``d_i - |x - a_i|`` for positions x.
+
+    Parameters
+    ----------
+    anchors : (M, 3) float, m
+    ranges : (..., M) float, m
+    x : (..., 3) float, m
+
+    Returns
+    -------
+    (..., M) float64, m
+    """
+    a = np.asarray(anchors, dtype=np.float64)
+    p = np.asarray(x, dtype=np.float64)
+    return np.asarray(ranges, dtype=np.float64) - np.linalg.norm(p[..., None, :] - a, axis=-1)
+
+
+def range_jacobian(anchors: npt.ArrayLike, x: npt.ArrayLike) -> FloatArray:
+    """Analytic Jacobian of :func:`range_residuals` with respect to x: ``-u_i^T`` per row.
+
+    Returns
+    -------
+    (..., M, 3) float64
+    """
+    a = np.asarray(anchors, dtype=np.float64)
+    p = np.asarray(x, dtype=np.float64)
+    diff = p[..., None, :] - a
+    return -diff / np.linalg.norm(diff, axis=-1, keepdims=True)
+
+
+def _cost(prob: Problem, w: FloatArray, d: FloatArray, dist: FloatArray) -> FloatArray:
+    r = np.where(w > 0.0, d - dist, 0.0)
+    return np.einsum("bm,bm->b", w * r, r)
+
+
+def lm_iterate(
+    prob: Problem,
+    x0: FloatArray,
+    w: FloatArray,
+    max_iter: int,
+    tol: float,
+    weight_fn: WeightFn | None = None,
+) -> tuple[FloatArray, npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
+    """Batched Levenberg-Marquardt on the internal unknowns.
+
+    Parameters
+    ----------
+    prob : Problem
+    x0 : (B, dims) starting points (rows with NaN are left alone)
+    w : (B, M) base weights (0 = unused)
+    max_iter : int
+    tol : float
+        Step norm (m) below which a fix has converged.
+    weight_fn : callable, optional
+        IRLS: the effective weights are ``weight_fn(residuals, sigma) * (w > 0)`` recomputed at every
+        accepted point, and the cost is evaluated with the weights of the current linearisation point.
+
+    Returns
+    -------
+    x : (B, dims)
+    iterations : (B,) int64
+    converged : (B,) bool
+    """
+    b, dims = x0.shape
+    x = x0.copy()
+    iters = np.zeros(b, dtype=np.int64)
+    conv = np.zeros(b, dtype=bool)
+    act = np.flatnonzero(np.isfinite(x0).all(axis=1))
+    if max_iter <= 0 or len(act) == 0:
+        return x, iters, conv
+    xa, wa, da = x[act], w[act], np.nan_to_num(prob.d[act])
+    lam = np.full(len(act), LAMBDA_START)
+    sub = Problem(
+        prob.anchors,
+        prob.origin,
+        prob.lead,
+        da,
+        prob.valid[act],
+        prob.sigma[act],
+        dims,
+        prob.height,
+        prob.a,
+        prob.offset,
+    )
+    dist = model_distances(sub, xa)
+    if weight_fn is not None:
+        wa = weight_fn(np.where(wa > 0.0, da - dist, 0.0), np.nan_to_num(sub.sigma, nan=1.0)) * (wa > 0.0)
+    cost = _cost(sub, wa, da, dist)
+    for _ in range(max_iter):
+        # Normal equations at the current (accepted) points.
+        info = information_matrix(sub, xa, wa, dist)
+        t = wa * (da - dist) / np.maximum(dist, 1e-9)  # w r / |x - a|
+        rhs = t.sum(axis=1)[:, None] * xa - t @ sub.a  # sum w r u = -J^T W r
+        damped = info.copy()
+        idx = np.arange(dims)
+        damped[:, idx, idx] *= 1.0 + lam[:, None]
+        inv, _ = inv_sym(damped)
+        step = np.einsum("bij,bj->bi", inv, rhs)
+        step = np.nan_to_num(step)
+        xt = xa + step
+        dist_t = model_distances(sub, xt)
+        cost_t = _cost(sub, wa, da, dist_t)
+        accept = cost_t < cost
+        # Rounding can make an exact zero-residual step look non-decreasing; a step that small has converged.
+        snorm = np.sqrt(np.einsum("bi,bi->b", step, step))
+        done = snorm < tol
+        iters[act] += 1
+        xa = np.where(accept[:, None], xt, xa)
+        dist = np.where(accept[:, None], dist_t, dist)
+        if weight_fn is not None:
+            wnew = weight_fn(np.where(wa > 0.0, da - dist, 0.0), np.nan_to_num(sub.sigma, nan=1.0)) * (
+                wa > 0.0
+            )
+            wa = np.where(accept[:, None], wnew, wa)
+            cost = np.where(accept, _cost(sub, wa, da, dist), cost)
+        else:
+            cost = np.where(accept, cost_t, cost)
+        lam = np.where(accept, np.maximum(lam * 0.1, 1e-12), lam * 10.0)
+        done |= lam > LAMBDA_MAX
+        x[act] = xa
+        conv[act] = done & (lam <= LAMBDA_MAX)
+        keep = ~done
+        if not keep.any():
+            break
+        if keep.mean() < 0.75:  # compress the active set once enough fixes have converged
+            act, xa, wa, da, lam, dist, cost = (
+                act[keep],
+                xa[keep],
+                wa[keep],
+                da[keep],
+                lam[keep],
+                dist[keep],
+                cost[keep],
+            )
+            sub = Problem(
+                prob.anchors,
+                prob.origin,
+                prob.lead,
+                da,
+                prob.valid[act],
+                prob.sigma[act],
+                dims,
+                prob.height,
+                prob.a,
+                prob.offset,
+            )
+    return x, iters, conv
+
+
+def _check_iter(max_iter: int, tol: float) -> None:
+    if max_iter < 0:
+        raise GeometryError(f"max_iter must be >= 0; got {max_iter}")
+    if not tol > 0.0:
+        raise GeometryError(f"tol must be positive (m); got {tol}")
+
+
+def starting_points(prob: Problem, x0: npt.ArrayLike | None) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+    """Internal starting points: the given x0 (world, broadcast to the batch) or the LLS fix."""
+    xl, status = linear_initial(prob)
+    if x0 is None:
+        return xl, status
+    p0 = np.asarray(x0, dtype=np.float64)
+    try:
+        p0 = np.broadcast_to(p0, (*prob.lead, 3)).reshape(-1, 3)
+    except ValueError as err:
+        raise GeometryError(f"x0 has shape {p0.shape}; expected (3,) or {(*prob.lead, 3)}") from err
+    xs = prob.from_world(p0)
+    few = status == FixStatus.TOO_FEW_RANGES
+    xs = np.where(few[:, None], np.nan, xs)
+    status = np.where((status == FixStatus.SINGULAR) & ~few, FixStatus.OK, status)
+    return xs, status
+
+
+def solve_gauss_newton(
+    anchors: npt.ArrayLike,
+    ranges: npt.ArrayLike,
+    sigma: SigmaLike | None = None,
+    x0: npt.ArrayLike | None = None,
+    max_iter: int = 20,
+    tol: float = 1e-7,
+    height: float | None = None,
+) -> FixResult:
+    """Maximum-likelihood fixes by Levenberg-Marquardt, started from the LLS fix (or ``x0``).
+
+    Parameters
+    ----------
+    anchors : (M, 3) float, m
+    ranges : (..., M) float, m
+        NaN, 0 and negative values are missing.
+    sigma : float, array_like or callable sigma(d), m, optional
+        Range noise: weights ``1 / sigma^2``. Default 0.1 m.
+    x0 : (3,) or (..., 3) float, m, optional
+        Starting points (default the LLS fix, which is exact on noise-free ranges).
+    max_iter : int
+        Iteration limit (each iteration is one trial step).
+    tol : float
+        Step norm (m) at which a fix counts as converged.
+    height : float, optional
+        2-D mode with known height.
+
+    Returns
+    -------
+    FixResult
+        ``status`` NOT_CONVERGED where ``max_iter`` ran out.
+    """
+    _check_iter(max_iter, tol)
+    prob = prepare(anchors, ranges, sigma, height)
+    x_start, status = starting_points(prob, x0)
+    w = prob.weights()
+    x, iters, conv = lm_iterate(prob, x_start, w, max_iter, tol)
+    status = status.copy()
+    status[(status == FixStatus.OK) & ~conv & np.isfinite(x).all(axis=1)] = FixStatus.NOT_CONVERGED
+    bad = ~np.isfinite(x).all(axis=1)
+    return finish(prob, x, prob.valid & ~bad[:, None], status, "gn", iterations=iters, converged=conv)

@@ -1,0 +1,325 @@
+"""Closed-form range positioning: LLS, the Zhang anchor-referenced LLS, WLS and a constrained two-step WLS.
+
+Squaring ``|p - a_i| = d_i`` gives one linear equation per anchor in the unknowns ``phi = [p, R]`` with
+``R = |p|^2`` (Zhang et al. 2025, Eqs. 1-7):
+
+    -2 a_i^T p + R = d_i^2 - |a_i|^2            (row i of Gamma phi = H)
+
+* :func:`solve_lls` solves it by ordinary least squares, ``phi = (Gamma^T Gamma)^{-1} Gamma^T H`` (Eq. 7).
+* :func:`solve_wls` weights row i by ``1 / d_i`` (Eqs. 8-9).
+* :func:`solve_anchor_ref_lls` subtracts the first usable anchor's equation from the others, which removes R:
+  ``2 (a_i - a_r)^T p = d_r^2 - d_i^2 + |a_i|^2 - |a_r|^2``, equal weights. With A1 at the origin (both Zhang
+  environments) this is exactly the authors' Code_position.
+* :func:`solve_closed_form` is a Chan/Ho-style two-step estimator: step 1 is the BLUE of ``phi`` with
+  ``var(d_i^2) = 4 d_i^2 sigma_i^2 + 2 sigma_i^4`` and the bias ``E[d_i^2] = |p - a_i|^2 + sigma_i^2``
+  removed; step 2 imposes ``R = |p|^2`` by the constrained correction
+  ``phi_2 = phi_1 - C G^T (G C G^T)^{-1} g`` (``g = R - |p|^2``, ``G = dg/dphi``, relinearised twice), which
+  is asymptotically efficient.
+
+The equations are translation- and rotation-covariant, so each distinct pattern of available ranges is solved
+in its anchors' principal frame (centroid origin). If those anchors are coplanar the out-of-plane unknown
+drops out of the linear system: the in-plane part and R are solved and the out-of-plane coordinate is
+``+sqrt(R - |in-plane|^2)`` on the side of the plane normal that points to +z (status COPLANAR_AMBIGUOUS; the
+mirror image fits as well). With one fixed pattern (no missing ranges, equal weights) a batch is one
+matrix product.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.geometry import SigmaLike, anchor_frame
+from uwbswarm.geometry.linalg import FloatArray
+from uwbswarm.solvers.result import FixResult, FixStatus, Problem, finish, prepare
+
+__all__ = [
+    "linear_initial",
+    "mask_patterns",
+    "solve_anchor_ref_lls",
+    "solve_closed_form",
+    "solve_lls",
+    "solve_wls",
+]
+
+#: Above this many distinct range patterns the per-pattern pseudo-inverses cost more than per-fix normal
+#: equations, and the unweighted methods switch to the per-fix path.
+_MAX_PATTERNS = 4096
+
+
+def mask_patterns(valid: npt.NDArray[np.bool_]) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.int64]]:
+    """Distinct rows of a (B, M) mask and the index of each row's pattern.
+
+    Returns
+    -------
+    patterns : (P, M) bool
+    inverse : (B,) int64
+    """
+    b, m = valid.shape
+    if valid.all():
+        return np.ones((1, m), dtype=bool), np.zeros(b, dtype=np.int64)
+    if m <= 20:
+        codes = valid.astype(np.int64) @ (np.int64(1) << np.arange(m, dtype=np.int64))
+        present = np.flatnonzero(np.bincount(codes, minlength=1 << m))
+        lut = np.full(1 << m, -1, dtype=np.int64)
+        lut[present] = np.arange(len(present))
+        pats = ((present[:, None] >> np.arange(m)) & 1).astype(bool)
+        return pats, lut[codes]
+    pats, inverse = np.unique(valid, axis=0, return_inverse=True)
+    return pats, inverse.reshape(-1).astype(np.int64)
+
+
+def _squared(prob: Problem, bias_sigma: bool = False) -> FloatArray:
+    """(B, M) ``d^2 - offset`` (minus ``sigma^2`` when removing the squaring bias), 0 where missing."""
+    s = prob.d * prob.d - prob.offset
+    if bias_sigma:
+        s = s - prob.sigma * prob.sigma
+    return np.where(prob.valid, s, 0.0)
+
+
+def _var_squared(prob: Problem) -> FloatArray:
+    """(B, M) variance of ``d^2``: ``4 d^2 sigma^2 + 2 sigma^4``; 0 where missing."""
+    s2 = prob.sigma * prob.sigma
+    return np.where(prob.valid, 4.0 * prob.d * prob.d * s2 + 2.0 * s2 * s2, 0.0)
+
+
+def _pattern_status(prob: Problem, pats: npt.NDArray[np.bool_], rank: npt.NDArray[np.int64]) -> FloatArray:
+    n = pats.sum(axis=1)
+    st = np.full(len(pats), int(FixStatus.OK), dtype=np.int64)
+    st[rank == prob.dims - 1] = FixStatus.COPLANAR_AMBIGUOUS
+    st[rank < prob.dims - 1] = FixStatus.SINGULAR
+    st[n < prob.dims + 1] = FixStatus.TOO_FEW_RANGES
+    return st
+
+
+def _unweighted(prob: Problem, anchor_ref: bool, method: str) -> FixResult:
+    """LLS or anchor-referenced LLS with one pseudo-inverse per range pattern."""
+    dims, m = prob.dims, prob.m
+    pats, inv = mask_patterns(prob.valid)
+    if len(pats) > _MAX_PATTERNS and not anchor_ref:
+        return _weighted(prob, np.where(prob.valid, 1.0, 0.0), method, constrained=False)
+    fr = anchor_frame(prob.a, pats)
+    pst = _pattern_status(prob, pats, fr.rank)
+    if anchor_ref:
+        pst[pst == FixStatus.COPLANAR_AMBIGUOUS] = FixStatus.SINGULAR
+    lx = np.zeros((len(pats), dims + 1, m))  # frame unknowns [X (dims), R] = lx @ s + qx
+    qx = np.full((len(pats), dims + 1), np.nan)
+    pcond = np.full(len(pats), np.nan)
+    for k in np.flatnonzero(pst != FixStatus.TOO_FEW_RANGES):
+        if pst[k] == FixStatus.SINGULAR:
+            continue
+        idx = np.flatnonzero(pats[k])
+        ap = (prob.a[idx] - fr.centroid[k]) @ fr.axes[k].T
+        sq = np.einsum("ij,ij->i", ap, ap)
+        if anchor_ref:
+            diff = 2.0 * (ap[1:] - ap[0])
+            g = np.linalg.pinv(diff)  # (dims, n-1)
+            dmat = np.zeros((len(idx) - 1, m))
+            dmat[:, idx[0]] = 1.0
+            dmat[np.arange(len(idx) - 1), idx[1:]] = -1.0
+            lx[k, :dims] = g @ dmat
+            qx[k, :dims] = g @ (sq[1:] - sq[0])
+            qx[k, dims] = 0.0
+            pcond[k] = np.linalg.cond(diff.T @ diff)
+            continue
+        free = dims if pst[k] == FixStatus.OK else dims - 1
+        gam = np.concatenate([-2.0 * ap[:, :free], np.ones((len(idx), 1))], axis=1)
+        g = np.linalg.pinv(gam)  # (free + 1, n)
+        rows = [*range(free), dims]
+        for j, row in enumerate(rows):
+            lx[k, row, idx] = g[j]
+        qx[k, rows] = -g @ sq
+        if free < dims:
+            qx[k, free:dims] = 0.0
+        pcond[k] = np.linalg.cond(gam.T @ gam)
+    s = _squared(prob)
+    v = _var_squared(prob)
+    # World map per pattern: x = c + V^T X[:dims] = L s + q.
+    lw = np.einsum("pji,pjm->pim", fr.axes, lx[:, :dims])
+    qw = np.nan_to_num(fr.centroid) + np.einsum("pji,pj->pi", fr.axes, qx[:, :dims])
+    if len(pats) == 1:
+        x = s @ lw[0].T + qw[0]
+        cov = (v @ (lw[0][:, None, :] * lw[0][None, :, :]).reshape(dims * dims, m).T).reshape(-1, dims, dims)
+        if pst[0] != FixStatus.OK:
+            x[:] = np.nan
+    else:
+        lb = lw[inv]
+        x = np.einsum("bim,bm->bi", lb, s) + qw[inv]
+        cov = np.einsum("bim,bm,bjm->bij", lb, v, lb, optimize=True)
+    status = pst[inv]
+    amb = status == FixStatus.COPLANAR_AMBIGUOUS
+    if amb.any():
+        xf = np.einsum("bm,bkm->bk", s[amb], lx[inv[amb]]) + qx[inv[amb]]
+        inplane = xf[:, : dims - 1]
+        xf[:, dims - 1] = np.sqrt(np.maximum(xf[:, dims] - np.einsum("bi,bi->b", inplane, inplane), 0.0))
+        x[amb] = fr.centroid[inv[amb]] + np.einsum("bji,bj->bi", fr.axes[inv[amb]], xf[:, :dims])
+        cov[amb] = np.nan  # nonlinear in s: finish() falls back to (J^T W J)^-1
+    bad = (status == FixStatus.TOO_FEW_RANGES) | (status == FixStatus.SINGULAR)
+    x[bad] = np.nan
+    return finish(prob, x, prob.valid & ~bad[:, None], status, method, covariance=cov, condition=pcond[inv])
+
+
+def _weighted(prob: Problem, w: FloatArray, method: str, constrained: bool) -> FixResult:
+    """Per-fix weighted normal equations in each pattern's anchor frame; optional R = |p|^2 correction."""
+    x, cov, cond, status = _weighted_core(prob, w, constrained)
+    bad = (status == FixStatus.TOO_FEW_RANGES) | (status == FixStatus.SINGULAR)
+    return finish(prob, x, prob.valid & ~bad[:, None], status, method, covariance=cov, condition=cond)
+
+
+def _weighted_core(
+    prob: Problem, w: FloatArray, constrained: bool
+) -> tuple[FloatArray, FloatArray, FloatArray, npt.NDArray[np.int64]]:
+    dims = prob.dims
+    pats, inv = mask_patterns(prob.valid)
+    fr = anchor_frame(prob.a, pats)
+    status = _pattern_status(prob, pats, fr.rank)[inv]
+    c = np.nan_to_num(fr.centroid)[inv]
+    axes = fr.axes[inv]
+    ap = np.einsum("bmj,bij->bmi", prob.a[None, :, :] - c[:, None, :], axes)  # (B, M, dims) frame coords
+    amb = status == FixStatus.COPLANAR_AMBIGUOUS
+    gam = np.concatenate([-2.0 * ap, np.ones((*ap.shape[:2], 1))], axis=2)  # (B, M, dims+1)
+    gam[amb, :, dims - 1] = 0.0
+    s = _squared(prob, bias_sigma=constrained)
+    rhs = np.where(prob.valid, s - np.einsum("bmi,bmi->bm", ap, ap), 0.0)
+    gw = gam * w[:, :, None]
+    nmat = np.einsum("bmi,bmj->bij", gw, gam, optimize=True)
+    nmat[amb, dims - 1, dims - 1] = 1.0
+    bad = (status == FixStatus.TOO_FEW_RANGES) | (status == FixStatus.SINGULAR)
+    nmat[bad] = np.eye(dims + 1)
+    gmat = np.linalg.solve(nmat, np.swapaxes(gw, 1, 2))  # (B, dims+1, M): phi = gmat @ rhs
+    phi = np.einsum("bkm,bm->bk", gmat, rhs)
+    v = _var_squared(prob)
+    cphi = np.einsum("bim,bm,bjm->bij", gmat, v, gmat, optimize=True)
+    if constrained:
+        # Step 2: min (phi - phi1)^T C^-1 (phi - phi1) s.t. R = |X|^2, by relinearised projection.
+        full = ~amb & ~bad
+        phi1, c1 = phi[full], cphi[full]
+        cur = phi1.copy()
+        for _ in range(2):
+            gg = np.concatenate([-2.0 * cur[:, :dims], np.ones((len(cur), 1))], axis=1)  # dg/dphi
+            gval = cur[:, dims] - np.einsum("bi,bi->b", cur[:, :dims], cur[:, :dims])
+            resid = gval + np.einsum("bi,bi->b", gg, phi1 - cur)
+            cg = np.einsum("bij,bj->bi", c1, gg)
+            denom = np.einsum("bi,bi->b", gg, cg)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                cur = phi1 - cg * (resid / denom)[:, None]
+        proj = c1 - cg[:, :, None] * cg[:, None, :] / denom[:, None, None]
+        phi[full] = cur
+        cphi[full] = proj
+    if amb.any():
+        xi = phi[amb, : dims - 1]
+        phi[amb, dims - 1] = np.sqrt(np.maximum(phi[amb, dims] - np.einsum("bi,bi->b", xi, xi), 0.0))
+        cphi[amb] = np.nan
+    x = c + np.einsum("bji,bj->bi", axes, phi[:, :dims])
+    cov = np.einsum("bki,bkl,blj->bij", axes, cphi[:, :dims, :dims], axes, optimize=True)
+    x[bad] = np.nan
+    ev = np.linalg.eigvalsh(nmat)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cond = np.abs(ev).max(axis=1) / np.abs(ev).min(axis=1)
+    cond[bad] = np.inf
+    return x, cov, cond, status
+
+
+def linear_initial(prob: Problem) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+    """Internal (B, dims) closed-form starting points and their pattern status (for the iterative solvers)."""
+    res = _unweighted(prob, anchor_ref=False, method="lls")
+    x = prob.from_world(res.positions.reshape(-1, 3))
+    status = res.status.reshape(-1).copy()
+    status[status == FixStatus.ILL_CONDITIONED] = FixStatus.OK  # judged again at the final fix
+    return x, status
+
+
+def solve_lls(
+    anchors: npt.ArrayLike,
+    ranges: npt.ArrayLike,
+    sigma: SigmaLike | None = None,
+    height: float | None = None,
+) -> FixResult:
+    """Linearised least squares with ``R = |p|^2`` as a fourth unknown (Zhang et al. 2025, Eqs. 1-7).
+
+    Parameters
+    ----------
+    anchors : (M, 3) float, m
+    ranges : (..., M) float, m
+        NaN, 0 and negative values are missing.
+    sigma : float, array_like or callable sigma(d), m, optional
+        Range noise, used only for the covariance (the method itself is unweighted). Default 0.1 m.
+    height : float, optional
+        Known height (m): solve x, y only (2-D mode; at least 3 ranges).
+
+    Returns
+    -------
+    FixResult
+        Covariance by linear propagation of ``var(d_i^2)`` through the least-squares map.
+    """
+    return _unweighted(prepare(anchors, ranges, sigma, height), anchor_ref=False, method="lls")
+
+
+def solve_anchor_ref_lls(
+    anchors: npt.ArrayLike,
+    ranges: npt.ArrayLike,
+    sigma: SigmaLike | None = None,
+    height: float | None = None,
+) -> FixResult:
+    """Zhang et al.'s Code_position: every equation differenced against the first usable anchor.
+
+    Parameters
+    ----------
+    anchors : (M, 3) float, m
+    ranges : (..., M) float, m
+        NaN, 0 and negative values are missing (the authors drop zero ranges).
+    sigma : optional
+        For the covariance only. Default 0.1 m.
+    height : float, optional
+        2-D mode.
+
+    Returns
+    -------
+    FixResult
+        Coplanar anchor subsets give SINGULAR here (the differenced system loses the out-of-plane axis).
+    """
+    return _unweighted(prepare(anchors, ranges, sigma, height), anchor_ref=True, method="anchor-ref")
+
+
+def solve_wls(
+    anchors: npt.ArrayLike,
+    ranges: npt.ArrayLike,
+    sigma: SigmaLike | None = None,
+    height: float | None = None,
+) -> FixResult:
+    """Weighted linearised least squares with weights ``1 / d_i`` (Zhang et al. 2025, Eqs. 8-9).
+
+    Parameters are those of :func:`solve_lls`; sigma enters only the covariance.
+    """
+    prob = prepare(anchors, ranges, sigma, height)
+    w = np.where(prob.valid, 1.0 / np.where(prob.valid, prob.d, 1.0), 0.0)
+    return _weighted(prob, w, "wls", constrained=False)
+
+
+def solve_closed_form(
+    anchors: npt.ArrayLike,
+    ranges: npt.ArrayLike,
+    sigma: SigmaLike | None = None,
+    height: float | None = None,
+) -> FixResult:
+    """Two-step constrained WLS (Chan/Ho style): BLUE of ``[p, R]`` then ``R = |p|^2`` imposed.
+
+    Parameters
+    ----------
+    anchors : (M, 3) float, m
+    ranges : (..., M) float, m
+    sigma : float, array_like or callable sigma(d), m, optional
+        Range noise: sets the weights ``1 / (4 d^2 sigma^2 + 2 sigma^4)`` and the squaring-bias correction.
+        Default 0.1 m.
+    height : float, optional
+        2-D mode.
+
+    Returns
+    -------
+    FixResult
+        Covariance is the constrained step-2 covariance (the CRLB to first order).
+    """
+    prob = prepare(anchors, ranges, sigma, height)
+    v = _var_squared(prob)
+    w = np.where(prob.valid, 1.0 / np.where(prob.valid, v, 1.0), 0.0)
+    return _weighted(prob, w, "closed-form", constrained=True)

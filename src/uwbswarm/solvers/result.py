@@ -1,0 +1,344 @@
+"""Fix results, status codes, and the input handling every solver shares.
+
+Every solver takes anchors (M, 3) and ranges (..., M) (NaN, zero and negative ranges are missing) and
+returns a :class:`FixResult` with the leading shape of the ranges. Internally the batch is flattened to
+(B, M) and moved to an origin at the anchors' centroid (every method here is invariant to translation, and
+centred coordinates keep ``|p|^2`` small in the linearised equations).
+
+2-D mode (known height ``h``): the unknowns are x, y; a range then constrains
+``|(x, y) - (a_x, a_y)|^2 + (h - a_z)^2``, so each anchor carries the constant offset ``(h - a_z)^2``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.errors import GeometryError
+from uwbswarm.geometry import SigmaLike, range_sigma
+from uwbswarm.geometry.linalg import FloatArray
+
+__all__ = [
+    "DEFAULT_SIGMA_M",
+    "FixResult",
+    "FixStatus",
+    "IntArray",
+    "Problem",
+    "finish",
+    "information_matrix",
+    "model_distances",
+    "prepare",
+]
+
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+#: Range standard deviation assumed when none is given: 0.1 m, the LinkTrack ranging accuracy and the
+#: value Xianjia et al. 2021 simulate (their Sec. IV-A, "a conservative value based on the literature").
+DEFAULT_SIGMA_M = 0.1
+
+#: Condition number of the normal matrix above which a fix is flagged ILL_CONDITIONED (the fix is kept).
+ILL_CONDITIONED_LIMIT = 1e8
+
+
+class FixStatus(IntEnum):
+    """Why a fix is (or is not) trustworthy; one code per fix, the first that applies in this order."""
+
+    OK = 0
+    TOO_FEW_RANGES = 1  #: fewer than 4 usable ranges in 3-D (3 in 2-D): NaN fix
+    SINGULAR = 2  #: the anchors used are collinear (or worse): NaN fix
+    COPLANAR_AMBIGUOUS = 3  #: anchors used are coplanar: the fix has a mirror image across their plane
+    ILL_CONDITIONED = 4  #: normal matrix condition number above ILL_CONDITIONED_LIMIT (fix kept)
+    NOT_CONVERGED = 5  #: iteration limit reached before the step fell below tol
+    INCONSISTENT = 6  #: the residual chi-square test still fails after outlier exclusion
+
+
+@dataclass(frozen=True, slots=True)
+class FixResult:
+    """Positions and their quality, batched over the leading axes of the ranges.
+
+    Attributes
+    ----------
+    positions : (..., 3) float64, m
+        NaN where no fix could be formed (see ``status``). In 2-D mode z equals the known height.
+    covariance : (..., 3, 3) float64, m^2
+        Estimated covariance of the fix (linear propagation for the linear methods, the inverse of
+        ``J^T W J`` at the fix for the iterative ones). z rows/columns are 0 in 2-D mode.
+    n_used : (...,) int64
+        Ranges that entered the final fix.
+    residuals : (..., M) float64, m
+        Measured minus predicted range at the fix; NaN where the range was missing or excluded.
+    iterations : (...,) int64
+        Iterations (0 for closed forms).
+    converged : (...,) bool
+    status : (...,) int64
+        :class:`FixStatus` codes.
+    condition : (...,) float64
+        2-norm condition number of the normal matrix solved.
+    used : (..., M) bool
+        Which ranges entered the final fix.
+    cost : (...,) float64
+        ``sum(residual^2 / sigma^2)`` over the ranges used (chi-square distributed with n_used - dims
+        degrees of freedom for a correct model).
+    method : str
+        Name of the method that produced the fixes.
+    """
+
+    positions: FloatArray
+    covariance: FloatArray
+    n_used: IntArray
+    residuals: FloatArray
+    iterations: IntArray
+    converged: BoolArray
+    status: IntArray
+    condition: FloatArray
+    used: BoolArray
+    cost: FloatArray
+    method: str
+
+    @property
+    def sigma(self) -> FloatArray:
+        """(..., 3) float64, m: square roots of the covariance diagonal."""
+        return np.sqrt(np.diagonal(self.covariance, axis1=-2, axis2=-1))
+
+    @property
+    def ok(self) -> BoolArray:
+        """(...,) bool: fixes with a finite position (status OK, COPLANAR_AMBIGUOUS or ILL_CONDITIONED...)."""
+        return np.isfinite(self.positions).all(axis=-1)
+
+
+@dataclass(slots=True)
+class Problem:
+    """A flattened batch in centred coordinates (internal to the solvers).
+
+    Attributes
+    ----------
+    anchors : (M, 3) float64, m, centred (``anchors_world - origin``)
+    origin : (3,) float64, m
+    lead : tuple
+        Leading shape of the input ranges.
+    d : (B, M) float64, m, NaN where missing
+    valid : (B, M) bool
+    sigma : (B, M) float64, m, NaN where missing
+    dims : int
+        3, or 2 in known-height mode.
+    height : float or None
+        Known height (world z, m) in 2-D mode.
+    a : (M, dims) float64
+        Anchor coordinates the unknowns see (x, y in 2-D).
+    offset : (M,) float64, m^2
+        Constant added to the squared distance (``(h - a_z)^2`` in 2-D, else 0).
+    """
+
+    anchors: FloatArray
+    origin: FloatArray
+    lead: tuple[int, ...]
+    d: FloatArray
+    valid: BoolArray
+    sigma: FloatArray
+    dims: int
+    height: float | None
+    a: FloatArray
+    offset: FloatArray
+
+    @property
+    def b(self) -> int:
+        """Number of fixes in the batch."""
+        return int(self.d.shape[0])
+
+    @property
+    def m(self) -> int:
+        """Number of anchors."""
+        return int(self.anchors.shape[0])
+
+    def weights(self) -> FloatArray:
+        """(B, M) ``1 / sigma^2`` with 0 where missing."""
+        s = np.where(self.valid, self.sigma, 1.0)
+        return np.where(self.valid, 1.0 / (s * s), 0.0)
+
+    def to_world(self, x: FloatArray) -> FloatArray:
+        """(B, dims) internal unknowns to (B, 3) world positions."""
+        if self.dims == 3:
+            return x + self.origin
+        z = np.full((x.shape[0], 1), self.height if self.height is not None else np.nan)
+        return np.concatenate([x + self.origin[:2], z], axis=1)
+
+    def from_world(self, p: FloatArray) -> FloatArray:
+        """(B, 3) world positions to (B, dims) internal unknowns."""
+        return (p - self.origin)[:, : self.dims]
+
+
+def _check_anchors(anchors: npt.ArrayLike) -> FloatArray:
+    a = np.asarray(anchors, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] == 0:
+        raise GeometryError(f"anchors have shape {a.shape}; expected (M, 3) with M >= 1, in metres")
+    if not np.isfinite(a).all():
+        row = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
+        raise GeometryError(f"anchor {row} has a non-finite coordinate {a[row].tolist()}")
+    return a
+
+
+def prepare(
+    anchors: npt.ArrayLike,
+    ranges: npt.ArrayLike,
+    sigma: SigmaLike | None = None,
+    height: float | None = None,
+) -> Problem:
+    """Validate and flatten solver inputs.
+
+    Parameters
+    ----------
+    anchors : (M, 3) float, m
+    ranges : (..., M) float, m
+        NaN, 0 and negative values are missing.
+    sigma : float, array_like or callable sigma(d), m, optional
+        Range standard deviation (default :data:`DEFAULT_SIGMA_M`); an array broadcasts against ranges; a
+        callable is evaluated at the measured ranges; NaN sigma marks the range missing.
+    height : float, optional
+        Known height (m): 2-D mode.
+
+    Raises
+    ------
+    GeometryError
+        Wrong shapes, non-finite anchors, non-positive sigma.
+    """
+    a = _check_anchors(anchors)
+    r = np.asarray(ranges, dtype=np.float64)
+    m = a.shape[0]
+    if r.ndim < 1 or r.shape[-1] != m:
+        raise GeometryError(f"ranges have shape {r.shape}; expected (..., {m}) for {m} anchors")
+    lead = r.shape[:-1]
+    d = r.reshape(-1, m)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(d) & (d > 0.0)
+    s = range_sigma(DEFAULT_SIGMA_M if sigma is None else sigma, r).reshape(-1, m)
+    valid &= np.isfinite(s)
+    if not valid.all():
+        d = np.where(valid, d, np.nan)
+        s = np.where(valid, s, np.nan)
+    origin = a.mean(axis=0)
+    ac = a - origin
+    if height is not None:
+        h = float(height)
+        if not np.isfinite(h):
+            raise GeometryError(f"height must be finite (m); got {height!r}")
+        dz = (h - a[:, 2]) ** 2
+        return Problem(ac, origin, lead, d, valid, s, 2, h, ac[:, :2].copy(), dz)
+    return Problem(ac, origin, lead, d, valid, s, 3, None, ac, np.zeros(m))
+
+
+def model_distances(prob: Problem, x: FloatArray) -> FloatArray:
+    """(B, M) distances from internal unknowns (B, dims) to every anchor."""
+    sq = (
+        np.einsum("bi,bi->b", x, x)[:, None]
+        - 2.0 * (x @ prob.a.T)
+        + (np.einsum("mi,mi->m", prob.a, prob.a) + prob.offset)
+    )
+    return np.sqrt(np.maximum(sq, 0.0))
+
+
+#: Distances below this (m) are floored when dividing by them (a tag sitting exactly on an anchor).
+_MIN_DIST = 1e-9
+
+
+def information_matrix(prob: Problem, x: FloatArray, w: FloatArray, dist: FloatArray) -> FloatArray:
+    """``J^T W J = sum_i w_i u_i u_i^T`` at x, batched.
+
+    Parameters
+    ----------
+    x : (B, dims) internal unknowns
+    w : (B, M) weights (0 where unused)
+    dist : (B, M) model distances at x
+
+    Returns
+    -------
+    (B, dims, dims) float64
+
+    Notes
+    -----
+    Expanded as ``S0 x x^T - x S1^T - S1 x^T + S2`` with ``S0 = sum q``, ``S1 = sum q a``,
+    ``S2 = sum q a a^T`` and ``q = w / dist^2``, so the batch reduces with two small matrix products instead
+    of a (B, M, dims, dims) temporary.
+    """
+    dims = prob.dims
+    q = w / np.maximum(dist, _MIN_DIST) ** 2
+    aa = (prob.a[:, :, None] * prob.a[:, None, :]).reshape(prob.m, dims * dims)
+    s0 = q.sum(axis=1)
+    s1 = q @ prob.a
+    s2 = (q @ aa).reshape(-1, dims, dims)
+    xs1 = x[:, :, None] * s1[:, None, :]
+    return s0[:, None, None] * (x[:, :, None] * x[:, None, :]) - xs1 - np.swapaxes(xs1, 1, 2) + s2
+
+
+def finish(
+    prob: Problem,
+    x: FloatArray,
+    used: BoolArray,
+    status: IntArray,
+    method: str,
+    covariance: FloatArray | None = None,
+    condition: FloatArray | None = None,
+    iterations: IntArray | None = None,
+    converged: BoolArray | None = None,
+) -> FixResult:
+    """Residuals, covariance, condition and status at the final internal unknowns; reshape to ``lead``.
+
+    Parameters
+    ----------
+    x : (B, dims) internal unknowns (NaN rows for failed fixes)
+    used : (B, M) bool
+    status : (B,) int64, codes set by the method (OK where nothing went wrong)
+    covariance : (B, dims, dims), optional
+        Default ``(J^T W J)^{-1}`` at x with W = 1 / sigma^2 on the used ranges.
+    condition : (B,), optional
+        Default the condition number of ``J^T W J``.
+    """
+    from uwbswarm.geometry import cond_sym, inv_sym
+
+    b, m, dims = prob.b, prob.m, prob.dims
+    dist = model_distances(prob, x)
+    res = np.where(used, prob.d - dist, np.nan)
+    w = np.where(used, prob.weights(), 0.0)
+    finite = np.isfinite(x).all(axis=1)
+    need = (
+        np.ones(b, dtype=bool) if covariance is None else finite & ~np.isfinite(covariance).all(axis=(1, 2))
+    )
+    if condition is None or need.any():
+        rows = slice(None) if condition is None or need.all() else need
+        info = information_matrix(prob, np.nan_to_num(x[rows]), w[rows], dist[rows])
+        if condition is None:
+            condition = cond_sym(info)
+        inv, _ = inv_sym(info)
+        if covariance is None:
+            covariance = inv
+        else:
+            covariance = covariance.copy()
+            covariance[need] = inv if rows is need else inv[need]
+    cov3 = np.zeros((b, 3, 3))
+    cov3[:, :dims, :dims] = covariance
+    failed = ~np.isfinite(x).all(axis=1)
+    status = status.copy()
+    ok = status == FixStatus.OK
+    status[ok & ~(condition <= ILL_CONDITIONED_LIMIT)] = FixStatus.ILL_CONDITIONED
+    cov3[failed] = np.nan
+    positions = prob.to_world(x)
+    positions[failed] = np.nan
+    n_used = used.sum(axis=1).astype(np.int64)
+    cost = np.where(failed, np.nan, np.nansum(res * res * w, axis=1))
+    lead = prob.lead
+    return FixResult(
+        positions=positions.reshape(*lead, 3),
+        covariance=cov3.reshape(*lead, 3, 3),
+        n_used=n_used.reshape(lead),
+        residuals=res.reshape(*lead, m),
+        iterations=(np.zeros(b, np.int64) if iterations is None else iterations).reshape(lead),
+        converged=(~failed if converged is None else converged & ~failed).reshape(lead),
+        status=status.astype(np.int64).reshape(lead),
+        condition=condition.reshape(lead),
+        used=used.reshape(*lead, m),
+        cost=cost.reshape(lead),
+        method=method,
+    )

@@ -1,0 +1,302 @@
+"""Robust range positioning: M-estimation (IRLS) and residual-test fault exclusion.
+
+NLOS propagation makes a range longer than the line of sight (positive residual ``r = d - |x - a|``), and a
+stale or glitched range can be wrong either way. Two tools:
+
+* IRLS with a loss rho on the normalised residual ``z = r / sigma``; the weights are ``psi(z) / z / sigma^2``
+  (Huber, Cauchy or Tukey; the textbook constants 1.345, 2.385 and 4.685 give 95 % efficiency on Gaussian
+  noise). ``asymmetric=True`` down-weights only positive residuals (NLOS-shaped errors).
+* Fault detection and exclusion: the fix's weighted residual sum ``T = sum z_i^2`` is tested against the
+  chi-square quantile with ``n - dims`` degrees of freedom at false-alarm rate ``alpha``. A fix that fails is
+  re-solved on subsets of its ranges: for M <= 10 every subset with 1, 2, ... ranges left out (gated: only
+  fixes that fail, and only until some subset passes, keeping at least ``dims + 2`` ranges so that the test
+  still has 2 degrees of freedom); for larger M the range with the worst (positive, if asymmetric) residual
+  is dropped one at a time. The passing subset with the lowest T wins. If none passes, the candidate with the
+  lowest Tukey cost over *all* ranges is polished by Tukey IRLS and marked INCONSISTENT.
+
+``loss="auto"`` (the default of :func:`uwbswarm.solvers.solve`) is: Gauss-Newton, the chi-square test, then
+fault exclusion. On clean data it returns the Gauss-Newton fix for a fraction ``1 - alpha`` of the fixes, so
+it keeps Gauss-Newton's efficiency.
+"""
+
+from __future__ import annotations
+
+import itertools
+from enum import Enum
+
+import numpy as np
+import numpy.typing as npt
+from scipy.stats import chi2
+
+from uwbswarm.errors import ConfigError, GeometryError
+from uwbswarm.geometry import SigmaLike
+from uwbswarm.geometry.linalg import FloatArray
+from uwbswarm.solvers.gauss_newton import _check_iter, lm_iterate, starting_points
+from uwbswarm.solvers.linear import linear_initial
+from uwbswarm.solvers.result import FixResult, FixStatus, Problem, finish, model_distances, prepare
+
+__all__ = ["LOSS_CONSTANTS", "Loss", "loss_weights", "solve_robust"]
+
+
+class Loss(str, Enum):
+    """Robust loss for :func:`solve_robust`; accepts its string value."""
+
+    AUTO = "auto"
+    HUBER = "huber"
+    CAUCHY = "cauchy"
+    TUKEY = "tukey"
+
+    @classmethod
+    def parse(cls, value: Loss | str) -> Loss:
+        """Accept a member or its (case-insensitive) value; list the valid values on failure."""
+        if isinstance(value, cls):
+            return value
+        try:
+            return cls(str(value).lower())
+        except ValueError as err:
+            raise ConfigError(f"unknown loss {value!r}; expected one of {[m.value for m in cls]}") from err
+
+
+#: Tuning constants (in sigmas) that give 95 % asymptotic efficiency under Gaussian noise.
+LOSS_CONSTANTS = {Loss.HUBER: 1.345, Loss.CAUCHY: 2.385, Loss.TUKEY: 4.685}
+
+#: False-alarm rate of the residual chi-square test: 1 % of clean fixes are re-examined.
+DEFAULT_ALPHA = 0.01
+
+
+def loss_weights(
+    residuals: npt.ArrayLike, sigma: npt.ArrayLike, loss: Loss | str, asymmetric: bool = False
+) -> FloatArray:
+    """IRLS weights ``psi(z) / z / sigma^2`` with ``z = r / sigma``.
+
+    Parameters
+    ----------
+    residuals : (...,) float, m
+    sigma : (...,) float, m
+    loss : Loss or str
+        huber, cauchy or tukey.
+    asymmetric : bool
+        Leave negative residuals at full weight ``1 / sigma^2``.
+
+    Returns
+    -------
+    (...,) float64, 1/m^2
+    """
+    kind = Loss.parse(loss)
+    if kind is Loss.AUTO:
+        kind = Loss.TUKEY
+    r = np.asarray(residuals, dtype=np.float64)
+    s = np.asarray(sigma, dtype=np.float64)
+    z = np.abs(r / s)
+    c = LOSS_CONSTANTS[kind]
+    if kind is Loss.HUBER:
+        f = np.minimum(1.0, c / np.maximum(z, 1e-300))
+    elif kind is Loss.CAUCHY:
+        f = 1.0 / (1.0 + (z / c) ** 2)
+    else:
+        f = np.where(z < c, (1.0 - (z / c) ** 2) ** 2, 0.0)
+    if asymmetric:
+        f = np.where(r > 0.0, f, 1.0)
+    return f / (s * s)
+
+
+def _tukey_cost(r: FloatArray, s: FloatArray) -> FloatArray:
+    """Tukey biweight rho(z) summed over the last axis (NaN residuals ignored), in units of sigma^2."""
+    c = LOSS_CONSTANTS[Loss.TUKEY]
+    z2 = np.minimum((r / s) ** 2 / c**2, 1.0)
+    rho = (c**2 / 6.0) * (1.0 - (1.0 - z2) ** 3)
+    return np.nansum(rho, axis=-1)
+
+
+def _sub(prob: Problem, rows: npt.NDArray[np.int64], valid: npt.NDArray[np.bool_]) -> Problem:
+    d = np.where(valid, prob.d[rows], np.nan)
+    s = np.where(valid, prob.sigma[rows], np.nan)
+    return Problem(
+        prob.anchors, prob.origin, (len(rows),), d, valid, s, prob.dims, prob.height, prob.a, prob.offset
+    )
+
+
+def _gn_cost(sub: Problem, x0: FloatArray | None, max_iter: int, tol: float) -> tuple[FloatArray, FloatArray]:
+    """GN on a sub-problem from its LLS (or x0); return positions and chi-square costs (inf if failed)."""
+    xl, st = linear_initial(sub)
+    if x0 is not None:
+        xl = np.where(np.isfinite(xl).all(axis=1, keepdims=True), xl, x0)
+    w = sub.weights()
+    x, _, _ = lm_iterate(sub, xl, w, max_iter, tol)
+    r = np.where(sub.valid, np.nan_to_num(sub.d) - model_distances(sub, x), 0.0)
+    cost = np.einsum("bm,bm->b", w * r, r)
+    cost = np.where(np.isfinite(x).all(axis=1), cost, np.inf)
+    return x, cost
+
+
+def _exclude(
+    prob: Problem,
+    rows: npt.NDArray[np.int64],
+    x_full: FloatArray,
+    alpha: float,
+    asymmetric: bool,
+    max_iter: int,
+    tol: float,
+) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """Fault exclusion for the fixes ``rows``: return positions, used masks and whether a subset passed."""
+    dims, m = prob.dims, prob.m
+    valid = prob.valid[rows]
+    n = valid.sum(axis=1)
+    out_x = x_full.copy()
+    out_used = valid.copy()
+    passed = np.zeros(len(rows), dtype=bool)
+    best_score = np.full(len(rows), np.inf)
+    min_keep = dims + 2
+    pending = np.flatnonzero(n > min_keep)
+    if m <= 10:
+        for k in range(1, m - min_keep + 1):
+            pending = pending[n[pending] - k >= min_keep]
+            if len(pending) == 0:
+                break
+            combos = np.array(list(itertools.combinations(range(m), k)), dtype=np.int64)
+            drop = np.zeros((len(combos), m), dtype=bool)
+            drop[np.arange(len(combos))[:, None], combos] = True
+            # Only subsets that leave out ranges actually present.
+            vsel = valid[pending][:, None, :]
+            real = (drop[None, :, :] <= vsel).all(axis=2)  # (P, C)
+            pi, ci = np.nonzero(real)
+            cand_valid = vsel[pi, 0, :] & ~drop[ci]
+            sub = _sub(prob, rows[pending[pi]], cand_valid)
+            x, cost = _gn_cost(sub, x_full[pending[pi]], max_iter, tol)
+            dof = cand_valid.sum(axis=1) - dims
+            ok = cost <= chi2.ppf(1.0 - alpha, np.maximum(dof, 1))
+            if asymmetric:  # a left-out range should look NLOS: longer than the subset fix predicts
+                left = drop[ci] & vsel[pi, 0, :]
+                res = np.nan_to_num(prob.d[rows[pending[pi]]]) - model_distances(sub, x)
+                sig = np.nan_to_num(prob.sigma[rows[pending[pi]]], nan=1.0)
+                ok &= ~(left & (res < -3.0 * sig)).any(axis=1)
+            # Robust score over all the fix's ranges, for the fallback when nothing passes.
+            full_res = np.where(vsel[pi, 0, :], prob.d[rows[pending[pi]]] - model_distances(sub, x), np.nan)
+            score = _tukey_cost(full_res, prob.sigma[rows[pending[pi]]])
+            score = np.where(np.isfinite(x).all(axis=1), score, np.inf)
+            key = np.where(ok, cost, np.inf)
+            for j in range(len(pi)):  # small loops over candidates; arrays above did the heavy work
+                f = pending[pi[j]]
+                if ok[j] and (not passed[f] or key[j] < best_score[f]):
+                    passed[f] = True
+                    best_score[f] = key[j]
+                    out_x[f] = x[j]
+                    out_used[f] = cand_valid[j]
+                elif not passed[f] and score[j] < best_score[f]:
+                    best_score[f] = score[j]
+                    out_x[f] = x[j]
+                    out_used[f] = cand_valid[j]
+            pending = pending[~passed[pending]]
+    else:
+        used = valid.copy()
+        for _ in range(m - min_keep):
+            pending = pending[used[pending].sum(axis=1) > min_keep]
+            if len(pending) == 0:
+                break
+            sub = _sub(prob, rows[pending], used[pending])
+            x = out_x[pending]
+            r = np.where(used[pending], sub.d - model_distances(sub, x), np.nan) / sub.sigma
+            worst = np.nanargmax(r if asymmetric else np.abs(r), axis=1)
+            used[pending, worst] = False
+            sub = _sub(prob, rows[pending], used[pending])
+            x, cost = _gn_cost(sub, x, max_iter, tol)
+            dof = used[pending].sum(axis=1) - dims
+            ok = cost <= chi2.ppf(1.0 - alpha, np.maximum(dof, 1))
+            out_x[pending] = x
+            out_used[pending] = used[pending]
+            passed[pending] = ok
+            pending = pending[~ok]
+    return out_x, out_used, passed
+
+
+def solve_robust(
+    anchors: npt.ArrayLike,
+    ranges: npt.ArrayLike,
+    sigma: SigmaLike | None = None,
+    loss: Loss | str = "auto",
+    asymmetric: bool = False,
+    alpha: float = DEFAULT_ALPHA,
+    exclusion: bool = True,
+    x0: npt.ArrayLike | None = None,
+    max_iter: int = 20,
+    tol: float = 1e-7,
+    height: float | None = None,
+) -> FixResult:
+    """Robust fixes: Gauss-Newton + chi-square fault exclusion (``auto``) or IRLS with a given loss.
+
+    Parameters
+    ----------
+    anchors : (M, 3) float, m
+    ranges : (..., M) float, m
+        NaN, 0 and negative values are missing.
+    sigma : float, array_like or callable sigma(d), m, optional
+        Range noise of line-of-sight ranges (default 0.1 m); sets the test and the loss scale.
+    loss : {"auto", "huber", "cauchy", "tukey"}
+        ``auto``: no loss, Gauss-Newton + fault exclusion. Otherwise IRLS with that loss, followed by fault
+        exclusion when ``exclusion`` is True.
+    asymmetric : bool
+        Down-weight only positive residuals (IRLS), and exclude only ranges that look NLOS (longer than the
+        fix predicts; for the greedy exclusion, the largest positive residual).
+    alpha : float
+        False-alarm rate of the chi-square residual test.
+    exclusion : bool
+        Run fault detection and exclusion.
+    x0 : (3,) or (..., 3), m, optional
+        Starting points (default LLS).
+    max_iter, tol : int, float
+        Iteration limit and step tolerance (m) of each Gauss-Newton / IRLS run.
+    height : float, optional
+        2-D mode with known height.
+
+    Returns
+    -------
+    FixResult
+        ``used`` shows the ranges kept; fixes whose residual test fails after exclusion are INCONSISTENT.
+    """
+    _check_iter(max_iter, tol)
+    kind = Loss.parse(loss)
+    if not 0.0 < alpha < 1.0:
+        raise GeometryError(f"alpha must be in (0, 1); got {alpha!r}")
+    prob = prepare(anchors, ranges, sigma, height)
+    x_start, status = starting_points(prob, x0)
+    w = prob.weights()
+    if kind is Loss.AUTO:
+        x, iters, conv = lm_iterate(prob, x_start, w, max_iter, tol)
+    else:
+        c_loss, asym = kind, asymmetric
+
+        def wfn(r: FloatArray, s: FloatArray) -> FloatArray:
+            return loss_weights(r, s, c_loss, asym)
+
+        x, iters, conv = lm_iterate(prob, x_start, w, max_iter, tol, weight_fn=wfn)
+    used = prob.valid & np.isfinite(x).all(axis=1, keepdims=True)
+    status = status.copy()
+    if exclusion:
+        dist = model_distances(prob, np.nan_to_num(x))
+        r = np.where(used, prob.d - dist, 0.0)
+        t = np.einsum("bm,bm->b", w * r, r)
+        dof = used.sum(axis=1) - prob.dims
+        fail = np.flatnonzero((dof >= 1) & (t > chi2.ppf(1.0 - alpha, np.maximum(dof, 1))))
+        if len(fail):
+            xe, ue, passed = _exclude(prob, fail, x[fail], alpha, asymmetric, max_iter, tol)
+            # Fixes no subset explains: polish the most consistent candidate by Tukey IRLS on all ranges.
+            bad = fail[~passed]
+            if len(bad):
+                sub = _sub(prob, bad, prob.valid[bad])
+
+                def tukey(r: FloatArray, s: FloatArray) -> FloatArray:
+                    return loss_weights(r, s, Loss.TUKEY, asymmetric)
+
+                xb, _, _ = lm_iterate(sub, xe[~passed], sub.weights(), max_iter, tol, weight_fn=tukey)
+                rb = np.abs(sub.d - model_distances(sub, xb)) / sub.sigma
+                xe[~passed] = xb
+                ue[~passed] = prob.valid[bad] & (rb < LOSS_CONSTANTS[Loss.TUKEY])
+                status[bad] = np.where(status[bad] == FixStatus.OK, FixStatus.INCONSISTENT, status[bad])
+            x[fail] = xe
+            used[fail] = ue
+            conv[fail] = True
+    finite = np.isfinite(x).all(axis=1)
+    status[(status == FixStatus.OK) & ~conv & finite] = FixStatus.NOT_CONVERGED
+    return finish(
+        prob, x, used & finite[:, None], status, f"robust-{kind.value}", iterations=iters, converged=conv
+    )

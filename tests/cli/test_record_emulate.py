@@ -1,0 +1,136 @@
+"""``uwbswarm record`` and ``uwbswarm emulate``: in-process runs, real subprocesses, SIGKILL mid-stream."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from uwbswarm.cli.main import main
+from uwbswarm.device import Emulator, StopReason, record
+from uwbswarm.protocol import decode_stream, encode_frame
+
+CLI = [sys.executable, "-c", "import sys; from uwbswarm.cli.main import main; sys.exit(main())"]
+WAIT_S = 15.0  # ceiling for a subprocess to start (imports) and get going on a loaded machine
+
+
+def test_missing_port_exits_1_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    port = str(tmp_path / "ttyUSB77")
+    assert main(["record", port, "-o", str(tmp_path / "cap.bin")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and port in err[0] and "does not exist" in err[0]
+    assert not (tmp_path / "cap.bin").exists()
+
+
+def test_busy_port_exits_1(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from uwbswarm.device import open_serial
+
+    with Emulator.from_scene(tags=1) as emu:
+        holder = open_serial(emu.path)
+        try:
+            assert main(["record", emu.path, "-o", str(tmp_path / "cap.bin")]) == 1
+        finally:
+            holder.close()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "busy" in err[0] and emu.path in err[0]
+
+
+def test_record_json_summary(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "cap.bin"
+    with Emulator.from_scene(tags=2, settle_s=0.05) as emu:
+        code = main(["record", emu.path, "--duration", "0.6", "-o", str(out), "--format", "json"])
+    assert code == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert summary["stop_reason"] == "duration" and summary["bytes_written"] == out.stat().st_size
+    assert summary["summary"]["frames_by_type"]["ANCHOR_FRAME0"] > 5
+    assert summary["summary"]["tags_seen"] == [0, 1]
+    assert emu.sent_bytes().startswith(out.read_bytes())
+
+
+def test_record_text_summary_and_live_lines(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with Emulator.from_scene(tags=1, frame="node3", settle_s=0.05) as emu:
+        assert main(["record", emu.path, "--duration", "1.3", "-o", str(tmp_path / "c.bin")]) == 0
+    captured = capsys.readouterr()
+    assert "NODE_FRAME3" in captured.out and "stopped by     duration" in captured.out
+    assert "NODE_FRAME3" in captured.err and "tags 0" in captured.err  # the ~1/s live line
+
+
+def test_record_kill_9_keeps_only_complete_frames(tmp_path: Path) -> None:
+    out = tmp_path / "cap.bin"
+    with Emulator.from_scene(tags=4, rate_hz=50.0) as emu:
+        proc = subprocess.Popen(
+            [*CLI, "record", emu.path, "-o", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        )
+        try:
+            deadline = time.monotonic() + WAIT_S
+            while not (out.exists() and out.stat().st_size >= 20 * 896):
+                assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+                assert time.monotonic() < deadline, "recorder subprocess produced too little"
+                time.sleep(0.02)
+            # land the kill at a moment unrelated to frame boundaries
+            time.sleep(0.007)
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(WAIT_S)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            if proc.stderr:
+                proc.stderr.close()
+        assert proc.returncode == -signal.SIGKILL
+        sent = emu.frames_sent
+    data = out.read_bytes()
+    decoded = decode_stream(data)
+    n = len(decoded.frames)
+    assert n >= 20 and decoded.stats.failed_checks == 0
+    whole = b"".join(f.data for f in sent[:n])
+    # the capture is the first n frames sent, byte for byte, then at most part of frame n
+    assert data[: len(whole)] == whole
+    assert [encode_frame(f) for f in decoded.frames] == [f.data for f in sent[:n]]
+    tail = data[len(whole) :]
+    assert len(tail) < len(sent[n].data) if n < len(sent) else not tail
+    assert sent[n].data.startswith(tail) if tail else True
+
+
+def test_emulate_subprocess_prints_path_and_streams(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [*CLI, "emulate", "--count", "25", "--tags", "3", "--seed", "4"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        path = proc.stdout.readline().strip()
+        assert path.startswith("/dev/"), path
+        res = record(path, tmp_path / "cap.bin", duration_s=WAIT_S)
+        _, err = proc.communicate(timeout=WAIT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0
+    assert res.stop_reason is StopReason.DISCONNECTED  # the emulator closed its port after 25 frames
+    decoded = decode_stream(res.output.read_bytes())
+    assert len(decoded.frames) == 25 and decoded.stats.bytes_skipped == 0
+    assert "sent 25 frames" in err
+
+
+def test_emulate_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
+    for argv in (["emulate", "--frame", "node9"], ["emulate", "--tags", "31"], ["emulate", "--rate", "0"]):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        assert exc.value.code == 2
+    capsys.readouterr()
+
+
+def test_emulate_missing_replay_file_exits_1(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["emulate", "--replay", str(tmp_path / "nope.bin"), "--count", "1"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nope.bin" in err[0]

@@ -1,0 +1,222 @@
+"""Joint cluster solver: exact recovery, Jacobian, normal equations, observability, robustness, bad inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from coop_scenes import BOX, cluster, exact_ranges
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from uwbswarm.coop import (
+    ClusterStatus,
+    Loss,
+    build_links,
+    cluster_jacobian,
+    cluster_residuals,
+    links_from_edges,
+    solve_cluster,
+    solve_cluster_links,
+)
+from uwbswarm.coop._loss import loss_weights
+from uwbswarm.coop._normal import NormalEquations
+from uwbswarm.errors import ConfigError, GeometryError
+from uwbswarm.geometry import central_difference_jacobian, network_crlb
+
+ATOL_M = 1e-7
+JAC_ATOL = 1e-6
+COV_RTOL = 1e-6
+
+
+@settings(deadline=None, max_examples=40)
+@given(seed=st.integers(0, 2**31 - 1), k=st.integers(1, 9))
+def test_noise_free_ranges_are_recovered(seed: int, k: int) -> None:
+    rng = np.random.default_rng(seed)
+    p = cluster(rng, k)
+    d, q = exact_ranges(BOX, p)
+    fix = solve_cluster(BOX, d, q, x0=p + rng.normal(0.0, 0.5, p.shape))
+    assert fix.converged
+    np.testing.assert_allclose(fix.positions, p, atol=ATOL_M)
+    assert np.all(fix.status == ClusterStatus.OK)
+
+
+def test_rigid_motion_and_anchor_order_invariance() -> None:
+    rng = np.random.default_rng(3)
+    p = cluster(rng, 6)
+    d, q = exact_ranges(BOX, p)
+    d = d + rng.normal(0, 0.1, d.shape)
+    x0 = p + rng.normal(0, 0.3, p.shape)
+    base = solve_cluster(BOX, d, q, x0=x0)
+    rot, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    shift = np.array([100.0, -40.0, 7.0])
+    moved = solve_cluster(BOX @ rot.T + shift, d, q, x0=x0 @ rot.T + shift)
+    np.testing.assert_allclose(moved.positions, base.positions @ rot.T + shift, atol=1e-6)
+    perm = rng.permutation(BOX.shape[0])
+    permuted = solve_cluster(BOX[perm], d[:, perm], q, x0=x0)
+    np.testing.assert_allclose(permuted.positions, base.positions, atol=1e-8)
+
+
+def test_jacobian_matches_central_differences() -> None:
+    rng = np.random.default_rng(5)
+    p = cluster(rng, 5)
+    d, q = exact_ranges(BOX, p)
+    links = build_links(BOX, d + 0.3, q, sigma=0.2)
+    x = p + rng.normal(0, 0.4, p.shape)
+    _u, jac = cluster_jacobian(x, links)
+    num = central_difference_jacobian(lambda v: cluster_residuals(v.reshape(-1, 3), links), x.ravel())
+    np.testing.assert_allclose(jac.toarray(), num, atol=JAC_ATOL)
+
+
+def test_block_assembly_equals_sparse_product() -> None:
+    rng = np.random.default_rng(6)
+    p = cluster(rng, 7)
+    d, q = exact_ranges(BOX, p)
+    q[0, 3] = q[3, 0] = np.nan
+    links = build_links(BOX, d + rng.normal(0, 0.5, d.shape), q, sigma=0.1)
+    x = p + rng.normal(0, 0.2, p.shape)
+    ne = NormalEquations(
+        links.anchors,
+        links.a_uav,
+        links.a_anchor,
+        links.a_range,
+        links.a_sigma,
+        links.i_uav,
+        links.j_uav,
+        links.i_range,
+        links.i_sigma,
+        links.n_uav,
+    )
+    u, ga, gi = ne.gradients(x)
+    w = loss_weights(u, Loss.HUBER, 1.345)
+    data, g = ne.assemble(u, ga, gi, w)
+    _u, jac = cluster_jacobian(x, links)
+    wj = sp.diags(w) @ jac
+    np.testing.assert_allclose(ne.matrix(data).toarray(), (jac.T @ wj).toarray(), atol=1e-9)
+    np.testing.assert_allclose(g, wj.T @ u, atol=1e-9)
+
+
+def test_uav_with_two_anchors_is_located_through_neighbours() -> None:
+    rng = np.random.default_rng(8)
+    p = cluster(rng, 5)
+    d, q = exact_ranges(BOX, p)
+    d[0, 2:] = np.nan  # UAV 0 hears only two anchors
+    alone = solve_cluster(BOX, d, None, x0=p + 0.2)
+    assert alone.status[0] == ClusterStatus.UNOBSERVABLE
+    assert np.all(np.isnan(alone.positions[0]))
+    assert np.all(np.isnan(alone.covariance[0]))
+    assert np.all(alone.status[1:] == ClusterStatus.OK)
+    joint = solve_cluster(BOX, d, q, x0=p + rng.normal(0, 0.3, p.shape))
+    np.testing.assert_allclose(joint.positions, p, atol=ATOL_M)
+    assert joint.n_anchor[0] == 2 and joint.n_inter[0] == 4
+
+
+def test_no_anchor_ranges_at_all_is_unobservable() -> None:
+    rng = np.random.default_rng(9)
+    p = cluster(rng, 4)
+    _d, q = exact_ranges(BOX, p)
+    fix = solve_cluster(BOX, np.full((4, 8), np.nan), q, x0=p)
+    assert np.all(fix.status == ClusterStatus.UNOBSERVABLE)
+
+
+def test_exact_covariance_equals_network_crlb_at_truth() -> None:
+    rng = np.random.default_rng(10)
+    p = cluster(rng, 6)
+    d, q = exact_ranges(BOX, p)
+    d[:, 4:] = np.nan
+    sa = np.where(np.isfinite(d), 0.1, np.nan)
+    si = np.full((6, 6), 0.05)
+    fix = solve_cluster(BOX, d, q, x0=p, sigma=0.1, sigma_inter=0.05)
+    bound = network_crlb(BOX, p, sa, si)
+    np.testing.assert_allclose(fix.covariance, bound.covariance, rtol=COV_RTOL, atol=1e-12)
+    block = solve_cluster(BOX, d, q, x0=p, sigma=0.1, sigma_inter=0.05, covariance="block")
+    # The conditional (block) covariance never exceeds the marginal one.
+    assert np.all(np.trace(block.covariance, axis1=1, axis2=2) <= np.trace(fix.covariance, axis1=1, axis2=2))
+
+
+def test_robust_loss_resists_outliers() -> None:
+    rng = np.random.default_rng(11)
+    errs = {"l2": [], "huber": [], "tukey": []}
+    for _ in range(20):
+        p = cluster(rng, 6)
+        d, q = exact_ranges(BOX, p)
+        d = d + rng.normal(0, 0.1, d.shape)
+        bad = rng.random(d.shape) < 0.1
+        d[bad] += rng.uniform(2.0, 6.0, int(bad.sum()))  # NLOS: always long
+        q = q + rng.normal(0, 0.1, q.shape)
+        for loss, acc in errs.items():
+            x0 = solve_cluster(BOX, d, q, x0=p + 0.5, loss="huber").positions
+            fix = solve_cluster(BOX, d, q, x0=x0, loss=loss)
+            acc.append(float(np.sqrt(np.mean((fix.positions - p) ** 2))))
+    assert np.mean(errs["tukey"]) < 0.6 * np.mean(errs["l2"])
+    assert np.mean(errs["huber"]) < np.mean(errs["l2"])
+
+
+def test_direct_and_cg_agree_and_edge_list_equals_matrix() -> None:
+    rng = np.random.default_rng(12)
+    p = cluster(rng, 9)
+    d, q = exact_ranges(BOX, p)
+    d = d + rng.normal(0, 0.1, d.shape)
+    q = q + rng.normal(0, 0.1, q.shape)
+    q = np.triu(q, 1)
+    q[q == 0] = np.nan
+    x0 = p + rng.normal(0, 0.3, p.shape)
+    a = solve_cluster(BOX, d, q, x0=x0, linear_solver="direct")
+    b = solve_cluster(BOX, d, q, x0=x0, linear_solver="cg")
+    np.testing.assert_allclose(a.positions, b.positions, atol=1e-6)
+    iu, ju = np.nonzero(np.isfinite(q))
+    links = links_from_edges(BOX, d, np.stack([iu, ju], 1), q[iu, ju], sigma=0.1, sigma_inter=0.1)
+    c = solve_cluster_links(links, x0=x0)
+    np.testing.assert_allclose(a.positions, c.positions, atol=1e-9)
+
+
+def test_efficiency_against_network_crlb() -> None:
+    """Seeded MC (small): RMS error within 10 % of the network CRLB (the benchmark checks 5 % with more runs)."""
+    rng = np.random.default_rng(13)
+    p = cluster(rng, 6)
+    d0, q0 = exact_ranges(BOX, p)
+    sq, bound = [], network_crlb(BOX, p, np.full(d0.shape, 0.1), np.full(q0.shape, 0.1))
+    for _ in range(150):
+        d = d0 + rng.normal(0, 0.1, d0.shape)
+        q = q0 + rng.normal(0, 0.1, q0.shape)
+        q = np.triu(q, 1)
+        q[q == 0] = np.nan
+        fix = solve_cluster(BOX, d, q, x0=p, covariance="none")
+        sq.append(np.sum((fix.positions - p) ** 2, axis=1))
+    rmse = np.sqrt(np.mean(sq))
+    crlb = np.sqrt(np.mean(np.trace(bound.covariance, axis1=1, axis2=2)))
+    assert abs(rmse / crlb - 1.0) < 0.10
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "match"),
+    [
+        ({"anchors": np.zeros((4, 2))}, GeometryError, "anchors have shape"),
+        ({"ranges": np.zeros((3, 5))}, GeometryError, "ranges have shape"),
+        ({"inter_ranges": np.zeros((2, 2))}, GeometryError, "inter_ranges have shape"),
+        ({"x0": np.zeros((2, 3))}, GeometryError, "x0 has shape"),
+        ({"loss": "bisquare"}, ConfigError, "unknown loss 'bisquare'"),
+        ({"covariance": "full"}, ConfigError, "covariance mode"),
+        ({"linear_solver": "qr"}, ConfigError, "linear solver"),
+        ({"sigma": np.ones((2, 2))}, GeometryError, "sigma has shape"),
+        ({"max_iter": -1}, ConfigError, "max_iter"),
+    ],
+)
+def test_bad_inputs_raise(kwargs: dict[str, object], error: type[Exception], match: str) -> None:
+    rng = np.random.default_rng(0)
+    p = cluster(rng, 3)
+    d, q = exact_ranges(BOX, p)
+    args: dict[str, object] = {"anchors": BOX, "ranges": d, "inter_ranges": q, "x0": p}
+    args.update(kwargs)
+    with pytest.raises(error, match=match):
+        solve_cluster(**args)  # type: ignore[arg-type]
+
+
+def test_bad_edges_raise() -> None:
+    d = np.ones((3, 8))
+    with pytest.raises(GeometryError, match="edges must join"):
+        links_from_edges(BOX, d, np.array([[0, 3]]), np.array([1.0]))
+    with pytest.raises(GeometryError, match="edges must join"):
+        links_from_edges(BOX, d, np.array([[1, 1]]), np.array([1.0]))
+    with pytest.raises(GeometryError, match="edge_ranges"):
+        links_from_edges(BOX, d, np.array([[0, 1]]), np.array([1.0, 2.0]))

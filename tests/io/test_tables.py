@@ -1,0 +1,107 @@
+"""Tidy tables: RangeTable, anchors, inter-tag ranges and truth as CSV and Parquet."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from uwbswarm.errors import DatasetError
+from uwbswarm.io.tables import (
+    Anchors,
+    InterRangeTable,
+    RangeTable,
+    TruthTable,
+    read_anchors,
+    read_table,
+    write_anchors,
+    write_table,
+)
+
+
+def _ranges(rng: np.random.Generator) -> np.ndarray:
+    r = rng.uniform(1, 20, size=(5, 3, 8))
+    r[rng.random(r.shape) < 0.2] = np.nan
+    return r
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_range_table_round_trip(tmp_path: Path, suffix: str) -> None:
+    rng = np.random.default_rng(11)
+    r = _ranges(rng)
+    t = RangeTable.from_array(np.arange(1, 6), [1, 2, 3], np.arange(1, 9), r, channel=3)
+    back = RangeTable.read(t.write(tmp_path / f"ranges{suffix}"))
+    assert back.channels == [3]
+    assert back.time_column == "epoch"
+    assert dict(back.frame.dtypes.astype(str)) == {
+        "epoch": "int64", "tag_id": "int64", "anchor_id": "int64", "channel": "int64", "range_m": "float64"
+    }
+    times, tags, dense = back.to_array(np.arange(1, 9))
+    np.testing.assert_array_equal(times, np.arange(1, 6))
+    np.testing.assert_array_equal(tags, [1, 2, 3])
+    np.testing.assert_array_equal(dense, r)
+
+
+def test_range_table_channels_must_be_chosen() -> None:
+    rng = np.random.default_rng(12)
+    a = RangeTable.from_array([1, 2, 3, 4, 5], [1, 2, 3], np.arange(1, 9), _ranges(rng), channel=2)
+    b = RangeTable.from_array([1, 2, 3, 4, 5], [1, 2, 3], np.arange(1, 9), _ranges(rng), channel=5)
+    both = RangeTable.from_frame(pd.concat([a.frame, b.frame]))
+    assert both.channels == [2, 5]
+    with pytest.raises(DatasetError, match="choose one with channel="):
+        both.to_array(np.arange(1, 9))
+    _, _, only5 = both.to_array(np.arange(1, 9), channel=5)
+    np.testing.assert_array_equal(only5, b.to_array(np.arange(1, 9))[2])
+
+
+def test_range_table_bad_inputs(tmp_path: Path) -> None:
+    with pytest.raises(DatasetError, match="no time column"):
+        RangeTable.from_frame(pd.DataFrame({"tag_id": [1], "anchor_id": [1], "range_m": [1.0]}))
+    with pytest.raises(DatasetError, match=r"missing column\(s\) \['range_m'\]"):
+        RangeTable.from_frame(pd.DataFrame({"epoch": [1], "tag_id": [1], "anchor_id": [1]}))
+    with pytest.raises(DatasetError, match="column 'range_m' must be float64; bad value \\['far'\\]"):
+        RangeTable.from_frame(pd.DataFrame({"epoch": [1], "tag_id": [1], "anchor_id": [1], "range_m": ["far"]}))
+    with pytest.raises(DatasetError, match="array shape"):
+        RangeTable.from_array([1], [1], [1, 2], np.zeros((1, 1, 3)))
+    with pytest.raises(DatasetError, match="unknown table format"):
+        read_table(tmp_path / "x.txt")
+    with pytest.raises(DatasetError, match="no such file"):
+        read_table(tmp_path / "x.csv")
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_anchors_round_trip_and_refusals(tmp_path: Path, suffix: str) -> None:
+    a = Anchors(np.arange(1, 9), np.random.default_rng(1).uniform(0, 18, size=(8, 3)))
+    back = read_anchors(write_anchors(a, tmp_path / f"anchors{suffix}"))
+    np.testing.assert_array_equal(back.ids, a.ids)
+    np.testing.assert_array_equal(back.positions, a.positions)
+    with pytest.raises(DatasetError, match="duplicate anchor_id"):
+        Anchors(np.array([1, 1]), np.zeros((2, 3)))
+    with pytest.raises(DatasetError, match="expected \\(M, 3\\)"):
+        Anchors(np.array([1]), np.zeros((1, 2)))
+    bad = pd.DataFrame({"anchor_id": [1], "x": [np.nan], "y": [0.0], "z": [0.0]})
+    with pytest.raises(DatasetError, match="non-finite"):
+        Anchors.from_frame(bad)
+
+
+def test_inter_and_truth_tables(tmp_path: Path) -> None:
+    inter = InterRangeTable.from_frame(
+        pd.DataFrame({"epoch": [1, 1, 2], "tag_a": [1, 2, 1], "tag_b": [2, 3, 3], "range_m": [1.5, 2.5, 3.5]})
+    )
+    dense = InterRangeTable.read(inter.write(tmp_path / "inter.csv")).to_array([1, 2], [1, 2, 3])
+    assert dense.shape == (2, 3, 3)
+    assert dense[0, 1, 0] == dense[0, 0, 1] == 1.5
+    assert np.isnan(dense[1, 1, 2])
+    truth = TruthTable.from_frame(
+        pd.DataFrame({"t": [0.0, 0.5], "tag_id": [4, 4], "x": [1.0, 2.0], "y": [0.0, 0.0], "z": [3.0, 3.0]})
+    )
+    back = TruthTable.read(truth.write(tmp_path / "truth.parquet"))
+    pos = back.to_array([0.0, 0.5, 1.0], [4])
+    np.testing.assert_array_equal(pos[:2, 0, 0], [1.0, 2.0])
+    assert np.isnan(pos[2]).all()
+    with pytest.raises(DatasetError, match="missing column"):
+        TruthTable.from_frame(pd.DataFrame({"epoch": [1], "tag_id": [1], "x": [0.0]}))
+    write_table(pd.DataFrame({"a": [1]}), tmp_path / "deep" / "a.csv")
+    assert (tmp_path / "deep" / "a.csv").is_file()
