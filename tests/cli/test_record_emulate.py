@@ -98,9 +98,9 @@ def test_record_kill_9_keeps_only_complete_frames(tmp_path: Path) -> None:
     assert sent[n].data.startswith(tail) if tail else True
 
 
-def test_emulate_subprocess_prints_path_and_streams(tmp_path: Path) -> None:
+def test_emulate_subprocess_prints_path_streams_and_ends_on_ctrl_c(tmp_path: Path) -> None:
     proc = subprocess.Popen(
-        [*CLI, "emulate", "--count", "25", "--tags", "3", "--seed", "4"],
+        [*CLI, "emulate", "--tags", "3", "--seed", "4", "--frame", "node2"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -109,17 +109,19 @@ def test_emulate_subprocess_prints_path_and_streams(tmp_path: Path) -> None:
         assert proc.stdout is not None
         path = proc.stdout.readline().strip()
         assert path.startswith("/dev/"), path
-        res = record(path, tmp_path / "cap.bin", duration_s=WAIT_S)
+        res = record(path, tmp_path / "cap.bin", duration_s=0.5)
+        proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=WAIT_S)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
     assert proc.returncode == 0
-    assert res.stop_reason is StopReason.DISCONNECTED  # the emulator closed its port after 25 frames
+    assert res.stop_reason is StopReason.DURATION
     decoded = decode_stream(res.output.read_bytes())
-    assert len(decoded.frames) == 25 and decoded.stats.bytes_skipped == 0
-    assert "sent 25 frames" in err
+    assert len(decoded.frames) >= 10 and decoded.stats.bytes_skipped == 0
+    assert {type(f).__name__ for f in decoded.frames} == {"NodeFrame2"}
+    assert "sent" in err and "frames" in err
 
 
 def test_emulate_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
@@ -134,3 +136,33 @@ def test_emulate_missing_replay_file_exits_1(tmp_path: Path, capsys: pytest.Capt
     assert main(["emulate", "--replay", str(tmp_path / "nope.bin"), "--count", "1"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nope.bin" in err[0]
+
+
+def test_record_ctrl_c_ends_cleanly(tmp_path: Path) -> None:
+    out = tmp_path / "cap.bin"
+    with Emulator.from_scene(tags=2) as emu:
+        proc = subprocess.Popen(
+            [*CLI, "record", emu.path, "-o", str(out), "--format", "json"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        try:
+            deadline = time.monotonic() + WAIT_S
+            while not (out.exists() and out.stat().st_size >= 10 * 896):
+                assert time.monotonic() < deadline and proc.poll() is None
+                time.sleep(0.02)
+            proc.send_signal(signal.SIGINT)
+            summary_text, _ = proc.communicate(timeout=WAIT_S)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        sent = emu.sent_bytes()
+    assert proc.returncode == 0
+    summary = json.loads(summary_text)
+    assert summary["stop_reason"] == "interrupted"
+    assert summary["bytes_written"] == out.stat().st_size
+    data = out.read_bytes()
+    assert sent.startswith(data)
+    assert summary["summary"]["frames_by_type"]["ANCHOR_FRAME0"] == len(decode_stream(data).frames) >= 10

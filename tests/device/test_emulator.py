@@ -22,6 +22,7 @@ from uwbswarm.device import (
 )
 from uwbswarm.errors import ConfigError
 from uwbswarm.protocol import AnchorFrame0, NodeFrame2, NodeFrame3, decode_stream, encode_frame
+from uwbswarm.protocol.capture import read_capture
 
 NOISE_STD_M = 0.05
 # Ranges are within 5 sigma of the truth plus the wire's rounding (cm for ANCHOR_FRAME0, mm for NODE frames).
@@ -197,3 +198,17 @@ def test_scene_needs_eight_anchors() -> None:
     scene = MovingScene(n_tags=1, anchors_m=np.array([[0, 0, 0], [10, 0, 0], [10, 10, 0], [0, 10, 3.0]]))
     with pytest.raises(ConfigError, match="exactly 8"):
         SceneSource(scene, np.random.default_rng(0))
+
+
+def test_replay_of_a_dataset_capture(tmp_path: Path, zhang_root: Path) -> None:
+    # A Technical_validation stream: raw serial reads in the dataset's hex .mat form, starting mid-frame.
+    mats = sorted((zhang_root / "Technical_validation" / "Range_error").rglob("data_hex*.mat"))
+    if not mats:
+        pytest.skip("no Technical_validation data_hex*.mat files in the shared copy")
+    emu = Emulator.from_capture(mats[0], rate_hz=500.0, count=60).start()
+    try:
+        out = _record_until_done(emu, tmp_path / "replayed.bin")
+    finally:
+        emu.stop()
+    expected = [p.data for p in split_frames(read_capture(mats[0]))][:60]
+    assert len(expected) == 60 and out == b"".join(expected)

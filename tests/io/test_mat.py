@@ -16,8 +16,14 @@ from uwbswarm.io.mat import char_rows, is_v73, load_mat, matlab_class, save_mat,
 def _variables() -> dict[str, np.ndarray]:
     rng = np.random.default_rng(7)
     return {
-        "Anchors": np.array([[0, 1800, 1800, 0, 0, 1800, 1800, 0], [0, 0, 1200, 1200, 0, 0, 1200, 1200],
-                             [0, 0, 0, 0, 790, 790, 790, 790]], dtype=np.uint16),
+        "Anchors": np.array(
+            [
+                [0, 1800, 1800, 0, 0, 1800, 1800, 0],
+                [0, 0, 1200, 1200, 0, 0, 1200, 1200],
+                [0, 0, 0, 0, 790, 790, 790, 790],
+            ],
+            dtype=np.uint16,
+        ),
         "Distance_anchor_label_ch2": rng.integers(0, 3000, size=(8, 7, 30)).astype(np.uint16),
         "Position_label_ch2": rng.normal(size=(7, 3)) * 500,
         "data_hex": np.array([list("55"), list("00"), list("EE"), list("0a")]),

@@ -36,7 +36,11 @@ def test_range_table_round_trip(tmp_path: Path, suffix: str) -> None:
     assert back.channels == [3]
     assert back.time_column == "epoch"
     assert dict(back.frame.dtypes.astype(str)) == {
-        "epoch": "int64", "tag_id": "int64", "anchor_id": "int64", "channel": "int64", "range_m": "float64"
+        "epoch": "int64",
+        "tag_id": "int64",
+        "anchor_id": "int64",
+        "channel": "int64",
+        "range_m": "float64",
     }
     times, tags, dense = back.to_array(np.arange(1, 9))
     np.testing.assert_array_equal(times, np.arange(1, 6))
@@ -62,7 +66,9 @@ def test_range_table_bad_inputs(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match=r"missing column\(s\) \['range_m'\]"):
         RangeTable.from_frame(pd.DataFrame({"epoch": [1], "tag_id": [1], "anchor_id": [1]}))
     with pytest.raises(DatasetError, match="column 'range_m' must be float64; bad value \\['far'\\]"):
-        RangeTable.from_frame(pd.DataFrame({"epoch": [1], "tag_id": [1], "anchor_id": [1], "range_m": ["far"]}))
+        RangeTable.from_frame(
+            pd.DataFrame({"epoch": [1], "tag_id": [1], "anchor_id": [1], "range_m": ["far"]})
+        )
     with pytest.raises(DatasetError, match="array shape"):
         RangeTable.from_array([1], [1], [1, 2], np.zeros((1, 1, 3)))
     with pytest.raises(DatasetError, match="unknown table format"):

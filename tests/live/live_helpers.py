@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import socket
+from typing import Any
 
 import numpy as np
 
@@ -38,3 +39,54 @@ def free_udp_socket() -> socket.socket:
     sock.bind(("127.0.0.1", 0))
     sock.settimeout(5.0)
     return sock
+
+
+CHROMIUM_FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--window-size=1400,1000",
+)
+
+
+def browser_missing() -> str | None:
+    """Why the browser tests cannot run here (None when chromium, chromedriver and selenium are present)."""
+    import importlib.util
+    import shutil
+
+    if importlib.util.find_spec("selenium") is None:
+        return "selenium is not installed (pip install -e '.[test]')"
+    if shutil.which("chromium") is None and shutil.which("chromium-browser") is None:
+        return "chromium is not installed (apt-get install chromium; .ci/run does it)"
+    if shutil.which("chromedriver") is None:
+        return "chromedriver is not installed (apt-get install chromium-driver; .ci/run does it)"
+    return None
+
+
+def start_chromium(user_data_dir: str) -> Any:
+    """A headless chromium under selenium, with a fresh profile and no network side traffic."""
+    import shutil
+
+    from selenium import webdriver
+    from selenium.webdriver.chrome.options import Options
+    from selenium.webdriver.chrome.service import Service
+
+    options = Options()
+    for flag in CHROMIUM_FLAGS:
+        options.add_argument(flag)
+    options.add_argument(f"--user-data-dir={user_data_dir}")
+    options.binary_location = shutil.which("chromium") or shutil.which("chromium-browser") or "chromium"
+    service = Service(shutil.which("chromedriver") or "chromedriver")
+    return webdriver.Chrome(service=service, options=options)
+
+
+#: The eight anchors of the emulator's scene (Zhang et al. 2025 outdoor box), (8, 3) m.
+ANCHORS_M = np.array(
+    [[0, 0, 0], [18, 0, 0], [18, 12, 0], [0, 12, 0], [0, 0, 7.9], [18, 0, 7.9], [18, 12, 7.9], [0, 12, 7.9]],
+    dtype=np.float64,
+)

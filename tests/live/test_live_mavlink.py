@@ -41,7 +41,9 @@ def test_vision_position_estimate_decodes_with_pymavlink() -> None:
         assert msg.get_srcComponent() == mavlink2.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY  # type: ignore[attr-defined]
         # NED: x north = ENU y, y east = ENU x, z down = -ENU z.
         np.testing.assert_allclose(
-            [msg.x, msg.y, msg.z], [fix.position[1], fix.position[0], -fix.position[2]], atol=ATOL_M  # type: ignore[attr-defined]
+            [msg.x, msg.y, msg.z],
+            [fix.position[1], fix.position[0], -fix.position[2]],
+            atol=ATOL_M,  # type: ignore[attr-defined]
         )
         cov = np.zeros((6, 6))
         cov[np.triu_indices(6)] = msg.covariance  # type: ignore[attr-defined]
@@ -81,7 +83,11 @@ def test_gps_week_known_value() -> None:
 
 @pytest.mark.parametrize(
     ("route", "match"),
-    [("udp:1.2.3.4:5", "expected udpout"), ("x=udpout:h:1", "tag 'x' is not an integer"), ("udpout:h:0", "expected")],
+    [
+        ("udp:1.2.3.4:5", "expected udpout"),
+        ("x=udpout:h:1", "tag 'x' is not an integer"),
+        ("udpout:h:0", "expected"),
+    ],
 )
 def test_bad_routes(route: str, match: str) -> None:
     with pytest.raises(ConfigError, match=match):

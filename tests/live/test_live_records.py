@@ -50,7 +50,13 @@ def test_nan_becomes_null_not_invalid_json() -> None:
 
 def test_status_and_anchors_records() -> None:
     rec = status_record(LinkStatus(1.5, LinkState.STALLED, "/dev/pts/3", "no data for 1 s"))
-    assert rec == {"type": "status", "t": 1.5, "state": "stalled", "port": "/dev/pts/3", "message": "no data for 1 s"}
+    assert rec == {
+        "type": "status",
+        "t": 1.5,
+        "state": "stalled",
+        "port": "/dev/pts/3",
+        "message": "no data for 1 s",
+    }
     anchors = anchors_record([0, 1], [[0, 0, 0], [1, 2, 3]])
     assert anchors["positions"][1] == [1.0, 2.0, 3.0]
     with pytest.raises(ConfigError, match=r"shape \(2, 2\)"):

@@ -54,7 +54,8 @@ def test_parse_host_port(text: str, expected: tuple[str, int]) -> None:
 
 
 @pytest.mark.parametrize(
-    ("text", "match"), [("8765", "has no port"), ("host:http", "not an integer"), (":70000", "outside 0..65535")]
+    ("text", "match"),
+    [("8765", "has no port"), ("host:http", "not an integer"), (":70000", "outside 0..65535")],
 )
 def test_parse_host_port_rejects(text: str, match: str) -> None:
     with pytest.raises(ConfigError, match=match):

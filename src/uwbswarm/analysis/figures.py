@@ -54,7 +54,9 @@ def _colors(n: int) -> list[Any]:
     return [cmap(i % cmap.N) for i in range(n)]
 
 
-def shared_bins(samples: Sequence[npt.ArrayLike], lo_q: float = 0.5, hi_q: float = 99.5) -> FloatArray:
+def shared_bins(
+    samples: Sequence[npt.ArrayLike], lo_q: float = 0.5, hi_q: float = 99.5, resolution: float | None = None
+) -> FloatArray:
     """Common histogram edges for several samples: Freedman-Diaconis width over the pooled central span.
 
     Parameters
@@ -63,6 +65,9 @@ def shared_bins(samples: Sequence[npt.ArrayLike], lo_q: float = 0.5, hi_q: float
         The groups (finite values are used).
     lo_q, hi_q : float
         Percentiles of the pooled data that bound the bins (%).
+    resolution : float, optional
+        Quantisation step of the data (e.g. 0.01 m for NLink ranges). Bin widths are then whole multiples
+        of it and edges fall half-way between quantised values, so no bin is empty by construction.
 
     Returns
     -------
@@ -79,7 +84,12 @@ def shared_bins(samples: Sequence[npt.ArrayLike], lo_q: float = 0.5, hi_q: float
     iqr = np.subtract(*np.percentile(pooled, [75, 25]))
     width = 2.0 * iqr / np.cbrt(pooled.size) if iqr > 0 else (hi - lo) / 30
     n = int(np.clip(np.ceil((hi - lo) / width), 15, 80))
-    return np.linspace(lo, hi, n + 1)
+    if resolution is None or resolution <= 0:
+        return np.linspace(lo, hi, n + 1)
+    step = resolution * max(1, round((hi - lo) / n / resolution))
+    start = (np.floor(lo / resolution) - 0.5) * resolution
+    count = max(1, int(np.ceil((hi - start) / step)))
+    return np.asarray(start + step * np.arange(count + 1), dtype=np.float64)
 
 
 def _hist_panel(ax: Axes, groups: Mapping[str, FloatArray], edges: FloatArray, density: bool) -> None:
@@ -101,7 +111,9 @@ def _hist_panel(ax: Axes, groups: Mapping[str, FloatArray], edges: FloatArray, d
     ax.grid(alpha=0.3)
 
 
-def fig_range_error_grid(errors: pd.DataFrame, group: str = "channel") -> Figure:
+def fig_range_error_grid(
+    errors: pd.DataFrame, group: str = "channel", resolution: float | None = 0.01
+) -> Figure:
     """Ranging-error histograms: one panel per (environment, condition), one curve per ``group`` value.
 
     Parameters
@@ -111,6 +123,8 @@ def fig_range_error_grid(errors: pd.DataFrame, group: str = "channel") -> Figure
         ``error_m`` (measured minus true distance, m).
     group : str
         Column whose values become the curves of each panel.
+    resolution : float, optional
+        Quantisation of the ranges (m): 0.01 for ANCHOR_FRAME0 (see :func:`shared_bins`).
     """
     envs = sorted(errors["environment"].unique())
     conds = sorted(errors["condition"].unique())
@@ -124,7 +138,7 @@ def fig_range_error_grid(errors: pd.DataFrame, group: str = "channel") -> Figure
                 f"{group} {g}": sub.loc[sub[group] == g, "error_m"].to_numpy(np.float64)
                 for g in sorted(sub[group].unique())
             }
-            edges = shared_bins(list(groups.values()))
+            edges = shared_bins(list(groups.values()), resolution=resolution)
             _hist_panel(ax, groups, edges, density=True)
             ax.set_title(f"{env}, {cond}")
             ax.set_xlabel("ranging error, measured - true (m)")
@@ -206,33 +220,45 @@ def fig_error_histograms(
     return fig
 
 
-def fig_error_vs_crlb(points: Mapping[str, tuple[npt.ArrayLike, npt.ArrayLike]]) -> Figure:
-    """Per-point error against its CRLB bound (log-log), with the line error = bound.
+def fig_error_vs_crlb(
+    points: npt.ArrayLike,
+    bound: npt.ArrayLike,
+    errors: Mapping[str, npt.ArrayLike],
+    xlabel: str = "trajectory point",
+) -> Figure:
+    """Per-point RMS error of each method against the CRLB bound of that point (log scale).
 
-    ``points[label] = (bound_m, error_m)``, both ``(n,)``: the per-axis RMSE bound sqrt(trace(CRLB) / 3) and
-    the achieved error in the same per-axis metric.
+    Parameters
+    ----------
+    points : (P,)
+        Point index or time (x axis).
+    bound : (P,) float, m
+        Per-axis RMSE bound sqrt(tr(CRLB)/3) per point (RMS over the UAVs when several).
+    errors : mapping label -> (P, n) float, m
+        Per-axis errors sqrt(|e|^2/3) of the n fixes of each point; their RMS per point is drawn.
     """
-    fig = _figure(6.0, 5.0)
+    fig = _figure(7.5, 4.2)
     ax = fig.subplots()
-    lo, hi = np.inf, 0.0
-    for color, (label, (b, e)) in zip(_colors(len(points)), points.items(), strict=True):
-        bb = np.asarray(b, dtype=np.float64)
-        ee = np.asarray(e, dtype=np.float64)
-        ok = np.isfinite(bb) & np.isfinite(ee) & (bb > 0) & (ee > 0)
-        if not ok.any():
-            continue
-        ratio = float(np.sqrt(np.mean(ee[ok] ** 2)) / np.sqrt(np.mean(bb[ok] ** 2)))
-        ax.scatter(
-            bb[ok], ee[ok], s=6, alpha=0.5, color=color, label=f"{label} (RMS err / RMS bound {ratio:.2f})"
+    x = np.asarray(points, dtype=np.float64)
+    b = np.asarray(bound, dtype=np.float64)
+    for color, (label, e) in zip(_colors(len(errors)), errors.items(), strict=True):
+        ee = np.asarray(e, dtype=np.float64).reshape(x.size, -1)
+        with np.errstate(all="ignore"):
+            rms = np.sqrt(np.nanmean(ee * ee, axis=1))
+            ratio = float(np.sqrt(np.nanmean(ee * ee)) / np.sqrt(np.nanmean(b * b)))
+        ax.plot(
+            x,
+            rms,
+            "o-",
+            markersize=3,
+            linewidth=1,
+            color=color,
+            label=(f"{label} (RMS / bound {ratio:.1f}x)"),
         )
-        lo = min(lo, float(bb[ok].min()), float(ee[ok].min()))
-        hi = max(hi, float(bb[ok].max()), float(ee[ok].max()))
-    if np.isfinite(lo) and hi > 0:
-        ax.plot([lo, hi], [lo, hi], "k--", linewidth=1, label="error = CRLB bound")
-    ax.set_xscale("log")
+    ax.plot(x, b, "k--", linewidth=1.5, label="CRLB per-axis bound sqrt(tr(C)/3)")
     ax.set_yscale("log")
-    ax.set_xlabel("CRLB per-axis RMSE bound sqrt(tr(C)/3) (m)")
-    ax.set_ylabel("error sqrt(|e|^2/3) (m)")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("per-axis RMS error (m)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     return fig

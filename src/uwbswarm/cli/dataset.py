@@ -59,8 +59,14 @@ def summarise(ds: ZhangDataset) -> dict[str, Any]:
             }
             for _, f in sorted(env.flights.items())
         ]
-        envs.append({"environment": e, "site": None if env.site is None else env.site.value,
-                     "anchors_m": env.anchors.positions.tolist(), "flights": flights})
+        envs.append(
+            {
+                "environment": e,
+                "site": None if env.site is None else env.site.value,
+                "anchors_m": env.anchors.positions.tolist(),
+                "flights": flights,
+            }
+        )
     return {
         "root": str(ds.root),
         "files_read": ds.files_read,
@@ -77,17 +83,28 @@ def _run_check(args: argparse.Namespace) -> int:
         report = check_dataset(args.root, static=not args.no_static, progress=progress)
     elapsed = time.perf_counter() - start
     if args.format == "json":
-        print(json.dumps({
-            "root": str(report.root), "files_read": report.files_read, "seconds": round(elapsed, 3),
-            "problems": [{"kind": p.kind.value, "path": p.path, "variable": p.variable, "message": p.message}
-                         for p in report.problems],
-        }, indent=2))
+        print(
+            json.dumps(
+                {
+                    "root": str(report.root),
+                    "files_read": report.files_read,
+                    "seconds": round(elapsed, 3),
+                    "problems": [
+                        {"kind": p.kind.value, "path": p.path, "variable": p.variable, "message": p.message}
+                        for p in report.problems
+                    ],
+                },
+                indent=2,
+            )
+        )
     else:
         for p in report.problems:
             print(f"{p.kind.value}: {p.message}")
         flights = len(report.dataset.flights)
-        print(f"{len(report.problems)} problem(s) in {report.files_read} files read "
-              f"({flights} flights, {len(report.dataset.static)} static captures) in {elapsed:.2f} s")
+        print(
+            f"{len(report.problems)} problem(s) in {report.files_read} files read "
+            f"({flights} flights, {len(report.dataset.static)} static captures) in {elapsed:.2f} s"
+        )
     return 0 if report.ok else 1
 
 
@@ -103,8 +120,10 @@ def _run_info(args: argparse.Namespace) -> int:
         print(f"Environment{env['environment']} ({env['site'] or 'unknown site'}), 8 anchors")
         for f in env["flights"]:
             chans = ",".join(str(c) for c in f["channels"]) or "none"
-            print(f"  {f['name']}: {f['planned_points']} planned points, {f['uavs']} UAVs, "
-                  f"{f['measured_points']} measured points, channels {chans}")
+            print(
+                f"  {f['name']}: {f['planned_points']} planned points, {f['uavs']} UAVs, "
+                f"{f['measured_points']} measured points, channels {chans}"
+            )
     print(f"static ranging: {info['static_captures']} captures, {info['static_frames']} frames")
     print(f"{info['problems']} problem(s); run 'uwbswarm dataset check' to list them")
     return 0
@@ -115,12 +134,23 @@ def _run_convert(args: argparse.Namespace) -> int:
         ds = read_dataset(args.root, static=not args.no_static, progress=progress)
     report = convert_dataset(ds, args.output, table_format=args.table_format, tum=not args.no_tum)
     if args.format == "json":
-        print(json.dumps({"output": str(report.output), "files": [str(f) for f in report.files],
-                          "range_rows": report.range_rows, "static_rows": report.static_rows,
-                          "problems": [p.message for p in ds.problems]}, indent=2))
+        print(
+            json.dumps(
+                {
+                    "output": str(report.output),
+                    "files": [str(f) for f in report.files],
+                    "range_rows": report.range_rows,
+                    "static_rows": report.static_rows,
+                    "problems": [p.message for p in ds.problems],
+                },
+                indent=2,
+            )
+        )
     else:
-        print(f"wrote {len(report.files)} files to {report.output} ({report.range_rows} range rows, "
-              f"{report.static_rows} static rows)")
+        print(
+            f"wrote {len(report.files)} files to {report.output} ({report.range_rows} range rows, "
+            f"{report.static_rows} static rows)"
+        )
         for p in ds.problems:
             print(f"warning: {p.message}", file=sys.stderr)
     return 0
@@ -143,7 +173,9 @@ def register(sub: Any) -> None:
     add_format_option(info)
     info.set_defaults(func=_run_info)
 
-    conv = actions.add_parser("convert", help="tidy CSV/Parquet tables and TUM trajectories, one folder per flight")
+    conv = actions.add_parser(
+        "convert", help="tidy CSV/Parquet tables and TUM trajectories, one folder per flight"
+    )
     conv.add_argument("root", help="the Data_set/ folder")
     conv.add_argument("-o", "--output", required=True, help="output folder")
     conv.add_argument("--table-format", choices=("csv", "parquet"), default="csv", help="table file format")

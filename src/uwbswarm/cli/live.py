@@ -92,7 +92,9 @@ def _run(args: argparse.Namespace) -> int:
         if args.udp is not None:
             sinks.append(UdpJsonSink(args.udp))
         if args.mavlink:
-            sinks.append(MavlinkSink(args.mavlink, MavlinkMessage.parse(args.mavlink_message), _origin(args.origin)))
+            sinks.append(
+                MavlinkSink(args.mavlink, MavlinkMessage.parse(args.mavlink_message), _origin(args.origin))
+            )
         table_stream = sys.stderr if args.json else sys.stdout
         if not args.quiet and (not args.json or table_stream.isatty()):
             sinks.append(TerminalTable(table_stream, ansi=table_stream.isatty()))
@@ -125,25 +127,34 @@ def register(sub: Any) -> None:
     parser = sub.add_parser(
         "live",
         help="real-time positions from a LinkTrack, the emulator or a replay",
-        description="Decode, solve and track in real time; print, stream (JSON, UDP, MAVLink) and serve a web view.",
+        description="Decode, solve and track in real time; print, stream (JSON, UDP, MAVLink), serve a page.",
     )
     parser.add_argument("port", nargs="?", help="serial device, pseudo-terminal, or replay:capture.bin")
     parser.add_argument("--anchors", help="anchors table (CSV/Parquet: anchor_id, x, y, z in m)")
-    parser.add_argument("--method", default="auto", help="positioning method of uwbswarm.solvers (default auto)")
+    parser.add_argument(
+        "--method", default="auto", help="positioning method of uwbswarm.solvers (default auto)"
+    )
     parser.add_argument("--track", default="ekf", choices=[m.value for m in TrackMode], help="filter per UAV")
     parser.add_argument("--sigma", type=float, default=0.1, help="range standard deviation, m (default 0.1)")
     parser.add_argument("--serve", metavar="[HOST]:PORT", help="serve the live web view (e.g. :8765)")
     parser.add_argument("--record", metavar="FILE", help="write every byte read to a raw capture")
     parser.add_argument("--json", action="store_true", help="newline-delimited JSON fixes on stdout")
-    parser.add_argument("-o", "--output", metavar="FILE", help="also write the JSON fixes to FILE (a fixes file)")
+    parser.add_argument(
+        "-o", "--output", metavar="FILE", help="also write the JSON fixes to FILE (a fixes file)"
+    )
     parser.add_argument("--udp", metavar="HOST:PORT", help="send each JSON fix as a UDP datagram")
     parser.add_argument("--mavlink", action="append", metavar="[TAG=]udpout:HOST:PORT", help="MAVLink output")
     parser.add_argument(
-        "--mavlink-message", default="vision", choices=[m.value for m in MavlinkMessage], help="MAVLink message"
+        "--mavlink-message",
+        default="vision",
+        choices=[m.value for m in MavlinkMessage],
+        help="MAVLink message",
     )
     parser.add_argument("--origin", metavar="LAT,LON,HEIGHT", help="geodetic origin of the anchors (for gps)")
     parser.add_argument("--duration", type=float, help="stop after S seconds")
     parser.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
     parser.add_argument("--stall", type=float, default=1.0, help="report a stall after S s without data")
-    parser.add_argument("--playback", metavar="FIXES", help="serve a finished run (fixes file) instead of PORT")
+    parser.add_argument(
+        "--playback", metavar="FIXES", help="serve a finished run (fixes file) instead of PORT"
+    )
     parser.set_defaults(func=_run)

@@ -20,11 +20,26 @@ from uwbswarm.errors import UwbSwarmError
 __all__ = ["build_parser", "main"]
 
 #: Subcommand modules, in the order they appear in ``uwbswarm --help``.
-COMMANDS: tuple[str, ...] = ("info", "evaluate", "record", "emulate", "demo")
+COMMANDS: tuple[str, ...] = (
+    "info",
+    "decode",
+    "evaluate",
+    "record",
+    "emulate",
+    "demo",
+    "live",
+    "dataset",
+    "validate",
+)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Build the top-level parser with every registered subcommand."""
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """Build the top-level parser.
+
+    When ``argv`` names a subcommand only that module is imported, so a command does not pay for the
+    imports of all the others (matplotlib, scipy.stats, dask...); otherwise (``--help``, no command) every
+    subcommand is registered.
+    """
     parser = argparse.ArgumentParser(
         prog="uwbswarm",
         description="UWB cooperative navigation and positioning of UAV clusters.",
@@ -34,7 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     verbosity.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     verbosity.add_argument("-q", "--quiet", action="store_true", help="no progress bars, warnings only")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMANDS:
+    chosen = [a for a in (argv or ()) if a in COMMANDS][:1]
+    for name in chosen or COMMANDS:
         module = importlib.import_module(f"uwbswarm.cli.{name}")
         module.register(sub)
     return parser
@@ -42,7 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the process exit code."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")

@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.errors import ConfigError
+from uwbswarm.solvers import LOSS_CONSTANTS
 
 __all__ = ["DEFAULT_SCALE", "Loss", "as_loss", "loss_rho", "loss_weights"]
 
@@ -21,7 +22,10 @@ FloatArray = npt.NDArray[np.float64]
 
 
 class Loss(StrEnum):
-    """Robust loss names (same spelling as in ``uwbswarm.solvers``)."""
+    """Robust loss names: ``l2`` plus the M-estimators of ``uwbswarm.solvers.Loss`` (same spelling).
+
+    Kept separate from the solvers' enum because that one has ``auto`` (their fault-exclusion pipeline),
+    which has no meaning for a joint problem, and lacks plain least squares."""
 
     L2 = "l2"
     HUBER = "huber"
@@ -29,7 +33,10 @@ class Loss(StrEnum):
     TUKEY = "tukey"
 
 
-DEFAULT_SCALE: dict[Loss, float] = {Loss.L2: 1.0, Loss.HUBER: 1.345, Loss.CAUCHY: 2.385, Loss.TUKEY: 4.685}
+#: Loss constants in sigmas: the solvers' 95 %-efficiency values (l2 has none; 1 is a placeholder).
+DEFAULT_SCALE: dict[Loss, float] = {Loss.L2: 1.0} | {
+    Loss(key.value): float(value) for key, value in LOSS_CONSTANTS.items()
+}
 
 
 def as_loss(value: Loss | str) -> Loss:

@@ -27,10 +27,12 @@ from uwbswarm.errors import ConfigError, GeometryError
 __all__ = ["anchor_range_factor", "range_noise", "solve_cluster_gtsam"]
 
 FloatArray = npt.NDArray[np.float64]
+#: What GTSAM passes to a custom error function: a list to fill with Jacobians, or None.
+Jacobians = list[FloatArray] | None
 
 _MIN_RANGE_M = 1e-9
 
-ErrorFunction = Callable[[gtsam.CustomFactor, gtsam.Values, list[FloatArray] | None], FloatArray]
+ErrorFunction = Callable[[gtsam.CustomFactor, gtsam.Values, Jacobians], FloatArray]
 
 
 def range_noise(

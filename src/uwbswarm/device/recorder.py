@@ -30,7 +30,7 @@ import serial
 from uwbswarm.device.nodes import nodes_seen
 from uwbswarm.device.serial_port import DEFAULT_BAUD, open_serial
 from uwbswarm.errors import ConfigError, DeviceError
-from uwbswarm.protocol import StreamDecoder
+from uwbswarm.protocol import Frame, StreamDecoder
 
 __all__ = ["RecordResult", "RecordSummary", "Recorder", "StopReason", "record"]
 
@@ -63,7 +63,8 @@ class RecordSummary:
     frames_by_type : dict of str to int
         Complete, verified frames per frame type name (``ANCHOR_FRAME0``...).
     rates_hz : dict of str to float, frames per second
-        Frames per type over the last update interval (over the whole run in a final summary).
+        Frames per type over the last update interval; in a final summary, over the span from the first
+        to the last frame of that type.
     tags_seen, anchors_seen : tuple of int
         Node ids seen as tags and as anchors, sorted.
     bytes_skipped : int
@@ -151,6 +152,8 @@ class _Tally:
     anchors: set[int] = field(default_factory=set)
     last_counts: dict[str, int] = field(default_factory=dict)
     last_time: float = 0.0
+    first_seen: dict[str, float] = field(default_factory=dict)
+    last_seen: dict[str, float] = field(default_factory=dict)
 
 
 class Recorder:
@@ -214,13 +217,14 @@ class Recorder:
     def is_open(self) -> bool:
         return self._serial is not None
 
-    def poll(self) -> int:
+    def poll(self) -> list[Frame]:
         """Read what the port has (waiting at most ``read_timeout_s``), store it and decode it.
 
         Returns
         -------
-        int
-            Bytes read this time (0 on a timeout).
+        list of Frame
+            The frames completed by the bytes read this time, in order (empty on a timeout). The bytes
+            themselves are already in the capture; :attr:`bytes_in` counts them.
 
         Raises
         ------
@@ -238,14 +242,20 @@ class Recorder:
         except (serial.SerialException, OSError) as err:
             raise DeviceError(f"serial port {self.port!r} stopped delivering data: {err}") from err
         if not chunk:
-            return 0
+            return []
         self._write(chunk)
         self.bytes_in += len(chunk)
-        for frame in self.decoder.feed(chunk):
+        now = time.monotonic()
+        tally = self._tally
+        frames = self.decoder.feed(chunk)
+        for frame in frames:
             tags, anchors = nodes_seen(frame)
-            self._tally.tags.update(tags)
-            self._tally.anchors.update(anchors)
-        return len(chunk)
+            tally.tags.update(tags)
+            tally.anchors.update(anchors)
+            name = frame.FRAME_TYPE.name
+            tally.first_seen.setdefault(name, now)
+            tally.last_seen[name] = now
+        return frames
 
     def _write(self, chunk: bytes) -> None:
         view = memoryview(chunk)
@@ -262,8 +272,11 @@ class Recorder:
         stats = self.decoder.stats
         counts = {_type_name(k): int(v) for k, v in stats.frames_by_type.items() if v}
         if whole_run:
-            span = max(now - self._t0, 1e-9)
-            rates = {k: v / span for k, v in counts.items()}
+            # (n - 1) frames in the time from the first to the last: not diluted by the wait for the first
+            rates = {}
+            for k, v in counts.items():
+                span = self._tally.last_seen.get(k, 0.0) - self._tally.first_seen.get(k, 0.0)
+                rates[k] = (v - 1) / span if v > 1 and span > 0 else 0.0
         else:
             span = max(now - self._tally.last_time, 1e-9)
             rates = {k: (v - self._tally.last_counts.get(k, 0)) / span for k, v in counts.items()}
@@ -371,8 +384,8 @@ def record(
                 reason = StopReason.DISCONNECTED
                 break
             if on_update is not None and time.monotonic() >= next_update:
-                next_update += update_interval_s
                 on_update(rec.summary())
+                next_update = time.monotonic() + update_interval_s
     except KeyboardInterrupt:
         reason = StopReason.INTERRUPTED
     finally:

@@ -27,6 +27,7 @@ import numpy.typing as npt
 from uwbswarm.device.framing import split_frames
 from uwbswarm.device.scene import MovingScene
 from uwbswarm.errors import ConfigError
+from uwbswarm.protocol.capture import read_capture
 from uwbswarm.protocol.frames import encode_frame
 from uwbswarm.protocol.linktrack import AnchorFrame0
 from uwbswarm.protocol.node import NodeFrame2, NodeFrame3
@@ -208,13 +209,7 @@ class ReplaySource:
         self.rate_hz = _check_rate(rate_hz)
         self.pacing = Pacing(pacing)
         self.loop = loop
-        if isinstance(capture, bytes | bytearray):
-            data = bytes(capture)
-        else:
-            # Imported here: reading the hex .mat form pulls in scipy/h5py, which a scene never needs.
-            from uwbswarm.protocol.capture import read_capture
-
-            data = read_capture(Path(capture))
+        data = bytes(capture) if isinstance(capture, bytes | bytearray) else read_capture(Path(capture))
         name = "capture bytes" if isinstance(capture, bytes | bytearray) else str(capture)
         pieces = split_frames(data)
         if not pieces:

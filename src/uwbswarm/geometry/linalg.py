@@ -21,6 +21,7 @@ __all__ = [
     "cond_sym",
     "eigvals_sym",
     "inv_sym",
+    "matvec",
     "range_sigma",
 ]
 
@@ -90,30 +91,48 @@ def inv_sym(a: FloatArray) -> tuple[FloatArray, FloatArray]:
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = np.where(det != 0.0, 1.0 / det, np.nan)[..., None, None]
         return inv, det
+    cof = np.empty(a.shape, dtype=np.float64)
     if d == 2:
         a00, a01, a11 = a[..., 0, 0], a[..., 0, 1], a[..., 1, 1]
         det = a00 * a11 - a01 * a01
-        cof = np.stack([np.stack([a11, -a01], -1), np.stack([-a01, a00], -1)], -2)
+        cof[..., 0, 0], cof[..., 1, 1] = a11, a00
+        cof[..., 0, 1] = cof[..., 1, 0] = -a01
     elif d == 3:
         a00, a01, a02 = a[..., 0, 0], a[..., 0, 1], a[..., 0, 2]
         a11, a12, a22 = a[..., 1, 1], a[..., 1, 2], a[..., 2, 2]
         c00 = a11 * a22 - a12 * a12
         c01 = a02 * a12 - a01 * a22
         c02 = a01 * a12 - a02 * a11
-        c11 = a00 * a22 - a02 * a02
-        c12 = a01 * a02 - a00 * a12
-        c22 = a00 * a11 - a01 * a01
         det = a00 * c00 + a01 * c01 + a02 * c02
-        cof = np.stack(
-            [np.stack([c00, c01, c02], -1), np.stack([c01, c11, c12], -1), np.stack([c02, c12, c22], -1)], -2
-        )
+        cof[..., 0, 0] = c00
+        cof[..., 1, 1] = a00 * a22 - a02 * a02
+        cof[..., 2, 2] = a00 * a11 - a01 * a01
+        cof[..., 0, 1] = cof[..., 1, 0] = c01
+        cof[..., 0, 2] = cof[..., 2, 0] = c02
+        cof[..., 1, 2] = cof[..., 2, 1] = a01 * a02 - a00 * a12
     else:
         det = np.linalg.det(a)
         with np.errstate(invalid="ignore"):
             return np.linalg.pinv(a, hermitian=True), det
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(det != 0.0, 1.0 / det, np.nan)
-    return cof * scale[..., None, None], det
+    cof *= scale[..., None, None]
+    return cof, det
+
+
+def matvec(a: FloatArray, v: FloatArray) -> FloatArray:
+    """``a @ v`` for stacks of small matrices (..., D, D) and vectors (..., D), written out per entry.
+
+    NumPy reduces a length-3 axis slowly; D^2 whole-array multiply-adds are several times faster.
+    """
+    d = a.shape[-1]
+    out = np.empty(v.shape, dtype=np.float64)
+    for i in range(d):
+        acc = a[..., i, 0] * v[..., 0]
+        for j in range(1, d):
+            acc += a[..., i, j] * v[..., j]
+        out[..., i] = acc
+    return out
 
 
 def eigvals_sym(a: FloatArray) -> FloatArray:
@@ -145,8 +164,10 @@ def eigvals_sym(a: FloatArray) -> FloatArray:
     phi = np.arccos(np.clip(r, -1.0, 1.0)) / 3.0
     e_hi = q + 2.0 * p * np.cos(phi)
     e_lo = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
-    e_mid = 3.0 * q - e_hi - e_lo
-    return np.stack([e_lo, e_mid, e_hi], -1)
+    out = np.empty((*q.shape, 3), dtype=np.float64)
+    out[..., 0], out[..., 2] = e_lo, e_hi
+    out[..., 1] = 3.0 * q - e_hi - e_lo
+    return out
 
 
 def cond_sym(a: FloatArray) -> FloatArray:

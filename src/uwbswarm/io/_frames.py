@@ -11,27 +11,27 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.errors import DatasetError, FrameError
-from uwbswarm.protocol.linktrack import AnchorFrame0
 from uwbswarm.protocol.bulk import decode_anchor_frames
 from uwbswarm.protocol.capture import bytes_to_hex_chars, hex_chars_to_bytes
+from uwbswarm.protocol.linktrack import AnchorFrame0
 
-__all__ = ["chars_to_bytes", "bytes_to_chars", "decode_stream", "encode_positional", "positional_dis_cm"]
+__all__ = ["bytes_to_chars", "chars_to_bytes", "decode_stream", "encode_positional", "positional_dis_cm"]
 
 
 def chars_to_bytes(chars: npt.NDArray[np.generic], where: str) -> bytes:
     """MATLAB char (N, 2) hex rows to N bytes; DatasetError naming ``where`` and the row on a bad digit.
 
-    The 1,120 static captures are 81,920 rows each, so the common case takes a fast path: the code points as
-    ASCII text through :meth:`bytes.fromhex` (C speed, and it validates the digits). A length check catches the
-    whitespace fromhex would skip; anything unusual goes to the protocol's converter, whose messages name the
-    bad row.
+    The 1,120 static captures are 81,920 rows each, so the common case takes a fast path: the code points
+    as ASCII text through :meth:`bytes.fromhex` (C speed, and it validates the digits). A length check
+    catches the whitespace fromhex would skip; anything unusual goes to the protocol's converter, whose
+    messages name the bad row.
     """
     a = np.asarray(chars)
     if a.ndim == 2 and a.shape[1] == 2 and a.dtype == np.dtype("<U1"):
         codes = a.view(np.uint32)
         if codes.size and int(codes.max()) < 128:
             try:
-                out = bytes.fromhex(codes.astype(np.uint8).tobytes(order="C").decode("ascii"))
+                out = bytes.fromhex(codes.astype(np.uint8, order="C").tobytes().decode("ascii"))
             except ValueError:
                 out = b""
             if len(out) == a.shape[0]:

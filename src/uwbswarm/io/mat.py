@@ -3,16 +3,16 @@
 Every variable comes back as a NumPy array whose shape is the shape MATLAB's ``size`` reports
 (at least two dimensions; an ``r×c`` char array is ``(r, c)`` of dtype ``<U1``), whatever the file version:
 
-===========  ==============================================  ==================================================
+===========  ==============================================  =================================================
 version      how it is read                                  what needs care
-===========  ==============================================  ==================================================
+===========  ==============================================  =================================================
 v5 / v7      :func:`scipy.io.loadmat` with                   scipy joins char rows into strings unless asked
              ``chars_as_strings=False``                      not to; it already returns MATLAB's shape
 v7.3         :mod:`h5py`: one dataset per variable, with     HDF5 stores the column-major array with its
              attribute ``MATLAB_class``                      dimensions reversed, so each array is transposed;
                                                              chars are uint16 code units; empty arrays store
                                                              their size instead of data (``MATLAB_empty``)
-===========  ==============================================  ==================================================
+===========  ==============================================  =================================================
 
 The writers produce files MATLAB reads: :func:`save_mat` writes v5 (compressed, as MATLAB's default ``-v7``
 does) and :func:`save_mat_v73` writes the HDF5 layout of ``save -v7.3`` (512-byte MATLAB header as the HDF5
@@ -42,7 +42,7 @@ __all__ = [
 ]
 
 #: NumPy dtype -> MATLAB class name, for messages and for the v7.3 writer.
-_MATLAB_CLASS = {
+_MATLAB_CLASS: dict[np.dtype[np.generic], str] = {
     np.dtype(np.float64): "double",
     np.dtype(np.float32): "single",
     np.dtype(np.uint8): "uint8",
@@ -55,7 +55,7 @@ _MATLAB_CLASS = {
     np.dtype(np.int64): "int64",
     np.dtype(np.bool_): "logical",
 }
-_NUMPY_DTYPE = {name: dtype for dtype, name in _MATLAB_CLASS.items()}
+_NUMPY_DTYPE: dict[str, np.dtype[np.generic]] = {name: dtype for dtype, name in _MATLAB_CLASS.items()}
 
 _HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 _SKIPPED_H5 = ("#refs#", "#subsystem#")
@@ -122,7 +122,9 @@ def _load_v73(path: Path, wanted: list[str] | None) -> dict[str, npt.NDArray[np.
                 continue
             node = f[name]
             if not isinstance(node, h5py.Dataset):
-                raise DatasetError(f"{path}: variable {name!r} is a struct or cell; only plain arrays are read")
+                raise DatasetError(
+                    f"{path}: variable {name!r} is a struct or cell; only plain arrays are read"
+                )
             out[name] = _h5_array(path, name, node)
     return out
 
@@ -145,12 +147,14 @@ def _h5_array(path: Path, name: str, ds: h5py.Dataset) -> npt.NDArray[np.generic
     if cls == "logical":
         return data.astype(np.bool_)
     if cls not in _NUMPY_DTYPE:
-        raise DatasetError(f"{path}: variable {name!r} has MATLAB class {cls!r}; only numeric and char are read")
+        raise DatasetError(
+            f"{path}: variable {name!r} has MATLAB class {cls!r}; only numeric and char are read"
+        )
     return data.astype(_NUMPY_DTYPE[cls], copy=False)
 
 
 def char_rows(array: npt.NDArray[np.generic]) -> npt.NDArray[np.str_]:
-    """Turn a MATLAB char array ``(r, c)`` of ``<U1`` into the ``(r,)`` array of ``<Uc`` strings savemat wants."""
+    """A MATLAB char array ``(r, c)`` of ``<U1`` as the ``(r,)`` array of ``<Uc`` strings savemat wants."""
     a = np.ascontiguousarray(array, dtype="<U1")
     if a.ndim != 2:
         raise DatasetError(f"char array has shape {a.shape}; expected (rows, columns)")
@@ -168,7 +172,8 @@ def save_mat(path: str | Path, variables: Mapping[str, npt.NDArray[np.generic]])
     prepared: dict[str, npt.NDArray[np.generic]] = {}
     for name, value in variables.items():
         arr = np.asarray(value)
-        prepared[name] = char_rows(arr) if arr.dtype.kind == "U" else arr
+        # savemat writes an (r,) array of c-character strings as char r×c; a 2-D '<U1' array needs joining first.
+        prepared[name] = char_rows(arr) if arr.dtype.kind == "U" and arr.ndim == 2 else arr
     scipy.io.savemat(path, prepared, format="5", do_compression=True, oned_as="column")
     return path
 
@@ -195,7 +200,9 @@ def save_mat_v73(path: str | Path, variables: Mapping[str, npt.NDArray[np.generi
             elif arr.dtype in _MATLAB_CLASS:
                 data = arr
             else:
-                raise DatasetError(f"{path}: cannot store variable {name!r} of dtype {arr.dtype} in a MAT-file")
+                raise DatasetError(
+                    f"{path}: cannot store variable {name!r} of dtype {arr.dtype} in a MAT-file"
+                )
             ds = f.create_dataset(name, data=np.ascontiguousarray(data.T))
             ds.attrs["MATLAB_class"] = np.bytes_(cls)
             if cls == "char":

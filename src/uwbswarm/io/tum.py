@@ -1,8 +1,8 @@
 """TUM RGB-D trajectory files (``timestamp tx ty tz qx qy qz qw``), the format evo's ``evo_ape tum`` reads.
 
 One pose per line, space separated: time in seconds, position in metres, orientation as a unit quaternion in
-x, y, z, w order. Lines starting with ``#`` are comments. UWB fixes carry no orientation, so the writer puts the
-identity quaternion (0, 0, 0, 1) unless one is given.
+x, y, z, w order. Lines starting with ``#`` are comments. UWB fixes carry no orientation, so the writer puts
+the identity quaternion (0, 0, 0, 1) unless one is given.
 """
 
 from __future__ import annotations
@@ -69,22 +69,31 @@ def write_tum(
     t = np.asarray(timestamps, dtype=np.float64)
     p = np.asarray(positions, dtype=np.float64)
     n = len(t)
-    q = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)) if quaternions is None else np.asarray(quaternions, dtype=np.float64)
+    q = (
+        np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+        if quaternions is None
+        else np.asarray(quaternions, dtype=np.float64)
+    )
     if t.shape != (n,) or p.shape != (n, 3) or q.shape != (n, 4):
         raise DatasetError(
-            f"{path}: timestamps {t.shape}, positions {p.shape}, quaternions {q.shape}; expected (N,), (N, 3), (N, 4)"
+            f"{path}: timestamps {t.shape}, positions {p.shape}, quaternions {q.shape}; "
+            "expected (N,), (N, 3), (N, 4)"
         )
     finite = np.isfinite(p).all(axis=1) & np.isfinite(t)
     if not finite.all():
         if not skip_nan:
             row = int(np.flatnonzero(~finite)[0])
-            raise DatasetError(f"{path}: pose {row} is not finite ({t[row]}, {p[row].tolist()}); use skip_nan=True")
+            raise DatasetError(
+                f"{path}: pose {row} is not finite ({t[row]}, {p[row].tolist()}); use skip_nan=True"
+            )
         t, p, q = t[finite], p[finite], q[finite]
     if np.any(np.diff(t) <= 0):
         raise DatasetError(f"{path}: timestamps must be strictly increasing")
     norms = np.linalg.norm(q, axis=1)
     if np.any(np.abs(norms - 1.0) > QUATERNION_NORM_ATOL):
-        raise DatasetError(f"{path}: quaternion norms {norms.min():.6g}..{norms.max():.6g}; expected unit quaternions")
+        raise DatasetError(
+            f"{path}: quaternion norms {norms.min():.6g}..{norms.max():.6g}; expected unit quaternions"
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savetxt(path, np.column_stack([t, p, q]), fmt="%.9f", header="timestamp tx ty tz qx qy qz qw")
     return path

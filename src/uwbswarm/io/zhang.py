@@ -13,8 +13,8 @@ variable's MATLAB class and shape, and cross-checks the copies the dataset holds
 A structural fault (missing file or variable, wrong class or shape, unreadable file) raises
 :class:`~uwbswarm.errors.DatasetError` naming the path, the variable, what was found and what was expected;
 with ``strict=False`` (what :func:`check_dataset` uses) it is recorded and reading goes on. Cross-check
-mismatches and malformed frames never raise: they are listed in :attr:`ZhangDataset.problems`, so a caller sees
-both copies disagree instead of the reader silently preferring one.
+mismatches and malformed frames never raise: they are listed in :attr:`ZhangDataset.problems`, so a caller
+sees both copies disagree instead of the reader silently preferring one.
 """
 
 from __future__ import annotations
@@ -91,7 +91,6 @@ class _Tree:
         self._loaded: dict[Path, _Loaded] = {}
         self._resolved: dict[str, Path | None] = {}
 
-    # --- folders -----------------------------------------------------------------------------------------------
     def listing(self, folder: Path) -> dict[str, tuple[str, bool]]:
         """``{lower-case name: (real name, is a folder)}`` of a folder (empty if absent)."""
         if folder not in self._listing:
@@ -130,8 +129,9 @@ class _Tree:
         """Real names of the files in ``rel`` (sorted)."""
         return self._names(rel, False)
 
-    # --- problems ----------------------------------------------------------------------------------------------
-    def problem(self, kind: ProblemKind, rel: str, variable: str | None, message: str, raises: bool = True) -> None:
+    def problem(
+        self, kind: ProblemKind, rel: str, variable: str | None, message: str, raises: bool = True
+    ) -> None:
         """Record a problem; structural ones raise at once in strict mode."""
         if raises and self.strict:
             raise DatasetError(message)
@@ -140,7 +140,6 @@ class _Tree:
     def full(self, rel: str) -> str:
         return str(self.root / rel)
 
-    # --- loading -----------------------------------------------------------------------------------------------
     def prefetch(self, specs: Sequence[L.FileSpec]) -> None:
         """Load every existing file of ``specs`` in a thread pool (zlib and file reads release the GIL)."""
         paths = [p for p in (self.resolve(s.path) for s in specs) if p is not None and p not in self._loaded]
@@ -176,8 +175,12 @@ class _Tree:
         full = self.full(spec.path)
         path = self.resolve(spec.path)
         if path is None:
-            self.problem(ProblemKind.MISSING_FILE, spec.path, spec.variable,
-                         f"{full}: no such file; expected variable {spec.variable!r} {spec.expected()}")
+            self.problem(
+                ProblemKind.MISSING_FILE,
+                spec.path,
+                spec.variable,
+                f"{full}: no such file; expected variable {spec.variable!r} {spec.expected()}",
+            )
             return None
         if path not in self._loaded:
             self.prefetch([spec])
@@ -191,22 +194,33 @@ class _Tree:
             same = [k for k in loaded if k.lower() == spec.variable.lower()]
             value = loaded[same[0]] if len(same) == 1 else None
         if value is None:
-            self.problem(ProblemKind.MISSING_VARIABLE, spec.path, spec.variable,
-                         f"{full}: no variable {spec.variable!r} (found {sorted(loaded)}); "
-                         f"expected {spec.expected()}")
+            self.problem(
+                ProblemKind.MISSING_VARIABLE,
+                spec.path,
+                spec.variable,
+                f"{full}: no variable {spec.variable!r} (found {sorted(loaded)}); expected {spec.expected()}",
+            )
             return None
         found_class = matlab_class(value)
         shape_ok = len(value.shape) == len(spec.shape) and all(
             d is None or d == f for d, f in zip(spec.shape, value.shape, strict=True)
         )
         if found_class != spec.mclass:
-            self.problem(ProblemKind.DTYPE, spec.path, spec.variable,
-                         f"{full}: variable {spec.variable!r} is {found_class} {value.shape}; "
-                         f"expected {spec.expected()}")
+            self.problem(
+                ProblemKind.DTYPE,
+                spec.path,
+                spec.variable,
+                f"{full}: variable {spec.variable!r} is {found_class} {value.shape}; "
+                f"expected {spec.expected()}",
+            )
             return None
         if not shape_ok:
-            self.problem(ProblemKind.SHAPE, spec.path, spec.variable,
-                         f"{full}: variable {spec.variable!r} has shape {value.shape}; expected {spec.expected()}")
+            self.problem(
+                ProblemKind.SHAPE,
+                spec.path,
+                spec.variable,
+                f"{full}: variable {spec.variable!r} has shape {value.shape}; expected {spec.expected()}",
+            )
             return None
         return value
 
@@ -233,7 +247,9 @@ def _numbered(names: Sequence[str], pattern: re.Pattern[str]) -> dict[int, str]:
 
 
 class _Reader:
-    def __init__(self, root: Path, strict: bool, static: bool, workers: int, progress: Progress | None) -> None:
+    def __init__(
+        self, root: Path, strict: bool, static: bool, workers: int, progress: Progress | None
+    ) -> None:
         self.tree = _Tree(root, strict, workers, progress)
         self.static = static
         self.checker = CrossChecker(self.tree.problem, self.tree.full)
@@ -263,10 +279,11 @@ class _Reader:
         static = tuple(s for s in (self._read_static(*c) for c in captures) if s is not None)
         return ZhangDataset(environments, static, tuple(tree.problems), tree.root, tree.files_read)
 
-    # --- discovery ---------------------------------------------------------------------------------------------
     def _discover_env(self, e: int) -> tuple[dict[str, dict[str, object]], list[L.FileSpec]]:
         tree = self.tree
-        flights = set(tree.subdirs(f"Environment{e}/Flying_path")) | set(tree.subdirs(f"Raw_data/Environment{e}"))
+        flights = set(tree.subdirs(f"Environment{e}/Flying_path")) | set(
+            tree.subdirs(f"Raw_data/Environment{e}")
+        )
         specs = [L.anchors_file(e)]
         info: dict[str, dict[str, object]] = {}
         for name in sorted(flights):
@@ -276,14 +293,24 @@ class _Reader:
             for p, folder in points.items():
                 found: set[int] = set()
                 for sub in L.POINT_FOLDERS:
-                    found |= set(_numbered(tree.files(f"Raw_data/Environment{e}/{name}/{folder}/{sub}"),
-                                           L.CHANNEL_FILE))
+                    found |= set(
+                        _numbered(
+                            tree.files(f"Raw_data/Environment{e}/{name}/{folder}/{sub}"), L.CHANNEL_FILE
+                        )
+                    )
                 channels_of[p] = found
             flight_channels: set[int] = set()
             for sub in L.POINT_FOLDERS:
-                flight_channels |= set(_numbered(tree.files(f"Raw_data/Environment{e}/{name}/{sub}"), L.CHANNEL_FILE))
+                flight_channels |= set(
+                    _numbered(tree.files(f"Raw_data/Environment{e}/{name}/{sub}"), L.CHANNEL_FILE)
+                )
             channels = sorted(set().union(*channels_of.values(), flight_channels))
-            info[name] = {"uavs": sorted(uavs), "points": points, "channels_of": channels_of, "channels": channels}
+            info[name] = {
+                "uavs": sorted(uavs),
+                "points": points,
+                "channels_of": channels_of,
+                "channels": channels,
+            }
             specs += [L.planned_file(e, name, k) for k in uavs]
             for p, chans in channels_of.items():
                 specs += [L.point_file(e, name, p, c, kind) for c in chans for kind in L.Kind]
@@ -304,9 +331,13 @@ class _Reader:
                 if not s:
                     continue
                 if L.Site(s.group(1)) is not site:
-                    tree.problem(ProblemKind.LAYOUT, f"{base}/{site_dir}/{set_dir}", None,
-                                 f"{tree.full(f'{base}/{site_dir}/{set_dir}')}: a {s.group(1)} folder inside "
-                                 f"{site_dir}; expected {site.value}_LOS_CH<c> or {site.value}_NLOS_CH<c>")
+                    tree.problem(
+                        ProblemKind.LAYOUT,
+                        f"{base}/{site_dir}/{set_dir}",
+                        None,
+                        f"{tree.full(f'{base}/{site_dir}/{set_dir}')}: a {s.group(1)} folder inside "
+                        f"{site_dir}; expected {site.value}_LOS_CH<c> or {site.value}_NLOS_CH<c>",
+                    )
                     continue
                 prop, channel = L.Propagation(s.group(2)), int(s.group(3))
                 for d_dir in tree.subdirs(f"{base}/{site_dir}/{set_dir}"):
@@ -318,7 +349,6 @@ class _Reader:
                         out.append((key, L.static_file(site, prop, channel, int(d_dir), n)))
         return out
 
-    # --- environments and flights ------------------------------------------------------------------------------
     def _read_env(self, e: int, info: dict[str, dict[str, object]]) -> Environment | None:
         anchors = self.tree.variable(L.anchors_file(e))
         flights = {}
@@ -335,12 +365,20 @@ class _Reader:
         rel = f"Environment{e}/Flying_path/{name}"
         if not uavs:
             if tree.resolve(f"Raw_data/Environment{e}/{name}") is not None:
-                tree.problem(ProblemKind.MISSING_FILE, rel, None,
-                             f"{tree.full(rel)}: no Position_UAV<k>.mat files; expected the planned trajectory")
+                tree.problem(
+                    ProblemKind.MISSING_FILE,
+                    rel,
+                    None,
+                    f"{tree.full(rel)}: no Position_UAV<k>.mat files; expected the planned trajectory",
+                )
             return None
         if uavs != list(range(1, len(uavs) + 1)):
-            tree.problem(ProblemKind.LAYOUT, rel, None,
-                         f"{tree.full(rel)}: UAV files {uavs}; expected Position_UAV1..{max(uavs)} without gaps")
+            tree.problem(
+                ProblemKind.LAYOUT,
+                rel,
+                None,
+                f"{tree.full(rel)}: UAV files {uavs}; expected Position_UAV1..{max(uavs)} without gaps",
+            )
             return None
         first = tree.variable(L.planned_file(e, name, 1))
         if first is None:
@@ -363,22 +401,30 @@ class _Reader:
         n_points = None if planned is None else planned.shape[0]
         if n_points is not None and points and max(points) > n_points:
             rel = f"Raw_data/Environment{e}/{name}"
-            tree.problem(ProblemKind.LAYOUT, rel, None,
-                         f"{tree.full(rel)}: Flying_point{max(points)} exists but the planned trajectory has "
-                         f"{n_points} points")
+            tree.problem(
+                ProblemKind.LAYOUT,
+                rel,
+                None,
+                f"{tree.full(rel)}: Flying_point{max(points)} exists but the planned trajectory has "
+                f"{n_points} points",
+            )
         measurements: dict[tuple[int, int], PointChannel] = {}
         for p in sorted(points):
             if channels_of[p] != set(channels):
                 rel = f"Raw_data/Environment{e}/{name}/{points[p]}"
-                tree.problem(ProblemKind.MISSING_FILE, rel, None,
-                             f"{tree.full(rel)}: files for channels {sorted(channels_of[p])}; the flight has "
-                             f"channels {channels}")
+                tree.problem(
+                    ProblemKind.MISSING_FILE,
+                    rel,
+                    None,
+                    f"{tree.full(rel)}: files for channels {sorted(channels_of[p])}; the flight has "
+                    f"channels {channels}",
+                )
             for c in sorted(channels_of[p]):
                 m = self._read_point(e, name, p, c, uavs)
                 if m is not None:
                     uavs = m.uavs if uavs is None else uavs
                     measurements[(p, c)] = m
-        stacks = {}
+        stacks: dict[int, FlightStack] = {}
         for j, c in enumerate(channels, start=1):
             s = self._read_stack(e, name, c, j, uavs, n_points, stacks)
             if s is not None:
@@ -396,11 +442,24 @@ class _Reader:
         frame = tree.hex_bytes(L.point_file(e, name, p, c, L.Kind.HEX, k))
         if dis is None or fixes is None or inter is None or frame is None:
             return None
-        return PointChannel(p, c, np.ascontiguousarray(dis, dtype=np.uint16), np.asarray(fixes, np.float64),
-                            np.asarray(inter, np.float64), frame)
+        return PointChannel(
+            p,
+            c,
+            np.ascontiguousarray(dis, dtype=np.uint16),
+            np.asarray(fixes, np.float64),
+            np.asarray(inter, np.float64),
+            frame,
+        )
 
     def _read_stack(
-        self, e: int, name: str, c: int, j: int, uavs: int | None, n_points: int | None, done: dict[int, FlightStack]
+        self,
+        e: int,
+        name: str,
+        c: int,
+        j: int,
+        uavs: int | None,
+        n_points: int | None,
+        done: dict[int, FlightStack],
     ) -> FlightStack | None:
         tree = self.tree
         dis = tree.variable(L.flight_file(e, name, c, L.Kind.RANGES, uavs, n_points))
@@ -414,27 +473,42 @@ class _Reader:
             return None
         own = L.FRAME_BYTES * p
         if len(data) not in (own, own * j):
-            tree.problem(ProblemKind.SHAPE, spec.path, spec.variable,
-                         f"{tree.full(spec.path)}: variable {spec.variable!r} has shape ({len(data)}, 2); expected "
-                         f"({own * j}, 2) char hex digits ({p} frames of each of the flight's first {j} channels) "
-                         f"or ({own}, 2)")
+            tree.problem(
+                ProblemKind.SHAPE,
+                spec.path,
+                spec.variable,
+                f"{tree.full(spec.path)}: variable {spec.variable!r} has shape ({len(data)}, 2); expected "
+                f"({own * j}, 2) char hex digits ({p} frames of each of the flight's first {j} channels) "
+                f"or ({own}, 2)",
+            )
             return None
         cumulative = len(data) == own * j
         if j > 1 and cumulative:
             self.checker.cumulative_prefix(spec, data[:-own], [done.get(ch) for ch in sorted(done)], j - 1)
-        return FlightStack(c, np.ascontiguousarray(dis, dtype=np.uint16), np.asarray(fixes, np.float64),
-                           np.asarray(inter, np.float64), data[-own:], cumulative)
+        return FlightStack(
+            c,
+            np.ascontiguousarray(dis, dtype=np.uint16),
+            np.asarray(fixes, np.float64),
+            np.asarray(inter, np.float64),
+            data[-own:],
+            cumulative,
+        )
 
-    # --- static ranging tests ----------------------------------------------------------------------------------
-    def _read_static(self, key: tuple[L.Site, L.Propagation, int, int, int], spec: L.FileSpec) -> StaticCapture | None:
+    def _read_static(
+        self, key: tuple[L.Site, L.Propagation, int, int, int], spec: L.FileSpec
+    ) -> StaticCapture | None:
         data = self.tree.hex_bytes(spec)
         if data is None:
             return None
         site, prop, channel, distance, capture = key
         true = L.STATIC_TRUE_M[site]
         if not 1 <= distance <= len(true):
-            self.tree.problem(ProblemKind.LAYOUT, spec.path, None,
-                              f"{self.tree.full(spec.path)}: distance folder {distance}; expected 1..{len(true)}")
+            self.tree.problem(
+                ProblemKind.LAYOUT,
+                spec.path,
+                None,
+                f"{self.tree.full(spec.path)}: distance folder {distance}; expected 1..{len(true)}",
+            )
             return None
         cap = StaticCapture.from_bytes(site, prop, channel, distance, capture, data)
         self.checker.static(spec, cap)

@@ -9,9 +9,10 @@ Output tree of :func:`convert_dataset` (one folder per flight)::
     DIR/<flight>/tum/planned_uav<k>.txt, fixes_ch<c>_uav<k>.txt           (timestamp = point number, s)
     DIR/static_ranging.csv           environment, los, channel, true_m, capture, frame, range_m, error_m
 
-``epoch`` is the trajectory point (1..30), ``tag_id`` the UAV (1..7), ``anchor_id`` the anchor (1..8), ``channel``
-the LinkTrack channel (2..5). Ranges that the files hold as 0 (no range) are left out of ``ranges.csv``; in
-``static_ranging.csv`` every decoded frame has a row and such a range is empty (NaN). A flight whose
+``epoch`` is the trajectory point (1..30), ``tag_id`` the UAV (1..7), ``anchor_id`` the anchor (1..8),
+``channel`` the LinkTrack channel (2..5). Ranges that the files hold as 0 (no range) are left out of
+``ranges.csv``; in ``static_ranging.csv`` every decoded frame has a row and such a range is empty (NaN). A
+flight whose
 measurements are absent gets only ``anchors`` and ``truth``.
 """
 
@@ -52,9 +53,9 @@ def static_error_table(captures: Sequence[StaticCapture]) -> pd.DataFrame:
     Returns
     -------
     DataFrame
-        ``environment`` (str: Outdoor/Indoor), ``los`` (bool), ``channel``, ``true_m`` (m), ``capture`` (1..10),
-        ``frame`` (1-based within the capture), ``range_m`` (block 0 dis0, m; NaN where 0), ``error_m``
-        (``range_m - true_m``).
+        ``environment`` (str: Outdoor/Indoor), ``los`` (bool), ``channel``, ``true_m`` (m), ``capture``
+        (1..10), ``frame`` (1-based within the capture), ``range_m`` (block 0 dis0, m; NaN where 0),
+        ``error_m`` (``range_m - true_m``).
     """
     parts = []
     for cap in captures:
@@ -130,6 +131,8 @@ def _tum_files(flight: Flight, folder: Path) -> list[Path]:
         fixes = flight.fixes_m(c)
         for k in range(fixes.shape[1]):
             files.append(
-                write_tum(folder / f"fixes_ch{c}_uav{k + 1}.txt", np.asarray(pts, float), fixes[:, k], skip_nan=True)
+                write_tum(
+                    folder / f"fixes_ch{c}_uav{k + 1}.txt", np.asarray(pts, float), fixes[:, k], skip_nan=True
+                )
             )
     return files

@@ -62,8 +62,11 @@ class CrossChecker:
             if not np.allclose(m.inter_cm, want, rtol=0.0, atol=INTER_ATOL_CM, equal_nan=True):
                 spec = L.point_file(flight.environment, flight.name, p, c, L.Kind.INTER)
                 worst = float(np.nanmax(np.abs(m.inter_cm - want)))
-                self._mismatch(spec, f"variable {spec.variable!r} differs from the pairwise distances of "
-                                     f"Position_label_ch{c} by up to {worst:.6g} cm")
+                self._mismatch(
+                    spec,
+                    f"variable {spec.variable!r} differs from the pairwise distances of "
+                    f"Position_label_ch{c} by up to {worst:.6g} cm",
+                )
         for c, stack in sorted(flight.stacks.items()):
             self._stack_vs_points(flight, c, stack)
 
@@ -73,22 +76,31 @@ class CrossChecker:
             return
         data = b"".join(flight.measurements[k].frame for k in keys)
         offsets, dis, _ = _frames.decode_stream(data)
-        decoded = {int(o) // L.FRAME_BYTES: dis[i] for i, o in enumerate(offsets) if int(o) % L.FRAME_BYTES == 0}
+        decoded = {
+            int(o) // L.FRAME_BYTES: dis[i] for i, o in enumerate(offsets) if int(o) % L.FRAME_BYTES == 0
+        }
         for i, (p, c) in enumerate(keys):
             m = flight.measurements[(p, c)]
             hex_spec = L.point_file(flight.environment, flight.name, p, c, L.Kind.HEX)
             if i not in decoded:
                 head, tail = m.frame[:2].hex(" "), f"{m.frame[-1]:02x}"
-                self._mismatch(hex_spec, f"variable {hex_spec.variable!r} is not one ANCHOR_FRAME0: starts "
-                                         f"{head}, ends {tail}; expected 55 00 ... ee", ProblemKind.BAD_FRAME)
+                self._mismatch(
+                    hex_spec,
+                    f"variable {hex_spec.variable!r} is not one ANCHOR_FRAME0: starts "
+                    f"{head}, ends {tail}; expected 55 00 ... ee",
+                    ProblemKind.BAD_FRAME,
+                )
                 continue
             # UAV u is block u-1 by position, whatever its id byte says.
             positional = decoded[i][: m.uavs].T
             if not np.array_equal(positional, m.dis_cm):
                 rng = L.point_file(flight.environment, flight.name, p, c, L.Kind.RANGES)
-                self._mismatch(rng, f"variable {rng.variable!r} differs from the dis fields of the raw frame "
-                                    f"{hex_spec.path.rsplit('/', 1)[-1]} (blocks by position): "
-                                    f"{_first_difference(m.dis_cm, positional)}")
+                self._mismatch(
+                    rng,
+                    f"variable {rng.variable!r} differs from the dis fields of the raw frame "
+                    f"{hex_spec.path.rsplit('/', 1)[-1]} (blocks by position): "
+                    f"{_first_difference(m.dis_cm, positional)}",
+                )
 
     def _stack_vs_points(self, flight: Flight, c: int, stack: FlightStack) -> None:
         e, name = flight.environment, flight.name
@@ -109,17 +121,23 @@ class CrossChecker:
                 if mine.shape != theirs.shape or not np.array_equal(mine, theirs, equal_nan=True):
                     bad.append(p)
             if bad:
-                self._mismatch(spec, f"variable {spec.variable!r} differs from the per-point files at points {bad}")
+                self._mismatch(
+                    spec, f"variable {spec.variable!r} differs from the per-point files at points {bad}"
+                )
         spec = L.flight_file(e, name, c, L.Kind.HEX)
         bad = [
             p
             for p in flight.points
-            if (p, c) in flight.measurements and p <= stack.points
+            if (p, c) in flight.measurements
+            and p <= stack.points
             and stack.frame(p) != flight.measurements[(p, c)].frame
         ]
         if bad:
-            self._mismatch(spec, f"variable {spec.variable!r}: the channel's own frames (last {stack.points} of the "
-                                 f"file) differ from the per-point frames at points {bad}")
+            self._mismatch(
+                spec,
+                f"variable {spec.variable!r}: the channel's own frames (last {stack.points} of the "
+                f"file) differ from the per-point frames at points {bad}",
+            )
 
     def cumulative_prefix(
         self, spec: L.FileSpec, prefix: bytes, earlier: Sequence[FlightStack | None], count: int
@@ -131,13 +149,23 @@ class CrossChecker:
         if prefix != want:
             chans = [s.channel for s in earlier if s is not None]
             size = len(want) // count
-            parts = [chans[i] for i in range(count) if prefix[i * size : (i + 1) * size] != want[i * size : (i + 1) * size]]
-            self._mismatch(spec, f"variable {spec.variable!r}: the cumulative part does not repeat the frames of "
-                                 f"channel(s) {parts}")
+            parts = [
+                chans[i]
+                for i in range(count)
+                if prefix[i * size : (i + 1) * size] != want[i * size : (i + 1) * size]
+            ]
+            self._mismatch(
+                spec,
+                f"variable {spec.variable!r}: the cumulative part does not repeat the frames of "
+                f"channel(s) {parts}",
+            )
 
     def static(self, spec: L.FileSpec, capture: StaticCapture) -> None:
         """A static capture must hold at least one complete frame."""
         self.checked += 1
         if len(capture.offsets) == 0:
-            self._mismatch(spec, f"variable {spec.variable!r}: no complete ANCHOR_FRAME0 in {len(capture.data)} "
-                                 "bytes", ProblemKind.BAD_FRAME)
+            self._mismatch(
+                spec,
+                f"variable {spec.variable!r}: no complete ANCHOR_FRAME0 in {len(capture.data)} bytes",
+                ProblemKind.BAD_FRAME,
+            )

@@ -1,26 +1,28 @@
 """File names, variable names, MATLAB classes and units of the Zhang et al. 2025 ``Data_set/`` layout.
 
-The reader and the writer share this one description, so what one writes the other reads. Paths are relative to
-the ``Data_set/`` root; ``e`` is the environment number, ``flight`` a folder name such as ``Flying_straight``,
-``p`` the 1-based trajectory point, ``c`` the LinkTrack channel (2..5), ``k`` the UAV (1-based)::
+The reader and the writer share this one description, so what one writes the other reads. Paths are relative
+to the ``Data_set/`` root; ``e`` is the environment number, ``flight`` a folder name such as
+``Flying_straight``, ``p`` the 1-based trajectory point, ``c`` the LinkTrack channel (2..5), ``k`` the UAV
+(1-based)::
 
-    Environment{e}/Anchors.mat                                         Anchors               uint16 3×8 cm
-    Environment{e}/Flying_path/{flight}/Position_UAV{k}.mat            Position_UAV{k}       double 3×P m
+    Environment{e}/Anchors.mat                                   Anchors                      uint16 3×8 cm
+    Environment{e}/Flying_path/{flight}/Position_UAV{k}.mat      Position_UAV{k}              double 3×P m
     Raw_data/Environment{e}/{flight}/Flying_point{p}/
-        Original_data/data_hex_orgin_ch{c}.mat                         data_hex_orgin_ch{c}  char 896×2 hex
-        Distance_Anchor_Label/Dis_anchor_label_ch{c}.mat               Dis_anchor_label_ch{c} uint16 8×K cm
-        Distance_Label_Label/Dis_label_label_ch{c}.mat                 Dis_label_label_ch{c} double K×K cm
-        Position_Label/Position_label_ch{c}.mat                        Position_label_ch{c}  double K×3 cm
+        Original_data/data_hex_orgin_ch{c}.mat                   data_hex_orgin_ch{c}         char 896×2 hex
+        Distance_Anchor_Label/Dis_anchor_label_ch{c}.mat         Dis_anchor_label_ch{c}       uint16 8×K cm
+        Distance_Label_Label/Dis_label_label_ch{c}.mat           Dis_label_label_ch{c}        double K×K cm
+        Position_Label/Position_label_ch{c}.mat                  Position_label_ch{c}         double K×3 cm
     Raw_data/Environment{e}/{flight}/
-        Original_data/data_hex_orgin_ch{c}.mat                         data_hex_orgin_ch{c}  char (896·P·j)×2
-        Distance_Anchor_Label/Distance_anchor_label_ch{c}.mat          Distance_anchor_label_ch{c} uint16 8×K×P
-        Distance_Label_Label/Distance_label_label_ch{c}.mat            Distance_label_label_ch{c} double K×K×P
-        Position_Label/position_label_ch{c}.mat                        position_label_ch{c}  double K×3×P
+        Original_data/data_hex_orgin_ch{c}.mat                   data_hex_orgin_ch{c}         char (896·P·j)×2
+        Distance_Anchor_Label/Distance_anchor_label_ch{c}.mat    Distance_anchor_label_ch{c}  uint16 8×K×P cm
+        Distance_Label_Label/Distance_label_label_ch{c}.mat      Distance_label_label_ch{c}   double K×K×P cm
+        Position_Label/position_label_ch{c}.mat                  position_label_ch{c}         double K×3×P cm
     Technical_validation/Range_error/{Site}_Range_error/{Site}_{LOS|NLOS}_CH{c}/{d}/data_hex{n}.mat
-                                                                       data_hex              char N×2 hex
+                                                                 data_hex                     char N×2 hex
 
 In the flight-level hex file, ``j`` is the position of channel ``c`` among the flight's channels (1 for ch2):
-the authors' capture script never reset its accumulator, so each file repeats the earlier channels' frames first.
+the authors' capture script never reset its accumulator, so each file repeats the earlier channels' frames
+first.
 The spellings (``orgin``, lower-case ``position_label`` at flight level) are the authors'; the reader also
 accepts any letter case of file and variable names, because one shared folder (Flying_straight point 1) has a
 lower-case per-point ``position_label`` file.
@@ -86,7 +88,7 @@ class Propagation(enum.StrEnum):
         raise ValueError(f"{value!r} is not a propagation; expected one of {[m.value for m in cls]}")
 
 
-#: True distances (m) of the static ranging folders 1..7 (the authors' scripts, in cm: 300 ... 2237.6 outdoors).
+#: True distances (m) of the static ranging folders 1..7 (the authors' scripts, cm: 300 ... 2237.6 outdoors).
 STATIC_TRUE_M: dict[Site, tuple[float, ...]] = {
     Site.OUTDOOR: (3.0, 6.0, 9.0, 12.0, 15.0, 18.0, 22.376),
     Site.INDOOR: (3.0, 6.0, 9.0, 12.0, 15.0, 18.0, 21.0),
@@ -171,7 +173,9 @@ def _shape(kind: Kind, uavs: int | None, rows: int | None) -> tuple[tuple[int | 
     return (uavs, 3), "double", "centimetres"
 
 
-def point_file(env: int, flight: str, point: int, channel: int, kind: Kind, uavs: int | None = None) -> FileSpec:
+def point_file(
+    env: int, flight: str, point: int, channel: int, kind: Kind, uavs: int | None = None
+) -> FileSpec:
     """A per-point file of ``Flying_point{p}`` (see the module table)."""
     folder, stem = _POINT_DIRS[kind]
     shape, mclass, unit = _shape(kind, uavs, FRAME_BYTES)
@@ -202,7 +206,7 @@ def flight_file(
 
 
 def static_file(site: Site, propagation: Propagation, channel: int, distance: int, capture: int) -> FileSpec:
-    """A static ranging capture ``data_hex{n}.mat`` (raw serial bytes as hex, starting anywhere in a frame)."""
+    """A static ranging capture ``data_hex{n}.mat`` (raw serial bytes as hex, starting anywhere)."""
     s = Site(site).value
     p = Propagation(propagation).value
     return FileSpec(

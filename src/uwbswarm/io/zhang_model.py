@@ -8,8 +8,8 @@ file units computed once (ranges rounded to whole centimetres, as the LinkTrack 
 Shapes: P trajectory points, K UAVs (tags; 7 in the dataset), M = 8 anchors. Per point and channel the ranges
 are ``(K, M)``; stacked over a flight, ``(P, K, M)``; NaN where the file holds 0 (no range).
 
-The UAV-UAV distances of the dataset (``Dis_label_label``) are **not measured**: the authors computed them from
-their own position fixes. They are exposed as ``inter_from_fixes_m`` and ``INTER_IS_MEASURED`` is False.
+The UAV-UAV distances of the dataset (``Dis_label_label``) are **not measured**: the authors computed them
+from their own position fixes. They are exposed as ``inter_from_fixes_m`` and ``INTER_IS_MEASURED`` is False.
 """
 
 from __future__ import annotations
@@ -51,6 +51,8 @@ IntArray = npt.NDArray[np.int64]
 #: The dataset's UAV-UAV matrices are derived from the authors' fixes, never measured.
 INTER_IS_MEASURED = False
 _CM_PER_M = 100.0
+#: Tag blocks in one ANCHOR_FRAME0 (so at most 30 UAVs).
+_BLOCKS = 30
 
 
 def cm_to_m(dis_cm: npt.NDArray[np.generic]) -> FloatArray:
@@ -66,7 +68,9 @@ def m_to_cm_uint16(ranges_m: npt.ArrayLike, what: str = "ranges") -> U16Array:
     ok = np.isfinite(r) & (r > 0)
     cm = np.where(ok, np.rint(np.where(ok, r, 0.0) * _CM_PER_M), 0.0)
     if (cm > np.iinfo(np.uint16).max).any():
-        raise DatasetError(f"{what}: a range of {float(r[ok].max()):.2f} m exceeds the uint16 cm limit 655.35 m")
+        raise DatasetError(
+            f"{what}: a range of {float(r[ok].max()):.2f} m exceeds the uint16 cm limit 655.35 m"
+        )
     return cm.astype(np.uint16)
 
 
@@ -193,14 +197,21 @@ class PointChannel:
         frame : bytes, optional
             The raw frame; by default an ANCHOR_FRAME0 carrying the ranges in blocks 0..K-1.
         """
-        dis_cm = m_to_cm_uint16(np.asarray(ranges_m, dtype=np.float64).T, f"point {point} channel {channel}")
-        k = dis_cm.shape[1]
+        what = f"point {point} channel {channel}"
+        r = np.asarray(ranges_m, dtype=np.float64)
+        if r.ndim != 2 or r.shape[1] != ANCHOR_COUNT or not 1 <= r.shape[0] <= _BLOCKS:
+            raise DatasetError(
+                f"{what}: ranges_m has shape {r.shape}; expected (K, {ANCHOR_COUNT}) with K <= 30"
+            )
+        k = r.shape[0]
+        dis_cm = np.ascontiguousarray(m_to_cm_uint16(r.T, what))
         fixes = np.full((k, 3), np.nan) if fixes_m is None else np.asarray(fixes_m, dtype=np.float64)
+        if fixes.shape != (k, 3):
+            raise DatasetError(f"{what}: fixes_m has shape {fixes.shape}; expected ({k}, 3)")
         fixes_cm = np.ascontiguousarray(fixes * _CM_PER_M)
         if frame is None:
             frame = _frames.encode_positional(dis_cm.T)
-        inter = pairwise_distances(fixes_cm) if fixes_cm.shape == (k, 3) else np.zeros((0, 0))
-        return cls(point, channel, np.ascontiguousarray(dis_cm), fixes_cm, inter, bytes(frame))
+        return cls(point, channel, dis_cm, fixes_cm, pairwise_distances(fixes_cm), bytes(frame))
 
 
 @dataclass(frozen=True, slots=True)
@@ -232,7 +243,9 @@ class FlightStack:
     def __post_init__(self) -> None:
         what = f"channel {self.channel} flight stack"
         if self.dis_cm.ndim != 3 or self.dis_cm.shape[0] != ANCHOR_COUNT:
-            raise DatasetError(f"{what}: dis_cm has shape {self.dis_cm.shape}; expected ({ANCHOR_COUNT}, K, P)")
+            raise DatasetError(
+                f"{what}: dis_cm has shape {self.dis_cm.shape}; expected ({ANCHOR_COUNT}, K, P)"
+            )
         _, k, p = self.dis_cm.shape
         _require_shape(f"{what} dis_cm", self.dis_cm, (ANCHOR_COUNT, k, p), np.uint16)
         _require_shape(f"{what} fixes_cm", self.fixes_cm, (k, 3, p), np.float64)
@@ -359,8 +372,13 @@ class Flight:
         for c in self.channels:
             pts = [p for p in self.points if (p, c) in self]
             if pts:
-                t = RangeTable.from_array(pts, np.arange(1, self.uavs + 1), np.arange(1, ANCHOR_COUNT + 1),
-                                          self.ranges_m(c), channel=c)
+                t = RangeTable.from_array(
+                    pts,
+                    np.arange(1, self.uavs + 1),
+                    np.arange(1, ANCHOR_COUNT + 1),
+                    self.ranges_m(c),
+                    channel=c,
+                )
                 frames.append(t.frame)
         cols = ["epoch", "tag_id", "anchor_id", "channel", "range_m"]
         frame = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame({c: [] for c in cols})
@@ -373,8 +391,9 @@ class Flight:
         p, k, _ = self.planned_m.shape
         ep, tag = np.meshgrid(np.arange(1, p + 1), np.arange(1, k + 1), indexing="ij")
         xyz = self.planned_m.reshape(-1, 3)
-        frame = pd.DataFrame({"epoch": ep.ravel(), "tag_id": tag.ravel(),
-                              "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]})
+        frame = pd.DataFrame(
+            {"epoch": ep.ravel(), "tag_id": tag.ravel(), "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]}
+        )
         return TruthTable.from_frame(frame, source=f"{self.name} truth")
 
     def fixes_table(self) -> pd.DataFrame:
@@ -382,13 +401,62 @@ class Flight:
         rows = []
         for (p, c), m in sorted(self.measurements.items()):
             f = m.fixes_m
-            rows.append(pd.DataFrame({"epoch": p, "tag_id": np.arange(1, m.uavs + 1), "channel": c,
-                                      "x": f[:, 0], "y": f[:, 1], "z": f[:, 2]}))
+            rows.append(
+                pd.DataFrame(
+                    {
+                        "epoch": p,
+                        "tag_id": np.arange(1, m.uavs + 1),
+                        "channel": c,
+                        "x": f[:, 0],
+                        "y": f[:, 1],
+                        "z": f[:, 2],
+                    }
+                )
+            )
         cols = ["epoch", "tag_id", "channel", "x", "y", "z"]
         if not rows:
-            return pd.DataFrame({c: pd.Series(dtype="int64" if i < 3 else "float64") for i, c in enumerate(cols)})
+            return pd.DataFrame(
+                {c: pd.Series(dtype="int64" if i < 3 else "float64") for i, c in enumerate(cols)}
+            )
         out = pd.concat(rows, ignore_index=True)[cols]
         return out.astype({"epoch": "int64", "tag_id": "int64", "channel": "int64"})
+
+    @classmethod
+    def from_measurements(
+        cls,
+        environment: int,
+        name: str,
+        planned_m: npt.ArrayLike | None,
+        measurements: Mapping[tuple[int, int], PointChannel] | list[PointChannel],
+    ) -> Flight:
+        """A flight from per-point measurements; the flight-level stacks are built from them (points 1..P).
+
+        Parameters
+        ----------
+        environment : int
+        name : str
+        planned_m : (P, K, 3) float, m, or None
+        measurements : list of PointChannel, or mapping (point, channel) -> PointChannel
+            Each channel must have points 1..P.
+        """
+        items = list(measurements.values()) if isinstance(measurements, Mapping) else list(measurements)
+        meas = {(m.point, m.channel): m for m in items}
+        if len(meas) != len(items):
+            raise DatasetError(f"{name}: two measurements for the same (point, channel)")
+        planned = None if planned_m is None else np.array(planned_m, dtype=np.float64)
+        if planned is not None and (planned.ndim != 3 or planned.shape[2] != 3):
+            raise DatasetError(f"{name}: planned_m has shape {planned.shape}; expected (P, K, 3)")
+        stacks = {}
+        for c in sorted({c for _, c in meas}):
+            pts = sorted(p for p, cc in meas if cc == c)
+            if pts != list(range(1, len(pts) + 1)):
+                raise DatasetError(f"{name}: channel {c} has points {pts}; a flight needs points 1..P")
+            if planned is not None and len(pts) != planned.shape[0]:
+                raise DatasetError(
+                    f"{name}: channel {c} has {len(pts)} points; the plan has {planned.shape[0]}"
+                )
+            stacks[c] = FlightStack.from_points(c, [meas[(p, c)] for p in pts])
+        return cls(environment, name, planned, meas, stacks)
 
     @classmethod
     def from_si(
@@ -416,8 +484,7 @@ class Flight:
         if planned.ndim != 3 or planned.shape[2] != 3:
             raise DatasetError(f"{name}: planned_m has shape {planned.shape}; expected (P, K, 3)")
         p, k, _ = planned.shape
-        meas: dict[tuple[int, int], PointChannel] = {}
-        stacks: dict[int, FlightStack] = {}
+        meas: list[PointChannel] = []
         for c, r in sorted((ranges_m or {}).items()):
             rr = np.asarray(r, dtype=np.float64)
             if rr.shape != (p, k, ANCHOR_COUNT):
@@ -425,10 +492,8 @@ class Flight:
             ff = None if fixes_m is None or c not in fixes_m else np.asarray(fixes_m[c], dtype=np.float64)
             if ff is not None and ff.shape != (p, k, 3):
                 raise DatasetError(f"{name}: channel {c} fixes_m has shape {ff.shape}; expected {(p, k, 3)}")
-            row = [PointChannel.from_si(i + 1, c, rr[i], None if ff is None else ff[i]) for i in range(p)]
-            meas.update({(m.point, c): m for m in row})
-            stacks[c] = FlightStack.from_points(c, row)
-        return cls(environment, name, planned, meas, stacks)
+            meas += [PointChannel.from_si(i + 1, c, rr[i], None if ff is None else ff[i]) for i in range(p)]
+        return cls.from_measurements(environment, name, planned, meas)
 
 
 @dataclass(frozen=True, slots=True)
@@ -458,16 +523,24 @@ class Environment:
     @property
     def anchors(self) -> Anchors:
         """Anchors A1..A8 (ids 1..8), positions (8, 3) m."""
-        return Anchors(np.arange(1, ANCHOR_COUNT + 1, dtype=np.int64), self.anchors_cm.T.astype(np.float64) / 100)
+        return Anchors(
+            np.arange(1, ANCHOR_COUNT + 1, dtype=np.int64), self.anchors_cm.T.astype(np.float64) / 100
+        )
 
     @classmethod
-    def from_si(cls, index: int, anchors_m: npt.ArrayLike, flights: Mapping[str, Flight] | None = None) -> Environment:
+    def from_si(
+        cls, index: int, anchors_m: npt.ArrayLike, flights: Mapping[str, Flight] | None = None
+    ) -> Environment:
         """Build from anchor positions (M, 3) in metres (rounded to whole cm, as Anchors.mat stores them)."""
         a = np.asarray(anchors_m, dtype=np.float64)
         if a.shape != (ANCHOR_COUNT, 3):
-            raise DatasetError(f"Environment{index}: anchors_m has shape {a.shape}; expected ({ANCHOR_COUNT}, 3)")
+            raise DatasetError(
+                f"Environment{index}: anchors_m has shape {a.shape}; expected ({ANCHOR_COUNT}, 3)"
+            )
         if (a < 0).any() or (a > 655.35).any():
-            raise DatasetError(f"Environment{index}: anchors must lie in 0..655.35 m (uint16 cm); got {a.tolist()}")
+            raise DatasetError(
+                f"Environment{index}: anchors must lie in 0..655.35 m (uint16 cm); got {a.tolist()}"
+            )
         cm = np.ascontiguousarray(np.rint(a.T * _CM_PER_M).astype(np.uint16))
         return cls(index, cm, dict(flights or {}))
 
@@ -532,7 +605,9 @@ class StaticCapture:
         if true_m is None:
             table = STATIC_TRUE_M[s]
             if not 1 <= distance <= len(table):
-                raise DatasetError(f"static {s}: distance folder {distance} not in 1..{len(table)}; give true_m")
+                raise DatasetError(
+                    f"static {s}: distance folder {distance} not in 1..{len(table)}; give true_m"
+                )
             true_m = table[distance - 1]
         offsets, dis, local = _frames.decode_stream(bytes(data))
         return cls(s, prop, channel, distance, capture, float(true_m), bytes(data), offsets, dis, local)
@@ -562,7 +637,9 @@ class ZhangDataset:
     @property
     def flights(self) -> tuple[Flight, ...]:
         """Every flight, by environment then name."""
-        return tuple(f for e in sorted(self.environments) for _, f in sorted(self.environments[e].flights.items()))
+        return tuple(
+            f for e in sorted(self.environments) for _, f in sorted(self.environments[e].flights.items())
+        )
 
     def flight(self, name: str) -> Flight:
         """A flight by folder name or label, case-insensitive (``'Flying_straight'`` or ``'straight'``)."""

@@ -1,14 +1,14 @@
-"""Write a :class:`~uwbswarm.io.zhang_model.ZhangDataset` in exactly the Zhang et al. 2025 ``Data_set/`` layout.
+"""Write a :class:`~uwbswarm.io.zhang_model.ZhangDataset` in exactly the Zhang 2025 ``Data_set/`` layout.
 
 Folder and file names, variable names, MATLAB classes and units are those of :mod:`uwbswarm.io.zhang_layout`
-(uint16 centimetre ranges and anchors, double centimetre fixes, double metre trajectories, char N×2 hex frames),
-written as compressed v5 MAT-files (MATLAB's default), so :func:`~uwbswarm.io.zhang.read_dataset`,
+(uint16 centimetre ranges and anchors, double centimetre fixes, double metre trajectories, char N×2 hex
+frames), written as compressed v5 MAT-files (MATLAB's default), so :func:`~uwbswarm.io.zhang.read_dataset`,
 :func:`scipy.io.loadmat` and the authors' MATLAB scripts read them.
 
 By default the flight-level hex files repeat the authors' accumulation (the file of the j-th channel holds the
 frames of channels 1..j), so that their scripts see the same bytes as in the published data. Per-point
-``Position_Label`` files are written with the canonical ``Position_label_chN.mat`` spelling (the one lower-case
-per-point file of the shared copy is not reproduced).
+``Position_Label`` files are written with the canonical ``Position_label_chN.mat`` spelling (the one
+lower-case per-point file of the shared copy is not reproduced).
 
 Typical use with synthetic data::
 
@@ -122,7 +122,9 @@ def write_dataset(
         jobs.append((spec.path, {spec.variable: env.anchors_cm}))
         for _, flight in sorted(env.flights.items()):
             if flight.environment != e:
-                raise DatasetError(f"{flight.name}: flight of Environment{flight.environment} filed under {e}")
+                raise DatasetError(
+                    f"{flight.name}: flight of Environment{flight.environment} filed under {e}"
+                )
             jobs.extend(_flight_jobs(flight, cumulative_hex))
     if static:
         for cap in dataset.static:

@@ -19,7 +19,6 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
@@ -165,10 +164,12 @@ class Pipeline:
         known = self._table.positions[np.argsort(self._table.ids)]
         n = min(len(known), len(positions))
         if n and np.max(np.abs(known[:n] - positions[:n])) > _ANCHOR_MISMATCH_M:
-            log.warning("the device reports anchors %s that differ from the anchors table", positions.tolist())
+            log.warning(
+                "the device reports anchors %s that differ from the anchors table", positions.tolist()
+            )
 
     def feed(self, chunk: Chunk) -> list[FixBatch]:
-        """Process one chunk: every frame it completes is solved, tracked and published; return the batches."""
+        """Process one chunk: each frame it completes is solved, tracked and published; return the batches."""
         if self._record is not None:
             self._record.write(chunk.data)
         self._stats.chunks += 1
@@ -210,9 +211,7 @@ class Pipeline:
         for sink in self.sinks:
             sink.publish(batch)
         done = self._clock()
-        timing = StageTiming(
-            decode_s, t_solve - t_ranges, solve_s, track_s, done - t_publish, done - arrival
-        )
+        timing = StageTiming(decode_s, t_solve - t_ranges, solve_s, track_s, done - t_publish, done - arrival)
         self._stats.fixes += len(fixes)
         self._stats.timings.append(timing)
         if len(self._stats.timings) > self._keep:
@@ -258,7 +257,7 @@ def run_live(
     reason = "ended"
     timer: threading.Timer | None = None
     if duration_s is not None:
-        # The source blocks in reads of at most 50 ms, so a timer that sets the stop flag ends the run on time.
+        # Reads block for at most 50 ms, so a timer that sets the stop flag ends the run on time.
         timer = threading.Timer(duration_s, stop.set)
         timer.daemon = True
         timer.start()
@@ -277,7 +276,9 @@ def run_live(
         else:
             reason = "ended"
         if stop.is_set():
-            reason = "duration" if duration_s is not None and time.monotonic() - start >= duration_s else "stopped"
+            reason = (
+                "duration" if duration_s is not None and time.monotonic() - start >= duration_s else "stopped"
+            )
     finally:
         if timer is not None:
             timer.cancel()
@@ -287,4 +288,6 @@ def run_live(
         statuses.append(end)
         pipeline.link_status(end)
     stats = pipeline.stats
-    return RunSummary(reason, elapsed, stats.ranging_frames, stats.fixes, _percentiles(stats.timings), tuple(statuses))
+    return RunSummary(
+        reason, elapsed, stats.ranging_frames, stats.fixes, _percentiles(stats.timings), tuple(statuses)
+    )

@@ -81,9 +81,7 @@ def frame_ranges(frame: object, n_anchors: int) -> FrameRanges | None:
     if isinstance(frame, AnchorFrame0):
         tags = frame.valid_tags()
         ids = np.array([b.id for b in tags], dtype=np.int64)
-        ranges, dropped = _positional(
-            [b.dis_m for b in tags] if tags else np.zeros((0, 8)), n_anchors
-        )
+        ranges, dropped = _positional([b.dis_m for b in tags] if tags else np.zeros((0, 8)), n_anchors)
         return FrameRanges(ids, ranges, frame.local_time_ms, dropped)
     if isinstance(frame, TagFrame0):
         ranges, dropped = _positional(frame.dis_m, n_anchors)

@@ -1,4 +1,4 @@
-"""Byte sources of the live pipeline: a serial port (or pseudo-terminal) that survives unplugging, or a replay.
+"""Byte sources of the live pipeline: a serial port or pseudo-terminal that survives unplugging, or a replay.
 
 A source is iterated with :meth:`events` and yields two kinds of items: :class:`Chunk` (bytes with the
 instant ``read`` returned them, on the ``time.perf_counter`` clock) and :class:`~uwbswarm.live.records.
@@ -109,7 +109,9 @@ class SerialLink:
                 handle = self._open(self.port, self.baud, _READ_TIMEOUT_S)
             except DeviceError as err:
                 if not reported:
-                    yield self._status(LinkState.DISCONNECTED, f"{err}; retrying every {self.reconnect_s:g} s")
+                    yield self._status(
+                        LinkState.DISCONNECTED, f"{err}; retrying every {self.reconnect_s:g} s"
+                    )
                     reported = True
                 stop.wait(self.reconnect_s)
                 continue
@@ -178,7 +180,9 @@ class ReplayLink:
     clock : callable returning seconds since the run started
     """
 
-    def __init__(self, path: str | Path, speed: float = 1.0, clock: Callable[[], float] | None = None) -> None:
+    def __init__(
+        self, path: str | Path, speed: float = 1.0, clock: Callable[[], float] | None = None
+    ) -> None:
         if not speed > 0:
             raise ConfigError(f"replay speed {speed}; expected > 0")
         self.path = Path(path)

@@ -129,8 +129,16 @@ def read_capture(path: str | Path, variable: str | None = None) -> bytes:
     import scipy.io
 
     try:
-        mat = scipy.io.loadmat(path)
-    except (OSError, ValueError, NotImplementedError, TypeError) as err:
+        # chars_as_strings=False keeps the (N, 2) char array as it is (half the time of joining rows).
+        mat = scipy.io.loadmat(path, chars_as_strings=False)
+    except (
+        OSError,
+        ValueError,
+        NotImplementedError,
+        TypeError,
+        IndexError,
+        scipy.io.matlab.MatReadError,
+    ) as err:
         raise DatasetError(f"{path}: cannot read as a MATLAB v5 .mat file: {err}") from err
     name = variable if variable is not None else find_hex_variable(mat, path)
     if name not in mat:

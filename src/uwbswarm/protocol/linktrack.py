@@ -53,7 +53,13 @@ INVALID_ID = 0xFF
 
 # Block k is id, role, 3 x int24 pos, 8 x u16 dis; the whole frame is one struct call (speed, see bench).
 _ANCHOR_STRUCT = struct.Struct("<2x" + "BB3s3s3s8H" * ANCHOR_BLOCKS + "67sI4sHIBB1x")
+_ANCHOR_TRAILER = struct.Struct("<67sI4sHIBB")
+_BLOCK = struct.Struct("<BB3s3s3s8H")
 _DEG = 180.0 / math.pi
+# Blocks are immutable and repeat from frame to frame (the 0xFF blocks, a tag that did not move), so decoded
+# blocks are memoised by their 27 raw bytes; this makes stream decoding of real captures about 5x faster.
+_BLOCK_CACHE: dict[bytes, AnchorTag] = {}
+_BLOCK_CACHE_SIZE = 4096
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,6 +96,12 @@ class AnchorTag:
 
 def _i24(b: bytes) -> int:
     return int.from_bytes(b, "little", signed=True)
+
+
+def _decode_block(raw: bytes) -> AnchorTag:
+    v = _BLOCK.unpack(raw)
+    pos = (_i24(v[2]) / 1000.0, _i24(v[3]) / 1000.0, _i24(v[4]) / 1000.0)
+    return AnchorTag(v[0], as_role(v[1]), pos, tuple([d / 100.0 for d in v[5:]]))
 
 
 def _put_i24(v: float, field: str) -> bytes:
@@ -137,27 +149,27 @@ class AnchorFrame0:
     def decode(cls, data: bytes | bytearray | memoryview, offset: int = 0) -> AnchorFrame0:
         """Decode the frame at ``offset``; raises FrameError on header, tail or truncation."""
         frame = frame_bytes(data, offset, FrameType.ANCHOR_FRAME0)
-        v = _ANCHOR_STRUCT.unpack(frame)
+        v = _ANCHOR_TRAILER.unpack_from(frame, 812)
+        cache = _BLOCK_CACHE
         blocks = []
-        for k in range(0, 13 * ANCHOR_BLOCKS, 13):
-            blocks.append(
-                AnchorTag(
-                    v[k],
-                    as_role(v[k + 1]),
-                    (_i24(v[k + 2]) / 1000.0, _i24(v[k + 3]) / 1000.0, _i24(v[k + 4]) / 1000.0),
-                    tuple([d / 100.0 for d in v[k + 5 : k + 13]]),
-                )
-            )
-        t = 13 * ANCHOR_BLOCKS
+        for k in range(2, 812, 27):
+            raw = frame[k : k + 27]
+            tag = cache.get(raw)
+            if tag is None:
+                tag = _decode_block(raw)
+                if len(cache) >= _BLOCK_CACHE_SIZE:
+                    cache.clear()
+                cache[raw] = tag
+            blocks.append(tag)
         return cls(
             blocks=tuple(blocks),
-            reserved0=v[t],
-            local_time_ms=v[t + 1],
-            reserved1=v[t + 2],
-            voltage_v=v[t + 3] / 1000.0,
-            system_time_ms=v[t + 4],
-            node_id=v[t + 5],
-            node_role=as_role(v[t + 6]),
+            reserved0=v[0],
+            local_time_ms=v[1],
+            reserved1=v[2],
+            voltage_v=v[3] / 1000.0,
+            system_time_ms=v[4],
+            node_id=v[5],
+            node_role=as_role(v[6]),
         )
 
     def encode(self) -> bytes:
@@ -212,7 +224,7 @@ class AnchorFrame0:
         tag_ids : (K,) int array, optional
             Id byte of each used block; default 0..K-1.
         positions_m : (K, 3) float array, optional
-            Tag positions, metres; default zeros.
+            Tag positions, metres; default zeros. Rounded to mm.
         local_time_ms, system_time_ms : int
             Clocks, milliseconds.
         voltage_v : float
@@ -233,7 +245,9 @@ class AnchorFrame0:
                 f"ANCHOR_FRAME0.from_ranges: tag_ids shape {ids.shape} / positions_m shape {pos.shape}; "
                 f"expected ({k_used},) and ({k_used}, 3)"
             )
+        # Quantise to the wire resolution so that decode(encode(frame)) == frame.
         dis = np.where(np.isnan(dis), 0.0, np.round(dis * 100.0) / 100.0)
+        pos = np.round(pos * 1000.0) / 1000.0
         blocks = [
             AnchorTag(int(ids[k]), Role.TAG, tuple(pos[k].tolist()), tuple(dis[k].tolist()))  # type: ignore[arg-type]
             for k in range(k_used)

@@ -216,6 +216,8 @@ def ranging_blocks(
         raise FrameError(
             f"from_ranges: anchor_ids shape {ids.shape} differs from distances_m shape {dis.shape}"
         )
+    fp = np.round(fp * 2.0) / 2.0  # the wire holds rssi in half-dB steps
+    rx = np.round(rx * 2.0) / 2.0
     return tuple(
         NodeRange(
             as_role(anchor_role), int(ids[i]), round(float(dis[i]), 3), float(fp[i]), float(rx[i]), reserved
@@ -406,7 +408,7 @@ class NodeFrame2:
             id=int(node_id),
             system_time_ms=int(system_time_ms),
             local_time_ms=int(local_time_ms),
-            pos_m=tuple(float(p) for p in pos_m),
+            pos_m=tuple(round(float(p), 3) for p in pos_m),
             voltage_v=float(voltage_v),
             nodes=nodes,
         )

@@ -190,7 +190,7 @@ class StreamDecoder:
         self._skipped += cut - got  # every frame accepted in this call lies before the cut
         del buf[:cut]
         self._base += cut
-        self._scanned -= cut
+        self._scanned = max(self._scanned - cut, 0)
         self._pending = [q - cut for q in pending]
         return out
 

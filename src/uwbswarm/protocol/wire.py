@@ -100,12 +100,13 @@ class Role(_NamedIntEnum):
     MONITOR = 6
 
 
+_ROLE_OF: tuple[int, ...] = tuple(Role(i) if i in Role._value2member_map_ else i for i in range(256))
+
+
 def as_role(value: int) -> int:
     """``Role(value)`` when the byte is a known role, else the plain integer (blocks may hold others)."""
-    try:
-        return Role(value)
-    except ValueError:
-        return value
+    # A table lookup: Role(value) raising for every 0xFF block dominated the decoding time.
+    return _ROLE_OF[value] if 0 <= value <= 0xFF else value
 
 
 @dataclass(frozen=True, slots=True)

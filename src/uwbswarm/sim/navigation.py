@@ -40,6 +40,7 @@ __all__ = [
     "Multirotor",
     "distance_to_path",
     "run_closed_loop",
+    "run_closed_loop_batch",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -125,6 +126,12 @@ class ClosedLoopResult:
     feedback: Feedback
 
 
+def _anchor_plane_z(anchors: FloatArray) -> float | None:
+    """Height of the anchors' plane when they are all at one height (else None)."""
+    z = anchors[:, 2]
+    return float(z.mean()) if np.ptp(z) < 1e-6 else None
+
+
 def distance_to_path(points: npt.ArrayLike, waypoints: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Horizontal and vertical offset of each point from the nearest point of a polyline.
 
@@ -160,7 +167,7 @@ class _CvFilter:
         self.r = sigma_fix_m**2
         self.q = accel_psd
 
-    def step(self, dt: float, z: FloatArray) -> FloatArray:
+    def step(self, dt: float, z: FloatArray, r: FloatArray | None = None) -> FloatArray:
         F = np.eye(6)
         F[:3, 3:] = dt * np.eye(3)
         # Q of white acceleration noise of PSD q (continuous white-noise acceleration model).
@@ -170,7 +177,8 @@ class _CvFilter:
         self.x = F @ self.x  # predict x = F x
         self.P = F @ self.P @ F.T + Q  # P = F P F^T + Q
         if np.all(np.isfinite(z)):
-            S = self.P[:3, :3] + self.r * np.eye(3)  # S = H P H^T + R, H = [I 0]
+            R = self.r * np.eye(3) if r is None else r  # the fix's own covariance when the solver gives it
+            S = self.P[:3, :3] + R  # S = H P H^T + R, H = [I 0]
             K = self.P[:, :3] @ np.linalg.inv(S)  # K = P H^T S^-1
             self.x = self.x + K @ (z - self.x[:3])  # x = x + K (z - H x)
             self.P = (np.eye(6) - K[:, :3] @ np.eye(3, 6)) @ self.P  # P = (I - K H) P
@@ -190,8 +198,46 @@ def run_closed_loop(
     vehicle: Multirotor | None = None,
     hover_s: float = 2.0,
     substeps: int = 4,
+    gate_base_m: float = 3.0,
 ) -> ClosedLoopResult:
-    """Fly a planned path with UWB feedback.
+    """Fly a planned path once with UWB feedback (:func:`run_closed_loop_batch` with one run)."""
+    return run_closed_loop_batch(
+        scene,
+        waypoints,
+        rng,
+        runs=1,
+        feedback=feedback,
+        speed_mps=speed_mps,
+        rate_hz=rate_hz,
+        n_tags=n_tags,
+        error_model=error_model,
+        vehicle=vehicle,
+        hover_s=hover_s,
+        substeps=substeps,
+        gate_base_m=gate_base_m,
+    )[0]
+
+
+def run_closed_loop_batch(
+    scene: Scene,
+    waypoints: npt.ArrayLike,
+    rng: np.random.Generator,
+    *,
+    runs: int,
+    feedback: str | Feedback = Feedback.EPOCH,
+    speed_mps: float = 1.0,
+    rate_hz: float = 40.0,
+    n_tags: int = 1,
+    error_model: RangeErrorModel | None = None,
+    vehicle: Multirotor | None = None,
+    hover_s: float = 2.0,
+    substeps: int = 4,
+    gate_base_m: float = 3.0,
+) -> tuple[ClosedLoopResult, ...]:
+    """Fly a planned path ``runs`` times with UWB feedback, all runs advanced together.
+
+    The runs are independent Monte Carlo flights; they are stepped in lockstep so that each round's fixes of
+    all runs are one batched solver call (the solver's per-call overhead dominates a single flight).
 
     Parameters
     ----------
@@ -200,6 +246,8 @@ def run_closed_loop(
     waypoints : (W, 3) float, m
         The planned polyline; the flight starts at its first point.
     rng : numpy.random.Generator
+    runs : int
+        Independent flights (R).
     feedback : "truth", "epoch" or "tracked"
     speed_mps : float, m/s
         Cruise speed of the reference along the path.
@@ -214,8 +262,25 @@ def run_closed_loop(
         Time spent hovering at the end of the path.
     substeps : int
         Euler steps of the dynamics per round.
+    gate_base_m : float, m
+        A fix farther than ``gate_base_m + max_speed * round`` from the last accepted one is rejected (the
+        gate widens with each consecutive rejection so that a lost track recovers).
+
+    Returns
+    -------
+    tuple of ClosedLoopResult
+        One per run.
+
+    Notes
+    -----
+    With coplanar anchors (all TIERS layouts) a fix below the anchors' plane is mirrored above it: ranges alone
+    cannot tell the two sides apart and the UAV always flies above its ground responders.
     """
     mode = Feedback.parse(feedback)
+    if runs < 1 or substeps < 1:
+        raise ConfigError(f"closed loop: runs and substeps must be >= 1; got {runs}, {substeps}")
+    if not speed_mps > 0:
+        raise ConfigError(f"closed loop: speed must be positive; got {speed_mps} m/s")
     w = np.asarray(waypoints, dtype=np.float64)
     model = error_model if error_model is not None else GaussianNoise(TIERS_SIGMA_M)
     veh = vehicle if vehicle is not None else Multirotor()
@@ -226,68 +291,90 @@ def run_closed_loop(
     per_round = n_tags * m
     dt = per_round / rate_hz
     n = sched.cycles
-    times = sched.times_s.reshape(n, per_round)
-    p = w[0].copy()
-    v = np.zeros(3)
-    gust = np.zeros(3)
-    fix_prev = w[0].copy()
-    filt = _CvFilter(w[0].copy(), TIERS_SIGMA_M, accel_psd=0.5) if mode is Feedback.TRACKED else None
     h = dt / substeps
+    ini = sched.initiator[:per_round]
+    rsp = sched.responder[:per_round]
+    slot_t = sched.times_s[:per_round]  # exchange times within a round, from the round's start
+    # Reference and its feed-forward velocity at every substep, computed once.
+    t_sub = np.arange(n * substeps + 1) * h
+    ref_all = sample_path(w, speed_mps, t_sub)
+    vff_all = np.diff(ref_all, axis=0) / h
+    plane_z = _anchor_plane_z(scene.anchors)
+    gate_m = gate_base_m + veh.max_speed_mps * dt
     phi_g = np.exp(-h / 2.0)
-    out_truth = np.empty((n, 3))
-    out_est = np.empty((n, 3))
-    out_ref = np.empty((n, 3))
     sigma_fix = np.full(m, TIERS_SIGMA_M)
+    p = np.repeat(w[:1], runs, axis=0)
+    v = np.zeros((runs, 3))
+    gust = np.zeros((runs, 3))
+    fix_prev = p.copy()
+    est = p.copy()
+    misses = np.zeros(runs)
+    filters = (
+        [_CvFilter(w[0].copy(), TIERS_SIGMA_M, 0.5) for _ in range(runs)] if mode is Feedback.TRACKED else []
+    )
+    out_truth = np.empty((runs, n, 3))
+    out_est = np.empty((runs, n, 3))
     for k in range(n):
-        # Fly the round, recording the true position at each exchange (the vehicle moves during a round).
-        slot_pos = np.empty((per_round, 3))
-        s = 0
+        # Fly the round; the true position at each exchange is interpolated within its substep.
+        slot_pos = np.empty((runs, per_round, 3))
         for j in range(substeps):
-            t = k * dt + j * h
-            while s < per_round and times[k, s] < t + h:
-                slot_pos[s] = p + v * (times[k, s] - t)
-                s += 1
-            fb = p if mode is Feedback.TRUTH else out_est[k - 1] if k else w[0]
-            ref = sample_path(w, speed_mps, np.array([t]))[0]
-            ahead = sample_path(w, speed_mps, np.array([t + h]))[0]
-            v_cmd = (ahead - ref) / h + veh.kp_per_s * (ref - fb)
-            speed = np.linalg.norm(v_cmd)
-            if speed > veh.max_speed_mps:
-                v_cmd *= veh.max_speed_mps / speed
+            i = k * substeps + j
+            inside = (slot_t >= j * h) & ((slot_t < (j + 1) * h) | (j == substeps - 1))
+            slot_pos[:, inside] = p[:, None, :] + v[:, None, :] * (slot_t[inside] - j * h)[None, :, None]
+            fb = p if mode is Feedback.TRUTH else est
+            v_cmd = vff_all[i] + veh.kp_per_s * (ref_all[i] - fb)
+            v_cmd *= np.minimum(1.0, veh.max_speed_mps / np.maximum(np.linalg.norm(v_cmd, axis=1), 1e-12))[
+                :, None
+            ]
             acc = (v_cmd - v) / veh.tau_s
-            a_norm = np.linalg.norm(acc)
-            if a_norm > veh.max_accel_mps2:
-                acc *= veh.max_accel_mps2 / a_norm
-            gust = phi_g * gust + rng.normal(0.0, veh.gust_sigma_mps2 * np.sqrt(1 - phi_g**2), 3)
+            acc *= np.minimum(1.0, veh.max_accel_mps2 / np.maximum(np.linalg.norm(acc, axis=1), 1e-12))[
+                :, None
+            ]
+            gust = phi_g * gust + rng.normal(0.0, veh.gust_sigma_mps2 * np.sqrt(1 - phi_g**2), (runs, 3))
             v = v + (acc + gust) * h
             p = p + v * h
-        slot_pos[s:] = p
-        true_r = np.linalg.norm(
-            slot_pos + offsets[sched.initiator[:per_round]] - scene.anchors[sched.responder[:per_round]],
-            axis=1,
+        true_r = np.linalg.norm(slot_pos + offsets[ini][None] - scene.anchors[rsp][None], axis=2)
+        ranges = np.full((runs, n_tags, m), np.nan)
+        ranges[:, ini, rsp] = model.apply(true_r, rng)
+        res = solve_gauss_newton(
+            scene.anchors, ranges, sigma=sigma_fix, x0=fix_prev[:, None, :] + offsets[None]
         )
-        meas = model.apply(true_r, rng)
-        ranges = np.full((n_tags, m), np.nan)
-        ranges[sched.initiator[:per_round], sched.responder[:per_round]] = meas
-        x0 = fix_prev[None, :] + offsets
-        fixes = solve_gauss_newton(scene.anchors, ranges, sigma=sigma_fix, x0=x0).positions - offsets
-        fix = np.nanmean(fixes, axis=0) if np.isfinite(fixes).any() else np.full(3, np.nan)
-        if np.all(np.isfinite(fix)):
-            fix_prev = fix
-        est = filt.step(dt, fix) if filt is not None else (fix if np.all(np.isfinite(fix)) else fix_prev)
-        out_truth[k] = p
-        out_est[k] = est
-        out_ref[k] = sample_path(w, speed_mps, np.array([(k + 1) * dt]))[0]
-    pos_err = out_est - out_truth
-    nav_xy, nav_z = distance_to_path(out_truth, w)
-    return ClosedLoopResult(
-        times_s=(np.arange(n) + 1) * dt,
-        truth=out_truth,
-        estimate=out_est,
-        reference=out_ref,
-        positioning_xy_m=np.linalg.norm(pos_err[:, :2], axis=1),
-        positioning_z_m=np.abs(pos_err[:, 2]),
-        navigation_xy_m=nav_xy,
-        navigation_z_m=nav_z,
-        feedback=mode,
-    )
+        with np.errstate(invalid="ignore"):
+            fix = np.nanmean(res.positions - offsets[None], axis=1)  # (R, 3); NaN where no tag had a fix
+            cov = np.nanmean(res.covariance, axis=1)
+        if plane_z is not None:
+            # Coplanar ground anchors cannot tell the two sides of their plane; the UAV flies above them.
+            fix[:, 2] = np.where(fix[:, 2] < plane_z, 2 * plane_z - fix[:, 2], fix[:, 2])
+        # Innovation gate: a fix farther than the vehicle can have flown since the last accepted one is an
+        # outlier; the gate widens with every rejection so that a lost track recovers.
+        ok = np.isfinite(fix).all(axis=1) & (np.linalg.norm(fix - fix_prev, axis=1) <= gate_m * (1 + misses))
+        misses = np.where(ok, 0, misses + 1)
+        fix_prev = np.where(ok[:, None], fix, fix_prev)
+        if filters:
+            for r_i, f in enumerate(filters):
+                r_cov = cov[r_i] if ok[r_i] and np.all(np.isfinite(cov[r_i])) else None
+                est[r_i] = f.step(dt, fix[r_i] if ok[r_i] else np.full(3, np.nan), r_cov)
+        else:
+            est = fix_prev.copy()
+        out_truth[:, k] = p
+        out_est[:, k] = est
+    out_ref = ref_all[substeps::substeps]
+    times = (np.arange(n) + 1) * dt
+    results = []
+    for r_i in range(runs):
+        pos_err = out_est[r_i] - out_truth[r_i]
+        nav_xy, nav_z = distance_to_path(out_truth[r_i], w)
+        results.append(
+            ClosedLoopResult(
+                times_s=times,
+                truth=out_truth[r_i],
+                estimate=out_est[r_i],
+                reference=out_ref,
+                positioning_xy_m=np.linalg.norm(pos_err[:, :2], axis=1),
+                positioning_z_m=np.abs(pos_err[:, 2]),
+                navigation_xy_m=nav_xy,
+                navigation_z_m=nav_z,
+                feedback=mode,
+            )
+        )
+    return tuple(results)

@@ -2,7 +2,7 @@
 
 - Anchors: four responders on a square whose side is the separation: 0.6 m (small UGV), 1.2 m (large UGV),
   and 3, 4, 12, 16 m (tripods / fixed beacons), as in the paper's Figs. 3-4. UGV anchors sit at 0.3 m on
-  the robot, tripod beacons at 1.5 m.
+  the robot, tripod beacons at 1.0 m.
 - UAV: one tag at the centre, or two tags ``tag_baseline_m`` apart along the body x axis.
 - Flights: a vertical climb to 30 m above the anchors' centre, and an 8 x 8 m square at 5, 10 or 20 m.
 - Ranging: iterative TDMA, each initiator (tag) ranging with each responder in turn at ``rate_hz`` single
@@ -79,11 +79,11 @@ def tiers_scene(separation_m: float, height_m: float | None = None) -> Scene:
     separation_m : float, m
         Side of the square (0.6 and 1.2 m are UGV-mounted, larger values fixed beacons).
     height_m : float, m, optional
-        Anchor height; default 0.3 m on a UGV (separation <= 1.2 m), else 1.5 m on tripods.
+        Anchor height; default 0.3 m on a UGV (separation <= 1.2 m), else 1.0 m on tripods.
     """
     if not separation_m > 0:
         raise ConfigError(f"TIERS scene: separation must be positive; got {separation_m} m")
-    h = (0.3 if separation_m <= _UGV_MAX_SEPARATION_M else 1.5) if height_m is None else height_m
+    h = (0.3 if separation_m <= _UGV_MAX_SEPARATION_M else 1.0) if height_m is None else height_m
     s = separation_m / 2.0
     anchors = np.array([[-s, -s, h], [s, -s, h], [s, s, h], [-s, s, h]], dtype=np.float64)
     kind = "ugv" if separation_m <= _UGV_MAX_SEPARATION_M else "beacons"

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 
 import numpy.typing as npt
 
@@ -16,7 +16,7 @@ from uwbswarm.solvers.robust import Loss, solve_robust
 __all__ = ["Method", "solve"]
 
 
-class Method(str, Enum):
+class Method(StrEnum):
     """Positioning method; accepts its string value (``"gn"``, ``"closed-form"`` ...)."""
 
     LLS = "lls"

@@ -30,9 +30,11 @@ import numpy.typing as npt
 
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike, inv_sym
+from uwbswarm.geometry.linalg import matvec
 from uwbswarm.geometry.linalg import FloatArray
 from uwbswarm.solvers.linear import linear_initial
 from uwbswarm.solvers.result import (
+    CHUNK,
     FixResult,
     FixStatus,
     Problem,
@@ -40,10 +42,12 @@ from uwbswarm.solvers.result import (
     information_matrix,
     model_distances,
     prepare,
+    run_chunked,
 )
 
 __all__ = [
     "lm_iterate",
+    "run_chunked_rows",
     "range_jacobian",
     "range_residuals",
     "solve_gauss_newton",
@@ -89,8 +93,10 @@ def range_jacobian(anchors: npt.ArrayLike, x: npt.ArrayLike) -> FloatArray:
 
 
 def _cost(prob: Problem, w: FloatArray, d: FloatArray, dist: FloatArray) -> FloatArray:
-    r = np.where(w > 0.0, d - dist, 0.0)
-    return np.einsum("bm,bm->b", w * r, r)
+    r = d - dist  # d is 0 where w is 0, so w r^2 vanishes there
+    r *= r
+    r *= w
+    return r @ np.ones(prob.m)
 
 
 def lm_iterate(
@@ -149,20 +155,20 @@ def lm_iterate(
     for _ in range(max_iter):
         # Normal equations at the current (accepted) points.
         info = information_matrix(sub, xa, wa, dist)
-        t = wa * (da - dist) / np.maximum(dist, 1e-9)  # w r / |x - a|
-        rhs = t.sum(axis=1)[:, None] * xa - t @ sub.a  # sum w r u = -J^T W r
-        damped = info.copy()
+        t = da - dist
+        t *= wa
+        t /= np.maximum(dist, 1e-9)  # w r / |x - a|
+        rhs = (t @ np.ones(sub.m))[:, None] * xa - t @ sub.a  # sum w r u = -J^T W r
         idx = np.arange(dims)
-        damped[:, idx, idx] *= 1.0 + lam[:, None]
-        inv, _ = inv_sym(damped)
-        step = np.einsum("bij,bj->bi", inv, rhs)
-        step = np.nan_to_num(step)
+        info[:, idx, idx] *= 1.0 + lam[:, None]
+        inv, _ = inv_sym(info)
+        step = np.nan_to_num(matvec(inv, rhs))
         xt = xa + step
         dist_t = model_distances(sub, xt)
         cost_t = _cost(sub, wa, da, dist_t)
         accept = cost_t < cost
         # Rounding can make an exact zero-residual step look non-decreasing; a step that small has converged.
-        snorm = np.sqrt(np.einsum("bi,bi->b", step, step))
+        snorm = np.sqrt((step * step) @ np.ones(dims))
         done = snorm < tol
         iters[act] += 1
         xa = np.where(accept[:, None], xt, xa)
@@ -214,17 +220,32 @@ def _check_iter(max_iter: int, tol: float) -> None:
         raise GeometryError(f"tol must be positive (m); got {tol}")
 
 
-def starting_points(prob: Problem, x0: npt.ArrayLike | None) -> tuple[FloatArray, npt.NDArray[np.int64]]:
-    """Internal starting points: the given x0 (world, broadcast to the batch) or the LLS fix."""
+def _broadcast_x0(prob: Problem, x0: npt.ArrayLike) -> FloatArray:
+    """World starting points (3,) or (..., 3) broadcast to the flat batch (B, 3)."""
+    p0 = np.asarray(x0, dtype=np.float64)
+    try:
+        return np.ascontiguousarray(np.broadcast_to(p0, (*prob.lead, 3)).reshape(-1, 3))
+    except ValueError as err:
+        raise GeometryError(f"x0 has shape {p0.shape}; expected (3,) or {(*prob.lead, 3)}") from err
+
+
+def run_chunked_rows(prob: Problem, fn: Callable[[Problem, slice], FixResult]) -> FixResult:
+    """:func:`run_chunked` for functions that also need the rows of the chunk (to slice per-fix inputs)."""
+    starts = iter(range(0, prob.b, CHUNK))
+
+    def call(sub: Problem) -> FixResult:
+        i = next(starts)
+        return fn(sub, slice(i, i + sub.b))
+
+    return run_chunked(prob, call)
+
+
+def starting_points(prob: Problem, x0: FloatArray | None) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+    """Internal starting points: the given world x0 (B, 3) or the LLS fix; and the pattern status."""
     xl, status = linear_initial(prob)
     if x0 is None:
         return xl, status
-    p0 = np.asarray(x0, dtype=np.float64)
-    try:
-        p0 = np.broadcast_to(p0, (*prob.lead, 3)).reshape(-1, 3)
-    except ValueError as err:
-        raise GeometryError(f"x0 has shape {p0.shape}; expected (3,) or {(*prob.lead, 3)}") from err
-    xs = prob.from_world(p0)
+    xs = prob.from_world(x0)
     few = status == FixStatus.TOO_FEW_RANGES
     xs = np.where(few[:, None], np.nan, xs)
     status = np.where((status == FixStatus.SINGULAR) & ~few, FixStatus.OK, status)
@@ -265,10 +286,13 @@ def solve_gauss_newton(
     """
     _check_iter(max_iter, tol)
     prob = prepare(anchors, ranges, sigma, height)
-    x_start, status = starting_points(prob, x0)
-    w = prob.weights()
-    x, iters, conv = lm_iterate(prob, x_start, w, max_iter, tol)
-    status = status.copy()
-    status[(status == FixStatus.OK) & ~conv & np.isfinite(x).all(axis=1)] = FixStatus.NOT_CONVERGED
-    bad = ~np.isfinite(x).all(axis=1)
-    return finish(prob, x, prob.valid & ~bad[:, None], status, "gn", iterations=iters, converged=conv)
+    x_all = None if x0 is None else _broadcast_x0(prob, x0)
+
+    def run(sub: Problem, rows: slice) -> FixResult:
+        x_start, status = starting_points(sub, None if x_all is None else x_all[rows])
+        x, iters, conv = lm_iterate(sub, x_start, sub.weights(), max_iter, tol)
+        status[(status == FixStatus.OK) & ~conv & np.isfinite(x).all(axis=1)] = FixStatus.NOT_CONVERGED
+        bad = ~np.isfinite(x).all(axis=1)
+        return finish(sub, x, sub.valid & ~bad[:, None], status, "gn", iterations=iters, converged=conv)
+
+    return run_chunked_rows(prob, run)

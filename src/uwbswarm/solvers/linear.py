@@ -31,7 +31,7 @@ import numpy.typing as npt
 
 from uwbswarm.geometry import SigmaLike, anchor_frame
 from uwbswarm.geometry.linalg import FloatArray
-from uwbswarm.solvers.result import FixResult, FixStatus, Problem, finish, prepare
+from uwbswarm.solvers.result import FixResult, FixStatus, Problem, finish, prepare, run_chunked
 
 __all__ = [
     "linear_initial",
@@ -252,7 +252,8 @@ def solve_lls(
     FixResult
         Covariance by linear propagation of ``var(d_i^2)`` through the least-squares map.
     """
-    return _unweighted(prepare(anchors, ranges, sigma, height), anchor_ref=False, method="lls")
+    prob = prepare(anchors, ranges, sigma, height)
+    return run_chunked(prob, lambda sub: _unweighted(sub, anchor_ref=False, method="lls"))
 
 
 def solve_anchor_ref_lls(
@@ -278,7 +279,8 @@ def solve_anchor_ref_lls(
     FixResult
         Coplanar anchor subsets give SINGULAR here (the differenced system loses the out-of-plane axis).
     """
-    return _unweighted(prepare(anchors, ranges, sigma, height), anchor_ref=True, method="anchor-ref")
+    prob = prepare(anchors, ranges, sigma, height)
+    return run_chunked(prob, lambda sub: _unweighted(sub, anchor_ref=True, method="anchor-ref"))
 
 
 def solve_wls(
@@ -292,8 +294,12 @@ def solve_wls(
     Parameters are those of :func:`solve_lls`; sigma enters only the covariance.
     """
     prob = prepare(anchors, ranges, sigma, height)
-    w = np.where(prob.valid, 1.0 / np.where(prob.valid, prob.d, 1.0), 0.0)
-    return _weighted(prob, w, "wls", constrained=False)
+
+    def run(sub: Problem) -> FixResult:
+        w = np.where(sub.valid, 1.0 / np.where(sub.valid, sub.d, 1.0), 0.0)
+        return _weighted(sub, w, "wls", constrained=False)
+
+    return run_chunked(prob, run)
 
 
 def solve_closed_form(
@@ -320,6 +326,10 @@ def solve_closed_form(
         Covariance is the constrained step-2 covariance (the CRLB to first order).
     """
     prob = prepare(anchors, ranges, sigma, height)
-    v = _var_squared(prob)
-    w = np.where(prob.valid, 1.0 / np.where(prob.valid, v, 1.0), 0.0)
-    return _weighted(prob, w, "closed-form", constrained=True)
+
+    def run(sub: Problem) -> FixResult:
+        v = _var_squared(sub)
+        w = np.where(sub.valid, 1.0 / np.where(sub.valid, v, 1.0), 0.0)
+        return _weighted(sub, w, "closed-form", constrained=True)
+
+    return run_chunked(prob, run)

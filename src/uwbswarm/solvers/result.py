@@ -11,8 +11,10 @@ centred coordinates keep ``|p|^2`` small in the linearised equations).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -31,6 +33,7 @@ __all__ = [
     "information_matrix",
     "model_distances",
     "prepare",
+    "run_chunked",
 ]
 
 IntArray = npt.NDArray[np.int64]
@@ -156,8 +159,26 @@ class Problem:
 
     def weights(self) -> FloatArray:
         """(B, M) ``1 / sigma^2`` with 0 where missing."""
+        if self.valid.all():
+            return 1.0 / (self.sigma * self.sigma)
         s = np.where(self.valid, self.sigma, 1.0)
         return np.where(self.valid, 1.0 / (s * s), 0.0)
+
+    def rows(self, sl: slice | npt.NDArray[np.int64]) -> Problem:
+        """The sub-batch of the fixes ``sl`` (flat lead)."""
+        d = self.d[sl]
+        return Problem(
+            self.anchors,
+            self.origin,
+            (d.shape[0],),
+            d,
+            self.valid[sl],
+            self.sigma[sl],
+            self.dims,
+            self.height,
+            self.a,
+            self.offset,
+        )
 
     def to_world(self, x: FloatArray) -> FloatArray:
         """(B, dims) internal unknowns to (B, 3) world positions."""
@@ -214,9 +235,9 @@ def prepare(
     d = r.reshape(-1, m)
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(d) & (d > 0.0)
-    s = range_sigma(DEFAULT_SIGMA_M if sigma is None else sigma, r).reshape(-1, m)
-    valid &= np.isfinite(s)
-    if not valid.all():
+    s = np.ascontiguousarray(range_sigma(DEFAULT_SIGMA_M if sigma is None else sigma, r).reshape(-1, m))
+    if not (valid.all() and np.isfinite(s).all()):
+        valid &= np.isfinite(s)
         d = np.where(valid, d, np.nan)
         s = np.where(valid, s, np.nan)
     origin = a.mean(axis=0)
@@ -232,12 +253,11 @@ def prepare(
 
 def model_distances(prob: Problem, x: FloatArray) -> FloatArray:
     """(B, M) distances from internal unknowns (B, dims) to every anchor."""
-    sq = (
-        np.einsum("bi,bi->b", x, x)[:, None]
-        - 2.0 * (x @ prob.a.T)
-        + (np.einsum("mi,mi->m", prob.a, prob.a) + prob.offset)
-    )
-    return np.sqrt(np.maximum(sq, 0.0))
+    sq = x @ (-2.0 * prob.a.T)
+    sq += (x * x) @ np.ones(x.shape[1])[:, None]
+    sq += np.einsum("mi,mi->m", prob.a, prob.a) + prob.offset
+    np.maximum(sq, 0.0, out=sq)
+    return np.sqrt(sq, out=sq)
 
 
 #: Distances below this (m) are floored when dividing by them (a tag sitting exactly on an anchor).
@@ -264,13 +284,18 @@ def information_matrix(prob: Problem, x: FloatArray, w: FloatArray, dist: FloatA
     of a (B, M, dims, dims) temporary.
     """
     dims = prob.dims
-    q = w / np.maximum(dist, _MIN_DIST) ** 2
-    aa = (prob.a[:, :, None] * prob.a[:, None, :]).reshape(prob.m, dims * dims)
-    s0 = q.sum(axis=1)
+    inv_d = 1.0 / np.maximum(dist, _MIN_DIST)
+    q = w * inv_d * inv_d
+    ii, jj = np.divmod(np.arange(dims * dims), dims)
+    aa = prob.a[:, ii] * prob.a[:, jj]  # (M, dims^2)
+    s0 = q @ np.ones(prob.m)
     s1 = q @ prob.a
-    s2 = (q @ aa).reshape(-1, dims, dims)
-    xs1 = x[:, :, None] * s1[:, None, :]
-    return s0[:, None, None] * (x[:, :, None] * x[:, None, :]) - xs1 - np.swapaxes(xs1, 1, 2) + s2
+    flat = q @ aa  # S2
+    xs = x[:, ii] * s1[:, jj]
+    flat += s0[:, None] * (x[:, ii] * x[:, jj])
+    flat -= xs
+    flat -= xs[:, jj * dims + ii]  # the transpose of x S1^T
+    return flat.reshape(-1, dims, dims)
 
 
 def finish(
@@ -300,8 +325,9 @@ def finish(
 
     b, m, dims = prob.b, prob.m, prob.dims
     dist = model_distances(prob, x)
-    res = np.where(used, prob.d - dist, np.nan)
-    w = np.where(used, prob.weights(), 0.0)
+    all_used = bool(used.all())
+    res = prob.d - dist if all_used else np.where(used, prob.d - dist, np.nan)
+    w = prob.weights() if all_used else np.where(used, prob.weights(), 0.0)
     finite = np.isfinite(x).all(axis=1)
     need = (
         np.ones(b, dtype=bool) if covariance is None else finite & ~np.isfinite(covariance).all(axis=(1, 2))
@@ -327,7 +353,8 @@ def finish(
     positions = prob.to_world(x)
     positions[failed] = np.nan
     n_used = used.sum(axis=1).astype(np.int64)
-    cost = np.where(failed, np.nan, np.nansum(res * res * w, axis=1))
+    cost = np.einsum("bm,bm->b", np.nan_to_num(res) * w, np.nan_to_num(res))
+    cost[failed] = np.nan
     lead = prob.lead
     return FixResult(
         positions=positions.reshape(*lead, 3),
@@ -341,4 +368,36 @@ def finish(
         used=used.reshape(*lead, m),
         cost=cost.reshape(lead),
         method=method,
+    )
+
+
+#: Fixes processed per chunk: small enough that the (chunk, M) temporaries stay in the CPU cache.
+CHUNK = 16384
+
+
+def run_chunked(prob: Problem, fn: Callable[[Problem], FixResult], chunk: int = CHUNK) -> FixResult:
+    """Apply ``fn`` to consecutive sub-batches of a flat problem and assemble one result with ``prob.lead``."""
+    if prob.b <= chunk:
+        parts = [fn(prob)]
+    else:
+        parts = [fn(prob.rows(slice(i, i + chunk))) for i in range(0, prob.b, chunk)]
+    lead, m = prob.lead, prob.m
+
+    def cat(name: str, tail: tuple[int, ...]) -> npt.NDArray[Any]:
+        arrays = [getattr(p, name) for p in parts]
+        out = arrays[0] if len(arrays) == 1 else np.concatenate(arrays, axis=0)
+        return out.reshape(*lead, *tail)
+
+    return FixResult(
+        positions=cat("positions", (3,)),
+        covariance=cat("covariance", (3, 3)),
+        n_used=cat("n_used", ()),
+        residuals=cat("residuals", (m,)),
+        iterations=cat("iterations", ()),
+        converged=cat("converged", ()),
+        status=cat("status", ()),
+        condition=cat("condition", ()),
+        used=cat("used", (m,)),
+        cost=cat("cost", ()),
+        method=parts[0].method,
     )

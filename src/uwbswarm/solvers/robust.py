@@ -22,7 +22,7 @@ it keeps Gauss-Newton's efficiency.
 from __future__ import annotations
 
 import itertools
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 import numpy.typing as npt
@@ -31,14 +31,20 @@ from scipy.stats import chi2
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.geometry import SigmaLike
 from uwbswarm.geometry.linalg import FloatArray
-from uwbswarm.solvers.gauss_newton import _check_iter, lm_iterate, starting_points
+from uwbswarm.solvers.gauss_newton import (
+    _broadcast_x0,
+    _check_iter,
+    lm_iterate,
+    run_chunked_rows,
+    starting_points,
+)
 from uwbswarm.solvers.linear import linear_initial
 from uwbswarm.solvers.result import FixResult, FixStatus, Problem, finish, model_distances, prepare
 
 __all__ = ["LOSS_CONSTANTS", "Loss", "loss_weights", "solve_robust"]
 
 
-class Loss(str, Enum):
+class Loss(StrEnum):
     """Robust loss for :func:`solve_robust`; accepts its string value."""
 
     AUTO = "auto"
@@ -118,7 +124,7 @@ def _sub(prob: Problem, rows: npt.NDArray[np.int64], valid: npt.NDArray[np.bool_
 
 def _gn_cost(sub: Problem, x0: FloatArray | None, max_iter: int, tol: float) -> tuple[FloatArray, FloatArray]:
     """GN on a sub-problem from its LLS (or x0); return positions and chi-square costs (inf if failed)."""
-    xl, st = linear_initial(sub)
+    xl, _ = linear_initial(sub)
     if x0 is not None:
         xl = np.where(np.isfinite(xl).all(axis=1, keepdims=True), xl, x0)
     w = sub.weights()
@@ -257,7 +263,27 @@ def solve_robust(
     kind = Loss.parse(loss)
     if not 0.0 < alpha < 1.0:
         raise GeometryError(f"alpha must be in (0, 1); got {alpha!r}")
-    prob = prepare(anchors, ranges, sigma, height)
+    whole = prepare(anchors, ranges, sigma, height)
+    x_all = None if x0 is None else _broadcast_x0(whole, x0)
+
+    def run(prob: Problem, rows: slice) -> FixResult:
+        return _robust_chunk(
+            prob, None if x_all is None else x_all[rows], kind, asymmetric, alpha, exclusion, max_iter, tol
+        )
+
+    return run_chunked_rows(whole, run)
+
+
+def _robust_chunk(
+    prob: Problem,
+    x0: FloatArray | None,
+    kind: Loss,
+    asymmetric: bool,
+    alpha: float,
+    exclusion: bool,
+    max_iter: int,
+    tol: float,
+) -> FixResult:
     x_start, status = starting_points(prob, x0)
     w = prob.weights()
     if kind is Loss.AUTO:

@@ -172,6 +172,7 @@ class ClusterEkf:
         self.p = pm.copy()
         self.gate = float(chi2.ppf(gate_prob, 1)) if gate_prob is not None else np.inf
         self.robust = robust
+        self._pos_idx = [np.arange(STATE_DIM * u, STATE_DIM * u + 3) for u in range(k)]
 
     @property
     def state(self) -> FloatArray:
@@ -185,33 +186,38 @@ class ClusterEkf:
         f, qm = cluster_cv(dt, self.q, self.k)
         self.x = f @ self.x  # x <- F x
         self.p = f @ self.p @ f.T + qm  # P <- F P F^T + Q
+        self.p = 0.5 * (self.p + self.p.T)  # keep P symmetric against rounding
         return f, qm
 
     def _apply(self, h: FloatArray, idx: npt.NDArray[np.intp], nu: float, r: float) -> RangeUpdate:
-        s0 = float(h @ (self.p[np.ix_(idx, idx)] @ h)) + r  # S = H P H^T + R
+        pht = self.p[:, idx] @ h  # P H^T (6K,)
+        hph = float(h @ pht[idx])  # H P H^T
+        s0 = hph + r  # S = H P H^T + R
         nis = nu * nu / s0  # NIS = nu^2 / S
         if not nis <= self.gate:
             return RangeUpdate(nu, s0, nis, False, 0.0)
         w = 1.0
         if self.robust and abs(nu) > HUBER_C * np.sqrt(s0):
             w = HUBER_C * np.sqrt(s0) / abs(nu)  # Huber weight on the normalised innovation
-        self.x, self.p, _s = kalman_update(self.x, self.p, h, idx, nu, r / w)  # R <- R / w
+        s_eff = hph + r / w  # S with R <- R / w
+        gain = pht / s_eff  # K = P H^T / S
+        self.x = self.x + gain * nu  # x <- x + K nu
+        self.p = self.p - np.outer(gain, pht)  # P <- P - K S K^T  (K S = P H^T)
         return RangeUpdate(nu, s0, nis, True, w)
 
     def update_anchor(self, k: int, m: int, z: float, sigma: float) -> RangeUpdate:
         """Use the range ``z`` (m) from UAV ``k`` to anchor ``m`` with standard deviation ``sigma`` (m)."""
-        i0 = STATE_DIM * k
-        diff = self.x[i0 : i0 + 3] - self.anchors[m]
-        dist = max(float(np.linalg.norm(diff)), _MIN_RANGE_M)
+        idx = self._pos_idx[k]
+        diff = self.x[idx] - self.anchors[m]
+        dist = max(float(np.sqrt(diff @ diff)), _MIN_RANGE_M)
         h = diff / dist  # H = u^T in UAV k's position slots
-        return self._apply(h, np.arange(i0, i0 + 3), z - dist, sigma * sigma)
+        return self._apply(h, idx, z - dist, sigma * sigma)
 
     def update_inter(self, i: int, j: int, z: float, sigma: float) -> RangeUpdate:
         """Use the inter-UAV range ``z`` (m) between UAVs ``i`` and ``j`` (joint update of both)."""
-        a0, b0 = STATE_DIM * i, STATE_DIM * j
-        diff = self.x[a0 : a0 + 3] - self.x[b0 : b0 + 3]
-        dist = max(float(np.linalg.norm(diff)), _MIN_RANGE_M)
+        diff = self.x[self._pos_idx[i]] - self.x[self._pos_idx[j]]
+        dist = max(float(np.sqrt(diff @ diff)), _MIN_RANGE_M)
         u = diff / dist
         h = np.concatenate([u, -u])  # H = [u^T in UAV i's slots, -u^T in UAV j's]
-        idx = np.concatenate([np.arange(a0, a0 + 3), np.arange(b0, b0 + 3)])
+        idx = np.concatenate([self._pos_idx[i], self._pos_idx[j]])
         return self._apply(h, idx, z - dist, sigma * sigma)

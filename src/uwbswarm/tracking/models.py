@@ -21,7 +21,7 @@ import numpy.typing as npt
 
 from uwbswarm.errors import ConfigError
 
-__all__ = ["DEFAULT_Q", "STATE_DIM", "cv_process_noise", "cv_transition", "cluster_cv"]
+__all__ = ["DEFAULT_Q", "STATE_DIM", "cluster_cv", "cv_process_noise", "cv_transition"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -49,4 +49,5 @@ def cv_process_noise(dt: float, q: float) -> FloatArray:
 def cluster_cv(dt: float, q: float, k: int) -> tuple[FloatArray, FloatArray]:
     """Block-diagonal ``F`` and ``Q`` (6K, 6K) of K UAVs with the same CV model."""
     eye = np.eye(k)
-    return np.kron(eye, cv_transition(dt)), np.kron(eye, cv_process_noise(dt, q))
+    f = np.asarray(np.kron(eye, cv_transition(dt)), dtype=np.float64)
+    return f, np.asarray(np.kron(eye, cv_process_noise(dt, q)), dtype=np.float64)

@@ -1,0 +1,260 @@
+"""Report sections of a :class:`~uwbswarm.analysis.campaign.CampaignAnalysis` (demo and validate)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from uwbswarm.analysis import figures
+from uwbswarm.analysis.campaign import CampaignAnalysis, preprocessing_frame
+from uwbswarm.analysis.flights import FlightAnalysis, MethodResult
+from uwbswarm.analysis.ranging_errors import stats_table
+from uwbswarm.analysis.report import ReportBuilder, Table
+
+__all__ = ["add_campaign_sections", "campaign_results", "method_table"]
+
+
+def method_table(fa: FlightAnalysis, title: str = "") -> Table:
+    """Per method: the authors' metric (mean, median, p95), 3-D mean, CEP50/95, xy and z means, time."""
+    cols = (
+        "method",
+        "sqrt(|e|²/3) mean (m)",
+        "median (m)",
+        "p95 (m)",
+        "3-D mean (m)",
+        "CEP50 (m)",
+        "CEP95 (m)",
+        "xy mean (m)",
+        "z mean (m)",
+        "fixes",
+        "time (s)",
+    )
+    rows: list[tuple[object, ...]] = []
+    results: list[MethodResult] = list(fa.results)
+    if fa.authors_stored is not None:
+        results.append(fa.authors_stored)
+    for r in results:
+        m = r.metrics
+        rows.append(
+            (
+                r.spec.label,
+                m.authors.mean,
+                m.authors.median,
+                m.authors.p95,
+                m.e3d.mean,
+                m.cep50,
+                m.cep95,
+                m.xy.mean,
+                m.z.mean,
+                m.e3d.count,
+                r.seconds,
+            )
+        )
+    return Table(cols, tuple(rows), title=title or f"{fa.flight.label}: position error per method")
+
+
+def _run_note(fa: FlightAnalysis) -> str:
+    p, c, k = fa.flight.shape
+    return (
+        f"{fa.flight.environment}, {fa.flight.name}: {p} points x {c} channels {list(fa.flight.channels)} "
+        f"x {k} "
+        f"UAVs, {fa.flight.anchors.shape[0]} anchors; errors against the {fa.flight.reference_kind}; range "
+        f"sigma {fa.flight.sigma_m:g} m for the weighted methods and the CRLB"
+    )
+
+
+def add_campaign_sections(rb: ReportBuilder, ca: CampaignAnalysis, data: str) -> None:
+    """Add the ranging, preprocessing, positioning, CRLB sections of ``ca`` to ``rb``.
+
+    ``data`` names the data in every caption (e.g. "shared copy of the Zhang 2025 dataset").
+    """
+    if ca.ranging is not None:
+        rg = ca.ranging
+        sec = rb.section(
+            "Ranging error (static tests)",
+            f"Static two-node ranging tests ({data}): {rg.captures} captures decoded frame by frame (block "
+            "0, "
+            f"dis0 of every ANCHOR_FRAME0), {len(rg.samples)} ranges; error = measured - true distance. The "
+            "raw decoded ranges are used as they are (the authors' plotting scripts add synthetic jitter; "
+            "not reproduced here).",
+        )
+        rb.add_table(
+            sec, stats_table(rg.by_condition, ["environment", "condition"], "Per environment and condition")
+        )
+        rb.add_figure(
+            sec,
+            figures.fig_range_error_grid(rg.samples),
+            "range_error_hist",
+            title="Ranging error histograms per environment, condition and channel",
+            caption=(
+                f"Data: {data}, Technical_validation static tests, all distances pooled per channel. Method: "
+                "histogram of measured - true range, bins shared per panel, multiples of the 1 cm wire "
+                "resolution over the 0.5-99.5 % span (values outside counted in the legend)."
+            ),
+        )
+        rb.add_figure(
+            sec,
+            figures.fig_range_error_vs_distance(rg.samples),
+            "range_error_vs_distance",
+            title="Ranging error against distance",
+            caption=f"Data: {data}. Median error per true distance, 5-95 % band; channels pooled.",
+        )
+        rb.add_table(
+            sec,
+            stats_table(
+                rg.by_channel, ["environment", "condition", "channel"], "Per environment, condition, channel"
+            ),
+        )
+        rb.add_table(
+            sec,
+            stats_table(
+                rg.by_distance,
+                ["environment", "condition", "true_m"],
+                "Per environment, condition, distance (m)",
+            ),
+        )
+    if ca.preprocessing:
+        sec = rb.section(
+            "Preprocessing",
+            "Along each flight's trajectory and per link (UAV, anchor) and channel: stale repeats of the "
+            "previous "
+            "point's value and jumps (more than 1.0 m from the median of the 2 neighbours on each side) are "
+            "dropped; each channel's bias, the median LOS error of the static tests, is subtracted "
+            "(uwbswarm.ranging.preprocess). Then the methods below are re-run on the result.",
+        )
+        pf = preprocessing_frame(ca.preprocessing)
+        rb.add_table(
+            sec,
+            Table(
+                ("flight", "channel", "ranges", "stale", "jumps", "abnormal (%)", "bias removed (m)"),
+                tuple(
+                    (
+                        r.flight,
+                        int(r.channel),
+                        int(r.ranges),
+                        int(r.stale),
+                        int(r.jumps),
+                        r.abnormal_pct,
+                        r.bias_m,
+                    )
+                    for r in pf.itertuples()
+                ),
+                title="What preprocessing changed",
+            ),
+        )
+        rows = []
+        for fa, fp in zip(ca.flights, ca.preprocessing, strict=True):
+            for r in fp.analysis.results:
+                raw = fa.result(r.spec.key).metrics.authors.mean
+                rows.append(
+                    (fa.flight.label, r.spec.label, raw, r.metrics.authors.mean, r.metrics.authors.mean - raw)
+                )
+        rb.add_table(
+            sec,
+            Table(
+                ("flight", "method", "raw mean (m)", "preprocessed mean (m)", "change (m)"),
+                tuple(rows),
+                title="Effect on the position error, sqrt(|e|²/3)",
+            ),
+        )
+    for fa in ca.flights:
+        sec = rb.section(f"Positioning: {fa.flight.environment}, {fa.flight.label}", _run_note(fa) + ".")
+        rb.add_table(sec, method_table(fa))
+        if fa.skipped:
+            rb.add_paragraph(sec, "Not run: " + "; ".join(fa.skipped) + ".")
+        data_err = {r.spec.label: r.errors_authors.ravel() for r in fa.results}
+        if fa.authors_stored is not None:
+            data_err["stored fixes"] = fa.authors_stored.errors_authors.ravel()
+        rb.add_figure(
+            sec,
+            figures.fig_error_cdf(data_err, xlabel="position error sqrt(|e|²/3) (m)"),
+            f"cdf_{fa.flight.label}",
+            title=f"CDF of the position error, {fa.flight.label}",
+            caption=f"Data: {data}. {_run_note(fa)}. One sample per point, channel and UAV.",
+        )
+        rb.add_figure(
+            sec,
+            figures.fig_error_histograms(data_err, xlabel="sqrt(|e|²/3) (m)"),
+            f"hist_{fa.flight.label}",
+            title=f"Position error histograms per method, {fa.flight.label}",
+            caption=(
+                f"Data: {data}. Shared bins from 0 to the pooled 98th percentile; larger errors in the "
+                "last bin."
+            ),
+        )
+        rb.add_figure(
+            sec,
+            figures.fig_xy_vs_z(
+                [r.spec.label for r in fa.results],
+                [r.metrics.xy.mean for r in fa.results],
+                [r.metrics.z.mean for r in fa.results],
+            ),
+            f"xy_z_{fa.flight.label}",
+            title=f"Horizontal against vertical error, {fa.flight.label}",
+            caption=f"Data: {data}. Mean |e_xy| and |e_z| per method.",
+        )
+        chosen = [r for r in fa.results if r.spec.key in ("anchor-ref", "gn", "robust", "smoother", "coop")]
+        p_count = fa.flight.shape[0]
+        rb.add_figure(
+            sec,
+            figures.fig_error_vs_crlb(
+                fa.flight.times,
+                np.sqrt(np.mean(fa.crlb_rmse**2, axis=1)),
+                {r.spec.label: r.errors_authors.reshape(p_count, -1) for r in chosen},
+            ),
+            f"crlb_{fa.flight.label}",
+            title=f"Error against the CRLB, {fa.flight.label}",
+            caption=(
+                f"Data: {data}. CRLB of the reference point from the 8 anchors with range sigma "
+                f"{fa.flight.sigma_m:g} m (uwbswarm.geometry.crlb), per-axis bound sqrt(tr/3) (RMS over the "
+                "UAVs), against the RMS of the achieved sqrt(|e|²/3) over the channels and UAVs of each "
+                "point."
+            ),
+        )
+    if ca.flights:
+        sec = rb.section(
+            "Position error per formation (Fig. 11 style)",
+            "The authors' least squares re-implemented (anchor-referenced LS) and the robust default, per "
+            "flight.",
+        )
+        for key in ("anchor-ref", "robust"):
+            per = {
+                f"{fa.flight.label}": fa.result(key).errors_authors.ravel()
+                for fa in ca.flights
+                if any(r.spec.key == key for r in fa.results)
+            }
+            if per:
+                label = ca.flights[0].result(key).spec.label
+                rb.add_figure(
+                    sec,
+                    figures.fig_error_histograms(per, xlabel="sqrt(|e|²/3) (m)"),
+                    f"formations_{key}",
+                    title=f"{label}: position error per formation",
+                    caption=f"Data: {data}. Method: {ca.flights[0].result(key).spec.description}.",
+                )
+    if ca.planned_only:
+        rb.add_paragraph(
+            rb.section("Flights without measurements"),
+            "Planned trajectories only (their measurements are not in this copy): "
+            + ", ".join(ca.planned_only)
+            + ".",
+        )
+
+
+def campaign_results(ca: CampaignAnalysis) -> dict[str, Any]:
+    """JSON-ready per flight and method metrics."""
+    out: dict[str, Any] = {"flights": {}}
+    for fa in ca.flights:
+        entry = {r.spec.key: r.metrics.as_dict() for r in fa.results}
+        if fa.authors_stored is not None:
+            entry["stored"] = fa.authors_stored.metrics.as_dict()
+        out["flights"][fa.flight.name] = entry
+    for fp in ca.preprocessing:
+        out["flights"][fp.flight]["preprocessed"] = {
+            r.spec.key: r.metrics.as_dict() for r in fp.analysis.results
+        }
+    if ca.ranging is not None:
+        out["ranging"] = ca.ranging.by_channel.to_dict(orient="records")
+    out["biases_m"] = {str(e): {str(c): v for c, v in b.items()} for e, b in ca.biases.items()}
+    return out

@@ -1,0 +1,334 @@
+"""Positioning error analysis of Zhang-style flights: every method, every metric, the CRLB.
+
+A :class:`FlightInput` holds one flight in SI units, whatever it came from (the real dataset read by
+:mod:`uwbswarm.io.zhang`, or the synthetic campaign of :mod:`uwbswarm.sim`): anchors (M, 3), ranges
+(P, C, K, M) for P trajectory points, C channels and K UAVs, and the reference positions (P, K, 3) errors are
+taken against (the true positions in simulation, the planned points on real data, as the authors do).
+
+:func:`analyze_flight` runs the methods of :data:`METHODS` on it. The per-fix methods give one fix per point,
+channel and UAV (P * C * K samples, 840 for a Zhang flight, as in the authors' Fig. 11); the trackers run
+along the trajectory per channel and UAV, so they give the same number of samples; the cooperative solver
+adds the measured UAV-UAV ranges when the flight has them (the real dataset has none: its UAV-UAV matrices
+are computed from the authors' fixes, so they are never used as measurements here).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.analysis.metrics import PositionMetrics, error_authors, evaluate_positions
+from uwbswarm.errors import ConfigError, GeometryError
+from uwbswarm.geometry import crlb
+
+__all__ = [
+    "METHODS",
+    "FlightAnalysis",
+    "FlightInput",
+    "MethodResult",
+    "MethodSpec",
+    "analyze_flight",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class FlightInput:
+    """One flight in SI units.
+
+    Attributes
+    ----------
+    environment : str
+        e.g. ``"Environment0 (outdoor)"``.
+    name : str
+        e.g. ``"Flying_straight"``.
+    anchors : (M, 3) float64, m
+    channels : tuple of int
+        The C channels of the second axis of ``ranges``.
+    ranges : (P, C, K, M) float64, m
+        Anchor-UAV ranges, NaN where missing.
+    reference : (P, K, 3) float64, m
+        Positions the errors are taken against.
+    reference_kind : str
+        What ``reference`` is ("true positions" or "planned points").
+    times : (P,) float64, s
+        Epoch times for the trackers (the trajectory point index when the data has no clock).
+    authors_fixes : (P, C, K, 3) float64, m, optional
+        The fixes stored in the dataset (``Position_label``).
+    inter_ranges : (P, C, K, K) float64, m, optional
+        Measured UAV-UAV ranges (simulation only).
+    sigma_m : float, m
+        Range noise standard deviation assumed by the weighted methods and the CRLB.
+    """
+
+    environment: str
+    name: str
+    anchors: FloatArray
+    channels: tuple[int, ...]
+    ranges: FloatArray
+    reference: FloatArray
+    reference_kind: str
+    times: FloatArray
+    authors_fixes: FloatArray | None = None
+    inter_ranges: FloatArray | None = None
+    sigma_m: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.ranges.ndim != 4 or self.ranges.shape[3] != self.anchors.shape[0]:
+            raise GeometryError(
+                f"{self.name}: ranges have shape {self.ranges.shape}; "
+                f"expected (P, C, K, {self.anchors.shape[0]})"
+            )
+        p, c, k, _ = self.ranges.shape
+        if self.reference.shape != (p, k, 3):
+            raise GeometryError(
+                f"{self.name}: reference has shape {self.reference.shape}; expected {(p, k, 3)}"
+            )
+        if len(self.channels) != c:
+            raise GeometryError(
+                f"{self.name}: {len(self.channels)} channel numbers for {c} channels of ranges"
+            )
+        if self.times.shape != (p,):
+            raise GeometryError(f"{self.name}: times have shape {self.times.shape}; expected ({p},)")
+
+    @property
+    def label(self) -> str:
+        """Short flight name (``straight`` for ``Flying_straight``)."""
+        return self.name.removeprefix("Flying_")
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(P, C, K)."""
+        p, c, k, _ = self.ranges.shape
+        return p, c, k
+
+    def with_ranges(self, ranges: FloatArray) -> FlightInput:
+        """A copy with other ranges (e.g. preprocessed), same shape."""
+        if ranges.shape != self.ranges.shape:
+            raise GeometryError(f"{self.name}: new ranges {ranges.shape}; expected {self.ranges.shape}")
+        return FlightInput(
+            self.environment,
+            self.name,
+            self.anchors,
+            self.channels,
+            ranges,
+            self.reference,
+            self.reference_kind,
+            self.times,
+            self.authors_fixes,
+            self.inter_ranges,
+            self.sigma_m,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class MethodSpec:
+    """A positioning method of the analysis.
+
+    Attributes
+    ----------
+    key : str
+        Short identifier (``"anchor-ref"``, ``"gn"``, ``"ekf"``...).
+    label : str
+        Name shown in tables and legends.
+    description : str
+        One sentence for the report captions.
+    run : callable
+        ``run(flight) -> (P, C, K, 3)`` fixes in m, NaN where none; or None when not applicable.
+    """
+
+    key: str
+    label: str
+    description: str
+    run: Callable[[FlightInput], FloatArray | None]
+
+
+def _per_fix(method: str) -> Callable[[FlightInput], FloatArray | None]:
+    def run(flight: FlightInput) -> FloatArray:
+        from uwbswarm.solvers import solve
+
+        return solve(flight.anchors, flight.ranges, method=method, sigma=flight.sigma_m).positions
+
+    return run
+
+
+def _robust_fixes(flight: FlightInput) -> FloatArray:
+    from uwbswarm.solvers import solve
+
+    return solve(flight.anchors, flight.ranges, method="auto", sigma=flight.sigma_m).positions
+
+
+def _cooperative(flight: FlightInput) -> FloatArray | None:
+    """Joint solve per point and channel with the measured UAV-UAV ranges, started from the robust fixes."""
+    if flight.inter_ranges is None:
+        return None
+    from uwbswarm.coop import solve_cluster
+
+    start = _robust_fixes(flight)
+    p, c, k = flight.shape
+    out = np.full((p, c, k, 3), np.nan)
+    for i in range(p):
+        for j in range(c):
+            fix = solve_cluster(
+                flight.anchors,
+                flight.ranges[i, j],
+                flight.inter_ranges[i, j],
+                x0=start[i, j],
+                sigma=flight.sigma_m,
+                loss="huber",
+                covariance="none",
+            )
+            out[i, j] = fix.positions
+    return out
+
+
+def _tracked(smooth: bool) -> Callable[[FlightInput], FloatArray | None]:
+    def run(flight: FlightInput) -> FloatArray:
+        from uwbswarm.tracking.track import track_ekf, track_rts
+
+        fn = track_rts if smooth else track_ekf
+        p, c, k = flight.shape
+        out = np.full((p, c, k, 3), np.nan)
+        for j in range(c):
+            res = fn(flight.anchors, flight.ranges[:, j], flight.times, sigma=flight.sigma_m, robust=True)
+            out[:, j] = res.positions
+        return out
+
+    return run
+
+
+#: The methods of the analysis, in table order.
+METHODS: tuple[MethodSpec, ...] = (
+    MethodSpec(
+        "anchor-ref",
+        "authors' LS",
+        "the Zhang authors' linear least squares, every equation differenced against anchor A1",
+        _per_fix("anchor-ref"),
+    ),
+    MethodSpec(
+        "wls", "WLS", "weighted linearised least squares with 1/d weights (Zhang Eqs. 8-9)", _per_fix("wls")
+    ),
+    MethodSpec("closed-form", "closed form", "constrained two-step WLS closed form", _per_fix("closed-form")),
+    MethodSpec(
+        "gn", "Gauss-Newton", "ML Levenberg-Marquardt on the ranges from the closed form", _per_fix("gn")
+    ),
+    MethodSpec(
+        "robust",
+        "robust",
+        "the solvers' default: Gauss-Newton with chi-square fault detection and exclusion",
+        _robust_fixes,
+    ),
+    MethodSpec(
+        "coop",
+        "cooperative",
+        "joint cluster solve per point and channel with measured UAV-UAV ranges (Huber loss)",
+        _cooperative,
+    ),
+    MethodSpec(
+        "ekf",
+        "EKF",
+        "constant-velocity EKF along the trajectory per channel, gated robust updates",
+        _tracked(False),
+    ),
+    MethodSpec(
+        "smoother", "RTS smoother", "the same EKF followed by a Rauch-Tung-Striebel smoother", _tracked(True)
+    ),
+)
+
+
+@dataclass(frozen=True, slots=True)
+class MethodResult:
+    """One method on one flight.
+
+    Attributes
+    ----------
+    spec : MethodSpec
+    fixes : (P, C, K, 3) float64, m
+    errors_authors : (P, C, K) float64, m
+        sqrt(|e|^2 / 3) per fix.
+    metrics : PositionMetrics
+    seconds : float
+        Wall time of the method on the flight.
+    """
+
+    spec: MethodSpec
+    fixes: FloatArray
+    errors_authors: FloatArray
+    metrics: PositionMetrics
+    seconds: float
+
+
+@dataclass(frozen=True, slots=True)
+class FlightAnalysis:
+    """Every method on one flight, with the CRLB of the reference points.
+
+    Attributes
+    ----------
+    flight : FlightInput
+    results : tuple of MethodResult
+        In :data:`METHODS` order; methods that do not apply (e.g. cooperative without UAV-UAV ranges) are
+        absent and listed in ``skipped``.
+    crlb_rmse : (P, K) float64, m
+        Per-axis RMSE bound sqrt(tr(CRLB)/3) at the reference points with ``flight.sigma_m``.
+    skipped : tuple of str
+        ``"method: reason"`` lines.
+    authors_stored : MethodResult or None
+        The dataset's stored fixes scored like a method (None when the input has none).
+    """
+
+    flight: FlightInput
+    results: tuple[MethodResult, ...]
+    crlb_rmse: FloatArray
+    skipped: tuple[str, ...] = field(default_factory=tuple)
+    authors_stored: MethodResult | None = None
+
+    def result(self, key: str) -> MethodResult:
+        """The result of one method by key."""
+        for r in self.results:
+            if r.spec.key == key:
+                return r
+        raise ConfigError(
+            f"{self.flight.name}: no result for {key!r}; have {[r.spec.key for r in self.results]}"
+        )
+
+
+def _score(spec: MethodSpec, fixes: FloatArray, flight: FlightInput, seconds: float) -> MethodResult:
+    ref = np.broadcast_to(flight.reference[:, None], fixes.shape)
+    return MethodResult(spec, fixes, error_authors(fixes, ref), evaluate_positions(fixes, ref), seconds)
+
+
+def analyze_flight(flight: FlightInput, methods: Sequence[str] | None = None) -> FlightAnalysis:
+    """Run ``methods`` (keys of :data:`METHODS`, default all) on ``flight`` and score them.
+
+    Raises
+    ------
+    ConfigError
+        An unknown method key.
+    """
+    known = {m.key: m for m in METHODS}
+    keys = list(methods) if methods is not None else list(known)
+    bad = [k for k in keys if k not in known]
+    if bad:
+        raise ConfigError(f"unknown analysis method(s) {bad}; expected some of {list(known)}")
+    results: list[MethodResult] = []
+    skipped: list[str] = []
+    for key in keys:
+        spec = known[key]
+        t0 = time.perf_counter()
+        fixes = spec.run(flight)
+        dt = time.perf_counter() - t0
+        if fixes is None:
+            skipped.append(f"{spec.label}: no measured UAV-UAV ranges in this data")
+            continue
+        results.append(_score(spec, np.asarray(fixes, dtype=np.float64), flight, dt))
+    stored = None
+    if flight.authors_fixes is not None:
+        spec = MethodSpec("stored", "stored fixes", "the dataset's Position_label fixes", lambda _f: None)
+        stored = _score(spec, flight.authors_fixes, flight, 0.0)
+    bound = crlb(flight.anchors, flight.reference, sigma=flight.sigma_m).rmse_bound
+    return FlightAnalysis(flight, tuple(results), np.asarray(bound, dtype=np.float64), tuple(skipped), stored)

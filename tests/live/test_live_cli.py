@@ -1,0 +1,152 @@
+"""``uwbswarm live`` against the emulator end to end: terminal table, JSON, UDP, MAVLink, record and replay."""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from live_helpers import ANCHORS_M, free_udp_socket
+from pymavlink.dialects.v20 import common as mavlink2
+
+from uwbswarm.cli.main import main
+from uwbswarm.device.emulator import Emulator
+from uwbswarm.io.tables import Anchors, write_anchors
+
+TOL_M = 0.2  # the EKF against the scene's truth (5 cm range noise, 8 anchors)
+DURATION = "2.5"
+
+
+@pytest.fixture
+def anchors_csv(tmp_path: Path) -> Path:
+    return write_anchors(Anchors(np.arange(8, dtype=np.int64), ANCHORS_M.copy()), tmp_path / "anchors.csv")
+
+
+@pytest.fixture
+def emulator() -> Iterator[Emulator]:
+    emu = Emulator.from_scene(tags=3, seed=5).start()
+    yield emu
+    emu.stop()
+
+
+def _fixes(text: str) -> list[dict[str, Any]]:
+    return [r for r in map(json.loads, text.splitlines()) if r["type"] == "fix"]
+
+
+def test_json_matches_the_emulator_truth(
+    emulator: Emulator, anchors_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out_file = tmp_path / "fixes.ndjson"
+    code = main(["live", emulator.path, "--anchors", str(anchors_csv), "--json", "-o", str(out_file), "--duration", DURATION])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    lines = [json.loads(line) for line in captured.out.splitlines()]
+    assert lines[0]["type"] == "anchors" and lines[0]["ids"] == list(range(8))
+    states = [r["state"] for r in lines if r["type"] == "status"]
+    assert states[:2] == ["connecting", "running"] and states[-1] == "ended"
+    fixes = _fixes(captured.out)
+    assert {f["tag"] for f in fixes} == {0, 1, 2}
+    _, truth = emulator.truth()
+    for fix in fixes:
+        if fix["seq"] >= 10:  # the filter has settled
+            error = np.linalg.norm(np.array([fix["x"], fix["y"], fix["z"]]) - truth[fix["seq"], fix["tag"]])
+            assert error < TOL_M, fix
+    assert fixes[-1]["source"] == "track" and fixes[-1]["vx"] is not None and fixes[-1]["status"] == "ok"
+    # The fixes file holds the same lines (each sink stamps its own publishing latency).
+    strip = [{k: v for k, v in r.items() if k != "latency_ms"} for r in lines]
+    assert [{k: v for k, v in json.loads(x).items() if k != "latency_ms"} for x in out_file.read_text().splitlines()] == strip
+    assert "frames" in captured.err and "latency median" in captured.err
+
+
+def test_terminal_table(emulator: Emulator, anchors_csv: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["live", emulator.path, "--anchors", str(anchors_csv), "--track", "none", "--duration", "1.5"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    final = captured.out.strip().split("\n\n")[-1].splitlines()
+    assert final[0].startswith("link: ended") and final[1].split()[:4] == ["tag", "x", "m", "y"]
+    rows = [line.split() for line in final[2:]]
+    assert [r[0] for r in rows] == ["0", "1", "2"]
+    assert all(r[-1] == "ok" and r[7] == "8" for r in rows)
+    assert all(0.0 < float(r[1]) < 18.0 and 0.0 < float(r[2]) < 12.0 for r in rows)
+
+
+def test_mavlink_and_udp_outputs(emulator: Emulator, anchors_csv: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    mav_sock, udp_sock = free_udp_socket(), free_udp_socket()
+    mav_port, udp_port = mav_sock.getsockname()[1], udp_sock.getsockname()[1]
+    datagrams: list[bytes] = []
+
+    def drain() -> None:
+        while True:
+            try:
+                datagrams.append(mav_sock.recv(65536))
+            except OSError:
+                return
+
+    thread = threading.Thread(target=drain, daemon=True)
+    thread.start()
+    code = main([
+        "live", emulator.path, "--anchors", str(anchors_csv), "--json", "--duration", "2",
+        "--mavlink", f"udpout:127.0.0.1:{mav_port}", "--udp", f"127.0.0.1:{udp_port}",
+    ])  # fmt: skip
+    captured = capsys.readouterr()
+    first_udp = json.loads(udp_sock.recv(65536))
+    mav_sock.settimeout(0.5)
+    thread.join(5.0)
+    mav_sock.close()
+    udp_sock.close()
+    assert code == 0, captured.err
+    assert first_udp["type"] in ("status", "anchors", "fix")
+    parser = mavlink2.MAVLink(None)
+    messages = [m for data in datagrams for m in (parser.parse_buffer(data) or [])]
+    assert messages and {m.get_type() for m in messages} == {"VISION_POSITION_ESTIMATE"}
+    fixes = _fixes(captured.out)
+    last = {f["tag"]: f for f in fixes}
+    by_tag = {}
+    for m in messages:
+        by_tag[m.get_srcSystem() - 1] = m
+    assert sorted(by_tag) == [0, 1, 2]
+    for tag, msg in by_tag.items():
+        # The last message of each UAV is its last fix, in NED.
+        fix = last[tag]
+        np.testing.assert_allclose([msg.x, msg.y, msg.z], [fix["y"], fix["x"], -fix["z"]], atol=1e-3)
+        assert msg.covariance[0] == pytest.approx(fix["cov"][3], rel=1e-3)  # north variance = ENU y variance
+
+
+def test_record_then_replay_gives_the_same_fixes(
+    emulator: Emulator, anchors_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    capture = tmp_path / "capture.bin"
+    args = ["--anchors", str(anchors_csv), "--json", "--track", "none"]
+    assert main(["live", emulator.path, *args, "--record", str(capture), "--duration", "1.5"]) == 0
+    live = _fixes(capsys.readouterr().out)
+    assert main(["live", f"replay:{capture}", *args]) == 0
+    replayed = _fixes(capsys.readouterr().out)
+    # Per-epoch fixes depend on the ranges only, so the replay reproduces every fix of the run.
+    key = [(f["seq"], f["tag"], f["x"], f["y"], f["z"]) for f in live]
+    assert [(f["seq"], f["tag"], f["x"], f["y"], f["z"]) for f in replayed] == key
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["live"], "PORT is missing"),
+        (["live", "/dev/null", "--playback", "x.ndjson"], "not both"),
+        (["live", "--playback", "x.ndjson"], "needs --serve"),
+        (["live", "/dev/null", "--anchors", "absent.csv"], "absent.csv"),
+        (["live", "/dev/null", "--track", "none", "--method", "magic"], "unknown method"),
+        (["live", "/dev/null", "--mavlink", "tcp:1.2.3.4:5"], "expected udpout"),
+        (["live", "/dev/null", "--mavlink", "udpout:h:1", "--mavlink-message", "gps"], "needs --origin"),
+        (["live", "/dev/null", "--duration", "-1"], "expected > 0"),
+    ],
+)
+def test_bad_invocations_exit_1(
+    argv: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("uwbswarm live: error:") and message in err

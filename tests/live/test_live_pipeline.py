@@ -1,0 +1,121 @@
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+from live_helpers import ANCHORS_M
+
+from uwbswarm.device.scene import MovingScene
+from uwbswarm.device.sources import FrameKind, SceneSource
+from uwbswarm.errors import ConfigError
+from uwbswarm.io.tables import Anchors
+from uwbswarm.live.estimate import EstimatorConfig, TrackMode
+from uwbswarm.live.pipeline import Pipeline
+from uwbswarm.live.records import FixBatch, LinkStatus
+from uwbswarm.live.sources import Chunk
+from uwbswarm.protocol import SettingFrame0, encode_frame
+
+RATE_HZ = 50.0
+TOL_SOLVER_M = 0.25  # 5 cm noise, cm quantisation, 8 anchors: fixes well inside this
+TOL_TRACK_M = 0.15
+
+
+class Collect:
+    """A sink that keeps everything."""
+
+    def __init__(self) -> None:
+        self.batches: list[FixBatch] = []
+        self.statuses: list[LinkStatus] = []
+        self.anchors: list[tuple[object, object]] = []
+        self.closed = False
+
+    def publish(self, batch: FixBatch) -> None:
+        self.batches.append(batch)
+
+    def status(self, status: LinkStatus) -> None:
+        self.statuses.append(status)
+
+    def set_anchors(self, ids: object, positions: object) -> None:
+        self.anchors.append((ids, positions))
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def _scene_bytes(kind: FrameKind, tags: int, frames: int, seed: int = 0) -> tuple[list[bytes], np.ndarray]:
+    scene = MovingScene(n_tags=tags, noise_std_m=0.05)
+    source = SceneSource(scene, np.random.default_rng(seed), kind=kind, rate_hz=RATE_HZ)
+    items = [source.frame_at(i / RATE_HZ) for i in range(frames)]
+    truth = np.stack([item.truth_m for item in items if item.truth_m is not None])
+    return [item.data for item in items], truth
+
+
+def _table() -> Anchors:
+    return Anchors(np.arange(8, dtype=np.int64), ANCHORS_M.copy())
+
+
+@pytest.mark.parametrize("track", [TrackMode.NONE, TrackMode.EKF])
+def test_anchor_frames_in_random_chunks(track: TrackMode) -> None:
+    frames, truth = _scene_bytes(FrameKind.ANCHOR, tags=5, frames=60)
+    stream = b"\x00\x55garbage" + b"".join(frames)
+    rng = np.random.default_rng(1)
+    cuts = np.sort(rng.choice(len(stream), size=200, replace=False))
+    sink = Collect()
+    record = io.BytesIO()
+    pipe = Pipeline([sink], _table(), EstimatorConfig(track=track), record=record)
+    for i, piece in enumerate(np.split(np.frombuffer(stream, dtype=np.uint8), cuts)):
+        pipe.feed(Chunk(piece.tobytes(), float(i)))
+    pipe.close()
+    assert sink.closed and record.getvalue() == stream
+    assert [b.seq for b in sink.batches] == list(range(60))
+    assert pipe.stats.ranging_frames == 60 and pipe.stats.fixes == 300
+    positions = np.stack([[f.position for f in b.fixes] for b in sink.batches])
+    errors = np.linalg.norm(positions - truth, axis=2)
+    tol = TOL_SOLVER_M if track is TrackMode.NONE else TOL_TRACK_M
+    settled = errors[10:] if track is TrackMode.EKF else errors
+    assert np.all(settled < tol), settled.max()
+    last = sink.batches[-1].fixes[0]
+    assert last.source == ("track" if track is TrackMode.EKF else "solver")
+    assert (last.velocity is not None) == (track is TrackMode.EKF)
+    assert last.status == "ok" and last.n_used == 8 and sorted(last.ranges) == list(range(8))
+    assert len(sink.anchors) == 1
+    timing = sink.batches[-1].timing
+    assert timing.latency >= timing.solve >= 0.0
+
+
+def test_node_frames_of_one_tag() -> None:
+    frames, truth = _scene_bytes(FrameKind.NODE2, tags=3, frames=40)
+    sink = Collect()
+    pipe = Pipeline([sink], _table(), EstimatorConfig(track="ekf"))
+    for data in frames:
+        pipe.feed(Chunk(data, 0.0))
+    assert len(sink.batches) == 40 and {b.frame for b in sink.batches} == {"NodeFrame2"}
+    assert all(len(b.fixes) == 1 and b.fixes[0].tag_id == 0 for b in sink.batches)
+    assert np.linalg.norm(sink.batches[-1].fixes[0].position - truth[-1, 0]) < TOL_TRACK_M
+
+
+def test_anchors_from_setting_frame_when_no_table() -> None:
+    frames, _ = _scene_bytes(FrameKind.ANCHOR, tags=2, frames=10)
+    coords = tuple(tuple(row) for row in ANCHORS_M) + ((-8388.0,) * 3,) * 2
+    setting = encode_frame(SettingFrame0(anchors_m=coords))
+    sink = Collect()
+    pipe = Pipeline([sink], None, EstimatorConfig(track="none"))
+    for data in frames[:3]:
+        pipe.feed(Chunk(data, 0.0))
+    assert not sink.batches and pipe.stats.frames_without_anchors == 3
+    pipe.feed(Chunk(setting, 0.0))
+    assert len(sink.anchors) == 1
+    np.testing.assert_allclose(sink.anchors[0][1], ANCHORS_M, atol=1e-3)  # type: ignore[arg-type]
+    for data in frames[3:]:
+        pipe.feed(Chunk(data, 0.0))
+    assert len(sink.batches) == 7
+
+
+def test_bad_estimator_config() -> None:
+    with pytest.raises(ConfigError, match="unknown method"):
+        EstimatorConfig(method="guess")
+    with pytest.raises(ConfigError, match="--track 'kalman' unknown"):
+        EstimatorConfig(track="kalman")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="range sigma"):
+        EstimatorConfig(sigma_m=0.0)

@@ -1,0 +1,87 @@
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from uwbswarm.errors import ConfigError
+from uwbswarm.live.ranges import anchors_from_setting, frame_ranges
+from uwbswarm.protocol import (
+    AnchorFrame0,
+    NodeFrame2,
+    NodeFrame3,
+    NodeRange,
+    Role,
+    SettingFrame0,
+    SystemCommonFrame0,
+    TagFrame0,
+    decode_frame,
+    encode_frame,
+)
+
+ATOL_M = 1e-3  # wire resolution of NODE frames (mm); ANCHOR_FRAME0 is cm
+
+
+def _wire(frame: object) -> object:
+    """Through the bytes and back, as the pipeline sees it."""
+    return decode_frame(encode_frame(frame))  # type: ignore[arg-type]
+
+
+def test_anchor_frame_valid_blocks_and_missing_distances() -> None:
+    dis = np.array([[1.0, 2.0, np.nan, 4.0, 5.0, 6.0, 7.0, 8.0], [9.0] * 8])
+    frame = _wire(AnchorFrame0.from_ranges(dis, tag_ids=[5, 9]))
+    fr = frame_ranges(frame, 8)
+    assert fr is not None
+    assert fr.tag_ids.tolist() == [5, 9]
+    np.testing.assert_allclose(fr.ranges, dis, atol=0.01)  # cm on the wire, NaN where 0
+    assert fr.dropped == 0
+
+
+def test_anchor_frame_with_fewer_anchors_counts_dropped() -> None:
+    frame = _wire(AnchorFrame0.from_ranges(np.full((1, 8), 3.0)))
+    fr = frame_ranges(frame, 6)
+    assert fr is not None and fr.ranges.shape == (1, 6) and fr.dropped == 2
+
+
+def test_tag_frame() -> None:
+    frame = TagFrame0(
+        id=3, role=Role.TAG, pos_m=(0.0, 0.0, 0.0), vel_mps=(0.0, 0.0, 0.0),
+        dis_m=(1.5, 0.0, 2.5, 0.0, 0.0, 0.0, 0.0, 3.25), gyro_radps=(0.0,) * 3, acc_mps2=(0.0,) * 3,
+        angle_rad=(0.0,) * 3, quaternion=(1.0, 0.0, 0.0, 0.0), local_time_ms=1234, system_time_ms=0,
+        eop_m=(0.0,) * 3, voltage_v=5.0,
+    )  # fmt: skip
+    fr = frame_ranges(_wire(frame), 8)
+    assert fr is not None and fr.tag_ids.tolist() == [3] and fr.local_time_ms == 1234
+    np.testing.assert_allclose(fr.ranges[0, [0, 2, 7]], [1.5, 2.5, 3.25], atol=ATOL_M)
+    assert np.isnan(fr.ranges[0, [1, 3, 4, 5, 6]]).all()
+
+
+@pytest.mark.parametrize("cls", [NodeFrame2, NodeFrame3])
+def test_node_frames_by_anchor_id(cls: type) -> None:
+    frame = cls.from_ranges(node_id=4, anchor_ids=[2, 0, 7], distances_m=[3.0, 4.5, 6.25], local_time_ms=77)
+    # A block describing another tag (an inter-UAV range) and one to an anchor the table lacks.
+    extra = (NodeRange(Role.TAG, 1, 2.0, -80.0, -78.0, frame.nodes[0].reserved),)
+    extra += (NodeRange(Role.ANCHOR, 9, 5.0, -80.0, -78.0, frame.nodes[0].reserved),)
+    frame = dataclasses.replace(frame, nodes=frame.nodes + extra)
+    fr = frame_ranges(_wire(frame), 8)
+    assert fr is not None and fr.tag_ids.tolist() == [4] and fr.local_time_ms == 77
+    np.testing.assert_allclose(fr.ranges[0, [0, 2, 7]], [4.5, 3.0, 6.25], atol=ATOL_M)
+    assert np.isnan(fr.ranges[0, [1, 3, 4, 5, 6]]).all()
+    assert fr.dropped == 1
+
+
+def test_other_frames_carry_no_ranges() -> None:
+    assert frame_ranges(SystemCommonFrame0(), 8) is None
+    assert frame_ranges(SettingFrame0(), 8) is None
+    with pytest.raises(ConfigError, match="at least one anchor"):
+        frame_ranges(SettingFrame0(), 0)
+
+
+def test_anchors_from_setting_skips_invalid() -> None:
+    invalid = (-8388.0, -8388.0, -8388.0)
+    coords = ((0.0, 0.0, 0.0), (18.0, 0.0, 0.0), invalid, (0.0, 12.0, 7.9)) + (invalid,) * 6
+    frame = _wire(SettingFrame0(anchors_m=coords, anchor_group_index=1))
+    ids, positions = anchors_from_setting(frame)  # type: ignore[arg-type]
+    assert ids.tolist() == [10, 11, 13]
+    np.testing.assert_allclose(positions, [coords[0], coords[1], coords[3]], atol=ATOL_M)

@@ -1,0 +1,75 @@
+"""Helpers shared by the protocol tests: vector bytes and a pool of valid frames of every type."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from uwbswarm.protocol import (
+    AnchorFrame0,
+    AnchorRange,
+    AoaNode,
+    AoaNodeFrame0,
+    ErrorFrame0,
+    NodeData,
+    NodeFrame0,
+    NodeFrame1,
+    NodeFrame2,
+    NodeFrame3,
+    NodeFrame4,
+    NodeFrame5,
+    NodeFrame6,
+    NodePosition,
+    NodeRange,
+    SettingFrame0,
+    SystemCommonFrame0,
+    TagFrame0,
+    TagRanges,
+)
+
+#: Vectors that are not LinkTrack frames (TOFSense laser sensors): out of the scope of uwbswarm.protocol.
+NOT_LINKTRACK = ("TOFSENSE_FRAME0", "TOFSENSE_M_FRAME0")
+
+
+def vector_bytes(vector: dict[str, Any]) -> bytes:
+    return bytes.fromhex(vector["hex"])
+
+
+def synthetic_frames() -> list[bytes]:
+    """One or more valid encoded frames of every supported type (no shared data needed)."""
+    rng = np.random.default_rng(7)
+    dis = rng.uniform(0.5, 30.0, size=(3, 8))
+    dis[0, 5:] = np.nan
+    frames = [
+        AnchorFrame0.from_ranges(dis, tag_ids=[0, 4, 9], local_time_ms=1000, system_time_ms=2000),
+        AnchorFrame0.from_ranges(dis[:1], local_time_ms=1020, system_time_ms=2020, voltage_v=4.7),
+        NodeFrame0(id=3, nodes=(NodeData(1, 2, b"hello"), NodeData(2, 7, b""))),
+        NodeFrame1(id=1, system_time_ms=5, local_time_ms=6, nodes=(NodePosition(2, 3, (1.0, -2.5, 0.25)),)),
+        NodeFrame2.from_ranges(2, [0, 1, 2, 3], [3.1, 4.2, float("nan"), 5.5], 10, 20, pos_m=(1.0, 2.0, 0.5)),
+        NodeFrame3.from_ranges(1, [0, 1, 2], [1.234, 2.345, 3.456], 30, 40, fp_rssi_db=[-90.5, -91, -85]),
+        NodeFrame4(id=3, tags=(TagRanges(2, 4.4, (AnchorRange(0, 2.445), AnchorRange(1, 1.748))),)),
+        AoaNodeFrame0(nodes=(AoaNode(1, 0, 0.767, 0.5, -80.0, -75.5),)),
+        NodeFrame5(id=1, nodes=(NodeRange(3, 123456789, 2.85, -90.5, -79.5),)),
+        NodeFrame6(id=3190013547, nodes=(NodeData(3, 3203972638, bytes(range(6))),)),
+        SettingFrame0(id=2, update_rate_hz=50),
+        ErrorFrame0(error_type=0b1001, error_marks=(1, 2, 3)),
+        SystemCommonFrame0(product_version_raw=(17, 0), firmware_version_raw=(162, 2, 0, 4)),
+        NodeFrame3.from_ranges(4, [], [], 50, 60),
+        TagFrame0(
+            id=1,
+            role=2,
+            pos_m=(2.702, -0.091, 1.0),
+            vel_mps=(-0.0038, -0.0006, 0.0),
+            dis_m=(3.125, 5.539, 6.861, 4.684, 0.0, 0.0, 0.0, 0.0),
+            gyro_radps=(0.5, 0.25, -0.125),
+            acc_mps2=(0.0, 9.75, 0.0),
+            angle_rad=(0.0, 0.0, 0.0),
+            quaternion=(1.0, 0.0, 0.0, 0.0),
+            local_time_ms=44556,
+            system_time_ms=71627,
+            eop_m=(0.11, 0.16, 2.55),
+            voltage_v=4.948,
+        ),
+    ]
+    return [f.encode() for f in frames]
