@@ -10,7 +10,7 @@ import pytest
 import scipy.io
 
 from uwbswarm.errors import DatasetError
-from uwbswarm.io.mat import char_rows, is_v73, load_mat, matlab_class, save_mat, save_mat_v73
+from uwbswarm.io.mat import char_rows, is_v73, load_mat, load_variable, matlab_class, save_mat, save_mat_v73
 
 
 def _variables() -> dict[str, np.ndarray]:
@@ -58,6 +58,9 @@ def test_v73_written_like_matlab_reads_back_transposed(tmp_path: Path) -> None:
         assert back[name].shape == value.shape, name
         np.testing.assert_array_equal(back[name], value)
     assert load_mat(path, names=["Anchors"]).keys() == {"Anchors"}
+    np.testing.assert_array_equal(load_variable(path, "Position_label_ch2"), v["Position_label_ch2"])
+    with pytest.raises(DatasetError, match=r"no variable 'nope'; found \['Anchors', "):
+        load_variable(path, "nope")
 
 
 def test_v73_by_hand_with_h5py(tmp_path: Path) -> None:

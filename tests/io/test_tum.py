@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from uwbswarm.errors import DatasetError
-from uwbswarm.io.tum import read_tum, write_tum
+from uwbswarm.io.tum import read_tum, write_tum, write_tum_tags
 
 ATOL_M = 1e-9
 
@@ -59,3 +59,17 @@ def test_bad_files(tmp_path: Path) -> None:
     (tmp_path / "text.txt").write_text("a b c d e f g h\n")
     with pytest.raises(DatasetError, match="not a TUM trajectory"):
         read_tum(tmp_path / "text.txt")
+
+
+def test_one_file_per_tag(tmp_path: Path) -> None:
+    p = np.zeros((4, 3, 3))
+    p[:, 1] = np.arange(12.0).reshape(4, 3)
+    p[2, 1] = np.nan
+    p[:, 2] = np.nan
+    files = write_tum_tags(tmp_path, [1.0, 2.0, 3.0, 4.0], p, tag_ids=[5, 6, 7], prefix="fix_")
+    assert [f.name for f in files] == ["fix_5.txt", "fix_6.txt"]  # tag 7 has no finite pose
+    np.testing.assert_array_equal(read_tum(files[1]).timestamps, [1.0, 2.0, 4.0])
+    with pytest.raises(DatasetError, match=r"expected \(N, K, 3\)"):
+        write_tum_tags(tmp_path, [1.0], np.zeros((1, 3)))
+    with pytest.raises(DatasetError, match="2 tag ids for 3 tags"):
+        write_tum_tags(tmp_path, [1.0], np.zeros((1, 3, 3)), tag_ids=[1, 2])

@@ -152,7 +152,9 @@ def test_static_captures_decode(synthetic_root: Path) -> None:
     out = by_site[(Site.OUTDOOR, Propagation.NLOS)]
     assert out.true_m == 22.376 and out.channel == 5 and out.distance == 7
     assert len(out.offsets) == 6 and out.offsets[0] == 896 - 300
-    assert out.dis_cm.shape == (6, 30, 8)
+    assert out.dis_cm.shape == (6, 30, 8) and out.all_ranges_m.shape == (6, 30, 8)
+    np.testing.assert_array_equal(out.all_ranges_m[:, 0, 0], out.range_m)
+    assert np.isnan(out.all_ranges_m[:, 1:]).all()
     np.testing.assert_array_equal(np.diff(out.local_time_ms), 20)
     assert np.abs(out.error_m).max() < 1.0
     assert by_site[(Site.INDOOR, Propagation.NLOS)].true_m == 21.0

@@ -137,7 +137,7 @@ def test_live_page_follows_the_emulator(browser: Any, tmp_path: Path) -> None:
     command = [
         sys.executable, "-c", "import sys; from uwbswarm.cli.main import main; sys.exit(main())",
         "live", emulator.path, "--anchors", str(anchors_csv), "--serve", "127.0.0.1:0", "--json",
-        "--duration", "15",
+        "--duration", "120",
     ]  # fmt: skip
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     out: list[str] = []
@@ -157,9 +157,12 @@ def test_live_page_follows_the_emulator(browser: Any, tmp_path: Path) -> None:
         second = _markers(browser, "top")
         # The scene's tags fly about 1 m/s; in 1.5 s every marker moves by many pixels.
         assert all(np.hypot(*np.subtract(first[k], second[k])) > 3.0 for k in range(4)), (first, second)
+        # A few seconds of flight, so the screenshot shows the trails.
+        _wait(lambda: min(int(r["seq"]) for r in _table(browser)) >= 200, what="frame 200")
         rows = _table(browser)
         _save_shot(browser, tmp_path / "live.png")
-        proc.wait(timeout=40)
+        proc.terminate()  # SIGTERM ends the run cleanly (exit 0, every line flushed)
+        proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             proc.terminate()

@@ -1,9 +1,12 @@
-"""``uwbswarm live`` against the emulator end to end: terminal table, JSON, UDP, MAVLink, record and replay."""
+"""``uwbswarm live`` against the emulator end to end: terminal table, JSON, UDP, MAVLink, record, replay."""
 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -18,7 +21,7 @@ from uwbswarm.device.emulator import Emulator
 from uwbswarm.io.tables import Anchors, write_anchors
 
 TOL_M = 0.2  # the EKF against the scene's truth (5 cm range noise, 8 anchors)
-DURATION = "2.5"
+DURATION = "1.5"
 
 
 @pytest.fixture
@@ -41,7 +44,19 @@ def test_json_matches_the_emulator_truth(
     emulator: Emulator, anchors_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out_file = tmp_path / "fixes.ndjson"
-    code = main(["live", emulator.path, "--anchors", str(anchors_csv), "--json", "-o", str(out_file), "--duration", DURATION])
+    code = main(
+        [
+            "live",
+            emulator.path,
+            "--anchors",
+            str(anchors_csv),
+            "--json",
+            "-o",
+            str(out_file),
+            "--duration",
+            DURATION,
+        ]
+    )
     captured = capsys.readouterr()
     assert code == 0, captured.err
     lines = [json.loads(line) for line in captured.out.splitlines()]
@@ -58,12 +73,17 @@ def test_json_matches_the_emulator_truth(
     assert fixes[-1]["source"] == "track" and fixes[-1]["vx"] is not None and fixes[-1]["status"] == "ok"
     # The fixes file holds the same lines (each sink stamps its own publishing latency).
     strip = [{k: v for k, v in r.items() if k != "latency_ms"} for r in lines]
-    assert [{k: v for k, v in json.loads(x).items() if k != "latency_ms"} for x in out_file.read_text().splitlines()] == strip
+    assert [
+        {k: v for k, v in json.loads(x).items() if k != "latency_ms"}
+        for x in out_file.read_text().splitlines()
+    ] == strip
     assert "frames" in captured.err and "latency median" in captured.err
 
 
 def test_terminal_table(emulator: Emulator, anchors_csv: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    code = main(["live", emulator.path, "--anchors", str(anchors_csv), "--track", "none", "--duration", "1.5"])
+    code = main(
+        ["live", emulator.path, "--anchors", str(anchors_csv), "--track", "none", "--duration", "1.5"]
+    )
     captured = capsys.readouterr()
     assert code == 0, captured.err
     final = captured.out.strip().split("\n\n")[-1].splitlines()
@@ -74,27 +94,32 @@ def test_terminal_table(emulator: Emulator, anchors_csv: Path, capsys: pytest.Ca
     assert all(0.0 < float(r[1]) < 18.0 and 0.0 < float(r[2]) < 12.0 for r in rows)
 
 
-def test_mavlink_and_udp_outputs(emulator: Emulator, anchors_csv: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_mavlink_and_udp_outputs(
+    emulator: Emulator, anchors_csv: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     mav_sock, udp_sock = free_udp_socket(), free_udp_socket()
     mav_port, udp_port = mav_sock.getsockname()[1], udp_sock.getsockname()[1]
     datagrams: list[bytes] = []
+    done = threading.Event()
+    mav_sock.settimeout(0.1)
 
     def drain() -> None:
-        while True:
+        while not done.is_set():
             try:
                 datagrams.append(mav_sock.recv(65536))
-            except OSError:
-                return
+            except TimeoutError:
+                continue
 
     thread = threading.Thread(target=drain, daemon=True)
     thread.start()
     code = main([
-        "live", emulator.path, "--anchors", str(anchors_csv), "--json", "--duration", "2",
+        "live", emulator.path, "--anchors", str(anchors_csv), "--json", "--duration", "1.5",
         "--mavlink", f"udpout:127.0.0.1:{mav_port}", "--udp", f"127.0.0.1:{udp_port}",
     ])  # fmt: skip
     captured = capsys.readouterr()
     first_udp = json.loads(udp_sock.recv(65536))
-    mav_sock.settimeout(0.5)
+    time.sleep(0.2)  # let the last datagrams arrive
+    done.set()
     thread.join(5.0)
     mav_sock.close()
     udp_sock.close()
@@ -144,9 +169,48 @@ def test_record_then_replay_gives_the_same_fixes(
     ],
 )
 def test_bad_invocations_exit_1(
-    argv: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+    argv: list[str],
+    message: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.chdir(tmp_path)
     assert main(argv) == 1
     err = capsys.readouterr().err
     assert err.startswith("uwbswarm live: error:") and message in err
+
+
+def _capture(path: Path, frames: int = 25) -> Path:
+    from uwbswarm.device.scene import MovingScene
+    from uwbswarm.device.sources import SceneSource
+
+    source = SceneSource(MovingScene(n_tags=2), np.random.default_rng(4))
+    path.write_bytes(b"".join(source.frame_at(i / 50.0).data for i in range(frames)))
+    return path
+
+
+def test_replay_in_a_real_subprocess(anchors_csv: Path, tmp_path: Path) -> None:
+    capture = _capture(tmp_path / "capture.bin")
+    command = [
+        sys.executable, "-c", "import sys; from uwbswarm.cli.main import main; sys.exit(main())",
+        "live", f"replay:{capture}", "--anchors", str(anchors_csv), "--json",
+    ]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    fixes = _fixes(done.stdout)
+    assert len(fixes) == 50 and {f["seq"] for f in fixes} == set(range(25))
+    assert "ended after" in done.stderr and "25 frames, 50 fixes" in done.stderr
+
+
+def test_playback_serves_a_fixes_file(
+    anchors_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    capture = _capture(tmp_path / "capture.bin", frames=10)
+    fixes_file = tmp_path / "fixes.ndjson"
+    assert (
+        main(["-q", "live", f"replay:{capture}", "--anchors", str(anchors_csv), "-o", str(fixes_file)]) == 0
+    )
+    capsys.readouterr()
+    assert main(["live", "--playback", str(fixes_file), "--serve", "127.0.0.1:0", "--duration", "0.3"]) == 0
+    assert "web view on http://127.0.0.1:" in capsys.readouterr().err

@@ -13,6 +13,7 @@ from uwbswarm.live.records import (
     LinkStatus,
     anchors_record,
     batch_records,
+    dumps,
     fix_from_record,
     read_fixes,
     status_record,
@@ -28,7 +29,7 @@ def test_fix_record_round_trip() -> None:
     assert [r["tag"] for r in records] == [0, 1, 2]
     for fix, record in zip(batch.fixes, records, strict=True):
         # Through JSON text and back: what a consumer of `live --json` sees.
-        seq, t, back = fix_from_record(json.loads(json.dumps(record)))
+        seq, t, back = fix_from_record(json.loads(dumps(record)))
         assert seq == 7 and t == pytest.approx(batch.t)
         np.testing.assert_allclose(back.position, fix.position, atol=ATOL_M)
         np.testing.assert_allclose(back.covariance, fix.covariance, atol=ATOL_M)
@@ -44,8 +45,7 @@ def test_nan_becomes_null_not_invalid_json() -> None:
     fix = batch.fixes[0]
     fix.position[:] = np.nan
     record = batch_records(batch)[0]
-    text = json.dumps(record, allow_nan=False)
-    assert json.loads(text)["x"] is None
+    assert json.loads(dumps(record))["x"] is None
 
 
 def test_status_and_anchors_records() -> None:

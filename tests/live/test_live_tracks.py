@@ -36,7 +36,9 @@ def test_bank_equals_cluster_ekf_per_uav() -> None:
     for n in range(1, 60):
         t = n * DT_S
         truth = np.stack([_truth(t, k) for k in range(k_tags)])
-        ranges = np.linalg.norm(truth[:, None, :] - ANCHORS[None], axis=2) + rng.normal(0, SIGMA_M, (k_tags, 8))
+        ranges = np.linalg.norm(truth[:, None, :] - ANCHORS[None], axis=2) + rng.normal(
+            0, SIGMA_M, (k_tags, 8)
+        )
         ranges[rng.random((k_tags, 8)) < 0.2] = np.nan  # missing ranges
         if n == 30:
             ranges[1, 3] += 5.0  # a gross outlier the gate must reject in both filters
@@ -62,7 +64,9 @@ def test_gap_restarts_and_unknown_tags_stay_nan() -> None:
     first = bank.step(ids, 0.0, np.full((1, 8), np.nan), fix, cov)
     assert first.started.tolist() == [True]
     # No fix and no live track: nothing to report.
-    other = bank.step(np.array([2]), 0.1, np.full((1, 8), np.nan), np.full((1, 3), np.nan), np.full((1, 3, 3), np.nan))
+    other = bank.step(
+        np.array([2]), 0.1, np.full((1, 8), np.nan), np.full((1, 3), np.nan), np.full((1, 3, 3), np.nan)
+    )
     assert np.isnan(other.positions).all() and not other.started.any()
     assert bank.predicted(np.array([1, 2]), 0.2) is not None
     # Silent for longer than max_gap_s: the next fix starts a new track.

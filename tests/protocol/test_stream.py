@@ -202,7 +202,7 @@ def _damaged_stream(draw: st.DrawFn) -> tuple[bytes, list[int], list[int]]:
     return out, intact, sizes
 
 
-@FUZZ
+@settings(deadline=None, max_examples=80, suppress_health_check=[HealthCheck.too_slow])
 @given(case=_damaged_stream())
 def test_damaged_streams_recover_the_untouched_frames(case: tuple[bytes, list[int], list[int]]) -> None:
     """Each untouched frame comes out, unless a frame that passed its check started earlier and covers it."""

@@ -1,8 +1,9 @@
 """The 1,120 static ranging captures of Zhang et al. 2025 (Technical_validation/Range_error) all decode.
 
 Dataset documentation: 101,303 complete ANCHOR_FRAME0 frames in total, 659 of 1,120 files start aligned.
-The default run decodes every file in bulk and compares bulk with the stream decoder on a sample; the slow
-test compares them on every file and prints the frame count per file (``pytest -m slow -s``).
+The default run decodes every 8th file in bulk and compares bulk with the stream decoder on every 40th
+(reading the 1,120 .mat files alone takes 5-20 s on the shared machine); the slow tests do every file, check
+the totals, and print the frame count per file (``pytest -m slow -s``).
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from uwbswarm.protocol.capture import read_capture
 N_FILES = 1120
 TOTAL_FRAMES = 101_303
 ALIGNED_FILES = 659
-SAMPLE_STEP = 20  # default run: stream-vs-bulk on every 20th file (56 files)
+BULK_STEP = 8  # default run: bulk on every 8th file (140 files)
+SAMPLE_STEP = 40  # default run: stream-vs-bulk on every 40th file (28 files)
 
 
 @cache
@@ -42,9 +44,8 @@ def _assert_stream_equals_bulk(path: Path) -> int:
     return len(bulk)
 
 
-def test_every_capture_decodes_in_bulk(zhang_root: Path) -> None:
-    files = _files(zhang_root)
-    assert len(files) == N_FILES
+def _check_bulk(files: tuple[Path, ...]) -> tuple[int, int]:
+    """Decode each file in bulk, check what the dataset is known to hold; return (frames, aligned files)."""
     counts = {}
     aligned = 0
     for path in files:
@@ -57,7 +58,23 @@ def test_every_capture_decodes_in_bulk(zhang_root: Path) -> None:
         assert (np.diff(arr.local_time_ms) > 0).all(), path
         counts[path] = len(arr)
         aligned += int(arr.offsets[0] == 0)
-    assert sum(counts.values()) == TOTAL_FRAMES
+    return sum(counts.values()), aligned
+
+
+def test_the_captures_are_all_there(zhang_root: Path) -> None:
+    assert len(_files(zhang_root)) == N_FILES
+
+
+def test_a_sample_of_captures_decodes_in_bulk(zhang_root: Path) -> None:
+    files = _files(zhang_root)[::BULK_STEP]
+    frames, _ = _check_bulk(files)
+    assert frames > 35 * len(files)  # the shortest file holds 35 frames
+
+
+@pytest.mark.slow
+def test_every_capture_decodes_in_bulk(zhang_root: Path) -> None:
+    frames, aligned = _check_bulk(_files(zhang_root))
+    assert frames == TOTAL_FRAMES
     assert aligned == ALIGNED_FILES
 
 

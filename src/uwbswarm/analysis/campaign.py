@@ -18,7 +18,7 @@ import pandas as pd
 from uwbswarm.analysis.flights import FlightAnalysis, FlightInput, analyze_flight
 from uwbswarm.analysis.ranging_errors import RangingErrorAnalysis, analyze_static_tests
 from uwbswarm.errors import DatasetError
-from uwbswarm.io.zhang_model import Flight, ZhangDataset
+from uwbswarm.io import Flight, ZhangDataset
 from uwbswarm.ranging.preprocess import PreprocessResult, channel_biases, preprocess_channels
 
 __all__ = [
@@ -99,8 +99,9 @@ def flight_input(
     ----------
     ds : ZhangDataset
     flight : Flight
-    truth_m : (P, K, 3) float, m, optional
-        True positions (simulation); default the planned points (``Flying_path``), as the authors use.
+    truth_m : (P, K, 3) or (P, C, K, 3) float, m, optional
+        True positions (simulation; per channel when the UAVs moved between the channels' captures); default
+        the planned points (``Flying_path``), as the authors use.
     inter_m : (P, C, K, K) float, m, optional
         Measured UAV-UAV ranges (simulation).
     sigma_m : float, m
@@ -113,11 +114,13 @@ def flight_input(
     fixes = np.stack([flight.fixes_m(c) for c in chans], axis=1)
     idx = np.asarray(pts, dtype=np.int64) - 1
     if truth_m is not None:
-        reference, kind = np.asarray(truth_m, dtype=np.float64)[idx], "true positions"
+        t = np.asarray(truth_m, dtype=np.float64)[idx]
+        reference, kind = (t if t.ndim == 4 else t[:, None]), "true positions"
     elif flight.planned_m is not None:
-        reference, kind = flight.planned_m[idx], "planned points (Flying_path)"
+        reference, kind = flight.planned_m[idx][:, None], "planned points (Flying_path)"
     else:
         raise DatasetError(f"{flight.name}: no planned trajectory and no truth to take errors against")
+    reference = np.ascontiguousarray(np.broadcast_to(reference, (*ranges.shape[:3], 3)))
     stored = None if np.isnan(fixes).all() else fixes
     return FlightInput(
         environment=_ENV_NAMES.get(flight.environment, f"Environment{flight.environment}"),
@@ -163,7 +166,7 @@ def analyze_campaign(
     ds : ZhangDataset
     source : str
         Description of the data for captions (e.g. "shared copy of the Zhang et al. 2025 dataset").
-    truth : mapping flight name -> (P, K, 3), optional
+    truth : mapping flight name -> (P, K, 3) or (P, C, K, 3), optional
         True positions (simulation); flights without one use their planned points.
     inter : mapping flight name -> (P, C, K, K), optional
         Measured UAV-UAV ranges (simulation).

@@ -200,7 +200,7 @@ def add_campaign_sections(rb: ReportBuilder, ca: CampaignAnalysis, data: str) ->
             sec,
             figures.fig_error_vs_crlb(
                 fa.flight.times,
-                np.sqrt(np.mean(fa.crlb_rmse**2, axis=1)),
+                np.sqrt(np.mean(fa.crlb_rmse.reshape(p_count, -1) ** 2, axis=1)),
                 {r.spec.label: r.errors_authors.reshape(p_count, -1) for r in chosen},
             ),
             f"crlb_{fa.flight.label}",

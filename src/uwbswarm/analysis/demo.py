@@ -2,32 +2,62 @@
 
 Stages (each timed; the report says what ran, with which parameters and seeds):
 
-1. device: an emulated LinkTrack streams ANCHOR_FRAME0 onto a pseudo-terminal, the recorder captures it and
+1. **device**: an emulated LinkTrack streams ANCHOR_FRAME0 onto a pseudo-terminal, the recorder captures it,
    the capture is decoded in bulk into a range table checked against the emulated truth;
-2. more stages are added by :func:`run_demo` as the simulation and solver packages provide them.
+2. **Zhang campaign**: :func:`uwbswarm.sim.simulate_zhang_campaign` (both environments, four formations,
+   7 UAVs x 30 points x 4 channels, static ranging tests), written by the dataset writer into a temporary
+   ``Data_set/``, read back by the real reader (which decodes and cross-checks every raw frame), the raw
+   frames decoded once more by :mod:`uwbswarm.protocol` and compared with the range matrices, then the
+   whole analysis of :mod:`uwbswarm.analysis.campaign` against the simulated truth;
+3. **seed 001**: :func:`uwbswarm.sim.simulate_tiers` (anchor separation study, vertical flight, field
+   flight with GNSS and VIO), its flights split over worker processes.
 
-The library never prints: progress goes through the ``progress`` wrapper and ``on_stage`` callback the
-caller passes (the CLI draws tqdm bars on stderr).
+Seeds: the device stage uses ``seed``, the Zhang campaign ``seed + 1``, the TIERS flights ``seed + 2 + i``
+for the i-th flight group. The library never prints: progress goes through the ``progress`` wrapper and the
+``on_stage`` callback the caller passes (the CLI draws tqdm bars on stderr).
 """
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.analysis.campaign import CampaignAnalysis, analyze_campaign
+from uwbswarm.analysis.campaign_report import add_campaign_sections, campaign_results
 from uwbswarm.analysis.capture import CaptureCheck, run_device_roundtrip
 from uwbswarm.analysis.report import ReportBuilder, ReportPaths, Table
+from uwbswarm.analysis.seed001 import add_tiers_sections, tiers_summary_rows, tiers_table
+from uwbswarm.io import InterRangeTable, TruthTable, ZhangDataset, read_dataset
+from uwbswarm.protocol.bulk import decode_anchor_frames
+from uwbswarm.sim import TiersCampaign, simulate_tiers, simulate_zhang_campaign, write_synthetic_dataset
 
-__all__ = ["DEFAULT_SEED", "DemoResult", "Progress", "device_tables", "run_demo"]
+__all__ = [
+    "DEFAULT_SEED",
+    "DemoResult",
+    "Progress",
+    "check_raw_frames",
+    "device_tables",
+    "run_demo",
+    "run_tiers_parallel",
+]
 
 T = TypeVar("T")
+FloatArray = npt.NDArray[np.float64]
 
 #: Master seed of the demo; every stage derives its own seed from it.
 DEFAULT_SEED = 2025
+_QUICK_ZHANG_FLIGHTS = ("straight", "circle")
+_QUICK_SEPARATIONS_M = (0.6, 4.0, 16.0)
 
 
 class Progress(Protocol):
@@ -50,7 +80,7 @@ class DemoResult:
     summary : Table
         The report's first table.
     tables : tuple of Table
-        Further tables worth printing (e.g. the range table summary of the device stage).
+        Further tables worth printing (the device stage's range table summary).
     timings_s : dict of str to float
         Wall time per stage (s).
     results : dict
@@ -92,12 +122,142 @@ def device_tables(check: CaptureCheck) -> tuple[Table, Table]:
     return trip, per_tag
 
 
+def check_raw_frames(ds: ZhangDataset) -> tuple[int, int]:
+    """Decode every per-point raw frame with the bulk decoder and compare with the range matrix.
+
+    Returns
+    -------
+    (frames, mismatches) : tuple of int
+        Frames decoded, and frames whose blocks 0..K-1 (positional view) differ from ``Dis_anchor_label``.
+    """
+    frames = mismatches = 0
+    for flight in ds.flights:
+        for m in flight.measurements.values():
+            dec = decode_anchor_frames(m.frame)
+            frames += len(dec)
+            k = m.dis_cm.shape[1]
+            if len(dec) != 1 or not np.array_equal(dec.dis_cm[0, :k, :].T, m.dis_cm):
+                mismatches += 1
+    return frames, mismatches
+
+
+def _truth_arrays(root: Path, ds: ZhangDataset) -> tuple[dict[str, FloatArray], dict[str, FloatArray]]:
+    """Read ``Synthetic_truth/`` back: true positions (P, C, K, 3), UAV-UAV ranges (P, C, K, K) per flight."""
+    truth: dict[str, FloatArray] = {}
+    inter: dict[str, FloatArray] = {}
+    for f in ds.flights:
+        tpath = root / "Synthetic_truth" / f"{f.name}_truth.csv"
+        ipath = root / "Synthetic_truth" / f"{f.name}_inter_ranges.csv"
+        if not tpath.is_file():
+            continue
+        pts = np.asarray(f.points)
+        tags = np.arange(1, f.uavs + 1)
+        tt = TruthTable.read(tpath)
+        truth[f.name] = np.stack(
+            [
+                TruthTable(tt.frame[tt.frame["channel"] == c].reset_index(drop=True)).to_array(pts, tags)
+                for c in f.channels
+            ],
+            axis=1,
+        )
+        if ipath.is_file():
+            it = InterRangeTable.read(ipath)
+            inter[f.name] = np.stack(
+                [
+                    InterRangeTable(it.frame[it.frame["channel"] == c].reset_index(drop=True)).to_array(
+                        pts, tags
+                    )
+                    for c in f.channels
+                ],
+                axis=1,
+            )
+    return truth, inter
+
+
+def _tiers_job(args: tuple[int, tuple[str, ...], tuple[float, ...], bool, bool]) -> TiersCampaign:
+    seed, flights, separations, field, quick = args
+    return simulate_tiers(seed, quick=quick, flights=list(flights), separations_m=separations, field=field)
+
+
+def run_tiers_parallel(
+    seed: int,
+    quick: bool = False,
+    workers: int | None = None,
+    progress: Progress | None = None,
+) -> TiersCampaign:
+    """:func:`uwbswarm.sim.simulate_tiers`, one flight per task, over up to ``workers`` processes.
+
+    Flight group i uses seed ``seed + i``; the field experiment runs with the first group. With one worker
+    (or one CPU) everything runs in this process, giving the same numbers.
+    """
+    flights: tuple[str, ...] = (
+        ("vertical", "square5") if quick else ("vertical", "square5", "square10", "square20")
+    )
+    seps: tuple[float, ...] = _QUICK_SEPARATIONS_M if quick else (0.6, 1.2, 3.0, 4.0, 12.0, 16.0)
+    jobs = [(seed + i, (f,), seps, i == 0, quick) for i, f in enumerate(flights)]
+    n = min(len(jobs), workers if workers is not None else (os.cpu_count() or 1))
+    bar = progress or _no_progress
+    if n <= 1:
+        parts = [_tiers_job(j) for j in bar(jobs, "seed 001 flights", len(jobs))]
+    else:
+        with ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn")) as pool:
+            parts = list(bar(pool.map(_tiers_job, jobs), "seed 001 flights", len(jobs)))
+    exps = tuple(e for p in parts for e in p.experiments)
+    return TiersCampaign(exps, parts[0].field)
+
+
+def _zhang_stage(
+    seed: int, quick: bool, bar: Progress, say: Callable[[str], None], timings: dict[str, float]
+) -> tuple[CampaignAnalysis, dict[str, Any]]:
+    t0 = time.perf_counter()
+    say("simulating the Zhang et al. campaign (both environments)")
+    flights: Sequence[str] | None = _QUICK_ZHANG_FLIGHTS if quick else None
+    campaign = simulate_zhang_campaign(seed, quick=quick, flights=flights)
+    timings["zhang simulate"] = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory(prefix="uwbswarm-demo-") as tmp:
+        root = Path(tmp) / "Data_set"
+        t0 = time.perf_counter()
+        say(f"writing the synthetic Data_set ({'quick' if quick else 'full'}) to a temporary folder")
+        written = write_synthetic_dataset(root, campaign)
+        timings["zhang write"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        say("reading it back with the dataset reader")
+        ds = read_dataset(root)
+        frames, mismatches = check_raw_frames(ds)
+        truth, inter = _truth_arrays(root, ds)
+        timings["zhang read"] = time.perf_counter() - t0
+        info = {
+            "files": len(written.files),
+            "reader_problems": len(ds.problems),
+            "frames": frames,
+            "frame_mismatches": mismatches,
+            "static_captures": len(ds.static),
+        }
+    t0 = time.perf_counter()
+    say("running every method on every flight")
+
+    def wrap(items: Sequence[Any], desc: str) -> Sequence[Any]:
+        return list(bar(items, desc, len(items)))
+
+    ca = analyze_campaign(
+        ds,
+        source="synthetic Zhang campaign",
+        truth=truth,
+        inter=inter,
+        sigma_m=0.1,
+        progress=wrap,
+    )
+    timings["zhang analysis"] = time.perf_counter() - t0
+    return ca, info
+
+
 def run_demo(
     output: str | Path,
     quick: bool = False,
     seed: int = DEFAULT_SEED,
     progress: Progress | None = None,
     on_stage: Callable[[str], None] | None = None,
+    workers: int | None = None,
 ) -> DemoResult:
     """Run the demo and write its report into ``output``.
 
@@ -106,33 +266,37 @@ def run_demo(
     output : path
         Report folder (created).
     quick : bool
-        Reduced sizes (shorter emulator stream, fewer Monte Carlo runs) for CI.
+        Reduced sizes for CI: a shorter emulator stream, one Zhang flight per environment and small static
+        tests, three anchor separations and two TIERS flights at 3 m/s.
     seed : int
         Master seed.
     progress : callable, optional
         ``progress(items, desc, total)`` wraps long loops (e.g. in a tqdm bar).
     on_stage : callable, optional
         Called with a short text when a stage starts.
+    workers : int, optional
+        Processes for the TIERS flights (default: the CPU count).
     """
     bar = progress or _no_progress
     say = on_stage or (lambda _text: None)
     timings: dict[str, float] = {}
     tables: list[Table] = []
+    summary_rows: list[tuple[object, ...]] = []
+    results: dict[str, Any] = {}
     rb = ReportBuilder(output, title="uwbswarm demo: UWB cooperative positioning of a UAV cluster")
     rb.add_paragraph_top(
         "Everything on this page was produced by `uwbswarm demo` on simulated data with fixed seeds "
-        f"(master seed {seed}{', quick mode' if quick else ''}); no hardware and no download."
+        f"(master seed {seed}{', quick mode' if quick else ''}); no hardware and no download. Errors of the "
+        "Zhang campaign are against the simulated true positions, in the authors' metric sqrt(|e|²/3) "
+        "(their Eq. 10) unless stated."
     )
-    summary_rows: list[tuple[object, ...]] = []
-    results: dict[str, Any] = {}
 
     # Stage 1: the device path.
     say("emulating a LinkTrack on a pseudo-terminal and recording it")
     t0 = time.perf_counter()
     duration = 0.5 if quick else 1.0
     with tempfile.TemporaryDirectory(prefix="uwbswarm-demo-") as tmp:
-        for _ in bar([0], "device round trip", 1):
-            check = run_device_roundtrip(Path(tmp), duration_s=duration, tags=4, seed=seed)
+        check = run_device_roundtrip(Path(tmp), duration_s=duration, tags=4, seed=seed)
     timings["device"] = time.perf_counter() - t0
     trip, per_tag = device_tables(check)
     tables += [trip, per_tag]
@@ -148,8 +312,8 @@ def run_demo(
     summary_rows.append(
         (
             "device round trip",
-            f"{check.frames_decoded}/{check.frames_sent} frames decoded, "
-            f"intact: {'yes' if check.intact else 'NO'}",
+            f"{check.frames_decoded}/{check.frames_sent} frames decoded, intact: "
+            f"{'yes' if check.intact else 'NO'}",
             f"range error mean {check.overall.mean_m:.3f} m, std {check.overall.std_m:.3f} m",
         )
     )
@@ -160,8 +324,50 @@ def run_demo(
         "range_error": {k: getattr(check.overall, k) for k in ("count", "mean_m", "std_m", "p95_m")},
     }
 
-    summary = Table(columns=("stage", "result", "figures"), rows=tuple(summary_rows), title="Demo summary")
+    # Stage 2: the Zhang campaign through the real file formats.
+    ca, info = _zhang_stage(seed + 1, quick, bar, say, timings)
+    results["zhang_io"] = info
+    summary_rows.append(
+        (
+            "synthetic Zhang Data_set",
+            f"{info['files']} files written and read back, {info['static_captures']} static captures",
+            f"{info['frames']} raw frames decoded, {info['frame_mismatches']} mismatches, "
+            f"{info['reader_problems']} reader problems",
+        )
+    )
+    for fa in ca.flights:
+        ls = fa.result("anchor-ref").metrics.authors.mean
+        best = min(fa.results, key=lambda r: r.metrics.authors.mean)
+        extra = [r for r in (fa.results) if r.spec.key in ("robust", "coop", "smoother")]
+        summary_rows.append(
+            (
+                f"{fa.flight.environment.split(' ')[0]} {fa.flight.label}",
+                f"{len(fa.results)} methods x "
+                f"{fa.flight.shape[0] * fa.flight.shape[1] * fa.flight.shape[2]} fixes",
+                f"authors' LS {ls:.3f} m; "
+                + ", ".join(f"{r.spec.label} {r.metrics.authors.mean:.3f} m" for r in extra)
+                + f"; best {best.spec.label} {best.metrics.authors.mean:.3f} m",
+            )
+        )
+
+    # Stage 3: seed 001.
+    t0 = time.perf_counter()
+    say("simulating the seed 001 experiments (anchor separation, vertical flight, GNSS/VIO)")
+    tiers = run_tiers_parallel(seed + 2, quick=quick, workers=workers, progress=bar)
+    timings["seed 001"] = time.perf_counter() - t0
+    summary_rows += tiers_summary_rows(tiers)
+
+    t0 = time.perf_counter()
+    say("writing the report")
+    summary = Table(
+        columns=("stage", "what ran", "key figures"), rows=tuple(summary_rows), title=("Demo summary")
+    )
     rb.set_summary(summary)
+    add_campaign_sections(rb, ca, f"synthetic Zhang campaign, seed {seed + 1}")
+    add_tiers_sections(rb, tiers, seed + 2, note=", quick: 3 m/s cruise" if quick else "")
+    results["zhang"] = campaign_results(ca)
+    results["seed001"] = tiers_table(tiers).as_records()
+    timings["report"] = time.perf_counter() - t0
     meta = {"seed": seed, "quick": quick, "duration": f"{sum(timings.values()):.1f} s"}
     paths = rb.write(summary={"timings_s": timings, **results}, meta=meta)
     return DemoResult(report=paths, summary=summary, tables=tuple(tables), timings_s=timings, results=results)

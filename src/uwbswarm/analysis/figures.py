@@ -296,8 +296,10 @@ def fig_separation_study(
     group_label : str
         What the groups are (e.g. "altitude"); group names come from the keys after ``|``.
     """
-    fig = _figure(5.0 * len(panels), 4.2)
+    fig = _figure(5.0 * len(panels), 4.6)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    colors: list[Any] = []
+    seps: list[float] = []
     for ax, panel in zip(axes, panels, strict=True):
         keys = [k for k in data if k.split("|", 1)[0] == panel]
         seps = sorted({s for k in keys for s in data[k]})
@@ -321,15 +323,17 @@ def fig_separation_study(
         ax.set_title(panel)
         ax.set_yscale("log")
         ax.grid(alpha=0.3, axis="y", which="both")
-        from matplotlib.patches import Patch
+    from matplotlib.patches import Patch
 
-        ax.legend(
-            [Patch(facecolor=c) for c in colors],
-            [f"anchors {s:g} m apart" for s in seps],
-            fontsize=7,
-            title="whiskers 5-95 %",
-            title_fontsize=7,
-        )
+    fig.legend(
+        [Patch(facecolor=c) for c in colors],
+        [f"anchors {s:g} m apart" for s in seps],
+        loc="outside lower center",
+        ncols=min(len(seps), 6),
+        fontsize=8,
+        title="box: quartiles, line: median, whiskers: 5-95 %",
+        title_fontsize=8,
+    )
     return fig
 
 

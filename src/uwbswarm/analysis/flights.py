@@ -52,8 +52,8 @@ class FlightInput:
         The C channels of the second axis of ``ranges``.
     ranges : (P, C, K, M) float64, m
         Anchor-UAV ranges, NaN where missing.
-    reference : (P, K, 3) float64, m
-        Positions the errors are taken against.
+    reference : (P, C, K, 3) float64, m
+        Positions the errors are taken against, per point, channel and UAV.
     reference_kind : str
         What ``reference`` is ("true positions" or "planned points").
     times : (P,) float64, s
@@ -273,7 +273,7 @@ class FlightAnalysis:
     results : tuple of MethodResult
         In :data:`METHODS` order; methods that do not apply (e.g. cooperative without UAV-UAV ranges) are
         absent and listed in ``skipped``.
-    crlb_rmse : (P, K) float64, m
+    crlb_rmse : (P, C, K) float64, m
         Per-axis RMSE bound sqrt(tr(CRLB)/3) at the reference points with ``flight.sigma_m``.
     skipped : tuple of str
         ``"method: reason"`` lines.
@@ -298,7 +298,7 @@ class FlightAnalysis:
 
 
 def _score(spec: MethodSpec, fixes: FloatArray, flight: FlightInput, seconds: float) -> MethodResult:
-    ref = np.broadcast_to(flight.reference[:, None], fixes.shape)
+    ref = flight.reference
     return MethodResult(spec, fixes, error_authors(fixes, ref), evaluate_positions(fixes, ref), seconds)
 
 

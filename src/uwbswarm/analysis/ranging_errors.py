@@ -16,7 +16,7 @@ import pandas as pd
 
 from uwbswarm.analysis.report import Table
 from uwbswarm.errors import DatasetError
-from uwbswarm.io.zhang_model import StaticCapture
+from uwbswarm.io import StaticCapture
 from uwbswarm.ranging.stats import error_stats_table
 
 __all__ = ["RangingErrorAnalysis", "analyze_static_tests", "static_samples", "stats_table"]

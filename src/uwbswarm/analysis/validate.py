@@ -17,8 +17,7 @@ from pathlib import Path
 from uwbswarm.analysis.campaign import CampaignAnalysis, analyze_campaign
 from uwbswarm.analysis.campaign_report import add_campaign_sections, campaign_results
 from uwbswarm.analysis.report import ReportBuilder, ReportPaths, Table
-from uwbswarm.io.zhang import read_dataset
-from uwbswarm.io.zhang_model import Flight
+from uwbswarm.io import Flight, read_dataset
 
 __all__ = ["PUBLISHED_LS", "ValidateResult", "run_validate", "validate_summary"]
 

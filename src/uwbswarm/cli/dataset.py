@@ -18,7 +18,7 @@ from typing import Any
 from uwbswarm.cli.common import add_format_option, show_progress
 from uwbswarm.io.zhang import check_dataset, read_dataset
 from uwbswarm.io.zhang_convert import convert_dataset
-from uwbswarm.io.zhang_model import ZhangDataset
+from uwbswarm.io.zhang_dataset import ZhangDataset
 
 __all__ = ["register", "summarise"]
 

@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import signal
 import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, BinaryIO, TextIO
 
@@ -65,6 +67,19 @@ def _serve_playback(args: argparse.Namespace) -> int:
     return 0
 
 
+@contextlib.contextmanager
+def _stop_on_sigterm(stop: threading.Event) -> Iterator[None]:
+    """SIGTERM (a service manager, ``kill``) ends the run cleanly, like ``--duration`` running out."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _summary(summary: RunSummary) -> str:
     median, p99, worst = summary.latency_ms
     return (
@@ -81,7 +96,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.port is None:
         raise ConfigError("PORT is missing: a serial device, a pseudo-terminal or replay:FILE")
     anchors = read_anchors(args.anchors) if args.anchors is not None else None
-    config = EstimatorConfig(method=args.method, track=TrackMode.parse(args.track), sigma_m=args.sigma)
+    config = EstimatorConfig(
+        method=args.method, track=TrackMode.parse(args.track), sigma_m=args.sigma, screen=args.screen
+    )
     sinks: list[Sink] = []
     with contextlib.ExitStack() as stack:
         if args.json:
@@ -111,13 +128,11 @@ def _run(args: argparse.Namespace) -> int:
         pipeline = Pipeline(sinks, anchors, config, record)
         source = open_source(args.port, baud=args.baud, stall_s=args.stall, clock=pipeline.elapsed)
         stop = threading.Event()
-        try:
-            summary = run_live(source, pipeline, args.duration, stop)
-        except KeyboardInterrupt:
-            stop.set()
-            pipeline.close()
-            raise
-        pipeline.close()
+        with _stop_on_sigterm(stop):
+            try:
+                summary = run_live(source, pipeline, args.duration, stop)
+            finally:
+                pipeline.close()
     print(_summary(summary), file=sys.stderr)
     return 0
 
@@ -135,6 +150,9 @@ def register(sub: Any) -> None:
         "--method", default="auto", help="positioning method of uwbswarm.solvers (default auto)"
     )
     parser.add_argument("--track", default="ekf", choices=[m.value for m in TrackMode], help="filter per UAV")
+    parser.add_argument(
+        "--screen", action="store_true", help="with --track ekf, also run the robust solver on tracked UAVs"
+    )
     parser.add_argument("--sigma", type=float, default=0.1, help="range standard deviation, m (default 0.1)")
     parser.add_argument("--serve", metavar="[HOST]:PORT", help="serve the live web view (e.g. :8765)")
     parser.add_argument("--record", metavar="FILE", help="write every byte read to a raw capture")

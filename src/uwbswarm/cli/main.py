@@ -30,6 +30,9 @@ COMMANDS: tuple[str, ...] = (
     "live",
     "dataset",
     "validate",
+    "solve",
+    "crlb",
+    "simulate",
 )
 
 

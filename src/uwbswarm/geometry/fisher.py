@@ -106,7 +106,7 @@ def fisher_information(
     s = range_sigma(sigma, d)
     w = np.where(np.isfinite(s) & np.isfinite(u[..., 0]), 1.0 / np.where(np.isfinite(s), s, 1.0) ** 2, 0.0)
     u = np.nan_to_num(u)
-    return np.einsum("...m,...mi,...mj->...ij", w, u, u, optimize=True)
+    return np.asarray(np.einsum("...m,...mi,...mj->...ij", w, u, u, optimize=True), dtype=np.float64)
 
 
 @dataclass(frozen=True, slots=True)
@@ -241,7 +241,7 @@ def network_fisher_information(
     anchors: npt.ArrayLike,
     positions: npt.ArrayLike,
     sigma_anchor: npt.ArrayLike,
-    sigma_inter: npt.ArrayLike | None = None,
+    sigma_inter: SigmaLike | None = None,
 ) -> FloatArray:
     """Fisher information of a cluster of tags from anchor ranges and tag-to-tag ranges.
 
@@ -274,7 +274,15 @@ def network_fisher_information(
     if sigma_inter is not None:
         diff = p[..., :, None, :] - p[..., None, :, :]  # (..., K, K, 3)
         dist = np.sqrt(np.einsum("...i,...i->...", diff, diff))
-        s = range_sigma(sigma_inter, dist, name="sigma_inter")
+        raw = sigma_inter(dist) if callable(sigma_inter) else sigma_inter
+        try:
+            sig = np.array(np.broadcast_to(np.asarray(raw, dtype=np.float64), dist.shape))
+        except ValueError as err:
+            raise GeometryError(
+                f"sigma_inter has shape {np.shape(raw)}; expected a scalar or (..., {k}, {k})"
+            ) from err
+        sig[..., idx, idx] = np.nan  # the diagonal (a tag to itself) is ignored
+        s = range_sigma(sig, dist, name="sigma_inter")
         upper = np.triu(np.ones((k, k), dtype=bool), 1)
         ok = np.isfinite(s) & upper & (dist > 0.0)
         w = np.where(ok, 1.0 / np.where(ok, s, 1.0) ** 2, 0.0)
@@ -313,9 +321,9 @@ def network_crlb(
     anchors: npt.ArrayLike,
     positions: npt.ArrayLike,
     sigma_anchor: npt.ArrayLike,
-    sigma_inter: npt.ArrayLike | None = None,
+    sigma_inter: SigmaLike | None = None,
 ) -> NetworkCrlbResult:
-    """Per-tag CRLB of a cluster with anchor and tag-to-tag ranges (see :func:`network_fisher_information`)."""
+    """Per-tag CRLB of a cluster with anchor and tag-to-tag ranges (:func:`network_fisher_information`)."""
     info = network_fisher_information(anchors, positions, sigma_anchor, sigma_inter)
     k = info.shape[-1] // 3
     lead = info.shape[:-2]

@@ -113,7 +113,9 @@ def inv_sym(a: FloatArray) -> tuple[FloatArray, FloatArray]:
     else:
         det = np.linalg.det(a)
         with np.errstate(invalid="ignore"):
-            return np.linalg.pinv(a, hermitian=True), det
+            return np.asarray(np.linalg.pinv(a, hermitian=True), dtype=np.float64), np.asarray(
+                det, np.float64
+            )
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(det != 0.0, 1.0 / det, np.nan)
     cof *= scale[..., None, None]
@@ -150,7 +152,7 @@ def eigvals_sym(a: FloatArray) -> FloatArray:
         h = np.hypot(0.5 * (a[..., 0, 0] - a[..., 1, 1]), a[..., 0, 1])
         return np.stack([m - h, m + h], -1)
     if d != 3:
-        return np.linalg.eigvalsh(a)
+        return np.asarray(np.linalg.eigvalsh(a), dtype=np.float64)
     # Trigonometric solution of the characteristic cubic of a symmetric 3x3 matrix.
     a00, a01, a02 = a[..., 0, 0], a[..., 0, 1], a[..., 0, 2]
     a11, a12, a22 = a[..., 1, 1], a[..., 1, 2], a[..., 2, 2]

@@ -11,7 +11,7 @@
 
 from __future__ import annotations
 
-from uwbswarm.io.mat import load_mat, save_mat, save_mat_v73
+from uwbswarm.io.mat import load_mat, load_variable, save_mat, save_mat_v73
 from uwbswarm.io.tables import (
     Anchors,
     InterRangeTable,
@@ -22,20 +22,12 @@ from uwbswarm.io.tables import (
     write_anchors,
     write_table,
 )
-from uwbswarm.io.tum import TumTrajectory, read_tum, write_tum
+from uwbswarm.io.tum import TumTrajectory, read_tum, write_tum, write_tum_tags
 from uwbswarm.io.zhang import CheckReport, check_dataset, read_dataset
 from uwbswarm.io.zhang_convert import ConvertReport, convert_dataset, static_error_table
+from uwbswarm.io.zhang_dataset import Problem, ProblemKind, StaticCapture, ZhangDataset
 from uwbswarm.io.zhang_layout import STATIC_TRUE_M, Propagation, Site
-from uwbswarm.io.zhang_model import (
-    Environment,
-    Flight,
-    FlightStack,
-    PointChannel,
-    Problem,
-    ProblemKind,
-    StaticCapture,
-    ZhangDataset,
-)
+from uwbswarm.io.zhang_model import Environment, Flight, FlightStack, PointChannel
 from uwbswarm.io.zhang_writer import write_dataset
 
 __all__ = [
@@ -60,6 +52,7 @@ __all__ = [
     "check_dataset",
     "convert_dataset",
     "load_mat",
+    "load_variable",
     "read_anchors",
     "read_dataset",
     "read_table",
@@ -71,4 +64,5 @@ __all__ = [
     "write_dataset",
     "write_table",
     "write_tum",
+    "write_tum_tags",
 ]

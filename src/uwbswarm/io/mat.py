@@ -36,6 +36,7 @@ __all__ = [
     "char_rows",
     "is_v73",
     "load_mat",
+    "load_variable",
     "matlab_class",
     "save_mat",
     "save_mat_v73",
@@ -114,6 +115,14 @@ def load_mat(path: str | Path, names: Iterable[str] | None = None) -> dict[str, 
     return {k: np.asarray(v) for k, v in raw.items() if not k.startswith("__")}
 
 
+def load_variable(path: str | Path, name: str) -> npt.NDArray[np.generic]:
+    """One variable of a MAT-file (v5 or v7.3) with MATLAB's shape; DatasetError lists what the file holds."""
+    found = load_mat(path)
+    if name not in found:
+        raise DatasetError(f"{path}: no variable {name!r}; found {sorted(found)}")
+    return found[name]
+
+
 def _load_v73(path: Path, wanted: list[str] | None) -> dict[str, npt.NDArray[np.generic]]:
     out: dict[str, npt.NDArray[np.generic]] = {}
     with h5py.File(path, "r") as f:
@@ -172,7 +181,7 @@ def save_mat(path: str | Path, variables: Mapping[str, npt.NDArray[np.generic]])
     prepared: dict[str, npt.NDArray[np.generic]] = {}
     for name, value in variables.items():
         arr = np.asarray(value)
-        # savemat writes an (r,) array of c-character strings as char r×c; a 2-D '<U1' array needs joining first.
+        # savemat writes an (r,) array of c-character strings as char r×c; a 2-D '<U1' array is joined first.
         prepared[name] = char_rows(arr) if arr.dtype.kind == "U" and arr.ndim == 2 else arr
     scipy.io.savemat(path, prepared, format="5", do_compression=True, oned_as="column")
     return path

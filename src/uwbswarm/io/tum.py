@@ -15,7 +15,7 @@ import numpy.typing as npt
 
 from uwbswarm.errors import DatasetError
 
-__all__ = ["TumTrajectory", "read_tum", "write_tum"]
+__all__ = ["TumTrajectory", "read_tum", "write_tum", "write_tum_tags"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -97,6 +97,44 @@ def write_tum(
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savetxt(path, np.column_stack([t, p, q]), fmt="%.9f", header="timestamp tx ty tz qx qy qz qw")
     return path
+
+
+def write_tum_tags(
+    folder: str | Path,
+    timestamps: npt.ArrayLike,
+    positions: npt.ArrayLike,
+    tag_ids: npt.ArrayLike | None = None,
+    *,
+    prefix: str = "uav",
+) -> tuple[Path, ...]:
+    """One TUM file per tag, ``<folder>/<prefix><id>.txt``, poses with NaN positions left out.
+
+    Parameters
+    ----------
+    folder : path-like
+    timestamps : (N,) float, s
+    positions : (N, K, 3) float, m
+        NaN where a tag has no fix at that time.
+    tag_ids : (K,) int, optional
+        Default 1..K.
+    prefix : str
+
+    Returns
+    -------
+    tuple of Path
+        The files written (a tag without any finite pose gets none).
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    if p.ndim != 3 or p.shape[2] != 3:
+        raise DatasetError(f"{folder}: positions have shape {p.shape}; expected (N, K, 3)")
+    ids = np.arange(1, p.shape[1] + 1) if tag_ids is None else np.asarray(tag_ids, dtype=np.int64)
+    if ids.shape != (p.shape[1],):
+        raise DatasetError(f"{folder}: {ids.shape[0]} tag ids for {p.shape[1]} tags")
+    out = []
+    for k, tag in enumerate(ids.tolist()):
+        if np.isfinite(p[:, k]).all(axis=1).any():
+            out.append(write_tum(Path(folder) / f"{prefix}{tag}.txt", timestamps, p[:, k], skip_nan=True))
+    return tuple(out)
 
 
 def read_tum(path: str | Path) -> TumTrajectory:

@@ -34,21 +34,31 @@ from uwbswarm.io import _frames
 from uwbswarm.io import zhang_layout as L
 from uwbswarm.io.mat import load_mat, matlab_class
 from uwbswarm.io.zhang_crosscheck import CrossChecker
-from uwbswarm.io.zhang_model import (
-    Environment,
-    Flight,
-    FlightStack,
-    PointChannel,
-    Problem,
-    ProblemKind,
-    StaticCapture,
-    ZhangDataset,
-)
+from uwbswarm.io.zhang_dataset import Problem, ProblemKind, StaticCapture, ZhangDataset
+from uwbswarm.io.zhang_model import Environment, Flight, FlightStack, PointChannel
 
 __all__ = ["CheckReport", "check_dataset", "read_dataset"]
 
 Array = npt.NDArray[np.generic]
-_Loaded = dict[str, Array] | DatasetError
+
+
+@dataclass(frozen=True, slots=True)
+class _HexRows:
+    """A MATLAB char (N, 2) hex variable already turned into its N bytes (in the loading thread).
+
+    Holding the bytes instead of the ``<U1`` array keeps one byte per row instead of eight: the static
+    captures alone are 92 MB as bytes but would be 730 MB as characters.
+    """
+
+    data: bytes
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (len(self.data), 2)
+
+
+_Value = Array | _HexRows
+_Loaded = dict[str, _Value] | DatasetError
 #: ``progress(files_done, files_total)``, called from the reading thread.
 Progress = Callable[[int, int], None]
 
@@ -141,14 +151,19 @@ class _Tree:
         return str(self.root / rel)
 
     def prefetch(self, specs: Sequence[L.FileSpec]) -> None:
-        """Load every existing file of ``specs`` in a thread pool (zlib and file reads release the GIL)."""
+        """Load every existing file of ``specs``, in a thread pool.
+
+        File reads, zlib and the hex conversion release the GIL for part of their time; on this 2-core machine
+        the pool gains little (see ``benchmarks/bench_dataset_load.py``) but costs nothing either.
+        """
         paths = [p for p in (self.resolve(s.path) for s in specs) if p is not None and p not in self._loaded]
 
         def load(path: Path) -> _Loaded:
             try:
-                return load_mat(path)
+                found = load_mat(path)
             except DatasetError as err:
                 return err
+            return {name: _as_hex_rows(value) for name, value in found.items()}
 
         results: list[_Loaded] = []
         if self.workers > 1 and len(paths) > 8:
@@ -170,7 +185,7 @@ class _Tree:
     def files_read(self) -> int:
         return sum(1 for v in self._loaded.values() if not isinstance(v, DatasetError))
 
-    def variable(self, spec: L.FileSpec) -> Array | None:
+    def variable(self, spec: L.FileSpec) -> _Value | None:
         """Load and validate one variable; None (after recording the problem) if it is not as expected."""
         full = self.full(spec.path)
         path = self.resolve(spec.path)
@@ -201,7 +216,7 @@ class _Tree:
                 f"{full}: no variable {spec.variable!r} (found {sorted(loaded)}); expected {spec.expected()}",
             )
             return None
-        found_class = matlab_class(value)
+        found_class = "char" if isinstance(value, _HexRows) else matlab_class(value)
         shape_ok = len(value.shape) == len(spec.shape) and all(
             d is None or d == f for d, f in zip(spec.shape, value.shape, strict=True)
         )
@@ -224,16 +239,33 @@ class _Tree:
             return None
         return value
 
+    def numeric(self, spec: L.FileSpec) -> Array | None:
+        """:meth:`variable` for a numeric spec (a char value has already been reported as a class problem)."""
+        value = self.variable(spec)
+        return value if isinstance(value, np.ndarray) else None
+
     def hex_bytes(self, spec: L.FileSpec) -> bytes | None:
         """A char hex variable as bytes (None after recording a problem)."""
         chars = self.variable(spec)
         if chars is None:
             return None
+        if isinstance(chars, _HexRows):
+            return chars.data
         try:
             return _frames.chars_to_bytes(chars, f"{self.full(spec.path)}: variable {spec.variable!r}")
         except DatasetError as err:
             self.problem(ProblemKind.UNREADABLE, spec.path, spec.variable, str(err))
             return None
+
+
+def _as_hex_rows(value: Array) -> _Value:
+    """Hex char (N, 2) arrays as bytes; anything else (including malformed hex, for its message) unchanged."""
+    if value.dtype.kind != "U" or value.ndim != 2 or value.shape[1] != 2:
+        return value
+    try:
+        return _HexRows(_frames.chars_to_bytes(value, "hex rows"))
+    except DatasetError:
+        return value
 
 
 def _numbered(names: Sequence[str], pattern: re.Pattern[str]) -> dict[int, str]:
@@ -350,7 +382,7 @@ class _Reader:
         return out
 
     def _read_env(self, e: int, info: dict[str, dict[str, object]]) -> Environment | None:
-        anchors = self.tree.variable(L.anchors_file(e))
+        anchors = self.tree.numeric(L.anchors_file(e))
         flights = {}
         for name, fi in info.items():
             flight = self._read_flight(e, name, fi)
@@ -380,12 +412,12 @@ class _Reader:
                 f"{tree.full(rel)}: UAV files {uavs}; expected Position_UAV1..{max(uavs)} without gaps",
             )
             return None
-        first = tree.variable(L.planned_file(e, name, 1))
+        first = tree.numeric(L.planned_file(e, name, 1))
         if first is None:
             return None
         cols = []
         for k in uavs:
-            v = first if k == 1 else tree.variable(L.planned_file(e, name, k, first.shape[1]))
+            v = first if k == 1 else tree.numeric(L.planned_file(e, name, k, first.shape[1]))
             if v is None:
                 return None
             cols.append(np.asarray(v, dtype=np.float64))
@@ -435,10 +467,10 @@ class _Reader:
 
     def _read_point(self, e: int, name: str, p: int, c: int, uavs: int | None) -> PointChannel | None:
         tree = self.tree
-        dis = tree.variable(L.point_file(e, name, p, c, L.Kind.RANGES, uavs))
+        dis = tree.numeric(L.point_file(e, name, p, c, L.Kind.RANGES, uavs))
         k = uavs if dis is None else dis.shape[1]
-        fixes = tree.variable(L.point_file(e, name, p, c, L.Kind.FIXES, k))
-        inter = tree.variable(L.point_file(e, name, p, c, L.Kind.INTER, k))
+        fixes = tree.numeric(L.point_file(e, name, p, c, L.Kind.FIXES, k))
+        inter = tree.numeric(L.point_file(e, name, p, c, L.Kind.INTER, k))
         frame = tree.hex_bytes(L.point_file(e, name, p, c, L.Kind.HEX, k))
         if dis is None or fixes is None or inter is None or frame is None:
             return None
@@ -462,11 +494,11 @@ class _Reader:
         done: dict[int, FlightStack],
     ) -> FlightStack | None:
         tree = self.tree
-        dis = tree.variable(L.flight_file(e, name, c, L.Kind.RANGES, uavs, n_points))
+        dis = tree.numeric(L.flight_file(e, name, c, L.Kind.RANGES, uavs, n_points))
         k = uavs if dis is None else dis.shape[1]
         p = n_points if dis is None else dis.shape[2]
-        fixes = tree.variable(L.flight_file(e, name, c, L.Kind.FIXES, k, p))
-        inter = tree.variable(L.flight_file(e, name, c, L.Kind.INTER, k, p))
+        fixes = tree.numeric(L.flight_file(e, name, c, L.Kind.FIXES, k, p))
+        inter = tree.numeric(L.flight_file(e, name, c, L.Kind.INTER, k, p))
         spec = L.flight_file(e, name, c, L.Kind.HEX)
         data = tree.hex_bytes(spec)
         if dis is None or fixes is None or inter is None or data is None or p is None:

@@ -27,9 +27,10 @@ import pandas as pd
 
 from uwbswarm.errors import DatasetError
 from uwbswarm.io.tables import write_anchors, write_table
-from uwbswarm.io.tum import write_tum
+from uwbswarm.io.tum import write_tum_tags
+from uwbswarm.io.zhang_dataset import StaticCapture, ZhangDataset
 from uwbswarm.io.zhang_layout import Propagation
-from uwbswarm.io.zhang_model import Flight, StaticCapture, ZhangDataset
+from uwbswarm.io.zhang_model import Flight
 
 __all__ = ["STATIC_COLUMNS", "ConvertReport", "convert_dataset", "static_error_table"]
 
@@ -119,20 +120,14 @@ def convert_dataset(
 
 
 def _tum_files(flight: Flight, folder: Path) -> list[Path]:
-    files = []
+    files: list[Path] = []
     if flight.planned_m is not None:
         t = np.arange(1, flight.planned_m.shape[0] + 1, dtype=np.float64)
-        for k in range(flight.planned_m.shape[1]):
-            files.append(write_tum(folder / f"planned_uav{k + 1}.txt", t, flight.planned_m[:, k]))
+        files += write_tum_tags(folder, t, flight.planned_m, prefix="planned_uav")
     for c in flight.channels:
         pts = [p for p in flight.points if (p, c) in flight.measurements]
-        if not pts:
-            continue
-        fixes = flight.fixes_m(c)
-        for k in range(fixes.shape[1]):
-            files.append(
-                write_tum(
-                    folder / f"fixes_ch{c}_uav{k + 1}.txt", np.asarray(pts, float), fixes[:, k], skip_nan=True
-                )
+        if pts:
+            files += write_tum_tags(
+                folder, np.asarray(pts, np.float64), flight.fixes_m(c), prefix=f"fixes_ch{c}_uav"
             )
     return files

@@ -25,7 +25,8 @@ import numpy.typing as npt
 
 from uwbswarm.io import _frames
 from uwbswarm.io import zhang_layout as L
-from uwbswarm.io.zhang_model import Flight, FlightStack, ProblemKind, StaticCapture, pairwise_distances
+from uwbswarm.io.zhang_dataset import ProblemKind, StaticCapture
+from uwbswarm.io.zhang_model import Flight, FlightStack, pairwise_distances
 
 __all__ = ["INTER_ATOL_CM", "CrossChecker"]
 

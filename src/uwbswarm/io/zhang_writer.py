@@ -30,7 +30,8 @@ from uwbswarm.errors import DatasetError
 from uwbswarm.io import _frames
 from uwbswarm.io import zhang_layout as L
 from uwbswarm.io.mat import save_mat
-from uwbswarm.io.zhang_model import Flight, FlightStack, ZhangDataset
+from uwbswarm.io.zhang_dataset import ZhangDataset
+from uwbswarm.io.zhang_model import Flight, FlightStack
 
 __all__ = ["write_dataset"]
 

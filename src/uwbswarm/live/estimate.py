@@ -93,8 +93,8 @@ class EstimatorConfig:
             raise ConfigError(f"track gap {self.max_gap_s} s; expected > 0")
 
 
-def _status_word(code: int) -> str:
-    return FixStatus(code).name.lower().replace("_", "-")
+#: FixStatus code -> the status word of a fix (``ok``, ``too-few-ranges``...).
+_STATUS_WORDS = {int(s): s.name.lower().replace("_", "-") for s in FixStatus}
 
 
 class Estimator:
@@ -196,7 +196,7 @@ class Estimator:
         fix, solved = self._solve(tag_ids, ranges, t)
         done_solve = time.perf_counter()
         rates = self._rates(tag_ids, t)
-        status = [_status_word(code) for code in fix.status.tolist()]
+        status = [_STATUS_WORDS[code] for code in fix.status.tolist()]
         n_used = fix.n_used
         velocities: FloatArray | None = None
         if self._tracks is not None:
@@ -213,24 +213,35 @@ class Estimator:
             positions, covariances = fix.positions, fix.covariance
             source = "solver"
         done_track = time.perf_counter()
-        out = []
-        finite = np.isfinite(ranges)
-        for k, tag in enumerate(tag_ids.tolist()):
-            present = np.flatnonzero(finite[k]).tolist()
-            out.append(
-                TagFix(
-                    tag_id=tag,
-                    position=positions[k],
-                    covariance=covariances[k],
-                    velocity=None if velocities is None else velocities[k],
-                    n_used=int(n_used[k]),
-                    ranges=dict(zip([keys[j] for j in present], ranges[k, present].tolist(), strict=True)),
-                    status=status[k],
-                    rate_hz=rates[k],
-                    source=source,
-                )
+        # Plain Python lists from here: per-tag numpy indexing would cost more than the filters.
+        finite = np.isfinite(ranges).tolist()
+        vel = [None] * len(tag_ids) if velocities is None else list(velocities)
+        out = tuple(
+            TagFix(
+                tag_id=tag,
+                position=pos,
+                covariance=cov,
+                velocity=v,
+                n_used=used,
+                ranges={key: r for key, r, ok in zip(keys, row, fin, strict=True) if ok},
+                status=word,
+                rate_hz=rate,
+                source=source,
             )
-        return tuple(out), done_solve - start, done_track - done_solve
+            for tag, pos, cov, v, used, row, fin, word, rate in zip(
+                tag_ids.tolist(),
+                list(positions),
+                list(covariances),
+                vel,
+                n_used.tolist(),
+                ranges.tolist(),
+                finite,
+                status,
+                rates,
+                strict=True,
+            )
+        )
+        return out, done_solve - start, done_track - done_solve
 
 
 @dataclass(slots=True)

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import orjson
 
 from uwbswarm.errors import ConfigError, DatasetError
 
@@ -42,6 +43,7 @@ __all__ = [
     "TagFix",
     "anchors_record",
     "batch_records",
+    "dumps",
     "fix_from_record",
     "fix_record",
     "read_fixes",
@@ -177,34 +179,41 @@ class FixBatch:
     arrival: float = 0.0
 
 
-def _num(value: float) -> float | None:
-    # JSON has no NaN; a missing number is null.
-    return round(float(value), 6) if math.isfinite(value) else None
+def _sqrt(variance: float) -> float:
+    return math.sqrt(variance) if variance >= 0.0 else math.nan
+
+
+def dumps(record: dict[str, Any]) -> bytes:
+    """One record as compact JSON bytes, NaN and infinities as ``null`` (orjson: fast at 1500 fixes/s)."""
+    return orjson.dumps(record)
 
 
 def fix_record(batch: FixBatch, fix: TagFix, latency_s: float | None = None) -> dict[str, Any]:
-    """The JSON object of one fix (see the module docstring for the fields)."""
-    vel = fix.velocity
+    """The JSON object of one fix (see the module docstring for the fields; serialise with :func:`dumps`)."""
+    # Python floats from here: numpy scalar indexing would cost more than the fix itself at 1500 fixes/s.
+    x, y, z = fix.position.tolist()
+    cov = fix.covariance.tolist()
+    vel = [None, None, None] if fix.velocity is None else fix.velocity.tolist()
     latency = batch.timing.latency if latency_s is None else latency_s
     return {
         "type": "fix",
         "seq": batch.seq,
-        "t": round(batch.t, 6),
+        "t": batch.t,
         "tag": fix.tag_id,
-        "x": _num(fix.position[0]),
-        "y": _num(fix.position[1]),
-        "z": _num(fix.position[2]),
-        "vx": None if vel is None else _num(vel[0]),
-        "vy": None if vel is None else _num(vel[1]),
-        "vz": None if vel is None else _num(vel[2]),
-        "cov": [_num(fix.covariance[i, j]) for i, j in _TRIU],
-        "sigma": [_num(s) for s in fix.sigma],
+        "x": x,
+        "y": y,
+        "z": z,
+        "vx": vel[0],
+        "vy": vel[1],
+        "vz": vel[2],
+        "cov": [cov[i][j] for i, j in _TRIU],
+        "sigma": [_sqrt(cov[i][i]) for i in range(3)],
         "n_used": fix.n_used,
-        "ranges": {str(k): _num(v) for k, v in fix.ranges.items()},
+        "ranges": {str(k): v for k, v in fix.ranges.items()},
         "status": fix.status,
-        "rate_hz": round(fix.rate_hz, 3),
+        "rate_hz": fix.rate_hz,
         "source": fix.source,
-        "latency_ms": round(latency * 1e3, 4),
+        "latency_ms": latency * 1e3,
     }
 
 
@@ -217,7 +226,7 @@ def status_record(status: LinkStatus) -> dict[str, Any]:
     """The JSON object of a link-state change."""
     return {
         "type": "status",
-        "t": round(status.t, 6),
+        "t": status.t,
         "state": status.state.value,
         "port": status.port,
         "message": status.message,
@@ -232,7 +241,7 @@ def anchors_record(ids: npt.ArrayLike, positions: npt.ArrayLike) -> dict[str, An
     return {
         "type": "anchors",
         "ids": [int(i) for i in np.asarray(ids).ravel()],
-        "positions": [[_num(v) for v in row] for row in pos],
+        "positions": pos.tolist(),
     }
 
 

@@ -19,7 +19,6 @@ Routes
 from __future__ import annotations
 
 import asyncio
-import json
 import socket
 import threading
 from collections import deque
@@ -31,7 +30,7 @@ import numpy.typing as npt
 import uvicorn
 from starlette.applications import Starlette
 from starlette.requests import Request
-from starlette.responses import HTMLResponse, JSONResponse, Response
+from starlette.responses import HTMLResponse, Response
 from starlette.routing import Route, WebSocketRoute
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
@@ -41,6 +40,7 @@ from uwbswarm.live.records import (
     LinkStatus,
     anchors_record,
     batch_records,
+    dumps,
     status_record,
 )
 
@@ -163,7 +163,7 @@ class WebView:
     # --- on the server loop ---
 
     def _broadcast(self, message: dict[str, Any]) -> None:
-        text = json.dumps(message, separators=(",", ":"), allow_nan=False)
+        text = dumps(message).decode()
         for queue in self._clients:
             _put(queue, text)
 
@@ -172,7 +172,7 @@ class WebView:
         for record in fixes:
             self._latest[record["tag"]] = record
         self._history.append(fixes)
-        self._broadcast({"type": "batch", "seq": batch.seq, "t": round(batch.t, 6), "fixes": fixes})
+        self._broadcast({"type": "batch", "seq": batch.seq, "t": batch.t, "fixes": fixes})
 
     def _on_status(self, record: dict[str, Any]) -> None:
         self._status = record
@@ -203,7 +203,7 @@ class WebView:
             return Response("not found", status_code=404)
 
     async def _state(self, request: Request) -> Response:
-        return JSONResponse(
+        return _json(
             {
                 "mode": "playback" if self._playback is not None else "live",
                 "anchors": self._anchors,
@@ -217,7 +217,7 @@ class WebView:
             fixes = [r for r in self._playback if r.get("type") == "fix"]
         else:
             fixes = [record for batch in self._history for record in batch]
-        return JSONResponse({"anchors": self._anchors, "fixes": fixes})
+        return _json({"anchors": self._anchors, "fixes": fixes})
 
     async def _ws(self, websocket: WebSocket) -> None:
         await websocket.accept()
@@ -233,9 +233,9 @@ class WebView:
         self._clients.add(queue)
         try:
             if self._anchors is not None:
-                await websocket.send_text(json.dumps(self._anchors))
+                await websocket.send_text(dumps(self._anchors).decode())
             if self._status is not None:
-                await websocket.send_text(json.dumps(self._status))
+                await websocket.send_text(dumps(self._status).decode())
             while (text := await queue.get()) is not None:
                 await websocket.send_text(text)
             if not watcher.done():
@@ -245,6 +245,11 @@ class WebView:
         finally:
             self._clients.discard(queue)
             watcher.cancel()
+
+
+def _json(body: dict[str, Any]) -> Response:
+    """A JSON response through :func:`~uwbswarm.live.records.dumps` (NaN as null, unlike Starlette's)."""
+    return Response(dumps(body), media_type="application/json")
 
 
 def _put(queue: asyncio.Queue[str | None], item: str | None) -> None:

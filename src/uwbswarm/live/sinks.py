@@ -8,7 +8,6 @@ decoded frame, from the thread that reads the device, so a sink must return quic
 
 from __future__ import annotations
 
-import json
 import socket
 import time
 from collections.abc import Callable
@@ -24,6 +23,7 @@ from uwbswarm.live.records import (
     TagFix,
     anchors_record,
     batch_records,
+    dumps,
     status_record,
 )
 
@@ -57,10 +57,6 @@ def parse_host_port(text: str, default_host: str = "127.0.0.1") -> tuple[str, in
     return (host or default_host).strip("[]"), port
 
 
-def _dumps(record: dict[str, Any]) -> str:
-    return json.dumps(record, separators=(",", ":"), allow_nan=False)
-
-
 class NdjsonSink:
     """Write one JSON object per line to a text stream (stdout, a fixes file).
 
@@ -82,7 +78,7 @@ class NdjsonSink:
 
     def _write(self, records: list[dict[str, Any]]) -> None:
         if records:
-            self._stream.write("".join(_dumps(r) + "\n" for r in records))
+            self._stream.write(b"".join(dumps(r) + b"\n" for r in records).decode())
             if self._flush:
                 self._stream.flush()
 
@@ -117,7 +113,7 @@ class UdpJsonSink:
     def _send(self, records: list[dict[str, Any]]) -> None:
         for record in records:
             try:
-                self._sock.sendto(_dumps(record).encode(), self.address)
+                self._sock.sendto(dumps(record), self.address)
             except (BlockingIOError, ConnectionRefusedError):
                 # A UDP consumer that is absent or slow must not stall the pipeline: drop the datagram.
                 pass

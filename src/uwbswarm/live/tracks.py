@@ -164,19 +164,19 @@ class TrackBank:
     def _update(self, s: IntArray, ranges: FloatArray, use: BoolArray) -> IntArray:
         accepted = np.zeros(len(s), dtype=np.int64)
         x, p = self._x[s], self._p[s]
-        for m in range(ranges.shape[1]):
-            if not use[:, m].any():
-                continue
+        z = np.where(use, ranges, 0.0)
+        for m in np.flatnonzero(use.any(axis=0)).tolist():
             # Every tag goes through the same arithmetic; a tag without this range (or gated out) gets a zero
             # gain, which leaves its state unchanged, so no per-tag indexing is needed.
+            use_m = use[:, m]
             diff = x[:, :3] - self.anchors[m]
             dist = np.maximum(np.sqrt(np.einsum("ki,ki->k", diff, diff)), _MIN_RANGE_M)
             h = diff / dist[:, None]  # H = [uᵀ, 0]
-            nu = np.where(use[:, m], ranges[:, m], dist) - dist  # innovation (0 where unused)
-            pht = np.einsum("kij,kj->ki", p[:, :, :3], h)  # P Hᵀ (K, 6)
+            nu = np.where(use_m, z[:, m] - dist, 0.0)  # innovation (0 where unused)
+            pht = np.matmul(p[:, :, :3], h[:, :, None])[:, :, 0]  # P Hᵀ (K, 6)
             var = np.einsum("ki,ki->k", h, pht[:, :3]) + self.r  # S = H P Hᵀ + R
-            ok = use[:, m] & (nu * nu <= self.gate * var)  # NIS = nu² / S inside the gate
-            gain = np.where(ok[:, None], pht / var[:, None], 0.0)  # K = P Hᵀ / S
+            ok = use_m & (nu * nu <= self.gate * var)  # NIS = nu² / S inside the gate
+            gain = pht * (ok / var)[:, None]  # K = P Hᵀ / S (0 where not used)
             x += gain * nu[:, None]  # x <- x + K nu
             p -= gain[:, :, None] * pht[:, None, :]  # P <- P - K (P Hᵀ)ᵀ
             accepted += ok

@@ -11,6 +11,7 @@ volts, radians, dB) except the node clocks, which stay integer milliseconds as o
 
 from __future__ import annotations
 
+from uwbswarm.protocol.capture import bytes_to_hex_chars, hex_chars_to_bytes, read_capture
 from uwbswarm.protocol.frames import FRAME_CLASSES, Frame, decode_frame, encode_frame
 from uwbswarm.protocol.linktrack import AnchorFrame0, AnchorTag, TagFrame0
 from uwbswarm.protocol.node import (
@@ -64,7 +65,10 @@ __all__ = [
     "SystemCommonFrame0",
     "TagFrame0",
     "TagRanges",
+    "bytes_to_hex_chars",
     "decode_frame",
     "decode_stream",
     "encode_frame",
+    "hex_chars_to_bytes",
+    "read_capture",
 ]

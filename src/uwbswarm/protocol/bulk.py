@@ -163,8 +163,8 @@ class AnchorFrame0Array:
         Raw distances, centimetres (block k = tag k in the positional view; 0 = no distance).
     block_id, block_role : (n, 30) uint8
         Id (0xFF = invalid) and role bytes of each block.
-    pos_m : (n, 30, 3) float64
-        Tag positions, metres.
+    pos_mm : (n, 30, 3) int32
+        Raw tag positions, millimetres (see :attr:`pos_m`).
     local_time_ms, system_time_ms : (n,) int64
         Node clocks, milliseconds.
     voltage_v : (n,) float64
@@ -177,7 +177,7 @@ class AnchorFrame0Array:
     dis_cm: npt.NDArray[np.uint16]
     block_id: U8
     block_role: U8
-    pos_m: F64
+    pos_mm: npt.NDArray[np.int32]
     local_time_ms: I64
     system_time_ms: I64
     voltage_v: F64
@@ -186,6 +186,12 @@ class AnchorFrame0Array:
 
     def __len__(self) -> int:
         return int(self.offsets.size)
+
+    @property
+    def pos_m(self) -> F64:
+        """Tag positions (n, 30, 3), metres."""
+        out: F64 = self.pos_mm / 1000.0
+        return out
 
     @property
     def dis_m(self) -> F64:
@@ -210,24 +216,85 @@ def decode_anchor_frames(data: bytes | bytearray | memoryview | npt.NDArray[np.g
         earlier kept frame (the same rule as :class:`~uwbswarm.protocol.stream.StreamDecoder`).
     """
     a = as_uint8(data)
+    idx, runs = _anchor_runs(a)
     size = ANCHOR_DTYPE.itemsize
-    idx = _pair_candidates(a, FrameType.ANCHOR_FRAME0, size)
-    idx = idx[a[idx + size - 1] == ANCHOR_TAIL]
-    idx = idx[_non_overlapping(idx, np.full(idx.size, size, dtype=np.int64))]
-    rec = _windows(a, idx, size).view(ANCHOR_DTYPE).reshape(-1)
+    if len(runs) == 1:  # the usual case, one unbroken run: read the fields in place, no copy
+        buf, base, n = a, runs[0][0], runs[0][1]
+    elif runs:
+        buf, base, n = _windows(a, idx, size).reshape(-1), 0, idx.size
+    else:
+        buf, base, n = np.zeros(size, dtype=np.uint8), 0, 0
+    rec = np.ndarray((n,), dtype=ANCHOR_DTYPE, buffer=buf, offset=base, strides=(size,))
     blocks = rec["blocks"]
+    # int24 positions: read 4 bytes as int32 (overlapping fields), then shift the extra byte out with sign.
+    pos32 = np.ndarray((n, 30), dtype=_POS32_DTYPE, buffer=buf, offset=base + 2, strides=(size, 27))
+    pos_mm = np.empty((n, 30, 3), dtype=np.int32)
+    for j, name in enumerate(("x", "y", "z")):
+        np.right_shift(np.left_shift(pos32[name], 8), 8, out=pos_mm[:, :, j])
     return AnchorFrame0Array(
         offsets=idx,
         dis_cm=np.ascontiguousarray(blocks["dis"]),
         block_id=np.ascontiguousarray(blocks["id"]),
         block_role=np.ascontiguousarray(blocks["role"]),
-        pos_m=int24(blocks["pos"].reshape(-1, 30, 3, 3)) / 1000.0,
+        pos_mm=pos_mm,
         local_time_ms=rec["local_time"].astype(np.int64),
         system_time_ms=rec["system_time"].astype(np.int64),
         voltage_v=rec["voltage"] / 1000.0,
         node_id=rec["node_id"].copy(),
         node_role=rec["node_role"].copy(),
     )
+
+
+_POS32_DTYPE = np.dtype(
+    {"names": ["x", "y", "z"], "formats": ["<i4"] * 3, "offsets": [2, 5, 8], "itemsize": 27}
+)
+_RUN_CHUNK = 4096  # frames checked per step when extending a run
+_SCAN_WINDOW = 1 << 16  # bytes scanned per step when looking for the next frame
+
+
+def _first_anchor(a: U8, pos: int) -> int:
+    """Offset of the first verified ANCHOR_FRAME0 candidate at or after ``pos``, or -1."""
+    size = ANCHOR_DTYPE.itemsize
+    window = _SCAN_WINDOW
+    while pos <= a.size - size:
+        stop = min(a.size - size + 1, pos + window)
+        c = np.flatnonzero(a[pos:stop] == 0x55) + pos
+        c = c[a[c + 1] == 0]
+        c = c[a[c + size - 1] == ANCHOR_TAIL]
+        if c.size:
+            return int(c[0])
+        pos = stop
+        window *= 2
+    return -1
+
+
+def _anchor_runs(a: U8) -> tuple[I64, list[tuple[int, int]]]:
+    """Offsets of the frames a greedy left-to-right walk accepts, and the (start, count) runs of them.
+
+    After a frame at p is accepted the next accepted one is the first verified candidate at or after p + 896;
+    when p + 896 itself verifies that is it, so runs of back-to-back frames are checked at the frame stride
+    (cost per frame, not per byte) and only the gaps between runs are scanned byte by byte.
+    """
+    size = ANCHOR_DTYPE.itemsize
+    parts: list[I64] = []
+    runs: list[tuple[int, int]] = []
+    p = _first_anchor(a, 0)
+    while p >= 0:
+        start = p
+        while True:
+            k = min((a.size - p) // size, _RUN_CHUNK)
+            idx = p + size * np.arange(k, dtype=np.int64)
+            ok = (a[idx] == 0x55) & (a[idx + 1] == 0) & (a[idx + size - 1] == ANCHOR_TAIL)
+            bad = np.flatnonzero(~ok)
+            r = int(bad[0]) if bad.size else k
+            parts.append(idx[:r])
+            p += size * r
+            if r < k or k == 0:
+                break
+        runs.append((start, (p - start) // size))
+        p = _first_anchor(a, p)
+    offsets: I64 = np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+    return offsets, runs
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -318,6 +318,8 @@ class Layout:
 
     Covering every byte (reserved ones as ``raw`` fields) is what makes ``encode(decode(b)) == b`` exact.
     Values are decoded to ``int`` (scale 1), ``float`` (scaled or float32), ``bytes`` (raw) or tuples of them.
+    One exception to exactness: a float32 signalling NaN comes back as the quiet NaN of the same payload,
+    because Python floats are doubles (no IMU ever sends one).
     """
 
     __slots__ = ("_struct", "end", "fields", "frame", "names", "start")

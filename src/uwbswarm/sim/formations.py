@@ -117,7 +117,7 @@ def straight_flight(
     points: int = 30,
     spacing_m: float = 1.5,
 ) -> FloatArray:
-    """A rigid formation whose centre moves in a straight line from ``start`` to ``end`` (m): ``(P, K, 3)``."""
+    """A rigid formation whose centre moves straight from ``start`` to ``end`` (m): ``(P, K, 3)``."""
     _check(k, points)
     centre = _along(start, end, points)
     return np.asarray(centre[:, None, :] + formation_offsets(shape, k, spacing_m)[None], dtype=np.float64)

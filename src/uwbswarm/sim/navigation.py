@@ -23,6 +23,7 @@ the vertical line, as in the paper's Fig. 4).
 from __future__ import annotations
 
 import enum
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +40,7 @@ __all__ = [
     "Feedback",
     "Multirotor",
     "distance_to_path",
+    "fast_fixes",
     "run_closed_loop",
     "run_closed_loop_batch",
 ]
@@ -113,6 +115,12 @@ class ClosedLoopResult:
     navigation_xy_m, navigation_z_m : (N,) float64, m
         Distance of the true position from the planned path, horizontal and vertical parts.
     feedback : Feedback
+    ranges_m : (N, K, M) float64, m
+        The measured ranges of each round (K tags, M anchors; NaN = none).
+    range_times_s : (N, K, M) float64, s
+        When each exchange happened.
+    tag_offsets_m : (K, 3) float64, m
+        Tag positions relative to the UAV centre (no rotation: tag k is at ``truth + tag_offsets_m[k]``).
     """
 
     times_s: FloatArray
@@ -124,6 +132,57 @@ class ClosedLoopResult:
     navigation_xy_m: FloatArray
     navigation_z_m: FloatArray
     feedback: Feedback
+    ranges_m: FloatArray
+    range_times_s: FloatArray
+    tag_offsets_m: FloatArray
+
+
+def fast_fixes(
+    anchors: FloatArray, ranges: FloatArray, x0: FloatArray, sigma_m: float, iterations: int = 6
+) -> tuple[FloatArray, FloatArray]:
+    """Gauss-Newton range fixes for the feedback loop, batched over the leading axis.
+
+    Minimises ``sum_j (r_j - |x - a_j|)^2`` from ``x0`` with ``iterations`` undamped steps
+    ``x += (J^T J)^-1 J^T (r - |x - a|)``, ``J_j = (x - a_j)^T / |x - a_j|``. Written here rather than calling
+    :func:`uwbswarm.solvers.gauss_newton.solve_gauss_newton` for every control period because that general
+    solver (LLS start, damping, quality figures) costs about 10 ms per call and a flight makes thousands of
+    calls; the tests check both give the same fixes. Pass ``solver="solvers"`` to :func:`run_closed_loop` to
+    use the general one.
+
+    Parameters
+    ----------
+    anchors : (M, 3) float64, m
+    ranges : (B, M) float64, m (NaN = missing)
+    x0 : (B, 3) float64, m
+    sigma_m : float, m
+
+    Returns
+    -------
+    positions : (B, 3) float64, m
+        NaN where fewer than 3 ranges came or the normal matrix is singular.
+    covariance : (B, 3, 3) float64, m^2
+        ``sigma^2 (J^T J)^-1`` at the fix.
+    """
+    ok = np.isfinite(ranges)
+    r = np.where(ok, ranges, 0.0)
+    x = x0.copy()
+    JtJ = np.tile(np.eye(3), (len(x), 1, 1))
+    good = np.zeros(len(x), dtype=bool)
+    for _ in range(iterations):
+        diff = x[:, None, :] - anchors[None]
+        dist = np.maximum(np.linalg.norm(diff, axis=2), 1e-9)
+        J = np.where(ok[..., None], diff / dist[..., None], 0.0)
+        res = np.where(ok, r - dist, 0.0)
+        JtJ = np.einsum("bmi,bmj->bij", J, J)
+        # Singular when fewer than 3 ranges or the geometry is degenerate (det relative to the trace^3).
+        scale = np.maximum(np.trace(JtJ, axis1=1, axis2=2), 1e-30) ** 3
+        good = (ok.sum(axis=1) >= 3) & (np.linalg.det(JtJ) > 1e-12 * scale)
+        JtJ[~good] = np.eye(3)
+        x = x + np.linalg.solve(JtJ, np.einsum("bmi,bm->bi", J, res)[..., None])[..., 0]
+    cov = np.asarray(sigma_m**2 * np.linalg.inv(JtJ), dtype=np.float64)
+    x[~good] = np.nan
+    cov[~good] = np.nan
+    return x, cov
 
 
 def _anchor_plane_z(anchors: FloatArray) -> float | None:
@@ -199,6 +258,7 @@ def run_closed_loop(
     hover_s: float = 2.0,
     substeps: int = 4,
     gate_base_m: float = 3.0,
+    solver: str = "fast",
 ) -> ClosedLoopResult:
     """Fly a planned path once with UWB feedback (:func:`run_closed_loop_batch` with one run)."""
     return run_closed_loop_batch(
@@ -215,6 +275,7 @@ def run_closed_loop(
         hover_s=hover_s,
         substeps=substeps,
         gate_base_m=gate_base_m,
+        solver=solver,
     )[0]
 
 
@@ -233,6 +294,7 @@ def run_closed_loop_batch(
     hover_s: float = 2.0,
     substeps: int = 4,
     gate_base_m: float = 3.0,
+    solver: str = "fast",
 ) -> tuple[ClosedLoopResult, ...]:
     """Fly a planned path ``runs`` times with UWB feedback, all runs advanced together.
 
@@ -256,7 +318,9 @@ def run_closed_loop_batch(
     n_tags : int
         1 or 2 tags on the UAV (the fix of a 2-tag UAV is the mean of its tags' fixes).
     error_model : RangeErrorModel, optional
-        Default Gaussian with the paper's sigma 0.1 m.
+        Default Gaussian with the paper's sigma 0.1 m. It is applied once per round to an ``(R, exchanges)``
+        array, so use memoryless stages (noise, biases, NLOS, dropouts, quantisation): per-link offsets would
+        be redrawn every round and stale repeats would run across runs.
     vehicle : Multirotor, optional
     hover_s : float, s
         Time spent hovering at the end of the path.
@@ -265,6 +329,9 @@ def run_closed_loop_batch(
     gate_base_m : float, m
         A fix farther than ``gate_base_m + max_speed * round`` from the last accepted one is rejected (the
         gate widens with each consecutive rejection so that a lost track recovers).
+    solver : "fast" or "solvers"
+        The per-round fix: :func:`fast_fixes` (default) or
+        :func:`uwbswarm.solvers.gauss_newton.solve_gauss_newton`.
 
     Returns
     -------
@@ -273,10 +340,12 @@ def run_closed_loop_batch(
 
     Notes
     -----
-    With coplanar anchors (all TIERS layouts) a fix below the anchors' plane is mirrored above it: ranges alone
-    cannot tell the two sides apart and the UAV always flies above its ground responders.
+    With coplanar anchors (all TIERS layouts) a fix below the anchors' plane is mirrored above it: ranges
+    alone cannot tell the two sides apart and the UAV always flies above its ground responders.
     """
     mode = Feedback.parse(feedback)
+    if solver not in ("fast", "solvers"):
+        raise ConfigError(f"closed loop: solver {solver!r} unknown; expected 'fast' or 'solvers'")
     if runs < 1 or substeps < 1:
         raise ConfigError(f"closed loop: runs and substeps must be >= 1; got {runs}, {substeps}")
     if not speed_mps > 0:
@@ -314,6 +383,9 @@ def run_closed_loop_batch(
     )
     out_truth = np.empty((runs, n, 3))
     out_est = np.empty((runs, n, 3))
+    out_ranges = np.full((runs, n, n_tags, m), np.nan)
+    range_times = np.full((n, n_tags, m), np.nan)
+    range_times[:, ini, rsp] = np.arange(n)[:, None] * dt + slot_t[None, :]
     for k in range(n):
         # Fly the round; the true position at each exchange is interpolated within its substep.
         slot_pos = np.empty((runs, per_round, 3))
@@ -336,12 +408,20 @@ def run_closed_loop_batch(
         true_r = np.linalg.norm(slot_pos + offsets[ini][None] - scene.anchors[rsp][None], axis=2)
         ranges = np.full((runs, n_tags, m), np.nan)
         ranges[:, ini, rsp] = model.apply(true_r, rng)
-        res = solve_gauss_newton(
-            scene.anchors, ranges, sigma=sigma_fix, x0=fix_prev[:, None, :] + offsets[None]
-        )
-        with np.errstate(invalid="ignore"):
-            fix = np.nanmean(res.positions - offsets[None], axis=1)  # (R, 3); NaN where no tag had a fix
-            cov = np.nanmean(res.covariance, axis=1)
+        out_ranges[:, k] = ranges
+        x0 = fix_prev[:, None, :] + offsets[None]
+        if solver == "solvers":
+            res = solve_gauss_newton(scene.anchors, ranges, sigma=sigma_fix, x0=x0)
+            tag_fix, tag_cov = res.positions, res.covariance
+        else:
+            flat_fix, flat_cov = fast_fixes(
+                scene.anchors, ranges.reshape(-1, m), x0.reshape(-1, 3), TIERS_SIGMA_M
+            )
+            tag_fix, tag_cov = flat_fix.reshape(runs, n_tags, 3), flat_cov.reshape(runs, n_tags, 3, 3)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows (no tag fixed) stay NaN
+            fix = np.nanmean(tag_fix - offsets[None], axis=1)  # (R, 3)
+            cov = np.nanmean(tag_cov, axis=1)
         if plane_z is not None:
             # Coplanar ground anchors cannot tell the two sides of their plane; the UAV flies above them.
             fix[:, 2] = np.where(fix[:, 2] < plane_z, 2 * plane_z - fix[:, 2], fix[:, 2])
@@ -359,7 +439,7 @@ def run_closed_loop_batch(
         out_truth[:, k] = p
         out_est[:, k] = est
     out_ref = ref_all[substeps::substeps]
-    times = (np.arange(n) + 1) * dt
+    times = np.asarray((np.arange(n) + 1) * dt, dtype=np.float64)
     results = []
     for r_i in range(runs):
         pos_err = out_est[r_i] - out_truth[r_i]
@@ -375,6 +455,9 @@ def run_closed_loop_batch(
                 navigation_xy_m=nav_xy,
                 navigation_z_m=nav_z,
                 feedback=mode,
+                ranges_m=out_ranges[r_i],
+                range_times_s=range_times,
+                tag_offsets_m=offsets,
             )
         )
     return tuple(results)

@@ -3,9 +3,9 @@
 Environment0 (outdoor) has eight anchors on the corners of an 18 x 12 x 7.9 m box, Environment1 (indoor) on an
 18.8 x 15 x 6.6 m box, both with anchor A1 at the origin (values from the dataset's ``Anchors.mat``, which
 stores centimetres). The planned trajectories (``Flying_path``: 7 UAVs x 30 points per flight) ship with the
-package as ``sim/data/zhang_planned.npz`` (20 kB, copied once from the shared ``Flying_path`` files and checked
-against them by ``tests/sim``), so simulation needs no dataset; :func:`planned_flight` can also read them from
-a ``Data_set/`` folder through :mod:`uwbswarm.io`.
+package as ``sim/data/zhang_planned.npz`` (20 kB, copied once from the shared ``Flying_path`` files and
+checked against them by ``tests/sim``), so simulation needs no dataset; :func:`planned_flight` can also read
+them from a ``Data_set/`` folder through :mod:`uwbswarm.io`.
 """
 
 from __future__ import annotations
@@ -138,7 +138,7 @@ def planned_flight(flight: str | ZhangFlight, root: str | Path | None = None) ->
     ----------
     flight : str or ZhangFlight
     root : path-like, optional
-        A ``Data_set/`` folder to read ``Flying_path`` from (through :func:`uwbswarm.io.zhang.read_dataset`);
+        A ``Data_set/`` folder to read ``Flying_path`` from (through :func:`uwbswarm.io.read_dataset`);
         default the copy shipped with the package.
 
     Returns
@@ -149,7 +149,7 @@ def planned_flight(flight: str | ZhangFlight, root: str | Path | None = None) ->
     f = ZhangFlight.parse(flight)
     if root is None:
         return _embedded()[f.value].copy()
-    from uwbswarm.io.zhang import read_dataset
+    from uwbswarm.io import read_dataset
 
     planned = read_dataset(root, static=False, strict=False).flight(f.value).planned_m
     if planned is None:

@@ -30,8 +30,7 @@ import numpy.typing as npt
 
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike, inv_sym
-from uwbswarm.geometry.linalg import matvec
-from uwbswarm.geometry.linalg import FloatArray
+from uwbswarm.geometry.linalg import FloatArray, matvec
 from uwbswarm.solvers.linear import linear_initial
 from uwbswarm.solvers.result import (
     CHUNK,
@@ -47,9 +46,9 @@ from uwbswarm.solvers.result import (
 
 __all__ = [
     "lm_iterate",
-    "run_chunked_rows",
     "range_jacobian",
     "range_residuals",
+    "run_chunked_rows",
     "solve_gauss_newton",
 ]
 
@@ -76,7 +75,8 @@ def range_residuals(anchors: npt.ArrayLike, ranges: npt.ArrayLike, x: npt.ArrayL
     """
     a = np.asarray(anchors, dtype=np.float64)
     p = np.asarray(x, dtype=np.float64)
-    return np.asarray(ranges, dtype=np.float64) - np.linalg.norm(p[..., None, :] - a, axis=-1)
+    out = np.asarray(ranges, dtype=np.float64) - np.linalg.norm(p[..., None, :] - a, axis=-1)
+    return np.asarray(out, dtype=np.float64)
 
 
 def range_jacobian(anchors: npt.ArrayLike, x: npt.ArrayLike) -> FloatArray:
@@ -89,7 +89,7 @@ def range_jacobian(anchors: npt.ArrayLike, x: npt.ArrayLike) -> FloatArray:
     a = np.asarray(anchors, dtype=np.float64)
     p = np.asarray(x, dtype=np.float64)
     diff = p[..., None, :] - a
-    return -diff / np.linalg.norm(diff, axis=-1, keepdims=True)
+    return np.asarray(-diff / np.linalg.norm(diff, axis=-1, keepdims=True), dtype=np.float64)
 
 
 def _cost(prob: Problem, w: FloatArray, d: FloatArray, dist: FloatArray) -> FloatArray:
@@ -292,7 +292,7 @@ def solve_gauss_newton(
         x_start, status = starting_points(sub, None if x_all is None else x_all[rows])
         x, iters, conv = lm_iterate(sub, x_start, sub.weights(), max_iter, tol)
         status[(status == FixStatus.OK) & ~conv & np.isfinite(x).all(axis=1)] = FixStatus.NOT_CONVERGED
-        bad = ~np.isfinite(x).all(axis=1)
+        bad = np.asarray(~np.isfinite(x).all(axis=1), dtype=bool)
         return finish(sub, x, sub.valid & ~bad[:, None], status, "gn", iterations=iters, converged=conv)
 
     return run_chunked_rows(prob, run)

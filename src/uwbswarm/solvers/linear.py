@@ -83,7 +83,9 @@ def _var_squared(prob: Problem) -> FloatArray:
     return np.where(prob.valid, 4.0 * prob.d * prob.d * s2 + 2.0 * s2 * s2, 0.0)
 
 
-def _pattern_status(prob: Problem, pats: npt.NDArray[np.bool_], rank: npt.NDArray[np.int64]) -> FloatArray:
+def _pattern_status(
+    prob: Problem, pats: npt.NDArray[np.bool_], rank: npt.NDArray[np.int64]
+) -> npt.NDArray[np.int64]:
     n = pats.sum(axis=1)
     st = np.full(len(pats), int(FixStatus.OK), dtype=np.int64)
     st[rank == prob.dims - 1] = FixStatus.COPLANAR_AMBIGUOUS
@@ -217,7 +219,7 @@ def _weighted_core(
     with np.errstate(divide="ignore", invalid="ignore"):
         cond = np.abs(ev).max(axis=1) / np.abs(ev).min(axis=1)
     cond[bad] = np.inf
-    return x, cov, cond, status
+    return x, cov, np.asarray(cond, dtype=np.float64), status
 
 
 def linear_initial(prob: Problem) -> tuple[FloatArray, npt.NDArray[np.int64]]:

@@ -11,7 +11,7 @@ Jacobian of the residual ``r_tm`` (``u_tm`` the unit vector from anchor m to tag
 
     dr/dp     = -u^T
     dr/dpsi   = -u^T (dRz/dpsi) b_t           (4-DoF)
-    dr/ddelta = -u^T (-[c_t]_x) = (c_t x u)^T  (6-DoF)
+    dr/ddelta = -u^T (-[c_t]_x) = (u x c_t)^T  (6-DoF)
 
 Start: each tag's LLS fix, then the best rigid fit of the body offsets to them (2-D Procrustes for the yaw,
 Kabsch through scipy's ``Rotation.align_vectors`` for 6-DoF), then Levenberg-Marquardt as in
@@ -103,7 +103,8 @@ def pose_residuals(
     q = np.asarray(p)[..., None, :] + np.einsum(
         "...ij,tj->...ti", np.asarray(rotation), np.asarray(body_offsets)
     )
-    return np.asarray(ranges, dtype=np.float64) - np.linalg.norm(q[..., None, :] - a, axis=-1)
+    out = np.asarray(ranges, dtype=np.float64) - np.linalg.norm(q[..., None, :] - a, axis=-1)
+    return np.asarray(out, dtype=np.float64)
 
 
 def _jacobian(
@@ -125,7 +126,7 @@ def _jacobian(
         )
         jac[..., 3] = -np.einsum("btmi,bti->btm", u, dq)
     else:
-        jac[..., 3:] = np.cross(c[:, :, None, :], u)
+        jac[..., 3:] = np.cross(u, c[:, :, None, :])
     return dist, jac
 
 
@@ -183,7 +184,7 @@ def solve_pose(
     d0 = np.where(valid, d, 0.0)
     # Start: per-tag LLS fixes and a rigid fit of the offsets to them.
     tag_fix = solve_lls(a, np.where(valid, d, np.nan)).positions  # (B, T, 3)
-    have = np.isfinite(tag_fix).all(axis=-1)
+    have: npt.NDArray[np.bool_] = np.asarray(np.isfinite(tag_fix).all(axis=-1), dtype=bool)
     need_tags = 2 if dof == 4 else 3
     enough = (have.sum(axis=1) >= need_tags) & (valid.sum(axis=(1, 2)) >= dof)
     p = np.full((nb, 3), np.nan)
@@ -202,12 +203,12 @@ def solve_pose(
         p[i] = fx.mean(0) - rot[i] @ bb.mean(0)
     iters = np.zeros(nb, dtype=np.int64)
     conv = np.zeros(nb, dtype=bool)
-    lam = np.full(nb, 1e-4)
     act = np.flatnonzero(enough)
+    lam = np.full(len(act), 1e-4)
 
     def cost_of(dist: FloatArray, rows: npt.NDArray[np.int64]) -> FloatArray:
         res = np.where(valid[rows], d0[rows] - dist, 0.0)
-        return np.einsum("btm,btm->b", w[rows] * res, res)
+        return np.asarray(np.einsum("btm,btm->b", w[rows] * res, res), dtype=np.float64)
 
     dist, jac = _jacobian(a, b, p[act], rot[act], psi[act], dof)
     cost = cost_of(dist, act)

@@ -110,7 +110,7 @@ class FixResult:
     @property
     def ok(self) -> BoolArray:
         """(...,) bool: fixes with a finite position (status OK, COPLANAR_AMBIGUOUS or ILL_CONDITIONED...)."""
-        return np.isfinite(self.positions).all(axis=-1)
+        return np.asarray(np.isfinite(self.positions).all(axis=-1), dtype=bool)
 
 
 @dataclass(slots=True)
@@ -284,18 +284,21 @@ def information_matrix(prob: Problem, x: FloatArray, w: FloatArray, dist: FloatA
     of a (B, M, dims, dims) temporary.
     """
     dims = prob.dims
-    inv_d = 1.0 / np.maximum(dist, _MIN_DIST)
-    q = w * inv_d * inv_d
-    ii, jj = np.divmod(np.arange(dims * dims), dims)
-    aa = prob.a[:, ii] * prob.a[:, jj]  # (M, dims^2)
-    s0 = q @ np.ones(prob.m)
-    s1 = q @ prob.a
-    flat = q @ aa  # S2
-    xs = x[:, ii] * s1[:, jj]
-    flat += s0[:, None] * (x[:, ii] * x[:, jj])
-    flat -= xs
-    flat -= xs[:, jj * dims + ii]  # the transpose of x S1^T
-    return flat.reshape(-1, dims, dims)
+    q = np.maximum(dist, _MIN_DIST)
+    q *= q
+    np.divide(w, q, out=q)  # w / dist^2
+    ii, jj = np.triu_indices(dims)
+    # One matrix product gives S0 = sum q, S1 = sum q a and the upper triangle of S2 = sum q a a^T.
+    basis = np.concatenate([np.ones((prob.m, 1)), prob.a, prob.a[:, ii] * prob.a[:, jj]], axis=1)
+    sums = q @ basis
+    s0, s1, s2 = sums[:, 0], sums[:, 1 : 1 + dims], sums[:, 1 + dims :]
+    out = np.empty((x.shape[0], dims, dims))
+    for k, (i, j) in enumerate(zip(ii, jj, strict=True)):
+        xi, xj = x[:, i], x[:, j]
+        entry = s0 * xi * xj - xi * s1[:, j] - s1[:, i] * xj + s2[:, k]
+        out[:, i, j] = entry
+        out[:, j, i] = entry
+    return out
 
 
 def finish(
@@ -376,7 +379,7 @@ CHUNK = 16384
 
 
 def run_chunked(prob: Problem, fn: Callable[[Problem], FixResult], chunk: int = CHUNK) -> FixResult:
-    """Apply ``fn`` to consecutive sub-batches of a flat problem and assemble one result with ``prob.lead``."""
+    """Apply ``fn`` to consecutive sub-batches of a flat problem; one result with ``prob.lead``."""
     if prob.b <= chunk:
         parts = [fn(prob)]
     else:
@@ -386,7 +389,7 @@ def run_chunked(prob: Problem, fn: Callable[[Problem], FixResult], chunk: int = 
     def cat(name: str, tail: tuple[int, ...]) -> npt.NDArray[Any]:
         arrays = [getattr(p, name) for p in parts]
         out = arrays[0] if len(arrays) == 1 else np.concatenate(arrays, axis=0)
-        return out.reshape(*lead, *tail)
+        return out.reshape(lead + tail)
 
     return FixResult(
         positions=cat("positions", (3,)),

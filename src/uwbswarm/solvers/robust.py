@@ -111,7 +111,7 @@ def _tukey_cost(r: FloatArray, s: FloatArray) -> FloatArray:
     c = LOSS_CONSTANTS[Loss.TUKEY]
     z2 = np.minimum((r / s) ** 2 / c**2, 1.0)
     rho = (c**2 / 6.0) * (1.0 - (1.0 - z2) ** 3)
-    return np.nansum(rho, axis=-1)
+    return np.asarray(np.nansum(rho, axis=-1), dtype=np.float64)
 
 
 def _sub(prob: Problem, rows: npt.NDArray[np.int64], valid: npt.NDArray[np.bool_]) -> Problem:
@@ -321,7 +321,7 @@ def _robust_chunk(
             x[fail] = xe
             used[fail] = ue
             conv[fail] = True
-    finite = np.isfinite(x).all(axis=1)
+    finite = np.asarray(np.isfinite(x).all(axis=1), dtype=bool)
     status[(status == FixStatus.OK) & ~conv & finite] = FixStatus.NOT_CONVERGED
     return finish(
         prob, x, used & finite[:, None], status, f"robust-{kind.value}", iterations=iters, converged=conv

@@ -1,0 +1,203 @@
+"""Live pipeline latency: 50 Hz ANCHOR_FRAME0 with 30 tags and 8 anchors, emulated over a pseudo-terminal.
+
+A writer process (the emulator's scene and pseudo-terminal, frames encoded in advance so that the writer
+costs no CPU during the run) writes frame i at ``t0 + i / 50 s`` and notes ``time.perf_counter()`` just
+after the write returns, i.e. when the frame's last byte is in the port. This process runs the real
+``uwbswarm live`` pipeline on the slave end (:class:`SerialLink` -> decode -> ranges -> solve/track ->
+NDJSON sink) and notes the instant each frame's fixes are published. ``perf_counter`` is CLOCK_MONOTONIC
+on Linux, shared by both processes, so the difference is the latency from a frame's last byte to its fix.
+
+Targets (issue 8): no growing backlog; median latency < 5 ms. Baseline timed in the same run, offline on
+the same frames: the straightforward composition, one robust batched solve of all tags plus one
+``uwbswarm.tracking.ClusterEkf`` object per UAV updated range by range.
+
+    .venv/bin/python benchmarks/bench_live_latency.py [--seconds 30] [--screen]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import time
+from multiprocessing.connection import Connection
+
+import numpy as np
+
+RATE_HZ = 50.0
+TAGS = 30
+TARGET_MEDIAN_MS = 5.0
+
+
+def _writer(conn: Connection, frames: int, seed: int) -> None:
+    from uwbswarm.device.pseudo_terminal import PseudoTerminal
+    from uwbswarm.device.scene import MovingScene
+    from uwbswarm.device.sources import SceneSource
+
+    source = SceneSource(MovingScene(n_tags=TAGS), np.random.default_rng(seed), rate_hz=RATE_HZ)
+    data = [source.frame_at(i / RATE_HZ).data for i in range(frames)]
+    with PseudoTerminal() as pty:
+        conn.send(pty.path)
+        pty.wait_for_reader(30.0)
+        time.sleep(0.3)  # pyserial flushes the input queue just after opening
+        written = np.zeros(frames)
+        pending = np.zeros(frames, dtype=np.int64)
+        t0 = time.perf_counter()
+        for i, frame in enumerate(data):
+            delay = t0 + i / RATE_HZ - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            pty.write(frame)
+            written[i] = time.perf_counter()
+            if i % 10 == 0:
+                pending[i] = pty.pending()  # bytes the reader has not taken yet
+        conn.send((written, pending))
+        conn.recv()  # keep the port open until the reader is done
+
+
+class _Stamp:
+    """Sink noting when each frame's fixes were published."""
+
+    def __init__(self, frames: int) -> None:
+        self.published = np.full(frames, np.nan)
+        self.cpu = np.full(frames, np.nan)
+
+    def publish(self, batch: object) -> None:
+        seq = batch.seq  # type: ignore[attr-defined]
+        if seq < len(self.published):
+            self.published[seq] = time.perf_counter()
+
+    def status(self, status: object) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _baseline_ms(frames: list[bytes], anchors: np.ndarray) -> float:
+    """Median per-frame cost of solve(all tags) + one ClusterEkf per UAV, range by range (offline)."""
+    from uwbswarm.live.ranges import frame_ranges
+    from uwbswarm.protocol import StreamDecoder
+    from uwbswarm.solvers import solve
+    from uwbswarm.tracking import ekf as tracking_ekf
+
+    decoder = StreamDecoder()
+    filters: dict[int, tracking_ekf.ClusterEkf] = {}
+    costs = []
+    for i, data in enumerate(frames):
+        start = time.perf_counter()
+        (frame,) = decoder.feed(data)
+        fr = frame_ranges(frame, 8)
+        assert fr is not None
+        fix = solve(anchors, fr.ranges, method="auto", sigma=0.1)
+        for k, tag in enumerate(fr.tag_ids.tolist()):
+            ekf = filters.get(tag)
+            if ekf is None:
+                p0 = np.diag([1.0, 1.0, 1.0, 4.0, 4.0, 4.0])
+                filters[tag] = tracking_ekf.ClusterEkf(anchors, np.r_[fix.positions[k], 0, 0, 0][None], p0)
+                continue
+            ekf.predict(1.0 / RATE_HZ)
+            for m in np.flatnonzero(np.isfinite(fr.ranges[k])).tolist():
+                ekf.update_anchor(0, m, fr.ranges[k, m], 0.1)
+        if i >= 10:
+            costs.append(time.perf_counter() - start)
+    return float(np.median(costs) * 1e3)
+
+
+def _offline_ms(frames: list[bytes], anchors: np.ndarray, screen: bool) -> float:
+    from uwbswarm.io.tables import Anchors
+    from uwbswarm.live.estimate import EstimatorConfig
+    from uwbswarm.live.pipeline import Pipeline
+    from uwbswarm.live.sources import Chunk
+
+    pipe = Pipeline([], Anchors(np.arange(8), anchors), EstimatorConfig(screen=screen))
+    costs = []
+    for i, data in enumerate(frames):
+        start = time.perf_counter()
+        pipe.feed(Chunk(data, start))
+        if i >= 10:
+            costs.append(time.perf_counter() - start)
+    return float(np.median(costs) * 1e3)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=30.0, help="length of the live run (default 30 s)")
+    parser.add_argument("--screen", action="store_true", help="also run the robust solver on tracked tags")
+    args = parser.parse_args()
+
+    from uwbswarm.device.scene import ZHANG_OUTDOOR_ANCHORS_M, MovingScene
+    from uwbswarm.device.sources import SceneSource
+    from uwbswarm.io.tables import Anchors
+    from uwbswarm.live.estimate import EstimatorConfig
+    from uwbswarm.live.pipeline import Pipeline, run_live
+    from uwbswarm.live.sinks import NdjsonSink
+    from uwbswarm.live.sources import SerialLink
+
+    frames = int(args.seconds * RATE_HZ)
+    anchors = ZHANG_OUTDOOR_ANCHORS_M.copy()
+    load0 = os.getloadavg()[0]
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe()
+    writer = ctx.Process(target=_writer, args=(child, frames, 0), daemon=True)
+    writer.start()
+    path = parent.recv()
+
+    stamp = _Stamp(frames)
+    with open(os.devnull, "w", encoding="utf-8") as devnull:
+        sinks = [NdjsonSink(devnull), stamp]
+        pipe = Pipeline(sinks, Anchors(np.arange(8), anchors), EstimatorConfig(screen=args.screen))
+        source = SerialLink(path, stall_s=5.0)
+        cpu0 = time.process_time()
+        summary = run_live(source, pipe, duration_s=args.seconds + 30.0, until_frames=frames)
+        cpu = time.process_time() - cpu0
+        written, pending = parent.recv()
+        parent.send("done")
+    writer.join(10.0)
+    load1 = os.getloadavg()[0]
+
+    lat = (stamp.published - written) * 1e3
+    got = np.isfinite(lat)
+    lat = lat[got]
+    third = len(lat) // 3
+    first, last = np.median(lat[:third]), np.median(lat[-third:])
+    slope = np.polyfit(np.arange(len(lat)) / RATE_HZ, lat, 1)[0]
+    timings = pipe.stats.timings
+    stages = {n: np.median([getattr(t, n) for t in timings]) * 1e3 for n in ("decode", "solve", "track")}
+    print(
+        f"live latency, {TAGS} tags x 8 anchors, {RATE_HZ:.0f} Hz ANCHOR_FRAME0 over a pseudo-terminal, "
+        f"{frames} frames ({args.seconds:.0f} s), screen={args.screen}"
+    )
+    print(f"  machine load average {load0:.2f} -> {load1:.2f} on {os.cpu_count()} CPUs (shared)")
+    print(f"  frames published {int(got.sum())} / {frames}; run ended by {summary.reason}")
+    print(
+        f"  latency last byte -> published fix: median {np.median(lat):.2f} ms, p99 "
+        f"{np.percentile(lat, 99):.2f} ms, max {lat.max():.2f} ms   (target median < {TARGET_MEDIAN_MS} ms: "
+        f"{'met' if np.median(lat) < TARGET_MEDIAN_MS else 'NOT met'})"
+    )
+    print(
+        f"  stages (median): decode {stages['decode']:.2f} ms, solve {stages['solve']:.2f} ms, "
+        f"track {stages['track']:.2f} ms; pipeline CPU {cpu / max(frames, 1) * 1e3:.2f} ms per frame"
+    )
+    grows = last > first + 2.0 or slope > 0.05
+    print(
+        f"  backlog: median latency first third {first:.2f} ms, last third {last:.2f} ms, trend "
+        f"{slope:+.4f} ms/s; unread bytes in the port max {int(pending.max())} "
+        f"({'growing' if grows else 'no growing backlog'})"
+    )
+    offline = _offline_ms(frames_for_offline(anchors, SceneSource, MovingScene), anchors, args.screen)
+    baseline = _baseline_ms(frames_for_offline(anchors, SceneSource, MovingScene), anchors)
+    print(
+        f"  offline per-frame cost: uwbswarm.live {offline:.2f} ms; baseline (solve + ClusterEkf per UAV) "
+        f"{baseline:.2f} ms; ratio baseline / live = {baseline / offline:.1f}x"
+    )
+
+
+def frames_for_offline(anchors: np.ndarray, source_cls: type, scene_cls: type) -> list[bytes]:
+    """200 frames of the same scene, for the offline comparison."""
+    source = source_cls(scene_cls(n_tags=TAGS, anchors_m=anchors), np.random.default_rng(1), rate_hz=RATE_HZ)
+    return [source.frame_at(i / RATE_HZ).data for i in range(200)]
+
+
+if __name__ == "__main__":
+    main()
