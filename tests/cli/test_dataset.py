@@ -32,6 +32,14 @@ def small_root(tmp_path: Path) -> Path:
 
 
 def test_check_the_shared_copy_finds_nothing(zhang_root: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # the static captures are checked by tests/io/test_zhang_shared.py (and the slow test below)
+    assert main(["dataset", "check", str(zhang_root), "--no-static"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("0 problem(s) in 1022 files read (4 flights, 0 static captures)")
+
+
+@pytest.mark.slow
+def test_check_the_whole_shared_copy(zhang_root: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["dataset", "check", str(zhang_root)]) == 0
     out = capsys.readouterr().out
     assert out.startswith("0 problem(s) in 2142 files read (4 flights, 1120 static captures)")

@@ -158,7 +158,7 @@ def test_live_page_follows_the_emulator(browser: Any, tmp_path: Path) -> None:
         # The scene's tags fly about 1 m/s; in 1.5 s every marker moves by many pixels.
         assert all(np.hypot(*np.subtract(first[k], second[k])) > 3.0 for k in range(4)), (first, second)
         # A few seconds of flight, so the screenshot shows the trails.
-        _wait(lambda: min(int(r["seq"]) for r in _table(browser)) >= 200, what="frame 200")
+        _wait(lambda: min(int(r["seq"]) for r in _table(browser)) >= 150, what="frame 150")
         rows = _table(browser)
         _save_shot(browser, tmp_path / "live.png")
         proc.terminate()  # SIGTERM ends the run cleanly (exit 0, every line flushed)

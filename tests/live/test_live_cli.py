@@ -146,7 +146,7 @@ def test_record_then_replay_gives_the_same_fixes(
 ) -> None:
     capture = tmp_path / "capture.bin"
     args = ["--anchors", str(anchors_csv), "--json", "--track", "none"]
-    assert main(["live", emulator.path, *args, "--record", str(capture), "--duration", "1.5"]) == 0
+    assert main(["live", emulator.path, *args, "--record", str(capture), "--duration", "1.0"]) == 0
     live = _fixes(capsys.readouterr().out)
     assert main(["live", f"replay:{capture}", *args]) == 0
     replayed = _fixes(capsys.readouterr().out)

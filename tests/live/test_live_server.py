@@ -85,3 +85,15 @@ def test_playback_mode_serves_the_file_records() -> None:
 def test_port_in_use_is_a_config_error(view: WebView) -> None:
     with pytest.raises(ConfigError, match="cannot listen there"):
         WebView(view.host, view.port)
+
+
+def test_history_keeps_the_newest_fixes() -> None:
+    web = WebView("127.0.0.1", 0, history=5)
+    try:
+        for seq in range(4):
+            web.publish(make_batch(seq=seq, tags=2))
+        # The batches are queued on the server loop before the request arrives, so they are all in.
+        history = json.loads(_get(web.url + "api/history")[2])
+    finally:
+        web.close()
+    assert [f["seq"] for f in history["fixes"]] == [2, 2, 3, 3]

@@ -93,7 +93,7 @@ def test_any_valid_frame_round_trips_exactly(raw: bytes) -> None:
     assert type(frame).decode(raw).encode() == raw
 
 
-@ROUND_TRIP
+@settings(deadline=None, max_examples=100, suppress_health_check=[HealthCheck.too_slow])
 @given(frames=st.lists(valid_frames(), min_size=1, max_size=6), size=st.integers(1, 600))
 def test_streams_of_valid_frames_come_back_whole(frames: list[bytes], size: int) -> None:
     data = b"".join(frames)

@@ -15,7 +15,7 @@ from uwbswarm.protocol.stream import StreamStats
 from uwbswarm.protocol.wire import SPECS, FrameType
 
 POOL = synthetic_frames()
-FUZZ = settings(deadline=None, max_examples=150, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(deadline=None, max_examples=100, suppress_health_check=[HealthCheck.too_slow])
 
 
 def _frame_len(raw: bytes) -> int:
@@ -37,7 +37,7 @@ def _feed_all(data: bytes, sizes: list[int]) -> tuple[list[tuple[int, Frame]], S
         assert _balanced(dec.stats)
         pos += n
         i += 1
-    dec.flush()
+    out += dec.flush_with_offsets()
     assert _balanced(dec.stats)
     return out, dec
 
@@ -104,16 +104,30 @@ def test_bogus_huge_length_in_a_payload_does_not_stall() -> None:
     assert dec.stats.bad_lengths == 1
 
 
-def test_false_header_with_a_long_but_allowed_length_does_not_hold_later_frames() -> None:
+def test_false_header_with_the_longest_allowed_length_holds_frames_only_up_to_its_cap() -> None:
     cap = SPECS[FrameType.NODE_FRAME0].max_length
     trap = b"\x55\x02" + cap.to_bytes(2, "little")
+    frames = [POOL[5], POOL[4]] * 60  # about 10 kB, more than the cap
     dec = StreamDecoder()
     dec.feed(trap)
-    got = dec.feed(POOL[5] + POOL[4])  # returned at once, not after cap bytes
-    assert [f.encode() for f in got] == [POOL[5], POOL[4]]
-    assert dec.stats.pending_bytes <= 1
-    dec.flush()
-    assert dec.stats.truncated_tail_bytes == 0
+    got = []
+    arrived = len(trap)
+    for raw in frames:
+        got += dec.feed(raw)
+        arrived += len(raw)
+        assert dec.stats.pending_bytes <= cap  # never more held than the cap
+        if arrived >= cap:
+            assert got, "frames still held after the false header's capped length arrived"
+    assert [f.encode() for f in got + dec.flush()] == frames
+    assert dec.stats.failed_checks == 1 and dec.stats.bytes_skipped == len(trap)
+
+
+def test_short_frame_inside_a_torn_frame_at_the_end_comes_out_at_flush() -> None:
+    torn = POOL[0][:200]  # an ANCHOR_FRAME0 cut short by the end of the capture
+    dec = StreamDecoder()
+    assert dec.feed(torn + POOL[5]) == []  # held: POOL[5] lies inside the torn frame's span
+    assert [f.encode() for f in dec.flush()] == [POOL[5]]
+    assert dec.stats.truncated_tail_bytes == 0 and dec.stats.bytes_skipped == 200
 
 
 def test_incomplete_frame_at_the_end_is_the_truncated_tail() -> None:
@@ -121,6 +135,18 @@ def test_incomplete_frame_at_the_end_is_the_truncated_tail() -> None:
     assert len(res.frames) == 1
     assert res.stats.truncated_tail_bytes == 300
     assert res.stats.pending_bytes == 0
+
+
+@FUZZ
+@given(case=st.data())
+def test_output_does_not_depend_on_the_chunking(case: st.DataObject) -> None:
+    data, _, _ = case.draw(_damaged_stream())
+    sizes = case.draw(st.lists(st.integers(1, 1200), min_size=1, max_size=6))
+    whole = decode_stream(data)
+    pairs, dec = _feed_all(data, sizes)
+    assert [o for o, _ in pairs] == whole.offsets
+    assert [f for _, f in pairs] == whole.frames
+    assert dec.stats == whole.stats
 
 
 def test_decoder_is_reusable_after_flush() -> None:

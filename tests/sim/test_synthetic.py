@@ -8,7 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from uwbswarm.io import check_dataset, read_dataset
+from uwbswarm.cli.main import main
+from uwbswarm.io import read_dataset
 from uwbswarm.protocol.bulk import decode_anchor_frames
 from uwbswarm.ranging.fit import fit_link_error_params
 from uwbswarm.ranging.zhang import ZHANG_LINK_PARAMS
@@ -16,7 +17,6 @@ from uwbswarm.sim import (
     TiersFlight,
     simulate_tiers,
     simulate_zhang_campaign,
-    write_synthetic_dataset,
     write_tiers,
 )
 
@@ -25,16 +25,19 @@ CM = 0.01
 
 @pytest.fixture(scope="module")
 def campaign_root(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
+    """Written once by the CLI; the same seed re-simulated in-process must be the same campaign."""
     root = tmp_path_factory.mktemp("synth") / "Data_set"
-    out = write_synthetic_dataset(root, seed=11, quick=True)
-    return root, out.campaign
+    assert (
+        main(["simulate", "zhang2025", "-o", str(root), "--quick", "--seed", "11", "--format", "json"]) == 0
+    )
+    assert main(["dataset", "check", str(root)]) == 0
+    return root, simulate_zhang_campaign(11, quick=True)
 
 
 def test_synthetic_dataset_passes_check_and_reads_back(campaign_root: tuple[Path, object]) -> None:
     root, camp = campaign_root
-    report = check_dataset(root)
-    assert report.ok, [str(p) for p in report.problems[:5]]
     ds = read_dataset(root)
+    assert not ds.problems, [str(p) for p in ds.problems[:5]]
     assert {f.label for f in ds.flights} == {"straight", "climb", "circle", "disperse"}
     sf = camp.flight("climb")  # type: ignore[attr-defined]
     fl = ds.flight("climb")

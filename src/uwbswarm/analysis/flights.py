@@ -85,9 +85,9 @@ class FlightInput:
                 f"expected (P, C, K, {self.anchors.shape[0]})"
             )
         p, c, k, _ = self.ranges.shape
-        if self.reference.shape != (p, k, 3):
+        if self.reference.shape != (p, c, k, 3):
             raise GeometryError(
-                f"{self.name}: reference has shape {self.reference.shape}; expected {(p, k, 3)}"
+                f"{self.name}: reference has shape {self.reference.shape}; expected {(p, c, k, 3)}"
             )
         if len(self.channels) != c:
             raise GeometryError(

@@ -51,7 +51,7 @@ def decode_capture(
     chunks = progress(starts, args, "decode", total=len(starts)) if args is not None else starts
     for i in chunks:
         pairs += dec.feed_with_offsets(view_bytes[i : i + _CHUNK])
-    dec.flush()
+    pairs += dec.flush_with_offsets()
     table = ranges_from_frames([f for _, f in pairs], [o for o, _ in pairs], view=view)
     return DecodeResult(path, len(data), dec.stats, table)
 

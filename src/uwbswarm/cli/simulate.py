@@ -73,7 +73,12 @@ def _run_tiers(args: argparse.Namespace) -> int:
     from uwbswarm.sim.tiers_campaign import simulate_tiers, write_tiers
 
     t0 = time.perf_counter()
-    campaign = simulate_tiers(args.seed, quick=args.quick)
+    kwargs: dict[str, Any] = {}
+    if args.separations:
+        kwargs["separations_m"] = args.separations
+    if args.flights:
+        kwargs["flights"] = args.flights
+    campaign = simulate_tiers(args.seed, quick=args.quick, field=not args.no_field, **kwargs)
     files = write_tiers(args.output, campaign)
     table = campaign.summary()
     summary = {
@@ -149,6 +154,9 @@ def register(sub: Any) -> None:
     t.add_argument("-o", "--output", required=True, type=Path, help="output folder")
     t.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     t.add_argument("--quick", action="store_true", help="two flights, faster cruise, UWB feedback only")
+    t.add_argument("--separations", nargs="+", type=float, help="anchor separations, m (default all six)")
+    t.add_argument("--flights", nargs="+", help="vertical, square5, square10, square20 (default all)")
+    t.add_argument("--no-field", action="store_true", help="skip the field experiment (GNSS, VIO, lidar)")
     add_format_option(t)
     t.set_defaults(func=_run_tiers)
 

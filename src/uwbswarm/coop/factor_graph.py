@@ -1,19 +1,17 @@
 """GTSAM backend of the joint cluster problem: the same cost as :func:`uwbswarm.coop.solve_cluster` as a
 factor graph, solved by GTSAM's Levenberg-Marquardt.
 
-Graph: one ``Point3`` variable per observable UAV (key ``k``); one unary factor per anchor range and one
-``RangeFactor3`` per inter-UAV range. The unary anchor factor is a ``CustomFactor`` (GTSAM has no range
-factor to a known point) whose error ``e(p) = |p - a| - z`` fills its 1x3 Jacobian ``(p - a)^T / |p - a|``
-only when GTSAM asks for it. Each factor carries ``Isotropic.Sigma(1, sigma)``, wrapped in
-``noiseModel.Robust`` with GTSAM's m-estimator of the same name and constant for a robust loss; GTSAM's
-Huber, Cauchy and Tukey costs are the same functions of the whitened residual as ours
-(:mod:`uwbswarm.coop._loss`), so both solvers minimise one cost. Marginal covariances come from
-``gtsam.Marginals``.
+Graph: one ``Point3`` variable per observable UAV (key ``k``), one per anchor (key ``a<m>``) held fixed by a
+``NonlinearEqualityPoint3`` constraint, and a ``RangeFactor3`` per range (anchor or inter-UAV): all factors
+are GTSAM's own C++ factors, so linearising the graph never calls back into Python. Each factor carries
+``Isotropic.Sigma(1, sigma)``, wrapped in ``noiseModel.Robust`` with GTSAM's m-estimator of the same name
+and constant for a robust loss; GTSAM's Huber, Cauchy and Tukey costs are the same functions of the
+whitened residual as ours (:mod:`uwbswarm.coop._loss`), so both solvers minimise one cost. Marginal
+covariances come from ``gtsam.Marginals``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import gtsam
@@ -24,15 +22,10 @@ from uwbswarm.coop._loss import DEFAULT_SCALE, Loss, as_loss, loss_rho, loss_wei
 from uwbswarm.coop.joint import ClusterFix, ClusterLinks, _observable, _pack, build_links, cluster_residuals
 from uwbswarm.errors import ConfigError, GeometryError
 
-__all__ = ["anchor_range_factor", "range_noise", "solve_cluster_gtsam"]
+__all__ = ["add_anchors", "anchor_key", "range_noise", "solve_cluster_gtsam"]
 
 FloatArray = npt.NDArray[np.float64]
-#: What GTSAM passes to a custom error function: a list to fill with Jacobians, or None.
-Jacobians = list[FloatArray] | None
 
-_MIN_RANGE_M = 1e-9
-
-ErrorFunction = Callable[[gtsam.CustomFactor, gtsam.Values, Jacobians], FloatArray]
 
 
 def range_noise(
@@ -53,26 +46,16 @@ def range_noise(
     return gtsam.noiseModel.Robust.Create(est, base)
 
 
-def _anchor_error(anchor: FloatArray, measured: float) -> ErrorFunction:
-    def error(
-        this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[FloatArray] | None
-    ) -> FloatArray:
-        diff = values.atPoint3(this.keys()[0]) - anchor
-        dist = max(float(np.linalg.norm(diff)), _MIN_RANGE_M)
-        if jacobians is not None:
-            jacobians[0] = (diff / dist).reshape(1, 3)  # d|p - a|/dp
-        return np.array([dist - measured])
-
-    return error
+def anchor_key(m: int) -> int:
+    """GTSAM key of anchor ``m`` (symbol ``a``)."""
+    return int(gtsam.symbol("a", m))
 
 
-def anchor_range_factor(
-    key: int, anchor: npt.ArrayLike, measured: float, noise: gtsam.noiseModel.Base
-) -> gtsam.CustomFactor:
-    """Unary range factor from the ``Point3`` at ``key`` to a known anchor (3,) m, measured range in m."""
-    return gtsam.CustomFactor(
-        noise, [key], _anchor_error(np.asarray(anchor, dtype=np.float64), float(measured))
-    )
+def add_anchors(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, anchors: FloatArray) -> None:
+    """Insert the anchors (M, 3) m as variables held fixed by ``NonlinearEqualityPoint3`` constraints."""
+    for m, pos in enumerate(anchors):
+        values.insert(anchor_key(m), pos)
+        graph.add(gtsam.NonlinearEqualityPoint3(anchor_key(m), pos))
 
 
 def solve_cluster_gtsam(
@@ -151,11 +134,11 @@ def _build_graph(
     values = gtsam.Values()
     for k in np.nonzero(obs)[0]:
         values.insert(int(k), x[k])
+    add_anchors(graph, values, links.anchors)
     for k, m, z, s in zip(links.a_uav, links.a_anchor, links.a_range, links.a_sigma, strict=True):
         if obs[k]:
-            graph.add(
-                anchor_range_factor(int(k), links.anchors[m], float(z), range_noise(s, loss, loss_scale))
-            )
+            noise = range_noise(s, loss, loss_scale)
+            graph.add(gtsam.RangeFactor3(int(k), anchor_key(int(m)), float(z), noise))
     for i, j, z, s in zip(links.i_uav, links.j_uav, links.i_range, links.i_sigma, strict=True):
         if obs[i] and obs[j]:
             graph.add(gtsam.RangeFactor3(int(i), int(j), float(z), range_noise(s, loss, loss_scale)))

@@ -258,6 +258,16 @@ class _Tree:
             return None
 
 
+@dataclass(frozen=True, slots=True)
+class _FlightFiles:
+    """What discovery found for one flight: UAV file numbers, point folders and channels."""
+
+    uavs: list[int]
+    points: dict[int, str]
+    channels_of: dict[int, set[int]]
+    channels: list[int]
+
+
 def _as_hex_rows(value: Array) -> _Value:
     """Hex char (N, 2) arrays as bytes; anything else (including malformed hex, for its message) unchanged."""
     if value.dtype.kind != "U" or value.ndim != 2 or value.shape[1] != 2:
@@ -311,13 +321,13 @@ class _Reader:
         static = tuple(s for s in (self._read_static(*c) for c in captures) if s is not None)
         return ZhangDataset(environments, static, tuple(tree.problems), tree.root, tree.files_read)
 
-    def _discover_env(self, e: int) -> tuple[dict[str, dict[str, object]], list[L.FileSpec]]:
+    def _discover_env(self, e: int) -> tuple[dict[str, _FlightFiles], list[L.FileSpec]]:
         tree = self.tree
         flights = set(tree.subdirs(f"Environment{e}/Flying_path")) | set(
             tree.subdirs(f"Raw_data/Environment{e}")
         )
         specs = [L.anchors_file(e)]
-        info: dict[str, dict[str, object]] = {}
+        info: dict[str, _FlightFiles] = {}
         for name in sorted(flights):
             uavs = _numbered(tree.files(f"Environment{e}/Flying_path/{name}"), L.UAV_FILE)
             points = _numbered(tree.subdirs(f"Raw_data/Environment{e}/{name}"), L.POINT_DIR)
@@ -337,12 +347,7 @@ class _Reader:
                     _numbered(tree.files(f"Raw_data/Environment{e}/{name}/{sub}"), L.CHANNEL_FILE)
                 )
             channels = sorted(set().union(*channels_of.values(), flight_channels))
-            info[name] = {
-                "uavs": sorted(uavs),
-                "points": points,
-                "channels_of": channels_of,
-                "channels": channels,
-            }
+            info[name] = _FlightFiles(sorted(uavs), points, channels_of, channels)
             specs += [L.planned_file(e, name, k) for k in uavs]
             for p, chans in channels_of.items():
                 specs += [L.point_file(e, name, p, c, kind) for c in chans for kind in L.Kind]
@@ -381,7 +386,7 @@ class _Reader:
                         out.append((key, L.static_file(site, prop, channel, int(d_dir), n)))
         return out
 
-    def _read_env(self, e: int, info: dict[str, dict[str, object]]) -> Environment | None:
+    def _read_env(self, e: int, info: dict[str, _FlightFiles]) -> Environment | None:
         anchors = self.tree.numeric(L.anchors_file(e))
         flights = {}
         for name, fi in info.items():
@@ -423,12 +428,10 @@ class _Reader:
             cols.append(np.asarray(v, dtype=np.float64))
         return np.ascontiguousarray(np.transpose(np.stack(cols), (2, 0, 1)))  # (K, 3, P) -> (P, K, 3)
 
-    def _read_flight(self, e: int, name: str, fi: dict[str, object]) -> Flight | None:
+    def _read_flight(self, e: int, name: str, fi: _FlightFiles) -> Flight | None:
         tree = self.tree
-        planned = self._read_planned(e, name, fi["uavs"])  # type: ignore[arg-type]
-        points: dict[int, str] = fi["points"]  # type: ignore[assignment]
-        channels_of: dict[int, set[int]] = fi["channels_of"]  # type: ignore[assignment]
-        channels: list[int] = fi["channels"]  # type: ignore[assignment]
+        planned = self._read_planned(e, name, fi.uavs)
+        points, channels_of, channels = fi.points, fi.channels_of, fi.channels
         uavs = None if planned is None else planned.shape[1]
         n_points = None if planned is None else planned.shape[0]
         if n_points is not None and points and max(points) > n_points:

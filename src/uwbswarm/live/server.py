@@ -66,7 +66,8 @@ class WebView:
     anchors : tuple of ((M,) ids, (M, 3) positions in m), optional
         Can also be set later with :meth:`set_anchors` (anchors reported by the device).
     history : int
-        Frames kept for reviewing the live run.
+        Fixes kept for reviewing the live run (oldest frames dropped first; 60 000 is 40 s of 30 UAVs at
+        50 Hz, or 20 min of one).
     playback : list of dict, optional
         Records of a fixes file (see :func:`uwbswarm.live.records.read_fixes`); the page opens in playback.
     """
@@ -76,13 +77,15 @@ class WebView:
         host: str = "127.0.0.1",
         port: int = 8765,
         anchors: tuple[npt.ArrayLike, npt.ArrayLike] | None = None,
-        history: int = 15_000,
+        history: int = 60_000,
         playback: list[dict[str, Any]] | None = None,
     ) -> None:
         self._anchors: dict[str, Any] | None = None if anchors is None else anchors_record(*anchors)
         self._status: dict[str, Any] | None = None
         self._latest: dict[int, dict[str, Any]] = {}
-        self._history: deque[list[dict[str, Any]]] = deque(maxlen=history)
+        self._history: deque[list[dict[str, Any]]] = deque()
+        self._history_cap = history
+        self._history_fixes = 0
         self._playback = playback
         if playback is not None:
             for record in playback:
@@ -172,6 +175,9 @@ class WebView:
         for record in fixes:
             self._latest[record["tag"]] = record
         self._history.append(fixes)
+        self._history_fixes += len(fixes)
+        while self._history_fixes > self._history_cap and len(self._history) > 1:
+            self._history_fixes -= len(self._history.popleft())
         self._broadcast({"type": "batch", "seq": batch.seq, "t": batch.t, "fixes": fixes})
 
     def _on_status(self, record: dict[str, Any]) -> None:

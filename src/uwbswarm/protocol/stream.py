@@ -1,19 +1,26 @@
 """Incremental NLink decoding with byte-level resynchronisation.
 
 :class:`StreamDecoder` follows the resynchronisation scheme of the vendor's generic extractor
-(nlink-protocol.md, "How the vendor resynchronises a byte stream"), with the stall it suffers fixed:
+(nlink-protocol.md, "How the vendor resynchronises a byte stream"), with its length stall capped and its
+output made independent of how the stream is cut into chunks:
 
 1. New bytes are appended to a carry-over buffer; numpy finds every NLink header pair among them.
 2. Candidates are walked in stream order; one that starts inside the last accepted frame is skipped.
 3. A candidate's length is the type's fixed length, or the uint16 at bytes 2..3, rejected when outside the
    type's bounds (:data:`~uwbswarm.protocol.wire.SPECS`, capped so that a false header with a bogus length
    cannot hold the stream for long).
-4. A candidate not yet complete is remembered as pending and the walk goes on, so later complete frames are
-   never held back by it.
+4. A candidate not yet complete stops the walk until more bytes arrive: every later candidate lies inside its
+   span, and deciding one now could accept a false header inside a real frame still arriving (the vendor
+   extractor walks on, which makes its output depend on the chunk boundaries). The length caps bound the
+   wait a false header can cause; at the end of input (:meth:`StreamDecoder.flush`) the walk goes on past
+   what stayed incomplete.
 5. A complete candidate is verified (0xEE tail, or the sum) and decoded; one that fails is counted and *not
    consumed*: the walk resumes at the next header candidate, which is the byte-level resync.
-6. The buffer keeps bytes from the earliest pending candidate, or else only the last byte (half of a header
+6. The buffer keeps bytes from the first undecided candidate, or else only the last byte (half of a header
    pair split across reads).
+
+So feeding a stream in chunks of any size gives the same frames, offsets and counters as feeding it at once,
+and the same ANCHOR_FRAME0 frames as :func:`uwbswarm.protocol.bulk.decode_anchor_frames`.
 
 The decoder never raises on input bytes and never returns a frame that fails its check. Its counters satisfy
 ``bytes_in == frame_bytes + bytes_skipped + truncated_tail_bytes + pending_bytes`` at every moment.
@@ -106,7 +113,7 @@ class StreamDecoder:
         self._buf = bytearray()
         self._base = 0  # stream offset of _buf[0]
         self._scanned = 0  # header pairs starting before this index have been enumerated
-        self._pending: list[int] = []  # incomplete candidates, ascending
+        self._pending: list[int] = []  # undecided candidates (from the first incomplete one), ascending
         self._bytes_in = 0
         self._by_type: dict[str, int] = {}
         self._frames = 0
@@ -145,28 +152,62 @@ class StreamDecoder:
             return []
         cands = self._pending + header_candidates(buf, self._scanned)
         self._scanned = n - 1
-        pending: list[int] = []
+        return self._walk(cands, final=False)
+
+    def flush(self) -> list[Frame]:
+        """Declare the end of the input: decide what is left in the buffer, then reset for a new stream.
+
+        Candidates still incomplete are truncated for good, so the walk goes on past them; a short frame that
+        lies inside a torn one is returned here. The bytes of the incomplete frame at the end count as
+        ``truncated_tail_bytes``, any others as ``bytes_skipped``.
+        """
+        return [f for _, f in self.flush_with_offsets()]
+
+    def flush_with_offsets(self) -> list[tuple[int, Frame]]:
+        """Like :meth:`flush`, with the stream offset of each frame."""
+        out = self._walk(self._pending, final=True) if len(self._buf) >= 2 else []
+        n = len(self._buf)
+        self._skipped += n  # a lone last byte
+        self._buf.clear()
+        self._base += n
+        self._scanned = 0
+        self._pending = []
+        return out
+
+    def _walk(self, cands: list[int], final: bool) -> list[tuple[int, Frame]]:
+        """Decide the candidates in stream order; consume the buffer up to what may still start a frame.
+
+        An incomplete candidate stops the walk (every later candidate lies inside its span, so deciding them
+        now could accept a false header inside a real frame still arriving). This keeps the output
+        independent of how the stream is cut into chunks; the length caps bound how long a false header can
+        hold the walk. With ``final`` (end of input) incomplete candidates are truncated and skipped instead.
+        """
+        buf = self._buf
+        n = len(buf)
         out: list[tuple[int, Frame]] = []
         consumed = 0
         got = 0
-        for p in cands:
+        stop = len(cands)
+        tail_start = -1  # final walk: first truncated candidate after the last accepted frame
+        for i, p in enumerate(cands):
             if p < consumed:
                 continue
             ftype = _BY_CODE[buf[p] << 8 | buf[p + 1]]
             spec = SPECS[ftype]
             length = spec.fixed_length
-            if length is None:
-                if p + 4 > n:
-                    pending.append(p)
-                    continue
+            if length is None and p + 4 <= n:
                 length = buf[p + 2] | buf[p + 3] << 8
                 if not spec.min_length <= length <= spec.max_length:
                     self._bad_lengths += 1
                     continue
-            end = p + length
-            if end > n:
-                pending.append(p)
+            if length is None or p + length > n:
+                if not final:
+                    stop = i
+                    break
+                if tail_start < consumed:
+                    tail_start = p
                 continue
+            end = p + length
             if ftype is FrameType.ANCHOR_FRAME0:
                 ok = buf[end - 1] == ANCHOR_TAIL
             else:
@@ -175,7 +216,7 @@ class StreamDecoder:
                 try:
                     frame = FRAME_CLASSES[ftype].decode(buf, p)
                 except FrameError:
-                    ok = False  # check passed by chance but the blocks contradict the length
+                    ok = False  # the check passed by chance but the blocks contradict the length
             if not ok:
                 self._failed += 1
                 continue
@@ -185,31 +226,22 @@ class StreamDecoder:
             self._frame_bytes += length
             got += length
             consumed = end
-            pending.clear()  # the vendor rule: an accepted frame supersedes earlier incomplete candidates
+        pending = [] if final else [q for q in cands[stop:] if q >= consumed]
+        if final and tail_start >= consumed:
+            # The truncated frame runs to the end of the input: account for it now, keep nothing.
+            self._truncated += n - tail_start
+            self._skipped += tail_start - got
+            del buf[:]
+            self._base += n
+            self._scanned = 0
+            return out
         cut = pending[0] if pending else max(consumed, n - 1)
-        self._skipped += cut - got  # every frame accepted in this call lies before the cut
+        self._skipped += cut - got  # every frame accepted in this walk lies before the cut
         del buf[:cut]
         self._base += cut
         self._scanned = max(self._scanned - cut, 0)
         self._pending = [q - cut for q in pending]
         return out
-
-    def flush(self) -> list[Frame]:
-        """Declare the end of the input and account for what is left in the buffer.
-
-        Complete frames are always returned by :meth:`feed` already, so the list is empty; the bytes of an
-        incomplete frame at the end become ``truncated_tail_bytes`` and any others ``bytes_skipped``.
-        The decoder can then be fed a new stream.
-        """
-        n = len(self._buf)
-        start = self._pending[0] if self._pending else n
-        self._skipped += start
-        self._truncated += n - start
-        self._buf.clear()
-        self._base += n
-        self._scanned = 0
-        self._pending = []
-        return []
 
 
 @dataclass(frozen=True, slots=True)
@@ -231,5 +263,5 @@ def decode_stream(data: bytes | bytearray | memoryview, chunk_size: int = 0) -> 
             pairs += dec.feed_with_offsets(view[i : i + chunk_size])
     else:
         pairs = dec.feed_with_offsets(data)
-    dec.flush()
+    pairs += dec.flush_with_offsets()
     return StreamResult([f for _, f in pairs], [o for o, _ in pairs], dec.stats)

@@ -331,7 +331,7 @@ def finish(
     all_used = bool(used.all())
     res = prob.d - dist if all_used else np.where(used, prob.d - dist, np.nan)
     w = prob.weights() if all_used else np.where(used, prob.weights(), 0.0)
-    finite = np.isfinite(x).all(axis=1)
+    finite = np.isfinite(x @ np.ones(dims))
     need = (
         np.ones(b, dtype=bool) if covariance is None else finite & ~np.isfinite(covariance).all(axis=(1, 2))
     )
@@ -348,7 +348,7 @@ def finish(
             covariance[need] = inv if rows is need else inv[need]
     cov3 = np.zeros((b, 3, 3))
     cov3[:, :dims, :dims] = covariance
-    failed = ~np.isfinite(x).all(axis=1)
+    failed = ~finite
     status = status.copy()
     ok = status == FixStatus.OK
     status[ok & ~(condition <= ILL_CONDITIONED_LIMIT)] = FixStatus.ILL_CONDITIONED
@@ -356,7 +356,11 @@ def finish(
     positions = prob.to_world(x)
     positions[failed] = np.nan
     n_used = used.sum(axis=1).astype(np.int64)
-    cost = np.einsum("bm,bm->b", np.nan_to_num(res) * w, np.nan_to_num(res))
+    if all_used:
+        cost = (res * res * w) @ np.ones(m)
+    else:
+        r0 = np.where(used, res, 0.0)
+        cost = (r0 * r0 * w) @ np.ones(m)
     cost[failed] = np.nan
     lead = prob.lead
     return FixResult(

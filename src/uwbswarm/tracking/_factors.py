@@ -1,16 +1,14 @@
-"""GTSAM range factors and robust noise models for the tracking graphs.
+"""GTSAM helpers of the tracking graphs: robust range noise models and anchors as fixed variables.
 
-The same factor as :mod:`uwbswarm.coop.factor_graph` uses: ARCHITECTURE.md lets ``tracking`` import only
-``solvers`` and ``geometry``, so the 30 lines live here too (the loss names and constants come from
-``uwbswarm.solvers``, plus ``l2``).
-
-Anchor range factor: error ``e(p) = |p - a| - z`` on a ``Point3``, Jacobian ``(p - a)^T / |p - a|`` filled
-only when GTSAM asks for it.
+The same helpers as :mod:`uwbswarm.coop.factor_graph` has: ARCHITECTURE.md lets ``tracking`` import only
+``solvers`` and ``geometry``, so these 30 lines live here too (the loss names and constants come from
+``uwbswarm.solvers``, plus ``l2``). Anchors are ``Point3`` variables pinned by ``NonlinearEqualityPoint3``
+so that every range is a C++ ``RangeFactor3`` (a Python ``CustomFactor`` per range costs about 50 us per
+linearisation, which dominated the run time).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import gtsam
@@ -20,15 +18,12 @@ import numpy.typing as npt
 from uwbswarm.errors import ConfigError
 from uwbswarm.solvers import LOSS_CONSTANTS
 
-__all__ = ["LOSS_NAMES", "anchor_range_factor", "range_noise"]
+__all__ = ["LOSS_NAMES", "add_anchors", "anchor_key", "range_noise"]
 
 FloatArray = npt.NDArray[np.float64]
-#: What GTSAM passes to a custom error function: a list to fill with Jacobians, or None.
-Jacobians = list[FloatArray] | None
 
 #: Loss names accepted by the tracking graphs.
 LOSS_NAMES = ("l2", "huber", "cauchy", "tukey")
-_MIN_RANGE_M = 1e-9
 _ESTIMATORS: dict[str, Any] = {
     "huber": gtsam.noiseModel.mEstimator.Huber,
     "cauchy": gtsam.noiseModel.mEstimator.Cauchy,
@@ -49,25 +44,13 @@ def range_noise(sigma: float, loss: str = "l2", loss_scale: float | None = None)
     return gtsam.noiseModel.Robust.Create(_ESTIMATORS[name].Create(c), base)
 
 
-def _anchor_error(
-    anchor: FloatArray, measured: float
-) -> Callable[[gtsam.CustomFactor, gtsam.Values, Jacobians], FloatArray]:
-    def error(
-        this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list[FloatArray] | None
-    ) -> FloatArray:
-        diff = values.atPoint3(this.keys()[0]) - anchor
-        dist = max(float(np.sqrt(diff @ diff)), _MIN_RANGE_M)
-        if jacobians is not None:
-            jacobians[0] = (diff / dist).reshape(1, 3)  # d|p - a|/dp
-        return np.array([dist - measured])
-
-    return error
+def anchor_key(m: int) -> int:
+    """GTSAM key of anchor ``m`` (symbol ``a``)."""
+    return int(gtsam.symbol("a", m))
 
 
-def anchor_range_factor(
-    key: int, anchor: npt.ArrayLike, measured: float, noise: gtsam.noiseModel.Base
-) -> gtsam.CustomFactor:
-    """Unary range factor from the ``Point3`` at ``key`` to a known anchor (3,) m."""
-    return gtsam.CustomFactor(
-        noise, [key], _anchor_error(np.asarray(anchor, dtype=np.float64), float(measured))
-    )
+def add_anchors(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, anchors: FloatArray) -> None:
+    """Insert the anchors (M, 3) m as variables held fixed by ``NonlinearEqualityPoint3`` constraints."""
+    for m, pos in enumerate(anchors):
+        values.insert(anchor_key(m), pos)
+        graph.add(gtsam.NonlinearEqualityPoint3(anchor_key(m), pos))

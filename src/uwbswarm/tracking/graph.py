@@ -2,7 +2,8 @@
 
 Variables: position ``p[n, k]`` and velocity ``v[n, k]`` (``Point3`` each) of UAV k at epoch n. Factors:
 
-* anchor ranges: unary range factors on ``p[n, k]`` (:func:`uwbswarm.coop.factor_graph.anchor_range_factor`);
+* anchor ranges: ``RangeFactor3`` between ``p[n, k]`` and the anchor, a variable pinned by a
+  ``NonlinearEqualityPoint3`` (:mod:`uwbswarm.tracking._factors`);
 * inter-UAV ranges: ``RangeFactor3`` between ``p[n, i]`` and ``p[n, j]``;
 * the constant-velocity motion prior between epochs, a 6-D factor on ``(p[n], v[n], p[n+1], v[n+1])`` with
   error ``e = [p[n+1] - p[n] - dt v[n]; v[n+1] - v[n]]`` and covariance ``Q(dt)``
@@ -25,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.errors import ConfigError
-from uwbswarm.tracking._factors import anchor_range_factor, range_noise
+from uwbswarm.tracking._factors import add_anchors, anchor_key, range_noise
 from uwbswarm.tracking.models import DEFAULT_Q, STATE_DIM, cv_process_noise
 from uwbswarm.tracking.track import TrackResult, _shapes, rts_smooth, run_ekf
 
@@ -148,6 +149,8 @@ def smooth_gtsam(
 
     def epoch_factors(e: int) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
         g, vals = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        if e == 0:
+            add_anchors(g, vals, a)
         for u in range(k):
             vals.insert(_pkey(e, u), xi[e, u])
             vals.insert(_vkey(e, u), vel[e, u])
@@ -157,7 +160,7 @@ def smooth_gtsam(
                 g.add(cv_factor(e - 1, u, float(t[e] - t[e - 1]), q))
             for j in np.flatnonzero(np.isfinite(r[e, u]) & (r[e, u] > 0)):
                 noise = range_noise(float(s[e, u, j]), loss, loss_scale)
-                g.add(anchor_range_factor(_pkey(e, u), a[j], float(r[e, u, j]), noise))
+                g.add(gtsam.RangeFactor3(_pkey(e, u), anchor_key(int(j)), float(r[e, u, j]), noise))
         if qq is not None:
             for i, j in zip(*np.nonzero(np.isfinite(qq[e]) & (qq[e] > 0)), strict=True):
                 noise = range_noise(sigma_inter, loss, loss_scale)

@@ -26,7 +26,12 @@ const views = [
   {svg: document.getElementById("side"), a: 0, b: 2, names: ["x", "z"], cov: [0, 2, 5]},
 ];
 
-function colour(tag) { return `hsl(${(tag * 137.508) % 360}, 70%, 42%)`; }
+// Ten well-separated colours (the Tableau 10 palette) for the first UAVs, then golden-angle hues.
+const PALETTE = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
+  "#bcbd22", "#17becf"];
+function colour(tag) {
+  return tag >= 0 && tag < PALETTE.length ? PALETTE[tag] : `hsl(${(tag * 137.508) % 360}, 65%, 40%)`;
+}
 function fmt(v, d) { return v === null || v === undefined || !isFinite(v) ? "–" : v.toFixed(d); }
 
 function niceStep(span) {
@@ -187,6 +192,7 @@ function renderTable(fixes) {
 }
 
 function setLink(record) {
+  if (record.state !== "recorded") state.liveLink = record.state;
   state.link = record.state;
   const el = document.getElementById("link");
   el.textContent = record.state + (record.message ? ` (${record.message})` : "");
@@ -214,7 +220,7 @@ function connect() {
   ws.onmessage = (ev) => {
     const msg = JSON.parse(ev.data);
     if (msg.type === "batch") onBatch(msg);
-    else if (msg.type === "status") setLink(msg);
+    else if (msg.type === "status") { if (state.mode === "live") setLink(msg); else state.liveLink = msg.state; }
     else if (msg.type === "anchors") setAnchors(msg);
   };
   ws.onclose = () => { if (state.link !== "ended") setLink({state: "disconnected", message: "web view"}); setTimeout(connect, 1000); };
@@ -237,6 +243,7 @@ function enterPlayback(records, anchors) {
   if (anchors) setAnchors(anchors);
   state.playback = {tags, t0, t1};
   state.mode = "playback";
+  setLink({state: "recorded", message: `${records.filter((r) => r.type === "fix").length} fixes`});
   document.getElementById("mode").textContent = "playback";
   const slider = document.getElementById("slider");
   slider.min = isFinite(t0) ? t0 : 0; slider.max = isFinite(t1) ? t1 : 0; slider.value = slider.max;
@@ -286,6 +293,7 @@ document.getElementById("golive").addEventListener("click", () => {
   document.getElementById("mode").textContent = "live";
   document.getElementById("golive").hidden = true;
   document.getElementById("slider").disabled = true; document.getElementById("play").disabled = true;
+  setLink({state: state.liveLink || "connecting", message: ""});
 });
 document.getElementById("file").addEventListener("change", async (ev) => {
   const file = ev.target.files[0];

@@ -1,0 +1,249 @@
+"""Accuracy of the uwbswarm solvers against the CRLB, under NLOS, and on the real Zhang outdoor flights.
+
+Run: ``.venv/bin/python benchmarks/bench_solvers_accuracy.py [--n 20000] [--seed 1]``. Prints, does not assert.
+
+1. Efficiency = CRLB MSE / estimator MSE, seeded Monte Carlo, tags uniform in both Zhang anchor boxes
+   (outdoor 18 x 12 x 7.9 m, indoor 18.8 x 15 x 6.6 m, 8 corner anchors), sigma in {0.05, 0.1, 0.3} m.
+   Targets: default (auto) >= 0.95, closed-form >= 0.95; LLS and WLS printed (expected near 0.66 / 0.93).
+2. NLOS: one (two) random anchors per fix get a positive bias U(0.3, 1.5) m. Target: robust default RMSE
+   <= 1.2x (2x) the CRLB of the LOS subset; on clean data the default loses <= 3 % RMSE against GN.
+3. Real data (shared Zhang copy, outdoor straight and climb): per flight and method the authors' metric
+   sqrt(|p_hat - p|^2 / 3) against the planned points (Flying_path) and the 3-D error, one fix per point,
+   channel and UAV (840 per flight), next to the authors' stored LS fixes (mean 1.881 m / 1.153 m) and two
+   off-the-shelf robust per-fix solvers run here: scipy least_squares(loss='soft_l1', f_scale=0.1) and GTSAM
+   Levenberg-Marquardt with a Huber noise model. Target: default <= 0.9x the best of those per flight.
+
+No constant is tuned to the real data: the default sigma (0.1 m) is the LinkTrack ranging accuracy and the
+value Xianjia et al. simulate; the chi-square false-alarm rate (1 %) and the loss constants (95 %
+Gaussian efficiency) are textbook choices; the GTSAM baseline uses the same sigma and Huber k = 1.345.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny per-fix matrices: BLAS threads only contend
+
+import numpy as np
+import scipy.io
+from scipy.optimize import least_squares
+
+from uwbswarm.geometry import crlb
+from uwbswarm.solvers import solve
+
+OUTDOOR = np.array([18.0, 12.0, 7.9])
+INDOOR = np.array([18.8, 15.0, 6.6])
+SIGMAS = (0.05, 0.1, 0.3)
+METHODS = ("lls", "wls", "closed-form", "gn", "auto")
+DEFAULT_SIGMA = 0.1
+
+
+def box_anchors(size: np.ndarray) -> np.ndarray:
+    """The 8 corners in the Zhang order A1..A8 (floor then ceiling)."""
+    x, y, z = size
+    floor = np.array([[0, 0, 0], [x, 0, 0], [x, y, 0], [0, y, 0]], dtype=float)
+    return np.concatenate([floor, floor + [0, 0, z]])
+
+
+def rmse(est: np.ndarray, truth: np.ndarray) -> float:
+    ok = np.isfinite(est).all(axis=-1)
+    return float(np.sqrt(np.mean(np.sum((est[ok] - truth[ok]) ** 2, axis=-1))))
+
+
+def efficiency(rng: np.random.Generator, n: int) -> None:
+    print("1. Efficiency = CRLB MSE / estimator MSE (targets: auto >= 0.95, closed-form >= 0.95)")
+    print(f"   {'box':8s} {'sigma':>6s} " + " ".join(f"{m:>12s}" for m in METHODS))
+    for name, size in (("outdoor", OUTDOOR), ("indoor", INDOOR)):
+        anchors = box_anchors(size)
+        for sigma in SIGMAS:
+            pts = rng.uniform(0, size, (n, 3))
+            r = np.linalg.norm(pts[:, None] - anchors, axis=2) + rng.normal(0, sigma, (n, 8))
+            bound = np.mean(crlb(anchors, pts, sigma).peb ** 2)
+            effs = [bound / rmse(solve(anchors, r, m, sigma=sigma).positions, pts) ** 2 for m in METHODS]
+            print(f"   {name:8s} {sigma:6.2f} " + " ".join(f"{e:12.3f}" for e in effs))
+
+
+def nlos(rng: np.random.Generator, n: int) -> None:
+    print("\n2. NLOS (sigma 0.1 m; bias U(0.3, 1.5) m on k random anchors per fix)")
+    print("   targets: k=1 auto <= 1.2x LOS-subset CRLB; k=2 <= 2x; k=0 auto/GN - 1 <= 3 %")
+    sigma = DEFAULT_SIGMA
+    for name, size in (("outdoor", OUTDOOR), ("indoor", INDOOR)):
+        anchors = box_anchors(size)
+        for k in (0, 1, 2):
+            pts = rng.uniform(0, size, (n, 3))
+            r = np.linalg.norm(pts[:, None] - anchors, axis=2) + rng.normal(0, sigma, (n, 8))
+            bad = np.argsort(rng.random((n, 8)), axis=1)[:, :k]
+            los = np.full((n, 8), sigma)
+            for j in range(k):
+                r[np.arange(n), bad[:, j]] += rng.uniform(0.3, 1.5, n)
+                los[np.arange(n), bad[:, j]] = np.nan
+            bound = float(np.sqrt(np.mean(crlb(anchors, pts, los).peb ** 2)))
+            gn = rmse(solve(anchors, r, "gn", sigma=sigma).positions, pts)
+            t0 = time.perf_counter()
+            auto = rmse(solve(anchors, r, "auto", sigma=sigma).positions, pts)
+            dt = time.perf_counter() - t0
+            huber = rmse(solve(anchors, r, "robust", sigma=sigma).positions, pts)
+            if k == 0:
+                verdict = f"auto/GN - 1 = {100 * (auto / gn - 1):+.2f} % (target <= 3 %)"
+            else:
+                verdict = f"auto/CRLB_LOS = {auto / bound:.3f} (target <= {1.2 if k == 1 else 2.0})"
+            print(
+                f"   {name:8s} k={k}: CRLB_LOS {bound:.4f}  GN {gn:.4f}  auto {auto:.4f}  "
+                f"robust(huber) {huber:.4f} m  {verdict}  [{n / dt:,.0f} fixes/s]"
+            )
+
+
+def shared_root() -> Path:
+    repo = Path(__file__).resolve().parents[1]
+    return (
+        Path(os.environ.get("UWBSWARM_SHARED", repo.parent / "shared"))
+        / "datasets"
+        / "zhang2025"
+        / "Data_set"
+    )
+
+
+def load_flight(root: Path, flight: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Anchors (8, 3) m, ranges (30, 4, 7, 8) m (0 = missing), plan (30, 7, 3) m, authors' fixes (30, 4, 7, 3)."""
+    env = root / "Environment0"
+    anchors = scipy.io.loadmat(env / "Anchors.mat")["Anchors"].astype(float).T / 100.0
+    plan = np.stack(
+        [
+            scipy.io.loadmat(env / "Flying_path" / flight / f"Position_UAV{u}.mat")[f"Position_UAV{u}"].T
+            for u in range(1, 8)
+        ],
+        axis=1,
+    )
+    ranges = np.zeros((30, 4, 7, 8))
+    authors = np.zeros((30, 4, 7, 3))
+    for i in range(30):
+        folder = root / "Raw_data" / "Environment0" / flight / f"Flying_point{i + 1}"
+        for c, ch in enumerate((2, 3, 4, 5)):
+            dis = scipy.io.loadmat(folder / "Distance_Anchor_Label" / f"Dis_anchor_label_ch{ch}.mat")
+            ranges[i, c] = dis[f"Dis_anchor_label_ch{ch}"].T.astype(float) / 100.0
+            path = next((folder / "Position_Label").glob(f"[Pp]osition_label_ch{ch}.mat"))
+            mat = scipy.io.loadmat(path)
+            authors[i, c] = next(v for k, v in mat.items() if not k.startswith("__")) / 100.0
+    return anchors, ranges, plan, authors
+
+
+def scipy_soft_l1(anchors: np.ndarray, ranges: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    out = np.full((len(ranges), 3), np.nan)
+    for i, (d, g) in enumerate(zip(ranges, x0, strict=True)):
+        ok = d > 0
+        a, dd = anchors[ok], d[ok]
+        res = least_squares(
+            lambda x, a=a, dd=dd: dd - np.linalg.norm(x - a, axis=1), g, loss="soft_l1", f_scale=0.1
+        )
+        out[i] = res.x
+    return out
+
+
+def gtsam_huber(
+    anchors: np.ndarray, ranges: np.ndarray, x0: np.ndarray, sigma: float = DEFAULT_SIGMA
+) -> np.ndarray | None:
+    try:
+        import gtsam
+    except ImportError as err:
+        print(f"   GTSAM skipped: {err}")
+        return None
+    noise = gtsam.noiseModel.Robust.Create(
+        gtsam.noiseModel.mEstimator.Huber.Create(1.345), gtsam.noiseModel.Isotropic.Sigma(1, sigma)
+    )
+    key = gtsam.symbol("x", 0)
+    out = np.full((len(ranges), 3), np.nan)
+    for i, (d, g) in enumerate(zip(ranges, x0, strict=True)):
+        graph = gtsam.NonlinearFactorGraph()
+        for a, r in zip(anchors, d, strict=True):
+            if not r > 0:
+                continue
+
+            def err(this, values, jac, a=a, r=r):  # type: ignore[no-untyped-def]
+                diff = values.atPoint3(this.keys()[0]) - a
+                dist = np.linalg.norm(diff)
+                if jac is not None:
+                    jac[0] = (diff / dist).reshape(1, 3)
+                return np.array([dist - r])
+
+            graph.add(gtsam.CustomFactor(noise, [key], err))
+        values = gtsam.Values()
+        values.insert(key, gtsam.Point3(*g))
+        out[i] = (
+            gtsam.LevenbergMarquardtOptimizer(graph, values, gtsam.LevenbergMarquardtParams())
+            .optimize()
+            .atPoint3(key)
+        )
+    return out
+
+
+def real_data() -> None:
+    print("\n3. Real data: Zhang outdoor flights, one fix per point x channel x UAV (840 per flight)")
+    root = shared_root()
+    if not root.is_dir():
+        print(f"   skipped: shared Zhang copy not found at {root}")
+        return
+    for flight, authors_mean in (("Flying_straight", 1.881), ("Flying_climb", 1.153)):
+        anchors, ranges, plan, authors = load_flight(root, flight)
+        truth = np.broadcast_to(plan[:, None], ranges.shape[:-1] + (3,)).reshape(-1, 3)
+        flat = ranges.reshape(-1, 8)
+        rows: list[tuple[str, np.ndarray, float]] = []
+
+        def add(name: str, est: np.ndarray, seconds: float) -> None:
+            rows.append((name, est.reshape(-1, 3), seconds))
+
+        add("authors (stored Position_label)", authors, 0.0)
+        for m in ("anchor-ref", "lls", "wls", "closed-form", "gn", "robust", "auto"):
+            t0 = time.perf_counter()
+            add(
+                m + (" (default)" if m == "auto" else ""),
+                solve(anchors, flat, m).positions,
+                time.perf_counter() - t0,
+            )
+        x0 = solve(anchors, flat, "lls").positions
+        t0 = time.perf_counter()
+        add(
+            "scipy least_squares soft_l1 f_scale=0.1",
+            scipy_soft_l1(anchors, flat, x0),
+            time.perf_counter() - t0,
+        )
+        t0 = time.perf_counter()
+        g = gtsam_huber(anchors, flat, x0)
+        if g is not None:
+            add("GTSAM LM + Huber(1.345), sigma 0.1", g, time.perf_counter() - t0)
+        print(f"   {flight} (authors report mean {authors_mean} m)")
+        print(f"   {'method':42s} {'mean':>7s} {'median':>7s} {'p95':>7s} {'3-D mean':>9s}  fixes/s")
+        metric = {}
+        for name, est, sec in rows:
+            e3 = np.linalg.norm(est - truth, axis=1)
+            e = e3 / np.sqrt(3.0)
+            metric[name] = float(np.nanmean(e))
+            rate = f"{len(est) / sec:,.0f}" if sec > 0 else "-"
+            print(
+                f"   {name:42s} {np.nanmean(e):7.3f} {np.nanmedian(e):7.3f} {np.nanpercentile(e, 95):7.3f} "
+                f"{np.nanmean(e3):9.3f}  {rate}"
+            )
+        base = min(v for k, v in metric.items() if k.startswith(("scipy", "GTSAM")))
+        ours = metric["auto (default)"]
+        print(
+            f"   default / best off-the-shelf = {ours / base:.3f} (target <= 0.90: {'met' if ours <= 0.9 * base else 'NOT met'})"
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=20000, help="Monte Carlo fixes per configuration")
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    efficiency(rng, args.n)
+    nlos(rng, args.n)
+    real_data()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
