@@ -16,7 +16,7 @@ __all__ = ["load_static_samples"]
 
 
 def load_static_samples(root: Path, channels: tuple[int, ...] = (2, 3, 4, 5)) -> pd.DataFrame:
-    """Columns environment (outdoor/indoor), condition (los/nlos), channel, true_m, range_m (one row per frame)."""
+    """Columns environment, condition (los/nlos), channel, true_m, range_m (one row per frame)."""
     captures = [c for c in read_dataset(root, static=True).static if c.channel in channels]
     table = static_error_table(captures)
     return pd.DataFrame(

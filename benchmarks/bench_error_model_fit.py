@@ -91,7 +91,62 @@ def main() -> int:
         f"\nmean |median gap|: fitted model {gap_model:.3f} m vs zero-bias Gaussian baseline "
         f"(sigma {pooled_sigma:.3f} m) {gap_base:.3f} m; ratio {gap_base / max(gap_model, 1e-9):.1f}x"
     )
+    _flights(root)
     return 0
+
+
+def _flight_stats(ranges: np.ndarray, planned: np.ndarray, anchors: np.ndarray) -> tuple[float, float, float]:
+    e = ranges - np.linalg.norm(planned[..., None, :] - anchors, axis=-1)
+    return (
+        float(np.nanmedian(np.abs(e))),
+        float(np.nanmean(np.abs(e) > 1.0)),
+        float(np.mean(ranges[1:] == ranges[:-1])),
+    )
+
+
+def _flights(root: Path) -> None:
+    """Plan deviation of the real flights; the synthetic flights' range-vs-plan statistics beside them."""
+    from uwbswarm.io import read_dataset
+    from uwbswarm.sim.zhang_synth import PLAN_DEVIATION, fit_plan_deviation, simulate_zhang_campaign
+
+    ds = read_dataset(root, static=False)
+    print("\nflights: plan deviation (robust fixes from all 32 ranges of a point minus the plan), m")
+    real: dict[str, tuple[float, float, float]] = {}
+    for f in ds.flights:
+        if not f.measurements or f.planned_m is None:
+            print(f"  {f.label:9} no measurements in this copy")
+            continue
+        anchors = ds.environments[f.environment].anchors.positions
+        dev = fit_plan_deviation(anchors, f.planned_m, [f.ranges_m(c) for c in f.channels])
+        print(
+            f"  {f.label:9} bias {np.round(dev.bias_m, 2).tolist()} sigma {np.round(dev.sigma_m, 2).tolist()}"
+        )
+        real[f.label] = tuple(
+            float(np.mean(v))
+            for v in zip(
+                *[_flight_stats(f.ranges_m(c), f.planned_m, anchors) for c in f.channels], strict=True
+            )
+        )  # type: ignore[assignment]
+    camp = simulate_zhang_campaign(7, static=False, flights=list(real))
+    print("\nranges minus distance to the planned point: real vs synthetic (default model)")
+    print(f"  {'flight':9} {'median |e| m':>22} {'share |e| > 1 m':>22} {'stale share':>22}")
+    for sf in camp.flights:
+        from uwbswarm.sim.scenes import zhang_scene
+
+        anchors = zhang_scene(sf.flight.environment).anchors
+        syn = [
+            float(np.mean(v))
+            for v in zip(
+                *[_flight_stats(sf.ranges_m[c], sf.planned_m, anchors) for c in sf.ranges_m], strict=True
+            )
+        ]
+        r = real[sf.flight.value]
+        print(
+            f"  {sf.flight.value:9} " + " ".join(f"{a:10.3f} / {b:9.3f}" for a, b in zip(r, syn, strict=True))
+        )
+    print(
+        f"  shipped PLAN_DEVIATION: { {k.value: (v.bias_m, v.sigma_m) for k, v in PLAN_DEVIATION.items()} }"
+    )
 
 
 if __name__ == "__main__":

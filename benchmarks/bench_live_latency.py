@@ -23,6 +23,7 @@ import time
 from multiprocessing.connection import Connection
 
 import numpy as np
+from scipy.stats import theilslopes
 
 RATE_HZ = 50.0
 TAGS = 30
@@ -161,7 +162,10 @@ def main() -> None:
     lat = lat[got]
     third = len(lat) // 3
     first, last = np.median(lat[:third]), np.median(lat[-third:])
-    slope = np.polyfit(np.arange(len(lat)) / RATE_HZ, lat, 1)[0]
+    # Theil-Sen slope of latency against time: robust to the spikes of other processes on a shared machine,
+    # while a real backlog (a pipeline slower than the frame rate) raises every later latency.
+    slope = theilslopes(lat[::2], np.arange(0, len(lat), 2) / RATE_HZ)[0]
+    utilisation = cpu / frames * RATE_HZ
     timings = pipe.stats.timings
     stages = {n: np.median([getattr(t, n) for t in timings]) * 1e3 for n in ("decode", "solve", "track")}
     print(
@@ -177,12 +181,14 @@ def main() -> None:
     )
     print(
         f"  stages (median): decode {stages['decode']:.2f} ms, solve {stages['solve']:.2f} ms, "
-        f"track {stages['track']:.2f} ms; pipeline CPU {cpu / max(frames, 1) * 1e3:.2f} ms per frame"
+        f"track {stages['track']:.2f} ms; pipeline CPU {cpu / max(frames, 1) * 1e3:.2f} ms per frame "
+        f"({utilisation:.0%} of the 20 ms frame period)"
     )
-    grows = last > first + 2.0 or slope > 0.05
+    grows = slope > 0.05 or utilisation >= 1.0
     print(
         f"  backlog: median latency first third {first:.2f} ms, last third {last:.2f} ms, trend "
-        f"{slope:+.4f} ms/s; unread bytes in the port max {int(pending.max())} "
+        f"{slope:+.4f} ms/s (Theil-Sen); unread bytes in the port: median {int(np.median(pending[::10]))}, "
+        f"max {int(pending.max())} "
         f"({'growing' if grows else 'no growing backlog'})"
     )
     offline = _offline_ms(frames_for_offline(anchors, SceneSource, MovingScene), anchors, args.screen)

@@ -161,6 +161,11 @@ def test_live_page_follows_the_emulator(browser: Any, tmp_path: Path) -> None:
         _wait(lambda: min(int(r["seq"]) for r in _table(browser)) >= 150, what="frame 150")
         rows = _table(browser)
         _save_shot(browser, tmp_path / "live.png")
+        # Reviewing the run so far switches the page to playback of the server's history.
+        browser.find_element("id", "review").click()
+        _wait(lambda: browser.find_element("id", "mode").text == "playback", what="playback of this run")
+        assert browser.find_element("id", "slider").is_enabled()
+        assert len(_markers(browser, "top")) == 4
         proc.terminate()  # SIGTERM ends the run cleanly (exit 0, every line flushed)
         proc.wait(timeout=30)
     finally:

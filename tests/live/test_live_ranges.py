@@ -69,6 +69,7 @@ def test_node_frames_by_anchor_id(cls: type) -> None:
     np.testing.assert_allclose(fr.ranges[0, [0, 2, 7]], [4.5, 3.0, 6.25], atol=ATOL_M)
     assert np.isnan(fr.ranges[0, [1, 3, 4, 5, 6]]).all()
     assert fr.dropped == 1
+    assert fr.peers == ((4, 1, pytest.approx(2.0, abs=ATOL_M)),)
 
 
 def test_other_frames_carry_no_ranges() -> None:

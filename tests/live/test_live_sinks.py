@@ -89,3 +89,16 @@ def test_terminal_table_ansi_and_bad_rate() -> None:
     assert stream.getvalue().startswith("\x1b[H\x1b[2J")
     with pytest.raises(ConfigError, match="refresh rate"):
         TerminalTable(stream, refresh_hz=0.0)
+
+
+class _ClosedPipe(io.StringIO):
+    def write(self, text: str) -> int:
+        raise BrokenPipeError
+
+
+def test_ndjson_sink_survives_a_closed_reader() -> None:
+    sink = NdjsonSink(_ClosedPipe())
+    sink.publish(make_batch())
+    sink.publish(make_batch())
+    sink.close()
+    assert sink.broken

@@ -82,3 +82,39 @@ def test_bad_parameters() -> None:
         TrackBank(np.zeros((4, 2)))
     with pytest.raises(ConfigError, match="gate probability"):
         TrackBank(ANCHORS, gate_prob=1.5)
+
+
+def test_inter_uav_ranges_pin_a_tag_that_sees_two_anchors() -> None:
+    rng = np.random.default_rng(5)
+    others = np.array([[4.0, 3.0, 2.0], [14.0, 9.0, 5.0], [12.0, 2.0, 1.5]])
+    ids = np.array([0, 1, 2, 3])
+    results = {}
+    for with_peers in (False, True):
+        bank = TrackBank(ANCHORS, SIGMA_M, Q)
+        start = np.vstack([_truth(0.0, 0) + 0.3, others])
+        bank.step(ids, 0.0, np.full((4, 8), np.nan), start, np.repeat(np.eye(3)[None] * 0.09, 4, axis=0))
+        for n in range(1, 150):
+            t = n * DT_S
+            truth = np.vstack([_truth(t, 0), others])
+            ranges = np.linalg.norm(truth[:, None, :] - ANCHORS[None], axis=2) + rng.normal(
+                0, SIGMA_M, (4, 8)
+            )
+            ranges[0, 2:] = np.nan  # the first UAV hears only two anchors
+            peers = tuple(
+                (0, j, float(np.linalg.norm(truth[0] - truth[j]) + rng.normal(0, SIGMA_M))) for j in (1, 2, 3)
+            )
+            step = bank.step(
+                ids,
+                t,
+                ranges,
+                np.full((4, 3), np.nan),
+                np.full((4, 3, 3), np.nan),
+                peers=peers if with_peers else (),
+            )
+        results[with_peers] = (np.linalg.norm(step.positions[0] - truth[0]), np.trace(step.covariance[0]))
+        if with_peers:
+            assert step.accepted[0] == 5  # two anchors and three peers
+    error_with, trace_with = results[True]
+    _, trace_without = results[False]
+    assert error_with < 0.2
+    assert trace_with < 0.5 * trace_without

@@ -155,3 +155,15 @@ def test_bulk_and_stream_agree_on_noisy_anchor_streams(noise: bytes, cut: int, s
         np.testing.assert_array_equal(
             arr.dis_cm, np.array([f.positional_distances_cm() for _, f in anchors]).reshape(-1, 30, 8)
         )
+
+
+def test_overlapping_verified_candidates_resolve_like_the_stream_decoder() -> None:
+    """A false ``55 00`` whose byte 895 is 0xEE (inside the next real frame) wins the greedy walk."""
+    dis = np.full((22, 8), np.nan)
+    dis[21, 6] = 609.28  # raw 0xEE00: frame byte 2 + 27*21 + 11 + 2*6 + 1 = 593 is 0xEE
+    real = AnchorFrame0.from_ranges(dis).encode()
+    assert real[593] == 0xEE
+    data = b"\x55\x00" + bytes(300) + real + real
+    arr = decode_anchor_frames(data)
+    stream = decode_stream(data, chunk_size=512)
+    assert arr.offsets.tolist() == stream.offsets == [0, 302 + 896]

@@ -134,6 +134,7 @@ def flight_input(
         authors_fixes=stored,
         inter_ranges=None if inter_m is None else np.asarray(inter_m, dtype=np.float64),
         sigma_m=sigma_m,
+        planned=None if flight.planned_m is None else flight.planned_m[idx],
     )
 
 

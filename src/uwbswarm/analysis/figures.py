@@ -41,10 +41,11 @@ __all__ = [
 FloatArray = npt.NDArray[np.float64]
 
 
-def _figure(width: float, height: float) -> Figure:
+def _figure(width: float, height: float, constrained: bool = True) -> Figure:
     from matplotlib.figure import Figure
 
-    return Figure(figsize=(width, height), layout="constrained")
+    # Constrained layout doubles the drawing time of a many-panel grid; those place their panels by hand.
+    return Figure(figsize=(width, height), layout="constrained" if constrained else None)
 
 
 def _colors(n: int) -> list[Any]:
@@ -99,15 +100,9 @@ def _hist_panel(ax: Axes, groups: Mapping[str, FloatArray], edges: FloatArray, d
         v = v[np.isfinite(v)]
         outside = int(np.sum((v < edges[0]) | (v > edges[-1])))
         extra = f", {outside} outside" if outside else ""
-        ax.hist(
-            v,
-            bins=edges.tolist(),
-            histtype="step",
-            linewidth=1.4,
-            density=density,
-            color=color,
-            label=f"{label} (n={v.size}{extra})",
-        )
+        # np.histogram + stairs draws one path per curve (ax.hist draws one patch per bar: much slower).
+        counts, _ = np.histogram(v, bins=edges, density=density and v.size > 0)
+        ax.stairs(counts, edges, linewidth=1.4, color=color, label=f"{label} (n={v.size}{extra})")
     ax.grid(alpha=0.3)
 
 
@@ -200,8 +195,10 @@ def fig_error_histograms(
     labels = list(errors)
     nrows = max(1, int(np.ceil(len(labels) / ncols)))
     ncols = min(ncols, max(1, len(labels)))
-    fig = _figure(3.0 * ncols, 2.4 * nrows)
+    fig = _figure(3.0 * ncols, 2.4 * nrows + 0.4, constrained=False)
     axes = fig.subplots(nrows, ncols, squeeze=False, sharex=True, sharey=True)
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.5 / (2.4 * nrows + 0.4) + 0.04, top=0.93, wspace=0.08)
+    fig.subplots_adjust(hspace=0.5)
     edges = shared_bins([np.asarray(errors[k]) for k in labels], lo_q=0.0, hi_q=98.0)
     edges = edges - edges[0] if edges[0] > 0 else edges
     for idx, ax in enumerate(axes.ravel()):
@@ -210,11 +207,13 @@ def fig_error_histograms(
             continue
         v = np.asarray(errors[labels[idx]], dtype=np.float64)
         v = v[np.isfinite(v)]
-        ax.hist(np.clip(v, edges[0], edges[-1]), bins=edges.tolist(), color=_colors(1)[0], alpha=0.8)
+        counts, _ = np.histogram(np.clip(v, edges[0], edges[-1]), bins=edges)
+        ax.stairs(counts, edges, fill=True, color=_colors(1)[0], alpha=0.8)
         ax.set_title(f"{labels[idx]} (mean {np.mean(v) if v.size else np.nan:.2f} m)", fontsize=9)
         ax.grid(alpha=0.3)
-        if idx // ncols == nrows - 1:
+        if idx + ncols >= len(labels):  # bottom-most panel of its column
             ax.set_xlabel(xlabel)
+            ax.tick_params(labelbottom=True)
         if idx % ncols == 0:
             ax.set_ylabel("fixes")
     return fig

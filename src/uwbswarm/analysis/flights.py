@@ -17,6 +17,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -32,6 +33,8 @@ __all__ = [
     "MethodResult",
     "MethodSpec",
     "analyze_flight",
+    "planned_acceleration_q",
+    "residual_sigma",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -64,6 +67,8 @@ class FlightInput:
         Measured UAV-UAV ranges (simulation only).
     sigma_m : float, m
         Range noise standard deviation assumed by the weighted methods and the CRLB.
+    planned : (P, K, 3) float64, m, optional
+        The planned trajectory (the trackers take their process noise from its accelerations).
     """
 
     environment: str
@@ -77,6 +82,7 @@ class FlightInput:
     authors_fixes: FloatArray | None = None
     inter_ranges: FloatArray | None = None
     sigma_m: float = 0.1
+    planned: FloatArray | None = None
 
     def __post_init__(self) -> None:
         if self.ranges.ndim != 4 or self.ranges.shape[3] != self.anchors.shape[0]:
@@ -123,6 +129,7 @@ class FlightInput:
             self.authors_fixes,
             self.inter_ranges,
             self.sigma_m,
+            self.planned,
         )
 
 
@@ -139,17 +146,19 @@ class MethodSpec:
     description : str
         One sentence for the report captions.
     run : callable
-        ``run(flight) -> (P, C, K, 3)`` fixes in m, NaN where none; or None when not applicable.
+        ``run(flight, cache) -> (P, C, K, 3)`` fixes in m, NaN where none; or None when not applicable.
+        ``cache`` is a dict shared by the methods of one :func:`analyze_flight` call (e.g. the robust fixes
+        that the cooperative solver starts from, the EKF run the smoother reuses).
     """
 
     key: str
     label: str
     description: str
-    run: Callable[[FlightInput], FloatArray | None]
+    run: Callable[[FlightInput, dict[str, Any]], FloatArray | None]
 
 
-def _per_fix(method: str) -> Callable[[FlightInput], FloatArray | None]:
-    def run(flight: FlightInput) -> FloatArray:
+def _per_fix(method: str) -> Callable[[FlightInput, dict[str, Any]], FloatArray | None]:
+    def run(flight: FlightInput, cache: dict[str, Any]) -> FloatArray:
         from uwbswarm.solvers import solve
 
         return solve(flight.anchors, flight.ranges, method=method, sigma=flight.sigma_m).positions
@@ -157,19 +166,63 @@ def _per_fix(method: str) -> Callable[[FlightInput], FloatArray | None]:
     return run
 
 
-def _robust_fixes(flight: FlightInput) -> FloatArray:
-    from uwbswarm.solvers import solve
+def _robust(flight: FlightInput, cache: dict[str, Any]) -> Any:
+    if "robust" not in cache:
+        from uwbswarm.solvers import solve
 
-    return solve(flight.anchors, flight.ranges, method="auto", sigma=flight.sigma_m).positions
+        cache["robust"] = solve(flight.anchors, flight.ranges, method="auto", sigma=flight.sigma_m)
+    return cache["robust"]
 
 
-def _cooperative(flight: FlightInput) -> FloatArray | None:
+def _robust_fixes(flight: FlightInput, cache: dict[str, Any]) -> FloatArray:
+    return np.asarray(_robust(flight, cache).positions, dtype=np.float64)
+
+
+def residual_sigma(flight: FlightInput, cache: dict[str, Any] | None = None) -> FloatArray:
+    """Range noise per channel from the data: the RMS range residual against the robust per-epoch fixes.
+
+    The trackers' measurement variance R should be the second moment of the range error. The residual of
+    every range (the excluded ones included) against the robust fix of its epoch estimates it from each
+    flight's own data, without looking at the truth; heavy-tailed flight data (the real dataset's range
+    errors have a MAD of about 0.15 m but an RMS above 1 m) then gets a filter that does not lock onto its
+    first outliers. ``flight.sigma_m`` is the floor.
+
+    Returns
+    -------
+    (C,) float64, m
+    """
+    fixes = _robust_fixes(flight, cache if cache is not None else {})
+    d = np.linalg.norm(fixes[..., None, :] - flight.anchors, axis=-1)  # (P, C, K, M)
+    e = flight.ranges - d
+    out = np.empty(e.shape[1])
+    for j in range(e.shape[1]):
+        v = e[:, j][np.isfinite(e[:, j])]
+        out[j] = float(np.sqrt(np.mean(v * v))) if v.size else flight.sigma_m
+    return np.maximum(out, flight.sigma_m)
+
+
+def planned_acceleration_q(flight: FlightInput) -> float:
+    """Acceleration PSD of the trackers' constant-velocity model from the planned trajectory.
+
+    The plan is known in advance (it is the authors' truth, not a measurement): its second differences
+    give the typical acceleration a per epoch step; q = mean |a|^2 / 3 per axis (units of m^2 per step^3 when
+    the epochs are trajectory points one step apart). Floored at 1e-3 so that a straight flight keeps a
+    little process noise.
+    """
+    plan = flight.planned if flight.planned is not None else flight.reference.mean(axis=1)
+    if plan.shape[0] < 3:
+        return 1.0
+    acc = np.diff(plan, n=2, axis=0)  # (P - 2, K, 3)
+    return max(float(np.nanmean(acc * acc)), 1e-3)
+
+
+def _cooperative(flight: FlightInput, cache: dict[str, Any]) -> FloatArray | None:
     """Joint solve per point and channel with the measured UAV-UAV ranges, started from the robust fixes."""
     if flight.inter_ranges is None:
         return None
     from uwbswarm.coop import solve_cluster
 
-    start = _robust_fixes(flight)
+    start = _robust_fixes(flight, cache)
     p, c, k = flight.shape
     out = np.full((p, c, k, 3), np.nan)
     for i in range(p):
@@ -182,22 +235,33 @@ def _cooperative(flight: FlightInput) -> FloatArray | None:
                 sigma=flight.sigma_m,
                 loss="huber",
                 covariance="none",
+                # Started at the robust fixes, a few LM steps converge; stop at a 1 um step (far below noise).
+                max_iter=10,
+                tol=1e-6,
             )
             out[i, j] = fix.positions
     return out
 
 
-def _tracked(smooth: bool) -> Callable[[FlightInput], FloatArray | None]:
-    def run(flight: FlightInput) -> FloatArray:
-        from uwbswarm.tracking.track import track_ekf, track_rts
+def _tracked(smooth: bool) -> Callable[[FlightInput, dict[str, Any]], FloatArray | None]:
+    def run(flight: FlightInput, cache: dict[str, Any]) -> FloatArray:
+        from uwbswarm.tracking.track import rts_smooth, run_ekf
 
-        fn = track_rts if smooth else track_ekf
-        p, c, k = flight.shape
-        out = np.full((p, c, k, 3), np.nan)
-        for j in range(c):
-            res = fn(flight.anchors, flight.ranges[:, j], flight.times, sigma=flight.sigma_m, robust=True)
-            out[:, j] = res.positions
-        return out
+        key = "smoother" if smooth else "ekf"
+        if key not in cache:
+            sig = residual_sigma(flight, cache)
+            q = planned_acceleration_q(flight)
+            p, c, k = flight.shape
+            filt = np.full((p, c, k, 3), np.nan)
+            smoothed = np.full((p, c, k, 3), np.nan)
+            for j in range(c):
+                h = run_ekf(
+                    flight.anchors, flight.ranges[:, j], flight.times, sigma=float(sig[j]), q=q, robust=True
+                )
+                filt[:, j] = h.x_filt.reshape(p, k, -1)[..., :3]
+                smoothed[:, j] = rts_smooth(h).positions
+            cache["ekf"], cache["smoother"] = filt, smoothed
+        return np.asarray(cache[key], dtype=np.float64)
 
     return run
 
@@ -317,10 +381,11 @@ def analyze_flight(flight: FlightInput, methods: Sequence[str] | None = None) ->
         raise ConfigError(f"unknown analysis method(s) {bad}; expected some of {list(known)}")
     results: list[MethodResult] = []
     skipped: list[str] = []
+    cache: dict[str, Any] = {}
     for key in keys:
         spec = known[key]
         t0 = time.perf_counter()
-        fixes = spec.run(flight)
+        fixes = spec.run(flight, cache)
         dt = time.perf_counter() - t0
         if fixes is None:
             skipped.append(f"{spec.label}: no measured UAV-UAV ranges in this data")
@@ -328,7 +393,7 @@ def analyze_flight(flight: FlightInput, methods: Sequence[str] | None = None) ->
         results.append(_score(spec, np.asarray(fixes, dtype=np.float64), flight, dt))
     stored = None
     if flight.authors_fixes is not None:
-        spec = MethodSpec("stored", "stored fixes", "the dataset's Position_label fixes", lambda _f: None)
+        spec = MethodSpec("stored", "stored fixes", "the dataset's Position_label fixes", lambda _f, _c: None)
         stored = _score(spec, flight.authors_fixes, flight, 0.0)
     bound = crlb(flight.anchors, flight.reference, sigma=flight.sigma_m).rmse_bound
     return FlightAnalysis(flight, tuple(results), np.asarray(bound, dtype=np.float64), tuple(skipped), stored)

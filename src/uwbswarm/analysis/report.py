@@ -179,11 +179,16 @@ class ReportBuilder:
         Resolution of PNG figures.
     """
 
-    def __init__(self, folder: str | Path, title: str, image_format: str = "png", dpi: int = 110) -> None:
+    def __init__(self, folder: str | Path, title: str, image_format: str = "png", dpi: int = 100) -> None:
         if image_format not in ("png", "svg"):
             raise ConfigError(f"report image format {image_format!r}; expected 'png' or 'svg'")
         self.folder = Path(folder)
-        self.folder.mkdir(parents=True, exist_ok=True)
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ConfigError(
+                f"cannot create the report folder {self.folder}: {err.strerror or err}"
+            ) from err
         self.title = title
         self.image_format = image_format
         self.dpi = dpi
@@ -218,7 +223,7 @@ class ReportBuilder:
             safe = f"{base}_{i}"
         self._names.add(safe)
         path = self.folder / f"{safe}.{self.image_format}"
-        figure.savefig(path, dpi=self.dpi, format=self.image_format, bbox_inches="tight")
+        figure.savefig(path, dpi=self.dpi, format=self.image_format)  # layout="constrained" already fits
         self._figures.append(path)
         section.items.append(FigureItem(filename=path.name, title=title, caption=caption))
         return path

@@ -82,9 +82,11 @@ def _stop_on_sigterm(stop: threading.Event) -> Iterator[None]:
 
 def _summary(summary: RunSummary) -> str:
     median, p99, worst = summary.latency_ms
+    stages = ", ".join(f"{name} {ms:.2f}" for name, ms in summary.stages_ms.items())
     return (
         f"uwbswarm live: {summary.reason} after {summary.elapsed_s:.1f} s: {summary.frames} frames, "
-        f"{summary.fixes} fixes; latency median {median:.2f} ms, p99 {p99:.2f} ms, max {worst:.2f} ms"
+        f"{summary.fixes} fixes; latency median {median:.2f} ms, p99 {p99:.2f} ms, max {worst:.2f} ms; "
+        f"stage medians (ms): {stages}"
     )
 
 
@@ -125,7 +127,7 @@ def _run(args: argparse.Namespace) -> int:
                 record = stack.enter_context(Path(args.record).open("wb", buffering=0))
             except OSError as err:
                 raise DeviceError(f"--record {args.record}: cannot write: {err.strerror}") from err
-        pipeline = Pipeline(sinks, anchors, config, record)
+        pipeline = Pipeline(sinks, anchors, config, record, by_block=args.tags_by_block)
         source = open_source(args.port, baud=args.baud, stall_s=args.stall, clock=pipeline.elapsed)
         stop = threading.Event()
         with _stop_on_sigterm(stop):
@@ -153,6 +155,11 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--screen", action="store_true", help="with --track ekf, also run the robust solver on tracked UAVs"
     )
+    parser.add_argument(
+        "--tags-by-block",
+        action="store_true",
+        help="ANCHOR_FRAME0: tag k is block k, not the block's id byte (needed for the Zhang 2025 captures)",
+    )
     parser.add_argument("--sigma", type=float, default=0.1, help="range standard deviation, m (default 0.1)")
     parser.add_argument("--serve", metavar="[HOST]:PORT", help="serve the live web view (e.g. :8765)")
     parser.add_argument("--record", metavar="FILE", help="write every byte read to a raw capture")
@@ -169,9 +176,11 @@ def register(sub: Any) -> None:
         help="MAVLink message",
     )
     parser.add_argument("--origin", metavar="LAT,LON,HEIGHT", help="geodetic origin of the anchors (for gps)")
-    parser.add_argument("--duration", type=float, help="stop after S seconds")
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
-    parser.add_argument("--stall", type=float, default=1.0, help="report a stall after S s without data")
+    parser.add_argument(
+        "--stall", type=float, default=1.0, metavar="S", help="report a stall after S s of silence"
+    )
     parser.add_argument(
         "--playback", metavar="FIXES", help="serve a finished run (fixes file) instead of PORT"
     )

@@ -1,14 +1,22 @@
-"""One frame's ranges to each UAV's fix: a batched per-epoch solve, then (optionally) the EKF of each UAV.
+"""One frame's ranges to each UAV's fix: a batched robust solve, and the constant-velocity EKF of each UAV.
 
 For a frame with ranges of K tags to M anchors:
 
-1. **solve** all K fixes in one batched call of :func:`uwbswarm.solvers.solve` (``method``, default
-   ``auto``: Gauss-Newton with chi-square fault exclusion). A tag with a live track starts its iteration at
-   the track's predicted position, which saves the linear start and most iterations.
-2. **track** (``--track ekf``): each tag's constant-velocity EKF (:mod:`uwbswarm.tracking`) is predicted to
-   the frame time and updated with that tag's ranges; the published fix is the filtered position and
-   velocity with the filter's covariance. A track starts from the first solved fix; a tag silent for
-   longer than ``max_gap_s`` starts a new track.
+1. **solve** in one batched call of :func:`uwbswarm.solvers.solve` (``method``, default ``auto``:
+   Gauss-Newton with chi-square fault detection and exclusion) the tags that need a per-epoch fix: every
+   tag without tracking (``--track none``, the fix is the output); with tracking, the tags that have no
+   live track yet (the fix starts the track), or every tag with ``screen`` (tracked tags start their
+   iteration at the track's prediction and the filter gets only the ranges the solver kept).
+2. **track** (``--track ekf``, :mod:`uwbswarm.live.tracks`): each tag's filter is predicted to the frame
+   time and updated range by range, each range gated by its normalised innovation; inter-UAV ranges of
+   NODE frames update the reporting UAV against the other's track. The published fix is the filtered
+   position and velocity with the filter's covariance; ``n_used`` counts the ranges the filter accepted and
+   the status is ``ok`` (or ``coasting`` when every range was gated out). A tag silent for longer than
+   ``max_gap_s`` starts a new track.
+
+Solving only to start tracks keeps the cost of a 30-tag frame near a millisecond (the filter's gate does the
+per-range screening); ``screen`` adds the robust solve of every tag to each frame (see
+``benchmarks/bench_live_latency.py --screen``).
 
 The frame time is the device's ``local_time`` when the frame has one (its clock is the ranging clock), else
 the arrival time of the frame's last byte.
@@ -164,6 +172,7 @@ class Estimator:
         t_arrival: float,
         t_device: float | None = None,
         anchor_ids: IntArray | None = None,
+        peers: tuple[tuple[int, int, float], ...] = (),
     ) -> tuple[tuple[TagFix, ...], float, float]:
         """Fixes of the K tags of one frame.
 
@@ -177,6 +186,8 @@ class Estimator:
             The frame's own clock.
         anchor_ids : (M,) int, optional
             Ids used as keys of the ``ranges`` dict of each fix (default 0..M-1).
+        peers : tuple of (tag id, other tag id, range m)
+            Inter-UAV ranges of the frame (used by the filters; the per-epoch solve uses anchors only).
 
         Returns
         -------
@@ -202,7 +213,7 @@ class Estimator:
         if self._tracks is not None:
             # Ranges the robust solver excluded are withheld from the filter too (when it ran).
             use = np.where(solved[:, None], fix.used, np.isfinite(ranges))
-            step = self._tracks.step(tag_ids, t, ranges, fix.positions, fix.covariance, use)
+            step = self._tracks.step(tag_ids, t, ranges, fix.positions, fix.covariance, use, peers)
             positions, covariances, velocities = step.positions, step.covariance, step.velocities
             n_used = step.accepted
             for i in np.flatnonzero(~solved | ~step.started).tolist():

@@ -15,6 +15,7 @@ in :attr:`PipelineStats.frames_without_anchors`.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -79,6 +80,8 @@ class RunSummary:
     elapsed_s : float, s
     frames, fixes : int
     latency_ms : (3,) median, p99 and max of the last-byte-to-publish latency, ms (NaN without frames)
+    stages_ms : dict of str to float
+        Median time of each stage (decode, ranges, solve, track, publish), ms.
     statuses : tuple of LinkStatus
         Every link-state change, in order.
     """
@@ -89,6 +92,7 @@ class RunSummary:
     fixes: int
     latency_ms: tuple[float, float, float]
     statuses: tuple[LinkStatus, ...]
+    stages_ms: dict[str, float] = field(default_factory=dict)
 
 
 class Pipeline:
@@ -105,6 +109,8 @@ class Pipeline:
         Every byte read is written here unchanged (a raw capture for ``replay:``).
     keep_timings : int
         How many per-frame timings :attr:`stats` keeps.
+    by_block : bool
+        Number ANCHOR_FRAME0 tags by block position, not by id byte (:func:`~uwbswarm.live.ranges.frame_ranges`).
     clock : callable returning ``time.perf_counter`` seconds
     """
 
@@ -116,12 +122,14 @@ class Pipeline:
         record: BinaryIO | None = None,
         keep_timings: int = 100_000,
         clock: Callable[[], float] = time.perf_counter,
+        by_block: bool = False,
     ) -> None:
         self.sinks = list(sinks)
         self.config = config if config is not None else EstimatorConfig()
         self._decoder = StreamDecoder()
         self._record = record
         self._keep = keep_timings
+        self._by_block = by_block
         self._clock = clock
         self._t0 = clock()
         self._seq = 0
@@ -191,7 +199,7 @@ class Pipeline:
             return None
         t_ranges = self._clock()
         n_anchors = 8 if self.anchor_positions is None else len(self.anchor_positions)
-        fr = frame_ranges(frame, n_anchors)
+        fr = frame_ranges(frame, n_anchors, self._by_block)
         if fr is None:
             return None
         self._stats.ranging_frames += 1
@@ -202,7 +210,7 @@ class Pipeline:
         t_solve = self._clock()
         device_t = None if fr.local_time_ms is None else fr.local_time_ms / 1000.0
         fixes, solve_s, track_s = self._estimator.estimate(
-            fr.tag_ids, fr.ranges, arrival - self._t0, device_t, self.anchor_ids
+            fr.tag_ids, fr.ranges, arrival - self._t0, device_t, self.anchor_ids, fr.peers
         )
         t_publish = self._clock()
         timing = StageTiming(decode_s, t_solve - t_ranges, solve_s, track_s, 0.0, t_publish - arrival)
@@ -261,8 +269,9 @@ def run_live(
         timer = threading.Timer(duration_s, stop.set)
         timer.daemon = True
         timer.start()
+    events = source.events(stop)
     try:
-        for event in source.events(stop):
+        for event in events:
             if isinstance(event, LinkStatus):
                 statuses.append(event)
                 pipeline.link_status(event)
@@ -273,8 +282,6 @@ def run_live(
             if until_frames is not None and pipeline.stats.ranging_frames >= until_frames:
                 reason = "frames"
                 break
-        else:
-            reason = "ended"
         if stop.is_set():
             reason = (
                 "duration" if duration_s is not None and time.monotonic() - start >= duration_s else "stopped"
@@ -282,12 +289,24 @@ def run_live(
     finally:
         if timer is not None:
             timer.cancel()
+        if hasattr(events, "close"):
+            events.close()  # release the port now, not when the generator is collected
     elapsed = time.monotonic() - start
     end = LinkStatus(pipeline.elapsed(), LinkState.ENDED, source.port, f"run ended ({reason})")
     if not statuses or statuses[-1].state is not LinkState.ENDED:
         statuses.append(end)
         pipeline.link_status(end)
     stats = pipeline.stats
+    stages = {
+        name: float(np.median([getattr(t, name) for t in stats.timings]) * 1e3) if stats.timings else math.nan
+        for name in ("decode", "ranges", "solve", "track", "publish")
+    }
     return RunSummary(
-        reason, elapsed, stats.ranging_frames, stats.fixes, _percentiles(stats.timings), tuple(statuses)
+        reason,
+        elapsed,
+        stats.ranging_frames,
+        stats.fixes,
+        _percentiles(stats.timings),
+        tuple(statuses),
+        stages,
     )

@@ -8,6 +8,7 @@ decoded frame, from the thread that reads the device, so a sink must return quic
 
 from __future__ import annotations
 
+import logging
 import socket
 import time
 from collections.abc import Callable
@@ -28,6 +29,8 @@ from uwbswarm.live.records import (
 )
 
 __all__ = ["NdjsonSink", "Sink", "TerminalTable", "UdpJsonSink", "parse_host_port"]
+
+log = logging.getLogger(__name__)
 
 
 class Sink(Protocol):
@@ -73,14 +76,21 @@ class NdjsonSink:
     def __init__(self, stream: TextIO, anchors: tuple[Any, Any] | None = None, flush: bool = True) -> None:
         self._stream = stream
         self._flush = flush
+        self.broken = False
         if anchors is not None:
             self._write([anchors_record(*anchors)])
 
     def _write(self, records: list[dict[str, Any]]) -> None:
-        if records:
+        if not records or self.broken:
+            return
+        try:
             self._stream.write(b"".join(dumps(r) + b"\n" for r in records).decode())
             if self._flush:
                 self._stream.flush()
+        except BrokenPipeError:
+            # The reader went away (``live --json | head``): stop writing; the other outputs go on.
+            self.broken = True
+            log.warning("JSON output closed by its reader; no more fixes are written there")
 
     def set_anchors(self, ids: Any, positions: Any) -> None:
         """Write an ``anchors`` record: (M,) ids, (M, 3) positions in m."""
@@ -96,7 +106,11 @@ class NdjsonSink:
 
     def close(self) -> None:
         """Flush the stream (the caller owns and closes it)."""
-        self._stream.flush()
+        if not self.broken:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self.broken = True
 
 
 class UdpJsonSink:

@@ -14,7 +14,9 @@ predict over ``dt`` is::
     F P Fᵀ = [[A + dt (B + Bᵀ) + dt² C,  B + dt C], [Bᵀ + dt C,  C]]
     P <- F P Fᵀ + Q,   Q = q [[dt³/3 I, dt²/2 I], [dt²/2 I, dt I]]
 
-and the update with a range z to anchor a, batched over the tags that have it::
+and the update with a range z to anchor a, batched over the tags that have it (an inter-UAV range to
+another UAV j is the same update with j's predicted position as the anchor and its position variance along
+u added to R, ``R = sigma² + uᵀ P_j u``: each node reports its own ranges, so each is used once)::
 
     u  = (p - a) / |p - a|          H = [uᵀ, 0]
     nu = z - |p - a|                innovation
@@ -183,6 +185,48 @@ class TrackBank:
         self._x[s], self._p[s] = x, p
         return accepted
 
+    def _update_peers(
+        self,
+        tag_ids: IntArray,
+        slots: IntArray,
+        live: BoolArray,
+        t: float,
+        peers: tuple[tuple[int, int, float], ...],
+    ) -> IntArray:
+        """Inter-UAV range updates of this frame's live tracks (few per frame: a plain loop)."""
+        accepted = np.zeros(len(slots), dtype=np.int64)
+        row_of = {int(tag): k for k, tag in enumerate(tag_ids.tolist()) if live[k]}
+        for tag, other, z in peers:
+            k = row_of.get(int(tag))
+            j = self._slot.get(int(other))
+            if k is None or j is None or int(other) == int(tag) or not self._live(np.array([j]), t)[0]:
+                continue
+            dt = t - self._t[j]
+            xj, pj = self._x[j], self._p[j]
+            anchor = xj[:3] + dt * xj[3:]  # the other UAV's position predicted to t
+            # Its position covariance predicted to t (the A block of F P Fᵀ + Q).
+            pa = (
+                pj[:3, :3]
+                + dt * (pj[:3, 3:] + pj[3:, :3])
+                + dt * dt * pj[3:, 3:]
+                + self.q * dt**3 / 3.0 * np.eye(3)
+            )
+            i = slots[k]
+            x, p = self._x[i], self._p[i]
+            diff = x[:3] - anchor
+            dist = max(float(np.sqrt(diff @ diff)), _MIN_RANGE_M)
+            h = diff / dist  # H = [uᵀ, 0]
+            nu = z - dist  # innovation
+            pht = p[:, :3] @ h  # P Hᵀ (6,)
+            var = float(h @ pht[:3]) + self.r + float(h @ pa @ h)  # S = H P Hᵀ + sigma² + uᵀ P_j u
+            if nu * nu > self.gate * var:
+                continue  # outside the NIS gate
+            gain = pht / var  # K = P Hᵀ / S
+            self._x[i] = x + gain * nu  # x <- x + K nu
+            self._p[i] = p - np.outer(gain, pht)  # P <- P - K (P Hᵀ)ᵀ
+            accepted[k] += 1
+        return accepted
+
     def step(
         self,
         tag_ids: IntArray,
@@ -191,6 +235,7 @@ class TrackBank:
         fix_positions: FloatArray,
         fix_covariance: FloatArray,
         use: BoolArray | None = None,
+        peers: tuple[tuple[int, int, float], ...] = (),
     ) -> TrackStep:
         """Predict every tag's track to ``t`` and update it with its ranges; start tracks where needed.
 
@@ -204,6 +249,8 @@ class TrackBank:
         fix_covariance : (K, 3, 3) float64, m²
         use : (K, M) bool, optional
             Ranges the filter may use (default: every finite range), e.g. those the robust solver kept.
+        peers : tuple of (tag id, other tag id, range m)
+            Inter-UAV ranges; used for a tag of this frame with a live track when the other UAV has one too.
         """
         slots = self._slots(tag_ids)
         finite = np.isfinite(ranges)
@@ -232,6 +279,8 @@ class TrackBank:
             accepted[live] = acc
             tried = use[live].sum(axis=1)
             self._rejected[s] = np.where((tried >= 4) & (acc == 0), self._rejected[s] + 1, 0)
+            if peers:
+                accepted += self._update_peers(tag_ids, slots, live, t, peers)
         accepted[started] = use[started].sum(axis=1)
         x = self._x[slots]
         known = live | started

@@ -1,15 +1,17 @@
 """Bulk decoding of a whole capture into numpy arrays, for ANCHOR_FRAME0, NODE_FRAME2 and NODE_FRAME3.
 
-The stream decoder walks frames one by one in Python; here every step is one numpy pass over the capture:
+The stream decoder walks frames one by one in Python; here the same greedy walk (a frame is the first
+verified candidate at or after the end of the previous one) is done with numpy passes:
 
-1. find the header pair candidates (``a == 0x55`` then the mark byte);
-2. verify them all at once: the 0xEE tail for ANCHOR_FRAME0; for NODE frames the length field against
-   fixed part + node count x block size + 1, and the sum check from a running byte sum taken modulo 256
-   (``sum(a[p:q]) & 0xFF == (S[q] - S[p]) & 0xFF`` with ``S`` the uint8 cumulative sum);
-3. drop candidates that start inside an earlier accepted frame (a Python loop, run only when two verified
-   candidates overlap, which real captures almost never show);
-4. cut the frames out through a strided window view (one row per frame, no per-byte index array) and read
-   the fields through a structured dtype, decoding int24 with shifts and a sign extension.
+- ANCHOR_FRAME0: back-to-back frames are checked at the 896-byte stride (header pair and 0xEE tail of
+  thousands of frames per numpy call) and only the gaps between such runs are scanned byte by byte; an
+  unbroken run is then read in place through a structured dtype with a strided view (no copy), and the
+  int24 positions through overlapping int32 fields, shifted left and back right to sign-extend bit 23.
+- NODE_FRAME2/3: every header pair is a candidate; the length field must equal fixed part + node count x
+  block size + 1, and the sum check comes from a running byte sum taken modulo 256
+  (``sum(a[p:q]) & 0xFF == (S[q] - S[p]) & 0xFF`` with ``S`` the uint8 cumulative sum); overlaps are resolved
+  by a Python loop only when two verified candidates overlap; heads and blocks are cut out through a strided
+  window view (one row per frame) and read through structured dtypes.
 
 Each decoder considers one frame type; in a capture that mixes types, a frame of another type is simply
 not matched. :func:`ranges_frame` turns a capture into the tidy range table.

@@ -53,6 +53,7 @@ INVALID_ID = 0xFF
 
 # Block k is id, role, 3 x int24 pos, 8 x u16 dis; the whole frame is one struct call (speed, see bench).
 _ANCHOR_STRUCT = struct.Struct("<2x" + "BB3s3s3s8H" * ANCHOR_BLOCKS + "67sI4sHIBB1x")
+_ANCHOR = FrameType.ANCHOR_FRAME0
 _ANCHOR_TRAILER = struct.Struct("<67sI4sHIBB")
 _BLOCK = struct.Struct("<BB3s3s3s8H")
 _DEG = 180.0 / math.pi
@@ -60,6 +61,7 @@ _DEG = 180.0 / math.pi
 # blocks are memoised by their 27 raw bytes; this makes stream decoding of real captures about 5x faster.
 _BLOCK_CACHE: dict[bytes, AnchorTag] = {}
 _BLOCK_CACHE_SIZE = 4096
+_BLOCK_STARTS = range(2, 812, 27)
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,6 +98,13 @@ class AnchorTag:
 
 def _i24(b: bytes) -> int:
     return int.from_bytes(b, "little", signed=True)
+
+
+def _cache_block(raw: bytes) -> AnchorTag:
+    if len(_BLOCK_CACHE) >= _BLOCK_CACHE_SIZE:
+        _BLOCK_CACHE.clear()
+    tag = _BLOCK_CACHE[raw] = _decode_block(raw)
+    return tag
 
 
 def _decode_block(raw: bytes) -> AnchorTag:
@@ -148,19 +157,10 @@ class AnchorFrame0:
     @classmethod
     def decode(cls, data: bytes | bytearray | memoryview, offset: int = 0) -> AnchorFrame0:
         """Decode the frame at ``offset``; raises FrameError on header, tail or truncation."""
-        frame = frame_bytes(data, offset, FrameType.ANCHOR_FRAME0)
+        frame = frame_bytes(data, offset, _ANCHOR)
         v = _ANCHOR_TRAILER.unpack_from(frame, 812)
-        cache = _BLOCK_CACHE
-        blocks = []
-        for k in range(2, 812, 27):
-            raw = frame[k : k + 27]
-            tag = cache.get(raw)
-            if tag is None:
-                tag = _decode_block(raw)
-                if len(cache) >= _BLOCK_CACHE_SIZE:
-                    cache.clear()
-                cache[raw] = tag
-            blocks.append(tag)
+        get = _BLOCK_CACHE.get
+        blocks = [get(frame[k : k + 27]) or _cache_block(frame[k : k + 27]) for k in _BLOCK_STARTS]
         return cls(
             blocks=tuple(blocks),
             reserved0=v[0],

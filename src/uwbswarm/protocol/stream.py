@@ -38,7 +38,13 @@ from uwbswarm.protocol.wire import ANCHOR_TAIL, SPECS, FrameType
 
 __all__ = ["StreamDecoder", "StreamResult", "StreamStats", "decode_stream", "header_candidates"]
 
-_BY_CODE: dict[int, FrameType] = {t.value: t for t in FrameType}
+# Per header code: type, name, fixed length (0 = variable), length bounds, anchor tail rule; plain values
+# because enum attribute access is slow in the per-candidate loop.
+_WALK_INFO: dict[int, tuple[FrameType, str, int, int, int, bool]] = {
+    t.value: (t, t.name, s.fixed_length or 0, s.min_length, s.max_length, t is FrameType.ANCHOR_FRAME0)
+    for t, s in SPECS.items()
+}
+_DECODERS = {t: cls.decode for t, cls in FRAME_CLASSES.items()}
 # Header pairs as little-endian uint16 codes (first byte low): a lookup table makes the scan one numpy pass.
 _PAIR_LUT = np.zeros(1 << 16, dtype=bool)
 for _t in FrameType:
@@ -192,15 +198,14 @@ class StreamDecoder:
         for i, p in enumerate(cands):
             if p < consumed:
                 continue
-            ftype = _BY_CODE[buf[p] << 8 | buf[p + 1]]
-            spec = SPECS[ftype]
-            length = spec.fixed_length
-            if length is None and p + 4 <= n:
+            ftype, name, fixed, lo_len, hi_len, is_anchor = _WALK_INFO[buf[p] << 8 | buf[p + 1]]
+            length = fixed
+            if not fixed and p + 4 <= n:
                 length = buf[p + 2] | buf[p + 3] << 8
-                if not spec.min_length <= length <= spec.max_length:
+                if not lo_len <= length <= hi_len:
                     self._bad_lengths += 1
                     continue
-            if length is None or p + length > n:
+            if not length or p + length > n:
                 if not final:
                     stop = i
                     break
@@ -208,20 +213,20 @@ class StreamDecoder:
                     tail_start = p
                 continue
             end = p + length
-            if ftype is FrameType.ANCHOR_FRAME0:
+            if is_anchor:
                 ok = buf[end - 1] == ANCHOR_TAIL
             else:
                 ok = sum(buf[p : end - 1]) & 0xFF == buf[end - 1]
             if ok:
                 try:
-                    frame = FRAME_CLASSES[ftype].decode(buf, p)
+                    frame = _DECODERS[ftype](buf, p)
                 except FrameError:
                     ok = False  # the check passed by chance but the blocks contradict the length
             if not ok:
                 self._failed += 1
                 continue
             out.append((self._base + p, frame))
-            self._by_type[ftype.name] = self._by_type.get(ftype.name, 0) + 1
+            self._by_type[name] = self._by_type.get(name, 0) + 1
             self._frames += 1
             self._frame_bytes += length
             got += length

@@ -194,6 +194,20 @@ def check_sum(data: bytes | bytearray | memoryview) -> int:
     return sum(data) & 0xFF
 
 
+_INFO: dict[FrameType, tuple[str, int, int, int, int, int, bool]] = {
+    t: (
+        t.name,
+        t.value >> 8,
+        t.value & 0xFF,
+        s.fixed_length or 0,
+        s.min_length,
+        s.max_length,
+        t.name == "ANCHOR_FRAME0",
+    )
+    for t, s in SPECS.items()
+}
+
+
 def frame_bytes(data: bytes | bytearray | memoryview, offset: int, ftype: FrameType) -> bytes:
     """Cut out and verify one frame of type ``ftype`` starting at ``offset``.
 
@@ -205,31 +219,30 @@ def frame_bytes(data: bytes | bytearray | memoryview, offset: int, ftype: FrameT
     FrameError
         Naming the frame type, offset, field and the values found and expected.
     """
-    name = ftype.name
-    spec = SPECS[ftype]
+    # Plain tuple of the type's constants: enum attribute access is slow and this runs once per frame.
+    name, hi, lo, fixed, lo_len, hi_len, is_anchor = _INFO[ftype]
     avail = len(data) - offset
     if offset < 0 or avail < 2:
         raise FrameError(f"{name} at offset {offset}: truncated, {max(avail, 0)} byte(s) left; expected >= 2")
-    if data[offset] != ftype.value >> 8 or data[offset + 1] != ftype.value & 0xFF:
+    if data[offset] != hi or data[offset + 1] != lo:
         raise FrameError(
             f"{name} at offset {offset}: field 'header' is {data[offset]:02X} {data[offset + 1]:02X}; "
             f"expected {ftype.header.hex(' ').upper()}"
         )
-    if spec.fixed_length is not None:
-        length = spec.fixed_length
+    if fixed:
+        length = fixed
     else:
         if avail < 4:
             raise FrameError(f"{name} at offset {offset}: truncated, {avail} byte(s) left; expected >= 4")
         length = data[offset + 2] | data[offset + 3] << 8
-        if not spec.min_length <= length <= spec.max_length:
+        if not lo_len <= length <= hi_len:
             raise FrameError(
-                f"{name} at offset {offset}: field 'length' is {length}; "
-                f"expected {spec.min_length}..{spec.max_length}"
+                f"{name} at offset {offset}: field 'length' is {length}; expected {lo_len}..{hi_len}"
             )
     if avail < length:
         raise FrameError(f"{name} at offset {offset}: truncated, {avail} of {length} byte(s) present")
     frame = bytes(data[offset : offset + length])
-    if ftype is FrameType.ANCHOR_FRAME0:
+    if is_anchor:
         if frame[-1] != ANCHOR_TAIL:
             raise FrameError(
                 f"{name} at offset {offset}: field 'tail' (byte {length - 1}) is 0x{frame[-1]:02X}; "

@@ -6,9 +6,11 @@ condition and channel; seven distances 3-22.4 m outdoors and 3-21 m indoors). Re
 ``benchmarks/bench_error_model_fit.py`` to reproduce them; it prints this table. The fit procedure is in the
 docstring of :mod:`uwbswarm.ranging.fit`.
 
-The flight-level probabilities (:data:`FLIGHT_NLOS_PROBABILITY`, :data:`FLIGHT_STALE_PROBABILITY`) are not
-fitted from the static tests (which have neither): they are set from the dataset notes for the flights, where
-17-25 % of ranges repeat the previous point's value and 14-18 % are off by more than 1 m.
+The flight-level probabilities are not in the static tests: :data:`FLIGHT_STALE_PROBABILITY` is the share of
+ranges equal to the previous point's on the same link in the shared copy's outdoor flights (0.17-0.18 on every
+channel); :data:`FLIGHT_NLOS_PROBABILITY` was set so that, together with the plan deviation of
+:mod:`uwbswarm.sim.zhang_synth`, synthetic flights come close to the real share of ranges more than 1 m from
+the planned distance (14-18 %); ``benchmarks/bench_error_model_fit.py`` prints both side by side.
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ ZHANG_CHANNELS = (2, 3, 4, 5)
 #: Share of flight ranges taken as NLOS (gross positive errors), from the dataset's share > 1 m.
 FLIGHT_NLOS_PROBABILITY = 0.15
 #: Share of flight ranges repeating the previous point's value on the same link.
-FLIGHT_STALE_PROBABILITY = 0.2
+FLIGHT_STALE_PROBABILITY = 0.175
 #: Share of flight ranges missing (the real data has almost none: zero ranges are rare).
 FLIGHT_DROPOUT_PROBABILITY = 0.0
 

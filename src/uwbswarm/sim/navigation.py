@@ -7,7 +7,8 @@ a fix, and the fix is the feedback of the position controller. Feedback modes:
 - ``truth``: the controller sees the true position (the paper's "flights based on ground truth"); the UWB fix
   is still computed, so this gives the positioning error of a well-flown path;
 - ``epoch``: the per-round UWB fix (Gauss-Newton started from the previous fix);
-- ``tracked``: the per-round fix smoothed by a constant-velocity Kalman filter.
+- ``tracked``: a range EKF (:class:`uwbswarm.tracking.ekf.ClusterEkf`, constant velocity, gated sequential
+  updates at the exchange times) on the raw ranges.
 
 Vehicle and controller: the reference ``r(t)`` moves along the planned polyline at the cruise speed; the
 velocity command is ``v_c = v_ref + k_p (r - p_hat)``, saturated at ``max_speed_mps``; the vehicle's velocity
@@ -34,6 +35,7 @@ from uwbswarm.ranging.models import GaussianNoise, RangeErrorModel
 from uwbswarm.sim.scenes import Scene
 from uwbswarm.sim.tiers import TIERS_SIGMA_M, path_length, sample_path, tag_offsets, tdma_schedule
 from uwbswarm.solvers.gauss_newton import solve_gauss_newton
+from uwbswarm.tracking.ekf import ClusterEkf
 
 __all__ = [
     "ClosedLoopResult",
@@ -107,7 +109,7 @@ class ClosedLoopResult:
     truth : (N, 3) float64, m
         True position at the update.
     estimate : (N, 3) float64, m
-        The UWB position estimate (per-epoch fix, or the filtered one for ``tracked``).
+        The UWB position estimate (per-epoch fix, or the EKF's for ``tracked``).
     reference : (N, 3) float64, m
         The moving reference point on the planned path.
     positioning_xy_m, positioning_z_m : (N,) float64, m
@@ -217,33 +219,6 @@ def distance_to_path(points: npt.ArrayLike, waypoints: npt.ArrayLike) -> tuple[F
     return np.linalg.norm(off[:, :2], axis=1), np.abs(off[:, 2])
 
 
-class _CvFilter:
-    """Constant-velocity Kalman filter on 3-D position fixes (x = [p, v]; small and local to the loop)."""
-
-    def __init__(self, p0: FloatArray, sigma_fix_m: float, accel_psd: float) -> None:
-        self.x = np.concatenate([p0, np.zeros(3)])
-        self.P = np.diag([sigma_fix_m**2] * 3 + [1.0] * 3)
-        self.r = sigma_fix_m**2
-        self.q = accel_psd
-
-    def step(self, dt: float, z: FloatArray, r: FloatArray | None = None) -> FloatArray:
-        F = np.eye(6)
-        F[:3, 3:] = dt * np.eye(3)
-        # Q of white acceleration noise of PSD q (continuous white-noise acceleration model).
-        Q = self.q * np.block(
-            [[dt**3 / 3 * np.eye(3), dt**2 / 2 * np.eye(3)], [dt**2 / 2 * np.eye(3), dt * np.eye(3)]]
-        )
-        self.x = F @ self.x  # predict x = F x
-        self.P = F @ self.P @ F.T + Q  # P = F P F^T + Q
-        if np.all(np.isfinite(z)):
-            R = self.r * np.eye(3) if r is None else r  # the fix's own covariance when the solver gives it
-            S = self.P[:3, :3] + R  # S = H P H^T + R, H = [I 0]
-            K = self.P[:, :3] @ np.linalg.inv(S)  # K = P H^T S^-1
-            self.x = self.x + K @ (z - self.x[:3])  # x = x + K (z - H x)
-            self.P = (np.eye(6) - K[:, :3] @ np.eye(3, 6)) @ self.P  # P = (I - K H) P
-        return np.asarray(self.x[:3].copy(), dtype=np.float64)
-
-
 def run_closed_loop(
     scene: Scene,
     waypoints: npt.ArrayLike,
@@ -259,6 +234,7 @@ def run_closed_loop(
     substeps: int = 4,
     gate_base_m: float = 3.0,
     solver: str = "fast",
+    ekf_q: float = 1.0,
 ) -> ClosedLoopResult:
     """Fly a planned path once with UWB feedback (:func:`run_closed_loop_batch` with one run)."""
     return run_closed_loop_batch(
@@ -276,6 +252,7 @@ def run_closed_loop(
         substeps=substeps,
         gate_base_m=gate_base_m,
         solver=solver,
+        ekf_q=ekf_q,
     )[0]
 
 
@@ -295,6 +272,7 @@ def run_closed_loop_batch(
     substeps: int = 4,
     gate_base_m: float = 3.0,
     solver: str = "fast",
+    ekf_q: float = 1.0,
 ) -> tuple[ClosedLoopResult, ...]:
     """Fly a planned path ``runs`` times with UWB feedback, all runs advanced together.
 
@@ -332,6 +310,8 @@ def run_closed_loop_batch(
     solver : "fast" or "solvers"
         The per-round fix: :func:`fast_fixes` (default) or
         :func:`uwbswarm.solvers.gauss_newton.solve_gauss_newton`.
+    ekf_q : float, m^2/s^3
+        Acceleration PSD of the tracking EKF (``tracked`` feedback).
 
     Returns
     -------
@@ -378,8 +358,13 @@ def run_closed_loop_batch(
     fix_prev = p.copy()
     est = p.copy()
     misses = np.zeros(runs)
+    # Tracked feedback: one range EKF per run (uwbswarm.tracking), each tag a constant-velocity track.
+    x0_ekf = np.column_stack([w[0] + offsets, np.zeros((n_tags, 3))])
+    p0_ekf = np.tile(np.diag([0.5**2] * 3 + [0.5**2] * 3), (n_tags, 1, 1))
     filters = (
-        [_CvFilter(w[0].copy(), TIERS_SIGMA_M, 0.5) for _ in range(runs)] if mode is Feedback.TRACKED else []
+        [ClusterEkf(scene.anchors, x0_ekf, p0_ekf, q=ekf_q) for _ in range(runs)]
+        if mode is Feedback.TRACKED
+        else []
     )
     out_truth = np.empty((runs, n, 3))
     out_est = np.empty((runs, n, 3))
@@ -412,16 +397,13 @@ def run_closed_loop_batch(
         x0 = fix_prev[:, None, :] + offsets[None]
         if solver == "solvers":
             res = solve_gauss_newton(scene.anchors, ranges, sigma=sigma_fix, x0=x0)
-            tag_fix, tag_cov = res.positions, res.covariance
+            tag_fix = res.positions
         else:
-            flat_fix, flat_cov = fast_fixes(
-                scene.anchors, ranges.reshape(-1, m), x0.reshape(-1, 3), TIERS_SIGMA_M
-            )
-            tag_fix, tag_cov = flat_fix.reshape(runs, n_tags, 3), flat_cov.reshape(runs, n_tags, 3, 3)
+            flat_fix, _ = fast_fixes(scene.anchors, ranges.reshape(-1, m), x0.reshape(-1, 3), TIERS_SIGMA_M)
+            tag_fix = flat_fix.reshape(runs, n_tags, 3)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows (no tag fixed) stay NaN
             fix = np.nanmean(tag_fix - offsets[None], axis=1)  # (R, 3)
-            cov = np.nanmean(tag_cov, axis=1)
         if plane_z is not None:
             # Coplanar ground anchors cannot tell the two sides of their plane; the UAV flies above them.
             fix[:, 2] = np.where(fix[:, 2] < plane_z, 2 * plane_z - fix[:, 2], fix[:, 2])
@@ -431,9 +413,22 @@ def run_closed_loop_batch(
         misses = np.where(ok, 0, misses + 1)
         fix_prev = np.where(ok[:, None], fix, fix_prev)
         if filters:
-            for r_i, f in enumerate(filters):
-                r_cov = cov[r_i] if ok[r_i] and np.all(np.isfinite(cov[r_i])) else None
-                est[r_i] = f.step(dt, fix[r_i] if ok[r_i] else np.full(3, np.nan), r_cov)
+            for r_i, ekf in enumerate(filters):
+                t_prev = 0.0
+                for s_i in range(per_round):  # sequential range updates at the exchange times
+                    z = ranges[r_i, ini[s_i], rsp[s_i]]
+                    ekf.predict(slot_t[s_i] - t_prev)
+                    t_prev = slot_t[s_i]
+                    if np.isfinite(z):
+                        ekf.update_anchor(int(ini[s_i]), int(rsp[s_i]), float(z), TIERS_SIGMA_M)
+                ekf.predict(dt - t_prev)
+                if plane_z is not None:
+                    # The same two-sided ambiguity as for the fixes: keep every track above the anchors.
+                    zi = np.arange(n_tags) * 6 + 2
+                    below = ekf.x[zi] < plane_z
+                    ekf.x[zi] = np.where(below, 2 * plane_z - ekf.x[zi], ekf.x[zi])
+                    ekf.x[zi + 3] = np.where(below, -ekf.x[zi + 3], ekf.x[zi + 3])
+                est[r_i] = (ekf.state[:, :3] - offsets).mean(axis=0)
         else:
             est = fix_prev.copy()
         out_truth[:, k] = p

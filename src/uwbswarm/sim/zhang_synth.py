@@ -3,8 +3,10 @@
 :func:`simulate_zhang_campaign` reproduces the whole measurement campaign with known truth:
 
 - four flights (straight and climb outdoors, circle and disperse indoors), 7 UAVs x 30 points, channels 2..5;
-  at each point and channel the UAV hovers near its planned point (``hover_sigma_m`` per axis, fresh per
-  channel since the channels were captured about 10.8 s apart); the anchor ranges come from the fitted error
+  the UAVs do not sit on their planned points: each (point, UAV) is displaced by a bias plus Gaussian
+  deviation fitted from the real flights (:data:`PLAN_DEVIATION`, :func:`fit_plan_deviation`), the same for
+  all channels, plus a small per-channel hover jitter (``hover_sigma_m``; the channels were captured about
+  10.8 s apart); the anchor ranges come from the fitted error
   model of that environment and channel (:func:`~uwbswarm.ranging.zhang.zhang_error_model`: bias trend,
   distance-dependent noise, per-link offsets, NLOS excess, stale repeats along the points, 1 cm steps);
 - measured UAV-UAV ranges (which the real dataset lacks): the same channel's LOS model on the true pairwise
@@ -54,11 +56,14 @@ from uwbswarm.sim.scenes import ZhangFlight, planned_flight, zhang_scene
 from uwbswarm.solvers.linear import solve_anchor_ref_lls
 
 __all__ = [
+    "PLAN_DEVIATION",
+    "PlanDeviation",
     "StaticTest",
     "SyntheticDataset",
     "SyntheticFlight",
     "ZhangCampaign",
     "campaign_to_dataset",
+    "fit_plan_deviation",
     "simulate_zhang_campaign",
     "write_synthetic_dataset",
 ]
@@ -74,6 +79,65 @@ _CAPTURE_BYTES = 81920
 _POINT_GAP_S = 10.8
 _INTER_NLOS_PROBABILITY = 0.03
 _SITE = {ZhangEnvironment.OUTDOOR: Site.OUTDOOR, ZhangEnvironment.INDOOR: Site.INDOOR}
+
+
+@dataclass(frozen=True, slots=True)
+class PlanDeviation:
+    """Where the UAVs really were relative to the plan: ``planned + bias + N(0, diag(sigma^2))``.
+
+    Attributes
+    ----------
+    bias_m : (3,) tuple, m
+    sigma_m : (3,) tuple, m
+    """
+
+    bias_m: tuple[float, float, float]
+    sigma_m: tuple[float, float, float]
+
+
+#: Fitted by :func:`fit_plan_deviation` on the shared copy's outdoor flights (``benchmarks/
+#: bench_error_model_fit.py`` prints it): robust fixes from all 32 ranges of a point (8 anchors x 4 channels)
+#: sit below the plan by 0.6-1.0 m with 0.35 m horizontal spread. The indoor flights' measurements are not in
+#: the shared copy; they use the mean of the outdoor ones.
+PLAN_DEVIATION: dict[ZhangFlight, PlanDeviation] = {
+    ZhangFlight.STRAIGHT: PlanDeviation((-0.10, 0.10, -0.56), (0.34, 0.34, 0.45)),
+    ZhangFlight.CLIMB: PlanDeviation((0.01, 0.06, -1.02), (0.35, 0.31, 0.90)),
+    ZhangFlight.CIRCLE: PlanDeviation((-0.05, 0.08, -0.79), (0.35, 0.33, 0.68)),
+    ZhangFlight.DISPERSE: PlanDeviation((-0.05, 0.08, -0.79), (0.35, 0.33, 0.68)),
+}
+
+
+def fit_plan_deviation(
+    anchors_m: npt.ArrayLike, planned_m: npt.ArrayLike, ranges_m: Sequence[npt.ArrayLike]
+) -> PlanDeviation:
+    """Fit a :class:`PlanDeviation` from a real flight.
+
+    Each (point, UAV) is fixed from the ranges of every channel together with the robust solver
+    (:func:`uwbswarm.solvers.solve`, ``method="robust"``: IRLS with fault exclusion, so NLOS and stale
+    ranges are down-weighted); the bias is the per-axis median of fix minus plan and the sigma the per-axis
+    normal-scaled MAD.
+
+    Parameters
+    ----------
+    anchors_m : (M, 3) float, m
+    planned_m : (P, K, 3) float, m
+    ranges_m : sequence of (P, K, M) float arrays, m
+        One per channel.
+    """
+    from scipy import stats as sps
+
+    from uwbswarm.solvers import solve
+
+    a = np.asarray(anchors_m, dtype=np.float64)
+    r = np.concatenate([np.asarray(x, dtype=np.float64) for x in ranges_m], axis=-1)
+    fixes = solve(np.tile(a, (len(ranges_m), 1)), r, method="robust").positions
+    dev = (fixes - np.asarray(planned_m, dtype=np.float64)).reshape(-1, 3)
+    dev = dev[np.isfinite(dev).all(axis=1)]
+    bias = np.median(dev, axis=0)
+    sigma = sps.median_abs_deviation(dev, axis=0, scale="normal")
+    return PlanDeviation(
+        (float(bias[0]), float(bias[1]), float(bias[2])), (float(sigma[0]), float(sigma[1]), float(sigma[2]))
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -240,6 +304,7 @@ def _simulate_flight(
     rng: np.random.Generator,
     channels: Sequence[int],
     hover_sigma_m: float,
+    plan_deviation: bool,
     nlos_probability: float | None,
     stale_probability: float | None,
 ) -> SyntheticFlight:
@@ -253,8 +318,10 @@ def _simulate_flight(
     inter: dict[int, FloatArray] = {}
     p_nlos = FLIGHT_NLOS_PROBABILITY if nlos_probability is None else nlos_probability
     stale = FLIGHT_STALE_PROBABILITY if stale_probability is None else stale_probability
+    dev = PLAN_DEVIATION[flight] if plan_deviation else PlanDeviation((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    where = planned + np.asarray(dev.bias_m) + rng.standard_normal(planned.shape) * np.asarray(dev.sigma_m)
     for c in channels:
-        t = planned + rng.normal(0.0, hover_sigma_m, planned.shape)
+        t = where + rng.normal(0.0, hover_sigma_m, planned.shape)
         t[..., 2] = np.maximum(t[..., 2], 0.05)
         true_r = scene.true_ranges(t)
         model = zhang_error_model(env, c, nlos_probability=0.0, stale_probability=stale)
@@ -326,7 +393,8 @@ def simulate_zhang_campaign(
     quick: bool = False,
     flights: Sequence[str | ZhangFlight] | None = None,
     channels: Sequence[int] = ZHANG_CHANNELS,
-    hover_sigma_m: float = 0.15,
+    hover_sigma_m: float = 0.05,
+    plan_deviation: bool = True,
     nlos_probability: float | None = None,
     stale_probability: float | None = None,
     static: bool = True,
@@ -344,7 +412,10 @@ def simulate_zhang_campaign(
         Default all four.
     channels : sequence of int
     hover_sigma_m : float, m
-        Per-axis deviation of the true hover point from the plan.
+        Per-axis hover jitter between the channels of one point.
+    plan_deviation : bool
+        Displace the UAVs from the plan as fitted from the real flights (:data:`PLAN_DEVIATION`); False puts
+        them on the plan (up to the hover jitter).
     nlos_probability, stale_probability : float, optional
         Override the flight-level shares (defaults in :mod:`uwbswarm.ranging.zhang`).
     static : bool
@@ -353,7 +424,8 @@ def simulate_zhang_campaign(
     rng, seed_value = _rng(seed)
     names = [ZhangFlight.parse(f) for f in (flights if flights is not None else list(ZhangFlight))]
     sims = tuple(
-        _simulate_flight(f, rng, channels, hover_sigma_m, nlos_probability, stale_probability) for f in names
+        _simulate_flight(f, rng, channels, hover_sigma_m, plan_deviation, nlos_probability, stale_probability)
+        for f in names
     )
     tests = _simulate_static(rng, 1 if quick else 10, 12 if quick else 92, channels) if static else []
     return ZhangCampaign(flights=sims, static=tuple(tests), seed=seed_value)

@@ -39,7 +39,14 @@ from uwbswarm.solvers.gauss_newton import (
     starting_points,
 )
 from uwbswarm.solvers.linear import linear_initial
-from uwbswarm.solvers.result import FixResult, FixStatus, Problem, finish, model_distances, prepare
+from uwbswarm.solvers.result import (
+    FixResult,
+    FixStatus,
+    Problem,
+    finish,
+    model_distances,
+    prepare,
+)
 
 __all__ = ["LOSS_CONSTANTS", "Loss", "loss_weights", "solve_robust"]
 
@@ -135,6 +142,19 @@ def _gn_cost(sub: Problem, x0: FloatArray | None, max_iter: int, tol: float) -> 
     return x, cost
 
 
+def _msac_score(res: FloatArray, sigma: FloatArray, c2: float, asymmetric: bool) -> FloatArray:
+    """Truncated-quadratic consensus cost ``sum min(z^2, c^2)`` over the present ranges (NaN = absent).
+
+    With ``asymmetric`` a negative residual (a range shorter than predicted, which NLOS cannot cause) is never
+    truncated.
+    """
+    z2 = (res / sigma) ** 2
+    cut = np.minimum(z2, c2)
+    if asymmetric:
+        cut = np.where(res < 0.0, z2, cut)
+    return np.asarray(np.nansum(cut, axis=-1), dtype=np.float64)
+
+
 def _exclude(
     prob: Problem,
     rows: npt.NDArray[np.int64],
@@ -144,75 +164,95 @@ def _exclude(
     max_iter: int,
     tol: float,
 ) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
-    """Fault exclusion for the fixes ``rows``: return positions, used masks and whether a subset passed."""
+    """Fault exclusion for the fixes ``rows``: return positions, used masks and whether a subset passed.
+
+    Levels k = 1, 2, ... ranges left out; at each level every subset is solved (batched) and a fix is
+    accepted at the first level where some subset passes the chi-square test; the passing subset with the
+    lowest chi-square wins. Fixes that never pass keep the candidate with the lowest truncated-quadratic
+    cost over all their ranges.
+    """
     dims, m = prob.dims, prob.m
+    if m > 10:
+        return _exclude_greedy(prob, rows, x_full, alpha, asymmetric, max_iter, tol)
     valid = prob.valid[rows]
     n = valid.sum(axis=1)
     out_x = x_full.copy()
     out_used = valid.copy()
     passed = np.zeros(len(rows), dtype=bool)
-    best_score = np.full(len(rows), np.inf)
+    fallback = np.full(len(rows), np.inf)
     min_keep = dims + 2
+    c2 = float(chi2.ppf(1.0 - alpha, 1))
     pending = np.flatnonzero(n > min_keep)
-    if m <= 10:
-        for k in range(1, m - min_keep + 1):
-            pending = pending[n[pending] - k >= min_keep]
-            if len(pending) == 0:
-                break
-            combos = np.array(list(itertools.combinations(range(m), k)), dtype=np.int64)
-            drop = np.zeros((len(combos), m), dtype=bool)
-            drop[np.arange(len(combos))[:, None], combos] = True
-            # Only subsets that leave out ranges actually present.
-            vsel = valid[pending][:, None, :]
-            real = (drop[None, :, :] <= vsel).all(axis=2)  # (P, C)
-            pi, ci = np.nonzero(real)
-            cand_valid = vsel[pi, 0, :] & ~drop[ci]
-            sub = _sub(prob, rows[pending[pi]], cand_valid)
-            x, cost = _gn_cost(sub, x_full[pending[pi]], max_iter, tol)
-            dof = cand_valid.sum(axis=1) - dims
-            ok = cost <= chi2.ppf(1.0 - alpha, np.maximum(dof, 1))
-            if asymmetric:  # a left-out range should look NLOS: longer than the subset fix predicts
-                left = drop[ci] & vsel[pi, 0, :]
-                res = np.nan_to_num(prob.d[rows[pending[pi]]]) - model_distances(sub, x)
-                sig = np.nan_to_num(prob.sigma[rows[pending[pi]]], nan=1.0)
-                ok &= ~(left & (res < -3.0 * sig)).any(axis=1)
-            # Robust score over all the fix's ranges, for the fallback when nothing passes.
-            full_res = np.where(vsel[pi, 0, :], prob.d[rows[pending[pi]]] - model_distances(sub, x), np.nan)
-            score = _tukey_cost(full_res, prob.sigma[rows[pending[pi]]])
-            score = np.where(np.isfinite(x).all(axis=1), score, np.inf)
-            key = np.where(ok, cost, np.inf)
-            for j in range(len(pi)):  # small loops over candidates; arrays above did the heavy work
-                f = pending[pi[j]]
-                if ok[j] and (not passed[f] or key[j] < best_score[f]):
-                    passed[f] = True
-                    best_score[f] = key[j]
-                    out_x[f] = x[j]
-                    out_used[f] = cand_valid[j]
-                elif not passed[f] and score[j] < best_score[f]:
-                    best_score[f] = score[j]
-                    out_x[f] = x[j]
-                    out_used[f] = cand_valid[j]
-            pending = pending[~passed[pending]]
-    else:
-        used = valid.copy()
-        for _ in range(m - min_keep):
-            pending = pending[used[pending].sum(axis=1) > min_keep]
-            if len(pending) == 0:
-                break
-            sub = _sub(prob, rows[pending], used[pending])
-            x = out_x[pending]
-            r = np.where(used[pending], sub.d - model_distances(sub, x), np.nan) / sub.sigma
-            worst = np.nanargmax(r if asymmetric else np.abs(r), axis=1)
-            used[pending, worst] = False
-            sub = _sub(prob, rows[pending], used[pending])
-            x, cost = _gn_cost(sub, x, max_iter, tol)
-            dof = used[pending].sum(axis=1) - dims
-            ok = cost <= chi2.ppf(1.0 - alpha, np.maximum(dof, 1))
-            out_x[pending] = x
-            out_used[pending] = used[pending]
-            passed[pending] = ok
-            pending = pending[~ok]
+    for k in range(1, m - min_keep + 1):
+        pending = pending[n[pending] - k >= min_keep]
+        if len(pending) == 0:
+            break
+        combos = np.array(list(itertools.combinations(range(m), k)), dtype=np.int64)
+        drop = np.zeros((len(combos), m), dtype=bool)
+        drop[np.arange(len(combos))[:, None], combos] = True
+        vsel = valid[pending]
+        real = ~(drop[None, :, :] & ~vsel[:, None, :]).any(axis=2)  # (P, C): only drop ranges present
+        pi, ci = np.nonzero(real)
+        fix = rows[pending[pi]]
+        cand_valid = vsel[pi] & ~drop[ci]
+        sub = _sub(prob, fix, cand_valid)
+        x, cost = _gn_cost(sub, x_full[pending[pi]], max_iter, tol)
+        kept = cand_valid.sum(axis=1)
+        ok = cost <= chi2.ppf(1.0 - alpha, np.maximum(kept - dims, 1))
+        res_all = np.where(vsel[pi], prob.d[fix] - model_distances(sub, np.nan_to_num(x)), np.nan)
+        if asymmetric:  # a left-out range should look NLOS: longer than the subset fix predicts
+            left = drop[ci] & vsel[pi]
+            ok &= ~(left & (res_all < -3.0 * prob.sigma[fix])).any(axis=1)
+        score = np.where(np.isfinite(cost), _msac_score(res_all, prob.sigma[fix], c2, asymmetric), np.inf)
+        key = np.where(ok, cost, np.inf)
+        # Best passing candidate per fix, else best fallback score (vectorised group-by over pi).
+        for values, chosen_ok in ((key, True), (score, False)):
+            order = np.lexsort((values, pi))
+            first = order[np.r_[True, pi[order][1:] != pi[order][:-1]]]
+            f = pending[pi[first]]
+            if chosen_ok:
+                take = np.isfinite(values[first])
+                passed[f[take]] = True
+            else:
+                take = ~passed[f] & (values[first] < fallback[f])
+                fallback[f[take]] = values[first][take]
+            out_x[f[take]] = x[first[take]]
+            out_used[f[take]] = cand_valid[first[take]]
+        pending = pending[~passed[pending]]
     return out_x, out_used, passed
+
+
+def _exclude_greedy(
+    prob: Problem,
+    rows: npt.NDArray[np.int64],
+    x_full: FloatArray,
+    alpha: float,
+    asymmetric: bool,
+    max_iter: int,
+    tol: float,
+) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """M > 10: drop the range with the worst (positive, if asymmetric) residual and re-solve, repeatedly."""
+    dims, m = prob.dims, prob.m
+    used = prob.valid[rows].copy()
+    out_x = x_full.copy()
+    passed = np.zeros(len(rows), dtype=bool)
+    pending = np.arange(len(rows))
+    for _ in range(m - dims - 2):
+        pending = pending[used[pending].sum(axis=1) > dims + 2]
+        if len(pending) == 0:
+            break
+        sub = _sub(prob, rows[pending], used[pending])
+        r = np.where(used[pending], sub.d - model_distances(sub, np.nan_to_num(out_x[pending])), np.nan)
+        r = r / sub.sigma
+        worst = np.nanargmax(r if asymmetric else np.abs(r), axis=1)
+        used[pending, worst] = False
+        sub = _sub(prob, rows[pending], used[pending])
+        x, cost = _gn_cost(sub, out_x[pending], max_iter, tol)
+        ok = cost <= chi2.ppf(1.0 - alpha, np.maximum(used[pending].sum(axis=1) - dims, 1))
+        out_x[pending] = x
+        passed[pending] = ok
+        pending = pending[~ok]
+    return out_x, used, passed
 
 
 def solve_robust(

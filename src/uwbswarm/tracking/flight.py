@@ -1,0 +1,337 @@
+"""Whole-flight robust smoothing with range-bias self-calibration: the real-data pipeline.
+
+One batch problem over all N epochs, K UAVs and C channels of a flight:
+
+* unknowns: positions and velocities of every UAV at every epoch, and (``bias="device"``) one range offset
+  per anchor and channel and one per UAV tag and channel (UWB antenna delays are per device and per
+  channel), or (``bias="anchor"``) one per anchor, or none;
+* range rows: ``(|p[n,k] - a_m| + b_m + c_k - z) / s`` for every finite range, robust Cauchy weights
+  (constant 2.385, 95 % Gaussian efficiency) with the scale ``s`` re-estimated from the residuals' median
+  absolute deviation during the first iterations (an M-estimator with concomitant scale: the data set its own
+  noise level, no constant is tuned to it);
+* inter-UAV rows (optional): ``(|p[n,i] - p[n,j]| - z) / s``, same weights;
+* motion rows: the constant-velocity prior between consecutive epochs whitened by ``Q(dt)^-1/2`` (linear,
+  so its Jacobian is built once);
+* bias prior rows: ``b / bias_sigma`` (``bias_sigma`` defaults to 0.1 m, the LinkTrack ranging accuracy the
+  solvers use as their default sigma). It fixes the gauge (adding a constant to every anchor offset and
+  subtracting it from every tag offset changes no range) and keeps offsets that the geometry cannot
+  separate from position (e.g. height in a constant-height flight) near zero.
+
+Before solving, ranges that repeat the previous epoch's value on the same link and channel exactly are
+dropped as stale: a moving UAV cannot keep a centimetre-quantised range identical from one point to the
+next, and the Zhang 2025 data repeat 17-25 % of their ranges that way.
+
+The problem is solved by Gauss-Newton with IRLS on the sparse normal equations (SuperLU); it starts from
+per-epoch robust fixes of :func:`uwbswarm.solvers.solve` on the channel-fused ranges, interpolated over
+epochs without a fix.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+import numpy.typing as npt
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from uwbswarm.errors import ConfigError, GeometryError
+from uwbswarm.solvers import DEFAULT_SIGMA_M, LOSS_CONSTANTS, Loss, solve
+from uwbswarm.tracking.models import DEFAULT_Q, cv_process_noise
+
+__all__ = ["BiasModel", "FlightTrack", "stale_mask", "track_flight"]
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+#: Cauchy constant in robust-scale units (95 % efficiency on Gaussian noise).
+CAUCHY_C = float(LOSS_CONSTANTS[Loss.CAUCHY])
+#: Iterations during which the robust scale is re-estimated, then frozen so the iteration converges.
+_SCALE_ITERATIONS = 5
+_MAD_TO_SIGMA = 1.4826
+_MIN_RANGE_M = 1e-9
+
+
+class BiasModel(StrEnum):
+    """Range offsets estimated with the flight: ``none``, ``anchor`` (one per anchor), ``device`` (one per
+    anchor and channel plus one per tag and channel)."""
+
+    NONE = "none"
+    ANCHOR = "anchor"
+    DEVICE = "device"
+
+
+@dataclass(frozen=True, slots=True)
+class FlightTrack:
+    """Result of :func:`track_flight`.
+
+    Attributes
+    ----------
+    positions : (N, K, 3) float, m
+    velocities : (N, K, 3) float, m per time unit of ``times``
+    covariance : (N, K, 3, 3) float, m^2
+        Position covariance from the final weighted normal matrix (NaN when not computed).
+    anchor_bias : (C, M) float, m
+        Estimated range offset per channel and anchor (0 where not estimated).
+    tag_bias : (C, K) float, m
+    range_scale : float, m
+        Robust scale of the range residuals.
+    stale : (N, K, C, M) bool
+        Ranges dropped as stale.
+    weights : (N, K, C, M) float
+        Final Cauchy weights (NaN where no range was used).
+    iterations : int
+    converged : bool
+    """
+
+    positions: FloatArray
+    velocities: FloatArray
+    covariance: FloatArray
+    anchor_bias: FloatArray
+    tag_bias: FloatArray
+    range_scale: float
+    stale: BoolArray
+    weights: FloatArray
+    iterations: int
+    converged: bool
+
+
+def stale_mask(ranges: npt.ArrayLike) -> BoolArray:
+    """Ranges equal to the previous epoch's on the same link (axis 0 is time), as a bool array."""
+    r = np.asarray(ranges, dtype=np.float64)
+    out = np.zeros(r.shape, dtype=bool)
+    out[1:] = np.isfinite(r[1:]) & (r[1:] == r[:-1])
+    return out
+
+
+def _initial_positions(anchors: FloatArray, r: FloatArray) -> FloatArray:
+    n, k, c, m = r.shape
+    fused = r.reshape(n, k, c * m)
+    fixes = solve(np.tile(anchors, (c, 1)), fused, method="robust", loss="cauchy").positions
+    t = np.arange(n)
+    for u in range(k):
+        ok = np.all(np.isfinite(fixes[:, u]), axis=1)
+        if not np.any(ok):
+            raise GeometryError(f"UAV {u} has no per-epoch fix in {n} epochs; cannot start the flight solve")
+        for axis in range(3):
+            fixes[:, u, axis] = np.interp(t, t[ok], fixes[ok, u, axis])
+    return np.asarray(fixes, dtype=np.float64)
+
+
+def _motion_rows(times: FloatArray, k: int, q: float, n_pos: int, n_x: int) -> sp.csr_matrix:
+    """Whitened CV prior rows (6 (N-1) K, n_x): ``W [p1 - p0 - dt v0; v1 - v0]`` with ``W = chol(Q)^-1``."""
+    rows, cols, vals = [], [], []
+    eye, zero = np.eye(3), np.zeros((3, 3))
+    row0 = 0
+    for e in range(times.size - 1):
+        dt = max(float(times[e + 1] - times[e]), 1e-6)
+        w = np.linalg.inv(np.linalg.cholesky(cv_process_noise(dt, q)))
+        blocks = (
+            np.vstack([-eye, zero]),
+            np.vstack([-dt * eye, -eye]),
+            np.vstack([eye, zero]),
+            np.vstack([zero, eye]),
+        )
+        for u in range(k):
+            p0, p1 = 3 * (e * k + u), 3 * ((e + 1) * k + u)
+            for base, blk in zip((p0, n_pos + p0, p1, n_pos + p1), blocks, strict=True):
+                wb = w @ blk  # (6, 3)
+                ii, jj = np.nonzero(wb)
+                rows.append(row0 + ii)
+                cols.append(base + jj)
+                vals.append(wb[ii, jj])
+            row0 += 6
+    if not rows:
+        return sp.csr_matrix((0, n_x))
+    return sp.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(row0, n_x)
+    )
+
+
+def track_flight(
+    anchors: npt.ArrayLike,
+    ranges: npt.ArrayLike,
+    times: npt.ArrayLike | None = None,
+    inter_ranges: npt.ArrayLike | None = None,
+    *,
+    q: float = DEFAULT_Q,
+    bias: BiasModel | str = BiasModel.DEVICE,
+    bias_sigma: float = DEFAULT_SIGMA_M,
+    drop_stale: bool = True,
+    smooth: bool = True,
+    max_iter: int = 50,
+    tol: float = 1e-6,
+    covariance: bool = True,
+) -> FlightTrack:
+    """Robust whole-flight smoothing with bias self-calibration (see the module docstring).
+
+    Parameters
+    ----------
+    anchors : (M, 3) float, m
+    ranges : (N, K, C, M) or (N, K, M) float, m
+        Anchor ranges per epoch, UAV, channel and anchor; NaN (or <= 0) where missing. To smooth each
+        channel on its own (``--channels each``), call once per channel with ``ranges[:, :, c]``.
+    times : (N,) float, optional
+        Epoch times (s, or any unit: ``q`` is per that unit). Default ``0, 1, ..., N-1`` (one unit per
+        epoch, as for the Zhang 2025 trajectory points).
+    inter_ranges : (N, K, K) float, m, optional
+        Measured UAV-UAV ranges (upper triangle used; never derived distances).
+    q : float
+        CV acceleration PSD, m^2 per time unit cubed (default 1: velocity changes of 1 m per unit).
+    bias : {"none", "anchor", "device"}
+    bias_sigma : float, m
+        Prior standard deviation of each offset.
+    drop_stale : bool
+    smooth : bool
+        Include the motion prior (False: independent epochs, still jointly calibrated).
+    max_iter, tol : int, float (m)
+    covariance : bool
+        Compute position covariances (one sparse solve per epoch; NaN when False).
+
+    Returns
+    -------
+    FlightTrack
+    """
+    a = np.asarray(anchors, dtype=np.float64)
+    r = np.asarray(ranges, dtype=np.float64)
+    if r.ndim == 3:
+        r = r[:, :, None, :]
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise GeometryError(f"anchors have shape {a.shape}; expected (M, 3)")
+    if r.ndim != 4 or r.shape[3] != a.shape[0]:
+        raise GeometryError(f"ranges have shape {np.shape(ranges)}; expected (N, K, C, {a.shape[0]})")
+    n, k, c, m = r.shape
+    t = np.arange(n, dtype=np.float64) if times is None else np.asarray(times, dtype=np.float64)
+    if t.shape != (n,) or np.any(np.diff(t) < 0):
+        raise GeometryError(f"times have shape {t.shape}; expected non-decreasing ({n},)")
+    try:
+        bmodel = BiasModel(str(bias).lower())
+    except ValueError as err:
+        raise ConfigError(f"unknown bias model {bias!r}; expected none, anchor or device") from err
+    if bias_sigma <= 0 or q <= 0:
+        raise ConfigError(f"bias_sigma and q must be > 0; got {bias_sigma} and {q}")
+    stale = stale_mask(r) if drop_stale else np.zeros(r.shape, dtype=bool)
+    r = np.where(stale | ~(r > 0), np.nan, r)
+    x0 = _initial_positions(a, r)
+    en, ek, ec, em = np.nonzero(np.isfinite(r))
+    z = r[en, ek, ec, em]
+    n_pos = 3 * n * k
+    n_vel = n_pos if smooth else 0
+    if bmodel is BiasModel.DEVICE:
+        n_b, bcols = c * m + c * k, [ec * m + em, c * m + ec * k + ek]
+    elif bmodel is BiasModel.ANCHOR:
+        n_b, bcols = m, [em]
+    else:
+        n_b, bcols = 0, []
+    n_x = n_pos + n_vel + n_b
+    ii = jj = zi = np.zeros(0)
+    if inter_ranges is not None:
+        qq = np.asarray(inter_ranges, dtype=np.float64)
+        if qq.shape != (n, k, k):
+            raise GeometryError(f"inter_ranges have shape {qq.shape}; expected ({n}, {k}, {k})")
+        en_i, ii, jj = np.nonzero(np.triu(np.isfinite(qq) & (qq > 0), 1))
+        zi = qq[en_i, ii, jj]
+        ii, jj = en_i * k + ii, en_i * k + jj
+    x = np.zeros(n_x)
+    x[:n_pos] = x0.ravel()
+    if smooth and n > 1:
+        x[n_pos : 2 * n_pos] = np.gradient(x0, t, axis=0).ravel() if np.all(np.diff(t) > 0) else 0.0
+    motion = _motion_rows(t, k, q, n_pos, n_x) if smooth else sp.csr_matrix((0, n_x))
+    h_motion = (motion.T @ motion).tocsc()
+    prior = np.concatenate([np.full(n_pos + n_vel, 1e-9), np.full(n_b, 1.0 / bias_sigma**2)])
+    pidx = 3 * (en * k + ek)
+    scale, converged, it, w = 1.0, False, 0, np.ones(z.size + zi.size)
+    h = sp.csc_matrix((n_x, n_x))
+    while it < max_iter:
+        it += 1
+        p = x[:n_pos].reshape(-1, 3)
+        diff = p[en * k + ek] - a[em]
+        d = np.maximum(np.linalg.norm(diff, axis=1), _MIN_RANGE_M)
+        offs = sum((x[n_pos + n_vel + bc] for bc in bcols), np.zeros(z.size))
+        di = p[ii.astype(np.int64)] - p[jj.astype(np.int64)]
+        dd = np.maximum(np.linalg.norm(di, axis=1), _MIN_RANGE_M)
+        res = np.concatenate([d + offs - z, dd - zi])  # range residuals (m)
+        if it <= _SCALE_ITERATIONS:
+            scale = max(_MAD_TO_SIGMA * float(np.median(np.abs(res - np.median(res)))), 1e-3)
+        w = 1.0 / (1.0 + (res / (CAUCHY_C * scale)) ** 2)  # Cauchy IRLS weights
+        jac = _range_jacobian(diff / d[:, None], pidx, bcols, n_pos + n_vel, di / dd[:, None], ii, jj, n_x)
+        wr = w / scale**2
+        h = (jac.T @ sp.diags(wr) @ jac + h_motion + sp.diags(prior)).tocsc()
+        g = (
+            jac.T @ (wr * res)
+            + h_motion @ x
+            + prior * np.concatenate([np.zeros(n_pos + n_vel), x[n_pos + n_vel :]])
+        )
+        step = spla.splu(h).solve(-g)
+        x = x + step
+        if float(np.max(np.abs(step))) < tol:
+            converged = True
+            break
+    cov = _position_covariance(h, n, k) if covariance else np.full((n, k, 3, 3), np.nan)
+    weights = np.full(r.shape, np.nan)
+    weights[en, ek, ec, em] = w[: z.size]
+    ab, tb = np.zeros((c, m)), np.zeros((c, k))
+    xb = x[n_pos + n_vel :]
+    if bmodel is BiasModel.DEVICE:
+        ab, tb = xb[: c * m].reshape(c, m), xb[c * m :].reshape(c, k)
+    elif bmodel is BiasModel.ANCHOR:
+        ab = np.tile(xb, (c, 1))
+    vel = x[n_pos : n_pos + n_vel].reshape(n, k, 3) if smooth else np.full((n, k, 3), np.nan)
+    return FlightTrack(
+        positions=x[:n_pos].reshape(n, k, 3),
+        velocities=vel,
+        covariance=cov,
+        anchor_bias=ab,
+        tag_bias=tb,
+        range_scale=scale,
+        stale=stale,
+        weights=weights,
+        iterations=it,
+        converged=converged,
+    )
+
+
+def _range_jacobian(
+    ua: FloatArray,
+    pidx: npt.NDArray[np.intp],
+    bcols: list[npt.NDArray[np.intp]],
+    b0: int,
+    ui: FloatArray,
+    ii: FloatArray,
+    jj: FloatArray,
+    n_x: int,
+) -> sp.csr_matrix:
+    """Rows ``[u^T in p's slots, 1 in each offset's column]`` per anchor range, ``[u^T, -u^T]`` per inter range."""
+    la, li = ua.shape[0], ui.shape[0]
+    off = np.arange(3)
+    rows = [np.repeat(np.arange(la), 3)]
+    cols = [(pidx[:, None] + off).ravel()]
+    vals = [ua.ravel()]
+    for bc in bcols:
+        rows.append(np.arange(la))
+        cols.append(b0 + bc)
+        vals.append(np.ones(la))
+    if li:
+        i3, j3 = 3 * ii.astype(np.int64), 3 * jj.astype(np.int64)
+        rows += [np.repeat(la + np.arange(li), 3)] * 2
+        cols += [(i3[:, None] + off).ravel(), (j3[:, None] + off).ravel()]
+        vals += [ui.ravel(), -ui.ravel()]
+    return sp.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(la + li, n_x)
+    )
+
+
+def _position_covariance(h: sp.csc_matrix, n: int, k: int) -> FloatArray:
+    """Diagonal 3x3 position blocks of ``h^-1``, one epoch (3K columns) per sparse solve."""
+    lu = spla.splu(h)
+    cov = np.empty((n, k, 3, 3))
+    size = h.shape[0]
+    for e in range(n):
+        cols = np.arange(3 * k * e, 3 * k * (e + 1))
+        rhs = np.zeros((size, cols.size))
+        rhs[cols, np.arange(cols.size)] = 1.0
+        sol = lu.solve(rhs)[cols]
+        for u in range(k):
+            cov[e, u] = sol[3 * u : 3 * u + 3, 3 * u : 3 * u + 3]
+    return cov

@@ -1,0 +1,94 @@
+"""``uwbswarm demo --quick``: the whole chain end to end in reduced size; the report's files exist."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from uwbswarm.cli.main import main
+
+#: Figures every demo report must contain (one per section family).
+EXPECTED_FIGURES = (
+    "range_error_hist.png",
+    "range_error_vs_distance.png",
+    "cdf_straight.png",
+    "hist_straight.png",
+    "crlb_circle.png",
+    "xy_z_circle.png",
+    "formations_anchor-ref.png",
+    "seed001_fig3_squares.png",
+    "seed001_fig4_vertical.png",
+    "seed001_fig5_trajectory.png",
+    "seed001_fig6_errors.png",
+)
+
+
+@pytest.fixture(scope="module")
+def quick_demo(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, object]]:
+    out = tmp_path_factory.mktemp("demo") / "report"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "uwbswarm.cli.main",
+            "-q",
+            "demo",
+            "--quick",
+            "-o",
+            str(out),
+            "--format",
+            "json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    return out, json.loads(proc.stdout)
+
+
+def test_demo_report_files_exist_and_are_not_empty(quick_demo: tuple[Path, dict[str, object]]) -> None:
+    out, doc = quick_demo
+    assert Path(str(doc["report"])) == out / "index.html"
+    html = (out / "index.html").read_text()
+    assert len(html) > 5000
+    assert html.index("Summary") < html.index("Ranging error")  # summary table first
+    for name in EXPECTED_FIGURES:
+        assert (out / name).stat().st_size > 5000, name
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["summary"], "empty summary table"
+    assert "zhang" in summary["results"] and "seed001" in summary["results"]
+
+
+def test_demo_summary_figures(quick_demo: tuple[Path, dict[str, object]]) -> None:
+    _, doc = quick_demo
+    rows = {r["stage"]: r for r in doc["summary"]}  # type: ignore[attr-defined]
+    assert "yes" in rows["device round trip"]["what ran"]
+    assert " 0 mismatches" in rows["synthetic Zhang Data_set"]["key figures"]
+    assert "Environment0 straight" in rows and "Environment1 circle" in rows
+    timings = doc["timings_s"]
+    assert set(timings) >= {"device", "zhang analysis", "seed 001", "report"}  # type: ignore[arg-type]
+
+
+def test_demo_every_method_ran(quick_demo: tuple[Path, dict[str, object]]) -> None:
+    out, _ = quick_demo
+    results = json.loads((out / "summary.json").read_text())["results"]["zhang"]["flights"]
+    for name in ("Flying_straight", "Flying_circle"):
+        got = set(results[name])
+        assert got >= {"anchor-ref", "wls", "closed-form", "gn", "robust", "coop", "ekf", "smoother"}, got
+        # every method gave a finite error on simulated data
+        assert all(results[name][m]["authors"]["mean"] is not None for m in got if m != "preprocessed")
+
+
+def test_demo_bad_output_is_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    code = main(["-q", "demo", "--quick", "-o", str(blocker / "report")])
+    assert code == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "demo: error:" in err[0]
