@@ -11,16 +11,19 @@ Targets (issue 8): no growing backlog; median latency < 5 ms. Baseline timed in 
 the same frames: the straightforward composition, one robust batched solve of all tags plus one
 ``uwbswarm.tracking.ClusterEkf`` object per UAV updated range by range.
 
-    .venv/bin/python benchmarks/bench_live_latency.py [--seconds 30] [--screen]
+    .venv/bin/python benchmarks/bench_live_latency.py [--seconds 30] [--screen] [--serve]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import multiprocessing as mp
 import os
+import threading
 import time
 from multiprocessing.connection import Connection
+from typing import Any
 
 import numpy as np
 from scipy.stats import theilslopes
@@ -54,6 +57,14 @@ def _writer(conn: Connection, frames: int, seed: int) -> None:
                 pending[i] = pty.pending()  # bytes the reader has not taken yet
         conn.send((written, pending))
         conn.recv()  # keep the port open until the reader is done
+
+
+def _drain(page: Any) -> None:
+    try:
+        while True:
+            page.recv()
+    except Exception:  # the connection closes at the end of the run
+        return
 
 
 class _Stamp:
@@ -125,6 +136,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=30.0, help="length of the live run (default 30 s)")
     parser.add_argument("--screen", action="store_true", help="also run the robust solver on tracked tags")
+    parser.add_argument(
+        "--serve", action="store_true", help="also feed the web view, with one page connected"
+    )
     args = parser.parse_args()
 
     from uwbswarm.device.scene import ZHANG_OUTDOOR_ANCHORS_M, MovingScene
@@ -145,8 +159,21 @@ def main() -> None:
     path = parent.recv()
 
     stamp = _Stamp(frames)
-    with open(os.devnull, "w", encoding="utf-8") as devnull:
-        sinks = [NdjsonSink(devnull), stamp]
+    with contextlib.ExitStack() as stack:
+        devnull = stack.enter_context(open(os.devnull, "w", encoding="utf-8"))
+        sinks: list[Any] = [NdjsonSink(devnull), stamp]
+        page = None
+        if args.serve:
+            from websockets.sync.client import connect
+
+            from uwbswarm.live.server import WebView
+
+            view = WebView("127.0.0.1", 0, anchors=(np.arange(8), anchors))
+            sinks.insert(0, view)
+            stack.callback(view.close)
+            # A page that reads every message.
+            page = stack.enter_context(connect(f"ws://127.0.0.1:{view.port}/ws"))
+            threading.Thread(target=_drain, args=(page,), daemon=True).start()
         pipe = Pipeline(sinks, Anchors(np.arange(8), anchors), EstimatorConfig(screen=args.screen))
         source = SerialLink(path, stall_s=5.0)
         cpu0 = time.process_time()
@@ -154,6 +181,8 @@ def main() -> None:
         cpu = time.process_time() - cpu0
         written, pending = parent.recv()
         parent.send("done")
+        if page is not None:
+            page.close()
     writer.join(10.0)
     load1 = os.getloadavg()[0]
 
@@ -170,7 +199,7 @@ def main() -> None:
     stages = {n: np.median([getattr(t, n) for t in timings]) * 1e3 for n in ("decode", "solve", "track")}
     print(
         f"live latency, {TAGS} tags x 8 anchors, {RATE_HZ:.0f} Hz ANCHOR_FRAME0 over a pseudo-terminal, "
-        f"{frames} frames ({args.seconds:.0f} s), screen={args.screen}"
+        f"{frames} frames ({args.seconds:.0f} s), screen={args.screen}, web view={args.serve}"
     )
     print(f"  machine load average {load0:.2f} -> {load1:.2f} on {os.cpu_count()} CPUs (shared)")
     print(f"  frames published {int(got.sum())} / {frames}; run ended by {summary.reason}")

@@ -1,6 +1,6 @@
 """Accuracy of the uwbswarm solvers against the CRLB, under NLOS, and on the real Zhang outdoor flights.
 
-Run: ``.venv/bin/python benchmarks/bench_solvers_accuracy.py [--n 20000] [--seed 1]``. Prints, does not assert.
+Run: ``.venv/bin/python benchmarks/bench_solvers_accuracy.py [--n 20000] [--seed 1]``. Prints only.
 
 1. Efficiency = CRLB MSE / estimator MSE, seeded Monte Carlo, tags uniform in both Zhang anchor boxes
    (outdoor 18 x 12 x 7.9 m, indoor 18.8 x 15 x 6.6 m, 8 corner anchors), sigma in {0.05, 0.1, 0.3} m.
@@ -46,7 +46,7 @@ def box_anchors(size: np.ndarray) -> np.ndarray:
     """The 8 corners in the Zhang order A1..A8 (floor then ceiling)."""
     x, y, z = size
     floor = np.array([[0, 0, 0], [x, 0, 0], [x, y, 0], [0, y, 0]], dtype=float)
-    return np.concatenate([floor, floor + [0, 0, z]])
+    return np.concatenate([floor, floor + np.array([0.0, 0.0, z])])
 
 
 def rmse(est: np.ndarray, truth: np.ndarray) -> float:
@@ -108,7 +108,7 @@ def shared_root() -> Path:
 
 
 def load_flight(root: Path, flight: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Anchors (8, 3) m, ranges (30, 4, 7, 8) m (0 = missing), plan (30, 7, 3) m, authors' fixes (30, 4, 7, 3)."""
+    """Anchors (8, 3), ranges (30, 4, 7, 8) (0 = missing), plan (30, 7, 3), authors (30, 4, 7, 3); m."""
     env = root / "Environment0"
     anchors = scipy.io.loadmat(env / "Anchors.mat")["Anchors"].astype(float).T / 100.0
     plan = np.stack(
@@ -188,11 +188,13 @@ def real_data() -> None:
         return
     for flight, authors_mean in (("Flying_straight", 1.881), ("Flying_climb", 1.153)):
         anchors, ranges, plan, authors = load_flight(root, flight)
-        truth = np.broadcast_to(plan[:, None], ranges.shape[:-1] + (3,)).reshape(-1, 3)
+        truth = np.broadcast_to(plan[:, None], (*ranges.shape[:-1], 3)).reshape(-1, 3)
         flat = ranges.reshape(-1, 8)
         rows: list[tuple[str, np.ndarray, float]] = []
 
-        def add(name: str, est: np.ndarray, seconds: float) -> None:
+        def add(
+            name: str, est: np.ndarray, seconds: float, rows: list[tuple[str, np.ndarray, float]] = rows
+        ) -> None:
             rows.append((name, est.reshape(-1, 3), seconds))
 
         add("authors (stored Position_label)", authors, 0.0)
@@ -229,7 +231,8 @@ def real_data() -> None:
         base = min(v for k, v in metric.items() if k.startswith(("scipy", "GTSAM")))
         ours = metric["auto (default)"]
         print(
-            f"   default / best off-the-shelf = {ours / base:.3f} (target <= 0.90: {'met' if ours <= 0.9 * base else 'NOT met'})"
+            f"   default / best off-the-shelf = {ours / base:.3f} "
+            f"(target <= 0.90: {'met' if ours <= 0.9 * base else 'NOT met'})"
         )
 
 

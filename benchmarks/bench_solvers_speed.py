@@ -7,6 +7,7 @@ U(0.3, 1.5) m bias to one random anchor per fix. Targets (issue 4): LLS >= 1e7 f
 with 3 iterations >= 1e6 fixes/s, robust default >= 1e5 fixes/s, and >= 100x the fastest per-fix baseline:
 a scipy.optimize.least_squares loop, the ``localization`` package's LSE, ``multilat-solver`` and GTSAM LM per
 fix (benchmark-only packages, see benchmarks/requirements.txt; skipped with the reason if missing).
+Also the CRLB throughput (target >= 1e5 points/s).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny per-fix matrices: BLA
 import numpy as np
 from scipy.optimize import least_squares
 
+from uwbswarm.geometry import crlb
 from uwbswarm.solvers import solve, solve_gauss_newton, solve_lls
 
 SIZE = np.array([18.0, 12.0, 7.9])
@@ -80,7 +82,7 @@ def baselines() -> dict[str, Solver | str]:
             return res
 
         out["localization LSE"] = lx_lse
-    except Exception as err:  # noqa: BLE001 - report any import failure of a benchmark-only package
+    except Exception as err:
         out["localization LSE"] = f"skipped: {type(err).__name__}: {err}"
     try:
         from multilat_solver import multilateration
@@ -96,7 +98,7 @@ def baselines() -> dict[str, Solver | str]:
             )
 
         out["multilat-solver numpy_lse"] = ml_solver
-    except Exception as err:  # noqa: BLE001
+    except Exception as err:
         out["multilat-solver numpy_lse"] = f"skipped: {type(err).__name__}: {err}"
     try:
         import gtsam
@@ -125,7 +127,7 @@ def baselines() -> dict[str, Solver | str]:
             return res
 
         out["GTSAM LM per fix"] = gtsam_lm
-    except Exception as err:  # noqa: BLE001
+    except Exception as err:
         out["GTSAM LM per fix"] = f"skipped: {type(err).__name__}: {err}"
     return out
 
@@ -154,8 +156,16 @@ def main(argv: list[str] | None = None) -> int:
         rates[name] = rate
         verdict = "met" if rate >= target else "NOT met"
         print(
-            f"   {name:34s} {rate:14,.0f} fixes/s  (target >= {target:,.0f}: {verdict})  RMSE {rmse(est, pts):.4f} m"
+            f"   {name:34s} {rate:14,.0f} fixes/s  (target >= {target:,.0f}: {verdict})  "
+            f"RMSE {rmse(est, pts):.4f} m"
         )
+    t0 = time.perf_counter()
+    bound = crlb(ANCHORS, pts, SIGMA)
+    rate = len(pts) / (time.perf_counter() - t0)
+    print(
+        f"   {'uwbswarm.geometry.crlb':34s} {rate:14,.0f} points/s (target >= 100,000: "
+        f"{'met' if rate >= 1e5 else 'NOT met'})  mean PEB {np.mean(bound.peb):.4f} m"
+    )
     pts_n, r_n = scene(rng, min(args.n, 100_000), nlos=True)
     est, rate = timed(ours["uwbswarm auto (robust default)"][0], r_n)
     print(f"   {'uwbswarm auto, 1 NLOS anchor/fix':34s} {rate:14,.0f} fixes/s  RMSE {rmse(est, pts_n):.4f} m")
@@ -183,7 +193,8 @@ def main(argv: list[str] | None = None) -> int:
     if base_rates:
         fastest = max(base_rates, key=lambda k: base_rates[k])
         print(
-            f"\nThroughput ratio against the fastest baseline ({fastest}, {base_rates[fastest]:,.0f} fixes/s):"
+            f"\nThroughput ratio against the fastest baseline ({fastest}, "
+            f"{base_rates[fastest]:,.0f} fixes/s):"
         )
         for name, rate in rates.items():
             ratio = rate / base_rates[fastest]

@@ -21,7 +21,7 @@ from uwbswarm.errors import ConfigError, GeometryError
 ATOL_M = 1e-12
 
 TRUTH = np.zeros((4, 3))
-# Errors (3, 4, 0) -> 3-D 5, xy 5, z 0; (0, 0, 2) -> 2, 0, 2; (1, 2, 2) -> 3, sqrt 5, 2; (6, 0, 8) -> 10, 6, 8.
+# Errors (3,4,0) -> 3-D 5, xy 5, z 0; (0,0,2) -> 2, 0, 2; (1,2,2) -> 3, sqrt 5, 2; (6,0,8) -> 10, 6, 8.
 EST = np.array([[3.0, 4.0, 0.0], [0.0, 0.0, 2.0], [1.0, 2.0, 2.0], [6.0, 0.0, 8.0]])
 
 

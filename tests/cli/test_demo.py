@@ -57,7 +57,7 @@ def test_demo_report_files_exist_and_are_not_empty(quick_demo: tuple[Path, dict[
     assert Path(str(doc["report"])) == out / "index.html"
     html = (out / "index.html").read_text()
     assert len(html) > 5000
-    assert html.index("Summary") < html.index("Ranging error")  # summary table first
+    assert html.index("<h2 id='summary'>") < html.index("<h2 id='s1'>")  # summary table first
     for name in EXPECTED_FIGURES:
         assert (out / name).stat().st_size > 5000, name
     summary = json.loads((out / "summary.json").read_text())
@@ -80,9 +80,11 @@ def test_demo_every_method_ran(quick_demo: tuple[Path, dict[str, object]]) -> No
     results = json.loads((out / "summary.json").read_text())["results"]["zhang"]["flights"]
     for name in ("Flying_straight", "Flying_circle"):
         got = set(results[name])
-        assert got >= {"anchor-ref", "wls", "closed-form", "gn", "robust", "coop", "ekf", "smoother"}, got
+        methods = {"anchor-ref", "wls", "closed-form", "gn", "robust", "coop", "ekf", "smoother", "flight"}
+        assert got >= methods | {"preprocessed", "formation"}, got
         # every method gave a finite error on simulated data
-        assert all(results[name][m]["authors"]["mean"] is not None for m in got if m != "preprocessed")
+        assert all(results[name][m]["authors"]["mean"] is not None for m in methods)
+        assert results[name]["formation"]["true positions held"]["shape_error_m"] is not None
 
 
 def test_demo_bad_output_is_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

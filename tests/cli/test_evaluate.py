@@ -72,3 +72,22 @@ def test_missing_file_and_bad_metric(tmp_path: Path, capsys: pytest.CaptureFixtu
     with pytest.raises(SystemExit) as exc:
         main(["evaluate", "--fixes", str(fp), "--truth", str(fp), "--metric", "rmse"])
     assert exc.value.code == 2
+
+
+def test_truth_with_channel_is_matched_per_channel(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Same epoch and tag, two channels measured at different true positions: each fix is exact on its own.
+    truth = pd.DataFrame(
+        {"epoch": [1, 1], "tag_id": [1, 1], "channel": [2, 3], "x": [0.0, 1.0], "y": 0.0, "z": 0.0}
+    )
+    fixes = pd.DataFrame(
+        {"epoch": [1, 1], "tag_id": [1, 1], "channel": [2, 3], "x": [0.0, 1.0], "y": 0.0, "z": 0.0}
+    )
+    tp, fp = tmp_path / "t.csv", tmp_path / "f.csv"
+    truth.to_csv(tp, index=False)
+    fixes.to_csv(fp, index=False)
+    assert main(["evaluate", "--fixes", str(fp), "--truth", str(tp), "--format", "json"]) == 0
+    groups = json.loads(capsys.readouterr().out)["groups"]
+    assert [g["group"] for g in groups] == [{"channel": 2}, {"channel": 3}]
+    assert all(g["3d"]["max"] == 0.0 and g["3d"]["n_missing"] == 0 for g in groups)

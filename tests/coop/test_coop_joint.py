@@ -171,7 +171,7 @@ def test_direct_and_cg_agree_and_edge_list_equals_matrix() -> None:
 
 
 def test_efficiency_against_network_crlb() -> None:
-    """Seeded MC (small): RMS error within 10 % of the network CRLB (the benchmark checks 5 % with more runs)."""
+    """Seeded MC (small): RMS error within 10 % of the network CRLB (the benchmark checks 5 %)."""
     rng = np.random.default_rng(13)
     p = cluster(rng, 6)
     d0, q0 = exact_ranges(BOX, p)

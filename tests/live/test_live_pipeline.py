@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import io
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ from uwbswarm.protocol import SettingFrame0, encode_frame
 RATE_HZ = 50.0
 TOL_SOLVER_M = 0.25  # 5 cm noise, cm quantisation, 8 anchors: fixes well inside this
 TOL_TRACK_M = 0.15
+ZHANG_MEDIAN_M = 2.0  # per-epoch Gauss-Newton on the real ranges against the planned path
 
 
 class Collect:
@@ -119,3 +121,44 @@ def test_bad_estimator_config() -> None:
         EstimatorConfig(track="kalman")  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="range sigma"):
         EstimatorConfig(sigma_m=0.0)
+
+
+def test_zhang_capture_by_block(zhang_root: Path) -> None:
+    """A real capture of the Zhang 2025 straight flight: 30 ANCHOR_FRAME0 of 7 UAVs (block k = UAV k+1)."""
+    import scipy.io
+
+    from uwbswarm.protocol.capture import read_capture
+
+    env = zhang_root / "Environment0"
+    anchors_cm = scipy.io.loadmat(env / "Anchors.mat")["Anchors"].astype(np.float64)
+    anchors = Anchors(np.arange(1, 9, dtype=np.int64), anchors_cm.T / 100.0)
+    planned = np.stack(
+        [
+            scipy.io.loadmat(env / "Flying_path" / "Flying_straight" / f"Position_UAV{k}.mat")[
+                f"Position_UAV{k}"
+            ]
+            for k in range(1, 8)
+        ]
+    )  # (7, 3, 30) m
+    capture = (
+        zhang_root
+        / "Raw_data"
+        / "Environment0"
+        / "Flying_straight"
+        / "Original_data"
+        / "data_hex_orgin_ch2.mat"
+    )
+    data = read_capture(capture)
+    sink = Collect()
+    Pipeline([sink], anchors, EstimatorConfig(method="gn", track="none"), by_block=True).feed(
+        Chunk(data, 0.0)
+    )
+    assert len(sink.batches) == 30
+    assert all([f.tag_id for f in b.fixes] == list(range(7)) for b in sink.batches)
+    errors = [np.linalg.norm(f.position - planned[f.tag_id, :, b.seq]) for b in sink.batches for f in b.fixes]
+    # The dataset notes put the authors' own least-squares fixes 1.1-2.5 m (median) from the planned path.
+    assert np.median(errors) < ZHANG_MEDIAN_M
+    # By id byte the same frames hold only ids 0 and 1 (the dataset's id bytes are not UAV ids).
+    vendor = Collect()
+    Pipeline([vendor], anchors, EstimatorConfig(method="gn", track="none")).feed(Chunk(data, 0.0))
+    assert {f.tag_id for b in vendor.batches for f in b.fixes} <= {0, 1}

@@ -86,3 +86,13 @@ def test_anchors_from_setting_skips_invalid() -> None:
     ids, positions = anchors_from_setting(frame)  # type: ignore[arg-type]
     assert ids.tolist() == [10, 11, 13]
     np.testing.assert_allclose(positions, [coords[0], coords[1], coords[3]], atol=ATOL_M)
+
+
+def test_anchor_frame_duplicate_ids_and_block_numbering() -> None:
+    dis = np.array([[1.0] * 8, [2.0] * 8, [3.0] * 8])
+    frame = _wire(AnchorFrame0.from_ranges(dis, tag_ids=[0, 1, 0]))  # ids repeat, as in the Zhang captures
+    by_id = frame_ranges(frame, 8)
+    assert by_id is not None and by_id.tag_ids.tolist() == [0, 1] and by_id.dropped == 8
+    by_block = frame_ranges(frame, 8, by_block=True)
+    assert by_block is not None and by_block.tag_ids.tolist() == [0, 1, 2]
+    np.testing.assert_allclose(by_block.ranges[:, 0], [1.0, 2.0, 3.0], atol=0.01)

@@ -118,3 +118,20 @@ def test_inter_uav_ranges_pin_a_tag_that_sees_two_anchors() -> None:
     _, trace_without = results[False]
     assert error_with < 0.2
     assert trace_with < 0.5 * trace_without
+
+
+def test_diverged_track_asks_for_a_new_fix() -> None:
+    bank = TrackBank(ANCHORS, SIGMA_M, Q)
+    ids = np.array([4])
+    here = _truth(0.0, 0)
+    bank.step(ids, 0.0, np.full((1, 8), np.nan), here[None], np.eye(3)[None] * 0.01)
+    elsewhere = here + np.array([6.0, -4.0, 1.0])  # the UAV is not where its track says (a wrong start)
+    ranges = np.linalg.norm(elsewhere[None] - ANCHORS, axis=1)[None]
+    nan_fix, nan_cov = np.full((1, 3), np.nan), np.full((1, 3, 3), np.nan)
+    for n in range(1, 6):
+        step = bank.step(ids, n * DT_S, ranges, nan_fix, nan_cov)
+        assert step.accepted.tolist() == [0]  # every range gated out
+    assert bank.predicted(ids, 6 * DT_S) is None  # diverged: the estimator must solve this tag again
+    step = bank.step(ids, 6 * DT_S, ranges, elsewhere[None], np.eye(3)[None] * 0.01)
+    assert step.started.tolist() == [True]
+    np.testing.assert_allclose(step.positions[0], elsewhere)

@@ -76,15 +76,23 @@ def test_fit_rejects_bad_samples() -> None:
 
 
 def test_shipped_constants_match_fit_on_shared_data(zhang_root: Path) -> None:
-    import sys
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-    from _static_tests import load_static_samples
+    from uwbswarm.io import read_dataset, static_error_table
     from uwbswarm.ranging.zhang import ZHANG_LINK_PARAMS
 
-    samples = load_static_samples(zhang_root, channels=(2,))
+    table = static_error_table([c for c in read_dataset(zhang_root).static if c.channel == 2])
+    samples = pd.DataFrame(
+        {
+            "environment": table["environment"].str.lower(),
+            "condition": np.where(table["los"], "los", "nlos"),
+            "channel": table["channel"],
+            "true_m": table["true_m"],
+            "range_m": table["range_m"],
+        }
+    )
     fitted = fit_link_error_params(samples)
+    assert set(fitted) == {("indoor", 2), ("outdoor", 2)}
     for key, p in fitted.items():
         ref = ZHANG_LINK_PARAMS[key]
         assert p.los_bias0_m == pytest.approx(ref.los_bias0_m, abs=1e-4)
+        assert p.los_sigma0_m == pytest.approx(ref.los_sigma0_m, abs=1e-4)
         assert p.nlos_scale_m == pytest.approx(ref.nlos_scale_m, abs=1e-4)

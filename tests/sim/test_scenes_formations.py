@@ -52,14 +52,14 @@ def test_embedded_plans_match_dataset_notes(flight: str, zmin: float, zmax: floa
 
 
 def test_embedded_plans_equal_shared_flying_path(zhang_root: Path) -> None:
-    import scipy.io
+    from uwbswarm.io import read_dataset
 
+    ds = read_dataset(zhang_root, static=False)
     for f in ZhangFlight:
-        env = f.environment.number
-        for k in (1, 7):
-            path = zhang_root / f"Environment{env}" / "Flying_path" / f.folder / f"Position_UAV{k}.mat"
-            ref = scipy.io.loadmat(path)[f"Position_UAV{k}"].T
-            np.testing.assert_allclose(planned_flight(f)[:, k - 1], ref, atol=ATOL_M)
+        np.testing.assert_allclose(planned_flight(f), ds.flight(f.value).planned_m, atol=ATOL_M)
+    np.testing.assert_allclose(
+        planned_flight("circle", root=zhang_root), planned_flight("circle"), atol=ATOL_M
+    )
 
 
 def test_unknown_flight_lists_valid() -> None:

@@ -9,6 +9,12 @@ import numpy as np
 from uwbswarm.analysis import figures
 from uwbswarm.analysis.campaign import CampaignAnalysis, preprocessing_frame
 from uwbswarm.analysis.flights import FlightAnalysis, MethodResult
+from uwbswarm.analysis.formation_keeping import (
+    DEFAULT_MIN_SEPARATION_M,
+    DEFAULT_TOLERANCE_M,
+    formation_by_method,
+    formation_table,
+)
 from uwbswarm.analysis.ranging_errors import stats_table
 from uwbswarm.analysis.report import ReportBuilder, Table
 
@@ -214,6 +220,34 @@ def add_campaign_sections(rb: ReportBuilder, ca: CampaignAnalysis, data: str) ->
         )
     if ca.flights:
         sec = rb.section(
+            "Formation keeping",
+            "uwbswarm.coop.formation_report per channel's sequence of points against the planned formation: "
+            "inter-UAV distance error, shape error after the best rigid alignment (Procrustes), centroid "
+            "error, "
+            f"smallest separation and pairs closer than {DEFAULT_MIN_SEPARATION_M:g} m, share of points "
+            "with a "
+            f"shape error within {DEFAULT_TOLERANCE_M:g} m.",
+        )
+        for fa in ca.flights:
+            summaries = formation_by_method(fa)
+            rb.add_table(sec, formation_table(fa, summaries))
+            shown = [s for s in summaries if s.label != "planned formation"]
+            rb.add_figure(
+                sec,
+                figures.fig_formation(
+                    fa.flight.times,
+                    {s.label: s.shape_per_point for s in shown},
+                    ("shape error after alignment (m)"),
+                ),
+                f"formation_{fa.flight.label}",
+                title=f"Shape error along the flight, {fa.flight.label}",
+                caption=(
+                    f"Data: {data}. RMS per-UAV residual after the best rigid alignment onto the planned "
+                    "points, "
+                    "averaged over the 4 channels, per trajectory point."
+                ),
+            )
+        sec = rb.section(
             "Position error per formation (Fig. 11 style)",
             "The authors' least squares re-implemented (anchor-referenced LS) and the robust default, per "
             "flight.",
@@ -249,6 +283,17 @@ def campaign_results(ca: CampaignAnalysis) -> dict[str, Any]:
         entry = {r.spec.key: r.metrics.as_dict() for r in fa.results}
         if fa.authors_stored is not None:
             entry["stored"] = fa.authors_stored.metrics.as_dict()
+        entry["formation"] = {
+            fs.label: {
+                "distance_rmse_m": fs.distance_rmse_m,
+                "shape_error_m": fs.shape_error_m,
+                "centroid_error_m": fs.centroid_error_m,
+                "min_separation_m": fs.min_separation_m,
+                "near_collisions": fs.near_collisions,
+                "within_tolerance": fs.within_tolerance,
+            }
+            for fs in formation_by_method(fa)
+        }
         out["flights"][fa.flight.name] = entry
     for fp in ca.preprocessing:
         out["flights"][fp.flight]["preprocessed"] = {

@@ -283,7 +283,10 @@ def run_demo(
     tables: list[Table] = []
     summary_rows: list[tuple[object, ...]] = []
     results: dict[str, Any] = {}
-    rb = ReportBuilder(output, title="uwbswarm demo: UWB cooperative positioning of a UAV cluster")
+    # Quick mode (CI) draws the same figures at a lower resolution: rendering is a third of its time.
+    rb = ReportBuilder(
+        output, title="uwbswarm demo: UWB cooperative positioning of a UAV cluster", dpi=60 if quick else 100
+    )
     rb.add_paragraph_top(
         "Everything on this page was produced by `uwbswarm demo` on simulated data with fixed seeds "
         f"(master seed {seed}{', quick mode' if quick else ''}); no hardware and no download. Errors of the "
@@ -338,7 +341,7 @@ def run_demo(
     for fa in ca.flights:
         ls = fa.result("anchor-ref").metrics.authors.mean
         best = min(fa.results, key=lambda r: r.metrics.authors.mean)
-        extra = [r for r in (fa.results) if r.spec.key in ("robust", "coop", "smoother")]
+        extra = [r for r in (fa.results) if r.spec.key in ("robust", "coop", "flight")]
         summary_rows.append(
             (
                 f"{fa.flight.environment.split(' ')[0]} {fa.flight.label}",
@@ -353,7 +356,8 @@ def run_demo(
     # Stage 3: seed 001.
     t0 = time.perf_counter()
     say("simulating the seed 001 experiments (anchor separation, vertical flight, GNSS/VIO)")
-    tiers = run_tiers_parallel(seed + 2, quick=quick, workers=workers, progress=bar)
+    # Quick mode runs in-process: its few short flights cost less than starting worker processes.
+    tiers = run_tiers_parallel(seed + 2, quick=quick, workers=1 if quick else workers, progress=bar)
     timings["seed 001"] = time.perf_counter() - t0
     summary_rows += tiers_summary_rows(tiers)
 

@@ -2,8 +2,9 @@
 
 Fixes are a table with a time column (``epoch`` or ``t``), ``tag_id``, ``x``, ``y``, ``z`` (m) and optional
 grouping columns (``method``, ``channel``, ``flight``...). Truth is a :class:`~uwbswarm.io.tables.TruthTable`.
-Rows are matched on (time, tag_id); a fix without truth is an error (it would otherwise vanish from the
-statistics), truth without a fix counts as a missing fix of every group.
+Rows are matched on (time, tag_id), plus ``channel`` and ``flight`` when both tables have them (in the Zhang
+campaign each channel was measured at a slightly different true position); a fix without truth is an error
+(it would otherwise vanish from the statistics), truth without a fix counts as a missing fix of every group.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ __all__ = [
 ]
 
 _GROUP_CANDIDATES = ("flight", "method", "channel")
+_JOIN_EXTRA = ("flight", "channel")
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,18 +96,19 @@ def evaluate_fixes(
     bad = [g for g in groups if g not in fixes.columns]
     if bad:
         raise DatasetError(f"{source}: group column(s) {bad} not in {list(fixes.columns)}")
-    tru = truth.frame[[tcol, "tag_id", "x", "y", "z"]].rename(columns={"x": "tx", "y": "ty", "z": "tz"})
-    if tru.duplicated([tcol, "tag_id"]).any():
-        raise DatasetError(f"truth: duplicate ({tcol}, tag_id) rows")
+    keys = [tcol, "tag_id", *(c for c in _JOIN_EXTRA if c in truth.frame.columns and c in fixes.columns)]
+    tru = truth.frame[[*keys, "x", "y", "z"]].rename(columns={"x": "tx", "y": "ty", "z": "tz"})
+    if tru.duplicated(keys).any():
+        raise DatasetError(f"truth: duplicate ({', '.join(keys)}) rows")
     fx = fixes.copy()
     fx["tag_id"] = fx["tag_id"].astype(np.int64)
-    merged = fx.merge(tru, on=[tcol, "tag_id"], how="left", validate="many_to_one")
+    merged = fx.merge(tru, on=keys, how="left", validate="many_to_one")
     orphan = merged["tx"].isna()
     if orphan.any():
         row = merged.loc[orphan].iloc[0]
         raise DatasetError(
             f"{source}: {int(orphan.sum())} fix(es) have no truth row, e.g. {tcol}={row[tcol]} "
-            f"tag_id={row['tag_id']}; the truth must cover every fix"
+            f"tag_id={row['tag_id']}; the truth must cover every fix (matched on {', '.join(keys)})"
         )
     est = merged[["x", "y", "z"]].to_numpy(np.float64)
     ref = merged[["tx", "ty", "tz"]].to_numpy(np.float64)
@@ -123,14 +126,14 @@ def evaluate_fixes(
             fixed = rows[["x", "y", "z"]].to_numpy(np.float64)
             want = rows[["tx", "ty", "tz"]].to_numpy(np.float64)
             # Truth points this group never fixed count as missing fixes of the group.
-            n_gap = _count_unfixed(rows, tru, tcol)
+            n_gap = _count_unfixed(rows, tru, keys)
             if n_gap:
                 fixed = np.vstack([fixed, np.full((n_gap, 3), np.nan)])
                 want = np.vstack([want, np.zeros((n_gap, 3))])
             metrics = evaluate_positions(fixed, want)
             out.append(GroupMetrics(tuple((g, _py(v)) for g, v in zip(groups, kt, strict=True)), metrics))
     else:
-        n_gap = _count_unfixed(merged, tru, tcol)
+        n_gap = _count_unfixed(merged, tru, keys)
         fixed = np.vstack([est, np.full((n_gap, 3), np.nan)])
         want = np.vstack([ref, np.zeros((n_gap, 3))])
         out.append(GroupMetrics((), evaluate_positions(fixed, want)))
@@ -146,9 +149,13 @@ def _label(cols: Sequence[str], key: object) -> str:
     return " ".join(f"{c}={_py(v)}" for c, v in zip(cols, kt, strict=True))
 
 
-def _count_unfixed(rows: pd.DataFrame, truth: pd.DataFrame, tcol: str) -> int:
-    have = set(zip(rows[tcol].tolist(), rows["tag_id"].tolist(), strict=True))
-    want = set(zip(truth[tcol].tolist(), truth["tag_id"].tolist(), strict=True))
+def _count_unfixed(rows: pd.DataFrame, truth: pd.DataFrame, keys: Sequence[str]) -> int:
+    # Truth rows of the group's own channel/flight only (a group is never expected to fix another channel).
+    sub = truth
+    for k in keys[2:]:
+        sub = sub[sub[k].isin(rows[k].unique())]
+    have = set(rows[list(keys)].itertuples(index=False, name=None))
+    want = set(sub[list(keys)].itertuples(index=False, name=None))
     return len(want - have)
 
 

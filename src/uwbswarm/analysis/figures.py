@@ -55,6 +55,18 @@ def _colors(n: int) -> list[Any]:
     return [cmap(i % cmap.N) for i in range(n)]
 
 
+def _plain_log(ax: Axes, axis: str = "y") -> None:
+    """Log scale with plain-number tick labels (0.1, 0.2, 0.5, 1, 2 ...) instead of powers of ten."""
+    from matplotlib.ticker import FuncFormatter, LogLocator
+
+    fmt = FuncFormatter(lambda v, _pos: f"{v:g}")
+    target = ax.yaxis if axis == "y" else ax.xaxis
+    (ax.set_yscale if axis == "y" else ax.set_xscale)("log")
+    target.set_major_locator(LogLocator(base=10.0, subs=(1.0, 2.0, 5.0)))
+    target.set_major_formatter(fmt)
+    target.set_minor_formatter(FuncFormatter(lambda _v, _pos: ""))
+
+
 def shared_bins(
     samples: Sequence[npt.ArrayLike], lo_q: float = 0.5, hi_q: float = 99.5, resolution: float | None = None
 ) -> FloatArray:
@@ -255,7 +267,7 @@ def fig_error_vs_crlb(
             label=(f"{label} (RMS / bound {ratio:.1f}x)"),
         )
     ax.plot(x, b, "k--", linewidth=1.5, label="CRLB per-axis bound sqrt(tr(C)/3)")
-    ax.set_yscale("log")
+    _plain_log(ax)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("per-axis RMS error (m)")
     ax.grid(alpha=0.3, which="both")
@@ -320,7 +332,7 @@ def fig_separation_study(
         ax.set_xlabel(group_label)
         ax.set_ylabel(ylabel)
         ax.set_title(panel)
-        ax.set_yscale("log")
+        _plain_log(ax)
         ax.grid(alpha=0.3, axis="y", which="both")
     from matplotlib.patches import Patch
 
@@ -370,7 +382,7 @@ def fig_errors_over_time(
     ax_z.set_ylabel("vertical error (m)")
     ax_z.set_xlabel("time (s)")
     for ax in (ax_xy, ax_z):
-        ax.set_yscale("log")
+        _plain_log(ax)
         ax.grid(alpha=0.3, which="both")
     ax_xy.legend(fontsize=8)
     return fig

@@ -266,6 +266,25 @@ def _tracked(smooth: bool) -> Callable[[FlightInput, dict[str, Any]], FloatArray
     return run
 
 
+def _whole_flight(flight: FlightInput, cache: dict[str, Any]) -> FloatArray:
+    """The tracking package's real-data pipeline: one robust smoothing problem over the whole flight, all
+    channels fused, range offsets self-calibrated (and measured UAV-UAV ranges when there are any)."""
+    import warnings
+
+    from uwbswarm.tracking.flight import track_flight
+
+    inter = None
+    if flight.inter_ranges is not None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pairs stay NaN
+            inter = np.nanmedian(flight.inter_ranges, axis=1)  # (P, K, K): one range per pair and point
+    track = track_flight(
+        flight.anchors, np.transpose(flight.ranges, (0, 2, 1, 3)), flight.times, inter, covariance=False
+    )
+    # One fused position per point and UAV, scored against each channel's reference.
+    return np.ascontiguousarray(np.broadcast_to(track.positions[:, None], flight.reference.shape))
+
+
 #: The methods of the analysis, in table order.
 METHODS: tuple[MethodSpec, ...] = (
     MethodSpec(
@@ -301,6 +320,14 @@ METHODS: tuple[MethodSpec, ...] = (
     ),
     MethodSpec(
         "smoother", "RTS smoother", "the same EKF followed by a Rauch-Tung-Striebel smoother", _tracked(True)
+    ),
+    MethodSpec(
+        "flight",
+        "whole-flight smoother",
+        "uwbswarm.tracking.track_flight: robust (Cauchy, self-scaled) batch smoothing of the whole flight "
+        "with "
+        "the 4 channels fused, stale ranges dropped, per-device range offsets calibrated, CV motion prior",
+        _whole_flight,
     ),
 )
 

@@ -144,7 +144,9 @@ def add_tiers_sections(rb: ReportBuilder, campaign: TiersCampaign, seed: int, no
         f"point-mass multirotor with a velocity loop; feedbacks run: {', '.join(feedbacks)}."
     )
     sec = rb.section("Seed 001: anchor separation (Figs. 3-4)", how)
-    squares = [f for f in flights if f.startswith("square")]
+    squares = sorted(
+        (f for f in flights if f.startswith("square")), key=lambda f: float(f.removeprefix("square"))
+    )
     if squares:
         data = separation_data(campaign, squares, [("positioning", "xy"), ("navigation", "xy")])
         rb.add_figure(

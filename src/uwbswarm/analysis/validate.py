@@ -71,6 +71,7 @@ def validate_summary(ca: CampaignAnalysis) -> Table:
                 stored,
                 found["robust"].mean if "robust" in found else nan,
                 found["smoother"].mean if "smoother" in found else nan,
+                found["flight"].mean if "flight" in found else nan,
                 best[0],
                 best[1],
             )
@@ -84,7 +85,8 @@ def validate_summary(ca: CampaignAnalysis) -> Table:
             "our LS p95 (m)",
             "stored fixes mean (m)",
             "robust mean (m)",
-            "smoother mean (m)",
+            "RTS smoother mean (m)",
+            "whole-flight smoother mean (m)",
             "best method",
             "best mean (m)",
         ),

@@ -9,6 +9,9 @@ moving anchors on a ground robot (:mod:`uwbswarm.coop.moving`) and formation-kee
 from __future__ import annotations
 
 from uwbswarm.coop._loss import Loss
+from uwbswarm.coop.epochs import ClusterSolution, initial_positions, solve_cluster_epochs
+from uwbswarm.coop.factor_graph import solve_cluster_gtsam
+from uwbswarm.coop.formation import FormationReport, formation_report
 from uwbswarm.coop.joint import (
     ClusterFix,
     ClusterLinks,
@@ -22,18 +25,28 @@ from uwbswarm.coop.joint import (
     solve_cluster,
     solve_cluster_links,
 )
+from uwbswarm.coop.moving import UgvFix, locate_from_ugv, relative_to_world
 
 __all__ = [
     "ClusterFix",
     "ClusterLinks",
+    "ClusterSolution",
     "ClusterStatus",
     "CovarianceMode",
+    "FormationReport",
     "LinearSolver",
     "Loss",
+    "UgvFix",
     "build_links",
     "cluster_jacobian",
     "cluster_residuals",
+    "formation_report",
+    "initial_positions",
     "links_from_edges",
+    "locate_from_ugv",
+    "relative_to_world",
     "solve_cluster",
+    "solve_cluster_epochs",
+    "solve_cluster_gtsam",
     "solve_cluster_links",
 ]

@@ -27,7 +27,6 @@ __all__ = ["add_anchors", "anchor_key", "range_noise", "solve_cluster_gtsam"]
 FloatArray = npt.NDArray[np.float64]
 
 
-
 def range_noise(
     sigma: float, loss: Loss | str = Loss.L2, loss_scale: float | None = None
 ) -> gtsam.noiseModel.Base:

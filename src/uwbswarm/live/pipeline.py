@@ -109,9 +109,9 @@ class Pipeline:
         Every byte read is written here unchanged (a raw capture for ``replay:``).
     keep_timings : int
         How many per-frame timings :attr:`stats` keeps.
-    by_block : bool
-        Number ANCHOR_FRAME0 tags by block position, not by id byte (:func:`~uwbswarm.live.ranges.frame_ranges`).
     clock : callable returning ``time.perf_counter`` seconds
+    by_block : bool
+        Number ANCHOR_FRAME0 tags by block position, not by id byte (see :func:`~uwbswarm.live.frame_ranges`).
     """
 
     def __init__(
@@ -204,6 +204,11 @@ class Pipeline:
             return None
         self._stats.ranging_frames += 1
         if self._estimator is None:
+            if self._stats.frames_without_anchors == 0:
+                log.warning(
+                    "ranging frames arrive but no anchor position is known: give an anchors table "
+                    "(--anchors) or let the device report them in SETTING_FRAME0"
+                )
             self._stats.frames_without_anchors += 1
             return None
         self._stats.dropped_ranges += fr.dropped

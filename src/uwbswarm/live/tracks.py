@@ -127,8 +127,10 @@ class TrackBank:
         return slots
 
     def _live(self, slots: IntArray, t: float) -> BoolArray:
+        """Tracks that can be continued at ``t``: recent, not in the future, not diverged."""
         last = self._t[slots]
-        return np.isfinite(last) & (t - last <= self.max_gap_s) & (t >= last)
+        recent = np.isfinite(last) & (t - last <= self.max_gap_s) & (t >= last)
+        return recent & (self._rejected[slots] < _MAX_REJECTED_FRAMES)
 
     def predicted(self, tag_ids: IntArray, t: float) -> FloatArray | None:
         """(K, 3) positions predicted to ``t`` (NaN for tags without a live track); None if no tag has one."""
@@ -255,7 +257,7 @@ class TrackBank:
         slots = self._slots(tag_ids)
         finite = np.isfinite(ranges)
         use = finite if use is None else use & finite
-        live = self._live(slots, t) & (self._rejected[slots] < _MAX_REJECTED_FRAMES)
+        live = self._live(slots, t)
         can_start = ~live & np.isfinite(fix_positions).all(axis=1)
         started = np.zeros(len(slots), dtype=bool)
         if can_start.any():

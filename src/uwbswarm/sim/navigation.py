@@ -349,6 +349,7 @@ def run_closed_loop_batch(
     ref_all = sample_path(w, speed_mps, t_sub)
     vff_all = np.diff(ref_all, axis=0) / h
     plane_z = _anchor_plane_z(scene.anchors)
+    centroid = scene.anchors.mean(axis=0)
     gate_m = gate_base_m + veh.max_speed_mps * dt
     phi_g = np.exp(-h / 2.0)
     sigma_fix = np.full(m, TIERS_SIGMA_M)
@@ -399,8 +400,18 @@ def run_closed_loop_batch(
             res = solve_gauss_newton(scene.anchors, ranges, sigma=sigma_fix, x0=x0)
             tag_fix = res.positions
         else:
-            flat_fix, _ = fast_fixes(scene.anchors, ranges.reshape(-1, m), x0.reshape(-1, 3), TIERS_SIGMA_M)
-            tag_fix = flat_fix.reshape(runs, n_tags, 3)
+            # Two starts: the last fix, and straight above the anchors at the mean range. With a small
+            # anchor baseline the range cost has a second minimum flattened onto the anchors' plane; a
+            # track that fell into it would otherwise never leave. The lower residual wins.
+            above = np.broadcast_to(centroid, x0.shape).copy()
+            above[..., 2] += np.nan_to_num(np.nanmean(ranges, axis=-1), nan=1.0)
+            starts = np.concatenate([x0.reshape(-1, 3), above.reshape(-1, 3)])
+            flat_r = np.concatenate([ranges.reshape(-1, m)] * 2)
+            both, _ = fast_fixes(scene.anchors, flat_r, starts, TIERS_SIGMA_M)
+            res_sq = np.nansum((flat_r - np.linalg.norm(both[:, None] - scene.anchors, axis=2)) ** 2, axis=1)
+            res_sq = np.where(np.isfinite(both).all(axis=1), res_sq, np.inf).reshape(2, -1)
+            pick = np.argmin(res_sq, axis=0)
+            tag_fix = both.reshape(2, -1, 3)[pick, np.arange(pick.size)].reshape(runs, n_tags, 3)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows (no tag fixed) stay NaN
             fix = np.nanmean(tag_fix - offsets[None], axis=1)  # (R, 3)

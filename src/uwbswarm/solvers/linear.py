@@ -96,10 +96,20 @@ def _pattern_status(
 
 def _unweighted(prob: Problem, anchor_ref: bool, method: str) -> FixResult:
     """LLS or anchor-referenced LLS with one pseudo-inverse per range pattern."""
-    dims, m = prob.dims, prob.m
-    pats, inv = mask_patterns(prob.valid)
+    pats, _ = mask_patterns(prob.valid)
     if len(pats) > _MAX_PATTERNS and not anchor_ref:
         return _weighted(prob, np.where(prob.valid, 1.0, 0.0), method, constrained=False)
+    x, status, cov, cond = _unweighted_core(prob, anchor_ref, with_covariance=True)
+    bad = (status == FixStatus.TOO_FEW_RANGES) | (status == FixStatus.SINGULAR)
+    return finish(prob, x, prob.valid & ~bad[:, None], status, method, covariance=cov, condition=cond)
+
+
+def _unweighted_core(
+    prob: Problem, anchor_ref: bool, with_covariance: bool
+) -> tuple[FloatArray, npt.NDArray[np.int64], FloatArray | None, FloatArray]:
+    """Internal fixes (B, dims), pattern status, covariance (None unless asked) and condition."""
+    dims, m = prob.dims, prob.m
+    pats, inv = mask_patterns(prob.valid)
     fr = anchor_frame(prob.a, pats)
     pst = _pattern_status(prob, pats, fr.rank)
     if anchor_ref:
@@ -135,19 +145,23 @@ def _unweighted(prob: Problem, anchor_ref: bool, method: str) -> FixResult:
             qx[k, free:dims] = 0.0
         pcond[k] = np.linalg.cond(gam.T @ gam)
     s = _squared(prob)
-    v = _var_squared(prob)
+    v = _var_squared(prob) if with_covariance else s
     # World map per pattern: x = c + V^T X[:dims] = L s + q.
     lw = np.einsum("pji,pjm->pim", fr.axes, lx[:, :dims])
     qw = np.nan_to_num(fr.centroid) + np.einsum("pji,pj->pi", fr.axes, qx[:, :dims])
+    cov: FloatArray | None = None
     if len(pats) == 1:
         x = s @ lw[0].T + qw[0]
-        cov = (v @ (lw[0][:, None, :] * lw[0][None, :, :]).reshape(dims * dims, m).T).reshape(-1, dims, dims)
+        if with_covariance:
+            outer = (lw[0][:, None, :] * lw[0][None, :, :]).reshape(dims * dims, m)
+            cov = (v @ outer.T).reshape(-1, dims, dims)
         if pst[0] != FixStatus.OK:
             x[:] = np.nan
     else:
         lb = lw[inv]
         x = np.einsum("bim,bm->bi", lb, s) + qw[inv]
-        cov = np.einsum("bim,bm,bjm->bij", lb, v, lb, optimize=True)
+        if with_covariance:
+            cov = np.einsum("bim,bm,bjm->bij", lb, v, lb, optimize=True)
     status = pst[inv]
     amb = status == FixStatus.COPLANAR_AMBIGUOUS
     if amb.any():
@@ -155,10 +169,11 @@ def _unweighted(prob: Problem, anchor_ref: bool, method: str) -> FixResult:
         inplane = xf[:, : dims - 1]
         xf[:, dims - 1] = np.sqrt(np.maximum(xf[:, dims] - np.einsum("bi,bi->b", inplane, inplane), 0.0))
         x[amb] = fr.centroid[inv[amb]] + np.einsum("bji,bj->bi", fr.axes[inv[amb]], xf[:, :dims])
-        cov[amb] = np.nan  # nonlinear in s: finish() falls back to (J^T W J)^-1
+        if cov is not None:
+            cov[amb] = np.nan  # nonlinear in s: finish() falls back to (J^T W J)^-1
     bad = (status == FixStatus.TOO_FEW_RANGES) | (status == FixStatus.SINGULAR)
     x[bad] = np.nan
-    return finish(prob, x, prob.valid & ~bad[:, None], status, method, covariance=cov, condition=pcond[inv])
+    return x, status, cov, pcond[inv]
 
 
 def _weighted(prob: Problem, w: FloatArray, method: str, constrained: bool) -> FixResult:
@@ -224,11 +239,14 @@ def _weighted_core(
 
 def linear_initial(prob: Problem) -> tuple[FloatArray, npt.NDArray[np.int64]]:
     """Internal (B, dims) closed-form starting points and their pattern status (for the iterative solvers)."""
-    res = _unweighted(prob, anchor_ref=False, method="lls")
-    x = prob.from_world(res.positions.reshape(-1, 3))
-    status = res.status.reshape(-1).copy()
-    status[status == FixStatus.ILL_CONDITIONED] = FixStatus.OK  # judged again at the final fix
-    return x, status
+    pats, _ = mask_patterns(prob.valid)
+    if len(pats) > _MAX_PATTERNS:
+        res = _unweighted(prob, anchor_ref=False, method="lls")
+        status = res.status.reshape(-1).copy()
+        status[status == FixStatus.ILL_CONDITIONED] = FixStatus.OK  # judged again at the final fix
+        return prob.from_world(res.positions.reshape(-1, 3)), status
+    x, status, _, _ = _unweighted_core(prob, anchor_ref=False, with_covariance=False)
+    return x, status.copy()
 
 
 def solve_lls(

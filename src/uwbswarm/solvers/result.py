@@ -290,12 +290,17 @@ def information_matrix(prob: Problem, x: FloatArray, w: FloatArray, dist: FloatA
     ii, jj = np.triu_indices(dims)
     # One matrix product gives S0 = sum q, S1 = sum q a and the upper triangle of S2 = sum q a a^T.
     basis = np.concatenate([np.ones((prob.m, 1)), prob.a, prob.a[:, ii] * prob.a[:, jj]], axis=1)
-    sums = q @ basis
-    s0, s1, s2 = sums[:, 0], sums[:, 1 : 1 + dims], sums[:, 1 + dims :]
+    sums = basis.T @ q.T  # (1 + dims + n_upper, B): contiguous rows for the per-entry arithmetic below
+    s0, s1, s2 = sums[0], sums[1 : 1 + dims], sums[1 + dims :]
+    xt = np.ascontiguousarray(x.T)
     out = np.empty((x.shape[0], dims, dims))
     for k, (i, j) in enumerate(zip(ii, jj, strict=True)):
-        xi, xj = x[:, i], x[:, j]
-        entry = s0 * xi * xj - xi * s1[:, j] - s1[:, i] * xj + s2[:, k]
+        xi, xj = xt[i], xt[j]
+        entry = s0 * xi
+        entry *= xj
+        entry -= xi * s1[j]
+        entry -= s1[i] * xj
+        entry += s2[k]
         out[:, i, j] = entry
         out[:, j, i] = entry
     return out

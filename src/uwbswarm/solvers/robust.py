@@ -9,10 +9,14 @@ stale or glitched range can be wrong either way. Two tools:
 * Fault detection and exclusion: the fix's weighted residual sum ``T = sum z_i^2`` is tested against the
   chi-square quantile with ``n - dims`` degrees of freedom at false-alarm rate ``alpha``. A fix that fails is
   re-solved on subsets of its ranges: for M <= 10 every subset with 1, 2, ... ranges left out (gated: only
-  fixes that fail, and only until some subset passes, keeping at least ``dims + 2`` ranges so that the test
-  still has 2 degrees of freedom); for larger M the range with the worst (positive, if asymmetric) residual
-  is dropped one at a time. The passing subset with the lowest T wins. If none passes, the candidate with the
-  lowest Tukey cost over *all* ranges is polished by Tukey IRLS and marked INCONSISTENT.
+  fixes that fail, and only until some subset passes). At most half the redundancy ``(n - dims - 1) // 2``
+  may be left out (a minority of faults can be identified, a majority cannot) and at least ``dims + 2``
+  ranges stay so that the test keeps 2 degrees of freedom. For larger M the range with the worst (positive,
+  if asymmetric) residual is dropped one at a time. The passing subset with the lowest T wins.
+* If no subset passes (heavier or wider errors than sigma says, as in the Zhang flights), the candidate with
+  the lowest truncated-quadratic cost ``sum min(z^2, c^2)`` over *all* ranges (``c^2`` the chi-square(1)
+  quantile at ``alpha``) starts a Cauchy IRLS on all ranges (:data:`FALLBACK_LOSS`: smooth, bounded
+  influence, no hard cut that a misjudged sigma would misplace) and the fix is marked INCONSISTENT.
 
 ``loss="auto"`` (the default of :func:`uwbswarm.solvers.solve`) is: Gauss-Newton, the chi-square test, then
 fault exclusion. On clean data it returns the Gauss-Newton fix for a fraction ``1 - alpha`` of the fixes, so
@@ -72,6 +76,9 @@ class Loss(StrEnum):
 
 #: Tuning constants (in sigmas) that give 95 % asymptotic efficiency under Gaussian noise.
 LOSS_CONSTANTS = {Loss.HUBER: 1.345, Loss.CAUCHY: 2.385, Loss.TUKEY: 4.685}
+
+#: Loss of the IRLS fallback for fixes that no range subset explains.
+FALLBACK_LOSS = Loss.CAUCHY
 
 #: False-alarm rate of the residual chi-square test: 1 % of clean fixes are re-examined.
 DEFAULT_ALPHA = 0.01
@@ -166,10 +173,10 @@ def _exclude(
 ) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
     """Fault exclusion for the fixes ``rows``: return positions, used masks and whether a subset passed.
 
-    Levels k = 1, 2, ... ranges left out; at each level every subset is solved (batched) and a fix is
-    accepted at the first level where some subset passes the chi-square test; the passing subset with the
-    lowest chi-square wins. Fixes that never pass keep the candidate with the lowest truncated-quadratic
-    cost over all their ranges.
+    Levels k = 1 .. (n - dims - 1) // 2 ranges left out; at each level every subset is solved (batched) and
+    a fix is accepted at the first level where some subset passes the chi-square test; the passing subset
+    with the lowest chi-square wins. Fixes that never pass keep the candidate with the lowest
+    truncated-quadratic cost over all their ranges.
     """
     dims, m = prob.dims, prob.m
     if m > 10:
@@ -180,11 +187,12 @@ def _exclude(
     out_used = valid.copy()
     passed = np.zeros(len(rows), dtype=bool)
     fallback = np.full(len(rows), np.inf)
-    min_keep = dims + 2
+    # At most half the redundancy may be excluded, and at least dims + 2 ranges stay (2 test dof).
+    kmax = np.minimum((n - dims - 1) // 2, n - dims - 2)
     c2 = float(chi2.ppf(1.0 - alpha, 1))
-    pending = np.flatnonzero(n > min_keep)
-    for k in range(1, m - min_keep + 1):
-        pending = pending[n[pending] - k >= min_keep]
+    pending = np.flatnonzero(kmax >= 1)
+    for k in range(1, int(kmax.max(initial=0)) + 1):
+        pending = pending[kmax[pending] >= k]
         if len(pending) == 0:
             break
         combos = np.array(list(itertools.combinations(range(m), k)), dtype=np.int64)
@@ -345,18 +353,21 @@ def _robust_chunk(
         fail = np.flatnonzero((dof >= 1) & (t > chi2.ppf(1.0 - alpha, np.maximum(dof, 1))))
         if len(fail):
             xe, ue, passed = _exclude(prob, fail, x[fail], alpha, asymmetric, max_iter, tol)
-            # Fixes no subset explains: polish the most consistent candidate by Tukey IRLS on all ranges.
+            # Fixes no subset explains: IRLS on all their ranges from the most consistent candidate.
             bad = fail[~passed]
             if len(bad):
                 sub = _sub(prob, bad, prob.valid[bad])
 
-                def tukey(r: FloatArray, s: FloatArray) -> FloatArray:
-                    return loss_weights(r, s, Loss.TUKEY, asymmetric)
+                def fallback(r: FloatArray, s: FloatArray) -> FloatArray:
+                    return loss_weights(r, s, FALLBACK_LOSS, asymmetric)
 
-                xb, _, _ = lm_iterate(sub, xe[~passed], sub.weights(), max_iter, tol, weight_fn=tukey)
+                xb, _, _ = lm_iterate(sub, xe[~passed], sub.weights(), max_iter, tol, weight_fn=fallback)
                 rb = np.abs(sub.d - model_distances(sub, xb)) / sub.sigma
                 xe[~passed] = xb
-                ue[~passed] = prob.valid[bad] & (rb < LOSS_CONSTANTS[Loss.TUKEY])
+                keep = (
+                    rb < LOSS_CONSTANTS[Loss.TUKEY] if FALLBACK_LOSS is Loss.TUKEY else np.ones_like(rb, bool)
+                )
+                ue[~passed] = prob.valid[bad] & keep
                 status[bad] = np.where(status[bad] == FixStatus.OK, FixStatus.INCONSISTENT, status[bad])
             x[fail] = xe
             used[fail] = ue

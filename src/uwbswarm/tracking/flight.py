@@ -161,7 +161,7 @@ def track_flight(
     drop_stale: bool = True,
     smooth: bool = True,
     max_iter: int = 50,
-    tol: float = 1e-6,
+    tol: float = 1e-4,
     covariance: bool = True,
 ) -> FlightTrack:
     """Robust whole-flight smoothing with bias self-calibration (see the module docstring).
@@ -225,14 +225,15 @@ def track_flight(
     else:
         n_b, bcols = 0, []
     n_x = n_pos + n_vel + n_b
-    ii = jj = zi = np.zeros(0)
+    ii = jj = np.zeros(0, dtype=np.int64)
+    zi = np.zeros(0)
     if inter_ranges is not None:
         qq = np.asarray(inter_ranges, dtype=np.float64)
         if qq.shape != (n, k, k):
             raise GeometryError(f"inter_ranges have shape {qq.shape}; expected ({n}, {k}, {k})")
-        en_i, ii, jj = np.nonzero(np.triu(np.isfinite(qq) & (qq > 0), 1))
-        zi = qq[en_i, ii, jj]
-        ii, jj = en_i * k + ii, en_i * k + jj
+        en_i, ui_, uj_ = np.nonzero(np.triu(np.isfinite(qq) & (qq > 0), 1))
+        zi = qq[en_i, ui_, uj_]
+        ii, jj = (en_i * k + ui_).astype(np.int64), (en_i * k + uj_).astype(np.int64)
     x = np.zeros(n_x)
     x[:n_pos] = x0.ravel()
     if smooth and n > 1:
@@ -249,7 +250,7 @@ def track_flight(
         diff = p[en * k + ek] - a[em]
         d = np.maximum(np.linalg.norm(diff, axis=1), _MIN_RANGE_M)
         offs = sum((x[n_pos + n_vel + bc] for bc in bcols), np.zeros(z.size))
-        di = p[ii.astype(np.int64)] - p[jj.astype(np.int64)]
+        di = p[ii] - p[jj]
         dd = np.maximum(np.linalg.norm(di, axis=1), _MIN_RANGE_M)
         res = np.concatenate([d + offs - z, dd - zi])  # range residuals (m)
         if it <= _SCALE_ITERATIONS:
@@ -298,11 +299,11 @@ def _range_jacobian(
     bcols: list[npt.NDArray[np.intp]],
     b0: int,
     ui: FloatArray,
-    ii: FloatArray,
-    jj: FloatArray,
+    ii: npt.NDArray[np.int64],
+    jj: npt.NDArray[np.int64],
     n_x: int,
 ) -> sp.csr_matrix:
-    """Rows ``[u^T in p's slots, 1 in each offset's column]`` per anchor range, ``[u^T, -u^T]`` per inter range."""
+    """Rows ``[u^T in p's slots, 1 per offset column]`` per anchor range, ``[u^T, -u^T]`` per inter range."""
     la, li = ua.shape[0], ui.shape[0]
     off = np.arange(3)
     rows = [np.repeat(np.arange(la), 3)]
@@ -313,7 +314,7 @@ def _range_jacobian(
         cols.append(b0 + bc)
         vals.append(np.ones(la))
     if li:
-        i3, j3 = 3 * ii.astype(np.int64), 3 * jj.astype(np.int64)
+        i3, j3 = 3 * ii, 3 * jj
         rows += [np.repeat(la + np.arange(li), 3)] * 2
         cols += [(i3[:, None] + off).ravel(), (j3[:, None] + off).ravel()]
         vals += [ui.ravel(), -ui.ravel()]

@@ -210,6 +210,8 @@ def run_ekf(
         x_init, p_init = initial_state(a, r, t, sigma=float(np.nanmedian(s)))
     else:
         x_in = np.asarray(x0, dtype=np.float64)
+        if x_in.shape not in ((k, 3), (k, STATE_DIM)):
+            raise GeometryError(f"x0 has shape {x_in.shape}; expected ({k}, 3) or ({k}, 6) for {k} UAVs")
         x_init = np.concatenate([x_in, np.zeros((k, 3))], axis=1) if x_in.shape == (k, 3) else x_in
         p_init = np.tile(np.diag([1.0, 1.0, 1.0, 4.0, 4.0, 4.0]), (k, 1, 1))
     if p0 is not None:
@@ -280,10 +282,29 @@ def track_ekf(
     ranges: npt.ArrayLike,
     times: npt.ArrayLike,
     inter_ranges: npt.ArrayLike | None = None,
-    **kwargs: object,
+    *,
+    sigma: float | npt.ArrayLike = 0.1,
+    sigma_inter: float = 0.1,
+    q: float = DEFAULT_Q,
+    gate_prob: float | None = DEFAULT_GATE_PROB,
+    robust: bool = False,
+    x0: npt.ArrayLike | None = None,
+    p0: npt.ArrayLike | None = None,
 ) -> TrackResult:
-    """Filtered track (EKF); keyword arguments as :func:`run_ekf`."""
-    h = run_ekf(anchors, ranges, times, inter_ranges, **kwargs)  # type: ignore[arg-type]
+    """Filtered track (EKF); parameters as :func:`run_ekf`. Positions, velocities (N, K, 3)."""
+    h = run_ekf(
+        anchors,
+        ranges,
+        times,
+        inter_ranges,
+        sigma=sigma,
+        sigma_inter=sigma_inter,
+        q=q,
+        gate_prob=gate_prob,
+        robust=robust,
+        x0=x0,
+        p0=p0,
+    )
     return _to_result(h, h.x_filt, h.p_filt, "ekf")
 
 
@@ -292,7 +313,28 @@ def track_rts(
     ranges: npt.ArrayLike,
     times: npt.ArrayLike,
     inter_ranges: npt.ArrayLike | None = None,
-    **kwargs: object,
+    *,
+    sigma: float | npt.ArrayLike = 0.1,
+    sigma_inter: float = 0.1,
+    q: float = DEFAULT_Q,
+    gate_prob: float | None = DEFAULT_GATE_PROB,
+    robust: bool = False,
+    x0: npt.ArrayLike | None = None,
+    p0: npt.ArrayLike | None = None,
 ) -> TrackResult:
-    """Smoothed track (EKF + RTS); keyword arguments as :func:`run_ekf`."""
-    return rts_smooth(run_ekf(anchors, ranges, times, inter_ranges, **kwargs))  # type: ignore[arg-type]
+    """Smoothed track (EKF + RTS); parameters as :func:`run_ekf`. Positions, velocities (N, K, 3)."""
+    return rts_smooth(
+        run_ekf(
+            anchors,
+            ranges,
+            times,
+            inter_ranges,
+            sigma=sigma,
+            sigma_inter=sigma_inter,
+            q=q,
+            gate_prob=gate_prob,
+            robust=robust,
+            x0=x0,
+            p0=p0,
+        )
+    )

@@ -1,0 +1,101 @@
+"""Whole-flight robust smoothing with bias self-calibration: simulation, the Zhang 2025 outdoor flights."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io as sio
+from tracking_scenes import BOX
+
+from uwbswarm.errors import ConfigError, GeometryError
+from uwbswarm.solvers import solve
+from uwbswarm.tracking import stale_mask, track_flight
+
+#: The issue's figures for the best pipeline in the authors' metric (25 % below robust per-fix solvers).
+ZHANG_TARGET_M = {"Flying_straight": 0.37, "Flying_climb": 0.47}
+
+
+def _metric(x: np.ndarray, truth: np.ndarray) -> float:
+    """The authors' per-sample sqrt(|e|^2 / 3), averaged."""
+    return float(np.mean(np.sqrt(np.sum((x - truth) ** 2, axis=-1) / 3)))
+
+
+def _simulated_flight(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """30 points x 3 UAVs x 2 channels: device offsets, 20 % stale repeats, 5 % NLOS outliers."""
+    rng = np.random.default_rng(seed)
+    n, k, c = 30, 3, 2
+    s = np.linspace(0, 1, n)[:, None, None]
+    start = np.array([[3.0, 5.0, 2.0], [3.0, 8.0, 2.5], [4.0, 11.0, 3.0]])
+    truth = start + s * np.array([12.0, 2.0, 3.0]) + 0.3 * np.sin(6 * s)
+    anchor_bias = rng.normal(0, 0.1, (c, 8))
+    tag_bias = rng.normal(0, 0.1, (c, k))
+    d = np.linalg.norm(truth[:, :, None, None, :] - BOX[None, None, None], axis=-1)
+    r = d + anchor_bias[None, None] + tag_bias.T[None, :, :, None] + rng.normal(0, 0.1, d.shape)
+    nlos = rng.random(r.shape) < 0.05
+    r[nlos] += rng.uniform(1.0, 4.0, int(nlos.sum()))
+    r = np.round(r, 2)  # centimetre quantisation, as the LinkTrack reports
+    stale = rng.random(r.shape) < 0.2
+    for e in range(1, n):
+        r[e][stale[e]] = r[e - 1][stale[e]]
+    return r, truth, anchor_bias, tag_bias
+
+
+def test_flight_smoother_beats_per_epoch_fixes_on_simulated_flight() -> None:
+    r, truth, anchor_bias, _tag_bias = _simulated_flight(7)
+    n, k, c, m = r.shape
+    fixes = solve(np.tile(BOX, (c, 1)), r.reshape(n, k, c * m), method="robust", loss="cauchy").positions
+    track = track_flight(BOX, r)
+    assert _metric(track.positions, truth) < 0.6 * _metric(fixes, truth)
+    assert track.stale.mean() > 0.15 and track.velocities.shape == (n, k, 3)
+    assert np.isfinite(track.covariance).all()
+    # The offsets are recovered up to the gauge (a constant shared by anchors and tags)
+    est = track.anchor_bias - track.anchor_bias.mean()
+    ref = anchor_bias - anchor_bias.mean()
+    assert np.corrcoef(est.ravel(), ref.ravel())[0, 1] > 0.5
+
+
+def test_stale_mask_finds_exact_repeats() -> None:
+    r = np.array([[1.0, 2.0], [1.0, 2.5], [1.2, 2.5], [np.nan, 2.5]])
+    np.testing.assert_array_equal(stale_mask(r), [[0, 0], [1, 0], [0, 1], [0, 1]])
+
+
+def test_flight_bad_inputs() -> None:
+    r = np.full((4, 2, 8), 10.0)
+    with pytest.raises(GeometryError, match="ranges have shape"):
+        track_flight(BOX, np.ones((4, 2, 7)))
+    with pytest.raises(GeometryError, match="times have shape"):
+        track_flight(BOX, r, times=np.array([0.0, 2.0, 1.0, 3.0]))
+    with pytest.raises(ConfigError, match="bias model"):
+        track_flight(BOX, r, bias="tag")
+    with pytest.raises(ConfigError, match="bias_sigma"):
+        track_flight(BOX, r, bias_sigma=0.0)
+
+
+def _load_zhang(root: Path, flight: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    env = root / "Environment0"
+    anchors = sio.loadmat(env / "Anchors.mat")["Anchors"].astype(np.float64).T / 100.0
+    planned = np.stack(
+        [
+            sio.loadmat(env / f"Flying_path/{flight}/Position_UAV{u}.mat")[f"Position_UAV{u}"].T
+            for u in range(1, 8)
+        ],
+        axis=1,
+    )
+    ranges = np.empty((30, 7, 4, 8))
+    for i in range(30):
+        for c, ch in enumerate(range(2, 6)):
+            path = root / f"Raw_data/Environment0/{flight}/Flying_point{i + 1}/Distance_Anchor_Label"
+            dis = sio.loadmat(path / f"Dis_anchor_label_ch{ch}.mat")[f"Dis_anchor_label_ch{ch}"].astype(
+                np.float64
+            )
+            ranges[i, :, c] = np.where(dis > 0, dis, np.nan).T / 100.0  # cm -> m; row anchor, col UAV
+    return anchors, ranges, planned
+
+
+@pytest.mark.parametrize("flight", ["Flying_straight", "Flying_climb"])
+def test_zhang_outdoor_flights_reach_the_target(zhang_root: Path, flight: str) -> None:
+    anchors, ranges, planned = _load_zhang(zhang_root, flight)
+    track = track_flight(anchors, ranges, covariance=False)
+    assert _metric(track.positions, planned) <= ZHANG_TARGET_M[flight]
