@@ -88,7 +88,8 @@ def formation(trials: int) -> None:
     print("  UAV   alone: RMSE   CRLB  | with inter-UAV: RMSE   CRLB")
     for u in range(k):
         print(
-            f"  {u:3d}        {r_alone[u]:.3f}  {b_alone[u]:.3f}  |              {r_coop[u]:.3f}  {b_coop[u]:.3f}"
+            f"  {u:3d}        {r_alone[u]:.3f}  {b_alone[u]:.3f}  |"
+            f"              {r_coop[u]:.3f}  {b_coop[u]:.3f}"
         )
     ra, rc = float(np.sqrt(np.mean(r_alone**2))), float(np.sqrt(np.mean(r_coop**2)))
     ba, bc = float(np.sqrt(np.mean(b_alone**2))), float(np.sqrt(np.mean(b_coop**2)))

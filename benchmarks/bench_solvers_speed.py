@@ -13,6 +13,8 @@ Also the CRLB throughput (target >= 1e5 points/s).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import os
 import sys
 import time
@@ -77,7 +79,8 @@ def baselines() -> dict[str, Solver | str]:
                 target, _ = project.add_target()
                 for j in range(len(ANCHORS)):
                     target.add_measure(j, float(d[j]))
-                project.solve()
+                with contextlib.redirect_stdout(io.StringIO()):  # it prints a line per fix
+                    project.solve()
                 res[i] = (target.loc.x, target.loc.y, target.loc.z)
             return res
 

@@ -10,7 +10,7 @@ issue-5 target and the ratio against the baseline timed in the same run.
    centripetal acceleration is 0.8 m/s^2), not fitted to the run.
 2. Zhang 2025 outdoor flights (shared copy): the authors' metric sqrt(|e|^2/3) against the planned points
    for (a) the best off-the-shelf robust per-fix solver (best, per flight, of uwbswarm.solvers auto/robust
-   and scipy.optimize.least_squares with soft_l1/huber/cauchy/arctan and f_scale 0.1/0.3/1 m, all per
+   and scipy.optimize.least_squares with soft_l1/huber/cauchy and f_scale 0.1/0.3 m, all per
    point, channel and UAV: 840 fixes per flight), (b) :func:`uwbswarm.tracking.track_flight` with its
    defaults (target <= 0.75x of (a)), (c) ablations and sensitivity to its two constants.
 """
@@ -26,7 +26,7 @@ import scipy.io as sio
 from scipy.optimize import least_squares
 
 from uwbswarm.solvers import solve
-from uwbswarm.tracking import run_ekf, rts_smooth, smooth_gtsam, track_flight
+from uwbswarm.tracking import rts_smooth, run_ekf, smooth_gtsam, track_flight
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "zhang2025" / "Data_set"
 BOX = np.array(
@@ -34,6 +34,8 @@ BOX = np.array(
     dtype=np.float64,
 )
 SIGMA = 0.1
+#: The issue's absolute figures (25 % below its estimate of the best robust per-fix solver).
+ISSUE_M = {"Flying_straight": 0.37, "Flying_climb": 0.47}
 
 
 def figure_eight(n: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -67,9 +69,7 @@ def simulation(seconds: float) -> None:
     batch = smooth_gtsam(BOX, r, t, sigma=SIGMA, q=1.0, covariance=False)
     t_gt = time.perf_counter() - t0
     base = rmse(gn)
-    print(
-        f"[simulation] 50 Hz, {seconds:.0f} s ({n} epochs, {8 * n} ranges), figure-eight 2 m/s, sigma {SIGMA} m"
-    )
+    print(f"[simulation] 50 Hz, {seconds:.0f} s ({n} epochs, {8 * n} ranges), figure-eight, sigma {SIGMA} m")
     print(f"  epoch-wise Gauss-Newton  RMSE {base:.4f} m   {1e6 * t_gn / n:8.1f} us/epoch (batched)")
     rows = [
         (
@@ -84,6 +84,53 @@ def simulation(seconds: float) -> None:
     for name, err, target, timing in rows:
         ok = "ok" if err / base <= target else "MISSED"
         print(f"  {name:24s} RMSE {err:.4f} m   {err / base:.3f}x GN (target <= {target}x, {ok})   {timing}")
+
+
+def simulated_formation_flight(climb: bool, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A generic 7-UAV V formation flying 30 points along +x in the outdoor box, level or climbing 2 -> 7 m,
+    ranged on 4 channels with per-device offsets N(0, 0.1 m) (the ranging-accuracy spec), N(0, 0.1 m) noise,
+    5 % NLOS outliers (+1..4 m), 20 % stale repeats and centimetre quantisation. Returns ranges
+    (30, 7, 4, 8) and truth (30, 7, 3)."""
+    rng = np.random.default_rng(seed)
+    n, k, c = 30, 7, 4
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    offsets = np.array(
+        [[0, 0], [-1.2, 1.2], [-1.2, -1.2], [-2.4, 2.4], [-2.4, -2.4], [-3.6, 3.6], [-3.6, -3.6]]
+    )
+    z = 2.0 + 5.0 * np.sin(np.pi * s) if climb else np.full((n, 1), 4.8)
+    truth = np.stack(
+        [np.column_stack([5.0 + 11.0 * s[:, 0] + dx, 6.0 + dy + 0 * s[:, 0], z[:, 0]]) for dx, dy in offsets],
+        axis=1,
+    )
+    d = np.linalg.norm(truth[:, :, None, None, :] - BOX[None, None, None], axis=-1)
+    bias = rng.normal(0, 0.1, (1, 1, c, 8)) + rng.normal(0, 0.1, (1, k, c, 1))
+    r = d + bias + rng.normal(0, 0.1, d.shape)
+    nlos = rng.random(r.shape) < 0.05
+    r[nlos] += rng.uniform(1.0, 4.0, int(nlos.sum()))
+    r = np.round(r, 2)
+    stale = rng.random(r.shape) < 0.2
+    for e in range(1, n):
+        r[e][stale[e]] = r[e - 1][stale[e]]
+    return r, truth
+
+
+def prior_check() -> None:
+    """The bias prior and q chosen without the real data: how they fare on simulated formation flights."""
+    print("[prior check] simulated formation flights in the outdoor box (see simulated_formation_flight)")
+    for climb in (False, True):
+        r, truth = simulated_formation_flight(climb, seed=11)
+        fixes = solve(np.tile(BOX, (4, 1)), r.reshape(30, 7, 32), method="robust", loss="cauchy").positions
+        line = f"  {'climb' if climb else 'level'}: per-fix robust (fused) {_metric(fixes, truth):.3f} m;"
+        for name, kw in (
+            ("no bias", {"bias": "none"}),
+            ("bias_sigma 0.05", {"bias_sigma": 0.05}),
+            ("0.1 (default)", {}),
+            ("0.2", {"bias_sigma": 0.2}),
+            ("1.0", {"bias_sigma": 1.0}),
+        ):
+            res = track_flight(BOX, r, covariance=False, **kw)  # type: ignore[arg-type]
+            line += f" {name} {_metric(res.positions, truth):.3f}"
+        print(line + " m")
 
 
 def load_flight(flight: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -121,8 +168,10 @@ def per_fix_baselines(anchors: np.ndarray, ranges: np.ndarray, planned: np.ndarr
             solve(anchors, per, method=method, loss=loss).positions, truth
         )
     start = solve(anchors, per, method="lls").positions
-    for loss in ("soft_l1", "huber", "cauchy", "arctan"):
-        for fs in (0.1, 0.3, 1.0):
+    # The full menu (also arctan, and f_scale 1 m) was run once: those never won, so they are left out to keep
+    # the benchmark under two minutes.
+    for loss in ("soft_l1", "huber", "cauchy"):
+        for fs in (0.1, 0.3):
             fixes = np.full(start.shape, np.nan)
             for idx in np.ndindex(per.shape[:3]):
                 r = per[idx]
@@ -131,7 +180,11 @@ def per_fix_baselines(anchors: np.ndarray, ranges: np.ndarray, planned: np.ndarr
                     continue
                 a, z = anchors[ok], r[ok]
                 fixes[idx] = least_squares(
-                    lambda p, a=a, z=z: np.linalg.norm(a - p, axis=1) - z, start[idx], loss=loss, f_scale=fs
+                    lambda p, a=a, z=z: np.linalg.norm(p - a, axis=1) - z,
+                    start[idx],
+                    jac=lambda p, a=a, z=z: (p - a) / np.linalg.norm(p - a, axis=1)[:, None],
+                    loss=loss,
+                    f_scale=fs,
                 ).x
             out[f"scipy least_squares {loss} f_scale={fs}"] = _metric(fixes, truth)
     return out
@@ -154,11 +207,15 @@ def real_data(quick: bool) -> None:
         print(f"  {flight}")
         print(f"    authors' LLS per fix                {base[next(iter(base))]:.3f} m")
         print(f"    best off-the-shelf robust per fix   {best:.3f} m   ({best_name})")
-        ok = "ok" if ours <= 0.75 * best else "MISSED"
+        ok = "ok" if ours <= min(0.75 * best, ISSUE_M[flight]) else "MISSED"
         print(
             f"    track_flight (defaults)             {ours:.3f} m   {ours / best:.3f}x best "
-            f"(target <= 0.75x = {0.75 * best:.3f} m, {ok}); {t_pipe:.1f} s; scale {track.range_scale:.3f} m; "
-            f"{100 * track.stale.mean():.0f} % stale dropped"
+            f"(target <= 0.75x = {0.75 * best:.3f} m and the issue's <= {ISSUE_M[flight]} m, {ok})"
+        )
+        print(
+            f"      {t_pipe:.1f} s; robust scale {track.range_scale:.3f} m; "
+            f"{100 * track.stale.mean():.0f} % stale dropped; "
+            f"converged {track.converged} in {track.iterations} iterations"
         )
         each = np.mean(
             [
@@ -189,7 +246,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="10 s simulation, fewer real-data variants")
     args = parser.parse_args()
-    simulation(10.0 if args.quick else 30.0)
+    simulation(10.0 if args.quick else 20.0)
+    if not args.quick:
+        prior_check()
     real_data(args.quick)
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from uwbswarm.errors import ConfigError
 from uwbswarm.ranging.models import (
@@ -19,6 +21,7 @@ from uwbswarm.ranging.models import (
     Quantise,
     RangeErrorModel,
     StaleRepeat,
+    TwrClockError,
 )
 from uwbswarm.ranging.zhang import ZHANG_CHANNELS, ZHANG_LINK_PARAMS, ZhangEnvironment, zhang_error_model
 
@@ -152,3 +155,37 @@ def test_zhang_los_model_reproduces_fitted_median() -> None:
     model = zhang_error_model("outdoor", 2, nlos_probability=0.0, stale_probability=0.0, link_bias=False)
     e = model.apply(np.full(N, 12.0), rng(), channel=2) - 12.0
     assert np.median(e) == pytest.approx(p.los_bias0_m + 12.0 * p.los_bias_slope, abs=0.011)
+
+
+@settings(deadline=None, max_examples=60)
+@given(
+    sigma=st.floats(0.0, 2.0),
+    p_drop=st.floats(0.0, 1.0),
+    p_nlos=st.floats(0.0, 1.0),
+    shape=st.tuples(st.integers(1, 6), st.integers(1, 5)),
+    seed=st.integers(0, 2**31),
+)
+def test_chain_properties(
+    sigma: float, p_drop: float, p_nlos: float, shape: tuple[int, int], seed: int
+) -> None:
+    chain = Chain(
+        (GaussianNoise(sigma), Nlos(p_nlos, 1.5, 0.2), Dropout(p_drop), StaleRepeat(0.3), Quantise())
+    )
+    true = np.random.default_rng(seed).uniform(0.0, 50.0, shape)
+    a = chain.apply(true, np.random.default_rng(seed))
+    b = chain.apply(true, np.random.default_rng(seed))
+    assert a.shape == true.shape
+    np.testing.assert_array_equal(a, b)  # seeded
+    finite = a[np.isfinite(a)]
+    assert np.all(finite >= 0)
+    np.testing.assert_allclose(finite * 100, np.round(finite * 100), atol=1e-6)  # whole centimetres
+
+
+def test_twr_clock_error_stage() -> None:
+    true = np.full((2000, 2), 30.0)
+    ds = TwrClockError("ds-asymmetric").apply(true, rng()) - 30.0
+    ss = TwrClockError("ss", reply1_s=1e-3).apply(true, rng()) - 30.0
+    assert np.sqrt(np.mean(ds**2)) < 0.005  # tick noise only
+    assert np.sqrt(np.mean(ss**2)) > 0.1
+    with pytest.raises(ConfigError, match="ds-asymmetric"):
+        TwrClockError("tdoa")

@@ -72,3 +72,9 @@ def test_bad_scheduler_and_flight() -> None:
     bad = sweep_tasks(["zhang-outdoor"], ["gaussian-0.1"], ["loop"], ["gn"])
     with pytest.raises(ConfigError, match="flight 'loop'"):
         run_sweep(bad, scheduler="serial")
+
+
+def test_twr_noise_models_rank_as_the_physics_says() -> None:
+    tasks = sweep_tasks(["zhang-outdoor"], ["twr-ss", "twr-ds"], ["v"], ["gn"], 1, 3)
+    table = run_sweep(tasks, scheduler="serial").set_index("noise")
+    assert table.loc["twr-ds", "median_3d_m"] < 0.15 < 1.0 < table.loc["twr-ss", "median_3d_m"]

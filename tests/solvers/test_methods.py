@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
-from tests.solvers.conftest import BOX, random_scene, ranges_to
+from solver_scenes import BOX, random_scene, ranges_to
 
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.geometry import central_difference_jacobian, crlb

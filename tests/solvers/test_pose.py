@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
-from tests.solvers.conftest import BOX, ranges_to
+from solver_scenes import BOX, ranges_to
 
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import central_difference_jacobian

@@ -16,6 +16,7 @@ import numpy.typing as npt
 import pandas as pd
 
 from uwbswarm.analysis.flights import FlightAnalysis, FlightInput, analyze_flight
+from uwbswarm.analysis.formation_keeping import FormationSummary, formation_by_method
 from uwbswarm.analysis.ranging_errors import RangingErrorAnalysis, analyze_static_tests
 from uwbswarm.errors import DatasetError
 from uwbswarm.io import Flight, ZhangDataset
@@ -76,6 +77,9 @@ class CampaignAnalysis:
         ``biases[environment index][channel]`` (m) used for compensation (empty without static tests).
     planned_only : tuple of str
         Flights whose planned trajectory exists but whose measurements are not in the dataset.
+    formation : tuple of list of FormationSummary
+        Per flight (same order as ``flights``): the plan, the true positions held (simulation) and every
+        method's fixes against the planned formation.
     """
 
     source: str
@@ -84,6 +88,7 @@ class CampaignAnalysis:
     preprocessing: tuple[FlightPreprocessing, ...]
     biases: dict[int, dict[int, float]]
     planned_only: tuple[str, ...]
+    formation: tuple[list[FormationSummary], ...] = ()
 
 
 def flight_input(
@@ -158,6 +163,7 @@ def analyze_campaign(
     inter: Mapping[str, FloatArray] | None = None,
     sigma_m: float = 0.1,
     methods: Sequence[str] | None = None,
+    preprocessed_methods: Sequence[str] = PREPROCESSED_METHODS,
     progress: Callable[[Sequence[Flight], str], Sequence[Flight]] | None = None,
 ) -> CampaignAnalysis:
     """Analyse a dataset (see the module docstring).
@@ -175,6 +181,8 @@ def analyze_campaign(
         Range sigma for the weighted methods and the CRLB.
     methods : sequence of str, optional
         Keys of :data:`uwbswarm.analysis.flights.METHODS` (default all).
+    preprocessed_methods : sequence of str
+        Methods re-run on the preprocessed ranges (those of ``methods`` among them).
     progress : callable, optional
         ``progress(flights, desc)`` wraps the loop over flights.
     """
@@ -196,11 +204,12 @@ def analyze_campaign(
         analyses.append(analyze_flight(fi, methods))
         results = preprocess_channels(fi.ranges, fi.channels, biases.get(f.environment))
         rp = np.stack([r.ranges for r in results], axis=1)
-        keep = [m for m in PREPROCESSED_METHODS if methods is None or m in methods]
+        keep = [m for m in preprocessed_methods if methods is None or m in methods]
         pre.append(
             FlightPreprocessing(f.name, fi.channels, tuple(results), analyze_flight(fi.with_ranges(rp), keep))
         )
-    return CampaignAnalysis(source, ranging, tuple(analyses), tuple(pre), biases, planned_only)
+    formation = tuple(formation_by_method(fa) for fa in analyses)
+    return CampaignAnalysis(source, ranging, tuple(analyses), tuple(pre), biases, planned_only, formation)
 
 
 def preprocessing_frame(pre: Sequence[FlightPreprocessing]) -> pd.DataFrame:

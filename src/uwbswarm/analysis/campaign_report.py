@@ -12,7 +12,6 @@ from uwbswarm.analysis.flights import FlightAnalysis, MethodResult
 from uwbswarm.analysis.formation_keeping import (
     DEFAULT_MIN_SEPARATION_M,
     DEFAULT_TOLERANCE_M,
-    formation_by_method,
     formation_table,
 )
 from uwbswarm.analysis.ranging_errors import stats_table
@@ -228,8 +227,7 @@ def add_campaign_sections(rb: ReportBuilder, ca: CampaignAnalysis, data: str) ->
             "with a "
             f"shape error within {DEFAULT_TOLERANCE_M:g} m.",
         )
-        for fa in ca.flights:
-            summaries = formation_by_method(fa)
+        for fa, summaries in zip(ca.flights, ca.formation, strict=True):
             rb.add_table(sec, formation_table(fa, summaries))
             shown = [s for s in summaries if s.label != "planned formation"]
             rb.add_figure(
@@ -279,7 +277,7 @@ def add_campaign_sections(rb: ReportBuilder, ca: CampaignAnalysis, data: str) ->
 def campaign_results(ca: CampaignAnalysis) -> dict[str, Any]:
     """JSON-ready per flight and method metrics."""
     out: dict[str, Any] = {"flights": {}}
-    for fa in ca.flights:
+    for fa, summaries in zip(ca.flights, ca.formation, strict=True):
         entry = {r.spec.key: r.metrics.as_dict() for r in fa.results}
         if fa.authors_stored is not None:
             entry["stored"] = fa.authors_stored.metrics.as_dict()
@@ -292,7 +290,7 @@ def campaign_results(ca: CampaignAnalysis) -> dict[str, Any]:
                 "near_collisions": fs.near_collisions,
                 "within_tolerance": fs.within_tolerance,
             }
-            for fs in formation_by_method(fa)
+            for fs in summaries
         }
         out["flights"][fa.flight.name] = entry
     for fp in ca.preprocessing:

@@ -32,7 +32,7 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 import numpy.typing as npt
 
-from uwbswarm.analysis.campaign import CampaignAnalysis, analyze_campaign
+from uwbswarm.analysis.campaign import PREPROCESSED_METHODS, CampaignAnalysis, analyze_campaign
 from uwbswarm.analysis.campaign_report import add_campaign_sections, campaign_results
 from uwbswarm.analysis.capture import CaptureCheck, run_device_roundtrip
 from uwbswarm.analysis.report import ReportBuilder, ReportPaths, Table
@@ -82,9 +82,12 @@ class DemoResult:
     tables : tuple of Table
         Further tables worth printing (the device stage's range table summary).
     timings_s : dict of str to float
-        Wall time per stage (s).
+        Wall time per stage (s); ``seed 001`` is the wait for its flights after the Zhang stage, which they
+        overlap.
     results : dict
         JSON-ready figures written to ``summary.json``.
+    total_s : float
+        Wall time of the whole demo (s).
     """
 
     report: ReportPaths
@@ -92,6 +95,7 @@ class DemoResult:
     tables: tuple[Table, ...]
     timings_s: dict[str, float]
     results: dict[str, Any]
+    total_s: float
 
 
 def device_tables(check: CaptureCheck) -> tuple[Table, Table]:
@@ -179,6 +183,41 @@ def _tiers_job(args: tuple[int, tuple[str, ...], tuple[float, ...], bool, bool])
     return simulate_tiers(seed, quick=quick, flights=list(flights), separations_m=separations, field=field)
 
 
+def _tiers_jobs(seed: int, quick: bool) -> list[tuple[int, tuple[str, ...], tuple[float, ...], bool, bool]]:
+    flights: tuple[str, ...] = (
+        ("vertical", "square5") if quick else ("vertical", "square5", "square10", "square20")
+    )
+    seps: tuple[float, ...] = _QUICK_SEPARATIONS_M if quick else (0.6, 1.2, 3.0, 4.0, 12.0, 16.0)
+    return [(seed + i, (f,), seps, i == 0, quick) for i, f in enumerate(flights)]
+
+
+class _TiersRun:
+    """The TIERS flights, started in worker processes (so that they overlap other stages) or run later."""
+
+    def __init__(self, seed: int, quick: bool, workers: int | None) -> None:
+        self.jobs = _tiers_jobs(seed, quick)
+        n = min(len(self.jobs), workers if workers is not None else (os.cpu_count() or 1))
+        self.pool = ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn")) if n > 1 else None
+        self.futures = [self.pool.submit(_tiers_job, j) for j in self.jobs] if self.pool is not None else []
+
+    def close(self) -> None:
+        """Stop the workers (pending flights are cancelled)."""
+        if self.pool is not None:
+            self.pool.shutdown(wait=False, cancel_futures=True)
+
+    def result(self, progress: Progress | None = None) -> TiersCampaign:
+        bar = progress or _no_progress
+        try:
+            if self.pool is None:
+                parts = [_tiers_job(j) for j in bar(self.jobs, "seed 001 flights", len(self.jobs))]
+            else:
+                parts = [f.result() for f in bar(self.futures, "seed 001 flights", len(self.futures))]
+        finally:
+            if self.pool is not None:
+                self.pool.shutdown(cancel_futures=True)
+        return TiersCampaign(tuple(e for p in parts for e in p.experiments), parts[0].field)
+
+
 def run_tiers_parallel(
     seed: int,
     quick: bool = False,
@@ -190,20 +229,7 @@ def run_tiers_parallel(
     Flight group i uses seed ``seed + i``; the field experiment runs with the first group. With one worker
     (or one CPU) everything runs in this process, giving the same numbers.
     """
-    flights: tuple[str, ...] = (
-        ("vertical", "square5") if quick else ("vertical", "square5", "square10", "square20")
-    )
-    seps: tuple[float, ...] = _QUICK_SEPARATIONS_M if quick else (0.6, 1.2, 3.0, 4.0, 12.0, 16.0)
-    jobs = [(seed + i, (f,), seps, i == 0, quick) for i, f in enumerate(flights)]
-    n = min(len(jobs), workers if workers is not None else (os.cpu_count() or 1))
-    bar = progress or _no_progress
-    if n <= 1:
-        parts = [_tiers_job(j) for j in bar(jobs, "seed 001 flights", len(jobs))]
-    else:
-        with ProcessPoolExecutor(max_workers=n, mp_context=get_context("spawn")) as pool:
-            parts = list(bar(pool.map(_tiers_job, jobs), "seed 001 flights", len(jobs)))
-    exps = tuple(e for p in parts for e in p.experiments)
-    return TiersCampaign(exps, parts[0].field)
+    return _TiersRun(seed, quick, workers).result(progress)
 
 
 def _zhang_stage(
@@ -245,6 +271,8 @@ def _zhang_stage(
         truth=truth,
         inter=inter,
         sigma_m=0.1,
+        # Quick mode re-runs two methods on the preprocessed ranges instead of four.
+        preprocessed_methods=("anchor-ref", "robust") if quick else PREPROCESSED_METHODS,
         progress=wrap,
     )
     timings["zhang analysis"] = time.perf_counter() - t0
@@ -277,6 +305,7 @@ def run_demo(
     workers : int, optional
         Processes for the TIERS flights (default: the CPU count).
     """
+    t_start = time.perf_counter()
     bar = progress or _no_progress
     say = on_stage or (lambda _text: None)
     timings: dict[str, float] = {}
@@ -327,8 +356,17 @@ def run_demo(
         "range_error": {k: getattr(check.overall, k) for k in ("count", "mean_m", "std_m", "p95_m")},
     }
 
+    # Stage 3 starts first in worker processes (quick mode: in-process later, cheaper than starting workers),
+    # so that the TIERS flights overlap the Zhang stage.
+    t_tiers = time.perf_counter()
+    tiers_run = _TiersRun(seed + 2, quick, 1 if quick else workers)
+
     # Stage 2: the Zhang campaign through the real file formats.
-    ca, info = _zhang_stage(seed + 1, quick, bar, say, timings)
+    try:
+        ca, info = _zhang_stage(seed + 1, quick, bar, say, timings)
+    except BaseException:
+        tiers_run.close()
+        raise
     results["zhang_io"] = info
     summary_rows.append(
         (
@@ -356,9 +394,9 @@ def run_demo(
     # Stage 3: seed 001.
     t0 = time.perf_counter()
     say("simulating the seed 001 experiments (anchor separation, vertical flight, GNSS/VIO)")
-    # Quick mode runs in-process: its few short flights cost less than starting worker processes.
-    tiers = run_tiers_parallel(seed + 2, quick=quick, workers=1 if quick else workers, progress=bar)
-    timings["seed 001"] = time.perf_counter() - t0
+    tiers = tiers_run.result(bar)
+    timings["seed 001"] = time.perf_counter() - t0  # the wait after the Zhang stage (they overlap)
+    timings_note = time.perf_counter() - t_tiers
     summary_rows += tiers_summary_rows(tiers)
 
     t0 = time.perf_counter()
@@ -372,6 +410,19 @@ def run_demo(
     results["zhang"] = campaign_results(ca)
     results["seed001"] = tiers_table(tiers).as_records()
     timings["report"] = time.perf_counter() - t0
-    meta = {"seed": seed, "quick": quick, "duration": f"{sum(timings.values()):.1f} s"}
+    total = time.perf_counter() - t_start
+    meta = {
+        "seed": seed,
+        "quick": quick,
+        "duration": f"{total:.1f} s",
+        "seed 001 wall time (overlapping the Zhang stage)": f"{timings_note:.1f} s",
+    }
     paths = rb.write(summary={"timings_s": timings, **results}, meta=meta)
-    return DemoResult(report=paths, summary=summary, tables=tuple(tables), timings_s=timings, results=results)
+    return DemoResult(
+        report=paths,
+        summary=summary,
+        tables=tuple(tables),
+        timings_s=timings,
+        results=results,
+        total_s=time.perf_counter() - t_start,
+    )

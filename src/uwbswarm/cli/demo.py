@@ -55,6 +55,7 @@ def _run(args: argparse.Namespace) -> int:
             "report": str(result.report.index),
             "summary": result.summary.as_records(),
             "timings_s": result.timings_s,
+            "total_s": result.total_s,
         }
         print(json.dumps(to_jsonable(doc), indent=2, allow_nan=False))
         return 0
@@ -63,6 +64,5 @@ def _run(args: argparse.Namespace) -> int:
         print()
     print(result.summary.to_text())
     print()
-    total = sum(result.timings_s.values())
-    print(f"report: {result.report.index}  ({total:.1f} s)")
+    print(f"report: {result.report.index}  ({result.total_s:.1f} s)")
     return 0

@@ -22,6 +22,7 @@ from uwbswarm.ranging.models import (
     Quantise,
     RangeErrorModel,
     StaleRepeat,
+    TwrClockError,
 )
 from uwbswarm.ranging.stats import ErrorStats, error_stats, error_stats_table
 from uwbswarm.ranging.twr import (
@@ -62,6 +63,7 @@ __all__ = [
     "Quantise",
     "RangeErrorModel",
     "StaleRepeat",
+    "TwrClockError",
     "TwrResult",
     "TwrScheme",
     "TwrTimestamps",

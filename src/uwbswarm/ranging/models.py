@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.errors import ConfigError
+from uwbswarm.ranging.twr import TwrScheme, simulate_twr
 
 __all__ = [
     "Chain",
@@ -37,6 +38,7 @@ __all__ = [
     "Quantise",
     "RangeErrorModel",
     "StaleRepeat",
+    "TwrClockError",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -399,6 +401,48 @@ class Quantise(_Stage):
         nlos: BoolArray | None,
     ) -> FloatArray:
         return np.asarray(np.maximum(np.round(measured / self.step_m) * self.step_m, self.min_m))
+
+
+@dataclass(frozen=True, slots=True)
+class TwrClockError(_Stage):
+    """The clock-drift and tick error of a two-way ranging scheme, from the timestamp simulation.
+
+    Each range is one simulated exchange (:func:`uwbswarm.ranging.twr.simulate_twr`) at its true distance with
+    fresh random drifts in ``[-drift_ppm, drift_ppm]``; the stage adds that exchange's error. Use
+    ``"ss"`` to see what single-sided TWR would do to a scene.
+
+    Attributes
+    ----------
+    scheme : str
+        ``"ss"``, ``"ds-symmetric"`` or ``"ds-asymmetric"``.
+    drift_ppm : float
+    reply1_s, reply2_s : float, s
+    """
+
+    scheme: str = "ds-asymmetric"
+    drift_ppm: float = 20.0
+    reply1_s: float = 1e-3
+    reply2_s: float = 1e-3
+
+    def __post_init__(self) -> None:
+        TwrScheme.parse(self.scheme)
+        _check_nonneg("TwrClockError.drift_ppm", self.drift_ppm)
+        if not (self.reply1_s > 0 and self.reply2_s > 0):
+            raise ConfigError(
+                f"TwrClockError: reply times must be positive; got {self.reply1_s}, {self.reply2_s}"
+            )
+
+    def step(
+        self,
+        measured: FloatArray,
+        true: FloatArray,
+        rng: np.random.Generator,
+        channel: int | None,
+        nlos: BoolArray | None,
+    ) -> FloatArray:
+        flat = np.nan_to_num(true.ravel())
+        res = simulate_twr(flat, self.scheme, rng, self.reply1_s, self.reply2_s, drift_ppm=self.drift_ppm)
+        return np.asarray(measured + res.error_m.reshape(true.shape), dtype=np.float64)
 
 
 @dataclass(frozen=True, slots=True)

@@ -11,7 +11,8 @@ Axes (names accepted by :func:`sweep_tasks`):
 
 - scene: ``zhang-outdoor``, ``zhang-indoor``, ``tiers-<separation>`` (e.g. ``tiers-1.2``);
 - noise: ``gaussian-<sigma m>`` (e.g. ``gaussian-0.1``), ``zhang-los`` (fitted LOS model, channel 2),
-  ``zhang-flight`` (fitted model with the flight NLOS and stale shares);
+  ``zhang-flight`` (fitted model with the flight NLOS and stale shares), ``twr-ss`` / ``twr-ds`` (the clock
+  error of single-sided / asymmetric double-sided TWR, +-20 ppm, 1 ms replies, plus 5 cm noise);
 - flight: the Zhang plans ``straight``, ``climb``, ``circle``, ``disperse`` (planned 30-point formations,
   shifted into the scene if needed), parametric ``line``/``v``/``grid`` (straight flights of 7 UAVs) and
   ``hover`` (one UAV hovering at 5 m over the scene centre for 100 epochs);
@@ -32,7 +33,7 @@ import numpy.typing as npt
 import pandas as pd
 
 from uwbswarm.errors import ConfigError
-from uwbswarm.ranging.models import GaussianNoise, RangeErrorModel
+from uwbswarm.ranging.models import Chain, GaussianNoise, RangeErrorModel, TwrClockError
 from uwbswarm.ranging.zhang import zhang_error_model
 from uwbswarm.sim.formations import straight_flight
 from uwbswarm.sim.scenes import Scene, ZhangFlight, planned_flight, zhang_scene
@@ -98,11 +99,17 @@ def make_error_model(name: str) -> RangeErrorModel:
             raise ConfigError(
                 f"sweep noise {name!r}: expected gaussian-<sigma m>, e.g. gaussian-0.1"
             ) from err
+    if key in ("twr-ss", "twr-ds"):
+        # Clock physics of the scheme plus 5 cm of leading-edge noise.
+        scheme = "ss" if key == "twr-ss" else "ds-asymmetric"
+        return Chain((TwrClockError(scheme), GaussianNoise(0.05)))
     if key == "zhang-los":
         return zhang_error_model("outdoor", 2, nlos_probability=0.0, stale_probability=0.0)
     if key == "zhang-flight":
         return zhang_error_model("outdoor", 2)
-    raise ConfigError(f"sweep noise {name!r} unknown; expected gaussian-<sigma>, zhang-los or zhang-flight")
+    raise ConfigError(
+        f"sweep noise {name!r} unknown; expected gaussian-<sigma>, twr-ss, twr-ds, zhang-los or zhang-flight"
+    )
 
 
 def make_flight(name: str, scene: Scene) -> FloatArray:

@@ -102,7 +102,7 @@ def tag_offsets(n_tags: int, baseline_m: float = 0.4) -> FloatArray:
 
 
 def vertical_path(
-    altitude_m: float = 30.0, start_altitude_m: float = 0.5, xy: tuple[float, float] = (1.0, 1.0)
+    altitude_m: float = 30.0, start_altitude_m: float = 1.5, xy: tuple[float, float] = (1.0, 1.0)
 ) -> FloatArray:
     """Straight vertical climb from ``start_altitude_m`` to ``altitude_m`` above ``xy``: ``(2, 3)`` m."""
     if not altitude_m > start_altitude_m:

@@ -25,6 +25,7 @@ it keeps Gauss-Newton's efficiency.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from enum import StrEnum
 
@@ -82,6 +83,20 @@ FALLBACK_LOSS = Loss.CAUCHY
 
 #: False-alarm rate of the residual chi-square test: 1 % of clean fixes are re-examined.
 DEFAULT_ALPHA = 0.01
+
+
+@functools.lru_cache(maxsize=64)
+def _chi2_table(alpha: float, max_dof: int) -> FloatArray:
+    """``chi2.ppf(1 - alpha, k)`` for k = 0 .. max_dof (k = 0 maps to the k = 1 value)."""
+    k = np.maximum(np.arange(max_dof + 1), 1)
+    return np.asarray(chi2.ppf(1.0 - alpha, k), dtype=np.float64)
+
+
+def _chi2_limit(alpha: float, dof: npt.NDArray[np.int64]) -> FloatArray:
+    """Chi-square test limits per fix by table lookup (scipy's ppf costs ~1 us per element)."""
+    d = np.clip(dof, 0, None)
+    table = _chi2_table(alpha, int(d.max(initial=0)))
+    return table[d]
 
 
 def loss_weights(
@@ -206,7 +221,7 @@ def _exclude(
         sub = _sub(prob, fix, cand_valid)
         x, cost = _gn_cost(sub, x_full[pending[pi]], max_iter, tol)
         kept = cand_valid.sum(axis=1)
-        ok = cost <= chi2.ppf(1.0 - alpha, np.maximum(kept - dims, 1))
+        ok = cost <= _chi2_limit(alpha, kept - dims)
         res_all = np.where(vsel[pi], prob.d[fix] - model_distances(sub, np.nan_to_num(x)), np.nan)
         if asymmetric:  # a left-out range should look NLOS: longer than the subset fix predicts
             left = drop[ci] & vsel[pi]
@@ -256,7 +271,7 @@ def _exclude_greedy(
         used[pending, worst] = False
         sub = _sub(prob, rows[pending], used[pending])
         x, cost = _gn_cost(sub, out_x[pending], max_iter, tol)
-        ok = cost <= chi2.ppf(1.0 - alpha, np.maximum(used[pending].sum(axis=1) - dims, 1))
+        ok = cost <= _chi2_limit(alpha, used[pending].sum(axis=1) - dims)
         out_x[pending] = x
         passed[pending] = ok
         pending = pending[~ok]
@@ -350,7 +365,7 @@ def _robust_chunk(
         r = np.where(used, prob.d - dist, 0.0)
         t = np.einsum("bm,bm->b", w * r, r)
         dof = used.sum(axis=1) - prob.dims
-        fail = np.flatnonzero((dof >= 1) & (t > chi2.ppf(1.0 - alpha, np.maximum(dof, 1))))
+        fail = np.flatnonzero((dof >= 1) & (t > _chi2_limit(alpha, dof)))
         if len(fail):
             xe, ue, passed = _exclude(prob, fail, x[fail], alpha, asymmetric, max_iter, tol)
             # Fixes no subset explains: IRLS on all their ranges from the most consistent candidate.
