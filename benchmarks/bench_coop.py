@@ -10,7 +10,8 @@ Run: ``.venv/bin/python benchmarks/bench_coop.py [--quick]``. Every figure is pr
    (authors' metric sqrt(|e|^2 / 3), target: bound about 0.22 m -> 0.09 m, the solver following it).
 3. Scale: K UAVs with about 10 neighbours each and 8 anchors, a moving swarm, 3 LM iterations warm-started
    from the previous epoch; time per epoch (target <= 50 ms at 1,000 UAVs) against a dense-normal-matrix
-   Gauss-Newton baseline timed in the same run.
+   Gauss-Newton baseline timed in the same run; then the growth with K (100 ... 20,000) in a scene where
+   each UAV ranges to its 8 nearest anchors of a grid (see ``_swarm``).
 """
 
 from __future__ import annotations
@@ -100,26 +101,50 @@ def formation(trials: int) -> None:
     )
 
 
-def _swarm(k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _swarm(k: int, rng: np.random.Generator, tiled: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Anchors, positions (K, 3) and inter-UAV edges (about 10 neighbours) of a swarm 3 m apart.
+
+    ``tiled=False``: the 8 anchors at the corners of the area (0 and 30 m high), as in the issue's 1,000-UAV
+    case; the area grows with K so interior UAVs see ever more distant anchors. ``tiled=True``: anchors on a
+    30 m grid at 0 and 30 m, each UAV ranging to its 8 nearest (what a large deployment with a ~100 m UWB
+    range looks like); the per-UAV geometry then does not degrade with K.
+    """
     side = np.sqrt(k) * 3.0
-    anchors = np.array(
-        [
-            [0, 0, 0],
-            [side, 0, 0],
-            [side, side, 0],
-            [0, side, 0],
-            [0, 0, 30],
-            [side, 0, 30],
-            [side, side, 30],
-            [0, side, 30],
-        ],
-        dtype=np.float64,
-    )
+    if tiled:
+        g = np.arange(0.0, side + 30.0, 30.0)
+        gx, gy, gz = np.meshgrid(g, g, [0.0, 30.0], indexing="ij")
+        anchors = np.column_stack([gx.ravel(), gy.ravel(), gz.ravel()])
+    else:
+        anchors = np.array(
+            [
+                [0, 0, 0],
+                [side, 0, 0],
+                [side, side, 0],
+                [0, side, 0],
+                [0, 0, 30],
+                [side, 0, 30],
+                [side, side, 30],
+                [0, side, 30],
+            ],
+            dtype=np.float64,
+        )
     p = np.column_stack([rng.uniform(0, side, (k, 2)), rng.uniform(5, 25, k)])
     tree = cKDTree(p)
     dist, _ = tree.query(p, 11)
     edges = tree.query_pairs(float(np.median(dist[:, 10])), output_type="ndarray")
     return anchors, p, edges
+
+
+def _anchor_ranges(
+    anchors: np.ndarray, p: np.ndarray, nearest: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    """(K, M) noisy ranges to each UAV's ``nearest`` anchors (K, 8), NaN elsewhere."""
+    d = np.full((p.shape[0], anchors.shape[0]), np.nan)
+    rows = np.arange(p.shape[0])[:, None]
+    d[rows, nearest] = np.linalg.norm(p[:, None] - anchors[nearest], axis=2) + rng.normal(
+        0, SIGMA, nearest.shape
+    )
+    return d
 
 
 def _dense_gauss_newton(
@@ -133,8 +158,8 @@ def _dense_gauss_newton(
         g = np.zeros(3 * k)
         da = x[:, None] - anchors[None]
         na = np.linalg.norm(da, axis=2)
-        ua = da / na[..., None]
-        ra = na - d
+        ua = np.nan_to_num(da / na[..., None] * np.isfinite(d)[..., None])
+        ra = np.nan_to_num(na - d)
         for m in range(anchors.shape[0]):
             for a in range(3):
                 g[a::3] += ua[:, m, a] * ra[:, m]
@@ -157,18 +182,22 @@ def _dense_gauss_newton(
     return x
 
 
-def scale(sizes: tuple[int, ...], epochs: int) -> None:
-    print("[scale] ~10 neighbours, 8 anchors, 3 LM iterations warm-started from the previous epoch")
+def scale(sizes: tuple[int, ...], epochs: int, tiled: bool) -> None:
+    scene = (
+        "each UAV ranges its 8 nearest anchors of a 30 m grid" if tiled else "8 anchors at the area's corners"
+    )
+    print(f"[scale] ~10 neighbours, {scene}; 3 LM iterations warm-started from the previous epoch")
     print("      K  neighbours   ms/epoch  RMSE (m)   baseline dense GN ms/epoch  speed-up")
     for k in sizes:
         rng = np.random.default_rng(k)
-        anchors, p, edges = _swarm(k, rng)
+        anchors, p, edges = _swarm(k, rng, tiled)
         vel = rng.normal(0, 1.0, (k, 3)) * 0.02  # 1 m/s at 50 Hz
         est = p + rng.normal(0, 0.1, p.shape)
         times, sq = [], []
         for _t in range(epochs):
             p = p + vel
-            d = np.linalg.norm(p[:, None] - anchors[None], axis=2) + rng.normal(0, SIGMA, (k, 8))
+            nearest = np.argsort(np.linalg.norm(p[:, None] - anchors[None], axis=2), axis=1)[:, :8]
+            d = _anchor_ranges(anchors, p, nearest, rng)
             z = np.linalg.norm(p[edges[:, 0]] - p[edges[:, 1]], axis=1) + rng.normal(0, SIGMA, len(edges))
             t0 = time.perf_counter()
             links = links_from_edges(anchors, d, edges, z, sigma=SIGMA, sigma_inter=SIGMA)
@@ -178,10 +207,10 @@ def scale(sizes: tuple[int, ...], epochs: int) -> None:
             sq.append(np.mean(np.sum((est - p) ** 2, axis=1)))
         ms = 1e3 * float(np.median(times))
         base = ""
-        if k <= 1000:
+        if k <= 1000 and not tiled:
             t0 = time.perf_counter()
-            _dense_gauss_newton(anchors, d, edges, z, est, 3)
-            tb = 1e3 * (time.perf_counter() - t0)
+            _dense_gauss_newton(anchors, d, edges, z, est, 1)
+            tb = 3e3 * (time.perf_counter() - t0)  # one iteration timed, times 3
             base = f"{tb:10.1f}                  {tb / ms:6.1f}x"
         target = "   (target <= 50 ms)" if k == 1000 else ""
         print(
@@ -195,7 +224,8 @@ def main() -> None:
     args = parser.parse_args()
     los(200 if args.quick else 1000)
     formation(200 if args.quick else 1000)
-    scale((100, 1000, 5000) if args.quick else (100, 1000, 5000, 20000), 5 if args.quick else 10)
+    scale((100, 1000), 5 if args.quick else 10, tiled=False)
+    scale((100, 1000, 5000) if args.quick else (100, 1000, 5000, 20000), 5, tiled=True)
 
 
 if __name__ == "__main__":

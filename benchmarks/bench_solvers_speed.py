@@ -176,7 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     sets = {"clean": scene(rng, nb, nlos=False), "NLOS": scene(rng, nb, nlos=True)}
     print(f"\nPer-fix baselines on {nb:,} epochs, and accuracy of everything on the same data (RMSE, m):")
     print(f"   {'solver':34s} {'fixes/s':>12s} {'clean':>8s} {'NLOS':>8s}")
-    base_rates = {}
+    base_rates: dict[str, float] = {}
+    base_rmse: dict[str, float] = {}
     for name, fn in baselines().items():
         if isinstance(fn, str):
             print(f"   {name:34s} {fn}")
@@ -189,19 +190,31 @@ def main(argv: list[str] | None = None) -> int:
             if label == "clean":
                 rate = rt
         base_rates[name] = rate
+        base_rmse[name] = errs[0]
         print(f"   {name:34s} {rate:12,.0f} {errs[0]:8.4f} {errs[1]:8.4f}")
+    our_rmse: dict[str, float] = {}
     for name, (fn, _) in ours.items():
         errs = [rmse(fn(rr), p) for p, rr in sets.values()]
+        our_rmse[name] = errs[0]
         print(f"   {name:34s} {rates[name]:12,.0f} {errs[0]:8.4f} {errs[1]:8.4f}")
     if base_rates:
         fastest = max(base_rates, key=lambda k: base_rates[k])
         print(
             f"\nThroughput ratio against the fastest baseline ({fastest}, "
-            f"{base_rates[fastest]:,.0f} fixes/s):"
+            f"{base_rates[fastest]:,.0f} fixes/s), and against the fastest baseline of the same accuracy "
+            "(clean RMSE within 1 %, i.e. the same estimator class):"
         )
         for name, rate in rates.items():
             ratio = rate / base_rates[fastest]
-            print(f"   {name:34s} {ratio:10,.0f}x  (target >= 100x: {'met' if ratio >= 100 else 'NOT met'})")
+            peers = [k for k in base_rates if abs(base_rmse[k] - our_rmse[name]) <= 0.01 * our_rmse[name]]
+            peer = max(peers, key=lambda k: base_rates[k]) if peers else None
+            peer_text = (
+                f"{rate / base_rates[peer]:,.0f}x vs {peer}" if peer else "no baseline of the same accuracy"
+            )
+            print(
+                f"   {name:34s} {ratio:8,.0f}x  (target >= 100x: {'met' if ratio >= 100 else 'NOT met'});"
+                f"  {peer_text}"
+            )
     return 0
 
 

@@ -8,7 +8,7 @@ UAV-UAV ranges for the cooperative solver).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -164,7 +164,7 @@ def analyze_campaign(
     sigma_m: float = 0.1,
     methods: Sequence[str] | None = None,
     preprocessed_methods: Sequence[str] = PREPROCESSED_METHODS,
-    progress: Callable[[Sequence[Flight], str], Sequence[Flight]] | None = None,
+    progress: Callable[[Sequence[Flight], str], Iterable[Flight]] | None = None,
 ) -> CampaignAnalysis:
     """Analyse a dataset (see the module docstring).
 
@@ -184,7 +184,7 @@ def analyze_campaign(
     preprocessed_methods : sequence of str
         Methods re-run on the preprocessed ranges (those of ``methods`` among them).
     progress : callable, optional
-        ``progress(flights, desc)`` wraps the loop over flights.
+        ``progress(flights, desc)`` wraps the loop over flights (e.g. in a progress bar) and yields them.
     """
     ranging = analyze_static_tests(ds.static) if ds.static else None
     biases = _biases(ranging)

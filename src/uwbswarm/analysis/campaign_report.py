@@ -100,6 +100,16 @@ def add_campaign_sections(rb: ReportBuilder, ca: CampaignAnalysis, data: str) ->
         )
         rb.add_figure(
             sec,
+            figures.fig_range_error_grid(rg.samples, group="true_m"),
+            "range_error_hist_distance",
+            title="Ranging error histograms per environment, condition and true distance",
+            caption=(
+                f"Data: {data}, Technical_validation static tests, channels pooled per distance; bins as "
+                "above."
+            ),
+        )
+        rb.add_figure(
+            sec,
             figures.fig_range_error_vs_distance(rg.samples),
             "range_error_vs_distance",
             title="Ranging error against distance",
@@ -176,7 +186,10 @@ def add_campaign_sections(rb: ReportBuilder, ca: CampaignAnalysis, data: str) ->
             figures.fig_error_cdf(data_err, xlabel="position error sqrt(|e|²/3) (m)"),
             f"cdf_{fa.flight.label}",
             title=f"CDF of the position error, {fa.flight.label}",
-            caption=f"Data: {data}. {_run_note(fa)}. One sample per point, channel and UAV.",
+            caption=(
+                f"Data: {data}. {_run_note(fa)}. One sample per point, channel and UAV; x axis up to the "
+                "largest 99th percentile."
+            ),
         )
         rb.add_figure(
             sec,

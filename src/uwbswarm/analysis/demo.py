@@ -262,8 +262,8 @@ def _zhang_stage(
     t0 = time.perf_counter()
     say("running every method on every flight")
 
-    def wrap(items: Sequence[Any], desc: str) -> Sequence[Any]:
-        return list(bar(items, desc, len(items)))
+    def wrap(items: Sequence[Any], desc: str) -> Iterable[Any]:
+        return bar(items, desc, len(items))
 
     ca = analyze_campaign(
         ds,

@@ -142,7 +142,9 @@ def fig_range_error_grid(
             ax = axes[i][j]
             sub = errors[(errors["environment"] == env) & (errors["condition"] == cond)]
             groups = {
-                f"{group} {g}": sub.loc[sub[group] == g, "error_m"].to_numpy(np.float64)
+                (f"{g:g} m" if group == "true_m" else f"{group} {g}"): sub.loc[
+                    sub[group] == g, "error_m"
+                ].to_numpy(np.float64)
                 for g in sorted(sub[group].unique())
             }
             edges = shared_bins(list(groups.values()), resolution=resolution)
@@ -182,17 +184,20 @@ def fig_error_cdf(
     """Empirical CDFs of several error samples (one line per label, e.g. per method)."""
     fig = _figure(6.8, 4.2)
     ax = fig.subplots()
+    right = 0.0
     for color, (label, values) in zip(_colors(len(errors)), errors.items(), strict=True):
         x, p = ecdf(values)
         if x.size:
             med = float(np.median(x))
+            right = max(right, float(np.percentile(x, 99.0)))
             ax.step(x, p, where="post", color=color, label=f"{label} (median {med:.2f} m)")
     ax.axhline(0.5, color="grey", linewidth=0.6, linestyle=":")
     ax.axhline(0.95, color="grey", linewidth=0.6, linestyle=":")
     ax.set_xlabel(xlabel)
     ax.set_ylabel("fraction of fixes <= error")
     ax.set_ylim(0, 1.01)
-    ax.set_xlim(left=0)
+    # Up to the largest 99th percentile: the last 1 % of a long tail would squeeze the informative part.
+    ax.set_xlim(0, right * 1.05 if right > 0 else None)
     if title:
         ax.set_title(title)
     ax.grid(alpha=0.3)

@@ -10,7 +10,7 @@ re-implemented here, the fixes stored in the dataset, and the other methods.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -100,7 +100,7 @@ def run_validate(
     output: str | Path,
     *,
     methods: Sequence[str] | None = None,
-    progress: Callable[[Sequence[Flight], str], Sequence[Flight]] | None = None,
+    progress: Callable[[Sequence[Flight], str], Iterable[Flight]] | None = None,
     read_progress: Callable[[int, int], None] | None = None,
     on_stage: Callable[[str], None] | None = None,
 ) -> ValidateResult:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import TypeVar
 
 from uwbswarm.analysis.campaign_report import campaign_results
@@ -49,8 +49,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 def _run(args: argparse.Namespace) -> int:
     bars = show_progress(args)
 
-    def wrap(items: Sequence[T], desc: str) -> Sequence[T]:
-        return list(progress(items, args, desc, len(items))) if bars else items
+    def wrap(items: Sequence[T], desc: str) -> Iterable[T]:
+        return progress(items, args, desc, len(items))
 
     def stage(text: str) -> None:
         if not getattr(args, "quiet", False) and args.format == "text":

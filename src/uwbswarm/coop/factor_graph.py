@@ -19,7 +19,8 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.coop._loss import DEFAULT_SCALE, Loss, as_loss, loss_rho, loss_weights
-from uwbswarm.coop.joint import ClusterFix, ClusterLinks, _observable, _pack, build_links, cluster_residuals
+from uwbswarm.coop.joint import ClusterFix, _pack
+from uwbswarm.coop.links import ClusterLinks, build_links, cluster_residuals, observable
 from uwbswarm.errors import ConfigError, GeometryError
 
 __all__ = ["add_anchors", "anchor_key", "range_noise", "solve_cluster_gtsam"]
@@ -95,7 +96,7 @@ def solve_cluster_gtsam(
     x = np.array(x0, dtype=np.float64, copy=True)
     if x.shape != (links.n_uav, 3) or not np.all(np.isfinite(x)):
         raise GeometryError(f"x0 has shape {x.shape} or non-finite rows; expected finite ({links.n_uav}, 3)")
-    obs = _observable(links)
+    obs = observable(links)
     graph, values = _build_graph(links, x, obs, lossv, loss_scale)
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(max_iter)

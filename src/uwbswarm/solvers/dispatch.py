@@ -47,7 +47,7 @@ def solve(
     height: float | None = None,
     x0: npt.ArrayLike | None = None,
     max_iter: int = 20,
-    tol: float = 1e-7,
+    tol: float = 1e-6,
     loss: Loss | str = "huber",
     asymmetric: bool = False,
 ) -> FixResult:

@@ -258,7 +258,7 @@ def solve_gauss_newton(
     sigma: SigmaLike | None = None,
     x0: npt.ArrayLike | None = None,
     max_iter: int = 20,
-    tol: float = 1e-7,
+    tol: float = 1e-6,
     height: float | None = None,
 ) -> FixResult:
     """Maximum-likelihood fixes by Levenberg-Marquardt, started from the LLS fix (or ``x0``).

@@ -288,7 +288,7 @@ def solve_robust(
     exclusion: bool = True,
     x0: npt.ArrayLike | None = None,
     max_iter: int = 20,
-    tol: float = 1e-7,
+    tol: float = 1e-6,
     height: float | None = None,
 ) -> FixResult:
     """Robust fixes: Gauss-Newton + chi-square fault exclusion (``auto``) or IRLS with a given loss.

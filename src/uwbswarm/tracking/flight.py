@@ -183,6 +183,9 @@ def track_flight(
     bias_sigma : float, m
         Prior standard deviation of each offset.
     drop_stale : bool
+        Drop exact repeats of the previous epoch's range on the same link. Right for waypoint data such as
+        the Zhang 2025 points (the UAV moved between epochs); for a high-rate stream of a hovering UAV, where
+        a centimetre-quantised range legitimately repeats, pass False.
     smooth : bool
         Include the motion prior (False: independent epochs, still jointly calibrated).
     max_iter, tol : int, float (m)
