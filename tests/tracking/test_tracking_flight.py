@@ -48,6 +48,8 @@ def test_flight_smoother_beats_per_epoch_fixes_on_simulated_flight() -> None:
     fixes = solve(np.tile(BOX, (c, 1)), r.reshape(n, k, c * m), method="robust", loss="cauchy").positions
     track = track_flight(BOX, r)
     assert _metric(track.positions, truth) < 0.6 * _metric(fixes, truth)
+    stacked = track_flight(BOX, r.reshape(n, k, c * m), covariance=False)
+    np.testing.assert_allclose(stacked.positions, track.positions, atol=1e-9)
     assert track.stale.mean() > 0.15 and track.velocities.shape == (n, k, 3)
     assert np.isfinite(track.covariance).all()
     # The offsets are recovered up to the gauge (a constant shared by anchors and tags)

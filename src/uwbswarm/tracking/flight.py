@@ -169,9 +169,10 @@ def track_flight(
     Parameters
     ----------
     anchors : (M, 3) float, m
-    ranges : (N, K, C, M) or (N, K, M) float, m
-        Anchor ranges per epoch, UAV, channel and anchor; NaN (or <= 0) where missing. To smooth each
-        channel on its own (``--channels each``), call once per channel with ``ranges[:, :, c]``.
+    ranges : (N, K, C, M), (N, K, C*M) or (N, K, M) float, m
+        Anchor ranges per epoch, UAV, channel and anchor; NaN (or <= 0) where missing. A last axis of
+        C*M is read as C channel blocks of M anchors (channel-major). To smooth each channel on its own
+        (``--channels each``), call once per channel with ``ranges[:, :, c]``.
     times : (N,) float, optional
         Epoch times (s, or any unit: ``q`` is per that unit). Default ``0, 1, ..., N-1`` (one unit per
         epoch, as for the Zhang 2025 trajectory points).
@@ -198,10 +199,13 @@ def track_flight(
     """
     a = np.asarray(anchors, dtype=np.float64)
     r = np.asarray(ranges, dtype=np.float64)
-    if r.ndim == 3:
-        r = r[:, :, None, :]
     if a.ndim != 2 or a.shape[1] != 3:
         raise GeometryError(f"anchors have shape {a.shape}; expected (M, 3)")
+    if r.ndim == 3:
+        m_count = a.shape[0]
+        cm = r.shape[2]
+        # (N, K, C*M) channel-stacked (channel-major) or (N, K, M) one channel
+        r = r.reshape(r.shape[0], r.shape[1], cm // m_count, m_count) if cm % m_count == 0 else r[:, :, None]
     if r.ndim != 4 or r.shape[3] != a.shape[0]:
         raise GeometryError(f"ranges have shape {np.shape(ranges)}; expected (N, K, C, {a.shape[0]})")
     n, k, c, m = r.shape
