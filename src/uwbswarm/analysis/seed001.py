@@ -122,7 +122,8 @@ def tiers_summary_rows(campaign: TiersCampaign) -> list[tuple[object, ...]]:
                 e = f.tracks[src] - f.truth
                 ok = f.valid[src]
                 parts.append(
-                    f"{src.upper()} z median {np.nanmedian(np.abs(e[ok, 2])):.2f} m"
+                    f"{src.upper()} z median {np.nanmedian(np.abs(e[ok, 2])):.2f} m "
+                    f"({100 * ok.mean():.0f} % valid)"
                     if ok.any()
                     else f"{src.upper()}: no valid fix"
                 )

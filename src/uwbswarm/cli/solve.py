@@ -1,12 +1,14 @@
 """``uwbswarm solve``: per-epoch fixes from tidy anchor and range tables.
 
-Structured in three steps so that later options (inter-UAV ranges, tracking) slot in between:
+Structured in three steps:
 
-1. :func:`build_inputs` reads ``anchors.csv`` and ``ranges.csv`` into dense arrays (one block per channel, or
-   all channels fused into one block whose anchors are repeated per channel);
-2. :func:`solve_blocks` runs the batched solver on every block;
-3. :func:`fixes_frame` turns the results into the output table
-   ``epoch|t, tag_id, [channel,] x, y, z, sigma_x, sigma_y, sigma_z, n_ranges, status``.
+1. :func:`build_inputs` reads ``anchors.csv`` and ``ranges.csv`` (and ``--inter-ranges``) into dense arrays
+   (one block per channel, or all channels fused into one block whose anchors are repeated per channel);
+2. :func:`estimate_blocks` runs, on every block, the batched per-epoch solver, the joint cluster solver
+   (when inter-UAV ranges are given), or a tracker (``--track ekf|smoother``);
+3. :func:`fixes_frame` turns the estimates into the output table
+   ``epoch|t, tag_id, [channel,] x, y, z, sigma_x, sigma_y, sigma_z, n_ranges, status`` plus
+   ``vx, vy, vz`` for tracked output.
 """
 
 from __future__ import annotations
@@ -22,18 +24,29 @@ import numpy.typing as npt
 import pandas as pd
 
 from uwbswarm.cli.common import add_format_option, progress
+from uwbswarm.coop import ClusterStatus, solve_cluster_epochs
 from uwbswarm.errors import ConfigError
-from uwbswarm.io.tables import Anchors, RangeTable, read_anchors, write_table
+from uwbswarm.io.tables import (
+    Anchors,
+    InterRangeTable,
+    RangeTable,
+    read_anchors,
+    time_column,
+    write_table,
+)
 from uwbswarm.solvers import FixResult, FixStatus, Method, solve
+from uwbswarm.tracking import track_ekf, track_flight
 
 __all__ = [
     "ChannelMode",
+    "Estimate",
     "RangeBlock",
     "SolveInputs",
+    "TrackMode",
     "build_inputs",
+    "estimate_blocks",
     "fixes_frame",
     "register",
-    "solve_blocks",
 ]
 
 
@@ -42,6 +55,15 @@ class ChannelMode(StrEnum):
 
     FUSE = "fuse"
     EACH = "each"
+
+
+class TrackMode(StrEnum):
+    """``none``: one fix per epoch; ``ekf``: constant-velocity EKF with per-range updates; ``smoother``: the
+    robust batch smoother over the whole sequence (:func:`uwbswarm.tracking.track_flight`)."""
+
+    NONE = "none"
+    EKF = "ekf"
+    SMOOTHER = "smoother"
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,6 +85,40 @@ class RangeBlock:
 
 
 @dataclass(frozen=True, slots=True)
+class Estimate:
+    """What any estimator of this command returns, on the (N, K) epoch x tag grid.
+
+    Attributes
+    ----------
+    positions : (N, K, 3) float64, m
+    covariance : (N, K, 3, 3) float64, m^2
+    n_ranges : (N, K) int64
+        Ranges the estimate used at that epoch.
+    status : (N, K) str
+        Status names (:class:`~uwbswarm.solvers.FixStatus`, :class:`~uwbswarm.coop.ClusterStatus`, or
+        ``OK``/``NO_ESTIMATE`` for tracks).
+    velocities : (N, K, 3) float64, m per time unit, or None
+    """
+
+    positions: npt.NDArray[np.float64]
+    covariance: npt.NDArray[np.float64]
+    n_ranges: npt.NDArray[np.int64]
+    status: npt.NDArray[np.str_]
+    velocities: npt.NDArray[np.float64] | None = None
+
+    @classmethod
+    def from_fix(cls, res: FixResult) -> Estimate:
+        names = np.array([st.name for st in FixStatus])
+        return cls(res.positions, res.covariance, res.n_used.astype(np.int64), names[res.status])
+
+    @property
+    def sigma(self) -> npt.NDArray[np.float64]:
+        """(N, K, 3) per-axis standard deviations (m)."""
+        diag = np.diagonal(self.covariance, axis1=-2, axis2=-1)
+        return np.sqrt(np.clip(diag, 0.0, None))
+
+
+@dataclass(frozen=True, slots=True)
 class SolveInputs:
     """Everything a solve needs, read from the tables.
 
@@ -74,6 +130,8 @@ class SolveInputs:
     times : (N,) epochs or seconds
     tag_ids : (K,) int64
     blocks : list of RangeBlock
+    inter : (N, K, K) float64, m, or None
+        Measured inter-tag ranges (``--inter-ranges``), NaN where missing.
     """
 
     anchors: Anchors
@@ -81,10 +139,14 @@ class SolveInputs:
     times: npt.NDArray[np.generic]
     tag_ids: npt.NDArray[np.int64]
     blocks: list[RangeBlock]
+    inter: npt.NDArray[np.float64] | None = None
 
 
 def build_inputs(
-    anchors_path: str | Path, ranges_path: str | Path, channels: ChannelMode | str
+    anchors_path: str | Path,
+    ranges_path: str | Path,
+    channels: ChannelMode | str,
+    inter_path: str | Path | None = None,
 ) -> SolveInputs:
     """Read the tables and build the range blocks (all on a common time and tag axis)."""
     mode = ChannelMode(channels)
@@ -108,27 +170,75 @@ def build_inputs(
             RangeBlock(ch if mode is ChannelMode.EACH else None, anchors.positions, r)
             for ch, r in per_channel
         ]
-    return SolveInputs(anchors, table.time_column, times, tags, blocks)
+    inter = None
+    if inter_path is not None:
+        inter_table = InterRangeTable.read(inter_path)
+        inter_time = time_column(inter_table.frame, str(inter_path))
+        if inter_time != table.time_column:
+            raise ConfigError(
+                f"{inter_path}: time column {inter_time!r} differs from the ranges' {table.time_column!r}"
+            )
+        inter = inter_table.to_array(times, tags)
+    return SolveInputs(anchors, table.time_column, times, tags, blocks, inter)
 
 
-def solve_blocks(
+def _track_estimate(inputs: SolveInputs, block: RangeBlock, track: TrackMode, sigma: float) -> Estimate:
+    times = np.asarray(inputs.times, dtype=np.float64)
+    finite = np.isfinite(block.ranges) & (block.ranges > 0)
+    if track is TrackMode.EKF:
+        res = track_ekf(block.anchors, block.ranges, times, inputs.inter, sigma=sigma)
+        cov = res.covariance[..., :3, :3]
+        used = res.accepted_anchor.sum(axis=-1)
+        pos, vel = res.positions, res.velocities
+    else:
+        # The smoother estimates per-channel anchor offsets, so it wants the channel blocks apart:
+        # a fused block's last axis is C channel blocks of the M table anchors (channel-major).
+        base = inputs.anchors.positions
+        flight = track_flight(base, block.ranges, times, inputs.inter)
+        cov = flight.covariance
+        used = (finite & ~flight.stale.reshape(finite.shape)).sum(axis=-1)
+        pos, vel = flight.positions, flight.velocities
+    ok = np.isfinite(pos).all(axis=-1)
+    status = np.where(ok, "OK", "NO_ESTIMATE")
+    return Estimate(pos, cov, used.astype(np.int64), status, vel)
+
+
+def estimate_blocks(
     inputs: SolveInputs,
     method: Method | str = "auto",
     sigma: float | None = None,
     height: float | None = None,
+    track: TrackMode | str = "none",
     args: argparse.Namespace | None = None,
-) -> list[FixResult]:
-    """Run the batched solver on every block (progress bar over blocks when ``args`` allows it)."""
+) -> list[Estimate]:
+    """Per block: per-epoch fixes, the joint cluster solve (with inter-tag ranges), or a track."""
+    mode = TrackMode(track)
+    if mode is not TrackMode.NONE and height is not None:
+        raise ConfigError("--track does not support --2d; solve per epoch for a known height")
+    sig = 0.1 if sigma is None else sigma
     blocks = inputs.blocks if args is None else progress(inputs.blocks, args, "solve", len(inputs.blocks))
-    return [solve(b.anchors, b.ranges, method=method, sigma=sigma, height=height) for b in blocks]
+    out = []
+    for b in blocks:
+        if mode is not TrackMode.NONE:
+            out.append(_track_estimate(inputs, b, mode, sig))
+        elif inputs.inter is not None:
+            if height is not None:
+                raise ConfigError("--inter-ranges does not support --2d")
+            sol = solve_cluster_epochs(b.anchors, b.ranges, inputs.inter, sigma=sig)
+            names = np.array([st.name for st in ClusterStatus])
+            n_used = (sol.n_anchor + sol.n_inter).astype(np.int64)
+            out.append(Estimate(sol.positions, sol.covariance, n_used, names[sol.status]))
+        else:
+            res = solve(b.anchors, b.ranges, method=method, sigma=sigma, height=height)
+            out.append(Estimate.from_fix(res))
+    return out
 
 
-def fixes_frame(inputs: SolveInputs, results: list[FixResult]) -> pd.DataFrame:
-    """The output table, one row per (epoch, tag[, channel])."""
+def fixes_frame(inputs: SolveInputs, results: list[Estimate]) -> pd.DataFrame:
+    """The output table, one row per (epoch, tag[, channel]); ``vx, vy, vz`` when tracked."""
     frames = []
     with_channel = any(b.channel is not None for b in inputs.blocks)
     n, k = len(inputs.times), len(inputs.tag_ids)
-    names = np.array([s.name for s in FixStatus])
     for block, res in zip(inputs.blocks, results, strict=True):
         pos = res.positions.reshape(n * k, 3)
         sig = res.sigma.reshape(n * k, 3)
@@ -145,9 +255,12 @@ def fixes_frame(inputs: SolveInputs, results: list[FixResult]) -> pd.DataFrame:
             sigma_x=sig[:, 0],
             sigma_y=sig[:, 1],
             sigma_z=sig[:, 2],
-            n_ranges=res.n_used.reshape(-1),
-            status=names[res.status.reshape(-1)],
+            n_ranges=res.n_ranges.reshape(-1),
+            status=res.status.reshape(-1),
         )
+        if res.velocities is not None:
+            vel = res.velocities.reshape(n * k, 3)
+            data.update(vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2])
         frames.append(pd.DataFrame(data))
     out = pd.concat(frames, ignore_index=True)
     keys = [inputs.time_name, "tag_id"] + (["channel"] if with_channel else [])
@@ -172,6 +285,17 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--2d", dest="two_d", action="store_true", help="known height: solve x, y only")
     p.add_argument("--height", type=float, default=None, help="known height in m (with --2d)")
     p.add_argument("--channels", default="fuse", choices=[c.value for c in ChannelMode], help="default fuse")
+    p.add_argument(
+        "--inter-ranges",
+        default=None,
+        help="measured tag-tag ranges (epoch|t, tag_a, tag_b, range_m): solve the cluster jointly",
+    )
+    p.add_argument(
+        "--track",
+        default="none",
+        choices=[t.value for t in TrackMode],
+        help="none (per-epoch fixes, default), ekf (constant-velocity EKF), smoother (robust batch smoother)",
+    )
     p.add_argument("-o", "--output", required=True, help="fixes table to write (.csv or .parquet)")
     add_format_option(p)
     p.set_defaults(func=_run)
@@ -184,15 +308,19 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("--height is only used with --2d")
     if args.sigma is not None and not args.sigma > 0:
         raise ConfigError(f"--sigma must be positive (m); got {args.sigma}")
-    inputs = build_inputs(args.anchors, args.ranges, args.channels)
-    results = solve_blocks(inputs, args.method, args.sigma, args.height if args.two_d else None, args)
+    inputs = build_inputs(args.anchors, args.ranges, args.channels, args.inter_ranges)
+    height = args.height if args.two_d else None
+    results = estimate_blocks(inputs, args.method, args.sigma, height, args.track, args)
     table = fixes_frame(inputs, results)
     path = write_table(table, args.output)
     counts = table["status"].value_counts().to_dict()
-    summary = {"output": str(path), "fixes": len(table), "method": args.method, "status": counts}
+    method = args.method if args.track == "none" else f"track-{args.track}"
+    if args.inter_ranges is not None and args.track == "none":
+        method = "cooperative"
+    summary = {"output": str(path), "fixes": len(table), "method": method, "status": counts}
     if args.format == "json":
         print(json.dumps(summary, indent=2))
     else:
         status = ", ".join(f"{k} {v}" for k, v in counts.items())
-        print(f"wrote {len(table)} fixes ({args.method}) to {path}: {status}")
+        print(f"wrote {len(table)} fixes ({method}) to {path}: {status}")
     return 0
