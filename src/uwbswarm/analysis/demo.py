@@ -37,6 +37,7 @@ from uwbswarm.analysis.campaign_report import add_campaign_sections, campaign_re
 from uwbswarm.analysis.capture import CaptureCheck, run_device_roundtrip
 from uwbswarm.analysis.report import ReportBuilder, ReportPaths, Table
 from uwbswarm.analysis.seed001 import add_tiers_sections, tiers_summary_rows, tiers_table
+from uwbswarm.errors import DeviceError
 from uwbswarm.io import InterRangeTable, TruthTable, ZhangDataset, read_dataset
 from uwbswarm.protocol.bulk import decode_anchor_frames
 from uwbswarm.sim import TiersCampaign, simulate_tiers, simulate_zhang_campaign, write_synthetic_dataset
@@ -323,15 +324,19 @@ def run_demo(
         "(their Eq. 10) unless stated."
     )
 
-    # Stage 1: the device path.
+    # Stage 1: the device path. A system without pseudo-terminals (e.g. Windows) cannot run it; the demo then
+    # says so in its summary and goes on with the rest.
     say("emulating a LinkTrack on a pseudo-terminal and recording it")
     t0 = time.perf_counter()
     duration = 0.5 if quick else 1.0
-    with tempfile.TemporaryDirectory(prefix="uwbswarm-demo-") as tmp:
-        check = run_device_roundtrip(Path(tmp), duration_s=duration, tags=4, seed=seed)
+    check: CaptureCheck | None = None
+    skipped = ""
+    try:
+        with tempfile.TemporaryDirectory(prefix="uwbswarm-demo-") as tmp:
+            check = run_device_roundtrip(Path(tmp), duration_s=duration, tags=4, seed=seed)
+    except (DeviceError, OSError) as err:
+        skipped = f"not run: {err}"
     timings["device"] = time.perf_counter() - t0
-    trip, per_tag = device_tables(check)
-    tables += [trip, per_tag]
     sec = rb.section(
         "Device path",
         "An emulated LinkTrack (built-in moving scene: 4 tags among the 8 outdoor Zhang anchors, "
@@ -339,22 +344,29 @@ def run_demo(
         "rate onto a pseudo-terminal; the recorder captured it through pyserial exactly as from a real "
         "module, and the capture was decoded in bulk (positional view) into a tidy range table.",
     )
-    rb.add_table(sec, trip)
-    rb.add_table(sec, per_tag)
-    summary_rows.append(
-        (
-            "device round trip",
-            f"{check.frames_decoded}/{check.frames_sent} frames decoded, intact: "
-            f"{'yes' if check.intact else 'NO'}",
-            f"range error mean {check.overall.mean_m:.3f} m, std {check.overall.std_m:.3f} m",
+    if check is None:
+        rb.add_paragraph(sec, f"The device round trip was {skipped}.")
+        summary_rows.append(("device round trip", skipped, "–"))
+        results["device"] = {"skipped": skipped}
+    else:
+        trip, per_tag = device_tables(check)
+        tables += [trip, per_tag]
+        rb.add_table(sec, trip)
+        rb.add_table(sec, per_tag)
+        summary_rows.append(
+            (
+                "device round trip",
+                f"{check.frames_decoded}/{check.frames_sent} frames decoded, intact: "
+                f"{'yes' if check.intact else 'NO'}",
+                f"range error mean {check.overall.mean_m:.3f} m, std {check.overall.std_m:.3f} m",
+            )
         )
-    )
-    results["device"] = {
-        "frames_sent": check.frames_sent,
-        "frames_decoded": check.frames_decoded,
-        "intact": check.intact,
-        "range_error": {k: getattr(check.overall, k) for k in ("count", "mean_m", "std_m", "p95_m")},
-    }
+        results["device"] = {
+            "frames_sent": check.frames_sent,
+            "frames_decoded": check.frames_decoded,
+            "intact": check.intact,
+            "range_error": {k: getattr(check.overall, k) for k in ("count", "mean_m", "std_m", "p95_m")},
+        }
 
     # Stage 3 starts first in worker processes (quick mode: in-process later, cheaper than starting workers),
     # so that the TIERS flights overlap the Zhang stage.

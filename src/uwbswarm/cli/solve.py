@@ -271,7 +271,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``solve`` subcommand."""
     p = sub.add_parser(
         "solve",
-        help="per-epoch fixes from anchor and range tables",
+        help="fixes from anchor and range tables: per epoch, joint cluster or tracked",
         description=(
             "Read anchors (anchor_id, x, y, z in m) and ranges (epoch|t, tag_id, anchor_id, range_m "
             "[, channel]) and write one fix per epoch and tag (and channel with --channels each): "
