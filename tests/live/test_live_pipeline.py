@@ -117,7 +117,7 @@ def test_anchors_from_setting_frame_when_no_table() -> None:
 def test_bad_estimator_config() -> None:
     with pytest.raises(ConfigError, match="unknown method"):
         EstimatorConfig(method="guess")
-    with pytest.raises(ConfigError, match="--track 'kalman' unknown"):
+    with pytest.raises(ConfigError, match="unknown track mode 'kalman'"):
         EstimatorConfig(track="kalman")  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="range sigma"):
         EstimatorConfig(sigma_m=0.0)

@@ -8,24 +8,24 @@ sigma, so no constant is tuned to any data set.
 
 from __future__ import annotations
 
-from enum import StrEnum
-
 import numpy as np
 import numpy.typing as npt
 
-from uwbswarm.errors import ConfigError
+from uwbswarm.choice import Choice
 from uwbswarm.solvers import LOSS_CONSTANTS
 
-__all__ = ["DEFAULT_SCALE", "Loss", "as_loss", "loss_rho", "loss_weights"]
+__all__ = ["DEFAULT_SCALE", "Loss", "loss_rho", "loss_weights"]
 
 FloatArray = npt.NDArray[np.float64]
 
 
-class Loss(StrEnum):
+class Loss(Choice):
     """Robust loss names: ``l2`` plus the M-estimators of ``uwbswarm.solvers.Loss`` (same spelling).
 
     Kept separate from the solvers' enum because that one has ``auto`` (their fault-exclusion pipeline),
     which has no meaning for a joint problem, and lacks plain least squares."""
+
+    __label__ = "loss"
 
     L2 = "l2"
     HUBER = "huber"
@@ -37,15 +37,6 @@ class Loss(StrEnum):
 DEFAULT_SCALE: dict[Loss, float] = {Loss.L2: 1.0} | {
     Loss(key.value): float(value) for key, value in LOSS_CONSTANTS.items()
 }
-
-
-def as_loss(value: Loss | str) -> Loss:
-    """Turn a string into a :class:`Loss`, listing the valid names on failure."""
-    try:
-        return Loss(str(value).lower())
-    except ValueError as err:
-        valid = ", ".join(v.value for v in Loss)
-        raise ConfigError(f"unknown loss {value!r}; expected one of {valid}") from err
 
 
 def loss_rho(u: FloatArray, loss: Loss, c: float) -> FloatArray:

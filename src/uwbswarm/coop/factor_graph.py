@@ -18,7 +18,7 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
-from uwbswarm.coop._loss import DEFAULT_SCALE, Loss, as_loss, loss_rho, loss_weights
+from uwbswarm.coop._loss import DEFAULT_SCALE, Loss, loss_rho, loss_weights
 from uwbswarm.coop.joint import ClusterFix, _pack
 from uwbswarm.coop.links import ClusterLinks, build_links, cluster_residuals, observable
 from uwbswarm.errors import ConfigError, GeometryError
@@ -32,7 +32,7 @@ def range_noise(
     sigma: float, loss: Loss | str = Loss.L2, loss_scale: float | None = None
 ) -> gtsam.noiseModel.Base:
     """A 1-D GTSAM noise model ``sigma`` (m), robust with the loss of the same name when not ``l2``."""
-    lossv = as_loss(loss)
+    lossv = Loss.parse(loss)
     base = gtsam.noiseModel.Isotropic.Sigma(1, float(sigma))
     if lossv is Loss.L2:
         return base
@@ -89,7 +89,7 @@ def solve_cluster_gtsam(
     -------
     ClusterFix
     """
-    lossv = as_loss(loss)
+    lossv = Loss.parse(loss)
     if max_iter < 1:
         raise ConfigError(f"max_iter is {max_iter}; expected >= 1")
     links = build_links(anchors, ranges, inter_ranges, sigma=sigma, sigma_inter=sigma_inter)

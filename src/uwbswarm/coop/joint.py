@@ -36,14 +36,14 @@ of the anchors' plane); otherwise its UAVs come back NaN with status
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import IntEnum, StrEnum
-from typing import TypeVar
+from enum import IntEnum
 
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.choice import Choice
 from uwbswarm.coop._linalg import covariances, solve_normal
-from uwbswarm.coop._loss import DEFAULT_SCALE, Loss, as_loss, loss_rho, loss_weights
+from uwbswarm.coop._loss import DEFAULT_SCALE, Loss, loss_rho, loss_weights
 from uwbswarm.coop._normal import NormalEquations
 from uwbswarm.coop.links import (
     ClusterLinks,
@@ -84,32 +84,25 @@ class ClusterStatus(IntEnum):
     UNOBSERVABLE = 2
 
 
-class CovarianceMode(StrEnum):
+class CovarianceMode(Choice):
     """How per-UAV covariances are computed: ``exact`` blocks of H^-1, ``block`` (inverse of the UAV's own
     3x3 block of H: the covariance if its neighbours were known, cheap), or ``none`` (NaN)."""
+
+    __label__ = "covariance mode"
 
     EXACT = "exact"
     BLOCK = "block"
     NONE = "none"
 
 
-class LinearSolver(StrEnum):
+class LinearSolver(Choice):
     """Linear solver of the normal equations: ``direct`` (SuperLU), ``cg`` (block-Jacobi CG), ``auto``."""
+
+    __label__ = "linear solver"
 
     AUTO = "auto"
     DIRECT = "direct"
     CG = "cg"
-
-
-_E = TypeVar("_E", bound=StrEnum)
-
-
-def _enum(cls: type[_E], value: _E | str, what: str) -> _E:
-    try:
-        return cls(str(value).lower())
-    except ValueError as err:
-        valid = ", ".join(v.value for v in cls)
-        raise ConfigError(f"unknown {what} {value!r}; expected one of {valid}") from err
 
 
 @dataclass(frozen=True, slots=True)
@@ -228,9 +221,9 @@ def solve_cluster_links(
     linear_solver: LinearSolver | str = LinearSolver.AUTO,
 ) -> ClusterFix:
     """:func:`solve_cluster` on ranges already collected by :func:`build_links` / :func:`links_from_edges`."""
-    lossv = as_loss(loss)
-    cov_mode = _enum(CovarianceMode, covariance, "covariance mode")
-    solver = _enum(LinearSolver, linear_solver, "linear solver")
+    lossv = Loss.parse(loss)
+    cov_mode = CovarianceMode.parse(covariance)
+    solver = LinearSolver.parse(linear_solver)
     use_direct = solver is LinearSolver.DIRECT or (
         solver is LinearSolver.AUTO and 3 * links.n_uav <= _DIRECT_MAX_UNKNOWNS
     )

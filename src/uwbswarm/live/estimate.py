@@ -26,11 +26,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from enum import StrEnum
 
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 from uwbswarm.live.records import TagFix
 from uwbswarm.live.tracks import TrackBank
@@ -48,19 +48,13 @@ _RATE_SMOOTHING = 0.1
 _LIVE_TOL_M = 1e-4
 
 
-class TrackMode(StrEnum):
+class TrackMode(Choice):
     """Filtering after the per-epoch solve."""
+
+    __label__ = "track mode"
 
     NONE = "none"
     EKF = "ekf"
-
-    @classmethod
-    def parse(cls, value: str | TrackMode) -> TrackMode:
-        """Accept a member or its value; list the valid ones otherwise."""
-        try:
-            return cls(value)
-        except ValueError as err:
-            raise ConfigError(f"--track {value!r} unknown; expected one of {[m.value for m in cls]}") from err
 
 
 @dataclass(frozen=True, slots=True)

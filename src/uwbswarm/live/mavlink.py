@@ -24,12 +24,12 @@ import socket
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from enum import StrEnum
 
 import numpy as np
 import numpy.typing as npt
 from pymavlink.dialects.v20 import common as mavlink2
 
+from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 from uwbswarm.live.records import FixBatch, LinkStatus, TagFix
 
@@ -45,21 +45,13 @@ _GPS_LEAP_S = 18
 _WEEK_S = 604_800
 
 
-class MavlinkMessage(StrEnum):
+class MavlinkMessage(Choice):
     """Which MAVLink message carries the fix."""
+
+    __label__ = "MAVLink message"
 
     VISION = "vision"
     GPS = "gps"
-
-    @classmethod
-    def parse(cls, value: str | MavlinkMessage) -> MavlinkMessage:
-        """Accept a member or its value; list the valid ones otherwise."""
-        try:
-            return cls(value)
-        except ValueError as err:
-            raise ConfigError(
-                f"MAVLink message {value!r} unknown; expected one of {[m.value for m in cls]}"
-            ) from err
 
 
 @dataclass(frozen=True, slots=True)

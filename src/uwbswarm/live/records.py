@@ -25,7 +25,6 @@ import json
 import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 import orjson
 
+from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError, DatasetError
 
 __all__ = [
@@ -57,23 +57,16 @@ FloatArray = npt.NDArray[np.float64]
 _TRIU = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 
-class LinkState(StrEnum):
+class LinkState(Choice):
     """State of the link to the device, as reported to the sinks."""
+
+    __label__ = "link state"
 
     CONNECTING = "connecting"
     RUNNING = "running"
     STALLED = "stalled"
     DISCONNECTED = "disconnected"
     ENDED = "ended"
-
-    @classmethod
-    def parse(cls, value: str | LinkState) -> LinkState:
-        """Accept a member or its string value; list the valid values otherwise."""
-        try:
-            return cls(value)
-        except ValueError as err:
-            valid = [m.value for m in cls]
-            raise ConfigError(f"link state {value!r} unknown; expected one of {valid}") from err
 
 
 @dataclass(frozen=True, slots=True)

@@ -39,12 +39,12 @@ isolated. Wrap-around is undone by taking every difference modulo 2**40.
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 
 __all__ = [
@@ -74,21 +74,14 @@ COUNTER_BITS = 40
 COUNTER_MODULUS = float(2**COUNTER_BITS)
 
 
-class TwrScheme(enum.StrEnum):
+class TwrScheme(Choice):
     """Which two-way ranging estimator to apply to the timestamps."""
+
+    __label__ = "TWR scheme"
 
     SS = "ss"
     DS_SYMMETRIC = "ds-symmetric"
     DS_ASYMMETRIC = "ds-asymmetric"
-
-    @classmethod
-    def parse(cls, value: str | TwrScheme) -> TwrScheme:
-        """Accept an enum member or its string value; list the valid values on failure."""
-        try:
-            return cls(value)
-        except ValueError as err:
-            valid = ", ".join(m.value for m in cls)
-            raise ConfigError(f"TWR scheme {value!r} unknown; expected one of {valid}") from err
 
 
 @dataclass(frozen=True, slots=True)

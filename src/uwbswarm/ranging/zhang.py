@@ -15,9 +15,9 @@ the planned distance (14-18 %); ``benchmarks/bench_error_model_fit.py`` prints b
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
 
+from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 from uwbswarm.ranging.models import (
     Chain,
@@ -54,28 +54,21 @@ FLIGHT_STALE_PROBABILITY = 0.175
 FLIGHT_DROPOUT_PROBABILITY = 0.0
 
 
-class ZhangEnvironment(enum.StrEnum):
+class ZhangEnvironment(Choice):
     """Environment0 is outdoor, Environment1 indoor (accepts 0/1 and the names)."""
+
+    __label__ = "Zhang environment"
 
     OUTDOOR = "outdoor"
     INDOOR = "indoor"
 
     @classmethod
-    def parse(cls, value: str | int | ZhangEnvironment) -> ZhangEnvironment:
-        """Accept ``0``/``1``, ``"outdoor"``/``"indoor"`` or ``"Environment0"``/``"Environment1"``."""
-        if isinstance(value, cls):
-            return value
-        aliases = {"0": cls.OUTDOOR, "1": cls.INDOOR, "environment0": cls.OUTDOOR, "environment1": cls.INDOOR}
-        key = str(value).strip().lower()
-        if key in aliases:
-            return aliases[key]
-        try:
-            return cls(key)
-        except ValueError as err:
-            raise ConfigError(
-                f"Zhang environment {value!r} unknown; expected 0, 1, 'outdoor', 'indoor', "
-                "'Environment0' or 'Environment1'"
-            ) from err
+    def normalise(cls, text: str) -> str:
+        """Also accept ``0``/``1`` and the folder names ``Environment0``/``Environment1``."""
+        key = text.strip().lower()
+        return {"0": "outdoor", "1": "indoor", "environment0": "outdoor", "environment1": "indoor"}.get(
+            key, key
+        )
 
     @property
     def number(self) -> int:

@@ -14,11 +14,10 @@ layout as the Zhang ``Flying_path`` arrays, so they plug into the same simulatio
 
 from __future__ import annotations
 
-import enum
-
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 
 __all__ = [
@@ -33,23 +32,15 @@ __all__ = [
 FloatArray = npt.NDArray[np.float64]
 
 
-class FormationShape(enum.StrEnum):
+class FormationShape(Choice):
     """Slot patterns of :func:`formation_offsets`."""
+
+    __label__ = "formation"
 
     LINE = "line"
     V = "v"
     GRID = "grid"
     CIRCLE = "circle"
-
-    @classmethod
-    def parse(cls, value: str | FormationShape) -> FormationShape:
-        """Accept a member or its value; list the valid values on failure."""
-        try:
-            return cls(str(value).lower())
-        except ValueError as err:
-            raise ConfigError(
-                f"formation {value!r} unknown; expected one of {', '.join(m.value for m in cls)}"
-            ) from err
 
 
 def _check(k: int, points: int) -> None:

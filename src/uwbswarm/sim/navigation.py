@@ -23,13 +23,13 @@ the vertical line, as in the paper's Fig. 4).
 
 from __future__ import annotations
 
-import enum
 import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 from uwbswarm.ranging.models import GaussianNoise, RangeErrorModel
 from uwbswarm.sim.scenes import Scene
@@ -50,22 +50,14 @@ __all__ = [
 FloatArray = npt.NDArray[np.float64]
 
 
-class Feedback(enum.StrEnum):
+class Feedback(Choice):
     """What the position controller is fed with."""
+
+    __label__ = "feedback"
 
     TRUTH = "truth"
     EPOCH = "epoch"
     TRACKED = "tracked"
-
-    @classmethod
-    def parse(cls, value: str | Feedback) -> Feedback:
-        """Accept a member or its value; list the valid values on failure."""
-        try:
-            return cls(str(value).lower())
-        except ValueError as err:
-            raise ConfigError(
-                f"feedback {value!r} unknown; expected one of {', '.join(m.value for m in cls)}"
-            ) from err
 
 
 @dataclass(frozen=True, slots=True)

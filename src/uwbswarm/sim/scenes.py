@@ -10,7 +10,6 @@ them from a ``Data_set/`` folder through :mod:`uwbswarm.io`.
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.ranging.zhang import ZhangEnvironment
 
@@ -90,8 +90,10 @@ def zhang_scene(environment: str | int | ZhangEnvironment) -> Scene:
     return Scene(name=f"zhang-{env.value}", anchors=anchors, anchor_ids=np.arange(1, 9, dtype=np.int64))
 
 
-class ZhangFlight(enum.StrEnum):
+class ZhangFlight(Choice):
     """The four planned formation flights; each belongs to one environment."""
+
+    __label__ = "Zhang flight"
 
     STRAIGHT = "straight"
     CLIMB = "climb"
@@ -99,17 +101,9 @@ class ZhangFlight(enum.StrEnum):
     DISPERSE = "disperse"
 
     @classmethod
-    def parse(cls, value: str | ZhangFlight) -> ZhangFlight:
-        """Accept ``"straight"`` or the folder name ``"Flying_straight"``; list valid values on failure."""
-        if isinstance(value, cls):
-            return value
-        key = str(value).strip().lower().removeprefix("flying_")
-        try:
-            return cls(key)
-        except ValueError as err:
-            raise ConfigError(
-                f"Zhang flight {value!r} unknown; expected one of {', '.join(m.value for m in cls)}"
-            ) from err
+    def normalise(cls, text: str) -> str:
+        """Also accept the folder name ``Flying_straight``."""
+        return text.strip().lower().removeprefix("flying_")
 
     @property
     def environment(self) -> ZhangEnvironment:

@@ -13,12 +13,12 @@ A path is a polyline of waypoints flown at constant speed; :func:`sample_path` g
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 from uwbswarm.sim.scenes import Scene
 
@@ -46,23 +46,15 @@ TIERS_SIGMA_M = 0.1
 _UGV_MAX_SEPARATION_M = 1.2
 
 
-class TiersFlight(enum.StrEnum):
+class TiersFlight(Choice):
     """The paper's simulated flights."""
+
+    __label__ = "TIERS flight"
 
     VERTICAL = "vertical"
     SQUARE5 = "square5"
     SQUARE10 = "square10"
     SQUARE20 = "square20"
-
-    @classmethod
-    def parse(cls, value: str | TiersFlight) -> TiersFlight:
-        """Accept a member or its value; list the valid values on failure."""
-        try:
-            return cls(str(value).lower())
-        except ValueError as err:
-            raise ConfigError(
-                f"TIERS flight {value!r} unknown; expected one of {', '.join(m.value for m in cls)}"
-            ) from err
 
     def waypoints(self) -> FloatArray:
         """(W, 3) float64, m: the planned polyline."""

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-from enum import StrEnum
-
 import numpy.typing as npt
 
-from uwbswarm.errors import ConfigError
+from uwbswarm.choice import Choice
 from uwbswarm.geometry import SigmaLike
 from uwbswarm.solvers.gauss_newton import solve_gauss_newton
 from uwbswarm.solvers.linear import solve_anchor_ref_lls, solve_closed_form, solve_lls, solve_wls
@@ -16,8 +14,10 @@ from uwbswarm.solvers.robust import Loss, solve_robust
 __all__ = ["Method", "solve"]
 
 
-class Method(StrEnum):
+class Method(Choice):
     """Positioning method; accepts its string value (``"gn"``, ``"closed-form"`` ...)."""
+
+    __label__ = "method"
 
     LLS = "lls"
     ANCHOR_REF = "anchor-ref"
@@ -28,15 +28,9 @@ class Method(StrEnum):
     AUTO = "auto"
 
     @classmethod
-    def parse(cls, value: Method | str) -> Method:
-        """Accept a member or its value (case-insensitive, ``_`` for ``-``); list valid values on failure."""
-        if isinstance(value, cls):
-            return value
-        text = str(value).lower().replace("_", "-")
-        try:
-            return cls(text)
-        except ValueError as err:
-            raise ConfigError(f"unknown method {value!r}; expected one of {[m.value for m in cls]}") from err
+    def normalise(cls, text: str) -> str:
+        """Lower-case; ``_`` also stands for ``-`` (``closed_form``)."""
+        return text.strip().lower().replace("_", "-")
 
 
 def solve(

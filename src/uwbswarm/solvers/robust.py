@@ -27,13 +27,13 @@ from __future__ import annotations
 
 import functools
 import itertools
-from enum import StrEnum
 
 import numpy as np
 import numpy.typing as npt
 from scipy.stats import chi2
 
-from uwbswarm.errors import ConfigError, GeometryError
+from uwbswarm.choice import Choice
+from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike
 from uwbswarm.geometry.linalg import FloatArray
 from uwbswarm.solvers.gauss_newton import (
@@ -56,23 +56,15 @@ from uwbswarm.solvers.result import (
 __all__ = ["LOSS_CONSTANTS", "Loss", "loss_weights", "solve_robust"]
 
 
-class Loss(StrEnum):
+class Loss(Choice):
     """Robust loss for :func:`solve_robust`; accepts its string value."""
+
+    __label__ = "loss"
 
     AUTO = "auto"
     HUBER = "huber"
     CAUCHY = "cauchy"
     TUKEY = "tukey"
-
-    @classmethod
-    def parse(cls, value: Loss | str) -> Loss:
-        """Accept a member or its (case-insensitive) value; list the valid values on failure."""
-        if isinstance(value, cls):
-            return value
-        try:
-            return cls(str(value).lower())
-        except ValueError as err:
-            raise ConfigError(f"unknown loss {value!r}; expected one of {[m.value for m in cls]}") from err
 
 
 #: Tuning constants (in sigmas) that give 95 % asymptotic efficiency under Gaussian noise.

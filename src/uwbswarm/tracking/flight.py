@@ -29,13 +29,13 @@ epochs without a fix.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import StrEnum
 
 import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.solvers import DEFAULT_SIGMA_M, LOSS_CONSTANTS, Loss, solve
 from uwbswarm.tracking.models import DEFAULT_Q, cv_process_noise
@@ -53,9 +53,11 @@ _MAD_TO_SIGMA = 1.4826
 _MIN_RANGE_M = 1e-9
 
 
-class BiasModel(StrEnum):
+class BiasModel(Choice):
     """Range offsets estimated with the flight: ``none``, ``anchor`` (one per anchor), ``device`` (one per
     anchor and channel plus one per tag and channel)."""
+
+    __label__ = "bias model"
 
     NONE = "none"
     ANCHOR = "anchor"
@@ -212,10 +214,7 @@ def track_flight(
     t = np.arange(n, dtype=np.float64) if times is None else np.asarray(times, dtype=np.float64)
     if t.shape != (n,) or np.any(np.diff(t) < 0):
         raise GeometryError(f"times have shape {t.shape}; expected non-decreasing ({n},)")
-    try:
-        bmodel = BiasModel(str(bias).lower())
-    except ValueError as err:
-        raise ConfigError(f"unknown bias model {bias!r}; expected none, anchor or device") from err
+    bmodel = BiasModel.parse(bias)
     if bias_sigma <= 0 or q <= 0:
         raise ConfigError(f"bias_sigma and q must be > 0; got {bias_sigma} and {q}")
     stale = stale_mask(r) if drop_stale else np.zeros(r.shape, dtype=bool)

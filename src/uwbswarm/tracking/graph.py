@@ -19,12 +19,12 @@ of ``uwbswarm.solvers``). On a linear-Gaussian problem the batch solution equals
 from __future__ import annotations
 
 from collections.abc import Callable
-from enum import StrEnum
 
 import gtsam
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 from uwbswarm.tracking._factors import add_anchors, anchor_key, range_noise
 from uwbswarm.tracking.models import DEFAULT_Q, STATE_DIM, cv_process_noise
@@ -37,8 +37,10 @@ FloatArray = npt.NDArray[np.float64]
 Jacobians = list[FloatArray] | None
 
 
-class SmootherMode(StrEnum):
+class SmootherMode(Choice):
     """``batch``: one LM solve of the whole graph; ``isam2``: incremental, epoch by epoch."""
+
+    __label__ = "smoother mode"
 
     BATCH = "batch"
     ISAM2 = "isam2"
@@ -125,10 +127,7 @@ def smooth_gtsam(
     TrackResult
         ``method`` is ``"gtsam-batch"`` or ``"gtsam-isam2"``; NIS fields are NaN / False (no filter ran).
     """
-    try:
-        smode = SmootherMode(str(mode).lower())
-    except ValueError as err:
-        raise ConfigError(f"unknown smoother mode {mode!r}; expected batch or isam2") from err
+    smode = SmootherMode.parse(mode)
     a, r, t, qq = _shapes(anchors, ranges, times, inter_ranges)
     n, k, m = r.shape
     s = np.broadcast_to(np.asarray(sigma, dtype=np.float64), r.shape)
