@@ -3,6 +3,8 @@
 - :mod:`~uwbswarm.ranging.twr`: SS-TWR, symmetric and asymmetric DS-TWR on 40-bit DW1000 tick counters.
 - :mod:`~uwbswarm.ranging.models`: seeded error stages (noise, biases, NLOS, dropouts, stale, quantisation).
 - :mod:`~uwbswarm.ranging.stats`: count / mean / std / median / MAD / p95 / share > 1 m per group.
+- :mod:`~uwbswarm.ranging.preprocess`: abnormal ranges along a trajectory (jumps, stale repeats) and
+  per-channel bias compensation from static-test statistics.
 - :mod:`~uwbswarm.ranging.fit` and :mod:`~uwbswarm.ranging.zhang`: the Zhang environments' error models.
 """
 
@@ -23,6 +25,15 @@ from uwbswarm.ranging.models import (
     RangeErrorModel,
     StaleRepeat,
     TwrClockError,
+)
+from uwbswarm.ranging.preprocess import (
+    AbnormalAction,
+    PreprocessResult,
+    channel_biases,
+    detect_jumps,
+    detect_stale,
+    preprocess_channels,
+    preprocess_trajectory,
 )
 from uwbswarm.ranging.stats import ErrorStats, error_stats, error_stats_table
 from uwbswarm.ranging.twr import (
@@ -49,6 +60,7 @@ __all__ = [
     "TICK_S",
     "ZHANG_CHANNELS",
     "ZHANG_LINK_PARAMS",
+    "AbnormalAction",
     "Chain",
     "ChannelBias",
     "DistanceBias",
@@ -60,6 +72,7 @@ __all__ = [
     "LinkErrorParams",
     "MaxRange",
     "Nlos",
+    "PreprocessResult",
     "Quantise",
     "RangeErrorModel",
     "StaleRepeat",
@@ -68,10 +81,15 @@ __all__ = [
     "TwrScheme",
     "TwrTimestamps",
     "ZhangEnvironment",
+    "channel_biases",
+    "detect_jumps",
+    "detect_stale",
     "error_stats",
     "error_stats_table",
     "estimate_tof",
     "fit_link_error_params",
+    "preprocess_channels",
+    "preprocess_trajectory",
     "simulate_timestamps",
     "simulate_twr",
     "zhang_error_model",
