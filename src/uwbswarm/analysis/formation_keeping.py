@@ -8,20 +8,25 @@ events, and the share of points within the shape tolerance. The channels are poo
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+import pandas as pd
 
 from uwbswarm.analysis.flights import FlightAnalysis
 from uwbswarm.analysis.report import Table
 from uwbswarm.coop.formation import FormationReport, formation_report
+from uwbswarm.errors import DatasetError
+from uwbswarm.io.tables import TruthTable, time_column
 
 __all__ = [
     "DEFAULT_MIN_SEPARATION_M",
     "DEFAULT_TOLERANCE_M",
     "FormationSummary",
     "formation_by_method",
+    "formation_from_tables",
     "formation_table",
 ]
 
@@ -33,6 +38,8 @@ FloatArray = npt.NDArray[np.float64]
 DEFAULT_TOLERANCE_M = 0.5
 #: Pairs closer than this are near-collision events (m).
 DEFAULT_MIN_SEPARATION_M = 0.5
+#: Columns that split a fixes table into separate formations (as in :mod:`uwbswarm.analysis.evaluate`).
+_GROUP_COLUMNS = ("flight", "method", "channel")
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,4 +142,75 @@ def formation_table(fa: FlightAnalysis, summaries: list[FormationSummary]) -> Ta
             for s in summaries
         ),
         title=f"{fa.flight.label}: formation keeping against the plan (channels pooled)",
+    )
+
+
+def formation_from_tables(
+    fixes: pd.DataFrame,
+    truth: TruthTable,
+    group_by: Sequence[str] | None = None,
+    *,
+    tolerance: float = DEFAULT_TOLERANCE_M,
+    min_separation: float = DEFAULT_MIN_SEPARATION_M,
+    source: str = "fixes",
+) -> Table:
+    """Formation keeping of a fixes table against a planned (truth) table, one row per group.
+
+    Parameters
+    ----------
+    fixes : DataFrame
+        Time column, ``tag_id``, ``x``, ``y``, ``z`` (m) and optional group columns.
+    truth : TruthTable
+        The planned formation (same time column kind); tags missing at an epoch are left out there.
+    group_by : sequence of str, optional
+        Default: those of ``flight``, ``method``, ``channel`` present in ``fixes``.
+    tolerance, min_separation : float, m
+        Shape tolerance and near-collision threshold of :func:`uwbswarm.coop.formation.formation_report`.
+    """
+    tcol = time_column(fixes, source)
+    groups = list(group_by) if group_by is not None else [c for c in _GROUP_COLUMNS if c in fixes.columns]
+    bad = [g for g in groups if g not in fixes.columns]
+    if bad:
+        raise DatasetError(f"{source}: group column(s) {bad} not in {list(fixes.columns)}")
+    rows = []
+    parts = fixes.groupby(groups, sort=True) if groups else [((), fixes)]
+    for key, part in parts:
+        times = np.sort(part[tcol].unique())
+        tags = np.sort(part["tag_id"].unique()).astype(np.int64)
+        est = TruthTable.from_frame(part[[tcol, "tag_id", "x", "y", "z"]], source).to_array(times, tags)
+        plan = truth.to_array(times, tags)
+        rep = formation_report(
+            plan, est, np.asarray(times, dtype=np.float64), tolerance=tolerance, min_separation=min_separation
+        )
+        label = (
+            ", ".join(
+                f"{g}={v}" for g, v in zip(groups, key if isinstance(key, tuple) else (key,), strict=True)
+            )
+            or "all"
+        )
+        rows.append(
+            (
+                label,
+                len(times),
+                float(np.nanmean(rep.distance_rmse)),
+                float(np.nanmean(rep.shape_error)),
+                float(np.nanmean(np.linalg.norm(rep.centroid_error, axis=1))),
+                float(np.nanmin(rep.min_separation)),
+                len(rep.collisions),
+                100.0 * rep.time_within_tolerance,
+            )
+        )
+    return Table(
+        (
+            "group",
+            "epochs",
+            "distance RMSE (m)",
+            "shape error (m)",
+            "centroid error (m)",
+            "min separation (m)",
+            f"pairs < {min_separation:g} m",
+            f"shape within {tolerance:g} m (%)",
+        ),
+        tuple(rows),
+        title=f"Formation keeping of {source} against the planned formation",
     )

@@ -6,6 +6,11 @@ import argparse
 import json
 
 from uwbswarm.analysis.evaluate import evaluate_fixes, metrics_table, write_evaluation_report
+from uwbswarm.analysis.formation_keeping import (
+    DEFAULT_MIN_SEPARATION_M,
+    DEFAULT_TOLERANCE_M,
+    formation_from_tables,
+)
 from uwbswarm.analysis.metrics import Metric
 from uwbswarm.analysis.report import to_jsonable
 from uwbswarm.cli.common import add_format_option
@@ -37,6 +42,20 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--group-by", action="append", help="group column (repeatable; default flight/method/channel)"
     )
     p.add_argument("-o", "--output", help="write an HTML report into this folder")
+    p.add_argument(
+        "--formation",
+        action="store_true",
+        help="also print formation keeping (distance, shape, centroid errors, separations) against the truth",
+    )
+    p.add_argument(
+        "--tolerance", type=float, default=DEFAULT_TOLERANCE_M, help="formation shape tolerance in m"
+    )
+    p.add_argument(
+        "--min-separation",
+        type=float,
+        default=DEFAULT_MIN_SEPARATION_M,
+        help="near-collision threshold in m",
+    )
     add_format_option(p)
     p.set_defaults(func=_run)
 
@@ -47,6 +66,16 @@ def _run(args: argparse.Namespace) -> int:
     truth = TruthTable.read(args.truth)
     ev = evaluate_fixes(fixes, truth, group_by=args.group_by, source=str(args.fixes))
     table = metrics_table(ev, metrics, title=f"Position error of {args.fixes} against {args.truth}")
+    formation = None
+    if args.formation:
+        formation = formation_from_tables(
+            fixes,
+            truth,
+            args.group_by,
+            tolerance=args.tolerance,
+            min_separation=args.min_separation,
+            source=str(args.fixes),
+        )
     report = None
     if args.output:
         report = write_evaluation_report(ev, args.output, metrics, inputs=f"{args.fixes} vs {args.truth}")
@@ -55,9 +84,14 @@ def _run(args: argparse.Namespace) -> int:
             "groups": [{"group": dict(g.key), **g.metrics.as_dict()} for g in ev.groups],
             "report": str(report.index) if report else None,
         }
+        if formation is not None:
+            doc["formation"] = formation.as_records()
         print(json.dumps(to_jsonable(doc), indent=2, allow_nan=False))
     else:
         print(table.to_text())
+        if formation is not None:
+            print()
+            print(formation.to_text())
         if report:
             print(f"report: {report.index}")
     return 0
