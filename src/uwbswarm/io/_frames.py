@@ -19,25 +19,9 @@ __all__ = ["bytes_to_chars", "chars_to_bytes", "decode_stream", "encode_position
 
 
 def chars_to_bytes(chars: npt.NDArray[np.generic], where: str) -> bytes:
-    """MATLAB char (N, 2) hex rows to N bytes; DatasetError naming ``where`` and the row on a bad digit.
-
-    The 1,120 static captures are 81,920 rows each, so the common case takes a fast path: the code points
-    as ASCII text through :meth:`bytes.fromhex` (C speed, and it validates the digits). A length check
-    catches the whitespace fromhex would skip; anything unusual goes to the protocol's converter, whose
-    messages name the bad row.
-    """
-    a = np.asarray(chars)
-    if a.ndim == 2 and a.shape[1] == 2 and a.dtype == np.dtype("<U1"):
-        codes = a.view(np.uint32)
-        if codes.size and int(codes.max()) < 128:
-            try:
-                out = bytes.fromhex(codes.astype(np.uint8, order="C").tobytes().decode("ascii"))
-            except ValueError:
-                out = b""
-            if len(out) == a.shape[0]:
-                return out
+    """MATLAB char (N, 2) hex rows to N bytes; DatasetError naming ``where`` and the row on a bad digit."""
     try:
-        return hex_chars_to_bytes(a, source=where)
+        return hex_chars_to_bytes(chars, source=where)
     except FrameError as err:
         raise DatasetError(str(err)) from err
 

@@ -63,6 +63,16 @@ def hex_chars_to_bytes(arr: npt.ArrayLike, source: str = "array") -> bytes:
         raise FrameError(
             f"{source}: hex array has shape {a.shape} dtype {a.dtype}; expected (N,) '<U2' or (N, 2)"
         )
+    # Fast path for well-formed input (the 1,120 static captures are 81,920 rows each): the code points as
+    # ASCII through bytes.fromhex, which runs in C and validates the digits; the length check catches the
+    # whitespace fromhex would skip. Anything else takes the table path below, which names the bad row.
+    if codes.size and int(codes.max()) < 128:
+        try:
+            fast = bytes.fromhex(codes.astype(np.uint8).tobytes().decode("ascii"))
+        except ValueError:
+            fast = b""
+        if len(fast) == codes.shape[0]:
+            return fast
     nib = _NIBBLE[np.minimum(codes, 127)]
     bad = np.flatnonzero((nib == 255).any(axis=1) | (codes >= 128).any(axis=1))
     if bad.size:
