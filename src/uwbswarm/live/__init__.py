@@ -3,7 +3,7 @@
 bytes (serial port, pseudo-terminal, ``replay:capture.bin``: :mod:`~uwbswarm.live.sources`) -> frames
 (:class:`~uwbswarm.protocol.StreamDecoder`) -> ranges (:mod:`~uwbswarm.live.ranges`) -> fixes (batched robust
 solve to start each track, then one constant-velocity EKF per UAV: :mod:`~uwbswarm.live.estimate`,
-:mod:`~uwbswarm.live.tracks`) -> sinks (terminal table, newline-delimited JSON on a stream or UDP:
+:mod:`~uwbswarm.tracking.bank`) -> sinks (terminal table, newline-delimited JSON on a stream or UDP:
 :mod:`~uwbswarm.live.sinks`; MAVLink: :mod:`~uwbswarm.live.mavlink`; the web view:
 :mod:`~uwbswarm.live.server`). :class:`Pipeline` does one chunk at a time; :func:`run_live` is the loop.
 
@@ -19,7 +19,7 @@ from uwbswarm.live.ranges import FrameRanges, anchors_from_setting, frame_ranges
 from uwbswarm.live.records import FixBatch, LinkState, LinkStatus, StageTiming, TagFix, read_fixes
 from uwbswarm.live.sinks import NdjsonSink, Sink, TerminalTable, UdpJsonSink
 from uwbswarm.live.sources import Chunk, ReplayLink, SerialLink, open_source
-from uwbswarm.live.tracks import TrackBank, TrackStep
+from uwbswarm.tracking.bank import TrackBank, TrackStep
 
 __all__ = [
     "Chunk",

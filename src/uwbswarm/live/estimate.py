@@ -7,7 +7,7 @@ For a frame with ranges of K tags to M anchors:
    tag without tracking (``--track none``, the fix is the output); with tracking, the tags that have no
    live track yet (the fix starts the track), or every tag with ``screen`` (tracked tags start their
    iteration at the track's prediction and the filter gets only the ranges the solver kept).
-2. **track** (``--track ekf``, :mod:`uwbswarm.live.tracks`): each tag's filter is predicted to the frame
+2. **track** (``--track ekf``, :mod:`uwbswarm.tracking.bank`): each tag's filter is predicted to the frame
    time and updated range by range, each range gated by its normalised innovation; inter-UAV ranges of
    NODE frames update the reporting UAV against the other's track. The published fix is the filtered
    position and velocity with the filter's covariance; ``n_used`` counts the ranges the filter accepted and
@@ -33,8 +33,8 @@ import numpy.typing as npt
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 from uwbswarm.live.records import TagFix
-from uwbswarm.live.tracks import TrackBank
 from uwbswarm.solvers import FixResult, FixStatus, Method, solve
+from uwbswarm.tracking.bank import TrackBank
 
 __all__ = ["Estimator", "EstimatorConfig", "TrackMode"]
 

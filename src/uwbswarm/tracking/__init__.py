@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+from uwbswarm.tracking.bank import TrackBank, TrackStep
 from uwbswarm.tracking.ekf import DEFAULT_GATE_PROB, ClusterEkf, RangeUpdate, kalman_update
 from uwbswarm.tracking.flight import BiasModel, FlightTrack, stale_mask, track_flight
 from uwbswarm.tracking.graph import SmootherMode, cv_factor, smooth_gtsam
@@ -33,7 +34,9 @@ __all__ = [
     "FlightTrack",
     "RangeUpdate",
     "SmootherMode",
+    "TrackBank",
     "TrackResult",
+    "TrackStep",
     "cluster_cv",
     "cv_factor",
     "cv_process_noise",

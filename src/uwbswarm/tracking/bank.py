@@ -1,11 +1,11 @@
-"""A bank of per-UAV constant-velocity EKFs, stepped together for every tag of a frame.
+"""A bank of per-UAV constant-velocity EKFs, stepped together for every tag of a frame (the live path).
 
 The filter of each UAV is the one of :class:`uwbswarm.tracking.ClusterEkf` with K = 1 (state ``[p; v]``
 (6,), the CV model of :mod:`uwbswarm.tracking.models`, sequential scalar range updates with chi-square
-gating); ``tests/live`` checks that both give the same states. It is written again here, batched over the
-tags, because the UAVs' filters are independent and stepping the 30 tags of an ANCHOR_FRAME0 as one set of
-(K, 6, 6) array operations costs a few hundred microseconds, against tens of milliseconds for 30 separate
-filter objects, which would break the 50 Hz real-time budget.
+gating); ``tests/tracking/test_tracking_bank.py`` checks that both give the same states. It is batched
+over the tags because the UAVs' filters are independent and stepping the 30 tags of an ANCHOR_FRAME0 as
+one set of (K, 6, 6) array operations costs a few hundred microseconds, against tens of milliseconds for
+30 separate filter objects, which would break the 50 Hz real-time budget.
 
 With the covariance split in 3x3 blocks ``P = [[A, B], [Bᵀ, C]]`` (position, cross, velocity), the
 predict over ``dt`` is::

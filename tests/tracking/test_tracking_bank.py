@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from uwbswarm.errors import ConfigError
-from uwbswarm.live.tracks import TrackBank
+from uwbswarm.tracking.bank import TrackBank
 from uwbswarm.tracking.ekf import ClusterEkf
 
 ANCHORS = np.array(
