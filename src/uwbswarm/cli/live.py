@@ -1,9 +1,12 @@
 """``uwbswarm live``: positions of every UAV in real time from a LinkTrack, the emulator or a replay.
 
-    uwbswarm live PORT --anchors anchors.csv [--method auto] [--track ekf] [--serve :8765]
-                  [--record capture.bin] [--json] [--udp HOST:PORT] [--mavlink udpout:HOST:PORT]
-                  [--duration S]
+    uwbswarm live PORT --anchors anchors.csv [--method auto] [--track ekf] [--coop [--coop-window S]]
+                  [--serve :8765] [--record capture.bin] [--json] [--udp HOST:PORT]
+                  [--mavlink udpout:HOST:PORT] [--duration S]
     uwbswarm live --playback fixes.ndjson --serve :8765
+
+``--coop`` solves the UAVs linked by recent inter-UAV ranges (NODE frames) jointly, so a UAV that hears
+fewer than 4 anchors still gets a fix through its neighbours (see :mod:`uwbswarm.live.estimate`).
 
 PORT is a serial device, the emulator's pseudo-terminal, or ``replay:capture.bin``. The live table goes to
 stdout (to stderr when ``--json`` puts the fixes on stdout, and only on a terminal); the run's summary goes
@@ -23,7 +26,7 @@ from typing import Any, BinaryIO, TextIO
 
 from uwbswarm.errors import ConfigError, DeviceError
 from uwbswarm.io.tables import read_anchors
-from uwbswarm.live.estimate import EstimatorConfig, TrackMode
+from uwbswarm.live.estimate import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMode
 from uwbswarm.live.mavlink import MavlinkMessage, MavlinkSink
 from uwbswarm.live.pipeline import Pipeline, RunSummary, run_live
 from uwbswarm.live.records import read_fixes
@@ -99,7 +102,12 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("PORT is missing: a serial device, a pseudo-terminal or replay:FILE")
     anchors = read_anchors(args.anchors) if args.anchors is not None else None
     config = EstimatorConfig(
-        method=args.method, track=TrackMode.parse(args.track), sigma_m=args.sigma, screen=args.screen
+        method=args.method,
+        track=TrackMode.parse(args.track),
+        sigma_m=args.sigma,
+        screen=args.screen,
+        coop=args.coop,
+        coop_window_s=args.coop_window,
     )
     sinks: list[Sink] = []
     with contextlib.ExitStack() as stack:
@@ -144,7 +152,8 @@ def register(sub: Any) -> None:
     parser = sub.add_parser(
         "live",
         help="real-time positions from a LinkTrack, the emulator or a replay",
-        description="Decode, solve and track in real time; print, stream (JSON, UDP, MAVLink), serve a page.",
+        description="Decode, solve (per UAV, or jointly with --coop) and track in real time; print, stream "
+        "(JSON, UDP, MAVLink), serve a page.",
     )
     parser.add_argument("port", nargs="?", help="serial device, pseudo-terminal, or replay:capture.bin")
     parser.add_argument("--anchors", help="anchors table (CSV/Parquet: anchor_id, x, y, z in m)")
@@ -154,6 +163,20 @@ def register(sub: Any) -> None:
     parser.add_argument("--track", default="ekf", choices=[m.value for m in TrackMode], help="filter per UAV")
     parser.add_argument(
         "--screen", action="store_true", help="with --track ekf, also run the robust solver on tracked UAVs"
+    )
+    parser.add_argument(
+        "--coop",
+        action="store_true",
+        help="solve UAVs linked by recent inter-UAV ranges (NODE frames) jointly: a UAV hearing fewer than "
+        "4 anchors gets a fix through its neighbours",
+    )
+    parser.add_argument(
+        "--coop-window",
+        type=float,
+        default=DEFAULT_COOP_WINDOW_S,
+        metavar="S",
+        help=f"with --coop: ranges heard within S s form a frame's cluster (default {DEFAULT_COOP_WINDOW_S}: "
+        "a few frame periods at 50 Hz)",
     )
     parser.add_argument(
         "--tags-by-block",

@@ -1,4 +1,4 @@
-"""One frame's ranges to each UAV's fix: a batched robust solve, and the constant-velocity EKF of each UAV.
+"""One frame's ranges to each UAV's fix: a batched robust (or a joint cluster) solve, then each UAV's EKF.
 
 For a frame with ranges of K tags to M anchors:
 
@@ -7,7 +7,22 @@ For a frame with ranges of K tags to M anchors:
    tag without tracking (``--track none``, the fix is the output); with tracking, the tags that have no
    live track yet (the fix starts the track), or every tag with ``screen`` (tracked tags start their
    iteration at the track's prediction and the filter gets only the ranges the solver kept).
-2. **track** (``--track ekf``, :mod:`uwbswarm.tracking.bank`): each tag's filter is predicted to the frame
+2. **cooperative solve** (opt-in, ``coop=True`` / ``live --coop``): the estimator keeps each tag's latest
+   anchor ranges and the latest inter-UAV range of each pair (NODE frames' TAG blocks), each with its time.
+   A tag of step 1 that has an inter-UAV range, heard within ``coop_window_s`` of the frame, to another tag
+   heard within the window is solved instead by :func:`uwbswarm.coop.solve_cluster` (Huber loss) together
+   with every tag connected to it that way (its cluster); its fix replaces the per-tag one and starts or
+   feeds its track exactly as that would have. The start is the tracks' prediction, else the previous
+   joint solution of the tag (within ``max_gap_s``), else :func:`uwbswarm.coop.initial_positions`. A tag
+   that hears fewer than 4 anchors thus gets a fix through its neighbours (the per-tag solver gives
+   ``too-few-ranges``). Tags with no fresh link keep the per-tag robust solve (a cluster of one is the
+   same problem, and the per-tag solver adds fault exclusion and the coplanar-anchor check). The default
+   window, 0.1 s, is five frame periods at 50 Hz: each tag's NODE frame comes at its own instant, so the
+   cluster is made of ranges at most a few frames old (a UAV at 2 m/s moves 0.2 m in 0.1 s), short enough
+   to be near-simultaneous and long enough that every tag of a 50 Hz network has reported once.
+   Status words of joint fixes: ``ok``, ``not-converged``, ``unobservable`` (its cluster reaches fewer
+   than 3 distinct anchors).
+3. **track** (``--track ekf``, :mod:`uwbswarm.tracking.bank`): each tag's filter is predicted to the frame
    time and updated range by range, each range gated by its normalised innovation; inter-UAV ranges of
    NODE frames update the reporting UAV against the other's track. The published fix is the filtered
    position and velocity with the filter's covariance; ``n_used`` counts the ranges the filter accepted and
@@ -19,7 +34,8 @@ per-range screening); ``screen`` adds the robust solve of every tag to each fram
 ``benchmarks/bench_live_latency.py --screen``).
 
 The frame time is the device's ``local_time`` when the frame has one (its clock is the ranging clock), else
-the arrival time of the frame's last byte.
+the arrival time of the frame's last byte; the cooperative window is measured on the same clock (the one
+the filters use).
 """
 
 from __future__ import annotations
@@ -36,7 +52,7 @@ from uwbswarm.live.records import TagFix
 from uwbswarm.solvers import FixResult, FixStatus, Method, solve
 from uwbswarm.tracking.bank import TrackBank
 
-__all__ = ["Estimator", "EstimatorConfig", "TrackMode"]
+__all__ = ["DEFAULT_COOP_WINDOW_S", "Estimator", "EstimatorConfig", "TrackMode"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -46,6 +62,12 @@ BoolArray = npt.NDArray[np.bool_]
 _RATE_SMOOTHING = 0.1
 # Step tolerance of the live solve, m: far below UWB noise; the default 1e-7 m costs iterations for nothing.
 _LIVE_TOL_M = 1e-4
+# Default cooperative window, s: five frame periods at 50 Hz (see the module notes).
+DEFAULT_COOP_WINDOW_S = 0.1
+# Iteration cap of the live joint solve: warm-started clusters converge in a few iterations.
+_COOP_MAX_ITER = 20
+# An anchor range whose final Huber weight is below this counts as excluded (|u| > 2.7 sigma for c = 1.345).
+_COOP_KEEP_WEIGHT = 0.5
 
 
 class TrackMode(Choice):
@@ -75,6 +97,11 @@ class EstimatorConfig:
     screen : bool
         With tracking: also solve every tracked tag at every frame and give its filter only the ranges the
         robust solver kept (costs the solve; by default the filter's own chi-square gate screens them).
+    coop : bool
+        Solve tags linked by recent inter-UAV ranges jointly (:func:`uwbswarm.coop.solve_cluster`) instead of
+        one by one (see the module notes).
+    coop_window_s : float, s
+        With ``coop``: anchor and inter-UAV ranges heard within this time before the frame form its cluster.
     """
 
     method: str = "auto"
@@ -83,6 +110,8 @@ class EstimatorConfig:
     accel_psd: float = 1.0
     max_gap_s: float = 2.0
     screen: bool = False
+    coop: bool = False
+    coop_window_s: float = DEFAULT_COOP_WINDOW_S
 
     def __post_init__(self) -> None:
         Method.parse(self.method)
@@ -93,10 +122,15 @@ class EstimatorConfig:
             raise ConfigError(f"acceleration PSD {self.accel_psd} m²/s³; expected >= 0")
         if not self.max_gap_s > 0:
             raise ConfigError(f"track gap {self.max_gap_s} s; expected > 0")
+        if not self.coop_window_s > 0:
+            raise ConfigError(f"cooperative window {self.coop_window_s} s; expected > 0")
 
 
 #: FixStatus code -> the status word of a fix (``ok``, ``too-few-ranges``...).
 _STATUS_WORDS = {int(s): s.name.lower().replace("_", "-") for s in FixStatus}
+#: Code of a joint fix whose cluster reaches fewer than 3 anchors (past the FixStatus codes).
+_UNOBSERVABLE = 100
+_STATUS_WORDS[_UNOBSERVABLE] = "unobservable"
 
 
 class Estimator:
@@ -121,6 +155,7 @@ class Estimator:
             if config.track is TrackMode.EKF
             else None
         )
+        self._coop = _CoopMemory(len(self.anchors), config.coop_window_s) if config.coop else None
 
     def _rates(self, tag_ids: IntArray, t: float) -> list[float]:
         rates = []
@@ -149,7 +184,10 @@ class Estimator:
             has_track = np.asarray(np.isfinite(x0).all(axis=1), dtype=bool)
         solved: BoolArray = np.ones(k, dtype=bool) if self._tracks is None or cfg.screen else ~has_track
         out = _Fixes.empty(k, len(self.anchors))
-        for group in (solved & ~has_track, solved & has_track):
+        joint: BoolArray = np.zeros(k, dtype=bool)
+        if self._coop is not None and solved.any():
+            joint = self._solve_joint(tag_ids, solved, t, out)
+        for group in (solved & ~has_track & ~joint, solved & has_track & ~joint):
             if not group.any():
                 continue
             start = None if x0 is None or not has_track[group].all() else x0[group]
@@ -158,6 +196,60 @@ class Estimator:
             )
             out.fill(group, fix)
         return out, solved
+
+    def _solve_joint(self, tag_ids: IntArray, solved: BoolArray, t: float, out: _Fixes) -> BoolArray:
+        """Joint fixes of the solved tags that have fresh inter-UAV links; returns which rows it filled."""
+        # Imported here: uwbswarm.coop pulls in gtsam, which the default path does not need at start-up.
+        from uwbswarm.coop import ClusterStatus, Loss, initial_positions, solve_cluster
+
+        # ClusterStatus -> the FixStatus code of the same meaning (unobservable has its own).
+        codes = {
+            int(ClusterStatus.OK): int(FixStatus.OK),
+            int(ClusterStatus.NOT_CONVERGED): int(FixStatus.NOT_CONVERGED),
+            int(ClusterStatus.UNOBSERVABLE): _UNOBSERVABLE,
+        }
+        assert self._coop is not None
+        cfg = self.config
+        rows = {tag: i for i, tag in enumerate(tag_ids.tolist()) if solved[i]}
+        cluster, ranges, inter = self._coop.cluster(list(rows), t)
+        joint: BoolArray = np.zeros(len(tag_ids), dtype=bool)
+        if not cluster:
+            return joint
+        ids = np.array(cluster, dtype=np.int64)
+        x0 = np.full((len(cluster), 3), np.nan)
+        if self._tracks is not None:
+            predicted = self._tracks.predicted(ids, t)
+            if predicted is not None:
+                x0 = predicted
+        for i, tag in enumerate(cluster):
+            if not np.isfinite(x0[i]).all():
+                x0[i] = self._coop.previous(tag, t, cfg.max_gap_s)
+        missing = ~np.isfinite(x0).all(axis=1)
+        if missing.any():
+            x0[missing] = initial_positions(self.anchors, ranges, inter, sigma=cfg.sigma_m)[missing]
+        fix = solve_cluster(
+            self.anchors,
+            ranges,
+            inter,
+            x0=x0,
+            sigma=cfg.sigma_m,
+            loss=Loss.HUBER,
+            max_iter=_COOP_MAX_ITER,
+            tol=_LIVE_TOL_M,
+        )
+        self._coop.remember_solution(cluster, fix.positions, t)
+        for c, tag in enumerate(cluster):
+            row = rows.get(tag)
+            if row is None:
+                continue
+            joint[row] = True
+            used = np.isfinite(ranges[c]) & (np.nan_to_num(fix.weights_anchor[c]) >= _COOP_KEEP_WEIGHT)
+            out.positions[row] = fix.positions[c]
+            out.covariance[row] = fix.covariance[c]
+            out.used[row] = used
+            out.n_used[row] = int(used.sum()) + int(fix.n_inter[c])
+            out.status[row] = codes[int(fix.status[c])]
+        return joint
 
     def estimate(
         self,
@@ -181,7 +273,7 @@ class Estimator:
         anchor_ids : (M,) int, optional
             Ids used as keys of the ``ranges`` dict of each fix (default 0..M-1).
         peers : tuple of (tag id, other tag id, range m)
-            Inter-UAV ranges of the frame (used by the filters; the per-epoch solve uses anchors only).
+            Inter-UAV ranges of the frame (used by the filters, and with ``coop`` by the joint solve).
 
         Returns
         -------
@@ -198,6 +290,8 @@ class Estimator:
         t = t_device if t_device is not None else t_arrival
         keys = list(range(len(self.anchors))) if anchor_ids is None else [int(i) for i in anchor_ids]
         start = time.perf_counter()
+        if self._coop is not None:
+            self._coop.remember(tag_ids, ranges, peers, t)
         fix, solved = self._solve(tag_ids, ranges, t)
         done_solve = time.perf_counter()
         rates = self._rates(tag_ids, t)
@@ -275,3 +369,79 @@ class _Fixes:
         self.used[rows] = fix.used
         self.n_used[rows] = fix.n_used
         self.status[rows] = fix.status
+
+
+class _CoopMemory:
+    """The latest anchor ranges of each tag and inter-UAV range of each pair, with their times (s).
+
+    Plain dicts: a frame brings one tag (NODE frames) or a few, and the clusters are small, so a dict update
+    and a breadth-first walk over a handful of links cost less than any array bookkeeping would.
+    """
+
+    def __init__(self, n_anchors: int, window_s: float) -> None:
+        self.n_anchors = n_anchors
+        self.window_s = window_s
+        self._ranges: dict[int, tuple[float, FloatArray]] = {}
+        self._links: dict[tuple[int, int], tuple[float, float]] = {}
+        self._solution: dict[int, tuple[float, FloatArray]] = {}
+
+    def _fresh(self, t_seen: float, t: float) -> bool:
+        return 0.0 <= t - t_seen <= self.window_s
+
+    def remember(
+        self, tag_ids: IntArray, ranges: FloatArray, peers: tuple[tuple[int, int, float], ...], t: float
+    ) -> None:
+        """Keep the frame's ranges; forget entries that fell out of the window (or lie in the future)."""
+        for tag, row in zip(tag_ids.tolist(), ranges, strict=True):
+            self._ranges[tag] = (t, row.copy())
+        for tag, other, z in peers:
+            if int(tag) != int(other) and z > 0.0:
+                self._links[(int(tag), int(other))] = (t, float(z))
+        self._ranges = {k: v for k, v in self._ranges.items() if self._fresh(v[0], t)}
+        self._links = {k: v for k, v in self._links.items() if self._fresh(v[0], t)}
+
+    def cluster(self, tags: list[int], t: float) -> tuple[list[int], FloatArray, FloatArray]:
+        """Tags linked to ``tags`` through fresh inter-UAV ranges (with them), their (C, M) and (C, C) ranges.
+
+        A tag with no fresh link to another fresh tag is left out; an empty list when none has one.
+        """
+        neighbours: dict[int, set[int]] = {}
+        for (a, b), (t_seen, _z) in self._links.items():
+            if self._fresh(t_seen, t) and a in self._ranges and b in self._ranges:
+                neighbours.setdefault(a, set()).add(b)
+                neighbours.setdefault(b, set()).add(a)
+        seen: set[int] = set()
+        order: list[int] = []
+        for tag in tags:
+            if tag in seen or tag not in neighbours:
+                continue
+            stack = [tag]
+            seen.add(tag)
+            while stack:
+                node = stack.pop()
+                order.append(node)
+                for nb in neighbours[node]:
+                    if nb not in seen:
+                        seen.add(nb)
+                        stack.append(nb)
+        index = {tag: i for i, tag in enumerate(order)}
+        ranges = np.full((len(order), self.n_anchors), np.nan)
+        for tag, i in index.items():
+            ranges[i] = self._ranges[tag][1]
+        inter = np.full((len(order), len(order)), np.nan)
+        for (a, b), (_t, z) in self._links.items():
+            if a in index and b in index:
+                inter[index[a], index[b]] = z
+        return order, ranges, inter
+
+    def previous(self, tag: int, t: float, max_gap_s: float) -> FloatArray:
+        """The tag's last joint position if not older than ``max_gap_s``, else NaN (3,)."""
+        last = self._solution.get(tag)
+        if last is None or not 0.0 <= t - last[0] <= max_gap_s:
+            return np.full(3, np.nan)
+        return last[1]
+
+    def remember_solution(self, tags: list[int], positions: FloatArray, t: float) -> None:
+        for tag, pos in zip(tags, positions, strict=True):
+            if np.isfinite(pos).all():
+                self._solution[tag] = (t, pos.copy())
