@@ -11,7 +11,11 @@ Targets (issue 8): no growing backlog; median latency < 5 ms. Baseline timed in 
 the same frames: the straightforward composition, one robust batched solve of all tags plus one
 ``uwbswarm.tracking.ClusterEkf`` object per UAV updated range by range.
 
-    .venv/bin/python benchmarks/bench_live_latency.py [--seconds 30] [--screen] [--serve]
+    .venv/bin/python benchmarks/bench_live_latency.py [--seconds 30] [--screen] [--serve] [--coop]
+
+``--coop`` runs the cooperative solve instead (``live --coop``): NODE_FRAME2 of 6 tags, each at 50 Hz (300
+frames/s, one tag per frame), each reporting its ranges to the 8 anchors (tag 5 to 3 only) and to its two
+neighbours in a ring of inter-UAV links; the offline comparison is then the same pipeline without ``coop``.
 """
 
 from __future__ import annotations
@@ -31,15 +35,49 @@ from scipy.stats import theilslopes
 RATE_HZ = 50.0
 TAGS = 30
 TARGET_MEDIAN_MS = 5.0
+COOP_TAGS = 6
+COOP_SPARSE_ANCHORS = (0, 2, 5)  # what the last tag of the --coop run hears
 
 
-def _writer(conn: Connection, frames: int, seed: int) -> None:
+def coop_frames(frames: int, seed: int) -> list[bytes]:
+    """``frames`` NODE_FRAME2 of the --coop run: tag ``i % COOP_TAGS`` at ``t = i / (50 Hz * COOP_TAGS)``."""
+    import dataclasses
+
+    from uwbswarm.device.scene import ZHANG_OUTDOOR_ANCHORS_M as anchors
+    from uwbswarm.protocol import NodeFrame2, NodeRange, Role, encode_frame
+
+    rng = np.random.default_rng(seed)
+    centre = anchors.mean(axis=0)
+    out = []
+    for i in range(frames):
+        t = i / (RATE_HZ * COOP_TAGS)
+        phase = 2 * np.pi * np.arange(COOP_TAGS) / COOP_TAGS + 0.2 * t  # a ring turning at 0.2 rad/s
+        pos = centre + np.stack([3.0 * np.cos(phase), 3.0 * np.sin(phase), 0.3 * np.sin(phase)], axis=1)
+        k = i % COOP_TAGS
+        ids = list(COOP_SPARSE_ANCHORS) if k == COOP_TAGS - 1 else list(range(len(anchors)))
+        dis = np.linalg.norm(anchors[ids] - pos[k], axis=1) + rng.normal(0.0, 0.05, len(ids))
+        frame = NodeFrame2.from_ranges(k, ids, dis, local_time_ms=round(t * 1000))
+        peers = tuple(
+            NodeRange(Role.TAG, j, float(np.linalg.norm(pos[j] - pos[k]) + rng.normal(0.0, 0.05)), -80.0,
+                      -78.0, bytes(6))
+            for j in ((k - 1) % COOP_TAGS, (k + 1) % COOP_TAGS)
+        )  # fmt: skip
+        out.append(encode_frame(dataclasses.replace(frame, nodes=frame.nodes + peers)))
+    return out
+
+
+def _writer(conn: Connection, frames: int, seed: int, coop: bool = False) -> None:
     from uwbswarm.device.pseudo_terminal import PseudoTerminal
     from uwbswarm.device.scene import MovingScene
     from uwbswarm.device.sources import SceneSource
 
-    source = SceneSource(MovingScene(n_tags=TAGS), np.random.default_rng(seed), rate_hz=RATE_HZ)
-    data = [source.frame_at(i / RATE_HZ).data for i in range(frames)]
+    if coop:
+        data = coop_frames(frames, seed)
+        period = 1.0 / (RATE_HZ * COOP_TAGS)
+    else:
+        source = SceneSource(MovingScene(n_tags=TAGS), np.random.default_rng(seed), rate_hz=RATE_HZ)
+        data = [source.frame_at(i / RATE_HZ).data for i in range(frames)]
+        period = 1.0 / RATE_HZ
     with PseudoTerminal() as pty:
         conn.send(pty.path)
         pty.wait_for_reader(30.0)
@@ -48,7 +86,7 @@ def _writer(conn: Connection, frames: int, seed: int) -> None:
         pending = np.zeros(frames, dtype=np.int64)
         t0 = time.perf_counter()
         for i, frame in enumerate(data):
-            delay = t0 + i / RATE_HZ - time.perf_counter()
+            delay = t0 + i * period - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
             pty.write(frame)
@@ -73,11 +111,16 @@ class _Stamp:
     def __init__(self, frames: int) -> None:
         self.published = np.full(frames, np.nan)
         self.cpu = np.full(frames, np.nan)
+        self.sparse = [0, 0]  # --coop: fixes of the tag that hears 3 anchors, and how many are finite
 
     def publish(self, batch: object) -> None:
         seq = batch.seq  # type: ignore[attr-defined]
         if seq < len(self.published):
             self.published[seq] = time.perf_counter()
+        for fix in batch.fixes:  # type: ignore[attr-defined]
+            if fix.tag_id == COOP_TAGS - 1:
+                self.sparse[0] += 1
+                self.sparse[1] += bool(np.isfinite(fix.position).all())
 
     def status(self, status: object) -> None:
         pass
@@ -116,13 +159,19 @@ def _baseline_ms(frames: list[bytes], anchors: np.ndarray) -> float:
     return float(np.median(costs) * 1e3)
 
 
-def _offline_ms(frames: list[bytes], anchors: np.ndarray, screen: bool) -> float:
+def _offline_ms(
+    frames: list[bytes], anchors: np.ndarray, screen: bool, coop: bool = False, track: str = "ekf"
+) -> float:
     from uwbswarm.io.tables import Anchors
-    from uwbswarm.live.estimate import EstimatorConfig
+    from uwbswarm.live.estimate import EstimatorConfig, TrackMode
     from uwbswarm.live.pipeline import Pipeline
     from uwbswarm.live.sources import Chunk
 
-    pipe = Pipeline([], Anchors(np.arange(8), anchors), EstimatorConfig(screen=screen))
+    pipe = Pipeline(
+        [],
+        Anchors(np.arange(8), anchors),
+        EstimatorConfig(track=TrackMode.parse(track), screen=screen, coop=coop),
+    )
     costs = []
     for i, data in enumerate(frames):
         start = time.perf_counter()
@@ -139,22 +188,29 @@ def main() -> None:
     parser.add_argument(
         "--serve", action="store_true", help="also feed the web view, with one page connected"
     )
+    parser.add_argument(
+        "--coop", action="store_true", help="NODE_FRAME2 of 6 linked tags through the cooperative solve"
+    )
+    parser.add_argument(
+        "--track", default="ekf", choices=["ekf", "none"], help="filter per UAV (default ekf)"
+    )
     args = parser.parse_args()
 
     from uwbswarm.device.scene import ZHANG_OUTDOOR_ANCHORS_M, MovingScene
     from uwbswarm.device.sources import SceneSource
     from uwbswarm.io.tables import Anchors
-    from uwbswarm.live.estimate import EstimatorConfig
+    from uwbswarm.live.estimate import EstimatorConfig, TrackMode
     from uwbswarm.live.pipeline import Pipeline, run_live
     from uwbswarm.live.sinks import NdjsonSink
     from uwbswarm.live.sources import SerialLink
 
-    frames = int(args.seconds * RATE_HZ)
+    frame_rate = RATE_HZ * (COOP_TAGS if args.coop else 1)
+    frames = int(args.seconds * frame_rate)
     anchors = ZHANG_OUTDOOR_ANCHORS_M.copy()
     load0 = os.getloadavg()[0]
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe()
-    writer = ctx.Process(target=_writer, args=(child, frames, 0), daemon=True)
+    writer = ctx.Process(target=_writer, args=(child, frames, 0, args.coop), daemon=True)
     writer.start()
     path = parent.recv()
 
@@ -174,7 +230,8 @@ def main() -> None:
             # A page that reads every message.
             page = stack.enter_context(connect(f"ws://127.0.0.1:{view.port}/ws"))
             threading.Thread(target=_drain, args=(page,), daemon=True).start()
-        pipe = Pipeline(sinks, Anchors(np.arange(8), anchors), EstimatorConfig(screen=args.screen))
+        config = EstimatorConfig(track=TrackMode.parse(args.track), screen=args.screen, coop=args.coop)
+        pipe = Pipeline(sinks, Anchors(np.arange(8), anchors), config)
         source = SerialLink(path, stall_s=5.0)
         cpu0 = time.process_time()
         summary = run_live(source, pipe, duration_s=args.seconds + 30.0, until_frames=frames)
@@ -193,13 +250,19 @@ def main() -> None:
     first, last = np.median(lat[:third]), np.median(lat[-third:])
     # Theil-Sen slope of latency against time: robust to the spikes of other processes on a shared machine,
     # while a real backlog (a pipeline slower than the frame rate) raises every later latency.
-    slope = theilslopes(lat[::2], np.arange(0, len(lat), 2) / RATE_HZ)[0]
-    utilisation = cpu / frames * RATE_HZ
+    slope = theilslopes(lat[::2], np.arange(0, len(lat), 2) / frame_rate)[0]
+    utilisation = cpu / frames * frame_rate
     timings = pipe.stats.timings
     stages = {n: np.median([getattr(t, n) for t in timings]) * 1e3 for n in ("decode", "solve", "track")}
+    scene = (
+        f"{COOP_TAGS} tags x 8 anchors (one tag 3), {RATE_HZ:.0f} Hz NODE_FRAME2 per tag with a ring of "
+        f"inter-UAV ranges, --coop"
+        if args.coop
+        else f"{TAGS} tags x 8 anchors, {RATE_HZ:.0f} Hz ANCHOR_FRAME0"
+    )
     print(
-        f"live latency, {TAGS} tags x 8 anchors, {RATE_HZ:.0f} Hz ANCHOR_FRAME0 over a pseudo-terminal, "
-        f"{frames} frames ({args.seconds:.0f} s), screen={args.screen}, web view={args.serve}"
+        f"live latency, {scene} over a pseudo-terminal, {frames} frames ({args.seconds:.0f} s), "
+        f"track={args.track}, screen={args.screen}, web view={args.serve}"
     )
     print(f"  machine load average {load0:.2f} -> {load1:.2f} on {os.cpu_count()} CPUs (shared)")
     print(f"  frames published {int(got.sum())} / {frames}; run ended by {summary.reason}")
@@ -211,7 +274,7 @@ def main() -> None:
     print(
         f"  stages (median): decode {stages['decode']:.2f} ms, solve {stages['solve']:.2f} ms, "
         f"track {stages['track']:.2f} ms; pipeline CPU {cpu / max(frames, 1) * 1e3:.2f} ms per frame "
-        f"({utilisation:.0%} of the 20 ms frame period)"
+        f"({utilisation:.0%} of the {1e3 / frame_rate:.1f} ms frame period)"
     )
     grows = slope > 0.05 or utilisation >= 1.0
     print(
@@ -220,6 +283,17 @@ def main() -> None:
         f"max {int(pending.max())} "
         f"({'growing' if grows else 'no growing backlog'})"
     )
+    if args.coop:
+        print(f"  tag {COOP_TAGS - 1} (3 anchors): {stamp.sparse[1]} of {stamp.sparse[0]} fixes finite")
+        data = coop_frames(200 * COOP_TAGS, 1)
+        coop_ms = _offline_ms(data, anchors, args.screen, coop=True, track=args.track)
+        alone_ms = _offline_ms(data, anchors, args.screen, coop=False, track=args.track)
+        print(
+            f"  offline per-frame cost: uwbswarm.live --coop {coop_ms:.2f} ms; the same without --coop "
+            f"(per-tag solve, the sparse tag gets no fix) {alone_ms:.2f} ms; ratio coop / per-tag = "
+            f"{coop_ms / alone_ms:.1f}x"
+        )
+        return
     offline = _offline_ms(frames_for_offline(anchors, SceneSource, MovingScene), anchors, args.screen)
     baseline = _baseline_ms(frames_for_offline(anchors, SceneSource, MovingScene), anchors)
     print(

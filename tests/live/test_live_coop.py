@@ -13,9 +13,9 @@ from live_helpers import ANCHORS_M
 from uwbswarm.cli.main import main
 from uwbswarm.errors import ConfigError
 from uwbswarm.io.tables import Anchors, write_anchors
-from uwbswarm.live.estimate import Estimator, EstimatorConfig
+from uwbswarm.live.estimate import Estimator, EstimatorConfig, TrackMode
 from uwbswarm.live.pipeline import Pipeline
-from uwbswarm.live.records import FixBatch, LinkStatus
+from uwbswarm.live.records import FixBatch, LinkStatus, TagFix
 from uwbswarm.live.sources import Chunk
 from uwbswarm.protocol import NodeFrame2, NodeRange, Role, encode_frame
 
@@ -81,52 +81,52 @@ class Collect:
         pass
 
 
-def _run(config: EstimatorConfig, epochs: int = 30) -> tuple[dict[int, list[tuple[int, object]]], np.ndarray]:
+def _run(config: EstimatorConfig, epochs: int = 30) -> tuple[dict[int, list[tuple[int, TagFix]]], np.ndarray]:
     """Feed the frames to a Pipeline; return per tag the (epoch, TagFix) list and the truth."""
     frames, truth = _frames(epochs)
     sink = Collect()
     pipe = Pipeline([sink], Anchors(np.arange(8, dtype=np.int64), ANCHORS_M.copy()), config)
     for t, data in frames:
         pipe.feed(Chunk(data, t))
-    out: dict[int, list[tuple[int, object]]] = {k: [] for k in range(TAGS)}
+    out: dict[int, list[tuple[int, TagFix]]] = {k: [] for k in range(TAGS)}
     for i, batch in enumerate(sink.batches):
         (fix,) = batch.fixes
         out[fix.tag_id].append((i // TAGS, fix))
     return out, truth
 
 
-def _errors(fixes: list[tuple[int, object]], truth: np.ndarray, tag: int) -> np.ndarray:
-    return np.array([np.linalg.norm(f.position - truth[n, tag]) for n, f in fixes])  # type: ignore[attr-defined]
+def _errors(fixes: list[tuple[int, TagFix]], truth: np.ndarray, tag: int) -> np.ndarray:
+    return np.array([np.linalg.norm(f.position - truth[n, tag]) for n, f in fixes])
 
 
 def test_sparse_tag_fixed_through_neighbours_without_tracking() -> None:
-    coop, truth = _run(EstimatorConfig(track="none", coop=True))
-    alone, _ = _run(EstimatorConfig(track="none"))
+    coop, truth = _run(EstimatorConfig(track=TrackMode.NONE, coop=True))
+    alone, _ = _run(EstimatorConfig(track=TrackMode.NONE))
     sparse = coop[SPARSE_TAG]
     # Epoch 0: the sparse tag reports last of its epoch, so its neighbours are already in the window.
-    assert all(f.status == "ok" and f.source == "solver" for _, f in sparse)  # type: ignore[attr-defined]
+    assert all(f.status == "ok" and f.source == "solver" for _, f in sparse)
     assert np.all(_errors(sparse, truth, SPARSE_TAG) < TOL_COOP_M), _errors(sparse, truth, SPARSE_TAG).max()
-    assert sparse[-1][1].n_used == 3 + 3  # type: ignore[attr-defined]
+    assert sparse[-1][1].n_used == 3 + 3
     # The per-tag solver cannot fix it from three anchors.
-    assert all(f.status == "too-few-ranges" for _, f in alone[SPARSE_TAG])  # type: ignore[attr-defined]
-    assert all(np.isnan(f.position).all() for _, f in alone[SPARSE_TAG])  # type: ignore[attr-defined]
-    # The well-covered tags are fixed jointly too (after their first frame, where no link is fresh yet).
+    assert all(f.status == "too-few-ranges" for _, f in alone[SPARSE_TAG])
+    assert all(np.isnan(f.position).all() for _, f in alone[SPARSE_TAG])
+    # The well-covered tags are fixed jointly too (n_used counts the inter-UAV range to the sparse tag).
     for k in range(SPARSE_TAG):
-        assert all(f.status == "ok" for _, f in coop[k])  # type: ignore[attr-defined]
+        assert all(f.status == "ok" for _, f in coop[k])
         assert np.all(_errors(coop[k], truth, k) < TOL_FULL_M)
-        assert coop[k][-1][1].n_used == 8 + 1  # type: ignore[attr-defined]
+        assert coop[k][-1][1].n_used == 8 + 1
 
 
 def test_sparse_tag_tracked_with_coop_and_lost_without() -> None:
-    coop, truth = _run(EstimatorConfig(track="ekf", coop=True))
-    alone, _ = _run(EstimatorConfig(track="ekf"))
+    coop, truth = _run(EstimatorConfig(track=TrackMode.EKF, coop=True))
+    alone, _ = _run(EstimatorConfig(track=TrackMode.EKF))
     sparse = coop[SPARSE_TAG]
-    assert sparse[-1][1].source == "track" and sparse[-1][1].status == "ok"  # type: ignore[attr-defined]
+    assert sparse[-1][1].source == "track" and sparse[-1][1].status == "ok"
     settled = _errors(sparse[10:], truth, SPARSE_TAG)
     assert np.all(settled < TOL_TRACK_M), settled.max()
     # Without the joint solve no per-epoch fix ever starts its track.
-    assert all(np.isnan(f.position).all() for _, f in alone[SPARSE_TAG])  # type: ignore[attr-defined]
-    assert alone[SPARSE_TAG][-1][1].status == "too-few-ranges"  # type: ignore[attr-defined]
+    assert all(np.isnan(f.position).all() for _, f in alone[SPARSE_TAG])
+    assert alone[SPARSE_TAG][-1][1].status == "too-few-ranges"
 
 
 def test_window_excludes_stale_neighbours() -> None:
@@ -134,7 +134,7 @@ def test_window_excludes_stale_neighbours() -> None:
     frames, _ = _frames(2)
     anchors = Anchors(np.arange(8, dtype=np.int64), ANCHORS_M.copy())
     sink = Collect()
-    pipe = Pipeline([sink], anchors, EstimatorConfig(track="none", coop=True, coop_window_s=0.1))
+    pipe = Pipeline([sink], anchors, EstimatorConfig(track=TrackMode.NONE, coop=True, coop_window_s=0.1))
     for t, data in frames[:SPARSE_TAG]:
         pipe.feed(Chunk(data, t))
     # The sparse tag's frame, re-stamped 1 s later (device time too) so that its neighbours are stale.
@@ -145,7 +145,7 @@ def test_window_excludes_stale_neighbours() -> None:
 
 def test_unobservable_cluster() -> None:
     """Two tags linked to each other that hear one and the same anchor: no fix, status unobservable."""
-    est = Estimator(ANCHORS_M, EstimatorConfig(track="none", coop=True))
+    est = Estimator(ANCHORS_M, EstimatorConfig(track=TrackMode.NONE, coop=True))
     row = np.full((1, 8), np.nan)
     row[0, 0] = 5.0
     est.estimate(np.array([1]), row, 0.0, peers=((1, 2, 2.0),))
@@ -154,7 +154,7 @@ def test_unobservable_cluster() -> None:
 
 
 def test_bad_coop_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(ConfigError, match="cooperative window 0.0 s"):
+    with pytest.raises(ConfigError, match=r"cooperative window 0\.0 s"):
         EstimatorConfig(coop=True, coop_window_s=0.0)
     capture = tmp_path / "capture.bin"
     capture.write_bytes(b"")

@@ -375,7 +375,7 @@ class _CoopMemory:
     """The latest anchor ranges of each tag and inter-UAV range of each pair, with their times (s).
 
     Plain dicts: a frame brings one tag (NODE frames) or a few, and the clusters are small, so a dict update
-    and a breadth-first walk over a handful of links cost less than any array bookkeeping would.
+    and a graph walk over a handful of links cost less than any array bookkeeping would.
     """
 
     def __init__(self, n_anchors: int, window_s: float) -> None:

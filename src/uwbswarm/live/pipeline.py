@@ -1,5 +1,8 @@
 """The real-time pipeline: bytes -> frames -> ranges -> fixes (solve, track) -> sinks, timed per stage.
 
+The solve is per UAV, or with ``EstimatorConfig(coop=True)`` (``live --coop``) joint over the UAVs linked by
+recent inter-UAV ranges (:mod:`~uwbswarm.live.estimate`); its time is the ``solve`` stage either way.
+
 :class:`Pipeline` is driven chunk by chunk (:meth:`Pipeline.feed`), so the same object serves a serial
 port, a pseudo-terminal, a replay and a test that feeds bytes by hand; :func:`run_live` is the loop over a
 :mod:`~uwbswarm.live.sources` source with a duration and a stop event. Everything runs in the caller's
