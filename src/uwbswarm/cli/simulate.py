@@ -164,7 +164,13 @@ def register(sub: Any) -> None:
     s.add_argument("-o", "--output", help="results table (.csv or .parquet)")
     s.add_argument("--scenes", nargs="+", default=["zhang-outdoor", "zhang-indoor"], help="e.g. tiers-1.2")
     s.add_argument("--noises", nargs="+", default=["gaussian-0.1", "zhang-flight"], help="noise models")
-    s.add_argument("--flights", nargs="+", default=["v", "grid"], help="flights")
+    s.add_argument(
+        "--flights",
+        nargs="+",
+        default=["v", "grid"],
+        help="Zhang plans (straight, climb, circle, disperse), hover, or <generator>-<K> with generator "
+        "line, v, grid, climb, ring or dispersal for K UAVs (e.g. ring-12); default v grid",
+    )
     s.add_argument("--estimators", nargs="+", default=["anchor-ref", "gn"], help="solver methods")
     s.add_argument("--replicates", type=int, default=4, help="Monte Carlo runs per cell (default 4)")
     s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")

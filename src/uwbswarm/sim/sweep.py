@@ -14,8 +14,11 @@ Axes (names accepted by :func:`sweep_tasks`):
   ``zhang-flight`` (fitted model with the flight NLOS and stale shares), ``twr-ss`` / ``twr-ds`` (the clock
   error of single-sided / asymmetric double-sided TWR, +-20 ppm, 1 ms replies, plus 5 cm noise);
 - flight: the Zhang plans ``straight``, ``climb``, ``circle``, ``disperse`` (planned 30-point formations,
-  shifted into the scene if needed), parametric ``line``/``v``/``grid`` (straight flights of 7 UAVs) and
-  ``hover`` (one UAV hovering at 5 m over the scene centre for 100 epochs);
+  shifted into the scene if needed), parametric ``line``/``v``/``grid`` (straight flights of 7 UAVs), the
+  parametric generators for any number K of UAVs as ``<generator>-<K>`` with generator ``line``, ``v``,
+  ``grid`` (straight flights in that shape), ``climb`` (V climbing and descending), ``ring`` (a ring that
+  climbs and patrols) or ``dispersal`` (a cluster spreading over the area), e.g. ``ring-12``, all fitted
+  into the scene, and ``hover`` (one UAV hovering at 5 m over the scene centre for 100 epochs);
 - estimator: any :class:`uwbswarm.solvers.Method` value (``anchor-ref``, ``lls``, ``wls``, ``gn``, ...).
 
 Schedulers: ``"serial"`` (no Dask), ``"local"`` (default: Dask's threaded scheduler, no setup),
@@ -35,7 +38,7 @@ import pandas as pd
 from uwbswarm.errors import ConfigError
 from uwbswarm.ranging.models import Chain, GaussianNoise, RangeErrorModel, TwrClockError
 from uwbswarm.ranging.zhang import zhang_error_model
-from uwbswarm.sim.formations import straight_flight
+from uwbswarm.sim.formations import circle_flight, climb_flight, disperse_flight, straight_flight
 from uwbswarm.sim.scenes import Scene, ZhangFlight, planned_flight, zhang_scene
 from uwbswarm.sim.tiers import tiers_scene
 from uwbswarm.solvers import Method, solve
@@ -131,12 +134,55 @@ def make_flight(name: str, scene: Scene) -> FloatArray:
         start = (centre[0] - span, centre[1], z)
         end = (centre[0] + span, centre[1], z)
         return straight_flight(7, start=start, end=end, shape=key)
+    generated = _generated_flight(key, lo, hi)
+    if generated is not None:
+        return generated
     if key == "hover":
         hover = np.array([centre[0], centre[1], max(float(hi[2]), 0.0) + 5.0], dtype=np.float64)
         return np.asarray(np.tile(hover, (100, 1, 1)), dtype=np.float64)
     raise ConfigError(
-        f"sweep flight {name!r} unknown; expected straight, climb, circle, disperse, line, v, grid or hover"
+        f"sweep flight {name!r} unknown; expected straight, climb, circle, disperse, line, v, grid, hover or "
+        "<generator>-<K> with generator line, v, grid, climb, ring or dispersal (e.g. ring-12)"
     )
+
+
+def _generated_flight(key: str, lo: FloatArray, hi: FloatArray) -> FloatArray | None:
+    """``<generator>-<K>``: a parametric formation of K UAVs fitted into the anchors' box; None otherwise."""
+    gen, _, count = key.rpartition("-")
+    if gen not in _GENERATORS or not count.isdigit():
+        return None
+    k = int(count)
+    size = hi - lo
+    centre = (lo + hi) / 2
+    z = max(float(hi[2]) - 1.0, 3.0)  # a metre under the top anchors, at least 3 m
+    if gen in ("line", "v", "grid"):
+        span = max(float(size[0]) * 0.35, 3.0)
+        start, end = (centre[0] - span, centre[1], z), (centre[0] + span, centre[1], z)
+        return straight_flight(k, start=start, end=end, shape=gen)
+    if gen == "climb":
+        span = max(float(size[0]) * 0.3, 3.0)
+        low = float(lo[2]) + 0.3 * max(float(size[2]), 1.0)
+        return climb_flight(
+            k,
+            start=(centre[0] - span, centre[1], low),
+            end=(centre[0] + span, centre[1], low),
+            peak_altitude_m=z,
+        )
+    if gen == "ring":
+        radius = max(0.3 * float(min(size[0], size[1])), 1.0)
+        return circle_flight(k, centre=(centre[0], centre[1]), radius_m=radius, altitude_m=z)
+    margin = 0.05 * size
+    area = (
+        float(lo[0] + margin[0]),
+        float(hi[0] - margin[0]),
+        float(lo[1] + margin[1]),
+        float(hi[1] - margin[1]),
+    )
+    return disperse_flight(k, centre=(centre[0], centre[1]), area=area, altitude_m=z)
+
+
+#: Parametric generators accepted as ``<generator>-<K>`` flight names.
+_GENERATORS = ("line", "v", "grid", "climb", "ring", "dispersal")
 
 
 def sweep_tasks(
