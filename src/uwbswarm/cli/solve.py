@@ -16,13 +16,13 @@ from __future__ import annotations
 import argparse
 import json
 from dataclasses import dataclass
-from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from uwbswarm.choice import Choice
 from uwbswarm.cli.common import add_format_option, progress
 from uwbswarm.coop import ClusterStatus, solve_cluster_epochs
 from uwbswarm.errors import ConfigError
@@ -50,16 +50,20 @@ __all__ = [
 ]
 
 
-class ChannelMode(StrEnum):
+class ChannelMode(Choice):
     """How several channels per epoch are used: ``fuse`` into one fix, or one fix per ``each`` channel."""
+
+    __label__ = "channel mode"
 
     FUSE = "fuse"
     EACH = "each"
 
 
-class TrackMode(StrEnum):
+class TrackMode(Choice):
     """``none``: one fix per epoch; ``ekf``: constant-velocity EKF with per-range updates; ``smoother``: the
     robust batch smoother over the whole sequence (:func:`uwbswarm.tracking.track_flight`)."""
+
+    __label__ = "track mode"
 
     NONE = "none"
     EKF = "ekf"
@@ -149,7 +153,7 @@ def build_inputs(
     inter_path: str | Path | None = None,
 ) -> SolveInputs:
     """Read the tables and build the range blocks (all on a common time and tag axis)."""
-    mode = ChannelMode(channels)
+    mode = ChannelMode.parse(channels)
     anchors = read_anchors(anchors_path)
     table = RangeTable.read(ranges_path)
     chans: list[int | None] = list(table.channels) or [None]
@@ -191,8 +195,8 @@ def _track_estimate(inputs: SolveInputs, block: RangeBlock, track: TrackMode, si
         used = res.accepted_anchor.sum(axis=-1)
         pos, vel = res.positions, res.velocities
     else:
-        # The smoother estimates per-channel anchor offsets, so it wants the channel blocks apart:
-        # a fused block's last axis is C channel blocks of the M table anchors (channel-major).
+        # The smoother estimates per-channel anchor offsets, so it takes the table's M anchors and reads a
+        # fused block's last axis as C channel blocks of them (channel-major), as build_inputs lays it out.
         base = inputs.anchors.positions
         flight = track_flight(base, block.ranges, times, inputs.inter)
         cov = flight.covariance
@@ -212,9 +216,11 @@ def estimate_blocks(
     args: argparse.Namespace | None = None,
 ) -> list[Estimate]:
     """Per block: per-epoch fixes, the joint cluster solve (with inter-tag ranges), or a track."""
-    mode = TrackMode(track)
+    mode = TrackMode.parse(track)
     if mode is not TrackMode.NONE and height is not None:
         raise ConfigError("--track does not support --2d; solve per epoch for a known height")
+    if inputs.inter is not None and height is not None:
+        raise ConfigError("--inter-ranges does not support --2d")
     sig = 0.1 if sigma is None else sigma
     blocks = inputs.blocks if args is None else progress(inputs.blocks, args, "solve", len(inputs.blocks))
     out = []
@@ -222,8 +228,6 @@ def estimate_blocks(
         if mode is not TrackMode.NONE:
             out.append(_track_estimate(inputs, b, mode, sig))
         elif inputs.inter is not None:
-            if height is not None:
-                raise ConfigError("--inter-ranges does not support --2d")
             sol = solve_cluster_epochs(b.anchors, b.ranges, inputs.inter, sigma=sig)
             names = np.array([st.name for st in ClusterStatus])
             n_used = (sol.n_anchor + sol.n_inter).astype(np.int64)
