@@ -22,6 +22,7 @@ from collections.abc import Callable
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny per-fix matrices: BLAS threads only contend
 
+import numba
 import numpy as np
 from scipy.optimize import least_squares
 
@@ -152,10 +153,14 @@ def main(argv: list[str] | None = None) -> int:
         ),
         "uwbswarm auto (robust default)": (lambda x: solve(ANCHORS, x, "auto", sigma=SIGMA).positions, 1e5),
     }
-    print(f"\nBatched solvers on {args.n:,} epochs (clean data):")
+    print(
+        f"\nBatched solvers on {args.n:,} epochs (clean data; compiled loops on {numba.get_num_threads()} "
+        "threads, warmed up, best of 3):"
+    )
     rates: dict[str, float] = {}
     for name, (fn, target) in ours.items():
-        est, rate = timed(fn, r)
+        fn(r[:1000])  # the first call loads the compiled loops from numba's cache (or compiles them)
+        est, rate = timed(fn, r, repeat=3)
         rates[name] = rate
         verdict = "met" if rate >= target else "NOT met"
         print(

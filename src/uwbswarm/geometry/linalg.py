@@ -65,9 +65,11 @@ def range_sigma(sigma: SigmaLike, distances: FloatArray, name: str = "sigma") ->
             f"{name} has shape {raw.shape}; expected a scalar or an array broadcastable to {distances.shape}"
         ) from err
     with np.errstate(invalid="ignore"):
-        bad = out <= 0.0
+        bad = raw <= 0.0 if raw.ndim == 0 else out <= 0.0  # a scalar is checked once, not per range
     if bad.any():
-        raise GeometryError(f"{name} must be positive (m); found {float(out[bad].flat[0])!r}")
+        raise GeometryError(
+            f"{name} must be positive (m); found {float(raw if raw.ndim == 0 else out[bad].flat[0])!r}"
+        )
     return out
 
 

@@ -31,12 +31,13 @@ import numpy.typing as npt
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike, inv_sym
 from uwbswarm.geometry.linalg import FloatArray, matvec
+from uwbswarm.solvers._kernels import as3, lm_kernel
 from uwbswarm.solvers.linear import linear_initial
 from uwbswarm.solvers.result import (
-    CHUNK,
     FixResult,
     FixStatus,
     Problem,
+    compiled_chunk,
     finish,
     information_matrix,
     model_distances,
@@ -128,6 +129,8 @@ def lm_iterate(
     converged : (B,) bool
     """
     b, dims = x0.shape
+    if weight_fn is None:
+        return _lm_compiled(prob, x0, w, max_iter, tol)
     x = x0.copy()
     iters = np.zeros(b, dtype=np.int64)
     conv = np.zeros(b, dtype=bool)
@@ -213,6 +216,20 @@ def lm_iterate(
     return x, iters, conv
 
 
+def _lm_compiled(
+    prob: Problem, x0: FloatArray, w: FloatArray, max_iter: int, tol: float
+) -> tuple[FloatArray, npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
+    """:func:`lm_iterate` without a weight function, one compiled loop per fix (same schedule)."""
+    x = as3(x0)
+    iters = np.empty(x.shape[0], dtype=np.int64)
+    conv = np.empty(x.shape[0], dtype=bool)
+    # Ranges with weight 0 are never read, so missing (NaN) ones need no masking.
+    lm_kernel(
+        prob.at, prob.offset, prob.dims, prob.d, w, x, max_iter, tol, LAMBDA_START, LAMBDA_MAX, iters, conv
+    )
+    return x[:, : prob.dims], iters, conv
+
+
 def _check_iter(max_iter: int, tol: float) -> None:
     if max_iter < 0:
         raise GeometryError(f"max_iter must be >= 0; got {max_iter}")
@@ -231,13 +248,14 @@ def _broadcast_x0(prob: Problem, x0: npt.ArrayLike) -> FloatArray:
 
 def run_chunked_rows(prob: Problem, fn: Callable[[Problem, slice], FixResult]) -> FixResult:
     """:func:`run_chunked` for functions that also need the rows of the chunk (to slice per-fix inputs)."""
-    starts = iter(range(0, prob.b, CHUNK))
+    chunk = compiled_chunk(prob)
+    starts = iter(range(0, prob.b, chunk))
 
     def call(sub: Problem) -> FixResult:
         i = next(starts)
         return fn(sub, slice(i, i + sub.b))
 
-    return run_chunked(prob, call)
+    return run_chunked(prob, call, chunk)
 
 
 def starting_points(prob: Problem, x0: FloatArray | None) -> tuple[FloatArray, npt.NDArray[np.int64]]:

@@ -31,7 +31,16 @@ import numpy.typing as npt
 
 from uwbswarm.geometry import SigmaLike, anchor_frame
 from uwbswarm.geometry.linalg import FloatArray
-from uwbswarm.solvers.result import FixResult, FixStatus, Problem, finish, prepare, run_chunked
+from uwbswarm.solvers._kernels import linear_map_kernel, pattern_codes_kernel
+from uwbswarm.solvers.result import (
+    FixResult,
+    FixStatus,
+    Problem,
+    compiled_chunk,
+    finish,
+    prepare,
+    run_chunked,
+)
 
 __all__ = [
     "linear_initial",
@@ -59,7 +68,8 @@ def mask_patterns(valid: npt.NDArray[np.bool_]) -> tuple[npt.NDArray[np.bool_], 
     if valid.all():
         return np.ones((1, m), dtype=bool), np.zeros(b, dtype=np.int64)
     if m <= 20:
-        codes = valid.astype(np.int64) @ (np.int64(1) << np.arange(m, dtype=np.int64))
+        codes = np.empty(b, dtype=np.int64)
+        pattern_codes_kernel(valid, codes)
         present = np.flatnonzero(np.bincount(codes, minlength=1 << m))
         lut = np.full(1 << m, -1, dtype=np.int64)
         lut[present] = np.arange(len(present))
@@ -96,20 +106,24 @@ def _pattern_status(
 
 def _unweighted(prob: Problem, anchor_ref: bool, method: str) -> FixResult:
     """LLS or anchor-referenced LLS with one pseudo-inverse per range pattern."""
-    pats, _ = mask_patterns(prob.valid)
-    if len(pats) > _MAX_PATTERNS and not anchor_ref:
+    patterns = mask_patterns(prob.valid)
+    if len(patterns[0]) > _MAX_PATTERNS and not anchor_ref:
         return _weighted(prob, np.where(prob.valid, 1.0, 0.0), method, constrained=False)
-    x, status, cov, cond = _unweighted_core(prob, anchor_ref, with_covariance=True)
+    x, status, cov, cond = _unweighted_core(prob, anchor_ref, with_covariance=True, patterns=patterns)
     bad = (status == FixStatus.TOO_FEW_RANGES) | (status == FixStatus.SINGULAR)
-    return finish(prob, x, prob.valid & ~bad[:, None], status, method, covariance=cov, condition=cond)
+    used = prob.valid & ~bad[:, None] if bad.any() else prob.valid
+    return finish(prob, x, used, status, method, covariance=cov, condition=cond)
 
 
 def _unweighted_core(
-    prob: Problem, anchor_ref: bool, with_covariance: bool
+    prob: Problem,
+    anchor_ref: bool,
+    with_covariance: bool,
+    patterns: tuple[npt.NDArray[np.bool_], npt.NDArray[np.int64]] | None = None,
 ) -> tuple[FloatArray, npt.NDArray[np.int64], FloatArray | None, FloatArray]:
     """Internal fixes (B, dims), pattern status, covariance (None unless asked) and condition."""
     dims, m = prob.dims, prob.m
-    pats, inv = mask_patterns(prob.valid)
+    pats, inv = mask_patterns(prob.valid) if patterns is None else patterns
     fr = anchor_frame(prob.a, pats)
     pst = _pattern_status(prob, pats, fr.rank)
     if anchor_ref:
@@ -144,35 +158,26 @@ def _unweighted_core(
         if free < dims:
             qx[k, free:dims] = 0.0
         pcond[k] = np.linalg.cond(gam.T @ gam)
-    s = _squared(prob)
-    v = _var_squared(prob) if with_covariance else s
     # World map per pattern: x = c + V^T X[:dims] = L s + q.
     lw = np.einsum("pji,pjm->pim", fr.axes, lx[:, :dims])
     qw = np.nan_to_num(fr.centroid) + np.einsum("pji,pj->pi", fr.axes, qx[:, :dims])
-    cov: FloatArray | None = None
-    if len(pats) == 1:
-        x = s @ lw[0].T + qw[0]
-        if with_covariance:
-            outer = (lw[0][:, None, :] * lw[0][None, :, :]).reshape(dims * dims, m)
-            cov = (v @ outer.T).reshape(-1, dims, dims)
-        if pst[0] != FixStatus.OK:
-            x[:] = np.nan
-    else:
-        lb = lw[inv]
-        x = np.einsum("bim,bm->bi", lb, s) + qw[inv]
-        if with_covariance:
-            cov = np.einsum("bim,bm,bjm->bij", lb, v, lb, optimize=True)
+    x = np.empty((prob.b, dims))
+    cov: FloatArray | None = np.empty((prob.b, dims, dims)) if with_covariance else None
+    sig = prob.sigma if with_covariance else prob.d  # sigma is not read without the covariance
+    linear_map_kernel(
+        prob.d, sig, prob.offset, lw, qw, inv, with_covariance, x, x[:, :, None] if cov is None else cov
+    )
     status = pst[inv]
-    amb = status == FixStatus.COPLANAR_AMBIGUOUS
-    if amb.any():
-        xf = np.einsum("bm,bkm->bk", s[amb], lx[inv[amb]]) + qx[inv[amb]]
+    if (pst == FixStatus.COPLANAR_AMBIGUOUS).any():
+        amb = status == FixStatus.COPLANAR_AMBIGUOUS
+        xf = np.einsum("bm,bkm->bk", _squared(prob.rows(np.flatnonzero(amb))), lx[inv[amb]]) + qx[inv[amb]]
         inplane = xf[:, : dims - 1]
         xf[:, dims - 1] = np.sqrt(np.maximum(xf[:, dims] - np.einsum("bi,bi->b", inplane, inplane), 0.0))
         x[amb] = fr.centroid[inv[amb]] + np.einsum("bji,bj->bi", fr.axes[inv[amb]], xf[:, :dims])
         if cov is not None:
             cov[amb] = np.nan  # nonlinear in s: finish() falls back to (J^T W J)^-1
-    bad = (status == FixStatus.TOO_FEW_RANGES) | (status == FixStatus.SINGULAR)
-    x[bad] = np.nan
+    if ((pst == FixStatus.TOO_FEW_RANGES) | (pst == FixStatus.SINGULAR)).any():
+        x[(status == FixStatus.TOO_FEW_RANGES) | (status == FixStatus.SINGULAR)] = np.nan
     return x, status, cov, pcond[inv]
 
 
@@ -239,13 +244,13 @@ def _weighted_core(
 
 def linear_initial(prob: Problem) -> tuple[FloatArray, npt.NDArray[np.int64]]:
     """Internal (B, dims) closed-form starting points and their pattern status (for the iterative solvers)."""
-    pats, _ = mask_patterns(prob.valid)
-    if len(pats) > _MAX_PATTERNS:
+    patterns = mask_patterns(prob.valid)
+    if len(patterns[0]) > _MAX_PATTERNS:
         res = _unweighted(prob, anchor_ref=False, method="lls")
         status = res.status.reshape(-1).copy()
         status[status == FixStatus.ILL_CONDITIONED] = FixStatus.OK  # judged again at the final fix
         return prob.from_world(res.positions.reshape(-1, 3)), status
-    x, status, _, _ = _unweighted_core(prob, anchor_ref=False, with_covariance=False)
+    x, status, _, _ = _unweighted_core(prob, anchor_ref=False, with_covariance=False, patterns=patterns)
     return x, status.copy()
 
 
@@ -273,7 +278,9 @@ def solve_lls(
         Covariance by linear propagation of ``var(d_i^2)`` through the least-squares map.
     """
     prob = prepare(anchors, ranges, sigma, height)
-    return run_chunked(prob, lambda sub: _unweighted(sub, anchor_ref=False, method="lls"))
+    return run_chunked(
+        prob, lambda sub: _unweighted(sub, anchor_ref=False, method="lls"), compiled_chunk(prob)
+    )
 
 
 def solve_anchor_ref_lls(
@@ -300,7 +307,9 @@ def solve_anchor_ref_lls(
         Coplanar anchor subsets give SINGULAR here (the differenced system loses the out-of-plane axis).
     """
     prob = prepare(anchors, ranges, sigma, height)
-    return run_chunked(prob, lambda sub: _unweighted(sub, anchor_ref=True, method="anchor-ref"))
+    return run_chunked(
+        prob, lambda sub: _unweighted(sub, anchor_ref=True, method="anchor-ref"), compiled_chunk(prob)
+    )
 
 
 def solve_wls(

@@ -22,6 +22,7 @@ import numpy.typing as npt
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike, range_sigma
 from uwbswarm.geometry.linalg import FloatArray
+from uwbswarm.solvers._kernels import as3, finish_kernel, model_distances_kernel, valid_ranges_kernel
 
 __all__ = [
     "DEFAULT_SIGMA_M",
@@ -29,6 +30,7 @@ __all__ = [
     "FixStatus",
     "IntArray",
     "Problem",
+    "compiled_chunk",
     "finish",
     "information_matrix",
     "model_distances",
@@ -125,7 +127,8 @@ class Problem:
         Leading shape of the input ranges.
     d : (B, M) float64, m, NaN where missing
     valid : (B, M) bool
-    sigma : (B, M) float64, m, NaN where missing
+    sigma : (B, M) float64, m
+        NaN where a given sigma is NaN; a scalar sigma is a read-only zero-stride view.
     dims : int
         3, or 2 in known-height mode.
     height : float or None
@@ -159,10 +162,20 @@ class Problem:
 
     def weights(self) -> FloatArray:
         """(B, M) ``1 / sigma^2`` with 0 where missing."""
+        s = self.sigma
+        if s.size and s.strides == (0, 0):  # scalar sigma
+            return np.where(self.valid, 1.0 / float(s.flat[0]) ** 2, 0.0)
         if self.valid.all():
-            return 1.0 / (self.sigma * self.sigma)
-        s = np.where(self.valid, self.sigma, 1.0)
+            return 1.0 / (s * s)
+        s = np.where(self.valid, s, 1.0)
         return np.where(self.valid, 1.0 / (s * s), 0.0)
+
+    @property
+    def at(self) -> FloatArray:
+        """(3, M) anchor coordinates the unknowns see, one row per axis (z row 0 in 2-D mode)."""
+        out = np.zeros((3, self.m))
+        out[: self.dims] = self.a.T
+        return out
 
     def rows(self, sl: slice | npt.NDArray[np.int64]) -> Problem:
         """The sub-batch of the fixes ``sl`` (flat lead)."""
@@ -232,11 +245,16 @@ def prepare(
     if r.ndim < 1 or r.shape[-1] != m:
         raise GeometryError(f"ranges have shape {r.shape}; expected (..., {m}) for {m} anchors")
     lead = r.shape[:-1]
-    d = r.reshape(-1, m)
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(d) & (d > 0.0)
-    s = np.ascontiguousarray(range_sigma(DEFAULT_SIGMA_M if sigma is None else sigma, r).reshape(-1, m))
-    if not (valid.all() and np.isfinite(s).all()):
+    d = np.ascontiguousarray(r.reshape(-1, m))
+    valid = np.empty(d.shape, dtype=bool)
+    if valid_ranges_kernel(d, valid):  # some range is NaN, inf, 0 or negative: missing
+        d = np.where(valid, d, np.nan)
+    s = range_sigma(DEFAULT_SIGMA_M if sigma is None else sigma, r)
+    # A scalar sigma stays a zero-stride (B, M) view: nothing per range to store or check.
+    scalar = s.strides == (0,) * s.ndim
+    s = s.reshape(-1, m) if scalar else np.ascontiguousarray(s.reshape(-1, m))
+    finite_sigma = bool(np.isfinite(s.flat[0])) if scalar and s.size else bool(np.isfinite(s).all())
+    if not finite_sigma:  # NaN sigma marks a range missing
         valid &= np.isfinite(s)
         d = np.where(valid, d, np.nan)
         s = np.where(valid, s, np.nan)
@@ -253,11 +271,9 @@ def prepare(
 
 def model_distances(prob: Problem, x: FloatArray) -> FloatArray:
     """(B, M) distances from internal unknowns (B, dims) to every anchor."""
-    sq = x @ (-2.0 * prob.a.T)
-    sq += (x * x) @ np.ones(x.shape[1])[:, None]
-    sq += np.einsum("mi,mi->m", prob.a, prob.a) + prob.offset
-    np.maximum(sq, 0.0, out=sq)
-    return np.sqrt(sq, out=sq)
+    out = np.empty((x.shape[0], prob.m))
+    model_distances_kernel(prob.at, prob.offset, as3(x), out)
+    return out
 
 
 #: Distances below this (m) are floored when dividing by them (a tag sitting exactly on an anchor).
@@ -325,48 +341,52 @@ def finish(
     used : (B, M) bool
     status : (B,) int64, codes set by the method (OK where nothing went wrong)
     covariance : (B, dims, dims), optional
-        Default ``(J^T W J)^{-1}`` at x with W = 1 / sigma^2 on the used ranges.
+        Default ``(J^T W J)^{-1}`` at x with W = 1 / sigma^2 on the used ranges; rows that are NaN get that
+        default. In 3-D the array is completed in place and returned in the result.
     condition : (B,), optional
         Default the condition number of ``J^T W J``.
     """
-    from uwbswarm.geometry import cond_sym, inv_sym
+    from uwbswarm.geometry import inv_sym
 
     b, m, dims = prob.b, prob.m, prob.dims
-    dist = model_distances(prob, x)
-    all_used = bool(used.all())
-    res = prob.d - dist if all_used else np.where(used, prob.d - dist, np.nan)
-    w = prob.weights() if all_used else np.where(used, prob.weights(), 0.0)
-    finite = np.isfinite(x @ np.ones(dims))
-    need = (
-        np.ones(b, dtype=bool) if covariance is None else finite & ~np.isfinite(covariance).all(axis=(1, 2))
-    )
-    if condition is None or need.any():
-        rows = slice(None) if condition is None or need.all() else need
-        info = information_matrix(prob, np.nan_to_num(x[rows]), w[rows], dist[rows])
-        if condition is None:
-            condition = cond_sym(info)
-        inv, _ = inv_sym(info)
-        if covariance is None:
-            covariance = inv
-        else:
-            covariance = covariance.copy()
-            covariance[need] = inv if rows is need else inv[need]
-    cov3 = np.zeros((b, 3, 3))
-    cov3[:, :dims, :dims] = covariance
-    failed = ~finite
-    status = status.copy()
-    ok = status == FixStatus.OK
-    status[ok & ~(condition <= ILL_CONDITIONED_LIMIT)] = FixStatus.ILL_CONDITIONED
-    cov3[failed] = np.nan
-    positions = prob.to_world(x)
-    positions[failed] = np.nan
-    n_used = used.sum(axis=1).astype(np.int64)
-    if all_used:
-        cost = (res * res * w) @ np.ones(m)
+    want_info = covariance is None or condition is None
+    res = np.empty((b, m))
+    cost = np.empty(b)
+    n_used = np.empty(b, dtype=np.int64)
+    if want_info:
+        cov3 = np.empty((b, 3, 3))
+    elif dims == 3 and covariance is not None:
+        cov3 = covariance  # the caller's fresh array, completed in place below
     else:
-        r0 = np.where(used, res, 0.0)
-        cost = (r0 * r0 * w) @ np.ones(m)
-    cost[failed] = np.nan
+        cov3 = np.zeros((b, 3, 3))
+    cond_info = np.empty(b) if want_info else np.empty(0)
+    xs = as3(x)
+    positions = np.empty((b, 3))
+    height = np.nan if prob.height is None else prob.height
+    finish_kernel(
+        *(prob.at, prob.offset, prob.origin, height, dims, prob.d, prob.sigma, used, xs, want_info),
+        *(positions, res, cost, n_used, cov3, cond_info),
+    )
+    failed = np.isnan(positions[:, 0])
+    finite = ~failed
+    if condition is None:
+        condition = cond_info
+    if covariance is not None:
+        given = ~np.isnan(covariance[:, 0, 0])  # a row to recompute is NaN throughout
+        if want_info:
+            cov3[given, :dims, :dims] = covariance[given]
+        else:
+            if cov3 is not covariance:
+                cov3[:, :dims, :dims] = covariance
+            need = np.flatnonzero(finite & ~given)
+            if len(need):  # e.g. coplanar linear fixes: (J^T W J)^-1 at the fix instead
+                dist = model_distances(prob, x[need])
+                s = np.where(used[need], prob.sigma[need], 1.0)
+                w = np.where(used[need], 1.0 / (s * s), 0.0)
+                cov3[need, :dims, :dims] = inv_sym(information_matrix(prob, x[need], w, dist))[0]
+        cov3[failed] = np.nan
+    status = status.astype(np.int64)  # a copy
+    status[(status == FixStatus.OK) & ~(condition <= ILL_CONDITIONED_LIMIT)] = FixStatus.ILL_CONDITIONED
     lead = prob.lead
     return FixResult(
         positions=positions.reshape(*lead, 3),
@@ -375,7 +395,7 @@ def finish(
         residuals=res.reshape(*lead, m),
         iterations=(np.zeros(b, np.int64) if iterations is None else iterations).reshape(lead),
         converged=(~failed if converged is None else converged & ~failed).reshape(lead),
-        status=status.astype(np.int64).reshape(lead),
+        status=status.reshape(lead),
         condition=condition.reshape(lead),
         used=used.reshape(*lead, m),
         cost=cost.reshape(lead),
@@ -385,6 +405,17 @@ def finish(
 
 #: Fixes processed per chunk: small enough that the (chunk, M) temporaries stay in the CPU cache.
 CHUNK = 16384
+
+
+#: Up to this many anchors (2^12 = 4096 range patterns) the linear methods use one map per pattern, which the
+#: compiled loops apply without temporaries.
+COMPILED_MAX_ANCHORS = 12
+
+
+def compiled_chunk(prob: Problem) -> int:
+    """Chunk size for the methods whose work is in the compiled loops: the whole batch (they need no
+    temporaries) up to :data:`COMPILED_MAX_ANCHORS` anchors, else :data:`CHUNK` for the NumPy steps."""
+    return max(prob.b, 1) if prob.m <= COMPILED_MAX_ANCHORS else CHUNK
 
 
 def run_chunked(prob: Problem, fn: Callable[[Problem], FixResult], chunk: int = CHUNK) -> FixResult:

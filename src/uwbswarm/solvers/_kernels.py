@@ -1,0 +1,360 @@
+"""Compiled per-fix loops behind the batched solvers (numba, parallel over fixes).
+
+Written by hand because no library solves millions of independent 3-unknown least-squares problems well:
+NumPy needs one pass over (B, M) temporaries per arithmetic step (a Levenberg-Marquardt iteration is ~30
+passes), and SciPy / GTSAM solve one problem per Python call. Each loop here keeps one fix in registers and
+walks its M ranges once per step, so the cost is the memory traffic of the inputs and outputs.
+
+Conventions (internal to :mod:`uwbswarm.solvers`):
+
+* ``at`` (3, M): the problem's centred anchor coordinates the unknowns see, one row per axis (so the loops
+  over anchors run on contiguous memory and vectorise), with a zero z row in 2-D (known-height) mode, where
+  ``offset`` (M,) carries ``(h - a_z)^2``; ``dims`` is 3 or 2.
+* In 2-D mode the unknown z stays 0: the z row and column of every normal matrix are set to the identity,
+  which leaves the x, y block (and so the 2-D solution) unchanged.
+* ``w`` (B, M) weights, 0 for an unused range (whose range, maybe NaN, is then never used).
+* Inner loops over anchors are branch-free (selects instead of ``continue``) and may reassociate sums
+  (``fastmath`` reassoc/contract only: NaN and inf keep their IEEE meaning).
+
+The NumPy versions in ``result.py`` / ``gauss_newton.py`` compute the same quantities and are kept for the
+cases these loops do not cover (IRLS weight functions); the tests hold the two to 1e-9.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.geometry.linalg import FloatArray
+
+__all__ = [
+    "as3",
+    "finish_kernel",
+    "linear_map_kernel",
+    "lm_kernel",
+    "model_distances_kernel",
+    "pattern_codes_kernel",
+    "valid_ranges_kernel",
+]
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+#: Any NumPy array argument (the loops are typed by numba at their first call).
+Arr = npt.NDArray[Any]
+
+
+def _kernel(parallel: bool = False) -> Callable[[_F], _F]:
+    """numba.njit with the options every loop here uses (compiled once, cached on disk)."""
+    jit = numba.njit(
+        parallel=parallel, nogil=True, cache=True, error_model="numpy", fastmath={"reassoc", "contract"}
+    )
+    return cast(Callable[[_F], _F], jit)
+
+
+#: Distances below this (m) are floored when dividing by them (a tag sitting exactly on an anchor).
+MIN_DIST = 1e-9
+
+
+@_kernel()
+def _inv3(c00: float, c01: float, c02: float, c11: float, c12: float, c22: float) -> tuple[float, ...]:
+    """Cofactor inverse of a symmetric 3x3 matrix: (i00, i01, i02, i11, i12, i22); NaN if singular."""
+    k00 = c11 * c22 - c12 * c12
+    k01 = c02 * c12 - c01 * c22
+    k02 = c01 * c12 - c02 * c11
+    det = c00 * k00 + c01 * k01 + c02 * k02
+    if det == 0.0:
+        nan = math.nan
+        return nan, nan, nan, nan, nan, nan
+    s = 1.0 / det
+    return (
+        k00 * s,
+        k01 * s,
+        k02 * s,
+        (c00 * c22 - c02 * c02) * s,
+        (c01 * c02 - c00 * c12) * s,
+        (c00 * c11 - c01 * c01) * s,
+    )
+
+
+@_kernel()
+def _cond(c00: float, c01: float, c02: float, c11: float, c12: float, c22: float, dims: int) -> float:
+    """2-norm condition number of a symmetric PSD matrix (the x, y block when dims is 2).
+
+    Same closed forms and zero threshold as :func:`uwbswarm.geometry.cond_sym`.
+    """
+    if dims == 2:
+        m = 0.5 * (c00 + c11)
+        h = math.hypot(0.5 * (c00 - c11), c01)
+        lo, hi = abs(m - h), abs(m + h)
+        if lo > hi:
+            lo, hi = hi, lo
+    else:
+        q = (c00 + c11 + c22) / 3.0
+        b00, b11, b22 = c00 - q, c11 - q, c22 - q
+        p1 = c01 * c01 + c02 * c02 + c12 * c12
+        p = math.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1) / 6.0)
+        detb = b00 * (b11 * b22 - c12 * c12) - c01 * (c01 * b22 - c12 * c02) + c02 * (c01 * c12 - b11 * c02)
+        r = detb / (2.0 * p * p * p) if p > 0.0 else 0.0
+        r = min(max(r, -1.0), 1.0)
+        phi = math.acos(r) / 3.0
+        e_hi = q + 2.0 * p * math.cos(phi)
+        e_lo = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+        e_mid = 3.0 * q - e_hi - e_lo
+        lo = min(abs(e_lo), abs(e_mid), abs(e_hi))
+        hi = max(abs(e_lo), abs(e_mid), abs(e_hi))
+    if math.isnan(hi) or math.isnan(lo):
+        return math.nan
+    if lo > hi * 1e-13:
+        return hi / lo
+    return math.inf
+
+
+@_kernel()
+def _normal(
+    at: Arr, offset: Arr, d: Arr, w: Arr, b: int, x0: float, x1: float, x2: float
+) -> tuple[float, ...]:
+    """Normal matrix ``sum w u u^T``, ``sum w r u`` (= -J^T W r) and the cost ``sum w r^2`` at x."""
+    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+    g0 = g1 = g2 = 0.0
+    cost = 0.0
+    for i in range(at.shape[1]):
+        wi = w[b, i]
+        e0, e1, e2 = x0 - at[0, i], x1 - at[1, i], x2 - at[2, i]
+        dist = math.sqrt(max(e0 * e0 + e1 * e1 + e2 * e2 + offset[i], 0.0))
+        r = d[b, i] - dist if wi != 0.0 else 0.0
+        cost += wi * r * r
+        inv = 1.0 / max(dist, MIN_DIST)
+        q = wi * inv * inv
+        c00 += q * e0 * e0
+        c01 += q * e0 * e1
+        c02 += q * e0 * e2
+        c11 += q * e1 * e1
+        c12 += q * e1 * e2
+        c22 += q * e2 * e2
+        t = wi * r * inv
+        g0 += t * e0
+        g1 += t * e1
+        g2 += t * e2
+    return c00, c01, c02, c11, c12, c22, g0, g1, g2, cost
+
+
+@_kernel(parallel=True)
+def lm_kernel(
+    at: Arr,
+    offset: Arr,
+    dims: int,
+    d: Arr,
+    w: Arr,
+    x: Arr,
+    max_iter: int,
+    tol: float,
+    lam_start: float,
+    lam_max: float,
+    iters: Arr,
+    conv: Arr,
+) -> None:
+    """Levenberg-Marquardt in place on x (B, 3), the schedule of ``gauss_newton.lm_iterate``.
+
+    A trial point's cost and normal equations come from one pass over its ranges (kept if the step is
+    accepted, which is the usual case). Rows of x holding NaN are left alone (0 iterations, not converged).
+    """
+    for b in numba.prange(x.shape[0]):
+        x0, x1, x2 = x[b, 0], x[b, 1], x[b, 2]
+        iters[b] = 0
+        conv[b] = False
+        if math.isnan(x0) or math.isnan(x1) or math.isnan(x2) or max_iter <= 0:
+            continue
+        lam = lam_start
+        c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _normal(at, offset, d, w, b, x0, x1, x2)
+        for _ in range(max_iter):
+            f = 1.0 + lam
+            if dims == 2:
+                i00, i01, i02, i11, i12, i22 = _inv3(c00 * f, c01, 0.0, c11 * f, 0.0, 1.0)
+            else:
+                i00, i01, i02, i11, i12, i22 = _inv3(c00 * f, c01, c02, c11 * f, c12, c22 * f)
+            s0 = i00 * g0 + i01 * g1 + i02 * g2
+            s1 = i01 * g0 + i11 * g1 + i12 * g2
+            s2 = i02 * g0 + i12 * g1 + i22 * g2 if dims == 3 else 0.0
+            s0 = 0.0 if math.isnan(s0) else s0
+            s1 = 0.0 if math.isnan(s1) else s1
+            s2 = 0.0 if math.isnan(s2) else s2
+            t0, t1, t2 = x0 + s0, x1 + s1, x2 + s2
+            n00, n01, n02, n11, n12, n22, h0, h1, h2, cost_t = _normal(at, offset, d, w, b, t0, t1, t2)
+            done = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) < tol
+            iters[b] += 1
+            if cost_t < cost:  # accept: the normal equations move with the point
+                x0, x1, x2, cost = t0, t1, t2, cost_t
+                c00, c01, c02, c11, c12, c22, g0, g1, g2 = n00, n01, n02, n11, n12, n22, h0, h1, h2
+                lam = max(lam * 0.1, 1e-12)
+            else:
+                lam = lam * 10.0
+            if done or lam > lam_max:
+                conv[b] = lam <= lam_max
+                break
+        x[b, 0], x[b, 1], x[b, 2] = x0, x1, x2
+
+
+@_kernel(parallel=True)
+def model_distances_kernel(at: Arr, offset: Arr, x: Arr, out: Arr) -> None:
+    """out (B, M) = distances from x (B, 3) to every anchor (NaN rows give NaN)."""
+    for b in numba.prange(x.shape[0]):
+        x0, x1, x2 = x[b, 0], x[b, 1], x[b, 2]
+        for i in range(at.shape[1]):
+            e0, e1, e2 = x0 - at[0, i], x1 - at[1, i], x2 - at[2, i]
+            out[b, i] = math.sqrt(max(e0 * e0 + e1 * e1 + e2 * e2 + offset[i], 0.0))
+
+
+@_kernel(parallel=True)
+def finish_kernel(
+    at: Arr,
+    offset: Arr,
+    origin: Arr,
+    height: float,
+    dims: int,
+    d: Arr,
+    sigma: Arr,
+    used: Arr,
+    x: Arr,
+    want_info: bool,
+    pos: Arr,
+    res: Arr,
+    cost: Arr,
+    n_used: Arr,
+    cov: Arr,
+    cond: Arr,
+) -> None:
+    """World positions, residuals (NaN where unused), chi-square cost, ranges used and, with
+    ``want_info``, the covariance ``(J^T W J)^-1`` (into cov (B, 3, 3), dims block) and its condition.
+
+    A fix with NaN x gets NaN position, residuals, cost and covariance; its condition is that of the normal
+    matrix at the origin (as in ``result.finish``). In 2-D mode the world z is ``height``.
+    """
+    m = at.shape[1]
+    for b in numba.prange(x.shape[0]):
+        x0, x1, x2 = x[b, 0], x[b, 1], x[b, 2]
+        failed = math.isnan(x0) or math.isnan(x1) or math.isnan(x2)
+        if failed:
+            x0 = x1 = x2 = 0.0
+            pos[b, 0] = pos[b, 1] = pos[b, 2] = math.nan
+        else:
+            pos[b, 0], pos[b, 1] = x0 + origin[0], x1 + origin[1]
+            pos[b, 2] = x2 + origin[2] if dims == 3 else height
+        c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+        acc = 0.0
+        n = 0
+        for i in range(m):
+            e0, e1, e2 = x0 - at[0, i], x1 - at[1, i], x2 - at[2, i]
+            dist = math.sqrt(max(e0 * e0 + e1 * e1 + e2 * e2 + offset[i], 0.0))
+            u = used[b, i]
+            r = d[b, i] - dist if u else 0.0
+            res[b, i] = r if u and not failed else math.nan
+            s = sigma[b, i] if u else 1.0
+            wi = 1.0 / (s * s) if u else 0.0
+            n += 1 if u else 0
+            acc += wi * r * r
+            if want_info:
+                inv = 1.0 / max(dist, MIN_DIST)
+                q = wi * inv * inv
+                c00 += q * e0 * e0
+                c01 += q * e0 * e1
+                c02 += q * e0 * e2
+                c11 += q * e1 * e1
+                c12 += q * e1 * e2
+                c22 += q * e2 * e2
+        n_used[b] = n
+        cost[b] = math.nan if failed else acc
+        if not want_info:
+            continue
+        cond[b] = _cond(c00, c01, c02, c11, c12, c22, dims)
+        if dims == 2:
+            i00, i01, i02, i11, i12, i22 = _inv3(c00, c01, 0.0, c11, 0.0, 1.0)
+            i22 = 0.0
+        else:
+            i00, i01, i02, i11, i12, i22 = _inv3(c00, c01, c02, c11, c12, c22)
+        if failed:
+            i00 = i01 = i02 = i11 = i12 = i22 = math.nan
+        cov[b, 0, 0], cov[b, 0, 1], cov[b, 0, 2] = i00, i01, i02
+        cov[b, 1, 0], cov[b, 1, 1], cov[b, 1, 2] = i01, i11, i12
+        cov[b, 2, 0], cov[b, 2, 1], cov[b, 2, 2] = i02, i12, i22
+
+
+@_kernel(parallel=True)
+def linear_map_kernel(
+    d: Arr, sigma: Arr, offset: Arr, lw: Arr, qw: Arr, pattern: Arr, want_cov: bool, x: Arr, cov: Arr
+) -> None:
+    """Per-pattern linear estimators ``x = L_p (d^2 - offset) + q_p`` for every fix, x (B, dims).
+
+    ``lw`` (P, dims, M) and ``qw`` (P, dims) hold one map per range pattern, ``pattern`` (B,) the fix's.
+    With ``want_cov`` also ``cov = L diag(var(d^2)) L^T`` (B, dims, dims), ``var(d^2) = 4 d^2 s^2 + 2 s^4``.
+    Missing ranges (NaN) count as 0: their column of L is 0.
+    """
+    dims, m = lw.shape[1], lw.shape[2]
+    for b in numba.prange(d.shape[0]):
+        p = pattern[b]
+        x0, x1 = qw[p, 0], qw[p, 1]
+        x2 = qw[p, 2] if dims == 3 else 0.0
+        c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+        for i in range(m):
+            di = d[b, i]
+            di = 0.0 if math.isnan(di) else di  # its column of L is 0
+            l0, l1 = lw[p, 0, i], lw[p, 1, i]
+            l2 = lw[p, 2, i] if dims == 3 else 0.0
+            sq = di * di - offset[i]
+            x0 += l0 * sq
+            x1 += l1 * sq
+            x2 += l2 * sq
+            if want_cov:
+                s2 = sigma[b, i] * sigma[b, i] if di != 0.0 else 0.0
+                v = 4.0 * di * di * s2 + 2.0 * s2 * s2
+                c00 += l0 * l0 * v
+                c01 += l0 * l1 * v
+                c02 += l0 * l2 * v
+                c11 += l1 * l1 * v
+                c12 += l1 * l2 * v
+                c22 += l2 * l2 * v
+        x[b, 0], x[b, 1] = x0, x1
+        if dims == 3:
+            x[b, 2] = x2
+        if want_cov:
+            cov[b, 0, 0], cov[b, 0, 1], cov[b, 1, 0], cov[b, 1, 1] = c00, c01, c01, c11
+            if dims == 3:
+                cov[b, 0, 2], cov[b, 2, 0], cov[b, 1, 2], cov[b, 2, 1], cov[b, 2, 2] = c02, c02, c12, c12, c22
+
+
+@_kernel(parallel=True)
+def pattern_codes_kernel(valid: Arr, codes: Arr) -> None:
+    """codes (B,) = sum_i valid[b, i] 2^i (M <= 62)."""
+    for b in numba.prange(valid.shape[0]):
+        c = 0
+        for i in range(valid.shape[1]):
+            if valid[b, i]:
+                c |= 1 << i
+        codes[b] = c
+
+
+@_kernel(parallel=True)
+def valid_ranges_kernel(d: Arr, valid: Arr) -> int:
+    """valid (B, M) = finite and positive ranges; returns the number of the others."""
+    bad = 0
+    for b in numba.prange(d.shape[0]):
+        for i in range(d.shape[1]):
+            v = d[b, i]
+            ok = v > 0.0 and v < math.inf
+            valid[b, i] = ok
+            if not ok:
+                bad += 1
+    return bad
+
+
+def as3(x: FloatArray) -> FloatArray:
+    """(B, dims) internal unknowns as a contiguous (B, 3) array (z = 0 in 2-D mode)."""
+    if x.shape[1] == 3:
+        return np.ascontiguousarray(x, dtype=np.float64)
+    out = np.zeros((x.shape[0], 3))
+    out[:, : x.shape[1]] = x
+    return out

@@ -1,0 +1,136 @@
+"""The compiled per-fix loops against plain NumPy versions of the same quantities."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from solver_scenes import BOX, ranges_to
+
+from uwbswarm.errors import GeometryError
+from uwbswarm.geometry import cond_sym, inv_sym
+from uwbswarm.solvers import FixStatus, solve_gauss_newton, solve_lls
+from uwbswarm.solvers.gauss_newton import lm_iterate
+from uwbswarm.solvers.linear import linear_initial, mask_patterns
+from uwbswarm.solvers.result import finish, information_matrix, model_distances, prepare
+
+SAME = 1e-9  # relative agreement of two computations of one quantity
+SAME_M = 1e-7  # positions from two LM loops that stop at step 1e-10 m
+
+
+def _noisy(seed: int, n: int = 400, missing: float = 0.15) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform([1, 1, 0.5], [17, 11, 7.5], (n, 3))
+    r = ranges_to(BOX, pts) + rng.normal(0, 0.1, (n, 8))
+    r[rng.random(r.shape) < missing] = np.nan
+    return pts, r
+
+
+@pytest.mark.parametrize("height", [None, 1.5])
+def test_compiled_lm_equals_numpy_lm(height: float | None) -> None:
+    _, r = _noisy(1)
+    prob = prepare(BOX, r, 0.1, height)
+    x0, _ = linear_initial(prob)
+    w = prob.weights()
+
+    def plain(res: np.ndarray, s: np.ndarray) -> np.ndarray:  # IRLS with the LS weights: NumPy LM loop
+        return 1.0 / (s * s)
+
+    xk, ik, ck = lm_iterate(prob, x0, w, 30, 1e-10)
+    xn, _, cn = lm_iterate(prob, x0, w, 30, 1e-10, weight_fn=plain)
+    ok = np.isfinite(xn).all(axis=1)
+    assert ok.sum() > 300
+    np.testing.assert_allclose(xk[ok], xn[ok], atol=SAME_M)
+    assert np.array_equal(np.isfinite(xk).all(axis=1), ok)
+    assert np.mean(ck[ok] == cn[ok]) > 0.98  # the same fixes converge (2-D has a few slow ones)
+    assert (ik[ok] >= 1).all() and (ik[~ok] == 0).all()
+
+
+def test_compiled_lm_never_increases_the_cost_and_respects_max_iter() -> None:
+    _, r = _noisy(2, missing=0.0)
+    prob = prepare(BOX, r, 0.1)
+    x0 = prob.from_world(np.full((prob.b, 3), 9.0) + np.array([0.0, 0.0, -5.0]))  # far start
+    w = prob.weights()
+
+    def cost(x: np.ndarray) -> np.ndarray:
+        return np.nansum(w * (prob.d - model_distances(prob, x)) ** 2, axis=1)
+
+    prev = cost(x0)
+    x = x0
+    for k in (1, 2, 3, 5, 8):
+        x, iters, _ = lm_iterate(prob, x0, w, k, 1e-12)
+        assert (iters <= k).all()
+        now = cost(x)
+        assert (now <= prev * (1 + 1e-12)).all()
+        prev = now
+
+
+@pytest.mark.parametrize("height", [None, 2.0])
+def test_finish_kernel_equals_numpy_information(height: float | None) -> None:
+    _, r = _noisy(3)
+    prob = prepare(BOX, r, 0.1, height)
+    x0, _ = linear_initial(prob)
+    x, _, _ = lm_iterate(prob, x0, prob.weights(), 20, 1e-9)
+    used = prob.valid & np.isfinite(x).all(axis=1, keepdims=True)
+    res = finish(prob, x, used, np.zeros(prob.b, np.int64), "gn")
+    ok = np.isfinite(x).all(axis=1)
+    w = np.where(used, prob.weights(), 0.0)
+    info = information_matrix(prob, np.nan_to_num(x), w, model_distances(prob, np.nan_to_num(x)))
+    inv, _ = inv_sym(info)
+    d = prob.dims
+    np.testing.assert_allclose(res.covariance[ok][:, :d, :d], inv[ok], rtol=SAME, atol=1e-15)
+    np.testing.assert_allclose(res.condition[ok], cond_sym(info[ok]), rtol=1e-7)
+    assert np.isnan(res.covariance[~ok]).all() and np.isnan(res.positions[~ok]).all()
+    if height is not None:
+        assert (res.covariance[ok][:, 2, :] == 0).all() and (res.positions[ok][:, 2] == height).all()
+    resid = np.where(used, prob.d - model_distances(prob, x), np.nan)
+    np.testing.assert_allclose(res.residuals, resid, rtol=SAME, atol=1e-12)
+    np.testing.assert_allclose(res.cost[ok], np.nansum(resid[ok] ** 2 / 0.01, axis=1), rtol=SAME)
+    assert (res.n_used == used.sum(axis=1)).all()
+
+
+def test_linear_map_equals_lstsq_per_fix() -> None:
+    _, r = _noisy(4, n=200, missing=0.3)
+    res = solve_lls(BOX, r, 0.1)
+    for i in range(len(r)):
+        v = np.isfinite(r[i]) & (r[i] > 0)
+        if v.sum() < 5:
+            continue
+        a = BOX[v]
+        gam = np.concatenate([-2 * a, np.ones((len(a), 1))], axis=1)
+        sol = np.linalg.lstsq(gam, r[i, v] ** 2 - (a * a).sum(1), rcond=None)[0]
+        np.testing.assert_allclose(res.positions[i], sol[:3], atol=1e-8)
+        # Linear propagation of var(d^2) = 4 d^2 s^2 + 2 s^4 through the pseudo-inverse.
+        g = np.linalg.pinv(gam)[:3]
+        v2 = 4 * r[i, v] ** 2 * 0.01 + 2 * 1e-4
+        np.testing.assert_allclose(res.covariance[i], (g * v2) @ g.T, rtol=1e-7, atol=1e-12)
+
+
+def test_scalar_sigma_stays_a_view_and_bad_ranges_are_missing() -> None:
+    r = ranges_to(BOX, np.array([[5.0, 5.0, 3.0]] * 4))
+    r[0, 1], r[1, 2], r[2, 3], r[3, 4] = 0.0, -1.0, np.inf, np.nan
+    prob = prepare(BOX, r, 0.2)
+    assert prob.sigma.strides == (0, 0) and prob.sigma.shape == (4, 8)
+    assert not prob.valid[[0, 1, 2, 3], [1, 2, 3, 4]].any() and prob.valid.sum() == 28
+    assert np.isnan(prob.d[~prob.valid]).all()
+    w = prob.weights()
+    assert (w[prob.valid] == pytest.approx(25.0)) and (w[~prob.valid] == 0).all()
+    pats, inv = mask_patterns(prob.valid)
+    assert len(pats) == 4 and (pats[inv] == prob.valid).all()
+    res = solve_gauss_newton(BOX, r, 0.2)
+    np.testing.assert_allclose(res.positions, [[5.0, 5.0, 3.0]] * 4, atol=1e-9)
+    assert (res.n_used == 7).all() and (res.status == FixStatus.OK).all()
+    with pytest.raises(GeometryError, match="sigma must be positive"):
+        prepare(BOX, r, -0.1)
+    with pytest.raises(GeometryError, match="sigma must be positive"):
+        prepare(BOX, r, np.where(np.arange(8) == 3, 0.0, 0.1))
+
+
+def test_many_anchors_use_the_chunked_numpy_patterns() -> None:
+    rng = np.random.default_rng(6)
+    anchors = rng.uniform(-10, 10, (14, 3))
+    pts = rng.uniform(-3, 3, (300, 3))
+    r = ranges_to(anchors, pts)
+    r[rng.random(r.shape) < 0.3] = np.nan  # thousands of patterns: the per-fix normal equations
+    res = solve_lls(anchors, r)
+    ok = np.isfinite(r).sum(axis=1) >= 5
+    np.testing.assert_allclose(res.positions[ok], pts[ok], atol=1e-6)
