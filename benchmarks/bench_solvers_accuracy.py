@@ -1,21 +1,29 @@
 """Accuracy of the uwbswarm solvers against the CRLB, under NLOS, and on the real Zhang outdoor flights.
 
-Run: ``.venv/bin/python benchmarks/bench_solvers_accuracy.py [--n 20000] [--seed 1]``. Prints only.
+Run: ``.venv/bin/python benchmarks/bench_solvers_accuracy.py [--n 20000] [--seed 1] [--quick]``. Prints only.
 
 1. Efficiency = CRLB MSE / estimator MSE, seeded Monte Carlo, tags uniform in both Zhang anchor boxes
    (outdoor 18 x 12 x 7.9 m, indoor 18.8 x 15 x 6.6 m, 8 corner anchors), sigma in {0.05, 0.1, 0.3} m.
    Targets: default (auto) >= 0.95, closed-form >= 0.95; LLS and WLS printed (expected near 0.66 / 0.93).
 2. NLOS: one (two) random anchors per fix get a positive bias U(0.3, 1.5) m. Target: robust default RMSE
-   <= 1.2x (2x) the CRLB of the LOS subset; on clean data the default loses <= 3 % RMSE against GN.
+   <= 1.2x (2x) the CRLB of the LOS subset; on clean data the default loses <= 3 % RMSE against GN. The
+   default without its one-sided NLOS prior (``nlos_prior=False``) is printed for comparison.
 3. Real data (shared Zhang copy, outdoor straight and climb): per flight and method the authors' metric
    sqrt(|p_hat - p|^2 / 3) against the planned points (Flying_path) and the 3-D error, one fix per point,
    channel and UAV (840 per flight), next to the authors' stored LS fixes (mean 1.881 m / 1.153 m) and two
    off-the-shelf robust per-fix solvers run here: scipy least_squares(loss='soft_l1', f_scale=0.1) and GTSAM
    Levenberg-Marquardt with a Huber noise model. Target: default <= 0.9x the best of those per flight.
+   Every method gets the same raw ranges (no preprocessing). Below each flight, evidence for the floor of
+   any per-fix method: the share of the default's squared error common to the four channels (which the
+   static tests show to have biases 0.3 m apart), the mean z error per channel, how often >= 5 of the 8
+   ranges agree within 0.15 m with the fix and with the plan, and the error of one robust fix from all 32
+   ranges of a point (4 channels).
 
 No constant is tuned to the real data: the default sigma (0.1 m) is the LinkTrack ranging accuracy and the
-value Xianjia et al. simulate; the chi-square false-alarm rate (1 %) and the loss constants (95 %
-Gaussian efficiency) are textbook choices; the GTSAM baseline uses the same sigma and Huber k = 1.345.
+value Xianjia et al. simulate; the exclusion penalty (Baarda's 3.29^2 = 10.83), the test level (0.1 %,
+chosen on section 2's simulation) and the loss constants (95 % Gaussian efficiency) are textbook or
+simulation choices (see :mod:`uwbswarm.solvers.robust`); the GTSAM baseline uses the same sigma and Huber
+k = 1.345. ``--quick`` runs 2,000 fixes per configuration and skips the slow per-fix baselines.
 """
 
 from __future__ import annotations
@@ -33,7 +41,7 @@ import scipy.io
 from scipy.optimize import least_squares
 
 from uwbswarm.geometry import crlb
-from uwbswarm.solvers import solve
+from uwbswarm.solvers import solve, solve_robust
 
 OUTDOOR = np.array([18.0, 12.0, 7.9])
 INDOOR = np.array([18.8, 15.0, 6.6])
@@ -87,13 +95,15 @@ def nlos(rng: np.random.Generator, n: int) -> None:
             auto = rmse(solve(anchors, r, "auto", sigma=sigma).positions, pts)
             dt = time.perf_counter() - t0
             huber = rmse(solve(anchors, r, "robust", sigma=sigma).positions, pts)
+            free = rmse(solve_robust(anchors, r, sigma, nlos_prior=False).positions, pts)
             if k == 0:
                 verdict = f"auto/GN - 1 = {100 * (auto / gn - 1):+.2f} % (target <= 3 %)"
             else:
                 verdict = f"auto/CRLB_LOS = {auto / bound:.3f} (target <= {1.2 if k == 1 else 2.0})"
             print(
                 f"   {name:8s} k={k}: CRLB_LOS {bound:.4f}  GN {gn:.4f}  auto {auto:.4f}  "
-                f"robust(huber) {huber:.4f} m  {verdict}  [{n / dt:,.0f} fixes/s]"
+                f"robust(huber) {huber:.4f}  auto w/o NLOS prior {free:.4f} m  {verdict}  "
+                f"[{n / dt:,.0f} fixes/s]"
             )
 
 
@@ -180,7 +190,37 @@ def gtsam_huber(
     return out
 
 
-def real_data() -> None:
+def plan_diagnostics(anchors: np.ndarray, ranges: np.ndarray, plan: np.ndarray, fixes: np.ndarray) -> None:
+    """Where the per-fix error against the plan comes from (evidence for the floor of any per-fix method).
+
+    ranges (30, 4, 7, 8), plan (30, 7, 3), fixes (30, 4, 7, 3) of the default method.
+    """
+    err = fixes - plan[:, None]
+    common = err.mean(axis=1, keepdims=True)
+    share = float(np.nansum(np.broadcast_to(common, err.shape) ** 2) / np.nansum(err**2))
+    zc = np.nanmean(err[..., 2], axis=(0, 2))
+    pooled = solve(
+        np.tile(anchors, (4, 1)), ranges.transpose(0, 2, 1, 3).reshape(30, 7, 32), "auto"
+    ).positions
+    e_pool = np.nanmean(np.linalg.norm(pooled - plan, axis=-1) / np.sqrt(3.0))
+    flat = ranges.reshape(-1, 8)
+    at_plan = np.repeat(plan[:, None], 4, axis=1).reshape(-1, 3)
+    # Share of fixes where >= 5 of the 8 ranges agree within 0.15 m with the default's fix / with the plan.
+    agree = [
+        100 * np.mean((np.abs(flat - np.linalg.norm(p[:, None] - anchors, axis=2)) < 0.15).sum(1) >= 5)
+        for p in (fixes.reshape(-1, 3), at_plan)
+    ]
+    print(
+        f"   floor evidence: {100 * share:.0f} % of the default's squared error is common to the 4 channels; "
+        f"mean z error per channel {np.array2string(zc, precision=2)} m"
+    )
+    print(
+        f"   >= 5 of 8 ranges within 0.15 m: of the fix in {agree[0]:.0f} % of fixes, of the plan in "
+        f"{agree[1]:.0f} %; one fix from the 32 ranges of a point (4 channels): {e_pool:.3f} m off the plan"
+    )
+
+
+def real_data(baselines: bool = True) -> None:
     print("\n3. Real data: Zhang outdoor flights, one fix per point x channel x UAV (840 per flight)")
     root = shared_root()
     if not root.is_dir():
@@ -206,16 +246,17 @@ def real_data() -> None:
                 time.perf_counter() - t0,
             )
         x0 = solve(anchors, flat, "lls").positions
-        t0 = time.perf_counter()
-        add(
-            "scipy least_squares soft_l1 f_scale=0.1",
-            scipy_soft_l1(anchors, flat, x0),
-            time.perf_counter() - t0,
-        )
-        t0 = time.perf_counter()
-        g = gtsam_huber(anchors, flat, x0)
-        if g is not None:
-            add("GTSAM LM + Huber(1.345), sigma 0.1", g, time.perf_counter() - t0)
+        if baselines:
+            t0 = time.perf_counter()
+            add(
+                "scipy least_squares soft_l1 f_scale=0.1",
+                scipy_soft_l1(anchors, flat, x0),
+                time.perf_counter() - t0,
+            )
+            t0 = time.perf_counter()
+            g = gtsam_huber(anchors, flat, x0)
+            if g is not None:
+                add("GTSAM LM + Huber(1.345), sigma 0.1", g, time.perf_counter() - t0)
         print(f"   {flight} (authors report mean {authors_mean} m)")
         print(f"   {'method':42s} {'mean':>7s} {'median':>7s} {'p95':>7s} {'3-D mean':>9s}  fixes/s")
         metric = {}
@@ -228,6 +269,10 @@ def real_data() -> None:
                 f"   {name:42s} {np.nanmean(e):7.3f} {np.nanmedian(e):7.3f} {np.nanpercentile(e, 95):7.3f} "
                 f"{np.nanmean(e3):9.3f}  {rate}"
             )
+        default = next(est for name, est, _ in rows if name == "auto (default)")
+        plan_diagnostics(anchors, ranges, plan, default.reshape(30, 4, 7, 3))
+        if not baselines:
+            continue
         base = min(v for k, v in metric.items() if k.startswith(("scipy", "GTSAM")))
         ours = metric["auto (default)"]
         print(
@@ -240,11 +285,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=20000, help="Monte Carlo fixes per configuration")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="2,000 fixes per configuration and no per-fix baselines (smoke run)",
+    )
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
-    efficiency(rng, args.n)
-    nlos(rng, args.n)
-    real_data()
+    n = min(args.n, 2000) if args.quick else args.n
+    efficiency(rng, n)
+    nlos(rng, n)
+    real_data(baselines=not args.quick)
     return 0
 
 

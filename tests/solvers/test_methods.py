@@ -121,8 +121,9 @@ def test_robust_equals_gauss_newton_on_clean_data() -> None:
     r = ranges_to(BOX, pts) + rng.normal(0, 0.1, (2000, 8))
     gn = solve_gauss_newton(BOX, r, 0.1).positions
     auto = solve_robust(BOX, r, 0.1)
-    kept = auto.n_used == 8
-    assert kept.mean() > 0.97  # the 1 % test rarely fires on clean data
+    # Fixes the test still finds inconsistent get the fallback IRLS (with all ranges): not GN by design.
+    kept = (auto.n_used == 8) & (auto.status == FixStatus.OK)
+    assert kept.mean() > 0.97  # exclusion (penalty 10.83 per range) rarely fires on clean data
     np.testing.assert_allclose(auto.positions[kept], gn[kept], atol=1e-9)
     for loss in ("huber", "cauchy", "tukey"):
         rob = solve_robust(BOX, r, 0.1, loss=loss, exclusion=False).positions

@@ -33,11 +33,16 @@ import numpy.typing as npt
 from uwbswarm.geometry.linalg import FloatArray
 
 __all__ = [
+    "GIVEN",
+    "INFORMATION",
+    "LINEAR",
     "as3",
     "finish_kernel",
     "linear_map_kernel",
     "lm_kernel",
+    "masked_copy_kernel",
     "model_distances_kernel",
+    "outer_products",
     "pattern_codes_kernel",
     "valid_ranges_kernel",
 ]
@@ -209,6 +214,55 @@ def model_distances_kernel(at: Arr, offset: Arr, x: Arr, out: Arr) -> None:
             out[b, i] = math.sqrt(max(e0 * e0 + e1 * e1 + e2 * e2 + offset[i], 0.0))
 
 
+#: ``mode`` of :func:`finish_kernel`: covariance given by the caller, ``(J^T W J)^-1`` at x, or x and its
+#: covariance from the per-pattern linear map (one pass for the linear methods).
+GIVEN, INFORMATION, LINEAR = 0, 1, 2
+
+
+#: Order of the covariance entries in the outer products ``lo`` of the linear maps.
+UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def outer_products(lw: FloatArray) -> FloatArray:
+    """(P, 6, M) products ``lw[p, k, i] lw[p, j, i]`` for the (k, j) of :data:`UPPER` (0 beyond dims)."""
+    p, dims, m = lw.shape
+    out = np.zeros((p, len(UPPER), m))
+    for n, (k, j) in enumerate(UPPER):
+        if k < dims and j < dims:
+            out[:, n] = lw[:, k] * lw[:, j]
+    return out
+
+
+@_kernel()
+def _linear_row(
+    d: Arr, sigma: Arr, offset: Arr, lw: Arr, qw: Arr, lo: Arr, p: int, b: int, dims: int, want_cov: bool
+) -> tuple[float, ...]:
+    """Fix b from pattern p's map ``x = L (d^2 - offset) + q`` and the upper triangle of
+    ``L diag(var(d^2)) L^T`` (``var(d^2) = 4 d^2 s^2 + 2 s^4``; ``lo`` from :func:`outer_products`);
+    missing (NaN) ranges count as 0."""
+    x0, x1 = qw[p, 0], qw[p, 1]
+    x2 = qw[p, 2] if dims == 3 else 0.0
+    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+    for i in range(lw.shape[2]):
+        di = d[b, i]
+        di = 0.0 if math.isnan(di) else di  # its column of L is 0
+        sq = di * di - offset[i]
+        x0 += lw[p, 0, i] * sq
+        x1 += lw[p, 1, i] * sq
+        if dims == 3:
+            x2 += lw[p, 2, i] * sq
+        if want_cov:
+            s2 = sigma[b, i] * sigma[b, i] if di != 0.0 else 0.0
+            v = (4.0 * di * di + 2.0 * s2) * s2
+            c00 += lo[p, 0, i] * v
+            c01 += lo[p, 1, i] * v
+            c02 += lo[p, 2, i] * v
+            c11 += lo[p, 3, i] * v
+            c12 += lo[p, 4, i] * v
+            c22 += lo[p, 5, i] * v
+    return x0, x1, x2, c00, c01, c02, c11, c12, c22
+
+
 @_kernel(parallel=True)
 def finish_kernel(
     at: Arr,
@@ -220,7 +274,8 @@ def finish_kernel(
     sigma: Arr,
     used: Arr,
     x: Arr,
-    want_info: bool,
+    mode: int,
+    lin: tuple[Arr, Arr, Arr, Arr],
     pos: Arr,
     res: Arr,
     cost: Arr,
@@ -228,15 +283,28 @@ def finish_kernel(
     cov: Arr,
     cond: Arr,
 ) -> None:
-    """World positions, residuals (NaN where unused), chi-square cost, ranges used and, with
-    ``want_info``, the covariance ``(J^T W J)^-1`` (into cov (B, 3, 3), dims block) and its condition.
+    """World positions, residuals (NaN where unused), chi-square cost and ranges used of every fix; the
+    covariance (into cov (B, 3, 3), dims block) as ``mode`` says.
 
-    A fix with NaN x gets NaN position, residuals, cost and covariance; its condition is that of the normal
-    matrix at the origin (as in ``result.finish``). In 2-D mode the world z is ``height``.
+    ``mode`` INFORMATION: ``(J^T W J)^-1`` at x and its condition number (into cond). LINEAR: x is not
+    read but formed from ``lin = (lw (P, dims, M), qw (P, dims), lo (P, 6, M), pattern (B,))`` (see
+    :func:`_linear_row`),
+    with its propagated covariance. GIVEN: cov and cond are not touched. A fix with NaN x gets NaN position,
+    residuals, cost and covariance; its condition is that of the normal matrix at the origin (as in
+    ``result.finish``). In 2-D mode the world z is ``height``.
     """
     m = at.shape[1]
-    for b in numba.prange(x.shape[0]):
-        x0, x1, x2 = x[b, 0], x[b, 1], x[b, 2]
+    lw, qw, lo, pattern = lin
+    # A scalar sigma (a zero-stride view) gives one weight for all ranges: no division per range.
+    w0 = 1.0 / (sigma[0, 0] * sigma[0, 0]) if sigma.size and sigma.strides == (0, 0) else math.nan
+    scalar = not math.isnan(w0)
+    for b in numba.prange(pos.shape[0]):
+        if mode == LINEAR:
+            x0, x1, x2, l00, l01, l02, l11, l12, l22 = _linear_row(
+                d, sigma, offset, lw, qw, lo, pattern[b], b, dims, True
+            )
+        else:
+            x0, x1, x2 = x[b, 0], x[b, 1], x[b, 2]
         failed = math.isnan(x0) or math.isnan(x1) or math.isnan(x2)
         if failed:
             x0 = x1 = x2 = 0.0
@@ -253,11 +321,14 @@ def finish_kernel(
             u = used[b, i]
             r = d[b, i] - dist if u else 0.0
             res[b, i] = r if u and not failed else math.nan
-            s = sigma[b, i] if u else 1.0
-            wi = 1.0 / (s * s) if u else 0.0
+            if scalar:
+                wi = w0 if u else 0.0
+            else:
+                s = sigma[b, i] if u else 1.0
+                wi = 1.0 / (s * s) if u else 0.0
             n += 1 if u else 0
             acc += wi * r * r
-            if want_info:
+            if mode == INFORMATION:
                 inv = 1.0 / max(dist, MIN_DIST)
                 q = wi * inv * inv
                 c00 += q * e0 * e0
@@ -268,14 +339,17 @@ def finish_kernel(
                 c22 += q * e2 * e2
         n_used[b] = n
         cost[b] = math.nan if failed else acc
-        if not want_info:
+        if mode == GIVEN:
             continue
-        cond[b] = _cond(c00, c01, c02, c11, c12, c22, dims)
-        if dims == 2:
-            i00, i01, i02, i11, i12, i22 = _inv3(c00, c01, 0.0, c11, 0.0, 1.0)
-            i22 = 0.0
+        if mode == INFORMATION:
+            cond[b] = _cond(c00, c01, c02, c11, c12, c22, dims)
+            if dims == 2:
+                i00, i01, i02, i11, i12, i22 = _inv3(c00, c01, 0.0, c11, 0.0, 1.0)
+                i22 = 0.0
+            else:
+                i00, i01, i02, i11, i12, i22 = _inv3(c00, c01, c02, c11, c12, c22)
         else:
-            i00, i01, i02, i11, i12, i22 = _inv3(c00, c01, c02, c11, c12, c22)
+            i00, i01, i02, i11, i12, i22 = l00, l01, l02, l11, l12, l22
         if failed:
             i00 = i01 = i02 = i11 = i12 = i22 = math.nan
         cov[b, 0, 0], cov[b, 0, 1], cov[b, 0, 2] = i00, i01, i02
@@ -285,38 +359,14 @@ def finish_kernel(
 
 @_kernel(parallel=True)
 def linear_map_kernel(
-    d: Arr, sigma: Arr, offset: Arr, lw: Arr, qw: Arr, pattern: Arr, want_cov: bool, x: Arr, cov: Arr
+    d: Arr, sigma: Arr, offset: Arr, lw: Arr, qw: Arr, lo: Arr, pattern: Arr, want_cov: bool, x: Arr, cov: Arr
 ) -> None:
-    """Per-pattern linear estimators ``x = L_p (d^2 - offset) + q_p`` for every fix, x (B, dims).
-
-    ``lw`` (P, dims, M) and ``qw`` (P, dims) hold one map per range pattern, ``pattern`` (B,) the fix's.
-    With ``want_cov`` also ``cov = L diag(var(d^2)) L^T`` (B, dims, dims), ``var(d^2) = 4 d^2 s^2 + 2 s^4``.
-    Missing ranges (NaN) count as 0: their column of L is 0.
-    """
-    dims, m = lw.shape[1], lw.shape[2]
+    """:func:`_linear_row` for every fix: x (B, dims) and, with ``want_cov``, cov (B, dims, dims)."""
+    dims = lw.shape[1]
     for b in numba.prange(d.shape[0]):
-        p = pattern[b]
-        x0, x1 = qw[p, 0], qw[p, 1]
-        x2 = qw[p, 2] if dims == 3 else 0.0
-        c00 = c01 = c02 = c11 = c12 = c22 = 0.0
-        for i in range(m):
-            di = d[b, i]
-            di = 0.0 if math.isnan(di) else di  # its column of L is 0
-            l0, l1 = lw[p, 0, i], lw[p, 1, i]
-            l2 = lw[p, 2, i] if dims == 3 else 0.0
-            sq = di * di - offset[i]
-            x0 += l0 * sq
-            x1 += l1 * sq
-            x2 += l2 * sq
-            if want_cov:
-                s2 = sigma[b, i] * sigma[b, i] if di != 0.0 else 0.0
-                v = 4.0 * di * di * s2 + 2.0 * s2 * s2
-                c00 += l0 * l0 * v
-                c01 += l0 * l1 * v
-                c02 += l0 * l2 * v
-                c11 += l1 * l1 * v
-                c12 += l1 * l2 * v
-                c22 += l2 * l2 * v
+        x0, x1, x2, c00, c01, c02, c11, c12, c22 = _linear_row(
+            d, sigma, offset, lw, qw, lo, pattern[b], b, dims, want_cov
+        )
         x[b, 0], x[b, 1] = x0, x1
         if dims == 3:
             x[b, 2] = x2
@@ -339,16 +389,24 @@ def pattern_codes_kernel(valid: Arr, codes: Arr) -> None:
 
 @_kernel(parallel=True)
 def valid_ranges_kernel(d: Arr, valid: Arr) -> int:
-    """valid (B, M) = finite and positive ranges; returns the number of the others."""
+    """valid = finite and positive ranges, for C-contiguous d and valid of one shape; returns how many are
+    not."""
+    flat, out = d.reshape(-1), valid.reshape(-1)
     bad = 0
-    for b in numba.prange(d.shape[0]):
-        for i in range(d.shape[1]):
-            v = d[b, i]
-            ok = v > 0.0 and v < math.inf
-            valid[b, i] = ok
-            if not ok:
-                bad += 1
+    for j in numba.prange(flat.shape[0]):
+        v = flat[j]
+        ok = (v > 0.0) & (v < math.inf)
+        out[j] = ok
+        bad += 0 if ok else 1
     return bad
+
+
+@_kernel(parallel=True)
+def masked_copy_kernel(d: Arr, valid: Arr, out: Arr) -> None:
+    """out = d where valid, else NaN (C-contiguous arrays of one shape)."""
+    src, keep, dst = d.reshape(-1), valid.reshape(-1), out.reshape(-1)
+    for j in numba.prange(src.shape[0]):
+        dst[j] = src[j] if keep[j] else math.nan
 
 
 def as3(x: FloatArray) -> FloatArray:

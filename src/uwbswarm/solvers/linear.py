@@ -26,18 +26,22 @@ matrix product.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import numpy.typing as npt
 
-from uwbswarm.geometry import SigmaLike, anchor_frame
+from uwbswarm.geometry import AnchorFrame, SigmaLike, anchor_frame
 from uwbswarm.geometry.linalg import FloatArray
-from uwbswarm.solvers._kernels import linear_map_kernel, pattern_codes_kernel
+from uwbswarm.solvers._kernels import linear_map_kernel, outer_products, pattern_codes_kernel
 from uwbswarm.solvers.result import (
+    ILL_CONDITIONED_LIMIT,
     FixResult,
     FixStatus,
     Problem,
     compiled_chunk,
     finish,
+    finish_linear,
     prepare,
     run_chunked,
 )
@@ -109,19 +113,46 @@ def _unweighted(prob: Problem, anchor_ref: bool, method: str) -> FixResult:
     patterns = mask_patterns(prob.valid)
     if len(patterns[0]) > _MAX_PATTERNS and not anchor_ref:
         return _weighted(prob, np.where(prob.valid, 1.0, 0.0), method, constrained=False)
-    x, status, cov, cond = _unweighted_core(prob, anchor_ref, with_covariance=True, patterns=patterns)
+    maps = _pattern_maps(prob, anchor_ref, patterns)
+    if (maps.status == FixStatus.OK).all():  # every fix is the linear map of its ranges: one pass
+        pattern = maps.inverse
+        judged = np.where(maps.cond <= ILL_CONDITIONED_LIMIT, maps.status, int(FixStatus.ILL_CONDITIONED))
+        return finish_linear(
+            prob, (maps.lw, maps.qw, maps.lo, pattern), judged[pattern], maps.cond[pattern], method
+        )
+    x, status, cov, cond = _unweighted_core(prob, anchor_ref, with_covariance=True, maps=maps)
     bad = (status == FixStatus.TOO_FEW_RANGES) | (status == FixStatus.SINGULAR)
     used = prob.valid & ~bad[:, None] if bad.any() else prob.valid
     return finish(prob, x, used, status, method, covariance=cov, condition=cond)
 
 
-def _unweighted_core(
+@dataclass(frozen=True, slots=True)
+class _PatternMaps:
+    """One linear estimator per distinct range pattern (internal coordinates).
+
+    ``lw`` (P, dims, M), ``qw`` (P, dims): ``x = lw (d^2 - offset) + qw``; ``lo`` (P, 6, M) the products
+    of its rows (for the covariance); ``lx``, ``qx`` the same in the
+    pattern's anchor frame with R as a last unknown; ``status``, ``cond`` (P,) per pattern; ``inverse``
+    (B,) each fix's pattern.
+    """
+
+    patterns: npt.NDArray[np.bool_]
+    inverse: npt.NDArray[np.int64]
+    frame: AnchorFrame
+    status: npt.NDArray[np.int64]
+    lx: FloatArray
+    qx: FloatArray
+    lw: FloatArray
+    qw: FloatArray
+    lo: FloatArray
+    cond: FloatArray
+
+
+def _pattern_maps(
     prob: Problem,
     anchor_ref: bool,
-    with_covariance: bool,
     patterns: tuple[npt.NDArray[np.bool_], npt.NDArray[np.int64]] | None = None,
-) -> tuple[FloatArray, npt.NDArray[np.int64], FloatArray | None, FloatArray]:
-    """Internal fixes (B, dims), pattern status, covariance (None unless asked) and condition."""
+) -> _PatternMaps:
     dims, m = prob.dims, prob.m
     pats, inv = mask_patterns(prob.valid) if patterns is None else patterns
     fr = anchor_frame(prob.a, pats)
@@ -159,18 +190,43 @@ def _unweighted_core(
             qx[k, free:dims] = 0.0
         pcond[k] = np.linalg.cond(gam.T @ gam)
     # World map per pattern: x = c + V^T X[:dims] = L s + q.
-    lw = np.einsum("pji,pjm->pim", fr.axes, lx[:, :dims])
+    lw = np.ascontiguousarray(np.einsum("pji,pjm->pim", fr.axes, lx[:, :dims]))
     qw = np.nan_to_num(fr.centroid) + np.einsum("pji,pj->pi", fr.axes, qx[:, :dims])
+    return _PatternMaps(pats, inv, fr, pst, lx, qx, lw, qw, outer_products(lw), pcond)
+
+
+def _unweighted_core(
+    prob: Problem,
+    anchor_ref: bool,
+    with_covariance: bool,
+    patterns: tuple[npt.NDArray[np.bool_], npt.NDArray[np.int64]] | None = None,
+    maps: _PatternMaps | None = None,
+) -> tuple[FloatArray, npt.NDArray[np.int64], FloatArray | None, FloatArray]:
+    """Internal fixes (B, dims), pattern status, covariance (None unless asked) and condition."""
+    mp = _pattern_maps(prob, anchor_ref, patterns) if maps is None else maps
+    dims, inv, pst, fr = prob.dims, mp.inverse, mp.status, mp.frame
     x = np.empty((prob.b, dims))
     cov: FloatArray | None = np.empty((prob.b, dims, dims)) if with_covariance else None
     sig = prob.sigma if with_covariance else prob.d  # sigma is not read without the covariance
     linear_map_kernel(
-        prob.d, sig, prob.offset, lw, qw, inv, with_covariance, x, x[:, :, None] if cov is None else cov
+        prob.d,
+        sig,
+        prob.offset,
+        mp.lw,
+        mp.qw,
+        mp.lo,
+        inv,
+        with_covariance,
+        x,
+        x[:, :, None] if cov is None else cov,
     )
     status = pst[inv]
     if (pst == FixStatus.COPLANAR_AMBIGUOUS).any():
         amb = status == FixStatus.COPLANAR_AMBIGUOUS
-        xf = np.einsum("bm,bkm->bk", _squared(prob.rows(np.flatnonzero(amb))), lx[inv[amb]]) + qx[inv[amb]]
+        xf = (
+            np.einsum("bm,bkm->bk", _squared(prob.rows(np.flatnonzero(amb))), mp.lx[inv[amb]])
+            + mp.qx[inv[amb]]
+        )
         inplane = xf[:, : dims - 1]
         xf[:, dims - 1] = np.sqrt(np.maximum(xf[:, dims] - np.einsum("bi,bi->b", inplane, inplane), 0.0))
         x[amb] = fr.centroid[inv[amb]] + np.einsum("bji,bj->bi", fr.axes[inv[amb]], xf[:, :dims])
@@ -178,7 +234,7 @@ def _unweighted_core(
             cov[amb] = np.nan  # nonlinear in s: finish() falls back to (J^T W J)^-1
     if ((pst == FixStatus.TOO_FEW_RANGES) | (pst == FixStatus.SINGULAR)).any():
         x[(status == FixStatus.TOO_FEW_RANGES) | (status == FixStatus.SINGULAR)] = np.nan
-    return x, status, cov, pcond[inv]
+    return x, status, cov, mp.cond[inv]
 
 
 def _weighted(prob: Problem, w: FloatArray, method: str, constrained: bool) -> FixResult:

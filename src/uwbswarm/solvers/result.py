@@ -22,7 +22,16 @@ import numpy.typing as npt
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike, range_sigma
 from uwbswarm.geometry.linalg import FloatArray
-from uwbswarm.solvers._kernels import as3, finish_kernel, model_distances_kernel, valid_ranges_kernel
+from uwbswarm.solvers._kernels import (
+    GIVEN,
+    INFORMATION,
+    LINEAR,
+    as3,
+    finish_kernel,
+    masked_copy_kernel,
+    model_distances_kernel,
+    valid_ranges_kernel,
+)
 
 __all__ = [
     "DEFAULT_SIGMA_M",
@@ -32,6 +41,7 @@ __all__ = [
     "Problem",
     "compiled_chunk",
     "finish",
+    "finish_linear",
     "information_matrix",
     "model_distances",
     "prepare",
@@ -248,7 +258,9 @@ def prepare(
     d = np.ascontiguousarray(r.reshape(-1, m))
     valid = np.empty(d.shape, dtype=bool)
     if valid_ranges_kernel(d, valid):  # some range is NaN, inf, 0 or negative: missing
-        d = np.where(valid, d, np.nan)
+        clean = np.empty_like(d)
+        masked_copy_kernel(d, valid, clean)
+        d = clean
     s = range_sigma(DEFAULT_SIGMA_M if sigma is None else sigma, r)
     # A scalar sigma stays a zero-stride (B, M) view: nothing per range to store or check.
     scalar = s.strides == (0,) * s.ndim
@@ -348,57 +360,121 @@ def finish(
     """
     from uwbswarm.geometry import inv_sym
 
-    b, m, dims = prob.b, prob.m, prob.dims
-    want_info = covariance is None or condition is None
-    res = np.empty((b, m))
-    cost = np.empty(b)
-    n_used = np.empty(b, dtype=np.int64)
-    if want_info:
+    b, dims = prob.b, prob.dims
+    mode = INFORMATION if covariance is None or condition is None else GIVEN
+    if mode == INFORMATION:
         cov3 = np.empty((b, 3, 3))
     elif dims == 3 and covariance is not None:
         cov3 = covariance  # the caller's fresh array, completed in place below
     else:
         cov3 = np.zeros((b, 3, 3))
-    cond_info = np.empty(b) if want_info else np.empty(0)
-    xs = as3(x)
-    positions = np.empty((b, 3))
-    height = np.nan if prob.height is None else prob.height
-    finish_kernel(
-        *(prob.at, prob.offset, prob.origin, height, dims, prob.d, prob.sigma, used, xs, want_info),
-        *(positions, res, cost, n_used, cov3, cond_info),
-    )
-    failed = np.isnan(positions[:, 0])
-    finite = ~failed
+    out = _run_finish(prob, as3(x), used, mode, cov3)
+    failed = np.isnan(out.positions[:, 0])
     if condition is None:
-        condition = cond_info
+        condition = out.condition
     if covariance is not None:
         given = ~np.isnan(covariance[:, 0, 0])  # a row to recompute is NaN throughout
-        if want_info:
+        if mode == INFORMATION:
             cov3[given, :dims, :dims] = covariance[given]
         else:
             if cov3 is not covariance:
                 cov3[:, :dims, :dims] = covariance
-            need = np.flatnonzero(finite & ~given)
+            need = np.flatnonzero(~failed & ~given)
             if len(need):  # e.g. coplanar linear fixes: (J^T W J)^-1 at the fix instead
                 dist = model_distances(prob, x[need])
                 s = np.where(used[need], prob.sigma[need], 1.0)
                 w = np.where(used[need], 1.0 / (s * s), 0.0)
                 cov3[need, :dims, :dims] = inv_sym(information_matrix(prob, x[need], w, dist))[0]
         cov3[failed] = np.nan
-    status = status.astype(np.int64)  # a copy
-    status[(status == FixStatus.OK) & ~(condition <= ILL_CONDITIONED_LIMIT)] = FixStatus.ILL_CONDITIONED
-    lead = prob.lead
+    return _assemble(prob, out, used, status, condition, method, iterations, converged)
+
+
+def finish_linear(
+    prob: Problem,
+    maps: tuple[FloatArray, FloatArray, FloatArray, IntArray],
+    status: IntArray,
+    condition: FloatArray,
+    method: str,
+) -> FixResult:
+    """:func:`finish` for fixes that a per-pattern linear map gives, formed in the same pass.
+
+    Parameters
+    ----------
+    maps : (lw (P, dims, M), qw (P, dims), lo (P, 6, M), pattern (B,))
+        ``x = lw[p] (d^2 - offset) + qw[p]``; its covariance is propagated from ``var(d^2)`` with the
+        outer products ``lo`` (``_kernels.outer_products``).
+    status, condition : (B,)
+        Final codes (ILL_CONDITIONED already set from ``condition``) and condition numbers.
+    """
+    out = _run_finish(prob, np.empty((0, 3)), prob.valid, LINEAR, np.empty((prob.b, 3, 3)), maps)
+    return _assemble(prob, out, prob.valid, status, condition, method, None, None, judged=True)
+
+
+@dataclass(slots=True)
+class _Finished:
+    positions: FloatArray
+    residuals: FloatArray
+    cost: FloatArray
+    n_used: IntArray
+    covariance: FloatArray
+    condition: FloatArray
+
+
+def _run_finish(
+    prob: Problem,
+    xs: FloatArray,
+    used: BoolArray,
+    mode: int,
+    cov3: FloatArray,
+    maps: tuple[FloatArray, FloatArray, FloatArray, IntArray] | None = None,
+) -> _Finished:
+    b = prob.b
+    out = _Finished(
+        positions=np.empty((b, 3)),
+        residuals=np.empty((b, prob.m)),
+        cost=np.empty(b),
+        n_used=np.empty(b, dtype=np.int64),
+        covariance=cov3,
+        condition=np.empty(b if mode == INFORMATION else 0),
+    )
+    none = np.empty((0, 0, 0))
+    lin = maps if maps is not None else (none, np.empty((0, 0)), none, np.empty(0, dtype=np.int64))
+    height = np.nan if prob.height is None else prob.height
+    finish_kernel(
+        *(prob.at, prob.offset, prob.origin, height, prob.dims, prob.d, prob.sigma, used, xs, mode, lin),
+        *(out.positions, out.residuals, out.cost, out.n_used, out.covariance, out.condition),
+    )
+    return out
+
+
+def _assemble(
+    prob: Problem,
+    out: _Finished,
+    used: BoolArray,
+    status: IntArray,
+    condition: FloatArray,
+    method: str,
+    iterations: IntArray | None,
+    converged: BoolArray | None,
+    judged: bool = False,
+) -> FixResult:
+    """The result arrays; ``judged``: ``status`` already carries ILL_CONDITIONED (it is not copied)."""
+    b, m, lead = prob.b, prob.m, prob.lead
+    failed = np.isnan(out.positions[:, 0])
+    if not judged:
+        status = status.astype(np.int64)  # a copy
+        status[(status == FixStatus.OK) & ~(condition <= ILL_CONDITIONED_LIMIT)] = FixStatus.ILL_CONDITIONED
     return FixResult(
-        positions=positions.reshape(*lead, 3),
-        covariance=cov3.reshape(*lead, 3, 3),
-        n_used=n_used.reshape(lead),
-        residuals=res.reshape(*lead, m),
+        positions=out.positions.reshape(*lead, 3),
+        covariance=out.covariance.reshape(*lead, 3, 3),
+        n_used=out.n_used.reshape(lead),
+        residuals=out.residuals.reshape(*lead, m),
         iterations=(np.zeros(b, np.int64) if iterations is None else iterations).reshape(lead),
         converged=(~failed if converged is None else converged & ~failed).reshape(lead),
         status=status.reshape(lead),
         condition=condition.reshape(lead),
         used=used.reshape(*lead, m),
-        cost=cost.reshape(lead),
+        cost=out.cost.reshape(lead),
         method=method,
     )
 

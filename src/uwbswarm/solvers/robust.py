@@ -1,4 +1,4 @@
-"""Robust range positioning: M-estimation (IRLS) and residual-test fault exclusion.
+"""Robust range positioning: M-estimation (IRLS) and likelihood-scored fault exclusion.
 
 NLOS propagation makes a range longer than the line of sight (positive residual ``r = d - |x - a|``), and a
 stale or glitched range can be wrong either way. Two tools:
@@ -6,35 +6,71 @@ stale or glitched range can be wrong either way. Two tools:
 * IRLS with a loss rho on the normalised residual ``z = r / sigma``; the weights are ``psi(z) / z / sigma^2``
   (Huber, Cauchy or Tukey; the textbook constants 1.345, 2.385 and 4.685 give 95 % efficiency on Gaussian
   noise). ``asymmetric=True`` down-weights only positive residuals (NLOS-shaped errors).
-* Fault detection and exclusion: the fix's weighted residual sum ``T = sum z_i^2`` is tested against the
-  chi-square quantile with ``n - dims`` degrees of freedom at false-alarm rate ``alpha``. A fix that fails is
-  re-solved on subsets of its ranges: for M <= 10 every subset with 1, 2, ... ranges left out (gated: only
-  fixes that fail, and only until some subset passes). At most half the redundancy ``(n - dims - 1) // 2``
-  may be left out (a minority of faults can be identified, a majority cannot) and at least ``dims + 2``
-  ranges stay so that the test keeps 2 degrees of freedom. For larger M the range with the worst (positive,
-  if asymmetric) residual is dropped one at a time. The passing subset with the lowest T wins.
-* If no subset passes (heavier or wider errors than sigma says, as in the Zhang flights), the candidate with
-  the lowest truncated-quadratic cost ``sum min(z^2, c^2)`` over *all* ranges (``c^2`` the chi-square(1)
-  quantile at ``alpha``) starts a Cauchy IRLS on all ranges (:data:`FALLBACK_LOSS`: smooth, bounded
-  influence, no hard cut that a misjudged sigma would misplace) and the fix is marked INCONSISTENT.
+* Fault exclusion as a choice between hypotheses "these k ranges are faulty" (k = 0, 1, ... kmax). For
+  M <= 10 every subset with k ranges left out is solved by Gauss-Newton and scored
 
-``loss="auto"`` (the default of :func:`uwbswarm.solvers.solve`) is: Gauss-Newton, the chi-square test, then
-fault exclusion. On clean data it returns the Gauss-Newton fix for a fraction ``1 - alpha`` of the fixes, so
-it keeps Gauss-Newton's efficiency.
+      S = T_kept + k * penalty + sum_{j left out} -2 ln Phi(r_j / sigma_j)        (the last term: nlos_prior)
+
+  with ``T_kept = sum z_i^2`` over the kept ranges at the subset's fix and ``r_j`` the left-out range's
+  residual at that fix. S is -2 ln of the likelihood of the ranges under the hypothesis: kept ranges are
+  Gaussian; a left-out range carries an unknown bias ``b >= 0`` of flat prior, whose integral leaves
+  ``Phi(r_j / sigma_j)`` (so leaving out a range that is *shorter* than the subset fix predicts costs about
+  ``z_j^2``, as if it were kept: NLOS cannot shorten a range); the constant part of that likelihood and the
+  prior odds of a fault go into ``penalty``. The lowest S wins. Without the one-sided term, k = 1 is Baarda's
+  data snooping: leaving range i out lowers T by its normalised residual squared ``w_i^2 = r_i^2 /
+  (sigma_i^2 (1 - h_ii))``, and the default penalty 10.83 = 3.29^2 is his critical value for alpha_0 = 0.1 %.
+  At most half the redundancy ``(n - dims - 1) // 2`` may be left out (a minority of faults can be
+  identified, a majority cannot) and at least ``dims + 2`` ranges stay. For larger M the range with the
+  worst (positive, with nlos_prior) residual is dropped one at a time until the chi-square test passes.
+* The chosen fix is then checked by the chi-square test ``T_kept <= chi2_{1-alpha}(n_kept - dims)``. If it
+  fails (heavier or wider errors than sigma says, as in the Zhang flights), the candidate with the lowest
+  truncated-quadratic cost ``sum min(z^2, c^2)`` over *all* ranges (``c^2`` the chi-square(1) quantile at
+  ``alpha``) starts a Cauchy IRLS on all ranges (:data:`FALLBACK_LOSS`: smooth, bounded influence, no hard
+  cut that a misjudged sigma would misplace) and the fix is marked INCONSISTENT.
+
+``loss="auto"`` (the default of :func:`uwbswarm.solvers.solve`) is Gauss-Newton on all ranges, then the
+exclusion above. Only a fix with ``T > penalty`` can prefer a subset (every subset scores at least
+``penalty``), so the exclusion runs on those fixes only (5.5 % of clean 8-anchor fixes) and the others are
+exactly the Gauss-Newton fix.
+
+How the constants were chosen (seeded Monte Carlo, 20,000 fixes per cell, as in section 2 of
+``benchmarks/bench_solvers_accuracy.py``: the two Zhang anchor boxes, sigma 0.1 m, k anchors biased by
+U(0.3, 1.5) m; RMSE / CRLB of the LOS subset for k = 1, 2 and RMSE loss against Gauss-Newton for k = 0;
+outdoor / indoor):
+
+=============================  ===============  ===============  ===============
+setting                        k = 0            k = 1            k = 2
+=============================  ===============  ===============  ===============
+penalty 9.0                    +1.15 / +1.35 %  1.119 / 1.149    1.685 / 1.729
+penalty 10.83, alpha 0.1 %     +0.42 / +0.58 %  1.136 / 1.166    1.728 / 1.792
+penalty 12.0                   +0.21 / +0.37 %  1.150 / 1.180    1.758 / 1.823
+10.83 without nlos_prior       +1.05 / +1.11 %  1.163 / 1.196    2.142 / 2.269
+10.83 with alpha 1 %           +0.55 / +0.69 %  1.136 / 1.170    1.754 / 1.819
+previous: chi2 test at 1 %     +1.31 / +1.41 %  1.185 / 1.219    2.118 / 2.277
+=============================  ===============  ===============  ===============
+
+The figures move slowly with the penalty, so Baarda's textbook value is kept rather than a fitted one.
+``alpha`` = 0.1 % (:data:`DEFAULT_ALPHA`) beat 1 % on all six figures (a clean fix that fails a 1 % test
+is better served by its Gauss-Newton fix than by the fallback) and puts the test at the penalty's level.
+The one-sided term is what brings k = 2 under 2x: without it 2.7 % of the k = 2 fixes leave out two good
+anchors (0.8-0.9 % with it), and in two thirds of those a left-out range is more than 3 sigma *shorter*
+than the chosen fix predicts, which no NLOS bias can explain.
 """
 
 from __future__ import annotations
 
 import functools
 import itertools
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from scipy.special import log_ndtr
 from scipy.stats import chi2
 
 from uwbswarm.choice import Choice
 from uwbswarm.errors import GeometryError
-from uwbswarm.geometry import SigmaLike
+from uwbswarm.geometry import SigmaLike, inv_sym
 from uwbswarm.geometry.linalg import FloatArray
 from uwbswarm.solvers.gauss_newton import (
     _broadcast_x0,
@@ -49,6 +85,7 @@ from uwbswarm.solvers.result import (
     FixStatus,
     Problem,
     finish,
+    information_matrix,
     model_distances,
     prepare,
 )
@@ -73,8 +110,20 @@ LOSS_CONSTANTS = {Loss.HUBER: 1.345, Loss.CAUCHY: 2.385, Loss.TUKEY: 4.685}
 #: Loss of the IRLS fallback for fixes that no range subset explains.
 FALLBACK_LOSS = Loss.CAUCHY
 
-#: False-alarm rate of the residual chi-square test: 1 % of clean fixes are re-examined.
-DEFAULT_ALPHA = 0.01
+#: False-alarm rate of the chi-square test on the chosen fix (0.1 % of clean fixes get the fallback);
+#: chosen by simulation (see the module docstring), at the level of Baarda's alpha_0.
+DEFAULT_ALPHA = 0.001
+
+#: Cost of declaring one range faulty, in chi-square units: chi2(1) at 1 - 1e-3 = 10.83, Baarda's
+#: data-snooping critical value 3.29^2 (alpha_0 = 0.1 %). Leaving range i out lowers T by about its
+#: normalised residual squared w_i^2 = r_i^2 / (sigma_i^2 (1 - h_ii)), so a range is excluded only if its
+#: w-test rejects at alpha_0 (and its left-out residual looks NLOS).
+EXCLUSION_PENALTY = float(chi2.ppf(1.0 - 1e-3, 1))
+
+#: A single range is tried as the fault only if its w-test statistic squared exceeds this fraction of the
+#: penalty: the linearised drop of T is w_i^2, so a range with w_i^2 well below the penalty cannot win; the
+#: half leaves a margin far above the curvature term (order sigma / distance, a few per cent here).
+PRUNE_FRACTION = 0.5
 
 
 @functools.lru_cache(maxsize=64)
@@ -127,12 +176,18 @@ def loss_weights(
     return f / (s * s)
 
 
-def _tukey_cost(r: FloatArray, s: FloatArray) -> FloatArray:
-    """Tukey biweight rho(z) summed over the last axis (NaN residuals ignored), in units of sigma^2."""
-    c = LOSS_CONSTANTS[Loss.TUKEY]
-    z2 = np.minimum((r / s) ** 2 / c**2, 1.0)
-    rho = (c**2 / 6.0) * (1.0 - (1.0 - z2) ** 3)
-    return np.asarray(np.nansum(rho, axis=-1), dtype=np.float64)
+@dataclass(frozen=True, slots=True)
+class _Options:
+    """The settings of one :func:`solve_robust` call, as its chunks see them."""
+
+    kind: Loss
+    asymmetric: bool
+    alpha: float
+    exclusion: bool
+    max_iter: int
+    tol: float
+    nlos_prior: bool
+    penalty: float
 
 
 def _sub(prob: Problem, rows: npt.NDArray[np.int64], valid: npt.NDArray[np.bool_]) -> Problem:
@@ -169,71 +224,131 @@ def _msac_score(res: FloatArray, sigma: FloatArray, c2: float, asymmetric: bool)
     return np.asarray(np.nansum(cut, axis=-1), dtype=np.float64)
 
 
+def _normalised_residuals_sq(prob: Problem, x: FloatArray) -> FloatArray:
+    """Baarda's w-test statistics squared, ``w_i^2 = r_i^2 / (sigma_i^2 (1 - h_ii))``, at the fixes x.
+
+    ``h_ii = u_i^T (J^T W J)^{-1} u_i / sigma_i^2`` is the leverage of range i. For a linear model
+    ``w_i^2`` is exactly the drop of T when range i is left out (the residual of a left-out range grows to
+    ``r_i / (1 - h_ii)``); the range model's curvature changes it by a term of order sigma / distance.
+
+    Parameters
+    ----------
+    prob : Problem, (B, M)
+    x : (B, dims) internal unknowns
+
+    Returns
+    -------
+    (B, M) float64; NaN where a range is absent, inf for a range with leverage 1 (its residual is 0 and
+    the others cannot check it).
+    """
+    w = prob.weights()
+    dist = model_distances(prob, x)
+    inv, _ = inv_sym(information_matrix(prob, x, w, dist))
+    u = (x[:, None, :] - prob.a[None, :, :]) / np.maximum(dist, 1e-9)[:, :, None]
+    h = w * np.einsum("bmi,bij,bmj->bm", u, inv, u)
+    r = prob.d - dist
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(prob.valid, r * r * w / np.maximum(1.0 - h, 0.0), np.nan)
+    return np.asarray(out, dtype=np.float64)
+
+
+def _left_out_cost(res: FloatArray, sigma: FloatArray, left: npt.NDArray[np.bool_]) -> FloatArray:
+    """One-sided NLOS cost ``sum -2 ln Phi(r_j / sigma_j)`` of the left-out ranges j (per candidate).
+
+    A left-out range is modelled as ``d_j = |x - a_j| + b_j + noise`` with an unknown bias ``b_j >= 0`` of
+    flat prior; integrating b_j out leaves the likelihood ``Phi(r_j / sigma_j)`` (up to a constant that
+    :data:`EXCLUSION_PENALTY` carries): about 1 for a range clearly longer than the subset fix predicts,
+    ``exp(-z^2 / 2)`` for one clearly shorter (which NLOS cannot cause).
+    """
+    z = np.where(left, res / sigma, 0.0)
+    return np.asarray(np.where(left, -2.0 * log_ndtr(z), 0.0).sum(axis=1), dtype=np.float64)
+
+
 def _exclude(
     prob: Problem,
     rows: npt.NDArray[np.int64],
     x_full: FloatArray,
-    alpha: float,
-    asymmetric: bool,
-    max_iter: int,
-    tol: float,
+    t_full: FloatArray,
+    o: _Options,
 ) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
-    """Fault exclusion for the fixes ``rows``: return positions, used masks and whether a subset passed.
+    """Fault exclusion for the fixes ``rows``: return positions, used masks and whether the choice passed.
 
-    Levels k = 1 .. (n - dims - 1) // 2 ranges left out; at each level every subset is solved (batched) and
-    a fix is accepted at the first level where some subset passes the chi-square test; the passing subset
-    with the lowest chi-square wins. Fixes that never pass keep the candidate with the lowest
-    truncated-quadratic cost over all their ranges.
+    Candidates are the subsets with k = 1 .. kmax ranges left out, solved in batches over fixes and subsets,
+    scored ``S = T_kept + k * penalty`` plus, with ``nlos_prior``, the one-sided cost of the left-out ranges;
+    the full set scores its own ``T``. The lowest S wins; if it fails the chi-square test the fix keeps the
+    candidate with the lowest truncated-quadratic cost over all its ranges instead (the fallback's start)
+    and ``passed`` is False. Work is pruned without changing the choice (up to the range model's curvature):
+    level k runs only for fixes whose best S exceeds ``k * penalty`` or that do not pass yet, and at level 1
+    a range whose w-test statistic squared is below ``PRUNE_FRACTION * penalty`` is tried only if no
+    likelier candidate of the fix passes.
     """
     dims, m = prob.dims, prob.m
     if m > 10:
-        return _exclude_greedy(prob, rows, x_full, alpha, asymmetric, max_iter, tol)
+        return _exclude_greedy(prob, rows, x_full, o.alpha, o.nlos_prior or o.asymmetric, o.max_iter, o.tol)
     valid = prob.valid[rows]
     n = valid.sum(axis=1)
-    out_x = x_full.copy()
-    out_used = valid.copy()
-    passed = np.zeros(len(rows), dtype=bool)
-    fallback = np.full(len(rows), np.inf)
+    best_x, cons_x = x_full.copy(), x_full.copy()
+    best_used, cons_used = valid.copy(), valid.copy()
+    passed = t_full <= _chi2_limit(o.alpha, n - dims)  # whether the best-scored candidate passes the test
+    best = t_full.copy()
+    consensus = np.full(len(rows), np.inf)
+    c2 = float(chi2.ppf(1.0 - o.alpha, 1))
     # At most half the redundancy may be excluded, and at least dims + 2 ranges stay (2 test dof).
     kmax = np.minimum((n - dims - 1) // 2, n - dims - 2)
-    c2 = float(chi2.ppf(1.0 - alpha, 1))
-    pending = np.flatnonzero(kmax >= 1)
-    for k in range(1, int(kmax.max(initial=0)) + 1):
-        pending = pending[kmax[pending] >= k]
-        if len(pending) == 0:
-            break
+
+    def group_min(values: FloatArray, pi: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+        """Index of the smallest value per fix (a vectorised group-by over the candidates' fix index)."""
+        order = np.lexsort((values, pi))
+        return order[np.r_[True, pi[order][1:] != pi[order][:-1]]]
+
+    def attempt(k: int, pending: npt.NDArray[np.int64], allowed: npt.NDArray[np.bool_] | None) -> None:
         combos = np.array(list(itertools.combinations(range(m), k)), dtype=np.int64)
         drop = np.zeros((len(combos), m), dtype=bool)
         drop[np.arange(len(combos))[:, None], combos] = True
         vsel = valid[pending]
         real = ~(drop[None, :, :] & ~vsel[:, None, :]).any(axis=2)  # (P, C): only drop ranges present
+        if allowed is not None:
+            real &= allowed
         pi, ci = np.nonzero(real)
+        if len(pi) == 0:
+            return
         fix = rows[pending[pi]]
         cand_valid = vsel[pi] & ~drop[ci]
         sub = _sub(prob, fix, cand_valid)
-        x, cost = _gn_cost(sub, x_full[pending[pi]], max_iter, tol)
-        kept = cand_valid.sum(axis=1)
-        ok = cost <= _chi2_limit(alpha, kept - dims)
+        x, cost = _gn_cost(sub, x_full[pending[pi]], o.max_iter, o.tol)
+        ok = cost <= _chi2_limit(o.alpha, cand_valid.sum(axis=1) - dims)
         res_all = np.where(vsel[pi], prob.d[fix] - model_distances(sub, np.nan_to_num(x)), np.nan)
-        if asymmetric:  # a left-out range should look NLOS: longer than the subset fix predicts
-            left = drop[ci] & vsel[pi]
-            ok &= ~(left & (res_all < -3.0 * prob.sigma[fix])).any(axis=1)
-        score = np.where(np.isfinite(cost), _msac_score(res_all, prob.sigma[fix], c2, asymmetric), np.inf)
-        key = np.where(ok, cost, np.inf)
-        # Best passing candidate per fix, else best fallback score (vectorised group-by over pi).
-        for values, chosen_ok in ((key, True), (score, False)):
-            order = np.lexsort((values, pi))
-            first = order[np.r_[True, pi[order][1:] != pi[order][:-1]]]
-            f = pending[pi[first]]
-            if chosen_ok:
-                take = np.isfinite(values[first])
-                passed[f[take]] = True
-            else:
-                take = ~passed[f] & (values[first] < fallback[f])
-                fallback[f[take]] = values[first][take]
-            out_x[f[take]] = x[first[take]]
-            out_used[f[take]] = cand_valid[first[take]]
-        pending = pending[~passed[pending]]
+        s = cost + k * o.penalty
+        if o.nlos_prior:
+            s = s + _left_out_cost(res_all, prob.sigma[fix], vsel[pi] & drop[ci])
+        first = group_min(s, pi)
+        f = pending[pi[first]]
+        take = s[first] < best[f]
+        best[f[take]] = s[first][take]
+        passed[f[take]] = ok[first[take]]
+        best_x[f[take]] = x[first[take]]
+        best_used[f[take]] = cand_valid[first[take]]
+        score = np.where(np.isfinite(cost), _msac_score(res_all, prob.sigma[fix], c2, o.asymmetric), np.inf)
+        first = group_min(score, pi)
+        f = pending[pi[first]]
+        take = score[first] < consensus[f]
+        consensus[f[take]] = score[first][take]
+        cons_x[f[take]] = x[first[take]]
+        cons_used[f[take]] = cand_valid[first[take]]
+
+    for k in range(1, int(kmax.max(initial=0)) + 1):
+        pending = np.flatnonzero((kmax >= k) & ((best > k * o.penalty) | ~passed))
+        if k == 1 and o.kind is Loss.AUTO:
+            # w_i^2 is the linearised drop of T (valid at the LS fix only): try the likely faults first.
+            w2 = _normalised_residuals_sq(_sub(prob, rows[pending], valid[pending]), x_full[pending])
+            likely = w2 > PRUNE_FRACTION * o.penalty
+            attempt(1, pending, likely)
+            again = ~passed[pending]
+            attempt(1, pending[again], ~likely[again])
+        else:
+            attempt(k, pending, None)
+    out_x = np.where(passed[:, None], best_x, cons_x)
+    out_used = np.where(passed[:, None], best_used, cons_used)
     return out_x, out_used, passed
 
 
@@ -282,8 +397,10 @@ def solve_robust(
     max_iter: int = 20,
     tol: float = 1e-6,
     height: float | None = None,
+    nlos_prior: bool = True,
+    penalty: float = EXCLUSION_PENALTY,
 ) -> FixResult:
-    """Robust fixes: Gauss-Newton + chi-square fault exclusion (``auto``) or IRLS with a given loss.
+    """Robust fixes: Gauss-Newton + fault exclusion (``auto``) or IRLS with a given loss.
 
     Parameters
     ----------
@@ -296,10 +413,10 @@ def solve_robust(
         ``auto``: no loss, Gauss-Newton + fault exclusion. Otherwise IRLS with that loss, followed by fault
         exclusion when ``exclusion`` is True.
     asymmetric : bool
-        Down-weight only positive residuals (IRLS), and exclude only ranges that look NLOS (longer than the
-        fix predicts; for the greedy exclusion, the largest positive residual).
+        Down-weight only positive residuals in the IRLS (the chosen loss and the fallback), and never
+        truncate a negative residual in the fallback's consensus score.
     alpha : float
-        False-alarm rate of the chi-square residual test.
+        False-alarm rate of the chi-square residual test (which subsets count as consistent).
     exclusion : bool
         Run fault detection and exclusion.
     x0 : (3,) or (..., 3), m, optional
@@ -308,6 +425,13 @@ def solve_robust(
         Iteration limit and step tolerance (m) of each Gauss-Newton / IRLS run.
     height : float, optional
         2-D mode with known height.
+    nlos_prior : bool
+        Score each left-out range by its one-sided NLOS likelihood (a left-out range should be longer than
+        the subset fix predicts); with False left-out ranges are unconstrained (faults of either sign).
+        For M > 10 (greedy exclusion): drop the largest positive residual rather than the largest one.
+    penalty : float
+        Cost (in chi-square units) of declaring one range faulty; a fix whose full-set ``T`` is at most
+        ``penalty`` keeps all its ranges. Must be positive.
 
     Returns
     -------
@@ -318,63 +442,53 @@ def solve_robust(
     kind = Loss.parse(loss)
     if not 0.0 < alpha < 1.0:
         raise GeometryError(f"alpha must be in (0, 1); got {alpha!r}")
+    if not (np.isfinite(penalty) and penalty > 0.0):
+        raise GeometryError(f"penalty must be a positive finite chi-square value; got {penalty!r}")
     whole = prepare(anchors, ranges, sigma, height)
     x_all = None if x0 is None else _broadcast_x0(whole, x0)
+    opts = _Options(kind, asymmetric, alpha, exclusion, max_iter, tol, nlos_prior, float(penalty))
 
     def run(prob: Problem, rows: slice) -> FixResult:
-        return _robust_chunk(
-            prob, None if x_all is None else x_all[rows], kind, asymmetric, alpha, exclusion, max_iter, tol
-        )
+        return _robust_chunk(prob, None if x_all is None else x_all[rows], opts)
 
     return run_chunked_rows(whole, run)
 
 
-def _robust_chunk(
-    prob: Problem,
-    x0: FloatArray | None,
-    kind: Loss,
-    asymmetric: bool,
-    alpha: float,
-    exclusion: bool,
-    max_iter: int,
-    tol: float,
-) -> FixResult:
+def _robust_chunk(prob: Problem, x0: FloatArray | None, o: _Options) -> FixResult:
     x_start, status = starting_points(prob, x0)
     w = prob.weights()
-    if kind is Loss.AUTO:
-        x, iters, conv = lm_iterate(prob, x_start, w, max_iter, tol)
+    if o.kind is Loss.AUTO:
+        x, iters, conv = lm_iterate(prob, x_start, w, o.max_iter, o.tol)
     else:
-        c_loss, asym = kind, asymmetric
+        c_loss, asym = o.kind, o.asymmetric
 
         def wfn(r: FloatArray, s: FloatArray) -> FloatArray:
             return loss_weights(r, s, c_loss, asym)
 
-        x, iters, conv = lm_iterate(prob, x_start, w, max_iter, tol, weight_fn=wfn)
+        x, iters, conv = lm_iterate(prob, x_start, w, o.max_iter, o.tol, weight_fn=wfn)
     used = prob.valid & np.isfinite(x).all(axis=1, keepdims=True)
     status = status.copy()
-    if exclusion:
+    if o.exclusion:
         dist = model_distances(prob, np.nan_to_num(x))
         r = np.where(used, prob.d - dist, 0.0)
         t = np.einsum("bm,bm->b", w * r, r)
         dof = used.sum(axis=1) - prob.dims
-        fail = np.flatnonzero((dof >= 1) & (t > _chi2_limit(alpha, dof)))
+        # Only a fix whose T exceeds the penalty can prefer a subset; one failing the test needs the fallback.
+        fail = np.flatnonzero((dof >= 1) & ((t > o.penalty) | (t > _chi2_limit(o.alpha, dof))))
         if len(fail):
-            xe, ue, passed = _exclude(prob, fail, x[fail], alpha, asymmetric, max_iter, tol)
+            xe, ue, passed = _exclude(prob, fail, x[fail], t[fail], o)
             # Fixes no subset explains: IRLS on all their ranges from the most consistent candidate.
             bad = fail[~passed]
             if len(bad):
                 sub = _sub(prob, bad, prob.valid[bad])
+                asym = o.asymmetric
 
                 def fallback(r: FloatArray, s: FloatArray) -> FloatArray:
-                    return loss_weights(r, s, FALLBACK_LOSS, asymmetric)
+                    return loss_weights(r, s, FALLBACK_LOSS, asym)
 
-                xb, _, _ = lm_iterate(sub, xe[~passed], sub.weights(), max_iter, tol, weight_fn=fallback)
-                rb = np.abs(sub.d - model_distances(sub, xb)) / sub.sigma
+                xb, _, _ = lm_iterate(sub, xe[~passed], sub.weights(), o.max_iter, o.tol, weight_fn=fallback)
                 xe[~passed] = xb
-                keep = (
-                    rb < LOSS_CONSTANTS[Loss.TUKEY] if FALLBACK_LOSS is Loss.TUKEY else np.ones_like(rb, bool)
-                )
-                ue[~passed] = prob.valid[bad] & keep
+                ue[~passed] = prob.valid[bad]
                 status[bad] = np.where(status[bad] == FixStatus.OK, FixStatus.INCONSISTENT, status[bad])
             x[fail] = xe
             used[fail] = ue
@@ -382,5 +496,5 @@ def _robust_chunk(
     finite = np.asarray(np.isfinite(x).all(axis=1), dtype=bool)
     status[(status == FixStatus.OK) & ~conv & finite] = FixStatus.NOT_CONVERGED
     return finish(
-        prob, x, used & finite[:, None], status, f"robust-{kind.value}", iterations=iters, converged=conv
+        prob, x, used & finite[:, None], status, f"robust-{o.kind.value}", iterations=iters, converged=conv
     )
