@@ -35,7 +35,9 @@ def test_compiled_lm_equals_numpy_lm(height: float | None) -> None:
     def plain(res: np.ndarray, s: np.ndarray) -> np.ndarray:  # IRLS with the LS weights: NumPy LM loop
         return 1.0 / (s * s)
 
+    start = x0.copy()
     xk, ik, ck = lm_iterate(prob, x0, w, 30, 1e-10)
+    np.testing.assert_array_equal(x0, start)  # the starting points are not overwritten
     xn, _, cn = lm_iterate(prob, x0, w, 30, 1e-10, weight_fn=plain)
     ok = np.isfinite(xn).all(axis=1)
     assert ok.sum() > 300

@@ -38,12 +38,15 @@ __all__ = [
     "LINEAR",
     "as3",
     "finish_kernel",
+    "finite_rows",
+    "leverage_kernel",
     "linear_map_kernel",
     "lm_kernel",
     "masked_copy_kernel",
     "model_distances_kernel",
     "outer_products",
     "pattern_codes_kernel",
+    "row_counts",
     "valid_ranges_kernel",
 ]
 
@@ -162,17 +165,22 @@ def lm_kernel(
     lam_max: float,
     iters: Arr,
     conv: Arr,
+    cost_out: Arr,
 ) -> None:
     """Levenberg-Marquardt in place on x (B, 3), the schedule of ``gauss_newton.lm_iterate``.
 
     A trial point's cost and normal equations come from one pass over its ranges (kept if the step is
-    accepted, which is the usual case). Rows of x holding NaN are left alone (0 iterations, not converged).
+    accepted, which is the usual case). A step shorter than ``tol`` ends the fix without that pass (the
+    fix moves by less than ``tol`` less than in ``lm_iterate``'s NumPy loop, which takes it). Rows of x
+    holding NaN are left alone (0 iterations, not converged, cost 0). cost_out (B,) gets the final
+    ``sum w r^2``.
     """
     for b in numba.prange(x.shape[0]):
         x0, x1, x2 = x[b, 0], x[b, 1], x[b, 2]
         iters[b] = 0
         conv[b] = False
-        if math.isnan(x0) or math.isnan(x1) or math.isnan(x2) or max_iter <= 0:
+        cost_out[b] = 0.0
+        if math.isnan(x0) or math.isnan(x1) or math.isnan(x2):
             continue
         lam = lam_start
         c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _normal(at, offset, d, w, b, x0, x1, x2)
@@ -188,20 +196,22 @@ def lm_kernel(
             s0 = 0.0 if math.isnan(s0) else s0
             s1 = 0.0 if math.isnan(s1) else s1
             s2 = 0.0 if math.isnan(s2) else s2
+            iters[b] += 1
+            if math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) < tol:  # converged: the step is not worth a pass
+                conv[b] = True
+                break
             t0, t1, t2 = x0 + s0, x1 + s1, x2 + s2
             n00, n01, n02, n11, n12, n22, h0, h1, h2, cost_t = _normal(at, offset, d, w, b, t0, t1, t2)
-            done = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) < tol
-            iters[b] += 1
             if cost_t < cost:  # accept: the normal equations move with the point
                 x0, x1, x2, cost = t0, t1, t2, cost_t
                 c00, c01, c02, c11, c12, c22, g0, g1, g2 = n00, n01, n02, n11, n12, n22, h0, h1, h2
                 lam = max(lam * 0.1, 1e-12)
             else:
                 lam = lam * 10.0
-            if done or lam > lam_max:
-                conv[b] = lam <= lam_max
+            if lam > lam_max:
                 break
         x[b, 0], x[b, 1], x[b, 2] = x0, x1, x2
+        cost_out[b] = cost
 
 
 @_kernel(parallel=True)
@@ -409,8 +419,61 @@ def masked_copy_kernel(d: Arr, valid: Arr, out: Arr) -> None:
         dst[j] = src[j] if keep[j] else math.nan
 
 
+@_kernel(parallel=True)
+def leverage_kernel(at: Arr, offset: Arr, d: Arr, w: Arr, x: Arr, out: Arr) -> None:
+    """out (B, M) = ``r_i^2 w_i / (1 - h_ii)`` at x (B, 3), with the leverage
+    ``h_ii = w_i u_i^T (J^T W J)^-1 u_i``; NaN where w is 0 (or x NaN), inf where ``h_ii >= 1``. In 2-D
+    mode (z row of ``at`` 0, x z 0) the z block is the identity, as in :func:`lm_kernel`."""
+    m = at.shape[1]
+    for b in numba.prange(x.shape[0]):
+        x0, x1, x2 = x[b, 0], x[b, 1], x[b, 2]
+        c00, c01, c02, c11, c12, c22 = _normal(at, offset, d, w, b, x0, x1, x2)[:6]
+        if c22 == 0.0:
+            c22 = 1.0
+        i00, i01, i02, i11, i12, i22 = _inv3(c00, c01, c02, c11, c12, c22)
+        for i in range(m):
+            wi = w[b, i]
+            e0, e1, e2 = x0 - at[0, i], x1 - at[1, i], x2 - at[2, i]
+            dist = math.sqrt(max(e0 * e0 + e1 * e1 + e2 * e2 + offset[i], 0.0))
+            inv = 1.0 / max(dist, MIN_DIST)
+            u0, u1, u2 = e0 * inv, e1 * inv, e2 * inv
+            quad = u0 * (i00 * u0 + i01 * u1 + i02 * u2)
+            quad += u1 * (i01 * u0 + i11 * u1 + i12 * u2)
+            quad += u2 * (i02 * u0 + i12 * u1 + i22 * u2)
+            free = 1.0 - wi * quad
+            r = d[b, i] - dist
+            if wi == 0.0 or math.isnan(free):
+                out[b, i] = math.nan
+            elif free <= 0.0:
+                out[b, i] = math.inf
+            else:
+                out[b, i] = r * r * wi / free
+
+
+@_kernel(parallel=True)
+def row_counts_kernel(mask: Arr, out: Arr) -> None:
+    """out (B,) = number of True entries in each row of mask (B, M)."""
+    for b in numba.prange(mask.shape[0]):
+        n = 0
+        for i in range(mask.shape[1]):
+            n += 1 if mask[b, i] else 0
+        out[b] = n
+
+
+def row_counts(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.int64]:
+    """(B,) True entries per row of a (B, M) mask (NumPy's axis-1 sum of narrow rows is ~10x slower)."""
+    out = np.empty(mask.shape[0], dtype=np.int64)
+    row_counts_kernel(mask, out)
+    return out
+
+
+def finite_rows(x: FloatArray) -> npt.NDArray[np.bool_]:
+    """(B,) rows of x (B, D) without NaN or inf (one small matrix product instead of an axis-1 reduction)."""
+    return np.asarray(np.isfinite(x @ np.ones(x.shape[1])), dtype=bool)
+
+
 def as3(x: FloatArray) -> FloatArray:
-    """(B, dims) internal unknowns as a contiguous (B, 3) array (z = 0 in 2-D mode)."""
+    """(B, dims) internal unknowns as a contiguous (B, 3) array (z = 0 in 2-D mode); x itself if it is one."""
     if x.shape[1] == 3:
         return np.ascontiguousarray(x, dtype=np.float64)
     out = np.zeros((x.shape[0], 3))

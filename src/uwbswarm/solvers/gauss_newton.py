@@ -47,6 +47,7 @@ from uwbswarm.solvers.result import (
 
 __all__ = [
     "lm_iterate",
+    "lm_iterate_cost",
     "range_jacobian",
     "range_residuals",
     "run_chunked_rows",
@@ -130,7 +131,7 @@ def lm_iterate(
     """
     b, dims = x0.shape
     if weight_fn is None:
-        return _lm_compiled(prob, x0, w, max_iter, tol)
+        return lm_iterate_cost(prob, x0, w, max_iter, tol)[:3]
     x = x0.copy()
     iters = np.zeros(b, dtype=np.int64)
     conv = np.zeros(b, dtype=bool)
@@ -216,18 +217,23 @@ def lm_iterate(
     return x, iters, conv
 
 
-def _lm_compiled(
+def lm_iterate_cost(
     prob: Problem, x0: FloatArray, w: FloatArray, max_iter: int, tol: float
-) -> tuple[FloatArray, npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
-    """:func:`lm_iterate` without a weight function, one compiled loop per fix (same schedule)."""
+) -> tuple[FloatArray, npt.NDArray[np.int64], npt.NDArray[np.bool_], FloatArray]:
+    """:func:`lm_iterate` without a weight function, also returning each fix's final cost
+    ``sum w r^2`` (B,) (0 for rows of x0 holding NaN). One compiled loop per fix, same schedule."""
     x = as3(x0)
+    if x is x0:
+        x = x0.copy()  # the loop works in place; the caller's starting points stay
     iters = np.empty(x.shape[0], dtype=np.int64)
     conv = np.empty(x.shape[0], dtype=bool)
-    # Ranges with weight 0 are never read, so missing (NaN) ones need no masking.
+    cost = np.empty(x.shape[0])
+    # Ranges with weight 0 are never used, so missing (NaN) ones need no masking.
     lm_kernel(
-        prob.at, prob.offset, prob.dims, prob.d, w, x, max_iter, tol, LAMBDA_START, LAMBDA_MAX, iters, conv
+        *(prob.at, prob.offset, prob.dims, prob.d, w, x, max_iter, tol, LAMBDA_START, LAMBDA_MAX),
+        *(iters, conv, cost),
     )
-    return x[:, : prob.dims], iters, conv
+    return x[:, : prob.dims], iters, conv, cost
 
 
 def _check_iter(max_iter: int, tol: float) -> None:

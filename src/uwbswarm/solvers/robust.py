@@ -70,12 +70,14 @@ from scipy.stats import chi2
 
 from uwbswarm.choice import Choice
 from uwbswarm.errors import GeometryError
-from uwbswarm.geometry import SigmaLike, inv_sym
+from uwbswarm.geometry import SigmaLike
 from uwbswarm.geometry.linalg import FloatArray
+from uwbswarm.solvers._kernels import as3, finite_rows, leverage_kernel, row_counts
 from uwbswarm.solvers.gauss_newton import (
     _broadcast_x0,
     _check_iter,
     lm_iterate,
+    lm_iterate_cost,
     run_chunked_rows,
     starting_points,
 )
@@ -85,7 +87,6 @@ from uwbswarm.solvers.result import (
     FixStatus,
     Problem,
     finish,
-    information_matrix,
     model_distances,
     prepare,
 )
@@ -202,12 +203,12 @@ def _gn_cost(sub: Problem, x0: FloatArray | None, max_iter: int, tol: float) -> 
     """GN on a sub-problem from its LLS (or x0); return positions and chi-square costs (inf if failed)."""
     xl, _ = linear_initial(sub)
     if x0 is not None:
-        xl = np.where(np.isfinite(xl).all(axis=1, keepdims=True), xl, x0)
+        xl = np.where(finite_rows(xl)[:, None], xl, x0)
     w = sub.weights()
     x, _, _ = lm_iterate(sub, xl, w, max_iter, tol)
     r = np.where(sub.valid, np.nan_to_num(sub.d) - model_distances(sub, x), 0.0)
     cost = np.einsum("bm,bm->b", w * r, r)
-    cost = np.where(np.isfinite(x).all(axis=1), cost, np.inf)
+    cost = np.where(finite_rows(x), cost, np.inf)
     return x, cost
 
 
@@ -241,15 +242,9 @@ def _normalised_residuals_sq(prob: Problem, x: FloatArray) -> FloatArray:
     (B, M) float64; NaN where a range is absent, inf for a range with leverage 1 (its residual is 0 and
     the others cannot check it).
     """
-    w = prob.weights()
-    dist = model_distances(prob, x)
-    inv, _ = inv_sym(information_matrix(prob, x, w, dist))
-    u = (x[:, None, :] - prob.a[None, :, :]) / np.maximum(dist, 1e-9)[:, :, None]
-    h = w * np.einsum("bmi,bij,bmj->bm", u, inv, u)
-    r = prob.d - dist
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = np.where(prob.valid, r * r * w / np.maximum(1.0 - h, 0.0), np.nan)
-    return np.asarray(out, dtype=np.float64)
+    out = np.empty((prob.b, prob.m))
+    leverage_kernel(prob.at, prob.offset, prob.d, prob.weights(), as3(x), out)
+    return out
 
 
 def _left_out_cost(res: FloatArray, sigma: FloatArray, left: npt.NDArray[np.bool_]) -> FloatArray:
@@ -260,8 +255,9 @@ def _left_out_cost(res: FloatArray, sigma: FloatArray, left: npt.NDArray[np.bool
     :data:`EXCLUSION_PENALTY` carries): about 1 for a range clearly longer than the subset fix predicts,
     ``exp(-z^2 / 2)`` for one clearly shorter (which NLOS cannot cause).
     """
-    z = np.where(left, res / sigma, 0.0)
-    return np.asarray(np.where(left, -2.0 * log_ndtr(z), 0.0).sum(axis=1), dtype=np.float64)
+    cost = np.zeros(res.shape)
+    cost[left] = -2.0 * log_ndtr(res[left] / sigma[left])  # only the k left-out ranges of each candidate
+    return np.asarray(cost.sum(axis=1), dtype=np.float64)
 
 
 def _exclude(
@@ -286,7 +282,7 @@ def _exclude(
     if m > 10:
         return _exclude_greedy(prob, rows, x_full, o.alpha, o.nlos_prior or o.asymmetric, o.max_iter, o.tol)
     valid = prob.valid[rows]
-    n = valid.sum(axis=1)
+    n = row_counts(valid)
     best_x, cons_x = x_full.copy(), x_full.copy()
     best_used, cons_used = valid.copy(), valid.copy()
     passed = t_full <= _chi2_limit(o.alpha, n - dims)  # whether the best-scored candidate passes the test
@@ -316,7 +312,7 @@ def _exclude(
         cand_valid = vsel[pi] & ~drop[ci]
         sub = _sub(prob, fix, cand_valid)
         x, cost = _gn_cost(sub, x_full[pending[pi]], o.max_iter, o.tol)
-        ok = cost <= _chi2_limit(o.alpha, cand_valid.sum(axis=1) - dims)
+        ok = cost <= _chi2_limit(o.alpha, row_counts(cand_valid) - dims)
         res_all = np.where(vsel[pi], prob.d[fix] - model_distances(sub, np.nan_to_num(x)), np.nan)
         s = cost + k * o.penalty
         if o.nlos_prior:
@@ -457,8 +453,9 @@ def solve_robust(
 def _robust_chunk(prob: Problem, x0: FloatArray | None, o: _Options) -> FixResult:
     x_start, status = starting_points(prob, x0)
     w = prob.weights()
+    t: FloatArray | None = None  # chi-square of the full-set fix
     if o.kind is Loss.AUTO:
-        x, iters, conv = lm_iterate(prob, x_start, w, o.max_iter, o.tol)
+        x, iters, conv, t = lm_iterate_cost(prob, x_start, w, o.max_iter, o.tol)
     else:
         c_loss, asym = o.kind, o.asymmetric
 
@@ -466,13 +463,14 @@ def _robust_chunk(prob: Problem, x0: FloatArray | None, o: _Options) -> FixResul
             return loss_weights(r, s, c_loss, asym)
 
         x, iters, conv = lm_iterate(prob, x_start, w, o.max_iter, o.tol, weight_fn=wfn)
-    used = prob.valid & np.isfinite(x).all(axis=1, keepdims=True)
+    finite = finite_rows(x)
+    used = prob.valid & finite[:, None]
     status = status.copy()
     if o.exclusion:
-        dist = model_distances(prob, np.nan_to_num(x))
-        r = np.where(used, prob.d - dist, 0.0)
-        t = np.einsum("bm,bm->b", w * r, r)
-        dof = used.sum(axis=1) - prob.dims
+        if t is None:  # IRLS: the test uses the plain weights
+            r = np.where(used, prob.d - model_distances(prob, np.nan_to_num(x)), 0.0)
+            t = np.einsum("bm,bm->b", w * r, r)
+        dof = row_counts(prob.valid) - prob.dims
         # Only a fix whose T exceeds the penalty can prefer a subset; one failing the test needs the fallback.
         fail = np.flatnonzero((dof >= 1) & ((t > o.penalty) | (t > _chi2_limit(o.alpha, dof))))
         if len(fail):
@@ -493,7 +491,7 @@ def _robust_chunk(prob: Problem, x0: FloatArray | None, o: _Options) -> FixResul
             x[fail] = xe
             used[fail] = ue
             conv[fail] = True
-    finite = np.asarray(np.isfinite(x).all(axis=1), dtype=bool)
+    finite = finite_rows(x)
     status[(status == FixStatus.OK) & ~conv & finite] = FixStatus.NOT_CONVERGED
     return finish(
         prob, x, used & finite[:, None], status, f"robust-{o.kind.value}", iterations=iters, converged=conv
