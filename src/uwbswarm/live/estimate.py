@@ -156,6 +156,15 @@ class Estimator:
             else None
         )
         self._coop = _CoopMemory(len(self.anchors), config.coop_window_s) if config.coop else None
+        # Load (on a fresh install: compile, ~15 s once) the solvers' compiled loops before the first frame.
+        probe = self.anchors.mean(axis=0) + np.array([0.31, 0.17, 0.07])
+        solve(
+            self.anchors,
+            np.linalg.norm(probe - self.anchors, axis=1)[None],
+            method=config.method,
+            sigma=config.sigma_m,
+            tol=_LIVE_TOL_M,
+        )
 
     def _rates(self, tag_ids: IntArray, t: float) -> list[float]:
         rates = []

@@ -4,7 +4,8 @@ Inputs everywhere: anchors (M, 3) in metres and ranges (..., M) (NaN, 0 or negat
 :class:`FixResult` with the ranges' leading shape. Methods (see :class:`Method` and :func:`solve`):
 ``lls`` (Zhang et al. Eqs. 1-7), ``anchor-ref`` (the Zhang authors' Code_position), ``wls`` (Eqs. 8-9),
 ``closed-form`` (constrained two-step WLS), ``gn`` (ML by Levenberg-Marquardt, Xianjia et al. Eq. 2),
-``robust`` (IRLS + fault exclusion) and ``auto`` (GN + chi-square fault exclusion, the default).
+``robust`` (IRLS + fault exclusion) and ``auto`` (GN + likelihood-scored fault exclusion with a one-sided
+NLOS prior, the default). The per-fix loops are compiled (numba, ``_kernels.py``).
 :func:`solve_pose` estimates a rigid body's position and yaw (or full rotation) from several tags.
 """
 

@@ -53,8 +53,9 @@ def solve(
     ranges : (..., M) float, m
         NaN, 0 and negative values are missing.
     method : Method or str
-        ``auto`` (default): Gauss-Newton from LLS with chi-square fault detection and exclusion
-        (:func:`solve_robust` with ``loss="auto"``): efficient on clean data, robust to NLOS ranges.
+        ``auto`` (default): Gauss-Newton from LLS, then fault exclusion that scores range subsets by
+        their likelihood with a one-sided NLOS prior (:func:`solve_robust` with ``loss="auto"``):
+        efficient on clean data, robust to NLOS ranges.
         ``robust``: IRLS with ``loss`` (default Huber) then fault exclusion. ``gn``, ``closed-form``,
         ``wls``, ``lls``, ``anchor-ref``: see their functions.
     sigma : float, array_like or callable sigma(d), m, optional
