@@ -220,3 +220,23 @@ def test_bad_edges_raise() -> None:
         links_from_edges(BOX, d, np.array([[1, 1]]), np.array([1.0]))
     with pytest.raises(GeometryError, match="edge_ranges"):
         links_from_edges(BOX, d, np.array([[0, 1]]), np.array([1.0, 2.0]))
+
+
+@pytest.mark.parametrize("covariance", ["exact", "block"])
+def test_dense_small_cluster_path_equals_sparse(monkeypatch: pytest.MonkeyPatch, covariance: str) -> None:
+    import uwbswarm.coop.joint as joint
+
+    rng = np.random.default_rng(13)
+    p = cluster(rng, 6)
+    d, q = exact_ranges(BOX, p)
+    d = d + rng.normal(0, 0.1, d.shape)
+    d[:, 3:] = np.nan  # three anchors each: the inter-UAV ranges make them observable
+    q = np.triu(q + rng.normal(0, 0.1, q.shape), 1)
+    q[q == 0] = np.nan
+    x0 = p + rng.normal(0, 0.3, p.shape)
+    dense = solve_cluster(BOX, d, q, x0=x0, covariance=covariance)
+    monkeypatch.setattr(joint, "_DENSE_MAX_UNKNOWNS", 0)
+    sparse = solve_cluster(BOX, d, q, x0=x0, covariance=covariance)
+    np.testing.assert_allclose(dense.positions, sparse.positions, atol=1e-9)
+    np.testing.assert_allclose(dense.covariance, sparse.covariance, rtol=1e-7, atol=1e-12)
+    assert dense.iterations == sparse.iterations and dense.converged == sparse.converged

@@ -7,7 +7,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-__all__ = ["block_diag_inverse", "covariances", "diag_block_data", "solve_normal"]
+__all__ = ["block_diag_inverse", "covariances", "diag_block_data", "solve_dense", "solve_normal"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -75,12 +75,24 @@ def solve_normal(h: sp.bsr_matrix, g: FloatArray, k_count: int, use_direct: bool
     return _pcg(h, g, k_count, rtol=1e-3, maxiter=300)
 
 
-def covariances(hb: sp.bsr_matrix, k_count: int, obs: npt.NDArray[np.bool_], mode: str) -> FloatArray:
-    """Per-UAV covariances (K, 3, 3) from ``hb`` for ``mode`` "exact", "block" or "none" (NaN rows where
-    not observable)."""
+def solve_dense(h: FloatArray, g: FloatArray) -> FloatArray:
+    """Solve the (damped, positive definite) dense normal equations ``h x = g``; least squares if singular."""
+    try:
+        return np.asarray(np.linalg.solve(h, g), dtype=np.float64)
+    except np.linalg.LinAlgError:
+        return np.asarray(np.linalg.lstsq(h, g, rcond=None)[0], dtype=np.float64)
+
+
+def covariances(
+    hb: sp.bsr_matrix | FloatArray, k_count: int, obs: npt.NDArray[np.bool_], mode: str
+) -> FloatArray:
+    """Per-UAV covariances (K, 3, 3) from ``hb`` (sparse, or dense (3K, 3K)) for ``mode`` "exact", "block"
+    or "none" (NaN rows where not observable)."""
     cov = np.full((k_count, 3, 3), np.nan)
     if mode == "none" or not np.any(obs):
         return cov
+    if isinstance(hb, np.ndarray):
+        return _dense_covariances(hb, k_count, obs, mode, cov)
     if mode == "block":
         raw = diag_block_data(hb, k_count)
         raw[~obs] = np.eye(3)
@@ -113,6 +125,21 @@ def covariances(hb: sp.bsr_matrix, k_count: int, obs: npt.NDArray[np.bool_], mod
     except (np.linalg.LinAlgError, RuntimeError):
         return cov
     cov[obs] = blocks
+    return cov
+
+
+def _dense_covariances(
+    h: FloatArray, k_count: int, obs: npt.NDArray[np.bool_], mode: str, cov: FloatArray
+) -> FloatArray:
+    idx = np.repeat(np.nonzero(obs)[0] * 3, 3) + np.tile(np.arange(3), int(obs.sum()))
+    try:
+        if mode == "block":
+            cov[obs] = np.linalg.inv(_diag_blocks(h, k_count)[obs])
+        else:
+            full = np.asarray(np.linalg.inv(h[np.ix_(idx, idx)]), dtype=np.float64)
+            cov[obs] = _diag_blocks(full, int(obs.sum()))
+    except np.linalg.LinAlgError:
+        pass
     return cov
 
 

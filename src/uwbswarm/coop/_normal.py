@@ -57,6 +57,7 @@ class NormalEquations:
         brow = np.concatenate([np.arange(n_uav), i_uav, j_uav])
         bcol = np.concatenate([np.arange(n_uav), j_uav, i_uav])
         self._order = np.argsort(brow, kind="stable")
+        self._rows = brow[self._order]
         self._indices = bcol[self._order]
         self._indptr = np.concatenate([[0], np.cumsum(np.bincount(brow, minlength=n_uav))])
         inverse = np.empty_like(self._order)
@@ -105,6 +106,14 @@ class NormalEquations:
                 - np.bincount(self._j_uav, ri[:, c], k_count)
             )
         return data, grad.ravel()
+
+    def dense(self, data: FloatArray) -> FloatArray:
+        """``H`` as a dense (3K, 3K) array: for small clusters, where building and factorising a sparse
+        matrix costs more than the whole dense solve."""
+        n = self.n_uav
+        out = np.zeros((n, n, 3, 3))
+        np.add.at(out, (self._rows, self._indices), data)
+        return out.transpose(0, 2, 1, 3).reshape(3 * n, 3 * n)
 
     def matrix(self, data: FloatArray) -> sp.bsr_matrix:
         """``H`` as a (3K, 3K) BSR matrix with 3x3 blocks (duplicate edges give duplicate blocks)."""

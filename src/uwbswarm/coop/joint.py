@@ -42,7 +42,7 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.choice import Choice
-from uwbswarm.coop._linalg import covariances, solve_normal
+from uwbswarm.coop._linalg import covariances, solve_dense, solve_normal
 from uwbswarm.coop._loss import DEFAULT_SCALE, Loss, loss_rho, loss_weights
 from uwbswarm.coop._normal import NormalEquations
 from uwbswarm.coop.links import (
@@ -74,6 +74,10 @@ IntArray = npt.NDArray[np.int64]
 
 # Direct (SuperLU) solves below this many unknowns in "auto" mode; CG above.
 _DIRECT_MAX_UNKNOWNS = 900
+
+#: Up to this many unknowns (50 UAVs) the direct solver works on a dense matrix: building and factorising a
+#: sparse one costs more than the whole dense solve there (about 0.5 ms per LM step for a handful of UAVs).
+_DENSE_MAX_UNKNOWNS = 150
 
 
 class ClusterStatus(IntEnum):
@@ -227,6 +231,7 @@ def solve_cluster_links(
     use_direct = solver is LinearSolver.DIRECT or (
         solver is LinearSolver.AUTO and 3 * links.n_uav <= _DIRECT_MAX_UNKNOWNS
     )
+    dense = use_direct and 3 * links.n_uav <= _DENSE_MAX_UNKNOWNS
     if max_iter < 0:
         raise ConfigError(f"max_iter is {max_iter}; expected >= 0")
     c = DEFAULT_SCALE[lossv] if loss_scale is None else float(loss_scale)
@@ -274,13 +279,19 @@ def solve_cluster_links(
         diag = np.einsum("kii->ki", data[slot]).ravel()
         accepted = False
         step = np.zeros(3 * k_count)
+        h_dense = ne.dense(data) if dense else None
         for _ in range(8):
             # Marquardt damping: (H + lambda diag(H)) dx = -g
-            damped = data.copy()
-            damped[slot, np.arange(3)[:, None], np.arange(3)[:, None]] += (
-                (lam * diag + prior + 1e-12).reshape(k_count, 3).T
-            )
-            step = solve_normal(ne.matrix(damped), -g, k_count, use_direct)
+            if h_dense is not None:
+                damped_h = h_dense.copy()
+                damped_h[np.diag_indices(3 * k_count)] += lam * diag + prior + 1e-12
+                step = solve_dense(damped_h, -g)
+            else:
+                damped = data.copy()
+                damped[slot, np.arange(3)[:, None], np.arange(3)[:, None]] += (
+                    (lam * diag + prior + 1e-12).reshape(k_count, 3).T
+                )
+                step = solve_normal(ne.matrix(damped), -g, k_count, use_direct)
             x_new = x + step.reshape(k_count, 3)
             cost_new = _robust_cost(ne.residuals(x_new), lossv, c)
             if cost_new <= cost:
@@ -300,7 +311,7 @@ def solve_cluster_links(
             converged = True
             break
     data, _g = ne.assemble(u, ga, gi, w)
-    cov = covariances(ne.matrix(data), k_count, obs, cov_mode.value)
+    cov = covariances(ne.dense(data) if dense else ne.matrix(data), k_count, obs, cov_mode.value)
     return _pack(links, x, u, w, cov, obs, it, converged, cost)
 
 
