@@ -75,6 +75,9 @@ IntArray = npt.NDArray[np.int64]
 # Direct (SuperLU) solves below this many unknowns in "auto" mode; CG above.
 _DIRECT_MAX_UNKNOWNS = 900
 
+#: Relative cost decrease below which an accepted LM step counts as converged (rounding level).
+_STALL_RTOL = 1e-12
+
 #: Up to this many unknowns (50 UAVs) the direct solver works on a dense matrix: building and factorising a
 #: sparse one costs more than the whole dense solve there (about 0.5 ms per LM step for a handful of UAVs).
 _DENSE_MAX_UNKNOWNS = 150
@@ -192,7 +195,8 @@ def solve_cluster(
     max_iter : int
         Maximum LM iterations (each one a Jacobian, a weight refresh and a sparse solve).
     tol : float, m
-        Converged when the step is below ``tol`` (max-norm over all coordinates).
+        Converged when the step is below ``tol`` (max-norm over all coordinates), or when an accepted step
+        lowers the cost by less than 1e-12 of it (rounding level).
     covariance : {"exact", "block", "none"}
     linear_solver : {"auto", "direct", "cg"}
 
@@ -254,7 +258,7 @@ def solve_cluster_links(
             x[links.j_uav[same]] += 1e-3 * np.array([1.0, 0.7, 0.3])
     # Unobservable UAVs get a unit prior on their start so H stays invertible; they are reported NaN.
     prior = np.repeat(np.where(obs, 0.0, 1.0), 3)
-    lam = 1e-4
+    lam, nu = 1e-4, 2.0
     converged = False
     it = 0
     ne = NormalEquations(
@@ -282,32 +286,40 @@ def solve_cluster_links(
         h_dense = ne.dense(data) if dense else None
         for _ in range(8):
             # Marquardt damping: (H + lambda diag(H)) dx = -g
+            damping = lam * diag + prior + 1e-12
             if h_dense is not None:
                 damped_h = h_dense.copy()
-                damped_h[np.diag_indices(3 * k_count)] += lam * diag + prior + 1e-12
+                damped_h[np.diag_indices(3 * k_count)] += damping
                 step = solve_dense(damped_h, -g)
             else:
                 damped = data.copy()
-                damped[slot, np.arange(3)[:, None], np.arange(3)[:, None]] += (
-                    (lam * diag + prior + 1e-12).reshape(k_count, 3).T
-                )
+                damped[slot, np.arange(3)[:, None], np.arange(3)[:, None]] += damping.reshape(k_count, 3).T
                 step = solve_normal(ne.matrix(damped), -g, k_count, use_direct)
             x_new = x + step.reshape(k_count, 3)
             cost_new = _robust_cost(ne.residuals(x_new), lossv, c)
             if cost_new <= cost:
+                # Nielsen's damping update from the gain ratio (actual / predicted cost reduction):
+                # a good quadratic model lowers lambda by up to 3x, a poor one raises it smoothly.
+                predicted = 0.5 * float(step @ (damping * step - g))
+                rho = (cost - cost_new) / predicted if predicted > 0.0 else 0.0
+                lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12)
+                nu = 2.0
                 accepted = True
                 break
-            lam *= 10.0
+            lam *= nu
+            nu *= 2.0
         small = step.size == 0 or float(np.max(np.abs(step))) < tol
         if not accepted:
             converged = small or cost == 0.0
             break
+        # Converged also when an accepted step no longer lowers the cost beyond rounding: along a flat
+        # valley (few anchors per UAV) Gauss-Newton converges only linearly and the step can stay above tol.
+        stalled = cost - cost_new <= _STALL_RTOL * cost
         x = x_new
         u, ga, gi = ne.gradients(x)
         cost = _robust_cost(u, lossv, c)
         w = loss_weights(u, lossv, c)
-        lam = max(lam / 10.0, 1e-9)
-        if small:
+        if small or stalled:
             converged = True
             break
     data, _g = ne.assemble(u, ga, gi, w)
