@@ -17,7 +17,7 @@ Conventions (internal to :mod:`uwbswarm.solvers`):
   (``fastmath`` reassoc/contract only: NaN and inf keep their IEEE meaning).
 
 The NumPy versions in ``result.py`` / ``gauss_newton.py`` compute the same quantities and are kept for the
-cases these loops do not cover (IRLS weight functions); the tests hold the two to 1e-9.
+cases these loops do not cover (IRLS weight functions); tests/solvers/test_kernels.py compares the two.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ __all__ = [
     "GIVEN",
     "INFORMATION",
     "LINEAR",
+    "MIN_DIST",
     "as3",
     "finish_kernel",
     "finite_rows",

@@ -26,6 +26,7 @@ from uwbswarm.solvers._kernels import (
     GIVEN,
     INFORMATION,
     LINEAR,
+    MIN_DIST,
     as3,
     finish_kernel,
     masked_copy_kernel,
@@ -288,10 +289,6 @@ def model_distances(prob: Problem, x: FloatArray) -> FloatArray:
     return out
 
 
-#: Distances below this (m) are floored when dividing by them (a tag sitting exactly on an anchor).
-_MIN_DIST = 1e-9
-
-
 def information_matrix(prob: Problem, x: FloatArray, w: FloatArray, dist: FloatArray) -> FloatArray:
     """``J^T W J = sum_i w_i u_i u_i^T`` at x, batched.
 
@@ -312,7 +309,7 @@ def information_matrix(prob: Problem, x: FloatArray, w: FloatArray, dist: FloatA
     of a (B, M, dims, dims) temporary.
     """
     dims = prob.dims
-    q = np.maximum(dist, _MIN_DIST)
+    q = np.maximum(dist, MIN_DIST)
     q *= q
     np.divide(w, q, out=q)  # w / dist^2
     ii, jj = np.triu_indices(dims)
