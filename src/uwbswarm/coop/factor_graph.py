@@ -1,18 +1,14 @@
 """GTSAM backend of the joint cluster problem: the same cost as :func:`uwbswarm.coop.solve_cluster` as a
 factor graph, solved by GTSAM's Levenberg-Marquardt.
 
-Graph: one ``Point3`` variable per observable UAV (key ``k``), one per anchor (key ``a<m>``) held fixed by a
-``NonlinearEqualityPoint3`` constraint, and a ``RangeFactor3`` per range (anchor or inter-UAV): all factors
-are GTSAM's own C++ factors, so linearising the graph never calls back into Python. Each factor carries
-``Isotropic.Sigma(1, sigma)``, wrapped in ``noiseModel.Robust`` with GTSAM's m-estimator of the same name
-and constant for a robust loss; GTSAM's Huber, Cauchy and Tukey costs are the same functions of the
-whitened residual as ours (:mod:`uwbswarm.coop._loss`), so both solvers minimise one cost. Marginal
+Graph: one ``Point3`` variable per observable UAV (key ``k``), the anchors and a ``RangeFactor3`` per range
+(anchor or inter-UAV), built with :mod:`uwbswarm.solvers.factors`: all factors are GTSAM's own C++ factors,
+so linearising the graph never calls back into Python, and GTSAM's robust costs are the same functions of
+the whitened residual as ours (:mod:`uwbswarm.coop._loss`), so both solvers minimise one cost. Marginal
 covariances come from ``gtsam.Marginals``.
 """
 
 from __future__ import annotations
-
-from typing import Any
 
 import gtsam
 import numpy as np
@@ -22,40 +18,11 @@ from uwbswarm.coop._loss import DEFAULT_SCALE, Loss, loss_rho, loss_weights
 from uwbswarm.coop.joint import ClusterFix, _pack
 from uwbswarm.coop.links import ClusterLinks, build_links, cluster_residuals, observable
 from uwbswarm.errors import ConfigError, GeometryError
+from uwbswarm.solvers.factors import add_anchors, anchor_key, range_noise
 
 __all__ = ["add_anchors", "anchor_key", "range_noise", "solve_cluster_gtsam"]
 
 FloatArray = npt.NDArray[np.float64]
-
-
-def range_noise(
-    sigma: float, loss: Loss | str = Loss.L2, loss_scale: float | None = None
-) -> gtsam.noiseModel.Base:
-    """A 1-D GTSAM noise model ``sigma`` (m), robust with the loss of the same name when not ``l2``."""
-    lossv = Loss.parse(loss)
-    base = gtsam.noiseModel.Isotropic.Sigma(1, float(sigma))
-    if lossv is Loss.L2:
-        return base
-    c = DEFAULT_SCALE[lossv] if loss_scale is None else float(loss_scale)
-    estimators: dict[Loss, Any] = {
-        Loss.HUBER: gtsam.noiseModel.mEstimator.Huber,
-        Loss.CAUCHY: gtsam.noiseModel.mEstimator.Cauchy,
-        Loss.TUKEY: gtsam.noiseModel.mEstimator.Tukey,
-    }
-    est = estimators[lossv].Create(c)
-    return gtsam.noiseModel.Robust.Create(est, base)
-
-
-def anchor_key(m: int) -> int:
-    """GTSAM key of anchor ``m`` (symbol ``a``)."""
-    return int(gtsam.symbol("a", m))
-
-
-def add_anchors(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, anchors: FloatArray) -> None:
-    """Insert the anchors (M, 3) m as variables held fixed by ``NonlinearEqualityPoint3`` constraints."""
-    for m, pos in enumerate(anchors):
-        values.insert(anchor_key(m), pos)
-        graph.add(gtsam.NonlinearEqualityPoint3(anchor_key(m), pos))
 
 
 def solve_cluster_gtsam(

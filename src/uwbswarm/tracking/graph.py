@@ -3,7 +3,7 @@
 Variables: position ``p[n, k]`` and velocity ``v[n, k]`` (``Point3`` each) of UAV k at epoch n. Factors:
 
 * anchor ranges: ``RangeFactor3`` between ``p[n, k]`` and the anchor, a variable pinned by a
-  ``NonlinearEqualityPoint3`` (:mod:`uwbswarm.tracking._factors`);
+  ``NonlinearEqualityPoint3`` (:mod:`uwbswarm.solvers.factors`);
 * inter-UAV ranges: ``RangeFactor3`` between ``p[n, i]`` and ``p[n, j]``;
 * the constant-velocity motion prior between epochs, a 6-D factor on ``(p[n], v[n], p[n+1], v[n+1])`` with
   error ``e = [p[n+1] - p[n] - dt v[n]; v[n+1] - v[n]]`` and covariance ``Q(dt)``
@@ -26,7 +26,7 @@ import numpy.typing as npt
 
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
-from uwbswarm.tracking._factors import add_anchors, anchor_key, range_noise
+from uwbswarm.solvers.factors import add_anchors, anchor_key, range_noise
 from uwbswarm.tracking.models import DEFAULT_Q, STATE_DIM, cv_process_noise
 from uwbswarm.tracking.track import TrackResult, _shapes, rts_smooth, run_ekf
 
