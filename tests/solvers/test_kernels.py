@@ -136,3 +136,33 @@ def test_many_anchors_use_the_chunked_numpy_patterns() -> None:
     res = solve_lls(anchors, r)
     ok = np.isfinite(r).sum(axis=1) >= 5
     np.testing.assert_allclose(res.positions[ok], pts[ok], atol=1e-6)
+
+
+_CONCURRENT = """
+import numpy as np
+from concurrent.futures import ThreadPoolExecutor
+from uwbswarm.solvers import solve
+a = np.array([[0,0,0],[18,0,0],[18,12,0],[0,12,0],[0,0,7.9],[18,0,7.9],[18,12,7.9],[0,12,7.9]], float)
+rng = np.random.default_rng(0)
+r = np.linalg.norm(rng.uniform(1, 7, (4, 2000, 1, 3)) - a, axis=-1)
+one = [solve(a, x).positions for x in r]
+with ThreadPoolExecutor(4) as pool:
+    many = list(pool.map(lambda x: solve(a, x).positions, list(r) * 3))
+assert all(np.array_equal(m, one[i % 4]) for i, m in enumerate(many))
+print("ok")
+"""
+
+
+@pytest.mark.parametrize("layer", ["default", "workqueue"])
+def test_solvers_from_several_threads_at_once(layer: str) -> None:
+    # numba's workqueue layer aborts on concurrent parallel launches unless they are serialised.
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, NUMBA_THREADING_LAYER=layer)
+    out = subprocess.run(
+        [sys.executable, "-c", _CONCURRENT], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "ok"

@@ -22,7 +22,10 @@ cases these loops do not cover (IRLS weight functions); tests/solvers/test_kerne
 
 from __future__ import annotations
 
+import functools
+import importlib
 import math
+import threading
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
@@ -57,12 +60,49 @@ _F = TypeVar("_F", bound=Callable[..., Any])
 Arr = npt.NDArray[Any]
 
 
+def _threadsafe_layer() -> bool:
+    """Whether numba will run parallel loops on a layer that several Python threads may call at once.
+
+    numba takes TBB, then OpenMP, then its own workqueue, which aborts the process when two threads (a
+    Dask threaded sweep, a server) launch parallel loops at the same time; OpenMP needs the system's
+    libgomp.
+    """
+    if str(getattr(numba.config, "THREADING_LAYER", "default")).lower() == "workqueue":
+        return False
+    for layer in ("tbbpool", "omppool"):
+        try:
+            importlib.import_module(f"numba.np.ufunc.{layer}")
+        except (ImportError, OSError):
+            continue
+        return True
+    return False
+
+
+#: Serialises the parallel loops when only the workqueue layer is available (see :func:`_threadsafe_layer`).
+_LAUNCH_LOCK = threading.Lock() if not _threadsafe_layer() else None
+
+
 def _kernel(parallel: bool = False) -> Callable[[_F], _F]:
-    """numba.njit with the options every loop here uses (compiled once, cached on disk)."""
+    """numba.njit with the options every loop here uses (compiled once, cached on disk); a parallel loop
+    takes :data:`_LAUNCH_LOCK` around each call where the threading layer needs it."""
     jit = numba.njit(
         parallel=parallel, nogil=True, cache=True, error_model="numpy", fastmath={"reassoc", "contract"}
     )
-    return cast(Callable[[_F], _F], jit)
+    if not parallel or _LAUNCH_LOCK is None:
+        return cast(Callable[[_F], _F], jit)
+    lock = _LAUNCH_LOCK
+
+    def decorate(fn: _F) -> _F:
+        compiled = jit(fn)
+
+        @functools.wraps(fn)
+        def locked(*args: Any) -> Any:
+            with lock:
+                return compiled(*args)
+
+        return cast(_F, locked)
+
+    return decorate
 
 
 #: Distances below this (m) are floored when dividing by them (a tag sitting exactly on an anchor).
