@@ -240,3 +240,24 @@ def test_dense_small_cluster_path_equals_sparse(monkeypatch: pytest.MonkeyPatch,
     np.testing.assert_allclose(dense.positions, sparse.positions, atol=1e-9)
     np.testing.assert_allclose(dense.covariance, sparse.covariance, rtol=1e-7, atol=1e-12)
     assert dense.iterations == sparse.iterations and dense.converged == sparse.converged
+
+
+def test_small_cluster_components_equal_scipy() -> None:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from uwbswarm.coop.links import _components
+
+    rng = np.random.default_rng(14)
+    for _ in range(50):
+        k = int(rng.integers(1, 40))
+        n_edges = int(rng.integers(0, 2 * k))
+        i, j = rng.integers(0, k, n_edges), rng.integers(0, k, n_edges)
+        n, label = _components(k, i, j)
+        n_ref, ref = connected_components(
+            coo_matrix((np.ones(n_edges), (i, j)), shape=(k, k)), directed=False
+        )
+        assert n == n_ref
+        # Same partition: labels map one-to-one.
+        pairs = set(zip(label.tolist(), ref.tolist(), strict=True))
+        assert len(pairs) == n

@@ -63,19 +63,26 @@ class NormalEquations:
         inverse = np.empty_like(self._order)
         inverse[self._order] = np.arange(self._order.size)
         self.diag_slot = inverse[:n_uav]
+        # Flat bins of the diagonal-block entries (9 per UAV) and gradient entries (3 per UAV) that each
+        # range adds to, anchor ranges then the inter-UAV ranges' i and j ends: one bincount per assembly.
+        ends = np.concatenate([a_uav, i_uav, j_uav])
+        self._bins9 = (ends[:, None] * 9 + np.arange(9)).ravel()
+        self._bins3 = (ends[:, None] * 3 + np.arange(3)).ravel()
 
     def residuals(self, x: FloatArray) -> FloatArray:
         """Normalised residuals (L_a + L_i,) at ``x`` (K, 3) m, anchor ranges first."""
-        da = np.linalg.norm(x[self._a_uav] - self._anchor_pos, axis=1)
-        di = np.linalg.norm(x[self._i_uav] - x[self._j_uav], axis=1)
-        return np.concatenate([(da - self._a_range) / self._a_sigma, (di - self._i_range) / self._i_sigma])
+        da = x[self._a_uav] - self._anchor_pos
+        di = x[self._i_uav] - x[self._j_uav]
+        na = np.sqrt(np.einsum("li,li->l", da, da))
+        ni = np.sqrt(np.einsum("li,li->l", di, di))
+        return np.concatenate([(na - self._a_range) / self._a_sigma, (ni - self._i_range) / self._i_sigma])
 
     def gradients(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Residuals ``u`` (L,) and the Jacobian rows ``ga`` (L_a, 3), ``gi`` (L_i, 3) (1/m) at ``x``."""
         da = x[self._a_uav] - self._anchor_pos
-        na = np.maximum(np.linalg.norm(da, axis=1), _MIN_RANGE_M)
+        na = np.maximum(np.sqrt(np.einsum("li,li->l", da, da)), _MIN_RANGE_M)
         di = x[self._i_uav] - x[self._j_uav]
-        ni = np.maximum(np.linalg.norm(di, axis=1), _MIN_RANGE_M)
+        ni = np.maximum(np.sqrt(np.einsum("li,li->l", di, di)), _MIN_RANGE_M)
         u = np.concatenate([(na - self._a_range) / self._a_sigma, (ni - self._i_range) / self._i_sigma])
         return u, da / (na * self._a_sigma)[:, None], di / (ni * self._i_sigma)[:, None]
 
@@ -88,24 +95,12 @@ class NormalEquations:
         wa, wi = w[:la], w[la:]
         oa = (wa[:, None, None] * ga[:, :, None] * ga[:, None, :]).reshape(la, 9)
         oi = (wi[:, None, None] * gi[:, :, None] * gi[:, None, :]).reshape(gi.shape[0], 9)
-        diag = np.empty((k_count, 9))
-        for c in range(9):
-            diag[:, c] = (
-                np.bincount(self._a_uav, oa[:, c], k_count)
-                + np.bincount(self._i_uav, oi[:, c], k_count)
-                + np.bincount(self._j_uav, oi[:, c], k_count)
-            )
+        diag = np.bincount(self._bins9, np.concatenate([oa, oi, oi]).ravel(), 9 * k_count).reshape(k_count, 9)
         data = np.concatenate([diag, -oi, -oi]).reshape(-1, 3, 3)[self._order]
         ra = (wa * u[:la])[:, None] * ga
         ri = (wi * u[la:])[:, None] * gi
-        grad = np.empty((k_count, 3))
-        for c in range(3):
-            grad[:, c] = (
-                np.bincount(self._a_uav, ra[:, c], k_count)
-                + np.bincount(self._i_uav, ri[:, c], k_count)
-                - np.bincount(self._j_uav, ri[:, c], k_count)
-            )
-        return data, grad.ravel()
+        grad = np.bincount(self._bins3, np.concatenate([ra, ri, -ri]).ravel(), 3 * k_count)
+        return np.asarray(data, dtype=np.float64), np.asarray(grad, dtype=np.float64)
 
     def dense(self, data: FloatArray) -> FloatArray:
         """``H`` as a dense (3K, 3K) array: for small clusters, where building and factorising a sparse

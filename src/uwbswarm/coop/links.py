@@ -233,13 +233,34 @@ def cluster_jacobian(x: FloatArray, links: ClusterLinks) -> tuple[FloatArray, sp
     return u, jac
 
 
+#: Up to this many UAVs the connected components come from label propagation on the edge list, which for
+#: small clusters costs a fraction of building the sparse adjacency matrix scipy's routine needs.
+_SMALL_CLUSTER = 64
+
+
+def _components(k_count: int, i: npt.NDArray[np.int64], j: npt.NDArray[np.int64]) -> tuple[int, IntArray]:
+    """Number of connected components of the graph (K nodes, edges i-j) and each node's component."""
+    if k_count > _SMALL_CLUSTER:
+        adj = sp.coo_matrix((np.ones(i.size), (i, j)), shape=(k_count, k_count)).tocsr()
+        n, label = csgraph.connected_components(adj, directed=False)
+        return int(n), np.asarray(label, dtype=np.int64)
+    root = np.arange(k_count)
+    while True:  # every node takes the smallest root among its neighbours, then pointer jumping
+        low = np.minimum(root[i], root[j])
+        new = root.copy()
+        np.minimum.at(new, i, low)
+        np.minimum.at(new, j, low)
+        new = new[new]
+        if np.array_equal(new, root):
+            break
+        root = new
+    roots, label = np.unique(root, return_inverse=True)
+    return len(roots), np.asarray(label, dtype=np.int64)
+
+
 def observable(links: ClusterLinks) -> npt.NDArray[np.bool_]:
     """UAVs whose inter-range component sees >= 3 distinct anchors in total."""
-    k_count = links.n_uav
-    adj = sp.coo_matrix(
-        (np.ones(links.i_uav.size), (links.i_uav, links.j_uav)), shape=(k_count, k_count)
-    ).tocsr()
-    _n, label = csgraph.connected_components(adj, directed=False)
+    _n, label = _components(links.n_uav, links.i_uav, links.j_uav)
     comp = label[links.a_uav]
     n_ranges = np.bincount(comp, minlength=_n)
     seen = np.zeros((_n, links.anchors.shape[0]), dtype=bool)
