@@ -65,8 +65,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.special import log_ndtr
-from scipy.stats import chi2
+from scipy.special import chdtri, log_ndtr
 
 from uwbswarm.choice import Choice
 from uwbswarm.errors import GeometryError
@@ -119,7 +118,7 @@ DEFAULT_ALPHA = 0.001
 #: data-snooping critical value 3.29^2 (alpha_0 = 0.1 %). Leaving range i out lowers T by about its
 #: normalised residual squared w_i^2 = r_i^2 / (sigma_i^2 (1 - h_ii)), so a range is excluded only if its
 #: w-test rejects at alpha_0 (and its left-out residual looks NLOS).
-EXCLUSION_PENALTY = float(chi2.ppf(1.0 - 1e-3, 1))
+EXCLUSION_PENALTY = float(chdtri(1, 1e-3))
 
 #: A single range is tried as the fault only if its w-test statistic squared exceeds this fraction of the
 #: penalty: the linearised drop of T is w_i^2, so a range with w_i^2 well below the penalty cannot win; the
@@ -129,9 +128,11 @@ PRUNE_FRACTION = 0.5
 
 @functools.lru_cache(maxsize=64)
 def _chi2_table(alpha: float, max_dof: int) -> FloatArray:
-    """``chi2.ppf(1 - alpha, k)`` for k = 0 .. max_dof (k = 0 maps to the k = 1 value)."""
+    """``chi2.ppf(1 - alpha, k)`` for k = 0 .. max_dof (k = 0 maps to the k = 1 value).
+
+    ``scipy.special.chdtri`` is that quantile (and spares importing scipy.stats, ~0.7 s)."""
     k = np.maximum(np.arange(max_dof + 1), 1)
-    return np.asarray(chi2.ppf(1.0 - alpha, k), dtype=np.float64)
+    return np.asarray(chdtri(k, alpha), dtype=np.float64)
 
 
 def _chi2_limit(alpha: float, dof: npt.NDArray[np.int64]) -> FloatArray:
@@ -288,7 +289,7 @@ def _exclude(
     passed = t_full <= _chi2_limit(o.alpha, n - dims)  # whether the best-scored candidate passes the test
     best = t_full.copy()
     consensus = np.full(len(rows), np.inf)
-    c2 = float(chi2.ppf(1.0 - o.alpha, 1))
+    c2 = float(chdtri(1, o.alpha))
     # At most half the redundancy may be excluded, and at least dims + 2 ranges stay (2 test dof).
     kmax = np.minimum((n - dims - 1) // 2, n - dims - 2)
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.stats import chi2
+from scipy.special import chdtri  # the chi-square quantile, without importing scipy.stats
 
 from uwbswarm.errors import ConfigError
 from uwbswarm.tracking.ekf import DEFAULT_GATE_PROB
@@ -103,7 +103,7 @@ class TrackBank:
         self.r = float(sigma_m) ** 2
         self.q = float(accel_psd)
         self.max_gap_s = float(max_gap_s)
-        self.gate = float(chi2.ppf(gate_prob, 1))
+        self.gate = float(chdtri(1, 1.0 - gate_prob))
         self._slot: dict[int, int] = {}
         self._x = np.zeros((0, 6))
         self._p = np.zeros((0, 6, 6))

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.stats import chi2
+from scipy.special import chdtri  # the chi-square quantile, without importing scipy.stats
 
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.tracking.models import DEFAULT_Q, STATE_DIM, cluster_cv
@@ -170,7 +170,7 @@ class ClusterEkf:
         self.q = float(q)
         self.x = x.reshape(-1).copy()
         self.p = pm.copy()
-        self.gate = float(chi2.ppf(gate_prob, 1)) if gate_prob is not None else np.inf
+        self.gate = float(chdtri(1, 1.0 - gate_prob)) if gate_prob is not None else np.inf
         self.robust = robust
         self._pos_idx = [np.arange(STATE_DIM * u, STATE_DIM * u + 3) for u in range(k)]
 
