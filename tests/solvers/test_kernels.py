@@ -166,3 +166,13 @@ def test_solvers_from_several_threads_at_once(layer: str) -> None:
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "ok"
+
+
+@pytest.mark.parametrize("method", ["lls", "anchor-ref", "wls", "closed-form", "gn", "auto", "robust"])
+def test_empty_batches(method: str) -> None:
+    from uwbswarm.solvers import solve
+
+    for lead in ((0,), (0, 5)):
+        res = solve(BOX, np.zeros((*lead, 8)), method)
+        assert res.positions.shape == (*lead, 3) and res.covariance.shape == (*lead, 3, 3)
+        assert res.status.shape == lead and res.residuals.shape == (*lead, 8)

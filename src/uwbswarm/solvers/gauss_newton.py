@@ -255,7 +255,7 @@ def _broadcast_x0(prob: Problem, x0: npt.ArrayLike) -> FloatArray:
 def run_chunked_rows(prob: Problem, fn: Callable[[Problem, slice], FixResult]) -> FixResult:
     """:func:`run_chunked` for functions that also need the rows of the chunk (to slice per-fix inputs)."""
     chunk = compiled_chunk(prob)
-    starts = iter(range(0, prob.b, chunk))
+    starts = iter(range(0, max(prob.b, 1), chunk))  # an empty batch is one (empty) chunk
 
     def call(sub: Problem) -> FixResult:
         i = next(starts)
