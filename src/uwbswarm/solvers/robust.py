@@ -318,20 +318,24 @@ def _exclude(
         s = cost + k * o.penalty
         if o.nlos_prior:
             s = s + _left_out_cost(res_all, prob.sigma[fix], vsel[pi] & drop[ci])
-        first = group_min(s, pi)
-        f = pending[pi[first]]
-        take = s[first] < best[f]
-        best[f[take]] = s[first][take]
-        passed[f[take]] = ok[first[take]]
-        best_x[f[take]] = x[first[take]]
-        best_used[f[take]] = cand_valid[first[take]]
+
+        def keep_lowest(
+            values: FloatArray, low: FloatArray, out_x: FloatArray, out_used: npt.NDArray[np.bool_]
+        ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+            """Per fix, its lowest-valued candidate replaces the kept one if lower still; returns the fixes
+            replaced and their candidates."""
+            first = group_min(values, pi)
+            f = pending[pi[first]]
+            take = values[first] < low[f]
+            low[f[take]] = values[first][take]
+            out_x[f[take]] = x[first[take]]
+            out_used[f[take]] = cand_valid[first[take]]
+            return f[take], first[take]
+
+        replaced, chosen = keep_lowest(s, best, best_x, best_used)
+        passed[replaced] = ok[chosen]
         score = np.where(np.isfinite(cost), _msac_score(res_all, prob.sigma[fix], c2, o.asymmetric), np.inf)
-        first = group_min(score, pi)
-        f = pending[pi[first]]
-        take = score[first] < consensus[f]
-        consensus[f[take]] = score[first][take]
-        cons_x[f[take]] = x[first[take]]
-        cons_used[f[take]] = cand_valid[first[take]]
+        keep_lowest(score, consensus, cons_x, cons_used)
 
     for k in range(1, int(kmax.max(initial=0)) + 1):
         pending = np.flatnonzero((kmax >= k) & ((best > k * o.penalty) | ~passed))
