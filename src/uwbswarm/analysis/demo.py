@@ -71,6 +71,23 @@ def _no_progress(items: Iterable[T], desc: str, total: int | None = None) -> Ite
     yield from items
 
 
+def _counter(bar: Progress, desc: str) -> Callable[[int, int], None]:
+    """A ``progress(done, total)`` callback (the io convention) that advances ``bar`` over ``total`` steps."""
+    state: dict[str, Any] = {"seen": 0, "steps": None}
+
+    def update(done: int, total: int) -> None:
+        if state["steps"] is None:
+            state["steps"] = iter(bar(range(total), desc, total))
+        for _ in range(done - state["seen"]):
+            next(state["steps"], None)
+        state["seen"] = done
+        if done >= total:
+            for _ in state["steps"]:  # finish (and close) the bar
+                pass
+
+    return update
+
+
 @dataclass(frozen=True, slots=True)
 class DemoResult:
     """What :func:`run_demo` produced.
@@ -245,11 +262,11 @@ def _zhang_stage(
         root = Path(tmp) / "Data_set"
         t0 = time.perf_counter()
         say(f"writing the synthetic Data_set ({'quick' if quick else 'full'}) to a temporary folder")
-        written = write_synthetic_dataset(root, campaign)
+        written = write_synthetic_dataset(root, campaign, progress=_counter(bar, "writing Data_set"))
         timings["zhang write"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         say("reading it back with the dataset reader")
-        ds = read_dataset(root)
+        ds = read_dataset(root, progress=_counter(bar, "reading Data_set"))
         frames, mismatches = check_raw_frames(ds)
         truth, inter = _truth_arrays(root, ds)
         timings["zhang read"] = time.perf_counter() - t0

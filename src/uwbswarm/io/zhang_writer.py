@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 from collections import Counter
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -95,6 +96,7 @@ def write_dataset(
     cumulative_hex: bool = True,
     static: bool = True,
     workers: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> tuple[Path, ...]:
     """Write ``dataset`` under ``root`` (the new ``Data_set/`` folder; created if needed).
 
@@ -110,6 +112,9 @@ def write_dataset(
         Also write the static ranging captures.
     workers : int, optional
         Threads writing files (default up to 4).
+    progress : callable, optional
+        ``progress(files_done, files_total)``, called from the calling thread as files are written (the
+        convention of :func:`uwbswarm.io.read_dataset`).
 
     Returns
     -------
@@ -135,5 +140,10 @@ def write_dataset(
     if dup:
         raise DatasetError(f"{root}: two objects would write the same file {dup[0]}")
     n = max(1, min(4, os.cpu_count() or 1)) if workers is None else max(1, workers)
+    written: list[Path] = []
     with ThreadPoolExecutor(n) as pool:
-        return tuple(pool.map(lambda job: save_mat(root / job[0], job[1]), jobs))
+        for path in pool.map(lambda job: save_mat(root / job[0], job[1]), jobs):
+            written.append(path)
+            if progress is not None and (len(written) % 64 == 0 or len(written) == len(jobs)):
+                progress(len(written), len(jobs))
+    return tuple(written)

@@ -23,7 +23,7 @@ as tidy CSV tables (columns ``epoch`` = point, ``tag_id`` = UAV, ``channel``, ..
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -494,6 +494,7 @@ def write_synthetic_dataset(
     *,
     seed: int | None = 0,
     quick: bool = False,
+    progress: Callable[[int, int], None] | None = None,
 ) -> SyntheticDataset:
     """Simulate (unless given) and write a campaign in the Zhang layout, plus ``Synthetic_truth/`` tables.
 
@@ -505,10 +506,12 @@ def write_synthetic_dataset(
         Default ``simulate_zhang_campaign(seed, quick=quick)``.
     seed : int, optional
     quick : bool
+    progress : callable, optional
+        ``progress(files_done, files_total)`` while the ``Data_set/`` files are written.
     """
     root = Path(root)
     camp = campaign if campaign is not None else simulate_zhang_campaign(seed, quick=quick)
-    files = list(write_dataset(root, campaign_to_dataset(camp)))
+    files = list(write_dataset(root, campaign_to_dataset(camp), progress=progress))
     extra = root / "Synthetic_truth"
     for sf in camp.flights:
         files.append(sf.truth_table().write(extra / f"{sf.flight.folder}_truth.csv"))
