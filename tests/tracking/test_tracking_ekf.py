@@ -249,3 +249,20 @@ def test_bad_inputs_raise(kwargs: dict[str, object], error: type[Exception], mat
     args.update(kwargs)
     with pytest.raises(error, match=match):
         run_ekf(**args)  # type: ignore[arg-type]
+
+
+def test_a_lost_track_restarts_from_the_epoch_fix_and_the_smoother_keeps_the_segments_apart() -> None:
+    from uwbswarm.tracking.track import rts_smooth, run_ekf
+
+    rng = np.random.default_rng(21)
+    t = np.arange(40.0)
+    truth = np.where((t < 20)[:, None], [[4.0, 4.0, 2.0]], [[14.0, 8.0, 5.0]])  # a 11 m jump at t = 20
+    r = ranges_to(BOX, truth[:, None, :], rng, 0.05)
+    kept = run_ekf(BOX, r, t, sigma=0.05, q=0.01, x0=truth[:1])
+    lost = run_ekf(BOX, r, t, sigma=0.05, q=0.01, x0=truth[:1], restart=False)
+    assert kept.restarts is not None and kept.restarts[20, 0] and kept.restarts.sum() == 1
+    err_kept = np.linalg.norm(kept.x_filt[:, :3] - truth, axis=1)
+    err_lost = np.linalg.norm(lost.x_filt[:, :3] - truth, axis=1)
+    assert err_kept[20:].max() < 0.3 and err_lost[25:].min() > 1.0  # without a restart every range is gated
+    smooth = rts_smooth(kept).positions[:, 0]
+    np.testing.assert_array_less(np.linalg.norm(smooth - truth, axis=1), 0.3)  # nothing leaks across t = 20

@@ -205,6 +205,16 @@ class ClusterEkf:
         self.p = self.p - np.outer(gain, pht)  # P <- P - K S K^T  (K S = P H^T)
         return RangeUpdate(nu, s0, nis, True, w)
 
+    def restart(self, k: int, position: FloatArray, covariance: FloatArray, velocity_sigma: float) -> None:
+        """Start UAV ``k`` afresh at ``position`` (3,) m with that (3, 3) m² covariance and zero velocity of
+        standard deviation ``velocity_sigma`` m/s, uncorrelated with the other UAVs (a diverged track)."""
+        block = np.arange(STATE_DIM * k, STATE_DIM * (k + 1))
+        self.x[block] = np.concatenate([np.asarray(position, dtype=np.float64), np.zeros(3)])
+        self.p[block, :] = 0.0
+        self.p[:, block] = 0.0
+        self.p[np.ix_(block[:3], block[:3])] = covariance
+        self.p[block[3:], block[3:]] = velocity_sigma**2
+
     def update_anchor(self, k: int, m: int, z: float, sigma: float) -> RangeUpdate:
         """Use the range ``z`` (m) from UAV ``k`` to anchor ``m`` with standard deviation ``sigma`` (m)."""
         idx = self._pos_idx[k]

@@ -82,6 +82,9 @@ class EkfHistory:
         ``F`` from epoch n-1 to n (identity at n = 0).
     nis_anchor, accepted_anchor, nis_inter, accepted_inter
         As in :class:`TrackResult`.
+    restarts : (N, K) bool, optional
+        UAVs whose track was restarted from a per-epoch fix at that epoch (see :func:`run_ekf`); the
+        smoother passes no information back across a restart.
     """
 
     times: FloatArray
@@ -94,6 +97,11 @@ class EkfHistory:
     accepted_anchor: BoolArray
     nis_inter: FloatArray
     accepted_inter: BoolArray
+    restarts: BoolArray | None = None
+
+
+#: Initial velocity standard deviation of a restarted track, m/s (the UAV may be moving).
+RESTART_VELOCITY_SIGMA = 2.0
 
 
 def _shapes(
@@ -177,6 +185,7 @@ def run_ekf(
     robust: bool = False,
     x0: npt.ArrayLike | None = None,
     p0: npt.ArrayLike | None = None,
+    restart: bool = True,
 ) -> EkfHistory:
     """Run the cluster EKF over all epochs.
 
@@ -198,6 +207,12 @@ def run_ekf(
     x0 : (K, 6) or (K, 3) float, optional
         Initial state (velocity 0 if only positions); default :func:`initial_state`.
     p0 : (K, 6, 6) or (6K, 6K) float, optional
+    restart : bool
+        Restart a UAV's track from the robust per-epoch fix of its ranges (:func:`uwbswarm.solvers.solve`,
+        with that fix's covariance) at an epoch where it has at least 4 anchor ranges and the gate rejects
+        every one: under a correct track each range passes the gate with probability ``gate_prob``, so
+        this happens with probability below ``(1 - gate_prob)^4`` (1e-12 at the default), while a track
+        that lost a UAV (a jump between waypoints, a long outage) never recovers without it.
 
     Returns
     -------
@@ -224,6 +239,7 @@ def run_ekf(
     acc_a = np.zeros((n, k, m), dtype=bool)
     nis_i = np.full((n, k, k), np.nan)
     acc_i = np.zeros((n, k, k), dtype=bool)
+    restarts = np.zeros((n, k), dtype=bool)
     if qq is not None:
         upper = np.triu(np.ones((k, k), dtype=bool), 1)
         qq = np.where(upper & np.isfinite(qq), qq, np.where(upper, np.swapaxes(qq, 1, 2), np.nan))
@@ -233,15 +249,24 @@ def run_ekf(
         else:
             fs[e], _qm = ekf.predict(float(t[e] - t[e - 1]))
         xp[e], pp[e] = ekf.x, ekf.p
-        for u, j in zip(*np.nonzero(np.isfinite(r[e]) & (r[e] > 0)), strict=True):
+        present = np.isfinite(r[e]) & (r[e] > 0)
+        for u, j in zip(*np.nonzero(present), strict=True):
             res = ekf.update_anchor(int(u), int(j), float(r[e, u, j]), float(s[e, u, j]))
             nis_a[e, u, j], acc_a[e, u, j] = res.nis, res.accepted
+        if restart and gate_prob is not None:
+            lost = np.flatnonzero((present.sum(axis=1) >= 4) & ~acc_a[e].any(axis=1))
+            if len(lost):
+                fix = solve(a, r[e, lost], sigma=s[e, lost])
+                for row, u in enumerate(lost.tolist()):
+                    if fix.ok[row]:
+                        ekf.restart(u, fix.positions[row], fix.covariance[row], RESTART_VELOCITY_SIGMA)
+                        restarts[e, u] = True
         if qq is not None:
             for i, j in zip(*np.nonzero(np.isfinite(qq[e]) & (qq[e] > 0)), strict=True):
                 res = ekf.update_inter(int(i), int(j), float(qq[e, i, j]), sigma_inter)
                 nis_i[e, i, j], acc_i[e, i, j] = res.nis, res.accepted
         xf[e], pf[e] = ekf.x, ekf.p
-    return EkfHistory(t, xp, pp, xf, pf, fs, nis_a, acc_a, nis_i, acc_i)
+    return EkfHistory(t, xp, pp, xf, pf, fs, nis_a, acc_a, nis_i, acc_i, restarts)
 
 
 def _to_result(h: EkfHistory, x: FloatArray, p: FloatArray, method: str) -> TrackResult:
@@ -271,6 +296,13 @@ def rts_smooth(history: EkfHistory) -> TrackResult:
         f = history.transitions[e + 1]
         # C = P_f F^T P_pred^-1, computed as a solve: C^T = P_pred^-1 F P_f (both P symmetric)
         c = np.linalg.solve(history.p_pred[e + 1], f @ history.p_filt[e]).T
+        if history.restarts is not None and history.restarts[e + 1].any():
+            # A UAV restarted at e + 1 starts a new track: its later estimates say nothing about epoch e.
+            cut = (
+                np.flatnonzero(history.restarts[e + 1])[:, None] * STATE_DIM + np.arange(STATE_DIM)
+            ).ravel()
+            c[cut, :] = 0.0
+            c[:, cut] = 0.0
         xs[e] = history.x_filt[e] + c @ (xs[e + 1] - history.x_pred[e + 1])  # x_n|N
         ps[e] = history.p_filt[e] + c @ (ps[e + 1] - history.p_pred[e + 1]) @ c.T  # P_n|N
         ps[e] = 0.5 * (ps[e] + ps[e].T)
