@@ -24,6 +24,7 @@ distances are the next iteration's linearisation point.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import numpy.typing as npt
@@ -140,18 +141,7 @@ def lm_iterate(
         return x, iters, conv
     xa, wa, da = x[act], w[act], np.nan_to_num(prob.d[act])
     lam = np.full(len(act), LAMBDA_START)
-    sub = Problem(
-        prob.anchors,
-        prob.origin,
-        prob.lead,
-        da,
-        prob.valid[act],
-        prob.sigma[act],
-        dims,
-        prob.height,
-        prob.a,
-        prob.offset,
-    )
+    sub = replace(prob.rows(act), d=da)  # missing ranges as 0 (their weight is 0)
     dist = model_distances(sub, xa)
     if weight_fn is not None:
         wa = weight_fn(np.where(wa > 0.0, da - dist, 0.0), np.nan_to_num(sub.sigma, nan=1.0)) * (wa > 0.0)
@@ -202,18 +192,7 @@ def lm_iterate(
                 dist[keep],
                 cost[keep],
             )
-            sub = Problem(
-                prob.anchors,
-                prob.origin,
-                prob.lead,
-                da,
-                prob.valid[act],
-                prob.sigma[act],
-                dims,
-                prob.height,
-                prob.a,
-                prob.offset,
-            )
+            sub = replace(prob.rows(act), d=da)
     return x, iters, conv
 
 
