@@ -116,3 +116,23 @@ def test_bad_penalty(penalty: float) -> None:
 def test_bad_alpha() -> None:
     with pytest.raises(GeometryError, match="alpha"):
         solve_robust(BOX, np.ones((2, 8)), alpha=0.0)
+
+
+def test_many_anchors_greedy_exclusion() -> None:
+    # M > 10 takes the greedy search: on clean data it must keep Gauss-Newton's accuracy (a drop is taken
+    # only when it lowers the score), and with one biased anchor it must still find it.
+    rng = np.random.default_rng(40)
+    anchors = rng.uniform(-10, 10, (12, 3))
+    pts = rng.uniform(-4, 4, (N_FIXES, 3))
+    clean = ranges_to(anchors, pts) + rng.normal(0, SIGMA_M, (N_FIXES, 12))
+    gn = solve_gauss_newton(anchors, clean, SIGMA_M)
+    auto = solve_robust(anchors, clean, SIGMA_M)
+    assert _rmse(auto.positions, pts) <= (1 + CLEAN_LOSS) * _rmse(gn.positions, pts)
+    assert (auto.n_used == 12).mean() > 0.95
+    faulty = np.zeros(clean.shape, dtype=bool)
+    faulty[np.arange(N_FIXES), rng.integers(0, 12, N_FIXES)] = True
+    biased = clean + faulty * rng.uniform(0.5, 1.5, clean.shape)
+    res = solve_robust(anchors, biased, SIGMA_M)
+    bound = np.sqrt(np.mean(crlb(anchors, pts, np.where(faulty, np.nan, SIGMA_M)).peb ** 2))
+    assert _rmse(res.positions, pts) < K1_RATIO * bound
+    assert (~res.used[faulty]).mean() > 0.8 and (~res.used[~faulty]).mean() < 0.05

@@ -281,7 +281,7 @@ def _exclude(
     """
     dims, m = prob.dims, prob.m
     if m > 10:
-        return _exclude_greedy(prob, rows, x_full, o.alpha, o.nlos_prior or o.asymmetric, o.max_iter, o.tol)
+        return _exclude_greedy(prob, rows, x_full, t_full, o)
     valid = prob.valid[rows]
     n = row_counts(valid)
     best_x, cons_x = x_full.copy(), x_full.copy()
@@ -354,35 +354,45 @@ def _exclude(
 
 
 def _exclude_greedy(
-    prob: Problem,
-    rows: npt.NDArray[np.int64],
-    x_full: FloatArray,
-    alpha: float,
-    asymmetric: bool,
-    max_iter: int,
-    tol: float,
+    prob: Problem, rows: npt.NDArray[np.int64], x_full: FloatArray, t_full: FloatArray, o: _Options
 ) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
-    """M > 10: drop the range with the worst (positive, if asymmetric) residual and re-solve, repeatedly."""
-    dims, m = prob.dims, prob.m
-    used = prob.valid[rows].copy()
-    out_x = x_full.copy()
-    passed = np.zeros(len(rows), dtype=bool)
+    """M > 10: the subset search of :func:`_exclude`, greedily: at level k the range with the worst
+    (positive, with nlos_prior or asymmetric) normalised residual of the current choice is left out, and the
+    smaller set replaces the choice only if it scores lower (the same ``S`` as the exhaustive search); a fix
+    goes on to level k + 1 only after an improvement, while its score exceeds ``(k + 1) * penalty`` or it
+    fails the chi-square test. Same limits on k as there."""
+    dims = prob.dims
+    valid = prob.valid[rows]
+    n = row_counts(valid)
+    kmax = np.minimum((n - dims - 1) // 2, n - dims - 2)
+    used, out_x, score = valid.copy(), x_full.copy(), t_full.copy()
+    passed = t_full <= _chi2_limit(o.alpha, n - dims)
+    one_sided = o.nlos_prior or o.asymmetric
     pending = np.arange(len(rows))
-    for _ in range(m - dims - 2):
-        pending = pending[used[pending].sum(axis=1) > dims + 2]
+    for k in range(1, int(kmax.max(initial=0)) + 1):
+        pending = pending[(kmax[pending] >= k) & ((score[pending] > k * o.penalty) | ~passed[pending])]
         if len(pending) == 0:
             break
-        sub = _sub(prob, rows[pending], used[pending])
-        r = np.where(used[pending], sub.d - model_distances(sub, np.nan_to_num(out_x[pending])), np.nan)
-        r = r / sub.sigma
-        worst = np.nanargmax(r if asymmetric else np.abs(r), axis=1)
-        used[pending, worst] = False
-        sub = _sub(prob, rows[pending], used[pending])
-        x, cost = _gn_cost(sub, out_x[pending], max_iter, tol)
-        ok = cost <= _chi2_limit(alpha, used[pending].sum(axis=1) - dims)
-        out_x[pending] = x
-        passed[pending] = ok
-        pending = pending[~ok]
+        fix = rows[pending]
+        sub = _sub(prob, fix, used[pending])
+        z = (
+            np.where(used[pending], sub.d - model_distances(sub, np.nan_to_num(out_x[pending])), np.nan)
+            / sub.sigma
+        )
+        worst = np.nanargmax(z if one_sided else np.abs(z), axis=1)
+        trial = used[pending].copy()
+        trial[np.arange(len(pending)), worst] = False
+        sub = _sub(prob, fix, trial)
+        x, cost = _gn_cost(sub, out_x[pending], o.max_iter, o.tol)
+        s = cost + k * o.penalty
+        if o.nlos_prior:
+            res_all = np.where(valid[pending], prob.d[fix] - model_distances(sub, np.nan_to_num(x)), np.nan)
+            s = s + _left_out_cost(res_all, prob.sigma[fix], valid[pending] & ~trial)
+        better = s < score[pending]
+        take = pending[better]
+        used[take], out_x[take], score[take] = trial[better], x[better], s[better]
+        passed[take] = cost[better] <= _chi2_limit(o.alpha, row_counts(trial[better]) - dims)
+        pending = take
     return out_x, used, passed
 
 
