@@ -78,14 +78,24 @@ def efficiency(rng: np.random.Generator, n: int) -> None:
 def nlos(rng: np.random.Generator, n: int) -> None:
     print("\n2. NLOS (sigma 0.1 m; bias U(0.3, 1.5) m on k random anchors per fix)")
     print("   targets: k=1 auto <= 1.2x LOS-subset CRLB; k=2 <= 2x; k=0 auto/GN - 1 <= 3 %")
+    print(
+        "   (M = 12: the outdoor box plus 4 mid-wall anchors at half height, where the exclusion is greedy)"
+    )
     sigma = DEFAULT_SIGMA
-    for name, size in (("outdoor", OUTDOOR), ("indoor", INDOOR)):
-        anchors = box_anchors(size)
+    x, y, z = OUTDOOR
+    walls = np.array([[x / 2, 0, z / 2], [x, y / 2, z / 2], [x / 2, y, z / 2], [0, y / 2, z / 2]])
+    scenes = (
+        ("outdoor", box_anchors(OUTDOOR), OUTDOOR),
+        ("indoor", box_anchors(INDOOR), INDOOR),
+        ("M = 12", np.concatenate([box_anchors(OUTDOOR), walls]), OUTDOOR),
+    )
+    for name, anchors, size in scenes:
+        m = len(anchors)
         for k in (0, 1, 2):
             pts = rng.uniform(0, size, (n, 3))
-            r = np.linalg.norm(pts[:, None] - anchors, axis=2) + rng.normal(0, sigma, (n, 8))
-            bad = np.argsort(rng.random((n, 8)), axis=1)[:, :k]
-            los = np.full((n, 8), sigma)
+            r = np.linalg.norm(pts[:, None] - anchors, axis=2) + rng.normal(0, sigma, (n, m))
+            bad = np.argsort(rng.random((n, m)), axis=1)[:, :k]
+            los = np.full((n, m), sigma)
             for j in range(k):
                 r[np.arange(n), bad[:, j]] += rng.uniform(0.3, 1.5, n)
                 los[np.arange(n), bad[:, j]] = np.nan
