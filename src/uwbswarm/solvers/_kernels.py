@@ -46,6 +46,7 @@ __all__ = [
     "leverage_kernel",
     "linear_map_kernel",
     "lm_kernel",
+    "lookup_kernel",
     "masked_copy_kernel",
     "model_distances_kernel",
     "outer_products",
@@ -428,14 +429,23 @@ def linear_map_kernel(
 
 
 @_kernel(parallel=True)
-def pattern_codes_kernel(valid: Arr, codes: Arr) -> None:
-    """codes (B,) = sum_i valid[b, i] 2^i (M <= 62)."""
+def pattern_codes_kernel(valid: Arr, codes: Arr, seen: Arr) -> None:
+    """codes (B,) = sum_i valid[b, i] 2^i (M <= 20), and seen[code] = True for every code present
+    (threads may set one flag at once: they all write True)."""
     for b in numba.prange(valid.shape[0]):
         c = 0
         for i in range(valid.shape[1]):
             if valid[b, i]:
                 c |= 1 << i
         codes[b] = c
+        seen[c] = True
+
+
+@_kernel(parallel=True)
+def lookup_kernel(table: Arr, keys: Arr, out: Arr) -> None:
+    """out = table[keys] (a parallel gather)."""
+    for b in numba.prange(keys.shape[0]):
+        out[b] = table[keys[b]]
 
 
 @_kernel(parallel=True)

@@ -33,7 +33,12 @@ import numpy.typing as npt
 
 from uwbswarm.geometry import AnchorFrame, SigmaLike, anchor_frame
 from uwbswarm.geometry.linalg import FloatArray
-from uwbswarm.solvers._kernels import linear_map_kernel, outer_products, pattern_codes_kernel
+from uwbswarm.solvers._kernels import (
+    linear_map_kernel,
+    lookup_kernel,
+    outer_products,
+    pattern_codes_kernel,
+)
 from uwbswarm.solvers.result import (
     ILL_CONDITIONED_LIMIT,
     FixResult,
@@ -73,12 +78,15 @@ def mask_patterns(valid: npt.NDArray[np.bool_]) -> tuple[npt.NDArray[np.bool_], 
         return np.ones((1, m), dtype=bool), np.zeros(b, dtype=np.int64)
     if m <= 20:
         codes = np.empty(b, dtype=np.int64)
-        pattern_codes_kernel(valid, codes)
-        present = np.flatnonzero(np.bincount(codes, minlength=1 << m))
+        seen = np.zeros(1 << m, dtype=bool)
+        pattern_codes_kernel(valid, codes, seen)
+        present = np.flatnonzero(seen)
         lut = np.full(1 << m, -1, dtype=np.int64)
         lut[present] = np.arange(len(present))
         pats = ((present[:, None] >> np.arange(m)) & 1).astype(bool)
-        return pats, lut[codes]
+        inverse = np.empty(b, dtype=np.int64)
+        lookup_kernel(lut, codes, inverse)
+        return pats, inverse
     pats, inverse = np.unique(valid, axis=0, return_inverse=True)
     return pats, inverse.reshape(-1).astype(np.int64)
 
@@ -117,9 +125,10 @@ def _unweighted(prob: Problem, anchor_ref: bool, method: str) -> FixResult:
     if (maps.status == FixStatus.OK).all():  # every fix is the linear map of its ranges: one pass
         pattern = maps.inverse
         judged = np.where(maps.cond <= ILL_CONDITIONED_LIMIT, maps.status, int(FixStatus.ILL_CONDITIONED))
-        return finish_linear(
-            prob, (maps.lw, maps.qw, maps.lo, pattern), judged[pattern], maps.cond[pattern], method
-        )
+        status, cond = np.empty(prob.b, dtype=np.int64), np.empty(prob.b)
+        lookup_kernel(judged, pattern, status)
+        lookup_kernel(maps.cond, pattern, cond)
+        return finish_linear(prob, (maps.lw, maps.qw, maps.lo, pattern), status, cond, method)
     x, status, cov, cond = _unweighted_core(prob, anchor_ref, with_covariance=True, maps=maps)
     bad = (status == FixStatus.TOO_FEW_RANGES) | (status == FixStatus.SINGULAR)
     used = prob.valid & ~bad[:, None] if bad.any() else prob.valid
