@@ -266,3 +266,11 @@ def test_a_lost_track_restarts_from_the_epoch_fix_and_the_smoother_keeps_the_seg
     assert err_kept[20:].max() < 0.3 and err_lost[25:].min() > 1.0  # without a restart every range is gated
     smooth = rts_smooth(kept).positions[:, 0]
     np.testing.assert_array_less(np.linalg.norm(smooth - truth, axis=1), 0.3)  # nothing leaks across t = 20
+    # The public wrappers pass the option through.
+    np.testing.assert_allclose(track_rts(BOX, r, t, sigma=0.05, q=0.01, x0=truth[:1]).positions[:, 0], smooth)
+    assert (
+        np.linalg.norm(
+            track_ekf(BOX, r, t, sigma=0.05, q=0.01, x0=truth[:1], restart=False).positions[-1, 0] - truth[-1]
+        )
+        > 1.0
+    )

@@ -322,6 +322,7 @@ def track_ekf(
     robust: bool = False,
     x0: npt.ArrayLike | None = None,
     p0: npt.ArrayLike | None = None,
+    restart: bool = True,
 ) -> TrackResult:
     """Filtered track (EKF); parameters as :func:`run_ekf`. Positions, velocities (N, K, 3)."""
     h = run_ekf(
@@ -336,6 +337,7 @@ def track_ekf(
         robust=robust,
         x0=x0,
         p0=p0,
+        restart=restart,
     )
     return _to_result(h, h.x_filt, h.p_filt, "ekf")
 
@@ -353,6 +355,7 @@ def track_rts(
     robust: bool = False,
     x0: npt.ArrayLike | None = None,
     p0: npt.ArrayLike | None = None,
+    restart: bool = True,
 ) -> TrackResult:
     """Smoothed track (EKF + RTS); parameters as :func:`run_ekf`. Positions, velocities (N, K, 3)."""
     return rts_smooth(
@@ -368,5 +371,6 @@ def track_rts(
             robust=robust,
             x0=x0,
             p0=p0,
+            restart=restart,
         )
     )
