@@ -17,7 +17,11 @@ Run: ``.venv/bin/python benchmarks/bench_solvers_accuracy.py [--n 20000] [--seed
    any per-fix method: the share of the default's squared error common to the four channels (which the
    static tests show to have biases 0.3 m apart), the mean z error per channel, how often >= 5 of the 8
    ranges agree within 0.15 m with the fix and with the plan, and the error of one robust fix from all 32
-   ranges of a point (4 channels).
+   ranges of a point (4 channels). Last, a test of the stated geometry that does not use the plan: the
+   heights of the four floor anchors are fitted jointly with one position per point and UAV to all 840
+   fixes' ranges (robust soft-L1 least squares, 634 unknowns); then the default and both baselines are run
+   again with those anchors. If the error against the plan drops for every method alike, it comes from the
+   scene (anchors or flown points not as stated), not from the per-fix solver.
 
 No constant is tuned to the real data: the default sigma (0.1 m) is the LinkTrack ranging accuracy and the
 value Xianjia et al. simulate; the exclusion penalty (Baarda's 3.29^2 = 10.83), the test level (0.1 %,
@@ -38,6 +42,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny per-fix matrices: BLA
 
 import numpy as np
 import scipy.io
+import scipy.sparse
 from scipy.optimize import least_squares
 
 from uwbswarm.geometry import crlb
@@ -230,6 +235,50 @@ def plan_diagnostics(anchors: np.ndarray, ranges: np.ndarray, plan: np.ndarray, 
     )
 
 
+def fit_floor_heights(anchors: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+    """Anchors with the heights of A1..A4 (z = 0 in Anchors.mat) fitted to the ranges, plan not used.
+
+    ranges (30, 4, 7, 8), 0 = missing. Unknowns: one position per point and UAV (the four channels share
+    it) and the four floor heights; soft-L1 loss at 0.1 m. The ceiling anchors fix the frame.
+    """
+    n_pos = ranges.shape[0] * ranges.shape[2]
+    pos_of_fix = np.broadcast_to(
+        np.arange(n_pos).reshape(ranges.shape[0], 1, ranges.shape[2]), ranges.shape[:-1]
+    ).reshape(-1)
+    flat = ranges.reshape(-1, anchors.shape[0])
+    fi, ai = np.nonzero(flat > 0)
+    meas, pi = flat[fi, ai], pos_of_fix[fi]
+    floor = ai < 4
+
+    def scene(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        moved = anchors.copy()
+        moved[:4, 2] += theta[3 * n_pos :]
+        return theta[: 3 * n_pos].reshape(n_pos, 3), moved
+
+    def residuals(theta: np.ndarray) -> np.ndarray:
+        x, a = scene(theta)
+        return np.asarray(meas - np.linalg.norm(x[pi] - a[ai], axis=1))
+
+    rows = np.arange(len(meas))
+    sparsity = scipy.sparse.coo_matrix(
+        (
+            np.ones(3 * len(rows) + int(floor.sum())),
+            (
+                np.r_[np.repeat(rows, 3), rows[floor]],
+                np.r_[(3 * pi[:, None] + np.arange(3)).ravel(), 3 * n_pos + ai[floor]],
+            ),
+        ),
+        shape=(len(meas), 3 * n_pos + 4),
+    )
+    pooled = solve(
+        np.tile(anchors, (ranges.shape[1], 1)), ranges.transpose(0, 2, 1, 3).reshape(n_pos, -1), "auto"
+    ).positions
+    fit = least_squares(
+        residuals, np.r_[pooled.ravel(), np.zeros(4)], loss="soft_l1", f_scale=0.1, jac_sparsity=sparsity
+    )
+    return scene(fit.x)[1]
+
+
 def real_data(baselines: bool = True) -> None:
     print("\n3. Real data: Zhang outdoor flights, one fix per point x channel x UAV (840 per flight)")
     root = shared_root()
@@ -288,6 +337,24 @@ def real_data(baselines: bool = True) -> None:
         print(
             f"   default / best off-the-shelf = {ours / base:.3f} "
             f"(target <= 0.90: {'met' if ours <= 0.9 * base else 'NOT met'})"
+        )
+        moved = fit_floor_heights(anchors, ranges)
+        x0 = solve(moved, flat, "lls").positions
+        again = {
+            "auto (default)": solve(moved, flat, "auto").positions,
+            "scipy soft_l1": scipy_soft_l1(moved, flat, x0),
+        }
+        g = gtsam_huber(moved, flat, x0)
+        if g is not None:
+            again["GTSAM Huber"] = g
+        print(
+            "   floor anchors A1..A4 fitted to the ranges (plan not used) at z = "
+            f"{np.array2string(moved[:4, 2], precision=2)} m; then: "
+            + ", ".join(
+                f"{k} {np.nanmean(np.linalg.norm(v - truth, axis=1)) / np.sqrt(3.0):.3f}"
+                for k, v in again.items()
+            )
+            + " m"
         )
 
 
