@@ -8,6 +8,8 @@ Run: ``.venv/bin/python benchmarks/bench_solvers_accuracy.py [--n 20000] [--seed
 2. NLOS: one (two) random anchors per fix get a positive bias U(0.3, 1.5) m. Target: robust default RMSE
    <= 1.2x (2x) the CRLB of the LOS subset; on clean data the default loses <= 3 % RMSE against GN. The
    default without its one-sided NLOS prior (``nlos_prior=False``) is printed for comparison.
+2b. (not with --quick) Fault rates like the flights' (a sixth and a third of the ranges wrong, NLOS or
+   stale): where the default's lead over soft-L1 ends.
 3. Real data (shared Zhang copy, outdoor straight and climb): per flight and method the authors' metric
    sqrt(|p_hat - p|^2 / 3) against the planned points (Flying_path) and the 3-D error, one fix per point,
    channel and UAV (840 per flight), next to the authors' stored LS fixes (mean 1.881 m / 1.153 m) and two
@@ -120,6 +122,32 @@ def nlos(rng: np.random.Generator, n: int) -> None:
                 f"robust(huber) {huber:.4f}  auto w/o NLOS prior {free:.4f} m  {verdict}  "
                 f"[{n / dt:,.0f} fixes/s]"
             )
+
+
+def contaminated(rng: np.random.Generator, n: int = 2000) -> None:
+    """Where the default's lead over soft-L1 ends: fault rates like the Zhang flights' (section 3)."""
+    print("\n2b. Heavy contamination, outdoor box, sigma 0.1 m, authors' metric mean sqrt(|e|^2 / 3)")
+    print("   each range independently NLOS (+U(0.3, 3) m) or stale (the range of a point 1-3 m away)")
+    anchors = box_anchors(OUTDOOR)
+    for p_nlos, p_stale in ((0.075, 0.10), (0.15, 0.20)):
+        pts = rng.uniform(0, OUTDOOR, (n, 3))
+        step = rng.normal(size=(n, 3))
+        step *= rng.uniform(1.0, 3.0, (n, 1)) / np.linalg.norm(step, axis=1, keepdims=True)
+        r, old = (
+            np.linalg.norm(p[:, None] - anchors, axis=2) + rng.normal(0, DEFAULT_SIGMA, (n, 8))
+            for p in (pts, pts + step)
+        )
+        u = rng.uniform(size=r.shape)
+        r = np.where(u < p_nlos, r + rng.uniform(0.3, 3.0, r.shape), np.where(u < p_nlos + p_stale, old, r))
+        auto = solve(anchors, r, "auto").positions
+        soft = scipy_soft_l1(anchors, r, solve(anchors, r, "lls").positions)
+        e_auto, e_soft = (
+            float(np.mean(np.linalg.norm(v - pts, axis=1))) / np.sqrt(3.0) for v in (auto, soft)
+        )
+        print(
+            f"   NLOS {100 * p_nlos:4.1f} % + stale {100 * p_stale:4.1f} %: auto {e_auto:.3f} m, "
+            f"scipy soft_l1 {e_soft:.3f} m, ratio {e_auto / e_soft:.3f}"
+        )
 
 
 def shared_root() -> Path:
@@ -372,6 +400,8 @@ def main(argv: list[str] | None = None) -> int:
     n = min(args.n, 2000) if args.quick else args.n
     efficiency(rng, n)
     nlos(rng, n)
+    if not args.quick:
+        contaminated(rng)
     real_data(baselines=not args.quick)
     return 0
 
