@@ -26,7 +26,7 @@ import scipy.io as sio
 from scipy.optimize import least_squares
 
 from uwbswarm.solvers import solve
-from uwbswarm.tracking import rts_smooth, run_ekf, smooth_gtsam, track_flight
+from uwbswarm.tracking import rts_smooth, run_ekf, smooth_gtsam, track_fixes, track_flight
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "zhang2025" / "Data_set"
 BOX = np.array(
@@ -68,6 +68,10 @@ def simulation(seconds: float) -> None:
     t0 = time.perf_counter()
     batch = smooth_gtsam(BOX, r, t, sigma=SIGMA, q=1.0, covariance=False)
     t_gt = time.perf_counter() - t0
+    gn_fix = solve(BOX, r, method="gn", sigma=SIGMA)
+    t0 = time.perf_counter()
+    loose = track_fixes(gn_fix.positions, gn_fix.covariance, t, q=1.0)
+    t_loose = time.perf_counter() - t0
     base = rmse(gn)
     print(f"[simulation] 50 Hz, {seconds:.0f} s ({n} epochs, {8 * n} ranges), figure-eight, sigma {SIGMA} m")
     print(f"  epoch-wise Gauss-Newton  RMSE {base:.4f} m   {1e6 * t_gn / n:8.1f} us/epoch (batched)")
@@ -80,6 +84,8 @@ def simulation(seconds: float) -> None:
         ),
         ("EKF + RTS smoother", rmse(rts.positions[:, 0]), 0.4, f"{1e6 * (t_ekf + t_rts) / n:8.1f} us/epoch"),
         ("GTSAM batch smoother", rmse(batch.positions[:, 0]), 0.4, f"{1e6 * t_gt / n:8.1f} us/epoch"),
+        ("KF on the GN fixes", rmse(loose.filtered[:, 0]), 0.6, "(loosely coupled, track_fixes)"),
+        ("KF + RTS on the GN fixes", rmse(loose.positions[:, 0]), 0.4, f"{1e6 * t_loose / n:8.1f} us/epoch"),
     ]
     for name, err, target, timing in rows:
         ok = "ok" if err / base <= target else "MISSED"
@@ -224,6 +230,7 @@ def real_data(quick: bool) -> None:
             ]
         )
         print(f"    track_flight per channel (each)     {each:.3f} m")
+        print(f"    KF / RTS on the robust fixes        {on_fixes(anchors, ranges, planned)} (per channel)")
         variants = [
             ("no bias estimation", {"bias": "none"}),
             ("one offset per anchor", {"bias": "anchor"}),
@@ -240,6 +247,23 @@ def real_data(quick: bool) -> None:
         for name, kw in variants:
             res = track_flight(anchors, ranges, covariance=False, **kw)  # type: ignore[arg-type]
             print(f"      ablation/sensitivity {name:22s} {_metric(res.positions, planned):.3f} m")
+
+
+def on_fixes(anchors: np.ndarray, ranges: np.ndarray, planned: np.ndarray) -> str:
+    """track_fixes per channel on the robust fixes, as ``uwbswarm validate`` runs it: q from the plan's
+    second differences, covariances scaled by (RMS range residual / 0.1 m)^2 of the flight's own fixes."""
+    fix = solve(anchors, ranges.transpose(0, 2, 1, 3), method="auto", sigma=SIGMA)  # (30, 4, 7, ...)
+    resid = ranges.transpose(0, 2, 1, 3) - np.linalg.norm(fix.positions[..., None, :] - anchors, axis=-1)
+    q = max(float(np.mean(np.diff(planned, n=2, axis=0) ** 2)), 1e-3)
+    times = np.arange(ranges.shape[0], dtype=np.float64)
+    kf, rts = [], []
+    for c in range(ranges.shape[2]):
+        scale = float(np.nanmean(resid[:, c] ** 2)) / SIGMA**2
+        track = track_fixes(fix.positions[:, c], fix.covariance[:, c], times, q=q, scale=scale)
+        kf.append(_metric(track.filtered, planned))
+        rts.append(_metric(track.positions, planned))
+    per_fix = _metric(fix.positions, planned[:, None])
+    return f"{np.mean(kf):.3f} / {np.mean(rts):.3f} m (robust per fix {per_fix:.3f} m)"
 
 
 def main() -> None:

@@ -148,7 +148,7 @@ class MethodSpec:
     run : callable
         ``run(flight, cache) -> (P, C, K, 3)`` fixes in m, NaN where none; or None when not applicable.
         ``cache`` is a dict shared by the methods of one :func:`analyze_flight` call (e.g. the robust fixes
-        that the cooperative solver starts from, the EKF run the smoother reuses).
+        that the cooperative solver starts from, the filter run the smoother reuses).
     """
 
     key: str
@@ -181,11 +181,11 @@ def _robust_fixes(flight: FlightInput, cache: dict[str, Any]) -> FloatArray:
 def residual_sigma(flight: FlightInput, cache: dict[str, Any] | None = None) -> FloatArray:
     """Range noise per channel from the data: the RMS range residual against the robust per-epoch fixes.
 
-    The trackers' measurement variance R should be the second moment of the range error. The residual of
-    every range (the excluded ones included) against the robust fix of its epoch estimates it from each
-    flight's own data, without looking at the truth; heavy-tailed flight data (the real dataset's range
-    errors have a MAD of about 0.15 m but an RMS above 1 m) then gets a filter that does not lock onto its
-    first outliers. ``flight.sigma_m`` is the floor.
+    The fixes' covariances assume the solver's sigma; a tracker on those fixes needs them scaled to the
+    second moment of the range error. The residual of every range (the excluded ones included) against the
+    robust fix of its epoch estimates it from each flight's own data, without looking at the truth;
+    heavy-tailed flight data (the real dataset's range errors have a MAD of about 0.15 m but an RMS above
+    1 m) then gets a filter that does not lock onto its first outliers. ``flight.sigma_m`` is the floor.
 
     Returns
     -------
@@ -245,21 +245,20 @@ def _cooperative(flight: FlightInput, cache: dict[str, Any]) -> FloatArray | Non
 
 def _tracked(smooth: bool) -> Callable[[FlightInput, dict[str, Any]], FloatArray | None]:
     def run(flight: FlightInput, cache: dict[str, Any]) -> FloatArray:
-        from uwbswarm.tracking.track import rts_smooth, run_ekf
+        from uwbswarm.tracking.fixes import track_fixes
 
         key = "smoother" if smooth else "ekf"
         if key not in cache:
-            sig = residual_sigma(flight, cache)
+            fixes = _robust(flight, cache)
+            # The fixes' covariances assume flight.sigma_m; the data's own range residual rescales them.
+            scale = (residual_sigma(flight, cache) / flight.sigma_m) ** 2
             q = planned_acceleration_q(flight)
-            p, c, k = flight.shape
-            filt = np.full((p, c, k, 3), np.nan)
-            smoothed = np.full((p, c, k, 3), np.nan)
-            for j in range(c):
-                h = run_ekf(
-                    flight.anchors, flight.ranges[:, j], flight.times, sigma=float(sig[j]), q=q, robust=True
+            filt, smoothed = np.full((2, *flight.shape, 3), np.nan)
+            for j in range(flight.shape[1]):
+                track = track_fixes(
+                    fixes.positions[:, j], fixes.covariance[:, j], flight.times, q=q, scale=float(scale[j])
                 )
-                filt[:, j] = h.x_filt.reshape(p, k, -1)[..., :3]
-                smoothed[:, j] = rts_smooth(h).positions
+                filt[:, j], smoothed[:, j] = track.filtered, track.positions
             cache["ekf"], cache["smoother"] = filt, smoothed
         return np.asarray(cache[key], dtype=np.float64)
 
@@ -314,12 +313,15 @@ METHODS: tuple[MethodSpec, ...] = (
     ),
     MethodSpec(
         "ekf",
-        "EKF",
-        "constant-velocity EKF along the trajectory per channel, gated robust updates",
+        "Kalman filter",
+        "constant-velocity Kalman filter along the trajectory per channel on the robust fixes (gated)",
         _tracked(False),
     ),
     MethodSpec(
-        "smoother", "RTS smoother", "the same EKF followed by a Rauch-Tung-Striebel smoother", _tracked(True)
+        "smoother",
+        "RTS smoother",
+        "the same Kalman filter followed by a Rauch-Tung-Striebel smoother",
+        _tracked(True),
     ),
     MethodSpec(
         "flight",
