@@ -71,6 +71,8 @@ def test_demo_summary_figures(quick_demo: tuple[Path, dict[str, object]]) -> Non
     assert "yes" in rows["device round trip"]["what ran"]
     assert " 0 mismatches" in rows["synthetic Zhang Data_set"]["key figures"]
     assert "Environment0 straight" in rows and "Environment1 circle" in rows
+    # The robust figure on raw ranges is shown next to the one after the static tests' bias compensation.
+    assert "m on preprocessed ranges)" in rows["Environment1 circle"]["key figures"]
     timings = doc["timings_s"]
     assert set(timings) >= {"device", "zhang analysis", "seed 001", "report"}  # type: ignore[arg-type]
 

@@ -405,17 +405,29 @@ def run_demo(
             f"{info['reader_problems']} reader problems",
         )
     )
+    preprocessed = {p.flight: p.analysis for p in ca.preprocessing}
     for fa in ca.flights:
         ls = fa.result("anchor-ref").metrics.authors.mean
         best = min(fa.results, key=lambda r: r.metrics.authors.mean)
         extra = [r for r in (fa.results) if r.spec.key in ("robust", "coop", "flight")]
+        pre = preprocessed.get(fa.flight.name)
+        figures = []
+        for r in extra:
+            figures.append(f"{r.spec.label} {r.metrics.authors.mean:.3f} m")
+            if (
+                r.spec.key == "robust"
+                and pre is not None
+                and any(p.spec.key == "robust" for p in pre.results)
+            ):
+                # Raw ranges carry the channels' biases; the static tests' bias compensation removes them.
+                figures[-1] += f" ({pre.result('robust').metrics.authors.mean:.3f} m on preprocessed ranges)"
         summary_rows.append(
             (
                 f"{fa.flight.environment.split(' ')[0]} {fa.flight.label}",
                 f"{len(fa.results)} methods x "
                 f"{fa.flight.shape[0] * fa.flight.shape[1] * fa.flight.shape[2]} fixes",
                 f"authors' LS {ls:.3f} m; "
-                + ", ".join(f"{r.spec.label} {r.metrics.authors.mean:.3f} m" for r in extra)
+                + ", ".join(figures)
                 + f"; best {best.spec.label} {best.metrics.authors.mean:.3f} m",
             )
         )
