@@ -141,6 +141,12 @@ def test_solve_errors(scene: dict[str, object], capsys: pytest.CaptureFixture[st
     with pytest.raises(SystemExit) as exc:
         main([*base, "--method", "newton"])
     assert exc.value.code == 2
+    # Ranges to an anchor that anchors.csv lacks are an error, not silently dropped.
+    short = tmp_path / "seven.csv"
+    pd.read_csv(str(scene["anchors"])).iloc[:7].to_csv(short, index=False)
+    assert main(["solve", "--anchors", str(short), *base[3:]]) == 1
+    err = capsys.readouterr().err
+    assert "ranges.csv: anchor_id 8 (30 rows) not in" in err and "seven.csv" in err
 
 
 def test_crlb_command(scene: dict[str, object], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -25,7 +25,7 @@ import pandas as pd
 from uwbswarm.choice import Choice
 from uwbswarm.cli.common import add_format_option, progress
 from uwbswarm.coop import ClusterStatus, solve_cluster_epochs
-from uwbswarm.errors import ConfigError
+from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.tables import (
     Anchors,
     InterRangeTable,
@@ -158,6 +158,14 @@ def build_inputs(
     table = RangeTable.read(ranges_path)
     chans: list[int | None] = list(table.channels) or [None]
     frame = table.frame
+    unknown = np.setdiff1d(frame["anchor_id"].to_numpy(np.int64), anchors.ids)
+    if len(unknown):
+        rows = int(np.isin(frame["anchor_id"].to_numpy(np.int64), unknown).sum())
+        raise DatasetError(
+            f"{ranges_path}: anchor_id {', '.join(map(str, unknown.tolist()))} ({rows} rows) not in "
+            f"{anchors_path} (anchor_id {', '.join(map(str, anchors.ids.tolist()))}); add the anchors "
+            "or drop those rows"
+        )
     tags = np.sort(frame["tag_id"].unique()).astype(np.int64)
     times = np.sort(frame[table.time_column].unique())
     per_channel: list[tuple[int | None, npt.NDArray[np.float64]]] = []
