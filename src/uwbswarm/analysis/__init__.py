@@ -14,66 +14,8 @@
 Heavy submodules (demo, validate, the simulator behind them) are imported on first use of their names.
 """
 
-from __future__ import annotations
+import lazy_loader
 
-from typing import TYPE_CHECKING, Any
-
-from uwbswarm.analysis.evaluate import Evaluation, evaluate_fixes, metrics_table, write_evaluation_report
-from uwbswarm.analysis.metrics import (
-    ErrorSummary,
-    Metric,
-    PositionMetrics,
-    ecdf,
-    error_3d,
-    error_authors,
-    error_xy,
-    error_z,
-    errors,
-    evaluate_positions,
-    summarize,
-)
-from uwbswarm.analysis.report import ReportBuilder, ReportPaths, Table
-
-if TYPE_CHECKING:
-    from uwbswarm.analysis.demo import DemoResult, run_demo
-    from uwbswarm.analysis.validate import ValidateResult, run_validate
-
-__all__ = [
-    "DemoResult",
-    "ErrorSummary",
-    "Evaluation",
-    "Metric",
-    "PositionMetrics",
-    "ReportBuilder",
-    "ReportPaths",
-    "Table",
-    "ValidateResult",
-    "ecdf",
-    "error_3d",
-    "error_authors",
-    "error_xy",
-    "error_z",
-    "errors",
-    "evaluate_fixes",
-    "evaluate_positions",
-    "metrics_table",
-    "run_demo",
-    "run_validate",
-    "summarize",
-    "write_evaluation_report",
-]
-
-_LAZY = {
-    "DemoResult": "uwbswarm.analysis.demo",
-    "run_demo": "uwbswarm.analysis.demo",
-    "ValidateResult": "uwbswarm.analysis.validate",
-    "run_validate": "uwbswarm.analysis.validate",
-}
-
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'uwbswarm.analysis' has no attribute {name!r}")
+# Names load on first use (the stub __init__.pyi lists them), so importing one part of the package, or
+# the CLI, does not pay for all of it (numba, scipy, pandas, gtsam).
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

@@ -4,20 +4,25 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from uwbswarm.cli.common import add_format_option
 from uwbswarm.errors import ConfigError, DatasetError
-from uwbswarm.geometry import crlb, dop
-from uwbswarm.io.tables import read_anchors, read_table, write_table
+
+if TYPE_CHECKING:  # the work's imports are inside the functions, so that --help starts at once
+    import pandas as pd
 
 __all__ = ["bounds_frame", "register"]
 
 
 def bounds_frame(anchors_path: str, points_path: str, sigma: float, known_height: bool) -> pd.DataFrame:
     """The points table with rmse_bound, peb, sigma_x/y/z, gdop, pdop, hdop, vdop and condition added."""
+
+    from uwbswarm.geometry import crlb, dop
+    from uwbswarm.io.tables import read_anchors, read_table
+
     anchors = read_anchors(anchors_path)
     points = read_table(points_path)
     missing = [c for c in "xyz" if c not in points.columns]
@@ -59,6 +64,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from uwbswarm.io.tables import write_table
+
     if not args.sigma > 0:
         raise ConfigError(f"--sigma must be positive (m); got {args.sigma}")
     table = bounds_frame(args.anchors, args.points, args.sigma, args.two_d)

@@ -13,12 +13,12 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from uwbswarm.cli.common import add_format_option, show_progress
-from uwbswarm.io.zhang import check_dataset, read_dataset
-from uwbswarm.io.zhang_convert import convert_dataset
-from uwbswarm.io.zhang_dataset import ZhangDataset
+
+if TYPE_CHECKING:  # the readers are imported when a subcommand runs, so that --help starts at once
+    from uwbswarm.io.zhang_dataset import ZhangDataset
 
 __all__ = ["register", "summarise"]
 
@@ -78,6 +78,8 @@ def summarise(ds: ZhangDataset) -> dict[str, Any]:
 
 
 def _run_check(args: argparse.Namespace) -> int:
+    from uwbswarm.io.zhang import check_dataset
+
     start = time.perf_counter()
     with _bar(args, "checking") as progress:
         report = check_dataset(args.root, static=not args.no_static, progress=progress)
@@ -109,6 +111,8 @@ def _run_check(args: argparse.Namespace) -> int:
 
 
 def _run_info(args: argparse.Namespace) -> int:
+    from uwbswarm.io.zhang import read_dataset
+
     with _bar(args, "reading") as progress:
         ds = read_dataset(args.root, static=not args.no_static, strict=False, progress=progress)
     info = summarise(ds)
@@ -130,6 +134,9 @@ def _run_info(args: argparse.Namespace) -> int:
 
 
 def _run_convert(args: argparse.Namespace) -> int:
+    from uwbswarm.io.zhang import read_dataset
+    from uwbswarm.io.zhang_convert import convert_dataset
+
     with _bar(args, "reading") as progress:
         ds = read_dataset(args.root, static=not args.no_static, progress=progress)
     report = convert_dataset(ds, args.output, table_format=args.table_format, tum=not args.no_tum)

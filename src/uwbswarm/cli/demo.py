@@ -14,8 +14,6 @@ import sys
 from collections.abc import Iterable, Iterator
 from typing import TypeVar
 
-from uwbswarm.analysis.demo import DEFAULT_SEED, run_demo
-from uwbswarm.analysis.report import to_jsonable
 from uwbswarm.cli.common import add_format_option, progress, show_progress
 
 __all__ = ["register"]
@@ -36,12 +34,16 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("-o", "--output", default="report", help="report folder (default: report/)")
     p.add_argument("--quick", action="store_true", help="reduced size (for CI): fewer Monte Carlo runs")
-    p.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"master seed (default {DEFAULT_SEED})")
+    # The work and its default seed are imported when the command runs, so that --help starts at once.
+    p.add_argument("--seed", type=int, default=None, help="master seed (default: the demo's fixed seed)")
     add_format_option(p)
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
+    from uwbswarm.analysis.demo import DEFAULT_SEED, run_demo
+    from uwbswarm.analysis.report import to_jsonable
+
     def bar(items: Iterable[T], desc: str, total: int | None = None) -> Iterator[T]:
         return progress(items, args, desc, total)
 
@@ -49,7 +51,13 @@ def _run(args: argparse.Namespace) -> int:
         if not getattr(args, "quiet", False) and (show_progress(args) or args.format == "text"):
             print(f"uwbswarm demo: {text}", file=sys.stderr, flush=True)
 
-    result = run_demo(args.output, quick=args.quick, seed=args.seed, progress=bar, on_stage=stage)
+    result = run_demo(
+        args.output,
+        quick=args.quick,
+        seed=DEFAULT_SEED if args.seed is None else args.seed,
+        progress=bar,
+        on_stage=stage,
+    )
     if args.format == "json":
         doc = {
             "report": str(result.report.index),

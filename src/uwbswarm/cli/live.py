@@ -22,16 +22,15 @@ import sys
 import threading
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, BinaryIO, TextIO
+from typing import TYPE_CHECKING, Any, BinaryIO, TextIO
 
 from uwbswarm.errors import ConfigError, DeviceError
-from uwbswarm.io.tables import read_anchors
-from uwbswarm.live.estimate import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMode
-from uwbswarm.live.mavlink import MavlinkMessage, MavlinkSink
-from uwbswarm.live.pipeline import Pipeline, RunSummary, run_live
-from uwbswarm.live.records import read_fixes
-from uwbswarm.live.sinks import NdjsonSink, Sink, TerminalTable, UdpJsonSink, parse_host_port
-from uwbswarm.live.sources import open_source
+from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMode
+from uwbswarm.live.mavlink import MavlinkMessage
+
+if TYPE_CHECKING:  # the pipeline is imported when the command runs, so that --help starts at once
+    from uwbswarm.live.pipeline import RunSummary
+    from uwbswarm.live.sinks import Sink
 
 __all__ = ["register"]
 
@@ -51,6 +50,7 @@ def _origin(text: str | None) -> tuple[float, float, float] | None:
 
 def _web_view(args: argparse.Namespace, anchors: Any, playback: list[dict[str, Any]] | None) -> Any:
     from uwbswarm.live.server import WebView
+    from uwbswarm.live.sinks import parse_host_port
 
     host, port = parse_host_port(args.serve)
     view = WebView(host, port, anchors=anchors, playback=playback)
@@ -59,6 +59,8 @@ def _web_view(args: argparse.Namespace, anchors: Any, playback: list[dict[str, A
 
 
 def _serve_playback(args: argparse.Namespace) -> int:
+    from uwbswarm.live.records import read_fixes
+
     if args.serve is None:
         raise ConfigError("--playback needs --serve [HOST]:PORT to show the run")
     view = _web_view(args, None, read_fixes(args.playback))
@@ -100,6 +102,12 @@ def _run(args: argparse.Namespace) -> int:
         return _serve_playback(args)
     if args.port is None:
         raise ConfigError("PORT is missing: a serial device, a pseudo-terminal or replay:FILE")
+    from uwbswarm.io.tables import read_anchors
+    from uwbswarm.live.mavlink import MavlinkSink
+    from uwbswarm.live.pipeline import Pipeline, run_live
+    from uwbswarm.live.sinks import NdjsonSink, TerminalTable, UdpJsonSink
+    from uwbswarm.live.sources import open_source
+
     anchors = read_anchors(args.anchors) if args.anchors is not None else None
     config = EstimatorConfig(
         method=args.method,

@@ -17,25 +17,21 @@ import argparse
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
 from uwbswarm.choice import Choice
 from uwbswarm.cli.common import add_format_option, progress
-from uwbswarm.coop import ClusterStatus, solve_cluster_epochs
 from uwbswarm.errors import ConfigError, DatasetError
-from uwbswarm.io.tables import (
-    Anchors,
-    InterRangeTable,
-    RangeTable,
-    read_anchors,
-    time_column,
-    write_table,
-)
-from uwbswarm.solvers import FixResult, FixStatus, Method, solve
-from uwbswarm.tracking import track_ekf, track_flight
+from uwbswarm.solvers.methods import Method
+
+if TYPE_CHECKING:  # the work's imports are inside the functions, so that ``solve --help`` starts at once
+    import pandas as pd
+
+    from uwbswarm.io.tables import Anchors
+    from uwbswarm.solvers import FixResult
 
 __all__ = [
     "ChannelMode",
@@ -112,6 +108,8 @@ class Estimate:
 
     @classmethod
     def from_fix(cls, res: FixResult) -> Estimate:
+        from uwbswarm.solvers import FixStatus
+
         names = np.array([st.name for st in FixStatus])
         return cls(res.positions, res.covariance, res.n_used.astype(np.int64), names[res.status])
 
@@ -153,6 +151,8 @@ def build_inputs(
     inter_path: str | Path | None = None,
 ) -> SolveInputs:
     """Read the tables and build the range blocks (all on a common time and tag axis)."""
+    from uwbswarm.io.tables import InterRangeTable, RangeTable, read_anchors, time_column
+
     mode = ChannelMode.parse(channels)
     anchors = read_anchors(anchors_path)
     table = RangeTable.read(ranges_path)
@@ -195,6 +195,8 @@ def build_inputs(
 
 
 def _track_estimate(inputs: SolveInputs, block: RangeBlock, track: TrackMode, sigma: float) -> Estimate:
+    from uwbswarm.tracking import track_ekf, track_flight
+
     times = np.asarray(inputs.times, dtype=np.float64)
     finite = np.isfinite(block.ranges) & (block.ranges > 0)
     if track is TrackMode.EKF:
@@ -224,6 +226,9 @@ def estimate_blocks(
     args: argparse.Namespace | None = None,
 ) -> list[Estimate]:
     """Per block: per-epoch fixes, the joint cluster solve (with inter-tag ranges), or a track."""
+    from uwbswarm.coop import ClusterStatus, solve_cluster_epochs
+    from uwbswarm.solvers import solve
+
     mode = TrackMode.parse(track)
     if mode is not TrackMode.NONE and height is not None:
         raise ConfigError("--track does not support --2d; solve per epoch for a known height")
@@ -248,6 +253,8 @@ def estimate_blocks(
 
 def fixes_frame(inputs: SolveInputs, results: list[Estimate]) -> pd.DataFrame:
     """The output table, one row per (epoch, tag[, channel]); ``vx, vy, vz`` when tracked."""
+    import pandas as pd
+
     frames = []
     with_channel = any(b.channel is not None for b in inputs.blocks)
     n, k = len(inputs.times), len(inputs.tag_ids)
@@ -314,6 +321,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from uwbswarm.io.tables import write_table
+
     if args.two_d and args.height is None:
         raise ConfigError("--2d needs --height H (the known height in m)")
     if args.height is not None and not args.two_d:

@@ -8,10 +8,7 @@ import sys
 from collections.abc import Iterable, Sequence
 from typing import TypeVar
 
-from uwbswarm.analysis.campaign_report import campaign_results
 from uwbswarm.analysis.flights import METHODS
-from uwbswarm.analysis.report import to_jsonable
-from uwbswarm.analysis.validate import run_validate
 from uwbswarm.cli.common import add_format_option, progress, show_progress
 
 __all__ = ["register"]
@@ -47,6 +44,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    # Imported here, not at the top, so that --help starts at once.
+    from uwbswarm.analysis.campaign_report import campaign_results
+    from uwbswarm.analysis.report import to_jsonable
+    from uwbswarm.analysis.validate import run_validate
+
     bars = show_progress(args)
 
     def wrap(items: Sequence[T], desc: str) -> Iterable[T]:

@@ -6,47 +6,8 @@ moving anchors on a ground robot (:mod:`uwbswarm.coop.moving`) and formation-kee
 (:mod:`uwbswarm.coop.formation`).
 """
 
-from __future__ import annotations
+import lazy_loader
 
-from uwbswarm.coop._loss import Loss
-from uwbswarm.coop.epochs import ClusterSolution, initial_positions, solve_cluster_epochs
-from uwbswarm.coop.factor_graph import solve_cluster_gtsam
-from uwbswarm.coop.formation import FormationReport, formation_report
-from uwbswarm.coop.joint import (
-    ClusterFix,
-    ClusterLinks,
-    ClusterStatus,
-    CovarianceMode,
-    LinearSolver,
-    build_links,
-    cluster_jacobian,
-    cluster_residuals,
-    links_from_edges,
-    solve_cluster,
-    solve_cluster_links,
-)
-from uwbswarm.coop.moving import UgvFix, locate_from_ugv, relative_to_world
-
-__all__ = [
-    "ClusterFix",
-    "ClusterLinks",
-    "ClusterSolution",
-    "ClusterStatus",
-    "CovarianceMode",
-    "FormationReport",
-    "LinearSolver",
-    "Loss",
-    "UgvFix",
-    "build_links",
-    "cluster_jacobian",
-    "cluster_residuals",
-    "formation_report",
-    "initial_positions",
-    "links_from_edges",
-    "locate_from_ugv",
-    "relative_to_world",
-    "solve_cluster",
-    "solve_cluster_epochs",
-    "solve_cluster_gtsam",
-    "solve_cluster_links",
-]
+# Names load on first use (the stub __init__.pyi lists them), so importing one part of the package, or
+# the CLI, does not pay for all of it (numba, scipy, pandas, gtsam).
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

@@ -11,45 +11,8 @@ track, then one constant-velocity EKF per UAV: :mod:`~uwbswarm.live.estimate`,
 The web view (:class:`~uwbswarm.live.server.WebView`) is imported on demand, since it pulls in the web stack.
 """
 
-from __future__ import annotations
+import lazy_loader
 
-from uwbswarm.live.estimate import DEFAULT_COOP_WINDOW_S, Estimator, EstimatorConfig, TrackMode
-from uwbswarm.live.mavlink import MavlinkMessage, MavlinkSink
-from uwbswarm.live.pipeline import Pipeline, PipelineStats, RunSummary, run_live
-from uwbswarm.live.ranges import FrameRanges, anchors_from_setting, frame_ranges
-from uwbswarm.live.records import FixBatch, LinkState, LinkStatus, StageTiming, TagFix, read_fixes
-from uwbswarm.live.sinks import NdjsonSink, Sink, TerminalTable, UdpJsonSink
-from uwbswarm.live.sources import Chunk, ReplayLink, SerialLink, open_source
-from uwbswarm.tracking.bank import TrackBank, TrackStep
-
-__all__ = [
-    "DEFAULT_COOP_WINDOW_S",
-    "Chunk",
-    "Estimator",
-    "EstimatorConfig",
-    "FixBatch",
-    "FrameRanges",
-    "LinkState",
-    "LinkStatus",
-    "MavlinkMessage",
-    "MavlinkSink",
-    "NdjsonSink",
-    "Pipeline",
-    "PipelineStats",
-    "ReplayLink",
-    "RunSummary",
-    "SerialLink",
-    "Sink",
-    "StageTiming",
-    "TagFix",
-    "TerminalTable",
-    "TrackBank",
-    "TrackMode",
-    "TrackStep",
-    "UdpJsonSink",
-    "anchors_from_setting",
-    "frame_ranges",
-    "open_source",
-    "read_fixes",
-    "run_live",
-]
+# Names load on first use (the stub __init__.pyi lists them), so importing one part of the package, or
+# the CLI, does not pay for all of it (numba, scipy, pandas, gtsam).
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

@@ -46,10 +46,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
+from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMode
 from uwbswarm.live.records import TagFix
-from uwbswarm.solvers import FixResult, FixStatus, Method, solve
+from uwbswarm.solvers import FixResult, FixStatus, solve
 from uwbswarm.tracking.bank import TrackBank
 
 __all__ = ["DEFAULT_COOP_WINDOW_S", "Estimator", "EstimatorConfig", "TrackMode"]
@@ -62,68 +62,10 @@ BoolArray = npt.NDArray[np.bool_]
 _RATE_SMOOTHING = 0.1
 # Step tolerance of the live solve, m: far below UWB noise; the default 1e-7 m costs iterations for nothing.
 _LIVE_TOL_M = 1e-4
-# Default cooperative window, s: five frame periods at 50 Hz (see the module notes).
-DEFAULT_COOP_WINDOW_S = 0.1
 # Iteration cap of the live joint solve: warm-started clusters converge in a few iterations.
 _COOP_MAX_ITER = 20
 # An anchor range whose final Huber weight is below this counts as excluded (|u| > 2.7 sigma for c = 1.345).
 _COOP_KEEP_WEIGHT = 0.5
-
-
-class TrackMode(Choice):
-    """Filtering after the per-epoch solve."""
-
-    __label__ = "track mode"
-
-    NONE = "none"
-    EKF = "ekf"
-
-
-@dataclass(frozen=True, slots=True)
-class EstimatorConfig:
-    """How fixes are made.
-
-    Attributes
-    ----------
-    method : str
-        A :class:`uwbswarm.solvers.Method` value.
-    track : TrackMode
-    sigma_m : float, m
-        Range standard deviation.
-    accel_psd : float, m²/s³
-        Acceleration noise power spectral density of the constant-velocity model.
-    max_gap_s : float, s
-        A tag silent for longer starts a new track.
-    screen : bool
-        With tracking: also solve every tracked tag at every frame and give its filter only the ranges the
-        robust solver kept (costs the solve; by default the filter's own chi-square gate screens them).
-    coop : bool
-        Solve tags linked by recent inter-UAV ranges jointly (:func:`uwbswarm.coop.solve_cluster`) instead of
-        one by one (see the module notes).
-    coop_window_s : float, s
-        With ``coop``: anchor and inter-UAV ranges heard within this time before the frame form its cluster.
-    """
-
-    method: str = "auto"
-    track: TrackMode = TrackMode.EKF
-    sigma_m: float = 0.1
-    accel_psd: float = 1.0
-    max_gap_s: float = 2.0
-    screen: bool = False
-    coop: bool = False
-    coop_window_s: float = DEFAULT_COOP_WINDOW_S
-
-    def __post_init__(self) -> None:
-        Method.parse(self.method)
-        object.__setattr__(self, "track", TrackMode.parse(self.track))
-        if not self.sigma_m > 0:
-            raise ConfigError(f"range sigma {self.sigma_m} m; expected > 0")
-        if not self.accel_psd >= 0:
-            raise ConfigError(f"acceleration PSD {self.accel_psd} m²/s³; expected >= 0")
-        if not self.max_gap_s > 0:
-            raise ConfigError(f"track gap {self.max_gap_s} s; expected > 0")
-        if not self.coop_window_s > 0:
-            raise ConfigError(f"cooperative window {self.coop_window_s} s; expected > 0")
 
 
 #: FixStatus code -> the status word of a fix (``ok``, ``too-few-ranges``...).

@@ -9,41 +9,8 @@ NLOS prior, the default). The per-fix loops are compiled (numba, ``_kernels.py``
 :func:`solve_pose` estimates a rigid body's position and yaw (or full rotation) from several tags.
 """
 
-from __future__ import annotations
+import lazy_loader
 
-from uwbswarm.solvers.dispatch import Method, solve
-from uwbswarm.solvers.gauss_newton import range_jacobian, range_residuals, solve_gauss_newton
-from uwbswarm.solvers.linear import (
-    mask_patterns,
-    solve_anchor_ref_lls,
-    solve_closed_form,
-    solve_lls,
-    solve_wls,
-)
-from uwbswarm.solvers.pose import PoseResult, pose_residuals, solve_pose
-from uwbswarm.solvers.result import DEFAULT_SIGMA_M, ILL_CONDITIONED_LIMIT, FixResult, FixStatus
-from uwbswarm.solvers.robust import LOSS_CONSTANTS, Loss, loss_weights, solve_robust
-
-__all__ = [
-    "DEFAULT_SIGMA_M",
-    "ILL_CONDITIONED_LIMIT",
-    "LOSS_CONSTANTS",
-    "FixResult",
-    "FixStatus",
-    "Loss",
-    "Method",
-    "PoseResult",
-    "loss_weights",
-    "mask_patterns",
-    "pose_residuals",
-    "range_jacobian",
-    "range_residuals",
-    "solve",
-    "solve_anchor_ref_lls",
-    "solve_closed_form",
-    "solve_gauss_newton",
-    "solve_lls",
-    "solve_pose",
-    "solve_robust",
-    "solve_wls",
-]
+# Names load on first use (the stub __init__.pyi lists them), so importing one part of the package, or
+# the CLI, does not pay for all of it (numba, scipy, pandas, gtsam).
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

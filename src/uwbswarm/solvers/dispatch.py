@@ -4,33 +4,14 @@ from __future__ import annotations
 
 import numpy.typing as npt
 
-from uwbswarm.choice import Choice
 from uwbswarm.geometry import SigmaLike
 from uwbswarm.solvers.gauss_newton import solve_gauss_newton
 from uwbswarm.solvers.linear import solve_anchor_ref_lls, solve_closed_form, solve_lls, solve_wls
+from uwbswarm.solvers.methods import Method
 from uwbswarm.solvers.result import FixResult
 from uwbswarm.solvers.robust import Loss, solve_robust
 
 __all__ = ["Method", "solve"]
-
-
-class Method(Choice):
-    """Positioning method; accepts its string value (``"gn"``, ``"closed-form"`` ...)."""
-
-    __label__ = "method"
-
-    LLS = "lls"
-    ANCHOR_REF = "anchor-ref"
-    WLS = "wls"
-    CLOSED_FORM = "closed-form"
-    GN = "gn"
-    ROBUST = "robust"
-    AUTO = "auto"
-
-    @classmethod
-    def normalise(cls, text: str) -> str:
-        """Lower-case; ``_`` also stands for ``-`` (``closed_form``)."""
-        return text.strip().lower().replace("_", "-")
 
 
 def solve(

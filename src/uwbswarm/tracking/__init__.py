@@ -10,49 +10,8 @@
   pipeline behind ``uwbswarm solve --track smoother``).
 """
 
-from __future__ import annotations
+import lazy_loader
 
-from uwbswarm.tracking.bank import TrackBank, TrackStep
-from uwbswarm.tracking.ekf import DEFAULT_GATE_PROB, ClusterEkf, RangeUpdate, kalman_update
-from uwbswarm.tracking.fixes import FixTrack, track_fixes
-from uwbswarm.tracking.flight import BiasModel, FlightTrack, stale_mask, track_flight
-from uwbswarm.tracking.graph import SmootherMode, cv_factor, smooth_gtsam
-from uwbswarm.tracking.models import DEFAULT_Q, cluster_cv, cv_process_noise, cv_transition
-from uwbswarm.tracking.track import (
-    EkfHistory,
-    TrackResult,
-    initial_state,
-    rts_smooth,
-    run_ekf,
-    track_ekf,
-    track_rts,
-)
-
-__all__ = [
-    "DEFAULT_GATE_PROB",
-    "DEFAULT_Q",
-    "BiasModel",
-    "ClusterEkf",
-    "EkfHistory",
-    "FixTrack",
-    "FlightTrack",
-    "RangeUpdate",
-    "SmootherMode",
-    "TrackBank",
-    "TrackResult",
-    "TrackStep",
-    "cluster_cv",
-    "cv_factor",
-    "cv_process_noise",
-    "cv_transition",
-    "initial_state",
-    "kalman_update",
-    "rts_smooth",
-    "run_ekf",
-    "smooth_gtsam",
-    "stale_mask",
-    "track_ekf",
-    "track_fixes",
-    "track_flight",
-    "track_rts",
-]
+# Names load on first use (the stub __init__.pyi lists them), so importing one part of the package, or
+# the CLI, does not pay for all of it (numba, scipy, pandas, gtsam).
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)

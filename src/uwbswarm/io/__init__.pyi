@@ -1,0 +1,57 @@
+"""Type stub of the lazily loaded package (its names load on first use; see ``__init__.py``)."""
+
+from .mat import load_mat, load_variable, save_mat, save_mat_v73
+from .tables import (
+    Anchors,
+    InterRangeTable,
+    RangeTable,
+    TruthTable,
+    read_anchors,
+    read_table,
+    write_anchors,
+    write_table,
+)
+from .tum import TumTrajectory, read_tum, write_tum, write_tum_tags
+from .zhang import CheckReport, check_dataset, read_dataset
+from .zhang_convert import ConvertReport, convert_dataset, static_error_table
+from .zhang_dataset import Problem, ProblemKind, StaticCapture, ZhangDataset
+from .zhang_layout import STATIC_TRUE_M, Propagation, Site
+from .zhang_model import Environment, Flight, FlightStack, PointChannel
+from .zhang_writer import write_dataset
+
+__all__ = [
+    "STATIC_TRUE_M",
+    "Anchors",
+    "CheckReport",
+    "ConvertReport",
+    "Environment",
+    "Flight",
+    "FlightStack",
+    "InterRangeTable",
+    "PointChannel",
+    "Problem",
+    "ProblemKind",
+    "Propagation",
+    "RangeTable",
+    "Site",
+    "StaticCapture",
+    "TruthTable",
+    "TumTrajectory",
+    "ZhangDataset",
+    "check_dataset",
+    "convert_dataset",
+    "load_mat",
+    "load_variable",
+    "read_anchors",
+    "read_dataset",
+    "read_table",
+    "read_tum",
+    "save_mat",
+    "save_mat_v73",
+    "static_error_table",
+    "write_anchors",
+    "write_dataset",
+    "write_table",
+    "write_tum",
+    "write_tum_tags",
+]

@@ -1,0 +1,95 @@
+"""Type stub of the lazily loaded package (its names load on first use; see ``__init__.py``)."""
+
+from .aiding import AidingTrack, GnssModel, VioModel
+from .formations import (
+    FormationShape,
+    circle_flight,
+    climb_flight,
+    disperse_flight,
+    formation_offsets,
+    straight_flight,
+)
+from .lidar import LidarScene, LidarTrack, simulate_point_clouds, track_uav
+from .navigation import (
+    ClosedLoopResult,
+    Feedback,
+    Multirotor,
+    distance_to_path,
+    run_closed_loop,
+    run_closed_loop_batch,
+)
+from .scenes import ZHANG_ANCHORS_CM, Scene, ZhangFlight, planned_flight, zhang_scene
+from .sweep import SweepTask, run_sweep, run_task, sweep_tasks
+from .tiers import (
+    TIERS_SEPARATIONS_M,
+    TIERS_SIGMA_M,
+    TdmaSchedule,
+    TiersFlight,
+    sample_path,
+    square_path,
+    tag_offsets,
+    tdma_schedule,
+    tiers_scene,
+    vertical_path,
+)
+from .tiers_campaign import TiersCampaign, TiersExperiment, TiersField, simulate_tiers, write_tiers
+from .zhang_synth import (
+    SyntheticDataset,
+    SyntheticFlight,
+    ZhangCampaign,
+    campaign_to_dataset,
+    simulate_zhang_campaign,
+    write_synthetic_dataset,
+)
+
+__all__ = [
+    "TIERS_SEPARATIONS_M",
+    "TIERS_SIGMA_M",
+    "ZHANG_ANCHORS_CM",
+    "AidingTrack",
+    "ClosedLoopResult",
+    "Feedback",
+    "FormationShape",
+    "GnssModel",
+    "LidarScene",
+    "LidarTrack",
+    "Multirotor",
+    "Scene",
+    "SweepTask",
+    "SyntheticDataset",
+    "SyntheticFlight",
+    "TdmaSchedule",
+    "TiersCampaign",
+    "TiersExperiment",
+    "TiersField",
+    "TiersFlight",
+    "VioModel",
+    "ZhangCampaign",
+    "ZhangFlight",
+    "campaign_to_dataset",
+    "circle_flight",
+    "climb_flight",
+    "disperse_flight",
+    "distance_to_path",
+    "formation_offsets",
+    "planned_flight",
+    "run_closed_loop",
+    "run_closed_loop_batch",
+    "run_sweep",
+    "run_task",
+    "sample_path",
+    "simulate_point_clouds",
+    "simulate_tiers",
+    "simulate_zhang_campaign",
+    "square_path",
+    "straight_flight",
+    "sweep_tasks",
+    "tag_offsets",
+    "tdma_schedule",
+    "tiers_scene",
+    "track_uav",
+    "vertical_path",
+    "write_synthetic_dataset",
+    "write_tiers",
+    "zhang_scene",
+]

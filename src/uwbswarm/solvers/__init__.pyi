@@ -1,0 +1,33 @@
+"""Type stub of the lazily loaded package (its names load on first use; see ``__init__.py``)."""
+
+from .dispatch import solve
+from .gauss_newton import range_jacobian, range_residuals, solve_gauss_newton
+from .linear import mask_patterns, solve_anchor_ref_lls, solve_closed_form, solve_lls, solve_wls
+from .methods import Method
+from .pose import PoseResult, pose_residuals, solve_pose
+from .result import DEFAULT_SIGMA_M, ILL_CONDITIONED_LIMIT, FixResult, FixStatus
+from .robust import LOSS_CONSTANTS, Loss, loss_weights, solve_robust
+
+__all__ = [
+    "DEFAULT_SIGMA_M",
+    "ILL_CONDITIONED_LIMIT",
+    "LOSS_CONSTANTS",
+    "FixResult",
+    "FixStatus",
+    "Loss",
+    "Method",
+    "PoseResult",
+    "loss_weights",
+    "mask_patterns",
+    "pose_residuals",
+    "range_jacobian",
+    "range_residuals",
+    "solve",
+    "solve_anchor_ref_lls",
+    "solve_closed_form",
+    "solve_gauss_newton",
+    "solve_lls",
+    "solve_pose",
+    "solve_robust",
+    "solve_wls",
+]

@@ -1,0 +1,43 @@
+"""``uwbswarm COMMAND --help`` must not pay for the heavy stack: the commands import their work lazily."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+HEAVY = ("numba", "pandas", "scipy", "gtsam", "matplotlib", "dask")
+
+PROBE = """
+import sys
+from uwbswarm.cli.main import build_parser
+build_parser([{command!r}])
+print(",".join(m for m in {heavy!r} if m in sys.modules))
+"""
+
+
+@pytest.mark.parametrize(
+    "command", ["solve", "validate", "demo", "live", "dataset", "crlb", "simulate", "info"]
+)
+def test_registering_a_command_imports_no_heavy_module(command: str) -> None:
+    out = subprocess.run(
+        [sys.executable, "-c", PROBE.format(command=command, heavy=HEAVY)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert out.stdout.strip() == "", f"uwbswarm {command} --help imports {out.stdout.strip()}"
+
+
+def test_package_names_still_load_on_use() -> None:
+    """The lazily loaded packages give the same objects as their modules."""
+    import uwbswarm.solvers as solvers
+    import uwbswarm.tracking as tracking
+    from uwbswarm.solvers.dispatch import solve
+    from uwbswarm.tracking.fixes import track_fixes
+
+    assert solvers.solve is solve and tracking.track_fixes is track_fixes
+    assert "solve" in dir(solvers) and "solve" in solvers.__all__
+    with pytest.raises(AttributeError):
+        _ = solvers.no_such_name  # type: ignore[attr-defined]
