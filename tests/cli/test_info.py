@@ -22,6 +22,9 @@ def test_info_json_lists_dependencies(capsys: pytest.CaptureFixture[str]) -> Non
     versions = json.loads(capsys.readouterr().out)
     assert versions["uwbswarm"] == __version__
     assert versions["numpy"] != "not installed"
+    # The list is the installed requirements, so a new dependency shows up without editing the command.
+    assert {"numba", "lazy_loader", "gtsam", "distributed"} <= set(versions)
+    assert "pytest" not in versions  # test extras are not runtime dependencies
 
 
 def test_no_command_is_usage_error() -> None:
@@ -39,3 +42,16 @@ def test_real_subprocess() -> None:
         [sys.executable, "-m", "uwbswarm.cli.main", "info"], capture_output=True, text=True, check=True
     )
     assert "uwbswarm" in out.stdout
+
+
+def test_closed_stdout_ends_quietly() -> None:
+    """``uwbswarm info | head -1``: a reader that goes away ends the command with 141, no traceback."""
+    probe = (
+        "import os, sys\n"
+        "r, w = os.pipe(); os.close(r); os.dup2(w, 1)\n"
+        "sys.stdout = open(1, 'w', buffering=1)\n"
+        "from uwbswarm.cli.main import main\n"
+        "sys.stderr.write(f'code={main([\"info\"])}')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert out.stderr == "code=141", out.stderr

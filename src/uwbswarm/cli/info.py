@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import re
 from importlib import metadata
 from typing import Any
 
@@ -13,26 +14,25 @@ from uwbswarm.cli.common import add_format_option
 
 __all__ = ["collect_versions", "register"]
 
-_DEPENDENCIES = (
-    "numpy",
-    "scipy",
-    "pyserial",
-    "h5py",
-    "pandas",
-    "pyarrow",
-    "matplotlib",
-    "tqdm",
-    "pymap3d",
-    "gtsam",
-    "dask",
-    "distributed",
-)
+#: Runtime requirements that are not distribution names of their own (``dask[distributed]`` brings this).
+_ALSO = ("distributed",)
+
+
+def _dependencies() -> list[str]:
+    """The distribution names of uwbswarm's runtime requirements, from its installed metadata (so the list
+    cannot drift from pyproject.toml); extras for the tests are left out."""
+    try:
+        requires = metadata.requires("uwbswarm") or []
+    except metadata.PackageNotFoundError:  # running from a source tree that is not installed
+        return []
+    names = [re.split(r"[\s\[<>=!~;]", r, maxsplit=1)[0] for r in requires if "extra ==" not in r]
+    return [*names, *_ALSO]
 
 
 def collect_versions() -> dict[str, str]:
     """Return ``{name: version}`` for uwbswarm, Python and each dependency ("not installed" if absent)."""
     versions = {"uwbswarm": __version__, "python": platform.python_version()}
-    for name in _DEPENDENCIES:
+    for name in _dependencies():
         try:
             versions[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
