@@ -65,6 +65,19 @@ def test_fix_without_truth_is_an_error(tmp_path: Path, capsys: pytest.CaptureFix
     assert "have no truth row" in capsys.readouterr().err
 
 
+def test_duplicate_truth_rows_are_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    fp, tp = _tables(tmp_path)
+    truth = pd.read_csv(tp)
+    pd.concat([truth, truth.iloc[[0]]]).to_csv(tp, index=False)
+    assert main(["evaluate", "--fixes", str(fp), "--truth", str(tp)]) == 1
+    row = truth.iloc[0]
+    err = capsys.readouterr().err
+    assert (
+        f"{tp}: 2 rows share their (epoch, tag_id" in err
+        and f"epoch={int(row['epoch'])} tag_id={int(row['tag_id'])}" in err
+    )
+
+
 def test_missing_file_and_bad_metric(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     fp, _ = _tables(tmp_path)
     assert main(["evaluate", "--fixes", str(fp), "--truth", str(tmp_path / "nope.csv")]) == 1

@@ -66,11 +66,21 @@ class Evaluation:
     time_column: str
 
 
+def _key_text(row: pd.Series, keys: Sequence[str]) -> str:
+    """``epoch=3 tag_id=2`` (whole numbers without the ``.0`` a float column gives them)."""
+    out = []
+    for k in keys:
+        v = row[k]
+        out.append(f"{k}={int(v) if isinstance(v, float | np.floating) and float(v).is_integer() else v}")
+    return " ".join(out)
+
+
 def evaluate_fixes(
     fixes: pd.DataFrame,
     truth: TruthTable,
     group_by: Sequence[str] | None = None,
     source: str = "fixes",
+    truth_source: str = "truth",
 ) -> Evaluation:
     """Match fixes to truth and compute :class:`PositionMetrics` per group.
 
@@ -82,8 +92,8 @@ def evaluate_fixes(
         Same time column kind as ``fixes``.
     group_by : sequence of str, optional
         Group columns; default those of ``flight``, ``method``, ``channel`` present in ``fixes``.
-    source : str
-        Name of the fixes in error messages.
+    source, truth_source : str
+        Names of the fixes and of the truth in error messages.
     """
     tcol = time_column(fixes, source)
     ttcol = truth.time_column if hasattr(truth, "time_column") else time_column(truth.frame)
@@ -98,8 +108,13 @@ def evaluate_fixes(
         raise DatasetError(f"{source}: group column(s) {bad} not in {list(fixes.columns)}")
     keys = [tcol, "tag_id", *(c for c in _JOIN_EXTRA if c in truth.frame.columns and c in fixes.columns)]
     tru = truth.frame[[*keys, "x", "y", "z"]].rename(columns={"x": "tx", "y": "ty", "z": "tz"})
-    if tru.duplicated(keys).any():
-        raise DatasetError(f"truth: duplicate ({', '.join(keys)}) rows")
+    dup = tru.duplicated(keys, keep=False)
+    if dup.any():
+        first = tru.loc[dup, keys].iloc[0]
+        raise DatasetError(
+            f"{truth_source}: {int(dup.sum())} rows share their ({', '.join(keys)}), e.g. "
+            f"{_key_text(first, keys)}; give one truth row per fix"
+        )
     fx = fixes.copy()
     fx["tag_id"] = fx["tag_id"].astype(np.int64)
     merged = fx.merge(tru, on=keys, how="left", validate="many_to_one")
@@ -107,8 +122,8 @@ def evaluate_fixes(
     if orphan.any():
         row = merged.loc[orphan].iloc[0]
         raise DatasetError(
-            f"{source}: {int(orphan.sum())} fix(es) have no truth row, e.g. {tcol}={row[tcol]} "
-            f"tag_id={row['tag_id']}; the truth must cover every fix (matched on {', '.join(keys)})"
+            f"{source}: {int(orphan.sum())} fix(es) have no truth row, e.g. {_key_text(row, keys)}; the "
+            f"truth must cover every fix (matched on {', '.join(keys)})"
         )
     est = merged[["x", "y", "z"]].to_numpy(np.float64)
     ref = merged[["tx", "ty", "tz"]].to_numpy(np.float64)

@@ -64,7 +64,9 @@ def _run(args: argparse.Namespace) -> int:
     metrics = args.metric or ["authors", "3d"]
     fixes = read_table(args.fixes)
     truth = TruthTable.read(args.truth)
-    ev = evaluate_fixes(fixes, truth, group_by=args.group_by, source=str(args.fixes))
+    ev = evaluate_fixes(
+        fixes, truth, group_by=args.group_by, source=str(args.fixes), truth_source=str(args.truth)
+    )
     table = metrics_table(ev, metrics, title=f"Position error of {args.fixes} against {args.truth}")
     formation = None
     if args.formation:
