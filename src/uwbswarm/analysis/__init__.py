@@ -11,7 +11,7 @@
   (matplotlib, imported only when a figure is drawn);
 - :func:`run_demo` and :func:`run_validate`: ``uwbswarm demo`` and ``uwbswarm validate``.
 
-Heavy submodules (demo, validate, the simulator behind them) are imported on first use of their names.
+Every name loads on first use, so the light parts (metrics, evaluate) do not pull in the simulator.
 """
 
 import lazy_loader
