@@ -21,8 +21,9 @@ UAV's first fix (mean the fix, covariance ``scale * C``, velocity 0 +- :data:`VE
 first fix is used once; epochs before it stay NaN. The RTS smoother is the recursion in
 :mod:`uwbswarm.tracking.track`'s docstring, per UAV, and passes nothing back across a (re)start.
 
-Why by hand: this is a few batched 6x6 products; the Kalman libraries on PyPI (filterpy, pykalman) filter one
-state at a time, do not take a covariance per measurement in one call, and are no longer maintained.
+Why by hand: this is a few batched 6x6 products over all UAVs at once; the Kalman libraries on PyPI
+(filterpy, pykalman) run one state per call and have neither the gate with restarts nor the smoother's stop
+at a restart, which would have to be written around them anyway.
 """
 
 from __future__ import annotations
