@@ -48,7 +48,7 @@ import scipy.sparse
 from scipy.optimize import least_squares
 
 from uwbswarm.geometry import crlb
-from uwbswarm.solvers import solve, solve_robust
+from uwbswarm.solvers import FixStatus, solve, solve_robust
 
 OUTDOOR = np.array([18.0, 12.0, 7.9])
 INDOOR = np.array([18.8, 15.0, 6.6])
@@ -246,6 +246,9 @@ def plan_diagnostics(anchors: np.ndarray, ranges: np.ndarray, plan: np.ndarray, 
         np.tile(anchors, (4, 1)), ranges.transpose(0, 2, 1, 3).reshape(30, 7, 32), "auto"
     ).positions
     e_pool = np.nanmean(np.linalg.norm(pooled - plan, axis=-1) / np.sqrt(3.0))
+    # Fixes whose kept ranges fail the chi-square test at sigma 0.1 m: there the fallback decides, not the
+    # subset score.
+    inconsistent = np.mean(solve(anchors, ranges.reshape(-1, 8), "auto").status == FixStatus.INCONSISTENT)
     flat = ranges.reshape(-1, 8)
     at_plan = np.repeat(plan[:, None], 4, axis=1).reshape(-1, 3)
     # Share of fixes where >= 5 of the 8 ranges agree within 0.15 m with the default's fix / with the plan.
@@ -260,6 +263,10 @@ def plan_diagnostics(anchors: np.ndarray, ranges: np.ndarray, plan: np.ndarray, 
     print(
         f"   >= 5 of 8 ranges within 0.15 m: of the fix in {agree[0]:.0f} % of fixes, of the plan in "
         f"{agree[1]:.0f} %; one fix from the 32 ranges of a point (4 channels): {e_pool:.3f} m off the plan"
+    )
+    print(
+        f"   {100 * inconsistent:.0f} % of the default's fixes fail its chi-square test even after leaving "
+        "out up to 2 ranges: the errors are heavier than sigma 0.1 m and the stated anchors allow"
     )
 
 
