@@ -11,16 +11,16 @@ import argparse
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import pandas as pd
+from typing import TYPE_CHECKING, Any
 
 from uwbswarm.cli.common import add_format_option, progress
-from uwbswarm.protocol.bulk import View
 from uwbswarm.protocol.capture import read_capture
 from uwbswarm.protocol.frames import Frame
-from uwbswarm.protocol.ranges import ranges_from_frames
 from uwbswarm.protocol.stream import StreamDecoder, StreamStats
+from uwbswarm.protocol.view import View
+
+if TYPE_CHECKING:  # the tabular side (pandas) is imported when the command runs, so --help starts at once
+    import pandas as pd
 
 __all__ = ["DecodeResult", "decode_capture", "register"]
 
@@ -42,6 +42,8 @@ def decode_capture(
     path: str | Path, view: View | str = View.VENDOR, variable: str | None = None, args: Any = None
 ) -> DecodeResult:
     """Read and stream-decode a capture file; ``args`` (the CLI namespace) only drives the progress bar."""
+    from uwbswarm.protocol.ranges import ranges_from_frames
+
     path = Path(path)
     data = read_capture(path, variable=variable)
     dec = StreamDecoder()

@@ -19,13 +19,13 @@ not matched. :func:`ranges_frame` turns a capture into the tidy range table.
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from uwbswarm.protocol.view import View
 from uwbswarm.protocol.wire import ANCHOR_TAIL, SPECS, FrameType
 
 __all__ = [
@@ -435,19 +435,6 @@ def decode_node_frame2(data: bytes | bytearray | memoryview | npt.NDArray[np.gen
         angle_rad=heads["angle"] / (100.0 * (180.0 / np.pi)),  # same operation order as NodeFrame2
         quaternion=heads["quaternion"].astype(np.float64),
     )
-
-
-class View(enum.StrEnum):
-    """How ANCHOR_FRAME0 blocks map to tags: ``vendor`` (valid blocks, tag = id byte) or ``positional``
-    (every block, tag = block index k, as the Zhang dataset's UAV k+1)."""
-
-    VENDOR = "vendor"
-    POSITIONAL = "positional"
-
-    @classmethod
-    def _missing_(cls, value: object) -> View:
-        valid = ", ".join(v.value for v in cls)
-        raise ValueError(f"{value!r} is not a valid view; expected one of {valid}")
 
 
 #: Columns of :func:`ranges_frame` (the rssi columns only when NODE frames are present).
