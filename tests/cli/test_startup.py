@@ -18,7 +18,8 @@ print(",".join(m for m in {heavy!r} if m in sys.modules))
 
 
 @pytest.mark.parametrize(
-    "command", ["solve", "validate", "demo", "live", "dataset", "crlb", "decode", "simulate", "info"]
+    "command",
+    ["solve", "validate", "demo", "live", "dataset", "crlb", "decode", "evaluate", "simulate", "info"],
 )
 def test_registering_a_command_imports_no_heavy_module(command: str) -> None:
     out = subprocess.run(
@@ -28,6 +29,13 @@ def test_registering_a_command_imports_no_heavy_module(command: str) -> None:
         check=True,
     )
     assert out.stdout.strip() == "", f"uwbswarm {command} --help imports {out.stdout.strip()}"
+
+
+def test_top_level_help_imports_no_heavy_module() -> None:
+    """``uwbswarm --help`` registers every command."""
+    probe = PROBE.replace("build_parser([{command!r}])", "build_parser([])").format(heavy=HEAVY)
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "", f"uwbswarm --help imports {out.stdout.strip()}"
 
 
 def test_package_names_still_load_on_use() -> None:

@@ -10,16 +10,20 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
 from uwbswarm.analysis.flights import FlightAnalysis
 from uwbswarm.analysis.report import Table
-from uwbswarm.coop.formation import FormationReport, formation_report
 from uwbswarm.errors import DatasetError
-from uwbswarm.io.tables import TruthTable, time_column
+
+if TYPE_CHECKING:  # imported where used, so that ``uwbswarm evaluate --help`` (its defaults) starts at once
+    import pandas as pd
+
+    from uwbswarm.coop.formation import FormationReport
+    from uwbswarm.io.tables import TruthTable
 
 __all__ = [
     "DEFAULT_MIN_SEPARATION_M",
@@ -74,6 +78,8 @@ class FormationSummary:
 
 
 def _summarise(label: str, planned: FloatArray, positions: FloatArray, times: FloatArray) -> FormationSummary:
+    from uwbswarm.coop.formation import formation_report
+
     reps = tuple(
         formation_report(
             planned,
@@ -167,6 +173,9 @@ def formation_from_tables(
     tolerance, min_separation : float, m
         Shape tolerance and near-collision threshold of :func:`uwbswarm.coop.formation.formation_report`.
     """
+    from uwbswarm.coop.formation import formation_report
+    from uwbswarm.io.tables import TruthTable, time_column
+
     tcol = time_column(fixes, source)
     groups = list(group_by) if group_by is not None else [c for c in _GROUP_COLUMNS if c in fixes.columns]
     bad = [g for g in groups if g not in fixes.columns]

@@ -5,16 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 
-from uwbswarm.analysis.evaluate import evaluate_fixes, metrics_table, write_evaluation_report
-from uwbswarm.analysis.formation_keeping import (
-    DEFAULT_MIN_SEPARATION_M,
-    DEFAULT_TOLERANCE_M,
-    formation_from_tables,
-)
+from uwbswarm.analysis.formation_keeping import DEFAULT_MIN_SEPARATION_M, DEFAULT_TOLERANCE_M
 from uwbswarm.analysis.metrics import Metric
-from uwbswarm.analysis.report import to_jsonable
 from uwbswarm.cli.common import add_format_option
-from uwbswarm.io.tables import TruthTable, read_table
 
 __all__ = ["register"]
 
@@ -61,6 +54,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    # Imported here, not at the top, so that --help starts at once.
+    from uwbswarm.analysis.evaluate import evaluate_fixes, metrics_table, write_evaluation_report
+    from uwbswarm.analysis.formation_keeping import formation_from_tables
+    from uwbswarm.analysis.report import to_jsonable
+    from uwbswarm.io.tables import TruthTable, read_table
+
     metrics = args.metric or ["authors", "3d"]
     fixes = read_table(args.fixes)
     truth = TruthTable.read(args.truth)
