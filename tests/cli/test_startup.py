@@ -38,6 +38,18 @@ def test_top_level_help_imports_no_heavy_module() -> None:
     assert out.stdout.strip() == "", f"uwbswarm --help imports {out.stdout.strip()}"
 
 
+@pytest.mark.parametrize(
+    "package", ["io", "ranging", "solvers", "coop", "tracking", "sim", "analysis", "live"]
+)
+def test_every_listed_name_of_a_lazy_package_loads(package: str) -> None:
+    """The stub (``__init__.pyi``) and the modules agree: each name in ``__all__`` resolves."""
+    import importlib
+
+    module = importlib.import_module(f"uwbswarm.{package}")
+    missing = [name for name in module.__all__ if not hasattr(module, name)]
+    assert not missing, missing
+
+
 def test_package_names_still_load_on_use() -> None:
     """The lazily loaded packages give the same objects as their modules."""
     import uwbswarm.solvers as solvers
