@@ -59,6 +59,21 @@ class ClusterLinks:
     n_uav: int
 
 
+def _anchors_and_ranges(anchors: npt.ArrayLike, ranges: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Anchors (M, 3), finite, and one epoch's ranges (K, M) as float arrays, or a GeometryError."""
+    a = np.asarray(anchors, dtype=np.float64)
+    r = np.asarray(ranges, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 1:
+        raise GeometryError(f"anchors have shape {a.shape}; expected (M, 3) with M >= 1")
+    if r.ndim != 2 or r.shape[1] != a.shape[0]:
+        raise GeometryError(
+            f"ranges have shape {r.shape}; expected (K, {a.shape[0]}) for {a.shape[0]} anchors"
+        )
+    if not np.all(np.isfinite(a)):
+        raise GeometryError("anchors contain non-finite coordinates")
+    return a, r
+
+
 def _sigma_array(sigma: float | npt.ArrayLike, shape: tuple[int, ...], name: str) -> FloatArray:
     s = np.asarray(sigma, dtype=np.float64)
     try:
@@ -91,16 +106,7 @@ def build_links(
     sigma_inter : float or (K, K) float, m, optional
         Defaults to ``sigma`` when that is a scalar, else 0.1 m.
     """
-    a = np.asarray(anchors, dtype=np.float64)
-    r = np.asarray(ranges, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 1:
-        raise GeometryError(f"anchors have shape {a.shape}; expected (M, 3) with M >= 1")
-    if r.ndim != 2 or r.shape[1] != a.shape[0]:
-        raise GeometryError(
-            f"ranges have shape {r.shape}; expected (K, {a.shape[0]}) for {a.shape[0]} anchors"
-        )
-    if not np.all(np.isfinite(a)):
-        raise GeometryError("anchors contain non-finite coordinates")
+    a, r = _anchors_and_ranges(anchors, ranges)
     k_count = r.shape[0]
     s_a = _sigma_array(sigma, r.shape, "sigma")
     if inter_ranges is None:
@@ -154,16 +160,7 @@ def links_from_edges(
     sigma : float or (K, M) float, m
     sigma_inter : float or (L,) float, m
     """
-    a = np.asarray(anchors, dtype=np.float64)
-    r = np.asarray(ranges, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 1:
-        raise GeometryError(f"anchors have shape {a.shape}; expected (M, 3) with M >= 1")
-    if r.ndim != 2 or r.shape[1] != a.shape[0]:
-        raise GeometryError(
-            f"ranges have shape {r.shape}; expected (K, {a.shape[0]}) for {a.shape[0]} anchors"
-        )
-    if not np.all(np.isfinite(a)):
-        raise GeometryError("anchors contain non-finite coordinates")
+    a, r = _anchors_and_ranges(anchors, ranges)
     k_count = r.shape[0]
     e = np.asarray(edges)
     z = np.asarray(edge_ranges, dtype=np.float64)
