@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "uwbswarm"
-EVERYWHERE = {"errors", "choice"}
+EVERYWHERE = {"errors", "choice", "estimate"}
 ALLOWED: dict[str, set[str]] = {
     "protocol": set(),
     "io": {"protocol"},
@@ -67,3 +67,7 @@ def test_every_package_is_in_the_table() -> None:
 def test_base_modules_import_nothing_else() -> None:
     assert _imports(SRC / "errors.py") == []
     assert [m for _, m in _imports(SRC / "choice.py")] == ["uwbswarm.errors"]
+
+
+def test_estimate_module_imports_only_errors() -> None:
+    assert [m for _, m in _imports(SRC / "estimate.py")] == ["uwbswarm.errors"]

@@ -36,12 +36,12 @@ of the anchors' plane); otherwise its UAVs come back NaN with status
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import IntEnum
 
 import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.choice import Choice
+from uwbswarm.estimate import Status
 from uwbswarm.coop._linalg import covariances, solve_dense, solve_normal
 from uwbswarm.coop._loss import DEFAULT_SCALE, Loss, loss_rho, loss_weights
 from uwbswarm.coop._normal import NormalEquations
@@ -83,12 +83,9 @@ _STALL_RTOL = 1e-12
 _DENSE_MAX_UNKNOWNS = 150
 
 
-class ClusterStatus(IntEnum):
-    """Per-UAV outcome of a joint solve."""
-
-    OK = 0
-    NOT_CONVERGED = 1
-    UNOBSERVABLE = 2
+#: Per-UAV outcome of a joint solve, in the one status vocabulary (:class:`uwbswarm.estimate.Status`):
+#: OK, NOT_CONVERGED, or UNOBSERVABLE (the UAV's component of the graph reaches too few anchors).
+ClusterStatus = Status
 
 
 class CovarianceMode(Choice):

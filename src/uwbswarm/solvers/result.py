@@ -13,13 +13,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from enum import IntEnum
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.errors import GeometryError
+from uwbswarm.estimate import Status
 from uwbswarm.geometry import SigmaLike, range_sigma
 from uwbswarm.geometry.linalg import FloatArray
 from uwbswarm.solvers._kernels import (
@@ -60,16 +60,9 @@ DEFAULT_SIGMA_M = 0.1
 ILL_CONDITIONED_LIMIT = 1e8
 
 
-class FixStatus(IntEnum):
-    """Why a fix is (or is not) trustworthy; one code per fix, the first that applies in this order."""
-
-    OK = 0
-    TOO_FEW_RANGES = 1  #: fewer than 4 usable ranges in 3-D (3 in 2-D): NaN fix
-    SINGULAR = 2  #: the anchors used are collinear (or worse): NaN fix
-    COPLANAR_AMBIGUOUS = 3  #: anchors used are coplanar: the fix has a mirror image across their plane
-    ILL_CONDITIONED = 4  #: normal matrix condition number above ILL_CONDITIONED_LIMIT (fix kept)
-    NOT_CONVERGED = 5  #: iteration limit reached before the step fell below tol
-    INCONSISTENT = 6  #: the residual chi-square test still fails after outlier exclusion
+#: The status vocabulary of every estimator (:class:`uwbswarm.estimate.Status`); per-epoch fixes use
+#: OK .. INCONSISTENT, the first that applies in the order of the codes.
+FixStatus = Status
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,0 +1,194 @@
+"""The estimate contract: positions of tags over time with covariance and status, one status vocabulary.
+
+Every estimator of uwbswarm (the per-epoch solvers, the joint cluster solve, the trackers, the live
+pipeline) ends in an :class:`Estimates` on a grid of N output times (or epochs) by K tags, and every writer
+(CSV, Parquet, NDJSON, TUM, bags) and evaluation reads that one type. Its long form, one row per time and
+tag, is the estimate table:
+
+==========================  ====================================================================
+column                      meaning
+==========================  ====================================================================
+``t`` or ``epoch``          the key: seconds in the input's own time base, or the epoch number
+``tag_id``                  the tag (1-based as in the range table)
+``channel``                 only when the estimates are per channel
+``x, y, z``                 position, m (NaN only where no estimate exists)
+``sigma_x, sigma_y, sigma_z``  standard deviations, m
+``cov_xy, cov_xz, cov_yz``  covariances, m²
+``vx, vy, vz``              velocity, m/s (tracked estimates only)
+``n_ranges``                ranges the estimate used at that row
+``status``                  the :class:`Status` name (``OK``, ``TOO_FEW_RANGES``, ...)
+==========================  ====================================================================
+
+A row that is not OK keeps its best coordinates and a finite, positive-definite covariance; its status says
+why it is not to be trusted. The codes are the same integer everywhere (solvers, coop, tracking, live).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.errors import GeometryError
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+__all__ = ["ESTIMATE_COLUMNS", "Estimates", "Status", "status_names"]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+
+class Status(IntEnum):
+    """Why an estimate is (or is not) to be trusted: one code per estimate, the same value everywhere.
+
+    Per-epoch solvers give the first that applies in the order of the codes.
+    """
+
+    OK = 0
+    TOO_FEW_RANGES = 1  #: too few usable ranges (4 in 3-D, 3 in 2-D) or no track yet: no estimate
+    SINGULAR = 2  #: the anchors used are collinear (or worse): no estimate
+    AMBIGUOUS = 3  #: a mirror image fits as well (coplanar anchors) and no prior resolves it
+    ILL_CONDITIONED = 4  #: the geometry barely determines the position (normal matrix condition number)
+    NOT_CONVERGED = 5  #: the iteration stopped before converging
+    INCONSISTENT = 6  #: the residuals fail the chi-square test at the assumed range noise
+    GATED = 7  #: a track whose ranges since the last output were all rejected by the innovation gate
+    PREDICTED = 8  #: a track predicted to this time with no range update since the last output
+    UNOBSERVABLE = 9  #: a joint (cluster) solve in which this tag's component reaches too few anchors
+
+    COPLANAR_AMBIGUOUS = 3  #: the former name of AMBIGUOUS (an alias: same value, same meaning)
+
+
+def status_names(codes: npt.ArrayLike) -> npt.NDArray[np.str_]:
+    """Status names (str array of the same shape) of integer status codes."""
+    c = np.asarray(codes, dtype=np.int64)
+    names = np.array([Status(v).name for v in range(max(Status) + 1)])
+    bad = (c < 0) | (c > max(Status))
+    if bad.any():
+        raise GeometryError(f"status code {int(c[bad].flat[0])} is not a Status; expected 0..{max(Status)}")
+    return names[c]
+
+
+#: Columns of the estimate table, in order (``t``/``epoch`` first, ``channel`` and ``vx, vy, vz`` optional).
+ESTIMATE_COLUMNS = (
+    "tag_id",
+    "x",
+    "y",
+    "z",
+    "sigma_x",
+    "sigma_y",
+    "sigma_z",
+    "cov_xy",
+    "cov_xz",
+    "cov_yz",
+    "vx",
+    "vy",
+    "vz",
+    "n_ranges",
+    "status",
+)
+
+
+@dataclass(frozen=True, slots=True)
+class Estimates:
+    """Positions of K tags at N times (or epochs), with covariance, ranges used and status.
+
+    Attributes
+    ----------
+    key : {"t", "epoch"}
+        What ``times`` are: seconds in the input's own time base, or epoch numbers.
+    times : (N,) float64
+        Output times (s) or epochs (whole numbers).
+    tag_ids : (K,) int64
+    positions : (N, K, 3) float64, m
+        NaN only where no estimate exists.
+    covariance : (N, K, 3, 3) float64, m²
+    n_ranges : (N, K) int64
+    status : (N, K) int64
+        :class:`Status` codes.
+    velocities : (N, K, 3) float64, m/s, or None
+        Tracked estimates only.
+    channel : int or None
+        The channel of per-channel estimates; None when channels were fused or absent.
+    method : str
+        The estimator that produced them (``auto``, ``cooperative``, ``ekf``, ``smoother``, ...).
+    """
+
+    key: str
+    times: FloatArray
+    tag_ids: IntArray
+    positions: FloatArray
+    covariance: FloatArray
+    n_ranges: IntArray
+    status: IntArray
+    velocities: FloatArray | None = None
+    channel: int | None = None
+    method: str = ""
+
+    def __post_init__(self) -> None:
+        n, k = len(self.times), len(self.tag_ids)
+        if self.key not in ("t", "epoch"):
+            raise GeometryError(f"estimates: key {self.key!r}; expected 't' or 'epoch'")
+        shapes = {
+            "positions": (self.positions.shape, (n, k, 3)),
+            "covariance": (self.covariance.shape, (n, k, 3, 3)),
+            "n_ranges": (self.n_ranges.shape, (n, k)),
+            "status": (self.status.shape, (n, k)),
+        }
+        if self.velocities is not None:
+            shapes["velocities"] = (self.velocities.shape, (n, k, 3))
+        for name, (got, want) in shapes.items():
+            if got != want:
+                raise GeometryError(f"estimates: {name} have shape {got}; expected {want}")
+
+    @property
+    def sigma(self) -> FloatArray:
+        """(N, K, 3) per-axis standard deviations (m)."""
+        diag = np.diagonal(self.covariance, axis1=-2, axis2=-1)
+        return np.sqrt(np.clip(diag, 0.0, None))
+
+    @property
+    def ok(self) -> npt.NDArray[np.bool_]:
+        """(N, K) True where the status is OK."""
+        return np.asarray(self.status == Status.OK)
+
+    def status_counts(self) -> dict[str, int]:
+        """How many estimates have each status, by name (statuses that occur only)."""
+        codes, counts = np.unique(self.status, return_counts=True)
+        return {Status(int(c)).name: int(n) for c, n in zip(codes, counts, strict=True)}
+
+    def to_frame(self, with_channel: bool = False) -> pd.DataFrame:
+        """The estimate table: one row per (time, tag), columns as in the module docstring."""
+        import pandas as pd
+
+        n, k = len(self.times), len(self.tag_ids)
+        pos = self.positions.reshape(n * k, 3)
+        cov = self.covariance.reshape(n * k, 3, 3)
+        sig = self.sigma.reshape(n * k, 3)
+        times = np.repeat(self.times, k)
+        data: dict[str, npt.ArrayLike] = {
+            self.key: times.astype(np.int64) if self.key == "epoch" else times,
+            "tag_id": np.tile(self.tag_ids, n),
+        }
+        if with_channel:
+            data["channel"] = np.full(n * k, -1 if self.channel is None else self.channel, dtype=np.int64)
+        data.update(
+            x=pos[:, 0],
+            y=pos[:, 1],
+            z=pos[:, 2],
+            sigma_x=sig[:, 0],
+            sigma_y=sig[:, 1],
+            sigma_z=sig[:, 2],
+            cov_xy=cov[:, 0, 1],
+            cov_xz=cov[:, 0, 2],
+            cov_yz=cov[:, 1, 2],
+        )
+        if self.velocities is not None:
+            vel = self.velocities.reshape(n * k, 3)
+            data.update(vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2])
+        data.update(n_ranges=self.n_ranges.reshape(-1), status=status_names(self.status.reshape(-1)))
+        return pd.DataFrame(data)
