@@ -1,0 +1,610 @@
+"""The TIERS UWB relative-localization recordings as tidy CSV tables: real asynchronous benchmark fixtures.
+
+Run: ``.venv/bin/python benchmarks/tiers.py [--root DIR] [--cache DIR]``. Writes the tables of both cases
+into the cache, checks that each ROS 1 bag and its ROS 2 twin give identical tables, and prints what a
+positioning engineer needs to know about the data, measured from it. Needs the benchmark-only package
+``rosbags`` (``benchmarks/requirements.txt``) and the shared copy ``<shared>/datasets/tiers-uwb-relative``
+(``<shared>`` is ``$UWBSWARM_SHARED``, default ``<repo>/../shared``); its README documents topics, node ids
+and time quirks.
+
+A benchmark imports it (``benchmarks/`` is on ``sys.path`` when a script there runs)::
+
+    from tiers import TiersUnavailable, tiers_tables
+    try:
+        paths = tiers_tables("case2_inside_over_parallel")
+    except TiersUnavailable as err:
+        print(f"skipped: {err}")
+
+Tables (every ``t`` is the bag receive time in seconds since the Unix epoch, written exactly from the bag's
+integer nanoseconds; positions in metres, mocap frame ``world``, z up):
+
+================  =====================================  ===================================================
+case / file       columns                                rows
+================  =====================================  ===================================================
+case2 anchors     ``anchor_id, x, y, z``                 nodes 1-4 at the constant ``/platform_0K`` positions
+case2 ranges      ``t, tag_id, anchor_id, range_m``      one per measurement (twins merged), tags 5 and 6
+case2 truth       ``t, tag_id, x, y, z``                 mocap ``uwb_01`` -> tag 5, ``uwb_02`` -> tag 6
+case4 inter       ``t, node_a, node_b, range_m``         one per measurement, ``node_a < node_b``, nodes 1-8
+case4 truth       ``t, tag_id, x, y, z``                 mocap ``turtlebotK`` -> node K, K = 1..7
+case4 nodes_mean  ``anchor_id, x, y, z``                 mean mocap position of nodes 1-7
+================  =====================================  ===================================================
+
+Node 8 of case 4 has no mocap body: it rides on turtlebot 5 about 0.33 m from node 5, so it gets no truth
+(turtlebot 5's pose would be 0.33 m wrong). Mocap poses are the rigid bodies' marker centroids, not the
+antennas: part of each link's range bias is that offset. Ranges are float32 in the bags and written with the
+shortest text that reads back as the same float32.
+
+The case 2 files load with :mod:`uwbswarm.io.tables` as they are (``read_anchors``, ``RangeTable.read``,
+``TruthTable.read``). ``inter.csv`` names its link columns ``node_a, node_b`` (every node both ranges and is
+ranged); ``InterRangeTable`` calls them ``tag_a, tag_b``, so rename them to load it there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from _tiers_facts import (
+    START_HEIGHT_M,
+    fix_errors,
+    inter_bias,
+    link_bias,
+    link_rates,
+    naive_fixes,
+    quantisation_step,
+    stamp_offsets,
+)
+from uwbswarm.errors import DatasetError
+
+__all__ = [
+    "CASE2",
+    "CASE4",
+    "CASES",
+    "BagContents",
+    "LinkMerge",
+    "TiersUnavailable",
+    "TwinCheck",
+    "bag_paths",
+    "check_twins",
+    "dataset_root",
+    "extract_case2",
+    "extract_case4",
+    "merge_twins",
+    "read_bag",
+    "tiers_tables",
+]
+
+CASE2 = "case2_inside_over_parallel"
+CASE4 = "case4_test1"
+CASES = (CASE2, CASE4)
+#: Bump when a table's content or layout changes: cached tables of another version are rebuilt.
+FORMAT_VERSION = 1
+#: Twin messages carry header stamps < 0.95 ms apart in both recordings, while one link's successive
+#: measurements are >= 2.5 ms apart (case 4 has three such doublets); 1.5 ms lies between the two.
+TWIN_STAMP_TOL_S = 0.0015
+#: Twins are received up to ~10.3 ms apart (the README says "about 10 ms"); a loose sanity bound.
+TWIN_RECEIVE_TOL_S = 0.020
+CASE2_TAG_BODIES = {"uwb_01": 5, "uwb_02": 6}
+CASE2_ANCHORS = (1, 2, 3, 4)
+CASE4_NODES_WITH_BODY = tuple(range(1, 8))
+
+_RANGE_TOPIC = re.compile(r"^/uwb/tof/n_(\d+)/n_(\d+)/distance$")
+_POSE_TOPIC = re.compile(r"^/vrpn_client_node/([^/]+)/pose$")
+_PLATFORM_TOPIC = re.compile(r"^/platform_(\d+)$")
+
+
+class TiersUnavailable(DatasetError):
+    """The shared TIERS copy or the ``rosbags`` package is missing: a benchmark skips with this message."""
+
+
+@dataclass(frozen=True, slots=True)
+class BagContents:
+    """The messages of one bag that the tables need, in receive order.
+
+    Attributes
+    ----------
+    ranges : pandas.DataFrame
+        ``src, dst, t_ns, stamp_ns, range_m``: one row per ``/uwb/tof/n_src/n_dst/distance`` message;
+        ``t_ns`` is the receive time and ``stamp_ns`` the header stamp (int64 ns), ``range_m`` float32 (m).
+    poses : pandas.DataFrame
+        ``body, t_ns, stamp_ns, x, y, z``: one row per pose message; ``body`` is the vrpn body name
+        (``uwb_01``, ``turtlebot3``) or ``platform_0K`` for the constant platform topics (m).
+    """
+
+    ranges: pd.DataFrame
+    poses: pd.DataFrame
+
+
+@dataclass(frozen=True, slots=True)
+class LinkMerge:
+    """Directed range messages merged into measurements (see :func:`merge_twins` for the rule).
+
+    Attributes
+    ----------
+    table : pandas.DataFrame
+        ``t_ns, node_a, node_b, range_m`` with ``node_a < node_b``, sorted by ``t_ns`` then the ids.
+    n_messages : int
+        Directed messages read.
+    n_merged : int
+        Twin pairs merged into one measurement each.
+    n_single : int
+        Messages without a twin, kept as measurements of their own.
+    n_conflict : int
+        Messages that matched a twin in time but not in value (kept unmerged; 0 in both recordings).
+    receive_gap_max_s, stamp_gap_max_s : float
+        Largest receive-time and header-stamp difference within a merged pair (s).
+    """
+
+    table: pd.DataFrame
+    n_messages: int
+    n_merged: int
+    n_single: int
+    n_conflict: int
+    receive_gap_max_s: float
+    stamp_gap_max_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class TwinCheck:
+    """Whether a case's ROS 1 bag and ROS 2 twin give identical tables (byte-identical CSV files)."""
+
+    case: str
+    identical: bool
+    differing: tuple[str, ...]
+
+
+def dataset_root() -> Path:
+    """The shared TIERS folder, ``$UWBSWARM_SHARED/datasets/tiers-uwb-relative``.
+
+    ``UWBSWARM_SHARED`` defaults to ``<repo>/../shared``, as for the tests.
+    """
+    shared = Path(os.environ.get("UWBSWARM_SHARED", Path(__file__).resolve().parents[2] / "shared"))
+    return shared / "datasets" / "tiers-uwb-relative"
+
+
+def bag_paths(case: str, root: Path | None = None) -> tuple[Path, Path]:
+    """The ROS 1 bag file and the ROS 2 bag folder of ``case``.
+
+    Raises
+    ------
+    TiersUnavailable
+        When the case folder or one of its bags is missing.
+    """
+    if case not in CASES:
+        raise DatasetError(f"unknown TIERS case {case!r}; valid cases are {', '.join(CASES)}")
+    folder = (root or dataset_root()) / case
+    ros1 = sorted((folder / "ros1").glob("*.bag"))
+    ros2 = sorted(p for p in (folder / "ros2").glob("*") if (p / "metadata.yaml").is_file())
+    if len(ros1) != 1 or len(ros2) != 1:
+        raise TiersUnavailable(
+            f"TIERS case {case}: expected one ros1/*.bag and one ros2/<name>/ bag under {folder}, found "
+            f"{len(ros1)} and {len(ros2)} (set UWBSWARM_SHARED to the folder holding datasets/)"
+        )
+    return ros1[0], ros2[0]
+
+
+def _stamp_ns(msg: Any) -> int:
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def read_bag(bag_path: Path) -> BagContents:
+    """Read the range and pose messages of a ROS 1 ``.bag`` or a ROS 2 bag folder with ``rosbags``.
+
+    Raises
+    ------
+    TiersUnavailable
+        When ``rosbags`` is not installed.
+    DatasetError
+        When the bag cannot be read.
+    """
+    try:
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError as err:
+        raise TiersUnavailable(
+            "the benchmark-only package rosbags is not installed (see benchmarks/requirements.txt)"
+        ) from err
+    ranges: list[tuple[int, int, int, int, float]] = []
+    poses: list[tuple[str, int, int, float, float, float]] = []
+    try:
+        # The ROS 2 copies store no message definitions; the standard ones are the same in every distro.
+        with AnyReader([Path(bag_path)], default_typestore=get_typestore(Stores.ROS2_FOXY)) as reader:
+            wanted = [
+                c
+                for c in reader.connections
+                if _RANGE_TOPIC.match(c.topic) or _POSE_TOPIC.match(c.topic) or _PLATFORM_TOPIC.match(c.topic)
+            ]
+            for conn, t_ns, raw in reader.messages(connections=wanted):
+                msg: Any = reader.deserialize(raw, conn.msgtype)
+                if m := _RANGE_TOPIC.match(conn.topic):
+                    ranges.append((int(m[1]), int(m[2]), t_ns, _stamp_ns(msg), msg.range))
+                else:
+                    pm = _POSE_TOPIC.match(conn.topic)
+                    body = pm[1] if pm else conn.topic.lstrip("/")
+                    p = msg.pose.position
+                    poses.append((body, t_ns, _stamp_ns(msg), p.x, p.y, p.z))
+    except Exception as err:  # rosbags raises its own error types per format
+        raise DatasetError(f"{bag_path}: cannot read the bag: {err}") from err
+    r = pd.DataFrame(ranges, columns=["src", "dst", "t_ns", "stamp_ns", "range_m"])
+    r["range_m"] = r["range_m"].astype(np.float32)
+    return BagContents(r, pd.DataFrame(poses, columns=["body", "t_ns", "stamp_ns", "x", "y", "z"]))
+
+
+def merge_twins(
+    ranges: pd.DataFrame,
+    stamp_tol_s: float = TWIN_STAMP_TOL_S,
+    receive_tol_s: float = TWIN_RECEIVE_TOL_S,
+) -> LinkMerge:
+    """Merge each link's two directed topics into one measurement per two-way range.
+
+    Rule: a message on ``n_a/n_b`` (a < b) and one on ``n_b/n_a`` are the same measurement when each is the
+    other's nearest message on the twin topic by header stamp, their stamps differ by at most
+    ``stamp_tol_s``, their receive times by at most ``receive_tol_s``, and their ranges are equal (as
+    float32). The merged row keeps the first receipt (the smaller receive time). A message with no such
+    twin is kept as a measurement of its own (case 2: the first second of links 1-6 and 3-6 is published on
+    one topic only). The header stamp is the pairing key because twins agree in it to < 1 ms, against up
+    to ~10 ms in receive time; it is used only to pair, never written (in case 4 it is ~5.17e6 s off).
+
+    Parameters
+    ----------
+    ranges : pandas.DataFrame
+        ``src, dst, t_ns, stamp_ns, range_m`` as in :attr:`BagContents.ranges`.
+    stamp_tol_s, receive_tol_s : float
+        Largest header-stamp and receive-time difference of twins (s).
+
+    Returns
+    -------
+    LinkMerge
+    """
+    stamp_tol, receive_tol = round(stamp_tol_s * 1e9), round(receive_tol_s * 1e9)
+    parts: list[pd.DataFrame] = []
+    n_merged = n_single = n_conflict = 0
+    gap_receive = gap_stamp = 0
+    lo, hi = np.minimum(ranges["src"], ranges["dst"]), np.maximum(ranges["src"], ranges["dst"])
+    for (a, b), link in ranges.groupby([lo, hi], sort=True):
+        fwd = link[link["src"] == a].sort_values(["stamp_ns", "t_ns"], kind="stable")
+        rev = link[link["src"] == b].sort_values(["stamp_ns", "t_ns"], kind="stable")
+        s_f, t_f, r_f = (fwd[c].to_numpy() for c in ("stamp_ns", "t_ns", "range_m"))
+        s_r, t_r, r_r = (rev[c].to_numpy() for c in ("stamp_ns", "t_ns", "range_m"))
+        pair = np.zeros(len(fwd), dtype=bool)
+        j = np.zeros(len(fwd), dtype=np.intp)  # fwd message i pairs with rev message j[i] where pair[i]
+        if len(fwd) and len(rev):
+            j, i_of_j = _nearest(s_f, s_r), _nearest(s_r, s_f)
+            pair = (
+                (i_of_j[j] == np.arange(len(fwd)))
+                & (np.abs(s_f - s_r[j]) <= stamp_tol)
+                & (np.abs(t_f - t_r[j]) <= receive_tol)
+            )
+            n_conflict += 2 * int(np.sum(pair & (r_f != r_r[j])))
+            pair &= r_f == r_r[j]
+        if pair.any():
+            gap_receive = max(gap_receive, int(np.abs(t_f[pair] - t_r[j[pair]]).max()))
+            gap_stamp = max(gap_stamp, int(np.abs(s_f[pair] - s_r[j[pair]]).max()))
+        t_first = np.where(pair, np.minimum(t_f, t_r[j] if len(rev) else t_f), t_f)
+        rev_alone = np.ones(len(rev), dtype=bool)
+        rev_alone[j[pair]] = False
+        n_merged += int(pair.sum())
+        n_single += int((~pair).sum() + rev_alone.sum())
+        parts.append(
+            pd.DataFrame(
+                {
+                    "t_ns": np.concatenate([t_first, t_r[rev_alone]]),
+                    "node_a": a,
+                    "node_b": b,
+                    "range_m": np.concatenate([r_f, r_r[rev_alone]]),
+                }
+            )
+        )
+    n_single -= n_conflict  # those matched in time were counted as unpaired above
+    columns = ["t_ns", "node_a", "node_b", "range_m"]
+    table = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=columns)
+    table = table.sort_values(["t_ns", "node_a", "node_b"], kind="stable", ignore_index=True)
+    return LinkMerge(
+        table[columns], len(ranges), n_merged, n_single, n_conflict, gap_receive * 1e-9, gap_stamp * 1e-9
+    )
+
+
+def _nearest(src: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Index into sorted, non-empty ``ref`` of the value nearest each ``src`` value (ties to the earlier)."""
+    k = np.searchsorted(ref, src)
+    left, right = np.clip(k - 1, 0, len(ref) - 1), np.clip(k, 0, len(ref) - 1)
+    return np.where(np.abs(src - ref[left]) <= np.abs(ref[right] - src), left, right)
+
+
+def _time_text(t_ns: pd.Series) -> pd.Series:
+    """Receive times as exact decimal seconds (``1679674649.755816368``): no float rounding in the file."""
+    t = t_ns.to_numpy(dtype=np.int64)
+    return pd.Series([f"{s}.{f:09d}" for s, f in zip(t // 1_000_000_000, t % 1_000_000_000, strict=True)])
+
+
+def _float32_text(values: pd.Series) -> pd.Series:
+    return pd.Series([np.format_float_positional(np.float32(v), unique=True) for v in values])
+
+
+def _write(frame: pd.DataFrame, path: Path) -> Path:
+    frame.to_csv(path, index=False, lineterminator="\n")
+    return path
+
+
+def _truth(poses: pd.DataFrame, bodies: dict[str, int]) -> pd.DataFrame:
+    sel = poses[poses["body"].isin(list(bodies))].copy()
+    missing = sorted(set(bodies) - set(sel["body"]))
+    if missing:
+        raise DatasetError(f"no mocap pose topic for bodies {missing}")
+    sel["tag_id"] = sel["body"].map(bodies)
+    sel = sel.sort_values(["t_ns", "tag_id"], kind="stable", ignore_index=True)
+    return pd.DataFrame(
+        {"t": _time_text(sel["t_ns"]), "tag_id": sel["tag_id"], "x": sel["x"], "y": sel["y"], "z": sel["z"]}
+    )
+
+
+def extract_case2(bag_path: Path, out_dir: Path) -> dict[str, Path]:
+    """Write ``anchors.csv``, ``ranges.csv`` and ``truth.csv`` of ``case2_inside_over_parallel``.
+
+    Parameters
+    ----------
+    bag_path : Path
+        The ROS 1 ``.bag`` or the ROS 2 bag folder.
+    out_dir : Path
+        Folder to write into (created).
+
+    Returns
+    -------
+    dict of str to Path
+        ``{"anchors": ..., "ranges": ..., "truth": ...}``. The twin counts come from :func:`merge_twins`.
+
+    Raises
+    ------
+    DatasetError
+        When a platform topic is missing or not constant, or a link is not between a responder (1-4) and
+        a tag (5, 6).
+    """
+    bag = read_bag(bag_path)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for k in CASE2_ANCHORS:
+        p = bag.poses.loc[bag.poses["body"] == f"platform_{k:02d}", ["x", "y", "z"]].to_numpy()
+        if len(p) == 0 or np.ptp(p, axis=0).max() > 1e-9:
+            raise DatasetError(
+                f"{bag_path}: /platform_{k:02d} is missing or not constant ({len(p)} messages)"
+            )
+        rows.append((k, *p[0]))
+    anchors = pd.DataFrame(rows, columns=["anchor_id", "x", "y", "z"])
+    merged = merge_twins(bag.ranges).table
+    tags = list(CASE2_TAG_BODIES.values())
+    bad = merged[~merged["node_a"].isin(CASE2_ANCHORS) | ~merged["node_b"].isin(tags)]
+    if len(bad):
+        links = sorted(set(zip(bad["node_a"], bad["node_b"], strict=True)))
+        raise DatasetError(f"{bag_path}: links {links} are not responder (1-4) to tag (5, 6)")
+    ranges = pd.DataFrame(
+        {
+            "t": _time_text(merged["t_ns"]),
+            "tag_id": merged["node_b"],
+            "anchor_id": merged["node_a"],
+            "range_m": _float32_text(merged["range_m"]),
+        }
+    )
+    return {
+        "anchors": _write(anchors, out_dir / "anchors.csv"),
+        "ranges": _write(ranges, out_dir / "ranges.csv"),
+        "truth": _write(_truth(bag.poses, CASE2_TAG_BODIES), out_dir / "truth.csv"),
+    }
+
+
+def extract_case4(bag_path: Path, out_dir: Path) -> dict[str, Path]:
+    """Write ``inter.csv``, ``truth.csv`` and ``nodes_mean.csv`` of ``case4_test1`` (8 static nodes).
+
+    Node K = 1..7 is turtlebot K. Node 8 rides on turtlebot 5 (its range to node 5 stays near 0.33 m) and
+    has no body of its own, so it has no truth row and no mean position.
+
+    Parameters
+    ----------
+    bag_path : Path
+        The ROS 1 ``.bag`` or the ROS 2 bag folder.
+    out_dir : Path
+        Folder to write into (created).
+
+    Returns
+    -------
+    dict of str to Path
+        ``{"inter": ..., "truth": ..., "nodes_mean": ...}``.
+    """
+    bag = read_bag(bag_path)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    merged = merge_twins(bag.ranges).table
+    inter = pd.DataFrame(
+        {
+            "t": _time_text(merged["t_ns"]),
+            "node_a": merged["node_a"],
+            "node_b": merged["node_b"],
+            "range_m": _float32_text(merged["range_m"]),
+        }
+    )
+    bodies = {f"turtlebot{k}": k for k in CASE4_NODES_WITH_BODY}
+    truth = _truth(bag.poses, bodies)
+    means = truth.groupby("tag_id")[["x", "y", "z"]].mean().reset_index()
+    return {
+        "inter": _write(inter, out_dir / "inter.csv"),
+        "truth": _write(truth, out_dir / "truth.csv"),
+        "nodes_mean": _write(means.rename(columns={"tag_id": "anchor_id"}), out_dir / "nodes_mean.csv"),
+    }
+
+
+_EXTRACT = {CASE2: extract_case2, CASE4: extract_case4}
+_FILES = {CASE2: ("anchors", "ranges", "truth"), CASE4: ("inter", "truth", "nodes_mean")}
+
+
+def tiers_tables(case: str, cache_dir: Path | None = None, root: Path | None = None) -> dict[str, Path]:
+    """The tables of ``case``, extracted from its ROS 1 bag once and then read from a cache folder.
+
+    The cache (default ``benchmarks/.cache/tiers/<case>/``) holds the CSV files and ``source.json``
+    (bag path, size, mtime, :data:`FORMAT_VERSION`); it is rebuilt when any of those changes.
+
+    Parameters
+    ----------
+    case : str
+        ``"case2_inside_over_parallel"`` or ``"case4_test1"``.
+    cache_dir : Path, optional
+        Folder for this case's tables.
+    root : Path, optional
+        The TIERS folder (default :func:`dataset_root`).
+
+    Returns
+    -------
+    dict of str to Path
+        Case 2: ``anchors, ranges, truth``; case 4: ``inter, truth, nodes_mean``.
+
+    Raises
+    ------
+    TiersUnavailable
+        When the dataset folder is missing, or ``rosbags`` is and the cache is not valid: a benchmark skips
+        with ``str(err)`` as the reason.
+    """
+    bag, _ = bag_paths(case, root)
+    out = cache_dir or Path(__file__).resolve().parent / ".cache" / "tiers" / case
+    stat = bag.stat()
+    source = {"format": FORMAT_VERSION, "bag": str(bag), "size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
+    paths = {name: out / f"{name}.csv" for name in _FILES[case]}
+    try:
+        cached = json.loads((out / "source.json").read_text())
+        if cached == source and all(p.is_file() for p in paths.values()):
+            return paths
+    except (OSError, ValueError):
+        pass
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # Extract beside the cache and swap it in, so an interrupted run never leaves a half-written cache.
+    tmp = Path(tempfile.mkdtemp(prefix=f".{case}-", dir=out.parent))
+    try:
+        _EXTRACT[case](bag, tmp)
+        (tmp / "source.json").write_text(json.dumps(source, indent=1) + "\n")
+        shutil.rmtree(out, ignore_errors=True)
+        tmp.rename(out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return paths
+
+
+def check_twins(case: str, root: Path | None = None) -> TwinCheck:
+    """Extract ``case`` from its ROS 1 bag and from its ROS 2 twin and compare the CSV files byte for byte."""
+    ros1, ros2 = bag_paths(case, root)
+    with tempfile.TemporaryDirectory() as tmp:
+        a = _EXTRACT[case](ros1, Path(tmp) / "ros1")
+        b = _EXTRACT[case](ros2, Path(tmp) / "ros2")
+        differing = tuple(name for name in a if a[name].read_bytes() != b[name].read_bytes())
+    return TwinCheck(case, not differing, differing)
+
+
+def _print_case2(paths: dict[str, Path]) -> None:
+    anchors, ranges, truth = (pd.read_csv(paths[k]) for k in ("anchors", "ranges", "truth"))
+    rates = link_rates(ranges, ["tag_id", "anchor_id"])
+    bias = link_bias(ranges, truth, anchors)
+    links = rates.merge(bias, on=["tag_id", "anchor_id"], suffixes=("", "_in_mocap"))
+    print(f"  mocap: {len(truth)} poses, {truth['t'].min():.3f} .. {truth['t'].max():.3f} s")
+    print(f"  ranges quantised in steps of {quantisation_step(ranges['range_m']) * 1e3:.2f} mm")
+    print("  tag anchor     n  rate_Hz  dt_med/jitter/max_ms  bias_m  robust_std_m  std_m")
+    for r in links.itertuples():
+        print(
+            f"  {r.tag_id:3d} {r.anchor_id:6d} {r.n:5d} {r.rate_hz:8.1f}  {r.dt_median_ms:6.1f}"
+            f" {r.jitter_ms:5.1f} {r.dt_max_ms:6.1f}     {r.bias_m:+.3f}  {r.robust_std_m:.3f}"
+            f"         {r.std_m:.3f}"
+        )
+    print(
+        "  baseline: least_squares every 0.1 s from the latest range per anchor (<= 0.1 s old,"
+        f" >= 3 anchors), start {START_HEIGHT_M:.0f} m above the anchors"
+    )
+    for label, b in (("raw ranges", None), ("per-link bias removed (in-sample)", bias)):
+        fixes = naive_fixes(ranges, anchors, bias=b)
+        for e in fix_errors(fixes, truth).itertuples():
+            short = int((fixes.loc[fixes["tag_id"] == e.tag_id, "n_ranges"] < len(anchors)).sum())
+            print(
+                f"    {label:34s} tag {e.tag_id}: {e.n} fixes ({short} with 3 anchors), RMSE 2-D"
+                f" {e.rmse_2d_m:.3f} m, 3-D {e.rmse_3d_m:.3f} m, mean dz {e.mean_dz_m:+.3f} m"
+            )
+
+
+def _print_case4(paths: dict[str, Path]) -> None:
+    inter, truth, means = (pd.read_csv(paths[k]) for k in ("inter", "truth", "nodes_mean"))
+    rates = link_rates(inter, ["node_a", "node_b"])
+    print(f"  mocap: {len(truth)} poses of nodes 1-7 (node 8 rides on turtlebot 5: no truth)")
+    print(
+        f"  {len(rates)} links: rate {rates['rate_hz'].min():.2f} .. {rates['rate_hz'].max():.2f} Hz"
+        f" (median {rates['rate_hz'].median():.2f}), jitter {rates['jitter_ms'].min():.1f} .."
+        f" {rates['jitter_ms'].max():.1f} ms, largest gap {rates['dt_max_ms'].max():.0f} ms"
+    )
+    fast = rates[rates["rate_hz"] > 1.5 * rates["rate_hz"].median()]
+    print("  links at twice the rate: " + ", ".join(f"{r.node_a}-{r.node_b}" for r in fast.itertuples()))
+    for r in rates[rates["dt_min_ms"] < 10].itertuples():
+        print(f"  link {r.node_a}-{r.node_b}: two measurements {r.dt_min_ms:.1f} ms apart (both kept)")
+    motion = truth.groupby("tag_id")[["x", "y", "z"]].std().to_numpy().max()
+    b = inter_bias(inter, means)
+    print(
+        f"  static: largest mocap std {motion * 1e3:.2f} mm; {len(b)} links among nodes 1-7: bias"
+        f" {b['bias_m'].min():+.3f} .. {b['bias_m'].max():+.3f} m (median {b['bias_m'].median():+.3f}),"
+        f" std {b['std_m'].min():.3f} .. {b['std_m'].max():.3f} m (median {b['std_m'].median():.3f})"
+    )
+    w = b.loc[b["std_m"].idxmax()]
+    g = inter.loc[(inter["node_a"] == w["node_a"]) & (inter["node_b"] == w["node_b"]), "range_m"]
+    q = np.percentile(g, [10, 50, 90])
+    print(
+        f"  noisiest link {w['node_a']:.0f}-{w['node_b']:.0f}: mocap {w['true_m']:.2f} m, ranges 10/50/90 %"
+        f" {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f} m (multimodal)"
+    )
+    r58 = inter.loc[(inter["node_a"] == 5) & (inter["node_b"] == 8), "range_m"]
+    print(f"  link 5-8 median range {r58.median():.2f} m (node 8 beside node 5 on turtlebot 5)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Extract both cases into the cache, check the ROS 1 / ROS 2 twins and print the facts; exit code."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--root", type=Path, default=None, help="the tiers-uwb-relative folder")
+    parser.add_argument("--cache", type=Path, default=None, help="cache folder (one subfolder per case)")
+    args = parser.parse_args(argv)
+    try:
+        for case in CASES:
+            paths = tiers_tables(case, args.cache / case if args.cache else None, args.root)
+            ros1, _ = bag_paths(case, args.root)
+            bag = read_bag(ros1)
+            merge = merge_twins(bag.ranges)
+            twins = check_twins(case, args.root)
+            t = merge.table["t_ns"].to_numpy() * 1e-9
+            print(f"== {case}  ({paths[_FILES[case][0]].parent})")
+            print(
+                "  ROS 1 bag and ROS 2 twin: "
+                + ("identical tables" if twins.identical else f"DIFFER in {', '.join(twins.differing)}")
+            )
+            print(
+                f"  {merge.n_messages} range messages -> {len(merge.table)} measurements:"
+                f" {merge.n_merged} twin pairs merged, {merge.n_single} without a twin,"
+                f" {merge.n_conflict} conflicting; twins received <= {merge.receive_gap_max_s * 1e3:.1f} ms"
+                f" apart, stamps <= {merge.stamp_gap_max_s * 1e3:.2f} ms"
+            )
+            print(f"  ranges: {t.min():.3f} .. {t.max():.3f} s ({t.max() - t.min():.2f} s)")
+            for kind, g in stamp_offsets(bag.ranges, bag.poses).groupby("kind", sort=False):
+                if g["all_zero"].all():
+                    print(f"  stamp - receive, {kind} ({len(g)} topics): every stamp is 0")
+                    continue
+                print(
+                    f"  stamp - receive, {kind} ({len(g)} topics): median {g['median_s'].min():+.6f} .."
+                    f" {g['median_s'].max():+.6f} s, spread within a topic"
+                    f" <= {g['spread_s'].max() * 1e3:.1f} ms"
+                )
+            (_print_case2 if case == CASE2 else _print_case4)(paths)
+    except DatasetError as err:
+        print(f"tiers: {err}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
