@@ -55,16 +55,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from _tiers_facts import (
-    START_HEIGHT_M,
-    fix_errors,
-    inter_bias,
-    link_bias,
-    link_rates,
-    naive_fixes,
-    quantisation_step,
-    stamp_offsets,
-)
+from _tiers_facts import case2_report, case4_report, stamp_offsets
 from uwbswarm.errors import DatasetError
 
 __all__ = [
@@ -505,65 +496,6 @@ def check_twins(case: str, root: Path | None = None) -> TwinCheck:
     return TwinCheck(case, not differing, differing)
 
 
-def _print_case2(paths: dict[str, Path]) -> None:
-    anchors, ranges, truth = (pd.read_csv(paths[k]) for k in ("anchors", "ranges", "truth"))
-    rates = link_rates(ranges, ["tag_id", "anchor_id"])
-    bias = link_bias(ranges, truth, anchors)
-    links = rates.merge(bias, on=["tag_id", "anchor_id"], suffixes=("", "_in_mocap"))
-    print(f"  mocap: {len(truth)} poses, {truth['t'].min():.3f} .. {truth['t'].max():.3f} s")
-    print(f"  ranges quantised in steps of {quantisation_step(ranges['range_m']) * 1e3:.2f} mm")
-    print("  tag anchor     n  rate_Hz  dt_med/jitter/max_ms  bias_m  robust_std_m  std_m")
-    for r in links.itertuples():
-        print(
-            f"  {r.tag_id:3d} {r.anchor_id:6d} {r.n:5d} {r.rate_hz:8.1f}  {r.dt_median_ms:6.1f}"
-            f" {r.jitter_ms:5.1f} {r.dt_max_ms:6.1f}     {r.bias_m:+.3f}  {r.robust_std_m:.3f}"
-            f"         {r.std_m:.3f}"
-        )
-    print(
-        "  baseline: least_squares every 0.1 s from the latest range per anchor (<= 0.1 s old,"
-        f" >= 3 anchors), start {START_HEIGHT_M:.0f} m above the anchors"
-    )
-    for label, b in (("raw ranges", None), ("per-link bias removed (in-sample)", bias)):
-        fixes = naive_fixes(ranges, anchors, bias=b)
-        for e in fix_errors(fixes, truth).itertuples():
-            short = int((fixes.loc[fixes["tag_id"] == e.tag_id, "n_ranges"] < len(anchors)).sum())
-            print(
-                f"    {label:34s} tag {e.tag_id}: {e.n} fixes ({short} with 3 anchors), RMSE 2-D"
-                f" {e.rmse_2d_m:.3f} m, 3-D {e.rmse_3d_m:.3f} m, mean dz {e.mean_dz_m:+.3f} m"
-            )
-
-
-def _print_case4(paths: dict[str, Path]) -> None:
-    inter, truth, means = (pd.read_csv(paths[k]) for k in ("inter", "truth", "nodes_mean"))
-    rates = link_rates(inter, ["node_a", "node_b"])
-    print(f"  mocap: {len(truth)} poses of nodes 1-7 (node 8 rides on turtlebot 5: no truth)")
-    print(
-        f"  {len(rates)} links: rate {rates['rate_hz'].min():.2f} .. {rates['rate_hz'].max():.2f} Hz"
-        f" (median {rates['rate_hz'].median():.2f}), jitter {rates['jitter_ms'].min():.1f} .."
-        f" {rates['jitter_ms'].max():.1f} ms, largest gap {rates['dt_max_ms'].max():.0f} ms"
-    )
-    fast = rates[rates["rate_hz"] > 1.5 * rates["rate_hz"].median()]
-    print("  links at twice the rate: " + ", ".join(f"{r.node_a}-{r.node_b}" for r in fast.itertuples()))
-    for r in rates[rates["dt_min_ms"] < 10].itertuples():
-        print(f"  link {r.node_a}-{r.node_b}: two measurements {r.dt_min_ms:.1f} ms apart (both kept)")
-    motion = truth.groupby("tag_id")[["x", "y", "z"]].std().to_numpy().max()
-    b = inter_bias(inter, means)
-    print(
-        f"  static: largest mocap std {motion * 1e3:.2f} mm; {len(b)} links among nodes 1-7: bias"
-        f" {b['bias_m'].min():+.3f} .. {b['bias_m'].max():+.3f} m (median {b['bias_m'].median():+.3f}),"
-        f" std {b['std_m'].min():.3f} .. {b['std_m'].max():.3f} m (median {b['std_m'].median():.3f})"
-    )
-    w = b.loc[b["std_m"].idxmax()]
-    g = inter.loc[(inter["node_a"] == w["node_a"]) & (inter["node_b"] == w["node_b"]), "range_m"]
-    q = np.percentile(g, [10, 50, 90])
-    print(
-        f"  noisiest link {w['node_a']:.0f}-{w['node_b']:.0f}: mocap {w['true_m']:.2f} m, ranges 10/50/90 %"
-        f" {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f} m (multimodal)"
-    )
-    r58 = inter.loc[(inter["node_a"] == 5) & (inter["node_b"] == 8), "range_m"]
-    print(f"  link 5-8 median range {r58.median():.2f} m (node 8 beside node 5 on turtlebot 5)")
-
-
 def main(argv: list[str] | None = None) -> int:
     """Extract both cases into the cache, check the ROS 1 / ROS 2 twins and print the facts; exit code."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -599,7 +531,7 @@ def main(argv: list[str] | None = None) -> int:
                     f" {g['median_s'].max():+.6f} s, spread within a topic"
                     f" <= {g['spread_s'].max() * 1e3:.1f} ms"
                 )
-            (_print_case2 if case == CASE2 else _print_case4)(paths)
+            print("\n".join((case2_report if case == CASE2 else case4_report)(paths)))
     except DatasetError as err:
         print(f"tiers: {err}", file=sys.stderr)
         return 1
