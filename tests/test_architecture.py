@@ -24,9 +24,12 @@ ALLOWED: dict[str, set[str]] = {
     "solvers": {"geometry"},
     "coop": {"solvers", "geometry"},
     "tracking": {"solvers", "geometry"},
+    "pipeline": {"io", "solvers", "coop", "tracking", "geometry"},
     "sim": {"protocol", "io", "ranging", "geometry", "solvers", "coop", "tracking"},
-    "analysis": {"protocol", "io", "device", "ranging", "geometry", "solvers", "coop", "tracking", "sim"},
-    "live": {"device", "io", "solvers", "coop", "tracking", "protocol"},
+    "analysis": {
+        "protocol", "io", "device", "ranging", "geometry", "solvers", "coop", "tracking", "pipeline", "sim",
+    },
+    "live": {"device", "io", "solvers", "coop", "tracking", "pipeline", "protocol"},
 }
 ALLOWED["cli"] = set(ALLOWED) | {"analysis", "live"}
 

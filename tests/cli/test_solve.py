@@ -18,7 +18,7 @@ BOX = np.array(
     dtype=float,
 )
 EXACT_M = 1e-6
-COLUMNS = ["x", "y", "z", "sigma_x", "sigma_y", "sigma_z", "n_ranges", "status"]
+COLUMNS = ["x", "y", "z", "sigma_x", "sigma_y", "sigma_z", "cov_xy", "cov_xz", "cov_yz", "n_ranges", "status"]
 
 
 @pytest.fixture()
@@ -48,7 +48,7 @@ def test_solve_fuse(scene: dict[str, object], capsys: pytest.CaptureFixture[str]
         ["solve", "--anchors", str(scene["anchors"]), "--ranges", str(scene["ranges"]), "-o", str(out)]
     )
     assert code == 0
-    assert "wrote 15 fixes" in capsys.readouterr().out
+    assert "wrote 15 estimates" in capsys.readouterr().out
     fixes = pd.read_csv(out)
     assert list(fixes.columns) == ["epoch", "tag_id", *COLUMNS]
     truth = np.asarray(scene["truth"]).reshape(-1, 3)
@@ -105,7 +105,7 @@ def test_solve_2d(scene: dict[str, object], capsys: pytest.CaptureFixture[str]) 
     ]
     assert main(argv) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["fixes"] == 15 and summary["status"] == {"OK": 15}
+    assert summary["estimates"] == 15 and summary["status"] == {"OK": 15}
     fixes = pd.read_csv(out)
     assert (fixes["z"] == 4.0).all() and (fixes["sigma_z"] == 0.0).all()
 

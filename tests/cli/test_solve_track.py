@@ -138,23 +138,11 @@ def test_inter_ranges_locate_tags_that_see_three_anchors(tmp_path: Path) -> None
     assert np.sqrt((err**2).sum(-1).mean()) < 0.5
 
 
-def test_track_with_2d_is_a_config_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_track_in_2d_with_a_known_height(tmp_path: Path) -> None:
     anchors, ranges, _ = _write_scene(tmp_path, np.random.default_rng(1), n=10, k=1)
-    code = main(
-        [
-            "solve",
-            "--anchors",
-            str(anchors),
-            "--ranges",
-            str(ranges),
-            "--track",
-            "ekf",
-            "--2d",
-            "--height",
-            "3",
-            "-o",
-            str(tmp_path / "f.csv"),
-        ]
-    )
-    assert code == 1
-    assert "--track" in capsys.readouterr().err
+    out = tmp_path / "f.csv"
+    argv = ["solve", "--anchors", str(anchors), "--ranges", str(ranges), "--track", "ekf", "--2d"]
+    assert main([*argv, "--height", "3", "-o", str(out)]) == 0
+    fixes = pd.read_csv(out)
+    located = np.isfinite(fixes["x"])
+    assert located.all() and np.allclose(fixes["z"], 3.0) and (fixes["sigma_z"] < 1e-5).all()

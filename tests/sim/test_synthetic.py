@@ -55,11 +55,11 @@ def test_truth_and_inter_tables_written(campaign_root: tuple[Path, object]) -> N
     truth = pd.read_csv(root / "Synthetic_truth" / "Flying_straight_truth.csv")
     assert len(truth) == 30 * 7 * 4 and set(truth["channel"]) == {2, 3, 4, 5}
     inter = pd.read_csv(root / "Synthetic_truth" / "Flying_straight_inter_ranges.csv")
-    assert (inter["tag_a"] < inter["tag_b"]).all()
+    assert (inter["node_a"] < inter["node_b"]).all()
     sf = camp.flight("straight")  # type: ignore[attr-defined]
     t = sf.truth_m[2]
     d = np.linalg.norm(t[0, 0] - t[0, 1])
-    row = inter[(inter.epoch == 1) & (inter.tag_a == 1) & (inter.tag_b == 2) & (inter.channel == 2)]
+    row = inter[(inter.epoch == 1) & (inter.node_a == 1) & (inter.node_b == 2) & (inter.channel == 2)]
     assert abs(float(row["range_m"].iloc[0]) - d) < 1.0  # measured, not computed from fixes
 
 

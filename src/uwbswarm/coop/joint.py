@@ -41,7 +41,6 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.choice import Choice
-from uwbswarm.estimate import Status
 from uwbswarm.coop._linalg import covariances, solve_dense, solve_normal
 from uwbswarm.coop._loss import DEFAULT_SCALE, Loss, loss_rho, loss_weights
 from uwbswarm.coop._normal import NormalEquations
@@ -54,6 +53,7 @@ from uwbswarm.coop.links import (
     observable,
 )
 from uwbswarm.errors import ConfigError, GeometryError
+from uwbswarm.estimate import Status
 
 __all__ = [
     "ClusterFix",

@@ -1,5 +1,6 @@
 """Type stub of the lazily loaded package (its names load on first use; see ``__init__.py``)."""
 
+from .estimates import ESTIMATE_SUFFIXES, check_output, write_estimates, write_tum_folder
 from .mat import load_mat, load_variable, save_mat, save_mat_v73
 from .tables import (
     Anchors,
@@ -20,6 +21,7 @@ from .zhang_model import Environment, Flight, FlightStack, PointChannel
 from .zhang_writer import write_dataset
 
 __all__ = [
+    "ESTIMATE_SUFFIXES",
     "STATIC_TRUE_M",
     "Anchors",
     "CheckReport",
@@ -39,6 +41,7 @@ __all__ = [
     "TumTrajectory",
     "ZhangDataset",
     "check_dataset",
+    "check_output",
     "convert_dataset",
     "load_mat",
     "load_variable",
@@ -51,7 +54,9 @@ __all__ = [
     "static_error_table",
     "write_anchors",
     "write_dataset",
+    "write_estimates",
     "write_table",
     "write_tum",
+    "write_tum_folder",
     "write_tum_tags",
 ]

@@ -1,16 +1,30 @@
-"""Tidy tables: ranges, anchors, inter-tag ranges and truth, as CSV or Parquet.
+"""Tidy tables: the range contract, anchors, inter-node ranges, truth and estimates, as CSV or Parquet.
 
-These are the formats every stage of uwbswarm exchanges with the outside world:
+These are the formats every stage of uwbswarm exchanges with the outside world. The **range table** is the
+one contract between every source (decoder, recorder, live, dataset converter, simulator, bags) and every
+estimator:
 
-=================  ==========================================================================
-table              columns (units)
-=================  ==========================================================================
-ranges             ``epoch`` (int) or ``t`` (s), ``tag_id``, ``anchor_id``, ``range_m`` (m),
-                   optional ``channel`` and quality columns (``rssi_db``, ``fp_rssi_db``, ...)
-anchors            ``anchor_id``, ``x``, ``y``, ``z`` (m)
-inter-tag ranges   ``epoch`` or ``t``, ``tag_a``, ``tag_b``, ``range_m`` (m)
-truth              ``epoch`` or ``t``, ``tag_id``, ``x``, ``y``, ``z`` (m)
-=================  ==========================================================================
+==================  ====================================================================================
+table               columns (units)
+==================  ====================================================================================
+ranges              ``t`` (float, s) and/or ``epoch`` (int, a synchronous snapshot), ``tag_id``,
+                    ``anchor_id`` (int), ``range_m`` (m); optional ``channel`` (int), ``fp_rssi_db``,
+                    ``rx_rssi_db`` (dB), ``height`` (m, a known tag height for 2-D solves), a grouping
+                    column ``run``, and any provenance columns (``frame_index``, ``source``, ...)
+inter-node ranges   the same with ``node_a``, ``node_b`` instead of ``tag_id``, ``anchor_id`` (tag-tag,
+                    anchor-tag or anchor-anchor; the former names ``tag_a``, ``tag_b`` are read too)
+anchors             ``anchor_id``, ``x``, ``y``, ``z`` (m)
+truth               ``epoch`` or ``t``, ``tag_id``, ``x``, ``y``, ``z`` (m)
+estimates           see :mod:`uwbswarm.estimate`
+==================  ====================================================================================
+
+Ids are those of the data: 1-based as in the Zhang tables (anchor A_k of an ANCHOR_FRAME0 is anchor_id
+k+1, its block k tag_id k+1); NODE frames keep the modules' own ids. With both ``t`` and ``epoch``, the
+epoch groups a snapshot and ``t`` gives each range's time. Rules that every reader applies (and names the
+file, column and value when they fail): id and epoch columns hold whole numbers; times are finite; rows
+are sorted by their key (stably); a (key, tag, anchor[, channel]) measured twice with different ranges is
+an error, and exact repeats are merged and counted. A missing, infinite, zero or negative range stays in
+the table (it is counted and never used).
 
 A file's format follows its suffix: ``.csv`` or ``.parquet`` (Parquet through pyarrow).
 """
@@ -27,6 +41,7 @@ import pandas as pd
 from uwbswarm.errors import DatasetError
 
 __all__ = [
+    "GROUP_COLUMNS",
     "Anchors",
     "InterRangeTable",
     "RangeTable",
@@ -42,6 +57,8 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 _TIME_COLUMNS = ("epoch", "t")
+#: Names of a grouping column (several runs in one table): solved one group at a time, never merged.
+GROUP_COLUMNS = ("run",)
 
 
 def read_table(path: str | Path) -> pd.DataFrame:
@@ -91,11 +108,60 @@ def _require(frame: pd.DataFrame, columns: tuple[str, ...], source: str) -> None
 
 
 def _coerce(frame: pd.DataFrame, column: str, dtype: str, source: str) -> None:
+    """Cast a column; integer columns must hold whole numbers (1.5 is an error, not 1)."""
+    col = frame[column]
+    if dtype == "int64" and not pd.api.types.is_integer_dtype(col):
+        num = pd.to_numeric(col, errors="coerce")
+        bad = num.isna() | ~np.isfinite(num) | (num != np.round(num))
+        if bad.any():
+            row = int(np.flatnonzero(bad.to_numpy())[0])
+            raise DatasetError(
+                f"{source}: column {column!r} must hold whole numbers; row {row} has {col.iloc[row]!r}"
+            )
+        frame[column] = num.astype(np.int64)
+        return
     try:
-        frame[column] = frame[column].astype(dtype)
+        frame[column] = col.astype(dtype)
     except (ValueError, TypeError) as err:
-        bad = frame[column][pd.to_numeric(frame[column], errors="coerce").isna()].head(1).tolist()
-        raise DatasetError(f"{source}: column {column!r} must be {dtype}; bad value {bad}") from err
+        bad_values = col[pd.to_numeric(col, errors="coerce").isna()].head(1).tolist()
+        raise DatasetError(f"{source}: column {column!r} must be {dtype}; bad value {bad_values}") from err
+
+
+def _check_times(frame: pd.DataFrame, source: str) -> None:
+    if "t" in frame.columns:
+        t = frame["t"].to_numpy(np.float64)
+        if not np.isfinite(t).all():
+            row = int(np.flatnonzero(~np.isfinite(t))[0])
+            raise DatasetError(f"{source}: column 't' must be finite seconds; row {row} has {t[row]}")
+
+
+def _coerce_keys(frame: pd.DataFrame, source: str) -> None:
+    """Cast whichever of ``epoch`` (int) and ``t`` (float s) the table has; at least one must be there."""
+    time_column(frame, source)
+    if "epoch" in frame.columns:
+        _coerce(frame, "epoch", "int64", source)
+    if "t" in frame.columns:
+        _coerce(frame, "t", "float64", source)
+        _check_times(frame, source)
+
+
+def _dedupe(frame: pd.DataFrame, keys: list[str], source: str) -> tuple[pd.DataFrame, int]:
+    """Sort by the keys (stably) and merge exact repeats; conflicting repeats are an error."""
+    frame = frame.sort_values(keys, kind="stable").reset_index(drop=True)
+    dup = frame.duplicated(keys, keep=False).to_numpy()
+    if not dup.any():
+        return frame, 0
+    exact = frame.duplicated([*keys, "range_m"], keep="first")
+    conflict = frame[dup & ~frame.duplicated([*keys, "range_m"], keep=False).to_numpy()]
+    if len(conflict):
+        first = conflict.iloc[0]
+        where = ", ".join(f"{k}={first[k]}" for k in keys)
+        values = frame.loc[(frame[keys] == first[keys]).all(axis=1), "range_m"].tolist()
+        raise DatasetError(
+            f"{source}: duplicate measurement {where} with different ranges {values} (m); "
+            "keep one row per measurement"
+        )
+    return frame[~exact.to_numpy()].reset_index(drop=True), int(exact.sum())
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,31 +226,40 @@ def write_anchors(anchors: Anchors, path: str | Path) -> Path:
 
 @dataclass(frozen=True, slots=True)
 class RangeTable:
-    """Tidy anchor-tag ranges: one row per (time, tag, anchor[, channel]) measurement.
+    """Tidy anchor-tag ranges, the range contract: one row per (time, tag, anchor[, channel]) measurement.
 
     Attributes
     ----------
     frame : DataFrame
-        Columns ``epoch`` (int64) or ``t`` (float64, s), ``tag_id`` (int64), ``anchor_id`` (int64),
-        ``range_m`` (float64, m; NaN for a missing range), optional ``channel`` (int64) and optional
-        quality columns.
+        Columns ``t`` (float64, s) and/or ``epoch`` (int64), ``tag_id`` (int64), ``anchor_id`` (int64),
+        ``range_m`` (float64, m; NaN for a missing range), optional ``channel`` (int64), quality, ``height``,
+        ``run`` and provenance columns; sorted by the key.
+    merged : int
+        Exact repeated rows that were merged when the table was read.
     """
 
     frame: pd.DataFrame
+    merged: int = 0
 
     @classmethod
     def from_frame(cls, frame: pd.DataFrame, source: str = "ranges") -> RangeTable:
         """Validate columns and dtypes; raise :class:`DatasetError` naming the column and a bad value."""
         frame = frame.copy()
-        tcol = time_column(frame, source)
+        _coerce_keys(frame, source)
         _require(frame, ("tag_id", "anchor_id", "range_m"), source)
-        _coerce(frame, tcol, "int64" if tcol == "epoch" else "float64", source)
         for c in ("tag_id", "anchor_id"):
             _coerce(frame, c, "int64", source)
         _coerce(frame, "range_m", "float64", source)
-        if "channel" in frame.columns:
-            _coerce(frame, "channel", "int64", source)
-        return cls(frame=frame.reset_index(drop=True))
+        for c in ("channel",):
+            if c in frame.columns:
+                _coerce(frame, c, "int64", source)
+        for c in ("fp_rssi_db", "rx_rssi_db", "height"):
+            if c in frame.columns:
+                _coerce(frame, c, "float64", source)
+        keys = [c for c in ("run", "epoch", "t") if c in frame.columns] + ["tag_id", "anchor_id"]
+        keys += ["channel"] if "channel" in frame.columns else []
+        frame, merged = _dedupe(frame, keys, source)
+        return cls(frame=frame, merged=merged)
 
     @classmethod
     def read(cls, path: str | Path) -> RangeTable:
@@ -197,8 +272,13 @@ class RangeTable:
 
     @property
     def time_column(self) -> str:
-        """``"epoch"`` or ``"t"``."""
+        """The key: ``"epoch"`` when the table has one (snapshots), else ``"t"``."""
         return time_column(self.frame)
+
+    @property
+    def has_times(self) -> bool:
+        """Whether each range has its own time (a ``t`` column)."""
+        return "t" in self.frame.columns
 
     @property
     def channels(self) -> list[int]:
@@ -295,21 +375,36 @@ def _index_of(sorted_or_not: IntArray, values: IntArray) -> IntArray:
 
 @dataclass(frozen=True, slots=True)
 class InterRangeTable:
-    """Tag-tag ranges: columns ``epoch`` or ``t``, ``tag_a``, ``tag_b``, ``range_m`` (m)."""
+    """Inter-node ranges: ``epoch`` and/or ``t``, ``node_a``, ``node_b``, ``range_m`` (m)[, ``channel``].
+
+    Nodes are tags or anchors (by id); the former column names ``tag_a``, ``tag_b`` are read as
+    ``node_a``, ``node_b``.
+    """
 
     frame: pd.DataFrame
+    merged: int = 0
 
     @classmethod
-    def from_frame(cls, frame: pd.DataFrame, source: str = "inter-tag ranges") -> InterRangeTable:
+    def from_frame(cls, frame: pd.DataFrame, source: str = "inter-node ranges") -> InterRangeTable:
         """Validate columns and dtypes."""
         frame = frame.copy()
-        tcol = time_column(frame, source)
-        _require(frame, ("tag_a", "tag_b", "range_m"), source)
-        _coerce(frame, tcol, "int64" if tcol == "epoch" else "float64", source)
-        for c in ("tag_a", "tag_b"):
+        if "node_a" not in frame.columns and "tag_a" in frame.columns:
+            frame = frame.rename(columns={"tag_a": "node_a", "tag_b": "node_b"})
+        _coerce_keys(frame, source)
+        _require(frame, ("node_a", "node_b", "range_m"), source)
+        for c in ("node_a", "node_b"):
             _coerce(frame, c, "int64", source)
         _coerce(frame, "range_m", "float64", source)
-        return cls(frame=frame.reset_index(drop=True))
+        if "channel" in frame.columns:
+            _coerce(frame, "channel", "int64", source)
+        same = frame["node_a"].to_numpy() == frame["node_b"].to_numpy()
+        if same.any():
+            row = int(np.flatnonzero(same)[0])
+            raise DatasetError(f"{source}: row {row} ranges node {frame['node_a'].iloc[row]} to itself")
+        keys = [c for c in ("run", "epoch", "t") if c in frame.columns] + ["node_a", "node_b"]
+        keys += ["channel"] if "channel" in frame.columns else []
+        frame, merged = _dedupe(frame, keys, source)
+        return cls(frame=frame, merged=merged)
 
     @classmethod
     def read(cls, path: str | Path) -> InterRangeTable:
@@ -329,8 +424,8 @@ class InterRangeTable:
         f = self.frame
         ti = np.searchsorted(t, f[tcol].to_numpy())
         ti_ok = (ti < len(t)) & (t[np.clip(ti, 0, len(t) - 1)] == f[tcol].to_numpy()) if len(t) else ti < 0
-        a = _index_of(tags, f["tag_a"].to_numpy(np.int64))
-        b = _index_of(tags, f["tag_b"].to_numpy(np.int64))
+        a = _index_of(tags, f["node_a"].to_numpy(np.int64))
+        b = _index_of(tags, f["node_b"].to_numpy(np.int64))
         keep = ti_ok & (a >= 0) & (b >= 0)
         r = f["range_m"].to_numpy(np.float64)[keep]
         out[ti[keep], a[keep], b[keep]] = r
@@ -348,9 +443,8 @@ class TruthTable:
     def from_frame(cls, frame: pd.DataFrame, source: str = "truth") -> TruthTable:
         """Validate columns and dtypes."""
         frame = frame.copy()
-        tcol = time_column(frame, source)
+        _coerce_keys(frame, source)
         _require(frame, ("tag_id", "x", "y", "z"), source)
-        _coerce(frame, tcol, "int64" if tcol == "epoch" else "float64", source)
         _coerce(frame, "tag_id", "int64", source)
         for c in "xyz":
             _coerce(frame, c, "float64", source)

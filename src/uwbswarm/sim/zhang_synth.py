@@ -190,7 +190,7 @@ class SyntheticFlight:
         return TruthTable.from_frame(pd.concat(rows, ignore_index=True), source=f"{self.flight.folder} truth")
 
     def inter_table(self) -> InterRangeTable:
-        """Measured UAV-UAV ranges: epoch, tag_a < tag_b, channel, range_m (m); missing ranges left out."""
+        """Measured UAV-UAV ranges: epoch, node_a < node_b, channel, range_m (m); missing ranges left out."""
         rows = []
         for c, r in sorted(self.inter_m.items()):
             p, k, _ = r.shape
@@ -202,8 +202,8 @@ class SyntheticFlight:
                     pd.DataFrame(
                         {
                             "epoch": i + 1,
-                            "tag_a": a[keep] + 1,
-                            "tag_b": b[keep] + 1,
+                            "node_a": a[keep] + 1,
+                            "node_b": b[keep] + 1,
                             "channel": c,
                             "range_m": vals[keep],
                         }

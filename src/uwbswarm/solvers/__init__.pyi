@@ -7,6 +7,7 @@ from .methods import Method
 from .pose import PoseResult, pose_residuals, solve_pose
 from .result import DEFAULT_SIGMA_M, ILL_CONDITIONED_LIMIT, FixResult, FixStatus
 from .robust import LOSS_CONSTANTS, Loss, loss_weights, solve_robust
+from .window import latest_in_window, link_intervals
 
 __all__ = [
     "DEFAULT_SIGMA_M",
@@ -17,6 +18,8 @@ __all__ = [
     "Loss",
     "Method",
     "PoseResult",
+    "latest_in_window",
+    "link_intervals",
     "loss_weights",
     "mask_patterns",
     "pose_residuals",

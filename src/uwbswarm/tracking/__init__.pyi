@@ -6,18 +6,23 @@ from .fixes import FixTrack, track_fixes
 from .flight import BiasModel, FlightTrack, stale_mask, track_flight
 from .graph import SmootherMode, cv_factor, smooth_gtsam
 from .models import DEFAULT_Q, cluster_cv, cv_process_noise, cv_transition
+from .stream import DEFAULT_MAX_GAP_S, RangeStream, StreamOptions, StreamTrack, track_stream
 from .track import EkfHistory, TrackResult, initial_state, rts_smooth, run_ekf, track_ekf, track_rts
 
 __all__ = [
     "DEFAULT_GATE_PROB",
+    "DEFAULT_MAX_GAP_S",
     "DEFAULT_Q",
     "BiasModel",
     "ClusterEkf",
     "EkfHistory",
     "FixTrack",
     "FlightTrack",
+    "RangeStream",
     "RangeUpdate",
     "SmootherMode",
+    "StreamOptions",
+    "StreamTrack",
     "TrackBank",
     "TrackResult",
     "TrackStep",
@@ -35,4 +40,5 @@ __all__ = [
     "track_fixes",
     "track_flight",
     "track_rts",
+    "track_stream",
 ]

@@ -21,12 +21,15 @@ import numpy.typing as npt
 
 from uwbswarm.errors import ConfigError
 
-__all__ = ["DEFAULT_Q", "STATE_DIM", "cluster_cv", "cv_process_noise", "cv_transition"]
+__all__ = ["DEFAULT_MAX_GAP_S", "DEFAULT_Q", "STATE_DIM", "cluster_cv", "cv_process_noise", "cv_transition"]
 
 FloatArray = npt.NDArray[np.float64]
 
 #: Default acceleration power spectral density, m^2/s^3 (1 m/s^2 manoeuvres over about 1 s).
 DEFAULT_Q = 1.0
+#: Seconds without an accepted range after which a track is dropped and started again from a fresh fix: the
+#: CV prediction's position std grows as sqrt(q dt³/3), 1.6 m after 2 s at the default q.
+DEFAULT_MAX_GAP_S = 2.0
 #: State dimension of one UAV (position, velocity).
 STATE_DIM = 6
 

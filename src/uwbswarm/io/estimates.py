@@ -1,0 +1,133 @@
+"""Writers of the estimate table (:mod:`uwbswarm.estimate`): CSV, Parquet, NDJSON and TUM.
+
+===========  ===========================================================================================
+suffix       what is written
+===========  ===========================================================================================
+``.csv``     the estimate table
+``.parquet`` the same, typed (pyarrow)
+``.ndjson``  one JSON object per row (NaN as null), for streaming tools
+``.tum``     TUM trajectories (``t x y z qx qy qz qw``, identity orientation) per tag, with real seconds:
+             ``name.tum`` for one tag, ``name_tag<id>.tum`` per tag otherwise (and ``_run<r>``,
+             ``_ch<c>`` when the table has those columns), as evo's ``evo_traj tum`` reads them
+===========  ===========================================================================================
+
+Every file is written to a temporary name beside it and renamed into place, so that a run that fails or
+is killed leaves either the whole file or none. :func:`check_output` validates a path before any work is
+done.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from uwbswarm.errors import ConfigError, DatasetError
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+__all__ = ["ESTIMATE_SUFFIXES", "check_output", "write_estimates", "write_tum_folder"]
+
+ESTIMATE_SUFFIXES = (".csv", ".parquet", ".ndjson", ".tum")
+
+
+def check_output(path: str | Path, suffixes: tuple[str, ...] = ESTIMATE_SUFFIXES) -> Path:
+    """Check that ``path`` can be written (known suffix, not a folder, parent a writable folder)."""
+    p = Path(path)
+    if p.suffix.lower() not in suffixes:
+        raise ConfigError(f"{p}: unknown output format {p.suffix!r}; expected one of {', '.join(suffixes)}")
+    if p.is_dir():
+        raise ConfigError(f"{p}: is a folder; expected a file name")
+    parent = p.parent if str(p.parent) else Path(".")
+    probe = parent
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ConfigError(f"{p}: parent {probe} is not a folder")
+    if not os.access(probe, os.W_OK):
+        raise ConfigError(f"{p}: folder {probe} is not writable")
+    return p
+
+
+def _atomic(path: Path, write: Callable[[Path], object]) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.part{path.suffix}")  # the suffix still names the format
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _write_text(path: Path, text: str) -> Path:
+    return _atomic(path, lambda tmp: tmp.write_text(text))
+
+
+def _groups(frame: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
+    cols = [c for c in ("run", "channel", "tag_id") if c in frame.columns]
+    out = []
+    for values, part in frame.groupby(cols, sort=True):
+        vals = values if isinstance(values, tuple) else (values,)
+        label = "".join(
+            f"_{dict(run='run', channel='ch', tag_id='tag')[c]}{v}" for c, v in zip(cols, vals, strict=True)
+        )
+        out.append((label, part))
+    return out
+
+
+def _tum_lines(part: pd.DataFrame) -> str:
+    pos = part[["x", "y", "z"]].to_numpy(np.float64)
+    t = part["t"].to_numpy(np.float64)
+    ok = np.isfinite(pos).all(axis=1)
+    rows = [f"{ti:.9f} {x:.6f} {y:.6f} {z:.6f} 0 0 0 1" for ti, (x, y, z) in zip(t[ok], pos[ok], strict=True)]
+    return "# timestamp tx ty tz qx qy qz qw (uwbswarm estimates)\n" + "".join(r + "\n" for r in rows)
+
+
+def write_estimates(frame: pd.DataFrame, path: str | Path) -> list[Path]:
+    """Write the estimate table by suffix (see the module docstring); returns the files written."""
+    from uwbswarm.io.tables import write_table
+
+    p = check_output(path)
+    suffix = p.suffix.lower()
+    if suffix in (".csv", ".parquet"):
+        return [_atomic(p, lambda tmp: write_table(frame, tmp))]
+    if suffix == ".ndjson":
+        import orjson
+
+        def ndjson(tmp: Path) -> None:
+            records = frame.replace({np.nan: None}).to_dict(orient="records")
+            with open(tmp, "wb") as fh:
+                for rec in records:
+                    fh.write(orjson.dumps(rec, option=orjson.OPT_SERIALIZE_NUMPY) + b"\n")
+
+        return [_atomic(p, ndjson)]
+    if "t" not in frame.columns:
+        raise DatasetError(f"{p}: TUM files need times in seconds; these estimates are keyed by epoch")
+    groups = _groups(frame)
+    if len(groups) == 1:
+        text = _tum_lines(groups[0][1])
+        return [_atomic(p, lambda tmp: tmp.write_text(text))]
+    out = []
+    for label, part in groups:
+        target = p.with_name(f"{p.stem}{label}{p.suffix}")
+        out.append(_write_text(target, _tum_lines(part)))
+    return out
+
+
+def write_tum_folder(frame: pd.DataFrame, folder: str | Path) -> list[Path]:
+    """One TUM file per tag (and run, channel) in ``folder``: ``tag<id>.tum``."""
+    d = Path(folder)
+    if d.exists() and not d.is_dir():
+        raise ConfigError(f"{d}: exists and is not a folder")
+    if "t" not in frame.columns:
+        raise DatasetError(f"{d}: TUM files need times in seconds; these estimates are keyed by epoch")
+    out = []
+    for label, part in _groups(frame):
+        target = d / f"{label.lstrip('_')}.tum"
+        out.append(_write_text(target, _tum_lines(part)))
+    return out

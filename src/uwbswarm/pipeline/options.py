@@ -1,0 +1,107 @@
+"""The options of the solve pipeline (kept light, so that the CLI lists them without loading numba)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.choice import Choice
+from uwbswarm.errors import ConfigError
+from uwbswarm.solvers.methods import Method
+from uwbswarm.tracking.models import DEFAULT_MAX_GAP_S
+
+__all__ = ["DEFAULT_MAX_GAP_S", "ChannelMode", "SolveOptions", "TrackMode"]
+
+
+class ChannelMode(Choice):
+    """How several channels per epoch are used: ``fuse`` into one fix, or one fix per ``each`` channel."""
+
+    __label__ = "channel mode"
+
+    FUSE = "fuse"
+    EACH = "each"
+
+
+class TrackMode(Choice):
+    """``none``: one fix per epoch or time window; ``ekf``: a constant-velocity EKF updated by every range at
+    its own time; ``smoother``: that EKF and a Rauch-Tung-Striebel smoother; ``flight``: the robust
+    whole-flight smoother with self-calibrated link offsets (:func:`uwbswarm.tracking.track_flight`)."""
+
+    __label__ = "track mode"
+
+    NONE = "none"
+    EKF = "ekf"
+    SMOOTHER = "smoother"
+    FLIGHT = "flight"
+
+
+@dataclass(frozen=True, slots=True)
+class SolveOptions:
+    """Everything :func:`uwbswarm.pipeline.solve_ranges` may be told; None means "derive from the data".
+
+    Attributes
+    ----------
+    method : Method
+        Per-fix method (``track = none``, and the fixes that start tracks).
+    sigma : float or None, m
+        Range standard deviation (default :data:`uwbswarm.solvers.DEFAULT_SIGMA_M`).
+    track : TrackMode
+    channels : ChannelMode
+    height : float or None, m
+        Known height: solve and track x, y only (``--2d --height``).
+    height_column : bool
+        Known height per range from the table's ``height`` column (``--2d`` without ``--height``).
+    rate : float or None, Hz
+        Output rate of asynchronous input (default: one output per period of a link, measured).
+    at : (N,) float or None, s
+        Output times (``--at``); overrides ``rate``.
+    max_age : float or None, s
+        Oldest range of a window (asynchronous input; default 1.5 link periods, measured).
+    q : float or None, m²/s³
+        Process noise of the trackers (default :data:`uwbswarm.tracking.DEFAULT_Q`).
+    max_gap : float, s
+        A track without an accepted range for longer restarts.
+    side : {"above", "below"} or None
+        The side of coplanar anchors' plane that resolves their mirror.
+    x0 : (K, 3) float or None, with ``x0_tags`` (K,) ids, ``x0_time`` (K,) s and ``x0_sigma`` (K,) m
+        Known start positions of some tags.
+    """
+
+    method: Method = Method.AUTO
+    sigma: float | None = None
+    track: TrackMode = TrackMode.NONE
+    channels: ChannelMode = ChannelMode.FUSE
+    height: float | None = None
+    height_column: bool = False
+    rate: float | None = None
+    at: npt.NDArray[np.float64] | None = None
+    max_age: float | None = None
+    q: float | None = None
+    max_gap: float = DEFAULT_MAX_GAP_S
+    side: str | None = None
+    x0: npt.NDArray[np.float64] | None = None
+    x0_tags: npt.NDArray[np.int64] | None = None
+    x0_time: npt.NDArray[np.float64] | None = None
+    x0_sigma: npt.NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "method", Method.parse(self.method))
+        object.__setattr__(self, "track", TrackMode.parse(self.track))
+        object.__setattr__(self, "channels", ChannelMode.parse(self.channels))
+        for name in ("sigma", "rate", "max_age", "max_gap", "q"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value > 0):
+                raise ConfigError(f"--{name.replace('_', '-')} must be positive; got {value}")
+        if self.height is not None and not np.isfinite(self.height):
+            raise ConfigError(f"--height must be finite (m); got {self.height}")
+        if self.side not in (None, "above", "below"):
+            raise ConfigError(f"unknown side {self.side!r}; expected above or below")
+        if self.at is not None and (len(self.at) == 0 or not np.isfinite(self.at).all()):
+            raise ConfigError("--at needs at least one finite output time")
+
+    @property
+    def two_d(self) -> bool:
+        """Whether the height is known (a constant or per range)."""
+        return self.height is not None or self.height_column

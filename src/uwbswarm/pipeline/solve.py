@@ -1,0 +1,676 @@
+"""One solve pipeline: a range table (and inter-node ranges) in, estimates out, for every estimator.
+
+:func:`solve_ranges` takes the range contract of :mod:`uwbswarm.io.tables` and returns an
+:class:`uwbswarm.estimate.Estimates` per channel (or fused) and per run. What it does depends on the data:
+
+* **Snapshots** (an ``epoch`` column, or a ``t`` column where each tag's ranges share their times, as an
+  ANCHOR_FRAME0 capture gives): one fix per snapshot and tag with the per-epoch solver (``method``), or the
+  joint cluster solve when tag-tag ranges are given.
+* **Asynchronous ranges** (each range at its own ``t``: fewer ranges per instant than a fix needs): per-fix
+  problems from time windows, the latest range of each link not older than ``max_age`` at each output
+  time (``track = none``), or the per-range trackers (``ekf``, ``smoother``) of
+  :mod:`uwbswarm.tracking.stream`, which use every range at its own time.
+* ``flight``: the robust whole-flight smoother with self-calibrated link offsets, on snapshots.
+
+Inter-node ranges are sorted by role: a node is an anchor when its id is in the anchors table and is not a
+tag of the range table (tables such as the Zhang dataset's number tags and anchors from 1 each); a row with
+one anchor node is an anchor range of the other node; a row between two anchors is an anchor-anchor range (counted, kept for checks and
+calibration, not used here); the rest are tag-tag ranges. A table with a ``run`` column is solved one run at
+a time. Every default the data decides (output rate, window) is said in :attr:`SolveRun.notes`:
+
+* output rate of asynchronous input: one row per median interval between two ranges of the same link (the
+  rate at which the slowest part of the problem is renewed);
+* window ``max_age``: 1.5 median link intervals, so that each link is in the window once despite a jitter of
+  up to half a period.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.errors import ConfigError, DatasetError
+from uwbswarm.estimate import Estimates, Status
+from uwbswarm.pipeline.options import ChannelMode, SolveOptions, TrackMode
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable
+
+__all__ = ["SolveRun", "solve_ranges"]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+#: Window length in median link intervals (see the module docstring).
+MAX_AGE_PERIODS = 1.5
+
+
+@dataclass(frozen=True, slots=True)
+class SolveRun:
+    """What :func:`solve_ranges` returns.
+
+    Attributes
+    ----------
+    estimates : list of Estimates
+        One per channel (``channels = each``) or one fused, per run.
+    runs : list
+        The ``run`` value of each estimates (None without a run column).
+    method : str
+    key : {"t", "epoch"}
+    asynchronous : bool
+    notes : list of str
+        Defaults derived from the data, and warnings, as sentences for the summary.
+    counts : dict of str to int
+        Ranges read, used, invalid, merged duplicates, inter-node rows by kind.
+    """
+
+    estimates: list[Estimates]
+    runs: list[object]
+    method: str
+    key: str
+    asynchronous: bool
+    notes: list[str] = field(default_factory=list)
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def to_frame(self) -> pd.DataFrame:
+        """The estimate table of every run and channel (``run`` and ``channel`` columns when they vary)."""
+        import pandas as pd
+
+        with_channel = any(e.channel is not None for e in self.estimates)
+        frames = []
+        for est, run in zip(self.estimates, self.runs, strict=True):
+            f = est.to_frame(with_channel=with_channel)
+            if run is not None:
+                f.insert(0, "run", run)
+            frames.append(f)
+        out = pd.concat(frames, ignore_index=True)
+        keys = (["run"] if "run" in out.columns else []) + [self.key, "tag_id"]
+        keys += ["channel"] if with_channel else []
+        return out.sort_values(keys, kind="stable").reset_index(drop=True)
+
+    def status_counts(self) -> dict[str, int]:
+        """Estimates per status name, over every run and channel."""
+        out: dict[str, int] = {}
+        for est in self.estimates:
+            for name, n in est.status_counts().items():
+                out[name] = out.get(name, 0) + n
+        return out
+
+
+@dataclass(slots=True)
+class _Group:
+    """The ranges of one run, as arrays (anchor and tag indices into the run's tables)."""
+
+    key: str
+    key_values: FloatArray  # (R,) epoch or t of each range
+    t: FloatArray | None  # (R,) s, when the table has times
+    tag: IntArray
+    anchor: IntArray
+    channel: IntArray | None
+    r: FloatArray
+    height: FloatArray | None
+    inter_key: FloatArray
+    inter_t: FloatArray | None
+    inter_a: IntArray
+    inter_b: IntArray
+    inter_r: FloatArray
+
+
+def solve_ranges(
+    anchors: Anchors,
+    ranges: RangeTable | None,
+    inter: InterRangeTable | None = None,
+    options: SolveOptions | None = None,
+    *,
+    source: str = "ranges",
+    inter_source: str = "inter-node ranges",
+    anchors_source: str = "the anchors table",
+) -> SolveRun:
+    """Estimates of every tag from a range table (see the module docstring).
+
+    Parameters
+    ----------
+    anchors : Anchors
+    ranges : RangeTable or None
+        Anchor-tag ranges; None when every range is in ``inter``.
+    inter : InterRangeTable, optional
+        Inter-node ranges (tag-tag, anchor-tag, anchor-anchor).
+    options : SolveOptions, optional
+    source, inter_source, anchors_source : str
+        Names of the inputs in error messages (their paths).
+
+    Returns
+    -------
+    SolveRun
+    """
+    import pandas as pd
+
+    opts = SolveOptions() if options is None else options
+    if ranges is None and inter is None:
+        raise ConfigError("nothing to solve: give anchor ranges, inter-node ranges, or both")
+    counts: dict[str, int] = {}
+    notes: list[str] = []
+    frame = ranges.frame if ranges is not None else None
+    merged = (ranges.merged if ranges is not None else 0) + (inter.merged if inter is not None else 0)
+    if merged:
+        counts["duplicate rows merged"] = merged
+    tag_tag = None
+    if inter is not None:
+        tag_ids = (
+            np.unique(frame["tag_id"].to_numpy(np.int64)) if frame is not None else np.zeros(0, np.int64)
+        )
+        extra, tag_tag, aa = _split_inter(inter.frame, np.setdiff1d(anchors.ids, tag_ids))
+        if aa:
+            counts["anchor-anchor ranges (not used)"] = aa
+        if len(extra):
+            counts["anchor ranges from the inter-node table"] = len(extra)
+            frame = extra if frame is None else pd.concat([frame, extra], ignore_index=True)
+        if frame is not None and tag_tag is not None:
+            _same_key(frame, tag_tag, source, inter_source)
+    if frame is None:
+        raise ConfigError(f"{inter_source}: no range involves an anchor of the anchors table")
+    _check_anchor_ids(frame, anchors, source, anchors_source)
+    key = "epoch" if "epoch" in frame.columns else "t"
+    if opts.height_column and "height" not in frame.columns:
+        raise ConfigError(f"{source}: --2d without --height needs a 'height' column (m)")
+    runs = [None] if "run" not in frame.columns else list(pd.unique(frame["run"]))
+    estimates: list[Estimates] = []
+    labels: list[object] = []
+    asynchronous = False
+    method = ""
+    for run in runs:
+        part = frame if run is None else frame[frame["run"] == run]
+        tt = None
+        if tag_tag is not None:
+            tt = tag_tag if run is None or "run" not in tag_tag.columns else tag_tag[tag_tag["run"] == run]
+        group, tags = _group(part, tt, anchors, key, opts)
+        counts["ranges"] = counts.get("ranges", 0) + len(part)
+        bad = ~(np.isfinite(group.r) & (group.r > 0))
+        if bad.any():
+            counts["invalid ranges (NaN, inf, <= 0; not used)"] = counts.get(
+                "invalid ranges (NaN, inf, <= 0; not used)", 0
+            ) + int(bad.sum())
+        _keep(group, ~bad)
+        out, asynchronous, method = _solve_group(group, tags, anchors, opts, notes)
+        estimates.extend(out)
+        labels.extend([run] * len(out))
+    if len(runs) > 1:
+        notes.append(f"{len(runs)} runs solved one at a time (column 'run')")
+    return SolveRun(estimates, labels, method, key, asynchronous, _unique(notes), counts)
+
+
+def _unique(notes: list[str]) -> list[str]:
+    return list(dict.fromkeys(notes))
+
+
+def _split_inter(frame: pd.DataFrame, anchor_ids: IntArray) -> tuple[pd.DataFrame, pd.DataFrame | None, int]:
+    """(anchor-tag rows as range-table rows, tag-tag rows, number of anchor-anchor rows)."""
+    a_is = np.isin(frame["node_a"].to_numpy(), anchor_ids)
+    b_is = np.isin(frame["node_b"].to_numpy(), anchor_ids)
+    one = a_is ^ b_is
+    rows = frame[one]
+    a = rows["node_a"].to_numpy()
+    b = rows["node_b"].to_numpy()
+    first_is = a_is[one]
+    extra = rows.drop(columns=["node_a", "node_b"]).assign(
+        tag_id=np.where(first_is, b, a), anchor_id=np.where(first_is, a, b)
+    )
+    tags = frame[~a_is & ~b_is]
+    return (
+        extra.reset_index(drop=True),
+        (tags.reset_index(drop=True) if len(tags) else None),
+        int((a_is & b_is).sum()),
+    )
+
+
+def _same_key(frame: pd.DataFrame, inter: pd.DataFrame, source: str, inter_source: str) -> None:
+    k1 = "epoch" if "epoch" in frame.columns else "t"
+    k2 = "epoch" if "epoch" in inter.columns else "t"
+    if k1 != k2:
+        raise ConfigError(f"{inter_source}: key column {k2!r} differs from the {k1!r} of {source}")
+
+
+def _check_anchor_ids(frame: pd.DataFrame, anchors: Anchors, source: str, anchors_source: str) -> None:
+    ids = frame["anchor_id"].to_numpy(np.int64)
+    unknown = np.setdiff1d(ids, anchors.ids)
+    if len(unknown):
+        rows = int(np.isin(ids, unknown).sum())
+        raise DatasetError(
+            f"{source}: anchor_id {', '.join(map(str, unknown.tolist()))} ({rows} rows) not in "
+            f"{anchors_source} (anchor_id {', '.join(map(str, anchors.ids.tolist()))}); add the anchors or drop those "
+            "rows"
+        )
+
+
+def _group(
+    frame: pd.DataFrame, tag_tag: pd.DataFrame | None, anchors: Anchors, key: str, opts: SolveOptions
+) -> tuple[_Group, IntArray]:
+    tag_sets = [frame["tag_id"].to_numpy(np.int64)]
+    if tag_tag is not None:
+        tag_sets += [tag_tag["node_a"].to_numpy(np.int64), tag_tag["node_b"].to_numpy(np.int64)]
+    tags = np.unique(np.concatenate(tag_sets))
+    order = np.argsort(anchors.ids)
+    anchor_idx = order[np.searchsorted(anchors.ids[order], frame["anchor_id"].to_numpy(np.int64))]
+    tt = tag_tag if tag_tag is not None else frame.iloc[:0].rename(columns={"tag_id": "node_a"})
+    return (
+        _Group(
+            key=key,
+            key_values=frame[key].to_numpy(np.float64),
+            t=frame["t"].to_numpy(np.float64) if "t" in frame.columns else None,
+            tag=np.searchsorted(tags, frame["tag_id"].to_numpy(np.int64)),
+            anchor=anchor_idx.astype(np.int64),
+            channel=frame["channel"].to_numpy(np.int64) if "channel" in frame.columns else None,
+            r=frame["range_m"].to_numpy(np.float64),
+            height=frame["height"].to_numpy(np.float64) if opts.height_column else None,
+            inter_key=tt[key].to_numpy(np.float64) if key in tt.columns else np.zeros(0),
+            inter_t=tt["t"].to_numpy(np.float64) if "t" in tt.columns else None,
+            inter_a=np.searchsorted(tags, tt["node_a"].to_numpy(np.int64))
+            if len(tt)
+            else np.zeros(0, np.int64),
+            inter_b=np.searchsorted(tags, tt["node_b"].to_numpy(np.int64))
+            if len(tt)
+            else np.zeros(0, np.int64),
+            inter_r=tt["range_m"].to_numpy(np.float64) if len(tt) else np.zeros(0),
+        ),
+        tags,
+    )
+
+
+def _keep(g: _Group, keep: npt.NDArray[np.bool_]) -> None:
+    g.key_values, g.tag, g.anchor, g.r = g.key_values[keep], g.tag[keep], g.anchor[keep], g.r[keep]
+    if g.t is not None:
+        g.t = g.t[keep]
+    if g.channel is not None:
+        g.channel = g.channel[keep]
+    if g.height is not None:
+        g.height = g.height[keep]
+    good = np.isfinite(g.inter_r) & (g.inter_r > 0)
+    g.inter_key, g.inter_a, g.inter_b, g.inter_r = (
+        g.inter_key[good],
+        g.inter_a[good],
+        g.inter_b[good],
+        g.inter_r[good],
+    )
+    if g.inter_t is not None:
+        g.inter_t = g.inter_t[good]
+
+
+def _is_asynchronous(g: _Group, dims: int) -> bool:
+    """Whether each tag's ranges come at their own times (fewer per instant than a fix needs)."""
+    if g.key == "epoch" or len(g.r) == 0:
+        return False
+    pairs = np.unique(np.stack([g.key_values, g.tag.astype(np.float64)]), axis=1).shape[1]
+    return bool(len(g.r) / pairs < dims + 1)
+
+
+def _channel_blocks(g: _Group, mode: ChannelMode) -> list[tuple[int | None, npt.NDArray[np.bool_], IntArray]]:
+    """(channel label, rows, anchor column) per block: one fused block (anchors repeated per channel) or one
+    block per channel."""
+    if g.channel is None:
+        return [(None, np.ones(len(g.r), bool), g.anchor)]
+    chans = np.unique(g.channel)
+    if mode is ChannelMode.EACH:
+        return [(int(c), g.channel == c, g.anchor) for c in chans]
+    col = np.searchsorted(chans, g.channel) * (g.anchor.max(initial=0) + 1) + g.anchor
+    return [(None, np.ones(len(g.r), bool), col.astype(np.int64))]
+
+
+def _solve_group(
+    g: _Group, tags: IntArray, anchors: Anchors, opts: SolveOptions, notes: list[str]
+) -> tuple[list[Estimates], bool, str]:
+    from uwbswarm.solvers import DEFAULT_SIGMA_M
+
+    sigma = DEFAULT_SIGMA_M if opts.sigma is None else opts.sigma
+    dims = 2 if opts.two_d else 3
+    asynchronous = _is_asynchronous(g, dims)
+    m = len(anchors.ids)
+    n_blocks_anchor = 1 if g.channel is None else len(np.unique(g.channel))
+    out: list[Estimates] = []
+    if opts.track is TrackMode.FLIGHT:
+        if asynchronous:
+            raise ConfigError(
+                "--track flight smooths snapshots (one range per anchor per epoch); these ranges come at "
+                "their own times: use --track smoother"
+            )
+        if opts.two_d or len(g.inter_r):
+            raise ConfigError("--track flight supports neither --2d nor inter-tag ranges")
+    for channel, rows, col in _channel_blocks(g, opts.channels):
+        n_cols = m * (n_blocks_anchor if channel is None and g.channel is not None else 1)
+        block_anchors = np.tile(anchors.positions, (n_cols // m, 1))
+        if opts.track in (TrackMode.EKF, TrackMode.SMOOTHER):
+            est = _track(g, rows, col, block_anchors, tags, opts, sigma, asynchronous, notes)
+        elif asynchronous:
+            est = _windowed(g, rows, col, block_anchors, tags, opts, sigma, notes)
+        else:
+            est = _snapshots(g, rows, col, block_anchors, tags, opts, sigma, anchors.positions, n_cols)
+        out.append(_with_channel(est, channel))
+    return out, asynchronous, out[0].method if out else ""
+
+
+def _with_channel(est: Estimates, channel: int | None) -> Estimates:
+    return Estimates(
+        est.key,
+        est.times,
+        est.tag_ids,
+        est.positions,
+        est.covariance,
+        est.n_ranges,
+        est.status,
+        est.velocities,
+        channel,
+        est.method,
+    )
+
+
+def _link_period(t: FloatArray, links: IntArray) -> float | None:
+    from uwbswarm.solvers.window import link_intervals
+
+    dt = link_intervals(t, links)
+    dt = dt[dt > 0]
+    return float(np.median(dt)) if len(dt) else None
+
+
+def _rate_and_age(
+    t: FloatArray, links: IntArray, opts: SolveOptions, notes: list[str]
+) -> tuple[float, float]:
+    """(output period, window max age), from the options or the measured link period."""
+    period = _link_period(t, links)
+    if period is None and (opts.rate is None or opts.max_age is None):
+        raise ConfigError("cannot derive an output rate: no link has two ranges; give --rate and --max-age")
+    if opts.rate is None:
+        assert period is not None
+        out_period = period
+        notes.append(
+            f"output rate {1.0 / period:.4g} Hz (one row per median link period, {period * 1e3:.1f} ms)"
+        )
+    else:
+        out_period = 1.0 / opts.rate
+    if opts.max_age is None:
+        assert period is not None
+        max_age = MAX_AGE_PERIODS * period
+        notes.append(f"window max age {max_age * 1e3:.0f} ms ({MAX_AGE_PERIODS} median link periods)")
+    else:
+        max_age = opts.max_age
+    return out_period, max_age
+
+
+def _output_times(t: FloatArray, period: float, opts: SolveOptions) -> FloatArray:
+    if opts.at is not None:
+        return np.sort(np.asarray(opts.at, dtype=np.float64))
+    if len(t) == 0:
+        return np.zeros(0)
+    start, stop = float(t.min()), float(t.max())
+    n = int(np.floor((stop - start) / period + 1e-9)) + 1
+    return np.asarray(start + period * np.arange(n), dtype=np.float64)
+
+
+def _fixes(
+    anchors: FloatArray, ranges: FloatArray, heights: FloatArray | None, opts: SolveOptions, sigma: float
+) -> tuple[FloatArray, FloatArray, IntArray, IntArray, str]:
+    """Per-fix solve of (N, K, M) ranges; with known heights (N, K) one solve per distinct height."""
+    from uwbswarm.solvers import solve
+
+    if heights is None:
+        fix = solve(anchors, ranges, method=opts.method, sigma=sigma, height=opts.height)
+        return fix.positions, fix.covariance, fix.n_used, fix.status, fix.method
+    n, k = ranges.shape[:2]
+    pos = np.full((n, k, 3), np.nan)
+    cov = np.full((n, k, 3, 3), np.nan)
+    used = np.zeros((n, k), np.int64)
+    status = np.full((n, k), int(Status.TOO_FEW_RANGES), np.int64)
+    name = str(opts.method)
+    for h in np.unique(heights[np.isfinite(heights)]):
+        sel = heights == h
+        fix = solve(anchors, ranges[sel], method=opts.method, sigma=sigma, height=float(h))
+        pos[sel], cov[sel], used[sel], status[sel], name = (
+            fix.positions,
+            fix.covariance,
+            fix.n_used,
+            fix.status,
+            fix.method,
+        )
+    return pos, cov, used, status, name
+
+
+def _snapshots(
+    g: _Group,
+    rows: npt.NDArray[np.bool_],
+    col: IntArray,
+    block_anchors: FloatArray,
+    tags: IntArray,
+    opts: SolveOptions,
+    sigma: float,
+    base_anchors: FloatArray,
+    n_cols: int,
+) -> Estimates:
+    keys = np.unique(g.key_values)
+    n, k = len(keys), len(tags)
+    ti = np.searchsorted(keys, g.key_values[rows])
+    dense = np.full((n, k, n_cols), np.nan)
+    dense[ti, g.tag[rows], col[rows]] = g.r[rows]
+    heights = None
+    if g.height is not None:
+        heights = np.full((n, k), np.nan)
+        heights[ti, g.tag[rows]] = g.height[rows]
+    if opts.track is TrackMode.FLIGHT:
+        from uwbswarm.tracking import track_flight
+
+        times = keys if g.t is None else _snapshot_times(g, keys)
+        flight = track_flight(base_anchors, dense, times)
+        finite = np.isfinite(dense) & (dense > 0)
+        used = (finite & ~flight.stale.reshape(finite.shape)).sum(axis=-1).astype(np.int64)
+        ok = np.isfinite(flight.positions).all(axis=-1)
+        status = np.where(ok, int(Status.OK), int(Status.TOO_FEW_RANGES)).astype(np.int64)
+        return Estimates(
+            g.key,
+            keys,
+            tags,
+            flight.positions,
+            flight.covariance,
+            used,
+            status,
+            flight.velocities,
+            None,
+            "flight",
+        )
+    if len(g.inter_r):
+        from uwbswarm.coop import solve_cluster_epochs
+
+        inter = np.full((n, k, k), np.nan)
+        ii = np.searchsorted(keys, g.inter_key)
+        ok = (ii < n) & (keys[np.clip(ii, 0, n - 1)] == g.inter_key)
+        inter[ii[ok], g.inter_a[ok], g.inter_b[ok]] = g.inter_r[ok]
+        inter[ii[ok], g.inter_b[ok], g.inter_a[ok]] = g.inter_r[ok]
+        sol = solve_cluster_epochs(block_anchors, dense, inter, sigma=sigma)
+        used = (sol.n_anchor + sol.n_inter).astype(np.int64)
+        return Estimates(
+            g.key,
+            keys,
+            tags,
+            sol.positions,
+            sol.covariance,
+            used,
+            sol.status.astype(np.int64),
+            None,
+            None,
+            "cooperative",
+        )
+    pos, cov, used, status, name = _fixes(block_anchors, dense, heights, opts, sigma)
+    return Estimates(
+        g.key, keys, tags, pos, cov, used.astype(np.int64), status.astype(np.int64), None, None, name
+    )
+
+
+def _snapshot_times(g: _Group, keys: FloatArray) -> FloatArray:
+    """Time of each epoch: the latest range time in it (every range of the epoch is then in the past)."""
+    assert g.t is not None
+    out = np.full(len(keys), -np.inf)
+    np.maximum.at(out, np.searchsorted(keys, g.key_values), g.t)
+    return out
+
+
+def _windowed(
+    g: _Group,
+    rows: npt.NDArray[np.bool_],
+    col: IntArray,
+    block_anchors: FloatArray,
+    tags: IntArray,
+    opts: SolveOptions,
+    sigma: float,
+    notes: list[str],
+) -> Estimates:
+    from uwbswarm.solvers.window import latest_in_window
+
+    assert g.t is not None
+    k, mc = len(tags), len(block_anchors)
+    t, links = g.t[rows], g.tag[rows] * mc + col[rows]
+    period, max_age = _rate_and_age(t, links, opts, notes)
+    out_t = _output_times(t, period, opts)
+    snap = latest_in_window(t, links, g.r[rows], out_t, k * mc, max_age).reshape(len(out_t), k, mc)
+    heights = None
+    if g.height is not None:
+        h = latest_in_window(t, g.tag[rows], g.height[rows], out_t, k, 1e9)
+        heights = h.reshape(len(out_t), k)
+    if len(g.inter_r):
+        from uwbswarm.coop import solve_cluster_epochs
+
+        assert g.inter_t is not None
+        il = g.inter_a * k + g.inter_b
+        inter = latest_in_window(g.inter_t, il, g.inter_r, out_t, k * k, max_age).reshape(len(out_t), k, k)
+        inter = np.fmin(inter, np.swapaxes(inter, 1, 2))
+        sol = solve_cluster_epochs(block_anchors, snap, inter, sigma=sigma)
+        used = (sol.n_anchor + sol.n_inter).astype(np.int64)
+        return Estimates(
+            "t",
+            out_t,
+            tags,
+            sol.positions,
+            sol.covariance,
+            used,
+            sol.status.astype(np.int64),
+            None,
+            None,
+            "cooperative-window",
+        )
+    pos, cov, used, status, name = _fixes(block_anchors, snap, heights, opts, sigma)
+    return Estimates(
+        "t",
+        out_t,
+        tags,
+        pos,
+        cov,
+        used.astype(np.int64),
+        status.astype(np.int64),
+        None,
+        None,
+        f"{name}-window",
+    )
+
+
+def _track(
+    g: _Group,
+    rows: npt.NDArray[np.bool_],
+    col: IntArray,
+    block_anchors: FloatArray,
+    tags: IntArray,
+    opts: SolveOptions,
+    sigma: float,
+    asynchronous: bool,
+    notes: list[str],
+) -> Estimates:
+    from uwbswarm.tracking import DEFAULT_Q
+    from uwbswarm.tracking.stream import RangeStream, StreamOptions, track_stream
+
+    k, mc = len(tags), len(block_anchors)
+    if g.t is None:
+        notes.append("epochs are not times: the trackers take epoch n at n seconds (give a 't' column)")
+        t_range = g.key_values[rows]
+        inter_t = g.inter_key
+    else:
+        t_range = g.t[rows]
+        inter_t = g.inter_t if g.inter_t is not None else g.inter_key
+    links = g.tag[rows] * mc + col[rows]
+    if asynchronous:
+        period, max_age = _rate_and_age(t_range, links, opts, notes)
+        out_t = _output_times(t_range, period, opts)
+        keys = out_t
+    else:
+        keys = np.unique(g.key_values)
+        snap_t = keys if g.t is None else _snapshot_times(g, keys)
+        period = float(np.median(np.diff(snap_t))) if len(snap_t) > 1 else 1.0
+        max_age = opts.max_age if opts.max_age is not None else MAX_AGE_PERIODS * max(period, 1e-3)
+        out_t = snap_t if opts.at is None else np.sort(opts.at)
+        keys = keys if opts.at is None else out_t
+    stream = RangeStream(
+        t_range,
+        g.tag[rows],
+        col[rows],
+        g.r[rows],
+        height=None if g.height is None else g.height[rows],
+        inter_t=inter_t if len(g.inter_r) else None,
+        inter_a=g.inter_a if len(g.inter_r) else None,
+        inter_b=g.inter_b if len(g.inter_r) else None,
+        inter_range_m=g.inter_r if len(g.inter_r) else None,
+    )
+    sopts = StreamOptions(
+        sigma=sigma,
+        q=DEFAULT_Q if opts.q is None else opts.q,
+        max_gap=opts.max_gap,
+        max_age=max_age,
+        height=opts.height,
+        side=opts.side,
+        smooth=opts.track is TrackMode.SMOOTHER,
+    )
+    x0, x0_time, x0_sigma = _start_positions(opts, tags)
+    res = track_stream(
+        block_anchors,
+        stream,
+        out_t,
+        k,
+        sopts,
+        tag_ids=tags,
+        key=g.key if opts.at is None else "t",
+        x0=x0,
+        x0_time=x0_time,
+        x0_sigma=x0_sigma,
+    )
+    est = res.smoothed if res.smoothed is not None else res.filtered
+    if not np.array_equal(keys, est.times):
+        est = Estimates(
+            est.key,
+            keys,
+            est.tag_ids,
+            est.positions,
+            est.covariance,
+            est.n_ranges,
+            est.status,
+            est.velocities,
+            None,
+            est.method,
+        )
+    return est
+
+
+def _start_positions(
+    opts: SolveOptions, tags: IntArray
+) -> tuple[FloatArray | None, FloatArray | None, FloatArray | float]:
+    if opts.x0 is None or opts.x0_tags is None:
+        return None, None, 1.0
+    k = len(tags)
+    x0 = np.full((k, 3), np.nan)
+    t0 = np.full(k, -np.inf)
+    s0 = np.ones(k)
+    for row, tag in enumerate(opts.x0_tags.tolist()):
+        i = int(np.searchsorted(tags, tag))
+        if i < k and tags[i] == tag:
+            x0[i] = opts.x0[row]
+            if opts.x0_time is not None:
+                t0[i] = opts.x0_time[row]
+            if opts.x0_sigma is not None:
+                s0[i] = opts.x0_sigma[row]
+    return x0, t0, s0

@@ -1,0 +1,79 @@
+"""Per-fix problems from asynchronous ranges: the latest range of each link inside a time window.
+
+Most UWB systems report each range at its own time (a tag ranges to its anchors one after the other). A
+per-epoch solver needs one range per anchor at one instant; :func:`latest_in_window` forms that snapshot
+at a query time ``T`` from the newest range of each link with ``T - max_age < t <= T``. A tag moving at
+speed ``v`` sees ranges up to ``max_age`` old, so the snapshot mixes positions up to ``v max_age`` apart:
+the window trades that motion error against the number of anchors it holds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.errors import ConfigError
+from uwbswarm.geometry.linalg import FloatArray
+
+__all__ = ["latest_in_window", "link_intervals"]
+
+
+def latest_in_window(
+    times: npt.ArrayLike,
+    links: npt.ArrayLike,
+    values: npt.ArrayLike,
+    query: npt.ArrayLike,
+    n_links: int,
+    max_age: float,
+) -> FloatArray:
+    """Newest value of each link not older than ``max_age`` at each query time.
+
+    Parameters
+    ----------
+    times : (R,) float, s
+        Time of each range (any order).
+    links : (R,) int
+        Link index of each range, in ``0 .. n_links - 1`` (e.g. ``tag * M + anchor``).
+    values : (R,) float
+        The ranges (m).
+    query : (Q,) float, s
+    n_links : int
+    max_age : float, s
+        A range at ``t`` is used at ``T`` when ``T - max_age < t <= T``.
+
+    Returns
+    -------
+    (Q, n_links) float64
+        NaN where the link has no range in the window.
+    """
+    t = np.asarray(times, dtype=np.float64)
+    ln = np.asarray(links, dtype=np.int64)
+    v = np.asarray(values, dtype=np.float64)
+    qt = np.asarray(query, dtype=np.float64)
+    if not max_age > 0:
+        raise ConfigError(f"window max_age must be positive (s); got {max_age}")
+    if len(ln) and (ln.min() < 0 or ln.max() >= n_links):
+        raise ConfigError(f"link index {int(ln.max())} outside 0..{n_links - 1}")
+    out = np.full((len(qt), n_links), np.nan)
+    order = np.lexsort((t, ln))
+    t, ln, v = t[order], ln[order], v[order]
+    bounds = np.searchsorted(ln, np.arange(n_links + 1))
+    for link in range(n_links):
+        lo, hi = bounds[link], bounds[link + 1]
+        if lo == hi:
+            continue
+        tl = t[lo:hi]
+        i = np.searchsorted(tl, qt, side="right") - 1  # newest range at or before T
+        ok = (i >= 0) & (qt - tl[np.clip(i, 0, None)] < max_age)
+        out[ok, link] = v[lo:hi][i[ok]]
+    return out
+
+
+def link_intervals(times: npt.ArrayLike, links: npt.ArrayLike) -> FloatArray:
+    """Intervals (s) between successive ranges of the same link, pooled over links (any order)."""
+    t = np.asarray(times, dtype=np.float64)
+    ln = np.asarray(links, dtype=np.int64)
+    order = np.lexsort((t, ln))
+    t, ln = t[order], ln[order]
+    same = ln[1:] == ln[:-1]
+    return np.asarray(np.diff(t)[same], dtype=np.float64)
