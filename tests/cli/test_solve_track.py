@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pytest
 
 from uwbswarm.cli.main import main
 from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable, write_anchors

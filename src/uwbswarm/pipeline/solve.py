@@ -14,9 +14,10 @@
 
 Inter-node ranges are sorted by role: a node is an anchor when its id is in the anchors table and is not a
 tag of the range table (tables such as the Zhang dataset's number tags and anchors from 1 each); a row with
-one anchor node is an anchor range of the other node; a row between two anchors is an anchor-anchor range (counted, kept for checks and
-calibration, not used here); the rest are tag-tag ranges. A table with a ``run`` column is solved one run at
-a time. Every default the data decides (output rate, window) is said in :attr:`SolveRun.notes`:
+one anchor node is an anchor range of the other node; a row between two anchors is an anchor-anchor range
+(counted, kept for checks and calibration, not used here); the rest are tag-tag ranges. A table with a
+``run`` column is solved one run at a time. Every default the data decides (output rate, window) is said
+in :attr:`SolveRun.notes`:
 
 * output rate of asynchronous input: one row per median interval between two ranges of the same link (the
   rate at which the slowest part of the problem is renewed);
@@ -242,8 +243,8 @@ def _check_anchor_ids(frame: pd.DataFrame, anchors: Anchors, source: str, anchor
         rows = int(np.isin(ids, unknown).sum())
         raise DatasetError(
             f"{source}: anchor_id {', '.join(map(str, unknown.tolist()))} ({rows} rows) not in "
-            f"{anchors_source} (anchor_id {', '.join(map(str, anchors.ids.tolist()))}); add the anchors or drop those "
-            "rows"
+            f"{anchors_source} (anchor_id {', '.join(map(str, anchors.ids.tolist()))}); add the anchors or "
+            "drop those rows"
         )
 
 

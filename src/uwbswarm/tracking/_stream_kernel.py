@@ -19,7 +19,8 @@ Per tag the loop keeps ``x`` (K, 6), ``P`` (K, 6, 6), the time of its state, the
 range, whether its track is live, consecutive gated ranges, and the counts since its last output. A tag
 whose track is not live starts when the loop reaches its pending start event (``pend``, set by the caller
 with ``pend_x``/``pend_p``); at any other event of such a tag the loop returns the event index, so that the
-caller can look for a start (a windowed fix) and call again from there.
+caller can look for a start (a windowed fix) and call again from there. A start from a windowed fix skips
+the range of its event (the fix holds it); a start from a prior (``pend_prior``, a known position) does not.
 
 Smoothing records a node after every event that touches a tag: its filtered state and covariance, its
 time and its predecessor in the tag's chain (-1 at a start). The RTS pass runs over the nodes backwards.
@@ -182,6 +183,7 @@ def run_events(
     pend: Arr,
     pend_x: Arr,
     pend_p: Arr,
+    pend_prior: Arr,
     cnt_used: Arr,
     cnt_gated: Arr,
     q: float,
@@ -227,8 +229,8 @@ def run_events(
                 _predict(x, p, k, 0.0, q, two_d, x[k, 2] if np.isnan(h) else h)
                 if record:
                     _record(n_nodes, k, t, x, p, last_node, rec_tag, rec_prev, rec_t, rec_x, rec_p, True)
-                if kind != EV_OUTPUT:
-                    continue  # the start fix already holds this range
+                if kind != EV_OUTPUT and not pend_prior[k]:
+                    continue  # the start fix already holds this range (a prior, x0, does not)
             elif pend[k] < i and kind != EV_OUTPUT:
                 return i
             else:

@@ -66,6 +66,9 @@ IntArray = npt.NDArray[np.int64]
 START_VELOCITY_SIGMA = 2.0
 #: Gated ranges in a row, per anchor of the scene, after which a track counts as diverged.
 REJECTED_PER_ANCHOR = 3
+#: Largest RMS normalised residual, sqrt(cost / dof), of a fix that may start a track: biased ranges (a few
+#: tenths of a metre, 3-5 sigma) still start one; a fix bent by a gross range (hundreds of sigma) does not.
+START_MAX_RESIDUAL_SCALE = 10.0
 # Candidate start fixes tried per batch (doubling while none is usable).
 _START_BATCH = 16
 
@@ -259,15 +262,19 @@ class _Starter:
         for h in np.unique(heights) if heights is not None else [None]:
             sel = np.ones(len(cand), bool) if h is None else heights == h
             fix = solve(self.anchors, snap[sel], sigma=opts.sigma, height=None if h is None else float(h))
-            usable = fix.ok & np.isin(fix.status, (Status.OK, Status.INCONSISTENT, Status.AMBIGUOUS))
+            dof = np.maximum(fix.n_used - (2 if h is not None else 3), 1)
+            usable = (
+                fix.ok
+                & np.isin(fix.status, (Status.OK, Status.INCONSISTENT, Status.AMBIGUOUS))
+                & (fix.cost <= START_MAX_RESIDUAL_SCALE**2 * dof)
+            )
             if not usable.any():
                 continue
             i = int(np.flatnonzero(usable)[0])
             p = fix.positions[i].copy()
             cov = np.nan_to_num(fix.covariance[i])
-            dof = max(int(fix.n_used[i]) - (2 if h is not None else 3), 1)
             # The fix's scatter, and the motion inside the window: the start must not be overconfident.
-            cov = cov * max(1.0, float(fix.cost[i]) / dof) + (
+            cov = cov * max(1.0, float(fix.cost[i]) / float(dof[i])) + (
                 START_VELOCITY_SIGMA * opts.max_age
             ) ** 2 * np.eye(3)
             ambiguous = fix.status[i] == Status.AMBIGUOUS
@@ -380,9 +387,11 @@ def track_stream(
     pend = np.full(k, -1, dtype=np.int64)
     pend_x = np.zeros((k, 6))
     pend_p = np.zeros((k, 6, 6))
+    pend_prior = np.zeros(k, dtype=np.bool_)
     cnt_used = np.zeros(k, dtype=np.int64)
     cnt_gated = np.zeros(k, dtype=np.int64)
-    n_rec = (e_total + n_inter) if opts.smooth else 1
+    # One node per event, two per inter-tag range, one more per prior start (x0) that keeps its event.
+    n_rec = (e_total + n_inter + k) if opts.smooth else 1
     n_nodes = np.zeros(1, dtype=np.int64)
     last_node = np.full(k, -1, dtype=np.int64)
     rec_tag = np.zeros(n_rec, dtype=np.int64)
@@ -399,7 +408,9 @@ def track_stream(
     out_status = np.full(n_out * k, int(Status.TOO_FEW_RANGES), dtype=np.int64)
     starts = np.zeros(k, dtype=np.int64)
 
-    def set_start(tag: int, t0: float, pos: FloatArray, cov: FloatArray, ambiguous: bool) -> None:
+    def set_start(
+        tag: int, t0: float, pos: FloatArray, cov: FloatArray, ambiguous: bool, prior: bool = False
+    ) -> None:
         first = int(np.searchsorted(ev_t, t0, side="left"))
         mine = np.flatnonzero(ev_tag[first:] == tag)
         pend[tag] = first + int(mine[0]) if len(mine) else e_total
@@ -408,6 +419,7 @@ def track_stream(
         pend_p[tag][:3, :3] = 0.5 * (cov + cov.T)
         pend_p[tag][3:, 3:] = START_VELOCITY_SIGMA**2 * np.eye(3)
         amb[tag] = ambiguous
+        pend_prior[tag] = prior
         starts[tag] += 1
 
     if x0 is not None:
@@ -419,7 +431,7 @@ def track_stream(
         for tag in range(k):
             if np.isfinite(xs[tag]).all():
                 t0 = float(t0s[tag]) if t0s is not None else -np.inf
-                set_start(tag, t0, xs[tag], float(s0[tag]) ** 2 * np.eye(3), False)
+                set_start(tag, t0, xs[tag], float(s0[tag]) ** 2 * np.eye(3), False, prior=True)
 
     starter = _Starter(a, stream, opts, k)
     gate = float(chdtri(1, 1.0 - opts.gate_prob))
@@ -446,6 +458,7 @@ def track_stream(
             pend,
             pend_x,
             pend_p,
+            pend_prior,
             cnt_used,
             cnt_gated,
             opts.q,
