@@ -1,0 +1,336 @@
+"""Asynchronous ranges through the one pipeline: accuracy against the posterior CRLB, throughput, memory,
+first use, and the real TIERS recording.
+
+Run: ``.venv/bin/python benchmarks/bench_async.py [--quick]``. Seeded; prints each figure next to its target.
+
+1. Simulated asynchronous flights: 4 anchors (a 10 m square, two high, two low) and 8 anchors (an
+   18 x 12 x 7.9 m box); every link at its own rate drawn in 10-40 Hz, jitter +-30 % of the period, 10 %
+   dropouts, NLOS bursts (a link reads U(0.3, 2) m long for 0.5-2 s, 3 % of the time), Gaussian noise
+   sigma 0.1 m; a UAV flying a 2 m/s figure-eight. Estimators: windowed per-fix (``--track none``), the
+   per-range EKF and the EKF + RTS smoother, all with the library defaults. Baseline: the posterior
+   Cramér-Rao bound of the trajectory (Tichavsky et al. 1998: the information recursion of the CV model
+   with every range's Jacobian at the true state), for filtering and for smoothing; the ratio RMSE / bound
+   is printed (1 is the best any estimator can do on average).
+2. Throughput and memory: a 10-minute run at 40 ranges/s per link (8 anchors, 2 tags) and a run of 1e6
+   ranges, EKF and smoother, against the reference Python per-range EKF (``uwbswarm.tracking.run_ekf``)
+   timed on the same ranges in the same run. Targets: EKF >= 1e5 ranges/s, smoother >= 5e4 ranges/s,
+   memory linear in the ranges (bytes per range printed for both sizes).
+3. First use: ``uwbswarm solve --track smoother`` on the 10-minute run in a subprocess with an empty numba
+   cache (compilation included) and again warm. Target: well under 40 s.
+4. Real data: the TIERS ``case2_inside_over_parallel`` recording (4 responders on a platform, 2 tags
+   moving above it, mocap truth; ``benchmarks/tiers.py``). 2-D and 3-D RMSE per tag of each estimator
+   against mocap interpolated to the estimate times, next to the naive scipy per-fix baseline on the same
+   windows. The responders are coplanar, so the stated prior ``side=above`` (the tags fly above the
+   platform) resolves the mirror; no constant is fitted to the data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from uwbswarm.io.tables import Anchors, RangeTable
+from uwbswarm.pipeline import SolveOptions, solve_ranges
+from uwbswarm.tracking import DEFAULT_Q, run_ekf
+from uwbswarm.tracking.stream import RangeStream, StreamOptions, track_stream
+
+SIGMA = 0.1
+SQUARE4 = np.array([[0, 0, 0.5], [10, 0, 3.0], [10, 10, 0.5], [0, 10, 3.0]], dtype=np.float64)
+BOX8 = np.array(
+    [[0, 0, 0], [18, 0, 0], [18, 12, 0], [0, 12, 0], [0, 0, 7.9], [18, 0, 7.9], [18, 12, 7.9], [0, 12, 7.9]],
+    dtype=np.float64,
+)
+TARGET_EKF_RPS = 1e5
+TARGET_SMOOTHER_RPS = 5e4
+TARGET_FIRST_USE_S = 40.0
+
+
+def figure_eight(t: np.ndarray, centre: np.ndarray, tag: int = 0) -> np.ndarray:
+    """(N, 3) m: a 2 m/s figure-eight (6 x 3 m) at 1.5-2.5 m height; tags offset by 0.6 m."""
+    w = 2.0 / 4.0
+    x = centre[0] + 3.0 * np.sin(w * t) + 0.6 * tag
+    y = centre[1] + 1.5 * np.sin(2 * w * t)
+    z = 2.0 + 0.5 * np.sin(0.3 * t)
+    return np.stack([x, y, z], axis=-1)
+
+
+def simulate(
+    rng: np.random.Generator,
+    anchors: np.ndarray,
+    duration: float,
+    n_tags: int = 1,
+    nlos: bool = True,
+    rate: tuple[float, float] = (10.0, 40.0),
+) -> tuple[RangeStream, np.ndarray]:
+    """Asynchronous ranges (see the module docstring) and the trajectory's centre."""
+    centre = anchors[:, :2].mean(axis=0)
+    ts, tags, ms, rs = [], [], [], []
+    for tag in range(n_tags):
+        for m in range(len(anchors)):
+            f = rng.uniform(*rate)
+            n = int(duration * f * 1.1) + 2
+            t = np.cumsum(1.0 / f * rng.uniform(0.7, 1.3, n)) + rng.uniform(0, 1.0 / f)
+            t = t[(t < duration) & (rng.random(n) > 0.1)]
+            r = np.linalg.norm(figure_eight(t, centre, tag) - anchors[m], axis=1) + rng.normal(
+                0, SIGMA, len(t)
+            )
+            if nlos:
+                burst = np.zeros(len(t), dtype=bool)
+                for start in rng.uniform(0, duration, max(1, int(0.03 * duration / 1.25))):
+                    burst |= (t >= start) & (t < start + rng.uniform(0.5, 2.0))
+                r[burst] += rng.uniform(0.3, 2.0, int(burst.sum()))
+            ts.append(t)
+            tags.append(np.full(len(t), tag))
+            ms.append(np.full(len(t), m))
+            rs.append(r)
+    order = np.argsort(np.concatenate(ts), kind="stable")
+    cat = [np.concatenate(v)[order] for v in (ts, tags, ms, rs)]
+    return RangeStream(cat[0], cat[1].astype(np.int64), cat[2].astype(np.int64), cat[3]), centre
+
+
+def pcrlb(
+    anchors: np.ndarray, stream: RangeStream, truth: np.ndarray, out_t: np.ndarray, q: float, p0: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Posterior CRLB of the position (filter, smoother) at the output times, one tag: (N,) m each, the
+    square root of the trace of the bound's 3x3 position block.
+
+    The CV model is linear with additive Gaussian noise and the ranges have additive Gaussian noise, so the
+    information recursion is the Kalman covariance recursion with every range's Jacobian taken at the true
+    position (``truth``: (R,) positions at the range times); the smoothing bound is its RTS pass.
+    """
+    events = np.concatenate([stream.t, out_t])
+    is_out = np.concatenate([np.zeros(len(stream.t), bool), np.ones(len(out_t), bool)])
+    order = np.lexsort((is_out, events))
+    p = p0.copy()
+    t_prev = events[order[0]]
+    ps, pp, ts = [], [], []
+    rows_out: list[int] = []
+    r = SIGMA**2
+    for idx in order:
+        dt = events[idx] - t_prev
+        t_prev = events[idx]
+        f = np.eye(6)
+        f[:3, 3:] = dt * np.eye(3)
+        qm = q * np.block(
+            [[dt**3 / 3 * np.eye(3), dt**2 / 2 * np.eye(3)], [dt**2 / 2 * np.eye(3), dt * np.eye(3)]]
+        )
+        p = f @ p @ f.T + qm
+        pp.append(p.copy())
+        ts.append(dt)
+        if not is_out[idx]:
+            d = truth[idx] - anchors[stream.anchor[idx]]
+            h = np.concatenate([d / np.linalg.norm(d), np.zeros(3)])
+            ph = p @ h
+            p = p - np.outer(ph, ph) / (h @ ph + r)
+        else:
+            rows_out.append(len(ps))
+        ps.append(p.copy())
+    filt = np.array([np.sqrt(np.trace(ps[i][:3, :3])) for i in rows_out])
+    sm = ps[-1].copy()
+    smooth = [None] * len(ps)
+    smooth[-1] = sm
+    for i in range(len(ps) - 2, -1, -1):
+        dt = ts[i + 1]
+        f = np.eye(6)
+        f[:3, 3:] = dt * np.eye(3)
+        c = np.linalg.solve(pp[i + 1], f @ ps[i]).T
+        sm = ps[i] + c @ (sm - pp[i + 1]) @ c.T
+        smooth[i] = sm
+    return filt, np.array([np.sqrt(np.trace(smooth[i][:3, :3])) for i in rows_out])
+
+
+def _rmse(est: np.ndarray, truth: np.ndarray) -> float:
+    e = np.linalg.norm(est - truth, axis=-1)
+    return float(np.sqrt(np.nanmean(e**2)))
+
+
+def accuracy(quick: bool) -> None:
+    print(
+        "1. simulated asynchronous flights (2 m/s figure-eight, sigma 0.1 m, 10-40 Hz per link, NLOS bursts)"
+    )
+    print(f"   {'scene':<10} {'estimator':<12} {'RMSE m':>8} {'bound m':>8} {'ratio':>6}")
+    duration = 60.0 if quick else 180.0
+    for name, anchors in (("4 anchors", SQUARE4), ("8 anchors", BOX8)):
+        rng = np.random.default_rng(2026)
+        stream, centre = simulate(rng, anchors, duration)
+        table = RangeTable.from_frame(
+            pd.DataFrame(
+                {"t": stream.t, "tag_id": 1, "anchor_id": stream.anchor + 1, "range_m": stream.range_m}
+            )
+        )
+        anchor_table = Anchors(np.arange(1, len(anchors) + 1), anchors)
+        out_t = np.arange(5.0, duration - 5.0, 0.05)
+        truth_out = figure_eight(out_t, centre)
+        # The bound from the same prior the trackers start with (1 m, 2 m/s) is dominated by the ranges
+        # after a few seconds; the first and last 5 s are left out of every figure.
+        p0 = np.diag([1.0, 1.0, 1.0, 4.0, 4.0, 4.0])
+        b_filt, b_smooth = pcrlb(anchors, stream, figure_eight(stream.t, centre), out_t, DEFAULT_Q, p0)
+        bf, bs = float(np.sqrt(np.mean(b_filt**2))), float(np.sqrt(np.mean(b_smooth**2)))
+        for track, bound in (("none", bf), ("ekf", bf), ("smoother", bs)):
+            run = solve_ranges(anchor_table, table, None, SolveOptions(track=track, at=out_t))
+            est = run.estimates[0].positions[:, 0]
+            label = {"none": "windowed", "ekf": "EKF", "smoother": "EKF + RTS"}[track]
+            err = _rmse(est, truth_out)
+            print(f"   {name:<10} {label:<12} {err:8.3f} {bound:8.3f} {err / bound:6.2f}")
+
+
+def _big_stream(rng: np.random.Generator, n_ranges: int) -> RangeStream:
+    duration = n_ranges / (2 * len(BOX8) * 40.0)
+    stream, _ = simulate(rng, BOX8, duration, n_tags=2, nlos=False, rate=(40.0, 40.0))
+    return stream
+
+
+def throughput(quick: bool) -> RangeStream:
+    print("2. throughput and memory (8 anchors, 2 tags, 40 Hz per link; best of 3)")
+    rng = np.random.default_rng(7)
+    sizes = [("10-minute run", 2 * len(BOX8) * 40 * 600)] + ([] if quick else [("1e6 ranges", 1_000_000)])
+    ten_minutes = None
+    for label, n in sizes:
+        stream = _big_stream(rng, n)
+        ten_minutes = ten_minutes or stream
+        out_t = np.arange(stream.t[0], stream.t[-1], 0.025)
+        for smooth in (False, True):
+            opts = StreamOptions(smooth=smooth, max_age=0.04)
+            track_stream(BOX8, stream, out_t[:10], 2, opts)  # compiled and cached before timing
+            best = np.inf
+            for _ in range(3):
+                t0 = time.perf_counter()
+                track_stream(BOX8, stream, out_t, 2, opts)
+                best = min(best, time.perf_counter() - t0)
+            tracemalloc.start()
+            track_stream(BOX8, stream, out_t, 2, opts)
+            peak = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+            rps = len(stream.t) / best
+            target = TARGET_SMOOTHER_RPS if smooth else TARGET_EKF_RPS
+            name = "smoother" if smooth else "EKF"
+            print(
+                f"   {label:<14} {name:<9} {len(stream.t):>9,} ranges {best:7.3f} s {rps:>11,.0f} ranges/s "
+                f"(target >= {target:,.0f}: {'met' if rps >= target else 'NOT met'}); peak "
+                f"{peak / len(stream.t):6.0f} B/range"
+            )
+    assert ten_minutes is not None
+    # Baseline: the reference Python per-range EKF on 20 s of the same ranges (one tag, its own time grid).
+    sub = (ten_minutes.t < ten_minutes.t[0] + 20.0) & (ten_minutes.tag == 0)
+    t_u, inv = np.unique(ten_minutes.t[sub], return_inverse=True)
+    dense = np.full((len(t_u), 1, len(BOX8)), np.nan)
+    dense[inv, 0, ten_minutes.anchor[sub]] = ten_minutes.range_m[sub]
+    x0 = figure_eight(t_u[:1], BOX8[:, :2].mean(axis=0))
+    t0 = time.perf_counter()
+    run_ekf(BOX8, dense, t_u, x0=x0, restart=False)
+    ref = int(sub.sum()) / (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    s_sub = RangeStream(
+        ten_minutes.t[sub], ten_minutes.tag[sub], ten_minutes.anchor[sub], ten_minutes.range_m[sub]
+    )
+    track_stream(BOX8, s_sub, t_u[::10], 1, StreamOptions(max_age=0.04), x0=x0)
+    ours = int(sub.sum()) / (time.perf_counter() - t0)
+    print(
+        f"   baseline: reference Python EKF {ref:,.0f} ranges/s; compiled EKF {ours:,.0f} ranges/s "
+        f"on the same 20 s ({ours / ref:.0f}x)"
+    )
+    return ten_minutes
+
+
+def first_use(stream: RangeStream) -> None:
+    print("3. first use: uwbswarm solve --track smoother on the 10-minute run (subprocess)")
+    with tempfile.TemporaryDirectory() as d:
+        folder = Path(d)
+        Anchors(np.arange(1, 9), BOX8).to_frame().to_csv(folder / "anchors.csv", index=False)
+        pd.DataFrame(
+            {
+                "t": stream.t,
+                "tag_id": stream.tag + 1,
+                "anchor_id": stream.anchor + 1,
+                "range_m": stream.range_m,
+            }
+        ).to_csv(folder / "ranges.csv", index=False)
+        cmd = [
+            sys.executable,
+            "-m",
+            "uwbswarm.cli.main",
+            "solve",
+            "--anchors",
+            str(folder / "anchors.csv"),
+            "--ranges",
+            str(folder / "ranges.csv"),
+            "--track",
+            "smoother",
+            "-o",
+            str(folder / "out.csv"),
+        ]
+        for label, cache in (("empty numba cache", str(folder / "numba-cache")), ("warm cache", None)):
+            env = dict(os.environ)
+            if cache is not None:
+                env["NUMBA_CACHE_DIR"] = cache
+            t0 = time.perf_counter()
+            proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+            wall = time.perf_counter() - t0
+            ok = "met" if wall < TARGET_FIRST_USE_S and proc.returncode == 0 else "NOT met"
+            print(
+                f"   {label:<18} {wall:6.1f} s (target < {TARGET_FIRST_USE_S:.0f} s: {ok}) "
+                f"{proc.stdout.splitlines()[0] if proc.stdout else proc.stderr.strip()}"
+            )
+
+
+def real_tiers() -> None:
+    print("4. TIERS case2_inside_over_parallel (4 coplanar responders, tags 5 and 6, mocap truth)")
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _tiers_facts import fix_errors, interpolate_truth, naive_fixes
+    from tiers import TiersUnavailable, tiers_tables
+
+    try:
+        paths = tiers_tables("case2_inside_over_parallel")
+    except TiersUnavailable as err:
+        print(f"   skipped: {err}")
+        return
+    from uwbswarm.io.tables import read_anchors
+
+    anchors = read_anchors(paths["anchors"])
+    ranges = RangeTable.read(paths["ranges"])
+    truth = pd.read_csv(paths["truth"])
+    print(f"   {'estimator':<22} {'tag':>4} {'2-D RMSE m':>11} {'3-D RMSE m':>11} {'rows':>6}")
+    naive = fix_errors(naive_fixes(ranges.frame, anchors.to_frame()), truth)
+    for _, row in naive.iterrows():
+        print(
+            f"   {'scipy per fix (naive)':<22} {int(row['tag_id']):>4} {row['rmse_2d_m']:11.3f} "
+            f"{row['rmse_3d_m']:11.3f} {int(row['n']):>6}"
+        )
+    for track in ("none", "ekf", "smoother"):
+        run = solve_ranges(anchors, ranges, None, SolveOptions(track=track, side="above"))
+        est = run.estimates[0]
+        for k, tag in enumerate(est.tag_ids.tolist()):
+            tr = interpolate_truth(truth, tag, est.times)
+            p = est.positions[:, k]
+            ok = np.isfinite(p).all(axis=1) & np.isfinite(tr).all(axis=1)
+            e = p[ok] - tr[ok]
+            r2 = float(np.sqrt(np.mean((e[:, :2] ** 2).sum(axis=1))))
+            r3 = float(np.sqrt(np.mean((e**2).sum(axis=1))))
+            label = {"none": "windowed per fix", "ekf": "EKF", "smoother": "EKF + RTS"}[track]
+            print(f"   {label:<22} {tag:>4} {r2:11.3f} {r3:11.3f} {int(ok.sum()):>6}")
+        if track == "none":
+            for note in run.notes:
+                print(f"   ({note})")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="shorter flights, no 1e6-range run")
+    args = parser.parse_args()
+    accuracy(args.quick)
+    stream = throughput(args.quick)
+    first_use(stream)
+    real_tiers()
+
+
+if __name__ == "__main__":
+    main()
