@@ -11,7 +11,7 @@ from zhang_synthetic import CHANNELS, POINTS, UAVS
 
 from uwbswarm.errors import DatasetError
 from uwbswarm.io import RangeTable, ZhangDataset, convert_dataset, read_dataset, read_tum, static_error_table
-from uwbswarm.io.zhang_convert import STATIC_COLUMNS
+from uwbswarm.io.zhang.convert import STATIC_COLUMNS
 
 ATOL_M = 1e-9
 RANGE_DTYPES = {

@@ -24,7 +24,7 @@ from uwbswarm.io import (
     save_mat_v73,
     write_dataset,
 )
-from uwbswarm.io.zhang_model import INTER_IS_MEASURED, cm_to_m, m_to_cm_uint16, pairwise_distances
+from uwbswarm.io.zhang.model import INTER_IS_MEASURED, cm_to_m, m_to_cm_uint16, pairwise_distances
 
 CM_ATOL_M = 0.005 + 1e-12  # ranges are rounded to whole centimetres
 ATOL_M = 1e-9

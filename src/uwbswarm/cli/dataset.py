@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 from uwbswarm.cli.common import add_format_option, show_progress
 
 if TYPE_CHECKING:  # the readers are imported when a subcommand runs, so that --help starts at once
-    from uwbswarm.io.zhang_dataset import ZhangDataset
+    from uwbswarm.io.zhang.dataset import ZhangDataset
 
 __all__ = ["register", "summarise"]
 
@@ -78,7 +78,7 @@ def summarise(ds: ZhangDataset) -> dict[str, Any]:
 
 
 def _run_check(args: argparse.Namespace) -> int:
-    from uwbswarm.io.zhang import check_dataset
+    from uwbswarm.io.zhang.reader import check_dataset
 
     start = time.perf_counter()
     with _bar(args, "checking") as progress:
@@ -111,7 +111,7 @@ def _run_check(args: argparse.Namespace) -> int:
 
 
 def _run_info(args: argparse.Namespace) -> int:
-    from uwbswarm.io.zhang import read_dataset
+    from uwbswarm.io.zhang.reader import read_dataset
 
     with _bar(args, "reading") as progress:
         ds = read_dataset(args.root, static=not args.no_static, strict=False, progress=progress)
@@ -134,8 +134,8 @@ def _run_info(args: argparse.Namespace) -> int:
 
 
 def _run_convert(args: argparse.Namespace) -> int:
-    from uwbswarm.io.zhang import read_dataset
-    from uwbswarm.io.zhang_convert import convert_dataset
+    from uwbswarm.io.zhang.convert import convert_dataset
+    from uwbswarm.io.zhang.reader import read_dataset
 
     with _bar(args, "reading") as progress:
         ds = read_dataset(args.root, static=not args.no_static, progress=progress)

@@ -6,7 +6,8 @@
 - :func:`write_dataset` writes one back in the authors' exact layout (the simulator's route to .mat files);
 - :func:`convert_dataset` exports tidy CSV/Parquet tables and TUM trajectories;
 - :class:`RangeTable`, :class:`Anchors`, :class:`InterRangeTable`, :class:`TruthTable` are the tidy tables;
-- :mod:`uwbswarm.io.mat` reads MATLAB v5 and v7.3 files with MATLAB's shapes.
+- :mod:`uwbswarm.io.mat` reads MATLAB v5 and v7.3 files with MATLAB's shapes;
+- the Zhang names live in the subpackage :mod:`uwbswarm.io.zhang` (layout, model, reader, writer, convert).
 """
 
 import lazy_loader

@@ -12,12 +12,12 @@ from .tables import (
     write_table,
 )
 from .tum import TumTrajectory, read_tum, write_tum, write_tum_tags
-from .zhang import CheckReport, check_dataset, read_dataset
-from .zhang_convert import ConvertReport, convert_dataset, static_error_table
-from .zhang_dataset import Problem, ProblemKind, StaticCapture, ZhangDataset
-from .zhang_layout import STATIC_TRUE_M, Propagation, Site
-from .zhang_model import Environment, Flight, FlightStack, PointChannel
-from .zhang_writer import write_dataset
+from .zhang.convert import ConvertReport, convert_dataset, static_error_table
+from .zhang.dataset import Problem, ProblemKind, StaticCapture, ZhangDataset
+from .zhang.layout import STATIC_TRUE_M, Propagation, Site
+from .zhang.model import Environment, Flight, FlightStack, PointChannel
+from .zhang.reader import CheckReport, check_dataset, read_dataset
+from .zhang.writer import write_dataset
 
 __all__ = [
     "STATIC_TRUE_M",

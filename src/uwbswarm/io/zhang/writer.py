@@ -28,11 +28,11 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.errors import DatasetError
-from uwbswarm.io import _frames
-from uwbswarm.io import zhang_layout as L
 from uwbswarm.io.mat import save_mat
-from uwbswarm.io.zhang_dataset import ZhangDataset
-from uwbswarm.io.zhang_model import Flight, FlightStack
+from uwbswarm.io.zhang import frames as _frames
+from uwbswarm.io.zhang import layout as L
+from uwbswarm.io.zhang.dataset import ZhangDataset
+from uwbswarm.io.zhang.model import Flight, FlightStack
 
 __all__ = ["write_dataset"]
 

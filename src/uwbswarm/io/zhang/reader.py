@@ -30,12 +30,12 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.errors import DatasetError
-from uwbswarm.io import _frames
-from uwbswarm.io import zhang_layout as L
 from uwbswarm.io.mat import load_mat, matlab_class
-from uwbswarm.io.zhang_crosscheck import CrossChecker
-from uwbswarm.io.zhang_dataset import Problem, ProblemKind, StaticCapture, ZhangDataset
-from uwbswarm.io.zhang_model import Environment, Flight, FlightStack, PointChannel
+from uwbswarm.io.zhang import frames as _frames
+from uwbswarm.io.zhang import layout as L
+from uwbswarm.io.zhang.crosscheck import CrossChecker
+from uwbswarm.io.zhang.dataset import Problem, ProblemKind, StaticCapture, ZhangDataset
+from uwbswarm.io.zhang.model import Environment, Flight, FlightStack, PointChannel
 
 __all__ = ["CheckReport", "check_dataset", "read_dataset"]
 

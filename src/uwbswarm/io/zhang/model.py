@@ -23,9 +23,9 @@ import numpy.typing as npt
 import pandas as pd
 
 from uwbswarm.errors import DatasetError
-from uwbswarm.io import _frames
 from uwbswarm.io.tables import Anchors, RangeTable, TruthTable
-from uwbswarm.io.zhang_layout import ANCHOR_COUNT, FRAME_BYTES, Site
+from uwbswarm.io.zhang import frames as _frames
+from uwbswarm.io.zhang.layout import ANCHOR_COUNT, FRAME_BYTES, Site
 
 __all__ = [
     "INTER_IS_MEASURED",

@@ -18,9 +18,9 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.errors import DatasetError
-from uwbswarm.io import _frames
-from uwbswarm.io.zhang_layout import STATIC_TRUE_M, Propagation, Site
-from uwbswarm.io.zhang_model import Environment, Flight, cm_to_m
+from uwbswarm.io.zhang import frames as _frames
+from uwbswarm.io.zhang.layout import STATIC_TRUE_M, Propagation, Site
+from uwbswarm.io.zhang.model import Environment, Flight, cm_to_m
 
 __all__ = ["Problem", "ProblemKind", "StaticCapture", "ZhangDataset"]
 

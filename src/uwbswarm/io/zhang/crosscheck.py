@@ -23,10 +23,10 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import numpy.typing as npt
 
-from uwbswarm.io import _frames
-from uwbswarm.io import zhang_layout as L
-from uwbswarm.io.zhang_dataset import ProblemKind, StaticCapture
-from uwbswarm.io.zhang_model import Flight, FlightStack, pairwise_distances
+from uwbswarm.io.zhang import frames as _frames
+from uwbswarm.io.zhang import layout as L
+from uwbswarm.io.zhang.dataset import ProblemKind, StaticCapture
+from uwbswarm.io.zhang.model import Flight, FlightStack, pairwise_distances
 
 __all__ = ["INTER_ATOL_CM", "CrossChecker"]
 

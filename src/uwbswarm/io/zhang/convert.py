@@ -28,9 +28,9 @@ import pandas as pd
 from uwbswarm.errors import DatasetError
 from uwbswarm.io.tables import write_anchors, write_table
 from uwbswarm.io.tum import write_tum_tags
-from uwbswarm.io.zhang_dataset import StaticCapture, ZhangDataset
-from uwbswarm.io.zhang_layout import Propagation
-from uwbswarm.io.zhang_model import Flight
+from uwbswarm.io.zhang.dataset import StaticCapture, ZhangDataset
+from uwbswarm.io.zhang.layout import Propagation
+from uwbswarm.io.zhang.model import Flight
 
 __all__ = ["STATIC_COLUMNS", "ConvertReport", "convert_dataset", "static_error_table"]
 
