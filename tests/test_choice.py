@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import pytest
 
-from uwbswarm.choice import Choice
+from uwbswarm.choice import Choice, IntChoice
 from uwbswarm.errors import ConfigError
 from uwbswarm.ranging import ZhangEnvironment
 from uwbswarm.solvers import Method
@@ -13,6 +13,20 @@ class Colour(Choice):
 
     RED = "red"
     DARK_BLUE = "dark-blue"
+
+
+class Code(IntChoice):
+    __label__ = "code"
+
+    ONE = 1
+    TWO_WAY = 2
+
+
+def test_int_choice_parses_member_names() -> None:
+    assert Code.parse(Code.ONE) is Code.ONE and Code(2) is Code.TWO_WAY
+    assert Code.parse(" two-way ") is Code.TWO_WAY
+    with pytest.raises(ConfigError, match=r"unknown code '3'; expected one of ONE, TWO_WAY"):
+        Code.parse("3")
 
 
 def test_members_and_values_parse() -> None:

@@ -11,35 +11,78 @@ blanks ignored), so that library calls and command-line flags accept the same wo
 
     Method.parse("GN")       # Method.GN
     Method.parse("newton")   # ConfigError: unknown method 'newton'; expected one of lls, gn
+
+:class:`IntChoice` is the same for integer codes (the wire enums of ``protocol``): a member is given as
+itself or by its name (any case, ``-`` for ``_``), and the error lists the names.
 """
 
 from __future__ import annotations
 
-from enum import StrEnum
+from enum import IntEnum, StrEnum
 from typing import Self
 
 from uwbswarm.errors import ConfigError
 
-__all__ = ["Choice"]
+__all__ = ["Choice", "IntChoice"]
 
 
-class Choice(StrEnum):
+class _Words:
+    """The parsing both bases share; each base says which word names a member."""
+
+    @classmethod
+    def normalise(cls, text: str) -> str:
+        """Map user text to a member's word (default: strip and lower-case)."""
+        return text.strip().lower()
+
+    @classmethod
+    def _member(cls, word: str) -> Self:
+        """The member a normalised word names; KeyError or ValueError if none."""
+        raise NotImplementedError
+
+    @classmethod
+    def _words(cls) -> list[str]:
+        """The valid words, in member order (for the error message)."""
+        raise NotImplementedError
+
+    @classmethod
+    def parse(cls, value: object) -> Self:
+        """Accept a member or its word; raise ConfigError listing the valid words otherwise."""
+        if isinstance(value, cls):
+            return value
+        try:
+            return cls._member(cls.normalise(str(value)))
+        except (KeyError, ValueError) as err:
+            label = getattr(cls, "__label__", cls.__name__)
+            valid = ", ".join(cls._words())
+            raise ConfigError(f"unknown {label} {value!r}; expected one of {valid}") from err
+
+
+class Choice(_Words, StrEnum):
     """Base of the option enums. Subclasses set ``__label__`` (the option's name in messages) and may
     override :meth:`normalise` to accept aliases."""
 
     @classmethod
-    def normalise(cls, text: str) -> str:
-        """Map user text to a member value (default: strip and lower-case)."""
-        return text.strip().lower()
+    def _member(cls, word: str) -> Self:
+        return cls(word)
 
     @classmethod
-    def parse(cls, value: object) -> Self:
-        """Accept a member or its value; raise ConfigError listing the valid values otherwise."""
-        if isinstance(value, cls):
-            return value
-        try:
-            return cls(cls.normalise(str(value)))
-        except ValueError as err:
-            label = getattr(cls, "__label__", cls.__name__)
-            valid = ", ".join(m.value for m in cls)
-            raise ConfigError(f"unknown {label} {value!r}; expected one of {valid}") from err
+    def _words(cls) -> list[str]:
+        return [m.value for m in cls]
+
+
+class IntChoice(_Words, IntEnum):
+    """Base of integer codes that can also be given by member name (any case, ``-`` for ``_``).
+    Subclasses set ``__label__`` and may override :meth:`normalise`."""
+
+    @classmethod
+    def normalise(cls, text: str) -> str:
+        """Strip, upper-case and turn ``-`` into ``_`` (member names are upper-case identifiers)."""
+        return text.strip().upper().replace("-", "_")
+
+    @classmethod
+    def _member(cls, word: str) -> Self:
+        return cls.__members__[word]
+
+    @classmethod
+    def _words(cls) -> list[str]:
+        return list(cls.__members__)

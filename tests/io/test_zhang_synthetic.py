@@ -10,7 +10,7 @@ import pytest
 import scipy.io
 from zhang_synthetic import CHANNELS, CIRCLE_IDS, INDOOR_ANCHORS_M, OUTDOOR_ANCHORS_M, POINTS, UAVS
 
-from uwbswarm.errors import DatasetError
+from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io import (
     Environment,
     Flight,
@@ -121,18 +121,24 @@ def test_from_si_ranges_round_to_centimetres() -> None:
             r"points \[2\]",
         ),
         (lambda: StaticCapture.from_bytes("Outdoor", "LOS", 2, 8, 1, b""), "distance folder 8"),
-        (lambda: StaticCapture.from_bytes("Mars", "LOS", 2, 1, 1, b""), "expected one of"),
-        (lambda: StaticCapture.from_bytes("Outdoor", "XLOS", 2, 1, 1, b""), "expected one of"),
+        (
+            lambda: StaticCapture.from_bytes("Mars", "LOS", 2, 1, 1, b""),
+            "site 'Mars'; expected one of Outdoor, Indoor",
+        ),
+        (
+            lambda: StaticCapture.from_bytes("Outdoor", "XLOS", 2, 1, 1, b""),
+            "'XLOS'; expected one of LOS, NLOS",
+        ),
     ],
 )
 def test_constructors_refuse_bad_arrays(call: object, match: str) -> None:
-    with pytest.raises((DatasetError, ValueError), match=match):
+    with pytest.raises((DatasetError, ConfigError, ValueError), match=match):
         call()  # type: ignore[operator]
 
 
 def test_enums_accept_strings() -> None:
-    assert Site("outdoor") is Site.OUTDOOR and Site("INDOOR") is Site.INDOOR
-    assert Propagation("nlos") is Propagation.NLOS
+    assert Site.parse("outdoor") is Site.OUTDOOR and Site.parse("INDOOR") is Site.INDOOR
+    assert Propagation.parse("nlos") is Propagation.NLOS
 
 
 def test_blocks_are_taken_by_position_even_with_id_ff(synthetic_root: Path) -> None:

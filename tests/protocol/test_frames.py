@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from protocol_samples import NOT_LINKTRACK, synthetic_frames, vector_bytes
 
-from uwbswarm.errors import FrameError
+from uwbswarm.errors import ConfigError, FrameError
 from uwbswarm.protocol import (
     FRAME_CLASSES,
     AnchorFrame0,
@@ -95,7 +95,7 @@ def test_every_linktrack_golden_frame_decodes_to_its_expected_values(
     checked = 0
     for vector in _single_frame_vectors(nlink_vectors):
         frame = decode_frame(vector_bytes(vector))
-        assert frame.FRAME_TYPE is FrameType(vector["frame_type"]), vector["id"]
+        assert frame.FRAME_TYPE is FrameType.parse(vector["frame_type"]), vector["id"]
         assert len(frame.encode()) == vector["length"]
         exp = _expected_fields(vector)
         if "dataset_dis_anchor_label_cm" in exp:
@@ -294,13 +294,14 @@ def test_from_ranges_builds_the_frames_the_emulator_needs() -> None:
 
 
 def test_enums_accept_strings_and_list_valid_values() -> None:
-    assert FrameType("anchor_frame0") is FrameType.ANCHOR_FRAME0
-    assert FrameType("LINKTRACK_NODE_FRAME3") is FrameType.NODE_FRAME3
+    assert FrameType.parse("anchor_frame0") is FrameType.ANCHOR_FRAME0
+    assert FrameType.parse("LINKTRACK_NODE_FRAME3") is FrameType.NODE_FRAME3
+    assert FrameType.parse(FrameType.NODE_FRAME3) is FrameType.NODE_FRAME3
     assert FrameType(0x5505) is FrameType.NODE_FRAME3
     assert FrameType.NODE_FRAME3.header == b"\x55\x05"
-    assert Role("tag") is Role.TAG
-    with pytest.raises(ValueError, match="expected one of NODE, ANCHOR, TAG"):
-        Role("pilot")
+    assert Role.parse("tag") is Role.TAG
+    with pytest.raises(ConfigError, match="unknown role 'pilot'; expected one of NODE, ANCHOR, TAG"):
+        Role.parse("pilot")
 
 
 def test_setting_frame_decodes_invalid_anchor_marker() -> None:

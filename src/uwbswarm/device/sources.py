@@ -14,7 +14,6 @@ does the pacing and the writing.
 
 from __future__ import annotations
 
-import enum
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -24,6 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.choice import Choice
 from uwbswarm.device.framing import split_frames
 from uwbswarm.device.scene import MovingScene
 from uwbswarm.errors import ConfigError
@@ -44,29 +44,20 @@ _SYSTEM_CLOCK_OFFSET_MS = 123_456
 _MAX_REPLAY_GAP_S = 5.0
 
 
-class _ChoiceEnum(enum.StrEnum):
-    """A string enum that accepts any case and lists the valid values when given a wrong one."""
-
-    @classmethod
-    def _missing_(cls, value: object) -> Any:
-        if isinstance(value, str):
-            for member in cls:
-                if member.value == value.strip().lower():
-                    return member
-        valid = ", ".join(m.value for m in cls)
-        raise ConfigError(f"{value!r} is not a valid {cls.__name__}; expected one of {valid}")
-
-
-class FrameKind(_ChoiceEnum):
+class FrameKind(Choice):
     """Which frame the emulated module emits."""
+
+    __label__ = "frame kind"
 
     ANCHOR = "anchor"  # LINKTRACK_ANCHOR_FRAME0, as a console/anchor: all tags
     NODE2 = "node2"  # LINKTRACK_NODE_FRAME2, as tag 0
     NODE3 = "node3"  # LINKTRACK_NODE_FRAME3, as tag 0
 
 
-class Pacing(_ChoiceEnum):
+class Pacing(Choice):
     """How a replay spaces its frames."""
+
+    __label__ = "pacing"
 
     RATE = "rate"  # a fixed rate
     LOCAL_TIME = "local-time"  # the frames' own local_time clock
@@ -138,7 +129,7 @@ class SceneSource:
             raise ConfigError(f"tag_index is {tag_index}; the scene has tags 0..{scene.n_tags - 1}")
         self.scene = scene
         self.rng = rng
-        self.kind = FrameKind(kind)
+        self.kind = FrameKind.parse(kind)
         self.rate_hz = _check_rate(rate_hz)
         self.tag_index = tag_index
 
@@ -207,7 +198,7 @@ class ReplaySource:
         loop: bool = False,
     ) -> None:
         self.rate_hz = _check_rate(rate_hz)
-        self.pacing = Pacing(pacing)
+        self.pacing = Pacing.parse(pacing)
         self.loop = loop
         data = bytes(capture) if isinstance(capture, bytes | bytearray) else read_capture(Path(capture))
         name = "capture bytes" if isinstance(capture, bytes | bytearray) else str(capture)

@@ -23,12 +23,12 @@ Multi-byte integers and floats are little-endian; int24/uint24 are three bytes; 
 
 from __future__ import annotations
 
-import enum
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from uwbswarm.choice import IntChoice
 from uwbswarm.errors import FrameError
 
 __all__ = [
@@ -50,23 +50,22 @@ __all__ = [
 ANCHOR_TAIL = 0xEE
 
 
-class _NamedIntEnum(enum.IntEnum):
-    """An IntEnum that also accepts its member names as strings (any case, optional ``LINKTRACK_`` prefix)."""
+class _Code(IntChoice):
+    """A wire code that :meth:`parse` also finds by its vendor name (``LINKTRACK_`` / ``NLINK_`` prefix)."""
 
     @classmethod
-    def _missing_(cls, value: object) -> Any:
-        if isinstance(value, str):
-            key = value.strip().upper().replace("-", "_")
-            for prefix in ("LINKTRACK_", "NLINK_"):
-                key = key.removeprefix(prefix)
-            if key in cls.__members__:
-                return cls.__members__[key]
-        valid = ", ".join(cls.__members__)
-        raise ValueError(f"{value!r} is not a valid {cls.__name__}; expected one of {valid}")
+    def normalise(cls, text: str) -> str:
+        """The member name: upper-case, ``-`` as ``_``, without the vendor prefix."""
+        key = super().normalise(text)
+        for prefix in ("LINKTRACK_", "NLINK_"):
+            key = key.removeprefix(prefix)
+        return key
 
 
-class FrameType(_NamedIntEnum):
+class FrameType(_Code):
     """NLink frame codes; the value is ``header << 8 | function mark`` (``0x5500`` is ANCHOR_FRAME0)."""
+
+    __label__ = "frame type"
 
     ANCHOR_FRAME0 = 0x5500
     TAG_FRAME0 = 0x5501
@@ -88,8 +87,10 @@ class FrameType(_NamedIntEnum):
         return bytes((self.value >> 8, self.value & 0xFF))
 
 
-class Role(_NamedIntEnum):
+class Role(_Code):
     """Node roles of the nlink_unpack role enum (NLink V1.4 calls 4 and 5 MASTER and SLAVE)."""
+
+    __label__ = "role"
 
     NODE = 0
     ANCHOR = 1

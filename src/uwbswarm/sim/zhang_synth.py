@@ -463,7 +463,7 @@ def campaign_to_dataset(campaign: ZhangCampaign) -> ZhangDataset:
     }
     static = tuple(
         StaticCapture.from_bytes(
-            _SITE[s.environment], Propagation(s.condition.upper()), s.channel, s.distance, s.capture, s.data
+            _SITE[s.environment], Propagation.parse(s.condition), s.channel, s.distance, s.capture, s.data
         )
         for s in campaign.static
     )

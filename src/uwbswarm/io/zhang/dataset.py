@@ -116,7 +116,7 @@ class StaticCapture:
         true_m: float | None = None,
     ) -> StaticCapture:
         """Decode a capture; ``true_m`` defaults to the dataset's distance of folder ``distance``."""
-        s, prop = Site(site), Propagation(propagation)
+        s, prop = Site.parse(site), Propagation.parse(propagation)
         if true_m is None:
             table = STATIC_TRUE_M[s]
             if not 1 <= distance <= len(table):

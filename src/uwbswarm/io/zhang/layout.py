@@ -34,6 +34,8 @@ import enum
 import re
 from dataclasses import dataclass
 
+from uwbswarm.choice import Choice
+
 __all__ = [
     "ANCHOR_COUNT",
     "FRAME_BYTES",
@@ -55,18 +57,18 @@ ANCHOR_COUNT = 8
 FRAME_BYTES = 896
 
 
-class Site(enum.StrEnum):
-    """Where a static ranging test was made (the folder prefix ``Outdoor_`` / ``Indoor_``)."""
+class Site(Choice):
+    """Where a static ranging test was made (the folder prefix ``Outdoor_`` / ``Indoor_``; any case)."""
+
+    __label__ = "site"
 
     OUTDOOR = "Outdoor"
     INDOOR = "Indoor"
 
     @classmethod
-    def _missing_(cls, value: object) -> Site | None:
-        for member in cls:
-            if isinstance(value, str) and value.lower() == member.value.lower():
-                return member
-        raise ValueError(f"{value!r} is not a site; expected one of {[m.value for m in cls]}")
+    def normalise(cls, text: str) -> str:
+        """The values are capitalised folder words."""
+        return text.strip().capitalize()
 
     @classmethod
     def of_environment(cls, index: int) -> Site | None:
@@ -74,18 +76,18 @@ class Site(enum.StrEnum):
         return {0: cls.OUTDOOR, 1: cls.INDOOR}.get(index)
 
 
-class Propagation(enum.StrEnum):
-    """Line of sight of a static ranging test."""
+class Propagation(Choice):
+    """Line of sight of a static ranging test (any case)."""
+
+    __label__ = "propagation"
 
     LOS = "LOS"
     NLOS = "NLOS"
 
     @classmethod
-    def _missing_(cls, value: object) -> Propagation | None:
-        for member in cls:
-            if isinstance(value, str) and value.upper() == member.value:
-                return member
-        raise ValueError(f"{value!r} is not a propagation; expected one of {[m.value for m in cls]}")
+    def normalise(cls, text: str) -> str:
+        """The values are upper-case folder words."""
+        return text.strip().upper()
 
 
 #: True distances (m) of the static ranging folders 1..7 (the authors' scripts, cm: 300 ... 2237.6 outdoors).
@@ -207,8 +209,8 @@ def flight_file(
 
 def static_file(site: Site, propagation: Propagation, channel: int, distance: int, capture: int) -> FileSpec:
     """A static ranging capture ``data_hex{n}.mat`` (raw serial bytes as hex, starting anywhere)."""
-    s = Site(site).value
-    p = Propagation(propagation).value
+    s = Site.parse(site).value
+    p = Propagation.parse(propagation).value
     return FileSpec(
         f"Technical_validation/Range_error/{s}_Range_error/{s}_{p}_CH{channel}/{distance}/data_hex{capture}.mat",
         "data_hex",

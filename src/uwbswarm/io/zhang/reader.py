@@ -362,12 +362,12 @@ class _Reader:
             m = L.STATIC_SITE_DIR.match(site_dir)
             if not m:
                 continue
-            site = L.Site(m.group(1))
+            site = L.Site.parse(m.group(1))
             for set_dir in tree.subdirs(f"{base}/{site_dir}"):
                 s = L.STATIC_SET_DIR.match(set_dir)
                 if not s:
                     continue
-                if L.Site(s.group(1)) is not site:
+                if L.Site.parse(s.group(1)) is not site:
                     tree.problem(
                         ProblemKind.LAYOUT,
                         f"{base}/{site_dir}/{set_dir}",
@@ -376,7 +376,7 @@ class _Reader:
                         f"{site_dir}; expected {site.value}_LOS_CH<c> or {site.value}_NLOS_CH<c>",
                     )
                     continue
-                prop, channel = L.Propagation(s.group(2)), int(s.group(3))
+                prop, channel = L.Propagation.parse(s.group(2)), int(s.group(3))
                 for d_dir in tree.subdirs(f"{base}/{site_dir}/{set_dir}"):
                     if not d_dir.isdigit():
                         continue
