@@ -35,6 +35,16 @@ def test_members_and_values_parse() -> None:
     assert [c.value for c in Colour] == ["red", "dark-blue"]  # __label__ is not a member
 
 
+def test_among_narrows_the_valid_members() -> None:
+    assert Colour.parse("red", among=(Colour.RED,)) is Colour.RED
+    with pytest.raises(ConfigError, match=r"unknown colour 'red'; expected one of dark-blue$"):
+        Colour.parse("red", among=[Colour.DARK_BLUE])
+    with pytest.raises(ConfigError, match=r"expected one of dark-blue$"):
+        Colour.parse(Colour.RED, among=[Colour.DARK_BLUE])
+    with pytest.raises(ConfigError, match=r"unknown code 'one'; expected one of TWO_WAY$"):
+        Code.parse("one", among=[Code.TWO_WAY])
+
+
 def test_unknown_value_lists_the_valid_ones() -> None:
     with pytest.raises(ConfigError, match=r"unknown colour 'green'; expected one of red, dark-blue"):
         Colour.parse("green")

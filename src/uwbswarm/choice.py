@@ -11,6 +11,7 @@ blanks ignored), so that library calls and command-line flags accept the same wo
 
     Method.parse("GN")       # Method.GN
     Method.parse("newton")   # ConfigError: unknown method 'newton'; expected one of lls, gn
+    Method.parse("lls", among=(Method.GN,))   # ConfigError: ... expected one of gn
 
 :class:`IntChoice` is the same for integer codes (the wire enums of ``protocol``): a member is given as
 itself or by its name (any case, ``-`` for ``_``), and the error lists the names.
@@ -18,6 +19,7 @@ itself or by its name (any case, ``-`` for ``_``), and the error lists the names
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from enum import IntEnum, StrEnum
 from typing import Self
 
@@ -40,21 +42,34 @@ class _Words:
         raise NotImplementedError
 
     @classmethod
-    def _words(cls) -> list[str]:
-        """The valid words, in member order (for the error message)."""
+    def _word(cls, member: Self) -> str:
+        """The word that names a member (for the error message)."""
         raise NotImplementedError
 
     @classmethod
-    def parse(cls, value: object) -> Self:
-        """Accept a member or its word; raise ConfigError listing the valid words otherwise."""
+    def _members(cls) -> list[Self]:
+        """Every member, in definition order."""
+        raise NotImplementedError
+
+    @classmethod
+    def parse(cls, value: object, among: Iterable[Self] | None = None) -> Self:
+        """Accept a member or its word; raise ConfigError listing the valid words otherwise.
+
+        ``among`` narrows the valid members (a function that takes only some of an enum's options)."""
+        valid = cls._members() if among is None else list(among)
+        err: Exception | None = None
         if isinstance(value, cls):
-            return value
-        try:
-            return cls._member(cls.normalise(str(value)))
-        except (KeyError, ValueError) as err:
-            label = getattr(cls, "__label__", cls.__name__)
-            valid = ", ".join(cls._words())
-            raise ConfigError(f"unknown {label} {value!r}; expected one of {valid}") from err
+            member: Self | None = value
+        else:
+            try:
+                member = cls._member(cls.normalise(str(value)))
+            except (KeyError, ValueError) as exc:
+                member, err = None, exc
+        if member is not None and member in valid:
+            return member
+        label = getattr(cls, "__label__", cls.__name__)
+        words = ", ".join(cls._word(m) for m in valid)
+        raise ConfigError(f"unknown {label} {value!r}; expected one of {words}") from err
 
 
 class Choice(_Words, StrEnum):
@@ -66,8 +81,12 @@ class Choice(_Words, StrEnum):
         return cls(word)
 
     @classmethod
-    def _words(cls) -> list[str]:
-        return [m.value for m in cls]
+    def _word(cls, member: Self) -> str:
+        return member.value
+
+    @classmethod
+    def _members(cls) -> list[Self]:
+        return list(cls)
 
 
 class IntChoice(_Words, IntEnum):
@@ -84,5 +103,9 @@ class IntChoice(_Words, IntEnum):
         return cls.__members__[word]
 
     @classmethod
-    def _words(cls) -> list[str]:
-        return list(cls.__members__)
+    def _word(cls, member: Self) -> str:
+        return member.name
+
+    @classmethod
+    def _members(cls) -> list[Self]:
+        return list(cls)

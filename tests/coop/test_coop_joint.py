@@ -19,10 +19,10 @@ from uwbswarm.coop import (
     solve_cluster,
     solve_cluster_links,
 )
-from uwbswarm.coop._loss import loss_weights
 from uwbswarm.coop._normal import NormalEquations
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.geometry import central_difference_jacobian, network_crlb
+from uwbswarm.solvers.loss import irls_weights
 
 ATOL_M = 1e-7
 JAC_ATOL = 1e-6
@@ -88,7 +88,7 @@ def test_block_assembly_equals_sparse_product() -> None:
         links.n_uav,
     )
     u, ga, gi = ne.gradients(x)
-    w = loss_weights(u, Loss.HUBER, 1.345)
+    w = irls_weights(u, Loss.HUBER, 1.345)
     data, g = ne.assemble(u, ga, gi, w)
     _u, jac = cluster_jacobian(x, links)
     wj = sp.diags(w) @ jac

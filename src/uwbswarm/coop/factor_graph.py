@@ -4,7 +4,7 @@ factor graph, solved by GTSAM's Levenberg-Marquardt.
 Graph: one ``Point3`` variable per observable UAV (key ``k``), the anchors and a ``RangeFactor3`` per range
 (anchor or inter-UAV), built with :mod:`uwbswarm.solvers.factors`: all factors are GTSAM's own C++ factors,
 so linearising the graph never calls back into Python, and GTSAM's robust costs are the same functions of
-the whitened residual as ours (:mod:`uwbswarm.coop._loss`), so both solvers minimise one cost. Marginal
+the whitened residual as ours (:mod:`uwbswarm.solvers.loss`), so both solvers minimise one cost. Marginal
 covariances come from ``gtsam.Marginals``.
 """
 
@@ -14,11 +14,12 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
-from uwbswarm.coop._loss import DEFAULT_SCALE, Loss, loss_rho, loss_weights
+from uwbswarm.coop._loss import DEFAULT_SCALE, Loss
 from uwbswarm.coop.joint import ClusterFix, _pack
 from uwbswarm.coop.links import ClusterLinks, build_links, cluster_residuals, observable
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.solvers.factors import add_anchors, anchor_key, range_noise
+from uwbswarm.solvers.loss import IRLS_LOSSES, irls_weights, loss_rho
 
 __all__ = ["add_anchors", "anchor_key", "range_noise", "solve_cluster_gtsam"]
 
@@ -56,7 +57,7 @@ def solve_cluster_gtsam(
     -------
     ClusterFix
     """
-    lossv = Loss.parse(loss)
+    lossv = Loss.parse(loss, among=IRLS_LOSSES)
     if max_iter < 1:
         raise ConfigError(f"max_iter is {max_iter}; expected >= 1")
     links = build_links(anchors, ranges, inter_ranges, sigma=sigma, sigma_inter=sigma_inter)
@@ -84,7 +85,7 @@ def solve_cluster_gtsam(
         links,
         x,
         u,
-        loss_weights(u, lossv, c),
+        irls_weights(u, lossv, c),
         cov,
         obs,
         iterations,

@@ -41,9 +41,8 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.choice import Choice
-from uwbswarm.estimate import Status
 from uwbswarm.coop._linalg import covariances, solve_dense, solve_normal
-from uwbswarm.coop._loss import DEFAULT_SCALE, Loss, loss_rho, loss_weights
+from uwbswarm.coop._loss import DEFAULT_SCALE, Loss
 from uwbswarm.coop._normal import NormalEquations
 from uwbswarm.coop.links import (
     ClusterLinks,
@@ -54,6 +53,8 @@ from uwbswarm.coop.links import (
     observable,
 )
 from uwbswarm.errors import ConfigError, GeometryError
+from uwbswarm.estimate import Status
+from uwbswarm.solvers.loss import IRLS_LOSSES, irls_weights, loss_rho
 
 __all__ = [
     "ClusterFix",
@@ -226,7 +227,7 @@ def solve_cluster_links(
     linear_solver: LinearSolver | str = LinearSolver.AUTO,
 ) -> ClusterFix:
     """:func:`solve_cluster` on ranges already collected by :func:`build_links` / :func:`links_from_edges`."""
-    lossv = Loss.parse(loss)
+    lossv = Loss.parse(loss, among=IRLS_LOSSES)
     cov_mode = CovarianceMode.parse(covariance)
     solver = LinearSolver.parse(linear_solver)
     use_direct = solver is LinearSolver.DIRECT or (
@@ -272,7 +273,7 @@ def solve_cluster_links(
     )
     slot = ne.diag_slot
     u, ga, gi = ne.gradients(x)
-    w = loss_weights(u, lossv, c)
+    w = irls_weights(u, lossv, c)
     cost = _robust_cost(u, lossv, c)
     while it < max_iter:
         it += 1
@@ -315,7 +316,7 @@ def solve_cluster_links(
         x = x_new
         u, ga, gi = ne.gradients(x)
         cost = _robust_cost(u, lossv, c)
-        w = loss_weights(u, lossv, c)
+        w = irls_weights(u, lossv, c)
         if small or stalled:
             converged = True
             break

@@ -3,10 +3,11 @@
 from .dispatch import solve
 from .gauss_newton import range_jacobian, range_residuals, solve_gauss_newton
 from .linear import mask_patterns, solve_anchor_ref_lls, solve_closed_form, solve_lls, solve_wls
+from .loss import LOSS_CONSTANTS, Loss
 from .methods import Method
 from .pose import PoseResult, pose_residuals, solve_pose
 from .result import DEFAULT_SIGMA_M, ILL_CONDITIONED_LIMIT, FixResult, FixStatus
-from .robust import LOSS_CONSTANTS, Loss, loss_weights, solve_robust
+from .robust import loss_weights, solve_robust
 
 __all__ = [
     "DEFAULT_SIGMA_M",

@@ -7,9 +7,10 @@ import numpy.typing as npt
 from uwbswarm.geometry import SigmaLike
 from uwbswarm.solvers.gauss_newton import solve_gauss_newton
 from uwbswarm.solvers.linear import solve_anchor_ref_lls, solve_closed_form, solve_lls, solve_wls
+from uwbswarm.solvers.loss import ROBUST_LOSSES, Loss
 from uwbswarm.solvers.methods import Method
 from uwbswarm.solvers.result import FixResult
-from uwbswarm.solvers.robust import Loss, solve_robust
+from uwbswarm.solvers.robust import solve_robust
 
 __all__ = ["Method", "solve"]
 
@@ -65,7 +66,7 @@ def solve(
         return solve_closed_form(anchors, ranges, sigma, height)
     if kind is Method.GN:
         return solve_gauss_newton(anchors, ranges, sigma, x0, max_iter, tol, height)
-    chosen = Loss.AUTO if kind is Method.AUTO else Loss.parse(loss)
+    chosen = Loss.AUTO if kind is Method.AUTO else Loss.parse(loss, among=ROBUST_LOSSES)
     return solve_robust(
         anchors, ranges, sigma, chosen, asymmetric, x0=x0, max_iter=max_iter, tol=tol, height=height
     )

@@ -11,55 +11,47 @@ Not imported by ``uwbswarm.solvers`` itself, so gtsam loads only where a graph i
 
 from __future__ import annotations
 
-from enum import Enum
 from typing import Any
 
 import gtsam
 import numpy as np
 import numpy.typing as npt
 
-from uwbswarm.errors import ConfigError
-from uwbswarm.solvers.robust import LOSS_CONSTANTS
+from uwbswarm.solvers.loss import IRLS_LOSSES, LOSS_CONSTANTS, Loss
 
 __all__ = ["LOSS_NAMES", "add_anchors", "anchor_key", "range_noise"]
 
 FloatArray = npt.NDArray[np.float64]
 
 #: Loss names a range factor accepts: plain least squares and the robust losses.
-LOSS_NAMES = ("l2", "huber", "cauchy", "tukey")
+LOSS_NAMES = tuple(loss.value for loss in IRLS_LOSSES)
 
-_ESTIMATORS: dict[str, Any] = {
-    "huber": gtsam.noiseModel.mEstimator.Huber,
-    "cauchy": gtsam.noiseModel.mEstimator.Cauchy,
-    "tukey": gtsam.noiseModel.mEstimator.Tukey,
+_ESTIMATORS: dict[Loss, Any] = {
+    Loss.HUBER: gtsam.noiseModel.mEstimator.Huber,
+    Loss.CAUCHY: gtsam.noiseModel.mEstimator.Cauchy,
+    Loss.TUKEY: gtsam.noiseModel.mEstimator.Tukey,
 }
 
 
 def range_noise(
-    sigma: float, loss: str | Enum = "l2", loss_scale: float | None = None
+    sigma: float, loss: Loss | str = "l2", loss_scale: float | None = None
 ) -> gtsam.noiseModel.Base:
     """1-D noise model ``sigma`` (m), wrapped in a GTSAM m-estimator unless ``loss`` is ``l2``.
 
     Parameters
     ----------
     sigma : float, m
-    loss : str or a loss enum (its value is the name)
-        One of :data:`LOSS_NAMES`.
+    loss : Loss or str
+        One of :data:`~uwbswarm.solvers.loss.IRLS_LOSSES` (:data:`LOSS_NAMES`).
     loss_scale : float, optional
         Loss constant in sigmas (default its 95 %-efficiency value).
     """
-    name = str(loss.value if isinstance(loss, Enum) else loss).strip().lower()
-    if name not in LOSS_NAMES:
-        raise ConfigError(f"unknown loss {loss!r}; expected one of {', '.join(LOSS_NAMES)}")
+    kind = Loss.parse(loss, among=IRLS_LOSSES)
     base = gtsam.noiseModel.Isotropic.Sigma(1, float(sigma))
-    if name == "l2":
+    if kind is Loss.L2:
         return base
-    c = (
-        {key.value: float(val) for key, val in LOSS_CONSTANTS.items()}[name]
-        if loss_scale is None
-        else loss_scale
-    )
-    return gtsam.noiseModel.Robust.Create(_ESTIMATORS[name].Create(float(c)), base)
+    c = LOSS_CONSTANTS[kind] if loss_scale is None else loss_scale
+    return gtsam.noiseModel.Robust.Create(_ESTIMATORS[kind].Create(float(c)), base)
 
 
 def anchor_key(m: int) -> int:

@@ -67,7 +67,6 @@ import numpy as np
 import numpy.typing as npt
 from scipy.special import chdtri, log_ndtr
 
-from uwbswarm.choice import Choice
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike
 from uwbswarm.geometry.linalg import FloatArray
@@ -81,6 +80,7 @@ from uwbswarm.solvers.gauss_newton import (
     starting_points,
 )
 from uwbswarm.solvers.linear import linear_initial
+from uwbswarm.solvers.loss import LOSS_CONSTANTS, ROBUST_LOSSES, Loss, irls_weights
 from uwbswarm.solvers.result import (
     FixResult,
     FixStatus,
@@ -92,20 +92,6 @@ from uwbswarm.solvers.result import (
 
 __all__ = ["LOSS_CONSTANTS", "Loss", "loss_weights", "solve_robust"]
 
-
-class Loss(Choice):
-    """Robust loss for :func:`solve_robust`; accepts its string value."""
-
-    __label__ = "loss"
-
-    AUTO = "auto"
-    HUBER = "huber"
-    CAUCHY = "cauchy"
-    TUKEY = "tukey"
-
-
-#: Tuning constants (in sigmas) that give 95 % asymptotic efficiency under Gaussian noise.
-LOSS_CONSTANTS = {Loss.HUBER: 1.345, Loss.CAUCHY: 2.385, Loss.TUKEY: 4.685}
 
 #: Loss of the IRLS fallback for fixes that no range subset explains.
 FALLBACK_LOSS = Loss.CAUCHY
@@ -160,19 +146,12 @@ def loss_weights(
     -------
     (...,) float64, 1/m^2
     """
-    kind = Loss.parse(loss)
+    kind = Loss.parse(loss, among=ROBUST_LOSSES)
     if kind is Loss.AUTO:
         kind = Loss.TUKEY
     r = np.asarray(residuals, dtype=np.float64)
     s = np.asarray(sigma, dtype=np.float64)
-    z = np.abs(r / s)
-    c = LOSS_CONSTANTS[kind]
-    if kind is Loss.HUBER:
-        f = np.minimum(1.0, c / np.maximum(z, 1e-300))
-    elif kind is Loss.CAUCHY:
-        f = 1.0 / (1.0 + (z / c) ** 2)
-    else:
-        f = np.where(z < c, (1.0 - (z / c) ** 2) ** 2, 0.0)
+    f = irls_weights(np.abs(r / s), kind, LOSS_CONSTANTS[kind])
     if asymmetric:
         f = np.where(r > 0.0, f, 1.0)
     return f / (s * s)
@@ -450,7 +429,7 @@ def solve_robust(
         ``used`` shows the ranges kept; fixes whose residual test fails after exclusion are INCONSISTENT.
     """
     _check_iter(max_iter, tol)
-    kind = Loss.parse(loss)
+    kind = Loss.parse(loss, among=ROBUST_LOSSES)
     if not 0.0 < alpha < 1.0:
         raise GeometryError(f"alpha must be in (0, 1); got {alpha!r}")
     if not (np.isfinite(penalty) and penalty > 0.0):

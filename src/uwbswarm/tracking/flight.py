@@ -38,6 +38,7 @@ import scipy.sparse.linalg as spla
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.solvers import DEFAULT_SIGMA_M, LOSS_CONSTANTS, Loss, solve
+from uwbswarm.solvers.loss import irls_weights
 from uwbswarm.tracking.models import DEFAULT_Q, cv_process_noise
 
 __all__ = ["BiasModel", "FlightTrack", "stale_mask", "track_flight"]
@@ -261,7 +262,7 @@ def track_flight(
         res = np.concatenate([d + offs - z, dd - zi])  # range residuals (m)
         if it <= _SCALE_ITERATIONS:
             scale = max(_MAD_TO_SIGMA * float(np.median(np.abs(res - np.median(res)))), 1e-3)
-        w = 1.0 / (1.0 + (res / (CAUCHY_C * scale)) ** 2)  # Cauchy IRLS weights
+        w = irls_weights(res, Loss.CAUCHY, CAUCHY_C * scale)  # Cauchy IRLS weights
         jac = _range_jacobian(diff / d[:, None], pidx, bcols, n_pos + n_vel, di / dd[:, None], ii, jj, n_x)
         wr = w / scale**2
         h = (jac.T @ sp.diags(wr) @ jac + h_motion + sp.diags(prior)).tocsc()
