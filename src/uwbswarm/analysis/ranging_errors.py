@@ -1,6 +1,6 @@
 """Ranging error analysis of static tests (Zhang et al. Technical Validation, Figs. 9-10).
 
-The input is the list of decoded static captures (:class:`uwbswarm.io.zhang_model.StaticCapture`, real or
+The input is the list of decoded static captures (:class:`uwbswarm.io.zhang.dataset.StaticCapture`, real or
 synthetic); each frame's block-0 ``dis0`` is one range at a known distance. The raw decoded frames are used
 as they are: the authors' plotting scripts append two rounds of synthetic +-5 cm jitter before drawing their
 histograms, which is not reproduced here. Statistics come from :mod:`uwbswarm.ranging.stats`.

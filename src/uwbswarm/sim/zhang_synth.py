@@ -443,7 +443,7 @@ def _frame(ranges_m: FloatArray, positions_m: FloatArray, time_ms: int) -> bytes
 
 
 def campaign_to_dataset(campaign: ZhangCampaign) -> ZhangDataset:
-    """The campaign as an :class:`uwbswarm.io.zhang_model.ZhangDataset` (frames encoded by the protocol)."""
+    """The campaign as an :class:`uwbswarm.io.zhang.dataset.ZhangDataset` (frames encoded by the protocol)."""
     per_env: dict[int, dict[str, Flight]] = {}
     for sf in campaign.flights:
         env = sf.flight.environment.number

@@ -1,8 +1,8 @@
 """Cross-checks between the copies the Zhang dataset keeps of the same numbers.
 
-Each check reports a :class:`~uwbswarm.io.zhang_model.Problem` per file that disagrees (kind ``mismatch``, or
-``bad-frame`` for a frame without its 55 00 ... EE envelope) and never raises, so the reader can show every
-disagreement instead of silently preferring one copy:
+Each check reports a :class:`~uwbswarm.io.zhang.dataset.Problem` per file that disagrees (kind
+``mismatch``, or ``bad-frame`` for a frame without its 55 00 ... EE envelope) and never raises, so the reader
+can show every disagreement instead of silently preferring one copy:
 
 =====================================  ===================================================================
 check                                  rule

@@ -1,8 +1,8 @@
 """The whole dataset object, its static ranging captures, and the problems found while reading it.
 
-:class:`ZhangDataset` is what :func:`~uwbswarm.io.zhang.read_dataset` returns and
-:func:`~uwbswarm.io.zhang_writer.write_dataset` takes: environments (anchors, flights; see
-:mod:`uwbswarm.io.zhang_model`), the static ranging tests of ``Technical_validation/Range_error`` as
+:class:`ZhangDataset` is what :func:`~uwbswarm.io.zhang.reader.read_dataset` returns and
+:func:`~uwbswarm.io.zhang.writer.write_dataset` takes: environments (anchors, flights; see
+:mod:`uwbswarm.io.zhang.model`), the static ranging tests of ``Technical_validation/Range_error`` as
 :class:`StaticCapture` objects (raw bytes plus every decoded ANCHOR_FRAME0, blocks by position), and a tuple
 of :class:`Problem` (empty for a sound dataset).
 """

@@ -1,9 +1,10 @@
-"""Write a :class:`~uwbswarm.io.zhang_model.ZhangDataset` in exactly the Zhang 2025 ``Data_set/`` layout.
+"""Write a :class:`~uwbswarm.io.zhang.dataset.ZhangDataset` in exactly the Zhang 2025 ``Data_set/`` layout.
 
-Folder and file names, variable names, MATLAB classes and units are those of :mod:`uwbswarm.io.zhang_layout`
+Folder and file names, variable names, MATLAB classes and units are those of :mod:`uwbswarm.io.zhang.layout`
 (uint16 centimetre ranges and anchors, double centimetre fixes, double metre trajectories, char N×2 hex
-frames), written as compressed v5 MAT-files (MATLAB's default), so :func:`~uwbswarm.io.zhang.read_dataset`,
-:func:`scipy.io.loadmat` and the authors' MATLAB scripts read them.
+frames), written as compressed v5 MAT-files (MATLAB's default), so
+:func:`~uwbswarm.io.zhang.reader.read_dataset`, :func:`scipy.io.loadmat` and the authors' MATLAB scripts
+read them.
 
 By default the flight-level hex files repeat the authors' accumulation (the file of the j-th channel holds the
 frames of channels 1..j), so that their scripts see the same bytes as in the published data. Per-point
