@@ -443,7 +443,7 @@ def _frame(ranges_m: FloatArray, positions_m: FloatArray, time_ms: int) -> bytes
 
 
 def campaign_to_dataset(campaign: ZhangCampaign) -> ZhangDataset:
-    """The campaign as an :class:`uwbswarm.io.zhang_model.ZhangDataset` (frames encoded by the protocol)."""
+    """The campaign as an :class:`uwbswarm.io.zhang.dataset.ZhangDataset` (frames encoded by the protocol)."""
     per_env: dict[int, dict[str, Flight]] = {}
     for sf in campaign.flights:
         env = sf.flight.environment.number
@@ -463,7 +463,7 @@ def campaign_to_dataset(campaign: ZhangCampaign) -> ZhangDataset:
     }
     static = tuple(
         StaticCapture.from_bytes(
-            _SITE[s.environment], Propagation(s.condition.upper()), s.channel, s.distance, s.capture, s.data
+            _SITE[s.environment], Propagation.parse(s.condition), s.channel, s.distance, s.capture, s.data
         )
         for s in campaign.static
     )

@@ -1,8 +1,8 @@
 """The whole dataset object, its static ranging captures, and the problems found while reading it.
 
-:class:`ZhangDataset` is what :func:`~uwbswarm.io.zhang.read_dataset` returns and
-:func:`~uwbswarm.io.zhang_writer.write_dataset` takes: environments (anchors, flights; see
-:mod:`uwbswarm.io.zhang_model`), the static ranging tests of ``Technical_validation/Range_error`` as
+:class:`ZhangDataset` is what :func:`~uwbswarm.io.zhang.reader.read_dataset` returns and
+:func:`~uwbswarm.io.zhang.writer.write_dataset` takes: environments (anchors, flights; see
+:mod:`uwbswarm.io.zhang.model`), the static ranging tests of ``Technical_validation/Range_error`` as
 :class:`StaticCapture` objects (raw bytes plus every decoded ANCHOR_FRAME0, blocks by position), and a tuple
 of :class:`Problem` (empty for a sound dataset).
 """
@@ -18,9 +18,9 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.errors import DatasetError
-from uwbswarm.io import _frames
-from uwbswarm.io.zhang_layout import STATIC_TRUE_M, Propagation, Site
-from uwbswarm.io.zhang_model import Environment, Flight, cm_to_m
+from uwbswarm.io.zhang import frames as _frames
+from uwbswarm.io.zhang.layout import STATIC_TRUE_M, Propagation, Site
+from uwbswarm.io.zhang.model import Environment, Flight, cm_to_m
 
 __all__ = ["Problem", "ProblemKind", "StaticCapture", "ZhangDataset"]
 
@@ -116,7 +116,7 @@ class StaticCapture:
         true_m: float | None = None,
     ) -> StaticCapture:
         """Decode a capture; ``true_m`` defaults to the dataset's distance of folder ``distance``."""
-        s, prop = Site(site), Propagation(propagation)
+        s, prop = Site.parse(site), Propagation.parse(propagation)
         if true_m is None:
             table = STATIC_TRUE_M[s]
             if not 1 <= distance <= len(table):
