@@ -132,7 +132,7 @@ def test_alignment_rotates_a_covariance() -> None:
     ("est", "mode", "match"),
     [
         (np.c_[np.arange(5.0), np.zeros(5), np.zeros(5)], "se3", "collinear"),
-        (np.zeros((2, 3)) + [[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]], "se3", "at least 3"),
+        (np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]]), "se3", "at least 3"),
         (np.full((2, 3), np.nan), "translation", "at least 1"),
     ],
 )

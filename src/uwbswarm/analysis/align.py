@@ -310,12 +310,12 @@ class Overlap:
         if self.time_column == "epoch":
             head = "Matching: exact on 'epoch'."
         else:
-            how = "given"
+            how, sign = "given", "-" if self.t_offset < 0 else "+"
             if self.t_max_diff_default:
                 how = f"default {DEFAULT_T_MAX_DIFF_INTERVALS:g} x median truth interval"
-                how += f" {self.truth_interval:.4g} s"
+                how += f" {self.truth_interval:.3g} s"
             head = (
-                f"Matching: truth interpolated linearly per tag to t + {self.t_offset:+.6g} s; both "
+                f"Matching: truth interpolated linearly per tag to t {sign} {abs(self.t_offset):.6g} s; both "
                 f"bracketing truth samples within {self.t_max_diff:.4g} s ({how})."
             )
         tail = f" ({', '.join(self.without_truth)})" if self.without_truth else ""
@@ -370,6 +370,11 @@ def _check_unique(frame: pd.DataFrame, keys: Sequence[str], source: str, advice:
             f"{source}: {int(dup.sum())} rows share their ({', '.join(keys)}), e.g. "
             f"{_key_text(first, keys)}; {advice}"
         )
+
+
+def _seconds(t: float) -> str:
+    """A time to the microsecond without trailing zeros (absolute bag times need 16 digits)."""
+    return f"{t:.6f}".rstrip("0").rstrip(".")
 
 
 def _fixed(frame: pd.DataFrame, cols: Sequence[str] = ("x", "y", "z")) -> BoolArray:
@@ -449,8 +454,8 @@ def _match_interpolated(
         tt = rows["t"].to_numpy(np.float64)
         if tt.size < 2:
             raise DatasetError(
-                f"{truth_source}: {_label(track, kt)} has {tt.size} sample in column 't' (t={tt[0]:.9g}); "
-                "interpolating the truth needs at least 2 per tag"
+                f"{truth_source}: {_label(track, kt)} has {tt.size} sample in column 't' "
+                f"(t={_seconds(tt[0])}); interpolating the truth needs at least 2 per tag"
             )
         tracks[tuple(_py(v) for v in kt)] = (tt, rows[["tx", "ty", "tz"]].to_numpy(np.float64))
     if not tracks:
@@ -494,9 +499,9 @@ def _match_interpolated(
         t_all = np.concatenate([tt for tt, _ in tracks.values()])
         raise DatasetError(
             f"{source}: none of the {n} estimates overlaps {truth_source} in column 't': the estimates span "
-            f"{np.nanmin(tau):.9g} to {np.nanmax(tau):.9g} s (t_offset {t_offset:+.6g} s), the truth "
-            f"{t_all.min():.9g} to {t_all.max():.9g} s; {ov.n_outside_span} outside its span, {ov.n_in_gap} "
-            f"in gaps wider than t_max_diff {max_diff:.4g} s, {ov.n_without_truth} of tags without truth; "
-            "check the time base and t_offset"
+            f"{_seconds(tau.min())} to {_seconds(tau.max())} s (t_offset {t_offset:+.6g} s), the truth "
+            f"{_seconds(t_all.min())} to {_seconds(t_all.max())} s; {ov.n_outside_span} outside its span, "
+            f"{ov.n_in_gap} in gaps wider than t_max_diff {max_diff:.4g} s, {ov.n_without_truth} of tags "
+            "without truth; check the time base and t_offset"
         )
     return merged, ov
