@@ -1,10 +1,36 @@
-"""Evaluate any set of fixes against truth: join the tidy tables, compute every metric per group, plot.
+"""Evaluate any set of estimates against truth: match them in time, align, compute every metric, plot.
 
-Fixes are a table with a time column (``epoch`` or ``t``), ``tag_id``, ``x``, ``y``, ``z`` (m) and optional
-grouping columns (``method``, ``channel``, ``flight``...). Truth is a :class:`~uwbswarm.io.tables.TruthTable`.
-Rows are matched on (time, tag_id), plus ``channel`` and ``flight`` when both tables have them (in the Zhang
-campaign each channel was measured at a slightly different true position); a fix without truth is an error
-(it would otherwise vanish from the statistics), truth without a fix counts as a missing fix of every group.
+Estimates are a table with a key column (``epoch`` or ``t``), ``tag_id``, ``x``, ``y``, ``z`` (m) and
+optionally ``sigma_x, sigma_y, sigma_z`` (m), ``cov_xy, cov_xz, cov_yz`` (m^2), ``status`` and grouping
+columns (``method``, ``channel``, ``flight``...), as ``uwbswarm solve`` writes them. Truth is a
+:class:`~uwbswarm.io.tables.TruthTable`. Rows are matched on the key and ``tag_id``, plus ``channel`` and
+``flight`` when both tables have them (in the Zhang campaign each channel was measured at a slightly
+different true position).
+
+Matching
+    ``epoch`` on both sides: exact. A fix without truth is an error (it would otherwise vanish from the
+    statistics); truth without a fix counts as a missing fix of every group.
+
+    ``t`` on both sides: the truth is interpolated linearly, per tag, to ``t + t_offset`` of every estimate
+    (:func:`~uwbswarm.analysis.align.interpolate_truth`), never across a gap: both bracketing truth samples
+    must lie within ``t_max_diff`` (default :data:`~uwbswarm.analysis.align.DEFAULT_T_MAX_DIFF_INTERVALS`
+    median truth intervals). Estimates outside the truth's span, in its gaps, or of a tag it lacks are
+    counted in :class:`Overlap` and left out; a truth sample needs no estimate.
+
+Alignment (``none``, ``translation``, ``se3``; :func:`~uwbswarm.analysis.align.fit_alignment`) is fitted
+per tag and group over every matched estimate with coordinates, whatever its status, and applied to the
+positions and covariances before the metrics.
+
+Metrics: :class:`~uwbswarm.analysis.metrics.PositionMetrics` per group, per (group, tag) and per (group,
+status), so that one sees whether the non-``OK`` flags mean something. A row with NaN coordinates is a
+missing fix: counted, never in the errors. With ``sigma_*`` columns the coverage is the share of errors
+inside their reported 95 % region::
+
+    d^2 = e^T P^-1 e <= chi2_k(0.95)      k = 3: 7.815;  k = 2 (x, y of a 2-D run): 5.991
+
+with P the full 3x3 from ``sigma_*`` and ``cov_*`` (correlations taken as 0 when there are no ``cov_*``,
+which the result says). A run is 2-D when asked, or when every reported z variance is 0, or z is constant
+per tag. A consistent estimator covers about 95 %; far less means that it is overconfident.
 """
 
 from __future__ import annotations
@@ -12,38 +38,132 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 
+from uwbswarm.analysis.align import (
+    Alignment,
+    AlignMode,
+    Overlap,
+    _check_unique,
+    _fixed,
+    _label,
+    _py,
+    fit_alignment,
+    match_truth,
+)
 from uwbswarm.analysis.metrics import Metric, PositionMetrics, evaluate_positions
 from uwbswarm.analysis.report import ReportBuilder, ReportPaths, Table
-from uwbswarm.errors import DatasetError
+from uwbswarm.errors import ConfigError, DatasetError, GeometryError
 from uwbswarm.io.tables import TruthTable, time_column
 
 __all__ = [
+    "CHI2_95",
+    "Coverage",
     "Evaluation",
     "GroupMetrics",
+    "KeyedAlignment",
     "evaluate_fixes",
+    "evaluation_text",
     "metrics_table",
     "write_evaluation_report",
 ]
 
+FloatArray = npt.NDArray[np.float64]
+Key = tuple[tuple[str, object], ...]
+
 _GROUP_CANDIDATES = ("flight", "method", "channel")
 _JOIN_EXTRA = ("flight", "channel")
+_SIGMA = ("sigma_x", "sigma_y", "sigma_z")
+_COV = ("cov_xy", "cov_xz", "cov_yz")
+_NOT_OK = "not OK"
+
+#: chi-square 0.95 quantiles by degrees of freedom (``scipy.stats.chi2.ppf(0.95, k)``), written out so that
+#: an evaluation does not import scipy.stats.
+CHI2_95 = {2: 5.991464547107979, 3: 7.814727903251178}
+
+# A covariance whose smallest eigenvalue is below this share of its largest is singular (not tested).
+_SINGULAR_RATIO = 1e-12
+
+
+@dataclass(frozen=True, slots=True)
+class Coverage:
+    """Share of errors inside their reported 95 % region (see the module docstring).
+
+    Attributes
+    ----------
+    dims : int
+        3, or 2 (x, y only) in a 2-D run.
+    threshold : float
+        The chi-square(dims) 0.95 quantile that d^2 is compared with.
+    count : int
+        Estimates tested: matched, with coordinates and a positive-definite covariance.
+    inside : int
+        Of those, the ones with d^2 <= threshold.
+    n_no_covariance : int
+        Estimates with coordinates whose covariance is NaN or singular (not tested).
+    correlated : bool
+        The covariance had ``cov_*`` columns; otherwise its off-diagonal terms were taken as 0.
+    """
+
+    dims: int
+    threshold: float
+    count: int
+    inside: int
+    n_no_covariance: int
+    correlated: bool
+
+    @property
+    def share(self) -> float:
+        """``inside / count``; NaN when nothing was tested."""
+        return self.inside / self.count if self.count else float("nan")
+
+    def as_dict(self) -> dict[str, object]:
+        """Plain dictionary for JSON output."""
+        return {
+            "share": self.share,
+            "inside": self.inside,
+            "count": self.count,
+            "n_no_covariance": self.n_no_covariance,
+            "dims": self.dims,
+            "threshold": self.threshold,
+            "correlated": self.correlated,
+        }
 
 
 @dataclass(frozen=True, slots=True)
 class GroupMetrics:
-    """Metrics of one group of fixes (``key`` holds the group column values, empty for all fixes)."""
+    """Metrics of one set of fixes (``key`` holds its column values, empty for all fixes)."""
 
-    key: tuple[tuple[str, object], ...]
+    key: Key
     metrics: PositionMetrics
+    coverage: Coverage | None = None
 
     @property
     def label(self) -> str:
         """Human-readable group name, e.g. ``method=wls channel=2``; ``all`` without groups."""
         return " ".join(f"{k}={v}" for k, v in self.key) or "all"
+
+    def as_dict(self) -> dict[str, object]:
+        """``{"group": {column: value}, <metrics>, "coverage": ...}`` for JSON output."""
+        cov = self.coverage.as_dict() if self.coverage is not None else None
+        return {"group": dict(self.key), **self.metrics.as_dict(), "coverage": cov}
+
+
+@dataclass(frozen=True, slots=True)
+class KeyedAlignment:
+    """The alignment fitted for one (group, tag)."""
+
+    key: Key
+    alignment: Alignment
+
+    @property
+    def label(self) -> str:
+        """E.g. ``method=wls tag_id=2``."""
+        return " ".join(f"{k}={v}" for k, v in self.key)
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,26 +173,198 @@ class Evaluation:
     Attributes
     ----------
     groups : tuple of GroupMetrics
+        One per group (one ``all`` without group columns).
     samples : DataFrame
-        One row per fix: time, ``tag_id``, group columns, and ``err_authors``, ``err_3d``, ``err_xy``,
-        ``err_z`` (m; NaN for a missing fix).
+        One row per matched fix: time, ``tag_id``, the matching and group columns, ``status`` if given,
+        ``x, y, z`` (the fix after alignment, m), ``tx, ty, tz`` (the truth at it, m), ``err_authors``,
+        ``err_3d``, ``err_xy``, ``err_z`` (m; NaN for a missing fix) and ``d2`` (the Mahalanobis distance
+        squared; only with covariance columns).
     group_columns : tuple of str
     time_column : str
+    tags : tuple of GroupMetrics
+        One per (group, ``tag_id``).
+    statuses : tuple of GroupMetrics
+        One per (group, ``status``), ``OK`` first, then ``not OK`` (all other statuses together, when there
+        are several) and each other status; empty without a ``status`` column.
+    overlap : Overlap
+    align : AlignMode
+    alignments : tuple of KeyedAlignment
+        One per (group, ``tag_id``); empty for ``none``.
+    coverage_dims : int or None
+        3 or 2 when the coverage was computed (``sigma_*`` columns), else None.
     """
 
     groups: tuple[GroupMetrics, ...]
     samples: pd.DataFrame
     group_columns: tuple[str, ...]
     time_column: str
+    tags: tuple[GroupMetrics, ...]
+    statuses: tuple[GroupMetrics, ...]
+    overlap: Overlap
+    align: AlignMode
+    alignments: tuple[KeyedAlignment, ...]
+    coverage_dims: int | None
+
+    def matched_truth(self) -> TruthTable:
+        """The truth at every matched fix, one row per (time, tag): the partner of :attr:`samples`."""
+        cols = [self.time_column, "tag_id"]
+        f = self.samples[[*cols, "tx", "ty", "tz"]].rename(columns={"tx": "x", "ty": "y", "tz": "z"})
+        return TruthTable.from_frame(f.drop_duplicates(cols), source="matched truth")
+
+    def as_dict(self) -> dict[str, object]:
+        """Every figure of :func:`evaluation_text`, as plain containers for JSON output."""
+        dims = self.coverage_dims
+        return {
+            "overlap": self.overlap.as_dict(),
+            "align": self.align.value,
+            "alignments": [{"group": dict(a.key), **a.alignment.as_dict()} for a in self.alignments],
+            "coverage": None if dims is None else {"dims": dims, "threshold": CHI2_95[dims]},
+            "groups": [g.as_dict() for g in self.groups],
+            "tags": [g.as_dict() for g in self.tags],
+            "statuses": [g.as_dict() for g in self.statuses],
+        }
 
 
-def _key_text(row: pd.Series, keys: Sequence[str]) -> str:
-    """``epoch=3 tag_id=2`` (whole numbers without the ``.0`` a float column gives them)."""
-    out = []
-    for k in keys:
-        v = row[k]
-        out.append(f"{k}={int(v) if isinstance(v, float | np.floating) and float(v).is_integer() else v}")
-    return " ".join(out)
+def _as_key(cols: Sequence[str], key: object) -> Key:
+    kt = key if isinstance(key, tuple) else (key,)
+    return tuple((c, _py(v)) for c, v in zip(cols, kt, strict=True))
+
+
+def _key_column(fixes: pd.DataFrame, truth: pd.DataFrame, source: str, truth_source: str) -> str:
+    """``epoch`` when both tables have it, else ``t`` when both have it; an error naming both otherwise."""
+    have = [c for c in ("epoch", "t") if c in fixes.columns]
+    want = [c for c in ("epoch", "t") if c in truth.columns]
+    if not have:
+        time_column(fixes, source)  # raises, naming the columns found
+    for name in ("epoch", "t"):
+        if name in have and name in want:
+            return name
+    raise DatasetError(
+        f"{source} is keyed by {' and '.join(map(repr, have))} but {truth_source} by "
+        f"{' and '.join(map(repr, want))}; both need 't' (truth interpolated to the estimate times) or "
+        "both 'epoch' (matched exactly)"
+    )
+
+
+def _coerce(frame: pd.DataFrame, column: str, dtype: str, source: str) -> None:
+    values = pd.to_numeric(frame[column], errors="coerce")
+    bad = values.isna() & frame[column].notna()
+    if bad.any():
+        raise DatasetError(
+            f"{source}: column {column!r} must be numeric; bad value {frame[column][bad].iloc[0]!r}"
+        )
+    if dtype == "int64":
+        if values.isna().any() or not np.all(values == np.round(values)):
+            row = int(np.flatnonzero(values.isna() | (values != np.round(values)))[0])
+            value = frame[column].iloc[row]
+            raise DatasetError(
+                f"{source}: column {column!r} must hold whole numbers; row {row} has {value!r}"
+            )
+    frame[column] = values.astype(dtype)
+
+
+def _covariance(frame: pd.DataFrame, source: str) -> tuple[FloatArray, bool] | None:
+    """``(N, 3, 3)`` covariances (m^2) from ``sigma_*`` and ``cov_*``, and whether ``cov_*`` were there."""
+    for names in (_SIGMA, _COV):
+        have = [c for c in names if c in frame.columns]
+        if have and len(have) < 3:
+            missing = [c for c in names if c not in have]
+            raise DatasetError(f"{source}: has column(s) {have} but not {missing}; give all three or none")
+    if _SIGMA[0] not in frame.columns:
+        return None
+    s = frame[list(_SIGMA)].to_numpy(np.float64)
+    cov = np.zeros((len(frame), 3, 3))
+    cov[:, [0, 1, 2], [0, 1, 2]] = s * s
+    correlated = _COV[0] in frame.columns
+    if correlated:
+        c = frame[list(_COV)].to_numpy(np.float64)
+        for (i, j), col in zip(((0, 1), (0, 2), (1, 2)), c.T, strict=True):
+            cov[:, i, j] = cov[:, j, i] = col
+    return cov, correlated
+
+
+def _is_planar(frame: pd.DataFrame, cov: FloatArray | None) -> bool:
+    """2-D run: every finite reported z variance is 0, or z is constant per tag (with >= 2 fixes)."""
+    fixed = _fixed(frame)
+    if cov is not None:
+        pz = cov[fixed, 2, 2]
+        pz = pz[np.isfinite(pz)]
+        if pz.size and np.all(pz == 0.0):
+            return True
+    z = frame.loc[fixed].groupby("tag_id")["z"]
+    counts, spread = z.count(), z.max() - z.min()
+    return bool(len(counts) and (counts >= 2).any() and (spread[counts >= 2] == 0.0).all())
+
+
+def _mahalanobis2(e: FloatArray, cov: FloatArray, dims: int) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    """d^2 = e^T P^-1 e on the first ``dims`` axes, and where P is positive definite (d^2 NaN elsewhere)."""
+    ek, pk = e[:, :dims], cov[:, :dims, :dims]
+    ok: npt.NDArray[np.bool_] = np.asarray(np.isfinite(pk).all(axis=(1, 2)))
+    if ok.any():
+        w = np.linalg.eigvalsh(0.5 * (pk[ok] + np.swapaxes(pk[ok], 1, 2)))
+        ok[ok] = w[:, 0] > _SINGULAR_RATIO * np.maximum(w[:, -1], 0.0)
+    d2: FloatArray = np.full(len(e), np.nan)
+    use = ok & np.isfinite(ek).all(axis=1)
+    if use.any():
+        sol = np.linalg.solve(pk[use], ek[use][:, :, None])[:, :, 0]
+        d2[use] = np.einsum("ni,ni->n", ek[use], sol)
+    return d2, ok
+
+
+def _metrics(
+    rows: pd.DataFrame, key: Key, dims: int | None, correlated: bool, n_pad: int = 0
+) -> GroupMetrics:
+    est = rows[["ax", "ay", "az"]].to_numpy(np.float64)
+    ref = rows[["tx", "ty", "tz"]].to_numpy(np.float64)
+    if n_pad:  # truth points never fixed count as missing fixes
+        est = np.vstack([est, np.full((n_pad, 3), np.nan)])
+        ref = np.vstack([ref, np.zeros((n_pad, 3))])
+    coverage = None
+    if dims is not None:
+        fixed = rows["_fixed"].to_numpy(bool)
+        cov_ok = rows["_cov_ok"].to_numpy(bool)
+        d2 = rows["d2"].to_numpy(np.float64)
+        coverage = Coverage(
+            dims=dims,
+            threshold=CHI2_95[dims],
+            count=int(np.isfinite(d2).sum()),
+            inside=int((d2 <= CHI2_95[dims]).sum()),
+            n_no_covariance=int((fixed & ~cov_ok).sum()),
+            correlated=correlated,
+        )
+    return GroupMetrics(key, evaluate_positions(est, ref), coverage)
+
+
+def _count_unfixed(
+    rows: pd.DataFrame, truth: pd.DataFrame, keys: Sequence[str], restrict: Sequence[str]
+) -> int:
+    # Truth rows of the rows' own tag/channel/flight only (a group is never expected to fix another channel).
+    sub = truth
+    for k in restrict:
+        sub = sub[sub[k].isin(rows[k].unique())]
+    have = set(rows[list(keys)].itertuples(index=False, name=None))
+    want = set(sub[list(keys)].itertuples(index=False, name=None))
+    return len(want - have)
+
+
+def _per_status(
+    rows: pd.DataFrame, groups: Sequence[str], dims: int | None, correlated: bool
+) -> tuple[GroupMetrics, ...]:
+    """Per group: ``OK``, then ``not OK`` (all others, when of several kinds), then each other status."""
+    names_all = rows["status"].fillna("(none)").astype(str)
+    ok_all = names_all.str.upper().eq("OK")
+    out: list[GroupMetrics] = []
+    parts = rows.groupby(list(groups), sort=True, dropna=False).indices.items() if groups else [((), None)]
+    for k, idx in parts:
+        sel = np.arange(len(rows)) if idx is None else idx
+        sub, names, ok = rows.iloc[sel], names_all.iloc[sel], ok_all.iloc[sel]
+        gkey = _as_key(groups, k) if groups else ()
+        others = sorted(set(names[~ok]))
+        picks = [(n, names.eq(n)) for n in sorted(set(names[ok]))]
+        picks += [(_NOT_OK, ~ok)] if len(others) > 1 else []
+        picks += [(n, names.eq(n)) for n in others]
+        out += [_metrics(sub[m.to_numpy()], (*gkey, ("status", n)), dims, correlated) for n, m in picks]
+    return tuple(out)
 
 
 def evaluate_fixes(
@@ -81,24 +373,53 @@ def evaluate_fixes(
     group_by: Sequence[str] | None = None,
     source: str = "fixes",
     truth_source: str = "truth",
+    *,
+    t_offset: float = 0.0,
+    t_max_diff: float | None = None,
+    align: str | AlignMode = AlignMode.NONE,
+    planar: bool | None = None,
 ) -> Evaluation:
-    """Match fixes to truth and compute :class:`PositionMetrics` per group.
+    """Match estimates to truth, align them, and compute :class:`PositionMetrics` per group, tag and status.
 
     Parameters
     ----------
     fixes : DataFrame
-        Time column, ``tag_id``, ``x``, ``y``, ``z`` (m), optional group columns.
+        ``epoch`` or ``t``, ``tag_id``, ``x``, ``y``, ``z`` (m), optional ``sigma_*`` (m), ``cov_*`` (m^2),
+        ``status`` and group columns; any row order.
     truth : TruthTable
-        Same time column kind as ``fixes``.
+        The same key column as ``fixes``.
     group_by : sequence of str, optional
         Group columns; default those of ``flight``, ``method``, ``channel`` present in ``fixes``.
     source, truth_source : str
-        Names of the fixes and of the truth in error messages.
+        Names of the estimates and of the truth in error messages.
+    t_offset : float, s
+        Added to the estimate times before matching (``t`` keys only).
+    t_max_diff : float, s, optional
+        Largest distance from an estimate to each bracketing truth sample (``t`` keys only); default
+        :data:`~uwbswarm.analysis.align.DEFAULT_T_MAX_DIFF_INTERVALS` median truth intervals.
+    align : AlignMode or {"none", "translation", "se3"}
+        Rigid motion fitted per (group, tag) and applied to the estimates before the metrics.
+    planar : bool, optional
+        Coverage on x, y only (2-D run); default: detected (see the module docstring).
+
+    Raises
+    ------
+    DatasetError
+        Mismatched key columns, missing columns, duplicate estimate or truth rows, a truth tag with fewer
+        than 2 samples (``t``), no overlap at all, an alignment that cannot be fitted.
+    ConfigError
+        ``t_offset`` / ``t_max_diff`` with ``epoch`` keys, or a non-positive ``t_max_diff``.
     """
-    tcol = time_column(fixes, source)
-    ttcol = truth.time_column if hasattr(truth, "time_column") else time_column(truth.frame)
-    if tcol != ttcol:
-        raise DatasetError(f"{source}: time column {tcol!r} but truth uses {ttcol!r}; they must match")
+    mode = AlignMode.parse(align)
+    tcol = _key_column(fixes, truth.frame, source, truth_source)
+    if not np.isfinite(t_offset):
+        raise ConfigError(f"t_offset is {t_offset} s; expected a finite number")
+    if t_max_diff is not None and not (np.isfinite(t_max_diff) and t_max_diff > 0):
+        raise ConfigError(f"t_max_diff is {t_max_diff} s; expected a positive number")
+    if tcol == "epoch" and (t_offset != 0.0 or t_max_diff is not None):
+        raise ConfigError(
+            f"t_offset and t_max_diff apply to 't' keys; {source} and {truth_source} are matched on 'epoch'"
+        )
     missing = [c for c in ("tag_id", "x", "y", "z") if c not in fixes.columns]
     if missing:
         raise DatasetError(f"{source}: missing column(s) {missing}; found {list(fixes.columns)}")
@@ -107,92 +428,167 @@ def evaluate_fixes(
     if bad:
         raise DatasetError(f"{source}: group column(s) {bad} not in {list(fixes.columns)}")
     keys = [tcol, "tag_id", *(c for c in _JOIN_EXTRA if c in truth.frame.columns and c in fixes.columns)]
-    tru = truth.frame[[*keys, "x", "y", "z"]].rename(columns={"x": "tx", "y": "ty", "z": "tz"})
-    dup = tru.duplicated(keys, keep=False)
-    if dup.any():
-        first = tru.loc[dup, keys].iloc[0]
-        raise DatasetError(
-            f"{truth_source}: {int(dup.sum())} rows share their ({', '.join(keys)}), e.g. "
-            f"{_key_text(first, keys)}; give one truth row per fix"
-        )
     fx = fixes.copy()
-    fx["tag_id"] = fx["tag_id"].astype(np.int64)
-    merged = fx.merge(tru, on=keys, how="left", validate="many_to_one")
-    orphan = merged["tx"].isna()
-    if orphan.any():
-        row = merged.loc[orphan].iloc[0]
-        raise DatasetError(
-            f"{source}: {int(orphan.sum())} fix(es) have no truth row, e.g. {_key_text(row, keys)}; the "
-            f"truth must cover every fix (matched on {', '.join(keys)})"
-        )
-    est = merged[["x", "y", "z"]].to_numpy(np.float64)
-    ref = merged[["tx", "ty", "tz"]].to_numpy(np.float64)
-    e = est - ref
+    tru = truth.frame.copy()
+    for frame, name in ((fx, source), (tru, truth_source)):
+        _coerce(frame, tcol, "int64" if tcol == "epoch" else "float64", name)
+        _coerce(frame, "tag_id", "int64", name)
+        for c in "xyz":
+            _coerce(frame, c, "float64", name)
+    if tcol == "t" and not np.isfinite(fx["t"].to_numpy(np.float64)).all():
+        row = int(np.flatnonzero(~np.isfinite(fx["t"].to_numpy(np.float64)))[0])
+        raise DatasetError(f"{source}: column 't' has a missing or infinite value at row {row}")
+    unique = list(dict.fromkeys([*keys, *groups]))
+    _check_unique(fx, unique, source, "give one estimate per time, tag and group")
+    fx = fx.sort_values(unique, kind="stable").reset_index(drop=True)
+    merged, overlap = match_truth(
+        fx, tru, keys, t_offset=t_offset, t_max_diff=t_max_diff, source=source, truth_source=truth_source
+    )
+    tru = tru[[*keys, "x", "y", "z"]].rename(columns={"x": "tx", "y": "ty", "z": "tz"})
+    rows = merged.loc[merged["_matched"].to_numpy(bool)].reset_index(drop=True)
+    rows["_fixed"] = _fixed(rows)
+    est = rows[["x", "y", "z"]].to_numpy(np.float64)
+    ref = rows[["tx", "ty", "tz"]].to_numpy(np.float64)
+    cc = _covariance(rows, source)
+    cov, correlated = (cc[0], cc[1]) if cc is not None else (None, False)
+
+    # Alignment per (group, tag), over every matched fix with coordinates.
+    align_cols = [*groups, "tag_id"]
+    aligned = est.copy()
+    alignments: list[KeyedAlignment] = []
+    if mode is not AlignMode.NONE:
+        for k, idx in rows.groupby(align_cols, sort=True, dropna=False).indices.items():
+            key = _as_key(align_cols, k)
+            try:
+                al = fit_alignment(est[idx], ref[idx], mode)
+            except GeometryError as err:
+                raise DatasetError(f"{source}: {' '.join(f'{c}={v}' for c, v in key)}: {err}") from err
+            aligned[idx] = al.apply(est[idx])
+            if cov is not None:
+                cov[idx] = al.apply_covariance(cov[idx])
+            alignments.append(KeyedAlignment(key, al))
+    rows[["ax", "ay", "az"]] = aligned
+    e = aligned - ref
+
+    dims: int | None = None
+    if cov is not None:
+        dims = 2 if (planar if planar is not None else _is_planar(rows, cov)) else 3
+        d2, cov_ok = _mahalanobis2(e, cov, dims)
+        rows["d2"], rows["_cov_ok"] = d2, cov_ok
+
     e3 = np.sqrt(np.sum(e * e, axis=1))
-    samples = merged[[tcol, "tag_id", *groups]].copy()
+    status_col = ["status"] if "status" in rows.columns else []
+    samples = rows[list(dict.fromkeys([*keys, *groups, *status_col]))].copy()
+    samples[["x", "y", "z", "tx", "ty", "tz"]] = np.c_[aligned, ref]
     samples["err_authors"] = e3 / np.sqrt(3.0)
     samples["err_3d"] = e3
     samples["err_xy"] = np.hypot(e[:, 0], e[:, 1])
     samples["err_z"] = np.abs(e[:, 2])
-    out: list[GroupMetrics] = []
-    if groups:
-        for key, rows in merged.groupby(list(groups), sort=True):
-            kt = key if isinstance(key, tuple) else (key,)
-            fixed = rows[["x", "y", "z"]].to_numpy(np.float64)
-            want = rows[["tx", "ty", "tz"]].to_numpy(np.float64)
-            # Truth points this group never fixed count as missing fixes of the group.
-            n_gap = _count_unfixed(rows, tru, keys)
-            if n_gap:
-                fixed = np.vstack([fixed, np.full((n_gap, 3), np.nan)])
-                want = np.vstack([want, np.zeros((n_gap, 3))])
-            metrics = evaluate_positions(fixed, want)
-            out.append(GroupMetrics(tuple((g, _py(v)) for g, v in zip(groups, kt, strict=True)), metrics))
-    else:
-        n_gap = _count_unfixed(merged, tru, keys)
-        fixed = np.vstack([est, np.full((n_gap, 3), np.nan)])
-        want = np.vstack([ref, np.zeros((n_gap, 3))])
-        out.append(GroupMetrics((), evaluate_positions(fixed, want)))
-    return Evaluation(groups=tuple(out), samples=samples, group_columns=groups, time_column=tcol)
+    if dims is not None:
+        samples["d2"] = rows["d2"]
 
+    exact = tcol == "epoch"
 
-def _py(v: object) -> object:
-    return v.item() if isinstance(v, np.generic) else v
+    def per(cols: list[str], restrict: Sequence[str]) -> tuple[GroupMetrics, ...]:
+        if not cols:
+            pad = _count_unfixed(rows, tru, keys, restrict) if exact else 0
+            return (_metrics(rows, (), dims, correlated, pad),)
+        out = []
+        for k, sub in rows.groupby(cols, sort=True, dropna=False):
+            pad = _count_unfixed(sub, tru, keys, restrict) if exact else 0
+            out.append(_metrics(sub, _as_key(cols, k), dims, correlated, pad))
+        return tuple(out)
 
-
-def _label(cols: Sequence[str], key: object) -> str:
-    kt = key if isinstance(key, tuple) else (key,)
-    return " ".join(f"{c}={_py(v)}" for c, v in zip(cols, kt, strict=True))
-
-
-def _count_unfixed(rows: pd.DataFrame, truth: pd.DataFrame, keys: Sequence[str]) -> int:
-    # Truth rows of the group's own channel/flight only (a group is never expected to fix another channel).
-    sub = truth
-    for k in keys[2:]:
-        sub = sub[sub[k].isin(rows[k].unique())]
-    have = set(rows[list(keys)].itertuples(index=False, name=None))
-    want = set(sub[list(keys)].itertuples(index=False, name=None))
-    return len(want - have)
+    group_metrics = per(list(groups), keys[2:])
+    tag_metrics = per([*groups, "tag_id"], keys[1:])
+    status_metrics = _per_status(rows, groups, dims, correlated) if status_col else ()
+    return Evaluation(
+        groups=group_metrics,
+        samples=samples,
+        group_columns=groups,
+        time_column=tcol,
+        tags=tag_metrics,
+        statuses=status_metrics,
+        overlap=overlap,
+        align=mode,
+        alignments=tuple(alignments),
+        coverage_dims=dims,
+    )
 
 
 def metrics_table(
-    evaluation: Evaluation, metrics: Sequence[str | Metric] = ("authors", "3d"), title: str = ""
+    evaluation: Evaluation,
+    metrics: Sequence[str | Metric] = ("authors", "3d"),
+    title: str = "",
+    by: Literal["group", "tag", "status"] = "group",
 ) -> Table:
-    """A table: one row per group; per metric its mean, median and p95; then CEP50/CEP95 and counts."""
+    """A table: one row per group (``by="group"``), per (group, tag) or per (group, status).
+
+    Per metric its RMSE, mean, median and p95; then CEP50/CEP95, counts, and the 95 % coverage when known.
+    """
     ms = [Metric.parse(m) for m in metrics]
-    cols: list[str] = [*evaluation.group_columns] or ["fixes"]
+    chosen = {"group": evaluation.groups, "tag": evaluation.tags, "status": evaluation.statuses}[by]
+    extra = {"group": [], "tag": ["tag_id"], "status": ["status"]}[by]
+    cols: list[str] = [*evaluation.group_columns, *extra] or ["fixes"]
     for m in ms:
-        cols += [f"{m.value} mean (m)", f"{m.value} median (m)", f"{m.value} p95 (m)"]
+        cols += [f"{m.value} RMSE (m)", f"{m.value} mean (m)", f"{m.value} median (m)", f"{m.value} p95 (m)"]
     cols += ["CEP50 (m)", "CEP95 (m)", "n", "missing"]
+    if evaluation.coverage_dims is not None:
+        cols += ["in 95 % (%)", "tested"]
     rows = []
-    for g in evaluation.groups:
+    for g in chosen:
         row: list[object] = [v for _, v in g.key] or ["all"]
         for m in ms:
             s = g.metrics.summary(m)
-            row += [s.mean, s.median, s.p95]
+            row += [s.rmse, s.mean, s.median, s.p95]
         s3 = g.metrics.e3d
         row += [g.metrics.cep50, g.metrics.cep95, s3.count, s3.n_missing]
+        if g.coverage is not None:
+            row += [100.0 * g.coverage.share, g.coverage.count]
         rows.append(tuple(row))
     return Table(columns=tuple(cols), rows=tuple(rows), title=title)
+
+
+def _alignment_lines(evaluation: Evaluation) -> list[str]:
+    if not evaluation.alignments:
+        return ["Alignment: none."]
+    lines = [
+        f"Alignment {evaluation.align.value}, p -> R p + t fitted per tag over all its matched estimates:"
+    ]
+    for ka in evaluation.alignments:
+        a = ka.alignment
+        t = ", ".join(f"{round(float(v), 4) + 0.0:.4f}" for v in a.translation)  # no "-0.0000"
+        rot = ""
+        if a.mode is AlignMode.SE3:
+            axis = ", ".join(f"{round(float(v), 3) + 0.0:.3f}" for v in a.axis)
+            rot = f"rotation {a.angle:.5f} rad ({np.degrees(a.angle):.3f} deg) about ({axis}), "
+        lines.append(f"  {ka.label}: {rot}translation ({t}) m, {a.count} estimates")
+    return lines
+
+
+def _coverage_line(evaluation: Evaluation) -> str:
+    dims = evaluation.coverage_dims
+    if dims is None:
+        return "Coverage: not computed (no sigma_x, sigma_y, sigma_z columns)."
+    axes = "x, y (2-D run)" if dims == 2 else "x, y, z"
+    corr = next((g.coverage.correlated for g in evaluation.groups if g.coverage is not None), False)
+    what = "full covariance" if corr else "sigma_* only (no cov_* columns: correlations taken as 0)"
+    return (
+        f"Coverage: share of errors inside their reported 95 % region, d^2 = e^T P^-1 e <= "
+        f"{CHI2_95[dims]:.3f} (chi-square({dims}) 0.95) on {axes}; {what}."
+    )
+
+
+def evaluation_text(
+    evaluation: Evaluation, metrics: Sequence[str | Metric] = ("authors", "3d"), title: str = ""
+) -> str:
+    """Everything :func:`evaluate_fixes` found, as plain text (matching, alignment, coverage, tables)."""
+    parts = [*evaluation.overlap.lines(), *_alignment_lines(evaluation), _coverage_line(evaluation), ""]
+    parts.append(metrics_table(evaluation, metrics, title=title or "Position error per group").to_text())
+    parts += ["", metrics_table(evaluation, metrics, title="Per tag", by="tag").to_text()]
+    if evaluation.statuses:
+        parts += ["", metrics_table(evaluation, metrics, title="Per status", by="status").to_text()]
+    return "\n".join(parts)
 
 
 def write_evaluation_report(
@@ -207,7 +603,13 @@ def write_evaluation_report(
     rb = ReportBuilder(folder, title="uwbswarm evaluate")
     if inputs:
         rb.add_paragraph_top(f"Inputs: {inputs}.")
+    for line in [*evaluation.overlap.lines(), *_alignment_lines(evaluation), _coverage_line(evaluation)]:
+        rb.add_paragraph_top(line.strip())
     rb.set_summary(metrics_table(evaluation, metrics, title="Position error per group"))
+    sec = rb.section("Per tag and per status")
+    rb.add_table(sec, metrics_table(evaluation, metrics, title="Per tag", by="tag"))
+    if evaluation.statuses:
+        rb.add_table(sec, metrics_table(evaluation, metrics, title="Per status", by="status"))
     cols = list(evaluation.group_columns)
     what = inputs or "the given tables"
     for m in [Metric.parse(x) for x in metrics]:
@@ -244,6 +646,4 @@ def write_evaluation_report(
         "xy_vs_z",
         caption="Mean horizontal and vertical error per group.",
     )
-    return rb.write(
-        summary={"groups": [{"group": g.label, **g.metrics.as_dict()} for g in evaluation.groups]}
-    )
+    return rb.write(summary=evaluation.as_dict())
