@@ -1,10 +1,15 @@
-"""``uwbswarm evaluate``: position error metrics (and optionally a report) for any set of fixes."""
+"""``uwbswarm evaluate``: position error metrics (and optionally a report) for any set of fixes.
+
+Estimates keyed by ``t`` are matched to truth at its own times (motion capture, RTK) by linear interpolation
+per tag; ``epoch`` keys are matched exactly. The work is :func:`uwbswarm.analysis.evaluate.evaluate_fixes`.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 
+from uwbswarm.analysis.align import DEFAULT_T_MAX_DIFF_INTERVALS, AlignMode
 from uwbswarm.analysis.formation_keeping import DEFAULT_MIN_SEPARATION_M, DEFAULT_TOLERANCE_M
 from uwbswarm.analysis.metrics import Metric
 from uwbswarm.cli.common import add_format_option
@@ -18,9 +23,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "evaluate",
         help="error metrics of fixes against truth",
         description=(
-            "Match fixes (epoch|t, tag_id, x, y, z [, method, channel, flight]) to truth (epoch|t, tag_id, "
-            "x, y, z) and print mean, median, p95, CEP50/CEP95 per group. Metrics: authors = sqrt(|e|^2/3) "
-            "(Zhang et al. Eq. 10), 3d = |e|, xy = horizontal, z = vertical."
+            "Match fixes (epoch|t, tag_id, x, y, z [, sigma_*, cov_*, status, method, channel, flight]) to "
+            "truth (epoch|t, tag_id, x, y, z) and print RMSE, mean, median, p95, CEP50/CEP95 per group, tag "
+            "and status, and the share of errors inside their reported 95 % region. With 't' keys the truth "
+            "is interpolated linearly per tag to the estimate times, never across a gap; 'epoch' keys match "
+            "exactly. Metrics: authors = sqrt(|e|^2/3) (Zhang et al. Eq. 10), 3d = |e|, xy = horizontal, "
+            "z = vertical."
         ),
     )
     p.add_argument("--fixes", required=True, help="fixes table (.csv or .parquet)")
@@ -33,6 +41,40 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument(
         "--group-by", action="append", help="group column (repeatable; default flight/method/channel)"
+    )
+    p.add_argument(
+        "--t-offset",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="seconds added to the estimate times before matching ('t' keys; default 0)",
+    )
+    p.add_argument(
+        "--t-max-diff",
+        type=float,
+        default=None,
+        metavar="S",
+        help=(
+            "largest distance in s from an estimate to each of the two truth samples it is interpolated "
+            f"between ('t' keys; default {DEFAULT_T_MAX_DIFF_INTERVALS:g} x the truth's median sample "
+            "interval, stated in the output)"
+        ),
+    )
+    p.add_argument(
+        "--align",
+        choices=[m.value for m in AlignMode],
+        default=AlignMode.NONE.value,
+        help=(
+            "move the estimates onto the truth first, per tag, fitted over all its matched estimates: "
+            "translation = remove the mean offset, se3 = best rotation + translation (default none)"
+        ),
+    )
+    p.add_argument(
+        "--2d",
+        dest="planar",
+        action="store_true",
+        default=None,
+        help="2-D run: coverage on x, y only (default: detected from a zero z variance or a constant z)",
     )
     p.add_argument("-o", "--output", help="write an HTML report into this folder")
     p.add_argument(
@@ -55,7 +97,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     # Imported here, not at the top, so that --help starts at once.
-    from uwbswarm.analysis.evaluate import evaluate_fixes, metrics_table, write_evaluation_report
+    from uwbswarm.analysis.evaluate import evaluate_fixes, evaluation_text, write_evaluation_report
     from uwbswarm.analysis.formation_keeping import formation_from_tables
     from uwbswarm.analysis.report import to_jsonable
     from uwbswarm.io.tables import TruthTable, read_table
@@ -64,14 +106,22 @@ def _run(args: argparse.Namespace) -> int:
     fixes = read_table(args.fixes)
     truth = TruthTable.read(args.truth)
     ev = evaluate_fixes(
-        fixes, truth, group_by=args.group_by, source=str(args.fixes), truth_source=str(args.truth)
+        fixes,
+        truth,
+        group_by=args.group_by,
+        source=str(args.fixes),
+        truth_source=str(args.truth),
+        t_offset=args.t_offset,
+        t_max_diff=args.t_max_diff,
+        align=args.align,
+        planar=args.planar,
     )
-    table = metrics_table(ev, metrics, title=f"Position error of {args.fixes} against {args.truth}")
     formation = None
     if args.formation:
+        # With 't' keys the truth's own times never equal the fixes': use it as matched (interpolated).
+        pair = (ev.samples, ev.matched_truth()) if ev.time_column == "t" else (fixes, truth)
         formation = formation_from_tables(
-            fixes,
-            truth,
+            *pair,
             args.group_by,
             tolerance=args.tolerance,
             min_separation=args.min_separation,
@@ -81,15 +131,12 @@ def _run(args: argparse.Namespace) -> int:
     if args.output:
         report = write_evaluation_report(ev, args.output, metrics, inputs=f"{args.fixes} vs {args.truth}")
     if args.format == "json":
-        doc = {
-            "groups": [{"group": dict(g.key), **g.metrics.as_dict()} for g in ev.groups],
-            "report": str(report.index) if report else None,
-        }
+        doc = {**ev.as_dict(), "report": str(report.index) if report else None}
         if formation is not None:
             doc["formation"] = formation.as_records()
         print(json.dumps(to_jsonable(doc), indent=2, allow_nan=False))
     else:
-        print(table.to_text())
+        print(evaluation_text(ev, metrics, title=f"Position error of {args.fixes} against {args.truth}"))
         if formation is not None:
             print()
             print(formation.to_text())
