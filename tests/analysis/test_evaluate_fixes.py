@@ -285,3 +285,22 @@ def test_a_tag_whose_alignment_cannot_be_fitted_is_named() -> None:
         DatasetError, match=r"est.csv: tag_id=1: se3 alignment: the 20 matched estimates are collinear"
     ):
         evaluate_fixes(_estimates(t), _truth(), align="se3", source="est.csv")
+
+
+def test_epoch_keys_give_a_row_to_a_tag_a_group_never_fixed() -> None:
+    truth = TruthTable.from_frame(
+        pd.DataFrame({"epoch": [1, 1, 2, 2], "tag_id": [1, 2, 1, 2], "x": 0.0, "y": 0.0, "z": 0.0})
+    )
+    fixes = pd.DataFrame(
+        {"epoch": [1, 2, 1, 2, 1], "tag_id": [1, 1, 2, 2, 1], "method": ["a"] * 4 + ["b"], "x": 1.0, "y": 0.0}
+    ).assign(z=0.0)
+    ev = evaluate_fixes(fixes, truth)
+    assert [dict(g.key) for g in ev.tags] == [
+        {"method": "a", "tag_id": 1},
+        {"method": "a", "tag_id": 2},
+        {"method": "b", "tag_id": 1},
+        {"method": "b", "tag_id": 2},
+    ]
+    b1, b2 = ev.tags[2].metrics.e3d, ev.tags[3].metrics.e3d
+    assert (b1.count, b1.n_missing, b2.count, b2.n_missing) == (1, 1, 0, 2)
+    assert ev.groups[1].metrics.e3d.n_missing == b1.n_missing + b2.n_missing

@@ -347,6 +347,37 @@ def _count_unfixed(
     return len(want - have)
 
 
+def _unfixed_tags(
+    rows: pd.DataFrame,
+    truth: pd.DataFrame,
+    keys: Sequence[str],
+    groups: Sequence[str],
+    dims: int | None,
+    correlated: bool,
+) -> tuple[GroupMetrics, ...]:
+    out: list[GroupMetrics] = []
+    parts = rows.groupby(list(groups), sort=True, dropna=False) if groups else [((), rows)]
+    for k, sub in parts:
+        own = truth
+        for c in keys[2:]:  # the group's own channel/flight only, as in _count_unfixed
+            own = own[own[c].isin(sub[c].unique())]
+        fixed = set(sub["tag_id"].tolist())
+        gkey = _as_key(groups, k) if groups else ()
+        for tag, n in own.groupby("tag_id").size().items():
+            if _py(tag) not in fixed:
+                key = (*gkey, ("tag_id", _py(tag)))
+                out.append(_metrics(sub.iloc[:0], key, dims, correlated, int(n)))
+    return tuple(out)
+
+
+def _sort_key(g: GroupMetrics) -> tuple[tuple[int, float, str], ...]:
+    """Numbers in numeric order, then anything else by its text."""
+    return tuple(
+        (0, float(v), "") if isinstance(v, int | float) and not isinstance(v, bool) else (1, 0.0, str(v))
+        for _, v in g.key
+    )
+
+
 def _per_status(
     rows: pd.DataFrame, groups: Sequence[str], dims: int | None, correlated: bool
 ) -> tuple[GroupMetrics, ...]:
@@ -501,6 +532,10 @@ def evaluate_fixes(
 
     group_metrics = per(list(groups), keys[2:])
     tag_metrics = per([*groups, "tag_id"], keys[1:])
+    if exact:  # a tag that a group never fixed still gets its row, every truth point of it missing
+        tag_metrics = tuple(
+            sorted(tag_metrics + _unfixed_tags(rows, tru, keys, groups, dims, correlated), key=_sort_key)
+        )
     status_metrics = _per_status(rows, groups, dims, correlated) if status_col else ()
     return Evaluation(
         groups=group_metrics,
