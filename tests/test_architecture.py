@@ -27,7 +27,16 @@ ALLOWED: dict[str, set[str]] = {
     "pipeline": {"io", "solvers", "coop", "tracking", "geometry"},
     "sim": {"protocol", "io", "ranging", "geometry", "solvers", "coop", "tracking"},
     "analysis": {
-        "protocol", "io", "device", "ranging", "geometry", "solvers", "coop", "tracking", "pipeline", "sim",
+        "protocol",
+        "io",
+        "device",
+        "ranging",
+        "geometry",
+        "solvers",
+        "coop",
+        "tracking",
+        "pipeline",
+        "sim",
     },
     "live": {"device", "io", "solvers", "coop", "tracking", "pipeline", "protocol"},
 }

@@ -10,9 +10,10 @@ import pytest
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.estimate import Status
 from uwbswarm.solvers import solve
+from uwbswarm.solvers.mirror import anchor_plane
 from uwbswarm.solvers.window import latest_in_window
 from uwbswarm.tracking import rts_smooth, run_ekf
-from uwbswarm.tracking.stream import RangeStream, StreamOptions, plane_side, track_stream
+from uwbswarm.tracking.stream import RangeStream, StreamOptions, track_stream
 
 ANCHORS = np.array(
     [[0, 0, 0.2], [12, 0, 2.5], [12, 10, 0.3], [0, 10, 2.8], [6, -1, 1.0], [6, 11, 3.0]], dtype=float
@@ -177,9 +178,9 @@ def test_coplanar_anchors_flag_the_mirror_unless_a_side_is_given() -> None:
         got = track_stream(flat, s, out, 1, StreamOptions(max_age=0.15, side=side))
         assert (got.filtered.status == Status.OK).all()
         assert (sign * got.filtered.positions[:, 0, 2] > 0.5).all()
-    _c, n = plane_side(flat) or (None, None)
+    _c, n = anchor_plane(flat) or (None, None)
     assert n is not None and n[2] == pytest.approx(1.0)
-    assert plane_side(ANCHORS) is None
+    assert anchor_plane(ANCHORS) is None
 
 
 def test_bad_input_is_an_error() -> None:

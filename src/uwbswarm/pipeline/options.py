@@ -10,6 +10,7 @@ import numpy.typing as npt
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 from uwbswarm.solvers.methods import Method
+from uwbswarm.solvers.mirror import Side
 from uwbswarm.tracking.models import DEFAULT_MAX_GAP_S
 
 __all__ = ["DEFAULT_MAX_GAP_S", "ChannelMode", "SolveOptions", "TrackMode"]
@@ -96,8 +97,8 @@ class SolveOptions:
                 raise ConfigError(f"--{name.replace('_', '-')} must be positive; got {value}")
         if self.height is not None and not np.isfinite(self.height):
             raise ConfigError(f"--height must be finite (m); got {self.height}")
-        if self.side not in (None, "above", "below"):
-            raise ConfigError(f"unknown side {self.side!r}; expected above or below")
+        if self.side is not None:
+            object.__setattr__(self, "side", Side.parse(self.side))
         if self.at is not None and (len(self.at) == 0 or not np.isfinite(self.at).all()):
             raise ConfigError("--at needs at least one finite output time")
 

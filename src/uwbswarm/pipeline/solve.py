@@ -414,11 +414,18 @@ def _fixes(
     anchors: FloatArray, ranges: FloatArray, heights: FloatArray | None, opts: SolveOptions, sigma: float
 ) -> tuple[FloatArray, FloatArray, IntArray, IntArray, str]:
     """Per-fix solve of (N, K, M) ranges; with known heights (N, K) one solve per distinct height."""
-    from uwbswarm.solvers import solve
+    from uwbswarm.solvers import FixResult, solve
+    from uwbswarm.solvers.mirror import resolve_side
+
+    def sided(fix: FixResult) -> tuple[FloatArray, IntArray]:
+        if opts.side is None or opts.two_d:
+            return fix.positions, fix.status
+        return resolve_side(anchors, fix.positions, fix.status, fix.used, opts.side)
 
     if heights is None:
         fix = solve(anchors, ranges, method=opts.method, sigma=sigma, height=opts.height)
-        return fix.positions, fix.covariance, fix.n_used, fix.status, fix.method
+        pos, status = sided(fix)
+        return pos, fix.covariance, fix.n_used, status, fix.method
     n, k = ranges.shape[:2]
     pos = np.full((n, k, 3), np.nan)
     cov = np.full((n, k, 3, 3), np.nan)

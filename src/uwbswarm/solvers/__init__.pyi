@@ -5,6 +5,7 @@ from .gauss_newton import range_jacobian, range_residuals, solve_gauss_newton
 from .linear import mask_patterns, solve_anchor_ref_lls, solve_closed_form, solve_lls, solve_wls
 from .loss import LOSS_CONSTANTS, Loss
 from .methods import Method
+from .mirror import Side, anchor_plane, resolve_side
 from .pose import PoseResult, pose_residuals, solve_pose
 from .result import DEFAULT_SIGMA_M, ILL_CONDITIONED_LIMIT, FixResult, FixStatus
 from .robust import loss_weights, solve_robust
@@ -19,6 +20,8 @@ __all__ = [
     "Loss",
     "Method",
     "PoseResult",
+    "Side",
+    "anchor_plane",
     "latest_in_window",
     "link_intervals",
     "loss_weights",
@@ -26,6 +29,7 @@ __all__ = [
     "pose_residuals",
     "range_jacobian",
     "range_residuals",
+    "resolve_side",
     "solve",
     "solve_anchor_ref_lls",
     "solve_closed_form",

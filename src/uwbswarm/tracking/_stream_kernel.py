@@ -49,7 +49,9 @@ EV_INTER = 1
 EV_OUTPUT = 2
 
 # Status codes written by the loop (uwbswarm.estimate.Status: numba needs plain integers).
-_OK, _TOO_FEW, _AMBIGUOUS, _GATED, _PREDICTED = 0, 1, 3, 7, 8
+_OK, _TOO_FEW, _AMBIGUOUS, _INCONSISTENT, _GATED, _PREDICTED = 0, 1, 3, 6, 7, 8
+# Velocity variance of a track restarted from a check fix, (m/s)² (the tag may be moving: 2 m/s).
+_START_VELOCITY_VAR = 4.0
 # Variance kept on the fixed z and vz of a 2-D track (m², m²/s²): tiny, so that every matrix stays invertible.
 _FIXED_VAR = 1e-12
 _MIN_DIST = 1e-9
@@ -137,6 +139,19 @@ def _robust_s(s: float, nu: float, r: float, huber_c: float) -> Any:
 
 
 @_jit
+def _mahalanobis(x: Arr, p: Arr, k: int, fix: Arr, fix_p: Arr, two_d: bool) -> float:
+    """d² = (x - fix)ᵀ (P + P_fix)^-1 (x - fix) over the position (x, y only in 2-D)."""
+    d = 2 if two_d else 3
+    s = np.empty((d, d))
+    e = np.empty(d)
+    for r in range(d):
+        e[r] = x[k, r] - fix[r]
+        for c in range(d):
+            s[r, c] = p[k, r, c] + fix_p[r, c]
+    return float(e @ np.linalg.solve(s, e))
+
+
+@_jit
 def _record(
     n_nodes: Arr,
     k: int,
@@ -207,6 +222,13 @@ def run_events(
     out_p: Arr,
     out_used: Arr,
     out_status: Arr,
+    chk_x: Arr,
+    chk_p: Arr,
+    chk_ok: Arr,
+    chk_gate: float,
+    chk_n: int,
+    n_bad: Arr,
+    starts: Arr,
 ) -> int:
     """Process events from ``i0``; return the index of the first event that needs a start, or E at the end."""
     e_total = ev_t.shape[0]
@@ -249,10 +271,35 @@ def run_events(
         t_state[k] = t
         if kind == EV_OUTPUT:
             n = ev_other[i]
+            # Integrity check against the independent windowed fix of this output time: a track that
+            # disagrees beyond the gate is INCONSISTENT; chk_n disagreements in a row restart it there
+            # (a filter that slid into a false minimum of the range cost never leaves it by itself).
+            disagree = False
+            if chk_ok[n]:
+                m2 = _mahalanobis(x, p, k, chk_x[n], chk_p[n], two_d)
+                disagree = m2 > chk_gate
+                n_bad[k] = n_bad[k] + 1 if disagree else 0
+                if n_bad[k] >= chk_n:
+                    for a in range(6):
+                        x[k, a] = chk_x[n, a] if a < 3 else 0.0
+                        for c in range(6):
+                            p[k, a, c] = chk_p[n, a, c] if (a < 3 and c < 3) else 0.0
+                    for a in range(3, 6):
+                        p[k, a, a] = _START_VELOCITY_VAR
+                    _predict(x, p, k, 0.0, q, two_d, x[k, 2])
+                    t_acc[k] = t
+                    n_rej[k] = 0
+                    n_bad[k] = 0
+                    amb[k] = False
+                    starts[k] += 1
+                    disagree = False
+                    last_node[k] = -1  # the smoother passes nothing back across a restart
             out_x[n] = x[k]
             out_p[n] = p[k]
             out_used[n] = cnt_used[k]
-            if cnt_used[k] > 0:
+            if disagree:
+                out_status[n] = _INCONSISTENT
+            elif cnt_used[k] > 0:
                 out_status[n] = _AMBIGUOUS if amb[k] else _OK
             elif cnt_gated[k] > 0:
                 out_status[n] = _GATED

@@ -45,6 +45,7 @@ from scipy.special import chdtri  # the chi-square quantile, without importing s
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.estimate import Estimates, Status
 from uwbswarm.solvers import DEFAULT_SIGMA_M, solve
+from uwbswarm.solvers.mirror import Side, anchor_plane, resolve_side
 from uwbswarm.solvers.window import latest_in_window
 from uwbswarm.tracking import _stream_kernel as kern
 from uwbswarm.tracking.ekf import DEFAULT_GATE_PROB, HUBER_C
@@ -55,7 +56,6 @@ __all__ = [
     "RangeStream",
     "StreamOptions",
     "StreamTrack",
-    "plane_side",
     "track_stream",
 ]
 
@@ -69,6 +69,10 @@ REJECTED_PER_ANCHOR = 3
 #: Largest RMS normalised residual, sqrt(cost / dof), of a fix that may start a track: biased ranges (a few
 #: tenths of a metre, 3-5 sigma) still start one; a fix bent by a gross range (hundreds of sigma) does not.
 START_MAX_RESIDUAL_SCALE = 10.0
+#: False-alarm probability of the integrity check of one output against its windowed fix (chi-square, 3 dof
+#: or 2 in 2-D) and the disagreements in a row that restart the track from the fix.
+CHECK_FALSE_ALARM = 1e-4
+CHECK_RUN = 3
 # Candidate start fixes tried per batch (doubling while none is usable).
 _START_BATCH = 16
 
@@ -150,8 +154,8 @@ class StreamOptions:
             raise ConfigError(f"tracker option q (process noise, m²/s³) must be >= 0; got {self.q}")
         if not 0.0 < self.gate_prob < 1.0:
             raise ConfigError(f"tracker option gate_prob must be in (0, 1); got {self.gate_prob}")
-        if self.side not in (None, "above", "below"):
-            raise ConfigError(f"unknown side {self.side!r}; expected above or below")
+        if self.side is not None:
+            object.__setattr__(self, "side", Side.parse(self.side))
 
 
 @dataclass(frozen=True, slots=True)
@@ -178,21 +182,6 @@ class StreamTrack:
     nis: FloatArray
     accepted: npt.NDArray[np.bool_]
     starts: IntArray
-
-
-def plane_side(anchors: FloatArray) -> tuple[FloatArray, FloatArray] | None:
-    """(centroid, unit normal with n_z >= 0) of coplanar anchors, or None if they span 3-D."""
-    a = np.asarray(anchors, dtype=np.float64)
-    if len(a) < 3:
-        return None
-    c = a.mean(axis=0)
-    _, s, vt = np.linalg.svd(a - c)
-    scale = max(float(s[0]), 1e-12)
-    if len(s) == 3 and s[2] > 1e-3 * scale:
-        return None
-    n = vt[-1] if len(s) == 3 else np.cross(vt[0], vt[1])
-    n = n / np.linalg.norm(n)
-    return c, n if n[2] >= 0 else -n
 
 
 def _check(anchors: FloatArray, stream: RangeStream, n_tags: int) -> None:
@@ -226,66 +215,88 @@ def _sorted(s: RangeStream, order: IntArray) -> RangeStream:
     )
 
 
-class _Starter:
-    """Start fixes of one run: windowed per-fix positions at a tag's own range times."""
+class _Fixer:
+    """Windowed per-fix positions of one run: the starts of tracks and the checks of their outputs."""
 
     def __init__(self, anchors: FloatArray, stream: RangeStream, opts: StreamOptions, n_tags: int) -> None:
         self.anchors = anchors
         self.opts = opts
         self.m = len(anchors)
-        self.plane = plane_side(anchors) if opts.side is not None else None
+        self.flat = anchor_plane(anchors) is not None  # every anchor in one plane: the mirror stays
         self.per_tag = [np.flatnonzero(stream.tag == k) for k in range(n_tags)]
         self.stream = stream
 
-    def first_fix(self, k: int, t_from: float) -> tuple[float, FloatArray, FloatArray, bool] | None:
-        """(time, position (3,), covariance (3, 3), ambiguous) of tag k's first usable fix at or after t."""
-        rows = self.per_tag[k]
-        s = self.stream
-        t_k = s.t[rows]
-        pos = int(np.searchsorted(t_k, t_from, side="left"))
-        batch = _START_BATCH
-        while pos < len(rows):
-            cand = np.unique(t_k[pos : pos + batch])
-            snap = latest_in_window(t_k, s.anchor[rows], s.range_m[rows], cand, self.m, self.opts.max_age)
-            found = self._solve(k, cand, snap)
-            if found is not None:
-                return found
-            pos += batch
-            batch *= 2
-        return None
+    def fixes(
+        self, k: int, times: FloatArray
+    ) -> tuple[npt.NDArray[np.bool_], FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+        """(usable (n,), positions (n, 3), covariances (n, 3, 3), ambiguous (n,)) of tag k at ``times``.
 
-    def _solve(
-        self, k: int, cand: FloatArray, snap: FloatArray
-    ) -> tuple[float, FloatArray, FloatArray, bool] | None:
-        opts = self.opts
-        heights = self._heights(k, cand)
+        Usable: a position with a finite covariance, residuals within START_MAX_RESIDUAL_SCALE sigmas (RMS),
+        and no mirror unless the anchors of the scene are all coplanar (then ``ambiguous``); with a
+        ``side`` prior the mirror is chosen. The covariance is scaled by the residuals' chi-square per
+        degree of freedom (when above 1) and widened by the motion inside the window.
+        """
+        opts, s, rows = self.opts, self.stream, self.per_tag[k]
+        n = len(times)
+        usable = np.zeros(n, dtype=bool)
+        pos = np.full((n, 3), np.nan)
+        cov = np.full((n, 3, 3), np.nan)
+        amb = np.zeros(n, dtype=bool)
+        if len(rows) == 0 or n == 0:
+            return usable, pos, cov, amb
+        snap = latest_in_window(s.t[rows], s.anchor[rows], s.range_m[rows], times, self.m, opts.max_age)
+        heights = self._heights(k, times)
         for h in np.unique(heights) if heights is not None else [None]:
-            sel = np.ones(len(cand), bool) if h is None else heights == h
+            sel = np.ones(n, bool) if h is None else heights == h
             fix = solve(self.anchors, snap[sel], sigma=opts.sigma, height=None if h is None else float(h))
             dof = np.maximum(fix.n_used - (2 if h is not None else 3), 1)
-            usable = (
+            fin = np.isfinite(fix.covariance).all(axis=(1, 2))
+            good = (
                 fix.ok
+                & fin
                 & np.isin(fix.status, (Status.OK, Status.INCONSISTENT, Status.AMBIGUOUS))
                 & (fix.cost <= START_MAX_RESIDUAL_SCALE**2 * dof)
             )
-            if not usable.any():
-                continue
-            i = int(np.flatnonzero(usable)[0])
-            p = fix.positions[i].copy()
-            cov = np.nan_to_num(fix.covariance[i])
-            # The fix's scatter, and the motion inside the window: the start must not be overconfident.
-            cov = cov * max(1.0, float(fix.cost[i]) / float(dof[i])) + (
-                START_VELOCITY_SIGMA * opts.max_age
-            ) ** 2 * np.eye(3)
-            ambiguous = fix.status[i] == Status.AMBIGUOUS
-            if ambiguous and self.plane is not None:
-                c, n = self.plane
-                off = float((p - c) @ n)
-                if (off < 0) == (opts.side == "above"):
-                    p = p - 2.0 * off * n  # the mirror image across the anchors' plane
-                ambiguous = False
-            return float(cand[sel][i]), p, cov, bool(ambiguous)
+            p, status = fix.positions, fix.status
+            if opts.side is not None:
+                p, status = resolve_side(self.anchors, p, status, fix.used, opts.side)
+            mirror = status == Status.AMBIGUOUS
+            if not self.flat:
+                good &= ~mirror  # only the window's anchors are coplanar: wait for a fix without a mirror
+            scale = np.maximum(1.0, np.where(np.isfinite(fix.cost), fix.cost, 0.0) / dof)
+            widen = (START_VELOCITY_SIGMA * opts.max_age) ** 2 * np.eye(3)
+            idx = np.flatnonzero(sel)
+            usable[idx], pos[idx], amb[idx] = good, p, mirror
+            cov[idx] = np.nan_to_num(fix.covariance) * scale[:, None, None] + widen
+        return usable, pos, cov, amb
+
+    def first_fix(self, k: int, t_from: float) -> tuple[float, FloatArray, FloatArray, bool] | None:
+        """(time, position (3,), covariance (3, 3), ambiguous) of tag k's first usable fix at or after t."""
+        t_k = self.stream.t[self.per_tag[k]]
+        at = int(np.searchsorted(t_k, t_from, side="left"))
+        batch = _START_BATCH
+        while at < len(t_k):
+            cand = np.unique(t_k[at : at + batch])
+            usable, pos, cov, amb = self.fixes(k, cand)
+            if usable.any():
+                i = int(np.flatnonzero(usable)[0])
+                return float(cand[i]), pos[i], cov[i], bool(amb[i])
+            at += batch
+            batch *= 2
         return None
+
+    def checks(self, out_t: FloatArray, n_tags: int) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+        """Check fixes at every output, in output-event order (row ``n * K + k``)."""
+        n = len(out_t)
+        x = np.zeros((n, n_tags, 3))
+        p = np.zeros((n, n_tags, 3, 3))
+        ok = np.zeros((n, n_tags), dtype=bool)
+        for k in range(n_tags):
+            usable, pos, cov, amb = self.fixes(k, out_t)
+            ok[:, k] = usable & ~amb
+            x[:, k] = np.nan_to_num(pos)
+            p[:, k] = np.nan_to_num(cov)
+        return x.reshape(n * n_tags, 3), p.reshape(n * n_tags, 3, 3), ok.reshape(-1)
 
     def _heights(self, k: int, cand: FloatArray) -> FloatArray | None:
         if self.stream.height is not None:
@@ -433,7 +444,10 @@ def track_stream(
                 t0 = float(t0s[tag]) if t0s is not None else -np.inf
                 set_start(tag, t0, xs[tag], float(s0[tag]) ** 2 * np.eye(3), False, prior=True)
 
-    starter = _Starter(a, stream, opts, k)
+    fixer = _Fixer(a, stream, opts, k)
+    chk_x, chk_p, chk_ok = fixer.checks(out_t, k)
+    chk_gate = float(chdtri(2 if two_d else 3, CHECK_FALSE_ALARM))
+    n_bad = np.zeros(k, dtype=np.int64)
     gate = float(chdtri(1, 1.0 - opts.gate_prob))
     max_rej = REJECTED_PER_ANCHOR * max(len(a), 1)
     i = 0
@@ -482,11 +496,18 @@ def track_stream(
             out_p,
             out_used,
             out_status,
+            chk_x,
+            chk_p,
+            chk_ok,
+            chk_gate,
+            CHECK_RUN,
+            n_bad,
+            starts,
         )
         if i >= e_total:
             break
         tag = int(ev_tag[i])
-        found = starter.first_fix(tag, float(ev_t[i]))
+        found = fixer.first_fix(tag, float(ev_t[i]))
         if found is None:
             pend[tag] = e_total  # no usable fix for the rest of the run
         else:
