@@ -1,0 +1,474 @@
+"""solve_ranges on asynchronous ranges: windowed fixes, EKF and smoother, runs, channels, inter-node rows.
+
+The scene: two tags flying smooth loops among eight anchors in general position (no four coplanar); every
+(tag, anchor) link ranges at its own rate of 10 to 40 Hz with a jitter of a tenth of its period and 10 %
+dropouts, so that no two ranges share a time.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from uwbswarm.errors import ConfigError
+from uwbswarm.estimate import Estimates, Status
+from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable
+from uwbswarm.pipeline import SolveOptions, SolveRun, solve_ranges
+
+ANCHORS_M = np.array(
+    [
+        [-0.7, 1.0, 0.6],
+        [16.4, -0.1, 0.3],
+        [14.5, 10.7, 1.5],
+        [0.9, 12.3, 0.0],
+        [-0.5, -1.1, 5.6],
+        [16.1, 0.9, 7.2],
+        [15.0, 13.1, 8.0],
+        [-0.4, 10.5, 7.8],
+    ]
+)
+ANCHOR_IDS = np.arange(1, 9)
+SIGMA_M = 0.05
+DURATION_S = 6.0
+LINK_HZ = (10.0, 40.0)
+JITTER_PERIODS = 0.1
+DROPOUT = 0.1
+#: A tracker must beat the one before it by this factor of RMSE (windowed fixes, then EKF, then smoother).
+BEAT_FACTOR = 0.8
+#: Accuracy of a tracked tag on this scene (several sigma of the smoother's ~0.03 m).
+TRACK_RMSE_M = 0.15
+#: Accuracy of windowed fixes (motion inside the window adds to the range noise).
+WINDOW_RMSE_M = 0.2
+#: Share of windowed fixes that must be OK (a few fail the chi-square test on the motion in the window).
+WINDOW_OK_SHARE = 0.95
+EXACT_S = 1e-9
+HEIGHT_M = 1e-9
+
+
+def _path(t: np.ndarray, k: int, run: int = 0) -> np.ndarray:
+    """(len(t), 3) position of tag k (0-based) in a run: a loop at about 2 m/s, different per run."""
+    phase = 1.3 * k + 2.1 * run
+    cx, cy = (8.0, 6.0) if run == 0 else (7.0, 5.0)
+    x = cx + 4.0 * np.cos(0.5 * t + phase)
+    y = cy + 3.0 * np.sin(0.5 * t + phase)
+    z = 3.0 + 0.8 * np.sin(0.3 * t + phase) + 0.5 * run
+    return np.stack([x, y, z], axis=-1)
+
+
+def _simulate(
+    rng: np.random.Generator,
+    tag_ids: tuple[int, ...] = (1, 2),
+    duration: float = DURATION_S,
+    run: int = 0,
+) -> pd.DataFrame:
+    """Asynchronous ranges: each link at its own rate, with jitter and dropouts (unsorted rows)."""
+    parts = []
+    for k, tag in enumerate(tag_ids):
+        for m, anchor in enumerate(ANCHOR_IDS):
+            period = 1.0 / rng.uniform(*LINK_HZ)
+            n = int(duration / period)
+            t = rng.uniform(0.0, period) + period * np.arange(n)
+            t = t + rng.normal(0.0, JITTER_PERIODS * period, n)
+            t = t[rng.random(n) > DROPOUT]
+            r = np.linalg.norm(_path(t, k, run) - ANCHORS_M[m], axis=-1) + rng.normal(0.0, SIGMA_M, len(t))
+            parts.append(pd.DataFrame({"t": t, "tag_id": tag, "anchor_id": anchor, "range_m": r}))
+    frame = pd.concat(parts, ignore_index=True)
+    return frame.sample(frac=1.0, random_state=rng).reset_index(drop=True)
+
+
+def _anchors() -> Anchors:
+    return Anchors(ANCHOR_IDS, ANCHORS_M)
+
+
+def _truth(est: Estimates, run: int = 0) -> np.ndarray:
+    """(N, K, 3) true positions at the estimates' times (the k-th tag flies loop k)."""
+    return np.stack([_path(est.times, k, run) for k in range(len(est.tag_ids))], axis=1)
+
+
+def _errors(est: Estimates, run: int = 0) -> np.ndarray:
+    """(N, K) position errors (m) against the truth of tags 1..K (NaN where no estimate)."""
+    return np.linalg.norm(est.positions - _truth(est, run), axis=-1)
+
+
+def _rmse(err: np.ndarray) -> float:
+    return float(np.sqrt(np.nanmean(err**2)))
+
+
+def _median_link_period(frame: pd.DataFrame) -> float:
+    """Median interval between two ranges of the same link, computed here from the table itself."""
+    dts = [np.diff(np.sort(g["t"].to_numpy())) for _, g in frame.groupby(["tag_id", "anchor_id"])]
+    dt = np.concatenate(dts)
+    return float(np.median(dt[dt > 0]))
+
+
+def _ok_after_start(est: Estimates) -> bool:
+    """Every row of each tag is OK from its first OK row on."""
+    for k in range(len(est.tag_ids)):
+        ok = est.ok[:, k]
+        if not ok.any() or not ok[int(np.argmax(ok)) :].all():
+            return False
+    return True
+
+
+def _assert_covariances(est: Estimates) -> None:
+    """Rows with a position carry a finite, symmetric, positive-definite covariance."""
+    has = np.isfinite(est.positions).all(axis=-1)
+    cov = est.covariance[has]
+    assert np.isfinite(cov).all()
+    np.testing.assert_allclose(cov, np.swapaxes(cov, -1, -2), atol=1e-12)
+    assert (np.linalg.eigvalsh(cov) > 0).all()
+    # No position means no estimate: those rows say so.
+    assert (est.status[~has] != Status.OK).all()
+
+
+@pytest.fixture(scope="module")
+def scene() -> tuple[pd.DataFrame, dict[str, SolveRun]]:
+    frame = _simulate(np.random.default_rng(2024))
+    table = RangeTable.from_frame(frame)
+    runs = {
+        track: solve_ranges(_anchors(), table, options=SolveOptions(track=track, sigma=SIGMA_M))
+        for track in ("none", "ekf", "smoother")
+    }
+    return frame, runs
+
+
+def test_windowed_fixes_at_the_derived_rate(scene: tuple[pd.DataFrame, dict[str, SolveRun]]) -> None:
+    frame, runs = scene
+    run = runs["none"]
+    est = run.estimates[0]
+    assert run.asynchronous and run.key == "t" and est.key == "t"
+    assert run.method.endswith("-window") and est.velocities is None
+    np.testing.assert_array_equal(est.tag_ids, [1, 2])
+    period = _median_link_period(frame)
+    np.testing.assert_allclose(np.diff(est.times), period, atol=EXACT_S)
+    assert est.times[0] == pytest.approx(frame["t"].min(), abs=EXACT_S)
+    assert est.times[-1] <= frame["t"].max() < est.times[-1] + period
+    # The notes state the derived rate and window, with their numbers.
+    rate_note = next(n for n in run.notes if "output rate" in n)
+    hz = float(re.search(r"output rate ([0-9.]+) Hz", rate_note).group(1))  # type: ignore[union-attr]
+    assert hz == pytest.approx(1.0 / period, rel=1e-3)
+    window_note = next(n for n in run.notes if "window" in n and "ms" in n and "max age" in n)
+    ms = float(re.search(r"([0-9.]+) ms", window_note).group(1))  # type: ignore[union-attr]
+    assert ms == pytest.approx(1.5 * period * 1e3, abs=0.5)
+    assert run.counts["ranges"] == len(frame)
+
+
+def test_windowed_fixes_are_mostly_ok_and_accurate(scene: tuple[pd.DataFrame, dict[str, SolveRun]]) -> None:
+    est = scene[1]["none"].estimates[0]
+    assert est.ok.mean() >= WINDOW_OK_SHARE
+    assert _rmse(_errors(est)[est.ok]) < WINDOW_RMSE_M
+    # A fix uses at most one range per link and needs four.
+    assert (est.n_ranges[est.ok] >= 4).all() and (est.n_ranges <= len(ANCHOR_IDS)).all()
+    _assert_covariances(est)
+
+
+@pytest.mark.parametrize("track", ["ekf", "smoother"])
+def test_tracks_are_ok_once_started(scene: tuple[pd.DataFrame, dict[str, SolveRun]], track: str) -> None:
+    run = scene[1][track]
+    est = run.estimates[0]
+    assert run.method == track and run.asynchronous
+    assert est.velocities is not None and est.velocities.shape == est.positions.shape
+    np.testing.assert_array_equal(est.times, scene[1]["none"].estimates[0].times)
+    assert _ok_after_start(est)
+    start = np.argmax(est.ok, axis=0)
+    assert (est.times[start] - est.times[0] < 0.5).all()  # tracks start within half a second
+    _assert_covariances(est)
+    assert _rmse(_errors(est)[est.ok]) < TRACK_RMSE_M
+
+
+def test_ekf_beats_windowed_fixes_and_smoother_beats_ekf(
+    scene: tuple[pd.DataFrame, dict[str, SolveRun]],
+) -> None:
+    runs = scene[1]
+    errs = {track: _errors(runs[track].estimates[0]) for track in runs}
+    common = np.logical_and.reduce([np.isfinite(e) for e in errs.values()])
+    rmse = {track: _rmse(e[common]) for track, e in errs.items()}
+    assert rmse["ekf"] < BEAT_FACTOR * rmse["none"], rmse
+    assert rmse["smoother"] < BEAT_FACTOR * rmse["ekf"], rmse
+
+
+@pytest.mark.parametrize("track", ["none", "ekf", "smoother"])
+def test_rate_is_honoured(track: str) -> None:
+    frame = _simulate(np.random.default_rng(5), duration=3.0)
+    run = solve_ranges(
+        _anchors(), RangeTable.from_frame(frame), options=SolveOptions(track=track, sigma=SIGMA_M, rate=4.0)
+    )
+    est = run.estimates[0]
+    np.testing.assert_allclose(np.diff(est.times), 0.25, atol=EXACT_S)
+    assert est.times[0] == pytest.approx(frame["t"].min(), abs=EXACT_S)
+    assert len(est.times) == int(np.floor((frame["t"].max() - frame["t"].min()) / 0.25)) + 1
+    assert not any("output rate" in n for n in run.notes)
+    assert any("window max age" in n for n in run.notes)  # the window is still derived
+
+
+@pytest.mark.parametrize("track", ["none", "ekf", "smoother"])
+def test_at_is_honoured(track: str) -> None:
+    frame = _simulate(np.random.default_rng(6), duration=3.0)
+    at = np.array([1.0, 2.5, 2.0, 0.75])
+    run = solve_ranges(
+        _anchors(), RangeTable.from_frame(frame), options=SolveOptions(track=track, sigma=SIGMA_M, at=at)
+    )
+    est = run.estimates[0]
+    np.testing.assert_array_equal(est.times, np.sort(at))
+    assert est.key == "t" and est.ok.all()
+    assert _errors(est).max() < (WINDOW_RMSE_M if track == "none" else TRACK_RMSE_M) * 3
+
+
+@pytest.mark.xfail(
+    reason="pipeline/solve.py _rate_and_age notes 'output rate ... Hz (one row per median link period)' "
+    "even when SolveOptions.at gives the output times, so the summary claims a rate that was not used",
+    strict=True,
+)
+def test_at_does_not_note_a_derived_rate() -> None:
+    frame = _simulate(np.random.default_rng(6), duration=2.0)
+    run = solve_ranges(
+        _anchors(), RangeTable.from_frame(frame), options=SolveOptions(sigma=SIGMA_M, at=np.array([1.0]))
+    )
+    assert not any("output rate" in n for n in run.notes), run.notes
+
+
+@pytest.mark.parametrize("track", ["none", "ekf"])
+def test_runs_are_solved_one_at_a_time(track: str) -> None:
+    rng = np.random.default_rng(7)
+    # Two runs on the same time base and tag ids, flying different loops: merged, they would be nonsense.
+    a = _simulate(rng, duration=3.0, run=0).assign(run="a")
+    b = _simulate(rng, duration=3.0, run=1).assign(run="b")
+    frame = pd.concat([b, a], ignore_index=True)
+    run = solve_ranges(
+        _anchors(), RangeTable.from_frame(frame), options=SolveOptions(track=track, sigma=SIGMA_M)
+    )
+    assert sorted(run.runs) == ["a", "b"] and len(run.estimates) == 2
+    assert any("2 runs solved one at a time" in n for n in run.notes)
+    assert run.counts["ranges"] == len(frame)
+    limit = WINDOW_RMSE_M if track == "none" else TRACK_RMSE_M
+    for est, label in zip(run.estimates, run.runs, strict=True):
+        mine, other = (0, 1) if label == "a" else (1, 0)
+        part = a if label == "a" else b
+        assert est.times[0] == pytest.approx(part["t"].min(), abs=EXACT_S)
+        ok = est.ok
+        assert ok.mean() >= WINDOW_OK_SHARE
+        assert _rmse(_errors(est, mine)[ok]) < limit
+        assert _rmse(_errors(est, other)[ok]) > 1.0  # the other run's loop is metres away
+    table = run.to_frame()
+    assert table.columns[0] == "run" and set(table["run"]) == {"a", "b"}
+    assert len(table) == sum(e.positions.shape[0] * e.positions.shape[1] for e in run.estimates)
+
+
+def _two_channels(rng: np.random.Generator, duration: float = 3.0) -> pd.DataFrame:
+    ch2 = _simulate(rng, duration=duration).assign(channel=2)
+    ch5 = _simulate(rng, duration=duration).assign(channel=5)
+    return pd.concat([ch2, ch5], ignore_index=True)
+
+
+def test_channels_each_and_fuse_windowed() -> None:
+    table = RangeTable.from_frame(_two_channels(np.random.default_rng(8)))
+    each = solve_ranges(_anchors(), table, options=SolveOptions(sigma=SIGMA_M, channels="each"))
+    fuse = solve_ranges(_anchors(), table, options=SolveOptions(sigma=SIGMA_M, channels="fuse"))
+    assert [e.channel for e in each.estimates] == [2, 5]
+    assert [e.channel for e in fuse.estimates] == [None]
+    each_frame, fuse_frame = each.to_frame(), fuse.to_frame()
+    assert list(each_frame.columns[:3]) == ["t", "tag_id", "channel"]
+    assert "channel" not in fuse_frame.columns
+    assert set(each_frame["channel"]) == {2, 5}
+    # Fusing puts both channels' ranges into one fix: more ranges per fix, a smaller error.
+    f = fuse.estimates[0]
+    assert np.median(f.n_ranges[f.ok]) > max(np.median(e.n_ranges[e.ok]) for e in each.estimates)
+    rmse_each = min(_rmse(_errors(e)[e.ok]) for e in each.estimates)
+    assert _rmse(_errors(f)[f.ok]) < rmse_each
+    for est in [*each.estimates, f]:
+        assert est.ok.mean() >= WINDOW_OK_SHARE
+        _assert_covariances(est)
+
+
+def test_channels_each_tracked() -> None:
+    table = RangeTable.from_frame(_two_channels(np.random.default_rng(9)))
+    each = solve_ranges(_anchors(), table, options=SolveOptions(sigma=SIGMA_M, channels="each", track="ekf"))
+    assert [e.channel for e in each.estimates] == [2, 5]
+    for est in each.estimates:
+        assert _ok_after_start(est)
+        assert _rmse(_errors(est)[est.ok]) < TRACK_RMSE_M
+
+
+def _stationary_start_scene(
+    anchors: np.ndarray, first: tuple[int, ...], channels: tuple[int, ...]
+) -> pd.DataFrame:
+    """Noise-free ranges of one still tag at (8, 6, 3): first only to the anchors ``first`` (indices), on
+    every channel, then round robin over all anchors and channels every 2.5 ms for 2 s."""
+    p = np.array([8.0, 6.0, 3.0])
+    rows, t = [], 0.0
+    for m in first:
+        for ch in channels:
+            rows.append((t, 1, m + 1, ch, float(np.linalg.norm(p - anchors[m]))))
+            t += 0.002
+    for i in range(800):
+        m, ch = (i // len(channels)) % len(anchors), channels[i % len(channels)]
+        rows.append((t, 1, m + 1, ch, float(np.linalg.norm(p - anchors[m]))))
+        t += 0.0025
+    return pd.DataFrame(rows, columns=["t", "tag_id", "anchor_id", "channel", "range_m"])
+
+
+def test_tracked_start_on_each_channel_is_ok() -> None:
+    frame = _stationary_start_scene(ANCHORS_M, (3, 6, 7), (2, 5))
+    run = solve_ranges(
+        _anchors(),
+        RangeTable.from_frame(frame),
+        options=SolveOptions(sigma=SIGMA_M, track="ekf", channels="each"),
+    )
+    for est in run.estimates:
+        assert (est.status[1:] == Status.OK).all()
+        np.testing.assert_allclose(
+            est.positions[1:, 0], np.broadcast_to([8.0, 6.0, 3.0], (len(est.times) - 1, 3)), atol=1e-6
+        )
+
+
+@pytest.mark.xfail(
+    reason="channels=fuse tiles the anchors once per channel (pipeline/solve.py _solve_group), and the "
+    "track start (tracking/stream.py _Starter._solve) accepts the AMBIGUOUS fix of 3 distinct anchors heard "
+    "on 2 channels: the still tag at (8, 6, 3) is put at (5.79, 18.91, 5.61) for all 50 rows, all AMBIGUOUS, "
+    "although every link of all 8 anchors ranges every 40 ms (channels=each on the same data: OK, exact)",
+    strict=True,
+)
+def test_tracked_start_with_fused_channels_is_ok() -> None:
+    frame = _stationary_start_scene(ANCHORS_M, (3, 6, 7), (2, 5))
+    run = solve_ranges(
+        _anchors(),
+        RangeTable.from_frame(frame),
+        options=SolveOptions(sigma=SIGMA_M, track="ekf", channels="fuse"),
+    )
+    est = run.estimates[0]
+    assert (est.status[1:] == Status.OK).all(), est.status_counts()
+    np.testing.assert_allclose(
+        est.positions[1:, 0], np.broadcast_to([8.0, 6.0, 3.0], (len(est.times) - 1, 3)), atol=1e-6
+    )
+
+
+BOX_M = np.array(
+    [[0, 0, 0], [18, 0, 0], [18, 12, 0], [0, 12, 0], [0, 0, 7.9], [18, 0, 7.9], [18, 12, 7.9], [0, 12, 7.9]],
+    dtype=float,
+)
+
+
+@pytest.mark.xfail(
+    reason="tracking/stream.py _Starter._solve starts the track from an AMBIGUOUS fix of the four anchors of "
+    "the box's y = 0 face (ids 1, 2, 5, 6) although the 8 anchors are not coplanar: the EKF starts on the "
+    "mirror (y = -6 m instead of 6 m, 12 m off) and stays there, AMBIGUOUS, for all 100 rows while a range "
+    "to one of the 8 anchors comes every 2.5 ms",
+    strict=True,
+)
+def test_tracked_start_on_a_coplanar_subset_of_anchors_is_ok() -> None:
+    frame = _stationary_start_scene(BOX_M, (0, 1, 4, 5), (0,)).drop(columns="channel")
+    run = solve_ranges(
+        Anchors(ANCHOR_IDS, BOX_M),
+        RangeTable.from_frame(frame),
+        options=SolveOptions(sigma=SIGMA_M, track="ekf"),
+    )
+    est = run.estimates[0]
+    assert (est.status[1:] == Status.OK).all(), est.status_counts()
+    np.testing.assert_allclose(
+        est.positions[1:, 0], np.broadcast_to([8.0, 6.0, 3.0], (len(est.times) - 1, 3)), atol=1e-6
+    )
+
+
+def _inter_only(rng: np.random.Generator) -> tuple[pd.DataFrame, int, int]:
+    """Inter-node rows only, tags 11 and 12: anchor-tag (either node order), tag-tag and anchor-anchor."""
+    at = _simulate(rng, tag_ids=(11, 12), duration=2.0).rename(
+        columns={"tag_id": "node_a", "anchor_id": "node_b"}
+    )
+    swap = rng.random(len(at)) < 0.5
+    at.loc[swap, ["node_a", "node_b"]] = at.loc[swap, ["node_b", "node_a"]].to_numpy()
+    t_tt = np.sort(rng.uniform(0.0, 2.0, 40))
+    d_tt = np.linalg.norm(_path(t_tt, 0) - _path(t_tt, 1), axis=-1) + rng.normal(0.0, SIGMA_M, len(t_tt))
+    tt = pd.DataFrame({"t": t_tt, "node_a": 11, "node_b": 12, "range_m": d_tt})
+    t_aa = np.sort(rng.uniform(0.0, 2.0, 12))
+    aa = pd.DataFrame(
+        {
+            "t": t_aa,
+            "node_a": np.where(np.arange(12) % 2 == 0, 1, 3),
+            "node_b": np.where(np.arange(12) % 2 == 0, 2, 7),
+            "range_m": np.where(
+                np.arange(12) % 2 == 0,
+                np.linalg.norm(ANCHORS_M[0] - ANCHORS_M[1]),
+                np.linalg.norm(ANCHORS_M[2] - ANCHORS_M[6]),
+            ),
+        }
+    )
+    return pd.concat([at, tt, aa], ignore_index=True), len(at), len(aa)
+
+
+@pytest.mark.parametrize("track", ["none", "ekf"])
+def test_inter_node_ranges_only(track: str) -> None:
+    frame, n_anchor_tag, n_anchor_anchor = _inter_only(np.random.default_rng(10))
+    inter = InterRangeTable.from_frame(frame)
+    run = solve_ranges(_anchors(), None, inter, SolveOptions(sigma=SIGMA_M, track=track))
+    assert run.counts["anchor-anchor ranges (not used)"] == n_anchor_anchor
+    assert run.counts["anchor ranges from the inter-node table"] == n_anchor_tag
+    assert run.counts["ranges"] == n_anchor_tag
+    est = run.estimates[0]
+    np.testing.assert_array_equal(est.tag_ids, [11, 12])
+    assert run.asynchronous
+    assert run.method == ("cooperative-window" if track == "none" else "ekf")
+    assert est.ok.mean() >= WINDOW_OK_SHARE
+    assert _rmse(_errors(est)[est.ok]) < (WINDOW_RMSE_M if track == "none" else TRACK_RMSE_M)
+    _assert_covariances(est)
+
+
+def test_nothing_to_solve() -> None:
+    with pytest.raises(ConfigError, match="nothing to solve"):
+        solve_ranges(_anchors(), None, None)
+
+
+def test_flight_on_asynchronous_ranges_is_a_config_error() -> None:
+    table = RangeTable.from_frame(_simulate(np.random.default_rng(11), duration=1.0))
+    with pytest.raises(ConfigError, match=r"--track flight smooths snapshots.*use --track smoother"):
+        solve_ranges(_anchors(), table, options=SolveOptions(track="flight"))
+
+
+def _latest_height(frame: pd.DataFrame, times: np.ndarray, tag: int) -> np.ndarray:
+    """The height column's value of the newest range of ``tag`` at or before each time."""
+    part = frame[frame["tag_id"] == tag].sort_values("t", kind="stable")
+    i = np.searchsorted(part["t"].to_numpy(), times, side="right") - 1
+    return np.where(i >= 0, part["height"].to_numpy()[np.clip(i, 0, None)], np.nan)
+
+
+@pytest.mark.parametrize("track", ["none", "ekf", "smoother"])
+def test_height_column_keeps_z_at_the_height(track: str) -> None:
+    frame = _simulate(np.random.default_rng(12), duration=1.5)
+    # The known height: the true z, as a barometer or a flight plan would give it with each range.
+    frame["height"] = [
+        float(_path(np.array([t]), k - 1)[0, 2]) for t, k in zip(frame["t"], frame["tag_id"], strict=True)
+    ]
+    table = RangeTable.from_frame(frame)
+    run = solve_ranges(
+        _anchors(), table, options=SolveOptions(track=track, sigma=SIGMA_M, height_column=True)
+    )
+    est = run.estimates[0]
+    has = np.isfinite(est.positions).all(axis=-1)
+    assert has[1:].all()
+    for k, tag in enumerate(est.tag_ids):
+        expected = _latest_height(table.frame, est.times, int(tag))
+        np.testing.assert_allclose(est.positions[has[:, k], k, 2], expected[has[:, k]], atol=HEIGHT_M)
+    assert (est.sigma[..., 2][has] < 1e-5).all()
+    assert est.ok.mean() >= WINDOW_OK_SHARE
+    horizontal = np.linalg.norm((est.positions - _truth(est))[..., :2], axis=-1)
+    assert _rmse(horizontal[est.ok]) < WINDOW_RMSE_M
+
+
+def test_height_column_missing_is_a_config_error() -> None:
+    table = RangeTable.from_frame(_simulate(np.random.default_rng(13), duration=1.0))
+    with pytest.raises(ConfigError, match="needs a 'height' column"):
+        solve_ranges(_anchors(), table, options=SolveOptions(height_column=True))
+
+
+def test_known_start_positions() -> None:
+    frame = _simulate(np.random.default_rng(14), duration=2.0)
+    t0 = float(frame["t"].min())
+    x0 = np.stack([_path(np.array([t0]), k)[0] for k in range(2)])
+    opts = SolveOptions(track="ekf", sigma=SIGMA_M, x0=x0, x0_tags=np.array([1, 2]))
+    est = solve_ranges(_anchors(), RangeTable.from_frame(frame), options=opts).estimates[0]
+    # Both tracks exist from the first output on (no TOO_FEW_RANGES row), at the given positions.
+    assert not (est.status == Status.TOO_FEW_RANGES).any()
+    np.testing.assert_allclose(est.positions[0], x0, atol=1e-6)
+    assert _rmse(_errors(est)) < TRACK_RMSE_M
