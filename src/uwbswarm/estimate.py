@@ -14,6 +14,7 @@ column                      meaning
 ``x, y, z``                 position, m (NaN only where no estimate exists)
 ``sigma_x, sigma_y, sigma_z``  standard deviations, m
 ``cov_xy, cov_xz, cov_yz``  covariances, m²
+``qx, qy, qz, qw``          orientation quaternion (rigid-body poses only)
 ``vx, vy, vz``              velocity, m/s (tracked estimates only)
 ``n_ranges``                ranges the estimate used at that row
 ``status``                  the :class:`Status` name (``OK``, ``TOO_FEW_RANGES``, ...)
@@ -85,6 +86,10 @@ ESTIMATE_COLUMNS = (
     "cov_xy",
     "cov_xz",
     "cov_yz",
+    "qx",
+    "qy",
+    "qz",
+    "qw",
     "vx",
     "vy",
     "vz",
@@ -116,6 +121,9 @@ class Estimates:
         The channel of per-channel estimates; None when channels were fused or absent.
     method : str
         The estimator that produced them (``auto``, ``cooperative``, ``ekf``, ``smoother``, ...).
+    orientation : (N, K, 4) float64, or None
+        Body-to-world rotation as a unit quaternion ``x, y, z, w`` (rigid-body poses; ``tag_ids`` are then
+        body ids).
     """
 
     key: str
@@ -128,6 +136,7 @@ class Estimates:
     velocities: FloatArray | None = None
     channel: int | None = None
     method: str = ""
+    orientation: FloatArray | None = None
 
     def __post_init__(self) -> None:
         n, k = len(self.times), len(self.tag_ids)
@@ -141,6 +150,8 @@ class Estimates:
         }
         if self.velocities is not None:
             shapes["velocities"] = (self.velocities.shape, (n, k, 3))
+        if self.orientation is not None:
+            shapes["orientation"] = (self.orientation.shape, (n, k, 4))
         for name, (got, want) in shapes.items():
             if got != want:
                 raise GeometryError(f"estimates: {name} have shape {got}; expected {want}")
@@ -187,6 +198,9 @@ class Estimates:
             cov_xz=cov[:, 0, 2],
             cov_yz=cov[:, 1, 2],
         )
+        if self.orientation is not None:
+            quat = self.orientation.reshape(n * k, 4)
+            data.update(qx=quat[:, 0], qy=quat[:, 1], qz=quat[:, 2], qw=quat[:, 3])
         if self.velocities is not None:
             vel = self.velocities.reshape(n * k, 3)
             data.update(vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2])

@@ -194,7 +194,8 @@ def test_solve_x0(files: dict[str, Path], tmp_path: Path, capsys: pytest.Capture
     # The tracks exist from the first row on: no row waits for a start fix.
     assert not (table["status"] == "TOO_FEW_RANGES").any()
     first = table[table["t"] == table["t"].min()].sort_values("tag_id")
-    np.testing.assert_allclose(first[["x", "y", "z"]].to_numpy(), start, atol=1e-6)
+    # The start is a prior (1 m): the first ranges refine it, by millimetres for these exact starts.
+    np.testing.assert_allclose(first[["x", "y", "z"]].to_numpy(), start, atol=0.05)
 
 
 def test_solve_json_summary(

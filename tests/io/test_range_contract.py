@@ -113,11 +113,6 @@ def test_fractional_ids_are_errors_naming_column_and_row(tmp_path: Path, column:
     assert "row 7 has" in msg and str(value) in msg
 
 
-@pytest.mark.xfail(
-    reason="io/tables.py _coerce formats the bad value with !r, so numpy 2 writes "
-    "'row 7 has np.float64(1.5)' instead of 'row 7 has 1.5'",
-    strict=True,
-)
 def test_fractional_id_message_shows_the_plain_value(tmp_path: Path) -> None:
     frame = _snapshot_rows(np.random.default_rng(5))
     frame["epoch"] = frame["epoch"].astype(float)
@@ -161,11 +156,6 @@ def test_conflicting_duplicates_name_the_first_one(tmp_path: Path, with_channel:
     assert ("channel=2" in msg) == with_channel
 
 
-@pytest.mark.xfail(
-    reason="io/tables.py _dedupe formats the key of the first duplicate from a float Series row, so the "
-    "integer ids read 'tag_id=1.0, anchor_id=1.0' instead of 'tag_id=1, anchor_id=1'",
-    strict=True,
-)
 def test_conflicting_duplicate_message_shows_integer_ids(tmp_path: Path) -> None:
     frame = pd.DataFrame({"t": [0.5, 0.5], "tag_id": [1, 1], "anchor_id": [1, 1], "range_m": [2.0, 3.0]})
     with pytest.raises(DatasetError, match=r"t=0\.5, tag_id=1, anchor_id=1 with"):

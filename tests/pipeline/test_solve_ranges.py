@@ -217,11 +217,6 @@ def test_at_is_honoured(track: str) -> None:
     assert _errors(est).max() < (WINDOW_RMSE_M if track == "none" else TRACK_RMSE_M) * 3
 
 
-@pytest.mark.xfail(
-    reason="pipeline/solve.py _rate_and_age notes 'output rate ... Hz (one row per median link period)' "
-    "even when SolveOptions.at gives the output times, so the summary claims a rate that was not used",
-    strict=True,
-)
 def test_at_does_not_note_a_derived_rate() -> None:
     frame = _simulate(np.random.default_rng(6), duration=2.0)
     run = solve_ranges(
@@ -324,13 +319,6 @@ def test_tracked_start_on_each_channel_is_ok() -> None:
         )
 
 
-@pytest.mark.xfail(
-    reason="channels=fuse tiles the anchors once per channel (pipeline/solve.py _solve_group), and the "
-    "track start (tracking/stream.py _Starter._solve) accepts the AMBIGUOUS fix of 3 distinct anchors heard "
-    "on 2 channels: the still tag at (8, 6, 3) is put at (5.79, 18.91, 5.61) for all 50 rows, all AMBIGUOUS, "
-    "although every link of all 8 anchors ranges every 40 ms (channels=each on the same data: OK, exact)",
-    strict=True,
-)
 def test_tracked_start_with_fused_channels_is_ok() -> None:
     frame = _stationary_start_scene(ANCHORS_M, (3, 6, 7), (2, 5))
     run = solve_ranges(
@@ -351,13 +339,6 @@ BOX_M = np.array(
 )
 
 
-@pytest.mark.xfail(
-    reason="tracking/stream.py _Starter._solve starts the track from an AMBIGUOUS fix of the four anchors of "
-    "the box's y = 0 face (ids 1, 2, 5, 6) although the 8 anchors are not coplanar: the EKF starts on the "
-    "mirror (y = -6 m instead of 6 m, 12 m off) and stays there, AMBIGUOUS, for all 100 rows while a range "
-    "to one of the 8 anchors comes every 2.5 ms",
-    strict=True,
-)
 def test_tracked_start_on_a_coplanar_subset_of_anchors_is_ok() -> None:
     frame = _stationary_start_scene(BOX_M, (0, 1, 4, 5), (0,)).drop(columns="channel")
     run = solve_ranges(
@@ -470,5 +451,6 @@ def test_known_start_positions() -> None:
     est = solve_ranges(_anchors(), RangeTable.from_frame(frame), options=opts).estimates[0]
     # Both tracks exist from the first output on (no TOO_FEW_RANGES row), at the given positions.
     assert not (est.status == Status.TOO_FEW_RANGES).any()
-    np.testing.assert_allclose(est.positions[0], x0, atol=1e-6)
+    # The start is a prior (1 m): the first ranges refine it, by millimetres for these exact starts.
+    np.testing.assert_allclose(est.positions[0], x0, atol=0.05)
     assert _rmse(_errors(est)) < TRACK_RMSE_M

@@ -57,11 +57,6 @@ def test_link_index_above_range() -> None:
         latest_in_window([0.0, 0.5], [0, 2], [1.0, 2.0], [0.5], 2, 1.0)
 
 
-@pytest.mark.xfail(
-    reason="solvers/window.py latest_in_window names int(ln.max()) in the error, so a negative link index "
-    "-1 is reported as 'link index 0 outside 0..1'",
-    strict=True,
-)
 def test_negative_link_index_is_named() -> None:
     with pytest.raises(ConfigError, match=r"link index -1 outside 0\.\.1"):
         latest_in_window([0.0, 0.5], [0, -1], [1.0, 2.0], [0.5], 2, 1.0)

@@ -6,9 +6,9 @@ suffix       what is written
 ``.csv``     the estimate table
 ``.parquet`` the same, typed (pyarrow)
 ``.ndjson``  one JSON object per row (NaN as null), for streaming tools
-``.tum``     TUM trajectories (``t x y z qx qy qz qw``, identity orientation) per tag, with real seconds:
-             ``name.tum`` for one tag, ``name_tag<id>.tum`` per tag otherwise (and ``_run<r>``,
-             ``_ch<c>`` when the table has those columns), as evo's ``evo_traj tum`` reads them
+``.tum``     TUM trajectories (``t x y z qx qy qz qw``; the identity orientation unless the estimates are
+             poses) per tag, with real seconds: ``name.tum`` for one tag, ``name_tag<id>.tum`` per tag
+             otherwise (and ``_run<r>``, ``_ch<c>`` when the table has those columns), as evo reads them
 ===========  ===========================================================================================
 
 Every file is written to a temporary name beside it and renamed into place, so that a run that fails or
@@ -84,7 +84,17 @@ def _tum_lines(part: pd.DataFrame) -> str:
     pos = part[["x", "y", "z"]].to_numpy(np.float64)
     t = part["t"].to_numpy(np.float64)
     ok = np.isfinite(pos).all(axis=1)
-    rows = [f"{ti:.9f} {x:.6f} {y:.6f} {z:.6f} 0 0 0 1" for ti, (x, y, z) in zip(t[ok], pos[ok], strict=True)]
+    if {"qx", "qy", "qz", "qw"} <= set(part.columns):  # a rigid-body pose's own orientation
+        quat = part[["qx", "qy", "qz", "qw"]].to_numpy(np.float64)
+        ok &= np.isfinite(quat).all(axis=1)
+        rows = [
+            f"{ti:.9f} {p[0]:.6f} {p[1]:.6f} {p[2]:.6f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}"
+            for ti, p, q in zip(t[ok], pos[ok], quat[ok], strict=True)
+        ]
+    else:  # positions only: the identity orientation
+        rows = [
+            f"{ti:.9f} {p[0]:.6f} {p[1]:.6f} {p[2]:.6f} 0 0 0 1" for ti, p in zip(t[ok], pos[ok], strict=True)
+        ]
     return "# timestamp tx ty tz qx qy qz qw (uwbswarm estimates)\n" + "".join(r + "\n" for r in rows)
 
 

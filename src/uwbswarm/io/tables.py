@@ -116,7 +116,7 @@ def _coerce(frame: pd.DataFrame, column: str, dtype: str, source: str) -> None:
         if bad.any():
             row = int(np.flatnonzero(bad.to_numpy())[0])
             raise DatasetError(
-                f"{source}: column {column!r} must hold whole numbers; row {row} has {col.iloc[row]!r}"
+                f"{source}: column {column!r} must hold whole numbers; row {row} has {_plain(col.iloc[row])}"
             )
         frame[column] = num.astype(np.int64)
         return
@@ -125,6 +125,15 @@ def _coerce(frame: pd.DataFrame, column: str, dtype: str, source: str) -> None:
     except (ValueError, TypeError) as err:
         bad_values = col[pd.to_numeric(col, errors="coerce").isna()].head(1).tolist()
         raise DatasetError(f"{source}: column {column!r} must be {dtype}; bad value {bad_values}") from err
+
+
+def _plain(value: object) -> str:
+    """A table value as a user wrote it (1.5, 7, 'x'), without NumPy's type names."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and value.is_integer():
+        return str(int(value))
+    return repr(value) if isinstance(value, str) else str(value)
 
 
 def _check_times(frame: pd.DataFrame, source: str) -> None:
@@ -155,7 +164,7 @@ def _dedupe(frame: pd.DataFrame, keys: list[str], source: str) -> tuple[pd.DataF
     conflict = frame[dup & ~frame.duplicated([*keys, "range_m"], keep=False).to_numpy()]
     if len(conflict):
         first = conflict.iloc[0]
-        where = ", ".join(f"{k}={first[k]}" for k in keys)
+        where = ", ".join(f"{k}={_plain(first[k])}" for k in keys)
         values = frame.loc[(frame[keys] == first[keys]).all(axis=1), "range_m"].tolist()
         raise DatasetError(
             f"{source}: duplicate measurement {where} with different ranges {values} (m); "

@@ -49,6 +49,9 @@ IntArray = npt.NDArray[np.int64]
 
 #: Window length in median link intervals (see the module docstring).
 MAX_AGE_PERIODS = 1.5
+#: Distinct known heights of a 2-D per-fix solve up to which each height is solved exactly on its own; more
+#: (a barometer's heights) are solved at once on horizontal distances (see ``_fixes_projected``).
+MAX_HEIGHT_LEVELS = 16
 
 
 @dataclass(frozen=True, slots=True)
@@ -381,22 +384,23 @@ def _rate_and_age(
 ) -> tuple[float, float]:
     """(output period, window max age), from the options or the measured link period."""
     period = _link_period(t, links)
-    if period is None and (opts.rate is None or opts.max_age is None):
+    if period is None and ((opts.rate is None and opts.at is None) or opts.max_age is None):
         raise ConfigError("cannot derive an output rate: no link has two ranges; give --rate and --max-age")
-    if opts.rate is None:
-        assert period is not None
-        out_period = period
-        notes.append(
-            f"output rate {1.0 / period:.4g} Hz (one row per median link period, {period * 1e3:.1f} ms)"
-        )
-    else:
+    if opts.at is not None:
+        out_period = 0.0  # the output times are given
+    elif opts.rate is not None:
         out_period = 1.0 / opts.rate
-    if opts.max_age is None:
-        assert period is not None
-        max_age = MAX_AGE_PERIODS * period
-        notes.append(f"window max age {max_age * 1e3:.0f} ms ({MAX_AGE_PERIODS} median link periods)")
     else:
+        out_period = float(period)  # type: ignore[arg-type]
+        notes.append(
+            f"output rate {1.0 / out_period:.4g} Hz "
+            f"(one row per median link period, {out_period * 1e3:.1f} ms)"
+        )
+    if opts.max_age is not None:
         max_age = opts.max_age
+    else:
+        max_age = MAX_AGE_PERIODS * float(period)  # type: ignore[arg-type]
+        notes.append(f"window max age {max_age * 1e3:.0f} ms ({MAX_AGE_PERIODS} median link periods)")
     return out_period, max_age
 
 
@@ -427,12 +431,15 @@ def _fixes(
         pos, status = sided(fix)
         return pos, fix.covariance, fix.n_used, status, fix.method
     n, k = ranges.shape[:2]
+    levels = np.unique(heights[np.isfinite(heights)])
+    if len(levels) > MAX_HEIGHT_LEVELS:
+        return _fixes_projected(anchors, ranges, heights, opts, sigma)
     pos = np.full((n, k, 3), np.nan)
     cov = np.full((n, k, 3, 3), np.nan)
     used = np.zeros((n, k), np.int64)
     status = np.full((n, k), int(Status.TOO_FEW_RANGES), np.int64)
     name = str(opts.method)
-    for h in np.unique(heights[np.isfinite(heights)]):
+    for h in levels:
         sel = heights == h
         fix = solve(anchors, ranges[sel], method=opts.method, sigma=sigma, height=float(h))
         pos[sel], cov[sel], used[sel], status[sel], name = (
@@ -443,6 +450,30 @@ def _fixes(
             fix.method,
         )
     return pos, cov, used, status, name
+
+
+def _fixes_projected(
+    anchors: FloatArray, ranges: FloatArray, heights: FloatArray, opts: SolveOptions, sigma: float
+) -> tuple[FloatArray, FloatArray, IntArray, IntArray, str]:
+    """2-D fixes with a known height per fix in one batched solve.
+
+    With the height h known, a range r to anchor a carries the horizontal distance
+    ``rho = sqrt(r² - (h - a_z)²)`` to the anchor's foot point; to first order its noise is ``sigma r / rho``.
+    Solving the horizontal problem (anchors at z = 0, height 0) with those sigmas is the 2-D fix of every
+    row at once, whatever its height (a loop over distinct heights would call the solver once per fix).
+    """
+    from uwbswarm.solvers import solve
+
+    dz = heights[..., None] - anchors[:, 2]
+    with np.errstate(invalid="ignore"):
+        rho2 = ranges**2 - dz**2
+        rho = np.where(rho2 > 0, np.sqrt(np.where(rho2 > 0, rho2, 0.0)), np.nan)
+        sig = np.where(np.isfinite(rho), sigma * ranges / np.maximum(rho, 1e-3), sigma)
+    flat = np.column_stack([anchors[:, :2], np.zeros(len(anchors))])
+    fix = solve(flat, rho, method=opts.method, sigma=sig, height=0.0)
+    pos = fix.positions.copy()
+    pos[..., 2] = np.where(np.isfinite(pos[..., 0]), heights, np.nan)
+    return pos, fix.covariance, fix.n_used, fix.status, fix.method
 
 
 def _snapshots(

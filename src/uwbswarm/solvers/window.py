@@ -52,8 +52,9 @@ def latest_in_window(
     qt = np.asarray(query, dtype=np.float64)
     if not max_age > 0:
         raise ConfigError(f"window max_age must be positive (s); got {max_age}")
-    if len(ln) and (ln.min() < 0 or ln.max() >= n_links):
-        raise ConfigError(f"link index {int(ln.max())} outside 0..{n_links - 1}")
+    bad = (ln < 0) | (ln >= n_links)
+    if bad.any():
+        raise ConfigError(f"link index {int(ln[bad][0])} outside 0..{n_links - 1}")
     out = np.full((len(qt), n_links), np.nan)
     order = np.lexsort((t, ln))
     t, ln, v = t[order], ln[order], v[order]
