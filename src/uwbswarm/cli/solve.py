@@ -18,6 +18,7 @@ import numpy as np
 from uwbswarm.cli.common import add_format_option
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.pipeline.options import ChannelMode, SolveOptions, TrackMode
+from uwbswarm.pipeline.pose import Body
 from uwbswarm.solvers.methods import Method
 
 if TYPE_CHECKING:  # the work's imports are inside the functions, so that ``solve --help`` starts at once
@@ -89,6 +90,19 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--x0", default=None, help="known start positions: table t (optional), tag_id, x, y, z [, sigma] (m)"
     )
+    p.add_argument(
+        "--pose", action="store_true", help="rigid-body poses of the tags' bodies (with --tag-offsets)"
+    )
+    p.add_argument(
+        "--tag-offsets", default=None, help="body table: body_id (optional), tag_id, x, y, z (m, body frame)"
+    )
+    p.add_argument(
+        "--pose-dof",
+        type=int,
+        choices=(4, 6),
+        default=None,
+        help="4 position + yaw, 6 full (default 6 with 3+ tags)",
+    )
     p.add_argument("-o", "--output", required=True, help="estimates to write (.csv, .parquet, .ndjson, .tum)")
     p.add_argument("--tum", default=None, help="also write one TUM file per tag into this folder")
     add_format_option(p)
@@ -123,8 +137,45 @@ def _read_x0(path: str) -> dict[str, np.ndarray]:  # type: ignore[type-arg]
     return out
 
 
+def read_bodies(path: str) -> tuple[Body, ...]:
+    """Rigid bodies from a table ``body_id`` (optional, default 1), ``tag_id``, ``x``, ``y``, ``z`` (m)."""
+    from uwbswarm.io.tables import read_table
+
+    frame = read_table(path)
+    missing = [c for c in ("tag_id", "x", "y", "z") if c not in frame.columns]
+    if missing:
+        raise DatasetError(
+            f"{path}: missing column(s) {missing}; expected body_id (optional), tag_id, x, y, z"
+        )
+    if "body_id" not in frame.columns:
+        frame = frame.assign(body_id=1)
+    if frame["tag_id"].duplicated().any():
+        tag = frame["tag_id"][frame["tag_id"].duplicated()].iloc[0]
+        raise DatasetError(f"{path}: tag_id {tag} appears twice; a tag sits on one body at one offset")
+    offsets = frame[["x", "y", "z"]].to_numpy(np.float64)
+    if not np.isfinite(offsets).all():
+        raise DatasetError(f"{path}: an offset is not finite")
+    bodies = []
+    for body_id, part in frame.groupby("body_id", sort=True):
+        try:
+            bodies.append(
+                Body(
+                    int(body_id),
+                    part["tag_id"].to_numpy(np.int64),
+                    part[["x", "y", "z"]].to_numpy(np.float64),
+                )
+            )
+        except ConfigError as err:
+            raise DatasetError(f"{path}: {err}") from err
+    return tuple(bodies)
+
+
 def options_from_args(args: argparse.Namespace) -> SolveOptions:
     """The pipeline options of a parsed ``solve`` command line."""
+    if args.pose and args.tag_offsets is None:
+        raise ConfigError("--pose needs --tag-offsets body.csv (body_id, tag_id, x, y, z in the body frame)")
+    if args.tag_offsets is not None and not args.pose:
+        raise ConfigError("--tag-offsets is only used with --pose")
     if args.height is not None and not args.two_d:
         raise ConfigError("--height is only used with --2d")
     if args.rate is not None and args.window is not None:
@@ -160,6 +211,8 @@ def options_from_args(args: argparse.Namespace) -> SolveOptions:
         x0_tags=x0.get("tags"),
         x0_time=x0.get("t"),
         x0_sigma=x0.get("sigma"),
+        bodies=read_bodies(args.tag_offsets) if args.pose else None,
+        pose_dof=args.pose_dof,
     )
 
 

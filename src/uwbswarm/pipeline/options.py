@@ -9,6 +9,7 @@ import numpy.typing as npt
 
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
+from uwbswarm.pipeline.pose import Body
 from uwbswarm.solvers.methods import Method
 from uwbswarm.solvers.mirror import Side
 from uwbswarm.tracking.models import DEFAULT_MAX_GAP_S
@@ -68,6 +69,11 @@ class SolveOptions:
         The side of coplanar anchors' plane that resolves their mirror.
     x0 : (K, 3) float or None, with ``x0_tags`` (K,) ids, ``x0_time`` (K,) s and ``x0_sigma`` (K,) m
         Known start positions of some tags.
+    bodies : tuple of Body or None
+        Rigid bodies carrying several tags with known offsets: estimate their poses (``--pose``).
+    pose_dof : {4, 6} or None
+        4: position and yaw (a level body); 6: full rotation. Default 6 when every body has 3 tags or more,
+        else 4 (two tags leave the roll about their baseline unobserved).
     """
 
     method: Method = Method.AUTO
@@ -86,6 +92,8 @@ class SolveOptions:
     x0_tags: npt.NDArray[np.int64] | None = None
     x0_time: npt.NDArray[np.float64] | None = None
     x0_sigma: npt.NDArray[np.float64] | None = None
+    bodies: tuple[Body, ...] | None = None
+    pose_dof: int | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", Method.parse(self.method))
@@ -99,6 +107,8 @@ class SolveOptions:
             raise ConfigError(f"--height must be finite (m); got {self.height}")
         if self.side is not None:
             object.__setattr__(self, "side", Side.parse(self.side))
+        if self.pose_dof not in (None, 4, 6):
+            raise ConfigError(f"--pose-dof must be 4 or 6; got {self.pose_dof}")
         if self.at is not None and (len(self.at) == 0 or not np.isfinite(self.at).all()):
             raise ConfigError("--at needs at least one finite output time")
 
@@ -106,3 +116,10 @@ class SolveOptions:
     def two_d(self) -> bool:
         """Whether the height is known (a constant or per range)."""
         return self.height is not None or self.height_column
+
+    @property
+    def dof(self) -> int:
+        """Degrees of freedom of the poses (see ``pose_dof``)."""
+        if self.pose_dof is not None:
+            return self.pose_dof
+        return 6 if self.bodies and all(len(b.tag_ids) >= 3 for b in self.bodies) else 4

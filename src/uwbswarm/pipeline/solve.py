@@ -27,6 +27,7 @@ in :attr:`SolveRun.notes`:
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -335,6 +336,8 @@ def _solve_group(
     m = len(anchors.ids)
     n_blocks_anchor = 1 if g.channel is None else len(np.unique(g.channel))
     out: list[Estimates] = []
+    if opts.bodies and (opts.track is TrackMode.FLIGHT or len(g.inter_r) or opts.two_d):
+        raise ConfigError("--pose supports neither --track flight, inter-tag ranges nor --2d")
     if opts.track is TrackMode.FLIGHT:
         if asynchronous:
             raise ConfigError(
@@ -348,6 +351,10 @@ def _solve_group(
         block_anchors = np.tile(anchors.positions, (n_cols // m, 1))
         if opts.track in (TrackMode.EKF, TrackMode.SMOOTHER):
             est = _track(g, rows, col, block_anchors, tags, opts, sigma, asynchronous, notes)
+            if opts.bodies:
+                from uwbswarm.pipeline.pose import poses_from_tracks
+
+                est = poses_from_tracks(est, list(opts.bodies), opts.dof)
         elif asynchronous:
             est = _windowed(g, rows, col, block_anchors, tags, opts, sigma, notes)
         else:
@@ -357,18 +364,7 @@ def _solve_group(
 
 
 def _with_channel(est: Estimates, channel: int | None) -> Estimates:
-    return Estimates(
-        est.key,
-        est.times,
-        est.tag_ids,
-        est.positions,
-        est.covariance,
-        est.n_ranges,
-        est.status,
-        est.velocities,
-        channel,
-        est.method,
-    )
+    return dataclasses.replace(est, channel=channel)
 
 
 def _link_period(t: FloatArray, links: IntArray) -> float | None:
@@ -539,6 +535,10 @@ def _snapshots(
             None,
             "cooperative",
         )
+    if opts.bodies:
+        from uwbswarm.pipeline.pose import poses_from_ranges
+
+        return poses_from_ranges(g.key, keys, block_anchors, dense, tags, list(opts.bodies), opts.dof, sigma)
     pos, cov, used, status, name = _fixes(block_anchors, dense, heights, opts, sigma)
     return Estimates(
         g.key, keys, tags, pos, cov, used.astype(np.int64), status.astype(np.int64), None, None, name
@@ -596,6 +596,10 @@ def _windowed(
             None,
             "cooperative-window",
         )
+    if opts.bodies:
+        from uwbswarm.pipeline.pose import poses_from_ranges
+
+        return poses_from_ranges("t", out_t, block_anchors, snap, tags, list(opts.bodies), opts.dof, sigma)
     pos, cov, used, status, name = _fixes(block_anchors, snap, heights, opts, sigma)
     return Estimates(
         "t",
@@ -680,18 +684,7 @@ def _track(
     )
     est = res.smoothed if res.smoothed is not None else res.filtered
     if not np.array_equal(keys, est.times):
-        est = Estimates(
-            est.key,
-            keys,
-            est.tag_ids,
-            est.positions,
-            est.covariance,
-            est.n_ranges,
-            est.status,
-            est.velocities,
-            None,
-            est.method,
-        )
+        est = dataclasses.replace(est, times=keys)
     return est
 
 
