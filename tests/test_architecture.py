@@ -24,7 +24,7 @@ ALLOWED: dict[str, set[str]] = {
     "solvers": {"geometry"},
     "coop": {"solvers", "geometry"},
     "tracking": {"solvers", "geometry"},
-    "pipeline": {"io", "solvers", "coop", "tracking", "geometry"},
+    "pipeline": {"io", "ranging", "solvers", "coop", "tracking", "geometry"},
     "sim": {"protocol", "io", "ranging", "geometry", "solvers", "coop", "tracking"},
     "analysis": {
         "protocol",

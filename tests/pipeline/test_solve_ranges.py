@@ -384,7 +384,7 @@ def test_inter_node_ranges_only(track: str) -> None:
     frame, n_anchor_tag, n_anchor_anchor = _inter_only(np.random.default_rng(10))
     inter = InterRangeTable.from_frame(frame)
     run = solve_ranges(_anchors(), None, inter, SolveOptions(sigma=SIGMA_M, track=track))
-    assert run.counts["anchor-anchor ranges (not used)"] == n_anchor_anchor
+    assert run.counts["anchor-anchor ranges (calibration only)"] == n_anchor_anchor
     assert run.counts["anchor ranges from the inter-node table"] == n_anchor_tag
     assert run.counts["ranges"] == n_anchor_tag
     est = run.estimates[0]

@@ -1,6 +1,14 @@
 """Type stub of the lazily loaded package (its names load on first use; see ``__init__.py``)."""
 
-from .options import DEFAULT_MAX_GAP_S, ChannelMode, SolveOptions, TrackMode
+from .options import DEFAULT_MAX_GAP_S, CalibrationMode, ChannelMode, SolveOptions, TrackMode
 from .solve import SolveRun, solve_ranges
 
-__all__ = ["DEFAULT_MAX_GAP_S", "ChannelMode", "SolveOptions", "SolveRun", "TrackMode", "solve_ranges"]
+__all__ = [
+    "DEFAULT_MAX_GAP_S",
+    "CalibrationMode",
+    "ChannelMode",
+    "SolveOptions",
+    "SolveRun",
+    "TrackMode",
+    "solve_ranges",
+]

@@ -14,7 +14,7 @@ from uwbswarm.solvers.methods import Method
 from uwbswarm.solvers.mirror import Side
 from uwbswarm.tracking.models import DEFAULT_MAX_GAP_S
 
-__all__ = ["DEFAULT_MAX_GAP_S", "ChannelMode", "SolveOptions", "TrackMode"]
+__all__ = ["DEFAULT_MAX_GAP_S", "CalibrationMode", "ChannelMode", "SolveOptions", "TrackMode"]
 
 
 class ChannelMode(Choice):
@@ -24,6 +24,19 @@ class ChannelMode(Choice):
 
     FUSE = "fuse"
     EACH = "each"
+
+
+class CalibrationMode(Choice):
+    """Self-calibration of ranging delays: ``none``; ``delays`` or ``auto`` (the default): the smoother
+    estimates one delay per node (:mod:`uwbswarm.ranging.delays`) from the ranges whose geometry is known
+    (anchor-anchor ranges, tags at rest at a stated start) and smooths again; without such ranges nothing
+    changes."""
+
+    __label__ = "calibration"
+
+    NONE = "none"
+    DELAYS = "delays"
+    AUTO = "auto"
 
 
 class TrackMode(Choice):
@@ -69,6 +82,8 @@ class SolveOptions:
         The side of coplanar anchors' plane that resolves their mirror.
     x0 : (K, 3) float or None, with ``x0_tags`` (K,) ids, ``x0_time`` (K,) s and ``x0_sigma`` (K,) m
         Known start positions of some tags.
+    calibrate : CalibrationMode
+        Self-calibration of ranging delays (smoother only; default auto).
     bodies : tuple of Body or None
         Rigid bodies carrying several tags with known offsets: estimate their poses (``--pose``).
     pose_dof : {4, 6} or None
@@ -92,6 +107,7 @@ class SolveOptions:
     x0_tags: npt.NDArray[np.int64] | None = None
     x0_time: npt.NDArray[np.float64] | None = None
     x0_sigma: npt.NDArray[np.float64] | None = None
+    calibrate: CalibrationMode = CalibrationMode.AUTO
     bodies: tuple[Body, ...] | None = None
     pose_dof: int | None = None
 
@@ -99,6 +115,7 @@ class SolveOptions:
         object.__setattr__(self, "method", Method.parse(self.method))
         object.__setattr__(self, "track", TrackMode.parse(self.track))
         object.__setattr__(self, "channels", ChannelMode.parse(self.channels))
+        object.__setattr__(self, "calibrate", CalibrationMode.parse(self.calibrate))
         for name in ("sigma", "rate", "max_age", "max_gap", "q"):
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value > 0):

@@ -28,6 +28,7 @@ in :attr:`SolveRun.notes`:
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -36,12 +37,13 @@ import numpy.typing as npt
 
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.estimate import Estimates, Status
-from uwbswarm.pipeline.options import ChannelMode, SolveOptions, TrackMode
+from uwbswarm.pipeline.options import CalibrationMode, ChannelMode, SolveOptions, TrackMode
 
 if TYPE_CHECKING:
     import pandas as pd
 
     from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable
+    from uwbswarm.tracking.stream import RangeStream
 
 __all__ = ["SolveRun", "solve_ranges"]
 
@@ -50,6 +52,11 @@ IntArray = npt.NDArray[np.int64]
 
 #: Window length in median link intervals (see the module docstring).
 MAX_AGE_PERIODS = 1.5
+#: Distance (m) from where its track began within which a tag with a stated start counts as still at rest
+#: there: three times the position noise of 0.1 m ranges.
+REST_RADIUS_M = 0.3
+#: Ranges of known geometry below which no delay is calibrated.
+MIN_CALIBRATION_RANGES = 20
 #: Distinct known heights of a 2-D per-fix solve up to which each height is solved exactly on its own; more
 #: (a barometer's heights) are solved at once on horizontal distances (see ``_fixes_projected``).
 MAX_HEIGHT_LEVELS = 16
@@ -124,6 +131,9 @@ class _Group:
     inter_a: IntArray
     inter_b: IntArray
     inter_r: FloatArray
+    pair_a: IntArray  # anchor-anchor ranges (calibration): anchor indices and ranges (m)
+    pair_b: IntArray
+    pair_r: FloatArray
 
 
 def solve_ranges(
@@ -165,13 +175,14 @@ def solve_ranges(
     if merged:
         counts["duplicate rows merged"] = merged
     tag_tag = None
+    anchor_pairs = None
     if inter is not None:
         tag_ids = (
             np.unique(frame["tag_id"].to_numpy(np.int64)) if frame is not None else np.zeros(0, np.int64)
         )
-        extra, tag_tag, aa = _split_inter(inter.frame, np.setdiff1d(anchors.ids, tag_ids))
-        if aa:
-            counts["anchor-anchor ranges (not used)"] = aa
+        extra, tag_tag, anchor_pairs = _split_inter(inter.frame, np.setdiff1d(anchors.ids, tag_ids))
+        if len(anchor_pairs):
+            counts["anchor-anchor ranges (calibration only)"] = len(anchor_pairs)
         if len(extra):
             counts["anchor ranges from the inter-node table"] = len(extra)
             frame = extra if frame is None else pd.concat([frame, extra], ignore_index=True)
@@ -193,7 +204,11 @@ def solve_ranges(
         tt = None
         if tag_tag is not None:
             tt = tag_tag if run is None or "run" not in tag_tag.columns else tag_tag[tag_tag["run"] == run]
-        group, tags = _group(part, tt, anchors, key, opts)
+        pairs = None
+        if anchor_pairs is not None and len(anchor_pairs):
+            in_run = run is None or "run" not in anchor_pairs.columns
+            pairs = anchor_pairs if in_run else anchor_pairs[anchor_pairs["run"] == run]
+        group, tags = _group(part, tt, anchors, key, opts, pairs)
         counts["ranges"] = counts.get("ranges", 0) + len(part)
         bad = ~(np.isfinite(group.r) & (group.r > 0))
         if bad.any():
@@ -213,8 +228,10 @@ def _unique(notes: list[str]) -> list[str]:
     return list(dict.fromkeys(notes))
 
 
-def _split_inter(frame: pd.DataFrame, anchor_ids: IntArray) -> tuple[pd.DataFrame, pd.DataFrame | None, int]:
-    """(anchor-tag rows as range-table rows, tag-tag rows, number of anchor-anchor rows)."""
+def _split_inter(
+    frame: pd.DataFrame, anchor_ids: IntArray
+) -> tuple[pd.DataFrame, pd.DataFrame | None, pd.DataFrame]:
+    """(anchor-tag rows as range-table rows, tag-tag rows, anchor-anchor rows)."""
     a_is = np.isin(frame["node_a"].to_numpy(), anchor_ids)
     b_is = np.isin(frame["node_b"].to_numpy(), anchor_ids)
     one = a_is ^ b_is
@@ -229,7 +246,7 @@ def _split_inter(frame: pd.DataFrame, anchor_ids: IntArray) -> tuple[pd.DataFram
     return (
         extra.reset_index(drop=True),
         (tags.reset_index(drop=True) if len(tags) else None),
-        int((a_is & b_is).sum()),
+        frame[a_is & b_is].reset_index(drop=True),
     )
 
 
@@ -253,7 +270,12 @@ def _check_anchor_ids(frame: pd.DataFrame, anchors: Anchors, source: str, anchor
 
 
 def _group(
-    frame: pd.DataFrame, tag_tag: pd.DataFrame | None, anchors: Anchors, key: str, opts: SolveOptions
+    frame: pd.DataFrame,
+    tag_tag: pd.DataFrame | None,
+    anchors: Anchors,
+    key: str,
+    opts: SolveOptions,
+    pairs: pd.DataFrame | None = None,
 ) -> tuple[_Group, IntArray]:
     tag_sets = [frame["tag_id"].to_numpy(np.int64)]
     if tag_tag is not None:
@@ -281,9 +303,17 @@ def _group(
             if len(tt)
             else np.zeros(0, np.int64),
             inter_r=tt["range_m"].to_numpy(np.float64) if len(tt) else np.zeros(0),
+            pair_a=_anchor_index(anchors, pairs["node_a"]) if pairs is not None else np.zeros(0, np.int64),
+            pair_b=_anchor_index(anchors, pairs["node_b"]) if pairs is not None else np.zeros(0, np.int64),
+            pair_r=pairs["range_m"].to_numpy(np.float64) if pairs is not None else np.zeros(0),
         ),
         tags,
     )
+
+
+def _anchor_index(anchors: Anchors, ids: pd.Series) -> IntArray:
+    order = np.argsort(anchors.ids)
+    return np.asarray(order[np.searchsorted(anchors.ids[order], ids.to_numpy(np.int64))], dtype=np.int64)
 
 
 def _keep(g: _Group, keep: npt.NDArray[np.bool_]) -> None:
@@ -627,7 +657,7 @@ def _track(
     notes: list[str],
 ) -> Estimates:
     from uwbswarm.tracking import DEFAULT_Q
-    from uwbswarm.tracking.stream import RangeStream, StreamOptions, track_stream
+    from uwbswarm.tracking.stream import StreamOptions, track_stream
 
     k, mc = len(tags), len(block_anchors)
     if g.t is None:
@@ -649,6 +679,8 @@ def _track(
         max_age = opts.max_age if opts.max_age is not None else MAX_AGE_PERIODS * max(period, 1e-3)
         out_t = snap_t if opts.at is None else np.sort(opts.at)
         keys = keys if opts.at is None else out_t
+    from uwbswarm.tracking.stream import RangeStream
+
     stream = RangeStream(
         t_range,
         g.tag[rows],
@@ -670,22 +702,128 @@ def _track(
         smooth=opts.track is TrackMode.SMOOTHER,
     )
     x0, x0_time, x0_sigma = _start_positions(opts, tags)
-    res = track_stream(
-        block_anchors,
-        stream,
-        out_t,
-        k,
-        sopts,
-        tag_ids=tags,
-        key=g.key if opts.at is None else "t",
-        x0=x0,
-        x0_time=x0_time,
-        x0_sigma=x0_sigma,
-    )
-    est = res.smoothed if res.smoothed is not None else res.filtered
+
+    def run(s: RangeStream) -> Estimates:
+        res = track_stream(
+            block_anchors,
+            s,
+            out_t,
+            k,
+            sopts,
+            tag_ids=tags,
+            key=g.key if opts.at is None else "t",
+            x0=x0,
+            x0_time=x0_time,
+            x0_sigma=x0_sigma,
+        )
+        return res.smoothed if res.smoothed is not None else res.filtered
+
+    est = run(stream)
+    if _calibrates(opts):
+        est = _calibrated(g, block_anchors, stream, est, run, x0, sigma, notes)
     if not np.array_equal(keys, est.times):
         est = dataclasses.replace(est, times=keys)
     return est
+
+
+def _calibrates(opts: SolveOptions) -> bool:
+    """Whether to self-calibrate node delays (asked for, or auto: the smoother does)."""
+    return opts.calibrate is not CalibrationMode.NONE and opts.track is TrackMode.SMOOTHER
+
+
+def _known_positions(est: Estimates, t: FloatArray, tag: IntArray, starts: FloatArray | None) -> FloatArray:
+    """(R, 3) positions of tags at times ``t`` where they are known: at their stated start (``x0``) while
+    the first smoothed track stays within REST_RADIUS_M of where it began (velocities are too noisy at a
+    few ranges per second to tell rest from motion); NaN elsewhere."""
+    out = np.full((len(t), 3), np.nan)
+    if starts is None:
+        return out
+    for k in range(len(est.tag_ids)):
+        if not np.isfinite(starts[k]).all():
+            continue
+        p = est.positions[:, k]
+        have = np.asarray(np.isfinite(p).all(axis=1), dtype=bool)
+        if not have.any():
+            continue
+        first = int(np.flatnonzero(have)[0])
+        away = np.linalg.norm(p[first:] - p[first], axis=1)
+        moving = np.flatnonzero(~have[first:] | (away > REST_RADIUS_M))
+        end = est.times[first + int(moving[0])] if len(moving) else np.inf
+        out[(tag == k) & (t < end)] = starts[k]
+    return out
+
+
+def _calibrated(
+    g: _Group,
+    block_anchors: FloatArray,
+    stream: RangeStream,
+    est: Estimates,
+    run: Callable[[RangeStream], Estimates],
+    starts: FloatArray | None,
+    sigma: float,
+    notes: list[str],
+) -> Estimates:
+    """Node delays (:mod:`uwbswarm.ranging.delays`) from the ranges whose geometry is known, then the
+    smoother again on corrected ranges.
+
+    Known geometry: anchor-anchor ranges, and ranges to tags at rest at their stated start positions
+    (``x0``). Fitting delays to residuals against a track estimated from the same biased ranges would let
+    the track absorb them (the two trade off along the network's scale), so only these ranges are used;
+    without any the ranges stay as they are.
+    """
+    from uwbswarm.ranging.delays import fit_node_delays
+
+    mc, k = len(block_anchors), len(est.tag_ids)
+    node_a, node_b, resid = [], [], []
+    if len(g.pair_r):
+        node_a.append(g.pair_a)
+        node_b.append(g.pair_b)
+        resid.append(g.pair_r - np.linalg.norm(block_anchors[g.pair_a] - block_anchors[g.pair_b], axis=-1))
+    at = _known_positions(est, stream.t, stream.tag, starts)
+    node_a.append(mc + stream.tag)
+    node_b.append(stream.anchor)
+    resid.append(stream.range_m - np.linalg.norm(at - block_anchors[stream.anchor], axis=-1))
+    inter = None
+    if stream.inter_t is not None and stream.inter_a is not None and stream.inter_b is not None:
+        assert stream.inter_range_m is not None  # set together with the other inter fields
+        inter = (stream.inter_a, stream.inter_b, stream.inter_range_m)
+        pa = _known_positions(est, stream.inter_t, stream.inter_a, starts)
+        pb = _known_positions(est, stream.inter_t, stream.inter_b, starts)
+        node_a.append(mc + stream.inter_a)
+        node_b.append(mc + stream.inter_b)
+        resid.append(stream.inter_range_m - np.linalg.norm(pa - pb, axis=-1))
+    e = np.concatenate(resid)
+    if np.isfinite(e).sum() < MIN_CALIBRATION_RANGES:
+        return est
+    fit = fit_node_delays(np.concatenate(node_a), np.concatenate(node_b), e, mc + k, sigma=sigma)
+    d = fit.delays
+    corrected = dataclasses.replace(stream, range_m=stream.range_m - d[mc + stream.tag] - d[stream.anchor])
+    if inter is not None:
+        ia, ib, ir = inter
+        corrected = dataclasses.replace(corrected, inter_range_m=ir - d[mc + ia] - d[mc + ib])
+    anchors_text = ", ".join(f"{v:+.2f}" for v in d[:mc])
+    tags_text = ", ".join(f"{v:+.2f}" for v in d[mc:])
+    notes.append(
+        f"node delays calibrated on {int(np.isfinite(e).sum())} ranges of known geometry (m): anchors "
+        f"{anchors_text}; tags {tags_text}"
+    )
+    return run(corrected)
+
+
+def _positions_at(est: Estimates, t: FloatArray, tag: IntArray) -> FloatArray:
+    """Estimated positions (R, 3) of tags ``tag`` at times ``t``, linear between output rows (NaN outside)."""
+    out = np.full((len(t), 3), np.nan)
+    for k in range(len(est.tag_ids)):
+        sel = tag == k
+        p = est.positions[:, k]
+        ok = np.isfinite(p).all(axis=1)
+        if ok.sum() < 2 or not sel.any():
+            continue
+        tt = est.times[ok]
+        inside = sel & (t >= tt[0]) & (t <= tt[-1])
+        for axis in range(3):
+            out[inside, axis] = np.interp(t[inside], tt, p[ok, axis])
+    return out
 
 
 def _start_positions(

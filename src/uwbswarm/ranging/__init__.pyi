@@ -1,5 +1,6 @@
 """Type stub of the lazily loaded package (its names load on first use; see ``__init__.py``)."""
 
+from .delays import DELAY_PRIOR_SIGMA_M, NodeDelays, fit_node_delays
 from .fit import fit_link_error_params
 from .models import (
     Chain,
@@ -46,6 +47,7 @@ from .zhang import (
 )
 
 __all__ = [
+    "DELAY_PRIOR_SIGMA_M",
     "SPEED_OF_LIGHT",
     "TICK_S",
     "ZHANG_CHANNELS",
@@ -62,6 +64,7 @@ __all__ = [
     "LinkErrorParams",
     "MaxRange",
     "Nlos",
+    "NodeDelays",
     "PreprocessResult",
     "Quantise",
     "RangeErrorModel",
@@ -78,6 +81,7 @@ __all__ = [
     "error_stats_table",
     "estimate_tof",
     "fit_link_error_params",
+    "fit_node_delays",
     "preprocess_channels",
     "preprocess_trajectory",
     "simulate_timestamps",
