@@ -1,20 +1,49 @@
-"""How ANCHOR_FRAME0 blocks map to tags (apart from the bulk decoder, so that the CLI lists it cheaply)."""
+"""How ANCHOR_FRAME0 blocks map to tags (apart from the range code, so that the CLI lists it cheaply).
+
+A LinkTrack fills block k of an ANCHOR_FRAME0 for its tag T_k and marks a block whose tag it did not hear
+with id byte 0xFF; such a block may still hold the tag's last distances (the genuinely raw streams of the
+Zhang 2025 range tests do: the previous value, repeated) or random bytes (the vendor's own example frame). The
+Zhang 2025 per-point frames were assembled instead: their id bytes are 0 or 1 for seven UAVs, and a block with
+id 0xFF can carry a UAV's real distances. Hence two readings, and a default that follows the capture
+(:func:`default_view`):
+
+- ``positional``: every block that carries a distance; block k is ``tag_id`` k + 1, the numbering of the
+  dataset's tables (UAV k + 1). The right reading of the dataset's hex ``.mat`` captures.
+- ``vendor``: only blocks whose id byte is not 0xFF, as the vendor's unpacker keeps them, with ``tag_id`` =
+  the id byte (the tag module's own id, as NODE and TAG frames name it). The right reading of a device's own
+  byte stream: no stale or random block becomes a range.
+"""
 
 from __future__ import annotations
 
-import enum
+from pathlib import Path
 
-__all__ = ["View"]
+from uwbswarm.choice import Choice
+
+__all__ = ["View", "default_view"]
 
 
-class View(enum.StrEnum):
-    """How ANCHOR_FRAME0 blocks map to tags: ``vendor`` (valid blocks, tag = id byte) or ``positional``
-    (every block, tag = block index k, as the Zhang dataset's UAV k+1)."""
+class View(Choice):
+    """How ANCHOR_FRAME0 blocks map to tags: ``positional`` or ``vendor`` (see the module notes)."""
 
-    VENDOR = "vendor"
+    __label__ = "view"
+
     POSITIONAL = "positional"
+    VENDOR = "vendor"
 
-    @classmethod
-    def _missing_(cls, value: object) -> View:
-        valid = ", ".join(v.value for v in cls)
-        raise ValueError(f"{value!r} is not a valid view; expected one of {valid}")
+
+def default_view(source: str | Path) -> View:
+    """The view a capture or port is read with unless one is asked for.
+
+    Parameters
+    ----------
+    source : str or Path
+        A capture file, a serial port or a ``replay:FILE`` port.
+
+    Returns
+    -------
+    View
+        ``POSITIONAL`` for a hex ``.mat`` capture (the Zhang 2025 dataset's form); ``VENDOR`` for anything
+        else: raw ``.bin`` captures, serial ports, pseudo-terminals.
+    """
+    return View.POSITIONAL if Path(str(source)).suffix.lower() == ".mat" else View.VENDOR
