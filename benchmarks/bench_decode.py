@@ -6,6 +6,8 @@ mid-frame as the real captures do; falls back to synthetic frames when the share
 in the same run:
 
 - bulk: :func:`uwbswarm.protocol.bulk.decode_anchor_frames` over the whole capture (best of 3);
+- ranges: :func:`uwbswarm.protocol.bulk.decode_ranges`, the whole capture to the range contract's rows
+  (bulk decoding plus :func:`uwbswarm.protocol.ranges.ranges_from_frames`; best of 3, no target);
 - baseline: a straightforward per-frame loop (``bytes.find`` for the header, check the tail,
   ``struct.unpack_from`` of the whole frame, int24 by hand, results into Python lists), timed on a leading
   slice and extrapolated per byte;
@@ -28,8 +30,9 @@ from pathlib import Path
 import numpy as np
 
 from uwbswarm.protocol import AnchorFrame0, StreamDecoder, decode_frame
-from uwbswarm.protocol.bulk import decode_anchor_frames
+from uwbswarm.protocol.bulk import decode_anchor_frames, decode_ranges
 from uwbswarm.protocol.capture import read_capture
+from uwbswarm.protocol.view import View
 
 MB = 1e6
 LINE_RATE_BPS = 921600 / 10  # bytes per second: 8 data bits + start + stop
@@ -149,6 +152,11 @@ def main(argv: list[str] | None = None) -> int:
     bulk_mbps = size / t_bulk / MB
     print(f"bulk     {t_bulk:7.3f} s  {bulk_mbps:8.1f} MB/s  {n_frames / t_bulk:10.0f} frames/s", end="")
     print(f"  ({n_frames} frames, best of 3)")
+
+    t_rows, rows = best_of(3, decode_ranges, data, View.POSITIONAL)  # the dataset's frames: positional
+    n_rows = len(rows.anchor)  # type: ignore[attr-defined]
+    print(f"ranges   {t_rows:7.3f} s  {size / t_rows / MB:8.1f} MB/s  {n_rows / t_rows:10.0f} rows/s", end="")
+    print(f"  ({n_rows} range rows, positional view, best of 3)")
 
     sub = data[: int(args.loop_mb * MB)]
     t_loop, ref = best_of(1, baseline_loop, sub)

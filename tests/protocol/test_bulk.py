@@ -1,23 +1,26 @@
-"""Bulk decoding: agreement with the stream decoder, misaligned starts, garbage, and the tidy table."""
+"""Bulk decoding: agreement with the stream decoder, misaligned starts, garbage, and the range rows."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
-import pandas as pd
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from protocol_samples import synthetic_frames
 
-from uwbswarm.protocol import AnchorFrame0, NodeFrame2, NodeFrame3, decode_stream
+from uwbswarm.errors import ConfigError
+from uwbswarm.protocol import AnchorFrame0, FrameType, NodeFrame2, NodeFrame3, NodeRange, Role, decode_stream
 from uwbswarm.protocol.bulk import (
-    View,
     decode_anchor_frames,
     decode_node_frame2,
     decode_node_frame3,
-    ranges_frame,
+    decode_ranges,
+    ranging_frames,
 )
-from uwbswarm.protocol.ranges import ranges_from_frames
+from uwbswarm.protocol.ranges import AnchorRanges, InterRanges, RangingFrames, ranges_from_frames
+from uwbswarm.protocol.view import View
 
 POOL = synthetic_frames()
 ATOL_M = 1e-12
@@ -93,51 +96,66 @@ def test_node_bulk_rejects_bad_sums_and_lengths() -> None:
     assert arr.offsets.tolist() == [2 * len(good)]
 
 
-def test_ranges_frame_equals_the_table_from_stream_frames() -> None:
+def _columns(rows: AnchorRanges | InterRanges) -> dict[str, np.ndarray]:
+    return {f.name: getattr(rows, f.name) for f in dataclasses.fields(rows)}
+
+
+@pytest.mark.parametrize("view", list(View))
+def test_bulk_rows_equal_the_rows_from_stream_frames(view: View) -> None:
+    """The bulk path and the frame-object path give the same rows (they share ranges_from_frames)."""
     data, _ = _anchor_stream(6, seed=3)
-    data = b"garbage" + data[:1500] + b"".join(POOL) + data
+    rng = np.random.default_rng(9)
+    nf2 = NodeFrame2.from_ranges(5, [0, 3], rng.uniform(1, 9, 2), local_time_ms=40, fp_rssi_db=[-85.0, -86.5])
+    peer = NodeRange(Role.TAG, 2, 3.25, -80.0, -78.0, nf2.nodes[0].reserved)
+    nf2 = dataclasses.replace(nf2, nodes=(*nf2.nodes, peer))
+    data = b"garbage" + data[:1500] + b"".join(POOL) + nf2.encode() + data
+    bulk = decode_ranges(data, view)
     stream = decode_stream(data)
-    for view in ("vendor", "positional"):
-        bulk = ranges_frame(data, view=view)
-        # The frame-object table covers more frame types; keep the three the bulk path handles.
-        objects = ranges_from_frames(stream.frames, stream.offsets, view=view)
-        objects = objects[objects["frame_type"].isin(["ANCHOR_FRAME0", "NODE_FRAME2", "NODE_FRAME3"])]
-        kinds = (AnchorFrame0, NodeFrame2, NodeFrame3)
-        kept = [o for o, f in zip(stream.offsets, stream.frames, strict=True) if isinstance(f, kinds)]
-        objects = objects.assign(frame_index=np.searchsorted(kept, objects["offset"])).reset_index(drop=True)
-        objects["frame_type"] = objects["frame_type"].astype(str).astype("category")
-        pd.testing.assert_frame_equal(bulk, objects, check_categorical=False, check_dtype=False)
+    # The frame-object path covers more frame types; keep the three the bulk path decodes, renumbered.
+    kinds = (AnchorFrame0, NodeFrame2, NodeFrame3)
+    pairs = [(o, f) for o, f in zip(stream.offsets, stream.frames, strict=True) if isinstance(f, kinds)]
+    objects = ranges_from_frames(
+        RangingFrames.from_frames([f for _, f in pairs], [o for o, _ in pairs]), view
+    )
+    assert len(bulk.anchor) > 50 and len(bulk.inter) == 1 and bulk.rssi == objects.rssi
+    for got, want in ((bulk.anchor, objects.anchor), (bulk.inter, objects.inter)):
+        for name, column in _columns(want).items():
+            np.testing.assert_allclose(_columns(got)[name], column, atol=ATOL_M, err_msg=name)
 
 
-def test_ranges_frame_columns_and_views() -> None:
+def test_decode_ranges_ids_and_clock() -> None:
     dis = np.full((3, 8), np.nan)
     dis[0, 0], dis[2, 7] = 1.5, 2.25
-    frame = AnchorFrame0.from_ranges(dis, tag_ids=[4, 0xFF, 9], system_time_ms=1500)
-    data = frame.encode()
-    vendor = ranges_frame(data)
-    assert list(vendor.columns) == [
-        "frame_index",
-        "offset",
-        "frame_type",
-        "time_s",
-        "tag_id",
-        "anchor_id",
-        "range_m",
+    data = AnchorFrame0.from_ranges(dis, tag_ids=[4, 0xFF, 9], local_time_ms=1500, system_time_ms=7).encode()
+    vendor = decode_ranges(data, View.VENDOR).anchor
+    assert list(zip(vendor.tag_id.tolist(), vendor.anchor_id.tolist(), strict=True)) == [(4, 1), (9, 8)]
+    positional = decode_ranges(data, "positional").anchor
+    assert list(zip(positional.tag_id.tolist(), positional.anchor_id.tolist(), strict=True)) == [
+        (1, 1),
+        (3, 8),
     ]
-    assert vendor[["tag_id", "anchor_id", "range_m"]].values.tolist() == [[4, 0, 1.5], [9, 7, 2.25]]
-    positional = ranges_frame(data, view=View.POSITIONAL)
-    assert positional[["tag_id", "anchor_id"]].values.tolist() == [[0, 0], [2, 7]]
-    assert vendor["time_s"].tolist() == [1.5, 1.5]
-    node = ranges_frame(NodeFrame3.from_ranges(3, [1], [4.0], local_time_ms=250).encode())
-    assert node[["tag_id", "anchor_id", "range_m", "fp_rssi_db", "rx_rssi_db"]].values.tolist() == [
-        [3, 1, 4.0, -82.0, -80.0]
-    ]
-    assert node["time_s"].tolist() == [0.25]  # no system_time in any frame: local_time
+    assert vendor.t.tolist() == [1.5, 1.5]  # local_time, not system_time
+    node = decode_ranges(NodeFrame3.from_ranges(3, [1], [4.0], local_time_ms=250).encode(), View.VENDOR)
+    a = node.anchor
+    assert (a.tag_id.tolist(), a.anchor_id.tolist(), a.range_m.tolist()) == ([3], [1], [4.0])
+    assert (a.fp_rssi_db.tolist(), a.rx_rssi_db.tolist(), a.t.tolist()) == ([-82.0], [-80.0], [0.25])
+    assert node.rssi and not decode_ranges(data, View.VENDOR).rssi
 
 
-def test_ranges_frame_rejects_an_unknown_view() -> None:
-    with pytest.raises(ValueError, match="expected one of vendor, positional"):
-        ranges_frame(b"", view="sideways")
+def test_ranging_frames_orders_mixed_types_by_offset() -> None:
+    a = AnchorFrame0.from_ranges(np.full((1, 8), 2.0), local_time_ms=10).encode()
+    n = NodeFrame3.from_ranges(1, [0], [1.0], local_time_ms=20).encode()
+    rf = ranging_frames(n + a + n)
+    assert rf.offset.tolist() == [0, len(n), len(n) + len(a)]
+    assert rf.frame_type.tolist() == [FrameType.NODE_FRAME3, FrameType.ANCHOR_FRAME0, FrameType.NODE_FRAME3]
+    assert rf.anchor_frame.tolist() == [1] and rf.block_frame.tolist() == [0, 2]
+    rows = decode_ranges(n + a + n, View.VENDOR).anchor
+    assert rows.frame_index.tolist() == [0] + [1] * 8 + [2]
+
+
+def test_decode_ranges_rejects_an_unknown_view() -> None:
+    with pytest.raises(ConfigError, match="unknown view 'sideways'; expected one of positional, vendor"):
+        decode_ranges(b"", view="sideways")
 
 
 @settings(deadline=None, max_examples=100, suppress_health_check=[HealthCheck.too_slow])

@@ -5,7 +5,9 @@ volts, radians, dB) except the node clocks, which stay integer milliseconds as o
 
 - :func:`decode_frame`, :func:`encode_frame` and one frozen dataclass per frame type;
 - :class:`StreamDecoder` for bytes arriving in chunks of any size (serial port, file);
-- :mod:`uwbswarm.protocol.bulk` for a whole capture at once into numpy arrays and a tidy range table;
+- :mod:`uwbswarm.protocol.ranges`, the one place where frames become ranges (the range contract's rows;
+  :mod:`uwbswarm.protocol.view` for how ANCHOR_FRAME0 blocks map to tags);
+- :mod:`uwbswarm.protocol.bulk` for a whole capture at once into numpy arrays and range rows;
 - :mod:`uwbswarm.protocol.capture` for raw ``.bin`` captures and the Zhang 2025 hex ``.mat`` files.
 """
 

@@ -14,7 +14,9 @@ verified candidate at or after the end of the previous one) is done with numpy p
   window view (one row per frame) and read through structured dtypes.
 
 Each decoder considers one frame type; in a capture that mixes types, a frame of another type is simply
-not matched. :func:`ranges_frame` turns a capture into the tidy range table.
+not matched. :func:`ranging_frames` hands the ranging fields of a capture to
+:func:`~uwbswarm.protocol.ranges.ranges_from_frames` (the one place where frames become ranges), and
+:func:`decode_ranges` does both.
 """
 
 from __future__ import annotations
@@ -23,24 +25,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
+from uwbswarm.protocol.ranges import Ranges, RangingFrames, ranges_from_frames
 from uwbswarm.protocol.view import View
 from uwbswarm.protocol.wire import ANCHOR_TAIL, SPECS, FrameType
 
 __all__ = [
     "ANCHOR_DTYPE",
-    "RANGE_COLUMNS",
-    "RSSI_COLUMNS",
     "AnchorFrame0Array",
     "NodeFrame2Array",
     "NodeFrame3Array",
-    "View",
     "as_uint8",
     "decode_anchor_frames",
     "decode_node_frame2",
     "decode_node_frame3",
-    "ranges_frame",
+    "decode_ranges",
+    "ranging_frames",
 ]
 
 U8 = npt.NDArray[np.uint8]
@@ -162,7 +162,7 @@ class AnchorFrame0Array:
     offsets : (n,) int64
         Byte offset of each frame's header in the capture.
     dis_cm : (n, 30, 8) uint16
-        Raw distances, centimetres (block k = tag k in the positional view; 0 = no distance).
+        Raw distances, centimetres (block k is tag_id k + 1 in the positional view; 0 = no distance).
     block_id, block_role : (n, 30) uint8
         Id (0xFF = invalid) and role bytes of each block.
     pos_mm : (n, 30, 3) int32
@@ -437,97 +437,57 @@ def decode_node_frame2(data: bytes | bytearray | memoryview | npt.NDArray[np.gen
     )
 
 
-#: Columns of :func:`ranges_frame` (the rssi columns only when NODE frames are present).
-RANGE_COLUMNS = ("frame_index", "offset", "frame_type", "time_s", "tag_id", "anchor_id", "range_m")
-RSSI_COLUMNS = ("fp_rssi_db", "rx_rssi_db")
+def ranging_frames(data: bytes | bytearray | memoryview | npt.NDArray[np.generic]) -> RangingFrames:
+    """The ranging fields of every ANCHOR_FRAME0, NODE_FRAME2 and NODE_FRAME3 of a capture, in columns.
 
-
-def _clock_s(system_ms: I64, local_ms: I64) -> F64:
-    """Seconds from system_time, or from local_time when no frame carries a system time."""
-    ms = system_ms if system_ms.size and bool(np.any(system_ms)) else local_ms
-    out: F64 = ms / 1000.0
-    return out
-
-
-def ranges_frame(
-    data: bytes | bytearray | memoryview | npt.NDArray[np.generic], view: View | str = View.VENDOR
-) -> pd.DataFrame:
-    """The tidy range table of a capture: one row per (frame, tag, anchor) distance.
-
-    ANCHOR_FRAME0 rows: in the vendor view the blocks whose id is not 0xFF with ``tag_id`` = id byte; in the
-    positional view every block with ``tag_id`` = block index; ``anchor_id`` = 0..7 (A0..A7); wire zeros
-    (no distance) are left out. NODE_FRAME2/3 rows: ``tag_id`` = the outputting node, ``anchor_id`` = the
-    block's node id, with ``fp_rssi_db`` and ``rx_rssi_db``.
-
-    Parameters
-    ----------
-    data : bytes-like or uint8 array (N,)
-        The raw capture.
-    view : View or str
-        ``"vendor"`` or ``"positional"`` (ANCHOR_FRAME0 only).
-
-    Returns
-    -------
-    pandas.DataFrame
-        Columns :data:`RANGE_COLUMNS` (``frame_index`` counts frames of all three types in capture order,
-        ``offset`` is the frame's byte offset, ``time_s`` comes from system_time, or local_time when every
-        system_time is 0) plus :data:`RSSI_COLUMNS` when NODE frames are present; sorted by frame_index.
+    ``frame_index`` counts the frames of these three types in capture order (frames of other types are
+    not seen by the bulk decoders); ``offset`` is each frame's byte offset.
     """
-    view = View(view)
     a = as_uint8(data)
     anchor = decode_anchor_frames(a)
-    nf2 = decode_node_frame2(a)
-    nf3 = decode_node_frame3(a)
-    parts: list[dict[str, npt.NDArray[np.generic]]] = []
-    if len(anchor):
-        dis = anchor.dis_cm
-        used = dis != 0
-        if view is View.VENDOR:
-            used &= (anchor.block_id != 0xFF)[:, :, None]
-        f, k, j = np.nonzero(used)
-        tag = anchor.block_id[f, k].astype(np.int64) if view is View.VENDOR else k.astype(np.int64)
-        parts.append(
-            {
-                "offset": anchor.offsets[f],
-                "frame_type": np.full(f.size, FrameType.ANCHOR_FRAME0.name),
-                "time_s": _clock_s(anchor.system_time_ms, anchor.local_time_ms)[f],
-                "tag_id": tag,
-                "anchor_id": j.astype(np.int64),
-                "range_m": dis[f, k, j] / 100.0,
-                "fp_rssi_db": np.full(f.size, np.nan),
-                "rx_rssi_db": np.full(f.size, np.nan),
-            }
-        )
-    for arr, ftype in ((nf2, FrameType.NODE_FRAME2), (nf3, FrameType.NODE_FRAME3)):
-        if len(arr) == 0:
-            continue
-        f = arr.block_frame
-        parts.append(
-            {
-                "offset": arr.offsets[f],
-                "frame_type": np.full(f.size, ftype.name),
-                "time_s": _clock_s(arr.system_time_ms, arr.local_time_ms)[f],
-                "tag_id": arr.id[f].astype(np.int64),
-                "anchor_id": arr.block_id.astype(np.int64),
-                "range_m": arr.dis_m,
-                "fp_rssi_db": arr.fp_rssi_db,
-                "rx_rssi_db": arr.rx_rssi_db,
-            }
-        )
-    columns = [*RANGE_COLUMNS, *RSSI_COLUMNS]
-    if not parts:
-        table = pd.DataFrame(
-            {c: np.zeros(0, dtype=np.float64 if c.endswith(("_s", "_m")) else np.int64) for c in columns}
-        )
-        table["frame_type"] = table["frame_type"].astype(str)
-    else:
-        table = pd.DataFrame(
-            {c: np.concatenate([p[c] for p in parts]) for c in columns if c != "frame_index"}
-        )
-        offsets = np.unique(np.concatenate([anchor.offsets, nf2.offsets, nf3.offsets]))
-        table.insert(0, "frame_index", np.searchsorted(offsets, table["offset"].to_numpy()))
-        table = table.sort_values(["frame_index", "tag_id", "anchor_id"], kind="stable", ignore_index=True)
-    if len(nf2) + len(nf3) == 0:
-        table = table.drop(columns=list(RSSI_COLUMNS))
-    table["frame_type"] = table["frame_type"].astype("category")
-    return table[[c for c in columns if c in table.columns]]
+    nodes = (decode_node_frame2(a), decode_node_frame3(a))
+    types = (FrameType.ANCHOR_FRAME0, FrameType.NODE_FRAME2, FrameType.NODE_FRAME3)
+    offsets = np.concatenate([anchor.offsets, *(n.offsets for n in nodes)])
+    ftype = np.repeat(np.array([int(t) for t in types], dtype=np.int64), [len(anchor), *map(len, nodes)])
+    local = np.concatenate([anchor.local_time_ms, *(n.local_time_ms for n in nodes)])
+    # Frames of the three types never overlap (each decoder keeps a greedy walk of its own type, and a
+    # verified frame of one type inside another's bytes is a coincidence the stream decoder would also
+    # skip), so capture order is offset order; one capture normally holds one type and this is a no-op.
+    order = np.argsort(offsets, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    block_frame = []
+    base = len(anchor)  # the node frames follow the anchor frames in the concatenation above
+    for n in nodes:
+        block_frame.append(rank[base + n.block_frame])
+        base += len(n)
+    n_all = offsets.size
+    return RangingFrames(
+        frame_index=np.arange(n_all, dtype=np.int64),
+        frame_type=ftype[order],
+        offset=offsets[order],
+        local_time_ms=local[order],
+        arrival_s=np.full(n_all, np.nan),
+        anchor_frame=rank[: len(anchor)],
+        anchor_dis_cm=anchor.dis_cm,
+        anchor_block_id=anchor.block_id,
+        tag_frame=np.zeros(0, dtype=np.int64),
+        tag_id=np.zeros(0, dtype=np.int64),
+        tag_dis_m=np.zeros((0, 8)),
+        block_frame=np.concatenate(block_frame),
+        block_own_id=np.concatenate([n.id[n.block_frame] for n in nodes]).astype(np.int64),
+        block_role=np.concatenate([n.block_role for n in nodes]).astype(np.int64),
+        block_id=np.concatenate([n.block_id for n in nodes]).astype(np.int64),
+        block_dis_m=np.concatenate([n.dis_m for n in nodes]),
+        block_fp_rssi_db=np.concatenate([n.fp_rssi_db for n in nodes]),
+        block_rx_rssi_db=np.concatenate([n.rx_rssi_db for n in nodes]),
+    )
+
+
+def decode_ranges(data: bytes | bytearray | memoryview | npt.NDArray[np.generic], view: View | str) -> Ranges:
+    """The range contract's rows of a whole capture, decoded in bulk (ANCHOR_FRAME0, NODE_FRAME2/3).
+
+    :func:`ranging_frames` then :func:`~uwbswarm.protocol.ranges.ranges_from_frames`, which sets the ids,
+    the times and the views (see :mod:`uwbswarm.protocol.ranges`).
+    """
+    return ranges_from_frames(ranging_frames(data), view)
