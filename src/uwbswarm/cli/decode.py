@@ -1,69 +1,43 @@
-"""``uwbswarm decode CAPTURE``: frames by type, skipped bytes, failed checks and the tidy range table.
+"""``uwbswarm decode CAPTURE``: frames by type, skipped bytes, failed checks and the range tables.
 
-The capture (raw ``.bin`` or a Zhang 2025 hex ``.mat``) goes through the stream decoder in 64 KiB chunks,
-which gives the counters; the decoded frames become the tidy range table, written with ``-o`` (CSV or
-Parquet by suffix) and otherwise previewed on stdout.
+The capture (raw ``.bin`` or a Zhang 2025 hex ``.mat``) is decoded by
+:func:`uwbswarm.io.capture.decode_capture`.
+``-o r.csv`` (or ``.parquet``) writes the range table in the range contract's columns (``t``, ``tag_id``,
+``anchor_id``, ``range_m``, [``channel``], [``fp_rssi_db``, ``rx_rssi_db``], ``frame_index``,
+``frame_type``, ``offset``); when the capture has inter-node (tag-tag) ranges they go beside it to
+``r.inter.csv`` (``t``, ``node_a``, ``node_b``, ``range_m``, ...). Without ``-o`` the first rows are shown.
+
+ANCHOR_FRAME0 anchors A0..A7 are 1..8. Its blocks are read in the view that fits the capture unless
+``--view`` says otherwise: a Zhang 2025 hex ``.mat`` in the positional view (block k is tag k + 1, as the
+dataset's tables number the UAVs; its id bytes are not UAV ids), a raw ``.bin`` in the vendor view (blocks
+with id byte 0xFF, which a LinkTrack uses for a tag it did not hear, dropped; tag = the id byte).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from uwbswarm.cli.common import add_format_option, progress
-from uwbswarm.protocol.capture import read_capture
-from uwbswarm.protocol.frames import Frame
-from uwbswarm.protocol.stream import StreamDecoder, StreamStats
 from uwbswarm.protocol.view import View
 
 if TYPE_CHECKING:  # the tabular side (pandas) is imported when the command runs, so --help starts at once
-    import pandas as pd
+    from uwbswarm.io.capture import DecodeResult
 
-__all__ = ["DecodeResult", "decode_capture", "register"]
+__all__ = ["register"]
 
-_CHUNK = 64 * 1024
 _PREVIEW_ROWS = 10
 
 
-@dataclass(frozen=True, slots=True)
-class DecodeResult:
-    """What ``uwbswarm decode`` reports: the capture size, the decoder counters and the range table."""
-
-    path: Path
-    size_bytes: int
-    stats: StreamStats
-    ranges: pd.DataFrame
-
-
-def decode_capture(
-    path: str | Path, view: View | str = View.VENDOR, variable: str | None = None, args: Any = None
-) -> DecodeResult:
-    """Read and stream-decode a capture file; ``args`` (the CLI namespace) only drives the progress bar."""
-    from uwbswarm.protocol.ranges import ranges_from_frames
-
-    path = Path(path)
-    data = read_capture(path, variable=variable)
-    dec = StreamDecoder()
-    pairs: list[tuple[int, Frame]] = []
-    view_bytes = memoryview(data)
-    starts = range(0, len(data), _CHUNK)
-    chunks = progress(starts, args, "decode", total=len(starts)) if args is not None else starts
-    for i in chunks:
-        pairs += dec.feed_with_offsets(view_bytes[i : i + _CHUNK])
-    pairs += dec.flush_with_offsets()
-    table = ranges_from_frames([f for _, f in pairs], [o for o, _ in pairs], view=view)
-    return DecodeResult(path, len(data), dec.stats, table)
-
-
-def _summary(result: DecodeResult, output: Path | None) -> dict[str, Any]:
+def _summary(result: DecodeResult, output: Path | None, inter_output: Path | None) -> dict[str, Any]:
     s = result.stats
     table = result.ranges
     return {
         "capture": str(result.path),
         "bytes": result.size_bytes,
+        "view": result.view.value,
         "frames": s.frames,
         "frames_by_type": s.frames_by_type,
         "bytes_skipped": s.bytes_skipped,
@@ -73,19 +47,31 @@ def _summary(result: DecodeResult, output: Path | None) -> dict[str, Any]:
         "ranges": len(table),
         "tags": sorted(int(t) for t in table["tag_id"].unique()),
         "anchors": sorted(int(a) for a in table["anchor_id"].unique()),
-        "time_s": [float(table["time_s"].min()), float(table["time_s"].max())] if len(table) else None,
+        "inter_ranges": len(result.inter),
+        "t": [float(table["t"].min()), float(table["t"].max())] if len(table) else None,
         "output": str(output) if output is not None else None,
+        "inter_output": str(inter_output) if inter_output is not None else None,
     }
 
 
 def _run(args: argparse.Namespace) -> int:
-    result = decode_capture(args.capture, view=args.view, variable=args.variable, args=args)
-    output = Path(args.output) if args.output else None
-    if output is not None:
-        from uwbswarm.io.tables import write_table
+    from uwbswarm.io.capture import decode_capture, inter_path
+    from uwbswarm.io.tables import write_table
 
+    result = decode_capture(
+        args.capture,
+        view=args.view,
+        variable=args.variable,
+        channel=args.channel,
+        chunk_loop=lambda starts: progress(starts, args, "decode", total=len(starts)),
+    )
+    output = Path(args.output) if args.output else None
+    inter_output = None
+    if output is not None:
         write_table(result.ranges, output)
-    summary = _summary(result, output)
+        if len(result.inter):
+            inter_output = write_table(result.inter, inter_path(output))
+    summary = _summary(result, output, inter_output)
     if args.format == "json":
         print(json.dumps(summary, indent=2))
         return 0
@@ -95,9 +81,13 @@ def _run(args: argparse.Namespace) -> int:
     print(f"bytes skipped  {summary['bytes_skipped']}")
     print(f"failed checks  {summary['failed_checks']} (bad lengths {summary['bad_lengths']})")
     print(f"truncated tail {summary['truncated_tail_bytes']} bytes")
-    print(f"ranges         {summary['ranges']} rows, tags {summary['tags']}, anchors {summary['anchors']}")
+    print(
+        f"ranges         {summary['ranges']} rows ({summary['view']} view), tags {summary['tags']}, "
+        f"anchors {summary['anchors']}"
+    )
+    print(f"inter-node     {summary['inter_ranges']} rows")
     if output is not None:
-        print(f"written        {output}")
+        print(f"written        {output}" + (f" and {inter_output}" if inter_output is not None else ""))
     elif len(result.ranges):
         print(result.ranges.head(_PREVIEW_ROWS).to_string(index=False))
     return 0
@@ -112,13 +102,22 @@ def register(sub: Any) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("capture", help="capture file: raw .bin, or a .mat holding a hex char N x 2 variable")
-    parser.add_argument("-o", "--output", help="write the range table here (.csv or .parquet)")
+    parser.add_argument(
+        "-o",
+        "--output",
+        help="write the range table here (.csv or .parquet); inter-node ranges go to OUTPUT's stem + "
+        "'.inter' + suffix when there are any",
+    )
     parser.add_argument(
         "--view",
         choices=[v.value for v in View],
-        default=View.VENDOR.value,
-        help="ANCHOR_FRAME0 tags: vendor (valid blocks, tag = id byte) or positional (tag = block index)",
+        default=None,
+        help="ANCHOR_FRAME0 tags: positional (block k is tag k + 1; default for a hex .mat) or vendor "
+        "(valid blocks, tag = id byte; default for a raw capture)",
     )
     parser.add_argument("--variable", help="the .mat variable holding the hex capture (default: autodetect)")
+    parser.add_argument(
+        "--channel", type=int, metavar="N", help="add a channel column with N (the LinkTrack channel)"
+    )
     add_format_option(parser)
     parser.set_defaults(func=_run)
