@@ -37,6 +37,10 @@ TAGS = 30
 TARGET_MEDIAN_MS = 5.0
 COOP_TAGS = 6
 COOP_SPARSE_ANCHORS = (0, 2, 5)  # what the last tag of the --coop run hears
+# The range contract's anchor ids of LinkTrack anchors A0..A7: slot j + 1 in ANCHOR_FRAME0, the module id j
+# in NODE frames.
+ANCHOR_FRAME_IDS = np.arange(1, 9)
+NODE_FRAME_IDS = np.arange(8)
 
 
 def coop_frames(frames: int, seed: int) -> list[bytes]:
@@ -142,7 +146,7 @@ def _baseline_ms(frames: list[bytes], anchors: np.ndarray) -> float:
     for i, data in enumerate(frames):
         start = time.perf_counter()
         (frame,) = decoder.feed(data)
-        fr = frame_ranges(frame, 8)
+        fr = frame_ranges(frame, ANCHOR_FRAME_IDS)
         assert fr is not None
         fix = solve(anchors, fr.ranges, method="auto", sigma=0.1)
         for k, tag in enumerate(fr.tag_ids.tolist()):
@@ -160,7 +164,12 @@ def _baseline_ms(frames: list[bytes], anchors: np.ndarray) -> float:
 
 
 def _offline_ms(
-    frames: list[bytes], anchors: np.ndarray, screen: bool, coop: bool = False, track: str = "ekf"
+    frames: list[bytes],
+    anchors: np.ndarray,
+    screen: bool,
+    coop: bool = False,
+    track: str = "ekf",
+    ids: np.ndarray = ANCHOR_FRAME_IDS,
 ) -> float:
     from uwbswarm.io.tables import Anchors
     from uwbswarm.live.estimate import EstimatorConfig, TrackMode
@@ -169,7 +178,7 @@ def _offline_ms(
 
     pipe = Pipeline(
         [],
-        Anchors(np.arange(8), anchors),
+        Anchors(ids, anchors),
         EstimatorConfig(track=TrackMode.parse(track), screen=screen, coop=coop),
     )
     costs = []
@@ -207,6 +216,7 @@ def main() -> None:
     frame_rate = RATE_HZ * (COOP_TAGS if args.coop else 1)
     frames = int(args.seconds * frame_rate)
     anchors = ZHANG_OUTDOOR_ANCHORS_M.copy()
+    anchor_ids = NODE_FRAME_IDS if args.coop else ANCHOR_FRAME_IDS
     load0 = os.getloadavg()[0]
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe()
@@ -224,14 +234,14 @@ def main() -> None:
 
             from uwbswarm.live.server import WebView
 
-            view = WebView("127.0.0.1", 0, anchors=(np.arange(8), anchors))
+            view = WebView("127.0.0.1", 0, anchors=(anchor_ids, anchors))
             sinks.insert(0, view)
             stack.callback(view.close)
             # A page that reads every message.
             page = stack.enter_context(connect(f"ws://127.0.0.1:{view.port}/ws"))
             threading.Thread(target=_drain, args=(page,), daemon=True).start()
         config = EstimatorConfig(track=TrackMode.parse(args.track), screen=args.screen, coop=args.coop)
-        pipe = Pipeline(sinks, Anchors(np.arange(8), anchors), config)
+        pipe = Pipeline(sinks, Anchors(anchor_ids, anchors), config)
         source = SerialLink(path, stall_s=5.0)
         cpu0 = time.process_time()
         summary = run_live(source, pipe, duration_s=args.seconds + 30.0, until_frames=frames)
@@ -286,8 +296,8 @@ def main() -> None:
     if args.coop:
         print(f"  tag {COOP_TAGS - 1} (3 anchors): {stamp.sparse[1]} of {stamp.sparse[0]} fixes finite")
         data = coop_frames(200 * COOP_TAGS, 1)
-        coop_ms = _offline_ms(data, anchors, args.screen, coop=True, track=args.track)
-        alone_ms = _offline_ms(data, anchors, args.screen, coop=False, track=args.track)
+        coop_ms = _offline_ms(data, anchors, args.screen, coop=True, track=args.track, ids=NODE_FRAME_IDS)
+        alone_ms = _offline_ms(data, anchors, args.screen, coop=False, track=args.track, ids=NODE_FRAME_IDS)
         print(
             f"  offline per-frame cost: uwbswarm.live --coop {coop_ms:.2f} ms; the same without --coop "
             f"(per-tag solve, the sparse tag gets no fix) {alone_ms:.2f} ms; ratio coop / per-tag = "

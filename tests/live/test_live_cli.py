@@ -26,7 +26,9 @@ DURATION = "1.5"
 
 @pytest.fixture
 def anchors_csv(tmp_path: Path) -> Path:
-    return write_anchors(Anchors(np.arange(8, dtype=np.int64), ANCHORS_M.copy()), tmp_path / "anchors.csv")
+    """The emulator's anchors numbered as its ANCHOR_FRAME0 names them: A_j is anchor_id j + 1."""
+    ids = np.arange(1, 9, dtype=np.int64)
+    return write_anchors(Anchors(ids, ANCHORS_M.copy()), tmp_path / "anchors.csv")
 
 
 @pytest.fixture
@@ -60,11 +62,14 @@ def test_json_matches_the_emulator_truth(
     captured = capsys.readouterr()
     assert code == 0, captured.err
     lines = [json.loads(line) for line in captured.out.splitlines()]
-    assert lines[0]["type"] == "anchors" and lines[0]["ids"] == list(range(8))
+    assert lines[0]["type"] == "anchors" and lines[0]["ids"] == list(range(1, 9))
     states = [r["state"] for r in lines if r["type"] == "status"]
     assert states[:2] == ["connecting", "running"] and states[-1] == "ended"
     fixes = _fixes(captured.out)
-    assert {f["tag"] for f in fixes} == {0, 1, 2}
+    assert {f["tag"] for f in fixes} == {0, 1, 2}  # a device's ANCHOR_FRAME0: the blocks' id bytes
+    assert sorted(int(k) for k in fixes[-1]["ranges"]) == list(
+        range(1, 9)
+    )  # anchors 1..8, as decode has them
     _, truth = emulator.truth()
     for fix in fixes:
         if fix["seq"] >= 10:  # the filter has settled
@@ -201,6 +206,41 @@ def test_replay_in_a_real_subprocess(anchors_csv: Path, tmp_path: Path) -> None:
     fixes = _fixes(done.stdout)
     assert len(fixes) == 50 and {f["seq"] for f in fixes} == set(range(25))
     assert "ended after" in done.stderr and "25 frames, 50 fixes" in done.stderr
+
+
+def test_replay_of_a_zhang_hex_capture_reads_blocks_by_position(
+    anchors_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import scipy.io
+
+    from uwbswarm.device.scene import ZHANG_OUTDOOR_ANCHORS_M
+    from uwbswarm.protocol import AnchorFrame0
+    from uwbswarm.protocol.capture import bytes_to_hex_chars
+
+    uavs = ZHANG_OUTDOOR_ANCHORS_M.mean(axis=0) + np.arange(7)[:, None] * [1.0, 0.5, 0.0]
+    dis = np.linalg.norm(uavs[:, None, :] - ZHANG_OUTDOOR_ANCHORS_M[None], axis=-1)  # (7, 8) m
+    ids = [0, 0, 1, 0, 1, 0xFF, 1]  # the circle flight's id bytes: not UAV ids
+    frames = b"".join(
+        AnchorFrame0.from_ranges(dis, tag_ids=ids, local_time_ms=20 * i).encode() for i in range(3)
+    )
+    mat = tmp_path / "data_hex_orgin_ch2.mat"
+    scipy.io.savemat(mat, {"data_hex_orgin_ch2": bytes_to_hex_chars(frames)})
+    argv = [
+        "live",
+        f"replay:{mat}",
+        "--anchors",
+        str(anchors_csv),
+        "--json",
+        "--track",
+        "none",
+        "--method",
+        "gn",
+    ]
+    assert main(argv) == 0
+    fixes = _fixes(capsys.readouterr().out)
+    assert {f["tag"] for f in fixes} == set(range(1, 8))  # UAV1..UAV7
+    for fix in fixes:
+        assert np.linalg.norm([fix["x"] - uavs[fix["tag"] - 1, 0], fix["y"] - uavs[fix["tag"] - 1, 1]]) < 0.1
 
 
 def test_playback_serves_a_fixes_file(

@@ -53,8 +53,11 @@ def _scene_bytes(kind: FrameKind, tags: int, frames: int, seed: int = 0) -> tupl
     return [item.data for item in items], truth
 
 
-def _table() -> Anchors:
-    return Anchors(np.arange(8, dtype=np.int64), ANCHORS_M.copy())
+def _table(kind: FrameKind = FrameKind.ANCHOR) -> Anchors:
+    """The scene's anchors, numbered as the frames name them: A_j is anchor_id j + 1 in ANCHOR_FRAME0, its
+    module id j in NODE frames."""
+    first = 1 if kind is FrameKind.ANCHOR else 0
+    return Anchors(np.arange(first, first + 8, dtype=np.int64), ANCHORS_M.copy())
 
 
 @pytest.mark.parametrize("track", [TrackMode.NONE, TrackMode.EKF])
@@ -80,7 +83,8 @@ def test_anchor_frames_in_random_chunks(track: TrackMode) -> None:
     last = sink.batches[-1].fixes[0]
     assert last.source == ("track" if track is TrackMode.EKF else "solver")
     assert (last.velocity is not None) == (track is TrackMode.EKF)
-    assert last.status == "ok" and last.n_used == 8 and sorted(last.ranges) == list(range(8))
+    assert last.status == "ok" and last.n_used == 8 and sorted(last.ranges) == list(range(1, 9))
+    assert [f.tag_id for f in sink.batches[-1].fixes] == list(range(5))  # a device's stream: the id bytes
     assert len(sink.anchors) == 1
     timing = sink.batches[-1].timing
     assert timing.latency >= timing.solve >= 0.0
@@ -89,7 +93,7 @@ def test_anchor_frames_in_random_chunks(track: TrackMode) -> None:
 def test_node_frames_of_one_tag() -> None:
     frames, truth = _scene_bytes(FrameKind.NODE2, tags=3, frames=40)
     sink = Collect()
-    pipe = Pipeline([sink], _table(), EstimatorConfig(track="ekf"))
+    pipe = Pipeline([sink], _table(FrameKind.NODE2), EstimatorConfig(track="ekf"))
     for data in frames:
         pipe.feed(Chunk(data, 0.0))
     assert len(sink.batches) == 40 and {b.frame for b in sink.batches} == {"NodeFrame2"}
@@ -108,6 +112,7 @@ def test_anchors_from_setting_frame_when_no_table() -> None:
     assert not sink.batches and pipe.stats.frames_without_anchors == 3
     pipe.feed(Chunk(setting, 0.0))
     assert len(sink.anchors) == 1
+    assert sink.anchors[0][0].tolist() == list(range(1, 9))  # type: ignore[attr-defined]
     np.testing.assert_allclose(sink.anchors[0][1], ANCHORS_M, atol=1e-3)  # type: ignore[arg-type]
     for data in frames[3:]:
         pipe.feed(Chunk(data, 0.0))
@@ -121,6 +126,13 @@ def test_bad_estimator_config() -> None:
         EstimatorConfig(track="kalman")  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="range sigma"):
         EstimatorConfig(sigma_m=0.0)
+
+
+def test_a_table_numbered_like_the_modules_is_refused_for_anchor_frames() -> None:
+    frames, _ = _scene_bytes(FrameKind.ANCHOR, tags=2, frames=2)
+    pipe = Pipeline([Collect()], _table(FrameKind.NODE2), EstimatorConfig(track="none"))
+    with pytest.raises(ConfigError, match=r"ANCHOR_FRAME0 has ranges to anchor_id \[8\]"):
+        pipe.feed(Chunk(frames[0], 0.0))
 
 
 def test_zhang_capture_by_block(zhang_root: Path) -> None:
@@ -150,12 +162,14 @@ def test_zhang_capture_by_block(zhang_root: Path) -> None:
     )
     data = read_capture(capture)
     sink = Collect()
-    Pipeline([sink], anchors, EstimatorConfig(method="gn", track="none"), by_block=True).feed(
+    Pipeline([sink], anchors, EstimatorConfig(method="gn", track="none"), view="positional").feed(
         Chunk(data, 0.0)
     )
     assert len(sink.batches) == 30
-    assert all([f.tag_id for f in b.fixes] == list(range(7)) for b in sink.batches)
-    errors = [np.linalg.norm(f.position - planned[f.tag_id, :, b.seq]) for b in sink.batches for f in b.fixes]
+    assert all([f.tag_id for f in b.fixes] == list(range(1, 8)) for b in sink.batches)  # UAV1..UAV7
+    errors = [
+        np.linalg.norm(f.position - planned[f.tag_id - 1, :, b.seq]) for b in sink.batches for f in b.fixes
+    ]
     # The dataset notes put the authors' own least-squares fixes 1.1-2.5 m (median) from the planned path.
     assert np.median(errors) < ZHANG_MEDIAN_M
     # By id byte the same frames hold only ids 0 and 1 (the dataset's id bytes are not UAV ids).

@@ -8,9 +8,12 @@
 ``--coop`` solves the UAVs linked by recent inter-UAV ranges (NODE frames) jointly, so a UAV that hears
 fewer than 4 anchors still gets a fix through its neighbours (see :mod:`uwbswarm.live.estimate`).
 
-PORT is a serial device, the emulator's pseudo-terminal, or ``replay:capture.bin``. The live table goes to
-stdout (to stderr when ``--json`` puts the fixes on stdout, and only on a terminal); the run's summary goes
-to stderr.
+PORT is a serial device, the emulator's pseudo-terminal, or ``replay:capture.bin``. Tags and anchors are
+numbered as ``uwbswarm decode`` numbers them (:mod:`uwbswarm.protocol.ranges`): with ANCHOR_FRAME0, LinkTrack
+anchor A_j is anchor_id j + 1 of the anchors table, and a tag is its block's id byte from a device (vendor
+view) or block k + 1 when replaying a Zhang 2025 hex ``.mat`` (positional view; ``--view`` to choose).
+The live table goes to stdout (to stderr when ``--json`` puts the fixes on stdout, and only on a terminal);
+the run's summary goes to stderr.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from typing import TYPE_CHECKING, Any, BinaryIO, TextIO
 from uwbswarm.errors import ConfigError, DeviceError
 from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMode
 from uwbswarm.live.mavlink import MavlinkMessage
+from uwbswarm.protocol.view import View, default_view
 
 if TYPE_CHECKING:  # the pipeline is imported when the command runs, so that --help starts at once
     from uwbswarm.live.pipeline import RunSummary
@@ -106,7 +110,7 @@ def _run(args: argparse.Namespace) -> int:
     from uwbswarm.live.mavlink import MavlinkSink
     from uwbswarm.live.pipeline import Pipeline, run_live
     from uwbswarm.live.sinks import NdjsonSink, TerminalTable, UdpJsonSink
-    from uwbswarm.live.sources import open_source
+    from uwbswarm.live.sources import REPLAY_PREFIX, open_source
 
     anchors = read_anchors(args.anchors) if args.anchors is not None else None
     config = EstimatorConfig(
@@ -143,7 +147,8 @@ def _run(args: argparse.Namespace) -> int:
                 record = stack.enter_context(Path(args.record).open("wb", buffering=0))
             except OSError as err:
                 raise DeviceError(f"--record {args.record}: cannot write: {err.strerror}") from err
-        pipeline = Pipeline(sinks, anchors, config, record, by_block=args.tags_by_block)
+        view = args.view if args.view is not None else default_view(args.port.removeprefix(REPLAY_PREFIX))
+        pipeline = Pipeline(sinks, anchors, config, record, view=view)
         source = open_source(args.port, baud=args.baud, stall_s=args.stall, clock=pipeline.elapsed)
         stop = threading.Event()
         with _stop_on_sigterm(stop):
@@ -187,9 +192,11 @@ def register(sub: Any) -> None:
         "a few frame periods at 50 Hz)",
     )
     parser.add_argument(
-        "--tags-by-block",
-        action="store_true",
-        help="ANCHOR_FRAME0: tag k is block k, not the block's id byte (needed for the Zhang 2025 captures)",
+        "--view",
+        choices=[v.value for v in View],
+        default=None,
+        help="ANCHOR_FRAME0 tags: vendor (valid blocks, tag = id byte; default for a device) or positional "
+        "(block k is tag k + 1; default for replay: of a Zhang 2025 hex .mat)",
     )
     parser.add_argument("--sigma", type=float, default=0.1, help="range standard deviation, m (default 0.1)")
     parser.add_argument("--serve", metavar="[HOST]:PORT", help="serve the live web view (e.g. :8765)")

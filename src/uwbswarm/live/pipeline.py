@@ -12,7 +12,9 @@ stages of each frame are timed with ``time.perf_counter`` into :class:`~uwbswarm
 
 Anchor positions come from the anchors table or, when the device reports them, from SETTING_FRAME0 (the table
 wins when both exist; a disagreement is logged). Frames that arrive before any anchor is known are counted
-in :attr:`PipelineStats.frames_without_anchors`.
+in :attr:`PipelineStats.frames_without_anchors`. Ranges find their anchor by the range contract's
+``anchor_id`` (:mod:`~uwbswarm.live.ranges`: LinkTrack anchor A_j is j + 1 in ANCHOR_FRAME0), and a range
+to an anchor the table lacks ends the run with a :class:`~uwbswarm.errors.ConfigError`.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ from uwbswarm.live.records import FixBatch, LinkState, LinkStatus, StageTiming
 from uwbswarm.live.sinks import Sink
 from uwbswarm.live.sources import Chunk, LinkSource
 from uwbswarm.protocol import SettingFrame0, StreamDecoder
+from uwbswarm.protocol.ranges import RANGING_FRAMES
+from uwbswarm.protocol.view import View
 
 __all__ = ["Pipeline", "PipelineStats", "RunSummary", "run_live"]
 
@@ -57,7 +61,7 @@ class PipelineStats:
     frames_without_anchors : int
         Ranging frames dropped because no anchor position was known yet.
     dropped_ranges : int
-        Distances to anchors the table does not have.
+        Ranges left out of the per-frame matrix (a (tag, anchor) pair repeated in one frame).
     timings : list of StageTiming
         One per ranging frame (the last ``keep`` only).
     """
@@ -113,8 +117,9 @@ class Pipeline:
     keep_timings : int
         How many per-frame timings :attr:`stats` keeps.
     clock : callable returning ``time.perf_counter`` seconds
-    by_block : bool
-        Number ANCHOR_FRAME0 tags by block position, not by id byte (see :func:`~uwbswarm.live.frame_ranges`).
+    view : View or str
+        ANCHOR_FRAME0 view: ``vendor`` (default, a device's stream: tag = id byte, 0xFF blocks left out) or
+        ``positional`` (block k is tag k + 1, for the Zhang 2025 captures); see :mod:`uwbswarm.protocol.view`.
     """
 
     def __init__(
@@ -125,14 +130,14 @@ class Pipeline:
         record: BinaryIO | None = None,
         keep_timings: int = 100_000,
         clock: Callable[[], float] = time.perf_counter,
-        by_block: bool = False,
+        view: View | str = View.VENDOR,
     ) -> None:
         self.sinks = list(sinks)
         self.config = config if config is not None else EstimatorConfig()
         self._decoder = StreamDecoder()
         self._record = record
         self._keep = keep_timings
-        self._by_block = by_block
+        self._view = View.parse(view)
         self._clock = clock
         self._t0 = clock()
         self._seq = 0
@@ -172,11 +177,13 @@ class Pipeline:
                 log.info("anchors from SETTING_FRAME0: %s", ids.tolist())
                 self._set_anchors(ids, positions)
             return
-        known = self._table.positions[np.argsort(self._table.ids)]
-        n = min(len(known), len(positions))
-        if n and np.max(np.abs(known[:n] - positions[:n])) > _ANCHOR_MISMATCH_M:
+        common, mine, theirs = np.intersect1d(self._table.ids, ids, return_indices=True)
+        gap = np.abs(self._table.positions[mine] - positions[theirs])
+        if common.size and np.max(gap) > _ANCHOR_MISMATCH_M:
             log.warning(
-                "the device reports anchors %s that differ from the anchors table", positions.tolist()
+                "the device reports anchors %s at %s, which differ from the anchors table",
+                common.tolist(),
+                positions[theirs].tolist(),
             )
 
     def feed(self, chunk: Chunk) -> list[FixBatch]:
@@ -201,18 +208,19 @@ class Pipeline:
             self._device_anchors(frame)
             return None
         t_ranges = self._clock()
-        n_anchors = 8 if self.anchor_positions is None else len(self.anchor_positions)
-        fr = frame_ranges(frame, n_anchors, self._by_block)
-        if fr is None:
+        if not isinstance(frame, RANGING_FRAMES):
             return None
         self._stats.ranging_frames += 1
-        if self._estimator is None:
+        if self._estimator is None or self.anchor_ids is None:
             if self._stats.frames_without_anchors == 0:
                 log.warning(
                     "ranging frames arrive but no anchor position is known: give an anchors table "
                     "(--anchors) or let the device report them in SETTING_FRAME0"
                 )
             self._stats.frames_without_anchors += 1
+            return None
+        fr = frame_ranges(frame, self.anchor_ids, self._view)
+        if fr is None:
             return None
         self._stats.dropped_ranges += fr.dropped
         t_solve = self._clock()

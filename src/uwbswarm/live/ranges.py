@@ -1,20 +1,22 @@
-"""From decoded NLink frames to a tag x anchor range matrix, and anchor positions from SETTING_FRAME0.
+"""One decoded frame to the tag x anchor range matrix the live estimator takes; anchors from SETTING_FRAME0.
+
+The rows come from :func:`uwbswarm.protocol.ranges.ranges_from_frames`, the one place where frames become
+ranges, so the live path numbers tags and anchors exactly as ``uwbswarm decode`` writes them: in
+ANCHOR_FRAME0 and TAG_FRAME0 LinkTrack anchor A_j is ``anchor_id`` j + 1 and a tag is its block's id byte
+(vendor view, a device's stream) or block k + 1 (positional view, the Zhang 2025 captures); NODE frames keep
+the modules' own ids. See that module for the full table.
 
 Which anchor a distance belongs to
 ----------------------------------
-A LinkTrack numbers its anchors A0, A1, ...: ANCHOR_FRAME0 and TAG_FRAME0 carry distances to A0..A7 in
-slots 0..7, and NODE_FRAME2/3 blocks name the anchor by its id byte. uwbswarm maps LinkTrack anchor ``A_j``
-to the ``j``-th anchor of the anchors table in increasing id order, so a table numbered 0..7 (LinkTrack's
-own numbering) and one numbered 1..8 (the Zhang 2025 dataset) both work. A distance to an anchor the table
-does not have is dropped and counted in :attr:`FrameRanges.dropped`.
+A row's ``anchor_id`` is looked up in the anchors table by id: the Zhang 2025 tables (anchors 1..8) fit
+ANCHOR_FRAME0 as they are. A distance to an anchor id the table does not have is a configuration error
+(:class:`~uwbswarm.errors.ConfigError` naming the frame, the id and the table's ids), not a silent drop: a
+table numbered 0..7 read against ANCHOR_FRAME0 would otherwise put every range on the wrong anchor.
+:func:`anchors_from_setting` numbers the anchors a device reports the same way (A_j -> j + 1).
 
-A distance of 0 on the wire means "no distance" (NaN here). In ANCHOR_FRAME0 the tags are by default the
-valid blocks (id byte not 0xFF, the vendor's view), identified by their id byte; a block repeating an id
-already seen in the frame is dropped. With ``by_block=True`` block k is tag k whatever its id byte (the
-positional view), which is how the Zhang et al. 2025 captures must be read: their id bytes are not UAV ids.
-
-In NODE_FRAME2/3 a block whose role is TAG is a range to another UAV (an inter-UAV range, kept in
-:attr:`FrameRanges.peers`); every other block (ANCHOR, or NODE as DR modes report) is an anchor range.
+In the vendor view a frame may repeat a block id byte; only the first such block is kept for the matrix and
+the others are counted in :attr:`FrameRanges.dropped`. Inter-node ranges (NODE blocks whose role is TAG) are
+kept in :attr:`FrameRanges.peers`.
 """
 
 from __future__ import annotations
@@ -25,7 +27,10 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.errors import ConfigError
-from uwbswarm.protocol import AnchorFrame0, NodeFrame2, NodeFrame3, Role, SettingFrame0, TagFrame0
+from uwbswarm.protocol import SettingFrame0
+from uwbswarm.protocol.ranges import RangingFrames, ranges_from_frames
+from uwbswarm.protocol.view import View
+from uwbswarm.protocol.wire import FrameType
 
 __all__ = ["FrameRanges", "anchors_from_setting", "frame_ranges"]
 
@@ -39,20 +44,20 @@ _ANCHORS_PER_GROUP = 10
 
 @dataclass(frozen=True, slots=True)
 class FrameRanges:
-    """The ranges one frame carries.
+    """The ranges one frame carries, as a tag x anchor matrix.
 
     Attributes
     ----------
     tag_ids : (K,) int64
-        Tags the frame has ranges for.
+        Tags the frame has ranges for (anchor or inter-node), in increasing id order.
     ranges : (K, M) float64, m
-        Tag k to anchor m (anchors in id order), NaN where the frame has no distance.
+        Tag k to the m-th anchor of the table (the order of ``anchor_ids``), NaN where the frame has none.
     local_time_ms : int or None
         The frame's local clock, milliseconds.
     dropped : int
-        Distances to anchors the table does not have.
+        Rows left out of the matrix: repeats of a (tag, anchor) pair in one frame (vendor view).
     peers : tuple of (tag id, other tag id, range m)
-        Inter-UAV ranges reported by the frame's node.
+        Inter-node ranges reported by the frame's node.
     """
 
     tag_ids: IntArray
@@ -62,82 +67,78 @@ class FrameRanges:
     peers: tuple[tuple[int, int, float], ...] = ()
 
 
-def _positional(slots: npt.ArrayLike, n_anchors: int) -> tuple[FloatArray, int]:
-    """(K, 8) distances in m by slot -> (K, M) with NaN for 0 and for slots past the table."""
-    dis = np.asarray(slots, dtype=np.float64)
-    if dis.ndim == 1:
-        dis = dis[None, :]
-    out = np.full((dis.shape[0], n_anchors), np.nan)
-    width = min(n_anchors, dis.shape[1])
-    out[:, :width] = dis[:, :width]
-    dropped = int(np.count_nonzero(dis[:, width:] > 0.0))
-    out[~(out > 0.0)] = np.nan
-    return out, dropped
+def _columns_of(anchor_ids: IntArray, wanted: IntArray, frame_type: int) -> IntArray:
+    """Column of each wanted anchor id in the table; ConfigError naming the first id the table lacks."""
+    order = np.argsort(anchor_ids, kind="stable")
+    ref = anchor_ids[order]
+    pos = np.minimum(np.searchsorted(ref, wanted), max(len(ref) - 1, 0))
+    found = ref[pos] == wanted if len(ref) else np.zeros(len(wanted), dtype=bool)
+    if not found.all():
+        missing = sorted({int(a) for a in wanted[~found]})
+        name = FrameType(frame_type).name
+        hint = (
+            f" ({name} anchor_id j + 1 is LinkTrack anchor A_j, as in the dataset tables)"
+            if frame_type in (FrameType.ANCHOR_FRAME0, FrameType.TAG_FRAME0)
+            else f" ({name} names anchors by their module id)"
+        )
+        raise ConfigError(
+            f"{name} has ranges to anchor_id {missing}, which the anchors table (anchor_id "
+            f"{sorted(int(a) for a in anchor_ids)}) does not have{hint}"
+        )
+    cols: IntArray = order[pos]
+    return cols
 
 
-def _anchor_frame(frame: AnchorFrame0, n_anchors: int, by_block: bool) -> FrameRanges:
-    if by_block:
-        dis = frame.positional_distances_cm().astype(np.float64) / 100.0  # (30, 8) cm on the wire
-        rows = np.flatnonzero((dis > 0.0).any(axis=1))
-        ranges, dropped = _positional(dis[rows], n_anchors)
-        return FrameRanges(rows.astype(np.int64), ranges, frame.local_time_ms, dropped)
-    seen: set[int] = set()
-    tags = []
-    repeated = 0
-    for block in frame.valid_tags():
-        if block.id in seen:
-            repeated += sum(d > 0.0 for d in block.dis_m)
-            continue
-        seen.add(block.id)
-        tags.append(block)
-    ids = np.array([b.id for b in tags], dtype=np.int64)
-    ranges, dropped = _positional([b.dis_m for b in tags] if tags else np.zeros((0, 8)), n_anchors)
-    return FrameRanges(ids, ranges, frame.local_time_ms, dropped + repeated)
-
-
-def frame_ranges(frame: object, n_anchors: int, by_block: bool = False) -> FrameRanges | None:
+def frame_ranges(
+    frame: object, anchor_ids: npt.ArrayLike, view: View | str = View.VENDOR
+) -> FrameRanges | None:
     """The ranges of a ranging frame, or None for any other frame (settings, errors, data...).
 
     Parameters
     ----------
-    frame : a decoded frame (AnchorFrame0, TagFrame0, NodeFrame2, NodeFrame3; others give None)
-    n_anchors : int
-        M, the number of anchors in the table.
-    by_block : bool
-        ANCHOR_FRAME0 only: number the tags by block position instead of by id byte (see the module notes).
+    frame : a decoded frame
+        ANCHOR_FRAME0, TAG_FRAME0, NODE_FRAME2/3/4/5 or AOA_NODE_FRAME0 give ranges; others give None.
+    anchor_ids : (M,) int
+        The anchors table's ids, in the order of the matrix columns.
+    view : View or str
+        ANCHOR_FRAME0 view (default vendor, as a device's stream is read; :mod:`uwbswarm.protocol.view`).
+
+    Raises
+    ------
+    ConfigError
+        The table is empty, or the frame has a range to an anchor id the table lacks (module notes).
     """
-    if n_anchors < 1:
-        raise ConfigError(f"frame_ranges needs at least one anchor; got n_anchors={n_anchors}")
-    if isinstance(frame, AnchorFrame0):
-        return _anchor_frame(frame, n_anchors, by_block)
-    if isinstance(frame, TagFrame0):
-        ranges, dropped = _positional(frame.dis_m, n_anchors)
-        return FrameRanges(np.array([frame.id], dtype=np.int64), ranges, frame.local_time_ms, dropped)
-    if isinstance(frame, NodeFrame2 | NodeFrame3):
-        row = np.full((1, n_anchors), np.nan)
-        dropped = 0
-        peers = []
-        for node in frame.nodes:
-            if not node.dis_m > 0.0:
-                continue
-            if node.role == Role.TAG:
-                peers.append((frame.id, node.id, node.dis_m))
-            elif 0 <= node.id < n_anchors:
-                row[0, node.id] = node.dis_m
-            else:
-                dropped += 1
-        ids = np.array([frame.id], dtype=np.int64)
-        return FrameRanges(ids, row, frame.local_time_ms, dropped, tuple(peers))
-    return None
+    ids = np.asarray(anchor_ids, dtype=np.int64).reshape(-1)
+    if ids.size < 1:
+        raise ConfigError("frame_ranges needs at least one anchor; the anchors table is empty")
+    rf = RangingFrames.from_frames([frame])
+    if len(rf) == 0:
+        return None
+    rows = ranges_from_frames(rf, view)
+    a = rows.anchor
+    local_ms = int(rf.local_time_ms[0])
+    inter = rows.inter
+    # A node that reports only inter-node ranges still gets a (NaN) row: the cooperative solve uses them.
+    tags = np.unique(np.concatenate([a.tag_id, inter.node_a]))
+    k = np.searchsorted(tags, a.tag_id)
+    m = _columns_of(ids, a.anchor_id, int(rf.frame_type[0]))
+    ranges = np.full((tags.size, ids.size), np.nan)
+    # One value per (tag, anchor): the first row of a repeated pair (a repeated id byte) wins.
+    _, first = np.unique(k * ids.size + m, return_index=True)
+    ranges[k[first], m[first]] = a.range_m[first]
+    dropped = len(a) - int(first.size)
+    peers = tuple(zip(inter.node_a.tolist(), inter.node_b.tolist(), inter.range_m.tolist(), strict=True))
+    return FrameRanges(tags.astype(np.int64), ranges, None if local_ms < 0 else local_ms, dropped, peers)
 
 
 def anchors_from_setting(frame: SettingFrame0) -> tuple[IntArray, FloatArray]:
-    """Anchor numbers and positions a SETTING_FRAME0 reports (invalid coordinates left out).
+    """Anchor ids and positions a SETTING_FRAME0 reports (invalid coordinates left out).
 
     Returns
     -------
     ids : (A,) int64
-        LinkTrack anchor numbers ``10 * anchor_group_index + i``.
+        ``10 * anchor_group_index + i + 1`` for the frame's i-th anchor: LinkTrack anchor A_j is
+        ``anchor_id`` j + 1, as in ANCHOR_FRAME0 rows.
     positions : (A, 3) float64, m
     """
     ids: list[int] = []
@@ -145,6 +146,6 @@ def anchors_from_setting(frame: SettingFrame0) -> tuple[IntArray, FloatArray]:
     for i, xyz in enumerate(frame.anchors_m):
         if any(abs(c - _INVALID_SETTING_M) < 0.5 for c in xyz):
             continue
-        ids.append(_ANCHORS_PER_GROUP * frame.anchor_group_index + i)
+        ids.append(_ANCHORS_PER_GROUP * frame.anchor_group_index + i + 1)
         rows.append(tuple(xyz))
     return np.array(ids, dtype=np.int64), np.array(rows, dtype=np.float64).reshape(-1, 3)
