@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from uwbswarm.cli.main import main
-from uwbswarm.device import Emulator, StopReason, record
+from uwbswarm.cli.record import format_live, format_result
+from uwbswarm.device import Emulator, RecordResult, RecordSummary, StopReason, record
 from uwbswarm.protocol import decode_stream, encode_frame
 
 CLI = [sys.executable, "-c", "import sys; from uwbswarm.cli.main import main; sys.exit(main())"]
@@ -51,6 +52,7 @@ def test_record_json_summary(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert summary["stop_reason"] == "duration" and summary["bytes_written"] == out.stat().st_size
     assert summary["summary"]["frames_by_type"]["ANCHOR_FRAME0"] > 5
     assert summary["summary"]["tags_seen"] == [0, 1]
+    assert summary["summary"]["anchors_seen"] == list(range(1, 9))  # A0..A7 are anchors 1..8
     assert emu.sent_bytes().startswith(out.read_bytes())
 
 
@@ -166,3 +168,12 @@ def test_record_ctrl_c_ends_cleanly(tmp_path: Path) -> None:
     data = out.read_bytes()
     assert sent.startswith(data)
     assert summary["summary"]["frames_by_type"]["ANCHOR_FRAME0"] == len(decode_stream(data).frames) >= 10
+
+
+def test_final_summary_lines_keep_the_columns_apart() -> None:
+    summary = RecordSummary(
+        "p", 7.5, 1000, {"ANCHOR_FRAME0": 375, "NODE_FRAME3": 4}, {"ANCHOR_FRAME0": 50.0}, (0,), (1, 2), 0, 0
+    )
+    text = format_result(RecordResult(Path("c.bin"), "p", 921600, 1000, StopReason.DURATION, summary, 0))
+    assert "  ANCHOR_FRAME0  375 (50.0/s)" in text and "  NODE_FRAME3    4 (0.0/s)" in text
+    assert "anchors seen   1,2" in text and "anchors 1,2" in format_live(summary)

@@ -56,11 +56,13 @@ def test_end_to_end_every_frame_arrives_intact(tmp_path: Path, kind: str, cls: t
     assert all(isinstance(f, cls) for f in decoded.frames)
     # the live decoder in the recorder saw the same
     assert res.record.summary.frames_by_type == {cls.FRAME_TYPE.name: 30}
+    # ANCHOR_FRAME0 names A0..A7 by slot (anchor_id 1..8), NODE frames by module id (0..7).
     if kind == "anchor":
         assert res.record.summary.tags_seen == (0, 1, 2, 3)
+        assert res.record.summary.anchors_seen == tuple(range(1, 9))
     else:
         assert res.record.summary.tags_seen == (0,)
-    assert res.record.summary.anchors_seen == tuple(range(8))
+        assert res.record.summary.anchors_seen == tuple(range(8))
     assert res.truth_m.shape == (30, 4, 3) and res.times_s[1] == pytest.approx(0.02)
 
 

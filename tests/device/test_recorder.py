@@ -7,8 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from uwbswarm.device import Emulator, RecordSummary, StopReason, record
-from uwbswarm.device.nodes import nodes_seen
+from uwbswarm.device import Emulator, Recorder, RecordSummary, StopReason, record
 from uwbswarm.errors import ConfigError, DeviceError
 from uwbswarm.protocol import AnchorFrame0, NodeFrame3, Role, TagFrame0, decode_stream
 
@@ -31,7 +30,7 @@ def test_record_for_a_duration_with_live_updates(tmp_path: Path) -> None:
     assert _is_prefix_of_sent(data, emu)
     assert updates and updates[-1].bytes_in <= res.bytes_written
     assert res.summary.frames == len(decode_stream(data).frames)
-    assert res.summary.tags_seen == (0, 1, 2) and res.summary.anchors_seen == tuple(range(8))
+    assert res.summary.tags_seen == (0, 1, 2) and res.summary.anchors_seen == tuple(range(1, 9))
     assert res.summary.bytes_skipped == 0 and res.summary.failed_checks == 0
     assert res.truncated_tail_bytes == len(data) % FRAME_LEN
     assert res.to_dict()["summary"]["frames_by_type"] == {"ANCHOR_FRAME0": res.summary.frames}
@@ -88,16 +87,30 @@ def test_bad_duration(tmp_path: Path, duration: float) -> None:
         record("loop://", tmp_path / "x.bin", duration_s=duration)
 
 
-def test_nodes_seen_by_frame_type() -> None:
+def _poll_bytes(tmp_path: Path, data: bytes) -> RecordSummary:
+    """The recorder's summary after reading ``data`` (pyserial's loop:// port echoes what is written)."""
+    rec = Recorder("loop://", tmp_path / "cap.bin").open()
+    try:
+        rec._serial.write(data)  # the loop port gives back what is written: the device's side of the line
+        while rec.bytes_in < len(data):
+            rec.poll()
+        return rec.summary(whole_run=True)
+    finally:
+        rec.close()
+
+
+def test_tags_and_anchors_are_the_range_rows_ids(tmp_path: Path) -> None:
     nan = float("nan")
     anchor = AnchorFrame0.from_ranges([[1.0, 2.0] + [nan] * 6, [nan] * 7 + [3.0]], tag_ids=[4, 9])
-    assert nodes_seen(anchor) == ({4, 9}, {0, 1, 7})
+    summary = _poll_bytes(tmp_path, anchor.encode())
+    assert summary.tags_seen == (4, 9)  # a device's stream: the vendor view, tag = id byte
+    assert summary.anchors_seen == (1, 2, 8)  # A0, A1, A7 are anchor_id 1, 2, 8
     node3 = NodeFrame3.from_ranges(node_id=5, anchor_ids=[2, 3], distances_m=[1.0, nan])
-    assert nodes_seen(node3) == ({5}, {2})
     tag = TagFrame0.decode(_tag_frame_bytes())
-    assert nodes_seen(tag) == ({tag.id}, {j for j, d in enumerate(tag.dis_m) if d > 0})
     console = NodeFrame3.from_ranges(node_id=1, anchor_ids=[0], distances_m=[2.0], role=Role.CONSOLE)
-    assert nodes_seen(console) == (set(), {0})
+    summary = _poll_bytes(tmp_path, node3.encode() + tag.encode() + console.encode())
+    # NODE frames keep the module ids (tag = the outputting node, whatever its role); TAG_FRAME0 slot 0 is 1.
+    assert summary.tags_seen == (1, 5, 7) and summary.anchors_seen == (0, 1, 2)
 
 
 def _tag_frame_bytes() -> bytes:

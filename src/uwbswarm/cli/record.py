@@ -49,8 +49,9 @@ def format_result(result: RecordResult) -> str:
         f"bytes          {result.bytes_written}",
         f"frames         {s.frames}",
     ]
+    width = max((len(name) for name in s.frames_by_type), default=0)
     for name, n in sorted(s.frames_by_type.items()):
-        lines.append(f"  {name:<13}{n} ({s.rates_hz.get(name, 0.0):.1f}/s)")
+        lines.append(f"  {name:<{width}}  {n} ({s.rates_hz.get(name, 0.0):.1f}/s)")
     lines += [
         f"tags seen      {_ids(s.tags_seen)}",
         f"anchors seen   {_ids(s.anchors_seen)}",

@@ -7,7 +7,10 @@ hands before the next read: a recorder killed at any moment (even by ``SIGKILL``
 complete frame it received and at most one partial frame at the end.
 
 A :class:`~uwbswarm.protocol.StreamDecoder` runs over the same bytes to keep the live summary: frames per
-type and their rates, tags and anchors seen, bytes skipped and failed checks.
+type and their rates, tags and anchors seen, bytes skipped and failed checks. Tags and anchors are the ids of
+the range rows :func:`~uwbswarm.protocol.ranges.ranges_from_frames` makes of the frames in the vendor view
+(a device's stream: :mod:`uwbswarm.protocol.view`), so they are the ids ``uwbswarm decode`` writes for the
+capture: anchors A0..A7 of an ANCHOR_FRAME0 are 1..8, a tag is its block's id byte.
 
 :class:`Recorder` is the step-by-step form (open, :meth:`Recorder.poll` repeatedly, close), for callers that
 run their own loop; :func:`record` is the whole loop with a duration, a stop event, Ctrl-C and a periodic
@@ -27,10 +30,11 @@ from typing import Any
 
 import serial
 
-from uwbswarm.device.nodes import nodes_seen
 from uwbswarm.device.serial_port import DEFAULT_BAUD, open_serial
 from uwbswarm.errors import ConfigError, DeviceError
 from uwbswarm.protocol import Frame, StreamDecoder
+from uwbswarm.protocol.ranges import ranges_from_frames
+from uwbswarm.protocol.view import View
 
 __all__ = ["RecordResult", "RecordSummary", "Recorder", "StopReason", "record"]
 
@@ -66,7 +70,8 @@ class RecordSummary:
         Frames per type over the last update interval; in a final summary, over the span from the first
         to the last frame of that type.
     tags_seen, anchors_seen : tuple of int
-        Node ids seen as tags and as anchors, sorted.
+        Sorted ``tag_id`` (and inter-node ``node_a``/``node_b``) and ``anchor_id`` values of the range rows
+        (module notes).
     bytes_skipped : int
         Bytes the decoder could not place in any frame.
     failed_checks : int
@@ -248,10 +253,12 @@ class Recorder:
         now = time.monotonic()
         tally = self._tally
         frames = self.decoder.feed(chunk)
+        rows = ranges_from_frames(frames, View.VENDOR)
+        tally.tags.update(rows.anchor.tag_id.tolist())
+        tally.tags.update(rows.inter.node_a.tolist())
+        tally.tags.update(rows.inter.node_b.tolist())
+        tally.anchors.update(rows.anchor.anchor_id.tolist())
         for frame in frames:
-            tags, anchors = nodes_seen(frame)
-            tally.tags.update(tags)
-            tally.anchors.update(anchors)
             name = frame.FRAME_TYPE.name
             tally.first_seen.setdefault(name, now)
             tally.last_seen[name] = now
