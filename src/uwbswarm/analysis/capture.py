@@ -1,9 +1,9 @@
 """Check a recorded capture against what the emulator sent: frames intact, range table, range errors.
 
 This is the device stage of the demo: the emulator writes ANCHOR_FRAME0 frames onto a pseudo-terminal, the
-recorder stores what arrives, and here the capture is decoded in bulk (the positional view: block k = tag k)
-into a tidy :class:`~uwbswarm.io.tables.RangeTable` whose ranges are compared with the true distances of the
-emulated scene.
+recorder stores what arrives, and here the capture is decoded in bulk into range-contract rows (a raw
+capture, so the vendor view: tag = the block's id byte, which the emulator sets to k for tag k; anchor A_j is
+anchor_id j + 1) whose ranges are compared with the true distances of the emulated scene.
 """
 
 from __future__ import annotations
@@ -17,7 +17,9 @@ import pandas as pd
 
 from uwbswarm.device import RoundtripResult, roundtrip
 from uwbswarm.io.tables import RangeTable
-from uwbswarm.protocol.bulk import decode_anchor_frames
+from uwbswarm.protocol.bulk import ranging_frames
+from uwbswarm.protocol.ranges import ranges_from_frames
+from uwbswarm.protocol.view import default_view
 from uwbswarm.ranging.stats import ErrorStats, error_stats
 
 __all__ = ["CaptureCheck", "check_capture", "run_device_roundtrip"]
@@ -36,10 +38,11 @@ class CaptureCheck:
     intact : bool
         The capture equals the bytes sent.
     ranges : RangeTable
-        Columns ``t`` (s, from the frame's local time), ``tag_id``, ``anchor_id`` (0-based, as on the wire),
-        ``range_m``, plus ``error_m`` (range minus true distance, m).
+        Columns ``t`` (s, from the frame's local time), ``tag_id`` (0..K-1, the id bytes), ``anchor_id``
+        (1..8), ``range_m``, plus ``error_m`` (range minus true distance, m).
     per_tag : DataFrame
-        One row per tag: ``tag_id``, ``ranges``, ``mean_m``, ``median_m``, ``std_m``, ``p95_m`` (|error|).
+        One row per tag: ``tag_id`` (0..K-1), ``ranges``, ``mean_m``, ``median_m``, ``std_m``, ``p95_m``
+        (|error|).
     overall : ErrorStats
         Range-error statistics over every range.
     rate_hz : float
@@ -62,25 +65,30 @@ class CaptureCheck:
 
 def check_capture(result: RoundtripResult) -> CaptureCheck:
     """Decode ``result.capture`` in bulk and compare its ranges with the true distances of the scene."""
-    frames = decode_anchor_frames(Path(result.capture).read_bytes())
+    frames = ranging_frames(Path(result.capture).read_bytes())
+    # A raw capture: the vendor view, tag = the block's id byte (the emulator gives tag k id k), A_j = j + 1.
+    rows = ranges_from_frames(frames, default_view(result.capture)).anchor
     n_tags = result.truth_m.shape[1]
     n = min(len(frames), result.truth_m.shape[0])
-    dis = frames.dis_m[:n, :n_tags, :]  # (n, K, 8) m, NaN where the wire holds 0
+    keep = (rows.frame_index < n) & (rows.tag_id < n_tags)
+    f, k, m = rows.frame_index[keep], rows.tag_id[keep], rows.anchor_id[keep] - 1
     anchors = np.asarray(result.anchors_m, dtype=np.float64)
-    true = np.linalg.norm(result.truth_m[:n, :, None, :] - anchors[None, None, :, :], axis=-1)
-    t = frames.local_time_ms[:n].astype(np.float64) / 1000.0
-    tags = np.arange(n_tags, dtype=np.int64)
-    table = RangeTable.from_array(t, tags, np.arange(anchors.shape[0]), dis, time_name="t")
-    err_table = RangeTable.from_array(t, tags, np.arange(anchors.shape[0]), dis - true, time_name="t")
-    frame = table.frame.copy()
-    frame["error_m"] = err_table.frame["range_m"].to_numpy()
-    rows = []
-    for k in range(n_tags):
-        e = (dis - true)[:, k, :]
-        s = error_stats(e)
-        rows.append(
+    error = rows.range_m[keep] - np.linalg.norm(result.truth_m[f, k] - anchors[m], axis=-1)
+    frame = pd.DataFrame(
+        {
+            "t": rows.t[keep],
+            "tag_id": rows.tag_id[keep],
+            "anchor_id": rows.anchor_id[keep],
+            "range_m": rows.range_m[keep],
+            "error_m": error,
+        }
+    )
+    per_tag = []
+    for tag in range(n_tags):
+        s = error_stats(error[k == tag])
+        per_tag.append(
             {
-                "tag_id": k,
+                "tag_id": tag,
                 "ranges": s.count,
                 "mean_m": s.mean_m,
                 "median_m": s.median_m,
@@ -95,8 +103,8 @@ def check_capture(result: RoundtripResult) -> CaptureCheck:
         bytes_received=result.bytes_received,
         intact=result.intact,
         ranges=RangeTable(frame=frame),
-        per_tag=pd.DataFrame(rows),
-        overall=error_stats(dis - true),
+        per_tag=pd.DataFrame(per_tag),
+        overall=error_stats(error),
         rate_hz=result.achieved_rate_hz,
         elapsed_s=result.elapsed_s,
     )
