@@ -13,7 +13,7 @@ from uwbswarm.solvers import solve
 from uwbswarm.solvers.mirror import anchor_plane
 from uwbswarm.solvers.window import latest_in_window
 from uwbswarm.tracking import rts_smooth, run_ekf
-from uwbswarm.tracking.stream import RangeStream, StreamOptions, track_stream
+from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker, track_stream
 
 ANCHORS = np.array(
     [[0, 0, 0.2], [12, 0, 2.5], [12, 10, 0.3], [0, 10, 2.8], [6, -1, 1.0], [6, 11, 3.0]], dtype=float
@@ -196,3 +196,27 @@ def test_bad_input_is_an_error() -> None:
         StreamOptions(side="left")
     with pytest.raises(GeometryError, match="x0"):
         track_stream(ANCHORS, _async(np.random.default_rng(0), 2.0), [0.5], 1, x0=np.zeros((2, 3)))
+
+
+def test_fed_frame_by_frame_equals_one_call() -> None:
+    # The live path feeds the tracker chunk by chunk; the offline path in one call. Same estimates.
+    rng = np.random.default_rng(21)
+    s = _async(rng, duration=12.0, k=2)
+    r = s.range_m.copy()
+    r[rng.random(len(r)) < 0.03] += 20.0  # gross ranges: gated in both
+    s = RangeStream(s.t, s.tag, s.anchor, r)
+    out = np.arange(0.2, 12.0, 0.2)
+    opts = StreamOptions(max_age=0.15)
+    whole = track_stream(ANCHORS, s, out, 2, opts).filtered
+    tracker = StreamTracker(ANCHORS, opts, n_tags=2)
+    rows = []
+    for lo, hi in zip(np.concatenate([[-1.0], out[:-1]]), out, strict=True):
+        sel = np.flatnonzero((s.t > lo) & (s.t <= hi))
+        chunk = RangeStream(s.t[sel], s.tag[sel], s.anchor[sel], s.range_m[sel])
+        est, _nis, _acc = tracker.process(chunk, [hi])
+        rows.append(est)
+    pos = np.concatenate([e.positions for e in rows])
+    cov = np.concatenate([e.covariance for e in rows])
+    np.testing.assert_allclose(pos, whole.positions, atol=1e-9, equal_nan=True)
+    np.testing.assert_allclose(cov, whole.covariance, atol=1e-9, equal_nan=True)
+    np.testing.assert_array_equal(np.concatenate([e.status for e in rows]), whole.status)

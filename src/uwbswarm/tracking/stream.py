@@ -36,7 +36,9 @@ efficiency on Gaussian noise); ``max_gap`` 2 s (the CV prediction's position std
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -56,11 +58,13 @@ __all__ = [
     "RangeStream",
     "StreamOptions",
     "StreamTrack",
+    "StreamTracker",
     "track_stream",
 ]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
 
 #: Velocity standard deviation of a new track, m/s (the tag may already be moving).
 START_VELOCITY_SIGMA = 2.0
@@ -308,6 +312,344 @@ class _Fixer:
         return None
 
 
+class StreamTracker:
+    """The per-range tracker, fed chunk by chunk (a live stream) or in one call (a whole run).
+
+    The state of every tag (its filter, its track's start and restart bookkeeping, the ranges of the last
+    ``max_age`` seconds for windowed fixes) persists between calls to :meth:`process`, so feeding a run frame
+    by frame gives the same estimates as feeding it at once, provided each chunk's ranges are not older
+    than the previous chunk's outputs. :func:`track_stream` is the one-call form.
+
+    Parameters
+    ----------
+    anchors : (M, 3) float, m
+    options : StreamOptions, optional
+    n_tags : int
+        Tags known at the start (more are added by :meth:`ensure_tags`).
+    height_per_range : bool
+        2-D tracking with a known height given with each range (``RangeStream.height``).
+    record : bool
+        Keep every filtered state for :meth:`smooth` (one call of :meth:`process` only).
+    """
+
+    def __init__(
+        self,
+        anchors: npt.ArrayLike,
+        options: StreamOptions | None = None,
+        *,
+        n_tags: int = 0,
+        height_per_range: bool = False,
+        record: bool = False,
+    ) -> None:
+        self.anchors = np.asarray(anchors, dtype=np.float64)
+        if self.anchors.ndim != 2 or self.anchors.shape[1] != 3 or len(self.anchors) == 0:
+            raise GeometryError(f"anchors have shape {self.anchors.shape}; expected (M, 3)")
+        self.opts = StreamOptions() if options is None else options
+        self.two_d = self.opts.height is not None or height_per_range
+        self.record = record
+        self.k = 0
+        self.x: FloatArray = np.zeros((0, 6))
+        self.p: FloatArray = np.zeros((0, 6, 6))
+        self.t_state: FloatArray = np.zeros(0)
+        self.t_acc: FloatArray = np.zeros(0)
+        self.live: BoolArray = np.zeros(0, dtype=np.bool_)
+        self.n_rej: IntArray = np.zeros(0, dtype=np.int64)
+        self.n_bad: IntArray = np.zeros(0, dtype=np.int64)
+        self.amb: BoolArray = np.zeros(0, dtype=np.bool_)
+        self.starts: IntArray = np.zeros(0, dtype=np.int64)
+        self.cnt_used: IntArray = np.zeros(0, dtype=np.int64)
+        self.cnt_gated: IntArray = np.zeros(0, dtype=np.int64)
+        self.prior_x: FloatArray = np.full((0, 3), np.nan)  # known start positions (x0) not used yet
+        self.prior_var: FloatArray = np.zeros(0)
+        self.prior_t: FloatArray = np.zeros(0)
+        self.gate = float(chdtri(1, 1.0 - self.opts.gate_prob))
+        self.chk_gate = float(chdtri(2 if self.two_d else 3, CHECK_FALSE_ALARM))
+        self.max_rej = REJECTED_PER_ANCHOR * len(self.anchors)
+        self._history = RangeStream(np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+        self._calls = 0
+        self._nodes: tuple[int, IntArray, FloatArray, FloatArray, IntArray] | None = None
+        self._rec_p: FloatArray = np.zeros((0, 6, 6))
+        self._out: tuple[FloatArray, FloatArray, IntArray, IntArray, FloatArray, int] | None = None
+        self.ensure_tags(n_tags)
+
+    def ensure_tags(self, n: int) -> None:
+        """Make room for tags 0 .. n-1 (new tags have no track)."""
+        grow = n - self.k
+        if grow <= 0:
+            return
+
+        def pad(v: npt.NDArray[Any], fill: float, shape: tuple[int, ...] = ()) -> npt.NDArray[Any]:
+            return np.concatenate([v, np.full((grow, *shape), fill, dtype=v.dtype)])
+
+        self.x, self.p = pad(self.x, 0.0, (6,)), pad(self.p, 0.0, (6, 6))
+        self.t_state, self.t_acc = pad(self.t_state, 0.0), pad(self.t_acc, 0.0)
+        self.live, self.amb = pad(self.live, False), pad(self.amb, False)
+        self.n_rej, self.n_bad, self.starts = pad(self.n_rej, 0), pad(self.n_bad, 0), pad(self.starts, 0)
+        self.cnt_used, self.cnt_gated = pad(self.cnt_used, 0), pad(self.cnt_gated, 0)
+        self.prior_x, self.prior_var = pad(self.prior_x, np.nan, (3,)), pad(self.prior_var, 1.0)
+        self.prior_t = pad(self.prior_t, -np.inf)
+        self.k = n
+
+    def set_prior(self, tag: int, position: npt.ArrayLike, sigma: float = 1.0, t0: float = -np.inf) -> None:
+        """A known start of ``tag``: it starts at its first range at or after ``t0`` (s) from ``position`` (m)
+        with standard deviation ``sigma`` (m), instead of from a windowed fix."""
+        self.ensure_tags(tag + 1)
+        self.prior_x[tag] = np.asarray(position, dtype=np.float64)
+        self.prior_var[tag] = float(sigma) ** 2
+        self.prior_t[tag] = t0
+
+    def process(
+        self, stream: RangeStream, out_times: npt.ArrayLike
+    ) -> tuple[Estimates, FloatArray, BoolArray]:
+        """Feed a chunk of ranges and report every tag at ``out_times``.
+
+        Returns
+        -------
+        estimates : Estimates
+            Key ``t``, tags ``0 .. K-1`` (K after the chunk), the filter at each output time.
+        nis : (R,) float64
+            NIS of each range of the chunk (NaN where the tag had no track), in the chunk's order.
+        accepted : (R,) bool
+        """
+        if self.record and self._calls:
+            raise ConfigError("a recording tracker (for smoothing) takes one call of process")
+        self._calls += 1
+        a, opts = self.anchors, self.opts
+        n_in = (
+            int(
+                max(
+                    stream.tag.max(initial=-1),
+                    -1 if stream.inter_a is None else stream.inter_a.max(initial=-1),
+                    -1 if stream.inter_b is None else stream.inter_b.max(initial=-1),
+                )
+            )
+            + 1
+        )
+        self.ensure_tags(n_in)
+        k = self.k
+        _check(a, stream, k)
+        srt = np.argsort(stream.t, kind="stable")
+        stream = _sorted(stream, srt)
+        out_t = np.sort(np.asarray(out_times, dtype=np.float64))
+        n_out, r = len(out_t), len(stream.t)
+        sig = np.full(r, opts.sigma) if stream.sigma is None else np.asarray(stream.sigma, dtype=np.float64)
+        if not self.two_d:
+            hgt = np.zeros(r)
+        elif stream.height is not None:
+            hgt = np.asarray(stream.height, dtype=np.float64)
+        else:
+            hgt = np.full(r, opts.height)
+        n_inter = 0 if stream.inter_t is None else len(stream.inter_t)
+        # One event list: anchor ranges, inter-tag ranges, then one output per (time, tag).
+        none = np.zeros(0)
+        ev_t = np.concatenate([stream.t, none if n_inter == 0 else stream.inter_t, np.repeat(out_t, k)])
+        kinds = [
+            np.full(r, kern.EV_ANCHOR),
+            np.full(n_inter, kern.EV_INTER),
+            np.full(n_out * k, kern.EV_OUTPUT),
+        ]
+        ev_kind = np.concatenate(kinds).astype(np.int64)
+        ev_tag = np.concatenate(
+            [stream.tag, none if n_inter == 0 else stream.inter_a, np.tile(np.arange(k), n_out)]
+        )
+        ev_other = np.concatenate(
+            [stream.anchor, none if n_inter == 0 else stream.inter_b, np.arange(n_out * k)]
+        )
+        ev_z = np.concatenate(
+            [stream.range_m, none if n_inter == 0 else stream.inter_range_m, np.zeros(n_out * k)]
+        )
+        ev_sig = np.concatenate([sig, np.full(n_inter, opts.sigma), np.zeros(n_out * k)])
+        ev_h = np.concatenate([hgt, np.full(n_inter, np.nan), np.full(n_out * k, np.nan)])
+        order = np.lexsort((ev_kind == kern.EV_OUTPUT, ev_t))  # by time; at equal times ranges first
+        ev_t, ev_z, ev_sig, ev_h = (
+            np.ascontiguousarray(v[order], dtype=np.float64) for v in (ev_t, ev_z, ev_sig, ev_h)
+        )
+        ev_kind, ev_tag, ev_other = (
+            np.ascontiguousarray(v[order], dtype=np.int64) for v in (ev_kind, ev_tag, ev_other)
+        )
+        e_total = len(order)
+
+        pend = np.full(k, -1, dtype=np.int64)
+        pend_x = np.zeros((k, 6))
+        pend_p = np.zeros((k, 6, 6))
+        pend_prior = np.zeros(k, dtype=np.bool_)
+        # One node per event, two per inter-tag range, one more per prior start that keeps its event.
+        n_rec = (e_total + n_inter + k) if self.record else 1
+        n_nodes = np.zeros(1, dtype=np.int64)
+        last_node = np.full(k, -1, dtype=np.int64)
+        rec_tag = np.zeros(n_rec, dtype=np.int64)
+        rec_prev = np.full(n_rec, -1, dtype=np.int64)
+        rec_t = np.zeros(n_rec)
+        rec_x = np.zeros((n_rec, 6))
+        rec_p = np.zeros((n_rec, 6, 6))
+        ev_nis = np.full(e_total, np.nan)
+        ev_acc = np.zeros(e_total, dtype=np.bool_)
+        out_node = np.full(n_out * k, -1, dtype=np.int64)
+        out_x = np.full((n_out * k, 6), np.nan)
+        out_p = np.full((n_out * k, 6, 6), np.nan)
+        out_used = np.zeros(n_out * k, dtype=np.int64)
+        out_status = np.full(n_out * k, int(Status.TOO_FEW_RANGES), dtype=np.int64)
+
+        def pend_at(
+            tag: int, t0: float, pos: FloatArray, cov: FloatArray, ambiguous: bool, prior: bool
+        ) -> None:
+            first = int(np.searchsorted(ev_t, t0, side="left"))
+            mine = np.flatnonzero(ev_tag[first:] == tag)
+            pend[tag] = first + int(mine[0]) if len(mine) else e_total
+            pend_x[tag] = np.concatenate([pos, np.zeros(3)])
+            pend_p[tag] = np.zeros((6, 6))
+            pend_p[tag][:3, :3] = 0.5 * (cov + cov.T)
+            pend_p[tag][3:, 3:] = START_VELOCITY_SIGMA**2 * np.eye(3)
+            self.amb[tag] = ambiguous
+            pend_prior[tag] = prior
+            if pend[tag] < e_total:
+                self.starts[tag] += 1
+
+        for tag in np.flatnonzero(np.isfinite(self.prior_x).all(axis=1) & ~self.live).tolist():
+            pend_at(tag, self.prior_t[tag], self.prior_x[tag], self.prior_var[tag] * np.eye(3), False, True)
+
+        window = _concat(self._history, stream)
+        fixer = _Fixer(a, window, opts, k)
+        chk_x, chk_p, chk_ok = fixer.checks(out_t, k)
+        i = 0
+        while i < e_total:
+            i = kern.run_events(
+                i,
+                ev_t,
+                ev_kind,
+                ev_tag,
+                ev_other,
+                ev_z,
+                ev_sig,
+                ev_h,
+                a,
+                self.x,
+                self.p,
+                self.t_state,
+                self.t_acc,
+                self.live,
+                self.n_rej,
+                self.amb,
+                pend,
+                pend_x,
+                pend_p,
+                pend_prior,
+                self.cnt_used,
+                self.cnt_gated,
+                opts.q,
+                self.gate,
+                opts.huber_c,
+                opts.max_gap,
+                self.max_rej,
+                self.two_d,
+                self.record,
+                n_nodes,
+                last_node,
+                rec_tag,
+                rec_prev,
+                rec_t,
+                rec_x,
+                rec_p,
+                ev_nis,
+                ev_acc,
+                out_node,
+                out_x,
+                out_p,
+                out_used,
+                out_status,
+                chk_x,
+                chk_p,
+                chk_ok,
+                self.chk_gate,
+                CHECK_RUN,
+                self.n_bad,
+                self.starts,
+            )
+            if i >= e_total:
+                break
+            tag = int(ev_tag[i])
+            found = fixer.first_fix(tag, float(ev_t[i]))
+            if found is None:
+                pend[tag] = e_total  # no usable fix in this chunk
+            else:
+                pend_at(tag, *found, False)
+                pend[tag] = max(int(pend[tag]), i)
+        # Prior starts that were used are spent; a later loss of the track restarts from a windowed fix.
+        self.prior_x[self.live] = np.nan
+        if len(stream.t):
+            keep = window.t > float(window.t[-1]) - 2.0 * opts.max_age
+            self._history = _take(window, np.flatnonzero(keep))
+        if self.record:
+            self._nodes = (int(n_nodes[0]), rec_prev, rec_t, rec_x, out_node)
+            self._rec_p = rec_p
+        self._out = (out_x, out_p, out_used, out_status, out_t, n_out)
+        inv = np.empty(e_total, dtype=np.int64)
+        inv[order] = np.arange(e_total)
+        nis, acc = np.empty(r), np.empty(r, dtype=np.bool_)
+        nis[srt] = ev_nis[inv[:r]]  # back to the caller's order
+        acc[srt] = ev_acc[inv[:r]]
+        return self._estimates(out_x, out_p, "ekf"), nis, acc
+
+    def _estimates(self, xo: FloatArray, po: FloatArray, method: str) -> Estimates:
+        if self._out is None:
+            raise ConfigError("no outputs yet: call process first")
+        _ox, _op, used, status, out_t, n_out = self._out
+        k = self.k
+        return Estimates(
+            "t",
+            out_t,
+            np.arange(k, dtype=np.int64),
+            xo[:, :3].reshape(n_out, k, 3).copy(),
+            po[:, :3, :3].reshape(n_out, k, 3, 3).copy(),
+            used.reshape(n_out, k).copy(),
+            status.reshape(n_out, k).copy(),
+            xo[:, 3:].reshape(n_out, k, 3).copy(),
+            None,
+            method,
+        )
+
+    def smooth(self) -> Estimates:
+        """The RTS smoother at the output times of the one :meth:`process` call (``record=True``)."""
+        if self._nodes is None:
+            raise ConfigError("smooth() needs a tracker made with record=True and one call of process")
+        n_nodes, rec_prev, rec_t, rec_x, out_node = self._nodes
+        xs_n, ps_n = kern.rts_nodes(n_nodes, rec_prev, rec_t, rec_x, self._rec_p, self.opts.q, self.two_d)
+        assert self._out is not None  # set by the process call that recorded the nodes
+        out_x, out_p = self._out[0].copy(), self._out[1].copy()
+        have = out_node >= 0
+        out_x[have] = xs_n[out_node[have]]
+        out_p[have] = ps_n[out_node[have]]
+        return self._estimates(out_x, out_p, "smoother")
+
+
+def _take(s: RangeStream, rows: IntArray) -> RangeStream:
+    def take(v: npt.NDArray[np.generic] | None) -> npt.NDArray[np.generic] | None:
+        return None if v is None else np.asarray(v)[rows]
+
+    return RangeStream(s.t[rows], s.tag[rows], s.anchor[rows], s.range_m[rows], take(s.sigma), take(s.height))  # type: ignore[arg-type]
+
+
+def _concat(a: RangeStream, b: RangeStream) -> RangeStream:
+    """Anchor ranges of two streams, one after the other (the windows' history; inter ranges left out)."""
+
+    def cat(u: FloatArray | None, v: FloatArray | None, n: int, m: int) -> FloatArray | None:
+        if u is None and v is None:
+            return None
+        return np.concatenate(
+            [np.full(n, np.nan) if u is None else u, np.full(m, np.nan) if v is None else v]
+        )
+
+    n, m = len(a.t), len(b.t)
+    return RangeStream(
+        np.concatenate([a.t, b.t]),
+        np.concatenate([a.tag, b.tag]).astype(np.int64),
+        np.concatenate([a.anchor, b.anchor]).astype(np.int64),
+        np.concatenate([a.range_m, b.range_m]),
+        cat(a.sigma, b.sigma, n, m),
+        cat(a.height, b.height, n, m),  # type: ignore[arg-type]
+    )
+
+
 def track_stream(
     anchors: npt.ArrayLike,
     stream: RangeStream,
@@ -321,7 +663,7 @@ def track_stream(
     x0_time: npt.ArrayLike | None = None,
     x0_sigma: npt.ArrayLike | float = 1.0,
 ) -> StreamTrack:
-    """Track K tags from time-stamped ranges and report them at ``out_times``.
+    """Track K tags from time-stamped ranges and report them at ``out_times`` (one tracker call).
 
     Parameters
     ----------
@@ -344,205 +686,26 @@ def track_stream(
     StreamTrack
     """
     opts = StreamOptions() if options is None else options
-    a = np.asarray(anchors, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 3:
-        raise GeometryError(f"anchors have shape {a.shape}; expected (M, 3)")
-    _check(a, stream, n_tags)
-    srt = np.argsort(stream.t, kind="stable")
-    stream = _sorted(stream, srt)
-    two_d = opts.height is not None or stream.height is not None
-    ids = np.arange(n_tags, dtype=np.int64) if tag_ids is None else np.asarray(tag_ids, dtype=np.int64)
-    out_t = np.sort(np.asarray(out_times, dtype=np.float64))
-    n_out = len(out_t)
-    r = len(stream.t)
-    sig = np.full(r, opts.sigma) if stream.sigma is None else np.asarray(stream.sigma, dtype=np.float64)
-    hgt = (
-        np.zeros(r)
-        if not two_d
-        else (
-            np.full(r, opts.height) if stream.height is None else np.asarray(stream.height, dtype=np.float64)
-        )
+    tracker = StreamTracker(
+        anchors, opts, n_tags=n_tags, height_per_range=stream.height is not None, record=opts.smooth
     )
-    n_inter = 0 if stream.inter_t is None else len(stream.inter_t)
-    # One event list: anchor ranges, inter-tag ranges, then one output per (time, tag).
-    ev_t = np.concatenate([stream.t, [] if n_inter == 0 else stream.inter_t, np.repeat(out_t, n_tags)])
-    ev_kind = np.concatenate(
-        [np.full(r, kern.EV_ANCHOR), np.full(n_inter, kern.EV_INTER), np.full(n_out * n_tags, kern.EV_OUTPUT)]
-    ).astype(np.int64)
-    ev_tag = np.concatenate(
-        [stream.tag, [] if n_inter == 0 else stream.inter_a, np.tile(np.arange(n_tags), n_out)]
-    ).astype(np.int64)
-    ev_other = np.concatenate(
-        [stream.anchor, [] if n_inter == 0 else stream.inter_b, np.arange(n_out * n_tags)]
-    ).astype(np.int64)
-    ev_z = np.concatenate(
-        [stream.range_m, [] if n_inter == 0 else stream.inter_range_m, np.zeros(n_out * n_tags)]
-    )
-    inter_sig = np.full(n_inter, opts.sigma)
-    ev_sig = np.concatenate([sig, inter_sig, np.zeros(n_out * n_tags)])
-    ev_h = np.concatenate([hgt, np.full(n_inter, np.nan), np.full(n_out * n_tags, np.nan)])
-    order = np.lexsort((ev_kind == kern.EV_OUTPUT, ev_t))  # by time; at equal times ranges first
-    ev_t, ev_kind, ev_tag, ev_other, ev_z, ev_sig, ev_h = (
-        np.ascontiguousarray(v[order]) for v in (ev_t, ev_kind, ev_tag, ev_other, ev_z, ev_sig, ev_h)
-    )
-    e_total = len(order)
-
-    k = n_tags
-    x = np.zeros((k, 6))
-    p = np.zeros((k, 6, 6))
-    t_state = np.zeros(k)
-    t_acc = np.zeros(k)
-    live = np.zeros(k, dtype=np.bool_)
-    n_rej = np.zeros(k, dtype=np.int64)
-    amb = np.zeros(k, dtype=np.bool_)
-    pend = np.full(k, -1, dtype=np.int64)
-    pend_x = np.zeros((k, 6))
-    pend_p = np.zeros((k, 6, 6))
-    pend_prior = np.zeros(k, dtype=np.bool_)
-    cnt_used = np.zeros(k, dtype=np.int64)
-    cnt_gated = np.zeros(k, dtype=np.int64)
-    # One node per event, two per inter-tag range, one more per prior start (x0) that keeps its event.
-    n_rec = (e_total + n_inter + k) if opts.smooth else 1
-    n_nodes = np.zeros(1, dtype=np.int64)
-    last_node = np.full(k, -1, dtype=np.int64)
-    rec_tag = np.zeros(n_rec, dtype=np.int64)
-    rec_prev = np.full(n_rec, -1, dtype=np.int64)
-    rec_t = np.zeros(n_rec)
-    rec_x = np.zeros((n_rec, 6))
-    rec_p = np.zeros((n_rec, 6, 6))
-    ev_nis = np.full(e_total, np.nan)
-    ev_acc = np.zeros(e_total, dtype=np.bool_)
-    out_node = np.full(n_out * k, -1, dtype=np.int64)
-    out_x = np.full((n_out * k, 6), np.nan)
-    out_p = np.full((n_out * k, 6, 6), np.nan)
-    out_used = np.zeros(n_out * k, dtype=np.int64)
-    out_status = np.full(n_out * k, int(Status.TOO_FEW_RANGES), dtype=np.int64)
-    starts = np.zeros(k, dtype=np.int64)
-
-    def set_start(
-        tag: int, t0: float, pos: FloatArray, cov: FloatArray, ambiguous: bool, prior: bool = False
-    ) -> None:
-        first = int(np.searchsorted(ev_t, t0, side="left"))
-        mine = np.flatnonzero(ev_tag[first:] == tag)
-        pend[tag] = first + int(mine[0]) if len(mine) else e_total
-        pend_x[tag] = np.concatenate([pos, np.zeros(3)])
-        pend_p[tag] = np.zeros((6, 6))
-        pend_p[tag][:3, :3] = 0.5 * (cov + cov.T)
-        pend_p[tag][3:, 3:] = START_VELOCITY_SIGMA**2 * np.eye(3)
-        amb[tag] = ambiguous
-        pend_prior[tag] = prior
-        starts[tag] += 1
-
     if x0 is not None:
         xs = np.asarray(x0, dtype=np.float64)
-        if xs.shape != (k, 3):
-            raise GeometryError(f"x0 has shape {xs.shape}; expected ({k}, 3)")
-        s0 = np.broadcast_to(np.asarray(x0_sigma, dtype=np.float64), (k,))
-        t0s = None if x0_time is None else np.broadcast_to(np.asarray(x0_time, dtype=np.float64), (k,))
-        for tag in range(k):
-            if np.isfinite(xs[tag]).all():
-                t0 = float(t0s[tag]) if t0s is not None else -np.inf
-                set_start(tag, t0, xs[tag], float(s0[tag]) ** 2 * np.eye(3), False, prior=True)
-
-    fixer = _Fixer(a, stream, opts, k)
-    chk_x, chk_p, chk_ok = fixer.checks(out_t, k)
-    chk_gate = float(chdtri(2 if two_d else 3, CHECK_FALSE_ALARM))
-    n_bad = np.zeros(k, dtype=np.int64)
-    gate = float(chdtri(1, 1.0 - opts.gate_prob))
-    max_rej = REJECTED_PER_ANCHOR * max(len(a), 1)
-    i = 0
-    while i < e_total:
-        i = kern.run_events(
-            i,
-            ev_t,
-            ev_kind,
-            ev_tag,
-            ev_other,
-            ev_z,
-            ev_sig,
-            ev_h,
-            a,
-            x,
-            p,
-            t_state,
-            t_acc,
-            live,
-            n_rej,
-            amb,
-            pend,
-            pend_x,
-            pend_p,
-            pend_prior,
-            cnt_used,
-            cnt_gated,
-            opts.q,
-            gate,
-            opts.huber_c,
-            opts.max_gap,
-            max_rej,
-            two_d,
-            opts.smooth,
-            n_nodes,
-            last_node,
-            rec_tag,
-            rec_prev,
-            rec_t,
-            rec_x,
-            rec_p,
-            ev_nis,
-            ev_acc,
-            out_node,
-            out_x,
-            out_p,
-            out_used,
-            out_status,
-            chk_x,
-            chk_p,
-            chk_ok,
-            chk_gate,
-            CHECK_RUN,
-            n_bad,
-            starts,
+        if xs.shape != (n_tags, 3):
+            raise GeometryError(f"x0 has shape {xs.shape}; expected ({n_tags}, 3)")
+        s0 = np.broadcast_to(np.asarray(x0_sigma, dtype=np.float64), (n_tags,))
+        t0s = np.broadcast_to(
+            np.asarray(-np.inf if x0_time is None else x0_time, dtype=np.float64), (n_tags,)
         )
-        if i >= e_total:
-            break
-        tag = int(ev_tag[i])
-        found = fixer.first_fix(tag, float(ev_t[i]))
-        if found is None:
-            pend[tag] = e_total  # no usable fix for the rest of the run
-        else:
-            set_start(tag, *found)
-            pend[tag] = max(int(pend[tag]), i)
+        for tag in np.flatnonzero(np.isfinite(xs).all(axis=1)).tolist():
+            tracker.set_prior(tag, xs[tag], float(s0[tag]), float(t0s[tag]))
+    filtered, nis, acc = tracker.process(stream, out_times)
+    smoothed = tracker.smooth() if opts.smooth else None
+    ids = np.arange(n_tags, dtype=np.int64) if tag_ids is None else np.asarray(tag_ids, dtype=np.int64)
 
-    def estimates(xo: FloatArray, po: FloatArray, method: str) -> Estimates:
-        pos = xo[:, :3].reshape(n_out, k, 3)
-        vel = xo[:, 3:].reshape(n_out, k, 3)
-        cov = po[:, :3, :3].reshape(n_out, k, 3, 3)
-        return Estimates(
-            key,
-            out_t,
-            ids,
-            pos.copy(),
-            cov.copy(),
-            out_used.reshape(n_out, k).copy(),
-            out_status.reshape(n_out, k).copy(),
-            vel.copy(),
-            None,
-            method,
-        )
+    def relabel(e: Estimates) -> Estimates:
+        return dataclasses.replace(e, key=key, tag_ids=ids)
 
-    filtered = estimates(out_x, out_p, "ekf")
-    smoothed = None
-    if opts.smooth:
-        xs_n, ps_n = kern.rts_nodes(int(n_nodes[0]), rec_prev, rec_t, rec_x, rec_p, opts.q, two_d)
-        sx, spp = out_x.copy(), out_p.copy()
-        have = out_node >= 0
-        sx[have] = xs_n[out_node[have]]
-        spp[have] = ps_n[out_node[have]]
-        smoothed = estimates(sx, spp, "smoother")
-    inv = np.empty(e_total, dtype=np.int64)
-    inv[order] = np.arange(e_total)
-    nis, acc = np.empty(r), np.empty(r, dtype=np.bool_)
-    nis[srt] = ev_nis[inv[:r]]  # back to the caller's order
-    acc[srt] = ev_acc[inv[:r]]
-    return StreamTrack(filtered, smoothed, nis, acc, starts)
+    return StreamTrack(
+        relabel(filtered), None if smoothed is None else relabel(smoothed), nis, acc, tracker.starts
+    )
