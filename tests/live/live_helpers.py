@@ -22,7 +22,7 @@ def make_fix(tag: int, position: list[float], velocity: list[float] | None = Non
         velocity=None if velocity is None else np.asarray(velocity, dtype=np.float64),
         n_used=8,
         ranges={0: 5.25, 3: 7.5},
-        status="ok",
+        status="OK",
         rate_hz=50.0,
         source="track",
     )

@@ -75,7 +75,7 @@ def test_json_matches_the_emulator_truth(
         if fix["seq"] >= 10:  # the filter has settled
             error = np.linalg.norm(np.array([fix["x"], fix["y"], fix["z"]]) - truth[fix["seq"], fix["tag"]])
             assert error < TOL_M, fix
-    assert fixes[-1]["source"] == "track" and fixes[-1]["vx"] is not None and fixes[-1]["status"] == "ok"
+    assert fixes[-1]["source"] == "track" and fixes[-1]["vx"] is not None and fixes[-1]["status"] == "OK"
     # The fixes file holds the same lines (each sink stamps its own publishing latency).
     strip = [{k: v for k, v in r.items() if k != "latency_ms"} for r in lines]
     assert [
@@ -95,7 +95,7 @@ def test_terminal_table(emulator: Emulator, anchors_csv: Path, capsys: pytest.Ca
     assert final[0].startswith("link: ended") and final[1].split()[:4] == ["tag", "x", "m", "y"]
     rows = [line.split() for line in final[2:]]
     assert [r[0] for r in rows] == ["0", "1", "2"]
-    assert all(r[-1] == "ok" and r[7] == "8" for r in rows)
+    assert all(r[-1] == "OK" and r[7] == "8" for r in rows)
     assert all(0.0 < float(r[1]) < 18.0 and 0.0 < float(r[2]) < 12.0 for r in rows)
 
 

@@ -104,15 +104,15 @@ def test_sparse_tag_fixed_through_neighbours_without_tracking() -> None:
     alone, _ = _run(EstimatorConfig(track=TrackMode.NONE))
     sparse = coop[SPARSE_TAG]
     # Epoch 0: the sparse tag reports last of its epoch, so its neighbours are already in the window.
-    assert all(f.status == "ok" and f.source == "solver" for _, f in sparse)
+    assert all(f.status == "OK" and f.source == "solver" for _, f in sparse)
     assert np.all(_errors(sparse, truth, SPARSE_TAG) < TOL_COOP_M), _errors(sparse, truth, SPARSE_TAG).max()
     assert sparse[-1][1].n_used == 3 + 3
     # The per-tag solver cannot fix it from three anchors.
-    assert all(f.status == "too-few-ranges" for _, f in alone[SPARSE_TAG])
+    assert all(f.status == "TOO_FEW_RANGES" for _, f in alone[SPARSE_TAG])
     assert all(np.isnan(f.position).all() for _, f in alone[SPARSE_TAG])
     # The well-covered tags are fixed jointly too (n_used counts the inter-UAV range to the sparse tag).
     for k in range(SPARSE_TAG):
-        assert all(f.status == "ok" for _, f in coop[k])
+        assert all(f.status == "OK" for _, f in coop[k])
         assert np.all(_errors(coop[k], truth, k) < TOL_FULL_M)
         assert coop[k][-1][1].n_used == 8 + 1
 
@@ -121,12 +121,12 @@ def test_sparse_tag_tracked_with_coop_and_lost_without() -> None:
     coop, truth = _run(EstimatorConfig(track=TrackMode.EKF, coop=True))
     alone, _ = _run(EstimatorConfig(track=TrackMode.EKF))
     sparse = coop[SPARSE_TAG]
-    assert sparse[-1][1].source == "track" and sparse[-1][1].status == "ok"
+    assert sparse[-1][1].source == "track" and sparse[-1][1].status == "OK"
     settled = _errors(sparse[10:], truth, SPARSE_TAG)
     assert np.all(settled < TOL_TRACK_M), settled.max()
     # Without the joint solve no per-epoch fix ever starts its track.
     assert all(np.isnan(f.position).all() for _, f in alone[SPARSE_TAG])
-    assert alone[SPARSE_TAG][-1][1].status == "too-few-ranges"
+    assert alone[SPARSE_TAG][-1][1].status == "TOO_FEW_RANGES"
 
 
 def test_window_excludes_stale_neighbours() -> None:
@@ -140,7 +140,7 @@ def test_window_excludes_stale_neighbours() -> None:
     # The sparse tag's frame, re-stamped 1 s later (device time too) so that its neighbours are stale.
     late = NodeFrame2.decode(frames[SPARSE_TAG][1])
     pipe.feed(Chunk(encode_frame(dataclasses.replace(late, local_time_ms=late.local_time_ms + 1000)), 1.0))
-    assert sink.batches[-1].fixes[0].status == "too-few-ranges"
+    assert sink.batches[-1].fixes[0].status == "TOO_FEW_RANGES"
 
 
 def test_unobservable_cluster() -> None:
@@ -150,7 +150,7 @@ def test_unobservable_cluster() -> None:
     row[0, 0] = 5.0
     est.estimate(np.array([1]), row, 0.0, peers=((1, 2, 2.0),))
     fixes, _, _ = est.estimate(np.array([2]), row, 0.01, peers=((2, 1, 2.0),))
-    assert fixes[0].status == "unobservable" and np.isnan(fixes[0].position).all()
+    assert fixes[0].status == "UNOBSERVABLE" and np.isnan(fixes[0].position).all()
 
 
 def test_bad_coop_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -176,8 +176,8 @@ def test_cli_replay_with_coop(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     without = [r for r in map(json.loads, capsys.readouterr().out.splitlines()) if r["type"] == "fix"]
     assert len(with_coop) == len(without) == len(frames)
     sparse = [r for r in with_coop if r["tag"] == SPARSE_TAG]
-    assert len(sparse) == 15 and all(r["status"] == "ok" for r in sparse)
+    assert len(sparse) == 15 and all(r["status"] == "OK" for r in sparse)
     for n, r in enumerate(sparse):
         assert np.linalg.norm([r["x"] - truth[n, SPARSE_TAG, 0], r["y"] - truth[n, SPARSE_TAG, 1],
                                r["z"] - truth[n, SPARSE_TAG, 2]]) < TOL_COOP_M  # fmt: skip
-    assert {r["status"] for r in without if r["tag"] == SPARSE_TAG} == {"too-few-ranges"}
+    assert {r["status"] for r in without if r["tag"] == SPARSE_TAG} == {"TOO_FEW_RANGES"}

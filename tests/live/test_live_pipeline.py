@@ -83,7 +83,7 @@ def test_anchor_frames_in_random_chunks(track: TrackMode) -> None:
     last = sink.batches[-1].fixes[0]
     assert last.source == ("track" if track is TrackMode.EKF else "solver")
     assert (last.velocity is not None) == (track is TrackMode.EKF)
-    assert last.status == "ok" and last.n_used == 8 and sorted(last.ranges) == list(range(1, 9))
+    assert last.status == "OK" and last.n_used == 8 and sorted(last.ranges) == list(range(1, 9))
     assert [f.tag_id for f in sink.batches[-1].fixes] == list(range(5))  # a device's stream: the id bytes
     assert len(sink.anchors) == 1
     timing = sink.batches[-1].timing

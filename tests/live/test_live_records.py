@@ -35,7 +35,7 @@ def test_fix_record_round_trip() -> None:
         np.testing.assert_allclose(back.covariance, fix.covariance, atol=ATOL_M)
         assert back.velocity is not None and fix.velocity is not None
         np.testing.assert_allclose(back.velocity, fix.velocity, atol=ATOL_M)
-        assert back.ranges == fix.ranges and back.status == "ok" and back.n_used == 8
+        assert back.ranges == fix.ranges and back.status == "OK" and back.n_used == 8
     assert records[0]["sigma"][0] == pytest.approx(SIGMA_M)
     assert records[0]["latency_ms"] == pytest.approx(1.2)
 

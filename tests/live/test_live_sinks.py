@@ -79,7 +79,7 @@ def test_terminal_table_rows_and_refresh() -> None:
     rows = [line.split() for line in last_block[2:]]
     assert [r[0] for r in rows] == ["0", "1"]
     assert rows[1][1:4] == ["2.000", "1.000", "3.500"]
-    assert rows[0][-1] == "ok"
+    assert rows[0][-1] == "OK"
 
 
 def test_terminal_table_ansi_and_bad_rate() -> None:

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO, TextIO
 
 from uwbswarm.errors import ConfigError, DeviceError
-from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMode
+from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, DEFAULT_MAX_AGE_S, EstimatorConfig, TrackMode
 from uwbswarm.live.mavlink import MavlinkMessage
 from uwbswarm.protocol.view import View, default_view
 
@@ -117,6 +117,9 @@ def _run(args: argparse.Namespace) -> int:
         method=args.method,
         track=TrackMode.parse(args.track),
         sigma_m=args.sigma,
+        accel_psd=args.q,
+        max_gap_s=args.max_gap,
+        max_age_s=args.max_age,
         screen=args.screen,
         coop=args.coop,
         coop_window_s=args.coop_window,
@@ -173,7 +176,21 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--method", default="auto", help="positioning method of uwbswarm.solvers (default auto)"
     )
-    parser.add_argument("--track", default="ekf", choices=[m.value for m in TrackMode], help="filter per UAV")
+    parser.add_argument(
+        "--track", default="ekf", choices=["none", "ekf"], help="filter per UAV (default ekf)"
+    )
+    parser.add_argument(
+        "--q", type=float, default=1.0, help="tracker process noise, m²/s³ (default 1, as solve)"
+    )
+    parser.add_argument(
+        "--max-gap", type=float, default=2.0, help="restart a track after this many s (default 2)"
+    )
+    parser.add_argument(
+        "--max-age",
+        type=float,
+        default=DEFAULT_MAX_AGE_S,
+        help="window of the tracker's fixes, s (default 0.1)",
+    )
     parser.add_argument(
         "--screen", action="store_true", help="with --track ekf, also run the robust solver on tracked UAVs"
     )

@@ -4,23 +4,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
+from uwbswarm.pipeline.options import TrackMode
 from uwbswarm.solvers.methods import Method
 
-__all__ = ["DEFAULT_COOP_WINDOW_S", "EstimatorConfig", "TrackMode"]
+__all__ = ["DEFAULT_COOP_WINDOW_S", "DEFAULT_MAX_AGE_S", "EstimatorConfig", "TrackMode"]
 
 #: Default cooperative window, s: five frame periods at 50 Hz (see :mod:`uwbswarm.live.estimate`).
 DEFAULT_COOP_WINDOW_S = 0.1
-
-
-class TrackMode(Choice):
-    """Filtering after the per-epoch solve."""
-
-    __label__ = "track mode"
-
-    NONE = "none"
-    EKF = "ekf"
+#: Default window of the tracker's windowed fixes (starts and integrity checks), s: five frame periods at
+#: 50 Hz. A frame of ANCHOR_FRAME0 or NODE_FRAME2/3 carries all of a tag's ranges at one time, so any window
+#: holds them; the window matters for sources whose ranges come one by one.
+DEFAULT_MAX_AGE_S = 0.1
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,10 +32,12 @@ class EstimatorConfig:
     accel_psd : float, m²/s³
         Acceleration noise power spectral density of the constant-velocity model.
     max_gap_s : float, s
-        A tag silent for longer starts a new track.
+        A track without an accepted range for longer starts again from a fix.
+    max_age_s : float, s
+        Oldest range of the tracker's windowed fixes.
     screen : bool
-        With tracking: also solve every tracked tag at every frame and give its filter only the ranges the
-        robust solver kept (costs the solve; by default the filter's own chi-square gate screens them).
+        With tracking: also solve every tag at every frame and give the tracker only the ranges the robust
+        solver kept (costs the solve; by default the tracker's own chi-square gate screens them).
     coop : bool
         Solve tags linked by recent inter-UAV ranges jointly (:func:`uwbswarm.coop.solve_cluster`) instead of
         one by one (see the module notes).
@@ -53,6 +50,7 @@ class EstimatorConfig:
     sigma_m: float = 0.1
     accel_psd: float = 1.0
     max_gap_s: float = 2.0
+    max_age_s: float = DEFAULT_MAX_AGE_S
     screen: bool = False
     coop: bool = False
     coop_window_s: float = DEFAULT_COOP_WINDOW_S
@@ -60,6 +58,10 @@ class EstimatorConfig:
     def __post_init__(self) -> None:
         Method.parse(self.method)
         object.__setattr__(self, "track", TrackMode.parse(self.track))
+        if self.track not in (TrackMode.NONE, TrackMode.EKF):
+            raise ConfigError(f"live tracking is causal: --track none or ekf, not {self.track.value}")
+        if not self.max_age_s > 0:
+            raise ConfigError(f"window {self.max_age_s} s; expected > 0")
         if not self.sigma_m > 0:
             raise ConfigError(f"range sigma {self.sigma_m} m; expected > 0")
         if not self.accel_psd >= 0:

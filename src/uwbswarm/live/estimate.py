@@ -20,17 +20,18 @@ For a frame with ranges of K tags to M anchors:
    window, 0.1 s, is five frame periods at 50 Hz: each tag's NODE frame comes at its own instant, so the
    cluster is made of ranges at most a few frames old (a UAV at 2 m/s moves 0.2 m in 0.1 s), short enough
    to be near-simultaneous and long enough that every tag of a 50 Hz network has reported once.
-   Status words of joint fixes: ``ok``, ``not-converged``, ``unobservable`` (its cluster reaches fewer
-   than 3 distinct anchors).
-3. **track** (``--track ekf``, :mod:`uwbswarm.tracking.bank`): each tag's filter is predicted to the frame
-   time and updated range by range, each range gated by its normalised innovation; inter-UAV ranges of
-   NODE frames update the reporting UAV against the other's track. The published fix is the filtered
-   position and velocity with the filter's covariance; ``n_used`` counts the ranges the filter accepted and
-   the status is ``ok`` (or ``coasting`` when every range was gated out). A tag silent for longer than
-   ``max_gap_s`` starts a new track.
+   Statuses of joint fixes: OK, NOT_CONVERGED, UNOBSERVABLE (its cluster reaches fewer than 3 distinct
+   anchors).
+3. **track** (``--track ekf``): the frame's ranges (and the inter-UAV ranges of NODE frames) go to the
+   per-range tracker of :class:`uwbswarm.tracking.stream.StreamTracker`, the one ``uwbswarm solve --track
+   ekf`` runs: each tag's filter is predicted to the frame time and updated range by range, each range gated
+   by its normalised innovation; a tag without a track starts from the windowed fix of its latest ranges
+   (or, with ``coop``, from its joint fix); every known tag is reported at every frame (so that a replay and
+   ``solve --track ekf --at <frame times>`` on the decoded capture give the same fixes) and the frame's tags
+   are published with the tracker's status (:class:`uwbswarm.estimate.Status`).
 
-Solving only to start tracks keeps the cost of a 30-tag frame near a millisecond (the filter's gate does the
-per-range screening); ``screen`` adds the robust solve of every tag to each frame (see
+With tracking, no per-frame solve is needed (the tracker's gate does the per-range screening); ``screen``
+adds the robust solve of every tag to each frame and withholds the ranges it excludes (see
 ``benchmarks/bench_live_latency.py --screen``).
 
 The frame time is the device's ``local_time`` when the frame has one (its clock is the ranging clock), else
@@ -47,10 +48,11 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.errors import ConfigError
+from uwbswarm.estimate import Status, status_names
 from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMode
 from uwbswarm.live.records import TagFix
-from uwbswarm.solvers import FixResult, FixStatus, solve
-from uwbswarm.tracking.bank import TrackBank
+from uwbswarm.solvers import FixResult, solve
+from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker
 
 __all__ = ["DEFAULT_COOP_WINDOW_S", "Estimator", "EstimatorConfig", "TrackMode"]
 
@@ -66,13 +68,6 @@ _LIVE_TOL_M = 1e-4
 _COOP_MAX_ITER = 20
 # An anchor range whose final Huber weight is below this counts as excluded (|u| > 2.7 sigma for c = 1.345).
 _COOP_KEEP_WEIGHT = 0.5
-
-
-#: FixStatus code -> the status word of a fix (``ok``, ``too-few-ranges``...).
-_STATUS_WORDS = {int(s): s.name.lower().replace("_", "-") for s in FixStatus}
-#: Code of a joint fix whose cluster reaches fewer than 3 anchors (past the FixStatus codes).
-_UNOBSERVABLE = 100
-_STATUS_WORDS[_UNOBSERVABLE] = "unobservable"
 
 
 class Estimator:
@@ -93,10 +88,19 @@ class Estimator:
         self._last_t: dict[int, float] = {}
         self._rate: dict[int, float] = {}
         self._tracks = (
-            TrackBank(self.anchors, config.sigma_m, config.accel_psd, config.max_gap_s)
+            StreamTracker(
+                self.anchors,
+                StreamOptions(
+                    sigma=config.sigma_m,
+                    q=config.accel_psd,
+                    max_gap=config.max_gap_s,
+                    max_age=config.max_age_s,
+                ),
+            )
             if config.track is TrackMode.EKF
             else None
         )
+        self._slot: dict[int, int] = {}
         self._coop = _CoopMemory(len(self.anchors), config.coop_window_s) if config.coop else None
         # Load (on a fresh install: compile, ~15 s once) the solvers' compiled loops before the first frame.
         probe = self.anchors.mean(axis=0) + np.array([0.31, 0.17, 0.07])
@@ -121,23 +125,55 @@ class Estimator:
             rates.append(rate)
         return rates
 
+    def _slots(self, tag_ids: npt.ArrayLike) -> IntArray:
+        """The tracker's index of each tag id (new tags get the next one)."""
+        out = []
+        for tag in np.asarray(tag_ids, dtype=np.int64).tolist():
+            slot = self._slot.get(tag)
+            if slot is None:
+                slot = self._slot[tag] = len(self._slot)
+            out.append(slot)
+        return np.array(out, dtype=np.int64)
+
+    def _predicted(self, tag_ids: IntArray, t: float) -> FloatArray | None:
+        """(K, 3) live tracks' positions predicted to ``t`` (NaN without one); None if no tag has one."""
+        if self._tracks is None:
+            return None
+        tr = self._tracks
+        slots = self._slots(tag_ids)
+        tr.ensure_tags(len(self._slot))
+        live = tr.live[slots]
+        if not live.any():
+            return None
+        dt = (t - tr.t_state[slots])[:, None]
+        pos = tr.x[slots, :3] + dt * tr.x[slots, 3:]
+        return np.where(live[:, None], pos, np.nan)
+
     def _solve(self, tag_ids: IntArray, ranges: FloatArray, t: float) -> tuple[_Fixes, BoolArray]:
         """Per-epoch fixes of the tags that need one; returns them and which tags were solved (K,) bool.
 
         Without tracking, or with ``screen``, every tag is solved, tracked tags starting from their
-        prediction. Otherwise only tags without a live track are (their fix starts the track).
+        prediction. With tracking and ``coop``, tags without a track are solved jointly (their fix starts the
+        track). Otherwise none is: the tracker starts its tracks itself.
         """
         cfg = self.config
         k = len(tag_ids)
-        x0 = None if self._tracks is None else self._tracks.predicted(tag_ids, t)
+        x0 = self._predicted(tag_ids, t)
         has_track: BoolArray = np.zeros(k, dtype=bool)
         if x0 is not None:
             has_track = np.asarray(np.isfinite(x0).all(axis=1), dtype=bool)
-        solved: BoolArray = np.ones(k, dtype=bool) if self._tracks is None or cfg.screen else ~has_track
+        if self._tracks is None or cfg.screen:
+            solved: BoolArray = np.ones(k, dtype=bool)
+        elif self._coop is not None:
+            solved = ~has_track
+        else:
+            solved = np.zeros(k, dtype=bool)
         out = _Fixes.empty(k, len(self.anchors))
         joint: BoolArray = np.zeros(k, dtype=bool)
         if self._coop is not None and solved.any():
             joint = self._solve_joint(tag_ids, solved, t, out)
+        if self._tracks is not None and not cfg.screen:
+            return out, joint
         for group in (solved & ~has_track & ~joint, solved & has_track & ~joint):
             if not group.any():
                 continue
@@ -146,20 +182,14 @@ class Estimator:
                 self.anchors, ranges[group], method=cfg.method, sigma=cfg.sigma_m, x0=start, tol=_LIVE_TOL_M
             )
             out.fill(group, fix)
-        return out, solved
+        return out, solved | joint
 
     def _solve_joint(self, tag_ids: IntArray, solved: BoolArray, t: float, out: _Fixes) -> BoolArray:
         """Joint fixes of the solved tags that have fresh inter-UAV links; returns which rows it filled."""
         # Imported here: uwbswarm.coop pulls in gtsam, which the default path does not need at start-up.
-        from uwbswarm.coop import ClusterStatus, Loss, initial_positions, solve_cluster
+        from uwbswarm.coop import Loss, initial_positions, solve_cluster
 
-        # ClusterStatus -> the FixStatus code of the same meaning (unobservable has its own).
-        codes = {
-            int(ClusterStatus.OK): int(FixStatus.OK),
-            int(ClusterStatus.NOT_CONVERGED): int(FixStatus.NOT_CONVERGED),
-            int(ClusterStatus.UNOBSERVABLE): _UNOBSERVABLE,
-        }
-        assert self._coop is not None
+        assert self._coop is not None  # called only with coop
         cfg = self.config
         rows = {tag: i for i, tag in enumerate(tag_ids.tolist()) if solved[i]}
         cluster, ranges, inter = self._coop.cluster(list(rows), t)
@@ -168,10 +198,9 @@ class Estimator:
             return joint
         ids = np.array(cluster, dtype=np.int64)
         x0 = np.full((len(cluster), 3), np.nan)
-        if self._tracks is not None:
-            predicted = self._tracks.predicted(ids, t)
-            if predicted is not None:
-                x0 = predicted
+        predicted = self._predicted(ids, t)
+        if predicted is not None:
+            x0 = predicted
         for i, tag in enumerate(cluster):
             if not np.isfinite(x0[i]).all():
                 x0[i] = self._coop.previous(tag, t, cfg.max_gap_s)
@@ -199,7 +228,7 @@ class Estimator:
             out.covariance[row] = fix.covariance[c]
             out.used[row] = used
             out.n_used[row] = int(used.sum()) + int(fix.n_inter[c])
-            out.status[row] = codes[int(fix.status[c])]
+            out.status[row] = int(fix.status[c])  # the one status vocabulary
         return joint
 
     def estimate(
@@ -228,7 +257,7 @@ class Estimator:
 
         Returns
         -------
-        fixes : tuple of TagFix, in the frame's tag order
+        fixes : tuple of TagFix, in the frame's tag order (status: a :class:`Status` name)
         solve_s, track_s : float, s
             Time spent in the solver and in the filters.
         """
@@ -246,22 +275,16 @@ class Estimator:
         fix, solved = self._solve(tag_ids, ranges, t)
         done_solve = time.perf_counter()
         rates = self._rates(tag_ids, t)
-        status = [_STATUS_WORDS[code] for code in fix.status.tolist()]
-        n_used = fix.n_used
         velocities: FloatArray | None = None
         if self._tracks is not None:
-            # Ranges the robust solver excluded are withheld from the filter too (when it ran).
-            use = np.where(solved[:, None], fix.used, np.isfinite(ranges))
-            step = self._tracks.step(tag_ids, t, ranges, fix.positions, fix.covariance, use, peers)
-            positions, covariances, velocities = step.positions, step.covariance, step.velocities
-            n_used = step.accepted
-            for i in np.flatnonzero(~solved | ~step.started).tolist():
-                if np.isfinite(positions[i, 0]):
-                    status[i] = "ok" if n_used[i] > 0 else "coasting"
+            positions, covariances, velocities, n_used, codes = self._track(
+                tag_ids, ranges, t, fix, solved, peers
+            )
             source = "track"
         else:
-            positions, covariances = fix.positions, fix.covariance
+            positions, covariances, n_used, codes = fix.positions, fix.covariance, fix.n_used, fix.status
             source = "solver"
+        status = status_names(codes).tolist()
         done_track = time.perf_counter()
         # Plain Python lists from here: per-tag numpy indexing would cost more than the filters.
         finite = np.isfinite(ranges).tolist()
@@ -293,6 +316,50 @@ class Estimator:
         )
         return out, done_solve - start, done_track - done_solve
 
+    def _track(
+        self,
+        tag_ids: IntArray,
+        ranges: FloatArray,
+        t: float,
+        fix: _Fixes,
+        solved: BoolArray,
+        peers: tuple[tuple[int, int, float], ...],
+    ) -> tuple[FloatArray, FloatArray, FloatArray, IntArray, IntArray]:
+        """Feed the frame to the tracker and report its tags: positions, covariances, velocities, ranges
+        used and status codes (K,...)."""
+        tr = self._tracks
+        assert tr is not None  # called only with tracking
+        slots = self._slots(tag_ids)
+        pairs = [(int(a), int(b), float(z)) for a, b, z in peers if int(a) != int(b) and z > 0.0]
+        peer_slots = self._slots([v for a, b, _ in pairs for v in (a, b)])
+        tr.ensure_tags(len(self._slot))
+        joint = solved & np.isfinite(fix.positions).all(axis=1)
+        for row in np.flatnonzero(joint & ~tr.live[slots]).tolist():  # a joint fix starts a track
+            sigma = float(np.sqrt(max(np.trace(np.nan_to_num(fix.covariance[row])) / 3.0, 1e-6)))
+            tr.set_prior(int(slots[row]), fix.positions[row], sigma, t)
+        use = np.isfinite(ranges) & (ranges > 0)
+        if self.config.screen:
+            use &= np.where(solved[:, None], fix.used, True)  # withhold what the robust solver excluded
+        rows, cols = np.nonzero(use)
+        chunk = RangeStream(
+            np.full(len(rows), t),
+            slots[rows],
+            cols.astype(np.int64),
+            ranges[rows, cols],
+            inter_t=np.full(len(pairs), t) if pairs else None,
+            inter_a=peer_slots[0::2] if pairs else None,
+            inter_b=peer_slots[1::2] if pairs else None,
+            inter_range_m=np.array([z for _, _, z in pairs]) if pairs else None,
+        )
+        est, _nis, _acc = tr.process(chunk, [t])
+        return (
+            est.positions[0, slots],
+            est.covariance[0, slots],
+            est.velocities[0, slots] if est.velocities is not None else np.full((len(slots), 3), np.nan),
+            est.n_ranges[0, slots],
+            est.status[0, slots],
+        )
+
 
 @dataclass(slots=True)
 class _Fixes:
@@ -311,7 +378,7 @@ class _Fixes:
             np.full((k, 3, 3), np.nan),
             np.zeros((k, m), dtype=bool),
             np.zeros(k, dtype=np.int64),
-            np.full(k, int(FixStatus.OK), dtype=np.int64),
+            np.full(k, int(Status.OK), dtype=np.int64),
         )
 
     def fill(self, rows: BoolArray, fix: FixResult) -> None:

@@ -230,7 +230,9 @@ class Pipeline:
         )
         t_publish = self._clock()
         timing = StageTiming(decode_s, t_solve - t_ranges, solve_s, track_s, 0.0, t_publish - arrival)
-        batch = FixBatch(self._seq, arrival - self._t0, type(frame).__name__, fixes, timing, arrival)
+        batch = FixBatch(
+            self._seq, arrival - self._t0, type(frame).__name__, fixes, timing, arrival, device_t
+        )
         self._seq += 1
         for sink in self.sinks:
             sink.publish(batch)

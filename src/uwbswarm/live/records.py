@@ -105,7 +105,7 @@ class TagFix:
     ranges : dict[int, float]
         The ranges this frame had for the tag, anchor id -> metres.
     status : str
-        The solver's or tracker's status word (``ok``, ``degenerate``, ``no-ranges``...).
+        The :class:`uwbswarm.estimate.Status` name of the fix (``OK``, ``TOO_FEW_RANGES``, ``PREDICTED``...).
     rate_hz : float
         Recent rate of fixes for this tag (0 until two have been seen).
     source : str
@@ -162,6 +162,8 @@ class FixBatch:
     timing : StageTiming
     arrival : float, s
         The same arrival instant on the ``time.perf_counter`` clock (for latency measurements).
+    t_device : float or None, s
+        The frame's own clock (``local_time``), the time the estimator used; None when the frame has none.
     """
 
     seq: int
@@ -170,6 +172,7 @@ class FixBatch:
     fixes: tuple[TagFix, ...]
     timing: StageTiming = field(default_factory=StageTiming)
     arrival: float = 0.0
+    t_device: float | None = None
 
 
 def _sqrt(variance: float) -> float:
@@ -192,6 +195,7 @@ def fix_record(batch: FixBatch, fix: TagFix, latency_s: float | None = None) -> 
         "type": "fix",
         "seq": batch.seq,
         "t": batch.t,
+        "t_device": batch.t_device,
         "tag": fix.tag_id,
         "x": x,
         "y": y,

@@ -83,13 +83,20 @@ def _threadsafe_layer() -> bool:
 _LAUNCH_LOCK = threading.Lock() if not _threadsafe_layer() else None
 
 
+#: Batches (the longest leading axis of a kernel's arrays) below this run on one thread. Measured on the
+#: 2-core machine with one core busy: a parallel launch then waits 30-100 ms for the busy core, while one
+#: thread solves 10,000 robust fixes in about 30 ms; on an idle machine two threads save at most ~15 ms there.
+SERIAL_BELOW = 20_000
+
+
 def _kernel(parallel: bool = False) -> Callable[[_F], _F]:
-    """numba.njit with the options every loop here uses (compiled once, cached on disk); a parallel loop
-    takes :data:`_LAUNCH_LOCK` around each call where the threading layer needs it."""
+    """numba.njit with the options every loop here uses (compiled once, cached on disk). A parallel loop
+    runs on one thread for batches below :data:`SERIAL_BELOW` and takes :data:`_LAUNCH_LOCK` around larger
+    ones where the threading layer needs it."""
     jit = numba.njit(
         parallel=parallel, nogil=True, cache=True, error_model="numpy", fastmath={"reassoc", "contract"}
     )
-    if not parallel or _LAUNCH_LOCK is None:
+    if not parallel:
         return cast(Callable[[_F], _F], jit)
     lock = _LAUNCH_LOCK
 
@@ -97,11 +104,22 @@ def _kernel(parallel: bool = False) -> Callable[[_F], _F]:
         compiled = jit(fn)
 
         @functools.wraps(fn)
-        def locked(*args: Any) -> Any:
+        def launch(*args: Any) -> Any:
+            # The batch: the longest leading axis of the array arguments (their loops run over it).
+            rows = max((a.shape[0] for a in args if isinstance(a, np.ndarray) and a.ndim), default=0)
+            if rows < SERIAL_BELOW:
+                previous = numba.get_num_threads()
+                numba.set_num_threads(1)  # per calling thread: other threads keep their setting
+                try:
+                    return compiled(*args)
+                finally:
+                    numba.set_num_threads(previous)
+            if lock is None:
+                return compiled(*args)
             with lock:
                 return compiled(*args)
 
-        return cast(_F, locked)
+        return cast(_F, launch)
 
     return decorate
 

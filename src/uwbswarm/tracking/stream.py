@@ -240,16 +240,26 @@ class _Fixer:
         ``side`` prior the mirror is chosen. The covariance is scaled by the residuals' chi-square per
         degree of freedom (when above 1) and widened by the motion inside the window.
         """
-        opts, s, rows = self.opts, self.stream, self.per_tag[k]
-        n = len(times)
+        return self._judge(self._snapshot(k, times), self._heights(k, times))
+
+    def _snapshot(self, k: int, times: FloatArray) -> FloatArray:
+        """(n, M) latest range of tag k to each anchor in the window ending at each time (NaN: none)."""
+        s, rows = self.stream, self.per_tag[k]
+        if len(rows) == 0:
+            return np.full((len(times), self.m), np.nan)
+        return latest_in_window(s.t[rows], s.anchor[rows], s.range_m[rows], times, self.m, self.opts.max_age)
+
+    def _judge(
+        self, snap: FloatArray, heights: FloatArray | None
+    ) -> tuple[npt.NDArray[np.bool_], FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+        opts = self.opts
+        n = len(snap)
         usable = np.zeros(n, dtype=bool)
         pos = np.full((n, 3), np.nan)
         cov = np.full((n, 3, 3), np.nan)
         amb = np.zeros(n, dtype=bool)
-        if len(rows) == 0 or n == 0:
+        if n == 0:
             return usable, pos, cov, amb
-        snap = latest_in_window(s.t[rows], s.anchor[rows], s.range_m[rows], times, self.m, opts.max_age)
-        heights = self._heights(k, times)
         for h in np.unique(heights) if heights is not None else [None]:
             sel = np.ones(n, bool) if h is None else heights == h
             fix = solve(self.anchors, snap[sel], sigma=opts.sigma, height=None if h is None else float(h))
@@ -290,17 +300,15 @@ class _Fixer:
         return None
 
     def checks(self, out_t: FloatArray, n_tags: int) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
-        """Check fixes at every output, in output-event order (row ``n * K + k``)."""
+        """Check fixes at every output, in output-event order (row ``n * K + k``), in one solve."""
         n = len(out_t)
-        x = np.zeros((n, n_tags, 3))
-        p = np.zeros((n, n_tags, 3, 3))
-        ok = np.zeros((n, n_tags), dtype=bool)
-        for k in range(n_tags):
-            usable, pos, cov, amb = self.fixes(k, out_t)
-            ok[:, k] = usable & ~amb
-            x[:, k] = np.nan_to_num(pos)
-            p[:, k] = np.nan_to_num(cov)
-        return x.reshape(n * n_tags, 3), p.reshape(n * n_tags, 3, 3), ok.reshape(-1)
+        snap = np.stack([self._snapshot(k, out_t) for k in range(n_tags)], axis=1).reshape(n * n_tags, self.m)
+        heights = None
+        if self.stream.height is not None or self.opts.height is not None:
+            per_tag = [self._heights(k, out_t) for k in range(n_tags)]
+            heights = np.stack(per_tag, axis=1).reshape(-1)  # type: ignore[arg-type]
+        usable, pos, cov, amb = self._judge(snap, heights)
+        return np.nan_to_num(pos), np.nan_to_num(cov), usable & ~amb
 
     def _heights(self, k: int, cand: FloatArray) -> FloatArray | None:
         if self.stream.height is not None:
