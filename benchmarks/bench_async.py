@@ -1,5 +1,5 @@
 """Asynchronous ranges through the one pipeline: accuracy against the posterior CRLB, throughput, memory,
-first use, and the real TIERS recording.
+first use, and the real TIERS recordings.
 
 Run: ``.venv/bin/python benchmarks/bench_async.py [--quick]``. Seeded; prints each figure next to its target.
 
@@ -11,10 +11,10 @@ Run: ``.venv/bin/python benchmarks/bench_async.py [--quick]``. Seeded; prints ea
    Cramér-Rao bound of the trajectory (Tichavsky et al. 1998: the information recursion of the CV model
    with every range's Jacobian at the true state), for filtering and for smoothing; the ratio RMSE / bound
    is printed (1 is the best any estimator can do on average).
-2. Throughput and memory: a 10-minute run at 40 ranges/s per link (8 anchors, 2 tags) and a run of 1e6
-   ranges, EKF and smoother, against the reference Python per-range EKF (``uwbswarm.tracking.run_ekf``)
-   timed on the same ranges in the same run. Targets: EKF >= 1e5 ranges/s, smoother >= 5e4 ranges/s,
-   memory linear in the ranges (bytes per range printed for both sizes).
+2. Throughput and memory: a 10-minute run at 40 ranges/s (8 anchors, one tag, 5 Hz per link) and a run of
+   1e6 ranges (2 tags, 40 Hz per link), EKF and smoother, against the reference Python per-range EKF
+   (``uwbswarm.tracking.run_ekf``) timed on the same ranges in the same run. Targets: EKF >= 1e5 ranges/s,
+   smoother >= 5e4 ranges/s, memory linear in the ranges (bytes per range printed for both sizes).
 3. First use: ``uwbswarm solve --track smoother`` on the 10-minute run in a subprocess with an empty numba
    cache (compilation included) and again warm. Target: well under 40 s.
 4. Real data: the TIERS ``case2_inside_over_parallel`` recording (4 responders on a platform, 2 tags
@@ -22,6 +22,9 @@ Run: ``.venv/bin/python benchmarks/bench_async.py [--quick]``. Seeded; prints ea
    against mocap interpolated to the estimate times, next to the naive scipy per-fix baseline on the same
    windows. The responders are coplanar, so the stated prior ``side=above`` (the tags fly above the
    platform) resolves the mirror; no constant is fitted to the data.
+5. Real data, cooperative: the TIERS ``case4_test1`` network (8 nodes all-to-all, 2 as anchors, the rest from
+   known starts, ``--2d``), per-node 2-D RMSE of the EKF and of the smoother with and without its delay
+   self-calibration, against the issue's 0.25 m.
 """
 
 from __future__ import annotations
@@ -183,31 +186,32 @@ def accuracy(quick: bool) -> None:
             print(f"   {name:<10} {label:<12} {err:8.3f} {bound:8.3f} {err / bound:6.2f}")
 
 
-def _big_stream(rng: np.random.Generator, n_ranges: int) -> RangeStream:
-    duration = n_ranges / (2 * len(BOX8) * 40.0)
-    stream, _ = simulate(rng, BOX8, duration, n_tags=2, nlos=False, rate=(40.0, 40.0))
+def _big_stream(rng: np.random.Generator, n_ranges: int, n_tags: int, link_hz: float) -> RangeStream:
+    duration = n_ranges / (n_tags * len(BOX8) * link_hz)
+    stream, _ = simulate(rng, BOX8, duration, n_tags=n_tags, nlos=False, rate=(link_hz, link_hz))
     return stream
 
 
 def throughput(quick: bool) -> RangeStream:
-    print("2. throughput and memory (8 anchors, 2 tags, 40 Hz per link; best of 3)")
+    print("2. throughput and memory (8 anchors; outputs at 40 Hz; best of 3)")
     rng = np.random.default_rng(7)
-    sizes = [("10-minute run", 2 * len(BOX8) * 40 * 600)] + ([] if quick else [("1e6 ranges", 1_000_000)])
+    # The issue's 10-minute run at 40 ranges/s (one tag, 5 Hz per link), and 1e6 ranges (2 tags, 40 Hz).
+    sizes = [("10 min, 40 r/s", 24_000, 1, 5.0)] + ([] if quick else [("1e6 ranges", 1_000_000, 2, 40.0)])
     ten_minutes = None
-    for label, n in sizes:
-        stream = _big_stream(rng, n)
+    for label, n, n_tags, link_hz in sizes:
+        stream = _big_stream(rng, n, n_tags, link_hz)
         ten_minutes = ten_minutes or stream
         out_t = np.arange(stream.t[0], stream.t[-1], 0.025)
         for smooth in (False, True):
-            opts = StreamOptions(smooth=smooth, max_age=0.04)
-            track_stream(BOX8, stream, out_t[:10], 2, opts)  # compiled and cached before timing
+            opts = StreamOptions(smooth=smooth, max_age=1.5 / link_hz)
+            track_stream(BOX8, stream, out_t[:10], n_tags, opts)  # compiled and cached before timing
             best = np.inf
             for _ in range(3):
                 t0 = time.perf_counter()
-                track_stream(BOX8, stream, out_t, 2, opts)
+                track_stream(BOX8, stream, out_t, n_tags, opts)
                 best = min(best, time.perf_counter() - t0)
             tracemalloc.start()
-            track_stream(BOX8, stream, out_t, 2, opts)
+            track_stream(BOX8, stream, out_t, n_tags, opts)
             peak = tracemalloc.get_traced_memory()[1]
             tracemalloc.stop()
             rps = len(stream.t) / best
@@ -232,7 +236,7 @@ def throughput(quick: bool) -> RangeStream:
     s_sub = RangeStream(
         ten_minutes.t[sub], ten_minutes.tag[sub], ten_minutes.anchor[sub], ten_minutes.range_m[sub]
     )
-    track_stream(BOX8, s_sub, t_u[::10], 1, StreamOptions(max_age=0.04), x0=x0)
+    track_stream(BOX8, s_sub, t_u[::10], 1, StreamOptions(max_age=0.3), x0=x0)
     ours = int(sub.sum()) / (time.perf_counter() - t0)
     print(
         f"   baseline: reference Python EKF {ref:,.0f} ranges/s; compiled EKF {ours:,.0f} ranges/s "
@@ -242,7 +246,7 @@ def throughput(quick: bool) -> RangeStream:
 
 
 def first_use(stream: RangeStream) -> None:
-    print("3. first use: uwbswarm solve --track smoother on the 10-minute run (subprocess)")
+    print("3. first use: uwbswarm solve --track smoother on the 10-minute run at 40 ranges/s (subprocess)")
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d)
         Anchors(np.arange(1, 9), BOX8).to_frame().to_csv(folder / "anchors.csv", index=False)
@@ -322,6 +326,44 @@ def real_tiers() -> None:
                 print(f"   ({note})")
 
 
+def real_tiers_network() -> None:
+    print("5. TIERS case4_test1: 8 nodes ranging all-to-all, nodes 1-2 as the static anchors, the others")
+    print("   from known starts (their mean mocap position), --2d --height 0.1, per-node 2-D RMSE vs mocap")
+    sys.path.insert(0, str(Path(__file__).parent))
+    from tiers import TiersUnavailable, tiers_tables
+    from uwbswarm.io.tables import InterRangeTable
+
+    try:
+        paths = tiers_tables("case4_test1")
+    except TiersUnavailable as err:
+        print(f"   skipped: {err}")
+        return
+    nodes = pd.read_csv(paths["nodes_mean"])
+    anchors = Anchors(nodes["anchor_id"].to_numpy()[:2], nodes[["x", "y", "z"]].to_numpy()[:2])
+    starts = nodes[nodes["anchor_id"] > 2]
+    inter = InterRangeTable.read(paths["inter"])
+    truth = nodes.set_index("anchor_id")
+    print(f"   {'estimator':<34} " + " ".join(f"{int(n):>6}" for n in starts["anchor_id"]) + "   target")
+    for track, calibrate in (("ekf", "none"), ("smoother", "none"), ("smoother", "auto")):
+        opts = SolveOptions(
+            track=track,
+            height=0.1,
+            calibrate=calibrate,
+            x0=starts[["x", "y", "z"]].to_numpy(),
+            x0_tags=starts["anchor_id"].to_numpy(),
+        )
+        est = solve_ranges(anchors, None, inter, opts).estimates[0]
+        cells = []
+        for node in starts["anchor_id"].tolist():
+            k = int(np.searchsorted(est.tag_ids, node))
+            p = est.positions[:, k, :2]
+            ok = np.isfinite(p).all(axis=1)
+            e = p[ok] - truth.loc[node, ["x", "y"]].to_numpy(np.float64)
+            cells.append(f"{np.sqrt(np.mean((e**2).sum(axis=1))):6.3f}")
+        label = f"{track} (calibrate {calibrate})"
+        print(f"   {label:<34} " + " ".join(cells) + "   <= 0.25")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="shorter flights, no 1e6-range run")
@@ -330,6 +372,7 @@ def main() -> None:
     stream = throughput(args.quick)
     first_use(stream)
     real_tiers()
+    real_tiers_network()
 
 
 if __name__ == "__main__":

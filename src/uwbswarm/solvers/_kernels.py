@@ -22,6 +22,7 @@ cases these loops do not cover (IRLS weight functions); tests/solvers/test_kerne
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
 import math
@@ -91,8 +92,8 @@ SERIAL_BELOW = 20_000
 
 def _kernel(parallel: bool = False) -> Callable[[_F], _F]:
     """numba.njit with the options every loop here uses (compiled once, cached on disk). A parallel loop
-    runs on one thread for batches below :data:`SERIAL_BELOW` and takes :data:`_LAUNCH_LOCK` around larger
-    ones where the threading layer needs it."""
+    runs on one thread for batches below :data:`SERIAL_BELOW`, and takes :data:`_LAUNCH_LOCK` around every
+    call where the threading layer needs it (workqueue aborts on concurrent launches, even of one thread)."""
     jit = numba.njit(
         parallel=parallel, nogil=True, cache=True, error_model="numpy", fastmath={"reassoc", "contract"}
     )
@@ -107,17 +108,15 @@ def _kernel(parallel: bool = False) -> Callable[[_F], _F]:
         def launch(*args: Any) -> Any:
             # The batch: the longest leading axis of the array arguments (their loops run over it).
             rows = max((a.shape[0] for a in args if isinstance(a, np.ndarray) and a.ndim), default=0)
-            if rows < SERIAL_BELOW:
+            with contextlib.nullcontext() if lock is None else lock:
+                if rows >= SERIAL_BELOW:
+                    return compiled(*args)
                 previous = numba.get_num_threads()
                 numba.set_num_threads(1)  # per calling thread: other threads keep their setting
                 try:
                     return compiled(*args)
                 finally:
                     numba.set_num_threads(previous)
-            if lock is None:
-                return compiled(*args)
-            with lock:
-                return compiled(*args)
 
         return cast(_F, launch)
 
