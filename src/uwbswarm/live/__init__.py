@@ -2,10 +2,10 @@
 
 bytes (serial port, pseudo-terminal, ``replay:capture.bin``: :mod:`~uwbswarm.live.sources`) -> frames
 (:class:`~uwbswarm.protocol.StreamDecoder`) -> ranges (:mod:`~uwbswarm.live.ranges`) -> fixes (batched robust
-solve, or with ``coop`` the joint cluster solve over the tags heard within a short window, to start each
-track, then one constant-velocity EKF per UAV: :mod:`~uwbswarm.live.estimate`,
-:mod:`~uwbswarm.tracking.bank`) -> sinks (terminal table, newline-delimited JSON on a stream or UDP:
-:mod:`~uwbswarm.live.sinks`; MAVLink: :mod:`~uwbswarm.live.mavlink`; the web view:
+solve, or with ``coop`` the joint cluster solve over the tags heard within a short window; with tracking, the
+per-range tracker that ``uwbswarm solve --track ekf`` runs: :mod:`~uwbswarm.live.estimate`,
+:class:`~uwbswarm.tracking.stream.StreamTracker`) -> sinks (terminal table, newline-delimited JSON on a
+stream or UDP: :mod:`~uwbswarm.live.sinks`; MAVLink: :mod:`~uwbswarm.live.mavlink`; the web view:
 :mod:`~uwbswarm.live.server`). :class:`Pipeline` does one chunk at a time; :func:`run_live` is the loop.
 
 The web view (:class:`~uwbswarm.live.server.WebView`) is imported on demand, since it pulls in the web stack.

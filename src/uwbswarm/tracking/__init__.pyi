@@ -1,6 +1,5 @@
 """Type stub of the lazily loaded package (its names load on first use; see ``__init__.py``)."""
 
-from .bank import TrackBank, TrackStep
 from .ekf import DEFAULT_GATE_PROB, ClusterEkf, RangeUpdate, kalman_update
 from .fixes import FixTrack, track_fixes
 from .flight import BiasModel, FlightTrack, stale_mask, track_flight
@@ -23,9 +22,7 @@ __all__ = [
     "SmootherMode",
     "StreamOptions",
     "StreamTrack",
-    "TrackBank",
     "TrackResult",
-    "TrackStep",
     "cluster_cv",
     "cv_factor",
     "cv_process_noise",
