@@ -276,7 +276,7 @@ def track_flight(
         if float(np.max(np.abs(step))) < tol:
             converged = True
             break
-    cov = _position_covariance(h, n, k) if covariance else np.full((n, k, 3, 3), np.nan)
+    cov = _position_covariance(h, n, k, n_vel) if covariance else np.full((n, k, 3, 3), np.nan)
     weights = np.full(r.shape, np.nan)
     weights[en, ek, ec, em] = w[: z.size]
     ab, tb = np.zeros((c, m)), np.zeros((c, k))
@@ -330,16 +330,58 @@ def _range_jacobian(
     )
 
 
-def _position_covariance(h: sp.csc_matrix, n: int, k: int) -> FloatArray:
-    """Diagonal 3x3 position blocks of ``h^-1``, one epoch (3K columns) per sparse solve."""
-    lu = spla.splu(h)
+def _position_covariance(h: sp.csc_matrix, n: int, k: int, n_vel: int) -> FloatArray:
+    """Diagonal 3x3 position blocks of ``h^-1`` in time and memory linear in the epochs.
+
+    In epoch order the states ``[p_e; v_e]`` (6K each, 3K without velocities) form a block-tridiagonal
+    matrix ``A`` (the motion rows couple neighbouring epochs only), bordered by the offsets ``b``::
+
+        h = [[A, B], [B^T, D]],   S = D - B^T A^-1 B   (the offsets' Schur complement)
+        diag(h^-1)_e = diag(A^-1)_e + Y_e S^-1 Y_e^T,   Y = A^-1 B
+
+    The diagonal blocks of ``A^-1`` come from the two-sweep recursion of block-tridiagonal matrices (the
+    RTS smoother's covariance recursion in information form)::
+
+        L_0 = A_00,   L_e = A_ee - A_e-1,e^T L_e-1^-1 A_e-1,e                  (forward)
+        G_N-1 = L_N-1^-1,   G_e = L_e^-1 + L_e^-1 A_e,e+1 G_e+1 A_e,e+1^T L_e^-1     (backward)
+
+    and ``Y`` from one sparse LU of ``A`` (banded, so linear fill) with one column per offset. The former
+    version solved 3K right-hand sides per epoch against the whole matrix: quadratic in the epochs.
+    """
+    n_pos = 3 * n * k
+    per = 3 * k * (2 if n_vel else 1)
+    order = np.concatenate(
+        [
+            np.concatenate(
+                [np.arange(3 * k * e, 3 * k * (e + 1)), n_pos + np.arange(3 * k * e, 3 * k * (e + 1))]
+            )
+            if n_vel
+            else np.arange(3 * k * e, 3 * k * (e + 1))
+            for e in range(n)
+        ]
+    )
+    n_s = len(order)
+    rest = np.arange(n_s, h.shape[0])
+    hp = h[np.concatenate([order, rest])][:, np.concatenate([order, rest])].tocsc()
+    a = hp[:n_s, :n_s].tocsr()
+    diag = [a[e * per : (e + 1) * per, e * per : (e + 1) * per].toarray() for e in range(n)]
+    off = [a[e * per : (e + 1) * per, (e + 1) * per : (e + 2) * per].toarray() for e in range(n - 1)]
+    lower = [diag[0]]
+    for e in range(1, n):
+        lower.append(diag[e] - off[e - 1].T @ np.linalg.solve(lower[e - 1], off[e - 1]))
+    g = [np.zeros((per, per))] * n
+    g[n - 1] = np.linalg.inv(lower[n - 1])
+    for e in range(n - 2, -1, -1):
+        li = np.linalg.inv(lower[e])
+        g[e] = li + li @ off[e] @ g[e + 1] @ off[e].T @ li
+    blocks = np.stack(g)
+    if len(rest):
+        b = hp[:n_s, n_s:].toarray()
+        y = spla.splu(a.tocsc()).solve(b)  # A^-1 B, (n_s, n_b)
+        schur = hp[n_s:, n_s:].toarray() - b.T @ y
+        ys = y.reshape(n, per, -1)
+        blocks = blocks + np.einsum("eib,bc,ejc->eij", ys, np.linalg.inv(schur), ys)
     cov = np.empty((n, k, 3, 3))
-    size = h.shape[0]
-    for e in range(n):
-        cols = np.arange(3 * k * e, 3 * k * (e + 1))
-        rhs = np.zeros((size, cols.size))
-        rhs[cols, np.arange(cols.size)] = 1.0
-        sol = lu.solve(rhs)[cols]
-        for u in range(k):
-            cov[e, u] = sol[3 * u : 3 * u + 3, 3 * u : 3 * u + 3]
+    for u in range(k):
+        cov[:, u] = blocks[:, 3 * u : 3 * u + 3, 3 * u : 3 * u + 3]
     return cov
