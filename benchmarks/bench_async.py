@@ -223,24 +223,21 @@ def throughput(quick: bool) -> RangeStream:
                 f"{peak / len(stream.t):6.0f} B/range"
             )
     assert ten_minutes is not None
-    # Baseline: the reference Python per-range EKF on 20 s of the same ranges (one tag, its own time grid).
-    sub = (ten_minutes.t < ten_minutes.t[0] + 20.0) & (ten_minutes.tag == 0)
-    t_u, inv = np.unique(ten_minutes.t[sub], return_inverse=True)
+    # Baseline: the reference Python per-range EKF and the compiled one on the same 30 s at 40 Hz per link.
+    base, centre = simulate(np.random.default_rng(3), BOX8, 30.0, nlos=False, rate=(40.0, 40.0))
+    t_u, inv = np.unique(base.t, return_inverse=True)
     dense = np.full((len(t_u), 1, len(BOX8)), np.nan)
-    dense[inv, 0, ten_minutes.anchor[sub]] = ten_minutes.range_m[sub]
-    x0 = figure_eight(t_u[:1], BOX8[:, :2].mean(axis=0))
+    dense[inv, 0, base.anchor] = base.range_m
+    x0 = figure_eight(t_u[:1], centre)
     t0 = time.perf_counter()
     run_ekf(BOX8, dense, t_u, x0=x0, restart=False)
-    ref = int(sub.sum()) / (time.perf_counter() - t0)
+    ref = len(base.t) / (time.perf_counter() - t0)
     t0 = time.perf_counter()
-    s_sub = RangeStream(
-        ten_minutes.t[sub], ten_minutes.tag[sub], ten_minutes.anchor[sub], ten_minutes.range_m[sub]
-    )
-    track_stream(BOX8, s_sub, t_u[::10], 1, StreamOptions(max_age=0.3), x0=x0)
-    ours = int(sub.sum()) / (time.perf_counter() - t0)
+    track_stream(BOX8, base, t_u[::40], 1, StreamOptions(max_age=0.04), x0=x0)
+    ours = len(base.t) / (time.perf_counter() - t0)
     print(
         f"   baseline: reference Python EKF {ref:,.0f} ranges/s; compiled EKF {ours:,.0f} ranges/s "
-        f"on the same 20 s ({ours / ref:.0f}x)"
+        f"on the same {len(base.t):,} ranges ({ours / ref:.0f}x)"
     )
     return ten_minutes
 

@@ -154,3 +154,20 @@ def test_to_frame_columns_in_documented_order(key: str, velocities: bool, with_c
 def test_to_frame_channel_of_fused_estimates_is_minus_one() -> None:
     frame = _estimates(channel=None).to_frame(with_channel=True)
     assert (frame["channel"] == -1).all()
+
+
+def test_fix_results_become_estimates() -> None:
+    from uwbswarm.solvers import solve
+
+    rng = np.random.default_rng(3)
+    anchors = rng.uniform(0, 10, (8, 3))
+    truth = rng.uniform(2, 8, (4, 2, 3))
+    fix = solve(anchors, np.linalg.norm(truth[:, :, None] - anchors, axis=-1))
+    est = fix.to_estimates(np.arange(4), tag_ids=[5, 9])
+    assert est.key == "epoch" and est.tag_ids.tolist() == [5, 9] and est.method == fix.method
+    np.testing.assert_allclose(est.positions, truth, atol=1e-6)
+    assert (est.status == Status.OK).all()
+    one = solve(anchors, np.linalg.norm(truth[:, 0, None] - anchors, axis=-1)).to_estimates(
+        np.arange(4), key="t"
+    )
+    assert one.positions.shape == (4, 1, 3) and one.tag_ids.tolist() == [1]

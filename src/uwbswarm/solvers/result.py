@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.errors import GeometryError
-from uwbswarm.estimate import Status
+from uwbswarm.estimate import Estimates, Status
 from uwbswarm.geometry import SigmaLike, range_sigma
 from uwbswarm.geometry.linalg import FloatArray
 from uwbswarm.solvers._kernels import (
@@ -117,6 +117,33 @@ class FixResult:
     def ok(self) -> BoolArray:
         """(...,) bool: fixes with a finite position (status OK, COPLANAR_AMBIGUOUS or ILL_CONDITIONED...)."""
         return np.asarray(np.isfinite(self.positions).all(axis=-1), dtype=bool)
+
+    def to_estimates(
+        self, times: npt.ArrayLike, tag_ids: npt.ArrayLike | None = None, key: str = "epoch"
+    ) -> Estimates:
+        """The fixes of (N, K, M) ranges (or (N, M): one tag) as the estimate contract's :class:`Estimates`.
+
+        Parameters
+        ----------
+        times : (N,) float
+            Epochs or seconds of the first axis (``key`` says which).
+        tag_ids : (K,) int, optional
+            Default 1..K.
+        """
+        pos = self.positions if self.positions.ndim == 3 else self.positions[:, None]
+        n, k = pos.shape[:2]
+        lead = (n, k)
+        ids = np.arange(1, k + 1) if tag_ids is None else np.asarray(tag_ids, dtype=np.int64)
+        return Estimates(
+            key,
+            np.asarray(times, dtype=np.float64),
+            ids,
+            pos,
+            self.covariance.reshape(*lead, 3, 3),
+            self.n_used.reshape(lead).astype(np.int64),
+            self.status.reshape(lead).astype(np.int64),
+            method=self.method,
+        )
 
 
 @dataclass(slots=True)
