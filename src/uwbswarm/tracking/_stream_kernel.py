@@ -139,16 +139,75 @@ def _robust_s(s: float, nu: float, r: float, huber_c: float) -> Any:
 
 
 @_jit
+def _chol_solve(a: Arr, b: Arr) -> Arr:
+    """x = a^-1 b for a small symmetric positive-definite a (d, d) and b (d, c), by Cholesky.
+
+    Written out because these matrices are at most 6 x 6: loops compile in a fraction of the time of
+    numba's LAPACK and BLAS bindings (the first use after an install waits for the compiler) and run as fast.
+    """
+    d = a.shape[0]
+    chol = np.zeros((d, d))
+    for i in range(d):
+        for j in range(i + 1):
+            s = a[i, j]
+            for q in range(j):
+                s -= chol[i, q] * chol[j, q]
+            if i == j:
+                chol[i, i] = np.sqrt(max(s, 1e-300))
+            else:
+                chol[i, j] = s / chol[j, j]
+    x = b.copy()
+    for c in range(b.shape[1]):
+        for i in range(d):  # L y = b
+            s = x[i, c]
+            for q in range(i):
+                s -= chol[i, q] * x[q, c]
+            x[i, c] = s / chol[i, i]
+        for i in range(d - 1, -1, -1):  # Lᵀ x = y
+            s = x[i, c]
+            for q in range(i + 1, d):
+                s -= chol[q, i] * x[q, c]
+            x[i, c] = s / chol[i, i]
+    return x
+
+
+@_jit
+def _mm(a: Arr, b: Arr) -> Arr:
+    """a @ b for small matrices (loops, see :func:`_chol_solve`)."""
+    out = np.zeros((a.shape[0], b.shape[1]))
+    for i in range(a.shape[0]):
+        for q in range(a.shape[1]):
+            v = a[i, q]
+            for j in range(b.shape[1]):
+                out[i, j] += v * b[q, j]
+    return out
+
+
+@_jit
 def _mahalanobis(x: Arr, p: Arr, k: int, fix: Arr, fix_p: Arr, two_d: bool) -> float:
     """d² = (x - fix)ᵀ (P + P_fix)^-1 (x - fix) over the position (x, y only in 2-D)."""
     d = 2 if two_d else 3
     s = np.empty((d, d))
-    e = np.empty(d)
+    e = np.empty((d, 1))
     for r in range(d):
-        e[r] = x[k, r] - fix[r]
+        e[r, 0] = x[k, r] - fix[r]
         for c in range(d):
             s[r, c] = p[k, r, c] + fix_p[r, c]
-    return float(e @ np.linalg.solve(s, e))
+    y = _chol_solve(s, e)
+    total = 0.0
+    for r in range(d):
+        total += e[r, 0] * y[r, 0]
+    return total
+
+
+@_jit
+def _copy_state(dx: Arr, dp: Arr, i: int, sx: Arr, sp: Arr, j: int) -> None:
+    """dx[i], dp[i] = sx[j], sp[j] for states (6,) and covariances (6, 6), as loops (slice assignments
+    cost numba seconds of compilation each)."""
+    for r in range(6):
+        dx[i, r] = sx[j, r]
+        for c in range(6):
+            dp[i, r, c] = sp[j, r, c]
 
 
 @_jit
@@ -170,8 +229,7 @@ def _record(
     rec_tag[n] = k
     rec_prev[n] = -1 if start else last_node[k]
     rec_t[n] = t
-    rec_x[n] = x[k]
-    rec_p[n] = p[k]
+    _copy_state(rec_x, rec_p, n, x, p, k)
     last_node[k] = n
     n_nodes[0] = n + 1
     return n
@@ -243,8 +301,7 @@ def run_events(
         if not live[k]:
             if pend[k] == i:
                 live[k] = True
-                x[k] = pend_x[k]
-                p[k] = pend_p[k]
+                _copy_state(x, p, k, pend_x, pend_p, k)
                 t_state[k] = t
                 t_acc[k] = t
                 n_rej[k] = 0
@@ -294,8 +351,7 @@ def run_events(
                     starts[k] += 1
                     disagree = False
                     last_node[k] = -1  # the smoother passes nothing back across a restart
-            out_x[n] = x[k]
-            out_p[n] = p[k]
+            _copy_state(out_x, out_p, n, x, p, k)
             out_used[n] = cnt_used[k]
             if disagree:
                 out_status[n] = _INCONSISTENT
@@ -338,8 +394,11 @@ def run_events(
             j = ev_other[i]
             _predict(x, p, j, t - t_state[j], q, two_d, x[j, 2])
             t_state[j] = t
-            pj = x[j, :3].copy()
-            pk = x[k, :3].copy()
+            pj = np.empty(3)
+            pk = np.empty(3)
+            for a in range(3):
+                pj[a] = x[j, a]
+                pk[a] = x[k, a]
             uk, nuk = _innovation(x, k, pj, ev_z[i], two_d)
             uj, nuj = _innovation(x, j, pk, ev_z[i], two_d)
             phk = _gain(p, k, uk)
@@ -398,37 +457,44 @@ def rts_nodes(n_nodes: int, rec_prev: Arr, rec_t: Arr, rec_x: Arr, rec_p: Arr, q
         f = np.eye(6)
         for a in range(3):
             f[a, a + 3] = dt
-        pm = rec_p[m]
-        pp = f @ pm @ f.T
+        pm = np.empty((6, 6))
+        xm = np.empty((6, 1))
+        for r in range(6):
+            xm[r, 0] = rec_x[m, r]
+            for c in range(6):
+                pm[r, c] = rec_p[m, r, c]
+        ft = np.eye(6)
+        for a in range(3):
+            ft[a + 3, a] = dt
+        fpm_full = _mm(f, pm)
+        pp = _mm(fpm_full, ft)
         q3, q2, q1 = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
         for a in range(3):
             pp[a, a] += q3
             pp[a, a + 3] += q2
             pp[a + 3, a] += q2
             pp[a + 3, a + 3] += q1
-        xp = f @ rec_x[m]
+        xp = _mm(f, xm)
         # Sub-blocks on the smoothed index set.
         pp_s = np.empty((d, d))
         fpm = np.empty((d, d))
-        fpm_full = f @ pm
         for r in range(d):
             for c in range(d):
                 pp_s[r, c] = pp[idx[r], idx[c]]
                 fpm[r, c] = fpm_full[idx[r], idx[c]]
         # C = P_m Fᵀ P_pred^-1, computed as Cᵀ = P_pred^-1 (F P_m) (both symmetric).
-        ct = np.linalg.solve(pp_s, fpm)
-        c_s = ct.T
-        dx = np.empty(d)
+        c_s = _chol_solve(pp_s, fpm).T.copy()
+        dx = np.empty((d, 1))
         for r in range(d):
-            dx[r] = xs[n, idx[r]] - xp[idx[r]]
+            dx[r, 0] = xs[n, idx[r]] - xp[idx[r], 0]
         dp = np.empty((d, d))
         for r in range(d):
             for c in range(d):
                 dp[r, c] = ps[n, idx[r], idx[c]] - pp_s[r, c]
-        corr = c_s @ dx
-        pc = c_s @ dp @ c_s.T
+        corr = _mm(c_s, dx)
+        pc = _mm(_mm(c_s, dp), c_s.T.copy())
         for r in range(d):
-            xs[m, idx[r]] = rec_x[m, idx[r]] + corr[r]
+            xs[m, idx[r]] = rec_x[m, idx[r]] + corr[r, 0]
             for c in range(d):
                 ps[m, idx[r], idx[c]] = pm[idx[r], idx[c]] + pc[r, c]
         for r in range(6):
