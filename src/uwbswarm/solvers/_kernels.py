@@ -27,6 +27,7 @@ import functools
 import importlib
 import math
 import threading
+import types
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
@@ -84,39 +85,48 @@ def _threadsafe_layer() -> bool:
 _LAUNCH_LOCK = threading.Lock() if not _threadsafe_layer() else None
 
 
-#: Batches (the longest leading axis of a kernel's arrays) below this run on one thread. Measured on the
-#: 2-core machine with one core busy: a parallel launch then waits 30-100 ms for the busy core, while one
-#: thread solves 10,000 robust fixes in about 30 ms; on an idle machine two threads save at most ~15 ms there.
-SERIAL_BELOW = 20_000
+#: Batches (the longest leading axis of a kernel's arrays) below this run the loop's serial build. Measured
+#: on the 2-core machine with one core busy: a parallel launch then waits 30-100 ms for the busy core, while
+#: one thread solves 10,000 robust fixes in about 30 ms; on an idle machine two threads save ~0.1 s at 1e5.
+#: The parallel build compiles only when a batch this large first comes (the serial one compiles in about
+#: half the time, which is most of a first run's wait after an install).
+SERIAL_BELOW = 100_000
 
 
 def _kernel(parallel: bool = False) -> Callable[[_F], _F]:
-    """numba.njit with the options every loop here uses (compiled once, cached on disk). A parallel loop
-    runs on one thread for batches below :data:`SERIAL_BELOW`, and takes :data:`_LAUNCH_LOCK` around every
-    call where the threading layer needs it (workqueue aborts on concurrent launches, even of one thread)."""
-    jit = numba.njit(
-        parallel=parallel, nogil=True, cache=True, error_model="numpy", fastmath={"reassoc", "contract"}
-    )
+    """numba.njit with the options every loop here uses (compiled on first use, cached on disk).
+
+    A parallel loop gets two builds: a serial one (``prange`` runs as ``range``) for batches below
+    :data:`SERIAL_BELOW`, and the parallel one, compiled when a large batch first needs it and run under
+    :data:`_LAUNCH_LOCK` where the threading layer needs it.
+    """
+    def jit(parallel: bool) -> Any:
+        return numba.njit(
+            parallel=parallel, nogil=True, cache=True, error_model="numpy", fastmath={"reassoc", "contract"}
+        )
+
     if not parallel:
-        return cast(Callable[[_F], _F], jit)
+        return cast(Callable[[_F], _F], jit(False))
     lock = _LAUNCH_LOCK
 
     def decorate(fn: _F) -> _F:
-        compiled = jit(fn)
+        # The serial build from a copy of the function under its own name, so that the two builds keep
+        # separate entries in numba's on-disk cache (it indexes by the function's qualified name).
+        twin = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
+        twin.__qualname__ = f"{fn.__qualname__}__serial"
+        serial = jit(False)(twin)
+        built: list[Any] = []
 
         @functools.wraps(fn)
         def launch(*args: Any) -> Any:
             # The batch: the longest leading axis of the array arguments (their loops run over it).
             rows = max((a.shape[0] for a in args if isinstance(a, np.ndarray) and a.ndim), default=0)
+            if rows < SERIAL_BELOW:
+                return serial(*args)
+            if not built:
+                built.append(jit(True)(fn))
             with contextlib.nullcontext() if lock is None else lock:
-                if rows >= SERIAL_BELOW:
-                    return compiled(*args)
-                previous = numba.get_num_threads()
-                numba.set_num_threads(1)  # per calling thread: other threads keep their setting
-                try:
-                    return compiled(*args)
-                finally:
-                    numba.set_num_threads(previous)
+                return built[0](*args)
 
         return cast(_F, launch)
 
