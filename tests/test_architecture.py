@@ -1,9 +1,9 @@
 """The package layering of the architecture document: imports point downward only.
 
 The table below is the "may import" column of the project's ARCHITECTURE.md, plus two exceptions it records
-in the closing notes: ``live`` reads frames through ``protocol``, and ``choice`` (string-valued options) is a
-top-level module that every package may use, like ``errors``. Imports inside functions and under
-``TYPE_CHECKING`` count too.
+in the closing notes: ``live`` reads frames through ``protocol``, and ``choice`` (string-valued options) and
+``arrays`` (the array type aliases) are top-level modules that every package may use, like ``errors``.
+Imports inside functions and under ``TYPE_CHECKING`` count too.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "uwbswarm"
-EVERYWHERE = {"errors", "choice", "estimate"}
+EVERYWHERE = {"errors", "choice", "estimate", "arrays"}
 ALLOWED: dict[str, set[str]] = {
     "protocol": set(),
     "io": {"protocol"},
@@ -81,5 +81,9 @@ def test_base_modules_import_nothing_else() -> None:
     assert [m for _, m in _imports(SRC / "choice.py")] == ["uwbswarm.errors"]
 
 
-def test_estimate_module_imports_only_errors() -> None:
-    assert [m for _, m in _imports(SRC / "estimate.py")] == ["uwbswarm.errors"]
+def test_arrays_module_imports_nothing_of_uwbswarm() -> None:
+    assert _imports(SRC / "arrays.py") == []
+
+
+def test_estimate_module_imports_only_the_ground_floor() -> None:
+    assert [m for _, m in _imports(SRC / "estimate.py")] == ["uwbswarm.arrays", "uwbswarm.errors"]

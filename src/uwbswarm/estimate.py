@@ -33,15 +33,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.errors import GeometryError
 
 if TYPE_CHECKING:
     import pandas as pd
 
 __all__ = ["ESTIMATE_COLUMNS", "Estimates", "Status", "status_names"]
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 
 class Status(IntEnum):

@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import BoolArray, FloatArray
 from uwbswarm.choice import Choice
 from uwbswarm.errors import DatasetError, GeometryError
 
@@ -56,9 +57,6 @@ __all__ = [
     "interpolate_truth",
     "match_truth",
 ]
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 #: Default ``max_diff`` in units of the truth's median sample interval (see the module docstring).
 DEFAULT_T_MAX_DIFF_INTERVALS = 2.5

@@ -12,12 +12,12 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 import pandas as pd
 
 from uwbswarm.analysis.flights import FlightAnalysis, FlightInput, analyze_flight
 from uwbswarm.analysis.formation_keeping import FormationSummary, formation_by_method
 from uwbswarm.analysis.ranging_errors import RangingErrorAnalysis, analyze_static_tests
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import DatasetError
 from uwbswarm.io import Flight, ZhangDataset
 from uwbswarm.ranging.preprocess import PreprocessResult, channel_biases, preprocess_channels
@@ -30,8 +30,6 @@ __all__ = [
     "flight_input",
     "preprocessing_frame",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 #: Methods re-run on the preprocessed ranges to show what preprocessing buys.
 PREPROCESSED_METHODS: tuple[str, ...] = ("anchor-ref", "gn", "robust", "smoother")

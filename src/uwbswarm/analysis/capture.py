@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import numpy.typing as npt
 import pandas as pd
 
 from uwbswarm.device import RoundtripResult, roundtrip
@@ -23,8 +22,6 @@ from uwbswarm.protocol.view import default_view
 from uwbswarm.ranging.stats import ErrorStats, error_stats
 
 __all__ = ["CaptureCheck", "check_capture", "run_device_roundtrip"]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)

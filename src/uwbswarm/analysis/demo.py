@@ -30,13 +30,13 @@ from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 import numpy as np
-import numpy.typing as npt
 
 from uwbswarm.analysis.campaign import PREPROCESSED_METHODS, CampaignAnalysis, analyze_campaign
 from uwbswarm.analysis.campaign_report import add_campaign_sections, campaign_results
 from uwbswarm.analysis.capture import CaptureCheck, run_device_roundtrip
 from uwbswarm.analysis.report import ReportBuilder, ReportPaths, Table
 from uwbswarm.analysis.seed001 import add_tiers_sections, tiers_summary_rows, tiers_table
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import DeviceError
 from uwbswarm.io import InterRangeTable, TruthTable, ZhangDataset, read_dataset
 from uwbswarm.protocol.bulk import decode_anchor_frames
@@ -53,7 +53,6 @@ __all__ = [
 ]
 
 T = TypeVar("T")
-FloatArray = npt.NDArray[np.float64]
 
 #: Master seed of the demo; every stage derives its own seed from it.
 DEFAULT_SEED = 2025

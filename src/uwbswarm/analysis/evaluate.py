@@ -57,6 +57,7 @@ from uwbswarm.analysis.align import (
 )
 from uwbswarm.analysis.metrics import Metric, PositionMetrics, evaluate_positions
 from uwbswarm.analysis.report import ReportBuilder, ReportPaths, Table
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError, DatasetError, GeometryError
 from uwbswarm.io.tables import TruthTable, time_column
 
@@ -72,7 +73,6 @@ __all__ = [
     "write_evaluation_report",
 ]
 
-FloatArray = npt.NDArray[np.float64]
 Key = tuple[tuple[str, object], ...]
 
 _GROUP_CANDIDATES = ("flight", "method", "channel")

@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.analysis.metrics import ecdf
+from uwbswarm.arrays import FloatArray
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -37,8 +38,6 @@ __all__ = [
     "fig_xy_vs_z",
     "shared_bins",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 def _figure(width: float, height: float, constrained: bool = True) -> Figure:

@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
 from uwbswarm.analysis.metrics import PositionMetrics, error_authors, evaluate_positions
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.geometry import crlb
 
@@ -36,8 +36,6 @@ __all__ = [
     "planned_acceleration_q",
     "residual_sigma",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)

@@ -13,10 +13,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-import numpy.typing as npt
 
 from uwbswarm.analysis.flights import FlightAnalysis
 from uwbswarm.analysis.report import Table
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import DatasetError
 
 if TYPE_CHECKING:  # imported where used, so that ``uwbswarm evaluate --help`` (its defaults) starts at once
@@ -33,8 +33,6 @@ __all__ = [
     "formation_from_tables",
     "formation_table",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 # The planned Zhang formations put each UAV a median 0.96 m (outdoor) and 1.9-2.1 m (indoor) from its nearest
 # neighbour; both thresholds are half the outdoor spacing.

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError, GeometryError
 
 __all__ = [
@@ -40,8 +41,6 @@ __all__ = [
     "evaluate_positions",
     "summarize",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 class Metric(enum.Enum):

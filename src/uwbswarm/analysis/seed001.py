@@ -20,15 +20,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-import numpy.typing as npt
 
 from uwbswarm.analysis import figures
 from uwbswarm.analysis.report import ReportBuilder, Table
+from uwbswarm.arrays import FloatArray
 from uwbswarm.sim import TiersCampaign, TiersExperiment
 
 __all__ = ["add_tiers_sections", "separation_data", "tiers_summary_rows", "tiers_table"]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 def _pick(exps: Sequence[TiersExperiment], flight: str, sep: float, metric: str) -> TiersExperiment | None:

@@ -7,9 +7,9 @@ import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-__all__ = ["block_diag_inverse", "covariances", "diag_block_data", "solve_dense", "solve_normal"]
+from uwbswarm.arrays import FloatArray
 
-FloatArray = npt.NDArray[np.float64]
+__all__ = ["block_diag_inverse", "covariances", "diag_block_data", "solve_dense", "solve_normal"]
 
 
 def diag_block_data(h: sp.csr_matrix | sp.bsr_matrix, k_count: int) -> FloatArray:

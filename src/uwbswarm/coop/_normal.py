@@ -13,13 +13,11 @@ Per anchor range with gradient row ``g`` (3,) and weight ``w``: ``H_kk += w g g^
 from __future__ import annotations
 
 import numpy as np
-import numpy.typing as npt
 import scipy.sparse as sp
 
-__all__ = ["NormalEquations"]
+from uwbswarm.arrays import FloatArray, IntArray
 
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
+__all__ = ["NormalEquations"]
 
 _MIN_RANGE_M = 1e-9
 

@@ -15,15 +15,13 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.coop._loss import Loss
 from uwbswarm.coop.joint import CovarianceMode, LinearSolver, solve_cluster
 from uwbswarm.errors import GeometryError
 from uwbswarm.solvers import solve
 
 __all__ = ["ClusterSolution", "initial_positions", "solve_cluster_epochs"]
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 _NUDGE_M = np.array([0.0, 0.0, 1.0])
 

@@ -14,6 +14,7 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.coop._loss import DEFAULT_SCALE, Loss
 from uwbswarm.coop.joint import ClusterFix, _pack
 from uwbswarm.coop.links import ClusterLinks, build_links, cluster_residuals, observable
@@ -22,8 +23,6 @@ from uwbswarm.solvers.factors import add_anchors, anchor_key, range_noise
 from uwbswarm.solvers.loss import IRLS_LOSSES, irls_weights, loss_rho
 
 __all__ = ["add_anchors", "anchor_key", "range_noise", "solve_cluster_gtsam"]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 def solve_cluster_gtsam(

@@ -24,12 +24,10 @@ import numpy.typing as npt
 import pandas as pd
 from scipy.spatial.transform import Rotation
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError, GeometryError
 
 __all__ = ["FormationReport", "formation_report"]
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 
 @dataclass(frozen=True, slots=True)

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.choice import Choice
 from uwbswarm.coop._linalg import covariances, solve_dense, solve_normal
 from uwbswarm.coop._loss import DEFAULT_SCALE, Loss
@@ -69,9 +70,6 @@ __all__ = [
     "solve_cluster",
     "solve_cluster_links",
 ]
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 # Direct (SuperLU) solves below this many unknowns in "auto" mode; CG above.
 _DIRECT_MAX_UNKNOWNS = 900

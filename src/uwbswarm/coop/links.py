@@ -13,6 +13,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
+from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.errors import GeometryError
 
 __all__ = [
@@ -23,9 +24,6 @@ __all__ = [
     "links_from_edges",
     "observable",
 ]
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 _MIN_RANGE_M = 1e-9
 

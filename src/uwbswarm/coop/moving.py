@@ -27,13 +27,12 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import anchor_frame, is_coplanar
 from uwbswarm.solvers import solve, solve_pose
 
 __all__ = ["UgvFix", "locate_from_ugv", "relative_to_world"]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.device.pseudo_terminal import PseudoTerminal
 from uwbswarm.device.scene import MovingScene
 from uwbswarm.device.sources import FrameKind, FrameSource, Pacing, ReplaySource, SceneSource, SourceFrame
@@ -44,8 +44,6 @@ log = logging.getLogger(__name__)
 
 #: LinkTrack's usual output rate for ANCHOR_FRAME0, hertz.
 DEFAULT_RATE_HZ = 50.0
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)

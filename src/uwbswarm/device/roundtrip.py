@@ -13,8 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.device.emulator import DEFAULT_RATE_HZ, Emulator, SentFrame
 from uwbswarm.device.recorder import Recorder, RecordResult, StopReason
 from uwbswarm.device.scene import MovingScene
@@ -23,8 +23,6 @@ from uwbswarm.device.sources import FrameKind, SceneSource
 from uwbswarm.errors import ConfigError, DeviceError
 
 __all__ = ["RoundtripResult", "roundtrip"]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)

@@ -20,11 +20,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
 
 __all__ = ["MAX_TAGS", "ZHANG_OUTDOOR_ANCHORS_M", "MovingScene"]
-
-FloatArray = npt.NDArray[np.float64]
 
 #: ANCHOR_FRAME0 carries at most 30 tag blocks, so the scene holds at most 30 tags.
 MAX_TAGS = 30

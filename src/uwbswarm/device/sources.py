@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.choice import Choice
 from uwbswarm.device.framing import split_frames
 from uwbswarm.device.scene import MovingScene
@@ -34,8 +34,6 @@ from uwbswarm.protocol.node import NodeFrame2, NodeFrame3
 from uwbswarm.protocol.wire import Role
 
 __all__ = ["FrameKind", "FrameSource", "Pacing", "ReplaySource", "SceneSource", "SourceFrame"]
-
-FloatArray = npt.NDArray[np.float64]
 
 # Clock offset of the emulated system_time against local_time (a console's network clock starts earlier).
 _SYSTEM_CLOCK_OFFSET_MS = 123_456

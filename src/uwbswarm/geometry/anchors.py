@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
-from uwbswarm.geometry.linalg import FloatArray
 
 __all__ = ["COPLANAR_TOL", "AnchorFrame", "anchor_frame", "is_coplanar"]
 

@@ -24,8 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
-from uwbswarm.geometry.linalg import FloatArray, SigmaLike, cond_sym, inv_sym, range_sigma
+from uwbswarm.geometry.linalg import SigmaLike, cond_sym, inv_sym, range_sigma
 
 __all__ = [
     "CrlbResult",

@@ -12,8 +12,8 @@ import numpy as np
 import numpy.typing as npt
 import pymap3d
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
-from uwbswarm.geometry.linalg import FloatArray
 
 __all__ = ["enu2geodetic", "geodetic2enu"]
 

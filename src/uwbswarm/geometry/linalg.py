@@ -13,6 +13,7 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
 
 __all__ = [
@@ -24,8 +25,6 @@ __all__ = [
     "matvec",
     "range_sigma",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 #: A range standard deviation: a scalar (m), an array broadcastable to the ranges (m, NaN = no link), or a
 #: model ``sigma(d)`` mapping distances (m) to standard deviations (m).

@@ -12,8 +12,8 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
-from uwbswarm.geometry.linalg import FloatArray
 
 __all__ = ["central_difference_jacobian"]
 

@@ -38,6 +38,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.errors import DatasetError
 
 __all__ = [
@@ -52,9 +53,6 @@ __all__ = [
     "write_anchors",
     "write_table",
 ]
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 _TIME_COLUMNS = ("epoch", "t")
 #: Names of a grouping column (several runs in one table): solved one group at a time, never merged.

@@ -13,11 +13,10 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import DatasetError
 
 __all__ = ["TumTrajectory", "read_tum", "write_tum", "write_tum_tags"]
-
-FloatArray = npt.NDArray[np.float64]
 
 #: Tolerance on the norm of a quaternion read or written.
 QUATERNION_NORM_ATOL = 1e-6

@@ -26,16 +26,14 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 from pymavlink.dialects.v20 import common as mavlink2
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 from uwbswarm.live.records import FixBatch, LinkStatus, TagFix
 
 __all__ = ["MavlinkMessage", "MavlinkRoute", "MavlinkSink", "enu_to_ned", "gps_week", "parse_route"]
-
-FloatArray = npt.NDArray[np.float64]
 
 _T_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 _ATTITUDE_VARIANCE = math.pi**2

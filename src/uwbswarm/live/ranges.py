@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.errors import ConfigError
 from uwbswarm.protocol import SettingFrame0
 from uwbswarm.protocol.ranges import RangingFrames, ranges_from_frames
@@ -33,9 +34,6 @@ from uwbswarm.protocol.view import View
 from uwbswarm.protocol.wire import FrameType
 
 __all__ = ["FrameRanges", "anchors_from_setting", "frame_ranges"]
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 #: Raw SETTING_FRAME0 value for "no coordinate", metres (int24 0x800260 / 1000), and a tolerance.
 _INVALID_SETTING_M = -8388.0

@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 import orjson
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError, DatasetError
 
@@ -50,8 +51,6 @@ __all__ = [
     "status_record",
     "tag_ids",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 # Upper-triangle indices of a 3x3 covariance, in the order of the JSON ``cov`` field.
 _TRIU = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))

@@ -21,11 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
 
 __all__ = ["DELAY_PRIOR_SIGMA_M", "NodeDelays", "fit_node_delays"]
-
-FloatArray = npt.NDArray[np.float64]
 
 #: Prior standard deviation of one node's delay, m (range biases of uncalibrated modules: a few decimetres).
 DELAY_PRIOR_SIGMA_M = 0.3

@@ -22,6 +22,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import BoolArray, FloatArray
 from uwbswarm.errors import ConfigError
 from uwbswarm.ranging.twr import TwrScheme, simulate_twr
 
@@ -40,9 +41,6 @@ __all__ = [
     "StaleRepeat",
     "TwrClockError",
 ]
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 
 @runtime_checkable

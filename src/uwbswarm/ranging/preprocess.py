@@ -30,6 +30,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from uwbswarm.arrays import BoolArray, FloatArray
 from uwbswarm.errors import ConfigError, GeometryError
 
 __all__ = [
@@ -43,9 +44,6 @@ __all__ = [
     "preprocess_channels",
     "preprocess_trajectory",
 ]
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 #: Largest distance of a range from its neighbours' median before it counts as a jump (m).
 DEFAULT_JUMP_THRESHOLD_M = 1.0

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 
@@ -61,8 +62,6 @@ __all__ = [
     "simulate_twr",
     "tick_difference",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 #: Speed of light in vacuum (m/s); UWB propagation in air differs by ~3e-4, below this module's concern.
 SPEED_OF_LIGHT = 299_792_458.0

@@ -19,12 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import BoolArray, FloatArray
 from uwbswarm.errors import ConfigError
 
 __all__ = ["AidingTrack", "GnssModel", "VioModel"]
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True, slots=True)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 
@@ -28,8 +29,6 @@ __all__ = [
     "formation_offsets",
     "straight_flight",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 class FormationShape(Choice):

@@ -20,11 +20,10 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
 
 __all__ = ["LidarScene", "LidarTrack", "simulate_point_clouds", "track_uav"]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)

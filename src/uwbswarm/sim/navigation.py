@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 from uwbswarm.ranging.models import GaussianNoise, RangeErrorModel
@@ -46,8 +47,6 @@ __all__ = [
     "run_closed_loop",
     "run_closed_loop_batch",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 class Feedback(Choice):

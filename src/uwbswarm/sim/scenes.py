@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.ranging.zhang import ZhangEnvironment
@@ -29,9 +30,6 @@ __all__ = [
     "planned_flight",
     "zhang_scene",
 ]
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 #: Anchors.mat of each environment, (3, 8) centimetres as stored (rows x, y, z; column k = A(k+1)).
 ZHANG_ANCHORS_CM: dict[ZhangEnvironment, tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]]] = {

@@ -32,9 +32,9 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
-import numpy.typing as npt
 import pandas as pd
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
 from uwbswarm.ranging.models import Chain, GaussianNoise, RangeErrorModel, TwrClockError
 from uwbswarm.ranging.zhang import zhang_error_model
@@ -52,8 +52,6 @@ __all__ = [
     "run_task",
     "sweep_tasks",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 _RESULT_COLUMNS = (
     "epochs",

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 from uwbswarm.sim.scenes import Scene
@@ -35,9 +36,6 @@ __all__ = [
     "tiers_scene",
     "vertical_path",
 ]
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 #: Anchor separations of the paper's simulations (m): small UGV, large UGV, tripods.
 TIERS_SEPARATIONS_M = (0.6, 1.2, 3.0, 4.0, 12.0, 16.0)

@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.io.tables import Anchors, RangeTable, TruthTable, write_anchors, write_table
 from uwbswarm.ranging.stats import error_stats
 from uwbswarm.sim.aiding import GnssModel, VioModel
@@ -40,8 +41,6 @@ __all__ = [
     "summarise_closed_loop",
     "write_tiers",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 #: Field flight (m, UGV at the origin): take-off, a leg at 10 m, climb to 20 and 30 m, back down.
 FIELD_PATH_M = np.array(

@@ -31,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from uwbswarm.arrays import BoolArray, FloatArray
 from uwbswarm.io import (
     STATIC_TRUE_M,
     Environment,
@@ -67,9 +68,6 @@ __all__ = [
     "simulate_zhang_campaign",
     "write_synthetic_dataset",
 ]
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 _FRAME_LEN = 896
 _DIS0_AT = 13  # block 0 dis0, uint16 LE (cm)

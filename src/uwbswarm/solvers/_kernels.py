@@ -33,7 +33,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from uwbswarm.geometry.linalg import FloatArray
+from uwbswarm.arrays import Arr, FloatArray
 
 __all__ = [
     "GIVEN",
@@ -56,9 +56,6 @@ __all__ = [
 ]
 
 _F = TypeVar("_F", bound=Callable[..., Any])
-
-#: Any NumPy array argument (the loops are typed by numba at their first call).
-Arr = npt.NDArray[Any]
 
 
 def _threadsafe_layer() -> bool:

@@ -14,14 +14,11 @@ from __future__ import annotations
 from typing import Any
 
 import gtsam
-import numpy as np
-import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.solvers.loss import IRLS_LOSSES, LOSS_CONSTANTS, Loss
 
 __all__ = ["LOSS_NAMES", "add_anchors", "anchor_key", "range_noise"]
-
-FloatArray = npt.NDArray[np.float64]
 
 #: Loss names a range factor accepts: plain least squares and the robust losses.
 LOSS_NAMES = tuple(loss.value for loss in IRLS_LOSSES)

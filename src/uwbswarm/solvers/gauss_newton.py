@@ -29,9 +29,10 @@ from dataclasses import replace
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike, inv_sym
-from uwbswarm.geometry.linalg import FloatArray, matvec
+from uwbswarm.geometry.linalg import matvec
 from uwbswarm.solvers._kernels import as3, lm_kernel
 from uwbswarm.solvers.linear import linear_initial
 from uwbswarm.solvers.result import (

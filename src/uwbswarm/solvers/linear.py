@@ -31,8 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.geometry import AnchorFrame, SigmaLike, anchor_frame
-from uwbswarm.geometry.linalg import FloatArray
 from uwbswarm.solvers._kernels import (
     linear_map_kernel,
     lookup_kernel,

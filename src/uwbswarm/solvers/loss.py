@@ -23,13 +23,11 @@ set. ``auto`` is not a function of the residual: it names the fault-exclusion pi
 from __future__ import annotations
 
 import numpy as np
-import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.choice import Choice
 
 __all__ = ["IRLS_LOSSES", "LOSS_CONSTANTS", "ROBUST_LOSSES", "Loss", "irls_weights", "loss_rho"]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 class Loss(Choice):

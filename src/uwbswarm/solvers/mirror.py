@@ -12,10 +12,10 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.choice import Choice
 from uwbswarm.estimate import Status
 from uwbswarm.geometry import anchor_frame
-from uwbswarm.geometry.linalg import FloatArray
 
 __all__ = ["Side", "anchor_plane", "resolve_side"]
 

@@ -26,9 +26,9 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike, range_sigma
-from uwbswarm.geometry.linalg import FloatArray
 from uwbswarm.solvers.linear import solve_lls
 from uwbswarm.solvers.result import DEFAULT_SIGMA_M, FixStatus
 

@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import GeometryError
 from uwbswarm.estimate import Status
 from uwbswarm.geometry import SigmaLike, range_sigma
-from uwbswarm.geometry.linalg import FloatArray
 from uwbswarm.solvers._kernels import (
     GIVEN,
     INFORMATION,
@@ -48,9 +48,6 @@ __all__ = [
     "prepare",
     "run_chunked",
 ]
-
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
 
 #: Range standard deviation assumed when none is given: 0.1 m, the LinkTrack ranging accuracy and the
 #: value Xianjia et al. 2021 simulate (their Sec. IV-A, "a conservative value based on the literature").

@@ -67,9 +67,9 @@ import numpy as np
 import numpy.typing as npt
 from scipy.special import chdtri, log_ndtr
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike
-from uwbswarm.geometry.linalg import FloatArray
 from uwbswarm.solvers._kernels import as3, finite_rows, leverage_kernel, row_counts
 from uwbswarm.solvers.gauss_newton import (
     _broadcast_x0,

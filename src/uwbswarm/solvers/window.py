@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
-from uwbswarm.geometry.linalg import FloatArray
 
 __all__ = ["latest_in_window", "link_intervals"]
 

@@ -41,6 +41,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.special import chdtri  # the chi-square quantile, without importing scipy.stats
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.tracking.models import DEFAULT_Q, STATE_DIM, cluster_cv
 
@@ -51,8 +52,6 @@ __all__ = [
     "RangeUpdate",
     "kalman_update",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 #: Gate probability: a correct range is rejected once in 1,000 (3.29 sigma).
 DEFAULT_GATE_PROB = 0.999

@@ -34,14 +34,12 @@ import numpy as np
 import numpy.typing as npt
 from scipy.special import chdtri
 
+from uwbswarm.arrays import BoolArray, FloatArray
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.tracking.ekf import DEFAULT_GATE_PROB
 from uwbswarm.tracking.models import DEFAULT_Q, STATE_DIM, cv_process_noise, cv_transition
 
 __all__ = ["FixTrack", "track_fixes"]
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 #: Consecutive gated fixes after which a track restarts at the fix (a correct track rejects a fix with
 #: probability 1 - gate_prob, so three in a row happen once in 10^9 epochs at the default gate).

@@ -35,6 +35,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from uwbswarm.arrays import BoolArray, FloatArray
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.solvers import DEFAULT_SIGMA_M, LOSS_CONSTANTS, Loss, solve
@@ -42,9 +43,6 @@ from uwbswarm.solvers.loss import irls_weights
 from uwbswarm.tracking.models import DEFAULT_Q, cv_process_noise
 
 __all__ = ["BiasModel", "FlightTrack", "stale_mask", "track_flight"]
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 #: Cauchy constant in robust-scale units (95 % efficiency on Gaussian noise).
 CAUCHY_C = float(LOSS_CONSTANTS[Loss.CAUCHY])

@@ -24,6 +24,7 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 from uwbswarm.solvers.factors import add_anchors, anchor_key, range_noise
@@ -32,7 +33,6 @@ from uwbswarm.tracking.track import TrackResult, _shapes, rts_smooth, run_ekf
 
 __all__ = ["SmootherMode", "cv_factor", "smooth_gtsam"]
 
-FloatArray = npt.NDArray[np.float64]
 #: What GTSAM passes to a custom error function: a list to fill with Jacobians, or None.
 Jacobians = list[FloatArray] | None
 

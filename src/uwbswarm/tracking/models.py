@@ -17,13 +17,11 @@ A cluster of K UAVs stacks the states UAV by UAV: ``X = [x_1; ...; x_K]`` (6K,),
 from __future__ import annotations
 
 import numpy as np
-import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
 
 __all__ = ["DEFAULT_MAX_GAP_S", "DEFAULT_Q", "STATE_DIM", "cluster_cv", "cv_process_noise", "cv_transition"]
-
-FloatArray = npt.NDArray[np.float64]
 
 #: Default acceleration power spectral density, m^2/s^3 (1 m/s^2 manoeuvres over about 1 s).
 DEFAULT_Q = 1.0

@@ -24,15 +24,13 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import BoolArray, FloatArray
 from uwbswarm.errors import GeometryError
 from uwbswarm.solvers import solve
 from uwbswarm.tracking.ekf import DEFAULT_GATE_PROB, ClusterEkf
 from uwbswarm.tracking.models import DEFAULT_Q, STATE_DIM
 
 __all__ = ["EkfHistory", "TrackResult", "initial_state", "rts_smooth", "run_ekf", "track_ekf", "track_rts"]
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True, slots=True)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.errors import DatasetError
 from uwbswarm.io.zhang import frames as _frames
 from uwbswarm.io.zhang.layout import STATIC_TRUE_M, Propagation, Site
@@ -24,9 +25,7 @@ from uwbswarm.io.zhang.model import Environment, Flight, cm_to_m
 
 __all__ = ["Problem", "ProblemKind", "StaticCapture", "ZhangDataset"]
 
-FloatArray = npt.NDArray[np.float64]
 U16Array = npt.NDArray[np.uint16]
-IntArray = npt.NDArray[np.int64]
 
 
 class ProblemKind(enum.StrEnum):

@@ -22,6 +22,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import DatasetError
 from uwbswarm.io.tables import Anchors, RangeTable, TruthTable
 from uwbswarm.io.zhang import frames as _frames
@@ -38,9 +39,7 @@ __all__ = [
     "pairwise_distances",
 ]
 
-FloatArray = npt.NDArray[np.float64]
 U16Array = npt.NDArray[np.uint16]
-IntArray = npt.NDArray[np.int64]
 
 #: The dataset's UAV-UAV matrices are derived from the authors' fixes, never measured.
 INTER_IS_MEASURED = False
