@@ -22,6 +22,10 @@ column                      meaning
 
 A row that is not OK keeps its best coordinates and a finite, positive-definite covariance; its status says
 why it is not to be trusted. The codes are the same integer everywhere (solvers, coop, tracking, live).
+
+:data:`DEFAULT_SIGMA_M` is the range standard deviation every estimator assumes when none is given; it lives
+here, on the ground floor, so that every package may use it (``uwbswarm.solvers.DEFAULT_SIGMA_M`` is the
+same object).
 """
 
 from __future__ import annotations
@@ -39,7 +43,11 @@ from uwbswarm.errors import GeometryError
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["ESTIMATE_COLUMNS", "Estimates", "Status", "status_names"]
+__all__ = ["DEFAULT_SIGMA_M", "ESTIMATE_COLUMNS", "Estimates", "Status", "status_names"]
+
+#: Range standard deviation assumed when none is given: 0.1 m, the LinkTrack ranging accuracy and the
+#: value Xianjia et al. 2021 simulate (their Sec. IV-A, "a conservative value based on the literature").
+DEFAULT_SIGMA_M = 0.1
 
 
 class Status(IntEnum):

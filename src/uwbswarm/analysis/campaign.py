@@ -19,6 +19,7 @@ from uwbswarm.analysis.formation_keeping import FormationSummary, formation_by_m
 from uwbswarm.analysis.ranging_errors import RangingErrorAnalysis, analyze_static_tests
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import DatasetError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 from uwbswarm.io import Flight, ZhangDataset
 from uwbswarm.ranging.preprocess import PreprocessResult, channel_biases, preprocess_channels
 
@@ -94,7 +95,7 @@ def flight_input(
     flight: Flight,
     truth_m: FloatArray | None = None,
     inter_m: FloatArray | None = None,
-    sigma_m: float = 0.1,
+    sigma_m: float = DEFAULT_SIGMA_M,
 ) -> FlightInput:
     """A :class:`FlightInput` from a dataset flight.
 
@@ -159,7 +160,7 @@ def analyze_campaign(
     source: str,
     truth: Mapping[str, FloatArray] | None = None,
     inter: Mapping[str, FloatArray] | None = None,
-    sigma_m: float = 0.1,
+    sigma_m: float = DEFAULT_SIGMA_M,
     methods: Sequence[str] | None = None,
     preprocessed_methods: Sequence[str] = PREPROCESSED_METHODS,
     progress: Callable[[Sequence[Flight], str], Iterable[Flight]] | None = None,

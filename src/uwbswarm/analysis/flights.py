@@ -24,6 +24,7 @@ import numpy as np
 from uwbswarm.analysis.metrics import PositionMetrics, error_authors, evaluate_positions
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError, GeometryError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 from uwbswarm.geometry import crlb
 
 __all__ = [
@@ -79,7 +80,7 @@ class FlightInput:
     times: FloatArray
     authors_fixes: FloatArray | None = None
     inter_ranges: FloatArray | None = None
-    sigma_m: float = 0.1
+    sigma_m: float = DEFAULT_SIGMA_M
     planned: FloatArray | None = None
 
     def __post_init__(self) -> None:

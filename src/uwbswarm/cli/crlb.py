@@ -10,6 +10,7 @@ import numpy as np
 
 from uwbswarm.cli.common import add_format_option
 from uwbswarm.errors import ConfigError, DatasetError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 
 if TYPE_CHECKING:  # the work's imports are inside the functions, so that --help starts at once
     import pandas as pd
@@ -56,7 +57,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("--anchors", required=True, help="anchors table (.csv or .parquet)")
     p.add_argument("--points", required=True, help="points table with x, y, z (.csv or .parquet)")
-    p.add_argument("--sigma", type=float, default=0.1, help="range standard deviation in m (default 0.1)")
+    p.add_argument(
+        "--sigma",
+        type=float,
+        default=DEFAULT_SIGMA_M,
+        help=f"range standard deviation in m (default {DEFAULT_SIGMA_M})",
+    )
     p.add_argument("--2d", dest="two_d", action="store_true", help="known height: bound x, y only")
     p.add_argument("-o", "--output", help="write the table here (.csv or .parquet) instead of printing")
     add_format_option(p)

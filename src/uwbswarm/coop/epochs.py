@@ -19,6 +19,7 @@ from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.coop._loss import Loss
 from uwbswarm.coop.joint import CovarianceMode, LinearSolver, solve_cluster
 from uwbswarm.errors import GeometryError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 from uwbswarm.solvers import solve
 
 __all__ = ["ClusterSolution", "initial_positions", "solve_cluster_epochs"]
@@ -55,7 +56,7 @@ def initial_positions(
     ranges: npt.ArrayLike,
     inter_ranges: npt.ArrayLike | None = None,
     *,
-    sigma: float = 0.1,
+    sigma: float = DEFAULT_SIGMA_M,
 ) -> FloatArray:
     """Starting positions (K, 3) m for one epoch (see the module docstring).
 
@@ -91,7 +92,7 @@ def solve_cluster_epochs(
     ranges: npt.ArrayLike,
     inter_ranges: npt.ArrayLike | None = None,
     *,
-    sigma: float | npt.ArrayLike = 0.1,
+    sigma: float | npt.ArrayLike = DEFAULT_SIGMA_M,
     sigma_inter: float | npt.ArrayLike | None = None,
     loss: Loss | str = Loss.L2,
     max_iter: int = 30,
@@ -137,7 +138,10 @@ def solve_cluster_epochs(
     for e in range(n):
         qe = None if q is None else q[e]
         start = initial_positions(
-            anchors, r[e], qe, sigma=float(np.nanmedian(s[e])) if np.any(np.isfinite(s[e])) else 0.1
+            anchors,
+            r[e],
+            qe,
+            sigma=float(np.nanmedian(s[e])) if np.any(np.isfinite(s[e])) else DEFAULT_SIGMA_M,
         )
         if warm_start and prev is not None:
             ok = np.all(np.isfinite(prev), axis=1)

@@ -19,6 +19,7 @@ from uwbswarm.coop._loss import DEFAULT_SCALE, Loss
 from uwbswarm.coop.joint import ClusterFix, _pack
 from uwbswarm.coop.links import ClusterLinks, build_links, cluster_residuals, observable
 from uwbswarm.errors import ConfigError, GeometryError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 from uwbswarm.solvers.factors import add_anchors, anchor_key, range_noise
 from uwbswarm.solvers.loss import IRLS_LOSSES, irls_weights, loss_rho
 
@@ -31,7 +32,7 @@ def solve_cluster_gtsam(
     inter_ranges: npt.ArrayLike | None = None,
     *,
     x0: npt.ArrayLike,
-    sigma: float | npt.ArrayLike = 0.1,
+    sigma: float | npt.ArrayLike = DEFAULT_SIGMA_M,
     sigma_inter: float | npt.ArrayLike | None = None,
     loss: Loss | str = Loss.L2,
     loss_scale: float | None = None,

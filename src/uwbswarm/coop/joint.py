@@ -54,7 +54,7 @@ from uwbswarm.coop.links import (
     observable,
 )
 from uwbswarm.errors import ConfigError, GeometryError
-from uwbswarm.estimate import Status
+from uwbswarm.estimate import DEFAULT_SIGMA_M, Status
 from uwbswarm.solvers.loss import IRLS_LOSSES, irls_weights, loss_rho
 
 __all__ = [
@@ -161,7 +161,7 @@ def solve_cluster(
     inter_ranges: npt.ArrayLike | None = None,
     *,
     x0: npt.ArrayLike,
-    sigma: float | npt.ArrayLike = 0.1,
+    sigma: float | npt.ArrayLike = DEFAULT_SIGMA_M,
     sigma_inter: float | npt.ArrayLike | None = None,
     loss: Loss | str = Loss.L2,
     loss_scale: float | None = None,

@@ -15,6 +15,7 @@ import scipy.sparse.csgraph as csgraph
 
 from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.errors import GeometryError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 
 __all__ = [
     "ClusterLinks",
@@ -86,7 +87,7 @@ def build_links(
     ranges: npt.ArrayLike,
     inter_ranges: npt.ArrayLike | None = None,
     *,
-    sigma: float | npt.ArrayLike = 0.1,
+    sigma: float | npt.ArrayLike = DEFAULT_SIGMA_M,
     sigma_inter: float | npt.ArrayLike | None = None,
 ) -> ClusterLinks:
     """Collect the finite ranges of one epoch.
@@ -115,7 +116,7 @@ def build_links(
         if q.shape != (k_count, k_count):
             raise GeometryError(f"inter_ranges have shape {q.shape}; expected ({k_count}, {k_count})")
         if sigma_inter is None:
-            sigma_inter = float(np.asarray(sigma)) if np.ndim(sigma) == 0 else 0.1
+            sigma_inter = float(np.asarray(sigma)) if np.ndim(sigma) == 0 else DEFAULT_SIGMA_M
         s_i = _sigma_array(sigma_inter, q.shape, "sigma_inter")
         q = np.where((q > 0) & np.isfinite(s_i) & (s_i > 0), q, np.nan)
         qt = q.T
@@ -141,8 +142,8 @@ def links_from_edges(
     edges: npt.ArrayLike,
     edge_ranges: npt.ArrayLike,
     *,
-    sigma: float | npt.ArrayLike = 0.1,
-    sigma_inter: float | npt.ArrayLike = 0.1,
+    sigma: float | npt.ArrayLike = DEFAULT_SIGMA_M,
+    sigma_inter: float | npt.ArrayLike = DEFAULT_SIGMA_M,
 ) -> ClusterLinks:
     """Collect one epoch's ranges with the inter-UAV ranges given as an edge list (large clusters).
 

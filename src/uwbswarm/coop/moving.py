@@ -29,6 +29,7 @@ from scipy.spatial.transform import Rotation
 
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 from uwbswarm.geometry import anchor_frame, is_coplanar
 from uwbswarm.solvers import solve, solve_pose
 
@@ -127,7 +128,7 @@ def locate_from_ugv(
     *,
     ugv_covariance: npt.ArrayLike | None = None,
     tag_offsets: npt.ArrayLike | None = None,
-    sigma: float = 0.1,
+    sigma: float = DEFAULT_SIGMA_M,
     above: bool = True,
 ) -> UgvFix:
     """Locate a UAV from ranges to anchors on a UGV.

@@ -26,6 +26,7 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 from uwbswarm.geometry.linalg import SigmaLike, cond_sym, inv_sym, range_sigma
 
 __all__ = [
@@ -86,7 +87,7 @@ def line_of_sight(anchors: npt.ArrayLike, points: npt.ArrayLike) -> tuple[FloatA
 def fisher_information(
     anchors: npt.ArrayLike,
     points: npt.ArrayLike,
-    sigma: SigmaLike = 0.1,
+    sigma: SigmaLike = DEFAULT_SIGMA_M,
 ) -> FloatArray:
     """Fisher information of the position from range measurements.
 
@@ -155,7 +156,7 @@ def _bound_from_information(info: FloatArray, known_height: bool) -> tuple[Float
 def crlb(
     anchors: npt.ArrayLike,
     points: npt.ArrayLike,
-    sigma: SigmaLike = 0.1,
+    sigma: SigmaLike = DEFAULT_SIGMA_M,
     known_height: bool = False,
 ) -> CrlbResult:
     """Cramer-Rao lower bound on the position error.

@@ -23,6 +23,7 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 
 __all__ = ["DELAY_PRIOR_SIGMA_M", "NodeDelays", "fit_node_delays"]
 
@@ -60,7 +61,7 @@ def fit_node_delays(
     residual: npt.ArrayLike,
     n_nodes: int,
     *,
-    sigma: float = 0.1,
+    sigma: float = DEFAULT_SIGMA_M,
     prior_sigma: float = DELAY_PRIOR_SIGMA_M,
     iterations: int = 10,
 ) -> NodeDelays:

@@ -20,7 +20,7 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import GeometryError
-from uwbswarm.estimate import Status
+from uwbswarm.estimate import DEFAULT_SIGMA_M, Status
 from uwbswarm.geometry import SigmaLike, range_sigma
 from uwbswarm.solvers._kernels import (
     GIVEN,
@@ -48,10 +48,6 @@ __all__ = [
     "prepare",
     "run_chunked",
 ]
-
-#: Range standard deviation assumed when none is given: 0.1 m, the LinkTrack ranging accuracy and the
-#: value Xianjia et al. 2021 simulate (their Sec. IV-A, "a conservative value based on the literature").
-DEFAULT_SIGMA_M = 0.1
 
 #: Condition number of the normal matrix above which a fix is flagged ILL_CONDITIONED (the fix is kept).
 ILL_CONDITIONED_LIMIT = 1e8

@@ -27,6 +27,7 @@ import numpy.typing as npt
 from uwbswarm.arrays import FloatArray
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 from uwbswarm.solvers.factors import add_anchors, anchor_key, range_noise
 from uwbswarm.tracking.models import DEFAULT_Q, STATE_DIM, cv_process_noise
 from uwbswarm.tracking.track import TrackResult, _shapes, rts_smooth, run_ekf
@@ -87,8 +88,8 @@ def smooth_gtsam(
     times: npt.ArrayLike,
     inter_ranges: npt.ArrayLike | None = None,
     *,
-    sigma: float | npt.ArrayLike = 0.1,
-    sigma_inter: float = 0.1,
+    sigma: float | npt.ArrayLike = DEFAULT_SIGMA_M,
+    sigma_inter: float = DEFAULT_SIGMA_M,
     q: float = DEFAULT_Q,
     loss: str = "l2",
     loss_scale: float | None = None,

@@ -26,6 +26,7 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import BoolArray, FloatArray
 from uwbswarm.errors import GeometryError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 from uwbswarm.solvers import solve
 from uwbswarm.tracking.ekf import DEFAULT_GATE_PROB, ClusterEkf
 from uwbswarm.tracking.models import DEFAULT_Q, STATE_DIM
@@ -134,7 +135,7 @@ def initial_state(
     ranges: npt.ArrayLike,
     times: npt.ArrayLike,
     *,
-    sigma: float = 0.1,
+    sigma: float = DEFAULT_SIGMA_M,
     position_sigma0: float = 1.0,
     velocity_sigma0: float = 2.0,
 ) -> tuple[FloatArray, FloatArray]:
@@ -176,8 +177,8 @@ def run_ekf(
     times: npt.ArrayLike,
     inter_ranges: npt.ArrayLike | None = None,
     *,
-    sigma: float | npt.ArrayLike = 0.1,
-    sigma_inter: float = 0.1,
+    sigma: float | npt.ArrayLike = DEFAULT_SIGMA_M,
+    sigma_inter: float = DEFAULT_SIGMA_M,
     q: float = DEFAULT_Q,
     gate_prob: float | None = DEFAULT_GATE_PROB,
     robust: bool = False,
@@ -313,8 +314,8 @@ def track_ekf(
     times: npt.ArrayLike,
     inter_ranges: npt.ArrayLike | None = None,
     *,
-    sigma: float | npt.ArrayLike = 0.1,
-    sigma_inter: float = 0.1,
+    sigma: float | npt.ArrayLike = DEFAULT_SIGMA_M,
+    sigma_inter: float = DEFAULT_SIGMA_M,
     q: float = DEFAULT_Q,
     gate_prob: float | None = DEFAULT_GATE_PROB,
     robust: bool = False,
@@ -346,8 +347,8 @@ def track_rts(
     times: npt.ArrayLike,
     inter_ranges: npt.ArrayLike | None = None,
     *,
-    sigma: float | npt.ArrayLike = 0.1,
-    sigma_inter: float = 0.1,
+    sigma: float | npt.ArrayLike = DEFAULT_SIGMA_M,
+    sigma_inter: float = DEFAULT_SIGMA_M,
     q: float = DEFAULT_Q,
     gate_prob: float | None = DEFAULT_GATE_PROB,
     robust: bool = False,
