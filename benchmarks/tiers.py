@@ -36,7 +36,7 @@ shortest text that reads back as the same float32.
 
 The case 2 files load with :mod:`uwbswarm.io.tables` as they are (``read_anchors``, ``RangeTable.read``,
 ``TruthTable.read``). ``inter.csv`` names its link columns ``node_a, node_b`` (every node both ranges and is
-ranged); ``InterRangeTable`` calls them ``tag_a, tag_b``, so rename them to load it there.
+ranged), as ``InterRangeTable.read`` does.
 """
 
 from __future__ import annotations

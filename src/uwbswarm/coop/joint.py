@@ -129,7 +129,7 @@ class ClusterFix:
     n_anchor, n_inter : (K,) int
         Anchor and inter-UAV ranges used per UAV.
     status : (K,) int
-        :class:`ClusterStatus` codes.
+        :class:`~uwbswarm.estimate.Status` codes (OK, NOT_CONVERGED or UNOBSERVABLE).
     iterations : int
     converged : bool
     cost : float

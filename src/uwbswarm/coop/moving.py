@@ -52,7 +52,7 @@ class UgvFix:
         Including the UGV pose uncertainty when it was given.
     yaw_world : (N,) float, rad
     status : (N,) int
-        :class:`uwbswarm.solvers.FixStatus` codes of the relative fixes.
+        :class:`~uwbswarm.estimate.Status` codes of the relative fixes.
     """
 
     positions_ugv: FloatArray

@@ -3,7 +3,7 @@
 - Anchors: four responders on a square whose side is the separation: 0.6 m (small UGV), 1.2 m (large UGV),
   and 3, 4, 12, 16 m (tripods / fixed beacons), as in the paper's Figs. 3-4. UGV anchors sit at 0.3 m on
   the robot, tripod beacons at 1.0 m.
-- UAV: one tag at the centre, or two tags ``tag_baseline_m`` apart along the body x axis.
+- UAV: one tag at the centre, or two tags ``baseline_m`` apart along the body x axis (:func:`tag_offsets`).
 - Flights: a vertical climb to 30 m above the anchors' centre, and an 8 x 8 m square at 5, 10 or 20 m.
 - Ranging: iterative TDMA, each initiator (tag) ranging with each responder in turn at ``rate_hz`` single
   exchanges per second; range noise N(0, 0.1 m) as the paper's simulation (its Eq. 1).

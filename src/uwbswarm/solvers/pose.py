@@ -56,7 +56,7 @@ class PoseResult:
     iterations : (...,) int64
     converged : (...,) bool
     status : (...,) int64
-        :class:`FixStatus` codes.
+        :class:`~uwbswarm.estimate.Status` codes.
     cost : (...,) float64
         ``sum(residual^2 / sigma^2)``.
     dof : int

@@ -77,7 +77,7 @@ class FixResult:
         Iterations (0 for closed forms).
     converged : (...,) bool
     status : (...,) int64
-        :class:`FixStatus` codes.
+        :class:`~uwbswarm.estimate.Status` codes (OK .. INCONSISTENT).
     condition : (...,) float64
         2-norm condition number of the normal matrix solved.
     used : (..., M) bool
