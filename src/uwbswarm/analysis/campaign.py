@@ -12,13 +12,14 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 import pandas as pd
 
 from uwbswarm.analysis.flights import FlightAnalysis, FlightInput, analyze_flight
 from uwbswarm.analysis.formation_keeping import FormationSummary, formation_by_method
 from uwbswarm.analysis.ranging_errors import RangingErrorAnalysis, analyze_static_tests
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import DatasetError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 from uwbswarm.io import Flight, ZhangDataset
 from uwbswarm.ranging.preprocess import PreprocessResult, channel_biases, preprocess_channels
 
@@ -30,8 +31,6 @@ __all__ = [
     "flight_input",
     "preprocessing_frame",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 #: Methods re-run on the preprocessed ranges to show what preprocessing buys.
 PREPROCESSED_METHODS: tuple[str, ...] = ("anchor-ref", "gn", "robust", "smoother")
@@ -96,7 +95,7 @@ def flight_input(
     flight: Flight,
     truth_m: FloatArray | None = None,
     inter_m: FloatArray | None = None,
-    sigma_m: float = 0.1,
+    sigma_m: float = DEFAULT_SIGMA_M,
 ) -> FlightInput:
     """A :class:`FlightInput` from a dataset flight.
 
@@ -161,7 +160,7 @@ def analyze_campaign(
     source: str,
     truth: Mapping[str, FloatArray] | None = None,
     inter: Mapping[str, FloatArray] | None = None,
-    sigma_m: float = 0.1,
+    sigma_m: float = DEFAULT_SIGMA_M,
     methods: Sequence[str] | None = None,
     preprocessed_methods: Sequence[str] = PREPROCESSED_METHODS,
     progress: Callable[[Sequence[Flight], str], Iterable[Flight]] | None = None,

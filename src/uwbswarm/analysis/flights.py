@@ -20,10 +20,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
 from uwbswarm.analysis.metrics import PositionMetrics, error_authors, evaluate_positions
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError, GeometryError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 from uwbswarm.geometry import crlb
 
 __all__ = [
@@ -36,8 +37,6 @@ __all__ = [
     "planned_acceleration_q",
     "residual_sigma",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,7 +80,7 @@ class FlightInput:
     times: FloatArray
     authors_fixes: FloatArray | None = None
     inter_ranges: FloatArray | None = None
-    sigma_m: float = 0.1
+    sigma_m: float = DEFAULT_SIGMA_M
     planned: FloatArray | None = None
 
     def __post_init__(self) -> None:

@@ -15,15 +15,14 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.coop._loss import Loss
 from uwbswarm.coop.joint import CovarianceMode, LinearSolver, solve_cluster
 from uwbswarm.errors import GeometryError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 from uwbswarm.solvers import solve
 
 __all__ = ["ClusterSolution", "initial_positions", "solve_cluster_epochs"]
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 _NUDGE_M = np.array([0.0, 0.0, 1.0])
 
@@ -37,7 +36,7 @@ class ClusterSolution:
     positions : (N, K, 3) float, m
     covariance : (N, K, 3, 3) float, m^2
     status : (N, K) int
-        :class:`uwbswarm.coop.ClusterStatus` codes.
+        :class:`~uwbswarm.estimate.Status` codes (OK, NOT_CONVERGED or UNOBSERVABLE).
     n_anchor, n_inter : (N, K) int
     iterations : (N,) int
     converged : (N,) bool
@@ -57,7 +56,7 @@ def initial_positions(
     ranges: npt.ArrayLike,
     inter_ranges: npt.ArrayLike | None = None,
     *,
-    sigma: float = 0.1,
+    sigma: float = DEFAULT_SIGMA_M,
 ) -> FloatArray:
     """Starting positions (K, 3) m for one epoch (see the module docstring).
 
@@ -93,7 +92,7 @@ def solve_cluster_epochs(
     ranges: npt.ArrayLike,
     inter_ranges: npt.ArrayLike | None = None,
     *,
-    sigma: float | npt.ArrayLike = 0.1,
+    sigma: float | npt.ArrayLike = DEFAULT_SIGMA_M,
     sigma_inter: float | npt.ArrayLike | None = None,
     loss: Loss | str = Loss.L2,
     max_iter: int = 30,
@@ -139,7 +138,10 @@ def solve_cluster_epochs(
     for e in range(n):
         qe = None if q is None else q[e]
         start = initial_positions(
-            anchors, r[e], qe, sigma=float(np.nanmedian(s[e])) if np.any(np.isfinite(s[e])) else 0.1
+            anchors,
+            r[e],
+            qe,
+            sigma=float(np.nanmedian(s[e])) if np.any(np.isfinite(s[e])) else DEFAULT_SIGMA_M,
         )
         if warm_start and prev is not None:
             ok = np.all(np.isfinite(prev), axis=1)

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.choice import Choice
 from uwbswarm.coop._linalg import covariances, solve_dense, solve_normal
 from uwbswarm.coop._loss import DEFAULT_SCALE, Loss
@@ -53,7 +54,7 @@ from uwbswarm.coop.links import (
     observable,
 )
 from uwbswarm.errors import ConfigError, GeometryError
-from uwbswarm.estimate import Status
+from uwbswarm.estimate import DEFAULT_SIGMA_M, Status
 from uwbswarm.solvers.loss import IRLS_LOSSES, irls_weights, loss_rho
 
 __all__ = [
@@ -69,9 +70,6 @@ __all__ = [
     "solve_cluster",
     "solve_cluster_links",
 ]
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 # Direct (SuperLU) solves below this many unknowns in "auto" mode; CG above.
 _DIRECT_MAX_UNKNOWNS = 900
@@ -131,7 +129,7 @@ class ClusterFix:
     n_anchor, n_inter : (K,) int
         Anchor and inter-UAV ranges used per UAV.
     status : (K,) int
-        :class:`ClusterStatus` codes.
+        :class:`~uwbswarm.estimate.Status` codes (OK, NOT_CONVERGED or UNOBSERVABLE).
     iterations : int
     converged : bool
     cost : float
@@ -163,7 +161,7 @@ def solve_cluster(
     inter_ranges: npt.ArrayLike | None = None,
     *,
     x0: npt.ArrayLike,
-    sigma: float | npt.ArrayLike = 0.1,
+    sigma: float | npt.ArrayLike = DEFAULT_SIGMA_M,
     sigma_inter: float | npt.ArrayLike | None = None,
     loss: Loss | str = Loss.L2,
     loss_scale: float | None = None,

@@ -27,13 +27,13 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 from uwbswarm.geometry import anchor_frame, is_coplanar
 from uwbswarm.solvers import solve, solve_pose
 
 __all__ = ["UgvFix", "locate_from_ugv", "relative_to_world"]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,7 +52,7 @@ class UgvFix:
         Including the UGV pose uncertainty when it was given.
     yaw_world : (N,) float, rad
     status : (N,) int
-        :class:`uwbswarm.solvers.FixStatus` codes of the relative fixes.
+        :class:`~uwbswarm.estimate.Status` codes of the relative fixes.
     """
 
     positions_ugv: FloatArray
@@ -128,7 +128,7 @@ def locate_from_ugv(
     *,
     ugv_covariance: npt.ArrayLike | None = None,
     tag_offsets: npt.ArrayLike | None = None,
-    sigma: float = 0.1,
+    sigma: float = DEFAULT_SIGMA_M,
     above: bool = True,
 ) -> UgvFix:
     """Locate a UAV from ranges to anchors on a UGV.

@@ -3,7 +3,7 @@
 - Anchors: four responders on a square whose side is the separation: 0.6 m (small UGV), 1.2 m (large UGV),
   and 3, 4, 12, 16 m (tripods / fixed beacons), as in the paper's Figs. 3-4. UGV anchors sit at 0.3 m on
   the robot, tripod beacons at 1.0 m.
-- UAV: one tag at the centre, or two tags ``tag_baseline_m`` apart along the body x axis.
+- UAV: one tag at the centre, or two tags ``baseline_m`` apart along the body x axis (:func:`tag_offsets`).
 - Flights: a vertical climb to 30 m above the anchors' centre, and an 8 x 8 m square at 5, 10 or 20 m.
 - Ranging: iterative TDMA, each initiator (tag) ranging with each responder in turn at ``rate_hz`` single
   exchanges per second; range noise N(0, 0.1 m) as the paper's simulation (its Eq. 1).
@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 from uwbswarm.sim.scenes import Scene
@@ -35,9 +36,6 @@ __all__ = [
     "tiers_scene",
     "vertical_path",
 ]
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 #: Anchor separations of the paper's simulations (m): small UGV, large UGV, tripods.
 TIERS_SEPARATIONS_M = (0.6, 1.2, 3.0, 4.0, 12.0, 16.0)

@@ -26,9 +26,9 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike, range_sigma
-from uwbswarm.geometry.linalg import FloatArray
 from uwbswarm.solvers.linear import solve_lls
 from uwbswarm.solvers.result import DEFAULT_SIGMA_M, FixStatus
 
@@ -56,7 +56,7 @@ class PoseResult:
     iterations : (...,) int64
     converged : (...,) bool
     status : (...,) int64
-        :class:`FixStatus` codes.
+        :class:`~uwbswarm.estimate.Status` codes.
     cost : (...,) float64
         ``sum(residual^2 / sigma^2)``.
     dof : int

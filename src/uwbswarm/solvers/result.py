@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import GeometryError
-from uwbswarm.estimate import Estimates, Status
+from uwbswarm.estimate import DEFAULT_SIGMA_M, Estimates, Status
 from uwbswarm.geometry import SigmaLike, range_sigma
-from uwbswarm.geometry.linalg import FloatArray
 from uwbswarm.solvers._kernels import (
     GIVEN,
     INFORMATION,
@@ -48,13 +48,6 @@ __all__ = [
     "prepare",
     "run_chunked",
 ]
-
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
-
-#: Range standard deviation assumed when none is given: 0.1 m, the LinkTrack ranging accuracy and the
-#: value Xianjia et al. 2021 simulate (their Sec. IV-A, "a conservative value based on the literature").
-DEFAULT_SIGMA_M = 0.1
 
 #: Condition number of the normal matrix above which a fix is flagged ILL_CONDITIONED (the fix is kept).
 ILL_CONDITIONED_LIMIT = 1e8
@@ -84,7 +77,7 @@ class FixResult:
         Iterations (0 for closed forms).
     converged : (...,) bool
     status : (...,) int64
-        :class:`FixStatus` codes.
+        :class:`~uwbswarm.estimate.Status` codes (OK .. INCONSISTENT).
     condition : (...,) float64
         2-norm condition number of the normal matrix solved.
     used : (..., M) bool
