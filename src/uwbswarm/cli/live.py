@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO, TextIO
 
 from uwbswarm.errors import ConfigError, DeviceError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, DEFAULT_MAX_AGE_S, EstimatorConfig, TrackMode
 from uwbswarm.live.mavlink import MavlinkMessage
 from uwbswarm.protocol.view import View, default_view
@@ -215,7 +216,12 @@ def register(sub: Any) -> None:
         help="ANCHOR_FRAME0 tags: vendor (valid blocks, tag = id byte; default for a device) or positional "
         "(block k is tag k + 1; default for replay: of a Zhang 2025 hex .mat)",
     )
-    parser.add_argument("--sigma", type=float, default=0.1, help="range standard deviation, m (default 0.1)")
+    parser.add_argument(
+        "--sigma",
+        type=float,
+        default=DEFAULT_SIGMA_M,
+        help=f"range standard deviation, m (default {DEFAULT_SIGMA_M})",
+    )
     parser.add_argument("--serve", metavar="[HOST]:PORT", help="serve the live web view (e.g. :8765)")
     parser.add_argument("--record", metavar="FILE", help="write every byte read to a raw capture")
     parser.add_argument("--json", action="store_true", help="newline-delimited JSON fixes on stdout")

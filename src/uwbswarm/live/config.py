@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from uwbswarm.errors import ConfigError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
 from uwbswarm.pipeline.options import TrackMode
 from uwbswarm.solvers.methods import Method
 
@@ -47,7 +48,7 @@ class EstimatorConfig:
 
     method: str = "auto"
     track: TrackMode = TrackMode.EKF
-    sigma_m: float = 0.1
+    sigma_m: float = DEFAULT_SIGMA_M
     accel_psd: float = 1.0
     max_gap_s: float = 2.0
     max_age_s: float = DEFAULT_MAX_AGE_S

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import ConfigError
 from uwbswarm.estimate import Status, status_names
 from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMode
@@ -56,9 +57,6 @@ from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker
 
 __all__ = ["DEFAULT_COOP_WINDOW_S", "Estimator", "EstimatorConfig", "TrackMode"]
 
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
 
 # Weight of the newest interval in the per-tag rate estimate (exponential moving average).
 _RATE_SMOOTHING = 0.1

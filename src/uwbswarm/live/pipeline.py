@@ -30,6 +30,7 @@ from typing import BinaryIO
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
 from uwbswarm.io.tables import Anchors
 from uwbswarm.live.estimate import Estimator, EstimatorConfig
@@ -45,7 +46,6 @@ __all__ = ["Pipeline", "PipelineStats", "RunSummary", "run_live"]
 
 log = logging.getLogger(__name__)
 
-FloatArray = npt.NDArray[np.float64]
 
 # Anchors reported by the device that differ from the table by more than this are logged (m).
 _ANCHOR_MISMATCH_M = 0.05

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.estimate import Estimates, Status
 from uwbswarm.pipeline.options import CalibrationMode, ChannelMode, SolveOptions, TrackMode
@@ -47,8 +48,6 @@ if TYPE_CHECKING:
 
 __all__ = ["SolveRun", "solve_ranges"]
 
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 #: Window length in median link intervals (see the module docstring).
 MAX_AGE_PERIODS = 1.5

@@ -97,6 +97,7 @@ def _kernel(parallel: bool = False) -> Callable[[_F], _F]:
     :data:`SERIAL_BELOW`, and the parallel one, compiled when a large batch first needs it and run under
     :data:`_LAUNCH_LOCK` where the threading layer needs it.
     """
+
     def jit(parallel: bool) -> Any:
         return numba.njit(
             parallel=parallel, nogil=True, cache=True, error_model="numpy", fastmath={"reassoc", "contract"}

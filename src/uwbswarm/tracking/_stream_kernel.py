@@ -32,15 +32,14 @@ from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
 import numpy as np
-import numpy.typing as npt
 from numba import njit
+
+from uwbswarm.arrays import Arr
 
 _F = TypeVar("_F", bound=Callable[..., Any])
 #: numba.njit with the options of these loops (compiled once, cached on disk), typed as the identity.
 _jit = cast(Callable[[_F], _F], njit(cache=True, nogil=True, error_model="numpy"))
 
-#: Any NumPy array argument (the loops are typed by numba at their first call).
-Arr = npt.NDArray[Any]
 
 __all__ = ["EV_ANCHOR", "EV_INTER", "EV_OUTPUT", "rts_nodes", "run_events"]
 

@@ -2,7 +2,7 @@
 
 This is the tracker of the pipeline (``uwbswarm solve --track ekf|smoother``): ranges come as a list of
 ``(t, tag, anchor, range)`` in any rhythm (LinkTrack tags in NODE_FRAME2/3, ROS bags, public datasets), with
-optional inter-tag ranges ``(t, tag_a, tag_b, range)``. Each tag has a constant-velocity EKF (state
+optional inter-tag ranges ``(t, node_a, node_b, range)``. Each tag has a constant-velocity EKF (state
 ``[p; v]``, :mod:`uwbswarm.tracking.models`); the compiled loop in :mod:`uwbswarm.tracking._stream_kernel`
 runs, in time order:
 
@@ -44,6 +44,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.special import chdtri  # the chi-square quantile, without importing scipy.stats
 
+from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.estimate import Estimates, Status
 from uwbswarm.solvers import DEFAULT_SIGMA_M, solve
@@ -62,9 +63,6 @@ __all__ = [
     "track_stream",
 ]
 
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
 
 #: Velocity standard deviation of a new track, m/s (the tag may already be moving).
 START_VELOCITY_SIGMA = 2.0
