@@ -1,9 +1,11 @@
 """The package layering of the architecture document: imports point downward only.
 
-The table below is the "may import" column of the project's ARCHITECTURE.md, plus two exceptions it records
-in the closing notes: ``live`` reads frames through ``protocol``, and ``choice`` (string-valued options) and
-``arrays`` (the array type aliases) are top-level modules that every package may use, like ``errors``.
-Imports inside functions and under ``TYPE_CHECKING`` count too.
+The table below is the "may import" column of the project's ARCHITECTURE.md, plus what the closing notes
+record: ``live`` reads frames through ``protocol``; ``choice`` (string-valued options), ``estimate`` (the
+estimate contract and the one status vocabulary) and ``arrays`` (the array type aliases) are ground-floor
+modules that every package may use, like ``errors``; ``pipeline`` (the solve pipeline, any range table to
+any estimator) sits above ``tracking`` and below ``live``, ``analysis`` and ``cli``, at the lowest floor whose
+imports it needs. Imports inside functions and under ``TYPE_CHECKING`` count too.
 """
 
 from __future__ import annotations
