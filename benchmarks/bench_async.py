@@ -269,10 +269,9 @@ def first_use(stream: RangeStream) -> None:
             "-o",
             str(folder / "out.csv"),
         ]
-        for label, cache in (("empty numba cache", str(folder / "numba-cache")), ("warm cache", None)):
-            env = dict(os.environ)
-            if cache is not None:
-                env["NUMBA_CACHE_DIR"] = cache
+        cache = str(folder / "numba-cache")  # a cache of its own: empty first, then what that run compiled
+        for label in ("empty numba cache", "warm cache"):
+            env = dict(os.environ, NUMBA_CACHE_DIR=cache)
             t0 = time.perf_counter()
             proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
             wall = time.perf_counter() - t0

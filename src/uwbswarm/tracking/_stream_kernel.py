@@ -142,7 +142,7 @@ def _chol_solve(a: Arr, b: Arr) -> Arr:
     """x = a^-1 b for a small symmetric positive-definite a (d, d) and b (d, c), by Cholesky.
 
     Written out because these matrices are at most 6 x 6: loops compile in a fraction of the time of
-    numba's LAPACK and BLAS bindings (the first use after an install waits for the compiler) and run as fast.
+    numba's LAPACK bindings (the first use after an install waits for the compiler) and run as fast.
     """
     d = a.shape[0]
     chol = np.zeros((d, d))
@@ -168,18 +168,6 @@ def _chol_solve(a: Arr, b: Arr) -> Arr:
                 s -= chol[q, i] * x[q, c]
             x[i, c] = s / chol[i, i]
     return x
-
-
-@_jit
-def _mm(a: Arr, b: Arr) -> Arr:
-    """a @ b for small matrices (loops, see :func:`_chol_solve`)."""
-    out = np.zeros((a.shape[0], b.shape[1]))
-    for i in range(a.shape[0]):
-        for q in range(a.shape[1]):
-            v = a[i, q]
-            for j in range(b.shape[1]):
-                out[i, j] += v * b[q, j]
-    return out
 
 
 @_jit
@@ -448,54 +436,81 @@ def rts_nodes(n_nodes: int, rec_prev: Arr, rec_t: Arr, rec_x: Arr, rec_p: Arr, q
     else:
         idx = np.arange(6)
     d = idx.shape[0]
+    # Work arrays allocated once: a node costs a few microseconds, and an allocation is a good part of that.
+    fpm = np.empty((6, 6))  # F P_m
+    pp = np.empty((6, 6))  # P_pred
+    xp = np.empty(6)  # x_pred
+    pp_s = np.empty((d, d))
+    fpm_s = np.empty((d, d))
+    chol = np.empty((d, d))
+    c_t = np.empty((d, d))  # Cᵀ
+    dx = np.empty(d)
+    dp = np.empty((d, d))
+    cdp = np.empty((d, d))
     for n in range(n_nodes - 1, -1, -1):
         m = rec_prev[n]
         if m < 0:
             continue
         dt = rec_t[n] - rec_t[m]
-        f = np.eye(6)
-        for a in range(3):
-            f[a, a + 3] = dt
-        pm = np.empty((6, 6))
-        xm = np.empty((6, 1))
-        for r in range(6):
-            xm[r, 0] = rec_x[m, r]
+        for r in range(6):  # F P_m = P_m with dt times the velocity rows added to the position rows
+            xp[r] = rec_x[m, r] + (dt * rec_x[m, r + 3] if r < 3 else 0.0)
             for c in range(6):
-                pm[r, c] = rec_p[m, r, c]
-        ft = np.eye(6)
-        for a in range(3):
-            ft[a + 3, a] = dt
-        fpm_full = _mm(f, pm)
-        pp = _mm(fpm_full, ft)
+                fpm[r, c] = rec_p[m, r, c] + (dt * rec_p[m, r + 3, c] if r < 3 else 0.0)
+        for r in range(6):  # P_pred = (F P_m) Fᵀ + Q
+            for c in range(6):
+                pp[r, c] = fpm[r, c] + (dt * fpm[r, c + 3] if c < 3 else 0.0)
         q3, q2, q1 = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
         for a in range(3):
             pp[a, a] += q3
             pp[a, a + 3] += q2
             pp[a + 3, a] += q2
             pp[a + 3, a + 3] += q1
-        xp = _mm(f, xm)
-        # Sub-blocks on the smoothed index set.
-        pp_s = np.empty((d, d))
-        fpm = np.empty((d, d))
         for r in range(d):
             for c in range(d):
                 pp_s[r, c] = pp[idx[r], idx[c]]
-                fpm[r, c] = fpm_full[idx[r], idx[c]]
-        # C = P_m Fᵀ P_pred^-1, computed as Cᵀ = P_pred^-1 (F P_m) (both symmetric).
-        c_s = _chol_solve(pp_s, fpm).T.copy()
-        dx = np.empty((d, 1))
+                fpm_s[r, c] = fpm[idx[r], idx[c]]
+        # C = P_m Fᵀ P_pred^-1, computed as Cᵀ = P_pred^-1 (F P_m) (both symmetric), by Cholesky.
         for r in range(d):
-            dx[r, 0] = xs[n, idx[r]] - xp[idx[r], 0]
-        dp = np.empty((d, d))
+            for c in range(r + 1):
+                v = pp_s[r, c]
+                for k in range(c):
+                    v -= chol[r, k] * chol[c, k]
+                if r == c:
+                    chol[r, r] = np.sqrt(max(v, 1e-300))
+                else:
+                    chol[r, c] = v / chol[c, c]
+        for c in range(d):
+            for r in range(d):
+                v = fpm_s[r, c]
+                for k in range(r):
+                    v -= chol[r, k] * c_t[k, c]
+                c_t[r, c] = v / chol[r, r]
+            for r in range(d - 1, -1, -1):
+                v = c_t[r, c]
+                for k in range(r + 1, d):
+                    v -= chol[k, r] * c_t[k, c]
+                c_t[r, c] = v / chol[r, r]
         for r in range(d):
+            dx[r] = xs[n, idx[r]] - xp[idx[r]]
             for c in range(d):
                 dp[r, c] = ps[n, idx[r], idx[c]] - pp_s[r, c]
-        corr = _mm(c_s, dx)
-        pc = _mm(_mm(c_s, dp), c_s.T.copy())
-        for r in range(d):
-            xs[m, idx[r]] = rec_x[m, idx[r]] + corr[r, 0]
+        for r in range(d):  # x_m|N = x_m + C dx
+            v = 0.0
+            for k in range(d):
+                v += c_t[k, r] * dx[k]
+            xs[m, idx[r]] = rec_x[m, idx[r]] + v
+        for r in range(d):  # C dP
             for c in range(d):
-                ps[m, idx[r], idx[c]] = pm[idx[r], idx[c]] + pc[r, c]
+                v = 0.0
+                for k in range(d):
+                    v += c_t[k, r] * dp[k, c]
+                cdp[r, c] = v
+        for r in range(d):  # P_m|N = P_m + C dP Cᵀ
+            for c in range(d):
+                v = 0.0
+                for k in range(d):
+                    v += cdp[r, k] * c_t[k, c]
+                ps[m, idx[r], idx[c]] = rec_p[m, idx[r], idx[c]] + v
         for r in range(6):
             for c in range(r + 1, 6):
                 v = 0.5 * (ps[m, r, c] + ps[m, c, r])
