@@ -84,7 +84,7 @@ def _save_shot(driver: Any, path: Path) -> None:
 
 
 def _playback_records(frames: int) -> list[dict[str, Any]]:
-    records = [anchors_record(np.arange(8), ANCHORS_M)]
+    records = [anchors_record(np.arange(1, 9), ANCHORS_M)]
     for seq in range(frames):
         t = 0.1 * seq
         fixes = tuple(
@@ -132,7 +132,7 @@ def _reader(stream: Any, sink: list[str]) -> threading.Thread:
 def test_live_page_follows_the_emulator(browser: Any, tmp_path: Path) -> None:
     from uwbswarm.device.emulator import Emulator
 
-    anchors_csv = write_anchors(Anchors(np.arange(8, dtype=np.int64), ANCHORS_M), tmp_path / "anchors.csv")
+    anchors_csv = write_anchors(Anchors(np.arange(1, 9, dtype=np.int64), ANCHORS_M), tmp_path / "anchors.csv")
     emulator = Emulator.from_scene(tags=4, seed=3).start()
     command = [
         sys.executable, "-c", "import sys; from uwbswarm.cli.main import main; sys.exit(main())",
