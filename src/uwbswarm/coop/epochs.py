@@ -19,7 +19,7 @@ from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.coop._loss import Loss
 from uwbswarm.coop.joint import CovarianceMode, LinearSolver, solve_cluster
 from uwbswarm.errors import GeometryError
-from uwbswarm.estimate import DEFAULT_SIGMA_M
+from uwbswarm.estimate import DEFAULT_SIGMA_M, Estimates
 from uwbswarm.solvers import solve
 
 __all__ = ["ClusterSolution", "initial_positions", "solve_cluster_epochs"]
@@ -49,6 +49,22 @@ class ClusterSolution:
     n_inter: IntArray
     iterations: IntArray
     converged: npt.NDArray[np.bool_]
+
+    def to_estimates(
+        self, times: npt.ArrayLike, tag_ids: npt.ArrayLike, key: str = "epoch", method: str = "cooperative"
+    ) -> Estimates:
+        """The joint fixes as the estimate contract's :class:`~uwbswarm.estimate.Estimates` (ranges used:
+        anchor and inter-UAV ranges)."""
+        return Estimates(
+            key,
+            np.asarray(times, dtype=np.float64),
+            np.asarray(tag_ids, dtype=np.int64),
+            self.positions,
+            self.covariance,
+            (self.n_anchor + self.n_inter).astype(np.int64),
+            self.status.astype(np.int64),
+            method=method,
+        )
 
 
 def initial_positions(

@@ -525,23 +525,7 @@ def _snapshots(
         from uwbswarm.tracking import track_flight
 
         times = keys if g.t is None else _snapshot_times(g, keys)
-        flight = track_flight(base_anchors, dense, times)
-        finite = np.isfinite(dense) & (dense > 0)
-        used = (finite & ~flight.stale.reshape(finite.shape)).sum(axis=-1).astype(np.int64)
-        ok = np.isfinite(flight.positions).all(axis=-1)
-        status = np.where(ok, int(Status.OK), int(Status.TOO_FEW_RANGES)).astype(np.int64)
-        return Estimates(
-            g.key,
-            keys,
-            tags,
-            flight.positions,
-            flight.covariance,
-            used,
-            status,
-            flight.velocities,
-            None,
-            "flight",
-        )
+        return track_flight(base_anchors, dense, times).to_estimates(keys, tags, g.key)
     if len(g.inter_r):
         from uwbswarm.coop import solve_cluster_epochs
 
@@ -550,20 +534,7 @@ def _snapshots(
         ok = (ii < n) & (keys[np.clip(ii, 0, n - 1)] == g.inter_key)
         inter[ii[ok], g.inter_a[ok], g.inter_b[ok]] = g.inter_r[ok]
         inter[ii[ok], g.inter_b[ok], g.inter_a[ok]] = g.inter_r[ok]
-        sol = solve_cluster_epochs(block_anchors, dense, inter, sigma=sigma)
-        used = (sol.n_anchor + sol.n_inter).astype(np.int64)
-        return Estimates(
-            g.key,
-            keys,
-            tags,
-            sol.positions,
-            sol.covariance,
-            used,
-            sol.status.astype(np.int64),
-            None,
-            None,
-            "cooperative",
-        )
+        return solve_cluster_epochs(block_anchors, dense, inter, sigma=sigma).to_estimates(keys, tags, g.key)
     if opts.bodies:
         from uwbswarm.pipeline.pose import poses_from_ranges
 
@@ -612,19 +583,7 @@ def _windowed(
         inter = latest_in_window(g.inter_t, il, g.inter_r, out_t, k * k, max_age).reshape(len(out_t), k, k)
         inter = np.fmin(inter, np.swapaxes(inter, 1, 2))
         sol = solve_cluster_epochs(block_anchors, snap, inter, sigma=sigma)
-        used = (sol.n_anchor + sol.n_inter).astype(np.int64)
-        return Estimates(
-            "t",
-            out_t,
-            tags,
-            sol.positions,
-            sol.covariance,
-            used,
-            sol.status.astype(np.int64),
-            None,
-            None,
-            "cooperative-window",
-        )
+        return sol.to_estimates(out_t, tags, "t", method="cooperative-window")
     if opts.bodies:
         from uwbswarm.pipeline.pose import poses_from_ranges
 

@@ -38,6 +38,7 @@ import scipy.sparse.linalg as spla
 from uwbswarm.arrays import BoolArray, FloatArray
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError, GeometryError
+from uwbswarm.estimate import Estimates, Status
 from uwbswarm.solvers import DEFAULT_SIGMA_M, LOSS_CONSTANTS, Loss, solve
 from uwbswarm.solvers.loss import irls_weights
 from uwbswarm.tracking.models import DEFAULT_Q, cv_process_noise
@@ -96,6 +97,24 @@ class FlightTrack:
     weights: FloatArray
     iterations: int
     converged: bool
+
+    def to_estimates(self, times: npt.ArrayLike, tag_ids: npt.ArrayLike, key: str = "epoch") -> Estimates:
+        """The smoothed flight as the estimate contract's :class:`~uwbswarm.estimate.Estimates` (ranges
+        used: the finite ranges not dropped as stale, summed over channels)."""
+        used = (np.isfinite(self.weights) & ~self.stale).reshape(*self.positions.shape[:2], -1).sum(axis=-1)
+        ok = np.isfinite(self.positions).all(axis=-1)
+        status = np.where(ok, int(Status.OK), int(Status.TOO_FEW_RANGES)).astype(np.int64)
+        return Estimates(
+            key,
+            np.asarray(times, dtype=np.float64),
+            np.asarray(tag_ids, dtype=np.int64),
+            self.positions,
+            self.covariance,
+            used.astype(np.int64),
+            status,
+            self.velocities,
+            method="flight",
+        )
 
 
 def stale_mask(ranges: npt.ArrayLike) -> BoolArray:
