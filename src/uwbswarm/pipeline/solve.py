@@ -28,7 +28,6 @@ in :attr:`SolveRun.notes`:
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -36,9 +35,20 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.arrays import FloatArray, IntArray
-from uwbswarm.errors import ConfigError, DatasetError
+from uwbswarm.errors import ConfigError
 from uwbswarm.estimate import Estimates, Status
-from uwbswarm.pipeline.options import CalibrationMode, ChannelMode, SolveOptions, TrackMode
+from uwbswarm.pipeline.calibrate import calibrate_delays, calibrates
+from uwbswarm.pipeline.inputs import (
+    RangeGroup,
+    channel_blocks,
+    check_anchor_ids,
+    check_same_key,
+    group_ranges,
+    is_asynchronous,
+    keep_rows,
+    split_inter,
+)
+from uwbswarm.pipeline.options import SolveOptions, TrackMode
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -51,11 +61,6 @@ __all__ = ["SolveRun", "solve_ranges"]
 
 #: Window length in median link intervals (see the module docstring).
 MAX_AGE_PERIODS = 1.5
-#: Distance (m) from where its track began within which a tag with a stated start counts as still at rest
-#: there: three times the position noise of 0.1 m ranges.
-REST_RADIUS_M = 0.3
-#: Ranges of known geometry below which no delay is calibrated.
-MIN_CALIBRATION_RANGES = 20
 #: Distinct known heights of a 2-D per-fix solve up to which each height is solved exactly on its own; more
 #: (a barometer's heights) are solved at once on horizontal distances (see ``_fixes_projected``).
 MAX_HEIGHT_LEVELS = 16
@@ -113,28 +118,6 @@ class SolveRun:
         return out
 
 
-@dataclass(slots=True)
-class _Group:
-    """The ranges of one run, as arrays (anchor and tag indices into the run's tables)."""
-
-    key: str
-    key_values: FloatArray  # (R,) epoch or t of each range
-    t: FloatArray | None  # (R,) s, when the table has times
-    tag: IntArray
-    anchor: IntArray
-    channel: IntArray | None
-    r: FloatArray
-    height: FloatArray | None
-    inter_key: FloatArray
-    inter_t: FloatArray | None
-    inter_a: IntArray
-    inter_b: IntArray
-    inter_r: FloatArray
-    pair_a: IntArray  # anchor-anchor ranges (calibration): anchor indices and ranges (m)
-    pair_b: IntArray
-    pair_r: FloatArray
-
-
 def solve_ranges(
     anchors: Anchors,
     ranges: RangeTable | None,
@@ -179,17 +162,17 @@ def solve_ranges(
         tag_ids = (
             np.unique(frame["tag_id"].to_numpy(np.int64)) if frame is not None else np.zeros(0, np.int64)
         )
-        extra, tag_tag, anchor_pairs = _split_inter(inter.frame, np.setdiff1d(anchors.ids, tag_ids))
+        extra, tag_tag, anchor_pairs = split_inter(inter.frame, np.setdiff1d(anchors.ids, tag_ids))
         if len(anchor_pairs):
             counts["anchor-anchor ranges (calibration only)"] = len(anchor_pairs)
         if len(extra):
             counts["anchor ranges from the inter-node table"] = len(extra)
             frame = extra if frame is None else pd.concat([frame, extra], ignore_index=True)
         if frame is not None and tag_tag is not None:
-            _same_key(frame, tag_tag, source, inter_source)
+            check_same_key(frame, tag_tag, source, inter_source)
     if frame is None:
         raise ConfigError(f"{inter_source}: no range involves an anchor of the anchors table")
-    _check_anchor_ids(frame, anchors, source, anchors_source)
+    check_anchor_ids(frame, anchors, source, anchors_source)
     key = "epoch" if "epoch" in frame.columns else "t"
     if opts.height_column and "height" not in frame.columns:
         raise ConfigError(f"{source}: --2d without --height needs a 'height' column (m)")
@@ -207,15 +190,15 @@ def solve_ranges(
         if anchor_pairs is not None and len(anchor_pairs):
             in_run = run is None or "run" not in anchor_pairs.columns
             pairs = anchor_pairs if in_run else anchor_pairs[anchor_pairs["run"] == run]
-        group, tags = _group(part, tt, anchors, key, opts, pairs)
+        group, tags = group_ranges(part, tt, anchors, key, opts, pairs)
         counts["ranges"] = counts.get("ranges", 0) + len(part)
         bad = ~(np.isfinite(group.r) & (group.r > 0))
         if bad.any():
             counts["invalid ranges (NaN, inf, <= 0; not used)"] = counts.get(
                 "invalid ranges (NaN, inf, <= 0; not used)", 0
             ) + int(bad.sum())
-        _keep(group, ~bad)
-        out, asynchronous, method = _solve_group(group, tags, anchors, opts, notes)
+        keep_rows(group, ~bad)
+        out, asynchronous, method = _solvegroup_ranges(group, tags, anchors, opts, notes)
         estimates.extend(out)
         labels.extend([run] * len(out))
     if len(runs) > 1:
@@ -227,141 +210,14 @@ def _unique(notes: list[str]) -> list[str]:
     return list(dict.fromkeys(notes))
 
 
-def _split_inter(
-    frame: pd.DataFrame, anchor_ids: IntArray
-) -> tuple[pd.DataFrame, pd.DataFrame | None, pd.DataFrame]:
-    """(anchor-tag rows as range-table rows, tag-tag rows, anchor-anchor rows)."""
-    a_is = np.isin(frame["node_a"].to_numpy(), anchor_ids)
-    b_is = np.isin(frame["node_b"].to_numpy(), anchor_ids)
-    one = a_is ^ b_is
-    rows = frame[one]
-    a = rows["node_a"].to_numpy()
-    b = rows["node_b"].to_numpy()
-    first_is = a_is[one]
-    extra = rows.drop(columns=["node_a", "node_b"]).assign(
-        tag_id=np.where(first_is, b, a), anchor_id=np.where(first_is, a, b)
-    )
-    tags = frame[~a_is & ~b_is]
-    return (
-        extra.reset_index(drop=True),
-        (tags.reset_index(drop=True) if len(tags) else None),
-        frame[a_is & b_is].reset_index(drop=True),
-    )
-
-
-def _same_key(frame: pd.DataFrame, inter: pd.DataFrame, source: str, inter_source: str) -> None:
-    k1 = "epoch" if "epoch" in frame.columns else "t"
-    k2 = "epoch" if "epoch" in inter.columns else "t"
-    if k1 != k2:
-        raise ConfigError(f"{inter_source}: key column {k2!r} differs from the {k1!r} of {source}")
-
-
-def _check_anchor_ids(frame: pd.DataFrame, anchors: Anchors, source: str, anchors_source: str) -> None:
-    ids = frame["anchor_id"].to_numpy(np.int64)
-    unknown = np.setdiff1d(ids, anchors.ids)
-    if len(unknown):
-        rows = int(np.isin(ids, unknown).sum())
-        raise DatasetError(
-            f"{source}: anchor_id {', '.join(map(str, unknown.tolist()))} ({rows} rows) not in "
-            f"{anchors_source} (anchor_id {', '.join(map(str, anchors.ids.tolist()))}); add the anchors or "
-            "drop those rows"
-        )
-
-
-def _group(
-    frame: pd.DataFrame,
-    tag_tag: pd.DataFrame | None,
-    anchors: Anchors,
-    key: str,
-    opts: SolveOptions,
-    pairs: pd.DataFrame | None = None,
-) -> tuple[_Group, IntArray]:
-    tag_sets = [frame["tag_id"].to_numpy(np.int64)]
-    if tag_tag is not None:
-        tag_sets += [tag_tag["node_a"].to_numpy(np.int64), tag_tag["node_b"].to_numpy(np.int64)]
-    tags = np.unique(np.concatenate(tag_sets))
-    order = np.argsort(anchors.ids)
-    anchor_idx = order[np.searchsorted(anchors.ids[order], frame["anchor_id"].to_numpy(np.int64))]
-    tt = tag_tag if tag_tag is not None else frame.iloc[:0].rename(columns={"tag_id": "node_a"})
-    return (
-        _Group(
-            key=key,
-            key_values=frame[key].to_numpy(np.float64),
-            t=frame["t"].to_numpy(np.float64) if "t" in frame.columns else None,
-            tag=np.searchsorted(tags, frame["tag_id"].to_numpy(np.int64)),
-            anchor=anchor_idx.astype(np.int64),
-            channel=frame["channel"].to_numpy(np.int64) if "channel" in frame.columns else None,
-            r=frame["range_m"].to_numpy(np.float64),
-            height=frame["height"].to_numpy(np.float64) if opts.height_column else None,
-            inter_key=tt[key].to_numpy(np.float64) if key in tt.columns else np.zeros(0),
-            inter_t=tt["t"].to_numpy(np.float64) if "t" in tt.columns else None,
-            inter_a=np.searchsorted(tags, tt["node_a"].to_numpy(np.int64))
-            if len(tt)
-            else np.zeros(0, np.int64),
-            inter_b=np.searchsorted(tags, tt["node_b"].to_numpy(np.int64))
-            if len(tt)
-            else np.zeros(0, np.int64),
-            inter_r=tt["range_m"].to_numpy(np.float64) if len(tt) else np.zeros(0),
-            pair_a=_anchor_index(anchors, pairs["node_a"]) if pairs is not None else np.zeros(0, np.int64),
-            pair_b=_anchor_index(anchors, pairs["node_b"]) if pairs is not None else np.zeros(0, np.int64),
-            pair_r=pairs["range_m"].to_numpy(np.float64) if pairs is not None else np.zeros(0),
-        ),
-        tags,
-    )
-
-
-def _anchor_index(anchors: Anchors, ids: pd.Series) -> IntArray:
-    order = np.argsort(anchors.ids)
-    return np.asarray(order[np.searchsorted(anchors.ids[order], ids.to_numpy(np.int64))], dtype=np.int64)
-
-
-def _keep(g: _Group, keep: npt.NDArray[np.bool_]) -> None:
-    g.key_values, g.tag, g.anchor, g.r = g.key_values[keep], g.tag[keep], g.anchor[keep], g.r[keep]
-    if g.t is not None:
-        g.t = g.t[keep]
-    if g.channel is not None:
-        g.channel = g.channel[keep]
-    if g.height is not None:
-        g.height = g.height[keep]
-    good = np.isfinite(g.inter_r) & (g.inter_r > 0)
-    g.inter_key, g.inter_a, g.inter_b, g.inter_r = (
-        g.inter_key[good],
-        g.inter_a[good],
-        g.inter_b[good],
-        g.inter_r[good],
-    )
-    if g.inter_t is not None:
-        g.inter_t = g.inter_t[good]
-
-
-def _is_asynchronous(g: _Group, dims: int) -> bool:
-    """Whether each tag's ranges come at their own times (fewer per instant than a fix needs)."""
-    if g.key == "epoch" or len(g.r) == 0:
-        return False
-    pairs = np.unique(np.stack([g.key_values, g.tag.astype(np.float64)]), axis=1).shape[1]
-    return bool(len(g.r) / pairs < dims + 1)
-
-
-def _channel_blocks(g: _Group, mode: ChannelMode) -> list[tuple[int | None, npt.NDArray[np.bool_], IntArray]]:
-    """(channel label, rows, anchor column) per block: one fused block (anchors repeated per channel) or one
-    block per channel."""
-    if g.channel is None:
-        return [(None, np.ones(len(g.r), bool), g.anchor)]
-    chans = np.unique(g.channel)
-    if mode is ChannelMode.EACH:
-        return [(int(c), g.channel == c, g.anchor) for c in chans]
-    col = np.searchsorted(chans, g.channel) * (g.anchor.max(initial=0) + 1) + g.anchor
-    return [(None, np.ones(len(g.r), bool), col.astype(np.int64))]
-
-
-def _solve_group(
-    g: _Group, tags: IntArray, anchors: Anchors, opts: SolveOptions, notes: list[str]
+def _solvegroup_ranges(
+    g: RangeGroup, tags: IntArray, anchors: Anchors, opts: SolveOptions, notes: list[str]
 ) -> tuple[list[Estimates], bool, str]:
     from uwbswarm.solvers import DEFAULT_SIGMA_M
 
     sigma = DEFAULT_SIGMA_M if opts.sigma is None else opts.sigma
     dims = 2 if opts.two_d else 3
-    asynchronous = _is_asynchronous(g, dims)
+    asynchronous = is_asynchronous(g, dims)
     m = len(anchors.ids)
     n_blocks_anchor = 1 if g.channel is None else len(np.unique(g.channel))
     out: list[Estimates] = []
@@ -375,7 +231,7 @@ def _solve_group(
             )
         if opts.two_d or len(g.inter_r):
             raise ConfigError("--track flight supports neither --2d nor inter-tag ranges")
-    for channel, rows, col in _channel_blocks(g, opts.channels):
+    for channel, rows, col in channel_blocks(g, opts.channels):
         n_cols = m * (n_blocks_anchor if channel is None and g.channel is not None else 1)
         block_anchors = np.tile(anchors.positions, (n_cols // m, 1))
         if opts.track in (TrackMode.EKF, TrackMode.SMOOTHER):
@@ -502,7 +358,7 @@ def _fixes_projected(
 
 
 def _snapshots(
-    g: _Group,
+    g: RangeGroup,
     rows: npt.NDArray[np.bool_],
     col: IntArray,
     block_anchors: FloatArray,
@@ -545,7 +401,7 @@ def _snapshots(
     )
 
 
-def _snapshot_times(g: _Group, keys: FloatArray) -> FloatArray:
+def _snapshot_times(g: RangeGroup, keys: FloatArray) -> FloatArray:
     """Time of each epoch: the latest range time in it (every range of the epoch is then in the past)."""
     assert g.t is not None
     out = np.full(len(keys), -np.inf)
@@ -554,7 +410,7 @@ def _snapshot_times(g: _Group, keys: FloatArray) -> FloatArray:
 
 
 def _windowed(
-    g: _Group,
+    g: RangeGroup,
     rows: npt.NDArray[np.bool_],
     col: IntArray,
     block_anchors: FloatArray,
@@ -604,7 +460,7 @@ def _windowed(
 
 
 def _track(
-    g: _Group,
+    g: RangeGroup,
     rows: npt.NDArray[np.bool_],
     col: IntArray,
     block_anchors: FloatArray,
@@ -677,111 +533,11 @@ def _track(
         return res.smoothed if res.smoothed is not None else res.filtered
 
     est = run(stream)
-    if _calibrates(opts):
-        est = _calibrated(g, block_anchors, stream, est, run, x0, sigma, notes)
+    if calibrates(opts):
+        est = calibrate_delays(g, block_anchors, stream, est, run, x0, sigma, notes)
     if not np.array_equal(keys, est.times):
         est = dataclasses.replace(est, times=keys)
     return est
-
-
-def _calibrates(opts: SolveOptions) -> bool:
-    """Whether to self-calibrate node delays (asked for, or auto: the smoother does)."""
-    return opts.calibrate is not CalibrationMode.NONE and opts.track is TrackMode.SMOOTHER
-
-
-def _known_positions(est: Estimates, t: FloatArray, tag: IntArray, starts: FloatArray | None) -> FloatArray:
-    """(R, 3) positions of tags at times ``t`` where they are known: at their stated start (``x0``) while
-    the first smoothed track stays within REST_RADIUS_M of where it began (velocities are too noisy at a
-    few ranges per second to tell rest from motion); NaN elsewhere."""
-    out = np.full((len(t), 3), np.nan)
-    if starts is None:
-        return out
-    for k in range(len(est.tag_ids)):
-        if not np.isfinite(starts[k]).all():
-            continue
-        p = est.positions[:, k]
-        have = np.asarray(np.isfinite(p).all(axis=1), dtype=bool)
-        if not have.any():
-            continue
-        first = int(np.flatnonzero(have)[0])
-        away = np.linalg.norm(p[first:] - p[first], axis=1)
-        moving = np.flatnonzero(~have[first:] | (away > REST_RADIUS_M))
-        end = est.times[first + int(moving[0])] if len(moving) else np.inf
-        out[(tag == k) & (t < end)] = starts[k]
-    return out
-
-
-def _calibrated(
-    g: _Group,
-    block_anchors: FloatArray,
-    stream: RangeStream,
-    est: Estimates,
-    run: Callable[[RangeStream], Estimates],
-    starts: FloatArray | None,
-    sigma: float,
-    notes: list[str],
-) -> Estimates:
-    """Node delays (:mod:`uwbswarm.ranging.delays`) from the ranges whose geometry is known, then the
-    smoother again on corrected ranges.
-
-    Known geometry: anchor-anchor ranges, and ranges to tags at rest at their stated start positions
-    (``x0``). Fitting delays to residuals against a track estimated from the same biased ranges would let
-    the track absorb them (the two trade off along the network's scale), so only these ranges are used;
-    without any the ranges stay as they are.
-    """
-    from uwbswarm.ranging.delays import fit_node_delays
-
-    mc, k = len(block_anchors), len(est.tag_ids)
-    node_a, node_b, resid = [], [], []
-    if len(g.pair_r):
-        node_a.append(g.pair_a)
-        node_b.append(g.pair_b)
-        resid.append(g.pair_r - np.linalg.norm(block_anchors[g.pair_a] - block_anchors[g.pair_b], axis=-1))
-    at = _known_positions(est, stream.t, stream.tag, starts)
-    node_a.append(mc + stream.tag)
-    node_b.append(stream.anchor)
-    resid.append(stream.range_m - np.linalg.norm(at - block_anchors[stream.anchor], axis=-1))
-    inter = None
-    if stream.inter_t is not None and stream.inter_a is not None and stream.inter_b is not None:
-        assert stream.inter_range_m is not None  # set together with the other inter fields
-        inter = (stream.inter_a, stream.inter_b, stream.inter_range_m)
-        pa = _known_positions(est, stream.inter_t, stream.inter_a, starts)
-        pb = _known_positions(est, stream.inter_t, stream.inter_b, starts)
-        node_a.append(mc + stream.inter_a)
-        node_b.append(mc + stream.inter_b)
-        resid.append(stream.inter_range_m - np.linalg.norm(pa - pb, axis=-1))
-    e = np.concatenate(resid)
-    if np.isfinite(e).sum() < MIN_CALIBRATION_RANGES:
-        return est
-    fit = fit_node_delays(np.concatenate(node_a), np.concatenate(node_b), e, mc + k, sigma=sigma)
-    d = fit.delays
-    corrected = dataclasses.replace(stream, range_m=stream.range_m - d[mc + stream.tag] - d[stream.anchor])
-    if inter is not None:
-        ia, ib, ir = inter
-        corrected = dataclasses.replace(corrected, inter_range_m=ir - d[mc + ia] - d[mc + ib])
-    anchors_text = ", ".join(f"{v:+.2f}" for v in d[:mc])
-    tags_text = ", ".join(f"{v:+.2f}" for v in d[mc:])
-    notes.append(
-        f"node delays calibrated on {int(np.isfinite(e).sum())} ranges of known geometry (m): anchors "
-        f"{anchors_text}; tags {tags_text}"
-    )
-    return run(corrected)
-
-
-def _positions_at(est: Estimates, t: FloatArray, tag: IntArray) -> FloatArray:
-    """Estimated positions (R, 3) of tags ``tag`` at times ``t``, linear between output rows (NaN outside)."""
-    out = np.full((len(t), 3), np.nan)
-    for k in range(len(est.tag_ids)):
-        sel = tag == k
-        p = est.positions[:, k]
-        ok = np.isfinite(p).all(axis=1)
-        if ok.sum() < 2 or not sel.any():
-            continue
-        tt = est.times[ok]
-        inside = sel & (t >= tt[0]) & (t <= tt[-1])
-        for axis in range(3):
-            out[inside, axis] = np.interp(t[inside], tt, p[ok, axis])
-    return out
 
 
 def _start_positions(

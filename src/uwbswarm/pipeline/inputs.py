@@ -1,0 +1,187 @@
+"""The range contract as arrays for the solve pipeline: one run's ranges, inter-node ranges by role.
+
+:func:`group_ranges` turns the validated tables of one run into :class:`RangeGroup` (anchor and tag indices,
+times, ranges), :func:`split_inter` sorts inter-node rows by role (a node is an anchor when its id is in the
+anchors table and is not a tag of the range table), and :func:`is_asynchronous` tells snapshots from
+ranges that come at their own times.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.arrays import FloatArray, IntArray
+from uwbswarm.errors import ConfigError, DatasetError
+from uwbswarm.pipeline.options import ChannelMode, SolveOptions
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from uwbswarm.io.tables import Anchors
+
+__all__ = [
+    "RangeGroup",
+    "anchor_index",
+    "channel_blocks",
+    "check_anchor_ids",
+    "check_same_key",
+    "group_ranges",
+    "is_asynchronous",
+    "keep_rows",
+    "split_inter",
+]
+
+
+@dataclass(slots=True)
+class RangeGroup:
+    """The ranges of one run, as arrays (anchor and tag indices into the run's tables)."""
+
+    key: str
+    key_values: FloatArray  # (R,) epoch or t of each range
+    t: FloatArray | None  # (R,) s, when the table has times
+    tag: IntArray
+    anchor: IntArray
+    channel: IntArray | None
+    r: FloatArray
+    height: FloatArray | None
+    inter_key: FloatArray
+    inter_t: FloatArray | None
+    inter_a: IntArray
+    inter_b: IntArray
+    inter_r: FloatArray
+    pair_a: IntArray  # anchor-anchor ranges (calibration): anchor indices and ranges (m)
+    pair_b: IntArray
+    pair_r: FloatArray
+
+
+def split_inter(
+    frame: pd.DataFrame, anchor_ids: IntArray
+) -> tuple[pd.DataFrame, pd.DataFrame | None, pd.DataFrame]:
+    """(anchor-tag rows as range-table rows, tag-tag rows, anchor-anchor rows)."""
+    a_is = np.isin(frame["node_a"].to_numpy(), anchor_ids)
+    b_is = np.isin(frame["node_b"].to_numpy(), anchor_ids)
+    one = a_is ^ b_is
+    rows = frame[one]
+    a = rows["node_a"].to_numpy()
+    b = rows["node_b"].to_numpy()
+    first_is = a_is[one]
+    extra = rows.drop(columns=["node_a", "node_b"]).assign(
+        tag_id=np.where(first_is, b, a), anchor_id=np.where(first_is, a, b)
+    )
+    tags = frame[~a_is & ~b_is]
+    return (
+        extra.reset_index(drop=True),
+        (tags.reset_index(drop=True) if len(tags) else None),
+        frame[a_is & b_is].reset_index(drop=True),
+    )
+
+
+def check_same_key(frame: pd.DataFrame, inter: pd.DataFrame, source: str, inter_source: str) -> None:
+    k1 = "epoch" if "epoch" in frame.columns else "t"
+    k2 = "epoch" if "epoch" in inter.columns else "t"
+    if k1 != k2:
+        raise ConfigError(f"{inter_source}: key column {k2!r} differs from the {k1!r} of {source}")
+
+
+def check_anchor_ids(frame: pd.DataFrame, anchors: Anchors, source: str, anchors_source: str) -> None:
+    ids = frame["anchor_id"].to_numpy(np.int64)
+    unknown = np.setdiff1d(ids, anchors.ids)
+    if len(unknown):
+        rows = int(np.isin(ids, unknown).sum())
+        raise DatasetError(
+            f"{source}: anchor_id {', '.join(map(str, unknown.tolist()))} ({rows} rows) not in "
+            f"{anchors_source} (anchor_id {', '.join(map(str, anchors.ids.tolist()))}); add the anchors or "
+            "drop those rows"
+        )
+
+
+def group_ranges(
+    frame: pd.DataFrame,
+    tag_tag: pd.DataFrame | None,
+    anchors: Anchors,
+    key: str,
+    opts: SolveOptions,
+    pairs: pd.DataFrame | None = None,
+) -> tuple[RangeGroup, IntArray]:
+    tag_sets = [frame["tag_id"].to_numpy(np.int64)]
+    if tag_tag is not None:
+        tag_sets += [tag_tag["node_a"].to_numpy(np.int64), tag_tag["node_b"].to_numpy(np.int64)]
+    tags = np.unique(np.concatenate(tag_sets))
+    order = np.argsort(anchors.ids)
+    anchor_idx = order[np.searchsorted(anchors.ids[order], frame["anchor_id"].to_numpy(np.int64))]
+    tt = tag_tag if tag_tag is not None else frame.iloc[:0].rename(columns={"tag_id": "node_a"})
+    return (
+        RangeGroup(
+            key=key,
+            key_values=frame[key].to_numpy(np.float64),
+            t=frame["t"].to_numpy(np.float64) if "t" in frame.columns else None,
+            tag=np.searchsorted(tags, frame["tag_id"].to_numpy(np.int64)),
+            anchor=anchor_idx.astype(np.int64),
+            channel=frame["channel"].to_numpy(np.int64) if "channel" in frame.columns else None,
+            r=frame["range_m"].to_numpy(np.float64),
+            height=frame["height"].to_numpy(np.float64) if opts.height_column else None,
+            inter_key=tt[key].to_numpy(np.float64) if key in tt.columns else np.zeros(0),
+            inter_t=tt["t"].to_numpy(np.float64) if "t" in tt.columns else None,
+            inter_a=np.searchsorted(tags, tt["node_a"].to_numpy(np.int64))
+            if len(tt)
+            else np.zeros(0, np.int64),
+            inter_b=np.searchsorted(tags, tt["node_b"].to_numpy(np.int64))
+            if len(tt)
+            else np.zeros(0, np.int64),
+            inter_r=tt["range_m"].to_numpy(np.float64) if len(tt) else np.zeros(0),
+            pair_a=anchor_index(anchors, pairs["node_a"]) if pairs is not None else np.zeros(0, np.int64),
+            pair_b=anchor_index(anchors, pairs["node_b"]) if pairs is not None else np.zeros(0, np.int64),
+            pair_r=pairs["range_m"].to_numpy(np.float64) if pairs is not None else np.zeros(0),
+        ),
+        tags,
+    )
+
+
+def anchor_index(anchors: Anchors, ids: pd.Series) -> IntArray:
+    order = np.argsort(anchors.ids)
+    return np.asarray(order[np.searchsorted(anchors.ids[order], ids.to_numpy(np.int64))], dtype=np.int64)
+
+
+def keep_rows(g: RangeGroup, keep: npt.NDArray[np.bool_]) -> None:
+    g.key_values, g.tag, g.anchor, g.r = g.key_values[keep], g.tag[keep], g.anchor[keep], g.r[keep]
+    if g.t is not None:
+        g.t = g.t[keep]
+    if g.channel is not None:
+        g.channel = g.channel[keep]
+    if g.height is not None:
+        g.height = g.height[keep]
+    good = np.isfinite(g.inter_r) & (g.inter_r > 0)
+    g.inter_key, g.inter_a, g.inter_b, g.inter_r = (
+        g.inter_key[good],
+        g.inter_a[good],
+        g.inter_b[good],
+        g.inter_r[good],
+    )
+    if g.inter_t is not None:
+        g.inter_t = g.inter_t[good]
+
+
+def is_asynchronous(g: RangeGroup, dims: int) -> bool:
+    """Whether each tag's ranges come at their own times (fewer per instant than a fix needs)."""
+    if g.key == "epoch" or len(g.r) == 0:
+        return False
+    pairs = np.unique(np.stack([g.key_values, g.tag.astype(np.float64)]), axis=1).shape[1]
+    return bool(len(g.r) / pairs < dims + 1)
+
+
+def channel_blocks(
+    g: RangeGroup, mode: ChannelMode
+) -> list[tuple[int | None, npt.NDArray[np.bool_], IntArray]]:
+    """(channel label, rows, anchor column) per block: one fused block (anchors repeated per channel) or one
+    block per channel."""
+    if g.channel is None:
+        return [(None, np.ones(len(g.r), bool), g.anchor)]
+    chans = np.unique(g.channel)
+    if mode is ChannelMode.EACH:
+        return [(int(c), g.channel == c, g.anchor) for c in chans]
+    col = np.searchsorted(chans, g.channel) * (g.anchor.max(initial=0) + 1) + g.anchor
+    return [(None, np.ones(len(g.r), bool), col.astype(np.int64))]
