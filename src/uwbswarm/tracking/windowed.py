@@ -1,0 +1,135 @@
+"""Windowed per-fix positions of a tracker run: the starts of its tracks and the checks of its outputs.
+
+A tag's windowed fix at time T uses the latest range to each anchor not older than ``max_age``
+(:func:`uwbswarm.solvers.window.latest_in_window`) and the robust per-fix solver. :class:`WindowedFixes`
+judges each fix before a tracker may use it (:meth:`WindowedFixes.fixes`), finds a tag's first usable start
+at or after a time (:meth:`WindowedFixes.first_fix`) and gives the fix of every output time in one solve
+(:meth:`WindowedFixes.checks`).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.arrays import FloatArray
+from uwbswarm.estimate import Status
+from uwbswarm.solvers import solve
+from uwbswarm.solvers.mirror import anchor_plane, resolve_side
+from uwbswarm.solvers.window import latest_in_window
+
+if TYPE_CHECKING:
+    from uwbswarm.tracking.stream import RangeStream, StreamOptions
+
+__all__ = ["START_MAX_RESIDUAL_SCALE", "START_VELOCITY_SIGMA", "WindowedFixes"]
+
+#: Velocity standard deviation of a new track, m/s (the tag may already be moving).
+START_VELOCITY_SIGMA = 2.0
+#: Largest RMS normalised residual, sqrt(cost / dof), of a fix that may start a track: biased ranges (a few
+#: tenths of a metre, 3-5 sigma) still start one; a fix bent by a gross range (hundreds of sigma) does not.
+START_MAX_RESIDUAL_SCALE = 10.0
+# Candidate start fixes tried per batch (doubling while none is usable).
+_START_BATCH = 16
+
+
+class WindowedFixes:
+    """Windowed per-fix positions of one run: the starts of tracks and the checks of their outputs."""
+
+    def __init__(self, anchors: FloatArray, stream: RangeStream, opts: StreamOptions, n_tags: int) -> None:
+        self.anchors = anchors
+        self.opts = opts
+        self.m = len(anchors)
+        self.flat = anchor_plane(anchors) is not None  # every anchor in one plane: the mirror stays
+        self.per_tag = [np.flatnonzero(stream.tag == k) for k in range(n_tags)]
+        self.stream = stream
+
+    def fixes(
+        self, k: int, times: FloatArray
+    ) -> tuple[npt.NDArray[np.bool_], FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+        """(usable (n,), positions (n, 3), covariances (n, 3, 3), ambiguous (n,)) of tag k at ``times``.
+
+        Usable: a position with a finite covariance, residuals within START_MAX_RESIDUAL_SCALE sigmas (RMS),
+        and no mirror unless the anchors of the scene are all coplanar (then ``ambiguous``); with a
+        ``side`` prior the mirror is chosen. The covariance is scaled by the residuals' chi-square per
+        degree of freedom (when above 1) and widened by the motion inside the window.
+        """
+        return self._judge(self._snapshot(k, times), self._heights(k, times))
+
+    def _snapshot(self, k: int, times: FloatArray) -> FloatArray:
+        """(n, M) latest range of tag k to each anchor in the window ending at each time (NaN: none)."""
+        s, rows = self.stream, self.per_tag[k]
+        if len(rows) == 0:
+            return np.full((len(times), self.m), np.nan)
+        return latest_in_window(s.t[rows], s.anchor[rows], s.range_m[rows], times, self.m, self.opts.max_age)
+
+    def _judge(
+        self, snap: FloatArray, heights: FloatArray | None
+    ) -> tuple[npt.NDArray[np.bool_], FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+        opts = self.opts
+        n = len(snap)
+        usable = np.zeros(n, dtype=bool)
+        pos = np.full((n, 3), np.nan)
+        cov = np.full((n, 3, 3), np.nan)
+        amb = np.zeros(n, dtype=bool)
+        if n == 0:
+            return usable, pos, cov, amb
+        for h in np.unique(heights) if heights is not None else [None]:
+            sel = np.ones(n, bool) if h is None else heights == h
+            fix = solve(self.anchors, snap[sel], sigma=opts.sigma, height=None if h is None else float(h))
+            dof = np.maximum(fix.n_used - (2 if h is not None else 3), 1)
+            fin = np.isfinite(fix.covariance).all(axis=(1, 2))
+            good = (
+                fix.ok
+                & fin
+                & np.isin(fix.status, (Status.OK, Status.INCONSISTENT, Status.AMBIGUOUS))
+                & (fix.cost <= START_MAX_RESIDUAL_SCALE**2 * dof)
+            )
+            p, status = fix.positions, fix.status
+            if opts.side is not None:
+                p, status = resolve_side(self.anchors, p, status, fix.used, opts.side)
+            mirror = status == Status.AMBIGUOUS
+            if not self.flat:
+                good &= ~mirror  # only the window's anchors are coplanar: wait for a fix without a mirror
+            scale = np.maximum(1.0, np.where(np.isfinite(fix.cost), fix.cost, 0.0) / dof)
+            widen = (START_VELOCITY_SIGMA * opts.max_age) ** 2 * np.eye(3)
+            idx = np.flatnonzero(sel)
+            usable[idx], pos[idx], amb[idx] = good, p, mirror
+            cov[idx] = np.nan_to_num(fix.covariance) * scale[:, None, None] + widen
+        return usable, pos, cov, amb
+
+    def first_fix(self, k: int, t_from: float) -> tuple[float, FloatArray, FloatArray, bool] | None:
+        """(time, position (3,), covariance (3, 3), ambiguous) of tag k's first usable fix at or after t."""
+        t_k = self.stream.t[self.per_tag[k]]
+        at = int(np.searchsorted(t_k, t_from, side="left"))
+        batch = _START_BATCH
+        while at < len(t_k):
+            cand = np.unique(t_k[at : at + batch])
+            usable, pos, cov, amb = self.fixes(k, cand)
+            if usable.any():
+                i = int(np.flatnonzero(usable)[0])
+                return float(cand[i]), pos[i], cov[i], bool(amb[i])
+            at += batch
+            batch *= 2
+        return None
+
+    def checks(self, out_t: FloatArray, n_tags: int) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+        """Check fixes at every output, in output-event order (row ``n * K + k``), in one solve."""
+        n = len(out_t)
+        snap = np.stack([self._snapshot(k, out_t) for k in range(n_tags)], axis=1).reshape(n * n_tags, self.m)
+        heights = None
+        if self.stream.height is not None or self.opts.height is not None:
+            per_tag = [self._heights(k, out_t) for k in range(n_tags)]
+            heights = np.stack(per_tag, axis=1).reshape(-1)  # type: ignore[arg-type]
+        usable, pos, cov, amb = self._judge(snap, heights)
+        return np.nan_to_num(pos), np.nan_to_num(cov), usable & ~amb
+
+    def _heights(self, k: int, cand: FloatArray) -> FloatArray | None:
+        if self.stream.height is not None:
+            rows = self.per_tag[k]
+            idx = np.clip(np.searchsorted(self.stream.t[rows], cand, side="right") - 1, 0, len(rows) - 1)
+            return np.asarray(self.stream.height[rows][idx], dtype=np.float64)
+        if self.opts.height is not None:
+            return np.full(len(cand), self.opts.height)
+        return None
