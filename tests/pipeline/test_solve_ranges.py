@@ -454,3 +454,25 @@ def test_known_start_positions() -> None:
     # The start is a prior (1 m): the first ranges refine it, by millimetres for these exact starts.
     np.testing.assert_allclose(est.positions[0], x0, atol=0.05)
     assert _rmse(_errors(est)) < TRACK_RMSE_M
+
+
+def test_horizontal_coplanar_anchors_default_to_tags_above() -> None:
+    flat = np.array([[0, 0, 0.2], [6, 0, 0.2], [6, 5, 0.2], [0, 5, 0.2]], dtype=float)
+    rng = np.random.default_rng(9)
+    t = np.arange(400) * 0.0125 + rng.uniform(0, 0.002, 400)
+    m = np.arange(400) % 4  # the anchors in turn, each at 20 Hz
+    pos = np.array([3.0, 2.0, 1.5])
+    frame = pd.DataFrame(
+        {"t": t, "tag_id": 1, "anchor_id": m + 1, "range_m": np.linalg.norm(pos - flat[m], axis=1)}
+    )
+    anchors = Anchors(np.arange(1, 5), flat)
+    for track in ("none", "ekf"):
+        run = solve_ranges(anchors, RangeTable.from_frame(frame), options=SolveOptions(track=track))
+        est = run.estimates[0]
+        ok = est.status[:, 0] == Status.OK
+        assert ok.mean() > 0.8 and (est.positions[ok, 0, 2] > 1.0).all()
+        assert any("horizontal plane" in n for n in run.notes)
+        below = solve_ranges(
+            anchors, RangeTable.from_frame(frame), options=SolveOptions(track=track, side="below")
+        ).estimates[0]
+        assert (below.positions[below.status[:, 0] == Status.OK, 0, 2] < -0.5).all()

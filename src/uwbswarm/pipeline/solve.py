@@ -59,6 +59,8 @@ if TYPE_CHECKING:
 __all__ = ["SolveRun", "solve_ranges"]
 
 
+#: A plane whose normal is within 10 degrees of vertical counts as horizontal (see ``_default_side``).
+HORIZONTAL_COS = float(np.cos(np.radians(10.0)))
 #: Window length in median link intervals (see the module docstring).
 MAX_AGE_PERIODS = 1.5
 #: Distinct known heights of a 2-D per-fix solve up to which each height is solved exactly on its own; more
@@ -152,6 +154,7 @@ def solve_ranges(
         raise ConfigError("nothing to solve: give anchor ranges, inter-node ranges, or both")
     counts: dict[str, int] = {}
     notes: list[str] = []
+    opts = _default_side(anchors, opts, notes)
     frame = ranges.frame if ranges is not None else None
     merged = (ranges.merged if ranges is not None else 0) + (inter.merged if inter is not None else 0)
     if merged:
@@ -204,6 +207,24 @@ def solve_ranges(
     if len(runs) > 1:
         notes.append(f"{len(runs)} runs solved one at a time (column 'run')")
     return SolveRun(estimates, labels, method, key, asynchronous, _unique(notes), counts)
+
+
+def _default_side(anchors: Anchors, opts: SolveOptions, notes: list[str]) -> SolveOptions:
+    """With every anchor in one horizontal plane and no ``side`` given, tags are taken above it.
+
+    That is the ground-robot and floor-anchor case (a UAV or a tag on a mast flies above its responders),
+    the one prior that resolves the mirror without data; it is said in the notes, and ``side`` overrides
+    it. A tilted or vertical plane (anchors on a wall) gets no default: its fixes stay AMBIGUOUS.
+    """
+    from uwbswarm.solvers.mirror import anchor_plane
+
+    if opts.side is not None or opts.two_d:
+        return opts
+    plane = anchor_plane(anchors.positions)
+    if plane is None or abs(float(plane[1][2])) < HORIZONTAL_COS:
+        return opts
+    notes.append("all anchors lie in one horizontal plane: tags are taken above it (--side below overrides)")
+    return dataclasses.replace(opts, side="above")
 
 
 def _unique(notes: list[str]) -> list[str]:
