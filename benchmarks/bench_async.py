@@ -20,8 +20,8 @@ Run: ``.venv/bin/python benchmarks/bench_async.py [--quick]``. Seeded; prints ea
 4. Real data: the TIERS ``case2_inside_over_parallel`` recording (4 responders on a platform, 2 tags
    moving above it, mocap truth; ``benchmarks/tiers.py``). 2-D and 3-D RMSE per tag of each estimator
    against mocap interpolated to the estimate times, next to the naive scipy per-fix baseline on the same
-   windows. The responders are coplanar, so the stated prior ``side=above`` (the tags fly above the
-   platform) resolves the mirror; no constant is fitted to the data.
+   windows. The responders lie in one horizontal plane, so the pipeline's default for that case (tags above
+   the plane, said in its notes) resolves the mirror; no constant is fitted to the data.
 5. Real data, cooperative: the TIERS ``case4_test1`` network (8 nodes all-to-all, 2 as anchors, the rest from
    known starts, ``--2d``), per-node 2-D RMSE of the EKF and of the smoother with and without its delay
    self-calibration, against the issue's 0.25 m.
@@ -306,7 +306,7 @@ def real_tiers() -> None:
             f"{row['rmse_3d_m']:11.3f} {int(row['n']):>6}"
         )
     for track in ("none", "ekf", "smoother"):
-        run = solve_ranges(anchors, ranges, None, SolveOptions(track=track, side="above"))
+        run = solve_ranges(anchors, ranges, None, SolveOptions(track=track))  # horizontal plane: side above
         est = run.estimates[0]
         for k, tag in enumerate(est.tag_ids.tolist()):
             tr = interpolate_truth(truth, tag, est.times)
