@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from uwbswarm.errors import ConfigError
+from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.estimate import Estimates, Status
 from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable
 from uwbswarm.pipeline import SolveOptions, SolveRun, solve_ranges
@@ -476,3 +476,23 @@ def test_horizontal_coplanar_anchors_default_to_tags_above() -> None:
             anchors, RangeTable.from_frame(frame), options=SolveOptions(track=track, side="below")
         ).estimates[0]
         assert (below.positions[below.status[:, 0] == Status.OK, 0, 2] < -0.5).all()
+
+
+def test_gross_ranges_are_counted_and_never_shape_a_fix() -> None:
+    frame = _simulate(np.random.default_rng(31), duration=2.0)
+    frame.loc[frame.index[::50], "range_m"] = 1e12
+    run = solve_ranges(_anchors(), RangeTable.from_frame(frame))
+    name = next(k for k in run.counts if k.startswith("ranges beyond the plausible maximum"))
+    assert run.counts[name] == len(frame.index[::50])
+    est = run.estimates[0]
+    assert np.nanmax(np.abs(est.positions)) < 100.0
+    tight = solve_ranges(_anchors(), RangeTable.from_frame(frame), options=SolveOptions(max_range=1.0))
+    assert sum(v for k, v in tight.counts.items() if "plausible maximum 1 m" in k) > len(frame) // 2
+
+
+def test_an_anchor_far_beyond_any_local_frame_is_an_input_error() -> None:
+    frame = pd.DataFrame(
+        {"anchor_id": [1, 2, 3, 4], "x": [0, 1, 0, 1e300], "y": [0, 0, 1, 1], "z": [0, 1, 2, 0]}
+    )
+    with pytest.raises(DatasetError, match=r"anchor_id 4 at .* is beyond"):
+        Anchors.from_frame(frame)

@@ -206,6 +206,7 @@ def options_from_args(args: argparse.Namespace) -> SolveOptions:
         max_age=args.max_age,
         q=args.q,
         max_gap=args.max_gap,
+        max_range=args.max_range,
         side=args.side,
         x0=x0.get("x0"),
         x0_tags=x0.get("tags"),

@@ -55,6 +55,8 @@ __all__ = [
 ]
 
 _TIME_COLUMNS = ("epoch", "t")
+#: Largest anchor coordinate accepted, m: a local frame spans far less than the Earth's radius (6.4e6 m).
+MAX_COORDINATE_M = 1e7
 #: Names of a grouping column (several runs in one table): solved one group at a time, never merged.
 GROUP_COLUMNS = ("run",)
 
@@ -218,6 +220,13 @@ class Anchors:
             raise DatasetError(f"{source}: row {row} has a non-finite coordinate {pos[row].tolist()}")
         if len(pos) == 0:
             raise DatasetError(f"{source}: no anchors")
+        far = np.abs(pos).max(axis=1) > MAX_COORDINATE_M
+        if far.any():
+            row = int(np.flatnonzero(far)[0])
+            raise DatasetError(
+                f"{source}: anchor_id {int(frame['anchor_id'].iloc[row])} at {pos[row].tolist()} m is beyond "
+                f"{MAX_COORDINATE_M:.0e} m of the origin; coordinates are metres in a local frame"
+            )
         return cls(ids=frame["anchor_id"].to_numpy(np.int64), positions=pos)
 
 

@@ -78,6 +78,9 @@ class SolveOptions:
         Process noise of the trackers (default :data:`uwbswarm.tracking.DEFAULT_Q`).
     max_gap : float, s
         A track without an accepted range for longer restarts.
+    max_range : float or None, m
+        Ranges above it are counted and not used (default: a rated 500 m plus the anchor
+        layout's extent, :func:`uwbswarm.pipeline.solve.plausible_max_range`).
     side : {"above", "below"} or None
         The side of coplanar anchors' plane that resolves their mirror.
     x0 : (K, 3) float or None, with ``x0_tags`` (K,) ids, ``x0_time`` (K,) s and ``x0_sigma`` (K,) m
@@ -102,6 +105,7 @@ class SolveOptions:
     max_age: float | None = None
     q: float | None = None
     max_gap: float = DEFAULT_MAX_GAP_S
+    max_range: float | None = None
     side: str | None = None
     x0: npt.NDArray[np.float64] | None = None
     x0_tags: npt.NDArray[np.int64] | None = None
@@ -116,7 +120,7 @@ class SolveOptions:
         object.__setattr__(self, "track", TrackMode.parse(self.track))
         object.__setattr__(self, "channels", ChannelMode.parse(self.channels))
         object.__setattr__(self, "calibrate", CalibrationMode.parse(self.calibrate))
-        for name in ("sigma", "rate", "max_age", "max_gap", "q"):
+        for name in ("sigma", "rate", "max_age", "max_gap", "q", "max_range"):
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"--{name.replace('_', '-')} must be positive; got {value}")

@@ -56,9 +56,13 @@ if TYPE_CHECKING:
     from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable
     from uwbswarm.tracking.stream import RangeStream
 
-__all__ = ["SolveRun", "solve_ranges"]
+__all__ = ["RATED_RANGE_M", "SolveRun", "plausible_max_range", "solve_ranges"]
 
 
+#: Rated line-of-sight range of the UWB modules, m: two-way ranging radios of this class reach a few hundred
+#: metres at most (one vendor's data sheet gives 300 m at its longest-range setting); 500 m bounds them with
+#: margin.
+RATED_RANGE_M = 500.0
 #: A plane whose normal is within 10 degrees of vertical counts as horizontal (see ``_default_side``).
 HORIZONTAL_COS = float(np.cos(np.radians(10.0)))
 #: Window length in median link intervals (see the module docstring).
@@ -155,6 +159,7 @@ def solve_ranges(
     counts: dict[str, int] = {}
     notes: list[str] = []
     opts = _default_side(anchors, opts, notes)
+    max_range = opts.max_range if opts.max_range is not None else plausible_max_range(anchors.positions)
     frame = ranges.frame if ranges is not None else None
     merged = (ranges.merged if ranges is not None else 0) + (inter.merged if inter is not None else 0)
     if merged:
@@ -200,13 +205,24 @@ def solve_ranges(
             counts["invalid ranges (NaN, inf, <= 0; not used)"] = counts.get(
                 "invalid ranges (NaN, inf, <= 0; not used)", 0
             ) + int(bad.sum())
-        keep_rows(group, ~bad)
-        out, asynchronous, method = _solvegroup_ranges(group, tags, anchors, opts, notes)
+        gross = ~bad & (group.r > max_range)
+        if gross.any():
+            name = f"ranges beyond the plausible maximum {max_range:.0f} m (not used)"
+            counts[name] = counts.get(name, 0) + int(gross.sum())
+        keep_rows(group, ~(bad | gross))
+        out, asynchronous, method = _solve_group(group, tags, anchors, opts, notes)
         estimates.extend(out)
         labels.extend([run] * len(out))
     if len(runs) > 1:
         notes.append(f"{len(runs)} runs solved one at a time (column 'run')")
     return SolveRun(estimates, labels, method, key, asynchronous, _unique(notes), counts)
+
+
+def plausible_max_range(anchors: FloatArray) -> float:
+    """The longest range a tag can measure in this anchor layout: the module's rated range plus the
+    layout's largest extent (a tag in range of one anchor is at most that much farther from another)."""
+    span = float(np.max(np.linalg.norm(anchors[:, None] - anchors[None], axis=-1))) if len(anchors) else 0.0
+    return RATED_RANGE_M + span
 
 
 def _default_side(anchors: Anchors, opts: SolveOptions, notes: list[str]) -> SolveOptions:
@@ -231,7 +247,7 @@ def _unique(notes: list[str]) -> list[str]:
     return list(dict.fromkeys(notes))
 
 
-def _solvegroup_ranges(
+def _solve_group(
     g: RangeGroup, tags: IntArray, anchors: Anchors, opts: SolveOptions, notes: list[str]
 ) -> tuple[list[Estimates], bool, str]:
     from uwbswarm.solvers import DEFAULT_SIGMA_M
