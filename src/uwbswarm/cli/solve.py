@@ -82,6 +82,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="restart a track after this many s without a range (default 2)",
     )
     p.add_argument(
+        "--max-range",
+        type=float,
+        default=None,
+        help="longest plausible range in m; longer are counted, not used (default 500 + anchors' extent)",
+    )
+    p.add_argument(
         "--side",
         choices=("above", "below"),
         default=None,
