@@ -220,3 +220,33 @@ def test_fed_frame_by_frame_equals_one_call() -> None:
     np.testing.assert_allclose(pos, whole.positions, atol=1e-9, equal_nan=True)
     np.testing.assert_allclose(cov, whole.covariance, atol=1e-9, equal_nan=True)
     np.testing.assert_array_equal(np.concatenate([e.status for e in rows]), whole.status)
+
+
+def test_tags_with_too_few_anchors_start_from_their_tracked_neighbours() -> None:
+    # Tag 0 hears all 6 anchors; tags 1 and 2 only three each, and range to the others: no x0 is given,
+    # yet they start (from a fix on their anchors plus the live neighbours' tracks) and are tracked.
+    rng = np.random.default_rng(12)
+    k, duration = 3, 20.0
+    full = _async(rng, duration=duration, k=k)
+    keep = (full.tag == 0) | np.isin(full.anchor + 10 * full.tag, [10, 11, 12, 23, 24, 25])
+    it, ia, ib, ir = [], [], [], []
+    for a in range(k):
+        for b in range(a + 1, k):
+            t = np.sort(rng.uniform(0, duration, int(duration * 10)))
+            d = np.linalg.norm(_truth(t, a) - _truth(t, b), axis=1)
+            it.append(t)
+            ia.append(np.full(len(t), a))
+            ib.append(np.full(len(t), b))
+            ir.append(d + rng.normal(0, SIGMA_M, len(t)))
+    stream = RangeStream(
+        full.t[keep], full.tag[keep], full.anchor[keep], full.range_m[keep],
+        inter_t=np.concatenate(it), inter_a=np.concatenate(ia), inter_b=np.concatenate(ib),
+        inter_range_m=np.concatenate(ir),
+    )  # fmt: skip
+    out = np.arange(0.5, duration - 0.5, 0.2)
+    res = track_stream(ANCHORS, stream, out, k, StreamOptions(smooth=True, max_age=0.3))
+    truth = np.stack([_truth(out, tag) for tag in range(k)], axis=1)
+    assert res.smoothed is not None and (res.starts >= 1).all()
+    late = out > 3.0
+    assert (res.filtered.status[late] == Status.OK).mean() > 0.9
+    assert _rmse(res.smoothed.positions[late], truth[late]) < 0.4

@@ -19,7 +19,8 @@ Per tag the loop keeps ``x`` (K, 6), ``P`` (K, 6, 6), the time of its state, the
 range, whether its track is live, consecutive gated ranges, and the counts since its last output. A tag
 whose track is not live starts when the loop reaches its pending start event (``pend``, set by the caller
 with ``pend_x``/``pend_p``); at any other event of such a tag the loop returns the event index, so that the
-caller can look for a start (a windowed fix) and call again from there. A start from a windowed fix skips
+caller can look for a start (a windowed fix) and call again from there; it also returns at a tag's
+``retry`` event (the caller's next try of a cooperative start). A start from a windowed fix skips
 the range of its event (the fix holds it); a start from a prior (``pend_prior``, a known position) does not.
 
 Smoothing records a node after every event that touches a tag: its filtered state and covariance, its
@@ -244,6 +245,7 @@ def run_events(
     pend_x: Arr,
     pend_p: Arr,
     pend_prior: Arr,
+    retry: Arr,
     cnt_used: Arr,
     cnt_gated: Arr,
     q: float,
@@ -297,8 +299,8 @@ def run_events(
                     _record(n_nodes, k, t, x, p, last_node, rec_tag, rec_prev, rec_t, rec_x, rec_p, True)
                 if kind != EV_OUTPUT and not pend_prior[k]:
                     continue  # the start fix already holds this range (a prior, x0, does not)
-            elif pend[k] < i and kind != EV_OUTPUT:
-                return i
+            elif (pend[k] < i or retry[k] == i) and kind != EV_OUTPUT:
+                return i  # the caller looks for a start (again, at a retry event)
             else:
                 if kind == EV_OUTPUT:
                     n = ev_other[i]

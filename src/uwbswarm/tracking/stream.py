@@ -264,6 +264,8 @@ class StreamTracker:
         self.chk_gate = float(chdtri(2 if self.two_d else 3, CHECK_FALSE_ALARM))
         self.max_rej = REJECTED_PER_ANCHOR * len(self.anchors)
         self._history = RangeStream(np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+        self._inter_history = (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+        self.next_try: FloatArray = np.zeros(0)  # time of each tag's next cooperative start try
         self._calls = 0
         self._nodes: tuple[int, IntArray, FloatArray, FloatArray, IntArray] | None = None
         self._rec_p: FloatArray = np.zeros((0, 6, 6))
@@ -286,6 +288,7 @@ class StreamTracker:
         self.cnt_used, self.cnt_gated = pad(self.cnt_used, 0), pad(self.cnt_gated, 0)
         self.prior_x, self.prior_var = pad(self.prior_x, np.nan, (3,)), pad(self.prior_var, 1.0)
         self.prior_t = pad(self.prior_t, -np.inf)
+        self.next_try = pad(self.next_try, -np.inf)
         self.k = n
 
     def set_prior(self, tag: int, position: npt.ArrayLike, sigma: float = 1.0, t0: float = -np.inf) -> None:
@@ -407,7 +410,14 @@ class StreamTracker:
             pend_at(tag, self.prior_t[tag], self.prior_x[tag], self.prior_var[tag] * np.eye(3), False, True)
 
         window = _concat(self._history, stream)
-        fixer = WindowedFixes(a, window, opts, k)
+        inter_window = self._inter_history
+        if n_inter:
+            assert stream.inter_t is not None and stream.inter_a is not None and stream.inter_b is not None
+            assert stream.inter_range_m is not None  # set together with the other inter fields
+            chunk = (stream.inter_t, stream.inter_a, stream.inter_b, stream.inter_range_m)
+            inter_window = tuple(np.concatenate([u, v]) for u, v in zip(inter_window, chunk, strict=True))  # type: ignore[assignment]
+        fixer = WindowedFixes(a, window, opts, k, inter_window if len(inter_window[0]) else None)
+        retry = np.full(k, -1, dtype=np.int64)
         chk_x, chk_p, chk_ok = fixer.checks(out_t, k)
         i = 0
         while i < e_total:
@@ -432,6 +442,7 @@ class StreamTracker:
                 pend_x,
                 pend_p,
                 pend_prior,
+                retry,
                 self.cnt_used,
                 self.cnt_gated,
                 opts.q,
@@ -465,18 +476,35 @@ class StreamTracker:
             )
             if i >= e_total:
                 break
-            tag = int(ev_tag[i])
-            found = fixer.first_fix(tag, float(ev_t[i]))
-            if found is None:
-                pend[tag] = e_total  # no usable fix in this chunk
-            else:
-                pend_at(tag, *found, False)
-                pend[tag] = max(int(pend[tag]), i)
+            tag, t_i = int(ev_tag[i]), float(ev_t[i])
+            if pend[tag] < i:  # a request, not a retry: the first anchor fix of the chunk from here
+                found = fixer.first_fix(tag, t_i)
+                if found is None:
+                    pend[tag] = e_total  # no anchor fix in this chunk
+                else:
+                    pend_at(tag, *found, False)
+                    pend[tag] = max(int(pend[tag]), i)
+            if pend[tag] > i and fixer.inter is not None and t_i >= self.next_try[tag]:
+                # Until then, the tag may start from its ranges to anchors and to tags that have tracks.
+                coop = fixer.cooperative_fix(tag, t_i, self.x, self.p, self.t_state, self.live)
+                if coop is not None:
+                    pend_at(tag, t_i, coop[0], coop[1], False, False)
+                    pend[tag] = i
+                    continue
+                self.next_try[tag] = t_i + opts.max_age
+            if pend[tag] > i and fixer.inter is not None:
+                later = int(np.searchsorted(ev_t, self.next_try[tag], side="left"))
+                mine = np.flatnonzero(ev_tag[later:] == tag)
+                nxt = later + int(mine[0]) if len(mine) else e_total
+                retry[tag] = nxt if nxt < pend[tag] else -1
         # Prior starts that were used are spent; a later loss of the track restarts from a windowed fix.
         self.prior_x[self.live] = np.nan
         if len(stream.t):
             keep = window.t > float(window.t[-1]) - 2.0 * opts.max_age
             self._history = _take(window, np.flatnonzero(keep))
+        if len(inter_window[0]):
+            keep_i = inter_window[0] > float(np.max(inter_window[0])) - 2.0 * opts.max_age
+            self._inter_history = tuple(v[keep_i] for v in inter_window)  # type: ignore[assignment]
         if self.record:
             self._nodes = (int(n_nodes[0]), rec_prev, rec_t, rec_x, out_node)
             self._rec_p = rec_p

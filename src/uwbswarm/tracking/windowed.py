@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from uwbswarm.arrays import FloatArray
+from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.estimate import Status
 from uwbswarm.solvers import solve
 from uwbswarm.solvers.mirror import anchor_plane, resolve_side
@@ -37,8 +37,16 @@ _START_BATCH = 16
 class WindowedFixes:
     """Windowed per-fix positions of one run: the starts of tracks and the checks of their outputs."""
 
-    def __init__(self, anchors: FloatArray, stream: RangeStream, opts: StreamOptions, n_tags: int) -> None:
+    def __init__(
+        self,
+        anchors: FloatArray,
+        stream: RangeStream,
+        opts: StreamOptions,
+        n_tags: int,
+        inter: tuple[FloatArray, IntArray, IntArray, FloatArray] | None = None,
+    ) -> None:
         self.anchors = anchors
+        self.inter = inter  # (t, a, b, range) of the inter-tag ranges in the window
         self.opts = opts
         self.m = len(anchors)
         self.flat = anchor_plane(anchors) is not None  # every anchor in one plane: the mirror stays
@@ -98,6 +106,44 @@ class WindowedFixes:
             usable[idx], pos[idx], amb[idx] = good, p, mirror
             cov[idx] = np.nan_to_num(fix.covariance) * scale[:, None, None] + widen
         return usable, pos, cov, amb
+
+    def cooperative_fix(
+        self, k: int, t: float, x: FloatArray, p: FloatArray, t_state: FloatArray, live: BoolArray
+    ) -> tuple[FloatArray, FloatArray] | None:
+        """(position (3,), covariance (3, 3)) of tag k at t from its latest ranges to the anchors and to the
+        tags that have live tracks (their positions predicted to t, their variance along the line of sight
+        added to the range's), or None when that is no usable fix either."""
+        assert self.inter is not None  # called only with inter-tag ranges
+        it, ia, ib, ir = self.inter
+        mine = ((ia == k) | (ib == k)) & (it <= t) & (it > t - self.opts.max_age)
+        other = np.where(ia[mine] == k, ib[mine], ia[mine])
+        usable = live[other]
+        if not usable.any():
+            return None
+        order = np.argsort(it[mine][usable], kind="stable")
+        last: dict[int, float] = {}
+        for j, r in zip(other[usable][order].tolist(), ir[mine][usable][order].tolist(), strict=True):
+            last[j] = r  # the newest range to each neighbour
+        nbrs = np.array(sorted(last), dtype=np.int64)
+        dt = (t - t_state[nbrs])[:, None]
+        where = x[nbrs, :3] + dt * x[nbrs, 3:]
+        var = np.trace(p[nbrs, :3, :3], axis1=1, axis2=2) / 3.0
+        anchors = np.concatenate([self.anchors, where])
+        snap = np.concatenate([self._snapshot(k, np.array([t]))[0], [last[j] for j in nbrs.tolist()]])
+        sigma = np.concatenate([np.full(self.m, self.opts.sigma), np.sqrt(self.opts.sigma**2 + var)])
+        fix = solve(anchors, snap[None], sigma=sigma[None])
+        dof = max(int(fix.n_used[0]) - 3, 1)
+        good = (
+            bool(fix.ok[0])
+            and bool(np.isfinite(fix.covariance[0]).all())
+            and int(fix.status[0]) in (Status.OK, Status.INCONSISTENT)
+            and float(fix.cost[0]) <= START_MAX_RESIDUAL_SCALE**2 * dof
+        )
+        if not good:
+            return None
+        scale = max(1.0, float(fix.cost[0]) / dof)
+        cov = fix.covariance[0] * scale + (START_VELOCITY_SIGMA * self.opts.max_age) ** 2 * np.eye(3)
+        return fix.positions[0].copy(), cov
 
     def first_fix(self, k: int, t_from: float) -> tuple[float, FloatArray, FloatArray, bool] | None:
         """(time, position (3,), covariance (3, 3), ambiguous) of tag k's first usable fix at or after t."""
