@@ -17,7 +17,9 @@ runs, in time order:
 **Starts and restarts** need no 4 ranges at one instant: a tag without a live track starts at the first of
 its ranges where the latest range to each anchor, not older than ``max_age``, gives a per-fix position
 (:func:`uwbswarm.solvers.solve`, robust default, on :func:`uwbswarm.solvers.window.latest_in_window`), or
-at a known start position (``x0``). A track is dropped after ``max_gap`` seconds without an accepted range
+at a known start position (``x0``); a tag that hears too few anchors but ranges to tags with tracks starts
+from a fix on both (the neighbours' predicted positions as extra anchors, their variance added to the
+ranges'), tried every ``max_age``. A track is dropped after ``max_gap`` seconds without an accepted range
 or after ``max_rejected`` gated ranges in a row, and starts again the same way.
 
 **Smoothing** (``smooth=True``) keeps every filtered state (one node per range and per output) and runs
