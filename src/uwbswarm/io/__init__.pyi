@@ -1,5 +1,6 @@
 """Type stub of the lazily loaded package (its names load on first use; see ``__init__.py``)."""
 
+from .bags import BagInfo, BagTables, bag_info, is_bag, read_bag
 from .estimates import ESTIMATE_SUFFIXES, check_output, write_estimates, write_tum_folder
 from .mat import load_mat, load_variable, save_mat, save_mat_v73
 from .tables import (
@@ -24,6 +25,8 @@ __all__ = [
     "ESTIMATE_SUFFIXES",
     "STATIC_TRUE_M",
     "Anchors",
+    "BagInfo",
+    "BagTables",
     "CheckReport",
     "ConvertReport",
     "Environment",
@@ -40,12 +43,15 @@ __all__ = [
     "TruthTable",
     "TumTrajectory",
     "ZhangDataset",
+    "bag_info",
     "check_dataset",
     "check_output",
     "convert_dataset",
+    "is_bag",
     "load_mat",
     "load_variable",
     "read_anchors",
+    "read_bag",
     "read_dataset",
     "read_table",
     "read_tum",
