@@ -219,15 +219,38 @@ def options_from_args(args: argparse.Namespace) -> SolveOptions:
 def solve_files(
     anchors: str | Path, ranges: str | Path | None, inter: str | Path | None, options: SolveOptions
 ) -> SolveRun:
-    """Read the tables and run the pipeline (the library call behind the command)."""
+    """Read the tables and run the pipeline (the library call behind the command).
+
+    ``ranges`` or ``inter`` may be a ROS bag (:func:`uwbswarm.io.bags.is_bag`): its links are inter-node
+    ranges, so a link with one node in ``anchors`` is an anchor range of the other node.
+    """
+    import pandas as pd
+
+    from uwbswarm.io.bags import is_bag, read_bag
     from uwbswarm.io.tables import InterRangeTable, RangeTable, read_anchors
     from uwbswarm.pipeline import solve_ranges
 
     a = read_anchors(anchors)
-    r = RangeTable.read(ranges) if ranges is not None else None
-    i = InterRangeTable.read(inter) if inter is not None else None
+    r = None
+    inter_parts: list[tuple[InterRangeTable, str]] = []
+    if ranges is not None:
+        if is_bag(ranges):
+            inter_parts.append((read_bag(ranges).inter, str(ranges)))
+        else:
+            r = RangeTable.read(ranges)
+    if inter is not None:
+        inter_parts.append(
+            (read_bag(inter).inter if is_bag(inter) else InterRangeTable.read(inter), str(inter))
+        )
+    i = None
+    inter_source = str(inter)
+    if len(inter_parts) == 1:
+        i, inter_source = inter_parts[0]
+    elif inter_parts:
+        inter_source = " + ".join(src for _, src in inter_parts)
+        i = InterRangeTable.from_frame(pd.concat([t.frame for t, _ in inter_parts]), source=inter_source)
     return solve_ranges(
-        a, r, i, options, source=str(ranges), inter_source=str(inter), anchors_source=str(anchors)
+        a, r, i, options, source=str(ranges), inter_source=inter_source, anchors_source=str(anchors)
     )
 
 
