@@ -19,7 +19,7 @@ print(",".join(m for m in {heavy!r} if m in sys.modules))
 
 @pytest.mark.parametrize(
     "command",
-    ["solve", "validate", "demo", "live", "dataset", "crlb", "decode", "evaluate", "simulate", "info"],
+    ["solve", "validate", "demo", "live", "dataset", "bag", "crlb", "decode", "evaluate", "simulate", "info"],
 )
 def test_registering_a_command_imports_no_heavy_module(command: str) -> None:
     out = subprocess.run(

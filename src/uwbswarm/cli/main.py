@@ -30,6 +30,7 @@ COMMANDS: tuple[str, ...] = (
     "demo",
     "live",
     "dataset",
+    "bag",
     "validate",
     "solve",
     "crlb",

@@ -563,7 +563,8 @@ def read_bag(
                     f"{msgs.path}: anchor topic {topic} moves {spread:.3f} m (> {anchor_spread_m} m): "
                     "not a static anchor"
                 )
-            rows.append((anchor_id, *xyz.mean(axis=0)))
+            # A constant topic keeps its exact value (a float mean of equal values can be an ulp off).
+            rows.append((anchor_id, *(xyz[0] if spread == 0 else xyz.mean(axis=0))))
         anchors = Anchors.from_frame(pd.DataFrame(rows, columns=["anchor_id", "x", "y", "z"]), str(msgs.path))
     times = msgs.time_report()
     for t in times:
