@@ -2,10 +2,10 @@
 
 Run: ``.venv/bin/python benchmarks/tiers.py [--root DIR] [--cache DIR]``. Writes the tables of both cases
 into the cache, checks that each ROS 1 bag and its ROS 2 twin give identical tables, and prints what a
-positioning engineer needs to know about the data, measured from it. Needs the benchmark-only package
-``rosbags`` (``benchmarks/requirements.txt``) and the shared copy ``<shared>/datasets/tiers-uwb-relative``
-(``<shared>`` is ``$UWBSWARM_SHARED``, default ``<repo>/../shared``); its README documents topics, node ids
-and time quirks.
+positioning engineer needs to know about the data, measured from it. Bags are read by
+:mod:`uwbswarm.io.bags` (which also holds the twin-merge rule). Needs the shared copy
+``<shared>/datasets/tiers-uwb-relative`` (``<shared>`` is ``$UWBSWARM_SHARED``, default
+``<repo>/../shared``); its README documents topics, node ids and time quirks.
 
 A benchmark imports it (``benchmarks/`` is on ``sys.path`` when a script there runs)::
 
@@ -50,13 +50,13 @@ import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from _tiers_facts import case2_report, case4_report, stamp_offsets
 from uwbswarm.errors import DatasetError
+from uwbswarm.io.bags import LinkMerge, merge_twins, read_messages
 
 __all__ = [
     "CASE2",
@@ -81,22 +81,16 @@ CASE4 = "case4_test1"
 CASES = (CASE2, CASE4)
 #: Bump when a table's content or layout changes: cached tables of another version are rebuilt.
 FORMAT_VERSION = 1
-#: Twin messages carry header stamps < 0.95 ms apart in both recordings, while one link's successive
-#: measurements are >= 2.5 ms apart (case 4 has three such doublets); 1.5 ms lies between the two.
-TWIN_STAMP_TOL_S = 0.0015
-#: Twins are received up to ~10.3 ms apart (the README says "about 10 ms"); a loose sanity bound.
-TWIN_RECEIVE_TOL_S = 0.020
 CASE2_TAG_BODIES = {"uwb_01": 5, "uwb_02": 6}
 CASE2_ANCHORS = (1, 2, 3, 4)
 CASE4_NODES_WITH_BODY = tuple(range(1, 8))
 
-_RANGE_TOPIC = re.compile(r"^/uwb/tof/n_(\d+)/n_(\d+)/distance$")
 _POSE_TOPIC = re.compile(r"^/vrpn_client_node/([^/]+)/pose$")
 _PLATFORM_TOPIC = re.compile(r"^/platform_(\d+)$")
 
 
 class TiersUnavailable(DatasetError):
-    """The shared TIERS copy or the ``rosbags`` package is missing: a benchmark skips with this message."""
+    """The shared TIERS copy is missing: a benchmark skips with this message."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,35 +109,6 @@ class BagContents:
 
     ranges: pd.DataFrame
     poses: pd.DataFrame
-
-
-@dataclass(frozen=True, slots=True)
-class LinkMerge:
-    """Directed range messages merged into measurements (see :func:`merge_twins` for the rule).
-
-    Attributes
-    ----------
-    table : pandas.DataFrame
-        ``t_ns, node_a, node_b, range_m`` with ``node_a < node_b``, sorted by ``t_ns`` then the ids.
-    n_messages : int
-        Directed messages read.
-    n_merged : int
-        Twin pairs merged into one measurement each.
-    n_single : int
-        Messages without a twin, kept as measurements of their own.
-    n_conflict : int
-        Messages that matched a twin in time but not in value (kept unmerged; 0 in both recordings).
-    receive_gap_max_s, stamp_gap_max_s : float
-        Largest receive-time and header-stamp difference within a merged pair (s).
-    """
-
-    table: pd.DataFrame
-    n_messages: int
-    n_merged: int
-    n_single: int
-    n_conflict: int
-    receive_gap_max_s: float
-    stamp_gap_max_s: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -185,132 +150,23 @@ def bag_paths(case: str, root: Path | None = None) -> tuple[Path, Path]:
     return ros1[0], ros2[0]
 
 
-def _stamp_ns(msg: Any) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-
-
 def read_bag(bag_path: Path) -> BagContents:
-    """Read the range and pose messages of a ROS 1 ``.bag`` or a ROS 2 bag folder with ``rosbags``.
+    """Read the range and pose messages of a ROS 1 ``.bag`` or a ROS 2 bag folder (:mod:`uwbswarm.io.bags`).
 
     Raises
     ------
-    TiersUnavailable
-        When ``rosbags`` is not installed.
     DatasetError
         When the bag cannot be read.
     """
-    try:
-        from rosbags.highlevel import AnyReader
-        from rosbags.typesys import Stores, get_typestore
-    except ImportError as err:
-        raise TiersUnavailable(
-            "the benchmark-only package rosbags is not installed (see benchmarks/requirements.txt)"
-        ) from err
-    ranges: list[tuple[int, int, int, int, float]] = []
-    poses: list[tuple[str, int, int, float, float, float]] = []
-    try:
-        # The ROS 2 copies store no message definitions; the standard ones are the same in every distro.
-        with AnyReader([Path(bag_path)], default_typestore=get_typestore(Stores.ROS2_FOXY)) as reader:
-            wanted = [
-                c
-                for c in reader.connections
-                if _RANGE_TOPIC.match(c.topic) or _POSE_TOPIC.match(c.topic) or _PLATFORM_TOPIC.match(c.topic)
-            ]
-            for conn, t_ns, raw in reader.messages(connections=wanted):
-                msg: Any = reader.deserialize(raw, conn.msgtype)
-                if m := _RANGE_TOPIC.match(conn.topic):
-                    ranges.append((int(m[1]), int(m[2]), t_ns, _stamp_ns(msg), msg.range))
-                else:
-                    pm = _POSE_TOPIC.match(conn.topic)
-                    body = pm[1] if pm else conn.topic.lstrip("/")
-                    p = msg.pose.position
-                    poses.append((body, t_ns, _stamp_ns(msg), p.x, p.y, p.z))
-    except Exception as err:  # rosbags raises its own error types per format
-        raise DatasetError(f"{bag_path}: cannot read the bag: {err}") from err
-    r = pd.DataFrame(ranges, columns=["src", "dst", "t_ns", "stamp_ns", "range_m"])
-    r["range_m"] = r["range_m"].astype(np.float32)
-    return BagContents(r, pd.DataFrame(poses, columns=["body", "t_ns", "stamp_ns", "x", "y", "z"]))
-
-
-def merge_twins(
-    ranges: pd.DataFrame,
-    stamp_tol_s: float = TWIN_STAMP_TOL_S,
-    receive_tol_s: float = TWIN_RECEIVE_TOL_S,
-) -> LinkMerge:
-    """Merge each link's two directed topics into one measurement per two-way range.
-
-    Rule: a message on ``n_a/n_b`` (a < b) and one on ``n_b/n_a`` are the same measurement when each is the
-    other's nearest message on the twin topic by header stamp, their stamps differ by at most
-    ``stamp_tol_s``, their receive times by at most ``receive_tol_s``, and their ranges are equal (as
-    float32). The merged row keeps the first receipt (the smaller receive time). A message with no such
-    twin is kept as a measurement of its own (case 2: the first second of links 1-6 and 3-6 is published on
-    one topic only). The header stamp is the pairing key because twins agree in it to < 1 ms, against up
-    to ~10 ms in receive time; it is used only to pair, never written (in case 4 it is ~5.17e6 s off).
-
-    Parameters
-    ----------
-    ranges : pandas.DataFrame
-        ``src, dst, t_ns, stamp_ns, range_m`` as in :attr:`BagContents.ranges`.
-    stamp_tol_s, receive_tol_s : float
-        Largest header-stamp and receive-time difference of twins (s).
-
-    Returns
-    -------
-    LinkMerge
-    """
-    stamp_tol, receive_tol = round(stamp_tol_s * 1e9), round(receive_tol_s * 1e9)
-    parts: list[pd.DataFrame] = []
-    n_merged = n_single = n_conflict = 0
-    gap_receive = gap_stamp = 0
-    lo, hi = np.minimum(ranges["src"], ranges["dst"]), np.maximum(ranges["src"], ranges["dst"])
-    for (a, b), link in ranges.groupby([lo, hi], sort=True):
-        fwd = link[link["src"] == a].sort_values(["stamp_ns", "t_ns"], kind="stable")
-        rev = link[link["src"] == b].sort_values(["stamp_ns", "t_ns"], kind="stable")
-        s_f, t_f, r_f = (fwd[c].to_numpy() for c in ("stamp_ns", "t_ns", "range_m"))
-        s_r, t_r, r_r = (rev[c].to_numpy() for c in ("stamp_ns", "t_ns", "range_m"))
-        pair = np.zeros(len(fwd), dtype=bool)
-        j = np.zeros(len(fwd), dtype=np.intp)  # fwd message i pairs with rev message j[i] where pair[i]
-        if len(fwd) and len(rev):
-            j, i_of_j = _nearest(s_f, s_r), _nearest(s_r, s_f)
-            pair = (
-                (i_of_j[j] == np.arange(len(fwd)))
-                & (np.abs(s_f - s_r[j]) <= stamp_tol)
-                & (np.abs(t_f - t_r[j]) <= receive_tol)
-            )
-            n_conflict += 2 * int(np.sum(pair & (r_f != r_r[j])))
-            pair &= r_f == r_r[j]
-        if pair.any():
-            gap_receive = max(gap_receive, int(np.abs(t_f[pair] - t_r[j[pair]]).max()))
-            gap_stamp = max(gap_stamp, int(np.abs(s_f[pair] - s_r[j[pair]]).max()))
-        t_first = np.where(pair, np.minimum(t_f, t_r[j] if len(rev) else t_f), t_f)
-        rev_alone = np.ones(len(rev), dtype=bool)
-        rev_alone[j[pair]] = False
-        n_merged += int(pair.sum())
-        n_single += int((~pair).sum() + rev_alone.sum())
-        parts.append(
-            pd.DataFrame(
-                {
-                    "t_ns": np.concatenate([t_first, t_r[rev_alone]]),
-                    "node_a": a,
-                    "node_b": b,
-                    "range_m": np.concatenate([r_f, r_r[rev_alone]]),
-                }
-            )
-        )
-    n_single -= n_conflict  # those matched in time were counted as unpaired above
-    columns = ["t_ns", "node_a", "node_b", "range_m"]
-    table = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=columns)
-    table = table.sort_values(["t_ns", "node_a", "node_b"], kind="stable", ignore_index=True)
-    return LinkMerge(
-        table[columns], len(ranges), n_merged, n_single, n_conflict, gap_receive * 1e-9, gap_stamp * 1e-9
+    msgs = read_messages(bag_path, pose_topics=None)
+    poses = msgs.poses[
+        msgs.poses["topic"].map(lambda t: bool(_POSE_TOPIC.match(t) or _PLATFORM_TOPIC.match(t)))
+    ]
+    body = poses["topic"].map(lambda t: m[1] if (m := _POSE_TOPIC.match(t)) else t.lstrip("/"))
+    return BagContents(
+        msgs.ranges.drop(columns="topic").reset_index(drop=True),
+        poses.assign(body=body)[["body", "t_ns", "stamp_ns", "x", "y", "z"]].reset_index(drop=True),
     )
-
-
-def _nearest(src: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """Index into sorted, non-empty ``ref`` of the value nearest each ``src`` value (ties to the earlier)."""
-    k = np.searchsorted(ref, src)
-    left, right = np.clip(k - 1, 0, len(ref) - 1), np.clip(k, 0, len(ref) - 1)
-    return np.where(np.abs(src - ref[left]) <= np.abs(ref[right] - src), left, right)
 
 
 def _time_text(t_ns: pd.Series) -> pd.Series:
@@ -459,8 +315,7 @@ def tiers_tables(case: str, cache_dir: Path | None = None, root: Path | None = N
     Raises
     ------
     TiersUnavailable
-        When the dataset folder is missing, or ``rosbags`` is and the cache is not valid: a benchmark skips
-        with ``str(err)`` as the reason.
+        When the dataset folder is missing: a benchmark skips with ``str(err)`` as the reason.
     """
     bag, _ = bag_paths(case, root)
     out = cache_dir or Path(__file__).resolve().parent / ".cache" / "tiers" / case

@@ -425,7 +425,7 @@ def merge_twins(
     same = ranges["src"] == ranges["dst"]
     if same.any():
         node = int(ranges.loc[same, "src"].iloc[0])
-        raise DatasetError(f"range topic {ranges.loc[same, 'topic'].iloc[0]} ranges node {node} to itself")
+        raise DatasetError(f"a range topic names node {node} twice: a node cannot range to itself")
     lo, hi = np.minimum(ranges["src"], ranges["dst"]), np.maximum(ranges["src"], ranges["dst"])
     for (a, b), link in ranges.groupby([lo, hi], sort=True):
         fwd = link[link["src"] == a].sort_values(["stamp_ns", "t_ns"], kind="stable")
