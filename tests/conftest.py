@@ -38,3 +38,12 @@ def nlink_vectors() -> list[dict[str, Any]]:
         pytest.skip(f"NLink golden vectors not found at {path} (set UWBSWARM_SHARED)")
     vectors: list[dict[str, Any]] = json.loads(path.read_text())["vectors"]
     return vectors
+
+
+@pytest.fixture(scope="session")
+def tiers_root() -> Path:
+    """The shared TIERS UWB recordings (``datasets/tiers-uwb-relative``); skips the test when absent."""
+    root = shared_dir() / "datasets" / "tiers-uwb-relative"
+    if not root.is_dir():
+        pytest.skip(f"shared TIERS recordings not found at {root} (set UWBSWARM_SHARED)")
+    return root

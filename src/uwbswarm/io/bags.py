@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import logging
 import re
+import sqlite3
 import struct
 from collections.abc import Collection, Iterator, Mapping
 from contextlib import contextmanager
@@ -310,7 +311,17 @@ def _open(path: Path) -> Iterator[AnyReader]:
     from rosbags.rosbag2 import ReaderError as Ros2Error
     from rosbags.typesys import Stores, get_typestore
 
-    errors = (AnyReaderError, Ros1Error, Ros2Error, OSError, ValueError, KeyError, IndexError, struct.error)
+    errors = (
+        AnyReaderError,
+        Ros1Error,
+        Ros2Error,
+        OSError,
+        ValueError,
+        KeyError,
+        IndexError,
+        struct.error,
+        sqlite3.Error,
+    )
     try:
         # ROS 2 bags often store no message definitions; the standard ones are the same in every distro.
         reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_FOXY))

@@ -1,0 +1,113 @@
+"""A small synthetic bag, written as ROS 1 and as ROS 2 with rosbags' writers, and the tables it must give.
+
+Link 1-5 is published on both ``/uwb/tof/n_1/n_5/distance`` and ``/uwb/tof/n_5/n_1/distance``:
+
+====  ============================  ========================================  =======
+k     n_1/n_5 (receive, stamp)      n_5/n_1 (receive, stamp)                  range_m
+====  ============================  ========================================  =======
+0     T0, T0 - 10 s                 T0 + 5 ms, T0 - 10 s + 0.3 ms             1.0
+1     T0 + 100 ms, same - 10 s      T0 + 105 ms, + 0.3 ms                     1.25
+2     T0 + 200 ms, same - 10 s      T0 + 196 ms (first receipt), + 0.3 ms     1.5
+3     -                             T0 + 300 ms, T0 + 290 ms (no twin)        2.0
+====  ============================  ========================================  =======
+
+So 7 messages -> 4 measurements, 3 twins merged, 1 without a twin; the range stamps run 10 s behind the
+receive clock (flagged). ``/mocap/uav5`` (PoseStamped, truth of tag 5) has 3 poses (k, 2k, 1) m at
+T0 + 50 ms + k * 100 ms stamped 10 s behind too; ``/anchor_1`` is a constant (0.5, 0.25, 0.0) m with stamp 0.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+T0_NS = 1_700_000_000 * 1_000_000_000
+MS = 1_000_000
+HEADER_LAG_NS = 10_000 * MS
+FWD = "/uwb/tof/n_1/n_5/distance"
+REV = "/uwb/tof/n_5/n_1/distance"
+POSE = "/mocap/uav5"
+ANCHOR = "/anchor_1"
+
+#: (topic, receive ns, stamp ns, range m)
+RANGES: list[tuple[str, int, int, float]] = [
+    (FWD, T0_NS, T0_NS - HEADER_LAG_NS, 1.0),
+    (REV, T0_NS + 5 * MS, T0_NS - HEADER_LAG_NS + MS * 3 // 10, 1.0),
+    (FWD, T0_NS + 100 * MS, T0_NS + 100 * MS - HEADER_LAG_NS, 1.25),
+    (REV, T0_NS + 105 * MS, T0_NS + 100 * MS - HEADER_LAG_NS + MS * 3 // 10, 1.25),
+    (REV, T0_NS + 196 * MS, T0_NS + 200 * MS - HEADER_LAG_NS + MS * 3 // 10, 1.5),
+    (FWD, T0_NS + 200 * MS, T0_NS + 200 * MS - HEADER_LAG_NS, 1.5),
+    (REV, T0_NS + 300 * MS, T0_NS + 290 * MS - HEADER_LAG_NS, 2.0),
+]
+#: Expected inter-node rows: (receive ns, header ns, node_a, node_b, range m), one per measurement.
+MEASUREMENTS = [
+    (T0_NS, T0_NS - HEADER_LAG_NS, 1, 5, 1.0),
+    (T0_NS + 100 * MS, T0_NS + 100 * MS - HEADER_LAG_NS, 1, 5, 1.25),
+    (T0_NS + 196 * MS, T0_NS + 200 * MS - HEADER_LAG_NS + MS * 3 // 10, 1, 5, 1.5),
+    (T0_NS + 300 * MS, T0_NS + 290 * MS - HEADER_LAG_NS, 1, 5, 2.0),
+]
+#: (receive ns, stamp ns, x, y, z)
+POSES = [
+    (T0_NS + 50 * MS + k * 100 * MS, T0_NS + 50 * MS + k * 100 * MS - HEADER_LAG_NS, k, 2 * k, 1.0)
+    for k in range(3)
+]
+ANCHOR_POSES = [(T0_NS + k * 100 * MS, 0, 0.5, 0.25, 0.0) for k in range(2)]
+
+
+def _messages(store: Any) -> list[tuple[str, str, int, Any]]:
+    """(topic, msgtype, receive ns, message) in receive order."""
+    types = store.types
+    header = types["std_msgs/msg/Header"]
+    stamp = types["builtin_interfaces/msg/Time"]
+    rng = types["sensor_msgs/msg/Range"]
+    pose_stamped = types["geometry_msgs/msg/PoseStamped"]
+    pose, point, quat = (types[f"geometry_msgs/msg/{n}"] for n in ("Pose", "Point", "Quaternion"))
+
+    extra = {"seq": 0} if "seq" in header.__dataclass_fields__ else {}  # ROS 1 headers count messages
+
+    def hdr(ns: int) -> Any:
+        t = stamp(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        return header(stamp=t, frame_id="uwb", **extra)
+
+    out = []
+    for topic, t, s, r in RANGES:
+        msg = rng(header=hdr(s), radiation_type=0, field_of_view=0.0, min_range=0.0, max_range=0.0, range=r)
+        out.append((topic, "sensor_msgs/msg/Range", t, msg))
+    for topic, rows in ((POSE, POSES), (ANCHOR, ANCHOR_POSES)):
+        for t, s, x, y, z in rows:
+            p = pose(
+                position=point(x=float(x), y=float(y), z=float(z)),
+                orientation=quat(x=0.0, y=0.0, z=0.0, w=1.0),
+            )
+            out.append((topic, "geometry_msgs/msg/PoseStamped", t, pose_stamped(header=hdr(s), pose=p)))
+    return sorted(out, key=lambda m: m[2])
+
+
+def write_ros1(path: Path) -> Path:
+    """Write the synthetic bag as a ROS 1 ``.bag`` file."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    with Writer(path) as writer:
+        conns: dict[str, Any] = {}
+        for topic, msgtype, t, msg in _messages(store):
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, msgtype, typestore=store)
+            writer.write(conns[topic], t, store.serialize_ros1(msg, msgtype))
+    return path
+
+
+def write_ros2(path: Path) -> Path:
+    """Write the synthetic bag as a ROS 2 bag folder (SQLite storage)."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_FOXY)
+    with Writer(path, version=8) as writer:
+        conns: dict[str, Any] = {}
+        for topic, msgtype, t, msg in _messages(store):
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, msgtype, typestore=store)
+            writer.write(conns[topic], t, store.serialize_cdr(msg, msgtype))
+    return path

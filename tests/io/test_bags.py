@@ -1,0 +1,228 @@
+"""uwbswarm.io.bags: synthetic ROS 1 and ROS 2 bags give exact tables; bad bags fail naming the file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bag_synthetic import (
+    ANCHOR,
+    FWD,
+    HEADER_LAG_NS,
+    MEASUREMENTS,
+    POSE,
+    POSES,
+    REV,
+    write_ros1,
+    write_ros2,
+)
+from uwbswarm.errors import ConfigError, DatasetError
+from uwbswarm.io.bags import BagTables, TimeSource, bag_info, is_bag, read_bag, topic_regex
+
+#: Times are float seconds since 1970: float64 resolves them to ~0.24 us.
+ATOL_S = 1e-6
+NS = 1_000_000_000
+CASE2_TRUTH = {"/vrpn_client_node/uwb_01/pose": 5, "/vrpn_client_node/uwb_02/pose": 6}
+CASE2_ANCHORS = {f"/platform_0{k}": k for k in range(1, 5)}
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("bags")
+    return {"ros1": write_ros1(root / "synthetic.bag"), "ros2": write_ros2(root / "synthetic_ros2")}
+
+
+def _read(path: Path, time: str = "receive") -> BagTables:
+    return read_bag(path, time=time, truth_topics={POSE: 5}, anchor_topics={ANCHOR: 1})
+
+
+@pytest.mark.parametrize("kind", ["ros1", "ros2"])
+@pytest.mark.parametrize(("time", "column"), [("receive", 0), ("header", 1)])
+def test_synthetic_bag_gives_the_exact_inter_table(
+    bags: dict[str, Path], kind: str, time: str, column: int
+) -> None:
+    got = _read(bags[kind], time)
+    f = got.inter.frame
+    assert list(f.columns) == ["t", "node_a", "node_b", "range_m"]
+    np.testing.assert_allclose(f["t"], [m[column] / NS for m in MEASUREMENTS], rtol=0, atol=ATOL_S)
+    assert f["node_a"].tolist() == [1] * 4 and f["node_b"].tolist() == [5] * 4
+    assert f["range_m"].tolist() == [m[4] for m in MEASUREMENTS]
+    assert (got.n_messages, got.n_merged, got.n_single, got.n_conflict) == (7, 3, 1, 0)
+    assert got.time is TimeSource(time)
+
+
+@pytest.mark.parametrize("kind", ["ros1", "ros2"])
+def test_truth_anchors_and_time_report(bags: dict[str, Path], kind: str) -> None:
+    got = _read(bags[kind])
+    assert got.truth is not None and got.anchors is not None
+    truth = got.truth.frame
+    assert truth["tag_id"].tolist() == [5, 5, 5]
+    np.testing.assert_allclose(truth["t"], [p[0] / NS for p in POSES], rtol=0, atol=ATOL_S)
+    assert truth[["x", "y", "z"]].to_numpy().tolist() == [[p[2], p[3], p[4]] for p in POSES]
+    assert got.anchors.ids.tolist() == [1]
+    assert got.anchors.positions.tolist() == [[0.5, 0.25, 0.0]]
+    report = {t.topic: t for t in got.times}
+    assert sorted(report) == sorted([ANCHOR, FWD, POSE, REV])
+    assert report[FWD].median_offset_s == pytest.approx(-HEADER_LAG_NS / NS, abs=1e-3)
+    assert report[ANCHOR].all_zero and not report[FWD].all_zero
+    assert set(got.flagged) == {ANCHOR, FWD, POSE, REV}
+    header = _read(bags[kind], "header").truth
+    assert header is not None
+    np.testing.assert_allclose(header.frame["t"], [p[1] / NS for p in POSES], rtol=0, atol=ATOL_S)
+
+
+@pytest.mark.parametrize("time", ["receive", "header"])
+def test_ros1_and_ros2_give_identical_tables(bags: dict[str, Path], time: str) -> None:
+    a, b = _read(bags["ros1"], time), _read(bags["ros2"], time)
+    pd.testing.assert_frame_equal(a.inter.frame, b.inter.frame, check_exact=True)
+    assert a.truth is not None and b.truth is not None and a.anchors is not None and b.anchors is not None
+    pd.testing.assert_frame_equal(a.truth.frame, b.truth.frame, check_exact=True)
+    pd.testing.assert_frame_equal(a.anchors.to_frame(), b.anchors.to_frame(), check_exact=True)
+    assert a.times == b.times
+
+
+def test_metadata_yaml_path_and_is_bag(bags: dict[str, Path], tmp_path: Path) -> None:
+    meta = bags["ros2"] / "metadata.yaml"
+    pd.testing.assert_frame_equal(read_bag(meta).inter.frame, read_bag(bags["ros2"]).inter.frame)
+    assert is_bag(bags["ros1"]) and is_bag(bags["ros2"]) and is_bag(meta)
+    csv = tmp_path / "ranges.csv"
+    csv.write_text("t,node_a,node_b,range_m\n")
+    assert not is_bag(csv) and not is_bag(tmp_path)
+
+
+def test_no_tables_asked_for_gives_none(bags: dict[str, Path]) -> None:
+    got = read_bag(bags["ros1"])
+    assert got.truth is None and got.anchors is None
+    assert sorted(t.topic for t in got.times) == [FWD, REV]
+
+
+def test_bag_info_lists_topics_and_uses(bags: dict[str, Path]) -> None:
+    info = bag_info(bags["ros2"])
+    by = {t.topic: t for t in info.topics}
+    assert by[FWD].messages == 3 and by[REV].messages == 4 and by[POSE].messages == 3
+    assert by[FWD].use == "inter-node range 1-5" and by[REV].use == "inter-node range 5-1"
+    assert by[POSE].use.startswith("pose") and by[FWD].msgtype == "sensor_msgs/Range"
+    assert by[POSE].rate_hz == pytest.approx(10.0)
+    assert info.duration_s == pytest.approx(0.3) and info.messages == 12
+
+
+def test_topic_pattern_changes_the_ids(bags: dict[str, Path]) -> None:
+    got = read_bag(bags["ros1"], topic_pattern="/uwb/tof/n_{b}/n_{a}/distance")
+    assert got.inter.frame["node_a"].tolist() == [1] * 4  # node_a < node_b whatever the order in the name
+    assert topic_regex("/r/{a}_{b}").match("/r/12_3") is not None
+    with pytest.raises(ConfigError, match=r"\{a\} and \{b\}"):
+        topic_regex("/uwb/{a}/distance")
+
+
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda p: p / "missing.bag", "no such bag"),
+        (lambda p: p, "without metadata.yaml"),
+    ],
+)
+def test_missing_bags_name_the_path(tmp_path: Path, make: object, match: str) -> None:
+    path = make(tmp_path)  # type: ignore[operator]
+    with pytest.raises(DatasetError, match=match) as err:
+        read_bag(path)
+    assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_pattern_matching_nothing_names_file_pattern_and_topics(bags: dict[str, Path]) -> None:
+    with pytest.raises(DatasetError) as err:
+        read_bag(bags["ros1"], topic_pattern="/range/{a}/{b}")
+    text = str(err.value)
+    assert str(bags["ros1"]) in text and "/range/{a}/{b}" in text and FWD in text and REV in text
+
+
+def test_wrong_pose_topic_is_an_error(bags: dict[str, Path]) -> None:
+    with pytest.raises(DatasetError, match="not in the bag") as err:
+        read_bag(bags["ros1"], truth_topics={"/nope": 5})
+    assert str(bags["ros1"]) in str(err.value)
+    with pytest.raises(DatasetError, match="Range"):
+        read_bag(bags["ros1"], truth_topics={FWD: 5})
+
+
+def test_moving_anchor_topic_is_an_error(bags: dict[str, Path]) -> None:
+    with pytest.raises(DatasetError, match="not a static anchor"):
+        read_bag(bags["ros1"], anchor_topics={POSE: 1})
+
+
+@pytest.mark.parametrize("keep", [0.5, 0.9])
+def test_truncated_ros1_bag_names_the_file(bags: dict[str, Path], tmp_path: Path, keep: float) -> None:
+    data = bags["ros1"].read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[: int(len(data) * keep)])
+    with pytest.raises(DatasetError, match="cannot read the bag") as err:
+        read_bag(cut)
+    assert str(cut) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_truncated_ros2_storage_names_the_bag(bags: dict[str, Path], tmp_path: Path) -> None:
+    import shutil
+
+    copy = tmp_path / "cut_ros2"
+    shutil.copytree(bags["ros2"], copy)
+    db = next(copy.glob("*.db3"))
+    db.write_bytes(db.read_bytes()[:1000])
+    with pytest.raises(DatasetError, match="cannot read the bag") as err:
+        read_bag(copy)
+    assert str(copy) in str(err.value)
+
+
+def test_unindexed_ros1_bag_names_the_file(bags: dict[str, Path], tmp_path: Path) -> None:
+    # A ROS 1 bag header names where its index lies (index_pos); 0 means the recorder never wrote it.
+    data = bytearray(bags["ros1"].read_bytes())
+    at = data.index(b"index_pos=") + len(b"index_pos=")
+    data[at : at + 8] = bytes(8)
+    bad = tmp_path / "unindexed.bag"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(DatasetError, match="not indexed") as err:
+        read_bag(bad)
+    assert str(bad) in str(err.value)
+
+
+# --- the shared TIERS recordings ------------------------------------------------------------------------
+
+
+def _tiers(root: Path, case: str) -> tuple[Path, Path]:
+    folder = root / case
+    ros1 = sorted((folder / "ros1").glob("*.bag"))
+    ros2 = sorted(p for p in (folder / "ros2").glob("*") if (p / "metadata.yaml").is_file())
+    if len(ros1) != 1 or len(ros2) != 1:
+        pytest.skip(f"shared TIERS recording {case} not found under {folder} (set UWBSWARM_SHARED)")
+    return ros1[0], ros2[0]
+
+
+def test_tiers_case2_ros1_equals_ros2_and_merges_twins(tiers_root: Path) -> None:
+    ros1, ros2 = _tiers(tiers_root, "case2_inside_over_parallel")
+    a = read_bag(ros1, truth_topics=CASE2_TRUTH, anchor_topics=CASE2_ANCHORS)
+    b = read_bag(ros2, truth_topics=CASE2_TRUTH, anchor_topics=CASE2_ANCHORS)
+    pd.testing.assert_frame_equal(a.inter.frame, b.inter.frame, check_exact=True)
+    assert a.truth is not None and b.truth is not None and a.anchors is not None and b.anchors is not None
+    pd.testing.assert_frame_equal(a.truth.frame, b.truth.frame, check_exact=True)
+    pd.testing.assert_frame_equal(a.anchors.to_frame(), b.anchors.to_frame(), check_exact=True)
+    assert (len(a.inter.frame), a.n_messages, a.n_merged, a.n_conflict) == (4992, 9906, 4914, 0)
+    assert a.anchors.positions.tolist() == [
+        [2.69, 2.40, 0.21],
+        [3.75, 2.39, 0.21],
+        [3.77, 3.29, 0.21],
+        [2.70, 3.29, 0.21],
+    ]
+    # The platform stamps are 0; the UWB and vrpn stamps agree with the receive time to a few ms.
+    assert set(a.flagged) == set(CASE2_ANCHORS)
+    assert all(abs(t.median_offset_s) < 0.05 for t in a.times if not t.flagged)
+
+
+def test_tiers_case4_stamp_offset_is_flagged(tiers_root: Path) -> None:
+    ros1, ros2 = _tiers(tiers_root, "case4_test1")
+    a, b = read_bag(ros1), read_bag(ros2)
+    pd.testing.assert_frame_equal(a.inter.frame, b.inter.frame, check_exact=True)
+    assert len(a.times) == 56 and len(a.flagged) == 56
+    assert all(t.median_offset_s == pytest.approx(-5.1725e6, rel=1e-4) for t in a.times)
+    header = read_bag(ros1, time="header")
+    shift = header.inter.frame["t"].median() - a.inter.frame["t"].median()
+    assert shift == pytest.approx(-5.1725e6, rel=1e-4)
