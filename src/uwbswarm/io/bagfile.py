@@ -1,0 +1,188 @@
+"""The bag container: which paths are bags, opening one with rosbags, and what a bag holds (``bag info``).
+
+A bag is a ROS 1 ``.bag`` file, a ROS 2 bag folder (``metadata.yaml`` beside ``.db3`` or ``.mcap``
+storage) or that folder's ``metadata.yaml``. Every failure of the container (missing path, truncated or
+unindexed ROS 1 bag, broken SQLite storage) becomes one :class:`~uwbswarm.errors.DatasetError` line naming
+the file. The messages and tables are in :mod:`uwbswarm.io.bags`.
+"""
+
+from __future__ import annotations
+
+import re
+import sqlite3
+import struct
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from uwbswarm.errors import ConfigError, DatasetError
+
+if TYPE_CHECKING:
+    from rosbags.highlevel import AnyReader
+
+__all__ = [
+    "DEFAULT_TOPIC_PATTERN",
+    "POSE_TYPE",
+    "RANGE_TYPE",
+    "BagInfo",
+    "TopicInfo",
+    "bag_info",
+    "bag_path",
+    "is_bag",
+    "open_bag",
+    "topic_regex",
+]
+
+DEFAULT_TOPIC_PATTERN = "/uwb/tof/n_{a}/n_{b}/distance"
+RANGE_TYPE = "sensor_msgs/msg/Range"
+POSE_TYPE = "geometry_msgs/msg/PoseStamped"
+
+
+@dataclass(frozen=True, slots=True)
+class TopicInfo:
+    """One topic of a bag: type, count, rate and what uwbswarm can make of it.
+
+    Attributes
+    ----------
+    topic, msgtype : str
+    messages : int
+    rate_hz : float
+        (messages - 1) / (last - first receive time); NaN with fewer than 2 messages.
+    use : str
+        ``"inter-node range a-b"``, ``"pose (truth or anchor)"`` or ``""``.
+    """
+
+    topic: str
+    msgtype: str
+    messages: int
+    rate_hz: float
+    use: str
+
+
+@dataclass(frozen=True, slots=True)
+class BagInfo:
+    """A bag's topics and time span (receive times, s since the Unix epoch)."""
+
+    path: Path
+    start_s: float
+    end_s: float
+    topics: tuple[TopicInfo, ...]
+
+    @property
+    def duration_s(self) -> float:
+        """End minus start (s)."""
+        return self.end_s - self.start_s
+
+    @property
+    def messages(self) -> int:
+        """All messages of the bag."""
+        return sum(t.messages for t in self.topics)
+
+
+def is_bag(path: str | Path) -> bool:
+    """Whether ``path`` names a bag: a ``.bag`` file, a folder with ``metadata.yaml``, or that file."""
+    p = Path(path)
+    if p.suffix.lower() == ".bag":
+        return True
+    if p.name == "metadata.yaml":
+        return True
+    return p.is_dir() and (p / "metadata.yaml").is_file()
+
+
+def topic_regex(pattern: str) -> re.Pattern[str]:
+    """Compile a topic pattern: ``{a}`` and ``{b}`` match the node ids (digits), the rest is literal.
+
+    Raises
+    ------
+    ConfigError
+        When the pattern lacks ``{a}`` or ``{b}`` or names one twice.
+    """
+    parts = re.split(r"(\{a\}|\{b\})", pattern)
+    holes = [p for p in parts if p in ("{a}", "{b}")]
+    if sorted(holes) != ["{a}", "{b}"]:
+        raise ConfigError(f"topic pattern {pattern!r} must hold {{a}} and {{b}} once each (the node ids)")
+    body = "".join(f"(?P<{p[1]}>\\d+)" if p in ("{a}", "{b}") else re.escape(p) for p in parts)
+    return re.compile(f"^{body}$")
+
+
+def bag_path(path: str | Path) -> Path:
+    """The path rosbags opens (a ``metadata.yaml`` names its folder); a missing one is an error."""
+    p = Path(path)
+    if not p.exists():
+        raise DatasetError(f"{p}: no such bag file or folder")
+    if p.name == "metadata.yaml":
+        return p.parent
+    if p.is_dir() and not (p / "metadata.yaml").is_file():
+        raise DatasetError(f"{p}: a folder without metadata.yaml is not a ROS 2 bag")
+    return p
+
+
+@contextmanager
+def open_bag(path: Path) -> Iterator[AnyReader]:
+    """An open AnyReader; any failure of the container becomes one DatasetError naming the file."""
+    from rosbags.highlevel import AnyReader, AnyReaderError
+    from rosbags.rosbag1 import ReaderError as Ros1Error
+    from rosbags.rosbag2 import ReaderError as Ros2Error
+    from rosbags.typesys import Stores, get_typestore
+
+    errors = (
+        AnyReaderError,
+        Ros1Error,
+        Ros2Error,
+        OSError,
+        ValueError,
+        KeyError,
+        IndexError,
+        struct.error,
+        sqlite3.Error,
+    )
+    try:
+        # ROS 2 bags often store no message definitions; the standard ones are the same in every distro.
+        reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_FOXY))
+        reader.open()
+    except errors as err:
+        raise DatasetError(f"{path}: cannot read the bag: {err}") from err
+    try:
+        yield reader
+    except errors as err:
+        raise DatasetError(f"{path}: cannot read the bag: {err}") from err
+    finally:
+        reader.close()
+
+
+def bag_info(path: str | Path, *, topic_pattern: str = DEFAULT_TOPIC_PATTERN) -> BagInfo:
+    """Topics, types, counts, rates and time span of a bag, and what uwbswarm can read from each topic.
+
+    Reads every message's receive time, no payload.
+    """
+    bag = bag_path(path)
+    regex = topic_regex(topic_pattern)
+    with open_bag(bag) as reader:
+        first: dict[str, int] = {}
+        last: dict[str, int] = {}
+        count: dict[str, int] = {}
+        types: dict[str, str] = {}
+        for conn, t_ns, _raw in reader.messages():
+            first.setdefault(conn.topic, t_ns)
+            last[conn.topic] = t_ns
+            count[conn.topic] = count.get(conn.topic, 0) + 1
+        for c in reader.connections:
+            types[c.topic] = c.msgtype
+            count.setdefault(c.topic, 0)
+        start, end = int(reader.start_time), int(reader.end_time)
+    topics = []
+    for topic in sorted(types):
+        n = count[topic]
+        span = (last[topic] - first[topic]) * 1e-9 if n else 0.0
+        rate = (n - 1) / span if n > 1 and span > 0 else float("nan")
+        use = ""
+        if types[topic] == RANGE_TYPE and (m := regex.match(topic)):
+            use = f"inter-node range {int(m['a'])}-{int(m['b'])}"
+        elif types[topic] == POSE_TYPE:
+            use = "pose (truth or anchor)"
+        topics.append(TopicInfo(topic, types[topic].replace("/msg/", "/"), n, rate, use))
+    if not count or not any(count.values()):
+        start = end = 0
+    return BagInfo(bag, start * 1e-9, end * 1e-9, tuple(topics))
