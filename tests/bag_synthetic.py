@@ -98,13 +98,14 @@ def write_ros1(path: Path) -> Path:
     return path
 
 
-def write_ros2(path: Path) -> Path:
-    """Write the synthetic bag as a ROS 2 bag folder (SQLite storage)."""
-    from rosbags.rosbag2 import Writer
+def write_ros2(path: Path, storage: str = "sqlite3") -> Path:
+    """Write the synthetic bag as a ROS 2 bag folder (``"sqlite3"`` or ``"mcap"`` storage)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_FOXY)
-    with Writer(path, version=8) as writer:
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    with Writer(path, version=8, storage_plugin=plugin) as writer:
         conns: dict[str, Any] = {}
         for topic, msgtype, t, msg in _messages(store):
             if topic not in conns:

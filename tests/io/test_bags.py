@@ -20,7 +20,7 @@ from bag_synthetic import (
     write_ros2,
 )
 from uwbswarm.errors import ConfigError, DatasetError
-from uwbswarm.io.bags import BagTables, TimeSource, bag_info, is_bag, read_bag, topic_regex
+from uwbswarm.io.bags import BagTables, TimeSource, bag_info, is_bag, merge_twins, read_bag, topic_regex
 
 #: Times are float seconds since 1970: float64 resolves them to ~0.24 us.
 ATOL_S = 1e-6
@@ -32,14 +32,18 @@ CASE2_ANCHORS = {f"/platform_0{k}": k for k in range(1, 5)}
 @pytest.fixture(scope="module")
 def bags(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("bags")
-    return {"ros1": write_ros1(root / "synthetic.bag"), "ros2": write_ros2(root / "synthetic_ros2")}
+    return {
+        "ros1": write_ros1(root / "synthetic.bag"),
+        "ros2": write_ros2(root / "synthetic_ros2"),
+        "mcap": write_ros2(root / "synthetic_mcap", storage="mcap"),
+    }
 
 
 def _read(path: Path, time: str = "receive") -> BagTables:
     return read_bag(path, time=time, truth_topics={POSE: 5}, anchor_topics={ANCHOR: 1})
 
 
-@pytest.mark.parametrize("kind", ["ros1", "ros2"])
+@pytest.mark.parametrize("kind", ["ros1", "ros2", "mcap"])
 @pytest.mark.parametrize(("time", "column"), [("receive", 0), ("header", 1)])
 def test_synthetic_bag_gives_the_exact_inter_table(
     bags: dict[str, Path], kind: str, time: str, column: int
@@ -82,6 +86,8 @@ def test_ros1_and_ros2_give_identical_tables(bags: dict[str, Path], time: str) -
     pd.testing.assert_frame_equal(a.truth.frame, b.truth.frame, check_exact=True)
     pd.testing.assert_frame_equal(a.anchors.to_frame(), b.anchors.to_frame(), check_exact=True)
     assert a.times == b.times
+    c = _read(bags["mcap"], time)
+    pd.testing.assert_frame_equal(a.inter.frame, c.inter.frame, check_exact=True)
 
 
 def test_metadata_yaml_path_and_is_bag(bags: dict[str, Path], tmp_path: Path) -> None:
@@ -226,3 +232,22 @@ def test_tiers_case4_stamp_offset_is_flagged(tiers_root: Path) -> None:
     header = read_bag(ros1, time="header")
     shift = header.inter.frame["t"].median() - a.inter.frame["t"].median()
     assert shift == pytest.approx(-5.1725e6, rel=1e-4)
+
+
+def test_merge_twins_counts_conflicts_and_keeps_both() -> None:
+    ms = 1_000_000
+    rows = pd.DataFrame(
+        {
+            "src": [1, 5, 1, 5],
+            "dst": [5, 1, 5, 1],
+            "t_ns": [0, 5 * ms, 100 * ms, 104 * ms],
+            "stamp_ns": [0, ms // 2, 100 * ms, 100 * ms + ms // 2],
+            "range_m": np.array([1.0, 1.0, 2.0, 2.5], dtype=np.float32),
+        }
+    )
+    got = merge_twins(rows)
+    assert (got.n_messages, got.n_merged, got.n_single, got.n_conflict) == (4, 1, 0, 2)
+    assert got.table["range_m"].tolist() == [1.0, 2.0, 2.5]
+    assert got.receive_gap_max_s == pytest.approx(0.005) and got.stamp_gap_max_s == pytest.approx(0.0005)
+    far = merge_twins(rows, stamp_tol_s=1e-4)  # the stamps 0.5 ms apart are no longer twins
+    assert (far.n_merged, far.n_single, far.n_conflict) == (0, 4, 0)
