@@ -189,6 +189,50 @@ def _mahalanobis(x: Arr, p: Arr, k: int, fix: Arr, fix_p: Arr, two_d: bool) -> f
 
 
 @_jit
+def _keep_side(x: Arr, p: Arr, k: int, plane: Arr) -> None:
+    """Reflect tag k's state across the anchors' plane when it crossed to the side the prior excludes.
+
+    ``plane`` is ``(c_x, c_y, c_z, n_x, n_y, n_z, sign)``: a point, the unit normal, and the side (+1 the
+    normal's side, -1 the other, 0 no prior). With coplanar anchors the ranges cannot tell a state from its
+    mirror image, so a track that drifts through the plane (near it the range Jacobian loses its normal
+    component) would continue on the wrong side; the reflection ``R = I - 2 n nᵀ`` maps it to its mirror,
+    position and velocity, with ``P <- R P Rᵀ``.
+    """
+    sign = plane[6]
+    if sign == 0.0:
+        return
+    off = 0.0
+    for a in range(3):
+        off += (x[k, a] - plane[a]) * plane[3 + a]
+    if off * sign >= 0.0:
+        return
+    vn = 0.0
+    for a in range(3):
+        vn += x[k, 3 + a] * plane[3 + a]
+    for a in range(3):
+        x[k, a] -= 2.0 * off * plane[3 + a]
+        x[k, 3 + a] -= 2.0 * vn * plane[3 + a]
+    refl = np.eye(6)
+    for r in range(3):
+        for c in range(3):
+            refl[r, c] -= 2.0 * plane[3 + r] * plane[3 + c]
+            refl[3 + r, 3 + c] -= 2.0 * plane[3 + r] * plane[3 + c]
+    tmp = np.zeros((6, 6))
+    for r in range(6):
+        for c in range(6):
+            v = 0.0
+            for q in range(6):
+                v += refl[r, q] * p[k, q, c]
+            tmp[r, c] = v
+    for r in range(6):
+        for c in range(6):
+            v = 0.0
+            for q in range(6):
+                v += tmp[r, q] * refl[c, q]
+            p[k, r, c] = v
+
+
+@_jit
 def _copy_state(dx: Arr, dp: Arr, i: int, sx: Arr, sp: Arr, j: int) -> None:
     """dx[i], dp[i] = sx[j], sp[j] for states (6,) and covariances (6, 6), as loops (slice assignments
     cost numba seconds of compilation each)."""
@@ -246,6 +290,7 @@ def run_events(
     pend_p: Arr,
     pend_prior: Arr,
     retry: Arr,
+    plane: Arr,
     cnt_used: Arr,
     cnt_gated: Arr,
     q: float,
@@ -368,6 +413,7 @@ def run_events(
             ev_nis[i] = nu * nu / s
             if nu * nu <= gate * s:  # NIS inside the chi-square gate
                 _apply(x, p, k, pht, _robust_s(s, nu, r, huber_c), nu)
+                _keep_side(x, p, k, plane)
                 ev_acc[i] = True
                 cnt_used[k] += 1
                 t_acc[k] = t
@@ -400,6 +446,8 @@ def run_events(
             if nuk * nuk <= gate * sk:
                 _apply(x, p, k, phk, _robust_s(sk, nuk, r, huber_c), nuk)
                 _apply(x, p, j, phj, _robust_s(sj, nuj, r, huber_c), nuj)
+                _keep_side(x, p, k, plane)
+                _keep_side(x, p, j, plane)
                 ev_acc[i] = True
                 cnt_used[k] += 1
                 cnt_used[j] += 1
