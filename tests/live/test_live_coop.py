@@ -117,16 +117,19 @@ def test_sparse_tag_fixed_through_neighbours_without_tracking() -> None:
         assert coop[k][-1][1].n_used == 8 + 1
 
 
-def test_sparse_tag_tracked_with_coop_and_lost_without() -> None:
+def test_sparse_tag_tracked_with_coop_and_without() -> None:
     coop, truth = _run(EstimatorConfig(track=TrackMode.EKF, coop=True))
     alone, _ = _run(EstimatorConfig(track=TrackMode.EKF))
     sparse = coop[SPARSE_TAG]
     assert sparse[-1][1].source == "track" and sparse[-1][1].status == "OK"
     settled = _errors(sparse[10:], truth, SPARSE_TAG)
     assert np.all(settled < TOL_TRACK_M), settled.max()
-    # Without the joint solve no per-epoch fix ever starts its track.
-    assert all(np.isnan(f.position).all() for _, f in alone[SPARSE_TAG])
-    assert alone[SPARSE_TAG][-1][1].status == "TOO_FEW_RANGES"
+    # Without the joint solve the tracker starts the tag itself, from its anchors and its tracked
+    # neighbours (no per-epoch fix of its own ranges alone exists).
+    started = [f for _, f in alone[SPARSE_TAG] if np.isfinite(f.position).all()]
+    assert started and alone[SPARSE_TAG][-1][1].status == "OK"
+    late = _errors(alone[SPARSE_TAG][-10:], truth, SPARSE_TAG)
+    assert np.all(late < TOL_TRACK_M), late.max()
 
 
 def test_window_excludes_stale_neighbours() -> None:
