@@ -139,14 +139,14 @@ def _robust_s(s: float, nu: float, r: float, huber_c: float) -> Any:
 
 
 @_jit
-def _chol_solve(a: Arr, b: Arr) -> Arr:
-    """x = a^-1 b for a small symmetric positive-definite a (d, d) and b (d, c), by Cholesky.
+def _chol_solve_into(a: Arr, b: Arr, chol: Arr, x: Arr) -> None:
+    """x = a^-1 b for a small symmetric positive-definite a (d, d) and b (d, c), by Cholesky (``chol`` is
+    work space of a's shape).
 
     Written out because these matrices are at most 6 x 6: loops compile in a fraction of the time of
     numba's LAPACK bindings (the first use after an install waits for the compiler) and run as fast.
     """
     d = a.shape[0]
-    chol = np.zeros((d, d))
     for i in range(d):
         for j in range(i + 1):
             s = a[i, j]
@@ -156,10 +156,9 @@ def _chol_solve(a: Arr, b: Arr) -> Arr:
                 chol[i, i] = np.sqrt(max(s, 1e-300))
             else:
                 chol[i, j] = s / chol[j, j]
-    x = b.copy()
     for c in range(b.shape[1]):
         for i in range(d):  # L y = b
-            s = x[i, c]
+            s = b[i, c]
             for q in range(i):
                 s -= chol[i, q] * x[q, c]
             x[i, c] = s / chol[i, i]
@@ -168,6 +167,13 @@ def _chol_solve(a: Arr, b: Arr) -> Arr:
             for q in range(i + 1, d):
                 s -= chol[q, i] * x[q, c]
             x[i, c] = s / chol[i, i]
+
+
+@_jit
+def _chol_solve(a: Arr, b: Arr) -> Arr:
+    """x = a^-1 b (see :func:`_chol_solve_into`)."""
+    x = np.empty_like(b)
+    _chol_solve_into(a, b, np.zeros_like(a), x)
     return x
 
 
@@ -520,26 +526,7 @@ def rts_nodes(n_nodes: int, rec_prev: Arr, rec_t: Arr, rec_x: Arr, rec_p: Arr, q
                 pp_s[r, c] = pp[idx[r], idx[c]]
                 fpm_s[r, c] = fpm[idx[r], idx[c]]
         # C = P_m Fᵀ P_pred^-1, computed as Cᵀ = P_pred^-1 (F P_m) (both symmetric), by Cholesky.
-        for r in range(d):
-            for c in range(r + 1):
-                v = pp_s[r, c]
-                for k in range(c):
-                    v -= chol[r, k] * chol[c, k]
-                if r == c:
-                    chol[r, r] = np.sqrt(max(v, 1e-300))
-                else:
-                    chol[r, c] = v / chol[c, c]
-        for c in range(d):
-            for r in range(d):
-                v = fpm_s[r, c]
-                for k in range(r):
-                    v -= chol[r, k] * c_t[k, c]
-                c_t[r, c] = v / chol[r, r]
-            for r in range(d - 1, -1, -1):
-                v = c_t[r, c]
-                for k in range(r + 1, d):
-                    v -= chol[k, r] * c_t[k, c]
-                c_t[r, c] = v / chol[r, r]
+        _chol_solve_into(pp_s, fpm_s, chol, c_t)
         for r in range(d):
             dx[r] = xs[n, idx[r]] - xp[idx[r]]
             for c in range(d):
