@@ -9,6 +9,7 @@ suffix       what is written
 ``.tum``     TUM trajectories (``t x y z qx qy qz qw``; the identity orientation unless the estimates are
              poses) per tag, with real seconds: ``name.tum`` for one tag, ``name_tag<id>.tum`` per tag
              otherwise (and ``_run<r>``, ``_ch<c>`` when the table has those columns), as evo reads them
+``.bag``     a ROS 1 bag: ``PoseWithCovarianceStamped`` and ``Path`` per tag (:mod:`uwbswarm.io.bag_writer`)
 ===========  ===========================================================================================
 
 Every file is written to a temporary name beside it and renamed into place, so that a run that fails or
@@ -32,7 +33,7 @@ if TYPE_CHECKING:
 
 __all__ = ["ESTIMATE_SUFFIXES", "check_output", "write_estimates", "write_tum_folder"]
 
-ESTIMATE_SUFFIXES = (".csv", ".parquet", ".ndjson", ".tum")
+ESTIMATE_SUFFIXES = (".csv", ".parquet", ".ndjson", ".tum", ".bag")
 
 
 def check_output(path: str | Path, suffixes: tuple[str, ...] = ESTIMATE_SUFFIXES) -> Path:
@@ -116,6 +117,10 @@ def write_estimates(frame: pd.DataFrame, path: str | Path) -> list[Path]:
                     fh.write(orjson.dumps(rec, option=orjson.OPT_SERIALIZE_NUMPY) + b"\n")
 
         return [_atomic(p, ndjson)]
+    if suffix == ".bag":
+        from uwbswarm.io.bag_writer import write_estimates_bag
+
+        return [write_estimates_bag(frame, p)]
     if "t" not in frame.columns:
         raise DatasetError(f"{p}: TUM files need times in seconds; these estimates are keyed by epoch")
     groups = _groups(frame)

@@ -1,0 +1,145 @@
+"""Estimates into a new ROS 1 or ROS 2 bag, for rviz, evo (``evo_traj bag``) and ROS pipelines.
+
+Per tag (and run, channel) of the estimate table, with the row times as receive times and header stamps:
+
+* ``/uwbswarm/tag<id>/pose``: ``geometry_msgs/PoseWithCovarianceStamped``, one per estimate with a position;
+  the covariance is row-major 6 x 6 over x y z and the rotations about x y z, the position block from the
+  table; without an orientation (plain fixes) the pose is the identity and the rotation variances are 1e6
+  rad² (unknown);
+* ``/uwbswarm/tag<id>/path``: ``nav_msgs/Path``, one message at the end holding every pose.
+
+A ROS 1 bag is one ``.bag`` file; a ROS 2 bag is a folder (sqlite3 storage). Either is written under a
+temporary name beside the target and renamed into place, so a failed write leaves no half bag.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from uwbswarm.errors import DatasetError
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+__all__ = ["UNKNOWN_ROTATION_VAR", "write_estimates_bag"]
+
+#: Variance (rad²) written for the rotations of poses without an orientation: unknown, as ROS tools read it.
+UNKNOWN_ROTATION_VAR = 1e6
+_FRAME_ID = "world"
+
+
+def _topics(frame: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
+    cols = [c for c in ("run", "channel", "tag_id") if c in frame.columns]
+    out = []
+    for values, part in frame.groupby(cols, sort=True):
+        vals = values if isinstance(values, tuple) else (values,)
+        name = "_".join(
+            f"{dict(run='run', channel='ch', tag_id='tag')[c]}{v}" for c, v in zip(cols, vals, strict=True)
+        )
+        out.append((f"/uwbswarm/{name}", part.sort_values("t", kind="stable")))
+    return out
+
+
+def _messages(store: Any, part: pd.DataFrame) -> tuple[list[tuple[int, Any]], Any]:
+    """(receive ns, PoseWithCovarianceStamped) per row with a position, and the Path of them all."""
+    types = store.types
+    header_t, time_t = types["std_msgs/msg/Header"], types["builtin_interfaces/msg/Time"]
+    pose_t, point_t, quat_t = (types[f"geometry_msgs/msg/{n}"] for n in ("Pose", "Point", "Quaternion"))
+    pwc_t = types["geometry_msgs/msg/PoseWithCovariance"]
+    pwcs_t = types["geometry_msgs/msg/PoseWithCovarianceStamped"]
+    ps_t, path_t = types["geometry_msgs/msg/PoseStamped"], types["nav_msgs/msg/Path"]
+    seq = {"seq": 0} if "seq" in header_t.__dataclass_fields__ else {}  # ROS 1 headers count messages
+    pos = part[["x", "y", "z"]].to_numpy(np.float64)
+    quat = (
+        part[["qx", "qy", "qz", "qw"]].to_numpy(np.float64)
+        if {"qx", "qy", "qz", "qw"} <= set(part.columns)
+        else np.tile([0.0, 0.0, 0.0, 1.0], (len(part), 1))
+    )
+    cov3 = np.zeros((len(part), 3, 3))
+    for i, a in enumerate("xyz"):
+        cov3[:, i, i] = part[f"sigma_{a}"].to_numpy(np.float64) ** 2 if f"sigma_{a}" in part.columns else 0.0
+    for (i, j), name in (((0, 1), "cov_xy"), ((0, 2), "cov_xz"), ((1, 2), "cov_yz")):
+        if name in part.columns:
+            cov3[:, i, j] = cov3[:, j, i] = part[name].to_numpy(np.float64)
+    ns = np.round(part["t"].to_numpy(np.float64) * 1e9).astype(np.int64)
+    ok = np.isfinite(pos).all(axis=1) & np.isfinite(quat).all(axis=1)
+    out, stamped = [], []
+    for t, p, q, c in zip(ns[ok], pos[ok], quat[ok], np.nan_to_num(cov3[ok]), strict=True):
+        header = header_t(
+            stamp=time_t(sec=int(t // 1_000_000_000), nanosec=int(t % 1_000_000_000)),
+            frame_id=_FRAME_ID,
+            **seq,
+        )
+        pose = pose_t(
+            position=point_t(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+            orientation=quat_t(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+        )
+        cov6 = np.zeros((6, 6))
+        cov6[:3, :3] = c
+        cov6[3:, 3:] = np.eye(3) * UNKNOWN_ROTATION_VAR  # no orientation covariance in the table
+        out.append((int(t), pwcs_t(header=header, pose=pwc_t(pose=pose, covariance=cov6.ravel()))))
+        stamped.append(ps_t(header=header, pose=pose))
+    last = int(ns[ok][-1]) if ok.any() else 0
+    path_header = header_t(
+        stamp=time_t(sec=last // 1_000_000_000, nanosec=last % 1_000_000_000), frame_id=_FRAME_ID, **seq
+    )
+    return out, path_t(header=path_header, poses=stamped)
+
+
+def write_estimates_bag(frame: pd.DataFrame, path: str | Path, *, ros2: bool | None = None) -> Path:
+    """Write the estimate table as a ROS 1 bag (``.bag``, the default for that suffix) or a ROS 2 bag folder.
+
+    Parameters
+    ----------
+    frame : DataFrame
+        The estimate table, keyed by ``t`` (seconds: bags need times).
+    path : path-like
+    ros2 : bool, optional
+        Default: ROS 1 for a ``.bag`` path, ROS 2 otherwise.
+    """
+    from rosbags.typesys import Stores, get_typestore
+
+    target = Path(path)
+    if "t" not in frame.columns:
+        raise DatasetError(f"{target}: bags need times in seconds; these estimates are keyed by epoch")
+    use_ros2 = target.suffix.lower() != ".bag" if ros2 is None else ros2
+    if target.exists() and (use_ros2 != target.is_dir()):
+        raise DatasetError(f"{target}: exists and is not a {'folder' if use_ros2 else 'file'}")
+    tmp = target.with_name(f".{target.name}.part")
+    shutil.rmtree(tmp, ignore_errors=True) if tmp.is_dir() else tmp.unlink(missing_ok=True)
+    store = get_typestore(Stores.ROS2_FOXY if use_ros2 else Stores.ROS1_NOETIC)
+    pose_type, path_type = "geometry_msgs/msg/PoseWithCovarianceStamped", "nav_msgs/msg/Path"
+    try:
+        if use_ros2:
+            from rosbags.rosbag2 import Writer as Writer2
+
+            writer: Any = Writer2(tmp, version=8)
+            serialize: Any = store.serialize_cdr
+        else:
+            from rosbags.rosbag1 import Writer as Writer1
+
+            writer = Writer1(tmp)
+            serialize = store.serialize_ros1
+        with writer:
+            for topic, part in _topics(frame):
+                poses, path_msg = _messages(store, part)
+                pose_conn = writer.add_connection(f"{topic}/pose", pose_type, typestore=store)
+                path_conn = writer.add_connection(f"{topic}/path", path_type, typestore=store)
+                for t, msg in poses:
+                    writer.write(pose_conn, t, serialize(msg, pose_type))
+                end = poses[-1][0] if poses else 0
+                writer.write(path_conn, end, serialize(path_msg, path_type))
+        if target.is_dir():
+            shutil.rmtree(target)
+        os.replace(tmp, target)
+    finally:
+        if tmp.is_dir():
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            tmp.unlink(missing_ok=True)
+    return target

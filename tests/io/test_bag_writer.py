@@ -1,0 +1,87 @@
+"""Estimates written into ROS 1 and ROS 2 bags and read back with rosbags."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from uwbswarm.errors import DatasetError
+from uwbswarm.io.bag_writer import UNKNOWN_ROTATION_VAR, write_estimates_bag
+from uwbswarm.io.estimates import write_estimates
+
+SAME = 1e-9
+
+
+def _table() -> pd.DataFrame:
+    t = 1.7e9 + np.arange(5) * 0.1
+    rows = []
+    for tag in (5, 6):
+        rows.append(
+            pd.DataFrame(
+                {
+                    "t": t,
+                    "tag_id": tag,
+                    "x": np.arange(5.0) + tag,
+                    "y": 2.0,
+                    "z": 1.0,
+                    "sigma_x": 0.1,
+                    "sigma_y": 0.2,
+                    "sigma_z": 0.3,
+                    "cov_xy": 0.001,
+                    "cov_xz": 0.0,
+                    "cov_yz": 0.002,
+                    "n_ranges": 4,
+                    "status": "OK",
+                }
+            )
+        )
+    frame = pd.concat(rows, ignore_index=True)
+    frame.loc[2, "x"] = np.nan  # no estimate: left out
+    return frame
+
+
+def _read(path: Path) -> dict[str, list[tuple[int, object]]]:
+    from rosbags.highlevel import AnyReader
+
+    out: dict[str, list[tuple[int, object]]] = {}
+    with AnyReader([path]) as reader:
+        for conn, t, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((t, reader.deserialize(raw, conn.msgtype)))
+    return out
+
+
+@pytest.mark.parametrize("ros2", [False, True])
+def test_estimates_round_trip_through_a_bag(tmp_path: Path, ros2: bool) -> None:
+    target = tmp_path / ("fixes" if ros2 else "fixes.bag")
+    write_estimates_bag(_table(), target, ros2=ros2)
+    msgs = _read(target)
+    assert sorted(msgs) == [
+        "/uwbswarm/tag5/path",
+        "/uwbswarm/tag5/pose",
+        "/uwbswarm/tag6/path",
+        "/uwbswarm/tag6/pose",
+    ]
+    poses = msgs["/uwbswarm/tag5/pose"]
+    assert len(poses) == 4  # the NaN row is left out
+    t0, first = poses[0]
+    assert t0 == round(1.7e9 * 1e9)
+    pose = first.pose.pose  # type: ignore[attr-defined]
+    assert (pose.position.x, pose.position.y, pose.position.z) == (5.0, 2.0, 1.0)
+    cov = np.asarray(first.pose.covariance).reshape(6, 6)  # type: ignore[attr-defined]
+    np.testing.assert_allclose(np.diag(cov)[:3], [0.01, 0.04, 0.09], atol=SAME)
+    assert cov[0, 1] == pytest.approx(0.001) and cov[3, 3] == UNKNOWN_ROTATION_VAR
+    path = msgs["/uwbswarm/tag6/path"]
+    assert len(path) == 1 and len(path[0][1].poses) == 5  # type: ignore[attr-defined]
+
+
+def test_write_estimates_by_suffix_and_bad_cases(tmp_path: Path) -> None:
+    out = write_estimates(_table(), tmp_path / "f.bag")
+    assert out == [tmp_path / "f.bag"] and not list(tmp_path.glob(".*part*"))
+    with pytest.raises(DatasetError, match="keyed by epoch"):
+        write_estimates_bag(_table().rename(columns={"t": "epoch"}), tmp_path / "e.bag")
+    (tmp_path / "d.bag").mkdir()
+    with pytest.raises(DatasetError, match="not a file"):
+        write_estimates_bag(_table(), tmp_path / "d.bag")
