@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from uwbswarm.errors import DatasetError
+from uwbswarm.io.estimates import trajectory_groups
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -31,18 +32,6 @@ __all__ = ["UNKNOWN_ROTATION_VAR", "write_estimates_bag"]
 #: Variance (rad²) written for the rotations of poses without an orientation: unknown, as ROS tools read it.
 UNKNOWN_ROTATION_VAR = 1e6
 _FRAME_ID = "world"
-
-
-def _topics(frame: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
-    cols = [c for c in ("run", "channel", "tag_id") if c in frame.columns]
-    out = []
-    for values, part in frame.groupby(cols, sort=True):
-        vals = values if isinstance(values, tuple) else (values,)
-        name = "_".join(
-            f"{dict(run='run', channel='ch', tag_id='tag')[c]}{v}" for c, v in zip(cols, vals, strict=True)
-        )
-        out.append((f"/uwbswarm/{name}", part.sort_values("t", kind="stable")))
-    return out
 
 
 def _messages(store: Any, part: pd.DataFrame) -> tuple[list[tuple[int, Any]], Any]:
@@ -126,7 +115,9 @@ def write_estimates_bag(frame: pd.DataFrame, path: str | Path, *, ros2: bool | N
             writer = Writer1(tmp)
             serialize = store.serialize_ros1
         with writer:
-            for topic, part in _topics(frame):
+            for name, part in trajectory_groups(frame):
+                topic = f"/uwbswarm/{name}"
+                part = part.sort_values("t", kind="stable")
                 poses, path_msg = _messages(store, part)
                 pose_conn = writer.add_connection(f"{topic}/pose", pose_type, typestore=store)
                 path_conn = writer.add_connection(f"{topic}/path", path_type, typestore=store)

@@ -31,7 +31,7 @@ from uwbswarm.errors import ConfigError, DatasetError
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["ESTIMATE_SUFFIXES", "check_output", "write_estimates", "write_tum_folder"]
+__all__ = ["ESTIMATE_SUFFIXES", "check_output", "trajectory_groups", "write_estimates", "write_tum_folder"]
 
 ESTIMATE_SUFFIXES = (".csv", ".parquet", ".ndjson", ".tum", ".bag")
 
@@ -69,15 +69,15 @@ def _write_text(path: Path, text: str) -> Path:
     return _atomic(path, lambda tmp: tmp.write_text(text))
 
 
-def _groups(frame: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
+def trajectory_groups(frame: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
+    """The estimate table split into one trajectory per (run, channel, tag), each with its name
+    (``tag5``, ``run2_ch3_tag5``...), for the writers that keep one trajectory per file or topic."""
     cols = [c for c in ("run", "channel", "tag_id") if c in frame.columns]
     out = []
     for values, part in frame.groupby(cols, sort=True):
         vals = values if isinstance(values, tuple) else (values,)
-        label = "".join(
-            f"_{dict(run='run', channel='ch', tag_id='tag')[c]}{v}" for c, v in zip(cols, vals, strict=True)
-        )
-        out.append((label, part))
+        names = dict(run="run", channel="ch", tag_id="tag")
+        out.append(("_".join(f"{names[c]}{v}" for c, v in zip(cols, vals, strict=True)), part))
     return out
 
 
@@ -123,13 +123,13 @@ def write_estimates(frame: pd.DataFrame, path: str | Path) -> list[Path]:
         return [write_estimates_bag(frame, p)]
     if "t" not in frame.columns:
         raise DatasetError(f"{p}: TUM files need times in seconds; these estimates are keyed by epoch")
-    groups = _groups(frame)
+    groups = trajectory_groups(frame)
     if len(groups) == 1:
         text = _tum_lines(groups[0][1])
         return [_atomic(p, lambda tmp: tmp.write_text(text))]
     out = []
     for label, part in groups:
-        target = p.with_name(f"{p.stem}{label}{p.suffix}")
+        target = p.with_name(f"{p.stem}_{label}{p.suffix}")
         out.append(_write_text(target, _tum_lines(part)))
     return out
 
@@ -142,7 +142,7 @@ def write_tum_folder(frame: pd.DataFrame, folder: str | Path) -> list[Path]:
     if "t" not in frame.columns:
         raise DatasetError(f"{d}: TUM files need times in seconds; these estimates are keyed by epoch")
     out = []
-    for label, part in _groups(frame):
-        target = d / f"{label.lstrip('_')}.tum"
+    for label, part in trajectory_groups(frame):
+        target = d / f"{label}.tum"
         out.append(_write_text(target, _tum_lines(part)))
     return out
