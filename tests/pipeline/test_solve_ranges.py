@@ -496,3 +496,14 @@ def test_an_anchor_far_beyond_any_local_frame_is_an_input_error() -> None:
     )
     with pytest.raises(DatasetError, match=r"anchor_id 4 at .* is beyond"):
         Anchors.from_frame(frame)
+
+
+def test_fused_channels_keep_each_anchor_when_the_last_anchor_is_silent() -> None:
+    # The highest-numbered anchor never ranges: the fused columns must still map to the right anchors.
+    frame = _simulate(np.random.default_rng(41), duration=2.0)
+    last = int(frame["anchor_id"].max())
+    frame = frame[frame["anchor_id"] != last]
+    two = pd.concat([frame.assign(channel=2), frame.assign(channel=3)], ignore_index=True)
+    fused = solve_ranges(_anchors(), RangeTable.from_frame(two), options=SolveOptions(channels="fuse"))
+    each = solve_ranges(_anchors(), RangeTable.from_frame(frame), options=SolveOptions())
+    np.testing.assert_allclose(fused.estimates[0].positions, each.estimates[0].positions, atol=0.05)

@@ -174,14 +174,14 @@ def is_asynchronous(g: RangeGroup, dims: int) -> bool:
 
 
 def channel_blocks(
-    g: RangeGroup, mode: ChannelMode
-) -> list[tuple[int | None, npt.NDArray[np.bool_], IntArray]]:
-    """(channel label, rows, anchor column) per block: one fused block (anchors repeated per channel) or one
-    block per channel."""
+    g: RangeGroup, mode: ChannelMode, n_anchors: int
+) -> list[tuple[int | None, npt.NDArray[np.bool_], IntArray, int]]:
+    """(channel label, rows, anchor column, copies of the anchors) per block: one fused block whose columns
+    are the ``n_anchors`` anchors repeated once per channel (channel-major), or one block per channel."""
     if g.channel is None:
-        return [(None, np.ones(len(g.r), bool), g.anchor)]
+        return [(None, np.ones(len(g.r), bool), g.anchor, 1)]
     chans = np.unique(g.channel)
     if mode is ChannelMode.EACH:
-        return [(int(c), g.channel == c, g.anchor) for c in chans]
-    col = np.searchsorted(chans, g.channel) * (g.anchor.max(initial=0) + 1) + g.anchor
-    return [(None, np.ones(len(g.r), bool), col.astype(np.int64))]
+        return [(int(c), g.channel == c, g.anchor, 1) for c in chans]
+    col = np.searchsorted(chans, g.channel) * n_anchors + g.anchor
+    return [(None, np.ones(len(g.r), bool), col.astype(np.int64), len(chans))]

@@ -255,8 +255,6 @@ def _solve_group(
     sigma = DEFAULT_SIGMA_M if opts.sigma is None else opts.sigma
     dims = 2 if opts.two_d else 3
     asynchronous = is_asynchronous(g, dims)
-    m = len(anchors.ids)
-    n_blocks_anchor = 1 if g.channel is None else len(np.unique(g.channel))
     out: list[Estimates] = []
     if opts.bodies and (opts.track is TrackMode.FLIGHT or len(g.inter_r) or opts.two_d):
         raise ConfigError("--pose supports neither --track flight, inter-tag ranges nor --2d")
@@ -268,9 +266,8 @@ def _solve_group(
             )
         if opts.two_d or len(g.inter_r):
             raise ConfigError("--track flight supports neither --2d nor inter-tag ranges")
-    for channel, rows, col in channel_blocks(g, opts.channels):
-        n_cols = m * (n_blocks_anchor if channel is None and g.channel is not None else 1)
-        block_anchors = np.tile(anchors.positions, (n_cols // m, 1))
+    for channel, rows, col, copies in channel_blocks(g, opts.channels, len(anchors.ids)):
+        block_anchors = np.tile(anchors.positions, (copies, 1))
         if opts.track in (TrackMode.EKF, TrackMode.SMOOTHER):
             est = _track(g, rows, col, block_anchors, tags, opts, sigma, asynchronous, notes)
             if opts.bodies:
@@ -280,7 +277,7 @@ def _solve_group(
         elif asynchronous:
             est = _windowed(g, rows, col, block_anchors, tags, opts, sigma, notes)
         else:
-            est = _snapshots(g, rows, col, block_anchors, tags, opts, sigma, anchors.positions, n_cols)
+            est = _snapshots(g, rows, col, block_anchors, tags, opts, sigma, anchors.positions)
         out.append(_with_channel(est, channel))
     return out, asynchronous, out[0].method if out else ""
 
@@ -403,12 +400,11 @@ def _snapshots(
     opts: SolveOptions,
     sigma: float,
     base_anchors: FloatArray,
-    n_cols: int,
 ) -> Estimates:
     keys = np.unique(g.key_values)
     n, k = len(keys), len(tags)
     ti = np.searchsorted(keys, g.key_values[rows])
-    dense = np.full((n, k, n_cols), np.nan)
+    dense = np.full((n, k, len(block_anchors)), np.nan)
     dense[ti, g.tag[rows], col[rows]] = g.r[rows]
     heights = None
     if g.height is not None:
