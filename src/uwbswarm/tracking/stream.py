@@ -194,21 +194,20 @@ def _check(anchors: FloatArray, stream: RangeStream, n_tags: int) -> None:
         raise GeometryError(f"range stream: anchor index outside 0..{len(anchors) - 1}")
 
 
-def _sorted(s: RangeStream, order: IntArray) -> RangeStream:
-    def take(v: npt.NDArray[np.generic] | None) -> npt.NDArray[np.generic] | None:
-        return None if v is None else np.asarray(v)[order]
+def _take(s: RangeStream, rows: IntArray) -> RangeStream:
+    """The anchor ranges ``rows`` of a stream (in that order), its inter-tag ranges as they are."""
 
-    return RangeStream(
-        np.asarray(s.t, dtype=np.float64)[order],
-        np.asarray(s.tag, dtype=np.int64)[order],
-        np.asarray(s.anchor, dtype=np.int64)[order],
-        np.asarray(s.range_m, dtype=np.float64)[order],
-        take(s.sigma),  # type: ignore[arg-type]
-        take(s.height),  # type: ignore[arg-type]
-        s.inter_t,
-        s.inter_a,
-        s.inter_b,
-        s.inter_range_m,
+    def take(v: FloatArray | None) -> FloatArray | None:
+        return None if v is None else np.asarray(v, dtype=np.float64)[rows]
+
+    return dataclasses.replace(
+        s,
+        t=np.asarray(s.t, dtype=np.float64)[rows],
+        tag=np.asarray(s.tag, dtype=np.int64)[rows],
+        anchor=np.asarray(s.anchor, dtype=np.int64)[rows],
+        range_m=np.asarray(s.range_m, dtype=np.float64)[rows],
+        sigma=take(s.sigma),
+        height=take(s.height),
     )
 
 
@@ -338,7 +337,7 @@ class StreamTracker:
         k = self.k
         _check(a, stream, k)
         srt = np.argsort(stream.t, kind="stable")
-        stream = _sorted(stream, srt)
+        stream = _take(stream, srt)
         out_t = np.sort(np.asarray(out_times, dtype=np.float64))
         n_out, r = len(out_t), len(stream.t)
         sig = np.full(r, opts.sigma) if stream.sigma is None else np.asarray(stream.sigma, dtype=np.float64)
@@ -555,13 +554,6 @@ class StreamTracker:
         out_x[have] = xs_n[out_node[have]]
         out_p[have] = ps_n[out_node[have]]
         return self._estimates(out_x, out_p, "smoother")
-
-
-def _take(s: RangeStream, rows: IntArray) -> RangeStream:
-    def take(v: npt.NDArray[np.generic] | None) -> npt.NDArray[np.generic] | None:
-        return None if v is None else np.asarray(v)[rows]
-
-    return RangeStream(s.t[rows], s.tag[rows], s.anchor[rows], s.range_m[rows], take(s.sigma), take(s.height))  # type: ignore[arg-type]
 
 
 def _concat(a: RangeStream, b: RangeStream) -> RangeStream:
