@@ -16,7 +16,7 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.estimate import Status
-from uwbswarm.solvers import solve
+from uwbswarm.solvers import FixResult, solve
 from uwbswarm.solvers.mirror import anchor_plane, resolve_side
 from uwbswarm.solvers.window import latest_in_window
 
@@ -86,25 +86,15 @@ class WindowedFixes:
         for h in np.unique(heights) if heights is not None else [None]:
             sel = np.ones(n, bool) if h is None else heights == h
             fix = solve(self.anchors, snap[sel], sigma=opts.sigma, height=None if h is None else float(h))
-            dof = np.maximum(fix.n_used - (2 if h is not None else 3), 1)
-            fin = np.isfinite(fix.covariance).all(axis=(1, 2))
-            good = (
-                fix.ok
-                & fin
-                & np.isin(fix.status, (Status.OK, Status.INCONSISTENT, Status.AMBIGUOUS))
-                & (fix.cost <= START_MAX_RESIDUAL_SCALE**2 * dof)
-            )
+            good, fcov = _start_quality(fix, 2 if h is not None else 3, opts.max_age, with_mirror=True)
             p, status = fix.positions, fix.status
             if opts.side is not None:
                 p, status = resolve_side(self.anchors, p, status, fix.used, opts.side)
             mirror = status == Status.AMBIGUOUS
             if not self.flat:
                 good &= ~mirror  # only the window's anchors are coplanar: wait for a fix without a mirror
-            scale = np.maximum(1.0, np.where(np.isfinite(fix.cost), fix.cost, 0.0) / dof)
-            widen = (START_VELOCITY_SIGMA * opts.max_age) ** 2 * np.eye(3)
             idx = np.flatnonzero(sel)
-            usable[idx], pos[idx], amb[idx] = good, p, mirror
-            cov[idx] = np.nan_to_num(fix.covariance) * scale[:, None, None] + widen
+            usable[idx], pos[idx], amb[idx], cov[idx] = good, p, mirror, fcov
         return usable, pos, cov, amb
 
     def cooperative_fix(
@@ -132,18 +122,8 @@ class WindowedFixes:
         snap = np.concatenate([self._snapshot(k, np.array([t]))[0], [last[j] for j in nbrs.tolist()]])
         sigma = np.concatenate([np.full(self.m, self.opts.sigma), np.sqrt(self.opts.sigma**2 + var)])
         fix = solve(anchors, snap[None], sigma=sigma[None])
-        dof = max(int(fix.n_used[0]) - 3, 1)
-        good = (
-            bool(fix.ok[0])
-            and bool(np.isfinite(fix.covariance[0]).all())
-            and int(fix.status[0]) in (Status.OK, Status.INCONSISTENT)
-            and float(fix.cost[0]) <= START_MAX_RESIDUAL_SCALE**2 * dof
-        )
-        if not good:
-            return None
-        scale = max(1.0, float(fix.cost[0]) / dof)
-        cov = fix.covariance[0] * scale + (START_VELOCITY_SIGMA * self.opts.max_age) ** 2 * np.eye(3)
-        return fix.positions[0].copy(), cov
+        good, cov = _start_quality(fix, 3, self.opts.max_age, with_mirror=False)
+        return (fix.positions[0].copy(), cov[0]) if good[0] else None
 
     def first_fix(self, k: int, t_from: float) -> tuple[float, FloatArray, FloatArray, bool] | None:
         """(time, position (3,), covariance (3, 3), ambiguous) of tag k's first usable fix at or after t."""
@@ -179,3 +159,30 @@ class WindowedFixes:
         if self.opts.height is not None:
             return np.full(len(cand), self.opts.height)
         return None
+
+
+def _start_quality(
+    fix: FixResult, dims: int, max_age: float, *, with_mirror: bool
+) -> tuple[npt.NDArray[np.bool_], FloatArray]:
+    """Which fixes may start or check a track, and the covariance they are trusted with.
+
+    Usable: a position with a finite covariance, status OK or INCONSISTENT (AMBIGUOUS too when the caller
+    resolves mirrors), residuals within START_MAX_RESIDUAL_SCALE sigmas (RMS). The covariance is scaled by
+    the residuals' chi-square per degree of freedom (when above 1) and widened by the motion inside the
+    window (START_VELOCITY_SIGMA over ``max_age``).
+    """
+    dof = np.maximum(fix.n_used - dims, 1)
+    statuses = (
+        (Status.OK, Status.INCONSISTENT, Status.AMBIGUOUS)
+        if with_mirror
+        else (Status.OK, Status.INCONSISTENT)
+    )
+    good = (
+        fix.ok
+        & np.isfinite(fix.covariance).all(axis=(1, 2))
+        & np.isin(fix.status, statuses)
+        & (fix.cost <= START_MAX_RESIDUAL_SCALE**2 * dof)
+    )
+    scale = np.maximum(1.0, np.where(np.isfinite(fix.cost), fix.cost, 0.0) / dof)
+    widen = (START_VELOCITY_SIGMA * max_age) ** 2 * np.eye(3)
+    return np.asarray(good, dtype=bool), np.nan_to_num(fix.covariance) * scale[:, None, None] + widen
