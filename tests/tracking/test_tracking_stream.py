@@ -50,6 +50,31 @@ def _async(
     return RangeStream(np.concatenate(ts), np.concatenate(tags), np.concatenate(an), np.concatenate(rr))
 
 
+def _with_inter(
+    rng: np.random.Generator,
+    full: RangeStream,
+    keep: npt.NDArray[np.bool_],
+    k: int,
+    duration: float,
+    rate_hz: float,
+) -> RangeStream:
+    """The kept anchor ranges of ``full`` plus ranges between every pair of the k tags at random times."""
+    it, ia, ib, ir = [], [], [], []
+    for a in range(k):
+        for b in range(a + 1, k):
+            t = np.sort(rng.uniform(0, duration, int(duration * rate_hz)))
+            d = np.linalg.norm(_truth(t, a) - _truth(t, b), axis=1)
+            it.append(t)
+            ia.append(np.full(len(t), a))
+            ib.append(np.full(len(t), b))
+            ir.append(d + rng.normal(0, SIGMA_M, len(t)))
+    return RangeStream(
+        full.t[keep], full.tag[keep], full.anchor[keep], full.range_m[keep],
+        inter_t=np.concatenate(it), inter_a=np.concatenate(ia), inter_b=np.concatenate(ib),
+        inter_range_m=np.concatenate(ir),
+    )  # fmt: skip
+
+
 def _rmse(est: FloatArray, truth: FloatArray) -> float:
     e = np.linalg.norm(est - truth, axis=-1)
     return float(np.sqrt(np.nanmean(e**2)))
@@ -144,20 +169,7 @@ def test_cooperative_tags_with_known_starts_and_too_few_anchors() -> None:
     full = _async(rng, duration=duration, k=k)
     sees = [(0, 1), (2, 3), (4, 5)]
     keep = np.array([a in sees[tag] for tag, a in zip(full.tag, full.anchor, strict=True)])
-    it, ia, ib, ir = [], [], [], []
-    for a in range(k):
-        for b in range(a + 1, k):
-            t = np.sort(rng.uniform(0, duration, int(duration * 8)))
-            d = np.linalg.norm(_truth(t, a) - _truth(t, b), axis=1)
-            it.append(t)
-            ia.append(np.full(len(t), a))
-            ib.append(np.full(len(t), b))
-            ir.append(d + rng.normal(0, SIGMA_M, len(t)))
-    stream = RangeStream(
-        full.t[keep], full.tag[keep], full.anchor[keep], full.range_m[keep],
-        inter_t=np.concatenate(it), inter_a=np.concatenate(ia), inter_b=np.concatenate(ib),
-        inter_range_m=np.concatenate(ir),
-    )  # fmt: skip
+    stream = _with_inter(rng, full, keep, k, duration, rate_hz=8.0)
     x0 = np.stack([_truth(np.zeros(1), tag)[0] for tag in range(k)])
     out = np.arange(0.5, duration - 0.5, 0.2)
     res = track_stream(ANCHORS, stream, out, k, StreamOptions(smooth=True), x0=x0, x0_sigma=0.1)
@@ -229,20 +241,7 @@ def test_tags_with_too_few_anchors_start_from_their_tracked_neighbours() -> None
     k, duration = 3, 20.0
     full = _async(rng, duration=duration, k=k)
     keep = (full.tag == 0) | np.isin(full.anchor + 10 * full.tag, [10, 11, 12, 23, 24, 25])
-    it, ia, ib, ir = [], [], [], []
-    for a in range(k):
-        for b in range(a + 1, k):
-            t = np.sort(rng.uniform(0, duration, int(duration * 10)))
-            d = np.linalg.norm(_truth(t, a) - _truth(t, b), axis=1)
-            it.append(t)
-            ia.append(np.full(len(t), a))
-            ib.append(np.full(len(t), b))
-            ir.append(d + rng.normal(0, SIGMA_M, len(t)))
-    stream = RangeStream(
-        full.t[keep], full.tag[keep], full.anchor[keep], full.range_m[keep],
-        inter_t=np.concatenate(it), inter_a=np.concatenate(ia), inter_b=np.concatenate(ib),
-        inter_range_m=np.concatenate(ir),
-    )  # fmt: skip
+    stream = _with_inter(rng, full, keep, k, duration, rate_hz=10.0)
     out = np.arange(0.5, duration - 0.5, 0.2)
     res = track_stream(ANCHORS, stream, out, k, StreamOptions(smooth=True, max_age=0.3))
     truth = np.stack([_truth(out, tag) for tag in range(k)], axis=1)
