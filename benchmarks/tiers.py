@@ -160,9 +160,9 @@ def read_bag(bag_path: Path) -> BagContents:
     """
     msgs = read_messages(bag_path, pose_topics=None)
     poses = msgs.poses[
-        msgs.poses["topic"].map(lambda t: bool(_POSE_TOPIC.match(t) or _PLATFORM_TOPIC.match(t)))
+        msgs.poses["source"].map(lambda t: bool(_POSE_TOPIC.match(t) or _PLATFORM_TOPIC.match(t)))
     ]
-    body = poses["topic"].map(lambda t: m[1] if (m := _POSE_TOPIC.match(t)) else t.lstrip("/"))
+    body = poses["source"].map(lambda t: m[1] if (m := _POSE_TOPIC.match(t)) else t.lstrip("/"))
     return BagContents(
         msgs.ranges.drop(columns="topic").reset_index(drop=True),
         poses.assign(body=body)[["body", "t_ns", "stamp_ns", "x", "y", "z"]].reset_index(drop=True),

@@ -34,7 +34,7 @@ def test_bag_info_text(bags: dict[str, Path], kind: str, capsys: pytest.CaptureF
     assert main(["bag", "info", str(bags[kind])]) == 0
     out = capsys.readouterr().out
     assert "12 messages, 4 topics" in out
-    assert f"{FWD}" in out and "-> inter-node range 1-5" in out and "-> pose (truth or anchor)" in out
+    assert f"{FWD}" in out and "-> inter-node range 1-5" in out and "-> pose (truth, anchor or platform)" in out
     assert "usable: 2 range topics" in out
 
 
@@ -43,7 +43,7 @@ def test_bag_info_json(bags: dict[str, Path], capsys: pytest.CaptureFixture[str]
     info = json.loads(capsys.readouterr().out)
     topics = {t["topic"]: t for t in info["topics"]}
     assert topics[REV]["messages"] == 4 and topics[REV]["type"] == "sensor_msgs/Range"
-    assert topics[ANCHOR]["use"] == "pose (truth or anchor)"
+    assert topics[ANCHOR]["use"] == "pose (truth, anchor or platform)"
     assert info["duration_s"] == pytest.approx(0.3)
 
 

@@ -152,9 +152,11 @@ def test_wrong_pose_topic_is_an_error(bags: dict[str, Path]) -> None:
         read_bag(bags["ros1"], truth_topics={FWD: 5})
 
 
-def test_moving_anchor_topic_is_an_error(bags: dict[str, Path]) -> None:
-    with pytest.raises(DatasetError, match="not a static anchor"):
-        read_bag(bags["ros1"], anchor_topics={POSE: 1})
+def test_moving_anchor_topic_becomes_an_anchor_track(bags: dict[str, Path]) -> None:
+    tables = read_bag(bags["ros1"], anchor_topics={POSE: 1})
+    assert tables.anchors is None and tables.anchor_tracks is not None
+    assert list(tables.anchor_tracks.columns) == ["t", "anchor_id", "x", "y", "z"]
+    assert (tables.anchor_tracks["anchor_id"] == 1).all() and len(tables.anchor_tracks) > 1
 
 
 @pytest.mark.parametrize("keep", [0.5, 0.9])

@@ -2,9 +2,10 @@
 
 - ``uwbswarm bag info BAG`` lists topics, types, counts, rates and the time span, and which topics uwbswarm
   can use and as what;
-- ``uwbswarm bag convert BAG -o DIR`` writes ``inter_ranges.csv`` (twins merged), ``truth.csv`` (with
-  ``--truth TOPIC=ID``) and ``anchors.csv`` (with ``--anchor TOPIC=ID``), by
-  :func:`uwbswarm.io.bags.read_bag`.
+- ``uwbswarm bag convert BAG -o DIR [--map map.toml]`` writes ``inter_ranges.csv`` (Range links, twins
+  merged, and the nlink_parser inter-node rows), ``ranges.csv`` (nlink_parser anchor ranges), ``truth.csv``
+  (``--truth SOURCE=ID`` or the mapping's tags), ``anchors.csv`` (static anchors), ``anchor_tracks.csv``
+  (moving anchors) and ``platform.csv`` (the mapping's platform pose), by :func:`uwbswarm.io.bags.read_bag`.
 
 A bag is a ``.bag`` file, a ROS 2 bag folder or its ``metadata.yaml``.
 """
@@ -19,7 +20,7 @@ from typing import Any
 
 from uwbswarm.cli.common import add_format_option
 
-__all__ = ["parse_topic_id", "register"]
+__all__ = ["add_bag_options", "parse_topic_id", "read_bag_args", "register"]
 
 _DEFAULT_PATTERN = "/uwb/tof/n_{a}/n_{b}/distance"  # = uwbswarm.io.bags.DEFAULT_TOPIC_PATTERN (kept light)
 
@@ -80,12 +81,31 @@ def _run_info(args: argparse.Namespace) -> int:
         use = f"  -> {t.use}" if t.use else ""
         print(f"  {t.topic:<{width}}  {t.msgtype:<{kinds}}  {t.messages:7d}  {rate:>11}{use}")
     n_links = sum(1 for t in info.topics if t.use.startswith("inter-node"))
-    print(f"usable: {n_links} range topics by {args.topic_pattern!r}; pose topics for --truth / --anchor")
+    n_nlink = sum(1 for t in info.topics if t.use.startswith("LinkTrack"))
+    print(
+        f"usable: {n_links} range topics by {args.topic_pattern!r}, {n_nlink} nlink_parser topics; pose "
+        "topics for --truth / --anchor (a tf frame as TOPIC:FRAME)"
+    )
     return 0
 
 
-def _run_convert(args: argparse.Namespace) -> int:
+def read_bag_args(args: argparse.Namespace, bag: str | None = None) -> Any:
+    """``read_bag`` with the bag options of a command line (``--map``, ``--topic-pattern``, ``--time``)."""
+    from uwbswarm.io.bagmap import read_bag_map
     from uwbswarm.io.bags import read_bag
+
+    mapping = read_bag_map(args.map) if getattr(args, "map", None) else None
+    return read_bag(
+        bag or args.bag,
+        topic_pattern=getattr(args, "topic_pattern", None),
+        time=getattr(args, "time", None),
+        truth_topics=_mapping(getattr(args, "truth", None), "truth"),
+        anchor_topics=_mapping(getattr(args, "anchor", None), "anchor"),
+        mapping=mapping,
+    )
+
+
+def _run_convert(args: argparse.Namespace) -> int:
     from uwbswarm.io.tables import write_anchors, write_table
 
     out = Path(args.output)
@@ -93,19 +113,19 @@ def _run_convert(args: argparse.Namespace) -> int:
         from uwbswarm.errors import ConfigError
 
         raise ConfigError(f"{out}: exists and is not a folder")
-    tables = read_bag(
-        args.bag,
-        topic_pattern=args.topic_pattern,
-        time=args.time,
-        truth_topics=_mapping(args.truth, "truth"),
-        anchor_topics=_mapping(args.anchor, "anchor"),
-    )
+    tables = read_bag_args(args)
     # Everything is read before anything is written: a bad bag leaves no half-written folder.
     written = [write_table(tables.inter.frame, out / "inter_ranges.csv")]
+    if tables.ranges is not None:
+        written.append(write_table(tables.ranges.frame, out / "ranges.csv"))
     if tables.truth is not None:
         written.append(write_table(tables.truth.frame, out / "truth.csv"))
     if tables.anchors is not None:
         written.append(write_anchors(tables.anchors, out / "anchors.csv"))
+    if tables.anchor_tracks is not None:
+        written.append(write_table(tables.anchor_tracks, out / "anchor_tracks.csv"))
+    if tables.platform is not None:
+        written.append(write_table(tables.platform, out / "platform.csv"))
     summary = {
         "bag": str(tables.path),
         "output": [str(p) for p in written],
@@ -115,8 +135,13 @@ def _run_convert(args: argparse.Namespace) -> int:
         "twins_merged": tables.n_merged,
         "without_twin": tables.n_single,
         "conflicting": tables.n_conflict,
+        "nlink_messages": tables.n_nlink,
+        "anchor_ranges": 0 if tables.ranges is None else len(tables.ranges.frame),
         "truth_rows": 0 if tables.truth is None else len(tables.truth.frame),
         "anchors": 0 if tables.anchors is None else len(tables.anchors.ids),
+        "moving_anchors": 0
+        if tables.anchor_tracks is None
+        else int(tables.anchor_tracks["anchor_id"].nunique()),
         "stamp_offsets": [
             {"topic": t.topic, "median_s": t.median_offset_s, "all_zero": t.all_zero, "flagged": t.flagged}
             for t in tables.times
@@ -125,10 +150,11 @@ def _run_convert(args: argparse.Namespace) -> int:
     if args.format == "json":
         print(json.dumps(summary, indent=2))
         return 0
+    nlink = f", {tables.n_nlink} nlink_parser messages" if tables.n_nlink else ""
     print(
         f"wrote {', '.join(p.name for p in written)} to {out}: {tables.n_messages} range messages -> "
         f"{len(tables.inter.frame)} measurements ({tables.n_merged} twin pairs merged, "
-        f"{tables.n_single} without a twin, {tables.n_conflict} conflicting); "
+        f"{tables.n_single} without a twin, {tables.n_conflict} conflicting){nlink}; "
         f"t is the {tables.time.value} time"
     )
     for t in tables.times:
@@ -136,6 +162,26 @@ def _run_convert(args: argparse.Namespace) -> int:
             what = "every stamp is 0" if t.all_zero else f"median {t.median_offset_s:+.3f} s"
             print(f"  header stamps disagree with the receive time on {t.topic}: {what}")
     return 0
+
+
+def add_bag_options(parser: argparse.ArgumentParser, *, pattern_default: str | None = None) -> None:
+    """``--map``, ``--topic-pattern`` and ``--time``: how a bag given as input is read."""
+    parser.add_argument(
+        "--map",
+        default=None,
+        help="a bag's node roles and pose sources (.toml or .csv; see uwbswarm.io.bagmap)",
+    )
+    parser.add_argument(
+        "--topic-pattern",
+        default=pattern_default,
+        help=f"a bag's Range topics, {{a}} and {{b}} standing for the node ids (default {_DEFAULT_PATTERN})",
+    )
+    parser.add_argument(
+        "--time",
+        choices=("receive", "header"),
+        default=None,
+        help="a bag's time: receive (default) or header",
+    )
 
 
 def register(sub: Any) -> None:
@@ -150,26 +196,26 @@ def register(sub: Any) -> None:
     add_format_option(info)
     info.set_defaults(func=_run_info)
 
-    conv = actions.add_parser("convert", help="inter_ranges.csv, truth.csv and anchors.csv from a bag")
+    conv = actions.add_parser(
+        "convert", help="inter_ranges.csv, ranges.csv, truth.csv, anchors.csv and anchor tracks from a bag"
+    )
     conv.add_argument("bag", help="a .bag file, a ROS 2 bag folder or its metadata.yaml")
     conv.add_argument("-o", "--output", required=True, help="output folder")
-    conv.add_argument("--topic-pattern", default=_DEFAULT_PATTERN, help=pattern_help)
-    conv.add_argument(
-        "--time", choices=("receive", "header"), default="receive", help="which time is t (default receive)"
-    )
+    add_bag_options(conv)
     conv.add_argument(
         "--truth",
         type=parse_topic_id,
         action="append",
         metavar="TOPIC=ID",
-        help="a PoseStamped topic whose poses are the truth of tag ID (repeatable)",
+        help="a pose source (PoseStamped, PoseWithCovarianceStamped, Odometry topic or TOPIC:FRAME of /tf) "
+        "whose poses are the truth of tag ID (repeatable)",
     )
     conv.add_argument(
         "--anchor",
         type=parse_topic_id,
         action="append",
         metavar="TOPIC=ID",
-        help="a constant PoseStamped topic that places anchor ID at its mean position (repeatable)",
+        help="a pose source that places anchor ID: static at its mean position, else moving (repeatable)",
     )
     add_format_option(conv)
     conv.set_defaults(func=_run_convert)

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from uwbswarm.errors import ConfigError, DatasetError
+from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES, register_nlink
 
 if TYPE_CHECKING:
     from rosbags.highlevel import AnyReader
@@ -25,7 +26,9 @@ if TYPE_CHECKING:
 __all__ = [
     "DEFAULT_TOPIC_PATTERN",
     "POSE_TYPE",
+    "POSE_TYPES",
     "RANGE_TYPE",
+    "TF_TYPE",
     "BagInfo",
     "TopicInfo",
     "bag_info",
@@ -38,6 +41,9 @@ __all__ = [
 DEFAULT_TOPIC_PATTERN = "/uwb/tof/n_{a}/n_{b}/distance"
 RANGE_TYPE = "sensor_msgs/msg/Range"
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
+TF_TYPE = "tf2_msgs/msg/TFMessage"
+#: Topic types that give poses (truth, anchors, a platform): a tf topic gives one pose per child frame.
+POSE_TYPES = frozenset({POSE_TYPE, "geometry_msgs/msg/PoseWithCovarianceStamped", "nav_msgs/msg/Odometry"})
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,7 +57,7 @@ class TopicInfo:
     rate_hz : float
         (messages - 1) / (last - first receive time); NaN with fewer than 2 messages.
     use : str
-        ``"inter-node range a-b"``, ``"pose (truth or anchor)"`` or ``""``.
+        What uwbswarm reads from it (``"inter-node range a-b"``, a pose, LinkTrack ranges), or ``""``.
     """
 
     topic: str
@@ -139,8 +145,11 @@ def open_bag(path: Path) -> Iterator[AnyReader]:
         sqlite3.Error,
     )
     try:
-        # ROS 2 bags often store no message definitions; the standard ones are the same in every distro.
-        reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_FOXY))
+        # ROS 2 bags often store no message definitions; the standard ones are the same in every distro,
+        # and nlink_parser's are registered from their documented field lists.
+        store = get_typestore(Stores.ROS2_FOXY)
+        register_nlink(store)
+        reader = AnyReader([path], default_typestore=store)
         reader.open()
     except errors as err:
         raise DatasetError(f"{path}: cannot read the bag: {err}") from err
@@ -180,8 +189,12 @@ def bag_info(path: str | Path, *, topic_pattern: str = DEFAULT_TOPIC_PATTERN) ->
         use = ""
         if types[topic] == RANGE_TYPE and (m := regex.match(topic)):
             use = f"inter-node range {int(m['a'])}-{int(m['b'])}"
-        elif types[topic] == POSE_TYPE:
-            use = "pose (truth or anchor)"
+        elif types[topic] in POSE_TYPES:
+            use = "pose (truth, anchor or platform)"
+        elif types[topic] == TF_TYPE:
+            use = "poses of its child frames (TOPIC:FRAME)"
+        elif types[topic] in NLINK_RANGE_TYPES:
+            use = f"LinkTrack {NLINK_RANGE_TYPES[types[topic]].name} ranges"
         topics.append(TopicInfo(topic, types[topic].replace("/msg/", "/"), n, rate, use))
     if not count or not any(count.values()):
         start = end = 0

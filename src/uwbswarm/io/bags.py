@@ -31,6 +31,7 @@ or stamps left at 0).
 from __future__ import annotations
 
 import logging
+import struct
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from enum import StrEnum
@@ -41,10 +42,14 @@ import numpy as np
 import pandas as pd
 
 from uwbswarm.errors import ConfigError, DatasetError
+from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES, nlink_frames
+from uwbswarm.io.bagcols import RawMessages, decode_columns, raw_messages
 from uwbswarm.io.bagfile import (
     DEFAULT_TOPIC_PATTERN,
     POSE_TYPE,
+    POSE_TYPES,
     RANGE_TYPE,
+    TF_TYPE,
     BagInfo,
     TopicInfo,
     bag_info,
@@ -53,7 +58,10 @@ from uwbswarm.io.bagfile import (
     open_bag,
     topic_regex,
 )
-from uwbswarm.io.tables import Anchors, InterRangeTable, TruthTable
+from uwbswarm.io.bagmap import BagMap, Platform
+from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable, TruthTable
+from uwbswarm.protocol.ranges import ranges_from_frames
+from uwbswarm.protocol.wire import FrameType
 
 __all__ = [
     "DEFAULT_TOPIC_PATTERN",
@@ -124,6 +132,15 @@ class TopicTime:
     flagged: bool
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class _NlinkMessages:
+    """Deserialised ``nlink_parser`` messages in receive order: (msgtype, message), receive ns, topic."""
+
+    messages: list[tuple[str, Any]]
+    t_ns: np.ndarray[Any, np.dtype[np.int64]]
+    topics: list[str]
+
+
 @dataclass(frozen=True, slots=True)
 class BagMessages:
     """The raw rows of the messages uwbswarm reads, in receive order.
@@ -136,16 +153,23 @@ class BagMessages:
         ids in the topic name, ``t_ns`` the receive time and ``stamp_ns`` the header stamp (int64 ns),
         ``range_m`` float32 (m).
     poses : DataFrame
-        ``topic, t_ns, stamp_ns, x, y, z``: one row per PoseStamped message of the topics asked for (m).
+        ``source, t_ns, stamp_ns, x, y, z, qx, qy, qz, qw``: one row per pose of the sources asked for
+        (m; unit quaternion, x y z w); ``source`` is the topic, or ``TOPIC:FRAME`` for a tf frame.
+    nlink : _NlinkMessages
+        The ``nlink_parser`` LinkTrack messages.
     """
 
     path: Path
     ranges: pd.DataFrame
     poses: pd.DataFrame
+    nlink: _NlinkMessages
 
     def time_report(self) -> tuple[TopicTime, ...]:
-        """Per topic (sorted by name), the header stamp against the receive time."""
-        frames = [self.ranges[["topic", "t_ns", "stamp_ns"]], self.poses[["topic", "t_ns", "stamp_ns"]]]
+        """Per topic or pose source (sorted by name), the header stamp against the receive time."""
+        frames = [
+            self.ranges[["topic", "t_ns", "stamp_ns"]],
+            self.poses[["source", "t_ns", "stamp_ns"]].rename(columns={"source": "topic"}),
+        ]
         rows = pd.concat([f for f in frames if len(f)]) if any(len(f) for f in frames) else None
         if rows is None:
             return ()
@@ -197,28 +221,45 @@ class BagTables:
     ----------
     path : Path
     inter : InterRangeTable
-        ``t`` (s), ``node_a < node_b``, ``range_m`` (m): one row per measurement.
+        ``t`` (s), ``node_a``, ``node_b``, ``range_m`` (m): the Range links (one row per measurement, twins
+        merged, ``node_a < node_b``) and the inter-node rows of ``nlink_parser`` frames.
+    ranges : RangeTable or None
+        Anchor-tag ranges of ``nlink_parser`` frames (None when the bag has none).
     truth : TruthTable or None
-        ``t, tag_id, x, y, z`` of the truth topics (None when none were asked for).
+        ``t, tag_id, x, y, z`` of the truth sources (None when none were asked for).
     anchors : Anchors or None
-        Mean positions of the anchor topics (None when none were asked for).
+        Static anchors: the mean positions of constant pose sources and the mapping's fixed positions.
+    anchor_tracks : DataFrame or None
+        ``t, anchor_id, x, y, z`` (s, m) of moving anchors: pose sources that move, and the platform's
+        anchors (its pose composed with their offsets).
+    platform : DataFrame or None
+        ``t, x, y, z, qx, qy, qz, qw`` of the mapping's platform (body-to-world).
+    tag_ids : tuple of int
+        The mapping's tag nodes (empty without a mapping).
     time : TimeSource
         Which time ``t`` is.
     n_messages, n_merged, n_single, n_conflict : int
         Range messages read, twin pairs merged, messages without a twin, conflicting twins.
+    n_nlink : int
+        ``nlink_parser`` messages read.
     times : tuple of TopicTime
-        Header stamp against receive time per topic read.
+        Header stamp (for nlink_parser topics, the module clock) against receive time per topic read.
     """
 
     path: Path
     inter: InterRangeTable
+    ranges: RangeTable | None
     truth: TruthTable | None
     anchors: Anchors | None
+    anchor_tracks: pd.DataFrame | None
+    platform: pd.DataFrame | None
+    tag_ids: tuple[int, ...]
     time: TimeSource
     n_messages: int
     n_merged: int
     n_single: int
     n_conflict: int
+    n_nlink: int
     times: tuple[TopicTime, ...]
 
     @property
@@ -231,70 +272,186 @@ def _stamp_ns(msg: Any) -> int:
     return int(msg.header.stamp.sec) * _NS + int(msg.header.stamp.nanosec)
 
 
+def pose_source(text: str) -> tuple[str, str]:
+    """``TOPIC`` or ``TOPIC:FRAME`` (a frame of a /tf topic) -> (topic, frame); frame is '' for a topic."""
+    topic, sep, frame = text.partition(":")
+    if not topic.startswith("/") or (sep and not frame):
+        raise ConfigError(
+            f"pose source {text!r}: expected a topic (/vrpn_client_node/uwb_01/pose) or a tf topic and "
+            "child frame (/tf:base_link)"
+        )
+    return topic, frame
+
+
+_POSE_COLUMNS = ["source", "t_ns", "stamp_ns", "x", "y", "z", "qx", "qy", "qz", "qw"]
+
+
 def read_messages(
     path: str | Path,
     *,
-    topic_pattern: str = DEFAULT_TOPIC_PATTERN,
+    topic_pattern: str | None = None,
     pose_topics: Collection[str] | None = (),
 ) -> BagMessages:
-    """Read the Range messages of the pattern's topics and the PoseStamped messages of ``pose_topics``.
+    """Read the bag's UWB messages and the poses asked for, in columns.
 
     Parameters
     ----------
     path : str or Path
         A ``.bag`` file, a ROS 2 bag folder or its ``metadata.yaml``.
-    topic_pattern : str
-        Range topics with ``{a}`` and ``{b}`` for the node ids.
+    topic_pattern : str, optional
+        Range topics with ``{a}`` and ``{b}`` for the node ids. Default :data:`DEFAULT_TOPIC_PATTERN`,
+        which may then match nothing when the bag holds ``nlink_parser`` topics; a pattern given must match.
     pose_topics : collection of str, optional
-        Pose topics to read; ``None`` reads every PoseStamped topic.
+        Pose sources to read (:func:`pose_source`): PoseStamped, PoseWithCovarianceStamped or Odometry
+        topics, or ``/tf:FRAME``; ``None`` reads every PoseStamped topic.
 
     Raises
     ------
     DatasetError
-        When the bag is missing or unreadable, the pattern matches no topic (the message lists the Range
-        topics found), a matching topic is not ``sensor_msgs/Range``, or a pose topic is missing or of
-        another type; each names the file.
+        When the bag is missing or unreadable, it holds no UWB topic (the message lists the Range topics
+        found), a matching topic is not ``sensor_msgs/Range``, or a pose source is missing or of another
+        type; each names the file and the topic.
     """
     bag = bag_path(path)
-    regex = topic_regex(topic_pattern)
-    ranges: list[tuple[str, int, int, int, int, float]] = []
-    poses: list[tuple[str, int, int, float, float, float]] = []
+    regex = topic_regex(topic_pattern or DEFAULT_TOPIC_PATTERN)
     with open_bag(bag) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
         matched = {t: m for t in types if (m := regex.match(t))}
-        if not matched:
+        nlink = sorted(t for t, ty in types.items() if ty in NLINK_RANGE_TYPES)
+        if not matched and (topic_pattern is not None or not nlink):
             found = sorted(t for t, ty in types.items() if ty == RANGE_TYPE)
             raise DatasetError(
-                f"{bag}: topic pattern {topic_pattern!r} matches no topic; Range topics found: "
-                f"{found or 'none'}"
+                f"{bag}: topic pattern {topic_pattern or DEFAULT_TOPIC_PATTERN!r} matches no topic; Range "
+                f"topics found: {found or 'none'}; nlink_parser topics found: {nlink or 'none'}"
             )
         wrong = sorted(f"{t} ({types[t]})" for t in matched if types[t] != RANGE_TYPE)
         if wrong:
             raise DatasetError(f"{bag}: topics {wrong} match {topic_pattern!r} but are not {RANGE_TYPE}")
-        if pose_topics is None:
-            wanted_poses = {t for t, ty in types.items() if ty == POSE_TYPE}
-        else:
-            wanted_poses = set(pose_topics)
-            bad = sorted(t for t in wanted_poses if types.get(t) != POSE_TYPE)
-            if bad:
-                what = ", ".join(f"{t} ({types.get(t, 'not in the bag')})" for t in bad)
-                raise DatasetError(f"{bag}: pose topics must be {POSE_TYPE}: {what}")
+        sources = _pose_sources(bag, types, pose_topics)
         ids = {t: (int(m["a"]), int(m["b"])) for t, m in matched.items()}
-        conns = [c for c in reader.connections if c.topic in ids or c.topic in wanted_poses]
-        for conn, t_ns, raw in reader.messages(connections=conns):
-            msg: Any = reader.deserialize(raw, conn.msgtype)
-            if conn.topic in ids:
-                a, b = ids[conn.topic]
-                ranges.append((conn.topic, a, b, t_ns, _stamp_ns(msg), msg.range))
-            else:
-                p = msg.pose.position
-                poses.append((conn.topic, t_ns, _stamp_ns(msg), p.x, p.y, p.z))
-    r = pd.DataFrame(ranges, columns=["topic", "src", "dst", "t_ns", "stamp_ns", "range_m"])
-    r = r.astype({"src": np.int64, "dst": np.int64, "t_ns": np.int64, "stamp_ns": np.int64})
-    r["range_m"] = r["range_m"].astype(np.float32)
-    p = pd.DataFrame(poses, columns=["topic", "t_ns", "stamp_ns", "x", "y", "z"])
-    p = p.astype({"t_ns": np.int64, "stamp_ns": np.int64, "x": np.float64, "y": np.float64, "z": np.float64})
-    return BagMessages(bag, r, p)
+        column_topics = sorted({*ids, *(t for t, f in sources if not f)})
+        conns = [c for c in reader.connections if c.topic in column_topics]
+        raw = raw_messages(reader, conns)
+        ranges = _range_rows(bag, raw, conns, ids)
+        poses = [_pose_rows(bag, raw, conns, k) for k, c in enumerate(conns) if c.topic not in ids]
+        tf_topics = {t for t, f in sources if f}
+        tf_frames = {(t, f) for t, f in sources if f}
+        nlink_rows: list[tuple[str, Any]] = []
+        nlink_t: list[int] = []
+        nlink_topic: list[str] = []
+        tf_rows: list[tuple[str, int, int, float, float, float, float, float, float, float]] = []
+        slow = [c for c in reader.connections if c.topic in tf_topics or c.topic in nlink]
+        for conn, t_ns, data in reader.messages(connections=slow) if slow else ():
+            msg: Any = _deserialize(reader, bag, conn, data)
+            if conn.msgtype in NLINK_RANGE_TYPES:
+                nlink_rows.append((conn.msgtype, msg))
+                nlink_t.append(t_ns)
+                nlink_topic.append(conn.topic)
+                continue
+            for tf in msg.transforms:
+                if (conn.topic, tf.child_frame_id) in tf_frames:
+                    tr, q = tf.transform.translation, tf.transform.rotation
+                    tf_rows.append(
+                        (
+                            f"{conn.topic}:{tf.child_frame_id}",
+                            t_ns,
+                            _stamp_ns(tf),
+                            tr.x,
+                            tr.y,
+                            tr.z,
+                            q.x,
+                            q.y,
+                            q.z,
+                            q.w,
+                        )
+                    )
+    tf_frame = pd.DataFrame(tf_rows, columns=_POSE_COLUMNS)
+    missing = sorted(f"{t}:{f}" for t, f in tf_frames if not (tf_frame["source"] == f"{t}:{f}").any())
+    if missing:
+        raise DatasetError(f"{bag}: no transform to the frame(s) {missing} on their tf topic")
+    pose_table = pd.concat([*poses, tf_frame], ignore_index=True) if poses or len(tf_frame) else tf_frame
+    pose_table = pose_table.astype({"t_ns": np.int64, "stamp_ns": np.int64}).sort_values(
+        ["t_ns"], kind="stable", ignore_index=True
+    )
+    return BagMessages(
+        bag, ranges, pose_table, _NlinkMessages(nlink_rows, np.asarray(nlink_t, np.int64), nlink_topic)
+    )
+
+
+def _deserialize(reader: Any, bag: Path, conn: Any, data: bytes) -> Any:
+    try:
+        return reader.deserialize(data, conn.msgtype)
+    except (KeyError, ValueError, IndexError, struct.error) as err:
+        raise DatasetError(f"{bag}: cannot decode a {conn.msgtype} message on {conn.topic}: {err}") from err
+
+
+def _pose_sources(
+    bag: Path, types: Mapping[str, str], wanted: Collection[str] | None
+) -> list[tuple[str, str]]:
+    if wanted is None:
+        return sorted((t, "") for t, ty in types.items() if ty == POSE_TYPE)
+    out = []
+    for text in wanted:
+        topic, frame = pose_source(text)
+        kind = types.get(topic)
+        ok = kind == TF_TYPE if frame else kind in POSE_TYPES
+        if not ok:
+            expected = TF_TYPE if frame else " or ".join(sorted(POSE_TYPES))
+            raise DatasetError(
+                f"{bag}: pose source {text} must be {expected}; it is {kind or 'not in the bag'}"
+            )
+        out.append((topic, frame))
+    return sorted(set(out))
+
+
+def _range_rows(
+    bag: Path, raw: RawMessages, conns: list[Any], ids: Mapping[str, tuple[int, int]]
+) -> pd.DataFrame:
+    parts = []
+    for k, conn in enumerate(conns):
+        if conn.topic not in ids:
+            continue
+        sel = raw.select(raw.conn == k)
+        cols = _columns(bag, sel, conn)
+        a, b = ids[conn.topic]
+        parts.append(
+            pd.DataFrame(
+                {
+                    "topic": conn.topic,
+                    "src": np.int64(a),
+                    "dst": np.int64(b),
+                    "t_ns": sel.t_ns,
+                    "stamp_ns": cols["stamp_ns"],
+                    "range_m": cols["range_m"],
+                    "order": np.flatnonzero(raw.conn == k),
+                }
+            )
+        )
+    columns = ["topic", "src", "dst", "t_ns", "stamp_ns", "range_m"]
+    if not parts:
+        empty = pd.DataFrame({c: np.zeros(0, np.int64) for c in columns[1:]}).assign(topic="")
+        return empty[columns].astype({"range_m": np.float32})
+    table = pd.concat(parts, ignore_index=True).sort_values("order", kind="stable", ignore_index=True)
+    return table[columns]
+
+
+def _pose_rows(bag: Path, raw: RawMessages, conns: list[Any], k: int) -> pd.DataFrame:
+    sel = raw.select(raw.conn == k)
+    cols = _columns(bag, sel, conns[k])
+    pos, quat = cols["position"], cols["orientation"]
+    frame = pd.DataFrame({"source": conns[k].topic, "t_ns": sel.t_ns, "stamp_ns": cols["stamp_ns"]})
+    for i, c in enumerate("xyz"):
+        frame[c] = pos[:, i]
+    for i, c in enumerate(("qx", "qy", "qz", "qw")):
+        frame[c] = quat[:, i]
+    return frame
+
+
+def _columns(bag: Path, sel: RawMessages, conn: Any) -> dict[str, np.ndarray[Any, Any]]:
+    try:
+        return decode_columns(sel, conn.msgtype)
+    except DatasetError as err:
+        raise DatasetError(f"{bag}: {conn.topic}: {err}") from None
 
 
 def merge_twins(
@@ -399,76 +556,103 @@ def _seconds(t_ns: pd.Series) -> np.ndarray[Any, np.dtype[np.float64]]:
 def read_bag(
     path: str | Path,
     *,
-    topic_pattern: str = DEFAULT_TOPIC_PATTERN,
-    time: TimeSource | str = TimeSource.RECEIVE,
+    topic_pattern: str | None = None,
+    time: TimeSource | str | None = None,
     truth_topics: Mapping[str, int] | None = None,
     anchor_topics: Mapping[str, int] | None = None,
+    mapping: BagMap | None = None,
     anchor_spread_m: float = 0.05,
 ) -> BagTables:
-    """Read a bag's inter-node ranges (twins merged), truth and static anchors as the tidy tables.
+    """Read a bag's UWB ranges, truth and anchors as the tidy tables.
 
     Parameters
     ----------
     path : str or Path
         A ROS 1 ``.bag`` file, a ROS 2 bag folder or its ``metadata.yaml``.
-    topic_pattern : str
-        Range topics, ``{a}`` and ``{b}`` standing for the node ids.
-    time : {"receive", "header"}
-        Which time becomes ``t`` (s).
+    topic_pattern : str, optional
+        Range topics, ``{a}`` and ``{b}`` standing for the node ids (default the mapping's, else
+        :data:`DEFAULT_TOPIC_PATTERN`).
+    time : {"receive", "header"}, optional
+        Which time becomes ``t`` (s); default the mapping's, else the receive time.
     truth_topics : mapping of str to int, optional
-        PoseStamped topic -> tag id of its truth rows.
+        Pose source -> tag id of its truth rows (added to the mapping's).
     anchor_topics : mapping of str to int, optional
-        Constant PoseStamped topic -> anchor id; the anchor sits at the mean position.
+        Pose source -> anchor id (added to the mapping's): static where the pose stays within
+        ``anchor_spread_m``, else a moving anchor.
+    mapping : BagMap, optional
+        Node roles, pose sources and the platform (:mod:`uwbswarm.io.bagmap`).
     anchor_spread_m : float, m
-        Largest spread (max - min, any axis) an anchor topic may have.
+        Largest spread (max - min, any axis) of a static anchor's pose source.
 
     Raises
     ------
     DatasetError
-        See :func:`read_messages`; also an anchor topic that moves more than ``anchor_spread_m``.
+        See :func:`read_messages`; also a pose source without messages, two nlink_parser topics that
+        publish the same tag id, and a platform whose orientation is not a rotation.
     """
-    source = TimeSource.parse(time)
-    truth_map = dict(truth_topics or {})
-    anchor_map = dict(anchor_topics or {})
-    msgs = read_messages(path, topic_pattern=topic_pattern, pose_topics=[*truth_map, *anchor_map])
+    bag_map = mapping or BagMap()
+    source = TimeSource.parse(time or bag_map.time or TimeSource.RECEIVE)
+    truth_map = {s: tag for tag, s in bag_map.tags.items() if s} | dict(truth_topics or {})
+    anchor_map = {s: a for a, s in bag_map.anchors.items() if isinstance(s, str)} | dict(anchor_topics or {})
+    platform = bag_map.platform
+    wanted = [*truth_map, *anchor_map, *([platform.pose] if platform else [])]
+    msgs = read_messages(path, topic_pattern=topic_pattern or bag_map.topic_pattern, pose_topics=wanted)
     merge = merge_twins(msgs.ranges, time=source)
-    inter = InterRangeTable.from_frame(
-        pd.DataFrame(
-            {
-                "t": _seconds(merge.table["t_ns"]),
-                "node_a": merge.table["node_a"],
-                "node_b": merge.table["node_b"],
-                "range_m": merge.table["range_m"].astype(np.float64),
-            }
-        ),
-        source=str(msgs.path),
+    nl_anchor, nl_inter, nl_times = _nlink_tables(msgs, source, bag_map.nlink)
+    inter_frame = pd.DataFrame(
+        {
+            "t": _seconds(merge.table["t_ns"]),
+            "node_a": merge.table["node_a"],
+            "node_b": merge.table["node_b"],
+            "range_m": merge.table["range_m"].astype(np.float64),
+        }
     )
+    if len(nl_inter):
+        inter_frame = pd.concat([inter_frame, nl_inter], ignore_index=True).sort_values("t", kind="stable")
+    inter = InterRangeTable.from_frame(inter_frame, source=str(msgs.path))
+    ranges = RangeTable.from_frame(nl_anchor, source=str(msgs.path)) if len(nl_anchor) else None
+    key = "stamp_ns" if source is TimeSource.HEADER else "t_ns"
     poses = msgs.poses
+    for s in wanted:
+        if not (poses["source"] == s).any():
+            raise DatasetError(f"{msgs.path}: pose source {s} has no messages")
     truth = None
     if truth_map:
-        sel = poses[poses["topic"].isin(list(truth_map))]
-        key = "stamp_ns" if source is TimeSource.HEADER else "t_ns"
-        sel = sel.assign(tag_id=sel["topic"].map(truth_map).astype(np.int64), t_key=sel[key])
+        sel = poses[poses["source"].isin(list(truth_map))]
+        sel = sel.assign(tag_id=sel["source"].map(truth_map).astype(np.int64), t_key=sel[key])
         sel = sel.sort_values(["t_key", "tag_id"], kind="stable", ignore_index=True)
         frame = pd.DataFrame({"t": _seconds(sel["t_key"]), "tag_id": sel["tag_id"]})
         truth = TruthTable.from_frame(frame.assign(x=sel["x"], y=sel["y"], z=sel["z"]), source=str(msgs.path))
-    anchors = None
-    if anchor_map:
-        rows = []
-        for topic, anchor_id in sorted(anchor_map.items(), key=lambda kv: kv[1]):
-            xyz = poses.loc[poses["topic"] == topic, ["x", "y", "z"]].to_numpy(np.float64)
-            if len(xyz) == 0:
-                raise DatasetError(f"{msgs.path}: anchor topic {topic} has no messages")
-            spread = float(np.ptp(xyz, axis=0).max())
-            if spread > anchor_spread_m:
-                raise DatasetError(
-                    f"{msgs.path}: anchor topic {topic} moves {spread:.3f} m (> {anchor_spread_m} m): "
-                    "not a static anchor"
-                )
+    static: list[tuple[int, float, float, float]] = [
+        (a, *xyz) for a, xyz in bag_map.anchors.items() if not isinstance(xyz, str)
+    ]
+    tracks: list[pd.DataFrame] = []
+    for topic, anchor_id in sorted(anchor_map.items(), key=lambda kv: kv[1]):
+        sel = poses[poses["source"] == topic]
+        xyz = sel[["x", "y", "z"]].to_numpy(np.float64)
+        spread = float(np.ptp(xyz, axis=0).max())
+        if spread <= anchor_spread_m:
             # A constant topic keeps its exact value (a float mean of equal values can be an ulp off).
-            rows.append((anchor_id, *(xyz[0] if spread == 0 else xyz.mean(axis=0))))
+            static.append((anchor_id, *(xyz[0] if spread == 0 else xyz.mean(axis=0))))
+        else:
+            tracks.append(
+                pd.DataFrame({"t": _seconds(sel[key]), "anchor_id": np.int64(anchor_id)}).assign(
+                    x=xyz[:, 0], y=xyz[:, 1], z=xyz[:, 2]
+                )
+            )
+    plat = None
+    if platform is not None:
+        plat, carried = _platform(msgs.path, poses[poses["source"] == platform.pose], platform, key)
+        tracks.append(carried)
+    anchors = None
+    if static:
+        rows = sorted(static)
         anchors = Anchors.from_frame(pd.DataFrame(rows, columns=["anchor_id", "x", "y", "z"]), str(msgs.path))
-    times = msgs.time_report()
+    anchor_tracks = None
+    if tracks:
+        anchor_tracks = pd.concat(tracks, ignore_index=True).sort_values(["t", "anchor_id"], kind="stable")
+        anchor_tracks = anchor_tracks.reset_index(drop=True)
+    times = tuple(sorted((*msgs.time_report(), *nl_times), key=lambda t: t.topic))
     for t in times:
         if t.flagged:
             log.info(
@@ -477,12 +661,91 @@ def read_bag(
     return BagTables(
         path=msgs.path,
         inter=inter,
+        ranges=ranges,
         truth=truth,
         anchors=anchors,
+        anchor_tracks=anchor_tracks,
+        platform=plat,
+        tag_ids=tuple(sorted(bag_map.tags)),
         time=source,
         n_messages=merge.n_messages,
         n_merged=merge.n_merged,
         n_single=merge.n_single,
         n_conflict=merge.n_conflict,
+        n_nlink=len(msgs.nlink.messages),
         times=times,
     )
+
+
+def _nlink_tables(
+    msgs: BagMessages, source: TimeSource, tag_of_topic: Mapping[str, int]
+) -> tuple[pd.DataFrame, pd.DataFrame, tuple[TopicTime, ...]]:
+    """Anchor and inter-node rows of the nlink_parser messages, and their module clock against receipt."""
+    nl = msgs.nlink
+    if not nl.messages:
+        return pd.DataFrame(), pd.DataFrame(), ()
+    arrival = _seconds(pd.Series(nl.t_ns))
+    frames = nlink_frames(nl.messages, arrival, module_clock=source is TimeSource.HEADER)
+    topics = np.asarray(nl.topics, dtype=object)
+    own = np.array([int(m.id) for _, m in nl.messages], dtype=np.int64)
+    kind = frames.frame_type
+    # Namespaced copies (/uav1/..., /uav2/...) are several tags: a tag id is one topic's.
+    mine = kind != FrameType.ANCHOR_FRAME0
+    for topic, tag in tag_of_topic.items():
+        own[mine & (topics == topic)] = tag
+    seen: dict[int, str] = {}
+    for topic, tag in sorted({(str(t), int(i)) for t, i in zip(topics[mine], own[mine], strict=True)}):
+        if tag in seen:
+            raise DatasetError(
+                f"{msgs.path}: topics {seen[tag]} and {topic} both publish tag id {tag}; give each its "
+                "tag id in the mapping's [nlink] table"
+            )
+        seen[tag] = topic
+    ranges = ranges_from_frames(frames, "vendor")
+    a, i = ranges.anchor, ranges.inter
+    own_a = np.where(np.isin(a.frame_type, [FrameType.ANCHOR_FRAME0]), a.tag_id, own[a.frame_index])
+    anchor = pd.DataFrame({"t": a.t, "tag_id": own_a, "anchor_id": a.anchor_id, "range_m": a.range_m})
+    inter = pd.DataFrame({"t": i.t, "node_a": own[i.frame_index], "node_b": i.node_b, "range_m": i.range_m})
+    if ranges.rssi:
+        anchor = anchor.assign(fp_rssi_db=a.fp_rssi_db, rx_rssi_db=a.rx_rssi_db)
+    times = []
+    for topic in sorted(set(nl.topics)):
+        k = topics == topic
+        clock = np.array(
+            [int(m.local_time) for (_, m), on in zip(nl.messages, k, strict=True) if on], np.int64
+        )
+        median = float(np.median(clock * 1e-3 - arrival[k]))
+        times.append(
+            TopicTime(topic, int(k.sum()), median, bool((clock == 0).all()), abs(median) > STAMP_FLAG_S)
+        )
+    return anchor, inter, tuple(times)
+
+
+def _platform(
+    bag: Path, poses: pd.DataFrame, platform: Platform, key: str
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The platform's pose table and its anchors' world tracks, ``p = t + R b`` per pose."""
+    from scipy.spatial.transform import Rotation
+
+    quat = poses[["qx", "qy", "qz", "qw"]].to_numpy(np.float64)
+    norm = np.linalg.norm(quat, axis=1)
+    if not (np.isfinite(norm).all() and (np.abs(norm - 1.0) < 1e-3).all()):
+        bad = int(np.flatnonzero(~(np.abs(norm - 1.0) < 1e-3))[0])
+        raise DatasetError(
+            f"{bag}: platform pose {platform.pose} message {bad} has orientation {quat[bad].tolist()}, "
+            "not a unit quaternion"
+        )
+    t = _seconds(poses[key])
+    pos = poses[["x", "y", "z"]].to_numpy(np.float64)
+    rot = Rotation.from_quat(quat / norm[:, None])
+    table = pd.DataFrame({"t": t, "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2]})
+    table = table.assign(qx=quat[:, 0], qy=quat[:, 1], qz=quat[:, 2], qw=quat[:, 3])
+    parts = []
+    for anchor_id, offset in sorted(platform.offsets.items()):
+        world = pos + rot.apply(np.asarray(offset, np.float64))
+        parts.append(
+            pd.DataFrame({"t": t, "anchor_id": np.int64(anchor_id)}).assign(
+                x=world[:, 0], y=world[:, 1], z=world[:, 2]
+            )
+        )
+    return table.reset_index(drop=True), pd.concat(parts, ignore_index=True)

@@ -1,0 +1,322 @@
+"""Bag messages in columns: the raw payloads of chosen topics, and the fixed-layout types decoded at once.
+
+Why by hand: ``rosbags`` yields one message per Python call and deserialises it into objects (about 1e4-3e4
+messages/s here), which makes a ten-minute UWB recording take longer to read than to solve. The types uwbswarm
+reads in bulk (``sensor_msgs/Range``, ``geometry_msgs/PoseStamped``, ``PoseWithCovarianceStamped``,
+``nav_msgs/Odometry``) have a fixed layout apart from their header's ``frame_id`` string (and Odometry's
+``child_frame_id``), so every field of every message is one numpy gather over the concatenated payloads. The
+container is still opened by ``rosbags``; only the message bytes of its ROS 1 chunks and ROS 2 SQLite
+storage are read here, through the indexes ``rosbags`` has built. Anything else (MCAP storage, per-message
+compression, a layout that does not consume its message exactly) goes through ``rosbags`` message by message
+into the same :class:`RawMessages`, so the decoders below are the only ones. The tests check every column
+against ``rosbags``' own deserialisation on the real fixtures, in both containers.
+
+Serialisations: ROS 1 is packed little-endian with a ``uint32 seq`` first in every header and strings as
+``uint32 length`` + bytes; ROS 2 CDR has a 4-byte encapsulation header (little-endian only here), aligns each
+primitive to its size counted from the end of that header, and counts a string's terminating NUL in its
+length.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+from uwbswarm.errors import DatasetError
+
+if TYPE_CHECKING:
+    from rosbags.highlevel import AnyReader
+    from rosbags.interfaces import Connection
+
+__all__ = ["COLUMN_TYPES", "RawMessages", "decode_columns", "raw_messages"]
+
+I64 = npt.NDArray[np.int64]
+U8 = npt.NDArray[np.uint8]
+
+RANGE = "sensor_msgs/msg/Range"
+POSE = "geometry_msgs/msg/PoseStamped"
+POSE_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
+ODOMETRY = "nav_msgs/msg/Odometry"
+#: The message types :func:`decode_columns` reads.
+COLUMN_TYPES = frozenset({RANGE, POSE, POSE_COV, ODOMETRY})
+_NS = 1_000_000_000
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class RawMessages:
+    """The payloads of n messages in receive order (ties in container order), concatenated.
+
+    Attributes
+    ----------
+    t_ns : (n,) int64, ns
+        Receive times.
+    conn : (n,) int64
+        Index of each message's connection in the list asked for.
+    buf : (total,) uint8
+        The payloads one after the other.
+    start, size : (n,) int64
+        Where each payload starts in ``buf`` and its length in bytes.
+    cdr : bool
+        ROS 2 CDR payloads (else ROS 1).
+    fast : bool
+        Read in bulk from the container (else message by message through ``rosbags``).
+    """
+
+    t_ns: I64
+    conn: I64
+    buf: U8
+    start: I64
+    size: I64
+    cdr: bool
+    fast: bool
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+    def select(self, keep: npt.NDArray[np.bool_]) -> RawMessages:
+        """The messages where ``keep`` holds (the buffer is shared)."""
+        return RawMessages(
+            self.t_ns[keep], self.conn[keep], self.buf, self.start[keep], self.size[keep], self.cdr, self.fast
+        )
+
+
+def _cat(parts: list[I64]) -> I64:
+    return np.concatenate(parts) if parts else np.zeros(0, np.int64)
+
+
+def _assemble(
+    t: list[I64],
+    conn: list[I64],
+    chunks: list[bytes],
+    starts: list[I64],
+    sizes: list[I64],
+    cdr: bool,
+    fast: bool,
+) -> RawMessages:
+    """Join per-part columns: part k's starts are offsets into chunks[k]."""
+    base = np.cumsum([0, *(len(c) for c in chunks)])[:-1].astype(np.int64)
+    t_ns, c, size = _cat(t), _cat(conn), _cat(sizes)
+    start = _cat([s + b for s, b in zip(starts, base, strict=True)])
+    buf = np.frombuffer(b"".join(chunks), dtype=np.uint8)
+    order = np.argsort(t_ns, kind="stable")
+    return RawMessages(t_ns[order], c[order], buf, start[order], size[order], cdr, fast)
+
+
+def raw_messages(reader: AnyReader, conns: list[Connection]) -> RawMessages:
+    """The payloads of the messages on ``conns`` (connections of the open ``reader``), in receive order."""
+    if not conns:
+        z = np.zeros(0, np.int64)
+        return RawMessages(z, z, np.zeros(0, np.uint8), z, z, bool(reader.is2), True)
+    fast = _ros1_bulk(reader, conns) if not reader.is2 else _sqlite_bulk(reader, conns)
+    if fast is not None:
+        return fast
+    t, conn, chunks, starts, sizes = [], [], [], [], []
+    index = {id(c): k for k, c in enumerate(conns)}
+    offset = 0
+    for c, t_ns, data in reader.messages(connections=conns):  # conns is not empty: none would mean all
+        t.append(t_ns)
+        conn.append(index[id(c)])
+        chunks.append(bytes(data))
+        starts.append(offset)
+        sizes.append(len(data))
+        offset += len(data)
+    cols = [[np.asarray(v, dtype=np.int64)] for v in (t, conn, starts, sizes)]
+    return _assemble(cols[0], cols[1], [b"".join(chunks)], cols[2], cols[3], reader.is2, False)
+
+
+def _ros1_bulk(reader: AnyReader, conns: list[Connection]) -> RawMessages | None:
+    """Message records straight from the ROS 1 chunks by ``rosbags``' index; None when the layout differs."""
+    if len(reader.readers) != 1:
+        return None
+    bag = reader.readers[0]
+    indexes, chunk_map, bio = (
+        getattr(bag, "indexes", None),
+        getattr(bag, "chunks", None),
+        getattr(bag, "bio", None),
+    )
+    if indexes is None or chunk_map is None or bio is None:
+        return None
+    rows = [(e.time, e.chunk_pos, e.offset, k) for k, c in enumerate(conns) for e in indexes.get(c.id, ())]
+    if not rows:
+        return _assemble([], [], [], [], [], False, True)
+    table = np.array(rows, dtype=np.int64)
+    table = table[np.lexsort((table[:, 2], table[:, 1], table[:, 0]))]  # rosbags' order: time, chunk, offset
+    t, conn, chunks, starts, sizes = [], [], [], [], []
+    for pos in np.unique(table[:, 1]):
+        part = table[table[:, 1] == pos]
+        chunk = chunk_map[int(pos)]
+        bio.seek(chunk.datapos)
+        data = chunk.decompressor(bio.read(chunk.datasize))
+        raw = np.frombuffer(data, dtype=np.uint8)
+        off = part[:, 2]
+        if (off + 8 > raw.size).any():
+            return None
+        header_len = _u32(raw, off)
+        # Message records (op=0x02) of one writer share one header layout: op, conn and time fields.
+        if (header_len != header_len[0]).any() or not _has_op(raw, off, int(header_len[0]), 2):
+            return None
+        data_len = _u32(raw, off + 4 + header_len)
+        begin = off + 8 + header_len
+        if (begin + data_len > raw.size).any():
+            return None
+        t.append(part[:, 0])
+        conn.append(part[:, 3])
+        chunks.append(data)
+        starts.append(begin)
+        sizes.append(data_len)
+    return _assemble(t, conn, chunks, starts, sizes, False, True)
+
+
+def _u32(raw: U8, at: I64) -> I64:
+    idx = at[:, None] + np.arange(4)
+    return np.ascontiguousarray(raw[idx]).view("<u4")[:, 0].astype(np.int64)
+
+
+def _has_op(raw: U8, off: I64, length: int, op: int) -> bool:
+    """Every record header at ``off`` (``length`` bytes) holds ``op=<op>`` where the first one has it."""
+    first = bytes(raw[off[0] + 4 : off[0] + 4 + length])
+    at = first.find(b"op=")
+    if at < 0:
+        return False
+    return bool((raw[off + 4 + at + 3] == op).all()) and bool(
+        (raw[off[:, None] + 4 + at + np.arange(3)] == np.frombuffer(b"op=", np.uint8)).all()
+    )
+
+
+def _sqlite_bulk(reader: AnyReader, conns: list[Connection]) -> RawMessages | None:
+    """Rows of the ROS 2 SQLite storage in one query per file; None for other storage or compression."""
+    if len(reader.readers) != 1:
+        return None
+    storage = getattr(reader.readers[0], "storage", None)
+    meta = getattr(storage, "metadata", None)
+    files = getattr(storage, "storages", None)
+    if meta is None or files is None or getattr(meta, "compression_mode", "") not in ("", None):
+        return None
+    t, conn, chunks, starts, sizes = [], [], [], [], []
+    for store in files:
+        db = getattr(store, "dbconn", None)
+        if db is None or type(store).__name__ != "Sqlite3Reader":
+            return None
+        ids = {
+            s.id: k
+            for s in store.connections
+            for k, c in enumerate(conns)
+            if s.topic == c.topic and s.msgtype == c.msgtype
+        }
+        if not ids:
+            continue
+        marks = ",".join("?" * len(ids))
+        rows = list(
+            db.execute(
+                f"SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN ({marks}) "
+                "ORDER BY timestamp, id",
+                tuple(ids),
+            )
+        )
+        if not rows:
+            continue
+        topic_id, stamps, payloads = zip(*rows, strict=True)
+        size = np.fromiter((len(p) for p in payloads), dtype=np.int64, count=len(payloads))
+        t.append(np.asarray(stamps, dtype=np.int64))
+        conn.append(np.asarray([ids[i] for i in topic_id], dtype=np.int64))
+        chunks.append(b"".join(payloads))
+        starts.append(np.cumsum(size) - size)
+        sizes.append(size)
+    return _assemble(t, conn, chunks, starts, sizes, True, True)
+
+
+class _Cursor:
+    """Read the same field of every message at once, walking the payloads' layout."""
+
+    def __init__(self, raw: RawMessages) -> None:
+        self.buf, self.cdr = raw.buf, raw.cdr
+        self.end = raw.start + raw.size
+        self.pos = raw.start.copy()
+        if raw.cdr:
+            if (
+                len(raw)
+                and ((raw.size < 4) | (raw.buf[np.minimum(raw.start + 1, raw.buf.size - 1)] != 1)).any()
+            ):
+                raise _NotColumns
+            self.pos += 4  # encapsulation header: CDR little-endian
+        self.origin = self.pos.copy()
+
+    def read(self, dtype: str, count: int = 1) -> npt.NDArray[Any]:
+        """(n, count) values of one primitive field."""
+        dt = np.dtype(dtype)
+        if self.cdr:
+            self.pos += (-(self.pos - self.origin)) % dt.itemsize
+        width = dt.itemsize * count
+        if (self.pos + width > self.end).any():
+            raise _NotColumns
+        block = np.ascontiguousarray(self.buf[self.pos[:, None] + np.arange(width)])
+        self.pos = self.pos + width
+        return block.view(dt).reshape(len(self.pos), count)
+
+    def string(self) -> None:
+        """Skip a string (its length prefix, then its bytes)."""
+        length = self.read("<u4")[:, 0].astype(np.int64)
+        self.pos = self.pos + length
+
+    def stamp_ns(self) -> I64:
+        """A std_msgs/Header: its stamp in ns; the frame id is skipped."""
+        if not self.cdr:
+            self.read("<u4")  # seq
+        sec = self.read("<i4")[:, 0].astype(np.int64)
+        nsec = self.read("<u4")[:, 0].astype(np.int64)
+        self.string()
+        return sec * _NS + nsec
+
+    def done(self) -> None:
+        """The layout must use each message whole (CDR may pad its end to 4 bytes)."""
+        left = self.end - self.pos
+        if (left < 0).any() or (left > (3 if self.cdr else 0)).any():
+            raise _NotColumns
+
+
+class _NotColumns(Exception):
+    """The payloads do not have the layout of their type (caught, and said as a DatasetError)."""
+
+
+def decode_columns(raw: RawMessages, msgtype: str) -> dict[str, npt.NDArray[Any]]:
+    """The fields uwbswarm uses, one array each, of messages that are all of ``msgtype``.
+
+    Returns
+    -------
+    dict
+        Every type: ``stamp_ns`` (n,) int64. Range: ``range_m`` (n,) float32. Pose types: ``position``
+        (n, 3) and ``orientation`` (n, 4, x y z w) float64; PoseWithCovarianceStamped and Odometry also
+        ``covariance`` (n, 36) float64.
+
+    Raises
+    ------
+    DatasetError
+        When the payloads do not have the type's layout (a truncated or foreign message).
+    """
+    if msgtype not in COLUMN_TYPES:
+        raise DatasetError(f"no column layout for {msgtype}")
+    try:
+        cur = _Cursor(raw)
+        out: dict[str, npt.NDArray[Any]] = {"stamp_ns": cur.stamp_ns()}
+        if msgtype == RANGE:
+            cur.read("u1")  # radiation_type
+            cur.read("<f4", 3)  # field_of_view, min_range, max_range
+            out["range_m"] = cur.read("<f4")[:, 0].copy()
+        else:
+            if msgtype == ODOMETRY:
+                cur.string()  # child_frame_id
+            out["position"] = cur.read("<f8", 3).copy()
+            out["orientation"] = cur.read("<f8", 4).copy()
+            if msgtype != POSE:
+                out["covariance"] = cur.read("<f8", 36).copy()
+            if msgtype == ODOMETRY:
+                cur.read("<f8", 6 + 36)  # twist and its covariance
+        cur.done()
+    except _NotColumns:
+        raise DatasetError(
+            f"{msgtype} messages do not have that type's layout (truncated or foreign)"
+        ) from None
+    return out
