@@ -112,3 +112,34 @@ def write_ros2(path: Path, storage: str = "sqlite3") -> Path:
                 conns[topic] = writer.add_connection(topic, msgtype, typestore=store)
             writer.write(conns[topic], t, store.serialize_cdr(msg, msgtype))
     return path
+
+
+def write_bag(path: Path, build: Any, kind: str) -> Path:
+    """Write the messages ``build(store)`` gives, (topic, msgtype, receive ns, message) in receive order, as
+    a ROS 1 bag (``kind="ros1"``) or a ROS 2 bag folder (``"ros2"`` SQLite, ``"mcap"``), with nlink_parser's
+    types registered."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from uwbswarm.io.bag_nlink import register_nlink
+
+    store = get_typestore(Stores.ROS1_NOETIC if kind == "ros1" else Stores.ROS2_FOXY)
+    register_nlink(store)
+    if kind == "ros1":
+        from rosbags.rosbag1 import Writer as Writer1
+
+        writer: Any = Writer1(path)
+        serialize: Any = store.serialize_ros1
+    else:
+        from rosbags.rosbag2 import StoragePlugin
+        from rosbags.rosbag2 import Writer as Writer2
+
+        plugin = StoragePlugin.MCAP if kind == "mcap" else StoragePlugin.SQLITE3
+        writer = Writer2(path, version=8, storage_plugin=plugin)
+        serialize = store.serialize_cdr
+    with writer:
+        conns: dict[str, Any] = {}
+        for topic, msgtype, t, msg in build(store):
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, msgtype, typestore=store)
+            writer.write(conns[topic], t, serialize(msg, msgtype))
+    return path

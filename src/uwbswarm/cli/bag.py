@@ -16,11 +16,22 @@ import argparse
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from uwbswarm.cli.common import add_format_option
 
-__all__ = ["add_bag_options", "parse_topic_id", "read_bag_args", "register"]
+if TYPE_CHECKING:  # the work's imports are inside the functions, so that --help starts at once
+    from uwbswarm.io.bags import BagTables
+    from uwbswarm.io.tables import TruthTable
+
+__all__ = [
+    "add_bag_options",
+    "parse_topic_id",
+    "read_bag_args",
+    "register",
+    "split_bag_spec",
+    "truth_from_bag",
+]
 
 _DEFAULT_PATTERN = "/uwb/tof/n_{a}/n_{b}/distance"  # = uwbswarm.io.bags.DEFAULT_TOPIC_PATTERN (kept light)
 
@@ -89,7 +100,7 @@ def _run_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def read_bag_args(args: argparse.Namespace, bag: str | None = None) -> Any:
+def read_bag_args(args: argparse.Namespace, bag: str | None = None) -> BagTables:
     """``read_bag`` with the bag options of a command line (``--map``, ``--topic-pattern``, ``--time``)."""
     from uwbswarm.io.bagmap import read_bag_map
     from uwbswarm.io.bags import read_bag
@@ -162,6 +173,40 @@ def _run_convert(args: argparse.Namespace) -> int:
             what = "every stamp is 0" if t.all_zero else f"median {t.median_offset_s:+.3f} s"
             print(f"  header stamps disagree with the receive time on {t.topic}: {what}")
     return 0
+
+
+def split_bag_spec(text: str) -> tuple[str, str]:
+    """``BAG[:SOURCE...]`` -> (bag, rest): the bag path ends where the first pose topic (``:/``) begins."""
+    at = text.find(":/")
+    return (text, "") if at < 0 else (text[:at], text[at + 1 :])
+
+
+def truth_from_bag(text: str, args: argparse.Namespace, tag_ids: list[int]) -> TruthTable:
+    """The truth table of ``BAG:SOURCE[=ID][,SOURCE=ID...]``, or of ``BAG`` with the ``--map``'s tags.
+
+    A source without ``=ID`` is the truth of the one tag in ``tag_ids`` (the estimates' tags).
+    """
+    from uwbswarm.errors import ConfigError
+
+    bag, rest = split_bag_spec(text)
+    truth: dict[str, int] = {}
+    for part in filter(None, rest.split(",")):
+        source, sep, _ = part.partition("=")  # topics and frames hold no '='
+        if sep:
+            truth[source] = parse_topic_id(part)[1]
+        elif len(tag_ids) == 1:
+            truth[source] = tag_ids[0]
+        else:
+            raise ConfigError(
+                f"--truth {text}: say whose truth {source} is (SOURCE=ID); the estimates hold tags {tag_ids}"
+            )
+    ns = argparse.Namespace(**{**vars(args), "truth": list(truth.items()) or None, "anchor": None})
+    tables = read_bag_args(ns, bag)
+    if tables.truth is None:
+        raise ConfigError(
+            f"--truth {text}: name a pose source (BAG:/vrpn_client_node/uwb_01/pose) or give --map"
+        )
+    return tables.truth
 
 
 def add_bag_options(parser: argparse.ArgumentParser, *, pattern_default: str | None = None) -> None:

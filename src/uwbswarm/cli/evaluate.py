@@ -12,6 +12,7 @@ import json
 from uwbswarm.analysis.align import DEFAULT_T_MAX_DIFF_INTERVALS, AlignMode
 from uwbswarm.analysis.formation_keeping import DEFAULT_MIN_SEPARATION_M, DEFAULT_TOLERANCE_M
 from uwbswarm.analysis.metrics import Metric
+from uwbswarm.cli.bag import add_bag_options
 from uwbswarm.cli.common import add_format_option
 
 __all__ = ["register"]
@@ -32,7 +33,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         ),
     )
     p.add_argument("--fixes", required=True, help="fixes table (.csv or .parquet)")
-    p.add_argument("--truth", required=True, help="truth table (.csv or .parquet)")
+    p.add_argument(
+        "--truth",
+        required=True,
+        help="truth table (.csv or .parquet), or a bag and its pose sources: "
+        "BAG:/vrpn_client_node/uwb_01/pose[=TAG][,SOURCE=TAG...] (a source without =TAG is the one "
+        "estimated tag's), or BAG with --map",
+    )
     p.add_argument(
         "--metric",
         action="append",
@@ -91,6 +98,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         default=DEFAULT_MIN_SEPARATION_M,
         help="near-collision threshold in m",
     )
+    add_bag_options(p)
     add_format_option(p)
     p.set_defaults(func=_run)
 
@@ -100,11 +108,17 @@ def _run(args: argparse.Namespace) -> int:
     from uwbswarm.analysis.evaluate import evaluate_fixes, evaluation_text, write_evaluation_report
     from uwbswarm.analysis.formation_keeping import formation_from_tables
     from uwbswarm.analysis.report import to_jsonable
+    from uwbswarm.cli.bag import split_bag_spec, truth_from_bag
+    from uwbswarm.io.bags import is_bag
     from uwbswarm.io.tables import TruthTable, read_table
 
     metrics = args.metric or ["authors", "3d"]
     fixes = read_table(args.fixes)
-    truth = TruthTable.read(args.truth)
+    if is_bag(split_bag_spec(args.truth)[0]):
+        tags = sorted(int(t) for t in fixes["tag_id"].unique()) if "tag_id" in fixes.columns else []
+        truth = truth_from_bag(args.truth, args, tags)
+    else:
+        truth = TruthTable.read(args.truth)
     ev = evaluate_fixes(
         fixes,
         truth,

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from uwbswarm.cli.bag import add_bag_options
 from uwbswarm.cli.common import add_format_option
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.pipeline.options import ChannelMode, SolveOptions, TrackMode
@@ -39,8 +40,15 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "times are solved per time window, or range by range with --track."
         ),
     )
-    p.add_argument("--anchors", required=True, help="anchors table (.csv or .parquet)")
-    p.add_argument("--ranges", default=None, help="anchor-tag ranges (.csv or .parquet)")
+    p.add_argument(
+        "--anchors", default=None, help="anchors table (.csv or .parquet); may be left out with a bag's --map"
+    )
+    p.add_argument(
+        "--ranges",
+        default=None,
+        help="anchor-tag ranges (.csv or .parquet), or a ROS 1 / ROS 2 bag (.bag, a bag folder or its "
+        "metadata.yaml): its links to nodes in the anchors table are anchor ranges, the rest tag-tag",
+    )
     p.add_argument(
         "--inter-ranges",
         default=None,
@@ -109,7 +117,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         default=None,
         help="4 position + yaw, 6 full (default 6 with 3+ tags)",
     )
-    p.add_argument("-o", "--output", required=True, help="estimates to write (.csv, .parquet, .ndjson, .tum)")
+    add_bag_options(p)
+    p.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        help="estimates to write: .csv, .parquet, .ndjson, .tum, .bag (ROS 1), .db3 or .mcap (a ROS 2 bag "
+        "folder named without the suffix)",
+    )
     p.add_argument("--tum", default=None, help="also write one TUM file per tag into this folder")
     add_format_option(p)
     p.set_defaults(func=_run)
@@ -224,31 +239,54 @@ def options_from_args(args: argparse.Namespace) -> SolveOptions:
 
 
 def solve_files(
-    anchors: str | Path, ranges: str | Path | None, inter: str | Path | None, options: SolveOptions
+    anchors: str | Path | None,
+    ranges: str | Path | None,
+    inter: str | Path | None,
+    options: SolveOptions,
+    *,
+    bag: argparse.Namespace | None = None,
 ) -> SolveRun:
     """Read the tables and run the pipeline (the library call behind the command).
 
-    ``ranges`` or ``inter`` may be a ROS bag (:func:`uwbswarm.io.bags.is_bag`): its links are inter-node
-    ranges, so a link with one node in ``anchors`` is an anchor range of the other node.
+    ``ranges`` or ``inter`` may be a ROS bag (:func:`uwbswarm.io.bags.is_bag`), read with the bag options
+    of ``bag`` (``--map``, ``--topic-pattern``, ``--time``): its Range links are inter-node ranges, so a link
+    with one node in the anchors table is an anchor range of the other node; its nlink_parser anchor
+    ranges are anchor ranges. Without ``anchors`` the anchors are the bag's static ones (its mapping).
     """
     import pandas as pd
 
-    from uwbswarm.io.bags import is_bag, read_bag
+    from uwbswarm.cli.bag import read_bag_args
+    from uwbswarm.io.bags import is_bag
     from uwbswarm.io.tables import InterRangeTable, RangeTable, read_anchors
     from uwbswarm.pipeline import solve_ranges
 
-    a = read_anchors(anchors)
+    bag_args = bag or argparse.Namespace()
+    a = read_anchors(anchors) if anchors is not None else None
     r = None
     inter_parts: list[tuple[InterRangeTable, str]] = []
-    if ranges is not None:
-        if is_bag(ranges):
-            inter_parts.append((read_bag(ranges).inter, str(ranges)))
+    for path, is_inter in ((ranges, False), (inter, True)):
+        if path is None:
+            continue
+        if is_bag(path):
+            tables = read_bag_args(bag_args, str(path))
+            if tables.anchor_tracks is not None:
+                raise ConfigError(
+                    f"{path}: anchors {sorted(set(tables.anchor_tracks['anchor_id']))} move; solve takes "
+                    "static anchors (convert the bag and give the anchor tracks to the moving-anchor solve)"
+                )
+            if a is None and tables.anchors is not None:
+                a = tables.anchors
+            inter_parts.append((tables.inter, str(path)))
+            if tables.ranges is not None:
+                if r is not None:
+                    raise ConfigError(f"{path}: anchor ranges come from two inputs; give one")
+                r = tables.ranges
+        elif is_inter:
+            inter_parts.append((InterRangeTable.read(path), str(path)))
         else:
-            r = RangeTable.read(ranges)
-    if inter is not None:
-        inter_parts.append(
-            (read_bag(inter).inter if is_bag(inter) else InterRangeTable.read(inter), str(inter))
-        )
+            r = RangeTable.read(path)
+    if a is None:
+        raise ConfigError("give --anchors anchors.csv, or a --map whose [anchors] place them")
     i = None
     inter_source = str(inter)
     if len(inter_parts) == 1:
@@ -256,8 +294,16 @@ def solve_files(
     elif inter_parts:
         inter_source = " + ".join(src for _, src in inter_parts)
         i = InterRangeTable.from_frame(pd.concat([t.frame for t, _ in inter_parts]), source=inter_source)
+    if i is not None and not len(i.frame):
+        i = None
     return solve_ranges(
-        a, r, i, options, source=str(ranges), inter_source=inter_source, anchors_source=str(anchors)
+        a,
+        r,
+        i,
+        options,
+        source=str(ranges),
+        inter_source=inter_source,
+        anchors_source=str(anchors or "the map"),
     )
 
 
@@ -270,7 +316,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.tum is not None and Path(args.tum).exists() and not Path(args.tum).is_dir():
         raise ConfigError(f"{args.tum}: exists and is not a folder")
     options = options_from_args(args)
-    run = solve_files(args.anchors, args.ranges, args.inter_ranges, options)
+    run = solve_files(args.anchors, args.ranges, args.inter_ranges, options, bag=args)
     table = run.to_frame()
     paths = write_estimates(table, args.output)
     if args.tum is not None:

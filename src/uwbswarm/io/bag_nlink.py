@@ -73,12 +73,16 @@ NLINK_RANGE_TYPES: dict[str, FrameType] = {
 }
 
 
+#: ``tf2_msgs/TFMessage``, which rosbags' ROS 1 store lacks (its layout is the same in ROS 1 and ROS 2).
+TF_DEFINITION = ("tf2_msgs/msg/TFMessage", "geometry_msgs/TransformStamped[] transforms\n")
+
+
 def register_nlink(store: Any) -> None:
-    """Add the driver's types to a rosbags typestore (a no-op for those it already has)."""
+    """Add the driver's types (and TFMessage) to a rosbags typestore (a no-op for those it already has)."""
     from rosbags.typesys import get_types_from_msg
 
     types: dict[str, Any] = {}
-    for name, text in MSG_DEFINITIONS.items():
+    for name, text in (*MSG_DEFINITIONS.items(), TF_DEFINITION):
         types.update(get_types_from_msg(text, name))
     store.register({k: v for k, v in types.items() if k not in store.fielddefs})
 

@@ -8,7 +8,7 @@ Per tag (and run, channel) of the estimate table, with the row times as receive 
   rad² (unknown);
 * ``/uwbswarm/tag<id>/path``: ``nav_msgs/Path``, one message at the end holding every pose.
 
-A ROS 1 bag is one ``.bag`` file; a ROS 2 bag is a folder (sqlite3 storage). Either is written under a
+A ROS 1 bag is one ``.bag`` file; a ROS 2 bag is a folder (SQLite or MCAP storage). Either is written under a
 temporary name beside the target and renamed into place, so a failed write leaves no half bag.
 """
 
@@ -80,7 +80,9 @@ def _messages(store: Any, part: pd.DataFrame) -> tuple[list[tuple[int, Any]], An
     return out, path_t(header=path_header, poses=stamped)
 
 
-def write_estimates_bag(frame: pd.DataFrame, path: str | Path, *, ros2: bool | None = None) -> Path:
+def write_estimates_bag(
+    frame: pd.DataFrame, path: str | Path, *, ros2: bool | None = None, mcap: bool = False
+) -> Path:
     """Write the estimate table as a ROS 1 bag (``.bag``, the default for that suffix) or a ROS 2 bag folder.
 
     Parameters
@@ -90,6 +92,8 @@ def write_estimates_bag(frame: pd.DataFrame, path: str | Path, *, ros2: bool | N
     path : path-like
     ros2 : bool, optional
         Default: ROS 1 for a ``.bag`` path, ROS 2 otherwise.
+    mcap : bool
+        ROS 2 storage: MCAP instead of SQLite.
     """
     from rosbags.typesys import Stores, get_typestore
 
@@ -105,9 +109,11 @@ def write_estimates_bag(frame: pd.DataFrame, path: str | Path, *, ros2: bool | N
     pose_type, path_type = "geometry_msgs/msg/PoseWithCovarianceStamped", "nav_msgs/msg/Path"
     try:
         if use_ros2:
+            from rosbags.rosbag2 import StoragePlugin
             from rosbags.rosbag2 import Writer as Writer2
 
-            writer: Any = Writer2(tmp, version=8)
+            plugin = StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3
+            writer: Any = Writer2(tmp, version=8, storage_plugin=plugin)
             serialize: Any = store.serialize_cdr
         else:
             from rosbags.rosbag1 import Writer as Writer1

@@ -20,7 +20,8 @@ A bag names its UWB nodes by number and its mocap bodies by topic; the mapping t
     pose = "/odom"           # its pose source
     anchors = { 1 = [0.3, 0.3, 0.1], 2 = [-0.3, 0.3, 0.1] }   # offsets in the body frame, m
 
-CSV: columns ``node_id, role`` (``anchor`` or ``tag``) and optional ``source`` (pose source) and ``x, y,
+The ids are the range table's: ``anchor_id`` and ``tag_id`` (for Range topics both are the node ids of the
+topic names; LinkTrack numbers its anchors and its tags apart). CSV: columns ``node_id, role`` (``anchor`` or ``tag``) and optional ``source`` (pose source) and ``x, y,
 z`` (a fixed anchor position, m), one row per node.
 
 A pose source is a PoseStamped, PoseWithCovarianceStamped or Odometry topic, or a tf topic and a child
@@ -77,9 +78,8 @@ class BagMap:
     source: str = "mapping"
 
     def __post_init__(self) -> None:
-        both = sorted(set(self.anchors) & set(self.tags))
-        if both:
-            raise ConfigError(f"{self.source}: node {both[0]} is both an anchor and a tag")
+        # No check of [anchors] against [tags]: they are the range table's anchor_id and tag_id, and LinkTrack
+        # numbers its anchors and tags apart (anchor A1 and tag T1 are two modules).
         if self.platform is not None:
             both = sorted(set(self.platform.offsets) & set(self.anchors))
             if both:

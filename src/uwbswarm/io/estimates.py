@@ -10,6 +10,8 @@ suffix       what is written
              poses) per tag, with real seconds: ``name.tum`` for one tag, ``name_tag<id>.tum`` per tag
              otherwise (and ``_run<r>``, ``_ch<c>`` when the table has those columns), as evo reads them
 ``.bag``     a ROS 1 bag: ``PoseWithCovarianceStamped`` and ``Path`` per tag (:mod:`uwbswarm.io.bag_writer`)
+``.db3``     a ROS 2 bag of the same messages, SQLite storage: the folder ``name/`` for ``name.db3``
+``.mcap``    the same with MCAP storage
 ===========  ===========================================================================================
 
 Every file is written to a temporary name beside it and renamed into place, so that a run that fails or
@@ -31,9 +33,18 @@ from uwbswarm.errors import ConfigError, DatasetError
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["ESTIMATE_SUFFIXES", "check_output", "trajectory_groups", "write_estimates", "write_tum_folder"]
+__all__ = [
+    "ESTIMATE_SUFFIXES",
+    "ROS2_SUFFIXES",
+    "check_output",
+    "trajectory_groups",
+    "write_estimates",
+    "write_tum_folder",
+]
 
-ESTIMATE_SUFFIXES = (".csv", ".parquet", ".ndjson", ".tum", ".bag")
+ESTIMATE_SUFFIXES = (".csv", ".parquet", ".ndjson", ".tum", ".bag", ".db3", ".mcap")
+#: Suffixes that name a ROS 2 bag folder (the path without the suffix) and its storage.
+ROS2_SUFFIXES = (".db3", ".mcap")
 
 
 def check_output(path: str | Path, suffixes: tuple[str, ...] = ESTIMATE_SUFFIXES) -> Path:
@@ -41,7 +52,11 @@ def check_output(path: str | Path, suffixes: tuple[str, ...] = ESTIMATE_SUFFIXES
     p = Path(path)
     if p.suffix.lower() not in suffixes:
         raise ConfigError(f"{p}: unknown output format {p.suffix!r}; expected one of {', '.join(suffixes)}")
-    if p.is_dir():
+    if p.suffix.lower() in ROS2_SUFFIXES:
+        folder = p.with_suffix("")
+        if folder.exists() and not folder.is_dir():
+            raise ConfigError(f"{p}: the ROS 2 bag folder {folder} exists and is not a folder")
+    elif p.is_dir():
         raise ConfigError(f"{p}: is a folder; expected a file name")
     parent = p.parent if str(p.parent) else Path(".")
     probe = parent
@@ -121,6 +136,10 @@ def write_estimates(frame: pd.DataFrame, path: str | Path) -> list[Path]:
         from uwbswarm.io.bag_writer import write_estimates_bag
 
         return [write_estimates_bag(frame, p)]
+    if suffix in ROS2_SUFFIXES:
+        from uwbswarm.io.bag_writer import write_estimates_bag
+
+        return [write_estimates_bag(frame, p.with_suffix(""), ros2=True, mcap=suffix == ".mcap")]
     if "t" not in frame.columns:
         raise DatasetError(f"{p}: TUM files need times in seconds; these estimates are keyed by epoch")
     groups = trajectory_groups(frame)
