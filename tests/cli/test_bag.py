@@ -34,7 +34,8 @@ def test_bag_info_text(bags: dict[str, Path], kind: str, capsys: pytest.CaptureF
     assert main(["bag", "info", str(bags[kind])]) == 0
     out = capsys.readouterr().out
     assert "12 messages, 4 topics" in out
-    assert f"{FWD}" in out and "-> inter-node range 1-5" in out and "-> pose (truth, anchor or platform)" in out
+    assert f"{FWD}" in out and "-> inter-node range 1-5" in out
+    assert "-> pose (truth, anchor or platform)" in out
     assert "usable: 2 range topics" in out
 
 

@@ -8,17 +8,16 @@ platform's Odometry carries two anchors. Written as ROS 1, ROS 2 SQLite and ROS 
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
-
-import json
 
 import numpy as np
 import pandas as pd
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tests.bag_synthetic import write_bag
+from bag_synthetic import write_bag
 from uwbswarm.cli.main import main
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.bagcols import COLUMN_TYPES, decode_columns, raw_messages
@@ -74,7 +73,7 @@ def _scene(
         ty["geometry_msgs/msg/Transform"],
     )
     extra = {"seq": 0} if "seq" in header_t.__dataclass_fields__ else {}
-    f3, f4, f8 = (np.zeros(n, np.float32) for n in (3, 4, 8))
+    f3, f4 = (np.zeros(n, np.float32) for n in (3, 4))
 
     def hdr(ns: int, frame: str = "world") -> Any:
         return header_t(
@@ -222,16 +221,6 @@ def nlink_bags(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         name = "nodes.bag" if k == "ros1" else "nodes"
         out[f"nodes_{k}"] = write_bag(root / name, lambda s: _scene(s, only_nodes=True), k)
     return out
-
-
-MAP_TOML = """
-[anchors]
-11 = "/unused"
-[tags]
-1 = "/vrpn/uav1"
-2 = "/tf:uav2_base"
-4 = ""
-"""
 
 
 def _map(tmp_path: Path) -> Path:

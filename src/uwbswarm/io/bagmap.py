@@ -21,8 +21,9 @@ A bag names its UWB nodes by number and its mocap bodies by topic; the mapping t
     anchors = { 1 = [0.3, 0.3, 0.1], 2 = [-0.3, 0.3, 0.1] }   # offsets in the body frame, m
 
 The ids are the range table's: ``anchor_id`` and ``tag_id`` (for Range topics both are the node ids of the
-topic names; LinkTrack numbers its anchors and its tags apart). CSV: columns ``node_id, role`` (``anchor`` or ``tag``) and optional ``source`` (pose source) and ``x, y,
-z`` (a fixed anchor position, m), one row per node.
+topic names; LinkTrack numbers its anchors and its tags apart). CSV: columns ``node_id, role`` (``anchor``
+or ``tag``) and optional ``source`` (pose source) and ``x, y, z`` (a fixed anchor position, m), one row
+per node.
 
 A pose source is a PoseStamped, PoseWithCovarianceStamped or Odometry topic, or a tf topic and a child
 frame as ``/tf:base_link``. An anchor whose pose source moves is a moving anchor.
