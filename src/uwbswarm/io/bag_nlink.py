@@ -20,6 +20,7 @@ The messages have no header. ``t`` is the bag's receive time, or with ``time="he
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any
 
@@ -77,14 +78,20 @@ NLINK_RANGE_TYPES: dict[str, FrameType] = {
 TF_DEFINITION = ("tf2_msgs/msg/TFMessage", "geometry_msgs/TransformStamped[] transforms\n")
 
 
-def register_nlink(store: Any) -> None:
-    """Add the driver's types (and TFMessage) to a rosbags typestore (a no-op for those it already has)."""
+@functools.cache
+def _parsed() -> dict[str, Any]:
+    """The definitions parsed once per process (rosbags' parser takes ~50 ms for them)."""
     from rosbags.typesys import get_types_from_msg
 
     types: dict[str, Any] = {}
     for name, text in (*MSG_DEFINITIONS.items(), TF_DEFINITION):
         types.update(get_types_from_msg(text, name))
-    store.register({k: v for k, v in types.items() if k not in store.fielddefs})
+    return types
+
+
+def register_nlink(store: Any) -> None:
+    """Add the driver's types (and TFMessage) to a rosbags typestore (a no-op for those it already has)."""
+    store.register({k: v for k, v in _parsed().items() if k not in store.fielddefs})
 
 
 def nlink_frames(

@@ -19,8 +19,10 @@ length.
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 import numpy as np
 import numpy.typing as npt
@@ -31,7 +33,7 @@ if TYPE_CHECKING:
     from rosbags.highlevel import AnyReader
     from rosbags.interfaces import Connection
 
-__all__ = ["COLUMN_TYPES", "RawMessages", "decode_columns", "raw_messages"]
+__all__ = ["COLUMN_TYPES", "RawMessages", "Ros1Index", "decode_columns", "raw_messages"]
 
 I64 = npt.NDArray[np.int64]
 U8 = npt.NDArray[np.uint8]
@@ -76,11 +78,19 @@ class RawMessages:
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
 
-    def select(self, keep: npt.NDArray[np.bool_]) -> RawMessages:
-        """The messages where ``keep`` holds (the buffer is shared)."""
+    def select(self, keep: npt.NDArray[np.bool_] | I64) -> RawMessages:
+        """The messages where ``keep`` holds, or at the indices ``keep`` (the buffer is shared)."""
         return RawMessages(
             self.t_ns[keep], self.conn[keep], self.buf, self.start[keep], self.size[keep], self.cdr, self.fast
         )
+
+    def groups(self) -> dict[int, I64]:
+        """Connection index -> the indices of its messages, in order."""
+        if not len(self.conn):
+            return {}
+        order = np.argsort(self.conn, kind="stable")
+        keys, first = np.unique(self.conn[order], return_index=True)
+        return {int(k): part for k, part in zip(keys, np.split(order, first[1:]), strict=True)}
 
 
 def _cat(parts: list[I64]) -> I64:
@@ -150,23 +160,14 @@ def _ros1_bulk(reader: AnyReader, conns: list[Connection]) -> RawMessages | None
         chunk = chunk_map[int(pos)]
         bio.seek(chunk.datapos)
         data = chunk.decompressor(bio.read(chunk.datasize))
-        raw = np.frombuffer(data, dtype=np.uint8)
-        off = part[:, 2]
-        if (off + 8 > raw.size).any():
-            return None
-        header_len = _u32(raw, off)
-        # Message records (op=0x02) of one writer share one header layout: op, conn and time fields.
-        if (header_len != header_len[0]).any() or not _has_op(raw, off, int(header_len[0]), 2):
-            return None
-        data_len = _u32(raw, off + 4 + header_len)
-        begin = off + 8 + header_len
-        if (begin + data_len > raw.size).any():
+        got = _records(data, part[:, 2])
+        if got is None:
             return None
         t.append(part[:, 0])
         conn.append(part[:, 3])
         chunks.append(data)
-        starts.append(begin)
-        sizes.append(data_len)
+        starts.append(got[0])
+        sizes.append(got[1])
     return _assemble(t, conn, chunks, starts, sizes, False, True)
 
 
@@ -228,6 +229,198 @@ def _sqlite_bulk(reader: AnyReader, conns: list[Connection]) -> RawMessages | No
     return _assemble(t, conn, chunks, starts, sizes, True, True)
 
 
+def _fields(block: bytes) -> dict[str, bytes]:
+    """The ``name=value`` fields of a ROS 1 record header (each prefixed by its uint32 length)."""
+    out, at = {}, 0
+    while at + 4 <= len(block):
+        (n,) = struct.unpack_from("<I", block, at)
+        name, _, value = block[at + 4 : at + 4 + n].partition(b"=")
+        out[name.decode("ascii", "replace")] = value
+        at += 4 + n
+    if at != len(block):
+        raise _NotColumns
+    return out
+
+
+def _record(fh: BinaryIO) -> tuple[dict[str, bytes], int, int]:
+    """Read a ROS 1 record's header at the file position: (fields, data offset, data length); skips data."""
+    head = fh.read(4)
+    if len(head) < 4:
+        raise _NotColumns
+    (n,) = struct.unpack("<I", head)
+    block = fh.read(n)
+    size = fh.read(4)
+    if len(block) < n or len(size) < 4:
+        raise _NotColumns
+    (length,) = struct.unpack("<I", size)
+    at = fh.tell()
+    fh.seek(length, 1)
+    return _fields(block), at, length
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Ros1Index:
+    """A ROS 1 bag's connections and message index, read from its index records as arrays.
+
+    ``rosbags`` builds one Python object per message while it opens a ROS 1 bag (about 3 us each, most of
+    the time of reading a long recording); the index records are fixed 12-byte entries, read here with
+    numpy. :meth:`read` returns None for anything it does not expect (an unindexed, encrypted, truncated or
+    damaged bag), and the caller then opens the bag with ``rosbags``, which says what is wrong.
+
+    Attributes
+    ----------
+    path : Path
+    topics : dict of str to str
+        Topic -> message type (``pkg/msg/Type``).
+    conn_topic : dict of int to str
+        Connection id -> topic.
+    chunks : list of (int, int, str)
+        Each chunk's data offset, stored length and compression.
+    time, conn, chunk, offset : (n,) int64
+        Every message's receive time (ns), connection id, chunk number and offset in the uncompressed chunk.
+    """
+
+    path: Path
+    topics: dict[str, str]
+    conn_topic: dict[int, str]
+    chunks: list[tuple[int, int, str]]
+    time: I64
+    conn: I64
+    chunk: I64
+    offset: I64
+
+    @classmethod
+    def read(cls, path: Path) -> Ros1Index | None:
+        """The index of the ROS 1 bag at ``path``, or None (see the class notes)."""
+        try:
+            with path.open("rb") as fh:
+                return cls._read(path, fh)
+        except (_NotColumns, OSError, struct.error, KeyError, ValueError, UnicodeDecodeError):
+            return None
+
+    @classmethod
+    def _read(cls, path: Path, fh: BinaryIO) -> Ros1Index | None:
+        if fh.readline() != b"#ROSBAG V2.0\n":
+            return None
+        head, _, _ = _record(fh)
+        if head["op"] != b"\x03" or head.get("encryptor"):
+            return None
+        (index_pos,) = struct.unpack("<Q", head["index_pos"])
+        (n_conn,) = struct.unpack("<I", head["conn_count"])
+        (n_chunk,) = struct.unpack("<I", head["chunk_count"])
+        if index_pos == 0:
+            return None
+        fh.seek(index_pos)
+        topics: dict[str, str] = {}
+        conn_topic: dict[int, str] = {}
+        for _ in range(n_conn):
+            fields, at, length = _record(fh)
+            if fields["op"] != b"\x07":
+                return None
+            here = fh.tell()
+            fh.seek(at)
+            data = _fields(fh.read(length))
+            fh.seek(here)
+            topic = fields["topic"].decode()
+            pkg, _, name = data["type"].decode().partition("/")
+            (cid,) = struct.unpack("<I", fields["conn"])
+            conn_topic[cid] = topic
+            topics[topic] = f"{pkg}/msg/{name}"
+        infos = []
+        for _ in range(n_chunk):
+            fields, at, length = _record(fh)
+            if fields["op"] != b"\x06":
+                return None
+            (pos,) = struct.unpack("<Q", fields["chunk_pos"])
+            (count,) = struct.unpack("<I", fields["count"])
+            infos.append((pos, count))
+        chunks: list[tuple[int, int, str]] = []
+        parts: list[npt.NDArray[Any]] = []
+        entry = np.dtype([("sec", "<u4"), ("nsec", "<u4"), ("off", "<u4")])
+        for k, (pos, count) in enumerate(infos):
+            fh.seek(pos)
+            fields, at, length = _record(fh)
+            if fields["op"] != b"\x05":
+                return None
+            chunks.append((at, length, fields["compression"].decode()))
+            for _ in range(count):
+                idx, at, length = _record(fh)
+                if idx["op"] != b"\x04" or struct.unpack("<I", idx["ver"])[0] != 1:
+                    return None
+                here = fh.tell()
+                fh.seek(at)
+                raw = np.frombuffer(fh.read(length), dtype=entry)
+                fh.seek(here)
+                (cid,) = struct.unpack("<I", idx["conn"])
+                part = np.empty((len(raw), 4), np.int64)
+                part[:, 0] = raw["sec"].astype(np.int64) * _NS + raw["nsec"]
+                part[:, 1], part[:, 2], part[:, 3] = cid, k, raw["off"]
+                parts.append(part)
+        table = np.concatenate(parts) if parts else np.zeros((0, 4), np.int64)
+        return cls(path, topics, conn_topic, chunks, table[:, 0], table[:, 1], table[:, 2], table[:, 3])
+
+    def raw(self, topics: list[str]) -> RawMessages | None:
+        """The payloads of the messages on ``topics`` (``conn`` indexes ``topics``), in rosbags' order."""
+        want = {c: topics.index(t) for c, t in self.conn_topic.items() if t in topics}
+        keep = np.isin(self.conn, list(want))
+        order = np.lexsort((self.offset[keep], self.chunk[keep], self.time[keep]))
+        time, conn = self.time[keep][order], self.conn[keep][order]
+        chunk, offset = self.chunk[keep][order], self.offset[keep][order]
+        topic_of = np.zeros(max(self.conn_topic, default=0) + 1, np.int64)
+        for c, k in want.items():
+            topic_of[c] = k
+        t, cn, datas, starts, sizes = [], [], [], [], []
+        with self.path.open("rb") as fh:
+            for k in np.unique(chunk):
+                at, length, compression = self.chunks[int(k)]
+                fh.seek(at)
+                data = _decompress(fh.read(length), compression)
+                sel = chunk == k
+                got = _records(data, offset[sel])
+                if got is None:
+                    return None
+                begin, size = got
+                t.append(time[sel])
+                cn.append(topic_of[conn[sel]])
+                datas.append(data)
+                starts.append(begin)
+                sizes.append(size)
+        out = _assemble(t, cn, datas, starts, sizes, False, True)
+        return out
+
+
+def _decompress(data: bytes, compression: str) -> bytes:
+    if compression == "none":
+        return data
+    if compression == "bz2":
+        import bz2
+
+        return bz2.decompress(data)
+    if compression == "lz4":
+        import lz4.frame  # type: ignore[import-untyped]
+
+        return bytes(lz4.frame.decompress(data))
+    raise _NotColumns
+
+
+def _records(data: bytes, off: I64) -> tuple[I64, I64] | None:
+    """Where the payloads of the message records at ``off`` in a chunk start, and their lengths."""
+    raw = np.frombuffer(data, dtype=np.uint8)
+    if not len(off):
+        return off, off
+    if (off + 8 > raw.size).any():
+        return None
+    header_len = _u32(raw, off)
+    # Message records (op=0x02) of one writer share one header layout: op, conn and time fields.
+    if (header_len != header_len[0]).any() or not _has_op(raw, off, int(header_len[0]), 2):
+        return None
+    data_len = _u32(raw, off + 4 + header_len)
+    begin = off + 8 + header_len
+    if (begin + data_len > raw.size).any():
+        return None
+    return begin, data_len
+
+
 class _Cursor:
     """Read the same field of every message at once, walking the payloads' layout."""
 
@@ -243,6 +436,11 @@ class _Cursor:
                 raise _NotColumns
             self.pos += 4  # encapsulation header: CDR little-endian
         self.origin = self.pos.copy()
+        # Messages of one size (a topic with one frame_id) form a matrix: one gather, then column slices.
+        self.start = raw.start
+        self.mat: U8 | None = None
+        if len(raw) and (raw.size == raw.size[0]).all():
+            self.mat = raw.buf[raw.start[:, None] + np.arange(int(raw.size[0]))]
 
     def read(self, dtype: str, count: int = 1) -> npt.NDArray[Any]:
         """(n, count) values of one primitive field."""
@@ -252,7 +450,11 @@ class _Cursor:
         width = dt.itemsize * count
         if (self.pos + width > self.end).any():
             raise _NotColumns
-        block = np.ascontiguousarray(self.buf[self.pos[:, None] + np.arange(width)])
+        rel = self.pos - self.start
+        if self.mat is not None and (rel == rel[0]).all():
+            block = np.ascontiguousarray(self.mat[:, int(rel[0]) : int(rel[0]) + width])
+        else:
+            block = np.ascontiguousarray(self.buf[self.pos[:, None] + np.arange(width)])
         self.pos = self.pos + width
         return block.view(dt).reshape(len(self.pos), count)
 

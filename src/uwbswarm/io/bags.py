@@ -36,14 +36,14 @@ from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
 
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES, nlink_frames
-from uwbswarm.io.bagcols import RawMessages, decode_columns, raw_messages
+from uwbswarm.io.bagcols import RawMessages, Ros1Index, decode_columns, raw_messages
 from uwbswarm.io.bagfile import (
     DEFAULT_TOPIC_PATTERN,
     POSE_TYPE,
@@ -313,9 +313,49 @@ def read_messages(
         type; each names the file and the topic.
     """
     bag = bag_path(path)
-    regex = topic_regex(topic_pattern or DEFAULT_TOPIC_PATTERN)
+    # A ROS 1 bag's index is read as arrays, and rosbags opens it only for the messages read one by one.
+    index = Ros1Index.read(bag) if bag.is_file() else None
+    if index is not None:
+        plan = _Plan.make(bag, index.topics, topic_pattern, pose_topics)
+        raw = index.raw([t.topic for t in plan.columns])
+        if raw is not None and not plan.slow:
+            return _messages(bag, plan, raw, [])
     with open_bag(bag) as reader:
-        types = {c.topic: c.msgtype for c in reader.connections}
+        plan = _Plan.make(bag, {c.topic: c.msgtype for c in reader.connections}, topic_pattern, pose_topics)
+        if index is None or raw is None:
+            by_topic = {c.topic: c for c in reader.connections}
+            raw = raw_messages(reader, [by_topic[t.topic] for t in plan.columns])
+        slow_conns = [c for c in reader.connections if c.topic in plan.slow]
+        slow = [
+            (conn.topic, conn.msgtype, t_ns, _deserialize(reader, bag, conn, data))
+            for conn, t_ns, data in (reader.messages(connections=slow_conns) if slow_conns else ())
+        ]
+    return _messages(bag, plan, raw, slow)
+
+
+class _Topic(NamedTuple):
+    topic: str
+    msgtype: str
+
+
+@dataclass(frozen=True, slots=True)
+class _Plan:
+    """Which topics a read takes, and how: in columns, or message by message (tf, nlink_parser)."""
+
+    ids: dict[str, tuple[int, int]]
+    columns: list[_Topic]
+    slow: set[str]
+    tf_frames: set[tuple[str, str]]
+
+    @classmethod
+    def make(
+        cls,
+        bag: Path,
+        types: Mapping[str, str],
+        topic_pattern: str | None,
+        pose_topics: Collection[str] | None,
+    ) -> _Plan:
+        regex = topic_regex(topic_pattern or DEFAULT_TOPIC_PATTERN)
         matched = {t: m for t in types if (m := regex.match(t))}
         nlink = sorted(t for t, ty in types.items() if ty in NLINK_RANGE_TYPES)
         if not matched and (topic_pattern is not None or not nlink):
@@ -329,44 +369,35 @@ def read_messages(
             raise DatasetError(f"{bag}: topics {wrong} match {topic_pattern!r} but are not {RANGE_TYPE}")
         sources = _pose_sources(bag, types, pose_topics)
         ids = {t: (int(m["a"]), int(m["b"])) for t, m in matched.items()}
-        column_topics = sorted({*ids, *(t for t, f in sources if not f)})
-        conns = [c for c in reader.connections if c.topic in column_topics]
-        raw = raw_messages(reader, conns)
-        ranges = _range_rows(bag, raw, conns, ids)
-        poses = [_pose_rows(bag, raw, conns, k) for k, c in enumerate(conns) if c.topic not in ids]
-        tf_topics = {t for t, f in sources if f}
+        columns = sorted({*ids, *(t for t, f in sources if not f)})
         tf_frames = {(t, f) for t, f in sources if f}
-        nlink_rows: list[tuple[str, Any]] = []
-        nlink_t: list[int] = []
-        nlink_topic: list[str] = []
-        tf_rows: list[tuple[str, int, int, float, float, float, float, float, float, float]] = []
-        slow = [c for c in reader.connections if c.topic in tf_topics or c.topic in nlink]
-        for conn, t_ns, data in reader.messages(connections=slow) if slow else ():
-            msg: Any = _deserialize(reader, bag, conn, data)
-            if conn.msgtype in NLINK_RANGE_TYPES:
-                nlink_rows.append((conn.msgtype, msg))
-                nlink_t.append(t_ns)
-                nlink_topic.append(conn.topic)
-                continue
-            for tf in msg.transforms:
-                if (conn.topic, tf.child_frame_id) in tf_frames:
-                    tr, q = tf.transform.translation, tf.transform.rotation
-                    tf_rows.append(
-                        (
-                            f"{conn.topic}:{tf.child_frame_id}",
-                            t_ns,
-                            _stamp_ns(tf),
-                            tr.x,
-                            tr.y,
-                            tr.z,
-                            q.x,
-                            q.y,
-                            q.z,
-                            q.w,
-                        )
-                    )
+        slow = {t for t, _ in tf_frames} | set(nlink)
+        return cls(ids, [_Topic(t, types[t]) for t in columns], slow, tf_frames)
+
+
+def _messages(bag: Path, plan: _Plan, raw: RawMessages, slow: list[tuple[str, str, int, Any]]) -> BagMessages:
+    """The tables of a read: the column topics from ``raw``, the others from their deserialised messages."""
+    ranges = _range_rows(bag, raw, plan.columns, plan.ids)
+    poses = [
+        _pose_rows(bag, raw, plan.columns, k) for k, c in enumerate(plan.columns) if c.topic not in plan.ids
+    ]
+    nlink_rows: list[tuple[str, Any]] = []
+    nlink_t: list[int] = []
+    nlink_topic: list[str] = []
+    tf_rows: list[tuple[str, int, int, float, float, float, float, float, float, float]] = []
+    for topic, msgtype, t_ns, msg in slow:
+        if msgtype in NLINK_RANGE_TYPES:
+            nlink_rows.append((msgtype, msg))
+            nlink_t.append(t_ns)
+            nlink_topic.append(topic)
+            continue
+        for tf in msg.transforms:
+            if (topic, tf.child_frame_id) in plan.tf_frames:
+                tr, q = tf.transform.translation, tf.transform.rotation
+                source = f"{topic}:{tf.child_frame_id}"
+                tf_rows.append((source, t_ns, _stamp_ns(tf), tr.x, tr.y, tr.z, q.x, q.y, q.z, q.w))
     tf_frame = pd.DataFrame(tf_rows, columns=_POSE_COLUMNS)
-    missing = sorted(f"{t}:{f}" for t, f in tf_frames if not (tf_frame["source"] == f"{t}:{f}").any())
+    missing = sorted(f"{t}:{f}" for t, f in plan.tf_frames if not (tf_frame["source"] == f"{t}:{f}").any())
     if missing:
         raise DatasetError(f"{bag}: no transform to the frame(s) {missing} on their tf topic")
     pose_table = pd.concat([*poses, tf_frame], ignore_index=True) if poses or len(tf_frame) else tf_frame
@@ -407,36 +438,37 @@ def _pose_sources(
 def _range_rows(
     bag: Path, raw: RawMessages, conns: list[Any], ids: Mapping[str, tuple[int, int]]
 ) -> pd.DataFrame:
-    parts = []
+    """``topic`` (categorical), ``src, dst, t_ns, stamp_ns, range_m`` of the Range topics (receive order)."""
+    groups = raw.groups()
+    names = [c.topic for c in conns if c.topic in ids]
+    parts: list[tuple[np.ndarray[Any, Any], ...]] = []
     for k, conn in enumerate(conns):
-        if conn.topic not in ids:
+        if conn.topic not in ids or k not in groups:
             continue
-        sel = raw.select(raw.conn == k)
+        sel = raw.select(groups[k])
         cols = _columns(bag, sel, conn)
         a, b = ids[conn.topic]
+        n = len(sel)
+        code = np.full(n, names.index(conn.topic), np.int64)
         parts.append(
-            pd.DataFrame(
-                {
-                    "topic": conn.topic,
-                    "src": np.int64(a),
-                    "dst": np.int64(b),
-                    "t_ns": sel.t_ns,
-                    "stamp_ns": cols["stamp_ns"],
-                    "range_m": cols["range_m"],
-                    "order": np.flatnonzero(raw.conn == k),
-                }
-            )
+            (groups[k], code, np.full(n, a), np.full(n, b), sel.t_ns, cols["stamp_ns"], cols["range_m"])
         )
-    columns = ["topic", "src", "dst", "t_ns", "stamp_ns", "range_m"]
-    if not parts:
-        empty = pd.DataFrame({c: np.zeros(0, np.int64) for c in columns[1:]}).assign(topic="")
-        return empty[columns].astype({"range_m": np.float32})
-    table = pd.concat(parts, ignore_index=True).sort_values("order", kind="stable", ignore_index=True)
-    return table[columns]
+    joined = [np.concatenate([p[i] for p in parts]) if parts else np.zeros(0, np.int64) for i in range(7)]
+    order = np.argsort(joined[0], kind="stable")
+    return pd.DataFrame(
+        {
+            "topic": pd.Categorical.from_codes(joined[1][order], categories=names or [""]),
+            "src": joined[2][order].astype(np.int64),
+            "dst": joined[3][order].astype(np.int64),
+            "t_ns": joined[4][order].astype(np.int64),
+            "stamp_ns": joined[5][order].astype(np.int64),
+            "range_m": joined[6][order].astype(np.float32),
+        }
+    )
 
 
 def _pose_rows(bag: Path, raw: RawMessages, conns: list[Any], k: int) -> pd.DataFrame:
-    sel = raw.select(raw.conn == k)
+    sel = raw.select(raw.conn == k)  # a few pose topics: a mask each is cheap
     cols = _columns(bag, sel, conns[k])
     pos, quat = cols["position"], cols["orientation"]
     frame = pd.DataFrame({"source": conns[k].topic, "t_ns": sel.t_ns, "stamp_ns": cols["stamp_ns"]})
