@@ -104,7 +104,8 @@ def _row(name: str, path: Path, truth: dict[str, int]) -> None:
     rate, rate_plain = n / ours, n / plain
     ok = "meets" if rate >= TARGET else "MISSES"
     print(
-        f"{name:<34} {n:>8}  {rate:>10.3g}  {rate_plain:>10.3g}  {rate / rate_plain:>6.1f}x  {ok} >= {TARGET:.0e}"
+        f"{name:<34} {n:>8}  {rate:>10.3g}  {rate_plain:>10.3g}  {rate / rate_plain:>6.1f}x  "
+        f"{ok} >= {TARGET:.0e}"
     )
 
 

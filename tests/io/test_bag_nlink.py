@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 from bag_synthetic import write_bag
 from uwbswarm.cli.main import main
 from uwbswarm.errors import ConfigError, DatasetError
-from uwbswarm.io.bagcols import COLUMN_TYPES, Ros1Index, decode_columns, raw_messages
+from uwbswarm.io.bagcols import COLUMN_TYPES, Ros1Index, Sqlite2Index, decode_columns, raw_messages
 from uwbswarm.io.bagfile import open_bag
 from uwbswarm.io.bagmap import BagMap, read_bag_map
 from uwbswarm.io.bags import read_bag
@@ -306,18 +306,18 @@ def test_two_namespaces_with_one_id_need_the_mapping(nlink_bags: dict[str, Path]
 
 
 def test_columns_match_rosbags_deserialisation(nlink_bags: dict[str, Path]) -> None:
-    for kind in ("ros1-index", *KINDS):
-        with open_bag(nlink_bags[kind.removesuffix("-index")]) as reader:
+    for kind in ("ros1-index", "ros2-index", *KINDS):
+        path = nlink_bags[kind.removesuffix("-index")]
+        with open_bag(path) as reader:
             conns = [c for c in reader.connections if c.msgtype in COLUMN_TYPES]
-            if kind == "ros1-index":
-                index = Ros1Index.read(nlink_bags["ros1"])
+            if kind.endswith("-index"):
+                index = Ros1Index.read(path) if kind == "ros1-index" else Sqlite2Index.read(path)
                 assert index is not None and index.topics == {c.topic: c.msgtype for c in reader.connections}
                 got = index.raw([c.topic for c in conns])
-                assert got is not None
+                assert got is not None and got.fast
                 raw = got
             else:
                 raw = raw_messages(reader, conns)
-            assert raw.fast is (kind != "mcap")
             for k, c in enumerate(conns):
                 cols = decode_columns(raw.select(raw.conn == k), c.msgtype)
                 msgs = [reader.deserialize(d, c.msgtype) for _, _, d in reader.messages(connections=[c])]

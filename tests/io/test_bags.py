@@ -253,3 +253,28 @@ def test_merge_twins_counts_conflicts_and_keeps_both() -> None:
     assert got.receive_gap_max_s == pytest.approx(0.005) and got.stamp_gap_max_s == pytest.approx(0.0005)
     far = merge_twins(rows, stamp_tol_s=1e-4)  # the stamps 0.5 ms apart are no longer twins
     assert (far.n_merged, far.n_single, far.n_conflict) == (0, 4, 0)
+
+
+@pytest.mark.parametrize("case", ["case2_inside_over_parallel", "case4_test1"])
+def test_tiers_columns_equal_rosbags_deserialisation(tiers_root: Path, case: str) -> None:
+    from uwbswarm.io.bagcols import COLUMN_TYPES, Ros1Index, Sqlite2Index, decode_columns
+    from uwbswarm.io.bagfile import open_bag
+
+    for path in _tiers(tiers_root, case):
+        index = Ros1Index.read(path) if path.is_file() else Sqlite2Index.read(path)
+        assert index is not None  # the fast index reads both real containers
+        with open_bag(path) as reader:
+            conns = [c for c in reader.connections if c.msgtype in COLUMN_TYPES]
+            raw = index.raw([c.topic for c in conns])
+            assert raw is not None
+            for k, c in enumerate(conns):
+                cols = decode_columns(raw.select(raw.conn == k), c.msgtype)
+                ref = [(t, reader.deserialize(d, c.msgtype)) for _, t, d in reader.messages(connections=[c])]
+                assert raw.t_ns[raw.conn == k].tolist() == [t for t, _ in ref], c.topic
+                stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in ref]
+                assert cols["stamp_ns"].tolist() == stamps, c.topic
+                if "range_m" in cols:
+                    assert cols["range_m"].tolist() == [np.float32(m.range) for _, m in ref], c.topic
+                else:
+                    xyz = [[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in ref]
+                    assert np.array_equal(cols["position"], np.array(xyz)), c.topic

@@ -5,8 +5,8 @@ messages/s here), which makes a ten-minute UWB recording take longer to read tha
 reads in bulk (``sensor_msgs/Range``, ``geometry_msgs/PoseStamped``, ``PoseWithCovarianceStamped``,
 ``nav_msgs/Odometry``) have a fixed layout apart from their header's ``frame_id`` string (and Odometry's
 ``child_frame_id``), so every field of every message is one numpy gather over the concatenated payloads. The
-container is still opened by ``rosbags``; only the message bytes of its ROS 1 chunks and ROS 2 SQLite
-storage are read here, through the indexes ``rosbags`` has built. Anything else (MCAP storage, per-message
+container's index is read here too (:class:`Ros1Index`, :class:`Sqlite2Index`: ``rosbags`` takes longer to
+open a bag than this takes to read it). Anything else (MCAP storage, per-message
 compression, a layout that does not consume its message exactly) goes through ``rosbags`` message by message
 into the same :class:`RawMessages`, so the decoders below are the only ones. The tests check every column
 against ``rosbags``' own deserialisation on the real fixtures, in both containers.
@@ -20,6 +20,7 @@ length.
 from __future__ import annotations
 
 import struct
+from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO
@@ -33,7 +34,7 @@ if TYPE_CHECKING:
     from rosbags.highlevel import AnyReader
     from rosbags.interfaces import Connection
 
-__all__ = ["COLUMN_TYPES", "RawMessages", "Ros1Index", "decode_columns", "raw_messages"]
+__all__ = ["COLUMN_TYPES", "RawMessages", "Ros1Index", "Sqlite2Index", "decode_columns", "raw_messages"]
 
 I64 = npt.NDArray[np.int64]
 U8 = npt.NDArray[np.uint8]
@@ -116,13 +117,13 @@ def _assemble(
 
 
 def raw_messages(reader: AnyReader, conns: list[Connection]) -> RawMessages:
-    """The payloads of the messages on ``conns`` (connections of the open ``reader``), in receive order."""
+    """The payloads of the messages on ``conns`` (connections of the open ``reader``), message by message.
+
+    The way for containers without an index of their own here (MCAP storage, compressed ROS 2 bags).
+    """
     if not conns:
         z = np.zeros(0, np.int64)
-        return RawMessages(z, z, np.zeros(0, np.uint8), z, z, bool(reader.is2), True)
-    fast = _ros1_bulk(reader, conns) if not reader.is2 else _sqlite_bulk(reader, conns)
-    if fast is not None:
-        return fast
+        return RawMessages(z, z, np.zeros(0, np.uint8), z, z, bool(reader.is2), False)
     t, conn, chunks, starts, sizes = [], [], [], [], []
     index = {id(c): k for k, c in enumerate(conns)}
     offset = 0
@@ -135,40 +136,6 @@ def raw_messages(reader: AnyReader, conns: list[Connection]) -> RawMessages:
         offset += len(data)
     cols = [[np.asarray(v, dtype=np.int64)] for v in (t, conn, starts, sizes)]
     return _assemble(cols[0], cols[1], [b"".join(chunks)], cols[2], cols[3], reader.is2, False)
-
-
-def _ros1_bulk(reader: AnyReader, conns: list[Connection]) -> RawMessages | None:
-    """Message records straight from the ROS 1 chunks by ``rosbags``' index; None when the layout differs."""
-    if len(reader.readers) != 1:
-        return None
-    bag = reader.readers[0]
-    indexes, chunk_map, bio = (
-        getattr(bag, "indexes", None),
-        getattr(bag, "chunks", None),
-        getattr(bag, "bio", None),
-    )
-    if indexes is None or chunk_map is None or bio is None:
-        return None
-    rows = [(e.time, e.chunk_pos, e.offset, k) for k, c in enumerate(conns) for e in indexes.get(c.id, ())]
-    if not rows:
-        return _assemble([], [], [], [], [], False, True)
-    table = np.array(rows, dtype=np.int64)
-    table = table[np.lexsort((table[:, 2], table[:, 1], table[:, 0]))]  # rosbags' order: time, chunk, offset
-    t, conn, chunks, starts, sizes = [], [], [], [], []
-    for pos in np.unique(table[:, 1]):
-        part = table[table[:, 1] == pos]
-        chunk = chunk_map[int(pos)]
-        bio.seek(chunk.datapos)
-        data = chunk.decompressor(bio.read(chunk.datasize))
-        got = _records(data, part[:, 2])
-        if got is None:
-            return None
-        t.append(part[:, 0])
-        conn.append(part[:, 3])
-        chunks.append(data)
-        starts.append(got[0])
-        sizes.append(got[1])
-    return _assemble(t, conn, chunks, starts, sizes, False, True)
 
 
 def _u32(raw: U8, at: I64) -> I64:
@@ -187,46 +154,92 @@ def _has_op(raw: U8, off: I64, length: int, op: int) -> bool:
     )
 
 
-def _sqlite_bulk(reader: AnyReader, conns: list[Connection]) -> RawMessages | None:
-    """Rows of the ROS 2 SQLite storage in one query per file; None for other storage or compression."""
-    if len(reader.readers) != 1:
-        return None
-    storage = getattr(reader.readers[0], "storage", None)
-    meta = getattr(storage, "metadata", None)
-    files = getattr(storage, "storages", None)
-    if meta is None or files is None or getattr(meta, "compression_mode", "") not in ("", None):
-        return None
-    t, conn, chunks, starts, sizes = [], [], [], [], []
-    for store in files:
-        db = getattr(store, "dbconn", None)
-        if db is None or type(store).__name__ != "Sqlite3Reader":
+@dataclass(frozen=True, slots=True, eq=False)
+class Sqlite2Index:
+    """A ROS 2 bag folder with SQLite storage, read with the standard library's sqlite3.
+
+    ``rosbags`` builds a typestore and parses the metadata with a pure-Python YAML parser on every open
+    (about 0.3 s, longer than reading a short recording); the column types need neither. :meth:`read`
+    returns None for a bag this does not handle (MCAP, compression, several storage files it cannot
+    find), which the caller then opens with ``rosbags``.
+
+    Attributes
+    ----------
+    path : Path
+        The bag folder.
+    files : list of Path
+        Its storage files.
+    topics : dict of str to str
+        Topic -> message type (``pkg/msg/Type``).
+    """
+
+    path: Path
+    files: list[Path]
+    topics: dict[str, str]
+
+    @classmethod
+    def read(cls, folder: Path) -> Sqlite2Index | None:
+        """The index of the ROS 2 bag folder, or None (see the class notes)."""
+        import sqlite3
+
+        import yaml  # type: ignore[import-untyped]
+
+        # libyaml's loader when PyYAML was built with it (about 50x the pure-Python one).
+        loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+        try:
+            meta = yaml.load((folder / "metadata.yaml").read_text(), Loader=loader)
+            info = meta["rosbag2_bagfile_information"]
+            if info.get("storage_identifier") != "sqlite3" or info.get("compression_mode") not in ("", None):
+                return None
+            files = [folder / str(name) for name in info["relative_file_paths"]]
+            topics: dict[str, str] = {}
+            for f in files:
+                with closing(sqlite3.connect(f"file:{f}?mode=ro&immutable=1", uri=True)) as db:
+                    for name, msgtype, fmt in db.execute(
+                        "SELECT name, type, serialization_format FROM topics"
+                    ):
+                        if fmt != "cdr" or topics.setdefault(name, msgtype) != msgtype:
+                            return None
+        except (OSError, KeyError, TypeError, AttributeError, yaml.YAMLError, sqlite3.Error):
             return None
-        ids = {
-            s.id: k
-            for s in store.connections
-            for k, c in enumerate(conns)
-            if s.topic == c.topic and s.msgtype == c.msgtype
-        }
-        if not ids:
-            continue
-        marks = ",".join("?" * len(ids))
-        rows = list(
-            db.execute(
-                f"SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN ({marks}) "
-                "ORDER BY timestamp, id",
-                tuple(ids),
-            )
-        )
-        if not rows:
-            continue
-        topic_id, stamps, payloads = zip(*rows, strict=True)
-        size = np.fromiter((len(p) for p in payloads), dtype=np.int64, count=len(payloads))
-        t.append(np.asarray(stamps, dtype=np.int64))
-        conn.append(np.asarray([ids[i] for i in topic_id], dtype=np.int64))
-        chunks.append(b"".join(payloads))
-        starts.append(np.cumsum(size) - size)
-        sizes.append(size)
-    return _assemble(t, conn, chunks, starts, sizes, True, True)
+        return cls(folder, files, topics)
+
+    def raw(self, topics: list[str]) -> RawMessages | None:
+        """The payloads of the messages on ``topics`` (``conn`` indexes ``topics``), in receive order."""
+        import sqlite3
+
+        t, conn, chunks, starts, sizes = [], [], [], [], []
+        try:
+            for f in self.files:
+                with closing(sqlite3.connect(f"file:{f}?mode=ro&immutable=1", uri=True)) as db:
+                    ids = {
+                        i: topics.index(n)
+                        for i, n in db.execute("SELECT id, name FROM topics")
+                        if n in topics
+                    }
+                    if not ids:
+                        continue
+                    marks = ",".join("?" * len(ids))
+                    rows = db.execute(
+                        f"SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN ({marks}) "
+                        "ORDER BY timestamp, id",
+                        tuple(ids),
+                    ).fetchall()
+                    if not rows:
+                        continue
+                    n = len(rows)
+                    size = np.fromiter((len(r[2]) for r in rows), dtype=np.int64, count=n)
+                    t.append(np.fromiter((r[1] for r in rows), dtype=np.int64, count=n))
+                    lut = np.zeros(max(ids) + 1, np.int64)
+                    for i, k in ids.items():
+                        lut[i] = k
+                    conn.append(lut[np.fromiter((r[0] for r in rows), dtype=np.int64, count=n)])
+                    chunks.append(b"".join([r[2] for r in rows]))
+                    starts.append(np.cumsum(size) - size)
+                    sizes.append(size)
+        except sqlite3.Error:
+            return None
+        return _assemble(t, conn, chunks, starts, sizes, True, True)
 
 
 def _fields(block: bytes) -> dict[str, bytes]:

@@ -43,7 +43,7 @@ import pandas as pd
 
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES, nlink_frames
-from uwbswarm.io.bagcols import RawMessages, Ros1Index, decode_columns, raw_messages
+from uwbswarm.io.bagcols import RawMessages, Ros1Index, Sqlite2Index, decode_columns, raw_messages
 from uwbswarm.io.bagfile import (
     DEFAULT_TOPIC_PATTERN,
     POSE_TYPE,
@@ -313,8 +313,8 @@ def read_messages(
         type; each names the file and the topic.
     """
     bag = bag_path(path)
-    # A ROS 1 bag's index is read as arrays, and rosbags opens it only for the messages read one by one.
-    index = Ros1Index.read(bag) if bag.is_file() else None
+    # The index is read as arrays, and rosbags opens the bag only for the messages read one by one.
+    index = Ros1Index.read(bag) if bag.is_file() else Sqlite2Index.read(bag)
     if index is not None:
         plan = _Plan.make(bag, index.topics, topic_pattern, pose_topics)
         raw = index.raw([t.topic for t in plan.columns])
