@@ -34,10 +34,10 @@ from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
 from uwbswarm.io.tables import Anchors
 from uwbswarm.live.estimate import Estimator, EstimatorConfig
-from uwbswarm.live.ranges import anchors_from_setting, frame_ranges
+from uwbswarm.live.ranges import FrameRanges, anchors_from_setting, frame_ranges, rows_ranges
 from uwbswarm.live.records import FixBatch, LinkState, LinkStatus, StageTiming
 from uwbswarm.live.sinks import Sink
-from uwbswarm.live.sources import Chunk, LinkSource
+from uwbswarm.live.sources import Chunk, LinkSource, RangeRows
 from uwbswarm.protocol import SettingFrame0, StreamDecoder
 from uwbswarm.protocol.ranges import RANGING_FRAMES
 from uwbswarm.protocol.view import View
@@ -222,17 +222,41 @@ class Pipeline:
         fr = frame_ranges(frame, self.anchor_ids, self._view)
         if fr is None:
             return None
+        device_t = None if fr.local_time_ms is None else fr.local_time_ms / 1000.0
+        return self._publish(fr, type(frame).__name__, arrival, device_t, decode_s, t_ranges)
+
+    def feed_rows(self, rows: RangeRows) -> FixBatch | None:
+        """Process the ranges of one bag message time (a bag replay's event); return its batch."""
+        self._stats.chunks += 1
+        self._stats.frames += 1
+        self._stats.ranging_frames += 1
+        t_ranges = self._clock()
+        if self._estimator is None or self.anchor_ids is None:
+            self._stats.frames_without_anchors += 1
+            return None
+        fr = rows_ranges(rows, self.anchor_ids)
+        if fr is None:
+            return None
+        return self._publish(fr, "bag", rows.arrival, rows.t, 0.0, t_ranges)
+
+    def _publish(
+        self,
+        fr: FrameRanges,
+        kind: str,
+        arrival: float,
+        device_t: float | None,
+        decode_s: float,
+        t_ranges: float,
+    ) -> FixBatch:
+        assert self._estimator is not None and self.anchor_ids is not None
         self._stats.dropped_ranges += fr.dropped
         t_solve = self._clock()
-        device_t = None if fr.local_time_ms is None else fr.local_time_ms / 1000.0
         fixes, solve_s, track_s = self._estimator.estimate(
             fr.tag_ids, fr.ranges, arrival - self._t0, device_t, self.anchor_ids, fr.peers
         )
         t_publish = self._clock()
         timing = StageTiming(decode_s, t_solve - t_ranges, solve_s, track_s, 0.0, t_publish - arrival)
-        batch = FixBatch(
-            self._seq, arrival - self._t0, type(frame).__name__, fixes, timing, arrival, device_t
-        )
+        batch = FixBatch(self._seq, arrival - self._t0, kind, fixes, timing, arrival, device_t)
         self._seq += 1
         for sink in self.sinks:
             sink.publish(batch)
@@ -296,7 +320,10 @@ def run_live(
                 if event.state is LinkState.ENDED:
                     break
                 continue
-            pipeline.feed(event)
+            if isinstance(event, RangeRows):
+                pipeline.feed_rows(event)
+            else:
+                pipeline.feed(event)
             if until_frames is not None and pipeline.stats.ranging_frames >= until_frames:
                 reason = "frames"
                 break

@@ -22,6 +22,7 @@ kept in :attr:`FrameRanges.peers`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -33,7 +34,10 @@ from uwbswarm.protocol.ranges import RangingFrames, ranges_from_frames
 from uwbswarm.protocol.view import View
 from uwbswarm.protocol.wire import FrameType
 
-__all__ = ["FrameRanges", "anchors_from_setting", "frame_ranges"]
+if TYPE_CHECKING:
+    from uwbswarm.live.sources import RangeRows
+
+__all__ = ["FrameRanges", "anchors_from_setting", "frame_ranges", "rows_ranges"]
 
 #: Raw SETTING_FRAME0 value for "no coordinate", metres (int24 0x800260 / 1000), and a tolerance.
 _INVALID_SETTING_M = -8388.0
@@ -147,3 +151,37 @@ def anchors_from_setting(frame: SettingFrame0) -> tuple[IntArray, FloatArray]:
         ids.append(_ANCHORS_PER_GROUP * frame.anchor_group_index + i + 1)
         rows.append(tuple(xyz))
     return np.array(ids, dtype=np.int64), np.array(rows, dtype=np.float64).reshape(-1, 3)
+
+
+def rows_ranges(rows: RangeRows, anchor_ids: npt.ArrayLike) -> FrameRanges | None:
+    """The tag x anchor matrix of a bag replay's rows (:class:`~uwbswarm.live.sources.RangeRows`).
+
+    An inter-node row with one node in ``anchor_ids`` is an anchor range of the other node; one with
+    neither is an inter-tag range (``peers``); one between two anchors is left out. Anchor-tag rows with an
+    anchor the table lacks end the run, as for frames.
+    """
+    ids = np.asarray(anchor_ids, dtype=np.int64).reshape(-1)
+    a_in, b_in = np.isin(rows.node_a, ids), np.isin(rows.node_b, ids)
+    one = a_in ^ b_in
+    tag = np.concatenate([rows.tag_id, np.where(a_in, rows.node_b, rows.node_a)[one]])
+    anchor = np.concatenate([rows.anchor_id, np.where(a_in, rows.node_a, rows.node_b)[one]])
+    rng = np.concatenate([rows.range_m, rows.inter_m[one]])
+    peer = ~a_in & ~b_in
+    if not tag.size and not peer.any():
+        return None
+    unknown = ~np.isin(anchor, ids)
+    if unknown.any():
+        raise ConfigError(
+            f"a range to anchor {int(anchor[unknown][0])}, which the anchors table lacks "
+            f"(anchor_id {', '.join(map(str, ids.tolist()))})"
+        )
+    tags = np.unique(np.concatenate([tag, rows.node_a[peer]]))
+    ranges = np.full((tags.size, ids.size), np.nan)
+    order = np.argsort(ids)
+    k, m = np.searchsorted(tags, tag), order[np.searchsorted(ids[order], anchor)]
+    _, first = np.unique(k * ids.size + m, return_index=True)
+    ranges[k[first], m[first]] = rng[first]
+    peers = tuple(
+        zip(rows.node_a[peer].tolist(), rows.node_b[peer].tolist(), rows.inter_m[peer].tolist(), strict=True)
+    )
+    return FrameRanges(tags.astype(np.int64), ranges, None, int(tag.size - first.size), peers)

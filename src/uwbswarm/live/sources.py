@@ -9,6 +9,7 @@ LinkStatus` (the link changed state). The port given to ``uwbswarm live`` picks 
   or a pyserial URL: :class:`SerialLink`. A read error (the device was unplugged, the emulator closed) is
   reported as ``disconnected`` and the port is reopened every ``reconnect_s`` until it comes back; no bytes
   for ``stall_s`` is reported as ``stalled``, and the first bytes after that as ``running`` again.
+* ``replay:BAG``: :class:`BagReplay` plays a ROS 1 / ROS 2 bag's UWB ranges at their recorded rate;
 * ``replay:FILE``: :class:`ReplayLink` plays a capture's frames at its real rate (the frames' own
   ``local_time`` clock), then reports ``ended``.
 """
@@ -23,6 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
+import numpy.typing as npt
 import serial
 
 from uwbswarm.device.serial_port import DEFAULT_BAUD, open_serial
@@ -30,7 +33,16 @@ from uwbswarm.device.sources import Pacing, ReplaySource
 from uwbswarm.errors import ConfigError, DeviceError
 from uwbswarm.live.records import LinkState, LinkStatus
 
-__all__ = ["REPLAY_PREFIX", "Chunk", "LinkSource", "ReplayLink", "SerialLink", "open_source"]
+__all__ = [
+    "REPLAY_PREFIX",
+    "BagReplay",
+    "Chunk",
+    "LinkSource",
+    "RangeRows",
+    "ReplayLink",
+    "SerialLink",
+    "open_source",
+]
 
 log = logging.getLogger(__name__)
 
@@ -53,8 +65,8 @@ class LinkSource(Protocol):
 
     port: str
 
-    def events(self, stop: threading.Event) -> Iterator[Chunk | LinkStatus]:
-        """Yield chunks and link-state changes until ``stop`` is set or the source ends."""
+    def events(self, stop: threading.Event) -> Iterator[Chunk | RangeRows | LinkStatus]:
+        """Yield chunks (or a bag's range rows) and link-state changes until ``stop`` or the end."""
         ...
 
 
@@ -211,16 +223,110 @@ class ReplayLink:
         yield LinkStatus(self._clock(), LinkState.ENDED, self.port, "end of capture")
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class RangeRows:
+    """The ranges of one bag message time, in the range contract's columns (what a bag replay yields).
+
+    Attributes
+    ----------
+    t : float, s
+        The bag time of the rows (receive time, or header stamps with ``--time header``).
+    arrival : float
+        ``time.perf_counter()`` when the rows were released.
+    tag_id, anchor_id, range_m : (R,) arrays
+        Anchor-tag ranges (nlink_parser frames).
+    node_a, node_b, inter_m : (I,) arrays
+        Inter-node ranges (Range topics): which of the two nodes is an anchor is the anchors table's call.
+    """
+
+    t: float
+    arrival: float
+    tag_id: npt.NDArray[np.int64]
+    anchor_id: npt.NDArray[np.int64]
+    range_m: npt.NDArray[np.float64]
+    node_a: npt.NDArray[np.int64]
+    node_b: npt.NDArray[np.int64]
+    inter_m: npt.NDArray[np.float64]
+
+
+class BagReplay:
+    """Replay the UWB ranges of a ROS bag (:func:`uwbswarm.io.bags.read_bag`) at their recorded rate.
+
+    Rows that share a time (one message, or one nlink_parser frame) are released together, at their bag time
+    divided by ``speed`` after the first.
+    """
+
+    def __init__(
+        self, path: str | Path, speed: float = 1.0, clock: Callable[[], float] | None = None
+    ) -> None:
+        from uwbswarm.io.bags import read_bag
+
+        if not speed > 0:
+            raise ConfigError(f"replay speed {speed}; expected > 0")
+        self.port = f"{REPLAY_PREFIX}{path}"
+        self.speed = speed
+        tables = read_bag(path)
+        inter = tables.inter.frame
+        parts = [inter[["t"]].assign(kind=1, a=inter["node_a"], b=inter["node_b"], r=inter["range_m"])]
+        if tables.ranges is not None:
+            r = tables.ranges.frame
+            parts.append(r[["t"]].assign(kind=0, a=r["tag_id"], b=r["anchor_id"], r=r["range_m"]))
+        import pandas as pd
+
+        rows = pd.concat(parts, ignore_index=True).sort_values("t", kind="stable")
+        self._t = rows["t"].to_numpy(np.float64)
+        self._kind = rows["kind"].to_numpy(np.int64)
+        self._a, self._b = rows["a"].to_numpy(np.int64), rows["b"].to_numpy(np.int64)
+        self._r = rows["r"].to_numpy(np.float64)
+        start = time.monotonic()
+        self._clock = clock if clock is not None else (lambda: time.monotonic() - start)
+
+    def __len__(self) -> int:
+        return int(self._t.size)
+
+    def events(self, stop: threading.Event) -> Iterator[RangeRows | LinkStatus]:
+        """Yield each time's rows at its due time, then ``ended``."""
+        yield LinkStatus(self._clock(), LinkState.RUNNING, self.port, f"replaying {len(self)} ranges")
+        if len(self):
+            cuts = np.flatnonzero(np.diff(self._t) != 0) + 1
+            t0, first = time.monotonic(), self._t[0]
+            for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(self)], strict=True):
+                delay = t0 + (self._t[lo] - first) / self.speed - time.monotonic()
+                if delay > 0 and stop.wait(delay):
+                    return
+                if stop.is_set():
+                    return
+                sl = slice(int(lo), int(hi))
+                anchor, inter = self._kind[sl] == 0, self._kind[sl] == 1
+                a, b, r = self._a[sl], self._b[sl], self._r[sl]
+                yield RangeRows(
+                    float(self._t[lo]),
+                    time.perf_counter(),
+                    a[anchor],
+                    b[anchor],
+                    r[anchor],
+                    a[inter],
+                    b[inter],
+                    r[inter],
+                )
+        yield LinkStatus(self._clock(), LinkState.ENDED, self.port, "end of bag")
+
+
 def open_source(
     port: str,
     baud: int = DEFAULT_BAUD,
     stall_s: float = 1.0,
     reconnect_s: float = 0.5,
     clock: Callable[[], float] | None = None,
-) -> SerialLink | ReplayLink:
-    """The source for a ``live`` PORT argument: ``replay:FILE`` or a serial device / URL."""
+) -> SerialLink | ReplayLink | BagReplay:
+    """The source for a ``live`` PORT argument: ``replay:FILE`` (a capture or a bag), a serial port or URL."""
     if not port:
         raise ConfigError("PORT is empty; expected a serial device, a pseudo-terminal or replay:FILE")
     if port.startswith(REPLAY_PREFIX):
-        return ReplayLink(port[len(REPLAY_PREFIX) :], clock=clock)
+        from uwbswarm.io.bags import is_bag
+
+        path = port[len(REPLAY_PREFIX) :]
+        if is_bag(path):
+            return BagReplay(path, clock=clock)
+        return ReplayLink(path, clock=clock)
     return SerialLink(port, baud, stall_s, reconnect_s, clock)

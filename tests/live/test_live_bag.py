@@ -1,0 +1,75 @@
+"""``live replay:BAG``: a ROS bag's UWB ranges through the live pipeline at their recorded rate."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bag_synthetic import write_bag
+from uwbswarm.cli.main import main
+from uwbswarm.live.ranges import rows_ranges
+from uwbswarm.live.sources import RangeRows
+
+ANCHORS = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [10.0, 10.0, 0.0], [0.0, 10.0, 2.0]])
+TAG = np.array([3.0, 4.0, 1.5])
+T0 = 1_700_000_000 * 1_000_000_000
+
+
+def _scene(store: object) -> list[tuple[str, str, int, object]]:
+    """Range topics n_{anchor}/n_7 for anchors 1-4 and one tag 7 at rest, 20 Hz for 2 s."""
+    types = store.types  # type: ignore[attr-defined]
+    header, stamp, rng = (
+        types["std_msgs/msg/Header"],
+        types["builtin_interfaces/msg/Time"],
+        types["sensor_msgs/msg/Range"],
+    )
+    extra = {"seq": 0} if "seq" in header.__dataclass_fields__ else {}
+    out = []
+    for k in range(40):
+        for j, a in enumerate(ANCHORS, start=1):
+            t = T0 + k * 50_000_000 + j * 1_000_000
+            h = header(stamp=stamp(sec=t // 10**9, nanosec=t % 10**9), frame_id="uwb", **extra)
+            d = float(np.linalg.norm(TAG - a))
+            msg = rng(header=h, radiation_type=0, field_of_view=0.0, min_range=0.0, max_range=0.0, range=d)
+            out.append((f"/uwb/tof/n_{j}/n_7/distance", "sensor_msgs/msg/Range", t, msg))
+    return out
+
+
+@pytest.mark.parametrize("kind", ["ros1", "ros2"])
+def test_live_replays_a_bag(tmp_path: Path, kind: str) -> None:
+    bag = write_bag(tmp_path / ("run.bag" if kind == "ros1" else "run"), _scene, kind)
+    anchors = tmp_path / "anchors.csv"
+    pd.DataFrame(
+        {"anchor_id": [1, 2, 3, 4], "x": ANCHORS[:, 0], "y": ANCHORS[:, 1], "z": ANCHORS[:, 2]}
+    ).to_csv(anchors, index=False)
+    out = tmp_path / "live.ndjson"
+    assert main(["live", f"replay:{bag}", "--anchors", str(anchors), "-o", str(out)]) == 0
+    fixes = [
+        r for r in map(json.loads, out.read_text().splitlines()) if r["type"] == "fix" and r["status"] == "OK"
+    ]
+    assert len(fixes) > 100 and {f["tag"] for f in fixes} == {7}
+    last = fixes[-1]
+    assert np.allclose([last["x"], last["y"], last["z"]], TAG, atol=0.05)
+    assert abs(last["t_device"] - (T0 * 1e-9 + 39 * 0.05 + 0.004)) < 1e-6  # the bag time of its range
+
+
+def test_rows_split_by_the_anchors_table() -> None:
+    z = np.zeros(0, np.int64)
+    rows = RangeRows(
+        0.0,
+        0.0,
+        z,
+        z,
+        np.zeros(0),
+        np.array([1, 7, 7, 1]),
+        np.array([7, 2, 8, 2]),
+        np.array([1.0, 2.0, 3.0, 4.0]),
+    )
+    fr = rows_ranges(rows, [1, 2])
+    assert fr is not None and fr.tag_ids.tolist() == [7]
+    assert fr.ranges.tolist() == [[1.0, 2.0]]  # 1-2 is anchor-anchor: left out
+    assert fr.peers == ((7, 8, 3.0),)
