@@ -23,6 +23,7 @@ from uwbswarm.pipeline.pose import Body
 from uwbswarm.solvers.methods import Method
 
 if TYPE_CHECKING:  # the work's imports are inside the functions, so that ``solve --help`` starts at once
+    from uwbswarm.io.bags import BagTables
     from uwbswarm.pipeline import SolveRun
 
 __all__ = ["options_from_args", "register", "solve_files"]
@@ -270,10 +271,7 @@ def solve_files(
         if is_bag(path):
             tables = read_bag_args(bag_args, str(path))
             if tables.anchor_tracks is not None:
-                raise ConfigError(
-                    f"{path}: anchors {sorted(set(tables.anchor_tracks['anchor_id']))} move; solve takes "
-                    "static anchors (convert the bag and give the anchor tracks to the moving-anchor solve)"
-                )
+                return _solve_moving(tables, options, str(path), bag_args)
             if a is None and tables.anchors is not None:
                 a = tables.anchors
             inter_parts.append((tables.inter, str(path)))
@@ -305,6 +303,26 @@ def solve_files(
         inter_source=inter_source,
         anchors_source=str(anchors or "the map"),
     )
+
+
+def _solve_moving(
+    tables: BagTables, options: SolveOptions, source: str, args: argparse.Namespace
+) -> SolveRun:
+    """A bag whose anchors move: on the mapping's platform, or each on its own pose source."""
+    from uwbswarm.io.bagmap import read_bag_map
+    from uwbswarm.pipeline import platform_from_tracks, solve_moving
+
+    mapping = read_bag_map(args.map) if getattr(args, "map", None) else None
+    assert tables.anchor_tracks is not None
+    if tables.platform is not None and mapping is not None and mapping.platform is not None:
+        platform, offsets = tables.platform, mapping.platform.offsets
+        if tables.anchors is not None or set(tables.anchor_tracks["anchor_id"]) != set(offsets):
+            raise ConfigError(f"{source}: give every anchor on the platform, or none moving; not a mix")
+    else:
+        if tables.anchors is not None:
+            raise ConfigError(f"{source}: anchors {tables.anchors.ids.tolist()} are static and others move")
+        platform, offsets = platform_from_tracks(tables.anchor_tracks)
+    return solve_moving(tables.ranges, tables.inter, platform, offsets, options, source=source)
 
 
 def _run(args: argparse.Namespace) -> int:

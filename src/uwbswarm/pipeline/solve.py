@@ -56,7 +56,7 @@ if TYPE_CHECKING:
     from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable
     from uwbswarm.tracking.stream import RangeStream
 
-__all__ = ["RATED_RANGE_M", "SolveRun", "plausible_max_range", "solve_ranges"]
+__all__ = ["RATED_RANGE_M", "SolveRun", "output_times", "plausible_max_range", "rate_and_age", "solve_ranges"]
 
 
 #: Rated line-of-sight range of the UWB modules, m: two-way ranging radios of this class reach a few hundred
@@ -294,9 +294,7 @@ def _link_period(t: FloatArray, links: IntArray) -> float | None:
     return float(np.median(dt)) if len(dt) else None
 
 
-def _rate_and_age(
-    t: FloatArray, links: IntArray, opts: SolveOptions, notes: list[str]
-) -> tuple[float, float]:
+def rate_and_age(t: FloatArray, links: IntArray, opts: SolveOptions, notes: list[str]) -> tuple[float, float]:
     """(output period, window max age), from the options or the measured link period."""
     period = _link_period(t, links)
     if period is None and ((opts.rate is None and opts.at is None) or opts.max_age is None):
@@ -319,7 +317,7 @@ def _rate_and_age(
     return out_period, max_age
 
 
-def _output_times(t: FloatArray, period: float, opts: SolveOptions) -> FloatArray:
+def output_times(t: FloatArray, period: float, opts: SolveOptions) -> FloatArray:
     if opts.at is not None:
         return np.sort(np.asarray(opts.at, dtype=np.float64))
     if len(t) == 0:
@@ -457,8 +455,8 @@ def _windowed(
     assert g.t is not None
     k, mc = len(tags), len(block_anchors)
     t, links = g.t[rows], g.tag[rows] * mc + col[rows]
-    period, max_age = _rate_and_age(t, links, opts, notes)
-    out_t = _output_times(t, period, opts)
+    period, max_age = rate_and_age(t, links, opts, notes)
+    out_t = output_times(t, period, opts)
     snap = latest_in_window(t, links, g.r[rows], out_t, k * mc, max_age).reshape(len(out_t), k, mc)
     heights = None
     if g.height is not None:
@@ -516,8 +514,8 @@ def _track(
         inter_t = g.inter_t if g.inter_t is not None else g.inter_key
     links = g.tag[rows] * mc + col[rows]
     if asynchronous:
-        period, max_age = _rate_and_age(t_range, links, opts, notes)
-        out_t = _output_times(t_range, period, opts)
+        period, max_age = rate_and_age(t_range, links, opts, notes)
+        out_t = output_times(t_range, period, opts)
         keys = out_t
     else:
         keys = np.unique(g.key_values)
