@@ -504,6 +504,8 @@ def test_fused_channels_keep_each_anchor_when_the_last_anchor_is_silent() -> Non
     last = int(frame["anchor_id"].max())
     frame = frame[frame["anchor_id"] != last]
     two = pd.concat([frame.assign(channel=2), frame.assign(channel=3)], ignore_index=True)
-    fused = solve_ranges(_anchors(), RangeTable.from_frame(two), options=SolveOptions(channels="fuse"))
-    each = solve_ranges(_anchors(), RangeTable.from_frame(frame), options=SolveOptions())
+    # A fixed sigma: the copies change the measured noise scale, which is not what this tests.
+    opts = SolveOptions(channels="fuse", sigma=0.1)
+    fused = solve_ranges(_anchors(), RangeTable.from_frame(two), options=opts)
+    each = solve_ranges(_anchors(), RangeTable.from_frame(frame), options=SolveOptions(sigma=0.1))
     np.testing.assert_allclose(fused.estimates[0].positions, each.estimates[0].positions, atol=0.05)

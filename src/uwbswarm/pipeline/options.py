@@ -92,6 +92,13 @@ class SolveOptions:
     pose_dof : {4, 6} or None
         4: position and yaw (a level body); 6: full rotation. Default 6 when every body has 3 tags or more,
         else 4 (two tags leave the roll about their baseline unobserved).
+    bias_sigma : (float, float) or None, m
+        Prior standard deviations of the steady range biases per link and common to a tag's links, added
+        to every covariance (default :data:`uwbswarm.pipeline.quality.BIAS_SIGMA_M` and
+        ``COMMON_BIAS_SIGMA_M``; 0, 0 after a calibration).
+    estimate_sigma : bool
+        Without ``sigma``, measure the noise scale from the residuals and solve again with it
+        (:mod:`uwbswarm.pipeline.quality`).
     """
 
     method: Method = Method.AUTO
@@ -114,6 +121,8 @@ class SolveOptions:
     calibrate: CalibrationMode = CalibrationMode.AUTO
     bodies: tuple[Body, ...] | None = None
     pose_dof: int | None = None
+    bias_sigma: tuple[float, float] | None = None
+    estimate_sigma: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", Method.parse(self.method))
@@ -124,6 +133,10 @@ class SolveOptions:
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"--{name.replace('_', '-')} must be positive; got {value}")
+        if self.bias_sigma is not None and not (
+            len(self.bias_sigma) == 2 and all(np.isfinite(v) and v >= 0 for v in self.bias_sigma)
+        ):
+            raise ConfigError(f"--bias-sigma must be LINK,COMMON in m, 0 or more; got {self.bias_sigma}")
         if self.height is not None and not np.isfinite(self.height):
             raise ConfigError(f"--height must be finite (m); got {self.height}")
         if self.side is not None:

@@ -211,6 +211,8 @@ def solve_ranges(
             counts[name] = counts.get(name, 0) + int(gross.sum())
         keep_rows(group, ~(bad | gross))
         out, asynchronous, method = _solve_group(group, tags, anchors, opts, notes)
+        out, scale_notes = _honest(group, out, tags, anchors, opts, notes)
+        notes.extend(scale_notes)
         estimates.extend(out)
         labels.extend([run] * len(out))
     if len(runs) > 1:
@@ -241,6 +243,55 @@ def _default_side(anchors: Anchors, opts: SolveOptions, notes: list[str]) -> Sol
         return opts
     notes.append("all anchors lie in one horizontal plane: tags are taken above it (--side below overrides)")
     return dataclasses.replace(opts, side="above")
+
+
+def _honest(
+    g: RangeGroup,
+    out: list[Estimates],
+    tags: IntArray,
+    anchors: Anchors,
+    opts: SolveOptions,
+    notes: list[str],
+) -> tuple[list[Estimates], list[str]]:
+    """The noise scale from the residuals (a second solve with it) and the bias floor on every covariance."""
+    from uwbswarm.pipeline.quality import (
+        BIAS_SIGMA_M,
+        COMMON_BIAS_SIGMA_M,
+        noise_scale,
+        range_residuals,
+        with_bias_floor,
+    )
+    from uwbswarm.solvers import DEFAULT_SIGMA_M
+
+    said: list[str] = []
+    if opts.sigma is None and opts.estimate_sigma and out and not opts.bodies:
+        resid = range_residuals(g, out, tags, anchors.positions)
+        p = 2 if opts.two_d else 3
+        redundancy = 1.0
+        if opts.track is TrackMode.NONE:
+            n = np.concatenate([e.n_ranges.ravel() for e in out]).astype(np.float64)
+            n = n[n > p]
+            redundancy = float(np.mean((n - p) / n)) if len(n) else 1.0
+        scale = noise_scale(resid, g.tag * len(anchors.ids) + g.anchor, redundancy)
+        if scale is not None and opts.track is not TrackMode.NONE:
+            # A track fits a flexible trajectory, so its residuals understate the noise: they may only
+            # raise the prior (quality module notes).
+            scale = max(scale, DEFAULT_SIGMA_M)
+        if scale is not None and abs(scale / DEFAULT_SIGMA_M - 1.0) > 0.1:
+            out, _, _ = _solve_group(g, tags, anchors, dataclasses.replace(opts, sigma=scale), [])
+            said.append(
+                f"range noise scale {scale:.3f} m, measured from the residuals (robust, per link; "
+                f"the prior was {DEFAULT_SIGMA_M} m; --sigma sets it)"
+            )
+    link, common = (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M) if opts.bias_sigma is None else opts.bias_sigma
+    if link > 0 or common > 0:
+        dims = 2 if opts.two_d else 3
+        out = [with_bias_floor(e, anchors.positions, link, common, dims=dims) for e in out]
+        said.append(
+            f"covariances include range-bias priors of {link} m per link and {common} m per tag "
+            "(--bias-sigma LINK,COMMON; 0,0 once calibrated)"
+        )
+    return out, said
 
 
 def _unique(notes: list[str]) -> list[str]:

@@ -1,0 +1,164 @@
+"""Honest quality figures: the range noise scale from the data, and the bias a fit cannot see.
+
+Two things make the covariance an estimator reports too small on real ranges:
+
+1. **The noise scale.** The solvers and trackers weigh ranges by a standard deviation sigma; 0.1 m is a
+   prior (:data:`uwbswarm.estimate.DEFAULT_SIGMA_M`), not a property of the radios at hand. When the user
+   gives no ``--sigma``, :func:`noise_scale` measures it from the first pass's range residuals (measured range
+   minus the distance from the estimate to the anchor), robustly: per link the median is taken out (a link's
+   steady offset is a bias, item 2) and the scale is ``1.4826 x`` the median absolute deviation of what is
+   left, pooled over links. Residuals of a fit are smaller than the errors it fits, by the share of
+   redundant ranges: a per-fix solve of n ranges for p unknowns leaves ``(n - p) / n`` of the variance, so
+   the residual scale is divided by the square root of that. A tracker fits a flexible trajectory, whose
+   effective number of unknowns is not known in advance, so its residuals understate the noise: there the
+   measured scale may only raise the prior. The pipeline then solves again with that sigma, so every
+   weight, gate, consistency test (status INCONSISTENT) and covariance uses it.
+2. **Range biases.** A steady error on a link (antenna delay, body-to-antenna offset: +0.2 to +0.6 m on
+   several real data sets) moves every fix the same way, so averaging over time or over redundant ranges
+   does not shrink it, and with four anchors the fit absorbs it into the position. Its effect on a
+   least-squares position is ``dx = (H^T H)^-1 H^T db`` (H: unit vectors from the anchors), so biases of a
+   stated prior covariance add ``G Cov(b) G^T`` to the covariance of every estimate (:func:`with_bias_floor`):
+   large along the directions the geometry observes weakly, such as z over coplanar anchors, and along
+   the direction a bias common to a tag's links moves it. The priors are :data:`BIAS_SIGMA_M` per link and
+   :data:`COMMON_BIAS_SIGMA_M` per tag (``--bias-sigma LINK[,COMMON]``; 0 after a calibration).
+
+Coverage, the share of estimates whose true error lies inside their reported 95 % region, is printed by
+``uwbswarm evaluate`` and by ``benchmarks/bench_async.py``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from uwbswarm.arrays import FloatArray, IntArray
+from uwbswarm.estimate import Estimates
+from uwbswarm.pipeline.inputs import RangeGroup
+
+__all__ = [
+    "BIAS_SIGMA_M",
+    "COMMON_BIAS_SIGMA_M",
+    "MIN_SIGMA_M",
+    "noise_scale",
+    "range_residuals",
+    "with_bias_floor",
+]
+
+#: Prior standard deviations of uncalibrated steady range biases, m. A two-way range carries the antenna
+#: delays of both radios: the tag's is common to all its links, each anchor's (with its mounting, cables and
+#: multipath) is the link's own. Uncalibrated delays of radios of this class differ by up to a few
+#: nanoseconds of light time per unit, i.e. decimetres, and the real sets this project met show link biases
+#: of +0.2 to +0.6 m, mostly shared by a tag's links. A calibration (``uwbswarm calibrate``, the smoother's
+#: delay self-calibration) removes what it can measure; then give 0.
+BIAS_SIGMA_M = 0.1
+COMMON_BIAS_SIGMA_M = 0.25
+#: The smallest noise scale taken from residuals, m: twice the 1 cm resolution of the ranges.
+MIN_SIGMA_M = 0.02
+#: Fewer residuals than this (after dropping links with one range) leave sigma at its prior.
+MIN_RESIDUALS = 30
+
+
+def range_residuals(
+    g: RangeGroup, estimates: list[Estimates], tags: IntArray, anchors: FloatArray
+) -> FloatArray:
+    """Measured range minus the distance from each range's estimate to its anchor, (R,) m (NaN: none).
+
+    The estimate of a range is its tag's at the range's epoch, or interpolated linearly in time between
+    the tag's estimates around it (asynchronous ranges); channel estimates take their channel's ranges.
+    """
+    out = np.full(len(g.r), np.nan)
+    for est in estimates:
+        if est.positions.ndim != 3 or est.positions.shape[-1] != 3:
+            continue
+        rows = np.ones(len(g.r), dtype=bool)
+        if est.channel is not None and g.channel is not None:
+            rows &= g.channel == est.channel
+        key = g.key_values if est.key == g.key else g.t
+        if key is None:
+            continue
+        for j, tag in enumerate(est.tag_ids):
+            k = int(np.searchsorted(tags, tag))
+            if k >= len(tags) or tags[k] != tag:
+                continue
+            sel = rows & (g.tag == k)
+            if not sel.any():
+                continue
+            p = est.positions[:, j]
+            ok = np.isfinite(p).all(axis=1)
+            if ok.sum() < 1:
+                continue
+            times = est.times[ok]
+            at = key[sel]
+            if est.key == "epoch":
+                idx = np.clip(np.searchsorted(times, at), 0, len(times) - 1)
+                pos = np.where((times[idx] == at)[:, None], p[ok][idx], np.nan)
+            else:
+                inside = (at >= times[0]) & (at <= times[-1])
+                pos = np.stack([np.interp(at, times, p[ok][:, i]) for i in range(3)], axis=1)
+                pos[~inside] = np.nan
+            d = np.linalg.norm(pos - anchors[g.anchor[sel]], axis=1)
+            out[np.flatnonzero(sel)] = g.r[sel] - d
+    return out
+
+
+def noise_scale(residuals: FloatArray, links: IntArray, redundancy: float = 1.0) -> float | None:
+    """The robust range noise scale (m) of residuals, each link's median taken out; None if too few.
+
+    Parameters
+    ----------
+    residuals : (R,) float, m
+        NaN where a range has no estimate.
+    links : (R,) int
+        Link of each residual (tag and anchor).
+    redundancy : float
+        The share of the range variance a fit leaves in its residuals, ``(n - p) / n`` (module notes).
+    """
+    ok = np.isfinite(residuals)
+    r, ln = residuals[ok], links[ok]
+    if len(r) < MIN_RESIDUALS:
+        return None
+    order = np.argsort(ln, kind="stable")
+    r, ln = r[order], ln[order]
+    cuts = np.flatnonzero(np.diff(ln)) + 1
+    centred = [part - np.median(part) for part in np.split(r, cuts) if len(part) > 1]
+    if not centred or sum(len(c) for c in centred) < MIN_RESIDUALS:
+        return None
+    mad = float(np.median(np.abs(np.concatenate(centred))))
+    return max(MIN_SIGMA_M, 1.4826 * mad / float(np.sqrt(max(redundancy, 1e-3))))
+
+
+def with_bias_floor(
+    est: Estimates, anchors: FloatArray, sigma_link: float, sigma_common: float, *, dims: int = 3
+) -> Estimates:
+    """``est`` with the covariance of range biases added to each position covariance (module notes).
+
+    The biases are ``b = b_common + b_link`` per range: one part common to a tag's links (its own antenna
+    delay), standard deviation ``sigma_common``, and one per link, ``sigma_link``. Through the least-squares
+    sensitivity ``G = (H^T H)^-1 H^T`` they add ``sigma_link^2 (H^T H)^-1 + sigma_common^2 (G 1)(G 1)^T``.
+    H holds the unit vectors from every anchor to the estimate (with ``dims = 2`` their horizontal parts,
+    height known). Where H^T H is singular the added covariance is infinite.
+    """
+    if (sigma_link <= 0 and sigma_common <= 0) or est.covariance.ndim != 4 or est.covariance.shape[-1] != 3:
+        return est
+    p = est.positions
+    diff = p[..., None, :] - anchors  # (N, K, M, 3)
+    u = diff / np.linalg.norm(diff, axis=-1, keepdims=True)
+    if dims == 2:
+        u = u[..., :2]
+    info = np.einsum("nkmi,nkmj->nkij", u, u)
+    ok = np.isfinite(info).all(axis=(-1, -2))
+    extra = np.full(info.shape, np.inf)
+    if ok.any():
+        good = np.zeros(ok.shape, dtype=bool)
+        good[ok] = np.linalg.cond(info[ok]) < 1e12
+        inv = np.linalg.inv(info[good])
+        g1 = np.einsum("nij,nmj->ni", inv, u[good])  # G 1 = (H^T H)^-1 H^T 1
+        extra[good] = sigma_link**2 * inv + sigma_common**2 * np.einsum("ni,nj->nij", g1, g1)
+    cov = est.covariance.copy()
+    if dims == 2:
+        cov[..., :2, :2] += extra
+    else:
+        cov += extra
+    cov[~np.isfinite(p).all(axis=-1)] = np.nan
+    return dataclasses.replace(est, covariance=cov)
