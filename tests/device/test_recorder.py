@@ -89,7 +89,7 @@ def test_bad_duration(tmp_path: Path, duration: float) -> None:
 
 def _poll_bytes(tmp_path: Path, data: bytes) -> RecordSummary:
     """The recorder's summary after reading ``data`` (pyserial's loop:// port echoes what is written)."""
-    rec = Recorder("loop://", tmp_path / "cap.bin").open()
+    rec = Recorder("loop://", tmp_path / f"cap{len(list(tmp_path.iterdir()))}.bin").open()  # a new capture
     try:
         rec._serial.write(data)  # the loop port gives back what is written: the device's side of the line
         while rec.bytes_in < len(data):

@@ -194,7 +194,7 @@ def test_a_failed_write_keeps_the_previous_file(tmp_path: Path, monkeypatch: pyt
         raise OSError("disk full")
 
     monkeypatch.setattr("uwbswarm.io.tables.write_table", broken)
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(ConfigError, match="est.csv: cannot write: disk full"):
         write_estimates(_frame(), target)
     assert target.read_text() == "previous\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["est.csv"]
@@ -214,6 +214,6 @@ def test_a_failed_text_write_leaves_no_file(
         return real(path, half)
 
     monkeypatch.setattr(writers, "_atomic", failing_after_part)
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(ConfigError, match="cannot write: disk full"):
         write_estimates(_frame(tags=(5,)), tmp_path / f"est{suffix}")
     assert list(tmp_path.iterdir()) == []

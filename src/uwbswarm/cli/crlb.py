@@ -22,7 +22,7 @@ def bounds_frame(anchors_path: str, points_path: str, sigma: float, known_height
     """The points table with rmse_bound, peb, sigma_x/y/z, gdop, pdop, hdop, vdop and condition added."""
 
     from uwbswarm.geometry import crlb, dop
-    from uwbswarm.io.tables import read_anchors, read_table
+    from uwbswarm.io.tables import MAX_COORDINATE_M, read_anchors, read_table
 
     anchors = read_anchors(anchors_path)
     points = read_table(points_path)
@@ -33,6 +33,13 @@ def bounds_frame(anchors_path: str, points_path: str, sigma: float, known_height
         xyz = points[["x", "y", "z"]].to_numpy(np.float64)
     except ValueError as err:
         raise DatasetError(f"{points_path}: x, y, z must be numbers (m): {err}") from err
+    bad = ~(np.isfinite(xyz) & (np.abs(xyz) <= MAX_COORDINATE_M)).all(axis=1)
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise DatasetError(
+            f"{points_path}: row {row} has point {xyz[row].tolist()} m; x, y, z must be finite metres within "
+            f"{MAX_COORDINATE_M:.0e} m of the origin"
+        )
     bound = crlb(anchors.positions, xyz, sigma, known_height=known_height)
     geo = dop(anchors.positions, xyz)
     out = points.copy()
@@ -70,10 +77,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from uwbswarm.io.estimates import check_output
     from uwbswarm.io.tables import write_table
 
     if not args.sigma > 0:
         raise ConfigError(f"--sigma must be positive (m); got {args.sigma}")
+    if args.output:
+        check_output(args.output, (".csv", ".parquet"))  # before any work: a bad -o fails at once
     table = bounds_frame(args.anchors, args.points, args.sigma, args.two_d)
     if args.output:
         path = write_table(table, args.output)

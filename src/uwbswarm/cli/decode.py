@@ -56,8 +56,12 @@ def _summary(result: DecodeResult, output: Path | None, inter_output: Path | Non
 
 def _run(args: argparse.Namespace) -> int:
     from uwbswarm.io.capture import decode_capture, inter_path
+    from uwbswarm.io.estimates import check_output
     from uwbswarm.io.tables import write_table
 
+    if args.output:  # before any work: a bad -o (or its inter-node neighbour) fails at once
+        check_output(args.output, (".csv", ".parquet"))
+        check_output(inter_path(args.output), (".csv", ".parquet"))
     result = decode_capture(
         args.capture,
         view=args.view,

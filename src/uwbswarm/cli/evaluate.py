@@ -100,8 +100,11 @@ def _run(args: argparse.Namespace) -> int:
     from uwbswarm.analysis.evaluate import evaluate_fixes, evaluation_text, write_evaluation_report
     from uwbswarm.analysis.formation_keeping import formation_from_tables
     from uwbswarm.analysis.report import to_jsonable
+    from uwbswarm.io.estimates import check_folder_output, write_folder
     from uwbswarm.io.tables import TruthTable, read_table
 
+    if args.output:
+        check_folder_output(args.output)  # before any work: a bad -o fails at once
     metrics = args.metric or ["authors", "3d"]
     fixes = read_table(args.fixes)
     truth = TruthTable.read(args.truth)
@@ -128,10 +131,13 @@ def _run(args: argparse.Namespace) -> int:
             source=str(args.fixes),
         )
     report = None
-    if args.output:
-        report = write_evaluation_report(ev, args.output, metrics, inputs=f"{args.fixes} vs {args.truth}")
+    if args.output:  # into a temporary folder renamed at the end: a failed run leaves no half report
+        inputs = f"{args.fixes} vs {args.truth}"
+        (report,) = write_folder(
+            args.output, lambda tmp: [write_evaluation_report(ev, tmp, metrics, inputs=inputs).index]
+        )
     if args.format == "json":
-        doc = {**ev.as_dict(), "report": str(report.index) if report else None}
+        doc = {**ev.as_dict(), "report": str(report) if report else None}
         if formation is not None:
             doc["formation"] = formation.as_records()
         print(json.dumps(to_jsonable(doc), indent=2, allow_nan=False))
@@ -141,5 +147,5 @@ def _run(args: argparse.Namespace) -> int:
             print()
             print(formation.to_text())
         if report:
-            print(f"report: {report.index}")
+            print(f"report: {report}")
     return 0

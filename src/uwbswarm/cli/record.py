@@ -2,7 +2,9 @@
 
 The live summary (refreshed about once a second) goes to stderr; the final summary to stdout, as text or
 JSON. Ctrl-C ends the recording cleanly with the capture closed. A missing, busy or forbidden port is one
-line on stderr and exit code 1.
+line on stderr and exit code 1; so is a device that goes away during the recording (after the summary, with
+the capture kept), unless ``--reconnect`` waits for it to come back. An existing capture is never truncated:
+it is refused, or appended to with ``--force``.
 """
 
 from __future__ import annotations
@@ -16,8 +18,12 @@ from typing import Any
 from uwbswarm.cli.common import add_format_option
 from uwbswarm.device.recorder import RecordResult, RecordSummary, StopReason, record
 from uwbswarm.device.serial_port import DEFAULT_BAUD
+from uwbswarm.errors import DeviceError
 
 __all__ = ["format_live", "format_result", "register"]
+
+#: Wait between attempts to reopen a lost port with ``--reconnect``, s (as ``uwbswarm live``).
+RECONNECT_S = 0.5
 
 
 def _rates(summary: RecordSummary) -> str:
@@ -80,16 +86,21 @@ def _run(args: argparse.Namespace) -> int:
         baud=args.baud,
         duration_s=args.duration,
         on_update=on_update if live else None,
+        append=args.force,
+        reconnect_s=RECONNECT_S if args.reconnect else None,
     )
     if live and tty:
         sys.stderr.write("\n")
-    if result.stop_reason is StopReason.DISCONNECTED:
-        print(f"uwbswarm record: warning: {result.port} stopped delivering data", file=sys.stderr)
     if args.format == "json":
         print(json.dumps(result.to_dict(), indent=2))
     else:
         print(format_result(result))
     sys.stdout.flush()
+    if result.stop_reason is StopReason.DISCONNECTED:
+        raise DeviceError(
+            f"{result.port} went away after {result.summary.elapsed_s:.1f} s; {result.output} keeps the "
+            f"{result.bytes_written} bytes received (--reconnect waits for the device to come back)"
+        )
     return 0
 
 
@@ -115,5 +126,13 @@ def register(sub: Any) -> None:
     parser.add_argument("-o", "--output", type=Path, required=True, help="capture file to write (raw bytes)")
     parser.add_argument("--baud", type=int, default=DEFAULT_BAUD, help=f"baud rate (default {DEFAULT_BAUD})")
     parser.add_argument("--duration", type=_positive, default=None, metavar="S", help="stop after S seconds")
+    parser.add_argument(
+        "--force", action="store_true", help="append to a capture that already holds bytes (never truncated)"
+    )
+    parser.add_argument(
+        "--reconnect",
+        action="store_true",
+        help=f"when the device goes away, reopen the port every {RECONNECT_S:g} s (default: stop, exit 1)",
+    )
     add_format_option(parser)
     parser.set_defaults(func=_run)

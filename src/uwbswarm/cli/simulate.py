@@ -6,6 +6,9 @@
 - ``uwbswarm simulate tiers -o DIR [--seed S] [--quick]``: the TIERS (Xianjia et al. 2021) experiments as
   range tables plus truth, with ``summary.csv`` and the field comparison in ``field/``;
 - ``uwbswarm simulate sweep -o results.csv [--scheduler tcp://HOST:PORT] ...``: a Monte Carlo sweep on Dask.
+
+Every ``-o`` is checked before any work; a tree is written into a temporary folder renamed into place at
+the end, and a table to a temporary file renamed at the end, so that a failed run leaves no half output.
 """
 
 from __future__ import annotations
@@ -31,8 +34,10 @@ def _print(args: argparse.Namespace, summary: dict[str, Any], lines: list[str]) 
 
 
 def _run_zhang(args: argparse.Namespace) -> int:
+    from uwbswarm.io.estimates import check_folder_output
     from uwbswarm.sim.zhang_synth import simulate_zhang_campaign, write_synthetic_dataset
 
+    check_folder_output(args.output)  # before any work: a bad -o fails at once
     t0 = time.perf_counter()
     campaign = simulate_zhang_campaign(args.seed, quick=args.quick)
     out = write_synthetic_dataset(args.output, campaign)
@@ -70,8 +75,10 @@ def _run_zhang(args: argparse.Namespace) -> int:
 
 
 def _run_tiers(args: argparse.Namespace) -> int:
+    from uwbswarm.io.estimates import check_folder_output
     from uwbswarm.sim.tiers_campaign import simulate_tiers, write_tiers
 
+    check_folder_output(args.output)  # before any work: a bad -o fails at once
     t0 = time.perf_counter()
     kwargs: dict[str, Any] = {}
     if args.separations:
@@ -108,9 +115,12 @@ def _run_tiers(args: argparse.Namespace) -> int:
 
 
 def _run_sweep(args: argparse.Namespace) -> int:
+    from uwbswarm.io.estimates import check_output
     from uwbswarm.io.tables import write_table
     from uwbswarm.sim.sweep import run_sweep, sweep_tasks
 
+    if args.output:
+        check_output(args.output, (".csv", ".parquet"))  # before the sweep runs, not after
     tasks = sweep_tasks(args.scenes, args.noises, args.flights, args.estimators, args.replicates, args.seed)
     t0 = time.perf_counter()
     table = run_sweep(tasks, scheduler=args.scheduler)

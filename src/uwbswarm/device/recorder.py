@@ -4,7 +4,8 @@ The capture holds the bytes exactly as the port delivered them: nothing is dropp
 so it can be decoded later with every diagnostic intact (``uwbswarm decode``). Each chunk is written to the
 file as soon as it is read, through an unbuffered file object, so the bytes are in the operating system's
 hands before the next read: a recorder killed at any moment (even by ``SIGKILL``) leaves a capture with every
-complete frame it received and at most one partial frame at the end.
+complete frame it received and at most one partial frame at the end. An existing capture is never
+truncated: a recorder refuses a file that already holds bytes unless asked to append to it.
 
 A :class:`~uwbswarm.protocol.StreamDecoder` runs over the same bytes to keep the live summary: frames per
 type and their rates, tags and anchors seen, bytes skipped and failed checks. Tags and anchors are the ids of
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -36,7 +38,7 @@ from uwbswarm.protocol import Frame, StreamDecoder
 from uwbswarm.protocol.ranges import ranges_from_frames
 from uwbswarm.protocol.view import View
 
-__all__ = ["RecordResult", "RecordSummary", "Recorder", "StopReason", "record"]
+__all__ = ["RecordResult", "RecordSummary", "Recorder", "StopReason", "check_capture", "record"]
 
 log = logging.getLogger(__name__)
 
@@ -126,6 +128,8 @@ class RecordResult:
         Final counts, with rates over the whole run.
     truncated_tail_bytes : int
         Bytes at the end of the capture that began a frame which never completed.
+    reconnects : int
+        Times the port was reopened after the device went away (``reconnect_s``).
     """
 
     output: Path
@@ -135,6 +139,7 @@ class RecordResult:
     stop_reason: StopReason
     summary: RecordSummary
     truncated_tail_bytes: int
+    reconnects: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
@@ -145,6 +150,7 @@ class RecordResult:
             "bytes_written": self.bytes_written,
             "stop_reason": self.stop_reason.value,
             "truncated_tail_bytes": self.truncated_tail_bytes,
+            "reconnects": self.reconnects,
             "summary": self.summary.to_dict(),
         }
 
@@ -161,6 +167,34 @@ class _Tally:
     last_seen: dict[str, float] = field(default_factory=dict)
 
 
+def check_capture(path: str | Path, append: bool = False) -> Path:
+    """Check that a capture (a stream written as it arrives) may be written at ``path``, before any work.
+
+    A capture is never truncated: a file that already holds bytes is refused unless ``append``.
+
+    Raises
+    ------
+    ConfigError
+        ``path`` is a folder, its parent is not a writable folder, or it holds bytes and ``append`` is off.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"capture output {p} is a directory; expected a file path")
+    probe = p.parent
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ConfigError(f"capture output {p}: parent {probe} is not a folder")
+    if not os.access(probe, os.W_OK):
+        raise ConfigError(f"capture output {p}: folder {probe} is not writable")
+    if not append and p.is_file() and p.stat().st_size > 0:
+        raise ConfigError(
+            f"capture output {p} already holds {p.stat().st_size} bytes; a capture is never overwritten: "
+            "append to it (--force) or give another file name"
+        )
+    return p
+
+
 class Recorder:
     """Read a port chunk by chunk into a capture file, decoding as it goes.
 
@@ -169,10 +203,12 @@ class Recorder:
     port : str
         Serial device, pseudo-terminal path or pyserial URL.
     output : Path
-        Capture file, created or truncated.
+        Capture file: created, or appended to with ``append``; never truncated.
     baud : int, bits per second
     read_timeout_s : float, seconds
         Longest a :meth:`poll` waits for the first byte.
+    append : bool
+        Add to a capture that already holds bytes (without it such a file is refused).
 
     Notes
     -----
@@ -180,12 +216,18 @@ class Recorder:
     """
 
     def __init__(
-        self, port: str, output: str | Path, baud: int = DEFAULT_BAUD, read_timeout_s: float = 0.05
+        self,
+        port: str,
+        output: str | Path,
+        baud: int = DEFAULT_BAUD,
+        read_timeout_s: float = 0.05,
+        append: bool = False,
     ) -> None:
         self.port = port
         self.output = Path(output)
         self.baud = baud
         self.read_timeout_s = read_timeout_s
+        self.append = append
         self.decoder = StreamDecoder()
         self.bytes_in = 0
         self._serial: Any = None
@@ -201,15 +243,15 @@ class Recorder:
         DeviceError
             The port is missing, busy or not permitted.
         ConfigError
-            The capture file cannot be created.
+            The capture file cannot be created, or already holds bytes and ``append`` is off.
         """
-        if self.output.is_dir():
-            raise ConfigError(f"capture output {self.output} is a directory; expected a file path")
+        check_capture(self.output, self.append)
         self._serial = open_serial(self.port, self.baud, self.read_timeout_s)
         try:
             self.output.parent.mkdir(parents=True, exist_ok=True)
-            # buffering=0: every write goes straight to the OS, which is what survives a SIGKILL.
-            self._file = open(self.output, "wb", buffering=0)  # closed in close()
+            # buffering=0: every write goes straight to the OS, which is what survives a SIGKILL; "ab"
+            # never truncates (check_capture refused a capture with bytes unless appending was asked for).
+            self._file = open(self.output, "ab", buffering=0)  # closed in close()
         except OSError as err:
             self._serial.close()
             self._serial = None
@@ -221,6 +263,22 @@ class Recorder:
     @property
     def is_open(self) -> bool:
         return self._serial is not None
+
+    def reopen(self) -> None:
+        """Close the port and open it again (after the device went away); the capture stays open.
+
+        Raises
+        ------
+        DeviceError
+            The port is still missing or busy.
+        """
+        if self._serial is not None:
+            try:
+                self._serial.close()
+            except Exception as err:  # the device is gone already
+                log.debug("closing %s: %s", self.port, err)
+            self._serial = None
+        self._serial = open_serial(self.port, self.baud, self.read_timeout_s)
 
     def poll(self) -> list[Frame]:
         """Read what the port has (waiting at most ``read_timeout_s``), store it and decode it.
@@ -338,6 +396,8 @@ def record(
     *,
     update_interval_s: float = 1.0,
     stop: threading.Event | None = None,
+    append: bool = False,
+    reconnect_s: float | None = None,
 ) -> RecordResult:
     """Record ``port`` into ``output`` until the duration ends, ``stop`` is set, Ctrl-C, or the device goes.
 
@@ -346,7 +406,7 @@ def record(
     port : str
         Serial device, pseudo-terminal path or pyserial URL.
     output : Path
-        Capture file (raw bytes), created or truncated.
+        Capture file (raw bytes): created, or appended to with ``append``; never truncated.
     baud : int, bits per second
     duration_s : float or None, seconds
         Stop after this long; None records until stopped.
@@ -355,6 +415,11 @@ def record(
     update_interval_s : float, seconds
     stop : threading.Event or None
         Set it from another thread to end the recording.
+    append : bool
+        Add to a capture that already holds bytes (refused otherwise).
+    reconnect_s : float or None, seconds
+        When the device goes away, try to reopen the port every ``reconnect_s`` (until the duration ends,
+        ``stop`` or Ctrl-C) instead of stopping with :attr:`StopReason.DISCONNECTED`.
 
     Returns
     -------
@@ -366,33 +431,55 @@ def record(
     DeviceError
         The port is missing, busy or not permitted.
     ConfigError
-        The capture file cannot be created, or ``duration_s`` is not positive.
+        The capture file cannot be created or holds bytes without ``append``, or ``duration_s`` or
+        ``reconnect_s`` is not positive.
     """
     if duration_s is not None and not duration_s > 0:
         raise ConfigError(f"record duration is {duration_s} s; expected a positive number of seconds")
-    rec = Recorder(port, output, baud)
+    if reconnect_s is not None and not reconnect_s > 0:
+        raise ConfigError(f"reconnect period is {reconnect_s} s; expected a positive number of seconds")
+    rec = Recorder(port, output, baud, append=append)
     rec.open()
     reason = StopReason.STOPPED
+    reconnects = 0
     try:
         deadline = None if duration_s is None else time.monotonic() + duration_s
         next_update = time.monotonic() + update_interval_s
-        while True:
+
+        def ended() -> StopReason | None:
             if stop is not None and stop.is_set():
-                reason = StopReason.STOPPED
-                break
-            now = time.monotonic()
-            if deadline is not None and now >= deadline:
-                reason = StopReason.DURATION
-                break
+                return StopReason.STOPPED
+            if deadline is not None and time.monotonic() >= deadline:
+                return StopReason.DURATION
+            return None
+
+        while (done := ended()) is None:
             try:
                 rec.poll()
             except DeviceError as err:
-                log.warning("%s", err)
-                reason = StopReason.DISCONNECTED
-                break
+                # Said once, by the caller (the CLI turns DISCONNECTED into its one error line).
+                log.info("%s", err)
+                if reconnect_s is None:
+                    done = StopReason.DISCONNECTED
+                    break
+                while (done := ended()) is None:
+                    try:
+                        rec.reopen()
+                    except DeviceError:
+                        if stop is not None:
+                            stop.wait(reconnect_s)
+                        else:
+                            time.sleep(reconnect_s)
+                        continue
+                    reconnects += 1
+                    log.info("%s: reconnected", port)
+                    break
+                if done is not None:
+                    break
             if on_update is not None and time.monotonic() >= next_update:
                 on_update(rec.summary())
                 next_update = time.monotonic() + update_interval_s
+        reason = done
     except KeyboardInterrupt:
         reason = StopReason.INTERRUPTED
     finally:
@@ -405,4 +492,5 @@ def record(
         stop_reason=reason,
         summary=rec.summary(whole_run=True),
         truncated_tail_bytes=rec.pending_tail(),
+        reconnects=reconnects,
     )

@@ -15,6 +15,7 @@ does the pacing and the writing.
 from __future__ import annotations
 
 import math
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -167,6 +168,16 @@ class SceneSource:
             i += 1
 
 
+def _read(path: Path) -> bytes:
+    """The capture's bytes; a damaged compressed ``.mat`` is a DatasetError naming the file and variable."""
+    try:
+        return read_capture(path)
+    except zlib.error as err:
+        from uwbswarm.io.mat import corrupted_mat_error  # scipy and h5py only when a .mat is damaged
+
+        raise corrupted_mat_error(path, err) from err
+
+
 class ReplaySource:
     """The verified frames of a capture, original bytes, paced by rate or by their local clock.
 
@@ -198,7 +209,7 @@ class ReplaySource:
         self.rate_hz = _check_rate(rate_hz)
         self.pacing = Pacing.parse(pacing)
         self.loop = loop
-        data = bytes(capture) if isinstance(capture, bytes | bytearray) else read_capture(Path(capture))
+        data = bytes(capture) if isinstance(capture, bytes | bytearray) else _read(Path(capture))
         name = "capture bytes" if isinstance(capture, bytes | bytearray) else str(capture)
         pieces = split_frames(data)
         if not pieces:

@@ -35,6 +35,7 @@ The ANCHOR_FRAME0 view follows the capture unless one is asked for
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,6 +45,7 @@ import numpy.typing as npt
 import pandas as pd
 
 from uwbswarm.errors import ConfigError, FrameError
+from uwbswarm.io.mat import corrupted_mat_error
 from uwbswarm.protocol.capture import read_capture
 from uwbswarm.protocol.frames import Frame
 from uwbswarm.protocol.ranges import AnchorRanges, InterRanges, Ranges, RangingFrames, ranges_from_frames
@@ -173,7 +175,10 @@ def decode_capture(
     if channel is not None and channel < 0:
         raise ConfigError(f"channel {channel}; expected a LinkTrack channel number >= 0")
     path = Path(path)
-    data = read_capture(path, variable=variable)
+    try:
+        data = read_capture(path, variable=variable)
+    except zlib.error as err:  # a damaged compressed .mat: name the file and the variable
+        raise corrupted_mat_error(path, err) from err
     dec = StreamDecoder()
     pairs: list[tuple[int, Frame]] = []
     whole = memoryview(data)

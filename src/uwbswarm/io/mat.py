@@ -21,7 +21,9 @@ user block, transposed datasets, ``MATLAB_class`` attributes).
 
 from __future__ import annotations
 
+import struct
 import time
+import zlib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
@@ -34,6 +36,7 @@ from uwbswarm.errors import DatasetError
 
 __all__ = [
     "char_rows",
+    "corrupted_mat_error",
     "is_v73",
     "load_mat",
     "load_variable",
@@ -110,9 +113,81 @@ def load_mat(path: str | Path, names: Iterable[str] | None = None) -> dict[str, 
         raw = scipy.io.loadmat(path, chars_as_strings=False, variable_names=wanted)
     except DatasetError:
         raise
+    except zlib.error as err:
+        raise corrupted_mat_error(path, err) from err
     except (OSError, ValueError, TypeError, KeyError, NotImplementedError, EOFError) as err:
         raise DatasetError(f"{path}: cannot read MAT-file: {err}") from err
     return {k: np.asarray(v) for k, v in raw.items() if not k.startswith("__")}
+
+
+def corrupted_mat_error(path: str | Path, err: zlib.error) -> DatasetError:
+    """The one-line error for a v5 MAT-file whose compressed data does not inflate: file, variable, cause."""
+    p = Path(path)
+    return DatasetError(f"{p}: {_corrupt_variable(p)} is corrupted: {err}")
+
+
+#: MAT v5 data types of the element walk in :func:`_corrupt_variable`.
+_MI_INT8, _MI_MATRIX, _MI_COMPRESSED = 1, 14, 15
+
+
+def _corrupt_variable(path: Path) -> str:
+    """Name the first variable of a v5 MAT-file whose compressed data does not inflate (for the message).
+
+    The file is a 128-byte header then elements ``(type uint32, size uint32, data)``; a compressed variable
+    is a zlib stream holding a ``miMATRIX`` whose third sub-element is the name. The name is read from the
+    start of the stream even when its end is corrupted; when even that fails the variable is named by its
+    position.
+    """
+    data = path.read_bytes()
+    order = ">" if data[126:128] == b"MI" else "<"
+    offset, index = 128, 0
+    while offset + 8 <= len(data):
+        kind, size = struct.unpack_from(f"{order}II", data, offset)
+        body = data[offset + 8 : offset + 8 + size]
+        if kind == _MI_COMPRESSED:
+            try:
+                zlib.decompress(body)
+            except zlib.error:
+                name = _matrix_name(_inflate_head(body), order)
+                where = f"element {index + 1} at byte {offset}"
+                return f"variable {name!r} ({where})" if name else f"{where} (its name too)"
+        offset += 8 + size + (-size % 8 if kind != _MI_COMPRESSED else 0)
+        index += 1
+    return "a compressed variable"
+
+
+def _inflate_head(body: bytes) -> bytes:
+    """As many of the first 4096 inflated bytes of a zlib stream as come out before it breaks."""
+    out = b""
+    inflater = zlib.decompressobj()
+    for start in range(0, min(len(body), 4096), 16):  # a few bytes at a time: keep what precedes the damage
+        try:
+            out += inflater.decompress(body[start : start + 16])
+        except zlib.error:
+            break
+    return out
+
+
+def _matrix_name(head: bytes, order: str) -> str | None:
+    """The array name of a ``miMATRIX`` element from the first bytes of its data, or None."""
+    try:
+        kind, _ = struct.unpack_from(f"{order}II", head, 0)
+        if kind != _MI_MATRIX:
+            return None
+        pos = 8
+        for _ in range(2):  # array flags, dimensions
+            _, size = struct.unpack_from(f"{order}II", head, pos)
+            pos += 8 + size + (-size % 8)
+        first, second = struct.unpack_from(f"{order}II", head, pos)
+        if first >> 16:  # the small element format: size in the upper 16 bits, data in the next 4 bytes
+            raw = head[pos + 4 : pos + 4 + (first >> 16)]
+        elif first == _MI_INT8:
+            raw = head[pos + 8 : pos + 8 + second]
+        else:
+            return None
+        return raw.decode("ascii") or None
+    except (struct.error, UnicodeDecodeError):
+        return None
 
 
 def load_variable(path: str | Path, name: str) -> npt.NDArray[np.generic]:

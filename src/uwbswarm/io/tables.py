@@ -40,9 +40,11 @@ import pandas as pd
 
 from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.errors import DatasetError
+from uwbswarm.io.estimates import check_output, write_atomic
 
 __all__ = [
     "GROUP_COLUMNS",
+    "MAX_COORDINATE_M",
     "Anchors",
     "InterRangeTable",
     "RangeTable",
@@ -78,17 +80,19 @@ def read_table(path: str | Path) -> pd.DataFrame:
 
 
 def write_table(frame: pd.DataFrame, path: str | Path) -> Path:
-    """Write a DataFrame as CSV or Parquet, by suffix; create the parent folder."""
+    """Write a DataFrame as CSV or Parquet, by suffix, atomically; create the parent folder.
+
+    The table goes to a temporary file beside ``path`` that is then renamed
+    (:func:`uwbswarm.io.estimates.write_atomic`): a failure leaves the previous file, or none.
+    """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".csv", ".parquet"):
         raise DatasetError(f"{path}: unknown table format {path.suffix!r}; expected .csv or .parquet")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    check_output(path, (".csv", ".parquet"))
     if suffix == ".csv":
-        frame.to_csv(path, index=False)
-    else:
-        frame.to_parquet(path, index=False)
-    return path
+        return write_atomic(path, lambda tmp: frame.to_csv(tmp, index=False))
+    return write_atomic(path, lambda tmp: frame.to_parquet(tmp, index=False))
 
 
 def time_column(frame: pd.DataFrame, source: str = "table") -> str:

@@ -24,6 +24,7 @@ import numpy.typing as npt
 import pandas as pd
 
 from uwbswarm.arrays import FloatArray
+from uwbswarm.io.estimates import check_folder_output, write_folder
 from uwbswarm.io.tables import Anchors, RangeTable, TruthTable, write_anchors, write_table
 from uwbswarm.ranging.stats import error_stats
 from uwbswarm.sim.aiding import GnssModel, VioModel
@@ -261,32 +262,37 @@ def simulate_tiers(
 
 def write_tiers(root: str | Path, campaign: TiersCampaign) -> tuple[Path, ...]:
     """Write the campaign as CSV tables under ``root`` (module docstring); returns the files written."""
-    root = Path(root)
-    files: list[Path] = []
-    for exp in campaign.experiments:
-        d = root / exp.name
-        files.append(exp.range_table().write(d / "ranges.csv"))
-        files.append(exp.truth_table().write(d / "truth.csv"))
-        files.append(write_anchors(Anchors(exp.scene.anchor_ids, exp.scene.anchors), d / "anchors.csv"))
-        est = exp.result.estimate
-        files.append(
-            write_table(
-                pd.DataFrame({"t": exp.result.times_s, "x": est[:, 0], "y": est[:, 1], "z": est[:, 2]}),
-                d / "estimate.csv",
+    root = check_folder_output(root)
+
+    def write(tmp: Path) -> list[Path]:
+        files: list[Path] = []
+        for exp in campaign.experiments:
+            d = tmp / exp.name
+            files.append(exp.range_table().write(d / "ranges.csv"))
+            files.append(exp.truth_table().write(d / "truth.csv"))
+            files.append(write_anchors(Anchors(exp.scene.anchor_ids, exp.scene.anchors), d / "anchors.csv"))
+            est = exp.result.estimate
+            files.append(
+                write_table(
+                    pd.DataFrame({"t": exp.result.times_s, "x": est[:, 0], "y": est[:, 1], "z": est[:, 2]}),
+                    d / "estimate.csv",
+                )
             )
-        )
-    files.append(write_table(campaign.summary(), root / "summary.csv"))
-    if campaign.field is not None:
-        f = campaign.field
-        cols: dict[str, FloatArray] = {
-            "t": f.times_s,
-            "true_x": f.truth[:, 0],
-            "true_y": f.truth[:, 1],
-            "true_z": f.truth[:, 2],
-        }
-        for src, tr in f.tracks.items():
-            for i, a in enumerate("xyz"):
-                cols[f"{src}_{a}"] = tr[:, i]
-        files.append(write_table(pd.DataFrame(cols), root / "field" / "tracks.csv"))
-        files.append(write_table(f.summary(), root / "field" / "summary.csv"))
-    return tuple(files)
+        files.append(write_table(campaign.summary(), tmp / "summary.csv"))
+        if campaign.field is not None:
+            f = campaign.field
+            cols: dict[str, FloatArray] = {
+                "t": f.times_s,
+                "true_x": f.truth[:, 0],
+                "true_y": f.truth[:, 1],
+                "true_z": f.truth[:, 2],
+            }
+            for src, tr in f.tracks.items():
+                for i, a in enumerate("xyz"):
+                    cols[f"{src}_{a}"] = tr[:, i]
+            files.append(write_table(pd.DataFrame(cols), tmp / "field" / "tracks.csv"))
+            files.append(write_table(f.summary(), tmp / "field" / "summary.csv"))
+        return files
+
+    # The tree goes to a temporary folder renamed at the end: a failed run leaves no half campaign.
+    return write_folder(root, write)

@@ -45,6 +45,7 @@ from uwbswarm.io import (
     ZhangDataset,
     write_dataset,
 )
+from uwbswarm.io.estimates import check_folder_output, write_folder
 from uwbswarm.protocol.linktrack import AnchorFrame0
 from uwbswarm.ranging.zhang import (
     FLIGHT_NLOS_PROBABILITY,
@@ -507,11 +508,16 @@ def write_synthetic_dataset(
     progress : callable, optional
         ``progress(files_done, files_total)`` while the ``Data_set/`` files are written.
     """
-    root = Path(root)
+    root = check_folder_output(root)
     camp = campaign if campaign is not None else simulate_zhang_campaign(seed, quick=quick)
-    files = list(write_dataset(root, campaign_to_dataset(camp), progress=progress))
-    extra = root / "Synthetic_truth"
-    for sf in camp.flights:
-        files.append(sf.truth_table().write(extra / f"{sf.flight.folder}_truth.csv"))
-        files.append(sf.inter_table().write(extra / f"{sf.flight.folder}_inter_ranges.csv"))
-    return SyntheticDataset(root=root, files=tuple(files), campaign=camp)
+
+    def write(tmp: Path) -> list[Path]:
+        files = list(write_dataset(tmp, campaign_to_dataset(camp), progress=progress))
+        extra = tmp / "Synthetic_truth"
+        for sf in camp.flights:
+            files.append(sf.truth_table().write(extra / f"{sf.flight.folder}_truth.csv"))
+            files.append(sf.inter_table().write(extra / f"{sf.flight.folder}_inter_ranges.csv"))
+        return files
+
+    # The tree goes to a temporary folder renamed at the end: a failed run leaves no half dataset.
+    return SyntheticDataset(root=root, files=write_folder(root, write), campaign=camp)

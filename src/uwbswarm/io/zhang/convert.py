@@ -12,8 +12,9 @@ Output tree of :func:`convert_dataset` (one folder per flight)::
 ``epoch`` is the trajectory point (1..30), ``tag_id`` the UAV (1..7), ``anchor_id`` the anchor (1..8),
 ``channel`` the LinkTrack channel (2..5). Ranges that the files hold as 0 (no range) are left out of
 ``ranges.csv``; in ``static_ranging.csv`` every decoded frame has a row and such a range is empty (NaN). A
-flight whose
-measurements are absent gets only ``anchors`` and ``truth``.
+flight whose measurements are absent gets only ``anchors`` and ``truth``. The tree is written into a
+temporary folder beside ``DIR`` and moved into place at the end (:func:`uwbswarm.io.estimates.write_folder`),
+so a failed conversion leaves ``DIR`` as it was.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from uwbswarm.errors import DatasetError
+from uwbswarm.errors import ConfigError, DatasetError
+from uwbswarm.io.estimates import check_folder_output, write_folder
 from uwbswarm.io.tables import write_anchors, write_table
 from uwbswarm.io.tum import write_tum_tags
 from uwbswarm.io.zhang.dataset import StaticCapture, ZhangDataset
@@ -96,27 +98,41 @@ def convert_dataset(
     """
     if table_format not in ("csv", "parquet"):
         raise DatasetError(f"table format {table_format!r}; expected 'csv' or 'parquet'")
-    out = Path(output)
+    out = check_folder_output(output)
     ext = f".{table_format}"
-    files: list[Path] = []
+    for name, folder in [(f.name, True) for f in dataset.flights] + [(f"static_ranging{ext}", False)]:
+        there = out / name  # before any work: a file where a flight folder goes (or the other way round)
+        if there.exists() and there.is_dir() != folder:
+            kind = "a folder" if there.is_dir() else "a file"
+            raise ConfigError(
+                f"{there}: exists and is {kind}; the output puts {'a folder' if folder else 'a file'} there"
+            )
     range_rows = 0
-    for flight in dataset.flights:
-        folder = out / flight.name
-        env = dataset.environment_of(flight)
-        files.append(write_anchors(env.anchors, folder / f"anchors{ext}"))
-        if flight.planned_m is not None:
-            files.append(flight.truth_table().write(folder / f"truth{ext}"))
-        if flight.measurements:
-            ranges = flight.range_table()
-            range_rows += len(ranges.frame)
-            files.append(ranges.write(folder / f"ranges{ext}"))
-            files.append(write_table(flight.fixes_table(), folder / f"authors_fixes{ext}"))
-        if tum:
-            files.extend(_tum_files(flight, folder / "tum"))
     static = static_error_table(dataset.static)
-    if dataset.static:
-        files.append(write_table(static, out / f"static_ranging{ext}"))
-    return ConvertReport(out, tuple(files), range_rows, len(static))
+
+    def write(tmp: Path) -> list[Path]:
+        nonlocal range_rows
+        files: list[Path] = []
+        for flight in dataset.flights:
+            folder = tmp / flight.name
+            env = dataset.environment_of(flight)
+            files.append(write_anchors(env.anchors, folder / f"anchors{ext}"))
+            if flight.planned_m is not None:
+                files.append(flight.truth_table().write(folder / f"truth{ext}"))
+            if flight.measurements:
+                ranges = flight.range_table()
+                range_rows += len(ranges.frame)
+                files.append(ranges.write(folder / f"ranges{ext}"))
+                files.append(write_table(flight.fixes_table(), folder / f"authors_fixes{ext}"))
+            if tum:
+                files.extend(_tum_files(flight, folder / "tum"))
+        if dataset.static:
+            files.append(write_table(static, tmp / f"static_ranging{ext}"))
+        return files
+
+    # The tree goes to a temporary folder renamed at the end: a failed run leaves no half export.
+    files = write_folder(out, write)
+    return ConvertReport(out, files, range_rows, len(static))
 
 
 def _tum_files(flight: Flight, folder: Path) -> list[Path]:

@@ -39,6 +39,7 @@ class ProblemKind(enum.StrEnum):
     BAD_FRAME = "bad-frame"
     MISMATCH = "mismatch"
     LAYOUT = "layout"
+    VALUE = "value"
 
 
 @dataclass(frozen=True, slots=True)

@@ -135,6 +135,12 @@ class FileSpec:
         return f"({dims}) {self.mclass} {self.unit}"
 
 
+#: How far a position may lie outside the box of its environment's anchors, m: the LinkTrack's rated range.
+#: A planned or fixed position beyond it (or not finite) is a :attr:`~uwbswarm.io.zhang.dataset.ProblemKind.
+#: VALUE` problem of ``dataset check``, and an error of a strict read (``dataset convert``).
+MAX_POSITION_MARGIN_M = 500.0
+
+
 def anchors_file(env: int) -> FileSpec:
     """``Environment{e}/Anchors.mat``: uint16 3×8 cm, column k = anchor A(k)."""
     return FileSpec(f"Environment{env}/Anchors.mat", "Anchors", "uint16", (3, ANCHOR_COUNT), "centimetres")

@@ -295,6 +295,8 @@ class _Reader:
         self.tree = _Tree(root, strict, workers, progress)
         self.static = static
         self.checker = CrossChecker(self.tree.problem, self.tree.full)
+        # The anchors' box of the environment being read (m); positions are checked against it.
+        self._box = (np.zeros(3), np.zeros(3))
 
     def run(self) -> ZhangDataset:
         tree = self.tree
@@ -388,6 +390,8 @@ class _Reader:
 
     def _read_env(self, e: int, info: dict[str, _FlightFiles]) -> Environment | None:
         anchors = self.tree.numeric(L.anchors_file(e))
+        a_m = np.zeros((3, 1)) if anchors is None else np.asarray(anchors, np.float64) / 100.0  # (3, 8) cm
+        self._box = (a_m.min(axis=1), a_m.max(axis=1))
         flights = {}
         for name, fi in info.items():
             flight = self._read_flight(e, name, fi)
@@ -422,11 +426,35 @@ class _Reader:
             return None
         cols = []
         for k in uavs:
-            v = first if k == 1 else tree.numeric(L.planned_file(e, name, k, first.shape[1]))
+            spec = L.planned_file(e, name, k, first.shape[1])
+            v = self._positions(spec, first if k == 1 else tree.numeric(spec), axis=0, scale=1.0)
             if v is None:
                 return None
             cols.append(np.asarray(v, dtype=np.float64))
         return np.ascontiguousarray(np.transpose(np.stack(cols), (2, 0, 1)))  # (K, 3, P) -> (P, K, 3)
+
+    def _positions(self, spec: L.FileSpec, value: Array | None, axis: int, scale: float) -> Array | None:
+        """``value`` if every position in it is finite and near the anchors (``axis`` holds x, y, z; times
+        ``scale`` is metres), else None after recording a VALUE problem naming the first bad entry."""
+        if value is None:
+            return None
+        xyz = np.moveaxis(np.asarray(value, np.float64), axis, -1) * scale
+        lo, hi = self._box[0] - L.MAX_POSITION_MARGIN_M, self._box[1] + L.MAX_POSITION_MARGIN_M
+        bad = ~(np.isfinite(xyz) & (xyz >= lo) & (xyz <= hi))
+        if not bad.any():
+            return value
+        index = tuple(int(i) for i in np.argwhere(np.moveaxis(bad, -1, axis))[0])
+        found = float(np.asarray(value, np.float64)[index])
+        matlab = "(" + ", ".join(str(i + 1) for i in index) + ")"  # MATLAB's 1-based subscript
+        self.tree.problem(
+            ProblemKind.VALUE,
+            spec.path,
+            spec.variable,
+            f"{self.tree.full(spec.path)}: variable {spec.variable!r} holds {found:g} {spec.unit} at "
+            f"{matlab}; a position must be finite and within {L.MAX_POSITION_MARGIN_M:g} m (the rated "
+            "range) of the anchors",
+        )
+        return None
 
     def _read_flight(self, e: int, name: str, fi: _FlightFiles) -> Flight | None:
         tree = self.tree
@@ -472,7 +500,8 @@ class _Reader:
         tree = self.tree
         dis = tree.numeric(L.point_file(e, name, p, c, L.Kind.RANGES, uavs))
         k = uavs if dis is None else dis.shape[1]
-        fixes = tree.numeric(L.point_file(e, name, p, c, L.Kind.FIXES, k))
+        spec = L.point_file(e, name, p, c, L.Kind.FIXES, k)
+        fixes = self._positions(spec, tree.numeric(spec), axis=1, scale=0.01)
         inter = tree.numeric(L.point_file(e, name, p, c, L.Kind.INTER, k))
         frame = tree.hex_bytes(L.point_file(e, name, p, c, L.Kind.HEX, k))
         if dis is None or fixes is None or inter is None or frame is None:
@@ -500,7 +529,8 @@ class _Reader:
         dis = tree.numeric(L.flight_file(e, name, c, L.Kind.RANGES, uavs, n_points))
         k = uavs if dis is None else dis.shape[1]
         p = n_points if dis is None else dis.shape[2]
-        fixes = tree.numeric(L.flight_file(e, name, c, L.Kind.FIXES, k, p))
+        spec = L.flight_file(e, name, c, L.Kind.FIXES, k, p)
+        fixes = self._positions(spec, tree.numeric(spec), axis=1, scale=0.01)
         inter = tree.numeric(L.flight_file(e, name, c, L.Kind.INTER, k, p))
         spec = L.flight_file(e, name, c, L.Kind.HEX)
         data = tree.hex_bytes(spec)
