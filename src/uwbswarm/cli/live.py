@@ -14,6 +14,12 @@ anchor A_j is anchor_id j + 1 of the anchors table, and a tag is its block's id 
 view) or block k + 1 when replaying a Zhang 2025 hex ``.mat`` (positional view; ``--view`` to choose).
 The live table goes to stdout (to stderr when ``--json`` puts the fixes on stdout, and only on a terminal);
 the run's summary goes to stderr.
+
+``-o`` (fixes, NDJSON) and ``--record`` (raw capture) are streams, written and flushed as they come, so a
+killed run keeps every complete record and frame. They are checked before any work and opened only once the
+source is open; a file that already holds data is never truncated: it is refused, or appended to with
+``--force``. A port that cannot be opened at start-up is an error (exit 1); one that goes away later is
+reopened until it comes back.
 """
 
 from __future__ import annotations
@@ -90,6 +96,17 @@ def _stop_on_sigterm(stop: threading.Event) -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
+def _append(path: str, option: str, mode: str) -> Any:
+    """Open a stream output for appending (never truncated); unbuffered for bytes."""
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        if mode == "ab":
+            return Path(path).open(mode, buffering=0)
+        return Path(path).open(mode, encoding="utf-8")
+    except OSError as err:
+        raise DeviceError(f"{option} {path}: cannot write: {err.strerror or err}") from err
+
+
 def _summary(summary: RunSummary) -> str:
     median, p99, worst = summary.latency_ms
     stages = ", ".join(f"{name} {ms:.2f}" for name, ms in summary.stages_ms.items())
@@ -107,12 +124,18 @@ def _run(args: argparse.Namespace) -> int:
         return _serve_playback(args)
     if args.port is None:
         raise ConfigError("PORT is missing: a serial device, a pseudo-terminal or replay:FILE")
+    from uwbswarm.device.recorder import check_capture
     from uwbswarm.io.tables import read_anchors
     from uwbswarm.live.mavlink import MavlinkSink
     from uwbswarm.live.pipeline import Pipeline, run_live
     from uwbswarm.live.sinks import NdjsonSink, TerminalTable, UdpJsonSink
     from uwbswarm.live.sources import REPLAY_PREFIX, open_source
 
+    # Before any work: a bad or existing output fails at once, and nothing is opened yet.
+    if args.output is not None:
+        check_capture(args.output, append=args.force, what="-o fixes file")
+    if args.record is not None:
+        check_capture(args.record, append=args.force, what="--record capture")
     anchors = read_anchors(args.anchors) if args.anchors is not None else None
     config = EstimatorConfig(
         method=args.method,
@@ -125,19 +148,27 @@ def _run(args: argparse.Namespace) -> int:
         coop=args.coop,
         coop_window_s=args.coop_window,
     )
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f"--duration {args.duration} s; expected > 0")
+    # The network outputs' options are checked (their sockets made) before the port is opened.
+    net: list[Sink] = []
+    if args.udp is not None:
+        net.append(UdpJsonSink(args.udp))
+    if args.mavlink:
+        net.append(
+            MavlinkSink(args.mavlink, MavlinkMessage.parse(args.mavlink_message), _origin(args.origin))
+        )
+    # The source first (a missing port is one error line, exit 1), then the outputs.
+    source = open_source(args.port, baud=args.baud, stall_s=args.stall, clock=lambda: pipeline.elapsed())
+    source.open()
     sinks: list[Sink] = []
     with contextlib.ExitStack() as stack:
         if args.json:
             sinks.append(NdjsonSink(sys.stdout))
         if args.output is not None:
-            handle: TextIO = stack.enter_context(Path(args.output).open("w", encoding="utf-8"))
-            sinks.append(NdjsonSink(handle, flush=False))
-        if args.udp is not None:
-            sinks.append(UdpJsonSink(args.udp))
-        if args.mavlink:
-            sinks.append(
-                MavlinkSink(args.mavlink, MavlinkMessage.parse(args.mavlink_message), _origin(args.origin))
-            )
+            handle: TextIO = stack.enter_context(_append(args.output, "-o", "a"))
+            sinks.append(NdjsonSink(handle))  # flushed per frame: a killed run keeps every complete record
+        sinks += net
         table_stream = sys.stderr if args.json else sys.stdout
         if not args.quiet and (not args.json or table_stream.isatty()):
             sinks.append(TerminalTable(table_stream, ansi=table_stream.isatty()))
@@ -147,13 +178,9 @@ def _run(args: argparse.Namespace) -> int:
             sinks.append(view)
         record: BinaryIO | None = None
         if args.record is not None:
-            try:
-                record = stack.enter_context(Path(args.record).open("wb", buffering=0))
-            except OSError as err:
-                raise DeviceError(f"--record {args.record}: cannot write: {err.strerror}") from err
+            record = stack.enter_context(_append(args.record, "--record", "ab"))
         view = args.view if args.view is not None else default_view(args.port.removeprefix(REPLAY_PREFIX))
         pipeline = Pipeline(sinks, anchors, config, record, view=view)
-        source = open_source(args.port, baud=args.baud, stall_s=args.stall, clock=pipeline.elapsed)
         stop = threading.Event()
         with _stop_on_sigterm(stop):
             try:
@@ -224,6 +251,11 @@ def register(sub: Any) -> None:
     )
     parser.add_argument("--serve", metavar="[HOST]:PORT", help="serve the live web view (e.g. :8765)")
     parser.add_argument("--record", metavar="FILE", help="write every byte read to a raw capture")
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="append to an -o or --record file that already holds data (never truncated; refused otherwise)",
+    )
     parser.add_argument("--json", action="store_true", help="newline-delimited JSON fixes on stdout")
     parser.add_argument(
         "-o", "--output", metavar="FILE", help="also write the JSON fixes to FILE (a fixes file)"

@@ -167,10 +167,11 @@ class _Tally:
     last_seen: dict[str, float] = field(default_factory=dict)
 
 
-def check_capture(path: str | Path, append: bool = False) -> Path:
+def check_capture(path: str | Path, append: bool = False, what: str = "capture output") -> Path:
     """Check that a capture (a stream written as it arrives) may be written at ``path``, before any work.
 
-    A capture is never truncated: a file that already holds bytes is refused unless ``append``.
+    A capture is never truncated: a file that already holds bytes is refused unless ``append``. ``what``
+    names the output in the messages (``uwbswarm live`` checks its fixes file with it too).
 
     Raises
     ------
@@ -179,18 +180,18 @@ def check_capture(path: str | Path, append: bool = False) -> Path:
     """
     p = Path(path)
     if p.is_dir():
-        raise ConfigError(f"capture output {p} is a directory; expected a file path")
+        raise ConfigError(f"{what} {p} is a directory; expected a file path")
     probe = p.parent
     while not probe.exists() and probe != probe.parent:
         probe = probe.parent
     if not probe.is_dir():
-        raise ConfigError(f"capture output {p}: parent {probe} is not a folder")
+        raise ConfigError(f"{what} {p}: parent {probe} is not a folder")
     if not os.access(probe, os.W_OK):
-        raise ConfigError(f"capture output {p}: folder {probe} is not writable")
+        raise ConfigError(f"{what} {p}: folder {probe} is not writable")
     if not append and p.is_file() and p.stat().st_size > 0:
         raise ConfigError(
-            f"capture output {p} already holds {p.stat().st_size} bytes; a capture is never overwritten: "
-            "append to it (--force) or give another file name"
+            f"{what} {p} already holds {p.stat().st_size} bytes; it is never overwritten: append to it "
+            "(--force) or give another file name"
         )
     return p
 

@@ -7,7 +7,8 @@ LinkStatus` (the link changed state). The port given to ``uwbswarm live`` picks 
 
 * a device path (``/dev/ttyUSB0``, a pseudo-terminal such as the emulator's ``/dev/pts/N``, a udev symlink)
   or a pyserial URL: :class:`SerialLink`. A read error (the device was unplugged, the emulator closed) is
-  reported as ``disconnected`` and the port is reopened every ``reconnect_s`` until it comes back; no bytes
+  reported as ``disconnected`` and the port is reopened every ``reconnect_s`` until it comes back (a port
+  that cannot be opened at all is an error of :meth:`SerialLink.open`, at start-up); no bytes
   for ``stall_s`` is reported as ``stalled``, and the first bytes after that as ``running`` again.
 * ``replay:FILE``: :class:`ReplayLink` plays a capture's frames at its real rate (the frames' own
   ``local_time`` clock), then reports ``ended``.
@@ -94,6 +95,22 @@ class SerialLink:
         self._clock = clock if clock is not None else (lambda: time.monotonic() - start)
         self._open = opener if opener is not None else open_serial
         self.reconnects = 0
+        self._first: Any = None  # the port opened by open(), read first by events()
+
+    def open(self) -> SerialLink:
+        """Open the port once now, so that a missing, busy or forbidden port is an error at start-up.
+
+        Reconnecting (``reconnect_s``) is for a port that was there and went away; :meth:`events` reads this
+        handle first.
+
+        Raises
+        ------
+        DeviceError
+            The port cannot be opened.
+        """
+        if self._first is None:
+            self._first = self._open(self.port, self.baud, _READ_TIMEOUT_S)
+        return self
 
     def _status(self, state: LinkState, message: str = "") -> LinkStatus:
         log.info("%s: %s %s", self.port, state.value, message)
@@ -104,6 +121,11 @@ class SerialLink:
         reported = False
         if first:
             yield self._status(LinkState.CONNECTING, f"opening at {self.baud} baud")
+        if first and self._first is not None:
+            handle, self._first = self._first, None
+            yield self._status(LinkState.RUNNING, "port open")
+            yield handle
+            return
         while not stop.is_set():
             try:
                 handle = self._open(self.port, self.baud, _READ_TIMEOUT_S)
@@ -196,6 +218,10 @@ class ReplayLink:
 
     def __len__(self) -> int:
         return len(self._source)
+
+    def open(self) -> ReplayLink:
+        """Nothing to open: the capture was read when the link was made (a missing file raised there)."""
+        return self
 
     def events(self, stop: threading.Event) -> Iterator[Chunk | LinkStatus]:
         """Yield each frame's bytes at its due time, then ``ended``."""
