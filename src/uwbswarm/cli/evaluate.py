@@ -1,7 +1,9 @@
 """``uwbswarm evaluate``: position error metrics (and optionally a report) for any set of fixes.
 
 Estimates keyed by ``t`` are matched to truth at its own times (motion capture, RTK) by linear interpolation
-per tag; ``epoch`` keys are matched exactly. The work is :func:`uwbswarm.analysis.evaluate.evaluate_fixes`.
+per tag; ``epoch`` keys are matched exactly. A truth row with a NaN or infinite coordinate is a missing truth
+sample, NaN and inf alike. ``-o`` (the report folder) is checked before any work and written into a
+temporary folder renamed at the end. The work is :func:`uwbswarm.analysis.evaluate.evaluate_fixes`.
 """
 
 from __future__ import annotations
@@ -27,8 +29,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "truth (epoch|t, tag_id, x, y, z) and print RMSE, mean, median, p95, CEP50/CEP95 per group, tag "
             "and status, and the share of errors inside their reported 95 % region. With 't' keys the truth "
             "is interpolated linearly per tag to the estimate times, never across a gap; 'epoch' keys match "
-            "exactly. Metrics: authors = sqrt(|e|^2/3) (Zhang et al. Eq. 10), 3d = |e|, xy = horizontal, "
-            "z = vertical."
+            "exactly. A truth row with a NaN or infinite x, y or z is a missing truth sample (NaN and inf "
+            "alike): with 'epoch' keys its fix counts as missing, with 't' keys the sample is left out of "
+            "the interpolation. Metrics: authors = sqrt(|e|^2/3) (Zhang et al. Eq. 10), 3d = |e|, "
+            "xy = horizontal, z = vertical."
         ),
     )
     p.add_argument("--fixes", required=True, help="fixes table (.csv or .parquet)")

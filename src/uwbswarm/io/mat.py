@@ -116,6 +116,9 @@ def load_mat(path: str | Path, names: Iterable[str] | None = None) -> dict[str, 
     except zlib.error as err:
         raise corrupted_mat_error(path, err) from err
     except (OSError, ValueError, TypeError, KeyError, NotImplementedError, EOFError) as err:
+        where = None if is_v73(path) else _corrupt_variable(path)
+        if where is not None:  # a compressed variable cut short or followed by junk: name it
+            raise DatasetError(f"{path}: {where} is corrupted: {err}") from err
         raise DatasetError(f"{path}: cannot read MAT-file: {err}") from err
     return {k: np.asarray(v) for k, v in raw.items() if not k.startswith("__")}
 
@@ -123,37 +126,48 @@ def load_mat(path: str | Path, names: Iterable[str] | None = None) -> dict[str, 
 def corrupted_mat_error(path: str | Path, err: zlib.error) -> DatasetError:
     """The one-line error for a v5 MAT-file whose compressed data does not inflate: file, variable, cause."""
     p = Path(path)
-    return DatasetError(f"{p}: {_corrupt_variable(p)} is corrupted: {err}")
+    return DatasetError(f"{p}: {_corrupt_variable(p) or 'a compressed variable'} is corrupted: {err}")
 
 
 #: MAT v5 data types of the element walk in :func:`_corrupt_variable`.
 _MI_INT8, _MI_MATRIX, _MI_COMPRESSED = 1, 14, 15
 
 
-def _corrupt_variable(path: Path) -> str:
-    """Name the first variable of a v5 MAT-file whose compressed data does not inflate (for the message).
+def _corrupt_variable(path: Path) -> str | None:
+    """Name the first variable of a v5 MAT-file whose compressed data does not inflate to its end exactly
+    (for the message; None when every compressed variable does).
 
     The file is a 128-byte header then elements ``(type uint32, size uint32, data)``; a compressed variable
     is a zlib stream holding a ``miMATRIX`` whose third sub-element is the name. The name is read from the
     start of the stream even when its end is corrupted; when even that fails the variable is named by its
     position.
     """
-    data = path.read_bytes()
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
     order = ">" if data[126:128] == b"MI" else "<"
     offset, index = 128, 0
     while offset + 8 <= len(data):
         kind, size = struct.unpack_from(f"{order}II", data, offset)
         body = data[offset + 8 : offset + 8 + size]
-        if kind == _MI_COMPRESSED:
-            try:
-                zlib.decompress(body)
-            except zlib.error:
-                name = _matrix_name(_inflate_head(body), order)
-                where = f"element {index + 1} at byte {offset}"
-                return f"variable {name!r} ({where})" if name else f"{where} (its name too)"
+        if kind == _MI_COMPRESSED and not _inflates(body):
+            name = _matrix_name(_inflate_head(body), order)
+            where = f"element {index + 1} at byte {offset}"
+            return f"variable {name!r} ({where})" if name else f"the variable of {where} (name unreadable)"
         offset += 8 + size + (-size % 8 if kind != _MI_COMPRESSED else 0)
         index += 1
-    return "a compressed variable"
+    return None
+
+
+def _inflates(body: bytes) -> bool:
+    """True when ``body`` is one whole zlib stream: it checks, and ends where the element ends."""
+    inflater = zlib.decompressobj()
+    try:
+        inflater.decompress(body)
+    except zlib.error:
+        return False
+    return inflater.eof and not inflater.unused_data
 
 
 def _inflate_head(body: bytes) -> bytes:
