@@ -23,7 +23,7 @@ from uwbswarm.protocol.capture import bytes_to_hex_chars
 
 
 def _damage(path: Path, at: int) -> Path:
-    """Overwrite 6 bytes at ``at`` (from the end when negative) with 0xFF: the zlib stream no longer checks."""
+    """Overwrite 6 bytes at ``at`` (from the end when negative) with 0xFF: the stream no longer checks."""
     raw = bytearray(path.read_bytes())
     start = at if at >= 0 else len(raw) + at
     raw[start : start + 6] = b"\xff" * 6
@@ -62,7 +62,7 @@ def test_damaged_start_still_names_the_element(tmp_path: Path) -> None:
 def test_decode_and_replay_of_a_damaged_mat_are_dataset_errors(tmp_path: Path) -> None:
     path = _damage(_hex_mat(tmp_path), -200)
     for read in (decode_capture, ReplaySource):
-        with pytest.raises(DatasetError, match="variable 'data_hex'.*is corrupted"):
+        with pytest.raises(DatasetError, match=r"variable 'data_hex'.*is corrupted"):
             read(path)
 
 

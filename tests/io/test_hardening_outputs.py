@@ -43,7 +43,7 @@ def test_write_table_checks_the_path_first(tmp_path: Path, case: str) -> None:
     (tmp_path / "f").write_text("x")
     (tmp_path / "d.csv").mkdir()
     target = tmp_path / "f" / "t.csv" if case == "parent-is-a-file" else tmp_path / "d.csv"
-    with pytest.raises(ConfigError, match="is not a folder|is a folder"):
+    with pytest.raises(ConfigError, match=r"is not a folder|is a folder"):
         write_table(_frame(), target)
 
 
@@ -100,7 +100,7 @@ def test_check_folder_output(tmp_path: Path) -> None:
     (tmp_path / "f").write_text("x")
     with pytest.raises(ConfigError, match="exists and is not a folder"):
         check_folder_output(tmp_path / "f")
-    with pytest.raises(ConfigError, match="parent .* is not a folder"):
+    with pytest.raises(ConfigError, match=r"parent .* is not a folder"):
         check_folder_output(tmp_path / "f" / "sub")
     assert check_folder_output(tmp_path / "new" / "deeper") == tmp_path / "new" / "deeper"
 
