@@ -2,7 +2,10 @@
 
 - ``uwbswarm dataset check Data_set`` walks the whole tree and prints every problem (exit 1 if any);
 - ``uwbswarm dataset info Data_set`` summarises what is on disk;
-- ``uwbswarm dataset convert Data_set -o DIR`` writes the tidy CSV/Parquet tables and TUM trajectories.
+- ``uwbswarm dataset convert Data_set -o DIR`` writes the tidy CSV/Parquet tables and TUM trajectories,
+  into a temporary folder beside ``DIR`` that is moved into place at the end (a failure leaves ``DIR`` as it
+  was). Non-finite positions, and positions farther than the rated range (500 m) from the anchors, are
+  problems of ``check`` and errors of ``convert``.
 """
 
 from __future__ import annotations
@@ -134,9 +137,11 @@ def _run_info(args: argparse.Namespace) -> int:
 
 
 def _run_convert(args: argparse.Namespace) -> int:
+    from uwbswarm.io.estimates import check_folder_output
     from uwbswarm.io.zhang.convert import convert_dataset
     from uwbswarm.io.zhang.reader import read_dataset
 
+    check_folder_output(args.output)  # before any work: a bad -o fails at once
     with _bar(args, "reading") as progress:
         ds = read_dataset(args.root, static=not args.no_static, progress=progress)
     report = convert_dataset(ds, args.output, table_format=args.table_format, tum=not args.no_tum)

@@ -1,0 +1,217 @@
+"""Hardening (issue 16), CLI outputs: a bad ``-o`` is one error line before any work, nothing half-written.
+
+For every command with an output, an ``-o`` whose parent is a file, that is a folder (for a file) or a file
+(for a folder) exits 1 with exactly one line on stderr, before the work starts (``simulate sweep`` used to
+fail only after the whole sweep had run). A tree that fails halfway leaves no file behind.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from uwbswarm.cli.main import main
+from uwbswarm.errors import DatasetError
+from uwbswarm.protocol import AnchorFrame0
+
+ANCHORS = pd.DataFrame(
+    {"anchor_id": [1, 2, 3, 4], "x": [0, 10, 10, 0], "y": [0, 0, 10, 10], "z": [0, 0, 3, 3]}
+)
+
+
+@pytest.fixture
+def inputs(tmp_path: Path) -> Path:
+    """anchors, ranges, points, fixes, truth and a capture in ``tmp_path``; a plain file ``afile``."""
+    ANCHORS.to_csv(tmp_path / "anchors.csv", index=False)
+    p = np.array([4.0, 5.0, 1.0])
+    d = np.linalg.norm(ANCHORS[["x", "y", "z"]].to_numpy(float) - p, axis=1)
+    pd.DataFrame({"epoch": 1, "tag_id": 1, "anchor_id": ANCHORS["anchor_id"], "range_m": d}).to_csv(
+        tmp_path / "ranges.csv", index=False
+    )
+    pd.DataFrame({"x": [5.0], "y": [5.0], "z": [1.0]}).to_csv(tmp_path / "points.csv", index=False)
+    pd.DataFrame({"epoch": [1, 2], "tag_id": 1, "x": [1.0, 2.0], "y": 0.0, "z": 0.0}).to_csv(
+        tmp_path / "fixes.csv", index=False
+    )
+    pd.DataFrame({"epoch": [1, 2], "tag_id": 1, "x": [1.1, 2.1], "y": 0.0, "z": 0.0}).to_csv(
+        tmp_path / "truth.csv", index=False
+    )
+    dis = np.full((1, 8), np.nan)
+    dis[0, :4] = d
+    (tmp_path / "cap.bin").write_bytes(AnchorFrame0.from_ranges(dis).encode() * 3)
+    (tmp_path / "afile").write_text("a file, not a folder\n")
+    (tmp_path / "adir.csv").mkdir()
+    return tmp_path
+
+
+def _argv(command: str, out: str) -> list[str]:
+    return {
+        "solve": ["solve", "--anchors", "anchors.csv", "--ranges", "ranges.csv", "-o", out],
+        "crlb": ["crlb", "--anchors", "anchors.csv", "--points", "points.csv", "-o", out],
+        "decode": ["decode", "cap.bin", "-o", out],
+        "sweep": ["simulate", "sweep", "--scheduler", "serial", "--replicates", "1", "-o", out],
+        "zhang2025": ["simulate", "zhang2025", "--quick", "-o", out],
+        "tiers": ["simulate", "tiers", "--quick", "-o", out],
+        "convert": ["dataset", "convert", ".", "-o", out],
+        "evaluate": ["evaluate", "--fixes", "fixes.csv", "--truth", "truth.csv", "-o", out],
+        "live": ["live", "replay:cap.bin", "--anchors", "anchors.csv", "--duration", "5", "-o", out],
+        "live-record": [
+            "live",
+            "replay:cap.bin",
+            "--anchors",
+            "anchors.csv",
+            "--duration",
+            "5",
+            "--record",
+            out,
+        ],
+    }[command]
+
+
+FILE_OUTPUTS = ["solve", "crlb", "decode", "sweep", "live", "live-record"]
+FOLDER_OUTPUTS = ["zhang2025", "tiers", "convert", "evaluate"]
+
+
+@pytest.fixture
+def no_work(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """Make the long work of each command fail loudly if it starts: the -o check must come first."""
+    started: list[str] = []
+
+    def forbid(name: str) -> Callable[..., object]:
+        def run(*args: object, **kwargs: object) -> object:
+            started.append(name)
+            raise AssertionError(f"{name} ran before the output was checked")
+
+        return run
+
+    for target in (
+        "uwbswarm.sim.sweep.run_sweep",
+        "uwbswarm.sim.zhang_synth.simulate_zhang_campaign",
+        "uwbswarm.sim.tiers_campaign.simulate_tiers",
+        "uwbswarm.io.zhang.reader.read_dataset",
+        "uwbswarm.analysis.evaluate.evaluate_fixes",
+        "uwbswarm.pipeline.solve_ranges",
+        "uwbswarm.io.capture.decode_capture",
+        "uwbswarm.live.sources.open_source",
+    ):
+        monkeypatch.setattr(target, forbid(target))
+    return started
+
+
+def _one_error_line(capsys: pytest.CaptureFixture[str], command: str, *words: str) -> str:
+    err = capsys.readouterr().err
+    lines = err.splitlines()
+    assert len(lines) == 1, err
+    prefix = {"sweep": "simulate", "zhang2025": "simulate", "tiers": "simulate", "convert": "dataset"}
+    assert lines[0].startswith(f"uwbswarm {prefix.get(command, command.split('-')[0])}: error: ")
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.mark.parametrize("command", FILE_OUTPUTS + FOLDER_OUTPUTS)
+def test_an_output_under_a_file_is_one_line_before_any_work(
+    command: str,
+    inputs: Path,
+    no_work: list[str],
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.chdir(inputs)
+    out = "afile/out.csv" if command in FILE_OUTPUTS else "afile/out"
+    if command == "live":
+        out = "afile/fixes.ndjson"
+    assert main(_argv(command, out)) == 1
+    _one_error_line(capsys, command, "afile", "not a folder")
+    assert no_work == []
+    assert (inputs / "afile").read_text() == "a file, not a folder\n"
+
+
+@pytest.mark.parametrize("command", FILE_OUTPUTS)
+def test_a_file_output_that_is_a_folder_is_one_line(
+    command: str,
+    inputs: Path,
+    no_work: list[str],
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.chdir(inputs)
+    assert main(_argv(command, "adir.csv")) == 1
+    _one_error_line(capsys, command, "adir.csv")
+    assert no_work == []
+
+
+@pytest.mark.parametrize("command", FOLDER_OUTPUTS)
+def test_a_folder_output_that_is_a_file_is_one_line(
+    command: str,
+    inputs: Path,
+    no_work: list[str],
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.chdir(inputs)
+    assert main(_argv(command, "afile")) == 1
+    _one_error_line(capsys, command, "afile", "exists and is not a folder")
+    assert no_work == [] and (inputs / "afile").read_text() == "a file, not a folder\n"
+
+
+@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root writes anywhere")
+@pytest.mark.parametrize("command", ["solve", "crlb", "decode", "sweep", "tiers", "evaluate"])
+def test_an_unwritable_folder_is_one_line(
+    command: str,
+    inputs: Path,
+    no_work: list[str],
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.chdir(inputs)
+    locked = inputs / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        out = "locked/out.csv" if command in FILE_OUTPUTS else "locked/out"
+        assert main(_argv(command, out)) == 1
+    finally:
+        locked.chmod(0o700)
+    _one_error_line(capsys, command, "not writable")
+    assert no_work == []
+
+
+def test_crlb_and_decode_write_atomically(inputs: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(inputs)
+    assert main(_argv("crlb", "b.csv")) == 0 and main(_argv("decode", "r.csv")) == 0
+    assert pd.read_csv("b.csv")["rmse_bound"].notna().all() and len(pd.read_csv("r.csv")) == 12
+    assert not [p.name for p in inputs.iterdir() if ".part" in p.name]
+
+
+def test_a_synthetic_dataset_that_fails_halfway_leaves_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import uwbswarm.sim.zhang_synth as synth
+
+    def half(root: Path, dataset: object, **kwargs: object) -> tuple[Path, ...]:
+        (Path(root) / "Environment0").mkdir(parents=True)
+        (Path(root) / "Environment0" / "Anchors.mat").write_bytes(b"half")
+        raise DatasetError("simulated failure halfway through the tree")
+
+    monkeypatch.setattr(synth, "write_dataset", half)
+    monkeypatch.setattr(synth, "campaign_to_dataset", lambda camp: camp)
+    campaign = synth.ZhangCampaign.__new__(
+        synth.ZhangCampaign
+    )  # never looked into: write_dataset fails first
+    with pytest.raises(DatasetError, match="halfway"):
+        synth.write_synthetic_dataset(tmp_path / "Data_set", campaign)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_tiers_campaign_written_whole(tmp_path: Path) -> None:
+    from uwbswarm.sim.tiers_campaign import simulate_tiers, write_tiers
+
+    campaign = simulate_tiers(0, quick=True, field=False, separations_m=[2.0], flights=["vertical"])
+    files = write_tiers(tmp_path / "tiers", campaign)
+    assert files and all(f.is_file() and tmp_path / "tiers" in f.parents for f in files)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tiers"]
