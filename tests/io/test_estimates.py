@@ -194,7 +194,7 @@ def test_a_failed_write_keeps_the_previous_file(tmp_path: Path, monkeypatch: pyt
         raise OSError("disk full")
 
     monkeypatch.setattr("uwbswarm.io.tables.write_table", broken)
-    with pytest.raises(ConfigError, match="est.csv: cannot write: disk full"):
+    with pytest.raises(ConfigError, match=r"est\.csv: cannot write: disk full"):
         write_estimates(_frame(), target)
     assert target.read_text() == "previous\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["est.csv"]
