@@ -14,7 +14,7 @@ import pytest
 
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io import ZhangDataset
-from uwbswarm.io.estimates import check_folder_output, write_folder
+from uwbswarm.io.outputs import check_folder_output, write_folder
 from uwbswarm.io.tables import write_table
 from uwbswarm.io.zhang.convert import convert_dataset
 

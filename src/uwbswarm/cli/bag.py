@@ -86,10 +86,13 @@ def _run_info(args: argparse.Namespace) -> int:
 
 def _run_convert(args: argparse.Namespace) -> int:
     from uwbswarm.io.bags import read_bag
-    from uwbswarm.io.estimates import check_folder_output, write_folder
     from uwbswarm.io.tables import write_anchors, write_table
 
-    out = check_folder_output(args.output)  # before any work: a bad -o fails at once
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        from uwbswarm.errors import ConfigError
+
+        raise ConfigError(f"{out}: exists and is not a folder")
     tables = read_bag(
         args.bag,
         topic_pattern=args.topic_pattern,
@@ -97,17 +100,12 @@ def _run_convert(args: argparse.Namespace) -> int:
         truth_topics=_mapping(args.truth, "truth"),
         anchor_topics=_mapping(args.anchor, "anchor"),
     )
-    # Everything is read before anything is written, and the tables go to a temporary folder moved into
-    # place at the end: a bad bag or a failed write leaves no half-written folder.
-    def write(tmp: Path) -> list[Path]:
-        written = [write_table(tables.inter.frame, tmp / "inter_ranges.csv")]
-        if tables.truth is not None:
-            written.append(write_table(tables.truth.frame, tmp / "truth.csv"))
-        if tables.anchors is not None:
-            written.append(write_anchors(tables.anchors, tmp / "anchors.csv"))
-        return written
-
-    written = write_folder(out, write)
+    # Everything is read before anything is written: a bad bag leaves no half-written folder.
+    written = [write_table(tables.inter.frame, out / "inter_ranges.csv")]
+    if tables.truth is not None:
+        written.append(write_table(tables.truth.frame, out / "truth.csv"))
+    if tables.anchors is not None:
+        written.append(write_anchors(tables.anchors, out / "anchors.csv"))
     summary = {
         "bag": str(tables.path),
         "output": [str(p) for p in written],

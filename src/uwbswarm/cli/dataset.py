@@ -137,7 +137,7 @@ def _run_info(args: argparse.Namespace) -> int:
 
 
 def _run_convert(args: argparse.Namespace) -> int:
-    from uwbswarm.io.estimates import check_folder_output
+    from uwbswarm.io.outputs import check_folder_output
     from uwbswarm.io.zhang.convert import convert_dataset
     from uwbswarm.io.zhang.reader import read_dataset
 

@@ -104,10 +104,11 @@ def _run(args: argparse.Namespace) -> int:
     from uwbswarm.analysis.evaluate import evaluate_fixes, evaluation_text, write_evaluation_report
     from uwbswarm.analysis.formation_keeping import formation_from_tables
     from uwbswarm.analysis.report import to_jsonable
-    from uwbswarm.io.estimates import check_folder_output, write_folder
     from uwbswarm.io.tables import TruthTable, read_table
 
     if args.output:
+        from uwbswarm.io.outputs import check_folder_output, write_folder
+
         check_folder_output(args.output)  # before any work: a bad -o fails at once
     metrics = args.metric or ["authors", "3d"]
     fixes = read_table(args.fixes)

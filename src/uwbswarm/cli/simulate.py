@@ -34,7 +34,7 @@ def _print(args: argparse.Namespace, summary: dict[str, Any], lines: list[str]) 
 
 
 def _run_zhang(args: argparse.Namespace) -> int:
-    from uwbswarm.io.estimates import check_folder_output
+    from uwbswarm.io.outputs import check_folder_output
     from uwbswarm.sim.zhang_synth import simulate_zhang_campaign, write_synthetic_dataset
 
     check_folder_output(args.output)  # before any work: a bad -o fails at once
@@ -75,7 +75,7 @@ def _run_zhang(args: argparse.Namespace) -> int:
 
 
 def _run_tiers(args: argparse.Namespace) -> int:
-    from uwbswarm.io.estimates import check_folder_output
+    from uwbswarm.io.outputs import check_folder_output
     from uwbswarm.sim.tiers_campaign import simulate_tiers, write_tiers
 
     check_folder_output(args.output)  # before any work: a bad -o fails at once

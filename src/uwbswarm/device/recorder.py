@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import enum
 import logging
-import os
 import threading
 import time
 from collections.abc import Callable
@@ -34,6 +33,7 @@ import serial
 
 from uwbswarm.device.serial_port import DEFAULT_BAUD, open_serial
 from uwbswarm.errors import ConfigError, DeviceError
+from uwbswarm.io.outputs import check_parent
 from uwbswarm.protocol import Frame, StreamDecoder
 from uwbswarm.protocol.ranges import ranges_from_frames
 from uwbswarm.protocol.view import View
@@ -181,13 +181,10 @@ def check_capture(path: str | Path, append: bool = False, what: str = "capture o
     p = Path(path)
     if p.is_dir():
         raise ConfigError(f"{what} {p} is a directory; expected a file path")
-    probe = p.parent
-    while not probe.exists() and probe != probe.parent:
-        probe = probe.parent
-    if not probe.is_dir():
-        raise ConfigError(f"{what} {p}: parent {probe} is not a folder")
-    if not os.access(probe, os.W_OK):
-        raise ConfigError(f"{what} {p}: folder {probe} is not writable")
+    try:
+        check_parent(p)
+    except ConfigError as err:
+        raise ConfigError(f"{what} {err}") from err
     if not append and p.is_file() and p.stat().st_size > 0:
         raise ConfigError(
             f"{what} {p} already holds {p.stat().st_size} bytes; it is never overwritten: append to it "

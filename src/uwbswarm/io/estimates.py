@@ -13,38 +13,25 @@ suffix       what is written
 ===========  ===========================================================================================
 
 Every file is written to a temporary name beside it and renamed into place, so that a run that fails or
-is killed leaves either the whole file or none (:func:`write_atomic`; :func:`uwbswarm.io.tables.write_table`
-writes every table that way too). A whole tree (a converted dataset, a simulated campaign) is written into a
-temporary folder beside its destination and renamed into place at the end (:func:`write_folder`).
-:func:`check_output` and :func:`check_folder_output` validate a path before any work is done.
+is killed leaves either the whole file or none (:func:`uwbswarm.io.outputs.write_atomic`).
+:func:`check_output` validates a path before any work is done.
 """
 
 from __future__ import annotations
 
-import os
-import secrets
-import shutil
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from uwbswarm.errors import ConfigError, DatasetError
+from uwbswarm.io.outputs import check_parent, write_atomic
 
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = [
-    "ESTIMATE_SUFFIXES",
-    "check_folder_output",
-    "check_output",
-    "trajectory_groups",
-    "write_atomic",
-    "write_estimates",
-    "write_folder",
-    "write_tum_folder",
-]
+__all__ = ["ESTIMATE_SUFFIXES", "check_output", "trajectory_groups", "write_estimates", "write_tum_folder"]
 
 ESTIMATE_SUFFIXES = (".csv", ".parquet", ".ndjson", ".tum", ".bag")
 
@@ -56,97 +43,13 @@ def check_output(path: str | Path, suffixes: tuple[str, ...] = ESTIMATE_SUFFIXES
         raise ConfigError(f"{p}: unknown output format {p.suffix!r}; expected one of {', '.join(suffixes)}")
     if p.is_dir():
         raise ConfigError(f"{p}: is a folder; expected a file name")
-    _writable_ancestor(p)
-    return p
-
-
-def _writable_ancestor(p: Path) -> None:
-    """The nearest existing ancestor of ``p`` must be a writable folder (the missing ones are created)."""
-    probe = p.parent if str(p.parent) else Path(".")
-    while not probe.exists() and probe != probe.parent:
-        probe = probe.parent
-    if not probe.is_dir():
-        raise ConfigError(f"{p}: parent {probe} is not a folder")
-    if not os.access(probe, os.W_OK):
-        raise ConfigError(f"{p}: folder {probe} is not writable")
-
-
-def check_folder_output(path: str | Path) -> Path:
-    """Check that the folder ``path`` can be written (not a file, its parent a writable folder)."""
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise ConfigError(f"{p}: exists and is not a folder")
-    _writable_ancestor(p)
+    check_parent(p)
     return p
 
 
 def _atomic(path: Path, write: Callable[[Path], object]) -> Path:
-    tmp = path.with_name(f".{path.stem}.part{path.suffix}")  # the suffix still names the format
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write(tmp)
-        os.replace(tmp, path)
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot write: {err.strerror or err}") from err
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
-
-
-def write_atomic(path: str | Path, write: Callable[[Path], object]) -> Path:
-    """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it to ``path``.
-
-    A failure (or a kill) leaves the previous file, or none; an ``OSError`` becomes a one-line
-    :class:`~uwbswarm.errors.ConfigError` naming the path.
-    """
-    return _atomic(Path(path), write)
-
-
-def write_folder(folder: str | Path, write: Callable[[Path], Iterable[Path]]) -> tuple[Path, ...]:
-    """Write a tree with ``write(tmp)`` into a temporary folder beside ``folder``, then move it into place.
-
-    When ``folder`` does not exist the temporary folder is renamed to it. When it does, each top-level entry
-    of the new tree replaces the entry of the same name (a folder is swapped whole); the other entries stay.
-    A failed ``write``, or an entry where a file should replace a folder or the other way round (checked
-    before anything is moved), leaves ``folder`` as it was and no temporary folder behind.
-
-    Returns
-    -------
-    tuple of Path
-        The paths ``write`` returned, moved to their places under ``folder``.
-    """
-    target = check_folder_output(folder)
-    tmp = target.with_name(f".{target.name}.part-{os.getpid()}-{secrets.token_hex(4)}")
-    try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp.mkdir()  # mkdir, not mkdtemp: the folder gets the umask's mode, as any folder the user makes
-        written = tuple(write(tmp))
-        _move_entries(tmp, target)
-    except OSError as err:
-        raise ConfigError(f"{target}: cannot write: {err.strerror or err}") from err
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return tuple(target / p.relative_to(tmp) for p in written)
-
-
-def _move_entries(tmp: Path, target: Path) -> None:
-    if not target.exists():
-        os.replace(tmp, target)
-        return
-    entries = sorted(tmp.iterdir())
-    for new in entries:
-        old = target / new.name
-        if (old.exists() or old.is_symlink()) and old.is_dir() != new.is_dir():
-            have, need = ("a folder", "a file") if old.is_dir() else ("a file", "a folder")
-            raise ConfigError(f"{old}: exists and is {have}; the output puts {need} there")
-    for new in entries:
-        old = target / new.name
-        if new.is_dir() and old.is_dir():
-            aside = tmp / f".previous-{new.name}"  # removed with tmp
-            os.replace(old, aside)
-            os.replace(new, old)
-        else:
-            os.replace(new, old)
+    """Every writer of this module goes through this one name (tests replace it to fail a write)."""
+    return write_atomic(path, write)
 
 
 def _write_text(path: Path, text: str) -> Path:

@@ -40,7 +40,8 @@ import pandas as pd
 
 from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.errors import DatasetError
-from uwbswarm.io.estimates import check_output, write_atomic
+from uwbswarm.io.estimates import check_output
+from uwbswarm.io.outputs import write_atomic
 
 __all__ = [
     "GROUP_COLUMNS",
@@ -83,7 +84,7 @@ def write_table(frame: pd.DataFrame, path: str | Path) -> Path:
     """Write a DataFrame as CSV or Parquet, by suffix, atomically; create the parent folder.
 
     The table goes to a temporary file beside ``path`` that is then renamed
-    (:func:`uwbswarm.io.estimates.write_atomic`): a failure leaves the previous file, or none.
+    (:func:`uwbswarm.io.outputs.write_atomic`): a failure leaves the previous file, or none.
     """
     path = Path(path)
     suffix = path.suffix.lower()

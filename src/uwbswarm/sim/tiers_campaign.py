@@ -24,7 +24,7 @@ import numpy.typing as npt
 import pandas as pd
 
 from uwbswarm.arrays import FloatArray
-from uwbswarm.io.estimates import check_folder_output, write_folder
+from uwbswarm.io.outputs import check_folder_output, write_folder
 from uwbswarm.io.tables import Anchors, RangeTable, TruthTable, write_anchors, write_table
 from uwbswarm.ranging.stats import error_stats
 from uwbswarm.sim.aiding import GnssModel, VioModel

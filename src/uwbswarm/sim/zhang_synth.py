@@ -45,7 +45,7 @@ from uwbswarm.io import (
     ZhangDataset,
     write_dataset,
 )
-from uwbswarm.io.estimates import check_folder_output, write_folder
+from uwbswarm.io.outputs import check_folder_output, write_folder
 from uwbswarm.protocol.linktrack import AnchorFrame0
 from uwbswarm.ranging.zhang import (
     FLIGHT_NLOS_PROBABILITY,

@@ -13,7 +13,7 @@ Output tree of :func:`convert_dataset` (one folder per flight)::
 ``channel`` the LinkTrack channel (2..5). Ranges that the files hold as 0 (no range) are left out of
 ``ranges.csv``; in ``static_ranging.csv`` every decoded frame has a row and such a range is empty (NaN). A
 flight whose measurements are absent gets only ``anchors`` and ``truth``. The tree is written into a
-temporary folder beside ``DIR`` and moved into place at the end (:func:`uwbswarm.io.estimates.write_folder`),
+temporary folder beside ``DIR`` and moved into place at the end (:func:`uwbswarm.io.outputs.write_folder`),
 so a failed conversion leaves ``DIR`` as it was.
 """
 
@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from uwbswarm.errors import ConfigError, DatasetError
-from uwbswarm.io.estimates import check_folder_output, write_folder
+from uwbswarm.io.outputs import check_folder_output, write_folder
 from uwbswarm.io.tables import write_anchors, write_table
 from uwbswarm.io.tum import write_tum_tags
 from uwbswarm.io.zhang.dataset import StaticCapture, ZhangDataset
