@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import json
 import threading
 from pathlib import Path
 from typing import Any
@@ -158,3 +159,41 @@ def test_recorder_never_truncates(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="already holds 10 bytes"):
         recorder.Recorder("loop://", old).open()
     assert old.read_bytes() == b"x" * 10
+
+
+def test_record_reconnect_option(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    frame = AnchorFrame0.from_ranges([[1.0, 2.0] + [np.nan] * 6]).encode()
+    opened: list[str] = []
+
+    def opener(port: str, baud: int, timeout: float) -> Any:
+        opened.append(port)
+        if len(opened) == 2:
+            raise DeviceError(f"serial port {port!r} does not exist")
+        return _Port(frame)
+
+    monkeypatch.setattr(recorder, "open_serial", opener)
+    out = tmp_path / "cap.bin"
+    argv = ["-q", "record", "/dev/ttyFAKE", "-o", str(out), "--duration", "1.5", "--format", "json"]
+    assert main([*argv, "--reconnect"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["stop_reason"] == "duration" and doc["reconnects"] >= 1 and len(opened) >= 3
+    assert out.read_bytes().startswith(frame * 2)
+
+
+def test_live_missing_port_prints_nothing_before_its_error(
+    here: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = [
+        "live",
+        "/dev/nonexistent_tty",
+        "--anchors",
+        "anchors.csv",
+        "--serve",
+        "127.0.0.1:0",
+        "--duration",
+        "1",
+    ]
+    assert main(argv) == 1  # the web view is not started (nor announced) before the port is open
+    _one_line(capsys, "live", "/dev/nonexistent_tty", "does not exist")

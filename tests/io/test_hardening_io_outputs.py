@@ -14,7 +14,7 @@ import pytest
 
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io import ZhangDataset
-from uwbswarm.io.outputs import check_folder_output, write_folder
+from uwbswarm.io.outputs import check_folder_output, check_stream_output, write_folder
 from uwbswarm.io.tables import write_table
 from uwbswarm.io.zhang.convert import convert_dataset
 
@@ -130,3 +130,17 @@ def test_convert_that_fails_halfway_leaves_nothing(
     with pytest.raises(ConfigError, match="tidy: cannot write: No space left on device"):
         convert_dataset(synthetic, tmp_path / "tidy")
     assert calls and list(tmp_path.iterdir()) == []
+
+
+def test_a_stream_output_is_never_truncated(tmp_path: Path) -> None:
+    old = tmp_path / "fixes.ndjson"
+    old.write_text("{}\n")
+    with pytest.raises(
+        ConfigError, match=r"-o fixes file .*fixes\.ndjson already holds 3 bytes; it is never"
+    ):
+        check_stream_output(old, what="-o fixes file")
+    assert check_stream_output(old, append=True) == old and old.read_text() == "{}\n"
+    (tmp_path / "empty.bin").touch()
+    assert check_stream_output(tmp_path / "empty.bin") == tmp_path / "empty.bin"  # nothing to lose
+    with pytest.raises(ConfigError, match="is a directory"):
+        check_stream_output(tmp_path)

@@ -124,7 +124,7 @@ def _run(args: argparse.Namespace) -> int:
         return _serve_playback(args)
     if args.port is None:
         raise ConfigError("PORT is missing: a serial device, a pseudo-terminal or replay:FILE")
-    from uwbswarm.device.recorder import check_capture
+    from uwbswarm.io.outputs import check_stream_output
     from uwbswarm.io.tables import read_anchors
     from uwbswarm.live.mavlink import MavlinkSink
     from uwbswarm.live.pipeline import Pipeline, run_live
@@ -133,9 +133,9 @@ def _run(args: argparse.Namespace) -> int:
 
     # Before any work: a bad or existing output fails at once, and nothing is opened yet.
     if args.output is not None:
-        check_capture(args.output, append=args.force, what="-o fixes file")
+        check_stream_output(args.output, append=args.force, what="-o fixes file")
     if args.record is not None:
-        check_capture(args.record, append=args.force, what="--record capture")
+        check_stream_output(args.record, append=args.force, what="--record capture")
     anchors = read_anchors(args.anchors) if args.anchors is not None else None
     config = EstimatorConfig(
         method=args.method,

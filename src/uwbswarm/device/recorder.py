@@ -33,12 +33,12 @@ import serial
 
 from uwbswarm.device.serial_port import DEFAULT_BAUD, open_serial
 from uwbswarm.errors import ConfigError, DeviceError
-from uwbswarm.io.outputs import check_parent
+from uwbswarm.io.outputs import check_stream_output
 from uwbswarm.protocol import Frame, StreamDecoder
 from uwbswarm.protocol.ranges import ranges_from_frames
 from uwbswarm.protocol.view import View
 
-__all__ = ["RecordResult", "RecordSummary", "Recorder", "StopReason", "check_capture", "record"]
+__all__ = ["RecordResult", "RecordSummary", "Recorder", "StopReason", "record"]
 
 log = logging.getLogger(__name__)
 
@@ -167,32 +167,6 @@ class _Tally:
     last_seen: dict[str, float] = field(default_factory=dict)
 
 
-def check_capture(path: str | Path, append: bool = False, what: str = "capture output") -> Path:
-    """Check that a capture (a stream written as it arrives) may be written at ``path``, before any work.
-
-    A capture is never truncated: a file that already holds bytes is refused unless ``append``. ``what``
-    names the output in the messages (``uwbswarm live`` checks its fixes file with it too).
-
-    Raises
-    ------
-    ConfigError
-        ``path`` is a folder, its parent is not a writable folder, or it holds bytes and ``append`` is off.
-    """
-    p = Path(path)
-    if p.is_dir():
-        raise ConfigError(f"{what} {p} is a directory; expected a file path")
-    try:
-        check_parent(p)
-    except ConfigError as err:
-        raise ConfigError(f"{what} {err}") from err
-    if not append and p.is_file() and p.stat().st_size > 0:
-        raise ConfigError(
-            f"{what} {p} already holds {p.stat().st_size} bytes; it is never overwritten: append to it "
-            "(--force) or give another file name"
-        )
-    return p
-
-
 class Recorder:
     """Read a port chunk by chunk into a capture file, decoding as it goes.
 
@@ -243,12 +217,12 @@ class Recorder:
         ConfigError
             The capture file cannot be created, or already holds bytes and ``append`` is off.
         """
-        check_capture(self.output, self.append)
+        check_stream_output(self.output, self.append, what="capture output")
         self._serial = open_serial(self.port, self.baud, self.read_timeout_s)
         try:
             self.output.parent.mkdir(parents=True, exist_ok=True)
             # buffering=0: every write goes straight to the OS, which is what survives a SIGKILL; "ab"
-            # never truncates (check_capture refused a capture with bytes unless appending was asked for).
+            # never truncates (check_stream_output refused a capture with bytes unless appending was asked).
             self._file = open(self.output, "ab", buffering=0)  # closed in close()
         except OSError as err:
             self._serial.close()

@@ -91,7 +91,7 @@ def roundtrip(
     seed : int
         Seed of the range noise.
     output : Path
-        Capture file to write.
+        Capture file to write: a new one (a capture that already holds bytes is refused, never truncated).
     frame : FrameKind or str
         ``anchor`` (ANCHOR_FRAME0), ``node2`` or ``node3``.
     rate_hz : float, hertz

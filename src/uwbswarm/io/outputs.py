@@ -8,7 +8,7 @@ a file      :func:`write_atomic`: to a temporary name beside it, then renamed; a
 a tree      :func:`write_folder`: into a temporary folder beside it, then moved into place (a converted
             dataset, a simulated campaign, a report folder); a failure leaves the folder as it was
 a stream    appended and flushed as it arrives (a capture, live NDJSON fixes), never truncated: see
-            :func:`uwbswarm.device.recorder.check_capture`
+            :func:`check_stream_output`
 ==========  ===========================================================================================
 
 :func:`check_parent` and :func:`check_folder_output` (with :func:`uwbswarm.io.estimates.check_output` for
@@ -26,7 +26,7 @@ from pathlib import Path
 
 from uwbswarm.errors import ConfigError
 
-__all__ = ["check_folder_output", "check_parent", "write_atomic", "write_folder"]
+__all__ = ["check_folder_output", "check_parent", "check_stream_output", "write_atomic", "write_folder"]
 
 
 def check_parent(path: str | Path) -> Path:
@@ -48,6 +48,32 @@ def check_folder_output(path: str | Path) -> Path:
     if p.exists() and not p.is_dir():
         raise ConfigError(f"{p}: exists and is not a folder")
     check_parent(p)
+    return p
+
+
+def check_stream_output(path: str | Path, append: bool = False, what: str = "output") -> Path:
+    """Check that a stream (a capture, NDJSON fixes: appended as it arrives) may be written at ``path``.
+
+    A stream output is never truncated: a file that already holds bytes is refused unless ``append``.
+    ``what`` names the output in the messages (``capture output``, ``-o fixes file``).
+
+    Raises
+    ------
+    ConfigError
+        ``path`` is a folder, its parent is not a writable folder, or it holds bytes and ``append`` is off.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"{what} {p} is a directory; expected a file path")
+    try:
+        check_parent(p)
+    except ConfigError as err:
+        raise ConfigError(f"{what} {err}") from err
+    if not append and p.is_file() and p.stat().st_size > 0:
+        raise ConfigError(
+            f"{what} {p} already holds {p.stat().st_size} bytes; it is never overwritten: append to it "
+            "(--force) or give another file name"
+        )
     return p
 
 
