@@ -39,6 +39,7 @@ class ProblemKind(enum.StrEnum):
     BAD_FRAME = "bad-frame"
     MISMATCH = "mismatch"
     LAYOUT = "layout"
+    #: A position that is not finite or lies beyond the rated range of the anchors (MAX_POSITION_MARGIN_M).
     VALUE = "value"
 
 

@@ -10,7 +10,8 @@ variable's MATLAB class and shape, and cross-checks the copies the dataset holds
   file of the j-th channel holds the earlier channels' frames first; its own frames are the last 896·P bytes);
 - ``Dis_label_label`` against the pairwise distances of ``Position_label``.
 
-A structural fault (missing file or variable, wrong class or shape, unreadable file) raises
+A structural fault (missing file or variable, wrong class or shape, unreadable file, a planned or fixed
+position that is not finite or lies farther than the rated range from the anchors) raises
 :class:`~uwbswarm.errors.DatasetError` naming the path, the variable, what was found and what was expected;
 with ``strict=False`` (what :func:`check_dataset` uses) it is recorded and reading goes on. Cross-check
 mismatches and malformed frames never raise: they are listed in :attr:`ZhangDataset.problems`, so a caller
