@@ -113,23 +113,27 @@ def test_crlb_rejects_non_finite_and_far_points(
     assert not Path("b.csv").exists()
 
 
+@pytest.mark.parametrize("table", ["truth", "fixes"])
 @pytest.mark.parametrize("key", ["epoch", "t"])
-def test_evaluate_treats_inf_and_nan_truth_alike(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], key: str
+def test_evaluate_treats_inf_and_nan_alike(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], key: str, table: str
 ) -> None:
     monkeypatch.chdir(tmp_path)
     n = 6
     keys = np.arange(n) if key == "epoch" else np.arange(n) * 0.1
     fixes = pd.DataFrame({key: keys, "tag_id": 1, "x": np.arange(n, dtype=float), "y": 0.0, "z": 0.0})
-    fixes.to_csv("f.csv", index=False)
+    truth = fixes.assign(x=fixes["x"] + 0.1)
     results = []
     for value in (np.nan, np.inf, -np.inf):
-        truth = fixes.assign(x=fixes["x"] + 0.1)
-        truth.loc[2, "x"] = value
-        truth.to_csv("t.csv", index=False)
+        bad = (truth if table == "truth" else fixes).copy()
+        bad.loc[2, "x"] = value
+        (bad if table == "fixes" else fixes).to_csv("f.csv", index=False)
+        (bad if table == "truth" else truth).to_csv("t.csv", index=False)
         assert main(["evaluate", "--fixes", "f.csv", "--truth", "t.csv", "--format", "json"]) == 0
         results.append(capsys.readouterr().out)
     assert results[0] == results[1] == results[2]
+    # a missing fix (a missing epoch truth) is counted; a missing 't' truth sample is interpolated across
+    assert ('"n_missing": 1' in results[0]) is not (key == "t" and table == "truth")
 
 
 def test_evaluate_help_says_so(capsys: pytest.CaptureFixture[str]) -> None:
