@@ -1,7 +1,9 @@
 """``uwbswarm evaluate``: position error metrics (and optionally a report) for any set of fixes.
 
 Estimates keyed by ``t`` are matched to truth at its own times (motion capture, RTK) by linear interpolation
-per tag; ``epoch`` keys are matched exactly. The work is :func:`uwbswarm.analysis.evaluate.evaluate_fixes`.
+per tag; ``epoch`` keys are matched exactly. A truth row with a NaN or infinite coordinate is a missing truth
+sample, NaN and inf alike. ``-o`` (the report folder) is checked before any work and written into a
+temporary folder renamed at the end. The work is :func:`uwbswarm.analysis.evaluate.evaluate_fixes`.
 """
 
 from __future__ import annotations
@@ -28,8 +30,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "truth (epoch|t, tag_id, x, y, z) and print RMSE, mean, median, p95, CEP50/CEP95 per group, tag "
             "and status, and the share of errors inside their reported 95 % region. With 't' keys the truth "
             "is interpolated linearly per tag to the estimate times, never across a gap; 'epoch' keys match "
-            "exactly. Metrics: authors = sqrt(|e|^2/3) (Zhang et al. Eq. 10), 3d = |e|, xy = horizontal, "
-            "z = vertical."
+            "exactly. A truth row with a NaN or infinite x, y or z is a missing truth sample (NaN and inf "
+            "alike): with 'epoch' keys its fix counts as missing, with 't' keys the sample is left out of "
+            "the interpolation. Metrics: authors = sqrt(|e|^2/3) (Zhang et al. Eq. 10), 3d = |e|, "
+            "xy = horizontal, z = vertical."
         ),
     )
     p.add_argument("--fixes", required=True, help="fixes table (.csv or .parquet)")
@@ -112,6 +116,10 @@ def _run(args: argparse.Namespace) -> int:
     from uwbswarm.io.bags import is_bag
     from uwbswarm.io.tables import TruthTable, read_table
 
+    if args.output:
+        from uwbswarm.io.outputs import check_folder_output, write_folder
+
+        check_folder_output(args.output)  # before any work: a bad -o fails at once
     metrics = args.metric or ["authors", "3d"]
     fixes = read_table(args.fixes)
     if is_bag(split_bag_spec(args.truth)[0]):
@@ -142,10 +150,13 @@ def _run(args: argparse.Namespace) -> int:
             source=str(args.fixes),
         )
     report = None
-    if args.output:
-        report = write_evaluation_report(ev, args.output, metrics, inputs=f"{args.fixes} vs {args.truth}")
+    if args.output:  # into a temporary folder renamed at the end: a failed run leaves no half report
+        inputs = f"{args.fixes} vs {args.truth}"
+        (report,) = write_folder(
+            args.output, lambda tmp: [write_evaluation_report(ev, tmp, metrics, inputs=inputs).index]
+        )
     if args.format == "json":
-        doc = {**ev.as_dict(), "report": str(report.index) if report else None}
+        doc = {**ev.as_dict(), "report": str(report) if report else None}
         if formation is not None:
             doc["formation"] = formation.as_records()
         print(json.dumps(to_jsonable(doc), indent=2, allow_nan=False))
@@ -155,5 +166,5 @@ def _run(args: argparse.Namespace) -> int:
             print()
             print(formation.to_text())
         if report:
-            print(f"report: {report.index}")
+            print(f"report: {report}")
     return 0

@@ -15,13 +15,12 @@ suffix       what is written
 ===========  ===========================================================================================
 
 Every file is written to a temporary name beside it and renamed into place, so that a run that fails or
-is killed leaves either the whole file or none. :func:`check_output` validates a path before any work is
-done.
+is killed leaves either the whole file or none (:func:`uwbswarm.io.outputs.write_atomic`).
+:func:`check_output` validates a path before any work is done.
 """
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -29,6 +28,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from uwbswarm.errors import ConfigError, DatasetError
+from uwbswarm.io.outputs import check_parent, write_atomic
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -58,26 +58,13 @@ def check_output(path: str | Path, suffixes: tuple[str, ...] = ESTIMATE_SUFFIXES
             raise ConfigError(f"{p}: the ROS 2 bag folder {folder} exists and is not a folder")
     elif p.is_dir():
         raise ConfigError(f"{p}: is a folder; expected a file name")
-    parent = p.parent if str(p.parent) else Path(".")
-    probe = parent
-    while not probe.exists() and probe != probe.parent:
-        probe = probe.parent
-    if not probe.is_dir():
-        raise ConfigError(f"{p}: parent {probe} is not a folder")
-    if not os.access(probe, os.W_OK):
-        raise ConfigError(f"{p}: folder {probe} is not writable")
+    check_parent(p)
     return p
 
 
 def _atomic(path: Path, write: Callable[[Path], object]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.part{path.suffix}")  # the suffix still names the format
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    """Every writer of this module goes through this one name (tests replace it to fail a write)."""
+    return write_atomic(path, write)
 
 
 def _write_text(path: Path, text: str) -> Path:
