@@ -125,18 +125,25 @@ def _run_convert(args: argparse.Namespace) -> int:
 
         raise ConfigError(f"{out}: exists and is not a folder")
     tables = read_bag_args(args)
-    # Everything is read before anything is written: a bad bag leaves no half-written folder.
-    written = [write_table(tables.inter.frame, out / "inter_ranges.csv")]
-    if tables.ranges is not None:
-        written.append(write_table(tables.ranges.frame, out / "ranges.csv"))
-    if tables.truth is not None:
-        written.append(write_table(tables.truth.frame, out / "truth.csv"))
-    if tables.anchors is not None:
-        written.append(write_anchors(tables.anchors, out / "anchors.csv"))
-    if tables.anchor_tracks is not None:
-        written.append(write_table(tables.anchor_tracks, out / "anchor_tracks.csv"))
-    if tables.platform is not None:
-        written.append(write_table(tables.platform, out / "platform.csv"))
+    # Everything is read before anything is written, and the files go in together: a bad bag or a failed
+    # write leaves the folder as it was.
+    from uwbswarm.io.outputs import write_folder
+
+    def write(tmp: Path) -> list[Path]:
+        paths = [write_table(tables.inter.frame, tmp / "inter_ranges.csv")]
+        if tables.ranges is not None:
+            paths.append(write_table(tables.ranges.frame, tmp / "ranges.csv"))
+        if tables.truth is not None:
+            paths.append(write_table(tables.truth.frame, tmp / "truth.csv"))
+        if tables.anchors is not None:
+            paths.append(write_anchors(tables.anchors, tmp / "anchors.csv"))
+        if tables.anchor_tracks is not None:
+            paths.append(write_table(tables.anchor_tracks, tmp / "anchor_tracks.csv"))
+        if tables.platform is not None:
+            paths.append(write_table(tables.platform, tmp / "platform.csv"))
+        return paths
+
+    written = list(write_folder(out, write))
     summary = {
         "bag": str(tables.path),
         "output": [str(p) for p in written],

@@ -118,6 +118,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         default=None,
         help="4 position + yaw, 6 full (default 6 with 3+ tags)",
     )
+    p.add_argument(
+        "--bias-sigma",
+        type=_two_floats,
+        default=None,
+        metavar="LINK[,COMMON]",
+        help="prior standard deviations (m) of steady range biases per link and common to a tag's links, "
+        "added to every covariance (default 0.1,0.25; 0 once calibrated)",
+    )
     add_bag_options(p)
     p.add_argument(
         "-o",
@@ -129,6 +137,18 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--tum", default=None, help="also write one TUM file per tag into this folder")
     add_format_option(p)
     p.set_defaults(func=_run)
+
+
+def _two_floats(text: str) -> tuple[float, float]:
+    """``A`` or ``A,B`` (m) -> (A, B); one value is both."""
+    parts = text.split(",")
+    try:
+        values = [float(v) for v in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected LINK[,COMMON] in m, e.g. 0.1,0.25") from None
+    if len(values) not in (1, 2):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected LINK[,COMMON] in m, e.g. 0.1,0.25")
+    return (values[0], values[-1])
 
 
 def _read_x0(path: str) -> dict[str, np.ndarray]:  # type: ignore[type-arg]
@@ -236,6 +256,7 @@ def options_from_args(args: argparse.Namespace) -> SolveOptions:
         x0_sigma=x0.get("sigma"),
         bodies=read_bodies(args.tag_offsets) if args.pose else None,
         pose_dof=args.pose_dof,
+        bias_sigma=args.bias_sigma,
     )
 
 

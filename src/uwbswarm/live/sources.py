@@ -310,6 +310,10 @@ class BagReplay:
     def __len__(self) -> int:
         return int(self._t.size)
 
+    def open(self) -> BagReplay:
+        """Nothing to open: the bag was read when the replay was made (a bad bag raised there)."""
+        return self
+
     def events(self, stop: threading.Event) -> Iterator[RangeRows | LinkStatus]:
         """Yield each time's rows at its due time, then ``ended``."""
         yield LinkStatus(self._clock(), LinkState.RUNNING, self.port, f"replaying {len(self)} ranges")
