@@ -9,10 +9,11 @@ Two things make the covariance an estimator reports too small on real ranges:
    steady offset is a bias, item 2) and the scale is ``1.4826 x`` the median absolute deviation of what is
    left, pooled over links. Residuals of a fit are smaller than the errors it fits, by the share of
    redundant ranges: a per-fix solve of n ranges for p unknowns leaves ``(n - p) / n`` of the variance, so
-   the residual scale is divided by the square root of that. A tracker fits a flexible trajectory, whose
-   effective number of unknowns is not known in advance, so its residuals understate the noise: there the
-   measured scale may only raise the prior. The pipeline then solves again with that sigma, so every
-   weight, gate, consistency test (status INCONSISTENT) and covariance uses it.
+   the residual scale is divided by the square root of that. The residuals are always those of per-fix
+   solves (made first when a tracker is asked for): a track's own residuals mix the ranges' noise with the
+   misfit of its motion model, and a flexible trajectory absorbs an unknown share of either. The pipeline
+   then solves again with that sigma, so every weight, gate, consistency test (status INCONSISTENT) and
+   covariance uses it.
 2. **Range biases.** A steady error on a link (antenna delay, body-to-antenna offset: +0.2 to +0.6 m on
    several real data sets) moves every fix the same way, so averaging over time or over redundant ranges
    does not shrink it, and with four anchors the fit absorbs it into the position. Its effect on a

@@ -265,22 +265,21 @@ def _honest(
 
     said: list[str] = []
     if opts.sigma is None and opts.estimate_sigma and out and not opts.bodies:
-        resid = range_residuals(g, out, tags, anchors.positions)
+        # The scale comes from per-fix residuals: a track's own residuals hold its model's misfit (a UAV that
+        # jumps between points), not only the ranges' noise. For a track the per-fix pass is made here.
+        probe = out
+        if opts.track is not TrackMode.NONE:
+            probe, _, _ = _solve_group(g, tags, anchors, dataclasses.replace(opts, track=TrackMode.NONE), [])
+        resid = range_residuals(g, probe, tags, anchors.positions)
         p = 2 if opts.two_d else 3
-        redundancy = 1.0
-        if opts.track is TrackMode.NONE:
-            n = np.concatenate([e.n_ranges.ravel() for e in out]).astype(np.float64)
-            n = n[n > p]
-            redundancy = float(np.mean((n - p) / n)) if len(n) else 1.0
+        n = np.concatenate([e.n_ranges.ravel() for e in probe]).astype(np.float64)
+        n = n[n > p]
+        redundancy = float(np.mean((n - p) / n)) if len(n) else 1.0
         scale = noise_scale(resid, g.tag * len(anchors.ids) + g.anchor, redundancy)
-        if scale is not None and opts.track is not TrackMode.NONE:
-            # A track fits a flexible trajectory, so its residuals understate the noise: they may only
-            # raise the prior (quality module notes).
-            scale = max(scale, DEFAULT_SIGMA_M)
         if scale is not None and abs(scale / DEFAULT_SIGMA_M - 1.0) > 0.1:
             out, _, _ = _solve_group(g, tags, anchors, dataclasses.replace(opts, sigma=scale), [])
             said.append(
-                f"range noise scale {scale:.3f} m, measured from the residuals (robust, per link; "
+                f"range noise scale {scale:.3f} m, measured from the per-fix residuals (robust, per link; "
                 f"the prior was {DEFAULT_SIGMA_M} m; --sigma sets it)"
             )
     link, common = (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M) if opts.bias_sigma is None else opts.bias_sigma
