@@ -1,0 +1,112 @@
+"""Honest quality figures: the noise scale measured from residuals, the range-bias covariance, coverage."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.stats import chi2
+
+from uwbswarm.estimate import Estimates, Status
+from uwbswarm.io.tables import Anchors, RangeTable
+from uwbswarm.pipeline import SolveOptions, solve_ranges
+from uwbswarm.pipeline.quality import noise_scale, with_bias_floor
+
+BOX = np.array(
+    [
+        [0, 0, 0.2],
+        [12, 0, 3.5],
+        [12, 9, 0.3],
+        [0, 9, 3.2],
+        [6, -1, 1.0],
+        [13, 4.5, 2.0],
+        [6, 10, 0.5],
+        [-1, 4.5, 3.0],
+    ],
+    dtype=float,
+)
+
+
+def test_noise_scale_takes_out_each_links_offset() -> None:
+    rng = np.random.default_rng(3)
+    links = np.repeat(np.arange(20), 200)
+    resid = rng.normal(0.0, 0.15, links.size) + rng.normal(0.0, 1.0, 20)[links]  # offsets of up to metres
+    resid[::37] += 5.0  # outliers
+    scale = noise_scale(resid, links)
+    assert scale is not None and abs(scale / 0.15 - 1) < 0.08
+    # A fit that keeps half the variance in its residuals: the scale is divided by sqrt(0.5).
+    half = noise_scale(resid * np.sqrt(0.5), links, redundancy=0.5)
+    assert half is not None and abs(half / scale - 1) < 1e-9
+    assert noise_scale(resid[:10], links[:10]) is None  # too few
+
+
+def test_bias_floor_is_the_least_squares_sensitivity() -> None:
+    anchors = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=float)  # coplanar, 1 m square
+    p = np.array([[[0.3, 0.6, 1.5]]])
+    est = Estimates(
+        "t", np.zeros(1), np.array([1]), p, np.zeros((1, 1, 3, 3)), np.array([[4]]), np.array([[0]])
+    )
+    out = with_bias_floor(est, anchors, 0.1, 0.25)
+    u = (p[0, 0] - anchors) / np.linalg.norm(p[0, 0] - anchors, axis=1)[:, None]
+    g = np.linalg.inv(u.T @ u) @ u.T
+    want = 0.1**2 * g @ g.T + 0.25**2 * np.outer(g @ np.ones(4), g @ np.ones(4))
+    np.testing.assert_allclose(out.covariance[0, 0], want, rtol=1e-9)
+    sig = np.sqrt(np.diag(out.covariance[0, 0]))
+    assert sig[2] > 1.5 * max(sig[0], sig[1])  # z over coplanar anchors: the weak direction shows
+    two = with_bias_floor(est, anchors, 0.1, 0.0, dims=2)
+    assert two.covariance[0, 0, 2, 2] == 0 and two.covariance[0, 0, 0, 0] > 0
+
+
+def _flight(rng: np.random.Generator, sigma: float, link_bias: float, common: float) -> pd.DataFrame:
+    """One tag on a 2 m/s loop, 8 anchors, every link at 20 Hz, steady biases and Gaussian noise."""
+    rows = []
+    tag_bias = rng.normal(0.0, common)
+    for m in range(len(BOX)):
+        t = rng.uniform(0, 0.05) + 0.05 * np.arange(400)
+        p = np.stack(
+            [6 + 4 * np.cos(0.5 * t), 4.5 + 3 * np.sin(0.5 * t), 1.5 + 0.5 * np.sin(0.25 * t)], axis=1
+        )
+        r = (
+            np.linalg.norm(p - BOX[m], axis=1)
+            + tag_bias
+            + rng.normal(0.0, link_bias)
+            + rng.normal(0, sigma, t.size)
+        )
+        rows.append(pd.DataFrame({"t": t, "tag_id": 1, "anchor_id": m + 1, "range_m": r}))
+    return pd.concat(rows, ignore_index=True)
+
+
+def _truth(t: np.ndarray) -> np.ndarray:
+    return np.stack(
+        [6 + 4 * np.cos(0.5 * t), 4.5 + 3 * np.sin(0.5 * t), 1.5 + 0.5 * np.sin(0.25 * t)], axis=1
+    )
+
+
+@pytest.mark.parametrize("track", ["none", "ekf"])
+def test_coverage_with_unknown_noise_and_biases(track: str) -> None:
+    """Noise 0.25 m (the prior says 0.1) and biases from the stated priors: 95 % regions hold 85-99 %."""
+    anchors = Anchors(np.arange(1, 9), BOX)
+    inside, count = 0, 0
+    for seed in range(12):
+        frame = _flight(np.random.default_rng(seed), 0.25, 0.1, 0.25)
+        run = solve_ranges(anchors, RangeTable.from_frame(frame), options=SolveOptions(track=track))
+        est = run.estimates[0]
+        assert any("noise scale" in n for n in run.notes)
+        ok = est.status[:, 0] == Status.OK
+        e = est.positions[ok, 0] - _truth(est.times[ok])
+        d2 = np.einsum("ni,nij,nj->n", e, np.linalg.inv(est.covariance[ok, 0]), e)
+        inside += int((d2 <= chi2.ppf(0.95, 3)).sum())
+        count += int(ok.sum())
+    share = inside / count
+    assert 0.85 <= share <= 0.99, share
+    # Without the bias priors and the measured scale the same estimates claim far too much.
+    frame = _flight(np.random.default_rng(0), 0.25, 0.1, 0.25)
+    naive = solve_ranges(
+        anchors,
+        RangeTable.from_frame(frame),
+        options=SolveOptions(track=track, sigma=0.1, bias_sigma=(0.0, 0.0)),
+    ).estimates[0]
+    ok = naive.status[:, 0] == Status.OK
+    e = naive.positions[ok, 0] - _truth(naive.times[ok])
+    d2 = np.einsum("ni,nij,nj->n", e, np.linalg.inv(naive.covariance[ok, 0]), e)
+    assert (d2 <= chi2.ppf(0.95, 3)).mean() < 0.6
