@@ -40,7 +40,9 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy.stats import chi2
 
+from uwbswarm.estimate import Status
 from uwbswarm.io.tables import Anchors, RangeTable
 from uwbswarm.pipeline import SolveOptions, solve_ranges
 from uwbswarm.tracking import DEFAULT_Q, run_ekf
@@ -298,7 +300,10 @@ def real_tiers() -> None:
     anchors = read_anchors(paths["anchors"])
     ranges = RangeTable.read(paths["ranges"])
     truth = pd.read_csv(paths["truth"])
-    print(f"   {'estimator':<22} {'tag':>4} {'2-D RMSE m':>11} {'3-D RMSE m':>11} {'rows':>6}")
+    print(
+        f"   {'estimator':<22} {'tag':>4} {'2-D RMSE m':>11} {'3-D RMSE m':>11} {'rows':>6} "
+        f"{'coverage 95 %':>14} (target 90-98 %)"
+    )
     naive = fix_errors(naive_fixes(ranges.frame, anchors.to_frame()), truth)
     for _, row in naive.iterrows():
         print(
@@ -315,8 +320,13 @@ def real_tiers() -> None:
             e = p[ok] - tr[ok]
             r2 = float(np.sqrt(np.mean((e[:, :2] ** 2).sum(axis=1))))
             r3 = float(np.sqrt(np.mean((e**2).sum(axis=1))))
+            # Coverage: the share of OK estimates whose error lies inside their 95 % region (chi-square 3).
+            good = ok & (est.status[:, k] == Status.OK)
+            cov = est.covariance[good, k]
+            d2 = np.einsum("ni,nij,nj->n", p[good] - tr[good], np.linalg.pinv(cov), p[good] - tr[good])
+            share = float(np.mean(d2 <= chi2.ppf(0.95, 3))) * 100 if good.any() else float("nan")
             label = {"none": "windowed per fix", "ekf": "EKF", "smoother": "EKF + RTS"}[track]
-            print(f"   {label:<22} {tag:>4} {r2:11.3f} {r3:11.3f} {int(ok.sum()):>6}")
+            print(f"   {label:<22} {tag:>4} {r2:11.3f} {r3:11.3f} {int(ok.sum()):>6} {share:13.1f} %")
         if track == "none":
             for note in run.notes:
                 print(f"   ({note})")

@@ -290,7 +290,20 @@ def _honest(
             f"covariances include range-bias priors of {link} m per link and {common} m per tag "
             "(--bias-sigma LINK,COMMON; 0,0 once calibrated)"
         )
+    out = [_unobserved(e) for e in out]
     return out, said
+
+
+def _unobserved(est: Estimates) -> Estimates:
+    """An OK position without a finite covariance is not OK: its geometry does not determine it."""
+    if est.covariance.ndim != 4:
+        return est
+    pos = np.isfinite(est.positions).all(axis=-1)
+    cov = np.isfinite(est.covariance).all(axis=(-1, -2))
+    bad = pos & ~cov & (est.status == Status.OK)
+    if not bad.any():
+        return est
+    return dataclasses.replace(est, status=np.where(bad, int(Status.UNOBSERVABLE), est.status))
 
 
 def _unique(notes: list[str]) -> list[str]:
