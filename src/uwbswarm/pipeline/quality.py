@@ -138,7 +138,7 @@ def with_bias_floor(
     delay), standard deviation ``sigma_common``, and one per link, ``sigma_link``. Through the least-squares
     sensitivity ``G = (H^T H)^-1 H^T`` they add ``sigma_link^2 (H^T H)^-1 + sigma_common^2 (G 1)(G 1)^T``.
     H holds the unit vectors from every anchor to the estimate (with ``dims = 2`` their horizontal parts,
-    height known). Where H^T H is singular the added covariance is infinite.
+    height known); a direction H does not observe at all gets nothing added.
     """
     if (sigma_link <= 0 and sigma_common <= 0) or est.covariance.ndim != 4 or est.covariance.shape[-1] != 3:
         return est
@@ -149,13 +149,15 @@ def with_bias_floor(
         u = u[..., :2]
     info = np.einsum("nkmi,nkmj->nkij", u, u)
     ok = np.isfinite(info).all(axis=(-1, -2))
-    extra = np.full(info.shape, np.inf)
+    extra = np.zeros(info.shape)
     if ok.any():
-        good = np.zeros(ok.shape, dtype=bool)
-        good[ok] = np.linalg.cond(info[ok]) < 1e12
-        inv = np.linalg.inv(info[good])
-        g1 = np.einsum("nij,nmj->ni", inv, u[good])  # G 1 = (H^T H)^-1 H^T 1
-        extra[good] = sigma_link**2 * inv + sigma_common**2 * np.einsum("ni,nj->nij", g1, g1)
+        # A pseudo-inverse: a direction the anchors do not observe at all (z of a tag in their plane) adds
+        # nothing here; what the estimator knows of it (a track's prior, a known height) stands.
+        lam, vec = np.linalg.eigh(info[ok])
+        keep = lam > 1e-9 * lam[:, -1:]
+        inv = np.einsum("nik,nk,njk->nij", vec, np.where(keep, 1.0 / np.where(keep, lam, 1.0), 0.0), vec)
+        g1 = np.einsum("nij,nmj->ni", inv, u[ok])  # G 1 = (H^T H)^+ H^T 1
+        extra[ok] = sigma_link**2 * inv + sigma_common**2 * np.einsum("ni,nj->nij", g1, g1)
     cov = est.covariance.copy()
     if dims == 2:
         cov[..., :2, :2] += extra
