@@ -26,7 +26,10 @@ matrix product.
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -157,13 +160,94 @@ class _PatternMaps:
     cond: FloatArray
 
 
+@dataclass(frozen=True, slots=True)
+class _MapTable:
+    """The per-pattern maps of one anchor geometry computed so far: row ``rows[code]`` of every array
+    (the fields of :class:`_PatternMaps` but ``patterns`` and ``inverse``, and the frame's)."""
+
+    rows: dict[bytes, int]
+    centroid: FloatArray
+    axes: FloatArray
+    singular_values: FloatArray
+    rank: npt.NDArray[np.int64]
+    status: npt.NDArray[np.int64]
+    lx: FloatArray
+    qx: FloatArray
+    lw: FloatArray
+    qw: FloatArray
+    lo: FloatArray
+    cond: FloatArray
+
+
+#: Maps of recent anchor geometries (key: method, anchor coordinates), newest last. A robot calling the
+#: solvers fix by fix meets the same few range patterns again and again; their pseudo-inverses and frames
+#: (~0.5 ms per call) are computed once.
+_MAP_TABLES: OrderedDict[tuple[bool, tuple[int, ...], bytes], _MapTable] = OrderedDict()
+_MAX_GEOMETRIES = 16
+_MAP_LOCK = threading.Lock()
+#: A geometry's table starts again past this many patterns (M > 12 anchors can meet many).
+_MAX_TABLE_ROWS = 8192
+
+
 def _pattern_maps(
     prob: Problem,
     anchor_ref: bool,
     patterns: tuple[npt.NDArray[np.bool_], npt.NDArray[np.int64]] | None = None,
 ) -> _PatternMaps:
-    dims, m = prob.dims, prob.m
+    """The maps of the batch's range patterns, from its anchor geometry's table (computing new ones)."""
     pats, inv = mask_patterns(prob.valid) if patterns is None else patterns
+    key = (anchor_ref, prob.a.shape, prob.a.tobytes())
+    table = _MAP_TABLES.get(key)
+    codes = [row.tobytes() for row in np.packbits(pats, axis=1)]
+    if table is not None:
+        with _MAP_LOCK:
+            if key in _MAP_TABLES:
+                _MAP_TABLES.move_to_end(key)
+        missing = [i for i, c in enumerate(codes) if c not in table.rows]
+    else:
+        missing = list(range(len(codes)))
+    if table is None or missing:
+        new = _compute_pattern_maps(prob, anchor_ref, pats[missing], inv)
+        fresh = [codes[i] for i in missing]
+        if table is None or len(table.rows) + len(fresh) > _MAX_TABLE_ROWS:
+            table = _MapTable({}, *(np.empty((0, *a.shape[1:]), a.dtype) for a in _table_arrays(new)))
+        start = len(table.rows)
+        rows = dict(table.rows)
+        rows.update((c, start + j) for j, c in enumerate(fresh))
+        merged = (
+            np.concatenate([old, a]) for old, a in zip(_table_arrays(table), _table_arrays(new), strict=True)
+        )
+        table = _MapTable(rows, *merged)
+        with _MAP_LOCK:  # a table is replaced whole: a concurrent reader holds the old one or the new one
+            _MAP_TABLES[key] = table
+            while len(_MAP_TABLES) > _MAX_GEOMETRIES:
+                _MAP_TABLES.popitem(last=False)
+    sel = np.array([table.rows[c] for c in codes], dtype=np.int64)
+    fr = AnchorFrame(table.centroid[sel], table.axes[sel], table.singular_values[sel], table.rank[sel])
+    return _PatternMaps(
+        pats,
+        inv,
+        fr,
+        table.status[sel],
+        table.lx[sel],
+        table.qx[sel],
+        table.lw[sel],
+        table.qw[sel],
+        table.lo[sel],
+        table.cond[sel],
+    )
+
+
+def _table_arrays(t: _PatternMaps | _MapTable) -> tuple[npt.NDArray[Any], ...]:
+    """The per-pattern arrays in :class:`_MapTable` field order."""
+    f = t if isinstance(t, _MapTable) else t.frame
+    return (f.centroid, f.axes, f.singular_values, f.rank, t.status, t.lx, t.qx, t.lw, t.qw, t.lo, t.cond)
+
+
+def _compute_pattern_maps(
+    prob: Problem, anchor_ref: bool, pats: npt.NDArray[np.bool_], inv: npt.NDArray[np.int64]
+) -> _PatternMaps:
+    dims, m = prob.dims, prob.m
     fr = anchor_frame(prob.a, pats)
     pst = _pattern_status(prob, pats, fr.rank)
     if anchor_ref:

@@ -507,9 +507,8 @@ def compiled_chunk(prob: Problem) -> int:
 def run_chunked(prob: Problem, fn: Callable[[Problem], FixResult], chunk: int = CHUNK) -> FixResult:
     """Apply ``fn`` to consecutive sub-batches of a flat problem; one result with ``prob.lead``."""
     if prob.b <= chunk:
-        parts = [fn(prob)]
-    else:
-        parts = [fn(prob.rows(slice(i, i + chunk))) for i in range(0, prob.b, chunk)]
+        return fn(prob)  # already shaped to prob.lead
+    parts = [fn(prob.rows(slice(i, i + chunk))) for i in range(0, prob.b, chunk)]
     lead, m = prob.lead, prob.m
 
     def cat(name: str, tail: tuple[int, ...]) -> npt.NDArray[Any]:
