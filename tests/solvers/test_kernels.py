@@ -176,3 +176,64 @@ def test_empty_batches(method: str) -> None:
         res = solve(BOX, np.zeros((*lead, 8)), method)
         assert res.positions.shape == (*lead, 3) and res.covariance.shape == (*lead, 3, 3)
         assert res.status.shape == lead and res.residuals.shape == (*lead, 8)
+
+
+@pytest.mark.parametrize(
+    ("loss", "asymmetric", "height"), [("cauchy", False, None), ("huber", True, None), ("tukey", False, 1.5)]
+)
+def test_compiled_irls_equals_numpy_irls(loss: str, asymmetric: bool, height: float | None) -> None:
+    from uwbswarm.solvers.loss import Loss
+    from uwbswarm.solvers.robust import _irls, loss_weights
+
+    _, r = _noisy(7)
+    rng = np.random.default_rng(7)
+    r[np.arange(len(r)), rng.integers(0, 8, len(r))] += rng.uniform(0.3, 1.5, len(r))  # one NLOS range
+    prob = prepare(BOX, r, 0.1, height)
+    x0, _ = linear_initial(prob)
+
+    def weights(res: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return loss_weights(res, s, loss, asymmetric)
+
+    xn, iters_n, conv_n = lm_iterate(prob, x0, prob.weights(), 60, 1e-7, weight_fn=weights)
+    xk, iters_k, conv_k = _irls(prob, x0, Loss.parse(loss), asymmetric, 60, 1e-7)
+    ok = np.isfinite(xn).all(axis=1)
+    assert ok.sum() > 300 and np.array_equal(np.isfinite(xk).all(axis=1), ok)
+    # Both stop at a step below tol = 1e-7 m; the NumPy loop goes on stepping converged fixes while most of
+    # the batch iterates, which can move a fix whose Tukey weight drops out on the way.
+    near = np.abs(xk[ok] - xn[ok]).max(axis=1) <= 10 * 1e-7
+    assert near.mean() > 0.99 and np.abs(xk[ok] - xn[ok]).max() < 1e-3
+    # The NumPy loop goes on iterating a converged fix until enough of the batch has converged.
+    assert (iters_k[ok] <= iters_n[ok] + 1).all() and np.mean(conv_k[ok] == conv_n[ok]) > 0.98
+
+
+def test_segment_argmin_is_the_first_of_a_stable_sort() -> None:
+    from uwbswarm.solvers._kernels import segment_argmin_kernel
+
+    rng = np.random.default_rng(8)
+    group = np.sort(rng.integers(0, 300, 2000))
+    values = rng.integers(0, 5, 2000).astype(float)  # many ties
+    values[rng.random(2000) < 0.1] = np.nan
+    values[rng.random(2000) < 0.05] = np.inf
+    order = np.lexsort((values, group))
+    want = order[np.r_[True, group[order][1:] != group[order][:-1]]]
+    starts = np.flatnonzero(np.r_[True, group[1:] != group[:-1]])
+    got = np.empty(len(starts), dtype=np.int64)
+    segment_argmin_kernel(values, starts, got)
+    np.testing.assert_array_equal(got, want)
+
+
+def test_cached_pattern_maps_give_the_fresh_fixes() -> None:
+    from uwbswarm.solvers import linear
+
+    _, r = _noisy(9, n=300, missing=0.3)
+    linear._MAP_TABLES.clear()
+    whole = solve_lls(BOX, r, 0.1)  # computes every pattern's map
+    one_by_one = [solve_lls(BOX, row, 0.1) for row in r[:60]]  # each from the table
+    shifted = solve_lls(BOX + 1e-3, r[:60], 0.1)  # another geometry: its own table
+    for i, res in enumerate(one_by_one):
+        np.testing.assert_allclose(res.positions, whole.positions[i], atol=1e-9, equal_nan=True)
+        assert res.status == whole.status[i]
+        if res.status == FixStatus.OK:  # (a singular pattern's inverse is rounding noise)
+            np.testing.assert_allclose(res.covariance, whole.covariance[i], rtol=1e-9, atol=1e-15)
+    assert len(linear._MAP_TABLES) == 2
+    assert not np.allclose(shifted.positions, whole.positions[:60], equal_nan=True)

@@ -38,13 +38,17 @@ import numpy.typing as npt
 from uwbswarm.arrays import Arr, FloatArray
 
 __all__ = [
+    "CAUCHY",
     "GIVEN",
+    "HUBER",
     "INFORMATION",
     "LINEAR",
     "MIN_DIST",
+    "TUKEY",
     "as3",
     "finish_kernel",
     "finite_rows",
+    "irls_kernel",
     "leverage_kernel",
     "linear_map_kernel",
     "lm_kernel",
@@ -54,6 +58,7 @@ __all__ = [
     "outer_products",
     "pattern_codes_kernel",
     "row_counts",
+    "segment_argmin_kernel",
     "valid_ranges_kernel",
 ]
 
@@ -281,6 +286,117 @@ def lm_kernel(
         cost_out[b] = cost
 
 
+#: ``loss`` codes of :func:`irls_kernel` (the M-estimator weights of ``loss.irls_weights``).
+HUBER, CAUCHY, TUKEY = 0, 1, 2
+
+
+@_kernel()
+def _irls_weight(r: float, s: float, loss: int, c: float, asymmetric: bool) -> float:
+    """``w(|r / s|) / s^2`` (``loss.irls_weights``); with ``asymmetric`` a residual <= 0 keeps ``1 / s^2``."""
+    if asymmetric and not r > 0.0:
+        return 1.0 / (s * s)
+    u = abs(r / s)
+    if loss == CAUCHY:
+        f = 1.0 / (1.0 + (u / c) * (u / c))
+    elif loss == HUBER:
+        f = 1.0 if u <= c else c / max(u, 1e-300)
+    else:
+        f = (1.0 - (u / c) * (u / c)) ** 2 if u < c else 0.0
+    return f / (s * s)
+
+
+@_kernel()
+def _irls_reweight(
+    at: Arr,
+    offset: Arr,
+    d: Arr,
+    sigma: Arr,
+    b: int,
+    x0: float,
+    x1: float,
+    x2: float,
+    loss: int,
+    c: float,
+    asymmetric: bool,
+    w: Arr,
+) -> None:
+    """w[b] = the IRLS weights at x where w[b] is not 0 (a range that lost its weight, e.g. beyond Tukey's
+    c, stays out, as in the NumPy loop); NaN sigma counts as 1."""
+    for i in range(at.shape[1]):
+        e0, e1, e2 = x0 - at[0, i], x1 - at[1, i], x2 - at[2, i]
+        dist = math.sqrt(max(e0 * e0 + e1 * e1 + e2 * e2 + offset[i], 0.0))
+        s = sigma[b, i]
+        s = 1.0 if math.isnan(s) else s
+        w[b, i] = _irls_weight(d[b, i] - dist, s, loss, c, asymmetric) if w[b, i] != 0.0 else 0.0
+
+
+@_kernel(parallel=True)
+def irls_kernel(
+    at: Arr,
+    offset: Arr,
+    dims: int,
+    d: Arr,
+    sigma: Arr,
+    used: Arr,
+    x: Arr,
+    max_iter: int,
+    tol: float,
+    lam_start: float,
+    lam_max: float,
+    loss: int,
+    c: float,
+    asymmetric: bool,
+    w: Arr,
+    iters: Arr,
+    conv: Arr,
+) -> None:
+    """IRLS by Levenberg-Marquardt in place on x (B, 3): the schedule of ``gauss_newton.lm_iterate`` with a
+    loss's weights (the NumPy loop's ``weight_fn``), recomputed at every accepted point into w (B, M).
+
+    A trial point is judged with the weights of the current point; an accepted point is taken even when its
+    step is below ``tol`` (which then ends the fix), as in the NumPy loop. Ranges with ``used`` False (maybe
+    NaN) get weight 0 and are never read. Rows of x holding NaN are left alone.
+    """
+    for b in numba.prange(x.shape[0]):
+        x0, x1, x2 = x[b, 0], x[b, 1], x[b, 2]
+        iters[b] = 0
+        conv[b] = False
+        if math.isnan(x0) or math.isnan(x1) or math.isnan(x2):
+            continue
+        lam = lam_start
+        for i in range(at.shape[1]):
+            w[b, i] = 1.0 if used[b, i] else 0.0
+        _irls_reweight(at, offset, d, sigma, b, x0, x1, x2, loss, c, asymmetric, w)
+        c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _normal(at, offset, d, w, b, x0, x1, x2)
+        for _ in range(max_iter):
+            f = 1.0 + lam
+            if dims == 2:
+                i00, i01, i02, i11, i12, i22 = _inv3(c00 * f, c01, 0.0, c11 * f, 0.0, 1.0)
+            else:
+                i00, i01, i02, i11, i12, i22 = _inv3(c00 * f, c01, c02, c11 * f, c12, c22 * f)
+            s0 = i00 * g0 + i01 * g1 + i02 * g2
+            s1 = i01 * g0 + i11 * g1 + i12 * g2
+            s2 = i02 * g0 + i12 * g1 + i22 * g2 if dims == 3 else 0.0
+            s0 = 0.0 if math.isnan(s0) else s0
+            s1 = 0.0 if math.isnan(s1) else s1
+            s2 = 0.0 if math.isnan(s2) else s2
+            iters[b] += 1
+            done = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) < tol
+            t0, t1, t2 = x0 + s0, x1 + s1, x2 + s2
+            cost_t = _normal(at, offset, d, w, b, t0, t1, t2)[9]
+            if cost_t < cost:  # accept, and reweight at the new point
+                x0, x1, x2 = t0, t1, t2
+                _irls_reweight(at, offset, d, sigma, b, x0, x1, x2, loss, c, asymmetric, w)
+                c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _normal(at, offset, d, w, b, x0, x1, x2)
+                lam = max(lam * 0.1, 1e-12)
+            else:
+                lam = lam * 10.0
+            if done or lam > lam_max:
+                conv[b] = lam <= lam_max
+                break
+        x[b, 0], x[b, 1], x[b, 2] = x0, x1, x2
+
+
 @_kernel(parallel=True)
 def model_distances_kernel(at: Arr, offset: Arr, x: Arr, out: Arr) -> None:
     """out (B, M) = distances from x (B, 3) to every anchor (NaN rows give NaN)."""
@@ -464,6 +580,21 @@ def pattern_codes_kernel(valid: Arr, codes: Arr, seen: Arr) -> None:
                 c |= 1 << i
         codes[b] = c
         seen[c] = True
+
+
+@_kernel(parallel=True)
+def segment_argmin_kernel(values: Arr, starts: Arr, out: Arr) -> None:
+    """out (S,) = index of the smallest of ``values[starts[s]:starts[s + 1]]`` (the last segment runs to the
+    end); the first of equal values, NaN only if the whole segment is NaN (the order of a stable sort)."""
+    n = values.shape[0]
+    for g in numba.prange(starts.shape[0]):
+        lo = starts[g]
+        hi = starts[g + 1] if g + 1 < starts.shape[0] else n
+        best = lo
+        for j in range(lo + 1, hi):
+            if values[j] < values[best] or (math.isnan(values[best]) and not math.isnan(values[j])):
+                best = j
+        out[g] = best
 
 
 @_kernel(parallel=True)

@@ -70,11 +70,22 @@ from scipy.special import chdtri, log_ndtr
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike
-from uwbswarm.solvers._kernels import as3, finite_rows, leverage_kernel, row_counts
+from uwbswarm.solvers._kernels import (
+    CAUCHY,
+    HUBER,
+    TUKEY,
+    as3,
+    finite_rows,
+    irls_kernel,
+    leverage_kernel,
+    row_counts,
+    segment_argmin_kernel,
+)
 from uwbswarm.solvers.gauss_newton import (
+    LAMBDA_MAX,
+    LAMBDA_START,
     _broadcast_x0,
     _check_iter,
-    lm_iterate,
     lm_iterate_cost,
     run_chunked_rows,
     starting_points,
@@ -157,6 +168,36 @@ def loss_weights(
     return f / (s * s)
 
 
+#: The compiled loop's code of each M-estimator (``auto`` weights as Tukey, as in :func:`loss_weights`).
+_LOSS_CODES = {Loss.HUBER: HUBER, Loss.CAUCHY: CAUCHY, Loss.TUKEY: TUKEY, Loss.AUTO: TUKEY}
+
+
+def _irls(
+    prob: Problem, x0: FloatArray, loss: Loss, asymmetric: bool, max_iter: int, tol: float
+) -> tuple[FloatArray, npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
+    """IRLS with :func:`loss_weights` on the usable ranges (``lm_iterate`` with that ``weight_fn``, compiled).
+
+    Parameters
+    ----------
+    x0 : (B, dims) internal starting points (NaN rows are left alone)
+
+    Returns
+    -------
+    x : (B, dims), iterations : (B,) int64, converged : (B,) bool
+    """
+    kind = Loss.TUKEY if loss is Loss.AUTO else loss
+    x = as3(x0)
+    if x is x0:
+        x = x0.copy()  # the loop works in place
+    b = x.shape[0]
+    iters, conv, w = np.empty(b, dtype=np.int64), np.empty(b, dtype=bool), np.empty((b, prob.m))
+    irls_kernel(
+        *(prob.at, prob.offset, prob.dims, prob.d, prob.sigma, prob.valid, x, max_iter, tol),
+        *(LAMBDA_START, LAMBDA_MAX, _LOSS_CODES[kind], LOSS_CONSTANTS[kind], asymmetric, w, iters, conv),
+    )
+    return x[:, : prob.dims], iters, conv
+
+
 @dataclass(frozen=True, slots=True)
 class _Options:
     """The settings of one :func:`solve_robust` call, as its chunks see them."""
@@ -184,11 +225,8 @@ def _gn_cost(sub: Problem, x0: FloatArray | None, max_iter: int, tol: float) -> 
     xl, _ = linear_initial(sub)
     if x0 is not None:
         xl = np.where(finite_rows(xl)[:, None], xl, x0)
-    w = sub.weights()
-    x, _, _ = lm_iterate(sub, xl, w, max_iter, tol)
-    r = np.where(sub.valid, np.nan_to_num(sub.d) - model_distances(sub, x), 0.0)
-    cost = np.einsum("bm,bm->b", w * r, r)
-    cost = np.where(finite_rows(x), cost, np.inf)
+    x, _, _, cost = lm_iterate_cost(sub, xl, sub.weights(), max_iter, tol)
+    cost[~finite_rows(x)] = np.inf
     return x, cost
 
 
@@ -202,7 +240,8 @@ def _msac_score(res: FloatArray, sigma: FloatArray, c2: float, asymmetric: bool)
     cut = np.minimum(z2, c2)
     if asymmetric:
         cut = np.where(res < 0.0, z2, cut)
-    return np.asarray(np.nansum(cut, axis=-1), dtype=np.float64)
+    cut[np.isnan(cut)] = 0.0
+    return cut @ np.ones(cut.shape[-1])  # NumPy's axis-1 sum of narrow rows is several times slower
 
 
 def _normalised_residuals_sq(prob: Problem, x: FloatArray) -> FloatArray:
@@ -235,9 +274,9 @@ def _left_out_cost(res: FloatArray, sigma: FloatArray, left: npt.NDArray[np.bool
     :data:`EXCLUSION_PENALTY` carries): about 1 for a range clearly longer than the subset fix predicts,
     ``exp(-z^2 / 2)`` for one clearly shorter (which NLOS cannot cause).
     """
-    cost = np.zeros(res.shape)
-    cost[left] = -2.0 * log_ndtr(res[left] / sigma[left])  # only the k left-out ranges of each candidate
-    return np.asarray(cost.sum(axis=1), dtype=np.float64)
+    rows, cols = np.nonzero(left)  # only the k left-out ranges of each candidate
+    terms = -2.0 * log_ndtr(res[rows, cols] / sigma[rows, cols])
+    return np.asarray(np.bincount(rows, weights=terms, minlength=res.shape[0]), dtype=np.float64)
 
 
 def _exclude(
@@ -273,9 +312,11 @@ def _exclude(
     kmax = np.minimum((n - dims - 1) // 2, n - dims - 2)
 
     def group_min(values: FloatArray, pi: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
-        """Index of the smallest value per fix (a vectorised group-by over the candidates' fix index)."""
-        order = np.lexsort((values, pi))
-        return order[np.r_[True, pi[order][1:] != pi[order][:-1]]]
+        """Index of the smallest value per fix (the candidates of a fix are consecutive: pi is sorted)."""
+        starts = np.flatnonzero(np.r_[True, pi[1:] != pi[:-1]])
+        out = np.empty(len(starts), dtype=np.int64)
+        segment_argmin_kernel(values, starts, out)
+        return out
 
     def attempt(k: int, pending: npt.NDArray[np.int64], allowed: npt.NDArray[np.bool_] | None) -> None:
         combos = np.array(list(itertools.combinations(range(m), k)), dtype=np.int64)
@@ -451,12 +492,7 @@ def _robust_chunk(prob: Problem, x0: FloatArray | None, o: _Options) -> FixResul
     if o.kind is Loss.AUTO:
         x, iters, conv, t = lm_iterate_cost(prob, x_start, w, o.max_iter, o.tol)
     else:
-        c_loss, asym = o.kind, o.asymmetric
-
-        def wfn(r: FloatArray, s: FloatArray) -> FloatArray:
-            return loss_weights(r, s, c_loss, asym)
-
-        x, iters, conv = lm_iterate(prob, x_start, w, o.max_iter, o.tol, weight_fn=wfn)
+        x, iters, conv = _irls(prob, x_start, o.kind, o.asymmetric, o.max_iter, o.tol)
     finite = finite_rows(x)
     used = prob.valid & finite[:, None]
     status = status.copy()
@@ -473,12 +509,7 @@ def _robust_chunk(prob: Problem, x0: FloatArray | None, o: _Options) -> FixResul
             bad = fail[~passed]
             if len(bad):
                 sub = _sub(prob, bad, prob.valid[bad])
-                asym = o.asymmetric
-
-                def fallback(r: FloatArray, s: FloatArray) -> FloatArray:
-                    return loss_weights(r, s, FALLBACK_LOSS, asym)
-
-                xb, _, _ = lm_iterate(sub, xe[~passed], sub.weights(), o.max_iter, o.tol, weight_fn=fallback)
+                xb, _, _ = _irls(sub, xe[~passed], FALLBACK_LOSS, o.asymmetric, o.max_iter, o.tol)
                 xe[~passed] = xb
                 ue[~passed] = prob.valid[bad]
                 status[bad] = np.where(status[bad] == FixStatus.OK, FixStatus.INCONSISTENT, status[bad])
