@@ -39,7 +39,7 @@ def test_top_level_help_imports_no_heavy_module() -> None:
 
 
 @pytest.mark.parametrize(
-    "package", ["io", "ranging", "solvers", "coop", "tracking", "sim", "analysis", "live"]
+    "package", ["io", "geometry", "ranging", "solvers", "coop", "tracking", "sim", "analysis", "live"]
 )
 def test_every_listed_name_of_a_lazy_package_loads(package: str) -> None:
     """The stub (``__init__.pyi``) and the modules agree: each name in ``__all__`` resolves."""

@@ -108,12 +108,14 @@ def _run(args: argparse.Namespace) -> int:
     if args.port is None:
         raise ConfigError("PORT is missing: a serial device, a pseudo-terminal or replay:FILE")
     from uwbswarm.io.tables import read_anchors
+
+    anchors = read_anchors(args.anchors) if args.anchors is not None else None
+    # The estimators (numba, scipy) are imported once the first input is in.
     from uwbswarm.live.mavlink import MavlinkSink
     from uwbswarm.live.pipeline import Pipeline, run_live
     from uwbswarm.live.sinks import NdjsonSink, TerminalTable, UdpJsonSink
     from uwbswarm.live.sources import REPLAY_PREFIX, open_source
 
-    anchors = read_anchors(args.anchors) if args.anchors is not None else None
     config = EstimatorConfig(
         method=args.method,
         track=TrackMode.parse(args.track),

@@ -3,44 +3,8 @@
 Pure geometry with no I/O; imports only :mod:`uwbswarm.errors`.
 """
 
-from __future__ import annotations
+import lazy_loader
 
-from uwbswarm.geometry.anchors import COPLANAR_TOL, AnchorFrame, anchor_frame, is_coplanar
-from uwbswarm.geometry.fisher import (
-    CrlbResult,
-    DopResult,
-    NetworkCrlbResult,
-    crlb,
-    dop,
-    fisher_information,
-    line_of_sight,
-    network_crlb,
-    network_fisher_information,
-)
-from uwbswarm.geometry.frames import enu2geodetic, geodetic2enu
-from uwbswarm.geometry.linalg import SigmaLike, cond_sym, eigvals_sym, inv_sym, range_sigma
-from uwbswarm.geometry.numdiff import central_difference_jacobian
-
-__all__ = [
-    "COPLANAR_TOL",
-    "AnchorFrame",
-    "CrlbResult",
-    "DopResult",
-    "NetworkCrlbResult",
-    "SigmaLike",
-    "anchor_frame",
-    "central_difference_jacobian",
-    "cond_sym",
-    "crlb",
-    "dop",
-    "eigvals_sym",
-    "enu2geodetic",
-    "fisher_information",
-    "geodetic2enu",
-    "inv_sym",
-    "is_coplanar",
-    "line_of_sight",
-    "network_crlb",
-    "network_fisher_information",
-    "range_sigma",
-]
+# Names load on first use (the stub __init__.pyi lists them), so that a command importing one small part
+# (the anchor frame of the solvers' options) does not pay for pymap3d and the Fisher information.
+__getattr__, __dir__, __all__ = lazy_loader.attach_stub(__name__, __file__)
