@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import importlib
+import logging
 import math
 import threading
 import types
@@ -95,6 +96,24 @@ _LAUNCH_LOCK = threading.Lock() if not _threadsafe_layer() else None
 SERIAL_BELOW = 100_000
 
 
+_log = logging.getLogger(__name__)
+_announced = threading.Event()
+
+
+def _announce_compile(dispatcher: Any) -> None:
+    """Log once per process, before the first loop that numba's on-disk cache does not hold compiles (a
+    first run after an install or an upgrade waits several seconds for it)."""
+    if _announced.is_set():
+        return
+    try:
+        cached = bool(dispatcher._cache._cache_file._load_index())  # numba internals: guarded
+    except Exception:
+        return
+    if not cached:
+        _announced.set()
+        _log.warning("compiling the solver loops (first use only; later runs load them from the cache)")
+
+
 def _kernel(parallel: bool = False) -> Callable[[_F], _F]:
     """numba.njit with the options every loop here uses (compiled on first use, cached on disk).
 
@@ -123,11 +142,18 @@ def _kernel(parallel: bool = False) -> Callable[[_F], _F]:
         @functools.wraps(fn)
         def launch(*args: Any) -> Any:
             # The batch: the longest leading axis of the array arguments (their loops run over it).
-            rows = max((a.shape[0] for a in args if isinstance(a, np.ndarray) and a.ndim), default=0)
+            rows = 0
+            for a in args:
+                if isinstance(a, np.ndarray) and a.ndim and a.shape[0] > rows:
+                    rows = a.shape[0]
             if rows < SERIAL_BELOW:
+                if not serial.signatures:
+                    _announce_compile(serial)
                 return serial(*args)
             if not built:
                 built.append(jit(True)(fn))
+            if not built[0].signatures:
+                _announce_compile(built[0])
             with contextlib.nullcontext() if lock is None else lock:
                 return built[0](*args)
 
