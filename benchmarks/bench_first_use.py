@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -74,20 +75,24 @@ def write_tables(folder: Path, n: int = 200, seed: int = 3) -> tuple[Path, Path]
     return anchors, ranges
 
 
-def run(cmd: list[str], env: dict[str, str] | None = None, timeout: float = 1800) -> tuple[float, str]:
-    """Run a command; return its wall time (s) and stderr. Raises on a non-zero exit."""
+def run(cmd: list[str], env: dict[str, str] | None = None, timeout: float = 1800) -> tuple[float, float, str]:
+    """Run a command; return its wall and CPU (user + system) times (s) and its stderr. Raises on a non-zero
+    exit."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
     wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
     if out.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd[:4])} ... exited {out.returncode}: {out.stderr[-2000:]}")
-    return wall, out.stderr
+    return wall, cpu, out.stderr
 
 
 def ready_time(python: Path, mark: str, argv: list[str], env: dict[str, str]) -> tuple[float, float]:
     """Wall and CPU seconds from the start of ``uwbswarm ARGV`` to its first open of MARK (see
     :data:`PROBE`); the CPU time is what a loaded machine stretches the wall time from."""
-    _, err = run([str(python), "-c", PROBE, mark, *argv], env=env)
+    _, _, err = run([str(python), "-c", PROBE, mark, *argv], env=env)
     lines = [line.split() for line in err.splitlines() if line.startswith("READY ")]
     return (float(lines[0][1]), float(lines[0][2])) if lines else (float("nan"), float("nan"))
 
@@ -102,22 +107,22 @@ def main(argv: list[str] | None = None) -> int:
     venv = Path(args.venv) if args.venv else work / "venv"
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; venv {venv}")
     try:
-        wall, _ = run([sys.executable, "-m", "venv", str(venv)])
+        wall, _, _ = run([sys.executable, "-m", "venv", str(venv)])
         python, tool = venv / "bin" / "python", venv / "bin" / "uwbswarm"
         print(f"   venv created                       {wall:7.1f} s")
-        wall, _ = run([str(python), "-m", "pip", "install", "-q", str(ROOT), *args.pip_args])
+        wall, _, _ = run([str(python), "-m", "pip", "install", "-q", str(ROOT), *args.pip_args])
         print(f"   pip install {ROOT.name:22s} {wall:7.1f} s")
         anchors, ranges = write_tables(work)
         env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "NUMBA_", "VIRTUAL_ENV"))}
         solve = ["solve", "--anchors", str(anchors), "--ranges", str(ranges), "-o", str(work / "out.csv")]
         for label in ("first", "second"):
-            wall, err = run([str(tool), *solve], env=env)
-            note = " (prints: compiling)" if "compiling" in err else ""
+            wall, cpu, err = run([str(tool), *solve], env=env)
+            note = "; printed the compiling line" if "compiling" in err else ""
             target = 10.0 if label == "first" else None
             verdict = (
                 f"  (target <= {target:.0f} s: {'met' if wall <= target else 'NOT met'})" if target else ""
             )
-            print(f"   {label} uwbswarm solve (200 epochs)    {wall:7.2f} s{verdict}{note}")
+            print(f"   {label} uwbswarm solve (200 epochs)    {wall:7.2f} s (CPU {cpu:.2f} s{note}){verdict}")
         capture = work / "capture.bin"
         capture.write_bytes(b"")
         probes = {
