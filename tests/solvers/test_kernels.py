@@ -217,9 +217,42 @@ def test_segment_argmin_is_the_first_of_a_stable_sort() -> None:
     order = np.lexsort((values, group))
     want = order[np.r_[True, group[order][1:] != group[order][:-1]]]
     starts = np.flatnonzero(np.r_[True, group[1:] != group[:-1]])
-    got = np.empty(len(starts), dtype=np.int64)
-    segment_argmin_kernel(values, starts, got)
-    np.testing.assert_array_equal(got, want)
+    for build in (segment_argmin_kernel, segment_argmin_kernel.serial):  # NumPy below SERIAL_BELOW; compiled
+        got = np.empty(len(starts), dtype=np.int64)
+        build(values, starts, got)
+        np.testing.assert_array_equal(got, want)
+
+
+def test_numpy_versions_of_the_small_loops_equal_the_compiled_ones() -> None:
+    from uwbswarm.solvers import _kernels as k
+
+    rng = np.random.default_rng(10)
+    d = rng.uniform(-1, 10, (500, 8))
+    d[rng.random(d.shape) < 0.1] = np.nan
+    d[rng.random(d.shape) < 0.05] = np.inf
+    results = []
+    for build in ("small", "serial"):
+
+        def run(kernel, *args, build=build):  # type: ignore[no-untyped-def]
+            return (kernel if build == "small" else kernel.serial)(*args)
+
+        valid = np.empty(d.shape, dtype=bool)
+        bad = run(k.valid_ranges_kernel, d, valid)
+        clean = np.empty_like(d)
+        run(k.masked_copy_kernel, d, valid, clean)
+        codes, seen = np.empty(len(d), dtype=np.int64), np.zeros(256, dtype=bool)
+        run(k.pattern_codes_kernel, valid, codes, seen)
+        looked = np.empty(len(d), dtype=np.int64)
+        run(k.lookup_kernel, np.arange(256) * 3, codes, looked)
+        counts = np.empty(len(d), dtype=np.int64)
+        run(k.row_counts_kernel, valid, counts)
+        results.append((bad, valid, clean, codes, seen, looked, counts))
+    (bad, valid, clean, codes, seen, looked, counts), other = results
+    assert bad == other[0] == (~valid).sum() and 0 < bad < d.size
+    for a, b in zip(results[0][1:], other[1:], strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert (counts == valid.sum(axis=1)).all() and (looked == 3 * codes).all() and seen[codes].all()
+    assert np.isnan(clean[~valid]).all() and (clean[valid] == d[valid]).all()
 
 
 def test_cached_pattern_maps_give_the_fresh_fixes() -> None:

@@ -114,12 +114,15 @@ def _announce_compile(dispatcher: Any) -> None:
         _log.warning("compiling the solver loops (first use only; later runs load them from the cache)")
 
 
-def _kernel(parallel: bool = False) -> Callable[[_F], _F]:
+def _kernel(parallel: bool = False, small: Callable[..., Any] | None = None) -> Callable[[_F], _F]:
     """numba.njit with the options every loop here uses (compiled on first use, cached on disk).
 
     A parallel loop gets two builds: a serial one (``prange`` runs as ``range``) for batches below
     :data:`SERIAL_BELOW`, and the parallel one, compiled when a large batch first needs it and run under
-    :data:`_LAUNCH_LOCK` where the threading layer needs it.
+    :data:`_LAUNCH_LOCK` where the threading layer needs it. ``small``: a NumPy function with the same
+    arguments and exactly the same results (integer and boolean work) that replaces the serial build below
+    :data:`SERIAL_BELOW`, where it is as fast and spares a first run compiling one more loop. The serial
+    build stays reachable as the wrapper's ``serial`` attribute (the tests compare the two).
     """
 
     def jit(parallel: bool) -> Any:
@@ -147,6 +150,8 @@ def _kernel(parallel: bool = False) -> Callable[[_F], _F]:
                 if isinstance(a, np.ndarray) and a.ndim and a.shape[0] > rows:
                     rows = a.shape[0]
             if rows < SERIAL_BELOW:
+                if small is not None:
+                    return small(*args)
                 if not serial.signatures:
                     _announce_compile(serial)
                 return serial(*args)
@@ -157,6 +162,7 @@ def _kernel(parallel: bool = False) -> Callable[[_F], _F]:
             with contextlib.nullcontext() if lock is None else lock:
                 return built[0](*args)
 
+        launch.serial = serial  # type: ignore[attr-defined]
         return cast(_F, launch)
 
     return decorate
@@ -517,10 +523,11 @@ def finish_kernel(
     # A scalar sigma (a zero-stride view) gives one weight for all ranges: no division per range.
     w0 = 1.0 / (sigma[0, 0] * sigma[0, 0]) if sigma.size and sigma.strides == (0, 0) else math.nan
     scalar = not math.isnan(w0)
+    linear = mode == LINEAR  # passed as a variable: the literal True would compile _linear_row once more
     for b in numba.prange(pos.shape[0]):
-        if mode == LINEAR:
+        if linear:
             x0, x1, x2, l00, l01, l02, l11, l12, l22 = _linear_row(
-                d, sigma, offset, lw, qw, lo, pattern[b], b, dims, True
+                d, sigma, offset, lw, qw, lo, pattern[b], b, dims, linear
             )
         else:
             x0, x1, x2 = x[b, 0], x[b, 1], x[b, 2]
@@ -595,7 +602,12 @@ def linear_map_kernel(
                 cov[b, 0, 2], cov[b, 2, 0], cov[b, 1, 2], cov[b, 2, 1], cov[b, 2, 2] = c02, c02, c12, c12, c22
 
 
-@_kernel(parallel=True)
+def _pattern_codes_numpy(valid: Arr, codes: Arr, seen: Arr) -> None:
+    codes[:] = valid.astype(np.int64) @ (np.int64(1) << np.arange(valid.shape[1], dtype=np.int64))
+    seen[codes] = True
+
+
+@_kernel(parallel=True, small=_pattern_codes_numpy)
 def pattern_codes_kernel(valid: Arr, codes: Arr, seen: Arr) -> None:
     """codes (B,) = sum_i valid[b, i] 2^i (M <= 20), and seen[code] = True for every code present
     (threads may set one flag at once: they all write True)."""
@@ -608,7 +620,13 @@ def pattern_codes_kernel(valid: Arr, codes: Arr, seen: Arr) -> None:
         seen[c] = True
 
 
-@_kernel(parallel=True)
+def _segment_argmin_numpy(values: Arr, starts: Arr, out: Arr) -> None:
+    group = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(values)]))
+    order = np.lexsort((values, group))  # stable, NaN last
+    out[:] = order[np.r_[True, group[order][1:] != group[order][:-1]]] if len(order) else order
+
+
+@_kernel(parallel=True, small=_segment_argmin_numpy)
 def segment_argmin_kernel(values: Arr, starts: Arr, out: Arr) -> None:
     """out (S,) = index of the smallest of ``values[starts[s]:starts[s + 1]]`` (the last segment runs to the
     end); the first of equal values, NaN only if the whole segment is NaN (the order of a stable sort)."""
@@ -623,14 +641,24 @@ def segment_argmin_kernel(values: Arr, starts: Arr, out: Arr) -> None:
         out[g] = best
 
 
-@_kernel(parallel=True)
+def _lookup_numpy(table: Arr, keys: Arr, out: Arr) -> None:
+    np.take(table, keys, out=out)
+
+
+@_kernel(parallel=True, small=_lookup_numpy)
 def lookup_kernel(table: Arr, keys: Arr, out: Arr) -> None:
     """out = table[keys] (a parallel gather)."""
     for b in numba.prange(keys.shape[0]):
         out[b] = table[keys[b]]
 
 
-@_kernel(parallel=True)
+def _valid_ranges_numpy(d: Arr, valid: Arr) -> int:
+    np.greater(d, 0.0, out=valid)
+    valid &= d < math.inf
+    return int(valid.size - np.count_nonzero(valid))
+
+
+@_kernel(parallel=True, small=_valid_ranges_numpy)
 def valid_ranges_kernel(d: Arr, valid: Arr) -> int:
     """valid = finite and positive ranges, for C-contiguous d and valid of one shape; returns how many are
     not."""
@@ -644,7 +672,11 @@ def valid_ranges_kernel(d: Arr, valid: Arr) -> int:
     return bad
 
 
-@_kernel(parallel=True)
+def _masked_copy_numpy(d: Arr, valid: Arr, out: Arr) -> None:
+    np.copyto(out, np.where(valid, d, math.nan))
+
+
+@_kernel(parallel=True, small=_masked_copy_numpy)
 def masked_copy_kernel(d: Arr, valid: Arr, out: Arr) -> None:
     """out = d where valid, else NaN (C-contiguous arrays of one shape)."""
     src, keep, dst = d.reshape(-1), valid.reshape(-1), out.reshape(-1)
@@ -683,7 +715,11 @@ def leverage_kernel(at: Arr, offset: Arr, d: Arr, w: Arr, x: Arr, out: Arr) -> N
                 out[b, i] = r * r * wi / free
 
 
-@_kernel(parallel=True)
+def _row_counts_numpy(mask: Arr, out: Arr) -> None:
+    out[:] = np.count_nonzero(mask, axis=1)
+
+
+@_kernel(parallel=True, small=_row_counts_numpy)
 def row_counts_kernel(mask: Arr, out: Arr) -> None:
     """out (B,) = number of True entries in each row of mask (B, M)."""
     for b in numba.prange(mask.shape[0]):

@@ -300,10 +300,9 @@ def _unweighted_core(
     dims, inv, pst, fr = prob.dims, mp.inverse, mp.status, mp.frame
     x = np.empty((prob.b, dims))
     cov: FloatArray | None = np.empty((prob.b, dims, dims)) if with_covariance else None
-    sig = prob.sigma if with_covariance else prob.d  # sigma is not read without the covariance
     linear_map_kernel(
         prob.d,
-        sig,
+        prob.sigma,  # not read without the covariance (passed anyway: one compiled signature fewer)
         prob.offset,
         mp.lw,
         mp.qw,

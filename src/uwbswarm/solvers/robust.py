@@ -214,7 +214,10 @@ class _Options:
 
 def _sub(prob: Problem, rows: npt.NDArray[np.int64], valid: npt.NDArray[np.bool_]) -> Problem:
     d = np.where(valid, prob.d[rows], np.nan)
-    s = np.where(valid, prob.sigma[rows], np.nan)
+    if prob.sigma.size and prob.sigma.strides == (0, 0):  # a scalar sigma stays a zero-stride view
+        s = np.broadcast_to(prob.sigma.flat[0], d.shape)
+    else:
+        s = np.where(valid, prob.sigma[rows], np.nan)
     return Problem(
         prob.anchors, prob.origin, (len(rows),), d, valid, s, prob.dims, prob.height, prob.a, prob.offset
     )
