@@ -1,13 +1,27 @@
 """Throughput of the batched solvers against per-fix baselines, with accuracy on the same simulated data.
 
-Run: ``.venv/bin/python benchmarks/bench_solvers_speed.py [--n 1000000] [--n-baseline 2000]``. Prints only.
+Run: ``.venv/bin/python benchmarks/bench_solvers_speed.py [--n 1000000] [--n-baseline 1000] [--quick]``.
+Prints only.
 
 Scene: the 8 Zhang outdoor anchors (18 x 12 x 7.9 m box), tags uniform inside, sigma 0.1 m; "NLOS" adds a
-U(0.3, 1.5) m bias to one random anchor per fix. Targets (issue 4): LLS >= 1e7 fixes/s, Gauss-Newton from LLS
-with 3 iterations >= 1e6 fixes/s, robust default >= 1e5 fixes/s, and >= 100x the fastest per-fix baseline:
-a scipy.optimize.least_squares loop, the ``localization`` package's LSE, ``multilat-solver`` and GTSAM LM per
+U(0.3, 1.5) m bias to one random anchor per fix.
+
+Section 1 (issue 17): the cost of one ``uwbswarm.solvers.solve`` call over batch sizes 1, 10, 100, 2,000,
+1e5 and 1e6 for ``lls``, ``gn``, ``closed-form`` and ``auto`` (clean and NLOS), twice: as the machine is
+("idle"), and while a second process the benchmark starts and stops keeps one core busy (a bounded busy
+loop). The peers, timed in the same conditions on the NLOS set: GTSAM LM with a Huber loss per fix, a
+scipy ``least_squares`` soft-L1 loop and ``multilat-solver``. Targets with the busy core: one fix <= 0.3 ms
+per call for lls/gn and <= 1 ms for auto; auto on 2,000 NLOS fixes >= 1e5 fixes/s and >= 100x GTSAM Huber at
+equal or better accuracy; auto within 3x of gn on clean data and 10x with NLOS at every size; idle, auto on
+1e6 fixes >= 1e6 fixes/s. The load average is printed with each table: on a shared machine "idle" is not.
+
+Section 2 (issue 4): LLS >= 1e7 fixes/s, Gauss-Newton from LLS with 3 iterations >= 1e6 fixes/s, robust
+default >= 1e5 fixes/s on ``--n`` epochs, and >= 100x the fastest per-fix baseline: a
+scipy.optimize.least_squares loop, the ``localization`` package's LSE, ``multilat-solver`` and GTSAM LM per
 fix (benchmark-only packages, see benchmarks/requirements.txt; skipped with the reason if missing).
 Also the CRLB throughput (target >= 1e5 points/s).
+
+The threading layer is numba's choice (``NUMBA_THREADING_LAYER`` picks one: tbb, omp or workqueue).
 """
 
 from __future__ import annotations
@@ -16,9 +30,10 @@ import argparse
 import contextlib
 import io
 import os
+import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny per-fix matrices: BLAS threads only contend
 
@@ -27,7 +42,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from uwbswarm.geometry import crlb
-from uwbswarm.solvers import solve, solve_gauss_newton, solve_lls
+from uwbswarm.solvers import _kernels, solve, solve_gauss_newton, solve_lls
 
 SIZE = np.array([18.0, 12.0, 7.9])
 SIGMA = 0.1
@@ -36,6 +51,9 @@ ANCHORS = np.concatenate([np.array([[0, 0, 0], [18, 0, 0], [18, 12, 0], [0, 12, 
 )
 
 Solver = Callable[[np.ndarray], np.ndarray]
+
+#: Fixes each per-fix peer solves in section 1 (its rate is per fix, so a few hundred are enough).
+PEER_FIXES = 300
 
 
 def scene(rng: np.random.Generator, n: int, nlos: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -136,14 +154,216 @@ def baselines() -> dict[str, Solver | str]:
     return out
 
 
+#: Batch sizes of section 1 and the methods timed at each.
+BATCHES = (1, 10, 100, 2_000, 100_000, 1_000_000)
+METHODS = ("lls", "gn", "closed-form", "auto")
+
+
+@contextlib.contextmanager
+def busy_core(seconds: float = 900.0) -> Iterator[None]:
+    """A second process that spins on one core for at most ``seconds`` (stopped on exit)."""
+    loop = f"import time\nend = time.monotonic() + {seconds}\nwhile time.monotonic() < end:\n    pass\n"
+    proc = subprocess.Popen([sys.executable, "-c", loop])
+    time.sleep(0.5)  # let the scheduler see it
+    try:
+        yield
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def per_call(fn: Callable[[], object], n: int) -> tuple[float, float]:
+    """Median wall and CPU (this process, all threads) times (s) of one call, over enough calls for ~0.3 s
+    (3 to 200). On a loaded machine the wall time stretches; the CPU time is the call's own work."""
+    fn()  # warm: loads (or compiles) the loops this size takes
+    t0 = time.perf_counter()
+    fn()
+    once = time.perf_counter() - t0
+    reps = int(min(200, max(3, 0.3 / max(once, 1e-6))))
+    walls, cpus = [], []
+    for _ in range(reps):
+        t0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return float(np.median(walls)), float(np.median(cpus))
+
+
+def peer_solvers() -> dict[str, Solver | str]:
+    """The robust per-fix peers of section 1."""
+    out: dict[str, Solver | str] = {}
+    try:
+        import gtsam
+
+        base = gtsam.noiseModel.Isotropic.Sigma(1, SIGMA)
+        noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(1.345), base)
+        key = gtsam.symbol("x", 0)
+
+        def gtsam_huber(r: np.ndarray) -> np.ndarray:
+            res = np.empty((len(r), 3))
+            for i, d in enumerate(r):
+                graph = gtsam.NonlinearFactorGraph()
+                for a, rr in zip(ANCHORS, d, strict=True):
+
+                    def err(this, values, jac, a=a, rr=rr):  # type: ignore[no-untyped-def]
+                        diff = values.atPoint3(this.keys()[0]) - a
+                        dist = np.linalg.norm(diff)
+                        if jac is not None:
+                            jac[0] = (diff / dist).reshape(1, 3)
+                        return np.array([dist - rr])
+
+                    graph.add(gtsam.CustomFactor(noise, [key], err))
+                values = gtsam.Values()
+                values.insert(key, gtsam.Point3(*ANCHORS.mean(axis=0)))
+                params = gtsam.LevenbergMarquardtParams()
+                res[i] = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize().atPoint3(key)
+            return res
+
+        out["GTSAM LM Huber per fix"] = gtsam_huber
+    except Exception as err:
+        out["GTSAM LM Huber per fix"] = f"skipped: {type(err).__name__}: {err}"
+
+    def scipy_soft_l1(r: np.ndarray) -> np.ndarray:
+        x0 = ANCHORS.mean(axis=0)
+        return np.array(
+            [
+                least_squares(
+                    lambda x, d=d: d - np.linalg.norm(x - ANCHORS, axis=1), x0, loss="soft_l1", f_scale=SIGMA
+                ).x
+                for d in r
+            ]
+        )
+
+    out["scipy least_squares soft-L1 loop"] = scipy_soft_l1
+    multilat = baselines()["multilat-solver numpy_lse"]
+    out["multilat-solver numpy_lse"] = multilat
+    return out
+
+
+def batch_table(
+    label: str, data: dict[int, dict[str, np.ndarray]], peers: dict[str, Solver | str]
+) -> dict[str, float]:
+    """Section 1 under one condition; returns the figures the targets are judged on."""
+    print(f"\n{label}: load average {os.getloadavg()[0]:.2f} (1 min) on {os.cpu_count()} CPUs")
+    print(f"   {'':9s} " + " ".join(f"{m:>28s}" for m in (*METHODS, "auto NLOS")))
+    print(
+        f"   {'fixes':>9s} "
+        + " ".join(f"{'ms/call':>8s} {'(CPU)':>7s} {'fixes/s':>11s}" for _ in (*METHODS, 0))
+    )
+    figures: dict[str, float] = {}
+    for n, sets in data.items():
+        cells = []
+        for m in (*METHODS, "auto NLOS"):
+            r = sets["nlos" if m == "auto NLOS" else "clean"]
+            method = "auto" if m == "auto NLOS" else m
+            arg = r[0] if n == 1 else r
+            t, cpu = per_call(lambda arg=arg, method=method: solve(ANCHORS, arg, method, sigma=SIGMA), n)
+            figures[f"{m}@{n}"] = t
+            cells.append(f"{t * 1e3:8.3f} {f'({cpu * 1e3:.3g})':>7s} {n / t:11,.0f}")
+        print(f"   {n:9,d} " + " ".join(cells))
+    print("   auto / gn per call (targets: <= 3 clean, <= 10 NLOS):")
+    ratios = (
+        f"{n:,}: {figures[f'auto@{n}'] / figures[f'gn@{n}']:.1f} / "
+        f"{figures[f'auto NLOS@{n}'] / figures[f'gn@{n}']:.1f}"
+        for n in data
+    )
+    print("      " + ", ".join(ratios))
+    if 2_000 in data:
+        p, r = data[2_000]["nlos_pts"], data[2_000]["nlos"]
+        est = solve(ANCHORS, r, "auto", sigma=SIGMA).positions
+        ours = 2_000 / figures["auto NLOS@2000"]
+        print(f"   peers on the same 2,000 NLOS fixes ({len(r[:PEER_FIXES])} timed per peer):")
+        print(f"      {'uwbswarm auto':34s} {ours:12,.0f} fixes/s  RMSE {rmse(est, p):.4f} m")
+        for name, fn in peers.items():
+            if isinstance(fn, str):
+                print(f"      {name:34s} {fn}")
+                continue
+            t0 = time.perf_counter()
+            pe = fn(r[:PEER_FIXES])
+            rate = PEER_FIXES / (time.perf_counter() - t0)
+            figures[f"peer {name}"] = rate
+            figures[f"peer rmse {name}"] = rmse(pe, p[:PEER_FIXES])
+            print(
+                f"      {name:34s} {rate:12,.0f} fixes/s  RMSE {rmse(pe, p[:PEER_FIXES]):.4f} m  "
+                f"(auto is {ours / rate:,.0f}x faster)"
+            )
+        figures["auto rmse nlos2000"] = rmse(est, p)
+    return figures
+
+
+def section_one(rng: np.random.Generator, batches: tuple[int, ...]) -> None:
+    data: dict[int, dict[str, np.ndarray]] = {}
+    for n in batches:
+        _, rc = scene(rng, n, nlos=False)
+        pn, rn = scene(rng, n, nlos=True)
+        data[n] = {"clean": rc, "nlos": rn, "nlos_pts": pn}
+    peers = peer_solvers()
+    print(
+        "\n1. Cost of one uwbswarm.solvers.solve(anchors, ranges, method) call by batch size (median wall "
+        "time; warmed up)"
+    )
+    idle = batch_table("idle (as the machine is)", data, peers)
+    with busy_core():
+        busy = batch_table("one core busy (a spinning process the benchmark started)", data, peers)
+    print(f"   threading layer: {_layer()}; parallel loops from {_kernels.SERIAL_BELOW:,} fixes")
+
+    def verdict(ok: bool) -> str:
+        return "met" if ok else "NOT met"
+
+    print("\n   targets:")
+    if 1 in data:
+        for m, limit in (("lls", 0.3e-3), ("gn", 0.3e-3), ("auto", 1e-3), ("auto NLOS", 1e-3)):
+            t = busy[f"{m}@1"]
+            ok = verdict(t <= limit)
+            print(f"      {m:9s} 1 fix, busy core: {t * 1e3:.3f} ms <= {limit * 1e3:.1f} ms: {ok}")
+    if 2_000 in data:
+        rate = 2_000 / busy["auto NLOS@2000"]
+        print(
+            f"      auto 2,000 NLOS fixes, busy core: {rate:,.0f} fixes/s >= 100,000: {verdict(rate >= 1e5)}"
+        )
+        key = "peer GTSAM LM Huber per fix"
+        if key in busy:
+            ratio = rate / busy[key]
+            ours, theirs = busy["auto rmse nlos2000"], busy[f"peer rmse {key[5:]}"]
+            print(
+                f"      auto vs GTSAM Huber per fix, busy core: {ratio:,.0f}x >= 100x: "
+                f"{verdict(ratio >= 100)}; RMSE {ours:.4f} vs {theirs:.4f} m (equal or better: "
+                f"{verdict(ours <= theirs)})"
+            )
+    for cond, fig in (("idle", idle), ("busy", busy)):
+        worst_clean = max(fig[f"auto@{n}"] / fig[f"gn@{n}"] for n in data)
+        worst_nlos = max(fig[f"auto NLOS@{n}"] / fig[f"gn@{n}"] for n in data)
+        print(
+            f"      auto / gn, {cond}: worst {worst_clean:.1f}x clean (<= 3: {verdict(worst_clean <= 3)}), "
+            f"{worst_nlos:.1f}x NLOS (<= 10: {verdict(worst_nlos <= 10)})"
+        )
+    if 1_000_000 in data:
+        rate = 1e6 / idle["auto@1000000"]
+        print(f"      auto 1e6 clean fixes, idle: {rate:,.0f} fixes/s >= 1,000,000: {verdict(rate >= 1e6)}")
+
+
+def _layer() -> str:
+    try:
+        return str(numba.threading_layer())
+    except ValueError:
+        return "none started (every batch ran the serial loops)"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=1_000_000, help="epochs for the batched solvers")
     parser.add_argument("--n-baseline", type=int, default=1000, help="epochs for each per-fix baseline")
     parser.add_argument("--seed", type=int, default=2)
+    parser.add_argument("--quick", action="store_true", help="section 1 up to 1e5 fixes, no section 2")
+    parser.add_argument("--section", type=int, choices=(1, 2), default=None, help="run only this section")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (figures scale with the free CPU)")
+    if args.section in (None, 1):
+        section_one(rng, tuple(n for n in BATCHES if not args.quick or n <= 100_000))
+    if args.quick or args.section == 1:
+        return 0
+    print("\n2. Throughput on large batches and the per-fix baselines (issue 4)")
     pts, r = scene(rng, args.n, nlos=False)
     ours: dict[str, tuple[Solver, float]] = {
         "uwbswarm lls": (lambda x: solve_lls(ANCHORS, x, SIGMA).positions, 1e7),

@@ -103,7 +103,7 @@ _announced = threading.Event()
 def _announce_compile(dispatcher: Any) -> None:
     """Log once per process, before the first loop that numba's on-disk cache does not hold compiles (a
     first run after an install or an upgrade waits several seconds for it)."""
-    if _announced.is_set():
+    if _announced.is_set() or dispatcher.signatures:
         return
     try:
         cached = bool(dispatcher._cache._cache_file._load_index())  # numba internals: guarded
@@ -141,6 +141,7 @@ def _kernel(parallel: bool = False, small: Callable[..., Any] | None = None) -> 
         twin.__qualname__ = f"{fn.__qualname__}__serial"
         serial = jit(False)(twin)
         built: list[Any] = []
+        used: set[str] = set()
 
         @functools.wraps(fn)
         def launch(*args: Any) -> Any:
@@ -152,12 +153,12 @@ def _kernel(parallel: bool = False, small: Callable[..., Any] | None = None) -> 
             if rows < SERIAL_BELOW:
                 if small is not None:
                     return small(*args)
-                if not serial.signatures:
+                if not used:  # (a dispatcher's signatures list costs ~0.1 ms: checked once)
+                    used.add("serial")
                     _announce_compile(serial)
                 return serial(*args)
             if not built:
                 built.append(jit(True)(fn))
-            if not built[0].signatures:
                 _announce_compile(built[0])
             with contextlib.nullcontext() if lock is None else lock:
                 return built[0](*args)
