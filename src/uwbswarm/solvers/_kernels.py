@@ -622,9 +622,10 @@ def pattern_codes_kernel(valid: Arr, codes: Arr, seen: Arr) -> None:
 
 
 def _segment_argmin_numpy(values: Arr, starts: Arr, out: Arr) -> None:
-    group = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(values)]))
+    group = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, len(values))))
     order = np.lexsort((values, group))  # stable, NaN last
-    out[:] = order[np.r_[True, group[order][1:] != group[order][:-1]]] if len(order) else order
+    ranked = group[order]
+    out[:] = order[np.flatnonzero(np.append(True, ranked[1:] != ranked[:-1]))] if len(order) else order
 
 
 @_kernel(parallel=True, small=_segment_argmin_numpy)

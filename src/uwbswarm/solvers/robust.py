@@ -282,6 +282,16 @@ def _left_out_cost(res: FloatArray, sigma: FloatArray, left: npt.NDArray[np.bool
     return np.asarray(np.bincount(rows, weights=terms, minlength=res.shape[0]), dtype=np.float64)
 
 
+@functools.lru_cache(maxsize=64)
+def _drop_masks(m: int, k: int) -> npt.NDArray[np.bool_]:
+    """(C, M) masks of the ranges each k-subset of M leaves out (read-only, shared)."""
+    combos = np.array(list(itertools.combinations(range(m), k)), dtype=np.int64).reshape(-1, k)
+    drop = np.zeros((len(combos), m), dtype=bool)
+    drop[np.arange(len(combos))[:, None], combos] = True
+    drop.flags.writeable = False
+    return drop
+
+
 def _exclude(
     prob: Problem,
     rows: npt.NDArray[np.int64],
@@ -316,15 +326,15 @@ def _exclude(
 
     def group_min(values: FloatArray, pi: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
         """Index of the smallest value per fix (the candidates of a fix are consecutive: pi is sorted)."""
-        starts = np.flatnonzero(np.r_[True, pi[1:] != pi[:-1]])
+        starts = np.flatnonzero(np.append(True, pi[1:] != pi[:-1]))
         out = np.empty(len(starts), dtype=np.int64)
         segment_argmin_kernel(values, starts, out)
         return out
 
     def attempt(k: int, pending: npt.NDArray[np.int64], allowed: npt.NDArray[np.bool_] | None) -> None:
-        combos = np.array(list(itertools.combinations(range(m), k)), dtype=np.int64)
-        drop = np.zeros((len(combos), m), dtype=bool)
-        drop[np.arange(len(combos))[:, None], combos] = True
+        if len(pending) == 0:
+            return
+        drop = _drop_masks(m, k)
         vsel = valid[pending]
         real = ~(drop[None, :, :] & ~vsel[:, None, :]).any(axis=2)  # (P, C): only drop ranges present
         if allowed is not None:
