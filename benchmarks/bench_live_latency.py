@@ -12,6 +12,7 @@ the same frames: the straightforward composition, one robust batched solve of al
 ``uwbswarm.tracking.ClusterEkf`` object per UAV updated range by range.
 
     .venv/bin/python benchmarks/bench_live_latency.py [--seconds 30] [--screen] [--serve] [--coop]
+        [--busy-core]
 
 ``--coop`` runs the cooperative solve instead (``live --coop``): NODE_FRAME2 of 6 tags, each at 50 Hz (300
 frames/s, one tag per frame), each reporting its ranges to the 8 anchors (tag 5 to 3 only) and to its two
@@ -21,9 +22,12 @@ neighbours in a ring of inter-UAV links; the offline comparison is then the same
 from __future__ import annotations
 
 import argparse
+import atexit
 import contextlib
 import multiprocessing as mp
 import os
+import subprocess
+import sys
 import threading
 import time
 from multiprocessing.connection import Connection
@@ -203,7 +207,16 @@ def main() -> None:
     parser.add_argument(
         "--track", default="ekf", choices=["ekf", "none"], help="filter per UAV (default ekf)"
     )
+    parser.add_argument(
+        "--busy-core",
+        action="store_true",
+        help="keep one core busy during the run (a spinning process started and stopped here)",
+    )
     args = parser.parse_args()
+    if args.busy_core:
+        spin = "import time\nend = time.monotonic() + 3600\nwhile time.monotonic() < end:\n    pass\n"
+        busy = subprocess.Popen([sys.executable, "-c", spin])
+        atexit.register(busy.kill)
 
     from uwbswarm.device.scene import ZHANG_OUTDOOR_ANCHORS_M, MovingScene
     from uwbswarm.device.sources import SceneSource
