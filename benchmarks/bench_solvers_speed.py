@@ -259,6 +259,7 @@ def batch_table(
             arg = r[0] if n == 1 else r
             t, cpu = per_call(lambda arg=arg, method=method: solve(ANCHORS, arg, method, sigma=SIGMA), n)
             figures[f"{m}@{n}"] = t
+            figures[f"cpu {m}@{n}"] = cpu
             cells.append(f"{t * 1e3:8.3f} {f'({cpu * 1e3:.3g})':>7s} {n / t:11,.0f}")
         print(f"   {n:9,d} " + " ".join(cells))
     print("   auto / gn per call (targets: <= 3 clean, <= 10 NLOS):")
@@ -268,6 +269,12 @@ def batch_table(
         for n in data
     )
     print("      " + ", ".join(ratios))
+    ratios = (
+        f"{n:,}: {figures[f'cpu auto@{n}'] / figures[f'cpu gn@{n}']:.1f} / "
+        f"{figures[f'cpu auto NLOS@{n}'] / figures[f'cpu gn@{n}']:.1f}"
+        for n in data
+    )
+    print("   the same in CPU time (what a loaded machine does not stretch):\n      " + ", ".join(ratios))
     if 2_000 in data:
         p, r = data[2_000]["nlos_pts"], data[2_000]["nlos"]
         est = solve(ANCHORS, r, "auto", sigma=SIGMA).positions
@@ -318,8 +325,10 @@ def section_one(rng: np.random.Generator, batches: tuple[int, ...]) -> None:
             print(f"      {m:9s} 1 fix, busy core: {t * 1e3:.3f} ms <= {limit * 1e3:.1f} ms: {ok}")
     if 2_000 in data:
         rate = 2_000 / busy["auto NLOS@2000"]
+        cpu_rate = 2_000 / busy["cpu auto NLOS@2000"]
         print(
-            f"      auto 2,000 NLOS fixes, busy core: {rate:,.0f} fixes/s >= 100,000: {verdict(rate >= 1e5)}"
+            f"      auto 2,000 NLOS fixes, busy core: {rate:,.0f} fixes/s >= 100,000: {verdict(rate >= 1e5)} "
+            f"({cpu_rate:,.0f} fixes per CPU second)"
         )
         key = "peer GTSAM LM Huber per fix"
         if key in busy:
