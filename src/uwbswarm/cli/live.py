@@ -126,10 +126,6 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("PORT is missing: a serial device, a pseudo-terminal or replay:FILE")
     from uwbswarm.io.outputs import check_stream_output
     from uwbswarm.io.tables import read_anchors
-    from uwbswarm.live.mavlink import MavlinkSink
-    from uwbswarm.live.pipeline import Pipeline, run_live
-    from uwbswarm.live.sinks import NdjsonSink, TerminalTable, UdpJsonSink
-    from uwbswarm.live.sources import REPLAY_PREFIX, open_source
 
     # Before any work: a bad or existing output fails at once, and nothing is opened yet.
     if args.output is not None:
@@ -137,6 +133,12 @@ def _run(args: argparse.Namespace) -> int:
     if args.record is not None:
         check_stream_output(args.record, append=args.force, what="--record capture")
     anchors = read_anchors(args.anchors) if args.anchors is not None else None
+    # The estimators (numba, scipy) are imported once the first input is in.
+    from uwbswarm.live.mavlink import MavlinkSink
+    from uwbswarm.live.pipeline import Pipeline, run_live
+    from uwbswarm.live.sinks import NdjsonSink, TerminalTable, UdpJsonSink
+    from uwbswarm.live.sources import REPLAY_PREFIX, open_source
+
     config = EstimatorConfig(
         method=args.method,
         track=TrackMode.parse(args.track),

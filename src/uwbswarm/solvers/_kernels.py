@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import importlib
+import logging
 import math
 import threading
 import types
@@ -38,13 +39,17 @@ import numpy.typing as npt
 from uwbswarm.arrays import Arr, FloatArray
 
 __all__ = [
+    "CAUCHY",
     "GIVEN",
+    "HUBER",
     "INFORMATION",
     "LINEAR",
     "MIN_DIST",
+    "TUKEY",
     "as3",
     "finish_kernel",
     "finite_rows",
+    "irls_kernel",
     "leverage_kernel",
     "linear_map_kernel",
     "lm_kernel",
@@ -54,6 +59,7 @@ __all__ = [
     "outer_products",
     "pattern_codes_kernel",
     "row_counts",
+    "segment_argmin_kernel",
     "valid_ranges_kernel",
 ]
 
@@ -90,12 +96,33 @@ _LAUNCH_LOCK = threading.Lock() if not _threadsafe_layer() else None
 SERIAL_BELOW = 100_000
 
 
-def _kernel(parallel: bool = False) -> Callable[[_F], _F]:
+_log = logging.getLogger(__name__)
+_announced = threading.Event()
+
+
+def _announce_compile(dispatcher: Any) -> None:
+    """Log once per process, before the first loop that numba's on-disk cache does not hold compiles (a
+    first run after an install or an upgrade waits several seconds for it)."""
+    if _announced.is_set() or dispatcher.signatures:
+        return
+    try:
+        cached = bool(dispatcher._cache._cache_file._load_index())  # numba internals: guarded
+    except Exception:
+        return
+    if not cached:
+        _announced.set()
+        _log.warning("compiling the solver loops (first use only; later runs load them from the cache)")
+
+
+def _kernel(parallel: bool = False, small: Callable[..., Any] | None = None) -> Callable[[_F], _F]:
     """numba.njit with the options every loop here uses (compiled on first use, cached on disk).
 
     A parallel loop gets two builds: a serial one (``prange`` runs as ``range``) for batches below
     :data:`SERIAL_BELOW`, and the parallel one, compiled when a large batch first needs it and run under
-    :data:`_LAUNCH_LOCK` where the threading layer needs it.
+    :data:`_LAUNCH_LOCK` where the threading layer needs it. ``small``: a NumPy function with the same
+    arguments and exactly the same results (integer and boolean work) that replaces the serial build below
+    :data:`SERIAL_BELOW`, where it is as fast and spares a first run compiling one more loop. The serial
+    build stays reachable as the wrapper's ``serial`` attribute (the tests compare the two).
     """
 
     def jit(parallel: bool) -> Any:
@@ -114,18 +141,29 @@ def _kernel(parallel: bool = False) -> Callable[[_F], _F]:
         twin.__qualname__ = f"{fn.__qualname__}__serial"
         serial = jit(False)(twin)
         built: list[Any] = []
+        used: set[str] = set()
 
         @functools.wraps(fn)
         def launch(*args: Any) -> Any:
             # The batch: the longest leading axis of the array arguments (their loops run over it).
-            rows = max((a.shape[0] for a in args if isinstance(a, np.ndarray) and a.ndim), default=0)
+            rows = 0
+            for a in args:
+                if isinstance(a, np.ndarray) and a.ndim and a.shape[0] > rows:
+                    rows = a.shape[0]
             if rows < SERIAL_BELOW:
+                if small is not None:
+                    return small(*args)
+                if not used:  # (a dispatcher's signatures list costs ~0.1 ms: checked once)
+                    used.add("serial")
+                    _announce_compile(serial)
                 return serial(*args)
             if not built:
                 built.append(jit(True)(fn))
+                _announce_compile(built[0])
             with contextlib.nullcontext() if lock is None else lock:
                 return built[0](*args)
 
+        launch.serial = serial  # type: ignore[attr-defined]
         return cast(_F, launch)
 
     return decorate
@@ -281,6 +319,117 @@ def lm_kernel(
         cost_out[b] = cost
 
 
+#: ``loss`` codes of :func:`irls_kernel` (the M-estimator weights of ``loss.irls_weights``).
+HUBER, CAUCHY, TUKEY = 0, 1, 2
+
+
+@_kernel()
+def _irls_weight(r: float, s: float, loss: int, c: float, asymmetric: bool) -> float:
+    """``w(|r / s|) / s^2`` (``loss.irls_weights``); with ``asymmetric`` a residual <= 0 keeps ``1 / s^2``."""
+    if asymmetric and not r > 0.0:
+        return 1.0 / (s * s)
+    u = abs(r / s)
+    if loss == CAUCHY:
+        f = 1.0 / (1.0 + (u / c) * (u / c))
+    elif loss == HUBER:
+        f = 1.0 if u <= c else c / max(u, 1e-300)
+    else:
+        f = (1.0 - (u / c) * (u / c)) ** 2 if u < c else 0.0
+    return f / (s * s)
+
+
+@_kernel()
+def _irls_reweight(
+    at: Arr,
+    offset: Arr,
+    d: Arr,
+    sigma: Arr,
+    b: int,
+    x0: float,
+    x1: float,
+    x2: float,
+    loss: int,
+    c: float,
+    asymmetric: bool,
+    w: Arr,
+) -> None:
+    """w[b] = the IRLS weights at x where w[b] is not 0 (a range that lost its weight, e.g. beyond Tukey's
+    c, stays out, as in the NumPy loop); NaN sigma counts as 1."""
+    for i in range(at.shape[1]):
+        e0, e1, e2 = x0 - at[0, i], x1 - at[1, i], x2 - at[2, i]
+        dist = math.sqrt(max(e0 * e0 + e1 * e1 + e2 * e2 + offset[i], 0.0))
+        s = sigma[b, i]
+        s = 1.0 if math.isnan(s) else s
+        w[b, i] = _irls_weight(d[b, i] - dist, s, loss, c, asymmetric) if w[b, i] != 0.0 else 0.0
+
+
+@_kernel(parallel=True)
+def irls_kernel(
+    at: Arr,
+    offset: Arr,
+    dims: int,
+    d: Arr,
+    sigma: Arr,
+    used: Arr,
+    x: Arr,
+    max_iter: int,
+    tol: float,
+    lam_start: float,
+    lam_max: float,
+    loss: int,
+    c: float,
+    asymmetric: bool,
+    w: Arr,
+    iters: Arr,
+    conv: Arr,
+) -> None:
+    """IRLS by Levenberg-Marquardt in place on x (B, 3): the schedule of ``gauss_newton.lm_iterate`` with a
+    loss's weights (the NumPy loop's ``weight_fn``), recomputed at every accepted point into w (B, M).
+
+    A trial point is judged with the weights of the current point; an accepted point is taken even when its
+    step is below ``tol`` (which then ends the fix), as in the NumPy loop. Ranges with ``used`` False (maybe
+    NaN) get weight 0 and are never read. Rows of x holding NaN are left alone.
+    """
+    for b in numba.prange(x.shape[0]):
+        x0, x1, x2 = x[b, 0], x[b, 1], x[b, 2]
+        iters[b] = 0
+        conv[b] = False
+        if math.isnan(x0) or math.isnan(x1) or math.isnan(x2):
+            continue
+        lam = lam_start
+        for i in range(at.shape[1]):
+            w[b, i] = 1.0 if used[b, i] else 0.0
+        _irls_reweight(at, offset, d, sigma, b, x0, x1, x2, loss, c, asymmetric, w)
+        c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _normal(at, offset, d, w, b, x0, x1, x2)
+        for _ in range(max_iter):
+            f = 1.0 + lam
+            if dims == 2:
+                i00, i01, i02, i11, i12, i22 = _inv3(c00 * f, c01, 0.0, c11 * f, 0.0, 1.0)
+            else:
+                i00, i01, i02, i11, i12, i22 = _inv3(c00 * f, c01, c02, c11 * f, c12, c22 * f)
+            s0 = i00 * g0 + i01 * g1 + i02 * g2
+            s1 = i01 * g0 + i11 * g1 + i12 * g2
+            s2 = i02 * g0 + i12 * g1 + i22 * g2 if dims == 3 else 0.0
+            s0 = 0.0 if math.isnan(s0) else s0
+            s1 = 0.0 if math.isnan(s1) else s1
+            s2 = 0.0 if math.isnan(s2) else s2
+            iters[b] += 1
+            done = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) < tol
+            t0, t1, t2 = x0 + s0, x1 + s1, x2 + s2
+            cost_t = _normal(at, offset, d, w, b, t0, t1, t2)[9]
+            if cost_t < cost:  # accept, and reweight at the new point
+                x0, x1, x2 = t0, t1, t2
+                _irls_reweight(at, offset, d, sigma, b, x0, x1, x2, loss, c, asymmetric, w)
+                c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _normal(at, offset, d, w, b, x0, x1, x2)
+                lam = max(lam * 0.1, 1e-12)
+            else:
+                lam = lam * 10.0
+            if done or lam > lam_max:
+                conv[b] = lam <= lam_max
+                break
+        x[b, 0], x[b, 1], x[b, 2] = x0, x1, x2
+
+
 @_kernel(parallel=True)
 def model_distances_kernel(at: Arr, offset: Arr, x: Arr, out: Arr) -> None:
     """out (B, M) = distances from x (B, 3) to every anchor (NaN rows give NaN)."""
@@ -375,10 +524,11 @@ def finish_kernel(
     # A scalar sigma (a zero-stride view) gives one weight for all ranges: no division per range.
     w0 = 1.0 / (sigma[0, 0] * sigma[0, 0]) if sigma.size and sigma.strides == (0, 0) else math.nan
     scalar = not math.isnan(w0)
+    linear = mode == LINEAR  # passed as a variable: the literal True would compile _linear_row once more
     for b in numba.prange(pos.shape[0]):
-        if mode == LINEAR:
+        if linear:
             x0, x1, x2, l00, l01, l02, l11, l12, l22 = _linear_row(
-                d, sigma, offset, lw, qw, lo, pattern[b], b, dims, True
+                d, sigma, offset, lw, qw, lo, pattern[b], b, dims, linear
             )
         else:
             x0, x1, x2 = x[b, 0], x[b, 1], x[b, 2]
@@ -453,7 +603,12 @@ def linear_map_kernel(
                 cov[b, 0, 2], cov[b, 2, 0], cov[b, 1, 2], cov[b, 2, 1], cov[b, 2, 2] = c02, c02, c12, c12, c22
 
 
-@_kernel(parallel=True)
+def _pattern_codes_numpy(valid: Arr, codes: Arr, seen: Arr) -> None:
+    codes[:] = valid.astype(np.int64) @ (np.int64(1) << np.arange(valid.shape[1], dtype=np.int64))
+    seen[codes] = True
+
+
+@_kernel(parallel=True, small=_pattern_codes_numpy)
 def pattern_codes_kernel(valid: Arr, codes: Arr, seen: Arr) -> None:
     """codes (B,) = sum_i valid[b, i] 2^i (M <= 20), and seen[code] = True for every code present
     (threads may set one flag at once: they all write True)."""
@@ -466,14 +621,46 @@ def pattern_codes_kernel(valid: Arr, codes: Arr, seen: Arr) -> None:
         seen[c] = True
 
 
-@_kernel(parallel=True)
+def _segment_argmin_numpy(values: Arr, starts: Arr, out: Arr) -> None:
+    group = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, len(values))))
+    order = np.lexsort((values, group))  # stable, NaN last
+    ranked = group[order]
+    out[:] = order[np.flatnonzero(np.append(True, ranked[1:] != ranked[:-1]))] if len(order) else order
+
+
+@_kernel(parallel=True, small=_segment_argmin_numpy)
+def segment_argmin_kernel(values: Arr, starts: Arr, out: Arr) -> None:
+    """out (S,) = index of the smallest of ``values[starts[s]:starts[s + 1]]`` (the last segment runs to the
+    end); the first of equal values, NaN only if the whole segment is NaN (the order of a stable sort)."""
+    n = values.shape[0]
+    for g in numba.prange(starts.shape[0]):
+        lo = starts[g]
+        hi = starts[g + 1] if g + 1 < starts.shape[0] else n
+        best = lo
+        for j in range(lo + 1, hi):
+            if values[j] < values[best] or (math.isnan(values[best]) and not math.isnan(values[j])):
+                best = j
+        out[g] = best
+
+
+def _lookup_numpy(table: Arr, keys: Arr, out: Arr) -> None:
+    np.take(table, keys, out=out)
+
+
+@_kernel(parallel=True, small=_lookup_numpy)
 def lookup_kernel(table: Arr, keys: Arr, out: Arr) -> None:
     """out = table[keys] (a parallel gather)."""
     for b in numba.prange(keys.shape[0]):
         out[b] = table[keys[b]]
 
 
-@_kernel(parallel=True)
+def _valid_ranges_numpy(d: Arr, valid: Arr) -> int:
+    np.greater(d, 0.0, out=valid)
+    valid &= d < math.inf
+    return int(valid.size - np.count_nonzero(valid))
+
+
+@_kernel(parallel=True, small=_valid_ranges_numpy)
 def valid_ranges_kernel(d: Arr, valid: Arr) -> int:
     """valid = finite and positive ranges, for C-contiguous d and valid of one shape; returns how many are
     not."""
@@ -487,7 +674,11 @@ def valid_ranges_kernel(d: Arr, valid: Arr) -> int:
     return bad
 
 
-@_kernel(parallel=True)
+def _masked_copy_numpy(d: Arr, valid: Arr, out: Arr) -> None:
+    np.copyto(out, np.where(valid, d, math.nan))
+
+
+@_kernel(parallel=True, small=_masked_copy_numpy)
 def masked_copy_kernel(d: Arr, valid: Arr, out: Arr) -> None:
     """out = d where valid, else NaN (C-contiguous arrays of one shape)."""
     src, keep, dst = d.reshape(-1), valid.reshape(-1), out.reshape(-1)
@@ -526,7 +717,11 @@ def leverage_kernel(at: Arr, offset: Arr, d: Arr, w: Arr, x: Arr, out: Arr) -> N
                 out[b, i] = r * r * wi / free
 
 
-@_kernel(parallel=True)
+def _row_counts_numpy(mask: Arr, out: Arr) -> None:
+    out[:] = np.count_nonzero(mask, axis=1)
+
+
+@_kernel(parallel=True, small=_row_counts_numpy)
 def row_counts_kernel(mask: Arr, out: Arr) -> None:
     """out (B,) = number of True entries in each row of mask (B, M)."""
     for b in numba.prange(mask.shape[0]):
