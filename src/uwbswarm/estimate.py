@@ -43,11 +43,29 @@ from uwbswarm.errors import GeometryError
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["DEFAULT_SIGMA_M", "ESTIMATE_COLUMNS", "Estimates", "Status", "status_names"]
+__all__ = [
+    "BIAS_SIGMA_M",
+    "COMMON_BIAS_SIGMA_M",
+    "DEFAULT_SIGMA_M",
+    "ESTIMATE_COLUMNS",
+    "Estimates",
+    "Status",
+    "bias_covariance",
+    "status_names",
+]
 
 #: Range standard deviation assumed when none is given: 0.1 m, the LinkTrack ranging accuracy and the
 #: value Xianjia et al. 2021 simulate (their Sec. IV-A, "a conservative value based on the literature").
 DEFAULT_SIGMA_M = 0.1
+
+#: Prior standard deviations of uncalibrated steady range biases, m. A two-way range carries the antenna
+#: delays of both radios: the tag's is common to all its links, each anchor's (with its mounting, cables and
+#: multipath) is the link's own. Uncalibrated delays of radios of this class differ by up to a few
+#: nanoseconds of light time per unit, i.e. decimetres, and the real sets this project met show link biases
+#: of +0.2 to +0.6 m, mostly shared by a tag's links. A calibration (``uwbswarm calibrate``, the smoother's
+#: delay self-calibration) removes what it can measure; then give 0.
+BIAS_SIGMA_M = 0.1
+COMMON_BIAS_SIGMA_M = 0.25
 
 
 class Status(IntEnum):
@@ -212,3 +230,30 @@ class Estimates:
             data.update(vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2])
         data.update(n_ranges=self.n_ranges.reshape(-1), status=status_names(self.status.reshape(-1)))
         return pd.DataFrame(data)
+
+
+def bias_covariance(
+    positions: FloatArray, anchors: FloatArray, sigma_link: float, sigma_common: float, *, dims: int = 3
+) -> FloatArray:
+    """The covariance range biases add to positions (..., 3): (..., 3, 3) m² (see :func:`with_bias_floor`)."""
+    p = np.asarray(positions, dtype=np.float64)
+    diff = p[..., None, :] - anchors  # (..., M, 3)
+    u = diff / np.linalg.norm(diff, axis=-1, keepdims=True)
+    if dims == 2:
+        u = u[..., :2]
+    info = np.einsum("...mi,...mj->...ij", u, u)
+    ok = np.isfinite(info).all(axis=(-1, -2))
+    extra = np.zeros((*p.shape[:-1], 3, 3))
+    if ok.any():
+        # A pseudo-inverse: a direction the anchors do not observe at all (z of a tag in their plane) adds
+        # nothing here; what the estimator knows of it (a track's prior, a known height) stands.
+        lam, vec = np.linalg.eigh(info[ok])
+        keep = lam > 1e-9 * lam[:, -1:]
+        inv = np.einsum("nik,nk,njk->nij", vec, np.where(keep, 1.0 / np.where(keep, lam, 1.0), 0.0), vec)
+        g1 = np.einsum("nij,nmj->ni", inv, u[ok])  # G 1 = (H^T H)^+ H^T 1
+        add = sigma_link**2 * inv + sigma_common**2 * np.einsum("ni,nj->nij", g1, g1)
+        if dims == 2:
+            extra[ok, :2, :2] = add
+        else:
+            extra[ok] = add
+    return extra

@@ -40,6 +40,7 @@ def test_replay_and_solve_give_the_same_tracked_fixes(
     pd.DataFrame({"t": np.unique(live["t"])}).to_csv(tmp_path / "at.csv", index=False)
     solved = tmp_path / "solved.csv"
     argv = ["solve", "--anchors", str(anchors), "--ranges", str(tmp_path / "ranges.csv"), "--track", "ekf"]
+    argv += ["--sigma", "0.1"]  # live weighs ranges by its prior; solve would measure the scale
     assert main([*argv, "--at", str(tmp_path / "at.csv"), "--max-age", "0.1", "-o", str(solved)]) == 0
     both = live.merge(pd.read_csv(solved), on=["t", "tag_id"], suffixes=("_live", "_solve"))
     assert len(both) == len(live) == 360

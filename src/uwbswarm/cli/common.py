@@ -7,7 +7,7 @@ import sys
 from collections.abc import Iterable, Iterator
 from typing import TypeVar
 
-__all__ = ["add_format_option", "progress", "show_progress"]
+__all__ = ["add_format_option", "progress", "show_progress", "two_floats"]
 
 T = TypeVar("T")
 
@@ -32,3 +32,15 @@ def progress(
     from tqdm import tqdm
 
     yield from tqdm(items, desc=desc, total=total, file=sys.stderr, leave=False)
+
+
+def two_floats(text: str) -> tuple[float, float]:
+    """``A`` or ``A,B`` (m) -> (A, B); one value is both."""
+    parts = text.split(",")
+    try:
+        values = [float(v) for v in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected LINK[,COMMON] in m, e.g. 0.1,0.25") from None
+    if len(values) not in (1, 2):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected LINK[,COMMON] in m, e.g. 0.1,0.25")
+    return (values[0], values[-1])

@@ -33,8 +33,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO, TextIO
 
+from uwbswarm.cli.common import two_floats
 from uwbswarm.errors import ConfigError, DeviceError
-from uwbswarm.estimate import DEFAULT_SIGMA_M
+from uwbswarm.estimate import BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M, DEFAULT_SIGMA_M
 from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, DEFAULT_MAX_AGE_S, EstimatorConfig, TrackMode
 from uwbswarm.live.mavlink import MavlinkMessage
 from uwbswarm.protocol.view import View, default_view
@@ -143,6 +144,7 @@ def _run(args: argparse.Namespace) -> int:
         method=args.method,
         track=TrackMode.parse(args.track),
         sigma_m=args.sigma,
+        bias_sigma=args.bias_sigma,
         accel_psd=args.q,
         max_gap_s=args.max_gap,
         max_age_s=args.max_age,
@@ -250,6 +252,14 @@ def register(sub: Any) -> None:
         type=float,
         default=DEFAULT_SIGMA_M,
         help=f"range standard deviation, m (default {DEFAULT_SIGMA_M})",
+    )
+    parser.add_argument(
+        "--bias-sigma",
+        type=two_floats,
+        default=(BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M),
+        metavar="LINK[,COMMON]",
+        help="prior standard deviations (m) of steady range biases per link and common to a tag's links, "
+        f"added to every covariance (default {BIAS_SIGMA_M},{COMMON_BIAS_SIGMA_M}; 0 once calibrated)",
     )
     parser.add_argument("--serve", metavar="[HOST]:PORT", help="serve the live web view (e.g. :8765)")
     parser.add_argument("--record", metavar="FILE", help="write every byte read to a raw capture")

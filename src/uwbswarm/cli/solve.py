@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from uwbswarm.cli.bag import add_bag_options
-from uwbswarm.cli.common import add_format_option
+from uwbswarm.cli.common import add_format_option, two_floats
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.pipeline.options import ChannelMode, SolveOptions, TrackMode
 from uwbswarm.pipeline.pose import Body
@@ -120,7 +120,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument(
         "--bias-sigma",
-        type=_two_floats,
+        type=two_floats,
         default=None,
         metavar="LINK[,COMMON]",
         help="prior standard deviations (m) of steady range biases per link and common to a tag's links, "
@@ -137,18 +137,6 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--tum", default=None, help="also write one TUM file per tag into this folder")
     add_format_option(p)
     p.set_defaults(func=_run)
-
-
-def _two_floats(text: str) -> tuple[float, float]:
-    """``A`` or ``A,B`` (m) -> (A, B); one value is both."""
-    parts = text.split(",")
-    try:
-        values = [float(v) for v in parts]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected LINK[,COMMON] in m, e.g. 0.1,0.25") from None
-    if len(values) not in (1, 2):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected LINK[,COMMON] in m, e.g. 0.1,0.25")
-    return (values[0], values[-1])
 
 
 def _read_x0(path: str) -> dict[str, np.ndarray]:  # type: ignore[type-arg]

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from uwbswarm.errors import ConfigError
-from uwbswarm.estimate import DEFAULT_SIGMA_M
+from uwbswarm.estimate import BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M, DEFAULT_SIGMA_M
 from uwbswarm.pipeline.options import TrackMode
 from uwbswarm.solvers.methods import Method
 
@@ -44,6 +44,9 @@ class EstimatorConfig:
         one by one (see the module notes).
     coop_window_s : float, s
         With ``coop``: anchor and inter-UAV ranges heard within this time before the frame form its cluster.
+    bias_sigma : (float, float), m
+        Prior standard deviations of steady range biases per link and common to a tag's links, added to
+        every reported covariance (:func:`uwbswarm.estimate.bias_covariance`; 0, 0 once calibrated).
     """
 
     method: str = "auto"
@@ -55,6 +58,7 @@ class EstimatorConfig:
     screen: bool = False
     coop: bool = False
     coop_window_s: float = DEFAULT_COOP_WINDOW_S
+    bias_sigma: tuple[float, float] = (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M)
 
     def __post_init__(self) -> None:
         Method.parse(self.method)
@@ -71,3 +75,5 @@ class EstimatorConfig:
             raise ConfigError(f"track gap {self.max_gap_s} s; expected > 0")
         if not self.coop_window_s > 0:
             raise ConfigError(f"cooperative window {self.coop_window_s} s; expected > 0")
+        if len(self.bias_sigma) != 2 or not all(v >= 0 for v in self.bias_sigma):
+            raise ConfigError(f"--bias-sigma {self.bias_sigma}; expected LINK,COMMON in m, 0 or more")

@@ -49,7 +49,7 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import ConfigError
-from uwbswarm.estimate import Status, status_names
+from uwbswarm.estimate import Status, bias_covariance, status_names
 from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMode
 from uwbswarm.live.records import TagFix
 from uwbswarm.solvers import FixResult, solve
@@ -282,6 +282,9 @@ class Estimator:
         else:
             positions, covariances, n_used, codes = fix.positions, fix.covariance, fix.n_used, fix.status
             source = "solver"
+        if any(v > 0 for v in self.config.bias_sigma):
+            # The covariance of the ranges' steady biases, which no filtering shrinks.
+            covariances = covariances + bias_covariance(positions, self.anchors, *self.config.bias_sigma)
         status = status_names(codes).tolist()
         done_track = time.perf_counter()
         # Plain Python lists from here: per-tag numpy indexing would cost more than the filters.

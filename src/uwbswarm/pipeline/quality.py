@@ -34,7 +34,7 @@ import dataclasses
 import numpy as np
 
 from uwbswarm.arrays import FloatArray, IntArray
-from uwbswarm.estimate import Estimates
+from uwbswarm.estimate import BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M, Estimates, bias_covariance
 from uwbswarm.pipeline.inputs import RangeGroup
 
 __all__ = [
@@ -46,14 +46,6 @@ __all__ = [
     "with_bias_floor",
 ]
 
-#: Prior standard deviations of uncalibrated steady range biases, m. A two-way range carries the antenna
-#: delays of both radios: the tag's is common to all its links, each anchor's (with its mounting, cables and
-#: multipath) is the link's own. Uncalibrated delays of radios of this class differ by up to a few
-#: nanoseconds of light time per unit, i.e. decimetres, and the real sets this project met show link biases
-#: of +0.2 to +0.6 m, mostly shared by a tag's links. A calibration (``uwbswarm calibrate``, the smoother's
-#: delay self-calibration) removes what it can measure; then give 0.
-BIAS_SIGMA_M = 0.1
-COMMON_BIAS_SIGMA_M = 0.25
 #: The smallest noise scale taken from residuals, m: twice the 1 cm resolution of the ranges.
 MIN_SIGMA_M = 0.02
 #: Fewer residuals than this (after dropping links with one range) leave sigma at its prior.
@@ -142,26 +134,6 @@ def with_bias_floor(
     """
     if (sigma_link <= 0 and sigma_common <= 0) or est.covariance.ndim != 4 or est.covariance.shape[-1] != 3:
         return est
-    p = est.positions
-    diff = p[..., None, :] - anchors  # (N, K, M, 3)
-    u = diff / np.linalg.norm(diff, axis=-1, keepdims=True)
-    if dims == 2:
-        u = u[..., :2]
-    info = np.einsum("nkmi,nkmj->nkij", u, u)
-    ok = np.isfinite(info).all(axis=(-1, -2))
-    extra = np.zeros(info.shape)
-    if ok.any():
-        # A pseudo-inverse: a direction the anchors do not observe at all (z of a tag in their plane) adds
-        # nothing here; what the estimator knows of it (a track's prior, a known height) stands.
-        lam, vec = np.linalg.eigh(info[ok])
-        keep = lam > 1e-9 * lam[:, -1:]
-        inv = np.einsum("nik,nk,njk->nij", vec, np.where(keep, 1.0 / np.where(keep, lam, 1.0), 0.0), vec)
-        g1 = np.einsum("nij,nmj->ni", inv, u[ok])  # G 1 = (H^T H)^+ H^T 1
-        extra[ok] = sigma_link**2 * inv + sigma_common**2 * np.einsum("ni,nj->nij", g1, g1)
-    cov = est.covariance.copy()
-    if dims == 2:
-        cov[..., :2, :2] += extra
-    else:
-        cov += extra
-    cov[~np.isfinite(p).all(axis=-1)] = np.nan
+    cov = est.covariance + bias_covariance(est.positions, anchors, sigma_link, sigma_common, dims=dims)
+    cov[~np.isfinite(est.positions).all(axis=-1)] = np.nan
     return dataclasses.replace(est, covariance=cov)
