@@ -32,18 +32,19 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 
 from uwbswarm.analysis.campaign import PREPROCESSED_METHODS, CampaignAnalysis, analyze_campaign
-from uwbswarm.analysis.campaign_report import add_campaign_sections, campaign_results
+from uwbswarm.analysis.campaign_report import add_campaign_sections, best_estimators, campaign_results
 from uwbswarm.analysis.capture import CaptureCheck, run_device_roundtrip
 from uwbswarm.analysis.report import ReportBuilder, ReportPaths, Table
 from uwbswarm.analysis.seed001 import add_tiers_sections, tiers_summary_rows, tiers_table
 from uwbswarm.arrays import FloatArray
-from uwbswarm.errors import DeviceError
+from uwbswarm.errors import ConfigError, DeviceError
 from uwbswarm.io import InterRangeTable, TruthTable, ZhangDataset, read_dataset
 from uwbswarm.protocol.bulk import decode_anchor_frames
 from uwbswarm.sim import TiersCampaign, simulate_tiers, simulate_zhang_campaign, write_synthetic_dataset
 
 __all__ = [
     "DEFAULT_SEED",
+    "TRACKER_NOTE",
     "DemoResult",
     "Progress",
     "check_raw_frames",
@@ -249,8 +250,43 @@ def run_tiers_parallel(
     return _TiersRun(seed, quick, workers).result(progress)
 
 
+def _open_counter(bar: Progress, desc: str) -> tuple[Callable[[], None], Callable[[], None]]:
+    """``(step, close)`` for a loop of unknown length shown by ``bar`` (a bar that counts up)."""
+    steps = iter(bar(iter(int, 1), desc, None))  # iter(int, 1): 0, 0, 0 ... until closed
+
+    def step() -> None:
+        next(steps, None)
+
+    def close() -> None:
+        closer = getattr(steps, "close", None)
+        if closer is not None:
+            closer()
+
+    return step, close
+
+
+#: Why the per-channel Kalman filter and RTS smoother on the fixes score worse than the robust fixes
+#: they start from in the synthetic campaign (the numbers are in each flight's table).
+TRACKER_NOTE = (
+    "Why the Kalman filter and the RTS smoother score worse than the robust fixes they filter here: in the "
+    "synthetic campaign each UAV's true position at each point is its planned point plus a deviation drawn "
+    "independently at every point (bias plus 0.3-0.9 m Gaussian spread, fitted from the real flights, see "
+    "uwbswarm.sim.zhang_synth.PLAN_DEVIATION). A constant-velocity model has nothing to predict across such "
+    "jumps, and its process noise, taken from the smooth plan, pulls each estimate towards its neighbours, "
+    "that is towards the plan rather than the true position. The whole-flight smoother wins for other "
+    "reasons: it fuses the 4 channels of a point (32 ranges per fix), calibrates per-link range offsets and "
+    "self-scales its weak motion prior. On flights that move smoothly (the seed-001 flights, "
+    "benchmarks/bench_async.py) the trackers beat per-fix solutions."
+)
+
+
 def _zhang_stage(
-    seed: int, quick: bool, bar: Progress, say: Callable[[str], None], timings: dict[str, float]
+    seed: int,
+    quick: bool,
+    bar: Progress,
+    say: Callable[[str], None],
+    timings: dict[str, float],
+    keep_data: Path | None = None,
 ) -> tuple[CampaignAnalysis, dict[str, Any]]:
     t0 = time.perf_counter()
     say("simulating the Zhang et al. campaign (both environments)")
@@ -258,9 +294,12 @@ def _zhang_stage(
     campaign = simulate_zhang_campaign(seed, quick=quick, flights=flights)
     timings["zhang simulate"] = time.perf_counter() - t0
     with tempfile.TemporaryDirectory(prefix="uwbswarm-demo-") as tmp:
-        root = Path(tmp) / "Data_set"
+        root = (keep_data if keep_data is not None else Path(tmp)) / "Data_set"
+        if keep_data is not None and root.exists():
+            raise ConfigError(f"--keep-data {keep_data}: {root} exists already; give an empty or new folder")
         t0 = time.perf_counter()
-        say(f"writing the synthetic Data_set ({'quick' if quick else 'full'}) to a temporary folder")
+        where = str(root) if keep_data is not None else f"a temporary folder ({root}, removed at the end)"
+        say(f"writing the synthetic Data_set ({'quick' if quick else 'full'}) to {where}")
         written = write_synthetic_dataset(root, campaign, progress=_counter(bar, "writing Data_set"))
         timings["zhang write"] = time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -270,6 +309,7 @@ def _zhang_stage(
         truth, inter = _truth_arrays(root, ds)
         timings["zhang read"] = time.perf_counter() - t0
         info = {
+            "data_set": str(root) if keep_data is not None else None,
             "files": len(written.files),
             "reader_problems": len(ds.problems),
             "frames": frames,
@@ -303,6 +343,7 @@ def run_demo(
     progress: Progress | None = None,
     on_stage: Callable[[str], None] | None = None,
     workers: int | None = None,
+    keep_data: str | Path | None = None,
 ) -> DemoResult:
     """Run the demo and write its report into ``output``.
 
@@ -321,6 +362,9 @@ def run_demo(
         Called with a short text when a stage starts.
     workers : int, optional
         Processes for the TIERS flights (default: the CPU count).
+    keep_data : path, optional
+        Write the synthetic ``Data_set/`` (and ``Synthetic_truth/``) into this folder and keep it; by default
+        it goes to a temporary folder that is removed at the end.
     """
     t_start = time.perf_counter()
     bar = progress or _no_progress
@@ -330,14 +374,19 @@ def run_demo(
     summary_rows: list[tuple[object, ...]] = []
     results: dict[str, Any] = {}
     # Quick mode (CI) draws the same figures at a lower resolution: rendering is a third of its time.
+    fig_step, fig_close = _open_counter(bar, "drawing figures")
     rb = ReportBuilder(
-        output, title="uwbswarm demo: UWB cooperative positioning of a UAV cluster", dpi=60 if quick else 100
+        output,
+        title="uwbswarm demo: UWB cooperative positioning of a UAV cluster",
+        dpi=60 if quick else 100,
+        on_figure=lambda _name: fig_step(),
     )
     rb.add_paragraph_top(
         "Everything on this page was produced by `uwbswarm demo` on simulated data with fixed seeds "
         f"(master seed {seed}{', quick mode' if quick else ''}); no hardware and no download. Errors of the "
         "Zhang campaign are against the simulated true positions, in the authors' metric sqrt(|e|²/3) "
-        "(their Eq. 10) unless stated."
+        "(their Eq. 10) unless stated. UAVs (tags) are numbered 1..7 and anchors 1..8 (the dataset's "
+        "A0..A7) everywhere on this page, as in the range and estimate tables."
     )
 
     # Stage 1: the device path. A system without pseudo-terminals (e.g. Windows) cannot run it; the demo then
@@ -353,22 +402,15 @@ def run_demo(
     except (DeviceError, OSError) as err:
         skipped = f"not run: {err}"
     timings["device"] = time.perf_counter() - t0
-    sec = rb.section(
-        "Device path",
-        "An emulated LinkTrack (built-in moving scene: 4 tags among the 8 outdoor Zhang anchors, "
-        f"Gaussian range noise 0.05 m, seed {seed}) streamed {duration:g} s of ANCHOR_FRAME0 at its real "
-        "rate onto a pseudo-terminal; the recorder captured it through pyserial exactly as from a real "
-        "module, and the capture was decoded in bulk (positional view) into a tidy range table.",
-    )
+    device_items: list[Table | str] = []
     if check is None:
-        rb.add_paragraph(sec, f"The device round trip was {skipped}.")
+        device_items.append(f"The device round trip was {skipped}.")
         summary_rows.append(("device round trip", skipped, "–"))
         results["device"] = {"skipped": skipped}
     else:
         trip, per_tag = device_tables(check)
         tables += [trip, per_tag]
-        rb.add_table(sec, trip)
-        rb.add_table(sec, per_tag)
+        device_items += [trip, per_tag]
         summary_rows.append(
             (
                 "device round trip",
@@ -391,7 +433,9 @@ def run_demo(
 
     # Stage 2: the Zhang campaign through the real file formats.
     try:
-        ca, info = _zhang_stage(seed + 1, quick, bar, say, timings)
+        ca, info = _zhang_stage(
+            seed + 1, quick, bar, say, timings, None if keep_data is None else Path(keep_data)
+        )
     except BaseException:
         tiers_run.close()
         raise
@@ -445,8 +489,41 @@ def run_demo(
         columns=("stage", "what ran", "key figures"), rows=tuple(summary_rows), title=("Demo summary")
     )
     rb.set_summary(summary)
-    add_campaign_sections(rb, ca, f"synthetic Zhang campaign, seed {seed + 1}")
+    rb.add_list_top(
+        "What this page shows",
+        [
+            "First, per simulated Zhang flight: the planned points and the estimates of every UAV (top and "
+            "side view), the formation against the plan at four points, the error along the flight and its "
+            "CDF; then each flight's table of every method.",
+            "Then formation keeping, the Fig. 11 style comparison, the static ranging tests and what "
+            "preprocessing changes; then the seed-001 (TIERS) experiments and the device path (emulated "
+            "LinkTrack, pseudo-terminal, recorder, decoder). Long tables are folded: click to open.",
+        ],
+    )
+    rb.add_list_top(
+        "Which estimator is best where",
+        [
+            *best_estimators(ca),
+            "The Kalman filter and RTS smoother on the per-fix solutions score worse than the robust fixes "
+            "here because the synthetic UAVs leave their plan independently at every point (see the note "
+            "under each flight's table); on the smoothly flown seed-001 flights tracking helps.",
+        ],
+    )
+    add_campaign_sections(rb, ca, f"synthetic Zhang campaign, seed {seed + 1}", tracker_note=TRACKER_NOTE)
     add_tiers_sections(rb, tiers, seed + 2, note=", quick: 3 m/s cruise" if quick else "")
+    sec = rb.section(
+        "Device path",
+        "An emulated LinkTrack (built-in moving scene: 4 tags among the 8 outdoor Zhang anchors, "
+        f"Gaussian range noise 0.05 m, seed {seed}) streamed {duration:g} s of ANCHOR_FRAME0 at its real "
+        "rate onto a pseudo-terminal; the recorder captured it through pyserial exactly as from a real "
+        "module, and the capture was decoded in bulk (positional view) into a tidy range table.",
+    )
+    for item in device_items:
+        if isinstance(item, Table):
+            rb.add_table(sec, item)
+        else:
+            rb.add_paragraph(sec, item)
+    fig_close()
     results["zhang"] = campaign_results(ca)
     results["seed001"] = tiers_table(tiers).as_records()
     timings["report"] = time.perf_counter() - t0

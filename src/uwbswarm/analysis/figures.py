@@ -31,6 +31,7 @@ __all__ = [
     "fig_error_vs_crlb",
     "fig_errors_over_time",
     "fig_formation",
+    "fig_range_error_by_distance",
     "fig_range_error_grid",
     "fig_range_error_vs_distance",
     "fig_separation_study",
@@ -152,6 +153,43 @@ def fig_range_error_grid(
             ax.set_xlabel("ranging error, measured - true (m)")
             ax.set_ylabel("density (1/m)")
             ax.legend(fontsize=7)
+    return fig
+
+
+def fig_range_error_by_distance(errors: pd.DataFrame) -> Figure:
+    """Ranging error per true distance as violins, one panel per (environment, condition).
+
+    One distribution per distance side by side reads better than 7-8 overlaid histograms. ``errors`` needs
+    columns ``environment``, ``condition``, ``true_m`` (m) and ``error_m`` (m). Violins span the 1-99 %
+    range of each distance (the tails beyond it are left out of the shape, counted in the panel title).
+    """
+    envs = sorted(errors["environment"].unique())
+    conds = sorted(errors["condition"].unique())
+    fig = _figure(5.2 * len(conds), 3.2 * len(envs))
+    axes = fig.subplots(len(envs), len(conds), squeeze=False)
+    for i, env in enumerate(envs):
+        for j, cond in enumerate(conds):
+            ax = axes[i][j]
+            sub = errors[(errors["environment"] == env) & (errors["condition"] == cond)]
+            dists = sorted(sub["true_m"].unique())
+            data, cut = [], 0
+            for d in dists:
+                v = sub.loc[sub["true_m"] == d, "error_m"].to_numpy(np.float64)
+                v = v[np.isfinite(v)]
+                lo, hi = np.percentile(v, [1, 99]) if v.size else (0.0, 0.0)
+                keep = v[(v >= lo) & (v <= hi)]
+                cut += v.size - keep.size
+                data.append(keep if keep.size > 1 else np.zeros(2))
+            pos = np.arange(len(dists))
+            parts = ax.violinplot(data, positions=pos, widths=0.8, showmedians=True, showextrema=False)
+            for body in parts["bodies"]:
+                body.set_alpha(0.55)
+            ax.axhline(0.0, color="k", linewidth=0.7)
+            ax.set_xticks(pos, [f"{d:g}" for d in dists])
+            ax.set_title(f"{env}, {cond} ({cut} beyond 1-99 % not drawn)", fontsize=9)
+            ax.set_xlabel("true distance (m)")
+            ax.set_ylabel("ranging error (m)")
+            ax.grid(alpha=0.3, axis="y")
     return fig
 
 

@@ -1,7 +1,9 @@
 """A self-contained static HTML report: one folder with ``index.html``, figure files and ``summary.json``.
 
-The report opens from disk (no server, no scripts, no external styles). It starts with a summary table,
-then sections; every figure carries a caption that says what was run (data, method, parameters, seed).
+The report opens from disk (no server, no scripts, no external styles). It starts with a few paragraphs and
+lists that say what the page shows, then a summary table, then sections; every figure carries a caption that
+says what was run (data, method, parameters, seed). Long tables fold (``<details>``): a table of more than
+:data:`FOLD_ROWS` rows, or one added with ``fold=True``, shows only its title until opened.
 Figures are matplotlib :class:`~matplotlib.figure.Figure` objects built without pyplot (so no global
 state and no display); matplotlib is imported only when a figure is saved.
 
@@ -21,7 +23,7 @@ import datetime as _dt
 import html
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -32,7 +34,20 @@ from uwbswarm.errors import ConfigError
 if TYPE_CHECKING:
     from matplotlib.figure import Figure as MplFigure
 
-__all__ = ["FigureItem", "ReportBuilder", "ReportPaths", "Section", "Table", "format_value", "to_jsonable"]
+__all__ = [
+    "FOLD_ROWS",
+    "FigureItem",
+    "FoldedTable",
+    "ReportBuilder",
+    "ReportPaths",
+    "Section",
+    "Table",
+    "format_value",
+    "to_jsonable",
+]
+
+#: Tables with more rows than this fold by default.
+FOLD_ROWS = 12
 
 
 def format_value(value: object, digits: int = 3) -> str:
@@ -133,13 +148,26 @@ class FigureItem:
     caption: str
 
 
+@dataclass(frozen=True, slots=True)
+class FoldedTable:
+    """A table shown folded (``<details>``): its title and row count until the reader opens it."""
+
+    table: Table
+
+    def to_html(self) -> str:
+        """The table inside ``<details>``, its title and row count as the ``<summary>``."""
+        t = self.table
+        head = html.escape(t.title or "table")
+        return f"<details><summary>{head} ({len(t.rows)} rows)</summary>{t.to_html()}</details>"
+
+
 @dataclass(slots=True)
 class Section:
     """A report section: a title, an introduction paragraph and items in order (built by ReportBuilder)."""
 
     title: str
     intro: str = ""
-    items: list[FigureItem | Table | str] = field(default_factory=list)
+    items: list[FigureItem | Table | FoldedTable | str] = field(default_factory=list)
 
 
 @dataclass(frozen=True, slots=True)
@@ -161,6 +189,8 @@ padding:.3em 0} th,td{border:1px solid #ccc;padding:.25em .6em} th{background:#f
 td.num{text-align:right;font-variant-numeric:tabular-nums} figure{margin:1.5em 0}
 figure img{max-width:100%;border:1px solid #eee}
 figcaption,.caption{font-size:.88em;color:#444} .meta{color:#666;font-size:.85em} nav a{margin-right:1em}
+details{margin:.6em 0} details>summary{cursor:pointer;font-weight:600;font-size:.92em;color:#333}
+.lead{background:#f7f7f4;border-left:4px solid #8a8;padding:.4em 1em;margin:1em 0} .lead li{margin:.2em 0}
 """
 
 
@@ -177,9 +207,18 @@ class ReportBuilder:
         File format of the figures.
     dpi : int
         Resolution of PNG figures.
+    on_figure : callable, optional
+        Called with each figure's file name once it is written (e.g. to advance a progress bar).
     """
 
-    def __init__(self, folder: str | Path, title: str, image_format: str = "png", dpi: int = 100) -> None:
+    def __init__(
+        self,
+        folder: str | Path,
+        title: str,
+        image_format: str = "png",
+        dpi: int = 100,
+        on_figure: Callable[[str], None] | None = None,
+    ) -> None:
         if image_format not in ("png", "svg"):
             raise ConfigError(f"report image format {image_format!r}; expected 'png' or 'svg'")
         self.folder = Path(folder)
@@ -193,10 +232,11 @@ class ReportBuilder:
         self.image_format = image_format
         self.dpi = dpi
         self.summary_table: Table | None = None
-        self.preamble: list[str] = []
+        self.preamble: list[str | tuple[str, tuple[str, ...]]] = []
         self.sections: list[Section] = []
         self._figures: list[Path] = []
         self._names: set[str] = set()
+        self._on_figure = on_figure
 
     def set_summary(self, table: Table) -> None:
         """The table shown first in the report."""
@@ -205,6 +245,10 @@ class ReportBuilder:
     def add_paragraph_top(self, text: str) -> None:
         """A paragraph above the summary table (what was run)."""
         self.preamble.append(text)
+
+    def add_list_top(self, title: str, items: Sequence[str]) -> None:
+        """A titled bullet list above the summary table (e.g. which estimator is best where)."""
+        self.preamble.append((title, tuple(items)))
 
     def section(self, title: str, intro: str = "") -> Section:
         """Start a new section and return it."""
@@ -226,11 +270,14 @@ class ReportBuilder:
         figure.savefig(path, dpi=self.dpi, format=self.image_format)  # layout="constrained" already fits
         self._figures.append(path)
         section.items.append(FigureItem(filename=path.name, title=title, caption=caption))
+        if self._on_figure is not None:
+            self._on_figure(path.name)
         return path
 
-    def add_table(self, section: Section, table: Table) -> None:
-        """Append a table to ``section``."""
-        section.items.append(table)
+    def add_table(self, section: Section, table: Table, fold: bool | None = None) -> None:
+        """Append a table to ``section``; folded when ``fold``, or by default when longer than FOLD_ROWS."""
+        folded = len(table.rows) > FOLD_ROWS if fold is None else fold
+        section.items.append(FoldedTable(table) if folded else table)
 
     def add_paragraph(self, section: Section, text: str) -> None:
         """Append a paragraph of plain text to ``section``."""
@@ -249,7 +296,12 @@ class ReportBuilder:
         if self.sections:
             links = "".join(f"<a href='#s{i}'>{esc(s.title)}</a>" for i, s in enumerate(self.sections, 1))
             parts.append(f"<nav>{links}</nav>")
-        parts.extend(f"<p>{esc(p)}</p>" for p in self.preamble)
+        for p in self.preamble:
+            if isinstance(p, str):
+                parts.append(f"<p>{esc(p)}</p>")
+            else:
+                items = "".join(f"<li>{esc(x)}</li>" for x in p[1])
+                parts.append(f"<div class='lead'><b>{esc(p[0])}</b><ul>{items}</ul></div>")
         if self.summary_table is not None:
             parts.append("<h2 id='summary'>Summary</h2>" + self.summary_table.to_html())
         for i, sec in enumerate(self.sections, 1):
@@ -257,7 +309,7 @@ class ReportBuilder:
             if sec.intro:
                 parts.append(f"<p>{esc(sec.intro)}</p>")
             for item in sec.items:
-                if isinstance(item, Table):
+                if isinstance(item, (Table, FoldedTable)):
                     parts.append(item.to_html())
                 elif isinstance(item, FigureItem):
                     t = f"<b>{esc(item.title)}.</b> " if item.title else ""
@@ -297,9 +349,9 @@ class ReportBuilder:
                 {
                     "title": s.title,
                     "tables": [
-                        {"title": it.title, "rows": it.as_records()}
-                        for it in s.items
-                        if isinstance(it, Table)
+                        {"title": t.title, "rows": t.as_records()}
+                        for t in (it.table if isinstance(it, FoldedTable) else it for it in s.items)
+                        if isinstance(t, Table)
                     ],
                     "figures": [it.filename for it in s.items if isinstance(it, FigureItem)],
                 }
