@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from uwbswarm.analysis.campaign import CampaignAnalysis, analyze_campaign
-from uwbswarm.analysis.campaign_report import add_campaign_sections, campaign_results
+from uwbswarm.analysis.campaign_report import add_campaign_sections, best_estimators, campaign_results
 from uwbswarm.analysis.report import ReportBuilder, ReportPaths, Table
 from uwbswarm.io import Flight, read_dataset
 
@@ -129,6 +129,20 @@ def run_validate(
     )
     summary = validate_summary(ca)
     rb.set_summary(summary)
+    rb.add_list_top(
+        "What this page shows",
+        [
+            "First, per flight with measurements: the planned points and the estimates of every UAV (top and "
+            "side view), the formation against the plan at four points, the error along the flight and its "
+            "CDF; then each flight's table of every method next to the authors' own LS.",
+            "Then formation keeping, the Fig. 11 style comparison, the static ranging tests and what "
+            "preprocessing changes. Long tables are folded: click to open.",
+            "Errors are against the planned points: on real data the UAVs' true positions are not known, so "
+            "part of every error is the UAVs' own deviation from the plan.",
+        ],
+    )
+    if ca.flights:
+        rb.add_list_top("Which estimator is best where", best_estimators(ca))
     if ds.problems:
         sec = rb.section("Reader problems")
         for p in ds.problems[:50]:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
+from typing import Any
 
 from uwbswarm.analysis.align import DEFAULT_T_MAX_DIFF_INTERVALS, AlignMode
 from uwbswarm.analysis.formation_keeping import DEFAULT_MIN_SEPARATION_M, DEFAULT_TOLERANCE_M
@@ -31,7 +33,15 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "z = vertical."
         ),
     )
-    p.add_argument("--fixes", required=True, help="fixes table (.csv or .parquet)")
+    p.add_argument(
+        "--fixes",
+        required=True,
+        nargs="+",
+        action="extend",
+        metavar="FIXES",
+        help="fixes table(s) (.csv or .parquet); several files are each evaluated and drawn as one curve "
+        "each in --plot",
+    )
     p.add_argument("--truth", required=True, help="truth table (.csv or .parquet)")
     p.add_argument(
         "--metric",
@@ -78,6 +88,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("-o", "--output", help="write an HTML report into this folder")
     p.add_argument(
+        "--plot",
+        metavar="OUT",
+        help="draw trajectories (estimate against truth), error against time and its CDF into OUT (.png, "
+        ".svg, .pdf, or .html: one page that opens from disk); one curve per fixes file",
+    )
+    p.add_argument(
         "--formation",
         action="store_true",
         help="also print formation keeping (distance, shape, centroid errors, separations) against the truth",
@@ -97,19 +113,69 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     # Imported here, not at the top, so that --help starts at once.
+    from uwbswarm.analysis.report import to_jsonable
+    from uwbswarm.io.tables import TruthTable
+
+    if args.plot is not None:
+        from uwbswarm.analysis.run_plots import check_plot_path
+
+        check_plot_path(args.plot)  # before any work: a bad path fails at once
+    metrics = args.metric or ["authors", "3d"]
+    truth = TruthTable.read(args.truth)
+    many = len(args.fixes) > 1
+    docs, texts, runs = [], [], []
+    for path in args.fixes:
+        ev, doc, text = _evaluate_one(args, path, truth, metrics, many)
+        docs.append(doc)
+        texts.append(text)
+        runs.append((Path(path).stem if many else str(path), ev))
+    if args.plot is not None:
+        plotted = _plot(args, runs, texts)
+        for doc in docs:
+            doc["plot"] = str(plotted)
+    if args.format == "json":
+        out = docs[0] if not many else {"runs": docs}
+        print(json.dumps(to_jsonable(out), indent=2, allow_nan=False))
+    else:
+        print("\n\n".join(texts))
+        if args.plot is not None:
+            print(f"plot: {args.plot}")
+    return 0
+
+
+def _plot(args: argparse.Namespace, runs: list[tuple[str, Any]], texts: list[str]) -> Path:
+    from uwbswarm.analysis.run_plots import fig_evaluation, save_plot
+
+    metric = "3d" if not args.metric else ("3d" if "3d" in args.metric else args.metric[0])
+    names = ", ".join(str(f) for f in args.fixes)
+    caption = (
+        f"Data: {names} against {args.truth} (align {args.align}). Left: top view of every tag's estimates "
+        f"(colour) and the truth (black); middle: the {metric} error against time; right: its CDF. One "
+        + ("curve per fixes file (mean over the tags in time)." if len(runs) > 1 else "curve per tag.")
+    )
+    return save_plot(
+        fig_evaluation(runs, metric=metric),
+        args.plot,
+        title=f"uwbswarm evaluate: {names}",
+        caption=caption,
+        table="\n\n".join(texts),
+    )
+
+
+def _evaluate_one(
+    args: argparse.Namespace, path: str, truth: Any, metrics: list[str], many: bool
+) -> tuple[Any, dict[str, Any], str]:
+    """Evaluate one fixes file: the evaluation, its JSON document and its text."""
     from uwbswarm.analysis.evaluate import evaluate_fixes, evaluation_text, write_evaluation_report
     from uwbswarm.analysis.formation_keeping import formation_from_tables
-    from uwbswarm.analysis.report import to_jsonable
-    from uwbswarm.io.tables import TruthTable, read_table
+    from uwbswarm.io.tables import read_table
 
-    metrics = args.metric or ["authors", "3d"]
-    fixes = read_table(args.fixes)
-    truth = TruthTable.read(args.truth)
+    fixes = read_table(path)
     ev = evaluate_fixes(
         fixes,
         truth,
         group_by=args.group_by,
-        source=str(args.fixes),
+        source=str(path),
         truth_source=str(args.truth),
         t_offset=args.t_offset,
         t_max_diff=args.t_max_diff,
@@ -125,21 +191,20 @@ def _run(args: argparse.Namespace) -> int:
             args.group_by,
             tolerance=args.tolerance,
             min_separation=args.min_separation,
-            source=str(args.fixes),
+            source=str(path),
         )
     report = None
     if args.output:
-        report = write_evaluation_report(ev, args.output, metrics, inputs=f"{args.fixes} vs {args.truth}")
-    if args.format == "json":
-        doc = {**ev.as_dict(), "report": str(report.index) if report else None}
-        if formation is not None:
-            doc["formation"] = formation.as_records()
-        print(json.dumps(to_jsonable(doc), indent=2, allow_nan=False))
-    else:
-        print(evaluation_text(ev, metrics, title=f"Position error of {args.fixes} against {args.truth}"))
-        if formation is not None:
-            print()
-            print(formation.to_text())
-        if report:
-            print(f"report: {report.index}")
-    return 0
+        folder = Path(args.output) / Path(path).stem if many else Path(args.output)
+        report = write_evaluation_report(ev, folder, metrics, inputs=f"{path} vs {args.truth}")
+    doc: dict[str, Any] = {**ev.as_dict(), "report": str(report.index) if report else None}
+    if many:
+        doc = {"fixes": str(path), **doc}
+    if formation is not None:
+        doc["formation"] = formation.as_records()
+    parts = [evaluation_text(ev, metrics, title=f"Position error of {path} against {args.truth}")]
+    if formation is not None:
+        parts += ["", formation.to_text()]
+    if report:
+        parts.append(f"report: {report.index}")
+    return ev, doc, "\n".join(parts)

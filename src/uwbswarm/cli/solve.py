@@ -22,6 +22,8 @@ from uwbswarm.pipeline.pose import Body
 from uwbswarm.solvers.methods import Method
 
 if TYPE_CHECKING:  # the work's imports are inside the functions, so that ``solve --help`` starts at once
+    import pandas as pd
+
     from uwbswarm.pipeline import SolveRun
 
 __all__ = ["options_from_args", "register", "solve_files"]
@@ -111,6 +113,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("-o", "--output", required=True, help="estimates to write (.csv, .parquet, .ndjson, .tum)")
     p.add_argument("--tum", default=None, help="also write one TUM file per tag into this folder")
+    p.add_argument(
+        "--plot",
+        default=None,
+        metavar="OUT",
+        help="a quick look without truth: top and side view per tag with the anchors, reported sigma "
+        "against time (.png, .svg, .pdf or .html)",
+    )
     add_format_option(p)
     p.set_defaults(func=_run)
 
@@ -261,6 +270,22 @@ def solve_files(
     )
 
 
+def _plot(args: argparse.Namespace, table: pd.DataFrame) -> Path:
+    """``--plot``: the estimates alone, with the anchors (matplotlib is imported only here)."""
+    from uwbswarm.analysis.run_plots import fig_estimates, save_plot
+    from uwbswarm.io.tables import read_anchors
+
+    anchors = read_anchors(args.anchors).positions
+    what = f"{len(table)} estimates of {args.ranges or args.inter_ranges} with the anchors of {args.anchors}"
+    return save_plot(
+        fig_estimates(table, anchors, title=f"uwbswarm solve: {args.output}"),
+        args.plot,
+        title=f"uwbswarm solve: {args.output}",
+        caption=f"Data: {what} (track {args.track}). Left: top view per tag, anchors as triangles; middle: "
+        "side view; right: the reported horizontal sigma against time.",
+    )
+
+
 def _run(args: argparse.Namespace) -> int:
     from uwbswarm.io.estimates import check_output, write_estimates, write_tum_folder
 
@@ -269,10 +294,15 @@ def _run(args: argparse.Namespace) -> int:
     check_output(args.output)  # before any work: a bad -o fails at once
     if args.tum is not None and Path(args.tum).exists() and not Path(args.tum).is_dir():
         raise ConfigError(f"{args.tum}: exists and is not a folder")
+    if args.plot is not None:
+        from uwbswarm.analysis.run_plots import check_plot_path
+
+        check_plot_path(args.plot)
     options = options_from_args(args)
     run = solve_files(args.anchors, args.ranges, args.inter_ranges, options)
     table = run.to_frame()
     paths = write_estimates(table, args.output)
+    plotted = _plot(args, table) if args.plot is not None else None
     if args.tum is not None:
         paths += write_tum_folder(table, args.tum)
     counts = run.status_counts()
@@ -284,6 +314,7 @@ def _run(args: argparse.Namespace) -> int:
         "status": counts,
         "inputs": run.counts,
         "notes": run.notes,
+        "plot": None if plotted is None else str(plotted),
     }
     if args.format == "json":
         print(json.dumps(summary, indent=2))
@@ -295,4 +326,6 @@ def _run(args: argparse.Namespace) -> int:
             print(f"  {name}: {n}")
         for note in run.notes:
             print(f"  {note}")
+        if plotted is not None:
+            print(f"plot: {plotted}")
     return 0
