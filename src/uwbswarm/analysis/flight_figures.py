@@ -105,7 +105,7 @@ def _anchors(ax: Axes, anchors: FloatArray, i: int, j: int, label: bool) -> None
     for n, a in enumerate(anchors, start=1):
         spots.setdefault((round(float(a[i]), 1), round(float(a[j]), 1)), []).append(str(n))
     for (x, y), names in spots.items():
-        ax.annotate(",".join(names), (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
+        ax.annotate(", ".join(names), (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
 
 
 def fig_flight_trajectories(

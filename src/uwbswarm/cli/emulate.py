@@ -4,6 +4,11 @@ Prints the pseudo-terminal's path on stdout (one line, flushed at once, so a scr
 streams frames while a reader has the port open, until Ctrl-C, ``--duration`` or ``--count``. The frames
 come from the built-in moving scene (``--frame anchor|node2|node3``, ``--tags``, ``--seed``) or from a
 capture (``--replay``). A short report goes to stderr at the end.
+
+The built-in scene's anchors are the eight of the Zhang et al. 2025 outdoor box; the command prints them on
+stderr at the start (as ``anchor_id`` 1..8 for A0..A7, the numbering of the range tables), writes them with
+``--anchors-out anchors.csv``, and an ANCHOR_FRAME0 stream carries them in a SETTING_FRAME0 once a second,
+which ``uwbswarm live`` reads when it has no ``--anchors`` table.
 """
 
 from __future__ import annotations
@@ -14,8 +19,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from uwbswarm.device.emulator import DEFAULT_RATE_HZ, Emulator
-from uwbswarm.device.scene import MAX_TAGS
+from uwbswarm.device.scene import MAX_TAGS, ZHANG_OUTDOOR_ANCHORS_M
 from uwbswarm.device.sources import FrameKind, Pacing
 
 __all__ = ["register"]
@@ -32,15 +39,19 @@ def _run(args: argparse.Namespace) -> int:
             duration_s=args.duration,
         )
     else:
+        kind = FrameKind.parse(args.frame)
+        announce = kind is FrameKind.ANCHOR and not args.no_setting
         emu = Emulator.from_scene(
-            frame=args.frame,
+            frame=kind,
             tags=args.tags,
             seed=args.seed,
             rate_hz=args.rate,
             noise_std_m=args.noise,
             count=args.count,
             duration_s=args.duration,
+            settings_every_s=_SETTING_PERIOD_S if announce else None,
         )
+        _announce_scene(args, announce)
     emu.start()
     try:
         print(emu.path, flush=True)
@@ -59,6 +70,36 @@ def _run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     return 0
+
+
+#: How often an ANCHOR_FRAME0 stream repeats its SETTING_FRAME0 with the anchors (s).
+_SETTING_PERIOD_S = 1.0
+
+
+def _announce_scene(args: argparse.Namespace, setting: bool) -> None:
+    """Say which anchors the built-in scene uses (stderr), and write them with ``--anchors-out``."""
+    anchors = np.asarray(ZHANG_OUTDOOR_ANCHORS_M, dtype=np.float64)
+    ids = np.arange(1, len(anchors) + 1, dtype=np.int64)
+    if args.anchors_out is not None:
+        from uwbswarm.io.tables import Anchors, write_anchors
+
+        write_anchors(Anchors(ids, anchors), args.anchors_out)
+    if getattr(args, "quiet", False):
+        return
+    where = "; ".join(f"{i} ({x:g}, {y:g}, {z:g})" for i, (x, y, z) in zip(ids, anchors, strict=True))
+    lines = [
+        f"uwbswarm emulate: built-in scene: {args.tags} tag(s) flying loops among the 8 anchors of the Zhang "
+        "et al. 2025 outdoor box (18 x 12 m, 7.9 m high)",
+        f"uwbswarm emulate: anchors (anchor_id 1..8 = A0..A7, x, y, z in m): {where}",
+    ]
+    if setting:
+        lines.append(
+            f"uwbswarm emulate: a SETTING_FRAME0 with these anchors goes out every {_SETTING_PERIOD_S:g} s "
+            "(uwbswarm live reads it when given no --anchors)"
+        )
+    if args.anchors_out is not None:
+        lines.append(f"uwbswarm emulate: anchors written to {args.anchors_out}")
+    print("\n".join(lines), file=sys.stderr, flush=True)
 
 
 def _count(text: str) -> int:
@@ -118,4 +159,16 @@ def register(sub: Any) -> None:
         "--duration", type=_positive, default=None, metavar="S", help="stop after S s of stream"
     )
     parser.add_argument("--count", type=_count, default=None, metavar="N", help="stop after N frames")
+    parser.add_argument(
+        "--anchors-out",
+        type=Path,
+        default=None,
+        metavar="CSV",
+        help="scene: write its anchors (anchor_id 1..8, x, y, z in m) to this table for solve/live --anchors",
+    )
+    parser.add_argument(
+        "--no-setting",
+        action="store_true",
+        help="scene: no SETTING_FRAME0 with the anchors (else sent once a second with --frame anchor)",
+    )
     parser.set_defaults(func=_run)

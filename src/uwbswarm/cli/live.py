@@ -23,6 +23,7 @@ import contextlib
 import signal
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO, TextIO
@@ -155,13 +156,54 @@ def _run(args: argparse.Namespace) -> int:
         pipeline = Pipeline(sinks, anchors, config, record, view=view)
         source = open_source(args.port, baud=args.baud, stall_s=args.stall, clock=pipeline.elapsed)
         stop = threading.Event()
+        watch = _AnchorWatch(pipeline, stop) if anchors is None else None
         with _stop_on_sigterm(stop):
             try:
                 summary = run_live(source, pipeline, args.duration, stop)
             finally:
+                if watch is not None:
+                    watch.close()
                 pipeline.close()
+        if pipeline.anchor_ids is None and pipeline.stats.frames_without_anchors:
+            raise ConfigError(
+                f"{args.port}: {pipeline.stats.frames_without_anchors} ranging frame(s) in "
+                f"{summary.elapsed_s:.1f} s and no anchor positions: no --anchors table was given and the "
+                "stream carried no SETTING_FRAME0 with anchors; give --anchors anchors.csv (uwbswarm "
+                "emulate --anchors-out writes the emulator's)"
+            )
     print(_summary(summary), file=sys.stderr)
     return 0
+
+
+#: Without an anchors table, how long ranging frames may arrive before the device has reported its anchors
+#: (s): a module answers with SETTING_FRAME0 within a second; a replay has no device to wait for.
+ANCHOR_WAIT_S = 3.0
+
+
+class _AnchorWatch:
+    """Stops the run when ranging frames have come for :data:`ANCHOR_WAIT_S` with no anchor known."""
+
+    def __init__(self, pipeline: Any, stop: threading.Event) -> None:
+        self._pipeline = pipeline
+        self._stop = stop
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="live anchor watch", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        first: float | None = None
+        while not self._done.wait(0.1):
+            if self._pipeline.anchor_ids is not None:
+                return
+            if self._pipeline.stats.frames_without_anchors:
+                first = time.monotonic() if first is None else first
+                if time.monotonic() - first >= ANCHOR_WAIT_S:
+                    self._stop.set()
+                    return
+
+    def close(self) -> None:
+        self._done.set()
+        self._thread.join()
 
 
 def register(sub: Any) -> None:

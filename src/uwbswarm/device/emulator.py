@@ -136,13 +136,19 @@ class Emulator:
         count: int | None = None,
         duration_s: float | None = None,
         settle_s: float = 0.1,
+        settings_every_s: float | None = None,
     ) -> Emulator:
         """An emulator of the built-in moving scene (``tags`` tags among the Zhang outdoor anchors).
 
-        The noise comes from ``numpy.random.default_rng(seed)``.
+        The noise comes from ``numpy.random.default_rng(seed)``. With ``settings_every_s`` an ANCHOR_FRAME0
+        stream also carries a SETTING_FRAME0 with the anchors at its start and about that often (s) after
+        (see :class:`~uwbswarm.device.sources.SceneSource`).
         """
         scene = MovingScene(n_tags=tags, noise_std_m=noise_std_m)
-        source = SceneSource(scene, np.random.default_rng(seed), kind=frame, rate_hz=rate_hz)
+        every = None if settings_every_s is None else max(1, round(settings_every_s * rate_hz))
+        source = SceneSource(
+            scene, np.random.default_rng(seed), kind=frame, rate_hz=rate_hz, settings_every=every
+        )
         return cls(source, count=count, duration_s=duration_s, settle_s=settle_s)
 
     @classmethod

@@ -31,6 +31,7 @@ from uwbswarm.protocol.capture import read_capture
 from uwbswarm.protocol.frames import encode_frame
 from uwbswarm.protocol.linktrack import AnchorFrame0
 from uwbswarm.protocol.node import NodeFrame2, NodeFrame3
+from uwbswarm.protocol.system import INVALID_ANCHOR_M, SettingFrame0
 from uwbswarm.protocol.wire import Role
 
 __all__ = ["FrameKind", "FrameSource", "Pacing", "ReplaySource", "SceneSource", "SourceFrame"]
@@ -108,6 +109,12 @@ class SceneSource:
     rate_hz : float, hertz
     tag_index : int
         The tag that emits NODE frames (its node id is ``tag_index``).
+    settings_every : int or None
+        ANCHOR_FRAME0 streams only: put a SETTING_FRAME0 carrying the scene's anchors (A0..A7, which the
+        range tables and ``uwbswarm live`` number 1..8) in front of frame 0 and of every ``settings_every``-th
+        frame after it, as a module does when asked for its configuration, so that a reader can take the
+        anchor positions from the stream. The setting travels in the same :class:`SourceFrame` as the
+        ranging frame it precedes (frame counts and rates stay those of the ranging frames). None: never.
     """
 
     def __init__(
@@ -118,6 +125,7 @@ class SceneSource:
         kind: FrameKind | str = FrameKind.ANCHOR,
         rate_hz: float = 50.0,
         tag_index: int = 0,
+        settings_every: int | None = None,
     ) -> None:
         if scene.n_anchors != 8:
             raise ConfigError(
@@ -130,6 +138,23 @@ class SceneSource:
         self.kind = FrameKind.parse(kind)
         self.rate_hz = _check_rate(rate_hz)
         self.tag_index = tag_index
+        if settings_every is not None and settings_every < 1:
+            raise ConfigError(f"settings_every is {settings_every}; expected a frame count >= 1 or None")
+        # NODE frames name anchors by module id (0..7), SETTING_FRAME0 anchors are read as 1..8: announcing
+        # them beside NODE frames would shift every anchor by one, so only ANCHOR_FRAME0 streams carry them.
+        self.settings_every = settings_every if self.kind is FrameKind.ANCHOR else None
+
+    def setting_frame(self) -> bytes:
+        """SETTING_FRAME0 of an anchor module reporting the scene's 8 anchors (group 0; slots 9, 10 unset)."""
+        xyz = [tuple(float(c) for c in a) for a in np.asarray(self.scene.anchors_m, dtype=np.float64)]
+        unset = (INVALID_ANCHOR_M,) * 3
+        frame = SettingFrame0(
+            role=Role.ANCHOR,
+            update_rate_hz=round(self.rate_hz),
+            anchor_group_index=0,
+            anchors_m=tuple(xyz + [unset] * (10 - len(xyz))),
+        )
+        return encode_frame(frame)
 
     def frame_at(self, t_s: float) -> SourceFrame:
         """Draw the ranges at ``t_s`` and encode them (consumes noise from the generator)."""
@@ -162,8 +187,12 @@ class SceneSource:
 
     def frames(self) -> Iterator[SourceFrame]:
         i = 0
+        setting = self.setting_frame() if self.settings_every is not None else b""
         while True:
-            yield self.frame_at(i / self.rate_hz)
+            item = self.frame_at(i / self.rate_hz)
+            if self.settings_every is not None and i % self.settings_every == 0:
+                item = SourceFrame(item.time_s, setting + item.data, item.truth_m)
+            yield item
             i += 1
 
 
