@@ -1,13 +1,24 @@
-"""Helpers shared by the subcommands: output format, progress bars."""
+"""Helpers shared by the subcommands: output format, progress bars, the configuration file."""
 
 from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from typing import TypeVar
 
-__all__ = ["add_format_option", "progress", "show_progress"]
+from uwbswarm.errors import ConfigError
+
+__all__ = [
+    "ConfigDefaults",
+    "add_format_option",
+    "apply_config",
+    "finish_config",
+    "progress",
+    "show_progress",
+    "split_config_option",
+]
 
 T = TypeVar("T")
 
@@ -32,3 +43,209 @@ def progress(
     from tqdm import tqdm
 
     yield from tqdm(items, desc=desc, total=total, file=sys.stderr, leave=False)
+
+
+# --- the configuration file (``--config uwbswarm.toml``) ------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class ConfigDefaults:
+    """What a configuration file set for one command, for :func:`finish_config` after parsing.
+
+    Attributes
+    ----------
+    path : str
+        The file.
+    lists : tuple of (dest, int, tuple of str)
+        Repeatable options the file gave: their destination, how many items came from the file and the
+        option strings (when the command line gives the option too, the file's items are dropped).
+    """
+
+    path: str
+    lists: tuple[tuple[str, int, tuple[str, ...]], ...] = ()
+
+
+def split_config_option(argv: Sequence[str]) -> tuple[list[str], str | None]:
+    """Take ``--config FILE`` (or ``--config=FILE``) out of ``argv``, wherever it is; return both.
+
+    Raises
+    ------
+    ConfigError
+        ``--config`` without a file, or given twice.
+    """
+    rest: list[str] = []
+    path: str | None = None
+    i = 0
+    args = list(argv)
+    while i < len(args):
+        tok = args[i]
+        if tok == "--":
+            rest += args[i:]
+            break
+        value: str | None = None
+        if tok == "--config":
+            if i + 1 >= len(args):
+                raise ConfigError("--config needs a file (a TOML file of option defaults per command)")
+            value = args[i + 1]
+            i += 1
+        elif tok.startswith("--config="):
+            value = tok.split("=", 1)[1]
+        if value is not None:
+            if path is not None:
+                raise ConfigError(f"--config given twice ({path}, {value}); give one file")
+            path = value
+        else:
+            rest.append(tok)
+        i += 1
+    return rest, path
+
+
+def _subparsers(
+    parser: argparse.ArgumentParser,
+) -> argparse._SubParsersAction[argparse.ArgumentParser] | None:
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action
+    return None
+
+
+def _leaf(
+    parser: argparse.ArgumentParser, argv: Sequence[str]
+) -> tuple[list[str], argparse.ArgumentParser] | None:
+    """The chain of subcommand names in ``argv`` and the parser of the last one (None without a command)."""
+    names: list[str] = []
+    current = parser
+    while (sub := _subparsers(current)) is not None:
+        name = next((a for a in argv if a in sub.choices), None)
+        if name is None:
+            break
+        names.append(name)
+        current = sub.choices[name]
+        argv = list(argv)[list(argv).index(name) + 1 :]
+    return (names, current) if names else None
+
+
+def _convert(action: argparse.Action, value: object, where: str) -> object:
+    """One value of the file for ``action``, through the option's own type and choices."""
+    if isinstance(value, (dict, list)):
+        raise ConfigError(f"{where}: expected one value, got {value!r}")
+    if isinstance(value, bool):
+        raise ConfigError(f"{where}: {value!r} is a true/false value; this option takes a value")
+    text = str(value)
+    try:
+        out = action.type(text) if callable(action.type) else text  # type: ignore[misc]
+    except (argparse.ArgumentTypeError, TypeError, ValueError) as err:
+        raise ConfigError(f"{where}: {value!r} is not valid: {err}") from err
+    if action.choices is not None and out not in action.choices:
+        choices = ", ".join(map(str, action.choices))
+        raise ConfigError(f"{where}: {value!r} is not one of {choices}")
+    return out
+
+
+def _known_keys(parser: argparse.ArgumentParser) -> dict[str, argparse.Action]:
+    keys: dict[str, argparse.Action] = {}
+    for action in parser._actions:
+        if isinstance(action, (argparse._HelpAction, argparse._VersionAction, argparse._SubParsersAction)):
+            continue
+        if action.dest == argparse.SUPPRESS:
+            continue
+        keys[action.dest] = action
+        keys[action.dest.replace("_", "-")] = action
+        for opt in action.option_strings:
+            if opt.startswith("--"):
+                keys[opt[2:]] = action
+    return keys
+
+
+def apply_config(
+    parser: argparse.ArgumentParser, argv: Sequence[str], path: str, commands: Sequence[str] = ()
+) -> ConfigDefaults:
+    """Make the options of the command in ``argv`` default to the file's table for that command.
+
+    The file is TOML (read with :mod:`tomllib`); one table per command, keys named as the long options
+    (``inter-ranges`` or ``inter_ranges``), values as on the command line (strings, numbers, true/false for
+    flags, arrays for repeatable options); a command with subcommands takes a table per subcommand
+    (``[dataset.convert]``) and its own keys apply to each of them. Relative paths are taken from the
+    current folder, as on the command line. The command line takes precedence over the file.
+
+    Raises
+    ------
+    ConfigError
+        A file that cannot be read or parsed, a table for no command, a key the command does not have, or a
+        value its option refuses; the message names the file, the table, the key and the value.
+    """
+    import tomllib
+
+    try:
+        with open(path, "rb") as fh:
+            doc = tomllib.load(fh)
+    except OSError as err:
+        raise ConfigError(f"--config {path}: cannot read: {err.strerror or err}") from err
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"--config {path}: not valid TOML: {err}") from err
+    top = _subparsers(parser)
+    known = set(commands) | (set(top.choices) if top is not None else set())
+    stray = [k for k in doc if k not in known]
+    if stray:
+        raise ConfigError(f"{path}: table(s) {stray} name no command; expected some of {sorted(known)}")
+    found = _leaf(parser, argv)
+    if found is None:
+        return ConfigDefaults(path)
+    names, leaf = found
+    table: dict[str, object] = {}
+    node: object = doc
+    for depth, name in enumerate(names):
+        if not isinstance(node, dict) or name not in node:
+            break
+        node = node[name]
+        if not isinstance(node, dict):
+            raise ConfigError(f"{path}: [{'.'.join(names[: depth + 1])}] must be a table of options")
+        # A command's own keys apply to its subcommands; a deeper table's keys override them.
+        table.update({k: v for k, v in node.items() if not isinstance(v, dict)})
+    section = ".".join(names)
+    keys = _known_keys(leaf)
+    defaults: dict[str, object] = {}
+    lists: list[tuple[str, int, tuple[str, ...]]] = []
+    for key, value in table.items():
+        where = f"{path}: [{section}] {key}"
+        action = keys.get(key)
+        if action is None:
+            valid = sorted(
+                {a.option_strings[-1].lstrip("-") if a.option_strings else a.dest for a in keys.values()}
+            )
+            raise ConfigError(f"{where}: no such option; expected some of {valid}")
+        if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+            if not isinstance(value, bool):
+                raise ConfigError(f"{where}: {value!r}; this flag takes true or false")
+            defaults[action.dest] = value if isinstance(action, argparse._StoreTrueAction) else not value
+        elif isinstance(action, (argparse._CountAction, argparse._StoreConstAction)):
+            raise ConfigError(f"{where}: this option is not set from a file; give it on the command line")
+        elif isinstance(action, (argparse._AppendAction, argparse._ExtendAction)) or action.nargs in (
+            "+",
+            "*",
+        ):
+            items = value if isinstance(value, list) else [value]
+            converted = [_convert(action, v, where) for v in items]
+            defaults[action.dest] = converted
+            if isinstance(action, (argparse._AppendAction, argparse._ExtendAction)):
+                lists.append((action.dest, len(converted), tuple(action.option_strings)))
+        elif not action.option_strings and action.nargs not in ("?", None):
+            raise ConfigError(f"{where}: a positional argument of this kind is given on the command line")
+        else:
+            defaults[action.dest] = _convert(action, value, where)
+        # An option the file gives is no longer required on the command line.
+        action.required = False
+        if not action.option_strings:
+            action.nargs = "?" if action.nargs is None else action.nargs
+            action.default = defaults[action.dest]
+    leaf.set_defaults(**defaults)
+    return ConfigDefaults(path, tuple(lists))
+
+
+def finish_config(args: argparse.Namespace, argv: Sequence[str], config: ConfigDefaults) -> None:
+    """After parsing: repeatable options given on the command line replace the file's items."""
+    for dest, n, options in config.lists:
+        given = any(tok in options or tok.split("=", 1)[0] in options for tok in argv)
+        value = getattr(args, dest, None)
+        if given and isinstance(value, list):
+            setattr(args, dest, value[n:])

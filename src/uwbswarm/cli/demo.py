@@ -36,6 +36,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--quick", action="store_true", help="reduced size (for CI): fewer Monte Carlo runs")
     # The work and its default seed are imported when the command runs, so that --help starts at once.
     p.add_argument("--seed", type=int, default=None, help="master seed (default: the demo's fixed seed)")
+    p.add_argument(
+        "--keep-data",
+        metavar="DIR",
+        default=None,
+        help="write the synthetic Data_set/ (with Synthetic_truth/) into DIR and keep it; by default it goes "
+        "to a temporary folder that is removed at the end",
+    )
     add_format_option(p)
     p.set_defaults(func=_run)
 
@@ -57,6 +64,7 @@ def _run(args: argparse.Namespace) -> int:
         seed=DEFAULT_SEED if args.seed is None else args.seed,
         progress=bar,
         on_stage=stage,
+        keep_data=args.keep_data,
     )
     if args.format == "json":
         doc = {
@@ -72,5 +80,8 @@ def _run(args: argparse.Namespace) -> int:
         print()
     print(result.summary.to_text())
     print()
+    kept = result.results.get("zhang_io", {}).get("data_set")
+    if kept:
+        print(f"synthetic Data_set: {kept}")
     print(f"report: {result.report.index}  ({result.total_s:.1f} s)")
     return 0

@@ -4,6 +4,10 @@ Each subcommand lives in its own module ``uwbswarm.cli.<name>`` with a ``registe
 adds its parser and sets ``func`` (a callable taking the parsed namespace and returning an exit code). This
 module only wires them together and turns a :class:`~uwbswarm.errors.UwbSwarmError` into one line on stderr
 and exit code 1 (usage errors exit 2 through argparse).
+
+``--config FILE`` (anywhere on the line) reads option defaults from a TOML file, one table per command
+(``[solve]``, ``[live]``, ``[dataset.convert]`` ...): a lab keeps its anchors, scene, mapping and estimator
+settings in one file, and the command line takes precedence (:func:`uwbswarm.cli.common.apply_config`).
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import sys
 from collections.abc import Sequence
 
 from uwbswarm import __version__
+from uwbswarm.cli.common import apply_config, finish_config, split_config_option
 from uwbswarm.errors import UwbSwarmError
 
 __all__ = ["build_parser", "main"]
@@ -50,6 +55,12 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
         description="UWB cooperative navigation and positioning of UAV clusters.",
     )
     parser.add_argument("--version", action="version", version=f"uwbswarm {__version__}")
+    parser.add_argument(
+        "--config",
+        metavar="FILE",
+        help="TOML file of option defaults, one table per command ([solve], [live] ...); the command line "
+        "takes precedence",
+    )
     verbosity = parser.add_mutually_exclusive_group()
     verbosity.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     verbosity.add_argument("-q", "--quiet", action="store_true", help="no progress bars, warnings only")
@@ -64,8 +75,16 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the process exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser(argv)
+    try:
+        argv, config_path = split_config_option(argv)
+        parser = build_parser(argv)
+        config = apply_config(parser, argv, config_path, COMMANDS) if config_path is not None else None
+    except UwbSwarmError as err:
+        print(f"uwbswarm: error: {err}", file=sys.stderr)
+        return 1
     args = parser.parse_args(argv)
+    if config is not None:
+        finish_config(args, argv, config)
     level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     if args.command is None:

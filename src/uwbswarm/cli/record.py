@@ -54,7 +54,8 @@ def format_result(result: RecordResult) -> str:
         lines.append(f"  {name:<{width}}  {n} ({s.rates_hz.get(name, 0.0):.1f}/s)")
     lines += [
         f"tags seen      {_ids(s.tags_seen)}",
-        f"anchors seen   {_ids(s.anchors_seen)}",
+        f"anchors seen   {_ids(s.anchors_seen)}"
+        + ("  (A0..A7 are anchor_id 1..8, as in decode and the range tables)" if s.anchors_seen else ""),
         f"bytes skipped  {s.bytes_skipped}",
         f"failed checks  {s.failed_checks}",
         f"partial tail   {result.truncated_tail_bytes} B",
