@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -25,6 +26,9 @@ EXPECTED_FIGURES = (
     "seed001_fig5_trajectory.png",
     "seed001_fig6_errors.png",
 )
+
+#: Per-flight figures that come first in each flight's section, in this order.
+FLIGHT_FIGURES = ("trajectory", "formation_snapshots", "error_along", "cdf")
 
 
 @pytest.fixture(scope="module")
@@ -87,6 +91,34 @@ def test_demo_every_method_ran(quick_demo: tuple[Path, dict[str, object]]) -> No
         # every method gave a finite error on simulated data
         assert all(results[name][m]["authors"]["mean"] is not None for m in methods)
         assert results[name]["formation"]["true positions held"]["shape_error_m"] is not None
+
+
+def test_demo_each_flight_has_its_trajectory_figures_first(
+    quick_demo: tuple[Path, dict[str, object]],
+) -> None:
+    out, _ = quick_demo
+    html = (out / "index.html").read_text()
+    doc = json.loads((out / "summary.json").read_text())
+    flights = [s for s in doc["sections"] if s["title"].startswith("Flight: ")]
+    assert [s["title"].split(", ")[-1] for s in flights] == ["straight", "circle"]
+    for sec in flights:
+        label = sec["title"].split(", ")[-1]
+        names = [f"{kind}_{label}.png" for kind in FLIGHT_FIGURES]
+        assert sec["figures"][: len(names)] == names, sec["figures"]
+        # the figures come before the flight's method table on the page
+        assert html.index(f"src='trajectory_{label}.png'") < html.index(f"<caption>{label}: position error")
+    # every image the page shows exists and is a real picture
+    shown = re.findall(r"<img src='([^']+)'", html)
+    assert len(shown) == sum(len(s["figures"]) for s in doc["sections"])
+    for name in shown:
+        assert (out / name).stat().st_size > 5000, name
+    # the page opens with what it shows and which estimator is best where, before the summary table
+    top = html[: html.index("<h2 id='summary'>")]
+    assert "What this page shows" in top and "Which estimator is best where" in top
+    assert "best whole-flight smoother" in top
+    # long tables fold; the trackers' scores are explained under each flight's table
+    assert html.count("<details>") >= 4
+    assert html.count("Why the Kalman filter and the RTS smoother score worse") == 2
 
 
 def test_demo_bad_output_is_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

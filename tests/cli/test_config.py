@@ -1,0 +1,91 @@
+"""``--config FILE``: option defaults from a TOML table per command, the command line first, clear errors."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pytest
+
+from uwbswarm.cli.common import apply_config, finish_config, split_config_option
+from uwbswarm.cli.main import COMMANDS, build_parser, main
+from uwbswarm.errors import ConfigError
+
+
+def _parse(argv: list[str], toml: str, tmp_path: Path) -> argparse.Namespace:
+    path = tmp_path / "uwbswarm.toml"
+    path.write_text(toml)
+    rest, found = split_config_option([*argv[:1], "--config", str(path), *argv[1:]])
+    assert found == str(path)
+    parser = build_parser(rest)
+    cfg = apply_config(parser, rest, found, COMMANDS)
+    args = parser.parse_args(rest)
+    finish_config(args, rest, cfg)
+    return args
+
+
+def test_file_values_become_defaults_and_the_command_line_wins(tmp_path: Path) -> None:
+    toml = '[solve]\nanchors = "a.csv"\ntrack = "smoother"\nsigma = 0.08\n"max-age" = 0.5\n'
+    args = _parse(["solve", "--ranges", "r.csv", "-o", "x.csv"], toml, tmp_path)
+    assert (args.anchors, args.track, args.sigma, args.max_age) == ("a.csv", "smoother", 0.08, 0.5)
+    args = _parse(
+        ["solve", "--ranges", "r.csv", "-o", "x.csv", "--track", "ekf", "--sigma", "0.2"], toml, tmp_path
+    )
+    assert (args.anchors, args.track, args.sigma) == ("a.csv", "ekf", 0.2)
+
+
+def test_flags_lists_positionals_and_subcommand_tables(tmp_path: Path) -> None:
+    toml = (
+        '[evaluate]\ntruth = "t.csv"\nmetric = ["xy", "z"]\nformation = true\n'
+        '[validate]\npath = "Data_set"\n'
+        '[dataset]\nformat = "json"\n[dataset.convert]\noutput = "tidy"\n'
+    )
+    args = _parse(["evaluate", "--fixes", "f.csv"], toml, tmp_path)
+    assert (args.truth, args.metric, args.formation) == ("t.csv", ["xy", "z"], True)
+    # a repeatable option on the command line replaces the file's list instead of adding to it
+    args = _parse(["evaluate", "--fixes", "f.csv", "--metric", "3d"], toml, tmp_path)
+    assert args.metric == ["3d"]
+    args = _parse(["dataset", "convert", "D"], toml, tmp_path)
+    assert (args.output, args.format) == ("tidy", "json")
+
+
+@pytest.mark.parametrize(
+    ("toml", "match"),
+    [
+        ("[slove]\nsigma = 1\n", r"table\(s\) \['slove'\] name no command"),
+        ("[solve]\nmethd = 'auto'\n", r"\[solve\] methd: no such option; expected some of .*'method'"),
+        ("[solve]\nsigma = 'abc'\n", r"\[solve\] sigma: 'abc' is not valid"),
+        ("[solve]\nmethod = 'best'\n", r"\[solve\] method: 'best' is not one of lls, "),
+        ("[solve]\npose = 1\n", r"\[solve\] pose: 1; this flag takes true or false"),
+        ("[solve\n", r"not valid TOML"),
+    ],
+)
+def test_bad_files_are_one_line_errors_naming_file_table_and_key(
+    tmp_path: Path, toml: str, match: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "lab.toml"
+    path.write_text(toml)
+    assert main(["--config", str(path), "solve", "-o", "x.csv"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(path) in err[0]
+    with pytest.raises(ConfigError, match=match):
+        parser = build_parser(["solve"])
+        apply_config(parser, ["solve"], str(path), COMMANDS)
+
+
+def test_missing_file_and_missing_value(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--config", str(tmp_path / "absent.toml"), "info"]) == 1
+    assert "cannot read" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="--config needs a file"):
+        split_config_option(["info", "--config"])
+
+
+def test_config_runs_a_command_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    truth, fixes = tmp_path / "truth.csv", tmp_path / "fixes.csv"
+    truth.write_text("epoch,tag_id,x,y,z\n1,1,0,0,0\n2,1,0,0,0\n")
+    fixes.write_text("epoch,tag_id,x,y,z\n1,1,3,4,0\n2,1,0,0,0\n")
+    cfg = tmp_path / "uwbswarm.toml"
+    cfg.write_text(f'[evaluate]\ntruth = "{truth}"\nmetric = ["3d"]\n')
+    assert main(["evaluate", "--fixes", str(fixes), "--config", str(cfg)]) == 0
+    out = capsys.readouterr().out
+    assert "3d RMSE (m)" in out and "authors" not in out.split("Position error")[1].splitlines()[1]
