@@ -185,9 +185,10 @@ def _evaluate_one(
     formation = None
     if args.formation:
         # With 't' keys the truth's own times never equal the fixes': use it as matched (interpolated).
-        pair = (ev.samples, ev.matched_truth()) if ev.time_column == "t" else (fixes, truth)
+        matched = ev.time_column == "t"
         formation = formation_from_tables(
-            *pair,
+            ev.samples if matched else fixes,
+            ev.matched_truth() if matched else truth,
             args.group_by,
             tolerance=args.tolerance,
             min_separation=args.min_separation,
