@@ -632,7 +632,7 @@ def write_evaluation_report(
     metrics: Sequence[str | Metric] = ("authors", "3d"),
     inputs: str = "",
 ) -> ReportPaths:
-    """Write an HTML report (summary table, CDFs and histograms per metric, xy vs z) into ``folder``."""
+    """Write an HTML report (summary table, trajectories, CDFs and histograms per metric, xy vs z)."""
     from uwbswarm.analysis import figures
 
     rb = ReportBuilder(folder, title="uwbswarm evaluate")
@@ -641,6 +641,18 @@ def write_evaluation_report(
     for line in [*evaluation.overlap.lines(), *_alignment_lines(evaluation), _coverage_line(evaluation)]:
         rb.add_paragraph_top(line.strip())
     rb.set_summary(metrics_table(evaluation, metrics, title="Position error per group"))
+    from uwbswarm.analysis.run_plots import fig_evaluation
+
+    sec = rb.section("Trajectories and error in time")
+    rb.add_figure(
+        sec,
+        fig_evaluation([(inputs or "fixes", evaluation)]),
+        "trajectories",
+        caption=(
+            f"Data: {inputs or 'the given tables'}. Left: top view of every tag's estimates (colour) and the "
+            "truth (black); middle: the 3d error against time; right: its CDF; one curve per tag."
+        ),
+    )
     sec = rb.section("Per tag and per status")
     rb.add_table(sec, metrics_table(evaluation, metrics, title="Per tag", by="tag"))
     if evaluation.statuses:
