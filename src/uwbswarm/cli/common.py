@@ -42,7 +42,27 @@ def progress(
         return
     from tqdm import tqdm
 
-    yield from tqdm(items, desc=desc, total=total, file=sys.stderr, leave=False)
+    yield from tqdm(items, desc=desc, total=total, file=sys.stderr, leave=False, **_unsized_terminal())
+
+
+def _unsized_terminal() -> dict[str, int]:
+    """80 x 24 for tqdm when stderr is a terminal that reports no size, else nothing (tqdm follows it).
+
+    A pseudo-terminal that nobody sized (``script``, some IDE and CI runners, agents) reports 0 x 0, and
+    tqdm then draws a bar of no width hidden below a screen of no height: the user sees no progress at all.
+    """
+    import os
+
+    try:
+        size = os.get_terminal_size(sys.stderr.fileno())
+    except (OSError, ValueError):
+        return {"ncols": 80, "nrows": 24}
+    out = {}
+    if size.columns <= 0:
+        out["ncols"] = 80
+    if size.lines <= 0:
+        out["nrows"] = 24
+    return out
 
 
 # --- the configuration file (``--config uwbswarm.toml``) ------------------------------------------------
