@@ -14,6 +14,7 @@ __all__ = [
     "ConfigDefaults",
     "add_format_option",
     "apply_config",
+    "bar_size",
     "finish_config",
     "progress",
     "show_progress",
@@ -42,10 +43,10 @@ def progress(
         return
     from tqdm import tqdm
 
-    yield from tqdm(items, desc=desc, total=total, file=sys.stderr, leave=False, **_unsized_terminal())
+    yield from tqdm(items, desc=desc, total=total, file=sys.stderr, leave=False, **bar_size())
 
 
-def _unsized_terminal() -> dict[str, int]:
+def bar_size() -> dict[str, int]:
     """80 x 24 for tqdm when stderr is a terminal that reports no size, else nothing (tqdm follows it).
 
     A pseudo-terminal that nobody sized (``script``, some IDE and CI runners, agents) reports 0 x 0, and

@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
 
-from uwbswarm.cli.common import add_format_option, show_progress
+from uwbswarm.cli.common import add_format_option, bar_size, show_progress
 
 if TYPE_CHECKING:  # the readers are imported when a subcommand runs, so that --help starts at once
     from uwbswarm.io.zhang.dataset import ZhangDataset
@@ -31,7 +31,7 @@ def _bar(args: argparse.Namespace, desc: str) -> Iterator[Callable[[int, int], N
         return
     from tqdm import tqdm
 
-    bar = tqdm(desc=desc, unit="file", file=sys.stderr, leave=False)
+    bar = tqdm(desc=desc, unit="file", file=sys.stderr, leave=False, **bar_size())
 
     def update(done: int, total: int) -> None:
         bar.total = total

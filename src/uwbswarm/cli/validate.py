@@ -9,7 +9,7 @@ from collections.abc import Iterable, Sequence
 from typing import TypeVar
 
 from uwbswarm.analysis.flights import METHODS
-from uwbswarm.cli.common import add_format_option, progress, show_progress
+from uwbswarm.cli.common import add_format_option, bar_size, progress, show_progress
 
 __all__ = ["register"]
 
@@ -62,7 +62,7 @@ def _run(args: argparse.Namespace) -> int:
     if bars:
         from tqdm import tqdm
 
-        read_bar = tqdm(desc="reading files", file=sys.stderr, leave=False, unit="file")
+        read_bar = tqdm(desc="reading files", file=sys.stderr, leave=False, unit="file", **bar_size())
 
     def read_progress(done: int, total: int) -> None:
         if read_bar is not None:
