@@ -7,16 +7,20 @@ TESTSTAMP := $(VENV)/.installed-test
 
 .PHONY: demo test lint bench clean
 
+# Wheels only (nothing is compiled on this machine) and no byte-compiling of every installed module up front
+# (Python compiles what it imports, once): the install is most of `make demo`'s first run. The venv's own pip
+# is recent enough for an editable pyproject install, so it is not upgraded first.
+PIP_INSTALL := $(BIN)/python -m pip install -q --only-binary=:all: --no-compile
+
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
 
 $(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install -q -e .
+	$(PIP_INSTALL) -e .
 	touch $@
 
 $(TESTSTAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install -q -e '.[test]'
+	$(PIP_INSTALL) -e '.[test]'
 	touch $@ $(STAMP)
 
 demo: $(STAMP)
