@@ -200,6 +200,7 @@ def _flight_section(rb: ReportBuilder, fa: FlightAnalysis, data: str, note: str)
             f"Data: {data}. One panel per method; shared bins from 0 to the pooled 98th percentile, larger "
             "errors in the last bin."
         ),
+        fold=True,
     )
     rb.add_figure(
         sec,
@@ -211,6 +212,7 @@ def _flight_section(rb: ReportBuilder, fa: FlightAnalysis, data: str, note: str)
         f"xy_z_{fa.flight.label}",
         title=f"Horizontal against vertical error, {fa.flight.label}",
         caption=f"Data: {data}. Mean |e_xy| and |e_z| per method.",
+        fold=True,
     )
     chosen = _picked(fa, ("anchor-ref", "gn", "robust", "smoother", "coop"))
     p_count = fa.flight.shape[0]

@@ -141,11 +141,13 @@ def _jsonable(value: object) -> object:
 
 @dataclass(frozen=True, slots=True)
 class FigureItem:
-    """A saved figure: file name inside the report folder, title and caption."""
+    """A saved figure: file name inside the report folder, title and caption; ``folded`` shows only its
+    title until the reader opens it (for secondary figures)."""
 
     filename: str
     title: str
     caption: str
+    folded: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -257,9 +259,15 @@ class ReportBuilder:
         return sec
 
     def add_figure(
-        self, section: Section, figure: MplFigure, name: str, caption: str, title: str = ""
+        self,
+        section: Section,
+        figure: MplFigure,
+        name: str,
+        caption: str,
+        title: str = "",
+        fold: bool = False,
     ) -> Path:
-        """Save ``figure`` as ``<name>.<format>`` in the folder, add it to ``section`` and close it."""
+        """Save ``figure`` as ``<name>.<format>`` into the folder and ``section``; folded if ``fold``."""
         safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
         base, i = safe, 1
         while safe in self._names:
@@ -269,7 +277,7 @@ class ReportBuilder:
         path = self.folder / f"{safe}.{self.image_format}"
         figure.savefig(path, dpi=self.dpi, format=self.image_format)  # layout="constrained" already fits
         self._figures.append(path)
-        section.items.append(FigureItem(filename=path.name, title=title, caption=caption))
+        section.items.append(FigureItem(filename=path.name, title=title, caption=caption, folded=fold))
         if self._on_figure is not None:
             self._on_figure(path.name)
         return path
@@ -313,10 +321,14 @@ class ReportBuilder:
                     parts.append(item.to_html())
                 elif isinstance(item, FigureItem):
                     t = f"<b>{esc(item.title)}.</b> " if item.title else ""
-                    parts.append(
+                    fig_html = (
                         f"<figure><img src='{esc(item.filename)}' alt='{esc(item.title or item.filename)}'>"
                         f"<figcaption>{t}{esc(item.caption)}</figcaption></figure>"
                     )
+                    if item.folded:
+                        head = esc(item.title or item.filename)
+                        fig_html = f"<details><summary>{head} (figure)</summary>{fig_html}</details>"
+                    parts.append(fig_html)
                 else:
                     parts.append(f"<p>{esc(item)}</p>")
         parts.append("</body></html>")
