@@ -8,7 +8,9 @@
   Zhang-layout dataset, preprocessing, the CRLB, formation keeping (Fig. 11);
 - :mod:`~uwbswarm.analysis.seed001`: the TIERS experiments (Xianjia et al. Figs. 3-6);
 - :mod:`~uwbswarm.analysis.report`, :mod:`~uwbswarm.analysis.figures`: the report folder and its figures
-  (matplotlib, imported only when a figure is drawn);
+  (matplotlib, imported only when a figure is drawn); :mod:`~uwbswarm.analysis.flight_figures`: the
+  trajectories, formation snapshots and error along a flight that open each flight's section;
+- :mod:`~uwbswarm.analysis.run_plots`: the quick-look plots of ``evaluate --plot`` and ``solve --plot``;
 - :func:`run_demo` and :func:`run_validate`: ``uwbswarm demo`` and ``uwbswarm validate``.
 
 Every name loads on first use, so the light parts (metrics, evaluate) do not pull in the simulator.

@@ -70,6 +70,10 @@ def _run_note(fa: FlightAnalysis) -> str:
     )
 
 
+#: Methods that fix each point on its own (no motion model, no other UAVs).
+_PER_FIX = ("anchor-ref", "wls", "closed-form", "gn", "robust")
+
+
 #: Methods drawn in the error-along-the-flight figure (the others are in the CDF and the histograms).
 _ALONG_FLIGHT = ("anchor-ref", "robust", "coop", "smoother", "flight")
 
@@ -98,10 +102,6 @@ def best_estimators(ca: CampaignAnalysis) -> list[str]:
             text += f"; the authors' LS {fa.result('anchor-ref').metrics.authors.mean:.3f} m"
         lines.append(text + ".")
     return lines
-
-
-#: Methods that fix each point on its own (no motion model, no other UAVs).
-_PER_FIX = ("anchor-ref", "wls", "closed-form", "gn", "robust")
 
 
 def _trajectory_figures(rb: ReportBuilder, sec: Section, fa: FlightAnalysis, data: str) -> None:
