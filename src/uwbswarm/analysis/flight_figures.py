@@ -160,23 +160,33 @@ def fig_flight_trajectories(
     outside = [0] * len(fix_series)
     for ax, i, j in views:
         _anchors(ax, a, i, j, label=False)
+        # One collection per kind of mark, coloured per UAV (a collection per UAV draws several times slower).
+        uav_of = np.broadcast_to(np.arange(k), plan.shape[:2])
+        ax.scatter(
+            plan[..., i].ravel(),
+            plan[..., j].ravel(),
+            s=22,
+            facecolors="none",
+            edgecolors=[colors[u] for u in uav_of.ravel()],
+            linewidths=0.9,
+        )
+        if tr is not None:
+            ax.scatter(tr[..., i].ravel(), tr[..., j].ravel(), marker="+", s=14, color="0.45", linewidths=0.6)
+        for n, (_, est) in enumerate(fix_series):
+            e = _per_uav(est, k)
+            who = np.broadcast_to(np.arange(k), e.shape[:3]).ravel()
+            ax.scatter(
+                e[..., i].ravel(),
+                e[..., j].ravel(),
+                s=6 if n == 0 else 10,
+                marker="o" if n == 0 else "x",
+                c=[colors[u] for u in who],
+                alpha=0.55,
+                linewidths=0.6,
+            )
         for u in range(k):
             c = colors[u]
             ax.plot(plan[:, u, i], plan[:, u, j], "--", color=c, linewidth=0.8, alpha=0.8)
-            ax.scatter(plan[:, u, i], plan[:, u, j], s=22, facecolors="none", edgecolors=c, linewidths=0.9)
-            if tr is not None:
-                ax.scatter(tr[:, :, u, i], tr[:, :, u, j], marker="+", s=14, color="0.45", linewidths=0.6)
-            for n, (_, est) in enumerate(fix_series):
-                e = _per_uav(est, k)
-                ax.scatter(
-                    e[:, :, u, i],
-                    e[:, :, u, j],
-                    s=6 if n == 0 else 10,
-                    marker="o" if n == 0 else "x",
-                    color=c,
-                    alpha=0.55,
-                    linewidths=0.6,
-                )
             for n, (_, est) in enumerate(track_series):
                 m = _channel_mean(_per_uav(est, k))
                 ax.plot(m[:, u, i], m[:, u, j], "-" if n == 0 else ":", color=c, linewidth=1.6)
@@ -248,6 +258,7 @@ def fig_formation_snapshots(
     time_label : str
         Name of ``times`` in the titles.
     """
+    from matplotlib.collections import LineCollection
     from matplotlib.lines import Line2D
 
     plan = np.asarray(planned, dtype=np.float64)
@@ -257,8 +268,15 @@ def fig_formation_snapshots(
     h = side_axis(plan)
     tt = np.arange(1, plan.shape[0] + 1) if times is None else np.asarray(times)
     n = max(1, len(points))
-    fig = _figure(2.9 * n + 1.6, 5.6)
+    from matplotlib.figure import Figure
+
+    # Panels placed by hand: constrained layout costs most of this figure's drawing time.
+    width = 2.9 * n + 1.6
+    fig = Figure(figsize=(width, 5.6))
     axes = fig.subplots(2, n, squeeze=False)
+    fig.subplots_adjust(
+        left=0.5 / width, right=1 - 1.4 / width, bottom=0.08, top=0.94, wspace=0.35, hspace=0.3
+    )
     # One half-width for every panel of a row, so the panels compare at the same scale.
     half = [0.0, 0.0]
     for r, (i, j) in enumerate(((0, 1), (h, 2))):
@@ -270,13 +288,12 @@ def fig_formation_snapshots(
         for r, (i, j) in enumerate(((0, 1), (h, 2))):
             ax = axes[r][col]
             centre = np.nanmean(plan[p][:, [i, j]], axis=0)
-            for u in range(k):
-                c = colors[u]
-                ax.plot([plan[p, u, i], est[p, u, i]], [plan[p, u, j], est[p, u, j]], "-", color=c, lw=0.8)
-                ax.scatter(
-                    plan[p, u, i], plan[p, u, j], s=40, facecolors="none", edgecolors=c, linewidths=1.2
-                )
-                ax.scatter(est[p, u, i], est[p, u, j], s=18, color=c)
+            segments = np.stack([plan[p][:, [i, j]], est[p][:, [i, j]]], axis=1)  # (K, 2, 2)
+            ax.add_collection(LineCollection(list(segments), colors=colors, linewidths=0.8))
+            ax.scatter(
+                plan[p, :, i], plan[p, :, j], s=40, facecolors="none", edgecolors=colors, linewidths=1.2
+            )
+            ax.scatter(est[p, :, i], est[p, :, j], s=18, c=colors)
             ax.set_xlim(centre[0] - half[r], centre[0] + half[r])
             ax.set_ylim(centre[1] - half[r], centre[1] + half[r])
             ax.set_aspect("equal")
@@ -293,7 +310,7 @@ def fig_formation_snapshots(
         Line2D([], [], marker="o", markerfacecolor="none", color="0.3", linestyle="none", label="planned"),
         Line2D([], [], marker="o", color="0.3", linestyle="-", lw=0.8, label=label),
     ]
-    fig.legend(handles=handles, loc="outside right center", fontsize=7)
+    fig.legend(handles=handles, loc="center right", fontsize=7)
     return fig
 
 
@@ -371,8 +388,17 @@ def fig_small_multiples(
     labels = list(series)
     ncols = max(1, min(ncols, len(labels)))
     nrows = max(1, int(np.ceil(len(labels) / ncols)))
-    fig = Figure(figsize=(3.4 * ncols, 2.3 * nrows + 0.6), layout="constrained")
+    height = 2.3 * nrows + 0.6
+    fig = Figure(figsize=(3.4 * ncols, height))  # placed by hand: constrained layout is slow on many panels
     axes = fig.subplots(nrows, ncols, squeeze=False, sharex=True, sharey=True)
+    fig.subplots_adjust(
+        left=0.6 / (3.4 * ncols),
+        right=0.99,
+        bottom=0.55 / height,
+        top=1 - 0.35 / height,
+        wspace=0.08,
+        hspace=0.4,
+    )
     xx = np.asarray(x, dtype=np.float64)
     for idx, ax in enumerate(axes.ravel()):
         if idx >= len(labels):
