@@ -314,8 +314,9 @@ def _run(args: argparse.Namespace) -> int:
         "status": counts,
         "inputs": run.counts,
         "notes": run.notes,
-        "plot": None if plotted is None else str(plotted),
     }
+    if plotted is not None:
+        summary["plot"] = str(plotted)
     if args.format == "json":
         print(json.dumps(summary, indent=2))
     else:
