@@ -348,8 +348,6 @@ def _plot(args: argparse.Namespace, table: pd.DataFrame) -> Path:
     from uwbswarm.analysis.run_plots import fig_estimates, save_plot
     from uwbswarm.io.tables import read_anchors
 
-    import numpy as np
-
     # Anchors placed by a bag's mapping (no --anchors) are not drawn.
     anchors = read_anchors(args.anchors).positions if args.anchors is not None else np.zeros((0, 3))
     what = f"{len(table)} estimates of {args.ranges or args.inter_ranges} with the anchors of {args.anchors}"
