@@ -152,7 +152,12 @@ def _run(args: argparse.Namespace) -> int:
             except OSError as err:
                 raise DeviceError(f"--record {args.record}: cannot write: {err.strerror}") from err
         view = args.view if args.view is not None else default_view(args.port.removeprefix(REPLAY_PREFIX))
-        pipeline = Pipeline(sinks, anchors, config, record, view=view)
+        biases = None
+        if args.biases is not None:
+            from uwbswarm.io.biases import read_biases
+
+            biases = read_biases(args.biases)
+        pipeline = Pipeline(sinks, anchors, config, record, view=view, biases=biases)
         source = open_source(args.port, baud=args.baud, stall_s=args.stall, clock=pipeline.elapsed)
         stop = threading.Event()
         with _stop_on_sigterm(stop):
@@ -174,6 +179,10 @@ def register(sub: Any) -> None:
     )
     parser.add_argument("port", nargs="?", help="serial device, pseudo-terminal, or replay:capture.bin")
     parser.add_argument("--anchors", help="anchors table (CSV/Parquet: anchor_id, x, y, z in m)")
+    parser.add_argument(
+        "--biases",
+        help="range offsets to remove (uwbswarm calibrate --biases-out: anchor_id, tag_id, bias_m)",
+    )
     parser.add_argument(
         "--method", default="auto", help="positioning method of uwbswarm.solvers (default auto)"
     )

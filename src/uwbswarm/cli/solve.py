@@ -47,6 +47,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="inter-node ranges (t|epoch, node_a, node_b, range_m): tag-tag ranges join the cluster; rows "
         "with one node in the anchors table are anchor ranges; --ranges may then be left out",
     )
+    p.add_argument(
+        "--biases",
+        default=None,
+        help="range offsets to remove (uwbswarm calibrate --biases-out: anchor_id, tag_id, [channel,] bias_m)",
+    )
     p.add_argument("--method", default="auto", choices=[m.value for m in Method], help="default auto")
     p.add_argument("--sigma", type=float, default=None, help="range standard deviation in m (default 0.1)")
     p.add_argument("--2d", dest="two_d", action="store_true", help="known height: solve x, y only")
@@ -200,6 +205,11 @@ def options_from_args(args: argparse.Namespace) -> SolveOptions:
             raise DatasetError(f"{args.at}: no column 't' (output times in s); found {list(frame.columns)}")
         at = np.unique(frame["t"].to_numpy(np.float64))
     x0 = _read_x0(args.x0) if args.x0 is not None else {}
+    biases = None
+    if getattr(args, "biases", None) is not None:
+        from uwbswarm.io.biases import read_biases
+
+        biases = read_biases(args.biases)
     return SolveOptions(
         method=args.method,
         sigma=args.sigma,
@@ -220,6 +230,7 @@ def options_from_args(args: argparse.Namespace) -> SolveOptions:
         x0_sigma=x0.get("sigma"),
         bodies=read_bodies(args.tag_offsets) if args.pose else None,
         pose_dof=args.pose_dof,
+        biases=biases,
     )
 
 

@@ -1,5 +1,6 @@
 """Type stub of the lazily loaded package (its names load on first use; see ``__init__.py``)."""
 
+from .biases import RangeBiases, read_biases
 from .bags import BagInfo, BagTables, bag_info, is_bag, read_bag
 from .estimates import ESTIMATE_SUFFIXES, check_output, write_estimates, write_tum_folder
 from .mat import load_mat, load_variable, save_mat, save_mat_v73
@@ -37,6 +38,7 @@ __all__ = [
     "Problem",
     "ProblemKind",
     "Propagation",
+    "RangeBiases",
     "RangeTable",
     "Site",
     "StaticCapture",
@@ -52,6 +54,7 @@ __all__ = [
     "load_variable",
     "read_anchors",
     "read_bag",
+    "read_biases",
     "read_dataset",
     "read_table",
     "read_tum",

@@ -14,11 +14,14 @@ Anchor positions come from the anchors table or, when the device reports them, f
 wins when both exist; a disagreement is logged). Frames that arrive before any anchor is known are counted
 in :attr:`PipelineStats.frames_without_anchors`. Ranges find their anchor by the range contract's
 ``anchor_id`` (:mod:`~uwbswarm.live.ranges`: LinkTrack anchor A_j is j + 1 in ANCHOR_FRAME0), and a range
-to an anchor the table lacks ends the run with a :class:`~uwbswarm.errors.ConfigError`.
+to an anchor the table lacks ends the run with a :class:`~uwbswarm.errors.ConfigError`. A bias table
+(``live --biases``, :mod:`uwbswarm.io.biases`) is subtracted from every range before it is solved; live
+frames carry no channel, so only its rows for every channel apply.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -32,9 +35,10 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
+from uwbswarm.io.biases import RangeBiases
 from uwbswarm.io.tables import Anchors
 from uwbswarm.live.estimate import Estimator, EstimatorConfig
-from uwbswarm.live.ranges import anchors_from_setting, frame_ranges
+from uwbswarm.live.ranges import FrameRanges, anchors_from_setting, frame_ranges
 from uwbswarm.live.records import FixBatch, LinkState, LinkStatus, StageTiming
 from uwbswarm.live.sinks import Sink
 from uwbswarm.live.sources import Chunk, LinkSource
@@ -131,8 +135,10 @@ class Pipeline:
         keep_timings: int = 100_000,
         clock: Callable[[], float] = time.perf_counter,
         view: View | str = View.VENDOR,
+        biases: RangeBiases | None = None,
     ) -> None:
         self.sinks = list(sinks)
+        self._biases = biases
         self.config = config if config is not None else EstimatorConfig()
         self._decoder = StreamDecoder()
         self._record = record
@@ -222,6 +228,8 @@ class Pipeline:
         fr = frame_ranges(frame, self.anchor_ids, self._view)
         if fr is None:
             return None
+        if self._biases is not None:
+            fr = self._unbiased(fr)
         self._stats.dropped_ranges += fr.dropped
         t_solve = self._clock()
         device_t = None if fr.local_time_ms is None else fr.local_time_ms / 1000.0
@@ -243,6 +251,25 @@ class Pipeline:
         if len(self._stats.timings) > self._keep:
             del self._stats.timings[: len(self._stats.timings) - self._keep]
         return batch
+
+    def _unbiased(self, fr: FrameRanges) -> FrameRanges:
+        """The frame's ranges minus the bias table's offsets (anchor-tag links and tag-tag peers)."""
+        assert self._biases is not None and self.anchor_ids is not None
+        k, m = fr.ranges.shape
+        tags = np.repeat(fr.tag_ids, m)
+        offsets = self._biases.link_correction(tags, np.tile(self.anchor_ids, k)).reshape(k, m)
+        peers = fr.peers
+        if peers:
+            a = np.array([p[0] for p in peers])
+            b = np.array([p[1] for p in peers])
+            no = np.zeros(len(peers), dtype=bool)
+            d = (
+                self._biases.node_correction(a, no)
+                + self._biases.node_correction(b, no)
+                + self._biases.common(None, len(peers))
+            )
+            peers = tuple((p[0], p[1], p[2] - float(x)) for p, x in zip(peers, d, strict=True))
+        return dataclasses.replace(fr, ranges=fr.ranges - offsets, peers=peers)
 
     def link_status(self, status: LinkStatus) -> None:
         """Pass a link-state change to every sink."""

@@ -21,6 +21,7 @@ from uwbswarm.pipeline.options import ChannelMode, SolveOptions
 if TYPE_CHECKING:
     import pandas as pd
 
+    from uwbswarm.io.biases import RangeBiases
     from uwbswarm.io.tables import Anchors
 
 __all__ = [
@@ -32,6 +33,7 @@ __all__ = [
     "group_ranges",
     "is_asynchronous",
     "keep_rows",
+    "remove_biases",
     "split_inter",
 ]
 
@@ -77,6 +79,22 @@ def split_inter(
         extra.reset_index(drop=True),
         (tags.reset_index(drop=True) if len(tags) else None),
         frame[a_is & b_is].reset_index(drop=True),
+    )
+
+
+def remove_biases(
+    biases: RangeBiases,
+    frame: pd.DataFrame,
+    tag_tag: pd.DataFrame | None,
+    pairs: pd.DataFrame | None,
+    anchor_ids: IntArray,
+) -> tuple[pd.DataFrame, pd.DataFrame | None, pd.DataFrame | None]:
+    """The anchor-tag, tag-tag and anchor-anchor rows with the bias table's offsets removed
+    (:class:`uwbswarm.io.biases.RangeBiases`: node, link and per-channel rows)."""
+    return (
+        biases.correct_ranges(frame),
+        None if tag_tag is None else biases.correct_inter(tag_tag, anchor_ids[:0]),
+        None if pairs is None else biases.correct_inter(pairs, anchor_ids),
     )
 
 

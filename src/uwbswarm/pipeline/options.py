@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -13,6 +14,9 @@ from uwbswarm.pipeline.pose import Body
 from uwbswarm.solvers.methods import Method
 from uwbswarm.solvers.mirror import Side
 from uwbswarm.tracking.models import DEFAULT_MAX_GAP_S
+
+if TYPE_CHECKING:
+    from uwbswarm.io.biases import RangeBiases
 
 __all__ = ["DEFAULT_MAX_GAP_S", "CalibrationMode", "ChannelMode", "SolveOptions", "TrackMode"]
 
@@ -92,6 +96,9 @@ class SolveOptions:
     pose_dof : {4, 6} or None
         4: position and yaw (a level body); 6: full rotation. Default 6 when every body has 3 tags or more,
         else 4 (two tags leave the roll about their baseline unobserved).
+    biases : RangeBiases or None
+        Range offsets to remove before any estimator sees the ranges (``--biases``, the table
+        ``uwbswarm calibrate`` writes; :mod:`uwbswarm.io.biases`).
     """
 
     method: Method = Method.AUTO
@@ -114,6 +121,7 @@ class SolveOptions:
     calibrate: CalibrationMode = CalibrationMode.AUTO
     bodies: tuple[Body, ...] | None = None
     pose_dof: int | None = None
+    biases: RangeBiases | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", Method.parse(self.method))

@@ -46,6 +46,7 @@ from uwbswarm.pipeline.inputs import (
     group_ranges,
     is_asynchronous,
     keep_rows,
+    remove_biases,
     split_inter,
 )
 from uwbswarm.pipeline.options import SolveOptions, TrackMode
@@ -181,6 +182,11 @@ def solve_ranges(
     if frame is None:
         raise ConfigError(f"{inter_source}: no range involves an anchor of the anchors table")
     check_anchor_ids(frame, anchors, source, anchors_source)
+    if opts.biases is not None:
+        frame, tag_tag, anchor_pairs = remove_biases(opts.biases, frame, tag_tag, anchor_pairs, anchors.ids)
+        notes.append(f"range offsets removed: {len(opts.biases.bias)} rows of the bias table")
+        if opts.biases.has_channels and "channel" not in frame.columns:
+            notes.append("the ranges have no channel column: the bias table's per-channel rows were not used")
     key = "epoch" if "epoch" in frame.columns else "t"
     if opts.height_column and "height" not in frame.columns:
         raise ConfigError(f"{source}: --2d without --height needs a 'height' column (m)")
