@@ -1,11 +1,17 @@
 """Type stub of the lazily loaded package (its names load on first use; see ``__init__.py``)."""
 
+from .flight import DEFAULT_PRIOR_SIGMA_M, FlightCalibration, calibrate_flight
 from .links import LinkMeans, link_means
-from .network import NetworkCalibration, calibrate_network, network_fisher
+from .network import DelayModel, NetworkCalibration, calibrate_anchors, calibrate_network, network_fisher
 
 __all__ = [
+    "DEFAULT_PRIOR_SIGMA_M",
+    "DelayModel",
+    "FlightCalibration",
     "LinkMeans",
     "NetworkCalibration",
+    "calibrate_anchors",
+    "calibrate_flight",
     "calibrate_network",
     "link_means",
     "network_fisher",

@@ -1,0 +1,515 @@
+"""Anchors and delays jointly with the tags' positions from flight data: a sparse bundle adjustment.
+
+Flights measure each anchor from many places, so the ranges say where the anchors are and what every radio
+adds, as long as the tags' positions are estimated with them. The unknowns are one position x_g per
+*place* g (an epoch and tag, and a channel unless ``share_channels``; with times instead of epochs, one
+place per tag and knot of ``knot_period`` seconds, in which the tag is taken as still), a correction
+Delta_m to each surveyed anchor, and a delay per anchor and per tag (per channel when the ranges have
+channels). A range of tag k at place g to anchor m on channel c is modelled as::
+
+    r = |x_g - (a_m + Delta_m)| + b_mc + t_kc + e,    e ~ N(0, sigma²)
+
+and the cost, minimised by iteratively reweighted least squares (``scipy.optimize.least_squares`` with a
+sparse Jacobian on the weighted residuals; the Cauchy weights 1 / (1 + (e / 2.385 sigma)²) on the ranges,
+starting from the ranges the per-epoch robust solver kept, so that NLOS and stale ranges do not drag the
+scene), is::
+
+    sum_ranges w (e / sigma)²  +  sum_m |Delta_m / prior_sigma|²  +  sum (b / delay_sigma)² + sum (t / delay_sigma)²
+
+The priors fix the gauge (the ranges alone leave a rigid motion of the whole scene free) and keep what the
+data do not determine at its stated value. sigma is estimated from the residuals (MAD) after a first pass at
+the default sigma. After the solve, the posterior standard deviation of each anchor coordinate and delay
+is compared with its prior's: where the data shrink it by less than half (:data:`DETERMINED_RATIO`), the
+parameter is reported as not determined, put back at its prior and the solve repeated without it. Only the
+sums b_mc + t_kc are measured by a range; their split between anchors and tags is the prior's (equal), which
+the bias table reproduces exactly when both rows are applied.
+
+The covariance of the anchors and delays is the inverse of the Schur complement of the places in the
+Gauss-Newton information (every place is marginalised out).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import least_squares
+
+from uwbswarm.arrays import BoolArray, FloatArray, IntArray
+from uwbswarm.errors import ConfigError, DatasetError
+from uwbswarm.estimate import DEFAULT_SIGMA_M
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from uwbswarm.io.biases import RangeBiases
+    from uwbswarm.io.tables import Anchors, RangeTable
+
+__all__ = [
+    "DEFAULT_PRIOR_SIGMA_M",
+    "DETERMINED_RATIO",
+    "FlightCalibration",
+    "calibrate_flight",
+]
+
+#: Prior standard deviation of each surveyed anchor coordinate, m: positions laid out by tape or plan on
+#: a site of tens of metres are good to decimetres, and a mast or a floor mark can be off by a metre; the
+#: data move an anchor further whenever they determine it.
+DEFAULT_PRIOR_SIGMA_M = 0.5
+#: Prior standard deviation of one radio's delay, m (the biases of uncalibrated DW1000-class modules).
+DELAY_PRIOR_SIGMA_M = 0.3
+#: A parameter counts as determined when its posterior sigma is at most this share of its prior's (the data
+#: carry at least three times the prior's information about it).
+DETERMINED_RATIO = 0.5
+#: Fewest ranges of a place for it to take part (a position has 3 unknowns; one more checks them).
+MIN_PLACE_RANGES = 4
+#: Cauchy constant in noise sigmas (95 % efficiency on Gaussian ranges).
+CAUCHY_C = 2.385
+#: Reweighting passes of the robust solve.
+IRLS_PASSES = 6
+#: Longest range accepted, m (the rated 500 m of the modules, as the solve pipeline's default).
+MAX_RANGE_M = 500.0
+
+
+@dataclass(frozen=True, slots=True)
+class FlightCalibration:
+    """What :func:`calibrate_flight` returns.
+
+    Attributes
+    ----------
+    anchor_ids : (M,) int64
+    anchors : (M, 3) float64, m
+        Calibrated positions (the surveyed ones where not determined).
+    surveyed : (M, 3) float64, m
+    anchor_covariance : (M, 3, 3) float64, m²
+        Posterior covariance (the prior's where not determined).
+    anchor_determined : (M, 3) bool
+    channels : (C,) int64 or None
+        The channels of the delays (None: the ranges had no channel column).
+    tag_ids : (K,) int64
+    anchor_delays, anchor_delay_sigma : (M, C) float64, m
+    tag_delays, tag_delay_sigma : (K, C) float64, m
+    delay_determined : (M + K, C) bool
+        Anchors first, then tags.
+    sigma : float, m
+        Range noise estimated from the residuals.
+    n_ranges, n_places : int
+        Ranges and places in the adjustment.
+    rms_m : float
+        RMS of the inlier residuals (|e| < 3 sigma).
+    notes : list of str
+    """
+
+    anchor_ids: IntArray
+    anchors: FloatArray
+    surveyed: FloatArray
+    anchor_covariance: FloatArray
+    anchor_determined: BoolArray
+    channels: IntArray | None
+    tag_ids: IntArray
+    anchor_delays: FloatArray
+    anchor_delay_sigma: FloatArray
+    tag_delays: FloatArray
+    tag_delay_sigma: FloatArray
+    delay_determined: BoolArray
+    sigma: float
+    n_ranges: int
+    n_places: int
+    rms_m: float
+    notes: list[str] = field(default_factory=list)
+
+    def anchors_frame(self) -> pd.DataFrame:
+        """anchor_id, x, y, z, sigma_x, sigma_y, sigma_z (m), cov_xy, cov_xz, cov_yz (m²), moved_m."""
+        import pandas as pd
+
+        c = self.anchor_covariance
+        s = np.sqrt(np.clip(np.diagonal(c, axis1=1, axis2=2), 0.0, None))
+        return pd.DataFrame(
+            {
+                "anchor_id": self.anchor_ids,
+                "x": self.anchors[:, 0],
+                "y": self.anchors[:, 1],
+                "z": self.anchors[:, 2],
+                "sigma_x": s[:, 0],
+                "sigma_y": s[:, 1],
+                "sigma_z": s[:, 2],
+                "cov_xy": c[:, 0, 1],
+                "cov_xz": c[:, 0, 2],
+                "cov_yz": c[:, 1, 2],
+                "moved_m": np.linalg.norm(self.anchors - self.surveyed, axis=1),
+            }
+        )
+
+    def biases(self) -> RangeBiases:
+        """The delays as a bias table: one row per anchor and channel, one per tag and channel."""
+        from uwbswarm.io.biases import RangeBiases
+
+        m, k = len(self.anchor_ids), len(self.tag_ids)
+        chans = np.array([np.nan]) if self.channels is None else self.channels.astype(np.float64)
+        c = len(chans)
+        nan_m, nan_k = np.full(m * c, np.nan), np.full(k * c, np.nan)
+        return RangeBiases(
+            np.r_[np.repeat(self.anchor_ids.astype(np.float64), c), nan_k],
+            np.r_[nan_m, np.repeat(self.tag_ids.astype(np.float64), c)],
+            np.r_[np.tile(chans, m), np.tile(chans, k)],
+            np.r_[self.anchor_delays.reshape(-1), self.tag_delays.reshape(-1)],
+            np.r_[self.anchor_delay_sigma.reshape(-1), self.tag_delay_sigma.reshape(-1)],
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class _Problem:
+    """The ranges as indices: place g, anchor m, delay columns of the anchor (m, c) and tag (k, c)."""
+
+    place: IntArray
+    anchor: IntArray
+    anchor_delay: IntArray  # index into the (M * C) anchor delays
+    tag_delay: IntArray  # index into the (K * C) tag delays
+    r: FloatArray
+    n_places: int
+
+
+def _places(
+    frame: pd.DataFrame, key: str, share_channels: bool, knot_period: float | None, notes: list[str]
+) -> IntArray:
+    """Place index of every row: (run, key or knot, tag[, channel])."""
+    cols: list[IntArray] = []
+    if "run" in frame.columns:
+        cols.append(np.unique(frame["run"].to_numpy(), return_inverse=True)[1].astype(np.int64))
+    if key == "epoch":
+        cols.append(frame["epoch"].to_numpy(np.int64))
+    else:
+        t = frame["t"].to_numpy(np.float64)
+        period = knot_period
+        if period is None:
+            period = _link_period(frame)
+            notes.append(
+                f"ranges at their own times: one place per tag and knot of {period * 1e3:.0f} ms (one median "
+                "link period, in which the tag is taken as still); --knot-period overrides"
+            )
+        cols.append(np.floor((t - t.min()) / period).astype(np.int64))
+    cols.append(frame["tag_id"].to_numpy(np.int64))
+    if "channel" in frame.columns and not share_channels:
+        cols.append(frame["channel"].to_numpy(np.int64))
+    stacked = np.stack(cols, axis=1)
+    return np.unique(stacked, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
+
+
+def _link_period(frame: pd.DataFrame) -> float:
+    keys = ["tag_id", "anchor_id"] + (["channel"] if "channel" in frame.columns else [])
+    dt = frame.sort_values("t").groupby(keys)["t"].diff().to_numpy(np.float64)
+    dt = dt[np.isfinite(dt) & (dt > 0)]
+    if len(dt) == 0:
+        raise DatasetError("ranges: no link has two ranges; give --knot-period")
+    return float(np.median(dt))
+
+
+def _start(anchors: FloatArray, p: _Problem) -> tuple[FloatArray, BoolArray]:
+    """(G, 3) start of every place by the per-epoch default solver on its ranges (NaN where it fails), and
+    (R,) whether it kept each range."""
+    from uwbswarm.solvers import solve
+
+    m = len(anchors)
+    dense = np.full((p.n_places, m), np.nan)
+    dense[p.place, p.anchor] = p.r
+    fix = solve(anchors, dense, method="auto")
+    used = np.asarray(fix.used, dtype=bool)[p.place, p.anchor]
+    return np.asarray(fix.positions, dtype=np.float64), used
+
+
+def calibrate_flight(
+    anchors: Anchors,
+    ranges: RangeTable,
+    *,
+    prior_sigma: float = DEFAULT_PRIOR_SIGMA_M,
+    delay_sigma: float = DELAY_PRIOR_SIGMA_M,
+    share_channels: bool = False,
+    knot_period: float | None = None,
+    source: str = "ranges",
+) -> FlightCalibration:
+    """Anchor corrections and per-channel delays from flight ranges (see the module docstring).
+
+    Parameters
+    ----------
+    anchors : Anchors
+        The surveyed positions (the prior).
+    ranges : RangeTable
+        t and/or epoch, tag_id, anchor_id, range_m [, channel, run].
+    prior_sigma : float, m
+        Prior standard deviation of each surveyed coordinate.
+    delay_sigma : float, m
+        Prior standard deviation of each delay.
+    share_channels : bool
+        The channels of one epoch and tag were measured at one place (one position for all of them).
+    knot_period : float, s, optional
+        With times: the length of a place (default one median link period).
+    source : str
+        Name of the ranges in messages.
+
+    Returns
+    -------
+    FlightCalibration
+    """
+    if not (np.isfinite(prior_sigma) and prior_sigma > 0 and np.isfinite(delay_sigma) and delay_sigma > 0):
+        raise ConfigError(f"--prior-sigma and the delay prior must be positive m; got {prior_sigma}, {delay_sigma}")
+    if knot_period is not None and not (np.isfinite(knot_period) and knot_period > 0):
+        raise ConfigError(f"--knot-period must be positive (s); got {knot_period}")
+    notes: list[str] = []
+    frame = ranges.frame
+    unknown = np.setdiff1d(frame["anchor_id"].to_numpy(np.int64), anchors.ids)
+    if len(unknown):
+        raise DatasetError(f"{source}: anchor_id {unknown.tolist()} not in the anchors table")
+    r_all = frame["range_m"].to_numpy(np.float64)
+    ok = np.isfinite(r_all) & (r_all > 0) & (r_all < MAX_RANGE_M)
+    frame = frame[ok].reset_index(drop=True)
+    if len(frame) == 0:
+        raise DatasetError(f"{source}: no valid range")
+    key = "epoch" if "epoch" in frame.columns else "t"
+    place = _places(frame, key, share_channels, knot_period, notes)
+    order = np.argsort(anchors.ids)
+    anchor = order[np.searchsorted(anchors.ids[order], frame["anchor_id"].to_numpy(np.int64))]
+    tag_ids, tag = np.unique(frame["tag_id"].to_numpy(np.int64), return_inverse=True)
+    channels = None
+    chan = np.zeros(len(frame), np.int64)
+    if "channel" in frame.columns:
+        channels, chan = np.unique(frame["channel"].to_numpy(np.int64), return_inverse=True)
+    n_c = 1 if channels is None else len(channels)
+    m, k = len(anchors.ids), len(tag_ids)
+    # Places with too few ranges cannot be placed; they are left out with their ranges.
+    counts = np.bincount(place)
+    keep = counts[place] >= MIN_PLACE_RANGES
+    left_out = int((~keep).sum())
+    if left_out:
+        notes.append(f"{left_out} ranges of places with fewer than {MIN_PLACE_RANGES} ranges left out")
+    place = np.unique(place[keep], return_inverse=True)[1].reshape(-1).astype(np.int64)
+    prob = _Problem(
+        place,
+        anchor[keep].astype(np.int64),
+        (anchor[keep] * n_c + chan[keep]).astype(np.int64),
+        (tag.reshape(-1)[keep] * n_c + chan[keep]).astype(np.int64),
+        frame["range_m"].to_numpy(np.float64)[keep],
+        int(place.max()) + 1 if len(place) else 0,
+    )
+    x0, kept = _start(anchors.positions, prob)
+    good = np.isfinite(x0).all(axis=1)
+    if not good.all():
+        notes.append(f"{int((~good).sum())} places without a start fix left out")
+        rows = good[prob.place]
+        new_index = np.cumsum(good) - 1
+        prob = _Problem(
+            new_index[prob.place[rows]].astype(np.int64),
+            prob.anchor[rows],
+            prob.anchor_delay[rows],
+            prob.tag_delay[rows],
+            prob.r[rows],
+            int(good.sum()),
+        )
+        x0 = x0[good]
+        kept = kept[rows]
+    if prob.n_places == 0:
+        raise DatasetError(f"{source}: no place has {MIN_PLACE_RANGES} ranges and a start fix")
+    free_anchor = np.ones((m, 3), bool)
+    free_delay = np.ones((m + k) * n_c, bool)
+    for _round in range(3):
+        sol = _adjust(
+            anchors.positions, prob, x0, kept, m, k, n_c, prior_sigma, delay_sigma, free_anchor, free_delay
+        )
+        a_sig = np.sqrt(np.diagonal(sol.cov_anchor, axis1=1, axis2=2))
+        weak_a = free_anchor & (a_sig > DETERMINED_RATIO * prior_sigma)
+        weak_d = free_delay & (sol.delay_sigma > DETERMINED_RATIO * delay_sigma)
+        if not (weak_a.any() or weak_d.any()):
+            break
+        free_anchor &= ~weak_a
+        free_delay &= ~weak_d
+        x0 = sol.places
+    if (~free_anchor).any():
+        names = "xyz"
+        listed = ", ".join(
+            f"{int(anchors.ids[i])}.{names[j]}" for i, j in zip(*np.nonzero(~free_anchor), strict=True)
+        )
+        notes.append(
+            f"not determined by the flight (posterior sigma above {DETERMINED_RATIO:g} x the prior's), kept at "
+            f"the survey: anchor coordinates {listed}"
+        )
+    if (~free_delay).any():
+        notes.append(f"{int((~free_delay).sum())} delays not determined by the flight: kept at 0")
+    notes.append(
+        "a range measures the sum of its anchor's and its tag's delay; their split is the prior's (equal), "
+        "and the bias table applies both rows"
+    )
+    moved = np.linalg.norm(sol.anchors - anchors.positions, axis=1)
+    notes.append(
+        "anchors moved from the survey by " + ", ".join(
+            f"{int(i)}: {d:.2f} m" for i, d in zip(anchors.ids, moved, strict=True)
+        )
+    )
+    cov_a = sol.cov_anchor.copy()
+    for i, j in zip(*np.nonzero(~free_anchor), strict=True):
+        cov_a[i, j, :] = 0.0
+        cov_a[i, :, j] = 0.0
+        cov_a[i, j, j] = prior_sigma**2
+    d_sig = np.where(free_delay, sol.delay_sigma, delay_sigma)
+    delays = sol.delays
+    return FlightCalibration(
+        anchors.ids.copy(),
+        sol.anchors,
+        anchors.positions.copy(),
+        cov_a,
+        free_anchor,
+        channels,
+        tag_ids.astype(np.int64),
+        delays[: m * n_c].reshape(m, n_c),
+        d_sig[: m * n_c].reshape(m, n_c),
+        delays[m * n_c :].reshape(k, n_c),
+        d_sig[m * n_c :].reshape(k, n_c),
+        free_delay.reshape(m + k, n_c),
+        sol.sigma,
+        len(prob.r),
+        prob.n_places,
+        sol.rms,
+        notes,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class _Solution:
+    places: FloatArray
+    anchors: FloatArray
+    delays: FloatArray
+    cov_anchor: FloatArray
+    delay_sigma: FloatArray
+    sigma: float
+    rms: float
+
+
+def _adjust(
+    surveyed: FloatArray,
+    p: _Problem,
+    x0: FloatArray,
+    kept: BoolArray,
+    m: int,
+    k: int,
+    n_c: int,
+    prior_sigma: float,
+    delay_sigma: float,
+    free_anchor: BoolArray,
+    free_delay: BoolArray,
+) -> _Solution:
+    """One robust bundle adjustment with the given free anchor coordinates and delays.
+
+    Parameters: places (G * 3), then the free anchor corrections, then the free delays (anchors' then
+    tags'). Residual rows: the ranges (weighted), then one prior row per free parameter.
+    """
+    g = p.n_places
+    n_a = int(free_anchor.sum())
+    n_d = int(free_delay.sum())
+    a_index = np.full((m, 3), -1, np.int64)
+    a_index[free_anchor] = 3 * g + np.arange(n_a)
+    d_index = np.full(len(free_delay), -1, np.int64)
+    d_index[free_delay] = 3 * g + n_a + np.arange(n_d)
+    n_params = 3 * g + n_a + n_d
+    n_m = len(p.r)
+    ad = p.anchor_delay
+    td = m * n_c + p.tag_delay
+    prior_scale = np.r_[np.full(n_a, 1.0 / prior_sigma), np.full(n_d, 1.0 / delay_sigma)]
+
+    def unpack(theta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        x = theta[: 3 * g].reshape(g, 3)
+        corr = np.zeros((m, 3))
+        corr[free_anchor] = theta[3 * g : 3 * g + n_a]
+        d = np.zeros(len(free_delay))
+        d[free_delay] = theta[3 * g + n_a :]
+        return x, surveyed + corr, d
+
+    def ranges_residual(theta: FloatArray) -> tuple[FloatArray, FloatArray]:
+        x, a, d = unpack(theta)
+        diff = x[p.place] - a[p.anchor]
+        dist = np.linalg.norm(diff, axis=1)
+        return p.r - dist - d[ad] - d[td], diff / np.maximum(dist, 1e-9)[:, None]
+
+    rows = np.arange(n_m)
+
+    def jac_of(theta: FloatArray, w: FloatArray) -> sp.csr_matrix:
+        _, u = ranges_residual(theta)
+        r_i, c_i, v = [], [], []
+        for j in range(3):
+            r_i += [rows, rows]
+            c_i += [3 * p.place + j, a_index[p.anchor, j]]
+            v += [-u[:, j] * w, u[:, j] * w]
+        for cols in (d_index[ad], d_index[td]):
+            r_i.append(rows)
+            c_i.append(cols)
+            v.append(-w)
+        rr, cc, vv = np.concatenate(r_i), np.concatenate(c_i), np.concatenate(v)
+        ok = cc >= 0
+        prior_rows = n_m + np.arange(n_a + n_d)
+        return sp.csr_matrix(
+            (np.r_[vv[ok], prior_scale], (np.r_[rr[ok], prior_rows], np.r_[cc[ok], 3 * g + np.arange(n_a + n_d)])),
+            shape=(n_m + n_a + n_d, n_params),
+        )
+
+    theta = np.r_[x0.reshape(-1), np.zeros(n_a + n_d)]
+    # Every pass weighs each range by the Cauchy weight of its residual (redescending: NLOS and stale
+    # ranges of a metre get almost none), at the noise scale of the residuals (MAD), starting from the
+    # per-epoch robust fixes (the ranges they left out get no weight at first).
+    e0, _ = ranges_residual(theta)
+    sigma = _mad_sigma(e0[kept])
+    w = np.where(kept, 1.0 / (1.0 + (e0 / (CAUCHY_C * sigma)) ** 2), 0.0)
+    for _it in range(IRLS_PASSES):
+        sw = np.sqrt(w) / sigma
+
+        def fun(th: FloatArray, sw: FloatArray = sw) -> FloatArray:
+            e, _ = ranges_residual(th)
+            return np.asarray(np.r_[e * sw, th[3 * g :] * prior_scale], dtype=np.float64)
+
+        def jac(th: FloatArray, sw: FloatArray = sw) -> sp.csr_matrix:
+            return jac_of(th, sw)
+
+        res = least_squares(fun, theta, jac=jac, method="trf", tr_solver="lsmr", x_scale="jac", max_nfev=50)
+        theta = np.asarray(res.x, dtype=np.float64)
+        e, _ = ranges_residual(theta)
+        sigma = _mad_sigma(e)
+        z = e / (CAUCHY_C * sigma)
+        w = 1.0 / (1.0 + z**2)  # Cauchy weights
+    x, a, d = unpack(theta)
+    e, _ = ranges_residual(theta)
+    j = jac_of(theta, np.sqrt(w) / sigma)
+    cov_c = _marginal_covariance(j, g)
+    cov_anchor = np.zeros((m, 3, 3))
+    for i in range(m):
+        idx = a_index[i]
+        ok = idx >= 0
+        sub = np.zeros((3, 3))
+        sub[np.ix_(ok, ok)] = cov_c[np.ix_(idx[ok] - 3 * g, idx[ok] - 3 * g)]
+        cov_anchor[i] = sub
+    d_sig = np.zeros(len(free_delay))
+    d_sig[free_delay] = np.sqrt(np.diag(cov_c)[n_a:])
+    inl = np.abs(e) < 3.0 * sigma
+    rms = float(np.sqrt(np.mean(e[inl] ** 2))) if inl.any() else float("nan")
+    return _Solution(x, a, d, cov_anchor, d_sig, sigma, rms)
+
+
+def _mad_sigma(e: FloatArray) -> float:
+    """Robust noise scale of residuals (1.4826 x MAD), at least a millimetre."""
+    if len(e) == 0:
+        return DEFAULT_SIGMA_M
+    return max(1.4826 * float(np.median(np.abs(e - np.median(e)))), 1e-3)
+
+
+def _marginal_covariance(j: sp.csr_matrix, g: int) -> FloatArray:
+    """Covariance of the non-place parameters: inverse of the Schur complement of the (block-diagonal
+    3 x 3) place block in J^T J."""
+    h = (j.T @ j).tocsr()
+    n = h.shape[0]
+    blocks = np.zeros((g, 3, 3))
+    hp = h[: 3 * g, : 3 * g].tocoo()
+    same = (hp.row // 3) == (hp.col // 3)
+    blocks[hp.row[same] // 3, hp.row[same] % 3, hp.col[same] % 3] = hp.data[same]
+    inv = np.linalg.inv(blocks + 1e-12 * np.eye(3))
+    hpc = h[: 3 * g, 3 * g :].toarray().reshape(g, 3, n - 3 * g)
+    hcc = h[3 * g :, 3 * g :].toarray()
+    # S = H_cc - H_cp H_pp^-1 H_pc, summed place by place.
+    s = hcc - np.einsum("gia,gij,gjb->ab", hpc, inv, hpc)
+    return np.asarray(np.linalg.inv(s), dtype=np.float64)
