@@ -5,7 +5,10 @@ record: ``live`` reads frames through ``protocol``; ``choice`` (string-valued op
 estimate contract and the one status vocabulary) and ``arrays`` (the array type aliases) are ground-floor
 modules that every package may use, like ``errors``; ``pipeline`` (the solve pipeline, any range table to
 any estimator) sits above ``tracking`` and below ``live``, ``analysis`` and ``cli``, at the lowest floor whose
-imports it needs. Imports inside functions and under ``TYPE_CHECKING`` count too.
+imports it needs; ``calibration`` (anchors, delays and link offsets from the data: network surveys, flight
+bundle adjustment, static tests) sits above ``coop`` and ``tracking`` beside ``pipeline``, which may use it.
+The bias table every estimator applies is a file format and lives in ``io`` (``io.biases``). Imports inside
+functions and under ``TYPE_CHECKING`` count too.
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ ALLOWED: dict[str, set[str]] = {
     "solvers": {"geometry"},
     "coop": {"solvers", "geometry"},
     "tracking": {"solvers", "geometry"},
-    "pipeline": {"io", "ranging", "solvers", "coop", "tracking", "geometry"},
+    "pipeline": {"io", "ranging", "solvers", "coop", "tracking", "geometry", "calibration"},
+    "calibration": {"io", "ranging", "solvers", "coop", "tracking", "geometry"},
     "sim": {"protocol", "io", "ranging", "geometry", "solvers", "coop", "tracking"},
     "analysis": {
         "protocol",
@@ -38,6 +42,7 @@ ALLOWED: dict[str, set[str]] = {
         "coop",
         "tracking",
         "pipeline",
+        "calibration",
         "sim",
     },
     "live": {"device", "io", "solvers", "coop", "tracking", "pipeline", "protocol"},

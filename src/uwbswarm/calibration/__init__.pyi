@@ -3,6 +3,7 @@
 from .flight import DEFAULT_PRIOR_SIGMA_M, FlightCalibration, calibrate_flight
 from .links import LinkMeans, link_means
 from .network import DelayModel, NetworkCalibration, calibrate_anchors, calibrate_network, network_fisher
+from .static import StaticCalibration, calibrate_static
 
 __all__ = [
     "DEFAULT_PRIOR_SIGMA_M",
@@ -10,9 +11,11 @@ __all__ = [
     "FlightCalibration",
     "LinkMeans",
     "NetworkCalibration",
+    "StaticCalibration",
     "calibrate_anchors",
     "calibrate_flight",
     "calibrate_network",
+    "calibrate_static",
     "link_means",
     "network_fisher",
 ]

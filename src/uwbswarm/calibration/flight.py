@@ -14,7 +14,7 @@ sparse Jacobian on the weighted residuals; the Cauchy weights 1 / (1 + (e / 2.38
 starting from the ranges the per-epoch robust solver kept, so that NLOS and stale ranges do not drag the
 scene), is::
 
-    sum_ranges w (e / sigma)²  +  sum_m |Delta_m / prior_sigma|²  +  sum (b / delay_sigma)² + sum (t / delay_sigma)²
+    sum_ranges w (e / sigma)²  +  sum_m |Delta_m / prior_sigma|²  +  sum_(b, t) (delay / delay_sigma)²
 
 The priors fix the gauge (the ranges alone leave a rigid motion of the whole scene free) and keep what the
 data do not determine at its stated value. sigma is estimated from the residuals (MAD) after a first pass at
@@ -227,6 +227,8 @@ def calibrate_flight(
     delay_sigma: float = DELAY_PRIOR_SIGMA_M,
     share_channels: bool = False,
     knot_period: float | None = None,
+    anchor_axes: str = "xyz",
+    delays: bool = True,
     source: str = "ranges",
 ) -> FlightCalibration:
     """Anchor corrections and per-channel delays from flight ranges (see the module docstring).
@@ -245,6 +247,11 @@ def calibrate_flight(
         The channels of one epoch and tag were measured at one place (one position for all of them).
     knot_period : float, s, optional
         With times: the length of a place (default one median link period).
+    anchor_axes : str
+        The anchor coordinates that may move: ``"xyz"`` (default), ``"z"`` (heights only, when the
+        horizontal survey is trusted), ``""`` (anchors fixed at the survey).
+    delays : bool
+        Estimate the delays (default); without, the ranges are taken as unbiased.
     source : str
         Name of the ranges in messages.
 
@@ -253,7 +260,9 @@ def calibrate_flight(
     FlightCalibration
     """
     if not (np.isfinite(prior_sigma) and prior_sigma > 0 and np.isfinite(delay_sigma) and delay_sigma > 0):
-        raise ConfigError(f"--prior-sigma and the delay prior must be positive m; got {prior_sigma}, {delay_sigma}")
+        raise ConfigError(
+            f"--prior-sigma and the delay prior must be positive m; got {prior_sigma}, {delay_sigma}"
+        )
     if knot_period is not None and not (np.isfinite(knot_period) and knot_period > 0):
         raise ConfigError(f"--knot-period must be positive (s); got {knot_period}")
     notes: list[str] = []
@@ -293,7 +302,7 @@ def calibrate_flight(
         int(place.max()) + 1 if len(place) else 0,
     )
     x0, kept = _start(anchors.positions, prob)
-    good = np.isfinite(x0).all(axis=1)
+    good = np.asarray(np.isfinite(x0).all(axis=1), dtype=bool)
     if not good.all():
         notes.append(f"{int((~good).sum())} places without a start fix left out")
         rows = good[prob.place]
@@ -310,8 +319,11 @@ def calibrate_flight(
         kept = kept[rows]
     if prob.n_places == 0:
         raise DatasetError(f"{source}: no place has {MIN_PLACE_RANGES} ranges and a start fix")
-    free_anchor = np.ones((m, 3), bool)
-    free_delay = np.ones((m + k) * n_c, bool)
+    if set(anchor_axes) - set("xyz"):
+        raise ConfigError(f"--anchor-axes must be letters of 'xyz'; got {anchor_axes!r}")
+    free_anchor = np.zeros((m, 3), bool)
+    free_anchor[:, ["xyz".index(c) for c in sorted(set(anchor_axes))]] = True
+    free_delay = np.full((m + k) * n_c, delays, dtype=bool)
     for _round in range(3):
         sol = _adjust(
             anchors.positions, prob, x0, kept, m, k, n_c, prior_sigma, delay_sigma, free_anchor, free_delay
@@ -324,16 +336,19 @@ def calibrate_flight(
         free_anchor &= ~weak_a
         free_delay &= ~weak_d
         x0 = sol.places
-    if (~free_anchor).any():
+    asked = np.zeros((m, 3), bool)
+    asked[:, ["xyz".index(c) for c in sorted(set(anchor_axes))]] = True
+    if (asked & ~free_anchor).any():
         names = "xyz"
         listed = ", ".join(
-            f"{int(anchors.ids[i])}.{names[j]}" for i, j in zip(*np.nonzero(~free_anchor), strict=True)
+            f"{int(anchors.ids[i])}.{names[j]}"
+            for i, j in zip(*np.nonzero(asked & ~free_anchor), strict=True)
         )
         notes.append(
-            f"not determined by the flight (posterior sigma above {DETERMINED_RATIO:g} x the prior's), kept at "
-            f"the survey: anchor coordinates {listed}"
+            f"not determined by the flight (posterior sigma above {DETERMINED_RATIO:g} x the prior's), kept "
+            f"at the survey: anchor coordinates {listed}"
         )
-    if (~free_delay).any():
+    if delays and (~free_delay).any():
         notes.append(f"{int((~free_delay).sum())} delays not determined by the flight: kept at 0")
     notes.append(
         "a range measures the sum of its anchor's and its tag's delay; their split is the prior's (equal), "
@@ -341,9 +356,8 @@ def calibrate_flight(
     )
     moved = np.linalg.norm(sol.anchors - anchors.positions, axis=1)
     notes.append(
-        "anchors moved from the survey by " + ", ".join(
-            f"{int(i)}: {d:.2f} m" for i, d in zip(anchors.ids, moved, strict=True)
-        )
+        "anchors moved from the survey by "
+        + ", ".join(f"{int(i)}: {d:.2f} m" for i, d in zip(anchors.ids, moved, strict=True))
     )
     cov_a = sol.cov_anchor.copy()
     for i, j in zip(*np.nonzero(~free_anchor), strict=True):
@@ -351,7 +365,7 @@ def calibrate_flight(
         cov_a[i, :, j] = 0.0
         cov_a[i, j, j] = prior_sigma**2
     d_sig = np.where(free_delay, sol.delay_sigma, delay_sigma)
-    delays = sol.delays
+    dvec = sol.delays
     return FlightCalibration(
         anchors.ids.copy(),
         sol.anchors,
@@ -360,9 +374,9 @@ def calibrate_flight(
         free_anchor,
         channels,
         tag_ids.astype(np.int64),
-        delays[: m * n_c].reshape(m, n_c),
+        dvec[: m * n_c].reshape(m, n_c),
         d_sig[: m * n_c].reshape(m, n_c),
-        delays[m * n_c :].reshape(k, n_c),
+        dvec[m * n_c :].reshape(k, n_c),
         d_sig[m * n_c :].reshape(k, n_c),
         free_delay.reshape(m + k, n_c),
         sol.sigma,
@@ -446,7 +460,10 @@ def _adjust(
         ok = cc >= 0
         prior_rows = n_m + np.arange(n_a + n_d)
         return sp.csr_matrix(
-            (np.r_[vv[ok], prior_scale], (np.r_[rr[ok], prior_rows], np.r_[cc[ok], 3 * g + np.arange(n_a + n_d)])),
+            (
+                np.r_[vv[ok], prior_scale],
+                (np.r_[rr[ok], prior_rows], np.r_[cc[ok], 3 * g + np.arange(n_a + n_d)]),
+            ),
             shape=(n_m + n_a + n_d, n_params),
         )
 

@@ -6,11 +6,11 @@ link's location starts at the middle of the shortest interval that holds a quart
 densest mode, even when it holds less than half of them), with the robust sigma of that interval's width (a
 quarter of Gaussian ranges lie within ±0.319 sigma); while the ranges below that mode's clip still hold a
 quarter of the link, the mode is looked for among them (a reflected path only ever reads long, so the
-shortest mode of substance is the direct path); the mean is then taken over the ranges within :data:`CLIP_SIGMAS` such sigmas of it. On Gaussian
-ranges that is the plain mean (nothing is clipped), with its full efficiency, which the median or the shorth
-alone would lose; a second mode or a burst of wrong ranges does not drag it. Its standard error is the spread
-of the kept ranges over the square root of their count. Links measured too few times to have a spread take
-the default range sigma.
+shortest mode of substance is the direct path); the mean is then taken over the ranges within
+:data:`CLIP_SIGMAS` such sigmas of it. On Gaussian ranges that is the plain mean (nothing is clipped), with
+its full efficiency, which the median or the mode alone would lose; a second mode or a burst of wrong
+ranges does not drag it. Its standard error is the spread of the kept ranges over the square root of their
+count. Links measured too few times to have a spread take the default range sigma.
 """
 
 from __future__ import annotations

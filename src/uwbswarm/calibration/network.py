@@ -93,7 +93,7 @@ class NetworkCalibration:
     positions : (N, 3) float64, m
         Node positions in the gauge (z = 0 in 2-D); NaN for a node the links do not determine.
     covariance : (N, 3, 3) float64, m²
-        Their covariance in the gauge (NaN where not determined).
+        Their covariance in the gauge (NaN where not determined; the z variance is NaN in 2-D).
     delays : (N,) float64, m
         Per-node delays (0 when not estimated; NaN where not determined).
     delay_sigma : (N,) float64, m
@@ -440,7 +440,7 @@ def _relocate(
         r = (m[sel] - np.linalg.norm(points[:, None] - out[other][None], axis=-1) - d[i] - d[other]) * w[sel]
         return np.asarray(np.sum(2.0 * (np.sqrt(1.0 + r**2) - 1.0), axis=1), dtype=np.float64)
 
-    for i in np.flatnonzero(movable):
+    for i in (int(v) for v in np.flatnonzero(movable)):
         sel = (a == i) | (b == i)
         if not sel.any():
             continue
@@ -494,8 +494,18 @@ def _fit(
         return _jacobian(x, a, b, w, lay)
 
     res = least_squares(
-        fun, theta0, jac=jac, method="trf", loss=loss, f_scale=1.0, x_scale="jac", tr_solver="lsmr",
-        xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200,
+        fun,
+        theta0,
+        jac=jac,
+        method="trf",
+        loss=loss,
+        f_scale=1.0,
+        x_scale="jac",
+        tr_solver="lsmr",
+        xtol=1e-12,
+        ftol=1e-12,
+        gtol=1e-12,
+        max_nfev=200,
     )
     return _unpack(np.asarray(res.x, dtype=np.float64), base, lay)
 
@@ -514,7 +524,10 @@ def _null_nodes(j: FloatArray, lay: _Layout) -> BoolArray:
     weight = np.sum(null**2, axis=0)
     out = np.zeros(n, bool)
     for i in range(n):
-        cols = [*lay.index[i][lay.index[i] >= 0].tolist(), *([lay.delay_index[i]] if lay.delay_index[i] >= 0 else [])]
+        cols = [
+            *lay.index[i][lay.index[i] >= 0].tolist(),
+            *([lay.delay_index[i]] if lay.delay_index[i] >= 0 else []),
+        ]
         out[i] = bool(cols) and float(weight[cols].max()) > 1e-6
     return out
 
@@ -592,7 +605,9 @@ def calibrate_network(
     active[links.a] = True
     active[links.b] = True
     if active.sum() < 3:
-        raise GeometryError(f"inter-node ranges link only {int(active.sum())} nodes; a layout needs 3 or more")
+        raise GeometryError(
+            f"inter-node ranges link only {int(active.sum())} nodes; a layout needs 3 or more"
+        )
     linked = active.copy()
     if gauge is not None:
         bad = [g for g in gauge if not (0 <= g < n_nodes and active[g])]
@@ -631,7 +646,9 @@ def calibrate_network(
         pos[active, 2] = 0.0
     cov3 = np.full((n_nodes, 3, 3), np.nan)
     cov3[active] = 0.0
-    cov3[np.ix_(active, range(dim), range(dim))] = cov[active]
+    cov3[np.ix_(active, np.arange(dim), np.arange(dim))] = cov[active]
+    if dim == 2:
+        cov3[active, 2, 2] = np.nan  # a 2-D layout says nothing about heights: z = 0 is the model's
     gn = [int(names[i]) for i in g]
     notes.append(
         f"ranges fix the layout up to a rigid motion and a reflection: gauge node {gn[0]} at the origin, "
@@ -641,7 +658,9 @@ def calibrate_network(
     )
     aligned, reflected, align_rms = False, False, float("nan")
     if surveyed is not None:
-        pos, cov3, reflected, align_rms = _align(pos, cov3, np.asarray(surveyed, dtype=np.float64), dim, active)
+        pos, cov3, reflected, align_rms = _align(
+            pos, cov3, np.asarray(surveyed, dtype=np.float64), dim, active
+        )
         aligned = True
         notes.append(
             f"aligned to the surveyed points (RMS {align_rms:.3f} m"
@@ -652,13 +671,40 @@ def calibrate_network(
     rms = float(np.sqrt(np.mean(resid[kept] ** 2))) if kept.any() else float("nan")
     return NetworkCalibration(
         names,
-        pos, cov3, dout, dsig_out, dim, g, aligned, reflected, active.copy(), flips, a, b, links.mean, resid,
-        links.std_error, rejected, tau, rms, align_rms, notes,
+        pos,
+        cov3,
+        dout,
+        dsig_out,
+        dim,
+        g,
+        aligned,
+        reflected,
+        active.copy(),
+        flips,
+        a,
+        b,
+        links.mean,
+        resid,
+        links.std_error,
+        rejected,
+        tau,
+        rms,
+        align_rms,
+        notes,
     )
 
 
 _Trial = tuple[
-    BoolArray, FloatArray, FloatArray, FloatArray, FloatArray, tuple[int, ...], float, BoolArray, BoolArray, float
+    BoolArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    tuple[int, ...],
+    float,
+    BoolArray,
+    BoolArray,
+    float,
 ]
 
 
@@ -792,7 +838,15 @@ def _solve_active(
     delays: DelayModel,
     rejected_in: BoolArray,
 ) -> tuple[
-    BoolArray | None, FloatArray, FloatArray, FloatArray, FloatArray, tuple[int, ...], float, BoolArray, BoolArray
+    BoolArray | None,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    tuple[int, ...],
+    float,
+    BoolArray,
+    BoolArray,
 ]:
     """One solve on the active nodes: (null-space nodes or None, x, delays, cov (N, D, D), delay sigma,
     gauge, tau, rejected links, links used)."""
@@ -865,7 +919,9 @@ def _align(
         raise ConfigError(f"surveyed positions have shape {surveyed.shape}; expected {pos.shape}")
     have = active & np.isfinite(surveyed).all(axis=1)
     if have.sum() < dim:
-        raise ConfigError(f"aligning a {dim}-D layout needs {dim} surveyed nodes or more; {int(have.sum())} given")
+        raise ConfigError(
+            f"aligning a {dim}-D layout needs {dim} surveyed nodes or more; {int(have.sum())} given"
+        )
     p, q = pos[have, :dim], surveyed[have, :dim]
     pc, qc = p.mean(axis=0), q.mean(axis=0)
     u, _, vt = np.linalg.svd((p - pc).T @ (q - qc))
@@ -931,8 +987,14 @@ def calibrate_anchors(
         known = np.isin(surveyed.ids, ids)
         surv[np.searchsorted(ids, surveyed.ids[known])] = surveyed.positions[known]
     out = calibrate_network(
-        a, b, f["range_m"].to_numpy(np.float64), len(ids), dim=dim, gauge=g, surveyed=surv, delays=delays,
+        a,
+        b,
+        f["range_m"].to_numpy(np.float64),
+        len(ids),
+        dim=dim,
+        gauge=g,
+        surveyed=surv,
+        delays=delays,
         ids=ids,
     )
     return dataclasses.replace(out, gauge=tuple(int(ids[i]) for i in out.gauge))
-

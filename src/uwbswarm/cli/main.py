@@ -33,6 +33,7 @@ COMMANDS: tuple[str, ...] = (
     "bag",
     "validate",
     "solve",
+    "calibrate",
     "crlb",
     "simulate",
 )

@@ -50,7 +50,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--biases",
         default=None,
-        help="range offsets to remove (uwbswarm calibrate --biases-out: anchor_id, tag_id, [channel,] bias_m)",
+        help="range offsets to remove (calibrate --biases-out: anchor_id, tag_id, [channel,] bias_m in m)",
     )
     p.add_argument("--method", default="auto", choices=[m.value for m in Method], help="default auto")
     p.add_argument("--sigma", type=float, default=None, help="range standard deviation in m (default 0.1)")

@@ -1,7 +1,7 @@
 """Type stub of the lazily loaded package (its names load on first use; see ``__init__.py``)."""
 
-from .biases import RangeBiases, read_biases
 from .bags import BagInfo, BagTables, bag_info, is_bag, read_bag
+from .biases import RangeBiases, read_biases
 from .estimates import ESTIMATE_SUFFIXES, check_output, write_estimates, write_tum_folder
 from .mat import load_mat, load_variable, save_mat, save_mat_v73
 from .tables import (

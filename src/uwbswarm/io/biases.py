@@ -56,7 +56,7 @@ def _ids(frame: pd.DataFrame, column: str, source: str) -> FloatArray:
             f"{source}: column {column!r} must hold whole numbers or be empty; row {row} has "
             f"{frame[column].iloc[row]!r}"
         )
-    return values
+    return np.asarray(values, dtype=np.float64)
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,7 +86,9 @@ class RangeBiases:
                 f"{source}: missing column 'bias_m'; expected {', '.join(BIAS_COLUMNS)} (ids may be empty)"
             )
         if "anchor_id" not in frame.columns and "tag_id" not in frame.columns:
-            raise DatasetError(f"{source}: needs an 'anchor_id' or a 'tag_id' column; found {list(frame.columns)}")
+            raise DatasetError(
+                f"{source}: needs an 'anchor_id' or a 'tag_id' column; found {list(frame.columns)}"
+            )
         bias = pd.to_numeric(frame["bias_m"], errors="coerce").to_numpy(np.float64)
         bad = ~np.isfinite(bias) | (np.abs(bias) > MAX_BIAS_M)
         if bad.any():
@@ -153,7 +155,7 @@ class RangeBiases:
         if ids is None:
             return np.broadcast_to(np.isnan(column), (1, len(column)))
         v = np.asarray(ids, dtype=np.float64).reshape(-1, 1)
-        return np.isnan(column)[None, :] | (column[None, :] == v)
+        return np.asarray(np.isnan(column)[None, :] | (column[None, :] == v), dtype=bool)
 
     def link_correction(
         self, tag_ids: npt.ArrayLike, anchor_ids: npt.ArrayLike, channels: npt.ArrayLike | None = None
@@ -197,7 +199,7 @@ class RangeBiases:
         return np.asarray(match @ self.bias, dtype=np.float64).reshape(-1) * np.ones(n)
 
     def correct_ranges(self, frame: pd.DataFrame) -> pd.DataFrame:
-        """A range-table frame (``tag_id``, ``anchor_id``, ``range_m`` [, ``channel``]) with offsets removed."""
+        """A range-table frame (``tag_id``, ``anchor_id``, ``range_m`` [, ``channel``]) minus its offsets."""
         if len(frame) == 0:
             return frame
         channels = frame["channel"].to_numpy() if "channel" in frame.columns else None
