@@ -20,7 +20,11 @@ The priors fix the gauge (the ranges alone leave a rigid motion of the whole sce
 data do not determine at its stated value. sigma is estimated from the residuals (MAD) after a first pass at
 the default sigma. After the solve, the posterior standard deviation of each anchor coordinate and delay
 is compared with its prior's: where the data shrink it by less than half (:data:`DETERMINED_RATIO`), the
-parameter is reported as not determined, put back at its prior and the solve repeated without it. Only the
+parameter is reported as not determined, put back at its prior and the solve repeated without it (so is an
+anchor moved, or a delay set, beyond its prior's 0.1 % bound: a conflict between the survey and the model,
+which the notes report). For the
+anchors the rigid motions of the whole scene are first projected out of the covariance: no range sees them,
+so the survey's prior sets the frame, and the data are judged on the shape of the layout they determine. Only the
 sums b_mc + t_kc are measured by a range; their split between anchors and tags is the prior's (equal), which
 the bias table reproduces exactly when both rows are applied.
 
@@ -36,6 +40,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import least_squares
+from scipy.stats import chi2, norm
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import ConfigError, DatasetError
@@ -65,6 +70,11 @@ DELAY_PRIOR_SIGMA_M = 0.3
 DETERMINED_RATIO = 0.5
 #: Fewest ranges of a place for it to take part (a position has 3 unknowns; one more checks them).
 MIN_PLACE_RANGES = 4
+#: Level at which an anchor's move or a delay contradicts its prior (chi-square with one degree per free
+#: coordinate; two-sided normal for a delay).
+CONFLICT_LEVEL = 1e-3
+#: Most solve rounds (each leaves out what the previous one could not determine).
+ROUNDS = 4
 #: Cauchy constant in noise sigmas (95 % efficiency on Gaussian ranges).
 CAUCHY_C = 2.385
 #: Reweighting passes of the robust solve.
@@ -324,13 +334,26 @@ def calibrate_flight(
     free_anchor = np.zeros((m, 3), bool)
     free_anchor[:, ["xyz".index(c) for c in sorted(set(anchor_axes))]] = True
     free_delay = np.full((m + k) * n_c, delays, dtype=bool)
-    for _round in range(3):
+    conflicts_a = np.zeros(m, bool)
+    conflicts_d = 0
+    for _round in range(ROUNDS):
         sol = _adjust(
             anchors.positions, prob, x0, kept, m, k, n_c, prior_sigma, delay_sigma, free_anchor, free_delay
         )
-        a_sig = np.sqrt(np.diagonal(sol.cov_anchor, axis1=1, axis2=2))
+        a_sig = np.zeros((m, 3))
+        a_sig[free_anchor] = _shape_sigma(sol.cov_free, sol.anchors, free_anchor)
         weak_a = free_anchor & (a_sig > DETERMINED_RATIO * prior_sigma)
         weak_d = free_delay & (sol.delay_sigma > DETERMINED_RATIO * delay_sigma)
+        # A move the prior rules out (beyond its 0.1 % bound) is a conflict between the survey and the
+        # model (static anchors, steady delays), not a calibration: kept at the survey, and said.
+        moved = np.sum(np.where(free_anchor, sol.anchors - anchors.positions, 0.0) ** 2, axis=1)
+        limit_a = chi2.ppf(1.0 - CONFLICT_LEVEL, np.maximum(free_anchor.sum(axis=1), 1)) * prior_sigma**2
+        clash_a = free_anchor.any(axis=1) & (moved > limit_a)
+        clash_d = free_delay & (np.abs(sol.delays) > norm.isf(CONFLICT_LEVEL / 2) * delay_sigma)
+        conflicts_a |= clash_a
+        conflicts_d += int(clash_d.sum())
+        weak_a |= clash_a[:, None] & free_anchor
+        weak_d |= clash_d
         if not (weak_a.any() or weak_d.any()):
             break
         free_anchor &= ~weak_a
@@ -348,6 +371,15 @@ def calibrate_flight(
             f"not determined by the flight (posterior sigma above {DETERMINED_RATIO:g} x the prior's), kept "
             f"at the survey: anchor coordinates {listed}"
         )
+    if conflicts_a.any():
+        notes.append(
+            "the flight contradicts the survey of anchors "
+            + ", ".join(str(int(i)) for i in anchors.ids[conflicts_a])
+            + f" beyond the prior's 0.1 % bound ({prior_sigma:g} m per coordinate): kept at the survey; check "
+            "the survey, or give a wider --prior-sigma"
+        )
+    if conflicts_d:
+        notes.append(f"{conflicts_d} delays beyond the prior's 0.1 % bound: kept at 0")
     if delays and (~free_delay).any():
         notes.append(f"{int((~free_delay).sum())} delays not determined by the flight: kept at 0")
     notes.append(
@@ -390,6 +422,7 @@ def calibrate_flight(
 @dataclass(frozen=True, slots=True)
 class _Solution:
     places: FloatArray
+    cov_free: FloatArray  # (n_a, n_a) covariance of the free anchor coordinates
     anchors: FloatArray
     delays: FloatArray
     cov_anchor: FloatArray
@@ -505,7 +538,22 @@ def _adjust(
     d_sig[free_delay] = np.sqrt(np.diag(cov_c)[n_a:])
     inl = np.abs(e) < 3.0 * sigma
     rms = float(np.sqrt(np.mean(e[inl] ** 2))) if inl.any() else float("nan")
-    return _Solution(x, a, d, cov_anchor, d_sig, sigma, rms)
+    return _Solution(x, cov_c[:n_a, :n_a], a, d, cov_anchor, d_sig, sigma, rms)
+
+
+def _shape_sigma(cov: FloatArray, anchors: FloatArray, free: BoolArray) -> FloatArray:
+    """Posterior sigma of the free anchor coordinates once the rigid motions of the whole scene are
+    projected out: the survey's prior alone fixes the frame (a rigid motion changes no range), so the data
+    are judged on the shape they determine. ``cov`` (F, F) over the F free coordinates, in their order."""
+    c = anchors - anchors.mean(axis=0)
+    gens = []
+    for axis in np.eye(3):
+        gens.append(np.broadcast_to(axis, anchors.shape))  # translations
+        gens.append(np.cross(axis, c))  # small rotations about the centroid
+    g = np.stack([v[free] for v in gens], axis=1)  # (F, 6)
+    proj = np.eye(len(g)) - g @ np.linalg.pinv(g)
+    shape = proj @ cov @ proj.T
+    return np.asarray(np.sqrt(np.clip(np.diag(shape), 0.0, None)), dtype=np.float64)
 
 
 def _mad_sigma(e: FloatArray) -> float:

@@ -122,6 +122,10 @@ def link_means(
                 centre, width = _densest(below, h)
                 spread = max(width / MODE_SIGMAS, SPREAD_FLOOR_M)
                 below = below[below < centre - CLIP_SIGMAS * spread]
+            # The quarter's width is a rough sigma: refine centre and sigma on the mode's own ranges.
+            mode = x[np.abs(x - centre) <= CLIP_SIGMAS * spread]
+            centre = float(np.median(mode))
+            spread = max(MAD_TO_STD * float(np.median(np.abs(mode - centre))), SPREAD_FLOOR_M)
             keep = x[np.abs(x - centre) <= CLIP_SIGMAS * spread]
         mean = float(keep.mean())
         if len(keep) >= MIN_FOR_SPREAD:

@@ -931,9 +931,10 @@ def _align(
     out[:, :dim] = (pos[:, :dim] - pc) @ rot.T + qc
     if dim == 2:
         out[active, 2] = float(np.mean(surveyed[have, 2]))
-    r3 = np.eye(3)
-    r3[:dim, :dim] = rot
-    cov_out = np.einsum("ij,njk,lk->nil", r3, cov, r3)
+    cov_out = cov.copy()
+    cov_out[:, :dim, :dim] = np.einsum("ij,njk,lk->nil", rot, cov[:, :dim, :dim], rot)
+    if dim == 3:
+        cov_out[:, :, :] = np.einsum("ij,njk,lk->nil", rot, cov, rot)
     rms = float(np.sqrt(np.mean(np.sum((out[have, :dim] - q) ** 2, axis=1))))
     return out, cov_out, reflected, rms
 

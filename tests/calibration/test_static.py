@@ -1,0 +1,46 @@
+"""Offsets from a static test at known distances."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from uwbswarm.calibration import calibrate_static
+from uwbswarm.errors import DatasetError
+
+
+def test_node_offsets_from_known_distances() -> None:
+    rng = np.random.default_rng(0)
+    anchor_delay = {1: 0.10, 2: 0.25}
+    tag_delay = {7: 0.05, 8: 0.15}
+    rows = []
+    for a, da in anchor_delay.items():
+        for t, dt in tag_delay.items():
+            for true in (3.0, 6.0, 9.0):
+                r = true + da + dt + rng.normal(0, 0.02, 50)
+                rows += [(a, t, true, v) for v in r]
+    frame = pd.DataFrame(rows, columns=["anchor_id", "tag_id", "true_m", "range_m"])
+    cal = calibrate_static(frame)
+    b = cal.biases
+    link = b.link_correction(frame["tag_id"].to_numpy(), frame["anchor_id"].to_numpy())
+    truth = frame["anchor_id"].map(anchor_delay) + frame["tag_id"].map(tag_delay)
+    assert np.abs(link - truth.to_numpy()).max() < 0.01
+    assert cal.rms_m == pytest.approx(0.02, rel=0.2)
+
+
+def test_one_offset_per_channel_without_ids_and_nlos_left_out() -> None:
+    rng = np.random.default_rng(1)
+    rows = []
+    for ch, bias in ((2, 0.3), (3, 0.1)):
+        rows += [(ch, True, 5.0, 5.0 + bias + e) for e in rng.normal(0, 0.03, 300)]
+        rows += [(ch, False, 5.0, 6.5) for _ in range(100)]
+    frame = pd.DataFrame(rows, columns=["channel", "los", "true_m", "range_m"])
+    cal = calibrate_static(frame)
+    b = cal.biases
+    np.testing.assert_allclose(b.channel, [2, 3])
+    np.testing.assert_allclose(b.bias, [0.3, 0.1], atol=0.01)
+    assert np.isnan(b.anchor).all() and np.isnan(b.tag).all()
+    assert any("NLOS" in n for n in cal.notes)
+    with pytest.raises(DatasetError, match="true_m"):
+        calibrate_static(frame.drop(columns="true_m"))

@@ -1,0 +1,69 @@
+"""The range-bias table: validation, round trip, and which rows apply to which range."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from uwbswarm.errors import DatasetError
+from uwbswarm.io.biases import RangeBiases, read_biases
+
+EXACT_M = 1e-12
+
+
+def table() -> RangeBiases:
+    return RangeBiases.from_frame(
+        pd.DataFrame(
+            {
+                "anchor_id": [1, 2, None, 1, None],
+                "tag_id": [None, None, 7, 7, None],
+                "channel": [None, None, None, 3, 3],
+                "bias_m": [0.1, 0.2, 0.05, 0.01, 0.3],
+            }
+        )
+    )
+
+
+def test_a_range_gets_the_sum_of_every_matching_row() -> None:
+    b = table()
+    # anchor 1 + tag 7, no channel: node rows only.
+    np.testing.assert_allclose(b.link_correction([7], [1]), [0.15], atol=EXACT_M)
+    # channel 3 adds the link row (1, 7, 3) and the common row of channel 3.
+    np.testing.assert_allclose(b.link_correction([7, 8], [1, 2], [3, 3]), [0.46, 0.5], atol=EXACT_M)
+    # Node offsets of inter-node ranges: anchor 1 to anchor 2; tag 7 to tag 8.
+    np.testing.assert_allclose(b.node_correction([1, 7], [True, False]), [0.1, 0.05], atol=EXACT_M)
+
+
+def test_range_frames_are_corrected() -> None:
+    b = table()
+    ranges = pd.DataFrame({"epoch": [0, 0], "tag_id": [7, 7], "anchor_id": [1, 2], "range_m": [5.0, 6.0]})
+    np.testing.assert_allclose(b.correct_ranges(ranges)["range_m"], [4.85, 5.75], atol=EXACT_M)
+    inter = pd.DataFrame({"epoch": [0], "node_a": [1], "node_b": [2], "range_m": [3.0]})
+    np.testing.assert_allclose(b.correct_inter(inter, [1, 2])["range_m"], [2.7], atol=EXACT_M)
+
+
+def test_round_trip(tmp_path: Path) -> None:
+    b = table()
+    path = b.write(tmp_path / "biases.csv")
+    back = read_biases(path)
+    for name in ("anchor", "tag", "channel", "bias"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(b, name))
+    assert back.has_channels
+
+
+@pytest.mark.parametrize(
+    ("frame", "match"),
+    [
+        (pd.DataFrame({"anchor_id": [1]}), "bias_m"),
+        (pd.DataFrame({"channel": [1], "bias_m": [0.1]}), "anchor_id"),
+        (pd.DataFrame({"anchor_id": [1.5], "bias_m": [0.1]}), "whole numbers"),
+        (pd.DataFrame({"anchor_id": [1], "bias_m": [50.0]}), "within"),
+        (pd.DataFrame({"anchor_id": [1, 1], "bias_m": [0.1, 0.2]}), "two rows"),
+    ],
+)
+def test_bad_tables_name_the_problem(frame: pd.DataFrame, match: str) -> None:
+    with pytest.raises(DatasetError, match=match):
+        RangeBiases.from_frame(frame, source="b.csv")
