@@ -17,16 +17,15 @@ scene), is::
     sum_ranges w (e / sigma)²  +  sum_m |Delta_m / prior_sigma|²  +  sum_(b, t) (delay / delay_sigma)²
 
 The priors fix the gauge (the ranges alone leave a rigid motion of the whole scene free) and keep what the
-data do not determine at its stated value. sigma is estimated from the residuals (MAD) after a first pass at
-the default sigma. After the solve, the posterior standard deviation of each anchor coordinate and delay
+data do not determine at its stated value. After the solve, the posterior standard deviation of each anchor coordinate and delay
 is compared with its prior's: where the data shrink it by less than half (:data:`DETERMINED_RATIO`), the
 parameter is reported as not determined, put back at its prior and the solve repeated without it (so is an
 anchor moved, or a delay set, beyond its prior's 0.1 % bound: a conflict between the survey and the model,
-which the notes report). For the
-anchors the rigid motions of the whole scene are first projected out of the covariance: no range sees them,
-so the survey's prior sets the frame, and the data are judged on the shape of the layout they determine. Only the
-sums b_mc + t_kc are measured by a range; their split between anchors and tags is the prior's (equal), which
-the bias table reproduces exactly when both rows are applied.
+which the notes report). For the anchors the rigid motions of the whole scene are first projected out of the
+covariance: no range sees them, so the survey's prior sets the frame, and the data are judged on the shape
+of the layout they determine. Only the sums b_mc + t_kc are measured by a range; their split between
+anchors and tags is the prior's (equal), which the bias table reproduces exactly when both rows are applied.
+The MAD noise scale is taken from the per-epoch robust fixes' residuals and again after every pass.
 
 The covariance of the anchors and delays is the inverse of the Schur complement of the places in the
 Gauss-Newton information (every place is marginalised out).
@@ -375,8 +374,8 @@ def calibrate_flight(
         notes.append(
             "the flight contradicts the survey of anchors "
             + ", ".join(str(int(i)) for i in anchors.ids[conflicts_a])
-            + f" beyond the prior's 0.1 % bound ({prior_sigma:g} m per coordinate): kept at the survey; check "
-            "the survey, or give a wider --prior-sigma"
+            + f" beyond the prior's 0.1 % bound ({prior_sigma:g} m per coordinate): kept at the survey; "
+            "check the survey, or give a wider --prior-sigma"
         )
     if conflicts_d:
         notes.append(f"{conflicts_d} delays beyond the prior's 0.1 % bound: kept at 0")
