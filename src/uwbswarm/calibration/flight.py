@@ -17,8 +17,8 @@ scene), is::
     sum_ranges w (e / sigma)²  +  sum_m |Delta_m / prior_sigma|²  +  sum_(b, t) (delay / delay_sigma)²
 
 The priors fix the gauge (the ranges alone leave a rigid motion of the whole scene free) and keep what the
-data do not determine at its stated value. After the solve, the posterior standard deviation of each anchor coordinate and delay
-is compared with its prior's: where the data shrink it by less than half (:data:`DETERMINED_RATIO`), the
+data do not determine at its stated value. After the solve, the posterior standard deviation of each anchor
+coordinate and delay is compared with its prior's: where the data shrink it by less than half (:data:`DETERMINED_RATIO`), the
 parameter is reported as not determined, put back at its prior and the solve repeated without it (so is an
 anchor moved, or a delay set, beyond its prior's 0.1 % bound: a conflict between the survey and the model,
 which the notes report). For the anchors the rigid motions of the whole scene are first projected out of the
