@@ -18,14 +18,15 @@ scene), is::
 
 The priors fix the gauge (the ranges alone leave a rigid motion of the whole scene free) and keep what the
 data do not determine at its stated value. After the solve, the posterior standard deviation of each anchor
-coordinate and delay is compared with its prior's: where the data shrink it by less than half (:data:`DETERMINED_RATIO`), the
-parameter is reported as not determined, put back at its prior and the solve repeated without it (so is an
-anchor moved, or a delay set, beyond its prior's 0.1 % bound: a conflict between the survey and the model,
-which the notes report). For the anchors the rigid motions of the whole scene are first projected out of the
-covariance: no range sees them, so the survey's prior sets the frame, and the data are judged on the shape
-of the layout they determine. Only the sums b_mc + t_kc are measured by a range; their split between
-anchors and tags is the prior's (equal), which the bias table reproduces exactly when both rows are applied.
-The MAD noise scale is taken from the per-epoch robust fixes' residuals and again after every pass.
+coordinate and delay is compared with its prior's: where the data shrink it by less than half
+(:data:`DETERMINED_RATIO`), the parameter is reported as not determined, put back at its prior and the solve
+repeated without it (so is an anchor moved, or a delay set, beyond its prior's 0.1 % bound: a conflict
+between the survey and the model, which the notes report). For the anchors the rigid motions of the whole
+scene are first projected out of the covariance: no range sees them, so the survey's prior sets the frame,
+and the data are judged on the shape of the layout they determine. Only the sums b_mc + t_kc are measured by
+a range; their split between anchors and tags is the prior's (equal), which the bias table reproduces exactly
+when both rows are applied. The MAD noise scale is taken from the per-epoch robust fixes' residuals and again
+after every pass.
 
 The covariance of the anchors and delays is the inverse of the Schur complement of the places in the
 Gauss-Newton information (every place is marginalised out).
