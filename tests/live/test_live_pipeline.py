@@ -176,3 +176,21 @@ def test_zhang_capture_by_block(zhang_root: Path) -> None:
     vendor = Collect()
     Pipeline([vendor], anchors, EstimatorConfig(method="gn", track="none")).feed(Chunk(data, 0.0))
     assert {f.tag_id for b in vendor.batches for f in b.fixes} <= {0, 1}
+
+
+def test_bias_table_is_removed_from_every_range() -> None:
+    from uwbswarm.io.biases import RangeBiases
+
+    frames, _ = _scene_bytes(FrameKind.ANCHOR, tags=2, frames=3)
+    offsets = np.linspace(0.1, 0.45, 8)
+    nan = np.full(8, np.nan)
+    biases = RangeBiases(np.arange(1, 9, dtype=float), nan, nan, offsets, nan)
+    plain, unbiased = Collect(), Collect()
+    for sink, b in ((plain, None), (unbiased, biases)):
+        pipe = Pipeline([sink], _table(), EstimatorConfig(track="none"), biases=b)
+        for data in frames:
+            pipe.feed(Chunk(data, 0.0))
+    for p, u in zip(plain.batches, unbiased.batches, strict=True):
+        for fp, fu in zip(p.fixes, u.fixes, strict=True):
+            moved = np.array([fp.ranges[a] - fu.ranges[a] for a in range(1, 9)])
+            np.testing.assert_allclose(moved, offsets, atol=1e-9)
