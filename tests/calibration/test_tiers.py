@@ -1,0 +1,31 @@
+"""The TIERS case-4 recording (8 static nodes ranging all-to-all, mocap of nodes 1-7), read from its bag."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from uwbswarm.calibration import calibrate_anchors
+from uwbswarm.io.bags import read_bag
+
+#: Measured 0.135 m RMS over nodes 1-7 after a Procrustes fit (benchmarks/bench_calibration.py); the check
+#: allows for library changes that move it by a centimetre or two, not for a layout that went wrong.
+RMS_BOUND_M = 0.16
+
+
+def test_case4_layout_matches_mocap(tiers_root: Path) -> None:
+    bag = read_bag(
+        tiers_root / "case4_test1" / "ros1" / "test1.bag",
+        truth_topics={f"/vrpn_client_node/turtlebot{k}/pose": k for k in range(1, 8)},
+    )
+    cal = calibrate_anchors(bag.inter, dim=2)
+    assert cal.determined.all() and cal.dim == 2
+    assert bag.truth is not None
+    truth = bag.truth.frame.groupby("tag_id")[["x", "y"]].mean()
+    rows = np.searchsorted(cal.ids, truth.index.to_numpy())
+    p, q = cal.positions[rows, :2], truth.to_numpy()
+    pc, qc = p.mean(axis=0), q.mean(axis=0)
+    u, _, vt = np.linalg.svd((p - pc).T @ (q - qc))
+    e = np.linalg.norm((p - pc) @ (u @ vt) - (q - qc), axis=1)
+    assert float(np.sqrt(np.mean(e**2))) < RMS_BOUND_M
