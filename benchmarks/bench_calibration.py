@@ -45,6 +45,7 @@ from scipy.stats import chi2
 
 from uwbswarm.calibration import calibrate_anchors, calibrate_flight, calibrate_network, calibrate_static
 from uwbswarm.calibration.network import _to_gauge, network_fisher
+from uwbswarm.errors import GeometryError
 from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable, read_anchors
 from uwbswarm.pipeline import SolveOptions, solve_ranges
 
@@ -67,6 +68,7 @@ def simulation(runs: int, rng: np.random.Generator) -> None:
         sq = []
         bound = []
         caught = 0
+        failed = 0
         for _ in range(runs):
             x = np.c_[rng.uniform(0, 10, (NODES, 2)), np.zeros(NODES)]
             while abs(np.cross(x[1] - x[0], x[2] - x[0])[2]) < 10.0:  # a usable gauge triangle
@@ -78,7 +80,11 @@ def simulation(runs: int, rng: np.random.Generator) -> None:
             r = r + rng.normal(0.0, SIGMA, len(r))
             for link in bad:
                 r[(aa == a[link]) & (bb == b[link])] += rng.uniform(0.3, 1.5)
-            cal = calibrate_network(aa, bb, r, NODES, dim=2, gauge=gauge, delays="node")
+            try:
+                cal = calibrate_network(aa, bb, r, NODES, dim=2, gauge=gauge, delays="node")
+            except GeometryError:
+                failed += 1
+                continue
             want = _to_gauge(x[:, :2], gauge)
             los = np.setdiff1d(np.arange(len(a)), bad)
             fisher, index = network_fisher(

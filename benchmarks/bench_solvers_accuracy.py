@@ -43,6 +43,7 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny per-fix matrices: BLAS threads only contend
 
 import numpy as np
+import pandas as pd
 import scipy.io
 import scipy.sparse
 from scipy.optimize import least_squares
@@ -273,45 +274,29 @@ def plan_diagnostics(anchors: np.ndarray, ranges: np.ndarray, plan: np.ndarray, 
 def fit_floor_heights(anchors: np.ndarray, ranges: np.ndarray) -> np.ndarray:
     """Anchors with the heights of A1..A4 (z = 0 in Anchors.mat) fitted to the ranges, plan not used.
 
-    ranges (30, 4, 7, 8), 0 = missing. Unknowns: one position per point and UAV (the four channels share
-    it) and the four floor heights; soft-L1 loss at 0.1 m. The ceiling anchors fix the frame.
+    ranges (30, 4, 7, 8), 0 = missing. :func:`uwbswarm.calibration.calibrate_flight` with one place per point
+    and UAV (the four channels share it), only the floor anchors' heights free under a 10 m prior (the data
+    alone decide them), no delays; the ceiling anchors fix the frame.
     """
-    n_pos = ranges.shape[0] * ranges.shape[2]
-    pos_of_fix = np.broadcast_to(
-        np.arange(n_pos).reshape(ranges.shape[0], 1, ranges.shape[2]), ranges.shape[:-1]
-    ).reshape(-1)
-    flat = ranges.reshape(-1, anchors.shape[0])
-    fi, ai = np.nonzero(flat > 0)
-    meas, pi = flat[fi, ai], pos_of_fix[fi]
-    floor = ai < 4
+    from uwbswarm.calibration import calibrate_flight
+    from uwbswarm.io.tables import Anchors, RangeTable
 
-    def scene(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        moved = anchors.copy()
-        moved[:4, 2] += theta[3 * n_pos :]
-        return theta[: 3 * n_pos].reshape(n_pos, 3), moved
-
-    def residuals(theta: np.ndarray) -> np.ndarray:
-        x, a = scene(theta)
-        return np.asarray(meas - np.linalg.norm(x[pi] - a[ai], axis=1))
-
-    rows = np.arange(len(meas))
-    sparsity = scipy.sparse.coo_matrix(
-        (
-            np.ones(3 * len(rows) + int(floor.sum())),
-            (
-                np.r_[np.repeat(rows, 3), rows[floor]],
-                np.r_[(3 * pi[:, None] + np.arange(3)).ravel(), 3 * n_pos + ai[floor]],
-            ),
-        ),
-        shape=(len(meas), 3 * n_pos + 4),
+    p, c, u, m = np.nonzero(ranges > 0)
+    table = RangeTable.from_frame(
+        pd.DataFrame(
+            {"epoch": p, "tag_id": u + 1, "anchor_id": m + 1, "channel": c + 2, "range_m": ranges[p, c, u, m]}
+        )
     )
-    pooled = solve(
-        np.tile(anchors, (ranges.shape[1], 1)), ranges.transpose(0, 2, 1, 3).reshape(n_pos, -1), "auto"
-    ).positions
-    fit = least_squares(
-        residuals, np.r_[pooled.ravel(), np.zeros(4)], loss="soft_l1", f_scale=0.1, jac_sparsity=sparsity
+    cal = calibrate_flight(
+        Anchors(np.arange(1, 9), anchors),
+        table,
+        prior_sigma=10.0,
+        anchor_axes="z",
+        fixed_anchors=(5, 6, 7, 8),
+        delays=False,
+        share_channels=True,
     )
-    return scene(fit.x)[1]
+    return np.asarray(cal.anchors, dtype=np.float64)
 
 
 def real_data(baselines: bool = True) -> None:

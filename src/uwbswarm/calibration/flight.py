@@ -34,6 +34,7 @@ Gauss-Newton information (every place is marginalised out).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -238,6 +239,7 @@ def calibrate_flight(
     share_channels: bool = False,
     knot_period: float | None = None,
     anchor_axes: str = "xyz",
+    fixed_anchors: Sequence[int] = (),
     delays: bool = True,
     source: str = "ranges",
 ) -> FlightCalibration:
@@ -260,6 +262,8 @@ def calibrate_flight(
     anchor_axes : str
         The anchor coordinates that may move: ``"xyz"`` (default), ``"z"`` (heights only, when the
         horizontal survey is trusted), ``""`` (anchors fixed at the survey).
+    fixed_anchors : sequence of int
+        Ids of anchors kept at the survey whatever the axes (e.g. the ones that fix the frame).
     delays : bool
         Estimate the delays (default); without, the ranges are taken as unbiased.
     source : str
@@ -333,6 +337,10 @@ def calibrate_flight(
         raise ConfigError(f"--anchor-axes must be letters of 'xyz'; got {anchor_axes!r}")
     free_anchor = np.zeros((m, 3), bool)
     free_anchor[:, ["xyz".index(c) for c in sorted(set(anchor_axes))]] = True
+    unknown_fixed = np.setdiff1d(np.asarray(fixed_anchors, dtype=np.int64), anchors.ids)
+    if len(unknown_fixed):
+        raise ConfigError(f"fixed anchors {unknown_fixed.tolist()} are not in the anchors table")
+    free_anchor[np.isin(anchors.ids, np.asarray(fixed_anchors, dtype=np.int64))] = False
     free_delay = np.full((m + k) * n_c, delays, dtype=bool)
     conflicts_a = np.zeros(m, bool)
     conflicts_d = 0
@@ -361,6 +369,7 @@ def calibrate_flight(
         x0 = sol.places
     asked = np.zeros((m, 3), bool)
     asked[:, ["xyz".index(c) for c in sorted(set(anchor_axes))]] = True
+    asked[np.isin(anchors.ids, np.asarray(fixed_anchors, dtype=np.int64))] = False
     if (asked & ~free_anchor).any():
         names = "xyz"
         listed = ", ".join(

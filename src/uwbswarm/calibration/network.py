@@ -80,6 +80,11 @@ MDS_PASSES = 30
 #: extent of any place: inside the basin of the true place for the least-squares fit that follows).
 RELOCATE_GRID = 40
 FINAL_LOSS = "linear"
+#: Largest delay magnitude a node may take, m: ten times the biases of uncalibrated radios (a few
+#: decimetres); a node that needs more is not determined by its links.
+MAX_DELAY_M = 3.0
+#: Parameters up to which the fit uses a dense Jacobian and the exact trust-region step.
+DENSE_PARAMS = 600
 #: Most links rejected, as a share of the links (beyond it the data, not a few links, are wrong).
 MAX_REJECT_SHARE = 0.25
 
@@ -484,14 +489,25 @@ def _fit(
     loss: str,
 ) -> tuple[FloatArray, FloatArray]:
     theta0 = _pack(base, d0, lay)
+    # Delays are bounded: a node far away with a large negative delay fits its ranges almost as a plane
+    # wave would, a valley the fit could otherwise run down to infinity.
+    hi = np.full(lay.n_params, np.inf)
+    has = lay.delay_index >= 0
+    hi[lay.delay_index[has]] = MAX_DELAY_M
+    theta0 = np.clip(theta0, -0.999 * hi, 0.999 * hi)
 
     def fun(theta: FloatArray) -> FloatArray:
         x, d = _unpack(theta, base, lay)
         return _residual(x, d, a, b, m) * w
 
-    def jac(theta: FloatArray) -> sp.csr_matrix:
+    # A network of tens of nodes has a small Jacobian: the exact trust-region solve converges in a few
+    # steps; large ones keep it sparse and solve each step by LSMR.
+    dense = lay.n_params <= DENSE_PARAMS
+
+    def jac(theta: FloatArray) -> sp.csr_matrix | FloatArray:
         x, _ = _unpack(theta, base, lay)
-        return _jacobian(x, a, b, w, lay)
+        j = _jacobian(x, a, b, w, lay)
+        return j.toarray() if dense else j
 
     res = least_squares(
         fun,
@@ -501,7 +517,8 @@ def _fit(
         loss=loss,
         f_scale=1.0,
         x_scale="jac",
-        tr_solver="lsmr",
+        tr_solver="exact" if dense else "lsmr",
+        bounds=(-hi, hi),
         xtol=1e-12,
         ftol=1e-12,
         gtol=1e-12,
@@ -797,12 +814,11 @@ def _choose_delays(
     common: _Trial,
     notes: list[str],
 ) -> tuple[DelayModel, _Trial]:
-    """One delay per node only when it keeps every node and lowers the chi-square (at the common fit's
-    tau) by more than the 0.1 % point of chi-square with one degree per extra delay. Per-node delays trade
-    off against the positions (a node's delay and its distance to the others move its ranges alike), so
-    without that evidence they would spend the links' redundancy on noise."""
-    from scipy.stats import chi2
-
+    """One delay per node only when it keeps every node and predicts each link from the others better
+    than one common delay does (the leave-one-out residual e / (1 - h) of each link, h its leverage: the
+    PRESS statistic). Per-node delays trade off against the positions (a node's delay and its distance to
+    the others move its ranges alike); a chi-square test would take them whenever they lower the residuals,
+    even when they only follow scatter peculiar to single links, which prediction does not reward."""
     try:
         node = _solve(links, n, dim, active, gauge, DelayModel.NODE)
     except GeometryError:
@@ -812,19 +828,20 @@ def _choose_delays(
         notes.append("delays: one common delay (one per node leaves nodes undetermined)")
         return DelayModel.COMMON, common
     kept = node[8] & ~node[7] & ~common[7]
-    # The test's scale is the larger model's (an F-test's rule): the common fit's tau absorbs the very
-    # delay differences under test.
-    sd = np.sqrt(links.std_error[kept] ** 2 + node[6] ** 2)
     a, b, m = links.a[kept], links.b[kept], links.mean[kept]
-    chi_common = float(np.sum((_residual(common[1], common[2], a, b, m) / sd) ** 2))
-    chi_node = float(np.sum((_residual(node[1], node[2], a, b, m) / sd) ** 2))
-    extra = int(node[0].sum()) - 1
-    limit = float(chi2.ppf(0.999, max(extra, 1)))
-    better = chi_common - chi_node > limit
+    press = {}
+    for name, model, trial in (("node", DelayModel.NODE, node), ("common", DelayModel.COMMON, common)):
+        lay = _layout(n, dim, _gauge_fixed(n, dim, trial[5]), model, trial[0])
+        w = 1.0 / np.sqrt(links.std_error[kept] ** 2 + trial[6] ** 2)
+        jac = _jacobian(trial[1], a, b, w, lay).toarray()
+        h = np.einsum("ij,jk,ik->i", jac, np.linalg.pinv(jac.T @ jac), jac)
+        e = _residual(trial[1], trial[2], a, b, m)
+        press[name] = float(np.sqrt(np.mean((e / np.clip(1.0 - h, 1e-6, None)) ** 2)))
+    better = press["node"] < press["common"]
     notes.append(
-        f"delays: {'one per node' if better else 'one common delay'}: per-node delays lower the links' "
-        f"chi-square by {chi_common - chi_node:.1f} ({'more' if better else 'less'} than the 0.1 % point "
-        f"{limit:.1f} for {extra} more delays; --delays overrides)"
+        f"delays: {'one per node' if better else 'one common delay'}: it predicts each link from the others "
+        f"better (leave-one-out RMS {press['node']:.3f} m per node against {press['common']:.3f} m common; "
+        "--delays overrides)"
     )
     return (DelayModel.NODE, node) if better else (DelayModel.COMMON, common)
 
@@ -876,12 +893,19 @@ def _solve_active(
         e = _residual(x, d0, a_all[sel], b_all[sel], m_all[sel])
         tau = _tau(e, s_all[sel], red_share)
     max_reject = int(MAX_REJECT_SHARE * used.sum())
-    while True:
+    for _step in range(4 * len(used) + 8):
         sel = used & ~rejected
         w = 1.0 / np.sqrt(s_all[sel] ** 2 + tau**2)
         x, d0 = _fit(x, d0, lay, a_all[sel], b_all[sel], m_all[sel], w, FINAL_LOSS)
+        if rejected.any():
+            # The scatter of the links kept, once the rejected ones no longer bend the fit.
+            fresh = _tau(_residual(x, d0, a_all[sel], b_all[sel], m_all[sel]), s_all[sel], red_share)
+            if abs(fresh - tau) > 0.05 * max(tau, 1e-4):
+                tau = fresh
+                continue
         j = _jacobian(x, a_all[sel], b_all[sel], w, lay).toarray()
         null = _null_nodes(j, lay)
+        null |= (lay.delay_index >= 0) & (np.abs(d0) > 0.99 * MAX_DELAY_M)
         if null.any():
             return null, x, d0, np.zeros(0), np.zeros(0), g, tau, rejected, used
         info = j.T @ j
