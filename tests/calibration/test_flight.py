@@ -81,3 +81,23 @@ def test_fixed_anchors_and_options() -> None:
         calibrate_flight(surveyed, ranges, anchor_axes="xw")
     with pytest.raises(ConfigError, match="prior-sigma"):
         calibrate_flight(surveyed, ranges, prior_sigma=0.0)
+
+
+def test_ranges_at_their_own_times_use_knots() -> None:
+    rng = np.random.default_rng(4)
+    true = BOX.copy()
+    true[1, 2] += 0.7
+    rows = []
+    for j in range(40):  # the tag hovers 1 s at each of 40 places; each link ranges at 8 Hz, staggered
+        p = rng.uniform([1, 1, 1], [17, 11, 7])
+        for m in range(8):
+            for i in range(8):
+                t = j + (i + m / 8.0) / 8.0
+                rows.append((t, 1, m + 1, float(np.linalg.norm(p - true[m])) + 0.1 + rng.normal(0, 0.03)))
+    table = RangeTable.from_frame(pd.DataFrame(rows, columns=["t", "tag_id", "anchor_id", "range_m"]))
+    cal = calibrate_flight(Anchors(np.arange(1, 9), BOX), table, knot_period=1.0)
+    assert cal.n_places == 40 and cal.channels is None
+    sig = np.sqrt(np.diagonal(cal.anchor_covariance, axis1=1, axis2=2))
+    assert abs(cal.anchors[1, 2] - true[1, 2]) <= SIGMAS * sig[1, 2]
+    default = calibrate_flight(Anchors(np.arange(1, 9), BOX), table)
+    assert any("knot" in note for note in default.notes)
