@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -119,3 +121,18 @@ def test_errors_are_one_line_and_exit_1(
     assert main(argv) == 1
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+def test_subprocess_run(tmp_path: Path) -> None:
+    x = np.array([[0, 0], [4, 0], [1, 3], [5, 4], [2, 6]], dtype=float)
+    a, b = np.triu_indices(5, 1)
+    r = np.linalg.norm(x[a] - x[b], axis=1) + 0.2
+    pd.DataFrame({"epoch": 0, "node_a": a + 1, "node_b": b + 1, "range_m": r}).to_csv(
+        tmp_path / "i.csv", index=False
+    )
+    cmd = [sys.executable, "-m", "uwbswarm.cli.main", "calibrate", "--inter-ranges", str(tmp_path / "i.csv")]
+    cmd += ["--dim", "2", "--delays", "common", "-o", str(tmp_path / "a.csv")]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr
+    assert "calibrated 5 of 5 nodes in 2-D" in out.stdout
+    assert len(pd.read_csv(tmp_path / "a.csv")) == 5

@@ -19,7 +19,20 @@ print(",".join(m for m in {heavy!r} if m in sys.modules))
 
 @pytest.mark.parametrize(
     "command",
-    ["solve", "validate", "demo", "live", "dataset", "bag", "crlb", "decode", "evaluate", "simulate", "info"],
+    [
+        "solve",
+        "calibrate",
+        "validate",
+        "demo",
+        "live",
+        "dataset",
+        "bag",
+        "crlb",
+        "decode",
+        "evaluate",
+        "simulate",
+        "info",
+    ],
 )
 def test_registering_a_command_imports_no_heavy_module(command: str) -> None:
     out = subprocess.run(
@@ -39,7 +52,7 @@ def test_top_level_help_imports_no_heavy_module() -> None:
 
 
 @pytest.mark.parametrize(
-    "package", ["io", "ranging", "solvers", "coop", "tracking", "sim", "analysis", "live"]
+    "package", ["io", "ranging", "solvers", "coop", "tracking", "calibration", "sim", "analysis", "live"]
 )
 def test_every_listed_name_of_a_lazy_package_loads(package: str) -> None:
     """The stub (``__init__.pyi``) and the modules agree: each name in ``__all__`` resolves."""
