@@ -85,6 +85,9 @@ def simulation(runs: int, rng: np.random.Generator) -> None:
             except GeometryError:
                 failed += 1
                 continue
+            if not cal.determined.all():
+                failed += 1
+                continue
             want = _to_gauge(x[:, :2], gauge)
             los = np.setdiff1d(np.arange(len(a)), bad)
             fisher, index = network_fisher(
@@ -249,11 +252,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=int, default=200, help="Monte Carlo runs per configuration")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--quick", action="store_true", help="30 runs, no --track smoother")
+    parser.add_argument(
+        "--only", choices=("simulation", "tiers", "zhang"), default=None, help="run one section only"
+    )
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
-    simulation(30 if args.quick else args.runs, rng)
-    tiers()
-    zhang(args.quick)
+    if args.only in (None, "simulation"):
+        simulation(30 if args.quick else args.runs, rng)
+    if args.only in (None, "tiers"):
+        tiers()
+    if args.only in (None, "zhang"):
+        zhang(args.quick)
     return 0
 
 

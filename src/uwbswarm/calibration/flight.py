@@ -344,6 +344,8 @@ def calibrate_flight(
     free_delay = np.full((m + k) * n_c, delays, dtype=bool)
     conflicts_a = np.zeros(m, bool)
     conflicts_d = 0
+    unsure_a = np.zeros((m, 3), bool)
+    unsure_d = 0
     for _round in range(ROUNDS):
         sol = _adjust(
             anchors.positions, prob, x0, kept, m, k, n_c, prior_sigma, delay_sigma, free_anchor, free_delay
@@ -360,6 +362,8 @@ def calibrate_flight(
         clash_d = free_delay & (np.abs(sol.delays) > norm.isf(CONFLICT_LEVEL / 2) * delay_sigma)
         conflicts_a |= clash_a
         conflicts_d += int(clash_d.sum())
+        unsure_a |= weak_a & ~clash_a[:, None]
+        unsure_d += int((weak_d & ~clash_d).sum())
         weak_a |= clash_a[:, None] & free_anchor
         weak_d |= clash_d
         if not (weak_a.any() or weak_d.any()):
@@ -370,11 +374,10 @@ def calibrate_flight(
     asked = np.zeros((m, 3), bool)
     asked[:, ["xyz".index(c) for c in sorted(set(anchor_axes))]] = True
     asked[np.isin(anchors.ids, np.asarray(fixed_anchors, dtype=np.int64))] = False
-    if (asked & ~free_anchor).any():
+    if (asked & unsure_a).any():
         names = "xyz"
         listed = ", ".join(
-            f"{int(anchors.ids[i])}.{names[j]}"
-            for i, j in zip(*np.nonzero(asked & ~free_anchor), strict=True)
+            f"{int(anchors.ids[i])}.{names[j]}" for i, j in zip(*np.nonzero(asked & unsure_a), strict=True)
         )
         notes.append(
             f"not determined by the flight (posterior sigma above {DETERMINED_RATIO:g} x the prior's), kept "
@@ -389,8 +392,8 @@ def calibrate_flight(
         )
     if conflicts_d:
         notes.append(f"{conflicts_d} delays beyond the prior's 0.1 % bound: kept at 0")
-    if delays and (~free_delay).any():
-        notes.append(f"{int((~free_delay).sum())} delays not determined by the flight: kept at 0")
+    if delays and unsure_d:
+        notes.append(f"{unsure_d} delays not determined by the flight: kept at 0")
     notes.append(
         "a range measures the sum of its anchor's and its tag's delay; their split is the prior's (equal), "
         "and the bias table applies both rows"
