@@ -3,12 +3,12 @@
 Run: ``.venv/bin/python benchmarks/bench_calibration.py [--runs 200] [--seed 1] [--quick]``. Prints only.
 
 1. Simulation, network calibration: 8 nodes uniform in a 10 x 10 m square, all 28 links ranged 50 times with
-   Gaussian noise sigma = 0.05 m (the TIERS links' spread), a delay per node U(0.05, 0.35) m, 2-D, delays
-   per node, gauge nodes 0, 1, 2. Efficiency = trace of the CRLB of the free coordinates (the inverse Fisher
-   information of the link means, :func:`uwbswarm.calibration.network_fisher`) / their mean squared error
-   over seeded runs. With NLOS: 3 random links read long by U(0.3, 1.5) m on every range, and the bound is
-   that of the 25 LOS links alone. Target >= 0.9 both. The share of runs where the NLOS links are the
-   rejected ones is printed beside it.
+   Gaussian noise sigma = 0.05 m (the TIERS links' spread), 2-D, gauge nodes 0, 1, 2; one delay common to
+   every node U(0.05, 0.35) m estimated as such, and a delay per node U(0.05, 0.35) m estimated per node.
+   Efficiency = trace of the CRLB of the free coordinates (the inverse Fisher information of the link means,
+   :func:`uwbswarm.calibration.network_fisher`) / their mean squared error over seeded runs. With NLOS: 3
+   random links read long by U(0.3, 1.5) m on every range, and the bound is that of the 25 LOS links alone.
+   Target >= 0.9 both. The share of runs where the NLOS links are the rejected ones is printed beside it.
 2. TIERS case4_test1 (shared copy): ``calibrate_anchors`` on the inter-node ranges of all 8 nodes in 2-D
    with the library defaults, then per-node 2-D error after a Procrustes (rigid, reflection allowed) fit to
    the mean mocap positions of turtlebots 1-7. Target RMS over nodes 1-7 <= 0.10 m; the issue's references:
@@ -59,21 +59,24 @@ SHARED = Path(os.environ.get("UWBSWARM_SHARED", REPO.parent / "shared")) / "data
 
 def simulation(runs: int, rng: np.random.Generator) -> None:
     print(
-        f"1. network calibration vs CRLB: {NODES} nodes, 2-D, delays per node, {PER_LINK} ranges per link at "
+        f"1. network calibration vs CRLB: {NODES} nodes, 2-D, {PER_LINK} ranges per link at "
         f"sigma {SIGMA} m, {runs} runs"
     )
     a, b = np.triu_indices(NODES, 1)
     gauge = (0, 1, 2)
-    for nlos in (0, 3):
+    for model, nlos in (("common", 0), ("common", 3), ("node", 0), ("node", 3)):
         sq = []
         bound = []
         caught = 0
         failed = 0
         for _ in range(runs):
             x = np.c_[rng.uniform(0, 10, (NODES, 2)), np.zeros(NODES)]
-            while abs(np.cross(x[1] - x[0], x[2] - x[0])[2]) < 10.0:  # a usable gauge triangle
-                x[2, :2] = rng.uniform(0, 10, 2)
-            delays = rng.uniform(0.05, 0.35, NODES)
+            while abs(np.cross(x[1] - x[0], x[2] - x[0])[2]) < 10.0:  # a usable gauge triangle (area 5 m²)
+                x = np.c_[rng.uniform(0, 10, (NODES, 2)), np.zeros(NODES)]
+            if model == "node":
+                delays = rng.uniform(0.05, 0.35, NODES)
+            else:
+                delays = np.full(NODES, rng.uniform(0.05, 0.35))
             bad = rng.choice(len(a), nlos, replace=False)
             aa, bb = np.repeat(a, PER_LINK), np.repeat(b, PER_LINK)
             r = np.linalg.norm(x[aa] - x[bb], axis=1) + delays[aa] + delays[bb]
@@ -81,7 +84,7 @@ def simulation(runs: int, rng: np.random.Generator) -> None:
             for link in bad:
                 r[(aa == a[link]) & (bb == b[link])] += rng.uniform(0.3, 1.5)
             try:
-                cal = calibrate_network(aa, bb, r, NODES, dim=2, gauge=gauge, delays="node")
+                cal = calibrate_network(aa, bb, r, NODES, dim=2, gauge=gauge, delays=model)
             except GeometryError:
                 failed += 1
                 continue
@@ -91,7 +94,7 @@ def simulation(runs: int, rng: np.random.Generator) -> None:
             want = _to_gauge(x[:, :2], gauge)
             los = np.setdiff1d(np.arange(len(a)), bad)
             fisher, index = network_fisher(
-                want, a[los], b[los], np.full(len(los), SIGMA / np.sqrt(PER_LINK)), gauge
+                want, a[los], b[los], np.full(len(los), SIGMA / np.sqrt(PER_LINK)), gauge, delays=model
             )
             free = index >= 0
             crlb = np.linalg.inv(fisher)
@@ -103,7 +106,7 @@ def simulation(runs: int, rng: np.random.Generator) -> None:
             }
             caught += got == {(int(a[k]), int(b[k])) for k in bad}
         eff = np.mean(bound) / np.mean(sq)
-        label = "clean" if nlos == 0 else f"{nlos} NLOS links (bound of the LOS links)"
+        label = f"delays {model}, " + ("clean" if nlos == 0 else f"{nlos} NLOS links (LOS links' bound)")
         extra = (
             f"; NLOS links exactly the rejected ones in {100 * caught / runs:.0f} % of runs" if nlos else ""
         )
