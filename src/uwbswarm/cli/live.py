@@ -185,7 +185,12 @@ def _run(args: argparse.Namespace) -> int:
         if args.record is not None:
             record = stack.enter_context(_append(args.record, "--record", "ab"))
         view = args.view if args.view is not None else default_view(args.port.removeprefix(REPLAY_PREFIX))
-        pipeline = Pipeline(sinks, anchors, config, record, view=view)
+        biases = None
+        if args.biases is not None:
+            from uwbswarm.io.biases import read_biases
+
+            biases = read_biases(args.biases)
+        pipeline = Pipeline(sinks, anchors, config, record, view=view, biases=biases)
         stop = threading.Event()
         watch = _AnchorWatch(pipeline, stop) if anchors is None else None
         with _stop_on_sigterm(stop):
@@ -247,6 +252,10 @@ def register(sub: Any) -> None:
     )
     parser.add_argument("port", nargs="?", help="serial device, pseudo-terminal, or replay:capture.bin")
     parser.add_argument("--anchors", help="anchors table (CSV/Parquet: anchor_id, x, y, z in m)")
+    parser.add_argument(
+        "--biases",
+        help="range offsets to remove (uwbswarm calibrate --biases-out: anchor_id, tag_id, bias_m)",
+    )
     parser.add_argument(
         "--method", default="auto", help="positioning method of uwbswarm.solvers (default auto)"
     )

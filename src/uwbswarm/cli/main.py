@@ -38,6 +38,7 @@ COMMANDS: tuple[str, ...] = (
     "bag",
     "validate",
     "solve",
+    "calibrate",
     "crlb",
     "simulate",
 )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -13,6 +14,9 @@ from uwbswarm.pipeline.pose import Body
 from uwbswarm.solvers.methods import Method
 from uwbswarm.solvers.mirror import Side
 from uwbswarm.tracking.models import DEFAULT_MAX_GAP_S
+
+if TYPE_CHECKING:
+    from uwbswarm.io.biases import RangeBiases
 
 __all__ = ["DEFAULT_MAX_GAP_S", "CalibrationMode", "ChannelMode", "SolveOptions", "TrackMode"]
 
@@ -99,6 +103,9 @@ class SolveOptions:
     estimate_sigma : bool
         Without ``sigma``, measure the noise scale from the residuals and solve again with it
         (:mod:`uwbswarm.pipeline.quality`).
+    biases : RangeBiases or None
+        Range offsets to remove before any estimator sees the ranges (``--biases``, the table
+        ``uwbswarm calibrate`` writes; :mod:`uwbswarm.io.biases`).
     """
 
     method: Method = Method.AUTO
@@ -123,6 +130,7 @@ class SolveOptions:
     pose_dof: int | None = None
     bias_sigma: tuple[float, float] | None = None
     estimate_sigma: bool = True
+    biases: RangeBiases | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", Method.parse(self.method))
