@@ -289,6 +289,10 @@ def _honest(
                 f"the prior was {DEFAULT_SIGMA_M} m; --sigma sets it)"
             )
     link, common = (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M) if opts.bias_sigma is None else opts.bias_sigma
+    if opts.bias_sigma is None and opts.biases is not None:
+        # Calibrated: what remains of the biases is the calibration's own uncertainty.
+        sig = opts.biases.sigma[np.isfinite(opts.biases.sigma)]
+        link, common = (float(np.sqrt(np.mean(sig**2))) if len(sig) else 0.0), 0.0
     if link > 0 or common > 0:
         dims = 2 if opts.two_d else 3
         out = [with_bias_floor(e, anchors.positions, link, common, dims=dims) for e in out]
