@@ -290,14 +290,18 @@ def _honest(
             )
     link, common = (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M) if opts.bias_sigma is None else opts.bias_sigma
     if opts.bias_sigma is None and opts.biases is not None:
-        # Calibrated: what remains of the biases is the calibration's own uncertainty.
-        sig = opts.biases.sigma[np.isfinite(opts.biases.sigma)]
-        link, common = (float(np.sqrt(np.mean(sig**2))) if len(sig) else 0.0), 0.0
+        # Calibrated: what remains of the biases is the calibration's own uncertainty, per link from the
+        # anchors' rows and common to a tag's links from the tags' rows.
+        b = opts.biases
+        sig = np.where(np.isfinite(b.sigma), b.sigma, 0.0)
+        per_anchor, per_tag = np.isfinite(b.anchor), np.isnan(b.anchor) & np.isfinite(b.tag)
+        link = float(np.sqrt(np.mean(sig[per_anchor] ** 2))) if per_anchor.any() else 0.0
+        common = float(np.sqrt(np.mean(sig[per_tag] ** 2))) if per_tag.any() else 0.0
     if link > 0 or common > 0:
         dims = 2 if opts.two_d else 3
         out = [with_bias_floor(e, anchors.positions, link, common, dims=dims) for e in out]
         said.append(
-            f"covariances include range-bias priors of {link} m per link and {common} m per tag "
+            f"covariances include range-bias priors of {link:.3g} m per link and {common:.3g} m per tag "
             "(--bias-sigma LINK,COMMON; 0,0 once calibrated)"
         )
     out = [_unobserved(e) for e in out]
