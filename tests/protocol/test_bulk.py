@@ -82,7 +82,7 @@ def test_node_bulk_matches_the_frame_objects() -> None:
     np.testing.assert_allclose(a2.pos_m, [f.pos_m for f in nf2], atol=ATOL_M)
     np.testing.assert_allclose(a2.rx_rssi_db, -80.0)
     np.testing.assert_array_equal(a2.local_time_ms, [f.local_time_ms for f in nf2])
-    stream = decode_stream(data)
+    stream = decode_stream(data, checks=None)
     assert a3.offsets.tolist() == [
         o for o, f in zip(stream.offsets, stream.frames, strict=True) if isinstance(f, NodeFrame3)
     ]
@@ -110,7 +110,7 @@ def test_bulk_rows_equal_the_rows_from_stream_frames(view: View) -> None:
     nf2 = dataclasses.replace(nf2, nodes=(*nf2.nodes, peer))
     data = b"garbage" + data[:1500] + b"".join(POOL) + nf2.encode() + data
     bulk = decode_ranges(data, view)
-    stream = decode_stream(data)
+    stream = decode_stream(data, checks=None)  # random frames: no continuity to check
     # The frame-object path covers more frame types; keep the three the bulk path decodes, renumbered.
     kinds = (AnchorFrame0, NodeFrame2, NodeFrame3)
     pairs = [(o, f) for o, f in zip(stream.offsets, stream.frames, strict=True) if isinstance(f, kinds)]
@@ -164,7 +164,7 @@ def test_bulk_and_stream_agree_on_noisy_anchor_streams(noise: bytes, cut: int, s
     data, _ = _anchor_stream(3, seed)
     data = data[cut:] + noise + data
     arr = decode_anchor_frames(data)
-    stream = decode_stream(data)
+    stream = decode_stream(data, checks=None)
     anchors = [
         (o, f) for o, f in zip(stream.offsets, stream.frames, strict=True) if isinstance(f, AnchorFrame0)
     ]
@@ -183,5 +183,5 @@ def test_overlapping_verified_candidates_resolve_like_the_stream_decoder() -> No
     assert real[593] == 0xEE
     data = b"\x55\x00" + bytes(300) + real + real
     arr = decode_anchor_frames(data)
-    stream = decode_stream(data, chunk_size=512)
+    stream = decode_stream(data, chunk_size=512, checks=None)  # 609.28 m is beyond the rated range
     assert arr.offsets.tolist() == stream.offsets == [0, 302 + 896]

@@ -97,7 +97,7 @@ def test_any_valid_frame_round_trips_exactly(raw: bytes) -> None:
 @given(frames=st.lists(valid_frames(), min_size=1, max_size=6), size=st.integers(1, 600))
 def test_streams_of_valid_frames_come_back_whole(frames: list[bytes], size: int) -> None:
     data = b"".join(frames)
-    dec = StreamDecoder()
+    dec = StreamDecoder(checks=None)  # random frames: no continuity to check
     got = []
     for i in range(0, len(data), size):
         got += dec.feed_with_offsets(data[i : i + size])

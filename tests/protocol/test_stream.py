@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from protocol_samples import synthetic_frames, vector_bytes
 
 from uwbswarm.protocol import AnchorFrame0, Frame, NodeFrame3, StreamDecoder, decode_frame, decode_stream
+from uwbswarm.protocol.plausibility import AnchorChecks
 from uwbswarm.protocol.stream import StreamStats
 from uwbswarm.protocol.wire import SPECS, FrameType
 
@@ -26,8 +27,12 @@ def _balanced(s: StreamStats) -> bool:
     return s.bytes_in == s.frame_bytes + s.bytes_skipped + s.truncated_tail_bytes + s.pending_bytes
 
 
-def _feed_all(data: bytes, sizes: list[int]) -> tuple[list[tuple[int, Frame]], StreamDecoder]:
-    dec = StreamDecoder()
+def _feed_all(
+    data: bytes, sizes: list[int], checks: AnchorChecks | None = None
+) -> tuple[list[tuple[int, Frame]], StreamDecoder]:
+    """Feed ``data`` in chunks of ``sizes`` (cycled); the pool's frames have no continuity, so by default
+    the ANCHOR_FRAME0 plausibility checks are off."""
+    dec = StreamDecoder(checks)
     out: list[tuple[int, Frame]] = []
     pos = 0
     i = 0
@@ -99,8 +104,10 @@ def test_bogus_huge_length_in_a_payload_does_not_stall() -> None:
     trap = b"\x55\x02\xff\xff"  # NODE_FRAME0 header claiming 65535 bytes
     dec = StreamDecoder()
     assert dec.feed(trap) == []
-    got = dec.feed(POOL[5])
-    assert [f.encode() for f in got] == [POOL[5]]
+    # The first frame after skipped bytes waits for the frame after it (the resync rule).
+    assert dec.feed(POOL[5]) == []
+    got = dec.feed(POOL[4])
+    assert [f.encode() for f in got] == [POOL[5], POOL[4]]
     assert dec.stats.bad_lengths == 1
 
 
@@ -143,7 +150,7 @@ def test_output_does_not_depend_on_the_chunking(case: st.DataObject) -> None:
     data, _, _ = case.draw(_damaged_stream())
     sizes = case.draw(st.lists(st.integers(1, 1200), min_size=1, max_size=6))
     whole = decode_stream(data)
-    pairs, dec = _feed_all(data, sizes)
+    pairs, dec = _feed_all(data, sizes, AnchorChecks())
     assert [o for o, _ in pairs] == whole.offsets
     assert [f for _, f in pairs] == whole.frames
     assert dec.stats == whole.stats
@@ -257,7 +264,7 @@ def test_a_flipped_check_byte_loses_only_that_frame() -> None:
     for j in order:
         raw = frames[j]
         data += raw[:-1] + bytes((raw[-1] ^ 0x5A,)) if j in damaged else raw
-    res = decode_stream(data, chunk_size=4096)
+    res = decode_stream(data, chunk_size=4096, checks=None)  # shuffled anchor frames: no continuity
     assert len(res.frames) == len(frames) - len(damaged)
     assert res.stats.failed_checks >= len(damaged)
 

@@ -33,7 +33,7 @@ def _files(root: Path) -> tuple[Path, ...]:
 def _assert_stream_equals_bulk(path: Path) -> int:
     data = read_capture(path)
     bulk = decode_anchor_frames(data)
-    stream = decode_stream(data, chunk_size=4096)
+    stream = decode_stream(data, chunk_size=4096, checks=None)
     assert stream.offsets == bulk.offsets.tolist(), path
     assert set(stream.stats.frames_by_type) == {"ANCHOR_FRAME0"}, path
     frames = [f for f in stream.frames if isinstance(f, AnchorFrame0)]
