@@ -58,7 +58,7 @@ def _web_view(args: argparse.Namespace, anchors: Any, playback: list[dict[str, A
     from uwbswarm.live.sinks import parse_host_port
 
     host, port = parse_host_port(args.serve)
-    view = WebView(host, port, anchors=anchors, playback=playback)
+    view = WebView(host, port, anchors=anchors, playback=playback, allow_origins=args.allow_origin or ())
     print(f"uwbswarm live: web view on {view.url}", file=sys.stderr, flush=True)
     return view
 
@@ -223,6 +223,13 @@ def register(sub: Any) -> None:
         help=f"range standard deviation, m (default {DEFAULT_SIGMA_M})",
     )
     parser.add_argument("--serve", metavar="[HOST]:PORT", help="serve the live web view (e.g. :8765)")
+    parser.add_argument(
+        "--allow-origin",
+        action="append",
+        metavar="ORIGIN",
+        help="also let pages from ORIGIN (e.g. https://dash.example:8443) read the web view; repeatable "
+        "(served beyond loopback, the view also needs the token of the address it prints)",
+    )
     parser.add_argument("--record", metavar="FILE", help="write every byte read to a raw capture")
     parser.add_argument("--json", action="store_true", help="newline-delimited JSON fixes on stdout")
     parser.add_argument(
