@@ -73,3 +73,31 @@ def synthetic_frames() -> list[bytes]:
         ),
     ]
     return [f.encode() for f in frames]
+
+
+def anchor_flight(
+    n: int, seed: int, tags: int = 4, step_ms: int = 20, speed_mps: float = 3.0
+) -> list[AnchorFrame0]:
+    """A plausible ANCHOR_FRAME0 stream: ``tags`` tags flying at up to ``speed_mps`` per axis among 8 anchors,
+    2 cm noise.
+
+    Blocks 0..tags-1 carry tag ids 2, 4, 6, ...; the local clock advances ``step_ms`` per frame.
+    """
+    rng = np.random.default_rng(seed)
+    anchors = rng.uniform([-20, -20, 0], [20, 20, 5], (8, 3))
+    start = rng.uniform([-10, -10, 1], [10, 10, 4], (tags, 3))
+    velocity = rng.uniform(-speed_mps, speed_mps, (tags, 3))
+    frames = []
+    for i in range(n):
+        pos = start + velocity * (i * step_ms / 1000.0)
+        dis = np.linalg.norm(pos[:, None, :] - anchors[None, :, :], axis=2) + rng.normal(0, 0.02, (tags, 8))
+        frames.append(
+            AnchorFrame0.from_ranges(
+                dis,
+                tag_ids=2 * np.arange(1, tags + 1),
+                positions_m=pos,
+                local_time_ms=5_000 + step_ms * i,
+                system_time_ms=90_000 + step_ms * i,
+            )
+        )
+    return frames

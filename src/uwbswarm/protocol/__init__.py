@@ -4,7 +4,9 @@ The frame classes keep the vendor's names so they map to the NLink manual; value
 volts, radians, dB) except the node clocks, which stay integer milliseconds as on the wire.
 
 - :func:`decode_frame`, :func:`encode_frame` and one frozen dataclass per frame type;
-- :class:`StreamDecoder` for bytes arriving in chunks of any size (serial port, file);
+- :class:`StreamDecoder` for bytes arriving in chunks of any size (serial port, file), with the
+  ANCHOR_FRAME0 plausibility checks of :mod:`uwbswarm.protocol.plausibility` (:class:`AnchorChecks`) and
+  the other Nooploop products' frames of :mod:`uwbswarm.protocol.foreign` counted as unsupported;
 - :mod:`uwbswarm.protocol.ranges`, the one place where frames become ranges (the range contract's rows;
   :mod:`uwbswarm.protocol.view` for how ANCHOR_FRAME0 blocks map to tags);
 - :mod:`uwbswarm.protocol.bulk` for a whole capture at once into numpy arrays and range rows;
@@ -34,6 +36,7 @@ from uwbswarm.protocol.node_ext import (
     NodeFrame6,
     TagRanges,
 )
+from uwbswarm.protocol.plausibility import AnchorChecks
 from uwbswarm.protocol.stream import StreamDecoder, StreamStats, decode_stream
 from uwbswarm.protocol.system import ErrorFrame0, SettingFrame0, SystemCommonFrame0
 from uwbswarm.protocol.wire import SPECS, FrameSpec, FrameType, Role
@@ -41,6 +44,7 @@ from uwbswarm.protocol.wire import SPECS, FrameSpec, FrameType, Role
 __all__ = [
     "FRAME_CLASSES",
     "SPECS",
+    "AnchorChecks",
     "AnchorFrame0",
     "AnchorRange",
     "AnchorTag",

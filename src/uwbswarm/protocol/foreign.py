@@ -13,7 +13,7 @@ TOFSENSE_FRAME0    57 00        16 fixed                                        
 TOFSENSE_M_FRAME0  57 01        9 + 6 x pixel_count + 7, pixel_count (byte 8) in    sum
                                 {16, 64}: 112 or 400
 IOT_FRAME0         6A 00        u16 at byte 2 (header and check included), fixed    sum
-                                part 14, node blocks of 15 + user data (<= 15) bytes
+                                part 14, node blocks of 14 bytes + user data (<= 15)
 =================  ===========  ==================================================  =====
 """
 

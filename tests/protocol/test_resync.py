@@ -1,0 +1,91 @@
+"""Resynchronisation: a false header inside garbage whose sum passes does not swallow the real frames."""
+
+from __future__ import annotations
+
+import numpy as np
+from protocol_samples import anchor_flight
+
+from uwbswarm.protocol import NodeFrame3, StreamDecoder, decode_stream
+from uwbswarm.protocol.wire import check_sum
+
+NODE = [
+    NodeFrame3.from_ranges(1, [0, 1, 2], [2.5 + i / 100, 3.5, 4.25], 20 * i, 20 * i).encode()
+    for i in range(8)
+]
+
+
+def _false_tag_frame(garbage_before: bytes, following: bytes) -> bytes:
+    """Garbage holding a TAG_FRAME0 header (128 bytes, sum check) whose sum passes on the bytes after it.
+
+    The false frame spans the garbage and the first 128 - len(garbage) bytes of ``following``; one filler
+    byte is chosen so that its byte 127 (a byte of a real frame) is the sum of the 127 before it.
+    """
+    head = garbage_before + b"\x55\x01"
+    span = 128 - 2 - 1  # bytes of the false frame after its header pair, before its check byte
+    filler = bytearray(20)
+    inside = bytes(filler) + following
+    target = inside[span]
+    filler[0] = (target - check_sum(b"\x55\x01" + inside[1:span])) & 0xFF
+    return head + bytes(filler)
+
+
+def test_a_false_header_in_garbage_gives_way_to_the_real_frames_inside_it() -> None:
+    tail = b"".join(NODE[1:])
+    garbage = _false_tag_frame(b"zz", tail)
+    data = NODE[0] + garbage + tail
+    # Without the rule the false TAG_FRAME0 would pass and cover the first 4 real frames after it.
+    assert sum(data[len(NODE[0]) + 2 : len(NODE[0]) + 2 + 127]) & 0xFF == data[len(NODE[0]) + 2 + 127]
+    for chunk in (0, 1, 29, 100):
+        res = decode_stream(data, chunk_size=chunk)
+        assert [f.encode() for f in res.frames] == NODE, chunk
+        assert res.stats.displaced == 1 and res.stats.frames_by_type == {"NODE_FRAME3": 8}
+
+
+def test_the_first_frame_after_garbage_waits_for_the_next_one() -> None:
+    dec = StreamDecoder()
+    assert dec.feed(b"\x00\x13" + NODE[0]) == []
+    assert [f.encode() for f in dec.feed(NODE[1])] == NODE[:2]
+    assert [f.encode() for f in dec.feed(NODE[2])] == NODE[2:3]  # chained: at once
+    assert dec.feed(b"\x77" + NODE[3]) == []
+    assert [f.encode() for f in dec.flush()] == NODE[3:4]  # ends the input: accepted
+
+
+def _header_rich_garbage(rng: np.random.Generator, size: int) -> bytes:
+    """Random bytes with NLink header pairs planted every few bytes (the worst case for resync)."""
+    out = bytearray(rng.integers(0, 256, size, dtype=np.uint8).tobytes())
+    heads = [
+        b"\x55\x00",
+        b"\x55\x01",
+        b"\x55\x04",
+        b"\x55\x05",
+        b"\x54\x00",
+        b"\x52\x00",
+        b"\x57\x00",
+        b"\x6a\x00",
+    ]
+    for p in rng.integers(0, max(size - 2, 1), size // 6):
+        out[p : p + 2] = heads[int(rng.integers(len(heads)))]
+    return bytes(out[:size])
+
+
+def test_real_frames_after_a_corrupted_stretch_are_not_lost() -> None:
+    """Seeded: 300 streams of clean frames, a burst of header-rich garbage, then 12 clean frames each."""
+    rng = np.random.default_rng(11)
+    after = lost = 0
+    for case in range(300):
+        if case % 2:
+            frames = [f.encode() for f in anchor_flight(16, seed=case)]
+        else:
+            frames = [
+                NodeFrame3.from_ranges(2, [0, 1, 2, 3], rng.uniform(1, 30, 4), 20 * i, 20 * i).encode()
+                for i in range(16)
+            ]
+        burst = _header_rich_garbage(rng, int(rng.integers(1, 3000)))
+        data = b"".join(frames[:4]) + burst + b"".join(frames[4:])
+        start = len(b"".join(frames[:4])) + len(burst)
+        want = {start + sum(len(f) for f in frames[4:k]): frames[k] for k in range(4, 16)}
+        res = decode_stream(data, chunk_size=int(rng.integers(1, 2000)))
+        got = {o: f.encode() for o, f in zip(res.offsets, res.frames, strict=True)}
+        after += len(want)
+        lost += sum(got.get(o) != raw for o, raw in want.items())
+    assert after == 3600 and lost == 0
