@@ -169,7 +169,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{size / MB / loop_mbps:.1f} s for the whole capture)"
     )
 
-    dec = StreamDecoder()
+    # The tiled capture repeats points of different flights one after another (no continuity between
+    # frames), so the ANCHOR_FRAME0 plausibility checks are off here; bench_robustness.py times them.
+    dec = StreamDecoder(checks=None)
     view = memoryview(data)
     count = 0
     t0 = time.perf_counter()

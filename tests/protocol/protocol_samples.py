@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,7 @@ from uwbswarm.protocol import (
     TagFrame0,
     TagRanges,
 )
+from uwbswarm.protocol.wire import check_sum
 
 #: Vectors that are not LinkTrack frames (TOFSense laser sensors): out of the scope of uwbswarm.protocol.
 NOT_LINKTRACK = ("TOFSENSE_FRAME0", "TOFSENSE_M_FRAME0")
@@ -101,3 +103,19 @@ def anchor_flight(
             )
         )
     return frames
+
+
+def iot_frame(nodes: list[bytes]) -> bytes:
+    """An IOT_FRAME0: 6A 00, u16 length, uid, system_time, io_status, node count, node blocks, sum."""
+    blocks = b""
+    for user in nodes:
+        # uid u32, dis int24 (x1000 m), two int16 angles (x100 deg), fp and rx rssi, user length, user bytes
+        blocks += (
+            struct.pack("<I", 0xA1B2C3D4)
+            + (2500).to_bytes(3, "little")
+            + struct.pack("<hhBBB", 1234, -56, 170, 160, len(user))
+            + user
+        )
+    length = 14 + len(blocks) + 1
+    body = b"\x6a\x00" + struct.pack("<HIIBB", length, 7, 123456, 1, len(nodes)) + blocks
+    return body + bytes((check_sum(body),))
