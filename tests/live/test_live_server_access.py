@@ -10,6 +10,7 @@ import threading
 import urllib.error
 import urllib.request
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -197,3 +198,27 @@ def test_a_page_that_does_not_read_keeps_no_backlog_and_the_others_lose_nothing(
     size = len(dumps({"type": "batch", "seq": 0, "t": 0.0, "fixes": batch_records(make_batch(tags=10))}))
     assert len(backlog) <= _CLIENT_QUEUE + SOCKET_BUFFERS // size, (len(backlog), size)
     assert backlog and backlog[-1] == published - 1
+
+
+def test_the_live_command_passes_allow_origin_to_the_view(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``live --allow-origin`` (repeatable) reaches the view; the printed address is the view's."""
+    import uwbswarm.live.server as server
+    from uwbswarm.cli.main import main
+
+    seen: list[WebView] = []
+
+    class Recording(WebView):
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            seen.append(self)
+
+    monkeypatch.setattr(server, "WebView", Recording)
+    fixes = tmp_path / "fixes.ndjson"
+    fixes.write_text('{"type": "anchors", "ids": [1], "positions": [[0.0, 0.0, 0.0]]}\n')
+    argv = ["live", "--playback", str(fixes), "--serve", "127.0.0.1:0", "--duration", "0.2"]
+    argv += ["--allow-origin", "https://dash.example:8443", "--allow-origin", "http://lab.example"]
+    assert main(argv) == 0
+    assert seen and seen[0].allow_origins == {"https://dash.example:8443", "http://lab.example"}
+    assert f"web view on {seen[0].url}" in capsys.readouterr().err

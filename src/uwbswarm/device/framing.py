@@ -39,8 +39,12 @@ class CapturedFrame:
 
 
 def split_frames(data: bytes | bytearray | memoryview) -> list[CapturedFrame]:
-    """Every verified frame of ``data`` in order, with its offset and original bytes."""
-    result = decode_stream(data)
+    """Every verified frame of ``data`` in order, with its offset and original bytes.
+
+    The ANCHOR_FRAME0 plausibility checks are off: a replay sends what the device sent, and the reader on
+    the other side screens it as it would the device's own bytes.
+    """
+    result = decode_stream(data, checks=None)
     out: list[CapturedFrame] = []
     for offset, frame in zip(result.offsets, result.frames, strict=True):
         raw = frame_bytes(data, offset, frame.FRAME_TYPE)
