@@ -171,6 +171,7 @@ class FuzzFigures:
     after: int = 0
     lost_after: int = 0
     seconds: float = 0.0
+    examples: list[tuple[int, str, int]] = dataclasses.field(default_factory=list)  # case, what, offset
 
 
 def fuzz(cases: int, seed: int) -> FuzzFigures:
@@ -226,13 +227,17 @@ def fuzz(cases: int, seed: int) -> FuzzFigures:
             raw = f.encode()
             if data[o : o + len(raw)] != raw:
                 fig.bad_frames += 1
+                fig.examples.append((case, f"bad {type(f).__name__}", o))
                 continue
             try:
                 decode_frame(data, o)
             except Exception:
                 fig.bad_frames += 1
+                fig.examples.append((case, f"bad {type(f).__name__}", o))
             got[o] = raw
-        fig.lost_after += sum(got.get(o) != raw for o, raw in after.items())
+        lost = [o for o, raw in after.items() if got.get(o) != raw]
+        fig.lost_after += len(lost)
+        fig.examples += [(case, f"lost {kind}", o) for o in lost]
     fig.seconds = time.perf_counter() - start
     return fig
 

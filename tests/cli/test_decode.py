@@ -72,9 +72,10 @@ def test_zhang_style_hex_capture_is_seven_uavs_by_default(
     import scipy.io
 
     rng = np.random.default_rng(3)
+    hover = rng.uniform(1, 20, (7, 8))  # the UAVs hover: the frames pass the plausibility checks
     frames = [
         AnchorFrame0.from_ranges(
-            rng.uniform(1, 20, (7, 8)), tag_ids=[0, 0, 1, 0, 1, 0xFF, 1], local_time_ms=i
+            hover + rng.normal(0, 0.02, (7, 8)), tag_ids=[0, 0, 1, 0, 1, 0xFF, 1], local_time_ms=20 * i
         )
         for i in range(3)
     ]

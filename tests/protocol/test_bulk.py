@@ -175,8 +175,9 @@ def test_bulk_and_stream_agree_on_noisy_anchor_streams(noise: bytes, cut: int, s
         )
 
 
-def test_overlapping_verified_candidates_resolve_like_the_stream_decoder() -> None:
-    """A false ``55 00`` whose byte 895 is 0xEE (inside the next real frame) wins the greedy walk."""
+def test_overlapping_verified_candidates_greedy_in_bulk_resynced_in_the_stream() -> None:
+    """A false ``55 00`` whose byte 895 is 0xEE (inside the next real frame) wins the bulk greedy walk; the
+    stream decoder gives it up for the real frame inside it, which the next frame follows (its rule 6)."""
     dis = np.full((22, 8), np.nan)
     dis[21, 6] = 609.28  # raw 0xEE00: frame byte 2 + 27*21 + 11 + 2*6 + 1 = 593 is 0xEE
     real = AnchorFrame0.from_ranges(dis).encode()
@@ -184,4 +185,5 @@ def test_overlapping_verified_candidates_resolve_like_the_stream_decoder() -> No
     data = b"\x55\x00" + bytes(300) + real + real
     arr = decode_anchor_frames(data)
     stream = decode_stream(data, chunk_size=512, checks=None)  # 609.28 m is beyond the rated range
-    assert arr.offsets.tolist() == stream.offsets == [0, 302 + 896]
+    assert arr.offsets.tolist() == [0, 302 + 896]
+    assert stream.offsets == [302, 302 + 896] and stream.stats.displaced == 1

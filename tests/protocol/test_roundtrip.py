@@ -101,7 +101,9 @@ def test_streams_of_valid_frames_come_back_whole(frames: list[bytes], size: int)
     got = []
     for i in range(0, len(data), size):
         got += dec.feed_with_offsets(data[i : i + size])
-    dec.flush()
+    # A frame with a header pair inside it that runs past its end waits for the next frame (the resync
+    # rule); the last one comes out at the end of the input.
+    got += dec.flush_with_offsets()
     # Rarely an earlier false header that passes its check claims a frame; it then covers that frame.
     offsets = [0]
     for raw in frames[:-1]:

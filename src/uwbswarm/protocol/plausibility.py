@@ -27,8 +27,8 @@ apart, as the Zhang 2025 flight captures are, pass, and still catches a high clo
 stream), and a real stream can break them honestly (a tag that changes id, a clock reset, a capture
 paused for a minute, a multipath step). So a frame that fails only against its predecessor is *held*, not
 dropped: when the next frame agrees with the held one (passes the same checks against it) both are
-accepted and the held frame becomes the reference; when the next frame agrees with the old reference
-instead, the held frame was the odd one out and is rejected. One corrupted frame therefore costs itself
+accepted and the next frame becomes the reference; when it agrees only with the old reference, the held
+frame was the odd one out and is rejected. One corrupted frame therefore costs itself
 and nothing else, a real discontinuity costs nothing, and a corrupted first frame cannot lock out the
 frames after it (they agree with each other and replace it). At the end of the input a frame still held
 is rejected: nothing confirmed it. Should three held frames in a row be dropped because each next frame
@@ -172,15 +172,17 @@ class AnchorScreen:
                 return Fate.NONE, Fate.EMIT
             self._hold(frame, reason)
             return Fate.NONE, Fate.HOLD
-        if not reason:  # agrees with the reference: the held frame was the odd one out
+        if not self._against(held, frame):
+            # Agrees with the held frame: a real discontinuity (or the reference was the odd one out, a
+            # corruption the checks could not see); both are kept.
+            self._held = None
+            self._advance(held, frame)
+            return Fate.EMIT, Fate.EMIT
+        if not reason:  # agrees with the reference only: the held frame was the odd one out
             self._count(self._held_reason)
             self._held = None
             self._advance(ref, frame)
             return Fate.DROP, Fate.EMIT
-        if not self._against(held, frame):  # agrees with the held frame: a real discontinuity
-            self._held = None
-            self._advance(held, frame)
-            return Fate.EMIT, Fate.EMIT
         self._count(self._held_reason)
         self._misses += 1
         if self._misses >= _MISSES:

@@ -18,13 +18,16 @@ made independent of how the stream is cut into chunks, and two rules of its own 
 5. A complete candidate is verified (0xEE tail, or the sum) and decoded; one that fails is counted and *not
    consumed*: the walk resumes at the next header candidate, which is the byte-level resync.
 6. **Chained or confirmed.** A verified candidate that starts where the last accepted frame ended (or at the
-   start of the stream) is accepted at once: that is every frame of a clean stream. One that starts after
-   skipped bytes may be a false header inside garbage whose 8-bit sum passed by chance (1 in 256) and
-   whose span would swallow the real frames after it. It is accepted only when the frame at its end also
-   verifies, or when it ends the input; otherwise, if a later header inside its span starts a frame that
+   start of the stream) is accepted at once, unless a header inside it starts a frame that verifies, or
+   one running past its end while no frame follows it (a torn frame whose sum passed by chance); then it
+   is judged as below, which may wait one frame period. A candidate that starts after skipped bytes may be
+   a false header inside garbage whose 8-bit sum passed by chance (1 in 256) and whose span would swallow
+   the real frames after it. It is accepted when the frame at its end also verifies (unless verified
+   frames back to back from a header inside it end on that same boundary: they explain its bytes as more
+   frames), or when it ends the input; otherwise, if a header inside its span starts a frame that
    verifies and is itself followed by a verified frame, the candidate is given up (counted as
-   ``displaced``) in favour of that later frame; failing both, it is accepted. Deciding this waits for the
-   bytes it needs, so it only delays the first frame after garbage.
+   ``displaced``) in favour of that frame; failing both, it is accepted. Deciding this waits for the bytes
+   it needs, so it only delays the first frame after garbage and the rare frame with a header inside.
 7. A verified frame of another product is consumed and counted as known-but-unsupported.
 8. ANCHOR_FRAME0, which has no checksum, goes through the plausibility checks of
    :mod:`uwbswarm.protocol.plausibility` (range, valid-block pattern, node, local time, jumps); a frame held
@@ -320,8 +323,10 @@ class StreamDecoder:
         p = cands[i]
         end = p + length
         after = self._followed(end, final, memo)
-        if after != _NO_HEADER:
-            return _ACCEPT if after == _OK else _WAIT
+        if after == _INCOMPLETE:
+            return _WAIT
+        if after == _OK:
+            return self._refined(i, cands, end, final, memo)
         for q in cands[i + 1 : bisect_left(cands, end, i + 1)]:
             got = memo.get(q)
             if got is None:
@@ -337,6 +342,48 @@ class StreamDecoder:
             if after == _OK:
                 return _DISPLACE
         return _ACCEPT
+
+    def _refined(self, i: int, cands: list[int], end: int, final: bool, memo: dict[int, _Judged]) -> int:
+        """_DISPLACE when verified frames back to back from a header inside ``cands[i]`` end exactly at its
+        ``end``: they explain the same bytes as more frames (a false header that happens to end on a real
+        frame boundary), else _ACCEPT. Every byte up to ``end`` is there, so this never waits."""
+        for q in cands[i + 1 : bisect_left(cands, end, i + 1)]:
+            pos = q
+            while pos < end:
+                got = memo.get(pos)
+                if got is None:
+                    got = memo[pos] = self._judge(pos, final)
+                if got[0] != _OK:
+                    break
+                pos += got[1]
+            if pos == end:
+                return _DISPLACE
+        return _ACCEPT
+
+    def _chained(self, i: int, cands: list[int], length: int, final: bool, memo: dict[int, _Judged]) -> int:
+        """Rule 6 for a verified candidate that follows the last accepted frame but has headers inside it.
+
+        A torn frame (cut short, the next frame's bytes after its head) can pass its 8-bit sum by chance
+        and would swallow the next frame. So when a header inside it starts a frame that verifies, or
+        starts one running past its end while no frame follows it, the candidate must pass the test of a
+        candidate after skipped bytes. Header pairs inside that start no valid frame (the usual case: a
+        pair by chance in the payload) cost nothing when the next frame follows.
+        """
+        end = cands[i] + length
+        beyond = False
+        for q in cands[i + 1 : bisect_left(cands, end, i + 1)]:
+            got = memo.get(q)
+            if got is None:
+                got = memo[q] = self._judge(q, final)
+            if got[0] == _OK:
+                return self._unchained(i, cands, length, final, memo)
+            beyond = beyond or got[0] == _INCOMPLETE
+        if not beyond:
+            return _ACCEPT
+        after = self._followed(end, final, memo)
+        if after == _OK:
+            return _ACCEPT
+        return _WAIT if after == _INCOMPLETE else self._unchained(i, cands, length, final, memo)
 
     def _walk(self, cands: list[int], final: bool) -> list[tuple[int, Frame]]:
         """Decide the candidates in stream order; consume the buffer up to what may still start a frame.
@@ -379,14 +426,17 @@ class StreamDecoder:
             screen = self._screen
             if screen is not None and isinstance(frame, AnchorFrame0) and screen.reject_alone(frame):
                 continue  # wrong in itself (rule 8): not consumed, so a real frame inside it still decodes
+            decision = _ACCEPT
             if p != chain:
                 decision = self._unchained(i, cands, length, final, memo)
+            elif i + 1 < len(cands) and cands[i + 1] < p + length:
+                decision = self._chained(i, cands, length, final, memo)
+            if decision != _ACCEPT:
                 if decision == _WAIT:
                     stop = i
                     break
-                if decision == _DISPLACE:
-                    self._displaced += 1
-                    continue
+                self._displaced += 1
+                continue
             end = p + length
             got += length
             consumed = chain = end
