@@ -6,8 +6,9 @@ Four parts, in this order:
    NODE_FRAME3 or NODE_FRAME2 tag stream, or every LinkTrack type mixed), a corrupted stretch (random or
    header-rich garbage, flipped, deleted or inserted bytes, a torn frame), then 12 clean frames, fed to
    :class:`uwbswarm.protocol.StreamDecoder` in random chunks. Counted: exceptions, hangs (a case over
-   ``HANG_S``), returned frames that fail their check (not the exact bytes of a verified frame at their
-   offset), and the clean frames after the corrupted stretch that did not come out, per 1e5. Targets 0, 0,
+   ``HANG_S``), returned frames that fail their check (their bytes at their offset fail the header, length
+   or check rule, or do not decode), and the clean frames after the corrupted stretch that did not come
+   out (exactly, at their offset), per 1e5. Targets 0, 0,
    0 and <= 1 per 1e5.
 2. **ANCHOR_FRAME0 bit flips.** ``--flips`` single-bit flips (default 20 000) in the payload (bytes
    2..894) of the middle frame of 13-frame streams: a synthetic flight of 7 tags, and a real 50 Hz capture
@@ -58,6 +59,7 @@ from uwbswarm.protocol import (
     decode_stream,
     read_capture,
 )
+from uwbswarm.protocol.wire import frame_bytes
 
 HANG_S = 10.0
 PER = 1e5
@@ -224,16 +226,16 @@ def fuzz(cases: int, seed: int) -> FuzzFigures:
             signal.setitimer(signal.ITIMER_REAL, 0)
         got = {}
         for o, f in pairs:
-            raw = f.encode()
-            if data[o : o + len(raw)] != raw:
-                fig.bad_frames += 1
-                fig.examples.append((case, f"bad {type(f).__name__}", o))
-                continue
+            # Fails its check: its bytes at its offset do not pass the header, length and check rules, or do
+            # not decode. (Re-encoding is no test: a float32 signalling NaN in a false TAG_FRAME0 found in
+            # garbage comes back quiet, see protocol.wire.Layout.)
             try:
+                raw = frame_bytes(data, o, f.FRAME_TYPE)
                 decode_frame(data, o)
             except Exception:
                 fig.bad_frames += 1
                 fig.examples.append((case, f"bad {type(f).__name__}", o))
+                continue
             got[o] = raw
         lost = [o for o, raw in after.items() if got.get(o) != raw]
         fig.lost_after += len(lost)
