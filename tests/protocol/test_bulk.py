@@ -82,7 +82,7 @@ def test_node_bulk_matches_the_frame_objects() -> None:
     np.testing.assert_allclose(a2.pos_m, [f.pos_m for f in nf2], atol=ATOL_M)
     np.testing.assert_allclose(a2.rx_rssi_db, -80.0)
     np.testing.assert_array_equal(a2.local_time_ms, [f.local_time_ms for f in nf2])
-    stream = decode_stream(data)
+    stream = decode_stream(data, checks=None)
     assert a3.offsets.tolist() == [
         o for o, f in zip(stream.offsets, stream.frames, strict=True) if isinstance(f, NodeFrame3)
     ]
@@ -110,7 +110,7 @@ def test_bulk_rows_equal_the_rows_from_stream_frames(view: View) -> None:
     nf2 = dataclasses.replace(nf2, nodes=(*nf2.nodes, peer))
     data = b"garbage" + data[:1500] + b"".join(POOL) + nf2.encode() + data
     bulk = decode_ranges(data, view)
-    stream = decode_stream(data)
+    stream = decode_stream(data, checks=None)  # random frames: no continuity to check
     # The frame-object path covers more frame types; keep the three the bulk path decodes, renumbered.
     kinds = (AnchorFrame0, NodeFrame2, NodeFrame3)
     pairs = [(o, f) for o, f in zip(stream.offsets, stream.frames, strict=True) if isinstance(f, kinds)]
@@ -164,7 +164,7 @@ def test_bulk_and_stream_agree_on_noisy_anchor_streams(noise: bytes, cut: int, s
     data, _ = _anchor_stream(3, seed)
     data = data[cut:] + noise + data
     arr = decode_anchor_frames(data)
-    stream = decode_stream(data)
+    stream = decode_stream(data, checks=None)
     anchors = [
         (o, f) for o, f in zip(stream.offsets, stream.frames, strict=True) if isinstance(f, AnchorFrame0)
     ]
@@ -175,13 +175,15 @@ def test_bulk_and_stream_agree_on_noisy_anchor_streams(noise: bytes, cut: int, s
         )
 
 
-def test_overlapping_verified_candidates_resolve_like_the_stream_decoder() -> None:
-    """A false ``55 00`` whose byte 895 is 0xEE (inside the next real frame) wins the greedy walk."""
+def test_overlapping_verified_candidates_greedy_in_bulk_resynced_in_the_stream() -> None:
+    """A false ``55 00`` whose byte 895 is 0xEE (inside the next real frame) wins the bulk greedy walk; the
+    stream decoder gives it up for the real frame inside it, which the next frame follows (its rule 6)."""
     dis = np.full((22, 8), np.nan)
     dis[21, 6] = 609.28  # raw 0xEE00: frame byte 2 + 27*21 + 11 + 2*6 + 1 = 593 is 0xEE
     real = AnchorFrame0.from_ranges(dis).encode()
     assert real[593] == 0xEE
     data = b"\x55\x00" + bytes(300) + real + real
     arr = decode_anchor_frames(data)
-    stream = decode_stream(data, chunk_size=512)
-    assert arr.offsets.tolist() == stream.offsets == [0, 302 + 896]
+    stream = decode_stream(data, chunk_size=512, checks=None)  # 609.28 m is beyond the rated range
+    assert arr.offsets.tolist() == [0, 302 + 896]
+    assert stream.offsets == [302, 302 + 896] and stream.stats.displaced == 1

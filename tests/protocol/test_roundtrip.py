@@ -97,11 +97,13 @@ def test_any_valid_frame_round_trips_exactly(raw: bytes) -> None:
 @given(frames=st.lists(valid_frames(), min_size=1, max_size=6), size=st.integers(1, 600))
 def test_streams_of_valid_frames_come_back_whole(frames: list[bytes], size: int) -> None:
     data = b"".join(frames)
-    dec = StreamDecoder()
+    dec = StreamDecoder(checks=None)  # random frames: no continuity to check
     got = []
     for i in range(0, len(data), size):
         got += dec.feed_with_offsets(data[i : i + size])
-    dec.flush()
+    # A frame with a header pair inside it that runs past its end waits for the next frame (the resync
+    # rule); the last one comes out at the end of the input.
+    got += dec.flush_with_offsets()
     # Rarely an earlier false header that passes its check claims a frame; it then covers that frame.
     offsets = [0]
     for raw in frames[:-1]:

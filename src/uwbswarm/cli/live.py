@@ -66,7 +66,7 @@ def _web_view(args: argparse.Namespace, anchors: Any, playback: list[dict[str, A
     from uwbswarm.live.sinks import parse_host_port
 
     host, port = parse_host_port(args.serve)
-    view = WebView(host, port, anchors=anchors, playback=playback)
+    view = WebView(host, port, anchors=anchors, playback=playback, allow_origins=args.allow_origin or ())
     print(f"uwbswarm live: web view on {view.url}", file=sys.stderr, flush=True)
     return view
 
@@ -313,6 +313,13 @@ def register(sub: Any) -> None:
         f"added to every covariance (default {BIAS_SIGMA_M},{COMMON_BIAS_SIGMA_M}; 0 once calibrated)",
     )
     parser.add_argument("--serve", metavar="[HOST]:PORT", help="serve the live web view (e.g. :8765)")
+    parser.add_argument(
+        "--allow-origin",
+        action="append",
+        metavar="ORIGIN",
+        help="also let pages from ORIGIN (e.g. https://dash.example:8443) read the web view; repeatable "
+        "(served beyond loopback, the view also needs the token of the address it prints)",
+    )
     parser.add_argument("--record", metavar="FILE", help="write every byte read to a raw capture")
     parser.add_argument(
         "--force",
