@@ -162,3 +162,16 @@ def test_subprocess_run(tmp_path: Path) -> None:
         check=True,
     )
     assert json.loads(proc.stdout)["frames"] == 4
+
+
+def test_frames_of_other_products_are_named_not_reported_as_nothing(
+    nlink_vectors: list[dict[str, object]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    by_id = {v["id"]: v for v in nlink_vectors}
+    tof_m = bytes.fromhex(str(by_id["nooploop_example_tofsensem_frame0_16px"]["hex"]).replace(" ", ""))
+    capture = tmp_path / "tofsense.bin"
+    capture.write_bytes(tof_m * 4)
+    main(["decode", str(capture)])
+    out, err = capsys.readouterr()
+    text = out + err
+    assert "TOFSENSE_M_FRAME0 4" in text, text

@@ -44,6 +44,9 @@ def _summary(result: DecodeResult, output: Path | None, inter_output: Path | Non
         "failed_checks": s.failed_checks,
         "bad_lengths": s.bad_lengths,
         "truncated_tail_bytes": s.truncated_tail_bytes,
+        "unsupported_by_type": s.unsupported_by_type,
+        "implausible": s.implausible,
+        "displaced": s.displaced,
         "ranges": len(table),
         "tags": sorted(int(t) for t in table["tag_id"].unique()),
         "anchors": sorted(int(a) for a in table["anchor_id"].unique()),
@@ -85,6 +88,15 @@ def _run(args: argparse.Namespace) -> int:
     print(f"bytes skipped  {summary['bytes_skipped']}")
     print(f"failed checks  {summary['failed_checks']} (bad lengths {summary['bad_lengths']})")
     print(f"truncated tail {summary['truncated_tail_bytes']} bytes")
+    if s_unsupported := summary["unsupported_by_type"]:
+        other = ", ".join(f"{k} {v}" for k, v in sorted(s_unsupported.items()))
+        print(f"other products {other} (frames of Nooploop products uwbswarm does not decode)")
+    if summary["implausible"] or summary["displaced"]:
+        checks = ", ".join(f"{k} {v}" for k, v in sorted(summary["implausible"].items())) or "none"
+        print(
+            f"rejected       implausible ANCHOR_FRAME0 ({checks}); "
+            f"displaced false frames {summary['displaced']}"
+        )
     print(
         f"ranges         {summary['ranges']} rows ({summary['view']} view), tags {summary['tags']}, "
         f"anchors {summary['anchors']}"

@@ -189,6 +189,10 @@ def decode_capture(
     if not pairs:
         tail = dec.stats.truncated_tail_bytes
         cut = f"; its last {tail} bytes begin a frame that never completes" if tail else ""
+        other = dec.stats.unsupported_by_type
+        if other:
+            names = ", ".join(f"{k} {v}" for k, v in sorted(other.items()))
+            cut += f"; it holds frames of other Nooploop products, which uwbswarm does not decode: {names}"
         raise FrameError(f"{path}: no complete NLink frame in {len(data)} bytes{cut}")
     frames = RangingFrames.from_frames([f for _, f in pairs], [o for o, _ in pairs])
     ranges, inter = range_tables(ranges_from_frames(frames, view), channel)
