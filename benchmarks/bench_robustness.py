@@ -980,6 +980,7 @@ def _live_and_record(scene: Scene) -> list[Case]:
         str(keep),
         "--record",
         str(keep2),
+        "--force",  # existing outputs are refused without it: the missing port must be what fails
         timeout=30,
     )
     case = error_case("live on a missing port with -o and --record", run, "nonexistent_tty")

@@ -56,12 +56,19 @@ def test_record_json_summary(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert emu.sent_bytes().startswith(out.read_bytes())
 
 
-def test_record_text_summary_and_live_lines(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_record_text_summary_and_live_lines(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     with Emulator.from_scene(tags=1, frame="node3", settle_s=0.05) as emu:
         assert main(["record", emu.path, "--duration", "1.3", "-o", str(tmp_path / "c.bin")]) == 0
     captured = capsys.readouterr()
     assert "NODE_FRAME3" in captured.out and "stopped by     duration" in captured.out
-    assert "NODE_FRAME3" in captured.err and "tags 0" in captured.err  # the ~1/s live line
+    assert captured.err == ""  # off a terminal no refreshed line: a failure stays the one stderr line
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    with Emulator.from_scene(tags=1, frame="node3", settle_s=0.05) as emu:
+        assert main(["record", emu.path, "--duration", "1.3", "-o", str(tmp_path / "d.bin")]) == 0
+    err = capsys.readouterr().err
+    assert "NODE_FRAME3" in err and "tags 0" in err  # the ~1/s live line on a terminal
 
 
 def test_record_kill_9_keeps_only_complete_frames(tmp_path: Path) -> None:

@@ -1,10 +1,10 @@
 """``uwbswarm record PORT -o capture.bin``: save a LinkTrack serial stream, decoding it live.
 
-The live summary (refreshed about once a second) goes to stderr; the final summary to stdout, as text or
-JSON. Ctrl-C ends the recording cleanly with the capture closed. A missing, busy or forbidden port is one
-line on stderr and exit code 1; so is a device that goes away during the recording (after the summary, with
-the capture kept), unless ``--reconnect`` waits for it to come back. An existing capture is never truncated:
-it is refused, or appended to with ``--force``.
+The live summary (refreshed about once a second) goes to stderr when it is a terminal; the final summary
+to stdout, as text or JSON. Ctrl-C ends the recording cleanly with the capture closed. A missing, busy or
+forbidden port is one line on stderr and exit code 1; so is a device that goes away during the recording
+(after the summary, with the capture kept), unless ``--reconnect`` waits for it to come back. An existing
+capture is never truncated: it is refused, or appended to with ``--force``.
 """
 
 from __future__ import annotations
@@ -74,11 +74,7 @@ def _run(args: argparse.Namespace) -> int:
     tty = sys.stderr.isatty()
 
     def on_update(summary: RecordSummary) -> None:
-        line = format_live(summary)
-        if tty:
-            sys.stderr.write("\r\x1b[2K" + line)
-        else:
-            sys.stderr.write(line + "\n")
+        sys.stderr.write("\r\x1b[2K" + format_live(summary))
         sys.stderr.flush()
 
     result = record(
@@ -86,7 +82,8 @@ def _run(args: argparse.Namespace) -> int:
         args.output,
         baud=args.baud,
         duration_s=args.duration,
-        on_update=on_update if live else None,
+        # The refreshed summary is for a terminal; off one, a failure stays the one line on stderr.
+        on_update=on_update if live and tty else None,
         append=args.force,
         reconnect_s=RECONNECT_S if args.reconnect else None,
     )

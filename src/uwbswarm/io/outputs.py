@@ -46,7 +46,7 @@ def check_folder_output(path: str | Path) -> Path:
     """Check that the folder ``path`` can be written (not a file, its parent a writable folder)."""
     p = Path(path)
     if p.exists() and not p.is_dir():
-        raise ConfigError(f"{p}: exists and is not a folder")
+        raise ConfigError(f"{p}: exists and is not a folder (the output is a folder)")
     check_parent(p)
     return p
 
