@@ -12,7 +12,8 @@ import argparse
 import json
 import sys
 from collections.abc import Iterable, Iterator
-from typing import TypeVar
+from pathlib import Path
+from typing import Any, TypeVar
 
 from uwbswarm.cli.common import add_format_option, progress, show_progress
 
@@ -58,17 +59,30 @@ def _run(args: argparse.Namespace) -> int:
         if not getattr(args, "quiet", False) and (show_progress(args) or args.format == "text"):
             print(f"uwbswarm demo: {text}", file=sys.stderr, flush=True)
 
-    result = run_demo(
-        args.output,
-        quick=args.quick,
-        seed=DEFAULT_SEED if args.seed is None else args.seed,
-        progress=bar,
-        on_stage=stage,
-        keep_data=args.keep_data,
-    )
+    from uwbswarm.io.outputs import check_folder_output, write_folder
+
+    check_folder_output(args.output)  # before any work
+    runs: list[Any] = []
+
+    def write(tmp: Path) -> list[Path]:
+        runs.append(
+            run_demo(
+                tmp,
+                quick=args.quick,
+                seed=DEFAULT_SEED if args.seed is None else args.seed,
+                progress=bar,
+                on_stage=stage,
+                keep_data=args.keep_data,
+            )
+        )
+        return [runs[0].report.index]
+
+    # The report goes to a temporary folder moved into place at the end: a failed run leaves the old one.
+    (index,) = write_folder(args.output, write)
+    result = runs[0]
     if args.format == "json":
         doc = {
-            "report": str(result.report.index),
+            "report": str(index),
             "summary": result.summary.as_records(),
             "timings_s": result.timings_s,
             "total_s": result.total_s,
@@ -83,5 +97,5 @@ def _run(args: argparse.Namespace) -> int:
     kept = result.results.get("zhang_io", {}).get("data_set")
     if kept:
         print(f"synthetic Data_set: {kept}")
-    print(f"report: {result.report.index}  ({result.total_s:.1f} s)")
+    print(f"report: {index}  ({result.total_s:.1f} s)")
     return 0

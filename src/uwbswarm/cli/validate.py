@@ -6,7 +6,8 @@ import argparse
 import json
 import sys
 from collections.abc import Iterable, Sequence
-from typing import TypeVar
+from pathlib import Path
+from typing import Any, TypeVar
 
 from uwbswarm.analysis.flights import METHODS
 from uwbswarm.cli.common import add_format_option, bar_size, progress, show_progress
@@ -70,21 +71,34 @@ def _run(args: argparse.Namespace) -> int:
             read_bar.n = done
             read_bar.refresh()
 
-    try:
-        result = run_validate(
-            args.dataset,
-            args.output,
-            methods=args.method,
-            progress=wrap,
-            read_progress=read_progress,
-            on_stage=stage,
+    from uwbswarm.io.outputs import check_folder_output, write_folder
+
+    check_folder_output(args.output)  # before any work
+    runs: list[Any] = []
+
+    def write(tmp: Path) -> list[Path]:
+        runs.append(
+            run_validate(
+                args.dataset,
+                tmp,
+                methods=args.method,
+                progress=wrap,
+                read_progress=read_progress,
+                on_stage=stage,
+            )
         )
+        return [runs[0].report.index]
+
+    try:
+        # The report goes to a temporary folder moved into place at the end: a failed run leaves the old one.
+        (index,) = write_folder(args.output, write)
+        result = runs[0]
     finally:
         if read_bar is not None:
             read_bar.close()
     if args.format == "json":
         doc = {
-            "report": str(result.report.index),
+            "report": str(index),
             "summary": result.summary.as_records(),
             "timings_s": result.timings_s,
             "results": campaign_results(result.analysis),
@@ -93,5 +107,5 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     print(result.summary.to_text())
     print()
-    print(f"report: {result.report.index}  ({sum(result.timings_s.values()):.1f} s)")
+    print(f"report: {index}  ({sum(result.timings_s.values()):.1f} s)")
     return 0
