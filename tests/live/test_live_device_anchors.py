@@ -25,7 +25,11 @@ WIRE_M = 1e-3
 
 def _frames(source: SceneSource, n: int) -> list[list[object]]:
     it = source.frames()
-    return [StreamDecoder().feed(next(it).data) for _ in range(n)]
+    out = []
+    for _ in range(n):
+        decoder = StreamDecoder()  # each emitted chunk on its own: feed, then flush what it holds
+        out.append([*decoder.feed(next(it).data), *decoder.flush()])
+    return out
 
 
 def test_anchor_stream_carries_the_anchors_at_the_start_and_then_periodically() -> None:

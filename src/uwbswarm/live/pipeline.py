@@ -295,6 +295,19 @@ class Pipeline:
             peers = tuple((p[0], p[1], p[2] - float(x)) for p, x in zip(peers, d, strict=True))
         return dataclasses.replace(fr, ranges=fr.ranges - offsets, peers=peers)
 
+    def flush(self) -> list[FixBatch]:
+        """Process the frames the decoder still holds (one held for confirmation, at the end of a source)."""
+        start = self._clock()
+        frames = self._decoder.flush()
+        decode_s = (self._clock() - start) / max(len(frames), 1)
+        batches = []
+        for frame in frames:
+            self._stats.frames += 1
+            batch = self._frame(frame, time.perf_counter(), decode_s)
+            if batch is not None:
+                batches.append(batch)
+        return batches
+
     def link_status(self, status: LinkStatus) -> None:
         """Pass a link-state change to every sink."""
         for sink in self.sinks:
@@ -345,6 +358,7 @@ def run_live(
                 statuses.append(event)
                 pipeline.link_status(event)
                 if event.state is LinkState.ENDED:
+                    pipeline.flush()  # the source is done: what the decoder holds is complete
                     break
                 continue
             if isinstance(event, RangeRows):
