@@ -48,9 +48,12 @@ __all__ = [
     "COMMON_BIAS_SIGMA_M",
     "DEFAULT_SIGMA_M",
     "ESTIMATE_COLUMNS",
+    "MIN_SIGMA_M",
     "Estimates",
+    "OnlineNoiseScale",
     "Status",
     "bias_covariance",
+    "noise_scale",
     "status_names",
 ]
 
@@ -66,6 +69,11 @@ DEFAULT_SIGMA_M = 0.1
 #: delay self-calibration) removes what it can measure; then give 0.
 BIAS_SIGMA_M = 0.1
 COMMON_BIAS_SIGMA_M = 0.25
+
+#: The smallest noise scale taken from residuals, m: twice the 1 cm resolution of the ranges.
+MIN_SIGMA_M = 0.02
+#: Fewer residuals than this (after dropping links with one range) leave sigma at its prior.
+MIN_RESIDUALS = 30
 
 
 class Status(IntEnum):
@@ -257,3 +265,92 @@ def bias_covariance(
         else:
             extra[ok] = add
     return extra
+
+
+def noise_scale(residuals: FloatArray, links: IntArray, redundancy: float = 1.0) -> float | None:
+    """The robust range noise scale (m) of residuals, each link's median taken out; None if too few.
+
+    ``1.4826 x`` the median absolute deviation of what is left, pooled over links: a link's steady offset is
+    a bias (:func:`bias_covariance`), not noise, and the median ignores NLOS outliers. Residuals of a fit
+    are smaller than the errors it fits, by the share of redundant ranges (``redundancy``).
+
+    Parameters
+    ----------
+    residuals : (R,) float, m
+        Measured range minus the distance from its estimate to its anchor; NaN where a range has none.
+    links : (R,) int
+        Link of each residual (tag and anchor).
+    redundancy : float
+        The share of the range variance a fit leaves in its residuals, ``(n - p) / n`` for n ranges and p
+        unknowns; 1 for residuals already scaled by ``sqrt(n / (n - p))``.
+    """
+    ok = np.isfinite(residuals)
+    r, ln = residuals[ok], links[ok]
+    if len(r) < MIN_RESIDUALS:
+        return None
+    order = np.argsort(ln, kind="stable")
+    r, ln = r[order], ln[order]
+    cuts = np.flatnonzero(np.diff(ln)) + 1
+    centred = [part - np.median(part) for part in np.split(r, cuts) if len(part) > 1]
+    if not centred or sum(len(c) for c in centred) < MIN_RESIDUALS:
+        return None
+    mad = float(np.median(np.abs(np.concatenate(centred))))
+    return max(MIN_SIGMA_M, 1.4826 * mad / float(np.sqrt(max(redundancy, 1e-3))))
+
+
+class OnlineNoiseScale:
+    """The range noise scale of a running estimator: :func:`noise_scale` over each link's latest residuals.
+
+    Recursive in the windowed sense: each link keeps its last ``window`` residuals in a ring, and the pooled
+    statistic is recomputed once every ``refresh`` new residuals, so a change of the radios' noise (a
+    motor start, a new room) shows within a window while the cost per residual stays a ring write. The
+    default window, 256 per link, pools 2,048 residuals over 8 anchors: the MAD's relative standard error is
+    then about ``1.1 / sqrt(2048)``, under 3 %; at the live probe rate of 5 fixes per second and tag it spans
+    about 50 s. Until :data:`MIN_RESIDUALS` are in, :attr:`sigma` is the prior.
+
+    Parameters
+    ----------
+    prior_m : float, m
+        The scale before the data says otherwise.
+    window, refresh : int
+    """
+
+    def __init__(self, prior_m: float, window: int = 256, refresh: int = 64) -> None:
+        self.prior_m = float(prior_m)
+        self.window = int(window)
+        self.refresh = int(refresh)
+        self._rings: dict[int, FloatArray] = {}
+        self._count: dict[int, int] = {}
+        self._since = 0
+        self._sigma: float | None = None
+
+    @property
+    def sigma(self) -> float:
+        """The current scale, m (the prior while too few residuals are in)."""
+        return self.prior_m if self._sigma is None else self._sigma
+
+    @property
+    def measured(self) -> bool:
+        """True once the scale comes from residuals."""
+        return self._sigma is not None
+
+    def add(self, links: npt.ArrayLike, residuals: npt.ArrayLike) -> None:
+        """Take residuals (m; NaN ignored), each of its link, already scaled for the fit's redundancy."""
+        values = np.asarray(residuals, dtype=np.float64).tolist()
+        for link, r in zip(np.asarray(links).tolist(), values, strict=True):
+            if r != r:  # NaN
+                continue
+            ring = self._rings.get(link)
+            if ring is None:
+                ring = self._rings[link] = np.full(self.window, np.nan)
+                self._count[link] = 0
+            ring[self._count[link] % self.window] = r
+            self._count[link] += 1
+            self._since += 1
+        if self._since >= self.refresh or (self._sigma is None and self._since >= MIN_RESIDUALS):
+            self._since = 0
+            ids = list(self._rings)
+            resid = np.concatenate([self._rings[i] for i in ids])
+            scale = noise_scale(resid, np.repeat(np.array(ids, dtype=np.int64), self.window))
+            if scale is not None:
+                self._sigma = scale

@@ -17,7 +17,14 @@ from uwbswarm.cli.record import format_live, format_result
 from uwbswarm.device import Emulator, RecordResult, RecordSummary, StopReason, record
 from uwbswarm.protocol import decode_stream, encode_frame
 
-CLI = [sys.executable, "-c", "import sys; from uwbswarm.cli.main import main; sys.exit(main())"]
+# Ctrl-C as at a terminal: a test run started in the background of a non-interactive shell (as CI may be)
+# inherits SIGINT ignored, and Python then installs no KeyboardInterrupt handler in the child.
+CLI = [
+    sys.executable,
+    "-c",
+    "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "from uwbswarm.cli.main import main; sys.exit(main())",
+]
 WAIT_S = 15.0  # ceiling for a subprocess to start (imports) and get going on a loaded machine
 
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import signal
 import sys
 import threading
@@ -115,8 +116,15 @@ def _summary(summary: RunSummary) -> str:
     return (
         f"uwbswarm live: {summary.reason} after {summary.elapsed_s:.1f} s: {summary.frames} frames, "
         f"{summary.fixes} fixes; latency median {median:.2f} ms, p99 {p99:.2f} ms, max {worst:.2f} ms; "
-        f"stage medians (ms): {stages}"
+        f"stage medians (ms): {stages}{_scale(summary)}"
     )
+
+
+def _scale(summary: RunSummary) -> str:
+    if not math.isfinite(summary.sigma_m):
+        return ""
+    how = "measured from the fixes' residuals" if summary.sigma_measured else "assumed"
+    return f"; range noise scale {summary.sigma_m:.3f} m ({how})"
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -144,7 +152,8 @@ def _run(args: argparse.Namespace) -> int:
     config = EstimatorConfig(
         method=args.method,
         track=TrackMode.parse(args.track),
-        sigma_m=args.sigma,
+        sigma_m=DEFAULT_SIGMA_M if args.sigma is None else args.sigma,
+        estimate_sigma=args.sigma is None,
         bias_sigma=args.bias_sigma,
         accel_psd=args.q,
         max_gap_s=args.max_gap,
@@ -301,8 +310,9 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--sigma",
         type=float,
-        default=DEFAULT_SIGMA_M,
-        help=f"range standard deviation, m (default {DEFAULT_SIGMA_M})",
+        default=None,
+        help=f"range standard deviation, m (default: measured from the fixes' residuals as the run goes, "
+        f"starting from {DEFAULT_SIGMA_M})",
     )
     parser.add_argument(
         "--bias-sigma",

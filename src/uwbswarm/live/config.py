@@ -29,7 +29,12 @@ class EstimatorConfig:
         A :class:`uwbswarm.solvers.Method` value.
     track : TrackMode
     sigma_m : float, m
-        Range standard deviation.
+        Range standard deviation: the prior of the measured scale, or the scale itself with
+        ``estimate_sigma=False``.
+    estimate_sigma : bool
+        Measure the range noise scale from the fixes' residuals as the run goes
+        (:class:`uwbswarm.estimate.OnlineNoiseScale`) and use it in every solve, gate and covariance; off
+        when the user states sigma (``live --sigma``).
     accel_psd : float, m²/s³
         Acceleration noise power spectral density of the constant-velocity model.
     max_gap_s : float, s
@@ -52,6 +57,7 @@ class EstimatorConfig:
     method: str = "auto"
     track: TrackMode = TrackMode.EKF
     sigma_m: float = DEFAULT_SIGMA_M
+    estimate_sigma: bool = True
     accel_psd: float = 1.0
     max_gap_s: float = 2.0
     max_age_s: float = DEFAULT_MAX_AGE_S

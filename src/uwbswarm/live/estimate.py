@@ -49,7 +49,7 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import ConfigError
-from uwbswarm.estimate import Status, bias_covariance, status_names
+from uwbswarm.estimate import OnlineNoiseScale, Status, bias_covariance, status_names
 from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMode
 from uwbswarm.live.records import TagFix
 from uwbswarm.solvers import FixResult, solve
@@ -66,6 +66,10 @@ _LIVE_TOL_M = 1e-4
 _COOP_MAX_ITER = 20
 # An anchor range whose final Huber weight is below this counts as excluded (|u| > 2.7 sigma for c = 1.345).
 _COOP_KEEP_WEIGHT = 0.5
+# With tracking, a tag's frame is also solved on its own for the noise scale at most this often, s: 5 fixes
+# per second and tag measure the scale within a few seconds (MIN_RESIDUALS ranges) and cost, at 0.3-0.6 ms
+# per fix, a tenth of the frames of a 50 Hz tag rather than all of them.
+_NOISE_PROBE_S = 0.2
 
 
 class Estimator:
@@ -99,6 +103,8 @@ class Estimator:
             else None
         )
         self._slot: dict[int, int] = {}
+        self._noise = OnlineNoiseScale(config.sigma_m) if config.estimate_sigma else None
+        self._probed: dict[int, float] = {}
         self._coop = _CoopMemory(len(self.anchors), config.coop_window_s) if config.coop else None
         # Load (on a fresh install: compile, ~15 s once) the solvers' compiled loops before the first frame.
         probe = self.anchors.mean(axis=0) + np.array([0.31, 0.17, 0.07])
@@ -109,6 +115,57 @@ class Estimator:
             sigma=config.sigma_m,
             tol=_LIVE_TOL_M,
         )
+
+    @property
+    def sigma_m(self) -> float:
+        """The range noise scale in use, m: measured from the residuals so far, or the configured one."""
+        return self.config.sigma_m if self._noise is None else self._noise.sigma
+
+    @property
+    def sigma_measured(self) -> bool:
+        """True once the scale in use comes from the run's residuals."""
+        return self._noise is not None and self._noise.measured
+
+    def _learn(self, tag_ids: IntArray, ranges: FloatArray, fix: FixResult) -> None:
+        """Feed the noise scale with the residuals of per-tag fixes: every range of the frame, kept or
+        excluded by the solver, minus the distance from the fix to its anchor, scaled by ``sqrt(n / (n - 3))``.
+
+        A fix of n ranges and 3 unknowns leaves ``(n - 3) / n`` of the ranges' variance in its residuals
+        (:func:`uwbswarm.estimate.noise_scale`); fixes without redundancy say nothing of the noise. The
+        excluded ranges count too, as offline (:func:`uwbswarm.pipeline.quality.range_residuals`): residuals
+        of the kept ranges alone would depend on the exclusions, so on the scale in use, and a scale that
+        starts low would hold itself down.
+        """
+        assert self._noise is not None  # called only when the scale is measured
+        m = len(self.anchors)
+        resid = ranges - np.linalg.norm(fix.positions[:, None, :] - self.anchors, axis=2)
+        n = np.isfinite(resid).sum(axis=1).astype(np.float64)
+        ok = n > 3
+        if not ok.any():
+            return
+        scaled = resid[ok] * np.sqrt(n[ok] / (n[ok] - 3.0))[:, None]
+        links = tag_ids[ok][:, None] * m + np.arange(m)
+        self._noise.add(links.ravel(), scaled.ravel())
+
+    def _probe(self, tag_ids: IntArray, ranges: FloatArray, t: float, solved: BoolArray) -> None:
+        """With tracking: solve the tags not solved this frame whose last probe is older than
+        :data:`_NOISE_PROBE_S`, for the noise scale only."""
+        due = np.array(
+            [
+                not solved[i] and t - self._probed.get(tag, -np.inf) >= _NOISE_PROBE_S
+                for i, tag in enumerate(tag_ids.tolist())
+            ],
+            dtype=bool,
+        )
+        due &= np.isfinite(ranges).sum(axis=1) > 3
+        if not due.any():
+            return
+        for tag in tag_ids[due].tolist():
+            self._probed[tag] = t
+        # Plain Gauss-Newton: with equal weights its fix does not depend on the scale in use, so neither do
+        # its residuals (a fault-excluding fit at a wrong scale would drop ranges that are merely noisy).
+        fix = solve(self.anchors, ranges[due], method="gn", sigma=self.sigma_m, tol=_LIVE_TOL_M)
+        self._learn(tag_ids[due], ranges[due], fix)
 
     def _rates(self, tag_ids: IntArray, t: float) -> list[float]:
         rates = []
@@ -177,9 +234,11 @@ class Estimator:
                 continue
             start = None if x0 is None or not has_track[group].all() else x0[group]
             fix = solve(
-                self.anchors, ranges[group], method=cfg.method, sigma=cfg.sigma_m, x0=start, tol=_LIVE_TOL_M
+                self.anchors, ranges[group], method=cfg.method, sigma=self.sigma_m, x0=start, tol=_LIVE_TOL_M
             )
             out.fill(group, fix)
+            if self._noise is not None:
+                self._learn(tag_ids[group], ranges[group], fix)
         return out, solved | joint
 
     def _solve_joint(self, tag_ids: IntArray, solved: BoolArray, t: float, out: _Fixes) -> BoolArray:
@@ -204,13 +263,13 @@ class Estimator:
                 x0[i] = self._coop.previous(tag, t, cfg.max_gap_s)
         missing = ~np.isfinite(x0).all(axis=1)
         if missing.any():
-            x0[missing] = initial_positions(self.anchors, ranges, inter, sigma=cfg.sigma_m)[missing]
+            x0[missing] = initial_positions(self.anchors, ranges, inter, sigma=self.sigma_m)[missing]
         fix = solve_cluster(
             self.anchors,
             ranges,
             inter,
             x0=x0,
-            sigma=cfg.sigma_m,
+            sigma=self.sigma_m,
             loss=Loss.HUBER,
             max_iter=_COOP_MAX_ITER,
             tol=_LIVE_TOL_M,
@@ -271,6 +330,8 @@ class Estimator:
         if self._coop is not None:
             self._coop.remember(tag_ids, ranges, peers, t)
         fix, solved = self._solve(tag_ids, ranges, t)
+        if self._noise is not None and self._tracks is not None and not self.config.screen:
+            self._probe(tag_ids, ranges, t, solved)
         done_solve = time.perf_counter()
         rates = self._rates(tag_ids, t)
         velocities: FloatArray | None = None
@@ -347,6 +408,7 @@ class Estimator:
             slots[rows],
             cols.astype(np.int64),
             ranges[rows, cols],
+            sigma=None if self._noise is None else np.full(len(rows), self.sigma_m),
             inter_t=np.full(len(pairs), t) if pairs else None,
             inter_a=peer_slots[0::2] if pairs else None,
             inter_b=peer_slots[1::2] if pairs else None,

@@ -95,6 +95,10 @@ class RunSummary:
         Median time of each stage (decode, ranges, solve, track, publish), ms.
     statuses : tuple of LinkStatus
         Every link-state change, in order.
+    sigma_m : float, m
+        The range noise scale in use at the end (NaN before the anchors were known).
+    sigma_measured : bool
+        Whether that scale was measured from the run's residuals (else the prior or the stated ``--sigma``).
     """
 
     reason: str
@@ -104,6 +108,8 @@ class RunSummary:
     latency_ms: tuple[float, float, float]
     statuses: tuple[LinkStatus, ...]
     stages_ms: dict[str, float] = field(default_factory=dict)
+    sigma_m: float = math.nan
+    sigma_measured: bool = False
 
 
 class Pipeline:
@@ -159,6 +165,16 @@ class Pipeline:
     def stats(self) -> PipelineStats:
         """The counters so far (the live object; do not modify)."""
         return self._stats
+
+    @property
+    def sigma_m(self) -> float:
+        """The range noise scale in use, m (NaN until anchors are known)."""
+        return math.nan if self._estimator is None else self._estimator.sigma_m
+
+    @property
+    def sigma_measured(self) -> bool:
+        """True once the scale in use was measured from the run's residuals."""
+        return self._estimator is not None and self._estimator.sigma_measured
 
     def elapsed(self) -> float:
         """Seconds since the pipeline was made (the ``t`` of its records)."""
@@ -395,4 +411,6 @@ def run_live(
         _percentiles(stats.timings),
         tuple(statuses),
         stages,
+        pipeline.sigma_m,
+        pipeline.sigma_measured,
     )

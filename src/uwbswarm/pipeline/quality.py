@@ -34,7 +34,14 @@ import dataclasses
 import numpy as np
 
 from uwbswarm.arrays import FloatArray, IntArray
-from uwbswarm.estimate import BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M, Estimates, bias_covariance
+from uwbswarm.estimate import (
+    BIAS_SIGMA_M,
+    COMMON_BIAS_SIGMA_M,
+    MIN_SIGMA_M,
+    Estimates,
+    bias_covariance,
+    noise_scale,
+)
 from uwbswarm.pipeline.inputs import RangeGroup
 
 __all__ = [
@@ -45,11 +52,6 @@ __all__ = [
     "range_residuals",
     "with_bias_floor",
 ]
-
-#: The smallest noise scale taken from residuals, m: twice the 1 cm resolution of the ranges.
-MIN_SIGMA_M = 0.02
-#: Fewer residuals than this (after dropping links with one range) leave sigma at its prior.
-MIN_RESIDUALS = 30
 
 
 def range_residuals(
@@ -93,32 +95,6 @@ def range_residuals(
             d = np.linalg.norm(pos - anchors[g.anchor[sel]], axis=1)
             out[np.flatnonzero(sel)] = g.r[sel] - d
     return out
-
-
-def noise_scale(residuals: FloatArray, links: IntArray, redundancy: float = 1.0) -> float | None:
-    """The robust range noise scale (m) of residuals, each link's median taken out; None if too few.
-
-    Parameters
-    ----------
-    residuals : (R,) float, m
-        NaN where a range has no estimate.
-    links : (R,) int
-        Link of each residual (tag and anchor).
-    redundancy : float
-        The share of the range variance a fit leaves in its residuals, ``(n - p) / n`` (module notes).
-    """
-    ok = np.isfinite(residuals)
-    r, ln = residuals[ok], links[ok]
-    if len(r) < MIN_RESIDUALS:
-        return None
-    order = np.argsort(ln, kind="stable")
-    r, ln = r[order], ln[order]
-    cuts = np.flatnonzero(np.diff(ln)) + 1
-    centred = [part - np.median(part) for part in np.split(r, cuts) if len(part) > 1]
-    if not centred or sum(len(c) for c in centred) < MIN_RESIDUALS:
-        return None
-    mad = float(np.median(np.abs(np.concatenate(centred))))
-    return max(MIN_SIGMA_M, 1.4826 * mad / float(np.sqrt(max(redundancy, 1e-3))))
 
 
 def with_bias_floor(
