@@ -128,7 +128,7 @@ class Estimator:
 
     def _learn(self, tag_ids: IntArray, ranges: FloatArray, fix: FixResult) -> None:
         """Feed the noise scale with the residuals of per-tag fixes: every range of the frame, kept or
-        excluded by the solver, minus the distance from the fix to its anchor, scaled by ``sqrt(n / (n - 3))``.
+        excluded by the solver, minus the distance from the fix to its anchor, times ``sqrt(n / (n - 3))``.
 
         A fix of n ranges and 3 unknowns leaves ``(n - 3) / n`` of the ranges' variance in its residuals
         (:func:`uwbswarm.estimate.noise_scale`); fixes without redundancy say nothing of the noise. The
