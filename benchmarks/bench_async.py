@@ -330,6 +330,37 @@ def real_tiers() -> None:
         if track == "none":
             for note in run.notes:
                 print(f"   ({note})")
+    _live_replay(paths["anchors"], truth)
+
+
+def _live_replay(anchors_csv: Path, truth: pd.DataFrame) -> None:
+    """``uwbswarm live replay:BAG`` on the ROS 1 bag (tracked, causal, noise scale measured as it goes)."""
+    import json
+    import tempfile
+
+    from _tiers_facts import interpolate_truth
+    from tiers import bag_paths
+    from uwbswarm.cli.main import main as cli
+
+    bag, _ = bag_paths("case2_inside_over_parallel")
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "live.ndjson"
+        cli(["-q", "live", f"replay:{bag}", "--anchors", str(anchors_csv), "-o", str(out)])
+        fixes = pd.DataFrame([r for r in map(json.loads, out.read_text().splitlines()) if r["type"] == "fix"])
+    for tag, g in fixes.groupby("tag"):
+        p = g[["x", "y", "z"]].to_numpy(dtype=float)
+        tr = interpolate_truth(truth, int(tag), g["t_device"].to_numpy(dtype=float))
+        ok = np.isfinite(p).all(axis=1) & np.isfinite(tr).all(axis=1)
+        e = p[ok] - tr[ok]
+        good = g["status"].to_numpy()[ok] == "OK"
+        c = np.array(g["cov"].tolist(), dtype=float)[ok][good]  # xx xy xz yy yz zz
+        cov = c[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
+        d2 = np.einsum("ni,nij,nj->n", e[good], np.linalg.pinv(cov), e[good])
+        r2 = float(np.sqrt(np.mean((e[:, :2] ** 2).sum(axis=1))))
+        r3 = float(np.sqrt(np.mean((e**2).sum(axis=1))))
+        share = float(np.mean(d2 <= chi2.ppf(0.95, 3))) * 100 if good.any() else float("nan")
+        label, n = "live replay (EKF)", int(ok.sum())
+        print(f"   {label:<22} {int(tag):>4} {r2:11.3f} {r3:11.3f} {n:>6} {share:13.1f} %")
 
 
 def real_tiers_network() -> None:

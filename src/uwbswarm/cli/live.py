@@ -116,7 +116,7 @@ def _summary(summary: RunSummary) -> str:
     return (
         f"uwbswarm live: {summary.reason} after {summary.elapsed_s:.1f} s: {summary.frames} frames, "
         f"{summary.fixes} fixes; latency median {median:.2f} ms, p99 {p99:.2f} ms, max {worst:.2f} ms; "
-        f"stage medians (ms): {stages}{_scale(summary)}"
+        f"stage medians (ms): {stages}{_scale(summary)}" + "".join(f"; {note}" for note in summary.notes)
     )
 
 
@@ -155,6 +155,7 @@ def _run(args: argparse.Namespace) -> int:
         sigma_m=DEFAULT_SIGMA_M if args.sigma is None else args.sigma,
         estimate_sigma=args.sigma is None,
         bias_sigma=args.bias_sigma,
+        side=args.side,
         accel_psd=args.q,
         max_gap_s=args.max_gap,
         max_age_s=args.max_age,
@@ -321,6 +322,13 @@ def register(sub: Any) -> None:
         metavar="LINK[,COMMON]",
         help="prior standard deviations (m) of steady range biases per link and common to a tag's links, "
         f"added to every covariance (default {BIAS_SIGMA_M},{COMMON_BIAS_SIGMA_M}; 0 once calibrated)",
+    )
+    parser.add_argument(
+        "--side",
+        choices=["above", "below"],
+        default=None,
+        help="the side of coplanar anchors' plane the tags are on, which resolves their mirror (default: "
+        "above when every anchor lies in one horizontal plane, else the fixes say AMBIGUOUS)",
     )
     parser.add_argument("--serve", metavar="[HOST]:PORT", help="serve the live web view (e.g. :8765)")
     parser.add_argument(

@@ -8,6 +8,7 @@ from uwbswarm.errors import ConfigError
 from uwbswarm.estimate import BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M, DEFAULT_SIGMA_M
 from uwbswarm.pipeline.options import TrackMode
 from uwbswarm.solvers.methods import Method
+from uwbswarm.solvers.mirror import Side
 
 __all__ = ["DEFAULT_COOP_WINDOW_S", "DEFAULT_MAX_AGE_S", "EstimatorConfig", "TrackMode"]
 
@@ -49,6 +50,9 @@ class EstimatorConfig:
         one by one (see the module notes).
     coop_window_s : float, s
         With ``coop``: anchor and inter-UAV ranges heard within this time before the frame form its cluster.
+    side : {"above", "below"} or None
+        The side of coplanar anchors' plane the tags are on (resolves the mirror); None: above when every
+        anchor lies in one horizontal plane (:func:`uwbswarm.solvers.mirror.default_side`), else none.
     bias_sigma : (float, float), m
         Prior standard deviations of steady range biases per link and common to a tag's links, added to
         every reported covariance (:func:`uwbswarm.estimate.bias_covariance`; 0, 0 once calibrated).
@@ -65,9 +69,12 @@ class EstimatorConfig:
     coop: bool = False
     coop_window_s: float = DEFAULT_COOP_WINDOW_S
     bias_sigma: tuple[float, float] = (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M)
+    side: str | None = None
 
     def __post_init__(self) -> None:
         Method.parse(self.method)
+        if self.side is not None:
+            object.__setattr__(self, "side", Side.parse(self.side).value)
         object.__setattr__(self, "track", TrackMode.parse(self.track))
         if self.track not in (TrackMode.NONE, TrackMode.EKF):
             raise ConfigError(f"live tracking is causal: --track none or ekf, not {self.track.value}")

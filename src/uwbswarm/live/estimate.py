@@ -53,6 +53,7 @@ from uwbswarm.estimate import OnlineNoiseScale, Status, bias_covariance, status_
 from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMode
 from uwbswarm.live.records import TagFix
 from uwbswarm.solvers import FixResult, solve
+from uwbswarm.solvers.mirror import Side, default_side, resolve_side
 from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker
 
 __all__ = ["DEFAULT_COOP_WINDOW_S", "Estimator", "EstimatorConfig", "TrackMode"]
@@ -87,6 +88,10 @@ class Estimator:
         if self.anchors.ndim != 2 or self.anchors.shape[1] != 3 or len(self.anchors) == 0:
             raise ConfigError(f"anchors have shape {self.anchors.shape}; expected (M, 3) with M >= 1")
         self.config = config
+        #: The side of the anchors' plane that resolves coplanar anchors' mirror (None: no prior), and
+        #: whether it is the default of one horizontal plane rather than the configured one.
+        self.side: Side | None = Side.parse(config.side) if config.side else default_side(self.anchors)
+        self.side_is_default = config.side is None and self.side is not None
         self._last_t: dict[int, float] = {}
         self._rate: dict[int, float] = {}
         self._tracks = (
@@ -97,6 +102,7 @@ class Estimator:
                     q=config.accel_psd,
                     max_gap=config.max_gap_s,
                     max_age=config.max_age_s,
+                    side=None if self.side is None else self.side.value,
                 ),
             )
             if config.track is TrackMode.EKF
@@ -237,6 +243,10 @@ class Estimator:
                 self.anchors, ranges[group], method=cfg.method, sigma=self.sigma_m, x0=start, tol=_LIVE_TOL_M
             )
             out.fill(group, fix)
+            if self.side is not None:
+                out.positions[group], out.status[group] = resolve_side(
+                    self.anchors, fix.positions, fix.status, fix.used, self.side
+                )
             if self._noise is not None:
                 self._learn(tag_ids[group], ranges[group], fix)
         return out, solved | joint

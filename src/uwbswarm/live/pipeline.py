@@ -99,6 +99,8 @@ class RunSummary:
         The range noise scale in use at the end (NaN before the anchors were known).
     sigma_measured : bool
         Whether that scale was measured from the run's residuals (else the prior or the stated ``--sigma``).
+    notes : tuple of str
+        Defaults the run took that a user should know of (the side of coplanar anchors).
     """
 
     reason: str
@@ -110,6 +112,7 @@ class RunSummary:
     stages_ms: dict[str, float] = field(default_factory=dict)
     sigma_m: float = math.nan
     sigma_measured: bool = False
+    notes: tuple[str, ...] = ()
 
 
 class Pipeline:
@@ -175,6 +178,13 @@ class Pipeline:
     def sigma_measured(self) -> bool:
         """True once the scale in use was measured from the run's residuals."""
         return self._estimator is not None and self._estimator.sigma_measured
+
+    @property
+    def notes(self) -> tuple[str, ...]:
+        """Defaults the estimator took from the anchors (a horizontal plane: tags above it)."""
+        if self._estimator is None or not self._estimator.side_is_default:
+            return ()
+        return ("all anchors lie in one horizontal plane: tags are taken above it (--side below overrides)",)
 
     def elapsed(self) -> float:
         """Seconds since the pipeline was made (the ``t`` of its records)."""
@@ -413,4 +423,5 @@ def run_live(
         stages,
         pipeline.sigma_m,
         pipeline.sigma_measured,
+        pipeline.notes,
     )

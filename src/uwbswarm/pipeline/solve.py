@@ -64,8 +64,6 @@ __all__ = ["RATED_RANGE_M", "SolveRun", "output_times", "plausible_max_range", "
 #: metres at most (one vendor's data sheet gives 300 m at its longest-range setting); 500 m bounds them with
 #: margin.
 RATED_RANGE_M = 500.0
-#: A plane whose normal is within 10 degrees of vertical counts as horizontal (see ``_default_side``).
-HORIZONTAL_COS = float(np.cos(np.radians(10.0)))
 #: Window length in median link intervals (see the module docstring).
 MAX_AGE_PERIODS = 1.5
 #: Distinct known heights of a 2-D per-fix solve up to which each height is solved exactly on its own; more
@@ -234,18 +232,11 @@ def plausible_max_range(anchors: FloatArray) -> float:
 
 
 def _default_side(anchors: Anchors, opts: SolveOptions, notes: list[str]) -> SolveOptions:
-    """With every anchor in one horizontal plane and no ``side`` given, tags are taken above it.
+    """With every anchor in one horizontal plane and no ``side`` given, tags are taken above it
+    (:func:`uwbswarm.solvers.mirror.default_side`); said in the notes, and ``side`` overrides it."""
+    from uwbswarm.solvers.mirror import default_side
 
-    That is the ground-robot and floor-anchor case (a UAV or a tag on a mast flies above its responders),
-    the one prior that resolves the mirror without data; it is said in the notes, and ``side`` overrides
-    it. A tilted or vertical plane (anchors on a wall) gets no default: its fixes stay AMBIGUOUS.
-    """
-    from uwbswarm.solvers.mirror import anchor_plane
-
-    if opts.side is not None or opts.two_d:
-        return opts
-    plane = anchor_plane(anchors.positions)
-    if plane is None or abs(float(plane[1][2])) < HORIZONTAL_COS:
+    if opts.side is not None or opts.two_d or default_side(anchors.positions) is None:
         return opts
     notes.append("all anchors lie in one horizontal plane: tags are taken above it (--side below overrides)")
     return dataclasses.replace(opts, side="above")

@@ -17,7 +17,10 @@ from uwbswarm.choice import Choice
 from uwbswarm.estimate import Status
 from uwbswarm.geometry import anchor_frame
 
-__all__ = ["Side", "anchor_plane", "resolve_side"]
+__all__ = ["HORIZONTAL_COS", "Side", "anchor_plane", "default_side", "resolve_side"]
+
+#: A plane whose normal is within 10 degrees of vertical counts as horizontal (see :func:`default_side`).
+HORIZONTAL_COS = float(np.cos(np.radians(10.0)))
 
 
 class Side(Choice):
@@ -35,6 +38,19 @@ def anchor_plane(anchors: npt.ArrayLike) -> tuple[FloatArray, FloatArray] | None
     if int(frame.rank) >= 3:
         return None
     return np.asarray(frame.centroid, dtype=np.float64), np.asarray(frame.axes[-1], dtype=np.float64)
+
+
+def default_side(anchors: npt.ArrayLike) -> Side | None:
+    """``Side.ABOVE`` when every anchor lies in one horizontal plane, else None (no default).
+
+    That is the ground-robot and floor-anchor case (a UAV or a tag on a mast flies above its responders),
+    the one prior that resolves the mirror without data; whoever applies it says so, and a stated side
+    overrides it. A tilted or vertical plane (anchors on a wall) gets no default: its fixes stay AMBIGUOUS.
+    """
+    plane = anchor_plane(anchors)
+    if plane is None or abs(float(plane[1][2])) < HORIZONTAL_COS:
+        return None
+    return Side.ABOVE
 
 
 def resolve_side(
