@@ -49,11 +49,13 @@ __all__ = [
     "DEFAULT_SIGMA_M",
     "ESTIMATE_COLUMNS",
     "MIN_SIGMA_M",
+    "RATED_RANGE_M",
     "Estimates",
     "OnlineNoiseScale",
     "Status",
     "bias_covariance",
     "noise_scale",
+    "plausible_max_range",
     "status_names",
 ]
 
@@ -69,6 +71,11 @@ DEFAULT_SIGMA_M = 0.1
 #: delay self-calibration) removes what it can measure; then give 0.
 BIAS_SIGMA_M = 0.1
 COMMON_BIAS_SIGMA_M = 0.25
+
+#: Rated line-of-sight range of the UWB modules, m: two-way ranging radios of this class reach a few hundred
+#: metres at most (one vendor's data sheet gives 300 m at its longest-range setting); 500 m bounds them with
+#: margin. A longer range is gross: it is dropped before any solve and counted.
+RATED_RANGE_M = 500.0
 
 #: The smallest noise scale taken from residuals, m: twice the 1 cm resolution of the ranges.
 MIN_SIGMA_M = 0.02
@@ -265,6 +272,13 @@ def bias_covariance(
         else:
             extra[ok] = add
     return extra
+
+
+def plausible_max_range(anchors: FloatArray) -> float:
+    """The longest range a tag can measure in this anchor layout: the module's rated range plus the
+    layout's largest extent (a tag in range of one anchor is at most that much farther from another)."""
+    span = float(np.max(np.linalg.norm(anchors[:, None] - anchors[None], axis=-1))) if len(anchors) else 0.0
+    return RATED_RANGE_M + span
 
 
 def noise_scale(residuals: FloatArray, links: IntArray, redundancy: float = 1.0) -> float | None:

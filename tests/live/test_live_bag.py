@@ -11,6 +11,9 @@ import pytest
 
 from bag_synthetic import write_bag
 from uwbswarm.cli.main import main
+from uwbswarm.io.tables import Anchors
+from uwbswarm.live.config import EstimatorConfig, TrackMode
+from uwbswarm.live.pipeline import Pipeline
 from uwbswarm.live.ranges import rows_ranges
 from uwbswarm.live.sources import RangeRows
 
@@ -73,3 +76,17 @@ def test_rows_split_by_the_anchors_table() -> None:
     assert fr is not None and fr.tag_ids.tolist() == [7]
     assert fr.ranges.tolist() == [[1.0, 2.0]]  # 1-2 is anchor-anchor: left out
     assert fr.peers == ((7, 8, 3.0),)
+
+
+def test_impossible_ranges_are_dropped_before_solving_and_counted() -> None:
+    anchors = np.array([[0, 0, 0], [8, 0, 0], [8, 6, 0], [0, 6, 0], [0, 0, 3], [8, 6, 3]], dtype=float)
+    pipe = Pipeline([], Anchors(np.arange(1, 7), anchors), EstimatorConfig(track=TrackMode.NONE))
+    tag = np.array([3.0, 2.0, 1.2])
+    r = np.linalg.norm(tag - anchors, axis=1)
+    r[0], r[1] = 1e12, -2.0  # a wrapped counter and a negative range
+    z = np.zeros(0, np.int64)
+    batch = pipe.feed_rows(RangeRows(0.0, 0.0, np.full(6, 9), np.arange(1, 7), r, z, z, np.zeros(0)))
+    assert batch is not None and pipe.stats.gross_ranges == 2
+    (fix,) = batch.fixes
+    assert fix.status == "OK" and fix.n_used == 4 and np.allclose(fix.position, tag, atol=1e-6)
+    assert set(fix.ranges) == {3, 4, 5, 6}  # the dropped ones are not reported as used

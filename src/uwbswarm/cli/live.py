@@ -116,8 +116,16 @@ def _summary(summary: RunSummary) -> str:
     return (
         f"uwbswarm live: {summary.reason} after {summary.elapsed_s:.1f} s: {summary.frames} frames, "
         f"{summary.fixes} fixes; latency median {median:.2f} ms, p99 {p99:.2f} ms, max {worst:.2f} ms; "
-        f"stage medians (ms): {stages}{_scale(summary)}" + "".join(f"; {note}" for note in summary.notes)
+        f"stage medians (ms): {stages}{_scale(summary)}{_gross(summary)}"
+        + "".join(f"; {note}" for note in summary.notes)
     )
+
+
+def _gross(summary: RunSummary) -> str:
+    if not summary.gross_ranges:
+        return ""
+    n = summary.gross_ranges
+    return f"; {n} impossible range(s) dropped before solving (<= 0 m or past the rated range)"
 
 
 def _scale(summary: RunSummary) -> str:

@@ -35,6 +35,7 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
+from uwbswarm.estimate import plausible_max_range
 from uwbswarm.io.biases import RangeBiases
 from uwbswarm.io.tables import Anchors
 from uwbswarm.live.estimate import Estimator, EstimatorConfig
@@ -66,6 +67,9 @@ class PipelineStats:
         Ranging frames dropped because no anchor position was known yet.
     dropped_ranges : int
         Ranges left out of the per-frame matrix (a (tag, anchor) pair repeated in one frame).
+    gross_ranges : int
+        Ranges dropped before solving as impossible: not positive, or longer than the modules' rated range
+        plus the anchor layout's extent (:func:`uwbswarm.estimate.plausible_max_range`).
     timings : list of StageTiming
         One per ranging frame (the last ``keep`` only).
     """
@@ -77,6 +81,7 @@ class PipelineStats:
     fixes: int = 0
     frames_without_anchors: int = 0
     dropped_ranges: int = 0
+    gross_ranges: int = 0
     timings: list[StageTiming] = field(default_factory=list)
 
 
@@ -101,6 +106,8 @@ class RunSummary:
         Whether that scale was measured from the run's residuals (else the prior or the stated ``--sigma``).
     notes : tuple of str
         Defaults the run took that a user should know of (the side of coplanar anchors).
+    gross_ranges : int
+        Ranges dropped before solving as impossible (:attr:`PipelineStats.gross_ranges`).
     """
 
     reason: str
@@ -113,6 +120,7 @@ class RunSummary:
     sigma_m: float = math.nan
     sigma_measured: bool = False
     notes: tuple[str, ...] = ()
+    gross_ranges: int = 0
 
 
 class Pipeline:
@@ -159,6 +167,7 @@ class Pipeline:
         self._stats = PipelineStats()
         self._table = anchors
         self._estimator: Estimator | None = None
+        self._max_range = float("inf")
         self.anchor_ids: npt.NDArray[np.int64] | None = None
         self.anchor_positions: FloatArray | None = None
         if anchors is not None:
@@ -195,6 +204,7 @@ class Pipeline:
         self.anchor_ids = np.asarray(ids, dtype=np.int64)[order]
         self.anchor_positions = np.asarray(positions, dtype=np.float64)[order]
         self._estimator = Estimator(self.anchor_positions, self.config)
+        self._max_range = plausible_max_range(self.anchor_positions)
         for sink in self.sinks:
             announce = getattr(sink, "set_anchors", None)
             if announce is not None:
@@ -281,6 +291,10 @@ class Pipeline:
         t_ranges: float,
     ) -> FixBatch:
         assert self._estimator is not None and self.anchor_ids is not None
+        gross = (fr.ranges <= 0.0) | (fr.ranges > self._max_range)  # NaN compares False
+        if gross.any():
+            self._stats.gross_ranges += int(gross.sum())
+            fr = dataclasses.replace(fr, ranges=np.where(gross, np.nan, fr.ranges))
         if self._biases is not None:
             fr = self._unbiased(fr)
         self._stats.dropped_ranges += fr.dropped
@@ -424,4 +438,5 @@ def run_live(
         pipeline.sigma_m,
         pipeline.sigma_measured,
         pipeline.notes,
+        stats.gross_ranges,
     )

@@ -36,7 +36,7 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.errors import ConfigError
-from uwbswarm.estimate import Estimates, Status
+from uwbswarm.estimate import RATED_RANGE_M, Estimates, Status, plausible_max_range
 from uwbswarm.pipeline.calibrate import calibrate_delays, calibrates
 from uwbswarm.pipeline.inputs import (
     RangeGroup,
@@ -60,10 +60,6 @@ if TYPE_CHECKING:
 __all__ = ["RATED_RANGE_M", "SolveRun", "output_times", "plausible_max_range", "rate_and_age", "solve_ranges"]
 
 
-#: Rated line-of-sight range of the UWB modules, m: two-way ranging radios of this class reach a few hundred
-#: metres at most (one vendor's data sheet gives 300 m at its longest-range setting); 500 m bounds them with
-#: margin.
-RATED_RANGE_M = 500.0
 #: Window length in median link intervals (see the module docstring).
 MAX_AGE_PERIODS = 1.5
 #: Distinct known heights of a 2-D per-fix solve up to which each height is solved exactly on its own; more
@@ -222,13 +218,6 @@ def solve_ranges(
     if len(runs) > 1:
         notes.append(f"{len(runs)} runs solved one at a time (column 'run')")
     return SolveRun(estimates, labels, method, key, asynchronous, _unique(notes), counts)
-
-
-def plausible_max_range(anchors: FloatArray) -> float:
-    """The longest range a tag can measure in this anchor layout: the module's rated range plus the
-    layout's largest extent (a tag in range of one anchor is at most that much farther from another)."""
-    span = float(np.max(np.linalg.norm(anchors[:, None] - anchors[None], axis=-1))) if len(anchors) else 0.0
-    return RATED_RANGE_M + span
 
 
 def _default_side(anchors: Anchors, opts: SolveOptions, notes: list[str]) -> SolveOptions:

@@ -45,13 +45,12 @@ import enum
 from dataclasses import dataclass
 
 from uwbswarm.errors import ConfigError
+from uwbswarm.estimate import RATED_RANGE_M  # the modules' rated range, the default ``range`` limit
 from uwbswarm.protocol.linktrack import INVALID_ID, AnchorFrame0
 from uwbswarm.protocol.wire import Role
 
 __all__ = ["CHECK_NAMES", "RATED_RANGE_M", "AnchorChecks", "AnchorScreen", "Fate"]
 
-#: The LinkTrack's rated ranging distance, metres (the default ``range`` limit).
-RATED_RANGE_M = 500.0
 #: The names of the checks, in the order they run.
 CHECK_NAMES = ("range", "block", "node", "local_time", "jump")
 
