@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from protocol_samples import anchor_flight
 
+from uwbswarm.device.scene import MovingScene
+from uwbswarm.device.sources import SceneSource
 from uwbswarm.protocol import NodeFrame3, StreamDecoder, decode_stream
 from uwbswarm.protocol.wire import check_sum
 
@@ -89,3 +91,20 @@ def test_real_frames_after_a_corrupted_stretch_are_not_lost() -> None:
         after += len(want)
         lost += sum(got.get(o) != raw for o, raw in want.items())
     assert after == 3600 and lost == 0
+
+
+def test_anchor_frames_fed_one_by_one_come_out_at_once() -> None:
+    """A live 30-tag ANCHOR_FRAME0 stream (the emulator's): each frame is emitted when its last byte arrives,
+    not one frame period later, although most hold a header pair that runs past their end (0x55 0x00 among
+    zero bytes)."""
+    scene = MovingScene(n_tags=30)
+    source = SceneSource(scene, np.random.default_rng(1), rate_hz=50.0)
+    frames = [source.frame_at(i / 50.0).data for i in range(200)]
+    dec = StreamDecoder()
+    for i, data in enumerate(frames):
+        out = dec.feed(data)
+        assert len(out) == 1, f"frame {i}: {len(out)} out"
+    assert dec.stats.bytes_skipped == 0
+    # A torn frame still gives way: its trailer holds the next frame's bytes, so it agrees with nothing.
+    torn = frames[0] + frames[1][:500] + frames[2] + frames[3]
+    assert [f.encode() for f in decode_stream(torn).frames] == [frames[0], frames[2], frames[3]]

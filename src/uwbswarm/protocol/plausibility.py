@@ -133,6 +133,14 @@ class AnchorScreen:
         """True while a frame waits for the next one to confirm it."""
         return self._held is not None
 
+    def agrees(self, frame: AnchorFrame0) -> bool:
+        """Whether ``frame`` would be emitted at once: no frame is held and it passes every check against
+        the reference (changes nothing; :meth:`judge` decides)."""
+        ref = self._ref
+        if ref is None or self._held is not None or _no_trailer(frame):
+            return False
+        return not self._against(ref, frame)
+
     def reject_alone(self, frame: AnchorFrame0) -> str:
         """The checks that need no history: the name of the first that fails (and count it), or ''.
 

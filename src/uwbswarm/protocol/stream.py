@@ -20,7 +20,9 @@ made independent of how the stream is cut into chunks, and two rules of its own 
 6. **Chained or confirmed.** A verified candidate that starts where the last accepted frame ended (or at the
    start of the stream) is accepted at once, unless a header inside it starts a frame that verifies, or
    one running past its end while no frame follows it (a torn frame whose sum passed by chance); then it
-   is judged as below, which may wait one frame period. A candidate that starts after skipped bytes may be
+   is judged as below, which may wait one frame period (not an ANCHOR_FRAME0 that agrees with the frame
+   before it in every plausibility check of rule 8: those checks read the trailer a tear would fill with
+   the next frame's bytes). A candidate that starts after skipped bytes may be
    a false header inside garbage whose 8-bit sum passed by chance (1 in 256) and whose span would swallow
    the real frames after it. It is accepted when the frame at its end also verifies (unless verified
    frames back to back from a header inside it end on that same boundary: they explain its bytes as more
@@ -360,7 +362,15 @@ class StreamDecoder:
                 return _DISPLACE
         return _ACCEPT
 
-    def _chained(self, i: int, cands: list[int], length: int, final: bool, memo: dict[int, _Judged]) -> int:
+    def _chained(
+        self,
+        i: int,
+        cands: list[int],
+        length: int,
+        final: bool,
+        memo: dict[int, _Judged],
+        frame: Frame | None,
+    ) -> int:
         """Rule 6 for a verified candidate that follows the last accepted frame but has headers inside it.
 
         A torn frame (cut short, the next frame's bytes after its head) can pass its 8-bit sum by chance
@@ -368,6 +378,12 @@ class StreamDecoder:
         starts one running past its end while no frame follows it, the candidate must pass the test of a
         candidate after skipped bytes. Header pairs inside that start no valid frame (the usual case: a
         pair by chance in the payload) cost nothing when the next frame follows.
+
+        An ANCHOR_FRAME0 with a header running past its end (a 0x55 0x00 pair among its zero-filled bytes:
+        more than half the frames of a 30-tag stream) is not held for the next frame when it agrees with
+        the frame before it in every plausibility check (rule 8): a torn one would carry the next frame's
+        bytes in its trailer, where the node id and the local clock must match the stream's, so those
+        checks stand in for the next frame's confirmation, and a live stream does not wait a frame period.
         """
         end = cands[i] + length
         beyond = False
@@ -379,6 +395,8 @@ class StreamDecoder:
                 return self._unchained(i, cands, length, final, memo)
             beyond = beyond or got[0] == _INCOMPLETE
         if not beyond:
+            return _ACCEPT
+        if isinstance(frame, AnchorFrame0) and self._screen is not None and self._screen.agrees(frame):
             return _ACCEPT
         after = self._followed(end, final, memo)
         if after == _OK:
@@ -430,7 +448,7 @@ class StreamDecoder:
             if p != chain:
                 decision = self._unchained(i, cands, length, final, memo)
             elif i + 1 < len(cands) and cands[i + 1] < p + length:
-                decision = self._chained(i, cands, length, final, memo)
+                decision = self._chained(i, cands, length, final, memo, frame)
             if decision != _ACCEPT:
                 if decision == _WAIT:
                     stop = i
