@@ -11,6 +11,13 @@ shortest mode of substance is the direct path); the mean is then taken over the 
 its full efficiency, which the median or the mode alone would lose; a second mode or a burst of wrong
 ranges does not drag it. Its standard error is the spread of the kept ranges over the square root of their
 count. Links measured too few times to have a spread take the default range sigma.
+
+Ranges are often quantised (the TIERS bags hold 1/64 m steps printed to 1 cm; LinkTrack reports
+millimetres): when a quarter or half of a link's ranges share one value, the interval width and the MAD are
+zero although the ranges spread over several steps. The robust sigma is therefore never taken below the
+link's quantum (the smallest gap between its distinct values), and the clip is refined on the kept ranges'
+own standard deviation until the kept set stops changing, so that a link of rounded ranges keeps its full
+spread and its plain mean rather than the single most frequent value with a vanishing standard error.
 """
 
 from __future__ import annotations
@@ -40,6 +47,12 @@ MIN_FOR_SPREAD = 5
 #: Smallest spread of one range, m: a millimetre, below any UWB ranging resolution (the LinkTrack quantum
 #: is about 2 cm), so that noise-free data still gives finite weights.
 SPREAD_FLOOR_M = 1e-3
+#: Gaps between distinct ranges below this are float rounding, not quantisation, m (float32 ranges of tens of
+#: metres differ by 1e-6 m in their last bit).
+QUANTUM_TOL_M = 1e-5
+#: Refinements of the clip on the kept ranges' standard deviation (each moves a clip that started at an
+#: underestimated sigma most of the way: from 2 sigma to 3.2, 3.46, 3.5).
+CLIP_PASSES = 5
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,6 +91,13 @@ def _densest(x: FloatArray, h: int) -> tuple[float, float]:
     return 0.5 * float(x[i] + x[i + h - 1]), float(widths[i])
 
 
+def _quantum(x: FloatArray) -> float:
+    """Smallest gap between distinct sorted samples (0 for fewer than two distinct values), m."""
+    gaps = np.diff(x)
+    gaps = gaps[gaps > QUANTUM_TOL_M]
+    return float(gaps.min()) if len(gaps) else 0.0
+
+
 def link_means(
     node_a: npt.ArrayLike, node_b: npt.ArrayLike, range_m: npt.ArrayLike, n_nodes: int
 ) -> LinkMeans:
@@ -114,19 +134,29 @@ def link_means(
         if c < MIN_FOR_SPREAD:
             keep, spread = x, DEFAULT_SIGMA_M
         else:
+            floor = max(_quantum(x), SPREAD_FLOOR_M)
             h = max(int(np.ceil(MODE_SHARE * c)), 2)
             centre, width = _densest(x, h)
-            spread = max(width / MODE_SIGMAS, SPREAD_FLOOR_M)
+            spread = max(width / MODE_SIGMAS, floor)
             below = x[x < centre - CLIP_SIGMAS * spread]
             while len(below) >= h:
                 centre, width = _densest(below, h)
-                spread = max(width / MODE_SIGMAS, SPREAD_FLOOR_M)
+                spread = max(width / MODE_SIGMAS, floor)
                 below = below[below < centre - CLIP_SIGMAS * spread]
             # The quarter's width is a rough sigma: refine centre and sigma on the mode's own ranges.
             mode = x[np.abs(x - centre) <= CLIP_SIGMAS * spread]
             centre = float(np.median(mode))
-            spread = max(MAD_TO_STD * float(np.median(np.abs(mode - centre))), SPREAD_FLOOR_M)
+            spread = max(MAD_TO_STD * float(np.median(np.abs(mode - centre))), floor)
             keep = x[np.abs(x - centre) <= CLIP_SIGMAS * spread]
+            for _pass in range(CLIP_PASSES):
+                if len(keep) < MIN_FOR_SPREAD:
+                    break
+                centre = float(keep.mean())
+                spread = max(float(keep.std(ddof=1)), floor)
+                again = x[np.abs(x - centre) <= CLIP_SIGMAS * spread]
+                if len(again) == len(keep):
+                    break
+                keep = again
         mean = float(keep.mean())
         if len(keep) >= MIN_FOR_SPREAD:
             spread = max(float(keep.std(ddof=1)), SPREAD_FLOOR_M)
