@@ -182,11 +182,11 @@ def test_link_means_take_the_direct_path_mode() -> None:
 
 def test_link_means_of_quantised_ranges_keep_their_spread() -> None:
     rng = np.random.default_rng(14)
-    # 250 ranges of sigma 0.025 m on a 1/64 m grid (the TIERS bags): a quarter of them share one value.
+    # 250 ranges of sigma 0.018 m on a 1/64 m grid (the TIERS bags): a third of them share one value.
     true = 3.2
-    r = np.round((true + rng.normal(0.0, 0.025, 250)) * 64.0) / 64.0
+    r = np.round((true + rng.normal(0.0, 0.018, 250)) * 64.0) / 64.0
     lm = link_means(np.zeros(250, int), np.ones(250, int), r, 2)
     # Rounding adds quantum² / 12 to the variance: the spread is that of the rounded ranges, not a floor.
-    assert 0.02 <= lm.spread[0] <= 0.032
+    assert 0.015 <= lm.spread[0] <= 0.024
     assert lm.n[0] >= 245
     assert abs(lm.mean[0] - true) <= 4.0 * lm.std_error[0]
