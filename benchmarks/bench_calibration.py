@@ -68,6 +68,7 @@ def simulation(runs: int, rng: np.random.Generator) -> None:
         sq = []
         bound = []
         caught = 0
+        false_runs = 0
         failed = 0
         for _ in range(runs):
             x = np.c_[rng.uniform(0, 10, (NODES, 2)), np.zeros(NODES)]
@@ -104,12 +105,17 @@ def simulation(runs: int, rng: np.random.Generator) -> None:
                 (int(i), int(j))
                 for i, j in zip(cal.link_a[cal.rejected], cal.link_b[cal.rejected], strict=True)
             }
-            caught += got == {(int(a[k]), int(b[k])) for k in bad}
+            want_bad = {(int(a[k]), int(b[k])) for k in bad}
+            caught += got == want_bad
+            false_runs += bool(got - want_bad)
         eff = np.mean(bound) / np.mean(sq)
         label = f"delays {model}, " + ("clean" if nlos == 0 else f"{nlos} NLOS links (LOS links' bound)")
+        done = max(runs - failed, 1)
         extra = (
-            f"; NLOS links exactly the rejected ones in {100 * caught / runs:.0f} % of runs" if nlos else ""
-        )
+            f"; NLOS links exactly the rejected ones in {100 * caught / done:.0f} % of runs" if nlos else ""
+        ) + f"; a LOS link rejected in {100 * false_runs / done:.0f} % of runs"
+        if failed:
+            extra += f"; {failed} runs left nodes undetermined"
         print(
             f"   {label:40s} RMSE {np.sqrt(np.mean(sq) / NODES):.4f} m per node, CRLB "
             f"{np.sqrt(np.mean(bound) / NODES):.4f} m: efficiency {eff:.3f} "

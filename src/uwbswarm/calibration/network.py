@@ -59,18 +59,29 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FLIP_CHI2",
+    "REJECT_ALPHA_LONG",
+    "REJECT_ALPHA_SHORT",
     "REJECT_Z",
     "DelayModel",
     "NetworkCalibration",
     "calibrate_anchors",
     "calibrate_network",
     "network_fisher",
+    "reject_limits",
 ]
 
-#: Largest standardised residual of a kept link (two-sided 0.1 % of the normal: Baarda's data snooping).
+#: Chance that a network of good links loses one of them to the test for links that read long (the
+#: family-wise level, split over the links: Bonferroni). One-sided, because NLOS and multipath only ever
+#: lengthen a range (Baarda's data snooping, with the level per network rather than per link: a
+#: calibration runs once, and a good link lost is a link of information thrown away).
+REJECT_ALPHA_LONG = 1e-3
+#: The same for links that read short: no path is shorter than the direct one, so only a gross fault reads
+#: short; ten times rarer.
+REJECT_ALPHA_SHORT = 1e-4
+#: Two-sided 0.1 % point of the normal (the level of the flip test below).
 REJECT_Z = 3.29
 #: A node's mirror image across its neighbours' line or plane counts as fitting when it raises the link
-#: chi-square by less than this (the same 0.1 % level, one degree of freedom: 3.29²).
+#: chi-square by less than this (the 0.1 % level, one degree of freedom: 3.29²).
 FLIP_CHI2 = REJECT_Z**2
 #: Singular values of the whitened Jacobian below this fraction of the largest span its null space.
 RANK_TOL = 1e-9
@@ -80,6 +91,25 @@ MDS_PASSES = 30
 #: extent of any place: inside the basin of the true place for the least-squares fit that follows).
 RELOCATE_GRID = 40
 FINAL_LOSS = "linear"
+#: Loss of the robust passes: Cauchy's rho(z) = log(1 + z²) on the long side, which redescends, so a link
+#: many sigmas long (an NLOS link reads decimetres long against a link mean known to millimetres) stops
+#: pulling the fit at all, which soft-L1 (whose pull saturates but stays) does not give; quadratic on the
+#: short side, where no NLOS link lies (:func:`_long_cauchy`).
+ROBUST_LOSS = "long_cauchy"
+#: Most robust passes, each at the scatter tau the previous one left, or half the previous tau if that is
+#: more (tau shrinks as the far links lose their weight: from 0.1 m to the millimetre of a long link's mean
+#: in 7 halvings; it settles within a few more).
+ROBUST_PASSES = 16
+#: A consensus move must lower the MSAC cost by this much (one unit of chi-square; a link fewer among the
+#: outliers lowers it by the long limit squared, 15.8 for 28 links).
+CONSENSUS_GAIN = 1.0
+#: Cap of the MSAC cost of a link that reads short, in sigmas (ten: beyond any noise, a gross fault).
+SHORT_CAP = 10.0
+#: Most updates of tau in a row before the link tests go on at the tau they have.
+TAU_UPDATES = 5
+#: Places per node the consensus step refits from (the best few of the points its links' minimal sets give:
+#: with a few NLOS links among a node's links most minimal sets are clean, and the best ones are).
+CONSENSUS_TRIES = 2
 #: Largest delay magnitude a node may take, m: ten times the biases of uncalibrated radios (a few
 #: decimetres); a node that needs more is not determined by its links.
 MAX_DELAY_M = 3.0
@@ -428,10 +458,16 @@ def _relocate(
     m: FloatArray,
     w: FloatArray,
     movable: BoolArray,
+    loss: str = "soft_l1",
 ) -> tuple[FloatArray, bool]:
-    """Move nodes stuck in a local minimum (a fold or a flip): each movable node in turn is placed at the
-    best point of a grid over the layout for its own links' soft-L1 cost, when that beats its place by more
-    than FLIP_CHI2. Returns the layout and whether a node moved."""
+    """Move nodes stuck in a local minimum (a fold, a flip, or a node bent towards its NLOS links): each
+    movable node in turn is placed at the best candidate for its own links' cost under ``loss`` (soft-L1
+    or the one-sided Cauchy, as the fit's), when that beats its place by more than FLIP_CHI2. The
+    candidates are the points of a grid over the layout and the points where its links' circles (2-D:
+    pairs of links) or spheres (3-D: triples) meet: a minimal set of links that are all good puts the node
+    within their noise of its place, which a grid coarser than the Cauchy loss's width would miss (RANSAC
+    on the node's links).
+    Returns the layout and whether a node moved (a moved gauge node leaves the layout out of its gauge)."""
     dim = x.shape[1]
     lo, hi = x[movable | ~movable].min(axis=0), x.max(axis=0)
     pad = 0.25 * (hi - lo) + 1e-9
@@ -443,31 +479,141 @@ def _relocate(
     def cost(points: FloatArray, i: int, sel: BoolArray) -> FloatArray:
         other = np.where(a[sel] == i, b[sel], a[sel])
         r = (m[sel] - np.linalg.norm(points[:, None] - out[other][None], axis=-1) - d[i] - d[other]) * w[sel]
-        return np.asarray(np.sum(2.0 * (np.sqrt(1.0 + r**2) - 1.0), axis=1), dtype=np.float64)
+        if loss == ROBUST_LOSS:
+            rho = _long_cauchy(r)[0] ** 2
+        else:
+            rho = 2.0 * (np.sqrt(1.0 + r**2) - 1.0)
+        return np.asarray(np.sum(rho, axis=1), dtype=np.float64)
 
     for i in (int(v) for v in np.flatnonzero(movable)):
         sel = (a == i) | (b == i)
         if not sel.any():
             continue
         here = float(cost(out[i][None], i, sel)[0])
-        c = cost(grid, i, sel)
+        other = np.where(a[sel] == i, b[sel], a[sel])
+        points = np.concatenate([grid, _meets(out[other], m[sel] - d[i] - d[other])])
+        c = cost(points, i, sel)
         best = int(np.argmin(c))
         if c[best] < here - FLIP_CHI2:
-            out[i] = grid[best]
+            out[i] = points[best]
             moved = True
     return out, moved
+
+
+def reject_limits(n_links: int) -> tuple[float, float]:
+    """(long, short): the studentised residuals beyond which one of ``n_links`` links is rejected, the
+    one-sided normal points of REJECT_ALPHA_LONG / n_links and REJECT_ALPHA_SHORT / n_links (3.97 and 4.50
+    for 28 links)."""
+    from scipy.stats import norm
+
+    k = max(int(n_links), 1)
+    return float(norm.isf(REJECT_ALPHA_LONG / k)), float(norm.isf(REJECT_ALPHA_SHORT / k))
+
+
+def _msac_rho(z: FloatArray, z_long: float) -> FloatArray:
+    """One-sided MSAC cost of whitened residuals z (e = measured - modelled): z² up to z_long² for a
+    link that reads long (an NLOS link costs the same however long it reads), up to SHORT_CAP² for one that
+    reads short (no path is shorter than the direct one: a layout that needs links to read short is
+    wrong, not a few NLOS links away from right)."""
+    return np.asarray(np.minimum(z**2, np.where(z > 0, z_long**2, SHORT_CAP**2)), dtype=np.float64)
+
+
+def _msac(
+    x: FloatArray, d: FloatArray, a: IntArray, b: IntArray, m: FloatArray, w: FloatArray, z_long: float
+) -> float:
+    """MSAC cost of a layout over its links (:func:`_msac_rho`)."""
+    return float(np.sum(_msac_rho(_residual(x, d, a, b, m) * w, z_long)))
+
+
+def _consensus(
+    x: FloatArray,
+    d: FloatArray,
+    lay: _Layout,
+    a: IntArray,
+    b: IntArray,
+    m: FloatArray,
+    w: FloatArray,
+    active: BoolArray,
+    g: tuple[int, ...],
+    z_long: float,
+) -> tuple[FloatArray, FloatArray, bool]:
+    """One consensus step over every link: each active node in turn is tried at the CONSENSUS_TRIES places
+    where pairs (2-D) or triples (3-D) of its links meet that fit most of its links (:func:`_meets`, MSAC
+    cost), the whole layout refitted robustly from there; the best layout is kept when it lowers the
+    network's MSAC cost by more than CONSENSUS_GAIN. A node bent towards its NLOS links holds its good
+    links out and its neighbours follow it a little, so the place must be judged after the others have
+    moved back.
+    Returns the layout, the delays and whether it changed."""
+    best_cost = _msac(x, d, a, b, m, w, z_long)
+    best: tuple[FloatArray, FloatArray] | None = None
+    for i in (int(v) for v in np.flatnonzero(active)):
+        mine = (a == i) | (b == i)
+        other = np.where(a[mine] == i, b[mine], a[mine])
+        points = _meets(x[other], m[mine] - d[i] - d[other])
+        if len(points) == 0:
+            continue
+        r = (m[mine] - np.linalg.norm(points[:, None] - x[other][None], axis=-1) - d[i] - d[other]) * w[mine]
+        local = np.sum(_msac_rho(r, z_long), axis=1)
+        for k in np.argsort(local)[:CONSENSUS_TRIES]:
+            if np.linalg.norm(points[k] - x[i]) < 1e-6:
+                continue
+            trial = x.copy()
+            trial[i] = points[k]
+            trial = _to_gauge(trial, g)
+            xt, dt = _fit(trial, d, lay, a, b, m, w, ROBUST_LOSS)
+            cost = _msac(xt, dt, a, b, m, w, z_long)
+            if cost < best_cost - CONSENSUS_GAIN:
+                best_cost, best = cost, (xt, dt)
+    if best is None:
+        return x, d, False
+    return best[0], best[1], True
+
+
+def _meets(centres: FloatArray, radii: FloatArray) -> FloatArray:
+    """Points where circles (2-D, every pair) or spheres (3-D, every triple) of the given centres (K, D)
+    and radii (K,) meet: (C, D). Where two circles miss each other, the point of the first nearest the
+    second; where three spheres miss, the foot of the line their planes share."""
+    from itertools import combinations
+
+    k, dim = centres.shape
+    if k < dim:
+        return np.zeros((0, dim))
+    idx = np.array(list(combinations(range(k), dim)), dtype=np.int64)
+    c, r = centres[idx], np.abs(radii[idx])
+    if dim == 2:
+        u = c[:, 1] - c[:, 0]
+        dist = np.maximum(np.linalg.norm(u, axis=1), 1e-12)
+        u = u / dist[:, None]
+        along = (r[:, 0] ** 2 - r[:, 1] ** 2 + dist**2) / (2.0 * dist)
+        across = np.sqrt(np.clip(r[:, 0] ** 2 - along**2, 0.0, None))
+        normal = np.stack([-u[:, 1], u[:, 0]], axis=1)
+        foot = c[:, 0] + along[:, None] * u
+        return np.concatenate([foot + across[:, None] * normal, foot - across[:, None] * normal])
+    # 3-D: |p - c_j|² = r_j² minus the first gives two planes n_j . p = q_j; their line p0 + t v meets
+    # the first sphere where |p0 + t v - c_0|² = r_0².
+    n1, n2 = c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
+    q1 = 0.5 * (r[:, 0] ** 2 - r[:, 1] ** 2 + np.sum(n1**2, axis=1))
+    q2 = 0.5 * (r[:, 0] ** 2 - r[:, 2] ** 2 + np.sum(n2**2, axis=1))
+    v = np.cross(n1, n2)
+    vv = np.maximum(np.sum(v**2, axis=1), 1e-12)
+    # The point of the line nearest c_0 (relative to c_0): (q1 (n2 x v) + q2 (v x n1)) / |v|².
+    p0 = (q1[:, None] * np.cross(n2, v) + q2[:, None] * np.cross(v, n1)) / vv[:, None]
+    t = np.sqrt(np.clip((r[:, 0] ** 2 - np.sum(p0**2, axis=1)) / vv, 0.0, None))
+    return np.concatenate([c[:, 0] + p0 + t[:, None] * v, c[:, 0] + p0 - t[:, None] * v])
 
 
 # --- the solve ----------------------------------------------------------------------------------------
 
 
-def _tau(e: FloatArray, s: FloatArray, redundancy: float) -> float:
+def _tau(e: FloatArray, s: FloatArray, redundancy: float, *, robust: bool = True) -> float:
     """Scatter tau >= 0 beyond the links' own errors: median(e² / (s² + tau²)) / redundancy share equals
-    the median of chi-square(1), 0.4549 (the MAD rule on whitened residuals)."""
-    target = 0.4549 * redundancy
+    the median of chi-square(1), 0.4549 (the MAD rule on whitened residuals); or, not ``robust``, their mean
+    equals 1 (the chi-square of the fit equals its degrees of freedom)."""
+    target = (0.4549 if robust else 1.0) * redundancy
+    centre = np.median if robust else np.mean
 
     def stat(tau: float) -> float:
-        return float(np.median(e**2 / (s**2 + tau**2)))
+        return float(centre(e**2 / (s**2 + tau**2)))
 
     if len(e) == 0 or stat(0.0) <= target:
         return 0.0
@@ -476,6 +622,18 @@ def _tau(e: FloatArray, s: FloatArray, redundancy: float) -> float:
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if stat(mid) > target else (lo, mid)
     return 0.5 * (lo + hi)
+
+
+def _long_cauchy(z: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The one-sided robust residual g(z) and its derivative g'(z): g = z where a link reads short
+    (quadratic cost: no path is shorter than the direct one), g = sqrt(log(1 + z²)) where it reads long
+    (Cauchy's cost log(1 + z²): an NLOS link stops pulling). g'(z) = z / ((1 + z²) g) -> 1 at z = 0."""
+    pos = z > 0
+    zp = np.where(pos, z, 1.0)
+    g = np.sqrt(np.log1p(zp**2))
+    small = zp < 1e-4
+    dg = np.where(small, 1.0, zp / ((1.0 + zp**2) * np.where(small, 1.0, g)))
+    return np.where(pos, g, z), np.where(pos, dg, 1.0)
 
 
 def _fit(
@@ -496,25 +654,30 @@ def _fit(
     hi[lay.delay_index[has]] = MAX_DELAY_M
     theta0 = np.clip(theta0, -0.999 * hi, 0.999 * hi)
 
+    one_sided = loss == ROBUST_LOSS
+
     def fun(theta: FloatArray) -> FloatArray:
         x, d = _unpack(theta, base, lay)
-        return _residual(x, d, a, b, m) * w
+        z = _residual(x, d, a, b, m) * w
+        return _long_cauchy(z)[0] if one_sided else z
 
     # A network of tens of nodes has a small Jacobian: the exact trust-region solve converges in a few
     # steps; large ones keep it sparse and solve each step by LSMR.
     dense = lay.n_params <= DENSE_PARAMS
 
     def jac(theta: FloatArray) -> sp.csr_matrix | FloatArray:
-        x, _ = _unpack(theta, base, lay)
+        x, d = _unpack(theta, base, lay)
         j = _jacobian(x, a, b, w, lay)
-        return j.toarray() if dense else j
+        if one_sided:
+            j = sp.diags(_long_cauchy(_residual(x, d, a, b, m) * w)[1]) @ j
+        return j.toarray() if dense else j.tocsr()
 
     res = least_squares(
         fun,
         theta0,
         jac=jac,
         method="trf",
-        loss=loss,
+        loss="linear" if one_sided else loss,
         f_scale=1.0,
         x_scale="jac",
         tr_solver="exact" if dense else "lsmr",
@@ -655,8 +818,13 @@ def calibrate_network(
             "across their neighbours fits the ranges as well"
         )
     if rejected.any():
+        z_long, z_short = reject_limits(int(used.sum()))
         pairs = ", ".join(f"{names[i]}-{names[j]}" for i, j in zip(a[rejected], b[rejected], strict=True))
-        notes.append(f"links rejected as outliers (standardised residual > {REJECT_Z}): {pairs}")
+        notes.append(
+            f"links rejected as outliers (studentised residual above {z_long:.2f} long or {z_short:.2f} "
+            f"short: a good link of these {int(used.sum())} is lost once in "
+            f"{1 / REJECT_ALPHA_LONG:.0f} calibrations): {pairs}"
+        )
     pos = np.full((n_nodes, 3), np.nan)
     pos[active, :dim] = x[active]
     if dim == 2:
@@ -876,51 +1044,38 @@ def _solve_active(
     rejected = rejected_in & used
     red_share = max(1.0 - lay.n_params / max(int(used.sum()), 1), 1e-3)
     d0 = np.zeros(n)
-    tau = DEFAULT_SIGMA_M
     x = base
-    # Plain least squares from the MDS start (its basin is the widest), then robust at the prior tau, then
-    # robust at the tau the residuals give.
-    movable = active & (lay.index >= 0).all(axis=1)
-    for loss in ("linear", "soft_l1", "soft_l1"):
-        sel = used & ~rejected
-        w = 1.0 / np.sqrt(s_all[sel] ** 2 + tau**2)
-        x, d0 = _fit(x, d0, lay, a_all[sel], b_all[sel], m_all[sel], w, loss)
-        for _pass in range(n):
-            x_new, moved = _relocate(x, d0, a_all[sel], b_all[sel], m_all[sel], w, movable)
-            if not moved:
-                break
-            x, d0 = _fit(x_new, d0, lay, a_all[sel], b_all[sel], m_all[sel], w, loss)
-        e = _residual(x, d0, a_all[sel], b_all[sel], m_all[sel])
-        tau = _tau(e, s_all[sel], red_share)
-    max_reject = int(MAX_REJECT_SHARE * used.sum())
-    for _step in range(4 * len(used) + 8):
-        sel = used & ~rejected
-        w = 1.0 / np.sqrt(s_all[sel] ** 2 + tau**2)
-        x, d0 = _fit(x, d0, lay, a_all[sel], b_all[sel], m_all[sel], w, FINAL_LOSS)
-        if rejected.any():
-            # The scatter of the links kept, once the rejected ones no longer bend the fit.
-            fresh = _tau(_residual(x, d0, a_all[sel], b_all[sel], m_all[sel]), s_all[sel], red_share)
-            if abs(fresh - tau) > 0.05 * max(tau, 1e-4):
-                tau = fresh
-                continue
-        j = _jacobian(x, a_all[sel], b_all[sel], w, lay).toarray()
-        null = _null_nodes(j, lay)
-        null |= (lay.delay_index >= 0) & (np.abs(d0) > 0.99 * MAX_DELAY_M)
-        if null.any():
+    sel = used & ~rejected
+    if delays is DelayModel.NODE:
+        # Per-node delays trade off against the positions, and a robust fit from the MDS start has many
+        # valleys: the layout is first found with one common delay (that fit's scatter takes the delays'
+        # spread), and the per-node fit starts from it.
+        lay_c = _layout(n, dim, _gauge_fixed(n, dim, g), DelayModel.COMMON, active)
+        x, d0, tau_c = _robust(x, d0, lay_c, links, sel, red_share, active, g)
+        x, d0, tau = _robust(x, d0, lay, links, sel, red_share, active, g, warm=tau_c)
+    else:
+        x, d0, tau = _robust(x, d0, lay, links, sel, red_share, active, g)
+    given = rejected.copy()
+    limits = reject_limits(int(used.sum()))
+    for _round in range(n + 1):
+        rejected = given | _first_suspects(x, d0, links, used & ~given, tau, limits)
+        x, d0, tau, rejected, cov, null = _snoop(x, d0, lay, links, used, rejected, tau, red_share, n, limits)
+        if null is not None:
             return null, x, d0, np.zeros(0), np.zeros(0), g, tau, rejected, used
-        info = j.T @ j
-        cov = np.linalg.inv(info)
-        e = _residual(x, d0, a_all[sel], b_all[sel], m_all[sel]) * w
-        h = np.einsum("ij,jk,ik->i", j, cov, j)
-        z = np.abs(e) / np.sqrt(np.clip(1.0 - h, 1e-12, None))
-        worst = int(np.argmax(z)) if len(z) else -1
-        if worst < 0 or z[worst] <= REJECT_Z or int(rejected.sum()) >= max_reject:
+        # Consensus over all the links, the rejected ones too: a node bent towards its NLOS links can hold
+        # its good links out as outliers. A node that a minimal set of its links puts where more of them
+        # fit (MSAC: each link costs its chi-square up to the rejection point) moves there, and the
+        # rejections are decided again.
+        sel = used & ~given
+        w = 1.0 / np.sqrt(s_all[sel] ** 2 + tau**2)
+        if not (rejected & ~given).any():
             break
-        # Re-estimate the scatter without the worst link before judging the next one.
-        rejected[np.flatnonzero(sel)[worst]] = True
-        keep = np.ones(len(e), bool)
-        keep[worst] = False
-        tau = _tau(e[keep] / w[keep], s_all[sel][keep], red_share)
+        x_new, d_new, moved = _consensus(
+            x, d0, lay, a_all[sel], b_all[sel], m_all[sel], w, active, g, limits[0]
+        )
+        if not moved:
+            break
+        x, d0 = x_new, d_new
     cov_n = np.zeros((n, dim, dim))
     for i in np.flatnonzero(active):
         idx = lay.index[i]
@@ -932,6 +1087,154 @@ def _solve_active(
     has = lay.delay_index >= 0
     dsig[has] = np.sqrt(np.diag(cov)[lay.delay_index[has]])
     return None, x, d0, cov_n, dsig, g, tau, rejected, used
+
+
+def _robust(
+    x: FloatArray,
+    d0: FloatArray,
+    lay: _Layout,
+    links: LinkMeans,
+    sel: BoolArray,
+    red_share: float,
+    active: BoolArray,
+    g: tuple[int, ...],
+    warm: float | None = None,
+) -> tuple[FloatArray, FloatArray, float]:
+    """Plain least squares from the start (its basin is the widest), then robust at the prior tau, then the
+    one-sided Cauchy passes, each at the tau the last one's residuals give (graduated non-convexity); from
+    a robust start (``warm``, its tau), only the Cauchy passes. Returns x, delays, tau."""
+    a, b, m, s = links.a[sel], links.b[sel], links.mean[sel], links.std_error[sel]
+    tau = DEFAULT_SIGMA_M if warm is None else warm
+    n = len(x)
+    first = () if warm is not None else ("linear", "soft_l1")
+    for loss in (*first, *([ROBUST_LOSS] * ROBUST_PASSES)):
+        w = 1.0 / np.sqrt(s**2 + tau**2)
+        x, d0 = _fit(x, d0, lay, a, b, m, w, loss)
+        # Every node may move, the gauge nodes too (then the layout is moved back into the gauge): three
+        # NLOS links at the origin node bend the whole layout unless that node can go where its other
+        # links put it.
+        for _pass in range(n):
+            x_new, moved = _relocate(x, d0, a, b, m, w, active, loss)
+            if not moved:
+                break
+            x, d0 = _fit(_to_gauge(x_new, g), d0, lay, a, b, m, w, loss)
+        fresh = _tau(_residual(x, d0, a, b, m), s, red_share)
+        # Each pass weighs the far links less, so the fit bends less and tau shrinks; stop when it settles.
+        # Tau falls by at most half a pass (graduated non-convexity: a fit bent by NLOS links is only
+        # trusted to tell the good links from the bad ones at a scale a little under its own).
+        settled = loss == ROBUST_LOSS and abs(fresh - tau) <= 0.05 * max(tau, 1e-4)
+        tau = max(fresh, 0.5 * tau) if loss == ROBUST_LOSS else fresh
+        if settled:
+            break
+    return x, d0, tau
+
+
+def _first_suspects(
+    x: FloatArray,
+    d: FloatArray,
+    links: LinkMeans,
+    sel: BoolArray,
+    tau: float,
+    limits: tuple[float, float],
+) -> BoolArray:
+    """Links the robust fit leaves far out (L,): a whitened residual beyond the limits (long, short;
+    :func:`reject_limits`), largest first and at most MAX_REJECT_SHARE of the links. The robust fit has
+    hardly been bent by them, so this catches several NLOS links at once, which one-at-a-time data snooping
+    on a least-squares fit (that all of them bend) would mask; :func:`_snoop` then tests each again, and
+    takes back those the clean fit predicts."""
+    idx = np.flatnonzero(sel)
+    e = _residual(x, d, links.a[idx], links.b[idx], links.mean[idx])
+    z = e / np.sqrt(links.std_error[idx] ** 2 + tau**2)
+    out = np.zeros(len(links.a), bool)
+    bad = np.flatnonzero((z > limits[0]) | (z < -limits[1]))
+    bad = bad[np.argsort(-np.abs(z[bad]))][: int(MAX_REJECT_SHARE * sel.sum())]
+    out[idx[bad]] = True
+    return out
+
+
+def _snoop(
+    x: FloatArray,
+    d0: FloatArray,
+    lay: _Layout,
+    links: LinkMeans,
+    used: BoolArray,
+    rejected_in: BoolArray,
+    tau: float,
+    red_share: float,
+    n: int,
+    limits: tuple[float, float],
+) -> tuple[FloatArray, FloatArray, float, BoolArray, FloatArray, BoolArray | None]:
+    """Least squares on the kept links, and one link at a time: the worst kept link is rejected while its
+    studentised residual e / (sd sqrt(1 - h)) fails the one-sided tests (h its leverage); otherwise the
+    rejected link the kept ones predict best is taken back when its prediction residual
+    e / (sd sqrt(1 + h*)) (h* = j C j^T, the variance of the prediction) passes them. A link without
+    redundancy (h = 1: a node held by no more links than unknowns) cannot be tested and is kept. Returns x,
+    delays, tau, rejected, the covariance of the parameters, and the null-space nodes
+    (None when the fit determines every active node)."""
+    a_all, b_all, m_all, s_all = links.a, links.b, links.mean, links.std_error
+    rejected = rejected_in.copy()
+    need = lay.index.shape[1] + (1 if len(np.unique(lay.delay_index[lay.delay_index >= 0])) > 1 else 0)
+    max_reject = int(MAX_REJECT_SHARE * used.sum())
+    seen: set[bytes] = set()
+    updates = 0
+    cov = np.zeros((0, 0))
+    for _step in range(4 * len(used) + 8):
+        sel = used & ~rejected
+        w = 1.0 / np.sqrt(s_all[sel] ** 2 + tau**2)
+        x, d0 = _fit(x, d0, lay, a_all[sel], b_all[sel], m_all[sel], w, FINAL_LOSS)
+        # The scatter of the links kept, once the rejected ones no longer bend the fit (a few updates:
+        # tau and the fit settle together, or tau is left where it stands). From their chi-square, not
+        # their median: the robust fit's median scatter is that of the links it chose to fit, and real
+        # links scatter with heavier tails than a Gaussian (antenna patterns, body offsets); judged by the
+        # median, their tails would read as NLOS. A link that is NLOS stands out either way (decimetres
+        # against centimetres), and the robust fit has already held the worst out.
+        red = max(1.0 - lay.n_params / max(int(sel.sum()), 1), 1e-3)
+        e_kept = _residual(x, d0, a_all[sel], b_all[sel], m_all[sel])
+        fresh = _tau(e_kept, s_all[sel], red, robust=False)
+        if abs(fresh - tau) > 0.05 * max(tau, 1e-4) and updates < TAU_UPDATES:
+            tau = fresh
+            updates += 1
+            continue
+        updates = 0
+        j = _jacobian(x, a_all[sel], b_all[sel], w, lay).toarray()
+        null = _null_nodes(j, lay)
+        null |= (lay.delay_index >= 0) & (np.abs(d0) > 0.99 * MAX_DELAY_M)
+        if null.any():
+            return x, d0, tau, rejected, cov, null
+        cov = np.linalg.inv(j.T @ j)
+        state = rejected.tobytes()
+        if state in seen:
+            break
+        seen.add(state)
+        # Kept links: studentised residuals; a link with no redundancy tests nothing.
+        kept_idx = np.flatnonzero(sel)
+        e = _residual(x, d0, a_all[sel], b_all[sel], m_all[sel]) * w
+        h = np.einsum("ij,jk,ik->i", j, cov, j)
+        free = 1.0 - h > 1e-6
+        z = np.where(free, e / np.sqrt(np.clip(1.0 - h, 1e-12, None)), 0.0)
+        # A rejection may not starve a node of the links that determine it.
+        deg = np.bincount(a_all[sel], minlength=n) + np.bincount(b_all[sel], minlength=n)
+        spare = (deg[a_all[sel]] > need) & (deg[b_all[sel]] > need)
+        fails = ((z > limits[0]) | (z < -limits[1])) & spare
+        if fails.any() and int(rejected.sum()) < max_reject:
+            worst = int(np.argmax(np.where(fails, np.abs(z), -np.inf)))
+            rejected[kept_idx[worst]] = True
+            continue
+        # Rejected links: prediction residuals from the kept ones.
+        out_idx = np.flatnonzero(used & rejected)
+        if len(out_idx) == 0:
+            break
+        wo = 1.0 / np.sqrt(s_all[out_idx] ** 2 + tau**2)
+        jo = _jacobian(x, a_all[out_idx], b_all[out_idx], wo, lay).toarray()
+        eo = _residual(x, d0, a_all[out_idx], b_all[out_idx], m_all[out_idx]) * wo
+        zo = eo / np.sqrt(1.0 + np.einsum("ij,jk,ik->i", jo, cov, jo))
+        fits = (zo <= limits[0]) & (zo >= -limits[1])
+        if not fits.any():
+            break
+        rejected[out_idx[int(np.argmin(np.where(fits, np.abs(zo), np.inf)))]] = False
+    else:
+        raise GeometryError("the link tests did not settle on a set of links to keep")  # pragma: no cover
+    return x, d0, tau, rejected, cov, None
 
 
 def _align(
