@@ -2,7 +2,8 @@
 
 - :func:`calibrate_network`, :func:`calibrate_anchors`: a static network of nodes ranging each other
   (anchor auto-calibration, the TIERS all-to-all recordings) gives its layout up to a chosen gauge, with a
-  delay and a covariance per node;
+  delay and a covariance per node; nodes that move during the recording are found
+  (:func:`static_parts`) and only their ranges from before the motion are used;
 - :func:`calibrate_flight`: anchors and delays jointly with the tags' positions from flight data (a sparse
   bundle adjustment from the surveyed positions, under a stated prior);
 - :func:`calibrate_static`: delays from a static test at known distances.

@@ -37,6 +37,7 @@ gauge's fixed coordinates have zero variance by construction) with the estimated
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -56,6 +57,8 @@ if TYPE_CHECKING:
 
     from uwbswarm.io.biases import RangeBiases
     from uwbswarm.io.tables import Anchors, InterRangeTable
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "FLIP_CHI2",
@@ -156,6 +159,13 @@ class NetworkCalibration:
         RMS residual of the kept links.
     alignment_rms_m : float
         RMS distance to the surveyed points after the alignment (NaN without).
+    moving : (N,) bool
+        Nodes found moving (:mod:`uwbswarm.calibration.motion`): only their ranges from before the motion
+        are used, so their positions are those at the start.
+    moved_at : (N,) float64, s
+        When each moving node started moving (the range table's clock); NaN for the others.
+    link_cut : (L,) float64, s
+        Time from which a link's ranges were left out (a node of it moved); inf for a link used whole.
     ids : (N,) int64
         Node ids (the indices unless the table-level :func:`calibrate_anchors` named them).
     notes : list of str
@@ -183,6 +193,9 @@ class NetworkCalibration:
     rms_m: float
     alignment_rms_m: float
     notes: list[str] = field(default_factory=list)
+    moving: BoolArray = field(default_factory=lambda: np.zeros(0, bool))
+    moved_at: FloatArray = field(default_factory=lambda: np.zeros(0))
+    link_cut: FloatArray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def sigma(self) -> FloatArray:
@@ -744,6 +757,8 @@ def calibrate_network(
     surveyed: npt.ArrayLike | None = None,
     delays: DelayModel | str = DelayModel.AUTO,
     ids: npt.ArrayLike | None = None,
+    t: npt.ArrayLike | None = None,
+    motion: bool = True,
 ) -> NetworkCalibration:
     """Node positions, delays and covariances from inter-node ranges (see the module docstring).
 
@@ -764,6 +779,12 @@ def calibrate_network(
         ``auto`` (default), ``node``, ``common`` or ``none`` (ranges taken as unbiased); see DelayModel.
     ids : (N,) int, optional
         Node ids, for the result and its notes (default the indices).
+    t : (R,) float, s, optional
+        Time of each range: with ``motion``, nodes that move are found and only the ranges from before
+        their motion are used (:func:`uwbswarm.calibration.static_parts`). Without times every range is
+        taken as measured in one layout.
+    motion : bool
+        Look for moving nodes (needs ``t``).
 
     Returns
     -------
@@ -772,7 +793,6 @@ def calibrate_network(
     if dim not in (None, 2, 3):
         raise ConfigError(f"--dim must be 2 or 3; got {dim}")
     delays = DelayModel.parse(delays)
-    links = link_means(node_a, node_b, range_m, n_nodes)
     names = np.arange(n_nodes, dtype=np.int64) if ids is None else np.asarray(ids, dtype=np.int64)
     if names.shape != (n_nodes,):
         raise ConfigError(f"{names.shape[0]} ids for {n_nodes} nodes")
@@ -781,6 +801,42 @@ def calibrate_network(
         return ", ".join(str(int(v)) for v in names[sel])
 
     notes: list[str] = []
+    na = np.asarray(node_a, dtype=np.int64)
+    nb = np.asarray(node_b, dtype=np.int64)
+    rm = np.asarray(range_m, dtype=np.float64)
+    moving = np.zeros(n_nodes, bool)
+    moved_at = np.full(n_nodes, np.nan)
+    cut: FloatArray | None = None
+    if t is not None and motion:
+        from uwbswarm.calibration.motion import static_parts
+
+        parts = static_parts(t, na, nb, rm, n_nodes)
+        moving, moved_at = parts.moving, parts.moved_at
+        na, nb, rm = na[parts.keep], nb[parts.keep], rm[parts.keep]
+        cut = parts.link_cut
+        if moving.any():
+            t0 = float(np.min(np.asarray(t, dtype=np.float64)))
+            when = ", ".join(f"{names[i]} at {moved_at[i] - t0:.1f} s" for i in np.flatnonzero(moving))
+            notes.append(
+                f"nodes {listed(moving)} move (most of their links leave their starting level; {when} "
+                f"from the start): only the {int(np.isfinite(cut).sum())} links' ranges from before the "
+                f"motion are used ({int((~parts.keep).sum())} of {len(parts.keep)} ranges left out), and "
+                "the layout is the one at the start"
+            )
+        elif parts.link_deviates.any():
+            pairs = ", ".join(
+                f"{names[i]}-{names[j]}"
+                for i, j in zip(
+                    parts.link_a[parts.link_deviates], parts.link_b[parts.link_deviates], strict=True
+                )
+            )
+            notes.append(
+                f"no node moves; links {pairs} change level in time without a node moving (multipath): "
+                "used whole"
+            )
+    links = link_means(na, nb, rm, n_nodes)
+    if cut is None or len(cut) != len(links.a):
+        cut = np.full(len(links.a), np.inf)
     active = np.zeros(n_nodes, bool)
     active[links.a] = True
     active[links.b] = True
@@ -876,6 +932,9 @@ def calibrate_network(
         rms,
         align_rms,
         notes,
+        moving,
+        moved_at,
+        cut,
     )
 
 
@@ -1274,6 +1333,7 @@ def calibrate_anchors(
     surveyed: Anchors | None = None,
     delays: DelayModel | str = DelayModel.AUTO,
     source: str = "inter-node ranges",
+    motion: bool = True,
 ) -> NetworkCalibration:
     """:func:`calibrate_network` on an inter-node range table, by node id.
 
@@ -1286,9 +1346,11 @@ def calibrate_anchors(
         Node at the origin, node on +x, node in the xy-plane.
     surveyed : Anchors, optional
         Surveyed positions of some nodes (by id): the result is moved onto them.
-    delays : bool
+    delays : DelayModel or str
     source : str
         Name of the table in error messages.
+    motion : bool
+        Find nodes that move and use only their ranges from before (needs a ``t`` column, s).
 
     Returns
     -------
@@ -1314,6 +1376,9 @@ def calibrate_anchors(
         surv = np.full((len(ids), 3), np.nan)
         known = np.isin(surveyed.ids, ids)
         surv[np.searchsorted(ids, surveyed.ids[known])] = surveyed.positions[known]
+    times = f["t"].to_numpy(np.float64) if "t" in f.columns else None
+    if times is None and motion:
+        log.info("%s: no t column; every range is taken as measured in one layout", source)
     out = calibrate_network(
         a,
         b,
@@ -1324,5 +1389,7 @@ def calibrate_anchors(
         surveyed=surv,
         delays=delays,
         ids=ids,
+        t=times,
+        motion=motion,
     )
     return dataclasses.replace(out, gauge=tuple(int(ids[i]) for i in out.gauge))
