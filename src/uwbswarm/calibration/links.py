@@ -27,11 +27,11 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from uwbswarm.arrays import FloatArray, IntArray
+from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import ConfigError
 from uwbswarm.estimate import DEFAULT_SIGMA_M
 
-__all__ = ["CLIP_SIGMAS", "MAD_TO_STD", "LinkMeans", "link_means"]
+__all__ = ["CLIP_SIGMAS", "MAD_TO_STD", "MAX_RANGE_M", "LinkMeans", "link_means", "usable"]
 
 #: Median absolute deviation to standard deviation for Gaussian ranges.
 MAD_TO_STD = 1.4826
@@ -47,6 +47,9 @@ MIN_FOR_SPREAD = 5
 #: Smallest spread of one range, m: a millimetre, below any UWB ranging resolution (the LinkTrack quantum
 #: is about 2 cm), so that noise-free data still gives finite weights.
 SPREAD_FLOOR_M = 1e-3
+#: Longest range taken, m: the LinkTrack's rated ranging distance (as the plausibility checks of
+#: :mod:`uwbswarm.protocol.plausibility` use it); a longer one is a gross fault, not a measurement.
+MAX_RANGE_M = 500.0
 #: Gaps between distinct ranges below this are float rounding, not quantisation, m (float32 ranges of tens of
 #: metres differ by 1e-6 m in their last bit).
 QUANTUM_TOL_M = 1e-5
@@ -84,6 +87,11 @@ class LinkMeans:
     n_total: IntArray
 
 
+def usable(range_m: FloatArray) -> BoolArray:
+    """(R,) ranges that are finite, positive and within MAX_RANGE_M."""
+    return np.asarray(np.isfinite(range_m) & (range_m > 0) & (range_m < MAX_RANGE_M), dtype=bool)
+
+
 def _densest(x: FloatArray, h: int) -> tuple[float, float]:
     """(middle, width) of the shortest interval holding ``h`` of the sorted samples ``x``."""
     widths = x[h - 1 :] - x[: len(x) - h + 1]
@@ -108,7 +116,7 @@ def link_means(
     node_a, node_b : (R,) int
         Node indices in 0 .. n_nodes - 1, distinct per row (either order).
     range_m : (R,) float, m
-        NaN, infinite, zero and negative ranges are left out.
+        NaN, infinite, zero and negative ranges, and ranges beyond MAX_RANGE_M, are left out.
     n_nodes : int
 
     Returns
@@ -122,7 +130,7 @@ def link_means(
         raise ConfigError(f"node_a, node_b and range_m have shapes {a.shape}, {b.shape}, {r.shape}")
     if len(a) and (min(a.min(), b.min()) < 0 or max(a.max(), b.max()) >= n_nodes or (a == b).any()):
         raise ConfigError(f"node indices must be distinct pairs in 0..{n_nodes - 1}")
-    ok = np.isfinite(r) & (r > 0)
+    ok = usable(r)
     lo, hi, r = np.minimum(a, b)[ok], np.maximum(a, b)[ok], r[ok]
     key = lo * n_nodes + hi
     order = np.argsort(key, kind="stable")

@@ -29,7 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
-from uwbswarm.calibration.links import MAD_TO_STD, SPREAD_FLOOR_M, _quantum
+from uwbswarm.calibration.links import MAD_TO_STD, SPREAD_FLOOR_M, _quantum, usable
 from uwbswarm.errors import ConfigError
 
 __all__ = ["BIN_S", "MOVE_SHARE", "MOVE_SIGMAS", "REFERENCE_S", "StaticParts", "static_parts"]
@@ -115,7 +115,8 @@ def static_parts(
     node_a, node_b : (R,) int
         Node indices in 0 .. n_nodes - 1.
     range_m : (R,) float, m
-        NaN, infinite, zero and negative ranges are not looked at (and kept: the link means drop them).
+        Ranges that are not :func:`uwbswarm.calibration.links.usable` are not looked at (and kept: the
+        link means drop them).
     n_nodes : int
 
     Returns
@@ -133,7 +134,7 @@ def static_parts(
     if not np.isfinite(tt).all():
         row = int(np.flatnonzero(~np.isfinite(tt))[0])
         raise ConfigError(f"range {row} has time {tt[row]}; times must be finite")
-    ok = np.isfinite(r) & (r > 0)
+    ok = usable(r)
     lo, hi = np.minimum(a, b), np.maximum(a, b)
     key = lo * n_nodes + hi
     links = np.unique(key[ok])

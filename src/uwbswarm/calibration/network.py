@@ -47,7 +47,7 @@ import scipy.sparse as sp
 from scipy.optimize import least_squares
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
-from uwbswarm.calibration.links import LinkMeans, link_means
+from uwbswarm.calibration.links import MAX_RANGE_M, LinkMeans, link_means, usable
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.estimate import DEFAULT_SIGMA_M
@@ -166,6 +166,8 @@ class NetworkCalibration:
         When each moving node started moving (the range table's clock); NaN for the others.
     link_cut : (L,) float64, s
         Time from which a link's ranges were left out (a node of it moved); inf for a link used whole.
+    ranges_left_out : int
+        Ranges not finite, not positive or beyond MAX_RANGE_M: left out before anything else.
     ids : (N,) int64
         Node ids (the indices unless the table-level :func:`calibrate_anchors` named them).
     notes : list of str
@@ -196,6 +198,7 @@ class NetworkCalibration:
     moving: BoolArray = field(default_factory=lambda: np.zeros(0, bool))
     moved_at: FloatArray = field(default_factory=lambda: np.zeros(0))
     link_cut: FloatArray = field(default_factory=lambda: np.zeros(0))
+    ranges_left_out: int = 0
 
     @property
     def sigma(self) -> FloatArray:
@@ -804,6 +807,14 @@ def calibrate_network(
     na = np.asarray(node_a, dtype=np.int64)
     nb = np.asarray(node_b, dtype=np.int64)
     rm = np.asarray(range_m, dtype=np.float64)
+    good = usable(rm) if na.shape == rm.shape else np.ones(rm.shape, bool)
+    left_out = int((~good).sum())
+    if left_out:
+        notes.append(
+            f"{left_out} of {len(rm)} ranges left out: {int((~np.isfinite(rm)).sum())} not finite, "
+            f"{int((rm <= 0).sum())} zero or negative, {int((rm >= MAX_RANGE_M).sum())} beyond "
+            f"{MAX_RANGE_M:.0f} m (the rated range)"
+        )
     moving = np.zeros(n_nodes, bool)
     moved_at = np.full(n_nodes, np.nan)
     cut: FloatArray | None = None
@@ -843,6 +854,11 @@ def calibrate_network(
     if active.sum() < 3:
         raise GeometryError(
             f"inter-node ranges link only {int(active.sum())} nodes; a layout needs 3 or more"
+            + (
+                f" ({left_out} ranges not usable: not finite, not positive or beyond {MAX_RANGE_M:.0f} m)"
+                if left_out
+                else ""
+            )
         )
     linked = active.copy()
     if gauge is not None:
@@ -858,9 +874,13 @@ def calibrate_network(
         delays, trial = _choose_delays(links, n_nodes, dim, active, gauge, trial, notes)
     active, x, dvec, cov, dsig, g, tau, rejected, used, _ = trial
     if (~active & linked).any():
+        deg = np.bincount(links.a, minlength=n_nodes) + np.bincount(links.b, minlength=n_nodes)
+        need = dim + (1 if delays is DelayModel.NODE else 0)
+        counts = ", ".join(f"{names[i]} has {deg[i]}" for i in np.flatnonzero(~active & linked))
         notes.append(
-            f"nodes {listed(~active & linked)} are not determined by the links (too few, or "
-            "only to nodes that leave them free): left out"
+            f"nodes {listed(~active & linked)} are not determined by the links and are left out: a "
+            f"{dim}-D place{' and a delay' if need > dim else ''} need {need} links to determined nodes, "
+            f"not on one line{' or plane' if dim == 3 else ''} ({counts} links in all)"
         )
     a, b = links.a, links.b
     sd = np.sqrt(links.std_error**2 + tau**2)
@@ -935,6 +955,7 @@ def calibrate_network(
         moving,
         moved_at,
         cut,
+        left_out,
     )
 
 
@@ -1379,17 +1400,21 @@ def calibrate_anchors(
     times = f["t"].to_numpy(np.float64) if "t" in f.columns else None
     if times is None and motion:
         log.info("%s: no t column; every range is taken as measured in one layout", source)
-    out = calibrate_network(
-        a,
-        b,
-        f["range_m"].to_numpy(np.float64),
-        len(ids),
-        dim=dim,
-        gauge=g,
-        surveyed=surv,
-        delays=delays,
-        ids=ids,
-        t=times,
-        motion=motion,
-    )
+    try:
+        out = calibrate_network(
+            a,
+            b,
+            f["range_m"].to_numpy(np.float64),
+            len(ids),
+            dim=dim,
+            gauge=g,
+            surveyed=surv,
+            delays=delays,
+            ids=ids,
+            t=times,
+            motion=motion,
+        )
+    except (GeometryError, ConfigError) as err:
+        # One line that names the input: what was wrong with the ranges of which file.
+        raise type(err)(f"{source}: {err}") from err
     return dataclasses.replace(out, gauge=tuple(int(ids[i]) for i in out.gauge))

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from uwbswarm.calibration.links import link_means
+from uwbswarm.calibration.links import MAX_RANGE_M, link_means
 from uwbswarm.errors import DatasetError
 
 if TYPE_CHECKING:
@@ -26,6 +26,10 @@ if TYPE_CHECKING:
     from uwbswarm.io.biases import RangeBiases
 
 __all__ = ["StaticCalibration", "calibrate_static"]
+
+#: Range errors are shifted by this much to pass through the link means as positive ranges, m: a fifth
+#: of the longest range the link means take (MAX_RANGE_M), far above any range error of a static test.
+SHIFT_M = 0.2 * MAX_RANGE_M
 
 #: Column names accepted for the known distance, m.
 TRUE_COLUMNS = ("true_m", "distance_m")
@@ -98,7 +102,8 @@ def calibrate_static(frame: pd.DataFrame, *, source: str = "static test") -> Sta
         if with_ids:
             a_ids, a = np.unique(part["anchor_id"].to_numpy(np.int64), return_inverse=True)
             t_ids, t = np.unique(part["tag_id"].to_numpy(np.int64), return_inverse=True)
-            spread = link_means(np.zeros(len(e), np.int64), np.ones(len(e), np.int64), e + 1e3, 2).spread[0]
+            one = link_means(np.zeros(len(e), np.int64), np.ones(len(e), np.int64), e + SHIFT_M, 2)
+            spread = one.spread[0]
             fit = fit_node_delays(a, len(a_ids) + t, e, len(a_ids) + len(t_ids), sigma=float(spread))
             for i, v in enumerate(a_ids.tolist()):
                 rows.append((float(v), np.nan, chan, float(fit.delays[i]), float(fit.sigma[i])))
@@ -114,9 +119,9 @@ def calibrate_static(frame: pd.DataFrame, *, source: str = "static test") -> Sta
                 )
             resid = e - fit.delays[a] - fit.delays[len(a_ids) + t]
         else:
-            # Shifted by 1 km so that the residuals pass as ranges (positive) through the robust mean.
-            lm = link_means(np.zeros(len(e), np.int64), np.ones(len(e), np.int64), e + 1e3, 2)
-            offset = float(lm.mean[0]) - 1e3
+            # Shifted by SHIFT_M so that the residuals pass as ranges (positive) through the robust mean.
+            lm = link_means(np.zeros(len(e), np.int64), np.ones(len(e), np.int64), e + SHIFT_M, 2)
+            offset = float(lm.mean[0]) - SHIFT_M
             rows.append((np.nan, np.nan, chan, offset, float(lm.std_error[0])))
             resid = e - offset
             spread = float(lm.spread[0])

@@ -150,6 +150,8 @@ def _write(args: argparse.Namespace, anchors: Any, biases: Any) -> list[str]:
 
 
 def _network(args: argparse.Namespace) -> dict[str, Any]:
+    import numpy as np
+
     from uwbswarm.calibration import calibrate_anchors
     from uwbswarm.io.bags import is_bag, read_bag
     from uwbswarm.io.tables import InterRangeTable, read_anchors
@@ -164,17 +166,29 @@ def _network(args: argparse.Namespace) -> dict[str, Any]:
     )
     frame = cal.anchors_frame()
     paths = _write(args, frame, cal.biases())
+
+    def pairs(sel: Any) -> list[str]:
+        return [f"{cal.ids[i]}-{cal.ids[j]}" for i, j in zip(cal.link_a[sel], cal.link_b[sel], strict=True)]
+
+    cut = (
+        np.isfinite(cal.link_cut) if len(cal.link_cut) == len(cal.link_a) else np.zeros(len(cal.link_a), bool)
+    )
+    moving = cal.moving if len(cal.moving) == len(cal.ids) else np.zeros(len(cal.ids), bool)
     return {
         "headline": (
             f"calibrated {len(frame)} of {len(cal.ids)} nodes in {cal.dim}-D from {len(cal.link_a)} links "
-            f"(RMS residual {cal.rms_m:.3f} m, link scatter {cal.tau:.3f} m)"
+            f"(RMS residual {cal.rms_m:.3f} m, link scatter {cal.tau:.3f} m; "
+            f"{int(cal.rejected.sum())} links rejected, {int(moving.sum())} moving nodes)"
             + (f"; wrote {', '.join(paths)}" if paths else "")
         ),
         "output": paths,
         "dim": cal.dim,
         "gauge": list(cal.gauge),
         "rms_m": round(cal.rms_m, 4),
-        "rejected links": int(cal.rejected.sum()),
+        "rejected links": pairs(cal.rejected),
+        "moving nodes": [int(i) for i in cal.ids[moving]],
+        "links cut at the motion": pairs(cut),
+        "ranges left out": cal.ranges_left_out,
         "not determined": [int(i) for i in cal.ids[~cal.determined]],
         "flip-ambiguous": [int(i) for i in cal.ids[cal.flip_ambiguous]],
         "notes": cal.notes,
