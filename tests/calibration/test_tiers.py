@@ -9,7 +9,7 @@ import numpy as np
 from uwbswarm.calibration import calibrate_anchors
 from uwbswarm.io.bags import read_bag
 
-#: Measured 0.135 m RMS over nodes 1-7 after a Procrustes fit (benchmarks/bench_calibration.py); the check
+#: Measured 0.134 m RMS over nodes 1-7 after a Procrustes fit (benchmarks/bench_calibration.py); the check
 #: allows for library changes that move it by a centimetre or two, not for a layout that went wrong.
 RMS_BOUND_M = 0.16
 
@@ -21,6 +21,9 @@ def test_case4_layout_matches_mocap(tiers_root: Path) -> None:
     )
     cal = calibrate_anchors(bag.inter, dim=2)
     assert cal.determined.all() and cal.dim == 2
+    # Every robot stands still for the whole recording (node 8 too, on turtlebot 5): no node may be found
+    # moving, although links 2-4 and others switch between multipath modes decimetres apart.
+    assert not cal.moving.any() and np.isinf(cal.link_cut).all()
     assert bag.truth is not None
     truth = bag.truth.frame.groupby("tag_id")[["x", "y"]].mean()
     rows = np.searchsorted(cal.ids, truth.index.to_numpy())

@@ -11,8 +11,9 @@ layout at the start is the one every link saw. Each link's series is compared, b
 (1.2533 sigma / sqrt(n) is the standard deviation of the median of n Gaussian ranges; sigma is the link's
 robust spread over the reference, never below its quantum). A single link also deviates when multipath
 comes and goes (a real link can switch between modes decimetres apart while nothing moves), so a node is
-said to move only when at least :data:`MOVE_SHARE` of its links deviate: its move time is the time by
-which that share of its links first deviated. Nodes are explained greedily, the largest share of
+said to move only when at least :data:`MOVE_SHARE` of its links deviate: its move time is the first
+deviation among its links (a link along the motion changes first, one across it hardly at all; erring
+early only costs static ranges). Nodes are explained greedily, the largest share of
 deviating links first (the earliest among equals): once a node is found moving, its links no longer vote
 for the others (a static node whose neighbours all drive off is not moving itself). Every link of a
 moving node is then cut one bin before its node's move time; links between static nodes keep their whole
@@ -160,7 +161,7 @@ def static_parts(
             share = float(np.mean(np.isfinite(times)))
             if share < MOVE_SHARE:
                 continue
-            at = float(times[max(int(np.ceil(MOVE_SHARE * len(times))), 1) - 1])
+            at = float(times[0])  # the earliest evidence: links across the motion deviate first
             if best < 0 or (share, -at) > rank:
                 best, rank = i, (share, -at)
         if best < 0:

@@ -1,0 +1,181 @@
+"""Network calibration against NLOS links, moving nodes, unusable ranges and too few links."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from uwbswarm.calibration import calibrate_anchors, calibrate_network, static_parts
+from uwbswarm.calibration.motion import BIN_S
+from uwbswarm.calibration.network import _long_cauchy, _to_gauge, reject_limits
+from uwbswarm.errors import GeometryError
+from uwbswarm.io.tables import InterRangeTable
+
+EXACT_M = 1e-6
+#: Noisy recoveries are checked at 4 reported sigmas (a 6e-5 chance per coordinate of a false failure).
+SIGMAS = 4.0
+#: Range noise and ranges per link of the simulated networks: those of the TIERS links.
+SIGMA_M = 0.05
+PER_LINK = 50
+
+
+def scene(seed: int, n: int = 8) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    x = np.zeros((n, 3))
+    x[:, :2] = rng.uniform(0.0, 10.0, (n, 2))
+    return x
+
+
+def ranges(
+    x: np.ndarray, delay: float, rng: np.random.Generator, repeat: int = PER_LINK
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    a, b = np.triu_indices(len(x), 1)
+    a, b = np.repeat(a, repeat), np.repeat(b, repeat)
+    r = np.linalg.norm(x[a] - x[b], axis=1) + 2.0 * delay + rng.normal(0.0, SIGMA_M, len(a))
+    return a, b, r
+
+
+def rejected_pairs(cal: object) -> set[tuple[int, int]]:
+    la, lb, rej = cal.link_a, cal.link_b, cal.rejected  # type: ignore[attr-defined]
+    return {(int(i), int(j)) for i, j in zip(la[rej], lb[rej], strict=True)}
+
+
+def test_reject_limits_are_one_sided_bonferroni_points() -> None:
+    long, short = reject_limits(28)
+    # One-sided normal points of 0.1 % / 28 and 0.01 % / 28.
+    assert long == pytest.approx(3.97, abs=0.01) and short == pytest.approx(4.49, abs=0.01)
+    assert reject_limits(100)[0] > long
+
+
+def test_exact_ranges_with_times_are_recovered_and_nothing_moves() -> None:
+    x = scene(20)
+    a, b = np.triu_indices(8, 1)
+    a, b = np.repeat(a, 40), np.repeat(b, 40)
+    r = np.linalg.norm(x[a] - x[b], axis=1) + 0.3
+    t = np.tile(np.linspace(0.0, 20.0, 40), 28)
+    cal = calibrate_network(a, b, r, 8, dim=2, delays="common", t=t)
+    np.testing.assert_allclose(cal.positions[:, :2], _to_gauge(x[:, :2], cal.gauge), atol=EXACT_M)
+    assert not cal.moving.any() and np.isinf(cal.link_cut).all() and not cal.rejected.any()
+
+
+@pytest.mark.parametrize("seed", [21, 22, 23])
+def test_three_nlos_links_are_exactly_the_rejected_ones(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    x = scene(seed)
+    a, b, r = ranges(x, 0.15, rng)
+    # Two of the three share node 3: the case that masks one-at-a-time data snooping.
+    bad = {(1, 3): 0.45, (3, 6): 0.9, (0, 5): 1.3}
+    for (i, j), bias in bad.items():
+        r[(a == i) & (b == j)] += bias
+    cal = calibrate_network(a, b, r, 8, dim=2, delays="common")
+    assert rejected_pairs(cal) == set(bad)
+    want = _to_gauge(x[:, :2], cal.gauge)
+    assert (np.abs(cal.positions[:, :2] - want) <= SIGMAS * cal.sigma[:, :2] + EXACT_M).all()
+    assert any("rejected" in note and "3-6" in note for note in cal.notes)
+
+
+def test_clean_networks_lose_no_link() -> None:
+    # The family-wise level is 0.1 % per network: ten clean networks keep every link.
+    for seed in range(30, 40):
+        rng = np.random.default_rng(seed)
+        a, b, r = ranges(scene(seed), 0.2, rng)
+        assert not calibrate_network(a, b, r, 8, dim=2, delays="common").rejected.any()
+
+
+def test_the_robust_residual_is_one_sided_and_its_derivative_is_right() -> None:
+    z = np.array([-30.0, -2.0, -1e-6, 0.0, 1e-6, 0.5, 2.0, 30.0])
+    g, dg = _long_cauchy(z)
+    # Short: the plain residual (quadratic cost); long: Cauchy's cost log(1 + z²).
+    np.testing.assert_allclose(g[z <= 0], z[z <= 0])
+    np.testing.assert_allclose(g[z > 0] ** 2, np.log1p(z[z > 0] ** 2), rtol=1e-12)
+    step = 1e-7
+    numeric = (_long_cauchy(z + step)[0] - _long_cauchy(z - step)[0]) / (2 * step)
+    np.testing.assert_allclose(dg, numeric, rtol=1e-5, atol=1e-6)
+    # A link 30 sigmas long pulls the fit less than one 2 sigmas long; 30 sigmas short pulls 15 times more.
+    assert g[-1] * dg[-1] < g[-2] * dg[-2] and g[0] * dg[0] == pytest.approx(15 * g[1] * dg[1])
+
+
+def moving_scene(seed: int) -> tuple[np.ndarray, pd.DataFrame, np.ndarray]:
+    """8 nodes ranging for 30 s at about 6 Hz per link; nodes 2 and 5 drive off at 5 s (0.3 m/s)."""
+    rng = np.random.default_rng(seed)
+    x0 = scene(seed)[:, :2]
+    v = np.zeros((8, 2))
+    v[2], v[5] = [0.3, 0.1], [-0.2, 0.25]
+    a, b = np.triu_indices(8, 1)
+    rows = []
+    for i, j in zip(a, b, strict=True):
+        t = np.sort(rng.uniform(0.0, 30.0, 180))
+        go = np.clip(t - 5.0, 0.0, None)[:, None]
+        d = np.linalg.norm(x0[i] + go * v[i] - x0[j] - go * v[j], axis=1)
+        rng_m = np.round((d + 0.2 + rng.normal(0.0, 0.03, len(t))) * 64.0) / 64.0  # 1/64 m steps
+        rows.append(pd.DataFrame({"t": t, "node_a": i, "node_b": j, "range_m": rng_m}))
+    return x0, pd.concat(rows, ignore_index=True), np.array([2, 5])
+
+
+def test_moving_nodes_are_found_and_cut_before_they_move() -> None:
+    x0, f, movers = moving_scene(50)
+    parts = static_parts(f["t"], f["node_a"], f["node_b"], f["range_m"], 8)
+    assert np.flatnonzero(parts.moving).tolist() == movers.tolist()
+    # Found within two bins of the start of the motion, never before it.
+    assert ((parts.moved_at[movers] >= 5.0) & (parts.moved_at[movers] <= 5.0 + 2 * BIN_S)).all()
+    kept = f[parts.keep]
+    moved = kept["node_a"].isin(movers) | kept["node_b"].isin(movers)
+    assert kept.loc[moved, "t"].max() < 5.0
+    assert parts.keep[~(f["node_a"].isin(movers) | f["node_b"].isin(movers)).to_numpy()].all()
+    cal = calibrate_network(f["node_a"], f["node_b"], f["range_m"], 8, dim=2, delays="common", t=f["t"])
+    assert cal.moving.tolist() == parts.moving.tolist()
+    want = _to_gauge(x0, cal.gauge)
+    assert (np.abs(cal.positions[:, :2] - want) <= SIGMAS * cal.sigma[:, :2] + EXACT_M).all()
+    assert any("move" in note and "2, 5" in note for note in cal.notes)
+    # Without the motion test the same ranges give a layout decimetres to metres off.
+    blind = calibrate_network(
+        f["node_a"], f["node_b"], f["range_m"], 8, dim=2, delays="common", t=f["t"], motion=False
+    )
+    assert np.sqrt(np.mean(np.sum((blind.positions[:, :2] - want) ** 2, axis=1))) > 0.2
+
+
+def test_multipath_on_one_link_moves_no_node() -> None:
+    x0, f, _ = moving_scene(51)
+    f = f[f["t"] < 5.0].copy()  # nobody moves
+    f["t"] *= 6.0
+    link = (f["node_a"] == 1) & (f["node_b"] == 4)
+    late = link & (f["t"] > 12.0)
+    f.loc[late, "range_m"] += 0.4  # a reflected path takes over one link for the rest of the recording
+    parts = static_parts(f["t"], f["node_a"], f["node_b"], f["range_m"], 8)
+    assert not parts.moving.any() and parts.keep.all()
+    k = int(np.flatnonzero((parts.link_a == 1) & (parts.link_b == 4))[0])
+    assert parts.link_deviates[k] and parts.link_deviates.sum() == 1
+    del x0
+
+
+def test_unusable_ranges_are_left_out_and_counted() -> None:
+    rng = np.random.default_rng(60)
+    x = scene(60)
+    a, b, r = ranges(x, 0.1, rng, repeat=20)
+    r[[0, 5, 40]] = [np.nan, -1.0, 1e12]
+    cal = calibrate_network(a, b, r, 8, dim=2, delays="common")
+    assert cal.ranges_left_out == 3
+    assert any("3 of" in note and "beyond 500 m" in note for note in cal.notes)
+    want = _to_gauge(x[:, :2], cal.gauge)
+    assert (np.abs(cal.positions[:, :2] - want) <= SIGMAS * cal.sigma[:, :2] + EXACT_M).all()
+
+
+def test_too_few_links_give_an_error_naming_the_input() -> None:
+    # Four nodes with per-node delays in 2-D: each node has 3 links, the need of a place and a delay,
+    # but 6 links cannot fix 5 coordinates and 4 delays.
+    x = scene(61, n=4)
+    a, b = np.triu_indices(4, 1)
+    r = np.linalg.norm(x[a] - x[b], axis=1) + 0.2
+    frame = pd.DataFrame({"t": np.arange(6.0), "node_a": a + 1, "node_b": b + 1, "range_m": r})
+    inter = InterRangeTable.from_frame(frame)
+    with pytest.raises(GeometryError, match=r"^lab\.csv: .*(not determined|nodes have)"):
+        calibrate_anchors(inter, dim=2, delays="node", source="lab.csv")
+    # A node with fewer links than unknowns is left out, and the note says how many it has.
+    x = scene(62, n=7)
+    a, b = np.triu_indices(7, 1)
+    keep = ~(((a == 6) | (b == 6)) & (np.where(a == 6, b, a) > 0))
+    r = np.linalg.norm(x[a] - x[b], axis=1)[keep] + 0.2
+    cal = calibrate_network(a[keep], b[keep], r, 7, dim=2, delays="common")
+    assert not cal.determined[6] and cal.determined[:6].all()
+    assert any("6 has 1 links" in note for note in cal.notes)
