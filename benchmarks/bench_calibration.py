@@ -14,7 +14,10 @@ Run: ``.venv/bin/python benchmarks/bench_calibration.py [--runs 200] [--seed 1] 
    the mean mocap positions of turtlebots 1-7. Target RMS over nodes 1-7 <= 0.10 m; the issue's references:
    MDS alone 0.22 m, MDS + least squares with one common bias 0.13 m. Coverage: the mocap positions moved
    into the calibration's gauge (node 1 at the origin, 2 on +x, 3 at y > 0), and the share of nodes whose
-   error lies inside their 95 % region (chi-square with one degree per free coordinate).
+   error lies inside their 95 % region (chi-square with one degree per free coordinate). Then the held-out
+   case imitated (a recording whose nodes are static only for the first 5 s): the ranges after 5 s of the
+   named nodes' links changed as a 0.2 m/s drive would change them, calibrated with and without the motion
+   test (:func:`uwbswarm.calibration.static_parts`); held-out target RMS <= 0.12 m.
 3. Zhang outdoor flights (shared copy, converted once into ``benchmarks/.cache/zhang``): ``calibrate_flight``
    on each flight's own ranges with the defaults (prior 0.5 m per surveyed coordinate, delays per anchor, tag
    and channel), then ``solve_ranges`` with the calibrated anchors and the bias table, ``--channels each``:
@@ -168,6 +171,58 @@ def tiers() -> None:
             for note in cal.notes:
                 print(f"      {note}")
     print("   reference (issue): MDS alone 0.22 m; MDS + least squares with one common bias 0.13 m")
+    _tiers_moving(inter, mocap)
+
+
+def _procrustes_rms(cal: object, mocap: pd.DataFrame) -> float:
+    ids = [i for i in cal.ids.tolist() if i in mocap.index]  # type: ignore[attr-defined]
+    p = cal.positions[np.searchsorted(cal.ids, ids), :2]  # type: ignore[attr-defined]
+    q = mocap.loc[ids, ["x", "y"]].to_numpy()
+    pc, qc = p.mean(axis=0), q.mean(axis=0)
+    u, _, vt = np.linalg.svd((p - pc).T @ (q - qc))
+    return float(np.sqrt(np.mean(np.sum(((p - pc) @ (u @ vt) - (q - qc)) ** 2, axis=1))))
+
+
+def _tiers_moving(inter: InterRangeTable, mocap: pd.DataFrame) -> None:
+    """The held-out case, imitated: the same recording with nodes that drive off after 5 s."""
+    f = inter.frame.copy()
+    t = f["t"].to_numpy() - f["t"].min()
+    rng = np.random.default_rng(5)
+    pos = {int(k): mocap.loc[k, ["x", "y"]].to_numpy(float) for k in mocap.index}
+    pos[8] = pos[5]  # node 8 rides on turtlebot 5 (0.33 m off: only the change of its distances counts)
+    print(
+        "   moving nodes (the held-out case imitated: ranges after 5 s changed by a 0.2 m/s drive of the "
+        "named nodes in a random direction, from the mocap layout), library defaults:"
+    )
+    for movers in ((8,), (2, 5, 8), tuple(range(1, 9))):
+        heading = {k: rng.uniform(0, 2 * np.pi) for k in movers}
+        r = f["range_m"].to_numpy().copy()
+        go = np.clip(t - 5.0, 0.0, None)
+        a, b = f["node_a"].to_numpy(), f["node_b"].to_numpy()
+        for row in np.flatnonzero(go > 0):
+            p = [
+                pos[int(n)]
+                + (
+                    0.2 * go[row] * np.array([np.cos(heading[int(n)]), np.sin(heading[int(n)])])
+                    if int(n) in heading
+                    else 0.0
+                )
+                for n in (a[row], b[row])
+            ]
+            r[row] += np.linalg.norm(p[0] - p[1]) - np.linalg.norm(pos[int(a[row])] - pos[int(b[row])])
+        moved = InterRangeTable.from_frame(f.assign(range_m=r))
+        cells = []
+        for motion in (True, False):
+            cal = calibrate_anchors(moved, dim=2, motion=motion)
+            found = cal.ids[cal.moving].tolist() if motion else []
+            cells.append(
+                f"{'with' if motion else 'without'} the motion test RMS {_procrustes_rms(cal, mocap):.3f} m"
+                + (f" (found moving: {found})" if motion else "")
+            )
+        ok = "met" if float(cells[0].split("RMS ")[1].split(" m")[0]) <= 0.12 else "NOT met"
+        print(
+            f"      nodes {list(movers)} drive off: " + "; ".join(cells) + f" (held-out target <= 0.12: {ok})"
+        )
 
 
 def _zhang_tables() -> Path | None:

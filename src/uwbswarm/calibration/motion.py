@@ -161,7 +161,9 @@ def static_parts(
             share = float(np.mean(np.isfinite(times)))
             if share < MOVE_SHARE:
                 continue
-            at = float(times[0])  # the earliest evidence: links across the motion deviate first
+            # When: the earliest deviation of any of its links, the explained ones too (a link to a node
+            # that moved earlier may have seen this one move first; erring early only costs static ranges).
+            at = float(np.min(first[(la == i) | (lb == i)]))
             if best < 0 or (share, -at) > rank:
                 best, rank = i, (share, -at)
         if best < 0:
