@@ -18,6 +18,15 @@ Run: ``.venv/bin/python benchmarks/bench_calibration.py [--runs 200] [--seed 1] 
    case imitated (a recording whose nodes are static only for the first 5 s): the ranges after 5 s of the
    named nodes' links changed as a 0.2 m/s drive would change them, calibrated with and without the motion
    test (:func:`uwbswarm.calibration.static_parts`); held-out target RMS <= 0.12 m.
+
+   What limits it (measured once from the bag's mocap orientations, not recomputed here): the mocap poses
+   are the bodies' marker centroids, not the antennas. One antenna offset in the body frame, fitted with a
+   common delay to the 21 link means of nodes 1-7 at the mocap poses, comes out at (-0.125, 0.023) m and
+   lowers the links' residual spread from 0.132 to 0.089 m (F-test p < 0.001). Antennas at those places lie
+   0.114 m RMS from the centroids after the same Procrustes fit, so a perfect antenna layout scores about
+   0.11 m here; the calibrated layout is 0.065 m RMS from those antenna places. The 0.10 m target against
+   the centroids is below that floor. Per-node delays do worse (they trade off against the positions with
+   21 parameters for 28 links).
 3. Zhang outdoor flights (shared copy, converted once into ``benchmarks/.cache/zhang``): ``calibrate_flight``
    on each flight's own ranges with the defaults (prior 0.5 m per surveyed coordinate, delays per anchor, tag
    and channel), then ``solve_ranges`` with the calibrated anchors and the bias table, ``--channels each``:
