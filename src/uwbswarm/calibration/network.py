@@ -20,12 +20,21 @@ The solve:
 1. classical multidimensional scaling (MDS) of the link means (a missing link by its shortest path through
    the network) gives the start; when no dimension is asked for, both are solved and 3-D is kept only when it
    determines every node and lowers the chi-square significantly (:func:`_choose_dim`);
-2. a robust trust-region least-squares fit (``scipy.optimize.least_squares``, soft-L1 loss, sparse
-   Jacobian; the trust region takes the place of Levenberg-Marquardt's damping) with tau at the default
-   range sigma, then tau from the residuals (MAD, with the redundancy), and again;
-3. data snooping: plain least squares, and while the largest standardised residual exceeds
-   :data:`REJECT_Z` (two-sided 0.1 %), that link is rejected and the fit repeated. The final fit is plain
-   least squares on the kept links, so it keeps the full efficiency on clean data;
+2. a robust trust-region least-squares fit (``scipy.optimize.least_squares``, sparse Jacobian; the trust
+   region takes the place of Levenberg-Marquardt's damping): plain, then soft-L1 at the default range
+   sigma, then passes of a one-sided Cauchy loss (quadratic where a link reads short, log(1 + z²) where
+   it reads long: NLOS only lengthens a range) with tau from the residuals (MAD, with the redundancy) but
+   never below half the last pass's (graduated non-convexity), until tau settles. Each pass tries every
+   node at the best place of a grid and of the points where pairs (triples in 3-D) of its links meet. With
+   per-node delays the layout is first found with one common delay;
+3. links the robust fit leaves beyond the rejection limits are the first suspects; then data snooping on
+   plain least squares of the kept links: the worst studentised residual beyond the limits is rejected, or
+   else the rejected link the kept ones predict within them is taken back, one link at a time. The limits
+   are one-sided Bonferroni points (:func:`reject_limits`: a good link of a network is lost once in
+   1 / REJECT_ALPHA_LONG calibrations; a short link needs ten times more), and tau is the kept links'
+   chi-square scatter. Then a consensus step over every link (:func:`_consensus`, a one-sided MSAC cost)
+   moves a node that a minimal set of its links puts where more links fit, and step 3 runs again. The
+   final fit is plain least squares on the kept links, so it keeps the full efficiency on clean data;
 4. what the links do not determine is reported rather than guessed: a node with fewer than D (+ 1 with
    delays) links, or in the null space of the Jacobian, is left out (positions NaN); a node whose links all
    come from nodes on one line (2-D) or plane (3-D), so that its mirror image across them fits the ranges
@@ -33,6 +42,10 @@ The solve:
 
 The covariance of each node is the inverse Fisher information of the final fit in the chosen gauge (the
 gauge's fixed coordinates have zero variance by construction) with the estimated tau.
+
+With range times, nodes that move are found first (:mod:`uwbswarm.calibration.motion`) and only the ranges
+from before their motion enter the link means: the layout is the one at the start. Ranges that are not
+finite, not positive or beyond the rated range are left out and counted.
 """
 
 from __future__ import annotations
