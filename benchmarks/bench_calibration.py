@@ -14,7 +14,19 @@ Run: ``.venv/bin/python benchmarks/bench_calibration.py [--runs 200] [--seed 1] 
    the mean mocap positions of turtlebots 1-7. Target RMS over nodes 1-7 <= 0.10 m; the issue's references:
    MDS alone 0.22 m, MDS + least squares with one common bias 0.13 m. Coverage: the mocap positions moved
    into the calibration's gauge (node 1 at the origin, 2 on +x, 3 at y > 0), and the share of nodes whose
-   error lies inside their 95 % region (chi-square with one degree per free coordinate).
+   error lies inside their 95 % region (chi-square with one degree per free coordinate). Then the held-out
+   case imitated (a recording whose nodes are static only for the first 5 s): the ranges after 5 s of the
+   named nodes' links changed as a 0.2 m/s drive would change them, calibrated with and without the motion
+   test (:func:`uwbswarm.calibration.static_parts`); held-out target RMS <= 0.12 m.
+
+   What limits it (measured once from the bag's mocap orientations, not recomputed here): the mocap poses
+   are the bodies' marker centroids, not the antennas. One antenna offset in the body frame, fitted with a
+   common delay to the 21 link means of nodes 1-7 at the mocap poses, comes out at (-0.125, 0.023) m and
+   lowers the links' residual spread from 0.132 to 0.089 m (F-test p < 0.001). Antennas at those places lie
+   0.114 m RMS from the centroids after the same Procrustes fit, so a perfect antenna layout scores about
+   0.11 m here; the calibrated layout is 0.065 m RMS from those antenna places. The 0.10 m target against
+   the centroids is below that floor. Per-node delays do worse (they trade off against the positions with
+   21 parameters for 28 links).
 3. Zhang outdoor flights (shared copy, converted once into ``benchmarks/.cache/zhang``): ``calibrate_flight``
    on each flight's own ranges with the defaults (prior 0.5 m per surveyed coordinate, delays per anchor, tag
    and channel), then ``solve_ranges`` with the calibrated anchors and the bias table, ``--channels each``:
@@ -68,6 +80,7 @@ def simulation(runs: int, rng: np.random.Generator) -> None:
         sq = []
         bound = []
         caught = 0
+        false_runs = 0
         failed = 0
         for _ in range(runs):
             x = np.c_[rng.uniform(0, 10, (NODES, 2)), np.zeros(NODES)]
@@ -104,12 +117,17 @@ def simulation(runs: int, rng: np.random.Generator) -> None:
                 (int(i), int(j))
                 for i, j in zip(cal.link_a[cal.rejected], cal.link_b[cal.rejected], strict=True)
             }
-            caught += got == {(int(a[k]), int(b[k])) for k in bad}
+            want_bad = {(int(a[k]), int(b[k])) for k in bad}
+            caught += got == want_bad
+            false_runs += bool(got - want_bad)
         eff = np.mean(bound) / np.mean(sq)
         label = f"delays {model}, " + ("clean" if nlos == 0 else f"{nlos} NLOS links (LOS links' bound)")
+        done = max(runs - failed, 1)
         extra = (
-            f"; NLOS links exactly the rejected ones in {100 * caught / runs:.0f} % of runs" if nlos else ""
-        )
+            f"; NLOS links exactly the rejected ones in {100 * caught / done:.0f} % of runs" if nlos else ""
+        ) + f"; a LOS link rejected in {100 * false_runs / done:.0f} % of runs"
+        if failed:
+            extra += f"; {failed} runs left nodes undetermined"
         print(
             f"   {label:40s} RMSE {np.sqrt(np.mean(sq) / NODES):.4f} m per node, CRLB "
             f"{np.sqrt(np.mean(bound) / NODES):.4f} m: efficiency {eff:.3f} "
@@ -162,6 +180,58 @@ def tiers() -> None:
             for note in cal.notes:
                 print(f"      {note}")
     print("   reference (issue): MDS alone 0.22 m; MDS + least squares with one common bias 0.13 m")
+    _tiers_moving(inter, mocap)
+
+
+def _procrustes_rms(cal: object, mocap: pd.DataFrame) -> float:
+    ids = [i for i in cal.ids.tolist() if i in mocap.index]  # type: ignore[attr-defined]
+    p = cal.positions[np.searchsorted(cal.ids, ids), :2]  # type: ignore[attr-defined]
+    q = mocap.loc[ids, ["x", "y"]].to_numpy()
+    pc, qc = p.mean(axis=0), q.mean(axis=0)
+    u, _, vt = np.linalg.svd((p - pc).T @ (q - qc))
+    return float(np.sqrt(np.mean(np.sum(((p - pc) @ (u @ vt) - (q - qc)) ** 2, axis=1))))
+
+
+def _tiers_moving(inter: InterRangeTable, mocap: pd.DataFrame) -> None:
+    """The held-out case, imitated: the same recording with nodes that drive off after 5 s."""
+    f = inter.frame.copy()
+    t = f["t"].to_numpy() - f["t"].min()
+    rng = np.random.default_rng(5)
+    pos = {int(k): mocap.loc[k, ["x", "y"]].to_numpy(float) for k in mocap.index}
+    pos[8] = pos[5]  # node 8 rides on turtlebot 5 (0.33 m off: only the change of its distances counts)
+    print(
+        "   moving nodes (the held-out case imitated: ranges after 5 s changed by a 0.2 m/s drive of the "
+        "named nodes in a random direction, from the mocap layout), library defaults:"
+    )
+    for movers in ((8,), (2, 5, 8), tuple(range(1, 9))):
+        heading = {k: rng.uniform(0, 2 * np.pi) for k in movers}
+        r = f["range_m"].to_numpy().copy()
+        go = np.clip(t - 5.0, 0.0, None)
+        a, b = f["node_a"].to_numpy(), f["node_b"].to_numpy()
+        for row in np.flatnonzero(go > 0):
+            p = [
+                pos[int(n)]
+                + (
+                    0.2 * go[row] * np.array([np.cos(heading[int(n)]), np.sin(heading[int(n)])])
+                    if int(n) in heading
+                    else 0.0
+                )
+                for n in (a[row], b[row])
+            ]
+            r[row] += np.linalg.norm(p[0] - p[1]) - np.linalg.norm(pos[int(a[row])] - pos[int(b[row])])
+        moved = InterRangeTable.from_frame(f.assign(range_m=r))
+        cells = []
+        for motion in (True, False):
+            cal = calibrate_anchors(moved, dim=2, motion=motion)
+            found = cal.ids[cal.moving].tolist() if motion else []
+            cells.append(
+                f"{'with' if motion else 'without'} the motion test RMS {_procrustes_rms(cal, mocap):.3f} m"
+                + (f" (found moving: {found})" if motion else "")
+            )
+        ok = "met" if float(cells[0].split("RMS ")[1].split(" m")[0]) <= 0.12 else "NOT met"
+        print(
+            f"      nodes {list(movers)} drive off: " + "; ".join(cells) + f" (held-out target <= 0.12: {ok})"
+        )
 
 
 def _zhang_tables() -> Path | None:

@@ -11,6 +11,13 @@ shortest mode of substance is the direct path); the mean is then taken over the 
 its full efficiency, which the median or the mode alone would lose; a second mode or a burst of wrong
 ranges does not drag it. Its standard error is the spread of the kept ranges over the square root of their
 count. Links measured too few times to have a spread take the default range sigma.
+
+Ranges are often quantised (the TIERS bags hold 1/64 m steps printed to 1 cm; LinkTrack reports
+millimetres): when a quarter or half of a link's ranges share one value, the interval width and the MAD are
+zero although the ranges spread over several steps. The robust sigma is therefore never taken below the
+link's quantum (the smallest gap between its distinct values), and the clip is refined on the kept ranges'
+own standard deviation until the kept set stops changing, so that a link of rounded ranges keeps its full
+spread and its plain mean rather than the single most frequent value with a vanishing standard error.
 """
 
 from __future__ import annotations
@@ -20,11 +27,11 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from uwbswarm.arrays import FloatArray, IntArray
+from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import ConfigError
 from uwbswarm.estimate import DEFAULT_SIGMA_M
 
-__all__ = ["CLIP_SIGMAS", "MAD_TO_STD", "LinkMeans", "link_means"]
+__all__ = ["CLIP_SIGMAS", "MAD_TO_STD", "MAX_RANGE_M", "LinkMeans", "link_means", "usable"]
 
 #: Median absolute deviation to standard deviation for Gaussian ranges.
 MAD_TO_STD = 1.4826
@@ -40,6 +47,15 @@ MIN_FOR_SPREAD = 5
 #: Smallest spread of one range, m: a millimetre, below any UWB ranging resolution (the LinkTrack quantum
 #: is about 2 cm), so that noise-free data still gives finite weights.
 SPREAD_FLOOR_M = 1e-3
+#: Longest range taken, m: the LinkTrack's rated ranging distance (as the plausibility checks of
+#: :mod:`uwbswarm.protocol.plausibility` use it); a longer one is a gross fault, not a measurement.
+MAX_RANGE_M = 500.0
+#: Gaps between distinct ranges below this are float rounding, not quantisation, m (float32 ranges of tens of
+#: metres differ by 1e-6 m in their last bit).
+QUANTUM_TOL_M = 1e-5
+#: Refinements of the clip on the kept ranges' standard deviation (each moves a clip that started at an
+#: underestimated sigma most of the way: from 2 sigma to 3.2, 3.46, 3.5).
+CLIP_PASSES = 5
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,11 +87,23 @@ class LinkMeans:
     n_total: IntArray
 
 
+def usable(range_m: FloatArray) -> BoolArray:
+    """(R,) ranges that are finite, positive and within MAX_RANGE_M."""
+    return np.asarray(np.isfinite(range_m) & (range_m > 0) & (range_m < MAX_RANGE_M), dtype=bool)
+
+
 def _densest(x: FloatArray, h: int) -> tuple[float, float]:
     """(middle, width) of the shortest interval holding ``h`` of the sorted samples ``x``."""
     widths = x[h - 1 :] - x[: len(x) - h + 1]
     i = int(np.argmin(widths))
     return 0.5 * float(x[i] + x[i + h - 1]), float(widths[i])
+
+
+def _quantum(x: FloatArray) -> float:
+    """Smallest gap between distinct sorted samples (0 for fewer than two distinct values), m."""
+    gaps = np.diff(x)
+    gaps = gaps[gaps > QUANTUM_TOL_M]
+    return float(gaps.min()) if len(gaps) else 0.0
 
 
 def link_means(
@@ -88,7 +116,7 @@ def link_means(
     node_a, node_b : (R,) int
         Node indices in 0 .. n_nodes - 1, distinct per row (either order).
     range_m : (R,) float, m
-        NaN, infinite, zero and negative ranges are left out.
+        NaN, infinite, zero and negative ranges, and ranges beyond MAX_RANGE_M, are left out.
     n_nodes : int
 
     Returns
@@ -102,7 +130,7 @@ def link_means(
         raise ConfigError(f"node_a, node_b and range_m have shapes {a.shape}, {b.shape}, {r.shape}")
     if len(a) and (min(a.min(), b.min()) < 0 or max(a.max(), b.max()) >= n_nodes or (a == b).any()):
         raise ConfigError(f"node indices must be distinct pairs in 0..{n_nodes - 1}")
-    ok = np.isfinite(r) & (r > 0)
+    ok = usable(r)
     lo, hi, r = np.minimum(a, b)[ok], np.maximum(a, b)[ok], r[ok]
     key = lo * n_nodes + hi
     order = np.argsort(key, kind="stable")
@@ -114,19 +142,29 @@ def link_means(
         if c < MIN_FOR_SPREAD:
             keep, spread = x, DEFAULT_SIGMA_M
         else:
+            floor = max(_quantum(x), SPREAD_FLOOR_M)
             h = max(int(np.ceil(MODE_SHARE * c)), 2)
             centre, width = _densest(x, h)
-            spread = max(width / MODE_SIGMAS, SPREAD_FLOOR_M)
+            spread = max(width / MODE_SIGMAS, floor)
             below = x[x < centre - CLIP_SIGMAS * spread]
             while len(below) >= h:
                 centre, width = _densest(below, h)
-                spread = max(width / MODE_SIGMAS, SPREAD_FLOOR_M)
+                spread = max(width / MODE_SIGMAS, floor)
                 below = below[below < centre - CLIP_SIGMAS * spread]
             # The quarter's width is a rough sigma: refine centre and sigma on the mode's own ranges.
             mode = x[np.abs(x - centre) <= CLIP_SIGMAS * spread]
             centre = float(np.median(mode))
-            spread = max(MAD_TO_STD * float(np.median(np.abs(mode - centre))), SPREAD_FLOOR_M)
+            spread = max(MAD_TO_STD * float(np.median(np.abs(mode - centre))), floor)
             keep = x[np.abs(x - centre) <= CLIP_SIGMAS * spread]
+            for _pass in range(CLIP_PASSES):
+                if len(keep) < MIN_FOR_SPREAD:
+                    break
+                centre = float(keep.mean())
+                spread = max(float(keep.std(ddof=1)), floor)
+                again = x[np.abs(x - centre) <= CLIP_SIGMAS * spread]
+                if len(again) == len(keep):
+                    break
+                keep = again
         mean = float(keep.mean())
         if len(keep) >= MIN_FOR_SPREAD:
             spread = max(float(keep.std(ddof=1)), SPREAD_FLOOR_M)
