@@ -29,7 +29,7 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import ConfigError
-from uwbswarm.estimate import DEFAULT_SIGMA_M
+from uwbswarm.estimate import DEFAULT_SIGMA_M, RATED_RANGE_M
 
 __all__ = ["CLIP_SIGMAS", "MAD_TO_STD", "MAX_RANGE_M", "LinkMeans", "link_means", "usable"]
 
@@ -47,9 +47,9 @@ MIN_FOR_SPREAD = 5
 #: Smallest spread of one range, m: a millimetre, below any UWB ranging resolution (the LinkTrack quantum
 #: is about 2 cm), so that noise-free data still gives finite weights.
 SPREAD_FLOOR_M = 1e-3
-#: Longest range taken, m: the LinkTrack's rated ranging distance (as the plausibility checks of
-#: :mod:`uwbswarm.protocol.plausibility` use it); a longer one is a gross fault, not a measurement.
-MAX_RANGE_M = 500.0
+#: Longest range taken, m: the modules' rated ranging distance (:data:`uwbswarm.estimate.RATED_RANGE_M`, as
+#: every estimator and the plausibility checks use it); a longer one is a gross fault, not a measurement.
+MAX_RANGE_M = RATED_RANGE_M
 #: Gaps between distinct ranges below this are float rounding, not quantisation, m (float32 ranges of tens of
 #: metres differ by 1e-6 m in their last bit).
 QUANTUM_TOL_M = 1e-5
