@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -191,3 +192,7 @@ def test_final_summary_lines_keep_the_columns_apart() -> None:
     text = format_result(RecordResult(Path("c.bin"), "p", 921600, 1000, StopReason.DURATION, summary, 0))
     assert "  ANCHOR_FRAME0  375 (50.0/s)" in text and "  NODE_FRAME3    4 (0.0/s)" in text
     assert "anchors seen   1,2" in text and "anchors 1,2" in format_live(summary)
+    assert "also" not in text
+    other = dataclasses.replace(summary, anomalies="other products' frames IOT_FRAME0 2")
+    text = format_result(RecordResult(Path("c.bin"), "p", 921600, 1000, StopReason.DURATION, other, 0))
+    assert "also           other products' frames IOT_FRAME0 2" in text

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -90,3 +91,37 @@ def test_impossible_ranges_are_dropped_before_solving_and_counted() -> None:
     (fix,) = batch.fixes
     assert fix.status == "OK" and fix.n_used == 4 and np.allclose(fix.position, tag, atol=1e-6)
     assert set(fix.ranges) == {3, 4, 5, 6}  # the dropped ones are not reported as used
+
+
+def test_live_summary_names_other_products_frames() -> None:
+    """A port that also carries another product's frames: the run's summary line says so."""
+    from uwbswarm.cli.live import _summary
+    from uwbswarm.live.pipeline import run_live
+    from uwbswarm.live.records import LinkState, LinkStatus
+    from uwbswarm.live.sources import Chunk
+    from uwbswarm.protocol import NodeFrame2
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "protocol"))
+    from protocol_samples import iot_frame
+
+    a = np.array([[0, 0, 0], [8, 0, 0], [8, 6, 0], [0, 6, 2]], dtype=float)
+    pos = np.array([3.0, 2.0, 1.0])
+    frames = [
+        NodeFrame2.from_ranges(
+            9, [1, 2, 3, 4], np.linalg.norm(pos - a, axis=1), local_time_ms=20 * i
+        ).encode()
+        for i in range(20)
+    ]
+    data = b"".join(frames[:10]) + iot_frame([b"x"]) + b"".join(frames[10:])
+
+    class Port:
+        port = "test"
+
+        def events(self, stop: object) -> object:
+            yield Chunk(data, 0.0)
+            yield LinkStatus(0.0, LinkState.ENDED, "test", "end")
+
+    pipe = Pipeline([], Anchors(np.arange(1, 5), a), EstimatorConfig(track=TrackMode.NONE))
+    summary = run_live(Port(), pipe)  # type: ignore[arg-type]
+    assert summary.fixes == 20 and summary.stream == "other products' frames IOT_FRAME0 1"
+    assert "other products' frames IOT_FRAME0 1" in _summary(summary)

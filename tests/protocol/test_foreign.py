@@ -64,3 +64,11 @@ def test_a_foreign_frame_with_a_bad_sum_or_pixel_count_is_not_counted(
 )
 def test_foreign_lengths(code: int, head: bytes, expected: int) -> None:
     assert foreign_length(head, 0, FOREIGN_SPECS[code]) == expected
+
+
+def test_the_summary_line_names_other_products_and_nothing_when_clean() -> None:
+    iot = iot_frame([b"hi"])
+    node = NodeFrame3.from_ranges(1, [0, 1], [2.5, 3.5], 10, 20).encode()
+    assert decode_stream(node + node).stats.anomalies() == ""
+    line = decode_stream(node + iot + iot + node).stats.anomalies()
+    assert line == "other products' frames IOT_FRAME0 2"

@@ -117,6 +117,7 @@ def _summary(summary: RunSummary) -> str:
         f"uwbswarm live: {summary.reason} after {summary.elapsed_s:.1f} s: {summary.frames} frames, "
         f"{summary.fixes} fixes; latency median {median:.2f} ms, p99 {p99:.2f} ms, max {worst:.2f} ms; "
         f"stage medians (ms): {stages}{_scale(summary)}{_gross(summary)}"
+        + (f"; {summary.stream}" if summary.stream else "")
         + "".join(f"; {note}" for note in summary.notes)
     )
 

@@ -66,6 +66,8 @@ def format_result(result: RecordResult) -> str:
         f"failed checks  {s.failed_checks}",
         f"partial tail   {result.truncated_tail_bytes} B",
     ]
+    if s.anomalies:
+        lines.append(f"also           {s.anomalies}")
     return "\n".join(lines)
 
 

@@ -78,6 +78,9 @@ class RecordSummary:
         Bytes the decoder could not place in any frame.
     failed_checks : int
         Frame candidates whose check byte or tail was wrong.
+    anomalies : str
+        Other products' frames, implausible ANCHOR_FRAME0 and displaced false frames
+        (:meth:`uwbswarm.protocol.StreamStats.anomalies`; '' when none).
     """
 
     port: str
@@ -89,6 +92,7 @@ class RecordSummary:
     anchors_seen: tuple[int, ...]
     bytes_skipped: int
     failed_checks: int
+    anomalies: str = ""
 
     @property
     def frames(self) -> int:
@@ -108,6 +112,7 @@ class RecordSummary:
             "anchors_seen": list(self.anchors_seen),
             "bytes_skipped": self.bytes_skipped,
             "failed_checks": self.failed_checks,
+            "anomalies": self.anomalies,
         }
 
 
@@ -329,6 +334,7 @@ class Recorder:
             anchors_seen=tuple(sorted(self._tally.anchors)),
             bytes_skipped=int(stats.bytes_skipped),
             failed_checks=int(stats.failed_checks),
+            anomalies=stats.anomalies(),
         )
 
     def pending_tail(self) -> int:

@@ -43,7 +43,7 @@ from uwbswarm.live.ranges import FrameRanges, anchors_from_setting, frame_ranges
 from uwbswarm.live.records import FixBatch, LinkState, LinkStatus, StageTiming
 from uwbswarm.live.sinks import Sink
 from uwbswarm.live.sources import Chunk, LinkSource, RangeRows
-from uwbswarm.protocol import SettingFrame0, StreamDecoder
+from uwbswarm.protocol import SettingFrame0, StreamDecoder, StreamStats
 from uwbswarm.protocol.ranges import RANGING_FRAMES
 from uwbswarm.protocol.view import View
 
@@ -108,6 +108,8 @@ class RunSummary:
         Defaults the run took that a user should know of (the side of coplanar anchors).
     gross_ranges : int
         Ranges dropped before solving as impossible (:attr:`PipelineStats.gross_ranges`).
+    stream : str
+        What the decoder met beyond frames (:meth:`uwbswarm.protocol.StreamStats.anomalies`; '' if none).
     """
 
     reason: str
@@ -121,6 +123,7 @@ class RunSummary:
     sigma_measured: bool = False
     notes: tuple[str, ...] = ()
     gross_ranges: int = 0
+    stream: str = ""
 
 
 class Pipeline:
@@ -187,6 +190,11 @@ class Pipeline:
     def sigma_measured(self) -> bool:
         """True once the scale in use was measured from the run's residuals."""
         return self._estimator is not None and self._estimator.sigma_measured
+
+    @property
+    def decoder_stats(self) -> StreamStats:
+        """The byte-stream decoder's counters so far."""
+        return self._decoder.stats
 
     @property
     def notes(self) -> tuple[str, ...]:
@@ -439,4 +447,5 @@ def run_live(
         pipeline.sigma_measured,
         pipeline.notes,
         stats.gross_ranges,
+        pipeline.decoder_stats.anomalies(),
     )

@@ -172,6 +172,20 @@ class StreamStats:
         """ANCHOR_FRAME0 frames rejected by the plausibility checks, all checks."""
         return sum(self.implausible.values())
 
+    def anomalies(self) -> str:
+        """One line of what a summary should name beyond skipped bytes: other products' frames, implausible
+        ANCHOR_FRAME0 frames by check, displaced false frames; '' when there were none."""
+        parts = []
+        if self.unsupported_by_type:
+            other = ", ".join(f"{k} {v}" for k, v in sorted(self.unsupported_by_type.items()))
+            parts.append(f"other products' frames {other}")
+        if self.implausible:
+            checks = ", ".join(f"{k} {v}" for k, v in sorted(self.implausible.items()))
+            parts.append(f"implausible ANCHOR_FRAME0 rejected ({checks})")
+        if self.displaced:
+            parts.append(f"false frames displaced {self.displaced}")
+        return "; ".join(parts)
+
 
 class StreamDecoder:
     """Decode NLink frames from bytes arriving in chunks of any size (down to one byte).
