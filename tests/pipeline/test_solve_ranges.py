@@ -509,3 +509,31 @@ def test_fused_channels_keep_each_anchor_when_the_last_anchor_is_silent() -> Non
     fused = solve_ranges(_anchors(), RangeTable.from_frame(two), options=opts)
     each = solve_ranges(_anchors(), RangeTable.from_frame(frame), options=SolveOptions(sigma=0.1))
     np.testing.assert_allclose(fused.estimates[0].positions, each.estimates[0].positions, atol=0.05)
+
+
+def test_smoother_on_snapshots_without_times_is_the_flight_smoother() -> None:
+    """Waypoint snapshots keyed by epoch (no 't'): --track smoother must not run a motion model on epoch
+    numbers taken as seconds; it smooths them as --track flight does, and says so."""
+    rng = np.random.default_rng(4)
+    k = np.arange(40)[:, None]
+    points = np.array([2.0, 3.0, 2.0]) + k * np.array([0.3, 0.15, 0.05])  # waypoints, 1 epoch each
+    r = np.linalg.norm(points[:, None] - ANCHORS_M, axis=2) + rng.normal(0, 0.1, (40, 8))
+    frame = pd.DataFrame(
+        {
+            "epoch": np.repeat(np.arange(40), 8),
+            "tag_id": 1,
+            "anchor_id": np.tile(ANCHOR_IDS, 40),
+            "range_m": r.ravel(),
+        }
+    )
+    table = RangeTable.from_frame(frame)
+    smooth = solve_ranges(_anchors(), table, options=SolveOptions(track="smoother"))
+    flight = solve_ranges(_anchors(), table, options=SolveOptions(track="flight"))
+    assert any("--track smoother smooths them as --track flight" in n for n in smooth.notes)
+    np.testing.assert_array_equal(smooth.estimates[0].positions, flight.estimates[0].positions)
+    err = np.linalg.norm(smooth.estimates[0].positions[:, 0] - points, axis=1)
+    assert np.sqrt(np.mean(err**2)) < 0.2
+    # With times the EKF + RTS runs (no such note).
+    timed = frame.assign(t=frame["epoch"] * 0.05).drop(columns="epoch")
+    run = solve_ranges(_anchors(), RangeTable.from_frame(timed), options=SolveOptions(track="smoother"))
+    assert not any("as --track flight" in n for n in run.notes)

@@ -315,6 +315,20 @@ def _solve_group(
     out: list[Estimates] = []
     if opts.bodies and (opts.track is TrackMode.FLIGHT or len(g.inter_r) or opts.two_d):
         raise ConfigError("--pose supports neither --track flight, inter-tag ranges nor --2d")
+    if (
+        opts.track is TrackMode.SMOOTHER
+        and g.t is None
+        and not asynchronous
+        and not (opts.two_d or len(g.inter_r) or opts.bodies)
+    ):
+        # Snapshots without times (a waypoint survey such as the Zhang 2025 flights): a motion model in
+        # seconds has no time to run on (epoch n taken at n s put its fixes 1-2 m off there), and the
+        # whole-flight smoother of snapshots is the smoother that fits them.
+        notes.append(
+            "the ranges are snapshots without times (epochs): --track smoother smooths them as --track "
+            "flight does (robust whole-flight smoother with link offsets); give a 't' column for EKF + RTS"
+        )
+        opts = dataclasses.replace(opts, track=TrackMode.FLIGHT)
     if opts.track is TrackMode.FLIGHT:
         if asynchronous:
             raise ConfigError(
