@@ -34,6 +34,12 @@ With tracking, no per-frame solve is needed (the tracker's gate does the per-ran
 adds the robust solve of every tag to each frame and withholds the ranges it excludes (see
 ``benchmarks/bench_live_latency.py --screen``).
 
+**Noise scale.** Unless sigma is stated (``live --sigma``), the range noise scale every solve, gate and
+covariance uses is measured as the run goes (:class:`uwbswarm.estimate.OnlineNoiseScale`: the per-link
+robust statistic of ``solve`` over each link's latest residuals): from the per-epoch fixes, or with tracking
+from a plain Gauss-Newton fix of each tag at most every ``_NOISE_PROBE_S``. **Mirror.** With every anchor in
+one horizontal plane, fixes and tracks take the tags above it unless ``side`` says otherwise (as ``solve``).
+
 The frame time is the device's ``local_time`` when the frame has one (its clock is the ranging clock), else
 the arrival time of the frame's last byte; the cooperative window is measured on the same clock (the one
 the filters use).
