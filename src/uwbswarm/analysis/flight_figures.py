@@ -141,9 +141,6 @@ def fig_flight_trajectories(
     k = plan.shape[1]
     colors = _uav_colors(k)
     h = side_axis(plan)
-    fig = _figure(12.0, 5.4)
-    top, side = fig.subplots(1, 2, width_ratios=(1.0, 1.25))
-    views = ((top, 0, 1), (side, h, 2))
     fix_series = list((fixes or {}).items())[:2]
     track_series = list((tracks or {}).items())[:2]
     tr = None if truth is None else _per_uav(truth, k)
@@ -157,6 +154,12 @@ def fig_flight_trajectories(
     lo, hi = np.nanmin(box, axis=0), np.nanmax(box, axis=0)
     pad = 0.08 * np.maximum(hi - lo, 1.0)
     lo, hi = lo - pad, hi + pad
+    # The top view keeps equal axes: give it the width its x/y extent needs to fill the figure's height (a
+    # fixed split left the 18 x 12 m box at half the side view's height).
+    aspect = float((hi[0] - lo[0]) / max(hi[1] - lo[1], 1e-9))
+    fig = _figure(12.0, 5.4)
+    top, side = fig.subplots(1, 2, width_ratios=(min(max(aspect, 0.6), 2.0), 1.0))
+    views = ((top, 0, 1), (side, h, 2))
     outside = [0] * len(fix_series)
     for ax, i, j in views:
         _anchors(ax, a, i, j, label=False)
