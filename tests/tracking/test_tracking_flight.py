@@ -58,6 +58,20 @@ def test_flight_smoother_beats_per_epoch_fixes_on_simulated_flight() -> None:
     assert np.corrcoef(est.ravel(), ref.ravel())[0, 1] > 0.5
 
 
+def test_flight_relaxes_a_motion_prior_the_ranges_contradict() -> None:
+    """Scattered survey points, one epoch each, 10 m apart: the default prior would pull each towards its
+    neighbours (4 m off, with its own inflated range scale hiding it); the smoother relaxes q instead."""
+    rng = np.random.default_rng(4)
+    points = rng.uniform([1, 1, 1], [15, 11, 7], (40, 1, 3))
+    r = np.linalg.norm(points[:, :, None] - BOX, axis=-1) + rng.normal(0, 0.1, (40, 1, 8))
+    track = track_flight(BOX, r)
+    assert track.q > 1.0 and track.range_scale < 0.2
+    assert _metric(track.positions, points) < 0.2
+    # A flight that moves as the prior allows keeps it.
+    flown, _truth, _, _ = _simulated_flight(7)
+    assert track_flight(BOX, flown, covariance=False).q == 1.0
+
+
 def test_stale_mask_finds_exact_repeats() -> None:
     r = np.array([[1.0, 2.0], [1.0, 2.5], [1.2, 2.5], [np.nan, 2.5]])
     np.testing.assert_array_equal(stale_mask(r), [[0, 0], [1, 0], [0, 1], [0, 1]])

@@ -348,7 +348,7 @@ def _solve_group(
         elif asynchronous:
             est = _windowed(g, rows, col, block_anchors, tags, opts, sigma, notes)
         else:
-            est = _snapshots(g, rows, col, block_anchors, tags, opts, sigma, anchors.positions)
+            est = _snapshots(g, rows, col, block_anchors, tags, opts, sigma, anchors.positions, notes)
         out.append(_with_channel(est, channel))
     return out, asynchronous, out[0].method if out else ""
 
@@ -469,6 +469,7 @@ def _snapshots(
     opts: SolveOptions,
     sigma: float,
     base_anchors: FloatArray,
+    notes: list[str],
 ) -> Estimates:
     keys = np.unique(g.key_values)
     n, k = len(keys), len(tags)
@@ -480,10 +481,17 @@ def _snapshots(
         heights = np.full((n, k), np.nan)
         heights[ti, g.tag[rows]] = g.height[rows]
     if opts.track is TrackMode.FLIGHT:
-        from uwbswarm.tracking import track_flight
+        from uwbswarm.tracking import DEFAULT_Q, track_flight
 
         times = keys if g.t is None else _snapshot_times(g, keys)
-        return track_flight(base_anchors, dense, times).to_estimates(keys, tags, g.key)
+        flight = track_flight(base_anchors, dense, times)
+        if flight.q > DEFAULT_Q:
+            notes.append(
+                "the flight smoother's motion prior contradicted the ranges (the tags move more between "
+                f"epochs than it allows): relaxed to q = {flight.q:g}; per-epoch fixes (--track none) may "
+                "suit these points better"
+            )
+        return flight.to_estimates(keys, tags, g.key)
     if len(g.inter_r):
         from uwbswarm.coop import solve_cluster_epochs
 

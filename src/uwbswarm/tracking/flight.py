@@ -47,6 +47,17 @@ __all__ = ["BiasModel", "FlightTrack", "stale_mask", "track_flight"]
 
 #: Cauchy constant in robust-scale units (95 % efficiency on Gaussian noise).
 CAUCHY_C = float(LOSS_CONSTANTS[Loss.CAUCHY])
+#: The motion prior contradicts the ranges when the flight's robust range scale exceeds the per-epoch fixes'
+#: by this factor. When the prior holds, the flight's residuals are those of the per-epoch fits give or take
+#: the redundancy the prior and the offsets add (a factor 0.7-1.3), and its offsets only take misfit away; a
+#: UAV that moves farther between epochs than ``q`` allows leaves residuals of metres (a survey of scattered
+#: points: 2.2 m against 0.1 m). Then ``q`` is raised by MOTION_Q_STEP and the flight solved again, up to
+#: MAX_MOTION_Q (a prior that no longer constrains anything).
+MISFIT_RATIO = 3.0
+MOTION_Q_STEP = 100.0
+MAX_MOTION_Q = 1e6
+#: Cauchy weight below which a range counts as set aside by the fit (residual beyond CAUCHY_C robust scales).
+KEPT_WEIGHT = 0.5
 #: Iterations during which the robust scale is re-estimated, then frozen so the iteration converges.
 _SCALE_ITERATIONS = 5
 _MAD_TO_SIGMA = 1.4826
@@ -77,6 +88,9 @@ class FlightTrack:
     anchor_bias : (C, M) float, m
         Estimated range offset per channel and anchor (0 where not estimated).
     tag_bias : (C, K) float, m
+    q : float
+        The motion prior's acceleration PSD used: the one asked for, or a larger one when that prior
+        contradicted the ranges (see MISFIT_RATIO).
     range_scale : float, m
         Robust scale of the range residuals.
     stale : (N, K, C, M) bool
@@ -92,6 +106,7 @@ class FlightTrack:
     covariance: FloatArray
     anchor_bias: FloatArray
     tag_bias: FloatArray
+    q: float
     range_scale: float
     stale: BoolArray
     weights: FloatArray
@@ -101,9 +116,16 @@ class FlightTrack:
     def to_estimates(self, times: npt.ArrayLike, tag_ids: npt.ArrayLike, key: str = "epoch") -> Estimates:
         """The smoothed flight as the estimate contract's :class:`~uwbswarm.estimate.Estimates` (ranges
         used: the finite ranges not dropped as stale, summed over channels)."""
-        used = (np.isfinite(self.weights) & ~self.stale).reshape(*self.positions.shape[:2], -1).sum(axis=-1)
+        shape = (*self.positions.shape[:2], -1)
+        fit = (np.isfinite(self.weights) & ~self.stale).reshape(shape)
+        used = fit.sum(axis=-1)
+        # A point whose ranges the robust fit mostly set aside (Cauchy weight under 1/2: a residual beyond
+        # CAUCHY_C robust scales) is where the motion prior, not its ranges, placed it: a UAV that jumped
+        # farther than the prior allows, or ranges that contradict the flight. It is not OK.
+        kept = (fit & (np.nan_to_num(self.weights.reshape(shape)) >= KEPT_WEIGHT)).sum(axis=-1)
         ok = np.isfinite(self.positions).all(axis=-1)
         status = np.where(ok, int(Status.OK), int(Status.TOO_FEW_RANGES)).astype(np.int64)
+        status[ok & (2 * kept < used)] = int(Status.INCONSISTENT)
         return Estimates(
             key,
             np.asarray(times, dtype=np.float64),
@@ -303,12 +325,32 @@ def track_flight(
     elif bmodel is BiasModel.ANCHOR:
         ab = np.tile(xb, (c, 1))
     vel = x[n_pos : n_pos + n_vel].reshape(n, k, 3) if smooth else np.full((n, k, 3), np.nan)
+    if smooth and n > 1 and q * MOTION_Q_STEP <= MAX_MOTION_Q:
+        p0 = x0.reshape(-1, 3)[en * k + ek]
+        res0 = np.linalg.norm(p0 - a[em], axis=1) - z
+        fix_scale = _MAD_TO_SIGMA * float(np.median(np.abs(res0 - np.median(res0))))
+        if scale > MISFIT_RATIO * max(fix_scale, 1e-3):
+            return track_flight(
+                anchors,
+                ranges,
+                times,
+                inter_ranges,
+                q=q * MOTION_Q_STEP,
+                bias=bias,
+                bias_sigma=bias_sigma,
+                drop_stale=drop_stale,
+                smooth=smooth,
+                max_iter=max_iter,
+                tol=tol,
+                covariance=covariance,
+            )
     return FlightTrack(
         positions=x[:n_pos].reshape(n, k, 3),
         velocities=vel,
         covariance=cov,
         anchor_bias=ab,
         tag_bias=tb,
+        q=q,
         range_scale=scale,
         stale=stale,
         weights=weights,
