@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
-HEAVY = ("numba", "pandas", "scipy", "gtsam", "matplotlib", "dask")
+HEAVY = ("numba", "pandas", "scipy", "gtsam", "matplotlib", "dask", "pymavlink")
 
 PROBE = """
 import sys
@@ -49,6 +50,40 @@ def test_top_level_help_imports_no_heavy_module() -> None:
     probe = PROBE.replace("build_parser([{command!r}])", "build_parser([])").format(heavy=HEAVY)
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "", f"uwbswarm --help imports {out.stdout.strip()}"
+
+
+#: Runs ``uwbswarm ARGV`` and stops it at its first open of the file MARK names: which heavy modules are
+#: loaded by then (issue 17: a command is ready to read its input before pandas and the estimators load).
+FIRST_READ_PROBE = """
+import os, sys
+mark = sys.argv[1]
+def hook(event, args):
+    if event == "open" and isinstance(args[0], str) and args[0].endswith(mark):
+        print(",".join(m for m in {heavy!r} if m in sys.modules), flush=True)
+        os._exit(0)
+sys.addaudithook(hook)
+from uwbswarm.cli.main import main
+raise SystemExit(main(sys.argv[2:]))
+"""
+
+
+@pytest.mark.parametrize("command", ["solve", "live"])
+def test_a_command_opens_its_first_input_before_the_heavy_modules(command: str, tmp_path: Path) -> None:
+    anchors = tmp_path / "anchors.csv"
+    anchors.write_text("anchor_id,x,y,z\n1,0,0,0\n2,10,0,0\n3,0,10,0\n4,0,0,5\n")
+    ranges = tmp_path / "ranges.csv"
+    ranges.write_text("epoch,tag_id,anchor_id,range_m\n0,1,1,5.0\n")
+    argv = {
+        "solve": ["solve", "--anchors", str(anchors), "--ranges", str(ranges), "-o", str(tmp_path / "o.csv")],
+        "live": ["live", f"replay:{tmp_path / 'none.bin'}", "--anchors", str(anchors), "--duration", "0.1"],
+    }[command]
+    out = subprocess.run(
+        [sys.executable, "-c", FIRST_READ_PROBE.format(heavy=HEAVY), anchors.name, *argv],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert out.stdout.strip() == "", f"uwbswarm {command} imports {out.stdout.strip()} before its input"
 
 
 @pytest.mark.parametrize(

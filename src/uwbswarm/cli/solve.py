@@ -283,10 +283,9 @@ def solve_files(
     with one node in the anchors table is an anchor range of the other node; its nlink_parser anchor
     ranges are anchor ranges. Without ``anchors`` the anchors are the bag's static ones (its mapping).
     """
-    import pandas as pd
-
+    # pandas and the estimators are imported once the first table is open (issue 17: ready to read in 0.5 s).
     from uwbswarm.cli.bag import read_bag_args
-    from uwbswarm.io.bags import is_bag
+    from uwbswarm.io.bagfile import is_bag
     from uwbswarm.io.tables import InterRangeTable, RangeTable, read_anchors
     from uwbswarm.pipeline import solve_ranges
 
@@ -319,6 +318,8 @@ def solve_files(
     if len(inter_parts) == 1:
         i, inter_source = inter_parts[0]
     elif inter_parts:
+        import pandas as pd
+
         inter_source = " + ".join(src for _, src in inter_parts)
         i = InterRangeTable.from_frame(pd.concat([t.frame for t, _ in inter_parts]), source=inter_source)
     if i is not None and not len(i.frame):

@@ -26,22 +26,27 @@ are sorted by their key (stably); a (key, tag, anchor[, channel]) measured twice
 an error, and exact repeats are merged and counted. A missing, infinite, zero or negative range stays in
 the table (it is counted and never used).
 
-A file's format follows its suffix: ``.csv`` or ``.parquet`` (Parquet through pyarrow).
+A file's format follows its suffix: ``.csv`` or ``.parquet`` (Parquet through pyarrow). pandas is imported
+by the functions that use it, after the file is opened: a command is ready to read its input before the
+second or so that importing pandas takes (issue 17).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
 from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.errors import DatasetError
 from uwbswarm.io.estimates import check_output
 from uwbswarm.io.outputs import write_atomic
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "GROUP_COLUMNS",
@@ -73,10 +78,13 @@ def read_table(path: str | Path) -> pd.DataFrame:
     if not path.is_file():
         raise DatasetError(f"{path}: no such file")
     try:
-        if suffix == ".csv":
-            return pd.read_csv(path)
-        return pd.read_parquet(path)
-    except (OSError, ValueError, pd.errors.ParserError) as err:
+        with path.open("rb") as handle:
+            import pandas as pd
+
+            if suffix == ".csv":
+                return pd.read_csv(handle)
+            return pd.read_parquet(handle)
+    except (OSError, ValueError) as err:  # pandas' ParserError is a ValueError
         raise DatasetError(f"{path}: cannot read table: {err}") from err
 
 
@@ -114,6 +122,8 @@ def _require(frame: pd.DataFrame, columns: tuple[str, ...], source: str) -> None
 
 def _coerce(frame: pd.DataFrame, column: str, dtype: str, source: str) -> None:
     """Cast a column; integer columns must hold whole numbers (1.5 is an error, not 1)."""
+    import pandas as pd
+
     col = frame[column]
     if dtype == "int64" and not pd.api.types.is_integer_dtype(col):
         num = pd.to_numeric(col, errors="coerce")
@@ -202,6 +212,8 @@ class Anchors:
 
     def to_frame(self) -> pd.DataFrame:
         """Anchors as a DataFrame with columns anchor_id, x, y, z."""
+        import pandas as pd
+
         return pd.DataFrame(
             {
                 "anchor_id": self.ids,
@@ -367,6 +379,8 @@ class RangeTable:
         time_name: str = "epoch",
     ) -> RangeTable:
         """Build a table from a dense (N, K, M) array; NaN entries are left out."""
+        import pandas as pd
+
         r = np.asarray(ranges, dtype=np.float64)
         t = np.asarray(times)
         tags = np.asarray(tag_ids, dtype=np.int64)

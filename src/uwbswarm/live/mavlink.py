@@ -24,14 +24,17 @@ import socket
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink2
 
 from uwbswarm.arrays import FloatArray
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
 from uwbswarm.live.records import FixBatch, LinkStatus, TagFix
+
+if TYPE_CHECKING:  # pymavlink (0.25 s to import) is loaded by the sink, not by ``uwbswarm live``'s parser
+    from pymavlink.dialects.v20 import common as mavlink2
 
 __all__ = ["MavlinkMessage", "MavlinkRoute", "MavlinkSink", "enu_to_ned", "gps_week", "parse_route"]
 
@@ -41,6 +44,9 @@ _ATTITUDE_VARIANCE = math.pi**2
 _GPS_EPOCH_UNIX = 315_964_800
 _GPS_LEAP_S = 18
 _WEEK_S = 604_800
+#: MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY of the MAVLink common dialect (pymavlink's constant, here so that the
+#: default needs no import; the tests check it against pymavlink).
+VIO_COMPONENT = 197
 
 
 class MavlinkMessage(Choice):
@@ -123,7 +129,7 @@ class MavlinkSink:
         routes: Sequence[MavlinkRoute | str],
         message: MavlinkMessage | str = MavlinkMessage.VISION,
         origin: Sequence[float] | None = None,
-        component: int = mavlink2.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY,
+        component: int = VIO_COMPONENT,
         clock: Callable[[], float] = time.time,
     ) -> None:
         self.message = MavlinkMessage.parse(message)
@@ -134,6 +140,9 @@ class MavlinkSink:
             if origin is None or len(origin) != 3:
                 raise ConfigError("MAVLink GPS_INPUT needs --origin LAT,LON,HEIGHT of the anchors' frame")
         self.origin = None if origin is None else tuple(float(v) for v in origin)
+        from pymavlink.dialects.v20 import common as mavlink2
+
+        self._mavlink = mavlink2
         self._component = component
         self._clock = clock
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -146,7 +155,8 @@ class MavlinkSink:
         link = self._links.get(key)
         if link is None:
             system = (tag + 1) % 256 or 255 if route.tag is None else 1
-            link = mavlink2.MAVLink(_UdpWriter(self._sock, (route.host, route.port)), system, self._component)
+            writer = _UdpWriter(self._sock, (route.host, route.port))
+            link = self._mavlink.MAVLink(writer, system, self._component)
             self._links[key] = link
         return link
 
@@ -179,13 +189,14 @@ class MavlinkSink:
         assert self.origin is not None  # checked in __init__
         lat, lon, height = pymap3d.enu2geodetic(*fix.position, *self.origin)
         cov = np.nan_to_num(fix.covariance, nan=1e6)
+        mav = self._mavlink
         ignore = (
-            mavlink2.GPS_INPUT_IGNORE_FLAG_HDOP
-            | mavlink2.GPS_INPUT_IGNORE_FLAG_VDOP
-            | mavlink2.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY
+            mav.GPS_INPUT_IGNORE_FLAG_HDOP
+            | mav.GPS_INPUT_IGNORE_FLAG_VDOP
+            | mav.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY
         )
         if fix.velocity is None:
-            ignore |= mavlink2.GPS_INPUT_IGNORE_FLAG_VEL_HORIZ | mavlink2.GPS_INPUT_IGNORE_FLAG_VEL_VERT
+            ignore |= mav.GPS_INPUT_IGNORE_FLAG_VEL_HORIZ | mav.GPS_INPUT_IGNORE_FLAG_VEL_VERT
             vn = ve = vd = 0.0
         else:
             ve, vn, vd = float(fix.velocity[0]), float(fix.velocity[1]), -float(fix.velocity[2])
