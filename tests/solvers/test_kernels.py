@@ -214,6 +214,7 @@ def test_segment_argmin_is_the_first_of_a_stable_sort() -> None:
     values = rng.integers(0, 5, 2000).astype(float)  # many ties
     values[rng.random(2000) < 0.1] = np.nan
     values[rng.random(2000) < 0.05] = np.inf
+    values[np.isin(group, group[[0, 1000, -1]])] = np.nan  # segments of NaN only (the last one too)
     order = np.lexsort((values, group))
     want = order[np.r_[True, group[order][1:] != group[order][:-1]]]
     starts = np.flatnonzero(np.r_[True, group[1:] != group[:-1]])
