@@ -60,11 +60,14 @@ def test_clean_data_is_gauss_newton_below_the_penalty() -> None:
     assert (auto.n_used[below] == 8).all()
 
 
-def test_pruning_does_not_change_the_choice(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("staged_from", [0, 10**9])  # the staged trial of single faults, and all at once
+def test_pruning_does_not_change_the_choice(monkeypatch: pytest.MonkeyPatch, staged_from: int) -> None:
     _, r, _ = _scene(40, 1)
     r = r[:400]
+    monkeypatch.setattr(robust_mod, "STAGED_FROM", staged_from)
     pruned = solve_robust(BOX, r, SIGMA_M)
     monkeypatch.setattr(robust_mod, "PRUNE_FRACTION", 0.0)  # try every single-range subset
+    monkeypatch.setattr(robust_mod, "SCORE_MARGIN", np.inf)
     full = solve_robust(BOX, r, SIGMA_M)
     np.testing.assert_array_equal(pruned.used, full.used)
     np.testing.assert_allclose(pruned.positions, full.positions, atol=IDENTICAL_M)

@@ -626,7 +626,9 @@ def _segment_argmin_numpy(values: Arr, starts: Arr, out: Arr) -> None:
     # (a stable lexsort by segment and value gave the same answer 5-10x slower at 10^4 candidates).
     if len(values) == 0:
         return
-    lengths = np.diff(starts, append=len(values))
+    lengths = np.empty_like(starts)  # (np.diff with append costs several us on a small batch)
+    lengths[:-1] = starts[1:] - starts[:-1]
+    lengths[-1] = len(values) - starts[-1]
     low = np.fmin.reduceat(values, starts)  # NaN only for a segment of NaN
     first = np.flatnonzero(values == np.repeat(low, lengths))
     at = np.minimum(np.searchsorted(first, starts), max(len(first) - 1, 0))

@@ -122,6 +122,18 @@ EXCLUSION_PENALTY = float(chdtri(1, 1e-3))
 #: half leaves a margin far above the curvature term (order sigma / distance, a few per cent here).
 PRUNE_FRACTION = 0.5
 
+#: A likely single fault (see PRUNE_FRACTION) other than the fix's likeliest is tried only if its linearised
+#: score ``T - w_i^2 + penalty`` is below the best score found plus this fraction of the penalty: the same
+#: margin for the curvature term. With one NLOS range its bias raises the other ranges' w_i^2 too (3.3
+#: likely ranges per fix under U(0.3, 1.5) m at 8 anchors); this leaves about one. Accuracy unchanged
+#: (benchmarks/bench_solvers_accuracy.py); tests/solvers/test_robust_accuracy.py compares with no pruning.
+SCORE_MARGIN = 0.5
+
+#: The staged trial (the likeliest fault, then the near ones; see SCORE_MARGIN) is used when it spares more
+#: than this many candidates (likely ranges beyond one per fix): each round costs ~0.1 ms of array set-up
+#: and a candidate ~0.5 us (8 anchors, measured with benchmarks/bench_solvers_speed.py).
+STAGED_FROM = 200
+
 
 @functools.lru_cache(maxsize=64)
 def _chi2_table(alpha: float, max_dof: int) -> FloatArray:
@@ -134,7 +146,7 @@ def _chi2_table(alpha: float, max_dof: int) -> FloatArray:
 
 def _chi2_limit(alpha: float, dof: npt.NDArray[np.int64]) -> FloatArray:
     """Chi-square test limits per fix by table lookup (scipy's ppf costs ~1 us per element)."""
-    d = np.clip(dof, 0, None)
+    d = np.maximum(dof, 0)  # (np.clip costs 5x more on the few fixes of a small batch)
     table = _chi2_table(alpha, int(d.max(initial=0)))
     return table[d]
 
@@ -223,12 +235,12 @@ def _sub(prob: Problem, rows: npt.NDArray[np.int64], valid: npt.NDArray[np.bool_
     )
 
 
-def _gn_cost(sub: Problem, x0: FloatArray | None, max_iter: int, tol: float) -> tuple[FloatArray, FloatArray]:
-    """GN on a sub-problem from its LLS (or x0); return positions and chi-square costs (inf if failed)."""
+def _gn_cost(sub: Problem, x0: FloatArray, max_iter: int, tol: float) -> tuple[FloatArray, FloatArray]:
+    """GN on a sub-problem from its LLS (or x0 (B, dims) where that fails); return positions and chi-square
+    costs (inf if failed)."""
     xl, _ = linear_initial(sub)
-    if x0 is not None:
-        xl = np.where(finite_rows(xl)[:, None], xl, x0)
-    x, _, _, cost = lm_iterate_cost(sub, xl, sub.weights(), max_iter, tol)
+    start = np.where(finite_rows(xl)[:, None], xl, x0)
+    x, _, _, cost = lm_iterate_cost(sub, start, sub.weights(), max_iter, tol)
     cost[~finite_rows(x)] = np.inf
     return x, cost
 
@@ -283,6 +295,14 @@ def _left_out_cost(res: FloatArray, sigma: FloatArray, left: npt.NDArray[np.bool
 
 
 @functools.lru_cache(maxsize=64)
+def _drop_columns(m: int, k: int) -> FloatArray:
+    """(M, C) float transpose of :func:`_drop_masks` (for a matrix product with a (P, M) mask)."""
+    cols = np.ascontiguousarray(_drop_masks(m, k).T, dtype=np.float64)
+    cols.flags.writeable = False
+    return cols
+
+
+@functools.lru_cache(maxsize=64)
 def _drop_masks(m: int, k: int) -> npt.NDArray[np.bool_]:
     """(C, M) masks of the ranges each k-subset of M leaves out (read-only, shared)."""
     combos = np.array(list(itertools.combinations(range(m), k)), dtype=np.int64).reshape(-1, k)
@@ -307,8 +327,9 @@ def _exclude(
     candidate with the lowest truncated-quadratic cost over all its ranges instead (the fallback's start)
     and ``passed`` is False. Work is pruned without changing the choice (up to the range model's curvature):
     level k runs only for fixes whose best S exceeds ``k * penalty`` or that do not pass yet, and at level 1
-    a range whose w-test statistic squared is below ``PRUNE_FRACTION * penalty`` is tried only if no
-    likelier candidate of the fix passes.
+    a range whose w-test statistic squared is below ``PRUNE_FRACTION * penalty``, or whose linearised score
+    is more than ``SCORE_MARGIN * penalty`` above the best found, is tried only if no candidate of the fix
+    passes.
     """
     dims, m = prob.dims, prob.m
     if m > 10:
@@ -320,13 +341,12 @@ def _exclude(
     passed = t_full <= _chi2_limit(o.alpha, n - dims)  # whether the best-scored candidate passes the test
     best = t_full.copy()
     consensus = np.full(len(rows), np.inf)
-    c2 = float(chdtri(1, o.alpha))
+    c2 = float(_chi2_table(o.alpha, 1)[1])
     # At most half the redundancy may be excluded, and at least dims + 2 ranges stay (2 test dof).
     kmax = np.minimum((n - dims - 1) // 2, n - dims - 2)
 
-    def group_min(values: FloatArray, pi: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
-        """Index of the smallest value per fix (the candidates of a fix are consecutive: pi is sorted)."""
-        starts = np.flatnonzero(np.append(True, pi[1:] != pi[:-1]))
+    def group_min(values: FloatArray, starts: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+        """Index of the smallest value per fix (the candidates of a fix are consecutive, from ``starts``)."""
         out = np.empty(len(starts), dtype=np.int64)
         segment_argmin_kernel(values, starts, out)
         return out
@@ -336,12 +356,15 @@ def _exclude(
             return
         drop = _drop_masks(m, k)
         vsel = valid[pending]
-        real = ~(drop[None, :, :] & ~vsel[:, None, :]).any(axis=2)  # (P, C): only drop ranges present
+        # (P, C): only drop ranges present, i.e. all k of them (a matrix product: 10-20x faster than a
+        # (P, C, M) reduction at 2,000 fixes).
+        real = vsel @ _drop_columns(m, k) == k
         if allowed is not None:
             real &= allowed
         pi, ci = np.nonzero(real)
         if len(pi) == 0:
             return
+        starts = np.flatnonzero(np.append(True, pi[1:] != pi[:-1]))  # each fix's first candidate
         fix = rows[pending[pi]]
         cand_valid = vsel[pi] & ~drop[ci]
         sub = _sub(prob, fix, cand_valid)
@@ -357,7 +380,7 @@ def _exclude(
         ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
             """Per fix, its lowest-valued candidate replaces the kept one if lower still; returns the fixes
             replaced and their candidates."""
-            first = group_min(values, pi)
+            first = group_min(values, starts)
             f = pending[pi[first]]
             take = values[first] < low[f]
             low[f[take]] = values[first][take]
@@ -376,9 +399,25 @@ def _exclude(
             # w_i^2 is the linearised drop of T (valid at the LS fix only): try the likely faults first.
             w2 = _normalised_residuals_sq(_sub(prob, rows[pending], valid[pending]), x_full[pending])
             likely = w2 > PRUNE_FRACTION * o.penalty
-            attempt(1, pending, likely)
+            # The likeliest fault of each fix first; then the other likely ones whose linearised score
+            # T - w_i^2 + penalty (the one-sided term only adds) comes within SCORE_MARGIN of the best score
+            # found; then, for fixes that pass no test yet, every range not tried. The staging saves work
+            # only when it spares more candidates than one more round's fixed cost (~0.1 ms, some 200
+            # candidates): a small batch tries its likely ranges at once (both ways chose alike on 60,000
+            # simulated fixes with 0-2 NLOS ranges; tests/solvers/test_robust_accuracy.py checks both).
+            tried = likely
+            if np.count_nonzero(likely) - len(pending) > STAGED_FROM:
+                w2_known = np.where(np.isnan(w2), -np.inf, w2)
+                tried = likely & (w2_known == w2_known.max(axis=1, initial=-np.inf)[:, None])
+                attempt(1, pending, tried)
+                limit = best[pending, None] + SCORE_MARGIN * o.penalty
+                rest = likely & ~tried & (t_full[pending, None] - w2_known + o.penalty < limit)
+                tried = tried | rest
+                attempt(1, pending, rest)
+            else:
+                attempt(1, pending, likely)
             again = ~passed[pending]
-            attempt(1, pending[again], ~likely[again])
+            attempt(1, pending[again], ~tried[again])
         else:
             attempt(k, pending, None)
     out_x = np.where(passed[:, None], best_x, cons_x)
