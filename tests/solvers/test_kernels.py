@@ -218,7 +218,7 @@ def test_segment_argmin_is_the_first_of_a_stable_sort() -> None:
     order = np.lexsort((values, group))
     want = order[np.r_[True, group[order][1:] != group[order][:-1]]]
     starts = np.flatnonzero(np.r_[True, group[1:] != group[:-1]])
-    for build in (segment_argmin_kernel, segment_argmin_kernel.serial):  # NumPy below SERIAL_BELOW; compiled
+    for build in (segment_argmin_kernel, segment_argmin_kernel.serial):
         got = np.empty(len(starts), dtype=np.int64)
         build(values, starts, got)
         np.testing.assert_array_equal(got, want)

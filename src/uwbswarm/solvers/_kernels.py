@@ -621,22 +621,10 @@ def pattern_codes_kernel(valid: Arr, codes: Arr, seen: Arr) -> None:
         seen[c] = True
 
 
-def _segment_argmin_numpy(values: Arr, starts: Arr, out: Arr) -> None:
-    # Each segment's NaN-ignoring minimum, then the first index that holds it: a few passes over the values
-    # (a stable lexsort by segment and value gave the same answer 5-10x slower at 10^4 candidates).
-    if len(values) == 0:
-        return
-    lengths = np.empty_like(starts)  # (np.diff with append costs several us on a small batch)
-    lengths[:-1] = starts[1:] - starts[:-1]
-    lengths[-1] = len(values) - starts[-1]
-    low = np.fmin.reduceat(values, starts)  # NaN only for a segment of NaN
-    first = np.flatnonzero(values == np.repeat(low, lengths))
-    at = np.minimum(np.searchsorted(first, starts), max(len(first) - 1, 0))
-    idx = first[at] if len(first) else starts
-    out[:] = np.where((idx >= starts) & (idx < starts + lengths), idx, starts)
-
-
-@_kernel(parallel=True, small=_segment_argmin_numpy)
+# Compiled below SERIAL_BELOW too (not ``small``): the exclusion calls it two to six times per solve, and the
+# NumPy version's dozen array calls cost 10-80 us each time against ~1-8 us; the serial build compiles in
+# about 0.5 s on the first ``auto`` solve that excludes a range.
+@_kernel(parallel=True)
 def segment_argmin_kernel(values: Arr, starts: Arr, out: Arr) -> None:
     """out (S,) = index of the smallest of ``values[starts[s]:starts[s + 1]]`` (the last segment runs to the
     end); the first of equal values, NaN only if the whole segment is NaN (the order of a stable sort)."""
