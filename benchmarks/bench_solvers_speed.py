@@ -21,7 +21,12 @@ scipy.optimize.least_squares loop, the ``localization`` package's LSE, ``multila
 fix (benchmark-only packages, see benchmarks/requirements.txt; skipped with the reason if missing).
 Also the CRLB throughput (target >= 1e5 points/s).
 
-The threading layer is numba's choice (``NUMBA_THREADING_LAYER`` picks one: tbb, omp or workqueue).
+Section 3 (issue 17, ``--section 3``): numba's threading layers on large batches. Each layer (``workqueue``,
+``omp``, ``tbb``) runs in its own process (a process has one layer), ``--layer-repeats`` times in turn, timing
+lls, gn and auto at 1e5 and 1e6 fixes and auto with NLOS at 1e5 (best of 2 calls each), while the benchmark
+keeps one core busy, then again as the machine is. ``tbb`` needs the ``tbb`` wheel; numba finds its library
+only through LD_LIBRARY_PATH, which the child gets (``<venv>/lib``). The solvers run on
+``uwbswarm.solvers._kernels.PARALLEL_LAYER`` unless ``NUMBA_THREADING_LAYER`` picks another.
 """
 
 from __future__ import annotations
@@ -351,6 +356,95 @@ def section_one(rng: np.random.Generator, batches: tuple[int, ...]) -> None:
         print(f"      auto 1e6 clean fixes, idle: {rate:,.0f} fixes/s >= 1,000,000: {verdict(rate >= 1e6)}")
 
 
+LAYERS = ("workqueue", "omp", "tbb")
+
+#: Run in a child process with NUMBA_THREADING_LAYER set: best of 2 calls (s) per method and size, as JSON.
+LAYER_PROBE = r"""
+import json, sys, time
+import numba, numpy as np
+sys.path.insert(0, sys.argv[1])
+from bench_solvers_speed import ANCHORS, SIGMA, scene
+from uwbswarm.solvers import solve
+rng = np.random.default_rng(4)
+out = {}
+for n in (100_000, 1_000_000):
+    _, clean = scene(rng, n, False)
+    cases = [("lls", clean, "lls"), ("gn", clean, "gn"), ("auto", clean, "auto")]
+    if n == 100_000:
+        cases.append(("auto NLOS", scene(rng, n, True)[1], "auto"))
+    for name, r, method in cases:
+        solve(ANCHORS, r, method, sigma=SIGMA)  # loads (or compiles) the parallel loops
+        times = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            solve(ANCHORS, r, method, sigma=SIGMA)
+            times.append(time.perf_counter() - t0)
+        out[f"{name}@{n}"] = min(times)
+out["layer"] = numba.threading_layer()
+print(json.dumps(out))
+"""
+
+
+def layer_runs(repeats: int) -> tuple[dict[str, list[dict[str, float]]], dict[str, str]]:
+    """Each layer's child runs, in turn ``repeats`` times; and why a layer could not run."""
+    import json
+
+    runs: dict[str, list[dict[str, float]]] = {layer: [] for layer in LAYERS}
+    failed: dict[str, str] = {}
+    lib = os.path.join(sys.prefix, "lib")
+    for _ in range(repeats):
+        for layer in LAYERS:
+            if layer in failed:
+                continue
+            env = dict(os.environ, NUMBA_THREADING_LAYER=layer)
+            env["LD_LIBRARY_PATH"] = os.pathsep.join(p for p in (lib, env.get("LD_LIBRARY_PATH")) if p)
+            out = subprocess.run(
+                [sys.executable, "-c", LAYER_PROBE, os.path.dirname(os.path.abspath(__file__))],
+                capture_output=True,
+                text=True,
+                env=env,
+                timeout=1800,
+            )
+            if out.returncode != 0:
+                lines = out.stderr.strip().splitlines() or ["no output"]
+                failed[layer] = lines[-1][:160]
+                continue
+            result = json.loads(out.stdout.strip().splitlines()[-1])
+            if result.pop("layer") != layer:
+                failed[layer] = "numba started another layer"
+                continue
+            runs[layer].append(result)
+    return runs, failed
+
+
+def layer_table(label: str, repeats: int) -> None:
+    print(f"\n{label}: load average {os.getloadavg()[0]:.2f} (1 min) on {os.cpu_count()} CPUs at the start")
+    runs, failed = layer_runs(repeats)
+    ok = [layer for layer in LAYERS if runs[layer]]
+    print(
+        f"   load average {os.getloadavg()[0]:.2f} at the end; ms per call, best (median) of {repeats} run(s)"
+    )
+    print(f"   {'':16s}" + "".join(f"{layer:>20s}" for layer in ok))
+    for key in runs[ok[0]][0] if ok else ():
+        cells = []
+        for layer in ok:
+            values = sorted(r[key] for r in runs[layer])
+            cells.append(f"{values[0] * 1e3:9.1f} ({values[len(values) // 2] * 1e3:7.1f})")
+        print(f"   {key:16s}" + "".join(f"{c:>20s}" for c in cells))
+    for layer, why in failed.items():
+        print(f"   {layer}: skipped: {why}")
+
+
+def section_three(repeats: int) -> None:
+    print(
+        "\n3. numba threading layers on large batches (each in its own process; the solvers use "
+        f"{_kernels.PARALLEL_LAYER!r}, see uwbswarm.solvers._kernels.PARALLEL_LAYER)"
+    )
+    with busy_core():
+        layer_table("one core busy (a spinning process the benchmark started)", repeats)
+    layer_table("as the machine is", repeats)
+
+
 def _layer() -> str:
     try:
         return str(numba.threading_layer())
@@ -363,14 +457,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n", type=int, default=1_000_000, help="epochs for the batched solvers")
     parser.add_argument("--n-baseline", type=int, default=1000, help="epochs for each per-fix baseline")
     parser.add_argument("--seed", type=int, default=2)
-    parser.add_argument("--quick", action="store_true", help="section 1 up to 1e5 fixes, no section 2")
-    parser.add_argument("--section", type=int, choices=(1, 2), default=None, help="run only this section")
+    parser.add_argument("--quick", action="store_true", help="section 1 up to 1e5 fixes, no sections 2, 3")
+    parser.add_argument("--section", type=int, choices=(1, 2, 3), default=None, help="run only this section")
+    parser.add_argument("--layer-repeats", type=int, default=3, help="section 3: runs per threading layer")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (figures scale with the free CPU)")
     if args.section in (None, 1):
         section_one(rng, tuple(n for n in BATCHES if not args.quick or n <= 100_000))
     if args.quick or args.section == 1:
+        return 0
+    if args.section == 3:
+        section_three(args.layer_repeats)
         return 0
     print("\n2. Throughput on large batches and the per-fix baselines (issue 4)")
     pts, r = scene(rng, args.n, nlos=False)
@@ -449,6 +547,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"   {name:34s} {ratio:8,.0f}x  (target >= 100x: {'met' if ratio >= 100 else 'NOT met'});"
                 f"  {peer_text}"
             )
+    if args.section is None:
+        section_three(args.layer_repeats)
     return 0
 
 

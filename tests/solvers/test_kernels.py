@@ -141,7 +141,8 @@ def test_many_anchors_use_the_chunked_numpy_patterns() -> None:
 _CONCURRENT = """
 import numpy as np
 from concurrent.futures import ThreadPoolExecutor
-from uwbswarm.solvers import solve
+from uwbswarm.solvers import _kernels, solve
+_kernels.SERIAL_BELOW = 1000  # the 2,000-fix batches run the parallel loops
 a = np.array([[0,0,0],[18,0,0],[18,12,0],[0,12,0],[0,0,7.9],[18,0,7.9],[18,12,7.9],[0,12,7.9]], float)
 rng = np.random.default_rng(0)
 r = np.linalg.norm(rng.uniform(1, 7, (4, 2000, 1, 3)) - a, axis=-1)
@@ -153,14 +154,16 @@ print("ok")
 """
 
 
-@pytest.mark.parametrize("layer", ["default", "workqueue"])
-def test_solvers_from_several_threads_at_once(layer: str) -> None:
+@pytest.mark.parametrize("layer", ["default", "workqueue", None])  # None: the layer uwbswarm picks
+def test_solvers_from_several_threads_at_once(layer: str | None) -> None:
     # numba's workqueue layer aborts on concurrent parallel launches unless they are serialised.
     import os
     import subprocess
     import sys
 
-    env = dict(os.environ, NUMBA_THREADING_LAYER=layer)
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
+    if layer is not None:
+        env["NUMBA_THREADING_LAYER"] = layer
     out = subprocess.run(
         [sys.executable, "-c", _CONCURRENT], env=env, capture_output=True, text=True, timeout=300
     )

@@ -22,11 +22,10 @@ cases these loops do not cover (IRLS weight functions); tests/solvers/test_kerne
 
 from __future__ import annotations
 
-import contextlib
 import functools
-import importlib
 import logging
 import math
+import os
 import threading
 import types
 from collections.abc import Callable
@@ -66,26 +65,46 @@ __all__ = [
 _F = TypeVar("_F", bound=Callable[..., Any])
 
 
-def _threadsafe_layer() -> bool:
-    """Whether numba will run parallel loops on a layer that several Python threads may call at once.
+#: numba's threading layer for the parallel loops (batches from :data:`SERIAL_BELOW` fixes), chosen by
+#: measurement: ``benchmarks/bench_solvers_speed.py --section 3`` times lls, gn and auto at 1e5 and 1e6 fixes
+#: and auto NLOS at 1e5 under each layer in its own process, with one of the 2 cores kept busy and as the
+#: machine is (other work on it, load 2.4-3.3). In two such runs of 3 (7 rows each), with the busy core,
+#: ``workqueue`` had the best time in all 14 rows against ``omp`` (1.0-2.6x) and the better median in 12;
+#: as the machine was, the better median in 12 of 14 (``omp`` was up to 1.8x faster when both cores happened
+#: to be free, and up to 3.5x slower when not: its threads wait at each loop's barrier for a busy core).
+#: ``tbb`` (the ``tbb`` wheel, which numba finds only with LD_LIBRARY_PATH set to the venv's lib) was
+#: ahead of ``workqueue`` in about half the rows and behind in the rest: no clear win, so no new dependency.
+#: The layer is set at the first parallel launch; a user's NUMBA_THREADING_LAYER is left alone.
+PARALLEL_LAYER = "workqueue"
 
-    numba takes TBB, then OpenMP, then its own workqueue, which aborts the process when two threads (a
-    Dask threaded sweep, a server) launch parallel loops at the same time; OpenMP needs the system's
-    libgomp.
-    """
-    if str(getattr(numba.config, "THREADING_LAYER", "default")).lower() == "workqueue":
-        return False
-    for layer in ("tbbpool", "omppool"):
-        try:
-            importlib.import_module(f"numba.np.ufunc.{layer}")
-        except (ImportError, OSError):
-            continue
-        return True
-    return False
+#: Held around parallel launches while the layer running them may be numba's workqueue, which aborts the
+#: process when two threads (a Dask threaded sweep, a server) launch parallel loops at once; after the first
+#: launch it is used only if that layer is the one numba started.
+_LAUNCH_LOCK = threading.Lock()
+_layer_threadsafe: list[bool] = []  # known after the first parallel launch
 
 
-#: Serialises the parallel loops when only the workqueue layer is available (see :func:`_threadsafe_layer`).
-_LAUNCH_LOCK = threading.Lock() if not _threadsafe_layer() else None
+def _choose_layer() -> None:
+    """Before the first parallel loop of the process: numba's layer is :data:`PARALLEL_LAYER` unless the
+    user set NUMBA_THREADING_LAYER, or another library's parallel code has already started one."""
+    from numba.np.ufunc import parallel
+
+    if "NUMBA_THREADING_LAYER" not in os.environ and not getattr(parallel, "_is_initialized", False):
+        numba.config.THREADING_LAYER = PARALLEL_LAYER  # type: ignore[attr-defined]
+
+
+def _launch_parallel(build: Any, args: tuple[Any, ...]) -> Any:
+    """Run a parallel build, serialised while the threading layer may be the workqueue."""
+    if _layer_threadsafe and _layer_threadsafe[0]:
+        return build(*args)
+    with _LAUNCH_LOCK:
+        out = build(*args)
+        if not _layer_threadsafe:
+            try:
+                _layer_threadsafe.append(numba.threading_layer() != "workqueue")  # type: ignore[attr-defined]
+            except ValueError:  # no layer started (not expected after a parallel loop): keep the lock
+                pass
+        return out
 
 
 #: Batches (the longest leading axis of a kernel's arrays) below this run the loop's serial build. Measured
@@ -118,11 +137,12 @@ def _kernel(parallel: bool = False, small: Callable[..., Any] | None = None) -> 
     """numba.njit with the options every loop here uses (compiled on first use, cached on disk).
 
     A parallel loop gets two builds: a serial one (``prange`` runs as ``range``) for batches below
-    :data:`SERIAL_BELOW`, and the parallel one, compiled when a large batch first needs it and run under
-    :data:`_LAUNCH_LOCK` where the threading layer needs it. ``small``: a NumPy function with the same
-    arguments and exactly the same results (integer and boolean work) that replaces the serial build below
-    :data:`SERIAL_BELOW`, where it is as fast and spares a first run compiling one more loop. The serial
-    build stays reachable as the wrapper's ``serial`` attribute (the tests compare the two).
+    :data:`SERIAL_BELOW`, and the parallel one, compiled when a large batch first needs it, run on the
+    layer :data:`PARALLEL_LAYER` and under :data:`_LAUNCH_LOCK` where the layer needs it. ``small``: a NumPy
+    function with the same arguments and exactly the same results (integer and boolean work) that replaces
+    the serial build below :data:`SERIAL_BELOW`, where it is as fast and spares a first run compiling one
+    more loop. The serial build stays reachable as the wrapper's ``serial`` attribute (the tests compare
+    the two).
     """
 
     def jit(parallel: bool) -> Any:
@@ -132,7 +152,6 @@ def _kernel(parallel: bool = False, small: Callable[..., Any] | None = None) -> 
 
     if not parallel:
         return cast(Callable[[_F], _F], jit(False))
-    lock = _LAUNCH_LOCK
 
     def decorate(fn: _F) -> _F:
         # The serial build from a copy of the function under its own name, so that the two builds keep
@@ -158,10 +177,10 @@ def _kernel(parallel: bool = False, small: Callable[..., Any] | None = None) -> 
                     _announce_compile(serial)
                 return serial(*args)
             if not built:
+                _choose_layer()
                 built.append(jit(True)(fn))
                 _announce_compile(built[0])
-            with contextlib.nullcontext() if lock is None else lock:
-                return built[0](*args)
+            return _launch_parallel(built[0], args)
 
         launch.serial = serial  # type: ignore[attr-defined]
         return cast(_F, launch)

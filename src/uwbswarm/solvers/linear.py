@@ -67,6 +67,10 @@ __all__ = [
 #: equations, and the unweighted methods switch to the per-fix path.
 _MAX_PATTERNS = 4096
 
+_AMBIGUOUS, _SINGULAR, _TOO_FEW = (
+    int(s) for s in (FixStatus.COPLANAR_AMBIGUOUS, FixStatus.SINGULAR, FixStatus.TOO_FEW_RANGES)
+)
+
 
 def mask_patterns(valid: npt.NDArray[np.bool_]) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.int64]]:
     """Distinct rows of a (B, M) mask and the index of each row's pattern.
@@ -313,8 +317,9 @@ def _unweighted_core(
         x[:, :, None] if cov is None else cov,
     )
     status = pst[inv]
-    if (pst == FixStatus.COPLANAR_AMBIGUOUS).any():
-        amb = status == FixStatus.COPLANAR_AMBIGUOUS
+    # Plain ints: comparing an array with an IntEnum member costs ~3 us more (a small batch's LLS is ~50 us).
+    if (pst == _AMBIGUOUS).any():
+        amb = status == _AMBIGUOUS
         xf = (
             np.einsum("bm,bkm->bk", _squared(prob.rows(np.flatnonzero(amb))), mp.lx[inv[amb]])
             + mp.qx[inv[amb]]
@@ -324,8 +329,8 @@ def _unweighted_core(
         x[amb] = fr.centroid[inv[amb]] + np.einsum("bji,bj->bi", fr.axes[inv[amb]], xf[:, :dims])
         if cov is not None:
             cov[amb] = np.nan  # nonlinear in s: finish() falls back to (J^T W J)^-1
-    if ((pst == FixStatus.TOO_FEW_RANGES) | (pst == FixStatus.SINGULAR)).any():
-        x[(status == FixStatus.TOO_FEW_RANGES) | (status == FixStatus.SINGULAR)] = np.nan
+    if ((pst == _TOO_FEW) | (pst == _SINGULAR)).any():
+        x[(status == _TOO_FEW) | (status == _SINGULAR)] = np.nan
     return x, status, cov, mp.cond[inv]
 
 
