@@ -149,21 +149,25 @@ def _baseline_ms(frames: list[bytes], anchors: np.ndarray) -> float:
     costs = []
     for i, data in enumerate(frames):
         start = time.perf_counter()
-        (frame,) = decoder.feed(data)
-        fr = frame_ranges(frame, ANCHOR_FRAME_IDS)
-        assert fr is not None
-        fix = solve(anchors, fr.ranges, method="auto", sigma=0.1)
-        for k, tag in enumerate(fr.tag_ids.tolist()):
-            ekf = filters.get(tag)
-            if ekf is None:
-                p0 = np.diag([1.0, 1.0, 1.0, 4.0, 4.0, 4.0])
-                filters[tag] = tracking_ekf.ClusterEkf(anchors, np.r_[fix.positions[k], 0, 0, 0][None], p0)
-                continue
-            ekf.predict(1.0 / RATE_HZ)
-            for m in np.flatnonzero(np.isfinite(fr.ranges[k])).tolist():
-                ekf.update_anchor(0, m, fr.ranges[k, m], 0.1)
-        if i >= 10:
-            costs.append(time.perf_counter() - start)
+        # An ANCHOR_FRAME0 is held until the next frame confirms it: a chunk completes 0, 1 or 2 frames.
+        done = decoder.feed(data)
+        for frame in done:
+            fr = frame_ranges(frame, ANCHOR_FRAME_IDS)
+            assert fr is not None
+            fix = solve(anchors, fr.ranges, method="auto", sigma=0.1)
+            for k, tag in enumerate(fr.tag_ids.tolist()):
+                ekf = filters.get(tag)
+                if ekf is None:
+                    p0 = np.diag([1.0, 1.0, 1.0, 4.0, 4.0, 4.0])
+                    filters[tag] = tracking_ekf.ClusterEkf(
+                        anchors, np.r_[fix.positions[k], 0, 0, 0][None], p0
+                    )
+                    continue
+                ekf.predict(1.0 / RATE_HZ)
+                for m in np.flatnonzero(np.isfinite(fr.ranges[k])).tolist():
+                    ekf.update_anchor(0, m, fr.ranges[k, m], 0.1)
+        if i >= 10 and done:
+            costs.append((time.perf_counter() - start) / len(done))  # per frame
     return float(np.median(costs) * 1e3)
 
 
