@@ -133,8 +133,8 @@ PRUNE_FRACTION = 0.5
 SCORE_MARGIN = 0.5
 
 #: The staged trial (the likeliest fault, then the near ones; see SCORE_MARGIN) is used when it spares more
-#: than this many candidates (likely ranges beyond one per fix): each round costs ~0.1 ms of array set-up
-#: and a candidate ~0.5 us (8 anchors, measured with benchmarks/bench_solvers_speed.py).
+#: than this many candidates (likely ranges beyond one per fix): each extra round costs 0.1-0.2 ms of array
+#: set-up and a candidate about 1 us (its LLS start, GN and scores; 8 anchors, 2,000 NLOS fixes).
 STAGED_FROM = 200
 
 
@@ -405,9 +405,10 @@ def _exclude(
             # The likeliest fault of each fix first; then the other likely ones whose linearised score
             # T - w_i^2 + penalty (the one-sided term only adds) comes within SCORE_MARGIN of the best score
             # found; then, for fixes that pass no test yet, every range not tried. The staging saves work
-            # only when it spares more candidates than one more round's fixed cost (~0.1 ms, some 200
-            # candidates): a small batch tries its likely ranges at once (both ways chose alike on 60,000
-            # simulated fixes with 0-2 NLOS ranges; tests/solvers/test_robust_accuracy.py checks both).
+            # only when it spares more candidates than one more round's fixed cost (STAGED_FROM): a small
+            # batch tries its likely ranges at once (both ways chose alike on 60,000 simulated fixes with
+            # 0-2 NLOS ranges, and on 79,996 of 80,000 with missing ranges too, 3 of the 4 others better;
+            # tests/solvers/test_robust_accuracy.py compares both with no pruning).
             tried = likely
             if np.count_nonzero(likely) - len(pending) > STAGED_FROM:
                 w2_known = np.where(np.isnan(w2), -np.inf, w2)
