@@ -143,3 +143,44 @@ def write_bag(path: Path, build: Any, kind: str) -> Path:
                 conns[topic] = writer.add_connection(topic, msgtype, typestore=store)
             writer.write(conns[topic], t, serialize(msg, msgtype))
     return path
+
+
+def copy_mcap(
+    src: Path, dst: Path, *, compression: str = "", chunk_messages: int | None = None, swap: bool = False
+) -> Path:
+    """Copy the ROS 2 bag folder ``src`` message for message into an MCAP bag folder ``dst`` with rosbags'
+    writer. Chunks are compressed with ``compression`` (``""``, ``"lz4"``, ``"zstd"``) and closed every
+    ``chunk_messages`` messages (else at rosbags' 1 MiB); ``swap`` writes each pair of messages in reverse,
+    so the log times run backwards inside chunks and across their ends."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_FOXY)
+    writer = Writer(dst, version=8, storage_plugin=StoragePlugin.MCAP)
+    if compression == "zstd":
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    with Reader(src) as reader, writer:
+        if compression == "lz4":
+            import lz4.frame
+
+            # rosbags writes zstd chunks only; its MCAP writer names and applies its chunk codec here.
+            storage: Any = writer.storage
+            storage.compression, storage.compressor = "lz4", lz4.frame.compress
+        conns = {}
+        for c in reader.connections:
+            if c.msgtype not in store.fielddefs:  # rosgraph_msgs/Log: copied, never decoded
+                store.register(get_types_from_msg("", c.msgtype))
+            conns[c.id] = writer.add_connection(
+                c.topic,
+                c.msgtype,
+                typestore=store,
+                offered_qos_profiles=c.ext.offered_qos_profiles,  # type: ignore[attr-defined]
+            )
+        messages = list(reader.messages())
+        if swap:
+            messages[0::2], messages[1::2] = messages[1::2], messages[0::2][: len(messages[1::2])]
+        for k, (c, t, data) in enumerate(messages):
+            writer.write(conns[c.id], t, data)
+            if chunk_messages and (k + 1) % chunk_messages == 0:
+                writer.storage.close_chunk()  # type: ignore[union-attr]
+    return dst

@@ -43,7 +43,14 @@ import pandas as pd
 
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES, nlink_frames
-from uwbswarm.io.bagcols import RawMessages, Ros1Index, Sqlite2Index, decode_columns, raw_messages
+from uwbswarm.io.bagcols import (
+    McapIndex,
+    RawMessages,
+    Ros1Index,
+    Sqlite2Index,
+    decode_columns,
+    raw_messages,
+)
 from uwbswarm.io.bagfile import (
     DEFAULT_TOPIC_PATTERN,
     POSE_TYPE,
@@ -314,7 +321,8 @@ def read_messages(
     """
     bag = bag_path(path)
     # The index is read as arrays, and rosbags opens the bag only for the messages read one by one.
-    index = Ros1Index.read(bag) if bag.is_file() else Sqlite2Index.read(bag)
+    index: Ros1Index | Sqlite2Index | McapIndex | None
+    index = Ros1Index.read(bag) if bag.is_file() else (Sqlite2Index.read(bag) or McapIndex.read(bag))
     if index is not None:
         plan = _Plan.make(bag, index.topics, topic_pattern, pose_topics)
         raw = index.raw([t.topic for t in plan.columns])
