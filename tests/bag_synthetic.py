@@ -155,7 +155,10 @@ def copy_mcap(
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+    from uwbswarm.io.bag_nlink import register_nlink
+
     store = get_typestore(Stores.ROS2_FOXY)
+    register_nlink(store)
     writer = Writer(dst, version=8, storage_plugin=StoragePlugin.MCAP)
     if compression == "zstd":
         writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)

@@ -5,11 +5,12 @@ messages/s here), which makes a ten-minute UWB recording take longer to read tha
 reads in bulk (``sensor_msgs/Range``, ``geometry_msgs/PoseStamped``, ``PoseWithCovarianceStamped``,
 ``nav_msgs/Odometry``) have a fixed layout apart from their header's ``frame_id`` string (and Odometry's
 ``child_frame_id``), so every field of every message is one numpy gather over the concatenated payloads. The
-container's index is read here too (:class:`Ros1Index`, :class:`Sqlite2Index`: ``rosbags`` takes longer to
-open a bag than this takes to read it). Anything else (MCAP storage, per-message
-compression, a layout that does not consume its message exactly) goes through ``rosbags`` message by message
-into the same :class:`RawMessages`, so the decoders below are the only ones. The tests check every column
-against ``rosbags``' own deserialisation on the real fixtures, in both containers.
+container's index is read here too (:class:`Ros1Index`, :class:`Sqlite2Index`, :class:`McapIndex`:
+``rosbags`` takes longer to open a bag than this takes to read it). Anything else (per-message compression,
+an MCAP file without summary or message indexes, a layout that does not consume its message exactly) goes
+through ``rosbags`` message by message into the same :class:`RawMessages`, so the decoders below are the only
+ones. The tests check every column against ``rosbags``' own deserialisation on the real fixtures, in every
+container.
 
 Serialisations: ROS 1 is packed little-endian with a ``uint32 seq`` first in every header and strings as
 ``uint32 length`` + bytes; ROS 2 CDR has a 4-byte encapsulation header (little-endian only here), aligns each
@@ -130,7 +131,8 @@ def _assemble(
 def raw_messages(reader: AnyReader, conns: list[Connection]) -> RawMessages:
     """The payloads of the messages on ``conns`` (connections of the open ``reader``), message by message.
 
-    The way for containers without an index of their own here (MCAP storage, compressed ROS 2 bags).
+    The way for containers without an index of their own here (compressed ROS 2 bags, MCAP files that
+    :class:`McapIndex` does not read).
     """
     if not conns:
         z = np.zeros(0, np.int64)
@@ -739,6 +741,27 @@ class McapIndex:
     a chunk without message index, an unknown codec, a profile other than ``ros2``, a non-CDR channel, a
     record layout that does not tile a chunk exactly, a truncated file), and the caller then reads the bag
     with ``rosbags``, which says what is wrong.
+
+    The records read (little-endian; a record is ``opcode u8, length u64, body``; ``str`` is ``u32 length``
+    + UTF-8, a map or array ``u32 byte length`` + entries):
+
+    =================  ===================================================================================
+    record (opcode)    body
+    =================  ===================================================================================
+    magic              ``\\x89MCAP0\\r\\n`` at both ends of the file
+    Header (0x01)      profile str (``ros2``), library str
+    Footer (0x02)      summary_start u64 (0: none), summary_offset_start u64, summary_crc u32
+    Schema (0x03)      id u16, name str (the message type), encoding str, data (u32 + bytes)
+    Channel (0x04)     id u16, schema_id u16, topic str, message_encoding str (``cdr``), metadata map
+    Message (0x05)     channel_id u16, sequence u32, log_time u64, publish_time u64, data (to the end)
+    Chunk (0x06)       message_start_time u64, message_end_time u64, uncompressed_size u64,
+                       uncompressed_crc u32 (0: none), compression str (``""``, ``lz4``, ``zstd``),
+                       records (u64 length + bytes)
+    MessageIndex 0x07  channel_id u16, array of (log_time u64, offset u64 in the uncompressed chunk)
+    ChunkIndex (0x08)  message_start_time u64, message_end_time u64, chunk_start_offset u64,
+                       chunk_length u64, message_index_offsets map<u16, u64>, message_index_length u64,
+                       compression str, compressed_size u64, uncompressed_size u64
+    =================  ===================================================================================
 
     Attributes
     ----------
