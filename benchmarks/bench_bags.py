@@ -7,19 +7,29 @@ topics with ``reader.deserialize`` on every message (what uwbswarm did before it
 time is the whole :func:`read_bag` call: container, every Range and pose message, twin merging and the tidy
 tables. Target (the bag issue): at least 2e5 messages/s.
 
-Bags: the two TIERS recordings (ROS 1 and their ROS 2 twins, when ``../shared/datasets`` is present), and a
-synthetic recording written here with rosbags, ROS 1 and ROS 2 (SQLite and MCAP): 16 directed Range links of
+Bags: the two TIERS recordings (ROS 1 and their ROS 2 twins, when ``../shared/datasets`` is present, and an
+MCAP copy of each ROS 2 twin with zstd chunks, as ``ros2 bag record`` writes them), and a synthetic recording
+written here with rosbags, ROS 1 and ROS 2 (SQLite, MCAP, MCAP with zstd chunks): 16 directed Range links of
 8 node pairs at 40 Hz and two mocap PoseStamped topics at 100 Hz for 10 minutes (--quick: 1 minute), about
 5e5 messages, cached in ``benchmarks/.cache/bags``.
+
+The ``path`` column says how uwbswarm read the container: ``bulk`` by its own index (``Ros1Index``,
+``Sqlite2Index``, ``McapIndex``), ``rosbags`` message by message. Each MCAP bag is read a second time with
+``McapIndex`` switched off (``mcap, via rosbags``): uwbswarm's MCAP reading before ``McapIndex``, in the same
+run. The machine's load average (``os.getloadavg``) is printed before and after: the timings are of one run
+on whatever else the machine is doing.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 import numpy as np
 
@@ -89,12 +99,27 @@ def _plain_loop(path: Path, topics: set[str]) -> int:
     return n
 
 
-def _row(name: str, path: Path, truth: dict[str, int]) -> None:
+def _path(path: Path) -> str:
+    """How read_bag reads the container: by uwbswarm's own index, or through rosbags."""
+    from uwbswarm.io.bagcols import McapIndex, Ros1Index, Sqlite2Index
+    from uwbswarm.io.bagfile import bag_path
+
+    bag = bag_path(path)
+    index = Ros1Index.read(bag) if bag.is_file() else Sqlite2Index.read(bag) or McapIndex.read(bag)
+    return "rosbags" if index is None else "bulk"
+
+
+def _row(name: str, path: Path, truth: dict[str, int], *, no_mcap_index: bool = False) -> None:
+    from uwbswarm.io import bags
     from uwbswarm.io.bags import read_bag
 
-    t0 = time.perf_counter()
-    tables = read_bag(path, truth_topics=truth)
-    ours = time.perf_counter() - t0
+    # McapIndex off: read_bag reads the MCAP bag through rosbags, as it did before McapIndex.
+    off = mock.patch.object(bags.McapIndex, "read", return_value=None) if no_mcap_index else nullcontext()
+    with off:
+        how = "rosbags" if no_mcap_index else _path(path)
+        t0 = time.perf_counter()
+        tables = read_bag(path, truth_topics=truth)
+        ours = time.perf_counter() - t0
     n = tables.n_messages + (0 if tables.truth is None else len(tables.truth.frame))
     topics = {t.topic for t in tables.times}
     t0 = time.perf_counter()
@@ -104,20 +129,27 @@ def _row(name: str, path: Path, truth: dict[str, int]) -> None:
     rate, rate_plain = n / ours, n / plain
     ok = "meets" if rate >= TARGET else "MISSES"
     print(
-        f"{name:<34} {n:>8}  {rate:>10.3g}  {rate_plain:>10.3g}  {rate / rate_plain:>6.1f}x  "
-        f"{ok} >= {TARGET:.0e}"
+        f"{name:<40} {how:>7} {n:>8}  {rate:>10.3g}  {rate_plain:>10.3g}  {rate / rate_plain:>6.1f}x  "
+        f"{ok} >= {TARGET:.0e}",
+        flush=True,
     )
+
+
+def _load() -> str:
+    one, five, fifteen = os.getloadavg()
+    return f"load average {one:.2f} {five:.2f} {fifteen:.2f} on {os.cpu_count()} cores"
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a 1-minute synthetic recording")
     args = parser.parse_args()
-    from bag_synthetic import write_bag
+    from bag_synthetic import copy_mcap, write_bag
     from uwbswarm.io.bags import read_bag
 
     minutes = 1.0 if args.quick else 10.0
     CACHE.mkdir(parents=True, exist_ok=True)
+    truth2 = {"/vrpn_client_node/uwb_01/pose": 5, "/vrpn_client_node/uwb_02/pose": 6}
     bags = []
     for kind in ("ros1", "ros2", "mcap"):
         path = CACHE / (
@@ -126,30 +158,32 @@ def main() -> int:
         if not path.exists():
             print(f"writing {path} ...", flush=True)
             write_bag(path, lambda s: _synthetic(s, minutes), kind)
-        bags.append(
-            (
-                f"synthetic {minutes:g} min {kind}",
-                path,
-                {"/vrpn_client_node/uwb_01/pose": 5, "/vrpn_client_node/uwb_02/pose": 6},
-            )
-        )
+        bags.append((f"synthetic {minutes:g} min {kind}", path, truth2))
+    zstd = CACHE / f"synthetic_{minutes:g}min_mcap_zstd"
+    if not zstd.exists():
+        print(f"writing {zstd} ...", flush=True)
+        copy_mcap(bags[1][1], zstd, compression="zstd")
+    bags.append((f"synthetic {minutes:g} min mcap zstd", zstd, truth2))
     if TIERS.is_dir():
         for case in sorted(TIERS.iterdir()):
             if not case.is_dir():
                 continue
             truth = {"/vrpn_client_node/uwb_01/pose": 5} if case.name.startswith("case2") else {}
             bags.append((f"TIERS {case.name[:5]} ros1", next((case / "ros1").glob("*.bag")), truth))
-            bags.append(
-                (
-                    f"TIERS {case.name[:5]} ros2",
-                    next(p for p in (case / "ros2").iterdir() if p.is_dir()),
-                    truth,
-                )
-            )
+            ros2 = next(p for p in (case / "ros2").iterdir() if p.is_dir())
+            bags.append((f"TIERS {case.name[:5]} ros2", ros2, truth))
+            mcap = CACHE / f"tiers_{case.name}_mcap_zstd"
+            if not mcap.exists():
+                copy_mcap(ros2, mcap, compression="zstd")
+            bags.append((f"TIERS {case.name[:5]} mcap zstd", mcap, truth))
     read_bag(bags[0][1])  # imports and first-call set-up outside the timings
-    print(f"{'bag':<34} {'messages':>8}  {'uwbswarm/s':>10}  {'rosbags/s':>10}  {'ratio':>7}")
+    print(_load(), flush=True)
+    print(f"{'bag':<40} {'path':>7} {'messages':>8}  {'uwbswarm/s':>10}  {'rosbags/s':>10}  {'ratio':>7}")
     for name, path, truth in bags:
         _row(name, path, truth)
+        if "mcap" in name:
+            _row(f"{name}, via rosbags", path, truth, no_mcap_index=True)
+    print(_load())
     return 0
 
 
