@@ -300,3 +300,19 @@ def test_tiers_mcap_bag_convert_writes_the_sqlite_twins_bytes(
     assert sorted(files_a) == ["anchors.csv", "inter_ranges.csv", "truth.csv"]
     assert files_a == files_b
     assert text_a == text_b and '"measurements": 4992' in text_a
+
+
+def test_damaged_lz4_chunk_names_the_bag(
+    mcaps: dict[tuple[str, int | None, bool], Path], tmp_path: Path
+) -> None:
+    bag = _copy(mcaps["lz4", None, False], tmp_path / "bad_lz4")
+    f = _mcap_file(bag)
+    data = bytearray(f.read_bytes())
+    at = next(at for op, at in _top_records(bytes(data)) if op == 0x06)  # the first chunk
+    (length,) = struct.unpack_from("<Q", data, at + 1)
+    middle = at + 9 + length // 2
+    data[middle : middle + 64] = bytes(64)  # zeros in the middle of the compressed records
+    f.write_bytes(bytes(data))
+    with pytest.raises(DatasetError, match="cannot read the bag") as err:
+        read_bag(bag)
+    assert str(bag) in str(err.value) and "\n" not in str(err.value)

@@ -143,6 +143,7 @@ def open_bag(path: Path) -> Iterator[AnyReader]:
         IndexError,
         struct.error,
         sqlite3.Error,
+        RuntimeError,  # a damaged lz4 chunk of an MCAP bag (lz4.frame)
     )
     try:
         # ROS 2 bags often store no message definitions; the standard ones are the same in every distro,
