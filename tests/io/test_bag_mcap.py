@@ -1,4 +1,4 @@
-"""uwbswarm.io.bagcols.McapIndex: MCAP bags read in bulk give what rosbags gives, and fall back to it.
+"""uwbswarm.io.bagmcap.McapIndex: MCAP bags read in bulk give what rosbags gives, and fall back to it.
 
 Every MCAP bag here is a copy of a ROS 2 SQLite bag made with rosbags' writer (``bag_synthetic.copy_mcap``):
 uncompressed, lz4 and zstd chunks; rosbags' 1 MiB chunks or small ones with the messages written pairwise
@@ -20,8 +20,9 @@ from bag_synthetic import copy_mcap, write_bag
 from uwbswarm.cli.main import main
 from uwbswarm.errors import DatasetError
 from uwbswarm.io import bags as bags_module
-from uwbswarm.io.bagcols import COLUMN_TYPES, McapIndex, decode_columns, raw_messages
+from uwbswarm.io.bagcols import COLUMN_TYPES, decode_columns, raw_messages
 from uwbswarm.io.bagfile import open_bag
+from uwbswarm.io.bagmcap import McapIndex
 from uwbswarm.io.bags import read_bag
 
 T0 = 1_700_000_000 * 10**9

@@ -44,7 +44,6 @@ import pandas as pd
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES, nlink_frames
 from uwbswarm.io.bagcols import (
-    McapIndex,
     RawMessages,
     Ros1Index,
     Sqlite2Index,
@@ -66,6 +65,7 @@ from uwbswarm.io.bagfile import (
     topic_regex,
 )
 from uwbswarm.io.bagmap import BagMap, Platform
+from uwbswarm.io.bagmcap import McapIndex
 from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable, TruthTable
 from uwbswarm.protocol.ranges import ranges_from_frames
 from uwbswarm.protocol.wire import FrameType
