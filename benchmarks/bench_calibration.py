@@ -55,8 +55,14 @@ import numpy as np
 import pandas as pd
 from scipy.stats import chi2
 
-from uwbswarm.calibration import calibrate_anchors, calibrate_flight, calibrate_network, calibrate_static
-from uwbswarm.calibration.network import _to_gauge, network_fisher
+from uwbswarm.calibration import (
+    calibrate_anchors,
+    calibrate_flight,
+    calibrate_network,
+    calibrate_static,
+    network_fisher,
+)
+from uwbswarm.calibration.network_model import _to_gauge
 from uwbswarm.errors import GeometryError
 from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable, read_anchors
 from uwbswarm.pipeline import SolveOptions, solve_ranges

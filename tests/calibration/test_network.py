@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from uwbswarm.calibration import calibrate_anchors, calibrate_network, link_means
-from uwbswarm.calibration.network import _to_gauge
+from uwbswarm.calibration.network_model import _to_gauge
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.io.tables import Anchors, InterRangeTable
 

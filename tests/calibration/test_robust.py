@@ -8,7 +8,8 @@ import pytest
 
 from uwbswarm.calibration import calibrate_anchors, calibrate_network, static_parts
 from uwbswarm.calibration.motion import BIN_S
-from uwbswarm.calibration.network import _long_cauchy, _to_gauge, reject_limits
+from uwbswarm.calibration.network import reject_limits
+from uwbswarm.calibration.network_model import _long_cauchy, _to_gauge
 from uwbswarm.errors import GeometryError
 from uwbswarm.io.tables import InterRangeTable
 
