@@ -35,6 +35,15 @@ Run: ``.venv/bin/python benchmarks/bench_calibration.py [--runs 200] [--seed 1] 
    0.325 / 0.321 m tracked) and with the per-channel offsets of the outdoor static LOS captures
    (``calibrate_static``). Coverage against the plan (chi-square(3) 95 %) is printed; the plan is not an
    independent truth, so nothing is tuned to it.
+4. Honesty of the flight calibration's delays on the TIERS platform: 4 coplanar responders on a 1 x 0.9 m
+   plate at z = 0.21 m, one tag on a 17 s wandering path 0.3-2.9 m from the plate's centre (each responder
+   ranged every 26.5 ms, range noise 0.1 m), either about 1 m above the plate or in its plane (z = 0.21 +-
+   0.03 m); every range carries a common bias b in {0, 0.2, 0.4} m plus a steady 0.03 m per responder;
+   anchors fixed (``anchor_axes=""``). For the level of the tag's ranges (t + mean_m b_m, truth b + the
+   responders' mean offset), over seeded runs: the mean estimate, the mean reported sigma
+   (sqrt(u C u) from ``delay_covariance``), the share reported determined, and the coverage: the share of
+   runs with |estimate - truth| < 1.96 sigma (target about 95 %; a delay kept at its prior is judged with
+   its prior's sigma, which is what it says).
 
 Constants: sigma 0.05 m and 50 ranges per link are those of the TIERS recording; the NLOS biases are the
 range the issue names for real links; every calibration constant is the library's (each is explained where it
@@ -326,13 +335,62 @@ def zhang(quick: bool) -> None:
             )
 
 
+TIERS_PLATE = np.array([[2.69, 2.4, 0.21], [3.75, 2.39, 0.21], [3.77, 3.29, 0.21], [2.7, 3.29, 0.21]])
+
+
+def _plate_flight(rng: np.random.Generator, kind: str, bias: float) -> tuple[RangeTable, float]:
+    """Section 4's flight: ranges to the 4 TIERS responders, and the truth of the level."""
+    c = TIERS_PLATE.mean(axis=0)
+    offsets = rng.normal(0.0, 0.03, len(TIERS_PLATE))
+    rows = []
+    for m, anchor in enumerate(TIERS_PLATE):
+        t = rng.uniform(0.0, 0.026) + np.arange(0.0, 17.0, 0.0265)
+        ang, rad = 0.35 * t, 1.6 + 1.2 * np.sin(0.5 * t)
+        z = 1.15 + 0.12 * np.sin(0.7 * t) if kind == "above" else 0.21 + 0.03 * np.sin(0.7 * t)
+        path = np.stack([c[0] + rad * np.cos(ang), c[1] + rad * np.sin(ang), z], axis=1)
+        r = np.linalg.norm(path - anchor, axis=1) + bias + offsets[m] + rng.normal(0.0, 0.1, len(t))
+        rows.append(pd.DataFrame({"t": t, "tag_id": 5, "anchor_id": m + 1, "range_m": r}))
+    frame = pd.concat(rows).sort_values("t")
+    return RangeTable.from_frame(frame), bias + float(offsets.mean())
+
+
+def flight_honesty(runs: int) -> None:
+    print(
+        f"4. flight calibration on the TIERS plate (4 coplanar responders, anchors fixed), {runs} runs per "
+        "row: level of the tag's delays [mean estimate, mean sigma, share determined, coverage of 1.96 sigma]"
+    )
+    anchors = Anchors(np.arange(1, 5), TIERS_PLATE)
+    for kind in ("above", "plane"):
+        for bias in (0.0, 0.2, 0.4):
+            est, sig, det, inside = [], [], [], []
+            for seed in range(runs):
+                ranges, truth = _plate_flight(np.random.default_rng(1000 + seed), kind, bias)
+                cal = calibrate_flight(anchors, ranges, anchor_axes="")
+                m = len(cal.anchor_ids)
+                u = np.r_[np.full(m, 1.0 / m), 1.0]  # one channel: anchors' delays, then the tag's
+                level = float(u @ np.r_[cal.anchor_delays[:, 0], cal.tag_delays[:, 0]])
+                sigma = float(np.sqrt(u @ cal.delay_covariance @ u))
+                est.append(level)
+                sig.append(sigma)
+                det.append(bool(cal.delay_determined[-1, 0]))
+                inside.append(abs(level - truth) < 1.96 * sigma)
+            print(
+                f"   tag {kind:5s} the plate, b = {bias:.1f} m: estimate {np.mean(est):+.3f} m, sigma "
+                f"{np.mean(sig):.3f} m, determined {100 * np.mean(det):3.0f} %, "
+                f"coverage {100 * np.mean(inside):3.0f} %"
+            )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=200, help="Monte Carlo runs per configuration")
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--quick", action="store_true", help="30 runs, no --track smoother")
+    parser.add_argument("--quick", action="store_true", help="30 runs (10 in section 4), no --track smoother")
     parser.add_argument(
-        "--only", choices=("simulation", "tiers", "zhang"), default=None, help="run one section only"
+        "--only",
+        choices=("simulation", "tiers", "zhang", "flight"),
+        default=None,
+        help="run one section only",
     )
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
@@ -342,6 +400,8 @@ def main(argv: list[str] | None = None) -> int:
         tiers()
     if args.only in (None, "zhang"):
         zhang(args.quick)
+    if args.only in (None, "flight"):
+        flight_honesty(10 if args.quick else 40)
     return 0
 
 

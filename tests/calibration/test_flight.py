@@ -101,3 +101,63 @@ def test_ranges_at_their_own_times_use_knots() -> None:
     assert abs(cal.anchors[1, 2] - true[1, 2]) <= SIGMAS * sig[1, 2]
     default = calibrate_flight(Anchors(np.arange(1, 9), BOX), table)
     assert any("knot" in note for note in default.notes)
+
+
+#: The TIERS platform: 4 responders on a 1 x 0.9 m plate, all at z = 0.21 m (one plane).
+PLATE = np.array([[2.69, 2.4, 0.21], [3.75, 2.39, 0.21], [3.77, 3.29, 0.21], [2.7, 3.29, 0.21]])
+
+
+def plate_flight(seed: int, z0: float | None, bias: float) -> tuple[RangeTable, float]:
+    """A 17 s wander 0.3-2.9 m from the plate's centre at about z0 (None: in the plate's plane), each
+    responder ranged every 26.5 ms with noise 0.1 m; every range carries ``bias`` plus a steady 0.03 m per
+    responder. Returns the ranges and the truth of the level t + mean_m b_m."""
+    rng = np.random.default_rng(seed)
+    c = PLATE.mean(axis=0)
+    offsets = rng.normal(0.0, 0.03, 4)
+    rows = []
+    for m in range(4):
+        t = rng.uniform(0.0, 0.026) + np.arange(0.0, 17.0, 0.0265)
+        ang, rad = 0.35 * t, 1.6 + 1.2 * np.sin(0.5 * t)
+        z = (0.21 + 0.03 * np.sin(0.7 * t)) if z0 is None else z0 + 0.12 * np.sin(0.7 * t)
+        p = np.stack([c[0] + rad * np.cos(ang), c[1] + rad * np.sin(ang), z], axis=1)
+        r = np.linalg.norm(p - PLATE[m], axis=1) + bias + offsets[m] + rng.normal(0.0, 0.1, len(t))
+        rows.append(pd.DataFrame({"t": t, "tag_id": 5, "anchor_id": m + 1, "range_m": r}))
+    return RangeTable.from_frame(pd.concat(rows).sort_values("t")), bias + float(offsets.mean())
+
+
+def level(cal: object) -> tuple[float, float]:
+    """The level of the tag's delays (t + mean_m b_m) and its sigma from the delays' covariance."""
+    u = np.r_[np.full(4, 0.25), 1.0]
+    d = np.r_[cal.anchor_delays[:, 0], cal.tag_delays[:, 0]]  # type: ignore[attr-defined]
+    return float(u @ d), float(np.sqrt(u @ cal.delay_covariance @ u))  # type: ignore[attr-defined]
+
+
+def test_a_tag_in_the_anchors_plane_does_not_determine_its_delays() -> None:
+    # Ranges from tags in the responders' plane grow with a tag's height only to second order
+    # (sqrt(rho² + h²) = rho + h² / (2 rho)): a common bias is paid for by heights off the plane at no cost,
+    # one-sidedly, where the linearisation at h = 0 says the level is known to centimetres. The old code
+    # said "determined" at about 0 +- 0.05 m with the truth at 0.4 m.
+    ranges, truth = plate_flight(seed=0, z0=None, bias=0.4)
+    cal = calibrate_flight(Anchors(np.arange(1, 5), PLATE), ranges, anchor_axes="")
+    assert not cal.delay_determined[:, 0].any()
+    est, sigma = level(cal)
+    assert abs(est - truth) < 1.96 * sigma
+    assert any("does not determine the level" in note for note in cal.notes)
+
+
+def test_the_delays_covariance_gives_the_sums_sigma() -> None:
+    _, delays, table = flight(seed=1, noise=0.03, outliers=0.05)
+    cal = calibrate_flight(Anchors(np.arange(1, 9), BOX), RangeTable.from_frame(table), prior_sigma=1.0)
+    assert cal.delay_determined.all()  # a box of anchors: the profile test keeps every level
+    assert not any("level" in note for note in cal.notes)
+    n_c = 2
+    cov = cal.delay_covariance
+    assert cov.shape == ((8 + 3) * n_c,) * 2
+    for m in range(8):
+        for c in range(n_c):
+            u = np.zeros(len(cov))
+            u[m * n_c + c] = 1.0
+            u[8 * n_c + 0 * n_c + c] = 1.0  # tag 1
+            s = float(np.sqrt(u @ cov @ u))
+            assert s < np.hypot(cal.anchor_delay_sigma[m, c], cal.tag_delay_sigma[0, c])
+            assert abs(cal.anchor_delays[m, c] + cal.tag_delays[0, c] - delays[m, c]) <= SIGMAS * s

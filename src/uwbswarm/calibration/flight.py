@@ -34,6 +34,7 @@ Gauss-Newton information (every place is marginalised out).
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -52,6 +53,8 @@ if TYPE_CHECKING:
 
     from uwbswarm.io.biases import RangeBiases
     from uwbswarm.io.tables import Anchors, RangeTable
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "DEFAULT_PRIOR_SIGMA_M",
@@ -74,6 +77,11 @@ MIN_PLACE_RANGES = 4
 #: Level at which an anchor's move or a delay contradicts its prior (chi-square with one degree per free
 #: coordinate; two-sided normal for a delay).
 CONFLICT_LEVEL = 1e-3
+#: Where a level of delays is held for its profile: the two-sided 95 % point, the interval users read.
+PROFILE_Z = 1.96
+#: Levenberg-Marquardt iterations of each place refitted alone for a level's profile (3 unknowns: a few
+#: steps converge from a start inside the basin; the profile starts at the places and at their heights).
+PLACE_ITERATIONS = 15
 #: Most solve rounds (each leaves out what the previous one could not determine).
 ROUNDS = 4
 #: Cauchy constant in noise sigmas (95 % efficiency on Gaussian ranges).
@@ -104,6 +112,10 @@ class FlightCalibration:
     tag_delays, tag_delay_sigma : (K, C) float64, m
     delay_determined : (M + K, C) bool
         Anchors first, then tags.
+    delay_covariance : ((M + K) C, (M + K) C) float64, m²
+        Covariance of all the delays in the order of ``delay_determined`` flattened (the prior's, with no
+        correlation, for the delays not determined). Only the sums b_mc + t_kc are measured: their sigma
+        is sqrt(u C u) for the 0/1 weights u of the two delays, far below sqrt(sigma_b² + sigma_t²).
     sigma : float, m
         Range noise estimated from the residuals.
     n_ranges, n_places : int
@@ -130,6 +142,7 @@ class FlightCalibration:
     n_places: int
     rms_m: float
     notes: list[str] = field(default_factory=list)
+    delay_covariance: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
 
     def anchors_frame(self) -> pd.DataFrame:
         """anchor_id, x, y, z, sigma_x, sigma_y, sigma_z (m), cov_xy, cov_xz, cov_yz (m²), moved_m."""
@@ -342,18 +355,34 @@ def calibrate_flight(
         raise ConfigError(f"fixed anchors {unknown_fixed.tolist()} are not in the anchors table")
     free_anchor[np.isin(anchors.ids, np.asarray(fixed_anchors, dtype=np.int64))] = False
     free_delay = np.full((m + k) * n_c, delays, dtype=bool)
+    levels, members = _levels(prob, m, k, n_c)
+    flat_levels: set[int] = set()
     conflicts_a = np.zeros(m, bool)
     conflicts_d = 0
     unsure_a = np.zeros((m, 3), bool)
     unsure_d = 0
+    settled = False
     for _round in range(ROUNDS):
+        solved_free = free_delay.copy()
         sol = _adjust(
-            anchors.positions, prob, x0, kept, m, k, n_c, prior_sigma, delay_sigma, free_anchor, free_delay
+            anchors.positions,
+            prob,
+            x0,
+            kept,
+            m,
+            k,
+            n_c,
+            prior_sigma,
+            delay_sigma,
+            free_anchor,
+            free_delay,
+            levels,
         )
         a_sig = np.zeros((m, 3))
         a_sig[free_anchor] = _shape_sigma(sol.cov_free, sol.anchors, free_anchor)
         weak_a = free_anchor & (a_sig > DETERMINED_RATIO * prior_sigma)
         weak_d = free_delay & (sol.delay_sigma > DETERMINED_RATIO * delay_sigma)
+        weak_d |= _flat_levels(sol, levels, members, free_delay, delay_sigma, flat_levels)
         # A move the prior rules out (beyond its 0.1 % bound) is a conflict between the survey and the
         # model (static anchors, steady delays), not a calibration: kept at the survey, and said.
         moved = np.sum(np.where(free_anchor, sol.anchors - anchors.positions, 0.0) ** 2, axis=1)
@@ -367,10 +396,18 @@ def calibrate_flight(
         weak_a |= clash_a[:, None] & free_anchor
         weak_d |= clash_d
         if not (weak_a.any() or weak_d.any()):
+            settled = True
             break
         free_anchor &= ~weak_a
         free_delay &= ~weak_d
         x0 = sol.places
+    if not settled:
+        # The last round left parameters out: solved once more without them, so that what is reported as
+        # kept at the prior is at the prior.
+        solved_free = free_delay.copy()
+        sol = _adjust(
+            anchors.positions, prob, x0, kept, m, k, n_c, prior_sigma, delay_sigma, free_anchor, free_delay
+        )
     asked = np.zeros((m, 3), bool)
     asked[:, ["xyz".index(c) for c in sorted(set(anchor_axes))]] = True
     asked[np.isin(anchors.ids, np.asarray(fixed_anchors, dtype=np.int64))] = False
@@ -394,6 +431,19 @@ def calibrate_flight(
         notes.append(f"{conflicts_d} delays beyond the prior's 0.1 % bound: kept at 0")
     if delays and unsure_d:
         notes.append(f"{unsure_d} delays not determined by the flight: kept at 0")
+    if flat_levels:
+        names_l = []
+        for i in sorted(flat_levels):
+            tag_delay = members[i][0] - m * n_c
+            ch = "" if channels is None else f" channel {int(channels[tag_delay % n_c])}"
+            names_l.append(f"tag {int(tag_ids[tag_delay // n_c])}{ch}")
+        notes.append(
+            "the flight does not determine the level of the delays of "
+            + ", ".join(names_l)
+            + ": held off its estimate by its 95 % sigma, the ranges are refitted about as well (the places' "
+            "heights trade against it: tags near the anchors' plane, or a level the fit could not settle); "
+            "its delays are kept at the prior"
+        )
     notes.append(
         "a range measures the sum of its anchor's and its tag's delay; their split is the prior's (equal), "
         "and the bias table applies both rows"
@@ -410,6 +460,8 @@ def calibrate_flight(
         cov_a[i, j, j] = prior_sigma**2
     d_sig = np.where(free_delay, sol.delay_sigma, delay_sigma)
     dvec = sol.delays
+    cov_d = np.diag(np.full(len(free_delay), delay_sigma**2))
+    cov_d[np.ix_(solved_free, solved_free)] = sol.delay_cov
     return FlightCalibration(
         anchors.ids.copy(),
         sol.anchors,
@@ -428,7 +480,54 @@ def calibrate_flight(
         prob.n_places,
         sol.rms,
         notes,
+        cov_d,
     )
+
+
+def _levels(p: _Problem, m: int, k: int, n_c: int) -> tuple[list[FloatArray], list[tuple[int, IntArray]]]:
+    """The level of each tag's ranges on each channel: the mean over the anchors it ranges of
+    b_mc + t_kc, as weights over the (M + K) C delays; and its members (the tag delay's index, the anchor
+    delays' indices)."""
+    levels: list[FloatArray] = []
+    members: list[tuple[int, IntArray]] = []
+    for tag_delay in np.unique(p.tag_delay):
+        ad = np.unique(p.anchor_delay[p.tag_delay == tag_delay])
+        u = np.zeros((m + k) * n_c)
+        u[m * n_c + tag_delay] = 1.0
+        u[ad] = 1.0 / len(ad)
+        levels.append(u)
+        members.append((int(m * n_c + tag_delay), ad.astype(np.int64)))
+    return levels, members
+
+
+def _flat_levels(
+    sol: _Solution,
+    levels: list[FloatArray],
+    members: list[tuple[int, IntArray]],
+    free_delay: BoolArray,
+    delay_sigma: float,
+    flat: set[int],
+) -> BoolArray:
+    """Delays to keep at the prior because the level they set is not determined (D,) bool.
+
+    A level's profile sigma (:func:`_profile_sigma`) is held against DETERMINED_RATIO times its prior
+    sigma, as every single parameter's sigma is. Where it fails, the tag delay is kept at the prior first
+    (another tag may pin the anchors' delays); where the level is still free through the anchors' delays
+    alone, they are kept at the prior too. ``flat`` collects the levels found so (by index).
+    """
+    out = np.zeros(len(free_delay), bool)
+    for i, (u_all, (tag, anchors)) in enumerate(zip(levels, members, strict=True)):
+        u = u_all[free_delay]
+        if not np.any(u != 0.0):
+            continue
+        if sol.level_sigma[i] <= DETERMINED_RATIO * delay_sigma * float(np.linalg.norm(u_all)):
+            continue
+        flat.add(i)
+        if free_delay[tag]:
+            out[tag] = True
+        else:
+            out[anchors[free_delay[anchors]]] = True
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -441,6 +540,8 @@ class _Solution:
     delay_sigma: FloatArray
     sigma: float
     rms: float
+    delay_cov: FloatArray  # (n_d, n_d) covariance of the free delays
+    level_sigma: FloatArray  # (levels,) profile sigma of each level (:func:`_profile_sigma`), m
 
 
 def _adjust(
@@ -455,11 +556,13 @@ def _adjust(
     delay_sigma: float,
     free_anchor: BoolArray,
     free_delay: BoolArray,
+    levels: Sequence[FloatArray] = (),
 ) -> _Solution:
     """One robust bundle adjustment with the given free anchor coordinates and delays.
 
     Parameters: places (G * 3), then the free anchor corrections, then the free delays (anchors' then
-    tags'). Residual rows: the ranges (weighted), then one prior row per free parameter.
+    tags'). Residual rows: the ranges (weighted), then one prior row per free parameter. ``levels``: (D,)
+    weights over all the delays, each a level whose profile is measured (:func:`_profile_sigma`).
     """
     g = p.n_places
     n_a = int(free_anchor.sum())
@@ -550,7 +653,123 @@ def _adjust(
     d_sig[free_delay] = np.sqrt(np.diag(cov_c)[n_a:])
     inl = np.abs(e) < 3.0 * sigma
     rms = float(np.sqrt(np.mean(e[inl] ** 2))) if inl.any() else float("nan")
-    return _Solution(x, cov_c[:n_a, :n_a], a, d, cov_anchor, d_sig, sigma, rms)
+    cov_d = cov_c[n_a:, n_a:]
+    sw = np.sqrt(w) / sigma
+    level_sigma = np.zeros(len(levels))
+    for i, u_all in enumerate(levels):
+        u = u_all[free_delay]
+        if np.any(u != 0.0):
+            limit = DETERMINED_RATIO * delay_sigma * float(np.linalg.norm(u_all))
+            level_sigma[i] = _profile_sigma(x, a, p, ad, td, d, sw, free_delay, u, cov_d, delay_sigma, limit)
+    return _Solution(x, cov_c[:n_a, :n_a], a, d, cov_anchor, d_sig, sigma, rms, cov_d, level_sigma)
+
+
+def _profile_sigma(
+    places: FloatArray,
+    anchors: FloatArray,
+    p: _Problem,
+    ad: IntArray,
+    td: IntArray,
+    d: FloatArray,
+    sw: FloatArray,
+    free_delay: BoolArray,
+    u: FloatArray,
+    cov_d: FloatArray,
+    delay_sigma: float,
+    limit: float,
+) -> float:
+    """The sigma of a level of delays that its profile, not its linearisation, gives (m).
+
+    The level is l = u . d over the free delays (u (F,)), with linearised sigma s = sqrt(u C u). It is moved
+    by +-D (the delays along u, the least prior cost for that move) and every place is refitted alone to its
+    ranges at the final weights (:func:`_refit_places`); the cost rises by c(D), and a quadratic profile
+    through that rise has sigma D / sqrt(c(D)). Two distances: D = PROFILE_Z s (is the linearisation right
+    where it claims the 95 % interval ends?) and D = PROFILE_Z ``limit`` (does the profile rule out, at
+    95 %, a level as far as a determined one's interval could reach? A wrong local optimum looks quadratic
+    close by). Returns the largest of the four sigmas (never below s): a level whose profile is flat or
+    falls on one side gets a large one. Keeping the anchors and the rest of the delays where they are makes
+    each rise an upper bound of the profile's: a small one is a flat profile for certain.
+
+    It is flat where the places' free directions absorb the level, which the linearisation cannot see:
+    ranges to anchors in one plane from tags in that plane grow with a tag's height h as
+    sqrt(rho² + h²) = rho + h² / (2 rho), to second order, so a smaller level is paid for by heights off the
+    plane (one-sided: h² >= 0) at no cost, while at h = 0 the Jacobian says the level is determined.
+    """
+    s = float(np.sqrt(max(float(u @ cov_d @ u), 0.0)))
+    if s == 0.0:
+        return 0.0
+    # The normal of the anchors' best-fit plane: the direction a place's height trades against the level.
+    centre = anchors.mean(axis=0)
+    normal = np.linalg.svd(anchors - centre)[2][-1]
+    d_free = d[free_delay]
+    count = np.maximum(np.bincount(p.place, minlength=p.n_places), 1)
+
+    def rise(shift_free: FloatArray) -> float:
+        dd = d.copy()
+        dd[free_delay] = d_free + shift_free
+        r_corr = p.r - dd[ad] - dd[td]
+        starts = [places]
+        # A start at the height that explains the level's change for places near the anchors' plane:
+        # ranges longer by delta need h'² = h² + 2 rho delta + delta² (rho: the place's mean range).
+        delta = -np.bincount(p.place, dd[ad] + dd[td] - d[ad] - d[td], p.n_places) / count
+        h = (places - centre) @ normal
+        rho = np.bincount(p.place, r_corr, p.n_places) / count
+        h_new = np.sqrt(np.clip(h**2 + 2.0 * rho * delta + delta**2, 0.0, None)) * np.where(h < 0, -1.0, 1.0)
+        starts.append(places + (h_new - h)[:, None] * normal)
+        data = _refit_places(starts, anchors, p, r_corr, sw)
+        prior = float(np.sum((dd[free_delay] / delay_sigma) ** 2))
+        return data + prior
+
+    c0 = rise(np.zeros(len(d_free)))
+    out = s
+    for dist in (PROFILE_Z * s, PROFILE_Z * max(limit, s)):
+        for side in (-1.0, 1.0):
+            c = rise(side * dist * u / float(u @ u)) - c0
+            out = max(out, dist / np.sqrt(max(c, 1e-12)))
+    log.debug("level profile: linearised sigma %.4f m, profile sigma %.4f m", s, out)
+    return float(out)
+
+
+def _refit_places(
+    starts: list[FloatArray], anchors: FloatArray, p: _Problem, r_corr: FloatArray, sw: FloatArray
+) -> float:
+    """Weighted cost sum (sw (r - |x_g - a_m|))² of the ranges r_corr (R,) (the delays taken off) when each
+    place is refitted alone from each of the starts (G, 3), the best start per place: Levenberg-Marquardt,
+    batched over the places (each a 3 x 3 system)."""
+    g = p.n_places
+    w2 = sw**2
+
+    def place_cost(x: FloatArray) -> FloatArray:
+        e = r_corr - np.linalg.norm(x[p.place] - anchors[p.anchor], axis=1)
+        return np.asarray(np.bincount(p.place, w2 * e**2, g), dtype=np.float64)
+
+    best = np.full(g, np.inf)
+    for x0 in starts:
+        x = x0.copy()
+        c = place_cost(x)
+        lam = np.full(g, 1e-3)
+        for _it in range(PLACE_ITERATIONS):
+            diff = x[p.place] - anchors[p.anchor]
+            dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-9)
+            un = diff / dist[:, None]
+            e = r_corr - dist
+            hess = np.zeros((g, 3, 3))
+            grad = np.zeros((g, 3))
+            for i in range(3):
+                grad[:, i] = np.bincount(p.place, w2 * e * un[:, i], g)
+                for j in range(i, 3):
+                    hess[:, i, j] = hess[:, j, i] = np.bincount(p.place, w2 * un[:, i] * un[:, j], g)
+            # Marquardt's damping: lambda times the diagonal (and a floor for a direction no range sees).
+            damp = lam[:, None, None] * (np.diagonal(hess, axis1=1, axis2=2)[:, :, None] + 1e-9) * np.eye(3)
+            step = np.linalg.solve(hess + damp, grad[:, :, None])[:, :, 0]
+            trial = x + step
+            c_new = place_cost(trial)
+            better = c_new < c
+            x[better] = trial[better]
+            c = np.where(better, c_new, c)
+            lam = np.where(better, lam / 3.0, lam * 10.0)
+        best = np.minimum(best, c)
+    return float(best.sum())
 
 
 def _shape_sigma(cov: FloatArray, anchors: FloatArray, free: BoolArray) -> FloatArray:
