@@ -30,6 +30,18 @@ after every pass.
 
 The covariance of the anchors and delays is the inverse of the Schur complement of the places in the
 Gauss-Newton information (every place is marginalised out).
+
+A linearisation can call a level of delays determined that the data do not determine: the level of a
+tag's ranges (t_kc + the mean of its anchors' b_mc) trades against the places' heights, and to anchors in
+one plane from a tag in that plane only to second order (sqrt(rho² + h²) = rho + h² / (2 rho): a lower
+level is paid for by heights off the plane, one-sidedly), so at h = 0 the Jacobian says the level is known
+to centimetres while the fit sits at 0 with the truth 0.4 m away. Each round therefore also takes the
+profile of every tag's level (:func:`_profile_sigma`: the level moved, every place refitted alone) and
+holds the sigma it implies against the same DETERMINED_RATIO; a level that fails is kept at the prior
+(the tag's delay first, then its anchors' delays if the level still moves through them alone), and said.
+What it does not catch: with one place per few ranges, the places are incidental parameters and the
+maximum of the likelihood itself can prefer heights off the plane over the true level (each free height
+absorbs noise), so the profile rises towards the truth; it then reports the wrong level as determined.
 """
 
 from __future__ import annotations
@@ -79,9 +91,12 @@ MIN_PLACE_RANGES = 4
 CONFLICT_LEVEL = 1e-3
 #: Where a level of delays is held for its profile: the two-sided 95 % point, the interval users read.
 PROFILE_Z = 1.96
+#: Steps of a level's profile out to PROFILE_Z times the sigma a determined level may have, each way (a
+#: step of that sigma: a second well of the profile, as wide as a determined level's, is not missed).
+PROFILE_STEPS = 2
 #: Levenberg-Marquardt iterations of each place refitted alone for a level's profile (3 unknowns: a few
 #: steps converge from a start inside the basin; the profile starts at the places and at their heights).
-PLACE_ITERATIONS = 15
+PLACE_ITERATIONS = 10
 #: Most solve rounds (each leaves out what the previous one could not determine).
 ROUNDS = 4
 #: Cauchy constant in noise sigmas (95 % efficiency on Gaussian ranges).
@@ -376,13 +391,11 @@ def calibrate_flight(
             delay_sigma,
             free_anchor,
             free_delay,
-            levels,
         )
         a_sig = np.zeros((m, 3))
         a_sig[free_anchor] = _shape_sigma(sol.cov_free, sol.anchors, free_anchor)
         weak_a = free_anchor & (a_sig > DETERMINED_RATIO * prior_sigma)
         weak_d = free_delay & (sol.delay_sigma > DETERMINED_RATIO * delay_sigma)
-        weak_d |= _flat_levels(sol, levels, members, free_delay, delay_sigma, flat_levels)
         # A move the prior rules out (beyond its 0.1 % bound) is a conflict between the survey and the
         # model (static anchors, steady delays), not a calibration: kept at the survey, and said.
         moved = np.sum(np.where(free_anchor, sol.anchors - anchors.positions, 0.0) ** 2, axis=1)
@@ -395,6 +408,12 @@ def calibrate_flight(
         unsure_d += int((weak_d & ~clash_d).sum())
         weak_a |= clash_a[:, None] & free_anchor
         weak_d |= clash_d
+        if not (weak_a.any() or weak_d.any()):
+            # The levels' profiles last (each refits every place several times): only for a round that
+            # would settle.
+            flat_d = _flat_levels(sol, prob, m, n_c, levels, members, free_delay, delay_sigma, flat_levels)
+            unsure_d += int(flat_d.sum())
+            weak_d |= flat_d
         if not (weak_a.any() or weak_d.any()):
             settled = True
             break
@@ -502,6 +521,9 @@ def _levels(p: _Problem, m: int, k: int, n_c: int) -> tuple[list[FloatArray], li
 
 def _flat_levels(
     sol: _Solution,
+    p: _Problem,
+    m: int,
+    n_c: int,
     levels: list[FloatArray],
     members: list[tuple[int, IntArray]],
     free_delay: BoolArray,
@@ -520,7 +542,11 @@ def _flat_levels(
         u = u_all[free_delay]
         if not np.any(u != 0.0):
             continue
-        if sol.level_sigma[i] <= DETERMINED_RATIO * delay_sigma * float(np.linalg.norm(u_all)):
+        limit = DETERMINED_RATIO * delay_sigma * float(np.linalg.norm(u_all))
+        sigma = _profile_sigma(
+            sol, p, p.anchor_delay, m * n_c + p.tag_delay, free_delay, u, delay_sigma, limit
+        )
+        if sigma <= limit:
             continue
         flat.add(i)
         if free_delay[tag]:
@@ -541,7 +567,7 @@ class _Solution:
     sigma: float
     rms: float
     delay_cov: FloatArray  # (n_d, n_d) covariance of the free delays
-    level_sigma: FloatArray  # (levels,) profile sigma of each level (:func:`_profile_sigma`), m
+    weights: FloatArray  # (R,) the final whitening sqrt(w) / sigma of each range
 
 
 def _adjust(
@@ -556,13 +582,11 @@ def _adjust(
     delay_sigma: float,
     free_anchor: BoolArray,
     free_delay: BoolArray,
-    levels: Sequence[FloatArray] = (),
 ) -> _Solution:
     """One robust bundle adjustment with the given free anchor coordinates and delays.
 
     Parameters: places (G * 3), then the free anchor corrections, then the free delays (anchors' then
-    tags'). Residual rows: the ranges (weighted), then one prior row per free parameter. ``levels``: (D,)
-    weights over all the delays, each a level whose profile is measured (:func:`_profile_sigma`).
+    tags'). Residual rows: the ranges (weighted), then one prior row per free parameter.
     """
     g = p.n_places
     n_a = int(free_anchor.sum())
@@ -654,27 +678,16 @@ def _adjust(
     inl = np.abs(e) < 3.0 * sigma
     rms = float(np.sqrt(np.mean(e[inl] ** 2))) if inl.any() else float("nan")
     cov_d = cov_c[n_a:, n_a:]
-    sw = np.sqrt(w) / sigma
-    level_sigma = np.zeros(len(levels))
-    for i, u_all in enumerate(levels):
-        u = u_all[free_delay]
-        if np.any(u != 0.0):
-            limit = DETERMINED_RATIO * delay_sigma * float(np.linalg.norm(u_all))
-            level_sigma[i] = _profile_sigma(x, a, p, ad, td, d, sw, free_delay, u, cov_d, delay_sigma, limit)
-    return _Solution(x, cov_c[:n_a, :n_a], a, d, cov_anchor, d_sig, sigma, rms, cov_d, level_sigma)
+    return _Solution(x, cov_c[:n_a, :n_a], a, d, cov_anchor, d_sig, sigma, rms, cov_d, np.sqrt(w) / sigma)
 
 
 def _profile_sigma(
-    places: FloatArray,
-    anchors: FloatArray,
+    sol: _Solution,
     p: _Problem,
     ad: IntArray,
     td: IntArray,
-    d: FloatArray,
-    sw: FloatArray,
     free_delay: BoolArray,
     u: FloatArray,
-    cov_d: FloatArray,
     delay_sigma: float,
     limit: float,
 ) -> float:
@@ -683,11 +696,12 @@ def _profile_sigma(
     The level is l = u . d over the free delays (u (F,)), with linearised sigma s = sqrt(u C u). It is moved
     by +-D (the delays along u, the least prior cost for that move) and every place is refitted alone to its
     ranges at the final weights (:func:`_refit_places`); the cost rises by c(D), and a quadratic profile
-    through that rise has sigma D / sqrt(c(D)). Two distances: D = PROFILE_Z s (is the linearisation right
-    where it claims the 95 % interval ends?) and D = PROFILE_Z ``limit`` (does the profile rule out, at
-    95 %, a level as far as a determined one's interval could reach? A wrong local optimum looks quadratic
-    close by). Returns the largest of the four sigmas (never below s): a level whose profile is flat or
-    falls on one side gets a large one. Keeping the anchors and the rest of the delays where they are makes
+    through that rise has sigma D / sqrt(c(D)). The distances: D = PROFILE_Z s (is the linearisation right
+    where it claims the 95 % interval ends?), and PROFILE_STEPS steps out to PROFILE_Z ``limit`` (does the
+    profile rule out, at 95 %, every level as far as a determined one's interval could reach? A wrong local
+    optimum looks quadratic close by, and the profile between it and the truth can rise before it falls).
+    Returns the largest of the sigmas (never below s): a level whose profile is flat or falls somewhere
+    gets a large one. Keeping the anchors and the rest of the delays where they are makes
     each rise an upper bound of the profile's: a small one is a flat profile for certain.
 
     It is flat where the places' free directions absorb the level, which the linearisation cannot see:
@@ -695,7 +709,8 @@ def _profile_sigma(
     sqrt(rho² + h²) = rho + h² / (2 rho), to second order, so a smaller level is paid for by heights off the
     plane (one-sided: h² >= 0) at no cost, while at h = 0 the Jacobian says the level is determined.
     """
-    s = float(np.sqrt(max(float(u @ cov_d @ u), 0.0)))
+    places, anchors, d, sw = sol.places, sol.anchors, sol.delays, sol.weights
+    s = float(np.sqrt(max(float(u @ sol.delay_cov @ u), 0.0)))
     if s == 0.0:
         return 0.0
     # The normal of the anchors' best-fit plane: the direction a place's height trades against the level.
@@ -722,7 +737,8 @@ def _profile_sigma(
 
     c0 = rise(np.zeros(len(d_free)))
     out = s
-    for dist in (PROFILE_Z * s, PROFILE_Z * max(limit, s)):
+    far = PROFILE_Z * max(limit, s)
+    for dist in (PROFILE_Z * s, *(far * np.arange(1, PROFILE_STEPS + 1) / PROFILE_STEPS)):
         for side in (-1.0, 1.0):
             c = rise(side * dist * u / float(u @ u)) - c0
             out = max(out, dist / np.sqrt(max(c, 1e-12)))
