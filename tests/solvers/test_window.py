@@ -67,3 +67,22 @@ def test_link_intervals_pool_each_links_own_intervals() -> None:
     dt = link_intervals([1.5, 0.25, 0.0, 0.375, 0.5], [0, 1, 0, 1, 0])
     np.testing.assert_allclose(np.sort(dt), [0.125, 0.5, 1.0], atol=EXACT)
     assert link_intervals([0.0], [0]).shape == (0,)
+
+
+@pytest.mark.parametrize("t_base", [0.0, 1.679674649e9])
+def test_vectorised_search_equals_the_per_link_loop(monkeypatch: pytest.MonkeyPatch, t_base: float) -> None:
+    """Small calls take one vectorised search; it gives exactly the per-link loop's answer, with ranges at a
+    query's own time (a live frame), empty links, absolute (ROS) times and queries before any range."""
+    import uwbswarm.solvers.window as window
+
+    rng = np.random.default_rng(3)
+    t = t_base + np.round(rng.uniform(0, 20, 600), 3)
+    links = rng.integers(0, 9, 600)
+    links[links == 4] = 5  # link 4 never ranges
+    v = rng.uniform(1, 30, 600)
+    query = np.concatenate([t_base + np.array([-1.0, 0.0]), t[::37], t_base + rng.uniform(0, 21, 40)])
+    fast = window.latest_in_window(t, links, v, query, 9, 0.25)
+    monkeypatch.setattr(window, "_VECTOR_CELLS", 0)
+    slow = window.latest_in_window(t, links, v, query, 9, 0.25)
+    np.testing.assert_array_equal(fast, slow)
+    assert np.isnan(fast[:, 4]).all() and np.isfinite(fast[2:]).any()

@@ -17,6 +17,10 @@ from uwbswarm.errors import ConfigError
 
 __all__ = ["latest_in_window", "link_intervals"]
 
+#: Query x link cells up to which :func:`latest_in_window` answers in one vectorised search (8 MB of
+#: float64 per array); larger calls (a long offline run's output grid) go link by link.
+_VECTOR_CELLS = 1_000_000
+
 
 def latest_in_window(
     times: npt.ArrayLike,
@@ -59,6 +63,19 @@ def latest_in_window(
     order = np.lexsort((t, ln))
     t, ln, v = t[order], ln[order], v[order]
     bounds = np.searchsorted(ln, np.arange(n_links + 1))
+    if len(t) and len(qt) and len(qt) * n_links <= _VECTOR_CELLS:
+        # Every (query, link) cell in one search over keys ``link * span + (t - t0)``: one sorted array of
+        # all links, each link's times in their own stretch. Small calls (a live frame: one query) cost a
+        # few numpy calls instead of several per link. The key of a range and of a query at the same time
+        # on the same link are the same float sum, so a range at T is found at T (the window is closed).
+        t0 = min(float(t.min()), float(qt.min()))
+        span = max(float(t.max()), float(qt.max())) - t0 + 1.0
+        links_f = np.arange(n_links, dtype=np.float64) * span
+        i = np.searchsorted(ln * span + (t - t0), links_f[None, :] + (qt - t0)[:, None], side="right") - 1
+        at = np.clip(i, 0, None)
+        ok = (i >= bounds[:-1][None, :]) & (t[at] <= qt[:, None]) & (qt[:, None] - t[at] < max_age)
+        out[ok] = v[i[ok]]
+        return out
     for link in range(n_links):
         lo, hi = bounds[link], bounds[link + 1]
         if lo == hi:

@@ -143,7 +143,13 @@ class WindowedFixes:
     def checks(self, out_t: FloatArray, n_tags: int) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
         """Check fixes at every output, in output-event order (row ``n * K + k``), in one solve."""
         n = len(out_t)
-        snap = np.stack([self._snapshot(k, out_t) for k in range(n_tags)], axis=1).reshape(n * n_tags, self.m)
+        s = self.stream
+        # One search over every tag's links (tag * M + anchor) rather than one call per tag.
+        links = s.tag * self.m + s.anchor
+        keep = s.tag < n_tags
+        snap = latest_in_window(
+            s.t[keep], links[keep], s.range_m[keep], out_t, n_tags * self.m, self.opts.max_age
+        ).reshape(n * n_tags, self.m)
         heights = None
         if self.stream.height is not None or self.opts.height is not None:
             per_tag = [self._heights(k, out_t) for k in range(n_tags)]
