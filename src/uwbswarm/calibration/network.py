@@ -506,6 +506,7 @@ def _solve(
     cov, delay sigma, gauge, tau, rejected, used, chi-square of the kept links at tau)."""
     active = active_in.copy()
     need = _links_needed(dim, delays)
+    undetermined = 0  # nodes left out because the links do not determine them (the null space of the fit)
     for _attempt in range(n + 1):
         # A node with fewer links than unknowns cannot be placed; leaving it out can starve others.
         while True:
@@ -516,8 +517,10 @@ def _solve(
                 break
             active &= ~short
         if active.sum() < dim + 1:
+            why = f"; {undetermined} left out as not determined by their links" if undetermined else ""
             raise GeometryError(
-                f"only {int(active.sum())} nodes have {need} links or more; a {dim}-D layout needs {dim + 1}"
+                f"only {int(active.sum())} nodes have {need} links or more among the nodes kept{why}; a "
+                f"{dim}-D layout needs {dim + 1}"
             )
         rejected = np.zeros(len(links.a), bool)
         null, x, d, cov, dsig, g, tau, rejected, used = _solve_active(
@@ -527,6 +530,7 @@ def _solve(
             return active, x, d, cov, dsig, g, tau, rejected, used, _chi2(x, d, links, used & ~rejected, tau)
         if gauge is not None and null[list(gauge)].any():
             raise GeometryError(f"gauge nodes {gauge} are not determined by the links; choose others")
+        undetermined += int((active & null).sum())
         active &= ~null
     raise GeometryError("the links determine no layout")
 
