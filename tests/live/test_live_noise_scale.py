@@ -6,29 +6,10 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from quality_scene import BOX, loop
 from uwbswarm.estimate import OnlineNoiseScale, noise_scale
 from uwbswarm.live.config import EstimatorConfig, TrackMode
 from uwbswarm.live.estimate import Estimator
-
-BOX = np.array(
-    [
-        [0, 0, 0.2],
-        [12, 0, 3.5],
-        [12, 9, 0.3],
-        [0, 9, 3.2],
-        [6, -1, 1.0],
-        [13, 4.5, 2.0],
-        [6, 10, 0.5],
-        [-1, 4.5, 3.0],
-    ],
-    dtype=float,
-)
-
-
-def _truth(t: np.ndarray) -> np.ndarray:
-    return np.stack(
-        [6 + 4 * np.cos(0.5 * t), 4.5 + 3 * np.sin(0.5 * t), 1.5 + 0.5 * np.sin(0.25 * t)], axis=-1
-    )
 
 
 def _run(config: EstimatorConfig, seed: int, sigma: float = 0.25) -> tuple[Estimator, int, int]:
@@ -39,7 +20,7 @@ def _run(config: EstimatorConfig, seed: int, sigma: float = 0.25) -> tuple[Estim
     est = Estimator(BOX, config)
     inside = count = 0
     for t in 0.05 * np.arange(600):
-        p = _truth(np.array(t))
+        p = loop(np.array(t))
         r = np.linalg.norm(p - BOX, axis=1) + bias + rng.normal(0.0, sigma, len(BOX))
         (fix,), _, _ = est.estimate(np.array([1]), r[None], t_arrival=t)
         if t < 10 or fix.status != "OK":

@@ -7,24 +7,11 @@ import pandas as pd
 import pytest
 from scipy.stats import chi2
 
+from quality_scene import BOX, loop
 from uwbswarm.estimate import Estimates, Status
 from uwbswarm.io.tables import Anchors, RangeTable
 from uwbswarm.pipeline import SolveOptions, solve_ranges
 from uwbswarm.pipeline.quality import noise_scale, with_bias_floor
-
-BOX = np.array(
-    [
-        [0, 0, 0.2],
-        [12, 0, 3.5],
-        [12, 9, 0.3],
-        [0, 9, 3.2],
-        [6, -1, 1.0],
-        [13, 4.5, 2.0],
-        [6, 10, 0.5],
-        [-1, 4.5, 3.0],
-    ],
-    dtype=float,
-)
 
 
 def test_noise_scale_takes_out_each_links_offset() -> None:
@@ -63,9 +50,7 @@ def _flight(rng: np.random.Generator, sigma: float, link_bias: float, common: fl
     tag_bias = rng.normal(0.0, common)
     for m in range(len(BOX)):
         t = rng.uniform(0, 0.05) + 0.05 * np.arange(400)
-        p = np.stack(
-            [6 + 4 * np.cos(0.5 * t), 4.5 + 3 * np.sin(0.5 * t), 1.5 + 0.5 * np.sin(0.25 * t)], axis=1
-        )
+        p = loop(t)
         r = (
             np.linalg.norm(p - BOX[m], axis=1)
             + tag_bias
@@ -74,12 +59,6 @@ def _flight(rng: np.random.Generator, sigma: float, link_bias: float, common: fl
         )
         rows.append(pd.DataFrame({"t": t, "tag_id": 1, "anchor_id": m + 1, "range_m": r}))
     return pd.concat(rows, ignore_index=True)
-
-
-def _truth(t: np.ndarray) -> np.ndarray:
-    return np.stack(
-        [6 + 4 * np.cos(0.5 * t), 4.5 + 3 * np.sin(0.5 * t), 1.5 + 0.5 * np.sin(0.25 * t)], axis=1
-    )
 
 
 @pytest.mark.parametrize("track", ["none", "ekf"])
@@ -93,7 +72,7 @@ def test_coverage_with_unknown_noise_and_biases(track: str) -> None:
         est = run.estimates[0]
         assert any("noise scale" in n for n in run.notes)
         ok = est.status[:, 0] == Status.OK
-        e = est.positions[ok, 0] - _truth(est.times[ok])
+        e = est.positions[ok, 0] - loop(est.times[ok])
         d2 = np.einsum("ni,nij,nj->n", e, np.linalg.inv(est.covariance[ok, 0]), e)
         inside += int((d2 <= chi2.ppf(0.95, 3)).sum())
         count += int(ok.sum())
@@ -107,6 +86,6 @@ def test_coverage_with_unknown_noise_and_biases(track: str) -> None:
         options=SolveOptions(track=track, sigma=0.1, bias_sigma=(0.0, 0.0)),
     ).estimates[0]
     ok = naive.status[:, 0] == Status.OK
-    e = naive.positions[ok, 0] - _truth(naive.times[ok])
+    e = naive.positions[ok, 0] - loop(naive.times[ok])
     d2 = np.einsum("ni,nij,nj->n", e, np.linalg.inv(naive.covariance[ok, 0]), e)
     assert (d2 <= chi2.ppf(0.95, 3)).mean() < 0.6
