@@ -317,3 +317,37 @@ def test_damaged_lz4_chunk_names_the_bag(
     with pytest.raises(DatasetError, match="cannot read the bag") as err:
         read_bag(bag)
     assert str(bag) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_damaged_zstd_chunk_is_an_error_not_a_partial_read(
+    mcaps: dict[tuple[str, int | None, bool], Path], tmp_path: Path
+) -> None:
+    """zstd frames without a checksum decompress damage to garbage of the right size; rosbags would then read
+    part of the bag silently, so the bulk reader says the chunk is damaged instead of falling back."""
+    bag = _copy(mcaps["zstd", None, False], tmp_path / "bad_zstd")
+    f = _mcap_file(bag)
+    data = bytearray(f.read_bytes())
+    at = next(at for op, at in _top_records(bytes(data)) if op == 0x06)  # the first chunk
+    (length,) = struct.unpack_from("<Q", data, at + 1)
+    middle = at + 9 + length // 2
+    data[middle : middle + 64] = bytes(64)
+    f.write_bytes(bytes(data))
+    with pytest.raises(DatasetError, match=r"cannot read the bag.*chunk at byte \d+ is damaged") as err:
+        read_bag(bag)
+    assert str(bag) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_uncompressed_chunk_whose_records_do_not_fit_is_an_error(
+    mcaps: dict[tuple[str, int | None, bool], Path], tmp_path: Path
+) -> None:
+    bag = _copy(mcaps["", 7, True], tmp_path / "bad_records")
+    f = _mcap_file(bag)
+    data = bytearray(f.read_bytes())
+    at = next(at for op, at in _top_records(bytes(data)) if op == 0x06)  # the first chunk
+    # Chunk body: start, end, uncompressed size (u64 each), crc (u32), compression "" (u32 length), the
+    # records' length (u64), then the records: the first one's length becomes absurd.
+    records = at + 9 + 8 + 8 + 8 + 4 + 4 + 8
+    struct.pack_into("<Q", data, records + 1, 2**40)
+    f.write_bytes(bytes(data))
+    with pytest.raises(DatasetError, match=r"chunk at byte \d+ is damaged"):
+        read_bag(bag)

@@ -21,6 +21,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
+from uwbswarm.errors import DatasetError
 from uwbswarm.io.bagcols import I64, RawMessages, _assemble, _cat, _NotColumns, _ros2_info, _uint
 
 __all__ = ["MCAP_MAGIC", "McapIndex"]
@@ -45,6 +46,8 @@ _FOOTER_SIZE = 1 + 8 + 20 + len(MCAP_MAGIC)
 #: A Message record's body before its data: channel_id u16, sequence u32, log_time u64, publish_time u64.
 _MESSAGE_HEAD = 2 + 4 + 8 + 8
 _RECORD_HEAD = 1 + 8  # opcode, uint64 body length
+#: Records a chunk may hold (the specification: schemas, channels and messages).
+_CHUNK_OPS = frozenset({_Op.SCHEMA, _Op.CHANNEL, _Op.MESSAGE})
 
 
 class _Fields:
@@ -216,10 +219,46 @@ def _mcap_chunk(fh: BinaryIO, chunk: _McapChunk, ids: I64) -> tuple[bytes, I64, 
     f = _Fields(fh.read(n - 28))
     if op != _Op.CHUNK or f.string() != chunk.compression:
         raise _NotColumns
-    data = _mcap_decompress(f.take(f.uint("<Q")), chunk.compression, uncompressed)
+    compressed = f.take(f.uint("<Q"))
+    try:
+        data = _mcap_decompress(compressed, chunk.compression, uncompressed)
+    except _NotColumns:
+        raise DamagedChunk(chunk.offset) from None  # a known codec that rejects its input
     # rosbags checks a non-zero CRC too; zlib's crc32 costs about 1 ms per MB of records.
     if crc and zlib.crc32(data) != crc:
-        raise _NotColumns
+        raise DamagedChunk(chunk.offset)
+    try:
+        return _indexed(data, off, chan, ids, chunk)
+    except _NotColumns:
+        if not _tiles(data):
+            # The records themselves are broken (a chunk whose codec keeps no checksum, as zstd frames
+            # written without one, decompresses damage to garbage of the right size): rosbags would read
+            # what it can of it and say nothing, so this is an error, not a case for the fallback.
+            raise DamagedChunk(chunk.offset) from None
+        raise  # the records are sound and the index is what disagrees: rosbags walks the records
+
+
+class DamagedChunk(Exception):
+    """An MCAP chunk whose decompressed records do not tile it (raised with the chunk's file offset)."""
+
+    def __init__(self, offset: int) -> None:
+        super().__init__(offset)
+        self.offset = offset
+
+
+def _tiles(data: bytes) -> bool:
+    """Whether the records of a chunk tile it exactly, each with an opcode of the specification."""
+    try:
+        return all(op in _CHUNK_OPS for op, _ in _mcap_records(data))
+    except _NotColumns:
+        return False
+
+
+def _indexed(
+    data: bytes, off: I64, chan: I64, ids: I64, chunk: _McapChunk
+) -> tuple[bytes, I64, I64, I64, I64]:
+    """The indexed messages of channels ``ids`` in a chunk's decompressed records (see :func:`_mcap_chunk`);
+    _NotColumns when the index does not match the records."""
     raw = np.frombuffer(data, dtype=np.uint8)
     order = np.argsort(off, kind="stable")
     off, chan = off[order], chan[order]
@@ -358,6 +397,11 @@ class McapIndex:
         """The payloads of the messages on ``topics`` (``conn`` indexes ``topics``), in rosbags' order."""
         try:
             parts = [part for f in self.files for part in f.raw(topics)]
+        except DamagedChunk as err:
+            raise DatasetError(
+                f"{self.path}: cannot read the bag: the MCAP chunk at byte {err.offset} is damaged (its "
+                "records do not fit together)"
+            ) from None
         except (_NotColumns, OSError, struct.error, UnicodeDecodeError):
             return None
         chunks = [p[0] for p in parts]
