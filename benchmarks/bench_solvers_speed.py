@@ -89,6 +89,35 @@ def scipy_loop(r: np.ndarray) -> np.ndarray:
     return np.array([least_squares(lambda x, d=d: d - np.linalg.norm(x - ANCHORS, axis=1), x0).x for d in r])
 
 
+def gtsam_per_fix(noise: object) -> Solver:
+    """GTSAM Levenberg-Marquardt, one factor graph per fix (one range factor per anchor, ``noise`` model)."""
+    import gtsam
+
+    key = gtsam.symbol("x", 0)
+
+    def solver(r: np.ndarray) -> np.ndarray:
+        res = np.empty((len(r), 3))
+        for i, d in enumerate(r):
+            graph = gtsam.NonlinearFactorGraph()
+            for a, rr in zip(ANCHORS, d, strict=True):
+
+                def err(this, values, jac, a=a, rr=rr):  # type: ignore[no-untyped-def]
+                    diff = values.atPoint3(this.keys()[0]) - a
+                    dist = np.linalg.norm(diff)
+                    if jac is not None:
+                        jac[0] = (diff / dist).reshape(1, 3)
+                    return np.array([dist - rr])
+
+                graph.add(gtsam.CustomFactor(noise, [key], err))
+            values = gtsam.Values()
+            values.insert(key, gtsam.Point3(*ANCHORS.mean(axis=0)))
+            params = gtsam.LevenbergMarquardtParams()
+            res[i] = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize().atPoint3(key)
+        return res
+
+    return solver
+
+
 def baselines() -> dict[str, Solver | str]:
     out: dict[str, Solver | str] = {"scipy least_squares loop": scipy_loop}
     try:
@@ -130,30 +159,7 @@ def baselines() -> dict[str, Solver | str]:
     try:
         import gtsam
 
-        noise = gtsam.noiseModel.Isotropic.Sigma(1, SIGMA)
-        key = gtsam.symbol("x", 0)
-
-        def gtsam_lm(r: np.ndarray) -> np.ndarray:
-            res = np.empty((len(r), 3))
-            for i, d in enumerate(r):
-                graph = gtsam.NonlinearFactorGraph()
-                for a, rr in zip(ANCHORS, d, strict=True):
-
-                    def err(this, values, jac, a=a, rr=rr):  # type: ignore[no-untyped-def]
-                        diff = values.atPoint3(this.keys()[0]) - a
-                        dist = np.linalg.norm(diff)
-                        if jac is not None:
-                            jac[0] = (diff / dist).reshape(1, 3)
-                        return np.array([dist - rr])
-
-                    graph.add(gtsam.CustomFactor(noise, [key], err))
-                values = gtsam.Values()
-                values.insert(key, gtsam.Point3(*ANCHORS.mean(axis=0)))
-                params = gtsam.LevenbergMarquardtParams()
-                res[i] = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize().atPoint3(key)
-            return res
-
-        out["GTSAM LM per fix"] = gtsam_lm
+        out["GTSAM LM per fix"] = gtsam_per_fix(gtsam.noiseModel.Isotropic.Sigma(1, SIGMA))
     except Exception as err:
         out["GTSAM LM per fix"] = f"skipped: {type(err).__name__}: {err}"
     return out
@@ -201,30 +207,8 @@ def peer_solvers() -> dict[str, Solver | str]:
         import gtsam
 
         base = gtsam.noiseModel.Isotropic.Sigma(1, SIGMA)
-        noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(1.345), base)
-        key = gtsam.symbol("x", 0)
-
-        def gtsam_huber(r: np.ndarray) -> np.ndarray:
-            res = np.empty((len(r), 3))
-            for i, d in enumerate(r):
-                graph = gtsam.NonlinearFactorGraph()
-                for a, rr in zip(ANCHORS, d, strict=True):
-
-                    def err(this, values, jac, a=a, rr=rr):  # type: ignore[no-untyped-def]
-                        diff = values.atPoint3(this.keys()[0]) - a
-                        dist = np.linalg.norm(diff)
-                        if jac is not None:
-                            jac[0] = (diff / dist).reshape(1, 3)
-                        return np.array([dist - rr])
-
-                    graph.add(gtsam.CustomFactor(noise, [key], err))
-                values = gtsam.Values()
-                values.insert(key, gtsam.Point3(*ANCHORS.mean(axis=0)))
-                params = gtsam.LevenbergMarquardtParams()
-                res[i] = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize().atPoint3(key)
-            return res
-
-        out["GTSAM LM Huber per fix"] = gtsam_huber
+        huber = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(1.345), base)
+        out["GTSAM LM Huber per fix"] = gtsam_per_fix(huber)
     except Exception as err:
         out["GTSAM LM Huber per fix"] = f"skipped: {type(err).__name__}: {err}"
 
