@@ -214,6 +214,32 @@ def _inv3(c00: float, c01: float, c02: float, c11: float, c12: float, c22: float
 
 
 @_kernel()
+def _lm_step(
+    c00: float,
+    c01: float,
+    c02: float,
+    c11: float,
+    c12: float,
+    c22: float,
+    g0: float,
+    g1: float,
+    g2: float,
+    lam: float,
+    dims: int,
+) -> tuple[float, float, float]:
+    """The damped Gauss-Newton step ``(C + lam diag C)^-1 g`` (z held in 2-D); a NaN component is 0."""
+    f = 1.0 + lam
+    if dims == 2:
+        i00, i01, i02, i11, i12, i22 = _inv3(c00 * f, c01, 0.0, c11 * f, 0.0, 1.0)
+    else:
+        i00, i01, i02, i11, i12, i22 = _inv3(c00 * f, c01, c02, c11 * f, c12, c22 * f)
+    s0 = i00 * g0 + i01 * g1 + i02 * g2
+    s1 = i01 * g0 + i11 * g1 + i12 * g2
+    s2 = i02 * g0 + i12 * g1 + i22 * g2 if dims == 3 else 0.0
+    return (0.0 if math.isnan(s0) else s0, 0.0 if math.isnan(s1) else s1, 0.0 if math.isnan(s2) else s2)
+
+
+@_kernel()
 def _cond(c00: float, c01: float, c02: float, c11: float, c12: float, c22: float, dims: int) -> float:
     """2-norm condition number of a symmetric PSD matrix (the x, y block when dims is 2).
 
@@ -309,17 +335,7 @@ def lm_kernel(
         lam = lam_start
         c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _normal(at, offset, d, w, b, x0, x1, x2)
         for _ in range(max_iter):
-            f = 1.0 + lam
-            if dims == 2:
-                i00, i01, i02, i11, i12, i22 = _inv3(c00 * f, c01, 0.0, c11 * f, 0.0, 1.0)
-            else:
-                i00, i01, i02, i11, i12, i22 = _inv3(c00 * f, c01, c02, c11 * f, c12, c22 * f)
-            s0 = i00 * g0 + i01 * g1 + i02 * g2
-            s1 = i01 * g0 + i11 * g1 + i12 * g2
-            s2 = i02 * g0 + i12 * g1 + i22 * g2 if dims == 3 else 0.0
-            s0 = 0.0 if math.isnan(s0) else s0
-            s1 = 0.0 if math.isnan(s1) else s1
-            s2 = 0.0 if math.isnan(s2) else s2
+            s0, s1, s2 = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, dims)
             iters[b] += 1
             if math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) < tol:  # converged: the step is not worth a pass
                 conv[b] = True
@@ -421,17 +437,7 @@ def irls_kernel(
         _irls_reweight(at, offset, d, sigma, b, x0, x1, x2, loss, c, asymmetric, w)
         c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _normal(at, offset, d, w, b, x0, x1, x2)
         for _ in range(max_iter):
-            f = 1.0 + lam
-            if dims == 2:
-                i00, i01, i02, i11, i12, i22 = _inv3(c00 * f, c01, 0.0, c11 * f, 0.0, 1.0)
-            else:
-                i00, i01, i02, i11, i12, i22 = _inv3(c00 * f, c01, c02, c11 * f, c12, c22 * f)
-            s0 = i00 * g0 + i01 * g1 + i02 * g2
-            s1 = i01 * g0 + i11 * g1 + i12 * g2
-            s2 = i02 * g0 + i12 * g1 + i22 * g2 if dims == 3 else 0.0
-            s0 = 0.0 if math.isnan(s0) else s0
-            s1 = 0.0 if math.isnan(s1) else s1
-            s2 = 0.0 if math.isnan(s2) else s2
+            s0, s1, s2 = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, dims)
             iters[b] += 1
             done = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) < tol
             t0, t1, t2 = x0 + s0, x1 + s1, x2 + s2
