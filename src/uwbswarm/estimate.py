@@ -56,6 +56,7 @@ __all__ = [
     "bias_covariance",
     "noise_scale",
     "plausible_max_range",
+    "position_columns",
     "status_names",
 ]
 
@@ -218,7 +219,6 @@ class Estimates:
         n, k = len(self.times), len(self.tag_ids)
         pos = self.positions.reshape(n * k, 3)
         cov = self.covariance.reshape(n * k, 3, 3)
-        sig = self.sigma.reshape(n * k, 3)
         times = np.repeat(self.times, k)
         data: dict[str, npt.ArrayLike] = {
             self.key: times.astype(np.int64) if self.key == "epoch" else times,
@@ -226,17 +226,7 @@ class Estimates:
         }
         if with_channel:
             data["channel"] = np.full(n * k, -1 if self.channel is None else self.channel, dtype=np.int64)
-        data.update(
-            x=pos[:, 0],
-            y=pos[:, 1],
-            z=pos[:, 2],
-            sigma_x=sig[:, 0],
-            sigma_y=sig[:, 1],
-            sigma_z=sig[:, 2],
-            cov_xy=cov[:, 0, 1],
-            cov_xz=cov[:, 0, 2],
-            cov_yz=cov[:, 1, 2],
-        )
+        data.update(position_columns(pos, cov))
         if self.orientation is not None:
             quat = self.orientation.reshape(n * k, 4)
             data.update(qx=quat[:, 0], qy=quat[:, 1], qz=quat[:, 2], qw=quat[:, 3])
@@ -245,6 +235,23 @@ class Estimates:
             data.update(vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2])
         data.update(n_ranges=self.n_ranges.reshape(-1), status=status_names(self.status.reshape(-1)))
         return pd.DataFrame(data)
+
+
+def position_columns(positions: FloatArray, covariance: FloatArray) -> dict[str, FloatArray]:
+    """The table columns of (R, 3) positions and their (R, 3, 3) covariances: x, y, z, sigma_x, sigma_y,
+    sigma_z (m; a negative variance from rounding counts as 0), cov_xy, cov_xz, cov_yz (m²)."""
+    sig = np.sqrt(np.clip(np.diagonal(covariance, axis1=-2, axis2=-1), 0.0, None))
+    return {
+        "x": positions[:, 0],
+        "y": positions[:, 1],
+        "z": positions[:, 2],
+        "sigma_x": sig[:, 0],
+        "sigma_y": sig[:, 1],
+        "sigma_z": sig[:, 2],
+        "cov_xy": covariance[:, 0, 1],
+        "cov_xz": covariance[:, 0, 2],
+        "cov_yz": covariance[:, 1, 2],
+    }
 
 
 def bias_covariance(

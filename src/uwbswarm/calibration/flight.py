@@ -58,7 +58,7 @@ from scipy.stats import chi2, norm
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import ConfigError, DatasetError
-from uwbswarm.estimate import DEFAULT_SIGMA_M
+from uwbswarm.estimate import DEFAULT_SIGMA_M, position_columns
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -163,20 +163,10 @@ class FlightCalibration:
         """anchor_id, x, y, z, sigma_x, sigma_y, sigma_z (m), cov_xy, cov_xz, cov_yz (m²), moved_m."""
         import pandas as pd
 
-        c = self.anchor_covariance
-        s = np.sqrt(np.clip(np.diagonal(c, axis1=1, axis2=2), 0.0, None))
         return pd.DataFrame(
             {
                 "anchor_id": self.anchor_ids,
-                "x": self.anchors[:, 0],
-                "y": self.anchors[:, 1],
-                "z": self.anchors[:, 2],
-                "sigma_x": s[:, 0],
-                "sigma_y": s[:, 1],
-                "sigma_z": s[:, 2],
-                "cov_xy": c[:, 0, 1],
-                "cov_xz": c[:, 0, 2],
-                "cov_yz": c[:, 1, 2],
+                **position_columns(self.anchors, self.anchor_covariance),
                 "moved_m": np.linalg.norm(self.anchors - self.surveyed, axis=1),
             }
         )

@@ -71,6 +71,7 @@ from uwbswarm.calibration.network_robust import (
     reject_limits,
 )
 from uwbswarm.errors import ConfigError, GeometryError
+from uwbswarm.estimate import position_columns
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -183,20 +184,10 @@ class NetworkCalibration:
         import pandas as pd
 
         ok = self.determined
-        c = self.covariance[ok]
-        s = self.sigma[ok]
         return pd.DataFrame(
             {
                 "anchor_id": self.ids[ok],
-                "x": self.positions[ok, 0],
-                "y": self.positions[ok, 1],
-                "z": self.positions[ok, 2],
-                "sigma_x": s[:, 0],
-                "sigma_y": s[:, 1],
-                "sigma_z": s[:, 2],
-                "cov_xy": c[:, 0, 1],
-                "cov_xz": c[:, 0, 2],
-                "cov_yz": c[:, 1, 2],
+                **position_columns(self.positions[ok], self.covariance[ok]),
                 "delay_m": self.delays[ok],
                 "flip_ambiguous": self.flip_ambiguous[ok],
             }
