@@ -175,10 +175,15 @@ def _run_convert(args: argparse.Namespace) -> int:
         f"{tables.n_single} without a twin, {tables.n_conflict} conflicting){nlink}; "
         f"t is the {tables.time.value} time"
     )
+    # One line per kind of disagreement (a recording's clock offset is shared by all its topics).
+    groups: dict[str, list[str]] = {}
     for t in tables.times:
         if t.flagged:
-            what = "every stamp is 0" if t.all_zero else f"median {t.median_offset_s:+.3f} s"
-            print(f"  header stamps disagree with the receive time on {t.topic}: {what}")
+            what = "every stamp is 0" if t.all_zero else f"median {t.median_offset_s:+.1f} s"
+            groups.setdefault(what, []).append(t.topic)
+    for what, topics in groups.items():
+        shown = ", ".join(topics[:3]) + (f" and {len(topics) - 3} more" if len(topics) > 3 else "")
+        print(f"  header stamps disagree with the receive time on {shown}: {what}")
     return 0
 
 
