@@ -209,24 +209,6 @@ def test_compiled_irls_equals_numpy_irls(loss: str, asymmetric: bool, height: fl
     assert (iters_k[ok] <= iters_n[ok] + 1).all() and np.mean(conv_k[ok] == conv_n[ok]) > 0.98
 
 
-def test_segment_argmin_is_the_first_of_a_stable_sort() -> None:
-    from uwbswarm.solvers._kernels import segment_argmin_kernel
-
-    rng = np.random.default_rng(8)
-    group = np.sort(rng.integers(0, 300, 2000))
-    values = rng.integers(0, 5, 2000).astype(float)  # many ties
-    values[rng.random(2000) < 0.1] = np.nan
-    values[rng.random(2000) < 0.05] = np.inf
-    values[np.isin(group, group[[0, 1000, -1]])] = np.nan  # segments of NaN only (the last one too)
-    order = np.lexsort((values, group))
-    want = order[np.r_[True, group[order][1:] != group[order][:-1]]]
-    starts = np.flatnonzero(np.r_[True, group[1:] != group[:-1]])
-    for build in (segment_argmin_kernel, segment_argmin_kernel.serial):
-        got = np.empty(len(starts), dtype=np.int64)
-        build(values, starts, got)
-        np.testing.assert_array_equal(got, want)
-
-
 def test_numpy_versions_of_the_small_loops_equal_the_compiled_ones() -> None:
     from uwbswarm.solvers import _kernels as k
 

@@ -79,7 +79,7 @@ def test_w_test_statistic_is_the_drop_of_t() -> None:
     r[:, 2] += 0.8
     prob = robust_mod.prepare(BOX, r, SIGMA_M)
     x = prob.from_world(solve_gauss_newton(BOX, r, SIGMA_M).positions)
-    w2 = robust_mod._normalised_residuals_sq(prob, x)
+    w2 = robust_mod._normalised_residuals_sq(prob.at, prob.offset, prob.d, prob.weights(), robust_mod.as3(x))
     t = solve_gauss_newton(BOX, r, SIGMA_M).cost
     without = solve_gauss_newton(BOX, np.where(np.arange(8) == 2, np.nan, r), SIGMA_M).cost
     np.testing.assert_allclose(w2[:, 2], t - without, rtol=W_TEST_RTOL)

@@ -58,7 +58,6 @@ __all__ = [
     "outer_products",
     "pattern_codes_kernel",
     "row_counts",
-    "segment_argmin_kernel",
     "valid_ranges_kernel",
 ]
 
@@ -301,6 +300,55 @@ def _normal(
     return c00, c01, c02, c11, c12, c22, g0, g1, g2, cost
 
 
+@_kernel()
+def _lm_row(
+    at: Arr,
+    offset: Arr,
+    dims: int,
+    d: Arr,
+    w: Arr,
+    b: int,
+    x0: float,
+    x1: float,
+    x2: float,
+    max_iter: int,
+    tol: float,
+    lam_start: float,
+    lam_max: float,
+) -> tuple[float, float, float, int, bool, float]:
+    """Levenberg-Marquardt on fix b of (d, w) from (x0, x1, x2), the schedule of ``gauss_newton.lm_iterate``:
+    the final point, iterations, whether it converged and the final cost ``sum w r^2``.
+
+    A trial point's cost and normal equations come from one pass over its ranges (kept if the step is
+    accepted, which is the usual case). A step shorter than ``tol`` ends the fix without that pass (the
+    fix moves by less than ``tol`` less than in ``lm_iterate``'s NumPy loop, which takes it). A start
+    holding NaN is returned as it is (0 iterations, not converged, cost 0).
+    """
+    if math.isnan(x0) or math.isnan(x1) or math.isnan(x2):
+        return x0, x1, x2, 0, False, 0.0
+    iters = 0
+    conv = False
+    lam = lam_start
+    c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _normal(at, offset, d, w, b, x0, x1, x2)
+    for _ in range(max_iter):
+        s0, s1, s2 = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, dims)
+        iters += 1
+        if math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) < tol:  # converged: the step is not worth a pass
+            conv = True
+            break
+        t0, t1, t2 = x0 + s0, x1 + s1, x2 + s2
+        n00, n01, n02, n11, n12, n22, h0, h1, h2, cost_t = _normal(at, offset, d, w, b, t0, t1, t2)
+        if cost_t < cost:  # accept: the normal equations move with the point
+            x0, x1, x2, cost = t0, t1, t2, cost_t
+            c00, c01, c02, c11, c12, c22, g0, g1, g2 = n00, n01, n02, n11, n12, n22, h0, h1, h2
+            lam = max(lam * 0.1, 1e-12)
+        else:
+            lam = lam * 10.0
+        if lam > lam_max:
+            break
+    return x0, x1, x2, iters, conv, cost
+
+
 @_kernel(parallel=True)
 def lm_kernel(
     at: Arr,
@@ -317,41 +365,12 @@ def lm_kernel(
     conv: Arr,
     cost_out: Arr,
 ) -> None:
-    """Levenberg-Marquardt in place on x (B, 3), the schedule of ``gauss_newton.lm_iterate``.
-
-    A trial point's cost and normal equations come from one pass over its ranges (kept if the step is
-    accepted, which is the usual case). A step shorter than ``tol`` ends the fix without that pass (the
-    fix moves by less than ``tol`` less than in ``lm_iterate``'s NumPy loop, which takes it). Rows of x
-    holding NaN are left alone (0 iterations, not converged, cost 0). cost_out (B,) gets the final
-    ``sum w r^2``.
-    """
+    """:func:`_lm_row` in place on every row of x (B, 3); iters, conv and cost_out (B,) get its other
+    results."""
     for b in numba.prange(x.shape[0]):
-        x0, x1, x2 = x[b, 0], x[b, 1], x[b, 2]
-        iters[b] = 0
-        conv[b] = False
-        cost_out[b] = 0.0
-        if math.isnan(x0) or math.isnan(x1) or math.isnan(x2):
-            continue
-        lam = lam_start
-        c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _normal(at, offset, d, w, b, x0, x1, x2)
-        for _ in range(max_iter):
-            s0, s1, s2 = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, dims)
-            iters[b] += 1
-            if math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) < tol:  # converged: the step is not worth a pass
-                conv[b] = True
-                break
-            t0, t1, t2 = x0 + s0, x1 + s1, x2 + s2
-            n00, n01, n02, n11, n12, n22, h0, h1, h2, cost_t = _normal(at, offset, d, w, b, t0, t1, t2)
-            if cost_t < cost:  # accept: the normal equations move with the point
-                x0, x1, x2, cost = t0, t1, t2, cost_t
-                c00, c01, c02, c11, c12, c22, g0, g1, g2 = n00, n01, n02, n11, n12, n22, h0, h1, h2
-                lam = max(lam * 0.1, 1e-12)
-            else:
-                lam = lam * 10.0
-            if lam > lam_max:
-                break
-        x[b, 0], x[b, 1], x[b, 2] = x0, x1, x2
-        cost_out[b] = cost
+        x[b, 0], x[b, 1], x[b, 2], iters[b], conv[b], cost_out[b] = _lm_row(
+            at, offset, dims, d, w, b, x[b, 0], x[b, 1], x[b, 2], max_iter, tol, lam_start, lam_max
+        )
 
 
 #: ``loss`` codes of :func:`irls_kernel` (the M-estimator weights of ``loss.irls_weights``).
@@ -644,24 +663,6 @@ def pattern_codes_kernel(valid: Arr, codes: Arr, seen: Arr) -> None:
                 c |= 1 << i
         codes[b] = c
         seen[c] = True
-
-
-# Compiled below SERIAL_BELOW too (not ``small``): the exclusion calls it two to six times per solve, and the
-# NumPy version's dozen array calls cost 10-80 us each time against ~1-8 us; the serial build compiles in
-# about 0.5 s on the first ``auto`` solve that excludes a range.
-@_kernel(parallel=True)
-def segment_argmin_kernel(values: Arr, starts: Arr, out: Arr) -> None:
-    """out (S,) = index of the smallest of ``values[starts[s]:starts[s + 1]]`` (the last segment runs to the
-    end); the first of equal values, NaN only if the whole segment is NaN (the order of a stable sort)."""
-    n = values.shape[0]
-    for g in numba.prange(starts.shape[0]):
-        lo = starts[g]
-        hi = starts[g + 1] if g + 1 < starts.shape[0] else n
-        best = lo
-        for j in range(lo + 1, hi):
-            if values[j] < values[best] or (math.isnan(values[best]) and not math.isnan(values[j])):
-                best = j
-        out[g] = best
 
 
 def _lookup_numpy(table: Arr, keys: Arr, out: Arr) -> None:

@@ -57,6 +57,7 @@ from uwbswarm.solvers.result import (
 __all__ = [
     "linear_initial",
     "mask_patterns",
+    "pattern_table",
     "solve_anchor_ref_lls",
     "solve_closed_form",
     "solve_lls",
@@ -167,9 +168,12 @@ class _PatternMaps:
 @dataclass(frozen=True, slots=True)
 class _MapTable:
     """The per-pattern maps of one anchor geometry computed so far: row ``rows[code]`` of every array
-    (the fields of :class:`_PatternMaps` but ``patterns`` and ``inverse``, and the frame's)."""
+    (the fields of :class:`_PatternMaps` but ``patterns`` and ``inverse``, and the frame's; the field order of
+    :func:`_table_arrays` after ``rows`` and ``lut``)."""
 
     rows: dict[bytes, int]
+    #: (2^M,) row of each pattern by its bit code (-1: not computed yet); None past _LUT_ANCHORS anchors.
+    lut: npt.NDArray[np.int64] | None
     centroid: FloatArray
     axes: FloatArray
     singular_values: FloatArray
@@ -182,6 +186,9 @@ class _MapTable:
     lo: FloatArray
     cond: FloatArray
 
+
+#: Geometries of up to this many anchors also index their table by pattern bit code (a 2^M lookup table).
+_LUT_ANCHORS = 12
 
 #: Maps of recent anchor geometries (key: method, anchor coordinates), newest last. A robot calling the
 #: solvers fix by fix meets the same few range patterns again and again; their pseudo-inverses and frames
@@ -200,33 +207,7 @@ def _pattern_maps(
 ) -> _PatternMaps:
     """The maps of the batch's range patterns, from its anchor geometry's table (computing new ones)."""
     pats, inv = mask_patterns(prob.valid) if patterns is None else patterns
-    key = (anchor_ref, prob.a.shape, prob.a.tobytes())
-    table = _MAP_TABLES.get(key)
-    codes = [row.tobytes() for row in np.packbits(pats, axis=1)]
-    if table is not None:
-        with _MAP_LOCK:
-            if key in _MAP_TABLES:
-                _MAP_TABLES.move_to_end(key)
-        missing = [i for i, c in enumerate(codes) if c not in table.rows]
-    else:
-        missing = list(range(len(codes)))
-    if table is None or missing:
-        new = _compute_pattern_maps(prob, anchor_ref, pats[missing], inv)
-        fresh = [codes[i] for i in missing]
-        if table is None or len(table.rows) + len(fresh) > _MAX_TABLE_ROWS:
-            table = _MapTable({}, *(np.empty((0, *a.shape[1:]), a.dtype) for a in _table_arrays(new)))
-        start = len(table.rows)
-        rows = dict(table.rows)
-        rows.update((c, start + j) for j, c in enumerate(fresh))
-        merged = (
-            np.concatenate([old, a]) for old, a in zip(_table_arrays(table), _table_arrays(new), strict=True)
-        )
-        table = _MapTable(rows, *merged)
-        with _MAP_LOCK:  # a table is replaced whole: a concurrent reader holds the old one or the new one
-            _MAP_TABLES[key] = table
-            while len(_MAP_TABLES) > _MAX_GEOMETRIES:
-                _MAP_TABLES.popitem(last=False)
-    sel = np.array([table.rows[c] for c in codes], dtype=np.int64)
+    table, sel = _table_rows(prob, anchor_ref, pats, inv)
     fr = AnchorFrame(table.centroid[sel], table.axes[sel], table.singular_values[sel], table.rank[sel])
     return _PatternMaps(
         pats,
@@ -240,6 +221,64 @@ def _pattern_maps(
         table.lo[sel],
         table.cond[sel],
     )
+
+
+def pattern_table(prob: Problem, valid: npt.NDArray[np.bool_]) -> tuple[_MapTable, npt.NDArray[np.int64]]:
+    """The LLS map table of prob's anchor geometry and the row in it of each mask of ``valid`` (B, M).
+
+    The maps :func:`linear_initial` uses, without gathering them per pattern (a compiled loop reads the
+    table's ``lw``, ``qw``, ``lo`` and ``status`` rows directly); patterns not in the table are computed.
+    Patterns the table holds are found by their bit codes (the exclusion asks this once per round).
+    """
+    table = _MAP_TABLES.get(_table_key(prob, False))
+    if table is not None and table.lut is not None:
+        rows = table.lut[valid @ (1 << np.arange(prob.m))]
+        if (rows >= 0).all():
+            return table, rows
+    pats, inv = mask_patterns(valid)
+    table, sel = _table_rows(prob, False, pats, inv)
+    return table, sel[inv]
+
+
+def _table_key(prob: Problem, anchor_ref: bool) -> tuple[bool, tuple[int, ...], bytes]:
+    return (anchor_ref, prob.a.shape, prob.a.tobytes())
+
+
+def _table_rows(
+    prob: Problem, anchor_ref: bool, pats: npt.NDArray[np.bool_], inv: npt.NDArray[np.int64]
+) -> tuple[_MapTable, npt.NDArray[np.int64]]:
+    """The anchor geometry's table, holding every pattern of pats (P, M), and each pattern's row in it."""
+    key = _table_key(prob, anchor_ref)
+    table = _MAP_TABLES.get(key)
+    codes = [row.tobytes() for row in np.packbits(pats, axis=1)]
+    if table is not None:
+        with _MAP_LOCK:
+            if key in _MAP_TABLES:
+                _MAP_TABLES.move_to_end(key)
+        missing = [i for i, c in enumerate(codes) if c not in table.rows]
+    else:
+        missing = list(range(len(codes)))
+    if table is None or missing:
+        new = _compute_pattern_maps(prob, anchor_ref, pats[missing], inv)
+        fresh = [codes[i] for i in missing]
+        if table is None or len(table.rows) + len(fresh) > _MAX_TABLE_ROWS:
+            table = _MapTable({}, None, *(np.empty((0, *a.shape[1:]), a.dtype) for a in _table_arrays(new)))
+        start = len(table.rows)
+        rows = dict(table.rows)
+        rows.update((c, start + j) for j, c in enumerate(fresh))
+        merged = (
+            np.concatenate([old, a]) for old, a in zip(_table_arrays(table), _table_arrays(new), strict=True)
+        )
+        lut = None
+        if prob.m <= _LUT_ANCHORS:
+            lut = np.full(1 << prob.m, -1, dtype=np.int64) if table.lut is None else table.lut.copy()
+            lut[pats[missing] @ (1 << np.arange(prob.m))] = start + np.arange(len(missing))
+        table = _MapTable(rows, lut, *merged)
+        with _MAP_LOCK:  # a table is replaced whole: a concurrent reader holds the old one or the new one
+            _MAP_TABLES[key] = table
+            while len(_MAP_TABLES) > _MAX_GEOMETRIES:
+                _MAP_TABLES.popitem(last=False)
+    return table, np.array([table.rows[c] for c in codes], dtype=np.int64)
 
 
 def _table_arrays(t: _PatternMaps | _MapTable) -> tuple[npt.NDArray[Any], ...]:

@@ -70,6 +70,7 @@ from scipy.special import chdtri, log_ndtr
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike
+from uwbswarm.solvers._exclusion import round_kernel
 from uwbswarm.solvers._kernels import (
     CAUCHY,
     HUBER,
@@ -79,7 +80,6 @@ from uwbswarm.solvers._kernels import (
     irls_kernel,
     leverage_kernel,
     row_counts,
-    segment_argmin_kernel,
 )
 from uwbswarm.solvers.gauss_newton import (
     LAMBDA_MAX,
@@ -90,7 +90,7 @@ from uwbswarm.solvers.gauss_newton import (
     run_chunked_rows,
     starting_points,
 )
-from uwbswarm.solvers.linear import linear_initial
+from uwbswarm.solvers.linear import linear_initial, pattern_table
 from uwbswarm.solvers.loss import LOSS_CONSTANTS, ROBUST_LOSSES, Loss, irls_weights
 from uwbswarm.solvers.result import (
     FixResult,
@@ -113,6 +113,7 @@ DEFAULT_ALPHA = 0.001
 
 #: FixStatus.OK as a plain int (an array compares with it ~3 us faster than with the IntEnum member).
 _OK = int(FixStatus.OK)
+_AMBIGUOUS = int(FixStatus.AMBIGUOUS)
 
 #: Cost of declaring one range faulty, in chi-square units: chi2(1) at 1 - 1e-3 = 10.83, Baarda's
 #: data-snooping critical value 3.29^2 (alpha_0 = 0.1 %). Leaving range i out lowers T by about its
@@ -133,8 +134,10 @@ PRUNE_FRACTION = 0.5
 SCORE_MARGIN = 0.5
 
 #: The staged trial (the likeliest fault, then the near ones; see SCORE_MARGIN) is used when it spares more
-#: than this many candidates (likely ranges beyond one per fix): each extra round costs 0.1-0.2 ms of array
-#: set-up and a candidate about 1 us (its LLS start, GN and scores; 8 anchors, 2,000 NLOS fixes).
+#: than this many candidates (likely ranges beyond one per fix): each extra round costs about 0.05 ms of
+#: array set-up and a candidate about 1 us (its LLS start, GN and scores; 8 anchors, 2,000 NLOS fixes).
+#: Measured over 25-400 at 10-20,000 NLOS fixes: no setting in that range beat another beyond the noise;
+#: trying all likely ranges at once was 1.5x slower from 300 fixes.
 STAGED_FROM = 200
 
 
@@ -248,21 +251,9 @@ def _gn_cost(sub: Problem, x0: FloatArray, max_iter: int, tol: float) -> tuple[F
     return x, cost
 
 
-def _msac_score(res: FloatArray, sigma: FloatArray, c2: float, asymmetric: bool) -> FloatArray:
-    """Truncated-quadratic consensus cost ``sum min(z^2, c^2)`` over the present ranges (NaN = absent).
-
-    With ``asymmetric`` a negative residual (a range shorter than predicted, which NLOS cannot cause) is never
-    truncated.
-    """
-    z2 = (res / sigma) ** 2
-    cut = np.minimum(z2, c2)
-    if asymmetric:
-        cut = np.where(res < 0.0, z2, cut)
-    cut[np.isnan(cut)] = 0.0
-    return cut @ np.ones(cut.shape[-1])  # NumPy's axis-1 sum of narrow rows is several times slower
-
-
-def _normalised_residuals_sq(prob: Problem, x: FloatArray) -> FloatArray:
+def _normalised_residuals_sq(
+    at: FloatArray, offset: FloatArray, d: FloatArray, w: FloatArray, x: FloatArray
+) -> FloatArray:
     """Baarda's w-test statistics squared, ``w_i^2 = r_i^2 / (sigma_i^2 (1 - h_ii))``, at the fixes x.
 
     ``h_ii = u_i^T (J^T W J)^{-1} u_i / sigma_i^2`` is the leverage of range i. For a linear model
@@ -271,16 +262,17 @@ def _normalised_residuals_sq(prob: Problem, x: FloatArray) -> FloatArray:
 
     Parameters
     ----------
-    prob : Problem, (B, M)
-    x : (B, dims) internal unknowns
+    at, offset : the problem's anchors as the kernels see them (``Problem.at``, ``Problem.offset``)
+    d, w : (B, M) ranges and weights ``1 / sigma^2`` (0 where absent)
+    x : (B, 3) internal unknowns (z 0 in 2-D mode)
 
     Returns
     -------
     (B, M) float64; NaN where a range is absent, inf for a range with leverage 1 (its residual is 0 and
     the others cannot check it).
     """
-    out = np.empty((prob.b, prob.m))
-    leverage_kernel(prob.at, prob.offset, prob.d, prob.weights(), as3(x), out)
+    out = np.empty(d.shape)
+    leverage_kernel(at, offset, d, w, x, out)
     return out
 
 
@@ -339,25 +331,21 @@ def _exclude(
         return _exclude_greedy(prob, rows, x_full, t_full, o)
     valid = prob.valid[rows]
     n = row_counts(valid)
+    d, w, x3 = prob.d[rows], prob.weights()[rows], as3(x_full)
+    fixes = (d, w, np.ascontiguousarray(prob.sigma[rows]), valid, x3)
     best_x, cons_x = x_full.copy(), x_full.copy()
     best_used, cons_used = valid.copy(), valid.copy()
     passed = t_full <= _chi2_limit(o.alpha, n - dims)  # whether the best-scored candidate passes the test
     best = t_full.copy()
     consensus = np.full(len(rows), np.inf)
-    c2 = float(_chi2_table(o.alpha, 1)[1])
+    limits = _chi2_table(o.alpha, m)
+    c2 = float(limits[1])
     # At most half the redundancy may be excluded, and at least dims + 2 ranges stay (2 test dof).
     kmax = np.minimum((n - dims - 1) // 2, n - dims - 2)
-
-    def group_min(values: FloatArray, starts: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
-        """Index of the smallest value per fix (the candidates of a fix are consecutive, from ``starts``)."""
-        out = np.empty(len(starts), dtype=np.int64)
-        segment_argmin_kernel(values, starts, out)
-        return out
 
     def attempt(k: int, pending: npt.NDArray[np.int64], allowed: npt.NDArray[np.bool_] | None) -> None:
         if len(pending) == 0:
             return
-        drop = _drop_masks(m, k)
         vsel = valid[pending]
         # (P, C): only drop ranges present, i.e. all k of them (a matrix product: 10-20x faster than a
         # (P, C, M) reduction at 2,000 fixes).
@@ -367,40 +355,29 @@ def _exclude(
         pi, ci = np.nonzero(real)
         if len(pi) == 0:
             return
-        starts = np.flatnonzero(np.append(True, pi[1:] != pi[:-1]))  # each fix's first candidate
-        fix = rows[pending[pi]]
+        first = np.flatnonzero(np.append(True, pi[1:] != pi[:-1]))  # each fix's first candidate
+        drop = _drop_masks(m, k)
         cand_valid = vsel[pi] & ~drop[ci]
-        sub = _sub(prob, fix, cand_valid)
-        x, cost = _gn_cost(sub, x_full[pending[pi]], o.max_iter, o.tol)
-        ok = cost <= _chi2_limit(o.alpha, row_counts(cand_valid) - dims)
-        res_all = np.where(vsel[pi], prob.d[fix] - model_distances(sub, np.nan_to_num(x)), np.nan)
-        s = cost + k * o.penalty
-        if o.nlos_prior:
-            s = s + _left_out_cost(res_all, prob.sigma[fix], vsel[pi] & drop[ci])
-
-        def keep_lowest(
-            values: FloatArray, low: FloatArray, out_x: FloatArray, out_used: npt.NDArray[np.bool_]
-        ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-            """Per fix, its lowest-valued candidate replaces the kept one if lower still; returns the fixes
-            replaced and their candidates."""
-            first = group_min(values, starts)
-            f = pending[pi[first]]
-            take = values[first] < low[f]
-            low[f[take]] = values[first][take]
-            out_x[f[take]] = x[first[take]]
-            out_used[f[take]] = cand_valid[first[take]]
-            return f[take], first[take]
-
-        replaced, chosen = keep_lowest(s, best, best_x, best_used)
-        passed[replaced] = ok[chosen]
-        score = np.where(np.isfinite(cost), _msac_score(res_all, prob.sigma[fix], c2, o.asymmetric), np.inf)
-        keep_lowest(score, consensus, cons_x, cons_used)
+        table, pattern = pattern_table(prob, cand_valid)
+        start = np.full((len(pi), 3), np.nan)
+        amb = table.status[pattern] == _AMBIGUOUS
+        if amb.any():  # the coplanar LLS picks a side by a square root, outside the compiled map
+            start[amb] = as3(linear_initial(_sub(prob, rows[pending[pi[amb]]], cand_valid[amb]))[0])
+        round_kernel(
+            *(prob.at, prob.offset, dims, first, fixes),
+            (pending[pi], ci, drop, pattern, start),
+            (table.lw, table.qw, table.lo, table.status, _OK),
+            (k, o.penalty, o.nlos_prior, o.asymmetric, c2, limits),
+            (o.max_iter, o.tol, LAMBDA_START, LAMBDA_MAX),
+            (best, best_x, best_used, passed),
+            (consensus, cons_x, cons_used),
+        )
 
     for k in range(1, int(kmax.max(initial=0)) + 1):
         pending = np.flatnonzero((kmax >= k) & ((best > k * o.penalty) | ~passed))
         if k == 1 and o.kind is Loss.AUTO:
             # w_i^2 is the linearised drop of T (valid at the LS fix only): try the likely faults first.
-            w2 = _normalised_residuals_sq(_sub(prob, rows[pending], valid[pending]), x_full[pending])
+            w2 = _normalised_residuals_sq(prob.at, prob.offset, d[pending], w[pending], x3[pending])
             likely = w2 > PRUNE_FRACTION * o.penalty
             # The likeliest fault of each fix first; then the other likely ones whose linearised score
             # T - w_i^2 + penalty (the one-sided term only adds) comes within SCORE_MARGIN of the best score
