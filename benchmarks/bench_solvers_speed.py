@@ -27,6 +27,12 @@ lls, gn and auto at 1e5 and 1e6 fixes and auto with NLOS at 1e5 (best of 2 calls
 keeps one core busy, then again as the machine is. ``tbb`` needs the ``tbb`` wheel; numba finds its library
 only through LD_LIBRARY_PATH, which the child gets (``<venv>/lib``). The solvers run on
 ``uwbswarm.solvers._kernels.PARALLEL_LAYER`` unless ``NUMBA_THREADING_LAYER`` picks another.
+
+Section 4 (issue 17, ``--section 4``): where threads pay off. lls, gn, auto and auto with NLOS at 3,000 to
+300,000 fixes, each run on the loops' serial build and on the parallel one (``SERIAL_BELOW`` set past and
+below the batch), with one core busy and as the machine is; prints both times, their ratio, and per method
+the smallest size from which the parallel build wins at every larger size, against the
+``uwbswarm.solvers._kernels.SERIAL_BELOW`` in use.
 """
 
 from __future__ import annotations
@@ -429,6 +435,58 @@ def section_three(repeats: int) -> None:
     layer_table("as the machine is", repeats)
 
 
+#: Batch sizes of section 4 (around :data:`uwbswarm.solvers._kernels.SERIAL_BELOW`).
+CROSSOVER_BATCHES = (3_000, 10_000, 30_000, 100_000, 300_000)
+
+
+def crossover_table(label: str, data: dict[int, dict[str, np.ndarray]]) -> dict[str, int | None]:
+    """Serial and parallel builds side by side at each size; returns per method the smallest size from which
+    the parallel one is faster at every larger size measured (None: never)."""
+    print(f"\n{label}: load average {os.getloadavg()[0]:.2f} (1 min) on {os.cpu_count()} CPUs")
+    print("   ms per call, serial / parallel build (ratio > 1: the parallel build is faster)")
+    names = ("lls", "gn", "auto", "auto NLOS")
+    print(f"   {'fixes':>9s} " + " ".join(f"{m:>24s}" for m in names))
+    ratios: dict[str, dict[int, float]] = {m: {} for m in names}
+    saved = _kernels.SERIAL_BELOW
+    try:
+        for n, sets in data.items():
+            cells = []
+            for m in names:
+                r, method = (sets["nlos"], "auto") if m == "auto NLOS" else (sets["clean"], m)
+                times = []
+                for below in (n + 1, 0):  # serial, then parallel
+                    _kernels.SERIAL_BELOW = below
+                    times.append(
+                        per_call(lambda r=r, method=method: solve(ANCHORS, r, method, sigma=SIGMA), n)[0]
+                    )
+                ratios[m][n] = times[0] / times[1]
+                cells.append(f"{times[0] * 1e3:8.2f} / {times[1] * 1e3:8.2f} {ratios[m][n]:5.2f}")
+            print(f"   {n:9,d} " + " ".join(cells))
+    finally:
+        _kernels.SERIAL_BELOW = saved
+    out: dict[str, int | None] = {}
+    for m, by_n in ratios.items():
+        sizes = sorted(by_n)
+        out[m] = next((n for i, n in enumerate(sizes) if all(by_n[k] > 1.0 for k in sizes[i:])), None)
+    return out
+
+
+def section_four(rng: np.random.Generator) -> None:
+    print(
+        "\n4. Serial and parallel builds of the solver loops by batch size (uwbswarm.solvers._kernels."
+        f"SERIAL_BELOW = {_kernels.SERIAL_BELOW:,}; layer {_kernels.PARALLEL_LAYER!r})"
+    )
+    data = {}
+    for n in CROSSOVER_BATCHES:
+        data[n] = {"clean": scene(rng, n, False)[1], "nlos": scene(rng, n, True)[1]}
+    with busy_core():
+        busy = crossover_table("one core busy (a spinning process the benchmark started)", data)
+    idle = crossover_table("as the machine is", data)
+    print("   smallest size from which the parallel build wins at every larger size (busy / idle):")
+    for m in busy:
+        print(f"      {m:10s} {busy[m] or 'never'!s:>8} / {idle[m] or 'never'!s:>8}")
+
+
 def _layer() -> str:
     try:
         return str(numba.threading_layer())
@@ -442,7 +500,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n-baseline", type=int, default=1000, help="epochs for each per-fix baseline")
     parser.add_argument("--seed", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="section 1 up to 1e5 fixes, no sections 2, 3")
-    parser.add_argument("--section", type=int, choices=(1, 2, 3), default=None, help="run only this section")
+    parser.add_argument(
+        "--section", type=int, choices=(1, 2, 3, 4), default=None, help="run only this section"
+    )
     parser.add_argument("--layer-repeats", type=int, default=3, help="section 3: runs per threading layer")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
@@ -453,6 +513,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.section == 3:
         section_three(args.layer_repeats)
+    if args.section == 4:
+        section_four(rng)
         return 0
     print("\n2. Throughput on large batches and the per-fix baselines (issue 4)")
     pts, r = scene(rng, args.n, nlos=False)
@@ -533,6 +595,7 @@ def main(argv: list[str] | None = None) -> int:
             )
     if args.section is None:
         section_three(args.layer_repeats)
+        section_four(rng)
     return 0
 
 

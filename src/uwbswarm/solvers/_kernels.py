@@ -107,10 +107,12 @@ def _launch_parallel(build: Any, args: tuple[Any, ...]) -> Any:
 
 
 #: Batches (the longest leading axis of a kernel's arrays) below this run the loop's serial build. Measured
-#: on the 2-core machine with one core busy: a parallel launch then waits 30-100 ms for the busy core, while
-#: one thread solves 10,000 robust fixes in about 30 ms; on an idle machine two threads save ~0.1 s at 1e5.
-#: The parallel build compiles only when a batch this large first comes (the serial one compiles in about
-#: half the time, which is most of a first run's wait after an install).
+#: by section 4 of benchmarks/bench_solvers_speed.py (workqueue layer, 2 cores; serial / parallel time): with
+#: one core busy the parallel build gains nothing below 1e5 fixes (0.72-1.08 for gn and auto from 3,000 to
+#: 30,000 fixes, 1.03-1.05 at 1e5); on an idle machine it wins from 10,000-30,000 fixes (1.0-1.9 at 30,000).
+#: A robot's computer is rarely idle, so threads start at 1e5. The parallel build compiles only when a batch
+#: this large first comes (the serial one compiles in about half the time, which is most of a first run's
+#: wait after an install).
 SERIAL_BELOW = 100_000
 
 
