@@ -116,14 +116,18 @@ def _drain(page: Any) -> None:
 class _Stamp:
     """Sink noting when each frame's fixes were published."""
 
-    def __init__(self, frames: int) -> None:
+    def __init__(self, frames: int, rate_hz: float) -> None:
+        self.rate_hz = rate_hz
         self.published = np.full(frames, np.nan)
         self.cpu = np.full(frames, np.nan)
         self.sparse = [0, 0]  # --coop: fixes of the tag that hears 3 anchors, and how many are finite
 
     def publish(self, batch: object) -> None:
-        seq = batch.seq  # type: ignore[attr-defined]
-        if seq < len(self.published):
+        # The frame's index from its device clock (frame i is stamped i / rate): a lost frame must not
+        # shift every later fix onto the write time of the frame before it.
+        t_device = batch.t_device  # type: ignore[attr-defined]
+        seq = batch.seq if t_device is None else round(t_device * self.rate_hz)  # type: ignore[attr-defined]
+        if 0 <= seq < len(self.published):
             self.published[seq] = time.perf_counter()
         for fix in batch.fixes:  # type: ignore[attr-defined]
             if fix.tag_id == COOP_TAGS - 1:
@@ -241,7 +245,7 @@ def main() -> None:
     writer.start()
     path = parent.recv()
 
-    stamp = _Stamp(frames)
+    stamp = _Stamp(frames, frame_rate)
     with contextlib.ExitStack() as stack:
         devnull = stack.enter_context(open(os.devnull, "w", encoding="utf-8"))
         sinks: list[Any] = [NdjsonSink(devnull), stamp]

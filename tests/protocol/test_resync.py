@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from protocol_samples import anchor_flight
 
 from uwbswarm.device.scene import MovingScene
 from uwbswarm.device.sources import SceneSource
-from uwbswarm.protocol import NodeFrame3, StreamDecoder, decode_stream
+from uwbswarm.protocol import AnchorFrame0, NodeFrame3, StreamDecoder, decode_stream
 from uwbswarm.protocol.wire import check_sum
 
 NODE = [
@@ -108,3 +110,33 @@ def test_anchor_frames_fed_one_by_one_come_out_at_once() -> None:
     # A torn frame still gives way: its trailer holds the next frame's bytes, so it agrees with nothing.
     torn = frames[0] + frames[1][:500] + frames[2] + frames[3]
     assert [f.encode() for f in decode_stream(torn).frames] == [frames[0], frames[2], frames[3]]
+
+
+def test_a_foreign_frame_inside_an_anchor_frame_does_not_displace_it() -> None:
+    """A local clock of 0x57xx ms (22.3-22.5 s) puts a TOFSense header (57 00) at byte 880, whose 16 bytes
+    end on the frame's 0xEE tail. With the reserved bytes at 883 making their sum 0xEE (1 in 256) it verifies;
+    the real frame, which agrees with the one before it, stays (the emulator's 30-tag stream met this)."""
+    rng = np.random.default_rng(5)
+    base = rng.uniform(2, 20, (30, 8))
+    frames = []
+    for i in range(6):
+        frame = AnchorFrame0.from_ranges(
+            base + rng.normal(0, 0.05, base.shape),
+            local_time_ms=22_300 + 20 * i,
+            system_time_ms=100_000 + 20 * i,
+        )
+        raw = frame.encode()
+        assert raw[880:882] == b"\x57\x00"  # 22,300-22,400 ms are all 0x57xx
+        if i == 5:
+            fill = (0xEE - sum(raw[880:895]) + sum(raw[883:887])) & 0xFF
+            frame = dataclasses.replace(frame, reserved1=bytes([fill, 0, 0, 0]))
+            raw = frame.encode()
+            assert sum(raw[880:895]) & 0xFF == raw[895] == 0xEE
+        frames.append(raw)
+    assert [sum(f[880:895]) & 0xFF == 0xEE for f in frames] == [False] * 5 + [True]
+    dec = StreamDecoder()
+    out = [[f.encode() for f in dec.feed(raw)] for raw in frames]
+    assert out[-1] == [frames[-1]]  # at once (the first frame, with nothing to agree with, may wait)
+    assert [f for batch in out for f in batch] + [f.encode() for f in dec.flush()] == frames
+    stats = dec.stats
+    assert stats.displaced == 0 and stats.bytes_skipped == 0 and not stats.unsupported_by_type

@@ -20,11 +20,11 @@ made independent of how the stream is cut into chunks, and two rules of its own 
 6. **Chained or confirmed.** A verified candidate that starts where the last accepted frame ended (or at the
    start of the stream) is accepted at once, unless a header inside it starts a frame that verifies, or
    one running past its end while no frame follows it (a torn frame whose sum passed by chance); then it
-   is judged as below, which may wait one frame period (not an ANCHOR_FRAME0 that agrees with the frame
-   before it in every plausibility check of rule 8: those checks read the trailer a tear would fill with
-   the next frame's bytes). A candidate that starts after skipped bytes may be
-   a false header inside garbage whose 8-bit sum passed by chance (1 in 256) and whose span would swallow
-   the real frames after it. It is accepted when the frame at its end also verifies (unless verified
+   is judged as below, which may wait one frame period. An ANCHOR_FRAME0 that agrees with the frame
+   before it in every plausibility check of rule 8 is accepted at once whatever it holds: those checks read
+   the trailer a tear would fill with the next frame's bytes. A candidate that starts after skipped bytes
+   may be a false header inside garbage whose 8-bit sum passed by chance (1 in 256) and whose span would
+   swallow the real frames after it. It is accepted when the frame at its end also verifies (unless verified
    frames back to back from a header inside it end on that same boundary: they explain its bytes as more
    frames), or when it ends the input; otherwise, if a header inside its span starts a frame that
    verifies and is itself followed by a verified frame, the candidate is given up (counted as
@@ -393,13 +393,17 @@ class StreamDecoder:
         candidate after skipped bytes. Header pairs inside that start no valid frame (the usual case: a
         pair by chance in the payload) cost nothing when the next frame follows.
 
-        An ANCHOR_FRAME0 with a header running past its end (a 0x55 0x00 pair among its zero-filled bytes:
-        more than half the frames of a 30-tag stream) is not held for the next frame when it agrees with
-        the frame before it in every plausibility check (rule 8): a torn one would carry the next frame's
-        bytes in its trailer, where the node id and the local clock must match the stream's, so those
-        checks stand in for the next frame's confirmation, and a live stream does not wait a frame period.
+        An ANCHOR_FRAME0 that agrees with the frame before it in every plausibility check (rule 8) is
+        accepted whatever headers it holds: a torn one would carry the next frame's bytes in its trailer,
+        where the node id and the local clock must match the stream's, so those checks stand in for the next
+        frame's confirmation. So a live stream does not wait a frame period on a header pair running past
+        the frame's end (a 0x55 0x00 pair among its zero-filled bytes: more than half the frames of a 30-tag
+        stream), and a short frame of another product that verifies by chance inside the frame (a 0x57 0x00
+        pair whose 8-bit sum passed, once in 1,500 frames of that stream) cannot displace it.
         """
         end = cands[i] + length
+        if isinstance(frame, AnchorFrame0) and self._screen is not None and self._screen.agrees(frame):
+            return _ACCEPT
         beyond = False
         for q in cands[i + 1 : bisect_left(cands, end, i + 1)]:
             got = memo.get(q)
@@ -409,8 +413,6 @@ class StreamDecoder:
                 return self._unchained(i, cands, length, final, memo)
             beyond = beyond or got[0] == _INCOMPLETE
         if not beyond:
-            return _ACCEPT
-        if isinstance(frame, AnchorFrame0) and self._screen is not None and self._screen.agrees(frame):
             return _ACCEPT
         after = self._followed(end, final, memo)
         if after == _OK:
