@@ -49,8 +49,9 @@ def test_gauge_nodes_fix_the_frame_and_the_reflection() -> None:
     a, b, r = all_pairs(x, np.zeros(7))
     cal = calibrate_network(a, b, r, 7, dim=2, gauge=(3, 5, 1), delays="none")
     assert cal.gauge == (3, 5, 1)
-    np.testing.assert_allclose(cal.positions[3], 0.0, atol=EXACT_M)
-    assert abs(cal.positions[5, 1]) < EXACT_M and cal.positions[5, 0] > 0
+    # Exactly 0 (and not -0.0): the anchors table shows the gauge as it is.
+    assert cal.positions[3, :2].tolist() == [0.0, 0.0] and not np.signbit(cal.positions[3, :2]).any()
+    assert cal.positions[5, 1] == 0.0 and not np.signbit(cal.positions[5, 1]) and cal.positions[5, 0] > 0
     assert cal.positions[1, 1] > 0  # the reflection the gauge picks
     assert any("reflection" in note for note in cal.notes)
     # The gauge's coordinates have no variance; the others do.

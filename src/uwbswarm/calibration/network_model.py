@@ -199,6 +199,11 @@ def _to_gauge(x: FloatArray, g: tuple[int, ...]) -> FloatArray:
         out[:, 1] *= -1.0
     if dim == 3 and out[g[3], 2] < 0:
         out[:, 2] *= -1.0
+    # The coordinates the gauge fixes are 0 by definition (rounding left -7e-17 and -0.0 in the tables).
+    out[g[0]] = 0.0
+    out[g[1], 1:] = 0.0
+    if dim == 3:
+        out[g[2], 2] = 0.0
     return np.asarray(out, dtype=np.float64)
 
 
