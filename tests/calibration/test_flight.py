@@ -161,3 +161,19 @@ def test_the_delays_covariance_gives_the_sums_sigma() -> None:
             s = float(np.sqrt(u @ cov @ u))
             assert s < np.hypot(cal.anchor_delay_sigma[m, c], cal.tag_delay_sigma[0, c])
             assert abs(cal.anchor_delays[m, c] + cal.tag_delays[0, c] - delays[m, c]) <= SIGMAS * s
+
+
+def test_the_noise_scale_counts_the_places_own_fit() -> None:
+    """Each place is fitted to its own ranges, which leaves its residuals smaller than the noise: with 5
+    ranges per place (3 coordinates) the raw residuals read it at about 0.6 of the truth. Studentised by
+    their leverage they read it within 15 %."""
+    rng = np.random.default_rng(6)
+    places = rng.uniform([1, 1, 1], [17, 11, 7], (60, 3, 3))  # epoch, tag
+    rows = []
+    for n in range(60):
+        for k in range(3):
+            d = np.linalg.norm(places[n, k] - BOX, axis=1) + 0.1 + rng.normal(0, 0.05, 8)
+            rows += [(n, k + 1, m + 1, d[m]) for m in rng.choice(8, 5, replace=False)]
+    table = pd.DataFrame(rows, columns=["epoch", "tag_id", "anchor_id", "range_m"])
+    cal = calibrate_flight(Anchors(np.arange(1, 9), BOX), RangeTable.from_frame(table), prior_sigma=0.5)
+    assert 0.0425 < cal.sigma < 0.0575

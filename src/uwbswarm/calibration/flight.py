@@ -26,7 +26,7 @@ scene are first projected out of the covariance: no range sees them, so the surv
 and the data are judged on the shape of the layout they determine. Only the sums b_mc + t_kc are measured by
 a range; their split between anchors and tags is the prior's (equal), which the bias table reproduces exactly
 when both rows are applied. The MAD noise scale is taken from the per-epoch robust fixes' residuals and again
-after every pass.
+after every pass, each residual studentised by its leverage on its place (:func:`_place_leverage`).
 
 The covariance of the anchors and delays is the inverse of the Schur complement of the places in the
 Gauss-Newton information (every place is marginalised out).
@@ -633,8 +633,9 @@ def _adjust(
     # Every pass weighs each range by the Cauchy weight of its residual (redescending: NLOS and stale
     # ranges of a metre get almost none), at the noise scale of the residuals (MAD), starting from the
     # per-epoch robust fixes (the ranges they left out get no weight at first).
-    e0, _ = ranges_residual(theta)
-    sigma = _mad_sigma(e0[kept])
+    e0, u0 = ranges_residual(theta)
+    start = kept.astype(np.float64)
+    sigma = _mad_sigma((e0 / np.sqrt(1.0 - _place_leverage(u0, p.place, g, start)))[kept])
     w = np.where(kept, 1.0 / (1.0 + (e0 / (CAUCHY_C * sigma)) ** 2), 0.0)
     for _it in range(IRLS_PASSES):
         sw = np.sqrt(w) / sigma
@@ -648,8 +649,8 @@ def _adjust(
 
         res = least_squares(fun, theta, jac=jac, method="trf", tr_solver="lsmr", x_scale="jac", max_nfev=50)
         theta = np.asarray(res.x, dtype=np.float64)
-        e, _ = ranges_residual(theta)
-        sigma = _mad_sigma(e)
+        e, u = ranges_residual(theta)
+        sigma = _mad_sigma(e / np.sqrt(1.0 - _place_leverage(u, p.place, g, w)))
         z = e / (CAUCHY_C * sigma)
         w = 1.0 / (1.0 + z**2)  # Cauchy weights
     x, a, d = unpack(theta)
@@ -791,6 +792,27 @@ def _shape_sigma(cov: FloatArray, anchors: FloatArray, free: BoolArray) -> Float
     proj = np.eye(len(g)) - g @ np.linalg.pinv(g)
     shape = proj @ cov @ proj.T
     return np.asarray(np.sqrt(np.clip(np.diag(shape), 0.0, None)), dtype=np.float64)
+
+
+def _place_leverage(u: FloatArray, place: IntArray, n_places: int, w: FloatArray) -> FloatArray:
+    """Leverage of each range on its place's fix, ``h_i = w_i u_i^T (sum_place w u u^T)^+ u_i`` (u the unit
+    vector from the anchor, w the range's weight), below 1.
+
+    A place fitted to n ranges leaves its residuals a share (n - 3) / n of the noise's variance
+    (E[e_i²] = sigma² (1 - h_i)), so the residuals of a flight with few ranges per place read the noise
+    small: half of it with 4 ranges per place. Dividing each residual by sqrt(1 - h_i) (studentising it)
+    takes that out. The anchors' corrections and the delays are shared by every range, so their share of
+    a range's leverage (their number over the ranges') is left out. A place its ranges do not fix in some
+    direction (a tag in its anchors' plane) gets no leverage along it (the pseudo-inverse)."""
+    info = np.zeros((n_places, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            info[:, i, j] = info[:, j, i] = np.bincount(
+                place, weights=w * u[:, i] * u[:, j], minlength=n_places
+            )
+    inv = np.linalg.pinv(info, rcond=1e-10, hermitian=True)
+    h = w * np.einsum("ni,nij,nj->n", u, inv[place], u)
+    return np.asarray(np.clip(h, 0.0, 1.0 - 1e-3), dtype=np.float64)
 
 
 def _mad_sigma(e: FloatArray) -> float:
