@@ -76,6 +76,26 @@ def test_three_nlos_links_are_exactly_the_rejected_ones(seed: int) -> None:
     assert any("rejected" in note and "3-6" in note for note in cal.notes)
 
 
+@pytest.mark.parametrize("seed", [40, 50, 61])
+def test_three_nlos_links_with_delays_per_node_are_found_together(seed: int) -> None:
+    """With a delay per node a network of 8 has 7 links of redundancy, and one-at-a-time snooping let one
+    of these three go (or took a good link for it) on each of these seeds; the search over sets finds all."""
+    rng = np.random.default_rng(seed)
+    x = scene(seed)
+    delays = rng.uniform(0.05, 0.35, 8)
+    a, b = np.triu_indices(8, 1)
+    a, b = np.repeat(a, PER_LINK), np.repeat(b, PER_LINK)
+    r = np.linalg.norm(x[a] - x[b], axis=1) + delays[a] + delays[b] + rng.normal(0.0, SIGMA_M, len(a))
+    bad = {(1, 3): 0.45, (3, 6): 0.9, (0, 5): 1.3}
+    for (i, j), bias in bad.items():
+        r[(a == i) & (b == j)] += bias
+    cal = calibrate_network(a, b, r, 8, dim=2, delays="node")
+    assert rejected_pairs(cal) == set(bad)
+    want = _to_gauge(x[:, :2], cal.gauge)
+    assert (np.abs(cal.positions[:, :2] - want) <= SIGMAS * cal.sigma[:, :2] + EXACT_M).all()
+    assert (np.abs(cal.delays - delays) <= SIGMAS * cal.delay_sigma + EXACT_M).all()
+
+
 def test_clean_networks_lose_no_link() -> None:
     # The family-wise level is 0.1 % per network: ten clean networks keep every link.
     for seed in range(30, 40):

@@ -54,6 +54,7 @@ import numpy.typing as npt
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.calibration.links import MAX_RANGE_M, LinkMeans, link_means, usable
 from uwbswarm.calibration.network_model import (
+    MAX_DELAY_M,
     DelayModel,
     _gauge_fixed,
     _jacobian,
@@ -520,7 +521,14 @@ def _solve(
         if null is None:
             return active, x, d, cov, dsig, g, tau, rejected, used, _chi2(x, d, links, used & ~rejected, tau)
         if gauge is not None and null[list(gauge)].any():
-            raise GeometryError(f"gauge nodes {gauge} are not determined by the links; choose others")
+            pegged = [int(i) for i in gauge if null[i] and abs(d[i]) > 0.99 * MAX_DELAY_M]
+            why = (
+                f" (the delay of node {pegged[0]} ran to its {MAX_DELAY_M:g} m bound: several NLOS links on "
+                "it, or delays per node that its links do not determine; try delays='common')"
+                if pegged
+                else ""
+            )
+            raise GeometryError(f"gauge nodes {gauge} are not determined by the links{why}; choose others")
         undetermined += int((active & null).sum())
         active &= ~null
     raise GeometryError("the links determine no layout")

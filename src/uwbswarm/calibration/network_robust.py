@@ -9,7 +9,9 @@ NLOS and multipath only ever lengthen a range, so every test here is one-sided. 
    (graduated non-convexity), until tau settles. Each pass tries every node at the best place of a grid
    and of the points where pairs (triples in 3-D) of its links meet (:func:`_relocate`, :func:`_meets`).
    With per-node delays the layout is first found with one common delay;
-2. links the robust fit leaves beyond the rejection limits are the first suspects
+2. the set of up to three links whose removal best explains the robust fit (:func:`_deletion_suspects`,
+   all sets scored together on the linearised model: one at a time, NLOS links mask one another), or else
+   the links the robust fit leaves beyond the rejection limits, are the first suspects
    (:func:`_first_suspects`); then data snooping on plain least squares of the kept links
    (:func:`_snoop`): the worst studentised residual beyond the limits is rejected, or else the rejected
    link the kept ones predict within them is taken back, one link at a time. The limits are one-sided
@@ -23,7 +25,10 @@ NLOS and multipath only ever lengthen a range, so every test here is one-sided. 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from scipy.special import chdtri
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.calibration.links import LinkMeans
@@ -52,6 +57,8 @@ from uwbswarm.estimate import DEFAULT_SIGMA_M
 __all__ = [
     "CONSENSUS_GAIN",
     "CONSENSUS_TRIES",
+    "DELETION_K",
+    "DELETION_SETS",
     "FLIP_CHI2",
     "MAX_REJECT_SHARE",
     "REJECT_ALPHA_LONG",
@@ -151,8 +158,12 @@ def _solve_active(
         x, d0, tau = _robust(x, d0, lay, links, sel, red_share, active, g)
     given = rejected.copy()
     limits = reject_limits(int(used.sum()))
+    need = _need(lay)
     for _round in range(n + 1):
-        rejected = given | _first_suspects(x, d0, links, used & ~given, tau, limits)
+        suspects = _deletion_suspects(x, d0, lay, links, used & ~given, tau, limits, need, n)
+        if not suspects.any():
+            suspects = _first_suspects(x, d0, links, used & ~given, tau, limits)
+        rejected = given | suspects
         x, d0, tau, rejected, cov, null = _snoop(x, d0, lay, links, used, rejected, tau, red_share, n, limits)
         if null is not None:
             return null, x, d0, np.zeros(0), np.zeros(0), g, tau, rejected, used
@@ -412,6 +423,98 @@ def _first_suspects(
     return out
 
 
+#: Most links the subset search of :func:`_deletion_suspects` leaves out together (every set of up to this
+#: many is scored), and the most sets it scores (fewer links out once the sets would be more).
+DELETION_K = 3
+DELETION_SETS = 200_000
+
+
+def _need(lay: _Layout) -> int:
+    """Links a node needs to be determined: its coordinates, and its own delay when delays are per node."""
+    return int(lay.index.shape[1] + (1 if len(np.unique(lay.delay_index[lay.delay_index >= 0])) > 1 else 0))
+
+
+def _deletion_suspects(
+    x: FloatArray,
+    d: FloatArray,
+    lay: _Layout,
+    links: LinkMeans,
+    sel: BoolArray,
+    tau: float,
+    limits: tuple[float, float],
+    need: int,
+    n: int,
+) -> BoolArray:
+    """The set of up to DELETION_K links whose removal best explains the robust fit's residuals (L,).
+
+    On the model linearised at (x, d) with whitened residuals e (L,), Jacobian J and residual projection
+    Q = I - J (J^T J)^-1 J^T, leaving the set S out of the least-squares fit lowers its chi-square
+    T = e^T Q e by ``e_S'^T Q_SS^-1 e_S'`` (e' = Q e, exact for a linear model), and the links' biases are
+    estimated as ``Q_SS^-1 e_S'``. Every set of up to DELETION_K links is scored ``T_S + |S| c^2``, c the
+    long rejection limit (:func:`reject_limits`: the price of a link left out, so that a good link is not
+    worth it), among the sets whose estimated biases are all positive (NLOS only lengthens a range) and that
+    leave each node more than ``need`` links; the best is taken only if the links it keeps pass the
+    chi-square test at REJECT_ALPHA_LONG. One link at a time (:func:`_snoop`) masks: with per-node
+    delays a network of 8 nodes has 7 links of redundancy, and three NLOS links bend a fit enough to hide
+    one another; scored together they stand out. :func:`_snoop` then tests each link again.
+    """
+    from itertools import combinations
+
+    idx = np.flatnonzero(sel)
+    out = np.zeros(len(links.a), bool)
+    a, b = links.a[idx], links.b[idx]
+    w = 1.0 / _link_sd(links.std_error[idx], tau)
+    e = _residual(x, d, a, b, links.mean[idx]) * w
+    j = _jacobian(x, a, b, w, lay).toarray()
+    info = j.T @ j
+    if np.linalg.matrix_rank(info) < info.shape[0]:
+        return out
+    q = np.eye(len(idx)) - j @ np.linalg.solve(info, j.T)
+    e = q @ e  # the least-squares residuals one Gauss-Newton step from (x, d)
+    t_full = float(e @ e)
+    price = limits[0] ** 2
+    deg = np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
+    best, best_set = t_full, np.zeros(0, np.int64)
+    for k in range(1, DELETION_K + 1):
+        if math.comb(len(idx), k) > DELETION_SETS or best <= k * price:
+            break
+        sets = np.array(list(combinations(range(len(idx)), k)), dtype=np.int64)
+        # No node may keep `need` links or fewer.
+        lost = np.zeros((len(sets), n), np.int64)
+        rows = np.repeat(np.arange(len(sets)), k)
+        np.add.at(lost, (rows, a[sets].ravel()), 1)
+        np.add.at(lost, (rows, b[sets].ravel()), 1)
+        sets = sets[(deg[None, :] - lost > need).all(axis=1)]
+        if len(sets) == 0:
+            continue
+        qs = q[sets[:, :, None], sets[:, None, :]]  # (S, k, k)
+        es = e[sets]
+        ok = np.linalg.det(qs) > 1e-9  # a set the others cannot check (its links explain each other)
+        bias = np.full(es.shape, -1.0)
+        bias[ok] = np.linalg.solve(qs[ok], es[ok][:, :, None])[:, :, 0]
+        drop = np.einsum("sk,sk->s", es, bias)
+        score = np.where(ok & (bias > 0).all(axis=1), t_full - drop + k * price, np.inf)
+        s = int(np.argmin(score))
+        if score[s] < best:
+            best, best_set = float(score[s]), sets[s]
+    # The hypothesis must explain the rest: the links kept pass the chi-square test (a network whose links
+    # misfit everywhere, as real ones with antenna patterns can, is not a few NLOS links; it is left to
+    # the one-at-a-time tests).
+    if len(best_set) == 0:
+        return out
+    limit = chdtri(max(len(idx) - info.shape[0] - len(best_set), 1), REJECT_ALPHA_LONG)
+    if best - len(best_set) * price > limit:
+        # The linearisation at a fit the NLOS links bent can overstate what is left: refit without them.
+        keep = np.ones(len(idx), bool)
+        keep[best_set] = False
+        xk, dk = _fit(x, d, lay, a[keep], b[keep], links.mean[idx][keep], w[keep], FINAL_LOSS)
+        rest = _residual(xk, dk, a[keep], b[keep], links.mean[idx][keep]) * w[keep]
+        if float(rest @ rest) > limit:
+            return out
+    out[idx[best_set]] = True
+    return out
+
+
 def _snoop(
     x: FloatArray,
     d0: FloatArray,
@@ -433,7 +536,7 @@ def _snoop(
     (None when the fit determines every active node)."""
     a_all, b_all, m_all, s_all = links.a, links.b, links.mean, links.std_error
     rejected = rejected_in.copy()
-    need = lay.index.shape[1] + (1 if len(np.unique(lay.delay_index[lay.delay_index >= 0])) > 1 else 0)
+    need = _need(lay)
     max_reject = int(MAX_REJECT_SHARE * used.sum())
     seen: set[bytes] = set()
     updates = 0
