@@ -59,6 +59,7 @@ __all__ = [
     "CONSENSUS_TRIES",
     "DELETION_K",
     "DELETION_SETS",
+    "DELETION_TRIES",
     "FLIP_CHI2",
     "MAX_REJECT_SHARE",
     "REJECT_ALPHA_LONG",
@@ -427,6 +428,8 @@ def _first_suspects(
 #: many is scored), and the most sets it scores (fewer links out once the sets would be more).
 DELETION_K = 3
 DELETION_SETS = 200_000
+#: Sets the subset search refits exactly, the best by their linearised score (a few: the fit is small).
+DELETION_TRIES = 8
 
 
 def _need(lay: _Layout) -> int:
@@ -453,10 +456,12 @@ def _deletion_suspects(
     estimated as ``Q_SS^-1 e_S'``. Every set of up to DELETION_K links is scored ``T_S + |S| c^2``, c the
     long rejection limit (:func:`reject_limits`: the price of a link left out, so that a good link is not
     worth it), among the sets whose estimated biases are all positive (NLOS only lengthens a range) and that
-    leave each node more than ``need`` links; the best is taken only if the links it keeps pass the
-    chi-square test at REJECT_ALPHA_LONG. One link at a time (:func:`_snoop`) masks: with per-node
-    delays a network of 8 nodes has 7 links of redundancy, and three NLOS links bend a fit enough to hide
-    one another; scored together they stand out. :func:`_snoop` then tests each link again.
+    leave each node more than ``need`` links; the DELETION_TRIES best are refitted without their links, and
+    the lowest exact score wins if the links it keeps pass the chi-square test at REJECT_ALPHA_LONG.
+
+    One link at a time (:func:`_snoop`) masks: with per-node delays a network of 8 nodes has 7 links of
+    redundancy, and three NLOS links bend a fit enough to hide one another; scored together they stand
+    out. :func:`_snoop` then tests each link again.
     """
     from itertools import combinations
 
@@ -474,7 +479,8 @@ def _deletion_suspects(
     t_full = float(e @ e)
     price = limits[0] ** 2
     deg = np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
-    best, best_set = t_full, np.zeros(0, np.int64)
+    best = t_full
+    found: list[tuple[float, IntArray]] = []  # (linearised score, set) of the best sets of each size
     for k in range(1, DELETION_K + 1):
         if math.comb(len(idx), k) > DELETION_SETS or best <= k * price:
             break
@@ -494,24 +500,26 @@ def _deletion_suspects(
         bias[ok] = np.linalg.solve(qs[ok], es[ok][:, :, None])[:, :, 0]
         drop = np.einsum("sk,sk->s", es, bias)
         score = np.where(ok & (bias > 0).all(axis=1), t_full - drop + k * price, np.inf)
-        s = int(np.argmin(score))
-        if score[s] < best:
-            best, best_set = float(score[s]), sets[s]
-    # The hypothesis must explain the rest: the links kept pass the chi-square test (a network whose links
-    # misfit everywhere, as real ones with antenna patterns can, is not a few NLOS links; it is left to
-    # the one-at-a-time tests).
-    if len(best_set) == 0:
-        return out
-    limit = chdtri(max(len(idx) - info.shape[0] - len(best_set), 1), REJECT_ALPHA_LONG)
-    if best - len(best_set) * price > limit:
-        # The linearisation at a fit the NLOS links bent can overstate what is left: refit without them.
+        top = np.argsort(score)[:DELETION_TRIES]
+        found += [(float(score[i]), sets[i]) for i in top if np.isfinite(score[i])]
+        best = min(best, float(score[top[0]]))
+    # The linearisation at a fit the NLOS links bent is rough: the best few sets are refitted without
+    # their links, and the lowest exact score wins. It must explain the rest: the links kept pass the
+    # chi-square test (a network whose links misfit everywhere, as real ones with antenna patterns can, is
+    # not a few NLOS links; it is left to the one-at-a-time tests).
+    m_sel = links.mean[idx]
+    chosen, low = None, t_full
+    for _, cand in sorted(found, key=lambda f: f[0])[:DELETION_TRIES]:
         keep = np.ones(len(idx), bool)
-        keep[best_set] = False
-        xk, dk = _fit(x, d, lay, a[keep], b[keep], links.mean[idx][keep], w[keep], FINAL_LOSS)
-        rest = _residual(xk, dk, a[keep], b[keep], links.mean[idx][keep]) * w[keep]
-        if float(rest @ rest) > limit:
-            return out
-    out[idx[best_set]] = True
+        keep[cand] = False
+        xk, dk = _fit(x, d, lay, a[keep], b[keep], m_sel[keep], w[keep], FINAL_LOSS)
+        rest = _residual(xk, dk, a[keep], b[keep], m_sel[keep]) * w[keep]
+        t_kept = float(rest @ rest)
+        limit = chdtri(max(int(keep.sum()) - info.shape[0], 1), REJECT_ALPHA_LONG)
+        if t_kept <= limit and t_kept + len(cand) * price < low:
+            chosen, low = cand, t_kept + len(cand) * price
+    if chosen is not None:
+        out[idx[chosen]] = True
     return out
 
 
