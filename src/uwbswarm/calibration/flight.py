@@ -26,7 +26,8 @@ scene are first projected out of the covariance: no range sees them, so the surv
 and the data are judged on the shape of the layout they determine. Only the sums b_mc + t_kc are measured by
 a range; their split between anchors and tags is the prior's (equal), which the bias table reproduces exactly
 when both rows are applied. The MAD noise scale is taken from the per-epoch robust fixes' residuals and again
-after every pass, each residual studentised by its leverage on its place (:func:`_place_leverage`).
+after every pass, each residual studentised by its leverage on its place (the solve itself, and the profile
+below, are in :mod:`uwbswarm.calibration.bundle`).
 
 The covariance of the anchors and delays is the inverse of the Schur complement of the places in the
 Gauss-Newton information (every place is marginalised out).
@@ -52,13 +53,12 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.optimize import least_squares
 from scipy.stats import chi2, norm
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
+from uwbswarm.calibration.bundle import _adjust, _Problem, _profile_sigma, _Solution
 from uwbswarm.errors import ConfigError, DatasetError
-from uwbswarm.estimate import DEFAULT_SIGMA_M, position_columns
+from uwbswarm.estimate import position_columns
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -89,20 +89,8 @@ MIN_PLACE_RANGES = 4
 #: Level at which an anchor's move or a delay contradicts its prior (chi-square with one degree per free
 #: coordinate; two-sided normal for a delay).
 CONFLICT_LEVEL = 1e-3
-#: Where a level of delays is held for its profile: the two-sided 95 % point, the interval users read.
-PROFILE_Z = 1.96
-#: Steps of a level's profile out to PROFILE_Z times the sigma a determined level may have, each way (a
-#: step of that sigma: a second well of the profile, as wide as a determined level's, is not missed).
-PROFILE_STEPS = 2
-#: Levenberg-Marquardt iterations of each place refitted alone for a level's profile (3 unknowns: a few
-#: steps converge from a start inside the basin; the profile starts at the places and at their heights).
-PLACE_ITERATIONS = 10
 #: Most solve rounds (each leaves out what the previous one could not determine).
 ROUNDS = 4
-#: Cauchy constant in noise sigmas (95 % efficiency on Gaussian ranges).
-CAUCHY_C = 2.385
-#: Reweighting passes of the robust solve.
-IRLS_PASSES = 6
 #: Longest range accepted, m (the rated 500 m of the modules, as the solve pipeline's default).
 MAX_RANGE_M = 500.0
 
@@ -186,18 +174,6 @@ class FlightCalibration:
             np.r_[self.anchor_delays.reshape(-1), self.tag_delays.reshape(-1)],
             np.r_[self.anchor_delay_sigma.reshape(-1), self.tag_delay_sigma.reshape(-1)],
         )
-
-
-@dataclass(frozen=True, slots=True)
-class _Problem:
-    """The ranges as indices: place g, anchor m, delay columns of the anchor (m, c) and tag (k, c)."""
-
-    place: IntArray
-    anchor: IntArray
-    anchor_delay: IntArray  # index into the (M * C) anchor delays
-    tag_delay: IntArray  # index into the (K * C) tag delays
-    r: FloatArray
-    n_places: int
 
 
 def _places(
@@ -546,239 +522,6 @@ def _flat_levels(
     return out
 
 
-@dataclass(frozen=True, slots=True)
-class _Solution:
-    places: FloatArray
-    cov_free: FloatArray  # (n_a, n_a) covariance of the free anchor coordinates
-    anchors: FloatArray
-    delays: FloatArray
-    cov_anchor: FloatArray
-    delay_sigma: FloatArray
-    sigma: float
-    rms: float
-    delay_cov: FloatArray  # (n_d, n_d) covariance of the free delays
-    weights: FloatArray  # (R,) the final whitening sqrt(w) / sigma of each range
-
-
-def _adjust(
-    surveyed: FloatArray,
-    p: _Problem,
-    x0: FloatArray,
-    kept: BoolArray,
-    m: int,
-    k: int,
-    n_c: int,
-    prior_sigma: float,
-    delay_sigma: float,
-    free_anchor: BoolArray,
-    free_delay: BoolArray,
-) -> _Solution:
-    """One robust bundle adjustment with the given free anchor coordinates and delays.
-
-    Parameters: places (G * 3), then the free anchor corrections, then the free delays (anchors' then
-    tags'). Residual rows: the ranges (weighted), then one prior row per free parameter.
-    """
-    g = p.n_places
-    n_a = int(free_anchor.sum())
-    n_d = int(free_delay.sum())
-    a_index = np.full((m, 3), -1, np.int64)
-    a_index[free_anchor] = 3 * g + np.arange(n_a)
-    d_index = np.full(len(free_delay), -1, np.int64)
-    d_index[free_delay] = 3 * g + n_a + np.arange(n_d)
-    n_params = 3 * g + n_a + n_d
-    n_m = len(p.r)
-    ad = p.anchor_delay
-    td = m * n_c + p.tag_delay
-    prior_scale = np.r_[np.full(n_a, 1.0 / prior_sigma), np.full(n_d, 1.0 / delay_sigma)]
-
-    def unpack(theta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        x = theta[: 3 * g].reshape(g, 3)
-        corr = np.zeros((m, 3))
-        corr[free_anchor] = theta[3 * g : 3 * g + n_a]
-        d = np.zeros(len(free_delay))
-        d[free_delay] = theta[3 * g + n_a :]
-        return x, surveyed + corr, d
-
-    def ranges_residual(theta: FloatArray) -> tuple[FloatArray, FloatArray]:
-        x, a, d = unpack(theta)
-        diff = x[p.place] - a[p.anchor]
-        dist = np.linalg.norm(diff, axis=1)
-        return p.r - dist - d[ad] - d[td], diff / np.maximum(dist, 1e-9)[:, None]
-
-    rows = np.arange(n_m)
-
-    def jac_of(theta: FloatArray, w: FloatArray) -> sp.csr_matrix:
-        _, u = ranges_residual(theta)
-        r_i, c_i, v = [], [], []
-        for j in range(3):
-            r_i += [rows, rows]
-            c_i += [3 * p.place + j, a_index[p.anchor, j]]
-            v += [-u[:, j] * w, u[:, j] * w]
-        for cols in (d_index[ad], d_index[td]):
-            r_i.append(rows)
-            c_i.append(cols)
-            v.append(-w)
-        rr, cc, vv = np.concatenate(r_i), np.concatenate(c_i), np.concatenate(v)
-        ok = cc >= 0
-        prior_rows = n_m + np.arange(n_a + n_d)
-        return sp.csr_matrix(
-            (
-                np.r_[vv[ok], prior_scale],
-                (np.r_[rr[ok], prior_rows], np.r_[cc[ok], 3 * g + np.arange(n_a + n_d)]),
-            ),
-            shape=(n_m + n_a + n_d, n_params),
-        )
-
-    theta = np.r_[x0.reshape(-1), np.zeros(n_a + n_d)]
-    # Every pass weighs each range by the Cauchy weight of its residual (redescending: NLOS and stale
-    # ranges of a metre get almost none), at the noise scale of the residuals (MAD), starting from the
-    # per-epoch robust fixes (the ranges they left out get no weight at first).
-    e0, u0 = ranges_residual(theta)
-    start = kept.astype(np.float64)
-    sigma = _mad_sigma((e0 / np.sqrt(1.0 - _place_leverage(u0, p.place, g, start)))[kept])
-    w = np.where(kept, 1.0 / (1.0 + (e0 / (CAUCHY_C * sigma)) ** 2), 0.0)
-    for _it in range(IRLS_PASSES):
-        sw = np.sqrt(w) / sigma
-
-        def fun(th: FloatArray, sw: FloatArray = sw) -> FloatArray:
-            e, _ = ranges_residual(th)
-            return np.asarray(np.r_[e * sw, th[3 * g :] * prior_scale], dtype=np.float64)
-
-        def jac(th: FloatArray, sw: FloatArray = sw) -> sp.csr_matrix:
-            return jac_of(th, sw)
-
-        res = least_squares(fun, theta, jac=jac, method="trf", tr_solver="lsmr", x_scale="jac", max_nfev=50)
-        theta = np.asarray(res.x, dtype=np.float64)
-        e, u = ranges_residual(theta)
-        sigma = _mad_sigma(e / np.sqrt(1.0 - _place_leverage(u, p.place, g, w)))
-        z = e / (CAUCHY_C * sigma)
-        w = 1.0 / (1.0 + z**2)  # Cauchy weights
-    x, a, d = unpack(theta)
-    e, _ = ranges_residual(theta)
-    j = jac_of(theta, np.sqrt(w) / sigma)
-    cov_c = _marginal_covariance(j, g)
-    cov_anchor = np.zeros((m, 3, 3))
-    for i in range(m):
-        idx = a_index[i]
-        ok = idx >= 0
-        sub = np.zeros((3, 3))
-        sub[np.ix_(ok, ok)] = cov_c[np.ix_(idx[ok] - 3 * g, idx[ok] - 3 * g)]
-        cov_anchor[i] = sub
-    d_sig = np.zeros(len(free_delay))
-    d_sig[free_delay] = np.sqrt(np.diag(cov_c)[n_a:])
-    inl = np.abs(e) < 3.0 * sigma
-    rms = float(np.sqrt(np.mean(e[inl] ** 2))) if inl.any() else float("nan")
-    cov_d = cov_c[n_a:, n_a:]
-    return _Solution(x, cov_c[:n_a, :n_a], a, d, cov_anchor, d_sig, sigma, rms, cov_d, np.sqrt(w) / sigma)
-
-
-def _profile_sigma(
-    sol: _Solution,
-    p: _Problem,
-    ad: IntArray,
-    td: IntArray,
-    free_delay: BoolArray,
-    u: FloatArray,
-    delay_sigma: float,
-    limit: float,
-) -> float:
-    """The sigma of a level of delays that its profile, not its linearisation, gives (m).
-
-    The level is l = u . d over the free delays (u (F,)), with linearised sigma s = sqrt(u C u). It is moved
-    by +-D (the delays along u, the least prior cost for that move) and every place is refitted alone to its
-    ranges at the final weights (:func:`_refit_places`); the cost rises by c(D), and a quadratic profile
-    through that rise has sigma D / sqrt(c(D)). The distances: D = PROFILE_Z s (is the linearisation right
-    where it claims the 95 % interval ends?), and PROFILE_STEPS steps out to PROFILE_Z ``limit`` (does the
-    profile rule out, at 95 %, every level as far as a determined one's interval could reach? A wrong local
-    optimum looks quadratic close by, and the profile between it and the truth can rise before it falls).
-    Returns the largest of the sigmas (never below s): a level whose profile is flat or falls somewhere
-    gets a large one. Keeping the anchors and the rest of the delays where they are makes
-    each rise an upper bound of the profile's: a small one is a flat profile for certain.
-
-    It is flat where the places' free directions absorb the level, which the linearisation cannot see:
-    ranges to anchors in one plane from tags in that plane grow with a tag's height h as
-    sqrt(rho² + h²) = rho + h² / (2 rho), to second order, so a smaller level is paid for by heights off the
-    plane (one-sided: h² >= 0) at no cost, while at h = 0 the Jacobian says the level is determined.
-    """
-    places, anchors, d, sw = sol.places, sol.anchors, sol.delays, sol.weights
-    s = float(np.sqrt(max(float(u @ sol.delay_cov @ u), 0.0)))
-    if s == 0.0:
-        return 0.0
-    # The normal of the anchors' best-fit plane: the direction a place's height trades against the level.
-    centre = anchors.mean(axis=0)
-    normal = np.linalg.svd(anchors - centre)[2][-1]
-    d_free = d[free_delay]
-    count = np.maximum(np.bincount(p.place, minlength=p.n_places), 1)
-
-    def rise(shift_free: FloatArray) -> float:
-        dd = d.copy()
-        dd[free_delay] = d_free + shift_free
-        r_corr = p.r - dd[ad] - dd[td]
-        starts = [places]
-        # A start at the height that explains the level's change for places near the anchors' plane:
-        # ranges longer by delta need h'² = h² + 2 rho delta + delta² (rho: the place's mean range).
-        delta = -np.bincount(p.place, dd[ad] + dd[td] - d[ad] - d[td], p.n_places) / count
-        h = (places - centre) @ normal
-        rho = np.bincount(p.place, r_corr, p.n_places) / count
-        h_new = np.sqrt(np.clip(h**2 + 2.0 * rho * delta + delta**2, 0.0, None)) * np.where(h < 0, -1.0, 1.0)
-        starts.append(places + (h_new - h)[:, None] * normal)
-        data = _refit_places(starts, anchors, p, r_corr, sw)
-        prior = float(np.sum((dd[free_delay] / delay_sigma) ** 2))
-        return data + prior
-
-    c0 = rise(np.zeros(len(d_free)))
-    out = s
-    far = PROFILE_Z * max(limit, s)
-    for dist in (PROFILE_Z * s, *(far * np.arange(1, PROFILE_STEPS + 1) / PROFILE_STEPS)):
-        for side in (-1.0, 1.0):
-            c = rise(side * dist * u / float(u @ u)) - c0
-            out = max(out, dist / np.sqrt(max(c, 1e-12)))
-    log.debug("level profile: linearised sigma %.4f m, profile sigma %.4f m", s, out)
-    return float(out)
-
-
-def _refit_places(
-    starts: list[FloatArray], anchors: FloatArray, p: _Problem, r_corr: FloatArray, sw: FloatArray
-) -> float:
-    """Weighted cost sum (sw (r - |x_g - a_m|))² of the ranges r_corr (R,) (the delays taken off) when each
-    place is refitted alone from each of the starts (G, 3), the best start per place: Levenberg-Marquardt,
-    batched over the places (each a 3 x 3 system)."""
-    g = p.n_places
-    w2 = sw**2
-
-    def place_cost(x: FloatArray) -> FloatArray:
-        e = r_corr - np.linalg.norm(x[p.place] - anchors[p.anchor], axis=1)
-        return np.asarray(np.bincount(p.place, w2 * e**2, g), dtype=np.float64)
-
-    best = np.full(g, np.inf)
-    for x0 in starts:
-        x = x0.copy()
-        c = place_cost(x)
-        lam = np.full(g, 1e-3)
-        for _it in range(PLACE_ITERATIONS):
-            diff = x[p.place] - anchors[p.anchor]
-            dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-9)
-            un = diff / dist[:, None]
-            e = r_corr - dist
-            hess = np.zeros((g, 3, 3))
-            grad = np.zeros((g, 3))
-            for i in range(3):
-                grad[:, i] = np.bincount(p.place, w2 * e * un[:, i], g)
-                for j in range(i, 3):
-                    hess[:, i, j] = hess[:, j, i] = np.bincount(p.place, w2 * un[:, i] * un[:, j], g)
-            # Marquardt's damping: lambda times the diagonal (and a floor for a direction no range sees).
-            damp = lam[:, None, None] * (np.diagonal(hess, axis1=1, axis2=2)[:, :, None] + 1e-9) * np.eye(3)
-            step = np.linalg.solve(hess + damp, grad[:, :, None])[:, :, 0]
-            trial = x + step
-            c_new = place_cost(trial)
-            better = c_new < c
-            x[better] = trial[better]
-            c = np.where(better, c_new, c)
-            lam = np.where(better, lam / 3.0, lam * 10.0)
-        best = np.minimum(best, c)
-    return float(best.sum())
-
-
 def _shape_sigma(cov: FloatArray, anchors: FloatArray, free: BoolArray) -> FloatArray:
     """Posterior sigma of the free anchor coordinates once the rigid motions of the whole scene are
     projected out: the survey's prior alone fixes the frame (a rigid motion changes no range), so the data
@@ -792,48 +535,3 @@ def _shape_sigma(cov: FloatArray, anchors: FloatArray, free: BoolArray) -> Float
     proj = np.eye(len(g)) - g @ np.linalg.pinv(g)
     shape = proj @ cov @ proj.T
     return np.asarray(np.sqrt(np.clip(np.diag(shape), 0.0, None)), dtype=np.float64)
-
-
-def _place_leverage(u: FloatArray, place: IntArray, n_places: int, w: FloatArray) -> FloatArray:
-    """Leverage of each range on its place's fix, ``h_i = w_i u_i^T (sum_place w u u^T)^+ u_i`` (u the unit
-    vector from the anchor, w the range's weight), below 1.
-
-    A place fitted to n ranges leaves its residuals a share (n - 3) / n of the noise's variance
-    (E[e_i²] = sigma² (1 - h_i)), so the residuals of a flight with few ranges per place read the noise
-    small: half of it with 4 ranges per place. Dividing each residual by sqrt(1 - h_i) (studentising it)
-    takes that out. The anchors' corrections and the delays are shared by every range, so their share of
-    a range's leverage (their number over the ranges') is left out. A place its ranges do not fix in some
-    direction (a tag in its anchors' plane) gets no leverage along it (the pseudo-inverse)."""
-    info = np.zeros((n_places, 3, 3))
-    for i in range(3):
-        for j in range(i, 3):
-            info[:, i, j] = info[:, j, i] = np.bincount(
-                place, weights=w * u[:, i] * u[:, j], minlength=n_places
-            )
-    inv = np.linalg.pinv(info, rcond=1e-10, hermitian=True)
-    h = w * np.einsum("ni,nij,nj->n", u, inv[place], u)
-    return np.asarray(np.clip(h, 0.0, 1.0 - 1e-3), dtype=np.float64)
-
-
-def _mad_sigma(e: FloatArray) -> float:
-    """Robust noise scale of residuals (1.4826 x MAD), at least a millimetre."""
-    if len(e) == 0:
-        return DEFAULT_SIGMA_M
-    return max(1.4826 * float(np.median(np.abs(e - np.median(e)))), 1e-3)
-
-
-def _marginal_covariance(j: sp.csr_matrix, g: int) -> FloatArray:
-    """Covariance of the non-place parameters: inverse of the Schur complement of the (block-diagonal
-    3 x 3) place block in J^T J."""
-    h = (j.T @ j).tocsr()
-    n = h.shape[0]
-    blocks = np.zeros((g, 3, 3))
-    hp = h[: 3 * g, : 3 * g].tocoo()
-    same = (hp.row // 3) == (hp.col // 3)
-    blocks[hp.row[same] // 3, hp.row[same] % 3, hp.col[same] % 3] = hp.data[same]
-    inv = np.linalg.inv(blocks + 1e-12 * np.eye(3))
-    hpc = h[: 3 * g, 3 * g :].toarray().reshape(g, 3, n - 3 * g)
-    hcc = h[3 * g :, 3 * g :].toarray()
-    # S = H_cc - H_cp H_pp^-1 H_pc, summed place by place.
-    s = hcc - np.einsum("gia,gij,gjb->ab", hpc, inv, hpc)
-    return np.asarray(np.linalg.inv(s), dtype=np.float64)
