@@ -136,17 +136,19 @@ def round_kernel(
         if top_c >= 0 and top < best[f]:
             best[f] = top
             passed[f] = top_ok
-            left = drop[which[top_c]]
-            for i in range(m):
-                best_used[f, i] = valid[f, i] and not left[i]
-            best_x[f, 0], best_x[f, 1] = top_x0, top_x1
-            if dims == 3:
-                best_x[f, 2] = top_x2
+            _take(f, top_x0, top_x1, top_x2, dims, valid, drop[which[top_c]], best_x, best_used)
         if con_c >= 0 and con < low[f]:
             low[f] = con
-            left = drop[which[con_c]]
-            for i in range(m):
-                low_used[f, i] = valid[f, i] and not left[i]
-            low_x[f, 0], low_x[f, 1] = con_x0, con_x1
-            if dims == 3:
-                low_x[f, 2] = con_x2
+            _take(f, con_x0, con_x1, con_x2, dims, valid, drop[which[con_c]], low_x, low_used)
+
+
+@_kernel()
+def _take(
+    f: int, x0: float, x1: float, x2: float, dims: int, valid: Arr, left: Arr, out_x: Arr, out_used: Arr
+) -> None:
+    """Fix f's kept choice becomes the candidate at (x0, x1, x2) that leaves the ranges ``left`` out."""
+    for i in range(valid.shape[1]):
+        out_used[f, i] = valid[f, i] and not left[i]
+    out_x[f, 0], out_x[f, 1] = x0, x1
+    if dims == 3:
+        out_x[f, 2] = x2
