@@ -16,11 +16,7 @@ message type                    what it becomes
                                 of a constant pose topic such as ``/platform_01``).
 ==============================  ===================================================================
 
-Twins. A two-way range between nodes A and B is often published twice, on ``n_A/n_B`` and ``n_B/n_A``,
-with the same value received a few ms apart: one measurement. Messages of the two directions pair when
-each is the other's nearest by header stamp, the stamps differ by at most ``TWIN_STAMP_TOL_S``, the receive
-times by at most ``TWIN_RECEIVE_TOL_S`` and the ranges are equal (float32). The pair keeps its first
-receipt; a message with no twin is a measurement of its own. The inter-node table has ``node_a < node_b``.
+Twins (the two directions of one two-way range) are merged as :mod:`uwbswarm.io.bag_twins` says.
 
 Time. ``t`` is the receive time (s since the Unix epoch) by default, or the header stamp with
 ``time="header"``. Either way the reader reports, per topic, the median of header stamp minus receive
@@ -34,7 +30,6 @@ import logging
 import struct
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass
-from enum import StrEnum
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -43,6 +38,7 @@ import pandas as pd
 
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES, nlink_frames
+from uwbswarm.io.bag_twins import LinkMerge, TimeSource, merge_twins
 from uwbswarm.io.bagcols import (
     RawMessages,
     Ros1Index,
@@ -90,30 +86,9 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Twin stamps lie < 0.95 ms apart in the TIERS recordings, one link's successive measurements >= 2.5 ms.
-TWIN_STAMP_TOL_S = 0.0015
-#: Twins are received up to ~10.3 ms apart in the TIERS recordings; a loose bound.
-TWIN_RECEIVE_TOL_S = 0.020
 _NS = 1_000_000_000
 #: A topic whose median header-minus-receive offset exceeds this (s) is flagged.
 STAMP_FLAG_S = 1.0
-
-
-class TimeSource(StrEnum):
-    """Which time becomes ``t``: the bag's receive time or the message header stamp."""
-
-    RECEIVE = "receive"
-    HEADER = "header"
-
-    @classmethod
-    def parse(cls, value: str | TimeSource) -> TimeSource:
-        """Accept the enum or its string; an unknown one lists the valid values."""
-        try:
-            return cls(value)
-        except ValueError:
-            raise ConfigError(
-                f"time source {value!r} is unknown; expected one of {[m.value for m in cls]}"
-            ) from None
 
 
 @dataclass(frozen=True, slots=True)
@@ -188,36 +163,6 @@ class BagMessages:
                 TopicTime(str(topic), len(g), median, bool((stamps == 0).all()), abs(median) > STAMP_FLAG_S)
             )
         return tuple(out)
-
-
-@dataclass(frozen=True, slots=True)
-class LinkMerge:
-    """Directed range messages merged into measurements (the rule is in the module docstring).
-
-    Attributes
-    ----------
-    table : DataFrame
-        ``t_ns, node_a, node_b, range_m`` (int64 ns, ids with ``node_a < node_b``, float32 m), sorted by
-        ``t_ns`` then the ids. ``t_ns`` is the first receipt's receive time or header stamp.
-    n_messages : int
-        Directed messages read.
-    n_merged : int
-        Twin pairs merged into one measurement each.
-    n_single : int
-        Messages without a twin, kept as measurements of their own.
-    n_conflict : int
-        Messages that matched a twin in time but not in value (kept unmerged).
-    receive_gap_max_s, stamp_gap_max_s : float, s
-        Largest receive-time and header-stamp difference within a merged pair.
-    """
-
-    table: pd.DataFrame
-    n_messages: int
-    n_merged: int
-    n_single: int
-    n_conflict: int
-    receive_gap_max_s: float
-    stamp_gap_max_s: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -492,98 +437,6 @@ def _columns(bag: Path, sel: RawMessages, conn: Any) -> dict[str, np.ndarray[Any
         return decode_columns(sel, conn.msgtype)
     except DatasetError as err:
         raise DatasetError(f"{bag}: {conn.topic}: {err}") from None
-
-
-def merge_twins(
-    ranges: pd.DataFrame,
-    *,
-    stamp_tol_s: float = TWIN_STAMP_TOL_S,
-    receive_tol_s: float = TWIN_RECEIVE_TOL_S,
-    time: TimeSource | str = TimeSource.RECEIVE,
-) -> LinkMerge:
-    """Merge each link's two directed topics into one measurement per two-way range.
-
-    Parameters
-    ----------
-    ranges : DataFrame
-        ``src, dst, t_ns, stamp_ns, range_m`` as in :attr:`BagMessages.ranges`.
-    stamp_tol_s, receive_tol_s : float, s
-        Largest header-stamp and receive-time difference of twins.
-    time : TimeSource or str
-        Whether the output ``t_ns`` is the first receipt's receive time or its header stamp.
-
-    Returns
-    -------
-    LinkMerge
-    """
-    use_stamp = TimeSource.parse(time) is TimeSource.HEADER
-    stamp_tol, receive_tol = round(stamp_tol_s * 1e9), round(receive_tol_s * 1e9)
-    parts: list[pd.DataFrame] = []
-    n_merged = n_single = n_conflict = 0
-    gap_receive = gap_stamp = 0
-    same = ranges["src"] == ranges["dst"]
-    if same.any():
-        node = int(ranges.loc[same, "src"].iloc[0])
-        raise DatasetError(f"a range topic names node {node} twice: a node cannot range to itself")
-    lo, hi = np.minimum(ranges["src"], ranges["dst"]), np.maximum(ranges["src"], ranges["dst"])
-    for (a, b), link in ranges.groupby([lo, hi], sort=True):
-        fwd = link[link["src"] == a].sort_values(["stamp_ns", "t_ns"], kind="stable")
-        rev = link[link["src"] == b].sort_values(["stamp_ns", "t_ns"], kind="stable")
-        s_f, t_f, r_f = (fwd[c].to_numpy() for c in ("stamp_ns", "t_ns", "range_m"))
-        s_r, t_r, r_r = (rev[c].to_numpy() for c in ("stamp_ns", "t_ns", "range_m"))
-        pair = np.zeros(len(fwd), dtype=bool)
-        j = np.zeros(len(fwd), dtype=np.intp)  # fwd message i pairs with rev message j[i] where pair[i]
-        if len(fwd) and len(rev):
-            j, i_of_j = _nearest(s_f, s_r), _nearest(s_r, s_f)
-            pair = (
-                (i_of_j[j] == np.arange(len(fwd)))
-                & (np.abs(s_f - s_r[j]) <= stamp_tol)
-                & (np.abs(t_f - t_r[j]) <= receive_tol)
-            )
-            n_conflict += 2 * int(np.sum(pair & (r_f != r_r[j])))
-            pair &= r_f == r_r[j]
-        if pair.any():
-            gap_receive = max(gap_receive, int(np.abs(t_f[pair] - t_r[j[pair]]).max()))
-            gap_stamp = max(gap_stamp, int(np.abs(s_f[pair] - s_r[j[pair]]).max()))
-        # The pair keeps its first receipt: its receive time, or that message's header stamp.
-        rev_first = pair & (t_r[j] < t_f) if len(rev) else pair
-        if use_stamp:
-            first = np.where(rev_first, s_r[j] if len(rev) else s_f, s_f)
-        else:
-            first = np.where(rev_first, t_r[j] if len(rev) else t_f, t_f)
-        rev_alone = np.ones(len(rev), dtype=bool)
-        rev_alone[j[pair]] = False
-        n_merged += int(pair.sum())
-        n_single += int((~pair).sum() + rev_alone.sum())
-        parts.append(
-            pd.DataFrame(
-                {
-                    "t_ns": np.concatenate([first, (s_r if use_stamp else t_r)[rev_alone]]).astype(np.int64),
-                    "node_a": np.int64(a),
-                    "node_b": np.int64(b),
-                    "range_m": np.concatenate([r_f, r_r[rev_alone]]).astype(np.float32),
-                }
-            )
-        )
-    n_single -= n_conflict  # those matched in time were counted as unpaired above
-    columns = ["t_ns", "node_a", "node_b", "range_m"]
-    if parts:
-        table = pd.concat(parts, ignore_index=True)
-    else:
-        table = pd.DataFrame(
-            {c: np.zeros(0, np.int64) for c in columns[:3]} | {"range_m": np.zeros(0, np.float32)}
-        )
-    table = table.sort_values(["t_ns", "node_a", "node_b"], kind="stable", ignore_index=True)
-    return LinkMerge(
-        table[columns], len(ranges), n_merged, n_single, n_conflict, gap_receive * 1e-9, gap_stamp * 1e-9
-    )
-
-
-def _nearest(src: np.ndarray[Any, Any], ref: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
-    """Index into sorted, non-empty ``ref`` of the value nearest each ``src`` value (ties to the earlier)."""
-    k = np.searchsorted(ref, src)
-    left, right = np.clip(k - 1, 0, len(ref) - 1), np.clip(k, 0, len(ref) - 1)
-    return np.where(np.abs(src - ref[left]) <= np.abs(ref[right] - src), left, right)
 
 
 def _seconds(t_ns: pd.Series) -> np.ndarray[Any, np.dtype[np.float64]]:
