@@ -163,17 +163,23 @@ def test_the_delays_covariance_gives_the_sums_sigma() -> None:
             assert abs(cal.anchor_delays[m, c] + cal.tag_delays[0, c] - delays[m, c]) <= SIGMAS * s
 
 
-def test_the_noise_scale_counts_the_places_own_fit() -> None:
+@pytest.mark.parametrize(("heard", "nlos_share"), [(5, 0.0), (5, 0.5), (4, 0.2)])
+def test_the_noise_scale_counts_the_places_own_fit(heard: int, nlos_share: float) -> None:
     """Each place is fitted to its own ranges, which leaves its residuals smaller than the noise: with 5
     ranges per place (3 coordinates) the raw residuals read it at about 0.6 of the truth. Studentised by
-    their leverage they read it within 15 %."""
+    their leverage they read it within 20 % (the MAD of 900 residuals). With an NLOS range at some places,
+    the leverage comes from the inliers: taken from the Cauchy weights, the bias the other ranges of the
+    place take up from the NLOS one read as noise (0.08 m)."""
     rng = np.random.default_rng(6)
     places = rng.uniform([1, 1, 1], [17, 11, 7], (60, 3, 3))  # epoch, tag
     rows = []
     for n in range(60):
         for k in range(3):
             d = np.linalg.norm(places[n, k] - BOX, axis=1) + 0.1 + rng.normal(0, 0.05, 8)
-            rows += [(n, k + 1, m + 1, d[m]) for m in rng.choice(8, 5, replace=False)]
+            chosen = rng.choice(8, heard, replace=False)
+            if rng.random() < nlos_share:
+                d[chosen[0]] += rng.uniform(0.5, 1.5)
+            rows += [(n, k + 1, m + 1, d[m]) for m in chosen]
     table = pd.DataFrame(rows, columns=["epoch", "tag_id", "anchor_id", "range_m"])
     cal = calibrate_flight(Anchors(np.arange(1, 9), BOX), RangeTable.from_frame(table), prior_sigma=0.5)
-    assert 0.0425 < cal.sigma < 0.0575
+    assert 0.04 < cal.sigma < 0.06

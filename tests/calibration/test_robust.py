@@ -76,10 +76,12 @@ def test_three_nlos_links_are_exactly_the_rejected_ones(seed: int) -> None:
     assert any("rejected" in note and "3-6" in note for note in cal.notes)
 
 
+@pytest.mark.parametrize("stray", [False, True])
 @pytest.mark.parametrize("seed", [40, 50, 61])
-def test_three_nlos_links_with_delays_per_node_are_found_together(seed: int) -> None:
+def test_three_nlos_links_with_delays_per_node_are_found_together(seed: int, stray: bool) -> None:
     """With a delay per node a network of 8 has 7 links of redundancy, and one-at-a-time snooping let one
-    of these three go (or took a good link for it) on each of these seeds; the search over sets finds all."""
+    of these three go (or took a good link for it) on each of these seeds; the search over sets finds all.
+    ``stray``: a ninth node heard by one other only (left out: too few links) must not switch it off."""
     rng = np.random.default_rng(seed)
     x = scene(seed)
     delays = rng.uniform(0.05, 0.35, 8)
@@ -89,11 +91,17 @@ def test_three_nlos_links_with_delays_per_node_are_found_together(seed: int) -> 
     bad = {(1, 3): 0.45, (3, 6): 0.9, (0, 5): 1.3}
     for (i, j), bias in bad.items():
         r[(a == i) & (b == j)] += bias
-    cal = calibrate_network(a, b, r, 8, dim=2, delays="node")
+    n = 8
+    if stray:
+        a, b = np.r_[a, np.zeros(PER_LINK, int)], np.r_[b, np.full(PER_LINK, 8)]
+        r, n = np.r_[r, 3.0 + rng.normal(0.0, SIGMA_M, PER_LINK)], 9
+    cal = calibrate_network(a, b, r, n, dim=2, delays="node")
     assert rejected_pairs(cal) == set(bad)
+    assert cal.determined.tolist() == [True] * 8 + [False] * (n - 8)
     want = _to_gauge(x[:, :2], cal.gauge)
-    assert (np.abs(cal.positions[:, :2] - want) <= SIGMAS * cal.sigma[:, :2] + EXACT_M).all()
-    assert (np.abs(cal.delays - delays) <= SIGMAS * cal.delay_sigma + EXACT_M).all()
+    ok = cal.determined
+    assert (np.abs(cal.positions[ok, :2] - want) <= SIGMAS * cal.sigma[ok, :2] + EXACT_M).all()
+    assert (np.abs(cal.delays[ok] - delays) <= SIGMAS * cal.delay_sigma[ok] + EXACT_M).all()
 
 
 def test_clean_networks_lose_no_link() -> None:

@@ -256,3 +256,23 @@ def test_cached_pattern_maps_give_the_fresh_fixes() -> None:
             np.testing.assert_allclose(res.covariance, whole.covariance[i], rtol=1e-9, atol=1e-15)
     assert len(linear._MAP_TABLES) == 2
     assert not np.allclose(shifted.positions, whole.positions[:60], equal_nan=True)
+
+
+def test_a_full_pattern_table_starts_again_with_every_pattern_of_the_batch(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Past its row cap a geometry's table starts again; it must hold the batch's old patterns too (they
+    were looked up in the new table and raised KeyError)."""
+    from uwbswarm.solvers import linear
+
+    monkeypatch.setattr(linear, "_MAX_TABLE_ROWS", 40)
+    _, r = _noisy(12, n=400, missing=0.35)
+    linear._MAP_TABLES.clear()
+    whole = solve_lls(BOX, r, 0.1)  # many patterns: the table restarts within this batch already
+    codes = np.unique(np.isfinite(r) @ (1 << np.arange(8)), return_index=True)[1]
+    first, later = codes[:30], codes[30:60]
+    linear._MAP_TABLES.clear()
+    solve_lls(BOX, r[first], 0.1)
+    mixed = np.concatenate([first[:5], later])  # 5 known patterns and 30 new ones: past the cap
+    again = solve_lls(BOX, r[mixed], 0.1)
+    np.testing.assert_allclose(again.positions, whole.positions[mixed], atol=1e-9, equal_nan=True)

@@ -21,8 +21,21 @@ from uwbswarm.estimate import DEFAULT_SIGMA_M
 
 log = logging.getLogger(__name__)
 
-__all__ = ["CAUCHY_C", "IRLS_PASSES", "PLACE_ITERATIONS", "PROFILE_STEPS", "PROFILE_Z"]
+__all__ = [
+    "CAUCHY_C",
+    "INLIER_WEIGHT",
+    "IRLS_PASSES",
+    "MIN_FREE",
+    "PLACE_ITERATIONS",
+    "PROFILE_STEPS",
+    "PROFILE_Z",
+]
 
+#: A range counts as an inlier of the noise scale while its Cauchy weight is at least this (|e| within
+#: CAUCHY_C noise sigmas).
+INLIER_WEIGHT = 0.5
+#: Least share 1 - h of the noise a range's residual must carry to count in the noise scale.
+MIN_FREE = 0.05
 #: Where a level of delays is held for its profile: the two-sided 95 % point, the interval users read.
 PROFILE_Z = 1.96
 #: Steps of a level's profile out to PROFILE_Z times the sigma a determined level may have, each way (a
@@ -137,8 +150,7 @@ def _adjust(
     # ranges of a metre get almost none), at the noise scale of the residuals (MAD), starting from the
     # per-epoch robust fixes (the ranges they left out get no weight at first).
     e0, u0 = ranges_residual(theta)
-    start = kept.astype(np.float64)
-    sigma = _mad_sigma((e0 / np.sqrt(1.0 - _place_leverage(u0, p.place, g, start)))[kept])
+    sigma = _noise_scale(e0, u0, p.place, g, kept)
     w = np.where(kept, 1.0 / (1.0 + (e0 / (CAUCHY_C * sigma)) ** 2), 0.0)
     for _it in range(IRLS_PASSES):
         sw = np.sqrt(w) / sigma
@@ -153,7 +165,7 @@ def _adjust(
         res = least_squares(fun, theta, jac=jac, method="trf", tr_solver="lsmr", x_scale="jac", max_nfev=50)
         theta = np.asarray(res.x, dtype=np.float64)
         e, u = ranges_residual(theta)
-        sigma = _mad_sigma(e / np.sqrt(1.0 - _place_leverage(u, p.place, g, w)))
+        sigma = _noise_scale(e, u, p.place, g, w >= INLIER_WEIGHT)
         z = e / (CAUCHY_C * sigma)
         w = 1.0 / (1.0 + z**2)  # Cauchy weights
     x, a, d = unpack(theta)
@@ -280,6 +292,22 @@ def _refit_places(
             lam = np.where(better, lam / 3.0, lam * 10.0)
         best = np.minimum(best, c)
     return float(best.sum())
+
+
+def _noise_scale(e: FloatArray, u: FloatArray, place: IntArray, n_places: int, inlier: BoolArray) -> float:
+    """Robust noise scale of the ranges' residuals e (R,), each studentised by its leverage on its place
+    (:func:`_place_leverage`, from the inliers alone); a range that carries less than MIN_FREE of its noise
+    into its residual (a place fixed by its inliers alone: 3 of them) says nothing of it and is left out.
+
+    The inliers, not the reweighted ranges, give the leverage: an NLOS range of small weight would otherwise
+    count as information, the place's other ranges would read as nearly fixed by the fit, and the bias they
+    take from it, divided by sqrt(1 - h), would read as noise."""
+    inlier = inlier & np.isfinite(e)
+    free = 1.0 - _place_leverage(u, place, n_places, inlier.astype(np.float64))
+    use = inlier & (free >= MIN_FREE)
+    if not use.any():
+        return _mad_sigma(e[inlier])
+    return _mad_sigma(e[use] / np.sqrt(free[use]))
 
 
 def _place_leverage(u: FloatArray, place: IntArray, n_places: int, w: FloatArray) -> FloatArray:

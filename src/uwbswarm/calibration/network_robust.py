@@ -485,12 +485,12 @@ def _deletion_suspects(
         if math.comb(len(idx), k) > DELETION_SETS or best <= k * price:
             break
         sets = np.array(list(combinations(range(len(idx)), k)), dtype=np.int64)
-        # No node may keep `need` links or fewer.
+        # No node the set touches may keep `need` links or fewer.
         lost = np.zeros((len(sets), n), np.int64)
         rows = np.repeat(np.arange(len(sets)), k)
         np.add.at(lost, (rows, a[sets].ravel()), 1)
         np.add.at(lost, (rows, b[sets].ravel()), 1)
-        sets = sets[(deg[None, :] - lost > need).all(axis=1)]
+        sets = sets[((deg[None, :] - lost > need) | (lost == 0)).all(axis=1)]
         if len(sets) == 0:
             continue
         qs = q[sets[:, :, None], sets[:, None, :]]  # (S, k, k)

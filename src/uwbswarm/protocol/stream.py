@@ -393,26 +393,28 @@ class StreamDecoder:
         candidate after skipped bytes. Header pairs inside that start no valid frame (the usual case: a
         pair by chance in the payload) cost nothing when the next frame follows.
 
-        An ANCHOR_FRAME0 that agrees with the frame before it in every plausibility check (rule 8) is
-        accepted whatever headers it holds: a torn one would carry the next frame's bytes in its trailer,
-        where the node id and the local clock must match the stream's, so those checks stand in for the next
+        An ANCHOR_FRAME0 that agrees with the frame before it in every plausibility check (rule 8) is not
+        held for a header running past its end while that frame is incomplete, and a frame that verifies
+        wholly inside it does not count: a torn one would carry the next frame's bytes in its trailer, where
+        the node id and the local clock must match the stream's, so those checks stand in for the next
         frame's confirmation. So a live stream does not wait a frame period on a header pair running past
         the frame's end (a 0x55 0x00 pair among its zero-filled bytes: more than half the frames of a 30-tag
         stream), and a short frame of another product that verifies by chance inside the frame (a 0x57 0x00
-        pair whose 8-bit sum passed, once in 1,500 frames of that stream) cannot displace it.
+        pair whose 8-bit sum passed, once in 1,500 frames of that stream) cannot displace it. A frame that
+        verifies from inside it past its end is the next frame come early (a tear of the last few bytes,
+        whose trailer the checks barely see) and is tested as ever.
         """
         end = cands[i] + length
-        if isinstance(frame, AnchorFrame0) and self._screen is not None and self._screen.agrees(frame):
-            return _ACCEPT
+        agrees = isinstance(frame, AnchorFrame0) and self._screen is not None and self._screen.agrees(frame)
         beyond = False
         for q in cands[i + 1 : bisect_left(cands, end, i + 1)]:
             got = memo.get(q)
             if got is None:
                 got = memo[q] = self._judge(q, final)
-            if got[0] == _OK:
+            if got[0] == _OK and not (agrees and q + got[1] <= end):
                 return self._unchained(i, cands, length, final, memo)
             beyond = beyond or got[0] == _INCOMPLETE
-        if not beyond:
+        if not beyond or agrees:
             return _ACCEPT
         after = self._followed(end, final, memo)
         if after == _OK:

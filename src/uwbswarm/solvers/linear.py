@@ -230,10 +230,14 @@ def pattern_table(prob: Problem, valid: npt.NDArray[np.bool_]) -> tuple[_MapTabl
     table's ``lw``, ``qw``, ``lo`` and ``status`` rows directly); patterns not in the table are computed.
     Patterns the table holds are found by their bit codes (the exclusion asks this once per round).
     """
-    table = _MAP_TABLES.get(_table_key(prob, False))
+    key = _table_key(prob, False)
+    table = _MAP_TABLES.get(key)
     if table is not None and table.lut is not None:
         rows = table.lut[valid @ (1 << np.arange(prob.m))]
         if (rows >= 0).all():
+            with _MAP_LOCK:  # still the geometry used last (the table's LRU order)
+                if key in _MAP_TABLES:
+                    _MAP_TABLES.move_to_end(key)
             return table, rows
     pats, inv = mask_patterns(valid)
     table, sel = _table_rows(prob, False, pats, inv)
@@ -259,9 +263,12 @@ def _table_rows(
     else:
         missing = list(range(len(codes)))
     if table is None or missing:
+        restart = table is None or len(table.rows) + len(missing) > _MAX_TABLE_ROWS
+        if restart:  # a new table must hold every pattern of the batch, the old ones too
+            missing = list(range(len(codes)))
         new = _compute_pattern_maps(prob, anchor_ref, pats[missing], inv)
         fresh = [codes[i] for i in missing]
-        if table is None or len(table.rows) + len(fresh) > _MAX_TABLE_ROWS:
+        if table is None or restart:
             table = _MapTable({}, None, *(np.empty((0, *a.shape[1:]), a.dtype) for a in _table_arrays(new)))
         start = len(table.rows)
         rows = dict(table.rows)
