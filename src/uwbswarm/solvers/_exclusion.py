@@ -6,7 +6,9 @@ fix the lowest S and the lowest consensus cost replace the ones kept so far. Wri
 loops of :mod:`uwbswarm.solvers._kernels`, because the NumPy version needs about twenty array calls per round
 (sub-problems, LLS maps, residuals, scores, per-fix minima), which cost 0.2-0.3 ms whatever the number of
 candidates: on a small batch that fixed cost was most of ``auto``'s time (issue 17). Here a fix's candidates
-are solved in registers one after the other, with the same start, iteration and scores as before.
+are solved one after the other in registers, by the row loops the batched solvers use (the LLS map of
+:func:`~uwbswarm.solvers._kernels._linear_row`, the Levenberg-Marquardt of
+:func:`~uwbswarm.solvers._kernels._lm_row`), so a candidate's fix is the one the batched call would give.
 """
 
 from __future__ import annotations

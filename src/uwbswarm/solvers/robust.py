@@ -316,7 +316,7 @@ def _exclude(
 ) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
     """Fault exclusion for the fixes ``rows``: return positions, used masks and whether the choice passed.
 
-    Candidates are the subsets with k = 1 .. kmax ranges left out, solved in batches over fixes and subsets,
+    Candidates are the subsets with k = 1 .. kmax ranges left out, solved in a compiled round per level,
     scored ``S = T_kept + k * penalty`` plus, with ``nlos_prior``, the one-sided cost of the left-out ranges;
     the full set scores its own ``T``. The lowest S wins; if it fails the chi-square test the fix keeps the
     candidate with the lowest truncated-quadratic cost over all its ranges instead (the fallback's start)
