@@ -60,6 +60,7 @@ from uwbswarm.calibration.network_model import (
     _jacobian,
     _layout,
     _link_sd,
+    _links_needed,
     _residual,
 )
 from uwbswarm.calibration.network_robust import (
@@ -532,11 +533,6 @@ def _solve(
         undetermined += int((active & null).sum())
         active &= ~null
     raise GeometryError("the links determine no layout")
-
-
-def _links_needed(dim: int, delays: DelayModel) -> int:
-    """Fewest links that can place a node: its D coordinates, and its own delay with one per node."""
-    return dim + (1 if delays is DelayModel.NODE else 0)
 
 
 def _chi2(x: FloatArray, d: FloatArray, links: LinkMeans, kept: BoolArray, tau: float) -> float:

@@ -70,6 +70,11 @@ class _Layout:
     n_params: int
 
 
+def _links_needed(dim: int, delays: DelayModel) -> int:
+    """Fewest links that can place a node: its D coordinates, and its own delay with one per node."""
+    return dim + (1 if delays is DelayModel.NODE else 0)
+
+
 def _layout(n: int, dim: int, fixed: BoolArray, delays: DelayModel, active: BoolArray) -> _Layout:
     index = np.full((n, dim), -1, dtype=np.int64)
     free = ~fixed & active[:, None]

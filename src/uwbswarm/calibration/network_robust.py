@@ -44,6 +44,7 @@ from uwbswarm.calibration.network_model import (
     _Layout,
     _layout,
     _link_sd,
+    _links_needed,
     _long_cauchy,
     _mds,
     _null_nodes,
@@ -159,13 +160,15 @@ def _solve_active(
         x, d0, tau = _robust(x, d0, lay, links, sel, red_share, active, g)
     given = rejected.copy()
     limits = reject_limits(int(used.sum()))
-    need = _need(lay)
+    need = _links_needed(dim, delays)
     for _round in range(n + 1):
         suspects = _deletion_suspects(x, d0, lay, links, used & ~given, tau, limits, need, n)
         if not suspects.any():
             suspects = _first_suspects(x, d0, links, used & ~given, tau, limits)
         rejected = given | suspects
-        x, d0, tau, rejected, cov, null = _snoop(x, d0, lay, links, used, rejected, tau, red_share, n, limits)
+        x, d0, tau, rejected, cov, null = _snoop(
+            x, d0, lay, links, used, rejected, tau, red_share, n, limits, need
+        )
         if null is not None:
             return null, x, d0, np.zeros(0), np.zeros(0), g, tau, rejected, used
         # Consensus over all the links, the rejected ones too: a node bent towards its NLOS links can hold
@@ -432,11 +435,6 @@ DELETION_SETS = 200_000
 DELETION_TRIES = 8
 
 
-def _need(lay: _Layout) -> int:
-    """Links a node needs to be determined: its coordinates, and its own delay when delays are per node."""
-    return int(lay.index.shape[1] + (1 if len(np.unique(lay.delay_index[lay.delay_index >= 0])) > 1 else 0))
-
-
 def _deletion_suspects(
     x: FloatArray,
     d: FloatArray,
@@ -534,6 +532,7 @@ def _snoop(
     red_share: float,
     n: int,
     limits: tuple[float, float],
+    need: int,
 ) -> tuple[FloatArray, FloatArray, float, BoolArray, FloatArray, BoolArray | None]:
     """Least squares on the kept links, and one link at a time: the worst kept link is rejected while its
     studentised residual e / (sd sqrt(1 - h)) fails the one-sided tests (h its leverage); otherwise the
@@ -544,7 +543,6 @@ def _snoop(
     (None when the fit determines every active node)."""
     a_all, b_all, m_all, s_all = links.a, links.b, links.mean, links.std_error
     rejected = rejected_in.copy()
-    need = _need(lay)
     max_reject = int(MAX_REJECT_SHARE * used.sum())
     seen: set[bytes] = set()
     updates = 0
