@@ -75,9 +75,16 @@ def simulate(
     n_tags: int = 1,
     nlos: bool = True,
     rate: tuple[float, float] = (10.0, 40.0),
+    *,
+    sigma: float = SIGMA,
+    tag_bias: float = 0.0,
+    link_bias: float = 0.0,
+    offset: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[RangeStream, np.ndarray]:
-    """Asynchronous ranges (see the module docstring) and the trajectory's centre."""
-    centre = anchors[:, :2].mean(axis=0)
+    """Asynchronous ranges (see the module docstring) and the trajectory's centre (the anchors' mean in
+    the plane, moved by ``offset``). Every range of a tag carries ``tag_bias`` m and every link a steady
+    N(0, ``link_bias``²) m; the noise is N(0, ``sigma``²)."""
+    centre = anchors[:, :2].mean(axis=0) + np.asarray(offset)
     ts, tags, ms, rs = [], [], [], []
     for tag in range(n_tags):
         for m in range(len(anchors)):
@@ -86,8 +93,9 @@ def simulate(
             t = np.cumsum(1.0 / f * rng.uniform(0.7, 1.3, n)) + rng.uniform(0, 1.0 / f)
             t = t[(t < duration) & (rng.random(n) > 0.1)]
             r = np.linalg.norm(figure_eight(t, centre, tag) - anchors[m], axis=1) + rng.normal(
-                0, SIGMA, len(t)
+                0, sigma, len(t)
             )
+            r += tag_bias + (rng.normal(0.0, link_bias) if link_bias > 0 else 0.0)
             if nlos:
                 burst = np.zeros(len(t), dtype=bool)
                 for start in rng.uniform(0, duration, max(1, int(0.03 * duration / 1.25))):

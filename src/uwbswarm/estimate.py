@@ -48,6 +48,7 @@ __all__ = [
     "COMMON_BIAS_SIGMA_M",
     "DEFAULT_SIGMA_M",
     "ESTIMATE_COLUMNS",
+    "MAX_VALLEY_ARC_RAD",
     "MIN_SIGMA_M",
     "RATED_RANGE_M",
     "Estimates",
@@ -58,6 +59,7 @@ __all__ = [
     "plausible_max_range",
     "position_columns",
     "status_names",
+    "valley_bend",
 ]
 
 #: Range standard deviation assumed when none is given: 0.1 m, the LinkTrack ranging accuracy and the
@@ -254,6 +256,17 @@ def position_columns(positions: FloatArray, covariance: FloatArray) -> dict[str,
     }
 
 
+def _pinv_psd(info: FloatArray) -> FloatArray:
+    """Pseudo-inverses (n, D, D) of symmetric positive semi-definite (n, D, D): a direction the matrix does
+    not hold at all (below 1e-9 of its largest eigenvalue) gets nothing, not a huge number."""
+    lam, vec = np.linalg.eigh(info)
+    keep = lam > 1e-9 * lam[:, -1:]
+    return np.asarray(
+        np.einsum("nik,nk,njk->nij", vec, np.where(keep, 1.0 / np.where(keep, lam, 1.0), 0.0), vec),
+        dtype=np.float64,
+    )
+
+
 def bias_covariance(
     positions: FloatArray, anchors: FloatArray, sigma_link: float, sigma_common: float, *, dims: int = 3
 ) -> FloatArray:
@@ -269,9 +282,7 @@ def bias_covariance(
     if ok.any():
         # A pseudo-inverse: a direction the anchors do not observe at all (z of a tag in their plane) adds
         # nothing here; what the estimator knows of it (a track's prior, a known height) stands.
-        lam, vec = np.linalg.eigh(info[ok])
-        keep = lam > 1e-9 * lam[:, -1:]
-        inv = np.einsum("nik,nk,njk->nij", vec, np.where(keep, 1.0 / np.where(keep, lam, 1.0), 0.0), vec)
+        inv = _pinv_psd(info[ok])
         g1 = np.einsum("nij,nmj->ni", inv, u[ok])  # G 1 = (H^T H)^+ H^T 1
         add = sigma_link**2 * inv + sigma_common**2 * np.einsum("ni,nj->nij", g1, g1)
         if dims == 2:
@@ -279,6 +290,64 @@ def bias_covariance(
         else:
             extra[ok] = add
     return extra
+
+
+#: The widest arc of its valley that an estimate's 95 % region may span and still be OK, radians. Along a
+#: weakly observed direction the places that fit the ranges as well lie on a curve (a circle about nearly
+#: collinear anchors, a sphere about a small cluster of them), not on the covariance's axis; the
+#: covariance holds that bend to second order (:func:`valley_bend`). A parabola stays within 8 % of the
+#: circle's sagitta up to one radian (0.5 against 1 - cos 1 = 0.46 of the radius) and is 40 % off at two.
+#: Beyond one radian no ellipse describes where the tag may be: the estimate is ILL_CONDITIONED.
+MAX_VALLEY_ARC_RAD = 1.0
+
+
+def valley_bend(
+    positions: FloatArray, covariance: FloatArray, anchors: FloatArray, *, dims: int = 3
+) -> tuple[FloatArray, FloatArray]:
+    """The second-order covariance of the valley of equal ranges along each estimate's weakest direction
+    (..., 3, 3) m², and the arc of that valley its 95 % region spans (...,) radians (NaN: no estimate).
+
+    Moving a position by s along the unit direction v of the covariance's largest variance lam changes
+    its range to anchor m by ``s (u_m . v) + s²/2 k_m``, ``k_m = (1 - (u_m . v)²) / r_m`` (u_m the unit
+    vector from the anchor, r_m the distance). A least-squares fit takes the second-order part up by moving
+    ``s²/2 c``, ``c = -(H^T H)^+ H^T k`` (H: the rows u_m); the part of c across v, c_perp, is the curvature
+    of the valley (1 / its radius). With s ~ N(0, lam) the bend's second moment is
+    ``E[(s²/2)²] c_perp c_perp^T = 3/4 lam² c_perp c_perp^T``: the linear covariance leaves it out, and on
+    clustered or nearly collinear anchors that is where the error goes (the first-order ellipse held 54 %
+    of the errors on a line of anchors in ``benchmarks/bench_honesty.py``). The 95 % region spans
+    ``sqrt(chi2_D(0.95) lam) |c_perp|`` radians of the valley (:data:`MAX_VALLEY_ARC_RAD`). All anchors
+    are taken, as the bias floor takes them. With ``dims = 2`` (height known) only the horizontal block
+    of the covariance counts.
+    """
+    from scipy.stats import chi2
+
+    p = np.asarray(positions, dtype=np.float64)
+    c_in = np.asarray(covariance, dtype=np.float64)
+    lead = p.shape[:-1]
+    p2, c2 = p.reshape(-1, 3), c_in.reshape(-1, 3, 3)
+    extra = np.zeros((len(p2), 3, 3))
+    arc = np.full(len(p2), np.nan)
+    sub = c2[:, :dims, :dims]
+    ok = np.isfinite(p2).all(axis=1) & np.isfinite(sub).all(axis=(1, 2))
+    if ok.any():
+        lam, vec = np.linalg.eigh(sub[ok])
+        v = np.zeros((int(ok.sum()), 3))
+        v[:, :dims] = vec[:, :, -1]
+        big = np.clip(lam[:, -1], 0.0, None)
+        diff = p2[ok, None, :] - anchors
+        r = np.linalg.norm(diff, axis=-1)
+        u = diff / r[..., None]
+        uv = np.einsum("nmi,ni->nm", u, v)
+        k = (1.0 - uv**2) / r
+        h = u[..., :dims]
+        c = np.zeros((len(v), 3))
+        c[:, :dims] = -np.einsum(
+            "nij,nj->ni", _pinv_psd(np.einsum("nmi,nmj->nij", h, h)), np.einsum("nmi,nm->ni", h, k)
+        )
+        c -= v * np.einsum("ni,ni->n", v, c)[:, None]
+        extra[ok] = 0.75 * big[:, None, None] ** 2 * np.einsum("ni,nj->nij", c, c)
+        arc[ok] = np.sqrt(float(chi2.ppf(0.95, dims)) * big) * np.linalg.norm(c, axis=1)
+    return extra.reshape(*lead, 3, 3), arc.reshape(lead)
 
 
 def plausible_max_range(anchors: FloatArray) -> float:

@@ -32,3 +32,14 @@ def test_case4_layout_matches_mocap(tiers_root: Path) -> None:
     u, _, vt = np.linalg.svd((p - pc).T @ (q - qc))
     e = np.linalg.norm((p - pc) @ (u @ vt) - (q - qc), axis=1)
     assert float(np.sqrt(np.mean(e**2))) < RMS_BOUND_M
+
+
+def test_case4_delays_per_node_are_not_fitted_to_nothing(tiers_root: Path) -> None:
+    """Asked for a delay per node (21 unknowns on 28 links), the fit may not reject its redundancy away:
+    it used to drop 6 links, leave 1 degree of freedom and report sigmas of 6-45 mm for errors of
+    0.2-0.8 m. Now at most half the redundancy goes, and the notes say a common delay predicts better."""
+    bag = read_bag(tiers_root / "case4_test1" / "ros1" / "test1.bag")
+    cal = calibrate_anchors(bag.inter, dim=2, delays="node")
+    assert int(cal.rejected.sum()) <= (28 - 21) // 2
+    assert np.nanmedian(cal.sigma[:, :2][cal.sigma[:, :2] > 0]) > 0.1
+    assert any("one common delay predicts each link from the others better" in n for n in cal.notes)

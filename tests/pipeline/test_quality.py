@@ -89,3 +89,72 @@ def test_coverage_with_unknown_noise_and_biases(track: str) -> None:
     e = naive.positions[ok, 0] - loop(naive.times[ok])
     d2 = np.einsum("ni,nij,nj->n", e, np.linalg.inv(naive.covariance[ok, 0]), e)
     assert (d2 <= chi2.ppf(0.95, 3)).mean() < 0.6
+
+
+def test_valley_bend_of_the_circle_about_a_line_of_anchors() -> None:
+    """Anchors on a line: the places that fit lie on a circle about it, radius rho. Along the tangent
+    (variance lam) the fit bends inward by s²/(2 rho): second moment 3/4 lam² / rho², arc
+    sqrt(chi2 lam) / rho."""
+    from uwbswarm.estimate import valley_bend
+
+    anchors = np.array([[0, 0, 0], [4, 0, 0], [8, 0, 0], [12, 0, 0]], dtype=float)
+    lam, rho = 4.0, 5.0
+    extra, arc = valley_bend(np.array([[6.0, rho, 0.0]]), np.diag([0.01, 0.01, lam])[None], anchors)
+    want = np.zeros((3, 3))
+    want[1, 1] = 0.75 * lam**2 / rho**2
+    np.testing.assert_allclose(extra[0], want, atol=1e-12)
+    assert arc[0] == pytest.approx(np.sqrt(chi2.ppf(0.95, 3) * lam) / rho)
+    # Well inside a box of anchors nothing bends; no estimate, no figure.
+    extra, arc = valley_bend(np.array([[9.0, 6.0, 4.0], [np.nan] * 3]), np.stack([np.eye(3) * 0.01] * 2), BOX)
+    assert arc[0] < 0.05 and np.abs(extra[0]).max() < 1e-4
+    assert np.isnan(arc[1]) and not extra[1].any()
+
+
+def test_valley_bend_holds_the_errors_of_a_small_cluster() -> None:
+    """A 1 m cluster of anchors 3.7 m away: the first-order covariance holds 79 % of the Gauss-Newton
+    errors in its 95 % region, the bend added 91 %."""
+    from uwbswarm.estimate import valley_bend
+    from uwbswarm.solvers import solve
+
+    cluster = np.array([[0, 0, 0.2], [1, 0, 0.6], [1, 1, 0.2], [0, 1, 0.6]], dtype=float)
+    truth = np.array([3.0, 2.0, 1.6])
+    rng = np.random.default_rng(1)
+    fix = solve(cluster, np.linalg.norm(truth - cluster, axis=1) + rng.normal(0, 0.1, (4000, 4)), sigma=0.1)
+    ok = fix.status == Status.OK
+    e, cov = fix.positions[ok] - truth, fix.covariance[ok]
+    extra, _ = valley_bend(fix.positions[ok], cov, cluster)
+    inside = chi2.ppf(0.95, 3)
+    first = np.mean(np.einsum("ni,nij,nj->n", e, np.linalg.inv(cov), e) <= inside)
+    bent = np.mean(np.einsum("ni,nij,nj->n", e, np.linalg.inv(cov + extra), e) <= inside)
+    assert first < 0.85 and bent >= 0.89, (first, bent)
+
+
+def test_nearly_collinear_anchors_give_no_ok_fix_far_off() -> None:
+    """Four anchors within 0.2 m of a 12 m line, the tag 5 m to one side: its position turns about the
+    line almost freely. Without the valley check 25 % of the per-fix and 94 % of the tracked estimates said
+    OK, a median 3.9 m and 2.1 m off (up to 8.7 m); now fewer than 5 % do."""
+    line = np.array([[0, 0, 1.0], [4, 0.2, 1.15], [8, -0.15, 0.9], [12, 0.1, 1.1]])
+    rng = np.random.default_rng(3)
+    t = np.arange(200) * 0.1
+    truth = np.stack([6 + 3 * np.sin(0.2 * t), 5 + np.cos(0.3 * t), 2 + 0.3 * np.sin(0.5 * t)], axis=1)
+    rows = [
+        pd.DataFrame(
+            {
+                "t": t,
+                "tag_id": 1,
+                "anchor_id": m + 1,
+                "range_m": np.linalg.norm(truth - a, axis=1) + rng.normal(0, 0.1, t.size),
+            }
+        )
+        for m, a in enumerate(line)
+    ]
+    table = RangeTable.from_frame(pd.concat(rows, ignore_index=True))
+    for track in ("none", "ekf"):
+        est = solve_ranges(
+            Anchors(np.arange(1, 5), line), table, options=SolveOptions(track=track)
+        ).estimates[0]
+        ok = est.status[:, 0] == Status.OK
+        assert ok.mean() < 0.05, (track, ok.mean())
+        assert (est.status[~ok, 0] != Status.OK).all()
+        # The positions are kept, with the bend in their covariance.
+        assert np.isfinite(est.positions[:, 0]).mean() > 0.9

@@ -386,6 +386,8 @@ def calibrate_network(
         trial = _solve(links, n_nodes, dim, active, gauge, first)
     if delays is DelayModel.AUTO:
         delays, trial = _choose_delays(links, n_nodes, dim, active, gauge, trial, notes)
+    elif delays is DelayModel.NODE:
+        _check_node_delays(links, n_nodes, dim, trial[0], gauge, trial, notes)
     active, x, dvec, cov, dsig, g, tau, rejected, used, _ = trial
     if (~active & linked).any():
         deg = np.bincount(links.a, minlength=n_nodes) + np.bincount(links.b, minlength=n_nodes)
@@ -588,10 +590,10 @@ def _choose_delays(
     notes: list[str],
 ) -> tuple[DelayModel, _Trial]:
     """One delay per node only when it keeps every node and predicts each link from the others better
-    than one common delay does (the leave-one-out residual e / (1 - h) of each link, h its leverage: the
-    PRESS statistic). Per-node delays trade off against the positions (a node's delay and its distance to
-    the others move its ranges alike); a chi-square test would take them whenever they lower the residuals,
-    even when they only follow scatter peculiar to single links, which prediction does not reward."""
+    than one common delay does (:func:`_press`). Per-node delays trade off against the positions (a node's
+    delay and its distance to the others move its ranges alike); a chi-square test would take them whenever
+    they lower the residuals, even when they only follow scatter peculiar to single links, which
+    prediction does not reward."""
     try:
         node = _solve(links, n, dim, active, gauge, DelayModel.NODE)
     except GeometryError:
@@ -600,22 +602,55 @@ def _choose_delays(
     if not np.array_equal(node[0], common[0]):
         notes.append("delays: one common delay (one per node leaves nodes undetermined)")
         return DelayModel.COMMON, common
+    press_node, press_common = _press(links, n, dim, node, common)
+    better = press_node < press_common
+    notes.append(
+        f"delays: {'one per node' if better else 'one common delay'}: it predicts each link from the others "
+        f"better (leave-one-out RMS {press_node:.3f} m per node against {press_common:.3f} m common; "
+        "--delays overrides)"
+    )
+    return (DelayModel.NODE, node) if better else (DelayModel.COMMON, common)
+
+
+def _check_node_delays(
+    links: LinkMeans,
+    n: int,
+    dim: int,
+    active: BoolArray,
+    gauge: tuple[int, ...] | None,
+    node: _Trial,
+    notes: list[str],
+) -> None:
+    """Asked for delays per node: say so when one common delay predicts the links better (:func:`_press`).
+    The per-node fit then follows scatter peculiar to single links, and its covariance, which trusts the
+    model, is too small (TIERS case 4: sigmas of 0.1-1.6 m against errors of 0.2-1.8 m)."""
+    try:
+        common = _solve(links, n, dim, active, gauge, DelayModel.COMMON)
+    except GeometryError:
+        return
+    press_node, press_common = _press(links, n, dim, node, common)
+    if press_node > press_common:
+        notes.append(
+            f"delays: one per node as asked, but one common delay predicts each link from the others "
+            f"better (leave-one-out RMS {press_node:.3f} m per node against {press_common:.3f} m common): "
+            "the per-node layout follows scatter of single links and its sigmas are too small; "
+            "--delays auto or common"
+        )
+
+
+def _press(links: LinkMeans, n: int, dim: int, node: _Trial, common: _Trial) -> tuple[float, float]:
+    """Leave-one-out prediction RMS (m) of the per-node and the common-delay fits, over the links both
+    keep: each link's residual e / (1 - h), h its leverage (the PRESS statistic)."""
     kept = node[8] & ~node[7] & ~common[7]
     a, b, m = links.a[kept], links.b[kept], links.mean[kept]
-    press = {}
-    for name, model, trial in (("node", DelayModel.NODE, node), ("common", DelayModel.COMMON, common)):
+    press = []
+    for model, trial in ((DelayModel.NODE, node), (DelayModel.COMMON, common)):
         lay = _layout(n, dim, _gauge_fixed(n, dim, trial[5]), model, trial[0])
         jac = _jacobian(trial[1], a, b, 1.0 / _link_sd(links.std_error[kept], trial[6]), lay).toarray()
         h = _leverage(jac, np.linalg.pinv(jac.T @ jac))
         e = _residual(trial[1], trial[2], a, b, m)
-        press[name] = float(np.sqrt(np.mean((e / np.clip(1.0 - h, 1e-6, None)) ** 2)))
-    better = press["node"] < press["common"]
-    notes.append(
-        f"delays: {'one per node' if better else 'one common delay'}: it predicts each link from the others "
-        f"better (leave-one-out RMS {press['node']:.3f} m per node against {press['common']:.3f} m common; "
-        "--delays overrides)"
-    )
-    return (DelayModel.NODE, node) if better else (DelayModel.COMMON, common)
+        press.append(float(np.sqrt(np.mean((e / np.clip(1.0 - h, 1e-6, None)) ** 2))))
+    return press[0], press[1]
 
 
 def _align(

@@ -107,6 +107,15 @@ CONSENSUS_TRIES = 2
 MAX_REJECT_SHARE = 0.25
 
 
+def _most_rejected(n_links: int, n_params: int) -> int:
+    """Most of ``n_links`` links a fit of ``n_params`` parameters may reject: MAX_REJECT_SHARE of them, and
+    never more than the redundancy that is left to test them (half of links - params): past that, the
+    links rejected could be fitted by bending the layout as well as the kept ones, and the scatter tau the
+    kept ones give is that of a fit with almost no degrees of freedom (on the TIERS network with delays
+    per node, 6 of the 7 degrees were rejected away and tau fell from 0.09 m to 1.5 mm)."""
+    return max(min(int(MAX_REJECT_SHARE * n_links), (n_links - n_params) // 2), 0)
+
+
 def reject_limits(n_links: int) -> tuple[float, float]:
     """(long, short): the studentised residuals beyond which one of ``n_links`` links is rejected, the
     one-sided normal points of REJECT_ALPHA_LONG / n_links and REJECT_ALPHA_SHORT / n_links (3.97 and 4.50
@@ -164,7 +173,7 @@ def _solve_active(
     for _round in range(n + 1):
         suspects = _deletion_suspects(x, d0, lay, links, used & ~given, tau, limits, need, n)
         if not suspects.any():
-            suspects = _first_suspects(x, d0, links, used & ~given, tau, limits)
+            suspects = _first_suspects(x, d0, links, used & ~given, tau, limits, lay.n_params)
         rejected = given | suspects
         x, d0, tau, rejected, cov, null = _snoop(
             x, d0, lay, links, used, rejected, tau, red_share, n, limits, need
@@ -411,6 +420,7 @@ def _first_suspects(
     sel: BoolArray,
     tau: float,
     limits: tuple[float, float],
+    n_params: int,
 ) -> BoolArray:
     """Links the robust fit leaves far out (L,): a whitened residual beyond the limits (long, short;
     :func:`reject_limits`), largest first and at most MAX_REJECT_SHARE of the links. The robust fit has
@@ -422,7 +432,7 @@ def _first_suspects(
     z = e / _link_sd(links.std_error[idx], tau)
     out = np.zeros(len(links.a), bool)
     bad = np.flatnonzero((z > limits[0]) | (z < -limits[1]))
-    bad = bad[np.argsort(-np.abs(z[bad]))][: int(MAX_REJECT_SHARE * sel.sum())]
+    bad = bad[np.argsort(-np.abs(z[bad]))][: _most_rejected(int(sel.sum()), n_params)]
     out[idx[bad]] = True
     return out
 
@@ -543,7 +553,7 @@ def _snoop(
     (None when the fit determines every active node)."""
     a_all, b_all, m_all, s_all = links.a, links.b, links.mean, links.std_error
     rejected = rejected_in.copy()
-    max_reject = int(MAX_REJECT_SHARE * used.sum())
+    max_reject = _most_rejected(int(used.sum()), lay.n_params)
     seen: set[bytes] = set()
     updates = 0
     cov = np.zeros((0, 0))

@@ -55,7 +55,14 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import ConfigError
-from uwbswarm.estimate import OnlineNoiseScale, Status, bias_covariance, status_names
+from uwbswarm.estimate import (
+    MAX_VALLEY_ARC_RAD,
+    OnlineNoiseScale,
+    Status,
+    bias_covariance,
+    status_names,
+    valley_bend,
+)
 from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMode
 from uwbswarm.live.records import TagFix
 from uwbswarm.solvers import FixResult, solve
@@ -362,6 +369,13 @@ class Estimator:
         if any(v > 0 for v in self.config.bias_sigma):
             # The covariance of the ranges' steady biases, which no filtering shrinks.
             covariances = covariances + bias_covariance(positions, self.anchors, *self.config.bias_sigma)
+        if self._coop is None:
+            # The bend of weak directions, as the offline pipeline adds it (quality.with_valley_bend).
+            extra, arc = valley_bend(positions, covariances, self.anchors)
+            covariances = covariances + extra
+            codes = np.where(
+                (codes == Status.OK) & (arc > MAX_VALLEY_ARC_RAD), int(Status.ILL_CONDITIONED), codes
+            )
         status = status_names(codes).tolist()
         done_track = time.perf_counter()
         # Plain Python lists from here: per-tag numpy indexing would cost more than the filters.

@@ -23,6 +23,12 @@ Two things make the covariance an estimator reports too small on real ranges:
    the direction a bias common to a tag's links moves it. The priors are :data:`BIAS_SIGMA_M` per link and
    :data:`COMMON_BIAS_SIGMA_M` per tag (``--bias-sigma LINK[,COMMON]``; 0 after a calibration).
 
+3. **The bend of weak directions.** Along a direction the anchors observe weakly, the places that fit the
+   ranges as well lie on a curve: a circle about nearly collinear anchors, a sphere about a small cluster.
+   A covariance is an ellipse; :func:`with_valley_bend` adds the second-order moment of that bend along the
+   weakest direction, and calls an estimate ILL_CONDITIONED when its 95 % region spans more than
+   :data:`~uwbswarm.estimate.MAX_VALLEY_ARC_RAD` of the curve (no ellipse describes it then).
+
 Coverage, the share of estimates whose true error lies inside their reported 95 % region, is printed by
 ``uwbswarm evaluate`` and by ``benchmarks/bench_async.py``.
 """
@@ -37,10 +43,13 @@ from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.estimate import (
     BIAS_SIGMA_M,
     COMMON_BIAS_SIGMA_M,
+    MAX_VALLEY_ARC_RAD,
     MIN_SIGMA_M,
     Estimates,
+    Status,
     bias_covariance,
     noise_scale,
+    valley_bend,
 )
 from uwbswarm.pipeline.inputs import RangeGroup
 
@@ -51,6 +60,7 @@ __all__ = [
     "noise_scale",
     "range_residuals",
     "with_bias_floor",
+    "with_valley_bend",
 ]
 
 
@@ -113,3 +123,19 @@ def with_bias_floor(
     cov = est.covariance + bias_covariance(est.positions, anchors, sigma_link, sigma_common, dims=dims)
     cov[~np.isfinite(est.positions).all(axis=-1)] = np.nan
     return dataclasses.replace(est, covariance=cov)
+
+
+def with_valley_bend(est: Estimates, anchors: FloatArray, *, dims: int = 3) -> Estimates:
+    """``est`` with the second-order bend of its weakest direction in the covariance, and OK estimates whose
+    95 % region spans more than MAX_VALLEY_ARC_RAD of their valley ILL_CONDITIONED
+    (:func:`uwbswarm.estimate.valley_bend`). Cooperative and rigid-body estimates are left as they are:
+    ranges between tags, or a body's tag offsets, shape their valleys, not the anchors alone."""
+    if est.covariance.ndim != 4 or est.orientation is not None or est.method.startswith("cooperative"):
+        return est
+    extra, arc = valley_bend(est.positions, est.covariance, anchors, dims=dims)
+    curved = (est.status == Status.OK) & (arc > MAX_VALLEY_ARC_RAD)
+    return dataclasses.replace(
+        est,
+        covariance=est.covariance + extra,
+        status=np.where(curved, int(Status.ILL_CONDITIONED), est.status),
+    )

@@ -239,13 +239,15 @@ def _honest(
     opts: SolveOptions,
     notes: list[str],
 ) -> tuple[list[Estimates], list[str]]:
-    """The noise scale from the residuals (a second solve with it) and the bias floor on every covariance."""
+    """The noise scale from the residuals (a second solve with it), the bias floor and the valley bend on
+    every covariance."""
     from uwbswarm.pipeline.quality import (
         BIAS_SIGMA_M,
         COMMON_BIAS_SIGMA_M,
         noise_scale,
         range_residuals,
         with_bias_floor,
+        with_valley_bend,
     )
     from uwbswarm.solvers import DEFAULT_SIGMA_M
 
@@ -284,7 +286,7 @@ def _honest(
             f"covariances include range-bias priors of {link:.3g} m per link and {common:.3g} m per tag "
             "(--bias-sigma LINK,COMMON; 0,0 once calibrated)"
         )
-    out = [_unobserved(e) for e in out]
+    out = [_unobserved(with_valley_bend(e, anchors.positions, dims=2 if opts.two_d else 3)) for e in out]
     return out, said
 
 

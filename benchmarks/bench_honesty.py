@@ -1,0 +1,146 @@
+"""Honest quality on weak geometry and biased radios: does an OK estimate's covariance hold its error?
+
+Run: ``.venv/bin/python benchmarks/bench_honesty.py [--quick] [--seeds 3]``. Seeded; prints each figure next
+to its target.
+
+The asynchronous flights of ``bench_async.py`` (a 2 m/s figure-eight at 1.5-2.5 m height, every link at its
+own rate in 10-40 Hz with jitter and 10 % dropouts) over five anchor layouts:
+
+* ``box 8``: 8 anchors at the corners of an 18 x 12 x 7.9 m box (the Zhang outdoor layout);
+* ``square 4``: 4 anchors on a 10 m square, two at 0.5 m and two at 3 m;
+* ``floor 4``: 4 anchors on a 10 m square, all at z = 0 (coplanar: every fix has a mirror below the floor);
+* ``plate 4``: 4 anchors on a 1 x 0.9 m plate at z = 0.21 m (the TIERS ground robot: clustered and
+  coplanar; the tag flies 0.3-4 m from them);
+* ``line 4``: 4 anchors along a 12 m line, 0.1-0.2 m off it in y and z (nearly collinear), the tag 3.5-6.5
+  m to one side (its position turns about the line almost freely).
+
+Three conditions: ``clean`` (noise 0.1 m, the library's prior, no biases: the default bias priors then make
+the regions conservative, so only coverage >= 90 % is asked), ``calib`` (the same ranges solved as after a
+calibration, ``bias_sigma=(0, 0)``: target 90-98 %) and ``faults`` (noise 0.15 m, so the prior is wrong;
+every range of the tag +0.25 m, a steady N(0, 0.1²) m per link, and NLOS bursts 3 % of the time reading
+U(0.3, 2) m long: the radios of the issue's real datasets; target 90-98 %). Estimators: the windowed
+per-fix solve, the EKF and the EKF + RTS smoother, all with the library defaults (on the coplanar layouts
+the default side above the plane, which the notes say).
+
+Per scene, condition and estimator, over seeded runs of 60 s (the first 5 s left out):
+* OK: the share of output rows whose status is OK (a weak layout should lower it, not the coverage);
+* coverage: the share of OK rows whose 3-D error lies inside their 95 % region (Mahalanobis distance²
+  under chi-square(3) 95 %), held to the condition's band;
+* RMSE of the OK rows, the share of them more than 1 m off, and the count more than 10 m off
+  (target 0: "no fix that is 10 m off may say OK");
+* the status most of the other rows carry.
+
+No constant is tuned here: every option is the library's default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections import Counter
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np
+import pandas as pd
+from scipy.stats import chi2
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_async import BOX8, SQUARE4, figure_eight, simulate
+from uwbswarm.estimate import Status
+from uwbswarm.io.tables import Anchors, RangeTable
+from uwbswarm.pipeline import SolveOptions, solve_ranges
+
+SCENES: dict[str, tuple[np.ndarray, tuple[float, float]]] = {
+    "box 8": (BOX8, (0.0, 0.0)),
+    "square 4": (SQUARE4, (0.0, 0.0)),
+    "floor 4": (np.array([[0, 0, 0], [10, 0, 0], [10, 10, 0], [0, 10, 0]], dtype=np.float64), (0.0, 0.0)),
+    "plate 4": (
+        np.array([[0, 0, 0.21], [1, 0, 0.21], [1, 0.9, 0.21], [0, 0.9, 0.21]], dtype=np.float64),
+        (0.0, 0.0),
+    ),
+    "line 4": (
+        np.array([[0, 0, 1.0], [4, 0.2, 1.15], [8, -0.15, 0.9], [12, 0.1, 1.1]], dtype=np.float64),
+        (0.0, 5.0),
+    ),
+}
+CLEAN = {"nlos": False, "sigma": 0.1, "tag_bias": 0.0, "link_bias": 0.0}
+#: name: (the flight's faults, the options beside the defaults, the coverage band the row is held to).
+CONDITIONS: dict[str, tuple[dict, dict, tuple[float, float]]] = {
+    "clean": (CLEAN, {}, (90.0, 100.0)),
+    "calib": (CLEAN, {"bias_sigma": (0.0, 0.0)}, (90.0, 98.0)),
+    "faults": ({"nlos": True, "sigma": 0.15, "tag_bias": 0.25, "link_bias": 0.1}, {}, (90.0, 98.0)),
+}
+ESTIMATORS = {"none": "per fix", "ekf": "EKF", "smoother": "EKF + RTS"}
+INSIDE = float(chi2.ppf(0.95, 3))
+DURATION = 60.0
+SKIP = 5.0
+
+
+def run_scene(
+    anchors: np.ndarray, offset: tuple[float, float], faults: dict, options: dict, seed: int, track: str
+) -> dict:
+    """One seeded flight through ``solve_ranges``: per-row errors, d², status."""
+    rng = np.random.default_rng(seed)
+    stream, centre = simulate(rng, anchors, DURATION, offset=offset, **faults)
+    table = RangeTable.from_frame(
+        pd.DataFrame({"t": stream.t, "tag_id": 1, "anchor_id": stream.anchor + 1, "range_m": stream.range_m})
+    )
+    run = solve_ranges(
+        Anchors(np.arange(1, len(anchors) + 1), anchors), table, None, SolveOptions(track=track, **options)
+    )
+    est = run.estimates[0]
+    keep = est.times >= SKIP
+    p = est.positions[keep, 0]
+    e = p - figure_eight(est.times[keep], centre)
+    status = est.status[keep, 0]
+    ok = status == Status.OK
+    cov = est.covariance[keep, 0]
+    d2 = np.full(len(p), np.inf)
+    good = ok & np.isfinite(e).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
+    if good.any():
+        d2[good] = np.einsum("ni,nij,nj->n", e[good], np.linalg.pinv(cov[good]), e[good])
+    return {"err": np.linalg.norm(e, axis=1), "d2": d2, "status": status, "ok": ok}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="one seed per row")
+    parser.add_argument("--seeds", type=int, default=3)
+    args = parser.parse_args(argv)
+    seeds = range(1 if args.quick else args.seeds)
+    print(
+        f"honesty on weak geometry, {len(seeds)} x {DURATION:.0f} s per row; coverage target 90-98 %, "
+        "OK rows > 10 m off target 0"
+    )
+    print(
+        f"   {'scene':<9} {'condition':<7} {'estimator':<10} {'OK %':>6} {'coverage':>9} {'RMSE OK':>8} "
+        f"{'> 1 m':>6} {'> 10 m':>6}  {'other rows mostly':<18} verdict"
+    )
+    for name, (anchors, offset) in SCENES.items():
+        for cname, (faults, options, (low, high)) in CONDITIONS.items():
+            for track, label in ESTIMATORS.items():
+                parts = [run_scene(anchors, offset, faults, options, 100 + s, track) for s in seeds]
+                err = np.concatenate([r["err"] for r in parts])
+                d2 = np.concatenate([r["d2"] for r in parts])
+                ok = np.concatenate([r["ok"] for r in parts])
+                status = np.concatenate([r["status"] for r in parts])
+                n_ok = int(ok.sum())
+                cover = 100.0 * float(np.mean(d2[ok] <= INSIDE)) if n_ok else float("nan")
+                rmse = float(np.sqrt(np.mean(err[ok] ** 2))) if n_ok else float("nan")
+                far = 100.0 * float(np.mean(err[ok] > 1.0)) if n_ok else 0.0
+                gross = int(np.sum(err[ok] > 10.0))
+                others = Counter(Status(int(c)).name for c in status[~ok])
+                other = others.most_common(1)[0][0] if others else "-"
+                honest = (not n_ok or low <= cover <= high) and gross == 0
+                print(
+                    f"   {name:<9} {cname:<7} {label:<10} {100.0 * n_ok / len(ok):6.1f} {cover:8.1f}% "
+                    f"{rmse:8.3f} {far:5.1f}% {gross:6d}  {other:<18} {'met' if honest else 'NOT met'}"
+                )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
