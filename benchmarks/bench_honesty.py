@@ -4,11 +4,13 @@ Run: ``.venv/bin/python benchmarks/bench_honesty.py [--quick] [--seeds 3]``. See
 to its target.
 
 The asynchronous flights of ``bench_async.py`` (a 2 m/s figure-eight at 1.5-2.5 m height, every link at its
-own rate in 10-40 Hz with jitter and 10 % dropouts) over five anchor layouts:
+own rate in 10-40 Hz with jitter and 10 % dropouts) over six anchor layouts:
 
 * ``box 8``: 8 anchors at the corners of an 18 x 12 x 7.9 m box (the Zhang outdoor layout);
 * ``square 4``: 4 anchors on a 10 m square, two at 0.5 m and two at 3 m;
 * ``floor 4``: 4 anchors on a 10 m square, all at z = 0 (coplanar: every fix has a mirror below the floor);
+* ``tripods 4``: the same square with the anchors 0-0.12 m apart in height (tripods: not coplanar to any
+  solver, yet a tag and its mirror below the floor have ranges within the noise of each other);
 * ``plate 4``: 4 anchors on a 1 x 0.9 m plate at z = 0.21 m (the TIERS ground robot: clustered and
   coplanar; the tag flies 0.3-4 m from them);
 * ``line 4``: 4 anchors along a 12 m line, 0.1-0.2 m off it in y and z (nearly collinear), the tag 3.5-6.5
@@ -57,6 +59,10 @@ SCENES: dict[str, tuple[np.ndarray, tuple[float, float]]] = {
     "box 8": (BOX8, (0.0, 0.0)),
     "square 4": (SQUARE4, (0.0, 0.0)),
     "floor 4": (np.array([[0, 0, 0], [10, 0, 0], [10, 10, 0], [0, 10, 0]], dtype=np.float64), (0.0, 0.0)),
+    "tripods 4": (
+        np.array([[0, 0, 0], [10, 0, 0.08], [10, 10, 0.03], [0, 10, 0.12]], dtype=np.float64),
+        (0.0, 0.0),
+    ),
     "plate 4": (
         np.array([[0, 0, 0.21], [1, 0, 0.21], [1, 0.9, 0.21], [0, 0.9, 0.21]], dtype=np.float64),
         (0.0, 0.0),

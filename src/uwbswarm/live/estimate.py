@@ -66,7 +66,7 @@ from uwbswarm.estimate import (
 from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMode
 from uwbswarm.live.records import TagFix
 from uwbswarm.solvers import FixResult, solve
-from uwbswarm.solvers.mirror import Side, default_side, resolve_side
+from uwbswarm.solvers.mirror import Side, default_side, near_mirror, resolve_side
 from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker
 
 __all__ = ["DEFAULT_COOP_WINDOW_S", "Estimator", "EstimatorConfig", "TrackMode"]
@@ -370,7 +370,18 @@ class Estimator:
             # The covariance of the ranges' steady biases, which no filtering shrinks.
             covariances = covariances + bias_covariance(positions, self.anchors, *self.config.bias_sigma)
         if self._coop is None:
-            # The bend of weak directions, as the offline pipeline adds it (quality.with_valley_bend).
+            # The side prior for mirrors of nearly coplanar anchors and the bend of weak directions, as the
+            # offline pipeline applies them (pipeline.quality.with_near_mirror, with_valley_bend).
+            near = near_mirror(
+                self.anchors,
+                positions,
+                covariances,
+                float(np.hypot(self.sigma_m, self.config.bias_sigma[0])),
+                self.side,
+                velocities,
+            )
+            positions, covariances, velocities = near.positions, near.covariance, near.velocities
+            codes = np.where(near.ambiguous & (codes == Status.OK), int(Status.AMBIGUOUS), codes)
             extra, arc = valley_bend(positions, covariances, self.anchors)
             covariances = covariances + extra
             codes = np.where(

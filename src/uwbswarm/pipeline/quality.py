@@ -29,6 +29,11 @@ Two things make the covariance an estimator reports too small on real ranges:
    weakest direction, and calls an estimate ILL_CONDITIONED when its 95 % region spans more than
    :data:`~uwbswarm.estimate.MAX_VALLEY_ARC_RAD` of the curve (no ellipse describes it then).
 
+4. **Mirrors of nearly coplanar anchors.** Floor anchors a few centimetres apart in height are not
+   coplanar to any solver, yet the ranges of a tag and of its mirror below them differ by less than their
+   noise. :func:`with_near_mirror` applies the side prior to such estimates (the stated ``side``, or above
+   a nearly horizontal plane) or flags them AMBIGUOUS (:func:`uwbswarm.solvers.mirror.near_mirror`).
+
 Coverage, the share of estimates whose true error lies inside their reported 95 % region, is printed by
 ``uwbswarm evaluate`` and by ``benchmarks/bench_async.py``.
 """
@@ -60,6 +65,7 @@ __all__ = [
     "noise_scale",
     "range_residuals",
     "with_bias_floor",
+    "with_near_mirror",
     "with_valley_bend",
 ]
 
@@ -139,3 +145,22 @@ def with_valley_bend(est: Estimates, anchors: FloatArray, *, dims: int = 3) -> E
         covariance=est.covariance + extra,
         status=np.where(curved, int(Status.ILL_CONDITIONED), est.status),
     )
+
+
+def with_near_mirror(
+    est: Estimates, anchors: FloatArray, sigma: float, side: str | None
+) -> tuple[Estimates, int, int, str | None]:
+    """``est`` with the estimates whose mirror the ranges cannot tell apart moved to the side prior, or
+    AMBIGUOUS without one (:func:`uwbswarm.solvers.mirror.near_mirror`); also the counts moved and
+    ambiguous, and the side applied. 3-D estimates of tags only (cooperative and rigid-body estimates are
+    left as they are, as in :func:`with_valley_bend`)."""
+    from uwbswarm.solvers.mirror import near_mirror
+
+    if est.covariance.ndim != 4 or est.orientation is not None or est.method.startswith("cooperative"):
+        return est, 0, 0, None
+    got = near_mirror(anchors, est.positions, est.covariance, sigma, side, est.velocities)
+    status = np.where(got.ambiguous & (est.status == Status.OK), int(Status.AMBIGUOUS), est.status)
+    out = dataclasses.replace(
+        est, positions=got.positions, covariance=got.covariance, velocities=got.velocities, status=status
+    )
+    return out, int(got.moved.sum()), int(got.ambiguous.sum()), None if got.side is None else str(got.side)

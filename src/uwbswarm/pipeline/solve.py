@@ -239,19 +239,21 @@ def _honest(
     opts: SolveOptions,
     notes: list[str],
 ) -> tuple[list[Estimates], list[str]]:
-    """The noise scale from the residuals (a second solve with it), the bias floor and the valley bend on
-    every covariance."""
+    """The noise scale from the residuals (a second solve with it), the bias floor, the side prior for
+    mirrors of nearly coplanar anchors and the valley bend on every covariance."""
     from uwbswarm.pipeline.quality import (
         BIAS_SIGMA_M,
         COMMON_BIAS_SIGMA_M,
         noise_scale,
         range_residuals,
         with_bias_floor,
+        with_near_mirror,
         with_valley_bend,
     )
     from uwbswarm.solvers import DEFAULT_SIGMA_M
 
     said: list[str] = []
+    sigma = DEFAULT_SIGMA_M if opts.sigma is None else opts.sigma
     if opts.sigma is None and opts.estimate_sigma and out and not opts.bodies:
         # The scale comes from per-fix residuals: a track's own residuals hold its model's misfit (a UAV that
         # jumps between points), not only the ranges' noise. For a track the per-fix pass is made here.
@@ -266,6 +268,7 @@ def _honest(
         scale = noise_scale(resid, g.tag * len(anchors.ids) + g.anchor, redundancy)
         if scale is not None and abs(scale / DEFAULT_SIGMA_M - 1.0) > 0.1:
             out, _, _ = _solve_group(g, tags, anchors, dataclasses.replace(opts, sigma=scale), [])
+            sigma = scale
             said.append(
                 f"range noise scale {scale:.3f} m, measured from the per-fix residuals (robust, per link; "
                 f"the prior was {DEFAULT_SIGMA_M} m; --sigma sets it)"
@@ -286,6 +289,24 @@ def _honest(
             f"covariances include range-bias priors of {link:.3g} m per link and {common:.3g} m per tag "
             "(--bias-sigma LINK,COMMON; 0,0 once calibrated)"
         )
+    if not opts.two_d:
+        mirrored = [
+            with_near_mirror(e, anchors.positions, float(np.hypot(sigma, link)), opts.side) for e in out
+        ]
+        out = [m[0] for m in mirrored]
+        moved, ambiguous = sum(m[1] for m in mirrored), sum(m[2] for m in mirrored)
+        side = next((m[3] for m in mirrored if m[3] is not None), None)
+        if moved:
+            said.append(
+                f"{moved} estimates whose mirror across the anchors' best-fit plane fits the ranges as well "
+                f"were moved to the side {side} it (the anchors are nearly coplanar; "
+                f"{'--side overrides' if opts.side is None else 'the stated --side'})"
+            )
+        if ambiguous:
+            said.append(
+                f"{ambiguous} estimates have a mirror across the anchors' nearly coplanar plane that fits "
+                "the ranges as well: AMBIGUOUS (--side above|below resolves it)"
+            )
     out = [_unobserved(with_valley_bend(e, anchors.positions, dims=2 if opts.two_d else 3)) for e in out]
     return out, said
 

@@ -5,22 +5,45 @@ image across the anchors' plane that fits the ranges equally well; the solvers f
 Only a prior resolves it, and it must be stated: ``side="above"`` (the tag is on the side the plane's normal
 points to, the normal taken with a non-negative z: above ground anchors) or ``"below"``. The plane is that of
 the anchors each fix used.
+
+Anchors are rarely exactly coplanar: tripods and mounts put floor anchors a few centimetres apart in height,
+and then every estimator has a solution on each side whose ranges differ by less than their noise, with
+no exact rank deficiency to flag it. :func:`near_mirror` finds those estimates after the fact (their mirror
+across the anchors' best-fit plane lies outside their 95 % region yet predicts every range within the
+noise) and applies the same prior to them, or flags them AMBIGUOUS.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import numpy.typing as npt
 
-from uwbswarm.arrays import FloatArray
+from uwbswarm.arrays import BoolArray, FloatArray
 from uwbswarm.choice import Choice
 from uwbswarm.estimate import Status
 from uwbswarm.geometry import anchor_frame
 
-__all__ = ["HORIZONTAL_COS", "Side", "anchor_plane", "default_side", "resolve_side"]
+__all__ = [
+    "HORIZONTAL_COS",
+    "MIRROR_RESOLVED_Q",
+    "NearMirror",
+    "Side",
+    "anchor_plane",
+    "default_side",
+    "near_mirror",
+    "resolve_side",
+]
 
 #: A plane whose normal is within 10 degrees of vertical counts as horizontal (see :func:`default_side`).
 HORIZONTAL_COS = float(np.cos(np.radians(10.0)))
+
+#: The ranges resolve a mirror when they would pick the wrong side less than once in 100. With q the sum of
+#: the squared whitened differences between the ranges the estimate and its mirror predict, the wrong
+#: side's chi-square exceeds the right one's by q + 2 sqrt(q) z (z ~ N(0, 1)), which is negative with
+#: chance Phi(-sqrt(q) / 2); 1 % at q = (2 x 2.326)² = 21.6.
+MIRROR_RESOLVED_Q = (2.0 * 2.3263478740408408) ** 2
 
 
 class Side(Choice):
@@ -92,3 +115,97 @@ def resolve_side(
     p[amb] = moved
     st[amb] = Status.OK
     return p, st
+
+
+@dataclass(frozen=True, slots=True)
+class NearMirror:
+    """What :func:`near_mirror` found and did.
+
+    Attributes
+    ----------
+    positions, covariance, velocities
+        The estimates, those moved reflected (velocities None if none were given).
+    moved : (...,) bool
+        Estimates on the wrong side of the prior, replaced by their mirror image.
+    ambiguous : (...,) bool
+        Estimates whose mirror the ranges do not resolve and no prior does.
+    side : Side or None
+        The prior applied: the stated one, or ABOVE for a (nearly) horizontal plane.
+    """
+
+    positions: FloatArray
+    covariance: FloatArray
+    velocities: FloatArray | None
+    moved: BoolArray
+    ambiguous: BoolArray
+    side: Side | None
+
+
+def near_mirror(
+    anchors: npt.ArrayLike,
+    positions: npt.ArrayLike,
+    covariance: npt.ArrayLike,
+    sigma: float,
+    side: Side | str | None = None,
+    velocities: npt.ArrayLike | None = None,
+) -> NearMirror:
+    """Estimates whose mirror across the anchors' best-fit plane the ranges cannot tell apart.
+
+    The mirror ``x' = x - 2 ((x - c) . n) n`` of each estimate (c, n: the centroid and normal of every
+    anchor's best-fit plane) is unresolved when the ranges hardly tell it apart: ``k q`` below
+    MIRROR_RESOLVED_Q and below D / 4, D = (2 (x - c) . n)² n^T P^-1 n its Mahalanobis distance² (the
+    ranges separate it by less than half the sigmas the covariance claims: a second solution the
+    linearisation hides, not a point in the tails, which is as far in the ranges as in the covariance). Here
+    ``q = sum_m ((|x - a_m| - |x' - a_m|) / sigma)²`` is what one range to each anchor says, and k the
+    number of such range sets the estimate's information along n amounts to (``n^T P^-1 n`` over one set's
+    ``sum_m (u_m . n)² / sigma²``: about 1 for a fix, many for a track, whose covariance holds ranges over
+    time). For those, the prior decides: an
+    estimate on the wrong side of ``side`` (default ABOVE when the plane is within 10 degrees of
+    horizontal: floor anchors and a flying tag) becomes its mirror, position, covariance ``R P R`` and
+    velocity ``R v`` (R = I - 2 n n^T); without a prior it is ``ambiguous``. All anchors are taken, as the
+    bias floor takes them; exactly coplanar subsets are the solvers' own concern (:func:`resolve_side`).
+
+    Parameters
+    ----------
+    anchors : (M, 3) float, m
+    positions : (..., 3) float, m
+    covariance : (..., 3, 3) float, m²
+    sigma : float
+        Standard deviation of a range's error, m (noise and a link's steady bias).
+    side : Side, {"above", "below"} or None
+    velocities : (..., 3) float, m/s, optional
+    """
+    a = np.asarray(anchors, dtype=np.float64)
+    p = np.array(positions, dtype=np.float64)
+    cov = np.array(covariance, dtype=np.float64)
+    vel = None if velocities is None else np.array(velocities, dtype=np.float64)
+    frame = anchor_frame(a)
+    centroid, normal = np.asarray(frame.centroid), np.asarray(frame.axes[-1])
+    chosen = Side.parse(side) if side is not None else None
+    if chosen is None and abs(float(normal[2])) >= HORIZONTAL_COS:
+        chosen = Side.ABOVE
+    off = np.einsum("...i,i->...", p - centroid, normal)
+    mirror = p - 2.0 * off[..., None] * normal
+    diff = p[..., None, :] - a
+    dist = np.linalg.norm(diff, axis=-1)
+    q = np.sum(((dist - np.linalg.norm(mirror[..., None, :] - a, axis=-1)) / sigma) ** 2, axis=-1)
+    one_set = np.sum((np.einsum("...mi,i->...m", diff, normal) / dist) ** 2, axis=-1) / sigma**2
+    finite: BoolArray = np.asarray(np.isfinite(p).all(axis=-1) & np.isfinite(cov).all(axis=(-1, -2)))
+    # n^T P^-1 n: the estimate's information along the normal (the mirror's Mahalanobis distance² is
+    # (2 off)² times it).
+    safe = np.where(finite[..., None, None], cov, np.eye(3))
+    along = np.einsum("i,...ij,j->...", normal, np.linalg.pinv(safe, hermitian=True), normal)
+    apart = (2.0 * off) ** 2 * along
+    with np.errstate(divide="ignore", invalid="ignore"):
+        seen = along / one_set * q
+    unresolved = np.asarray(finite & (seen < MIRROR_RESOLVED_Q) & (seen < apart / 4.0), dtype=bool)
+    if chosen is None:
+        return NearMirror(p, cov, vel, np.zeros(p.shape[:-1], bool), unresolved, None)
+    moved = np.asarray(unresolved & ((off < 0) if chosen is Side.ABOVE else (off > 0)), dtype=bool)
+    if moved.any():
+        r = np.eye(3) - 2.0 * np.outer(normal, normal)
+        p[moved] = mirror[moved]
+        cov[moved] = r @ cov[moved] @ r
+        if vel is not None:
+            vel[moved] = vel[moved] @ r
+    return NearMirror(p, cov, vel, moved, np.zeros(p.shape[:-1], bool), chosen)
