@@ -299,6 +299,9 @@ def bias_covariance(
 #: circle's sagitta up to one radian (0.5 against 1 - cos 1 = 0.46 of the radius) and is 40 % off at two.
 #: Beyond one radian no ellipse describes where the tag may be: the estimate is ILL_CONDITIONED.
 MAX_VALLEY_ARC_RAD = 1.0
+#: The chi-square 95 % points with 2 and 3 degrees of freedom (``scipy.stats.chi2.ppf(0.95, d)``; written
+#: out, as scipy.stats costs a second to import and the live path calls this on its first frame).
+_CHI2_95 = {2: 5.991464547107979, 3: 7.814727903251178}
 
 
 def valley_bend(
@@ -319,8 +322,6 @@ def valley_bend(
     are taken, as the bias floor takes them. With ``dims = 2`` (height known) only the horizontal block
     of the covariance counts.
     """
-    from scipy.stats import chi2
-
     p = np.asarray(positions, dtype=np.float64)
     c_in = np.asarray(covariance, dtype=np.float64)
     lead = p.shape[:-1]
@@ -346,7 +347,7 @@ def valley_bend(
         )
         c -= v * np.einsum("ni,ni->n", v, c)[:, None]
         extra[ok] = 0.75 * big[:, None, None] ** 2 * np.einsum("ni,nj->nij", c, c)
-        arc[ok] = np.sqrt(float(chi2.ppf(0.95, dims)) * big) * np.linalg.norm(c, axis=1)
+        arc[ok] = np.sqrt(_CHI2_95[dims] * big) * np.linalg.norm(c, axis=1)
     return extra.reshape(*lead, 3, 3), arc.reshape(lead)
 
 
