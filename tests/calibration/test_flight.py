@@ -145,6 +145,19 @@ def test_a_tag_in_the_anchors_plane_does_not_determine_its_delays() -> None:
     assert any("does not determine the level" in note for note in cal.notes)
 
 
+@pytest.mark.parametrize("seed", [1002, 1039])
+def test_a_level_off_the_truth_that_the_plane_fits_as_well_is_not_determined(seed: int) -> None:
+    # The seeds where the level's profile rose on both sides of a wrong level: the fit put the places
+    # off the plane at a level 0.2 m low (every free height absorbs some noise) and called it determined
+    # at -0.01 to -0.02 +- 0.05 m. The places held in the plane fit as well (likelihood ratio 346-372 on
+    # 639 degrees of freedom) at the true level, so the data do not tell the two apart.
+    ranges, truth = plate_flight(seed=seed, z0=None, bias=0.2)
+    cal = calibrate_flight(Anchors(np.arange(1, 5), PLATE), ranges, anchor_axes="")
+    assert not cal.delay_determined[:, 0].any()
+    est, sigma = level(cal)
+    assert abs(est - truth) < 1.96 * sigma
+
+
 def test_the_delays_covariance_gives_the_sums_sigma() -> None:
     _, delays, table = flight(seed=1, noise=0.03, outliers=0.05)
     cal = calibrate_flight(Anchors(np.arange(1, 9), BOX), RangeTable.from_frame(table), prior_sigma=1.0)

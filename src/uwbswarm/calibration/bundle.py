@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 __all__ = [
     "CAUCHY_C",
     "INLIER_WEIGHT",
+    "IN_PLANE_ALPHA",
     "IRLS_PASSES",
     "MIN_FREE",
     "PLACE_ITERATIONS",
@@ -44,6 +45,9 @@ PROFILE_STEPS = 2
 #: Levenberg-Marquardt iterations of each place refitted alone for a level's profile (3 unknowns: a few
 #: steps converge from a start inside the basin; the profile starts at the places and at their heights).
 PLACE_ITERATIONS = 10
+#: Level of the likelihood-ratio test that a tag's places lie in the anchors' plane (:func:`_in_plane_level`):
+#: at 5 % a tag in the plane is taken for one off it once in 20, and its level then judged by the profile.
+IN_PLANE_ALPHA = 0.05
 #: Cauchy constant in noise sigmas (95 % efficiency on Gaussian ranges).
 CAUCHY_C = 2.385
 #: Reweighting passes of the robust solve.
@@ -252,14 +256,63 @@ def _profile_sigma(
     return float(out)
 
 
+def _in_plane_level(
+    sol: _Solution, p: _Problem, rows: BoolArray, tag_offset: int, reach: float
+) -> tuple[float, float, int]:
+    """A tag's places held in the anchors' plane: the shift of its ranges' level that fits them best there
+    (m, within +-reach), the likelihood-ratio statistic of that fit against the free one (chi-square units,
+    the final weights), and its degrees of freedom (one height per place, less the level).
+
+    From a tag in the anchors' plane the level and the heights trade off one-sidedly (see
+    :func:`_profile_sigma`): the maximum of the likelihood can sit at heights off the plane and a level
+    0.2 m from the truth with a profile that rises on both sides (each free height absorbs some noise). The
+    places held in the plane have no such freedom, and their level is the first-order one. When they fit
+    as well (the test passes) at a level outside the free fit's interval, the data do not say which of the
+    two is right. ``rows`` (R,) selects the tag's ranges (each of its places has only them); its delay
+    is ``tag_offset + p.tag_delay`` in the delay vector."""
+    from scipy.optimize import minimize_scalar
+
+    anchors, d, sw = sol.anchors, sol.delays, sol.weights
+    centre = anchors.mean(axis=0)
+    axes = np.linalg.svd(anchors - centre)[2]
+    normal, basis = axes[-1], axes[:2].T
+    ids, local = np.unique(p.place[rows], return_inverse=True)
+    sub = _Problem(local, p.anchor[rows], p.anchor_delay[rows], p.tag_delay[rows], p.r[rows], len(ids))
+    r_corr = p.r[rows] - d[p.anchor_delay[rows]] - d[tag_offset + p.tag_delay[rows]]
+    w = sw[rows]
+    places = sol.places[ids]
+    flat = places - np.outer((places - centre) @ normal, normal)
+    free = float(_place_costs([places], anchors, sub, r_corr, w).sum())
+
+    def held(t: float) -> float:
+        return float(_place_costs([flat], anchors, sub, r_corr - t, w, basis).sum())
+
+    best = minimize_scalar(held, bounds=(-reach, reach), method="bounded", options={"xatol": 1e-3})
+    return float(best.x), float(best.fun) - free, max(len(ids) - 1, 1)
+
+
 def _refit_places(
     starts: list[FloatArray], anchors: FloatArray, p: _Problem, r_corr: FloatArray, sw: FloatArray
 ) -> float:
     """Weighted cost sum (sw (r - |x_g - a_m|))² of the ranges r_corr (R,) (the delays taken off) when each
     place is refitted alone from each of the starts (G, 3), the best start per place: Levenberg-Marquardt,
     batched over the places (each a 3 x 3 system)."""
+    return float(_place_costs(starts, anchors, p, r_corr, sw).sum())
+
+
+def _place_costs(
+    starts: list[FloatArray],
+    anchors: FloatArray,
+    p: _Problem,
+    r_corr: FloatArray,
+    sw: FloatArray,
+    basis: FloatArray | None = None,
+) -> FloatArray:
+    """Each place's cost (G,) of :func:`_refit_places`; with ``basis`` (3, k) orthonormal columns, each
+    place moves only along them (k = 2: in a plane through its start)."""
     g = p.n_places
     w2 = sw**2
+    b = np.eye(3) if basis is None else basis
 
     def place_cost(x: FloatArray) -> FloatArray:
         e = r_corr - np.linalg.norm(x[p.place] - anchors[p.anchor], axis=1)
@@ -281,9 +334,12 @@ def _refit_places(
                 grad[:, i] = np.bincount(p.place, w2 * e * un[:, i], g)
                 for j in range(i, 3):
                     hess[:, i, j] = hess[:, j, i] = np.bincount(p.place, w2 * un[:, i] * un[:, j], g)
+            hess_b = np.einsum("ia,gij,jb->gab", b, hess, b)
+            grad_b = grad @ b
             # Marquardt's damping: lambda times the diagonal (and a floor for a direction no range sees).
-            damp = lam[:, None, None] * (np.diagonal(hess, axis1=1, axis2=2)[:, :, None] + 1e-9) * np.eye(3)
-            step = np.linalg.solve(hess + damp, grad[:, :, None])[:, :, 0]
+            diag = np.diagonal(hess_b, axis1=1, axis2=2)[:, :, None] + 1e-9
+            damp = lam[:, None, None] * diag * np.eye(b.shape[1])
+            step = np.linalg.solve(hess_b + damp, grad_b[:, :, None])[:, :, 0] @ b.T
             trial = x + step
             c_new = place_cost(trial)
             better = c_new < c
@@ -291,7 +347,7 @@ def _refit_places(
             c = np.where(better, c_new, c)
             lam = np.where(better, lam / 3.0, lam * 10.0)
         best = np.minimum(best, c)
-    return float(best.sum())
+    return best
 
 
 def _noise_scale(e: FloatArray, u: FloatArray, place: IntArray, n_places: int, inlier: BoolArray) -> float:

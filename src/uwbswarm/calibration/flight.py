@@ -40,9 +40,15 @@ to centimetres while the fit sits at 0 with the truth 0.4 m away. Each round the
 profile of every tag's level (:func:`_profile_sigma`: the level moved, every place refitted alone) and
 holds the sigma it implies against the same DETERMINED_RATIO; a level that fails is kept at the prior
 (the tag's delay first, then its anchors' delays if the level still moves through them alone), and said.
-What it does not catch: with one place per few ranges, the places are incidental parameters and the
-maximum of the likelihood itself can prefer heights off the plane over the true level (each free height
-absorbs noise), so the profile rises towards the truth; it then reports the wrong level as determined.
+The profile alone does not catch one case: with one place per few ranges, the places are incidental
+parameters and the maximum of the likelihood itself can prefer heights off the plane over the true level
+(each free height absorbs noise), so the profile rises towards the truth. A level the profile calls
+determined is therefore also refitted with the tag's places held in the anchors' plane
+(:func:`uwbswarm.calibration.bundle._in_plane_level`); if they fit as well (a likelihood-ratio test at
+IN_PLANE_ALPHA, one degree per place) at a level outside the interval reported, the data do not tell the
+two apart and the level is kept at the prior. On the TIERS plate with a tag in its plane and a 0.2 m bias,
+the level was called determined, wrongly, in 22 % of runs; now in none (``benchmarks/bench_calibration.py``,
+section 4).
 """
 
 from __future__ import annotations
@@ -56,7 +62,15 @@ import numpy as np
 from scipy.stats import chi2, norm
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
-from uwbswarm.calibration.bundle import _adjust, _Problem, _profile_sigma, _Solution
+from uwbswarm.calibration.bundle import (
+    IN_PLANE_ALPHA,
+    PROFILE_Z,
+    _adjust,
+    _in_plane_level,
+    _Problem,
+    _profile_sigma,
+    _Solution,
+)
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.estimate import position_columns
 
@@ -513,7 +527,13 @@ def _flat_levels(
             sol, p, p.anchor_delay, m * n_c + p.tag_delay, free_delay, u, delay_sigma, limit
         )
         if sigma <= limit:
-            continue
+            # The profile can rise on both sides of a wrong level (a tag in the anchors' plane): the
+            # places held in the plane may fit as well at a level outside the interval reported for it.
+            reported = float(np.sqrt(max(float(u @ sol.delay_cov @ u), 0.0)))
+            reach = 2.0 * PROFILE_Z * max(limit, sigma)
+            shift, lr, dof = _in_plane_level(sol, p, m * n_c + p.tag_delay == tag, m * n_c, reach)
+            if abs(shift) <= PROFILE_Z * reported or lr > chi2.ppf(1.0 - IN_PLANE_ALPHA, dof):
+                continue
         flat.add(i)
         if free_delay[tag]:
             out[tag] = True
