@@ -41,6 +41,7 @@ Coverage, the share of estimates whose true error lies inside their reported 95 
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -58,10 +59,14 @@ from uwbswarm.estimate import (
 )
 from uwbswarm.pipeline.inputs import RangeGroup
 
+if TYPE_CHECKING:
+    from uwbswarm.pipeline.options import SolveOptions
+
 __all__ = [
     "BIAS_SIGMA_M",
     "COMMON_BIAS_SIGMA_M",
     "MIN_SIGMA_M",
+    "finish_quality",
     "noise_scale",
     "range_residuals",
     "with_bias_floor",
@@ -164,3 +169,58 @@ def with_near_mirror(
         est, positions=got.positions, covariance=got.covariance, velocities=got.velocities, status=status
     )
     return out, int(got.moved.sum()), int(got.ambiguous.sum()), None if got.side is None else str(got.side)
+
+
+def finish_quality(
+    out: list[Estimates], anchors: FloatArray, opts: SolveOptions, sigma: float
+) -> tuple[list[Estimates], list[str]]:
+    """The pipeline's last step on every estimate, with what it says for the notes: the bias floor at the
+    priors (or what a calibration left of them), the side prior for mirrors of nearly coplanar anchors
+    (3-D), the valley bend, and UNOBSERVABLE for an OK position without a finite covariance. ``sigma``
+    is the range noise scale the estimates were solved with."""
+    said: list[str] = []
+    dims = 2 if opts.two_d else 3
+    link, common = (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M) if opts.bias_sigma is None else opts.bias_sigma
+    if opts.bias_sigma is None and opts.biases is not None:
+        # Calibrated: what remains of the biases is the calibration's own uncertainty, per link from the
+        # anchors' rows and common to a tag's links from the tags' rows.
+        b = opts.biases
+        sig = np.where(np.isfinite(b.sigma), b.sigma, 0.0)
+        per_anchor, per_tag = np.isfinite(b.anchor), np.isnan(b.anchor) & np.isfinite(b.tag)
+        link = float(np.sqrt(np.mean(sig[per_anchor] ** 2))) if per_anchor.any() else 0.0
+        common = float(np.sqrt(np.mean(sig[per_tag] ** 2))) if per_tag.any() else 0.0
+    if link > 0 or common > 0:
+        out = [with_bias_floor(e, anchors, link, common, dims=dims) for e in out]
+        said.append(
+            f"covariances include range-bias priors of {link:.3g} m per link and {common:.3g} m per tag "
+            "(--bias-sigma LINK,COMMON; 0,0 once calibrated)"
+        )
+    if dims == 3:
+        mirrored = [with_near_mirror(e, anchors, float(np.hypot(sigma, link)), opts.side) for e in out]
+        out = [m[0] for m in mirrored]
+        moved, ambiguous = sum(m[1] for m in mirrored), sum(m[2] for m in mirrored)
+        side = next((m[3] for m in mirrored if m[3] is not None), None)
+        if moved:
+            said.append(
+                f"{moved} estimates whose mirror across the anchors' best-fit plane fits the ranges as well "
+                f"were moved to the side {side} it (the anchors are nearly coplanar; "
+                f"{'--side overrides' if opts.side is None else 'the stated --side'})"
+            )
+        if ambiguous:
+            said.append(
+                f"{ambiguous} estimates have a mirror across the anchors' nearly coplanar plane that fits "
+                "the ranges as well: AMBIGUOUS (--side above|below resolves it)"
+            )
+    return [_unobserved(with_valley_bend(e, anchors, dims=dims)) for e in out], said
+
+
+def _unobserved(est: Estimates) -> Estimates:
+    """An OK position without a finite covariance is not OK: its geometry does not determine it."""
+    if est.covariance.ndim != 4:
+        return est
+    pos = np.isfinite(est.positions).all(axis=-1)
+    cov = np.isfinite(est.covariance).all(axis=(-1, -2))
+    bad = pos & ~cov & (est.status == Status.OK)
+    if not bad.any():
+        return est
+    return dataclasses.replace(est, status=np.where(bad, int(Status.UNOBSERVABLE), est.status))

@@ -241,15 +241,7 @@ def _honest(
 ) -> tuple[list[Estimates], list[str]]:
     """The noise scale from the residuals (a second solve with it), the bias floor, the side prior for
     mirrors of nearly coplanar anchors and the valley bend on every covariance."""
-    from uwbswarm.pipeline.quality import (
-        BIAS_SIGMA_M,
-        COMMON_BIAS_SIGMA_M,
-        noise_scale,
-        range_residuals,
-        with_bias_floor,
-        with_near_mirror,
-        with_valley_bend,
-    )
+    from uwbswarm.pipeline.quality import finish_quality, noise_scale, range_residuals
     from uwbswarm.solvers import DEFAULT_SIGMA_M
 
     said: list[str] = []
@@ -273,54 +265,8 @@ def _honest(
                 f"range noise scale {scale:.3f} m, measured from the per-fix residuals (robust, per link; "
                 f"the prior was {DEFAULT_SIGMA_M} m; --sigma sets it)"
             )
-    link, common = (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M) if opts.bias_sigma is None else opts.bias_sigma
-    if opts.bias_sigma is None and opts.biases is not None:
-        # Calibrated: what remains of the biases is the calibration's own uncertainty, per link from the
-        # anchors' rows and common to a tag's links from the tags' rows.
-        b = opts.biases
-        sig = np.where(np.isfinite(b.sigma), b.sigma, 0.0)
-        per_anchor, per_tag = np.isfinite(b.anchor), np.isnan(b.anchor) & np.isfinite(b.tag)
-        link = float(np.sqrt(np.mean(sig[per_anchor] ** 2))) if per_anchor.any() else 0.0
-        common = float(np.sqrt(np.mean(sig[per_tag] ** 2))) if per_tag.any() else 0.0
-    if link > 0 or common > 0:
-        dims = 2 if opts.two_d else 3
-        out = [with_bias_floor(e, anchors.positions, link, common, dims=dims) for e in out]
-        said.append(
-            f"covariances include range-bias priors of {link:.3g} m per link and {common:.3g} m per tag "
-            "(--bias-sigma LINK,COMMON; 0,0 once calibrated)"
-        )
-    if not opts.two_d:
-        mirrored = [
-            with_near_mirror(e, anchors.positions, float(np.hypot(sigma, link)), opts.side) for e in out
-        ]
-        out = [m[0] for m in mirrored]
-        moved, ambiguous = sum(m[1] for m in mirrored), sum(m[2] for m in mirrored)
-        side = next((m[3] for m in mirrored if m[3] is not None), None)
-        if moved:
-            said.append(
-                f"{moved} estimates whose mirror across the anchors' best-fit plane fits the ranges as well "
-                f"were moved to the side {side} it (the anchors are nearly coplanar; "
-                f"{'--side overrides' if opts.side is None else 'the stated --side'})"
-            )
-        if ambiguous:
-            said.append(
-                f"{ambiguous} estimates have a mirror across the anchors' nearly coplanar plane that fits "
-                "the ranges as well: AMBIGUOUS (--side above|below resolves it)"
-            )
-    out = [_unobserved(with_valley_bend(e, anchors.positions, dims=2 if opts.two_d else 3)) for e in out]
-    return out, said
-
-
-def _unobserved(est: Estimates) -> Estimates:
-    """An OK position without a finite covariance is not OK: its geometry does not determine it."""
-    if est.covariance.ndim != 4:
-        return est
-    pos = np.isfinite(est.positions).all(axis=-1)
-    cov = np.isfinite(est.covariance).all(axis=(-1, -2))
-    bad = pos & ~cov & (est.status == Status.OK)
-    if not bad.any():
-        return est
-    return dataclasses.replace(est, status=np.where(bad, int(Status.UNOBSERVABLE), est.status))
+    out, finished = finish_quality(out, anchors.positions, opts, sigma)
+    return out, said + finished
 
 
 def _unique(notes: list[str]) -> list[str]:
