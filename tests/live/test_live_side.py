@@ -42,3 +42,21 @@ def test_stated_side_below_and_a_tilted_plane_has_no_default() -> None:
     r = np.linalg.norm(np.array([3.0, 2.9, 1.0]) - tilted, axis=1)
     (fix,), _, _ = est.estimate(np.array([5]), r[None], t_arrival=0.0)
     assert fix.status == "AMBIGUOUS"
+
+
+@pytest.mark.parametrize("track", [TrackMode.NONE, TrackMode.EKF])
+def test_tripod_anchors_take_the_tag_above_them_live(track: TrackMode) -> None:
+    """Floor anchors 0-0.12 m apart in height: no solver sees a mirror, yet the one below fits the ranges
+    within their noise. Live applies the same side prior as the offline pipeline."""
+    tripods = np.array([[0, 0, 0], [10, 0, 0.08], [10, 10, 0.03], [0, 10, 0.12]], dtype=float)
+    est = Estimator(tripods, EstimatorConfig(track=track))
+    assert est.side is None  # not coplanar to the solvers
+    rng = np.random.default_rng(5)
+    below = 0
+    for t in 0.05 * np.arange(200):
+        p = np.array([5 + 3 * np.cos(0.3 * t), 5 + 2 * np.sin(0.3 * t), 2.0])
+        r = np.linalg.norm(p - tripods, axis=1) + rng.normal(0.0, 0.1, 4)
+        (fix,), _, _ = est.estimate(np.array([1]), r[None], t_arrival=t)
+        if fix.status == "OK":
+            below += int(np.asarray(fix.position)[2] < 0)
+    assert below == 0

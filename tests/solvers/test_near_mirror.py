@@ -86,3 +86,35 @@ def test_tripod_anchors_give_no_ok_estimate_below_the_floor(track: str) -> None:
     assert ok.mean() > 0.5
     assert (est.positions[ok, 0, 2] > 0.5).all()
     assert any("moved to the side above" in n for n in run.notes)
+
+
+def test_nearly_collinear_anchors_in_2d_flag_the_fixes_mirror() -> None:
+    """Height known, four anchors within 0.2 m of a 12 m line and a tag 4-6 m to one side: 2 % of the
+    fixes came out OK on the other side of the line, 8-10 m off. Now every fix whose mirror the ranges
+    do not resolve (one range per anchor: q = 7) is AMBIGUOUS; tracks keep their side and are left as
+    they are (their covariance holds about one set of ranges across the line, not their history)."""
+    line = np.array([[0, 0, 1.0], [4, 0.2, 1.0], [8, -0.15, 1.0], [12, 0.1, 1.0]])
+    rng = np.random.default_rng(3)
+    t = np.arange(600) * 0.1
+    truth = np.stack([6 + 3 * np.sin(0.2 * t), 5 + np.cos(0.3 * t), np.ones(t.size)], axis=1)
+    rows = [
+        pd.DataFrame(
+            {
+                "t": t + 0.01 * m,
+                "tag_id": 1,
+                "anchor_id": m + 1,
+                "range_m": np.linalg.norm(truth - a, axis=1) + rng.normal(0, 0.1, t.size),
+            }
+        )
+        for m, a in enumerate(line)
+    ]
+    table = RangeTable.from_frame(pd.concat(rows, ignore_index=True))
+    fixes = solve_ranges(Anchors(np.arange(1, 5), line), table, options=SolveOptions(height=1.0))
+    status = fixes.estimates[0].status[:, 0]
+    assert (status != Status.OK).all() and (status == Status.AMBIGUOUS).mean() > 0.95
+    assert any("nearly collinear line (2-D)" in n for n in fixes.notes)
+    track = solve_ranges(
+        Anchors(np.arange(1, 5), line), table, options=SolveOptions(height=1.0, track="ekf")
+    ).estimates[0]
+    ok = track.status[:, 0] == Status.OK
+    assert ok.mean() > 0.9 and (track.positions[ok, 0, 1] > 2.0).all()

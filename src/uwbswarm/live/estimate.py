@@ -366,22 +366,25 @@ class Estimator:
         else:
             positions, covariances, n_used, codes = fix.positions, fix.covariance, fix.n_used, fix.status
             source = "solver"
-        if any(v > 0 for v in self.config.bias_sigma):
-            # The covariance of the ranges' steady biases, which no filtering shrinks.
-            covariances = covariances + bias_covariance(positions, self.anchors, *self.config.bias_sigma)
         if self._coop is None:
-            # The side prior for mirrors of nearly coplanar anchors and the bend of weak directions, as the
-            # offline pipeline applies them (pipeline.quality.with_near_mirror, with_valley_bend).
+            # The side prior for mirrors of nearly coplanar anchors, as the offline pipeline applies it
+            # (pipeline.quality.finish_quality: before the bias floor, from the estimator's own covariance).
             near = near_mirror(
                 self.anchors,
                 positions,
                 covariances,
-                float(np.hypot(self.sigma_m, self.config.bias_sigma[0])),
+                self.sigma_m,
                 self.side,
                 velocities,
+                bias_sigma=self.config.bias_sigma[0],
             )
             positions, covariances, velocities = near.positions, near.covariance, near.velocities
             codes = np.where(near.ambiguous & (codes == Status.OK), int(Status.AMBIGUOUS), codes)
+        if any(v > 0 for v in self.config.bias_sigma):
+            # The covariance of the ranges' steady biases, which no filtering shrinks.
+            covariances = covariances + bias_covariance(positions, self.anchors, *self.config.bias_sigma)
+        if self._coop is None:
+            # The bend of weak directions (pipeline.quality.with_valley_bend).
             extra, arc = valley_bend(positions, covariances, self.anchors)
             covariances = covariances + extra
             codes = np.where(

@@ -153,17 +153,30 @@ def with_valley_bend(est: Estimates, anchors: FloatArray, *, dims: int = 3) -> E
 
 
 def with_near_mirror(
-    est: Estimates, anchors: FloatArray, sigma: float, side: str | None
+    est: Estimates,
+    anchors: FloatArray,
+    sigma: float,
+    side: str | None,
+    *,
+    dims: int = 3,
+    bias_sigma: float = 0.0,
 ) -> tuple[Estimates, int, int, str | None]:
     """``est`` with the estimates whose mirror the ranges cannot tell apart moved to the side prior, or
-    AMBIGUOUS without one (:func:`uwbswarm.solvers.mirror.near_mirror`); also the counts moved and
-    ambiguous, and the side applied. 3-D estimates of tags only (cooperative and rigid-body estimates are
-    left as they are, as in :func:`with_valley_bend`)."""
+    AMBIGUOUS without one (:func:`uwbswarm.solvers.mirror.near_mirror`; in 2-D across the anchors'
+    line, fixes only, flagged only); also the counts moved and ambiguous, and the side applied.
+    Estimates of tags only (cooperative and rigid-body estimates are left as they are, as in
+    :func:`with_valley_bend`)."""
     from uwbswarm.solvers.mirror import near_mirror
 
     if est.covariance.ndim != 4 or est.orientation is not None or est.method.startswith("cooperative"):
         return est, 0, 0, None
-    got = near_mirror(anchors, est.positions, est.covariance, sigma, side, est.velocities)
+    if dims == 2 and est.velocities is not None:
+        # A track across nearly collinear anchors keeps the side it started on, and its covariance holds
+        # about one set of ranges across the line, not its history: no side prior can speak for it here.
+        return est, 0, 0, None
+    got = near_mirror(
+        anchors, est.positions, est.covariance, sigma, side, est.velocities, dims=dims, bias_sigma=bias_sigma
+    )
     status = np.where(got.ambiguous & (est.status == Status.OK), int(Status.AMBIGUOUS), est.status)
     out = dataclasses.replace(
         est, positions=got.positions, covariance=got.covariance, velocities=got.velocities, status=status
@@ -174,10 +187,11 @@ def with_near_mirror(
 def finish_quality(
     out: list[Estimates], anchors: FloatArray, opts: SolveOptions, sigma: float
 ) -> tuple[list[Estimates], list[str]]:
-    """The pipeline's last step on every estimate, with what it says for the notes: the bias floor at the
-    priors (or what a calibration left of them), the side prior for mirrors of nearly coplanar anchors
-    (3-D), the valley bend, and UNOBSERVABLE for an OK position without a finite covariance. ``sigma``
-    is the range noise scale the estimates were solved with."""
+    """The pipeline's last step on every estimate, with what it says for the notes: the side prior for
+    mirrors of nearly coplanar anchors (in 2-D: flags for mirrors of nearly collinear ones), the bias
+    floor at the priors (or what a calibration left of them), the valley bend, and UNOBSERVABLE for an OK
+    position without a finite covariance. ``sigma`` is the range noise scale the estimates were solved
+    with."""
     said: list[str] = []
     dims = 2 if opts.two_d else 3
     link, common = (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M) if opts.bias_sigma is None else opts.bias_sigma
@@ -189,28 +203,29 @@ def finish_quality(
         per_anchor, per_tag = np.isfinite(b.anchor), np.isnan(b.anchor) & np.isfinite(b.tag)
         link = float(np.sqrt(np.mean(sig[per_anchor] ** 2))) if per_anchor.any() else 0.0
         common = float(np.sqrt(np.mean(sig[per_tag] ** 2))) if per_tag.any() else 0.0
+    # The mirror first: how many range sets an estimate holds is read from its own covariance.
+    mirrored = [with_near_mirror(e, anchors, sigma, opts.side, dims=dims, bias_sigma=link) for e in out]
+    out = [m[0] for m in mirrored]
+    moved, ambiguous = sum(m[1] for m in mirrored), sum(m[2] for m in mirrored)
+    side = next((m[3] for m in mirrored if m[3] is not None), None)
+    if moved:
+        said.append(
+            f"{moved} estimates whose mirror across the anchors' best-fit plane fits the ranges as well "
+            f"were moved to the side {side} it (the anchors are nearly coplanar; "
+            f"{'--side overrides' if opts.side is None else 'the stated --side'})"
+        )
+    if ambiguous:
+        where = "nearly collinear line (2-D)" if dims == 2 else "nearly coplanar plane"
+        said.append(
+            f"{ambiguous} estimates have a mirror across the anchors' {where} that fits the ranges as well: "
+            "AMBIGUOUS" + ("" if dims == 2 else " (--side above|below resolves it)")
+        )
     if link > 0 or common > 0:
         out = [with_bias_floor(e, anchors, link, common, dims=dims) for e in out]
         said.append(
             f"covariances include range-bias priors of {link:.3g} m per link and {common:.3g} m per tag "
             "(--bias-sigma LINK,COMMON; 0,0 once calibrated)"
         )
-    if dims == 3:
-        mirrored = [with_near_mirror(e, anchors, float(np.hypot(sigma, link)), opts.side) for e in out]
-        out = [m[0] for m in mirrored]
-        moved, ambiguous = sum(m[1] for m in mirrored), sum(m[2] for m in mirrored)
-        side = next((m[3] for m in mirrored if m[3] is not None), None)
-        if moved:
-            said.append(
-                f"{moved} estimates whose mirror across the anchors' best-fit plane fits the ranges as well "
-                f"were moved to the side {side} it (the anchors are nearly coplanar; "
-                f"{'--side overrides' if opts.side is None else 'the stated --side'})"
-            )
-        if ambiguous:
-            said.append(
-                f"{ambiguous} estimates have a mirror across the anchors' nearly coplanar plane that fits "
-                "the ranges as well: AMBIGUOUS (--side above|below resolves it)"
-            )
     return [_unobserved(with_valley_bend(e, anchors, dims=dims)) for e in out], said
 
 

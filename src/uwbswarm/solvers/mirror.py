@@ -148,22 +148,29 @@ def near_mirror(
     sigma: float,
     side: Side | str | None = None,
     velocities: npt.ArrayLike | None = None,
+    *,
+    dims: int = 3,
+    bias_sigma: float = 0.0,
 ) -> NearMirror:
     """Estimates whose mirror across the anchors' best-fit plane the ranges cannot tell apart.
 
     The mirror ``x' = x - 2 ((x - c) . n) n`` of each estimate (c, n: the centroid and normal of every
-    anchor's best-fit plane) is unresolved when the ranges hardly tell it apart: ``k q`` below
-    MIRROR_RESOLVED_Q and below D / 4, D = (2 (x - c) . n)² n^T P^-1 n its Mahalanobis distance² (the
-    ranges separate it by less than half the sigmas the covariance claims: a second solution the
-    linearisation hides, not a point in the tails, which is as far in the ranges as in the covariance). Here
-    ``q = sum_m ((|x - a_m| - |x' - a_m|) / sigma)²`` is what one range to each anchor says, and k the
-    number of such range sets the estimate's information along n amounts to (``n^T P^-1 n`` over one set's
-    ``sum_m (u_m . n)² / sigma²``: about 1 for a fix, many for a track, whose covariance holds ranges over
-    time). For those, the prior decides: an
+    anchor's best-fit plane) is unresolved when the ranges hardly tell it apart, ``k q`` below
+    MIRROR_RESOLVED_Q, and it is a second solution the linearisation hides: q below a quarter of what
+    ranges linear in the position would say, ``(2 (x - c) . n)² sum_m (u_m . n)² / (sigma² +
+    bias_sigma²)`` (a mirror only half as many sigmas away as the slopes claim; a point in the tails is as
+    far in the ranges as in the slopes). Here
+    ``q = sum_m (|x - a_m| - |x' - a_m|)² / (sigma² + bias_sigma²)`` is what one range to each anchor
+    says (a steady bias of a link may look like the mirror's difference once), and k the number of such
+    range sets the estimate's information along n amounts to (``n^T P^-1 n`` over one set's
+    ``sum_m (u_m . n)² / sigma²``, P the estimator's own covariance, before any bias floor: about 1 for a
+    fix, more for a track whose covariance holds ranges over time). For those, the prior decides: an
     estimate on the wrong side of ``side`` (default ABOVE when the plane is within 10 degrees of
     horizontal: floor anchors and a flying tag) becomes its mirror, position, covariance ``R P R`` and
     velocity ``R v`` (R = I - 2 n n^T); without a prior it is ``ambiguous``. All anchors are taken, as the
     bias floor takes them; exactly coplanar subsets are the solvers' own concern (:func:`resolve_side`).
+    With ``dims = 2`` (height known) the mirror is across the anchors' best-fit line in the horizontal
+    plane (nearly collinear anchors) and is only ever flagged.
 
     Parameters
     ----------
@@ -171,34 +178,47 @@ def near_mirror(
     positions : (..., 3) float, m
     covariance : (..., 3, 3) float, m²
     sigma : float
-        Standard deviation of a range's error, m (noise and a link's steady bias).
+        Standard deviation of a range's noise, m.
     side : Side, {"above", "below"} or None
     velocities : (..., 3) float, m/s, optional
+    dims : {2, 3}
+    bias_sigma : float
+        Standard deviation of a link's steady bias, m.
     """
     a = np.asarray(anchors, dtype=np.float64)
     p = np.array(positions, dtype=np.float64)
     cov = np.array(covariance, dtype=np.float64)
     vel = None if velocities is None else np.array(velocities, dtype=np.float64)
-    frame = anchor_frame(a)
-    centroid, normal = np.asarray(frame.centroid), np.asarray(frame.axes[-1])
-    chosen = Side.parse(side) if side is not None else None
-    if chosen is None and abs(float(normal[2])) >= HORIZONTAL_COS:
-        chosen = Side.ABOVE
+    if dims == 2:
+        # Height known: the mirror is across the anchors' best-fit line in the plane, and no side prior
+        # speaks of it (above and below are about a plane's normal).
+        frame = anchor_frame(a[:, :2])
+        centroid = np.r_[np.asarray(frame.centroid), 0.0]
+        normal = np.r_[np.asarray(frame.axes[-1]), 0.0]
+        chosen = None
+    else:
+        frame = anchor_frame(a)
+        centroid, normal = np.asarray(frame.centroid), np.asarray(frame.axes[-1])
+        chosen = Side.parse(side) if side is not None else None
+        if chosen is None and abs(float(normal[2])) >= HORIZONTAL_COS:
+            chosen = Side.ABOVE
     off = np.einsum("...i,i->...", p - centroid, normal)
     mirror = p - 2.0 * off[..., None] * normal
     diff = p[..., None, :] - a
     dist = np.linalg.norm(diff, axis=-1)
-    q = np.sum(((dist - np.linalg.norm(mirror[..., None, :] - a, axis=-1)) / sigma) ** 2, axis=-1)
-    one_set = np.sum((np.einsum("...mi,i->...m", diff, normal) / dist) ** 2, axis=-1) / sigma**2
+    spread = sigma**2 + bias_sigma**2
+    q = np.sum((dist - np.linalg.norm(mirror[..., None, :] - a, axis=-1)) ** 2, axis=-1) / spread
+    # What one set would say if the ranges were linear in the position: the mirror's step 2 off along n
+    # times each range's slope u_m . n.
+    slopes = np.sum((np.einsum("...mi,i->...m", diff, normal) / dist) ** 2, axis=-1)
+    linear = (2.0 * off) ** 2 * slopes / spread
     finite: BoolArray = np.asarray(np.isfinite(p).all(axis=-1) & np.isfinite(cov).all(axis=(-1, -2)))
-    # n^T P^-1 n: the estimate's information along the normal (the mirror's Mahalanobis distance² is
-    # (2 off)² times it).
+    # n^T P^-1 n: the estimate's information along the normal, in sets of ranges (k).
     safe = np.where(finite[..., None, None], cov, np.eye(3))
     along = np.einsum("i,...ij,j->...", normal, np.linalg.pinv(safe, hermitian=True), normal)
-    apart = (2.0 * off) ** 2 * along
     with np.errstate(divide="ignore", invalid="ignore"):
-        seen = along / one_set * q
-    unresolved = np.asarray(finite & (seen < MIRROR_RESOLVED_Q) & (seen < apart / 4.0), dtype=bool)
+        seen = along / (slopes / sigma**2) * q
+    unresolved = np.asarray(finite & (seen < MIRROR_RESOLVED_Q) & (q < linear / 4.0), dtype=bool)
     if chosen is None:
         return NearMirror(p, cov, vel, np.zeros(p.shape[:-1], bool), unresolved, None)
     moved = np.asarray(unresolved & ((off < 0) if chosen is Side.ABOVE else (off > 0)), dtype=bool)
