@@ -12,7 +12,7 @@ own rate in 10-40 Hz with jitter and 10 % dropouts) over six anchor layouts:
 * ``tripods 4``: the same square with the anchors 0-0.12 m apart in height (tripods: not coplanar to any
   solver, yet a tag and its mirror below the floor have ranges within the noise of each other);
 * ``plate 4``: 4 anchors on a 1 x 0.9 m plate at z = 0.21 m (the TIERS ground robot: clustered and
-  coplanar; the tag flies 0.3-4 m from them);
+  coplanar; the tag flies 1.3-4 m from them);
 * ``line 4``: 4 anchors along a 12 m line, 0.1-0.2 m off it in y and z (nearly collinear), the tag 3.5-6.5
   m to one side (its position turns about the line almost freely).
 

@@ -295,7 +295,7 @@ def bias_covariance(
 #: The widest arc of its valley that an estimate's 95 % region may span and still be OK, radians. Along a
 #: weakly observed direction the places that fit the ranges as well lie on a curve (a circle about nearly
 #: collinear anchors, a sphere about a small cluster of them), not on the covariance's axis; the
-#: covariance holds that bend to second order (:func:`valley_bend`). A parabola stays within 8 % of the
+#: covariance holds that bend to second order (:func:`valley_bend`). A parabola stays within 9 % of the
 #: circle's sagitta up to one radian (0.5 against 1 - cos 1 = 0.46 of the radius) and is 40 % off at two.
 #: Beyond one radian no ellipse describes where the tag may be: the estimate is ILL_CONDITIONED.
 MAX_VALLEY_ARC_RAD = 1.0
@@ -313,8 +313,8 @@ def valley_bend(
     Moving a position by s along the unit direction v of the covariance's largest variance lam changes
     its range to anchor m by ``s (u_m . v) + s²/2 k_m``, ``k_m = (1 - (u_m . v)²) / r_m`` (u_m the unit
     vector from the anchor, r_m the distance). A least-squares fit takes the second-order part up by moving
-    ``s²/2 c``, ``c = -(H^T H)^+ H^T k`` (H: the rows u_m); the part of c across v, c_perp, is the curvature
-    of the valley (1 / its radius). With s ~ N(0, lam) the bend's second moment is
+    ``s²/2 c_perp`` across v, ``c_perp = -(Q H^T H Q)^+ Q H^T k`` (H: the rows u_m, Q = I - v v^T): the
+    curvature of the valley (1 / its radius). With s ~ N(0, lam) the bend's second moment is
     ``E[(s²/2)²] c_perp c_perp^T = 3/4 lam² c_perp c_perp^T``: the linear covariance leaves it out, and on
     clustered or nearly collinear anchors that is where the error goes (the first-order ellipse held 54 %
     of the errors on a line of anchors in ``benchmarks/bench_honesty.py``). The 95 % region spans
@@ -329,23 +329,29 @@ def valley_bend(
     extra = np.zeros((len(p2), 3, 3))
     arc = np.full(len(p2), np.nan)
     sub = c2[:, :dims, :dims]
-    ok = np.isfinite(p2).all(axis=1) & np.isfinite(sub).all(axis=(1, 2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        diff_all = p2[:, None, :] - anchors
+        r_all = np.linalg.norm(diff_all, axis=-1)
+    # An estimate on an anchor has no direction to it: no figure (as the bias floor gives it none).
+    ok = np.isfinite(p2).all(axis=1) & np.isfinite(sub).all(axis=(1, 2)) & (r_all > 0).all(axis=1)
     if ok.any():
         lam, vec = np.linalg.eigh(sub[ok])
         v = np.zeros((int(ok.sum()), 3))
         v[:, :dims] = vec[:, :, -1]
         big = np.clip(lam[:, -1], 0.0, None)
-        diff = p2[ok, None, :] - anchors
-        r = np.linalg.norm(diff, axis=-1)
-        u = diff / r[..., None]
+        r = r_all[ok]
+        u = diff_all[ok] / r[..., None]
         uv = np.einsum("nmi,ni->nm", u, v)
         k = (1.0 - uv**2) / r
+        # The fit takes the second-order part up by moving across v only (along v is the valley itself):
+        # c_perp = -(Q H^T H Q)^+ Q H^T k, Q = I - v v^T.
         h = u[..., :dims]
+        q = np.eye(dims) - np.einsum("ni,nj->nij", v[:, :dims], v[:, :dims])
+        hq = np.einsum("nmi,nij->nmj", h, q)
         c = np.zeros((len(v), 3))
         c[:, :dims] = -np.einsum(
-            "nij,nj->ni", _pinv_psd(np.einsum("nmi,nmj->nij", h, h)), np.einsum("nmi,nm->ni", h, k)
+            "nij,nj->ni", _pinv_psd(np.einsum("nmi,nmj->nij", hq, hq)), np.einsum("nmi,nm->ni", hq, k)
         )
-        c -= v * np.einsum("ni,ni->n", v, c)[:, None]
         extra[ok] = 0.75 * big[:, None, None] ** 2 * np.einsum("ni,nj->nij", c, c)
         arc[ok] = np.sqrt(_CHI2_95[dims] * big) * np.linalg.norm(c, axis=1)
     return extra.reshape(*lead, 3, 3), arc.reshape(lead)

@@ -61,7 +61,7 @@ def test_a_tilted_nearly_coplanar_layout_without_a_side_is_ambiguous() -> None:
 @pytest.mark.parametrize("track", ["none", "ekf"])
 def test_tripod_anchors_give_no_ok_estimate_below_the_floor(track: str) -> None:
     """Every solver sees four anchors of full rank; without the check 40 % of the OK estimates of a tag
-    flying 2 m above them lay 4 m below, in the mirror."""
+    flying 2 m above them lay in the mirror, 2 m below the floor and 4 m from the truth."""
     rng = np.random.default_rng(4)
     t = np.arange(300) * 0.1
     truth = np.stack([5 + 3 * np.sin(0.2 * t), 5 + 2 * np.cos(0.3 * t), 2 + 0.3 * np.sin(0.5 * t)], axis=1)

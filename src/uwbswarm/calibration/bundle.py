@@ -18,6 +18,7 @@ from scipy.optimize import least_squares
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.estimate import DEFAULT_SIGMA_M
+from uwbswarm.geometry import anchor_frame
 
 log = logging.getLogger(__name__)
 
@@ -45,8 +46,11 @@ PROFILE_STEPS = 2
 #: Levenberg-Marquardt iterations of each place refitted alone for a level's profile (3 unknowns: a few
 #: steps converge from a start inside the basin; the profile starts at the places and at their heights).
 PLACE_ITERATIONS = 10
-#: Level of the likelihood-ratio test that a tag's places lie in the anchors' plane (:func:`_in_plane_level`):
-#: at 5 % a tag in the plane is taken for one off it once in 20, and its level then judged by the profile.
+#: Level of the likelihood-ratio test that a tag's places lie in the anchors' plane (:func:`_in_plane_level`),
+#: read against chi-square with one degree per place. Approximate: a place's height in the plane is not
+#: identified to first order, so Wilks' theorem does not hold there; on the TIERS plate the statistic of a
+#: tag in the plane came out at 340-420 on 640 degrees (the 95 % point is 700), of a tag 1 m above it in
+#: the thousands.
 IN_PLANE_ALPHA = 0.05
 #: Cauchy constant in noise sigmas (95 % efficiency on Gaussian ranges).
 CAUCHY_C = 2.385
@@ -224,8 +228,8 @@ def _profile_sigma(
     if s == 0.0:
         return 0.0
     # The normal of the anchors' best-fit plane: the direction a place's height trades against the level.
-    centre = anchors.mean(axis=0)
-    normal = np.linalg.svd(anchors - centre)[2][-1]
+    frame = anchor_frame(anchors)
+    centre, normal = np.asarray(frame.centroid), np.asarray(frame.axes[-1])
     d_free = d[free_delay]
     count = np.maximum(np.bincount(p.place, minlength=p.n_places), 1)
 
@@ -260,8 +264,8 @@ def _in_plane_level(
     sol: _Solution, p: _Problem, rows: BoolArray, tag_offset: int, reach: float
 ) -> tuple[float, float, int]:
     """A tag's places held in the anchors' plane: the shift of its ranges' level that fits them best there
-    (m, within +-reach), the likelihood-ratio statistic of that fit against the free one (chi-square units,
-    the final weights), and its degrees of freedom (one height per place, less the level).
+    (m, within +-reach), the likelihood-ratio statistic of that fit against the free one at its own level
+    (chi-square units, the final weights), and its degrees of freedom (one height per place).
 
     From a tag in the anchors' plane the level and the heights trade off one-sidedly (see
     :func:`_profile_sigma`): the maximum of the likelihood can sit at heights off the plane and a level
@@ -273,8 +277,8 @@ def _in_plane_level(
     from scipy.optimize import minimize_scalar
 
     anchors, d, sw = sol.anchors, sol.delays, sol.weights
-    centre = anchors.mean(axis=0)
-    axes = np.linalg.svd(anchors - centre)[2]
+    frame = anchor_frame(anchors)
+    centre, axes = np.asarray(frame.centroid), np.asarray(frame.axes)
     normal, basis = axes[-1], axes[:2].T
     ids, local = np.unique(p.place[rows], return_inverse=True)
     sub = _Problem(local, p.anchor[rows], p.anchor_delay[rows], p.tag_delay[rows], p.r[rows], len(ids))
@@ -288,7 +292,7 @@ def _in_plane_level(
         return float(_place_costs([flat], anchors, sub, r_corr - t, w, basis).sum())
 
     best = minimize_scalar(held, bounds=(-reach, reach), method="bounded", options={"xatol": 1e-3})
-    return float(best.x), float(best.fun) - free, max(len(ids) - 1, 1)
+    return float(best.x), float(best.fun) - free, len(ids)
 
 
 def _refit_places(

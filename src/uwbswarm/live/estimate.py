@@ -66,7 +66,7 @@ from uwbswarm.estimate import (
 from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMode
 from uwbswarm.live.records import TagFix
 from uwbswarm.solvers import FixResult, solve
-from uwbswarm.solvers.mirror import Side, default_side, near_mirror, resolve_side
+from uwbswarm.solvers.mirror import Side, default_side, mirror_plane, near_mirror, resolve_side
 from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker
 
 __all__ = ["DEFAULT_COOP_WINDOW_S", "Estimator", "EstimatorConfig", "TrackMode"]
@@ -104,6 +104,7 @@ class Estimator:
         #: The side of the anchors' plane that resolves coplanar anchors' mirror (None: no prior), and
         #: whether it is the default of one horizontal plane rather than the configured one.
         self.side: Side | None = Side.parse(config.side) if config.side else default_side(self.anchors)
+        self._mirror_plane = mirror_plane(self.anchors)  # fixed anchors: once, not per frame
         self.side_is_default = config.side is None and self.side is not None
         self._last_t: dict[int, float] = {}
         self._rate: dict[int, float] = {}
@@ -377,6 +378,7 @@ class Estimator:
                 self.side,
                 velocities,
                 bias_sigma=self.config.bias_sigma[0],
+                plane=self._mirror_plane,
             )
             positions, covariances, velocities = near.positions, near.covariance, near.velocities
             codes = np.where(near.ambiguous & (codes == Status.OK), int(Status.AMBIGUOUS), codes)

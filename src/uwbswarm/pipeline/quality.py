@@ -136,20 +136,26 @@ def with_bias_floor(
     return dataclasses.replace(est, covariance=cov)
 
 
-def with_valley_bend(est: Estimates, anchors: FloatArray, *, dims: int = 3) -> Estimates:
+def _anchors_alone(est: Estimates) -> bool:
+    """Estimates of tags whose valleys and mirrors the anchors alone shape: not cooperative ones (ranges
+    between tags shape theirs) nor rigid-body poses (so do the body's tag offsets)."""
+    return est.covariance.ndim == 4 and est.orientation is None and not est.method.startswith("cooperative")
+
+
+def with_valley_bend(est: Estimates, anchors: FloatArray, *, dims: int = 3) -> tuple[Estimates, int]:
     """``est`` with the second-order bend of its weakest direction in the covariance, and OK estimates whose
     95 % region spans more than MAX_VALLEY_ARC_RAD of their valley ILL_CONDITIONED
-    (:func:`uwbswarm.estimate.valley_bend`). Cooperative and rigid-body estimates are left as they are:
-    ranges between tags, or a body's tag offsets, shape their valleys, not the anchors alone."""
-    if est.covariance.ndim != 4 or est.orientation is not None or est.method.startswith("cooperative"):
-        return est
+    (:func:`uwbswarm.estimate.valley_bend`); also how many it so marked."""
+    if not _anchors_alone(est):
+        return est, 0
     extra, arc = valley_bend(est.positions, est.covariance, anchors, dims=dims)
     curved = (est.status == Status.OK) & (arc > MAX_VALLEY_ARC_RAD)
-    return dataclasses.replace(
+    out = dataclasses.replace(
         est,
         covariance=est.covariance + extra,
         status=np.where(curved, int(Status.ILL_CONDITIONED), est.status),
     )
+    return out, int(curved.sum())
 
 
 def with_near_mirror(
@@ -164,11 +170,10 @@ def with_near_mirror(
     """``est`` with the estimates whose mirror the ranges cannot tell apart moved to the side prior, or
     AMBIGUOUS without one (:func:`uwbswarm.solvers.mirror.near_mirror`; in 2-D across the anchors'
     line, fixes only, flagged only); also the counts moved and ambiguous, and the side applied.
-    Estimates of tags only (cooperative and rigid-body estimates are left as they are, as in
-    :func:`with_valley_bend`)."""
+    Estimates of tags against the anchors only (:func:`_anchors_alone`)."""
     from uwbswarm.solvers.mirror import near_mirror
 
-    if est.covariance.ndim != 4 or est.orientation is not None or est.method.startswith("cooperative"):
+    if not _anchors_alone(est):
         return est, 0, 0, None
     if dims == 2 and est.velocities is not None:
         # A track across nearly collinear anchors keeps the side it started on, and its covariance holds
@@ -226,7 +231,15 @@ def finish_quality(
             f"covariances include range-bias priors of {link:.3g} m per link and {common:.3g} m per tag "
             "(--bias-sigma LINK,COMMON; 0,0 once calibrated)"
         )
-    return [_unobserved(with_valley_bend(e, anchors, dims=dims)) for e in out], said
+    bent = [with_valley_bend(e, anchors, dims=dims) for e in out]
+    curved = sum(b[1] for b in bent)
+    if curved:
+        said.append(
+            f"{curved} estimates ILL_CONDITIONED: their 95 % region spans more than "
+            f"{MAX_VALLEY_ARC_RAD:g} rad of the curve of places that fit the ranges as well (clustered or "
+            "nearly collinear anchors, or a tag near their plane)"
+        )
+    return [_unobserved(b[0]) for b in bent], said
 
 
 def _unobserved(est: Estimates) -> Estimates:

@@ -239,8 +239,8 @@ def _honest(
     opts: SolveOptions,
     notes: list[str],
 ) -> tuple[list[Estimates], list[str]]:
-    """The noise scale from the residuals (a second solve with it), the bias floor, the side prior for
-    mirrors of nearly coplanar anchors and the valley bend on every covariance."""
+    """The noise scale from the residuals (a second solve with it), then :func:`finish_quality` (the side
+    prior for mirrors of nearly coplanar anchors, the bias floor and the valley bend)."""
     from uwbswarm.pipeline.quality import finish_quality, noise_scale, range_residuals
     from uwbswarm.solvers import DEFAULT_SIGMA_M
 

@@ -8,9 +8,10 @@ the anchors each fix used.
 
 Anchors are rarely exactly coplanar: tripods and mounts put floor anchors a few centimetres apart in height,
 and then every estimator has a solution on each side whose ranges differ by less than their noise, with
-no exact rank deficiency to flag it. :func:`near_mirror` finds those estimates after the fact (their mirror
-across the anchors' best-fit plane lies outside their 95 % region yet predicts every range within the
-noise) and applies the same prior to them, or flags them AMBIGUOUS.
+no exact rank deficiency to flag it. :func:`near_mirror` finds those estimates after the fact (the anchors
+lie so near their best-fit plane that no place resolves the mirror across it with one range to each, and
+the estimate's own information does not either) and applies the same prior to them, or flags them
+AMBIGUOUS.
 """
 
 from __future__ import annotations
@@ -28,10 +29,12 @@ from uwbswarm.geometry import anchor_frame
 __all__ = [
     "HORIZONTAL_COS",
     "MIRROR_RESOLVED_Q",
+    "MirrorPlane",
     "NearMirror",
     "Side",
     "anchor_plane",
     "default_side",
+    "mirror_plane",
     "near_mirror",
     "resolve_side",
 ]
@@ -118,6 +121,38 @@ def resolve_side(
 
 
 @dataclass(frozen=True, slots=True)
+class MirrorPlane:
+    """The best-fit plane of an anchor layout (in 2-D: line), for :func:`near_mirror`.
+
+    Attributes
+    ----------
+    centroid, normal : (3,) float64
+        A point of it and its unit normal (z >= 0 in 3-D; z = 0 in 2-D, where the normal is horizontal).
+    offsets : (M,) float64, m
+        Each anchor's signed distance from it.
+    dims : {2, 3}
+    """
+
+    centroid: FloatArray
+    normal: FloatArray
+    offsets: FloatArray
+    dims: int
+
+
+def mirror_plane(anchors: npt.ArrayLike, dims: int = 3) -> MirrorPlane:
+    """The best-fit plane of (M, 3) anchors (``dims = 2``: their best-fit line in the horizontal plane)."""
+    a = np.asarray(anchors, dtype=np.float64)
+    if dims == 2:
+        frame = anchor_frame(a[:, :2])
+        centroid = np.r_[np.asarray(frame.centroid), 0.0]
+        normal = np.r_[np.asarray(frame.axes[-1]), 0.0]
+    else:
+        frame = anchor_frame(a)
+        centroid, normal = np.asarray(frame.centroid), np.asarray(frame.axes[-1])
+    return MirrorPlane(centroid, normal, (a - centroid) @ normal, dims)
+
+
+@dataclass(frozen=True, slots=True)
 class NearMirror:
     """What :func:`near_mirror` found and did.
 
@@ -151,26 +186,26 @@ def near_mirror(
     *,
     dims: int = 3,
     bias_sigma: float = 0.0,
+    plane: MirrorPlane | None = None,
 ) -> NearMirror:
     """Estimates whose mirror across the anchors' best-fit plane the ranges cannot tell apart.
 
-    The mirror ``x' = x - 2 ((x - c) . n) n`` of each estimate (c, n: the centroid and normal of every
-    anchor's best-fit plane) is unresolved when the ranges hardly tell it apart, ``k q`` below
-    MIRROR_RESOLVED_Q, and it is a second solution the linearisation hides: q below a quarter of what
-    ranges linear in the position would say, ``(2 (x - c) . n)² sum_m (u_m . n)² / (sigma² +
-    bias_sigma²)`` (a mirror only half as many sigmas away as the slopes claim; a point in the tails is as
-    far in the ranges as in the slopes). Here
-    ``q = sum_m (|x - a_m| - |x' - a_m|)² / (sigma² + bias_sigma²)`` is what one range to each anchor
-    says (a steady bias of a link may look like the mirror's difference once), and k the number of such
-    range sets the estimate's information along n amounts to (``n^T P^-1 n`` over one set's
-    ``sum_m (u_m . n)² / sigma²``, P the estimator's own covariance, before any bias floor: about 1 for a
-    fix, more for a track whose covariance holds ranges over time). For those, the prior decides: an
-    estimate on the wrong side of ``side`` (default ABOVE when the plane is within 10 degrees of
-    horizontal: floor anchors and a flying tag) becomes its mirror, position, covariance ``R P R`` and
-    velocity ``R v`` (R = I - 2 n n^T); without a prior it is ``ambiguous``. All anchors are taken, as the
-    bias floor takes them; exactly coplanar subsets are the solvers' own concern (:func:`resolve_side`).
-    With ``dims = 2`` (height known) the mirror is across the anchors' best-fit line in the horizontal
-    plane (nearly collinear anchors) and is only ever flagged.
+    The mirror of a place x across the plane (c, n) is ``x' = x - 2 ((x - c) . n) n``. Its range to anchor
+    m differs from x's by at most twice the anchor's distance h_m from the plane (|x' - a_m| = |x - a_m'|,
+    a_m' the anchor's own mirror), so when ``sum_m (2 h_m)² / (sigma² + bias_sigma²)`` is below
+    MIRROR_RESOLVED_Q no place resolves its mirror with one range to each anchor: the layout is flat for
+    these radios (floor anchors on tripods; a 2.5 m spread in height is not). Only then are estimates
+    looked at, and one is unresolved when ``k q < MIRROR_RESOLVED_Q``, with
+    ``q = sum_m (|x - a_m| - |x' - a_m|)² / (sigma² + bias_sigma²)`` what one set of ranges says and
+    ``k >= 1`` the sets the estimate's information along n amounts to (``n^T P^+ n`` over one set's
+    ``sum_m (u_m . n)² / sigma²``, P the estimator's own covariance before any bias floor: 1 for a fix,
+    more for a track whose covariance holds ranges over time). For those, the prior decides: an estimate on
+    the wrong side of ``side`` (default ABOVE when the plane is within 10 degrees of horizontal: floor
+    anchors and a flying tag) becomes its mirror, position, covariance ``R P R`` and velocity ``R v``
+    (R = I - 2 n n^T); without a prior it is ``ambiguous``. All anchors are taken, as the bias floor takes
+    them (a fix that heard only some of them may be weaker than judged); exactly coplanar subsets are the
+    solvers' own concern (:func:`resolve_side`). With ``dims = 2`` (height known) the mirror is across the
+    anchors' best-fit line in the horizontal plane (nearly collinear anchors) and is only ever flagged.
 
     Parameters
     ----------
@@ -184,48 +219,43 @@ def near_mirror(
     dims : {2, 3}
     bias_sigma : float
         Standard deviation of a link's steady bias, m.
+    plane : MirrorPlane, optional
+        :func:`mirror_plane` of the anchors, if it is at hand (a live session computes it once).
     """
     a = np.asarray(anchors, dtype=np.float64)
     p = np.array(positions, dtype=np.float64)
     cov = np.array(covariance, dtype=np.float64)
     vel = None if velocities is None else np.array(velocities, dtype=np.float64)
-    if dims == 2:
-        # Height known: the mirror is across the anchors' best-fit line in the plane, and no side prior
-        # speaks of it (above and below are about a plane's normal).
-        frame = anchor_frame(a[:, :2])
-        centroid = np.r_[np.asarray(frame.centroid), 0.0]
-        normal = np.r_[np.asarray(frame.axes[-1]), 0.0]
-        chosen = None
-    else:
-        frame = anchor_frame(a)
-        centroid, normal = np.asarray(frame.centroid), np.asarray(frame.axes[-1])
+    none = np.zeros(p.shape[:-1], bool)
+    pl = plane if plane is not None else mirror_plane(a, dims)
+    chosen = None
+    if dims == 3:
         chosen = Side.parse(side) if side is not None else None
-        if chosen is None and abs(float(normal[2])) >= HORIZONTAL_COS:
+        if chosen is None and abs(float(pl.normal[2])) >= HORIZONTAL_COS:
             chosen = Side.ABOVE
-    off = np.einsum("...i,i->...", p - centroid, normal)
-    mirror = p - 2.0 * off[..., None] * normal
-    diff = p[..., None, :] - a
-    dist = np.linalg.norm(diff, axis=-1)
     spread = sigma**2 + bias_sigma**2
-    q = np.sum((dist - np.linalg.norm(mirror[..., None, :] - a, axis=-1)) ** 2, axis=-1) / spread
-    # What one set would say if the ranges were linear in the position: the mirror's step 2 off along n
-    # times each range's slope u_m . n.
-    slopes = np.sum((np.einsum("...mi,i->...m", diff, normal) / dist) ** 2, axis=-1)
-    linear = (2.0 * off) ** 2 * slopes / spread
-    finite: BoolArray = np.asarray(np.isfinite(p).all(axis=-1) & np.isfinite(cov).all(axis=(-1, -2)))
-    # n^T P^-1 n: the estimate's information along the normal, in sets of ranges (k).
-    safe = np.where(finite[..., None, None], cov, np.eye(3))
-    along = np.einsum("i,...ij,j->...", normal, np.linalg.pinv(safe, hermitian=True), normal)
+    if float(np.sum((2.0 * pl.offsets) ** 2)) / spread >= MIRROR_RESOLVED_Q:
+        return NearMirror(p, cov, vel, none, none, chosen)
+    off = np.einsum("...i,i->...", p - pl.centroid, pl.normal)
+    mirror = p - 2.0 * off[..., None] * pl.normal
+    diff = p[..., None, :] - a
     with np.errstate(divide="ignore", invalid="ignore"):
-        seen = along / (slopes / sigma**2) * q
-    unresolved = np.asarray(finite & (seen < MIRROR_RESOLVED_Q) & (q < linear / 4.0), dtype=bool)
+        dist = np.linalg.norm(diff, axis=-1)
+        q = np.sum((dist - np.linalg.norm(mirror[..., None, :] - a, axis=-1)) ** 2, axis=-1) / spread
+        one_set = np.sum((np.einsum("...mi,i->...m", diff, pl.normal) / dist) ** 2, axis=-1) / sigma**2
+    finite: BoolArray = np.asarray(np.isfinite(p).all(axis=-1) & np.isfinite(cov).all(axis=(-1, -2)))
+    safe = np.where(finite[..., None, None], cov, np.eye(3))
+    along = np.einsum("i,...ij,j->...", pl.normal, np.linalg.pinv(safe, hermitian=True), pl.normal)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sets = np.maximum(along / one_set, 1.0)
+    unresolved = np.asarray(finite & np.isfinite(q) & (sets * q < MIRROR_RESOLVED_Q), dtype=bool)
     if chosen is None:
-        return NearMirror(p, cov, vel, np.zeros(p.shape[:-1], bool), unresolved, None)
+        return NearMirror(p, cov, vel, none, unresolved, None)
     moved = np.asarray(unresolved & ((off < 0) if chosen is Side.ABOVE else (off > 0)), dtype=bool)
     if moved.any():
-        r = np.eye(3) - 2.0 * np.outer(normal, normal)
+        r = np.eye(3) - 2.0 * np.outer(pl.normal, pl.normal)
         p[moved] = mirror[moved]
         cov[moved] = r @ cov[moved] @ r
         if vel is not None:
             vel[moved] = vel[moved] @ r
-    return NearMirror(p, cov, vel, moved, np.zeros(p.shape[:-1], bool), chosen)
+    return NearMirror(p, cov, vel, moved, none, chosen)
