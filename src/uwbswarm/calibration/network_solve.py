@@ -1,0 +1,208 @@
+"""The solve of a network calibration in a given dimension and delay model, and the choice between them.
+
+:func:`_solve` runs the robust solve (:mod:`uwbswarm.calibration.network_robust`) on the nodes the links can
+place, leaving out those they do not determine; :func:`_choose_dim` and :func:`_choose_delays` pick the
+dimension and the delay model when none is asked for, and :func:`_check_node_delays` says when asked-for
+per-node delays predict the links worse than one common delay. Used by
+:func:`uwbswarm.calibration.calibrate_network`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uwbswarm.arrays import BoolArray, FloatArray
+from uwbswarm.calibration.links import LinkMeans
+from uwbswarm.calibration.network_model import (
+    MAX_DELAY_M,
+    DelayModel,
+    _gauge_fixed,
+    _jacobian,
+    _layout,
+    _link_sd,
+    _links_needed,
+    _residual,
+)
+from uwbswarm.calibration.network_robust import _leverage, _solve_active
+from uwbswarm.errors import GeometryError
+
+__all__: list[str] = []
+
+#: What :func:`_solve` returns: (active, x, delays, cov, delay sigma, gauge, tau, rejected, used,
+#: chi-square of the kept links at tau).
+_Trial = tuple[
+    BoolArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    tuple[int, ...],
+    float,
+    BoolArray,
+    BoolArray,
+    float,
+]
+
+
+def _solve(
+    links: LinkMeans,
+    n: int,
+    dim: int,
+    active_in: BoolArray,
+    gauge: tuple[int, ...] | None,
+    delays: DelayModel,
+) -> _Trial:
+    """The solve in ``dim`` dimensions, leaving out nodes the links do not determine: (active, x, delays,
+    cov, delay sigma, gauge, tau, rejected, used, chi-square of the kept links at tau)."""
+    active = active_in.copy()
+    need = _links_needed(dim, delays)
+    undetermined = 0  # nodes left out because the links do not determine them (the null space of the fit)
+    for _attempt in range(n + 1):
+        # A node with fewer links than unknowns cannot be placed; leaving it out can starve others.
+        while True:
+            keep = active[links.a] & active[links.b]
+            deg = np.bincount(links.a[keep], minlength=n) + np.bincount(links.b[keep], minlength=n)
+            short = active & (deg < need)
+            if not short.any():
+                break
+            active &= ~short
+        if active.sum() < dim + 1:
+            why = f"; {undetermined} left out as not determined by their links" if undetermined else ""
+            raise GeometryError(
+                f"only {int(active.sum())} nodes have {need} links or more among the nodes kept{why}; a "
+                f"{dim}-D layout needs {dim + 1}"
+            )
+        rejected = np.zeros(len(links.a), bool)
+        null, x, d, cov, dsig, g, tau, rejected, used = _solve_active(
+            links, n, dim, active, gauge, delays, rejected
+        )
+        if null is None:
+            return active, x, d, cov, dsig, g, tau, rejected, used, _chi2(x, d, links, used & ~rejected, tau)
+        if gauge is not None and null[list(gauge)].any():
+            pegged = [int(i) for i in gauge if null[i] and abs(d[i]) > 0.99 * MAX_DELAY_M]
+            why = (
+                f" (the delay of node {pegged[0]} ran to its {MAX_DELAY_M:g} m bound: several NLOS links on "
+                "it, or delays per node that its links do not determine; try delays='common')"
+                if pegged
+                else ""
+            )
+            raise GeometryError(f"gauge nodes {gauge} are not determined by the links{why}; choose others")
+        undetermined += int((active & null).sum())
+        active &= ~null
+    raise GeometryError("the links determine no layout")
+
+
+def _chi2(x: FloatArray, d: FloatArray, links: LinkMeans, kept: BoolArray, tau: float) -> float:
+    """Chi-square of the ``kept`` links (L,) bool of layout x, delays d, at the scatter tau."""
+    e = _residual(x, d, links.a[kept], links.b[kept], links.mean[kept])
+    return float(np.sum((e / _link_sd(links.std_error[kept], tau)) ** 2))
+
+
+def _choose_dim(
+    links: LinkMeans,
+    n: int,
+    active: BoolArray,
+    gauge: tuple[int, ...] | None,
+    delays: DelayModel,
+    notes: list[str],
+) -> tuple[int, _Trial]:
+    """2-D unless the 3-D fit keeps every node and lowers the chi-square (at the 3-D fit's tau) by more
+    than the 0.1 % point of chi-square with one degree per extra coordinate: delays bend the ranges off
+    any plane, so the MDS eigenvalues alone would call a flat network 3-D."""
+    from scipy.stats import chi2
+
+    two = _solve(links, n, 2, active, gauge, delays)
+    if active.sum() < 5:
+        notes.append("dimension 2: fewer than 4 nodes")
+        return 2, two
+    try:
+        three = _solve(links, n, 3, active, gauge, delays)
+    except GeometryError:
+        notes.append("dimension 2: the links do not determine a 3-D layout (--dim 3 to insist)")
+        return 2, two
+    if not np.array_equal(three[0], two[0]):
+        notes.append("dimension 2: a 3-D layout leaves nodes undetermined (flat network; --dim 3 to insist)")
+        return 2, two
+    chi_two = _chi2(two[1], two[2], links, two[8] & ~two[7], three[6])
+    extra = int(three[0].sum()) - 3
+    limit = float(chi2.ppf(0.999, max(extra, 1)))
+    dim = 3 if chi_two - three[9] > limit else 2
+    notes.append(
+        f"dimension {dim}: 3-D lowers the links' chi-square by {chi_two - three[9]:.1f} "
+        f"({'more' if dim == 3 else 'less'} than the 0.1 % point {limit:.1f} for {extra} more coordinates); "
+        "--dim overrides"
+    )
+    return dim, (three if dim == 3 else two)
+
+
+def _choose_delays(
+    links: LinkMeans,
+    n: int,
+    dim: int,
+    active: BoolArray,
+    gauge: tuple[int, ...] | None,
+    common: _Trial,
+    notes: list[str],
+) -> tuple[DelayModel, _Trial]:
+    """One delay per node only when it keeps every node and predicts each link from the others better
+    than one common delay does (:func:`_press`). Per-node delays trade off against the positions (a node's
+    delay and its distance to the others move its ranges alike); a chi-square test would take them whenever
+    they lower the residuals, even when they only follow scatter peculiar to single links, which
+    prediction does not reward."""
+    try:
+        node = _solve(links, n, dim, active, gauge, DelayModel.NODE)
+    except GeometryError:
+        notes.append("delays: one common delay (the links do not determine one per node)")
+        return DelayModel.COMMON, common
+    if not np.array_equal(node[0], common[0]):
+        notes.append("delays: one common delay (one per node leaves nodes undetermined)")
+        return DelayModel.COMMON, common
+    press_node, press_common = _press(links, n, dim, node, common)
+    better = press_node < press_common
+    notes.append(
+        f"delays: {'one per node' if better else 'one common delay'}: it predicts each link from the others "
+        f"better (leave-one-out RMS {press_node:.3f} m per node against {press_common:.3f} m common; "
+        "--delays overrides)"
+    )
+    return (DelayModel.NODE, node) if better else (DelayModel.COMMON, common)
+
+
+def _check_node_delays(
+    links: LinkMeans,
+    n: int,
+    dim: int,
+    active: BoolArray,
+    gauge: tuple[int, ...] | None,
+    node: _Trial,
+    notes: list[str],
+) -> None:
+    """Asked for delays per node: say so when one common delay predicts the links better (:func:`_press`).
+    The per-node fit then follows scatter peculiar to single links, and its covariance, which trusts the
+    model, is too small (TIERS case 4: sigmas of 0.1-1.6 m against errors of 0.2-1.8 m)."""
+    try:
+        common = _solve(links, n, dim, active, gauge, DelayModel.COMMON)
+    except GeometryError:
+        return
+    press_node, press_common = _press(links, n, dim, node, common)
+    if press_node > press_common:
+        notes.append(
+            f"delays: one per node as asked, but one common delay predicts each link from the others "
+            f"better (leave-one-out RMS {press_node:.3f} m per node against {press_common:.3f} m common): "
+            "the per-node layout follows scatter of single links and its sigmas are too small; "
+            "--delays auto or common"
+        )
+
+
+def _press(links: LinkMeans, n: int, dim: int, node: _Trial, common: _Trial) -> tuple[float, float]:
+    """Leave-one-out prediction RMS (m) of the per-node and the common-delay fits, over the links both
+    keep: each link's residual e / (1 - h), h its leverage (the PRESS statistic)."""
+    kept = node[8] & ~node[7] & ~common[7]
+    a, b, m = links.a[kept], links.b[kept], links.mean[kept]
+    press = []
+    for model, trial in ((DelayModel.NODE, node), (DelayModel.COMMON, common)):
+        lay = _layout(n, dim, _gauge_fixed(n, dim, trial[5]), model, trial[0])
+        jac = _jacobian(trial[1], a, b, 1.0 / _link_sd(links.std_error[kept], trial[6]), lay).toarray()
+        h = _leverage(jac, np.linalg.pinv(jac.T @ jac))
+        e = _residual(trial[1], trial[2], a, b, m)
+        press.append(float(np.sqrt(np.mean((e / np.clip(1.0 - h, 1e-6, None)) ** 2))))
+    return press[0], press[1]
