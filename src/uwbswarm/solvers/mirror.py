@@ -247,8 +247,9 @@ def near_mirror(
     safe = np.where(finite[..., None, None], cov, np.eye(3))
     along = np.einsum("i,...ij,j->...", pl.normal, np.linalg.pinv(safe, hermitian=True), pl.normal)
     with np.errstate(divide="ignore", invalid="ignore"):
-        sets = np.maximum(along / one_set, 1.0)
-    unresolved = np.asarray(finite & np.isfinite(q) & (sets * q < MIRROR_RESOLVED_Q), dtype=bool)
+        # In the plane itself one set says nothing along n (one_set = 0) and the mirror is the estimate.
+        seen = np.maximum(along / one_set, 1.0) * q
+    unresolved = np.asarray(finite & np.isfinite(seen) & (seen < MIRROR_RESOLVED_Q), dtype=bool)
     if chosen is None:
         return NearMirror(p, cov, vel, none, unresolved, None)
     moved = np.asarray(unresolved & ((off < 0) if chosen is Side.ABOVE else (off > 0)), dtype=bool)
