@@ -86,6 +86,10 @@ def test_tripod_anchors_give_no_ok_estimate_below_the_floor(track: str) -> None:
     assert ok.mean() > 0.5
     assert (est.positions[ok, 0, 2] > 0.5).all()
     assert any("moved to the side above" in n for n in run.notes)
+    # The noise scale is measured after the side prior: fixes flipping between the mirrors read as
+    # 0.34 m of noise (the truth is 0.1 m; asynchronous windows and 4 anchors still make it 0.2).
+    scale = [float(n.split("range noise scale ")[1].split(" m")[0]) for n in run.notes if "noise scale" in n]
+    assert scale and scale[0] < 0.25
 
 
 def test_nearly_collinear_anchors_in_2d_flag_the_fixes_mirror() -> None:

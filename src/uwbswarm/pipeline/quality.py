@@ -66,6 +66,7 @@ __all__ = [
     "BIAS_SIGMA_M",
     "COMMON_BIAS_SIGMA_M",
     "MIN_SIGMA_M",
+    "bias_priors",
     "finish_quality",
     "noise_scale",
     "range_residuals",
@@ -189,6 +190,23 @@ def with_near_mirror(
     return out, int(got.moved.sum()), int(got.ambiguous.sum()), None if got.side is None else str(got.side)
 
 
+def bias_priors(opts: SolveOptions) -> tuple[float, float]:
+    """The standard deviations (m) of the range biases left, per link and common to a tag's links: the
+    priors, ``--bias-sigma``, or, calibrated, what the bias table says of its own rows."""
+    if opts.bias_sigma is not None:
+        return opts.bias_sigma
+    if opts.biases is None:
+        return BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M
+    # Calibrated: what remains of the biases is the calibration's own uncertainty, per link from the
+    # anchors' rows and common to a tag's links from the tags' rows.
+    b = opts.biases
+    sig = np.where(np.isfinite(b.sigma), b.sigma, 0.0)
+    per_anchor, per_tag = np.isfinite(b.anchor), np.isnan(b.anchor) & np.isfinite(b.tag)
+    link = float(np.sqrt(np.mean(sig[per_anchor] ** 2))) if per_anchor.any() else 0.0
+    common = float(np.sqrt(np.mean(sig[per_tag] ** 2))) if per_tag.any() else 0.0
+    return link, common
+
+
 def finish_quality(
     out: list[Estimates], anchors: FloatArray, opts: SolveOptions, sigma: float
 ) -> tuple[list[Estimates], list[str]]:
@@ -199,15 +217,7 @@ def finish_quality(
     with."""
     said: list[str] = []
     dims = 2 if opts.two_d else 3
-    link, common = (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M) if opts.bias_sigma is None else opts.bias_sigma
-    if opts.bias_sigma is None and opts.biases is not None:
-        # Calibrated: what remains of the biases is the calibration's own uncertainty, per link from the
-        # anchors' rows and common to a tag's links from the tags' rows.
-        b = opts.biases
-        sig = np.where(np.isfinite(b.sigma), b.sigma, 0.0)
-        per_anchor, per_tag = np.isfinite(b.anchor), np.isnan(b.anchor) & np.isfinite(b.tag)
-        link = float(np.sqrt(np.mean(sig[per_anchor] ** 2))) if per_anchor.any() else 0.0
-        common = float(np.sqrt(np.mean(sig[per_tag] ** 2))) if per_tag.any() else 0.0
+    link, common = bias_priors(opts)
     # The mirror first: how many range sets an estimate holds is read from its own covariance.
     mirrored = [with_near_mirror(e, anchors, sigma, opts.side, dims=dims, bias_sigma=link) for e in out]
     out = [m[0] for m in mirrored]

@@ -241,7 +241,13 @@ def _honest(
 ) -> tuple[list[Estimates], list[str]]:
     """The noise scale from the residuals (a second solve with it), then :func:`finish_quality` (the side
     prior for mirrors of nearly coplanar anchors, the bias floor and the valley bend)."""
-    from uwbswarm.pipeline.quality import finish_quality, noise_scale, range_residuals
+    from uwbswarm.pipeline.quality import (
+        bias_priors,
+        finish_quality,
+        noise_scale,
+        range_residuals,
+        with_near_mirror,
+    )
     from uwbswarm.solvers import DEFAULT_SIGMA_M
 
     said: list[str] = []
@@ -252,6 +258,14 @@ def _honest(
         probe = out
         if opts.track is not TrackMode.NONE:
             probe, _, _ = _solve_group(g, tags, anchors, dataclasses.replace(opts, track=TrackMode.NONE), [])
+        # Fixes that flip between a nearly coplanar layout's mirrors would read the flips as noise (an
+        # asynchronous range is compared with the fixes around it): the side prior first.
+        dims = 2 if opts.two_d else 3
+        link = bias_priors(opts)[0]
+        probe = [
+            with_near_mirror(e, anchors.positions, sigma, opts.side, dims=dims, bias_sigma=link)[0]
+            for e in probe
+        ]
         resid = range_residuals(g, probe, tags, anchors.positions)
         p = 2 if opts.two_d else 3
         n = np.concatenate([e.n_ranges.ravel() for e in probe]).astype(np.float64)
