@@ -45,6 +45,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "BIAS_SIGMA_M",
+    "CHI2_95",
     "COMMON_BIAS_SIGMA_M",
     "DEFAULT_SIGMA_M",
     "ESTIMATE_COLUMNS",
@@ -300,8 +301,8 @@ def bias_covariance(
 #: Beyond one radian no ellipse describes where the tag may be: the estimate is ILL_CONDITIONED.
 MAX_VALLEY_ARC_RAD = 1.0
 #: The chi-square 95 % points with 2 and 3 degrees of freedom (``scipy.stats.chi2.ppf(0.95, d)``; written
-#: out, as scipy.stats costs a second to import and the live path calls this on its first frame).
-_CHI2_95 = {2: 5.991464547107979, 3: 7.814727903251178}
+#: out, as scipy.stats costs a second to import and the live path needs them on its first frame).
+CHI2_95 = {2: 5.991464547107979, 3: 7.814727903251178}
 
 
 def valley_bend(
@@ -353,7 +354,7 @@ def valley_bend(
             "nij,nj->ni", _pinv_psd(np.einsum("nmi,nmj->nij", hq, hq)), np.einsum("nmi,nm->ni", hq, k)
         )
         extra[ok] = 0.75 * big[:, None, None] ** 2 * np.einsum("ni,nj->nij", c, c)
-        arc[ok] = np.sqrt(_CHI2_95[dims] * big) * np.linalg.norm(c, axis=1)
+        arc[ok] = np.sqrt(CHI2_95[dims] * big) * np.linalg.norm(c, axis=1)
     return extra.reshape(*lead, 3, 3), arc.reshape(lead)
 
 
