@@ -43,3 +43,7 @@ def test_case4_delays_per_node_are_not_fitted_to_nothing(tiers_root: Path) -> No
     assert int(cal.rejected.sum()) <= (28 - 21) // 2
     assert np.nanmedian(cal.sigma[:, :2][cal.sigma[:, :2] > 0]) > 0.1
     assert any("one common delay predicts each link from the others better" in n for n in cal.notes)
+    # The links' leave-one-out errors exceed what the per-node model expects: its sigmas are scaled up.
+    assert any("leave-one-out prediction errors are" in n for n in cal.notes)
+    common = calibrate_anchors(bag.inter, dim=2, delays="common")
+    assert not any("leave-one-out prediction errors are" in n for n in common.notes)

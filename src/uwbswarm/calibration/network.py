@@ -69,7 +69,13 @@ from uwbswarm.calibration.network_robust import (
     REJECT_Z,
     reject_limits,
 )
-from uwbswarm.calibration.network_solve import _check_node_delays, _choose_delays, _choose_dim, _solve
+from uwbswarm.calibration.network_solve import (
+    _check_node_delays,
+    _choose_delays,
+    _choose_dim,
+    _misfit_factor,
+    _solve,
+)
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.estimate import position_columns
 
@@ -387,6 +393,13 @@ def calibrate_network(
     elif delays is DelayModel.NODE:
         _check_node_delays(links, n_nodes, dim, trial[0], gauge, trial, notes)
     active, x, dvec, cov, dsig, g, tau, rejected, used, _ = trial
+    misfit = _misfit_factor(links, n_nodes, dim, trial, delays)
+    if misfit > 1.0:
+        cov, dsig = cov * misfit, dsig * np.sqrt(misfit)
+        notes.append(
+            f"the links' leave-one-out prediction errors are {np.sqrt(misfit):.1f} times what the fit "
+            "expects (a model the links do not follow): every sigma is scaled up by that"
+        )
     if (~active & linked).any():
         deg = np.bincount(links.a, minlength=n_nodes) + np.bincount(links.b, minlength=n_nodes)
         need = _links_needed(dim, delays)

@@ -193,16 +193,50 @@ def _check_node_delays(
         )
 
 
+def _loo(
+    links: LinkMeans, n: int, dim: int, trial: _Trial, model: DelayModel, kept: BoolArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Each ``kept`` link's residual e, its leverage h in the fit and its standard deviation sd."""
+    a, b, m = links.a[kept], links.b[kept], links.mean[kept]
+    lay = _layout(n, dim, _gauge_fixed(n, dim, trial[5]), model, trial[0])
+    sd = _link_sd(links.std_error[kept], trial[6])
+    jac = _jacobian(trial[1], a, b, 1.0 / sd, lay).toarray()
+    h = _leverage(jac, np.linalg.pinv(jac.T @ jac))
+    return _residual(trial[1], trial[2], a, b, m), h, sd
+
+
 def _press(links: LinkMeans, n: int, dim: int, node: _Trial, common: _Trial) -> tuple[float, float]:
     """Leave-one-out prediction RMS (m) of the per-node and the common-delay fits, over the links both
     keep: each link's residual e / (1 - h), h its leverage (the PRESS statistic)."""
     kept = node[8] & ~node[7] & ~common[7]
-    a, b, m = links.a[kept], links.b[kept], links.mean[kept]
     press = []
     for model, trial in ((DelayModel.NODE, node), (DelayModel.COMMON, common)):
-        lay = _layout(n, dim, _gauge_fixed(n, dim, trial[5]), model, trial[0])
-        jac = _jacobian(trial[1], a, b, 1.0 / _link_sd(links.std_error[kept], trial[6]), lay).toarray()
-        h = _leverage(jac, np.linalg.pinv(jac.T @ jac))
-        e = _residual(trial[1], trial[2], a, b, m)
+        e, h, _ = _loo(links, n, dim, trial, model, kept)
         press.append(float(np.sqrt(np.mean((e / np.clip(1.0 - h, 1e-6, None)) ** 2))))
     return press[0], press[1]
+
+
+#: Least share 1 - h of a link's residual that it must keep to count in :func:`_misfit_factor` (a link the
+#: fit passes through says nothing of how well the model predicts it).
+MISFIT_MIN_FREE = 0.05
+#: Level at which the links' prediction errors count as beyond what the model expects.
+MISFIT_ALPHA = 0.05
+
+
+def _misfit_factor(links: LinkMeans, n: int, dim: int, trial: _Trial, model: DelayModel) -> float:
+    """How many times the model's variance the links' leave-one-out prediction errors have (>= 1).
+
+    Under the model a link's prediction error e / (1 - h) has variance sd² / (1 - h), so the ratio of their
+    means is about 1; it is returned when it exceeds the MISFIT_ALPHA point of chi-square over its links
+    (a model the links do not follow: delays per node that trade with the positions, steady antenna
+    patterns), else 1. The fit's own scatter tau cannot show it: tau is set so that the residuals, not
+    the predictions, match."""
+    from scipy.stats import chi2
+
+    e, h, sd = _loo(links, n, dim, trial, model, trial[8] & ~trial[7])
+    free = 1.0 - h > MISFIT_MIN_FREE
+    if free.sum() < 2:
+        return 1.0
+    ratio = float(np.mean((e[free] / (1.0 - h[free])) ** 2) / np.mean(sd[free] ** 2 / (1.0 - h[free])))
+    count = int(free.sum())
+    return ratio if ratio > float(chi2.ppf(1.0 - MISFIT_ALPHA, count)) / count else 1.0
