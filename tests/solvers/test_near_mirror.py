@@ -85,7 +85,12 @@ def test_tripod_anchors_give_no_ok_estimate_below_the_floor(track: str) -> None:
     ok = est.status[:, 0] == Status.OK
     assert ok.mean() > 0.5
     assert (est.positions[ok, 0, 2] > 0.5).all()
-    assert any("moved to the side above" in n for n in run.notes)
+    if track == "none":
+        assert any("moved to the side above" in n for n in run.notes)
+    else:
+        # The tracker keeps the side itself (its starts and checks too): nothing is left to move, and
+        # its windowed checks no longer disagree with it (it was OK 70 % of the time, INCONSISTENT else).
+        assert ok.mean() > 0.9
     # The noise scale is measured after the side prior: fixes flipping between the mirrors read as
     # 0.34 m of noise (the truth is 0.1 m; asynchronous windows and 4 anchors still make it 0.2).
     scale = [float(n.split("range noise scale ")[1].split(" m")[0]) for n in run.notes if "noise scale" in n]

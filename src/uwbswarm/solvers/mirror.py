@@ -36,7 +36,9 @@ __all__ = [
     "default_side",
     "mirror_plane",
     "near_mirror",
+    "nearly_flat",
     "resolve_side",
+    "track_mirror",
 ]
 
 #: A plane whose normal is within 10 degrees of vertical counts as horizontal (see :func:`default_side`).
@@ -152,6 +154,33 @@ def mirror_plane(anchors: npt.ArrayLike, dims: int = 3) -> MirrorPlane:
     return MirrorPlane(centroid, normal, (a - centroid) @ normal, dims)
 
 
+def nearly_flat(plane: MirrorPlane, spread: float) -> bool:
+    """True when no place resolves its mirror across the plane with one range to each anchor: the
+    differences, each at most twice an anchor's distance from the plane, sum to less than
+    MIRROR_RESOLVED_Q at the range variance ``spread`` (m²). See :func:`near_mirror`."""
+    return float(np.sum((2.0 * plane.offsets) ** 2)) / spread < MIRROR_RESOLVED_Q
+
+
+def track_mirror(
+    anchors: npt.ArrayLike, sigma: float, side: Side | str | None
+) -> tuple[FloatArray, FloatArray, Side | None, bool] | None:
+    """The mirror a tracker must keep to one side of: (point, unit normal, side or None, exact) of the
+    anchors' plane when they are coplanar (exact), or of their best-fit plane when they are flat for radios
+    of noise ``sigma`` (:func:`nearly_flat`; the side then defaults to ABOVE a plane within 10 degrees of
+    horizontal, as :func:`near_mirror` takes it); None when the ranges resolve every mirror."""
+    a = np.asarray(anchors, dtype=np.float64)
+    chosen = Side.parse(side) if side is not None else None
+    exact = anchor_plane(a)
+    if exact is not None:
+        return exact[0], exact[1], chosen, True
+    near = mirror_plane(a)
+    if not nearly_flat(near, sigma**2):
+        return None
+    if chosen is None and abs(float(near.normal[2])) >= HORIZONTAL_COS:
+        chosen = Side.ABOVE
+    return near.centroid, near.normal, chosen, False
+
+
 @dataclass(frozen=True, slots=True)
 class NearMirror:
     """What :func:`near_mirror` found and did.
@@ -234,7 +263,7 @@ def near_mirror(
         if chosen is None and abs(float(pl.normal[2])) >= HORIZONTAL_COS:
             chosen = Side.ABOVE
     spread = sigma**2 + bias_sigma**2
-    if float(np.sum((2.0 * pl.offsets) ** 2)) / spread >= MIRROR_RESOLVED_Q:
+    if not nearly_flat(pl, spread):
         return NearMirror(p, cov, vel, none, none, chosen)
     off = np.einsum("...i,i->...", p - pl.centroid, pl.normal)
     mirror = p - 2.0 * off[..., None] * pl.normal

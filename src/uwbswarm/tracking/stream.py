@@ -50,7 +50,7 @@ from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.estimate import Estimates, Status
 from uwbswarm.solvers import DEFAULT_SIGMA_M
-from uwbswarm.solvers.mirror import Side, anchor_plane
+from uwbswarm.solvers.mirror import Side, track_mirror
 from uwbswarm.tracking import _stream_kernel as kern
 from uwbswarm.tracking.ekf import DEFAULT_GATE_PROB, HUBER_C
 from uwbswarm.tracking.models import DEFAULT_MAX_GAP_S, DEFAULT_Q
@@ -264,12 +264,13 @@ class StreamTracker:
         self.gate = float(chdtri(1, 1.0 - self.opts.gate_prob))
         self.chk_gate = float(chdtri(2 if self.two_d else 3, CHECK_FALSE_ALARM))
         self.max_rej = REJECTED_PER_ANCHOR * len(self.anchors)
-        # The side prior of coplanar anchors, kept by the filter too (see _stream_kernel._keep_side).
+        # The side prior of coplanar anchors, kept by the filter too (see _stream_kernel._keep_side); anchors
+        # that are only flat for these radios (on tripods) have a mirror all the same (track_mirror).
         self.plane = np.zeros(7)
-        flat = anchor_plane(self.anchors)
-        if flat is not None and self.opts.side is not None:
-            sign = 1.0 if self.opts.side == "above" else -1.0
-            self.plane = np.concatenate([flat[0], flat[1], [sign]])
+        mirror = None if self.two_d else track_mirror(self.anchors, self.opts.sigma, self.opts.side)
+        if mirror is not None and mirror[2] is not None:
+            sign = 1.0 if mirror[2] == "above" else -1.0
+            self.plane = np.concatenate([mirror[0], mirror[1], [sign]])
         self._history = RangeStream(np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
         self._inter_history = (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
         self.next_try: FloatArray = np.zeros(0)  # time of each tag's next cooperative start try

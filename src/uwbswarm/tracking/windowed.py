@@ -17,7 +17,7 @@ import numpy.typing as npt
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.estimate import Status
 from uwbswarm.solvers import FixResult, solve
-from uwbswarm.solvers.mirror import anchor_plane, resolve_side
+from uwbswarm.solvers.mirror import resolve_side, track_mirror
 from uwbswarm.solvers.window import latest_in_window
 
 if TYPE_CHECKING:
@@ -49,7 +49,9 @@ class WindowedFixes:
         self.inter = inter  # (t, a, b, range) of the inter-tag ranges in the window
         self.opts = opts
         self.m = len(anchors)
-        self.flat = anchor_plane(anchors) is not None  # every anchor in one plane: the mirror stays
+        # Every anchor in one plane, or flat for these radios (on tripods): the mirror stays.
+        self.mirror = track_mirror(anchors, opts.sigma, opts.side)
+        self.flat = self.mirror is not None
         self.per_tag = [np.flatnonzero(stream.tag == k) for k in range(n_tags)]
         self.stream = stream
 
@@ -90,12 +92,34 @@ class WindowedFixes:
             p, status = fix.positions, fix.status
             if opts.side is not None:
                 p, status = resolve_side(self.anchors, p, status, fix.used, opts.side)
+            if self.mirror is not None and not self.mirror[3] and h is None:
+                # Nearly coplanar: no solver sees the mirror, so the prior is applied here, or it is flagged.
+                p, fcov, status = self._near_side(p, fcov, status)
             mirror = status == Status.AMBIGUOUS
             if not self.flat:
                 good &= ~mirror  # only the window's anchors are coplanar: wait for a fix without a mirror
             idx = np.flatnonzero(sel)
             usable[idx], pos[idx], amb[idx], cov[idx] = good, p, mirror, fcov
         return usable, pos, cov, amb
+
+    def _near_side(
+        self, p: FloatArray, cov: FloatArray, status: npt.NDArray[np.int64]
+    ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.int64]]:
+        """Fixes across a nearly coplanar layout's best-fit plane: on the prior's side (position and
+        covariance reflected), or AMBIGUOUS without a prior."""
+        assert self.mirror is not None
+        centre, normal, side, _ = self.mirror
+        off = (p - centre) @ normal
+        finite = np.isfinite(off)
+        if side is None:
+            return p, cov, np.where(finite & (status == Status.OK), int(Status.AMBIGUOUS), status)
+        wrong = finite & ((off < 0) if side == "above" else (off > 0))
+        if wrong.any():
+            r = np.eye(3) - 2.0 * np.outer(normal, normal)
+            p, cov = p.copy(), cov.copy()
+            p[wrong] -= 2.0 * off[wrong, None] * normal
+            cov[wrong] = r @ cov[wrong] @ r
+        return p, cov, status
 
     def cooperative_fix(
         self, k: int, t: float, x: FloatArray, p: FloatArray, t_state: FloatArray, live: BoolArray
