@@ -20,6 +20,25 @@ BOX = np.array(
 COV = np.diag([0.01, 0.01, 0.04])
 
 
+def _ranges(
+    anchors: np.ndarray, t: np.ndarray, truth: np.ndarray, rng: np.random.Generator, stagger: float
+) -> RangeTable:
+    """Ranges with noise 0.1 m from a tag at ``truth`` (t.size, 3) to each anchor, anchor m's ranges
+    ``stagger * m`` seconds after the tag's times."""
+    rows = [
+        pd.DataFrame(
+            {
+                "t": t + stagger * m,
+                "tag_id": 1,
+                "anchor_id": m + 1,
+                "range_m": np.linalg.norm(truth - a, axis=1) + rng.normal(0, 0.1, t.size),
+            }
+        )
+        for m, a in enumerate(anchors)
+    ]
+    return RangeTable.from_frame(pd.concat(rows, ignore_index=True))
+
+
 def test_a_fix_below_tripod_anchors_goes_above_them() -> None:
     below = np.array([[4.0, 6.0, -1.9]])
     vel = np.array([[1.0, 0.0, 0.5]])
@@ -65,20 +84,10 @@ def test_tripod_anchors_give_no_ok_estimate_below_the_floor(track: str) -> None:
     rng = np.random.default_rng(4)
     t = np.arange(300) * 0.1
     truth = np.stack([5 + 3 * np.sin(0.2 * t), 5 + 2 * np.cos(0.3 * t), 2 + 0.3 * np.sin(0.5 * t)], axis=1)
-    rows = [
-        pd.DataFrame(
-            {
-                "t": t + 0.02 * m,
-                "tag_id": 1,
-                "anchor_id": m + 1,
-                "range_m": np.linalg.norm(truth - a, axis=1) + rng.normal(0, 0.1, t.size),
-            }
-        )
-        for m, a in enumerate(TRIPODS)
-    ]
+    table = _ranges(TRIPODS, t, truth, rng, stagger=0.02)
     run = solve_ranges(
         Anchors(np.arange(1, 5), TRIPODS),
-        RangeTable.from_frame(pd.concat(rows, ignore_index=True)),
+        table,
         options=SolveOptions(track=track),
     )
     est = run.estimates[0]
@@ -106,18 +115,7 @@ def test_nearly_collinear_anchors_in_2d_flag_the_fixes_mirror() -> None:
     rng = np.random.default_rng(3)
     t = np.arange(600) * 0.1
     truth = np.stack([6 + 3 * np.sin(0.2 * t), 5 + np.cos(0.3 * t), np.ones(t.size)], axis=1)
-    rows = [
-        pd.DataFrame(
-            {
-                "t": t + 0.01 * m,
-                "tag_id": 1,
-                "anchor_id": m + 1,
-                "range_m": np.linalg.norm(truth - a, axis=1) + rng.normal(0, 0.1, t.size),
-            }
-        )
-        for m, a in enumerate(line)
-    ]
-    table = RangeTable.from_frame(pd.concat(rows, ignore_index=True))
+    table = _ranges(line, t, truth, rng, stagger=0.01)
     fixes = solve_ranges(Anchors(np.arange(1, 5), line), table, options=SolveOptions(height=1.0))
     status = fixes.estimates[0].status[:, 0]
     assert (status != Status.OK).all() and (status == Status.AMBIGUOUS).mean() > 0.95

@@ -37,6 +37,7 @@ __all__ = [
     "mirror_plane",
     "near_mirror",
     "nearly_flat",
+    "reflect_across",
     "resolve_side",
     "track_mirror",
 ]
@@ -132,13 +133,11 @@ class MirrorPlane:
         A point of it and its unit normal (z >= 0 in 3-D; z = 0 in 2-D, where the normal is horizontal).
     offsets : (M,) float64, m
         Each anchor's signed distance from it.
-    dims : {2, 3}
     """
 
     centroid: FloatArray
     normal: FloatArray
     offsets: FloatArray
-    dims: int
 
 
 def mirror_plane(anchors: npt.ArrayLike, dims: int = 3) -> MirrorPlane:
@@ -151,7 +150,7 @@ def mirror_plane(anchors: npt.ArrayLike, dims: int = 3) -> MirrorPlane:
     else:
         frame = anchor_frame(a)
         centroid, normal = np.asarray(frame.centroid), np.asarray(frame.axes[-1])
-    return MirrorPlane(centroid, normal, (a - centroid) @ normal, dims)
+    return MirrorPlane(centroid, normal, (a - centroid) @ normal)
 
 
 def nearly_flat(plane: MirrorPlane, spread: float) -> bool:
@@ -176,9 +175,35 @@ def track_mirror(
     near = mirror_plane(a)
     if not nearly_flat(near, sigma**2):
         return None
-    if chosen is None and abs(float(near.normal[2])) >= HORIZONTAL_COS:
-        chosen = Side.ABOVE
-    return near.centroid, near.normal, chosen, False
+    return near.centroid, near.normal, _near_side_prior(near.normal, chosen), False
+
+
+def _near_side_prior(normal: FloatArray, side: Side | None) -> Side | None:
+    """The side prior for a nearly coplanar layout: the stated one, else ABOVE a plane within 10 degrees of
+    horizontal (floor anchors and a flying tag), else none."""
+    if side is None and abs(float(normal[2])) >= HORIZONTAL_COS:
+        return Side.ABOVE
+    return side
+
+
+def reflect_across(
+    centroid: FloatArray,
+    normal: FloatArray,
+    positions: FloatArray,
+    covariance: FloatArray,
+    which: BoolArray,
+    velocities: FloatArray | None = None,
+) -> None:
+    """Replace the ``which`` estimates by their mirror images across the plane (centroid, unit normal), in
+    place: position ``x - 2 ((x - c) . n) n``, covariance ``R P R`` and velocity ``R v``, R = I - 2 n n^T."""
+    if not which.any():
+        return
+    r = np.eye(3) - 2.0 * np.outer(normal, normal)
+    off = (positions[which] - centroid) @ normal
+    positions[which] -= 2.0 * off[:, None] * normal
+    covariance[which] = r @ covariance[which] @ r
+    if velocities is not None:
+        velocities[which] = velocities[which] @ r
 
 
 @dataclass(frozen=True, slots=True)
@@ -257,11 +282,9 @@ def near_mirror(
     vel = None if velocities is None else np.array(velocities, dtype=np.float64)
     none = np.zeros(p.shape[:-1], bool)
     pl = plane if plane is not None else mirror_plane(a, dims)
-    chosen = None
-    if dims == 3:
-        chosen = Side.parse(side) if side is not None else None
-        if chosen is None and abs(float(pl.normal[2])) >= HORIZONTAL_COS:
-            chosen = Side.ABOVE
+    chosen = (
+        _near_side_prior(pl.normal, Side.parse(side) if side is not None else None) if dims == 3 else None
+    )
     spread = sigma**2 + bias_sigma**2
     if not nearly_flat(pl, spread):
         return NearMirror(p, cov, vel, none, none, chosen)
@@ -282,10 +305,5 @@ def near_mirror(
     if chosen is None:
         return NearMirror(p, cov, vel, none, unresolved, None)
     moved = np.asarray(unresolved & ((off < 0) if chosen is Side.ABOVE else (off > 0)), dtype=bool)
-    if moved.any():
-        r = np.eye(3) - 2.0 * np.outer(pl.normal, pl.normal)
-        p[moved] = mirror[moved]
-        cov[moved] = r @ cov[moved] @ r
-        if vel is not None:
-            vel[moved] = vel[moved] @ r
+    reflect_across(pl.centroid, pl.normal, p, cov, moved, vel)
     return NearMirror(p, cov, vel, moved, none, chosen)

@@ -266,11 +266,12 @@ class StreamTracker:
         self.max_rej = REJECTED_PER_ANCHOR * len(self.anchors)
         # The side prior of coplanar anchors, kept by the filter too (see _stream_kernel._keep_side); anchors
         # that are only flat for these radios (on tripods) have a mirror all the same (track_mirror).
+        # Found once: the windowed fixes of every process call apply it too.
         self.plane = np.zeros(7)
-        mirror = None if self.two_d else track_mirror(self.anchors, self.opts.sigma, self.opts.side)
-        if mirror is not None and mirror[2] is not None:
-            sign = 1.0 if mirror[2] == "above" else -1.0
-            self.plane = np.concatenate([mirror[0], mirror[1], [sign]])
+        self.mirror = track_mirror(self.anchors, self.opts.sigma, self.opts.side)
+        if self.mirror is not None and self.mirror[2] is not None and not self.two_d:
+            sign = 1.0 if self.mirror[2] == "above" else -1.0
+            self.plane = np.concatenate([self.mirror[0], self.mirror[1], [sign]])
         self._history = RangeStream(np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
         self._inter_history = (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
         self.next_try: FloatArray = np.zeros(0)  # time of each tag's next cooperative start try
@@ -424,7 +425,7 @@ class StreamTracker:
             assert stream.inter_range_m is not None  # set together with the other inter fields
             chunk = (stream.inter_t, stream.inter_a, stream.inter_b, stream.inter_range_m)
             inter_window = tuple(np.concatenate([u, v]) for u, v in zip(inter_window, chunk, strict=True))  # type: ignore[assignment]
-        fixer = WindowedFixes(a, window, opts, k, inter_window if len(inter_window[0]) else None)
+        fixer = WindowedFixes(a, window, opts, k, inter_window if len(inter_window[0]) else None, self.mirror)
         retry = np.full(k, -1, dtype=np.int64)
         chk_x, chk_p, chk_ok = fixer.checks(out_t, k)
         i = 0

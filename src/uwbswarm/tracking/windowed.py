@@ -17,7 +17,7 @@ import numpy.typing as npt
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.estimate import Status
 from uwbswarm.solvers import FixResult, solve
-from uwbswarm.solvers.mirror import resolve_side, track_mirror
+from uwbswarm.solvers.mirror import Side, reflect_across, resolve_side
 from uwbswarm.solvers.window import latest_in_window
 
 if TYPE_CHECKING:
@@ -44,13 +44,15 @@ class WindowedFixes:
         opts: StreamOptions,
         n_tags: int,
         inter: tuple[FloatArray, IntArray, IntArray, FloatArray] | None = None,
+        mirror: tuple[FloatArray, FloatArray, Side | None, bool] | None = None,
     ) -> None:
         self.anchors = anchors
         self.inter = inter  # (t, a, b, range) of the inter-tag ranges in the window
         self.opts = opts
         self.m = len(anchors)
-        # Every anchor in one plane, or flat for these radios (on tripods): the mirror stays.
-        self.mirror = track_mirror(anchors, opts.sigma, opts.side)
+        # Every anchor in one plane, or flat for these radios (on tripods): the mirror stays. ``mirror`` is
+        # the tracker's :func:`track_mirror` of these anchors and options.
+        self.mirror = mirror
         self.flat = self.mirror is not None
         self.per_tag = [np.flatnonzero(stream.tag == k) for k in range(n_tags)]
         self.stream = stream
@@ -114,11 +116,8 @@ class WindowedFixes:
         if side is None:
             return p, cov, np.where(finite & (status == Status.OK), int(Status.AMBIGUOUS), status)
         wrong = finite & ((off < 0) if side == "above" else (off > 0))
-        if wrong.any():
-            r = np.eye(3) - 2.0 * np.outer(normal, normal)
-            p, cov = p.copy(), cov.copy()
-            p[wrong] -= 2.0 * off[wrong, None] * normal
-            cov[wrong] = r @ cov[wrong] @ r
+        p, cov = p.copy(), cov.copy()
+        reflect_across(centre, normal, p, cov, wrong)
         return p, cov, status
 
     def cooperative_fix(
