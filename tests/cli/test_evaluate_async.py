@@ -129,6 +129,21 @@ def test_bad_option_values_exit_2(tmp_path: Path) -> None:
     assert exc.value.code == 2
 
 
+def test_truth_given_twice_exits_2_and_says_how_to_give_several(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A second --truth used to replace the first without a word (half the tags then had no truth)."""
+    ep, tp = _tables(tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", "--fixes", str(ep), "--truth", str(tp), "--truth", str(tp)])
+    assert exc.value.code == 2
+    assert "--truth: given twice" in capsys.readouterr().err
+    # A --config default is still replaced by the command line's --truth.
+    cfg = tmp_path / "uwbswarm.toml"
+    cfg.write_text(f'[evaluate]\ntruth = "{tmp_path / "missing.csv"}"\n')
+    assert main(["--config", str(cfg), "evaluate", "--fixes", str(ep), "--truth", str(tp)]) == 0
+
+
 def test_formation_uses_the_truth_as_matched(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     ep, tp = _tables(tmp_path, truth_tags=(1, 2, 3))
     args = ["evaluate", "--fixes", str(ep), "--truth", str(tp), "--t-offset", str(SHIFT_S), "--formation"]

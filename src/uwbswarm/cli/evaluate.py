@@ -22,6 +22,28 @@ from uwbswarm.cli.common import add_format_option
 __all__ = ["register"]
 
 
+class _OneTruth(argparse.Action):
+    """``--truth`` once: a second one would silently replace the first (several tags' pose sources go in
+    one, comma-separated)."""
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
+        # A --config default is replaced; only a second --truth on the command line is an error.
+        if getattr(namespace, "_truth_given", False):
+            raise argparse.ArgumentError(
+                self,
+                f"given twice ({getattr(namespace, self.dest)}, {values}); give one truth, with several "
+                "pose sources of a bag comma-separated: BAG:/a/pose=5,/b/pose=6",
+            )
+        namespace._truth_given = True
+        setattr(namespace, self.dest, values)
+
+
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``evaluate`` subcommand."""
     p = sub.add_parser(
@@ -50,6 +72,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--truth",
         required=True,
+        action=_OneTruth,
         help="truth table (.csv or .parquet), or a bag and its pose sources: "
         "BAG:/vrpn_client_node/uwb_01/pose[=TAG][,SOURCE=TAG...] (a source without =TAG is the one "
         "estimated tag's), or BAG with --map",

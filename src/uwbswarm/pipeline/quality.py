@@ -225,9 +225,8 @@ def finish_quality(
     side = next((m[3] for m in mirrored if m[3] is not None), None)
     if moved:
         said.append(
-            f"{moved} estimates whose mirror across the anchors' best-fit plane fits the ranges as well "
-            f"were moved to the side {side} it (the anchors are nearly coplanar; "
-            f"{'--side overrides' if opts.side is None else 'the stated --side'})"
+            f"{moved} estimates whose mirror across the anchors' (best-fit) plane fits the ranges as well "
+            f"were moved to the side {side} it (the side prior; --side sets it)"
         )
     if ambiguous:
         where = "nearly collinear line (2-D)" if dims == 2 else "nearly coplanar plane"
