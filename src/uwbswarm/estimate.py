@@ -269,10 +269,19 @@ def _pinv_psd(info: FloatArray) -> FloatArray:
 
 
 def bias_covariance(
-    positions: FloatArray, anchors: FloatArray, sigma_link: float, sigma_common: float, *, dims: int = 3
+    positions: FloatArray,
+    anchors: FloatArray,
+    sigma_link: float,
+    sigma_common: float | FloatArray,
+    *,
+    dims: int = 3,
 ) -> FloatArray:
-    """The covariance range biases add to positions (..., 3): (..., 3, 3) m² (see :func:`with_bias_floor`)."""
+    """The covariance range biases add to positions (..., 3): (..., 3, 3) m² (see :func:`with_bias_floor`).
+
+    ``sigma_common`` is one value, or one per position (broadcast to ``positions.shape[:-1]``: per tag, the
+    posterior of an estimated common bias)."""
     p = np.asarray(positions, dtype=np.float64)
+    common = np.broadcast_to(np.asarray(sigma_common, dtype=np.float64), p.shape[:-1])
     diff = p[..., None, :] - anchors  # (..., M, 3)
     u = diff / np.linalg.norm(diff, axis=-1, keepdims=True)
     if dims == 2:
@@ -285,7 +294,7 @@ def bias_covariance(
         # nothing here; what the estimator knows of it (a track's prior, a known height) stands.
         inv = _pinv_psd(info[ok])
         g1 = np.einsum("nij,nmj->ni", inv, u[ok])  # G 1 = (H^T H)^+ H^T 1
-        add = sigma_link**2 * inv + sigma_common**2 * np.einsum("ni,nj->nij", g1, g1)
+        add = sigma_link**2 * inv + common[ok][:, None, None] ** 2 * np.einsum("ni,nj->nij", g1, g1)
         if dims == 2:
             extra[ok, :2, :2] = add
         else:

@@ -164,6 +164,7 @@ def _run(args: argparse.Namespace) -> int:
         sigma_m=DEFAULT_SIGMA_M if args.sigma is None else args.sigma,
         estimate_sigma=args.sigma is None,
         bias_sigma=args.bias_sigma,
+        tag_bias=args.tag_bias,
         side=args.side,
         accel_psd=args.q,
         max_gap_s=args.max_gap,
@@ -331,6 +332,13 @@ def register(sub: Any) -> None:
         metavar="LINK[,COMMON]",
         help="prior standard deviations (m) of steady range biases per link and common to a tag's links, "
         f"added to every covariance (default {BIAS_SIGMA_M},{COMMON_BIAS_SIGMA_M}; 0 once calibrated)",
+    )
+    parser.add_argument(
+        "--tag-bias",
+        type=float,
+        default=None,
+        metavar="M",
+        help="a range bias common to each tag's links, m, taken off every anchor range (default none)",
     )
     parser.add_argument(
         "--side",

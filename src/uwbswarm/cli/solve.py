@@ -133,6 +133,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="prior standard deviations (m) of steady range biases per link and common to a tag's links, "
         "added to every covariance (default 0.1,0.25; 0 once calibrated)",
     )
+    p.add_argument(
+        "--tag-bias",
+        type=float,
+        default=None,
+        metavar="M",
+        help="a range bias common to each tag's links, m, removed instead of estimated (default: estimated "
+        "per tag from the ranges with the prior 0 +- COMMON m, where the anchors determine it)",
+    )
     add_bag_options(p)
     p.add_argument(
         "-o",
@@ -264,6 +272,7 @@ def options_from_args(args: argparse.Namespace) -> SolveOptions:
         bodies=read_bodies(args.tag_offsets) if args.pose else None,
         pose_dof=args.pose_dof,
         bias_sigma=args.bias_sigma,
+        tag_bias=args.tag_bias,
         biases=biases,
     )
 

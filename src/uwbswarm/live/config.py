@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from uwbswarm.errors import ConfigError
@@ -56,6 +57,10 @@ class EstimatorConfig:
     bias_sigma : (float, float), m
         Prior standard deviations of steady range biases per link and common to a tag's links, added to
         every reported covariance (:func:`uwbswarm.estimate.bias_covariance`; 0, 0 once calibrated).
+    tag_bias : float or None, m
+        A stated bias common to each tag's links, taken off every anchor range (``live --tag-bias``); None:
+        none. ``solve`` also estimates it over the run where the anchors determine it, which a causal run
+        does not.
     """
 
     method: str = "auto"
@@ -70,6 +75,7 @@ class EstimatorConfig:
     coop_window_s: float = DEFAULT_COOP_WINDOW_S
     bias_sigma: tuple[float, float] = (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M)
     side: str | None = None
+    tag_bias: float | None = None
 
     def __post_init__(self) -> None:
         Method.parse(self.method)
@@ -88,5 +94,7 @@ class EstimatorConfig:
             raise ConfigError(f"track gap {self.max_gap_s} s; expected > 0")
         if not self.coop_window_s > 0:
             raise ConfigError(f"cooperative window {self.coop_window_s} s; expected > 0")
+        if self.tag_bias is not None and not math.isfinite(self.tag_bias):
+            raise ConfigError(f"--tag-bias {self.tag_bias} m; expected a finite value")
         if len(self.bias_sigma) != 2 or not all(v >= 0 for v in self.bias_sigma):
             raise ConfigError(f"--bias-sigma {self.bias_sigma}; expected LINK,COMMON in m, 0 or more")

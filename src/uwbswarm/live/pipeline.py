@@ -160,6 +160,7 @@ class Pipeline:
         self.sinks = list(sinks)
         self._biases = biases
         self.config = config if config is not None else EstimatorConfig()
+        self._tag_bias = self.config.tag_bias or 0.0
         self._decoder = StreamDecoder()
         self._record = record
         self._keep = keep_timings
@@ -305,6 +306,8 @@ class Pipeline:
             fr = dataclasses.replace(fr, ranges=np.where(gross, np.nan, fr.ranges))
         if self._biases is not None:
             fr = self._unbiased(fr)
+        if self._tag_bias:
+            fr = dataclasses.replace(fr, ranges=fr.ranges - self._tag_bias)
         self._stats.dropped_ranges += fr.dropped
         t_solve = self._clock()
         fixes, solve_s, track_s = self._estimator.estimate(

@@ -100,6 +100,10 @@ class SolveOptions:
         Prior standard deviations of the steady range biases per link and common to a tag's links, added
         to every covariance (default :data:`uwbswarm.pipeline.quality.BIAS_SIGMA_M` and
         ``COMMON_BIAS_SIGMA_M``; 0, 0 after a calibration).
+    tag_bias : float or None, m
+        A stated bias common to each tag's links (``--tag-bias``): removed from every anchor range, not
+        estimated. None (default): estimated per tag from the ranges with the prior N(0, common bias
+        sigma²), where the anchors determine it (:func:`uwbswarm.pipeline.quality.common_bias_prior`).
     estimate_sigma : bool
         Without ``sigma``, measure the noise scale from the residuals and solve again with it
         (:mod:`uwbswarm.pipeline.quality`).
@@ -129,6 +133,7 @@ class SolveOptions:
     bodies: tuple[Body, ...] | None = None
     pose_dof: int | None = None
     bias_sigma: tuple[float, float] | None = None
+    tag_bias: float | None = None
     estimate_sigma: bool = True
     biases: RangeBiases | None = None
 
@@ -145,6 +150,8 @@ class SolveOptions:
             len(self.bias_sigma) == 2 and all(np.isfinite(v) and v >= 0 for v in self.bias_sigma)
         ):
             raise ConfigError(f"--bias-sigma must be LINK,COMMON in m, 0 or more; got {self.bias_sigma}")
+        if self.tag_bias is not None and not np.isfinite(self.tag_bias):
+            raise ConfigError(f"--tag-bias must be finite (m); got {self.tag_bias}")
         if self.height is not None and not np.isfinite(self.height):
             raise ConfigError(f"--height must be finite (m); got {self.height}")
         if self.side is not None:

@@ -44,6 +44,7 @@ import dataclasses
 from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.estimate import (
@@ -61,33 +62,56 @@ from uwbswarm.pipeline.inputs import RangeGroup
 
 if TYPE_CHECKING:
     from uwbswarm.pipeline.options import SolveOptions
+    from uwbswarm.ranging.common_bias import CommonBiases
+
+#: The largest second-order distance bias, in range sigmas, of a fix whose ranges speak of a tag's common
+#: range bias (:func:`tag_biases`): a tenth of the noise keeps the curvature's pull on the estimate below
+#: a tenth of what one range says.
+CURVATURE_BIAS_MAX = 0.1
+#: The share of a common bias's posterior information the ranges must give for the estimate to stand;
+#: under it the tag keeps the prior (``pipeline.solve._common_biases``). Where the geometry barely
+#: separates the bias from the position (a tag above four coplanar anchors, whose height trades against
+#: it), the linearised information overstates what the ranges know: in simulation (the layouts of
+#: ``benchmarks/bench_honesty.py``, 3 seeds, biases 0 and 0.3 m) such tags read 69-95 % from the ranges
+#: and missed by 2-3 of their deviations, while eight anchors, or four at two heights about the tag, read
+#: 98-100 % and hit within one.
+DATA_SHARE_MIN = 0.97
 
 __all__ = [
     "BIAS_SIGMA_M",
     "COMMON_BIAS_SIGMA_M",
+    "CURVATURE_BIAS_MAX",
+    "DATA_SHARE_MIN",
     "MIN_SIGMA_M",
     "bias_priors",
+    "common_bias_prior",
     "finish_quality",
     "noise_scale",
+    "range_fits",
     "range_residuals",
+    "tag_biases",
     "with_bias_floor",
     "with_near_mirror",
     "with_valley_bend",
 ]
 
 
-def range_residuals(
-    g: RangeGroup, estimates: list[Estimates], tags: IntArray, anchors: FloatArray
-) -> FloatArray:
-    """Measured range minus the distance from each range's estimate to its anchor, (R,) m (NaN: none).
+def range_fits(
+    g: RangeGroup, estimates: list[Estimates], tags: IntArray
+) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+    """The estimate each range is compared with: its position (R, 3) m (NaN: none), and which estimate it
+    is (R,) (the nearest one in time, as an id unique over ``estimates``; -1: none).
 
     The estimate of a range is its tag's at the range's epoch, or interpolated linearly in time between
     the tag's estimates around it (asynchronous ranges); channel estimates take their channel's ranges.
     """
-    out = np.full(len(g.r), np.nan)
+    pos_out = np.full((len(g.r), 3), np.nan)
+    fix_out = np.full(len(g.r), -1, np.int64)
+    base = 0
     for est in estimates:
         if est.positions.ndim != 3 or est.positions.shape[-1] != 3:
             continue
+        n_t, n_k = est.positions.shape[:2]
         rows = np.ones(len(g.r), dtype=bool)
         if est.channel is not None and g.channel is not None:
             rows &= g.channel == est.channel
@@ -107,20 +131,101 @@ def range_residuals(
                 continue
             times = est.times[ok]
             at = key[sel]
+            idx = np.clip(np.searchsorted(times, at), 0, len(times) - 1)
             if est.key == "epoch":
-                idx = np.clip(np.searchsorted(times, at), 0, len(times) - 1)
-                pos = np.where((times[idx] == at)[:, None], p[ok][idx], np.nan)
+                hit = times[idx] == at
+                pos = np.where(hit[:, None], p[ok][idx], np.nan)
             else:
-                inside = (at >= times[0]) & (at <= times[-1])
+                hit = (at >= times[0]) & (at <= times[-1])
                 pos = np.stack([np.interp(at, times, p[ok][:, i]) for i in range(3)], axis=1)
-                pos[~inside] = np.nan
-            d = np.linalg.norm(pos - anchors[g.anchor[sel]], axis=1)
-            out[np.flatnonzero(sel)] = g.r[sel] - d
+                pos[~hit] = np.nan
+                before = np.clip(idx - 1, 0, len(times) - 1)
+                idx = np.where(np.abs(times[before] - at) < np.abs(times[idx] - at), before, idx)
+            where = np.flatnonzero(sel)
+            pos_out[where] = pos
+            fix_out[where] = np.where(hit, base + np.flatnonzero(ok)[idx] * n_k + j, -1)
+        base += n_t * n_k
+    return pos_out, fix_out
+
+
+def range_residuals(
+    g: RangeGroup, estimates: list[Estimates], tags: IntArray, anchors: FloatArray
+) -> FloatArray:
+    """Measured range minus the distance from each range's estimate to its anchor, (R,) m (NaN: none;
+    the estimate of a range as in :func:`range_fits`)."""
+    pos, _ = range_fits(g, estimates, tags)
+    out: FloatArray = g.r - np.linalg.norm(pos - anchors[g.anchor], axis=1)
     return out
 
 
+def common_bias_prior(opts: SolveOptions) -> tuple[float, float]:
+    """The prior (mean, standard deviation) of the bias common to each tag's links, m: the stated
+    ``tag_bias`` (else 0) and the common deviation of :func:`bias_priors`.
+
+    The mean is 0 unless stated, although uncalibrated radios mostly read long (+0.1 to +0.6 m on the
+    real sets this project met): over coplanar anchors a range that reads short pulls the tag into their
+    plane, so a prior mean larger than the true bias costs far more than one smaller by as much (in
+    ``benchmarks/bench_honesty.py``, taking 0.2 m off unbiased ranges put tags above a floor square 1.1-1.5 m
+    off, against 0.05-0.23 m)."""
+    common = bias_priors(opts)[1]
+    return (0.0 if opts.tag_bias is None else float(opts.tag_bias)), common
+
+
+def tag_biases(
+    g: RangeGroup,
+    probe: list[Estimates],
+    tags: IntArray,
+    anchors: FloatArray,
+    sigma: float,
+    prior_sigma: float,
+    *,
+    prior_mean: float | FloatArray = 0.0,
+    dims: int = 3,
+) -> CommonBiases:
+    """The bias common to each tag's links that is left in ``g``, from the residuals of per-fix estimates
+    ``probe`` (:func:`uwbswarm.ranging.common_bias.fit_common_biases`), with the prior ``prior_mean``
+    (what is left of the prior's mean once ``g`` holds ranges with some of it removed; per tag) and
+    ``prior_sigma``.
+
+    Only fixes known well enough for the linear model to hold speak: a fix off by ``dp`` reads a distance
+    long by about ``|dp_perp|² / 2d`` whatever its sign, so a fix whose largest variance ``lambda`` gives
+    ``lambda / 2d`` above :data:`CURVATURE_BIAS_MAX` sigma to one of its anchors (a tag above a small plate,
+    across nearly collinear anchors) would read the curvature as a negative bias; its ranges are left out.
+    """
+    from uwbswarm.ranging.common_bias import fit_common_biases
+
+    pos, fix = range_fits(g, probe, tags)
+    diff = pos - anchors[g.anchor]
+    dist = np.linalg.norm(diff, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = diff / dist[:, None]
+    cov = np.concatenate([e.covariance.reshape(-1, 3, 3) for e in probe if e.covariance.ndim == 4])
+    n_fix = sum(e.positions.shape[0] * e.positions.shape[1] for e in probe if e.positions.ndim == 3)
+    resid = np.full(len(g.r), np.nan)
+    if len(cov) == n_fix and n_fix:
+        widest = np.full(n_fix, np.inf)
+        finite = np.isfinite(cov).all(axis=(1, 2))
+        widest[finite] = np.linalg.eigvalsh(cov[finite])[:, -1]
+        has = fix >= 0
+        curve = np.full(len(g.r), np.inf)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            curve[has] = widest[fix[has]] / (2.0 * dist[has])
+        worst = np.zeros(n_fix)
+        np.maximum.at(worst, fix[has], np.where(np.isfinite(curve[has]), curve[has], np.inf))
+        keep = has & (worst[np.where(has, fix, 0)] <= CURVATURE_BIAS_MAX * sigma)
+        resid[keep] = g.r[keep] - dist[keep]
+    return fit_common_biases(
+        u[:, :dims], resid, fix, g.tag, len(tags), sigma=sigma, prior_mean=prior_mean, prior_sigma=prior_sigma
+    )
+
+
 def with_bias_floor(
-    est: Estimates, anchors: FloatArray, sigma_link: float, sigma_common: float, *, dims: int = 3
+    est: Estimates,
+    anchors: FloatArray,
+    sigma_link: float,
+    sigma_common: float | FloatArray,
+    *,
+    dims: int = 3,
 ) -> Estimates:
     """``est`` with the covariance of range biases added to each position covariance (module notes).
 
@@ -128,9 +233,11 @@ def with_bias_floor(
     delay), standard deviation ``sigma_common``, and one per link, ``sigma_link``. Through the least-squares
     sensitivity ``G = (H^T H)^-1 H^T`` they add ``sigma_link^2 (H^T H)^-1 + sigma_common^2 (G 1)(G 1)^T``.
     H holds the unit vectors from every anchor to the estimate (with ``dims = 2`` their horizontal parts,
-    height known); a direction H does not observe at all gets nothing added.
+    height known); a direction H does not observe at all gets nothing added. ``sigma_common`` may hold one
+    value per tag of ``est`` (K,).
     """
-    if (sigma_link <= 0 and sigma_common <= 0) or est.covariance.ndim != 4 or est.covariance.shape[-1] != 3:
+    quiet = sigma_link <= 0 and bool(np.all(np.asarray(sigma_common) <= 0))
+    if quiet or est.covariance.ndim != 4 or est.covariance.shape[-1] != 3:
         return est
     cov = est.covariance + bias_covariance(est.positions, anchors, sigma_link, sigma_common, dims=dims)
     cov[~np.isfinite(est.positions).all(axis=-1)] = np.nan
@@ -208,16 +315,27 @@ def bias_priors(opts: SolveOptions) -> tuple[float, float]:
 
 
 def finish_quality(
-    out: list[Estimates], anchors: FloatArray, opts: SolveOptions, sigma: float
+    out: list[Estimates],
+    anchors: FloatArray,
+    opts: SolveOptions,
+    sigma: float,
+    tag_common: dict[int, float] | None = None,
 ) -> tuple[list[Estimates], list[str]]:
     """The pipeline's last step on every estimate, with what it says for the notes: the side prior for
     mirrors of nearly coplanar anchors (in 2-D: flags for mirrors of nearly collinear ones), the bias
     floor at the priors (or what a calibration left of them), the valley bend, and UNOBSERVABLE for an OK
     position without a finite covariance. ``sigma`` is the range noise scale the estimates were solved
-    with."""
+    with; ``tag_common`` the deviation of each tag's common bias where it was estimated (tag id: m; the
+    prior for the others)."""
     said: list[str] = []
     dims = 2 if opts.two_d else 3
     link, common = bias_priors(opts)
+
+    def per_tag(est: Estimates) -> float | FloatArray:
+        if not tag_common:
+            return common
+        return np.array([tag_common.get(int(t), common) for t in est.tag_ids])
+
     # The mirror first: how many range sets an estimate holds is read from its own covariance.
     mirrored = [with_near_mirror(e, anchors, sigma, opts.side, dims=dims, bias_sigma=link) for e in out]
     out = [m[0] for m in mirrored]
@@ -235,9 +353,10 @@ def finish_quality(
             "AMBIGUOUS" + ("" if dims == 2 else " (--side above|below resolves it)")
         )
     if link > 0 or common > 0:
-        out = [with_bias_floor(e, anchors, link, common, dims=dims) for e in out]
+        out = [with_bias_floor(e, anchors, link, per_tag(e), dims=dims) for e in out]
+        what = "the estimate's deviation" if tag_common else f"{common:.3g} m"
         said.append(
-            f"covariances include range-bias priors of {link:.3g} m per link and {common:.3g} m per tag "
+            f"covariances include range-bias priors of {link:.3g} m per link and {what} per tag "
             "(--bias-sigma LINK,COMMON; 0,0 once calibrated)"
         )
     bent = [with_valley_bend(e, anchors, dims=dims) for e in out]

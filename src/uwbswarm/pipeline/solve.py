@@ -28,6 +28,7 @@ in :attr:`SolveRun.notes`:
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -50,6 +51,7 @@ from uwbswarm.pipeline.inputs import (
     split_inter,
 )
 from uwbswarm.pipeline.options import SolveOptions, TrackMode
+from uwbswarm.pipeline.quality import common_bias_prior
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -65,6 +67,13 @@ MAX_AGE_PERIODS = 1.5
 #: Distinct known heights of a 2-D per-fix solve up to which each height is solved exactly on its own; more
 #: (a barometer's heights) are solved at once on horizontal distances (see ``_fixes_projected``).
 MAX_HEIGHT_LEVELS = 16
+#: A tag's estimated common bias beyond which its ranges are solved again without it, m (a tenth of the
+#: default range sigma: below that no estimate moves by a noticeable share of its own deviation).
+BIAS_RESOLVE_M = 0.01
+#: Rounds of the common bias estimate, each linearised about the fixes of the ranges the last one corrected.
+BIAS_ROUNDS = 2
+#: Tags listed by name in a note.
+MAX_TAGS_SAID = 8
 
 
 @dataclass(frozen=True, slots=True)
@@ -210,6 +219,7 @@ def solve_ranges(
             name = f"ranges beyond the plausible maximum {max_range:.0f} m (not used)"
             counts[name] = counts.get(name, 0) + int(gross.sum())
         keep_rows(group, ~(bad | gross))
+        group.r = group.r - common_bias_prior(opts)[0]  # the prior mean; _honest estimates what is left
         out, asynchronous, method = _solve_group(group, tags, anchors, opts, notes)
         out, scale_notes = _honest(group, out, tags, anchors, opts, notes)
         notes.extend(scale_notes)
@@ -239,8 +249,9 @@ def _honest(
     opts: SolveOptions,
     notes: list[str],
 ) -> tuple[list[Estimates], list[str]]:
-    """The noise scale from the residuals (a second solve with it), then :func:`finish_quality` (the side
-    prior for mirrors of nearly coplanar anchors, the bias floor and the valley bend)."""
+    """The noise scale and each tag's common range bias from the residuals of per-fix estimates (a second
+    solve with them), then :func:`finish_quality` (the side prior for mirrors of nearly coplanar anchors,
+    the bias floor and the valley bend)."""
     from uwbswarm.pipeline.quality import (
         bias_priors,
         finish_quality,
@@ -252,35 +263,127 @@ def _honest(
 
     said: list[str] = []
     sigma = DEFAULT_SIGMA_M if opts.sigma is None else opts.sigma
-    if opts.sigma is None and opts.estimate_sigma and out and not opts.bodies:
-        # The scale comes from per-fix residuals: a track's own residuals hold its model's misfit (a UAV that
-        # jumps between points), not only the ranges' noise. For a track the per-fix pass is made here.
-        probe = out
-        if opts.track is not TrackMode.NONE:
-            probe, _, _ = _solve_group(g, tags, anchors, dataclasses.replace(opts, track=TrackMode.NONE), [])
-        # Fixes that flip between a nearly coplanar layout's mirrors would read the flips as noise (an
-        # asynchronous range is compared with the fixes around it): the side prior first.
+    measure_sigma = opts.sigma is None and opts.estimate_sigma
+    prior_mean, prior_sigma = common_bias_prior(opts)
+    measure_bias = opts.tag_bias is None and prior_sigma > 0
+    tag_common: dict[int, float] | None = None
+    if (measure_sigma or measure_bias) and out and not opts.bodies:
         dims = 2 if opts.two_d else 3
         link = bias_priors(opts)[0]
-        probe = [
-            with_near_mirror(e, anchors.positions, sigma, opts.side, dims=dims, bias_sigma=link)[0]
-            for e in probe
-        ]
-        resid = range_residuals(g, probe, tags, anchors.positions)
-        p = 2 if opts.two_d else 3
-        n = np.concatenate([e.n_ranges.ravel() for e in probe]).astype(np.float64)
-        n = n[n > p]
-        redundancy = float(np.mean((n - p) / n)) if len(n) else 1.0
-        scale = noise_scale(resid, g.tag * len(anchors.ids) + g.anchor, redundancy)
-        if scale is not None and abs(scale / DEFAULT_SIGMA_M - 1.0) > 0.1:
-            out, _, _ = _solve_group(g, tags, anchors, dataclasses.replace(opts, sigma=scale), [])
-            sigma = scale
+
+        def per_fix(group: RangeGroup, scale: float, fixes: list[Estimates] | None = None) -> list[Estimates]:
+            # Both come from per-fix residuals: a track's own residuals hold its model's misfit (a UAV that
+            # jumps between points), not only the ranges' noise. Fixes that flip between a nearly coplanar
+            # layout's mirrors would read the flips as noise (an asynchronous range is compared with the
+            # fixes around it): the side prior first.
+            if fixes is None:
+                plain = dataclasses.replace(opts, track=TrackMode.NONE, sigma=scale)
+                fixes = _solve_group(group, tags, anchors, plain, [])[0]
+            return [
+                with_near_mirror(e, anchors.positions, scale, opts.side, dims=dims, bias_sigma=link)[0]
+                for e in fixes
+            ]
+
+        probe = per_fix(g, sigma, out if opts.track is TrackMode.NONE else None)
+        again = False
+        if measure_bias and not len(g.inter_r):
+            # The bias first: a common bias left in the ranges reads as noise where the geometry varies.
+            g, tag_common, note = _common_biases(g, probe, per_fix, tags, anchors, sigma, opts, dims)
+            if note is not None:
+                again = True
+                probe = per_fix(g, sigma) if measure_sigma else probe
             said.append(
-                f"range noise scale {scale:.3f} m, measured from the per-fix residuals (robust, per link; "
-                f"the prior was {DEFAULT_SIGMA_M} m; --sigma sets it)"
+                note or _bias_note(tags, np.full(len(tags), prior_mean), None, prior_mean, prior_sigma)
             )
-    out, finished = finish_quality(out, anchors.positions, opts, sigma)
+        if measure_sigma:
+            resid = range_residuals(g, probe, tags, anchors.positions)
+            n = np.concatenate([e.n_ranges.ravel() for e in probe]).astype(np.float64)
+            n = n[n > dims]
+            redundancy = float(np.mean((n - dims) / n)) if len(n) else 1.0
+            scale = noise_scale(resid, g.tag * len(anchors.ids) + g.anchor, redundancy)
+            if scale is not None and abs(scale / DEFAULT_SIGMA_M - 1.0) > 0.1:
+                sigma, again = scale, True
+                said.append(
+                    f"range noise scale {scale:.3f} m, measured from the per-fix residuals (robust, per "
+                    f"link; the prior was {DEFAULT_SIGMA_M} m; --sigma sets it)"
+                )
+        if again:
+            out, _, _ = _solve_group(g, tags, anchors, dataclasses.replace(opts, sigma=sigma), [])
+    out, finished = finish_quality(out, anchors.positions, opts, sigma, tag_common)
     return out, said + finished
+
+
+def _common_biases(
+    g: RangeGroup,
+    probe: list[Estimates],
+    per_fix: Callable[[RangeGroup, float], list[Estimates]],
+    tags: IntArray,
+    anchors: Anchors,
+    sigma: float,
+    opts: SolveOptions,
+    dims: int,
+) -> tuple[RangeGroup, dict[int, float] | None, str | None]:
+    """Each tag's common range bias from the per-fix residuals (:func:`uwbswarm.pipeline.quality.tag_biases`,
+    :data:`BIAS_ROUNDS` rounds, each linearised about the fixes of the last one's ranges). A tag whose
+    ranges give less than :data:`~uwbswarm.pipeline.quality.DATA_SHARE_MIN` of the information keeps the
+    prior. Returns the ranges without the biases found, the deviation of each tag's (tag id: m; None when
+    every tag kept the prior) and the note (None when nothing changed)."""
+    from uwbswarm.pipeline.quality import DATA_SHARE_MIN, tag_biases
+
+    prior_mean, prior_sigma = common_bias_prior(opts)
+    removed = np.zeros(len(tags))
+    shifted = g
+    for round_ in range(BIAS_ROUNDS):
+        if round_:
+            probe = per_fix(shifted, sigma)  # linearised again about the fixes of the corrected ranges
+        fit = tag_biases(
+            shifted, probe, tags, anchors.positions, sigma, prior_sigma, prior_mean=-removed, dims=dims
+        )
+        removed = removed + fit.bias
+        shifted = dataclasses.replace(g, r=g.r - removed[g.tag])
+        if np.max(np.abs(fit.bias), initial=0.0) <= BIAS_RESOLVE_M:
+            break
+    trusted = fit.data_share >= DATA_SHARE_MIN
+    removed = np.where(trusted, removed, 0.0)
+    if not (np.abs(removed) > BIAS_RESOLVE_M).any():
+        return g, None, None
+    sd = np.where(trusted, fit.sigma, prior_sigma)
+    note = _bias_note(
+        tags, prior_mean + removed, np.where(trusted, fit.data_share, 0.0), prior_mean, prior_sigma, sd
+    )
+    tag_common = {int(t): float(v) for t, v in zip(tags, sd, strict=True)}
+    return dataclasses.replace(g, r=g.r - removed[g.tag]), tag_common, note
+
+
+def _bias_note(
+    tags: IntArray,
+    bias: FloatArray,
+    share: FloatArray | None,
+    mean: float,
+    prior: float,
+    sd: FloatArray | None = None,
+) -> str:
+    if share is None:
+        taken = (
+            f"its prior {mean:g} +- {prior:g} m stands (the mean taken off the ranges)"
+            if mean
+            else (f"its prior deviation {prior:g} m stands")
+        )
+        return (
+            f"range bias common to each tag's links: the ranges do not determine it, so {taken}; --tag-bias "
+            "M states it, --bias-sigma LINK,0 for calibrated radios"
+        )
+    assert sd is not None
+    shown = [
+        f"{t} {b:+.2f} +- {s:.2f} m ({'prior' if f == 0 else f'{f:.0%} from the ranges'})"
+        for t, b, s, f in zip(tags.tolist(), bias, sd, share, strict=True)
+    ]
+    more = f" and {len(shown) - MAX_TAGS_SAID} more" if len(shown) > MAX_TAGS_SAID else ""
+    return (
+        f"range bias common to each tag's links, estimated from the per-fix residuals with the prior "
+        f"{mean:g} +- {prior:g} m and removed: tag {', '.join(shown[:MAX_TAGS_SAID])}{more} (--tag-bias M "
+        "states it; --bias-sigma LINK,0 for calibrated radios)"
+    )
 
 
 def _unique(notes: list[str]) -> list[str]:

@@ -5,6 +5,8 @@
 - :mod:`~uwbswarm.ranging.stats`: count / mean / std / median / MAD / p95 / share > 1 m per group.
 - :mod:`~uwbswarm.ranging.preprocess`: abnormal ranges along a trajectory (jumps, stale repeats) and
   per-channel bias compensation from static-test statistics.
+- :mod:`~uwbswarm.ranging.delays` and :mod:`~uwbswarm.ranging.common_bias`: per-node delays and the bias
+  common to a tag's links, from range residuals.
 - :mod:`~uwbswarm.ranging.fit` and :mod:`~uwbswarm.ranging.zhang`: the Zhang environments' error models.
 """
 

@@ -1,5 +1,6 @@
 """Type stub of the lazily loaded package (its names load on first use; see ``__init__.py``)."""
 
+from .common_bias import CommonBiases, fit_common_biases
 from .delays import DELAY_PRIOR_SIGMA_M, NodeDelays, fit_node_delays
 from .fit import fit_link_error_params
 from .models import (
@@ -55,6 +56,7 @@ __all__ = [
     "AbnormalAction",
     "Chain",
     "ChannelBias",
+    "CommonBiases",
     "DistanceBias",
     "DistanceNoise",
     "Dropout",
@@ -80,6 +82,7 @@ __all__ = [
     "error_stats",
     "error_stats_table",
     "estimate_tof",
+    "fit_common_biases",
     "fit_link_error_params",
     "fit_node_delays",
     "preprocess_channels",

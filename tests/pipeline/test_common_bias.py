@@ -1,0 +1,136 @@
+"""The range bias common to a tag's links: estimated where the anchors determine it, the prior elsewhere."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from quality_scene import BOX, loop
+from uwbswarm.cli.main import main
+from uwbswarm.errors import ConfigError
+from uwbswarm.estimate import Estimates, Status
+from uwbswarm.io.tables import Anchors, RangeTable, write_anchors
+from uwbswarm.pipeline import SolveOptions, solve_ranges
+from uwbswarm.ranging.common_bias import fit_common_biases
+
+#: The TIERS ground robot's 1 x 0.9 m plate: a bias there looks like a move away from it.
+PLATE = np.array([[0, 0, 0.21], [1, 0, 0.21], [1, 0.9, 0.21], [0, 0.9, 0.21]], dtype=float)
+
+
+def _residuals(
+    anchors: np.ndarray, points: np.ndarray, bias: np.ndarray, noise: float, seed: int = 0
+) -> tuple[np.ndarray, ...]:
+    """Residuals about the true points of ranges to every anchor that read ``bias[tag]`` long."""
+    rng = np.random.default_rng(seed)
+    n, k = points.shape[:2]
+    m = len(anchors)
+    diff = points[:, :, None, :] - anchors  # (N, K, M, 3)
+    u = diff / np.linalg.norm(diff, axis=-1, keepdims=True)
+    tag = np.broadcast_to(np.arange(k)[None, :, None], (n, k, m))
+    fix = np.broadcast_to((np.arange(n)[:, None] * k + np.arange(k))[:, :, None], (n, k, m))
+    e = bias[tag] + rng.normal(0.0, noise, (n, k, m)) if noise else bias[tag].astype(float)
+    return u.reshape(-1, 3), e.reshape(-1), fix.reshape(-1), tag.reshape(-1)
+
+
+def test_exact_residuals_give_each_tags_bias() -> None:
+    points = np.stack(
+        [loop(np.linspace(0, 20, 60)), loop(np.linspace(3, 23, 60)) + np.array([0, 0, 0.5])], axis=1
+    )
+    u, e, fix, tag = _residuals(BOX, points, np.array([0.31, -0.12]), 0.0)
+    got = fit_common_biases(u, e, fix, tag, 2, sigma=0.1, prior_mean=0.0, prior_sigma=0.25)
+    # The posterior: the data's estimate, pulled toward the prior mean 0 by the prior's share.
+    np.testing.assert_allclose(got.bias, np.array([0.31, -0.12]) * got.data_share, atol=1e-9)
+    assert (got.data_share > 0.99).all() and (got.sigma < 0.01).all()
+    np.testing.assert_array_equal(got.n_ranges, [60 * 8, 60 * 8])
+
+
+def test_no_spare_range_leaves_the_prior() -> None:
+    """Three ranges per fix: a move explains any bias, the ranges say nothing of it."""
+    points = loop(np.linspace(0, 10, 30))[:, None, :]
+    u, e, fix, tag = _residuals(BOX[:3], points, np.array([0.4]), 0.0)
+    got = fit_common_biases(u, e, fix, tag, 1, sigma=0.1, prior_mean=0.05, prior_sigma=0.25)
+    np.testing.assert_allclose(got.bias, [0.05], atol=1e-9)
+    np.testing.assert_allclose(got.sigma, [0.25], rtol=1e-9)
+    assert got.data_share[0] < 1e-9
+
+
+def test_nlos_ranges_do_not_drag_the_bias() -> None:
+    points = loop(np.linspace(0, 30, 200))[:, None, :]
+    u, e, fix, tag = _residuals(BOX, points, np.array([0.2]), 0.05, seed=4)
+    e[::11] += np.random.default_rng(5).uniform(0.5, 2.0, len(e[::11]))  # one range in 11 NLOS
+    got = fit_common_biases(u, e, fix, tag, 1, sigma=0.05, prior_mean=0.0, prior_sigma=0.25)
+    plain = np.nanmean(e)  # what an average would say
+    assert abs(got.bias[0] - 0.2) < 0.03 < abs(plain - 0.2)
+
+
+def test_bad_inputs_say_what_is_wrong() -> None:
+    u = np.ones((4, 3)) / np.sqrt(3)
+    with pytest.raises(ConfigError, match="disagree"):
+        fit_common_biases(u, np.zeros(3), np.zeros(4), np.zeros(4), 1, sigma=0.1, prior_mean=0, prior_sigma=1)
+    with pytest.raises(ConfigError, match="positive"):
+        fit_common_biases(u, np.zeros(4), np.zeros(4), np.zeros(4), 1, sigma=0, prior_mean=0, prior_sigma=1)
+    with pytest.raises(ConfigError, match="tag indices"):
+        fit_common_biases(
+            u, np.zeros(4), np.zeros(4), np.full(4, 3), 2, sigma=0.1, prior_mean=0, prior_sigma=1
+        )
+
+
+def _flight(anchors: np.ndarray, bias: float, seed: int, centre: tuple[float, float, float]) -> pd.DataFrame:
+    """One tag on a 2 m/s loop about ``centre``, every link at 20 Hz asynchronously, noise 0.1 m."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for m in range(len(anchors)):
+        t = rng.uniform(0, 0.05) + 0.05 * np.arange(400)
+        p = loop(t) - loop(np.zeros(1))[0] * [1, 1, 0] + np.asarray(centre)
+        r = np.linalg.norm(p - anchors[m], axis=1) + bias + rng.normal(0, 0.1, t.size)
+        rows.append(pd.DataFrame({"t": t, "tag_id": 7, "anchor_id": m + 1, "range_m": r}))
+    return pd.concat(rows, ignore_index=True)
+
+
+@pytest.mark.parametrize("track", ["none", "smoother"])
+def test_pipeline_removes_a_bias_the_anchors_determine(track: str) -> None:
+    anchors = Anchors(np.arange(1, 9), BOX)
+    table = RangeTable.from_frame(_flight(BOX, 0.35, 1, (6.0, 4.5, 0.0)))
+    run = solve_ranges(anchors, table, options=SolveOptions(track=track))
+    said = next(n for n in run.notes if "common to each tag's links" in n)
+    assert "tag 7 +0.3" in said and "from the ranges" in said, said
+    kept = solve_ranges(anchors, table, options=SolveOptions(track=track, tag_bias=0.0))
+    assert not any("common to each" in n for n in kept.notes)
+
+    def rmse(est: Estimates) -> float:
+        e = est.positions[:, 0] - (loop(est.times) - loop(np.zeros(1))[0] * [1, 1, 0] + [6.0, 4.5, 0.0])
+        return float(np.sqrt(np.nanmean(np.sum(e**2, axis=1))))
+
+    assert rmse(run.estimates[0]) < 0.7 * rmse(kept.estimates[0])
+    # The bias's own deviation (millimetres here), not the prior's 0.25 m, is in the covariance.
+    ok = run.estimates[0].status[:, 0] == Status.OK
+    assert np.median(run.estimates[0].covariance[ok, 0, 2, 2]) < np.median(
+        kept.estimates[0].covariance[ok, 0, 2, 2]
+    )
+
+
+def test_a_bias_the_plate_cannot_see_keeps_the_prior() -> None:
+    anchors = Anchors(np.arange(1, 5), PLATE)
+    table = RangeTable.from_frame(_flight(PLATE, 0.35, 2, (0.5, 0.45, 1.2)))
+    run = solve_ranges(anchors, table, options=SolveOptions(track="none"))
+    said = next(n for n in run.notes if "common to each tag's links" in n)
+    assert "do not determine it" in said, said
+    stated = solve_ranges(anchors, table, options=SolveOptions(track="none", tag_bias=0.35))
+    assert not any("common to each" in n for n in stated.notes)
+
+
+def test_cli_states_the_bias(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]
+    anchors = write_anchors(Anchors(np.arange(1, 9), BOX), tmp_path / "anchors.csv")
+    ranges = tmp_path / "ranges.csv"
+    _flight(BOX, 0.3, 3, (6.0, 4.5, 0.0)).to_csv(ranges, index=False)
+    base = ["solve", "--anchors", str(anchors), "--ranges", str(ranges)]
+    assert main([*base, "-o", str(tmp_path / "a.csv")]) == 0
+    assert "common to each tag's links, estimated" in capsys.readouterr().out
+    assert main([*base, "--tag-bias", "0.3", "-o", str(tmp_path / "b.csv")]) == 0
+    assert "common to each" not in capsys.readouterr().out
+    a, b = pd.read_csv(tmp_path / "a.csv"), pd.read_csv(tmp_path / "b.csv")
+    assert np.nanmax(np.abs(a[["x", "y", "z"]].to_numpy() - b[["x", "y", "z"]].to_numpy())) < 0.05
+    assert main([*base, "--tag-bias", "nan", "-o", str(tmp_path / "c.csv")]) == 1
+    assert "--tag-bias must be finite" in capsys.readouterr().err
+    assert not (tmp_path / "c.csv").exists()
