@@ -265,7 +265,8 @@ def _honest(
     sigma = DEFAULT_SIGMA_M if opts.sigma is None else opts.sigma
     measure_sigma = opts.sigma is None and opts.estimate_sigma
     prior_mean, prior_sigma = common_bias_prior(opts)
-    measure_bias = opts.tag_bias is None and prior_sigma > 0
+    # The flight smoother fits each link's offset itself.
+    measure_bias = opts.tag_bias is None and prior_sigma > 0 and opts.track is not TrackMode.FLIGHT
     tag_common: dict[int, float] | None = None
     if (measure_sigma or measure_bias) and out and not opts.bodies:
         dims = 2 if opts.two_d else 3
