@@ -72,10 +72,10 @@ CURVATURE_BIAS_MAX = 0.1
 #: under it the tag keeps the prior (``pipeline.solve._common_biases``). Where the geometry barely
 #: separates the bias from the position (a tag above four coplanar anchors, whose height trades against
 #: it), the linearised information overstates what the ranges know: in simulation (the layouts of
-#: ``benchmarks/bench_honesty.py``, 3 seeds, biases 0 and 0.3 m) such tags read 69-95 % from the ranges
+#: ``benchmarks/bench_honesty.py``, 3 seeds, biases 0 and 0.3 m) such tags read 69-96 % from the ranges
 #: and missed by 2-3 of their deviations, while eight anchors, or four at two heights about the tag, read
 #: 98-100 % and hit within one.
-DATA_SHARE_MIN = 0.97
+DATA_SHARE_MIN = 0.98
 
 __all__ = [
     "BIAS_SIGMA_M",

@@ -70,8 +70,6 @@ MAX_HEIGHT_LEVELS = 16
 #: A tag's estimated common bias beyond which its ranges are solved again without it, m (a tenth of the
 #: default range sigma: below that no estimate moves by a noticeable share of its own deviation).
 BIAS_RESOLVE_M = 0.01
-#: Rounds of the common bias estimate, each linearised about the fixes of the ranges the last one corrected.
-BIAS_ROUNDS = 2
 #: Tags listed by name in a note.
 MAX_TAGS_SAID = 8
 
@@ -266,7 +264,10 @@ def _honest(
     measure_sigma = opts.sigma is None and opts.estimate_sigma
     prior_mean, prior_sigma = common_bias_prior(opts)
     # The flight smoother fits each link's offset itself.
-    measure_bias = opts.tag_bias is None and prior_sigma > 0 and opts.track is not TrackMode.FLIGHT
+    flight = opts.track is TrackMode.FLIGHT or _flight_for_smoother(
+        g, opts, is_asynchronous(g, 2 if opts.two_d else 3)
+    )
+    measure_bias = opts.tag_bias is None and prior_sigma > 0 and not flight
     tag_common: dict[int, float] | None = None
     if (measure_sigma or measure_bias) and out and not opts.bodies:
         dims = 2 if opts.two_d else 3
@@ -324,25 +325,28 @@ def _common_biases(
     opts: SolveOptions,
     dims: int,
 ) -> tuple[RangeGroup, dict[int, float] | None, str | None]:
-    """Each tag's common range bias from the per-fix residuals (:func:`uwbswarm.pipeline.quality.tag_biases`,
-    :data:`BIAS_ROUNDS` rounds, each linearised about the fixes of the last one's ranges). A tag whose
+    """Each tag's common range bias from the per-fix residuals (:func:`uwbswarm.pipeline.quality.tag_biases`).
+    A tag whose
     ranges give less than :data:`~uwbswarm.pipeline.quality.DATA_SHARE_MIN` of the information keeps the
     prior. Returns the ranges without the biases found, the deviation of each tag's (tag id: m; None when
     every tag kept the prior) and the note (None when nothing changed)."""
     from uwbswarm.pipeline.quality import DATA_SHARE_MIN, tag_biases
 
     prior_mean, prior_sigma = common_bias_prior(opts)
+    # A second round, linearised about the fixes of the corrected ranges, only where the first one already
+    # stands: over coplanar anchors a second round about fixes of ranges made shorter ran away (a tag pulled
+    # toward their plane reads its curvature as more bias: +0.14 then +0.11 m on unbiased ranges).
     removed = np.zeros(len(tags))
     shifted = g
-    for round_ in range(BIAS_ROUNDS):
+    for round_ in range(2):
         if round_:
-            probe = per_fix(shifted, sigma)  # linearised again about the fixes of the corrected ranges
+            probe = per_fix(shifted, sigma)
         fit = tag_biases(
             shifted, probe, tags, anchors.positions, sigma, prior_sigma, prior_mean=-removed, dims=dims
         )
-        removed = removed + fit.bias
+        removed = removed + np.where(fit.data_share >= DATA_SHARE_MIN, fit.bias, 0.0)
         shifted = dataclasses.replace(g, r=g.r - removed[g.tag])
-        if np.max(np.abs(fit.bias), initial=0.0) <= BIAS_RESOLVE_M:
+        if not (np.abs(fit.bias) > BIAS_RESOLVE_M).any() or (fit.data_share < DATA_SHARE_MIN).all():
             break
     trusted = fit.data_share >= DATA_SHARE_MIN
     removed = np.where(trusted, removed, 0.0)
@@ -402,12 +406,7 @@ def _solve_group(
     out: list[Estimates] = []
     if opts.bodies and (opts.track is TrackMode.FLIGHT or len(g.inter_r) or opts.two_d):
         raise ConfigError("--pose supports neither --track flight, inter-tag ranges nor --2d")
-    if (
-        opts.track is TrackMode.SMOOTHER
-        and g.t is None
-        and not asynchronous
-        and not (opts.two_d or len(g.inter_r) or opts.bodies)
-    ):
+    if _flight_for_smoother(g, opts, asynchronous):
         # Snapshots without times (a waypoint survey such as the Zhang 2025 flights): a motion model in
         # seconds has no time to run on (epoch n taken at n s put its fixes 1-2 m off there), and the
         # whole-flight smoother of snapshots is the smoother that fits them.
@@ -438,6 +437,16 @@ def _solve_group(
             est = _snapshots(g, rows, col, block_anchors, tags, opts, sigma, anchors.positions, notes)
         out.append(_with_channel(est, channel))
     return out, asynchronous, out[0].method if out else ""
+
+
+def _flight_for_smoother(g: RangeGroup, opts: SolveOptions, asynchronous: bool) -> bool:
+    """Whether ``--track smoother`` runs as ``--track flight`` here: snapshots without times."""
+    return (
+        opts.track is TrackMode.SMOOTHER
+        and g.t is None
+        and not asynchronous
+        and not (opts.two_d or len(g.inter_r) or opts.bodies)
+    )
 
 
 def _with_channel(est: Estimates, channel: int | None) -> Estimates:
