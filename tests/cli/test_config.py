@@ -89,3 +89,45 @@ def test_config_runs_a_command_end_to_end(tmp_path: Path, capsys: pytest.Capture
     assert main(["evaluate", "--fixes", str(fixes), "--config", str(cfg)]) == 0
     out = capsys.readouterr().out
     assert "3d RMSE (m)" in out and "authors" not in out.split("Position error")[1].splitlines()[1]
+
+
+def test_a_single_value_option_given_twice_is_an_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """argparse keeps the last of two values and drops the first without a word: here it is a usage error
+    naming the option and both values, for every command; repeatable options stay repeatable."""
+    argv = [
+        "solve",
+        "--anchors",
+        "a.csv",
+        "--ranges",
+        "r.csv",
+        "--anchors",
+        "b.csv",
+        "-o",
+        str(tmp_path / "x"),
+    ]
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert "--anchors: given twice ('a.csv', then 'b.csv'); give it once" in err
+    with pytest.raises(SystemExit):
+        main(["live", "replay:x.bin", "--sigma", "0.1", "--sigma", "0.2"])
+    assert "--sigma: given twice (0.1, then 0.2)" in capsys.readouterr().err
+    # -o and --output are one option.
+    with pytest.raises(SystemExit):
+        main(["decode", "c.bin", "-o", "a.csv", "--output", "b.csv"])
+    assert "given twice ('a.csv', then 'b.csv')" in capsys.readouterr().err
+    # Repeatable options, a --config default with one command-line value, and -v -v are fine.
+    args = build_parser(["evaluate"]).parse_args(
+        ["evaluate", "--fixes", "f.csv", "--truth", "t.csv", "--metric", "xy", "--metric", "z"]
+    )
+    assert args.metric == ["xy", "z"]
+    got = _parse(
+        ["solve", "--ranges", "r.csv", "-o", "x.csv", "--anchors", "c.csv"],
+        '[solve]\nanchors = "a.csv"\n',
+        tmp_path,
+    )
+    assert got.anchors == "c.csv"
+    assert build_parser([]).parse_args(["-v", "-v"]).verbose == 2

@@ -1,4 +1,5 @@
-"""Helpers shared by the subcommands: output format, progress bars, the configuration file."""
+"""Helpers shared by the subcommands: output format, progress bars, options given once, the configuration
+file."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import argparse
 import sys
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from uwbswarm.errors import ConfigError
 
@@ -16,6 +17,7 @@ __all__ = [
     "apply_config",
     "bar_size",
     "finish_config",
+    "once_each",
     "progress",
     "show_progress",
     "split_config_option",
@@ -23,6 +25,38 @@ __all__ = [
 ]
 
 T = TypeVar("T")
+
+
+class _StoreOnce(argparse._StoreAction):
+    """An option that takes one value: given twice on the command line it is an error, where argparse would
+    keep the last one and drop the first without a word (``solve --anchors a.csv --anchors b.csv``). A
+    ``--config`` default is not a value given: the command line replaces it."""
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
+        given: set[str] = namespace.__dict__.setdefault("_options_given", set())
+        if self.dest in given:
+            raise argparse.ArgumentError(
+                self, f"given twice ({getattr(namespace, self.dest)!r}, then {values!r}); give it once"
+            )
+        given.add(self.dest)
+        super().__call__(parser, namespace, values, option_string)
+
+
+def once_each(parser: argparse.ArgumentParser) -> None:
+    """Make every single-value option of ``parser`` and its subcommands an error when repeated
+    (repeatable ones, ``action="append"`` or ``"count"``, are left as they are)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in dict.fromkeys(action.choices.values()):
+                once_each(sub)
+        elif type(action) is argparse._StoreAction and action.option_strings:
+            action.__class__ = _StoreOnce
 
 
 def add_format_option(parser: argparse.ArgumentParser) -> None:

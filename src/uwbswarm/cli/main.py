@@ -5,6 +5,9 @@ adds its parser and sets ``func`` (a callable taking the parsed namespace and re
 module only wires them together and turns a :class:`~uwbswarm.errors.UwbSwarmError` into one line on stderr
 and exit code 1 (usage errors exit 2 through argparse).
 
+A single-value option given twice is a usage error (:func:`uwbswarm.cli.common.once_each`), not the last
+one silently.
+
 ``--config FILE`` (anywhere on the line) reads option defaults from a TOML file, one table per command
 (``[solve]``, ``[live]``, ``[dataset.convert]`` ...): a lab keeps its anchors, scene, mapping and estimator
 settings in one file, and the command line takes precedence (:func:`uwbswarm.cli.common.apply_config`).
@@ -20,7 +23,7 @@ import sys
 from collections.abc import Sequence
 
 from uwbswarm import __version__
-from uwbswarm.cli.common import apply_config, finish_config, split_config_option
+from uwbswarm.cli.common import apply_config, finish_config, once_each, split_config_option
 from uwbswarm.errors import UwbSwarmError
 
 __all__ = ["build_parser", "main"]
@@ -70,6 +73,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     for name in chosen or COMMANDS:
         module = importlib.import_module(f"uwbswarm.cli.{name}")
         module.register(sub)
+    once_each(parser)
     return parser
 
 
