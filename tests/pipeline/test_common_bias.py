@@ -29,27 +29,63 @@ def _residuals(
     u = diff / np.linalg.norm(diff, axis=-1, keepdims=True)
     tag = np.broadcast_to(np.arange(k)[None, :, None], (n, k, m))
     fix = np.broadcast_to((np.arange(n)[:, None] * k + np.arange(k))[:, :, None], (n, k, m))
+    link = tag * m + np.arange(m)
     e = bias[tag] + rng.normal(0.0, noise, (n, k, m)) if noise else bias[tag].astype(float)
-    return u.reshape(-1, 3), e.reshape(-1), fix.reshape(-1), tag.reshape(-1)
+    return u.reshape(-1, 3), e.reshape(-1), fix.reshape(-1), tag.reshape(-1), link.reshape(-1)
 
 
 def test_exact_residuals_give_each_tags_bias() -> None:
     points = np.stack(
         [loop(np.linspace(0, 20, 60)), loop(np.linspace(3, 23, 60)) + np.array([0, 0, 0.5])], axis=1
     )
-    u, e, fix, tag = _residuals(BOX, points, np.array([0.31, -0.12]), 0.0)
-    got = fit_common_biases(u, e, fix, tag, 2, sigma=0.1, prior_mean=0.0, prior_sigma=0.25)
+    u, e, fix, tag, link = _residuals(BOX, points, np.array([0.31, -0.12]), 0.0)
+    got = fit_common_biases(
+        u, e, fix, tag, link, 2, sigma=0.1, prior_mean=0.0, prior_sigma=0.25, link_sigma=0.0
+    )
     # The posterior: the data's estimate, pulled toward the prior mean 0 by the prior's share.
     np.testing.assert_allclose(got.bias, np.array([0.31, -0.12]) * got.data_share, atol=1e-9)
     assert (got.data_share > 0.99).all() and (got.sigma < 0.01).all()
     np.testing.assert_array_equal(got.n_ranges, [60 * 8, 60 * 8])
+    # Each link's own part, spread 0.1 m: eight links cannot know the common part better than 0.1 / sqrt(8).
+    spread = fit_common_biases(
+        u, e, fix, tag, link, 2, sigma=0.1, prior_mean=0.0, prior_sigma=0.25, link_sigma=0.1
+    )
+    assert (spread.sigma > 0.1 / np.sqrt(8) * 0.99).all() and (spread.sigma < 0.04).all()
+
+
+def test_links_that_disagree_widen_the_deviation() -> None:
+    """Link parts of +-0.5 m (anchors misplaced): the links' scatter, not the prior 0.1 m, bounds the
+    common part."""
+    points = loop(np.linspace(0, 30, 200))[:, None, :]
+    u, e, fix, tag, link = _residuals(BOX, points, np.array([0.2]), 0.02, seed=1)
+    own = np.array([0.5, -0.5, 0.4, -0.4, 0.3, -0.3, 0.5, -0.5])
+    e = e + own[link]
+    got = fit_common_biases(
+        u, e, fix, tag, link, 1, sigma=0.02, prior_mean=0.0, prior_sigma=0.25, link_sigma=0.1
+    )
+    assert got.sigma[0] > 0.12  # about std(own) / sqrt(8) = 0.15
+    assert abs(got.bias[0] - 0.2) < 2.5 * got.sigma[0]
+
+
+def test_rectangle_of_coplanar_anchors_says_nothing() -> None:
+    """r1² + r3² = r2² + r4² for four coplanar anchors on a rectangle, wherever the tag: a common bias is
+    not told from a move, however long the run."""
+    plate = PLATE.copy()
+    points = (loop(np.linspace(0, 60, 2000)) - loop(np.zeros(1))[0] + [0.5, 0.45, 1.2])[:, None, :]
+    u, e, fix, tag, link = _residuals(plate, points, np.array([0.4]), 0.0)
+    got = fit_common_biases(
+        u, e, fix, tag, link, 1, sigma=0.1, prior_mean=0.0, prior_sigma=0.25, link_sigma=0.1
+    )
+    assert got.data_share[0] < 1e-9 and got.bias[0] == 0.0
 
 
 def test_no_spare_range_leaves_the_prior() -> None:
     """Three ranges per fix: a move explains any bias, the ranges say nothing of it."""
     points = loop(np.linspace(0, 10, 30))[:, None, :]
-    u, e, fix, tag = _residuals(BOX[:3], points, np.array([0.4]), 0.0)
-    got = fit_common_biases(u, e, fix, tag, 1, sigma=0.1, prior_mean=0.05, prior_sigma=0.25)
+    u, e, fix, tag, link = _residuals(BOX[:3], points, np.array([0.4]), 0.0)
+    got = fit_common_biases(
+        u, e, fix, tag, link, 1, sigma=0.1, prior_mean=0.05, prior_sigma=0.25, link_sigma=0.1
+    )
     np.testing.assert_allclose(got.bias, [0.05], atol=1e-9)
     np.testing.assert_allclose(got.sigma, [0.25], rtol=1e-9)
     assert got.data_share[0] < 1e-9
@@ -57,23 +93,27 @@ def test_no_spare_range_leaves_the_prior() -> None:
 
 def test_nlos_ranges_do_not_drag_the_bias() -> None:
     points = loop(np.linspace(0, 30, 200))[:, None, :]
-    u, e, fix, tag = _residuals(BOX, points, np.array([0.2]), 0.05, seed=4)
+    u, e, fix, tag, link = _residuals(BOX, points, np.array([0.2]), 0.05, seed=4)
     e[::11] += np.random.default_rng(5).uniform(0.5, 2.0, len(e[::11]))  # one range in 11 NLOS
-    got = fit_common_biases(u, e, fix, tag, 1, sigma=0.05, prior_mean=0.0, prior_sigma=0.25)
+    got = fit_common_biases(
+        u, e, fix, tag, link, 1, sigma=0.05, prior_mean=0.0, prior_sigma=0.25, link_sigma=0.0
+    )
     plain = np.nanmean(e)  # what an average would say
     assert abs(got.bias[0] - 0.2) < 0.03 < abs(plain - 0.2)
 
 
 def test_bad_inputs_say_what_is_wrong() -> None:
     u = np.ones((4, 3)) / np.sqrt(3)
+    z = np.zeros(4)
+    kw = {"sigma": 0.1, "prior_mean": 0.0, "prior_sigma": 1.0, "link_sigma": 0.1}
     with pytest.raises(ConfigError, match="disagree"):
-        fit_common_biases(u, np.zeros(3), np.zeros(4), np.zeros(4), 1, sigma=0.1, prior_mean=0, prior_sigma=1)
+        fit_common_biases(u, np.zeros(3), z, z, z, 1, **kw)
     with pytest.raises(ConfigError, match="positive"):
-        fit_common_biases(u, np.zeros(4), np.zeros(4), np.zeros(4), 1, sigma=0, prior_mean=0, prior_sigma=1)
+        fit_common_biases(u, z, z, z, z, 1, **{**kw, "sigma": 0.0})
+    with pytest.raises(ConfigError, match="link_sigma 0 or more"):
+        fit_common_biases(u, z, z, z, z, 1, **{**kw, "link_sigma": -1.0})
     with pytest.raises(ConfigError, match="tag indices"):
-        fit_common_biases(
-            u, np.zeros(4), np.zeros(4), np.full(4, 3), 2, sigma=0.1, prior_mean=0, prior_sigma=1
-        )
+        fit_common_biases(u, z, z, np.full(4, 3), z, 2, **kw)
 
 
 def _flight(anchors: np.ndarray, bias: float, seed: int, centre: tuple[float, float, float]) -> pd.DataFrame:

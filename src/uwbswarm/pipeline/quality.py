@@ -64,23 +64,14 @@ if TYPE_CHECKING:
     from uwbswarm.pipeline.options import SolveOptions
     from uwbswarm.ranging.common_bias import CommonBiases
 
-#: The largest second-order distance bias, in range sigmas, of a fix whose ranges speak of a tag's common
-#: range bias (:func:`tag_biases`): a tenth of the noise keeps the curvature's pull on the estimate below
-#: a tenth of what one range says.
-CURVATURE_BIAS_MAX = 0.1
-#: The share of a common bias's posterior information the ranges must give for the estimate to stand;
-#: under it the tag keeps the prior (``pipeline.solve._common_biases``). Where the geometry barely
-#: separates the bias from the position (a tag above four coplanar anchors, whose height trades against
-#: it), the linearised information overstates what the ranges know: in simulation (the layouts of
-#: ``benchmarks/bench_honesty.py``, 3 seeds, biases 0 and 0.3 m) such tags read 69-96 % from the ranges
-#: and missed by 2-3 of their deviations, while eight anchors, or four at two heights about the tag, read
-#: 98-100 % and hit within one.
-DATA_SHARE_MIN = 0.98
+#: The share of a common bias's posterior information the ranges must give for the estimate to stand (its
+#: deviation at most half the prior's); under it the tag keeps the prior (``pipeline.solve._common_biases``):
+#: an estimate the ranges barely inform moves the tag by its own error for little gain.
+DATA_SHARE_MIN = 0.75
 
 __all__ = [
     "BIAS_SIGMA_M",
     "COMMON_BIAS_SIGMA_M",
-    "CURVATURE_BIAS_MAX",
     "DATA_SHARE_MIN",
     "MIN_SIGMA_M",
     "bias_priors",
@@ -178,6 +169,7 @@ def tag_biases(
     anchors: FloatArray,
     sigma: float,
     prior_sigma: float,
+    link_sigma: float,
     *,
     prior_mean: float | FloatArray = 0.0,
     dims: int = 3,
@@ -185,13 +177,7 @@ def tag_biases(
     """The bias common to each tag's links that is left in ``g``, from the residuals of per-fix estimates
     ``probe`` (:func:`uwbswarm.ranging.common_bias.fit_common_biases`), with the prior ``prior_mean``
     (what is left of the prior's mean once ``g`` holds ranges with some of it removed; per tag) and
-    ``prior_sigma``.
-
-    Only fixes known well enough for the linear model to hold speak: a fix off by ``dp`` reads a distance
-    long by about ``|dp_perp|² / 2d`` whatever its sign, so a fix whose largest variance ``lambda`` gives
-    ``lambda / 2d`` above :data:`CURVATURE_BIAS_MAX` sigma to one of its anchors (a tag above a small plate,
-    across nearly collinear anchors) would read the curvature as a negative bias; its ranges are left out.
-    """
+    ``prior_sigma``, and each link's own part spread by ``link_sigma``."""
     from uwbswarm.ranging.common_bias import fit_common_biases
 
     pos, fix = range_fits(g, probe, tags)
@@ -199,23 +185,21 @@ def tag_biases(
     dist = np.linalg.norm(diff, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         u = diff / dist[:, None]
-    cov = np.concatenate([e.covariance.reshape(-1, 3, 3) for e in probe if e.covariance.ndim == 4])
-    n_fix = sum(e.positions.shape[0] * e.positions.shape[1] for e in probe if e.positions.ndim == 3)
-    resid = np.full(len(g.r), np.nan)
-    if len(cov) == n_fix and n_fix:
-        widest = np.full(n_fix, np.inf)
-        finite = np.isfinite(cov).all(axis=(1, 2))
-        widest[finite] = np.linalg.eigvalsh(cov[finite])[:, -1]
-        has = fix >= 0
-        curve = np.full(len(g.r), np.inf)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            curve[has] = widest[fix[has]] / (2.0 * dist[has])
-        worst = np.zeros(n_fix)
-        np.maximum.at(worst, fix[has], np.where(np.isfinite(curve[has]), curve[has], np.inf))
-        keep = has & (worst[np.where(has, fix, 0)] <= CURVATURE_BIAS_MAX * sigma)
-        resid[keep] = g.r[keep] - dist[keep]
+    resid = np.where(fix >= 0, g.r - dist, np.nan)
+    link = g.tag * len(anchors) + g.anchor
+    if g.channel is not None:
+        link = link * (int(g.channel.max(initial=0)) + 1) + g.channel
     return fit_common_biases(
-        u[:, :dims], resid, fix, g.tag, len(tags), sigma=sigma, prior_mean=prior_mean, prior_sigma=prior_sigma
+        u[:, :dims],
+        resid,
+        fix,
+        g.tag,
+        link,
+        len(tags),
+        sigma=sigma,
+        prior_mean=prior_mean,
+        prior_sigma=prior_sigma,
+        link_sigma=link_sigma,
     )
 
 

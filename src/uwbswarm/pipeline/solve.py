@@ -290,8 +290,8 @@ def _honest(
         again = False
         if measure_bias and not len(g.inter_r):
             # The bias first: a common bias left in the ranges reads as noise where the geometry varies.
-            g, tag_common, note = _common_biases(g, probe, per_fix, tags, anchors, sigma, opts, dims)
-            if note is not None:
+            g, tag_common, note, changed = _common_biases(g, probe, per_fix, tags, anchors, sigma, opts, dims)
+            if changed:
                 again = True
                 probe = per_fix(g, sigma) if measure_sigma else probe
             said.append(
@@ -324,15 +324,16 @@ def _common_biases(
     sigma: float,
     opts: SolveOptions,
     dims: int,
-) -> tuple[RangeGroup, dict[int, float] | None, str | None]:
+) -> tuple[RangeGroup, dict[int, float] | None, str | None, bool]:
     """Each tag's common range bias from the per-fix residuals (:func:`uwbswarm.pipeline.quality.tag_biases`).
     A tag whose
     ranges give less than :data:`~uwbswarm.pipeline.quality.DATA_SHARE_MIN` of the information keeps the
-    prior. Returns the ranges without the biases found, the deviation of each tag's (tag id: m; None when
-    every tag kept the prior) and the note (None when nothing changed)."""
-    from uwbswarm.pipeline.quality import DATA_SHARE_MIN, tag_biases
+    prior. Returns the ranges without the biases found, the deviation of each tag's (tag id: m), the note
+    (both None when every tag kept the prior), and whether the ranges changed."""
+    from uwbswarm.pipeline.quality import DATA_SHARE_MIN, bias_priors, tag_biases
 
     prior_mean, prior_sigma = common_bias_prior(opts)
+    link = bias_priors(opts)[0]
     # A second round, linearised about the fixes of the corrected ranges, only where the first one already
     # stands: over coplanar anchors a second round about fixes of ranges made shorter ran away (a tag pulled
     # toward their plane reads its curvature as more bias: +0.14 then +0.11 m on unbiased ranges).
@@ -342,22 +343,23 @@ def _common_biases(
         if round_:
             probe = per_fix(shifted, sigma)
         fit = tag_biases(
-            shifted, probe, tags, anchors.positions, sigma, prior_sigma, prior_mean=-removed, dims=dims
+            shifted, probe, tags, anchors.positions, sigma, prior_sigma, link, prior_mean=-removed, dims=dims
         )
         removed = removed + np.where(fit.data_share >= DATA_SHARE_MIN, fit.bias, 0.0)
         shifted = dataclasses.replace(g, r=g.r - removed[g.tag])
         if not (np.abs(fit.bias) > BIAS_RESOLVE_M).any() or (fit.data_share < DATA_SHARE_MIN).all():
             break
     trusted = fit.data_share >= DATA_SHARE_MIN
+    if not trusted.any():
+        return g, None, None, False
     removed = np.where(trusted, removed, 0.0)
-    if not (np.abs(removed) > BIAS_RESOLVE_M).any():
-        return g, None, None
     sd = np.where(trusted, fit.sigma, prior_sigma)
     note = _bias_note(
         tags, prior_mean + removed, np.where(trusted, fit.data_share, 0.0), prior_mean, prior_sigma, sd
     )
     tag_common = {int(t): float(v) for t, v in zip(tags, sd, strict=True)}
-    return dataclasses.replace(g, r=g.r - removed[g.tag]), tag_common, note
+    changed = bool((np.abs(removed) > BIAS_RESOLVE_M).any())
+    return (dataclasses.replace(g, r=g.r - removed[g.tag]) if changed else g), tag_common, note, changed
 
 
 def _bias_note(
