@@ -31,8 +31,10 @@ def test_replay_and_solve_give_the_same_tracked_fixes(
     anchors = write_anchors(Anchors(np.arange(1, 9), ANCHORS_M.copy()), tmp_path / "anchors.csv")
     capture = _capture(tmp_path / "capture.bin", frames=120)
     live_out = tmp_path / "live.ndjson"
-    # One stated sigma: each would otherwise measure the scale, live as it goes and solve over the whole run.
-    live_argv = ["-q", "live", f"replay:{capture}", "--anchors", str(anchors), "--sigma", "0.1"]
+    # One stated sigma and tag bias: live measures the scale as it goes, and solve measures both over the
+    # whole run.
+    stated = ["--sigma", "0.1", "--tag-bias", "0"]
+    live_argv = ["-q", "live", f"replay:{capture}", "--anchors", str(anchors), *stated]
     assert main([*live_argv, "-o", str(live_out)]) == 0
     assert main(["decode", str(capture), "-o", str(tmp_path / "ranges.csv")]) == 0
     capsys.readouterr()
@@ -42,7 +44,7 @@ def test_replay_and_solve_give_the_same_tracked_fixes(
     pd.DataFrame({"t": np.unique(live["t"])}).to_csv(tmp_path / "at.csv", index=False)
     solved = tmp_path / "solved.csv"
     argv = ["solve", "--anchors", str(anchors), "--ranges", str(tmp_path / "ranges.csv"), "--track", "ekf"]
-    argv += ["--sigma", "0.1"]
+    argv += stated
     assert main([*argv, "--at", str(tmp_path / "at.csv"), "--max-age", "0.1", "-o", str(solved)]) == 0
     both = live.merge(pd.read_csv(solved), on=["t", "tag_id"], suffixes=("_live", "_solve"))
     assert len(both) == len(live) == 360

@@ -41,6 +41,7 @@ Coverage, the share of estimates whose true error lies inside their reported 95 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -68,14 +69,21 @@ if TYPE_CHECKING:
 #: deviation at most half the prior's); under it the tag keeps the prior (``pipeline.solve._common_biases``):
 #: an estimate the ranges barely inform moves the tag by its own error for little gain.
 DATA_SHARE_MIN = 0.75
+#: A tag's estimated common bias beyond which its ranges are solved again without it, m (a tenth of the
+#: default range sigma: below that no estimate moves by a noticeable share of its own deviation).
+BIAS_RESOLVE_M = 0.01
+#: Tags listed by name in a note.
+MAX_TAGS_SAID = 8
 
 __all__ = [
     "BIAS_SIGMA_M",
     "COMMON_BIAS_SIGMA_M",
     "DATA_SHARE_MIN",
     "MIN_SIGMA_M",
+    "bias_note",
     "bias_priors",
     "common_bias_prior",
+    "common_biases",
     "finish_quality",
     "noise_scale",
     "range_fits",
@@ -200,6 +208,84 @@ def tag_biases(
         prior_mean=prior_mean,
         prior_sigma=prior_sigma,
         link_sigma=link_sigma,
+    )
+
+
+def common_biases(
+    g: RangeGroup,
+    probe: list[Estimates],
+    per_fix: Callable[[RangeGroup, float], list[Estimates]],
+    tags: IntArray,
+    anchors: FloatArray,
+    sigma: float,
+    opts: SolveOptions,
+) -> tuple[RangeGroup, dict[int, float] | None, str, bool]:
+    """Each tag's common range bias from the residuals of per-fix estimates ``probe`` (:func:`tag_biases`;
+    ``per_fix`` solves them again for the second round). A tag whose ranges give less than
+    :data:`DATA_SHARE_MIN` of the information keeps the prior. Returns the ranges without the biases found,
+    the deviation of each tag's (tag id: m; None when every tag kept the prior), the note, and whether the
+    ranges changed."""
+    dims = 2 if opts.two_d else 3
+    prior_mean, prior_sigma = common_bias_prior(opts)
+    link = bias_priors(opts)[0]
+    # A second round, linearised about the fixes of the corrected ranges, only where the first one already
+    # stands: over coplanar anchors a second round about fixes of ranges made shorter ran away (a tag pulled
+    # toward their plane reads its curvature as more bias: +0.14 then +0.11 m on unbiased ranges).
+    removed = np.zeros(len(tags))
+    shifted = g
+    for round_ in range(2):
+        if round_:
+            probe = per_fix(shifted, sigma)
+        fit = tag_biases(
+            shifted, probe, tags, anchors, sigma, prior_sigma, link, prior_mean=-removed, dims=dims
+        )
+        removed = removed + np.where(fit.data_share >= DATA_SHARE_MIN, fit.bias, 0.0)
+        shifted = dataclasses.replace(g, r=g.r - removed[g.tag])
+        if not (np.abs(fit.bias) > BIAS_RESOLVE_M).any() or (fit.data_share < DATA_SHARE_MIN).all():
+            break
+    trusted = fit.data_share >= DATA_SHARE_MIN
+    if not trusted.any():
+        return g, None, bias_note(tags, removed, None, prior_mean, prior_sigma), False
+    removed = np.where(trusted, removed, 0.0)
+    sd = np.where(trusted, fit.sigma, prior_sigma)
+    note = bias_note(
+        tags, prior_mean + removed, np.where(trusted, fit.data_share, 0.0), prior_mean, prior_sigma, sd
+    )
+    tag_common = {int(t): float(v) for t, v in zip(tags, sd, strict=True)}
+    changed = bool((np.abs(removed) > BIAS_RESOLVE_M).any())
+    return (dataclasses.replace(g, r=g.r - removed[g.tag]) if changed else g), tag_common, note, changed
+
+
+def bias_note(
+    tags: IntArray,
+    bias: FloatArray,
+    share: FloatArray | None,
+    mean: float,
+    prior: float,
+    sd: FloatArray | None = None,
+) -> str:
+    """What :func:`common_biases` says: each tag's bias, deviation and share from the ranges (``share``
+    None: none stands)."""
+    if share is None:
+        taken = (
+            f"its prior {mean:g} +- {prior:g} m stands (the mean taken off the ranges)"
+            if mean
+            else (f"its prior deviation {prior:g} m stands")
+        )
+        return (
+            f"range bias common to each tag's links: the ranges do not determine it, so {taken}; --tag-bias "
+            "M states it, --bias-sigma LINK,0 for calibrated radios"
+        )
+    assert sd is not None
+    shown = [
+        f"{t} {b:+.2f} +- {s:.2f} m ({'prior' if f == 0 else f'{f:.0%} from the ranges'})"
+        for t, b, s, f in zip(tags.tolist(), bias, sd, share, strict=True)
+    ]
+    more = f" and {len(shown) - MAX_TAGS_SAID} more" if len(shown) > MAX_TAGS_SAID else ""
+    return (
+        f"range bias common to each tag's links, estimated from the per-fix residuals with the prior "
+        f"{mean:g} +- {prior:g} m and removed: tag {', '.join(shown[:MAX_TAGS_SAID])}{more} (--tag-bias M "
+        "states it; --bias-sigma LINK,0 for calibrated radios)"
     )
 
 

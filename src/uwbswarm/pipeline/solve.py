@@ -28,7 +28,6 @@ in :attr:`SolveRun.notes`:
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -67,11 +66,6 @@ MAX_AGE_PERIODS = 1.5
 #: Distinct known heights of a 2-D per-fix solve up to which each height is solved exactly on its own; more
 #: (a barometer's heights) are solved at once on horizontal distances (see ``_fixes_projected``).
 MAX_HEIGHT_LEVELS = 16
-#: A tag's estimated common bias beyond which its ranges are solved again without it, m (a tenth of the
-#: default range sigma: below that no estimate moves by a noticeable share of its own deviation).
-BIAS_RESOLVE_M = 0.01
-#: Tags listed by name in a note.
-MAX_TAGS_SAID = 8
 
 
 @dataclass(frozen=True, slots=True)
@@ -217,7 +211,7 @@ def solve_ranges(
             name = f"ranges beyond the plausible maximum {max_range:.0f} m (not used)"
             counts[name] = counts.get(name, 0) + int(gross.sum())
         keep_rows(group, ~(bad | gross))
-        group.r = group.r - common_bias_prior(opts)[0]  # the prior mean; _honest estimates what is left
+        group.r = group.r - common_bias_prior(opts)[0]  # a stated --tag-bias; else _honest estimates it
         out, asynchronous, method = _solve_group(group, tags, anchors, opts, notes)
         out, scale_notes = _honest(group, out, tags, anchors, opts, notes)
         notes.extend(scale_notes)
@@ -252,6 +246,7 @@ def _honest(
     the bias floor and the valley bend)."""
     from uwbswarm.pipeline.quality import (
         bias_priors,
+        common_biases,
         finish_quality,
         noise_scale,
         range_residuals,
@@ -262,7 +257,7 @@ def _honest(
     said: list[str] = []
     sigma = DEFAULT_SIGMA_M if opts.sigma is None else opts.sigma
     measure_sigma = opts.sigma is None and opts.estimate_sigma
-    prior_mean, prior_sigma = common_bias_prior(opts)
+    prior_sigma = common_bias_prior(opts)[1]
     # The flight smoother fits each link's offset itself.
     flight = opts.track is TrackMode.FLIGHT or _flight_for_smoother(
         g, opts, is_asynchronous(g, 2 if opts.two_d else 3)
@@ -290,13 +285,13 @@ def _honest(
         again = False
         if measure_bias and not len(g.inter_r):
             # The bias first: a common bias left in the ranges reads as noise where the geometry varies.
-            g, tag_common, note, changed = _common_biases(g, probe, per_fix, tags, anchors, sigma, opts, dims)
+            g, tag_common, note, changed = common_biases(
+                g, probe, per_fix, tags, anchors.positions, sigma, opts
+            )
             if changed:
                 again = True
                 probe = per_fix(g, sigma) if measure_sigma else probe
-            said.append(
-                note or _bias_note(tags, np.full(len(tags), prior_mean), None, prior_mean, prior_sigma)
-            )
+            said.append(note)
         if measure_sigma:
             resid = range_residuals(g, probe, tags, anchors.positions)
             n = np.concatenate([e.n_ranges.ravel() for e in probe]).astype(np.float64)
@@ -313,84 +308,6 @@ def _honest(
             out, _, _ = _solve_group(g, tags, anchors, dataclasses.replace(opts, sigma=sigma), [])
     out, finished = finish_quality(out, anchors.positions, opts, sigma, tag_common)
     return out, said + finished
-
-
-def _common_biases(
-    g: RangeGroup,
-    probe: list[Estimates],
-    per_fix: Callable[[RangeGroup, float], list[Estimates]],
-    tags: IntArray,
-    anchors: Anchors,
-    sigma: float,
-    opts: SolveOptions,
-    dims: int,
-) -> tuple[RangeGroup, dict[int, float] | None, str | None, bool]:
-    """Each tag's common range bias from the per-fix residuals (:func:`uwbswarm.pipeline.quality.tag_biases`).
-    A tag whose
-    ranges give less than :data:`~uwbswarm.pipeline.quality.DATA_SHARE_MIN` of the information keeps the
-    prior. Returns the ranges without the biases found, the deviation of each tag's (tag id: m), the note
-    (both None when every tag kept the prior), and whether the ranges changed."""
-    from uwbswarm.pipeline.quality import DATA_SHARE_MIN, bias_priors, tag_biases
-
-    prior_mean, prior_sigma = common_bias_prior(opts)
-    link = bias_priors(opts)[0]
-    # A second round, linearised about the fixes of the corrected ranges, only where the first one already
-    # stands: over coplanar anchors a second round about fixes of ranges made shorter ran away (a tag pulled
-    # toward their plane reads its curvature as more bias: +0.14 then +0.11 m on unbiased ranges).
-    removed = np.zeros(len(tags))
-    shifted = g
-    for round_ in range(2):
-        if round_:
-            probe = per_fix(shifted, sigma)
-        fit = tag_biases(
-            shifted, probe, tags, anchors.positions, sigma, prior_sigma, link, prior_mean=-removed, dims=dims
-        )
-        removed = removed + np.where(fit.data_share >= DATA_SHARE_MIN, fit.bias, 0.0)
-        shifted = dataclasses.replace(g, r=g.r - removed[g.tag])
-        if not (np.abs(fit.bias) > BIAS_RESOLVE_M).any() or (fit.data_share < DATA_SHARE_MIN).all():
-            break
-    trusted = fit.data_share >= DATA_SHARE_MIN
-    if not trusted.any():
-        return g, None, None, False
-    removed = np.where(trusted, removed, 0.0)
-    sd = np.where(trusted, fit.sigma, prior_sigma)
-    note = _bias_note(
-        tags, prior_mean + removed, np.where(trusted, fit.data_share, 0.0), prior_mean, prior_sigma, sd
-    )
-    tag_common = {int(t): float(v) for t, v in zip(tags, sd, strict=True)}
-    changed = bool((np.abs(removed) > BIAS_RESOLVE_M).any())
-    return (dataclasses.replace(g, r=g.r - removed[g.tag]) if changed else g), tag_common, note, changed
-
-
-def _bias_note(
-    tags: IntArray,
-    bias: FloatArray,
-    share: FloatArray | None,
-    mean: float,
-    prior: float,
-    sd: FloatArray | None = None,
-) -> str:
-    if share is None:
-        taken = (
-            f"its prior {mean:g} +- {prior:g} m stands (the mean taken off the ranges)"
-            if mean
-            else (f"its prior deviation {prior:g} m stands")
-        )
-        return (
-            f"range bias common to each tag's links: the ranges do not determine it, so {taken}; --tag-bias "
-            "M states it, --bias-sigma LINK,0 for calibrated radios"
-        )
-    assert sd is not None
-    shown = [
-        f"{t} {b:+.2f} +- {s:.2f} m ({'prior' if f == 0 else f'{f:.0%} from the ranges'})"
-        for t, b, s, f in zip(tags.tolist(), bias, sd, share, strict=True)
-    ]
-    more = f" and {len(shown) - MAX_TAGS_SAID} more" if len(shown) > MAX_TAGS_SAID else ""
-    return (
-        f"range bias common to each tag's links, estimated from the per-fix residuals with the prior "
-        f"{mean:g} +- {prior:g} m and removed: tag {', '.join(shown[:MAX_TAGS_SAID])}{more} (--tag-bias M "
-        "states it; --bias-sigma LINK,0 for calibrated radios)"
-    )
 
 
 def _unique(notes: list[str]) -> list[str]:
