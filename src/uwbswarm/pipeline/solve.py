@@ -51,6 +51,7 @@ from uwbswarm.pipeline.inputs import (
 )
 from uwbswarm.pipeline.options import SolveOptions, TrackMode
 from uwbswarm.pipeline.quality import common_bias_prior
+from uwbswarm.solvers.methods import Method
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -267,31 +268,41 @@ def _honest(
     if (measure_sigma or measure_bias) and out and not opts.bodies:
         dims = 2 if opts.two_d else 3
         link = bias_priors(opts)[0]
+        solved = g  # the ranges ``out`` was solved from
 
-        def per_fix(group: RangeGroup, scale: float, fixes: list[Estimates] | None = None) -> list[Estimates]:
+        def per_fix(group: RangeGroup, scale: float, method: Method | None = None) -> list[Estimates]:
             # Both come from per-fix residuals: a track's own residuals hold its model's misfit (a UAV that
             # jumps between points), not only the ranges' noise. Fixes that flip between a nearly coplanar
             # layout's mirrors would read the flips as noise (an asynchronous range is compared with the
             # fixes around it): the side prior first.
-            if fixes is None:
-                plain = dataclasses.replace(opts, track=TrackMode.NONE, sigma=scale)
+            mine = method is None or method is opts.method
+            if opts.track is TrackMode.NONE and mine and group is solved and scale == sigma:
+                fixes = out
+            else:
+                plain = dataclasses.replace(
+                    opts, track=TrackMode.NONE, sigma=scale, method=method or opts.method
+                )
                 fixes = _solve_group(group, tags, anchors, plain, [])[0]
             return [
                 with_near_mirror(e, anchors.positions, scale, opts.side, dims=dims, bias_sigma=link)[0]
                 for e in fixes
             ]
 
-        probe = per_fix(g, sigma, out if opts.track is TrackMode.NONE else None)
         again = False
         if measure_bias and not len(g.inter_r):
-            # The bias first: a common bias left in the ranges reads as noise where the geometry varies.
+            # The bias first: a common bias left in the ranges reads as noise where the geometry varies. Its
+            # fixes use every range (Gauss-Newton): a fix that left some out (auto's fault exclusion, which
+            # takes a large common bias for NLOS) does not fit the residuals it is compared with, and the
+            # bias fit's own Huber weights answer for NLOS ranges.
+            def plain_fix(group: RangeGroup, scale: float) -> list[Estimates]:
+                return per_fix(group, scale, Method.GN)
+
             g, tag_common, note, changed = common_biases(
-                g, probe, per_fix, tags, anchors.positions, sigma, opts
+                g, plain_fix(g, sigma), plain_fix, tags, anchors.positions, sigma, opts
             )
-            if changed:
-                again = True
-                probe = per_fix(g, sigma) if measure_sigma else probe
+            again = again or changed
             said.append(note)
+        probe = per_fix(g, sigma) if measure_sigma else []
         if measure_sigma:
             resid = range_residuals(g, probe, tags, anchors.positions)
             n = np.concatenate([e.n_ranges.ravel() for e in probe]).astype(np.float64)

@@ -3,14 +3,13 @@
 Every range of a tag carries the tag's own antenna delay and, on average, the anchors' delays: a bias b
 shared by all its links, and each link's own part on top. Linearised about the fixes (residual
 ``e = r - |p_hat - a|``, unit vector ``u`` from the anchor to the fix), the ranges of fix g read
-``e_i = u_i . dp_g + b + b_link(i) + noise``. Eliminating each fix's own move dp_g leaves range i of it
-the weight ``q_i = 1 - u_i . A_g^+ c_g`` (``A_g = sum u u^T``, ``c_g = sum u``, Huber weights in every
-sum): the part of the range a move of the fix cannot take up. Summed over a link's ranges, ``q`` and
-``q e`` give that link's estimate of ``b + b_link`` and its variance; the links' estimates are then
-combined as a random-effects mean (each link's own part N(0, link_sigma²), or the links' measured spread
-when wider), with the prior ``N(prior_mean, prior_sigma²)``. So the data decide b where the geometry
-separates it from the position (eight anchors about the tag), the prior where it does not, and no run is
-long enough to know b better than the links' own parts allow (at best link_sigma / sqrt(links)).
+``e_i = u_i . dp_g + b + b_link(i) + noise``. Each fix's move dp_g is eliminated exactly (a Schur
+complement per fix), which leaves normal equations in the links' biases alone; each link's bias is its
+tag's plus its own part, a random effect N(0, link_sigma²), and each tag's bias has the prior
+``N(prior_mean, prior_sigma²)``. The posterior of b then says what the run knows: the data decide it where
+the geometry separates it from the position (eight anchors about the tag), the prior where it does not,
+and no run knows it better than its links' own parts allow (at best about link_sigma / sqrt(links)).
+Huber weights about each link's level keep NLOS ranges from dragging it.
 
 A fix whose ranges barely separate a bias from a move (``sum q / n`` under ``min_separation``) says
 nothing: four coplanar anchors on a rectangle obey ``r1² + r3² = r2² + r4²`` wherever the tag is, so a
@@ -18,8 +17,9 @@ common bias shows only through ``r1 + r3 - r2 - r4``, and far from nearly collin
 a move away from them. Their tiny per-fix information, summed over a run, would add up to a confident
 answer that the model's second-order terms, not the ranges, decide.
 
-Written by hand: it is a small Schur complement over batched 3 x 3 blocks in numpy and a weighted mean
-per link; a sparse least-squares library would rebuild the same normal equations with more overhead.
+Written by hand: it is a Schur complement over batched 3 x 3 blocks in numpy and one sparse product (scipy)
+for the links' normal matrix; a general sparse least-squares solver would rebuild the same equations with
+more overhead per call.
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ def fit_common_biases(
     prior_sigma: float,
     link_sigma: float,
     min_separation: float = MIN_SEPARATION,
-    iterations: int = 10,
+    iterations: int = 30,
 ) -> CommonBiases:
     """Robust posterior of one bias per tag from the residuals of its ranges about its fixes.
 
@@ -105,7 +105,8 @@ def fit_common_biases(
     min_separation : float
         The least share of its ranges' weight a fix keeps once its move is taken out, for it to speak.
     iterations : int
-        IRLS passes (Huber loss: NLOS ranges read long and must not drag the bias).
+        Passes of the Huber reweighting and of the links' spread (NLOS ranges read long and must not drag
+        the bias).
     """
     u = np.asarray(direction, dtype=np.float64)
     e = np.asarray(residual, dtype=np.float64)
@@ -132,43 +133,55 @@ def fit_common_biases(
     link_tag = np.zeros(len(links), np.int64)
     link_tag[li] = tg
     d = u.shape[1]
+    n_links = len(links)
     w = np.ones(len(e))
     prior_info = 1.0 / prior_sigma**2
+    # Unknowns: each tag's bias, then each link's own part (none when link_sigma is 0).
+    own = link_sigma > 0
+    t_mat = np.zeros((n_links, n_tags + (n_links if own else 0)))
+    t_mat[np.arange(n_links), link_tag] = 1.0
+    if own:
+        t_mat[:, n_tags:] = np.eye(n_links)
+    # Each link's own part has the prior spread link_sigma, or what the links show once it is wider (the EM
+    # update of a variance component, per tag: the mean of each part's squared estimate plus its variance).
+    spread = np.full(n_tags, float(link_sigma) ** 2)
+    rhs_prior = np.concatenate([prior_info * mean, np.zeros(n_links if own else 0)])
     bias = mean.copy()
-    info = np.full(n_tags, prior_info)
+    cov: FloatArray = np.eye(t_mat.shape[1])
     for _ in range(max(iterations, 1)):
-        a = np.zeros((len(groups), d, d))
-        c = np.zeros((len(groups), d))
-        np.add.at(a, g, w[:, None, None] * u[:, :, None] * u[:, None, :])
-        np.add.at(c, g, w[:, None] * u)
-        ac = np.einsum("gij,gj->gi", np.linalg.pinv(a, hermitian=True), c)
+        prior = np.concatenate([np.full(n_tags, prior_info), 1.0 / spread[link_tag] if own else np.zeros(0)])
+        ainv, _ = _inverse_and_root(u, w, g, len(groups), d)
+        ac = np.einsum("gij,gj->gi", ainv, _sum_u(u, w, g, len(groups)))
         q = w * (1.0 - np.einsum("ri,ri->r", u, ac[g]))  # what a move of the fix cannot take up
         kept = np.bincount(g, weights=q, minlength=len(groups))
         n = np.bincount(g, weights=w, minlength=len(groups))
-        q = np.where(kept[g] >= min_separation * n[g], q, 0.0)
-        # Each link's estimate of its tag's bias plus its own part, and that estimate's variance.
-        info_l = np.bincount(li, weights=q, minlength=len(links)) / sigma**2
-        has = info_l > 0
-        beta = np.where(has, np.bincount(li, weights=q * e, minlength=len(links)) / sigma**2, 0.0)
-        beta = np.divide(beta, info_l, out=np.zeros(len(links)), where=has)
-        var_l = np.divide(1.0, info_l, out=np.full(len(links), np.inf), where=has)
-        spread = np.maximum(link_sigma**2, _link_spread(beta, var_l, link_tag, n_tags)[link_tag])
-        omega = np.where(has, 1.0 / (var_l + spread), 0.0)
-        info = prior_info + np.bincount(link_tag, weights=omega, minlength=n_tags)
-        new = (prior_info * mean + np.bincount(link_tag, weights=omega * beta, minlength=n_tags)) / info
+        ws = np.where(kept[g] >= min_separation * n[g], w, 0.0)  # fixes that cannot tell a bias say nothing
+        info_l, score_l = _link_normal(u, e, ws, g, li, len(groups), n_links, d)
+        info = t_mat.T @ (info_l / sigma**2) @ t_mat + np.diag(prior)
+        cov = np.asarray(np.linalg.inv(info), dtype=np.float64)
+        x = cov @ (t_mat.T @ (score_l / sigma**2) + rhs_prior)
+        new = x[:n_tags]
+        level = t_mat @ x  # each link's bias: its tag's plus its own part
+        before = spread
+        if own:
+            parts = x[n_tags:] ** 2 + np.diag(cov)[n_tags:]
+            counts = np.bincount(link_tag, minlength=n_tags)
+            shown = np.bincount(link_tag, weights=parts, minlength=n_tags) / np.maximum(counts, 1)
+            spread = np.maximum(float(link_sigma) ** 2, shown)
         # Huber weights about each link's own level: a link's steady part is not an outlier.
-        level = np.where(has, beta, new[link_tag])
         move = _moves(u, e - level[li], w, g, len(groups), d)
         left = (e - np.einsum("ri,ri->r", u, move[g]) - level[li]) / sigma
         w = np.where(np.abs(left) > HUBER_C, HUBER_C / np.maximum(np.abs(left), 1e-12), 1.0)
         converged = np.max(np.abs(new - bias), initial=0.0) < 1e-6
+        converged &= np.max(np.abs(np.sqrt(spread) - np.sqrt(before)), initial=0.0) < 1e-4
         bias = new
         if converged:
             break
+    var = np.diag(cov)[:n_tags]
     return CommonBiases(
         bias,
-        1.0 / np.sqrt(info),
-        1.0 - prior_info / info,
+        np.sqrt(var),
+        np.clip(1.0 - var * prior_info, 0.0, 1.0),
         np.bincount(tg, minlength=n_tags).astype(np.int64),
     )
 
@@ -185,18 +198,49 @@ def _moves(
     return out
 
 
-def _link_spread(beta: FloatArray, var: FloatArray, owner: npt.NDArray[np.int64], n_tags: int) -> FloatArray:
-    """Per tag, the variance of its links' own parts measured from their estimates' scatter (the
-    DerSimonian-Laird moment estimate; 0 when the scatter is what the estimates' variances explain)."""
-    finite = np.isfinite(var) & (var > 0)
-    wt = np.where(finite, 1.0 / np.where(finite, var, 1.0), 0.0)
-    sw = np.bincount(owner, weights=wt, minlength=n_tags)
-    sw2 = np.bincount(owner, weights=wt**2, minlength=n_tags)
-    m = np.bincount(owner, weights=wt * beta, minlength=n_tags) / np.maximum(sw, 1e-300)
-    qstat = np.bincount(owner, weights=wt * (beta - m[owner]) ** 2, minlength=n_tags)
-    k = np.bincount(owner, weights=finite.astype(float), minlength=n_tags)
-    denom = sw - sw2 / np.maximum(sw, 1e-300)
-    out: FloatArray = np.where(
-        (k > 1) & (denom > 0), np.maximum(qstat - (k - 1), 0.0) / np.where(denom > 0, denom, 1.0), 0.0
-    )
-    return out
+def _sum_u(u: FloatArray, w: FloatArray, g: npt.NDArray[np.int64], n_g: int) -> FloatArray:
+    c = np.zeros((n_g, u.shape[1]))
+    np.add.at(c, g, w[:, None] * u)
+    return c
+
+
+def _inverse_and_root(
+    u: FloatArray, w: FloatArray, g: npt.NDArray[np.int64], n_g: int, d: int
+) -> tuple[FloatArray, FloatArray]:
+    """Per fix, ``A^+`` of ``A = sum w u u^T`` and a root ``S`` with ``S S^T = A^+`` (pseudo-inverse: a
+    direction no range of the fix observes is not a move it can make)."""
+    a = np.zeros((n_g, d, d))
+    np.add.at(a, g, w[:, None, None] * u[:, :, None] * u[:, None, :])
+    lam, vec = np.linalg.eigh(a)
+    tol = 1e-10 * np.maximum(lam[:, -1:], 1e-300)
+    inv_root = np.where(lam > tol, 1.0 / np.sqrt(np.where(lam > tol, lam, 1.0)), 0.0)
+    root = vec * inv_root[:, None, :]
+    return np.einsum("gik,gjk->gij", root, root), root
+
+
+def _link_normal(
+    u: FloatArray,
+    e: FloatArray,
+    w: FloatArray,
+    g: npt.NDArray[np.int64],
+    li: npt.NDArray[np.int64],
+    n_g: int,
+    n_links: int,
+    d: int,
+) -> tuple[FloatArray, FloatArray]:
+    """The normal equations of the links' biases once every fix's move is eliminated (times sigma²):
+    ``N = sum_g E^T (W - W H A^+ H^T W) E`` and ``h = sum_g E^T (W - W H A^+ H^T W) e``, E mapping a fix's
+    ranges to their links. The rank-d term of each fix is ``V^T V`` with ``V = S^T H^T W E`` (``S S^T =
+    A^+``), built as one sparse matrix: no fix's pairs of ranges are formed."""
+    from scipy import sparse
+
+    _, root = _inverse_and_root(u, w, g, n_g, d)
+    proj = np.einsum("ri,rik->rk", w[:, None] * u, root[g])  # (R, d): S^T (w u) of each range
+    rows = (g[:, None] * d + np.arange(d)).ravel()
+    v = sparse.csr_matrix((proj.ravel(), (rows, np.repeat(li, d))), shape=(n_g * d, n_links))
+    gu = np.zeros((n_g, d))
+    np.add.at(gu, g, (w * e)[:, None] * u)
+    z = np.einsum("gik,gi->gk", root, gu).ravel()  # S^T H^T W e per fix
+    info = np.diag(np.bincount(li, weights=w, minlength=n_links)) - (v.T @ v).toarray()
+    score = np.bincount(li, weights=w * e, minlength=n_links) - v.T @ z
+    return info, np.asarray(score, dtype=np.float64)
