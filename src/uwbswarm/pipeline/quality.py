@@ -193,7 +193,13 @@ def tag_biases(
     dist = np.linalg.norm(diff, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         u = diff / dist[:, None]
-    resid = np.where(fix >= 0, g.r - dist, np.nan)
+    # Only fixes the geometry determines speak: one in the valley of a weak direction (a tag slid into
+    # the plane of nearly coplanar anchors) would read the bias as separable from its move, as the
+    # linearisation there has lost the direction that confounds them.
+    bent = [with_valley_bend(e, anchors, dims=dims)[0] for e in probe]
+    status = np.concatenate([e.status.reshape(-1) for e in bent])
+    sound = (fix >= 0) & (status[np.maximum(fix, 0)] == Status.OK)
+    resid = np.where(sound, g.r - dist, np.nan)
     link = g.tag * len(anchors) + g.anchor
     if g.channel is not None:
         link = link * (int(g.channel.max(initial=0)) + 1) + g.channel
