@@ -32,6 +32,11 @@ Per scene, condition and estimator, over seeded runs of 60 s (the first 5 s left
   (target 0: "no fix that is 10 m off may say OK");
 * the status most of the other rows carry.
 
+Then, per layout, the bias common to a tag's links: the RMSE of every row with it estimated (the default)
+against the same ranges solved with ``tag_bias=0`` (the bias stated as none, which is what ``solve`` did
+before it was estimated), side by side on flights whose ranges all read b = 0, 0.25 or 0.5 m long
+(noise 0.1 m, no NLOS), and what the estimate said.
+
 No constant is tuned here: every option is the library's default.
 """
 
@@ -88,7 +93,8 @@ SKIP = 5.0
 def run_scene(
     anchors: np.ndarray, offset: tuple[float, float], faults: dict, options: dict, seed: int, track: str
 ) -> dict:
-    """One seeded flight through ``solve_ranges``: per-row errors, d², status."""
+    """One seeded flight through ``solve_ranges``: per-row errors, d², status, and what it said of the
+    common bias."""
     rng = np.random.default_rng(seed)
     stream, centre = simulate(rng, anchors, DURATION, offset=offset, **faults)
     table = RangeTable.from_frame(
@@ -108,7 +114,9 @@ def run_scene(
     good = ok & np.isfinite(e).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
     if good.any():
         d2[good] = np.einsum("ni,nij,nj->n", e[good], np.linalg.pinv(cov[good]), e[good])
-    return {"err": np.linalg.norm(e, axis=1), "d2": d2, "status": status, "ok": ok}
+    said = next((n for n in run.notes if "common to each tag's links" in n), "")
+    found = said.split("removed: tag 1 ")[1].split(" (--tag")[0] if "removed: tag 1 " in said else "prior"
+    return {"err": np.linalg.norm(e, axis=1), "d2": d2, "status": status, "ok": ok, "bias_note": found}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -145,7 +153,31 @@ def main(argv: list[str] | None = None) -> int:
                     f"   {name:<9} {cname:<7} {label:<10} {100.0 * n_ok / len(ok):6.1f} {cover:8.1f}% "
                     f"{rmse:8.3f} {far:5.1f}% {gross:6d}  {other:<18} {'met' if honest else 'NOT met'}"
                 )
+    common_bias_table(seeds)
     return 0
+
+
+def common_bias_table(seeds: range) -> None:
+    """Per layout and bias: RMSE with the common bias estimated against ``tag_bias=0``, per fix and EKF."""
+    print("\ncommon range bias: RMSE (all rows) estimated (default) / stated 0 (before), and the estimate")
+    print(
+        f"   {'scene':<9} {'b m':>5} {'estimator':<10} {'estimated':>10} {'stated 0':>9} {'ratio':>6}  said"
+    )
+    for name, (anchors, offset) in SCENES.items():
+        for bias in (0.0, 0.25, 0.5):
+            faults = {**CLEAN, "tag_bias": bias}
+            for track in ("none", "ekf"):
+                runs = [run_scene(anchors, offset, faults, {}, 200 + s, track) for s in seeds]
+                base = [run_scene(anchors, offset, faults, {"tag_bias": 0.0}, 200 + s, track) for s in seeds]
+                est, old = (
+                    float(np.sqrt(np.nanmean(np.concatenate([r["err"] for r in x]) ** 2)))
+                    for x in (runs, base)
+                )
+                said = runs[0]["bias_note"]
+                print(
+                    f"   {name:<9} {bias:5.2f} {ESTIMATORS[track]:<10} {est:10.3f} {old:9.3f} "
+                    f"{est / old:6.2f}  {said}"
+                )
 
 
 if __name__ == "__main__":
