@@ -108,12 +108,18 @@ def test_bad_inputs_say_what_is_wrong() -> None:
     kw = {"sigma": 0.1, "prior_mean": 0.0, "prior_sigma": 1.0, "link_sigma": 0.1}
     with pytest.raises(ConfigError, match="disagree"):
         fit_common_biases(u, np.zeros(3), z, z, z, 1, **kw)
-    with pytest.raises(ConfigError, match="positive"):
+    with pytest.raises(ConfigError, match="sigma must be positive and finite"):
         fit_common_biases(u, z, z, z, z, 1, **{**kw, "sigma": 0.0})
-    with pytest.raises(ConfigError, match="link_sigma 0 or more"):
+    with pytest.raises(ConfigError, match="link_sigma must be 0 or more"):
         fit_common_biases(u, z, z, z, z, 1, **{**kw, "link_sigma": -1.0})
     with pytest.raises(ConfigError, match="tag indices"):
         fit_common_biases(u, z, z, np.full(4, 3), z, 2, **kw)
+    with pytest.raises(ConfigError, match="prior_mean must be one finite value or 2"):
+        fit_common_biases(u, z, z, z, z, 2, **{**kw, "prior_mean": np.zeros(3)})
+    with pytest.raises(ConfigError, match="link_sigma must be 0 or more and finite"):
+        fit_common_biases(u, z, z, z, z, 1, **{**kw, "link_sigma": np.inf})
+    with pytest.raises(ConfigError, match="link 0 has ranges of several tags"):
+        fit_common_biases(u, z, z, np.array([0, 1, 0, 1]), z, 2, **kw)
 
 
 def _flight(anchors: np.ndarray, bias: float, seed: int, centre: tuple[float, float, float]) -> pd.DataFrame:
@@ -174,3 +180,58 @@ def test_cli_states_the_bias(tmp_path, capsys: pytest.CaptureFixture[str]) -> No
     assert main([*base, "--tag-bias", "nan", "-o", str(tmp_path / "c.csv")]) == 1
     assert "--tag-bias must be finite" in capsys.readouterr().err
     assert not (tmp_path / "c.csv").exists()
+
+
+def test_delays_of_known_geometry_are_not_taken_off_twice() -> None:
+    """Anchor-anchor ranges would have the smoother calibrate node delays: once the common bias (tag delay
+    plus the anchors' mean) is taken off, that calibration would take the anchors' delays off again."""
+    from uwbswarm.io.tables import InterRangeTable
+
+    rng = np.random.default_rng(0)
+    delays = 0.15 + rng.normal(0, 0.02, 8)
+    rows = []
+    for m in range(8):
+        t = np.sort(rng.uniform(0, 40, 800))
+        r = np.linalg.norm(loop(t) - BOX[m], axis=1) + 0.1 + delays[m] + rng.normal(0, 0.05, t.size)
+        rows.append(pd.DataFrame({"t": t, "tag_id": 1, "anchor_id": m + 1, "range_m": r}))
+    pairs = []
+    for a in range(8):
+        for b in range(a + 1, 8):
+            t = np.sort(rng.uniform(0, 40, 20))
+            r = np.linalg.norm(BOX[a] - BOX[b]) + delays[a] + delays[b] + rng.normal(0, 0.05, t.size)
+            pairs.append(pd.DataFrame({"t": t, "node_a": a + 1, "node_b": b + 1, "range_m": r}))
+    run = solve_ranges(
+        Anchors(np.arange(1, 9), BOX),
+        RangeTable.from_frame(pd.concat(rows, ignore_index=True)),
+        InterRangeTable.from_frame(pd.concat(pairs, ignore_index=True)),
+        options=SolveOptions(track="smoother"),
+    )
+    assert any("node delays not calibrated" in n for n in run.notes)
+    est = run.estimates[0]
+    err = est.positions[:, 0] - loop(est.times)
+    assert np.sqrt(np.nanmean(np.sum(err**2, axis=1))) < 0.1
+
+
+def test_each_channel_has_its_own_bias() -> None:
+    rng = np.random.default_rng(6)
+    rows = []
+    for channel, bias in ((2, 0.1), (3, 0.4)):
+        for m in range(8):
+            t = rng.uniform(0, 0.05) + 0.05 * np.arange(300)
+            r = np.linalg.norm(loop(t) - BOX[m], axis=1) + bias + rng.normal(0, 0.1, t.size)
+            rows.append(
+                pd.DataFrame({"t": t, "tag_id": 1, "anchor_id": m + 1, "channel": channel, "range_m": r})
+            )
+    table = RangeTable.from_frame(pd.concat(rows, ignore_index=True))
+    run = solve_ranges(Anchors(np.arange(1, 9), BOX), table, options=SolveOptions(channels="each"))
+    said = next(n for n in run.notes if "common to each tag's links" in n)
+    assert "1 ch2 +0.1" in said and "1 ch3 +0.4" in said, said
+
+
+def test_a_range_no_longer_than_the_stated_bias_is_invalid() -> None:
+    frame = _flight(BOX, 0.0, 4, (6.0, 4.5, 0.0))
+    frame.loc[frame.index[:5], "range_m"] = 0.17
+    run = solve_ranges(
+        Anchors(np.arange(1, 9), BOX), RangeTable.from_frame(frame), options=SolveOptions(tag_bias=0.5)
+    )
+    assert run.counts["invalid ranges (NaN, inf, <= 0; not used)"] == 5

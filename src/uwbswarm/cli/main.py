@@ -88,6 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"uwbswarm: error: {err}", file=sys.stderr)
         return 1
     args = parser.parse_args(argv)
+    vars(args).pop("_options_given", None)  # once_each's record, not an option
     if config is not None:
         finish_config(args, argv, config)
     level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)

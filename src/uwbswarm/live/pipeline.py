@@ -300,14 +300,15 @@ class Pipeline:
         t_ranges: float,
     ) -> FixBatch:
         assert self._estimator is not None and self.anchor_ids is not None
-        gross = (fr.ranges <= 0.0) | (fr.ranges > self._max_range)  # NaN compares False
+        # A stated common bias first: a range no longer than it is no range either.
+        stated = fr.ranges - self._tag_bias if self._tag_bias else fr.ranges
+        gross = (stated <= 0.0) | (fr.ranges > self._max_range)  # NaN compares False
         if gross.any():
             self._stats.gross_ranges += int(gross.sum())
-            fr = dataclasses.replace(fr, ranges=np.where(gross, np.nan, fr.ranges))
+        if gross.any() or self._tag_bias:
+            fr = dataclasses.replace(fr, ranges=np.where(gross, np.nan, stated))
         if self._biases is not None:
             fr = self._unbiased(fr)
-        if self._tag_bias:
-            fr = dataclasses.replace(fr, ranges=fr.ranges - self._tag_bias)
         self._stats.dropped_ranges += fr.dropped
         t_solve = self._clock()
         fixes, solve_s, track_s = self._estimator.estimate(

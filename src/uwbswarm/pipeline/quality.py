@@ -66,7 +66,7 @@ if TYPE_CHECKING:
     from uwbswarm.ranging.common_bias import CommonBiases
 
 #: The share of a common bias's posterior information the ranges must give for the estimate to stand (its
-#: deviation at most half the prior's); under it the tag keeps the prior (``pipeline.solve._common_biases``):
+#: deviation at most half the prior's); under it the tag keeps the prior (:func:`common_biases`):
 #: an estimate the ranges barely inform moves the tag by its own error for little gain.
 DATA_SHARE_MIN = 0.75
 #: A tag's estimated common bias beyond which its ranges are solved again without it, m (a tenth of the
@@ -80,8 +80,10 @@ __all__ = [
     "COMMON_BIAS_SIGMA_M",
     "DATA_SHARE_MIN",
     "MIN_SIGMA_M",
+    "BiasUnit",
     "bias_note",
     "bias_priors",
+    "bias_units",
     "common_bias_prior",
     "common_biases",
     "finish_quality",
@@ -111,6 +113,7 @@ def range_fits(
         if est.positions.ndim != 3 or est.positions.shape[-1] != 3:
             continue
         n_t, n_k = est.positions.shape[:2]
+        first, base = base, base + n_t * n_k  # the ids of this estimate's fixes, whatever is skipped
         rows = np.ones(len(g.r), dtype=bool)
         if est.channel is not None and g.channel is not None:
             rows &= g.channel == est.channel
@@ -142,8 +145,7 @@ def range_fits(
                 idx = np.where(np.abs(times[before] - at) < np.abs(times[idx] - at), before, idx)
             where = np.flatnonzero(sel)
             pos_out[where] = pos
-            fix_out[where] = np.where(hit, base + np.flatnonzero(ok)[idx] * n_k + j, -1)
-        base += n_t * n_k
+            fix_out[where] = np.where(hit, first + np.flatnonzero(ok)[idx] * n_k + j, -1)
     return pos_out, fix_out
 
 
@@ -170,6 +172,21 @@ def common_bias_prior(opts: SolveOptions) -> tuple[float, float]:
     return (0.0 if opts.tag_bias is None else float(opts.tag_bias)), common
 
 
+#: A unit of the common bias: a tag id, and the channel its ranges came on (None without channels).
+BiasUnit = tuple[int, int | None]
+
+
+def bias_units(g: RangeGroup, tags: IntArray) -> tuple[IntArray, list[BiasUnit]]:
+    """Which common bias each range carries: one per tag, or per tag and channel when the ranges have
+    channels (a radio's delay differs by channel: 0.3 m on the Zhang static tests). The unit index of
+    each range (R,) and the units."""
+    if g.channel is None:
+        return g.tag, [(int(t), None) for t in tags]
+    channels = np.unique(g.channel)
+    unit = g.tag * len(channels) + np.searchsorted(channels, g.channel)
+    return unit, [(int(t), int(c)) for t in tags for c in channels]
+
+
 def tag_biases(
     g: RangeGroup,
     probe: list[Estimates],
@@ -182,10 +199,11 @@ def tag_biases(
     prior_mean: float | FloatArray = 0.0,
     dims: int = 3,
 ) -> CommonBiases:
-    """The bias common to each tag's links that is left in ``g``, from the residuals of per-fix estimates
-    ``probe`` (:func:`uwbswarm.ranging.common_bias.fit_common_biases`), with the prior ``prior_mean``
-    (what is left of the prior's mean once ``g`` holds ranges with some of it removed; per tag) and
-    ``prior_sigma``, and each link's own part spread by ``link_sigma``."""
+    """The bias common to each unit's links (:func:`bias_units`) that is left in ``g``, from the residuals of
+    per-fix estimates ``probe`` (:func:`uwbswarm.ranging.common_bias.fit_common_biases`), with the prior
+    ``prior_mean`` (what is left of the prior's mean once ``g`` holds ranges with some of it removed; per
+    unit) and ``prior_sigma``, and each link's own part spread by ``link_sigma``. Asynchronous ranges are
+    credited to the fix nearest them in time."""
     from uwbswarm.ranging.common_bias import fit_common_biases
 
     pos, fix = range_fits(g, probe, tags)
@@ -196,25 +214,28 @@ def tag_biases(
     # Only fixes the geometry determines speak: one in the valley of a weak direction (a tag slid into
     # the plane of nearly coplanar anchors) would read the bias as separable from its move, as the
     # linearisation there has lost the direction that confounds them.
-    bent = [with_valley_bend(e, anchors, dims=dims)[0] for e in probe]
-    status = np.concatenate([e.status.reshape(-1) for e in bent])
-    sound = (fix >= 0) & (status[np.maximum(fix, 0)] == Status.OK)
+    bent = [with_valley_bend(e, anchors, dims=dims)[0] for e in probe if _fits_of(e)]
+    status = np.concatenate([e.status.reshape(-1) for e in bent]) if bent else np.zeros(0, np.int64)
+    sound = (fix >= 0) & (status[np.maximum(fix, 0)] == Status.OK) if len(status) else fix >= 0
     resid = np.where(sound, g.r - dist, np.nan)
-    link = g.tag * len(anchors) + g.anchor
-    if g.channel is not None:
-        link = link * (int(g.channel.max(initial=0)) + 1) + g.channel
+    unit, units = bias_units(g, tags)
     return fit_common_biases(
         u[:, :dims],
         resid,
         fix,
-        g.tag,
-        link,
-        len(tags),
+        unit,
+        unit * len(anchors) + g.anchor,
+        len(units),
         sigma=sigma,
         prior_mean=prior_mean,
         prior_sigma=prior_sigma,
         link_sigma=link_sigma,
     )
+
+
+def _fits_of(est: Estimates) -> bool:
+    """Whether :func:`range_fits` compares ranges with ``est`` (positions per time and tag)."""
+    return est.positions.ndim == 3 and est.positions.shape[-1] == 3
 
 
 def common_biases(
@@ -225,19 +246,20 @@ def common_biases(
     anchors: FloatArray,
     sigma: float,
     opts: SolveOptions,
-) -> tuple[RangeGroup, dict[int, float] | None, str, bool]:
-    """Each tag's common range bias from the residuals of per-fix estimates ``probe`` (:func:`tag_biases`;
-    ``per_fix`` solves them again for the second round). A tag whose ranges give less than
-    :data:`DATA_SHARE_MIN` of the information keeps the prior. Returns the ranges without the biases found,
-    the deviation of each tag's (tag id: m; None when every tag kept the prior), the note, and whether the
-    ranges changed."""
+) -> tuple[RangeGroup, dict[BiasUnit, float] | None, str, bool]:
+    """Each tag's (and channel's) common range bias from the residuals of per-fix estimates ``probe``
+    (:func:`tag_biases`; ``per_fix`` solves them again for the second round). A unit whose ranges give
+    less than :data:`DATA_SHARE_MIN` of the information keeps the prior. Returns the ranges without the
+    biases found, the deviation of each unit's (None when every unit kept the prior), the note, and
+    whether the ranges changed."""
     dims = 2 if opts.two_d else 3
-    prior_mean, prior_sigma = common_bias_prior(opts)
+    prior_sigma = common_bias_prior(opts)[1]
     link = bias_priors(opts)[0]
+    unit, units = bias_units(g, tags)
     # A second round, linearised about the fixes of the corrected ranges, only where the first one already
     # stands: over coplanar anchors a second round about fixes of ranges made shorter ran away (a tag pulled
     # toward their plane reads its curvature as more bias: +0.14 then +0.11 m on unbiased ranges).
-    removed = np.zeros(len(tags))
+    removed = np.zeros(len(units))
     shifted = g
     for round_ in range(2):
         if round_:
@@ -246,51 +268,43 @@ def common_biases(
             shifted, probe, tags, anchors, sigma, prior_sigma, link, prior_mean=-removed, dims=dims
         )
         removed = removed + np.where(fit.data_share >= DATA_SHARE_MIN, fit.bias, 0.0)
-        shifted = dataclasses.replace(g, r=g.r - removed[g.tag])
+        shifted = dataclasses.replace(g, r=g.r - removed[unit])
         if not (np.abs(fit.bias) > BIAS_RESOLVE_M).any() or (fit.data_share < DATA_SHARE_MIN).all():
             break
     trusted = fit.data_share >= DATA_SHARE_MIN
     if not trusted.any():
-        return g, None, bias_note(tags, removed, None, prior_mean, prior_sigma), False
+        return g, None, bias_note(units, None, None, None, prior_sigma), False
     removed = np.where(trusted, removed, 0.0)
     sd = np.where(trusted, fit.sigma, prior_sigma)
-    note = bias_note(
-        tags, prior_mean + removed, np.where(trusted, fit.data_share, 0.0), prior_mean, prior_sigma, sd
-    )
-    tag_common = {int(t): float(v) for t, v in zip(tags, sd, strict=True)}
+    note = bias_note(units, removed, sd, np.where(trusted, fit.data_share, 0.0), prior_sigma)
     changed = bool((np.abs(removed) > BIAS_RESOLVE_M).any())
-    return (dataclasses.replace(g, r=g.r - removed[g.tag]) if changed else g), tag_common, note, changed
+    shifted = dataclasses.replace(g, r=g.r - removed[unit]) if changed else g
+    return shifted, dict(zip(units, sd.tolist(), strict=True)), note, changed
 
 
 def bias_note(
-    tags: IntArray,
-    bias: FloatArray,
+    units: list[BiasUnit],
+    bias: FloatArray | None,
+    sd: FloatArray | None,
     share: FloatArray | None,
-    mean: float,
     prior: float,
-    sd: FloatArray | None = None,
 ) -> str:
-    """What :func:`common_biases` says: each tag's bias, deviation and share from the ranges (``share``
-    None: none stands)."""
-    if share is None:
-        taken = (
-            f"its prior {mean:g} +- {prior:g} m stands (the mean taken off the ranges)"
-            if mean
-            else (f"its prior deviation {prior:g} m stands")
-        )
+    """What :func:`common_biases` says: each unit's bias, deviation and share from the ranges (None: no
+    estimate stands)."""
+    if bias is None or sd is None or share is None:
         return (
-            f"range bias common to each tag's links: the ranges do not determine it, so {taken}; --tag-bias "
-            "M states it, --bias-sigma LINK,0 for calibrated radios"
+            "range bias common to each tag's links: the ranges do not determine it, so its prior deviation "
+            f"{prior:g} m stands (--tag-bias M states it, --bias-sigma LINK,0 for calibrated radios)"
         )
-    assert sd is not None
     shown = [
-        f"{t} {b:+.2f} +- {s:.2f} m ({'prior' if f == 0 else f'{f:.0%} from the ranges'})"
-        for t, b, s, f in zip(tags.tolist(), bias, sd, share, strict=True)
+        f"{t}{'' if c is None else f' ch{c}'} "
+        + (f"{b:+.2f} +- {s:.2f} m ({f:.0%} from the ranges)" if f > 0 else "not determined")
+        for (t, c), b, s, f in zip(units, bias, sd, share, strict=True)
     ]
     more = f" and {len(shown) - MAX_TAGS_SAID} more" if len(shown) > MAX_TAGS_SAID else ""
     return (
-        f"range bias common to each tag's links, estimated from the per-fix residuals with the prior "
-        f"{mean:g} +- {prior:g} m and removed: tag {', '.join(shown[:MAX_TAGS_SAID])}{more} (--tag-bias M "
+        f"range bias common to each tag's links, estimated from the per-fix residuals with the prior 0 +- "
+        f"{prior:g} m and taken off its ranges: tag {', '.join(shown[:MAX_TAGS_SAID])}{more} (--tag-bias M "
         "states it; --bias-sigma LINK,0 for calibrated radios)"
     )
 
@@ -395,14 +409,14 @@ def finish_quality(
     anchors: FloatArray,
     opts: SolveOptions,
     sigma: float,
-    tag_common: dict[int, float] | None = None,
+    tag_common: dict[BiasUnit, float] | None = None,
 ) -> tuple[list[Estimates], list[str]]:
     """The pipeline's last step on every estimate, with what it says for the notes: the side prior for
     mirrors of nearly coplanar anchors (in 2-D: flags for mirrors of nearly collinear ones), the bias
     floor at the priors (or what a calibration left of them), the valley bend, and UNOBSERVABLE for an OK
     position without a finite covariance. ``sigma`` is the range noise scale the estimates were solved
-    with; ``tag_common`` the deviation of each tag's common bias where it was estimated (tag id: m; the
-    prior for the others)."""
+    with; ``tag_common`` the deviation of each tag's (and channel's) common bias where it was estimated
+    (m; the prior for the others)."""
     said: list[str] = []
     dims = 2 if opts.two_d else 3
     link, common = bias_priors(opts)
@@ -410,7 +424,16 @@ def finish_quality(
     def per_tag(est: Estimates) -> float | FloatArray:
         if not tag_common:
             return common
-        return np.array([tag_common.get(int(t), common) for t in est.tag_ids])
+        out = []
+        for t in est.tag_ids.tolist():
+            # A fused estimate of channels with biases of their own: the widest of their deviations.
+            mine = [
+                v
+                for (u, c), v in tag_common.items()
+                if u == t and (est.channel is None or c in (est.channel, None))
+            ]
+            out.append(max(mine, default=common))
+        return np.array(out)
 
     # The mirror first: how many range sets an estimate holds is read from its own covariance.
     mirrored = [with_near_mirror(e, anchors, sigma, opts.side, dims=dims, bias_sigma=link) for e in out]

@@ -49,7 +49,7 @@ from uwbswarm.pipeline.inputs import (
     remove_biases,
     split_inter,
 )
-from uwbswarm.pipeline.options import SolveOptions, TrackMode
+from uwbswarm.pipeline.options import CalibrationMode, SolveOptions, TrackMode
 from uwbswarm.pipeline.quality import common_bias_prior
 from uwbswarm.solvers.methods import Method
 
@@ -202,20 +202,20 @@ def solve_ranges(
             pairs = anchor_pairs if in_run else anchor_pairs[anchor_pairs["run"] == run]
         group, tags = group_ranges(part, tt, anchors, key, opts, pairs)
         counts["ranges"] = counts.get("ranges", 0) + len(part)
+        gross = np.isfinite(group.r) & (group.r > max_range)  # as read, before a stated --tag-bias
+        group.r = group.r - common_bias_prior(opts)[0]  # a stated --tag-bias; else it is estimated
         bad = ~(np.isfinite(group.r) & (group.r > 0))
         if bad.any():
             counts["invalid ranges (NaN, inf, <= 0; not used)"] = counts.get(
                 "invalid ranges (NaN, inf, <= 0; not used)", 0
             ) + int(bad.sum())
-        gross = ~bad & (group.r > max_range)
+        gross &= ~bad
         if gross.any():
             name = f"ranges beyond the plausible maximum {max_range:.0f} m (not used)"
             counts[name] = counts.get(name, 0) + int(gross.sum())
         keep_rows(group, ~(bad | gross))
-        group.r = group.r - common_bias_prior(opts)[0]  # a stated --tag-bias; else _honest estimates it
-        out, asynchronous, method = _solve_group(group, tags, anchors, opts, notes)
-        out, scale_notes = _honest(group, out, tags, anchors, opts, notes)
-        notes.extend(scale_notes)
+        out, asynchronous, method, said = _solve_honestly(group, tags, anchors, opts, notes)
+        notes.extend(said)
         estimates.extend(out)
         labels.extend([run] * len(out))
     if len(runs) > 1:
@@ -234,18 +234,15 @@ def _default_side(anchors: Anchors, opts: SolveOptions, notes: list[str]) -> Sol
     return dataclasses.replace(opts, side="above")
 
 
-def _honest(
-    g: RangeGroup,
-    out: list[Estimates],
-    tags: IntArray,
-    anchors: Anchors,
-    opts: SolveOptions,
-    notes: list[str],
-) -> tuple[list[Estimates], list[str]]:
-    """The noise scale and each tag's common range bias from the residuals of per-fix estimates (a second
-    solve with them), then :func:`finish_quality` (the side prior for mirrors of nearly coplanar anchors,
-    the bias floor and the valley bend)."""
+def _solve_honestly(
+    g: RangeGroup, tags: IntArray, anchors: Anchors, opts: SolveOptions, notes: list[str]
+) -> tuple[list[Estimates], bool, str, list[str]]:
+    """Each tag's common range bias and the noise scale from the residuals of per-fix estimates, then the
+    estimator asked for, once, on the corrected ranges at that scale, then :func:`finish_quality` (the side
+    prior for mirrors of nearly coplanar anchors, the bias floor and the valley bend). Returns the
+    estimates, whether the ranges are asynchronous, the method and what it says for the notes."""
     from uwbswarm.pipeline.quality import (
+        BiasUnit,
         bias_priors,
         common_biases,
         finish_quality,
@@ -256,69 +253,105 @@ def _honest(
     from uwbswarm.solvers import DEFAULT_SIGMA_M
 
     said: list[str] = []
+    dims = 2 if opts.two_d else 3
     sigma = DEFAULT_SIGMA_M if opts.sigma is None else opts.sigma
     measure_sigma = opts.sigma is None and opts.estimate_sigma
     prior_sigma = common_bias_prior(opts)[1]
-    # The flight smoother fits each link's offset itself.
-    flight = opts.track is TrackMode.FLIGHT or _flight_for_smoother(
-        g, opts, is_asynchronous(g, 2 if opts.two_d else 3)
-    )
-    measure_bias = opts.tag_bias is None and prior_sigma > 0 and not flight
-    tag_common: dict[int, float] | None = None
-    if (measure_sigma or measure_bias) and out and not opts.bodies:
-        dims = 2 if opts.two_d else 3
+    measure_bias = opts.tag_bias is None and prior_sigma > 0 and not _fits_own_bias(g, opts, said)
+    tag_common: dict[BiasUnit, float] | None = None
+    per_fix_out = opts.track is TrackMode.NONE
+    fixes: list[Estimates] | None = None  # per-fix estimates of ``g`` at ``sigma``, with the asked method
+    if (measure_sigma or measure_bias) and not opts.bodies:
         link = bias_priors(opts)[0]
-        solved = g  # the ranges ``out`` was solved from
 
-        def per_fix(group: RangeGroup, scale: float, method: Method | None = None) -> list[Estimates]:
+        def solve_fixes(group: RangeGroup, scale: float, method: Method | None = None) -> list[Estimates]:
+            plain = dataclasses.replace(opts, track=TrackMode.NONE, sigma=scale, method=method or opts.method)
+            return _solve_group(group, tags, anchors, plain, notes if per_fix_out and method is None else [])[
+                0
+            ]
+
+        def sided(estimates: list[Estimates], scale: float) -> list[Estimates]:
             # Both come from per-fix residuals: a track's own residuals hold its model's misfit (a UAV that
             # jumps between points), not only the ranges' noise. Fixes that flip between a nearly coplanar
             # layout's mirrors would read the flips as noise (an asynchronous range is compared with the
             # fixes around it): the side prior first.
-            mine = method is None or method is opts.method
-            if opts.track is TrackMode.NONE and mine and group is solved and scale == sigma:
-                fixes = out
-            else:
-                plain = dataclasses.replace(
-                    opts, track=TrackMode.NONE, sigma=scale, method=method or opts.method
-                )
-                fixes = _solve_group(group, tags, anchors, plain, [])[0]
             return [
                 with_near_mirror(e, anchors.positions, scale, opts.side, dims=dims, bias_sigma=link)[0]
-                for e in fixes
+                for e in estimates
             ]
 
-        again = False
-        if measure_bias and not len(g.inter_r):
+        if measure_bias:
             # The bias first: a common bias left in the ranges reads as noise where the geometry varies. Its
             # fixes use every range (Gauss-Newton): a fix that left some out (auto's fault exclusion, which
             # takes a large common bias for NLOS) does not fit the residuals it is compared with, and the
             # bias fit's own Huber weights answer for NLOS ranges.
-            def plain_fix(group: RangeGroup, scale: float) -> list[Estimates]:
-                return per_fix(group, scale, Method.GN)
+            def plain_fixes(group: RangeGroup, scale: float) -> list[Estimates]:
+                return sided(solve_fixes(group, scale, Method.GN), scale)
 
-            g, tag_common, note, changed = common_biases(
-                g, plain_fix(g, sigma), plain_fix, tags, anchors.positions, sigma, opts
+            if opts.method is Method.GN:
+                fixes = solve_fixes(g, sigma)
+            first = sided(fixes, sigma) if fixes is not None else plain_fixes(g, sigma)
+            g2, tag_common, note, changed = common_biases(
+                g, first, plain_fixes, tags, anchors.positions, sigma, opts
             )
-            again = again or changed
             said.append(note)
-        probe = per_fix(g, sigma) if measure_sigma else []
+            if changed:
+                g, fixes = g2, None
+                said.extend(_drop_short(g))
+                known = len(g.pair_r) or opts.x0 is not None
+                if opts.calibrate is CalibrationMode.AUTO and calibrates(opts) and known:
+                    # The smoother's delay calibration would take the anchors' delays off again: the common
+                    # bias found holds the tag's delay and their mean.
+                    opts = dataclasses.replace(opts, calibrate=CalibrationMode.NONE)
+                    said.append(
+                        "node delays not calibrated: the common bias taken off each tag's ranges holds them "
+                        "(--tag-bias 0 calibrates them instead)"
+                    )
         if measure_sigma:
+            if fixes is None:
+                fixes = solve_fixes(g, sigma)
+            probe = sided(fixes, sigma)
             resid = range_residuals(g, probe, tags, anchors.positions)
             n = np.concatenate([e.n_ranges.ravel() for e in probe]).astype(np.float64)
             n = n[n > dims]
             redundancy = float(np.mean((n - dims) / n)) if len(n) else 1.0
             scale = noise_scale(resid, g.tag * len(anchors.ids) + g.anchor, redundancy)
             if scale is not None and abs(scale / DEFAULT_SIGMA_M - 1.0) > 0.1:
-                sigma, again = scale, True
+                sigma, fixes = scale, None
                 said.append(
                     f"range noise scale {scale:.3f} m, measured from the per-fix residuals (robust, per "
                     f"link; the prior was {DEFAULT_SIGMA_M} m; --sigma sets it)"
                 )
-        if again:
-            out, _, _ = _solve_group(g, tags, anchors, dataclasses.replace(opts, sigma=sigma), [])
+    if per_fix_out and fixes is not None:
+        out = fixes  # the probe is the output
+    else:
+        out = _solve_group(g, tags, anchors, dataclasses.replace(opts, sigma=sigma), notes)[0]
     out, finished = finish_quality(out, anchors.positions, opts, sigma, tag_common)
-    return out, said + finished
+    return out, is_asynchronous(g, dims), out[0].method if out else "", said + finished
+
+
+def _fits_own_bias(g: RangeGroup, opts: SolveOptions, said: list[str]) -> bool:
+    """Whether another step fits the ranges' biases, so that the common bias is not estimated here: the
+    flight smoother (each link's offset), or a cooperative solve (tag-tag ranges, which carry two tags'
+    biases)."""
+    dims = 2 if opts.two_d else 3
+    if opts.track is TrackMode.FLIGHT or _flight_for_smoother(g, opts, is_asynchronous(g, dims)):
+        return True
+    if len(g.inter_r):
+        said.append(
+            "the bias common to each tag's links is not estimated with tag-tag ranges (--tag-bias states it)"
+        )
+        return True
+    return False
+
+
+def _drop_short(g: RangeGroup) -> list[str]:
+    """Ranges no longer than their tag's bias are not ranges: dropped from ``g``, and counted."""
+    short = ~(g.r > 0)
+    if not short.any():
+        return []
+    keep_rows(g, ~short)
+    return [f"{int(short.sum())} ranges at or below 0 m once their tag's bias is taken off (not used)"]
 
 
 def _unique(notes: list[str]) -> list[str]:

@@ -118,12 +118,17 @@ def fit_common_biases(
             "direction (R, D), residual, fix, tag and link (R,) disagree: "
             f"{u.shape}, {e.shape}, {fx.shape}, {tg.shape}, {lk.shape}"
         )
-    mean = np.broadcast_to(np.asarray(prior_mean, dtype=np.float64), (n_tags,))
-    if not (sigma > 0 and prior_sigma > 0 and link_sigma >= 0 and np.isfinite(mean).all()):
+    for name, value in (("sigma", sigma), ("prior_sigma", prior_sigma)):
+        if not (np.isfinite(value) and value > 0):
+            raise ConfigError(f"{name} must be positive and finite (m); got {value}")
+    if not (np.isfinite(link_sigma) and link_sigma >= 0):
+        raise ConfigError(f"link_sigma must be 0 or more and finite (m); got {link_sigma}")
+    prior = np.asarray(prior_mean, dtype=np.float64)
+    if (prior.ndim and prior.shape != (n_tags,)) or not np.isfinite(prior).all():
         raise ConfigError(
-            f"sigma and prior_sigma must be positive and link_sigma 0 or more; got {sigma}, {prior_sigma}, "
-            f"{link_sigma}"
+            f"prior_mean must be one finite value or {n_tags} (one per tag); got {prior.tolist()}"
         )
+    mean = np.broadcast_to(prior, (n_tags,))
     if len(tg) and (tg.min() < 0 or tg.max() >= n_tags):
         raise ConfigError(f"tag indices must be in 0..{n_tags - 1}")
     ok = np.isfinite(e) & np.isfinite(u).all(axis=1)
@@ -132,6 +137,9 @@ def fit_common_biases(
     links, li = np.unique(lk, return_inverse=True)
     link_tag = np.zeros(len(links), np.int64)
     link_tag[li] = tg
+    if (link_tag[li] != tg).any():
+        bad = int(lk[link_tag[li] != tg][0])
+        raise ConfigError(f"link {bad} has ranges of several tags; a link belongs to one tag")
     d = u.shape[1]
     n_links = len(links)
     w = np.ones(len(e))
@@ -169,7 +177,7 @@ def fit_common_biases(
             shown = np.bincount(link_tag, weights=parts, minlength=n_tags) / np.maximum(counts, 1)
             spread = np.maximum(float(link_sigma) ** 2, shown)
         # Huber weights about each link's own level: a link's steady part is not an outlier.
-        move = _moves(u, e - level[li], w, g, len(groups), d)
+        move = np.einsum("gij,gj->gi", ainv, _sum_u(u, w * (e - level[li]), g, len(groups)))
         left = (e - np.einsum("ri,ri->r", u, move[g]) - level[li]) / sigma
         w = np.where(np.abs(left) > HUBER_C, HUBER_C / np.maximum(np.abs(left), 1e-12), 1.0)
         converged = np.max(np.abs(new - bias), initial=0.0) < 1e-6
@@ -184,18 +192,6 @@ def fit_common_biases(
         np.clip(1.0 - var * prior_info, 0.0, 1.0),
         np.bincount(tg, minlength=n_tags).astype(np.int64),
     )
-
-
-def _moves(
-    u: FloatArray, e: FloatArray, w: FloatArray, g: npt.NDArray[np.int64], n_g: int, d: int
-) -> FloatArray:
-    """Each fix's weighted least-squares move that explains the residuals ``e`` of its ranges."""
-    a = np.zeros((n_g, d, d))
-    b = np.zeros((n_g, d))
-    np.add.at(a, g, w[:, None, None] * u[:, :, None] * u[:, None, :])
-    np.add.at(b, g, (w * e)[:, None] * u)
-    out: FloatArray = np.einsum("gij,gj->gi", np.linalg.pinv(a, hermitian=True), b)
-    return out
 
 
 def _sum_u(u: FloatArray, w: FloatArray, g: npt.NDArray[np.int64], n_g: int) -> FloatArray:
