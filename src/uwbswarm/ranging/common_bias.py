@@ -40,6 +40,8 @@ __all__ = ["MIN_SEPARATION", "CommonBiases", "fit_common_biases"]
 #: it 0.6-1; four coplanar ones on a rectangle leave under 0.002, four near a line 0.01-0.04 (the layouts of
 #: ``benchmarks/bench_honesty.py``). A tenth lies an order of magnitude from both.
 MIN_SEPARATION = 0.1
+#: Passes stop once no bias and no links' spread moves by more than this, m (a hundredth of a range's noise).
+CONVERGED_M = 1e-3
 
 
 @dataclass(frozen=True, slots=True)
@@ -158,13 +160,14 @@ def fit_common_biases(
     cov: FloatArray = np.eye(t_mat.shape[1])
     for _ in range(max(iterations, 1)):
         prior = np.concatenate([np.full(n_tags, prior_info), 1.0 / spread[link_tag] if own else np.zeros(0)])
-        ainv, _ = _inverse_and_root(u, w, g, len(groups), d)
+        ainv, root = _inverse_and_root(u, w, g, len(groups), d)
         ac = np.einsum("gij,gj->gi", ainv, _sum_u(u, w, g, len(groups)))
         q = w * (1.0 - np.einsum("ri,ri->r", u, ac[g]))  # what a move of the fix cannot take up
         kept = np.bincount(g, weights=q, minlength=len(groups))
         n = np.bincount(g, weights=w, minlength=len(groups))
         ws = np.where(kept[g] >= min_separation * n[g], w, 0.0)  # fixes that cannot tell a bias say nothing
-        info_l, score_l = _link_normal(u, e, ws, g, li, len(groups), n_links, d)
+        # (A fix left out has every ws 0: the root of its A under w adds nothing.)
+        info_l, score_l = _link_normal(u, e, ws, g, li, root, n_links)
         info = t_mat.T @ (info_l / sigma**2) @ t_mat + np.diag(prior)
         cov = np.asarray(np.linalg.inv(info), dtype=np.float64)
         x = cov @ (t_mat.T @ (score_l / sigma**2) + rhs_prior)
@@ -180,8 +183,8 @@ def fit_common_biases(
         move = np.einsum("gij,gj->gi", ainv, _sum_u(u, w * (e - level[li]), g, len(groups)))
         left = (e - np.einsum("ri,ri->r", u, move[g]) - level[li]) / sigma
         w = np.where(np.abs(left) > HUBER_C, HUBER_C / np.maximum(np.abs(left), 1e-12), 1.0)
-        converged = np.max(np.abs(new - bias), initial=0.0) < 1e-6
-        converged &= np.max(np.abs(np.sqrt(spread) - np.sqrt(before)), initial=0.0) < 1e-4
+        converged = np.max(np.abs(new - bias), initial=0.0) < CONVERGED_M
+        converged &= np.max(np.abs(np.sqrt(spread) - np.sqrt(before)), initial=0.0) < CONVERGED_M
         bias = new
         if converged:
             break
@@ -220,17 +223,16 @@ def _link_normal(
     w: FloatArray,
     g: npt.NDArray[np.int64],
     li: npt.NDArray[np.int64],
-    n_g: int,
+    root: FloatArray,
     n_links: int,
-    d: int,
 ) -> tuple[FloatArray, FloatArray]:
     """The normal equations of the links' biases once every fix's move is eliminated (times sigma²):
     ``N = sum_g E^T (W - W H A^+ H^T W) E`` and ``h = sum_g E^T (W - W H A^+ H^T W) e``, E mapping a fix's
     ranges to their links. The rank-d term of each fix is ``V^T V`` with ``V = S^T H^T W E`` (``S S^T =
-    A^+``), built as one sparse matrix: no fix's pairs of ranges are formed."""
+    A^+``, per fix in ``root``), built as one sparse matrix: no fix's pairs of ranges are formed."""
     from scipy import sparse
 
-    _, root = _inverse_and_root(u, w, g, n_g, d)
+    n_g, d = root.shape[:2]
     proj = np.einsum("ri,rik->rk", w[:, None] * u, root[g])  # (R, d): S^T (w u) of each range
     rows = (g[:, None] * d + np.arange(d)).ravel()
     v = sparse.csr_matrix((proj.ravel(), (rows, np.repeat(li, d))), shape=(n_g * d, n_links))
