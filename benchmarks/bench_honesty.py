@@ -115,7 +115,9 @@ def run_scene(
     if good.any():
         d2[good] = np.einsum("ni,nij,nj->n", e[good], np.linalg.pinv(cov[good]), e[good])
     said = next((n for n in run.notes if "common to each tag's links" in n), "")
-    found = said.split("removed: tag 1 ")[1].split(" (--tag")[0] if "removed: tag 1 " in said else "prior"
+    found = (
+        said.split("its ranges: tag 1 ")[1].split(" (--tag")[0] if "its ranges: tag 1 " in said else "prior"
+    )
     return {"err": np.linalg.norm(e, axis=1), "d2": d2, "status": status, "ok": ok, "bias_note": found}
 
 
