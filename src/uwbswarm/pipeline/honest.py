@@ -1,0 +1,166 @@
+"""The honest-quality wrapping of one solve: the probes that measure each tag's common range bias and the
+range noise scale from per-fix residuals, the one run of the estimator asked for on what they found, and the
+steps after it (:func:`uwbswarm.pipeline.quality.finish_quality`). :func:`uwbswarm.pipeline.solve_ranges`
+calls :func:`solve_honestly` with its own solve of one group of ranges.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from uwbswarm.arrays import IntArray
+from uwbswarm.estimate import DEFAULT_SIGMA_M, Estimates
+from uwbswarm.pipeline.calibrate import calibrates
+from uwbswarm.pipeline.inputs import RangeGroup, is_asynchronous, keep_rows
+from uwbswarm.pipeline.options import CalibrationMode, SolveOptions, TrackMode
+from uwbswarm.pipeline.quality import (
+    BiasUnit,
+    bias_priors,
+    common_bias_prior,
+    common_biases,
+    finish_quality,
+    noise_scale,
+    range_residuals,
+    with_near_mirror,
+)
+from uwbswarm.solvers.methods import Method
+
+if TYPE_CHECKING:
+    from uwbswarm.io.tables import Anchors
+
+__all__ = ["SolveGroup", "drop_short", "fits_own_bias", "flight_for_smoother", "solve_honestly"]
+
+#: The pipeline's solve of one group: (ranges, tag ids, anchors, options, notes) to (estimates per
+#: channel, asynchronous, method).
+SolveGroup = Callable[
+    [RangeGroup, IntArray, "Anchors", SolveOptions, list[str]], tuple[list[Estimates], bool, str]
+]
+
+
+def solve_honestly(
+    g: RangeGroup,
+    tags: IntArray,
+    anchors: Anchors,
+    opts: SolveOptions,
+    notes: list[str],
+    solve_group: SolveGroup,
+) -> tuple[list[Estimates], bool, str, list[str]]:
+    """Each tag's common range bias and the noise scale from the residuals of per-fix estimates, then the
+    estimator asked for, once, on the corrected ranges at that scale, then :func:`finish_quality` (the side
+    prior for mirrors of nearly coplanar anchors, the bias floor and the valley bend). Returns the
+    estimates, whether the ranges are asynchronous, the method and what it says for the notes.
+    ``solve_group`` is the pipeline's solve of one group with given options (``pipeline.solve``)."""
+    said: list[str] = []
+    dims = 2 if opts.two_d else 3
+    sigma = DEFAULT_SIGMA_M if opts.sigma is None else opts.sigma
+    measure_sigma = opts.sigma is None and opts.estimate_sigma
+    prior_sigma = common_bias_prior(opts)[1]
+    measure_bias = opts.tag_bias is None and prior_sigma > 0 and not fits_own_bias(g, opts, said)
+    tag_common: dict[BiasUnit, float] | None = None
+    per_fix_out = opts.track is TrackMode.NONE
+    fixes: list[Estimates] | None = None  # per-fix estimates of ``g`` at ``sigma``, with the asked method
+    if (measure_sigma or measure_bias) and not opts.bodies:
+        link = bias_priors(opts)[0]
+
+        def solve_fixes(group: RangeGroup, scale: float, method: Method | None = None) -> list[Estimates]:
+            plain = dataclasses.replace(opts, track=TrackMode.NONE, sigma=scale, method=method or opts.method)
+            return solve_group(group, tags, anchors, plain, notes if per_fix_out and method is None else [])[
+                0
+            ]
+
+        def sided(estimates: list[Estimates], scale: float) -> list[Estimates]:
+            # Both come from per-fix residuals: a track's own residuals hold its model's misfit (a UAV that
+            # jumps between points), not only the ranges' noise. Fixes that flip between a nearly coplanar
+            # layout's mirrors would read the flips as noise (an asynchronous range is compared with the
+            # fixes around it): the side prior first.
+            return [
+                with_near_mirror(e, anchors.positions, scale, opts.side, dims=dims, bias_sigma=link)[0]
+                for e in estimates
+            ]
+
+        if measure_bias:
+            # The bias first: a common bias left in the ranges reads as noise where the geometry varies. Its
+            # fixes use every range (Gauss-Newton): a fix that left some out (auto's fault exclusion, which
+            # takes a large common bias for NLOS) does not fit the residuals it is compared with, and the
+            # bias fit's own Huber weights answer for NLOS ranges.
+            def plain_fixes(group: RangeGroup, scale: float) -> list[Estimates]:
+                return sided(solve_fixes(group, scale, Method.GN), scale)
+
+            if opts.method is Method.GN:
+                fixes = solve_fixes(g, sigma)
+            first = sided(fixes, sigma) if fixes is not None else plain_fixes(g, sigma)
+            g2, tag_common, note, changed = common_biases(
+                g, first, plain_fixes, tags, anchors.positions, sigma, opts
+            )
+            said.append(note)
+            if changed:
+                g, fixes = g2, None
+                said.extend(drop_short(g))
+                known = len(g.pair_r) or opts.x0 is not None
+                if opts.calibrate is CalibrationMode.AUTO and calibrates(opts) and known:
+                    # The smoother's delay calibration would take the anchors' delays off again: the common
+                    # bias found holds the tag's delay and their mean.
+                    opts = dataclasses.replace(opts, calibrate=CalibrationMode.NONE)
+                    said.append(
+                        "node delays not calibrated: the common bias taken off each tag's ranges holds them "
+                        "(--tag-bias 0 calibrates them instead)"
+                    )
+        if measure_sigma:
+            if fixes is None:
+                fixes = solve_fixes(g, sigma)
+            probe = sided(fixes, sigma)
+            resid = range_residuals(g, probe, tags, anchors.positions)
+            n = np.concatenate([e.n_ranges.ravel() for e in probe]).astype(np.float64)
+            n = n[n > dims]
+            redundancy = float(np.mean((n - dims) / n)) if len(n) else 1.0
+            scale = noise_scale(resid, g.tag * len(anchors.ids) + g.anchor, redundancy)
+            if scale is not None and abs(scale / DEFAULT_SIGMA_M - 1.0) > 0.1:
+                sigma, fixes = scale, None
+                said.append(
+                    f"range noise scale {scale:.3f} m, measured from the per-fix residuals (robust, per "
+                    f"link; the prior was {DEFAULT_SIGMA_M} m; --sigma sets it)"
+                )
+    if per_fix_out and fixes is not None:
+        out = fixes  # the probe is the output
+    else:
+        out = solve_group(g, tags, anchors, dataclasses.replace(opts, sigma=sigma), notes)[0]
+    out, finished = finish_quality(out, anchors.positions, opts, sigma, tag_common)
+    return out, is_asynchronous(g, dims), out[0].method if out else "", said + finished
+
+
+def fits_own_bias(g: RangeGroup, opts: SolveOptions, said: list[str]) -> bool:
+    """Whether another step fits the ranges' biases, so that the common bias is not estimated here: the
+    flight smoother (each link's offset), or a cooperative solve (tag-tag ranges, which carry two tags'
+    biases)."""
+    dims = 2 if opts.two_d else 3
+    if opts.track is TrackMode.FLIGHT or flight_for_smoother(g, opts, is_asynchronous(g, dims)):
+        return True
+    if len(g.inter_r):
+        said.append(
+            "the bias common to each tag's links is not estimated with tag-tag ranges (--tag-bias states it)"
+        )
+        return True
+    return False
+
+
+def drop_short(g: RangeGroup) -> list[str]:
+    """Ranges no longer than their tag's bias are not ranges: dropped from ``g``, and counted."""
+    short = ~(g.r > 0)
+    if not short.any():
+        return []
+    keep_rows(g, ~short)
+    return [f"{int(short.sum())} ranges at or below 0 m once their tag's bias is taken off (not used)"]
+
+
+def flight_for_smoother(g: RangeGroup, opts: SolveOptions, asynchronous: bool) -> bool:
+    """Whether ``--track smoother`` runs as ``--track flight`` here: snapshots without times."""
+    return (
+        opts.track is TrackMode.SMOOTHER
+        and g.t is None
+        and not asynchronous
+        and not (opts.two_d or len(g.inter_r) or opts.bodies)
+    )
