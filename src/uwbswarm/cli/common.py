@@ -13,6 +13,7 @@ from uwbswarm.errors import ConfigError
 
 __all__ = [
     "ConfigDefaults",
+    "StoreOnce",
     "add_format_option",
     "apply_config",
     "bar_size",
@@ -27,10 +28,12 @@ __all__ = [
 T = TypeVar("T")
 
 
-class _StoreOnce(argparse._StoreAction):
+class StoreOnce(argparse._StoreAction):
     """An option that takes one value: given twice on the command line it is an error, where argparse would
     keep the last one and drop the first without a word (``solve --anchors a.csv --anchors b.csv``). A
-    ``--config`` default is not a value given: the command line replaces it."""
+    ``--config`` default is not a value given: the command line replaces it. ``hint`` ends the message."""
+
+    hint = "give it once"
 
     def __call__(
         self,
@@ -42,7 +45,7 @@ class _StoreOnce(argparse._StoreAction):
         given: set[str] = namespace.__dict__.setdefault("_options_given", set())
         if self.dest in given:
             raise argparse.ArgumentError(
-                self, f"given twice ({getattr(namespace, self.dest)!r}, then {values!r}); give it once"
+                self, f"given twice ({getattr(namespace, self.dest)!r}, then {values!r}); {self.hint}"
             )
         given.add(self.dest)
         super().__call__(parser, namespace, values, option_string)
@@ -56,7 +59,7 @@ def once_each(parser: argparse.ArgumentParser) -> None:
             for sub in dict.fromkeys(action.choices.values()):
                 once_each(sub)
         elif type(action) is argparse._StoreAction and action.option_strings:
-            action.__class__ = _StoreOnce
+            action.__class__ = StoreOnce
 
 
 def add_format_option(parser: argparse.ArgumentParser) -> None:

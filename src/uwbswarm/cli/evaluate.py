@@ -17,31 +17,15 @@ from uwbswarm.analysis.align import DEFAULT_T_MAX_DIFF_INTERVALS, AlignMode
 from uwbswarm.analysis.formation_keeping import DEFAULT_MIN_SEPARATION_M, DEFAULT_TOLERANCE_M
 from uwbswarm.analysis.metrics import Metric
 from uwbswarm.cli.bag import add_bag_options
-from uwbswarm.cli.common import add_format_option
+from uwbswarm.cli.common import StoreOnce, add_format_option
 
 __all__ = ["register"]
 
 
-class _OneTruth(argparse.Action):
-    """``--truth`` once: a second one would silently replace the first (several tags' pose sources go in
-    one, comma-separated)."""
+class _OneTruth(StoreOnce):
+    """``--truth`` once: several tags' pose sources go in one, comma-separated."""
 
-    def __call__(
-        self,
-        parser: argparse.ArgumentParser,
-        namespace: argparse.Namespace,
-        values: Any,
-        option_string: str | None = None,
-    ) -> None:
-        # A --config default is replaced; only a second --truth on the command line is an error.
-        if getattr(namespace, "_truth_given", False):
-            raise argparse.ArgumentError(
-                self,
-                f"given twice ({getattr(namespace, self.dest)}, {values}); give one truth, with several "
-                "pose sources of a bag comma-separated: BAG:/a/pose=5,/b/pose=6",
-            )
-        namespace._truth_given = True
-        setattr(namespace, self.dest, values)
+    hint = "give one truth, with several pose sources of a bag comma-separated: BAG:/a/pose=5,/b/pose=6"
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

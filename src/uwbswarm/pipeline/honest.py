@@ -68,9 +68,8 @@ def solve_honestly(
 
         def solve_fixes(group: RangeGroup, scale: float, method: Method | None = None) -> list[Estimates]:
             plain = dataclasses.replace(opts, track=TrackMode.NONE, sigma=scale, method=method or opts.method)
-            return solve_group(group, tags, anchors, plain, notes if per_fix_out and method is None else [])[
-                0
-            ]
+            own = notes if per_fix_out and method is None else []  # the output's notes, when it may be
+            return solve_group(group, tags, anchors, plain, own)[0]
 
         def sided(estimates: list[Estimates], scale: float) -> list[Estimates]:
             # Both come from per-fix residuals: a track's own residuals hold its model's misfit (a UAV that
