@@ -105,7 +105,7 @@ class SolveOptions:
         estimated. None (default): estimated per tag from the ranges with the prior N(0, common bias
         sigma²), where the anchors determine it (:func:`uwbswarm.pipeline.quality.common_bias_prior`).
     estimate_sigma : bool
-        Without ``sigma``, measure the noise scale from the residuals and solve again with it
+        Without ``sigma``, measure the noise scale from per-fix residuals and run the estimator with it
         (:mod:`uwbswarm.pipeline.quality`).
     biases : RangeBiases or None
         Range offsets to remove before any estimator sees the ranges (``--biases``, the table

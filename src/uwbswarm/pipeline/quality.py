@@ -1,6 +1,6 @@
 """Honest quality figures: the range noise scale from the data, and the bias a fit cannot see.
 
-Two things make the covariance an estimator reports too small on real ranges:
+What makes the covariance an estimator reports too small on real ranges, and what is done about it:
 
 1. **The noise scale.** The solvers and trackers weigh ranges by a standard deviation sigma; 0.1 m is a
    prior (:data:`uwbswarm.estimate.DEFAULT_SIGMA_M`), not a property of the radios at hand. When the user
@@ -12,8 +12,8 @@ Two things make the covariance an estimator reports too small on real ranges:
    the residual scale is divided by the square root of that. The residuals are always those of per-fix
    solves (made first when a tracker is asked for): a track's own residuals mix the ranges' noise with the
    misfit of its motion model, and a flexible trajectory absorbs an unknown share of either. The pipeline
-   then solves again with that sigma, so every weight, gate, consistency test (status INCONSISTENT) and
-   covariance uses it.
+   then runs the estimator asked for with that sigma, so every weight, gate, consistency test (status
+   INCONSISTENT) and covariance uses it.
 2. **Range biases.** A steady error on a link (antenna delay, body-to-antenna offset: +0.2 to +0.6 m on
    several real data sets) moves every fix the same way, so averaging over time or over redundant ranges
    does not shrink it, and with four anchors the fit absorbs it into the position. Its effect on a
@@ -33,6 +33,11 @@ Two things make the covariance an estimator reports too small on real ranges:
    coplanar to any solver, yet the ranges of a tag and of its mirror below them differ by less than their
    noise. :func:`with_near_mirror` applies the side prior to such estimates (the stated ``side``, or above
    a nearly horizontal plane) or flags them AMBIGUOUS (:func:`uwbswarm.solvers.mirror.near_mirror`).
+
+5. **The bias common to a tag's links.** Where the anchors separate it from the position, each tag's (and
+   channel's) steady bias is estimated from the per-fix residuals (:func:`common_biases`, with the model
+   of :mod:`uwbswarm.ranging.common_bias`) and taken off its ranges before the estimator runs; its own
+   deviation then replaces :data:`COMMON_BIAS_SIGMA_M` in the bias floor. Elsewhere the prior stands.
 
 Coverage, the share of estimates whose true error lies inside their reported 95 % region, is printed by
 ``uwbswarm evaluate`` and by ``benchmarks/bench_async.py``.
