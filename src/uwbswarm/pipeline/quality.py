@@ -74,8 +74,8 @@ if TYPE_CHECKING:
 #: deviation at most half the prior's); under it the tag keeps the prior (:func:`common_biases`):
 #: an estimate the ranges barely inform moves the tag by its own error for little gain.
 DATA_SHARE_MIN = 0.75
-#: A tag's estimated common bias beyond which its ranges are solved again without it, m (a tenth of the
-#: default range sigma: below that no estimate moves by a noticeable share of its own deviation).
+#: A tag's estimated common bias beyond which it is taken off its ranges, m (a tenth of the default range
+#: sigma: below that no estimate would move by a noticeable share of its own deviation).
 BIAS_RESOLVE_M = 0.01
 #: Tags listed by name in a note.
 MAX_TAGS_SAID = 8
