@@ -199,10 +199,16 @@ class Pipeline:
 
     @property
     def notes(self) -> tuple[str, ...]:
-        """Defaults the estimator took from the anchors (a horizontal plane: tags above it)."""
-        if self._estimator is None or not self._estimator.side_is_default:
-            return ()
-        return ("all anchors lie in one horizontal plane: tags are taken above it (--side below overrides)",)
+        """Defaults the estimator took from the anchors (a horizontal plane: tags above it), and a stated
+        common range bias."""
+        said = []
+        if self._tag_bias:
+            said.append(f"{self._tag_bias:g} m taken off every anchor range (--tag-bias)")
+        if self._estimator is not None and self._estimator.side_is_default:
+            said.append(
+                "all anchors lie in one horizontal plane: tags are taken above it (--side below overrides)"
+            )
+        return tuple(said)
 
     def elapsed(self) -> float:
         """Seconds since the pipeline was made (the ``t`` of its records)."""
