@@ -391,8 +391,9 @@ def calibrate_network(
     if delays is DelayModel.AUTO:
         delays, trial = _choose_delays(links, n_nodes, dim, active, gauge, trial, notes)
     elif delays is DelayModel.NODE:
-        _check_node_delays(links, n_nodes, dim, trial[0], gauge, trial, notes)
-    active, x, dvec, cov, dsig, g, tau, rejected, used, _ = trial
+        _check_node_delays(links, n_nodes, dim, trial.active, gauge, trial, notes)
+    active, x, dvec, cov, dsig = trial.active, trial.x, trial.delays, trial.cov, trial.delay_sigma
+    g, tau, rejected, used = trial.gauge, trial.tau, trial.rejected, trial.used
     misfit = _misfit_factor(links, n_nodes, dim, trial, delays)
     if misfit > 1.0:
         cov, dsig = cov * misfit, dsig * np.sqrt(misfit)

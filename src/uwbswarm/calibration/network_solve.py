@@ -9,6 +9,8 @@ per-node delays predict the links worse than one common delay. Used by
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from uwbswarm.arrays import BoolArray, FloatArray
@@ -26,22 +28,35 @@ from uwbswarm.calibration.network_model import (
 from uwbswarm.calibration.network_robust import _leverage, _solve_active
 from uwbswarm.errors import GeometryError
 
-__all__: list[str] = []
+__all__ = ["Trial"]
 
-#: What :func:`_solve` returns: (active, x, delays, cov, delay sigma, gauge, tau, rejected, used,
-#: chi-square of the kept links at tau).
-_Trial = tuple[
-    BoolArray,
-    FloatArray,
-    FloatArray,
-    FloatArray,
-    FloatArray,
-    tuple[int, ...],
-    float,
-    BoolArray,
-    BoolArray,
-    float,
-]
+
+@dataclass(frozen=True, slots=True)
+class Trial:
+    """One robust solve of the network (what :func:`_solve` returns).
+
+    Attributes: ``active`` (N,) the nodes placed; ``x`` (N, D) their positions, m; ``delays`` (N,) m;
+    ``cov`` (N, D, D) m²; ``delay_sigma`` (N,) m; ``gauge`` the gauge nodes; ``tau`` the links' extra
+    scatter, m; ``rejected`` and ``used`` (L,) the links left out as NLOS and those between placed nodes;
+    ``chi2`` the chi-square of the kept links at tau.
+    """
+
+    active: BoolArray
+    x: FloatArray
+    delays: FloatArray
+    cov: FloatArray
+    delay_sigma: FloatArray
+    gauge: tuple[int, ...]
+    tau: float
+    rejected: BoolArray
+    used: BoolArray
+    chi2: float
+
+    @property
+    def kept(self) -> BoolArray:
+        """The links the fit kept: used and not rejected."""
+        out: BoolArray = self.used & ~self.rejected
+        return out
 
 
 def _solve(
@@ -51,9 +66,8 @@ def _solve(
     active_in: BoolArray,
     gauge: tuple[int, ...] | None,
     delays: DelayModel,
-) -> _Trial:
-    """The solve in ``dim`` dimensions, leaving out nodes the links do not determine: (active, x, delays,
-    cov, delay sigma, gauge, tau, rejected, used, chi-square of the kept links at tau)."""
+) -> Trial:
+    """The solve in ``dim`` dimensions, leaving out nodes the links do not determine."""
     active = active_in.copy()
     need = _links_needed(dim, delays)
     undetermined = 0  # nodes left out because the links do not determine them (the null space of the fit)
@@ -77,7 +91,8 @@ def _solve(
             links, n, dim, active, gauge, delays, rejected
         )
         if null is None:
-            return active, x, d, cov, dsig, g, tau, rejected, used, _chi2(x, d, links, used & ~rejected, tau)
+            chi = _chi2(x, d, links, used & ~rejected, tau)
+            return Trial(active, x, d, cov, dsig, g, tau, rejected, used, chi)
         if gauge is not None and null[list(gauge)].any():
             pegged = [int(i) for i in gauge if null[i] and abs(d[i]) > 0.99 * MAX_DELAY_M]
             why = (
@@ -105,7 +120,7 @@ def _choose_dim(
     gauge: tuple[int, ...] | None,
     delays: DelayModel,
     notes: list[str],
-) -> tuple[int, _Trial]:
+) -> tuple[int, Trial]:
     """2-D unless the 3-D fit keeps every node and lowers the chi-square (at the 3-D fit's tau) by more
     than the 0.1 % point of chi-square with one degree per extra coordinate: delays bend the ranges off
     any plane, so the MDS eigenvalues alone would call a flat network 3-D."""
@@ -120,15 +135,15 @@ def _choose_dim(
     except GeometryError:
         notes.append("dimension 2: the links do not determine a 3-D layout (--dim 3 to insist)")
         return 2, two
-    if not np.array_equal(three[0], two[0]):
+    if not np.array_equal(three.active, two.active):
         notes.append("dimension 2: a 3-D layout leaves nodes undetermined (flat network; --dim 3 to insist)")
         return 2, two
-    chi_two = _chi2(two[1], two[2], links, two[8] & ~two[7], three[6])
-    extra = int(three[0].sum()) - 3
+    chi_two = _chi2(two.x, two.delays, links, two.kept, three.tau)
+    extra = int(three.active.sum()) - 3
     limit = float(chi2.ppf(0.999, max(extra, 1)))
-    dim = 3 if chi_two - three[9] > limit else 2
+    dim = 3 if chi_two - three.chi2 > limit else 2
     notes.append(
-        f"dimension {dim}: 3-D lowers the links' chi-square by {chi_two - three[9]:.1f} "
+        f"dimension {dim}: 3-D lowers the links' chi-square by {chi_two - three.chi2:.1f} "
         f"({'more' if dim == 3 else 'less'} than the 0.1 % point {limit:.1f} for {extra} more coordinates); "
         "--dim overrides"
     )
@@ -141,9 +156,9 @@ def _choose_delays(
     dim: int,
     active: BoolArray,
     gauge: tuple[int, ...] | None,
-    common: _Trial,
+    common: Trial,
     notes: list[str],
-) -> tuple[DelayModel, _Trial]:
+) -> tuple[DelayModel, Trial]:
     """One delay per node only when it keeps every node and predicts each link from the others better
     than one common delay does (:func:`_press`). Per-node delays trade off against the positions (a node's
     delay and its distance to the others move its ranges alike); a chi-square test would take them whenever
@@ -154,7 +169,7 @@ def _choose_delays(
     except GeometryError:
         notes.append("delays: one common delay (the links do not determine one per node)")
         return DelayModel.COMMON, common
-    if not np.array_equal(node[0], common[0]):
+    if not np.array_equal(node.active, common.active):
         notes.append("delays: one common delay (one per node leaves nodes undetermined)")
         return DelayModel.COMMON, common
     press_node, press_common = _press(links, n, dim, node, common)
@@ -173,7 +188,7 @@ def _check_node_delays(
     dim: int,
     active: BoolArray,
     gauge: tuple[int, ...] | None,
-    node: _Trial,
+    node: Trial,
     notes: list[str],
 ) -> None:
     """Asked for delays per node: say so when one common delay predicts the links better (:func:`_press`).
@@ -194,21 +209,21 @@ def _check_node_delays(
 
 
 def _loo(
-    links: LinkMeans, n: int, dim: int, trial: _Trial, model: DelayModel, kept: BoolArray
+    links: LinkMeans, n: int, dim: int, trial: Trial, model: DelayModel, kept: BoolArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Each ``kept`` link's residual e, its leverage h in the fit and its standard deviation sd."""
     a, b, m = links.a[kept], links.b[kept], links.mean[kept]
-    lay = _layout(n, dim, _gauge_fixed(n, dim, trial[5]), model, trial[0])
-    sd = _link_sd(links.std_error[kept], trial[6])
-    jac = _jacobian(trial[1], a, b, 1.0 / sd, lay).toarray()
+    lay = _layout(n, dim, _gauge_fixed(n, dim, trial.gauge), model, trial.active)
+    sd = _link_sd(links.std_error[kept], trial.tau)
+    jac = _jacobian(trial.x, a, b, 1.0 / sd, lay).toarray()
     h = _leverage(jac, np.linalg.pinv(jac.T @ jac))
-    return _residual(trial[1], trial[2], a, b, m), h, sd
+    return _residual(trial.x, trial.delays, a, b, m), h, sd
 
 
-def _press(links: LinkMeans, n: int, dim: int, node: _Trial, common: _Trial) -> tuple[float, float]:
+def _press(links: LinkMeans, n: int, dim: int, node: Trial, common: Trial) -> tuple[float, float]:
     """Leave-one-out prediction RMS (m) of the per-node and the common-delay fits, over the links both
     keep: each link's residual e / (1 - h), h its leverage (the PRESS statistic)."""
-    kept = node[8] & ~node[7] & ~common[7]
+    kept = node.kept & ~common.rejected
     press = []
     for model, trial in ((DelayModel.NODE, node), (DelayModel.COMMON, common)):
         e, h, _ = _loo(links, n, dim, trial, model, kept)
@@ -223,7 +238,7 @@ MISFIT_MIN_FREE = 0.05
 MISFIT_ALPHA = 0.05
 
 
-def _misfit_factor(links: LinkMeans, n: int, dim: int, trial: _Trial, model: DelayModel) -> float:
+def _misfit_factor(links: LinkMeans, n: int, dim: int, trial: Trial, model: DelayModel) -> float:
     """How many times the model's variance the links' leave-one-out prediction errors have (>= 1).
 
     Under the model a link's prediction error e / (1 - h) has variance sd² / (1 - h), so the ratio of their
@@ -233,7 +248,7 @@ def _misfit_factor(links: LinkMeans, n: int, dim: int, trial: _Trial, model: Del
     the predictions, match."""
     from scipy.stats import chi2
 
-    e, h, sd = _loo(links, n, dim, trial, model, trial[8] & ~trial[7])
+    e, h, sd = _loo(links, n, dim, trial, model, trial.kept)
     free = 1.0 - h > MISFIT_MIN_FREE
     if free.sum() < 2:
         return 1.0
