@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -212,6 +214,11 @@ def test_delays_of_known_geometry_are_not_taken_off_twice() -> None:
     assert np.sqrt(np.nanmean(np.sum(err**2, axis=1))) < 0.1
 
 
+def _channel_biases(note: str) -> dict[int, float]:
+    """The bias per channel that a solve's note gives (m)."""
+    return {int(c): float(b) for c, b in re.findall(r"ch(\d+) ([+-][0-9.]+) \+-", note)}
+
+
 def test_each_channel_has_its_own_bias() -> None:
     rng = np.random.default_rng(6)
     rows = []
@@ -225,7 +232,8 @@ def test_each_channel_has_its_own_bias() -> None:
     table = RangeTable.from_frame(pd.concat(rows, ignore_index=True))
     run = solve_ranges(Anchors(np.arange(1, 9), BOX), table, options=SolveOptions(channels="each"))
     said = next(n for n in run.notes if "common to each tag's links" in n)
-    assert "1 ch2 +0.1" in said and "1 ch3 +0.4" in said, said
+    found = _channel_biases(said)
+    assert found.keys() == {2, 3} and abs(found[2] - 0.1) < 0.08 and abs(found[3] - 0.4) < 0.08, said
 
 
 def test_a_range_no_longer_than_the_stated_bias_is_invalid() -> None:
@@ -235,3 +243,35 @@ def test_a_range_no_longer_than_the_stated_bias_is_invalid() -> None:
         Anchors(np.arange(1, 9), BOX), RangeTable.from_frame(frame), options=SolveOptions(tag_bias=0.5)
     )
     assert run.counts["invalid ranges (NaN, inf, <= 0; not used)"] == 5
+
+
+def test_known_height_solves_see_the_bias_too() -> None:
+    """With the height known (``height``) the fixes are 2-D: the horizontal parts of the directions decide.
+    The loop climbs and sinks 0.5 m about the height given, which the bias fit must not take for a bias."""
+    frame = _flight(BOX, 0.3, 7, (6.0, 4.5, 0.0))
+    height = float(loop(np.zeros(1))[0, 2])
+    run = solve_ranges(
+        Anchors(np.arange(1, 9), BOX), RangeTable.from_frame(frame), options=SolveOptions(height=height)
+    )
+    said = next(n for n in run.notes if "common to each tag's links" in n)
+    assert "tag 7 +0.3" in said, said
+
+
+def test_fused_channels_take_the_widest_deviation() -> None:
+    rng = np.random.default_rng(9)
+    rows = []
+    for channel, bias in ((2, 0.1), (3, 0.4)):
+        for m in range(8):
+            t = rng.uniform(0, 0.05) + 0.05 * np.arange(300)
+            r = np.linalg.norm(loop(t) - BOX[m], axis=1) + bias + rng.normal(0, 0.1, t.size)
+            rows.append(
+                pd.DataFrame({"t": t, "tag_id": 1, "anchor_id": m + 1, "channel": channel, "range_m": r})
+            )
+    table = RangeTable.from_frame(pd.concat(rows, ignore_index=True))
+    fused = solve_ranges(Anchors(np.arange(1, 9), BOX), table)  # channels fused (the default)
+    said = next(n for n in fused.notes if "common to each tag's links" in n)
+    found = _channel_biases(said)
+    assert found.keys() == {2, 3} and abs(found[2] - 0.1) < 0.08 and abs(found[3] - 0.4) < 0.08, said
+    est = fused.estimates[0]
+    e = est.positions[:, 0] - loop(est.times)
+    assert np.sqrt(np.nanmean(np.sum(e**2, axis=1))) < 0.35
