@@ -25,6 +25,7 @@ more overhead per call.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -146,18 +147,17 @@ def fit_common_biases(
     n_links = len(links)
     w = np.ones(len(e))
     prior_info = 1.0 / prior_sigma**2
-    # Unknowns: each tag's bias, then each link's own part (none when link_sigma is 0).
+    # Unknowns: each tag's bias, then each link's own part (none when link_sigma is 0), solved in blocks of
+    # the tags that share fixes (one tag; its channels, when fixes fuse them): the rest do not couple.
     own = link_sigma > 0
-    t_mat = np.zeros((n_links, n_tags + (n_links if own else 0)))
-    t_mat[np.arange(n_links), link_tag] = 1.0
-    if own:
-        t_mat[:, n_tags:] = np.eye(n_links)
+    blocks = _blocks(g, tg, len(groups), n_tags, link_tag, own)
     # Each link's own part has the prior spread link_sigma, or what the links show once it is wider (the EM
     # update of a variance component, per tag: the mean of each part's squared estimate plus its variance).
     spread = np.full(n_tags, float(link_sigma) ** 2)
-    rhs_prior = np.concatenate([prior_info * mean, np.zeros(n_links if own else 0)])
+    n_cols = n_tags + (n_links if own else 0)
+    rhs_prior = np.concatenate([prior_info * mean, np.zeros(n_cols - n_tags)])
     bias = mean.copy()
-    cov: FloatArray = np.eye(t_mat.shape[1])
+    var_x = np.full(n_cols, 1.0 / prior_info)
     for _ in range(max(iterations, 1)):
         prior = np.concatenate([np.full(n_tags, prior_info), 1.0 / spread[link_tag] if own else np.zeros(0)])
         ainv, root = _inverse_and_root(u, w, g, len(groups), d)
@@ -168,14 +168,17 @@ def fit_common_biases(
         ws = np.where(kept[g] >= min_separation * n[g], w, 0.0)  # fixes that cannot tell a bias say nothing
         # (A fix left out has every ws 0: the root of its A under w adds nothing.)
         info_l, score_l = _link_normal(u, e, ws, g, li, root, n_links)
-        info = t_mat.T @ (info_l / sigma**2) @ t_mat + np.diag(prior)
-        cov = np.asarray(np.linalg.inv(info), dtype=np.float64)
-        x = cov @ (t_mat.T @ (score_l / sigma**2) + rhs_prior)
+        x = np.zeros(n_cols)
+        for rows, cols, t_mat in blocks:
+            info = t_mat.T @ (info_l[rows][:, rows].toarray() / sigma**2) @ t_mat + np.diag(prior[cols])
+            cov = np.linalg.inv(info)
+            x[cols] = cov @ (t_mat.T @ (score_l[rows] / sigma**2) + rhs_prior[cols])
+            var_x[cols] = np.diag(cov)
         new = x[:n_tags]
-        level = t_mat @ x  # each link's bias: its tag's plus its own part
+        level = x[link_tag] + (x[n_tags:] if own else 0.0)  # each link's bias: its tag's plus its own part
         before = spread
         if own:
-            parts = x[n_tags:] ** 2 + np.diag(cov)[n_tags:]
+            parts = x[n_tags:] ** 2 + var_x[n_tags:]
             counts = np.bincount(link_tag, minlength=n_tags)
             shown = np.bincount(link_tag, weights=parts, minlength=n_tags) / np.maximum(counts, 1)
             spread = np.maximum(float(link_sigma) ** 2, shown)
@@ -188,13 +191,42 @@ def fit_common_biases(
         bias = new
         if converged:
             break
-    var = np.diag(cov)[:n_tags]
+    var = var_x[:n_tags]
     return CommonBiases(
         bias,
         np.sqrt(var),
         np.clip(1.0 - var * prior_info, 0.0, 1.0),
         np.bincount(tg, minlength=n_tags).astype(np.int64),
     )
+
+
+def _blocks(
+    g: npt.NDArray[np.int64],
+    tg: npt.NDArray[np.int64],
+    n_g: int,
+    n_tags: int,
+    link_tag: npt.NDArray[np.int64],
+    own: bool,
+) -> list[tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], FloatArray]]:
+    """The independent blocks of the unknowns: the tags linked by shared fixes. Per block, its links (rows
+    of the links' normal matrix), its unknowns (columns: its tags' biases, then its links' own parts) and
+    the map T from the unknowns to each link's bias."""
+    from scipy import sparse
+    from scipy.sparse.csgraph import connected_components
+
+    fixes_tags = sparse.csr_matrix((np.ones(len(g)), (g, tg)), shape=(n_g, n_tags))
+    _, comp = connected_components(fixes_tags.T @ fixes_tags, directed=False)
+    out = []
+    for c in range(int(comp.max(initial=-1)) + 1):
+        tags = np.flatnonzero(comp == c)
+        rows = np.flatnonzero(np.isin(link_tag, tags))
+        cols = np.concatenate([tags, n_tags + rows if own else np.zeros(0, np.int64)])
+        t_mat = np.zeros((len(rows), len(cols)))
+        t_mat[np.arange(len(rows)), np.searchsorted(tags, link_tag[rows])] = 1.0
+        if own:
+            t_mat[:, len(tags) :] = np.eye(len(rows))
+        out.append((rows, cols, t_mat))
+    return out
 
 
 def _sum_u(u: FloatArray, w: FloatArray, g: npt.NDArray[np.int64], n_g: int) -> FloatArray:
@@ -225,8 +257,9 @@ def _link_normal(
     li: npt.NDArray[np.int64],
     root: FloatArray,
     n_links: int,
-) -> tuple[FloatArray, FloatArray]:
-    """The normal equations of the links' biases once every fix's move is eliminated (times sigma²):
+) -> tuple[Any, FloatArray]:
+    """The normal equations of the links' biases once every fix's move is eliminated (times sigma²; N as a
+    sparse matrix):
     ``N = sum_g E^T (W - W H A^+ H^T W) E`` and ``h = sum_g E^T (W - W H A^+ H^T W) e``, E mapping a fix's
     ranges to their links. The rank-d term of each fix is ``V^T V`` with ``V = S^T H^T W E`` (``S S^T =
     A^+``, per fix in ``root``), built as one sparse matrix: no fix's pairs of ranges are formed."""
@@ -239,6 +272,6 @@ def _link_normal(
     gu = np.zeros((n_g, d))
     np.add.at(gu, g, (w * e)[:, None] * u)
     z = np.einsum("gik,gi->gk", root, gu).ravel()  # S^T H^T W e per fix
-    info = np.diag(np.bincount(li, weights=w, minlength=n_links)) - (v.T @ v).toarray()
+    info = (sparse.diags(np.bincount(li, weights=w, minlength=n_links)) - v.T @ v).tocsr()
     score = np.bincount(li, weights=w * e, minlength=n_links) - v.T @ z
     return info, np.asarray(score, dtype=np.float64)
