@@ -272,6 +272,7 @@ def _link_normal(
     gu = np.zeros((n_g, d))
     np.add.at(gu, g, (w * e)[:, None] * u)
     z = np.einsum("gik,gi->gk", root, gu).ravel()  # S^T H^T W e per fix
-    info = (sparse.diags(np.bincount(li, weights=w, minlength=n_links)) - v.T @ v).tocsr()
+    diag = np.bincount(li, weights=w, minlength=n_links).astype(np.float64)
+    info = (sparse.diags(diag, dtype=np.float64) - v.T @ v).tocsr()
     score = np.bincount(li, weights=w * e, minlength=n_links) - v.T @ z
     return info, np.asarray(score, dtype=np.float64)
