@@ -17,6 +17,7 @@ AMBIGUOUS.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -32,6 +33,7 @@ __all__ = [
     "MirrorPlane",
     "NearMirror",
     "Side",
+    "TrackMirror",
     "anchor_plane",
     "default_side",
     "mirror_plane",
@@ -160,22 +162,29 @@ def nearly_flat(plane: MirrorPlane, spread: float) -> bool:
     return float(np.sum((2.0 * plane.offsets) ** 2)) / spread < MIRROR_RESOLVED_Q
 
 
-def track_mirror(
-    anchors: npt.ArrayLike, sigma: float, side: Side | str | None
-) -> tuple[FloatArray, FloatArray, Side | None, bool] | None:
-    """The mirror a tracker must keep to one side of: (point, unit normal, side or None, exact) of the
-    anchors' plane when they are coplanar (exact), or of their best-fit plane when they are flat for radios
-    of noise ``sigma`` (:func:`nearly_flat`; the side then defaults to ABOVE a plane within 10 degrees of
-    horizontal, as :func:`near_mirror` takes it); None when the ranges resolve every mirror."""
+class TrackMirror(NamedTuple):
+    """The plane a tracker keeps its tags to one side of (:func:`track_mirror`)."""
+
+    point: FloatArray
+    normal: FloatArray  # unit
+    side: Side | None  # the prior, None: none
+    exact: bool  # the anchors are coplanar (else only flat for the radios)
+
+
+def track_mirror(anchors: npt.ArrayLike, sigma: float, side: Side | str | None) -> TrackMirror | None:
+    """The mirror a tracker must keep to one side of: the anchors' plane when they are coplanar (exact),
+    or their best-fit plane when they are flat for radios of noise ``sigma`` (:func:`nearly_flat`; the side
+    then defaults to ABOVE a plane within 10 degrees of horizontal, as :func:`near_mirror` takes it); None
+    when the ranges resolve every mirror."""
     a = np.asarray(anchors, dtype=np.float64)
     chosen = Side.parse(side) if side is not None else None
     exact = anchor_plane(a)
     if exact is not None:
-        return exact[0], exact[1], chosen, True
+        return TrackMirror(exact[0], exact[1], chosen, True)
     near = mirror_plane(a)
     if not nearly_flat(near, sigma**2):
         return None
-    return near.centroid, near.normal, _near_side_prior(near.normal, chosen), False
+    return TrackMirror(near.centroid, near.normal, _near_side_prior(near.normal, chosen), False)
 
 
 def _near_side_prior(normal: FloatArray, side: Side | None) -> Side | None:

@@ -269,9 +269,9 @@ class StreamTracker:
         # Found once: the windowed fixes of every process call apply it too.
         self.plane = np.zeros(7)
         self.mirror = track_mirror(self.anchors, self.opts.sigma, self.opts.side)
-        if self.mirror is not None and self.mirror[2] is not None and not self.two_d:
-            sign = 1.0 if self.mirror[2] == "above" else -1.0
-            self.plane = np.concatenate([self.mirror[0], self.mirror[1], [sign]])
+        if self.mirror is not None and self.mirror.side is not None and not self.two_d:
+            sign = 1.0 if self.mirror.side == "above" else -1.0
+            self.plane = np.concatenate([self.mirror.point, self.mirror.normal, [sign]])
         self._history = RangeStream(np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
         self._inter_history = (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
         self.next_try: FloatArray = np.zeros(0)  # time of each tag's next cooperative start try

@@ -17,7 +17,7 @@ import numpy.typing as npt
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.estimate import Status
 from uwbswarm.solvers import FixResult, solve
-from uwbswarm.solvers.mirror import Side, reflect_across, resolve_side
+from uwbswarm.solvers.mirror import TrackMirror, reflect_across, resolve_side
 from uwbswarm.solvers.window import latest_in_window
 
 if TYPE_CHECKING:
@@ -44,7 +44,7 @@ class WindowedFixes:
         opts: StreamOptions,
         n_tags: int,
         inter: tuple[FloatArray, IntArray, IntArray, FloatArray] | None = None,
-        mirror: tuple[FloatArray, FloatArray, Side | None, bool] | None = None,
+        mirror: TrackMirror | None = None,
     ) -> None:
         self.anchors = anchors
         self.inter = inter  # (t, a, b, range) of the inter-tag ranges in the window
@@ -94,7 +94,7 @@ class WindowedFixes:
             p, status = fix.positions, fix.status
             if opts.side is not None:
                 p, status = resolve_side(self.anchors, p, status, fix.used, opts.side)
-            if self.mirror is not None and not self.mirror[3] and h is None:
+            if self.mirror is not None and not self.mirror.exact and h is None:
                 # Nearly coplanar: no solver sees the mirror, so the prior is applied here, or it is flagged.
                 p, fcov, status = self._near_side(p, fcov, status)
             mirror = status == Status.AMBIGUOUS
