@@ -391,7 +391,7 @@ def calibrate_network(
     if delays is DelayModel.AUTO:
         delays, trial = _choose_delays(links, n_nodes, dim, active, gauge, trial, notes)
     elif delays is DelayModel.NODE:
-        _check_node_delays(links, n_nodes, dim, trial.active, gauge, trial, notes)
+        _check_node_delays(links, n_nodes, dim, gauge, trial, notes)
     active, x, dvec, cov, dsig = trial.active, trial.x, trial.delays, trial.cov, trial.delay_sigma
     g, tau, rejected, used = trial.gauge, trial.tau, trial.rejected, trial.used
     misfit = _misfit_factor(links, n_nodes, dim, trial, delays)

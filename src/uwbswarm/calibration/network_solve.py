@@ -183,19 +183,13 @@ def _choose_delays(
 
 
 def _check_node_delays(
-    links: LinkMeans,
-    n: int,
-    dim: int,
-    active: BoolArray,
-    gauge: tuple[int, ...] | None,
-    node: Trial,
-    notes: list[str],
+    links: LinkMeans, n: int, dim: int, gauge: tuple[int, ...] | None, node: Trial, notes: list[str]
 ) -> None:
     """Asked for delays per node: say so when one common delay predicts the links better (:func:`_press`).
     The per-node fit then follows scatter peculiar to single links, and its covariance, which trusts the
     model, is too small (TIERS case 4: sigmas of 0.1-1.6 m against errors of 0.2-1.8 m)."""
     try:
-        common = _solve(links, n, dim, active, gauge, DelayModel.COMMON)
+        common = _solve(links, n, dim, node.active, gauge, DelayModel.COMMON)
     except GeometryError:
         return
     press_node, press_common = _press(links, n, dim, node, common)
