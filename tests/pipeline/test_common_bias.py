@@ -219,8 +219,9 @@ def _channel_biases(note: str) -> dict[int, float]:
     return {int(c): float(b) for c, b in re.findall(r"ch(\d+) ([+-][0-9.]+) \+-", note)}
 
 
-def test_each_channel_has_its_own_bias() -> None:
-    rng = np.random.default_rng(6)
+def _two_channels(seed: int) -> RangeTable:
+    """Tag 1 on the loop, 8 anchors at 20 Hz on channel 2 (ranges +0.1 m long) and channel 3 (+0.4 m)."""
+    rng = np.random.default_rng(seed)
     rows = []
     for channel, bias in ((2, 0.1), (3, 0.4)):
         for m in range(8):
@@ -230,6 +231,11 @@ def test_each_channel_has_its_own_bias() -> None:
                 pd.DataFrame({"t": t, "tag_id": 1, "anchor_id": m + 1, "channel": channel, "range_m": r})
             )
     table = RangeTable.from_frame(pd.concat(rows, ignore_index=True))
+    return table
+
+
+def test_each_channel_has_its_own_bias() -> None:
+    table = _two_channels(6)
     run = solve_ranges(Anchors(np.arange(1, 9), BOX), table, options=SolveOptions(channels="each"))
     said = next(n for n in run.notes if "common to each tag's links" in n)
     found = _channel_biases(said)
@@ -257,17 +263,8 @@ def test_known_height_solves_see_the_bias_too() -> None:
     assert "tag 7 +0.3" in said, said
 
 
-def test_fused_channels_take_the_widest_deviation() -> None:
-    rng = np.random.default_rng(9)
-    rows = []
-    for channel, bias in ((2, 0.1), (3, 0.4)):
-        for m in range(8):
-            t = rng.uniform(0, 0.05) + 0.05 * np.arange(300)
-            r = np.linalg.norm(loop(t) - BOX[m], axis=1) + bias + rng.normal(0, 0.1, t.size)
-            rows.append(
-                pd.DataFrame({"t": t, "tag_id": 1, "anchor_id": m + 1, "channel": channel, "range_m": r})
-            )
-    table = RangeTable.from_frame(pd.concat(rows, ignore_index=True))
+def test_fused_channels_have_their_own_biases_too() -> None:
+    table = _two_channels(9)
     fused = solve_ranges(Anchors(np.arange(1, 9), BOX), table)  # channels fused (the default)
     said = next(n for n in fused.notes if "common to each tag's links" in n)
     found = _channel_biases(said)
