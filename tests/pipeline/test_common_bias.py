@@ -176,7 +176,8 @@ def test_cli_states_the_bias(tmp_path, capsys: pytest.CaptureFixture[str]) -> No
     assert main([*base, "-o", str(tmp_path / "a.csv")]) == 0
     assert "common to each tag's links, estimated" in capsys.readouterr().out
     assert main([*base, "--tag-bias", "0.3", "-o", str(tmp_path / "b.csv")]) == 0
-    assert "common to each" not in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert "common to each" not in said and "0.3 m taken off every anchor range (--tag-bias)" in said
     a, b = pd.read_csv(tmp_path / "a.csv"), pd.read_csv(tmp_path / "b.csv")
     assert np.nanmax(np.abs(a[["x", "y", "z"]].to_numpy() - b[["x", "y", "z"]].to_numpy())) < 0.05
     assert main([*base, "--tag-bias", "nan", "-o", str(tmp_path / "c.csv")]) == 1

@@ -55,6 +55,8 @@ def solve_honestly(
     estimates, whether the ranges are asynchronous, the method and what it says for the notes.
     ``solve_group`` is the pipeline's solve of one group with given options (``pipeline.solve``)."""
     said: list[str] = []
+    if opts.tag_bias:
+        said.append(f"{opts.tag_bias:g} m taken off every anchor range (--tag-bias)")
     dims = 2 if opts.two_d else 3
     sigma = DEFAULT_SIGMA_M if opts.sigma is None else opts.sigma
     measure_sigma = opts.sigma is None and opts.estimate_sigma

@@ -302,15 +302,19 @@ def bias_note(
             f"{prior:g} m stands (--tag-bias M states it, --bias-sigma LINK,0 for calibrated radios)"
         )
     shown = [
-        f"{t}{'' if c is None else f' ch{c}'} "
-        + (f"{b:+.2f} +- {s:.2f} m ({f:.0%} from the ranges)" if f > 0 else "not determined")
+        f"{t}{'' if c is None else f' ch{c}'} {b:+.2f} +- {s:.2f} m ({f:.0%} from the ranges)"
         for (t, c), b, s, f in zip(units, bias, sd, share, strict=True)
+        if f > 0
     ]
     more = f" and {len(shown) - MAX_TAGS_SAID} more" if len(shown) > MAX_TAGS_SAID else ""
+    rest = int(np.sum(share == 0))
+    left = (
+        f"; {rest} {'tags' if units[0][1] is None else 'tag-channels'} not determined (prior)" if rest else ""
+    )
     return (
         f"range bias common to each tag's links, estimated from the per-fix residuals with the prior 0 +- "
-        f"{prior:g} m and taken off its ranges: tag {', '.join(shown[:MAX_TAGS_SAID])}{more} (--tag-bias M "
-        "states it; --bias-sigma LINK,0 for calibrated radios)"
+        f"{prior:g} m and taken off its ranges: tag {', '.join(shown[:MAX_TAGS_SAID])}{more}{left} "
+        "(--tag-bias M states it; --bias-sigma LINK,0 for calibrated radios)"
     )
 
 
