@@ -46,6 +46,7 @@ if TYPE_CHECKING:
 __all__ = [
     "BIAS_SIGMA_M",
     "CHI2_95",
+    "COMMON_BIAS_MEAN_M",
     "COMMON_BIAS_SIGMA_M",
     "DEFAULT_SIGMA_M",
     "ESTIMATE_COLUMNS",
@@ -75,6 +76,14 @@ DEFAULT_SIGMA_M = 0.1
 #: delay self-calibration) removes what it can measure; then give 0.
 BIAS_SIGMA_M = 0.1
 COMMON_BIAS_SIGMA_M = 0.25
+#: Prior mean of the bias common to a tag's links, m, where the anchors do not determine it (coplanar or
+#: clustered anchors): uncalibrated two-way ranges read long. The real sets this project met: the Zhang et
+#: al. 2025 static line-of-sight tests +0.09 m (outdoor) and +0.20 m (indoor) at the median, the TIERS
+#: recordings +0.24 to +0.63 m per link (+0.36 and +0.44 m per tag), and the issue's "+0.2-0.3 m on several
+#: real datasets". Not their mean (about 0.3 m): a prior mean above the true bias pulls a tag over coplanar
+#: anchors toward their plane, which costs more than one below it by as much (``benchmarks/bench_honesty.py``,
+#: tripods: 1.13 m 3-D on unbiased ranges against 0.75 m with +0.25 m left in).
+COMMON_BIAS_MEAN_M = 0.2
 
 #: Rated line-of-sight range of the UWB modules, m: two-way ranging radios of this class reach a few hundred
 #: metres at most (one vendor's data sheet gives 300 m at its longest-range setting); 500 m bounds them with

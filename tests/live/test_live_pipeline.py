@@ -194,3 +194,32 @@ def test_bias_table_is_removed_from_every_range() -> None:
         for fp, fu in zip(p.fixes, u.fixes, strict=True):
             moved = np.array([fp.ranges[a] - fu.ranges[a] for a in range(1, 9)])
             np.testing.assert_allclose(moved, offsets, atol=1e-9)
+
+
+def test_prior_mean_of_the_common_bias_over_anchors_in_one_plane() -> None:
+    """Anchors in one plane do not determine the bias common to a tag's links: live takes the prior's
+    mean off every range, and says so, unless the bias is stated or the radios are calibrated; anchors
+    that determine it (solve measures it there) keep the ranges as read."""
+    from uwbswarm.estimate import COMMON_BIAS_MEAN_M
+
+    frames, _ = _scene_bytes(FrameKind.ANCHOR, tags=1, frames=2)
+    flat = _table()
+    flat = Anchors(flat.ids, np.c_[flat.positions[:, :2], np.full(8, 0.2)])
+
+    def ranges(anchors: Anchors, **config: object) -> tuple[np.ndarray, tuple[str, ...]]:
+        sink = Collect()
+        pipe = Pipeline([sink], anchors, EstimatorConfig(track="none", **config))  # type: ignore[arg-type]
+        for data in frames:
+            pipe.feed(Chunk(data, 0.0))
+        fix = sink.batches[-1].fixes[0]
+        return np.array([fix.ranges[a] for a in range(1, 9)]), pipe.notes
+
+    read, _ = ranges(flat, tag_bias=0.0)
+    taken, notes = ranges(flat)
+    np.testing.assert_allclose(read - taken, COMMON_BIAS_MEAN_M, atol=1e-9)
+    assert any("prior mean of the bias common" in n for n in notes), notes
+    np.testing.assert_allclose(ranges(flat, bias_sigma=(0.1, 0.0))[0], read, atol=1e-9)
+    np.testing.assert_allclose(read - ranges(flat, tag_bias=0.35)[0], 0.35, atol=1e-9)
+    box, notes = ranges(_table())
+    np.testing.assert_allclose(box, ranges(_table(), tag_bias=0.0)[0], atol=1e-9)
+    assert not any("prior mean" in n for n in notes)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import numpy as np
@@ -11,9 +12,10 @@ import pytest
 from quality_scene import BOX, loop
 from uwbswarm.cli.main import main
 from uwbswarm.errors import ConfigError
-from uwbswarm.estimate import Estimates, Status
+from uwbswarm.estimate import COMMON_BIAS_MEAN_M, COMMON_BIAS_SIGMA_M, Estimates, Status
 from uwbswarm.io.tables import Anchors, RangeTable, write_anchors
 from uwbswarm.pipeline import SolveOptions, solve_ranges
+from uwbswarm.pipeline.quality import common_bias_prior
 from uwbswarm.ranging.common_bias import fit_common_biases
 
 #: The TIERS ground robot's 1 x 0.9 m plate: a bias there looks like a move away from it.
@@ -163,9 +165,32 @@ def test_a_bias_the_plate_cannot_see_keeps_the_prior() -> None:
     table = RangeTable.from_frame(_flight(PLATE, 0.35, 2, (0.5, 0.45, 1.2)))
     run = solve_ranges(anchors, table, options=SolveOptions(track="none"))
     said = next(n for n in run.notes if "common to each tag's links" in n)
-    assert "do not determine it" in said, said
+    assert "do not determine it, so the prior +0.2 +- 0.25 m taken off their ranges" in said, said
     stated = solve_ranges(anchors, table, options=SolveOptions(track="none", tag_bias=0.35))
     assert not any("common to each" in n for n in stated.notes)
+    # The prior's mean is what stands: the same fixes as the mean stated, nearer than no bias at all.
+    at_mean = solve_ranges(anchors, table, options=SolveOptions(track="none", tag_bias=COMMON_BIAS_MEAN_M))
+    np.testing.assert_allclose(run.estimates[0].positions, at_mean.estimates[0].positions, atol=1e-9)
+    none = solve_ranges(anchors, table, options=SolveOptions(track="none", tag_bias=0.0))
+
+    def rmse(est: Estimates) -> float:
+        e = est.positions[:, 0] - (loop(est.times) - loop(np.zeros(1))[0] * [1, 1, 0] + [0.5, 0.45, 1.2])
+        return float(np.sqrt(np.nanmean(np.sum(e[:, :2] ** 2, axis=1))))
+
+    assert rmse(run.estimates[0]) < rmse(none.estimates[0])
+
+
+def test_calibrated_ranges_keep_no_prior_mean() -> None:
+    """Once a bias table or --bias-sigma LINK,0 says the radios are calibrated, nothing is taken off."""
+    opts = SolveOptions(track="none")
+    assert common_bias_prior(opts) == (COMMON_BIAS_MEAN_M, COMMON_BIAS_SIGMA_M)
+    assert common_bias_prior(dataclasses.replace(opts, bias_sigma=(0.1, 0.0))) == (0.0, 0.0)
+    anchors = Anchors(np.arange(1, 5), PLATE)
+    table = RangeTable.from_frame(_flight(PLATE, 0.0, 4, (0.5, 0.45, 1.2)))
+    run = solve_ranges(anchors, table, options=SolveOptions(track="none", bias_sigma=(0.1, 0.0)))
+    stated = solve_ranges(anchors, table, options=SolveOptions(track="none", tag_bias=0.0))
+    assert not any("common to each" in n for n in run.notes)
+    np.testing.assert_allclose(run.estimates[0].positions, stated.estimates[0].positions, atol=1e-9)
 
 
 def test_cli_states_the_bias(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]

@@ -7,6 +7,7 @@ dropouts, so that no two ranges share a time.
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import numpy as np
@@ -467,13 +468,16 @@ def test_horizontal_coplanar_anchors_default_to_tags_above() -> None:
     )
     anchors = Anchors(np.arange(1, 5), flat)
     for track in ("none", "ekf"):
-        run = solve_ranges(anchors, RangeTable.from_frame(frame), options=SolveOptions(track=track))
+        # Exact ranges: the radios are stated calibrated (no common bias), else the prior's mean is taken
+        # off these ranges, which the plane does not separate from the height.
+        opts = SolveOptions(track=track, tag_bias=0.0)
+        run = solve_ranges(anchors, RangeTable.from_frame(frame), options=opts)
         est = run.estimates[0]
         ok = est.status[:, 0] == Status.OK
         assert ok.mean() > 0.8 and (est.positions[ok, 0, 2] > 1.0).all()
         assert any("horizontal plane" in n for n in run.notes)
         below = solve_ranges(
-            anchors, RangeTable.from_frame(frame), options=SolveOptions(track=track, side="below")
+            anchors, RangeTable.from_frame(frame), options=dataclasses.replace(opts, side="below")
         ).estimates[0]
         assert (below.positions[below.status[:, 0] == Status.OK, 0, 2] < -0.5).all()
 

@@ -88,7 +88,7 @@ def test_tripod_anchors_give_no_ok_estimate_below_the_floor(track: str) -> None:
     run = solve_ranges(
         Anchors(np.arange(1, 5), TRIPODS),
         table,
-        options=SolveOptions(track=track),
+        options=SolveOptions(track=track, tag_bias=0.0),  # unbiased radios: no prior mean taken off
     )
     est = run.estimates[0]
     ok = est.status[:, 0] == Status.OK

@@ -338,7 +338,8 @@ def register(sub: Any) -> None:
         type=float,
         default=None,
         metavar="M",
-        help="a range bias common to each tag's links, m, taken off every anchor range (default none)",
+        help="a range bias common to each tag's links, m, taken off every anchor range (default: the "
+        "prior's mean, +0.2 m, when the anchors lie in one plane and the radios are not calibrated; else 0)",
     )
     parser.add_argument(
         "--side",

@@ -139,7 +139,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         default=None,
         metavar="M",
         help="a range bias common to each tag's links, m, removed instead of estimated (default: estimated "
-        "per tag from the ranges with the prior 0 +- COMMON m, where the anchors determine it)",
+        "per tag from the ranges where the anchors determine it; elsewhere the prior's mean, +0.2 m, is "
+        "taken off, or 0 once calibrated; 0 states calibrated radios)",
     )
     add_bag_options(p)
     p.add_argument(

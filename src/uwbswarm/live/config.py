@@ -58,9 +58,11 @@ class EstimatorConfig:
         Prior standard deviations of steady range biases per link and common to a tag's links, added to
         every reported covariance (:func:`uwbswarm.estimate.bias_covariance`; 0, 0 once calibrated).
     tag_bias : float or None, m
-        A stated bias common to each tag's links, taken off every anchor range (``live --tag-bias``); None:
-        none. ``solve`` also estimates it over the run where the anchors determine it, which a causal run
-        does not.
+        A stated bias common to each tag's links, taken off every anchor range (``live --tag-bias``). None:
+        over anchors in one plane, which do not determine it, the prior's mean
+        (:data:`~uwbswarm.estimate.COMMON_BIAS_MEAN_M`) unless the radios are calibrated (a bias table, or
+        no common deviation); else none. ``solve`` also estimates it over the run where the anchors
+        determine it, which a causal run does not.
     """
 
     method: str = "auto"

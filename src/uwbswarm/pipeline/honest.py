@@ -60,8 +60,10 @@ def solve_honestly(
     dims = 2 if opts.two_d else 3
     sigma = DEFAULT_SIGMA_M if opts.sigma is None else opts.sigma
     measure_sigma = opts.sigma is None and opts.estimate_sigma
-    prior_sigma = common_bias_prior(opts)[1]
+    prior_mean, prior_sigma = common_bias_prior(opts)
     measure_bias = opts.tag_bias is None and prior_sigma > 0 and not fits_own_bias(g, opts, said)
+    # The smoother's delay calibration measures the delays from ranges of known geometry: no prior mean then.
+    calibrating = calibrates(opts) and bool(len(g.pair_r) or opts.x0 is not None)
     tag_common: dict[BiasUnit, float] | None = None
     per_fix_out = opts.track is TrackMode.NONE
     fixes: list[Estimates] | None = None  # per-fix estimates of ``g`` at ``sigma``, with the asked method
@@ -94,15 +96,15 @@ def solve_honestly(
             if opts.method is Method.GN:
                 fixes = solve_fixes(g, sigma)
             first = sided(fixes, sigma) if fixes is not None else plain_fixes(g, sigma)
+            mean = 0.0 if calibrating else prior_mean  # what stands where the ranges do not determine it
             g2, tag_common, note, changed = common_biases(
-                g, first, plain_fixes, tags, anchors.positions, sigma, opts
+                g, first, plain_fixes, tags, anchors.positions, sigma, opts, prior_mean=mean
             )
             said.append(note)
             if changed:
                 g, fixes = g2, None
                 said.extend(drop_short(g))
-                known = len(g.pair_r) or opts.x0 is not None
-                if opts.calibrate is CalibrationMode.AUTO and calibrates(opts) and known:
+                if opts.calibrate is CalibrationMode.AUTO and calibrating:
                     # The smoother's delay calibration would take the anchors' delays off again: the common
                     # bias found holds the tag's delay and their mean.
                     opts = dataclasses.replace(opts, calibrate=CalibrationMode.NONE)

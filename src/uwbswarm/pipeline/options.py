@@ -102,8 +102,8 @@ class SolveOptions:
         ``COMMON_BIAS_SIGMA_M``; 0, 0 after a calibration).
     tag_bias : float or None, m
         A stated bias common to each tag's links (``--tag-bias``): removed from every anchor range, not
-        estimated. None (default): estimated per tag from the ranges with the prior N(0, common bias
-        sigma²), where the anchors determine it (:func:`uwbswarm.pipeline.quality.common_bias_prior`).
+        estimated. None (default): estimated per tag from the ranges where the anchors determine it, and
+        elsewhere the prior's mean taken off (:func:`uwbswarm.pipeline.quality.common_bias_prior`).
     estimate_sigma : bool
         Without ``sigma``, measure the noise scale from per-fix residuals and run the estimator with it
         (:mod:`uwbswarm.pipeline.quality`).

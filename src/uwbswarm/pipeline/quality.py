@@ -37,7 +37,9 @@ What makes the covariance an estimator reports too small on real ranges, and wha
 5. **The bias common to a tag's links.** Where the anchors separate it from the position, each tag's (and
    channel's) steady bias is estimated from the per-fix residuals (:func:`common_biases`, with the model
    of :mod:`uwbswarm.ranging.common_bias`) and taken off its ranges before the estimator runs; its own
-   deviation then replaces :data:`COMMON_BIAS_SIGMA_M` in the bias floor. Elsewhere the prior stands.
+   deviation then replaces :data:`COMMON_BIAS_SIGMA_M` in the bias floor. Elsewhere the prior stands: its
+   mean :data:`~uwbswarm.estimate.COMMON_BIAS_MEAN_M` (uncalibrated radios read long) is taken off, and its
+   deviation is in the bias floor.
 
 Coverage, the share of estimates whose true error lies inside their reported 95 % region, is printed by
 ``uwbswarm evaluate`` and by ``benchmarks/bench_async.py``.
@@ -55,6 +57,7 @@ import numpy.typing as npt
 from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.estimate import (
     BIAS_SIGMA_M,
+    COMMON_BIAS_MEAN_M,
     COMMON_BIAS_SIGMA_M,
     MAX_VALLEY_ARC_RAD,
     MIN_SIGMA_M,
@@ -165,16 +168,13 @@ def range_residuals(
 
 
 def common_bias_prior(opts: SolveOptions) -> tuple[float, float]:
-    """The prior (mean, standard deviation) of the bias common to each tag's links, m: the stated
-    ``tag_bias`` (else 0) and the common deviation of :func:`bias_priors`.
-
-    The mean is 0 unless stated, although uncalibrated radios mostly read long (+0.1 to +0.6 m on the
-    real sets this project met): over coplanar anchors a range that reads short pulls the tag into their
-    plane, so a prior mean larger than the true bias costs far more than one smaller by as much (in
-    ``benchmarks/bench_honesty.py``, taking 0.2 m off unbiased ranges put tags above a floor square 1.1-1.5 m
-    off, against 0.05-0.23 m)."""
+    """The prior (mean, standard deviation) of the bias common to each tag's links, m, that
+    :func:`common_biases` estimates: the common deviation of :func:`bias_priors`, about
+    :data:`~uwbswarm.estimate.COMMON_BIAS_MEAN_M` (uncalibrated radios read long), or about 0 once a bias
+    table has calibrated the ranges or with no deviation. A stated ``--tag-bias`` is not a prior: it is
+    taken off and nothing is estimated."""
     common = bias_priors(opts)[1]
-    return (0.0 if opts.tag_bias is None else float(opts.tag_bias)), common
+    return (COMMON_BIAS_MEAN_M if opts.biases is None and common > 0 else 0.0), common
 
 
 #: A unit of the common bias: a tag id, and the channel its ranges came on (None without channels).
@@ -251,12 +251,16 @@ def common_biases(
     anchors: FloatArray,
     sigma: float,
     opts: SolveOptions,
+    *,
+    prior_mean: float = 0.0,
 ) -> tuple[RangeGroup, dict[BiasUnit, float] | None, str, bool]:
     """Each tag's (and channel's) common range bias from the residuals of per-fix estimates ``probe``
     (:func:`tag_biases`; ``per_fix`` solves them again for the second round). A unit whose ranges give
-    less than :data:`DATA_SHARE_MIN` of the information keeps the prior. Returns the ranges without the
-    biases found, the deviation of each unit's (None when every unit kept the prior), the note, and
-    whether the ranges changed."""
+    less than :data:`DATA_SHARE_MIN` of the information keeps the prior: its mean ``prior_mean`` is taken
+    off its ranges. Where the ranges determine the bias the fit is about 0 as before, so that the mean,
+    which is the population's and not the radio's, does not pull an estimate the ranges make. Returns the
+    ranges without the biases, the deviation of each unit's (None when every unit kept the prior), the
+    note, and whether the ranges changed."""
     dims = 2 if opts.two_d else 3
     prior_sigma = common_bias_prior(opts)[1]
     link = bias_priors(opts)[0]
@@ -277,13 +281,14 @@ def common_biases(
         if not (np.abs(fit.bias) > BIAS_RESOLVE_M).any() or (fit.data_share < DATA_SHARE_MIN).all():
             break
     trusted = fit.data_share >= DATA_SHARE_MIN
-    if not trusted.any():
-        return g, None, bias_note(units, None, None, None, prior_sigma), False
-    removed = np.where(trusted, removed, 0.0)
-    sd = np.where(trusted, fit.sigma, prior_sigma)
-    note = bias_note(units, removed, sd, np.where(trusted, fit.data_share, 0.0), prior_sigma)
+    removed = np.where(trusted, removed, prior_mean)
     changed = bool((np.abs(removed) > BIAS_RESOLVE_M).any())
     shifted = dataclasses.replace(g, r=g.r - removed[unit]) if changed else g
+    if not trusted.any():
+        return shifted, None, bias_note(units, None, None, None, (prior_mean, prior_sigma)), changed
+    sd = np.where(trusted, fit.sigma, prior_sigma)
+    share = np.where(trusted, fit.data_share, 0.0)
+    note = bias_note(units, removed, sd, share, (prior_mean, prior_sigma))
     return shifted, dict(zip(units, sd.tolist(), strict=True)), note, changed
 
 
@@ -292,15 +297,15 @@ def bias_note(
     bias: FloatArray | None,
     sd: FloatArray | None,
     share: FloatArray | None,
-    prior: float,
+    prior: tuple[float, float],
 ) -> str:
     """What :func:`common_biases` says: each unit's bias, deviation and share from the ranges (None: no
-    estimate stands)."""
+    unit's estimate stands), and the prior (mean, deviation) the others keep."""
+    mean, dev = prior
+    kept = f"the prior {mean:+g} +- {dev:g} m" + (" taken off their ranges" if mean else "")
+    hint = "--tag-bias M states it, --bias-sigma LINK,0 for calibrated radios"
     if bias is None or sd is None or share is None:
-        return (
-            "range bias common to each tag's links: the ranges do not determine it, so its prior deviation "
-            f"{prior:g} m stands (--tag-bias M states it, --bias-sigma LINK,0 for calibrated radios)"
-        )
+        return f"range bias common to each tag's links: the ranges do not determine it, so {kept} ({hint})"
     shown = [
         f"{t}{'' if c is None else f' ch{c}'} {b:+.2f} +- {s:.2f} m ({f:.0%} from the ranges)"
         for (t, c), b, s, f in zip(units, bias, sd, share, strict=True)
@@ -308,13 +313,11 @@ def bias_note(
     ]
     more = f" and {len(shown) - MAX_TAGS_SAID} more" if len(shown) > MAX_TAGS_SAID else ""
     rest = int(np.sum(share == 0))
-    left = (
-        f"; {rest} {'tags' if units[0][1] is None else 'tag-channels'} not determined (prior)" if rest else ""
-    )
+    kind = "tags" if units[0][1] is None else "tag-channels"
+    left = f"; {rest} {kind} not determined: {kept}" if rest else ""
     return (
-        f"range bias common to each tag's links, estimated from the per-fix residuals with the prior 0 +- "
-        f"{prior:g} m and taken off its ranges: tag {', '.join(shown[:MAX_TAGS_SAID])}{more}{left} "
-        "(--tag-bias M states it; --bias-sigma LINK,0 for calibrated radios)"
+        f"range bias common to each tag's links, estimated from the per-fix residuals (prior deviation "
+        f"{dev:g} m) and taken off its ranges: tag {', '.join(shown[:MAX_TAGS_SAID])}{more}{left} ({hint})"
     )
 
 

@@ -51,7 +51,6 @@ from uwbswarm.pipeline.inputs import (
     split_inter,
 )
 from uwbswarm.pipeline.options import SolveOptions, TrackMode
-from uwbswarm.pipeline.quality import common_bias_prior
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -203,7 +202,7 @@ def solve_ranges(
         group, tags = group_ranges(part, tt, anchors, key, opts, pairs)
         counts["ranges"] = counts.get("ranges", 0) + len(part)
         gross = np.isfinite(group.r) & (group.r > max_range)  # as read, before a stated --tag-bias
-        group.r = group.r - common_bias_prior(opts)[0]  # a stated --tag-bias; else it is estimated
+        group.r = group.r - (opts.tag_bias or 0.0)  # a stated --tag-bias; else it is estimated
         bad = ~(np.isfinite(group.r) & (group.r > 0))
         if bad.any():
             counts["invalid ranges (NaN, inf, <= 0; not used)"] = counts.get(
