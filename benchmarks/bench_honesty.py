@@ -37,6 +37,9 @@ against the same ranges solved with ``tag_bias=0`` (the bias stated as none, whi
 before it was estimated), side by side on flights whose ranges all read b = 0, 0.25 or 0.5 m long
 (noise 0.1 m, no NLOS), and what the estimate said.
 
+Last, the same for ``live`` (its estimator, fed frames of every anchor at 20 Hz, the LinkTrack way, noise
+0.1 m): the bias measured as the run goes (the default) against ``tag_bias=0``, RMSE after the first 10 s.
+
 No constant is tuned here: every option is the library's default.
 """
 
@@ -156,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
                     f"{rmse:8.3f} {far:5.1f}% {gross:6d}  {other:<18} {'met' if honest else 'NOT met'}"
                 )
     common_bias_table(seeds)
+    live_bias_table(seeds)
     return 0
 
 
@@ -180,6 +184,43 @@ def common_bias_table(seeds: range) -> None:
                     f"   {name:<9} {bias:5.2f} {ESTIMATORS[track]:<10} {est:10.3f} {old:9.3f} "
                     f"{est / old:6.2f}  {said}"
                 )
+
+
+def live_run(
+    anchors: np.ndarray, offset: tuple[float, float], bias: float, seed: int, **config: object
+) -> float:
+    """RMSE of the live EKF's fixes after 10 s of a 60 s flight whose ranges all read ``bias`` long, with
+    frames of every anchor at 20 Hz (noise 0.1 m, a steady N(0, 0.05²) per link)."""
+    from uwbswarm.live.config import EstimatorConfig
+    from uwbswarm.live.estimate import Estimator
+
+    rng = np.random.default_rng(seed)
+    centre = anchors[:, :2].mean(axis=0) + np.asarray(offset)
+    link = rng.normal(0.0, 0.05, len(anchors))
+    est = Estimator(anchors, EstimatorConfig(track="ekf", **config))  # type: ignore[arg-type]
+    sq = []
+    for t in 0.05 * np.arange(int(DURATION * 20)):
+        p = figure_eight(np.array([t]), centre)[0]
+        r = np.linalg.norm(p - anchors, axis=1) + bias + link + rng.normal(0.0, 0.1, len(anchors))
+        (fix,), _, _ = est.estimate(np.array([1]), r[None], t_arrival=t)
+        if t >= 10.0 and np.isfinite(fix.position).all():
+            sq.append(float(np.sum((np.asarray(fix.position) - p) ** 2)))
+    return float(np.sqrt(np.mean(sq)))
+
+
+def live_bias_table(seeds: range) -> None:
+    """Per layout and bias: the live EKF with the common bias measured as it runs against ``tag_bias=0``."""
+    print(
+        "\nlive: common range bias measured as it runs (default) / stated 0 (before), EKF RMSE after 10 s"
+    )
+    print(f"   {'scene':<9} {'b m':>5} {'measured':>9} {'stated 0':>9} {'ratio':>6}")
+    for name, (anchors, offset) in SCENES.items():
+        if name == "line 4":
+            continue  # no OK row there (the first table)
+        for bias in (0.0, 0.25, 0.5):
+            new = np.mean([live_run(anchors, offset, bias, 300 + s) for s in seeds])
+            old = np.mean([live_run(anchors, offset, bias, 300 + s, tag_bias=0.0) for s in seeds])
+            print(f"   {name:<9} {bias:5.2f} {new:9.3f} {old:9.3f} {new / old:6.2f}")
 
 
 if __name__ == "__main__":

@@ -7,8 +7,10 @@ modules that every package may use, like ``errors``; ``pipeline`` (the solve pip
 any estimator) sits above ``tracking`` and below ``live``, ``analysis`` and ``cli``, at the lowest floor whose
 imports it needs; ``calibration`` (anchors, delays and link offsets from the data: network surveys, flight
 bundle adjustment, static tests) sits above ``coop`` and ``tracking`` beside ``pipeline``, which may use it.
-The bias table every estimator applies is a file format and lives in ``io`` (``io.biases``). Imports inside
-functions and under ``TYPE_CHECKING`` count too.
+The bias table every estimator applies is a file format and lives in ``io`` (``io.biases``); the common
+range bias measured from the data lives in ``ranging`` (``ranging.common_bias``), which ``live`` uses for its
+online estimate (it reached ``ranging`` through ``pipeline`` already). Imports inside functions and under
+``TYPE_CHECKING`` count too.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ ALLOWED: dict[str, set[str]] = {
         "calibration",
         "sim",
     },
-    "live": {"device", "io", "solvers", "coop", "tracking", "pipeline", "protocol"},
+    "live": {"device", "io", "ranging", "solvers", "coop", "tracking", "pipeline", "protocol"},
 }
 ALLOWED["cli"] = set(ALLOWED) | {"analysis", "live"}
 

@@ -51,7 +51,10 @@ def test_live_replays_a_bag(tmp_path: Path, kind: str) -> None:
         {"anchor_id": [1, 2, 3, 4], "x": ANCHORS[:, 0], "y": ANCHORS[:, 1], "z": ANCHORS[:, 2]}
     ).to_csv(anchors, index=False)
     out = tmp_path / "live.ndjson"
-    assert main(["live", f"replay:{bag}", "--anchors", str(anchors), "-o", str(out)]) == 0
+    # Exact ranges, one per message: no frame has the ranges of a fix that could measure the common bias,
+    # so the radios are stated calibrated (else its prior mean would be taken off).
+    argv = ["live", f"replay:{bag}", "--anchors", str(anchors), "--tag-bias", "0", "-o", str(out)]
+    assert main(argv) == 0
     fixes = [
         r for r in map(json.loads, out.read_text().splitlines()) if r["type"] == "fix" and r["status"] == "OK"
     ]

@@ -217,9 +217,9 @@ def test_prior_mean_of_the_common_bias_over_anchors_in_one_plane() -> None:
     read, _ = ranges(flat, tag_bias=0.0)
     taken, notes = ranges(flat)
     np.testing.assert_allclose(read - taken, COMMON_BIAS_MEAN_M, atol=1e-9)
-    assert any("prior mean of the bias common" in n for n in notes), notes
+    assert any("no tag yet), else the prior mean +0.2 m, taken off" in n for n in notes), notes
     np.testing.assert_allclose(ranges(flat, bias_sigma=(0.1, 0.0))[0], read, atol=1e-9)
     np.testing.assert_allclose(read - ranges(flat, tag_bias=0.35)[0], 0.35, atol=1e-9)
     box, notes = ranges(_table())
     np.testing.assert_allclose(box, ranges(_table(), tag_bias=0.0)[0], atol=1e-9)
-    assert not any("prior mean" in n for n in notes)
+    assert any("measured as the run goes" in n for n in notes) and not any("prior mean" in n for n in notes)

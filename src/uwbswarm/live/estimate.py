@@ -37,7 +37,11 @@ adds the robust solve of every tag to each frame and withholds the ranges it exc
 **Noise scale.** Unless sigma is stated (``live --sigma``), the range noise scale every solve, gate and
 covariance uses is measured as the run goes (:class:`uwbswarm.estimate.OnlineNoiseScale`: the per-link
 robust statistic of ``solve`` over each link's latest residuals): from the per-epoch fixes, or with tracking
-from a plain Gauss-Newton fix of each tag at most every ``_NOISE_PROBE_S``. **Mirror.** With every anchor in
+from a plain Gauss-Newton fix of each tag at most every ``_NOISE_PROBE_S``. **Common bias.** Unless stated
+(``live --tag-bias``) or calibrated, the bias common to each tag's links is measured the same way
+(:class:`uwbswarm.ranging.common_bias.OnlineCommonBias`, from those plain fixes of every tag) and taken off
+its ranges once the anchors determine it; over anchors in one plane, which never do, its prior mean is taken
+off instead, as ``solve`` does. **Mirror.** With every anchor in
 one horizontal plane, fixes and tracks take the tags above it unless ``side`` says otherwise (as ``solve``).
 
 The frame time is the device's ``local_time`` when the frame has one (its clock is the ranging clock), else
@@ -56,6 +60,7 @@ import numpy.typing as npt
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import ConfigError
 from uwbswarm.estimate import (
+    COMMON_BIAS_MEAN_M,
     MAX_VALLEY_ARC_RAD,
     OnlineNoiseScale,
     Status,
@@ -63,10 +68,19 @@ from uwbswarm.estimate import (
     status_names,
     valley_bend,
 )
+from uwbswarm.live.cluster import CoopMemory
 from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMode
 from uwbswarm.live.records import TagFix
+from uwbswarm.ranging.common_bias import OnlineCommonBias
 from uwbswarm.solvers import FixResult, solve
-from uwbswarm.solvers.mirror import Side, default_side, mirror_plane, near_mirror, resolve_side
+from uwbswarm.solvers.mirror import (
+    Side,
+    default_side,
+    mirror_plane,
+    near_mirror,
+    resolve_side,
+    track_mirror,
+)
 from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker
 
 __all__ = ["DEFAULT_COOP_WINDOW_S", "Estimator", "EstimatorConfig", "TrackMode"]
@@ -124,8 +138,22 @@ class Estimator:
         )
         self._slot: dict[int, int] = {}
         self._noise = OnlineNoiseScale(config.sigma_m) if config.estimate_sigma else None
+        #: The bias common to each tag's links, measured as the run goes (None: stated, calibrated radios,
+        #: or a cooperative solve, whose tag-tag ranges carry two tags' biases; solve does not either).
+        #: Until it stands: the prior's mean over anchors in one plane, which never determine it, and 0
+        #: over anchors that do (they will within seconds of fixes; a guess would move every fix till then).
+        self.common_bias: OnlineCommonBias | None = None
+        link, common = config.bias_sigma
+        if config.tag_bias is None and common > 0 and not config.coop:
+            flat = track_mirror(self.anchors, config.sigma_m, None) is not None
+            self.common_bias = OnlineCommonBias(
+                self.anchors,
+                prior_mean=COMMON_BIAS_MEAN_M if flat else 0.0,
+                prior_sigma=common,
+                link_sigma=link,
+            )
         self._probed: dict[int, float] = {}
-        self._coop = _CoopMemory(len(self.anchors), config.coop_window_s) if config.coop else None
+        self._coop = CoopMemory(len(self.anchors), config.coop_window_s) if config.coop else None
         # Load (on a fresh install: compile, ~15 s once) the solvers' compiled loops before the first frame.
         probe = self.anchors.mean(axis=0) + np.array([0.31, 0.17, 0.07])
         solve(
@@ -146,7 +174,7 @@ class Estimator:
         """True once the scale in use comes from the run's residuals."""
         return self._noise is not None and self._noise.measured
 
-    def _learn(self, tag_ids: IntArray, ranges: FloatArray, fix: FixResult) -> None:
+    def _learn(self, tag_ids: IntArray, ranges: FloatArray, positions: FloatArray) -> None:
         """Feed the noise scale with the residuals of per-tag fixes: every range of the frame, kept or
         excluded by the solver, minus the distance from the fix to its anchor, times ``sqrt(n / (n - 3))``.
 
@@ -158,7 +186,7 @@ class Estimator:
         """
         assert self._noise is not None  # called only when the scale is measured
         m = len(self.anchors)
-        resid = ranges - np.linalg.norm(fix.positions[:, None, :] - self.anchors, axis=2)
+        resid = ranges - np.linalg.norm(positions[:, None, :] - self.anchors, axis=2)
         n = np.isfinite(resid).sum(axis=1).astype(np.float64)
         ok = n > 3
         if not ok.any():
@@ -168,16 +196,15 @@ class Estimator:
         self._noise.add(links.ravel(), scaled.ravel())
 
     def _probe(self, tag_ids: IntArray, ranges: FloatArray, t: float, solved: BoolArray) -> None:
-        """With tracking: solve the tags not solved this frame whose last probe is older than
-        :data:`_NOISE_PROBE_S`, for the noise scale only."""
-        due = np.array(
-            [
-                not solved[i] and t - self._probed.get(tag, -np.inf) >= _NOISE_PROBE_S
-                for i, tag in enumerate(tag_ids.tolist())
-            ],
-            dtype=bool,
-        )
+        """Solve each tag at most every :data:`_NOISE_PROBE_S`, with plain Gauss-Newton, for the noise scale
+        (with tracking: the tags not solved this frame) and the common bias (every tag: its fixes use every
+        range, as offline, since a fault-excluding solve takes a large common bias for NLOS)."""
+        noise = self._noise is not None and self._tracks is not None and not self.config.screen
+        want = ~solved if noise else np.zeros(len(tag_ids), dtype=bool)
+        due = np.array([t - self._probed.get(tag, -np.inf) >= _NOISE_PROBE_S for tag in tag_ids.tolist()])
         due &= np.isfinite(ranges).sum(axis=1) > 3
+        if self.common_bias is None:
+            due &= want
         if not due.any():
             return
         for tag in tag_ids[due].tolist():
@@ -185,7 +212,14 @@ class Estimator:
         # Plain Gauss-Newton: with equal weights its fix does not depend on the scale in use, so neither do
         # its residuals (a fault-excluding fit at a wrong scale would drop ranges that are merely noisy).
         fix = solve(self.anchors, ranges[due], method="gn", sigma=self.sigma_m, tol=_LIVE_TOL_M)
-        self._learn(tag_ids[due], ranges[due], fix)
+        rows = want[due]
+        if rows.any():
+            self._learn(tag_ids[due][rows], ranges[due][rows], fix.positions[rows])
+        if self.common_bias is not None:
+            # Only fixes the geometry determines speak (pipeline.quality.tag_biases).
+            arc = valley_bend(fix.positions, fix.covariance, self.anchors)[1]
+            good = (fix.status == Status.OK) & (arc <= MAX_VALLEY_ARC_RAD)
+            self.common_bias.add(tag_ids[due][good], fix.positions[good], ranges[due][good], self.sigma_m)
 
     def _rates(self, tag_ids: IntArray, t: float) -> list[float]:
         rates = []
@@ -262,7 +296,7 @@ class Estimator:
                     self.anchors, fix.positions, fix.status, fix.used, self.side
                 )
             if self._noise is not None:
-                self._learn(tag_ids[group], ranges[group], fix)
+                self._learn(tag_ids[group], ranges[group], fix.positions)
         return out, solved | joint
 
     def _solve_joint(self, tag_ids: IntArray, solved: BoolArray, t: float, out: _Fixes) -> BoolArray:
@@ -350,11 +384,18 @@ class Estimator:
             return (), 0.0, 0.0
         t = t_device if t_device is not None else t_arrival
         keys = list(range(len(self.anchors))) if anchor_ids is None else [int(i) for i in anchor_ids]
+        if self.common_bias is not None:
+            # The common bias measured so far (a stated one is the caller's): a range no longer than it is
+            # no range.
+            ranges = ranges - self.common_bias.bias(tag_ids)[:, None]
+            ranges = np.where(ranges > 0.0, ranges, np.nan)
         start = time.perf_counter()
         if self._coop is not None:
             self._coop.remember(tag_ids, ranges, peers, t)
         fix, solved = self._solve(tag_ids, ranges, t)
-        if self._noise is not None and self._tracks is not None and not self.config.screen:
+        if self.common_bias is not None or (
+            self._noise is not None and self._tracks is not None and not self.config.screen
+        ):
             self._probe(tag_ids, ranges, t, solved)
         done_solve = time.perf_counter()
         rates = self._rates(tag_ids, t)
@@ -383,8 +424,11 @@ class Estimator:
             positions, covariances, velocities = near.positions, near.covariance, near.velocities
             codes = np.where(near.ambiguous & (codes == Status.OK), int(Status.AMBIGUOUS), codes)
         if any(v > 0 for v in self.config.bias_sigma):
-            # The covariance of the ranges' steady biases, which no filtering shrinks.
-            covariances = covariances + bias_covariance(positions, self.anchors, *self.config.bias_sigma)
+            # The covariance of the ranges' steady biases, which no filtering shrinks (the common bias's
+            # own deviation where it is measured).
+            link, common = self.config.bias_sigma
+            spread = common if self.common_bias is None else self.common_bias.sigma(tag_ids)
+            covariances = covariances + bias_covariance(positions, self.anchors, link, spread)
         if self._coop is None:
             # The bend of weak directions (pipeline.quality.with_valley_bend).
             extra, arc = valley_bend(positions, covariances, self.anchors)
@@ -496,79 +540,3 @@ class _Fixes:
         self.used[rows] = fix.used
         self.n_used[rows] = fix.n_used
         self.status[rows] = fix.status
-
-
-class _CoopMemory:
-    """The latest anchor ranges of each tag and inter-UAV range of each pair, with their times (s).
-
-    Plain dicts: a frame brings one tag (NODE frames) or a few, and the clusters are small, so a dict update
-    and a graph walk over a handful of links cost less than any array bookkeeping would.
-    """
-
-    def __init__(self, n_anchors: int, window_s: float) -> None:
-        self.n_anchors = n_anchors
-        self.window_s = window_s
-        self._ranges: dict[int, tuple[float, FloatArray]] = {}
-        self._links: dict[tuple[int, int], tuple[float, float]] = {}
-        self._solution: dict[int, tuple[float, FloatArray]] = {}
-
-    def _fresh(self, t_seen: float, t: float) -> bool:
-        return 0.0 <= t - t_seen <= self.window_s
-
-    def remember(
-        self, tag_ids: IntArray, ranges: FloatArray, peers: tuple[tuple[int, int, float], ...], t: float
-    ) -> None:
-        """Keep the frame's ranges; forget entries that fell out of the window (or lie in the future)."""
-        for tag, row in zip(tag_ids.tolist(), ranges, strict=True):
-            self._ranges[tag] = (t, row.copy())
-        for tag, other, z in peers:
-            if int(tag) != int(other) and z > 0.0:
-                self._links[(int(tag), int(other))] = (t, float(z))
-        self._ranges = {k: v for k, v in self._ranges.items() if self._fresh(v[0], t)}
-        self._links = {k: v for k, v in self._links.items() if self._fresh(v[0], t)}
-
-    def cluster(self, tags: list[int], t: float) -> tuple[list[int], FloatArray, FloatArray]:
-        """Tags linked to ``tags`` through fresh inter-UAV ranges (with them), their (C, M) and (C, C) ranges.
-
-        A tag with no fresh link to another fresh tag is left out; an empty list when none has one.
-        """
-        neighbours: dict[int, set[int]] = {}
-        for (a, b), (t_seen, _z) in self._links.items():
-            if self._fresh(t_seen, t) and a in self._ranges and b in self._ranges:
-                neighbours.setdefault(a, set()).add(b)
-                neighbours.setdefault(b, set()).add(a)
-        seen: set[int] = set()
-        order: list[int] = []
-        for tag in tags:
-            if tag in seen or tag not in neighbours:
-                continue
-            stack = [tag]
-            seen.add(tag)
-            while stack:
-                node = stack.pop()
-                order.append(node)
-                for nb in neighbours[node]:
-                    if nb not in seen:
-                        seen.add(nb)
-                        stack.append(nb)
-        index = {tag: i for i, tag in enumerate(order)}
-        ranges = np.full((len(order), self.n_anchors), np.nan)
-        for tag, i in index.items():
-            ranges[i] = self._ranges[tag][1]
-        inter = np.full((len(order), len(order)), np.nan)
-        for (a, b), (_t, z) in self._links.items():
-            if a in index and b in index:
-                inter[index[a], index[b]] = z
-        return order, ranges, inter
-
-    def previous(self, tag: int, t: float, max_gap_s: float) -> FloatArray:
-        """The tag's last joint position if not older than ``max_gap_s``, else NaN (3,)."""
-        last = self._solution.get(tag)
-        if last is None or not 0.0 <= t - last[0] <= max_gap_s:
-            return np.full(3, np.nan)
-        return last[1]
-
-    def remember_solution(self, tags: list[int], positions: FloatArray, t: float) -> None:
-        for tag, pos in zip(tags, positions, strict=True):
-            if np.isfinite(pos).all():
-                self._solution[tag] = (t, pos.copy())

@@ -35,7 +35,7 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
-from uwbswarm.estimate import COMMON_BIAS_MEAN_M, plausible_max_range
+from uwbswarm.estimate import plausible_max_range
 from uwbswarm.io.biases import RangeBiases
 from uwbswarm.io.tables import Anchors
 from uwbswarm.live.estimate import Estimator, EstimatorConfig
@@ -46,7 +46,6 @@ from uwbswarm.live.sources import Chunk, LinkSource, RangeRows
 from uwbswarm.protocol import SettingFrame0, StreamDecoder, StreamStats
 from uwbswarm.protocol.ranges import RANGING_FRAMES
 from uwbswarm.protocol.view import View
-from uwbswarm.solvers.mirror import track_mirror
 
 __all__ = ["Pipeline", "PipelineStats", "RunSummary", "run_live"]
 
@@ -161,7 +160,6 @@ class Pipeline:
         self.sinks = list(sinks)
         self._biases = biases
         self.config = config if config is not None else EstimatorConfig()
-        self._tag_bias = self.config.tag_bias or 0.0  # taken off every anchor range (stated, or the prior's)
         self._decoder = StreamDecoder()
         self._record = record
         self._keep = keep_timings
@@ -203,12 +201,18 @@ class Pipeline:
         """Defaults the estimator took from the anchors (a horizontal plane: tags above it), and a stated
         common range bias."""
         said = []
-        if self._tag_bias and self.config.tag_bias is not None:
-            said.append(f"{self._tag_bias:g} m taken off every anchor range (--tag-bias)")
-        elif self._tag_bias:
+        if self.config.tag_bias:
+            said.append(f"{self.config.tag_bias:g} m taken off every anchor range (--tag-bias)")
+        common = None if self._estimator is None else self._estimator.common_bias
+        if common is not None:
+            found = ", ".join(
+                f"{t} {b:+.2f} +- {sd:.2f} m" for t, (b, sd, _) in sorted(common.standing().items())
+            )
+            rest = f"else the prior mean {common.prior_mean:+g} m, " if common.prior_mean else ""
             said.append(
-                f"{self._tag_bias:g} m taken off every anchor range: the prior mean of the bias common to a "
-                "tag's links, which anchors in one plane do not determine (--tag-bias states it)"
+                "range bias common to each tag's links, measured as the run goes where the anchors determine "
+                f"it ({'tag ' + found if found else 'no tag yet'}), {rest}taken off its ranges (--tag-bias "
+                "states it)"
             )
         if self._estimator is not None and self._estimator.side_is_default:
             said.append(
@@ -224,25 +228,15 @@ class Pipeline:
         order = np.argsort(np.asarray(ids))
         self.anchor_ids = np.asarray(ids, dtype=np.int64)[order]
         self.anchor_positions = np.asarray(positions, dtype=np.float64)[order]
-        self._estimator = Estimator(self.anchor_positions, self.config)
+        # A bias table calibrated the ranges: no common bias is measured or taken off on top of it.
+        calibrated = self._biases is not None and self.config.tag_bias is None
+        config = dataclasses.replace(self.config, tag_bias=0.0) if calibrated else self.config
+        self._estimator = Estimator(self.anchor_positions, config)
         self._max_range = plausible_max_range(self.anchor_positions)
-        self._tag_bias = self._common_bias(self.anchor_positions)
         for sink in self.sinks:
             announce = getattr(sink, "set_anchors", None)
             if announce is not None:
                 announce(self.anchor_ids, self.anchor_positions)
-
-    def _common_bias(self, anchors: FloatArray) -> float:
-        """What is taken off every anchor range: the stated ``tag_bias``; else, for uncalibrated radios
-        and anchors whose plane leaves the bias common to a tag's links undetermined (``solve`` measures
-        it where they determine it, live does not), the prior's mean
-        (:data:`~uwbswarm.estimate.COMMON_BIAS_MEAN_M`); else 0."""
-        if self.config.tag_bias is not None:
-            return self.config.tag_bias
-        if self._biases is not None or not self.config.bias_sigma[1] > 0:
-            return 0.0
-        flat = track_mirror(anchors, self.config.sigma_m, None) is not None
-        return COMMON_BIAS_MEAN_M if flat else 0.0
 
     def _device_anchors(self, frame: SettingFrame0) -> None:
         ids, positions = anchors_from_setting(frame)
@@ -325,12 +319,14 @@ class Pipeline:
         t_ranges: float,
     ) -> FixBatch:
         assert self._estimator is not None and self.anchor_ids is not None
-        # A stated common bias first: a range no longer than it is no range either.
-        stated = fr.ranges - self._tag_bias if self._tag_bias else fr.ranges
+        # A stated common bias first: a range no longer than it is no range either. (One measured as the run
+        # goes is the estimator's.)
+        bias = self.config.tag_bias or 0.0
+        stated = fr.ranges - bias if bias else fr.ranges
         gross = (stated <= 0.0) | (fr.ranges > self._max_range)  # NaN compares False
         if gross.any():
             self._stats.gross_ranges += int(gross.sum())
-        if gross.any() or self._tag_bias:
+        if gross.any() or bias:
             fr = dataclasses.replace(fr, ranges=np.where(gross, np.nan, stated))
         if self._biases is not None:
             fr = self._unbiased(fr)

@@ -68,15 +68,12 @@ from uwbswarm.estimate import (
     valley_bend,
 )
 from uwbswarm.pipeline.inputs import RangeGroup
+from uwbswarm.ranging.common_bias import DATA_SHARE_MIN
 
 if TYPE_CHECKING:
     from uwbswarm.pipeline.options import SolveOptions
     from uwbswarm.ranging.common_bias import CommonBiases
 
-#: The share of a common bias's posterior information the ranges must give for the estimate to stand (its
-#: deviation at most half the prior's); under it the tag keeps the prior (:func:`common_biases`):
-#: an estimate the ranges barely inform moves the tag by its own error for little gain.
-DATA_SHARE_MIN = 0.75
 #: A tag's estimated common bias beyond which it is taken off its ranges, m (a tenth of the default range
 #: sigma: below that no estimate would move by a noticeable share of its own deviation).
 BIAS_RESOLVE_M = 0.01

@@ -34,7 +34,7 @@ from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
 from uwbswarm.ranging.delays import HUBER_C
 
-__all__ = ["MIN_SEPARATION", "CommonBiases", "fit_common_biases"]
+__all__ = ["DATA_SHARE_MIN", "MIN_SEPARATION", "CommonBiases", "OnlineCommonBias", "fit_common_biases"]
 
 #: The least share of a fix's range weight left once its own move is taken out, for its ranges to speak of
 #: the bias (see the module notes). Eight anchors about a tag leave 0.6-0.9 of it, four at two heights about
@@ -43,6 +43,10 @@ __all__ = ["MIN_SEPARATION", "CommonBiases", "fit_common_biases"]
 MIN_SEPARATION = 0.1
 #: Passes stop once no bias and no links' spread moves by more than this, m (a hundredth of a range's noise).
 CONVERGED_M = 1e-3
+#: The share of a common bias's posterior information the ranges must give for the estimate to stand (its
+#: deviation at most half the prior's); under it the tag keeps the prior: an estimate the ranges barely
+#: inform moves the tag by its own error for little gain.
+DATA_SHARE_MIN = 0.75
 
 
 @dataclass(frozen=True, slots=True)
@@ -276,3 +280,112 @@ def _link_normal(
     info = (sparse.diags(diag, dtype=np.float64) - v.T @ v).tocsr()
     score = np.bincount(li, weights=w * e, minlength=n_links) - v.T @ z
     return info, np.asarray(score, dtype=np.float64)
+
+
+class OnlineCommonBias:
+    """The bias common to each tag's links in a running estimator: :func:`fit_common_biases` over the
+    tag's latest fixes, refitted once every ``refresh`` new fixes.
+
+    The fixes are of ranges with the bias in use taken off; their residuals are taken with it added back,
+    so that every fix in the window speaks of the whole bias whatever was in use when it came, and the fit
+    has the offline prior N(0, prior_sigma²) where the ranges determine it. Until they do (at least
+    :data:`DATA_SHARE_MIN` of the information from the ranges), the bias in use is ``prior_mean``. The
+    default window, 150 fixes, spans 30 s at the live probe rate of 5 fixes per second and tag. A refit
+    every 25 (5 s) costs about 4 ms; each call makes one at most (the tags due wait their turn), so that
+    tags that started together do not all refit in one frame.
+
+    Parameters
+    ----------
+    anchors : (M, 3) float, m
+    prior_mean, prior_sigma, link_sigma : float, m
+        As for :func:`fit_common_biases`; ``prior_mean`` is what stands where the ranges do not determine
+        the bias.
+    window, refresh : int
+    """
+
+    def __init__(
+        self,
+        anchors: npt.ArrayLike,
+        *,
+        prior_mean: float,
+        prior_sigma: float,
+        link_sigma: float,
+        window: int = 150,
+        refresh: int = 25,
+    ) -> None:
+        self.anchors = np.asarray(anchors, dtype=np.float64)
+        self.prior_mean, self.prior_sigma, self.link_sigma = float(prior_mean), float(prior_sigma), link_sigma
+        self.window, self.refresh = int(window), int(refresh)
+        self._rings: dict[int, tuple[FloatArray, FloatArray]] = {}  # tag: (W, 3) fixes, (W, M) residuals
+        self._count: dict[int, int] = {}
+        self._fit: dict[int, tuple[float, float, float]] = {}  # tag: (bias, sigma, data share) standing
+        self._due: dict[int, None] = {}  # tags waiting for their refit, in order
+        # Loaded now, not at the first refit (half a second on a cold start, in the middle of a live run).
+        from scipy.sparse.csgraph import connected_components  # noqa: F401
+
+    def bias(self, tag_ids: npt.ArrayLike) -> FloatArray:
+        """(K,) the bias in use per tag, m: its estimate where it stands, else the prior's mean."""
+        ids = np.asarray(tag_ids, dtype=np.int64).tolist()
+        return np.array([self._fit.get(t, (self.prior_mean,))[0] for t in ids], dtype=np.float64)
+
+    def sigma(self, tag_ids: npt.ArrayLike) -> FloatArray:
+        """(K,) the deviation of the bias in use per tag, m (the prior's until the ranges determine it)."""
+        ids = np.asarray(tag_ids, dtype=np.int64).tolist()
+        return np.array([self._fit.get(t, (0.0, self.prior_sigma))[1] for t in ids], dtype=np.float64)
+
+    def standing(self) -> dict[int, tuple[float, float, float]]:
+        """Each tag whose estimate stands: (bias m, deviation m, share of its information from the ranges)."""
+        return dict(self._fit)
+
+    def add(
+        self, tag_ids: npt.ArrayLike, positions: npt.ArrayLike, ranges: npt.ArrayLike, sigma: float
+    ) -> None:
+        """Take fixes (K, 3) of ranges (K, M; NaN where missing) that had :meth:`bias` taken off, and refit
+        each tag whose ``refresh``-th new fix this is, at range noise ``sigma``."""
+        ids = np.asarray(tag_ids, dtype=np.int64)
+        p = np.asarray(positions, dtype=np.float64)
+        dist = np.linalg.norm(p[:, None, :] - self.anchors, axis=2)
+        resid = np.asarray(ranges, dtype=np.float64) + self.bias(ids)[:, None] - dist
+        m = len(self.anchors)
+        for k, tag in enumerate(ids.tolist()):
+            if not np.isfinite(p[k]).all():
+                continue
+            ring = self._rings.get(tag)
+            if ring is None:
+                ring = self._rings[tag] = (
+                    np.full((self.window, 3), np.nan),
+                    np.full((self.window, m), np.nan),
+                )
+                self._count[tag] = 0
+            slot = self._count[tag] % self.window
+            ring[0][slot], ring[1][slot] = p[k], resid[k]
+            self._count[tag] += 1
+            if self._count[tag] % self.refresh == 0:
+                self._due[tag] = None
+        if self._due:
+            tag = next(iter(self._due))
+            del self._due[tag]
+            self._refit(tag, sigma)
+
+    def _refit(self, tag: int, sigma: float) -> None:
+        fixes, resid = self._rings[tag]
+        diff = fixes[:, None, :] - self.anchors  # (W, M, 3)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = diff / np.linalg.norm(diff, axis=2, keepdims=True)
+        w, m = resid.shape
+        fit = fit_common_biases(
+            u.reshape(-1, 3),
+            resid.ravel(),
+            np.repeat(np.arange(w), m),
+            np.zeros(w * m, np.int64),
+            np.tile(np.arange(m), w),
+            1,
+            sigma=sigma,
+            prior_mean=0.0,
+            prior_sigma=self.prior_sigma,
+            link_sigma=self.link_sigma,
+        )
+        if fit.data_share[0] >= DATA_SHARE_MIN:
+            self._fit[tag] = (float(fit.bias[0]), float(fit.sigma[0]), float(fit.data_share[0]))
+        else:
+            self._fit.pop(tag, None)
