@@ -252,12 +252,15 @@ def common_biases(
     prior_mean: float = 0.0,
 ) -> tuple[RangeGroup, dict[BiasUnit, float] | None, str, bool]:
     """Each tag's (and channel's) common range bias from the residuals of per-fix estimates ``probe``
-    (:func:`tag_biases`; ``per_fix`` solves them again for the second round). A unit whose ranges give
-    less than :data:`DATA_SHARE_MIN` of the information keeps the prior: its mean ``prior_mean`` is taken
-    off its ranges. Where the ranges determine the bias the fit is about 0 as before, so that the mean,
-    which is the population's and not the radio's, does not pull an estimate the ranges make. Returns the
-    ranges without the biases, the deviation of each unit's (None when every unit kept the prior), the
-    note, and whether the ranges changed."""
+    (:func:`tag_biases`; ``per_fix`` solves them again for the second round), with the prior deviation
+    of :func:`common_bias_prior`. A unit whose ranges give at least :data:`DATA_SHARE_MIN` of the
+    information has its estimate about 0 taken off: the mean ``prior_mean`` is the population's, not the
+    radio's, and does not pull an estimate the ranges make. Any other unit keeps the prior, about its mean:
+    what is taken off is the posterior mean under N(prior_mean, deviation²), ``share * data + (1 - share) *
+    prior_mean`` (the prior's mean alone over coplanar anchors, whose ranges say nothing of it; less where
+    they say something, as links that disagree leave the Zhang flights' tags), and its deviation stays the
+    prior's. Returns the ranges without the biases, the deviation of each unit's (None when every unit kept
+    the prior), the note, and whether the ranges changed."""
     dims = 2 if opts.two_d else 3
     prior_sigma = common_bias_prior(opts)[1]
     link = bias_priors(opts)[0]
@@ -278,7 +281,8 @@ def common_biases(
         if not (np.abs(fit.bias) > BIAS_RESOLVE_M).any() or (fit.data_share < DATA_SHARE_MIN).all():
             break
     trusted = fit.data_share >= DATA_SHARE_MIN
-    removed = np.where(trusted, removed, prior_mean)
+    # fit.bias is already share * data (a fit about 0): the prior's part adds its mean.
+    removed = np.where(trusted, removed, fit.bias + (1.0 - fit.data_share) * prior_mean)
     changed = bool((np.abs(removed) > BIAS_RESOLVE_M).any())
     shifted = dataclasses.replace(g, r=g.r - removed[unit]) if changed else g
     if not trusted.any():
@@ -299,7 +303,9 @@ def bias_note(
     """What :func:`common_biases` says: each unit's bias, deviation and share from the ranges (None: no
     unit's estimate stands), and the prior (mean, deviation) the others keep."""
     mean, dev = prior
-    kept = f"the prior {mean:+g} +- {dev:g} m" + (" taken off their ranges" if mean else "")
+    kept = f"the prior {mean:+g} +- {dev:g} m" + (
+        " taken off their ranges, less what they say against it" if mean else ""
+    )
     hint = "--tag-bias M states it, --bias-sigma LINK,0 for calibrated radios"
     if bias is None or sd is None or share is None:
         return f"range bias common to each tag's links: the ranges do not determine it, so {kept} ({hint})"
