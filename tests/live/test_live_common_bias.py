@@ -62,7 +62,7 @@ def test_online_bias_over_a_plate_keeps_the_prior() -> None:
     r = np.linalg.norm(p[:, None] - PLATE, axis=2) + 0.4 + rng.normal(0.0, 0.05, (100, 4))
     online.add(np.full(100, 9), p, r - COMMON_BIAS_MEAN_M, 0.05)
     assert online.standing() == {}
-    assert online.bias([9]).tolist() == [COMMON_BIAS_MEAN_M]
+    assert online.bias([9])[0] == pytest.approx(COMMON_BIAS_MEAN_M, abs=0.01)
     assert online.sigma([9]).tolist() == [COMMON_BIAS_SIGMA_M]
 
 

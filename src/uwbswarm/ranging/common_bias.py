@@ -289,7 +289,8 @@ class OnlineCommonBias:
     The fixes are of ranges with the bias in use taken off; their residuals are taken with it added back,
     so that every fix in the window speaks of the whole bias whatever was in use when it came, and the fit
     has the offline prior N(0, prior_sigma²) where the ranges determine it. Until they do (at least
-    :data:`DATA_SHARE_MIN` of the information from the ranges), the bias in use is ``prior_mean``. The
+    :data:`DATA_SHARE_MIN` of the information from the ranges), the bias in use is the posterior mean under
+    N(prior_mean, prior_sigma²) (``prior_mean`` before the first refit) with the prior's deviation. The
     default window, 150 fixes, spans 30 s at the live probe rate of 5 fixes per second and tag. A refit
     every 25 (5 s) costs about 4 ms; each call makes one at most (the tags due wait their turn), so that
     tags that started together do not all refit in one frame.
@@ -319,6 +320,7 @@ class OnlineCommonBias:
         self._rings: dict[int, tuple[FloatArray, FloatArray]] = {}  # tag: (W, 3) fixes, (W, M) residuals
         self._count: dict[int, int] = {}
         self._fit: dict[int, tuple[float, float, float]] = {}  # tag: (bias, sigma, data share) standing
+        self._kept: dict[int, float] = {}  # tag: the prior's posterior mean, where no estimate stands
         self._due: dict[int, None] = {}  # tags waiting for their refit, in order
         # Loaded now, not at the first refit (half a second on a cold start, in the middle of a live run).
         from scipy.sparse.csgraph import connected_components  # noqa: F401
@@ -326,7 +328,8 @@ class OnlineCommonBias:
     def bias(self, tag_ids: npt.ArrayLike) -> FloatArray:
         """(K,) the bias in use per tag, m: its estimate where it stands, else the prior's mean."""
         ids = np.asarray(tag_ids, dtype=np.int64).tolist()
-        return np.array([self._fit.get(t, (self.prior_mean,))[0] for t in ids], dtype=np.float64)
+        mean = [self._fit[t][0] if t in self._fit else self._kept.get(t, self.prior_mean) for t in ids]
+        return np.array(mean, dtype=np.float64)
 
     def sigma(self, tag_ids: npt.ArrayLike) -> FloatArray:
         """(K,) the deviation of the bias in use per tag, m (the prior's until the ranges determine it)."""
@@ -385,7 +388,10 @@ class OnlineCommonBias:
             prior_sigma=self.prior_sigma,
             link_sigma=self.link_sigma,
         )
-        if fit.data_share[0] >= DATA_SHARE_MIN:
-            self._fit[tag] = (float(fit.bias[0]), float(fit.sigma[0]), float(fit.data_share[0]))
+        share = float(fit.data_share[0])
+        if share >= DATA_SHARE_MIN:
+            self._fit[tag] = (float(fit.bias[0]), float(fit.sigma[0]), share)
         else:
+            # The prior stands, about its mean: its posterior mean, as offline (pipeline.quality).
             self._fit.pop(tag, None)
+            self._kept[tag] = float(fit.bias[0]) + (1.0 - share) * self.prior_mean
