@@ -94,6 +94,10 @@ RATED_RANGE_M = 500.0
 MIN_SIGMA_M = 0.02
 #: Fewer residuals than this (after dropping links with one range) leave sigma at its prior.
 MIN_RESIDUALS = 30
+#: Residuals beyond this many robust deviations are outliers to the noise scale (:func:`noise_scale`): a
+#: Gaussian loses 0.006 % of its mass there (a scale 0.0 % low), while NLOS ranges, decimetres to metres
+#: long, fall outside it; at 3 the Gaussian's own tails would cost 2.7 % of the variance.
+NOISE_TRIM = 4.0
 
 
 class Status(IntEnum):
@@ -386,9 +390,13 @@ def plausible_max_range(anchors: FloatArray) -> float:
 def noise_scale(residuals: FloatArray, links: IntArray, redundancy: float = 1.0) -> float | None:
     """The robust range noise scale (m) of residuals, each link's median taken out; None if too few.
 
-    ``1.4826 x`` the median absolute deviation of what is left, pooled over links: a link's steady offset is
-    a bias (:func:`bias_covariance`), not noise, and the median ignores NLOS outliers. Residuals of a fit
-    are smaller than the errors it fits, by the share of redundant ranges (``redundancy``).
+    The root mean square of what is left within :data:`NOISE_TRIM` robust deviations (``1.4826 x`` its median
+    absolute deviation), pooled over links: a link's steady offset is a bias (:func:`bias_covariance`), not
+    noise, and the cut leaves NLOS outliers out. Residuals of a fit are smaller than the errors it fits, by
+    the share of redundant ranges (``redundancy``). That correction holds for their mean square (the trace
+    of the fit's residual projector is ``n - p``), not for their median: where the ranges' leverages differ
+    (four anchors, or a windowed fix of asynchronous ranges) a median of residuals of unequal spread read
+    the noise 15 % low (``benchmarks/bench_honesty.py`` flights, four anchors at two heights).
 
     Parameters
     ----------
@@ -410,8 +418,11 @@ def noise_scale(residuals: FloatArray, links: IntArray, redundancy: float = 1.0)
     centred = [part - np.median(part) for part in np.split(r, cuts) if len(part) > 1]
     if not centred or sum(len(c) for c in centred) < MIN_RESIDUALS:
         return None
-    mad = float(np.median(np.abs(np.concatenate(centred))))
-    return max(MIN_SIGMA_M, 1.4826 * mad / float(np.sqrt(max(redundancy, 1e-3))))
+    left = np.concatenate(centred)
+    robust = 1.4826 * float(np.median(np.abs(left)))
+    kept = left[np.abs(left) <= NOISE_TRIM * robust]
+    rms = float(np.sqrt(np.mean(kept**2))) if len(kept) else robust
+    return max(MIN_SIGMA_M, rms / float(np.sqrt(max(redundancy, 1e-3))))
 
 
 class OnlineNoiseScale:

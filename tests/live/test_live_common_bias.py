@@ -84,3 +84,22 @@ def test_online_bias_recovers_exact_residuals_and_refits_only_every_refresh() ->
     # NaN fixes are not taken; a tag the estimator never saw keeps the prior.
     online.add(np.array([5]), np.full((1, 3), np.nan), r[:1], 0.1)
     assert 5 not in online.standing() and online.bias([5]).tolist() == [0.0]
+
+
+def test_tag_tag_ranges_stop_the_measurement() -> None:
+    """Tag-tag ranges carry two tags' biases: from the first frame that brings them, no common bias is
+    measured or taken off, and the notes say so (as offline)."""
+    est = Estimator(PLATE, EstimatorConfig(track=TrackMode.EKF))
+    assert est.common_bias is not None
+    r = np.linalg.norm(np.array([0.5, 0.45, 1.2]) - PLATE, axis=1) + 0.3
+    fixes, _, _ = est.estimate(np.array([4, 5]), np.stack([r, r]), t_arrival=0.0, peers=((4, 5, 1.0),))
+    fix = fixes[0]
+    assert est.common_bias is None and est.common_bias_off is not None
+    assert fix.ranges[0] == pytest.approx(r[0])  # nothing taken off
+
+
+def test_non_flat_anchors_start_at_zero_and_keep_the_prior_mean_after() -> None:
+    online = OnlineCommonBias(BOX, prior_mean=0.2, prior_sigma=0.25, link_sigma=0.1, start=0.0, refresh=5)
+    assert online.bias([3]).tolist() == [0.0]  # before the first refit
+    plate = OnlineCommonBias(PLATE, prior_mean=0.2, prior_sigma=0.25, link_sigma=0.1)
+    assert plate.bias([3]).tolist() == [0.2]  # start defaults to the prior mean

@@ -217,9 +217,20 @@ def test_prior_mean_of_the_common_bias_over_anchors_in_one_plane() -> None:
     read, _ = ranges(flat, tag_bias=0.0)
     taken, notes = ranges(flat)
     np.testing.assert_allclose(read - taken, COMMON_BIAS_MEAN_M, atol=1e-9)
-    assert any("no tag yet), else the prior mean +0.2 m, taken off" in n for n in notes), notes
+    assert any("no tag determined; where the ranges do not determine it, its prior +0.2" in n for n in notes)
     np.testing.assert_allclose(ranges(flat, bias_sigma=(0.1, 0.0))[0], read, atol=1e-9)
+    # A bias table calibrated the ranges: only its own offsets come off, not the prior's mean on top.
+    from uwbswarm.io.biases import RangeBiases
+
+    nan = np.full(8, np.nan)
+    table = RangeBiases(np.arange(1, 9, dtype=float), nan, nan, np.full(8, 0.05), nan)
+    sink = Collect()
+    pipe = Pipeline([sink], flat, EstimatorConfig(track="none"), biases=table)
+    for data in frames:
+        pipe.feed(Chunk(data, 0.0))
+    fix = sink.batches[-1].fixes[0]
+    np.testing.assert_allclose(read - [fix.ranges[a] for a in range(1, 9)], 0.05, atol=1e-9)
     np.testing.assert_allclose(read - ranges(flat, tag_bias=0.35)[0], 0.35, atol=1e-9)
     box, notes = ranges(_table())
     np.testing.assert_allclose(box, ranges(_table(), tag_bias=0.0)[0], atol=1e-9)
-    assert any("measured as the run goes" in n for n in notes) and not any("prior mean" in n for n in notes)
+    assert any("measured as the run goes" in n for n in notes)

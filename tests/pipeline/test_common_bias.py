@@ -300,3 +300,49 @@ def test_fused_channels_have_their_own_biases_too() -> None:
     est = fused.estimates[0]
     e = est.positions[:, 0] - loop(est.times)
     assert np.sqrt(np.nanmean(np.sum(e**2, axis=1))) < 0.35
+
+
+def test_delays_of_known_geometry_stand_where_the_bias_is_not_determined() -> None:
+    """Over the plate, the smoother with anchor-anchor ranges calibrates node delays: the prior's mean is
+    not taken off on top of them."""
+    from uwbswarm.io.tables import InterRangeTable
+
+    rng = np.random.default_rng(1)
+    pairs = []
+    for a in range(4):
+        for b in range(a + 1, 4):
+            t = np.sort(rng.uniform(0, 20, 20))
+            r = np.linalg.norm(PLATE[a] - PLATE[b]) + 0.3 + rng.normal(0, 0.05, t.size)
+            pairs.append(pd.DataFrame({"t": t, "node_a": a + 1, "node_b": b + 1, "range_m": r}))
+    anchors = Anchors(np.arange(1, 5), PLATE)
+    table = RangeTable.from_frame(_flight(PLATE, 0.3, 5, (0.5, 0.45, 1.2)))
+    inter = InterRangeTable.from_frame(pd.concat(pairs, ignore_index=True))
+    run = solve_ranges(anchors, table, inter, options=SolveOptions(track="smoother"))
+    assert any("delay calibration measures the delays" in n for n in run.notes), run.notes
+    assert not any("taken off their ranges" in n or "not calibrated" in n for n in run.notes)
+
+
+def test_a_unit_trusted_only_in_the_first_round_keeps_what_it_took_off(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The second round's fit is about what the first took off: falling under the threshold there keeps the
+    first round's amount, plus the second's fit and the prior's share of its mean."""
+    from uwbswarm.pipeline import quality
+    from uwbswarm.ranging.common_bias import CommonBiases
+
+    answers = iter([(0.24, 0.8), (0.01, 0.7)])
+
+    def fake(*args, **kwargs):  # type: ignore[no-untyped-def]
+        b, share = next(answers)
+        return CommonBiases(np.array([b]), np.array([0.1]), np.array([share]), np.array([10]))
+
+    monkeypatch.setattr(quality, "tag_biases", fake)
+    table = RangeTable.from_frame(_flight(BOX, 0.0, 6, (6.0, 4.5, 0.0)))
+    from uwbswarm.pipeline.inputs import group_ranges
+
+    opts = SolveOptions(track="none")
+    anchors = Anchors(np.arange(1, 9), BOX)
+    g, tags = group_ranges(table.frame, None, anchors, "t", opts, None)
+    shifted, sd, _, changed = quality.common_biases(
+        g, [], lambda group, scale: [], tags, BOX, 0.1, opts, prior_mean=0.2
+    )
+    assert changed and sd is None
+    np.testing.assert_allclose(g.r - shifted.r, 0.24 + 0.01 + 0.3 * 0.2, atol=1e-12)

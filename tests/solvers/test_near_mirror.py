@@ -101,9 +101,9 @@ def test_tripod_anchors_give_no_ok_estimate_below_the_floor(track: str) -> None:
         # its windowed checks no longer disagree with it (it was OK 70 % of the time, INCONSISTENT else).
         assert ok.mean() > 0.9
     # The noise scale is measured after the side prior: fixes flipping between the mirrors read as
-    # 0.34 m of noise (the truth is 0.1 m; asynchronous windows and 4 anchors still make it 0.2).
+    # 0.34 m of noise. The truth is 0.1 m: within 10 % of that prior it is not even said.
     scale = [float(n.split("range noise scale ")[1].split(" m")[0]) for n in run.notes if "noise scale" in n]
-    assert scale and scale[0] < 0.25
+    assert not scale or scale[0] < 0.13
 
 
 def test_nearly_collinear_anchors_in_2d_flag_the_fixes_mirror() -> None:

@@ -338,8 +338,9 @@ def register(sub: Any) -> None:
         type=float,
         default=None,
         metavar="M",
-        help="a range bias common to each tag's links, m, taken off every anchor range (default: the "
-        "prior's mean, +0.2 m, when the anchors lie in one plane and the radios are not calibrated; else 0)",
+        help="a range bias common to each tag's links, m, taken off every anchor range (default: measured "
+        "as the run goes where the anchors determine it, else its prior +0.2 m less what the ranges say "
+        "against it; nothing on top of --biases)",
     )
     parser.add_argument(
         "--side",

@@ -59,10 +59,9 @@ class EstimatorConfig:
         every reported covariance (:func:`uwbswarm.estimate.bias_covariance`; 0, 0 once calibrated).
     tag_bias : float or None, m
         A stated bias common to each tag's links, taken off every anchor range (``live --tag-bias``). None:
-        over anchors in one plane, which do not determine it, the prior's mean
-        (:data:`~uwbswarm.estimate.COMMON_BIAS_MEAN_M`) unless the radios are calibrated (a bias table, or
-        no common deviation); else none. ``solve`` also estimates it over the run where the anchors
-        determine it, which a causal run does not.
+        measured as the run goes (:class:`uwbswarm.ranging.common_bias.OnlineCommonBias`, as ``solve``
+        does over the run), unless the radios are calibrated (a bias table, or no common deviation) or the
+        frames bring tag-tag ranges.
     """
 
     method: str = "auto"

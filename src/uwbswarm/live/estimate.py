@@ -40,8 +40,8 @@ robust statistic of ``solve`` over each link's latest residuals): from the per-e
 from a plain Gauss-Newton fix of each tag at most every ``_NOISE_PROBE_S``. **Common bias.** Unless stated
 (``live --tag-bias``) or calibrated, the bias common to each tag's links is measured the same way
 (:class:`uwbswarm.ranging.common_bias.OnlineCommonBias`, from those plain fixes of every tag) and taken off
-its ranges once the anchors determine it; over anchors in one plane, which never do, its prior mean is taken
-off instead, as ``solve`` does. **Mirror.** With every anchor in
+its ranges once the anchors determine it; where they do not (anchors in one plane never do), what its prior
+keeps, as ``solve`` does. **Mirror.** With every anchor in
 one horizontal plane, fixes and tracks take the tags above it unless ``side`` says otherwise (as ``solve``).
 
 The frame time is the device's ``local_time`` when the frame has one (its clock is the ranging clock), else
@@ -139,19 +139,26 @@ class Estimator:
         self._slot: dict[int, int] = {}
         self._noise = OnlineNoiseScale(config.sigma_m) if config.estimate_sigma else None
         #: The bias common to each tag's links, measured as the run goes (None: stated, calibrated radios,
-        #: or a cooperative solve, whose tag-tag ranges carry two tags' biases; solve does not either).
-        #: Until it stands: the prior's mean over anchors in one plane, which never determine it, and 0
-        #: over anchors that do (they will within seconds of fixes; a guess would move every fix till then).
+        #: or tag-tag ranges, which carry two tags' biases: solve does not measure it with them either).
+        #: Before its first fit: the prior's mean over anchors in one plane, which never determine it, and 0
+        #: over anchors that may (they will within seconds; a guess would move every fix till then).
         self.common_bias: OnlineCommonBias | None = None
+        #: Why no common bias is measured, for the notes (None: it is, or it is stated).
+        self.common_bias_off: str | None = None
         link, common = config.bias_sigma
-        if config.tag_bias is None and common > 0 and not config.coop:
+        if config.tag_bias is None and common > 0:
             flat = track_mirror(self.anchors, config.sigma_m, None) is not None
             self.common_bias = OnlineCommonBias(
                 self.anchors,
-                prior_mean=COMMON_BIAS_MEAN_M if flat else 0.0,
+                prior_mean=COMMON_BIAS_MEAN_M,
                 prior_sigma=common,
                 link_sigma=link,
+                start=None if flat else 0.0,
             )
+        if config.coop:
+            self._no_common_bias()
+        # Noise-scale probes, with tracking: the tracker solves no tag itself.
+        self._noise_probes = self._noise is not None and self._tracks is not None and not config.screen
         self._probed: dict[int, float] = {}
         self._coop = CoopMemory(len(self.anchors), config.coop_window_s) if config.coop else None
         # Load (on a fresh install: compile, ~15 s once) the solvers' compiled loops before the first frame.
@@ -195,12 +202,17 @@ class Estimator:
         links = tag_ids[ok][:, None] * m + np.arange(m)
         self._noise.add(links.ravel(), scaled.ravel())
 
+    def _no_common_bias(self) -> None:
+        """Tag-tag ranges carry two tags' biases: the common bias is not measured with them (as offline)."""
+        if self.common_bias is not None:
+            self.common_bias = None
+            self.common_bias_off = "the bias common to each tag's links is not measured with tag-tag ranges"
+
     def _probe(self, tag_ids: IntArray, ranges: FloatArray, t: float, solved: BoolArray) -> None:
         """Solve each tag at most every :data:`_NOISE_PROBE_S`, with plain Gauss-Newton, for the noise scale
         (with tracking: the tags not solved this frame) and the common bias (every tag: its fixes use every
         range, as offline, since a fault-excluding solve takes a large common bias for NLOS)."""
-        noise = self._noise is not None and self._tracks is not None and not self.config.screen
-        want = ~solved if noise else np.zeros(len(tag_ids), dtype=bool)
+        want = ~solved if self._noise_probes else np.zeros(len(tag_ids), dtype=bool)
         due = np.array([t - self._probed.get(tag, -np.inf) >= _NOISE_PROBE_S for tag in tag_ids.tolist()])
         due &= np.isfinite(ranges).sum(axis=1) > 3
         if self.common_bias is None:
@@ -384,6 +396,8 @@ class Estimator:
             return (), 0.0, 0.0
         t = t_device if t_device is not None else t_arrival
         keys = list(range(len(self.anchors))) if anchor_ids is None else [int(i) for i in anchor_ids]
+        if peers:
+            self._no_common_bias()
         if self.common_bias is not None:
             # The common bias measured so far (a stated one is the caller's): a range no longer than it is
             # no range.
@@ -393,9 +407,7 @@ class Estimator:
         if self._coop is not None:
             self._coop.remember(tag_ids, ranges, peers, t)
         fix, solved = self._solve(tag_ids, ranges, t)
-        if self.common_bias is not None or (
-            self._noise is not None and self._tracks is not None and not self.config.screen
-        ):
+        if self.common_bias is not None or self._noise_probes:
             self._probe(tag_ids, ranges, t, solved)
         done_solve = time.perf_counter()
         rates = self._rates(tag_ids, t)

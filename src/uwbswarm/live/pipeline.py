@@ -198,8 +198,8 @@ class Pipeline:
 
     @property
     def notes(self) -> tuple[str, ...]:
-        """Defaults the estimator took from the anchors (a horizontal plane: tags above it), and a stated
-        common range bias."""
+        """Defaults the estimator took from the anchors (a horizontal plane: tags above it), and the common
+        range bias: stated, or what was measured of it."""
         said = []
         if self.config.tag_bias:
             said.append(f"{self.config.tag_bias:g} m taken off every anchor range (--tag-bias)")
@@ -208,12 +208,14 @@ class Pipeline:
             found = ", ".join(
                 f"{t} {b:+.2f} +- {sd:.2f} m" for t, (b, sd, _) in sorted(common.standing().items())
             )
-            rest = f"else the prior mean {common.prior_mean:+g} m, " if common.prior_mean else ""
             said.append(
-                "range bias common to each tag's links, measured as the run goes where the anchors determine "
-                f"it ({'tag ' + found if found else 'no tag yet'}), {rest}taken off its ranges (--tag-bias "
-                "states it)"
+                "range bias common to each tag's links, measured as the run goes and taken off its ranges: "
+                f"{'tag ' + found if found else 'no tag determined'}; where the ranges do not determine it, "
+                f"its prior {common.prior_mean:+g} +- {common.prior_sigma:g} m less what they say against it "
+                "(--tag-bias states it)"
             )
+        elif self._estimator is not None and self._estimator.common_bias_off:
+            said.append(f"{self._estimator.common_bias_off} (--tag-bias states it)")
         if self._estimator is not None and self._estimator.side_is_default:
             said.append(
                 "all anchors lie in one horizontal plane: tags are taken above it (--side below overrides)"

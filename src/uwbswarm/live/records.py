@@ -102,7 +102,8 @@ class TagFix:
     n_used : int
         Ranges that entered the fix.
     ranges : dict[int, float]
-        The ranges this frame had for the tag, anchor id -> metres.
+        The ranges this frame had for the tag, anchor id -> metres, as the estimator used them: with the
+        common range bias (stated, or measured so far) taken off, and without those no longer than it.
     status : str
         The :class:`uwbswarm.estimate.Status` name of the fix (``OK``, ``TOO_FEW_RANGES``, ``PREDICTED``...).
     rate_hz : float

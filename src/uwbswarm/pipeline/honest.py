@@ -62,7 +62,7 @@ def solve_honestly(
     measure_sigma = opts.sigma is None and opts.estimate_sigma
     prior_mean, prior_sigma = common_bias_prior(opts)
     measure_bias = opts.tag_bias is None and prior_sigma > 0 and not fits_own_bias(g, opts, said)
-    # The smoother's delay calibration measures the delays from ranges of known geometry: no prior mean then.
+    # The smoother's delay calibration, which measures the delays from the ranges of known geometry.
     calibrating = calibrates(opts) and bool(len(g.pair_r) or opts.x0 is not None)
     tag_common: dict[BiasUnit, float] | None = None
     per_fix_out = opts.track is TrackMode.NONE
@@ -96,11 +96,19 @@ def solve_honestly(
             if opts.method is Method.GN:
                 fixes = solve_fixes(g, sigma)
             first = sided(fixes, sigma) if fixes is not None else plain_fixes(g, sigma)
-            mean = 0.0 if calibrating else prior_mean  # what stands where the ranges do not determine it
             g2, tag_common, note, changed = common_biases(
-                g, first, plain_fixes, tags, anchors.positions, sigma, opts, prior_mean=mean
+                g, first, plain_fixes, tags, anchors.positions, sigma, opts, prior_mean=prior_mean
             )
-            said.append(note)
+            if calibrating and tag_common is None:
+                # No tag's bias is determined: the delays measured from the ranges of known geometry, not the
+                # prior, stand for it.
+                changed = False
+                said.append(
+                    "range bias common to each tag's links: the ranges do not determine it; the smoother's "
+                    "delay calibration measures the delays from the ranges of known geometry instead"
+                )
+            else:
+                said.append(note)
             if changed:
                 g, fixes = g2, None
                 said.extend(drop_short(g))

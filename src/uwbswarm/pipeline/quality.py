@@ -5,15 +5,16 @@ What makes the covariance an estimator reports too small on real ranges, and wha
 1. **The noise scale.** The solvers and trackers weigh ranges by a standard deviation sigma; 0.1 m is a
    prior (:data:`uwbswarm.estimate.DEFAULT_SIGMA_M`), not a property of the radios at hand. When the user
    gives no ``--sigma``, :func:`noise_scale` measures it from the first pass's range residuals (measured range
-   minus the distance from the estimate to the anchor), robustly: per link the median is taken out (a link's
-   steady offset is a bias, item 2) and the scale is ``1.4826 x`` the median absolute deviation of what is
-   left, pooled over links. Residuals of a fit are smaller than the errors it fits, by the share of
-   redundant ranges: a per-fix solve of n ranges for p unknowns leaves ``(n - p) / n`` of the variance, so
-   the residual scale is divided by the square root of that. The residuals are always those of per-fix
-   solves (made first when a tracker is asked for): a track's own residuals mix the ranges' noise with the
-   misfit of its motion model, and a flexible trajectory absorbs an unknown share of either. The pipeline
-   then runs the estimator asked for with that sigma, so every weight, gate, consistency test (status
-   INCONSISTENT) and covariance uses it.
+   minus the distance from the estimate that used it to the anchor: :func:`range_residuals`), robustly: per
+   link the median is taken out (a link's steady offset is a bias, item 2) and the scale is the root mean
+   square of what is left within four robust deviations, pooled over links
+   (:func:`uwbswarm.estimate.noise_scale`). Residuals of a fit are smaller than the errors it fits, by the
+   share of redundant ranges: a per-fix solve of n ranges for p unknowns leaves ``(n - p) / n`` of the
+   variance, so the residual scale is divided by the square root of that. The residuals are always those
+   of per-fix solves (made first when a tracker is asked for): a track's own residuals mix the ranges'
+   noise with the misfit of its motion model, and a flexible trajectory absorbs an unknown share of
+   either. The pipeline then runs the estimator asked for with that sigma, so every weight, gate,
+   consistency test (status INCONSISTENT) and covariance uses it.
 2. **Range biases.** A steady error on a link (antenna delay, body-to-antenna offset: +0.2 to +0.6 m on
    several real data sets) moves every fix the same way, so averaging over time or over redundant ranges
    does not shrink it, and with four anchors the fit absorbs it into the position. Its effect on a
@@ -68,7 +69,7 @@ from uwbswarm.estimate import (
     valley_bend,
 )
 from uwbswarm.pipeline.inputs import RangeGroup
-from uwbswarm.ranging.common_bias import DATA_SHARE_MIN
+from uwbswarm.ranging.common_bias import DATA_SHARE_MIN, kept_prior
 
 if TYPE_CHECKING:
     from uwbswarm.pipeline.options import SolveOptions
@@ -157,11 +158,50 @@ def range_fits(
 def range_residuals(
     g: RangeGroup, estimates: list[Estimates], tags: IntArray, anchors: FloatArray
 ) -> FloatArray:
-    """Measured range minus the distance from each range's estimate to its anchor, (R,) m (NaN: none;
-    the estimate of a range as in :func:`range_fits`)."""
+    """Measured range minus the distance from the estimate that used it to its anchor, (R,) m (NaN: none).
+
+    The estimate of an epoch's range is its tag's at that epoch (:func:`range_fits`). That of an asynchronous
+    range is its tag's first estimate at or after it, if the range is still its link's latest then (a
+    windowed fix takes each link's latest range): the fit's own residual, which the noise scale's
+    redundancy correction assumes. Interpolated between the fixes around it, as :func:`range_fits` compares
+    it for the bias, a range meets fixes that did not use it, and the correction inflated its whole error by
+    ``sqrt(n / (n - 3))``: the scale read 1.25x the truth with 8 anchors and 1.6-1.9x with 4
+    (``benchmarks/bench_honesty.py`` flights, noise 0.1-0.15 m); now 0.95-1.0x, and 1.1-1.3x over coplanar
+    anchors, where the tag's motion within a window adds to it."""
     pos, _ = range_fits(g, estimates, tags)
+    for est in estimates:
+        if _fits_of(est) and est.key == g.key == "t":
+            _used_fits(g, est, tags, pos)
     out: FloatArray = g.r - np.linalg.norm(pos - anchors[g.anchor], axis=1)
     return out
+
+
+def _used_fits(g: RangeGroup, est: Estimates, tags: IntArray, pos: FloatArray) -> None:
+    """Overwrite ``pos`` of ``est``'s asynchronous ranges with the estimate that used each (NaN: none), as
+    :func:`range_residuals` says."""
+    rows = np.ones(len(g.r), dtype=bool)
+    if est.channel is not None and g.channel is not None:
+        rows &= g.channel == est.channel
+    link = g.anchor if g.channel is None else g.anchor * (int(g.channel.max()) + 1) + g.channel
+    for j, tag in enumerate(est.tag_ids):
+        k = int(np.searchsorted(tags, tag))
+        if k >= len(tags) or tags[k] != tag:
+            continue
+        sel = np.flatnonzero(rows & (g.tag == k))
+        p = est.positions[:, j]
+        ok = np.isfinite(p).all(axis=1)
+        if not len(sel) or not ok.any():
+            continue
+        times, at = est.times[ok], g.key_values[sel]
+        order = np.lexsort((at, link[sel]))  # by link, then time: each range's next on its link
+        following = np.full(len(sel), np.inf)
+        same = link[sel][order][1:] == link[sel][order][:-1]
+        following[order[:-1][same]] = at[order][1:][same]
+        idx = np.searchsorted(times, at, side="left")
+        used = idx < len(times)
+        idx = np.minimum(idx, len(times) - 1)
+        used &= times[idx] < following
+        pos[sel] = np.where(used[:, None], p[ok][idx], np.nan)
 
 
 def common_bias_prior(opts: SolveOptions) -> tuple[float, float]:
@@ -281,8 +321,9 @@ def common_biases(
         if not (np.abs(fit.bias) > BIAS_RESOLVE_M).any() or (fit.data_share < DATA_SHARE_MIN).all():
             break
     trusted = fit.data_share >= DATA_SHARE_MIN
-    # fit.bias is already share * data (a fit about 0): the prior's part adds its mean.
-    removed = np.where(trusted, removed, fit.bias + (1.0 - fit.data_share) * prior_mean)
+    # A unit trusted in the first round but not the second keeps what the first took off: the second's fit
+    # is about it (its prior mean was -removed).
+    removed = np.where(trusted, removed, removed + kept_prior(fit.bias, fit.data_share, prior_mean))
     changed = bool((np.abs(removed) > BIAS_RESOLVE_M).any())
     shifted = dataclasses.replace(g, r=g.r - removed[unit]) if changed else g
     if not trusted.any():

@@ -34,7 +34,14 @@ from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
 from uwbswarm.ranging.delays import HUBER_C
 
-__all__ = ["DATA_SHARE_MIN", "MIN_SEPARATION", "CommonBiases", "OnlineCommonBias", "fit_common_biases"]
+__all__ = [
+    "DATA_SHARE_MIN",
+    "MIN_SEPARATION",
+    "CommonBiases",
+    "OnlineCommonBias",
+    "fit_common_biases",
+    "kept_prior",
+]
 
 #: The least share of a fix's range weight left once its own move is taken out, for its ranges to speak of
 #: the bias (see the module notes). Eight anchors about a tag leave 0.6-0.9 of it, four at two heights about
@@ -47,6 +54,13 @@ CONVERGED_M = 1e-3
 #: deviation at most half the prior's); under it the tag keeps the prior: an estimate the ranges barely
 #: inform moves the tag by its own error for little gain.
 DATA_SHARE_MIN = 0.75
+
+
+def kept_prior(bias: float | FloatArray, share: float | FloatArray, prior_mean: float) -> FloatArray:
+    """The posterior mean under N(prior_mean, s²) of a bias fitted about 0 under N(0, s²) (``bias``, with
+    ``share`` of its information from the ranges): ``share * data + (1 - share) * prior_mean``, as the fit
+    about 0 is already ``share * data``. What a tag keeps where its ranges do not determine its bias."""
+    return np.asarray(bias, dtype=np.float64) + (1.0 - np.asarray(share, dtype=np.float64)) * prior_mean
 
 
 @dataclass(frozen=True, slots=True)
@@ -290,7 +304,8 @@ class OnlineCommonBias:
     so that every fix in the window speaks of the whole bias whatever was in use when it came, and the fit
     has the offline prior N(0, prior_sigma²) where the ranges determine it. Until they do (at least
     :data:`DATA_SHARE_MIN` of the information from the ranges), the bias in use is the posterior mean under
-    N(prior_mean, prior_sigma²) (``prior_mean`` before the first refit) with the prior's deviation. The
+    N(prior_mean, prior_sigma²) (:func:`kept_prior`) with the prior's deviation; before the first refit,
+    ``start`` (default ``prior_mean``). The
     default window, 150 fixes, spans 30 s at the live probe rate of 5 fixes per second and tag. A refit
     every 25 (5 s) costs about 4 ms; each call makes one at most (the tags due wait their turn), so that
     tags that started together do not all refit in one frame.
@@ -302,6 +317,8 @@ class OnlineCommonBias:
         As for :func:`fit_common_biases`; ``prior_mean`` is what stands where the ranges do not determine
         the bias.
     window, refresh : int
+    start : float or None, m
+        The bias in use before a tag's first refit (None: ``prior_mean``).
     """
 
     def __init__(
@@ -313,10 +330,12 @@ class OnlineCommonBias:
         link_sigma: float,
         window: int = 150,
         refresh: int = 25,
+        start: float | None = None,
     ) -> None:
         self.anchors = np.asarray(anchors, dtype=np.float64)
         self.prior_mean, self.prior_sigma, self.link_sigma = float(prior_mean), float(prior_sigma), link_sigma
         self.window, self.refresh = int(window), int(refresh)
+        self.start = self.prior_mean if start is None else float(start)
         self._rings: dict[int, tuple[FloatArray, FloatArray]] = {}  # tag: (W, 3) fixes, (W, M) residuals
         self._count: dict[int, int] = {}
         self._fit: dict[int, tuple[float, float, float]] = {}  # tag: (bias, sigma, data share) standing
@@ -326,9 +345,10 @@ class OnlineCommonBias:
         from scipy.sparse.csgraph import connected_components  # noqa: F401
 
     def bias(self, tag_ids: npt.ArrayLike) -> FloatArray:
-        """(K,) the bias in use per tag, m: its estimate where it stands, else the prior's mean."""
+        """(K,) the bias in use per tag, m: its estimate where it stands, else what the prior keeps
+        (:func:`kept_prior`; ``start`` before its first refit)."""
         ids = np.asarray(tag_ids, dtype=np.int64).tolist()
-        mean = [self._fit[t][0] if t in self._fit else self._kept.get(t, self.prior_mean) for t in ids]
+        mean = [self._fit[t][0] if t in self._fit else self._kept.get(t, self.start) for t in ids]
         return np.array(mean, dtype=np.float64)
 
     def sigma(self, tag_ids: npt.ArrayLike) -> FloatArray:
@@ -346,10 +366,10 @@ class OnlineCommonBias:
         """Take fixes (K, 3) of ranges (K, M; NaN where missing) that had :meth:`bias` taken off, and refit
         each tag whose ``refresh``-th new fix this is, at range noise ``sigma``."""
         ids = np.asarray(tag_ids, dtype=np.int64)
-        p = np.asarray(positions, dtype=np.float64)
-        dist = np.linalg.norm(p[:, None, :] - self.anchors, axis=2)
-        resid = np.asarray(ranges, dtype=np.float64) + self.bias(ids)[:, None] - dist
         m = len(self.anchors)
+        p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        dist = np.linalg.norm(p[:, None, :] - self.anchors, axis=2)
+        resid = np.asarray(ranges, dtype=np.float64).reshape(-1, m) + self.bias(ids)[:, None] - dist
         for k, tag in enumerate(ids.tolist()):
             if not np.isfinite(p[k]).all():
                 continue
@@ -394,4 +414,4 @@ class OnlineCommonBias:
         else:
             # The prior stands, about its mean: its posterior mean, as offline (pipeline.quality).
             self._fit.pop(tag, None)
-            self._kept[tag] = float(fit.bias[0]) + (1.0 - share) * self.prior_mean
+            self._kept[tag] = float(kept_prior(fit.bias[0], share, self.prior_mean))
