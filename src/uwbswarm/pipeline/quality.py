@@ -352,8 +352,10 @@ def bias_note(
     """What :func:`common_biases` says: each unit's bias, deviation and share from the ranges (None: no
     unit's estimate stands), and the prior (mean, deviation) the others keep."""
     mean, dev = prior
-    kept = f"the prior {mean:+g} +- {dev:g} m" + (
-        " taken off their ranges, less what they say against it" if mean else ""
+    kept = (
+        f"the prior {mean:+g} +- {dev:g} m taken off their ranges, less what they say against it"
+        if mean
+        else f"the prior 0 +- {dev:g} m stands"
     )
     hint = "--tag-bias M states it, --bias-sigma LINK,0 for calibrated radios"
     if bias is None or sd is None or share is None:
