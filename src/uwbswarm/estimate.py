@@ -387,9 +387,7 @@ def plausible_max_range(anchors: FloatArray) -> float:
     return RATED_RANGE_M + span
 
 
-def noise_scale(
-    residuals: FloatArray, links: IntArray, redundancy: float = 1.0, fixes: IntArray | None = None
-) -> float | None:
+def noise_scale(residuals: FloatArray, links: IntArray, redundancy: float = 1.0) -> float | None:
     """The robust range noise scale (m) of residuals, each link's median taken out; None if too few.
 
     The root mean square of what is left within :data:`NOISE_TRIM` robust deviations (``1.4826 x`` its median
@@ -409,31 +407,20 @@ def noise_scale(
     redundancy : float
         The share of the range variance a fit leaves in its residuals, ``(n - p) / n`` for n ranges and p
         unknowns; 1 for residuals already scaled by ``sqrt(n / (n - p))``.
-    fixes : (R,) int, optional
-        The fit of each residual: a fit with an outlier is left out whole, as a least-squares fit spreads
-        the outlier over all its residuals (one NLOS range in a Gauss-Newton fix of eight read the noise of
-        the eight 1.2x high, ``benchmarks/bench_honesty.py`` box).
     """
     ok = np.isfinite(residuals)
     r, ln = residuals[ok], links[ok]
-    fx = None if fixes is None else np.asarray(fixes)[ok]
     if len(r) < MIN_RESIDUALS:
         return None
     order = np.argsort(ln, kind="stable")
     r, ln = r[order], ln[order]
     cuts = np.flatnonzero(np.diff(ln)) + 1
-    parts = np.split(np.arange(len(r)), cuts)
-    many = [idx for idx in parts if len(idx) > 1]
-    if not many or sum(len(i) for i in many) < MIN_RESIDUALS:
+    centred = [part - np.median(part) for part in np.split(r, cuts) if len(part) > 1]
+    if not centred or sum(len(c) for c in centred) < MIN_RESIDUALS:
         return None
-    rows = np.concatenate(many)
-    left = np.concatenate([r[i] - np.median(r[i]) for i in many])
+    left = np.concatenate(centred)
     robust = 1.4826 * float(np.median(np.abs(left)))
-    inside = np.abs(left) <= NOISE_TRIM * robust
-    if fx is not None:
-        f = fx[order][rows]
-        inside &= ~np.isin(f, f[~inside & (f >= 0)])
-    kept = left[inside]
+    kept = left[np.abs(left) <= NOISE_TRIM * robust]
     rms = float(np.sqrt(np.mean(kept**2))) if len(kept) else robust
     return max(MIN_SIGMA_M, rms / float(np.sqrt(max(redundancy, 1e-3))))
 

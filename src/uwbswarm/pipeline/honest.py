@@ -85,20 +85,19 @@ def solve_honestly(
                 for e in estimates
             ]
 
-        def plain_fixes(group: RangeGroup, scale: float) -> list[Estimates]:
-            # Both probes use Gauss-Newton fixes of every range. For the bias: a fix that left some out
-            # (auto's fault exclusion, which takes a large common bias for NLOS) does not fit the residuals
-            # it is compared with, and the bias fit's own Huber weights answer for NLOS ranges. For the
-            # noise scale: its leverage correction is that of least squares (a robust fit leaves smaller
-            # residuals: from auto's fixes the scale read 5 % low); fixes with an outlier are left out whole.
-            return sided(solve_fixes(group, scale, Method.GN), scale)
-
-        plain: list[Estimates] | None = None  # plain_fixes(g, sigma), once made
         if measure_bias:
-            # The bias first: a common bias left in the ranges reads as noise where the geometry varies.
-            plain = plain_fixes(g, sigma)
+            # The bias first: a common bias left in the ranges reads as noise where the geometry varies. Its
+            # fixes use every range (Gauss-Newton): a fix that left some out (auto's fault exclusion, which
+            # takes a large common bias for NLOS) does not fit the residuals it is compared with, and the
+            # bias fit's own Huber weights answer for NLOS ranges.
+            def plain_fixes(group: RangeGroup, scale: float) -> list[Estimates]:
+                return sided(solve_fixes(group, scale, Method.GN), scale)
+
+            if opts.method is Method.GN:
+                fixes = solve_fixes(g, sigma)
+            first = sided(fixes, sigma) if fixes is not None else plain_fixes(g, sigma)
             g2, tag_common, note, changed = common_biases(
-                g, plain, plain_fixes, tags, anchors.positions, sigma, opts, prior_mean=prior_mean
+                g, first, plain_fixes, tags, anchors.positions, sigma, opts, prior_mean=prior_mean
             )
             if calibrating and tag_common is None:
                 # No tag's bias is determined: the delays measured from the ranges of known geometry, not the
@@ -111,7 +110,7 @@ def solve_honestly(
             else:
                 said.append(note)
             if changed:
-                g, plain = g2, None
+                g, fixes = g2, None
                 said.extend(drop_short(g))
                 if opts.calibrate is CalibrationMode.AUTO and calibrating:
                     # The smoother's delay calibration would take the anchors' delays off again: the common
@@ -122,15 +121,14 @@ def solve_honestly(
                         "(--tag-bias 0 calibrates them instead)"
                     )
         if measure_sigma:
-            if plain is None and opts.method is Method.GN:
-                fixes = solve_fixes(g, sigma)  # the asked method's fixes, which may be the output
-                plain = sided(fixes, sigma)
-            probe = plain if plain is not None else plain_fixes(g, sigma)
-            resid, fix = range_residuals(g, probe, tags, anchors.positions)
+            if fixes is None:
+                fixes = solve_fixes(g, sigma)
+            probe = sided(fixes, sigma)
+            resid = range_residuals(g, probe, tags, anchors.positions)
             n = np.concatenate([e.n_ranges.ravel() for e in probe]).astype(np.float64)
             n = n[n > dims]
             redundancy = float(np.mean((n - dims) / n)) if len(n) else 1.0
-            scale = noise_scale(resid, g.tag * len(anchors.ids) + g.anchor, redundancy, fix)
+            scale = noise_scale(resid, g.tag * len(anchors.ids) + g.anchor, redundancy)
             if scale is not None and abs(scale / DEFAULT_SIGMA_M - 1.0) > 0.1:
                 sigma, fixes = scale, None
                 said.append(

@@ -157,9 +157,8 @@ def range_fits(
 
 def range_residuals(
     g: RangeGroup, estimates: list[Estimates], tags: IntArray, anchors: FloatArray
-) -> tuple[FloatArray, npt.NDArray[np.int64]]:
-    """Measured range minus the distance from the estimate that used it to its anchor, (R,) m (NaN: none),
-    and which estimate that is (R,) (ids as :func:`range_fits` gives them; -1: none).
+) -> FloatArray:
+    """Measured range minus the distance from the estimate that used it to its anchor, (R,) m (NaN: none).
 
     The estimate of an epoch's range is its tag's at that epoch (:func:`range_fits`). That of an asynchronous
     range is its tag's first estimate at or after it, if the range is still its link's latest then (a
@@ -169,23 +168,17 @@ def range_residuals(
     ``sqrt(n / (n - 3))``: the scale read 1.25x the truth with 8 anchors and 1.6-1.9x with 4
     (``benchmarks/bench_honesty.py`` flights, noise 0.1-0.15 m); now 0.95-1.0x, and 1.1-1.3x over coplanar
     anchors, where the tag's motion within a window adds to it."""
-    pos, fix = range_fits(g, estimates, tags)
-    first = 0
+    pos, _ = range_fits(g, estimates, tags)
     for est in estimates:
-        if not _fits_of(est):
-            continue
-        if est.key == g.key == "t":
-            _used_fits(g, est, tags, pos, fix, first)
-        first += est.positions.shape[0] * est.positions.shape[1]
+        if _fits_of(est) and est.key == g.key == "t":
+            _used_fits(g, est, tags, pos)
     out: FloatArray = g.r - np.linalg.norm(pos - anchors[g.anchor], axis=1)
-    return out, fix
+    return out
 
 
-def _used_fits(
-    g: RangeGroup, est: Estimates, tags: IntArray, pos: FloatArray, fix: npt.NDArray[np.int64], first: int
-) -> None:
-    """Overwrite ``pos`` and ``fix`` of ``est``'s asynchronous ranges with the estimate that used each
-    (NaN and -1: none), as :func:`range_residuals` says; ``first`` is the id of ``est``'s first estimate."""
+def _used_fits(g: RangeGroup, est: Estimates, tags: IntArray, pos: FloatArray) -> None:
+    """Overwrite ``pos`` of ``est``'s asynchronous ranges with the estimate that used each (NaN: none), as
+    :func:`range_residuals` says."""
     rows = np.ones(len(g.r), dtype=bool)
     if est.channel is not None and g.channel is not None:
         rows &= g.channel == est.channel
@@ -209,7 +202,6 @@ def _used_fits(
         idx = np.minimum(idx, len(times) - 1)
         used &= times[idx] < following
         pos[sel] = np.where(used[:, None], p[ok][idx], np.nan)
-        fix[sel] = np.where(used, first + np.flatnonzero(ok)[idx] * len(est.tag_ids) + j, -1)
 
 
 def common_bias_prior(opts: SolveOptions) -> tuple[float, float]:
