@@ -102,8 +102,8 @@ def _plain_loop(path: Path, topics: set[str]) -> int:
 def _path(path: Path) -> str:
     """How read_bag reads the container: by uwbswarm's own index, or through rosbags."""
     from uwbswarm.io.bagcols import Ros1Index, Sqlite2Index
-    from uwbswarm.io.bagmcap import McapIndex
     from uwbswarm.io.bagfile import bag_path
+    from uwbswarm.io.bagmcap import McapIndex
 
     bag = bag_path(path)
     index = Ros1Index.read(bag) if bag.is_file() else Sqlite2Index.read(bag) or McapIndex.read(bag)
