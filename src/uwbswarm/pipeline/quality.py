@@ -39,7 +39,8 @@ What makes the covariance an estimator reports too small on real ranges, and wha
    channel's) steady bias is estimated from the per-fix residuals (:func:`common_biases`, with the model
    of :mod:`uwbswarm.ranging.common_bias`) and taken off its ranges before the estimator runs; its own
    deviation then replaces :data:`COMMON_BIAS_SIGMA_M` in the bias floor. Elsewhere the prior stands: its
-   mean :data:`~uwbswarm.estimate.COMMON_BIAS_MEAN_M` (uncalibrated radios read long) is taken off, and its
+   mean :data:`~uwbswarm.estimate.COMMON_BIAS_MEAN_M` (uncalibrated radios read long), less what the
+   ranges say against it (:func:`~uwbswarm.ranging.common_bias.kept_prior`), is taken off, and its
    deviation is in the bias floor.
 
 Coverage, the share of estimates whose true error lies inside their reported 95 % region, is printed by
