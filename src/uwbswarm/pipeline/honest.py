@@ -121,14 +121,25 @@ def solve_honestly(
                         "(--tag-bias 0 calibrates them instead)"
                     )
         if measure_sigma:
-            if fixes is None:
-                fixes = solve_fixes(g, sigma)
-            probe = sided(fixes, sigma)
-            resid = range_residuals(g, probe, tags, anchors.positions)
-            n = np.concatenate([e.n_ranges.ravel() for e in probe]).astype(np.float64)
-            n = n[n > dims]
-            redundancy = float(np.mean((n - dims) / n)) if len(n) else 1.0
-            scale = noise_scale(resid, g.tag * len(anchors.ids) + g.anchor, redundancy)
+            # The scale of the asked method's fixes, made again once at the scale found when that is more
+            # than 10 % from the one they were made at: a fit that excludes faults at too small a scale
+            # (the prior, under noisier radios) drops ranges that are merely noisy, and its residuals then
+            # read the scale 5-7 % low (bench_honesty flights; a second pass reads 0.147-0.152 m for 0.15).
+            scale, at = None, sigma
+            for _ in range(2):
+                if fixes is None:
+                    fixes = solve_fixes(g, at)
+                probe = sided(fixes, at)
+                resid = range_residuals(g, probe, tags, anchors.positions)
+                n = np.concatenate([e.n_ranges.ravel() for e in probe]).astype(np.float64)
+                n = n[n > dims]
+                redundancy = float(np.mean((n - dims) / n)) if len(n) else 1.0
+                scale = noise_scale(resid, g.tag * len(anchors.ids) + g.anchor, redundancy)
+                if scale is None or abs(scale / at - 1.0) <= 0.1:
+                    break
+                at, fixes = scale, None
+            if at != sigma:
+                fixes = None  # made at another scale than the output's
             if scale is not None and abs(scale / DEFAULT_SIGMA_M - 1.0) > 0.1:
                 sigma, fixes = scale, None
                 said.append(
