@@ -167,7 +167,7 @@ def range_residuals(
     redundancy correction assumes. Interpolated between the fixes around it, as :func:`range_fits` compares
     it for the bias, a range meets fixes that did not use it, and the correction inflated its whole error by
     ``sqrt(n / (n - 3))``: the scale read 1.25x the truth with 8 anchors and 1.6-1.9x with 4
-    (``benchmarks/bench_honesty.py`` flights, noise 0.1-0.15 m); now 0.95-1.0x, and 1.1-1.3x over coplanar
+    (``benchmarks/bench_honesty.py`` flights, noise 0.1-0.15 m); now 0.98-1.01x, and 1.0-1.2x over coplanar
     anchors, where the tag's motion within a window adds to it."""
     pos, _ = range_fits(g, estimates, tags)
     for est in estimates:
