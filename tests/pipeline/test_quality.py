@@ -158,3 +158,25 @@ def test_nearly_collinear_anchors_give_no_ok_fix_far_off() -> None:
         assert (est.status[~ok, 0] != Status.OK).all()
         # The positions are kept, with the bend in their covariance.
         assert np.isfinite(est.positions[:, 0]).mean() > 0.9
+
+
+def _said_scale(notes: list[str]) -> float | None:
+    said = [n for n in notes if "range noise scale" in n]
+    return float(said[0].split("range noise scale ")[1].split(" m")[0]) if said else None
+
+
+def test_noise_scale_of_asynchronous_ranges_is_the_radios() -> None:
+    """Each asynchronous range is compared with the windowed fix that used it, and the fixes are made again
+    at the scale found: the scale is the radios' (it read 1.25x with interpolated fixes, and 5 % low from
+    fixes that excluded faults at the prior's 0.1 m)."""
+    rng = np.random.default_rng(11)
+    rows = []
+    for m in range(len(BOX)):
+        rate = rng.uniform(10.0, 40.0)
+        t = np.sort(rng.uniform(0, 60.0, int(60 * rate)))
+        r = np.linalg.norm(loop(t) - BOX[m], axis=1) + rng.normal(0.0, 0.2, t.size)
+        rows.append(pd.DataFrame({"t": t, "tag_id": 1, "anchor_id": m + 1, "range_m": r}))
+    table = RangeTable.from_frame(pd.concat(rows, ignore_index=True))
+    run = solve_ranges(Anchors(np.arange(1, 9), BOX), table, options=SolveOptions(track="none", tag_bias=0.0))
+    scale = _said_scale(run.notes)
+    assert scale is not None and abs(scale / 0.2 - 1) < 0.05, scale
