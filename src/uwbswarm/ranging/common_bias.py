@@ -305,10 +305,9 @@ class OnlineCommonBias:
     has the offline prior N(0, prior_sigma²) where the ranges determine it. Until they do (at least
     :data:`DATA_SHARE_MIN` of the information from the ranges), the bias in use is the posterior mean under
     N(prior_mean, prior_sigma²) (:func:`kept_prior`) with the prior's deviation; before the first refit,
-    ``start`` (default ``prior_mean``). The
-    default window, 150 fixes, spans 30 s at the live probe rate of 5 fixes per second and tag. A refit
-    every 25 (5 s) costs about 4 ms; each call makes one at most (the tags due wait their turn), so that
-    tags that started together do not all refit in one frame.
+    ``start`` (default ``prior_mean``). The default window, 150 fixes, spans 30 s at the live probe rate of
+    5 fixes per second and tag. A refit every 25 (5 s) costs about 4 ms; each call makes one at most (the
+    tags due wait their turn), so that tags that started together do not all refit in one frame.
 
     Parameters
     ----------
