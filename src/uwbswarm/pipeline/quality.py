@@ -105,13 +105,15 @@ __all__ = [
 
 
 def range_fits(
-    g: RangeGroup, estimates: list[Estimates], tags: IntArray
+    g: RangeGroup, estimates: list[Estimates], tags: IntArray, *, used: bool = False
 ) -> tuple[FloatArray, npt.NDArray[np.int64]]:
     """The estimate each range is compared with: its position (R, 3) m (NaN: none), and which estimate it
     is (R,) (the nearest one in time, as an id unique over ``estimates``; -1: none).
 
     The estimate of a range is its tag's at the range's epoch, or interpolated linearly in time between
     the tag's estimates around it (asynchronous ranges); channel estimates take their channel's ranges.
+    With ``used``, an asynchronous range of a time-keyed table is compared with the estimate that used it
+    instead (:func:`range_residuals`).
     """
     pos_out = np.full((len(g.r), 3), np.nan)
     fix_out = np.full(len(g.r), -1, np.int64)
@@ -127,6 +129,10 @@ def range_fits(
         key = g.key_values if est.key == g.key else g.t
         if key is None:
             continue
+        by_use = used and est.key == g.key == "t"
+        link = (
+            g.anchor if not by_use or g.channel is None else g.anchor * (int(g.channel.max()) + 1) + g.channel
+        )
         for j, tag in enumerate(est.tag_ids):
             k = int(np.searchsorted(tags, tag))
             if k >= len(tags) or tags[k] != tag:
@@ -143,6 +149,9 @@ def range_fits(
             idx = np.clip(np.searchsorted(times, at), 0, len(times) - 1)
             if est.key == "epoch":
                 hit = times[idx] == at
+                pos = np.where(hit[:, None], p[ok][idx], np.nan)
+            elif by_use:
+                idx, hit = _used_index(times, at, link[sel])
                 pos = np.where(hit[:, None], p[ok][idx], np.nan)
             else:
                 hit = (at >= times[0]) & (at <= times[-1])
@@ -169,40 +178,24 @@ def range_residuals(
     ``sqrt(n / (n - 3))``: the scale read 1.25x the truth with 8 anchors and 1.6-1.9x with 4
     (``benchmarks/bench_honesty.py`` flights, noise 0.1-0.15 m); now 0.98-1.01x, and 1.0-1.2x over coplanar
     anchors, where the tag's motion within a window adds to it."""
-    pos, _ = range_fits(g, estimates, tags)
-    for est in estimates:
-        if _fits_of(est) and est.key == g.key == "t":
-            _used_fits(g, est, tags, pos)
+    pos, _ = range_fits(g, estimates, tags, used=True)
     out: FloatArray = g.r - np.linalg.norm(pos - anchors[g.anchor], axis=1)
     return out
 
 
-def _used_fits(g: RangeGroup, est: Estimates, tags: IntArray, pos: FloatArray) -> None:
-    """Overwrite ``pos`` of ``est``'s asynchronous ranges with the estimate that used each (NaN: none), as
-    :func:`range_residuals` says."""
-    rows = np.ones(len(g.r), dtype=bool)
-    if est.channel is not None and g.channel is not None:
-        rows &= g.channel == est.channel
-    link = g.anchor if g.channel is None else g.anchor * (int(g.channel.max()) + 1) + g.channel
-    for j, tag in enumerate(est.tag_ids):
-        k = int(np.searchsorted(tags, tag))
-        if k >= len(tags) or tags[k] != tag:
-            continue
-        sel = np.flatnonzero(rows & (g.tag == k))
-        p = est.positions[:, j]
-        ok = np.isfinite(p).all(axis=1)
-        if not len(sel) or not ok.any():
-            continue
-        times, at = est.times[ok], g.key_values[sel]
-        order = np.lexsort((at, link[sel]))  # by link, then time: each range's next on its link
-        following = np.full(len(sel), np.inf)
-        same = link[sel][order][1:] == link[sel][order][:-1]
-        following[order[:-1][same]] = at[order][1:][same]
-        idx = np.searchsorted(times, at, side="left")
-        used = idx < len(times)
-        idx = np.minimum(idx, len(times) - 1)
-        used &= times[idx] < following
-        pos[sel] = np.where(used[:, None], p[ok][idx], np.nan)
+def _used_index(
+    times: FloatArray, at: FloatArray, link: IntArray
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
+    """For ranges at times ``at`` on links ``link``: the index into the estimates' ``times`` of the first
+    estimate at or after each, and whether it used it (the range is still its link's latest then)."""
+    order = np.lexsort((at, link))  # by link, then time: each range's next on its link
+    following = np.full(len(at), np.inf)
+    same = link[order][1:] == link[order][:-1]
+    following[order[:-1][same]] = at[order][1:][same]
+    idx = np.searchsorted(times, at, side="left")
+    inside = idx < len(times)
+    idx = np.minimum(idx, len(times) - 1)
+    return idx, inside & (times[idx] < following)
 
 
 def common_bias_prior(opts: SolveOptions) -> tuple[float, float]:
