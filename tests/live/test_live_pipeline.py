@@ -219,6 +219,11 @@ def test_prior_mean_of_the_common_bias_over_anchors_in_one_plane() -> None:
     np.testing.assert_allclose(read - taken, COMMON_BIAS_MEAN_M, atol=1e-9)
     assert any("no tag determined; where the ranges do not determine it, its prior +0.2" in n for n in notes)
     np.testing.assert_allclose(ranges(flat, bias_sigma=(0.1, 0.0))[0], read, atol=1e-9)
+    stated, notes = ranges(flat, bias_mean=0.45)
+    np.testing.assert_allclose(read - stated, 0.45, atol=1e-9)
+    assert any("its prior +0.45 +- 0.25 m" in n for n in notes)
+    with pytest.raises(ConfigError, match="--bias-mean nan m"):
+        EstimatorConfig(bias_mean=float("nan"))
     # A bias table calibrated the ranges: only its own offsets come off, not the prior's mean on top.
     from uwbswarm.io.biases import RangeBiases
 

@@ -195,6 +195,30 @@ def test_calibrated_ranges_keep_no_prior_mean() -> None:
     np.testing.assert_allclose(run.estimates[0].positions, stated.estimates[0].positions, atol=1e-9)
 
 
+def test_a_stated_prior_mean_is_what_the_plate_keeps(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]
+    """--bias-mean moves the prior an undetermined bias keeps (and says so); a table calibrates to 0 unless
+    a mean is stated; a mean with no deviation is nothing to estimate."""
+    opts = SolveOptions(track="none", bias_mean=0.4)
+    assert common_bias_prior(opts) == (0.4, COMMON_BIAS_SIGMA_M)
+    assert common_bias_prior(dataclasses.replace(opts, bias_sigma=(0.1, 0.0))) == (0.0, 0.0)
+    anchors = Anchors(np.arange(1, 5), PLATE)
+    frame = _flight(PLATE, 0.4, 5, (0.5, 0.45, 1.2))
+    table = RangeTable.from_frame(frame)
+    run = solve_ranges(anchors, table, options=opts)
+    said = next(n for n in run.notes if "common to each tag's links" in n)
+    assert "the prior +0.4 +- 0.25 m taken off" in said, said
+    at_mean = solve_ranges(anchors, table, options=SolveOptions(track="none", tag_bias=0.4))
+    assert np.nanmedian(np.abs(run.estimates[0].positions - at_mean.estimates[0].positions)) < 0.01
+    write_anchors(anchors, tmp_path / "anchors.csv")
+    frame.to_csv(tmp_path / "ranges.csv", index=False)
+    base = ["solve", "--anchors", str(tmp_path / "anchors.csv"), "--ranges", str(tmp_path / "ranges.csv")]
+    assert main([*base, "--bias-mean", "0.4", "-o", str(tmp_path / "a.csv")]) == 0
+    assert "the prior +0.4 +- 0.25 m taken off" in capsys.readouterr().out
+    assert main([*base, "--bias-mean", "inf", "-o", str(tmp_path / "b.csv")]) == 1
+    assert "--bias-mean must be finite (m); got inf" in capsys.readouterr().err
+    assert not (tmp_path / "b.csv").exists()
+
+
 def test_cli_states_the_bias(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]
     anchors = write_anchors(Anchors(np.arange(1, 9), BOX), tmp_path / "anchors.csv")
     ranges = tmp_path / "ranges.csv"

@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING, Any, BinaryIO, TextIO
 
 from uwbswarm.cli.common import two_floats
 from uwbswarm.errors import ConfigError, DeviceError
-from uwbswarm.estimate import BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M, DEFAULT_SIGMA_M
+from uwbswarm.estimate import BIAS_SIGMA_M, COMMON_BIAS_MEAN_M, COMMON_BIAS_SIGMA_M, DEFAULT_SIGMA_M
 from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, DEFAULT_MAX_AGE_S, EstimatorConfig, TrackMode
 from uwbswarm.live.mavlink import MavlinkMessage
 from uwbswarm.protocol.view import View, default_view
@@ -165,6 +165,7 @@ def _run(args: argparse.Namespace) -> int:
         estimate_sigma=args.sigma is None,
         bias_sigma=args.bias_sigma,
         tag_bias=args.tag_bias,
+        bias_mean=args.bias_mean,
         side=args.side,
         accel_psd=args.q,
         max_gap_s=args.max_gap,
@@ -339,8 +340,16 @@ def register(sub: Any) -> None:
         default=None,
         metavar="M",
         help="a range bias common to each tag's links, m, taken off every anchor range (default: measured "
-        "as the run goes where the anchors determine it, else its prior +0.2 m less what the ranges say "
-        "against it; nothing on top of --biases)",
+        f"as the run goes where the anchors determine it, else its prior {COMMON_BIAS_MEAN_M:+g} m less what "
+        "the ranges say against it; nothing on top of --biases)",
+    )
+    parser.add_argument(
+        "--bias-mean",
+        type=float,
+        default=COMMON_BIAS_MEAN_M,
+        metavar="M",
+        help="prior mean (m) of the range bias common to a tag's links where the anchors do not determine it "
+        f"(default {COMMON_BIAS_MEAN_M:+g}); its deviation is --bias-sigma's COMMON",
     )
     parser.add_argument(
         "--side",

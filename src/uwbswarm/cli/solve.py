@@ -18,6 +18,7 @@ import numpy as np
 from uwbswarm.cli.bag import add_bag_options
 from uwbswarm.cli.common import add_format_option, two_floats
 from uwbswarm.errors import ConfigError, DatasetError
+from uwbswarm.estimate import COMMON_BIAS_MEAN_M
 from uwbswarm.pipeline.options import ChannelMode, SolveOptions, TrackMode
 from uwbswarm.pipeline.pose import Body
 from uwbswarm.solvers.methods import Method
@@ -139,8 +140,16 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         default=None,
         metavar="M",
         help="a range bias common to each tag's links, m, removed instead of estimated (default: estimated "
-        "per tag from the ranges where the anchors determine it; elsewhere the prior's mean, +0.2 m, is "
-        "taken off, or 0 once calibrated; 0 states calibrated radios)",
+        "per tag from the ranges where the anchors determine it; elsewhere the prior's mean, "
+        f"{COMMON_BIAS_MEAN_M:+g} m, is taken off, or 0 once calibrated; 0 states calibrated radios)",
+    )
+    p.add_argument(
+        "--bias-mean",
+        type=float,
+        default=None,
+        metavar="M",
+        help="prior mean (m) of the range bias common to a tag's links where the anchors do not determine "
+        f"it (default {COMMON_BIAS_MEAN_M:+g}, or 0 with --biases); its deviation is --bias-sigma's COMMON",
     )
     add_bag_options(p)
     p.add_argument(
@@ -274,6 +283,7 @@ def options_from_args(args: argparse.Namespace) -> SolveOptions:
         pose_dof=args.pose_dof,
         bias_sigma=args.bias_sigma,
         tag_bias=args.tag_bias,
+        bias_mean=args.bias_mean,
         biases=biases,
     )
 

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 
 from uwbswarm.errors import ConfigError
-from uwbswarm.estimate import BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M, DEFAULT_SIGMA_M
+from uwbswarm.estimate import BIAS_SIGMA_M, COMMON_BIAS_MEAN_M, COMMON_BIAS_SIGMA_M, DEFAULT_SIGMA_M
 from uwbswarm.pipeline.options import TrackMode
 from uwbswarm.solvers.methods import Method
 from uwbswarm.solvers.mirror import Side
@@ -62,6 +62,8 @@ class EstimatorConfig:
         measured as the run goes (:class:`uwbswarm.ranging.common_bias.OnlineCommonBias`, as ``solve``
         does over the run), unless the radios are calibrated (a bias table, or no common deviation) or the
         frames bring tag-tag ranges.
+    bias_mean : float, m
+        The prior's mean of that bias where the anchors do not determine it (``live --bias-mean``).
     """
 
     method: str = "auto"
@@ -77,6 +79,7 @@ class EstimatorConfig:
     bias_sigma: tuple[float, float] = (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M)
     side: str | None = None
     tag_bias: float | None = None
+    bias_mean: float = COMMON_BIAS_MEAN_M
 
     def __post_init__(self) -> None:
         Method.parse(self.method)
@@ -97,5 +100,7 @@ class EstimatorConfig:
             raise ConfigError(f"cooperative window {self.coop_window_s} s; expected > 0")
         if self.tag_bias is not None and not math.isfinite(self.tag_bias):
             raise ConfigError(f"--tag-bias {self.tag_bias} m; expected a finite value")
+        if not math.isfinite(self.bias_mean):
+            raise ConfigError(f"--bias-mean {self.bias_mean} m; expected a finite value")
         if len(self.bias_sigma) != 2 or not all(v >= 0 for v in self.bias_sigma):
             raise ConfigError(f"--bias-sigma {self.bias_sigma}; expected LINK,COMMON in m, 0 or more")

@@ -60,7 +60,6 @@ import numpy.typing as npt
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import ConfigError
 from uwbswarm.estimate import (
-    COMMON_BIAS_MEAN_M,
     MAX_VALLEY_ARC_RAD,
     OnlineNoiseScale,
     Status,
@@ -150,7 +149,7 @@ class Estimator:
             flat = track_mirror(self.anchors, config.sigma_m, None) is not None
             self.common_bias = OnlineCommonBias(
                 self.anchors,
-                prior_mean=COMMON_BIAS_MEAN_M,
+                prior_mean=config.bias_mean,
                 prior_sigma=common,
                 link_sigma=link,
                 start=None if flat else 0.0,

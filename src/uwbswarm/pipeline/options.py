@@ -104,6 +104,9 @@ class SolveOptions:
         A stated bias common to each tag's links (``--tag-bias``): removed from every anchor range, not
         estimated. None (default): estimated per tag from the ranges where the anchors determine it, and
         elsewhere the prior's mean taken off (:func:`uwbswarm.pipeline.quality.common_bias_prior`).
+    bias_mean : float or None, m
+        The prior's mean of that bias where the anchors do not determine it (``--bias-mean``; default
+        :data:`uwbswarm.estimate.COMMON_BIAS_MEAN_M`, or 0 once a bias table has calibrated the ranges).
     estimate_sigma : bool
         Without ``sigma``, measure the noise scale from per-fix residuals and run the estimator with it
         (:mod:`uwbswarm.pipeline.quality`).
@@ -134,6 +137,7 @@ class SolveOptions:
     pose_dof: int | None = None
     bias_sigma: tuple[float, float] | None = None
     tag_bias: float | None = None
+    bias_mean: float | None = None
     estimate_sigma: bool = True
     biases: RangeBiases | None = None
 
@@ -152,6 +156,8 @@ class SolveOptions:
             raise ConfigError(f"--bias-sigma must be LINK,COMMON in m, 0 or more; got {self.bias_sigma}")
         if self.tag_bias is not None and not np.isfinite(self.tag_bias):
             raise ConfigError(f"--tag-bias must be finite (m); got {self.tag_bias}")
+        if self.bias_mean is not None and not np.isfinite(self.bias_mean):
+            raise ConfigError(f"--bias-mean must be finite (m); got {self.bias_mean}")
         if self.height is not None and not np.isfinite(self.height):
             raise ConfigError(f"--height must be finite (m); got {self.height}")
         if self.side is not None:

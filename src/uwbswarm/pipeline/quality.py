@@ -202,10 +202,14 @@ def common_bias_prior(opts: SolveOptions) -> tuple[float, float]:
     """The prior (mean, standard deviation) of the bias common to each tag's links, m, that
     :func:`common_biases` estimates: the common deviation of :func:`bias_priors`, about
     :data:`~uwbswarm.estimate.COMMON_BIAS_MEAN_M` (uncalibrated radios read long), or about 0 once a bias
-    table has calibrated the ranges or with no deviation. A stated ``--tag-bias`` is not a prior: it is
-    taken off and nothing is estimated."""
+    table has calibrated the ranges or with no deviation; ``--bias-mean`` states another mean. A stated
+    ``--tag-bias`` is not a prior: it is taken off and nothing is estimated."""
     common = bias_priors(opts)[1]
-    return (COMMON_BIAS_MEAN_M if opts.biases is None and common > 0 else 0.0), common
+    if common <= 0:
+        return 0.0, common
+    if opts.bias_mean is not None:
+        return opts.bias_mean, common
+    return (COMMON_BIAS_MEAN_M if opts.biases is None else 0.0), common
 
 
 #: A unit of the common bias: a tag id, and the channel its ranges came on (None without channels).
