@@ -47,6 +47,46 @@ def test_compiled_lm_equals_numpy_lm(height: float | None) -> None:
     assert (ik[ok] >= 1).all() and (ik[~ok] == 0).all()
 
 
+def test_a_fix_started_in_coplanar_anchors_plane_still_converges_in_it() -> None:
+    """Over a ground robot's four responders the closed-form fix of a tag in their plane often lies in it,
+    where no range sees the plane's normal and the normal matrix is singular. Before, the NaN step ended the
+    fix at its start, with residuals 2.6x the least-squares ones (0.21 against 0.08 m RMS on 0.13 m noise).
+    The compiled loop solves anchors at one height in (x, y, h²) and reaches the least-squares fix; the
+    NumPy loop (IRLS) holds the height in the plane, steps off it where the plane is a saddle, and comes
+    near it."""
+    from scipy.optimize import least_squares
+
+    plate = np.array([[2.69, 2.40, 0.21], [3.75, 2.39, 0.21], [3.77, 3.29, 0.21], [2.70, 3.29, 0.21]])
+    truth = np.array([3.6, 1.0, 0.21])
+    rng = np.random.default_rng(1)
+    r = ranges_to(plate, truth[None]) + rng.normal(0.0, 0.13, (200, 4))
+    prob = prepare(plate, r, 0.13)
+    x0, _ = linear_initial(prob)
+    normal = np.linalg.svd(prob.a - prob.a.mean(axis=0))[2][2]
+    in_plane = np.abs((x0 - prob.a.mean(axis=0)) @ normal) < 1e-9
+    assert in_plane.mean() > 0.3  # the case at hand: starts in the plane
+    w = prob.weights()
+    xk, _, ck = lm_iterate(prob, x0, w, 20, 1e-9)
+    xn, _, _ = lm_iterate(prob, x0, w, 20, 1e-9, weight_fn=lambda res, s: 1.0 / (s * s))
+    assert ck.mean() > 0.95
+
+    def rms(res: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(res**2)))
+
+    got = rms(r - model_distances(prob, xk))
+    best = []
+    for row in r:
+        fits = [
+            least_squares(lambda p, row=row: row - np.linalg.norm(p - plate, axis=1), [3.6, 1.0, z]).fun
+            for z in (0.3, 1.0, 2.0)
+        ]
+        best.append(min(fits, key=lambda f: float(f @ f)))
+    assert got < 1.01 * rms(np.array(best))
+    assert rms(r - model_distances(prob, xn)) < 1.2 * rms(np.array(best))
+    fix = solve_gauss_newton(plate, r, 0.13)
+    assert rms(r - ranges_to(plate, fix.positions)) < 1.01 * rms(np.array(best))
+
+
 def test_compiled_lm_never_increases_the_cost_and_respects_max_iter() -> None:
     _, r = _noisy(2, missing=0.0)
     prob = prepare(BOX, r, 0.1)

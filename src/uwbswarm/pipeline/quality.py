@@ -253,8 +253,11 @@ def tag_biases(
         u = diff / dist[:, None]
     # Only fixes the geometry determines speak: one in the valley of a weak direction (a tag slid into
     # the plane of nearly coplanar anchors) would read the bias as separable from its move, as the
-    # linearisation there has lost the direction that confounds them.
-    bent = [with_valley_bend(e, anchors, dims=dims)[0] for e in probe if _fits_of(e)]
+    # linearisation there has lost the direction that confounds them. So would one in that plane, which
+    # no range sees the height of (its covariance is not finite): there the height trades with the bias at
+    # second order (h² / 2 rho), and such fixes had a tag in a ground robot's plane read its +0.09 m as
+    # -0.05 m with 94 % "from the ranges" (benchmarks/bench_platform.py).
+    bent = [_unobserved(with_valley_bend(e, anchors, dims=dims)[0]) for e in probe if _fits_of(e)]
     status = np.concatenate([e.status.reshape(-1) for e in bent]) if bent else np.zeros(0, np.int64)
     sound = (fix >= 0) & (status[np.maximum(fix, 0)] == Status.OK) if len(status) else fix >= 0
     resid = np.where(sound, g.r - dist, np.nan)

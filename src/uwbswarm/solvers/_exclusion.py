@@ -9,6 +9,10 @@ candidates: on a small batch that fixed cost was most of ``auto``'s time (issue 
 are solved one after the other in registers, by the row loops the batched solvers use (the LLS map of
 :func:`~uwbswarm.solvers._kernels._linear_row`, the Levenberg-Marquardt of
 :func:`~uwbswarm.solvers._kernels._lm_row`), so a candidate's fix is the one the batched call would give.
+
+numba's disk cache of these loops is keyed on this file alone: when a row loop of ``_kernels`` that they call
+changes (the loop over anchors at one height, which ``_lm_row`` now hands to ``_lm_flat``), this file must
+change too, or a cached round keeps calling the old one.
 """
 
 from __future__ import annotations

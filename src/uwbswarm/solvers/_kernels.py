@@ -227,17 +227,55 @@ def _lm_step(
     g2: float,
     lam: float,
     dims: int,
-) -> tuple[float, float, float]:
-    """The damped Gauss-Newton step ``(C + lam diag C)^-1 g`` (z held in 2-D); a NaN component is 0."""
+) -> tuple[float, float, float, bool]:
+    """The damped Gauss-Newton step ``(C + lam diag C)^-1 g`` (z held in 2-D); a NaN component is 0; and
+    whether C was singular in 3-D. Then z is held too and the step is in x, y (a point in coplanar anchors'
+    plane, where no range sees its normal: :func:`_across_plane` says whether to leave it)."""
     f = 1.0 + lam
+    held = False
     if dims == 2:
         i00, i01, i02, i11, i12, i22 = _inv3(c00 * f, c01, 0.0, c11 * f, 0.0, 1.0)
     else:
         i00, i01, i02, i11, i12, i22 = _inv3(c00 * f, c01, c02, c11 * f, c12, c22 * f)
+        if math.isnan(i00):
+            held = True
+            i00, i01, i02, i11, i12, i22 = _inv3(c00 * f, c01, 0.0, c11 * f, 0.0, 1.0)
+            i02 = i12 = i22 = 0.0
     s0 = i00 * g0 + i01 * g1 + i02 * g2
     s1 = i01 * g0 + i11 * g1 + i12 * g2
     s2 = i02 * g0 + i12 * g1 + i22 * g2 if dims == 3 else 0.0
-    return (0.0 if math.isnan(s0) else s0, 0.0 if math.isnan(s1) else s1, 0.0 if math.isnan(s2) else s2)
+    return (
+        0.0 if math.isnan(s0) else s0,
+        0.0 if math.isnan(s1) else s1,
+        0.0 if math.isnan(s2) else s2,
+        held,
+    )
+
+
+@_kernel()
+def _across_plane(at: Arr, offset: Arr, d: Arr, w: Arr, b: int, x0: float, x1: float, x2: float) -> float:
+    """The move off coplanar anchors' plane (along +z) from a point in it, m: 0 where the plane is the
+    cost's minimum across it.
+
+    In the plane no range sees the height h, so Gauss-Newton has no step for it. To fourth order, with the
+    residuals e_i and distances rho_i in the plane, the cost is ``sum w (e - h² / (2 rho))²`` = ``cost -
+    h² sum(w e / rho) + h⁴ / 4 sum(w / rho²)``: where the ranges are longer than the plane allows
+    (``sum w e / rho > 0``) the plane is a saddle and the minimum lies at ``h² = 2 sum(w e / rho) / sum(w /
+    rho²)``; elsewhere it is the minimum. Without this step a fix started in the plane stayed in it.
+    """
+    a = 0.0
+    q = 0.0
+    for i in range(at.shape[1]):
+        wi = w[b, i]
+        if wi == 0.0:
+            continue
+        e0, e1, e2 = x0 - at[0, i], x1 - at[1, i], x2 - at[2, i]
+        dist = max(math.sqrt(max(e0 * e0 + e1 * e1 + e2 * e2 + offset[i], 0.0)), MIN_DIST)
+        a += wi * (d[b, i] - dist) / dist
+        q += wi / (dist * dist)
+    if a <= 0.0 or q <= 0.0:
+        return 0.0
+    return math.sqrt(2.0 * a / q)
 
 
 @_kernel()
@@ -303,6 +341,103 @@ def _normal(
 
 
 @_kernel()
+def _one_level(at: Arr, w: Arr, b: int) -> float:
+    """The height every anchor that fix b uses shares, or NaN when they are not all at one height."""
+    level = math.nan
+    for i in range(at.shape[1]):
+        if w[b, i] == 0.0:
+            continue
+        if math.isnan(level):
+            level = at[2, i]
+        elif at[2, i] != level:
+            return math.nan
+    return level
+
+
+@_kernel()
+def _flat_normal(
+    at: Arr, d: Arr, w: Arr, b: int, x0: float, x1: float, s: float
+) -> tuple[float, ...]:
+    """:func:`_normal` in the unknowns (x, y, s = h²) of anchors all at one height (h above it)."""
+    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+    g0 = g1 = g2 = 0.0
+    cost = 0.0
+    for i in range(at.shape[1]):
+        wi = w[b, i]
+        if wi == 0.0:
+            continue
+        e0, e1 = x0 - at[0, i], x1 - at[1, i]
+        dist = max(math.sqrt(e0 * e0 + e1 * e1 + s), MIN_DIST)
+        r = d[b, i] - dist
+        cost += wi * r * r
+        j0, j1, j2 = e0 / dist, e1 / dist, 0.5 / dist  # d dist / d (x, y, s)
+        c00 += wi * j0 * j0
+        c01 += wi * j0 * j1
+        c02 += wi * j0 * j2
+        c11 += wi * j1 * j1
+        c12 += wi * j1 * j2
+        c22 += wi * j2 * j2
+        g0 += wi * r * j0
+        g1 += wi * r * j1
+        g2 += wi * r * j2
+    return c00, c01, c02, c11, c12, c22, g0, g1, g2, cost
+
+
+@_kernel()
+def _lm_flat(
+    at: Arr,
+    d: Arr,
+    w: Arr,
+    b: int,
+    x0: float,
+    x1: float,
+    x2: float,
+    level: float,
+    max_iter: int,
+    tol: float,
+    lam_start: float,
+    lam_max: float,
+) -> tuple[float, float, float, int, bool, float]:
+    """:func:`_lm_row` for anchors all at one height ``level``, in the unknowns x, y and s = h², the
+    squared height above it (kept >= 0), on the side of the plane the start is on.
+
+    In x, y, z a point in the plane is singular (no range sees the height there) and near it the cost is
+    quartic in the height, where Gauss-Newton crawls: a fix started in the plane stayed at its start (a
+    ground robot's responders: residuals 2.6x the least-squares ones for tags in their plane), and one
+    whose minimum is in the plane did not converge in 20 steps. In s the distances are smooth at the plane
+    (``d dist / d s = 1 / (2 dist)``), so the minimum in the plane (s = 0, where the ranges are not longer
+    than it allows) and off it are both found at Gauss-Newton's rate."""
+    side = 1.0 if x2 >= level else -1.0
+    s = (x2 - level) * (x2 - level)
+    iters = 0
+    conv = False
+    lam = lam_start
+    c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _flat_normal(at, d, w, b, x0, x1, s)
+    for _ in range(max_iter):
+        s0, s1, s2, _ = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, 3)
+        if s + s2 < 0.0:  # the bound s = 0 holds: the step in x, y with s there (an active set)
+            s0, s1, _, _ = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, 2)
+            s2 = -s
+        iters += 1
+        t2 = s + s2
+        dh = math.sqrt(t2) - math.sqrt(s)
+        if math.sqrt(s0 * s0 + s1 * s1 + dh * dh) < tol:  # converged: the step is not worth a pass
+            conv = True
+            break
+        t0, t1 = x0 + s0, x1 + s1
+        n00, n01, n02, n11, n12, n22, h0, h1, h2, cost_t = _flat_normal(at, d, w, b, t0, t1, t2)
+        if cost_t < cost:
+            x0, x1, s, cost = t0, t1, t2, cost_t
+            c00, c01, c02, c11, c12, c22, g0, g1, g2 = n00, n01, n02, n11, n12, n22, h0, h1, h2
+            lam = max(lam * 0.1, 1e-12)
+        else:
+            lam = lam * 10.0
+        if lam > lam_max:
+            break
+    return x0, x1, level + side * math.sqrt(s), iters, conv, cost
+
+
+@_kernel()
 def _lm_row(
     at: Arr,
     offset: Arr,
@@ -328,12 +463,18 @@ def _lm_row(
     """
     if math.isnan(x0) or math.isnan(x1) or math.isnan(x2):
         return x0, x1, x2, 0, False, 0.0
+    if dims == 3:
+        level = _one_level(at, w, b)
+        if not math.isnan(level):
+            return _lm_flat(at, d, w, b, x0, x1, x2, level, max_iter, tol, lam_start, lam_max)
     iters = 0
     conv = False
     lam = lam_start
     c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _normal(at, offset, d, w, b, x0, x1, x2)
     for _ in range(max_iter):
-        s0, s1, s2 = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, dims)
+        s0, s1, s2, held = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, dims)
+        if held:
+            s2 = _across_plane(at, offset, d, w, b, x0, x1, x2) / (1.0 + lam)
         iters += 1
         if math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) < tol:  # converged: the step is not worth a pass
             conv = True
@@ -458,7 +599,9 @@ def irls_kernel(
         _irls_reweight(at, offset, d, sigma, b, x0, x1, x2, loss, c, asymmetric, w)
         c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _normal(at, offset, d, w, b, x0, x1, x2)
         for _ in range(max_iter):
-            s0, s1, s2 = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, dims)
+            s0, s1, s2, held = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, dims)
+            if held:
+                s2 = _across_plane(at, offset, d, w, b, x0, x1, x2) / (1.0 + lam)
             iters[b] += 1
             done = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) < tol
             t0, t1, t2 = x0 + s0, x1 + s1, x2 + s2

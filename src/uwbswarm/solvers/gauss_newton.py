@@ -33,7 +33,7 @@ from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike, inv_sym
 from uwbswarm.geometry.linalg import matvec
-from uwbswarm.solvers._kernels import as3, lm_kernel
+from uwbswarm.solvers._kernels import MIN_DIST, as3, lm_kernel
 from uwbswarm.solvers.linear import linear_initial
 from uwbswarm.solvers.result import (
     FixResult,
@@ -157,7 +157,10 @@ def lm_iterate(
         idx = np.arange(dims)
         info[:, idx, idx] *= 1.0 + lam[:, None]
         inv, _ = inv_sym(info)
+        flat = _hold_unseen_z(info, inv) if dims == 3 else None
         step = np.nan_to_num(matvec(inv, rhs))
+        if flat is not None:
+            step[flat, 2] = _across_plane(wa[flat], da[flat], dist[flat]) / (1.0 + lam[flat])
         xt = xa + step
         dist_t = model_distances(sub, xt)
         cost_t = _cost(sub, wa, da, dist_t)
@@ -195,6 +198,33 @@ def lm_iterate(
             )
             sub = replace(prob.rows(act), d=da)
     return x, iters, conv
+
+
+def _hold_unseen_z(info: FloatArray, inv: FloatArray) -> npt.NDArray[np.bool_] | None:
+    """Where the damped 3-D normal matrix is singular (a point in coplanar anchors' plane: no range sees its
+    normal), the inverse of its x, y block with z held, in place; and which rows (None: none). The compiled
+    loop does the same (``_kernels._lm_step``), and :func:`_across_plane` says whether to leave the plane."""
+    flat = np.asarray(~np.isfinite(inv).all(axis=(1, 2)), dtype=bool)
+    if not flat.any():
+        return None
+    held = info[flat].copy()
+    held[:, 2, :] = 0.0
+    held[:, :, 2] = 0.0
+    held[:, 2, 2] = 1.0
+    sub, _ = inv_sym(held)
+    sub[:, 2, 2] = 0.0
+    inv[flat] = sub
+    return flat
+
+
+def _across_plane(w: FloatArray, d: FloatArray, dist: FloatArray) -> FloatArray:
+    """The move off coplanar anchors' plane (+z, m) from points in it: ``_kernels._across_plane``, which
+    says why, over rows (the residuals ``d - dist`` with weights w, distances ``dist`` in the plane)."""
+    near = np.maximum(dist, MIN_DIST)
+    a = np.sum(w * (d - dist) / near, axis=1)
+    q = np.sum(w / (near * near), axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where((a > 0.0) & (q > 0.0), np.sqrt(2.0 * a / q), 0.0)
 
 
 def lm_iterate_cost(
