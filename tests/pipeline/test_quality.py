@@ -165,6 +165,34 @@ def _said_scale(notes: list[str]) -> float | None:
     return float(said[0].split("range noise scale ")[1].split(" m")[0]) if said else None
 
 
+@pytest.mark.parametrize("height", [0.21, 1.15])
+def test_noise_scale_over_a_ground_robots_responders_is_the_radios(height: float) -> None:
+    """Four responders at one height, a tag in their plane or 1 m above: the fixes are least-squares ones
+    (a start in the plane used to stay there) and a fix in the plane spends no range on its height. The scale
+    read 2.0x the truth in the plane and 1.25x above before."""
+    plate = np.array([[2.69, 2.40, 0.21], [3.75, 2.39, 0.21], [3.77, 3.29, 0.21], [2.70, 3.29, 0.21]])
+    rng = np.random.default_rng(5)
+    t = np.arange(0.0, 30.0, 0.0265)
+    path = np.stack([3.5 + 0.3 * np.sin(0.9 * t), 2.5 + 2.5 * np.sin(0.28 * t), np.full(t.size, height)], 1)
+    rows = [
+        pd.DataFrame(
+            {
+                "t": t + m * 0.006,
+                "tag_id": 5,
+                "anchor_id": m + 1,
+                "range_m": np.linalg.norm(path - a, axis=1) + rng.normal(0.0, 0.13, t.size),
+            }
+        )
+        for m, a in enumerate(plate)
+    ]
+    table = RangeTable.from_frame(pd.concat(rows, ignore_index=True))
+    run = solve_ranges(
+        Anchors(np.arange(1, 5), plate), table, options=SolveOptions(track="none", tag_bias=0.0)
+    )
+    scale = _said_scale(run.notes)
+    assert scale is not None and abs(scale / 0.13 - 1) < 0.1, scale
+
+
 def test_noise_scale_of_asynchronous_ranges_is_the_radios() -> None:
     """Each asynchronous range is compared with the windowed fix that used it, and the fixes are made again
     at the scale found: the scale is the radios' (it read 1.25x with interpolated fixes, and 5 % low from

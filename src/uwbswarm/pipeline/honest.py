@@ -10,8 +10,6 @@ import dataclasses
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from uwbswarm.arrays import IntArray
 from uwbswarm.estimate import DEFAULT_SIGMA_M, Estimates
 from uwbswarm.pipeline.calibrate import calibrates
@@ -23,6 +21,7 @@ from uwbswarm.pipeline.quality import (
     common_bias_prior,
     common_biases,
     finish_quality,
+    fit_redundancy,
     noise_scale,
     range_residuals,
     with_near_mirror,
@@ -131,9 +130,7 @@ def solve_honestly(
                     fixes = solve_fixes(g, at)
                 probe = sided(fixes, at)
                 resid = range_residuals(g, probe, tags, anchors.positions)
-                n = np.concatenate([e.n_ranges.ravel() for e in probe]).astype(np.float64)
-                n = n[n > dims]
-                redundancy = float(np.mean((n - dims) / n)) if len(n) else 1.0
+                redundancy = fit_redundancy(probe, dims)
                 scale = noise_scale(resid, g.tag * len(anchors.ids) + g.anchor, redundancy)
                 if scale is None or abs(scale / at - 1.0) <= 0.1:
                     break

@@ -94,6 +94,7 @@ __all__ = [
     "common_bias_prior",
     "common_biases",
     "finish_quality",
+    "fit_redundancy",
     "noise_scale",
     "range_fits",
     "range_residuals",
@@ -181,6 +182,26 @@ def range_residuals(
     pos, _ = range_fits(g, estimates, tags, used=True)
     out: FloatArray = g.r - np.linalg.norm(pos - anchors[g.anchor], axis=1)
     return out
+
+
+def fit_redundancy(estimates: list[Estimates], dims: int) -> float:
+    """The mean share of a fix's range variance its residuals keep, ``(n - p) / n`` over the fixes of
+    ``estimates`` with more ranges than unknowns (1 without any): n ranges, p the unknowns its ranges see,
+    ``dims`` less one where its covariance is not finite. A fix in the plane of anchors all at one height
+    sees no height (nor one about nearly collinear anchors a turn about them), spends none of its ranges on
+    it, and keeps (n - 2) / n: counted as n - 3, a tag in a ground robot's plane read the noise 1.2x."""
+    parts = []
+    for est in estimates:
+        n = est.n_ranges.reshape(-1).astype(np.float64)
+        p = np.full(n.shape, float(dims))
+        if est.covariance.ndim == 4 and est.covariance.shape[:2] == est.positions.shape[:2]:
+            placed = np.isfinite(est.positions).all(axis=-1).reshape(-1)
+            seen = np.isfinite(est.covariance).all(axis=(-1, -2)).reshape(-1)
+            p[placed & ~seen] -= 1.0
+        keep = n > p
+        parts.append((n[keep] - p[keep]) / n[keep])
+    share = np.concatenate(parts) if parts else np.zeros(0)
+    return float(np.mean(share)) if len(share) else 1.0
 
 
 def _used_index(
