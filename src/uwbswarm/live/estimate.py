@@ -180,12 +180,16 @@ class Estimator:
         """True once the scale in use comes from the run's residuals."""
         return self._noise is not None and self._noise.measured
 
-    def _learn(self, tag_ids: IntArray, ranges: FloatArray, positions: FloatArray) -> None:
+    def _learn(
+        self, tag_ids: IntArray, ranges: FloatArray, positions: FloatArray, covariance: FloatArray
+    ) -> None:
         """Feed the noise scale with the residuals of per-tag fixes: every range of the frame, kept or
-        excluded by the solver, minus the distance from the fix to its anchor, times ``sqrt(n / (n - 3))``.
+        excluded by the solver, minus the distance from the fix to its anchor, times ``sqrt(n / (n - p))``.
 
-        A fix of n ranges and 3 unknowns leaves ``(n - 3) / n`` of the ranges' variance in its residuals
-        (:func:`uwbswarm.estimate.noise_scale`); fixes without redundancy say nothing of the noise. The
+        A fix of n ranges and p unknowns leaves ``(n - p) / n`` of the ranges' variance in its residuals
+        (:func:`uwbswarm.estimate.noise_scale`); p is 3, or 2 where the fix's covariance is not finite (a fix
+        in the plane of anchors at one height sees no height: ``pipeline.quality.fit_redundancy``); fixes
+        without redundancy say nothing of the noise. The
         excluded ranges count too, as offline (:func:`uwbswarm.pipeline.quality.range_residuals`): residuals
         of the kept ranges alone would depend on the exclusions, so on the scale in use, and a scale that
         starts low would hold itself down.
@@ -194,10 +198,11 @@ class Estimator:
         m = len(self.anchors)
         resid = ranges - np.linalg.norm(positions[:, None, :] - self.anchors, axis=2)
         n = np.isfinite(resid).sum(axis=1).astype(np.float64)
-        ok = n > 3
+        p = np.where(np.isfinite(covariance).all(axis=(1, 2)), 3.0, 2.0)
+        ok = n > p
         if not ok.any():
             return
-        scaled = resid[ok] * np.sqrt(n[ok] / (n[ok] - 3.0))[:, None]
+        scaled = resid[ok] * np.sqrt(n[ok] / (n[ok] - p[ok]))[:, None]
         links = tag_ids[ok][:, None] * m + np.arange(m)
         self._noise.add(links.ravel(), scaled.ravel())
 
@@ -225,7 +230,7 @@ class Estimator:
         fix = solve(self.anchors, ranges[due], method="gn", sigma=self.sigma_m, tol=_LIVE_TOL_M)
         rows = want[due]
         if rows.any():
-            self._learn(tag_ids[due][rows], ranges[due][rows], fix.positions[rows])
+            self._learn(tag_ids[due][rows], ranges[due][rows], fix.positions[rows], fix.covariance[rows])
         if self.common_bias is not None:
             # Only fixes the geometry determines speak (pipeline.quality.tag_biases).
             arc = valley_bend(fix.positions, fix.covariance, self.anchors)[1]
@@ -307,7 +312,7 @@ class Estimator:
                     self.anchors, fix.positions, fix.status, fix.used, self.side
                 )
             if self._noise is not None:
-                self._learn(tag_ids[group], ranges[group], fix.positions)
+                self._learn(tag_ids[group], ranges[group], fix.positions, fix.covariance)
         return out, solved | joint
 
     def _solve_joint(self, tag_ids: IntArray, solved: BoolArray, t: float, out: _Fixes) -> BoolArray:
