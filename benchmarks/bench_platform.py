@@ -126,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="one seed per row")
     parser.add_argument("--seeds", type=int, default=2)
     args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error(f"--seeds must be 1 or more; got {args.seeds}")
     seeds = range(1 if args.quick else args.seeds)
     print(
         f"TIERS platform in simulation, solve --track smoother, {len(seeds)} x {DURATION_S:.0f} s x 2 tags "

@@ -60,6 +60,7 @@ __all__ = [
     "noise_scale",
     "plausible_max_range",
     "position_columns",
+    "seen_unknowns",
     "status_names",
     "valley_bend",
 ]
@@ -385,6 +386,16 @@ def plausible_max_range(anchors: FloatArray) -> float:
     layout's largest extent (a tag in range of one anchor is at most that much farther from another)."""
     span = float(np.max(np.linalg.norm(anchors[:, None] - anchors[None], axis=-1))) if len(anchors) else 0.0
     return RATED_RANGE_M + span
+
+
+def seen_unknowns(positions: FloatArray, covariance: FloatArray, dims: int) -> FloatArray:
+    """The unknowns a fix's ranges see, (...) float: ``dims``, less one where a placed fix has no finite
+    covariance (a fix in the plane of anchors all at one height: no range sees its height there). A fit
+    spends that many of its ranges, so its residuals keep ``(n - p) / n`` of their variance
+    (:func:`noise_scale`'s ``redundancy``). ``positions`` (..., 3), ``covariance`` (..., 3, 3)."""
+    placed = np.isfinite(positions).all(axis=-1)
+    seen = np.isfinite(covariance).all(axis=(-1, -2))
+    return np.where(placed & ~seen, dims - 1.0, float(dims))
 
 
 def noise_scale(residuals: FloatArray, links: IntArray, redundancy: float = 1.0) -> float | None:

@@ -224,6 +224,8 @@ def test_prior_mean_of_the_common_bias_over_anchors_in_one_plane() -> None:
     assert any("its prior +0.45 +- 0.25 m" in n for n in notes)
     with pytest.raises(ConfigError, match="--bias-mean nan m"):
         EstimatorConfig(bias_mean=float("nan"))
+    with pytest.raises(ConfigError, match="--bias-mean with --tag-bias"):
+        EstimatorConfig(bias_mean=0.3, tag_bias=0.2)
     # A bias table calibrated the ranges: only its own offsets come off, not the prior's mean on top.
     from uwbswarm.io.biases import RangeBiases
 
@@ -235,6 +237,8 @@ def test_prior_mean_of_the_common_bias_over_anchors_in_one_plane() -> None:
         pipe.feed(Chunk(data, 0.0))
     fix = sink.batches[-1].fixes[0]
     np.testing.assert_allclose(read - [fix.ranges[a] for a in range(1, 9)], 0.05, atol=1e-9)
+    with pytest.raises(ConfigError, match="--bias-mean with --biases"):
+        Pipeline([Collect()], flat, EstimatorConfig(track="none", bias_mean=0.3), biases=table)
     np.testing.assert_allclose(read - ranges(flat, tag_bias=0.35)[0], 0.35, atol=1e-9)
     box, notes = ranges(_table())
     np.testing.assert_allclose(box, ranges(_table(), tag_bias=0.0)[0], atol=1e-9)

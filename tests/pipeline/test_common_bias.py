@@ -196,11 +196,14 @@ def test_calibrated_ranges_keep_no_prior_mean() -> None:
 
 
 def test_a_stated_prior_mean_is_what_the_plate_keeps(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]
-    """--bias-mean moves the prior an undetermined bias keeps (and says so); a table calibrates to 0 unless
-    a mean is stated; a mean with no deviation is nothing to estimate."""
+    """--bias-mean moves the prior an undetermined bias keeps (and says so); with a stated bias or no
+    common deviation nothing is estimated, so a mean there is an error, not ignored."""
     opts = SolveOptions(track="none", bias_mean=0.4)
     assert common_bias_prior(opts) == (0.4, COMMON_BIAS_SIGMA_M)
-    assert common_bias_prior(dataclasses.replace(opts, bias_sigma=(0.1, 0.0))) == (0.0, 0.0)
+    with pytest.raises(ConfigError, match="common --bias-sigma of 0"):
+        dataclasses.replace(opts, bias_sigma=(0.1, 0.0))
+    with pytest.raises(ConfigError, match="--bias-mean with --tag-bias"):
+        dataclasses.replace(opts, tag_bias=0.3)
     anchors = Anchors(np.arange(1, 5), PLATE)
     frame = _flight(PLATE, 0.4, 5, (0.5, 0.45, 1.2))
     table = RangeTable.from_frame(frame)
@@ -216,6 +219,8 @@ def test_a_stated_prior_mean_is_what_the_plate_keeps(tmp_path, capsys: pytest.Ca
     assert "the prior +0.4 +- 0.25 m taken off" in capsys.readouterr().out
     assert main([*base, "--bias-mean", "inf", "-o", str(tmp_path / "b.csv")]) == 1
     assert "--bias-mean must be finite (m); got inf" in capsys.readouterr().err
+    assert main([*base, "--bias-mean", "0.4", "--tag-bias", "0.3", "-o", str(tmp_path / "b.csv")]) == 1
+    assert "--bias-mean with --tag-bias" in capsys.readouterr().err
     assert not (tmp_path / "b.csv").exists()
 
 

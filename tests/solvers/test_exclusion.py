@@ -18,6 +18,21 @@ SIX = np.array([[0, 0, 0], [12, 0, 0], [12, 9, 0], [0, 9, 0], [6, 4.5, 0], [6, -
 SAME_M = 1e-6  # GN from the same start to the same minimum, within its step tolerance
 
 
+def test_the_rounds_cache_follows_the_row_loops() -> None:
+    """numba keys its disk cache of the compiled rounds on ``_exclusion.py`` alone; they call row loops of
+    ``_kernels.py``. A change there must change ``_exclusion.KERNELS_DIGEST`` (and so that file), or a cached
+    round keeps calling the old loops: the enumeration test below then fails on a developer's machine only."""
+    import hashlib
+    from pathlib import Path
+
+    from uwbswarm.solvers import _exclusion
+
+    digest = hashlib.sha256(Path(_kernels.__file__).read_bytes()).hexdigest()[:16]
+    assert digest == _exclusion.KERNELS_DIGEST, (
+        f"_kernels.py changed: set KERNELS_DIGEST = {digest!r} in solvers/_exclusion.py"
+    )
+
+
 def test_log_ndtr_equals_scipy() -> None:
     z = np.concatenate([np.linspace(-60, 40, 4001), [-37.0, -37.001, 0.0, 1e-300, -1e-300, 8.5, 40.0]])
     got = np.array([compiled_log_ndtr(v) for v in z])

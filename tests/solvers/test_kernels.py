@@ -66,9 +66,9 @@ def test_a_fix_started_in_coplanar_anchors_plane_still_converges_in_it() -> None
     in_plane = np.abs((x0 - prob.a.mean(axis=0)) @ normal) < 1e-9
     assert in_plane.mean() > 0.3  # the case at hand: starts in the plane
     w = prob.weights()
-    xk, _, ck = lm_iterate(prob, x0, w, 20, 1e-9)
-    xn, _, _ = lm_iterate(prob, x0, w, 20, 1e-9, weight_fn=lambda res, s: 1.0 / (s * s))
-    assert ck.mean() > 0.95
+    xk, _, ck = lm_iterate(prob, x0, w, 20, 1e-8)
+    xn, _, _ = lm_iterate(prob, x0, w, 20, 1e-8, weight_fn=lambda res, s: 1.0 / (s * s))
+    assert ck.mean() > 0.99
 
     def rms(res: np.ndarray) -> float:
         return float(np.sqrt(np.mean(res**2)))

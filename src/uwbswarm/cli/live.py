@@ -346,7 +346,7 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--bias-mean",
         type=float,
-        default=COMMON_BIAS_MEAN_M,
+        default=None,
         metavar="M",
         help="prior mean (m) of the range bias common to a tag's links where the anchors do not determine it "
         f"(default {COMMON_BIAS_MEAN_M:+g}); its deviation is --bias-sigma's COMMON",

@@ -62,8 +62,10 @@ class EstimatorConfig:
         measured as the run goes (:class:`uwbswarm.ranging.common_bias.OnlineCommonBias`, as ``solve``
         does over the run), unless the radios are calibrated (a bias table, or no common deviation) or the
         frames bring tag-tag ranges.
-    bias_mean : float, m
-        The prior's mean of that bias where the anchors do not determine it (``live --bias-mean``).
+    bias_mean : float or None, m
+        The prior's mean of that bias where the anchors do not determine it (``live --bias-mean``; None:
+        :data:`uwbswarm.estimate.COMMON_BIAS_MEAN_M`). Nothing to estimate with a stated ``tag_bias`` or no
+        common deviation, so a mean with either is an error.
     """
 
     method: str = "auto"
@@ -79,7 +81,7 @@ class EstimatorConfig:
     bias_sigma: tuple[float, float] = (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M)
     side: str | None = None
     tag_bias: float | None = None
-    bias_mean: float = COMMON_BIAS_MEAN_M
+    bias_mean: float | None = None
 
     def __post_init__(self) -> None:
         Method.parse(self.method)
@@ -100,7 +102,20 @@ class EstimatorConfig:
             raise ConfigError(f"cooperative window {self.coop_window_s} s; expected > 0")
         if self.tag_bias is not None and not math.isfinite(self.tag_bias):
             raise ConfigError(f"--tag-bias {self.tag_bias} m; expected a finite value")
-        if not math.isfinite(self.bias_mean):
-            raise ConfigError(f"--bias-mean {self.bias_mean} m; expected a finite value")
+        if self.bias_mean is not None:
+            if not math.isfinite(self.bias_mean):
+                raise ConfigError(f"--bias-mean {self.bias_mean} m; expected a finite value")
+            if self.tag_bias is not None:
+                raise ConfigError("--bias-mean with --tag-bias: a stated bias is taken off, not estimated")
+            if len(self.bias_sigma) == 2 and self.bias_sigma[1] == 0:
+                raise ConfigError(
+                    "--bias-mean with a common --bias-sigma of 0 (calibrated radios): nothing is estimated; "
+                    "--tag-bias states a bias"
+                )
+
+    @property
+    def common_bias_mean(self) -> float:
+        """The prior's mean of the common bias, m (``bias_mean``, or the library's)."""
+        return COMMON_BIAS_MEAN_M if self.bias_mean is None else self.bias_mean
         if len(self.bias_sigma) != 2 or not all(v >= 0 for v in self.bias_sigma):
             raise ConfigError(f"--bias-sigma {self.bias_sigma}; expected LINK,COMMON in m, 0 or more")

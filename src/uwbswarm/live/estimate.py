@@ -64,6 +64,7 @@ from uwbswarm.estimate import (
     OnlineNoiseScale,
     Status,
     bias_covariance,
+    seen_unknowns,
     status_names,
     valley_bend,
 )
@@ -149,7 +150,7 @@ class Estimator:
             flat = track_mirror(self.anchors, config.sigma_m, None) is not None
             self.common_bias = OnlineCommonBias(
                 self.anchors,
-                prior_mean=config.bias_mean,
+                prior_mean=config.common_bias_mean,
                 prior_sigma=common,
                 link_sigma=link,
                 start=None if flat else 0.0,
@@ -198,7 +199,7 @@ class Estimator:
         m = len(self.anchors)
         resid = ranges - np.linalg.norm(positions[:, None, :] - self.anchors, axis=2)
         n = np.isfinite(resid).sum(axis=1).astype(np.float64)
-        p = np.where(np.isfinite(covariance).all(axis=(1, 2)), 3.0, 2.0)
+        p = seen_unknowns(positions, covariance, 3)
         ok = n > p
         if not ok.any():
             return

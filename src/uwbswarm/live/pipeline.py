@@ -231,6 +231,10 @@ class Pipeline:
         self.anchor_ids = np.asarray(ids, dtype=np.int64)[order]
         self.anchor_positions = np.asarray(positions, dtype=np.float64)[order]
         # A bias table calibrated the ranges: no common bias is measured or taken off on top of it.
+        if self._biases is not None and self.config.bias_mean is not None:
+            raise ConfigError(
+                "--bias-mean with --biases: live measures no common bias on top of a bias table"
+            )
         calibrated = self._biases is not None and self.config.tag_bias is None
         config = dataclasses.replace(self.config, tag_bias=0.0) if calibrated else self.config
         self._estimator = Estimator(self.anchor_positions, config)

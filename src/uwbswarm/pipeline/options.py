@@ -106,7 +106,9 @@ class SolveOptions:
         elsewhere the prior's mean taken off (:func:`uwbswarm.pipeline.quality.common_bias_prior`).
     bias_mean : float or None, m
         The prior's mean of that bias where the anchors do not determine it (``--bias-mean``; default
-        :data:`uwbswarm.estimate.COMMON_BIAS_MEAN_M`, or 0 once a bias table has calibrated the ranges).
+        :data:`uwbswarm.estimate.COMMON_BIAS_MEAN_M`, or 0 once a bias table has calibrated the ranges; a
+        stated mean stands on top of the table). With ``tag_bias`` or no common deviation nothing is
+        estimated, so a mean with either is an error.
     estimate_sigma : bool
         Without ``sigma``, measure the noise scale from per-fix residuals and run the estimator with it
         (:mod:`uwbswarm.pipeline.quality`).
@@ -156,8 +158,16 @@ class SolveOptions:
             raise ConfigError(f"--bias-sigma must be LINK,COMMON in m, 0 or more; got {self.bias_sigma}")
         if self.tag_bias is not None and not np.isfinite(self.tag_bias):
             raise ConfigError(f"--tag-bias must be finite (m); got {self.tag_bias}")
-        if self.bias_mean is not None and not np.isfinite(self.bias_mean):
-            raise ConfigError(f"--bias-mean must be finite (m); got {self.bias_mean}")
+        if self.bias_mean is not None:
+            if not np.isfinite(self.bias_mean):
+                raise ConfigError(f"--bias-mean must be finite (m); got {self.bias_mean}")
+            if self.tag_bias is not None:
+                raise ConfigError("--bias-mean with --tag-bias: a stated bias is taken off, not estimated")
+            if self.bias_sigma is not None and len(self.bias_sigma) == 2 and self.bias_sigma[1] == 0:
+                raise ConfigError(
+                    "--bias-mean with a common --bias-sigma of 0 (calibrated radios): nothing is estimated; "
+                    "--tag-bias states a bias"
+                )
         if self.height is not None and not np.isfinite(self.height):
             raise ConfigError(f"--height must be finite (m); got {self.height}")
         if self.side is not None:

@@ -67,6 +67,7 @@ from uwbswarm.estimate import (
     Status,
     bias_covariance,
     noise_scale,
+    seen_unknowns,
     valley_bend,
 )
 from uwbswarm.pipeline.inputs import RangeGroup
@@ -187,17 +188,16 @@ def range_residuals(
 def fit_redundancy(estimates: list[Estimates], dims: int) -> float:
     """The mean share of a fix's range variance its residuals keep, ``(n - p) / n`` over the fixes of
     ``estimates`` with more ranges than unknowns (1 without any): n ranges, p the unknowns its ranges see,
-    ``dims`` less one where its covariance is not finite. A fix in the plane of anchors all at one height
-    sees no height (nor one about nearly collinear anchors a turn about them), spends none of its ranges on
-    it, and keeps (n - 2) / n: counted as n - 3, a tag in a ground robot's plane read the noise 1.2x."""
+    ``dims`` less one where its covariance is not finite (:func:`uwbswarm.estimate.seen_unknowns`). A fix
+    in the plane of anchors all at one height sees no height, spends none of its ranges on it, and keeps
+    (n - 2) / n: counted as n - 3, a tag in a ground robot's plane read the noise 1.2x."""
     parts = []
     for est in estimates:
         n = est.n_ranges.reshape(-1).astype(np.float64)
-        p = np.full(n.shape, float(dims))
         if est.covariance.ndim == 4 and est.covariance.shape[:2] == est.positions.shape[:2]:
-            placed = np.isfinite(est.positions).all(axis=-1).reshape(-1)
-            seen = np.isfinite(est.covariance).all(axis=(-1, -2)).reshape(-1)
-            p[placed & ~seen] -= 1.0
+            p = seen_unknowns(est.positions, est.covariance, dims).reshape(-1)
+        else:
+            p = np.full(n.shape, float(dims))
         keep = n > p
         parts.append((n[keep] - p[keep]) / n[keep])
     share = np.concatenate(parts) if parts else np.zeros(0)

@@ -10,9 +10,10 @@ are solved one after the other in registers, by the row loops the batched solver
 :func:`~uwbswarm.solvers._kernels._linear_row`, the Levenberg-Marquardt of
 :func:`~uwbswarm.solvers._kernels._lm_row`), so a candidate's fix is the one the batched call would give.
 
-numba's disk cache of these loops is keyed on this file alone: when a row loop of ``_kernels`` that they call
-changes (the loop over anchors at one height, which ``_lm_row`` now hands to ``_lm_flat``), this file must
-change too, or a cached round keeps calling the old one.
+numba's disk cache of these loops is keyed on this file alone (numba does not follow the functions they
+call into other files): when ``_kernels`` changes, a cached round would keep calling its old row loops. So
+this file holds :data:`KERNELS_DIGEST`, the digest of ``_kernels.py`` it was last compiled with, and a test
+fails until it is brought up to date, which changes this file and so its cache.
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ import numpy as np
 
 from uwbswarm.arrays import Arr
 from uwbswarm.solvers._kernels import _kernel, _linear_row, _lm_row
+
+#: SHA-256 (first 16 hex digits) of ``_kernels.py`` (the module notes; tests/solvers/test_exclusion.py).
+KERNELS_DIGEST = "c05437535ef81507"
 
 __all__ = ["log_ndtr", "round_kernel"]
 

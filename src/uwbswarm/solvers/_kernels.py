@@ -17,7 +17,13 @@ Conventions (internal to :mod:`uwbswarm.solvers`):
   (``fastmath`` reassoc/contract only: NaN and inf keep their IEEE meaning).
 
 The NumPy versions in ``result.py`` / ``gauss_newton.py`` compute the same quantities and are kept for the
-cases these loops do not cover (IRLS weight functions); tests/solvers/test_kernels.py compares the two.
+cases these loops do not cover (IRLS weight functions); tests/solvers/test_kernels.py compares the two. One
+exception: plain Levenberg-Marquardt over anchors all at one height runs in (x, y, h²) here
+(:func:`_lm_flat`), while the NumPy loop holds z in their plane and steps off it where it is a saddle.
+
+numba's disk cache is keyed on each defining file alone: :mod:`uwbswarm.solvers._exclusion` calls the row
+loops here, so its ``KERNELS_DIGEST`` must follow this file (a test says when), or a cached round keeps
+calling an old loop.
 """
 
 from __future__ import annotations
@@ -273,7 +279,7 @@ def _across_plane(at: Arr, offset: Arr, d: Arr, w: Arr, b: int, x0: float, x1: f
         dist = max(math.sqrt(max(e0 * e0 + e1 * e1 + e2 * e2 + offset[i], 0.0)), MIN_DIST)
         a += wi * (d[b, i] - dist) / dist
         q += wi / (dist * dist)
-    if a <= 0.0 or q <= 0.0:
+    if not (a > 0.0 and q > 0.0):  # NaN too
         return 0.0
     return math.sqrt(2.0 * a / q)
 
@@ -355,9 +361,7 @@ def _one_level(at: Arr, w: Arr, b: int) -> float:
 
 
 @_kernel()
-def _flat_normal(
-    at: Arr, d: Arr, w: Arr, b: int, x0: float, x1: float, s: float
-) -> tuple[float, ...]:
+def _flat_normal(at: Arr, d: Arr, w: Arr, b: int, x0: float, x1: float, s: float) -> tuple[float, ...]:
     """:func:`_normal` in the unknowns (x, y, s = h²) of anchors all at one height (h above it)."""
     c00 = c01 = c02 = c11 = c12 = c22 = 0.0
     g0 = g1 = g2 = 0.0
@@ -399,7 +403,9 @@ def _lm_flat(
     lam_max: float,
 ) -> tuple[float, float, float, int, bool, float]:
     """:func:`_lm_row` for anchors all at one height ``level``, in the unknowns x, y and s = h², the
-    squared height above it (kept >= 0), on the side of the plane the start is on.
+    squared height above it (kept >= 0), on the side of the plane the start is on (+z from a start in it,
+    or within rounding of it: the mirror is the pipeline's to resolve). In 3-D the offsets are 0
+    (``result.prepare``), so they are not read.
 
     In x, y, z a point in the plane is singular (no range sees the height there) and near it the cost is
     quartic in the height, where Gauss-Newton crawls: a fix started in the plane stayed at its start (a
@@ -415,8 +421,8 @@ def _lm_flat(
     c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _flat_normal(at, d, w, b, x0, x1, s)
     for _ in range(max_iter):
         s0, s1, s2, _ = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, 3)
-        if s + s2 < 0.0:  # the bound s = 0 holds: the step in x, y with s there (an active set)
-            s0, s1, _, _ = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, 2)
+        if s + s2 < 0.0:  # the bound s = 0 holds: the step in x, y with s moved there (an active set)
+            s0, s1, _, _ = _lm_step(c00, c01, c02, c11, c12, c22, g0 + c02 * s, g1 + c12 * s, 0.0, lam, 2)
             s2 = -s
         iters += 1
         t2 = s + s2
@@ -459,7 +465,8 @@ def _lm_row(
     A trial point's cost and normal equations come from one pass over its ranges (kept if the step is
     accepted, which is the usual case). A step shorter than ``tol`` ends the fix without that pass (the
     fix moves by less than ``tol`` less than in ``lm_iterate``'s NumPy loop, which takes it). A start
-    holding NaN is returned as it is (0 iterations, not converged, cost 0).
+    holding NaN is returned as it is (0 iterations, not converged, cost 0). A 3-D fix whose ranges all come
+    from anchors at one height goes to :func:`_lm_flat` (not the NumPy loop's schedule there).
     """
     if math.isnan(x0) or math.isnan(x1) or math.isnan(x2):
         return x0, x1, x2, 0, False, 0.0
@@ -472,9 +479,7 @@ def _lm_row(
     lam = lam_start
     c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _normal(at, offset, d, w, b, x0, x1, x2)
     for _ in range(max_iter):
-        s0, s1, s2, held = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, dims)
-        if held:
-            s2 = _across_plane(at, offset, d, w, b, x0, x1, x2) / (1.0 + lam)
+        s0, s1, s2, _ = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, dims)
         iters += 1
         if math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) < tol:  # converged: the step is not worth a pass
             conv = True

@@ -202,8 +202,10 @@ def lm_iterate(
 
 def _hold_unseen_z(info: FloatArray, inv: FloatArray) -> npt.NDArray[np.bool_] | None:
     """Where the damped 3-D normal matrix is singular (a point in coplanar anchors' plane: no range sees its
-    normal), the inverse of its x, y block with z held, in place; and which rows (None: none). The compiled
-    loop does the same (``_kernels._lm_step``), and :func:`_across_plane` says whether to leave the plane."""
+    normal), the inverse of its x, y block with z held, in place; and which rows (None: none), for which
+    :func:`_across_plane` says whether to leave the plane. The compiled IRLS loop does the same
+    (``_kernels._lm_step``); its plain loop solves anchors at one height in (x, y, h²) instead
+    (``_kernels._lm_flat``)."""
     flat = np.asarray(~np.isfinite(inv).all(axis=(1, 2)), dtype=bool)
     if not flat.any():
         return None
@@ -231,7 +233,8 @@ def lm_iterate_cost(
     prob: Problem, x0: FloatArray, w: FloatArray, max_iter: int, tol: float
 ) -> tuple[FloatArray, npt.NDArray[np.int64], npt.NDArray[np.bool_], FloatArray]:
     """:func:`lm_iterate` without a weight function, also returning each fix's final cost
-    ``sum w r^2`` (B,) (0 for rows of x0 holding NaN). One compiled loop per fix, same schedule."""
+    ``sum w r^2`` (B,) (0 for rows of x0 holding NaN). One compiled loop per fix, same schedule (but for
+    fixes over anchors at one height, which it solves in (x, y, h²): ``_kernels._lm_flat``)."""
     x = as3(x0)
     if x is x0:
         x = x0.copy()  # the loop works in place; the caller's starting points stay
