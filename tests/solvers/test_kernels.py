@@ -87,6 +87,29 @@ def test_a_fix_started_in_coplanar_anchors_plane_still_converges_in_it() -> None
     assert rms(r - ranges_to(plate, fix.positions)) < 1.01 * rms(np.array(best))
 
 
+def test_anchors_a_millimetre_off_one_height_still_give_fixes_near_the_tag() -> None:
+    """Four responders, one of them 1 mm higher than the others (a survey's rounding): the linear start's
+    height came from that millimetre, hundreds of metres off, and Gauss-Newton did not come back (the noise
+    scale measured from such fixes read 200 m). The start now takes its height from the ranges."""
+    plate = np.array([[2.69, 2.40, 0.21], [3.75, 2.39, 0.211], [3.77, 3.29, 0.21], [2.70, 3.29, 0.21]])
+    truth = np.array([3.6, 1.0, 1.15])
+    rng = np.random.default_rng(2)
+    r = ranges_to(plate, truth[None]) + rng.normal(0.0, 0.13, (300, 4))
+    fix = solve_gauss_newton(plate, r, 0.13)
+    flat = solve_gauss_newton(plate * [1, 1, 0] + [0, 0, 0.21], r, 0.13)  # the same at one height
+
+    def off(positions: np.ndarray) -> np.ndarray:  # from the tag or its mirror below the plate
+        return np.minimum(
+            np.linalg.norm(positions - truth, axis=1),
+            np.linalg.norm(positions - truth * [1, 1, -1] - [0, 0, 0.42], axis=1),
+        )
+
+    assert np.abs(fix.positions).max() < 10.0  # it was 1858 m, the median fix 154 m off
+    assert np.median(off(fix.positions)) < 1.1 * np.median(off(flat.positions))
+    assert np.quantile(off(fix.positions), 0.95) < 1.5
+    assert np.sqrt(np.mean((r - ranges_to(plate, fix.positions)) ** 2)) < 0.2  # it was 257 m
+
+
 def test_compiled_lm_never_increases_the_cost_and_respects_max_iter() -> None:
     _, r = _noisy(2, missing=0.0)
     prob = prepare(BOX, r, 0.1)

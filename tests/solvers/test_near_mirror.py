@@ -95,7 +95,9 @@ def test_tripod_anchors_give_no_ok_estimate_below_the_floor(track: str) -> None:
     assert ok.mean() > 0.5
     assert (est.positions[ok, 0, 2] > 0.5).all()
     if track == "none":
-        assert any("moved to the side above" in n for n in run.notes)
+        # Their starts take the height from the ranges on the side above (gauss_newton._thin_starts), so
+        # few fixes are left for the side prior to move; any it moves go above.
+        assert not any("moved to the side below" in n for n in run.notes)
     else:
         # The tracker keeps the side itself (its starts and checks too): nothing is left to move, and
         # its windowed checks no longer disagree with it (it was OK 70 % of the time, INCONSISTENT else).

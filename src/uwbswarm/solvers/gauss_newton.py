@@ -34,7 +34,7 @@ from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike, inv_sym
 from uwbswarm.geometry.linalg import matvec
 from uwbswarm.solvers._kernels import MIN_DIST, as3, lm_kernel
-from uwbswarm.solvers.linear import linear_initial
+from uwbswarm.solvers.linear import linear_initial, pattern_table
 from uwbswarm.solvers.result import (
     FixResult,
     FixStatus,
@@ -59,6 +59,9 @@ __all__ = [
 #: Initial and limiting Levenberg-Marquardt damping (relative to diag(J^T W J)).
 LAMBDA_START = 1e-4
 LAMBDA_MAX = 1e8
+#: Anchors whose spread off their best-fit plane is under this share of their largest spread are thin: the
+#: closed-form start of their fixes takes its height from the ranges instead (:func:`_thin_starts`).
+THIN_ANCHORS = 0.05
 
 #: Weight function of IRLS: (residuals (n, M), sigma (n, M)) -> weights (n, M); None = plain least squares.
 WeightFn = Callable[[FloatArray, FloatArray], FloatArray]
@@ -277,11 +280,45 @@ def run_chunked_rows(prob: Problem, fn: Callable[[Problem, slice], FixResult]) -
     return run_chunked(prob, call, chunk)
 
 
+def _thin_starts(prob: Problem, x: FloatArray) -> FloatArray:
+    """Closed-form starts over thin anchors (not coplanar, but nearly: a survey's millimetres, tripods),
+    with the height off their best-fit plane taken from the ranges.
+
+    The linear fix's unknowns x, y, z and ``R = |p|²`` see the height through the anchors' own small spread
+    across the plane, whose column is nearly that of R: 1 mm across a 1 m plate put starts hundreds of
+    metres off, Gauss-Newton did not come back, and the noise scale measured from those fixes read 200 m.
+    Its in-plane part is sound. So the start is that point in the plane, moved along the plane's normal (on
+    the +z side, as coplanar anchors' closed form does: the mirror is the pipeline's) by the height h that
+    fits the ranges on average, ``h² = mean(r² - rho²)`` with rho the in-plane distances.
+    """
+    if prob.dims != 3 or not np.isfinite(x).any():
+        return x
+    table, rows = pattern_table(prob, prob.valid)
+    sv = table.singular_values[rows]
+    thin = (sv[:, 2] < THIN_ANCHORS * sv[:, 0]) & (table.rank[rows] == 3) & np.isfinite(x).all(axis=1)
+    if not thin.any():
+        return x
+    centre = table.centroid[rows[thin]]
+    normal = table.axes[rows[thin], 2]
+    off = np.einsum("bi,bi->b", x[thin] - centre, normal)
+    flat = x[thin] - off[:, None] * normal
+    across = np.einsum("mi,bi->bm", prob.a, normal) - np.einsum("bi,bi->b", centre, normal)[:, None]
+    rho2 = np.sum((flat[:, None, :] - prob.a[None]) ** 2, axis=2) - across**2
+    used = prob.valid[thin]
+    h2 = np.sum(np.where(used, np.nan_to_num(prob.d[thin]) ** 2 - rho2, 0.0), axis=1) / np.maximum(
+        used.sum(axis=1), 1
+    )
+    out = x.copy()
+    out[thin] = flat + np.sqrt(np.maximum(h2, 0.0))[:, None] * normal
+    return out
+
+
 def starting_points(prob: Problem, x0: FloatArray | None) -> tuple[FloatArray, npt.NDArray[np.int64]]:
-    """Internal starting points: the given world x0 (B, 3) or the LLS fix; and the pattern status."""
+    """Internal starting points: the given world x0 (B, 3) or the LLS fix (over thin anchors with its
+    height from the ranges: :func:`_thin_starts`); and the pattern status."""
     xl, status = linear_initial(prob)
     if x0 is None:
-        return xl, status
+        return _thin_starts(prob, xl), status
     xs = prob.from_world(x0)
     few = status == FixStatus.TOO_FEW_RANGES
     xs = np.where(few[:, None], np.nan, xs)
