@@ -9,6 +9,7 @@ receipt; a message with no twin is a measurement of its own. The inter-node tabl
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any
@@ -97,25 +98,41 @@ def merge_twins(
     """
     use_stamp = TimeSource.parse(time) is TimeSource.HEADER
     stamp_tol, receive_tol = round(stamp_tol_s * 1e9), round(receive_tol_s * 1e9)
-    parts: list[pd.DataFrame] = []
     n_merged = n_single = n_conflict = 0
     gap_receive = gap_stamp = 0
     same = ranges["src"] == ranges["dst"]
     if same.any():
         node = int(ranges.loc[same, "src"].iloc[0])
         raise DatasetError(f"a range topic names node {node} twice: a node cannot range to itself")
-    lo, hi = np.minimum(ranges["src"], ranges["dst"]), np.maximum(ranges["src"], ranges["dst"])
-    for (a, b), link in ranges.groupby([lo, hi], sort=True):
-        fwd = link[link["src"] == a].sort_values(["stamp_ns", "t_ns"], kind="stable")
-        rev = link[link["src"] == b].sort_values(["stamp_ns", "t_ns"], kind="stable")
-        s_f, t_f, r_f = (fwd[c].to_numpy() for c in ("stamp_ns", "t_ns", "range_m"))
-        s_r, t_r, r_r = (rev[c].to_numpy() for c in ("stamp_ns", "t_ns", "range_m"))
-        pair = np.zeros(len(fwd), dtype=bool)
-        j = np.zeros(len(fwd), dtype=np.intp)  # fwd message i pairs with rev message j[i] where pair[i]
-        if len(fwd) and len(rev):
+    src, dst = ranges["src"].to_numpy(np.int64), ranges["dst"].to_numpy(np.int64)
+    stamp, recv = ranges["stamp_ns"].to_numpy(np.int64), ranges["t_ns"].to_numpy(np.int64)
+    rng = ranges["range_m"].to_numpy()
+    lo, hi = np.minimum(src, dst), np.maximum(src, dst)
+    rev_dir = src == hi  # the b -> a copy of link (a, b)
+    # One sort: by link, direction, header stamp, receive time; each link's two directions are then runs
+    # (NumPy throughout: a pandas group per link cost most of a short bag's read).
+    order = np.lexsort((recv, stamp, rev_dir, hi, lo))
+    lo, hi, rev_dir, stamp, recv, rng = (v[order] for v in (lo, hi, rev_dir, stamp, recv, rng))
+    cuts = (
+        np.flatnonzero((np.diff(lo) != 0) | (np.diff(hi) != 0) | (np.diff(rev_dir.astype(np.int8)) != 0)) + 1
+    )
+    bounds = np.concatenate([[0], cuts, [len(lo)]])
+    runs: dict[tuple[int, int], dict[bool, slice]] = {}
+    for start, stop in itertools.pairwise(bounds):
+        if stop > start:
+            runs.setdefault((int(lo[start]), int(hi[start])), {})[bool(rev_dir[start])] = slice(start, stop)
+    out_t, out_a, out_b, out_r = [], [], [], []
+    empty = slice(0, 0)
+    for (a, b), sides in runs.items():
+        f, r = sides.get(False, empty), sides.get(True, empty)
+        s_f, t_f, r_f = stamp[f], recv[f], rng[f]
+        s_r, t_r, r_r = stamp[r], recv[r], rng[r]
+        pair = np.zeros(len(s_f), dtype=bool)
+        j = np.zeros(len(s_f), dtype=np.intp)  # fwd message i pairs with rev message j[i] where pair[i]
+        if len(s_f) and len(s_r):
             j, i_of_j = _nearest(s_f, s_r), _nearest(s_r, s_f)
             pair = (
-                (i_of_j[j] == np.arange(len(fwd)))
+                (i_of_j[j] == np.arange(len(s_f)))
                 & (np.abs(s_f - s_r[j]) <= stamp_tol)
                 & (np.abs(t_f - t_r[j]) <= receive_tol)
             )
@@ -125,37 +142,35 @@ def merge_twins(
             gap_receive = max(gap_receive, int(np.abs(t_f[pair] - t_r[j[pair]]).max()))
             gap_stamp = max(gap_stamp, int(np.abs(s_f[pair] - s_r[j[pair]]).max()))
         # The pair keeps its first receipt: its receive time, or that message's header stamp.
-        rev_first = pair & (t_r[j] < t_f) if len(rev) else pair
+        rev_first = pair & (t_r[j] < t_f) if len(s_r) else pair
         if use_stamp:
-            first = np.where(rev_first, s_r[j] if len(rev) else s_f, s_f)
+            first = np.where(rev_first, s_r[j] if len(s_r) else s_f, s_f)
         else:
-            first = np.where(rev_first, t_r[j] if len(rev) else t_f, t_f)
-        rev_alone = np.ones(len(rev), dtype=bool)
+            first = np.where(rev_first, t_r[j] if len(s_r) else t_f, t_f)
+        rev_alone = np.ones(len(s_r), dtype=bool)
         rev_alone[j[pair]] = False
         n_merged += int(pair.sum())
         n_single += int((~pair).sum() + rev_alone.sum())
-        parts.append(
-            pd.DataFrame(
-                {
-                    "t_ns": np.concatenate([first, (s_r if use_stamp else t_r)[rev_alone]]).astype(np.int64),
-                    "node_a": np.int64(a),
-                    "node_b": np.int64(b),
-                    "range_m": np.concatenate([r_f, r_r[rev_alone]]).astype(np.float32),
-                }
-            )
-        )
+        times = np.concatenate([first, (s_r if use_stamp else t_r)[rev_alone]])
+        out_t.append(times)
+        out_a.append(np.full(len(times), a, np.int64))
+        out_b.append(np.full(len(times), b, np.int64))
+        out_r.append(np.concatenate([r_f, r_r[rev_alone]]))
     n_single -= n_conflict  # those matched in time were counted as unpaired above
-    columns = ["t_ns", "node_a", "node_b", "range_m"]
-    if parts:
-        table = pd.concat(parts, ignore_index=True)
-    else:
-        table = pd.DataFrame(
-            {c: np.zeros(0, np.int64) for c in columns[:3]} | {"range_m": np.zeros(0, np.float32)}
-        )
-    table = table.sort_values(["t_ns", "node_a", "node_b"], kind="stable", ignore_index=True)
-    return LinkMerge(
-        table[columns], len(ranges), n_merged, n_single, n_conflict, gap_receive * 1e-9, gap_stamp * 1e-9
+    t_all, a_all, b_all, r_all = (
+        np.concatenate(v) if v else np.zeros(0, dt)
+        for v, dt in ((out_t, np.int64), (out_a, np.int64), (out_b, np.int64), (out_r, np.float32))
     )
+    keep = np.lexsort((b_all, a_all, t_all))  # stable: equal keys keep the links' order
+    table = pd.DataFrame(
+        {
+            "t_ns": t_all[keep].astype(np.int64),
+            "node_a": a_all[keep],
+            "node_b": b_all[keep],
+            "range_m": r_all[keep].astype(np.float32),
+        }
+    )
+    return LinkMerge(table, len(ranges), n_merged, n_single, n_conflict, gap_receive * 1e-9, gap_stamp * 1e-9)
 
 
 def _nearest(src: np.ndarray[Any, Any], ref: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
