@@ -178,8 +178,8 @@ def range_residuals(
     redundancy correction assumes. Interpolated between the fixes around it, as :func:`range_fits` compares
     it for the bias, a range meets fixes that did not use it, and the correction inflated its whole error by
     ``sqrt(n / (n - 3))``: the scale read 1.25x the truth with 8 anchors and 1.6-1.9x with 4
-    (``benchmarks/bench_honesty.py`` flights, noise 0.1-0.15 m); now 0.98-1.01x, and 1.0-1.2x over coplanar
-    anchors, where the tag's motion within a window adds to it."""
+    (``benchmarks/bench_honesty.py`` flights, noise 0.1-0.15 m); now 0.98-1.01x, and 0.95-1.0x over a ground
+    robot's coplanar responders (``benchmarks/bench_platform.py`` scenes, with :func:`fit_redundancy`)."""
     pos, _ = range_fits(g, estimates, tags, used=True)
     out: FloatArray = g.r - np.linalg.norm(pos - anchors[g.anchor], axis=1)
     return out

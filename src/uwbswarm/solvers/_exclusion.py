@@ -27,7 +27,7 @@ from uwbswarm.arrays import Arr
 from uwbswarm.solvers._kernels import _kernel, _linear_row, _lm_row
 
 #: SHA-256 (first 16 hex digits) of ``_kernels.py`` (the module notes; tests/solvers/test_exclusion.py).
-KERNELS_DIGEST = "c05437535ef81507"
+KERNELS_DIGEST = "75e73b23badb5444"
 
 __all__ = ["log_ndtr", "round_kernel"]
 

@@ -19,7 +19,7 @@ Conventions (internal to :mod:`uwbswarm.solvers`):
 The NumPy versions in ``result.py`` / ``gauss_newton.py`` compute the same quantities and are kept for the
 cases these loops do not cover (IRLS weight functions); tests/solvers/test_kernels.py compares the two. One
 exception: plain Levenberg-Marquardt over anchors all at one height runs in (x, y, h²) here
-(:func:`_lm_flat`), while the NumPy loop holds z in their plane and steps off it where it is a saddle.
+(:func:`_lm_row`), while the NumPy loop holds z in their plane and steps off it where it is a saddle.
 
 numba's disk cache is keyed on each defining file alone: :mod:`uwbswarm.solvers._exclusion` calls the row
 loops here, so its ``KERNELS_DIGEST`` must follow this file (a test says when), or a cached round keeps
@@ -362,7 +362,8 @@ def _one_level(at: Arr, w: Arr, b: int) -> float:
 
 @_kernel()
 def _flat_normal(at: Arr, d: Arr, w: Arr, b: int, x0: float, x1: float, s: float) -> tuple[float, ...]:
-    """:func:`_normal` in the unknowns (x, y, s = h²) of anchors all at one height (h above it)."""
+    """:func:`_normal` in the unknowns (x, y, s = h²) of anchors all at one height (h above it: the flat
+    fixes of :func:`_lm_row`)."""
     c00 = c01 = c02 = c11 = c12 = c22 = 0.0
     g0 = g1 = g2 = 0.0
     cost = 0.0
@@ -388,59 +389,13 @@ def _flat_normal(at: Arr, d: Arr, w: Arr, b: int, x0: float, x1: float, s: float
 
 
 @_kernel()
-def _lm_flat(
-    at: Arr,
-    d: Arr,
-    w: Arr,
-    b: int,
-    x0: float,
-    x1: float,
-    x2: float,
-    level: float,
-    max_iter: int,
-    tol: float,
-    lam_start: float,
-    lam_max: float,
-) -> tuple[float, float, float, int, bool, float]:
-    """:func:`_lm_row` for anchors all at one height ``level``, in the unknowns x, y and s = h², the
-    squared height above it (kept >= 0), on the side of the plane the start is on (+z from a start in it,
-    or within rounding of it: the mirror is the pipeline's to resolve). In 3-D the offsets are 0
-    (``result.prepare``), so they are not read.
-
-    In x, y, z a point in the plane is singular (no range sees the height there) and near it the cost is
-    quartic in the height, where Gauss-Newton crawls: a fix started in the plane stayed at its start (a
-    ground robot's responders: residuals 2.6x the least-squares ones for tags in their plane), and one
-    whose minimum is in the plane did not converge in 20 steps. In s the distances are smooth at the plane
-    (``d dist / d s = 1 / (2 dist)``), so the minimum in the plane (s = 0, where the ranges are not longer
-    than it allows) and off it are both found at Gauss-Newton's rate."""
-    side = 1.0 if x2 >= level else -1.0
-    s = (x2 - level) * (x2 - level)
-    iters = 0
-    conv = False
-    lam = lam_start
-    c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _flat_normal(at, d, w, b, x0, x1, s)
-    for _ in range(max_iter):
-        s0, s1, s2, _ = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, 3)
-        if s + s2 < 0.0:  # the bound s = 0 holds: the step in x, y with s moved there (an active set)
-            s0, s1, _, _ = _lm_step(c00, c01, c02, c11, c12, c22, g0 + c02 * s, g1 + c12 * s, 0.0, lam, 2)
-            s2 = -s
-        iters += 1
-        t2 = s + s2
-        dh = math.sqrt(t2) - math.sqrt(s)
-        if math.sqrt(s0 * s0 + s1 * s1 + dh * dh) < tol:  # converged: the step is not worth a pass
-            conv = True
-            break
-        t0, t1 = x0 + s0, x1 + s1
-        n00, n01, n02, n11, n12, n22, h0, h1, h2, cost_t = _flat_normal(at, d, w, b, t0, t1, t2)
-        if cost_t < cost:
-            x0, x1, s, cost = t0, t1, t2, cost_t
-            c00, c01, c02, c11, c12, c22, g0, g1, g2 = n00, n01, n02, n11, n12, n22, h0, h1, h2
-            lam = max(lam * 0.1, 1e-12)
-        else:
-            lam = lam * 10.0
-        if lam > lam_max:
-            break
-    return x0, x1, level + side * math.sqrt(s), iters, conv, cost
+def _normal_at(
+    at: Arr, offset: Arr, d: Arr, w: Arr, b: int, x0: float, x1: float, x2: float, level: float
+) -> tuple[float, ...]:
+    """:func:`_normal` at (x0, x1, x2), or with ``level`` not NaN :func:`_flat_normal` at (x0, x1, s = x2)."""
+    if math.isnan(level):
+        return _normal(at, offset, d, w, b, x0, x1, x2)
+    return _flat_normal(at, d, w, b, x0, x1, x2)
 
 
 @_kernel()
@@ -465,27 +420,47 @@ def _lm_row(
     A trial point's cost and normal equations come from one pass over its ranges (kept if the step is
     accepted, which is the usual case). A step shorter than ``tol`` ends the fix without that pass (the
     fix moves by less than ``tol`` less than in ``lm_iterate``'s NumPy loop, which takes it). A start
-    holding NaN is returned as it is (0 iterations, not converged, cost 0). A 3-D fix whose ranges all come
-    from anchors at one height goes to :func:`_lm_flat` (not the NumPy loop's schedule there).
+    holding NaN is returned as it is (0 iterations, not converged, cost 0).
+
+    A 3-D fix whose ranges all come from anchors at one height (``level``) is solved in x, y and s = h², the
+    squared height above them (kept >= 0), on the side of the plane the start is on (+z from a start in it,
+    or within rounding of it: the mirror is the pipeline's to resolve); not the NumPy loop's schedule
+    there. In x, y, z a point in the plane is singular (no range sees the height there) and near it the cost
+    is quartic in the height, where Gauss-Newton crawls: a fix started in the plane stayed at its start (a
+    ground robot's responders: residuals 2.6x the least-squares ones for tags in their plane), and one whose
+    minimum is in the plane did not converge in 20 steps. In s the distances are smooth at the plane
+    (``d dist / d s = 1 / (2 dist)``), so the minimum in the plane (s = 0, where the ranges are not longer
+    than it allows) and off it are both found at Gauss-Newton's rate. In 3-D the offsets are 0
+    (``result.prepare``), so the flat normals do not read them.
     """
     if math.isnan(x0) or math.isnan(x1) or math.isnan(x2):
         return x0, x1, x2, 0, False, 0.0
-    if dims == 3:
-        level = _one_level(at, w, b)
-        if not math.isnan(level):
-            return _lm_flat(at, d, w, b, x0, x1, x2, level, max_iter, tol, lam_start, lam_max)
+    level = _one_level(at, w, b) if dims == 3 else math.nan
+    flat = not math.isnan(level)
+    side = 1.0
+    if flat:
+        side = 1.0 if x2 >= level else -1.0
+        x2 = (x2 - level) * (x2 - level)  # s, from here on
     iters = 0
     conv = False
     lam = lam_start
-    c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _normal(at, offset, d, w, b, x0, x1, x2)
+    c00, c01, c02, c11, c12, c22, g0, g1, g2, cost = _normal_at(at, offset, d, w, b, x0, x1, x2, level)
     for _ in range(max_iter):
         s0, s1, s2, _ = _lm_step(c00, c01, c02, c11, c12, c22, g0, g1, g2, lam, dims)
+        moved = s2
+        if flat:
+            if x2 + s2 < 0.0:  # the bound s = 0 holds: the step in x, y with s moved there (an active set)
+                s0, s1, _, _ = _lm_step(
+                    c00, c01, c02, c11, c12, c22, g0 + c02 * x2, g1 + c12 * x2, 0.0, lam, 2
+                )
+                s2 = -x2
+            moved = math.sqrt(x2 + s2) - math.sqrt(x2)  # the height's move
         iters += 1
-        if math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) < tol:  # converged: the step is not worth a pass
+        if math.sqrt(s0 * s0 + s1 * s1 + moved * moved) < tol:  # converged: the step is not worth a pass
             conv = True
             break
         t0, t1, t2 = x0 + s0, x1 + s1, x2 + s2
-        n00, n01, n02, n11, n12, n22, h0, h1, h2, cost_t = _normal(at, offset, d, w, b, t0, t1, t2)
+        n00, n01, n02, n11, n12, n22, h0, h1, h2, cost_t = _normal_at(at, offset, d, w, b, t0, t1, t2, level)
         if cost_t < cost:  # accept: the normal equations move with the point
             x0, x1, x2, cost = t0, t1, t2, cost_t
             c00, c01, c02, c11, c12, c22, g0, g1, g2 = n00, n01, n02, n11, n12, n22, h0, h1, h2
@@ -494,6 +469,8 @@ def _lm_row(
             lam = lam * 10.0
         if lam > lam_max:
             break
+    if flat:
+        x2 = level + side * math.sqrt(x2)
     return x0, x1, x2, iters, conv, cost
 
 

@@ -208,7 +208,7 @@ def _hold_unseen_z(info: FloatArray, inv: FloatArray) -> npt.NDArray[np.bool_] |
     normal), the inverse of its x, y block with z held, in place; and which rows (None: none), for which
     :func:`_across_plane` says whether to leave the plane. The compiled IRLS loop does the same
     (``_kernels._lm_step``); its plain loop solves anchors at one height in (x, y, h²) instead
-    (``_kernels._lm_flat``)."""
+    (``_kernels._lm_row``)."""
     flat = np.asarray(~np.isfinite(inv).all(axis=(1, 2)), dtype=bool)
     if not flat.any():
         return None
@@ -237,7 +237,7 @@ def lm_iterate_cost(
 ) -> tuple[FloatArray, npt.NDArray[np.int64], npt.NDArray[np.bool_], FloatArray]:
     """:func:`lm_iterate` without a weight function, also returning each fix's final cost
     ``sum w r^2`` (B,) (0 for rows of x0 holding NaN). One compiled loop per fix, same schedule (but for
-    fixes over anchors at one height, which it solves in (x, y, h²): ``_kernels._lm_flat``)."""
+    fixes over anchors at one height, which it solves in (x, y, h²): ``_kernels._lm_row``)."""
     x = as3(x0)
     if x is x0:
         x = x0.copy()  # the loop works in place; the caller's starting points stay
