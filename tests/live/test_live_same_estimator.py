@@ -31,9 +31,9 @@ def test_replay_and_solve_give_the_same_tracked_fixes(
     anchors = write_anchors(Anchors(np.arange(1, 9), ANCHORS_M.copy()), tmp_path / "anchors.csv")
     capture = _capture(tmp_path / "capture.bin", frames=120)
     live_out = tmp_path / "live.ndjson"
-    # One stated sigma and tag bias: live measures the scale as it goes, and solve measures both over the
-    # whole run.
-    stated = ["--sigma", "0.1", "--tag-bias", "0"]
+    # One stated sigma, tag bias and process noise: live measures the scale as it goes, and solve measures
+    # all three over the whole run.
+    stated = ["--sigma", "0.1", "--tag-bias", "0", "--q", "1"]
     live_argv = ["-q", "live", f"replay:{capture}", "--anchors", str(anchors), *stated]
     assert main([*live_argv, "-o", str(live_out)]) == 0
     assert main(["decode", str(capture), "-o", str(tmp_path / "ranges.csv")]) == 0

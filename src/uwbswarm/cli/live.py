@@ -284,7 +284,10 @@ def register(sub: Any) -> None:
         "--track", default="ekf", choices=["none", "ekf"], help="filter per UAV (default ekf)"
     )
     parser.add_argument(
-        "--q", type=float, default=1.0, help="tracker process noise, m²/s³ (default 1, as solve)"
+        "--q",
+        type=float,
+        default=1.0,
+        help="tracker process noise, m²/s³ (default 1; solve chooses each tag's from the whole run)",
     )
     parser.add_argument(
         "--max-gap", type=float, default=2.0, help="restart a track after this many s (default 2)"

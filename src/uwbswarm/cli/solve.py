@@ -90,7 +90,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--max-age", type=float, default=None, help="oldest range of a window in s (default 1.5 link periods)"
     )
     p.add_argument(
-        "--q", type=float, default=None, help="tracker process noise, acceleration PSD m²/s³ (default 1)"
+        "--q",
+        type=float,
+        default=None,
+        help="tracker process noise, acceleration PSD m²/s³ (default: each tag's from its innovations)",
     )
     p.add_argument(
         "--max-gap",

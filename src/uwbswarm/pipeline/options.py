@@ -79,7 +79,8 @@ class SolveOptions:
     max_age : float or None, s
         Oldest range of a window (asynchronous input; default 1.5 link periods, measured).
     q : float or None, m²/s³
-        Process noise of the trackers (default :data:`uwbswarm.tracking.DEFAULT_Q`).
+        Process noise of the EKF and smoother; default: each tag's from the innovation likelihood of its
+        ranges (:mod:`uwbswarm.tracking.process_noise`). ``--track flight`` relaxes its own.
     max_gap : float, s
         A track without an accepted range for longer restarts.
     max_range : float or None, m

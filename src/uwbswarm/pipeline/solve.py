@@ -546,7 +546,7 @@ def _track(
     )
     sopts = StreamOptions(
         sigma=sigma,
-        q=DEFAULT_Q if opts.q is None else opts.q,
+        q=opts.q,  # None: each tag's from its innovations
         max_gap=opts.max_gap,
         max_age=max_age,
         height=opts.height,
@@ -555,7 +555,13 @@ def _track(
     )
     x0, x0_time, x0_sigma = _start_positions(opts, tags)
 
-    def run(s: RangeStream) -> Estimates:
+    # The process noise of each run, last last. With the delay calibration the first run is at the default
+    # q: its track says where tags rest at their stated starts, and a stiffer motion model turns a start
+    # stated a little off into a slow drift away from it. The q is then chosen on the corrected ranges.
+    used_q: list[FloatArray] = []
+    first_q = DEFAULT_Q if opts.q is None and calibrates(opts) else None
+
+    def run(s: RangeStream, q_tags: float | None = None) -> Estimates:
         res = track_stream(
             block_anchors,
             s,
@@ -567,12 +573,19 @@ def _track(
             x0=x0,
             x0_time=x0_time,
             x0_sigma=x0_sigma,
+            q_tags=q_tags,
         )
+        used_q.append(res.q)
         return res.smoothed if res.smoothed is not None else res.filtered
 
-    est = run(stream)
+    est = run(stream, first_q)
     if calibrates(opts):
         est = calibrate_delays(g, block_anchors, stream, est, run, x0, sigma, notes)
+    if first_q is not None and len(used_q) == 1:
+        est = run(stream)  # nothing calibrated: the q from the innovations of the ranges as they are
+    if opts.q is None and k:
+        said = ", ".join(f"tag {int(t)} {v:.2g}" for t, v in zip(tags, used_q[-1], strict=True))
+        notes.append(f"tracker process noise q from the innovations (m²/s³): {said} (--q sets it)")
     if not np.array_equal(keys, est.times):
         est = dataclasses.replace(est, times=keys)
     return est

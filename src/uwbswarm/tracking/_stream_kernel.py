@@ -16,7 +16,9 @@ kind        ``tag``, ``other``     meaning
 ==========  =====================  ===================================================
 
 Per tag the loop keeps ``x`` (K, 6), ``P`` (K, 6, 6), the time of its state, the time of its last accepted
-range, whether its track is live, consecutive gated ranges, and the counts since its last output. A tag
+range, whether its track is live, consecutive gated ranges, and the counts since its last output; each tag
+has its own process noise ``q`` (K,). Every range event leaves its normalised innovation squared and its
+innovation variance S (``ev_nis``, ``ev_s``: the innovation likelihood that chooses q). A tag
 whose track is not live starts when the loop reaches its pending start event (``pend``, set by the caller
 with ``pend_x``/``pend_p``); at any other event of such a tag the loop returns the event index, so that the
 caller can look for a start (a windowed fix) and call again from there; it also returns at a tag's
@@ -299,7 +301,7 @@ def run_events(
     plane: Arr,
     cnt_used: Arr,
     cnt_gated: Arr,
-    q: float,
+    q: Arr,
     gate: float,
     huber_c: float,
     max_gap: float,
@@ -314,6 +316,7 @@ def run_events(
     rec_x: Arr,
     rec_p: Arr,
     ev_nis: Arr,
+    ev_s: Arr,
     ev_acc: Arr,
     out_node: Arr,
     out_x: Arr,
@@ -345,7 +348,7 @@ def run_events(
                 t_state[k] = t
                 t_acc[k] = t
                 n_rej[k] = 0
-                _predict(x, p, k, 0.0, q, two_d, x[k, 2] if np.isnan(h) else h)
+                _predict(x, p, k, 0.0, q[k], two_d, x[k, 2] if np.isnan(h) else h)
                 if record:
                     _record(n_nodes, k, t, x, p, last_node, rec_tag, rec_prev, rec_t, rec_x, rec_p, True)
                 if kind != EV_OUTPUT and not pend_prior[k]:
@@ -364,7 +367,7 @@ def run_events(
             j = ev_other[i]
             if not live[j] or (live[j] and t - t_acc[j] > max_gap):
                 continue  # the other tag has no track: nothing to range against
-        _predict(x, p, k, t - t_state[k], q, two_d, x[k, 2] if np.isnan(h) else h)
+        _predict(x, p, k, t - t_state[k], q[k], two_d, x[k, 2] if np.isnan(h) else h)
         t_state[k] = t
         if kind == EV_OUTPUT:
             n = ev_other[i]
@@ -383,7 +386,7 @@ def run_events(
                             p[k, a, c] = chk_p[n, a, c] if (a < 3 and c < 3) else 0.0
                     for a in range(3, 6):
                         p[k, a, a] = _START_VELOCITY_VAR
-                    _predict(x, p, k, 0.0, q, two_d, x[k, 2])
+                    _predict(x, p, k, 0.0, q[k], two_d, x[k, 2])
                     t_acc[k] = t
                     n_rej[k] = 0
                     n_bad[k] = 0
@@ -417,6 +420,7 @@ def run_events(
             for a in range(3):
                 s += u[a] * pht[a]  # S = H P Hᵀ + R
             ev_nis[i] = nu * nu / s
+            ev_s[i] = s
             if nu * nu <= gate * s:  # NIS inside the chi-square gate
                 _apply(x, p, k, pht, _robust_s(s, nu, r, huber_c), nu)
                 _keep_side(x, p, k, plane)
@@ -433,7 +437,7 @@ def run_events(
             # Each side is updated against the other's prior, whose position variance along u adds to R
             # (the cross-covariance of the two tracks is not kept).
             j = ev_other[i]
-            _predict(x, p, j, t - t_state[j], q, two_d, x[j, 2])
+            _predict(x, p, j, t - t_state[j], q[j], two_d, x[j, 2])
             t_state[j] = t
             pj = np.empty(3)
             pk = np.empty(3)
@@ -449,6 +453,7 @@ def run_events(
                 sk += uk[a] * phk[a] + uj[a] * phj[a]  # H_k P_k H_kᵀ + R + uᵀ P_j u
             sj = sk
             ev_nis[i] = nuk * nuk / sk
+            ev_s[i] = sk
             if nuk * nuk <= gate * sk:
                 _apply(x, p, k, phk, _robust_s(sk, nuk, r, huber_c), nuk)
                 _apply(x, p, j, phj, _robust_s(sj, nuj, r, huber_c), nuj)
@@ -472,7 +477,9 @@ def run_events(
 
 
 @_jit
-def rts_nodes(n_nodes: int, rec_prev: Arr, rec_t: Arr, rec_x: Arr, rec_p: Arr, q: float, two_d: bool) -> Any:
+def rts_nodes(
+    n_nodes: int, rec_tag: Arr, rec_prev: Arr, rec_t: Arr, rec_x: Arr, rec_p: Arr, q: Arr, two_d: bool
+) -> Any:
     """Rauch-Tung-Striebel over every tag's chain of nodes; returns smoothed (x, P) per node.
 
     For a node n with predecessor m (dt = t_n - t_m)::
@@ -515,7 +522,8 @@ def rts_nodes(n_nodes: int, rec_prev: Arr, rec_t: Arr, rec_x: Arr, rec_p: Arr, q
         for r in range(6):  # P_pred = (F P_m) Fᵀ + Q
             for c in range(6):
                 pp[r, c] = fpm[r, c] + (dt * fpm[r, c + 3] if c < 3 else 0.0)
-        q3, q2, q1 = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
+        qn = q[rec_tag[n]]  # the node's tag's process noise
+        q3, q2, q1 = qn * dt**3 / 3.0, qn * dt**2 / 2.0, qn * dt
         for a in range(3):
             pp[a, a] += q3
             pp[a, a + 3] += q2

@@ -30,10 +30,12 @@ Statuses of the output rows (:class:`uwbswarm.estimate.Status`): OK (ranges acce
 output), GATED (all of them gated), PREDICTED (none came), TOO_FEW_RANGES (no track yet), AMBIGUOUS (the
 track started from a fix with a coplanar-anchor mirror and no ``side`` prior chose between the two).
 
-Defaults, from first principles: ``q = 1 m²/s³`` (:data:`~uwbswarm.tracking.models.DEFAULT_Q`, gentle
-flight); gate probability 0.999 (a correct range is rejected once in 1,000); Huber 1.345 sigmas (95 %
-efficiency on Gaussian noise); ``max_gap`` 2 s (the CV prediction's position std grows as
-``sqrt(q dt³/3)``: 1.6 m after 2 s, beyond which a fresh fix is the better start).
+Defaults, from first principles: ``q = 1 m²/s³`` (:data:`~uwbswarm.tracking.models.DEFAULT_Q`, gentle flight),
+or with ``q=None`` each tag's own from the innovation likelihood of its ranges
+(:mod:`uwbswarm.tracking.process_noise`, one-call :func:`track_stream`, as the pipeline runs it); gate
+probability 0.999 (a correct range is rejected once in 1,000); Huber 1.345 sigmas (95 % efficiency on Gaussian
+noise); ``max_gap`` 2 s (the CV prediction's position std grows as ``sqrt(q dt³/3)``: 1.6 m after 2 s, beyond
+which a fresh fix is the better start).
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ from uwbswarm.solvers.mirror import Side, track_mirror
 from uwbswarm.tracking import _stream_kernel as kern
 from uwbswarm.tracking.ekf import DEFAULT_GATE_PROB, HUBER_C
 from uwbswarm.tracking.models import DEFAULT_MAX_GAP_S, DEFAULT_Q
+from uwbswarm.tracking.process_noise import Q_GRID, best_q, innovation_cost
 from uwbswarm.tracking.windowed import START_VELOCITY_SIGMA, WindowedFixes
 
 __all__ = [
@@ -114,8 +117,9 @@ class StreamOptions:
     ----------
     sigma : float, m
         Range standard deviation where the stream gives none.
-    q : float, m²/s³
-        Acceleration PSD of the CV model.
+    q : float or None, m²/s³
+        Acceleration PSD of the CV model; None: each tag's from its innovations (:func:`choose_q`, one-call
+        :func:`track_stream` only).
     gate_prob : float
         Probability of the chi-square innovation gate.
     huber_c : float
@@ -133,7 +137,7 @@ class StreamOptions:
     """
 
     sigma: float = DEFAULT_SIGMA_M
-    q: float = DEFAULT_Q
+    q: float | None = DEFAULT_Q
     gate_prob: float = DEFAULT_GATE_PROB
     huber_c: float = HUBER_C
     max_gap: float = DEFAULT_MAX_GAP_S
@@ -147,7 +151,7 @@ class StreamOptions:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"tracker option {name} must be positive; got {value}")
-        if not (np.isfinite(self.q) and self.q >= 0):
+        if self.q is not None and not (np.isfinite(self.q) and self.q >= 0):
             raise ConfigError(f"tracker option q (process noise, m²/s³) must be >= 0; got {self.q}")
         if not 0.0 < self.gate_prob < 1.0:
             raise ConfigError(f"tracker option gate_prob must be in (0, 1); got {self.gate_prob}")
@@ -172,6 +176,8 @@ class StreamTrack:
         Ranges the filter used (inside the gate).
     starts : (K,) int64
         Track starts (first start and restarts) per tag.
+    q : (K,) float64, m²/s³
+        The process noise each tag was tracked with (given, or chosen from its innovations).
     """
 
     filtered: Estimates
@@ -179,6 +185,7 @@ class StreamTrack:
     nis: FloatArray
     accepted: npt.NDArray[np.bool_]
     starts: IntArray
+    q: FloatArray
 
 
 def _check(anchors: FloatArray, stream: RangeStream, n_tags: int) -> None:
@@ -229,6 +236,16 @@ class StreamTracker:
         2-D tracking with a known height given with each range (``RangeStream.height``).
     record : bool
         Keep every filtered state for :meth:`smooth` (one call of :meth:`process` only).
+
+    Attributes
+    ----------
+    q_tags : (K,) float, m²/s³
+        Each tag's process noise (the options' ``q`` until set).
+    innovation_var : (R,) float, m²
+        The innovation variance S of each range of the last :meth:`process` call (NaN where the tag had no
+        track), in the chunk's order: with the NIS, the innovation likelihood.
+    inter_innovations : ((L,) float, (L,) float)
+        NIS and S of each inter-tag range of the last call, in the chunk's order.
     """
 
     def __init__(
@@ -244,6 +261,11 @@ class StreamTracker:
         if self.anchors.ndim != 2 or self.anchors.shape[1] != 3 or len(self.anchors) == 0:
             raise GeometryError(f"anchors have shape {self.anchors.shape}; expected (M, 3)")
         self.opts = StreamOptions() if options is None else options
+        if self.opts.q is None:
+            raise ConfigError(
+                "the tracker needs a process noise q; q = None (from the innovations) is for one-call "
+                "track_stream"
+            )
         self.two_d = self.opts.height is not None or height_per_range
         self.record = record
         self.k = 0
@@ -256,6 +278,9 @@ class StreamTracker:
         self.n_bad: IntArray = np.zeros(0, dtype=np.int64)
         self.amb: BoolArray = np.zeros(0, dtype=np.bool_)
         self.starts: IntArray = np.zeros(0, dtype=np.int64)
+        self.q_tags: FloatArray = np.zeros(0)
+        self.innovation_var: FloatArray = np.zeros(0)
+        self.inter_innovations: tuple[FloatArray, FloatArray] = (np.zeros(0), np.zeros(0))
         self.cnt_used: IntArray = np.zeros(0, dtype=np.int64)
         self.cnt_gated: IntArray = np.zeros(0, dtype=np.int64)
         self.prior_x: FloatArray = np.full((0, 3), np.nan)  # known start positions (x0) not used yet
@@ -276,7 +301,7 @@ class StreamTracker:
         self._inter_history = (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
         self.next_try: FloatArray = np.zeros(0)  # time of each tag's next cooperative start try
         self._calls = 0
-        self._nodes: tuple[int, IntArray, FloatArray, FloatArray, IntArray] | None = None
+        self._nodes: tuple[int, IntArray, IntArray, FloatArray, FloatArray, IntArray] | None = None
         self._rec_p: FloatArray = np.zeros((0, 6, 6))
         self._out: tuple[FloatArray, FloatArray, IntArray, IntArray, FloatArray, int] | None = None
         self.ensure_tags(n_tags)
@@ -298,6 +323,8 @@ class StreamTracker:
         self.prior_x, self.prior_var = pad(self.prior_x, np.nan, (3,)), pad(self.prior_var, 1.0)
         self.prior_t = pad(self.prior_t, -np.inf)
         self.next_try = pad(self.next_try, -np.inf)
+        assert self.opts.q is not None  # checked in __init__
+        self.q_tags = pad(self.q_tags, self.opts.q)
         self.k = n
 
     def set_prior(self, tag: int, position: npt.ArrayLike, sigma: float = 1.0, t0: float = -np.inf) -> None:
@@ -393,6 +420,7 @@ class StreamTracker:
         rec_x = np.zeros((n_rec, 6))
         rec_p = np.zeros((n_rec, 6, 6))
         ev_nis = np.full(e_total, np.nan)
+        ev_s = np.full(e_total, np.nan)
         ev_acc = np.zeros(e_total, dtype=np.bool_)
         out_node = np.full(n_out * k, -1, dtype=np.int64)
         out_x = np.full((n_out * k, 6), np.nan)
@@ -455,7 +483,7 @@ class StreamTracker:
                 self.plane,
                 self.cnt_used,
                 self.cnt_gated,
-                opts.q,
+                self.q_tags,
                 self.gate,
                 opts.huber_c,
                 opts.max_gap,
@@ -470,6 +498,7 @@ class StreamTracker:
                 rec_x,
                 rec_p,
                 ev_nis,
+                ev_s,
                 ev_acc,
                 out_node,
                 out_x,
@@ -516,7 +545,7 @@ class StreamTracker:
             keep_i = inter_window[0] > float(np.max(inter_window[0])) - 2.0 * opts.max_age
             self._inter_history = tuple(v[keep_i] for v in inter_window)  # type: ignore[assignment]
         if self.record:
-            self._nodes = (int(n_nodes[0]), rec_prev, rec_t, rec_x, out_node)
+            self._nodes = (int(n_nodes[0]), rec_tag, rec_prev, rec_t, rec_x, out_node)
             self._rec_p = rec_p
         self._out = (out_x, out_p, out_used, out_status, out_t, n_out)
         inv = np.empty(e_total, dtype=np.int64)
@@ -524,6 +553,9 @@ class StreamTracker:
         nis, acc = np.empty(r), np.empty(r, dtype=np.bool_)
         nis[srt] = ev_nis[inv[:r]]  # back to the caller's order
         acc[srt] = ev_acc[inv[:r]]
+        self.innovation_var = np.empty(r)
+        self.innovation_var[srt] = ev_s[inv[:r]]
+        self.inter_innovations = (ev_nis[inv[r : r + n_inter]], ev_s[inv[r : r + n_inter]])
         return self._estimates(out_x, out_p, "ekf"), nis, acc
 
     def _estimates(self, xo: FloatArray, po: FloatArray, method: str) -> Estimates:
@@ -548,8 +580,10 @@ class StreamTracker:
         """The RTS smoother at the output times of the one :meth:`process` call (``record=True``)."""
         if self._nodes is None:
             raise ConfigError("smooth() needs a tracker made with record=True and one call of process")
-        n_nodes, rec_prev, rec_t, rec_x, out_node = self._nodes
-        xs_n, ps_n = kern.rts_nodes(n_nodes, rec_prev, rec_t, rec_x, self._rec_p, self.opts.q, self.two_d)
+        n_nodes, rec_tag, rec_prev, rec_t, rec_x, out_node = self._nodes
+        xs_n, ps_n = kern.rts_nodes(
+            n_nodes, rec_tag, rec_prev, rec_t, rec_x, self._rec_p, self.q_tags, self.two_d
+        )
         assert self._out is not None  # set by the process call that recorded the nodes
         out_x, out_p = self._out[0].copy(), self._out[1].copy()
         have = out_node >= 0
@@ -591,6 +625,7 @@ def track_stream(
     x0: npt.ArrayLike | None = None,
     x0_time: npt.ArrayLike | None = None,
     x0_sigma: npt.ArrayLike | float = 1.0,
+    q_tags: npt.ArrayLike | None = None,
 ) -> StreamTrack:
     """Track K tags from time-stamped ranges and report them at ``out_times`` (one tracker call).
 
@@ -609,25 +644,61 @@ def track_stream(
     x0 : (K, 3) float, m, optional
         Known start positions (NaN rows: none); the tag starts there at ``x0_time`` (default its first
         range) with standard deviation ``x0_sigma`` (m, scalar or (K,)).
+    q_tags : (K,) float or float, m²/s³, optional
+        Each tag's process noise, over the options' ``q`` (a choice of an earlier call, ``StreamTrack.q``).
+        Without it and with ``q=None`` each tag's is chosen from its innovations (:mod:`uwbswarm.tracking.
+        process_noise`: one filter pass per candidate of ``Q_GRID`` first).
 
     Returns
     -------
     StreamTrack
     """
     opts = StreamOptions() if options is None else options
-    tracker = StreamTracker(
-        anchors, opts, n_tags=n_tags, height_per_range=stream.height is not None, record=opts.smooth
-    )
-    if x0 is not None:
-        xs = np.asarray(x0, dtype=np.float64)
-        if xs.shape != (n_tags, 3):
-            raise GeometryError(f"x0 has shape {xs.shape}; expected ({n_tags}, 3)")
-        s0 = np.broadcast_to(np.asarray(x0_sigma, dtype=np.float64), (n_tags,))
-        t0s = np.broadcast_to(
-            np.asarray(-np.inf if x0_time is None else x0_time, dtype=np.float64), (n_tags,)
+
+    def tracker_at(q: FloatArray, record: bool) -> StreamTracker:
+        tracker = StreamTracker(
+            anchors,
+            dataclasses.replace(opts, q=DEFAULT_Q),
+            n_tags=n_tags,
+            height_per_range=stream.height is not None,
+            record=record,
         )
-        for tag in np.flatnonzero(np.isfinite(xs).all(axis=1)).tolist():
-            tracker.set_prior(tag, xs[tag], float(s0[tag]), float(t0s[tag]))
+        tracker.q_tags[:] = q
+        if x0 is not None:
+            xs = np.asarray(x0, dtype=np.float64)
+            if xs.shape != (n_tags, 3):
+                raise GeometryError(f"x0 has shape {xs.shape}; expected ({n_tags}, 3)")
+            s0 = np.broadcast_to(np.asarray(x0_sigma, dtype=np.float64), (n_tags,))
+            t0s = np.broadcast_to(
+                np.asarray(-np.inf if x0_time is None else x0_time, dtype=np.float64), (n_tags,)
+            )
+            for tag in np.flatnonzero(np.isfinite(xs).all(axis=1)).tolist():
+                tracker.set_prior(tag, xs[tag], float(s0[tag]), float(t0s[tag]))
+        return tracker
+
+    if q_tags is not None:
+        q = np.broadcast_to(np.asarray(q_tags, dtype=np.float64), (n_tags,)).copy()
+    elif opts.q is not None:
+        q = np.full(n_tags, opts.q)
+    else:
+        # One filter pass per candidate, the same ranges and outputs, then each tag's least cost.
+        # An inter-tag range speaks for both of its tags.
+        tag_of = [np.asarray(stream.tag, dtype=np.int64)]
+        if stream.inter_a is not None and stream.inter_b is not None:
+            tag_of += [np.asarray(stream.inter_a, dtype=np.int64), np.asarray(stream.inter_b, dtype=np.int64)]
+        nis_all, s_all = [], []
+        for cand in Q_GRID:
+            trial = tracker_at(np.full(n_tags, cand), False)
+            _est, nis_g, _acc = trial.process(stream, out_times)
+            inter_nis, inter_s = trial.inter_innovations
+            nis_all.append(np.concatenate([nis_g, inter_nis, inter_nis]))
+            s_all.append(np.concatenate([trial.innovation_var, inter_s, inter_s]))
+        gate = float(chdtri(1, 1.0 - opts.gate_prob))
+        cost, count = innovation_cost(
+            np.array(nis_all), np.array(s_all), np.concatenate(tag_of), n_tags, gate, opts.huber_c
+        )
+        q = best_q(Q_GRID, cost, count, DEFAULT_Q)
+    tracker = tracker_at(q, opts.smooth)
     filtered, nis, acc = tracker.process(stream, out_times)
     smoothed = tracker.smooth() if opts.smooth else None
     ids = np.arange(n_tags, dtype=np.int64) if tag_ids is None else np.asarray(tag_ids, dtype=np.int64)
@@ -636,5 +707,5 @@ def track_stream(
         return dataclasses.replace(e, key=key, tag_ids=ids)
 
     return StreamTrack(
-        relabel(filtered), None if smoothed is None else relabel(smoothed), nis, acc, tracker.starts
+        relabel(filtered), None if smoothed is None else relabel(smoothed), nis, acc, tracker.starts, q
     )
