@@ -75,14 +75,18 @@ def test_a_tag_at_rest_gets_the_least_candidate() -> None:
 
 
 def test_the_least_cost_is_refined_between_candidates() -> None:
-    """A cost quadratic in log10 q with its least at log10 q = -0.3 gives q = 10^-0.3; at an end of the grid
-    the end; a tag without scored ranges the fallback."""
+    """A cost 99 (log10 q + 0.3)² (with the prior's (log10 q)², least at -0.297) gives q = 10^-0.297; one
+    least beyond the grid the grid's end; a tag without scored ranges the prior's q; a flat cost the
+    prior's."""
     lg = np.log10(Q_GRID)
-    cost = np.stack([(lg + 0.3) ** 2, (lg - 5.0) ** 2, np.zeros_like(lg)], axis=1)
-    q = best_q(Q_GRID, cost, np.array([10, 10, 0]), 1.0)
-    assert q[0] == pytest.approx(10**-0.3)
+    cost = np.stack(
+        [99 * (lg + 0.3) ** 2, 1e3 * (lg - 5.0) ** 2, np.zeros_like(lg), np.ones_like(lg)], axis=1
+    )
+    q = best_q(Q_GRID, cost, np.array([10, 10, 0, 10]), 1.0)
+    assert q[0] == pytest.approx(10**-0.297)
     assert q[1] == Q_GRID[-1]
     assert q[2] == 1.0
+    assert q[3] == pytest.approx(1.0)
 
 
 def test_the_cost_counts_only_ranges_every_candidate_scored() -> None:

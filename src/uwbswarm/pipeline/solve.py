@@ -559,7 +559,8 @@ def _track(
     # q: its track says where tags rest at their stated starts, and a stiffer motion model turns a start
     # stated a little off into a slow drift away from it. The q is then chosen on the corrected ranges.
     used_q: list[FloatArray] = []
-    first_q = DEFAULT_Q if opts.q is None and calibrates(opts) else None
+    known = calibrates(opts) and bool(len(g.pair_r) or x0 is not None)  # ranges of known geometry
+    first_q = DEFAULT_Q if opts.q is None and known else None
 
     def run(s: RangeStream, q_tags: float | None = None) -> Estimates:
         res = track_stream(
@@ -579,7 +580,7 @@ def _track(
         return res.smoothed if res.smoothed is not None else res.filtered
 
     est = run(stream, first_q)
-    if calibrates(opts):
+    if known:
         est = calibrate_delays(g, block_anchors, stream, est, run, x0, sigma, notes)
     if first_q is not None and len(used_q) == 1:
         est = run(stream)  # nothing calibrated: the q from the innovations of the ranges as they are

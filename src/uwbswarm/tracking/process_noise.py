@@ -15,8 +15,10 @@ rejects do not call for a larger q.
 
 :func:`innovation_cost` sums L per tag over the ranges every candidate predicted (a track that restarts
 under one q and not another leaves ranges that only some of them scored; comparing sums over different
-sets would favour the q that scored fewer). :func:`best_q` takes each tag's least cost on the grid and
-refines it with a parabola through its neighbours in log q.
+sets would favour the q that scored fewer). :func:`best_q` adds a weak prior, log10 q ~ N(log10 q0, 1)
+about the default q0 (a few seconds of ranges cannot pull q decades away; a minute of them outweighs it by
+thousands), takes each tag's least cost on the grid and refines it with a parabola through its neighbours
+in log q.
 
 The grid spans hovering (0.01 m²/s³: a 1 cm/s velocity change per second, one sigma) to racing (30 m²/s³) in
 half-decades: one filter pass per candidate, about a microsecond per range each.
@@ -28,10 +30,12 @@ import numpy as np
 
 from uwbswarm.arrays import FloatArray, IntArray
 
-__all__ = ["Q_GRID", "best_q", "innovation_cost"]
+__all__ = ["Q_GRID", "Q_PRIOR_DECADES", "best_q", "innovation_cost"]
 
 #: Candidate process noises, m²/s³: 0.01 to 31.6 in half-decades.
 Q_GRID: FloatArray = 10.0 ** np.arange(-2.0, 1.75, 0.5)
+#: Standard deviation of the prior on log10 q about the default, decades.
+Q_PRIOR_DECADES = 1.0
 
 
 def innovation_cost(
@@ -68,13 +72,15 @@ def innovation_cost(
     return cost, np.bincount(tags[seen], minlength=n_tags)
 
 
-def best_q(grid: FloatArray, cost: FloatArray, count: IntArray, fallback: float) -> FloatArray:
-    """Each tag's q of least cost (``cost`` (G, K) over ``grid`` (G,)), refined by a parabola in log q
-    through the least and its two neighbours; ``fallback`` for tags with no scored range."""
+def best_q(grid: FloatArray, cost: FloatArray, count: IntArray, prior_q: float) -> FloatArray:
+    """Each tag's q of least cost (``cost`` (G, K) over ``grid`` (G,)) plus the prior's
+    ``((log10 q - log10 prior_q) / Q_PRIOR_DECADES)²``, refined by a parabola in log q through the least and
+    its two neighbours; ``prior_q`` for tags with no scored range."""
     lg = np.log10(grid)
-    out = np.full(cost.shape[1], float(fallback))
+    prior = ((lg - np.log10(prior_q)) / Q_PRIOR_DECADES) ** 2
+    out = np.full(cost.shape[1], float(prior_q))
     for k in np.flatnonzero(count > 0).tolist():
-        c = cost[:, k]
+        c = cost[:, k] + prior
         i = int(np.argmin(c))
         if 0 < i < len(grid) - 1:
             # The vertex of the parabola through (lg[i-1], c[i-1]), (lg[i], c[i]), (lg[i+1], c[i+1]).

@@ -301,6 +301,9 @@ class StreamTracker:
         self._inter_history = (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
         self.next_try: FloatArray = np.zeros(0)  # time of each tag's next cooperative start try
         self._calls = 0
+        # The windowed fixes of the first process call and its checks, which depend on the ranges and the
+        # options but not on q: track_stream's candidates of q share them (one-call trackers only).
+        self._fixes: tuple[WindowedFixes, tuple[FloatArray, FloatArray, BoolArray]] | None = None
         self._nodes: tuple[int, IntArray, IntArray, FloatArray, FloatArray, IntArray] | None = None
         self._rec_p: FloatArray = np.zeros((0, 6, 6))
         self._out: tuple[FloatArray, FloatArray, IntArray, IntArray, FloatArray, int] | None = None
@@ -350,6 +353,8 @@ class StreamTracker:
         """
         if self.record and self._calls:
             raise ConfigError("a recording tracker (for smoothing) takes one call of process")
+        if self._calls:
+            self._fixes = None  # a new chunk: new windows (only one-call trackers share theirs)
         self._calls += 1
         a, opts = self.anchors, self.opts
         n_in = (
@@ -453,9 +458,13 @@ class StreamTracker:
             assert stream.inter_range_m is not None  # set together with the other inter fields
             chunk = (stream.inter_t, stream.inter_a, stream.inter_b, stream.inter_range_m)
             inter_window = tuple(np.concatenate([u, v]) for u, v in zip(inter_window, chunk, strict=True))  # type: ignore[assignment]
-        fixer = WindowedFixes(a, window, opts, k, inter_window if len(inter_window[0]) else None, self.mirror)
+        if self._fixes is None:
+            fixer = WindowedFixes(
+                a, window, opts, k, inter_window if len(inter_window[0]) else None, self.mirror
+            )
+            self._fixes = (fixer, fixer.checks(out_t, k))
+        fixer, (chk_x, chk_p, chk_ok) = self._fixes
         retry = np.full(k, -1, dtype=np.int64)
-        chk_x, chk_p, chk_ok = fixer.checks(out_t, k)
         i = 0
         while i < e_total:
             i = kern.run_events(
@@ -655,6 +664,8 @@ def track_stream(
     """
     opts = StreamOptions() if options is None else options
 
+    shared: list[tuple[WindowedFixes, tuple[FloatArray, FloatArray, BoolArray]]] = []
+
     def tracker_at(q: FloatArray, record: bool) -> StreamTracker:
         tracker = StreamTracker(
             anchors,
@@ -674,6 +685,7 @@ def track_stream(
             )
             for tag in np.flatnonzero(np.isfinite(xs).all(axis=1)).tolist():
                 tracker.set_prior(tag, xs[tag], float(s0[tag]), float(t0s[tag]))
+        tracker._fixes = shared[0] if shared else None
         return tracker
 
     if q_tags is not None:
@@ -690,6 +702,8 @@ def track_stream(
         for cand in Q_GRID:
             trial = tracker_at(np.full(n_tags, cand), False)
             _est, nis_g, _acc = trial.process(stream, out_times)
+            if not shared and trial._fixes is not None:
+                shared.append(trial._fixes)
             inter_nis, inter_s = trial.inter_innovations
             nis_all.append(np.concatenate([nis_g, inter_nis, inter_nis]))
             s_all.append(np.concatenate([trial.innovation_var, inter_s, inter_s]))
