@@ -46,7 +46,8 @@ from uwbswarm.estimate import Status
 from uwbswarm.io.tables import Anchors, RangeTable
 from uwbswarm.pipeline import SolveOptions, solve_ranges
 from uwbswarm.tracking import DEFAULT_Q, run_ekf
-from uwbswarm.tracking.stream import RangeStream, StreamOptions, track_stream
+from uwbswarm.tracking.batch import track_stream
+from uwbswarm.tracking.stream import RangeStream, StreamOptions
 
 SIGMA = 0.1
 SQUARE4 = np.array([[0, 0, 0.5], [10, 0, 3.0], [10, 10, 0.5], [0, 10, 3.0]], dtype=np.float64)

@@ -210,9 +210,7 @@ def live_run(
 
 def live_bias_table(seeds: range) -> None:
     """Per layout and bias: the live EKF with the common bias measured as it runs against ``tag_bias=0``."""
-    print(
-        "\nlive: common range bias measured as it runs (default) / stated 0 (before), EKF RMSE after 10 s"
-    )
+    print("\nlive: common range bias measured as it runs (default) / stated 0 (before), EKF RMSE after 10 s")
     print(f"   {'scene':<9} {'b m':>5} {'measured':>9} {'stated 0':>9} {'ratio':>6}")
     for name, (anchors, offset) in SCENES.items():
         if name == "line 4":

@@ -7,8 +7,9 @@ import pytest
 from tracking_scenes import BOX, cv_truth
 
 from uwbswarm.errors import ConfigError
+from uwbswarm.tracking.batch import track_stream
 from uwbswarm.tracking.process_noise import Q_GRID, best_q, innovation_cost
-from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker, track_stream
+from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker
 
 SIGMA_M = 0.1
 DT_S = 0.02  # one range every 20 ms, round-robin over the 8 anchors

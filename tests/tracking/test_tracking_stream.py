@@ -13,7 +13,8 @@ from uwbswarm.solvers import solve
 from uwbswarm.solvers.mirror import anchor_plane
 from uwbswarm.solvers.window import latest_in_window
 from uwbswarm.tracking import rts_smooth, run_ekf
-from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker, track_stream
+from uwbswarm.tracking.batch import track_stream
+from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker
 
 ANCHORS = np.array(
     [[0, 0, 0.2], [12, 0, 2.5], [12, 10, 0.3], [0, 10, 2.8], [6, -1, 1.0], [6, 11, 3.0]], dtype=float

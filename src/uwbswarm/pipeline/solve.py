@@ -509,7 +509,8 @@ def _track(
     notes: list[str],
 ) -> Estimates:
     from uwbswarm.tracking import DEFAULT_Q
-    from uwbswarm.tracking.stream import StreamOptions, track_stream
+    from uwbswarm.tracking.batch import track_stream
+    from uwbswarm.tracking.stream import StreamOptions
 
     k, mc = len(tags), len(block_anchors)
     if g.t is None:

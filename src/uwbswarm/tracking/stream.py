@@ -32,10 +32,10 @@ track started from a fix with a coplanar-anchor mirror and no ``side`` prior cho
 
 Defaults, from first principles: ``q = 1 m²/s³`` (:data:`~uwbswarm.tracking.models.DEFAULT_Q`, gentle flight),
 or with ``q=None`` each tag's own from the innovation likelihood of its ranges
-(:mod:`uwbswarm.tracking.process_noise`, one-call :func:`track_stream`, as the pipeline runs it); gate
-probability 0.999 (a correct range is rejected once in 1,000); Huber 1.345 sigmas (95 % efficiency on Gaussian
-noise); ``max_gap`` 2 s (the CV prediction's position std grows as ``sqrt(q dt³/3)``: 1.6 m after 2 s, beyond
-which a fresh fix is the better start).
+(:mod:`uwbswarm.tracking.process_noise`, one-call :func:`~uwbswarm.tracking.batch.track_stream`, as the
+pipeline runs it); gate probability 0.999 (a correct range is rejected once in 1,000); Huber 1.345 sigmas
+(95 % efficiency on Gaussian noise); ``max_gap`` 2 s (the CV prediction's position std grows as
+``sqrt(q dt³/3)``: 1.6 m after 2 s, beyond which a fresh fix is the better start).
 """
 
 from __future__ import annotations
@@ -56,17 +56,9 @@ from uwbswarm.solvers.mirror import Side, track_mirror
 from uwbswarm.tracking import _stream_kernel as kern
 from uwbswarm.tracking.ekf import DEFAULT_GATE_PROB, HUBER_C
 from uwbswarm.tracking.models import DEFAULT_MAX_GAP_S, DEFAULT_Q
-from uwbswarm.tracking.process_noise import Q_GRID, best_q, innovation_cost
 from uwbswarm.tracking.windowed import START_VELOCITY_SIGMA, WindowedFixes
 
-__all__ = [
-    "DEFAULT_MAX_GAP_S",
-    "RangeStream",
-    "StreamOptions",
-    "StreamTrack",
-    "StreamTracker",
-    "track_stream",
-]
+__all__ = ["DEFAULT_MAX_GAP_S", "RangeStream", "StreamOptions", "StreamTracker"]
 
 
 #: Gated ranges in a row, per anchor of the scene, after which a track counts as diverged.
@@ -79,7 +71,7 @@ CHECK_RUN = 3
 
 @dataclass(frozen=True, slots=True)
 class RangeStream:
-    """Time-stamped ranges of K tags, in any order (sorted by :func:`track_stream`).
+    """Time-stamped ranges of K tags, in any order (sorted by :func:`~uwbswarm.tracking.batch.track_stream`).
 
     Attributes
     ----------
@@ -111,7 +103,7 @@ class RangeStream:
 
 @dataclass(frozen=True, slots=True)
 class StreamOptions:
-    """Options of :func:`track_stream` (defaults in the module docstring).
+    """Options of :func:`~uwbswarm.tracking.batch.track_stream` (defaults in the module docstring).
 
     Attributes
     ----------
@@ -119,7 +111,7 @@ class StreamOptions:
         Range standard deviation where the stream gives none.
     q : float or None, m²/s³
         Acceleration PSD of the CV model; None: each tag's from its innovations (:func:`choose_q`, one-call
-        :func:`track_stream` only).
+        :func:`~uwbswarm.tracking.batch.track_stream` only).
     gate_prob : float
         Probability of the chi-square innovation gate.
     huber_c : float
@@ -159,35 +151,6 @@ class StreamOptions:
             object.__setattr__(self, "side", Side.parse(self.side))
 
 
-@dataclass(frozen=True, slots=True)
-class StreamTrack:
-    """What :func:`track_stream` returns.
-
-    Attributes
-    ----------
-    filtered : Estimates
-        The EKF at the output times (causal).
-    smoothed : Estimates or None
-        The RTS smoother at the output times (``smooth=True``).
-    nis : (R,) float64
-        Normalised innovation squared of every range (NaN where the tag had no track), in the stream's
-        original order.
-    accepted : (R,) bool
-        Ranges the filter used (inside the gate).
-    starts : (K,) int64
-        Track starts (first start and restarts) per tag.
-    q : (K,) float64, m²/s³
-        The process noise each tag was tracked with (given, or chosen from its innovations).
-    """
-
-    filtered: Estimates
-    smoothed: Estimates | None
-    nis: FloatArray
-    accepted: npt.NDArray[np.bool_]
-    starts: IntArray
-    q: FloatArray
-
-
 def _check(anchors: FloatArray, stream: RangeStream, n_tags: int) -> None:
     r = len(stream.t)
     for name in ("tag", "anchor", "range_m"):
@@ -224,7 +187,7 @@ class StreamTracker:
     The state of every tag (its filter, its track's start and restart bookkeeping, the ranges of the last
     ``max_age`` seconds for windowed fixes) persists between calls to :meth:`process`, so feeding a run frame
     by frame gives the same estimates as feeding it at once, provided each chunk's ranges are not older
-    than the previous chunk's outputs. :func:`track_stream` is the one-call form.
+    than the previous chunk's outputs. :func:`~uwbswarm.tracking.batch.track_stream` is the one-call form.
 
     Parameters
     ----------
@@ -246,6 +209,10 @@ class StreamTracker:
         track), in the chunk's order: with the NIS, the innovation likelihood.
     inter_innovations : ((L,) float, (L,) float)
         NIS and S of each inter-tag range of the last call, in the chunk's order.
+    window_fixes : (WindowedFixes, (chk_x, chk_p, chk_ok)) or None
+        The windowed fixes of the first :meth:`process` call and its output checks. They depend on the
+        ranges and the options but not on q, so one-call trackers of the same ranges and outputs at other q
+        may be given them before their call (:func:`uwbswarm.tracking.batch.track_stream` does).
     """
 
     def __init__(
@@ -301,9 +268,7 @@ class StreamTracker:
         self._inter_history = (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
         self.next_try: FloatArray = np.zeros(0)  # time of each tag's next cooperative start try
         self._calls = 0
-        # The windowed fixes of the first process call and its checks, which depend on the ranges and the
-        # options but not on q: track_stream's candidates of q share them (one-call trackers only).
-        self._fixes: tuple[WindowedFixes, tuple[FloatArray, FloatArray, BoolArray]] | None = None
+        self.window_fixes: tuple[WindowedFixes, tuple[FloatArray, FloatArray, BoolArray]] | None = None
         self._nodes: tuple[int, IntArray, IntArray, FloatArray, FloatArray, IntArray] | None = None
         self._rec_p: FloatArray = np.zeros((0, 6, 6))
         self._out: tuple[FloatArray, FloatArray, IntArray, IntArray, FloatArray, int] | None = None
@@ -354,7 +319,7 @@ class StreamTracker:
         if self.record and self._calls:
             raise ConfigError("a recording tracker (for smoothing) takes one call of process")
         if self._calls:
-            self._fixes = None  # a new chunk: new windows (only one-call trackers share theirs)
+            self.window_fixes = None  # a new chunk: new windows (only one-call trackers share theirs)
         self._calls += 1
         a, opts = self.anchors, self.opts
         n_in = (
@@ -458,12 +423,12 @@ class StreamTracker:
             assert stream.inter_range_m is not None  # set together with the other inter fields
             chunk = (stream.inter_t, stream.inter_a, stream.inter_b, stream.inter_range_m)
             inter_window = tuple(np.concatenate([u, v]) for u, v in zip(inter_window, chunk, strict=True))  # type: ignore[assignment]
-        if self._fixes is None:
+        if self.window_fixes is None:
             fixer = WindowedFixes(
                 a, window, opts, k, inter_window if len(inter_window[0]) else None, self.mirror
             )
-            self._fixes = (fixer, fixer.checks(out_t, k))
-        fixer, (chk_x, chk_p, chk_ok) = self._fixes
+            self.window_fixes = (fixer, fixer.checks(out_t, k))
+        fixer, (chk_x, chk_p, chk_ok) = self.window_fixes
         retry = np.full(k, -1, dtype=np.int64)
         i = 0
         while i < e_total:
@@ -619,107 +584,4 @@ def _concat(a: RangeStream, b: RangeStream) -> RangeStream:
         np.concatenate([a.range_m, b.range_m]),
         cat(a.sigma, b.sigma, n, m),
         cat(a.height, b.height, n, m),  # type: ignore[arg-type]
-    )
-
-
-def track_stream(
-    anchors: npt.ArrayLike,
-    stream: RangeStream,
-    out_times: npt.ArrayLike,
-    n_tags: int,
-    options: StreamOptions | None = None,
-    *,
-    tag_ids: npt.ArrayLike | None = None,
-    key: str = "t",
-    x0: npt.ArrayLike | None = None,
-    x0_time: npt.ArrayLike | None = None,
-    x0_sigma: npt.ArrayLike | float = 1.0,
-    q_tags: npt.ArrayLike | None = None,
-) -> StreamTrack:
-    """Track K tags from time-stamped ranges and report them at ``out_times`` (one tracker call).
-
-    Parameters
-    ----------
-    anchors : (M, 3) float, m
-    stream : RangeStream
-    out_times : (N,) float, s
-        Output times (any order; sorted on output).
-    n_tags : int
-    options : StreamOptions, optional
-    tag_ids : (K,) int, optional
-        Ids written in the estimates (default 0 .. K-1).
-    key : {"t", "epoch"}
-        Key of the estimates.
-    x0 : (K, 3) float, m, optional
-        Known start positions (NaN rows: none); the tag starts there at ``x0_time`` (default its first
-        range) with standard deviation ``x0_sigma`` (m, scalar or (K,)).
-    q_tags : (K,) float or float, m²/s³, optional
-        Each tag's process noise, over the options' ``q`` (a choice of an earlier call, ``StreamTrack.q``).
-        Without it and with ``q=None`` each tag's is chosen from its innovations (:mod:`uwbswarm.tracking.
-        process_noise`: one filter pass per candidate of ``Q_GRID`` first).
-
-    Returns
-    -------
-    StreamTrack
-    """
-    opts = StreamOptions() if options is None else options
-
-    shared: list[tuple[WindowedFixes, tuple[FloatArray, FloatArray, BoolArray]]] = []
-
-    def tracker_at(q: FloatArray, record: bool) -> StreamTracker:
-        tracker = StreamTracker(
-            anchors,
-            dataclasses.replace(opts, q=DEFAULT_Q),
-            n_tags=n_tags,
-            height_per_range=stream.height is not None,
-            record=record,
-        )
-        tracker.q_tags[:] = q
-        if x0 is not None:
-            xs = np.asarray(x0, dtype=np.float64)
-            if xs.shape != (n_tags, 3):
-                raise GeometryError(f"x0 has shape {xs.shape}; expected ({n_tags}, 3)")
-            s0 = np.broadcast_to(np.asarray(x0_sigma, dtype=np.float64), (n_tags,))
-            t0s = np.broadcast_to(
-                np.asarray(-np.inf if x0_time is None else x0_time, dtype=np.float64), (n_tags,)
-            )
-            for tag in np.flatnonzero(np.isfinite(xs).all(axis=1)).tolist():
-                tracker.set_prior(tag, xs[tag], float(s0[tag]), float(t0s[tag]))
-        tracker._fixes = shared[0] if shared else None
-        return tracker
-
-    if q_tags is not None:
-        q = np.broadcast_to(np.asarray(q_tags, dtype=np.float64), (n_tags,)).copy()
-    elif opts.q is not None:
-        q = np.full(n_tags, opts.q)
-    else:
-        # One filter pass per candidate, the same ranges and outputs, then each tag's least cost.
-        # An inter-tag range speaks for both of its tags.
-        tag_of = [np.asarray(stream.tag, dtype=np.int64)]
-        if stream.inter_a is not None and stream.inter_b is not None:
-            tag_of += [np.asarray(stream.inter_a, dtype=np.int64), np.asarray(stream.inter_b, dtype=np.int64)]
-        nis_all, s_all = [], []
-        for cand in Q_GRID:
-            trial = tracker_at(np.full(n_tags, cand), False)
-            _est, nis_g, _acc = trial.process(stream, out_times)
-            if not shared and trial._fixes is not None:
-                shared.append(trial._fixes)
-            inter_nis, inter_s = trial.inter_innovations
-            nis_all.append(np.concatenate([nis_g, inter_nis, inter_nis]))
-            s_all.append(np.concatenate([trial.innovation_var, inter_s, inter_s]))
-        gate = float(chdtri(1, 1.0 - opts.gate_prob))
-        cost, count = innovation_cost(
-            np.array(nis_all), np.array(s_all), np.concatenate(tag_of), n_tags, gate, opts.huber_c
-        )
-        q = best_q(Q_GRID, cost, count, DEFAULT_Q)
-    tracker = tracker_at(q, opts.smooth)
-    filtered, nis, acc = tracker.process(stream, out_times)
-    smoothed = tracker.smooth() if opts.smooth else None
-    ids = np.arange(n_tags, dtype=np.int64) if tag_ids is None else np.asarray(tag_ids, dtype=np.int64)
-
-    def relabel(e: Estimates) -> Estimates:
-        return dataclasses.replace(e, key=key, tag_ids=ids)
-
-    return StreamTrack(
-        relabel(filtered), None if smoothed is None else relabel(smoothed), nis, acc, tracker.starts, q
     )
