@@ -8,6 +8,7 @@ tracks at it and smooths (``smooth=True``).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass
 
@@ -97,27 +98,30 @@ def track_stream(
     """
     opts = StreamOptions() if options is None else options
 
+    fresh = StreamTracker(
+        anchors,
+        dataclasses.replace(opts, q=DEFAULT_Q),
+        n_tags=n_tags,
+        height_per_range=stream.height is not None,
+    )
+    if x0 is not None:
+        xs = np.asarray(x0, dtype=np.float64)
+        if xs.shape != (n_tags, 3):
+            raise GeometryError(f"x0 has shape {xs.shape}; expected ({n_tags}, 3)")
+        s0 = np.broadcast_to(np.asarray(x0_sigma, dtype=np.float64), (n_tags,))
+        t0s = np.broadcast_to(
+            np.asarray(-np.inf if x0_time is None else x0_time, dtype=np.float64), (n_tags,)
+        )
+        for tag in np.flatnonzero(np.isfinite(xs).all(axis=1)).tolist():
+            fresh.set_prior(tag, xs[tag], float(s0[tag]), float(t0s[tag]))
     shared: list[tuple[WindowedFixes, tuple[FloatArray, FloatArray, BoolArray]]] = []
 
     def tracker_at(q: FloatArray, record: bool) -> StreamTracker:
-        tracker = StreamTracker(
-            anchors,
-            dataclasses.replace(opts, q=DEFAULT_Q),
-            n_tags=n_tags,
-            height_per_range=stream.height is not None,
-            record=record,
-        )
+        # A copy of the fresh tracker (its anchors' plane found once), with the windowed fixes of the first
+        # pass: every pass sees the same ranges and outputs.
+        tracker = copy.deepcopy(fresh)
+        tracker.record = record
         tracker.q_tags[:] = q
-        if x0 is not None:
-            xs = np.asarray(x0, dtype=np.float64)
-            if xs.shape != (n_tags, 3):
-                raise GeometryError(f"x0 has shape {xs.shape}; expected ({n_tags}, 3)")
-            s0 = np.broadcast_to(np.asarray(x0_sigma, dtype=np.float64), (n_tags,))
-            t0s = np.broadcast_to(
-                np.asarray(-np.inf if x0_time is None else x0_time, dtype=np.float64), (n_tags,)
-            )
-            for tag in np.flatnonzero(np.isfinite(xs).all(axis=1)).tolist():
-                tracker.set_prior(tag, xs[tag], float(s0[tag]), float(t0s[tag]))
         tracker.window_fixes = shared[0] if shared else None
         return tracker
 

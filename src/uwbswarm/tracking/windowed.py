@@ -56,6 +56,8 @@ class WindowedFixes:
         self.flat = self.mirror is not None
         self.per_tag = [np.flatnonzero(stream.tag == k) for k in range(n_tags)]
         self.stream = stream
+        # First fixes found, by (tag, time from): trackers at other q that share these fixes ask again.
+        self._first: dict[tuple[int, float], tuple[float, FloatArray, FloatArray, bool] | None] = {}
 
     def fixes(
         self, k: int, times: FloatArray
@@ -150,6 +152,11 @@ class WindowedFixes:
 
     def first_fix(self, k: int, t_from: float) -> tuple[float, FloatArray, FloatArray, bool] | None:
         """(time, position (3,), covariance (3, 3), ambiguous) of tag k's first usable fix at or after t."""
+        if (k, t_from) not in self._first:
+            self._first[(k, t_from)] = self._find_first(k, t_from)
+        return self._first[(k, t_from)]
+
+    def _find_first(self, k: int, t_from: float) -> tuple[float, FloatArray, FloatArray, bool] | None:
         t_k = self.stream.t[self.per_tag[k]]
         at = int(np.searchsorted(t_k, t_from, side="left"))
         batch = _START_BATCH
