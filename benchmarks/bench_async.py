@@ -25,6 +25,13 @@ Run: ``.venv/bin/python benchmarks/bench_async.py [--quick]``. Seeded; prints ea
 5. Real data, cooperative: the TIERS ``case4_test1`` network (8 nodes all-to-all, 2 as anchors, the rest from
    known starts, ``--2d``), per-node 2-D RMSE of the EKF and of the smoother with and without its delay
    self-calibration, against the issue's 0.25 m.
+6. The process noise from the innovations (the default, ``q=None``) against the fixed ``--q 1``, side by
+   side on the same ranges: three tags whose acceleration is white noise of PSD q = 0.03, 0.3 and 3 m²/s³
+   (a hovering, a cruising and a manoeuvring UAV), held in the 8-anchor box by a weak damped spring
+   (periods 20 s across, 5 s in height, damping 0.7), with the rates, jitter and dropouts of section 1,
+   no NLOS, and the ranges solved as calibrated (``bias_sigma=(0, 0)``, so the regions are the tracker's
+   own). Per tag the q found, the 3-D RMSE of the EKF and of the smoother and the coverage of their 95 %
+   regions (target 90-98 %) for both, and the time of the whole ``solve_ranges`` call for both.
 """
 
 from __future__ import annotations
@@ -410,6 +417,73 @@ def real_tiers_network() -> None:
         print(f"   {label:<34} " + " ".join(cells) + "   <= 0.25")
 
 
+def chosen_q(quick: bool) -> None:
+    print("6. process noise from the innovations (default) against --q 1 (white-noise accelerations)")
+    rng = np.random.default_rng(11)
+    duration, dt = (60.0 if quick else 180.0), 0.01
+    centre = BOX8.mean(axis=0)
+    omega = 2.0 * np.pi / np.array([20.0, 20.0, 5.0])  # the spring that keeps each tag in the box
+    q_true = (0.03, 0.3, 3.0)
+    n = int(duration / dt)
+    truths = []
+    for q in q_true:
+        p, v = centre.copy(), np.zeros(3)
+        path = np.empty((n, 3))
+        for e in range(n):
+            path[e] = p
+            a = -(omega**2) * (p - centre) - 1.4 * omega * v
+            v = v + a * dt + np.sqrt(q * dt) * rng.standard_normal(3)
+            p = p + v * dt
+        truths.append(path)
+    grid = np.arange(n) * dt
+    ts, tags, ms, rs = [], [], [], []
+    for k, path in enumerate(truths):
+        for m in range(len(BOX8)):
+            rate = rng.uniform(10.0, 40.0)
+            t = np.cumsum(rng.uniform(0.7, 1.3, int(duration * rate * 1.1)) / rate)
+            t = t[(t < grid[-1]) & (rng.random(len(t)) > 0.1)]
+            at = np.stack([np.interp(t, grid, path[:, i]) for i in range(3)], axis=1)
+            ts.append(t)
+            tags.append(np.full(len(t), k + 1))
+            ms.append(np.full(len(t), m + 1))
+            rs.append(np.linalg.norm(at - BOX8[m], axis=1) + rng.normal(0.0, SIGMA, len(t)))
+    frame = pd.DataFrame(
+        {"t": np.concatenate(ts), "tag_id": np.concatenate(tags), "anchor_id": np.concatenate(ms)}
+    ).assign(range_m=np.concatenate(rs))
+    table = RangeTable.from_frame(frame.sort_values("t", kind="stable"))
+    out_t = np.arange(5.0, duration - 5.0, 0.05)
+    anchor_table = Anchors(np.arange(1, len(BOX8) + 1), BOX8)
+    runs, seconds = {}, {}
+    warm = RangeTable.from_frame(table.frame[table.frame["t"] < 3.0])
+    for track in ("ekf", "smoother"):  # the compiled loops loaded before timing
+        solve_ranges(anchor_table, warm, None, SolveOptions(track=track, bias_sigma=(0.0, 0.0)))
+    for label, q in (("chosen", None), ("q=1", 1.0)):
+        t0 = time.perf_counter()
+        for track in ("ekf", "smoother"):
+            opts = SolveOptions(track=track, at=out_t, q=q, bias_sigma=(0.0, 0.0))
+            runs[label, track] = solve_ranges(anchor_table, table, None, opts)
+        seconds[label] = time.perf_counter() - t0
+    print("   " + next(n for n in runs["chosen", "ekf"].notes if "process noise" in n))
+    head = f"{'true q':>7} {'estimator':<10} {'RMSE chosen':>11} {'q=1':>6} {'ratio':>6}"
+    print(f"   {head} {'covered':>8} {'q=1':>6}")
+    inside = float(chi2.ppf(0.95, 3))
+    for k, q in enumerate(q_true):
+        truth = np.stack([np.interp(out_t, grid, truths[k][:, i]) for i in range(3)], axis=1)
+        for track in ("ekf", "smoother"):
+            cells = []
+            for label in ("chosen", "q=1"):
+                est = runs[label, track].estimates[0]
+                e = est.positions[:, k] - truth
+                ok = (est.status[:, k] == Status.OK) & np.isfinite(e).all(axis=1)
+                d2 = np.einsum("ni,nij,nj->n", e[ok], np.linalg.pinv(est.covariance[ok, k]), e[ok])
+                cells.append((_rmse(est.positions[:, k], truth), 100.0 * float(np.mean(d2 <= inside))))
+            (r_c, c_c), (r_1, c_1) = cells
+            name = {"ekf": "EKF", "smoother": "EKF + RTS"}[track]
+            print(f"   {q:7.2f} {name:<10} {r_c:11.3f} {r_1:6.3f} {r_c / r_1:6.2f} {c_c:7.1f}% {c_1:5.1f}%")
+    t_c, t_1 = seconds["chosen"], seconds["q=1"]
+    print(f"   solve_ranges (EKF and smoother) {t_c:.2f} s chosen, {t_1:.2f} s at q = 1 ({t_c / t_1:.2f}x)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="shorter flights, no 1e6-range run")
@@ -419,6 +493,7 @@ def main() -> None:
     first_use(stream)
     real_tiers()
     real_tiers_network()
+    chosen_q(args.quick)
 
 
 if __name__ == "__main__":
