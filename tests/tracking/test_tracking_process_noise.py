@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from tracking_scenes import BOX, cv_truth
 
-from uwbswarm.errors import ConfigError
+from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.tracking.batch import track_stream
 from uwbswarm.tracking.process_noise import Q_GRID, best_q, innovation_cost
 from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker
@@ -102,3 +102,20 @@ def test_the_cost_counts_only_ranges_every_candidate_scored() -> None:
 def test_a_tracker_fed_in_chunks_needs_a_stated_q() -> None:
     with pytest.raises(ConfigError, match="process noise q"):
         StreamTracker(BOX, StreamOptions(q=None))
+
+
+def test_a_tag_without_ranges_keeps_the_default_and_says_so() -> None:
+    stream, _ = _flight(np.random.default_rng(2), [0.5], seconds=10.0)
+    res = track_stream(BOX, stream, [5.0], 2, StreamOptions(q=None))
+    assert res.q[1] == 1.0
+    assert res.q_scored[1] == 0 < res.q_scored[0]
+
+
+def test_bad_process_noises_and_tags_are_errors() -> None:
+    stream, _ = _flight(np.random.default_rng(2), [0.5], seconds=2.0)
+    with pytest.raises(ConfigError, match="q_tags"):
+        track_stream(BOX, stream, [1.0], 1, q_tags=[np.nan])
+    with pytest.raises(ConfigError, match="q_tags"):
+        track_stream(BOX, stream, [1.0], 1, q_tags=-1.0)
+    with pytest.raises(GeometryError, match=r"tag index outside 0\.\.0"):
+        track_stream(BOX, RangeStream(stream.t, stream.tag + 1, stream.anchor, stream.range_m), [1.0], 1)

@@ -556,10 +556,11 @@ def _track(
     )
     x0, x0_time, x0_sigma = _start_positions(opts, tags)
 
-    # The process noise of each run, last last. With the delay calibration the first run is at the default
-    # q: its track says where tags rest at their stated starts, and a stiffer motion model turns a start
-    # stated a little off into a slow drift away from it. The q is then chosen on the corrected ranges.
+    # The process noise of each run, the latest last. With the delay calibration the first run is at the
+    # default q: its track says where tags rest at their stated starts, and a stiffer motion model turns a
+    # start stated a little off into a slow drift away from it. The q is then chosen on the corrected ranges.
     used_q: list[FloatArray] = []
+    scored: list[IntArray] = []
     known = calibrates(opts) and bool(len(g.pair_r) or x0 is not None)  # ranges of known geometry
     first_q = DEFAULT_Q if opts.q is None and known else None
 
@@ -578,6 +579,7 @@ def _track(
             q_tags=q_tags,
         )
         used_q.append(res.q)
+        scored.append(res.q_scored)
         return res.smoothed if res.smoothed is not None else res.filtered
 
     est = run(stream, first_q)
@@ -586,7 +588,10 @@ def _track(
     if first_q is not None and len(used_q) == 1:
         est = run(stream)  # nothing calibrated: the q from the innovations of the ranges as they are
     if opts.q is None and k:
-        said = ", ".join(f"tag {int(t)} {v:.2g}" for t, v in zip(tags, used_q[-1], strict=True))
+        said = ", ".join(
+            f"tag {int(t)} {v:.2g}" + ("" if n else " (the default: no range of it scored)")
+            for t, v, n in zip(tags, used_q[-1], scored[-1], strict=True)
+        )
         notes.append(f"tracker process noise q from the innovations (m²/s³): {said} (--q sets it)")
     if not np.array_equal(keys, est.times):
         est = dataclasses.replace(est, times=keys)

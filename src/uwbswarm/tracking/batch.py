@@ -14,10 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.special import chdtri  # the chi-square quantile, without importing scipy.stats
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
-from uwbswarm.errors import GeometryError
+from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.estimate import Estimates
 from uwbswarm.tracking.models import DEFAULT_Q
 from uwbswarm.tracking.process_noise import Q_GRID, best_q, innovation_cost
@@ -46,6 +45,9 @@ class StreamTrack:
         Track starts (first start and restarts) per tag.
     q : (K,) float64, m²/s³
         The process noise each tag was tracked with (given, or chosen from its innovations).
+    q_scored : (K,) int64
+        The ranges whose innovations chose each tag's q (0: q was given, or no range of the tag had a track
+        under every candidate, and it is the default).
     """
 
     filtered: Estimates
@@ -54,6 +56,7 @@ class StreamTrack:
     accepted: npt.NDArray[np.bool_]
     starts: IntArray
     q: FloatArray
+    q_scored: IntArray
 
 
 def track_stream(
@@ -97,6 +100,9 @@ def track_stream(
     StreamTrack
     """
     opts = StreamOptions() if options is None else options
+    tag_of_range = np.asarray(stream.tag, dtype=np.int64)
+    if len(tag_of_range) and (tag_of_range.min() < 0 or tag_of_range.max() >= n_tags):
+        raise GeometryError(f"range stream: tag index outside 0..{n_tags - 1}")
 
     fresh = StreamTracker(
         anchors,
@@ -125,14 +131,17 @@ def track_stream(
         tracker.window_fixes = shared[0] if shared else None
         return tracker
 
+    scored = np.zeros(n_tags, dtype=np.int64)
     if q_tags is not None:
         q = np.broadcast_to(np.asarray(q_tags, dtype=np.float64), (n_tags,)).copy()
+        if not (np.isfinite(q).all() and (q >= 0).all()):
+            raise ConfigError(f"q_tags (process noise, m²/s³) must be finite and >= 0; got {q.tolist()}")
     elif opts.q is not None:
         q = np.full(n_tags, opts.q)
     else:
         # One filter pass per candidate, the same ranges and outputs, then each tag's least cost.
         # An inter-tag range speaks for both of its tags.
-        tag_of = [np.asarray(stream.tag, dtype=np.int64)]
+        tag_of = [tag_of_range]
         if stream.inter_a is not None and stream.inter_b is not None:
             tag_of += [np.asarray(stream.inter_a, dtype=np.int64), np.asarray(stream.inter_b, dtype=np.int64)]
         nis_all, s_all = [], []
@@ -144,11 +153,10 @@ def track_stream(
             inter_nis, inter_s = trial.inter_innovations
             nis_all.append(np.concatenate([nis_g, inter_nis, inter_nis]))
             s_all.append(np.concatenate([trial.innovation_var, inter_s, inter_s]))
-        gate = float(chdtri(1, 1.0 - opts.gate_prob))
-        cost, count = innovation_cost(
-            np.array(nis_all), np.array(s_all), np.concatenate(tag_of), n_tags, gate, opts.huber_c
+        cost, scored = innovation_cost(
+            np.array(nis_all), np.array(s_all), np.concatenate(tag_of), n_tags, fresh.gate, opts.huber_c
         )
-        q = best_q(Q_GRID, cost, count, DEFAULT_Q)
+        q = best_q(Q_GRID, cost, scored, DEFAULT_Q)
     tracker = tracker_at(q, opts.smooth)
     filtered, nis, acc = tracker.process(stream, out_times)
     smoothed = tracker.smooth() if opts.smooth else None
@@ -158,5 +166,11 @@ def track_stream(
         return dataclasses.replace(e, key=key, tag_ids=ids)
 
     return StreamTrack(
-        relabel(filtered), None if smoothed is None else relabel(smoothed), nis, acc, tracker.starts, q
+        relabel(filtered),
+        None if smoothed is None else relabel(smoothed),
+        nis,
+        acc,
+        tracker.starts,
+        q,
+        scored,
     )

@@ -20,6 +20,10 @@ about the default q0 (a few seconds of ranges cannot pull q decades away; a minu
 thousands), takes each tag's least cost on the grid and refines it with a parabola through its neighbours
 in log q.
 
+Each tag's q is chosen as if the tags were independent: every candidate pass gives all tags the same q,
+and the cost is summed per tag. An inter-tag range counts for both of its tags, and its S holds the other
+tag's variance too, so tags that range each other lean a little on each other's q.
+
 The grid spans hovering (0.01 m²/s³: a 1 cm/s velocity change per second, one sigma) to racing (30 m²/s³) in
 half-decades: one filter pass per candidate, about a microsecond per range each.
 """

@@ -110,8 +110,8 @@ class StreamOptions:
     sigma : float, m
         Range standard deviation where the stream gives none.
     q : float or None, m²/s³
-        Acceleration PSD of the CV model; None: each tag's from its innovations (:func:`choose_q`, one-call
-        :func:`~uwbswarm.tracking.batch.track_stream` only).
+        Acceleration PSD of the CV model; None: each tag's from its innovations
+        (:mod:`uwbswarm.tracking.process_noise`; one-call :func:`~uwbswarm.tracking.batch.track_stream` only).
     gate_prob : float
         Probability of the chi-square innovation gate.
     huber_c : float
@@ -210,9 +210,10 @@ class StreamTracker:
     inter_innovations : ((L,) float, (L,) float)
         NIS and S of each inter-tag range of the last call, in the chunk's order.
     window_fixes : (WindowedFixes, (chk_x, chk_p, chk_ok)) or None
-        The windowed fixes of the first :meth:`process` call and its output checks. They depend on the
-        ranges and the options but not on q, so one-call trackers of the same ranges and outputs at other q
-        may be given them before their call (:func:`uwbswarm.tracking.batch.track_stream` does).
+        The windowed fixes of the last :meth:`process` call and its output checks (a call builds them unless
+        they are set before the tracker's first call). They depend on the ranges, the outputs and the options
+        but not on q: a fresh tracker of the same ranges, outputs and options at another q may be given
+        them, unchecked (:func:`uwbswarm.tracking.batch.track_stream` does).
     """
 
     def __init__(
