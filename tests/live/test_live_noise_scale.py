@@ -76,3 +76,15 @@ def test_online_scale_forgets_beyond_its_window() -> None:
     assert abs(online.sigma / 0.05 - 1) < 0.15
     online.add(links, rng.normal(0.0, 0.3, links.size))
     assert abs(online.sigma / 0.3 - 1) < 0.15
+
+
+def test_live_learns_the_process_noise_unless_it_is_stated() -> None:
+    """Tracking with no stated q learns each tag's from its latest ranges (after the first refresh), and says
+    it; a stated q is kept."""
+    est, _, _ = _run(EstimatorConfig(track=TrackMode.EKF), 1)
+    learned = est.learned_q()
+    assert set(learned) == {1}
+    assert est._tracks is not None and est._tracks.q_tags[0] == learned[1] != 1.0
+    stated, _, _ = _run(EstimatorConfig(track=TrackMode.EKF, accel_psd=2.0), 1)
+    assert stated.q_learner is None and stated.learned_q() == {}
+    assert stated._tracks is not None and stated._tracks.q_tags[0] == 2.0

@@ -7,7 +7,7 @@ import pytest
 from tracking_scenes import BOX, cv_truth
 
 from uwbswarm.errors import ConfigError, GeometryError
-from uwbswarm.tracking.batch import track_stream
+from uwbswarm.tracking.batch import Q_REFRESH_S, OnlineProcessNoise, track_stream
 from uwbswarm.tracking.process_noise import Q_GRID, best_q, innovation_cost
 from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker
 
@@ -119,3 +119,43 @@ def test_bad_process_noises_and_tags_are_errors() -> None:
         track_stream(BOX, stream, [1.0], 1, q_tags=-1.0)
     with pytest.raises(GeometryError, match=r"tag index outside 0\.\.0"):
         track_stream(BOX, RangeStream(stream.t, stream.tag + 1, stream.anchor, stream.range_m), [1.0], 1)
+
+
+def _held_flight(rng: np.random.Generator, q_of_tag: list[float], seconds: float) -> RangeStream:
+    """Tags whose acceleration is white noise of PSD q, held in the box by a weak damped spring (periods of
+    20 s across and 5 s in height), one range at a time to each anchor in turn."""
+    n = int(seconds / DT_S)
+    centre, omega = BOX.mean(axis=0), 2 * np.pi / np.array([20.0, 20.0, 5.0])
+    ts, tags, anchors, ranges = [], [], [], []
+    for k, q in enumerate(q_of_tag):
+        p, v = centre.copy(), np.zeros(3)
+        m = (np.arange(n) + k) % len(BOX)
+        for i in range(n):
+            ts.append(i * DT_S)
+            tags.append(k)
+            anchors.append(m[i])
+            ranges.append(np.linalg.norm(p - BOX[m[i]]) + rng.normal(0.0, SIGMA_M))
+            v = (
+                v
+                + (-(omega**2) * (p - centre) - 1.4 * omega * v) * DT_S
+                + np.sqrt(q * DT_S) * rng.normal(size=3)
+            )
+            p = p + v * DT_S
+    return RangeStream(np.array(ts), np.array(tags), np.array(anchors), np.array(ranges))
+
+
+def test_a_live_run_learns_each_tags_process_noise_as_it_goes() -> None:
+    """Chunks of one range per tag every 20 ms, as a live tracker is fed: after 60 s each tag's q is within
+    a factor of 2 of its motion's, and no choice is made before the first refresh."""
+    stream, k = _held_flight(np.random.default_rng(4), [0.03, 3.0], 60.0), 2
+    learner = OnlineProcessNoise(BOX, StreamOptions(sigma=SIGMA_M))
+    order = np.argsort(stream.t, kind="stable")
+    t, tag, anchor, r = stream.t[order], stream.tag[order], stream.anchor[order], stream.range_m[order]
+    first = None
+    for i in range(0, len(t), 2):  # both tags' ranges at one time make one chunk
+        rows = slice(i, i + 2)
+        chunk = RangeStream(t[rows], tag[rows], anchor[rows], r[rows])
+        if learner.add(chunk, float(t[i]), k, SIGMA_M) is not None and first is None:
+            first = float(t[i])
+    assert first is not None and first >= Q_REFRESH_S
+    np.testing.assert_array_less(np.abs(np.log(learner.q / np.array([0.03, 3.0]))), np.log(2.0))

@@ -286,8 +286,8 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--q",
         type=float,
-        default=1.0,
-        help="tracker process noise, m²/s³ (default 1; solve chooses each tag's from the whole run)",
+        default=None,
+        help="tracker process noise, m²/s³ (default: each tag's learned from its latest ranges' innovations)",
     )
     parser.add_argument(
         "--max-gap", type=float, default=2.0, help="restart a track after this many s (default 2)"

@@ -37,8 +37,10 @@ class EstimatorConfig:
         Measure the range noise scale from the fixes' residuals as the run goes
         (:class:`uwbswarm.estimate.OnlineNoiseScale`) and use it in every solve, gate and covariance; off
         when the user states sigma (``live --sigma``).
-    accel_psd : float, m²/s³
-        Acceleration noise power spectral density of the constant-velocity model.
+    accel_psd : float or None, m²/s³
+        Acceleration noise power spectral density of the constant-velocity model; None: each tag's
+        learned from the innovations of its latest ranges as the run goes
+        (:class:`uwbswarm.tracking.batch.OnlineProcessNoise`), from the default 1 m²/s³.
     max_gap_s : float, s
         A track without an accepted range for longer starts again from a fix.
     max_age_s : float, s
@@ -72,7 +74,7 @@ class EstimatorConfig:
     track: TrackMode = TrackMode.EKF
     sigma_m: float = DEFAULT_SIGMA_M
     estimate_sigma: bool = True
-    accel_psd: float = 1.0
+    accel_psd: float | None = None
     max_gap_s: float = 2.0
     max_age_s: float = DEFAULT_MAX_AGE_S
     screen: bool = False
@@ -94,7 +96,7 @@ class EstimatorConfig:
             raise ConfigError(f"window {self.max_age_s} s; expected > 0")
         if not self.sigma_m > 0:
             raise ConfigError(f"range sigma {self.sigma_m} m; expected > 0")
-        if not self.accel_psd >= 0:
+        if self.accel_psd is not None and not self.accel_psd >= 0:
             raise ConfigError(f"acceleration PSD {self.accel_psd} m²/s³; expected >= 0")
         if not self.max_gap_s > 0:
             raise ConfigError(f"track gap {self.max_gap_s} s; expected > 0")

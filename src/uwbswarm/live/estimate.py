@@ -41,7 +41,10 @@ from a plain Gauss-Newton fix of each tag at most every ``_NOISE_PROBE_S``. **Co
 (``live --tag-bias``) or calibrated, the bias common to each tag's links is measured the same way
 (:class:`uwbswarm.ranging.common_bias.OnlineCommonBias`, from those plain fixes of every tag) and taken off
 its ranges once the anchors determine it; where they do not (anchors in one plane never do), what its prior
-keeps, as ``solve`` does. **Mirror.** With every anchor in
+keeps, as ``solve`` does. **Process noise.** Unless stated (``live --q``), each tag's q is chosen as
+``solve`` chooses it, over the tag's ranges of the last 20 s, again every 10 s
+(:class:`uwbswarm.tracking.batch.OnlineProcessNoise`: one tag per choice, so a run of 30 tags pays a few ms
+three times a second); until then the default 1 m²/s³. **Mirror.** With every anchor in
 one horizontal plane, fixes and tracks take the tags above it unless ``side`` says otherwise (as ``solve``).
 
 The frame time is the device's ``local_time`` when the frame has one (its clock is the ranging clock), else
@@ -81,6 +84,8 @@ from uwbswarm.solvers.mirror import (
     resolve_side,
     track_mirror,
 )
+from uwbswarm.tracking.batch import OnlineProcessNoise
+from uwbswarm.tracking.models import DEFAULT_Q
 from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker
 
 __all__ = ["DEFAULT_COOP_WINDOW_S", "Estimator", "EstimatorConfig", "TrackMode"]
@@ -122,19 +127,18 @@ class Estimator:
         self.side_is_default = config.side is None and self.side is not None
         self._last_t: dict[int, float] = {}
         self._rate: dict[int, float] = {}
-        self._tracks = (
-            StreamTracker(
-                self.anchors,
-                StreamOptions(
-                    sigma=config.sigma_m,
-                    q=config.accel_psd,
-                    max_gap=config.max_gap_s,
-                    max_age=config.max_age_s,
-                    side=None if self.side is None else self.side.value,
-                ),
-            )
-            if config.track is TrackMode.EKF
-            else None
+        track_opts = StreamOptions(
+            sigma=config.sigma_m,
+            q=DEFAULT_Q if config.accel_psd is None else config.accel_psd,
+            max_gap=config.max_gap_s,
+            max_age=config.max_age_s,
+            side=None if self.side is None else self.side.value,
+        )
+        tracking = config.track is TrackMode.EKF
+        self._tracks = StreamTracker(self.anchors, track_opts) if tracking else None
+        #: Each tag's process noise learned as the run goes (None: stated, or no tracking).
+        self.q_learner = (
+            OnlineProcessNoise(self.anchors, track_opts) if tracking and config.accel_psd is None else None
         )
         self._slot: dict[int, int] = {}
         self._noise = OnlineNoiseScale(config.sigma_m) if config.estimate_sigma else None
@@ -175,6 +179,15 @@ class Estimator:
     def sigma_m(self) -> float:
         """The range noise scale in use, m: measured from the residuals so far, or the configured one."""
         return self.config.sigma_m if self._noise is None else self._noise.sigma
+
+    def learned_q(self) -> dict[int, float]:
+        """Each tag's process noise learned so far, m²/s³, by tag id (tags without one left out)."""
+        if self.q_learner is None:
+            return {}
+        q = self.q_learner.q
+        return {
+            tag: float(q[slot]) for tag, slot in self._slot.items() if slot < len(q) and np.isfinite(q[slot])
+        }
 
     @property
     def sigma_measured(self) -> bool:
@@ -522,6 +535,10 @@ class Estimator:
             inter_range_m=np.array([z for _, _, z in pairs]) if pairs else None,
         )
         est, _nis, _acc = tr.process(chunk, [t])
+        if self.q_learner is not None:
+            learned = self.q_learner.add(chunk, t, tr.k, self.sigma_m)
+            if learned is not None:
+                tr.q_tags[: len(learned)] = np.where(np.isfinite(learned), learned, tr.q_tags[: len(learned)])
         return (
             est.positions[0, slots],
             est.covariance[0, slots],

@@ -216,6 +216,13 @@ class Pipeline:
             )
         elif self._estimator is not None and self._estimator.common_bias_off:
             said.append(f"{self._estimator.common_bias_off} (--tag-bias states it)")
+        learned = {} if self._estimator is None else self._estimator.learned_q()
+        if learned:
+            found = ", ".join(f"tag {t} {q:.2g}" for t, q in sorted(learned.items()))
+            said.append(
+                f"tracker process noise q learned from the innovations of each tag's latest ranges (m²/s³): "
+                f"{found} (--q states it)"
+            )
         if self._estimator is not None and self._estimator.side_is_default:
             said.append(
                 "all anchors lie in one horizontal plane: tags are taken above it (--side below overrides)"

@@ -3,13 +3,15 @@
 :class:`uwbswarm.tracking.stream.StreamTracker` is the tracker, fed chunk by chunk or at once. Given a
 whole run, :func:`track_stream` also chooses each tag's process noise from the run itself (``q=None``:
 :mod:`uwbswarm.tracking.process_noise`, one filter pass per candidate, sharing the windowed fixes), then
-tracks at it and smooths (``smooth=True``).
+tracks at it and smooths (``smooth=True``). A live run has no whole run: :class:`OnlineProcessNoise` makes
+the same choice over its latest ranges, again every so often, for a chunked tracker to take.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +25,18 @@ from uwbswarm.tracking.process_noise import Q_GRID, best_q, innovation_cost
 from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker
 from uwbswarm.tracking.windowed import WindowedFixes
 
-__all__ = ["StreamTrack", "track_stream"]
+__all__ = ["Q_MAX_RANGES", "Q_REFRESH_S", "Q_WINDOW_S", "OnlineProcessNoise", "StreamTrack", "track_stream"]
+
+#: Seconds of a live run's latest ranges that choose its tags' q, and how often the choice is made again:
+#: 20 s of ranges at the usual 10-40 Hz per link put q within a factor of about 1.5 (the choice over a
+#: whole run in ``tests/tracking/test_tracking_process_noise.py`` is within 1.3x over 60 s), and a UAV's
+#: way of moving changes over tens of seconds, not faster. The first choice comes after REFRESH_S.
+Q_WINDOW_S = 20.0
+Q_REFRESH_S = 10.0
+#: The most ranges of a tag one choice looks at (the latest): 12.5 s of 8 links at 40 Hz.
+Q_MAX_RANGES = 4000
+#: Output times of the choice's passes, s apart (the integrity checks that restart a track run at them).
+_Q_OUTPUT_S = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,6 +85,7 @@ def track_stream(
     x0_time: npt.ArrayLike | None = None,
     x0_sigma: npt.ArrayLike | float = 1.0,
     q_tags: npt.ArrayLike | None = None,
+    q_candidates: npt.ArrayLike | None = None,
 ) -> StreamTrack:
     """Track K tags from time-stamped ranges and report them at ``out_times`` (one tracker call).
 
@@ -94,6 +108,8 @@ def track_stream(
         Each tag's process noise, over the options' ``q`` (a choice of an earlier call, ``StreamTrack.q``).
         Without it and with ``q=None`` each tag's is chosen from its innovations (:mod:`uwbswarm.tracking.
         process_noise`: one filter pass per candidate of ``Q_GRID`` first).
+    q_candidates : (G,) or (G, K) float, m²/s³, optional
+        The candidates of that choice instead of ``Q_GRID`` (per tag: each column even in log q).
 
     Returns
     -------
@@ -144,9 +160,13 @@ def track_stream(
         tag_of = [tag_of_range]
         if stream.inter_a is not None and stream.inter_b is not None:
             tag_of += [np.asarray(stream.inter_a, dtype=np.int64), np.asarray(stream.inter_b, dtype=np.int64)]
+        grid = Q_GRID if q_candidates is None else np.asarray(q_candidates, dtype=np.float64)
+        cands = np.broadcast_to(grid.reshape(len(grid), -1), (len(grid), n_tags))
+        if not (np.isfinite(cands).all() and (cands > 0).all()):
+            raise ConfigError(f"q_candidates (m²/s³) must be finite and > 0; got {grid.tolist()}")
         nis_all, s_all = [], []
-        for cand in Q_GRID:
-            trial = tracker_at(np.full(n_tags, cand), False)
+        for cand in cands:
+            trial = tracker_at(cand, False)
             _est, nis_g, _acc = trial.process(stream, out_times)
             if not shared and trial.window_fixes is not None:
                 shared.append(trial.window_fixes)
@@ -156,7 +176,7 @@ def track_stream(
         cost, scored = innovation_cost(
             np.array(nis_all), np.array(s_all), np.concatenate(tag_of), n_tags, fresh.gate, opts.huber_c
         )
-        q = best_q(Q_GRID, cost, scored, DEFAULT_Q)
+        q = best_q(cands, cost, scored, DEFAULT_Q)
     tracker = tracker_at(q, opts.smooth)
     filtered, nis, acc = tracker.process(stream, out_times)
     smoothed = tracker.smooth() if opts.smooth else None
@@ -174,3 +194,109 @@ def track_stream(
         q,
         scored,
     )
+
+
+class OnlineProcessNoise:
+    """Each tag's process noise as a live run goes: :func:`track_stream`'s choice over the tag's ranges of
+    the last ``window_s`` seconds, made again for each tag every ``refresh_s`` seconds.
+
+    Feed it the chunks a :class:`~uwbswarm.tracking.stream.StreamTracker` is fed (:meth:`add`); when a
+    choice is made, :meth:`add` returns it for the tracker's ``q_tags``. Its cost stays small and even
+    whatever the number of tags, because a live run must not stall on it:
+
+    * one tag per choice, in turn, the choices spread over the refresh period (with 30 tags, one every
+      third of a second);
+    * at most :data:`Q_MAX_RANGES` of the tag's latest ranges (inter-tag ranges, which need the other
+      tag's track, are left out);
+    * the whole grid ``Q_GRID`` at a tag's first choice, then its q and the half-decades either side (the q
+      walks half a decade per choice at most; three passes of at most 4,000 ranges take a few ms).
+
+    Parameters
+    ----------
+    anchors : (M, 3) float, m
+    options : StreamOptions
+        The tracker's options (its ``q`` is not used).
+    window_s, refresh_s : float, s
+    """
+
+    def __init__(
+        self,
+        anchors: npt.ArrayLike,
+        options: StreamOptions,
+        *,
+        window_s: float = Q_WINDOW_S,
+        refresh_s: float = Q_REFRESH_S,
+    ) -> None:
+        if not (window_s > 0 and refresh_s > 0):
+            raise ConfigError(f"window_s and refresh_s must be > 0 s; got {window_s} and {refresh_s}")
+        self.anchors = np.asarray(anchors, dtype=np.float64)
+        self.opts = dataclasses.replace(options, q=None, smooth=False)
+        self.window_s, self.refresh_s = float(window_s), float(refresh_s)
+        # Each tag's ranges of the window, as pieces (t, anchor, range, height or None) of the chunks.
+        self._pieces: dict[int, deque[tuple[FloatArray, IntArray, FloatArray, FloatArray | None]]] = {}
+        self._t_first = np.inf
+        self._t_fit = -np.inf
+        self._fitted: dict[int, float] = {}  # each tag's time of its latest choice
+        #: Each tag's q of the latest choice (NaN: none yet, or none of its ranges was scored).
+        self.q: FloatArray = np.zeros(0)
+
+    def add(self, chunk: RangeStream, t: float, n_tags: int, sigma: float) -> FloatArray | None:
+        """Keep the chunk's anchor ranges (at or before ``t``, s); at a choice, return each of the ``n_tags``
+        tags' q (NaN where none was chosen: keep what it has). ``sigma`` (m) is the range noise scale of
+        now, which the choice gives every range of the window: a scale measured as the run goes starts from
+        few residuals, and ranges fed at a scale read too small would call for a q to make up for it."""
+        if len(self.q) < n_tags:
+            self.q = np.concatenate([self.q, np.full(n_tags - len(self.q), np.nan)])
+        self._t_first = min(self._t_first, t)
+        tag = np.asarray(chunk.tag, dtype=np.int64)
+        if len(tag):
+            order = np.argsort(tag, kind="stable")
+            cuts = np.flatnonzero(np.diff(tag[order])) + 1
+            for rows in np.split(order, cuts):
+                h = None if chunk.height is None else np.asarray(chunk.height)[rows]
+                piece = (
+                    np.asarray(chunk.t)[rows],
+                    np.asarray(chunk.anchor)[rows],
+                    np.asarray(chunk.range_m)[rows],
+                    h,
+                )
+                self._pieces.setdefault(int(tag[rows[0]]), deque()).append(piece)
+        start = t - self.window_s
+        for k in list(self._pieces):
+            pieces = self._pieces[k]
+            while pieces and float(pieces[0][0].max()) < start:
+                pieces.popleft()
+            if not pieces:
+                del self._pieces[k]
+        if not self._pieces or t - self._t_first < self.refresh_s:
+            return None
+        if t - self._t_fit < self.refresh_s / len(self._pieces):
+            return None
+        k = min(self._pieces, key=lambda tag: self._fitted.get(tag, -np.inf))
+        if t - self._fitted.get(k, -np.inf) < self.refresh_s:
+            return None
+        self._t_fit = self._fitted[k] = t
+        stream = self._one_tag(k, sigma)
+        out = np.arange(float(stream.t[0]) + _Q_OUTPUT_S, t + 1e-9, _Q_OUTPUT_S)
+        # The whole grid first, then the tag's q and its neighbours half a decade off (kept inside the grid).
+        step = 10.0**0.5
+        now = self.q[k]
+        centre = float(np.clip(now, Q_GRID[0] * step, Q_GRID[-1] / step))
+        grid = Q_GRID if not np.isfinite(now) else centre * step ** np.array([-1.0, 0.0, 1.0])
+        res = track_stream(self.anchors, stream, out, 1, self.opts, q_candidates=grid)
+        if res.q_scored[0] > 0:
+            self.q[k] = res.q[0]
+        return self.q.copy()
+
+    def _one_tag(self, k: int, sigma: float) -> RangeStream:
+        """Tag k's latest Q_MAX_RANGES ranges of the window, as tag 0, every range at ``sigma``."""
+        pieces = self._pieces[k]
+        t = np.concatenate([p[0] for p in pieces])[-Q_MAX_RANGES:]
+        anchor = np.concatenate([p[1] for p in pieces])[-Q_MAX_RANGES:].astype(np.int64)
+        r = np.concatenate([p[2] for p in pieces])[-Q_MAX_RANGES:]
+        heights = [p[3] for p in pieces]
+        h: FloatArray | None = None
+        if all(v is not None for v in heights):
+            h = np.concatenate([v for v in heights if v is not None])[-Q_MAX_RANGES:]
+        n = len(t)
+        return RangeStream(t, np.zeros(n, dtype=np.int64), anchor, r, np.full(n, float(sigma)), h)

@@ -77,21 +77,21 @@ def innovation_cost(
 
 
 def best_q(grid: FloatArray, cost: FloatArray, count: IntArray, prior_q: float) -> FloatArray:
-    """Each tag's q of least cost (``cost`` (G, K) over ``grid`` (G,)) plus the prior's
-    ``((log10 q - log10 prior_q) / Q_PRIOR_DECADES)²``, refined by a parabola in log q through the least and
-    its two neighbours; ``prior_q`` for tags with no scored range."""
-    lg = np.log10(grid)
-    prior = ((lg - np.log10(prior_q)) / Q_PRIOR_DECADES) ** 2
+    """Each tag's q of least cost (``cost`` (G, K) over ``grid``: (G,), or (G, K) for a grid per tag, even
+    in log q) plus the prior's ``((log10 q - log10 prior_q) / Q_PRIOR_DECADES)²``, refined by a parabola in
+    log q through the least and its two neighbours; ``prior_q`` for tags with no scored range."""
+    lg_all = np.log10(np.broadcast_to(np.asarray(grid, dtype=np.float64).reshape(len(cost), -1), cost.shape))
     out = np.full(cost.shape[1], float(prior_q))
     for k in np.flatnonzero(count > 0).tolist():
-        c = cost[:, k] + prior
+        lg = lg_all[:, k]
+        c = cost[:, k] + ((lg - np.log10(prior_q)) / Q_PRIOR_DECADES) ** 2
         i = int(np.argmin(c))
-        if 0 < i < len(grid) - 1:
+        if 0 < i < len(lg) - 1:
             # The vertex of the parabola through (lg[i-1], c[i-1]), (lg[i], c[i]), (lg[i+1], c[i+1]).
             h = lg[i + 1] - lg[i]  # the grid is even in log q
             curv = c[i - 1] - 2.0 * c[i] + c[i + 1]
             shift = 0.5 * h * (c[i - 1] - c[i + 1]) / curv if curv > 0 else 0.0
             out[k] = 10.0 ** (lg[i] + float(np.clip(shift, -0.5 * h, 0.5 * h)))
         else:
-            out[k] = float(grid[i])
+            out[k] = 10.0 ** float(lg[i])
     return out
