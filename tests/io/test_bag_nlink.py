@@ -436,6 +436,38 @@ def test_evaluate_takes_its_truth_from_a_bag(
     assert "/nope" in capsys.readouterr().err
 
 
+def test_evaluate_finds_whose_truth_a_bag_pose_is(
+    nlink_bags: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Fixes of two tags and a pose source named without its tag: it is the truth of the tag whose estimates
+    lie nearest to it (said on stderr); with both tags' estimates in the same place, an error asks."""
+    t = T0 * 1e-9 + 0.1 * np.arange(N) + 0.005
+    step = 0.01 * np.arange(N)[:, None]
+    rows = []
+    for tag, centre in ((1, TAGS[1]), (2, TAGS[2])):
+        p = centre + step + np.array([0.2, 0.0, 0.0])
+        rows.append(
+            pd.DataFrame({"t": t, "tag_id": tag, "x": p[:, 0], "y": p[:, 1], "z": p[:, 2], "status": 0})
+        )
+    fixes = tmp_path / "fixes.csv"
+    pd.concat(rows).to_csv(fixes, index=False)
+    spec = f"{nlink_bags['ros1']}:/vrpn/uav1"
+    assert (
+        main(["evaluate", "--fixes", str(fixes), "--truth", spec, "--metric", "3d", "--format", "json"]) == 0
+    )
+    out = capsys.readouterr()
+    assert "/vrpn/uav1 taken as tag 1's" in out.err
+    summary = json.loads(out.out)
+    assert [g["group"]["tag_id"] for g in summary["tags"]] == [1]
+    assert summary["overlap"]["without_truth"] == ["tag_id=2"]
+    same = tmp_path / "same.csv"
+    pd.concat(rows).assign(
+        x=rows[0]["x"].tolist() * 2, y=rows[0]["y"].tolist() * 2, z=rows[0]["z"].tolist() * 2
+    ).to_csv(same, index=False)
+    assert main(["evaluate", "--fixes", str(same), "--truth", spec]) == 1
+    assert "say whose truth /vrpn/uav1 is (SOURCE=ID)" in capsys.readouterr().err
+
+
 def _flat(obj: Any, key: str = "") -> list[tuple[str, Any]]:
     """(key, value) of every scalar in a JSON document."""
     if isinstance(obj, dict):

@@ -48,6 +48,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DEFAULT_T_MAX_DIFF_INTERVALS",
+    "OWNER_SHARE",
     "AlignMode",
     "Alignment",
     "Overlap",
@@ -56,6 +57,7 @@ __all__ = [
     "fit_alignment",
     "interpolate_truth",
     "match_truth",
+    "truth_owners",
 ]
 
 #: Default ``max_diff`` in units of the truth's median sample interval (see the module docstring).
@@ -503,3 +505,74 @@ def _match_interpolated(
             "without truth; check the time base and t_offset"
         )
     return merged, ov
+
+
+#: A truth trajectory is taken as a tag's when that tag's estimate is the nearest to it at this share of the
+#: times where several tags have one (two in three), and in the median. Below it the estimates' errors are
+#: as large as the tags' separation (a formation flying close together), and the owner is not guessed.
+OWNER_SHARE = 2.0 / 3.0
+
+
+def truth_owners(
+    truth: dict[str, tuple[npt.ArrayLike, npt.ArrayLike]],
+    estimates: dict[int, tuple[npt.ArrayLike, npt.ArrayLike]],
+) -> tuple[dict[str, int], dict[str, dict[int, tuple[float, float]]]]:
+    """Which tag each truth trajectory belongs to, by which tag's estimates lie nearest to it.
+
+    The truth is interpolated to each tag's estimate times (:func:`interpolate_truth`, gaps left out). At
+    every time at which several tags have an estimate, the nearest one gets the vote. A source belongs to the
+    tag that wins :data:`OWNER_SHARE` of those votes and lies nearest to it in the median, unless another
+    source claims the same tag.
+
+    Parameters
+    ----------
+    truth : source name -> (times (n,) s, positions (n, 3) m)
+    estimates : tag id -> (times (N,) s, positions (N, 3) m, NaN rows allowed)
+
+    Returns
+    -------
+    owners : source -> tag id, for the sources that have a clear owner
+    found : source -> tag id -> (median distance m, share of the votes won), NaN where the tag has no
+        estimate at a truth time
+    """
+    found: dict[str, dict[int, tuple[float, float]]] = {}
+    owners: dict[str, int] = {}
+    for source, (tt, tp) in truth.items():
+        t_arr, p_arr = np.asarray(tt, dtype=np.float64), np.asarray(tp, dtype=np.float64)
+        order = np.argsort(t_arr, kind="stable")
+        t_arr, p_arr = t_arr[order], p_arr[order]
+        keep = np.concatenate([[True], np.diff(t_arr) > 0]) & np.isfinite(p_arr).all(axis=1)
+        t_arr, p_arr = t_arr[keep], p_arr[keep]
+        near: dict[int, dict[float, float]] = {}  # tag -> estimate time -> distance
+        for tag, (et, ep) in estimates.items():
+            e_t, e_p = np.asarray(et, dtype=np.float64), np.asarray(ep, dtype=np.float64)
+            near[tag] = {}
+            if len(t_arr) < 2 or not len(e_t):
+                continue
+            match = interpolate_truth(t_arr, p_arr, e_t, default_max_diff([t_arr])[0])
+            d = np.linalg.norm(e_p - match.positions, axis=1)
+            ok = match.matched & np.isfinite(d)
+            near[tag] = dict(zip(e_t[ok].tolist(), d[ok].tolist(), strict=True))
+        wins = dict.fromkeys(near, 0)
+        contests = dict.fromkeys(near, 0)
+        for time in set().union(*(set(v) for v in near.values())) if near else set():
+            there = sorted((v[time], tag) for tag, v in near.items() if time in v)
+            if len(there) < 2:
+                continue
+            if there[0][0] < there[1][0]:  # a tie is nobody's
+                wins[there[0][1]] += 1
+            for _, tag in there:
+                contests[tag] += 1
+        found[source] = {
+            tag: (
+                float(np.median(list(v.values()))) if v else float("nan"),
+                wins[tag] / contests[tag] if contests[tag] else float("nan"),
+            )
+            for tag, v in near.items()
+        }
+        clear = [tag for tag, (_, share) in found[source].items() if share >= OWNER_SHARE]
+        medians = {tag: d for tag, (d, _) in found[source].items() if np.isfinite(d)}
+        if len(clear) == 1 and min(medians, key=lambda tag: medians[tag]) == clear[0]:
+            owners[source] = clear[0]
+    claimed = [tag for tag in owners.values()]
+    return {s: tag for s, tag in owners.items() if claimed.count(tag) == 1}, found

@@ -34,6 +34,8 @@ __all__ = [
 ]
 
 _DEFAULT_PATTERN = "/uwb/tof/n_{a}/n_{b}/distance"  # = uwbswarm.io.bags.DEFAULT_TOPIC_PATTERN (kept light)
+# Truth ids of pose sources whose tag is not stated, until their nearest tag is found (no tag id is this big).
+_UNNAMED_ID = 2**52
 
 
 def parse_topic_id(text: str) -> tuple[str, int]:
@@ -193,15 +195,24 @@ def split_bag_spec(text: str) -> tuple[str, str]:
     return (text, "") if at < 0 else (text[:at], text[at + 1 :])
 
 
-def truth_from_bag(text: str, args: argparse.Namespace, tag_ids: list[int]) -> TruthTable:
-    """The truth table of ``BAG:SOURCE[=ID][,SOURCE=ID...]``, or of ``BAG`` with the ``--map``'s tags.
+def truth_from_bag(
+    text: str,
+    args: argparse.Namespace,
+    tag_ids: list[int],
+    estimates: dict[int, tuple[Any, Any]] | None = None,
+) -> tuple[TruthTable, list[str]]:
+    """The truth table of ``BAG:SOURCE[=ID][,SOURCE=ID...]``, or of ``BAG`` with the ``--map``'s tags, and
+    what was inferred.
 
-    A source without ``=ID`` is the truth of the one tag in ``tag_ids`` (the estimates' tags).
+    A source without ``=ID`` is the truth of the one tag in ``tag_ids`` (the estimates' tags); with several,
+    of the tag whose estimates (``estimates``: tag id -> (t, positions)) lie clearly nearest to it
+    (:func:`uwbswarm.analysis.align.truth_owners`), said in the notes; without a clear one it is an error.
     """
     from uwbswarm.errors import ConfigError
 
     bag, rest = split_bag_spec(text)
     truth: dict[str, int] = {}
+    unnamed: list[str] = []
     for part in filter(None, rest.split(",")):
         source, sep, _ = part.partition("=")  # topics and frames hold no '='
         if sep:
@@ -209,16 +220,46 @@ def truth_from_bag(text: str, args: argparse.Namespace, tag_ids: list[int]) -> T
         elif len(tag_ids) == 1:
             truth[source] = tag_ids[0]
         else:
-            raise ConfigError(
-                f"--truth {text}: say whose truth {source} is (SOURCE=ID); the estimates hold tags {tag_ids}"
-            )
-    ns = argparse.Namespace(**{**vars(args), "truth": list(truth.items()) or None, "anchor": None})
+            unnamed.append(source)
+    # Sources of no stated tag are read under ids no tag has, then given to their nearest tag.
+    spare = {source: _UNNAMED_ID + i for i, source in enumerate(unnamed)}
+    ns = argparse.Namespace(
+        **{**vars(args), "truth": [*truth.items(), *spare.items()] or None, "anchor": None}
+    )
     tables = read_bag_args(ns, bag)
     if tables.truth is None:
         raise ConfigError(
             f"--truth {text}: name a pose source (BAG:/vrpn_client_node/uwb_01/pose) or give --map"
         )
-    return tables.truth
+    if not spare:
+        return tables.truth, []
+    import numpy as np
+
+    from uwbswarm.analysis.align import OWNER_SHARE, truth_owners
+    from uwbswarm.io.tables import TruthTable
+
+    frame = tables.truth.frame
+    poses = {}
+    for source, i in spare.items():
+        rows = frame[frame["tag_id"] == i]
+        poses[source] = (rows["t"].to_numpy(), rows[["x", "y", "z"]].to_numpy())
+    owners, found = truth_owners(poses, estimates or {})
+    notes = []
+    for source in unnamed:
+        said = "; ".join(
+            f"tag {t}: nearest at {100 * share:.0f} % of the times, median {d:.2f} m"
+            for t, (d, share) in sorted(found[source].items())
+            if np.isfinite(d)
+        )
+        if source not in owners:
+            raise ConfigError(
+                f"--truth {text}: say whose truth {source} is (SOURCE=ID); the estimates hold tags "
+                f"{tag_ids} and none is clearly its ({said or 'no estimate at its times'}; a tag is taken "
+                f"when its estimate is the nearest at {100 * OWNER_SHARE:.0f} % of the times)"
+            )
+        notes.append(f"truth {source} taken as tag {owners[source]}'s ({said}; SOURCE=ID states it)")
+    renamed = frame["tag_id"].replace({spare[s]: owners[s] for s in unnamed})
+    return TruthTable.from_frame(frame.assign(tag_id=renamed)), notes
 
 
 def add_bag_options(parser: argparse.ArgumentParser, *, pattern_default: str | None = None) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -148,10 +149,16 @@ def _run(args: argparse.Namespace) -> int:
     metrics = args.metric or ["authors", "3d"]
     if is_bag(split_bag_spec(args.truth)[0]):
         tags: set[int] = set()
+        tracks: dict[int, tuple[Any, Any]] = {}  # the first fixes file's, to find whose truth a pose is
         for path in args.fixes:
             frame = read_table(path)
             tags |= {int(t) for t in frame["tag_id"].unique()} if "tag_id" in frame.columns else set()
-        truth = truth_from_bag(args.truth, args, sorted(tags))
+            if not tracks and {"t", "tag_id", "x", "y", "z"} <= set(frame.columns):
+                for tag, rows in frame.groupby("tag_id"):
+                    tracks[int(tag)] = (rows["t"].to_numpy(float), rows[["x", "y", "z"]].to_numpy(float))
+        truth, said = truth_from_bag(args.truth, args, sorted(tags), tracks)
+        for note in said:
+            print(f"uwbswarm evaluate: {note}", file=sys.stderr)
     else:
         truth = TruthTable.read(args.truth)
     many = len(args.fixes) > 1
