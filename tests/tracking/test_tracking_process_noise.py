@@ -159,3 +159,14 @@ def test_a_live_run_learns_each_tags_process_noise_as_it_goes() -> None:
             first = float(t[i])
     assert first is not None and first >= Q_REFRESH_S
     np.testing.assert_array_less(np.abs(np.log(learner.q / np.array([0.03, 3.0]))), np.log(2.0))
+
+
+def test_a_stated_process_noise_beyond_any_uav_is_an_error() -> None:
+    from uwbswarm.live.config import EstimatorConfig
+    from uwbswarm.pipeline import SolveOptions
+
+    with pytest.raises(ConfigError, match="--q must be at most 1000"):
+        SolveOptions(track="ekf", q=1e9)
+    for bad in (0.0, 1e9, float("inf")):
+        with pytest.raises(ConfigError, match="--q"):
+            EstimatorConfig(accel_psd=bad)

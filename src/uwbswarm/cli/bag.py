@@ -206,7 +206,8 @@ def truth_from_bag(
 
     A source without ``=ID`` is the truth of the one tag in ``tag_ids`` (the estimates' tags); with several,
     of the tag whose estimates (``estimates``: tag id -> (t, positions)) lie clearly nearest to it
-    (:func:`uwbswarm.analysis.align.truth_owners`), said in the notes; without a clear one it is an error.
+    (:func:`uwbswarm.analysis.align.truth_owners`); without a clear one it is an error. Either is said in
+    the notes, with the estimates' distance from it.
     """
     from uwbswarm.errors import ConfigError
 
@@ -217,8 +218,6 @@ def truth_from_bag(
         source, sep, _ = part.partition("=")  # topics and frames hold no '='
         if sep:
             truth[source] = parse_topic_id(part)[1]
-        elif len(tag_ids) == 1:
-            truth[source] = tag_ids[0]
         else:
             unnamed.append(source)
     # Sources of no stated tag are read under ids no tag has, then given to their nearest tag.
@@ -246,6 +245,19 @@ def truth_from_bag(
     owners, found = truth_owners(poses, estimates or {})
     notes = []
     for source in unnamed:
+        if len(tag_ids) == 1:  # the one tag's, whatever its distance, which is said
+            owners[source] = tag_ids[0]
+            d = found[source].get(tag_ids[0], (float("nan"), 0.0))[0]
+            far = (
+                f"its estimates lie a median {d:.2f} m from it"
+                if np.isfinite(d)
+                else "no estimate at its times"
+            )
+            notes.append(
+                f"truth {source} taken as tag {tag_ids[0]}'s, the fixes' only tag ({far}; SOURCE=ID "
+                "states it)"
+            )
+            continue
         said = "; ".join(
             f"tag {t}: nearest at {100 * share:.0f} % of the times, median {d:.2f} m"
             for t, (d, share) in sorted(found[source].items())

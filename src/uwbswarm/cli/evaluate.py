@@ -60,7 +60,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         action=_OneTruth,
         help="truth table (.csv or .parquet), or a bag and its pose sources: "
         "BAG:/vrpn_client_node/uwb_01/pose[=TAG][,SOURCE=TAG...] (a source without =TAG is the one "
-        "estimated tag's), or BAG with --map",
+        "estimated tag's, or among several the tag whose estimates lie clearly nearest it), or BAG with "
+        "--map",
     )
     p.add_argument(
         "--metric",

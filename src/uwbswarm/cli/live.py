@@ -271,7 +271,9 @@ def register(sub: Any) -> None:
         description="Decode, solve (per UAV, or jointly with --coop) and track in real time; print, stream "
         "(JSON, UDP, MAVLink), serve a page.",
     )
-    parser.add_argument("port", nargs="?", help="serial device, pseudo-terminal, or replay:capture.bin")
+    parser.add_argument(
+        "port", nargs="?", help="serial device, pseudo-terminal, replay:capture.bin, or replay:run.bag"
+    )
     parser.add_argument("--anchors", help="anchors table (CSV/Parquet: anchor_id, x, y, z in m)")
     parser.add_argument(
         "--biases",

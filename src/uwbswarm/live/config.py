@@ -10,6 +10,7 @@ from uwbswarm.estimate import BIAS_SIGMA_M, COMMON_BIAS_MEAN_M, COMMON_BIAS_SIGM
 from uwbswarm.pipeline.options import TrackMode
 from uwbswarm.solvers.methods import Method
 from uwbswarm.solvers.mirror import Side
+from uwbswarm.tracking.models import MAX_Q
 
 __all__ = ["DEFAULT_COOP_WINDOW_S", "DEFAULT_MAX_AGE_S", "EstimatorConfig", "TrackMode"]
 
@@ -96,8 +97,10 @@ class EstimatorConfig:
             raise ConfigError(f"window {self.max_age_s} s; expected > 0")
         if not self.sigma_m > 0:
             raise ConfigError(f"range sigma {self.sigma_m} m; expected > 0")
-        if self.accel_psd is not None and not self.accel_psd >= 0:
-            raise ConfigError(f"acceleration PSD {self.accel_psd} m²/s³; expected >= 0")
+        if self.accel_psd is not None and not 0 < self.accel_psd <= MAX_Q:
+            raise ConfigError(
+                f"--q (tracker process noise) {self.accel_psd:g} m²/s³; expected > 0 and at most {MAX_Q:g}"
+            )
         if not self.max_gap_s > 0:
             raise ConfigError(f"track gap {self.max_gap_s} s; expected > 0")
         if not self.coop_window_s > 0:

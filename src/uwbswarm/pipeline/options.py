@@ -13,7 +13,7 @@ from uwbswarm.errors import ConfigError
 from uwbswarm.pipeline.pose import Body
 from uwbswarm.solvers.methods import Method
 from uwbswarm.solvers.mirror import Side
-from uwbswarm.tracking.models import DEFAULT_MAX_GAP_S
+from uwbswarm.tracking.models import DEFAULT_MAX_GAP_S, MAX_Q
 
 if TYPE_CHECKING:
     from uwbswarm.io.biases import RangeBiases
@@ -153,6 +153,10 @@ class SolveOptions:
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"--{name.replace('_', '-')} must be positive; got {value}")
+        if self.q is not None and self.q > MAX_Q:
+            raise ConfigError(
+                f"--q must be at most {MAX_Q:g} m²/s³ (beyond any UAV's motion); got {self.q:g}"
+            )
         if self.bias_sigma is not None and not (
             len(self.bias_sigma) == 2 and all(np.isfinite(v) and v >= 0 for v in self.bias_sigma)
         ):

@@ -593,6 +593,8 @@ def _track(
             for t, v, n in zip(tags, used_q[-1], scored[-1], strict=True)
         )
         notes.append(f"tracker process noise q from the innovations (m²/s³): {said} (--q sets it)")
+    elif k:
+        notes.append(f"tracker process noise q {opts.q:g} m²/s³ for every tag (stated)")
     if not np.array_equal(keys, est.times):
         est = dataclasses.replace(est, times=keys)
     return est

@@ -21,10 +21,22 @@ import numpy as np
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
 
-__all__ = ["DEFAULT_MAX_GAP_S", "DEFAULT_Q", "STATE_DIM", "cluster_cv", "cv_process_noise", "cv_transition"]
+__all__ = [
+    "DEFAULT_MAX_GAP_S",
+    "DEFAULT_Q",
+    "MAX_Q",
+    "STATE_DIM",
+    "cluster_cv",
+    "cv_process_noise",
+    "cv_transition",
+]
 
 #: Default acceleration power spectral density, m^2/s^3 (1 m/s^2 manoeuvres over about 1 s).
 DEFAULT_Q = 1.0
+#: The largest process noise a tracker takes, m²/s³: a 32 m/s change of velocity in one second (one sigma),
+#: beyond any UAV's. Above it the CV model no longer holds a track between ranges and the EKF linearises
+#: each range about a prediction that can be anywhere (``--q 1e9`` put OK rows 250 m off a 1 m plate).
+MAX_Q = 1000.0
 #: Seconds without an accepted range after which a track is dropped and started again from a fresh fix: the
 #: CV prediction's position std grows as sqrt(q dt³/3), 1.6 m after 2 s at the default q.
 DEFAULT_MAX_GAP_S = 2.0
