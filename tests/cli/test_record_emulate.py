@@ -166,9 +166,7 @@ def test_record_ctrl_c_ends_cleanly(tmp_path: Path) -> None:
         )
         try:
             deadline = time.monotonic() + WAIT_S
-            # 11 frames' bytes: the recorder may open the port in the middle of a frame, which leaves
-            # the first one partial (it is kept, and not decoded), and 10 whole frames are asked below.
-            while not (out.exists() and out.stat().st_size >= 11 * 896):
+            while not (out.exists() and out.stat().st_size >= 10 * 896):
                 assert time.monotonic() < deadline and proc.poll() is None
                 time.sleep(0.02)
             proc.send_signal(signal.SIGINT)

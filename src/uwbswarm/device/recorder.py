@@ -207,6 +207,7 @@ class Recorder:
         self.append = append
         self.decoder = StreamDecoder()
         self.bytes_in = 0
+        self._unfed = b""  # written to the capture, not yet decoded
         self._serial: Any = None
         self._file: Any = None
         self._t0 = 0.0
@@ -284,10 +285,14 @@ class Recorder:
         if not chunk:
             return []
         self._write(chunk)
-        self.bytes_in += len(chunk)
+        return self._decode()
+
+    def _decode(self) -> list[Any]:
+        """Decode and count what was written since the last call (at close, what a Ctrl-C left undecoded)."""
+        unfed, self._unfed = self._unfed, b""
         now = time.monotonic()
         tally = self._tally
-        frames = self.decoder.feed(chunk)
+        frames = self.decoder.feed(unfed)
         rows = ranges_from_frames(frames, View.VENDOR)
         tally.tags.update(rows.anchor.tag_id.tolist())
         tally.tags.update(rows.inter.node_a.tolist())
@@ -300,12 +305,15 @@ class Recorder:
         return frames
 
     def _write(self, chunk: bytes) -> None:
+        """Write ``chunk`` to the capture, counting each part as it lands (``bytes_in``, and the bytes the
+        decoder has yet to see): a Ctrl-C between the write and the decoding then loses no count."""
         view = memoryview(chunk)
         while view:
             try:
                 n = self._file.write(view)
             except OSError as err:
                 raise DeviceError(f"cannot write capture file {self.output}: {err.strerror or err}") from err
+            self._unfed, self.bytes_in = self._unfed + bytes(view[:n]), self.bytes_in + n
             view = view[n:]
 
     def summary(self, whole_run: bool = False) -> RecordSummary:
@@ -346,6 +354,8 @@ class Recorder:
         if self._file is not None:
             self._file.close()
             self._file = None
+            if self._unfed:
+                self._decode()
             self.decoder.flush()
         if self._serial is not None:
             try:
