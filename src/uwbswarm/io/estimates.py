@@ -17,6 +17,10 @@ suffix       what is written
 Every file is written to a temporary name beside it and renamed into place, so that a run that fails or
 is killed leaves either the whole file or none (:func:`uwbswarm.io.outputs.write_atomic`).
 :func:`check_output` validates a path before any work is done.
+
+:func:`read_ndjson` reads both NDJSON forms back as an estimate table: the rows ``solve -o x.ndjson``
+writes, and the records of ``live -o x.ndjson`` (its ``fix`` records, at the device's time ``t_device``,
+the clock of the ranges and of a bag's truth).
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ __all__ = [
     "ESTIMATE_SUFFIXES",
     "ROS2_SUFFIXES",
     "check_output",
+    "read_ndjson",
     "trajectory_groups",
     "write_estimates",
     "write_tum_folder",
@@ -151,4 +156,67 @@ def write_tum_folder(frame: pd.DataFrame, folder: str | Path) -> list[Path]:
     for label, part in trajectory_groups(frame):
         target = d / f"{label}.tum"
         out.append(_write_text(target, _tum_lines(part)))
+    return out
+
+
+def read_ndjson(path: str | Path) -> pd.DataFrame:
+    """The estimate table of an NDJSON file: ``solve``'s rows, or the ``fix`` records of ``live`` (see the
+    module docstring). A last line cut short (a run killed mid-write) is left out; any other line that is not
+    a JSON object is an error naming the file and line."""
+    import orjson
+    import pandas as pd
+
+    p = Path(path)
+    try:
+        lines = p.read_bytes().split(b"\n")
+    except OSError as err:
+        raise DatasetError(f"{p}: cannot read: {err.strerror or err}") from err
+    records = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            rec = orjson.loads(line)
+        except orjson.JSONDecodeError as err:
+            if number == len(lines):  # no newline after it: the writer was stopped in the middle of it
+                break
+            raise DatasetError(f"{p}: line {number} is not JSON: {err}") from err
+        if not isinstance(rec, dict):
+            raise DatasetError(f"{p}: line {number} is not a JSON object")
+        records.append(rec)
+    if any("type" in r for r in records):
+        return _live_fixes(p, [r for r in records if r.get("type") == "fix"])
+    return pd.DataFrame.from_records(records)
+
+
+def _live_fixes(path: Path, fixes: list[dict[str, object]]) -> pd.DataFrame:
+    """``live``'s fix records as estimate rows: ``t`` the device time, the covariance's six numbers (xx, xy,
+    xz, yy, yz, zz) as sigma_x/y/z and cov_xy/xz/yz."""
+    import pandas as pd
+
+    if not fixes:
+        raise DatasetError(f"{path}: holds no fix records")
+    frame = pd.DataFrame.from_records(fixes)
+    time = frame["t_device"] if "t_device" in frame.columns else frame["t"]
+    cov = np.array([[np.nan if v is None else v for v in c] for c in frame["cov"]], dtype=np.float64)
+    if cov.ndim != 2 or cov.shape[1] != 6:
+        raise DatasetError(f"{path}: fix records' cov holds {cov.shape[-1]} numbers; expected 6")
+    with np.errstate(invalid="ignore"):
+        sig = np.sqrt(cov[:, [0, 3, 5]])
+    out = pd.DataFrame(
+        {
+            "t": time.astype(float),
+            "tag_id": frame["tag"].astype(np.int64),
+            **{c: frame[c].astype(float) for c in ("x", "y", "z")},
+            "sigma_x": sig[:, 0],
+            "sigma_y": sig[:, 1],
+            "sigma_z": sig[:, 2],
+            "cov_xy": cov[:, 1],
+            "cov_xz": cov[:, 2],
+            "cov_yz": cov[:, 4],
+            **{c: frame[c].astype(float) for c in ("vx", "vy", "vz") if c in frame.columns},
+            "n_ranges": frame["n_used"].astype(np.int64) if "n_used" in frame.columns else 0,
+            "status": frame["status"],
+        }
+    )
     return out

@@ -70,13 +70,20 @@ GROUP_COLUMNS = ("run",)
 
 
 def read_table(path: str | Path) -> pd.DataFrame:
-    """Read a CSV or Parquet file into a DataFrame, by suffix; errors name the path."""
+    """Read a CSV, Parquet or NDJSON file into a DataFrame, by suffix; errors name the path. NDJSON is an
+    estimate table as ``solve`` or ``live`` write it (:func:`uwbswarm.io.estimates.read_ndjson`)."""
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix not in (".csv", ".parquet"):
-        raise DatasetError(f"{path}: unknown table format {path.suffix!r}; expected .csv or .parquet")
+    if suffix not in (".csv", ".parquet", ".ndjson"):
+        raise DatasetError(
+            f"{path}: unknown table format {path.suffix!r}; expected .csv, .parquet or .ndjson"
+        )
     if not path.is_file():
         raise DatasetError(f"{path}: no such file")
+    if suffix == ".ndjson":
+        from uwbswarm.io.estimates import read_ndjson
+
+        return read_ndjson(path)
     try:
         with path.open("rb") as handle:
             import pandas as pd
