@@ -433,7 +433,10 @@ def test_evaluate_takes_its_truth_from_a_bag(
         rmse = [v for k, v in _flat(summary) if k == "rmse"]
         assert any(abs(v - 0.3) < 1e-6 for v in rmse), rmse  # the 3-D RMSE of the 0.3 m offset in x
     assert main(["evaluate", "--fixes", str(fixes), "--truth", f"{nlink_bags['ros1']}:/nope"]) == 1
-    assert "/nope" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "/nope" in err and "pose topics in the bag: " in err and "/vrpn/uav1" in err
+    assert main(["evaluate", "--fixes", str(fixes), "--truth", f"{nlink_bags['ros1']}:vrpn/uav1"]) == 1
+    assert "a pose topic starts with '/' (BAG:/vrpn/uav1)" in capsys.readouterr().err
 
 
 def test_evaluate_finds_whose_truth_a_bag_pose_is(

@@ -226,6 +226,22 @@ def test_at_does_not_note_a_derived_rate() -> None:
     assert not any("output rate" in n for n in run.notes), run.notes
 
 
+def test_the_notes_say_which_process_noise_the_trackers_used() -> None:
+    """Chosen per tag by default, stated with --q, and --q said to be unused by per-fix estimates."""
+    table = RangeTable.from_frame(_simulate(np.random.default_rng(6), duration=4.0))
+
+    def said(**options: object) -> list[str]:
+        run = solve_ranges(_anchors(), table, options=SolveOptions(sigma=SIGMA_M, **options))  # type: ignore[arg-type]
+        return [n for n in run.notes if "process noise" in n or "--q" in n]
+
+    (chosen,) = said(track="ekf")
+    assert re.match(r"tracker process noise q from the innovations \(m²/s³\): tag 1 \S+, tag 2 \S+", chosen)
+    assert said(track="ekf", q=0.5) == ["tracker process noise q 0.5 m²/s³ for every tag (stated)"]
+    assert said(track="none", q=0.5) == [
+        "--q is the process noise of --track ekf|smoother; --track none does not use it"
+    ]
+
+
 @pytest.mark.parametrize("track", ["none", "ekf"])
 def test_runs_are_solved_one_at_a_time(track: str) -> None:
     rng = np.random.default_rng(7)

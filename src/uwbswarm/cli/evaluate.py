@@ -148,6 +148,11 @@ def _run(args: argparse.Namespace) -> int:
 
         check_folder_output(args.output)  # before any work: a bad -o fails at once
     metrics = args.metric or ["authors", "3d"]
+    head, colon, topic = str(args.truth).partition(":")
+    if colon and not topic.startswith("/") and is_bag(head):
+        from uwbswarm.errors import ConfigError
+
+        raise ConfigError(f"--truth {args.truth}: a pose topic starts with '/' (BAG:/{topic})")
     if is_bag(split_bag_spec(args.truth)[0]):
         tags: set[int] = set()
         tracks: dict[int, tuple[Any, Any]] = {}  # the first fixes file's, to find whose truth a pose is

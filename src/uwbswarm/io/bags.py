@@ -381,8 +381,11 @@ def _pose_sources(
         ok = kind == TF_TYPE if frame else kind in POSE_TYPES
         if not ok:
             expected = TF_TYPE if frame else " or ".join(sorted(POSE_TYPES))
+            found = sorted(t for t, ty in types.items() if ty in POSE_TYPES or ty == TF_TYPE)
+            listed = ", ".join(found[:12]) + (f" and {len(found) - 12} more" if len(found) > 12 else "")
             raise DatasetError(
-                f"{bag}: pose source {text} must be {expected}; it is {kind or 'not in the bag'}"
+                f"{bag}: pose source {text} must be {expected}; it is {kind or 'not in the bag'} "
+                f"(pose topics in the bag: {listed or 'none'}; a tf frame as /tf:FRAME)"
             )
         out.append((topic, frame))
     return sorted(set(out))

@@ -265,6 +265,10 @@ def _solve_group(
             )
         if opts.two_d or len(g.inter_r):
             raise ConfigError("--track flight supports neither --2d nor inter-tag ranges")
+    if opts.q is not None and opts.track in (TrackMode.NONE, TrackMode.FLIGHT):
+        notes.append(
+            f"--q is the process noise of --track ekf|smoother; --track {opts.track.value} does not use it"
+        )
     for channel, rows, col, copies in channel_blocks(g, opts.channels, len(anchors.ids)):
         block_anchors = np.tile(anchors.positions, (copies, 1))
         if opts.track in (TrackMode.EKF, TrackMode.SMOOTHER):
