@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from uwbswarm.errors import ConfigError, DatasetError
+from uwbswarm.estimate import position_columns
 from uwbswarm.io.outputs import check_parent, write_atomic
 
 if TYPE_CHECKING:
@@ -198,22 +199,15 @@ def _live_fixes(path: Path, fixes: list[dict[str, object]]) -> pd.DataFrame:
         raise DatasetError(f"{path}: holds no fix records")
     frame = pd.DataFrame.from_records(fixes)
     time = frame["t_device"] if "t_device" in frame.columns else frame["t"]
-    cov = np.array([[np.nan if v is None else v for v in c] for c in frame["cov"]], dtype=np.float64)
-    if cov.ndim != 2 or cov.shape[1] != 6:
-        raise DatasetError(f"{path}: fix records' cov holds {cov.shape[-1]} numbers; expected 6")
-    with np.errstate(invalid="ignore"):
-        sig = np.sqrt(cov[:, [0, 3, 5]])
+    upper = np.array([[np.nan if v is None else v for v in c] for c in frame["cov"]], dtype=np.float64)
+    if upper.ndim != 2 or upper.shape[1] != 6:
+        raise DatasetError(f"{path}: fix records' cov holds {upper.shape[-1]} numbers; expected 6")
+    cov = upper[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)  # xx xy xz yy yz zz, symmetric
     out = pd.DataFrame(
         {
             "t": time.astype(float),
             "tag_id": frame["tag"].astype(np.int64),
-            **{c: frame[c].astype(float) for c in ("x", "y", "z")},
-            "sigma_x": sig[:, 0],
-            "sigma_y": sig[:, 1],
-            "sigma_z": sig[:, 2],
-            "cov_xy": cov[:, 1],
-            "cov_xz": cov[:, 2],
-            "cov_yz": cov[:, 4],
+            **position_columns(frame[["x", "y", "z"]].to_numpy(dtype=np.float64), cov),
             **{c: frame[c].astype(float) for c in ("vx", "vy", "vz") if c in frame.columns},
             "n_ranges": frame["n_used"].astype(np.int64) if "n_used" in frame.columns else 0,
             "status": frame["status"],
