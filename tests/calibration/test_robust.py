@@ -104,6 +104,46 @@ def test_three_nlos_links_with_delays_per_node_are_found_together(seed: int, str
     assert (np.abs(cal.delays[ok] - delays) <= SIGMAS * cal.delay_sigma[ok] + EXACT_M).all()
 
 
+#: Two simulated layouts (``benchmarks/bench_calibration.py`` section 1, seed 1, runs 3 and 106: x, y,
+#: delays and NLOS links) whose per-node delays absorbed their NLOS links: the fit bent until the misfit
+#: was spread over every link, the scatter tau grew to cover it (0.11 m on the second), and no link was
+#: rejected at that tau.
+ABSORBED = {
+    "run 3": (
+        [8.15, 6.07, 0.01, 9.96, 1.72, 5.31, 0.47, 0.79],
+        [2.58, 4.93, 4.23, 0.53, 0.18, 2.66, 0.93, 6.71],
+        [0.09, 0.34, 0.2, 0.14, 0.32, 0.28, 0.15, 0.23],
+        {(4, 5): 0.71, (2, 7): 0.98, (5, 7): 0.92},
+    ),
+    "run 106": (
+        [1.48, 8.74, 9.87, 8.65, 6.57, 1.6, 8.91, 0.24],
+        [6.97, 9.2, 7.5, 1.75, 0.79, 0.35, 7.32, 7.08],
+        [0.23, 0.18, 0.2, 0.05, 0.18, 0.2, 0.09, 0.25],
+        {(2, 7): 0.66, (0, 2): 0.5, (6, 7): 0.34},
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(ABSORBED))
+def test_nlos_links_that_per_node_delays_absorbed_are_found(name: str) -> None:
+    """The explanation whose kept links fit at their own errors wins over the bent fit that keeps them all
+    at a scatter beyond them."""
+    xs, ys, delay, bad = ABSORBED[name]
+    x = np.c_[xs, ys, np.zeros(8)]
+    delays = np.array(delay)
+    rng = np.random.default_rng(7)
+    a, b = np.triu_indices(8, 1)
+    a, b = np.repeat(a, PER_LINK), np.repeat(b, PER_LINK)
+    r = np.linalg.norm(x[a] - x[b], axis=1) + delays[a] + delays[b] + rng.normal(0.0, SIGMA_M, len(a))
+    for (i, j), bias in bad.items():
+        r[(a == i) & (b == j)] += bias
+    cal = calibrate_network(a, b, r, 8, dim=2, gauge=(0, 1, 2), delays="node")
+    assert rejected_pairs(cal) == set(bad)
+    want = _to_gauge(x[:, :2], cal.gauge)
+    assert (np.abs(cal.positions[:, :2] - want) <= SIGMAS * cal.sigma[:, :2] + EXACT_M).all()
+    assert cal.tau < SIGMA_M / np.sqrt(PER_LINK)
+
+
 def test_clean_networks_lose_no_link() -> None:
     # The family-wise level is 0.1 % per network: ten clean networks keep every link.
     for seed in range(30, 40):

@@ -20,15 +20,16 @@ NLOS and multipath only ever lengthen a range, so every test here is one-sided. 
    chi-square scatter;
 3. a consensus step over every link (:func:`_consensus`, a one-sided MSAC cost) moves a node that a
    minimal set of its links puts where more links fit, and step 2 runs again. The final fit is plain least
-   squares on the kept links, so it keeps the full efficiency on clean data.
+   squares on the kept links, so it keeps the full efficiency on clean data;
+4. where the links kept scatter beyond their own errors, other sets of links to reject
+   (:func:`uwbswarm.calibration.network_subsets._clean_explanation`) are each solved afresh, and the one
+   with the lower deletion score wins: delays per node can absorb NLOS links into a bent layout that no
+   link test at its own scatter catches.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
-from scipy.special import chdtri
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.calibration.links import LinkMeans
@@ -52,18 +53,20 @@ from uwbswarm.calibration.network_model import (
     _tau,
     _to_gauge,
 )
+from uwbswarm.calibration.network_subsets import (
+    REJECT_ALPHA_LONG,
+    _clean_explanation,
+    _deletion_score,
+    _deletion_suspects,
+)
 from uwbswarm.errors import GeometryError
 from uwbswarm.estimate import DEFAULT_SIGMA_M
 
 __all__ = [
     "CONSENSUS_GAIN",
     "CONSENSUS_TRIES",
-    "DELETION_K",
-    "DELETION_SETS",
-    "DELETION_TRIES",
     "FLIP_CHI2",
     "MAX_REJECT_SHARE",
-    "REJECT_ALPHA_LONG",
     "REJECT_ALPHA_SHORT",
     "REJECT_Z",
     "RELOCATE_GRID",
@@ -73,13 +76,8 @@ __all__ = [
     "reject_limits",
 ]
 
-#: Chance that a network of good links loses one of them to the test for links that read long (the
-#: family-wise level, split over the links: Bonferroni). One-sided, because NLOS and multipath only ever
-#: lengthen a range (Baarda's data snooping, with the level per network rather than per link: a
-#: calibration runs once, and a good link lost is a link of information thrown away).
-REJECT_ALPHA_LONG = 1e-3
-#: The same for links that read short: no path is shorter than the direct one, so only a gross fault reads
-#: short; ten times rarer.
+#: The same as REJECT_ALPHA_LONG (:mod:`uwbswarm.calibration.network_subsets`) for links that read
+#: short: no path is shorter than the direct one, so only a gross fault reads short; ten times rarer.
 REJECT_ALPHA_SHORT = 1e-4
 #: Two-sided 0.1 % point of the normal (the level of the flip test below).
 REJECT_Z = 3.29
@@ -134,6 +132,8 @@ def _solve_active(
     asked: tuple[int, ...] | None,
     delays: DelayModel,
     rejected_in: BoolArray,
+    *,
+    explain: bool = True,
 ) -> tuple[
     BoolArray | None,
     FloatArray,
@@ -146,7 +146,8 @@ def _solve_active(
     BoolArray,
 ]:
     """One solve on the active nodes: (null-space nodes or None, x, delays, cov (N, D, D), delay sigma,
-    gauge, tau, rejected links, links used)."""
+    gauge, tau, rejected links, links used). ``explain``: try the other explanations of
+    :func:`_clean_explanation` when the links kept scatter beyond their own errors."""
     used = active[links.a] & active[links.b]
     start = _mds(n, links, active, dim)
     g = _choose_gauge(start, active, asked)
@@ -158,17 +159,20 @@ def _solve_active(
     d0 = np.zeros(n)
     x = base
     sel = used & ~rejected
+    limits = reject_limits(int(used.sum()))
+    seeds: list[BoolArray] = []
     if delays is DelayModel.NODE:
         # Per-node delays trade off against the positions, and a robust fit from the MDS start has many
         # valleys: the layout is first found with one common delay (that fit's scatter takes the delays'
         # spread), and the per-node fit starts from it.
         lay_c = _layout(n, dim, _gauge_fixed(n, dim, g), DelayModel.COMMON, active)
         x, d0, tau_c = _robust(x, d0, lay_c, links, sel, red_share, active, g)
+        # The links that layout leaves far out seed another explanation (:func:`_clean_explanation`).
+        seeds.append(rejected | _first_suspects(x, d0, links, sel, tau_c, limits, lay_c.n_params))
         x, d0, tau = _robust(x, d0, lay, links, sel, red_share, active, g, warm=tau_c)
     else:
         x, d0, tau = _robust(x, d0, lay, links, sel, red_share, active, g)
     given = rejected.copy()
-    limits = reject_limits(int(used.sum()))
     need = _links_needed(dim, delays)
     for _round in range(n + 1):
         suspects = _deletion_suspects(x, d0, lay, links, used & ~given, tau, limits, need, n)
@@ -194,6 +198,20 @@ def _solve_active(
         if not moved:
             break
         x, d0 = x_new, d_new
+    if explain and tau > 0.0:
+        other = _clean_explanation(x, d0, lay, links, used, given, rejected, tau, n, limits, need, seeds)
+        for rej in other:
+            alt = _solve_active(links, n, dim, active, asked, delays, rej, explain=False)
+            null_a, x_a, d_a, _, _, g_a, tau_a, rej_a, _ = alt
+            at = min(tau_a, tau)
+            if (
+                null_a is None
+                and g_a == g
+                and tau_a < tau
+                and _deletion_score(x_a, d_a, links, used, rej_a, at, limits)
+                < _deletion_score(x, d0, links, used, rejected, at, limits)
+            ):
+                return alt
     cov_n = np.zeros((n, dim, dim))
     for i in np.flatnonzero(active):
         idx = lay.index[i]
@@ -434,100 +452,6 @@ def _first_suspects(
     bad = np.flatnonzero((z > limits[0]) | (z < -limits[1]))
     bad = bad[np.argsort(-np.abs(z[bad]))][: _most_rejected(int(sel.sum()), n_params)]
     out[idx[bad]] = True
-    return out
-
-
-#: Most links the subset search of :func:`_deletion_suspects` leaves out together (every set of up to this
-#: many is scored), and the most sets it scores (fewer links out once the sets would be more).
-DELETION_K = 3
-DELETION_SETS = 200_000
-#: Sets the subset search refits exactly, the best by their linearised score (a few: the fit is small).
-DELETION_TRIES = 8
-
-
-def _deletion_suspects(
-    x: FloatArray,
-    d: FloatArray,
-    lay: _Layout,
-    links: LinkMeans,
-    sel: BoolArray,
-    tau: float,
-    limits: tuple[float, float],
-    need: int,
-    n: int,
-) -> BoolArray:
-    """The set of up to DELETION_K links whose removal best explains the robust fit's residuals (L,).
-
-    On the model linearised at (x, d) with whitened residuals e (L,), Jacobian J and residual projection
-    Q = I - J (J^T J)^-1 J^T, leaving the set S out of the least-squares fit lowers its chi-square
-    T = e^T Q e by ``e_S'^T Q_SS^-1 e_S'`` (e' = Q e, exact for a linear model), and the links' biases are
-    estimated as ``Q_SS^-1 e_S'``. Every set of up to DELETION_K links is scored ``T_S + |S| c^2``, c the
-    long rejection limit (:func:`reject_limits`: the price of a link left out, so that a good link is not
-    worth it), among the sets whose estimated biases are all positive (NLOS only lengthens a range) and that
-    leave each node more than ``need`` links; the DELETION_TRIES best are refitted without their links, and
-    the lowest exact score wins if the links it keeps pass the chi-square test at REJECT_ALPHA_LONG.
-
-    One link at a time (:func:`_snoop`) masks: with per-node delays a network of 8 nodes has 7 links of
-    redundancy, and three NLOS links bend a fit enough to hide one another; scored together they stand
-    out. :func:`_snoop` then tests each link again.
-    """
-    from itertools import combinations
-
-    idx = np.flatnonzero(sel)
-    out = np.zeros(len(links.a), bool)
-    a, b = links.a[idx], links.b[idx]
-    w = 1.0 / _link_sd(links.std_error[idx], tau)
-    e = _residual(x, d, a, b, links.mean[idx]) * w
-    j = _jacobian(x, a, b, w, lay).toarray()
-    info = j.T @ j
-    if np.linalg.matrix_rank(info) < info.shape[0]:
-        return out
-    q = np.eye(len(idx)) - j @ np.linalg.solve(info, j.T)
-    e = q @ e  # the least-squares residuals one Gauss-Newton step from (x, d)
-    t_full = float(e @ e)
-    price = limits[0] ** 2
-    deg = np.bincount(a, minlength=n) + np.bincount(b, minlength=n)
-    best = t_full
-    found: list[tuple[float, IntArray]] = []  # (linearised score, set) of the best sets of each size
-    for k in range(1, DELETION_K + 1):
-        if math.comb(len(idx), k) > DELETION_SETS or best <= k * price:
-            break
-        sets = np.array(list(combinations(range(len(idx)), k)), dtype=np.int64)
-        # No node the set touches may keep `need` links or fewer.
-        lost = np.zeros((len(sets), n), np.int64)
-        rows = np.repeat(np.arange(len(sets)), k)
-        np.add.at(lost, (rows, a[sets].ravel()), 1)
-        np.add.at(lost, (rows, b[sets].ravel()), 1)
-        sets = sets[((deg[None, :] - lost > need) | (lost == 0)).all(axis=1)]
-        if len(sets) == 0:
-            continue
-        qs = q[sets[:, :, None], sets[:, None, :]]  # (S, k, k)
-        es = e[sets]
-        ok = np.linalg.det(qs) > 1e-9  # a set the others cannot check (its links explain each other)
-        bias = np.full(es.shape, -1.0)
-        bias[ok] = np.linalg.solve(qs[ok], es[ok][:, :, None])[:, :, 0]
-        drop = np.einsum("sk,sk->s", es, bias)
-        score = np.where(ok & (bias > 0).all(axis=1), t_full - drop + k * price, np.inf)
-        top = np.argsort(score)[:DELETION_TRIES]
-        found += [(float(score[i]), sets[i]) for i in top if np.isfinite(score[i])]
-        best = min(best, float(score[top[0]]))
-    # The linearisation at a fit the NLOS links bent is rough: the best few sets are refitted without
-    # their links, and the lowest exact score wins. It must explain the rest: the links kept pass the
-    # chi-square test (a network whose links misfit everywhere, as real ones with antenna patterns can, is
-    # not a few NLOS links; it is left to the one-at-a-time tests).
-    m_sel = links.mean[idx]
-    chosen, low = None, t_full
-    for _, cand in sorted(found, key=lambda f: f[0])[:DELETION_TRIES]:
-        keep = np.ones(len(idx), bool)
-        keep[cand] = False
-        xk, dk = _fit(x, d, lay, a[keep], b[keep], m_sel[keep], w[keep], FINAL_LOSS)
-        rest = _residual(xk, dk, a[keep], b[keep], m_sel[keep]) * w[keep]
-        t_kept = float(rest @ rest)
-        limit = chdtri(max(int(keep.sum()) - info.shape[0], 1), REJECT_ALPHA_LONG)
-        if t_kept <= limit and t_kept + len(cand) * price < low:
-            chosen, low = cand, t_kept + len(cand) * price
-    if chosen is not None:
-        out[idx[chosen]] = True
     return out
 
 
