@@ -250,3 +250,26 @@ def test_tags_with_too_few_anchors_start_from_their_tracked_neighbours() -> None
     late = out > 3.0
     assert (res.filtered.status[late] == Status.OK).mean() > 0.9
     assert _rmse(res.smoothed.positions[late], truth[late]) < 0.4
+
+
+def test_an_anchor_surveyed_metres_off_leaves_no_track_ok_far_off() -> None:
+    """A track that holds out the ranges it cannot fit would say OK metres off (every row OK, up to 2.1 m
+    off, before): where the ranges disagree with the anchors the rows are INCONSISTENT, tracked or not."""
+    from uwbswarm.tracking import _stream_kernel
+    from uwbswarm.tracking.windowed import CONTRADICTED
+
+    assert _stream_kernel._CONTRADICTED == CONTRADICTED
+    rng = np.random.default_rng(5)
+    stream = _async(rng, duration=20.0, k=2)
+    wrong = ANCHORS.copy()
+    wrong[2, 0] += 3.0
+    out = np.arange(1.0, 19.5, 0.25)
+    for smooth in (False, True):
+        res = track_stream(wrong, stream, out, 2, StreamOptions(max_age=0.15, smooth=smooth))
+        est = res.smoothed if smooth else res.filtered
+        assert est is not None
+        for k in range(2):
+            ok = est.status[:, k] == Status.OK
+            assert ok.mean() < 0.1
+            assert (np.linalg.norm(est.positions[ok, k] - _truth(out[ok], k), axis=1) < 1.0).all()
+            assert (est.status[:, k] == Status.INCONSISTENT).mean() > 0.9

@@ -136,7 +136,7 @@ def track_stream(
         )
         for tag in np.flatnonzero(np.isfinite(xs).all(axis=1)).tolist():
             fresh.set_prior(tag, xs[tag], float(s0[tag]), float(t0s[tag]))
-    shared: list[tuple[WindowedFixes, tuple[FloatArray, FloatArray, BoolArray]]] = []
+    shared: list[tuple[WindowedFixes, tuple[FloatArray, FloatArray, BoolArray, IntArray]]] = []
 
     def tracker_at(q: FloatArray, record: bool) -> StreamTracker:
         # A copy of the fresh tracker (its anchors' plane found once), with the windowed fixes of the first

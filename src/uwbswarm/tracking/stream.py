@@ -28,7 +28,10 @@ Rauch-Tung-Striebel backwards along each tag's chain: time and memory linear in 
 
 Statuses of the output rows (:class:`uwbswarm.estimate.Status`): OK (ranges accepted since the last
 output), GATED (all of them gated), PREDICTED (none came), TOO_FEW_RANGES (no track yet), AMBIGUOUS (the
-track started from a fix with a coplanar-anchor mirror and no ``side`` prior chose between the two).
+track started from a fix with a coplanar-anchor mirror and no ``side`` prior chose between the two),
+INCONSISTENT (the track disagrees with the windowed fix there, or the ranges there contradict the anchors:
+no fix fits them within START_MAX_RESIDUAL_SCALE sigmas, as with an anchor surveyed metres off; with or
+without a track).
 
 Defaults, from first principles: ``q = 1 m²/s³`` (:data:`~uwbswarm.tracking.models.DEFAULT_Q`, gentle flight),
 or with ``q=None`` each tag's own from the innovation likelihood of its ranges
@@ -209,7 +212,7 @@ class StreamTracker:
         track), in the chunk's order: with the NIS, the innovation likelihood.
     inter_innovations : ((L,) float, (L,) float)
         NIS and S of each inter-tag range of the last call, in the chunk's order.
-    window_fixes : (WindowedFixes, (chk_x, chk_p, chk_ok)) or None
+    window_fixes : (WindowedFixes, (chk_x, chk_p, chk_ok, chk_bad)) or None
         The windowed fixes of the last :meth:`process` call and its output checks (a call builds them unless
         they are set before the tracker's first call). They depend on the ranges, the outputs and the options
         but not on q: a fresh tracker of the same ranges, outputs and options at another q may be given
@@ -269,7 +272,9 @@ class StreamTracker:
         self._inter_history = (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
         self.next_try: FloatArray = np.zeros(0)  # time of each tag's next cooperative start try
         self._calls = 0
-        self.window_fixes: tuple[WindowedFixes, tuple[FloatArray, FloatArray, BoolArray]] | None = None
+        self.window_fixes: tuple[WindowedFixes, tuple[FloatArray, FloatArray, BoolArray, IntArray]] | None = (
+            None
+        )
         self._nodes: tuple[int, IntArray, IntArray, FloatArray, FloatArray, IntArray] | None = None
         self._rec_p: FloatArray = np.zeros((0, 6, 6))
         self._out: tuple[FloatArray, FloatArray, IntArray, IntArray, FloatArray, int] | None = None
@@ -429,7 +434,7 @@ class StreamTracker:
                 a, window, opts, k, inter_window if len(inter_window[0]) else None, self.mirror
             )
             self.window_fixes = (fixer, fixer.checks(out_t, k))
-        fixer, (chk_x, chk_p, chk_ok) = self.window_fixes
+        fixer, (chk_x, chk_p, chk_ok, chk_bad) = self.window_fixes
         retry = np.full(k, -1, dtype=np.int64)
         i = 0
         while i < e_total:
@@ -483,6 +488,7 @@ class StreamTracker:
                 chk_x,
                 chk_p,
                 chk_ok,
+                chk_bad,
                 self.chk_gate,
                 CHECK_RUN,
                 self.n_bad,

@@ -23,10 +23,18 @@ from uwbswarm.solvers.window import latest_in_window
 if TYPE_CHECKING:
     from uwbswarm.tracking.stream import RangeStream, StreamOptions
 
-__all__ = ["START_MAX_RESIDUAL_SCALE", "START_VELOCITY_SIGMA", "WindowedFixes"]
+__all__ = ["CONTRADICTED", "MISFIT", "START_MAX_RESIDUAL_SCALE", "START_VELOCITY_SIGMA", "WindowedFixes"]
 
 #: Velocity standard deviation of a new track, m/s (the tag may already be moving).
 START_VELOCITY_SIGMA = 2.0
+#: How a check fix's ranges disagree with the anchors (:func:`_start_quality`): CONTRADICTED, a position whose
+#: residuals lie beyond START_MAX_RESIDUAL_SCALE sigmas (RMS) after the robust solver left out what NLOS
+#: ranges it could (no track starts there, and a tag without one says INCONSISTENT, not TOO_FEW_RANGES);
+#: MISFIT, a fix within them that fails its residual test (INCONSISTENT). The row of a track at either is
+#: INCONSISTENT: a track that holds out the ranges it cannot fit would say OK (with an anchor 3 m off, a
+#: smoothed track fitted 4-5 of 8 ranges and said OK 0.87 m off at sigmas of 0.06-0.09 m).
+CONTRADICTED = 2
+MISFIT = 1
 #: Largest RMS normalised residual, sqrt(cost / dof), of a fix that may start a track: biased ranges (a few
 #: tenths of a metre, 3-5 sigma) still start one; a fix bent by a gross range (hundreds of sigma) does not.
 START_MAX_RESIDUAL_SCALE = 10.0
@@ -69,7 +77,7 @@ class WindowedFixes:
         ``side`` prior the mirror is chosen. The covariance is scaled by the residuals' chi-square per
         degree of freedom (when above 1) and widened by the motion inside the window.
         """
-        return self._judge(self._snapshot(k, times), self._heights(k, times))
+        return self._judge(self._snapshot(k, times), self._heights(k, times))[:4]
 
     def _snapshot(self, k: int, times: FloatArray) -> FloatArray:
         """(n, M) latest range of tag k to each anchor in the window ending at each time (NaN: none)."""
@@ -80,19 +88,22 @@ class WindowedFixes:
 
     def _judge(
         self, snap: FloatArray, heights: FloatArray | None
-    ) -> tuple[npt.NDArray[np.bool_], FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+    ) -> tuple[npt.NDArray[np.bool_], FloatArray, FloatArray, npt.NDArray[np.bool_], IntArray]:
+        """(usable, positions, covariances, ambiguous, misfit) of the snapshots (see :meth:`fixes`; misfit:
+        :func:`_start_quality`)."""
         opts = self.opts
         n = len(snap)
         usable = np.zeros(n, dtype=bool)
         pos = np.full((n, 3), np.nan)
         cov = np.full((n, 3, 3), np.nan)
         amb = np.zeros(n, dtype=bool)
+        contra = np.zeros(n, dtype=np.int64)
         if n == 0:
-            return usable, pos, cov, amb
+            return usable, pos, cov, amb, contra
         for h in np.unique(heights) if heights is not None else [None]:
             sel = np.ones(n, bool) if h is None else heights == h
             fix = solve(self.anchors, snap[sel], sigma=opts.sigma, height=None if h is None else float(h))
-            good, fcov = _start_quality(fix, 2 if h is not None else 3, opts.max_age, with_mirror=True)
+            good, fcov, bad = _start_quality(fix, 2 if h is not None else 3, opts.max_age, with_mirror=True)
             p, status = fix.positions, fix.status
             if opts.side is not None:
                 p, status = resolve_side(self.anchors, p, status, fix.used, opts.side)
@@ -103,8 +114,8 @@ class WindowedFixes:
             if not self.flat:
                 good &= ~mirror  # only the window's anchors are coplanar: wait for a fix without a mirror
             idx = np.flatnonzero(sel)
-            usable[idx], pos[idx], amb[idx], cov[idx] = good, p, mirror, fcov
-        return usable, pos, cov, amb
+            usable[idx], pos[idx], amb[idx], cov[idx], contra[idx] = good, p, mirror, fcov, bad
+        return usable, pos, cov, amb, contra
 
     def _near_side(
         self, p: FloatArray, cov: FloatArray, status: npt.NDArray[np.int64]
@@ -147,7 +158,7 @@ class WindowedFixes:
         snap = np.concatenate([self._snapshot(k, np.array([t]))[0], [last[j] for j in nbrs.tolist()]])
         sigma = np.concatenate([np.full(self.m, self.opts.sigma), np.sqrt(self.opts.sigma**2 + var)])
         fix = solve(anchors, snap[None], sigma=sigma[None])
-        good, cov = _start_quality(fix, 3, self.opts.max_age, with_mirror=False)
+        good, cov, _ = _start_quality(fix, 3, self.opts.max_age, with_mirror=False)
         return (fix.positions[0].copy(), cov[0]) if good[0] else None
 
     def first_fix(self, k: int, t_from: float) -> tuple[float, FloatArray, FloatArray, bool] | None:
@@ -170,8 +181,11 @@ class WindowedFixes:
             batch *= 2
         return None
 
-    def checks(self, out_t: FloatArray, n_tags: int) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
-        """Check fixes at every output, in output-event order (row ``n * K + k``), in one solve."""
+    def checks(
+        self, out_t: FloatArray, n_tags: int
+    ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_], IntArray]:
+        """Check fixes at every output, in output-event order (row ``n * K + k``), in one solve: (positions,
+        covariances, usable as a check, misfit: how the ranges there disagree with the anchors)."""
         n = len(out_t)
         s = self.stream
         # One search over every tag's links (tag * M + anchor) rather than one call per tag.
@@ -184,8 +198,8 @@ class WindowedFixes:
         if self.stream.height is not None or self.opts.height is not None:
             per_tag = [self._heights(k, out_t) for k in range(n_tags)]
             heights = np.stack(per_tag, axis=1).reshape(-1)  # type: ignore[arg-type]
-        usable, pos, cov, amb = self._judge(snap, heights)
-        return np.nan_to_num(pos), np.nan_to_num(cov), usable & ~amb
+        usable, pos, cov, amb, contra = self._judge(snap, heights)
+        return np.nan_to_num(pos), np.nan_to_num(cov), usable & ~amb, contra
 
     def _heights(self, k: int, cand: FloatArray) -> FloatArray | None:
         if self.stream.height is not None:
@@ -199,8 +213,10 @@ class WindowedFixes:
 
 def _start_quality(
     fix: FixResult, dims: int, max_age: float, *, with_mirror: bool
-) -> tuple[npt.NDArray[np.bool_], FloatArray]:
-    """Which fixes may start or check a track, and the covariance they are trusted with.
+) -> tuple[npt.NDArray[np.bool_], FloatArray, IntArray]:
+    """Which fixes may start or check a track, the covariance they are trusted with, and how far the ranges
+    disagree with the anchors (:data:`CONTRADICTED` or :data:`MISFIT` where they do, else 0). A track is
+    no better than ranges that cannot be fitted together (an anchor surveyed metres off).
 
     Usable: a position with a finite covariance, status OK or INCONSISTENT (AMBIGUOUS too when the caller
     resolves mirrors), residuals within START_MAX_RESIDUAL_SCALE sigmas (RMS). The covariance is scaled by
@@ -213,12 +229,13 @@ def _start_quality(
         if with_mirror
         else (Status.OK, Status.INCONSISTENT)
     )
-    good = (
-        fix.ok
-        & np.isfinite(fix.covariance).all(axis=(1, 2))
-        & np.isin(fix.status, statuses)
-        & (fix.cost <= START_MAX_RESIDUAL_SCALE**2 * dof)
-    )
+    placed = fix.ok & np.isfinite(fix.covariance).all(axis=(1, 2))
+    fits = fix.cost <= START_MAX_RESIDUAL_SCALE**2 * dof
+    good = placed & np.isin(fix.status, statuses) & fits
     scale = np.maximum(1.0, np.where(np.isfinite(fix.cost), fix.cost, 0.0) / dof)
     widen = (START_VELOCITY_SIGMA * max_age) ** 2 * np.eye(3)
-    return np.asarray(good, dtype=bool), np.nan_to_num(fix.covariance) * scale[:, None, None] + widen
+    cov = np.nan_to_num(fix.covariance) * scale[:, None, None] + widen
+    misfit = np.where(
+        placed & ~fits, CONTRADICTED, np.where(good & (fix.status == Status.INCONSISTENT), MISFIT, 0)
+    )
+    return np.asarray(good, dtype=bool), cov, misfit.astype(np.int64)
