@@ -398,6 +398,8 @@ def test_mapping_fixed_anchors_solve_without_an_anchors_file(
         )
         folder = tmp_path / "fixes"
         assert (folder / "metadata.yaml").is_file()
+        # The storage file is named after the bag, not after the hidden folder it was written in.
+        assert sorted(p.name for p in folder.iterdir()) == sorted(["metadata.yaml", f"fixes{suffix}"])
         with open_bag(folder) as reader:
             assert any(c.msgtype == "geometry_msgs/msg/PoseWithCovarianceStamped" for c in reader.connections)
         import shutil

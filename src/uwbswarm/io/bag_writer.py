@@ -103,8 +103,14 @@ def write_estimates_bag(
     use_ros2 = target.suffix.lower() != ".bag" if ros2 is None else ros2
     if target.exists() and (use_ros2 != target.is_dir()):
         raise DatasetError(f"{target}: exists and is not a {'folder' if use_ros2 else 'file'}")
-    tmp = target.with_name(f".{target.name}.part")
-    shutil.rmtree(tmp, ignore_errors=True) if tmp.is_dir() else tmp.unlink(missing_ok=True)
+    # Written beside the target and moved into place when complete. A ROS 2 bag is written inside a hidden
+    # folder under its own name: the writer names the storage file after the bag's folder, and
+    # metadata.yaml lists that name, so a bag written as ".name.part" would keep it once moved.
+    staging = target.with_name(f".{target.name}.part")
+    shutil.rmtree(staging, ignore_errors=True) if staging.is_dir() else staging.unlink(missing_ok=True)
+    if use_ros2:
+        staging.mkdir()
+    tmp = staging / target.name if use_ros2 else staging
     store = get_typestore(Stores.ROS2_FOXY if use_ros2 else Stores.ROS1_NOETIC)
     pose_type, path_type = "geometry_msgs/msg/PoseWithCovarianceStamped", "nav_msgs/msg/Path"
     try:
@@ -135,8 +141,8 @@ def write_estimates_bag(
             shutil.rmtree(target)
         os.replace(tmp, target)
     finally:
-        if tmp.is_dir():
-            shutil.rmtree(tmp, ignore_errors=True)
+        if staging.is_dir():
+            shutil.rmtree(staging, ignore_errors=True)
         else:
-            tmp.unlink(missing_ok=True)
+            staging.unlink(missing_ok=True)
     return target
