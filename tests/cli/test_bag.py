@@ -93,6 +93,19 @@ def test_bag_convert_header_time_json(
     assert all(t["flagged"] for t in summary["stamp_offsets"])
 
 
+def test_bag_convert_into_a_used_folder_names_the_tables_not_from_this_bag(
+    bags: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "tables"
+    argv = ["bag", "convert", str(bags["ros1"]), "-o", str(out)]
+    assert main([*argv, "--truth", f"{POSE}=5", "--anchor", f"{ANCHOR}=1"]) == 0
+    capsys.readouterr()
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert f"{out}: also holds anchors.csv, truth.csv, not from this bag" in err
+    assert sorted(p.name for p in out.iterdir()) == ["anchors.csv", "inter_ranges.csv", "truth.csv"]
+
+
 def test_bag_convert_bad_pattern_is_one_line_and_writes_nothing(
     bags: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -36,6 +37,15 @@ __all__ = [
 _DEFAULT_PATTERN = "/uwb/tof/n_{a}/n_{b}/distance"  # = uwbswarm.io.bags.DEFAULT_TOPIC_PATTERN (kept light)
 # Truth ids of pose sources whose tag is not stated, until their nearest tag is found (no tag id is this big).
 _UNNAMED_ID = 2**52
+#: The tables ``bag convert`` may write (each only when the bag has what it holds).
+CONVERT_TABLES = (
+    "inter_ranges.csv",
+    "ranges.csv",
+    "truth.csv",
+    "anchors.csv",
+    "anchor_tracks.csv",
+    "platform.csv",
+)
 
 
 def parse_topic_id(text: str) -> tuple[str, int]:
@@ -146,6 +156,17 @@ def _run_convert(args: argparse.Namespace) -> int:
         return paths
 
     written = list(write_folder(out, write))
+    # Tables of an earlier conversion into the same folder stay (nothing is deleted), but are named: beside
+    # this bag's tables they would read as its own.
+    stale = sorted(
+        name for name in CONVERT_TABLES if (out / name).is_file() and name not in {p.name for p in written}
+    )
+    if stale:
+        print(
+            f"{out}: also holds {', '.join(stale)}, not from this bag (an earlier conversion?); remove them "
+            "or convert into an empty folder",
+            file=sys.stderr,
+        )
     summary = {
         "bag": str(tables.path),
         "output": [str(p) for p in written],
