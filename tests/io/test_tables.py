@@ -75,6 +75,9 @@ def test_range_table_bad_inputs(tmp_path: Path) -> None:
         read_table(tmp_path / "x.txt")
     with pytest.raises(DatasetError, match="no such file"):
         read_table(tmp_path / "x.csv")
+    (tmp_path / "bag_without_metadata").mkdir()
+    with pytest.raises(DatasetError, match=r"a folder, not a table .* metadata\.yaml, and this one has none"):
+        read_table(tmp_path / "bag_without_metadata")
 
 
 @pytest.mark.parametrize("suffix", [".csv", ".parquet"])

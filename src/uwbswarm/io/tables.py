@@ -74,6 +74,11 @@ def read_table(path: str | Path) -> pd.DataFrame:
     estimate table as ``solve`` or ``live`` write it (:func:`uwbswarm.io.estimates.read_ndjson`)."""
     path = Path(path)
     suffix = path.suffix.lower()
+    if path.is_dir():
+        raise DatasetError(
+            f"{path}: a folder, not a table (.csv, .parquet or .ndjson); a ROS 2 bag folder holds a "
+            "metadata.yaml, and this one has none"
+        )
     if suffix not in (".csv", ".parquet", ".ndjson"):
         raise DatasetError(
             f"{path}: unknown table format {path.suffix!r}; expected .csv, .parquet or .ndjson"
