@@ -106,6 +106,10 @@ def test_flight_and_static_modes(tmp_path: Path, capsys: pytest.CaptureFixture[s
         (["calibrate", "--inter-ranges", "i.csv"], "nothing to write"),
         (["calibrate", "--static", "s.csv", "-o", "a.csv", "--biases-out", "b.csv"], "only offsets"),
         (["calibrate", "--inter-ranges", "i.csv", "-o", "a.txt"], "unknown table format"),
+        # Outputs are checked before any work (the input here is not even a range table).
+        (["calibrate", "--inter-ranges", "i.csv", "-o", "a.csv", "--biases-out", "dir.csv"], "is a folder"),
+        (["calibrate", "--inter-ranges", "i.csv", "-o", "dir.csv"], "-o dir.csv: is a folder"),
+        (["calibrate", "--inter-ranges", "i.csv", "-o", "a.csv", "--biases-out", "a.csv"], "the same file"),
     ],
 )
 def test_errors_are_one_line_and_exit_1(
@@ -118,9 +122,11 @@ def test_errors_are_one_line_and_exit_1(
     monkeypatch.chdir(tmp_path)
     for name in ("r.csv", "i.csv", "s.csv"):
         (tmp_path / name).write_text("x\n1\n")
+    (tmp_path / "dir.csv").mkdir()
     assert main(argv) == 1
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+    assert not (tmp_path / "a.csv").exists()
 
 
 def test_subprocess_run(tmp_path: Path) -> None:

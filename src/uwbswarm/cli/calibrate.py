@@ -101,9 +101,22 @@ def _gauge(text: str | None) -> tuple[int, int, int] | None:
 
 
 def _check_outputs(args: argparse.Namespace, anchors_out: bool) -> None:
+    """Before any work: every output can be written (a calibration takes seconds, and a bad second output
+    found after it would leave the first written)."""
+    from uwbswarm.io.estimates import check_output
+
     for flag, path in (("-o", args.output), ("--biases-out", args.biases_out)):
-        if path is not None and Path(path).suffix.lower() not in (".csv", ".parquet"):
+        if path is None:
+            continue
+        if Path(path).suffix.lower() not in (".csv", ".parquet"):
             raise ConfigError(f"{flag} {path}: unknown table format; expected .csv or .parquet")
+        try:
+            check_output(path, (".csv", ".parquet"))
+        except ConfigError as err:
+            raise ConfigError(f"{flag} {err}") from err
+    if args.output is not None and args.biases_out is not None:
+        if Path(args.output).resolve() == Path(args.biases_out).resolve():
+            raise ConfigError(f"-o and --biases-out name the same file {args.output}")
     if anchors_out and args.output is None and args.biases_out is None:
         raise ConfigError("nothing to write: give -o anchors.csv and/or --biases-out biases.csv")
     if not anchors_out and args.biases_out is None:
