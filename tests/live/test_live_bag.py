@@ -64,6 +64,27 @@ def test_live_replays_a_bag(tmp_path: Path, kind: str) -> None:
     assert abs(last["t_device"] - (T0 * 1e-9 + 39 * 0.05 + 0.004)) < 1e-6  # the bag time of its range
 
 
+def test_an_anchors_table_listing_every_node_is_an_error_in_live_and_solve(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """With the tag in the anchors table no node is a tag: both commands say so (live ran to its end with
+    0 fixes and exit 0; solve said no range involved an anchor)."""
+    bag = write_bag(tmp_path / "run.bag", _scene, "ros1")
+    anchors = tmp_path / "anchors.csv"
+    every = np.r_[ANCHORS, [[5.0, 5.0, 1.0]]]
+    pd.DataFrame({"anchor_id": [1, 2, 3, 4, 7], "x": every[:, 0], "y": every[:, 1], "z": every[:, 2]}).to_csv(
+        anchors, index=False
+    )
+    assert main(["live", f"replay:{bag}", "--anchors", str(anchors), "-o", str(tmp_path / "l.ndjson")]) == 1
+    assert "every one between two nodes of the anchors table" in capsys.readouterr().err
+    assert (
+        main(["solve", "--anchors", str(anchors), "--ranges", str(bag), "-o", str(tmp_path / "f.csv")]) == 1
+    )
+    err = capsys.readouterr().err
+    assert "every node of the ranges (1, 2, 3, 4, 7) is in the anchors table" in err
+    assert not (tmp_path / "f.csv").exists()
+
+
 def test_rows_split_by_the_anchors_table() -> None:
     z = np.zeros(0, np.int64)
     rows = RangeRows(

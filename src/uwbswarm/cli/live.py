@@ -228,6 +228,13 @@ def _run(args: argparse.Namespace) -> int:
                 "stream carried no SETTING_FRAME0 with anchors; give --anchors anchors.csv (uwbswarm "
                 "emulate --anchors-out writes the emulator's)"
             )
+    stats = pipeline.stats
+    if stats.anchor_pairs and stats.fixes == 0:
+        raise ConfigError(
+            f"{args.port}: {stats.anchor_pairs} ranges in {summary.elapsed_s:.1f} s, every one between two "
+            f"nodes of the anchors table {args.anchors}, so no node is a tag: list only the anchors there "
+            "(the nodes not listed are the tags)"
+        )
     print(_summary(summary), file=sys.stderr)
     return 0
 

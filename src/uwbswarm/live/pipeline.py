@@ -70,6 +70,8 @@ class PipelineStats:
     gross_ranges : int
         Ranges dropped before solving as impossible: not positive, or longer than the modules' rated range
         plus the anchor layout's extent (:func:`uwbswarm.estimate.plausible_max_range`).
+    anchor_pairs : int
+        Inter-node ranges of a bag replay between two nodes of the anchors table (no tag to place).
     timings : list of StageTiming
         One per ranging frame (the last ``keep`` only).
     """
@@ -82,6 +84,7 @@ class PipelineStats:
     frames_without_anchors: int = 0
     dropped_ranges: int = 0
     gross_ranges: int = 0
+    anchor_pairs: int = 0
     timings: list[StageTiming] = field(default_factory=list)
 
 
@@ -317,6 +320,9 @@ class Pipeline:
         if self._estimator is None or self.anchor_ids is None:
             self._stats.frames_without_anchors += 1
             return None
+        self._stats.anchor_pairs += int(
+            np.sum(np.isin(rows.node_a, self.anchor_ids) & np.isin(rows.node_b, self.anchor_ids))
+        )
         fr = rows_ranges(rows, self.anchor_ids)
         if fr is None:
             return None

@@ -175,6 +175,15 @@ def solve_ranges(
         if frame is not None and tag_tag is not None:
             check_same_key(frame, tag_tag, source, inter_source)
     if frame is None:
+        assert inter is not None  # one of the two is given (checked above)
+        nodes = np.union1d(inter.frame["node_a"].to_numpy(np.int64), inter.frame["node_b"].to_numpy(np.int64))
+        if np.isin(nodes, anchors.ids).all():
+            listed = ", ".join(map(str, nodes.tolist()))
+            raise ConfigError(
+                f"{inter_source}: every node of the ranges ({listed}) is in the anchors table "
+                f"{anchors_source}, so no node is a tag: list only the anchors there (the nodes not listed "
+                "are the tags)"
+            )
         raise ConfigError(f"{inter_source}: no range involves an anchor of the anchors table")
     check_anchor_ids(frame, anchors, source, anchors_source)
     if opts.biases is not None:
