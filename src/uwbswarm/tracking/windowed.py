@@ -57,6 +57,11 @@ class WindowedFixes:
         self.anchors = anchors
         self.inter = inter  # (t, a, b, range) of the inter-tag ranges in the window
         self.opts = opts
+        # The noise scale the fixes are solved and judged at: the ranges' own where they carry one (live
+        # gives every range the scale it measures as it runs; judged at the prior 0.1 m, ranges of 0.25 m
+        # failed the residual test in half its windows), else the options'.
+        own = stream.sigma[np.isfinite(stream.sigma)] if stream.sigma is not None else np.zeros(0)
+        self.sigma = float(np.median(own)) if own.size else opts.sigma
         self.m = len(anchors)
         # Every anchor in one plane, or flat for these radios (on tripods): the mirror stays. ``mirror`` is
         # the tracker's :func:`track_mirror` of these anchors and options.
@@ -102,7 +107,7 @@ class WindowedFixes:
             return usable, pos, cov, amb, contra
         for h in np.unique(heights) if heights is not None else [None]:
             sel = np.ones(n, bool) if h is None else heights == h
-            fix = solve(self.anchors, snap[sel], sigma=opts.sigma, height=None if h is None else float(h))
+            fix = solve(self.anchors, snap[sel], sigma=self.sigma, height=None if h is None else float(h))
             good, fcov, bad = _start_quality(fix, 2 if h is not None else 3, opts.max_age, with_mirror=True)
             p, status = fix.positions, fix.status
             if opts.side is not None:
@@ -156,7 +161,7 @@ class WindowedFixes:
         var = np.trace(p[nbrs, :3, :3], axis1=1, axis2=2) / 3.0
         anchors = np.concatenate([self.anchors, where])
         snap = np.concatenate([self._snapshot(k, np.array([t]))[0], [last[j] for j in nbrs.tolist()]])
-        sigma = np.concatenate([np.full(self.m, self.opts.sigma), np.sqrt(self.opts.sigma**2 + var)])
+        sigma = np.concatenate([np.full(self.m, self.sigma), np.sqrt(self.sigma**2 + var)])
         fix = solve(anchors, snap[None], sigma=sigma[None])
         good, cov, _ = _start_quality(fix, 3, self.opts.max_age, with_mirror=False)
         return (fix.positions[0].copy(), cov[0]) if good[0] else None
