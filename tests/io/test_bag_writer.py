@@ -85,3 +85,32 @@ def test_write_estimates_by_suffix_and_bad_cases(tmp_path: Path) -> None:
     (tmp_path / "d.bag").mkdir()
     with pytest.raises(DatasetError, match="not a file"):
         write_estimates_bag(_table(), tmp_path / "d.bag")
+
+
+@pytest.mark.parametrize("ros2", [False, True])
+def test_a_bag_of_poses_alone_is_a_truth_source(
+    tmp_path: Path, ros2: bool, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """uwbswarm's own output bag (no UWB topic) serves as truth: fixes scored against themselves."""
+    from uwbswarm.cli.main import main
+
+    frame = _table()
+    target = tmp_path / ("fixes" if ros2 else "fixes.bag")
+    write_estimates_bag(frame, target, ros2=ros2)
+    fixes = tmp_path / "fixes.csv"
+    frame.to_csv(fixes, index=False)
+    argv = [
+        "evaluate",
+        "--fixes",
+        str(fixes),
+        "--truth",
+        f"{target}:/uwbswarm/tag5/pose=5",
+        "--format",
+        "json",
+    ]
+    assert main(argv) == 0
+    import json
+
+    report = json.loads(capsys.readouterr().out)
+    assert report["overlap"]["n_matched"] == 5 and report["overlap"]["without_truth"] == ["tag_id=6"]
+    assert report["groups"][0]["3d"]["rmse"] < 1e-6

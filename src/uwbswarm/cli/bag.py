@@ -112,8 +112,9 @@ def _run_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def read_bag_args(args: argparse.Namespace, bag: str | None = None) -> BagTables:
-    """``read_bag`` with the bag options of a command line (``--map``, ``--topic-pattern``, ``--time``)."""
+def read_bag_args(args: argparse.Namespace, bag: str | None = None, *, poses_only: bool = False) -> BagTables:
+    """``read_bag`` with the bag options of a command line (``--map``, ``--topic-pattern``, ``--time``);
+    ``poses_only``: its pose sources alone (a truth needs no UWB topic)."""
     from uwbswarm.io.bagmap import read_bag_map
     from uwbswarm.io.bags import read_bag
 
@@ -125,6 +126,7 @@ def read_bag_args(args: argparse.Namespace, bag: str | None = None) -> BagTables
         truth_topics=_mapping(getattr(args, "truth", None), "truth"),
         anchor_topics=_mapping(getattr(args, "anchor", None), "anchor"),
         mapping=mapping,
+        poses_only=poses_only,
     )
 
 
@@ -246,7 +248,7 @@ def truth_from_bag(
     ns = argparse.Namespace(
         **{**vars(args), "truth": [*truth.items(), *spare.items()] or None, "anchor": None}
     )
-    tables = read_bag_args(ns, bag)
+    tables = read_bag_args(ns, bag, poses_only=True)
     if tables.truth is None:
         raise ConfigError(
             f"--truth {text}: name a pose source (BAG:/vrpn_client_node/uwb_01/pose) or give --map"

@@ -243,6 +243,7 @@ def read_messages(
     *,
     topic_pattern: str | None = None,
     pose_topics: Collection[str] | None = (),
+    poses_only: bool = False,
 ) -> BagMessages:
     """Read the bag's UWB messages and the poses asked for, in columns.
 
@@ -256,6 +257,8 @@ def read_messages(
     pose_topics : collection of str, optional
         Pose sources to read (:func:`pose_source`): PoseStamped, PoseWithCovarianceStamped or Odometry
         topics, or ``/tf:FRAME``; ``None`` reads every PoseStamped topic.
+    poses_only : bool
+        Read the poses alone (a truth source): the bag need hold no UWB topic.
 
     Raises
     ------
@@ -269,12 +272,13 @@ def read_messages(
     index: Ros1Index | Sqlite2Index | McapIndex | None
     index = Ros1Index.read(bag) if bag.is_file() else (Sqlite2Index.read(bag) or McapIndex.read(bag))
     if index is not None:
-        plan = _Plan.make(bag, index.topics, topic_pattern, pose_topics)
+        plan = _Plan.make(bag, index.topics, topic_pattern, pose_topics, poses_only)
         raw = index.raw([t.topic for t in plan.columns])
         if raw is not None and not plan.slow:
             return _messages(bag, plan, raw, [])
     with open_bag(bag) as reader:
-        plan = _Plan.make(bag, {c.topic: c.msgtype for c in reader.connections}, topic_pattern, pose_topics)
+        types = {c.topic: c.msgtype for c in reader.connections}
+        plan = _Plan.make(bag, types, topic_pattern, pose_topics, poses_only)
         if index is None or raw is None:
             by_topic = {c.topic: c for c in reader.connections}
             raw = raw_messages(reader, [by_topic[t.topic] for t in plan.columns])
@@ -307,11 +311,12 @@ class _Plan:
         types: Mapping[str, str],
         topic_pattern: str | None,
         pose_topics: Collection[str] | None,
+        poses_only: bool = False,
     ) -> _Plan:
         regex = topic_regex(topic_pattern or DEFAULT_TOPIC_PATTERN)
-        matched = {t: m for t in types if (m := regex.match(t))}
-        nlink = sorted(t for t, ty in types.items() if ty in NLINK_RANGE_TYPES)
-        if not matched and (topic_pattern is not None or not nlink):
+        matched = {} if poses_only else {t: m for t in types if (m := regex.match(t))}
+        nlink = [] if poses_only else sorted(t for t, ty in types.items() if ty in NLINK_RANGE_TYPES)
+        if not matched and not poses_only and (topic_pattern is not None or not nlink):
             found = sorted(t for t, ty in types.items() if ty == RANGE_TYPE)
             raise DatasetError(
                 f"{bag}: topic pattern {topic_pattern or DEFAULT_TOPIC_PATTERN!r} matches no topic; Range "
@@ -458,6 +463,7 @@ def read_bag(
     anchor_topics: Mapping[str, int] | None = None,
     mapping: BagMap | None = None,
     anchor_spread_m: float = 0.05,
+    poses_only: bool = False,
 ) -> BagTables:
     """Read a bag's UWB ranges, truth and anchors as the tidy tables.
 
@@ -479,6 +485,9 @@ def read_bag(
         Node roles, pose sources and the platform (:mod:`uwbswarm.io.bagmap`).
     anchor_spread_m : float, m
         Largest spread (max - min, any axis) of a static anchor's pose source.
+    poses_only : bool
+        Read the pose sources alone (the truth of an evaluation): the bag need hold no UWB topic, and the
+        range tables come back empty.
 
     Raises
     ------
@@ -492,7 +501,9 @@ def read_bag(
     anchor_map = {s: a for a, s in bag_map.anchors.items() if isinstance(s, str)} | dict(anchor_topics or {})
     platform = bag_map.platform
     wanted = [*truth_map, *anchor_map, *([platform.pose] if platform else [])]
-    msgs = read_messages(path, topic_pattern=topic_pattern or bag_map.topic_pattern, pose_topics=wanted)
+    msgs = read_messages(
+        path, topic_pattern=topic_pattern or bag_map.topic_pattern, pose_topics=wanted, poses_only=poses_only
+    )
     merge = merge_twins(msgs.ranges, time=source)
     nl_anchor, nl_inter, nl_times = _nlink_tables(msgs, source, bag_map.nlink)
     inter_frame = pd.DataFrame(
