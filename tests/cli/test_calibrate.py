@@ -83,7 +83,7 @@ def test_flight_and_static_modes(tmp_path: Path, capsys: pytest.CaptureFixture[s
     args = ["calibrate", "--anchors", str(tmp_path / "anchors.csv"), "--ranges", str(tmp_path / "flight.csv")]
     out = ["-o", str(tmp_path / "cal.csv"), "--biases-out", str(tmp_path / "b.csv"), "--prior-sigma", "0.3"]
     assert main([*args, *out]) == 0
-    assert "adjusted 8 anchors" in capsys.readouterr().out
+    assert "adjusted 8 of 8 anchors and 10 of 10 delays" in capsys.readouterr().out
     b = pd.read_csv(tmp_path / "b.csv")
     assert set(b.columns) >= {"anchor_id", "tag_id", "channel", "bias_m"} and len(b) == 10
     solve = ["solve", "--anchors", str(tmp_path / "cal.csv"), "--biases", str(tmp_path / "b.csv")]

@@ -239,7 +239,9 @@ def _flight(args: argparse.Namespace) -> dict[str, Any]:
     paths = _write(args, cal.anchors_frame(), cal.biases())
     return {
         "headline": (
-            f"adjusted {len(cal.anchor_ids)} anchors and {int(cal.delay_determined.sum())} delays over "
+            f"adjusted {int(cal.anchor_determined.any(axis=1).sum())} of {len(cal.anchor_ids)} anchors and "
+            f"{int(cal.delay_determined.sum())} of {cal.delay_determined.size} delays (the others kept at "
+            f"their priors) over "
             f"{cal.n_places} places ({cal.n_ranges} ranges, noise {cal.sigma:.3f} m)"
             + (f"; wrote {', '.join(paths)}" if paths else "")
         ),
