@@ -110,14 +110,14 @@ def test_fractional_ids_are_errors_naming_column_and_row(tmp_path: Path, column:
     msg = str(err.value)
     assert str(path) in msg
     assert f"column {column!r} must hold whole numbers" in msg
-    assert "row 7 has" in msg and str(value) in msg
+    assert "row 7 (line 9) has" in msg and str(value) in msg
 
 
 def test_fractional_id_message_shows_the_plain_value(tmp_path: Path) -> None:
     frame = _snapshot_rows(np.random.default_rng(5))
     frame["epoch"] = frame["epoch"].astype(float)
     frame.loc[7, "epoch"] = 1.5
-    with pytest.raises(DatasetError, match=r"row 7 has 1\.5$"):
+    with pytest.raises(DatasetError, match=r"row 7 \(line 9\) has 1\.5$"):
         RangeTable.read(_write(frame, tmp_path))
 
 
@@ -226,7 +226,7 @@ def test_a_node_ranging_to_itself_is_an_error(tmp_path: Path) -> None:
         {"t": [0.1, 0.2, 0.3], "node_a": [1, 4, 2], "node_b": [2, 4, 4], "range_m": [1.0] * 3}
     )
     path = _write(frame, tmp_path, "inter.csv")
-    with pytest.raises(DatasetError, match=re.escape(f"{path}: row 1 ranges node 4 to itself")):
+    with pytest.raises(DatasetError, match=re.escape(f"{path}: row 1 (line 3) ranges node 4 to itself")):
         InterRangeTable.read(path)
 
 
@@ -247,3 +247,23 @@ def test_inter_without_key_names_the_columns(tmp_path: Path) -> None:
     path = _write(frame, tmp_path, "inter.csv")
     with pytest.raises(DatasetError, match=re.escape(f"{path}: no time column")):
         InterRangeTable.read(path)
+
+
+def test_a_non_numeric_value_and_a_duplicate_anchor_are_named_by_file_and_line(tmp_path: Path) -> None:
+    from uwbswarm.io.tables import read_anchors
+
+    frame = _snapshot_rows(np.random.default_rng(7))
+    frame["range_m"] = frame["range_m"].astype(object)
+    frame.loc[4, "range_m"] = "abc"
+    path = _write(frame, tmp_path)
+    with pytest.raises(DatasetError, match=re.escape(f"{path}: column 'range_m' must be float64; bad value")):
+        RangeTable.read(path)
+    with pytest.raises(DatasetError, match=re.escape("['abc'] at row 4 (line 6)")):
+        RangeTable.read(path)
+    anchors = _write(
+        pd.DataFrame({"anchor_id": [1, 2, 1], "x": [0.0, 1.0, 2.0], "y": 0.0, "z": 0.0}), tmp_path, "a.csv"
+    )
+    with pytest.raises(
+        DatasetError, match=re.escape(f"{anchors}: anchor_id 1 appears more than once (row 0 (line 2), row 2")
+    ):
+        read_anchors(anchors)

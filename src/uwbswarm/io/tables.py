@@ -143,15 +143,25 @@ def _coerce(frame: pd.DataFrame, column: str, dtype: str, source: str) -> None:
         if bad.any():
             row = int(np.flatnonzero(bad.to_numpy())[0])
             raise DatasetError(
-                f"{source}: column {column!r} must hold whole numbers; row {row} has {_plain(col.iloc[row])}"
+                f"{source}: column {column!r} must hold whole numbers; {_row(source, row)} has "
+                f"{_plain(col.iloc[row])}"
             )
         frame[column] = num.astype(np.int64)
         return
     try:
         frame[column] = col.astype(dtype)
     except (ValueError, TypeError) as err:
-        bad_values = col[pd.to_numeric(col, errors="coerce").isna()].head(1).tolist()
-        raise DatasetError(f"{source}: column {column!r} must be {dtype}; bad value {bad_values}") from err
+        bad = pd.to_numeric(col, errors="coerce").isna().to_numpy() & col.notna().to_numpy()
+        row = int(np.flatnonzero(bad)[0]) if bad.any() else 0
+        raise DatasetError(
+            f"{source}: column {column!r} must be {dtype}; bad value {[col.iloc[row]]} at {_row(source, row)}"
+        ) from err
+
+
+def _row(source: str, row: int) -> str:
+    """A data row as the messages name it: its index, and in a CSV file also its line (the header is line
+    1; rows are checked in the file's order)."""
+    return f"row {row}" + (f" (line {row + 2})" if source.lower().endswith(".csv") else "")
 
 
 def _plain(value: object) -> str:
@@ -168,7 +178,9 @@ def _check_times(frame: pd.DataFrame, source: str) -> None:
         t = frame["t"].to_numpy(np.float64)
         if not np.isfinite(t).all():
             row = int(np.flatnonzero(~np.isfinite(t))[0])
-            raise DatasetError(f"{source}: column 't' must be finite seconds; row {row} has {t[row]}")
+            raise DatasetError(
+                f"{source}: column 't' must be finite seconds; {_row(source, row)} has {t[row]}"
+            )
 
 
 def _coerce_keys(frame: pd.DataFrame, source: str) -> None:
@@ -246,7 +258,9 @@ class Anchors:
         pos = frame[["x", "y", "z"]].to_numpy(np.float64)
         if not np.isfinite(pos).all():
             row = int(np.flatnonzero(~np.isfinite(pos).all(axis=1))[0])
-            raise DatasetError(f"{source}: row {row} has a non-finite coordinate {pos[row].tolist()}")
+            raise DatasetError(
+                f"{source}: {_row(source, row)} has a non-finite coordinate {pos[row].tolist()}"
+            )
         if len(pos) == 0:
             raise DatasetError(f"{source}: no anchors")
         far = np.abs(pos).max(axis=1) > MAX_COORDINATE_M
@@ -256,7 +270,13 @@ class Anchors:
                 f"{source}: anchor_id {int(frame['anchor_id'].iloc[row])} at {pos[row].tolist()} m is beyond "
                 f"{MAX_COORDINATE_M:.0e} m of the origin; coordinates are metres in a local frame"
             )
-        return cls(ids=frame["anchor_id"].to_numpy(np.int64), positions=pos)
+        ids = frame["anchor_id"].to_numpy(np.int64)
+        _, first, count = np.unique(ids, return_index=True, return_counts=True)
+        if (count > 1).any():
+            dup = int(ids[first[count > 1][0]])
+            rows = ", ".join(_row(source, int(r)) for r in np.flatnonzero(ids == dup))
+            raise DatasetError(f"{source}: anchor_id {dup} appears more than once ({rows})")
+        return cls(ids=ids, positions=pos)
 
 
 def read_anchors(path: str | Path) -> Anchors:
@@ -447,7 +467,9 @@ class InterRangeTable:
         same = frame["node_a"].to_numpy() == frame["node_b"].to_numpy()
         if same.any():
             row = int(np.flatnonzero(same)[0])
-            raise DatasetError(f"{source}: row {row} ranges node {frame['node_a'].iloc[row]} to itself")
+            raise DatasetError(
+                f"{source}: {_row(source, row)} ranges node {frame['node_a'].iloc[row]} to itself"
+            )
         keys = [c for c in ("run", "epoch", "t") if c in frame.columns] + ["node_a", "node_b"]
         keys += ["channel"] if "channel" in frame.columns else []
         frame, merged = _dedupe(frame, keys, source)
