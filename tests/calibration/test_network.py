@@ -165,6 +165,8 @@ def test_table_wrapper_names_nodes_by_id_and_writes_tables() -> None:
     assert np.isnan(biases.tag).all() and biases.anchor.tolist() == ids.tolist()
     with pytest.raises(ConfigError, match="no range"):
         calibrate_anchors(inter, gauge=(1, 2, 3))
+    with pytest.raises(ConfigError, match="--gauge 14,14,16: the gauge needs distinct nodes"):
+        calibrate_anchors(inter, gauge=(14, 14, 16))
 
 
 def test_link_means_take_the_direct_path_mode() -> None:

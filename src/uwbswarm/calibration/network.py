@@ -561,6 +561,8 @@ def calibrate_anchors(
         missing = [i for i in gauge if i not in ids]
         if missing:
             raise ConfigError(f"--gauge nodes {missing} have no range in {source} (nodes {ids.tolist()})")
+        if len(set(gauge)) != len(gauge):
+            raise ConfigError(f"--gauge {','.join(map(str, gauge))}: the gauge needs distinct nodes")
         g = tuple(int(np.searchsorted(ids, i)) for i in gauge)
     surv = None
     if surveyed is not None:
