@@ -270,6 +270,11 @@ def test_bad_input_is_one_precise_error() -> None:
         DatasetError, match=r"est.csv: none of the 40 estimates overlaps truth.csv in column 't'"
     ):
         evaluate_fixes(est, _truth(), t_offset=100.0, source="est.csv", truth_source="truth.csv")
+    other = TruthTable.from_frame(_truth().frame.query("tag_id == 1").assign(tag_id=9))
+    with pytest.raises(
+        DatasetError, match=r"est.csv: no tag of the estimates has truth in truth.csv: .* the truth tag_id=9$"
+    ):
+        evaluate_fixes(est, other, source="est.csv", truth_source="truth.csv")
     epochs = TruthTable.from_frame(pd.DataFrame({"epoch": [1, 2], "tag_id": 1, "x": 0.0, "y": 0.0, "z": 0.0}))
     with pytest.raises(DatasetError, match=r"est\.csv is keyed by 't' but truth\.csv by 'epoch'"):
         evaluate_fixes(est, epochs, source="est.csv", truth_source="truth.csv")

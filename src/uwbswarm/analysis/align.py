@@ -495,6 +495,12 @@ def _match_interpolated(
         t_max_diff_default=t_max_diff is None,
         truth_interval=interval,
     )
+    if ov.n_matched == 0 and ov.n_without_truth == n:
+        # No tag is in both: a question of ids, not of time.
+        raise DatasetError(
+            f"{source}: no tag of the estimates has truth in {truth_source}: the estimates hold "
+            f"{', '.join(without)}, the truth {', '.join(_label(track, k) for k in tracks)}"
+        )
     if ov.n_matched == 0:
         t_all = np.concatenate([tt for tt, _ in tracks.values()])
         raise DatasetError(
