@@ -65,7 +65,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="range offsets to remove (calibrate --biases-out: anchor_id, tag_id, [channel,] bias_m in m)",
     )
     p.add_argument("--method", default="auto", choices=[m.value for m in Method], help="default auto")
-    p.add_argument("--sigma", type=float, default=None, help="range standard deviation in m (default 0.1)")
+    p.add_argument(
+        "--sigma",
+        type=float,
+        default=None,
+        help="range standard deviation in m, stated (default: measured from the data; 0.1 m is the prior)",
+    )
     p.add_argument("--2d", dest="two_d", action="store_true", help="known height: solve x, y only")
     p.add_argument(
         "--height",

@@ -152,7 +152,7 @@ class SolveOptions:
         for name in ("sigma", "rate", "max_age", "max_gap", "q", "max_range"):
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value > 0):
-                raise ConfigError(f"--{name.replace('_', '-')} must be positive; got {value}")
+                raise ConfigError(f"--{name.replace('_', '-')} must be a finite number > 0; got {value}")
         if self.q is not None and self.q > MAX_Q:
             raise ConfigError(
                 f"--q must be at most {MAX_Q:g} m²/s³ (beyond any UAV's motion); got {self.q:g}"
