@@ -149,3 +149,24 @@ def test_live_summary_names_other_products_frames() -> None:
     summary = run_live(Port(), pipe)  # type: ignore[arg-type]
     assert summary.fixes == 20 and summary.stream == "other products' frames IOT_FRAME0 1"
     assert "other products' frames IOT_FRAME0 1" in _summary(summary)
+
+
+def test_a_replay_at_another_speed_gives_the_same_fixes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bag = write_bag(tmp_path / "run.bag", _scene, "ros1")
+    anchors = tmp_path / "anchors.csv"
+    pd.DataFrame(
+        {"anchor_id": [1, 2, 3, 4], "x": ANCHORS[:, 0], "y": ANCHORS[:, 1], "z": ANCHORS[:, 2]}
+    ).to_csv(anchors, index=False)
+    fixes = []
+    for speed in ("1", "25"):
+        out = tmp_path / f"live{speed}.ndjson"
+        argv = ["live", f"replay:{bag}", "--anchors", str(anchors), "--tag-bias", "0", "--sigma", "0.1"]
+        assert main([*argv, "--q", "1", "--speed", speed, "-o", str(out)]) == 0
+        rows = [r for r in map(json.loads, out.read_text().splitlines()) if r["type"] == "fix"]
+        fixes.append([(r["t_device"], r["x"], r["y"], r["z"], r["status"]) for r in rows])
+    assert len(fixes[0]) > 100 and fixes[0] == fixes[1]
+    capsys.readouterr()
+    assert main(["live", f"replay:{bag}", "--anchors", str(anchors), "--speed", "0"]) == 1
+    assert "--speed 0.0: the replay speed must be > 0" in capsys.readouterr().err

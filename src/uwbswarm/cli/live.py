@@ -185,7 +185,9 @@ def _run(args: argparse.Namespace) -> int:
             MavlinkSink(args.mavlink, MavlinkMessage.parse(args.mavlink_message), _origin(args.origin))
         )
     # The source first (a missing port is one error line, exit 1), then the outputs.
-    source = open_source(args.port, baud=args.baud, stall_s=args.stall, clock=lambda: pipeline.elapsed())
+    source = open_source(
+        args.port, baud=args.baud, stall_s=args.stall, clock=lambda: pipeline.elapsed(), speed=args.speed
+    )
     source.open()
     sinks: list[Sink] = []
     with contextlib.ExitStack() as stack:
@@ -398,6 +400,13 @@ def register(sub: Any) -> None:
     )
     parser.add_argument("--origin", metavar="LAT,LON,HEIGHT", help="geodetic origin of the anchors (for gps)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="replay:FILE at X times its recorded rate (default 1; 10 plays a minute in 6 s)",
+    )
     parser.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
     parser.add_argument(
         "--stall", type=float, default=1.0, metavar="S", help="report a stall after S s of silence"

@@ -218,9 +218,14 @@ class ReplayLink:
         self, path: str | Path, speed: float = 1.0, clock: Callable[[], float] | None = None
     ) -> None:
         if not speed > 0:
-            raise ConfigError(f"replay speed {speed}; expected > 0")
+            raise ConfigError(f"--speed {speed}: the replay speed must be > 0")
         self.path = Path(path)
         self.port = f"{REPLAY_PREFIX}{path}"
+        if self.path.is_dir():
+            raise DeviceError(
+                f"replay capture {self.path} is a folder: a capture is a file, and a ROS 2 bag folder holds "
+                "a metadata.yaml, which this one has none of"
+            )
         if not self.path.is_file():
             raise DeviceError(f"replay capture {self.path} does not exist")
         self.speed = speed
@@ -288,7 +293,7 @@ class BagReplay:
         from uwbswarm.io.bags import read_bag
 
         if not speed > 0:
-            raise ConfigError(f"replay speed {speed}; expected > 0")
+            raise ConfigError(f"--speed {speed}: the replay speed must be > 0")
         self.port = f"{REPLAY_PREFIX}{path}"
         self.speed = speed
         tables = read_bag(path)
@@ -348,8 +353,10 @@ def open_source(
     stall_s: float = 1.0,
     reconnect_s: float = 0.5,
     clock: Callable[[], float] | None = None,
+    speed: float = 1.0,
 ) -> SerialLink | ReplayLink | BagReplay:
-    """The source for a ``live`` PORT argument: ``replay:FILE`` (a capture or a bag), a serial port or URL."""
+    """The source for a ``live`` PORT argument: ``replay:FILE`` (a capture or a bag, played at ``speed``
+    times its recorded rate), a serial port or URL."""
     if not port:
         raise ConfigError("PORT is empty; expected a serial device, a pseudo-terminal or replay:FILE")
     if port.startswith(REPLAY_PREFIX):
@@ -357,6 +364,8 @@ def open_source(
 
         path = port[len(REPLAY_PREFIX) :]
         if is_bag(path):
-            return BagReplay(path, clock=clock)
-        return ReplayLink(path, clock=clock)
+            return BagReplay(path, speed=speed, clock=clock)
+        return ReplayLink(path, speed=speed, clock=clock)
+    if speed != 1.0:
+        raise ConfigError(f"--speed {speed:g} applies to replay:FILE; {port} is a live device")
     return SerialLink(port, baud, stall_s, reconnect_s, clock)
