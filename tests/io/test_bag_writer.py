@@ -114,3 +114,21 @@ def test_a_bag_of_poses_alone_is_a_truth_source(
     report = json.loads(capsys.readouterr().out)
     assert report["overlap"]["n_matched"] == 5 and report["overlap"]["without_truth"] == ["tag_id=6"]
     assert report["groups"][0]["3d"]["rmse"] < 1e-6
+
+
+def test_bag_convert_of_a_bag_of_poses_alone_writes_its_truth(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from uwbswarm.cli.main import main
+
+    target = tmp_path / "fixes.bag"
+    write_estimates_bag(_table(), target)
+    out = tmp_path / "tables"
+    assert main(["bag", "convert", str(target), "-o", str(out), "--truth", "/uwbswarm/tag6/pose=6"]) == 0
+    assert [p.name for p in out.iterdir()] == ["truth.csv"]
+    truth = pd.read_csv(out / "truth.csv")
+    assert truth["tag_id"].tolist() == [6] * 5 and np.allclose(truth["x"], np.arange(5.0) + 6)
+    capsys.readouterr()
+    # Without a pose source to read, no UWB topic is still an error.
+    assert main(["bag", "convert", str(target), "-o", str(tmp_path / "none")]) == 1
+    assert "matches no topic" in capsys.readouterr().err

@@ -112,9 +112,12 @@ def _run_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def read_bag_args(args: argparse.Namespace, bag: str | None = None, *, poses_only: bool = False) -> BagTables:
+def read_bag_args(
+    args: argparse.Namespace, bag: str | None = None, *, poses_only: bool = False, need_ranges: bool = True
+) -> BagTables:
     """``read_bag`` with the bag options of a command line (``--map``, ``--topic-pattern``, ``--time``);
-    ``poses_only``: its pose sources alone (a truth needs no UWB topic)."""
+    ``poses_only``: its pose sources alone (a truth needs no UWB topic); ``need_ranges`` False: a bag
+    without UWB topics gives its pose sources alone."""
     from uwbswarm.io.bagmap import read_bag_map
     from uwbswarm.io.bags import read_bag
 
@@ -127,6 +130,7 @@ def read_bag_args(args: argparse.Namespace, bag: str | None = None, *, poses_onl
         anchor_topics=_mapping(getattr(args, "anchor", None), "anchor"),
         mapping=mapping,
         poses_only=poses_only,
+        need_ranges=need_ranges,
     )
 
 
@@ -138,13 +142,14 @@ def _run_convert(args: argparse.Namespace) -> int:
         from uwbswarm.errors import ConfigError
 
         raise ConfigError(f"{out}: exists and is not a folder")
-    tables = read_bag_args(args)
+    tables = read_bag_args(args, need_ranges=False)
     # Everything is read before anything is written, and the files go in together: a bad bag or a failed
     # write leaves the folder as it was.
     from uwbswarm.io.outputs import write_folder
 
     def write(tmp: Path) -> list[Path]:
-        paths = [write_table(tables.inter.frame, tmp / "inter_ranges.csv")]
+        # A mocap-only bag has no range to write.
+        paths = [write_table(tables.inter.frame, tmp / "inter_ranges.csv")] if len(tables.inter.frame) else []
         if tables.ranges is not None:
             paths.append(write_table(tables.ranges.frame, tmp / "ranges.csv"))
         if tables.truth is not None:

@@ -244,6 +244,7 @@ def read_messages(
     topic_pattern: str | None = None,
     pose_topics: Collection[str] | None = (),
     poses_only: bool = False,
+    need_ranges: bool = True,
 ) -> BagMessages:
     """Read the bag's UWB messages and the poses asked for, in columns.
 
@@ -259,6 +260,8 @@ def read_messages(
         topics, or ``/tf:FRAME``; ``None`` reads every PoseStamped topic.
     poses_only : bool
         Read the poses alone (a truth source): the bag need hold no UWB topic.
+    need_ranges : bool
+        Whether a bag without UWB topics is an error (else its poses are read and no range).
 
     Raises
     ------
@@ -272,13 +275,13 @@ def read_messages(
     index: Ros1Index | Sqlite2Index | McapIndex | None
     index = Ros1Index.read(bag) if bag.is_file() else (Sqlite2Index.read(bag) or McapIndex.read(bag))
     if index is not None:
-        plan = _Plan.make(bag, index.topics, topic_pattern, pose_topics, poses_only)
+        plan = _Plan.make(bag, index.topics, topic_pattern, pose_topics, poses_only, need_ranges)
         raw = index.raw([t.topic for t in plan.columns])
         if raw is not None and not plan.slow:
             return _messages(bag, plan, raw, [])
     with open_bag(bag) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
-        plan = _Plan.make(bag, types, topic_pattern, pose_topics, poses_only)
+        plan = _Plan.make(bag, types, topic_pattern, pose_topics, poses_only, need_ranges)
         if index is None or raw is None:
             by_topic = {c.topic: c for c in reader.connections}
             raw = raw_messages(reader, [by_topic[t.topic] for t in plan.columns])
@@ -312,11 +315,13 @@ class _Plan:
         topic_pattern: str | None,
         pose_topics: Collection[str] | None,
         poses_only: bool = False,
+        need_ranges: bool = True,
     ) -> _Plan:
         regex = topic_regex(topic_pattern or DEFAULT_TOPIC_PATTERN)
         matched = {} if poses_only else {t: m for t in types if (m := regex.match(t))}
         nlink = [] if poses_only else sorted(t for t, ty in types.items() if ty in NLINK_RANGE_TYPES)
-        if not matched and not poses_only and (topic_pattern is not None or not nlink):
+        ranges_asked = need_ranges and not poses_only
+        if not matched and ranges_asked and (topic_pattern is not None or not nlink):
             found = sorted(t for t, ty in types.items() if ty == RANGE_TYPE)
             raise DatasetError(
                 f"{bag}: topic pattern {topic_pattern or DEFAULT_TOPIC_PATTERN!r} matches no topic; Range "
@@ -464,6 +469,7 @@ def read_bag(
     mapping: BagMap | None = None,
     anchor_spread_m: float = 0.05,
     poses_only: bool = False,
+    need_ranges: bool = True,
 ) -> BagTables:
     """Read a bag's UWB ranges, truth and anchors as the tidy tables.
 
@@ -488,6 +494,9 @@ def read_bag(
     poses_only : bool
         Read the pose sources alone (the truth of an evaluation): the bag need hold no UWB topic, and the
         range tables come back empty.
+    need_ranges : bool
+        Whether a bag without UWB topics is an error; else (``bag convert`` of a mocap-only bag) its pose
+        sources are read and the range tables are empty.
 
     Raises
     ------
@@ -502,7 +511,11 @@ def read_bag(
     platform = bag_map.platform
     wanted = [*truth_map, *anchor_map, *([platform.pose] if platform else [])]
     msgs = read_messages(
-        path, topic_pattern=topic_pattern or bag_map.topic_pattern, pose_topics=wanted, poses_only=poses_only
+        path,
+        topic_pattern=topic_pattern or bag_map.topic_pattern,
+        pose_topics=wanted,
+        poses_only=poses_only,
+        need_ranges=need_ranges or not wanted,
     )
     merge = merge_twins(msgs.ranges, time=source)
     nl_anchor, nl_inter, nl_times = _nlink_tables(msgs, source, bag_map.nlink)
