@@ -104,16 +104,23 @@ def test_three_nlos_links_with_delays_per_node_are_found_together(seed: int, str
     assert (np.abs(cal.delays[ok] - delays) <= SIGMAS * cal.delay_sigma[ok] + EXACT_M).all()
 
 
-#: Two simulated layouts (``benchmarks/bench_calibration.py`` section 1, seed 1, runs 3 and 106: x, y,
+#: Simulated layouts (``benchmarks/bench_calibration.py`` section 1, seed 1, runs 3, 64 and 106: x, y,
 #: delays and NLOS links) whose per-node delays absorbed their NLOS links: the fit bent until the misfit
-#: was spread over every link, the scatter tau grew to cover it (0.11 m on the second), and no link was
-#: rejected at that tau.
+#: was spread over every link, the scatter tau grew to cover it (0.11 m on run 106), and no link was
+#: rejected at that tau. On run 64 the link tests also took back a 1.17 m NLOS link whose linearised
+#: prediction passed, though the fit with it did not.
 ABSORBED = {
     "run 3": (
         [8.15, 6.07, 0.01, 9.96, 1.72, 5.31, 0.47, 0.79],
         [2.58, 4.93, 4.23, 0.53, 0.18, 2.66, 0.93, 6.71],
         [0.09, 0.34, 0.2, 0.14, 0.32, 0.28, 0.15, 0.23],
         {(4, 5): 0.71, (2, 7): 0.98, (5, 7): 0.92},
+    ),
+    "run 64": (
+        [6.87, 4.83, 7.0, 5.89, 3.2, 0.84, 2.05, 5.52],
+        [1.22, 3.61, 8.87, 5.43, 8.38, 8.89, 9.09, 6.32],
+        [0.3, 0.15, 0.13, 0.31, 0.05, 0.15, 0.13, 0.13],
+        {(0, 4): 1.02, (0, 1): 1.17, (5, 7): 1.01},
     ),
     "run 106": (
         [1.48, 8.74, 9.87, 8.65, 6.57, 1.6, 8.91, 0.24],

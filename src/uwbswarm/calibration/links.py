@@ -86,6 +86,13 @@ class LinkMeans:
     n: IntArray
     n_total: IntArray
 
+    def subset(self, keep: BoolArray) -> LinkMeans:
+        """The links where ``keep`` (L,) holds."""
+        return LinkMeans(
+            self.a[keep], self.b[keep], self.mean[keep], self.std_error[keep], self.spread[keep],
+            self.n[keep], self.n_total[keep],
+        )  # fmt: skip
+
 
 def usable(range_m: FloatArray) -> BoolArray:
     """(R,) ranges that are finite, positive and within MAX_RANGE_M."""

@@ -54,6 +54,7 @@ from uwbswarm.calibration.network_model import (
     _to_gauge,
 )
 from uwbswarm.calibration.network_subsets import (
+    DELETION_K,
     REJECT_ALPHA_LONG,
     _clean_explanation,
     _deletion_score,
@@ -149,7 +150,9 @@ def _solve_active(
     gauge, tau, rejected links, links used). ``explain``: try the other explanations of
     :func:`_clean_explanation` when the links kept scatter beyond their own errors."""
     used = active[links.a] & active[links.b]
-    start = _mds(n, links, active, dim)
+    # The layout starts from the links not rejected already (an explanation tried without its NLOS links
+    # starts where they do not bend it).
+    start = _mds(n, links.subset(~rejected_in) if rejected_in.any() else links, active, dim)
     g = _choose_gauge(start, active, asked)
     base = _to_gauge(start, g)
     lay = _layout(n, dim, _gauge_fixed(n, dim, g), delays, active)
@@ -167,8 +170,16 @@ def _solve_active(
         # spread), and the per-node fit starts from it.
         lay_c = _layout(n, dim, _gauge_fixed(n, dim, g), DelayModel.COMMON, active)
         x, d0, tau_c = _robust(x, d0, lay_c, links, sel, red_share, active, g)
-        # The links that layout leaves far out seed another explanation (:func:`_clean_explanation`).
-        seeds.append(rejected | _first_suspects(x, d0, links, sel, tau_c, limits, lay_c.n_params))
+        # The links that layout reads longest seed other explanations (:func:`_clean_explanation`): the
+        # DELETION_K longest, and fewer. Its scatter tau takes the delays' spread, so none may stand out
+        # at it, yet NLOS links of decimetres still read the longest.
+        idx = np.flatnonzero(sel)
+        e = _residual(x, d0, links.a[idx], links.b[idx], links.mean[idx])
+        order = idx[np.argsort(-e / _link_sd(links.std_error[idx], tau_c))]
+        for k in range(min(DELETION_K, len(order)), 0, -1):
+            top = np.zeros(len(links.a), bool)
+            top[order[:k]] = True
+            seeds.append(rejected | top)
         x, d0, tau = _robust(x, d0, lay, links, sel, red_share, active, g, warm=tau_c)
     else:
         x, d0, tau = _robust(x, d0, lay, links, sel, red_share, active, g)
@@ -208,6 +219,7 @@ def _solve_active(
                 null_a is None
                 and g_a == g
                 and tau_a < tau
+                and int((rej_a & used).sum()) <= _most_rejected(int(used.sum()), lay.n_params)
                 and _deletion_score(x_a, d_a, links, used, rej_a, at, limits)
                 < _deletion_score(x, d0, links, used, rejected, at, limits)
             ):
@@ -532,9 +544,25 @@ def _snoop(
         eo = _residual(x, d0, a_all[out_idx], b_all[out_idx], m_all[out_idx]) * wo
         zo = eo / np.sqrt(1.0 + _leverage(jo, cov))
         fits = (zo <= limits[0]) & (zo >= -limits[1])
-        if not fits.any():
+        # The best predicted first; each taken back only if the fit with it confirms the prediction: its
+        # chi-square at this tau grows by less than a link's price (the long limit squared). Along a
+        # direction the links barely determine (delays per node on a weak layout) the linearised
+        # prediction is so uncertain that a 0.74 m NLOS link passed it, and the fit with it bent into a
+        # layout that kept every link at a scatter 0.01 m beyond their errors.
+        kept_now = float(np.sum(e**2))
+        back = None
+        for c in out_idx[np.argsort(np.abs(zo))][: int(fits.sum())]:
+            trial = sel.copy()
+            trial[c] = True
+            wt = 1.0 / _link_sd(s_all[trial], tau)
+            xt, dt = _fit(x, d0, lay, a_all[trial], b_all[trial], m_all[trial], wt, FINAL_LOSS)
+            grown = float(np.sum((_residual(xt, dt, a_all[trial], b_all[trial], m_all[trial]) * wt) ** 2))
+            if grown - kept_now <= limits[0] ** 2:
+                back = int(c)
+                break
+        if back is None:
             break
-        rejected[out_idx[int(np.argmin(np.where(fits, np.abs(zo), np.inf)))]] = False
+        rejected[back] = False
     else:
         raise GeometryError("the link tests did not settle on a set of links to keep")  # pragma: no cover
     return x, d0, tau, rejected, cov, None
