@@ -77,6 +77,9 @@ def test_surveyed_points_resolve_the_reflection() -> None:
         cal = calibrate_network(a, b, r, 6, dim=2, delays="none", surveyed=survey)
         np.testing.assert_allclose(cal.positions[:, :2], survey[:, :2], atol=1e-5)
         assert cal.aligned and cal.alignment_rms_m < 1e-5
+        # The notes say the layout was moved onto the survey, not that it sits in the gauge.
+        assert any("then moved onto the surveyed points" in note for note in cal.notes)
+        assert not any("(the mirror image fits the ranges as well)" in note for note in cal.notes)
         del reflected
     flags = {calibrate_network(a, b, r, 6, dim=2, delays="none", surveyed=s).reflected for s in (x, mirrored)}
     assert flags == {True, False}

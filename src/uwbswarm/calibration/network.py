@@ -439,20 +439,24 @@ def calibrate_network(
     if dim == 2:
         cov3[active, 2, 2] = np.nan  # a 2-D layout says nothing about heights: z = 0 is the model's
     gn = [int(names[i]) for i in g]
-    notes.append(
-        f"ranges fix the layout up to a rigid motion and a reflection: gauge node {gn[0]} at the origin, "
-        f"node {gn[1]} on +x, node {gn[2]} in the xy-plane at y > 0"
+    gauge_text = (
+        f"node {gn[0]} at the origin, node {gn[1]} on +x, node {gn[2]} in the xy-plane at y > 0"
         + (f", node {gn[3]} at z > 0" if dim == 3 else "")
-        + " (the mirror image fits the ranges as well)"
     )
     aligned, reflected, align_rms = False, False, float("nan")
-    if surveyed is not None:
+    if surveyed is None:
+        notes.append(
+            f"ranges fix the layout up to a rigid motion and a reflection: gauge {gauge_text} (the mirror "
+            "image fits the ranges as well)"
+        )
+    else:
         pos, cov3, reflected, align_rms = _align(
             pos, cov3, np.asarray(surveyed, dtype=np.float64), dim, active
         )
         aligned = True
         notes.append(
-            f"aligned to the surveyed points (RMS {align_rms:.3f} m"
+            f"ranges fix the layout up to a rigid motion and a reflection: solved with {gauge_text}, then "
+            f"moved onto the surveyed points (RMS {align_rms:.3f} m"
             + (", with a reflection: the survey resolves the mirror)" if reflected else ")")
         )
     dout = np.where(active, dvec, np.nan)
