@@ -292,6 +292,11 @@ def test_pose_types_tf_and_platform(nlink_bags: dict[str, Path], tmp_path: Path)
         got = tracks[tracks["anchor_id"] == 11][["x", "y", "z"]].to_numpy()[k]
         assert np.allclose(got, want)
     assert tables.platform is not None and len(tables.platform) == N
+    with pytest.raises(
+        DatasetError,
+        match=r"no transform to the frame\(s\) /tf:nope on their tf topic; the frames it has: /tf:",
+    ):
+        read_bag(nlink_bags["ros1"], truth_topics={"/tf:nope": 7})
 
 
 def test_two_namespaces_with_one_id_need_the_mapping(nlink_bags: dict[str, Path], tmp_path: Path) -> None:

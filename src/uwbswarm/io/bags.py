@@ -348,6 +348,7 @@ def _messages(bag: Path, plan: _Plan, raw: RawMessages, slow: list[tuple[str, st
     nlink_t: list[int] = []
     nlink_topic: list[str] = []
     tf_rows: list[tuple[str, int, int, float, float, float, float, float, float, float]] = []
+    seen_frames: set[str] = set()
     for topic, msgtype, t_ns, msg in slow:
         if msgtype in NLINK_RANGE_TYPES:
             nlink_rows.append((msgtype, msg))
@@ -355,6 +356,7 @@ def _messages(bag: Path, plan: _Plan, raw: RawMessages, slow: list[tuple[str, st
             nlink_topic.append(topic)
             continue
         for tf in msg.transforms:
+            seen_frames.add(f"{topic}:{tf.child_frame_id}")
             if (topic, tf.child_frame_id) in plan.tf_frames:
                 tr, q = tf.transform.translation, tf.transform.rotation
                 source = f"{topic}:{tf.child_frame_id}"
@@ -362,7 +364,11 @@ def _messages(bag: Path, plan: _Plan, raw: RawMessages, slow: list[tuple[str, st
     tf_frame = pd.DataFrame(tf_rows, columns=_POSE_COLUMNS)
     missing = sorted(f"{t}:{f}" for t, f in plan.tf_frames if not (tf_frame["source"] == f"{t}:{f}").any())
     if missing:
-        raise DatasetError(f"{bag}: no transform to the frame(s) {missing} on their tf topic")
+        listed = ", ".join(sorted(seen_frames)[:12]) + (" ..." if len(seen_frames) > 12 else "")
+        raise DatasetError(
+            f"{bag}: no transform to the frame(s) {', '.join(missing)} on their tf topic; the frames it "
+            f"has: {listed or 'none'}"
+        )
     pose_table = pd.concat([*poses, tf_frame], ignore_index=True) if poses or len(tf_frame) else tf_frame
     pose_table = pose_table.astype({"t_ns": np.int64, "stamp_ns": np.int64}).sort_values(
         ["t_ns"], kind="stable", ignore_index=True
