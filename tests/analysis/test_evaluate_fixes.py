@@ -280,7 +280,7 @@ def test_bad_input_is_one_precise_error() -> None:
         evaluate_fixes(est, epochs, source="est.csv", truth_source="truth.csv")
     with pytest.raises(ConfigError, match="t_offset and t_max_diff apply to 't' keys"):
         evaluate_fixes(est.rename(columns={"t": "epoch"}).assign(epoch=1), epochs, t_offset=0.5)
-    with pytest.raises(ConfigError, match=r"t_max_diff is -1\.0 s"):
+    with pytest.raises(ConfigError, match=r"t_max_diff \(--t-max-diff\) is -1\.0 s"):
         evaluate_fixes(est, _truth(), t_max_diff=-1.0)
 
 

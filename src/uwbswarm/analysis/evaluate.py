@@ -441,9 +441,9 @@ def evaluate_fixes(
     mode = AlignMode.parse(align)
     tcol = _key_column(fixes, truth.frame, source, truth_source)
     if not np.isfinite(t_offset):
-        raise ConfigError(f"t_offset is {t_offset} s; expected a finite number")
+        raise ConfigError(f"t_offset (--t-offset) is {t_offset} s; expected a finite number")
     if t_max_diff is not None and not (np.isfinite(t_max_diff) and t_max_diff > 0):
-        raise ConfigError(f"t_max_diff is {t_max_diff} s; expected a positive number")
+        raise ConfigError(f"t_max_diff (--t-max-diff) is {t_max_diff} s; expected a positive number")
     if tcol == "epoch" and (t_offset != 0.0 or t_max_diff is not None):
         raise ConfigError(
             f"t_offset and t_max_diff apply to 't' keys; {source} and {truth_source} are matched on 'epoch'"

@@ -281,10 +281,10 @@ def calibrate_flight(
     -------
     FlightCalibration
     """
-    if not (np.isfinite(prior_sigma) and prior_sigma > 0 and np.isfinite(delay_sigma) and delay_sigma > 0):
-        raise ConfigError(
-            f"--prior-sigma and the delay prior must be positive m; got {prior_sigma}, {delay_sigma}"
-        )
+    if not (np.isfinite(prior_sigma) and prior_sigma > 0):
+        raise ConfigError(f"--prior-sigma must be a finite number of metres > 0; got {prior_sigma}")
+    if not (np.isfinite(delay_sigma) and delay_sigma > 0):
+        raise ConfigError(f"delay_sigma must be a finite number of metres > 0; got {delay_sigma}")
     if knot_period is not None and not (np.isfinite(knot_period) and knot_period > 0):
         raise ConfigError(f"--knot-period must be positive (s); got {knot_period}")
     notes: list[str] = []
