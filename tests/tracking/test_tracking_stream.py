@@ -256,9 +256,9 @@ def test_an_anchor_surveyed_metres_off_leaves_no_track_ok_far_off() -> None:
     """A track that holds out the ranges it cannot fit would say OK metres off (every row OK, up to 2.1 m
     off, before): where the ranges disagree with the anchors the rows are INCONSISTENT, tracked or not."""
     from uwbswarm.tracking import _stream_kernel
-    from uwbswarm.tracking.windowed import CONTRADICTED
+    from uwbswarm.tracking.windowed import CONTRADICTED, MISFIT
 
-    assert _stream_kernel._CONTRADICTED == CONTRADICTED
+    assert (_stream_kernel._CONTRADICTED, _stream_kernel._MISFIT) == (CONTRADICTED, MISFIT)
     rng = np.random.default_rng(5)
     stream = _async(rng, duration=20.0, k=2)
     wrong = ANCHORS.copy()
@@ -273,3 +273,18 @@ def test_an_anchor_surveyed_metres_off_leaves_no_track_ok_far_off() -> None:
             assert ok.mean() < 0.1
             assert (np.linalg.norm(est.positions[ok, k] - _truth(out[ok], k), axis=1) < 1.0).all()
             assert (est.status[:, k] == Status.INCONSISTENT).mean() > 0.9
+
+
+def test_a_fast_tag_with_good_anchors_stays_ok() -> None:
+    """A window's ranges are up to max_age apart, so a fast tag's windowed fix can fail its residual test from
+    the motion alone: that is no reason for an INCONSISTENT row while the track gates nothing."""
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.uniform(0.0, 30.0, 6 * 300))
+    m = rng.integers(0, len(ANCHORS), len(t))
+    truth = np.stack([6 + 3 * np.cos(t), 5 + 3 * np.sin(t), np.full(len(t), 1.5)], axis=-1)  # 3 m/s
+    r = np.linalg.norm(truth - ANCHORS[m], axis=1) + rng.normal(0, SIGMA_M, len(t))
+    out = np.arange(1.0, 29.0, 0.1)
+    res = track_stream(
+        ANCHORS, RangeStream(t, np.zeros(len(t), np.int64), m, r), out, 1, StreamOptions(max_age=0.2)
+    )
+    assert (res.filtered.status[:, 0] == Status.OK).mean() > 0.95

@@ -439,9 +439,8 @@ def calibrate_network(
     if dim == 2:
         cov3[active, 2, 2] = np.nan  # a 2-D layout says nothing about heights: z = 0 is the model's
     gn = [int(names[i]) for i in g]
-    gauge_text = (
-        f"node {gn[0]} at the origin, node {gn[1]} on +x, node {gn[2]} in the xy-plane at y > 0"
-        + (f", node {gn[3]} at z > 0" if dim == 3 else "")
+    gauge_text = f"node {gn[0]} at the origin, node {gn[1]} on +x, node {gn[2]} in the xy-plane at y > 0" + (
+        f", node {gn[3]} at z > 0" if dim == 3 else ""
     )
     aligned, reflected, align_rms = False, False, float("nan")
     if surveyed is None:

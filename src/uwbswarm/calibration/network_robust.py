@@ -30,6 +30,7 @@ NLOS and multipath only ever lengthen a range, so every test here is one-sided. 
 from __future__ import annotations
 
 import numpy as np
+from scipy.special import chdtri
 
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.calibration.links import LinkMeans
@@ -209,12 +210,13 @@ def _solve_active(
         if not moved:
             break
         x, d0 = x_new, d_new
-    if explain and tau > 0.0:
+    if explain and _scatters(x, d0, links, used & ~rejected, lay.n_params):
         other = _clean_explanation(x, d0, lay, links, used, given, rejected, tau, n, limits, need, seeds)
         for rej in other:
-            alt = _solve_active(links, n, dim, active, asked, delays, rej, explain=False)
+            # In this solve's gauge: the other's links choose their own gauge otherwise.
+            alt = _solve_active(links, n, dim, active, g, delays, rej, explain=False)
             null_a, x_a, d_a, _, _, g_a, tau_a, rej_a, _ = alt
-            at = min(tau_a, tau)
+            at = tau_a  # the lesser of the two scatters (a winner has the lesser)
             if (
                 null_a is None
                 and g_a == g
@@ -235,6 +237,13 @@ def _solve_active(
     has = lay.delay_index >= 0
     dsig[has] = np.sqrt(np.diag(cov)[lay.delay_index[has]])
     return None, x, d0, cov_n, dsig, g, tau, rejected, used
+
+
+def _scatters(x: FloatArray, d: FloatArray, links: LinkMeans, kept: BoolArray, n_params: int) -> bool:
+    """Whether the ``kept`` links scatter beyond their own errors: their chi-square at tau = 0 fails the
+    test at REJECT_ALPHA_LONG (exact or clean links never do, whatever tiny tau their fit reports)."""
+    z = _residual(x, d, links.a[kept], links.b[kept], links.mean[kept]) / _link_sd(links.std_error[kept], 0.0)
+    return float(z @ z) > float(chdtri(max(int(kept.sum()) - n_params, 1), REJECT_ALPHA_LONG))
 
 
 def _robust(
@@ -481,9 +490,10 @@ def _snoop(
     need: int,
 ) -> tuple[FloatArray, FloatArray, float, BoolArray, FloatArray, BoolArray | None]:
     """Least squares on the kept links, and one link at a time: the worst kept link is rejected while its
-    studentised residual e / (sd sqrt(1 - h)) fails the one-sided tests (h its leverage); otherwise the
-    rejected link the kept ones predict best is taken back when its prediction residual
-    e / (sd sqrt(1 + h*)) (h* = j C j^T, the variance of the prediction) passes them. A link without
+    studentised residual e / (sd sqrt(1 - h)) fails the one-sided tests (h its leverage); otherwise, of the
+    rejected links whose prediction residual e / (sd sqrt(1 + h*)) (h* = j C j^T, the variance of the
+    prediction) passes them, the best predicted that the fit with it confirms (its chi-square grows by less
+    than the long limit squared) is taken back. A link without
     redundancy (h = 1: a node held by no more links than unknowns) cannot be tested and is kept. Returns x,
     delays, tau, rejected, the covariance of the parameters, and the null-space nodes
     (None when the fit determines every active node)."""
@@ -551,7 +561,7 @@ def _snoop(
         # layout that kept every link at a scatter 0.01 m beyond their errors.
         kept_now = float(np.sum(e**2))
         back = None
-        for c in out_idx[np.argsort(np.abs(zo))][: int(fits.sum())]:
+        for c in out_idx[fits][np.argsort(np.abs(zo[fits]))]:
             trial = sel.copy()
             trial[c] = True
             wt = 1.0 / _link_sd(s_all[trial], tau)

@@ -52,8 +52,8 @@ EV_OUTPUT = 2
 
 # Status codes written by the loop (uwbswarm.estimate.Status: numba needs plain integers).
 _OK, _TOO_FEW, _AMBIGUOUS, _INCONSISTENT, _GATED, _PREDICTED = 0, 1, 3, 6, 7, 8
-# uwbswarm.tracking.windowed.CONTRADICTED (a test holds them equal).
-_CONTRADICTED = 2
+# uwbswarm.tracking.windowed.MISFIT and CONTRADICTED (a test holds them equal).
+_MISFIT, _CONTRADICTED = 1, 2
 # Velocity variance of a track restarted from a check fix, (m/s)² (the tag may be moving: 2 m/s).
 _START_VELOCITY_VAR = 4.0
 # Variance kept on the fixed z and vz of a 2-D track (m², m²/s²): tiny, so that every matrix stays invertible.
@@ -377,9 +377,10 @@ def run_events(
             # Integrity check against the independent windowed fix of this output time: a track that
             # disagrees beyond the gate is INCONSISTENT; chk_n disagreements in a row restart it there
             # (a filter that slid into a false minimum of the range cost never leaves it by itself). Where
-            # the ranges disagree with the anchors (chk_bad: windowed.MISFIT or CONTRADICTED) the row is
-            # INCONSISTENT too: a track that holds out the ranges it cannot fit would otherwise say OK,
-            # metres off.
+            # the ranges disagree with the anchors (chk_bad: windowed.CONTRADICTED; or MISFIT while the
+            # track gates ranges) the row is INCONSISTENT too: a track that holds out the ranges it cannot
+            # fit would otherwise say OK, metres off. A MISFIT alone is no proof: a window's ranges are up to
+            # max_age apart, and a fast tag's fix fails its test from the motion.
             disagree = False
             if chk_ok[n]:
                 m2 = _mahalanobis(x, p, k, chk_x[n], chk_p[n], two_d)
@@ -402,7 +403,8 @@ def run_events(
                     last_node[k] = -1  # the smoother passes nothing back across a restart
             _copy_state(out_x, out_p, n, x, p, k)
             out_used[n] = cnt_used[k]
-            if disagree or chk_bad[n] != 0:
+            misfit = chk_bad[n] == _CONTRADICTED or (chk_bad[n] == _MISFIT and cnt_gated[k] > 0)
+            if disagree or misfit:
                 out_status[n] = _INCONSISTENT
             elif cnt_used[k] > 0:
                 out_status[n] = _AMBIGUOUS if amb[k] else _OK

@@ -30,9 +30,11 @@ START_VELOCITY_SIGMA = 2.0
 #: How a check fix's ranges disagree with the anchors (:func:`_start_quality`): CONTRADICTED, a position whose
 #: residuals lie beyond START_MAX_RESIDUAL_SCALE sigmas (RMS) after the robust solver left out what NLOS
 #: ranges it could (no track starts there, and a tag without one says INCONSISTENT, not TOO_FEW_RANGES);
-#: MISFIT, a fix within them that fails its residual test (INCONSISTENT). The row of a track at either is
-#: INCONSISTENT: a track that holds out the ranges it cannot fit would say OK (with an anchor 3 m off, a
-#: smoothed track fitted 4-5 of 8 ranges and said OK 0.87 m off at sigmas of 0.06-0.09 m).
+#: MISFIT, a fix within them that fails its residual test (INCONSISTENT). The row of a track is INCONSISTENT
+#: at a CONTRADICTED check, and at a MISFIT one while the track gates ranges: a track that holds out the
+#: ranges it cannot fit would say OK (with an anchor 3 m off, a smoothed track fitted 4-5 of 8 ranges and
+#: said OK 0.87 m off at sigmas of 0.06-0.09 m). A MISFIT alone is not enough: a window's ranges are up to
+#: max_age apart, and a fast tag's fix fails its test from the motion (6 m/s, max_age 0.2 s: 13 % of checks).
 CONTRADICTED = 2
 MISFIT = 1
 #: Largest RMS normalised residual, sqrt(cost / dof), of a fix that may start a track: biased ranges (a few
@@ -102,9 +104,9 @@ class WindowedFixes:
         pos = np.full((n, 3), np.nan)
         cov = np.full((n, 3, 3), np.nan)
         amb = np.zeros(n, dtype=bool)
-        contra = np.zeros(n, dtype=np.int64)
+        misfit = np.zeros(n, dtype=np.int64)
         if n == 0:
-            return usable, pos, cov, amb, contra
+            return usable, pos, cov, amb, misfit
         for h in np.unique(heights) if heights is not None else [None]:
             sel = np.ones(n, bool) if h is None else heights == h
             fix = solve(self.anchors, snap[sel], sigma=self.sigma, height=None if h is None else float(h))
@@ -119,8 +121,8 @@ class WindowedFixes:
             if not self.flat:
                 good &= ~mirror  # only the window's anchors are coplanar: wait for a fix without a mirror
             idx = np.flatnonzero(sel)
-            usable[idx], pos[idx], amb[idx], cov[idx], contra[idx] = good, p, mirror, fcov, bad
-        return usable, pos, cov, amb, contra
+            usable[idx], pos[idx], amb[idx], cov[idx], misfit[idx] = good, p, mirror, fcov, bad
+        return usable, pos, cov, amb, misfit
 
     def _near_side(
         self, p: FloatArray, cov: FloatArray, status: npt.NDArray[np.int64]
@@ -203,8 +205,8 @@ class WindowedFixes:
         if self.stream.height is not None or self.opts.height is not None:
             per_tag = [self._heights(k, out_t) for k in range(n_tags)]
             heights = np.stack(per_tag, axis=1).reshape(-1)  # type: ignore[arg-type]
-        usable, pos, cov, amb, contra = self._judge(snap, heights)
-        return np.nan_to_num(pos), np.nan_to_num(cov), usable & ~amb, contra
+        usable, pos, cov, amb, misfit = self._judge(snap, heights)
+        return np.nan_to_num(pos), np.nan_to_num(cov), usable & ~amb, misfit
 
     def _heights(self, k: int, cand: FloatArray) -> FloatArray | None:
         if self.stream.height is not None:
