@@ -129,6 +129,9 @@ def test_bag_convert_of_a_bag_of_poses_alone_writes_its_truth(
     truth = pd.read_csv(out / "truth.csv")
     assert truth["tag_id"].tolist() == [6] * 5 and np.allclose(truth["x"], np.arange(5.0) + 6)
     capsys.readouterr()
-    # Without a pose source to read, no UWB topic is still an error.
+    # Without a pose source to read, no UWB topic is still an error; so is a topic pattern that matches none.
     assert main(["bag", "convert", str(target), "-o", str(tmp_path / "none")]) == 1
     assert "matches no topic" in capsys.readouterr().err
+    argv = ["bag", "convert", str(target), "-o", str(tmp_path / "typo"), "--truth", "/uwbswarm/tag6/pose=6"]
+    assert main([*argv, "--topic-pattern", "/typo/{a}/{b}"]) == 1
+    assert "'/typo/{a}/{b}' matches no topic" in capsys.readouterr().err

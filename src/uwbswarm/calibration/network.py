@@ -64,7 +64,6 @@ from uwbswarm.calibration.network_model import (
 )
 from uwbswarm.calibration.network_robust import (
     FLIP_CHI2,
-    REJECT_ALPHA_SHORT,
     REJECT_Z,
     reject_limits,
 )
@@ -75,7 +74,7 @@ from uwbswarm.calibration.network_solve import (
     _misfit_factor,
     _solve,
 )
-from uwbswarm.calibration.network_subsets import REJECT_ALPHA_LONG
+from uwbswarm.calibration.network_subsets import REJECT_ALPHA_LONG, REJECT_ALPHA_SHORT
 from uwbswarm.errors import ConfigError, GeometryError
 from uwbswarm.estimate import position_columns
 

@@ -57,6 +57,7 @@ from uwbswarm.calibration.network_model import (
 from uwbswarm.calibration.network_subsets import (
     DELETION_K,
     REJECT_ALPHA_LONG,
+    REJECT_ALPHA_SHORT,
     _clean_explanation,
     _deletion_score,
     _deletion_suspects,
@@ -69,7 +70,6 @@ __all__ = [
     "CONSENSUS_TRIES",
     "FLIP_CHI2",
     "MAX_REJECT_SHARE",
-    "REJECT_ALPHA_SHORT",
     "REJECT_Z",
     "RELOCATE_GRID",
     "ROBUST_PASSES",
@@ -78,9 +78,6 @@ __all__ = [
     "reject_limits",
 ]
 
-#: The same as REJECT_ALPHA_LONG (:mod:`uwbswarm.calibration.network_subsets`) for links that read
-#: short: no path is shorter than the direct one, so only a gross fault reads short; ten times rarer.
-REJECT_ALPHA_SHORT = 1e-4
 #: Two-sided 0.1 % point of the normal (the level of the flip test below).
 REJECT_Z = 3.29
 #: A node's mirror image across its neighbours' line or plane counts as fitting when it raises the link

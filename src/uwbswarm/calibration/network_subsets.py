@@ -26,13 +26,16 @@ from uwbswarm.calibration.network_model import (
     _residual,
 )
 
-__all__ = ["DELETION_K", "DELETION_SETS", "DELETION_TRIES", "REJECT_ALPHA_LONG"]
+__all__ = ["DELETION_K", "DELETION_SETS", "DELETION_TRIES", "REJECT_ALPHA_LONG", "REJECT_ALPHA_SHORT"]
 
 #: Chance that a network of good links loses one of them to the test for links that read long (the
 #: family-wise level, split over the links: Bonferroni). One-sided, because NLOS and multipath only ever
 #: lengthen a range (Baarda's data snooping, with the level per network rather than per link: a
 #: calibration runs once, and a good link lost is a link of information thrown away).
 REJECT_ALPHA_LONG = 1e-3
+#: The same for links that read short: no path is shorter than the direct one, so only a gross fault reads
+#: short; ten times rarer.
+REJECT_ALPHA_SHORT = 1e-4
 
 #: Most links the subset search of :func:`_deletion_suspects` leaves out together (every set of up to this
 #: many is scored), and the most sets it scores (fewer links out once the sets would be more).

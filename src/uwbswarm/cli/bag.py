@@ -135,7 +135,7 @@ def read_bag_args(
 
 
 def _run_convert(args: argparse.Namespace) -> int:
-    from uwbswarm.io.tables import write_anchors, write_table
+    from uwbswarm.io.tables import write_table
 
     out = Path(args.output)
     if out.exists() and not out.is_dir():
@@ -147,20 +147,19 @@ def _run_convert(args: argparse.Namespace) -> int:
     # write leaves the folder as it was.
     from uwbswarm.io.outputs import write_folder
 
+    # Each table the bag has, under its name (a mocap-only bag has no range to write).
+    frames = {
+        "inter_ranges.csv": tables.inter.frame if len(tables.inter.frame) else None,
+        "ranges.csv": None if tables.ranges is None else tables.ranges.frame,
+        "truth.csv": None if tables.truth is None else tables.truth.frame,
+        "anchors.csv": None if tables.anchors is None else tables.anchors.to_frame(),
+        "anchor_tracks.csv": tables.anchor_tracks,
+        "platform.csv": tables.platform,
+    }
+    assert tuple(frames) == CONVERT_TABLES
+
     def write(tmp: Path) -> list[Path]:
-        # A mocap-only bag has no range to write.
-        paths = [write_table(tables.inter.frame, tmp / "inter_ranges.csv")] if len(tables.inter.frame) else []
-        if tables.ranges is not None:
-            paths.append(write_table(tables.ranges.frame, tmp / "ranges.csv"))
-        if tables.truth is not None:
-            paths.append(write_table(tables.truth.frame, tmp / "truth.csv"))
-        if tables.anchors is not None:
-            paths.append(write_anchors(tables.anchors, tmp / "anchors.csv"))
-        if tables.anchor_tracks is not None:
-            paths.append(write_table(tables.anchor_tracks, tmp / "anchor_tracks.csv"))
-        if tables.platform is not None:
-            paths.append(write_table(tables.platform, tmp / "platform.csv"))
-        return paths
+        return [write_table(frame, tmp / name) for name, frame in frames.items() if frame is not None]
 
     written = list(write_folder(out, write))
     # Tables of an earlier conversion into the same folder stay (nothing is deleted), but are named: beside

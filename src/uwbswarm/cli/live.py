@@ -231,7 +231,7 @@ def _run(args: argparse.Namespace) -> int:
                 "emulate --anchors-out writes the emulator's)"
             )
     stats = pipeline.stats
-    if stats.anchor_pairs and stats.fixes == 0:
+    if stats.anchor_pairs and stats.tag_ranges == 0:
         raise ConfigError(
             f"{args.port}: {stats.anchor_pairs} ranges in {summary.elapsed_s:.1f} s, every one between two "
             f"nodes of the anchors table {args.anchors}, so no node is a tag: list only the anchors there "

@@ -261,7 +261,8 @@ def read_messages(
     poses_only : bool
         Read the poses alone (a truth source): the bag need hold no UWB topic.
     need_ranges : bool
-        Whether a bag without UWB topics is an error (else its poses are read and no range).
+        Whether a bag without any UWB topic (no Range, no nlink_parser topic, no pattern given) is an error;
+        else its poses are read and no range.
 
     Raises
     ------
@@ -320,9 +321,12 @@ class _Plan:
         regex = topic_regex(topic_pattern or DEFAULT_TOPIC_PATTERN)
         matched = {} if poses_only else {t: m for t in types if (m := regex.match(t))}
         nlink = [] if poses_only else sorted(t for t, ty in types.items() if ty in NLINK_RANGE_TYPES)
-        ranges_asked = need_ranges and not poses_only
+        found = sorted(t for t, ty in types.items() if ty == RANGE_TYPE)
+        # Without need_ranges only a bag with no UWB topic at all reads as poses alone: a pattern given, or
+        # Range topics it misses, is still the user's mistake.
+        no_uwb = not found and not nlink and topic_pattern is None
+        ranges_asked = not poses_only and (need_ranges or not no_uwb)
         if not matched and ranges_asked and (topic_pattern is not None or not nlink):
-            found = sorted(t for t, ty in types.items() if ty == RANGE_TYPE)
             raise DatasetError(
                 f"{bag}: topic pattern {topic_pattern or DEFAULT_TOPIC_PATTERN!r} matches no topic; Range "
                 f"topics found: {found or 'none'}; nlink_parser topics found: {nlink or 'none'}"

@@ -75,6 +75,8 @@ def read_table(path: str | Path) -> pd.DataFrame:
     path = Path(path)
     suffix = path.suffix.lower()
     if path.is_dir():
+        if (path / "metadata.yaml").is_file():
+            raise DatasetError(f"{path}: a ROS 2 bag, not a table (.csv, .parquet or .ndjson)")
         raise DatasetError(
             f"{path}: a folder, not a table (.csv, .parquet or .ndjson); a ROS 2 bag folder holds a "
             "metadata.yaml, and this one has none"
@@ -152,7 +154,9 @@ def _coerce(frame: pd.DataFrame, column: str, dtype: str, source: str) -> None:
         frame[column] = col.astype(dtype)
     except (ValueError, TypeError) as err:
         bad = pd.to_numeric(col, errors="coerce").isna().to_numpy() & col.notna().to_numpy()
-        row = int(np.flatnonzero(bad)[0]) if bad.any() else 0
+        if not bad.any():
+            raise DatasetError(f"{source}: column {column!r} must be {dtype}: {err}") from err
+        row = int(np.flatnonzero(bad)[0])
         raise DatasetError(
             f"{source}: column {column!r} must be {dtype}; bad value {[col.iloc[row]]} at {_row(source, row)}"
         ) from err
@@ -160,7 +164,8 @@ def _coerce(frame: pd.DataFrame, column: str, dtype: str, source: str) -> None:
 
 def _row(source: str, row: int) -> str:
     """A data row as the messages name it: its index, and in a CSV file also its line (the header is line
-    1; rows are checked in the file's order)."""
+    1; rows are checked in the file's order; a file with blank lines, which the reader skips, puts the
+    row further down)."""
     return f"row {row}" + (f" (line {row + 2})" if source.lower().endswith(".csv") else "")
 
 

@@ -70,8 +70,9 @@ class PipelineStats:
     gross_ranges : int
         Ranges dropped before solving as impossible: not positive, or longer than the modules' rated range
         plus the anchor layout's extent (:func:`uwbswarm.estimate.plausible_max_range`).
-    anchor_pairs : int
-        Inter-node ranges of a bag replay between two nodes of the anchors table (no tag to place).
+    anchor_pairs, tag_ranges : int
+        Inter-node ranges of a bag replay between two nodes of the anchors table (no tag to place), and
+        ranges of a bag replay that involve a tag.
     timings : list of StageTiming
         One per ranging frame (the last ``keep`` only).
     """
@@ -85,6 +86,7 @@ class PipelineStats:
     dropped_ranges: int = 0
     gross_ranges: int = 0
     anchor_pairs: int = 0
+    tag_ranges: int = 0
     timings: list[StageTiming] = field(default_factory=list)
 
 
@@ -320,9 +322,9 @@ class Pipeline:
         if self._estimator is None or self.anchor_ids is None:
             self._stats.frames_without_anchors += 1
             return None
-        self._stats.anchor_pairs += int(
-            np.sum(np.isin(rows.node_a, self.anchor_ids) & np.isin(rows.node_b, self.anchor_ids))
-        )
+        a_in, b_in = np.isin(rows.node_a, self.anchor_ids), np.isin(rows.node_b, self.anchor_ids)
+        self._stats.anchor_pairs += int(np.sum(a_in & b_in))
+        self._stats.tag_ranges += int(np.sum(~(a_in & b_in))) + int(rows.tag_id.size)
         fr = rows_ranges(rows, self.anchor_ids)
         if fr is None:
             return None

@@ -111,7 +111,8 @@ class StreamOptions:
     Attributes
     ----------
     sigma : float, m
-        Range standard deviation where the stream gives none.
+        Range standard deviation where the stream gives none (the windowed fixes that start and check the
+        tracks use the median of the stream's where it gives them; the mirror test of the anchors, this).
     q : float or None, m²/s³
         Acceleration PSD of the CV model; None: each tag's from its innovations
         (:mod:`uwbswarm.tracking.process_noise`; one-call :func:`~uwbswarm.tracking.batch.track_stream` only).
