@@ -208,7 +208,7 @@ def _solve_active(
             break
         x, d0 = x_new, d_new
     if explain and _scatters(x, d0, links, used & ~rejected, lay.n_params):
-        other = _clean_explanation(x, d0, lay, links, used, given, rejected, tau, n, limits, need, seeds)
+        other = _clean_explanation(x, d0, lay, links, used, given, rejected, n, limits, need, seeds)
         for rej in other:
             # In this solve's gauge: the other's links choose their own gauge otherwise.
             alt = _solve_active(links, n, dim, active, g, delays, rej, explain=False)

@@ -139,7 +139,6 @@ def _clean_explanation(
     used: BoolArray,
     given: BoolArray,
     rejected: BoolArray,
-    tau: float,
     n: int,
     limits: tuple[float, float],
     need: int,
@@ -160,7 +159,9 @@ def _clean_explanation(
 
     A fresh solve, not a refit from here: from a layout bent by the NLOS links a local fit stays in the
     valley it is in. Real links that scatter beyond their means' errors everywhere (antenna patterns: TIERS
-    case 4's 0.09 m) keep their tau whatever few are removed, so there the fit at hand stands."""
+    case 4's 0.09 m) keep their tau whatever few are removed, so there the fit at hand stands. The fresh
+    solves, the gauge and the acceptance are the caller's
+    (:func:`uwbswarm.calibration.network_robust._solve_active`)."""
     out = [rej for rej in seeds if (rej & used & ~rejected).any()]
     for base in (rejected, given):
         suspects = _deletion_suspects(x, d0, lay, links, used & ~base, 0.0, limits, need, n)
