@@ -19,7 +19,7 @@ import pytest
 from bag_synthetic import copy_mcap, write_bag
 from uwbswarm.cli.main import main
 from uwbswarm.errors import DatasetError
-from uwbswarm.io import bags as bags_module
+from uwbswarm.io import bag_messages as bags_module
 from uwbswarm.io.bagcols import COLUMN_TYPES, decode_columns, raw_messages
 from uwbswarm.io.bagfile import open_bag
 from uwbswarm.io.bagmcap import McapIndex
