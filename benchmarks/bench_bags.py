@@ -111,11 +111,12 @@ def _path(path: Path) -> str:
 
 
 def _row(name: str, path: Path, truth: dict[str, int], *, no_mcap_index: bool = False) -> None:
-    from uwbswarm.io import bags
+    from uwbswarm.io import bag_messages
     from uwbswarm.io.bags import read_bag
 
     # McapIndex off: read_bag reads the MCAP bag through rosbags, as it did before McapIndex.
-    off = mock.patch.object(bags.McapIndex, "read", return_value=None) if no_mcap_index else nullcontext()
+    index = bag_messages.McapIndex
+    off = mock.patch.object(index, "read", return_value=None) if no_mcap_index else nullcontext()
     with off:
         how = "rosbags" if no_mcap_index else _path(path)
         t0 = time.perf_counter()
