@@ -208,3 +208,22 @@ def test_noise_scale_of_asynchronous_ranges_is_the_radios() -> None:
     run = solve_ranges(Anchors(np.arange(1, 9), BOX), table, options=SolveOptions(track="none", tag_bias=0.0))
     scale = _said_scale(run.notes)
     assert scale is not None and abs(scale / 0.2 - 1) < 0.05, scale
+
+
+@pytest.mark.parametrize("shift_m", [0.0, 3.0])
+def test_an_anchor_surveyed_metres_off_is_named(shift_m: float) -> None:
+    """Its ranges swing about their links' levels as the tag moves, far beyond the other anchors'; a run of
+    good anchors names none."""
+    rng = np.random.default_rng(4)
+    t = np.repeat(0.1 * np.arange(300), len(BOX))
+    m = np.tile(np.arange(len(BOX)), 300)
+    r = np.linalg.norm(loop(t) - BOX[m], axis=1) + rng.normal(0.0, 0.1, len(t))
+    table = RangeTable.from_frame(pd.DataFrame({"t": t, "tag_id": 1, "anchor_id": m + 1, "range_m": r}))
+    surveyed = BOX.copy()
+    surveyed[5, 1] += shift_m  # across the lines of sight (along them it reads as the links' level)
+    notes = solve_ranges(Anchors(np.arange(1, 9), surveyed), table, None, SolveOptions()).notes
+    named = [n for n in notes if "check their surveyed positions" in n]
+    if shift_m:
+        assert len(named) == 1 and named[0].startswith("the ranges of anchor(s) 6 (")
+    else:
+        assert not named

@@ -10,7 +10,7 @@ import dataclasses
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from uwbswarm.arrays import IntArray
+from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.estimate import DEFAULT_SIGMA_M, Estimates
 from uwbswarm.pipeline.calibrate import calibrates
 from uwbswarm.pipeline.inputs import RangeGroup, is_asynchronous, keep_rows
@@ -125,6 +125,7 @@ def solve_honestly(
             # (the prior, under noisier radios) drops ranges that are merely noisy, and its residuals then
             # read the scale 5-7 % low (bench_honesty flights; a second pass reads 0.147-0.152 m for 0.15).
             scale, at = None, sigma
+            resid = None
             for _ in range(2):
                 if fixes is None:
                     fixes = solve_fixes(g, at)
@@ -135,6 +136,8 @@ def solve_honestly(
                 if scale is None or abs(scale / at - 1.0) <= 0.1:
                     break
                 at, fixes = scale, None
+            if resid is not None:
+                said.extend(anchor_misfits(resid, g.anchor, g.tag * len(anchors.ids) + g.anchor, anchors.ids))
             if at != sigma:
                 fixes = None  # made at another scale than the output's
             if scale is not None and abs(scale / DEFAULT_SIGMA_M - 1.0) > 0.1:
@@ -149,6 +152,46 @@ def solve_honestly(
         out = solve_group(g, tags, anchors, dataclasses.replace(opts, sigma=sigma), notes)[0]
     out, finished = finish_quality(out, anchors.positions, opts, sigma, tag_common)
     return out, is_asynchronous(g, dims), out[0].method if out else "", said + finished
+
+
+#: An anchor whose ranges scatter about their links' levels this many times the anchors' median scatter is
+#: named (:func:`anchor_misfits`): the robust scale of 30 or more residuals is good to about 15 %, so well
+#: placed anchors differ by well under 2x (their geometry and multipath differ). One surveyed 3 m off across
+#: the tags' lines of sight scatters 7-15x (tests/pipeline/test_quality.py, tests/tracking); 1 m off, or off
+#: along those lines, it stays under 2x: its error then reads mostly as its links' level, and is not named.
+ANCHOR_MISFIT_RATIO = 3.0
+#: Fewest residuals of an anchor for its scatter to be judged.
+ANCHOR_MISFIT_MIN = 30
+
+
+def anchor_misfits(resid: FloatArray, anchor: IntArray, link: IntArray, ids: IntArray) -> list[str]:
+    """A note naming the anchors whose per-fix residuals (R,) m scatter far more than the others' about
+    their links' levels (each link's median taken out: a steady offset is a bias, not a misplacement),
+    or none. A surveyed position metres off shows so: the fits hold its ranges out or bend, and its
+    residuals swing with the tag's place. Four anchors or more are needed to tell one from the rest."""
+    import numpy as np
+    import pandas as pd
+
+    ok = np.isfinite(resid)
+    if len(np.unique(anchor[ok])) < 4:
+        return []
+    frame = pd.DataFrame({"e": resid[ok], "link": link[ok], "anchor": anchor[ok]})
+    frame["e"] -= frame.groupby("link")["e"].transform("median")
+    mad = frame.assign(a=frame["e"].abs()).groupby("anchor")["a"].agg(["median", "size"])
+    mad = mad[mad["size"] >= ANCHOR_MISFIT_MIN]
+    if len(mad) < 4:
+        return []
+    scale = 1.4826 * mad["median"]
+    ref = float(np.median(scale))
+    bad = scale[scale > ANCHOR_MISFIT_RATIO * ref] if ref > 0 else scale[:0]
+    if bad.empty:
+        return []
+    listed = ", ".join(f"{int(ids[int(m)])} ({v:.2f} m)" for m, v in bad.items())
+    return [
+        f"the ranges of anchor(s) {listed} scatter over {ANCHOR_MISFIT_RATIO:g}x the anchors' median "
+        f"({ref:.2f} m) about their links' levels: check their surveyed positions, or what stands in their "
+        "way"
+    ]
 
 
 def fits_own_bias(g: RangeGroup, opts: SolveOptions, said: list[str]) -> bool:
