@@ -244,6 +244,12 @@ def _mds(n: int, links: LinkMeans, active: BoolArray, dim: int) -> FloatArray:
     return x
 
 
+def _chi2(x: FloatArray, d: FloatArray, links: LinkMeans, kept: BoolArray, tau: float) -> float:
+    """Chi-square of the ``kept`` links (L,) bool of layout x, delays d, at the scatter tau."""
+    e = _residual(x, d, links.a[kept], links.b[kept], links.mean[kept])
+    return float(np.sum((e / _link_sd(links.std_error[kept], tau)) ** 2))
+
+
 def _tau(e: FloatArray, s: FloatArray, redundancy: float, *, robust: bool = True) -> float:
     """Scatter tau >= 0 beyond the links' own errors: median(e² / (s² + tau²)) / redundancy share equals
     the median of chi-square(1), 0.4549 (the MAD rule on whitened residuals); or, not ``robust``, their mean

@@ -39,6 +39,7 @@ from uwbswarm.calibration.network_model import (
     MAX_DELAY_M,
     ROBUST_LOSS,
     DelayModel,
+    _chi2,
     _choose_gauge,
     _fit,
     _gauge_fixed,
@@ -239,8 +240,9 @@ def _solve_active(
 def _scatters(x: FloatArray, d: FloatArray, links: LinkMeans, kept: BoolArray, n_params: int) -> bool:
     """Whether the ``kept`` links scatter beyond their own errors: their chi-square at tau = 0 fails the
     test at REJECT_ALPHA_LONG (exact or clean links never do, whatever tiny tau their fit reports)."""
-    z = _residual(x, d, links.a[kept], links.b[kept], links.mean[kept]) / _link_sd(links.std_error[kept], 0.0)
-    return float(z @ z) > float(chdtri(max(int(kept.sum()) - n_params, 1), REJECT_ALPHA_LONG))
+    return _chi2(x, d, links, kept, 0.0) > float(
+        chdtri(max(int(kept.sum()) - n_params, 1), REJECT_ALPHA_LONG)
+    )
 
 
 def _robust(
@@ -563,8 +565,7 @@ def _snoop(
             trial[c] = True
             wt = 1.0 / _link_sd(s_all[trial], tau)
             xt, dt = _fit(x, d0, lay, a_all[trial], b_all[trial], m_all[trial], wt, FINAL_LOSS)
-            grown = float(np.sum((_residual(xt, dt, a_all[trial], b_all[trial], m_all[trial]) * wt) ** 2))
-            if grown - kept_now <= limits[0] ** 2:
+            if _chi2(xt, dt, links, trial, tau) - kept_now <= limits[0] ** 2:
                 back = int(c)
                 break
         if back is None:

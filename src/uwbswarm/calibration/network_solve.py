@@ -18,6 +18,7 @@ from uwbswarm.calibration.links import LinkMeans
 from uwbswarm.calibration.network_model import (
     MAX_DELAY_M,
     DelayModel,
+    _chi2,
     _gauge_fixed,
     _jacobian,
     _layout,
@@ -105,12 +106,6 @@ def _solve(
         undetermined += int((active & null).sum())
         active &= ~null
     raise GeometryError("the links determine no layout")
-
-
-def _chi2(x: FloatArray, d: FloatArray, links: LinkMeans, kept: BoolArray, tau: float) -> float:
-    """Chi-square of the ``kept`` links (L,) bool of layout x, delays d, at the scatter tau."""
-    e = _residual(x, d, links.a[kept], links.b[kept], links.mean[kept])
-    return float(np.sum((e / _link_sd(links.std_error[kept], tau)) ** 2))
 
 
 def _choose_dim(

@@ -19,6 +19,7 @@ from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.calibration.links import LinkMeans
 from uwbswarm.calibration.network_model import (
     FINAL_LOSS,
+    _chi2,
     _fit,
     _jacobian,
     _Layout,
@@ -181,7 +182,4 @@ def _deletion_score(
 ) -> float:
     """The kept links' chi-square at scatter ``tau`` plus the long limit squared per rejected link (the
     score of :func:`_deletion_suspects`)."""
-    kept = used & ~rejected
-    e = _residual(x, d, links.a[kept], links.b[kept], links.mean[kept])
-    z = e / _link_sd(links.std_error[kept], tau)
-    return float(z @ z) + limits[0] ** 2 * int((used & rejected).sum())
+    return _chi2(x, d, links, used & ~rejected, tau) + limits[0] ** 2 * int((used & rejected).sum())
