@@ -37,15 +37,6 @@ __all__ = [
 _DEFAULT_PATTERN = "/uwb/tof/n_{a}/n_{b}/distance"  # = uwbswarm.io.bags.DEFAULT_TOPIC_PATTERN (kept light)
 # Truth ids of pose sources whose tag is not stated, until their nearest tag is found (no tag id is this big).
 _UNNAMED_ID = 2**52
-#: The tables ``bag convert`` may write (each only when the bag has what it holds).
-CONVERT_TABLES = (
-    "inter_ranges.csv",
-    "ranges.csv",
-    "truth.csv",
-    "anchors.csv",
-    "anchor_tracks.csv",
-    "platform.csv",
-)
 
 
 def parse_topic_id(text: str) -> tuple[str, int]:
@@ -147,7 +138,8 @@ def _run_convert(args: argparse.Namespace) -> int:
     # write leaves the folder as it was.
     from uwbswarm.io.outputs import write_folder
 
-    # Each table the bag has, under its name (a mocap-only bag has no range to write).
+    # Every table bag convert writes, under its name; None where the bag has none (a mocap-only bag has no
+    # range to write).
     frames = {
         "inter_ranges.csv": tables.inter.frame if len(tables.inter.frame) else None,
         "ranges.csv": None if tables.ranges is None else tables.ranges.frame,
@@ -156,7 +148,6 @@ def _run_convert(args: argparse.Namespace) -> int:
         "anchor_tracks.csv": tables.anchor_tracks,
         "platform.csv": tables.platform,
     }
-    assert tuple(frames) == CONVERT_TABLES
 
     def write(tmp: Path) -> list[Path]:
         return [write_table(frame, tmp / name) for name, frame in frames.items() if frame is not None]
@@ -165,7 +156,7 @@ def _run_convert(args: argparse.Namespace) -> int:
     # Tables of an earlier conversion into the same folder stay (nothing is deleted), but are named: beside
     # this bag's tables they would read as its own.
     stale = sorted(
-        name for name in CONVERT_TABLES if (out / name).is_file() and name not in {p.name for p in written}
+        name for name in frames if (out / name).is_file() and name not in {p.name for p in written}
     )
     if stale:
         print(

@@ -8,7 +8,6 @@ through ``rosbags`` (``/tf``, nlink_parser); :func:`read_messages` returns them 
 
 from __future__ import annotations
 
-import logging
 import struct
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass
@@ -41,8 +40,7 @@ from uwbswarm.io.bagmcap import McapIndex
 
 __all__ = ["STAMP_FLAG_S", "BagMessages", "TopicTime", "pose_source", "read_messages"]
 
-log = logging.getLogger(__name__)
-
+#: Nanoseconds per second (bag times are integer nanoseconds).
 _NS = 1_000_000_000
 #: A topic whose median header-minus-receive offset exceeds this (s) is flagged.
 STAMP_FLAG_S = 1.0

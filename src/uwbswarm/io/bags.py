@@ -36,7 +36,7 @@ import numpy as np
 import pandas as pd
 
 from uwbswarm.errors import DatasetError
-from uwbswarm.io.bag_messages import STAMP_FLAG_S, BagMessages, TopicTime, read_messages
+from uwbswarm.io.bag_messages import _NS, STAMP_FLAG_S, BagMessages, TopicTime, read_messages
 from uwbswarm.io.bag_nlink import nlink_frames
 from uwbswarm.io.bag_twins import LinkMerge, TimeSource, merge_twins
 from uwbswarm.io.bagfile import (
@@ -71,8 +71,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-_NS = 1_000_000_000
 
 
 @dataclass(frozen=True, slots=True)

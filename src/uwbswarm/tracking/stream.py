@@ -29,9 +29,9 @@ Rauch-Tung-Striebel backwards along each tag's chain: time and memory linear in 
 Statuses of the output rows (:class:`uwbswarm.estimate.Status`): OK (ranges accepted since the last
 output), GATED (all of them gated), PREDICTED (none came), TOO_FEW_RANGES (no track yet), AMBIGUOUS (the
 track started from a fix with a coplanar-anchor mirror and no ``side`` prior chose between the two),
-INCONSISTENT (the track disagrees with the windowed fix there, or the ranges there contradict the anchors:
-no fix fits them within START_MAX_RESIDUAL_SCALE sigmas, as with an anchor surveyed metres off; with or
-without a track).
+INCONSISTENT (the track disagrees with the windowed fix there, or that fix's ranges disagree with the
+anchors: :data:`~uwbswarm.tracking.windowed.CONTRADICTED`, with or without a track, or ``MISFIT`` while the
+track gates ranges, as with an anchor surveyed metres off).
 
 Defaults, from first principles: ``q = 1 m²/s³`` (:data:`~uwbswarm.tracking.models.DEFAULT_Q`, gentle flight),
 or with ``q=None`` each tag's own from the innovation likelihood of its ranges
