@@ -9,8 +9,9 @@ import pandas as pd
 import pytest
 
 from uwbswarm.errors import DatasetError
+from uwbswarm.io.bag_estimates import read_estimates_bag
 from uwbswarm.io.bag_writer import UNKNOWN_ROTATION_VAR, write_estimates_bag
-from uwbswarm.io.estimates import write_estimates
+from uwbswarm.io.estimates import read_estimates, write_estimates
 
 SAME = 1e-9
 
@@ -61,8 +62,10 @@ def test_estimates_round_trip_through_a_bag(tmp_path: Path, ros2: bool) -> None:
     assert sorted(msgs) == [
         "/uwbswarm/tag5/path",
         "/uwbswarm/tag5/pose",
+        "/uwbswarm/tag5/status",
         "/uwbswarm/tag6/path",
         "/uwbswarm/tag6/pose",
+        "/uwbswarm/tag6/status",
     ]
     poses = msgs["/uwbswarm/tag5/pose"]
     assert len(poses) == 4  # the NaN row is left out
@@ -75,6 +78,57 @@ def test_estimates_round_trip_through_a_bag(tmp_path: Path, ros2: bool) -> None:
     assert cov[0, 1] == pytest.approx(0.001) and cov[3, 3] == UNKNOWN_ROTATION_VAR
     path = msgs["/uwbswarm/tag6/path"]
     assert len(path) == 1 and len(path[0][1].poses) == 5  # type: ignore[attr-defined]
+    status = msgs["/uwbswarm/tag5/status"]
+    assert [t for t, _ in status] == [t for t, _ in poses] and status[0][1].data == "OK"  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("suffix", [".bag", ".db3", ".mcap"])
+def test_estimates_read_back_from_a_bag_are_the_table_written(tmp_path: Path, suffix: str) -> None:
+    """Every column a pose message holds comes back as written, bit for bit, with the run, channel and
+    status; the rows without a position are the ones left out."""
+    frame = _table()
+    frame["status"] = np.where(frame.index % 3 == 0, "ILL_CONDITIONED", "OK")
+    frame.insert(0, "run", "flight_a")
+    frame.insert(3, "channel", 2)
+    frame.loc[frame["tag_id"] == 6, "t"] += 1e-7  # sub-microsecond times survive (ns in the bag)
+    out = write_estimates(frame, tmp_path / f"fixes{suffix}")[0]
+    back = read_estimates(tmp_path / f"fixes{suffix}")  # out.db3 names the folder out that -o wrote
+    assert out == (tmp_path / "fixes.bag" if suffix == ".bag" else tmp_path / "fixes")
+    kept = frame[frame["x"].notna()].sort_values(["t", "run", "channel", "tag_id"], ignore_index=True)
+    assert list(back.columns) == [c for c in kept.columns if c not in ("n_ranges",)]
+    pd.testing.assert_frame_equal(back, kept[back.columns], check_exact=True)
+
+
+def test_estimates_bag_keeps_orientations_and_says_what_it_cannot_read(tmp_path: Path) -> None:
+    frame = _table().drop(columns="status")
+    frame[["qx", "qy", "qz", "qw"]] = [0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)]
+    write_estimates_bag(frame, tmp_path / "pose.bag")
+    back = read_estimates_bag(tmp_path / "pose.bag")
+    assert "status" not in back.columns and np.allclose(back["qz"], np.sqrt(0.5))
+    # A recording holds no uwbswarm estimate topic: its poses are truth, and the error says how to read them.
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    pose_t = "geometry_msgs/msg/PoseStamped"
+    with Writer(tmp_path / "rec.bag") as writer:
+        conn = writer.add_connection("/vrpn_client_node/uwb_01/pose", pose_t, typestore=store)
+        msg = store.types[pose_t](
+            header=store.types["std_msgs/msg/Header"](
+                seq=0, stamp=store.types["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id="w"
+            ),
+            pose=store.types["geometry_msgs/msg/Pose"](
+                position=store.types["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+                orientation=store.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            ),
+        )
+        writer.write(conn, 1_000_000_000, store.serialize_ros1(msg, pose_t))
+    with pytest.raises(
+        DatasetError, match=r"rec.bag: no uwbswarm estimate topic .*/vrpn_client_node/uwb_01/pose"
+    ):
+        read_estimates(tmp_path / "rec.bag")
+    with pytest.raises(DatasetError, match="no such bag"):
+        read_estimates(tmp_path / "none.bag")
 
 
 def test_write_estimates_by_suffix_and_bad_cases(tmp_path: Path) -> None:
@@ -114,6 +168,12 @@ def test_a_bag_of_poses_alone_is_a_truth_source(
     report = json.loads(capsys.readouterr().out)
     assert report["overlap"]["n_matched"] == 5 and report["overlap"]["without_truth"] == ["tag_id=6"]
     assert report["groups"][0]["3d"]["rmse"] < 1e-6
+    # The bag serves as the fixes too: the rows with a position (the table's NaN row is not in the bag).
+    argv[2] = str(target)
+    assert main(argv) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["overlap"]["n_matched"] == 4 and again["overlap"]["n_no_estimate"] == 0
+    assert again["groups"][0]["3d"]["rmse"] < 1e-6
 
 
 def test_bag_convert_of_a_bag_of_poses_alone_writes_its_truth(

@@ -51,8 +51,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         nargs="+",
         action="extend",
         metavar="FIXES",
-        help="fixes table(s) (.csv or .parquet); several files are each evaluated and drawn as one curve "
-        "each in --plot",
+        help="fixes table(s) (.csv, .parquet, .ndjson) or bag(s) that solve -o or live wrote (.bag, a ROS 2 "
+        "bag folder); several files are each evaluated and drawn as one curve each in --plot",
     )
     p.add_argument(
         "--truth",
@@ -137,7 +137,8 @@ def _run(args: argparse.Namespace) -> int:
     from uwbswarm.analysis.report import to_jsonable
     from uwbswarm.cli.bag import split_bag_spec, truth_from_bag
     from uwbswarm.io.bags import is_bag
-    from uwbswarm.io.tables import TruthTable, read_table
+    from uwbswarm.io.estimates import read_estimates
+    from uwbswarm.io.tables import TruthTable
 
     if args.plot is not None:
         from uwbswarm.analysis.run_plots import check_plot_path
@@ -157,7 +158,7 @@ def _run(args: argparse.Namespace) -> int:
         tags: set[int] = set()
         tracks: dict[int, tuple[Any, Any]] = {}  # the first fixes file's, to find whose truth a pose is
         for path in args.fixes:
-            frame = read_table(path)
+            frame = read_estimates(path)
             tags |= {int(t) for t in frame["tag_id"].unique()} if "tag_id" in frame.columns else set()
             if not tracks and {"t", "tag_id", "x", "y", "z"} <= set(frame.columns):
                 for tag, rows in frame.groupby("tag_id"):
@@ -213,9 +214,9 @@ def _evaluate_one(
     """Evaluate one fixes file: the evaluation, its JSON document and its text."""
     from uwbswarm.analysis.evaluate import evaluate_fixes, evaluation_text, write_evaluation_report
     from uwbswarm.analysis.formation_keeping import formation_from_tables
-    from uwbswarm.io.tables import read_table
+    from uwbswarm.io.estimates import read_estimates
 
-    fixes = read_table(path)
+    fixes = read_estimates(path)
     ev = evaluate_fixes(
         fixes,
         truth,

@@ -6,7 +6,11 @@ Per tag (and run, channel) of the estimate table, with the row times as receive 
   the covariance is row-major 6 x 6 over x y z and the rotations about x y z, the position block from the
   table; without an orientation (plain fixes) the pose is the identity and the rotation variances are 1e6
   rad² (unknown);
+* ``/uwbswarm/tag<id>/status``: ``std_msgs/String``, the status of each of those estimates (``OK``,
+  ``ILL_CONDITIONED``, ...), at the same time: a pose message cannot say that its fix is weak or inconsistent;
 * ``/uwbswarm/tag<id>/path``: ``nav_msgs/Path``, one message at the end holding every pose.
+
+:func:`uwbswarm.io.bag_estimates.read_estimates_bag` reads such a bag back into the estimate table.
 
 A ROS 1 bag is one ``.bag`` file; a ROS 2 bag is a folder (SQLite or MCAP storage). Either is written under a
 temporary name beside the target and renamed into place, so a failed write leaves no half bag.
@@ -20,6 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from uwbswarm.errors import DatasetError
 from uwbswarm.io.estimates import trajectory_groups
@@ -27,21 +32,34 @@ from uwbswarm.io.estimates import trajectory_groups
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["UNKNOWN_ROTATION_VAR", "write_estimates_bag"]
+__all__ = ["STRING_TYPE", "UNKNOWN_ROTATION_VAR", "seconds_to_ns", "write_estimates_bag"]
 
 #: Variance (rad²) written for the rotations of poses without an orientation: unknown, as ROS tools read it.
 UNKNOWN_ROTATION_VAR = 1e6
 _FRAME_ID = "world"
+STRING_TYPE = "std_msgs/msg/String"
 
 
-def _messages(store: Any, part: pd.DataFrame) -> tuple[list[tuple[int, Any]], Any]:
-    """(receive ns, PoseWithCovarianceStamped) per row with a position, and the Path of them all."""
+def seconds_to_ns(t: npt.NDArray[np.float64]) -> npt.NDArray[np.int64]:
+    """Float seconds as int64 ns, whole seconds and the rest apart: ``t * 1e9`` in float64 is 256 ns coarse at
+    today's epoch, and this way a time read back (whole seconds + ns * 1e-9) is the float written."""
+    whole = np.floor(t)
+    ns: npt.NDArray[np.int64] = whole.astype(np.int64) * 1_000_000_000 + np.round((t - whole) * 1e9).astype(
+        np.int64
+    )
+    return ns
+
+
+def _messages(store: Any, part: pd.DataFrame) -> tuple[list[tuple[int, Any, Any]], Any]:
+    """(receive ns, PoseWithCovarianceStamped, String of its status or None) per row with a position, and
+    the Path of them all."""
     types = store.types
     header_t, time_t = types["std_msgs/msg/Header"], types["builtin_interfaces/msg/Time"]
     pose_t, point_t, quat_t = (types[f"geometry_msgs/msg/{n}"] for n in ("Pose", "Point", "Quaternion"))
     pwc_t = types["geometry_msgs/msg/PoseWithCovariance"]
     pwcs_t = types["geometry_msgs/msg/PoseWithCovarianceStamped"]
     ps_t, path_t = types["geometry_msgs/msg/PoseStamped"], types["nav_msgs/msg/Path"]
+    string_t = types["std_msgs/msg/String"]
     seq = {"seq": 0} if "seq" in header_t.__dataclass_fields__ else {}  # ROS 1 headers count messages
     pos = part[["x", "y", "z"]].to_numpy(np.float64)
     quat = (
@@ -55,10 +73,11 @@ def _messages(store: Any, part: pd.DataFrame) -> tuple[list[tuple[int, Any]], An
     for (i, j), name in (((0, 1), "cov_xy"), ((0, 2), "cov_xz"), ((1, 2), "cov_yz")):
         if name in part.columns:
             cov3[:, i, j] = cov3[:, j, i] = part[name].to_numpy(np.float64)
-    ns = np.round(part["t"].to_numpy(np.float64) * 1e9).astype(np.int64)
+    ns = seconds_to_ns(part["t"].to_numpy(np.float64))
     ok = np.isfinite(pos).all(axis=1) & np.isfinite(quat).all(axis=1)
+    status = part["status"].astype(str).to_numpy() if "status" in part.columns else np.full(len(part), None)
     out, stamped = [], []
-    for t, p, q, c in zip(ns[ok], pos[ok], quat[ok], np.nan_to_num(cov3[ok]), strict=True):
+    for t, p, q, c, s in zip(ns[ok], pos[ok], quat[ok], np.nan_to_num(cov3[ok]), status[ok], strict=True):
         header = header_t(
             stamp=time_t(sec=int(t // 1_000_000_000), nanosec=int(t % 1_000_000_000)),
             frame_id=_FRAME_ID,
@@ -71,7 +90,8 @@ def _messages(store: Any, part: pd.DataFrame) -> tuple[list[tuple[int, Any]], An
         cov6 = np.zeros((6, 6))
         cov6[:3, :3] = c
         cov6[3:, 3:] = np.eye(3) * UNKNOWN_ROTATION_VAR  # no orientation covariance in the table
-        out.append((int(t), pwcs_t(header=header, pose=pwc_t(pose=pose, covariance=cov6.ravel()))))
+        msg = pwcs_t(header=header, pose=pwc_t(pose=pose, covariance=cov6.ravel()))
+        out.append((int(t), msg, None if s is None else string_t(data=s)))
         stamped.append(ps_t(header=header, pose=pose))
     last = int(ns[ok][-1]) if ok.any() else 0
     path_header = header_t(
@@ -133,8 +153,13 @@ def write_estimates_bag(
                 poses, path_msg = _messages(store, part)
                 pose_conn = writer.add_connection(f"{topic}/pose", pose_type, typestore=store)
                 path_conn = writer.add_connection(f"{topic}/path", path_type, typestore=store)
-                for t, msg in poses:
+                has_status = "status" in part.columns
+                if has_status:
+                    status_conn = writer.add_connection(f"{topic}/status", STRING_TYPE, typestore=store)
+                for t, msg, status in poses:
                     writer.write(pose_conn, t, serialize(msg, pose_type))
+                    if has_status:
+                        writer.write(status_conn, t, serialize(status, STRING_TYPE))
                 end = poses[-1][0] if poses else 0
                 writer.write(path_conn, end, serialize(path_msg, path_type))
         if target.is_dir():

@@ -42,6 +42,7 @@ __all__ = [
     "ESTIMATE_SUFFIXES",
     "ROS2_SUFFIXES",
     "check_output",
+    "read_estimates",
     "read_ndjson",
     "trajectory_groups",
     "write_estimates",
@@ -158,6 +159,24 @@ def write_tum_folder(frame: pd.DataFrame, folder: str | Path) -> list[Path]:
         target = d / f"{label}.tum"
         out.append(_write_text(target, _tum_lines(part)))
     return out
+
+
+def read_estimates(path: str | Path) -> pd.DataFrame:
+    """An estimate table from any file uwbswarm writes it to: a table (.csv, .parquet, .ndjson) or a bag
+    (:func:`uwbswarm.io.bag_estimates.read_estimates_bag`); TUM files hold no tag or covariance and are not
+    read back. ``out.db3`` or ``out.mcap`` names the ROS 2 bag folder ``out`` that ``-o`` wrote for it."""
+    from uwbswarm.io.bagfile import is_bag
+
+    p = Path(path)
+    if p.suffix.lower() in ROS2_SUFFIXES and not p.exists() and is_bag(p.with_suffix("")):
+        path = p.with_suffix("")
+    if is_bag(path):
+        from uwbswarm.io.bag_estimates import read_estimates_bag
+
+        return read_estimates_bag(path)
+    from uwbswarm.io.tables import read_table
+
+    return read_table(path)
 
 
 def read_ndjson(path: str | Path) -> pd.DataFrame:

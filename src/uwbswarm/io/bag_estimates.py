@@ -1,0 +1,146 @@
+"""Estimates read back from a bag that uwbswarm wrote (:mod:`uwbswarm.io.bag_writer`): the round trip.
+
+Each ``/uwbswarm/<name>/pose`` topic (``PoseWithCovarianceStamped``) is one trajectory; ``<name>`` is the
+writer's ``tag5``, ``ch3_tag5`` or ``run2_ch3_tag5``, so the run, channel and tag come back as columns. The
+statuses come from the ``/status`` twin of each pose topic where the bag has one (bags written before it
+existed have none, and their table has no status column). The estimate table is rebuilt with ``t`` from the
+header stamps, ``x y z``, the ``sigma_*`` and ``cov_*`` of the position block, the orientation where a pose
+carries one (the writer gives plain fixes the identity: a table whose every orientation is the identity
+reads back without them), and ``status``. Columns the messages do not hold (velocities, range counts) are
+not in it.
+
+The messages go through ``rosbags`` one by one: an estimate bag holds one message per fix, which reads in
+well under a second at the rates uwbswarm writes (the bulk column readers of :mod:`.bagcols` are for the
+UWB recordings, which hold 100 times more).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from uwbswarm.errors import DatasetError
+from uwbswarm.io.bag_writer import STRING_TYPE
+from uwbswarm.io.bagfile import bag_path, open_bag
+
+__all__ = ["read_estimates_bag"]
+
+POSE_COV_TYPE = "geometry_msgs/msg/PoseWithCovarianceStamped"
+_TOPIC = re.compile(r"^/uwbswarm/(?:run(?P<run>.+?)_)?(?:ch(?P<channel>-?\d+)_)?tag(?P<tag_id>-?\d+)/pose$")
+_NS = 1_000_000_000
+
+
+def _key(text: str | None) -> Any:
+    """A run or channel of a topic name: an int where it is one (the writer's ``run2``), else the text."""
+    if text is None:
+        return None
+    return int(text) if re.fullmatch(r"-?\d+", text) else text
+
+
+def read_estimates_bag(path: str | Path) -> pd.DataFrame:
+    """The estimate table of a bag written by ``solve -o out.bag`` (or ``live``), one row per pose message.
+
+    Raises
+    ------
+    DatasetError
+        When the bag cannot be read, or holds no ``/uwbswarm/.../pose`` topic of PoseWithCovarianceStamped
+        (the message lists the pose topics it has: a recording's truth is read with ``--truth BAG:/topic``).
+    """
+    bag = bag_path(path)
+    with open_bag(bag) as reader:
+        found = {c.topic: _TOPIC.match(c.topic) for c in reader.connections if c.msgtype == POSE_COV_TYPE}
+        names = {topic: m for topic, m in found.items() if m is not None}
+        if not names:
+            others = sorted(c.topic for c in reader.connections if "Pose" in c.msgtype or "Odom" in c.msgtype)
+            raise DatasetError(
+                f"{bag}: no uwbswarm estimate topic (/uwbswarm/tag<id>/pose, {POSE_COV_TYPE}); pose topics "
+                f"in the bag: {', '.join(others[:12]) or 'none'} (a recording's poses are truth: --truth "
+                "BAG:/topic)"
+            )
+        status_of = {topic[: -len("pose")] + "status": topic for topic in names}
+        conns = [
+            c
+            for c in reader.connections
+            if c.topic in names or (c.topic in status_of and c.msgtype == STRING_TYPE)
+        ]
+        has_status = {status_of[c.topic] for c in conns if c.topic in status_of}
+        rows: dict[str, list[tuple[int, Any]]] = {topic: [] for topic in names}
+        statuses: dict[str, list[str]] = {topic: [] for topic in has_status}
+        for conn, _, data in reader.messages(connections=conns):
+            try:
+                msg: Any = reader.deserialize(data, conn.msgtype)
+            except (KeyError, ValueError, IndexError) as err:
+                raise DatasetError(
+                    f"{bag}: cannot decode a {conn.msgtype} message on {conn.topic}: {err}"
+                ) from err
+            if conn.topic in names:
+                rows[conn.topic].append((msg.header.stamp.sec * _NS + msg.header.stamp.nanosec, msg.pose))
+            else:
+                statuses[status_of[conn.topic]].append(str(msg.data))
+    parts = [
+        _trajectory(bag, topic, names[topic], rows[topic], statuses.get(topic)) for topic in sorted(names)
+    ]
+    frame = pd.concat(parts, ignore_index=True)
+    if frame["orientation"].any():
+        frame = frame.drop(columns="orientation")
+    else:
+        frame = frame.drop(columns=["orientation", "qx", "qy", "qz", "qw"])
+    keys = [c for c in ("run", "channel") if frame[c].notna().any()]
+    frame = frame.drop(columns=[c for c in ("run", "channel") if c not in keys])
+    if "status" in frame.columns and frame["status"].isna().all():
+        frame = frame.drop(columns="status")
+    # The columns in the order of the estimate table (Estimates.to_frame, with solve's run first).
+    order = [*(["run"] if "run" in keys else []), "t", "tag_id", *(["channel"] if "channel" in keys else [])]
+    frame = frame[[*order, *(c for c in frame.columns if c not in order)]]
+    return frame.sort_values(["t", *keys, "tag_id"], kind="stable", ignore_index=True)
+
+
+def _trajectory(
+    bag: Path,
+    topic: str,
+    name: re.Match[str],
+    rows: list[tuple[int, Any]],
+    statuses: list[str] | None,
+) -> pd.DataFrame:
+    """One pose topic's rows; ``orientation`` says per row whether the pose is not the identity. The writer
+    puts one status per pose, in the poses' order (matched by position, not time: a bag recorded again has
+    new receive times)."""
+    ns = np.array([t for t, _ in rows], np.int64)
+    pos = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for _, p in rows], float)
+    quat = np.array(
+        [
+            [p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w]
+            for _, p in rows
+        ],
+        float,
+    )
+    cov = np.array([np.asarray(p.covariance, float).reshape(6, 6) for _, p in rows]).reshape(-1, 6, 6)
+    frame = pd.DataFrame(
+        {
+            # Whole seconds and the rest apart: the float written (bag_writer.seconds_to_ns).
+            "t": (ns // _NS).astype(np.float64) + (ns % _NS) * 1e-9,
+            "run": _key(name["run"]),
+            "channel": _key(name["channel"]),
+            "tag_id": int(name["tag_id"]),
+        }
+    )
+    for i, axis in enumerate("xyz"):
+        frame[axis] = pos.reshape(-1, 3)[:, i]
+    for i, axis in enumerate("xyz"):
+        frame[f"sigma_{axis}"] = np.sqrt(np.clip(cov[:, i, i], 0.0, None))
+    for (i, j), col in (((0, 1), "cov_xy"), ((0, 2), "cov_xz"), ((1, 2), "cov_yz")):
+        frame[col] = cov[:, i, j]
+    frame["orientation"] = (quat.reshape(-1, 4) != [0.0, 0.0, 0.0, 1.0]).any(axis=1)
+    for i, axis in enumerate(("qx", "qy", "qz", "qw")):
+        frame[axis] = quat.reshape(-1, 4)[:, i]
+    if statuses is not None and len(statuses) != len(rows):
+        raise DatasetError(
+            f"{bag}: {topic[: -len('pose')]}status holds {len(statuses)} statuses for {len(rows)} poses (one "
+            "each in a bag uwbswarm wrote)"
+        )
+    frame["status"] = statuses
+    return frame
