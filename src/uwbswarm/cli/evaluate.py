@@ -51,7 +51,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         nargs="+",
         action="extend",
         metavar="FIXES",
-        help="fixes table(s) (.csv, .parquet, .ndjson) or bag(s) that solve -o or live wrote (.bag, a ROS 2 "
+        help="fixes table(s) (.csv, .parquet, .ndjson) or bag(s) that solve -o wrote (.bag, a ROS 2 "
         "bag folder); several files are each evaluated and drawn as one curve each in --plot",
     )
     p.add_argument(

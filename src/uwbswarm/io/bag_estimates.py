@@ -42,7 +42,7 @@ def _key(text: str | None) -> Any:
 
 
 def read_estimates_bag(path: str | Path) -> pd.DataFrame:
-    """The estimate table of a bag written by ``solve -o out.bag`` (or ``live``), one row per pose message.
+    """The estimate table of a bag written by ``solve -o out.bag``, one row per pose message.
 
     Raises
     ------
