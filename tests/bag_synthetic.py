@@ -18,6 +18,7 @@ T0 + 50 ms + k * 100 ms stamped 10 s behind too; ``/anchor_1`` is a constant (0.
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -187,3 +188,13 @@ def copy_mcap(
             if chunk_messages and (k + 1) % chunk_messages == 0:
                 writer.storage.close_chunk()  # type: ignore[union-attr]
     return dst
+
+
+def unindexed(data: bytes) -> bytes:
+    """The bag as a recorder killed before it closed leaves it: its header's index_pos (where the index
+    lies) still 0, and no index."""
+    out = bytearray(data)
+    at = out.index(b"index_pos=") + len(b"index_pos=")
+    (index_pos,) = struct.unpack("<Q", out[at : at + 8])
+    out[at : at + 8] = bytes(8)
+    return bytes(out[:index_pos])

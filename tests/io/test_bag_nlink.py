@@ -17,7 +17,7 @@ import pandas as pd
 import pytest
 from scipy.spatial.transform import Rotation
 
-from bag_synthetic import write_bag
+from bag_synthetic import unindexed, write_bag
 from uwbswarm.cli.main import main
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.bagcols import COLUMN_TYPES, Ros1Index, Sqlite2Index, decode_columns, raw_messages
@@ -297,6 +297,22 @@ def test_pose_types_tf_and_platform(nlink_bags: dict[str, Path], tmp_path: Path)
         match=r"no transform to the frame\(s\) /tf:nope on their tf topic; the frames it has: /tf:",
     ):
         read_bag(nlink_bags["ros1"], truth_topics={"/tf:nope": 7})
+
+
+def test_an_unindexed_bag_gives_the_tables_of_the_whole_one(
+    nlink_bags: dict[str, Path], tmp_path: Path
+) -> None:
+    """nlink_parser and tf messages (read one by one) of a bag rosbags refuses: decoded from the chunks."""
+    bad = tmp_path / "killed.bag"
+    bad.write_bytes(unindexed(nlink_bags["ros1"].read_bytes()))
+    mapping = read_bag_map(_map(tmp_path))
+    got, want = read_bag(bad, mapping=mapping), read_bag(nlink_bags["ros1"], mapping=mapping)
+    assert got.ranges is not None and want.ranges is not None and got.n_nlink == want.n_nlink == 4 * N
+    pd.testing.assert_frame_equal(got.ranges.frame, want.ranges.frame)
+    pd.testing.assert_frame_equal(got.inter.frame, want.inter.frame)
+    assert got.truth is not None and want.truth is not None
+    pd.testing.assert_frame_equal(got.truth.frame, want.truth.frame)
+    pd.testing.assert_frame_equal(got.anchor_tracks, want.anchor_tracks)
 
 
 def test_two_namespaces_with_one_id_need_the_mapping(nlink_bags: dict[str, Path], tmp_path: Path) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -16,10 +17,12 @@ from bag_synthetic import (
     POSE,
     POSES,
     REV,
+    unindexed,
     write_ros1,
     write_ros2,
 )
 from uwbswarm.errors import ConfigError, DatasetError
+from uwbswarm.io.bag_messages import read_messages
 from uwbswarm.io.bags import BagTables, TimeSource, bag_info, is_bag, merge_twins, read_bag, topic_regex
 
 #: Times are float seconds since 1970: float64 resolves them to ~0.24 us.
@@ -159,14 +162,55 @@ def test_moving_anchor_topic_becomes_an_anchor_track(bags: dict[str, Path]) -> N
     assert (tables.anchor_tracks["anchor_id"] == 1).all() and len(tables.anchor_tracks) > 1
 
 
-@pytest.mark.parametrize("keep", [0.5, 0.9])
-def test_truncated_ros1_bag_names_the_file(bags: dict[str, Path], tmp_path: Path, keep: float) -> None:
+def test_unindexed_ros1_bag_reads_whole_from_its_chunks(
+    bags: dict[str, Path], tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    bad = tmp_path / "unindexed.bag"
+    bad.write_bytes(unindexed(bags["ros1"].read_bytes()))
+    with caplog.at_level(logging.WARNING):
+        got = _read(bad)
+    want = _read(bags["ros1"])
+    pd.testing.assert_frame_equal(got.inter.frame, want.inter.frame)
+    assert got.truth is not None and want.truth is not None
+    pd.testing.assert_frame_equal(got.truth.frame, want.truth.frame)
+    said = caplog.text
+    assert f"{bad}: the bag has no index" in said and "did not close" in said and "lost" not in said
+    info, whole = bag_info(bad), bag_info(bags["ros1"])
+    assert info.topics == whole.topics and (info.start_s, info.end_s) == (whole.start_s, whole.end_s)
+    assert "no index" in info.damage and whole.damage == ""
+
+
+@pytest.mark.parametrize(("keep", "lost"), [(0.6, True), (0.85, False)])
+def test_truncated_ros1_bag_keeps_every_whole_message(
+    bags: dict[str, Path], tmp_path: Path, keep: float, lost: bool, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A copy cut short, in its last chunk or in its index: every message before the cut is read, in order,
+    and the warning says what is lost."""
     data = bags["ros1"].read_bytes()
     cut = tmp_path / "cut.bag"
     cut.write_bytes(data[: int(len(data) * keep)])
-    with pytest.raises(DatasetError, match="cannot read the bag") as err:
+    with caplog.at_level(logging.WARNING):
+        got = read_messages(cut, pose_topics=()).ranges
+    want = read_messages(bags["ros1"], pose_topics=()).ranges
+    assert 0 < len(got) and (len(got) < len(want)) == lost
+    pd.testing.assert_frame_equal(got, want.iloc[: len(got)].reset_index(drop=True), check_categorical=False)
+    assert ("; lost the last" in caplog.text) == lost
+    assert (
+        f"{cut}: the bag ends at byte {len(cut.read_bytes())}, " in caplog.text and "cut short" in caplog.text
+    )
+
+
+def test_bag_cut_before_its_first_message_is_one_error(bags: dict[str, Path], tmp_path: Path) -> None:
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(bags["ros1"].read_bytes()[:3000])
+    with pytest.raises(DatasetError, match=r"cut short.*0 messages in 0 chunks: nothing to read") as err:
         read_bag(cut)
-    assert str(cut) in str(err.value) and "\n" not in str(err.value)
+    assert str(err.value).startswith(str(cut)) and "\n" not in str(err.value)
+    # Not a bag at all, and a bag whose index is there but damaged: rosbags' own error, naming the file.
+    fake = tmp_path / "fake.bag"
+    fake.write_bytes(b"not a bag\n" * 10)
+    with pytest.raises(DatasetError, match=f"{fake}: cannot read the bag: File magic is invalid"):
+        read_bag(fake)
 
 
 def test_truncated_ros2_storage_names_the_bag(bags: dict[str, Path], tmp_path: Path) -> None:
@@ -179,18 +223,6 @@ def test_truncated_ros2_storage_names_the_bag(bags: dict[str, Path], tmp_path: P
     with pytest.raises(DatasetError, match="cannot read the bag") as err:
         read_bag(copy)
     assert str(copy) in str(err.value)
-
-
-def test_unindexed_ros1_bag_names_the_file(bags: dict[str, Path], tmp_path: Path) -> None:
-    # A ROS 1 bag header names where its index lies (index_pos); 0 means the recorder never wrote it.
-    data = bytearray(bags["ros1"].read_bytes())
-    at = data.index(b"index_pos=") + len(b"index_pos=")
-    data[at : at + 8] = bytes(8)
-    bad = tmp_path / "unindexed.bag"
-    bad.write_bytes(bytes(data))
-    with pytest.raises(DatasetError, match="not indexed") as err:
-        read_bag(bad)
-    assert str(bad) in str(err.value)
 
 
 # --- the shared TIERS recordings ------------------------------------------------------------------------

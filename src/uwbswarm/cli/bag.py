@@ -74,6 +74,7 @@ def _run_info(args: argparse.Namespace) -> int:
             "end_s": info.end_s,
             "duration_s": info.duration_s,
             "messages": info.messages,
+            "damage": info.damage or None,
             "topics": [
                 {
                     "topic": t.topic,
@@ -100,6 +101,8 @@ def _run_info(args: argparse.Namespace) -> int:
         f"usable: {n_links} range topics by {args.topic_pattern!r}, {n_nlink} nlink_parser topics; pose "
         "topics for --truth / --anchor (a tf frame as TOPIC:FRAME)"
     )
+    if info.damage:
+        print(f"damaged: {info.damage}")
     return 0
 
 

@@ -3,11 +3,14 @@
 The read plan (:class:`_Plan`) decides which topics are read as raw columns (Range and pose topics, from the
 container's own index: :mod:`uwbswarm.io.bagcols`, :mod:`uwbswarm.io.bagmcap`) and which message by message
 through ``rosbags`` (``/tf``, nlink_parser); :func:`read_messages` returns them as :class:`BagMessages`, and
-:func:`uwbswarm.io.bags.read_bag` turns those into the tidy tables.
+:func:`uwbswarm.io.bags.read_bag` turns those into the tidy tables. A ROS 1 bag without its index (a recording
+that did not close, or a copy cut short), which rosbags refuses, is read from its chunks
+(:mod:`uwbswarm.io.bag_recover`), every topic from its raw payloads.
 """
 
 from __future__ import annotations
 
+import logging
 import struct
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass
@@ -18,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from uwbswarm.errors import ConfigError, DatasetError
-from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES
+from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES, register_nlink
 from uwbswarm.io.bagcols import (
     RawMessages,
     Ros1Index,
@@ -38,7 +41,9 @@ from uwbswarm.io.bagfile import (
 )
 from uwbswarm.io.bagmcap import McapIndex
 
-__all__ = ["STAMP_FLAG_S", "BagMessages", "TopicTime", "pose_source", "read_messages"]
+__all__ = ["STAMP_FLAG_S", "BagMessages", "TopicTime", "pose_source", "read_messages", "ros1_index"]
+
+log = logging.getLogger(__name__)
 
 #: Nanoseconds per second (bag times are integer nanoseconds).
 _NS = 1_000_000_000
@@ -174,12 +179,16 @@ def read_messages(
     bag = bag_path(path)
     # The index is read as arrays, and rosbags opens the bag only for the messages read one by one.
     index: Ros1Index | Sqlite2Index | McapIndex | None
-    index = Ros1Index.read(bag) if bag.is_file() else (Sqlite2Index.read(bag) or McapIndex.read(bag))
+    index = ros1_index(bag) if bag.is_file() else (Sqlite2Index.read(bag) or McapIndex.read(bag))
     if index is not None:
         plan = _Plan.make(bag, index.topics, topic_pattern, pose_topics, poses_only, need_ranges)
         raw = index.raw([t.topic for t in plan.columns])
         if raw is not None and not plan.slow:
             return _messages(bag, plan, raw, [])
+        if isinstance(index, Ros1Index) and index.damage:  # rosbags refuses it: decoded here
+            if raw is None:
+                raise DatasetError(f"{bag}: its recovered messages do not have their record layout")
+            return _messages(bag, plan, raw, _deserialized(index, sorted(plan.slow)))
     with open_bag(bag) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
         plan = _Plan.make(bag, types, topic_pattern, pose_topics, poses_only, need_ranges)
@@ -280,6 +289,46 @@ def _messages(bag: Path, plan: _Plan, raw: RawMessages, slow: list[tuple[str, st
     return BagMessages(
         bag, ranges, pose_table, _NlinkMessages(nlink_rows, np.asarray(nlink_t, np.int64), nlink_topic)
     )
+
+
+def ros1_index(bag: Path) -> Ros1Index | None:
+    """A ROS 1 bag's index: its own, or rebuilt from its chunks when it has none or was cut short (said as a
+    warning, with what was lost: :mod:`uwbswarm.io.bag_recover`); None to leave the bag to rosbags."""
+    index = Ros1Index.read(bag)
+    if index is not None:
+        return index
+    from uwbswarm.io.bag_recover import recover_ros1
+
+    index = recover_ros1(bag)
+    if index is not None:
+        if not len(index.time):
+            raise DatasetError(f"{index.damage}: nothing to read")
+        log.warning("%s", index.damage)
+    return index
+
+
+def _deserialized(index: Ros1Index, topics: list[str]) -> list[tuple[str, str, int, Any]]:
+    """(topic, type, receive ns, message) of ``topics`` deserialised from the index's payloads, for a bag
+    rosbags cannot open (the types are the standard ones and nlink_parser's)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    register_nlink(store)
+    raw = index.raw(topics)
+    if raw is None:
+        raise DatasetError(f"{index.path}: its recovered messages do not have their record layout")
+    out = []
+    for t_ns, k, start, size in zip(raw.t_ns, raw.conn, raw.start, raw.size, strict=True):
+        topic = topics[int(k)]
+        data = raw.buf[start : start + size].tobytes()
+        try:
+            msg = store.deserialize_ros1(data, index.topics[topic])
+        except (KeyError, ValueError, IndexError, struct.error) as err:
+            raise DatasetError(
+                f"{index.path}: cannot decode a {index.topics[topic]} message on {topic}: {err}"
+            ) from err
+        out.append((topic, index.topics[topic], int(t_ns), msg))
+    return out
 
 
 def _deserialize(reader: Any, bag: Path, conn: Any, data: bytes) -> Any:

@@ -324,6 +324,9 @@ class Ros1Index:
         Each chunk's data offset, stored length and compression.
     time, conn, chunk, offset : (n,) int64
         Every message's receive time (ns), connection id, chunk number and offset in the uncompressed chunk.
+    damage : str
+        ``""`` for the bag's own index; what is wrong and what was lost for one rebuilt from the chunks of a
+        bag without it (:func:`uwbswarm.io.bag_recover.recover_ros1`).
     """
 
     path: Path
@@ -334,6 +337,7 @@ class Ros1Index:
     conn: I64
     chunk: I64
     offset: I64
+    damage: str = ""
 
     @classmethod
     def read(cls, path: Path) -> Ros1Index | None:

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES, register_nlink
 
@@ -69,12 +71,14 @@ class TopicInfo:
 
 @dataclass(frozen=True, slots=True)
 class BagInfo:
-    """A bag's topics and time span (receive times, s since the Unix epoch)."""
+    """A bag's topics and time span (receive times, s since the Unix epoch); ``damage``: what is wrong with a
+    ROS 1 bag read from its chunks for want of its index, and what was lost (``""`` for an intact bag)."""
 
     path: Path
     start_s: float
     end_s: float
     topics: tuple[TopicInfo, ...]
+    damage: str = ""
 
     @property
     def duration_s(self) -> float:
@@ -169,19 +173,35 @@ def bag_info(path: str | Path, *, topic_pattern: str = DEFAULT_TOPIC_PATTERN) ->
     """
     bag = bag_path(path)
     regex = topic_regex(topic_pattern)
-    with open_bag(bag) as reader:
-        first: dict[str, int] = {}
-        last: dict[str, int] = {}
-        count: dict[str, int] = {}
-        types: dict[str, str] = {}
-        for conn, t_ns, _raw in reader.messages():
-            first.setdefault(conn.topic, t_ns)
-            last[conn.topic] = t_ns
-            count[conn.topic] = count.get(conn.topic, 0) + 1
-        for c in reader.connections:
-            types[c.topic] = c.msgtype
-            count.setdefault(c.topic, 0)
-        start, end = int(reader.start_time), int(reader.end_time)
+    first: dict[str, int] = {}
+    last: dict[str, int] = {}
+    count: dict[str, int] = {}
+    types: dict[str, str] = {}
+    from uwbswarm.io.bag_recover import recover_ros1
+
+    # A ROS 1 bag without its index, which rosbags refuses, is counted from its chunks (None otherwise).
+    recovered = recover_ros1(bag) if bag.is_file() else None
+    if recovered is not None:
+        types = dict(recovered.topics)
+        order = np.argsort(recovered.time, kind="stable")
+        for cid, t_ns in zip(recovered.conn[order], recovered.time[order], strict=True):
+            topic = recovered.conn_topic[int(cid)]
+            first.setdefault(topic, int(t_ns))
+            last[topic] = int(t_ns)
+            count[topic] = count.get(topic, 0) + 1
+        count.update({t: count.get(t, 0) for t in types})
+        start = int(recovered.time.min()) if len(recovered.time) else 0
+        end = int(recovered.time.max()) if len(recovered.time) else 0
+    else:
+        with open_bag(bag) as reader:
+            for conn, t_ns, _raw in reader.messages():
+                first.setdefault(conn.topic, t_ns)
+                last[conn.topic] = t_ns
+                count[conn.topic] = count.get(conn.topic, 0) + 1
+            for c in reader.connections:
+                types[c.topic] = c.msgtype
+                count.setdefault(c.topic, 0)
+            start, end = int(reader.start_time), int(reader.end_time)
     topics = []
     for topic in sorted(types):
         n = count[topic]
@@ -199,4 +219,5 @@ def bag_info(path: str | Path, *, topic_pattern: str = DEFAULT_TOPIC_PATTERN) ->
         topics.append(TopicInfo(topic, types[topic].replace("/msg/", "/"), n, rate, use))
     if not count or not any(count.values()):
         start = end = 0
-    return BagInfo(bag, start * 1e-9, end * 1e-9, tuple(topics))
+    damage = "" if recovered is None else recovered.damage
+    return BagInfo(bag, start * 1e-9, end * 1e-9, tuple(topics), damage)

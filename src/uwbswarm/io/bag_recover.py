@@ -1,0 +1,145 @@
+"""A ROS 1 bag without its index: a recording killed before it closed, or a copy cut short, read anyway.
+
+``rosbag record`` writes the bag's index (its connection and chunk-info records) when it closes. A recorder
+killed by a flat battery or a SIGKILL leaves a bag with ``index_pos`` 0, and a copy or download that stopped
+leaves one whose index lies past its end. ``rosbags`` refuses both ("reindex before reading"), and a user in
+the field has no ROS install to run ``rosbag reindex`` with. So this walks the chunks from the start, as
+``rosbag reindex`` does, and builds the same :class:`~uwbswarm.io.bagcols.Ros1Index` the intact index gives:
+
+* every message of every complete chunk (a chunk record holds the connection records of the topics first
+  written in it, then the message records; its index-data records follow it and are skipped);
+* of a last chunk cut short, every complete message if it is uncompressed (a compressed chunk cannot be
+  decompressed in part, so it is lost);
+* what was lost is said in the index's ``damage`` text, which the readers log as a warning.
+
+By hand because no maintained Python library reads an unindexed ROS 1 bag. Layout: the ROS bag format 2.0
+(records of ``uint32 header_len``, ``name=value`` header fields, ``uint32 data_len``, data; op 0x03 the bag
+header, 0x05 a chunk, 0x04 index data, 0x07 a connection, 0x02 a message, 0x06 chunk info).
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+
+from uwbswarm.io.bagcols import Ros1Index, _decompress, _fields, _NotColumns, _record
+
+__all__ = ["recover_ros1"]
+
+_NS = 1_000_000_000
+_MAGIC = b"#ROSBAG V2.0\n"
+
+
+def _walk(data: bytes) -> tuple[dict[int, tuple[str, str]], list[tuple[int, int, int]], int]:
+    """The records of a chunk's data: connections (id -> topic, type), messages (time ns, connection id,
+    offset of the record) and how many bytes of ``data`` hold whole records."""
+    conns: dict[int, tuple[str, str]] = {}
+    msgs: list[tuple[int, int, int]] = []
+    at = 0
+    while at + 4 <= len(data):
+        (n,) = struct.unpack_from("<I", data, at)
+        if at + 8 + n > len(data):
+            break
+        (length,) = struct.unpack_from("<I", data, at + 4 + n)
+        end = at + 8 + n + length
+        if end > len(data):
+            break
+        head = _fields(data[at + 4 : at + 4 + n])
+        if head.get("op") == b"\x07":
+            pkg, _, name = _fields(data[at + 8 + n : end])["type"].decode().partition("/")
+            conns[struct.unpack("<I", head["conn"])[0]] = (head["topic"].decode(), f"{pkg}/msg/{name}")
+        elif head.get("op") == b"\x02":
+            sec, nsec = struct.unpack("<II", head["time"])
+            msgs.append((sec * _NS + nsec, struct.unpack("<I", head["conn"])[0], at))
+        at = end
+    return conns, msgs, at
+
+
+def _index_whole(fh: BinaryIO, index_pos: int, n_records: int) -> bool:
+    """Whether the file holds all ``n_records`` records of the index at ``index_pos`` (else it was cut
+    inside its index)."""
+    fh.seek(index_pos)
+    try:
+        for _ in range(n_records):
+            _, at, length = _record(fh)
+            if fh.seek(0, 2) < at + length:
+                return False
+            fh.seek(at + length)
+    except _NotColumns:
+        return False
+    return True
+
+
+def recover_ros1(path: Path) -> Ros1Index | None:
+    """The index of a ROS 1 bag rebuilt from its chunks (see the module notes), with ``damage`` saying why
+    and what was lost; None for a file that is no ROS 1 bag, an encrypted one, or one whose index is all
+    there (damaged in some other way: rosbags says how)."""
+    size = path.stat().st_size
+    try:
+        with path.open("rb") as fh:
+            if fh.readline() != _MAGIC:
+                return None
+            head, at, length = _record(fh)
+            if head["op"] != b"\x03" or head.get("encryptor"):
+                return None
+            (index_pos,) = struct.unpack("<Q", head["index_pos"])
+            n_index = sum(struct.unpack("<I", head[k])[0] for k in ("conn_count", "chunk_count"))
+            if 0 < index_pos < size and _index_whole(fh, index_pos, n_index):
+                return None
+            fh.seek(at + length)
+            topics: dict[str, str] = {}
+            conn_topic: dict[int, str] = {}
+            chunks: list[tuple[int, int, str]] = []
+            rows: list[tuple[int, int, int, int]] = []
+            lost = ""
+            while True:
+                start = fh.tell()
+                if start >= size or 0 < index_pos <= start:  # the end, or the index (of no use here)
+                    break
+                try:
+                    fields, at, length = _record(fh)
+                except _NotColumns:
+                    lost = f"the record cut short at byte {start}"
+                    break
+                if fields.get("op") != b"\x05":
+                    continue  # index data, or a connection or chunk-info record of the index
+                compression = fields["compression"].decode()
+                fh.seek(at)
+                # An open chunk's header still says 0 bytes (the recorder writes its size when it closes it):
+                # its data is the rest of the file.
+                data = fh.read(length or -1)
+                whole = len(data) == length and length > 0
+                if not whole and compression != "none":
+                    lost = f"the {compression} chunk cut short at byte {start}"
+                    break
+                conns, msgs, used = _walk(_decompress(data, compression))
+                conn_topic.update({c: t for c, (t, _) in conns.items()})
+                topics.update(dict(conns.values()))
+                rows += [(t, c, len(chunks), off) for t, c, off in msgs if c in conn_topic]
+                chunks.append((at, length if whole else len(data), compression))
+                if not whole:
+                    left = len(data) - used
+                    lost = f"the last {left} bytes of a chunk, after its last whole message" if left else ""
+                    break
+    except (OSError, struct.error, KeyError, ValueError, UnicodeDecodeError, _NotColumns):
+        return None
+    if index_pos == 0:
+        why = "has no index (index_pos 0: the recording did not close)"
+    elif index_pos >= size:
+        why = (
+            f"ends at byte {size}, before its index at byte {index_pos} (cut short: what was recorded after "
+        )
+        why += "the cut is lost)"
+    else:
+        why = f"ends at byte {size}, inside its index from byte {index_pos} (cut short)"
+    table = np.array(rows, np.int64).reshape(-1, 4)
+    damage = (
+        f"{path}: the bag {why}; read from its chunks as rosbag reindex would: {len(table)} messages in "
+        f"{len(chunks)} chunks" + (f"; lost {lost}" if lost else "")
+    )
+    return Ros1Index(
+        path, topics, conn_topic, chunks, table[:, 0], table[:, 1], table[:, 2], table[:, 3], damage
+    )
