@@ -26,13 +26,13 @@ Section 3 (issue 17, ``--section 3``): numba's threading layers on large batches
 lls, gn and auto at 1e5 and 1e6 fixes and auto with NLOS at 1e5 (best of 2 calls each), while the benchmark
 keeps one core busy, then again as the machine is. ``tbb`` needs the ``tbb`` wheel; numba finds its library
 only through LD_LIBRARY_PATH, which the child gets (``<venv>/lib``). The solvers run on
-``uwbswarm.solvers._kernels.PARALLEL_LAYER`` unless ``NUMBA_THREADING_LAYER`` picks another.
+``uwbswarm.solvers._jit.PARALLEL_LAYER`` unless ``NUMBA_THREADING_LAYER`` picks another.
 
 Section 4 (issue 17, ``--section 4``): where threads pay off. lls, gn, auto and auto with NLOS at 3,000 to
 300,000 fixes, each run on the loops' serial build and on the parallel one (``SERIAL_BELOW`` set past and
 below the batch), with one core busy and as the machine is; prints both times, their ratio, and per method
 the smallest size from which the parallel build wins at every larger size, against the
-``uwbswarm.solvers._kernels.SERIAL_BELOW`` in use.
+``uwbswarm.solvers._jit.SERIAL_BELOW`` in use.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from uwbswarm.geometry import crlb
-from uwbswarm.solvers import _kernels, solve, solve_gauss_newton, solve_lls
+from uwbswarm.solvers import _jit, solve, solve_gauss_newton, solve_lls
 
 SIZE = np.array([18.0, 12.0, 7.9])
 SIGMA = 0.1
@@ -307,7 +307,7 @@ def section_one(rng: np.random.Generator, batches: tuple[int, ...]) -> None:
     idle = batch_table("idle (as the machine is)", data, peers)
     with busy_core():
         busy = batch_table("one core busy (a spinning process the benchmark started)", data, peers)
-    print(f"   threading layer: {_layer()}; parallel loops from {_kernels.SERIAL_BELOW:,} fixes")
+    print(f"   threading layer: {_layer()}; parallel loops from {_jit.SERIAL_BELOW:,} fixes")
 
     def verdict(ok: bool) -> str:
         return "met" if ok else "NOT met"
@@ -428,14 +428,14 @@ def layer_table(label: str, repeats: int) -> None:
 def section_three(repeats: int) -> None:
     print(
         "\n3. numba threading layers on large batches (each in its own process; the solvers use "
-        f"{_kernels.PARALLEL_LAYER!r}, see uwbswarm.solvers._kernels.PARALLEL_LAYER)"
+        f"{_jit.PARALLEL_LAYER!r}, see uwbswarm.solvers._jit.PARALLEL_LAYER)"
     )
     with busy_core():
         layer_table("one core busy (a spinning process the benchmark started)", repeats)
     layer_table("as the machine is", repeats)
 
 
-#: Batch sizes of section 4 (around :data:`uwbswarm.solvers._kernels.SERIAL_BELOW`).
+#: Batch sizes of section 4 (around :data:`uwbswarm.solvers._jit.SERIAL_BELOW`).
 CROSSOVER_BATCHES = (3_000, 10_000, 30_000, 100_000, 300_000)
 
 
@@ -447,7 +447,7 @@ def crossover_table(label: str, data: dict[int, dict[str, np.ndarray]]) -> dict[
     names = ("lls", "gn", "auto", "auto NLOS")
     print(f"   {'fixes':>9s} " + " ".join(f"{m:>24s}" for m in names))
     ratios: dict[str, dict[int, float]] = {m: {} for m in names}
-    saved = _kernels.SERIAL_BELOW
+    saved = _jit.SERIAL_BELOW
     try:
         for n, sets in data.items():
             cells = []
@@ -455,7 +455,7 @@ def crossover_table(label: str, data: dict[int, dict[str, np.ndarray]]) -> dict[
                 r, method = (sets["nlos"], "auto") if m == "auto NLOS" else (sets["clean"], m)
                 times = []
                 for below in (n + 1, 0):  # serial, then parallel
-                    _kernels.SERIAL_BELOW = below
+                    _jit.SERIAL_BELOW = below
                     times.append(
                         per_call(lambda r=r, method=method: solve(ANCHORS, r, method, sigma=SIGMA), n)[0]
                     )
@@ -463,7 +463,7 @@ def crossover_table(label: str, data: dict[int, dict[str, np.ndarray]]) -> dict[
                 cells.append(f"{times[0] * 1e3:8.2f} / {times[1] * 1e3:8.2f} {ratios[m][n]:5.2f}")
             print(f"   {n:9,d} " + " ".join(cells))
     finally:
-        _kernels.SERIAL_BELOW = saved
+        _jit.SERIAL_BELOW = saved
     out: dict[str, int | None] = {}
     for m, by_n in ratios.items():
         sizes = sorted(by_n)
@@ -473,8 +473,8 @@ def crossover_table(label: str, data: dict[int, dict[str, np.ndarray]]) -> dict[
 
 def section_four(rng: np.random.Generator) -> None:
     print(
-        "\n4. Serial and parallel builds of the solver loops by batch size (uwbswarm.solvers._kernels."
-        f"SERIAL_BELOW = {_kernels.SERIAL_BELOW:,}; layer {_kernels.PARALLEL_LAYER!r})"
+        "\n4. Serial and parallel builds of the solver loops by batch size (uwbswarm.solvers._jit."
+        f"SERIAL_BELOW = {_jit.SERIAL_BELOW:,}; layer {_jit.PARALLEL_LAYER!r})"
     )
     data = {}
     for n in CROSSOVER_BATCHES:

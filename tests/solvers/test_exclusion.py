@@ -7,7 +7,7 @@ import pytest
 from scipy.special import chdtri, log_ndtr
 from solver_scenes import ranges_to
 
-from uwbswarm.solvers import _kernels, solve_gauss_newton, solve_robust
+from uwbswarm.solvers import _jit, _kernels, solve_gauss_newton, solve_robust
 from uwbswarm.solvers import robust as robust_mod
 from uwbswarm.solvers._exclusion import log_ndtr as compiled_log_ndtr
 
@@ -81,7 +81,7 @@ def test_single_fault_choice_equals_the_enumeration(
     monkeypatch.setattr(robust_mod, "PRUNE_FRACTION", 0.0)  # every hypothesis of a fix that gets to k = 1
     monkeypatch.setattr(robust_mod, "SCORE_MARGIN", np.inf)
     if parallel:
-        monkeypatch.setattr(_kernels, "SERIAL_BELOW", 100)  # the round's parallel build
+        monkeypatch.setattr(_jit, "SERIAL_BELOW", 100)  # the round's parallel build
     got = solve_robust(SIX, r, sigma, height=height)
     used, positions, passed = _reference_choice(SIX, r, sigma, height)
     # Where the chosen hypothesis passes its test, the solver keeps it (others go to the IRLS fallback).

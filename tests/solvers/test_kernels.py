@@ -204,8 +204,8 @@ def test_many_anchors_use_the_chunked_numpy_patterns() -> None:
 _CONCURRENT = """
 import numpy as np
 from concurrent.futures import ThreadPoolExecutor
-from uwbswarm.solvers import _kernels, solve
-_kernels.SERIAL_BELOW = 1000  # the 2,000-fix batches run the parallel loops
+from uwbswarm.solvers import _jit, solve
+_jit.SERIAL_BELOW = 1000  # the 2,000-fix batches run the parallel loops
 a = np.array([[0,0,0],[18,0,0],[18,12,0],[0,12,0],[0,0,7.9],[18,0,7.9],[18,12,7.9],[0,12,7.9]], float)
 rng = np.random.default_rng(0)
 r = np.linalg.norm(rng.uniform(1, 7, (4, 2000, 1, 3)) - a, axis=-1)
@@ -273,7 +273,7 @@ def test_compiled_irls_equals_numpy_irls(loss: str, asymmetric: bool, height: fl
 
 
 def test_numpy_versions_of_the_small_loops_equal_the_compiled_ones() -> None:
-    from uwbswarm.solvers import _kernels as k
+    from uwbswarm.solvers import _elementwise as k
 
     rng = np.random.default_rng(10)
     d = rng.uniform(-1, 10, (500, 8))

@@ -24,10 +24,11 @@ import numba
 import numpy as np
 
 from uwbswarm.arrays import Arr
-from uwbswarm.solvers._kernels import _kernel, _linear_row, _lm_row
+from uwbswarm.solvers._jit import _kernel
+from uwbswarm.solvers._kernels import _linear_row, _lm_row
 
 #: SHA-256 (first 16 hex digits) of ``_kernels.py`` (the module notes; tests/solvers/test_exclusion.py).
-KERNELS_DIGEST = "75e73b23badb5444"
+KERNELS_DIGEST = "f6507dcb5b1fb452"
 
 __all__ = ["log_ndtr", "round_kernel"]
 

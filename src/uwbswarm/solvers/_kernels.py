@@ -21,6 +21,10 @@ cases these loops do not cover (IRLS weight functions); tests/solvers/test_kerne
 exception: plain Levenberg-Marquardt over anchors all at one height runs in (x, y, h²) here
 (:func:`_lm_row`), while the NumPy loop holds z in their plane and steps off it where it is a saddle.
 
+The decorator of every compiled loop (cached builds, the serial build for small batches, the threading
+layer) is in :mod:`uwbswarm.solvers._jit`, and the array passes that call no loop of this file (valid
+ranges, masked copies, pattern codes, gathers, row counts) in :mod:`uwbswarm.solvers._elementwise`.
+
 numba's disk cache is keyed on each defining file alone: :mod:`uwbswarm.solvers._exclusion` calls the row
 loops here, so its ``KERNELS_DIGEST`` must follow this file (a test says when), or a cached round keeps
 calling an old loop.
@@ -28,20 +32,13 @@ calling an old loop.
 
 from __future__ import annotations
 
-import functools
-import logging
 import math
-import os
-import threading
-import types
-from collections.abc import Callable
-from typing import Any, TypeVar, cast
 
 import numba
 import numpy as np
-import numpy.typing as npt
 
 from uwbswarm.arrays import Arr, FloatArray
+from uwbswarm.solvers._jit import _kernel
 
 __all__ = [
     "CAUCHY",
@@ -51,149 +48,14 @@ __all__ = [
     "LINEAR",
     "MIN_DIST",
     "TUKEY",
-    "as3",
     "finish_kernel",
-    "finite_rows",
     "irls_kernel",
     "leverage_kernel",
     "linear_map_kernel",
     "lm_kernel",
-    "lookup_kernel",
-    "masked_copy_kernel",
     "model_distances_kernel",
     "outer_products",
-    "pattern_codes_kernel",
-    "row_counts",
-    "valid_ranges_kernel",
 ]
-
-_F = TypeVar("_F", bound=Callable[..., Any])
-
-
-#: numba's threading layer for the parallel loops (batches from :data:`SERIAL_BELOW` fixes), chosen by
-#: measurement: ``benchmarks/bench_solvers_speed.py --section 3`` times lls, gn and auto at 1e5 and 1e6 fixes
-#: and auto NLOS at 1e5 under each layer in its own process, with one of the 2 cores kept busy and as the
-#: machine is (other work on it, load 2.4-3.3). In two such runs of 3 (7 rows each), with the busy core,
-#: ``workqueue`` had the best time in all 14 rows against ``omp`` (1.0-2.6x) and the better median in 12;
-#: as the machine was, the better median in 12 of 14 (``omp`` was up to 1.8x faster when both cores happened
-#: to be free, and up to 3.5x slower when not: its threads wait at each loop's barrier for a busy core).
-#: ``tbb`` (the ``tbb`` wheel, which numba finds only with LD_LIBRARY_PATH set to the venv's lib) was
-#: ahead of ``workqueue`` in about half the rows and behind in the rest: no clear win, so no new dependency.
-#: The layer is set at the first parallel launch; a user's NUMBA_THREADING_LAYER is left alone.
-PARALLEL_LAYER = "workqueue"
-
-#: Held around parallel launches while the layer running them may be numba's workqueue, which aborts the
-#: process when two threads (a Dask threaded sweep, a server) launch parallel loops at once; after the first
-#: launch it is used only if that layer is the one numba started.
-_LAUNCH_LOCK = threading.Lock()
-_layer_threadsafe: list[bool] = []  # known after the first parallel launch
-
-
-def _choose_layer() -> None:
-    """Before the first parallel loop of the process: numba's layer is :data:`PARALLEL_LAYER` unless the
-    user set NUMBA_THREADING_LAYER, or another library's parallel code has already started one."""
-    from numba.np.ufunc import parallel
-
-    if "NUMBA_THREADING_LAYER" not in os.environ and not getattr(parallel, "_is_initialized", False):
-        numba.config.THREADING_LAYER = PARALLEL_LAYER  # type: ignore[attr-defined]
-
-
-def _launch_parallel(build: Any, args: tuple[Any, ...]) -> Any:
-    """Run a parallel build, serialised while the threading layer may be the workqueue."""
-    if _layer_threadsafe and _layer_threadsafe[0]:
-        return build(*args)
-    with _LAUNCH_LOCK:
-        out = build(*args)
-        if not _layer_threadsafe:
-            try:
-                _layer_threadsafe.append(numba.threading_layer() != "workqueue")  # type: ignore[attr-defined]
-            except ValueError:  # no layer started (not expected after a parallel loop): keep the lock
-                pass
-        return out
-
-
-#: Batches (the longest leading axis of a kernel's arrays) below this run the loop's serial build. Measured
-#: by section 4 of benchmarks/bench_solvers_speed.py (workqueue layer, 2 cores; serial / parallel time): with
-#: one core busy the parallel build gains nothing below 1e5 fixes (0.72-1.08 for gn and auto from 3,000 to
-#: 30,000 fixes, 1.03-1.05 at 1e5); on an idle machine it wins from 10,000-30,000 fixes (1.0-1.9 at 30,000).
-#: A robot's computer is rarely idle, so threads start at 1e5. The parallel build compiles only when a batch
-#: this large first comes (the serial one compiles in about half the time, which is most of a first run's
-#: wait after an install).
-SERIAL_BELOW = 100_000
-
-
-_log = logging.getLogger(__name__)
-_announced = threading.Event()
-
-
-def _announce_compile(dispatcher: Any) -> None:
-    """Log once per process, before the first loop that numba's on-disk cache does not hold compiles (a
-    first run after an install or an upgrade waits several seconds for it)."""
-    if _announced.is_set() or dispatcher.signatures:
-        return
-    try:
-        cached = bool(dispatcher._cache._cache_file._load_index())  # numba internals: guarded
-    except Exception:
-        return
-    if not cached:
-        _announced.set()
-        _log.warning("compiling the solver loops (first use only; later runs load them from the cache)")
-
-
-def _kernel(parallel: bool = False, small: Callable[..., Any] | None = None) -> Callable[[_F], _F]:
-    """numba.njit with the options every loop here uses (compiled on first use, cached on disk).
-
-    A parallel loop gets two builds: a serial one (``prange`` runs as ``range``) for batches below
-    :data:`SERIAL_BELOW`, and the parallel one, compiled when a large batch first needs it, run on the
-    layer :data:`PARALLEL_LAYER` and under :data:`_LAUNCH_LOCK` where the layer needs it. ``small``: a NumPy
-    function with the same arguments and exactly the same results (integer and boolean work) that replaces
-    the serial build below :data:`SERIAL_BELOW`, where it is as fast and spares a first run compiling one
-    more loop. The serial build stays reachable as the wrapper's ``serial`` attribute (the tests compare
-    the two).
-    """
-
-    def jit(parallel: bool) -> Any:
-        return numba.njit(
-            parallel=parallel, nogil=True, cache=True, error_model="numpy", fastmath={"reassoc", "contract"}
-        )
-
-    if not parallel:
-        return cast(Callable[[_F], _F], jit(False))
-
-    def decorate(fn: _F) -> _F:
-        # The serial build from a copy of the function under its own name, so that the two builds keep
-        # separate entries in numba's on-disk cache (it indexes by the function's qualified name).
-        twin = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
-        twin.__qualname__ = f"{fn.__qualname__}__serial"
-        serial = jit(False)(twin)
-        built: list[Any] = []
-        used: set[str] = set()
-
-        @functools.wraps(fn)
-        def launch(*args: Any) -> Any:
-            # The batch: the longest leading axis of the array arguments (their loops run over it).
-            rows = 0
-            for a in args:
-                if isinstance(a, np.ndarray) and a.ndim and a.shape[0] > rows:
-                    rows = a.shape[0]
-            if rows < SERIAL_BELOW:
-                if small is not None:
-                    return small(*args)
-                if not used:  # (a dispatcher's signatures list costs ~0.1 ms: checked once)
-                    used.add("serial")
-                    _announce_compile(serial)
-                return serial(*args)
-            if not built:
-                _choose_layer()
-                built.append(jit(True)(fn))
-                _announce_compile(built[0])
-            return _launch_parallel(built[0], args)
-
-        launch.serial = serial  # type: ignore[attr-defined]
-        return cast(_F, launch)
-
-    return decorate
-
 
 #: Distances below this (m) are floored when dividing by them (a tag sitting exactly on an anchor).
 MIN_DIST = 1e-9
@@ -774,67 +636,6 @@ def linear_map_kernel(
                 cov[b, 0, 2], cov[b, 2, 0], cov[b, 1, 2], cov[b, 2, 1], cov[b, 2, 2] = c02, c02, c12, c12, c22
 
 
-def _pattern_codes_numpy(valid: Arr, codes: Arr, seen: Arr) -> None:
-    codes[:] = valid.astype(np.int64) @ (np.int64(1) << np.arange(valid.shape[1], dtype=np.int64))
-    seen[codes] = True
-
-
-@_kernel(parallel=True, small=_pattern_codes_numpy)
-def pattern_codes_kernel(valid: Arr, codes: Arr, seen: Arr) -> None:
-    """codes (B,) = sum_i valid[b, i] 2^i (M <= 20), and seen[code] = True for every code present
-    (threads may set one flag at once: they all write True)."""
-    for b in numba.prange(valid.shape[0]):
-        c = 0
-        for i in range(valid.shape[1]):
-            if valid[b, i]:
-                c |= 1 << i
-        codes[b] = c
-        seen[c] = True
-
-
-def _lookup_numpy(table: Arr, keys: Arr, out: Arr) -> None:
-    np.take(table, keys, out=out)
-
-
-@_kernel(parallel=True, small=_lookup_numpy)
-def lookup_kernel(table: Arr, keys: Arr, out: Arr) -> None:
-    """out = table[keys] (a parallel gather)."""
-    for b in numba.prange(keys.shape[0]):
-        out[b] = table[keys[b]]
-
-
-def _valid_ranges_numpy(d: Arr, valid: Arr) -> int:
-    np.greater(d, 0.0, out=valid)
-    valid &= d < math.inf
-    return int(valid.size - np.count_nonzero(valid))
-
-
-@_kernel(parallel=True, small=_valid_ranges_numpy)
-def valid_ranges_kernel(d: Arr, valid: Arr) -> int:
-    """valid = finite and positive ranges, for C-contiguous d and valid of one shape; returns how many are
-    not."""
-    flat, out = d.reshape(-1), valid.reshape(-1)
-    bad = 0
-    for j in numba.prange(flat.shape[0]):
-        v = flat[j]
-        ok = (v > 0.0) & (v < math.inf)
-        out[j] = ok
-        bad += 0 if ok else 1
-    return bad
-
-
-def _masked_copy_numpy(d: Arr, valid: Arr, out: Arr) -> None:
-    np.copyto(out, np.where(valid, d, math.nan))
-
-
-@_kernel(parallel=True, small=_masked_copy_numpy)
-def masked_copy_kernel(d: Arr, valid: Arr, out: Arr) -> None:
-    """out = d where valid, else NaN (C-contiguous arrays of one shape)."""
-    src, keep, dst = d.reshape(-1), valid.reshape(-1), out.reshape(-1)
-    for j in numba.prange(src.shape[0]):
-        dst[j] = src[j] if keep[j] else math.nan
-
-
 @_kernel(parallel=True)
 def leverage_kernel(at: Arr, offset: Arr, d: Arr, w: Arr, x: Arr, out: Arr) -> None:
     """out (B, M) = ``r_i^2 w_i / (1 - h_ii)`` at x (B, 3), with the leverage
@@ -864,38 +665,3 @@ def leverage_kernel(at: Arr, offset: Arr, d: Arr, w: Arr, x: Arr, out: Arr) -> N
                 out[b, i] = math.inf
             else:
                 out[b, i] = r * r * wi / free
-
-
-def _row_counts_numpy(mask: Arr, out: Arr) -> None:
-    out[:] = np.count_nonzero(mask, axis=1)
-
-
-@_kernel(parallel=True, small=_row_counts_numpy)
-def row_counts_kernel(mask: Arr, out: Arr) -> None:
-    """out (B,) = number of True entries in each row of mask (B, M)."""
-    for b in numba.prange(mask.shape[0]):
-        n = 0
-        for i in range(mask.shape[1]):
-            n += 1 if mask[b, i] else 0
-        out[b] = n
-
-
-def row_counts(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.int64]:
-    """(B,) True entries per row of a (B, M) mask (NumPy's axis-1 sum of narrow rows is ~10x slower)."""
-    out = np.empty(mask.shape[0], dtype=np.int64)
-    row_counts_kernel(mask, out)
-    return out
-
-
-def finite_rows(x: FloatArray) -> npt.NDArray[np.bool_]:
-    """(B,) rows of x (B, D) without NaN or inf (one small matrix product instead of an axis-1 reduction)."""
-    return np.asarray(np.isfinite(x @ np.ones(x.shape[1])), dtype=bool)
-
-
-def as3(x: FloatArray) -> FloatArray:
-    """(B, dims) internal unknowns as a contiguous (B, 3) array (z = 0 in 2-D mode); x itself if it is one."""
-    if x.shape[1] == 3:
-        return np.ascontiguousarray(x, dtype=np.float64)
-    out = np.zeros((x.shape[0], 3))
-    out[:, : x.shape[1]] = x
-    return out

@@ -33,7 +33,8 @@ from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike, inv_sym
 from uwbswarm.geometry.linalg import matvec
-from uwbswarm.solvers._kernels import MIN_DIST, as3, lm_kernel
+from uwbswarm.solvers._elementwise import as3
+from uwbswarm.solvers._kernels import MIN_DIST, lm_kernel
 from uwbswarm.solvers.linear import linear_initial, pattern_table
 from uwbswarm.solvers.result import (
     FixResult,

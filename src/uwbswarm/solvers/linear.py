@@ -36,12 +36,8 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import FloatArray
 from uwbswarm.geometry import AnchorFrame, SigmaLike, anchor_frame
-from uwbswarm.solvers._kernels import (
-    linear_map_kernel,
-    lookup_kernel,
-    outer_products,
-    pattern_codes_kernel,
-)
+from uwbswarm.solvers._elementwise import lookup_kernel, pattern_codes_kernel
+from uwbswarm.solvers._kernels import linear_map_kernel, outer_products
 from uwbswarm.solvers.result import (
     ILL_CONDITIONED_LIMIT,
     FixResult,

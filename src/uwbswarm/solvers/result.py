@@ -22,16 +22,14 @@ from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import GeometryError
 from uwbswarm.estimate import DEFAULT_SIGMA_M, Estimates, Status
 from uwbswarm.geometry import SigmaLike, range_sigma
+from uwbswarm.solvers._elementwise import as3, masked_copy_kernel, valid_ranges_kernel
 from uwbswarm.solvers._kernels import (
     GIVEN,
     INFORMATION,
     LINEAR,
     MIN_DIST,
-    as3,
     finish_kernel,
-    masked_copy_kernel,
     model_distances_kernel,
-    valid_ranges_kernel,
 )
 
 __all__ = [

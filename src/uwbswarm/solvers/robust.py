@@ -70,17 +70,9 @@ from scipy.special import chdtri, log_ndtr
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
 from uwbswarm.geometry import SigmaLike
+from uwbswarm.solvers._elementwise import as3, finite_rows, row_counts
 from uwbswarm.solvers._exclusion import round_kernel
-from uwbswarm.solvers._kernels import (
-    CAUCHY,
-    HUBER,
-    TUKEY,
-    as3,
-    finite_rows,
-    irls_kernel,
-    leverage_kernel,
-    row_counts,
-)
+from uwbswarm.solvers._kernels import CAUCHY, HUBER, TUKEY, irls_kernel, leverage_kernel
 from uwbswarm.solvers.gauss_newton import (
     LAMBDA_MAX,
     LAMBDA_START,
