@@ -77,8 +77,8 @@ def test_read_fixes(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("text", "match"),
     [
-        ("not json\n", r"fixes.ndjson:1: not a JSON object"),
-        ("[1, 2]\n", r"expected a JSON object, found list"),
+        ("not json\n", r"fixes.ndjson: line 1 is not JSON"),
+        ("[1, 2]\n", r"fixes.ndjson: line 1 is not a JSON object"),
         ('{"type": "weather"}\n', r"record type 'weather'"),
         ('{"type": "fix", "seq": 1}\n', r"fix record is malformed"),
     ],
@@ -88,6 +88,14 @@ def test_read_fixes_rejects_bad_lines(tmp_path: Path, text: str, match: str) -> 
     path.write_text(text)
     with pytest.raises(DatasetError, match=match):
         read_fixes(path)
+
+
+def test_read_fixes_of_a_run_killed_mid_line_keeps_every_whole_record(tmp_path: Path) -> None:
+    path = tmp_path / "fixes.ndjson"
+    lines = [anchors_record([0], [[0, 0, 0]]), *batch_records(make_batch(1))]
+    text = "\n".join(json.dumps(r) for r in lines) + "\n"
+    path.write_text(text + json.dumps(batch_records(make_batch(2))[0])[:25])
+    assert len(read_fixes(path)) == len(lines)
 
 
 def test_read_fixes_missing_file(tmp_path: Path) -> None:

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -42,6 +42,7 @@ __all__ = [
     "ESTIMATE_SUFFIXES",
     "ROS2_SUFFIXES",
     "check_output",
+    "ndjson_objects",
     "read_estimates",
     "read_ndjson",
     "trajectory_groups",
@@ -179,19 +180,18 @@ def read_estimates(path: str | Path) -> pd.DataFrame:
     return read_table(path)
 
 
-def read_ndjson(path: str | Path) -> pd.DataFrame:
-    """The estimate table of an NDJSON file: ``solve``'s rows, or the ``fix`` records of ``live`` (see the
-    module docstring). A last line cut short (a run killed mid-write) is left out; any other line that is not
-    a JSON object is an error naming the file and line."""
+def ndjson_objects(path: str | Path) -> list[tuple[int, dict[str, Any]]]:
+    """(line number, object) of every JSON object line of an NDJSON file. A last line cut short (a run
+    killed mid-write) is left out; any other line that is not a JSON object is an error naming the file and
+    line."""
     import orjson
-    import pandas as pd
 
     p = Path(path)
     try:
         lines = p.read_bytes().split(b"\n")
     except OSError as err:
         raise DatasetError(f"{p}: cannot read: {err.strerror or err}") from err
-    records = []
+    out = []
     for number, line in enumerate(lines, start=1):
         if not line.strip():
             continue
@@ -203,7 +203,17 @@ def read_ndjson(path: str | Path) -> pd.DataFrame:
             raise DatasetError(f"{p}: line {number} is not JSON: {err}") from err
         if not isinstance(rec, dict):
             raise DatasetError(f"{p}: line {number} is not a JSON object")
-        records.append(rec)
+        out.append((number, rec))
+    return out
+
+
+def read_ndjson(path: str | Path) -> pd.DataFrame:
+    """The estimate table of an NDJSON file: ``solve``'s rows, or the ``fix`` records of ``live`` (see the
+    module docstring); its lines as :func:`ndjson_objects` reads them."""
+    import pandas as pd
+
+    p = Path(path)
+    records = [rec for _, rec in ndjson_objects(p)]
     if any("type" in r for r in records):
         return _live_fixes(p, [r for r in records if r.get("type") == "fix"])
     return pd.DataFrame.from_records(records)

@@ -21,9 +21,8 @@ Positions are in the anchors' local frame (metres, x east, y north, z up when th
 
 from __future__ import annotations
 
-import json
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -269,20 +268,6 @@ def fix_from_record(record: dict[str, Any], source: str = "record") -> tuple[int
         raise DatasetError(f"{source}: fix record is malformed ({err!r}); got keys {sorted(record)}") from err
 
 
-def _lines(path: Path) -> Iterator[tuple[int, dict[str, Any]]]:
-    with path.open("r", encoding="utf-8") as handle:
-        for lineno, line in enumerate(handle, start=1):
-            if not line.strip():
-                continue
-            try:
-                obj = json.loads(line)
-            except json.JSONDecodeError as err:
-                raise DatasetError(f"{path}:{lineno}: not a JSON object: {err.msg}") from err
-            if not isinstance(obj, dict):
-                raise DatasetError(f"{path}:{lineno}: expected a JSON object, found {type(obj).__name__}")
-            yield lineno, obj
-
-
 def read_fixes(path: str | Path) -> list[dict[str, Any]]:
     """Read a fixes file (newline-delimited JSON as written by ``live --json``), checking every fix line.
 
@@ -298,8 +283,10 @@ def read_fixes(path: str | Path) -> list[dict[str, Any]]:
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: no such fixes file")
+    from uwbswarm.io.estimates import ndjson_objects
+
     records: list[dict[str, Any]] = []
-    for lineno, obj in _lines(path):
+    for lineno, obj in ndjson_objects(path):
         kind = obj.get("type")
         if kind == "fix":
             fix_from_record(obj, f"{path}:{lineno}")
