@@ -41,7 +41,15 @@ from uwbswarm.io.bagfile import (
 )
 from uwbswarm.io.bagmcap import McapIndex
 
-__all__ = ["STAMP_FLAG_S", "BagMessages", "TopicTime", "pose_source", "read_messages", "ros1_index"]
+__all__ = [
+    "STAMP_FLAG_S",
+    "BagMessages",
+    "TopicTime",
+    "bag_index",
+    "pose_source",
+    "read_messages",
+    "ros1_index",
+]
 
 log = logging.getLogger(__name__)
 
@@ -178,8 +186,7 @@ def read_messages(
     """
     bag = bag_path(path)
     # The index is read as arrays, and rosbags opens the bag only for the messages read one by one.
-    index: Ros1Index | Sqlite2Index | McapIndex | None
-    index = ros1_index(bag) if bag.is_file() else (Sqlite2Index.read(bag) or McapIndex.read(bag))
+    index = bag_index(bag)
     if index is not None:
         plan = _Plan.make(bag, index.topics, topic_pattern, pose_topics, poses_only, need_ranges)
         raw = index.raw([t.topic for t in plan.columns])
@@ -289,6 +296,12 @@ def _messages(bag: Path, plan: _Plan, raw: RawMessages, slow: list[tuple[str, st
     return BagMessages(
         bag, ranges, pose_table, _NlinkMessages(nlink_rows, np.asarray(nlink_t, np.int64), nlink_topic)
     )
+
+
+def bag_index(bag: Path) -> Ros1Index | Sqlite2Index | McapIndex | None:
+    """The container's index read as arrays (:mod:`.bagcols`, :mod:`.bagmcap`; a ROS 1 bag's as
+    :func:`ros1_index` gives it), or None for a container those do not read (rosbags then does)."""
+    return ros1_index(bag) if bag.is_file() else (Sqlite2Index.read(bag) or McapIndex.read(bag))
 
 
 def ros1_index(bag: Path) -> Ros1Index | None:

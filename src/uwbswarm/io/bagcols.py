@@ -237,6 +237,21 @@ class Sqlite2Index:
             return None
         return cls(folder, files, topics)
 
+    def topic_times(self) -> dict[str, I64] | None:
+        """Every topic's receive times (ns, sorted), without reading a payload; None if a file fails."""
+        import sqlite3
+
+        found: dict[str, list[int]] = {t: [] for t in self.topics}
+        try:
+            for f in self.files:
+                with closing(sqlite3.connect(f"file:{f}?mode=ro&immutable=1", uri=True)) as db:
+                    query = "SELECT t.name, m.timestamp FROM messages m JOIN topics t ON m.topic_id = t.id"
+                    for name, stamp in db.execute(query):
+                        found.setdefault(name, []).append(stamp)
+        except sqlite3.Error:
+            return None
+        return {t: np.sort(np.asarray(v, np.int64)) for t, v in found.items()}
+
     def raw(self, topics: list[str]) -> RawMessages | None:
         """The payloads of the messages on ``topics`` (``conn`` indexes ``topics``), in receive order."""
         import sqlite3
@@ -408,6 +423,13 @@ class Ros1Index:
                 parts.append(part)
         table = np.concatenate(parts) if parts else np.zeros((0, 4), np.int64)
         return cls(path, topics, conn_topic, chunks, table[:, 0], table[:, 1], table[:, 2], table[:, 3])
+
+    def topic_times(self) -> dict[str, I64]:
+        """Every topic's receive times (ns, sorted), from the index alone."""
+        conns: dict[str, list[int]] = {}
+        for c, t in self.conn_topic.items():
+            conns.setdefault(t, []).append(c)
+        return {t: np.sort(self.time[np.isin(self.conn, conns.get(t, []))]) for t in self.topics}
 
     def raw(self, topics: list[str]) -> RawMessages | None:
         """The payloads of the messages on ``topics`` (``conn`` indexes ``topics``), in rosbags' order."""

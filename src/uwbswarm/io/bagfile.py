@@ -17,8 +17,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES, register_nlink
 
@@ -177,21 +175,21 @@ def bag_info(path: str | Path, *, topic_pattern: str = DEFAULT_TOPIC_PATTERN) ->
     last: dict[str, int] = {}
     count: dict[str, int] = {}
     types: dict[str, str] = {}
-    from uwbswarm.io.bag_recover import recover_ros1
+    from uwbswarm.io.bag_messages import bag_index
 
-    # A ROS 1 bag without its index, which rosbags refuses, is counted from its chunks (None otherwise).
-    recovered = recover_ros1(bag) if bag.is_file() else None
-    if recovered is not None:
-        types = dict(recovered.topics)
-        order = np.argsort(recovered.time, kind="stable")
-        for cid, t_ns in zip(recovered.conn[order], recovered.time[order], strict=True):
-            topic = recovered.conn_topic[int(cid)]
-            first.setdefault(topic, int(t_ns))
-            last[topic] = int(t_ns)
-            count[topic] = count.get(topic, 0) + 1
-        count.update({t: count.get(t, 0) for t in types})
-        start = int(recovered.time.min()) if len(recovered.time) else 0
-        end = int(recovered.time.max()) if len(recovered.time) else 0
+    # The container's own index gives every message's receive time without a payload read (rosbags reads
+    # every message record: 4 s for a ten-minute recording); a ROS 1 bag without one is counted from its
+    # chunks, and rosbags counts what the index readers do not read.
+    index = bag_index(bag)
+    times = index.topic_times() if index is not None else None
+    if times is not None and index is not None:
+        types = dict(index.topics)
+        for topic, t in times.items():
+            count[topic] = len(t)
+            if len(t):
+                first[topic], last[topic] = int(t[0]), int(t[-1])
+        start = min(first.values(), default=0)
+        end = max(last.values(), default=0)
     else:
         with open_bag(bag) as reader:
             for conn, t_ns, _raw in reader.messages():
@@ -219,5 +217,5 @@ def bag_info(path: str | Path, *, topic_pattern: str = DEFAULT_TOPIC_PATTERN) ->
         topics.append(TopicInfo(topic, types[topic].replace("/msg/", "/"), n, rate, use))
     if not count or not any(count.values()):
         start = end = 0
-    damage = "" if recovered is None else recovered.damage
+    damage = getattr(index, "damage", "")
     return BagInfo(bag, start * 1e-9, end * 1e-9, tuple(topics), damage)

@@ -170,6 +170,22 @@ class _McapFile:
             return None  # unchunked or empty: rosbags reads it by a scan of its records
         return cls(path, channels, sorted(chunks, key=lambda c: c.offset))
 
+    def topic_times(self) -> dict[str, list[I64]]:
+        """Per topic, the log times (ns) of its messages in each chunk, from the chunks' message indexes."""
+        out: dict[str, list[I64]] = {}
+        with self.path.open("rb") as fh:
+            for chunk in self.chunks:
+                fh.seek(chunk.offset + chunk.length)
+                for op, body in _mcap_records(fh.read(chunk.index_length)):
+                    if op != _Op.MESSAGE_INDEX:
+                        raise _NotColumns
+                    f = _Fields(body)
+                    channel = f.uint("<H")
+                    entries = np.frombuffer(f.blob(), dtype=[("t", "<u8"), ("off", "<u8")])
+                    if channel in self.channels:
+                        out.setdefault(self.channels[channel], []).append(entries["t"].astype(np.int64))
+        return out
+
     def raw(self, topics: list[str]) -> list[tuple[bytes, I64, I64, I64, I64]]:
         """Per chunk with messages on ``topics``: its bytes, log times, topic indexes, payload starts and
         sizes."""
@@ -392,6 +408,18 @@ class McapIndex:
         except (_NotColumns, OSError, struct.error, UnicodeDecodeError):
             return None
         return cls(folder, files, topics)
+
+    def topic_times(self) -> dict[str, I64] | None:
+        """Every topic's log times (ns, sorted), from the message indexes alone; None for a layout this does
+        not read."""
+        found: dict[str, list[I64]] = {t: [] for t in self.topics}
+        try:
+            for f in self.files:
+                for topic, parts in f.topic_times().items():
+                    found.setdefault(topic, []).extend(parts)
+        except (_NotColumns, OSError, struct.error, UnicodeDecodeError):
+            return None
+        return {t: np.sort(_cat(v)) for t, v in found.items()}
 
     def raw(self, topics: list[str]) -> RawMessages | None:
         """The payloads of the messages on ``topics`` (``conn`` indexes ``topics``), in rosbags' order."""
