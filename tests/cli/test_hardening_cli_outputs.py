@@ -131,6 +131,63 @@ def test_an_output_under_a_file_is_one_line_before_any_work(
     assert (inputs / "afile").read_text() == "a file, not a folder\n"
 
 
+@pytest.mark.parametrize("out", ["ranges.csv", "anchors.csv", "./sub/../ranges.csv"])
+def test_solve_never_writes_over_its_input(
+    out: str,
+    inputs: Path,
+    no_work: list[str],
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.chdir(inputs)
+    (inputs / "sub").mkdir()
+    before = {p: (inputs / p).read_bytes() for p in ("ranges.csv", "anchors.csv")}
+    assert main(_argv("solve", out)) == 1
+    _one_error_line(capsys, "solve", f"-o {Path(out)} is the input", "it would be lost")
+    assert no_work == [] and before == {p: (inputs / p).read_bytes() for p in before}
+
+
+def test_solve_never_replaces_a_recording_or_a_folder(
+    inputs: Path, no_work: list[str], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """-o X.bag over a recording, -o X.mcap over a ROS 2 recording X/ or over a folder X/ that is no bag:
+    refused before any work, the files untouched. A bag uwbswarm wrote is replaced."""
+    from bag_synthetic import write_ros1, write_ros2
+
+    monkeypatch.chdir(inputs)
+    write_ros1(inputs / "rec.bag")
+    write_ros2(inputs / "rec2")
+    (inputs / "results").mkdir()
+    (inputs / "results" / "notes.txt").write_text("mine\n")
+    for out, words in (
+        ("rec.bag", ("rec.bag holds a recording (/anchor_1", "never replaced")),
+        ("rec2.mcap", ("rec2 holds a recording", "never replaced")),
+        ("results.db3", ("would replace the folder results, which is not a bag and holds notes.txt",)),
+    ):
+        assert main(_argv("solve", out)) == 1
+        _one_error_line(capsys, "solve", *words)
+    assert no_work == [] and (inputs / "results" / "notes.txt").read_text() == "mine\n"
+    assert {p.name for p in (inputs / "rec2").iterdir()} >= {"metadata.yaml"}
+    from uwbswarm.io.bag_writer import write_estimates_bag
+    from uwbswarm.io.estimates import check_output
+
+    own = pd.DataFrame({"t": [1.7e9], "tag_id": [1], "x": [0.0], "y": [0.0], "z": [0.0]})
+    write_estimates_bag(own, inputs / "mine.bag")
+    assert check_output(inputs / "mine.bag") == inputs / "mine.bag"
+
+
+def test_an_output_where_no_file_can_be_made_fails_before_the_work(
+    inputs: Path, no_work: list[str], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """os.access says yes to root anywhere; /proc takes no file: the probe file says so first."""
+    monkeypatch.chdir(inputs)
+    if not Path("/proc/self").exists():
+        pytest.skip("no /proc")
+    assert main(_argv("solve", "/proc/f.csv")) == 1
+    _one_error_line(capsys, "solve", "/proc/f.csv: cannot write in /proc")
+    assert no_work == []
+
+
 @pytest.mark.parametrize("command", FILE_OUTPUTS)
 def test_a_file_output_that_is_a_folder_is_one_line(
     command: str,

@@ -405,7 +405,8 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.ranges is None and args.inter_ranges is None:
         raise ConfigError("give --ranges, --inter-ranges, or both")
-    check_output(args.output)  # before any work: a bad -o fails at once
+    # Before any work: a bad -o fails at once, and no input or recording is ever written over.
+    check_output(args.output, inputs=[args.ranges, args.inter_ranges, args.anchors, args.biases])
     if args.tum is not None and Path(args.tum).exists() and not Path(args.tum).is_dir():
         raise ConfigError(f"{args.tum}: exists and is not a folder")
     if args.plot is not None:
@@ -431,6 +432,15 @@ def _run(args: argparse.Namespace) -> int:
     }
     if plotted is not None:
         summary["plot"] = str(plotted)
+    import numpy as np
+
+    notes = list(run.notes)
+    positioned = int(np.isfinite(table[["x", "y", "z"]].to_numpy(float)).all(axis=1).sum())
+    if Path(args.output).suffix.lower() in (".bag", ".db3", ".mcap", ".tum") and positioned < len(table):
+        # Pose messages and TUM lines need a position: the rows without one are not in the file.
+        summary["written"] = positioned
+        notes.append(f"{len(table) - positioned} rows without a position are not in the file")
+        summary["notes"] = notes
     if args.format == "json":
         print(json.dumps(summary, indent=2))
     else:
@@ -439,7 +449,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"wrote {len(table)} estimates ({run.method}) to {where}: {status}")
         for name, n in run.counts.items():
             print(f"  {name}: {n}")
-        for note in run.notes:
+        for note in notes:
             print(f"  {note}")
         if plotted is not None:
             print(f"plot: {plotted}")

@@ -25,7 +25,7 @@ the clock of the ranges and of a bag's truth).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -55,19 +55,62 @@ ESTIMATE_SUFFIXES = (".csv", ".parquet", ".ndjson", ".tum", ".bag", ".db3", ".mc
 ROS2_SUFFIXES = (".db3", ".mcap")
 
 
-def check_output(path: str | Path, suffixes: tuple[str, ...] = ESTIMATE_SUFFIXES) -> Path:
-    """Check that ``path`` can be written (known suffix, not a folder, parent a writable folder)."""
+def check_output(
+    path: str | Path,
+    suffixes: tuple[str, ...] = ESTIMATE_SUFFIXES,
+    inputs: Iterable[str | Path | None] = (),
+) -> Path:
+    """Check that ``path`` can be written (known suffix, not a folder, parent a writable folder), that it is
+    none of the command's ``inputs``, and that a bag there (``.bag``, or the ROS 2 folder of ``.db3`` /
+    ``.mcap``) is one uwbswarm wrote: a recording, or any other folder, is never replaced."""
     p = Path(path)
     if p.suffix.lower() not in suffixes:
         raise ConfigError(f"{p}: unknown output format {p.suffix!r}; expected one of {', '.join(suffixes)}")
+    target = p.with_suffix("") if p.suffix.lower() in ROS2_SUFFIXES else p
     if p.suffix.lower() in ROS2_SUFFIXES:
-        folder = p.with_suffix("")
-        if folder.exists() and not folder.is_dir():
-            raise ConfigError(f"{p}: the ROS 2 bag folder {folder} exists and is not a folder")
+        if target.exists() and not target.is_dir():
+            raise ConfigError(f"{p}: the ROS 2 bag folder {target} exists and is not a folder")
     elif p.is_dir():
         raise ConfigError(f"{p}: is a folder; expected a file name")
+    for given in inputs:
+        if given is not None and target.exists() and Path(given).exists():
+            source = Path(given).parent if Path(given).name == "metadata.yaml" else Path(given)
+            if source.resolve() == target.resolve():
+                raise ConfigError(f"-o {p} is the input {given}: it would be lost; choose another output")
+    if target.exists() and (p.suffix.lower() in ROS2_SUFFIXES or p.suffix.lower() == ".bag"):
+        _check_own_bag(p, target)
     check_parent(p)
     return p
+
+
+def _check_own_bag(p: Path, target: Path) -> None:
+    """An existing output bag is replaced only when it holds uwbswarm's estimate topics alone."""
+    from uwbswarm.io.bagfile import is_bag
+
+    if target.is_dir() and not is_bag(target):
+        entries = sorted(e.name for e in target.iterdir())
+        if entries:
+            raise ConfigError(
+                f"{p}: the ROS 2 bag would replace the folder {target}, which is not a bag and holds "
+                f"{', '.join(entries[:5])}{' ...' if len(entries) > 5 else ''}; choose another output"
+            )
+        return
+    from uwbswarm.io.bag_messages import bag_index
+    from uwbswarm.io.bagfile import open_bag
+
+    index = bag_index(target)
+    if index is not None:
+        topics = set(index.topics)
+    else:
+        with open_bag(target) as reader:
+            topics = {c.topic for c in reader.connections}
+    foreign = sorted(t for t in topics if not t.startswith("/uwbswarm/"))
+    if foreign:
+        listed = ", ".join(foreign[:4]) + (" ..." if len(foreign) > 4 else "")
+        raise ConfigError(
+            f"{p}: {target} holds a recording ({listed}), not uwbswarm's estimates; it is never replaced: "
+            "choose another output"
+        )
 
 
 def _atomic(path: Path, write: Callable[[Path], object]) -> Path:
@@ -111,12 +154,12 @@ def _tum_lines(part: pd.DataFrame) -> str:
 
 def write_estimates(frame: pd.DataFrame, path: str | Path) -> list[Path]:
     """Write the estimate table by suffix (see the module docstring); returns the files written."""
-    from uwbswarm.io.tables import write_table
-
     p = check_output(path)
     suffix = p.suffix.lower()
-    if suffix in (".csv", ".parquet"):
-        return [_atomic(p, lambda tmp: write_table(frame, tmp))]
+    if suffix == ".csv":
+        return [_atomic(p, lambda tmp: frame.to_csv(tmp, index=False))]
+    if suffix == ".parquet":
+        return [_atomic(p, lambda tmp: frame.to_parquet(tmp, index=False))]
     if suffix == ".ndjson":
         import orjson
 

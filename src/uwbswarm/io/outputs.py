@@ -21,6 +21,7 @@ from __future__ import annotations
 import os
 import secrets
 import shutil
+import tempfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -39,6 +40,13 @@ def check_parent(path: str | Path) -> Path:
         raise ConfigError(f"{p}: parent {probe} is not a folder")
     if not os.access(probe, os.W_OK):
         raise ConfigError(f"{p}: folder {probe} is not writable")
+    # os.access says yes to root anywhere, and to file systems that take no files (/proc): try one.
+    try:
+        fd, name = tempfile.mkstemp(prefix=".uwbswarm-probe-", dir=probe)
+    except OSError as err:
+        raise ConfigError(f"{p}: cannot write in {probe}: {err.strerror or err}") from err
+    os.close(fd)
+    os.unlink(name)
     return p
 
 
