@@ -143,7 +143,7 @@ def test_solve_never_writes_over_its_input(
     (inputs / "sub").mkdir()
     before = {p: (inputs / p).read_bytes() for p in ("ranges.csv", "anchors.csv")}
     assert main(_argv("solve", out)) == 1
-    _one_error_line(capsys, "solve", f"-o {Path(out)} is the input", "it would be lost")
+    _one_error_line(capsys, "solve", f"{Path(out)}: the output is the input", "it would be lost")
     assert no_work == [] and before == {p: (inputs / p).read_bytes() for p in before}
 
 

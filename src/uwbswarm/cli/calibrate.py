@@ -46,7 +46,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--anchors", default=None, help="surveyed anchors (flight prior; with --inter-ranges: alignment)"
     )
     p.add_argument(
-        "--ranges", default=None, help="flight ranges t|epoch, tag_id, anchor_id, range_m [, channel]"
+        "--ranges",
+        default=None,
+        help="flight ranges t|epoch, tag_id, anchor_id, range_m [, channel] (or a bag)",
     )
     p.add_argument(
         "--static", default=None, help="static test: range_m, true_m [, tag_id, anchor_id, channel, los]"
@@ -111,7 +113,9 @@ def _check_outputs(args: argparse.Namespace, anchors_out: bool) -> None:
         if Path(path).suffix.lower() not in (".csv", ".parquet"):
             raise ConfigError(f"{flag} {path}: unknown table format; expected .csv or .parquet")
         try:
-            check_output(path, (".csv", ".parquet"))
+            check_output(
+                path, (".csv", ".parquet"), [args.inter_ranges, args.anchors, args.ranges, args.static]
+            )
         except ConfigError as err:
             raise ConfigError(f"{flag} {err}") from err
     if args.output is not None and args.biases_out is not None:
