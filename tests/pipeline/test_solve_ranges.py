@@ -418,6 +418,36 @@ def test_nothing_to_solve() -> None:
         solve_ranges(_anchors(), None, None)
 
 
+@pytest.mark.parametrize("track", ["none", "flight", "smoother"])
+def test_a_table_without_rows_is_one_error_naming_it(track: str) -> None:
+    empty = RangeTable.from_frame(pd.DataFrame({"t": [], "tag_id": [], "anchor_id": [], "range_m": []}))
+    with pytest.raises(DatasetError, match=r"^run.csv: no ranges \(the table holds no rows\)$"):
+        solve_ranges(_anchors(), empty, options=SolveOptions(track=track), source="run.csv")
+
+
+def test_a_tag_that_never_has_four_ranges_does_not_stop_the_flight_smoother() -> None:
+    """Its rows say TOO_FEW_RANGES; the other tags are smoothed as they would be alone."""
+    rng = np.random.default_rng(3)
+    rows = []
+    for epoch in range(20):
+        for tag, p in ((1, np.array([5.0, 4.0, 1.5])), (2, np.array([9.0, 6.0, 2.0]))):
+            for m, a in enumerate(ANCHORS_M[: (8 if tag == 1 else 3)]):
+                d = float(np.linalg.norm(p + 0.1 * epoch - a)) + rng.normal(0.0, 0.05)
+                rows.append({"epoch": epoch, "tag_id": tag, "anchor_id": ANCHOR_IDS[m], "range_m": d})
+    both = RangeTable.from_frame(pd.DataFrame(rows))
+    run = solve_ranges(_anchors(), both, options=SolveOptions(track="flight"))
+    alone = solve_ranges(
+        _anchors(),
+        RangeTable.from_frame(pd.DataFrame(rows).query("tag_id == 1")),
+        None,
+        SolveOptions(track="flight"),
+    )
+    est = run.estimates[0]
+    assert (est.status[:, 1] == Status.TOO_FEW_RANGES).all() and np.isnan(est.positions[:, 1]).all()
+    np.testing.assert_array_equal(est.positions[:, 0], alone.estimates[0].positions[:, 0])
+    assert any("tags [2] never have 4 ranges in one epoch" in n for n in run.notes)
+
+
 def test_flight_on_asynchronous_ranges_is_a_config_error() -> None:
     table = RangeTable.from_frame(_simulate(np.random.default_rng(11), duration=1.0))
     with pytest.raises(ConfigError, match=r"--track flight smooths snapshots.*use --track smoother"):

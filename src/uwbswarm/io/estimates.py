@@ -76,7 +76,9 @@ def check_output(
         if given is not None and target.exists() and Path(given).exists():
             source = Path(given).parent if Path(given).name == "metadata.yaml" else Path(given)
             if source.resolve() == target.resolve():
-                raise ConfigError(f"{p}: the output is the input {given}; it would be lost: choose another output")
+                raise ConfigError(
+                    f"{p}: the output is the input {given}; it would be lost: choose another output"
+                )
     if target.exists() and (p.suffix.lower() in ROS2_SUFFIXES or p.suffix.lower() == ".bag"):
         _check_own_bag(p, target)
     check_parent(p)

@@ -35,7 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.arrays import FloatArray, IntArray
-from uwbswarm.errors import ConfigError
+from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.estimate import RATED_RANGE_M, Estimates, Status, plausible_max_range
 from uwbswarm.pipeline.calibrate import calibrate_delays, calibrates
 from uwbswarm.pipeline.honest import flight_for_smoother, solve_honestly
@@ -152,6 +152,9 @@ def solve_ranges(
     opts = SolveOptions() if options is None else options
     if ranges is None and inter is None:
         raise ConfigError("nothing to solve: give anchor ranges, inter-node ranges, or both")
+    if (ranges is None or not len(ranges.frame)) and (inter is None or not len(inter.frame)):
+        empty = " and ".join(n for t, n in ((ranges, source), (inter, inter_source)) if t is not None)
+        raise DatasetError(f"{empty}: no ranges (the table holds no rows)")
     counts: dict[str, int] = {}
     notes: list[str] = []
     opts = _default_side(anchors, opts, notes)
@@ -425,14 +428,42 @@ def _snapshots(
         from uwbswarm.tracking import DEFAULT_Q, track_flight
 
         times = keys if g.t is None else _snapshot_times(g, keys)
-        flight = track_flight(base_anchors, dense, times)
+        # A tag without an epoch of 4 ranges has no fix to start its track from: its rows say so, and the
+        # other tags are smoothed (one such tag stopped the whole solve).
+        started = (np.isfinite(dense).sum(axis=2) >= 4).any(axis=0)
+        out = Estimates(
+            g.key,
+            keys,
+            tags,
+            np.full((n, k, 3), np.nan),
+            np.full((n, k, 3, 3), np.nan),
+            np.isfinite(dense).sum(axis=2).astype(np.int64),
+            np.full((n, k), int(Status.TOO_FEW_RANGES), np.int64),
+            np.full((n, k, 3), np.nan),
+            None,
+            "flight",
+        )
+        if not started.any():
+            return out
+        flight = track_flight(base_anchors, dense[:, started], times)
         if flight.q > DEFAULT_Q:
             notes.append(
                 "the flight smoother's motion prior contradicted the ranges (the tags move more between "
                 f"epochs than it allows): relaxed to q = {flight.q:g}; per-epoch fixes (--track none) may "
                 "suit these points better"
             )
-        return flight.to_estimates(keys, tags, g.key)
+        tracked = flight.to_estimates(keys, tags[started], g.key)
+        if started.all():
+            return tracked
+        for name in ("positions", "covariance", "n_ranges", "status", "velocities"):
+            part = getattr(tracked, name)
+            if part is not None:
+                getattr(out, name)[:, started] = part
+        notes.append(
+            f"tags {tags[~started].tolist()} never have 4 ranges in one epoch: no track to start (their rows "
+            "TOO_FEW_RANGES)"
+        )
+        return dataclasses.replace(out, method=tracked.method)
     if len(g.inter_r):
         from uwbswarm.coop import solve_cluster_epochs
 
