@@ -289,17 +289,19 @@ def bias_covariance(
     sigma_common: float | FloatArray,
     *,
     dims: int = 3,
+    anchor_covariance: FloatArray | None = None,
 ) -> FloatArray:
     """The covariance range biases add to positions (..., 3): (..., 3, 3) m² (see :func:`with_bias_floor`).
 
     ``sigma_common`` is one value, or one per position (broadcast to ``positions.shape[:-1]``: per tag, the
-    posterior of an estimated common bias)."""
+    posterior of an estimated common bias). ``anchor_covariance`` (M, 3, 3): how well the anchors are known
+    (a calibration's); an anchor off by d reads every range of its links ``u . d`` long (u the unit vector
+    from it to the tag), a steady bias of variance ``u^T C_m u`` added to the link's."""
     p = np.asarray(positions, dtype=np.float64)
     common = np.broadcast_to(np.asarray(sigma_common, dtype=np.float64), p.shape[:-1])
     diff = p[..., None, :] - anchors  # (..., M, 3)
-    u = diff / np.linalg.norm(diff, axis=-1, keepdims=True)
-    if dims == 2:
-        u = u[..., :2]
+    u3 = diff / np.linalg.norm(diff, axis=-1, keepdims=True)
+    u = u3[..., :2] if dims == 2 else u3
     info = np.einsum("...mi,...mj->...ij", u, u)
     ok = np.isfinite(info).all(axis=(-1, -2))
     extra = np.zeros((*p.shape[:-1], 3, 3))
@@ -309,6 +311,11 @@ def bias_covariance(
         inv = _pinv_psd(info[ok])
         g1 = np.einsum("nij,nmj->ni", inv, u[ok])  # G 1 = (H^T H)^+ H^T 1
         add = sigma_link**2 * inv + common[ok][:, None, None] ** 2 * np.einsum("ni,nj->nij", g1, g1)
+        if anchor_covariance is not None:
+            # G diag(u^T C_m u) G^T, with G = (H^T H)^+ H^T: one column per anchor.
+            var = np.einsum("nmi,mij,nmj->nm", u3[ok], anchor_covariance, u3[ok])
+            g = np.einsum("nij,nmj->nmi", inv, u[ok])  # (n, M, dims)
+            add = add + np.einsum("nmi,nm,nmj->nij", g, var, g)
         if dims == 2:
             extra[ok, :2, :2] = add
         else:

@@ -227,3 +227,46 @@ def test_an_anchor_surveyed_metres_off_is_named(shift_m: float) -> None:
         assert len(named) == 1 and named[0].startswith("the ranges of anchor(s) 6 (")
     else:
         assert not named
+
+
+def test_anchor_sigmas_of_a_calibration_hold_the_fixes_they_move() -> None:
+    """Anchors surveyed off by N(0, 0.1 m) per coordinate: the fixes are off by what that does to them, which
+    no range noise covers. With the table's sigma columns saying 0.1 m, their 95 % regions hold the error at
+    about the nominal rate (0.94 over these surveys); without, 0.73."""
+    rng = np.random.default_rng(7)
+    t = np.repeat(0.2 * np.arange(150), len(BOX))
+    m = np.tile(np.arange(len(BOX)), 150)
+    covered: dict[bool, list[float]] = {True: [], False: []}
+    for _ in range(8):  # several surveys, each off in its own way
+        true = BOX + rng.normal(0.0, 0.1, BOX.shape)
+        r = np.linalg.norm(loop(t) - true[m], axis=1) + rng.normal(0.0, 0.1, len(t))
+        table = RangeTable.from_frame(pd.DataFrame({"t": t, "tag_id": 1, "anchor_id": m + 1, "range_m": r}))
+        for stated in (True, False):
+            cov = np.tile(np.eye(3) * 0.1**2, (len(BOX), 1, 1)) if stated else None
+            opts = SolveOptions(track="none", sigma=0.1, bias_sigma=(0.0, 0.0), tag_bias=0.0)
+            run = solve_ranges(Anchors(np.arange(1, 9), BOX.copy(), cov), table, None, opts)
+            est = run.estimates[0]
+            ok = est.status[:, 0] == Status.OK
+            e = est.positions[ok, 0] - loop(est.times[ok])
+            d2 = np.einsum("ni,nij,nj->n", e, np.linalg.inv(est.covariance[ok, 0]), e)
+            covered[stated].append(float(np.mean(d2 < chi2.ppf(0.95, 3))))
+            assert any("the anchors' own sigma columns" in n for n in run.notes) == stated
+    assert 0.9 <= np.mean(covered[True]) <= 0.99, covered[True]
+    assert np.mean(covered[False]) < 0.85, covered[False]
+
+
+def test_anchor_sigma_columns_are_read_and_checked(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from uwbswarm.errors import DatasetError
+    from uwbswarm.io.tables import read_anchors
+
+    frame = pd.DataFrame({"anchor_id": [1, 2], "x": [0.0, 5.0], "y": 0.0, "z": 1.0})
+    frame.to_csv(tmp_path / "plain.csv", index=False)
+    assert read_anchors(tmp_path / "plain.csv").covariance is None
+    frame.assign(sigma_x=[0.1, 0.2], sigma_y=0.1, sigma_z=0.3, cov_xy=[0.001, 0.0]).to_csv(
+        tmp_path / "cal.csv", index=False
+    )
+    cov = read_anchors(tmp_path / "cal.csv").covariance
+    assert cov is not None and np.allclose(cov[1].diagonal(), [0.04, 0.01, 0.09]) and cov[0, 1, 0] == 0.001
+    frame.assign(sigma_x=[0.1, -0.2], sigma_y=0.1, sigma_z=0.3).to_csv(tmp_path / "bad.csv", index=False)
+    with pytest.raises(DatasetError, match=r"bad.csv: row 1 \(line 3\): sigma_x -0.2 is not a sigma"):
+        read_anchors(tmp_path / "bad.csv")

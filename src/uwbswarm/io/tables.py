@@ -226,10 +226,15 @@ class Anchors:
     ids : (M,) int64
         Anchor identifiers as the data names them (e.g. 1..8 for the Zhang dataset).
     positions : (M, 3) float64, m
+    covariance : (M, 3, 3) float64 or None, m²
+        How well each position is known, where the table says it (the ``sigma_x, sigma_y, sigma_z`` and
+        ``cov_xy, cov_xz, cov_yz`` columns ``uwbswarm calibrate`` writes): an anchor off by that much moves
+        every fix as a steady bias of its links would, so the estimates' covariances carry it.
     """
 
     ids: IntArray
     positions: FloatArray
+    covariance: FloatArray | None = None
 
     def __post_init__(self) -> None:
         if self.positions.ndim != 2 or self.positions.shape[1] != 3:
@@ -238,6 +243,8 @@ class Anchors:
             raise DatasetError(f"anchors: {self.ids.shape[0]} ids for {self.positions.shape[0]} positions")
         if len(np.unique(self.ids)) != len(self.ids):
             raise DatasetError(f"anchors: duplicate anchor_id in {self.ids.tolist()}")
+        if self.covariance is not None and self.covariance.shape != (len(self.ids), 3, 3):
+            raise DatasetError(f"anchors: covariance has shape {self.covariance.shape}; expected (M, 3, 3)")
 
     def to_frame(self) -> pd.DataFrame:
         """Anchors as a DataFrame with columns anchor_id, x, y, z."""
@@ -281,7 +288,35 @@ class Anchors:
             dup = int(ids[first[count > 1][0]])
             rows = ", ".join(_row(source, int(r)) for r in np.flatnonzero(ids == dup))
             raise DatasetError(f"{source}: anchor_id {dup} appears more than once ({rows})")
-        return cls(ids=ids, positions=pos)
+        return cls(ids=ids, positions=pos, covariance=_anchor_covariance(frame, source))
+
+
+def _anchor_covariance(frame: pd.DataFrame, source: str) -> FloatArray | None:
+    """(M, 3, 3) m² from the sigma (and cov) columns of an anchors table, or None without all three sigmas;
+    a sigma must be finite and 0 or more, a covariance finite."""
+    sigmas = [f"sigma_{c}" for c in "xyz"]
+    if not set(sigmas) <= set(frame.columns):
+        return None
+    cov = np.zeros((len(frame), 3, 3))
+    for i, name in enumerate(sigmas):
+        _coerce(frame, name, "float64", source)
+        sig = frame[name].to_numpy(np.float64)
+        bad = ~(np.isfinite(sig) & (sig >= 0))
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise DatasetError(
+                f"{source}: {_row(source, row)}: {name} {sig[row]} is not a sigma (m, 0 or more)"
+            )
+        cov[:, i, i] = sig**2
+    for (i, j), name in (((0, 1), "cov_xy"), ((0, 2), "cov_xz"), ((1, 2), "cov_yz")):
+        if name in frame.columns:
+            _coerce(frame, name, "float64", source)
+            value = frame[name].to_numpy(np.float64)
+            if not np.isfinite(value).all():
+                row = int(np.flatnonzero(~np.isfinite(value))[0])
+                raise DatasetError(f"{source}: {_row(source, row)}: {name} {value[row]} is not finite")
+            cov[:, i, j] = cov[:, j, i] = value
+    return cov
 
 
 def read_anchors(path: str | Path) -> Anchors:

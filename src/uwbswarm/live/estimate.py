@@ -115,8 +115,12 @@ class Estimator:
     config : EstimatorConfig
     """
 
-    def __init__(self, anchors: npt.ArrayLike, config: EstimatorConfig) -> None:
+    def __init__(
+        self, anchors: npt.ArrayLike, config: EstimatorConfig, *, anchor_covariance: FloatArray | None = None
+    ) -> None:
         self.anchors = np.asarray(anchors, dtype=np.float64)
+        #: How well the anchors are known ((M, 3, 3) m², a calibration's sigma columns), in every covariance.
+        self.anchor_covariance = anchor_covariance
         if self.anchors.ndim != 2 or self.anchors.shape[1] != 3 or len(self.anchors) == 0:
             raise ConfigError(f"anchors have shape {self.anchors.shape}; expected (M, 3) with M >= 1")
         self.config = config
@@ -453,12 +457,15 @@ class Estimator:
             )
             positions, covariances, velocities = near.positions, near.covariance, near.velocities
             codes = np.where(near.ambiguous & (codes == Status.OK), int(Status.AMBIGUOUS), codes)
-        if any(v > 0 for v in self.config.bias_sigma):
+        if any(v > 0 for v in self.config.bias_sigma) or self.anchor_covariance is not None:
             # The covariance of the ranges' steady biases, which no filtering shrinks (the common bias's
-            # own deviation where it is measured).
+            # own deviation where it is measured), and of the anchors' positions where they are known to be
+            # uncertain.
             link, common = self.config.bias_sigma
             spread = common if self.common_bias is None else self.common_bias.sigma(tag_ids)
-            covariances = covariances + bias_covariance(positions, self.anchors, link, spread)
+            covariances = covariances + bias_covariance(
+                positions, self.anchors, link, spread, anchor_covariance=self.anchor_covariance
+            )
         if self._coop is None:
             # The bend of weak directions (pipeline.quality.with_valley_bend).
             extra, arc = valley_bend(positions, covariances, self.anchors)

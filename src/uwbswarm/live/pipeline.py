@@ -179,7 +179,7 @@ class Pipeline:
         self.anchor_ids: npt.NDArray[np.int64] | None = None
         self.anchor_positions: FloatArray | None = None
         if anchors is not None:
-            self._set_anchors(anchors.ids, anchors.positions)
+            self._set_anchors(anchors.ids, anchors.positions, anchors.covariance)
 
     @property
     def stats(self) -> PipelineStats:
@@ -238,10 +238,13 @@ class Pipeline:
         """Seconds since the pipeline was made (the ``t`` of its records)."""
         return self._clock() - self._t0
 
-    def _set_anchors(self, ids: npt.ArrayLike, positions: npt.ArrayLike) -> None:
+    def _set_anchors(
+        self, ids: npt.ArrayLike, positions: npt.ArrayLike, covariance: FloatArray | None = None
+    ) -> None:
         order = np.argsort(np.asarray(ids))
         self.anchor_ids = np.asarray(ids, dtype=np.int64)[order]
         self.anchor_positions = np.asarray(positions, dtype=np.float64)[order]
+        cov = None if covariance is None else np.asarray(covariance, dtype=np.float64)[order]
         # A bias table calibrated the ranges: no common bias is measured or taken off on top of it.
         if self._biases is not None and self.config.bias_mean is not None:
             raise ConfigError(
@@ -249,7 +252,7 @@ class Pipeline:
             )
         calibrated = self._biases is not None and self.config.tag_bias is None
         config = dataclasses.replace(self.config, tag_bias=0.0) if calibrated else self.config
-        self._estimator = Estimator(self.anchor_positions, config)
+        self._estimator = Estimator(self.anchor_positions, config, anchor_covariance=cov)
         self._max_range = plausible_max_range(self.anchor_positions)
         for sink in self.sinks:
             announce = getattr(sink, "set_anchors", None)

@@ -150,7 +150,7 @@ def solve_honestly(
         out = fixes  # the probe is the output
     else:
         out = solve_group(g, tags, anchors, dataclasses.replace(opts, sigma=sigma), notes)[0]
-    out, finished = finish_quality(out, anchors.positions, opts, sigma, tag_common)
+    out, finished = finish_quality(out, anchors.positions, opts, sigma, tag_common, anchors.covariance)
     return out, is_asynchronous(g, dims), out[0].method if out else "", said + finished
 
 

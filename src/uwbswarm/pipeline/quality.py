@@ -396,8 +396,10 @@ def with_bias_floor(
     sigma_common: float | FloatArray,
     *,
     dims: int = 3,
+    anchor_covariance: FloatArray | None = None,
 ) -> Estimates:
-    """``est`` with the covariance of range biases added to each position covariance (module notes).
+    """``est`` with the covariance of range biases added to each position covariance (module notes), and
+    that of the anchors' positions where they come with one (a calibration's sigma columns).
 
     The biases are ``b = b_common + b_link`` per range: one part common to a tag's links (its own antenna
     delay), standard deviation ``sigma_common``, and one per link, ``sigma_link``. Through the least-squares
@@ -406,10 +408,12 @@ def with_bias_floor(
     height known); a direction H does not observe at all gets nothing added. ``sigma_common`` may hold one
     value per tag of ``est`` (K,).
     """
-    quiet = sigma_link <= 0 and bool(np.all(np.asarray(sigma_common) <= 0))
+    quiet = sigma_link <= 0 and bool(np.all(np.asarray(sigma_common) <= 0)) and anchor_covariance is None
     if quiet or est.covariance.ndim != 4 or est.covariance.shape[-1] != 3:
         return est
-    cov = est.covariance + bias_covariance(est.positions, anchors, sigma_link, sigma_common, dims=dims)
+    cov = est.covariance + bias_covariance(
+        est.positions, anchors, sigma_link, sigma_common, dims=dims, anchor_covariance=anchor_covariance
+    )
     cov[~np.isfinite(est.positions).all(axis=-1)] = np.nan
     return dataclasses.replace(est, covariance=cov)
 
@@ -490,13 +494,15 @@ def finish_quality(
     opts: SolveOptions,
     sigma: float,
     tag_common: dict[BiasUnit, float] | None = None,
+    anchor_covariance: FloatArray | None = None,
 ) -> tuple[list[Estimates], list[str]]:
     """The pipeline's last step on every estimate, with what it says for the notes: the side prior for
     mirrors of nearly coplanar anchors (in 2-D: flags for mirrors of nearly collinear ones), the bias
     floor at the priors (or what a calibration left of them), the valley bend, and UNOBSERVABLE for an OK
     position without a finite covariance. ``sigma`` is the range noise scale the estimates were solved
     with; ``tag_common`` the deviation of each tag's (and channel's) common bias where it was estimated
-    (m; the prior for the others)."""
+    (m; the prior for the others); ``anchor_covariance`` (M, 3, 3) how well the anchors are known, where
+    their table says it."""
     said: list[str] = []
     dims = 2 if opts.two_d else 3
     link, common = bias_priors(opts)
@@ -531,12 +537,16 @@ def finish_quality(
             f"{ambiguous} estimates have a mirror across the anchors' {where} that fits the ranges as well: "
             "AMBIGUOUS" + ("" if dims == 2 else " (--side above|below resolves it)")
         )
-    if link > 0 or common > 0:
-        out = [with_bias_floor(e, anchors, link, per_tag(e), dims=dims) for e in out]
+    if link > 0 or common > 0 or anchor_covariance is not None:
+        out = [
+            with_bias_floor(e, anchors, link, per_tag(e), dims=dims, anchor_covariance=anchor_covariance)
+            for e in out
+        ]
         what = "the estimate's deviation" if tag_common else f"{common:.3g} m"
         said.append(
             f"covariances include range-bias priors of {link:.3g} m per link and {what} per tag "
             "(--bias-sigma LINK,COMMON; 0,0 once calibrated)"
+            + (", and the anchors' own sigma columns" if anchor_covariance is not None else "")
         )
     bent = [with_valley_bend(e, anchors, dims=dims) for e in out]
     curved = sum(b[1] for b in bent)
