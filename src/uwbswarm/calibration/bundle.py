@@ -82,6 +82,7 @@ class _Solution:
     rms: float
     delay_cov: FloatArray  # (n_d, n_d) covariance of the free delays
     weights: FloatArray  # (R,) the final whitening sqrt(w) / sigma of each range
+    cov_all: FloatArray  # (n_a + n_d, n_a + n_d) covariance of the free anchor coordinates, then delays
 
 
 def _adjust(
@@ -192,7 +193,9 @@ def _adjust(
     inl = np.abs(e) < 3.0 * sigma
     rms = float(np.sqrt(np.mean(e[inl] ** 2))) if inl.any() else float("nan")
     cov_d = cov_c[n_a:, n_a:]
-    return _Solution(x, cov_c[:n_a, :n_a], a, d, cov_anchor, d_sig, sigma, rms, cov_d, np.sqrt(w) / sigma)
+    return _Solution(
+        x, cov_c[:n_a, :n_a], a, d, cov_anchor, d_sig, sigma, rms, cov_d, np.sqrt(w) / sigma, cov_c
+    )
 
 
 def _profile_sigma(

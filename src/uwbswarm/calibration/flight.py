@@ -103,6 +103,12 @@ MIN_PLACE_RANGES = 4
 #: Level at which an anchor's move or a delay contradicts its prior (chi-square with one degree per free
 #: coordinate; two-sided normal for a delay).
 CONFLICT_LEVEL = 1e-3
+#: Level at which the two halves of a flight disagree on what it calibrates (:func:`_halves_repeat`): what
+#: the whole flight determines, each half must repeat; the level of a conflict with the survey.
+REPEAT_LEVEL = CONFLICT_LEVEL
+#: Fewest places in each half of a flight for the halves to be compared (each must place every anchor it
+#: moves: tens of places, as a three-coordinate correction needs).
+MIN_HALF_PLACES = 50
 #: Most solve rounds (each leaves out what the previous one could not determine).
 ROUNDS = 4
 #: Longest range accepted, m (the rated 500 m of the modules, as the solve pipeline's default).
@@ -400,6 +406,26 @@ def calibrate_flight(
         free_anchor &= ~weak_a
         free_delay &= ~weak_d
         x0 = sol.places
+    # What the whole flight determines must be what each half of it says too: a model the data do not
+    # follow (angle-dependent antenna delays, multipath) is fitted as well by bending a weak layout and
+    # trading delays against it, differently in each half. Then the layout is kept at the survey, and the
+    # delays alone are tested again.
+    sizes, sigmas = (m, k, n_c), (prior_sigma, delay_sigma)
+    repeats, by = _halves_repeat(anchors.positions, prob, x0, kept, sizes, sigmas, free_anchor, free_delay)
+    if not repeats and free_anchor.any():
+        moved_ids = anchors.ids[free_anchor.any(axis=1)]
+        notes.append(
+            "the two halves of the flight do not repeat its anchors and delays (they put anchors "
+            + ", ".join(f"{int(i)} {d:.2f} m" for i, d in zip(anchors.ids, by, strict=True) if i in moved_ids)
+            + " apart in the layout's shape, beyond their sigmas): the anchors are kept at the survey"
+        )
+        free_anchor[:] = False
+        settled = False
+        repeats = _halves_repeat(anchors.positions, prob, x0, kept, sizes, sigmas, free_anchor, free_delay)[0]
+    if not repeats:
+        notes.append("the two halves of the flight do not repeat its delays either: they are kept at 0")
+        free_delay[:] = False
+        settled = False
     if not settled:
         # The last round left parameters out: solved once more without them, so that what is reported as
         # kept at the prior is at the prior.
@@ -483,6 +509,63 @@ def calibrate_flight(
     )
 
 
+def _halves_repeat(
+    surveyed: FloatArray,
+    prob: _Problem,
+    x0: FloatArray,
+    kept: BoolArray,
+    sizes: tuple[int, int, int],
+    sigmas: tuple[float, float],
+    free_anchor: BoolArray,
+    free_delay: BoolArray,
+) -> tuple[bool, FloatArray]:
+    """Whether the first and the last half of the places (in time), each adjusted alone, give the same
+    free anchor coordinates and delays within their sigmas, and how far apart they put each anchor (M,) m.
+
+    The two halves' parameters differ by v with covariance C1 + C2, tested as one chi-square with a degree
+    per dimension of that covariance, at :data:`REPEAT_LEVEL`; the anchors are judged on the layout's shape
+    (rigid motions of the whole layout projected out, as the determination is: the survey's prior alone
+    sets where the layout lies). Anchors and delays are tested together: over a weak layout they trade
+    against each other, which neither shows alone. Both halves share the priors, which pull them together:
+    the test errs towards keeping a calibration. With fewer than :data:`MIN_HALF_PLACES` places a half it
+    says they repeat."""
+    m, k, n_c = sizes
+    g = prob.n_places
+    by = np.zeros(m)
+    if not (free_anchor.any() or free_delay.any()) or g < 2 * MIN_HALF_PLACES:
+        return True, by
+    sols = []
+    for half in (np.arange(g) < g // 2, np.arange(g) >= g // 2):
+        rows = half[prob.place]
+        index = np.cumsum(half) - 1
+        sub = _Problem(
+            index[prob.place[rows]].astype(np.int64),
+            prob.anchor[rows],
+            prob.anchor_delay[rows],
+            prob.tag_delay[rows],
+            prob.r[rows],
+            int(half.sum()),
+        )
+        sols.append(_adjust(surveyed, sub, x0[half], kept[rows], m, k, n_c, *sigmas, free_anchor, free_delay))
+    n_a = int(free_anchor.sum())
+    proj = np.eye(n_a + int(free_delay.sum()))
+    if n_a:
+        proj[:n_a, :n_a] = _shape_projector(surveyed, free_anchor)
+    v = (
+        proj
+        @ np.r_[
+            (sols[0].anchors - sols[1].anchors)[free_anchor], (sols[0].delays - sols[1].delays)[free_delay]
+        ]
+    )
+    c = proj @ (sols[0].cov_all + sols[1].cov_all) @ proj.T
+    dof = int(np.linalg.matrix_rank(c, tol=1e-12 * max(float(np.abs(c).max()), 1e-300)))
+    stat = float(v @ np.linalg.pinv(c, rcond=1e-12) @ v)
+    owner = np.nonzero(free_anchor)[0]  # the anchor of each free coordinate, in cov_all's order
+    for a in np.unique(owner):
+        by[a] = float(np.linalg.norm(v[:n_a][owner == a]))
+    return dof == 0 or stat <= chi2.ppf(1.0 - REPEAT_LEVEL, dof), by
+
+
 def _levels(p: _Problem, m: int, k: int, n_c: int) -> tuple[list[FloatArray], list[tuple[int, IntArray]]]:
     """The level of each tag's ranges on each channel: the mean over the anchors it ranges of
     b_mc + t_kc, as weights over the (M + K) C delays; and its members (the tag delay's index, the anchor
@@ -542,16 +625,22 @@ def _flat_levels(
     return out
 
 
-def _shape_sigma(cov: FloatArray, anchors: FloatArray, free: BoolArray) -> FloatArray:
-    """Posterior sigma of the free anchor coordinates once the rigid motions of the whole scene are
-    projected out: the survey's prior alone fixes the frame (a rigid motion changes no range), so the data
-    are judged on the shape they determine. ``cov`` (F, F) over the F free coordinates, in their order."""
+def _shape_projector(anchors: FloatArray, free: BoolArray) -> FloatArray:
+    """(F, F) projection of the F free anchor coordinates (in their order) off the rigid motions of the
+    whole scene: the survey's prior alone fixes the frame (a rigid motion changes no range), so the data
+    are judged on the shape they determine."""
     c = anchors - anchors.mean(axis=0)
     gens = []
     for axis in np.eye(3):
         gens.append(np.broadcast_to(axis, anchors.shape))  # translations
         gens.append(np.cross(axis, c))  # small rotations about the centroid
     g = np.stack([v[free] for v in gens], axis=1)  # (F, 6)
-    proj = np.eye(len(g)) - g @ np.linalg.pinv(g)
+    return np.asarray(np.eye(len(g)) - g @ np.linalg.pinv(g), dtype=np.float64)
+
+
+def _shape_sigma(cov: FloatArray, anchors: FloatArray, free: BoolArray) -> FloatArray:
+    """Posterior sigma of the free anchor coordinates in the shape they determine
+    (:func:`_shape_projector`); ``cov`` (F, F) over the F free coordinates, in their order."""
+    proj = _shape_projector(anchors, free)
     shape = proj @ cov @ proj.T
     return np.asarray(np.sqrt(np.clip(np.diag(shape), 0.0, None)), dtype=np.float64)

@@ -293,7 +293,8 @@ class Anchors:
 
 def _anchor_covariance(frame: pd.DataFrame, source: str) -> FloatArray | None:
     """(M, 3, 3) m² from the sigma (and cov) columns of an anchors table, or None without all three sigmas;
-    a sigma must be finite and 0 or more, a covariance finite."""
+    a sigma must be 0 or more, or empty (NaN: not stated, as for the height of a 2-D calibration), which
+    counts as 0, and so does an empty covariance."""
     sigmas = [f"sigma_{c}" for c in "xyz"]
     if not set(sigmas) <= set(frame.columns):
         return None
@@ -301,21 +302,21 @@ def _anchor_covariance(frame: pd.DataFrame, source: str) -> FloatArray | None:
     for i, name in enumerate(sigmas):
         _coerce(frame, name, "float64", source)
         sig = frame[name].to_numpy(np.float64)
-        bad = ~(np.isfinite(sig) & (sig >= 0))
+        bad = ~(np.isnan(sig) | (np.isfinite(sig) & (sig >= 0)))
         if bad.any():
             row = int(np.flatnonzero(bad)[0])
             raise DatasetError(
                 f"{source}: {_row(source, row)}: {name} {sig[row]} is not a sigma (m, 0 or more)"
             )
-        cov[:, i, i] = sig**2
+        cov[:, i, i] = np.nan_to_num(sig) ** 2
     for (i, j), name in (((0, 1), "cov_xy"), ((0, 2), "cov_xz"), ((1, 2), "cov_yz")):
         if name in frame.columns:
             _coerce(frame, name, "float64", source)
             value = frame[name].to_numpy(np.float64)
-            if not np.isfinite(value).all():
-                row = int(np.flatnonzero(~np.isfinite(value))[0])
+            if np.isinf(value).any():
+                row = int(np.flatnonzero(np.isinf(value))[0])
                 raise DatasetError(f"{source}: {_row(source, row)}: {name} {value[row]} is not finite")
-            cov[:, i, j] = cov[:, j, i] = value
+            cov[:, i, j] = cov[:, j, i] = np.nan_to_num(value)
     return cov
 
 
