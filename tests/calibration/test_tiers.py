@@ -47,3 +47,30 @@ def test_case4_delays_per_node_are_not_fitted_to_nothing(tiers_root: Path) -> No
     assert any("leave-one-out prediction errors are" in n for n in cal.notes)
     common = calibrate_anchors(bag.inter, dim=2, delays="common")
     assert not any("leave-one-out prediction errors are" in n for n in common.notes)
+
+
+def test_case2_flight_does_not_bend_the_plate(tiers_root: Path) -> None:
+    """Tags flying above 4 responders on a flat plate (all at z = 0.21 m): the whole flight fitted the
+    ranges best with the plate bent 0.5-0.7 m (two responders below it, two above) and a delay of 0.99 m,
+    which made every tracked fix worse against the mocap. Its two halves do not repeat that: the anchors
+    stay at the survey and the note says why."""
+    from uwbswarm.calibration import calibrate_flight
+    from uwbswarm.io.tables import Anchors
+
+    bag = read_bag(
+        tiers_root / "case2_inside_over_parallel" / "ros1" / "over_parallel_2023-03-24-18-17-29.bag",
+        anchor_topics={f"/platform_0{k}": k for k in range(1, 5)},
+    )
+    assert bag.anchors is not None and bag.ranges is None
+    from uwbswarm.io.tables import RangeTable
+
+    frame = bag.inter.frame
+    tag_rows = frame[frame["node_b"].isin([5, 6]) & frame["node_a"].isin([1, 2, 3, 4])]
+    ranges = RangeTable.from_frame(
+        tag_rows.rename(columns={"node_a": "anchor_id", "node_b": "tag_id"})[
+            ["t", "tag_id", "anchor_id", "range_m"]
+        ]
+    )
+    cal = calibrate_flight(Anchors(bag.anchors.ids, bag.anchors.positions), ranges)
+    np.testing.assert_array_equal(cal.anchors, bag.anchors.positions)
+    assert any("the two halves of the flight do not repeat" in n for n in cal.notes)
