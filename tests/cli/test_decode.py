@@ -175,3 +175,42 @@ def test_frames_of_other_products_are_named_not_reported_as_nothing(
     out, err = capsys.readouterr()
     text = out + err
     assert "TOFSENSE_M_FRAME0 4" in text, text
+
+
+@pytest.mark.parametrize(
+    ("head", "name", "said"),
+    [
+        (b"#ROSBAG V2.0\n", "run.bag", "a ROS 1 bag, not a capture of NLink frames"),
+        (b"SQLite format 3\x00", "run_0.db3", "SQLite storage (a ROS 2 bag's?)"),
+        (b"\x89MCAP0\r\n", "run_0.mcap", "MCAP storage"),
+        (b"t,tag_id,anchor_id,range_m\n", "ranges.csv", "a table, not a capture"),
+    ],
+)
+def test_files_that_are_no_capture_are_named_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], head: bytes, name: str, said: str
+) -> None:
+    path = tmp_path / name
+    path.write_bytes(head + bytes(5000))
+    live = [] if name.endswith(".bag") else [["live", f"replay:{path}"]]  # live reads a .bag as a bag
+    for argv in (["decode", str(path), "-o", str(tmp_path / "o.csv")], *live):
+        assert main(argv) == 1
+        err = capsys.readouterr().err
+        assert said in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "o.csv").exists()
+
+
+def test_a_file_of_chance_frames_is_not_a_capture(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A few frames that happen to pass their checks amid megabytes of other bytes (a stream read at the
+    wrong baud rate, a file of another kind) would give phantom tags: refused, saying why."""
+    frame = AnchorFrame0.from_ranges(np.full((1, 8), 3.0)).encode()
+    rng = np.random.default_rng(0)
+    noise = (
+        rng.integers(0, 256, 200_000, dtype=np.uint8).tobytes().replace(b"\x55", b"\x54")
+    )  # no frame header
+    path = tmp_path / "noise.bin"
+    path.write_bytes(noise[:100_000] + frame + noise[100_000:])
+    assert main(["decode", str(path), "-o", str(tmp_path / "o.csv")]) == 1
+    err = capsys.readouterr().err
+    assert "not a capture of NLink frames: 1 frames make" in err and "wrong baud rate" in err
+    assert main(["live", f"replay:{path}"]) == 1
+    assert "not a capture of NLink frames" in capsys.readouterr().err

@@ -189,11 +189,11 @@ def test_a_failed_write_keeps_the_previous_file(tmp_path: Path, monkeypatch: pyt
     target = tmp_path / "est.csv"
     target.write_text("previous\n")
 
-    def broken(frame: pd.DataFrame, path: Path) -> Path:
+    def broken(frame: pd.DataFrame, path: Path, **kwargs: object) -> None:
         Path(path).write_text("half a ta")
         raise OSError("disk full")
 
-    monkeypatch.setattr("uwbswarm.io.tables.write_table", broken)
+    monkeypatch.setattr(pd.DataFrame, "to_csv", broken)
     with pytest.raises(ConfigError, match=r"est\.csv: cannot write: disk full"):
         write_estimates(_frame(), target)
     assert target.read_text() == "previous\n"

@@ -28,7 +28,7 @@ from uwbswarm.choice import Choice
 from uwbswarm.device.framing import split_frames
 from uwbswarm.device.scene import MovingScene
 from uwbswarm.errors import ConfigError
-from uwbswarm.protocol.capture import read_capture
+from uwbswarm.protocol.capture import check_frame_share, read_capture
 from uwbswarm.protocol.frames import encode_frame
 from uwbswarm.protocol.linktrack import AnchorFrame0
 from uwbswarm.protocol.node import NodeFrame2, NodeFrame3
@@ -243,6 +243,7 @@ class ReplaySource:
         pieces = split_frames(data)
         if not pieces:
             raise ConfigError(f"{name}: no complete NLink frame in {len(data)} byte(s); nothing to replay")
+        check_frame_share(name, len(data), sum(len(p.data) for p in pieces), len(pieces))
         self.frames_data: tuple[bytes, ...] = tuple(p.data for p in pieces)
         self.offsets: tuple[int, ...] = tuple(p.offset for p in pieces)
         self._steps = self._steps_s([p.local_time_ms for p in pieces])

@@ -46,7 +46,7 @@ import pandas as pd
 
 from uwbswarm.errors import ConfigError, FrameError
 from uwbswarm.io.mat import corrupted_mat_error
-from uwbswarm.protocol.capture import read_capture
+from uwbswarm.protocol.capture import check_frame_share, read_capture
 from uwbswarm.protocol.frames import Frame
 from uwbswarm.protocol.ranges import AnchorRanges, InterRanges, Ranges, RangingFrames, ranges_from_frames
 from uwbswarm.protocol.stream import StreamDecoder, StreamStats
@@ -194,6 +194,7 @@ def decode_capture(
             names = ", ".join(f"{k} {v}" for k, v in sorted(other.items()))
             cut += f"; it holds frames of other Nooploop products, which uwbswarm does not decode: {names}"
         raise FrameError(f"{path}: no complete NLink frame in {len(data)} bytes{cut}")
+    check_frame_share(str(path), len(data), dec.stats.frame_bytes, len(pairs))
     frames = RangingFrames.from_frames([f for _, f in pairs], [o for o, _ in pairs])
     ranges, inter = range_tables(ranges_from_frames(frames, view), channel)
     return DecodeResult(path, len(data), dec.stats, view, ranges, inter)

@@ -16,7 +16,39 @@ import numpy.typing as npt
 
 from uwbswarm.errors import DatasetError, FrameError
 
-__all__ = ["bytes_to_hex_chars", "find_hex_variable", "hex_chars_to_bytes", "read_capture"]
+__all__ = [
+    "MIN_FRAME_SHARE",
+    "bytes_to_hex_chars",
+    "check_frame_share",
+    "find_hex_variable",
+    "hex_chars_to_bytes",
+    "read_capture",
+]
+
+#: Files that are not captures, by their first bytes (and what reads them instead).
+_NOT_CAPTURES = (
+    (b"#ROSBAG", "a ROS 1 bag", "replay:BAG and solve --ranges BAG read it"),
+    (b"SQLite format 3\x00", "SQLite storage (a ROS 2 bag's?)", "give the bag's folder"),
+    (b"\x89MCAP", "MCAP storage (a ROS 2 bag's?)", "give the bag's folder"),
+    (b"PAR1", "a Parquet table", "solve --ranges TABLE reads ranges"),
+)
+#: A capture is frames back to back, with a few bytes lost where a stream started or broke. Below this
+#: share of its bytes in whole frames (judged from :data:`MIN_JUDGED_BYTES` bytes on) it is not one: a file
+#: of another kind, or a serial stream read at the wrong baud rate, where the odd chance frame (a 1-byte
+#: header, a length and an 8-bit sum pass about once in 1e5 bytes) would give phantom tags and ranges.
+MIN_FRAME_SHARE = 0.01
+MIN_JUDGED_BYTES = 4096
+
+
+def check_frame_share(name: str, n_bytes: int, frame_bytes: int, n_frames: int) -> None:
+    """Raise FrameError when whole frames are under :data:`MIN_FRAME_SHARE` of a capture's bytes."""
+    if n_bytes >= MIN_JUDGED_BYTES and frame_bytes < MIN_FRAME_SHARE * n_bytes:
+        share = 100 * frame_bytes / n_bytes
+        raise FrameError(
+            f"{name}: not a capture of NLink frames: {n_frames} frames make {share:.2g} % of its {n_bytes} "
+            "bytes (another kind of file, or a stream read at the wrong baud rate)"
+        )
+
 
 # Code point -> nibble value; 255 marks a character that is not a hex digit.
 _NIBBLE = np.full(128, 255, dtype=np.uint8)
@@ -131,11 +163,19 @@ def read_capture(path: str | Path, variable: str | None = None) -> bytes:
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: no such capture file")
+    if path.suffix.lower() in (".csv", ".tsv", ".ndjson"):
+        raise DatasetError(
+            f"{path}: a table, not a capture of NLink frames (solve --ranges TABLE reads ranges)"
+        )
     if path.suffix.lower() != ".mat":
         try:
-            return path.read_bytes()
+            data = path.read_bytes()
         except OSError as err:
             raise DatasetError(f"{path}: cannot read capture: {err}") from err
+        for magic, what, instead in _NOT_CAPTURES:
+            if data.startswith(magic):
+                raise DatasetError(f"{path}: {what}, not a capture of NLink frames ({instead})")
+        return data
     import scipy.io
 
     try:
