@@ -208,6 +208,31 @@ def test_replay_in_a_real_subprocess(anchors_csv: Path, tmp_path: Path) -> None:
     assert "ended after" in done.stderr and "25 frames, 50 fixes" in done.stderr
 
 
+def test_ctrl_c_ends_a_live_run_as_its_end_would(anchors_csv: Path, tmp_path: Path) -> None:
+    """The first Ctrl-C (SIGINT) stops the run cleanly: the summary on stderr, the closing status record in
+    -o, exit 0; every fix line whole."""
+    import signal
+    import time
+
+    capture = _capture(tmp_path / "capture.bin", frames=3000)  # a minute at 50 Hz
+    out = tmp_path / "fixes.ndjson"
+    command = [
+        sys.executable, "-c", "import sys; from uwbswarm.cli.main import main; sys.exit(main())",
+        "-q", "live", f"replay:{capture}", "--anchors", str(anchors_csv), "-o", str(out),
+    ]  # fmt: skip
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while (not out.exists() or b'"fix"' not in out.read_bytes()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "stopped after" in err and "fixes" in err
+    records = [json.loads(line) for line in out.read_text().splitlines()]
+    assert records[-1]["type"] == "status" and records[-1]["state"] == "ended"
+    assert 0 < len([r for r in records if r["type"] == "fix"]) < 6000
+
+
 def test_replay_of_a_zhang_hex_capture_reads_blocks_by_position(
     anchors_csv: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -88,15 +88,24 @@ def _serve_playback(args: argparse.Namespace) -> int:
 
 @contextlib.contextmanager
 def _stop_on_sigterm(stop: threading.Event) -> Iterator[None]:
-    """SIGTERM (a service manager, ``kill``) ends the run cleanly, like ``--duration`` running out."""
+    """SIGTERM (a service manager, ``kill``) and the first Ctrl-C (SIGINT: how a user ends a live run) end
+    the run cleanly, like ``--duration`` running out: the summary, and the closing status record in ``-o``.
+    A second Ctrl-C interrupts at once."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+
+    def first_interrupt(*_: object) -> None:
+        stop.set()
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # the next one raises KeyboardInterrupt
+
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    previous_int = signal.signal(signal.SIGINT, first_interrupt)
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
 
 
 def _append(path: str, option: str, mode: str) -> Any:
