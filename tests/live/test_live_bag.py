@@ -62,6 +62,10 @@ def test_live_replays_a_bag(tmp_path: Path, kind: str) -> None:
     last = fixes[-1]
     assert np.allclose([last["x"], last["y"], last["z"]], TAG, atol=0.05)
     assert abs(last["t_device"] - (T0 * 1e-9 + 39 * 0.05 + 0.004)) < 1e-6  # the bag time of its range
+    # A bag replay has no byte stream: --record is refused before anything is written.
+    record = tmp_path / "rec.bin"
+    assert main([*argv[:-2], "-o", str(tmp_path / "again.ndjson"), "--record", str(record)]) == 1
+    assert not record.exists() and not (tmp_path / "again.ndjson").exists()
 
 
 def test_an_anchors_table_listing_every_node_is_an_error_in_live_and_solve(

@@ -159,6 +159,13 @@ def _run(args: argparse.Namespace) -> int:
     if args.output is not None:
         check_stream_output(args.output, append=args.force, what="-o fixes file")
     if args.record is not None:
+        from uwbswarm.io.bagfile import is_bag
+
+        if args.port is not None and is_bag(args.port.removeprefix("replay:")):
+            raise ConfigError(
+                f"--record {args.record}: a bag replay has no byte stream to record (its ranges are already "
+                "in the bag); record a serial device or a capture's replay"
+            )
         check_stream_output(args.record, append=args.force, what="--record capture")
     anchors = read_anchors(args.anchors) if args.anchors is not None else None
     # The estimators (numba, scipy) are imported once the first input is in.
