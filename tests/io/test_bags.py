@@ -310,3 +310,22 @@ def test_tiers_columns_equal_rosbags_deserialisation(tiers_root: Path, case: str
                 else:
                     xyz = [[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in ref]
                     assert np.array_equal(cols["position"], np.array(xyz)), c.topic
+
+
+def test_a_mapping_gives_a_ranged_node_one_role(
+    bags: dict[str, Path], tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Range topics name each radio by one id: a node in [anchors] and [tags] is an error naming the
+    mapping; a mapped node that no range topic names is said (nodes 1 and 5 range here)."""
+    from uwbswarm.io.bagmap import read_bag_map
+
+    both = tmp_path / "both.toml"
+    both.write_text(f'[anchors]\n1 = [0.0, 0.0, 0.0]\n[tags]\n1 = "{POSE}"\n')
+    with pytest.raises(ConfigError, match=r"both.toml: node 1 is in \[anchors\] and in \[tags\]"):
+        read_bag(bags["ros1"], mapping=read_bag_map(both))
+    typo = tmp_path / "typo.toml"
+    typo.write_text(f'[anchors]\n1 = [0.0, 0.0, 0.0]\n[tags]\n9 = "{POSE}"\n')
+    with caplog.at_level(logging.WARNING):
+        tables = read_bag(bags["ros1"], mapping=read_bag_map(typo))
+    assert tables.truth is not None
+    assert "typo.toml: nodes [9] of the mapping are in no range topic" in caplog.text

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from uwbswarm.errors import DatasetError
+from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.bag_messages import _NS, STAMP_FLAG_S, BagMessages, TopicTime, read_messages
 from uwbswarm.io.bag_nlink import nlink_frames
 from uwbswarm.io.bag_twins import LinkMerge, TimeSource, merge_twins
@@ -207,6 +207,8 @@ def read_bag(
         inter_frame = pd.concat([inter_frame, nl_inter], ignore_index=True).sort_values("t", kind="stable")
     inter = InterRangeTable.from_frame(inter_frame, source=str(msgs.path))
     ranges = RangeTable.from_frame(nl_anchor, source=str(msgs.path)) if len(nl_anchor) else None
+    if len(merge.table) and not len(msgs.nlink.messages):
+        _check_roles(msgs.path, bag_map, merge.table)
     key = "stamp_ns" if source is TimeSource.HEADER else "t_ns"
     poses = msgs.poses
     for s in wanted:
@@ -271,6 +273,28 @@ def read_bag(
         n_nlink=len(msgs.nlink.messages),
         times=times,
     )
+
+
+def _check_roles(bag: Path, bag_map: BagMap, links: pd.DataFrame) -> None:
+    """With Range topics a node id is one radio: a mapping may not give it two roles, and a mapped node no
+    range topic names is said (a typo shows up only later, as a tag without truth)."""
+    anchors = bag_map.anchor_ids
+    both = sorted(anchors & set(bag_map.tags))
+    if both:
+        raise ConfigError(
+            f"{bag_map.source}: node {both[0]} is in [anchors] and in [tags]; the Range topics of {bag} name "
+            "each radio by one id: give it one role"
+        )
+    ranged = set(links["node_a"].tolist()) | set(links["node_b"].tolist())
+    missing = sorted((anchors | set(bag_map.tags)) - ranged)
+    if missing:
+        log.warning(
+            "%s: nodes %s of the mapping are in no range topic of %s (nodes ranged: %s)",
+            bag_map.source,
+            missing,
+            bag,
+            sorted(ranged),
+        )
 
 
 def _nlink_tables(
