@@ -244,6 +244,20 @@ def test_metrics_per_status_show_what_the_flags_mean() -> None:
     assert table.columns[0] == "status" and len(table.rows) == 5
 
 
+def test_unknown_statuses_negative_sigmas_and_no_rows_are_errors_naming_them() -> None:
+    t = T0 + np.arange(1.0, 9.0, 0.1)
+    est = _estimates(t).assign(status="OK", sigma_x=0.1, sigma_y=0.1, sigma_z=0.1)
+    evaluate_fixes(est.assign(status="ok"), _truth())  # any case
+    with pytest.raises(DatasetError, match=r"^f.csv: status 'GOOD' is not one of OK, "):
+        evaluate_fixes(est.assign(status="GOOD"), _truth(), source="f.csv")
+    bad = est.copy()
+    bad.loc[bad.index[3:], "sigma_y"] = -1.0
+    with pytest.raises(DatasetError, match=r"f.csv: sigma_y -1 at row 3 \(and \d+ more\) is negative"):
+        evaluate_fixes(bad, _truth(), source="f.csv")
+    with pytest.raises(DatasetError, match=r"f.csv: no estimates \(the table holds no rows\)"):
+        evaluate_fixes(est.iloc[:0], _truth(), source="f.csv")
+
+
 def test_unsorted_estimates_give_the_same_figures() -> None:
     t = T0 + np.arange(1.0, 9.0, 0.1)
     est = _estimates(t)

@@ -58,7 +58,7 @@ from uwbswarm.analysis.evaluation_report import evaluation_text, metrics_table, 
 from uwbswarm.analysis.metrics import PositionMetrics, evaluate_positions
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError, DatasetError, GeometryError
-from uwbswarm.estimate import CHI2_95
+from uwbswarm.estimate import CHI2_95, Status
 from uwbswarm.io.tables import TruthTable, time_column
 
 __all__ = [
@@ -260,6 +260,18 @@ def _coerce(frame: pd.DataFrame, column: str, dtype: str, source: str) -> None:
     frame[column] = values.astype(dtype)
 
 
+def _check_statuses(status: pd.Series, source: str) -> None:
+    """Every status is one of the estimate table's words (in any case; empty: none given)."""
+    known = {s.name for s in Status}
+    given = status.dropna().astype(str)
+    unknown = sorted(set(given[~given.str.upper().isin(known)]))
+    if unknown:
+        raise DatasetError(
+            f"{source}: status {unknown[0]!r} is not one of {', '.join(s.name for s in Status)}"
+            + (f" ({len(unknown) - 1} other unknown values)" if len(unknown) > 1 else "")
+        )
+
+
 def _covariance(frame: pd.DataFrame, source: str) -> tuple[FloatArray, bool] | None:
     """``(N, 3, 3)`` covariances (m^2) from ``sigma_*`` and ``cov_*``, and whether ``cov_*`` were there."""
     for names in (_SIGMA, _COV):
@@ -270,6 +282,13 @@ def _covariance(frame: pd.DataFrame, source: str) -> tuple[FloatArray, bool] | N
     if _SIGMA[0] not in frame.columns:
         return None
     s = frame[list(_SIGMA)].to_numpy(np.float64)
+    negative = s < 0
+    if negative.any():
+        row, col = (int(v[0]) for v in np.nonzero(negative))
+        raise DatasetError(
+            f"{source}: {_SIGMA[col]} {s[row, col]:g} at row {row} (and {int(negative.sum()) - 1} more) is "
+            "negative; a sigma is 0 or more (m)"
+        )
     cov = np.zeros((len(frame), 3, 3))
     cov[:, [0, 1, 2], [0, 1, 2]] = s * s
     correlated = _COV[0] in frame.columns
@@ -451,6 +470,8 @@ def evaluate_fixes(
     missing = [c for c in ("tag_id", "x", "y", "z") if c not in fixes.columns]
     if missing:
         raise DatasetError(f"{source}: missing column(s) {missing}; found {list(fixes.columns)}")
+    if not len(fixes):
+        raise DatasetError(f"{source}: no estimates (the table holds no rows)")
     groups = tuple(group_by) if group_by is not None else tuple(c for c in _GROUP_CANDIDATES if c in fixes)
     bad = [g for g in groups if g not in fixes.columns]
     if bad:
@@ -468,6 +489,8 @@ def evaluate_fixes(
         raise DatasetError(f"{source}: column 't' has a missing or infinite value at row {row}")
     unique = list(dict.fromkeys([*keys, *groups]))
     _check_unique(fx, unique, source, "give one estimate per time, tag and group")
+    if "status" in fx.columns:
+        _check_statuses(fx["status"], source)
     fx = fx.sort_values(unique, kind="stable").reset_index(drop=True)
     merged, overlap = match_truth(
         fx, tru, keys, t_offset=t_offset, t_max_diff=t_max_diff, source=source, truth_source=truth_source
