@@ -272,6 +272,19 @@ def _check_statuses(status: pd.Series, source: str) -> None:
         )
 
 
+def _check_sigmas(frame: pd.DataFrame, source: str) -> None:
+    """No sigma column holds a negative value (NaN: no covariance for that row)."""
+    for name in (c for c in _SIGMA if c in frame.columns):
+        _coerce(frame, name, "float64", source)
+        s = frame[name].to_numpy(np.float64)
+        negative = np.flatnonzero(s < 0)
+        if len(negative):
+            raise DatasetError(
+                f"{source}: {name} {s[negative[0]]:g} at row {int(negative[0])} (and {len(negative) - 1} "
+                "more) is negative; a sigma is 0 or more (m)"
+            )
+
+
 def _covariance(frame: pd.DataFrame, source: str) -> tuple[FloatArray, bool] | None:
     """``(N, 3, 3)`` covariances (m^2) from ``sigma_*`` and ``cov_*``, and whether ``cov_*`` were there."""
     for names in (_SIGMA, _COV):
@@ -282,13 +295,6 @@ def _covariance(frame: pd.DataFrame, source: str) -> tuple[FloatArray, bool] | N
     if _SIGMA[0] not in frame.columns:
         return None
     s = frame[list(_SIGMA)].to_numpy(np.float64)
-    negative = s < 0
-    if negative.any():
-        row, col = (int(v[0]) for v in np.nonzero(negative))
-        raise DatasetError(
-            f"{source}: {_SIGMA[col]} {s[row, col]:g} at row {row} (and {int(negative.sum()) - 1} more) is "
-            "negative; a sigma is 0 or more (m)"
-        )
     cov = np.zeros((len(frame), 3, 3))
     cov[:, [0, 1, 2], [0, 1, 2]] = s * s
     correlated = _COV[0] in frame.columns
@@ -491,6 +497,7 @@ def evaluate_fixes(
     _check_unique(fx, unique, source, "give one estimate per time, tag and group")
     if "status" in fx.columns:
         _check_statuses(fx["status"], source)
+    _check_sigmas(fx, source)
     fx = fx.sort_values(unique, kind="stable").reset_index(drop=True)
     merged, overlap = match_truth(
         fx, tru, keys, t_offset=t_offset, t_max_diff=t_max_diff, source=source, truth_source=truth_source
