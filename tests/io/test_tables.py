@@ -114,3 +114,40 @@ def test_inter_and_truth_tables(tmp_path: Path) -> None:
         TruthTable.from_frame(pd.DataFrame({"epoch": [1], "tag_id": [1], "x": [0.0]}))
     write_table(pd.DataFrame({"a": [1]}), tmp_path / "deep" / "a.csv")
     assert (tmp_path / "deep" / "a.csv").is_file()
+
+
+@pytest.mark.parametrize(
+    ("name", "text"),
+    [
+        ("plain.csv", "t,tag_id,anchor_id,range_m\n1.5,5,1,2.25\n2.5,5,2,3.5\n"),
+        ("spaces.csv", " t , tag_id , anchor_id , range_m \n 1.5 , 5 , 1 , 2.25 \n 2.5 , 5 , 2 , 3.5 \n"),
+        ("tabs.csv", "t\ttag_id\tanchor_id\trange_m\n1.5\t5\t1\t2.25\n2.5\t5\t2\t3.5\n"),
+        ("semi.csv", "t;tag_id;anchor_id;range_m\n1.5;5;1;2.25\n2.5;5;2;3.5\n"),
+        ("tabs.tsv", "t\ttag_id\tanchor_id\trange_m\n1.5\t5\t1\t2.25\n2.5\t5\t2\t3.5\n"),
+        ("notes.csv", "# ranges of run 3\nt,tag_id,anchor_id,range_m\n1.5,5,1,2.25\n# a gap\n2.5,5,2,3.5\n"),
+        ("bom.csv", "\ufefft,tag_id,anchor_id,range_m\n1.5,5,1,2.25\n2.5,5,2,3.5\n"),
+        ("packed.csv.gz", "t,tag_id,anchor_id,range_m\n1.5,5,1,2.25\n2.5,5,2,3.5\n"),
+    ],
+)
+def test_text_tables_as_spreadsheets_write_them(tmp_path: Path, name: str, text: str) -> None:
+    import gzip
+
+    path = tmp_path / name
+    data = text.encode("utf-8")
+    path.write_bytes(gzip.compress(data) if name.endswith(".gz") else data)
+    table = RangeTable.read(path)
+    assert list(table.frame.columns[:4]) == ["t", "tag_id", "anchor_id", "range_m"]
+    np.testing.assert_array_equal(table.frame["range_m"], [2.25, 3.5])
+    np.testing.assert_array_equal(table.frame["anchor_id"], [1, 2])
+
+
+def test_unknown_and_damaged_text_tables_are_one_error(tmp_path: Path) -> None:
+    (tmp_path / "r.xlsx").write_bytes(b"PK")
+    with pytest.raises(DatasetError, match=r"r.xlsx: unknown table format '.xlsx'; expected .csv, .tsv"):
+        read_table(tmp_path / "r.xlsx")
+    (tmp_path / "r.parquet.gz").write_bytes(b"x")
+    with pytest.raises(DatasetError, match=r"unknown table format '\.gz'"):
+        read_table(tmp_path / "r.parquet.gz")
+    (tmp_path / "bad.csv.gz").write_bytes(b"not gzip")
+    with pytest.raises(DatasetError, match=r"bad\.csv\.gz: cannot read table"):
+        read_table(tmp_path / "bad.csv.gz")

@@ -261,8 +261,9 @@ def _coerce(frame: pd.DataFrame, column: str, dtype: str, source: str) -> None:
 
 
 def _check_statuses(status: pd.Series, source: str) -> None:
-    """Every status is one of the estimate table's words (in any case; empty: none given)."""
-    known = {s.name for s in Status}
+    """Every status is one of the estimate table's words (in any case), or its number (the
+    :class:`~uwbswarm.estimate.Status` code); empty: none given."""
+    known = {s.name for s in Status} | {str(int(s)) for s in Status}
     given = status.dropna().astype(str)
     unknown = sorted(set(given[~given.str.upper().isin(known)]))
     if unknown:

@@ -69,37 +69,74 @@ MAX_COORDINATE_M = 1e7
 GROUP_COLUMNS = ("run",)
 
 
+#: Table formats :func:`read_table` reads, by suffix (``.csv.gz`` and ``.tsv.gz`` too).
+TABLE_SUFFIXES = (".csv", ".tsv", ".parquet", ".ndjson")
+
+
 def read_table(path: str | Path) -> pd.DataFrame:
-    """Read a CSV, Parquet or NDJSON file into a DataFrame, by suffix; errors name the path. NDJSON is an
-    estimate table as ``solve`` or ``live`` write it (:func:`uwbswarm.io.estimates.read_ndjson`)."""
+    """Read a CSV, TSV, Parquet or NDJSON file into a DataFrame, by suffix; errors name the path. NDJSON is
+    an estimate table as ``solve`` or ``live`` write it (:func:`uwbswarm.io.estimates.read_ndjson`).
+
+    Text tables as spreadsheets and scripts write them are read as they are: gzip-compressed (``.csv.gz``),
+    tab- or semicolon-separated under a ``.csv`` name (found from a header that would otherwise be one
+    column), with spaces around the names and after the separators, and with ``#`` comment lines."""
     path = Path(path)
     suffix = path.suffix.lower()
+    gz = suffix == ".gz"
+    inner = path.with_suffix("").suffix.lower() if gz else suffix
+    listed = ", ".join(TABLE_SUFFIXES)
     if path.is_dir():
         if (path / "metadata.yaml").is_file():
-            raise DatasetError(f"{path}: a ROS 2 bag, not a table (.csv, .parquet or .ndjson)")
+            raise DatasetError(f"{path}: a ROS 2 bag, not a table ({listed})")
         raise DatasetError(
-            f"{path}: a folder, not a table (.csv, .parquet or .ndjson); a ROS 2 bag folder holds a "
-            "metadata.yaml, and this one has none"
+            f"{path}: a folder, not a table ({listed}); a ROS 2 bag folder holds a metadata.yaml, and this "
+            "one has none"
         )
-    if suffix not in (".csv", ".parquet", ".ndjson"):
-        raise DatasetError(
-            f"{path}: unknown table format {path.suffix!r}; expected .csv, .parquet or .ndjson"
-        )
+    if inner not in TABLE_SUFFIXES or (gz and inner not in (".csv", ".tsv")):
+        raise DatasetError(f"{path}: unknown table format {path.suffix!r}; expected {listed} (or .csv.gz)")
     if not path.is_file():
         raise DatasetError(f"{path}: no such file")
-    if suffix == ".ndjson":
+    if inner == ".ndjson":
         from uwbswarm.io.estimates import read_ndjson
 
         return read_ndjson(path)
-    try:
-        with path.open("rb") as handle:
-            import pandas as pd
+    import pandas as pd
 
-            if suffix == ".csv":
-                return pd.read_csv(handle)
-            return pd.read_parquet(handle)
-    except (OSError, ValueError) as err:  # pandas' ParserError is a ValueError
+    try:
+        if inner == ".parquet":
+            with path.open("rb") as handle:
+                return pd.read_parquet(handle)
+        data = path.read_bytes()
+        if gz:
+            import gzip
+
+            data = gzip.decompress(data)
+        frame = _read_text_table(data, "\t" if inner == ".tsv" else ",")
+    except (OSError, ValueError, EOFError) as err:  # pandas' ParserError is a ValueError; gzip's BadGzipFile
         raise DatasetError(f"{path}: cannot read table: {err}") from err
+    return frame
+
+
+def _read_text_table(data: bytes, sep: str) -> pd.DataFrame:
+    import io
+
+    import pandas as pd
+
+    def read(sep: str) -> pd.DataFrame:
+        frame = pd.read_csv(io.BytesIO(data), sep=sep, skipinitialspace=True, comment="#")
+        frame.columns = [str(c).strip().lstrip("\ufeff").strip() for c in frame.columns]
+        return frame
+
+    frame = read(sep)
+    if frame.shape[1] == 1 and sep == ",":
+        head = str(frame.columns[0])
+        other = next((s for s in ("\t", ";") if s in head), None)
+        if other is not None:  # a tab- or semicolon-separated table under a .csv name
+            frame = read(other)
+    for c in frame.columns:
+        if frame[c].dtype == object:  # cells padded with spaces (spreadsheets, aligned text)
+            frame[c] = frame[c].str.strip() if frame[c].map(lambda v: isinstance(v, str)).all() else frame[c]
+    return frame
 
 
 def write_table(frame: pd.DataFrame, path: str | Path) -> Path:
