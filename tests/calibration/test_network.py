@@ -147,6 +147,12 @@ def test_too_few_nodes_and_bad_options_raise() -> None:
         calibrate_network(a, b, r, 5, dim=2, gauge=(0, 0, 1))
     with pytest.raises(ConfigError, match="delay model"):
         calibrate_network(a, b, r, 5, dim=2, delays="per-link")
+    # A triangle: 3 links for its 3 side lengths and a delay. Said so (it said "only 0 nodes have 2 links"),
+    # and without the delay it is solved.
+    a, b, r = all_pairs(layout(3, 2, seed=12), np.zeros(3), repeat=5)
+    with pytest.raises(GeometryError, match=r"do not determine 3 of the nodes .* one delay common to every"):
+        calibrate_network(a, b, r, 3, dim=2, delays="common")
+    assert calibrate_network(a, b, r, 3, dim=2, delays="none").determined.all()
 
 
 def test_table_wrapper_names_nodes_by_id_and_writes_tables() -> None:

@@ -60,6 +60,9 @@ class Trial:
         return out
 
 
+_DELAY_WORDS = {"common": "one delay common to every node", "node": "a delay per node"}
+
+
 def _solve(
     links: LinkMeans,
     n: int,
@@ -82,9 +85,15 @@ def _solve(
                 break
             active &= ~short
         if active.sum() < dim + 1:
-            why = f"; {undetermined} left out as not determined by their links" if undetermined else ""
+            if undetermined:
+                fewer = "" if delays is DelayModel.NONE else ", or --delays none if the radios are calibrated"
+                raise GeometryError(
+                    f"the links do not determine {undetermined} of the nodes (too few links for their places "
+                    f"and {_DELAY_WORDS.get(delays.value, 'no delay')}): {int(active.sum())} left, and a "
+                    f"{dim}-D layout needs {dim + 1}; range more pairs{fewer}"
+                )
             raise GeometryError(
-                f"only {int(active.sum())} nodes have {need} links or more among the nodes kept{why}; a "
+                f"only {int(active.sum())} nodes have {need} links or more among the nodes kept; a "
                 f"{dim}-D layout needs {dim + 1}"
             )
         rejected = np.zeros(len(links.a), bool)
