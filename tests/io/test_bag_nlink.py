@@ -367,6 +367,7 @@ def test_mapping_errors_name_file_and_key(tmp_path: Path) -> None:
         '[tags]\n5 = "pose"\n': "pose topic",
         '[platform]\npose = "/odom"\n': r"\[platform\]",
         "[anchors\n": "not valid TOML",
+        'time = "hedaer"\n': "time: time source 'hedaer' is unknown",
     }
     for k, (text, match) in enumerate(cases.items()):
         path = tmp_path / f"m{k}.toml"
@@ -381,7 +382,12 @@ def test_mapping_errors_name_file_and_key(tmp_path: Path) -> None:
     m = read_bag_map(csv)
     assert m.anchors == {1: (0.0, 0.0, 0.0), 2: "/platform_02"} and m.tags == {5: "/vrpn/uav1"}
     csv.write_text("node_id,role\n1,robot\n")
-    with pytest.raises(ConfigError, match="role 'robot'"):
+    with pytest.raises(ConfigError, match=r"m\.csv: line 2: role 'robot'"):
+        read_bag_map(csv)
+    csv.write_text("node_id,role\n5,tag\n1,anchor\n")
+    with pytest.raises(
+        ConfigError, match=r"m.csv: line 3: anchor 1 needs a source \(a pose topic\) or x, y, z"
+    ):
         read_bag_map(csv)
 
 

@@ -172,6 +172,13 @@ def _from_toml(path: Path) -> BagMap:
     for name, value in (("topic_pattern", pattern), ("time", time)):
         if value is not None and not isinstance(value, str):
             raise ConfigError(f"{src}: {name} must be a string; got {value!r}")
+    if time is not None:
+        from uwbswarm.io.bag_twins import TimeSource
+
+        try:
+            TimeSource.parse(time)
+        except ConfigError as err:
+            raise ConfigError(f"{src}: time: {err}") from None
     return BagMap(anchors, tags, nlink, platform, pattern, time, src)
 
 
@@ -189,7 +196,7 @@ def _from_csv(path: Path) -> BagMap:
     anchors: dict[int, str | Position] = {}
     tags: dict[int, str] = {}
     for row, rec in enumerate(frame.to_dict("records")):
-        where = f"{src}: row {row}"
+        where = f"{src}: line {row + 2}"  # the file's own line (the header is line 1)
         node = _node_id(rec["node_id"], where)
         if node in anchors or node in tags:
             raise ConfigError(f"{where}: node {node} is listed twice")
@@ -200,6 +207,8 @@ def _from_csv(path: Path) -> BagMap:
         elif role == "anchor":
             if source and any(xyz):
                 raise ConfigError(f"{where}: anchor {node} has both a source and x, y, z; give one")
+            if not source and not any(xyz):
+                raise ConfigError(f"{where}: anchor {node} needs a source (a pose topic) or x, y, z (m)")
             anchors[node] = _source(source, where) if source else _position(xyz, where)
         else:
             raise ConfigError(f"{where}: role {rec['role']!r} is unknown; expected anchor or tag")
