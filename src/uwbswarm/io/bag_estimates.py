@@ -9,14 +9,15 @@ carries one (the writer gives plain fixes the identity: a table whose every orie
 reads back without them), and ``status``. Columns the messages do not hold (velocities, range counts) are
 not in it.
 
-The messages go through ``rosbags`` one by one: an estimate bag holds one message per fix, which reads in
-well under a second at the rates uwbswarm writes (the bulk column readers of :mod:`.bagcols` are for the
-UWB recordings, which hold 100 times more).
+The messages are read from the container's own index (:func:`uwbswarm.io.bag_messages.bag_index`, so a
+copy of the bag cut short reads as far as it goes) and deserialised one by one: an estimate bag holds one
+message per fix, a few thousand at the rates uwbswarm writes.
 """
 
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from uwbswarm.errors import DatasetError
+from uwbswarm.io.bag_messages import bag_index, deserialized
 from uwbswarm.io.bag_writer import STRING_TYPE
 from uwbswarm.io.bagfile import bag_path, open_bag
 
@@ -41,6 +43,40 @@ def _key(text: str | None) -> Any:
     return int(text) if re.fullmatch(r"-?\d+", text) else text
 
 
+def _messages(bag: Path) -> tuple[dict[str, str], Callable[[list[str]], list[tuple[str, Any]]]]:
+    """The bag's topic types, and a reader of (topic, message) of some topics in receive order: from the
+    container's own index where it reads (a recovered ROS 1 bag too), else through rosbags."""
+    index = bag_index(bag)
+    if index is not None:
+        chosen = index
+
+        def from_index(topics: list[str]) -> list[tuple[str, Any]]:
+            got = deserialized(chosen, sorted(topics))
+            if got is None:
+                raise DatasetError(f"{bag}: its messages do not have their record layout")
+            return [(topic, msg) for topic, _, _, msg in got]
+
+        return dict(index.topics), from_index
+
+    with open_bag(bag) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+
+    def from_rosbags(topics: list[str]) -> list[tuple[str, Any]]:
+        out = []
+        with open_bag(bag) as reader:
+            conns = [c for c in reader.connections if c.topic in topics]
+            for conn, _, data in reader.messages(connections=conns) if conns else ():
+                try:
+                    out.append((conn.topic, reader.deserialize(data, conn.msgtype)))
+                except (KeyError, ValueError, IndexError) as err:
+                    raise DatasetError(
+                        f"{bag}: cannot decode a {conn.msgtype} message on {conn.topic}: {err}"
+                    ) from err
+        return out
+
+    return types, from_rosbags
+
+
 def read_estimates_bag(path: str | Path) -> pd.DataFrame:
     """The estimate table of a bag written by ``solve -o out.bag``, one row per pose message.
 
@@ -51,36 +87,25 @@ def read_estimates_bag(path: str | Path) -> pd.DataFrame:
         (the message lists the pose topics it has: a recording's truth is read with ``--truth BAG:/topic``).
     """
     bag = bag_path(path)
-    with open_bag(bag) as reader:
-        found = {c.topic: _TOPIC.match(c.topic) for c in reader.connections if c.msgtype == POSE_COV_TYPE}
-        names = {topic: m for topic, m in found.items() if m is not None}
-        if not names:
-            others = sorted(c.topic for c in reader.connections if "Pose" in c.msgtype or "Odom" in c.msgtype)
-            raise DatasetError(
-                f"{bag}: no uwbswarm estimate topic (/uwbswarm/tag<id>/pose, {POSE_COV_TYPE}); pose topics "
-                f"in the bag: {', '.join(others[:12]) or 'none'} (a recording's poses are truth: --truth "
-                "BAG:/topic)"
-            )
-        status_of = {topic[: -len("pose")] + "status": topic for topic in names}
-        conns = [
-            c
-            for c in reader.connections
-            if c.topic in names or (c.topic in status_of and c.msgtype == STRING_TYPE)
-        ]
-        has_status = {status_of[c.topic] for c in conns if c.topic in status_of}
-        rows: dict[str, list[tuple[int, Any]]] = {topic: [] for topic in names}
-        statuses: dict[str, list[str]] = {topic: [] for topic in has_status}
-        for conn, _, data in reader.messages(connections=conns):
-            try:
-                msg: Any = reader.deserialize(data, conn.msgtype)
-            except (KeyError, ValueError, IndexError) as err:
-                raise DatasetError(
-                    f"{bag}: cannot decode a {conn.msgtype} message on {conn.topic}: {err}"
-                ) from err
-            if conn.topic in names:
-                rows[conn.topic].append((msg.header.stamp.sec * _NS + msg.header.stamp.nanosec, msg.pose))
-            else:
-                statuses[status_of[conn.topic]].append(str(msg.data))
+    types, messages = _messages(bag)
+    found = {t: _TOPIC.match(t) for t, ty in types.items() if ty == POSE_COV_TYPE}
+    names = {topic: m for topic, m in found.items() if m is not None}
+    if not names:
+        others = sorted(t for t, ty in types.items() if "Pose" in ty or "Odom" in ty)
+        raise DatasetError(
+            f"{bag}: no uwbswarm estimate topic (/uwbswarm/tag<id>/pose, {POSE_COV_TYPE}); pose topics "
+            f"in the bag: {', '.join(others[:12]) or 'none'} (a recording's poses are truth: --truth "
+            "BAG:/topic)"
+        )
+    status_of = {topic[: -len("pose")] + "status": topic for topic in names}
+    has_status = {status_of[t] for t, ty in types.items() if t in status_of and ty == STRING_TYPE}
+    rows: dict[str, list[tuple[int, Any]]] = {topic: [] for topic in names}
+    statuses: dict[str, list[str]] = {topic: [] for topic in has_status}
+    for topic, msg in messages([*names, *(t for t in status_of if status_of[t] in has_status)]):
+        if topic in names:
+            rows[topic].append((msg.header.stamp.sec * _NS + msg.header.stamp.nanosec, msg.pose))
+        else:
+            statuses[status_of[topic]].append(str(msg.data))
     parts = [
         _trajectory(bag, topic, names[topic], rows[topic], statuses.get(topic)) for topic in sorted(names)
     ]

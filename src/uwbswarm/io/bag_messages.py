@@ -46,6 +46,7 @@ __all__ = [
     "BagMessages",
     "TopicTime",
     "bag_index",
+    "deserialized",
     "pose_source",
     "read_messages",
     "ros1_index",
@@ -193,9 +194,10 @@ def read_messages(
         if raw is not None and not plan.slow:
             return _messages(bag, plan, raw, [])
         if isinstance(index, Ros1Index) and index.damage:  # rosbags refuses it: decoded here
-            if raw is None:
+            slow = deserialized(index, sorted(plan.slow))
+            if raw is None or slow is None:
                 raise DatasetError(f"{bag}: its recovered messages do not have their record layout")
-            return _messages(bag, plan, raw, _deserialized(index, sorted(plan.slow)))
+            return _messages(bag, plan, raw, slow)
     with open_bag(bag) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
         plan = _Plan.make(bag, types, topic_pattern, pose_topics, poses_only, need_ranges)
@@ -320,27 +322,29 @@ def ros1_index(bag: Path) -> Ros1Index | None:
     return index
 
 
-def _deserialized(index: Ros1Index, topics: list[str]) -> list[tuple[str, str, int, Any]]:
-    """(topic, type, receive ns, message) of ``topics`` deserialised from the index's payloads, for a bag
-    rosbags cannot open (the types are the standard ones and nlink_parser's)."""
+def deserialized(
+    index: Ros1Index | Sqlite2Index | McapIndex, topics: list[str]
+) -> list[tuple[str, str, int, Any]] | None:
+    """(topic, type, receive ns, message) of ``topics`` in receive order, deserialised from the index's
+    payloads with the standard types and nlink_parser's: for a bag rosbags cannot open (recovered), and for
+    the few messages of an estimate bag. None when the index cannot give the payloads."""
     from rosbags.typesys import Stores, get_typestore
 
-    store = get_typestore(Stores.ROS1_NOETIC)
-    register_nlink(store)
     raw = index.raw(topics)
     if raw is None:
-        raise DatasetError(f"{index.path}: its recovered messages do not have their record layout")
+        return None
+    store = get_typestore(Stores.ROS2_FOXY if raw.cdr else Stores.ROS1_NOETIC)
+    register_nlink(store)
+    decode = store.deserialize_cdr if raw.cdr else store.deserialize_ros1
     out = []
     for t_ns, k, start, size in zip(raw.t_ns, raw.conn, raw.start, raw.size, strict=True):
         topic = topics[int(k)]
-        data = raw.buf[start : start + size].tobytes()
+        msgtype = index.topics[topic]
         try:
-            msg = store.deserialize_ros1(data, index.topics[topic])
+            msg = decode(raw.buf[start : start + size].tobytes(), msgtype)
         except (KeyError, ValueError, IndexError, struct.error) as err:
-            raise DatasetError(
-                f"{index.path}: cannot decode a {index.topics[topic]} message on {topic}: {err}"
-            ) from err
-        out.append((topic, index.topics[topic], int(t_ns), msg))
+            raise DatasetError(f"{index.path}: cannot decode a {msgtype} message on {topic}: {err}") from err
+        out.append((topic, msgtype, int(t_ns), msg))
     return out
 
 

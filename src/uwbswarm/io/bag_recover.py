@@ -33,27 +33,39 @@ _NS = 1_000_000_000
 _MAGIC = b"#ROSBAG V2.0\n"
 
 
+def _connection(head: dict[str, bytes], data: bytes) -> tuple[int, str, str]:
+    """(id, topic, type) of a connection record (its header fields and its data's fields)."""
+    pkg, _, name = _fields(data)["type"].decode().partition("/")
+    return struct.unpack("<I", head["conn"])[0], head["topic"].decode(), f"{pkg}/msg/{name}"
+
+
 def _walk(data: bytes) -> tuple[dict[int, tuple[str, str]], list[tuple[int, int, int]], int]:
     """The records of a chunk's data: connections (id -> topic, type), messages (time ns, connection id,
-    offset of the record) and how many bytes of ``data`` hold whole records."""
+    offset of the record) and how many bytes of ``data`` hold whole records (the walk stops at the first
+    that is none: cut short, or bytes that are no record, such as the zeros a power cut leaves)."""
     conns: dict[int, tuple[str, str]] = {}
     msgs: list[tuple[int, int, int]] = []
     at = 0
-    while at + 4 <= len(data):
+    while at + 8 <= len(data):
         (n,) = struct.unpack_from("<I", data, at)
-        if at + 8 + n > len(data):
+        if n == 0 or at + 8 + n > len(data):
             break
         (length,) = struct.unpack_from("<I", data, at + 4 + n)
         end = at + 8 + n + length
         if end > len(data):
             break
-        head = _fields(data[at + 4 : at + 4 + n])
-        if head.get("op") == b"\x07":
-            pkg, _, name = _fields(data[at + 8 + n : end])["type"].decode().partition("/")
-            conns[struct.unpack("<I", head["conn"])[0]] = (head["topic"].decode(), f"{pkg}/msg/{name}")
-        elif head.get("op") == b"\x02":
-            sec, nsec = struct.unpack("<II", head["time"])
-            msgs.append((sec * _NS + nsec, struct.unpack("<I", head["conn"])[0], at))
+        try:
+            head = _fields(data[at + 4 : at + 4 + n])
+            if head.get("op") == b"\x07":
+                c, topic, msgtype = _connection(head, data[at + 8 + n : end])
+                conns[c] = (topic, msgtype)
+            elif head.get("op") == b"\x02":
+                sec, nsec = struct.unpack("<II", head["time"])
+                msgs.append((sec * _NS + nsec, struct.unpack("<I", head["conn"])[0], at))
+            else:
+                break  # a chunk holds connection and message records only
+        except (_NotColumns, KeyError, struct.error, UnicodeDecodeError):
+            break
         at = end
     return conns, msgs, at
 
@@ -61,11 +73,12 @@ def _walk(data: bytes) -> tuple[dict[int, tuple[str, str]], list[tuple[int, int,
 def _index_whole(fh: BinaryIO, index_pos: int, n_records: int) -> bool:
     """Whether the file holds all ``n_records`` records of the index at ``index_pos`` (else it was cut
     inside its index)."""
+    size = fh.seek(0, 2)
     fh.seek(index_pos)
     try:
         for _ in range(n_records):
             _, at, length = _record(fh)
-            if fh.seek(0, 2) < at + length:
+            if size < at + length:
                 return False
             fh.seek(at + length)
     except _NotColumns:
@@ -90,40 +103,7 @@ def recover_ros1(path: Path) -> Ros1Index | None:
             if 0 < index_pos < size and _index_whole(fh, index_pos, n_index):
                 return None
             fh.seek(at + length)
-            topics: dict[str, str] = {}
-            conn_topic: dict[int, str] = {}
-            chunks: list[tuple[int, int, str]] = []
-            rows: list[tuple[int, int, int, int]] = []
-            lost = ""
-            while True:
-                start = fh.tell()
-                if start >= size or 0 < index_pos <= start:  # the end, or the index (of no use here)
-                    break
-                try:
-                    fields, at, length = _record(fh)
-                except _NotColumns:
-                    lost = f"the record cut short at byte {start}"
-                    break
-                if fields.get("op") != b"\x05":
-                    continue  # index data, or a connection or chunk-info record of the index
-                compression = fields["compression"].decode()
-                fh.seek(at)
-                # An open chunk's header still says 0 bytes (the recorder writes its size when it closes it):
-                # its data is the rest of the file.
-                data = fh.read(length or -1)
-                whole = len(data) == length and length > 0
-                if not whole and compression != "none":
-                    lost = f"the {compression} chunk cut short at byte {start}"
-                    break
-                conns, msgs, used = _walk(_decompress(data, compression))
-                conn_topic.update({c: t for c, (t, _) in conns.items()})
-                topics.update(dict(conns.values()))
-                rows += [(t, c, len(chunks), off) for t, c, off in msgs if c in conn_topic]
-                chunks.append((at, length if whole else len(data), compression))
-                if not whole:
-                    left = len(data) - used
-                    lost = f"the last {left} bytes of a chunk, after its last whole message" if left else ""
-                    break
+            conn_topic, topics, chunks, rows, lost = _chunks(fh, size)
     except (OSError, struct.error, KeyError, ValueError, UnicodeDecodeError, _NotColumns):
         return None
     if index_pos == 0:
@@ -136,10 +116,75 @@ def recover_ros1(path: Path) -> Ros1Index | None:
     else:
         why = f"ends at byte {size}, inside its index from byte {index_pos} (cut short)"
     table = np.array(rows, np.int64).reshape(-1, 4)
+    named = np.isin(table[:, 1], list(conn_topic))
+    if not named.all():
+        lost.append(f"{int((~named).sum())} messages of connections the bag no longer names")
+        table = table[named]
     damage = (
         f"{path}: the bag {why}; read from its chunks as rosbag reindex would: {len(table)} messages in "
-        f"{len(chunks)} chunks" + (f"; lost {lost}" if lost else "")
+        f"{len(chunks)} chunks" + (f"; lost {', '.join(lost)}" if lost else "")
     )
     return Ros1Index(
         path, topics, conn_topic, chunks, table[:, 0], table[:, 1], table[:, 2], table[:, 3], damage
     )
+
+
+def _chunks(
+    fh: BinaryIO, size: int
+) -> tuple[
+    dict[int, str], dict[str, str], list[tuple[int, int, str]], list[tuple[int, int, int, int]], list[str]
+]:
+    """Walk the records after the bag header: every chunk's messages, the connections of the chunks and of
+    what the index section still holds, and what was lost (a chunk that is not records, or that cannot be
+    decompressed, is skipped and said; the walk stops at the cut)."""
+    conn_topic: dict[int, str] = {}
+    topics: dict[str, str] = {}
+    chunks: list[tuple[int, int, str]] = []
+    rows: list[tuple[int, int, int, int]] = []
+    lost: list[str] = []
+    while (start := fh.tell()) < size:
+        try:
+            fields, at, length = _record(fh)
+        except _NotColumns:
+            break  # the file ends in a record's header: what it held is after the cut
+        op = fields.get("op")
+        if op == b"\x07":  # a connection record of the index section: names the chunks' connections too
+            fh.seek(at)
+            try:
+                c, topic, msgtype = _connection(fields, fh.read(length))
+                conn_topic.setdefault(c, topic)
+                topics.setdefault(topic, msgtype)
+            except (_NotColumns, KeyError, struct.error, UnicodeDecodeError):
+                pass  # cut or damaged: the chunks' own connection records stand
+            fh.seek(at + length)
+            continue
+        if op != b"\x05":
+            continue  # index data, chunk info
+        compression = fields["compression"].decode()
+        fh.seek(at)
+        # An open chunk's header still says 0 bytes (the recorder writes its size when it closes it): its
+        # data is the rest of the file.
+        data = fh.read(length or -1)
+        whole = len(data) == length and length > 0
+        if not whole and compression != "none":
+            lost.append(f"the {compression} chunk cut short at byte {start}")
+            break
+        try:
+            raw = _decompress(data, compression)
+        except _NotColumns:
+            lost.append(f"the {compression} chunk at byte {start}, which cannot be decompressed")
+            fh.seek(at + length)
+            continue
+        conns, msgs, used = _walk(raw)
+        for c, (topic, msgtype) in conns.items():
+            conn_topic[c] = topic
+            topics[topic] = msgtype
+        rows += [(t, c, len(chunks), off) for t, c, off in msgs]
+        chunks.append((at, length if whole else len(data), compression))
+        if used < len(raw):
+            what = "after its last whole message" if not whole else "that are no records"
+            lost.append(f"the last {len(raw) - used} bytes of the chunk at byte {start}, {what}")
+        if not whole:
+            break
+        fh.seek(at + length)
+    return conn_topic, topics, chunks, rows, lost

@@ -399,6 +399,8 @@ class Ros1Index:
             (pos,) = struct.unpack("<Q", fields["chunk_pos"])
             (count,) = struct.unpack("<I", fields["count"])
             infos.append((pos, count))
+        if fh.tell() > path.stat().st_size:
+            return None  # the file ends inside its last chunk-info record: cut short
         chunks: list[tuple[int, int, str]] = []
         parts: list[npt.NDArray[Any]] = []
         entry = np.dtype([("sec", "<u4"), ("nsec", "<u4"), ("off", "<u4")])
@@ -446,7 +448,10 @@ class Ros1Index:
             for k in np.unique(chunk):
                 at, length, compression = self.chunks[int(k)]
                 fh.seek(at)
-                data = _decompress(fh.read(length), compression)
+                try:
+                    data = _decompress(fh.read(length), compression)
+                except _NotColumns:
+                    return None  # a damaged chunk: rosbags opens the bag and says so
                 sel = chunk == k
                 got = _records(data, offset[sel])
                 if got is None:
@@ -462,16 +467,26 @@ class Ros1Index:
 
 
 def _decompress(data: bytes, compression: str) -> bytes:
+    """A chunk's records; a chunk that cannot be decompressed (damaged, or an unknown codec) is
+    :class:`_NotColumns`."""
     if compression == "none":
         return data
-    if compression == "bz2":
-        import bz2
+    try:
+        if compression == "bz2":
+            import bz2
 
-        return bz2.decompress(data)
-    if compression == "lz4":
-        import lz4.frame  # type: ignore[import-untyped]
+            return bz2.decompress(data)
+        if compression == "lz4":
+            import lz4.frame  # type: ignore[import-untyped]
 
-        return bytes(lz4.frame.decompress(data))
+            return bytes(lz4.frame.decompress(data))
+    except (
+        OSError,
+        ValueError,
+        EOFError,
+        RuntimeError,
+    ):  # bz2 raises OSError or ValueError, lz4 RuntimeError
+        raise _NotColumns from None
     raise _NotColumns
 
 
