@@ -98,6 +98,17 @@ def test_read_fixes_of_a_run_killed_mid_line_keeps_every_whole_record(tmp_path: 
     assert len(read_fixes(path)) == len(lines)
 
 
+def test_read_fixes_of_one_bad_line_and_of_python_json(tmp_path: Path) -> None:
+    """A file whose only line is no JSON is an error (nothing before it was whole); NaN and Infinity, as
+    Python's json.dumps writes them, are read."""
+    path = tmp_path / "fixes.ndjson"
+    path.write_text("not json")
+    with pytest.raises(DatasetError, match="line 1 is not JSON"):
+        read_fixes(path)
+    path.write_text(json.dumps(anchors_record([0], [[0, 0, 0]])) + '\n{"type": "status", "x": NaN}\n')
+    assert len(read_fixes(path)) == 2
+
+
 def test_read_fixes_missing_file(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="no such fixes file"):
         read_fixes(tmp_path / "absent.ndjson")

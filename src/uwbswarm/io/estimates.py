@@ -25,6 +25,7 @@ the clock of the ranges and of a bag's truth).
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -53,6 +54,8 @@ __all__ = [
 ESTIMATE_SUFFIXES = (".csv", ".parquet", ".ndjson", ".tum", ".bag", ".db3", ".mcap")
 #: Suffixes that name a ROS 2 bag folder (the path without the suffix) and its storage.
 ROS2_SUFFIXES = (".db3", ".mcap")
+
+log = logging.getLogger(__name__)
 
 
 def check_output(
@@ -227,8 +230,11 @@ def read_estimates(path: str | Path) -> pd.DataFrame:
 
 def ndjson_objects(path: str | Path) -> list[tuple[int, dict[str, Any]]]:
     """(line number, object) of every JSON object line of an NDJSON file. A last line cut short (a run
-    killed mid-write) is left out; any other line that is not a JSON object is an error naming the file and
-    line."""
+    killed mid-write: no newline after it, and whole records before it) is left out with a warning; any
+    other line that is not a JSON object is an error naming the file and line. ``NaN`` and ``Infinity``, as
+    Python's json module writes them, are read."""
+    import json
+
     import orjson
 
     p = Path(path)
@@ -236,16 +242,22 @@ def ndjson_objects(path: str | Path) -> list[tuple[int, dict[str, Any]]]:
         lines = p.read_bytes().split(b"\n")
     except OSError as err:
         raise DatasetError(f"{p}: cannot read: {err.strerror or err}") from err
-    out = []
+    out: list[tuple[int, dict[str, Any]]] = []
     for number, line in enumerate(lines, start=1):
         if not line.strip():
             continue
         try:
             rec = orjson.loads(line)
         except orjson.JSONDecodeError as err:
-            if number == len(lines):  # no newline after it: the writer was stopped in the middle of it
-                break
-            raise DatasetError(f"{p}: line {number} is not JSON: {err}") from err
+            try:
+                rec = json.loads(line)  # NaN, Infinity: not JSON, but what json.dumps writes by default
+            except ValueError:
+                if number == len(lines) and out:  # no newline after it: the writer stopped in it
+                    log.warning(
+                        "%s: line %d is cut short (a run stopped while writing it): left out", p, number
+                    )
+                    break
+                raise DatasetError(f"{p}: line {number} is not JSON: {err}") from err
         if not isinstance(rec, dict):
             raise DatasetError(f"{p}: line {number} is not a JSON object")
         out.append((number, rec))

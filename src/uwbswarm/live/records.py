@@ -289,10 +289,10 @@ def read_fixes(path: str | Path) -> list[dict[str, Any]]:
     for lineno, obj in ndjson_objects(path):
         kind = obj.get("type")
         if kind == "fix":
-            fix_from_record(obj, f"{path}:{lineno}")
+            fix_from_record(obj, f"{path}: line {lineno}")
         elif kind not in ("status", "anchors"):
             raise DatasetError(
-                f"{path}:{lineno}: record type {kind!r}; expected 'fix', 'status' or 'anchors'"
+                f"{path}: line {lineno}: record type {kind!r}; expected 'fix', 'status' or 'anchors'"
             )
         records.append(obj)
     return records
