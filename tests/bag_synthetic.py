@@ -115,10 +115,13 @@ def write_ros2(path: Path, storage: str = "sqlite3") -> Path:
     return path
 
 
-def write_bag(path: Path, build: Any, kind: str) -> Path:
+def write_bag(
+    path: Path, build: Any, kind: str, *, compression: str = "none", chunk_bytes: int | None = None
+) -> Path:
     """Write the messages ``build(store)`` gives, (topic, msgtype, receive ns, message) in receive order, as
     a ROS 1 bag (``kind="ros1"``) or a ROS 2 bag folder (``"ros2"`` SQLite, ``"mcap"``), with nlink_parser's
-    types registered."""
+    types registered. ROS 1: chunks compressed with ``compression`` (``bz2``, ``lz4``), of about
+    ``chunk_bytes`` each (rosbags' default: one large chunk)."""
     from rosbags.typesys import Stores, get_typestore
 
     from uwbswarm.io.bag_nlink import register_nlink
@@ -129,6 +132,10 @@ def write_bag(path: Path, build: Any, kind: str) -> Path:
         from rosbags.rosbag1 import Writer as Writer1
 
         writer: Any = Writer1(path)
+        if compression != "none":
+            writer.set_compression(getattr(Writer1.CompressionFormat, compression.upper()))
+        if chunk_bytes is not None:
+            writer.chunk_threshold = chunk_bytes
         serialize: Any = store.serialize_ros1
     else:
         from rosbags.rosbag2 import StoragePlugin

@@ -315,6 +315,78 @@ def test_an_unindexed_bag_gives_the_tables_of_the_whole_one(
     pd.testing.assert_frame_equal(got.anchor_tracks, want.anchor_tracks)
 
 
+@pytest.mark.parametrize("compression", ["none", "bz2", "lz4"])
+def test_a_killed_recording_of_many_chunks_loses_only_its_damaged_chunk(
+    tmp_path: Path, compression: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Several chunks, compressed or not, without the index: every table as from the whole bag. With the
+    last chunk's bytes zeros (a power cut writes a file's size before its last blocks), that chunk alone is
+    lost, and said; the others are read."""
+    import logging
+
+    from uwbswarm.io.bagcols import Ros1Index
+
+    whole = write_bag(tmp_path / "whole.bag", _scene, "ros1", compression=compression, chunk_bytes=2048)
+    index = Ros1Index.read(whole)
+    assert index is not None and len(index.chunks) >= 4
+    killed = tmp_path / "killed.bag"
+    killed.write_bytes(unindexed(whole.read_bytes()))
+    mapping = read_bag_map(_map(tmp_path))
+    got, want = read_bag(killed, mapping=mapping), read_bag(whole, mapping=mapping)
+    assert got.ranges is not None and want.ranges is not None
+    pd.testing.assert_frame_equal(got.ranges.frame, want.ranges.frame)
+    assert got.truth is not None and want.truth is not None
+    pd.testing.assert_frame_equal(got.truth.frame, want.truth.frame)
+    at, length, _ = index.chunks[-1]
+    data = bytearray(killed.read_bytes())
+    data[at : at + length] = bytes(length)
+    zeroed = tmp_path / "zeroed.bag"
+    zeroed.write_bytes(bytes(data))
+    with caplog.at_level(logging.WARNING):
+        read_bag(zeroed)
+    from uwbswarm.io.bag_recover import recover_ros1
+
+    recovered = recover_ros1(zeroed)
+    assert recovered is not None and 0 < len(recovered.time) < len(index.time)
+    said = caplog.text
+    assert ("cannot be decompressed" in said) if compression != "none" else ("that are no records" in said)
+
+
+def test_an_open_chunk_of_a_killed_recorder_is_read(tmp_path: Path) -> None:
+    """rosbag writes a chunk's size when it closes the chunk: a recorder killed in it leaves 0 there, and
+    the chunk's messages run to the end of the file. They are read."""
+    import struct
+
+    from uwbswarm.io.bag_recover import recover_ros1
+    from uwbswarm.io.bagcols import Ros1Index
+
+    whole = write_bag(tmp_path / "whole.bag", _scene, "ros1", chunk_bytes=2048)
+    index = Ros1Index.read(whole)
+    assert index is not None
+    at, length, _ = index.chunks[-1]
+    data = bytearray(unindexed(whole.read_bytes()))[: at + length]  # no index-data records after it
+    data[at - 4 : at] = struct.pack("<I", 0)
+    killed = tmp_path / "killed.bag"
+    killed.write_bytes(bytes(data))
+    recovered = recover_ros1(killed)
+    assert recovered is not None and len(recovered.time) == len(index.time)
+    mapping = read_bag_map(_map(tmp_path))
+    got, want = read_bag(killed, mapping=mapping), read_bag(whole, mapping=mapping)
+    assert got.ranges is not None and want.ranges is not None
+    pd.testing.assert_frame_equal(got.ranges.frame, want.ranges.frame)
+
+
+def test_a_bag_cut_in_its_last_chunk_info_reads_as_cut(nlink_bags: dict[str, Path], tmp_path: Path) -> None:
+    """Every command sees the same bag: the ranges and the tf poses read, and the damage said."""
+    from uwbswarm.io.bags import bag_info
+
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(nlink_bags["ros1"].read_bytes()[:-10])
+    tables = read_bag(cut, mapping=read_bag_map(_map(tmp_path)))
+    assert tables.truth is not None and tables.ranges is not None
+    assert "inside its index" in bag_info(cut).damage
+
+
 def test_two_namespaces_with_one_id_need_the_mapping(nlink_bags: dict[str, Path], tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match=r"both publish tag id 1.*\[nlink\]") as err:
         read_bag(nlink_bags["same_ids"])

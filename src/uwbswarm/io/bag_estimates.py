@@ -27,13 +27,13 @@ import pandas as pd
 from uwbswarm.errors import DatasetError
 from uwbswarm.io.bag_messages import bag_index, deserialized
 from uwbswarm.io.bag_writer import STRING_TYPE
+from uwbswarm.io.bagcols import NS_PER_S, ns_to_seconds
 from uwbswarm.io.bagfile import bag_path, open_bag
 
 __all__ = ["read_estimates_bag"]
 
 POSE_COV_TYPE = "geometry_msgs/msg/PoseWithCovarianceStamped"
 _TOPIC = re.compile(r"^/uwbswarm/(?:run(?P<run>.+?)_)?(?:ch(?P<channel>-?\d+)_)?tag(?P<tag_id>-?\d+)/pose$")
-_NS = 1_000_000_000
 
 
 def _key(text: str | None) -> Any:
@@ -88,6 +88,8 @@ def read_estimates_bag(path: str | Path) -> pd.DataFrame:
     """
     bag = bag_path(path)
     types, messages = _messages(bag)
+    if not types:
+        raise DatasetError(f"{bag}: an empty bag (no topic)")
     found = {t: _TOPIC.match(t) for t, ty in types.items() if ty == POSE_COV_TYPE}
     names = {topic: m for topic, m in found.items() if m is not None}
     if not names:
@@ -103,7 +105,7 @@ def read_estimates_bag(path: str | Path) -> pd.DataFrame:
     statuses: dict[str, list[str]] = {topic: [] for topic in has_status}
     for topic, msg in messages([*names, *(t for t in status_of if status_of[t] in has_status)]):
         if topic in names:
-            rows[topic].append((msg.header.stamp.sec * _NS + msg.header.stamp.nanosec, msg.pose))
+            rows[topic].append((msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec, msg.pose))
         else:
             statuses[status_of[topic]].append(str(msg.data))
     parts = [
@@ -147,7 +149,7 @@ def _trajectory(
     frame = pd.DataFrame(
         {
             # Whole seconds and the rest apart: the float written (bag_writer.seconds_to_ns).
-            "t": (ns // _NS).astype(np.float64) + (ns % _NS) * 1e-9,
+            "t": ns_to_seconds(ns),
             "run": _key(name["run"]),
             "channel": _key(name["channel"]),
             "tag_id": int(name["tag_id"]),
@@ -167,5 +169,5 @@ def _trajectory(
             f"{bag}: {topic[: -len('pose')]}status holds {len(statuses)} statuses for {len(rows)} poses (one "
             "each in a bag uwbswarm wrote)"
         )
-    frame["status"] = statuses
+    frame["status"] = None if statuses is None else [s or None for s in statuses]  # "": none given
     return frame

@@ -23,6 +23,7 @@ import pandas as pd
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES, register_nlink
 from uwbswarm.io.bagcols import (
+    NS_PER_S,
     RawMessages,
     Ros1Index,
     Sqlite2Index,
@@ -54,8 +55,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Nanoseconds per second (bag times are integer nanoseconds).
-_NS = 1_000_000_000
 #: A topic whose median header-minus-receive offset exceeds this (s) is flagged.
 STAMP_FLAG_S = 1.0
 
@@ -135,7 +134,7 @@ class BagMessages:
 
 
 def _stamp_ns(msg: Any) -> int:
-    return int(msg.header.stamp.sec) * _NS + int(msg.header.stamp.nanosec)
+    return int(msg.header.stamp.sec) * NS_PER_S + int(msg.header.stamp.nanosec)
 
 
 def pose_source(text: str) -> tuple[str, str]:

@@ -25,11 +25,10 @@ from typing import BinaryIO
 
 import numpy as np
 
-from uwbswarm.io.bagcols import Ros1Index, _decompress, _fields, _NotColumns, _record
+from uwbswarm.io.bagcols import NS_PER_S, Ros1Index, _decompress, _fields, _NotColumns, _record
 
 __all__ = ["recover_ros1"]
 
-_NS = 1_000_000_000
 _MAGIC = b"#ROSBAG V2.0\n"
 
 
@@ -61,7 +60,7 @@ def _walk(data: bytes) -> tuple[dict[int, tuple[str, str]], list[tuple[int, int,
                 conns[c] = (topic, msgtype)
             elif head.get("op") == b"\x02":
                 sec, nsec = struct.unpack("<II", head["time"])
-                msgs.append((sec * _NS + nsec, struct.unpack("<I", head["conn"])[0], at))
+                msgs.append((sec * NS_PER_S + nsec, struct.unpack("<I", head["conn"])[0], at))
             else:
                 break  # a chunk holds connection and message records only
         except (_NotColumns, KeyError, struct.error, UnicodeDecodeError):

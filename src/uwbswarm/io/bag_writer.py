@@ -42,7 +42,8 @@ STRING_TYPE = "std_msgs/msg/String"
 
 def seconds_to_ns(t: npt.NDArray[np.float64]) -> npt.NDArray[np.int64]:
     """Float seconds as int64 ns, whole seconds and the rest apart: ``t * 1e9`` in float64 is 256 ns coarse at
-    today's epoch, and this way a time read back (whole seconds + ns * 1e-9) is the float written."""
+    today's epoch. A time read back (whole seconds + ns * 1e-9) is the float written wherever floats are
+    coarser than 1 ns (Unix-epoch times); smaller times keep their ns."""
     whole = np.floor(t)
     ns: npt.NDArray[np.int64] = whole.astype(np.int64) * 1_000_000_000 + np.round((t - whole) * 1e9).astype(
         np.int64
@@ -75,7 +76,11 @@ def _messages(store: Any, part: pd.DataFrame) -> tuple[list[tuple[int, Any, Any]
             cov3[:, i, j] = cov3[:, j, i] = part[name].to_numpy(np.float64)
     ns = seconds_to_ns(part["t"].to_numpy(np.float64))
     ok = np.isfinite(pos).all(axis=1) & np.isfinite(quat).all(axis=1)
-    status = part["status"].astype(str).to_numpy() if "status" in part.columns else np.full(len(part), None)
+    status = (
+        part["status"].fillna("").astype(str).to_numpy()
+        if "status" in part.columns
+        else np.full(len(part), None)
+    )
     out, stamped = [], []
     for t, p, q, c, s in zip(ns[ok], pos[ok], quat[ok], np.nan_to_num(cov3[ok]), status[ok], strict=True):
         header = header_t(

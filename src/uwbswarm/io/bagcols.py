@@ -37,10 +37,12 @@ if TYPE_CHECKING:
 
 __all__ = [
     "COLUMN_TYPES",
+    "NS_PER_S",
     "RawMessages",
     "Ros1Index",
     "Sqlite2Index",
     "decode_columns",
+    "ns_to_seconds",
     "raw_messages",
 ]
 
@@ -53,7 +55,15 @@ POSE_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
 ODOMETRY = "nav_msgs/msg/Odometry"
 #: The message types :func:`decode_columns` reads.
 COLUMN_TYPES = frozenset({RANGE, POSE, POSE_COV, ODOMETRY})
-_NS = 1_000_000_000
+#: Nanoseconds per second (bag times are integer nanoseconds).
+NS_PER_S = 1_000_000_000
+
+
+def ns_to_seconds(t_ns: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """Integer ns as float s, whole seconds and the rest apart: the float nearest the exact decimal time."""
+    t = np.asarray(t_ns, dtype=np.int64)
+    out: npt.NDArray[np.float64] = (t // NS_PER_S).astype(np.float64) + (t % NS_PER_S) * 1e-9
+    return out
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -420,7 +430,7 @@ class Ros1Index:
                 fh.seek(here)
                 (cid,) = struct.unpack("<I", idx["conn"])
                 part = np.empty((len(raw), 4), np.int64)
-                part[:, 0] = raw["sec"].astype(np.int64) * _NS + raw["nsec"]
+                part[:, 0] = raw["sec"].astype(np.int64) * NS_PER_S + raw["nsec"]
                 part[:, 1], part[:, 2], part[:, 3] = cid, k, raw["off"]
                 parts.append(part)
         table = np.concatenate(parts) if parts else np.zeros((0, 4), np.int64)
@@ -557,7 +567,7 @@ class _Cursor:
         sec = self.read("<i4")[:, 0].astype(np.int64)
         nsec = self.read("<u4")[:, 0].astype(np.int64)
         self.string()
-        return sec * _NS + nsec
+        return sec * NS_PER_S + nsec
 
     def done(self) -> None:
         """The layout must use each message whole (CDR may pad its end to 4 bytes)."""

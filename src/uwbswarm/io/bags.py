@@ -36,9 +36,10 @@ import numpy as np
 import pandas as pd
 
 from uwbswarm.errors import ConfigError, DatasetError
-from uwbswarm.io.bag_messages import _NS, STAMP_FLAG_S, BagMessages, TopicTime, read_messages
+from uwbswarm.io.bag_messages import STAMP_FLAG_S, BagMessages, TopicTime, read_messages
 from uwbswarm.io.bag_nlink import nlink_frames
 from uwbswarm.io.bag_twins import LinkMerge, TimeSource, merge_twins
+from uwbswarm.io.bagcols import ns_to_seconds
 from uwbswarm.io.bagfile import (
     DEFAULT_TOPIC_PATTERN,
     BagInfo,
@@ -129,10 +130,7 @@ class BagTables:
 
 
 def _seconds(t_ns: pd.Series) -> np.ndarray[Any, np.dtype[np.float64]]:
-    t = t_ns.to_numpy(np.int64)
-    # Whole seconds and the rest apart: the float is the nearest to the exact decimal time.
-    seconds: np.ndarray[Any, np.dtype[np.float64]] = (t // _NS).astype(np.float64) + (t % _NS) * 1e-9
-    return seconds
+    return ns_to_seconds(t_ns.to_numpy(np.int64))
 
 
 def read_bag(

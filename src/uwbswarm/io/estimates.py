@@ -135,6 +135,8 @@ def trajectory_groups(frame: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
     for values, part in frame.groupby(cols, sort=True):
         vals = values if isinstance(values, tuple) else (values,)
         names = dict(run="run", channel="ch", tag_id="tag")
+        # A whole number read as a float (a column with a gap) is named as the number it is: ch2, not ch2.0.
+        vals = tuple(int(v) if isinstance(v, float) and v.is_integer() else v for v in vals)
         out.append(("_".join(f"{names[c]}{v}" for c, v in zip(cols, vals, strict=True)), part))
     return out
 
