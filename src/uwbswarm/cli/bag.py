@@ -163,8 +163,8 @@ def _run_convert(args: argparse.Namespace) -> int:
     )
     if stale:
         print(
-            f"{out}: also holds {', '.join(stale)}, not from this bag (an earlier conversion?); remove them "
-            "or convert into an empty folder",
+            f"{out}: also holds {', '.join(stale)}, not from this bag (an earlier conversion?); remove "
+            f"{'them' if len(stale) > 1 else 'it'} or convert into an empty folder",
             file=sys.stderr,
         )
     summary = {

@@ -446,7 +446,8 @@ def _run(args: argparse.Namespace) -> int:
     else:
         status = ", ".join(f"{k} {v}" for k, v in counts.items())
         where = str(paths[0]) if len(paths) == 1 else f"{paths[0]} (+{len(paths) - 1} files)"
-        print(f"wrote {len(table)} estimates ({run.method}) to {where}: {status}")
+        noun = "estimate" if len(table) == 1 else "estimates"
+        print(f"wrote {len(table)} {noun} ({run.method}) to {where}: {status}")
         for name, n in run.counts.items():
             print(f"  {name}: {n}")
         for note in notes:
