@@ -448,6 +448,14 @@ def test_a_tag_that_never_has_four_ranges_does_not_stop_the_flight_smoother() ->
     assert any("tags [2] never have 4 ranges in one epoch" in n for n in run.notes)
 
 
+def test_anchors_in_millimetres_are_said() -> None:
+    table = RangeTable.from_frame(_simulate(np.random.default_rng(11), duration=1.0))
+    said = "no range reaches two anchors at once"
+    mm = Anchors(ANCHOR_IDS, ANCHORS_M * 1000.0)
+    assert any(said in n for n in solve_ranges(mm, table, options=SolveOptions(track="none")).notes)
+    assert not any(said in n for n in solve_ranges(_anchors(), table, options=SolveOptions(track="none")).notes)
+
+
 def test_flight_on_asynchronous_ranges_is_a_config_error() -> None:
     table = RangeTable.from_frame(_simulate(np.random.default_rng(11), duration=1.0))
     with pytest.raises(ConfigError, match=r"--track flight smooths snapshots.*use --track smoother"):

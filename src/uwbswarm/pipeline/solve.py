@@ -194,6 +194,7 @@ def solve_ranges(
         notes.append(f"range offsets removed: {len(opts.biases.bias)} rows of the bias table")
         if opts.biases.has_channels and "channel" not in frame.columns:
             notes.append("the ranges have no channel column: the bias table's per-channel rows were not used")
+    notes.extend(_unit_mismatch(frame["range_m"].to_numpy(np.float64), anchors.positions, anchors_source))
     key = "epoch" if "epoch" in frame.columns else "t"
     if opts.height_column and "height" not in frame.columns:
         raise ConfigError(f"{source}: --2d without --height needs a 'height' column (m)")
@@ -232,6 +233,24 @@ def solve_ranges(
     if len(runs) > 1:
         notes.append(f"{len(runs)} runs solved one at a time (column 'run')")
     return SolveRun(estimates, labels, method, key, asynchronous, _unique(notes), counts)
+
+
+def _unit_mismatch(r: FloatArray, anchors: FloatArray, anchors_source: str) -> list[str]:
+    """A note when no range reaches two anchors at once: a tag r_i and r_j from two anchors d apart has
+    r_i + r_j >= d, so with every range shorter than half the closest pair's distance no place is near
+    two anchors (a track may still follow one anchor at a time, so this is said, not refused). Anchors in
+    millimetres or centimetres against ranges in metres read so."""
+    ok = r[np.isfinite(r) & (r > 0)]
+    if len(anchors) < 2 or not len(ok):
+        return []
+    d = np.linalg.norm(anchors[:, None] - anchors[None], axis=-1)[np.triu_indices(len(anchors), 1)]
+    closest, longest = float(d.min()), float(ok.max())
+    if 2.0 * longest >= closest:
+        return []
+    return [
+        f"no range reaches two anchors at once: the longest is {longest:.3g} m, and the closest two anchors "
+        f"of {anchors_source} are {closest:.3g} m apart (anchors in mm or cm, against ranges in m?)"
+    ]
 
 
 def _default_side(anchors: Anchors, opts: SolveOptions, notes: list[str]) -> SolveOptions:
