@@ -245,7 +245,7 @@ def test_too_few_links_give_an_error_naming_the_input() -> None:
     r = np.linalg.norm(x[a] - x[b], axis=1) + 0.2
     frame = pd.DataFrame({"t": np.arange(6.0), "node_a": a + 1, "node_b": b + 1, "range_m": r})
     inter = InterRangeTable.from_frame(frame)
-    with pytest.raises(GeometryError, match=r"^lab\.csv: .*(not determined|nodes have)"):
+    with pytest.raises(GeometryError, match=r"^lab\.csv: .*(do not determine|nodes have)"):
         calibrate_anchors(inter, dim=2, delays="node", source="lab.csv")
     # A node with fewer links than unknowns is left out, and the note says how many it has.
     x = scene(62, n=7)
