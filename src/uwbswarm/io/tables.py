@@ -100,11 +100,11 @@ def read_table(path: str | Path) -> pd.DataFrame:
         from uwbswarm.io.estimates import read_ndjson
 
         return read_ndjson(path)
-    import pandas as pd
-
     try:
         if inner == ".parquet":
-            with path.open("rb") as handle:
+            with path.open("rb") as handle:  # opened before pandas loads (a command starts reading at once)
+                import pandas as pd
+
                 return pd.read_parquet(handle)
         data = path.read_bytes()
         if gz:
