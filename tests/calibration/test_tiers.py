@@ -74,3 +74,7 @@ def test_case2_flight_does_not_bend_the_plate(tiers_root: Path) -> None:
     cal = calibrate_flight(Anchors(bag.anchors.ids, bag.anchors.positions), ranges)
     np.testing.assert_array_equal(cal.anchors, bag.anchors.positions)
     assert any("the two halves of the flight do not repeat" in n for n in cal.notes)
+    # Kept at the survey: the table written says nothing of them beyond it (empty sigmas), so solve uses
+    # them as it would the survey.
+    frame = cal.anchors_frame()
+    assert frame[["sigma_x", "sigma_y", "sigma_z"]].isna().all().all()

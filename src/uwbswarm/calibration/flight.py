@@ -168,13 +168,23 @@ class FlightCalibration:
     delay_covariance: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
 
     def anchors_frame(self) -> pd.DataFrame:
-        """anchor_id, x, y, z, sigma_x, sigma_y, sigma_z (m), cov_xy, cov_xz, cov_yz (m²), moved_m."""
+        """anchor_id, x, y, z, sigma_x, sigma_y, sigma_z (m), cov_xy, cov_xz, cov_yz (m²), moved_m.
+
+        A coordinate the flight did not determine is the survey's, and its sigma (and the covariances it
+        takes part in) are left empty: the calibration knows nothing of it beyond the survey, so ``solve``
+        uses it as it would the survey (the prior's sigma was an assumption of the fit, not a measurement)."""
         import pandas as pd
 
+        columns = position_columns(self.anchors, self.anchor_covariance)
+        kept = ~self.anchor_determined
+        for i, axis in enumerate("xyz"):
+            columns[f"sigma_{axis}"] = np.where(kept[:, i], np.nan, columns[f"sigma_{axis}"])
+        for (i, j), name in (((0, 1), "cov_xy"), ((0, 2), "cov_xz"), ((1, 2), "cov_yz")):
+            columns[name] = np.where(kept[:, i] | kept[:, j], np.nan, columns[name])
         return pd.DataFrame(
             {
                 "anchor_id": self.anchor_ids,
-                **position_columns(self.anchors, self.anchor_covariance),
+                **columns,
                 "moved_m": np.linalg.norm(self.anchors - self.surveyed, axis=1),
             }
         )

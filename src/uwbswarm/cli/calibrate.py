@@ -252,7 +252,16 @@ def _flight(args: argparse.Namespace) -> dict[str, Any]:
         "output": paths,
         "sigma_m": round(cal.sigma, 4),
         "rms_m": round(cal.rms_m, 4),
-        "notes": cal.notes,
+        "notes": cal.notes
+        + (
+            [
+                "the flight determined nothing: the anchors table is the survey, and the bias table holds "
+                "zero delays at the prior's sigma, which solve applies as a calibration (a bias mean of 0); "
+                "without --biases, solve uses its own priors for uncalibrated radios instead"
+            ]
+            if not (cal.anchor_determined.any() or cal.delay_determined.any())
+            else []
+        ),
     }
 
 
