@@ -453,7 +453,8 @@ def test_anchors_in_millimetres_are_said() -> None:
     said = "no range reaches two anchors at once"
     mm = Anchors(ANCHOR_IDS, ANCHORS_M * 1000.0)
     assert any(said in n for n in solve_ranges(mm, table, options=SolveOptions(track="none")).notes)
-    assert not any(said in n for n in solve_ranges(_anchors(), table, options=SolveOptions(track="none")).notes)
+    plain = solve_ranges(_anchors(), table, options=SolveOptions(track="none"))
+    assert not any(said in n for n in plain.notes)
 
 
 def test_flight_on_asynchronous_ranges_is_a_config_error() -> None:
