@@ -422,7 +422,8 @@ def calibrate_flight(
     # delays alone are tested again.
     sizes, sigmas = (m, k, n_c), (prior_sigma, delay_sigma)
     repeats, by = _halves_repeat(anchors.positions, prob, x0, kept, sizes, sigmas, free_anchor, free_delay)
-    if not repeats and free_anchor.any():
+    anchors_failed = not repeats and free_anchor.any()
+    if anchors_failed:
         moved_ids = anchors.ids[free_anchor.any(axis=1)]
         notes.append(
             "the two halves of the flight do not repeat its anchors and delays (they put anchors "
@@ -433,7 +434,8 @@ def calibrate_flight(
         settled = False
         repeats = _halves_repeat(anchors.positions, prob, x0, kept, sizes, sigmas, free_anchor, free_delay)[0]
     if not repeats:
-        notes.append("the two halves of the flight do not repeat its delays either: they are kept at 0")
+        either = " either" if anchors_failed else ""
+        notes.append(f"the two halves of the flight do not repeat its delays{either}: they are kept at 0")
         free_delay[:] = False
         settled = False
     if not settled:
