@@ -88,7 +88,7 @@ def test_estimates_read_back_from_a_bag_are_the_table_written(tmp_path: Path, su
     status; the rows without a position are the ones left out."""
     frame = _table()
     frame["status"] = np.where(frame.index % 3 == 0, "ILL_CONDITIONED", "OK")
-    frame.insert(0, "run", "flight_a")
+    frame.insert(0, "run", "a_ch3")  # a run name that reads as a channel when joined by "_"
     frame.insert(3, "channel", 2)
     frame.loc[frame["tag_id"] == 6, "t"] += 1e-7  # sub-microsecond times survive (ns in the bag)
     out = write_estimates(frame, tmp_path / f"fixes{suffix}")[0]
@@ -97,6 +97,14 @@ def test_estimates_read_back_from_a_bag_are_the_table_written(tmp_path: Path, su
     kept = frame[frame["x"].notna()].sort_values(["t", "run", "channel", "tag_id"], ignore_index=True)
     assert list(back.columns) == [c for c in kept.columns if c not in ("n_ranges",)]
     pd.testing.assert_frame_equal(back, kept[back.columns], check_exact=True)
+
+
+def test_estimates_bag_names_keep_runs_as_written(tmp_path: Path) -> None:
+    frame = _table().assign(run="007")
+    frame.loc[frame["tag_id"] == 6, "run"] = "2"
+    write_estimates_bag(frame, tmp_path / "runs.bag")
+    back = read_estimates_bag(tmp_path / "runs.bag")
+    assert sorted(map(str, back["run"].unique())) == ["007", "2"] and "channel" not in back.columns
 
 
 def test_estimates_bag_keeps_orientations_and_says_what_it_cannot_read(tmp_path: Path) -> None:

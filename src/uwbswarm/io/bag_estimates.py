@@ -1,7 +1,7 @@
 """Estimates read back from a bag that uwbswarm wrote (:mod:`uwbswarm.io.bag_writer`): the round trip.
 
 Each ``/uwbswarm/<name>/pose`` topic (``PoseWithCovarianceStamped``) is one trajectory; ``<name>`` is the
-writer's ``tag5``, ``ch3_tag5`` or ``run2_ch3_tag5``, so the run, channel and tag come back as columns. The
+writer's ``tag5``, ``ch3/tag5`` or ``run2/ch3/tag5``, so the run, channel and tag come back as columns. The
 statuses come from the ``/status`` twin of each pose topic where the bag has one (bags written before it
 existed have none, and their table has no status column). The estimate table is rebuilt with ``t`` from the
 header stamps, ``x y z``, the ``sigma_*`` and ``cov_*`` of the position block, the orientation where a pose
@@ -33,14 +33,15 @@ from uwbswarm.io.bagfile import bag_path, open_bag
 __all__ = ["read_estimates_bag"]
 
 POSE_COV_TYPE = "geometry_msgs/msg/PoseWithCovarianceStamped"
-_TOPIC = re.compile(r"^/uwbswarm/(?:run(?P<run>.+?)_)?(?:ch(?P<channel>-?\d+)_)?tag(?P<tag_id>-?\d+)/pose$")
+_TOPIC = re.compile(r"^/uwbswarm/(?:run(?P<run>[^/]+)/)?(?:ch(?P<channel>-?\d+)/)?tag(?P<tag_id>-?\d+)/pose$")
 
 
 def _key(text: str | None) -> Any:
-    """A run or channel of a topic name: an int where it is one (the writer's ``run2``), else the text."""
+    """A run or channel of a topic name: an int where it reads back as the same text (the writer's
+    ``run2``), else the text (``007`` stays ``"007"``)."""
     if text is None:
         return None
-    return int(text) if re.fullmatch(r"-?\d+", text) else text
+    return int(text) if re.fullmatch(r"-?\d+", text) and str(int(text)) == text else text
 
 
 def _messages(bag: Path) -> tuple[dict[str, str], Callable[[list[str]], list[tuple[str, Any]]]]:

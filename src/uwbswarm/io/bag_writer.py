@@ -1,6 +1,7 @@
 """Estimates into a new ROS 1 or ROS 2 bag, for rviz, evo (``evo_traj bag``) and ROS pipelines.
 
-Per tag (and run, channel) of the estimate table, with the row times as receive times and header stamps:
+Per tag (and run, channel: ``/uwbswarm/run2/ch3/tag5/...``) of the estimate table, with the row times as
+receive times and header stamps:
 
 * ``/uwbswarm/tag<id>/pose``: ``geometry_msgs/PoseWithCovarianceStamped``, one per estimate with a position;
   the covariance is row-major 6 x 6 over x y z and the rotations about x y z, the position block from the
@@ -152,7 +153,7 @@ def write_estimates_bag(
             writer = Writer1(tmp)
             serialize = store.serialize_ros1
         with writer:
-            for name, part in trajectory_groups(frame):
+            for name, part in trajectory_groups(frame, sep="/"):
                 topic = f"/uwbswarm/{name}"
                 part = part.sort_values("t", kind="stable")
                 poses, path_msg = _messages(store, part)

@@ -127,9 +127,10 @@ def _write_text(path: Path, text: str) -> Path:
     return _atomic(path, lambda tmp: tmp.write_text(text))
 
 
-def trajectory_groups(frame: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
+def trajectory_groups(frame: pd.DataFrame, sep: str = "_") -> list[tuple[str, pd.DataFrame]]:
     """The estimate table split into one trajectory per (run, channel, tag), each with its name
-    (``tag5``, ``run2_ch3_tag5``...), for the writers that keep one trajectory per file or topic."""
+    (``tag5``, ``run2_ch3_tag5``...; the parts joined by ``sep``: a bag's topics take ``/``, so that a run
+    named ``a_ch3`` reads back as itself), for the writers that keep one trajectory per file or topic."""
     cols = [c for c in ("run", "channel", "tag_id") if c in frame.columns]
     out = []
     for values, part in frame.groupby(cols, sort=True):
@@ -137,7 +138,7 @@ def trajectory_groups(frame: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
         names = dict(run="run", channel="ch", tag_id="tag")
         # A whole number read as a float (a column with a gap) is named as the number it is: ch2, not ch2.0.
         vals = tuple(int(v) if isinstance(v, float) and v.is_integer() else v for v in vals)
-        out.append(("_".join(f"{names[c]}{v}" for c, v in zip(cols, vals, strict=True)), part))
+        out.append((sep.join(f"{names[c]}{v}" for c, v in zip(cols, vals, strict=True)), part))
     return out
 
 
