@@ -67,3 +67,33 @@ def test_round_trip(tmp_path: Path) -> None:
 def test_bad_tables_name_the_problem(frame: pd.DataFrame, match: str) -> None:
     with pytest.raises(DatasetError, match=match):
         RangeBiases.from_frame(frame, source="b.csv")
+
+
+def test_rows_a_calibration_did_not_determine_leave_the_radios_uncalibrated(tmp_path: Path) -> None:
+    """Read back with their marker, such rows keep the pipeline's own priors for their radios (the common
+    bias's +0.2 m mean and 0.25 m deviation, 0.1 m per link); determined rows are a calibration (mean 0)."""
+    from uwbswarm.estimate import BIAS_SIGMA_M, COMMON_BIAS_MEAN_M, COMMON_BIAS_SIGMA_M
+    from uwbswarm.pipeline import SolveOptions
+    from uwbswarm.pipeline.quality import bias_priors, common_bias_prior
+
+    frame = pd.DataFrame(
+        {
+            "anchor_id": [1, 2, None],
+            "tag_id": [None, None, 5],
+            "bias_m": 0.0,
+            "sigma_m": 0.3,
+            "determined": False,
+        }
+    )
+    frame.to_csv(tmp_path / "kept.csv", index=False)
+    kept = RangeBiases.read(tmp_path / "kept.csv")
+    assert kept.determined is not None and not kept.determined.any() and kept.undetermined(tags=True)
+    assert "determined" in kept.to_frame().columns
+    opts = SolveOptions(biases=kept)
+    assert bias_priors(opts) == pytest.approx((BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M))
+    assert common_bias_prior(opts) == pytest.approx((COMMON_BIAS_MEAN_M, COMMON_BIAS_SIGMA_M))
+    measured = RangeBiases.from_frame(frame.drop(columns="determined"))
+    assert "determined" not in measured.to_frame().columns
+    assert common_bias_prior(SolveOptions(biases=measured)) == pytest.approx((0.0, 0.3))
+    with pytest.raises(DatasetError, match="column 'determined' must be true or false; row 0 has 'maybe'"):
+        RangeBiases.from_frame(frame.assign(determined="maybe"))

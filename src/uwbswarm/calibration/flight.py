@@ -203,6 +203,7 @@ class FlightCalibration:
             np.r_[np.tile(chans, m), np.tile(chans, k)],
             np.r_[self.anchor_delays.reshape(-1), self.tag_delays.reshape(-1)],
             np.r_[self.anchor_delay_sigma.reshape(-1), self.tag_delay_sigma.reshape(-1)],
+            self.delay_determined.reshape(-1).astype(bool),
         )
 
 

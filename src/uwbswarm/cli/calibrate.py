@@ -255,9 +255,9 @@ def _flight(args: argparse.Namespace) -> dict[str, Any]:
         "notes": cal.notes
         + (
             [
-                "the flight determined nothing: the anchors table is the survey, and the bias table holds "
-                "zero delays at the prior's sigma, which solve applies as a calibration (a bias mean of 0); "
-                "without --biases, solve uses its own priors for uncalibrated radios instead"
+                "the flight determined nothing: the anchors table is the survey, and the bias table's rows "
+                "are marked not determined, so solve and live keep their own priors for these radios (as "
+                "without the tables)"
             ]
             if not (cal.anchor_determined.any() or cal.delay_determined.any())
             else []

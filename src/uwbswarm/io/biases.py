@@ -12,6 +12,8 @@ column          meaning
 ``channel``     optional: the LinkTrack channel the row holds for; empty (or no column) for every channel
 ``bias_m``      the offset, m: the range reads this much long
 ``sigma_m``     optional: its standard deviation, m
+``determined``  optional: ``false`` where a calibration could not determine the offset (kept at its
+                prior): the radio counts as uncalibrated, and the estimators keep their own priors for it
 ==============  ================================================================================
 
 A row with only ``anchor_id`` is that anchor's delay, added to every range of the anchor (to tags, and to
@@ -38,7 +40,7 @@ from uwbswarm.io.tables import read_table, write_table
 __all__ = ["BIAS_COLUMNS", "RangeBiases", "read_biases"]
 
 #: Columns of the bias table, in the order they are written.
-BIAS_COLUMNS = ("anchor_id", "tag_id", "channel", "bias_m", "sigma_m")
+BIAS_COLUMNS = ("anchor_id", "tag_id", "channel", "bias_m", "sigma_m", "determined")
 #: Largest offset accepted, m: delays of uncalibrated radios are decimetres; ten metres is no delay.
 MAX_BIAS_M = 10.0
 
@@ -70,6 +72,8 @@ class RangeBiases:
     bias : (B,) float64, m
     sigma : (B,) float64, m
         NaN where not given.
+    determined : (B,) bool or None
+        False where a calibration kept the row at its prior (None: every row is a measurement).
     """
 
     anchor: FloatArray
@@ -77,6 +81,21 @@ class RangeBiases:
     channel: FloatArray
     bias: FloatArray
     sigma: FloatArray
+    determined: npt.NDArray[np.bool_] | None = None
+
+    def measured(self) -> npt.NDArray[np.bool_]:
+        """(B,) the rows that are measurements (not kept at a calibration's prior)."""
+        return np.ones(len(self.bias), bool) if self.determined is None else self.determined
+
+    def undetermined(self, tags: bool) -> bool:
+        """Whether the table has rows of its tags' own delays (``tags``) or of its anchors' and not one of
+        them was determined: those radios are uncalibrated."""
+        own = (
+            (np.isnan(self.anchor) & np.isfinite(self.tag))
+            if tags
+            else (np.isfinite(self.anchor) & np.isnan(self.tag))
+        )
+        return bool(own.any() and not self.measured()[own].any())
 
     @classmethod
     def from_frame(cls, frame: pd.DataFrame, source: str = "biases") -> RangeBiases:
@@ -102,12 +121,25 @@ class RangeBiases:
             if "sigma_m" in frame.columns
             else np.full(len(frame), np.nan)
         )
+        determined = None
+        if "determined" in frame.columns:
+            words = frame["determined"].astype(str).str.strip().str.lower()
+            truth = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
+            bad = ~words.isin(list(truth))
+            if bad.any():
+                row = int(np.flatnonzero(bad.to_numpy())[0])
+                raise DatasetError(
+                    f"{source}: column 'determined' must be true or false; row {row} has "
+                    f"{frame['determined'].iloc[row]!r}"
+                )
+            determined = words.map(truth).to_numpy(bool)
         out = cls(
             _ids(frame, "anchor_id", source),
             _ids(frame, "tag_id", source),
             _ids(frame, "channel", source),
             bias,
             sigma,
+            determined,
         )
         keys = np.column_stack([out.anchor, out.tag, out.channel])
         seen = pd.DataFrame(keys).duplicated(keep=False).to_numpy()
@@ -134,6 +166,8 @@ class RangeBiases:
             "bias_m": self.bias,
             "sigma_m": self.sigma,
         }
+        if self.determined is not None and not self.determined.all():
+            data["determined"] = self.determined
         frame = pd.DataFrame(data)
         for name, ids in (("anchor_id", self.anchor), ("tag_id", self.tag), ("channel", self.channel)):
             frame.loc[np.isnan(ids), name] = pd.NA

@@ -250,7 +250,11 @@ class Pipeline:
             raise ConfigError(
                 "--bias-mean with --biases: live measures no common bias on top of a bias table"
             )
-        calibrated = self._biases is not None and self.config.tag_bias is None
+        calibrated = (
+            self._biases is not None
+            and self.config.tag_bias is None
+            and not self._biases.undetermined(tags=True)
+        )
         config = dataclasses.replace(self.config, tag_bias=0.0) if calibrated else self.config
         self._estimator = Estimator(self.anchor_positions, config, anchor_covariance=cov)
         self._max_range = plausible_max_range(self.anchor_positions)

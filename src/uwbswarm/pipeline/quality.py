@@ -230,7 +230,8 @@ def common_bias_prior(opts: SolveOptions) -> tuple[float, float]:
         return 0.0, common
     if opts.bias_mean is not None:
         return opts.bias_mean, common
-    return (COMMON_BIAS_MEAN_M if opts.biases is None else 0.0), common
+    uncalibrated = opts.biases is None or opts.biases.undetermined(tags=True)
+    return (COMMON_BIAS_MEAN_M if uncalibrated else 0.0), common
 
 
 #: A unit of the common bias: a tag id, and the channel its ranges came on (None without channels).
@@ -479,10 +480,12 @@ def bias_priors(opts: SolveOptions) -> tuple[float, float]:
     if opts.biases is None:
         return BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M
     # Calibrated: what remains of the biases is the calibration's own uncertainty, per link from the
-    # anchors' rows and common to a tag's links from the tags' rows.
+    # anchors' rows and common to a tag's links from the tags' rows; a row the calibration kept at its
+    # prior is an uncalibrated radio, with this pipeline's prior.
     b = opts.biases
     sig = np.where(np.isfinite(b.sigma), b.sigma, 0.0)
     per_anchor, per_tag = np.isfinite(b.anchor), np.isnan(b.anchor) & np.isfinite(b.tag)
+    sig = np.where(b.measured(), sig, np.where(per_tag, COMMON_BIAS_SIGMA_M, BIAS_SIGMA_M))
     link = float(np.sqrt(np.mean(sig[per_anchor] ** 2))) if per_anchor.any() else 0.0
     common = float(np.sqrt(np.mean(sig[per_tag] ** 2))) if per_tag.any() else 0.0
     return link, common
