@@ -16,8 +16,11 @@ written here with rosbags, ROS 1 and ROS 2 (SQLite, MCAP, MCAP with zstd chunks)
 The ``path`` column says how uwbswarm read the container: ``bulk`` by its own index (``Ros1Index``,
 ``Sqlite2Index``, ``McapIndex``), ``rosbags`` message by message. Each MCAP bag is read a second time with
 ``McapIndex`` switched off (``mcap, via rosbags``): uwbswarm's MCAP reading before ``McapIndex``, in the same
-run. The machine's load average (``os.getloadavg``) is printed before and after: the timings are of one run
-on whatever else the machine is doing.
+run. The synthetic ROS 1 recording is also read with its index taken away, as a recorder killed before it
+closed leaves it (``no index``, path ``chunks``: rebuilt from its chunks by :mod:`uwbswarm.io.bag_recover`);
+rosbags refuses that bag, so its baseline is the same loop over the whole bag. The machine's load average
+(``os.getloadavg``) is printed before and after: the timings are of one run on whatever else the machine is
+doing.
 """
 
 from __future__ import annotations
@@ -110,7 +113,9 @@ def _path(path: Path) -> str:
     return "rosbags" if index is None else "bulk"
 
 
-def _row(name: str, path: Path, truth: dict[str, int], *, no_mcap_index: bool = False) -> None:
+def _row(
+    name: str, path: Path, truth: dict[str, int], *, no_mcap_index: bool = False, baseline: Path | None = None
+) -> None:
     from uwbswarm.io import bag_messages
     from uwbswarm.io.bags import read_bag
 
@@ -118,14 +123,14 @@ def _row(name: str, path: Path, truth: dict[str, int], *, no_mcap_index: bool = 
     index = bag_messages.McapIndex
     off = mock.patch.object(index, "read", return_value=None) if no_mcap_index else nullcontext()
     with off:
-        how = "rosbags" if no_mcap_index else _path(path)
+        how = "rosbags" if no_mcap_index else ("chunks" if baseline is not None else _path(path))
         t0 = time.perf_counter()
         tables = read_bag(path, truth_topics=truth)
         ours = time.perf_counter() - t0
     n = tables.n_messages + (0 if tables.truth is None else len(tables.truth.frame))
     topics = {t.topic for t in tables.times}
     t0 = time.perf_counter()
-    n_plain = _plain_loop(path, topics)
+    n_plain = _plain_loop(baseline or path, topics)
     plain = time.perf_counter() - t0
     assert n_plain == n, (n_plain, n)
     rate, rate_plain = n / ours, n / plain
@@ -178,6 +183,11 @@ def main() -> int:
             if not mcap.exists():
                 copy_mcap(ros2, mcap, compression="zstd")
             bags.append((f"TIERS {case.name[:5]} mcap zstd", mcap, truth))
+    from bag_synthetic import unindexed
+
+    killed = CACHE / f"synthetic_{minutes:g}min_no_index.bag"
+    if not killed.exists():
+        killed.write_bytes(unindexed(bags[0][1].read_bytes()))
     read_bag(bags[0][1])  # imports and first-call set-up outside the timings
     print(_load(), flush=True)
     print(f"{'bag':<40} {'path':>7} {'messages':>8}  {'uwbswarm/s':>10}  {'rosbags/s':>10}  {'ratio':>7}")
@@ -185,6 +195,8 @@ def main() -> int:
         _row(name, path, truth)
         if "mcap" in name:
             _row(f"{name}, via rosbags", path, truth, no_mcap_index=True)
+        if path == bags[0][1]:
+            _row(f"synthetic {minutes:g} min ros1, no index", killed, truth, baseline=path)
     print(_load())
     return 0
 

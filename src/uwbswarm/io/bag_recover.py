@@ -32,6 +32,16 @@ __all__ = ["recover_ros1"]
 _MAGIC = b"#ROSBAG V2.0\n"
 
 
+#: A message record's header as rosbag (C++) and rosbags write it: its three fields op, conn and time in one
+#: of two orders, 38 bytes. Its first 8 bytes tell the order: (offset of the conn value, of the op byte, of
+#: the time field), within the header. Any other header is parsed field by field.
+_MESSAGE_HEAD_LEN = 38
+_MESSAGE_HEADS = {
+    struct.pack("<I", 4) + b"op=\x02": (17, 7, 25),  # op, conn, time (rosbags)
+    struct.pack("<I", 9) + b"conn": (9, 20, 25),  # conn, op, time (rosbag)
+}
+
+
 def _connection(head: dict[str, bytes], data: bytes) -> tuple[int, str, str]:
     """(id, topic, type) of a connection record (its header fields and its data's fields)."""
     pkg, _, name = _fields(data)["type"].decode().partition("/")
@@ -53,6 +63,15 @@ def _walk(data: bytes) -> tuple[dict[int, tuple[str, str]], list[tuple[int, int,
         end = at + 8 + n + length
         if end > len(data):
             break
+        fast = _MESSAGE_HEADS.get(data[at + 4 : at + 12]) if n == _MESSAGE_HEAD_LEN else None
+        if fast is not None and data[at + 4 + fast[2] : at + 9 + fast[2]] == b"time=":
+            conn_at, op_at, time_at = fast
+            if data[at + 4 + op_at] == 2:
+                c = struct.unpack_from("<I", data, at + 4 + conn_at)[0]
+                sec, nsec = struct.unpack_from("<II", data, at + 9 + time_at)
+                msgs.append((sec * NS_PER_S + nsec, c, at))
+                at = end
+                continue
         try:
             head = _fields(data[at + 4 : at + 4 + n])
             if head.get("op") == b"\x07":
