@@ -176,6 +176,43 @@ def test_solve_never_replaces_a_recording_or_a_folder(
     assert check_output(inputs / "mine.bag") == inputs / "mine.bag"
 
 
+def test_a_ros2_output_never_replaces_files_beside_its_bag(
+    inputs: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """-o X.db3 replaces the folder X: a bag uwbswarm wrote there is replaced, but not when X also holds
+    another file or one of the run's inputs."""
+    monkeypatch.chdir(inputs)
+    ranges = pd.read_csv("ranges.csv").assign(t=lambda f: 1.7e9 + f["epoch"]).drop(columns="epoch")
+    ranges.to_csv("timed.csv", index=False)
+    argv = ["solve", "--anchors", "anchors.csv", "--ranges", "timed.csv", "-o", "est.db3"]
+    assert main(argv) == 0
+    assert main(argv) == 0  # its own bag: replaced
+    (inputs / "est" / "notes.txt").write_text("mine\n")
+    capsys.readouterr()
+    assert main(argv) == 1
+    _one_error_line(capsys, "solve", "a bag with other files beside it and holds notes.txt")
+    (inputs / "est" / "notes.txt").rename(inputs / "est" / "timed.csv")
+    assert main(["solve", "--anchors", "anchors.csv", "--ranges", "est/timed.csv", "-o", "est.db3"]) == 1
+    _one_error_line(capsys, "solve", "the output holds the input est/timed.csv")
+    assert (inputs / "est" / "timed.csv").is_file()
+    assert (
+        main(
+            [
+                "solve",
+                "--anchors",
+                "anchors.csv",
+                "--ranges",
+                "ranges.csv",
+                "--at",
+                "ranges.csv",
+                "-o",
+                "ranges.csv",
+            ]
+        )
+        == 1
+    )
+
+
 def test_an_output_where_no_file_can_be_made_fails_before_the_work(
     inputs: Path, no_work: list[str], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:

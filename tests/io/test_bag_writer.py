@@ -99,6 +99,17 @@ def test_estimates_read_back_from_a_bag_are_the_table_written(tmp_path: Path, su
     pd.testing.assert_frame_equal(back, kept[back.columns], check_exact=True)
 
 
+def test_a_tag_without_a_position_writes_no_path_at_time_0(tmp_path: Path) -> None:
+    from uwbswarm.io.bags import bag_info
+
+    frame = _table()
+    frame.loc[frame["tag_id"] == 6, ["x", "y", "z"]] = np.nan
+    write_estimates_bag(frame, tmp_path / "f.bag")
+    info = bag_info(tmp_path / "f.bag")
+    assert info.duration_s < 1.0 and info.start_s > 1e9
+    assert bag_info(tmp_path / "f.bag").messages == sum(t.messages for t in info.topics)
+
+
 def test_estimates_bag_names_keep_runs_as_written(tmp_path: Path) -> None:
     frame = _table().assign(run="007")
     frame.loc[frame["tag_id"] == 6, "run"] = "2"

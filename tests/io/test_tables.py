@@ -151,3 +151,10 @@ def test_unknown_and_damaged_text_tables_are_one_error(tmp_path: Path) -> None:
     (tmp_path / "bad.csv.gz").write_bytes(b"not gzip")
     with pytest.raises(DatasetError, match=r"bad\.csv\.gz: cannot read table"):
         read_table(tmp_path / "bad.csv.gz")
+
+
+def test_padded_text_cells_are_read_without_their_spaces(tmp_path: Path) -> None:
+    path = tmp_path / "fixes.csv"
+    path.write_text("t, tag_id, x, status\n1.0, 5, 0.5, OK \n2.0, 5, , ILL_CONDITIONED \n3.0, 5, 0.7,\n")
+    frame = read_table(path)
+    assert frame["status"].tolist()[:2] == ["OK", "ILL_CONDITIONED"] and pd.isna(frame["status"].iloc[2])

@@ -108,6 +108,12 @@ def _stop_on_sigterm(stop: threading.Event) -> Iterator[None]:
         signal.signal(signal.SIGINT, previous_int)
 
 
+def _drop_if_empty(path: Path) -> None:
+    """Remove an output this run made and never wrote to (stopped or failed before its first record)."""
+    if path.is_file() and path.stat().st_size == 0:
+        path.unlink()
+
+
 def _append(path: str, option: str, mode: str) -> Any:
     """Open a stream output for appending (never truncated); unbuffered for bytes."""
     try:
@@ -210,6 +216,8 @@ def _run(args: argparse.Namespace) -> int:
         if args.json:
             sinks.append(NdjsonSink(sys.stdout))
         if args.output is not None:
+            if not Path(args.output).exists():  # a run stopped before its first record leaves no file
+                stack.callback(_drop_if_empty, Path(args.output))
             handle: TextIO = stack.enter_context(_append(args.output, "-o", "a"))
             sinks.append(NdjsonSink(handle))  # flushed per frame: a killed run keeps every complete record
         sinks += net
@@ -222,6 +230,8 @@ def _run(args: argparse.Namespace) -> int:
             sinks.append(view)
         record: BinaryIO | None = None
         if args.record is not None:
+            if not Path(args.record).exists():
+                stack.callback(_drop_if_empty, Path(args.record))
             record = stack.enter_context(_append(args.record, "--record", "ab"))
         view = args.view if args.view is not None else default_view(args.port.removeprefix(REPLAY_PREFIX))
         biases = None

@@ -406,7 +406,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.ranges is None and args.inter_ranges is None:
         raise ConfigError("give --ranges, --inter-ranges, or both")
     # Before any work: a bad -o fails at once, and no input or recording is ever written over.
-    check_output(args.output, inputs=[args.ranges, args.inter_ranges, args.anchors, args.biases])
+    inputs = [args.ranges, args.inter_ranges, args.anchors, args.biases, args.at, args.x0, args.tag_offsets]
+    check_output(args.output, inputs=[*inputs, getattr(args, "map", None)])
     if args.tum is not None and Path(args.tum).exists() and not Path(args.tum).is_dir():
         raise ConfigError(f"{args.tum}: exists and is not a folder")
     if args.plot is not None:

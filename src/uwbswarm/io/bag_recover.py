@@ -127,10 +127,7 @@ def recover_ros1(path: Path) -> Ros1Index | None:
     if index_pos == 0:
         why = "has no index (index_pos 0: the recording did not close)"
     elif index_pos >= size:
-        why = (
-            f"ends at byte {size}, before its index at byte {index_pos} (cut short: what was recorded after "
-        )
-        why += "the cut is lost)"
+        why = f"ends at byte {size}, before its index at byte {index_pos} (cut short)"
     else:
         why = f"ends at byte {size}, inside its index from byte {index_pos} (cut short)"
     table = np.array(rows, np.int64).reshape(-1, 4)
@@ -199,9 +196,13 @@ def _chunks(
             topics[topic] = msgtype
         rows += [(t, c, len(chunks), off) for t, c, off in msgs]
         chunks.append((at, length if whole else len(data), compression))
-        if used < len(raw):
-            what = "after its last whole message" if not whole else "that are no records"
-            lost.append(f"the last {len(raw) - used} bytes of the chunk at byte {start}, {what}")
+        if used < len(raw) or not whole:
+            # A chunk cut short loses what its size says it held past its last whole message; an open
+            # chunk (size 0) the bytes after it; a whole one the bytes that are no records.
+            left = (length if length and not whole else len(raw)) - used
+            what = "that are no records" if whole else "past its last whole message"
+            if left > 0:
+                lost.append(f"the last {left} bytes of the chunk at byte {start}, {what}")
         if not whole:
             break
         fh.seek(at + length)

@@ -166,8 +166,8 @@ def write_estimates_bag(
                     writer.write(pose_conn, t, serialize(msg, pose_type))
                     if has_status:
                         writer.write(status_conn, t, serialize(status, STRING_TYPE))
-                end = poses[-1][0] if poses else 0
-                writer.write(path_conn, end, serialize(path_msg, path_type))
+                if poses:  # a tag without a position has no path (one at time 0 would span the bag to 1970)
+                    writer.write(path_conn, poses[-1][0], serialize(path_msg, path_type))
         if target.is_dir():
             shutil.rmtree(target)
         os.replace(tmp, target)

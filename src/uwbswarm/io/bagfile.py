@@ -118,6 +118,12 @@ def topic_regex(pattern: str) -> re.Pattern[str]:
 def bag_path(path: str | Path) -> Path:
     """The path rosbags opens (a ``metadata.yaml`` names its folder); a missing one is an error."""
     p = Path(path)
+    if (
+        not p.exists()
+        and p.suffix.lower() in (".db3", ".mcap")
+        and (p.with_suffix("") / "metadata.yaml").is_file()
+    ):
+        p = p.with_suffix("")  # the folder that ``-o X.db3`` wrote
     if not p.exists():
         raise DatasetError(f"{p}: no such bag file or folder")
     if p.name == "metadata.yaml":

@@ -78,9 +78,11 @@ def check_output(
     for given in inputs:
         if given is not None and target.exists() and Path(given).exists():
             source = Path(given).parent if Path(given).name == "metadata.yaml" else Path(given)
-            if source.resolve() == target.resolve():
+            inside = target.is_dir() and target.resolve() in source.resolve().parents
+            if source.resolve() == target.resolve() or inside:
+                where = "is" if not inside else "holds"
                 raise ConfigError(
-                    f"{p}: the output is the input {given}; it would be lost: choose another output"
+                    f"{p}: the output {where} the input {given}; it would be lost: choose another output"
                 )
     if target.exists() and (p.suffix.lower() in ROS2_SUFFIXES or p.suffix.lower() == ".bag"):
         _check_own_bag(p, target)
@@ -92,14 +94,20 @@ def _check_own_bag(p: Path, target: Path) -> None:
     """An existing output bag is replaced only when it holds uwbswarm's estimate topics alone."""
     from uwbswarm.io.bagfile import is_bag
 
-    if target.is_dir() and not is_bag(target):
-        entries = sorted(e.name for e in target.iterdir())
+    if target.is_dir():
+        # The writer replaces the whole folder: it may hold the bag's own files alone.
+        own = {"metadata.yaml"} if is_bag(target) else set()
+        entries = sorted(
+            e.name for e in target.iterdir() if e.name not in own and not (own and e.suffix in ROS2_SUFFIXES)
+        )
         if entries:
+            what = "a bag with other files beside it" if own else "not a bag"
             raise ConfigError(
-                f"{p}: the ROS 2 bag would replace the folder {target}, which is not a bag and holds "
+                f"{p}: the ROS 2 bag would replace the folder {target}, which is {what} and holds "
                 f"{', '.join(entries[:5])}{' ...' if len(entries) > 5 else ''}; choose another output"
             )
-        return
+        if not own:
+            return
     from uwbswarm.io.bag_messages import bag_index
     from uwbswarm.io.bagfile import open_bag
 

@@ -134,8 +134,9 @@ def _read_text_table(data: bytes, sep: str) -> pd.DataFrame:
         if other is not None:  # a tab- or semicolon-separated table under a .csv name
             frame = read(other)
     for c in frame.columns:
-        if frame[c].dtype == object:  # cells padded with spaces (spreadsheets, aligned text)
-            frame[c] = frame[c].str.strip() if frame[c].map(lambda v: isinstance(v, str)).all() else frame[c]
+        if frame[c].dtype == object or pd.api.types.is_string_dtype(frame[c]):
+            # Cells padded with spaces (spreadsheets, aligned text); empty cells stay empty.
+            frame[c] = frame[c].map(lambda v: v.strip() if isinstance(v, str) else v)
     return frame
 
 
