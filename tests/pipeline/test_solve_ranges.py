@@ -275,6 +275,23 @@ def _two_channels(rng: np.random.Generator, duration: float = 3.0) -> pd.DataFra
     return pd.concat([ch2, ch5], ignore_index=True)
 
 
+def test_channels_on_one_clock_are_windowed_as_on_their_own() -> None:
+    """Two channels whose ranges share their timestamps are two asynchronous streams: windowed fixes as
+    when they are apart, not snapshots (which left 93 % of the rows without a position)."""
+    one = _simulate(np.random.default_rng(9), duration=3.0)
+    shared = pd.concat([one.assign(channel=2), one.assign(channel=5)], ignore_index=True)
+    apart = shared.assign(t=shared["t"] + np.where(shared["channel"] == 5, 1e-3, 0.0))
+    runs = [
+        solve_ranges(
+            _anchors(), RangeTable.from_frame(f), options=SolveOptions(sigma=SIGMA_M, channels="each")
+        )
+        for f in (shared, apart)
+    ]
+    for run in runs:
+        assert run.asynchronous and run.method.endswith("window")
+        assert all(e.ok.mean() >= WINDOW_OK_SHARE for e in run.estimates)
+
+
 def test_channels_each_and_fuse_windowed() -> None:
     table = RangeTable.from_frame(_two_channels(np.random.default_rng(8)))
     each = solve_ranges(_anchors(), table, options=SolveOptions(sigma=SIGMA_M, channels="each"))

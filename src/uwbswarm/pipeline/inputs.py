@@ -184,11 +184,16 @@ def keep_rows(g: RangeGroup, keep: npt.NDArray[np.bool_]) -> None:
 
 
 def is_asynchronous(g: RangeGroup, dims: int) -> bool:
-    """Whether each tag's ranges come at their own times (fewer per instant than a fix needs)."""
+    """Whether each tag's ranges come at their own times (fewer per instant than a fix needs), per channel:
+    two channels whose ranges share timestamps are two streams, not one snapshot of twice the ranges (the
+    same anchors on two channels do not make a fix)."""
     if g.key == "epoch" or len(g.r) == 0:
         return False
-    pairs = np.unique(np.stack([g.key_values, g.tag.astype(np.float64)]), axis=1).shape[1]
-    return bool(len(g.r) / pairs < dims + 1)
+    keys = [g.key_values, g.tag.astype(np.float64)]
+    if g.channel is not None:
+        keys.append(np.asarray(g.channel, dtype=np.float64))
+    instants = np.unique(np.stack(keys), axis=1).shape[1]
+    return bool(len(g.r) / instants < dims + 1)
 
 
 def channel_blocks(
