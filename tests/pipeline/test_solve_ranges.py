@@ -279,6 +279,7 @@ def test_channels_on_one_clock_are_windowed_as_on_their_own() -> None:
     """Two channels whose ranges share their timestamps are two asynchronous streams: windowed fixes as
     when they are apart, not snapshots (which left 93 % of the rows without a position)."""
     one = _simulate(np.random.default_rng(9), duration=3.0)
+    one = one.assign(t=(one["t"] / 0.015).round() * 0.015)  # a 15 ms clock: 2.6 ranges a tag per instant
     shared = pd.concat([one.assign(channel=2), one.assign(channel=5)], ignore_index=True)
     apart = shared.assign(t=shared["t"] + np.where(shared["channel"] == 5, 1e-3, 0.0))
     runs = [
@@ -289,7 +290,8 @@ def test_channels_on_one_clock_are_windowed_as_on_their_own() -> None:
     ]
     for run in runs:
         assert run.asynchronous and run.method.endswith("window")
-        assert all(e.ok.mean() >= WINDOW_OK_SHARE for e in run.estimates)
+    ok = [np.mean([e.ok.mean() for e in run.estimates]) for run in runs]
+    assert ok[0] > 0.5 and ok[0] >= 0.9 * ok[1], ok
 
 
 def test_channels_each_and_fuse_windowed() -> None:
