@@ -323,3 +323,14 @@ def test_epoch_keys_give_a_row_to_a_tag_a_group_never_fixed() -> None:
     b1, b2 = ev.tags[2].metrics.e3d, ev.tags[3].metrics.e3d
     assert (b1.count, b1.n_missing, b2.count, b2.n_missing) == (1, 1, 0, 2)
     assert ev.groups[1].metrics.e3d.n_missing == b1.n_missing + b2.n_missing
+
+
+def test_two_runs_ask_for_group_by_and_untested_covariances_are_said() -> None:
+    t = T0 + np.arange(1.0, 9.0, 0.1)
+    est = _estimates(t).assign(sigma_x=0.1, sigma_y=0.1, sigma_z=0.1)
+    both = pd.concat([est.assign(run="a"), est.assign(run="b")], ignore_index=True)
+    with pytest.raises(DatasetError, match="--group-by run evaluates each run"):
+        evaluate_fixes(both, _truth())
+    est.loc[est.index[:3], "sigma_x"] = np.nan
+    text = evaluation_text(evaluate_fixes(est, _truth()))
+    assert "3 estimates with a position but an empty or singular covariance are not tested" in text

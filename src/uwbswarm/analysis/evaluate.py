@@ -495,7 +495,10 @@ def evaluate_fixes(
         row = int(np.flatnonzero(~np.isfinite(fx["t"].to_numpy(np.float64)))[0])
         raise DatasetError(f"{source}: column 't' has a missing or infinite value at row {row}")
     unique = list(dict.fromkeys([*keys, *groups]))
-    _check_unique(fx, unique, source, "give one estimate per time, tag and group")
+    hint = "give one estimate per time, tag and group"
+    if "run" in fx.columns and "run" not in unique:
+        hint += " (the fixes have a 'run' column: --group-by run evaluates each run)"
+    _check_unique(fx, unique, source, hint)
     if "status" in fx.columns:
         _check_statuses(fx["status"], source)
     _check_sigmas(fx, source)

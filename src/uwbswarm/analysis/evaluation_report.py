@@ -80,9 +80,15 @@ def _coverage_line(evaluation: Evaluation) -> str:
     axes = "x, y (2-D run)" if dims == 2 else "x, y, z"
     corr = next((g.coverage.correlated for g in evaluation.groups if g.coverage is not None), False)
     what = "full covariance" if corr else "sigma_* only (no cov_* columns: correlations taken as 0)"
+    untested = sum(g.coverage.n_no_covariance for g in evaluation.groups if g.coverage is not None)
+    left = (
+        f" {untested} estimates with a position but an empty or singular covariance are not tested."
+        if untested
+        else ""
+    )
     return (
         f"Coverage: share of errors inside their reported 95 % region, d^2 = e^T P^-1 e <= "
-        f"{CHI2_95[dims]:.3f} (chi-square({dims}) 0.95) on {axes}; {what}."
+        f"{CHI2_95[dims]:.3f} (chi-square({dims}) 0.95) on {axes}; {what}.{left}"
     )
 
 
