@@ -69,6 +69,20 @@ class _Problem:
     r: FloatArray
     n_places: int
 
+    def places_subset(self, keep: BoolArray) -> tuple[_Problem, BoolArray]:
+        """The problem of the places where ``keep`` (G,) holds, renumbered, and which ranges (R,) it keeps."""
+        rows = keep[self.place]
+        index = np.cumsum(keep) - 1
+        sub = _Problem(
+            index[self.place[rows]].astype(np.int64),
+            self.anchor[rows],
+            self.anchor_delay[rows],
+            self.tag_delay[rows],
+            self.r[rows],
+            int(keep.sum()),
+        )
+        return sub, rows
+
 
 @dataclass(frozen=True, slots=True)
 class _Solution:

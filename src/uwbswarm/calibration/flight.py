@@ -344,16 +344,7 @@ def calibrate_flight(
     good = np.asarray(np.isfinite(x0).all(axis=1), dtype=bool)
     if not good.all():
         notes.append(f"{int((~good).sum())} places without a start fix left out")
-        rows = good[prob.place]
-        new_index = np.cumsum(good) - 1
-        prob = _Problem(
-            new_index[prob.place[rows]].astype(np.int64),
-            prob.anchor[rows],
-            prob.anchor_delay[rows],
-            prob.tag_delay[rows],
-            prob.r[rows],
-            int(good.sum()),
-        )
+        prob, rows = prob.places_subset(good)
         x0 = x0[good]
         kept = kept[rows]
     if prob.n_places == 0:
@@ -549,16 +540,7 @@ def _halves_repeat(
         return True, by
     sols = []
     for half in (np.arange(g) < g // 2, np.arange(g) >= g // 2):
-        rows = half[prob.place]
-        index = np.cumsum(half) - 1
-        sub = _Problem(
-            index[prob.place[rows]].astype(np.int64),
-            prob.anchor[rows],
-            prob.anchor_delay[rows],
-            prob.tag_delay[rows],
-            prob.r[rows],
-            int(half.sum()),
-        )
+        sub, rows = prob.places_subset(half)
         sols.append(_adjust(surveyed, sub, x0[half], kept[rows], m, k, n_c, *sigmas, free_anchor, free_delay))
     n_a = int(free_anchor.sum())
     proj = np.eye(n_a + int(free_delay.sum()))
