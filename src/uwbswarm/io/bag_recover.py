@@ -25,11 +25,9 @@ from typing import BinaryIO
 
 import numpy as np
 
-from uwbswarm.io.bagcols import NS_PER_S, Ros1Index, _decompress, _fields, _NotColumns, _record
+from uwbswarm.io.bagcols import NS_PER_S, ROS1_MAGIC, Ros1Index, _decompress, _fields, _NotColumns, _record
 
 __all__ = ["recover_ros1"]
-
-_MAGIC = b"#ROSBAG V2.0\n"
 
 
 #: A message record's header as rosbag (C++) and rosbags write it: its three fields op, conn and time in one
@@ -111,7 +109,7 @@ def recover_ros1(path: Path) -> Ros1Index | None:
     size = path.stat().st_size
     try:
         with path.open("rb") as fh:
-            if fh.readline() != _MAGIC:
+            if fh.readline() != ROS1_MAGIC:
                 return None
             head, at, length = _record(fh)
             if head["op"] != b"\x03" or head.get("encryptor"):

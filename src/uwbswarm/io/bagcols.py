@@ -55,6 +55,8 @@ POSE_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
 ODOMETRY = "nav_msgs/msg/Odometry"
 #: The message types :func:`decode_columns` reads.
 COLUMN_TYPES = frozenset({RANGE, POSE, POSE_COV, ODOMETRY})
+#: The first line of every ROS 1 bag (format 2.0).
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
 #: Nanoseconds per second (bag times are integer nanoseconds).
 NS_PER_S = 1_000_000_000
 
@@ -375,7 +377,7 @@ class Ros1Index:
 
     @classmethod
     def _read(cls, path: Path, fh: BinaryIO) -> Ros1Index | None:
-        if fh.readline() != b"#ROSBAG V2.0\n":
+        if fh.readline() != ROS1_MAGIC:
             return None
         head, _, _ = _record(fh)
         if head["op"] != b"\x03" or head.get("encryptor"):
