@@ -261,3 +261,63 @@ def test_small_cluster_components_equal_scipy() -> None:
         # Same partition: labels map one-to-one.
         pairs = set(zip(label.tolist(), ref.tolist(), strict=True))
         assert len(pairs) == n
+
+
+#: Four nodes on a lab floor (the TIERS case-4 layout, m) and four tags on the same floor beyond them.
+FLOOR_ANCHORS = np.array([[0.4, -0.36, 0.16], [3.36, -0.39, 0.12], [0.62, 2.2, 0.12], [3.8, 3.44, 0.09]])
+FLOOR_TAGS = np.array([[0.62, 4.95, 0.07], [6.02, 5.66, 0.06], [5.18, 0.53, 0.19], [0.9, 5.2, 0.3]])
+
+
+def _floor_ranges(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Ranges of the floor scene read 0.25 m long, with a steady 0.08 m per link against a noise scale
+    of 0.02 m: large residuals, which Gauss-Newton alone converges on only linearly."""
+    d, q = exact_ranges(FLOOR_ANCHORS, FLOOR_TAGS)
+    d = d + 0.25 + rng.normal(0.0, 0.08, d.shape)
+    q = np.triu(q + 0.25 + rng.normal(0.0, 0.08, q.shape), 1)
+    q[q == 0] = np.nan
+    return d, q
+
+
+def test_large_residuals_near_the_anchors_plane_converge() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        d, q = _floor_ranges(rng)
+        x0 = FLOOR_TAGS + np.array([0.0, 0.0, 1.0])
+        fix = solve_cluster(FLOOR_ANCHORS, d, q, x0=x0, sigma=0.02)
+        # Gauss-Newton alone left 4 of these 20 NOT_CONVERGED after 30 iterations.
+        assert fix.converged and fix.iterations <= 15
+        assert np.all(fix.status == ClusterStatus.OK)
+        tight = solve_cluster(FLOOR_ANCHORS, d, q, x0=x0, sigma=0.02, max_iter=500, tol=1e-12)
+        np.testing.assert_allclose(fix.positions, tight.positions, atol=1e-6)
+
+
+def test_known_heights_without_inter_ranges_are_two_d_fixes() -> None:
+    from uwbswarm.solvers import solve
+
+    rng = np.random.default_rng(4)
+    p = cluster(rng, 5)
+    d, _q = exact_ranges(BOX, p)
+    d = d + rng.normal(0.0, 0.1, d.shape)
+    fix = solve_cluster(BOX, d, None, x0=p + rng.normal(0.0, 0.3, p.shape), heights=p[:, 2], tol=1e-12)
+    np.testing.assert_array_equal(fix.positions[:, 2], p[:, 2])
+    for k in range(len(p)):
+        two_d = solve(BOX, d[k], method="gn", sigma=0.1, height=float(p[k, 2]))
+        np.testing.assert_allclose(fix.positions[k], two_d.positions, atol=1e-7)
+        np.testing.assert_allclose(fix.covariance[k], two_d.covariance, rtol=1e-6, atol=1e-10)
+
+
+def test_known_heights_join_the_cluster() -> None:
+    rng = np.random.default_rng(5)
+    p = cluster(rng, 6)
+    d, q = exact_ranges(BOX, p)
+    d[:, 3:] = np.nan  # three anchors each, the same three: the inter-UAV ranges tie the cluster
+    heights = p[:, 2].copy()
+    heights[0] = np.nan  # one UAV's height left free
+    fix = solve_cluster(BOX, d, q, x0=p + rng.normal(0.0, 0.3, p.shape), heights=heights)
+    assert fix.converged and np.all(fix.status == ClusterStatus.OK)
+    np.testing.assert_allclose(fix.positions, p, atol=ATOL_M)
+    np.testing.assert_array_equal(fix.positions[1:, 2], p[1:, 2])
+    assert np.all(fix.covariance[1:, 2, :] == 0.0) and np.all(fix.covariance[1:, :, 2] == 0.0)
+    assert fix.covariance[0, 2, 2] > 0.0
+    with pytest.raises(GeometryError, match="heights has shape"):
+        solve_cluster(BOX, d, q, x0=p, heights=heights[:3])

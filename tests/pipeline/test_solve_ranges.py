@@ -432,6 +432,28 @@ def test_inter_node_ranges_only(track: str) -> None:
     _assert_covariances(est)
 
 
+def test_inter_node_ranges_with_a_known_height_hold_the_tags_at_it() -> None:
+    frame, _n, _m = _inter_only(np.random.default_rng(10))
+    inter = InterRangeTable.from_frame(frame)
+    run = solve_ranges(_anchors(), None, inter, SolveOptions(sigma=SIGMA_M, height=3.0))
+    est = run.estimates[0]
+    assert run.method == "cooperative-window"
+    has = np.isfinite(est.positions).all(axis=-1)
+    np.testing.assert_array_equal(est.positions[has][:, 2], 3.0)
+    assert (est.sigma[..., 2][has] == 0.0).all()
+    assert est.ok.mean() >= WINDOW_OK_SHARE
+    # The height is stated, not true (the tags fly 2.2-3.8 m): the horizontal error stays that of a fix.
+    horizontal = np.linalg.norm((est.positions - _truth(est))[..., :2], axis=-1)
+    assert _rmse(horizontal[est.ok]) < 2 * WINDOW_RMSE_M
+
+
+def test_a_missing_height_column_names_the_inter_node_table() -> None:
+    frame, _n, _m = _inter_only(np.random.default_rng(10))
+    inter = InterRangeTable.from_frame(frame)
+    with pytest.raises(ConfigError, match=r"^net\.csv: --2d without --height needs a 'height' column"):
+        solve_ranges(_anchors(), None, inter, SolveOptions(height_column=True), inter_source="net.csv")
+
+
 def test_nothing_to_solve() -> None:
     with pytest.raises(ConfigError, match="nothing to solve"):
         solve_ranges(_anchors(), None, None)

@@ -357,7 +357,7 @@ def solve_files(
         r,
         i,
         options,
-        source=str(ranges),
+        source=str(ranges) if ranges is not None else "ranges",
         inter_source=inter_source,
         anchors_source=str(anchors or "the map"),
     )

@@ -9,7 +9,14 @@ import scipy.sparse.linalg as spla
 
 from uwbswarm.arrays import FloatArray
 
-__all__ = ["block_diag_inverse", "covariances", "diag_block_data", "solve_dense", "solve_normal"]
+__all__ = [
+    "block_diag_inverse",
+    "covariances",
+    "diag_block_data",
+    "positive_definite",
+    "solve_dense",
+    "solve_normal",
+]
 
 
 def diag_block_data(h: sp.csr_matrix | sp.bsr_matrix, k_count: int) -> FloatArray:
@@ -73,6 +80,26 @@ def solve_normal(h: sp.bsr_matrix, g: FloatArray, k_count: int, use_direct: bool
     # Inexact Newton: a relative residual of 1e-3 changes the 3-iteration warm-started result by < 1e-5 m
     # (checked against 1e-6 on the 1,000-UAV benchmark) and LM iterates on anyway.
     return _pcg(h, g, k_count, rtol=1e-3, maxiter=300)
+
+
+def positive_definite(h: sp.bsr_matrix | FloatArray, shift: FloatArray) -> bool:
+    """Whether the symmetric ``h + diag(shift)`` (dense, or sparse) is positive definite: a Cholesky
+    factorisation (dense), or LU in a symmetric order without pivoting (sparse; scipy has no sparse
+    Cholesky), whose pivots are then the LDL^T ones and all positive exactly for a positive definite
+    matrix."""
+    if isinstance(h, np.ndarray):
+        try:
+            np.linalg.cholesky(h + np.diag(shift))
+        except np.linalg.LinAlgError:
+            return False
+        return True
+    hc = (h + sp.diags(shift)).tocsc()
+    hc.sum_duplicates()
+    try:
+        lu = spla.splu(hc, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0)
+    except RuntimeError:  # an exactly singular pivot
+        return False
+    return bool(np.all(lu.U.diagonal() > 0.0))
 
 
 def solve_dense(h: FloatArray, g: FloatArray) -> FloatArray:

@@ -100,6 +100,26 @@ class NormalEquations:
         grad = np.bincount(self._bins3, np.concatenate([ra, ri, -ri]).ravel(), 3 * k_count)
         return np.asarray(data, dtype=np.float64), np.asarray(grad, dtype=np.float64)
 
+    def curvature(self, x: FloatArray, u: FloatArray, w: FloatArray) -> FloatArray:
+        """Block data (n_blocks, 3, 3), in the layout of :meth:`assemble`, of the ranges' own curvature
+        ``sum w u d²u/dx²`` at ``x``: the term Gauss-Newton leaves out of the cost's Hessian. For a range
+        of length d along the unit vector e, ``d²u/dx² = (I - e e^T) / (sigma d)``; an inter-UAV range
+        adds it to both ends' diagonal blocks and takes it from their two off-diagonal ones."""
+        k_count = self.n_uav
+        la = self._a_uav.size
+
+        def blocks(diff: FloatArray, sigma: FloatArray, coef: FloatArray) -> FloatArray:
+            d = np.maximum(np.sqrt(np.einsum("li,li->l", diff, diff)), _MIN_RANGE_M)
+            e = diff / d[:, None]
+            proj = np.eye(3)[None] - e[:, :, None] * e[:, None, :]
+            return np.asarray((coef / (sigma * d))[:, None, None] * proj, dtype=np.float64)
+
+        ca = blocks(x[self._a_uav] - self._anchor_pos, self._a_sigma, w[:la] * u[:la]).reshape(la, 9)
+        ci = blocks(x[self._i_uav] - x[self._j_uav], self._i_sigma, w[la:] * u[la:]).reshape(-1, 9)
+        diag = np.bincount(self._bins9, np.concatenate([ca, ci, ci]).ravel(), 9 * k_count).reshape(k_count, 9)
+        data = np.concatenate([diag, -ci, -ci]).reshape(-1, 3, 3)[self._order]
+        return np.asarray(data, dtype=np.float64)
+
     def dense(self, data: FloatArray) -> FloatArray:
         """``H`` as a dense (3K, 3K) array: for small clusters, where building and factorising a sparse
         matrix costs more than the whole dense solve."""

@@ -115,6 +115,7 @@ def solve_cluster_epochs(
     covariance: CovarianceMode | str = CovarianceMode.EXACT,
     linear_solver: LinearSolver | str = LinearSolver.AUTO,
     warm_start: bool = True,
+    heights: npt.ArrayLike | None = None,
 ) -> ClusterSolution:
     """Joint solve of every epoch (the ``uwbswarm solve --inter-ranges`` path).
 
@@ -129,6 +130,8 @@ def solve_cluster_epochs(
         As :func:`uwbswarm.coop.solve_cluster`.
     warm_start : bool
         Start each epoch from the previous solution (UAVs it located), else from :func:`initial_positions`.
+    heights : float or (N, K) float, m, optional
+        Known heights (``--2d``; NaN: z free), as in :func:`uwbswarm.coop.solve_cluster`.
 
     Returns
     -------
@@ -145,6 +148,7 @@ def solve_cluster_epochs(
     si = (
         None if sigma_inter is None else np.broadcast_to(np.asarray(sigma_inter, dtype=np.float64), (n, k, k))
     )
+    hz = None if heights is None else np.broadcast_to(np.asarray(heights, dtype=np.float64), (n, k))
     pos = np.full((n, k, 3), np.nan)
     cov = np.full((n, k, 3, 3), np.nan)
     status = np.zeros((n, k), dtype=np.int64)
@@ -173,6 +177,7 @@ def solve_cluster_epochs(
             max_iter=max_iter,
             covariance=covariance,
             linear_solver=linear_solver,
+            heights=None if hz is None else hz[e],
         )
         pos[e], cov[e], status[e] = fix.positions, fix.covariance, fix.status
         na[e], ni[e], its[e], conv[e] = fix.n_anchor, fix.n_inter, fix.iterations, fix.converged

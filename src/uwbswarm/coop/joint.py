@@ -42,7 +42,7 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.choice import Choice
-from uwbswarm.coop._linalg import covariances, solve_dense, solve_normal
+from uwbswarm.coop._linalg import covariances, positive_definite, solve_dense, solve_normal
 from uwbswarm.coop._loss import DEFAULT_SCALE, Loss
 from uwbswarm.coop._normal import NormalEquations
 from uwbswarm.coop.links import (
@@ -76,6 +76,20 @@ _DIRECT_MAX_UNKNOWNS = 900
 
 #: Relative cost decrease below which an accepted LM step counts as converged (rounding level).
 _STALL_RTOL = 1e-12
+#: Converged also when a step's squared Mahalanobis length ``dx^T H dx`` (H the information of the
+#: positions) is below this: the step is under 1/1000 of the estimate's own standard deviation, so no
+#: further step changes the estimate by anything its covariance can tell apart. Along a flat valley (tags
+#: in the plane of coplanar anchors, where a range changes with the height only to second order) LM
+#: converges linearly and the step in metres stays above ``tol`` for hundreds of iterations: on the TIERS
+#: case-4 network 30 iterations left 99 % of the windows NOT_CONVERGED 0.05-1 mm from their limit.
+_STEP_MAHAL2 = 1e-6
+#: Plain Gauss-Newton steps before Newton's H is tried: they are cheaper (no test that H is positive definite)
+#: and converge fast where the residuals are small, as in a warm-started epoch (bench_coop's 3 steps).
+_GAUSS_NEWTON_STEPS = 3
+#: Weight (relative to the largest diagonal entry of H, plus 1) pinning the height of a UAV whose height is
+#: known: its z step is then below 1e-10 of what the ranges pull, and z is reset to the height after every
+#: step, so rounding cannot move it.
+_PIN = 1e10
 
 #: Up to this many unknowns (50 UAVs) the direct solver works on a dense matrix: building and factorising a
 #: sparse one costs more than the whole dense solve there (about 0.5 ms per LM step for a handful of UAVs).
@@ -169,6 +183,7 @@ def solve_cluster(
     tol: float = 1e-9,
     covariance: CovarianceMode | str = CovarianceMode.EXACT,
     linear_solver: LinearSolver | str = LinearSolver.AUTO,
+    heights: npt.ArrayLike | None = None,
 ) -> ClusterFix:
     """Solve the positions of K UAVs of one epoch jointly (sparse Levenberg-Marquardt, IRLS robust loss).
 
@@ -191,10 +206,14 @@ def solve_cluster(
     max_iter : int
         Maximum LM iterations (each one a Jacobian, a weight refresh and a sparse solve).
     tol : float, m
-        Converged when the step is below ``tol`` (max-norm over all coordinates), or when an accepted step
-        lowers the cost by less than 1e-12 of it (rounding level).
+        Converged when the step is below ``tol`` (max-norm over all coordinates), when its Mahalanobis
+        length is below 1/1000 of the estimate's standard deviation, or when an accepted step lowers the
+        cost by less than 1e-12 of it (rounding level).
     covariance : {"exact", "block", "none"}
     linear_solver : {"auto", "direct", "cg"}
+    heights : (K,) float, m, optional
+        Known heights (``--2d``): a UAV with a finite height is solved in x, y only, its z held at it (and
+        its covariance's z row and column 0, as in 2-D per-UAV fixes). NaN: z free.
 
     Returns
     -------
@@ -210,6 +229,7 @@ def solve_cluster(
         tol=tol,
         covariance=covariance,
         linear_solver=linear_solver,
+        heights=heights,
     )
 
 
@@ -223,6 +243,7 @@ def solve_cluster_links(
     tol: float = 1e-9,
     covariance: CovarianceMode | str = CovarianceMode.EXACT,
     linear_solver: LinearSolver | str = LinearSolver.AUTO,
+    heights: npt.ArrayLike | None = None,
 ) -> ClusterFix:
     """:func:`solve_cluster` on ranges already collected by :func:`build_links` / :func:`links_from_edges`."""
     lossv = Loss.parse(loss, among=IRLS_LOSSES)
@@ -246,6 +267,13 @@ def solve_cluster_links(
         x[:] = links.anchors.mean(axis=0)
     elif np.any(bad_rows):
         x[bad_rows] = x[~bad_rows].mean(axis=0)
+    pinned = np.zeros(k_count, dtype=bool)
+    if heights is not None:
+        h = np.asarray(heights, dtype=np.float64)
+        if h.shape != (k_count,):
+            raise GeometryError(f"heights has shape {h.shape}; expected ({k_count},)")
+        pinned = np.isfinite(h)
+        x[pinned, 2] = h[pinned]
     obs = observable(links)
     # Jitter coincident starts: a zero-length inter-UAV vector has no direction.
     if links.i_uav.size:
@@ -254,8 +282,9 @@ def solve_cluster_links(
             x[links.j_uav[same]] += 1e-3 * np.array([1.0, 0.7, 0.3])
     # Unobservable UAVs get a unit prior on their start so H stays invertible; they are reported NaN.
     prior = np.repeat(np.where(obs, 0.0, 1.0), 3)
+    pin_rows = 3 * np.flatnonzero(pinned) + 2
     lam, nu = 1e-4, 2.0
-    converged = False
+    converged = negligible = False
     it = 0
     ne = NormalEquations(
         links.anchors,
@@ -277,12 +306,22 @@ def solve_cluster_links(
         it += 1
         data, g = ne.assemble(u, ga, gi, w)
         diag = np.einsum("kii->ki", data[slot]).ravel()
+        pin = np.zeros(3 * k_count)
+        pin[pin_rows] = _PIN * (1.0 + float(diag.max(initial=0.0)))
         accepted = False
         step = np.zeros(3 * k_count)
+        # After _GAUSS_NEWTON_STEPS, Newton's H (the ranges' curvature added) where it is positive definite,
+        # as it is near a minimum: Gauss-Newton's alone converges only linearly where the residuals are large
+        # against that curvature (tags near the plane of coplanar anchors, ranges with a common bias): 30+
+        # alternating steps per window on the TIERS case-4 network. Farther out, Gauss-Newton's H.
+        if use_direct and it > _GAUSS_NEWTON_STEPS:
+            full = data + ne.curvature(x, u, w)
+            if positive_definite(ne.dense(full) if dense else ne.matrix(full), prior + pin):
+                data = full
         h_dense = ne.dense(data) if dense else None
         for _ in range(8):
             # Marquardt damping: (H + lambda diag(H)) dx = -g
-            damping = lam * diag + prior + 1e-12
+            damping = lam * diag + prior + pin + 1e-12
             if h_dense is not None:
                 damped_h = h_dense.copy()
                 damped_h[np.diag_indices(3 * k_count)] += damping
@@ -292,6 +331,7 @@ def solve_cluster_links(
                 damped[slot, np.arange(3)[:, None], np.arange(3)[:, None]] += damping.reshape(k_count, 3).T
                 step = solve_normal(ne.matrix(damped), -g, k_count, use_direct)
             x_new = x + step.reshape(k_count, 3)
+            x_new[pinned, 2] = x[pinned, 2]
             cost_new = _robust_cost(ne.residuals(x_new), lossv, c)
             if cost_new <= cost:
                 # Nielsen's damping update from the gain ratio (actual / predicted cost reduction):
@@ -304,9 +344,13 @@ def solve_cluster_links(
                 break
             lam *= nu
             nu *= 2.0
+        # dx^T H dx from (H + D) dx = -g, without forming H dx: -g . dx - dx^T D dx (D the damping, which
+        # holds the pins: their z steps are ~0, so they add nothing).
+        mahal2 = -float(g @ step) - float(step @ (damping * step))
         small = step.size == 0 or float(np.max(np.abs(step))) < tol
+        negligible = mahal2 < _STEP_MAHAL2
         if not accepted:
-            converged = small or cost == 0.0
+            converged = small or negligible or cost == 0.0
             break
         # Converged also when an accepted step no longer lowers the cost beyond rounding: along a flat
         # valley (few anchors per UAV) Gauss-Newton converges only linearly and the step can stay above tol.
@@ -318,8 +362,17 @@ def solve_cluster_links(
         if small or stalled:
             converged = True
             break
+    # Out of iterations with a last step the estimate's covariance cannot tell from none: converged.
+    converged = converged or negligible
     data, _g = ne.assemble(u, ga, gi, w)
+    if pinned.any():
+        # A known height is known: pinned in H, then its row and column of the covariance are 0.
+        top = _PIN * (1.0 + float(np.einsum("kii->ki", data[slot]).max(initial=0.0)))
+        data[slot[pinned], 2, 2] += top
     cov = covariances(ne.dense(data) if dense else ne.matrix(data), k_count, obs, cov_mode.value)
+    if pinned.any():
+        cov[pinned, 2, :] = 0.0
+        cov[pinned, :, 2] = 0.0
     return _pack(links, x, u, w, cov, obs, it, converged, cost)
 
 

@@ -197,7 +197,8 @@ def solve_ranges(
     notes.extend(_unit_mismatch(frame["range_m"].to_numpy(np.float64), anchors.positions, anchors_source))
     key = "epoch" if "epoch" in frame.columns else "t"
     if opts.height_column and "height" not in frame.columns:
-        raise ConfigError(f"{source}: --2d without --height needs a 'height' column (m)")
+        where = source if ranges is not None else inter_source
+        raise ConfigError(f"{where}: --2d without --height needs a 'height' column (m)")
     runs = [None] if "run" not in frame.columns else list(pd.unique(frame["run"]))
     estimates: list[Estimates] = []
     labels: list[object] = []
@@ -491,7 +492,9 @@ def _snapshots(
         ok = (ii < n) & (keys[np.clip(ii, 0, n - 1)] == g.inter_key)
         inter[ii[ok], g.inter_a[ok], g.inter_b[ok]] = g.inter_r[ok]
         inter[ii[ok], g.inter_b[ok], g.inter_a[ok]] = g.inter_r[ok]
-        return solve_cluster_epochs(block_anchors, dense, inter, sigma=sigma).to_estimates(keys, tags, g.key)
+        known = _known_heights(heights, opts)
+        sol = solve_cluster_epochs(block_anchors, dense, inter, sigma=sigma, heights=known)
+        return sol.to_estimates(keys, tags, g.key)
     if opts.bodies:
         from uwbswarm.pipeline.pose import poses_from_ranges
 
@@ -500,6 +503,13 @@ def _snapshots(
     return Estimates(
         g.key, keys, tags, pos, cov, used.astype(np.int64), status.astype(np.int64), None, None, name
     )
+
+
+def _known_heights(heights: FloatArray | None, opts: SolveOptions) -> FloatArray | float | None:
+    """The heights a joint solve holds its tags at: the table's column, else ``--height``; None in 3-D."""
+    if not opts.two_d:
+        return None
+    return heights if heights is not None else opts.height
 
 
 def _snapshot_times(g: RangeGroup, keys: FloatArray) -> FloatArray:
@@ -539,7 +549,8 @@ def _windowed(
         il = g.inter_a * k + g.inter_b
         inter = latest_in_window(g.inter_t, il, g.inter_r, out_t, k * k, max_age).reshape(len(out_t), k, k)
         inter = np.fmin(inter, np.swapaxes(inter, 1, 2))
-        sol = solve_cluster_epochs(block_anchors, snap, inter, sigma=sigma)
+        known = _known_heights(heights, opts)
+        sol = solve_cluster_epochs(block_anchors, snap, inter, sigma=sigma, heights=known)
         return sol.to_estimates(out_t, tags, "t", method="cooperative-window")
     if opts.bodies:
         from uwbswarm.pipeline.pose import poses_from_ranges
