@@ -187,6 +187,10 @@ def test_a_ros2_output_never_replaces_files_beside_its_bag(
     argv = ["solve", "--anchors", "anchors.csv", "--ranges", "timed.csv", "-o", "est.db3"]
     assert main(argv) == 0
     assert main(argv) == 0  # its own bag: replaced
+    capsys.readouterr()
+    assert main([*argv[:-1], "est.mcap"]) == 1  # the folder est of -o est.db3: not replaced unasked
+    _one_error_line(capsys, "solve", "the folder est holds a bag written as -o est.db3", "remove est first")
+    assert (inputs / "est" / "est.db3").is_file()
     (inputs / "est" / "notes.txt").write_text("mine\n")
     capsys.readouterr()
     assert main(argv) == 1

@@ -124,6 +124,14 @@ def _check_own_bag(p: Path, target: Path) -> None:
             f"{p}: {target} holds a recording ({listed}), not uwbswarm's estimates; it is never replaced: "
             "choose another output"
         )
+    if target.is_dir():
+        stored = sorted({e.suffix.lower() for e in target.iterdir() if e.suffix.lower() in ROS2_SUFFIXES})
+        if stored and p.suffix.lower() not in stored:
+            # X.db3 and X.mcap are both the folder X: one must not replace the other unasked.
+            raise ConfigError(
+                f"{p}: the folder {target} holds a bag written as -o {target}{stored[0]}, which this output "
+                f"would replace: choose another output, or remove {target} first"
+            )
 
 
 def _atomic(path: Path, write: Callable[[Path], object]) -> Path:
