@@ -3,7 +3,8 @@
 :func:`group_ranges` turns the validated tables of one run into :class:`RangeGroup` (anchor and tag indices,
 times, ranges), :func:`split_inter` sorts inter-node rows by role (a node is an anchor when its id is in the
 anchors table and is not a tag of the range table), and :func:`is_asynchronous` tells snapshots from
-ranges that come at their own times.
+ranges that come at their own times; :func:`stale_repeats` finds the ranges of snapshots that repeat the
+previous epoch's value while the tag moved.
 """
 
 from __future__ import annotations
@@ -35,7 +36,18 @@ __all__ = [
     "keep_rows",
     "remove_biases",
     "split_inter",
+    "stale_repeats",
 ]
+
+#: A tag moved between two epochs when the median change of its ranges (same channel) exceeds this, m: the
+#: 0.1 m prior noise. A tag at rest changes its ranges by noise alone, about 0.95 sigma at the median (the
+#: difference of two draws): 0.03-0.05 m for LinkTrack modules in line of sight. A UAV flying between
+#: waypoints changes them by more: 0.27 m at the median in the real Zhang flights (points 0.5 m apart).
+#: Where a noisier radio at rest passes it, what is lost is the few ranges that quantisation repeats.
+STALE_MOVE_M = 0.1
+#: Fewest repeated ranges of one epoch for it to count as a frame sent again (three LinkTrack ranges at rest
+#: repeat together with a chance of about 1e-3).
+_RESENT_MIN = 4
 
 
 @dataclass(slots=True)
@@ -208,3 +220,32 @@ def channel_blocks(
         return [(int(c), g.channel == c, g.anchor, 1) for c in chans]
     col = np.searchsorted(chans, g.channel) * n_anchors + g.anchor
     return [(None, np.ones(len(g.r), bool), col.astype(np.int64), len(chans))]
+
+
+def stale_repeats(g: RangeGroup) -> npt.NDArray[np.bool_]:
+    """Ranges of snapshots (epoch-keyed) equal to the previous epoch's on the same link and channel while
+    the tag moved (:data:`STALE_MOVE_M`): a module that lost a ranging cycle sends its last value again.
+
+    A moving tag cannot keep a centimetre-quantised range identical from one epoch to the next, and the
+    real Zhang 2025 flights repeat 17-18 % of their ranges that way: per-fix solves used them as new
+    measurements of a place the UAV had left. A tag at rest repeats values by chance (quantisation), and
+    those are kept: they are measurements. An epoch whose every range repeats the previous one is a frame
+    sent again, stale too: at rest, noise alone leaves eight ranges identical with a chance of 1e-8."""
+    import pandas as pd
+
+    out = np.zeros(len(g.r), dtype=bool)
+    if g.key != "epoch" or len(g.r) < 2:
+        return out
+    channel = g.channel if g.channel is not None else np.zeros(len(g.r), np.int64)
+    f = pd.DataFrame({"tag": g.tag, "channel": channel, "anchor": g.anchor, "epoch": g.key_values, "r": g.r})
+    f = f.sort_values(["tag", "channel", "anchor", "epoch"], kind="stable")
+    link = f.groupby(["tag", "channel", "anchor"], sort=False)
+    prev_r, prev_e = link["r"].shift(1), link["epoch"].shift(1)
+    follows = (f["epoch"] - prev_e) == 1
+    change = (f["r"] - prev_r).abs().where(follows)
+    epoch = change.groupby([f["tag"], f["channel"], f["epoch"]])
+    moved = epoch.transform("median") > STALE_MOVE_M
+    resent = (epoch.transform("max") == 0.0) & (epoch.transform("count") >= _RESENT_MIN)
+    stale = follows & (change == 0.0) & (moved | resent)
+    out[f.index[stale.to_numpy()]] = True
+    return out

@@ -49,6 +49,7 @@ from uwbswarm.pipeline.inputs import (
     keep_rows,
     remove_biases,
     split_inter,
+    stale_repeats,
 )
 from uwbswarm.pipeline.options import SolveOptions, TrackMode
 
@@ -227,6 +228,14 @@ def solve_ranges(
             name = f"ranges beyond the plausible maximum {max_range:.0f} m (not used)"
             counts[name] = counts.get(name, 0) + int(gross.sum())
         keep_rows(group, ~(bad | gross))
+        stale = stale_repeats(group)
+        if stale.any():
+            name = (
+                "stale repeats (a range equal to the previous epoch's while the tag moved, or a frame sent "
+                "again; not used)"
+            )
+            counts[name] = counts.get(name, 0) + int(stale.sum())
+            keep_rows(group, ~stale)
         out, asynchronous, method, said = solve_honestly(group, tags, anchors, opts, notes, _solve_group)
         notes.extend(said)
         estimates.extend(out)
