@@ -131,3 +131,18 @@ def test_a_single_value_option_given_twice_is_an_error(
     )
     assert got.anchors == "c.csv"
     assert build_parser([]).parse_args(["-v", "-v"]).verbose == 2
+
+
+def test_an_error_about_a_path_from_the_file_says_where_it_came_from(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "uwbswarm.toml").write_text('[solve]\nanchors = "survey.csv"\nranges = "r.csv"\n')
+    assert main(["--config", "uwbswarm.toml", "solve", "-o", "x.csv"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        "uwbswarm solve: error: survey.csv: no such file (survey.csv is [solve] anchors of uwbswarm.toml)"
+    )
+    # Given on the command line instead, the name is the user's own: nothing is added.
+    assert main(["--config", "uwbswarm.toml", "solve", "--anchors", "mine.csv", "-o", "x.csv"]) == 1
+    assert capsys.readouterr().err.strip() == "uwbswarm solve: error: mine.csv: no such file"

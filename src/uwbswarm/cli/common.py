@@ -122,6 +122,19 @@ class ConfigDefaults:
 
     path: str
     lists: tuple[tuple[str, int, tuple[str, ...]], ...] = ()
+    texts: tuple[tuple[str, str, str, tuple[str, ...]], ...] = ()
+
+    def origin(self, args: argparse.Namespace, argv: Sequence[str], message: str) -> str:
+        """`` (X is [section] key of FILE)`` when ``message`` starts with a text value X the file gave and
+        the command line did not replace: an error about a missing ``anchors.csv`` then says where that
+        name came from. Empty otherwise."""
+        for dest, where, text, options in self.texts:
+            given = any(tok in options or tok.split("=", 1)[0] in options for tok in argv)
+            value = getattr(args, dest, None)
+            kept = value == text or (isinstance(value, list) and text in map(str, value))
+            if not given and kept and message.startswith(f"{text}:"):
+                return f" ({text} is {where})"
+        return ""
 
 
 def split_config_option(argv: Sequence[str]) -> tuple[list[str], str | None]:
@@ -265,6 +278,7 @@ def apply_config(
     keys = _known_keys(leaf)
     defaults: dict[str, object] = {}
     lists: list[tuple[str, int, tuple[str, ...]]] = []
+    texts: list[tuple[str, str, str, tuple[str, ...]]] = []
     for key, value in table.items():
         where = f"{path}: [{section}] {key}"
         action = keys.get(key)
@@ -273,6 +287,10 @@ def apply_config(
                 {a.option_strings[-1].lstrip("-") if a.option_strings else a.dest for a in keys.values()}
             )
             raise ConfigError(f"{where}: no such option; expected some of {valid}")
+        for text in value if isinstance(value, list) else [value]:
+            if isinstance(text, str):
+                said = f"[{section}] {key} of {path}"
+                texts.append((action.dest, said, text, tuple(action.option_strings)))
         if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
             if not isinstance(value, bool):
                 raise ConfigError(f"{where}: {value!r}; this flag takes true or false")
@@ -298,7 +316,7 @@ def apply_config(
             action.nargs = "?" if action.nargs is None else action.nargs
             action.default = defaults[action.dest]
     leaf.set_defaults(**defaults)
-    return ConfigDefaults(path, tuple(lists))
+    return ConfigDefaults(path, tuple(lists), tuple(texts))
 
 
 def finish_config(args: argparse.Namespace, argv: Sequence[str], config: ConfigDefaults) -> None:

@@ -99,7 +99,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         code: int = args.func(args)
     except UwbSwarmError as err:
-        print(f"uwbswarm {args.command}: error: {err}", file=sys.stderr)
+        origin = config.origin(args, argv, str(err)) if config is not None else ""
+        print(f"uwbswarm {args.command}: error: {err}{origin}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"uwbswarm {args.command}: interrupted", file=sys.stderr)
