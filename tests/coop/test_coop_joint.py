@@ -284,9 +284,10 @@ def test_large_residuals_near_the_anchors_plane_converge() -> None:
         d, q = _floor_ranges(rng)
         x0 = FLOOR_TAGS + np.array([0.0, 0.0, 1.0])
         fix = solve_cluster(FLOOR_ANCHORS, d, q, x0=x0, sigma=0.02)
-        # Gauss-Newton alone left 4 of these 20 NOT_CONVERGED after 30 iterations.
+        # Gauss-Newton alone left 4 of these 20 NOT_CONVERGED after 30 iterations. (The 0.08 m per link
+        # fails the residual test at 0.02 m: INCONSISTENT, as it should.)
         assert fix.converged and fix.iterations <= 15
-        assert np.all(fix.status == ClusterStatus.OK)
+        assert np.all(fix.status != ClusterStatus.NOT_CONVERGED)
         tight = solve_cluster(FLOOR_ANCHORS, d, q, x0=x0, sigma=0.02, max_iter=500, tol=1e-12)
         np.testing.assert_allclose(fix.positions, tight.positions, atol=1e-6)
 
@@ -321,3 +322,22 @@ def test_known_heights_join_the_cluster() -> None:
     assert fix.covariance[0, 2, 2] > 0.0
     with pytest.raises(GeometryError, match="heights has shape"):
         solve_cluster(BOX, d, q, x0=p, heights=heights[:3])
+
+
+def test_a_uav_whose_ranges_do_not_fit_is_inconsistent() -> None:
+    rng = np.random.default_rng(6)
+    p = cluster(rng, 6)
+    d, q = exact_ranges(BOX, p)
+    d = d + rng.normal(0.0, 0.1, d.shape)
+    q = np.triu(q + rng.normal(0.0, 0.1, q.shape), 1)
+    q[q == 0] = np.nan
+    x0 = p + rng.normal(0.0, 0.3, p.shape)
+    assert np.all(solve_cluster(BOX, d, q, x0=x0).status == ClusterStatus.OK)
+    d[2, :4] += 0.6  # four of UAV 2's eight ranges read long (NLOS): no position fits them
+    fix = solve_cluster(BOX, d, q, x0=x0)
+    assert fix.status[2] == ClusterStatus.INCONSISTENT
+    assert np.sum(fix.status == ClusterStatus.OK) >= 4
+    # Known heights leave each UAV one more degree of freedom; ranges that fit still pass.
+    d[2, :4] -= 0.6
+    held = solve_cluster(BOX, d, q, x0=x0, heights=p[:, 2])
+    assert np.all(held.status == ClusterStatus.OK)

@@ -441,10 +441,13 @@ def test_inter_node_ranges_with_a_known_height_hold_the_tags_at_it() -> None:
     has = np.isfinite(est.positions).all(axis=-1)
     np.testing.assert_array_equal(est.positions[has][:, 2], 3.0)
     assert (est.sigma[..., 2][has] == 0.0).all()
-    assert est.ok.mean() >= WINDOW_OK_SHARE
-    # The height is stated, not true (the tags fly 2.2-3.8 m): the horizontal error stays that of a fix.
+    # The height is stated, not true (the tags fly 2.2-3.8 m): the windows where it is far off fail their
+    # residual test, and those that pass are where it is about right.
+    off = np.abs(_truth(est)[..., 2] - 3.0)
+    assert est.ok.any() and (est.status[has & ~est.ok] == Status.INCONSISTENT).mean() > 0.9
+    assert np.median(off[est.ok]) < 0.5 * np.median(off[has & ~est.ok])
     horizontal = np.linalg.norm((est.positions - _truth(est))[..., :2], axis=-1)
-    assert _rmse(horizontal[est.ok]) < 2 * WINDOW_RMSE_M
+    assert _rmse(horizontal[est.ok]) < WINDOW_RMSE_M
 
 
 def test_a_missing_height_column_names_the_inter_node_table() -> None:

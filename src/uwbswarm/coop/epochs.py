@@ -36,7 +36,7 @@ class ClusterSolution:
     positions : (N, K, 3) float, m
     covariance : (N, K, 3, 3) float, m^2
     status : (N, K) int
-        :class:`~uwbswarm.estimate.Status` codes (OK, NOT_CONVERGED or UNOBSERVABLE).
+        :class:`~uwbswarm.estimate.Status` codes (OK, NOT_CONVERGED, INCONSISTENT or UNOBSERVABLE).
     n_anchor, n_inter : (N, K) int
     iterations : (N,) int
     converged : (N,) bool

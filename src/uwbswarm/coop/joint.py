@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from uwbswarm.arrays import FloatArray, IntArray
+from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.choice import Choice
 from uwbswarm.coop._linalg import covariances, positive_definite, solve_dense, solve_normal
 from uwbswarm.coop._loss import DEFAULT_SCALE, Loss
@@ -67,6 +67,7 @@ __all__ = [
     "cluster_jacobian",
     "cluster_residuals",
     "links_from_edges",
+    "residual_test",
     "solve_cluster",
     "solve_cluster_links",
 ]
@@ -97,7 +98,8 @@ _DENSE_MAX_UNKNOWNS = 150
 
 
 #: Per-UAV outcome of a joint solve, in the one status vocabulary (:class:`uwbswarm.estimate.Status`):
-#: OK, NOT_CONVERGED, or UNOBSERVABLE (the UAV's component of the graph reaches too few anchors).
+#: OK, NOT_CONVERGED, INCONSISTENT (its residual test fails, :func:`residual_test`), or UNOBSERVABLE (the
+#: UAV's component of the graph reaches too few anchors).
 ClusterStatus = Status
 
 
@@ -143,7 +145,7 @@ class ClusterFix:
     n_anchor, n_inter : (K,) int
         Anchor and inter-UAV ranges used per UAV.
     status : (K,) int
-        :class:`~uwbswarm.estimate.Status` codes (OK, NOT_CONVERGED or UNOBSERVABLE).
+        :class:`~uwbswarm.estimate.Status` codes (OK, NOT_CONVERGED, INCONSISTENT or UNOBSERVABLE).
     iterations : int
     converged : bool
     cost : float
@@ -373,7 +375,34 @@ def solve_cluster_links(
     if pinned.any():
         cov[pinned, 2, :] = 0.0
         cov[pinned, :, 2] = 0.0
-    return _pack(links, x, u, w, cov, obs, it, converged, cost)
+    return _pack(links, x, u, w, cov, obs, it, converged, cost, np.where(pinned, 2, 3))
+
+
+def residual_test(links: ClusterLinks, u: FloatArray, w: FloatArray, unknowns: IntArray) -> BoolArray:
+    """Per UAV, whether its ranges fail the chi-square test at their sigmas (false-alarm rate
+    :data:`~uwbswarm.solvers.robust.DEFAULT_ALPHA`, the per-fix solvers' rate).
+
+    The cluster's ``sum w u²`` over all ranges, on ``sum w - unknowns`` degrees of freedom, is split among
+    the UAVs: each gets its anchor ranges and half of each inter-UAV range it is an end of, and their
+    degrees of freedom likewise less its own unknowns. A UAV with no degree of freedom left is not tested.
+    (The weights are the robust loss's: a range it set aside does not count.)"""
+    from scipy.stats import chi2
+
+    from uwbswarm.solvers.robust import DEFAULT_ALPHA
+
+    k_count, la = links.n_uav, links.a_uav.size
+    def per_uav(values: FloatArray) -> FloatArray:
+        # (bincount of no weights is integer: float from the start)
+        own = np.bincount(links.a_uav, values[:la], k_count).astype(np.float64)
+        ends = np.bincount(links.i_uav, values[la:], k_count) + np.bincount(links.j_uav, values[la:], k_count)
+        return own + 0.5 * ends
+
+    t = per_uav(w * u * u)
+    dof = per_uav(w) - unknowns
+    tested = dof >= 1.0
+    out = np.zeros(k_count, dtype=bool)
+    out[tested] = t[tested] > chi2.isf(DEFAULT_ALPHA, dof[tested])
+    return out
 
 
 def _pack(
@@ -386,7 +415,11 @@ def _pack(
     it: int,
     converged: bool,
     cost: float,
+    unknowns: IntArray | None = None,
 ) -> ClusterFix:
+    """The result of a solve, with each UAV's status: UNOBSERVABLE, NOT_CONVERGED, INCONSISTENT (its
+    residual test fails, :func:`residual_test`) or OK. ``unknowns`` (K,): coordinates solved per UAV (3;
+    2 where the height is known)."""
     k_count, m_count = links.n_uav, links.anchors.shape[0]
     la = links.a_uav.size
     res_a = np.full((k_count, m_count), np.nan)
@@ -397,6 +430,9 @@ def _pack(
     n_inter = np.bincount(links.i_uav, minlength=k_count) + np.bincount(links.j_uav, minlength=k_count)
     ok_code = ClusterStatus.OK if converged else ClusterStatus.NOT_CONVERGED
     status = np.where(obs, int(ok_code), int(ClusterStatus.UNOBSERVABLE)).astype(np.int64)
+    free = np.full(k_count, 3, np.int64) if unknowns is None else unknowns
+    fails = residual_test(links, u, w, free) & (status == ClusterStatus.OK)
+    status[fails] = int(ClusterStatus.INCONSISTENT)
     return ClusterFix(
         positions=np.where(obs[:, None], x, np.nan),
         covariance=cov,
