@@ -18,6 +18,7 @@ from bag_synthetic import (
     POSES,
     REV,
     unindexed,
+    write_bag,
     write_ros1,
     write_ros2,
 )
@@ -329,3 +330,36 @@ def test_a_mapping_gives_a_ranged_node_one_role(
         tables = read_bag(bags["ros1"], mapping=read_bag_map(typo))
     assert tables.truth is not None
     assert "typo.toml: nodes [9] of the mapping are in no range topic" in caplog.text
+
+
+@pytest.mark.parametrize("compression", ["none", "lz4"])
+def test_payload_bytes_that_look_like_a_message_record_are_not_taken_for_one(
+    tmp_path: Path, compression: str
+) -> None:
+    """The walk of a bag without its index finds message records by their header pattern all at once: a
+    message whose payload holds that very pattern (a bag inside a bag, a hex dump) must not add a message."""
+    import struct
+
+    from uwbswarm.io.bag_recover import recover_ros1
+    from uwbswarm.io.bagcols import Ros1Index
+
+    # A whole message record as rosbags writes it (op, conn, time; 38-byte header), with 4 data bytes.
+    # (Every byte under 0x80, so that the string's UTF-8 keeps them as they are.)
+    op = struct.pack("<I", 4) + b"op=\x02"
+    conn = struct.pack("<I", 9) + b"conn=" + struct.pack("<I", 0)
+    stamp = struct.pack("<I", 13) + b"time=" + struct.pack("<II", 0x10203040, 5)
+    fake = struct.pack("<I", 38) + op + conn + stamp + struct.pack("<I", 4) + b"abcd"
+
+    def build(store: object) -> list[tuple[str, str, int, object]]:
+        string = store.types["std_msgs/msg/String"]  # type: ignore[attr-defined]
+        t0 = 1_700_000_000_000_000_000
+        text = [(fake * (1 + k % 3)).decode("latin-1") for k in range(200)]
+        return [("/dump", "std_msgs/msg/String", t0 + k * 10**7, string(data=text[k])) for k in range(200)]
+
+    whole = write_bag(tmp_path / "dump.bag", build, "ros1", compression=compression, chunk_bytes=4096)
+    killed = tmp_path / "killed.bag"
+    killed.write_bytes(unindexed(whole.read_bytes()))
+    got, want = recover_ros1(killed), Ros1Index.read(whole)
+    assert got is not None and want is not None and len(want.time) == 200
+    for name in ("time", "conn", "chunk", "offset"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name))

@@ -38,6 +38,9 @@ _MESSAGE_HEADS = {
     struct.pack("<I", 4) + b"op=\x02": (17, 7, 25),  # op, conn, time (rosbags)
     struct.pack("<I", 9) + b"conn": (9, 20, 25),  # conn, op, time (rosbag)
 }
+_HEADS = np.array([np.frombuffer(k, np.uint8) for k in _MESSAGE_HEADS], np.uint8)
+_LAYOUTS = np.array(list(_MESSAGE_HEADS.values()), np.int64)
+_TIME_FIELD = np.frombuffer(b"time=", np.uint8)
 
 
 def _connection(head: dict[str, bytes], data: bytes) -> tuple[int, str, str]:
@@ -46,44 +49,81 @@ def _connection(head: dict[str, bytes], data: bytes) -> tuple[int, str, str]:
     return struct.unpack("<I", head["conn"])[0], head["topic"].decode(), f"{pkg}/msg/{name}"
 
 
-def _walk(data: bytes) -> tuple[dict[int, tuple[str, str]], list[tuple[int, int, int]], int]:
-    """The records of a chunk's data: connections (id -> topic, type), messages (time ns, connection id,
-    offset of the record) and how many bytes of ``data`` hold whole records (the walk stops at the first
-    that is none: cut short, or bytes that are no record, such as the zeros a power cut leaves)."""
+def _message_candidates(buf: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Every place in a chunk's data (uint8) where a message record with one of the 38-byte headers of
+    :data:`_MESSAGE_HEADS` could begin, tested as the walk tests a record (header length, field layout, op
+    byte, ``time=``, the record inside the data), all at once: (start, end, time ns, connection id), sorted
+    by start. A place inside another record's data can pass too (payload bytes that happen to look like a
+    header); :func:`_walk` only ever starts at the end of a record, so it never takes one."""
+    n = len(buf)
+    at = np.flatnonzero(buf[: max(n - 8 - _MESSAGE_HEAD_LEN, 0)] == _MESSAGE_HEAD_LEN)
+    at = at[(buf[at + 1] == 0) & (buf[at + 2] == 0) & (buf[at + 3] == 0)]
+    head = buf[at[:, None] + np.arange(4, 12)]
+    kind = np.full(len(at), -1)
+    for k, prefix in enumerate(_HEADS):
+        kind[(head == prefix).all(axis=1)] = k
+    at, kind = at[kind >= 0], kind[kind >= 0]
+    conn_at, op_at, time_at = _LAYOUTS[kind].T
+    ok = (buf[at + 4 + op_at] == 2) & (buf[(at + 4 + time_at)[:, None] + np.arange(5)] == _TIME_FIELD).all(1)
+    at, conn_at, time_at = at[ok], conn_at[ok], time_at[ok]
+
+    def u32(i: np.ndarray) -> np.ndarray:
+        return buf[i[:, None] + np.arange(4)].astype(np.int64) @ (1 << (8 * np.arange(4, dtype=np.int64)))
+
+    end = at + 8 + _MESSAGE_HEAD_LEN + u32(at + 4 + _MESSAGE_HEAD_LEN)
+    inside = end <= n
+    at, end, conn_at, time_at = at[inside], end[inside], conn_at[inside], time_at[inside]
+    return at, end, u32(at + 9 + time_at) * NS_PER_S + u32(at + 13 + time_at), u32(at + 4 + conn_at)
+
+
+def _walk(data: bytes) -> tuple[dict[int, tuple[str, str]], np.ndarray, int]:
+    """The records of a chunk's data: connections (id -> topic, type), messages ((R, 3) int64 of time ns,
+    connection id and offset of the record) and how many bytes of ``data`` hold whole records (the walk
+    stops at the first that is none: cut short, or bytes that are no records, such as the zeros a power
+    cut leaves).
+
+    Each record's length says where the next begins, so the walk is sequential; but the message records
+    with the usual headers are found all at once (:func:`_message_candidates`), and a run of them, each
+    beginning where the last ended, is taken in one step. Only the other records (connections, other
+    headers) are parsed one by one."""
     conns: dict[int, tuple[str, str]] = {}
-    msgs: list[tuple[int, int, int]] = []
+    start, end, t, c = _message_candidates(np.frombuffer(data, np.uint8))
+    # Where a run of candidates breaks: the next candidate does not begin where this one ends.
+    breaks = np.flatnonzero(np.append(end[:-1] != start[1:], True))
+    runs: list[tuple[int, int]] = []  # candidate rows [first, last] taken
+    rows: list[tuple[int, int, int]] = []  # messages with other headers
     at = 0
     while at + 8 <= len(data):
+        first = int(np.searchsorted(start, at))
+        if first < len(start) and start[first] == at:
+            last = int(breaks[np.searchsorted(breaks, first)])
+            runs.append((first, last))
+            at = int(end[last])
+            continue
         (n,) = struct.unpack_from("<I", data, at)
         if n == 0 or at + 8 + n > len(data):
             break
         (length,) = struct.unpack_from("<I", data, at + 4 + n)
-        end = at + 8 + n + length
-        if end > len(data):
+        stop = at + 8 + n + length
+        if stop > len(data):
             break
-        fast = _MESSAGE_HEADS.get(data[at + 4 : at + 12]) if n == _MESSAGE_HEAD_LEN else None
-        if fast is not None and data[at + 4 + fast[2] : at + 9 + fast[2]] == b"time=":
-            conn_at, op_at, time_at = fast
-            if data[at + 4 + op_at] == 2:
-                c = struct.unpack_from("<I", data, at + 4 + conn_at)[0]
-                sec, nsec = struct.unpack_from("<II", data, at + 9 + time_at)
-                msgs.append((sec * NS_PER_S + nsec, c, at))
-                at = end
-                continue
         try:
             head = _fields(data[at + 4 : at + 4 + n])
             if head.get("op") == b"\x07":
-                c, topic, msgtype = _connection(head, data[at + 8 + n : end])
-                conns[c] = (topic, msgtype)
+                k, topic, msgtype = _connection(head, data[at + 8 + n : stop])
+                conns[k] = (topic, msgtype)
             elif head.get("op") == b"\x02":
                 sec, nsec = struct.unpack("<II", head["time"])
-                msgs.append((sec * NS_PER_S + nsec, struct.unpack("<I", head["conn"])[0], at))
+                rows.append((sec * NS_PER_S + nsec, struct.unpack("<I", head["conn"])[0], at))
             else:
                 break  # a chunk holds connection and message records only
         except (_NotColumns, KeyError, struct.error, UnicodeDecodeError):
             break
-        at = end
-    return conns, msgs, at
+        at = stop
+    taken = np.concatenate([np.arange(a, b + 1) for a, b in runs]) if runs else np.zeros(0, np.int64)
+    fast = np.column_stack([t[taken], c[taken], start[taken]])
+    msgs = np.concatenate([fast, np.array(rows, np.int64).reshape(-1, 3)])
+    return conns, msgs[np.argsort(msgs[:, 2], kind="stable")], at
 
 
 def _index_whole(fh: BinaryIO, index_pos: int, n_records: int) -> bool:
@@ -128,7 +168,7 @@ def recover_ros1(path: Path) -> Ros1Index | None:
         why = f"ends at byte {size}, before its index at byte {index_pos} (cut short)"
     else:
         why = f"ends at byte {size}, inside its index from byte {index_pos} (cut short)"
-    table = np.array(rows, np.int64).reshape(-1, 4)
+    table = np.concatenate(rows) if rows else np.zeros((0, 4), np.int64)
     named = np.isin(table[:, 1], list(conn_topic))
     if not named.all():
         lost.append(f"{int((~named).sum())} messages of connections the bag no longer names")
@@ -145,7 +185,7 @@ def recover_ros1(path: Path) -> Ros1Index | None:
 def _chunks(
     fh: BinaryIO, size: int
 ) -> tuple[
-    dict[int, str], dict[str, str], list[tuple[int, int, str]], list[tuple[int, int, int, int]], list[str]
+    dict[int, str], dict[str, str], list[tuple[int, int, str]], list[np.ndarray], list[str]
 ]:
     """Walk the records after the bag header: every chunk's messages, the connections of the chunks and of
     what the index section still holds, and what was lost (a chunk that is not records, or that cannot be
@@ -153,7 +193,7 @@ def _chunks(
     conn_topic: dict[int, str] = {}
     topics: dict[str, str] = {}
     chunks: list[tuple[int, int, str]] = []
-    rows: list[tuple[int, int, int, int]] = []
+    rows: list[np.ndarray] = []
     lost: list[str] = []
     while (start := fh.tell()) < size:
         try:
@@ -192,7 +232,7 @@ def _chunks(
         for c, (topic, msgtype) in conns.items():
             conn_topic[c] = topic
             topics[topic] = msgtype
-        rows += [(t, c, len(chunks), off) for t, c, off in msgs]
+        rows.append(np.column_stack([msgs[:, :2], np.full(len(msgs), len(chunks)), msgs[:, 2]]))
         chunks.append((at, length if whole else len(data), compression))
         if used < len(raw) or not whole:
             # A chunk cut short loses what its size says it held past its last whole message; an open
