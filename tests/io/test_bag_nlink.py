@@ -579,3 +579,54 @@ def _flat(obj: Any, key: str = "") -> list[tuple[str, Any]]:
     if isinstance(obj, list):
         return [kv for v in obj for kv in _flat(v, key)]
     return [(key, obj)]
+
+
+def test_an_unindexed_bag_is_decoded_with_its_own_definitions(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A driver version whose NODE_FRAME3 carries one more field than the documented one: rosbags decodes
+    an intact bag with the definitions it stores, and so must the walk of a bag without its index (with the
+    documented ones it would read every field after the new one from the wrong bytes)."""
+    from rosbags.typesys import get_types_from_msg
+
+    import uwbswarm.io.bag_nlink as bag_nlink
+
+    name = "nlink_parser/msg/LinktrackNodeframe3"
+    variant = bag_nlink.MSG_DEFINITIONS[name].replace("uint8 id\n", "uint8 id\nuint16 firmware\n", 1)
+    standard = bag_nlink.register_nlink
+
+    def register_variant(store: Any) -> None:
+        store.register(get_types_from_msg(variant, name))
+        standard(store)
+
+    def scene(store: Any) -> list[tuple[str, str, int, Any]]:
+        frame, node = store.types[name], store.types["nlink_parser/msg/LinktrackNode2"]
+        return [
+            (
+                "/uav1/nlink_linktrack_nodeframe3",
+                name,
+                T0 + k * 20 * MS,
+                frame(
+                    role=2,
+                    id=1,
+                    firmware=513,
+                    local_time=1000 + 20 * k,
+                    system_time=k,
+                    voltage=4.7,
+                    nodes=[node(role=1, id=a, dis=_cm(3.0 + a + 0.01 * k), fp_rssi=-80.0, rx_rssi=-78.0)
+                           for a in range(4)],
+                ),
+            )
+            for k in range(N)
+        ]
+
+    monkeypatch.setattr(bag_nlink, "register_nlink", register_variant)
+    whole = write_bag(tmp_path / "variant.bag", scene, "ros1")
+    monkeypatch.setattr(bag_nlink, "register_nlink", standard)
+    killed = tmp_path / "killed.bag"
+    killed.write_bytes(unindexed(whole.read_bytes()))
+    got, want = read_bag(killed), read_bag(whole)
+    assert want.ranges is not None and got.ranges is not None and len(want.ranges.frame) == 4 * N
+    first = want.ranges.frame.sort_values(["t", "anchor_id"])["range_m"].to_numpy()[:4]
+    np.testing.assert_allclose(first, [3.0, 4.0, 5.0, 6.0], atol=1e-6)
+    pd.testing.assert_frame_equal(got.ranges.frame, want.ranges.frame)

@@ -334,6 +334,8 @@ def deserialized(
         return None
     store = get_typestore(Stores.ROS2_FOXY if raw.cdr else Stores.ROS1_NOETIC)
     register_nlink(store)
+    if isinstance(index, Ros1Index) and index.definitions:
+        store = _own_types(index, {index.topics[t] for t in topics}, store)
     decode = store.deserialize_cdr if raw.cdr else store.deserialize_ros1
     out = []
     for t_ns, k, start, size in zip(raw.t_ns, raw.conn, raw.start, raw.size, strict=True):
@@ -345,6 +347,39 @@ def deserialized(
             raise DatasetError(f"{index.path}: cannot decode a {msgtype} message on {topic}: {err}") from err
         out.append((topic, msgtype, int(t_ns), msg))
     return out
+
+
+def _own_types(index: Ros1Index, msgtypes: set[str], standard: Any) -> Any:
+    """A type store with the bag's own definitions of ``msgtypes`` (its connection records), as rosbags
+    registers them for an intact bag, each checked against the md5sum the bag gives. A type whose
+    definition the bag lost keeps the standard one (or nlink_parser's)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    from rosbags.typesys.base import TypesysError
+
+    store = get_typestore(Stores.EMPTY)
+    types: dict[str, Any] = {}
+    for msgtype in sorted(msgtypes):
+        if msgtype not in index.definitions:
+            types.update({k: v for k, v in standard.fielddefs.items() if k == msgtype})
+            continue
+        text, md5 = index.definitions[msgtype]
+        try:
+            types.update(get_types_from_msg(text, msgtype))
+        except TypesysError as err:
+            what = f"{index.path}: the bag's definition of {msgtype} does not parse"
+            raise DatasetError(f"{what}: {err}") from err
+    # What the definitions use and do not define (std_msgs/Header ...): the standard types.
+    for name, fields in standard.fielddefs.items():
+        types.setdefault(name, fields)
+    store.register(types)
+    for msgtype in sorted(msgtypes & set(index.definitions)):
+        md5 = index.definitions[msgtype][1]
+        if md5 and store.generate_msgdef(msgtype)[1] != md5:
+            raise DatasetError(
+                f"{index.path}: the bag's definition of {msgtype} does not give its md5sum {md5}: the "
+                "connection record is damaged"
+            )
+    return store
 
 
 def _deserialize(reader: Any, bag: Path, conn: Any, data: bytes) -> Any:

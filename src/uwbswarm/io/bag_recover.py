@@ -43,10 +43,18 @@ _LAYOUTS = np.array(list(_MESSAGE_HEADS.values()), np.int64)
 _TIME_FIELD = np.frombuffer(b"time=", np.uint8)
 
 
-def _connection(head: dict[str, bytes], data: bytes) -> tuple[int, str, str]:
-    """(id, topic, type) of a connection record (its header fields and its data's fields)."""
-    pkg, _, name = _fields(data)["type"].decode().partition("/")
-    return struct.unpack("<I", head["conn"])[0], head["topic"].decode(), f"{pkg}/msg/{name}"
+#: A connection: (topic, message type, its definition, its md5sum).
+_Conn = tuple[str, str, str, str]
+
+
+def _connection(head: dict[str, bytes], data: bytes) -> tuple[int, _Conn]:
+    """(id, (topic, type, definition, md5sum)) of a connection record (its header fields and its data's
+    fields; a record without a definition gives "")."""
+    fields = _fields(data)
+    pkg, _, name = fields["type"].decode().partition("/")
+    text = fields.get("message_definition", b"").decode()
+    md5 = fields.get("md5sum", b"").decode()
+    return struct.unpack("<I", head["conn"])[0], (head["topic"].decode(), f"{pkg}/msg/{name}", text, md5)
 
 
 def _message_candidates(buf: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -76,17 +84,17 @@ def _message_candidates(buf: np.ndarray) -> tuple[np.ndarray, ...]:
     return at, end, u32(at + 9 + time_at) * NS_PER_S + u32(at + 13 + time_at), u32(at + 4 + conn_at)
 
 
-def _walk(data: bytes) -> tuple[dict[int, tuple[str, str]], np.ndarray, int]:
-    """The records of a chunk's data: connections (id -> topic, type), messages ((R, 3) int64 of time ns,
-    connection id and offset of the record) and how many bytes of ``data`` hold whole records (the walk
-    stops at the first that is none: cut short, or bytes that are no records, such as the zeros a power
-    cut leaves).
+def _walk(data: bytes) -> tuple[dict[int, _Conn], np.ndarray, int]:
+    """The records of a chunk's data: connections (id -> topic, type, definition, md5sum), messages ((R, 3)
+    int64 of time ns, connection id and offset of the record) and how many bytes of ``data`` hold whole
+    records (the walk stops at the first that is none: cut short, or bytes that are no records, such as the
+    zeros a power cut leaves).
 
     Each record's length says where the next begins, so the walk is sequential; but the message records
     with the usual headers are found all at once (:func:`_message_candidates`), and a run of them, each
     beginning where the last ended, is taken in one step. Only the other records (connections, other
     headers) are parsed one by one."""
-    conns: dict[int, tuple[str, str]] = {}
+    conns: dict[int, _Conn] = {}
     start, end, t, c = _message_candidates(np.frombuffer(data, np.uint8))
     # Where a run of candidates breaks: the next candidate does not begin where this one ends.
     breaks = np.flatnonzero(np.append(end[:-1] != start[1:], True))
@@ -110,8 +118,7 @@ def _walk(data: bytes) -> tuple[dict[int, tuple[str, str]], np.ndarray, int]:
         try:
             head = _fields(data[at + 4 : at + 4 + n])
             if head.get("op") == b"\x07":
-                k, topic, msgtype = _connection(head, data[at + 8 + n : stop])
-                conns[k] = (topic, msgtype)
+                k, conns[k] = _connection(head, data[at + 8 + n : stop])
             elif head.get("op") == b"\x02":
                 sec, nsec = struct.unpack("<II", head["time"])
                 rows.append((sec * NS_PER_S + nsec, struct.unpack("<I", head["conn"])[0], at))
@@ -159,7 +166,7 @@ def recover_ros1(path: Path) -> Ros1Index | None:
             if 0 < index_pos < size and _index_whole(fh, index_pos, n_index):
                 return None
             fh.seek(at + length)
-            conn_topic, topics, chunks, rows, lost = _chunks(fh, size)
+            conn_topic, topics, definitions, chunks, rows, lost = _chunks(fh, size)
     except (OSError, struct.error, KeyError, ValueError, UnicodeDecodeError, _NotColumns):
         return None
     if index_pos == 0:
@@ -177,21 +184,27 @@ def recover_ros1(path: Path) -> Ros1Index | None:
         f"{path}: the bag {why}; read from its chunks as rosbag reindex would: {len(table)} messages in "
         f"{len(chunks)} chunks" + (f"; lost {', '.join(lost)}" if lost else "")
     )
-    return Ros1Index(
-        path, topics, conn_topic, chunks, table[:, 0], table[:, 1], table[:, 2], table[:, 3], damage
-    )
+    t, c, k, off = table.T
+    return Ros1Index(path, topics, conn_topic, chunks, t, c, k, off, damage, definitions)
 
 
 def _chunks(
     fh: BinaryIO, size: int
 ) -> tuple[
-    dict[int, str], dict[str, str], list[tuple[int, int, str]], list[np.ndarray], list[str]
+    dict[int, str],
+    dict[str, str],
+    dict[str, tuple[str, str]],
+    list[tuple[int, int, str]],
+    list[np.ndarray],
+    list[str],
 ]:
     """Walk the records after the bag header: every chunk's messages, the connections of the chunks and of
-    what the index section still holds, and what was lost (a chunk that is not records, or that cannot be
-    decompressed, is skipped and said; the walk stops at the cut)."""
+    what the index section still holds (id -> topic, topic -> type, type -> (definition, md5sum)), and what
+    was lost (a chunk that is not records, or that cannot be decompressed, is skipped and said; the walk
+    stops at the cut)."""
     conn_topic: dict[int, str] = {}
     topics: dict[str, str] = {}
+    definitions: dict[str, tuple[str, str]] = {}
     chunks: list[tuple[int, int, str]] = []
     rows: list[np.ndarray] = []
     lost: list[str] = []
@@ -204,9 +217,11 @@ def _chunks(
         if op == b"\x07":  # a connection record of the index section: names the chunks' connections too
             fh.seek(at)
             try:
-                c, topic, msgtype = _connection(fields, fh.read(length))
+                c, (topic, msgtype, text, md5) = _connection(fields, fh.read(length))
                 conn_topic.setdefault(c, topic)
                 topics.setdefault(topic, msgtype)
+                if text:
+                    definitions.setdefault(msgtype, (text, md5))
             except (_NotColumns, KeyError, struct.error, UnicodeDecodeError):
                 pass  # cut or damaged: the chunks' own connection records stand
             fh.seek(at + length)
@@ -229,9 +244,11 @@ def _chunks(
             fh.seek(at + length)
             continue
         conns, msgs, used = _walk(raw)
-        for c, (topic, msgtype) in conns.items():
+        for c, (topic, msgtype, text, md5) in conns.items():
             conn_topic[c] = topic
             topics[topic] = msgtype
+            if text:
+                definitions[msgtype] = (text, md5)
         rows.append(np.column_stack([msgs[:, :2], np.full(len(msgs), len(chunks)), msgs[:, 2]]))
         chunks.append((at, length if whole else len(data), compression))
         if used < len(raw) or not whole:
@@ -244,4 +261,4 @@ def _chunks(
         if not whole:
             break
         fh.seek(at + length)
-    return conn_topic, topics, chunks, rows, lost
+    return conn_topic, topics, definitions, chunks, rows, lost

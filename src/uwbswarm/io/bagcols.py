@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import struct
 from contextlib import closing
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path, PurePath
 from typing import TYPE_CHECKING, Any, BinaryIO
 
@@ -354,6 +354,9 @@ class Ros1Index:
     damage : str
         ``""`` for the bag's own index; what is wrong and what was lost for one rebuilt from the chunks of a
         bag without it (:func:`uwbswarm.io.bag_recover.recover_ros1`).
+    definitions : dict of str to (str, str)
+        Message type -> (its definition, md5sum) as the bag's connection records give them; filled for a
+        rebuilt index, whose messages are decoded here with them (rosbags reads them from an intact bag).
     """
 
     path: Path
@@ -365,6 +368,7 @@ class Ros1Index:
     chunk: I64
     offset: I64
     damage: str = ""
+    definitions: dict[str, tuple[str, str]] = field(default_factory=dict)
 
     @classmethod
     def read(cls, path: Path) -> Ros1Index | None:
