@@ -341,3 +341,59 @@ def test_a_uav_whose_ranges_do_not_fit_is_inconsistent() -> None:
     d[2, :4] -= 0.6
     held = solve_cluster(BOX, d, q, x0=x0, heights=p[:, 2])
     assert np.all(held.status == ClusterStatus.OK)
+
+
+def test_known_heights_hold_from_coincident_starts() -> None:
+    rng = np.random.default_rng(7)
+    p = cluster(rng, 3)
+    p[:, 2] = 3.0
+    d, q = exact_ranges(BOX, p)
+    fix = solve_cluster(BOX, d, q, x0=np.full((3, 3), np.nan), heights=3.0)  # all start at the anchors' mean
+    np.testing.assert_array_equal(fix.positions[:, 2], 3.0)
+    np.testing.assert_allclose(fix.positions, p, atol=ATOL_M)
+    with pytest.raises(GeometryError, match="heights hold inf"):
+        solve_cluster(BOX, d, q, x0=p, heights=[3.0, np.inf, 3.0])
+
+
+def test_curvature_is_the_rest_of_the_costs_hessian() -> None:
+    """Gauss-Newton's H plus :meth:`NormalEquations.curvature` is the Hessian of 0.5 sum u² (finite
+    differences of the gradient)."""
+    rng = np.random.default_rng(8)
+    p = cluster(rng, 4)
+    d, q = exact_ranges(BOX, p)
+    d = d + rng.normal(0.0, 0.3, d.shape)
+    q = np.triu(q + rng.normal(0.0, 0.3, q.shape), 1)
+    q[q == 0] = np.nan
+    links = build_links(BOX, d, q, sigma=0.1)
+    ne = NormalEquations(
+        links.anchors, links.a_uav, links.a_anchor, links.a_range, links.a_sigma,
+        links.i_uav, links.j_uav, links.i_range, links.i_sigma, links.n_uav,
+    )
+
+    def grad(x: np.ndarray) -> np.ndarray:
+        u, ga, gi = ne.gradients(x)
+        return ne.assemble(u, ga, gi, np.ones_like(u))[1]
+
+    u, ga, gi = ne.gradients(p)
+    w = np.ones_like(u)
+    full = ne.dense(ne.assemble(u, ga, gi, w)[0] + ne.curvature(p, u, w))
+    step = 1e-6
+    numeric = np.empty_like(full)
+    for i in range(full.shape[0]):
+        e = np.zeros(full.shape[0])
+        e[i] = step
+        numeric[:, i] = (grad(p + e.reshape(p.shape)) - grad(p - e.reshape(p.shape))) / (2 * step)
+    np.testing.assert_allclose(full, numeric, rtol=1e-5, atol=1e-3)
+
+
+def test_positive_definite_dense_and_sparse_agree() -> None:
+    from uwbswarm.coop._linalg import positive_definite
+
+    swap = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # indefinite, zero first pivot
+    rng = np.random.default_rng(9)
+    a = rng.normal(size=(6, 6))
+    cases = [(swap, False), (a @ a.T + 0.1 * np.eye(6), True), (a + a.T, False)]
+    for h, want in cases:
+        zero = np.zeros(len(h))
+        assert positive_definite(h, zero) is want
+        assert positive_definite(sp.bsr_matrix(h, blocksize=(3, 3)), zero) is want

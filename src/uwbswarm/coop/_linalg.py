@@ -99,7 +99,8 @@ def positive_definite(h: sp.bsr_matrix | FloatArray, shift: FloatArray) -> bool:
         lu = spla.splu(hc, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0)
     except RuntimeError:  # an exactly singular pivot
         return False
-    return bool(np.all(lu.U.diagonal() > 0.0))
+    # A zero pivot makes SuperLU swap rows even so; then the pivots are no longer the LDL^T ones.
+    return bool(np.array_equal(lu.perm_r, lu.perm_c) and np.all(lu.U.diagonal() > 0.0))
 
 
 def solve_dense(h: FloatArray, g: FloatArray) -> FloatArray:

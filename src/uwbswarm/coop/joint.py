@@ -77,9 +77,10 @@ _DIRECT_MAX_UNKNOWNS = 900
 
 #: Relative cost decrease below which an accepted LM step counts as converged (rounding level).
 _STALL_RTOL = 1e-12
-#: Converged also when a step's squared Mahalanobis length ``dx^T H dx`` (H the information of the
-#: positions) is below this: the step is under 1/1000 of the estimate's own standard deviation, so no
-#: further step changes the estimate by anything its covariance can tell apart. Along a flat valley (tags
+#: Converged also when the iterations run out with a last step whose squared Mahalanobis length
+#: ``dx^T H dx`` (H the information of the positions) is below this: the step is under 1/1000 of the
+#: estimate's own standard deviation. (A damped step understates the distance left; in tests it stayed
+#: under 0.005 sigma.) Along a flat valley (tags
 #: in the plane of coplanar anchors, where a range changes with the height only to second order) LM
 #: converges linearly and the step in metres stays above ``tol`` for hundreds of iterations: on the TIERS
 #: case-4 network 30 iterations left 99 % of the windows NOT_CONVERGED 0.05-1 mm from their limit.
@@ -269,19 +270,23 @@ def solve_cluster_links(
         x[:] = links.anchors.mean(axis=0)
     elif np.any(bad_rows):
         x[bad_rows] = x[~bad_rows].mean(axis=0)
-    pinned = np.zeros(k_count, dtype=bool)
+    h = np.full(k_count, np.nan)
     if heights is not None:
         h = np.asarray(heights, dtype=np.float64)
+        h = np.full(k_count, float(h)) if h.ndim == 0 else h
         if h.shape != (k_count,):
             raise GeometryError(f"heights has shape {h.shape}; expected ({k_count},)")
-        pinned = np.isfinite(h)
-        x[pinned, 2] = h[pinned]
+        if np.isinf(h).any():
+            bad = h[np.isinf(h)][0]
+            raise GeometryError(f"heights hold {bad}; expected heights in m, or NaN for a free z")
+    pinned = np.isfinite(h)
     obs = observable(links)
     # Jitter coincident starts: a zero-length inter-UAV vector has no direction.
     if links.i_uav.size:
         same = np.linalg.norm(x[links.i_uav] - x[links.j_uav], axis=1) < 1e-6
         if np.any(same):
             x[links.j_uav[same]] += 1e-3 * np.array([1.0, 0.7, 0.3])
+    x[pinned, 2] = h[pinned]  # after the jitter: a known height is held exactly
     # Unobservable UAVs get a unit prior on their start so H stays invertible; they are reported NaN.
     prior = np.repeat(np.where(obs, 0.0, 1.0), 3)
     pin_rows = 3 * np.flatnonzero(pinned) + 2
@@ -312,10 +317,11 @@ def solve_cluster_links(
         pin[pin_rows] = _PIN * (1.0 + float(diag.max(initial=0.0)))
         accepted = False
         step = np.zeros(3 * k_count)
-        # After _GAUSS_NEWTON_STEPS, Newton's H (the ranges' curvature added) where it is positive definite,
-        # as it is near a minimum: Gauss-Newton's alone converges only linearly where the residuals are large
-        # against that curvature (tags near the plane of coplanar anchors, ranges with a common bias): 30+
-        # alternating steps per window on the TIERS case-4 network. Farther out, Gauss-Newton's H.
+        # After _GAUSS_NEWTON_STEPS, H with the ranges' curvature added (Newton's H for l2; for a robust
+        # loss the IRLS H plus that curvature) where it is positive definite, as it is near a minimum:
+        # Gauss-Newton's alone converges only linearly where the residuals are large against that curvature
+        # (tags near the plane of coplanar anchors, ranges with a common bias): 30+ alternating steps per
+        # window on the TIERS case-4 network. Farther out, Gauss-Newton's H.
         if use_direct and it > _GAUSS_NEWTON_STEPS:
             full = data + ne.curvature(x, u, w)
             if positive_definite(ne.dense(full) if dense else ne.matrix(full), prior + pin):
@@ -333,7 +339,7 @@ def solve_cluster_links(
                 damped[slot, np.arange(3)[:, None], np.arange(3)[:, None]] += damping.reshape(k_count, 3).T
                 step = solve_normal(ne.matrix(damped), -g, k_count, use_direct)
             x_new = x + step.reshape(k_count, 3)
-            x_new[pinned, 2] = x[pinned, 2]
+            x_new[pinned, 2] = h[pinned]
             cost_new = _robust_cost(ne.residuals(x_new), lossv, c)
             if cost_new <= cost:
                 # Nielsen's damping update from the gain ratio (actual / predicted cost reduction):
@@ -386,7 +392,7 @@ def residual_test(links: ClusterLinks, u: FloatArray, w: FloatArray, unknowns: I
     the UAVs: each gets its anchor ranges and half of each inter-UAV range it is an end of, and their
     degrees of freedom likewise less its own unknowns. A UAV with no degree of freedom left is not tested.
     (The weights are the robust loss's: a range it set aside does not count.)"""
-    from scipy.stats import chi2
+    from scipy.special import chdtri  # (scipy.stats costs 1.5 s to import)
 
     from uwbswarm.solvers.robust import DEFAULT_ALPHA
 
@@ -401,7 +407,7 @@ def residual_test(links: ClusterLinks, u: FloatArray, w: FloatArray, unknowns: I
     dof = per_uav(w) - unknowns
     tested = dof >= 1.0
     out = np.zeros(k_count, dtype=bool)
-    out[tested] = t[tested] > chi2.isf(DEFAULT_ALPHA, dof[tested])
+    out[tested] = t[tested] > chdtri(dof[tested], DEFAULT_ALPHA)
     return out
 
 
