@@ -1,10 +1,11 @@
-"""Stale repeats of snapshots: a range equal to the previous epoch's while the tag moved is dropped, a tag at
-rest keeps the values quantisation repeats, and a frame sent again is dropped whole."""
+"""Stale repeats of snapshots: a range equal to the link's previous one while the tag moved is dropped; a tag
+at rest keeps the values quantisation repeats, and a frame whose every range repeats is kept."""
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from uwbswarm.io.tables import Anchors, RangeTable
 from uwbswarm.pipeline import SolveOptions, solve_ranges
@@ -13,10 +14,7 @@ BOX = np.array(
     [[0, 0, 0], [18, 0, 0], [18, 12, 0], [0, 12, 0], [0, 0, 7.9], [18, 0, 7.9], [18, 12, 7.9], [0, 12, 7.9]],
     dtype=np.float64,
 )
-STALE = (
-    "stale repeats (a range equal to the previous epoch's while the tag moved, or a frame sent "
-    "again; not used)"
-)
+STALE = "stale repeats (a range equal to the link's previous one while the tag moved; not used)"
 
 
 def _snapshots(path: np.ndarray, rng: np.random.Generator, sigma: float = 0.03) -> pd.DataFrame:
@@ -59,12 +57,28 @@ def test_a_tag_at_rest_keeps_the_values_quantisation_repeats() -> None:
     assert STALE not in _solve(frame).counts
 
 
-def test_a_frame_sent_again_is_dropped_whole() -> None:
+def test_a_frame_whose_every_range_repeats_is_kept() -> None:
+    """At rest or sent again, nothing tells which: its fix is the last one."""
     rng = np.random.default_rng(3)
     frame = _snapshots(np.tile([[9.0, 6.0, 3.0]], (10, 1)), rng, sigma=0.03)
     again = frame[frame.epoch == 4].assign(epoch=5)
     frame = pd.concat([frame[frame.epoch != 5], again], ignore_index=True)
-    assert _solve(frame).counts[STALE] == len(BOX)
+    run = _solve(frame)
+    assert STALE not in run.counts and run.estimates[0].ok.all()
+
+
+@pytest.mark.parametrize("repeated", [3, 5, 7])
+@pytest.mark.parametrize("step", [1, 10])
+def test_most_of_a_frame_repeated_while_moving_is_found_whatever_the_epoch_numbers(
+    repeated: int, step: int
+) -> None:
+    rng = np.random.default_rng(5)
+    path = np.column_stack([np.linspace(2.0, 16.0, 30), np.full(30, 5.0), np.full(30, 4.8)])
+    frame = _snapshots(path, rng).assign(epoch=lambda f: f["epoch"] * step)
+    now, before = (frame.epoch == 12 * step), (frame.epoch == 11 * step)
+    links = frame.anchor_id <= repeated
+    frame.loc[now & links, "range_m"] = frame.loc[before & links, "range_m"].to_numpy()
+    assert _solve(frame).counts[STALE] == repeated
 
 
 def test_ranges_at_their_own_times_are_never_stale() -> None:

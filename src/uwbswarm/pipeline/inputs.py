@@ -45,9 +45,6 @@ __all__ = [
 #: waypoints changes them by more: 0.27 m at the median in the real Zhang flights (points 0.5 m apart).
 #: Where a noisier radio at rest passes it, what is lost is the few ranges that quantisation repeats.
 STALE_MOVE_M = 0.1
-#: Fewest repeated ranges of one epoch for it to count as a frame sent again (three LinkTrack ranges at rest
-#: repeat together with a chance of about 1e-3).
-_RESENT_MIN = 4
 
 
 @dataclass(slots=True)
@@ -223,14 +220,17 @@ def channel_blocks(
 
 
 def stale_repeats(g: RangeGroup) -> npt.NDArray[np.bool_]:
-    """Ranges of snapshots (epoch-keyed) equal to the previous epoch's on the same link and channel while
-    the tag moved (:data:`STALE_MOVE_M`): a module that lost a ranging cycle sends its last value again.
+    """Ranges of snapshots (epoch-keyed) equal to the link's previous one (same tag, anchor and channel, at
+    the epoch before it has a range) while the tag moved: a module that lost a ranging cycle sends its last
+    value again.
 
     A moving tag cannot keep a centimetre-quantised range identical from one epoch to the next, and the
     real Zhang 2025 flights repeat 17-18 % of their ranges that way: per-fix solves used them as new
-    measurements of a place the UAV had left. A tag at rest repeats values by chance (quantisation), and
-    those are kept: they are measurements. An epoch whose every range repeats the previous one is a frame
-    sent again, stale too: at rest, noise alone leaves eight ranges identical with a chance of 1e-8."""
+    measurements of a place the UAV had left. The tag moved when the median of its ranges' changes that are
+    not zero exceeds :data:`STALE_MOVE_M` (the repeats left out: they would hide the motion of a frame most
+    of whose links repeat). A tag at rest repeats values by chance (quantisation), and those are kept: they
+    are measurements. So is a frame whose every range repeats: at rest or sent again, its fix is the last
+    one, and nothing tells which."""
     import pandas as pd
 
     out = np.zeros(len(g.r), dtype=bool)
@@ -239,13 +239,8 @@ def stale_repeats(g: RangeGroup) -> npt.NDArray[np.bool_]:
     channel = g.channel if g.channel is not None else np.zeros(len(g.r), np.int64)
     f = pd.DataFrame({"tag": g.tag, "channel": channel, "anchor": g.anchor, "epoch": g.key_values, "r": g.r})
     f = f.sort_values(["tag", "channel", "anchor", "epoch"], kind="stable")
-    link = f.groupby(["tag", "channel", "anchor"], sort=False)
-    prev_r, prev_e = link["r"].shift(1), link["epoch"].shift(1)
-    follows = (f["epoch"] - prev_e) == 1
-    change = (f["r"] - prev_r).abs().where(follows)
-    epoch = change.groupby([f["tag"], f["channel"], f["epoch"]])
-    moved = epoch.transform("median") > STALE_MOVE_M
-    resent = (epoch.transform("max") == 0.0) & (epoch.transform("count") >= _RESENT_MIN)
-    stale = follows & (change == 0.0) & (moved | resent)
+    change = (f["r"] - f.groupby(["tag", "channel", "anchor"], sort=False)["r"].shift(1)).abs()
+    motion = change.where(change > 0.0).groupby([f["tag"], f["channel"], f["epoch"]]).transform("median")
+    stale = (change == 0.0) & (motion > STALE_MOVE_M)
     out[f.index[stale.to_numpy()]] = True
     return out

@@ -230,10 +230,7 @@ def solve_ranges(
         keep_rows(group, ~(bad | gross))
         stale = stale_repeats(group)
         if stale.any():
-            name = (
-                "stale repeats (a range equal to the previous epoch's while the tag moved, or a frame sent "
-                "again; not used)"
-            )
+            name = "stale repeats (a range equal to the link's previous one while the tag moved; not used)"
             counts[name] = counts.get(name, 0) + int(stale.sum())
             keep_rows(group, ~stale)
         out, asynchronous, method, said = solve_honestly(group, tags, anchors, opts, notes, _solve_group)
