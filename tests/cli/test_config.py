@@ -146,3 +146,15 @@ def test_an_error_about_a_path_from_the_file_says_where_it_came_from(
     # Given on the command line instead, the name is the user's own: nothing is added.
     assert main(["--config", "uwbswarm.toml", "solve", "--anchors", "mine.csv", "-o", "x.csv"]) == 1
     assert capsys.readouterr().err.strip() == "uwbswarm solve: error: mine.csv: no such file"
+
+
+def test_the_origin_is_said_for_path_options_and_dotted_paths(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "u.toml").write_text('[solve]\nanchors = "./survey.csv"\nranges = "r.csv"\n')
+    assert main(["--config", "u.toml", "solve", "-o", "x.csv"]) == 1
+    assert capsys.readouterr().err.strip().endswith("(./survey.csv is [solve] anchors of u.toml)")
+    (tmp_path / "e.toml").write_text('[emulate]\nreplay = "gone.bin"\n')
+    assert main(["--config", "e.toml", "emulate"]) == 1
+    assert capsys.readouterr().err.strip().endswith("(gone.bin is [emulate] replay of e.toml)")

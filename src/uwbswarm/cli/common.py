@@ -7,6 +7,7 @@ import argparse
 import sys
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, TypeVar
 
 from uwbswarm.errors import ConfigError
@@ -131,8 +132,10 @@ class ConfigDefaults:
         for dest, where, text, options in self.texts:
             given = any(tok in options or tok.split("=", 1)[0] in options for tok in argv)
             value = getattr(args, dest, None)
-            kept = value == text or (isinstance(value, list) and text in map(str, value))
-            if not given and kept and message.startswith(f"{text}:"):
+            kept = str(value) == text or (isinstance(value, list) and text in map(str, value))
+            # A message names a path as Path prints it ("./a.csv" -> "a.csv").
+            named = {text, str(Path(text))} if text else set()
+            if not given and kept and any(message.startswith(f"{n}:") for n in named):
                 return f" ({text} is {where})"
         return ""
 
