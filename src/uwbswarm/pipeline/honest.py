@@ -24,6 +24,7 @@ from uwbswarm.pipeline.quality import (
     fit_redundancy,
     noise_scale,
     range_residuals,
+    with_inter_residuals,
     with_near_mirror,
 )
 from uwbswarm.solvers.methods import Method
@@ -131,8 +132,12 @@ def solve_honestly(
                     fixes = solve_fixes(g, at)
                 probe = sided(fixes, at)
                 resid = range_residuals(g, probe, tags, anchors.positions)
-                redundancy = fit_redundancy(probe, dims)
-                scale = noise_scale(resid, g.tag * len(anchors.ids) + g.anchor, redundancy)
+                pooled, links = resid, g.tag * len(anchors.ids) + g.anchor
+                if len(g.inter_r) and g.key == "epoch":  # a joint solve: its inter-tag ranges hold redundancy
+                    pooled, links, redundancy = with_inter_residuals(g, probe, tags, resid, dims)
+                else:
+                    redundancy = fit_redundancy(probe, dims)
+                scale = noise_scale(pooled, links, redundancy)
                 if scale is None or abs(scale / at - 1.0) <= 0.1:
                     break
                 at, fixes = scale, None

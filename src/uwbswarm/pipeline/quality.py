@@ -185,6 +185,51 @@ def range_residuals(
     return out
 
 
+def with_inter_residuals(
+    g: RangeGroup, estimates: list[Estimates], tags: IntArray, resid: FloatArray, dims: int
+) -> tuple[FloatArray, IntArray, float]:
+    """For a joint (cluster) solve of snapshots: the anchor ranges' residuals ``resid`` and the inter-tag
+    ranges' (each measured minus the distance between its two tags' estimates at its epoch), their links
+    (the inter-tag ones numbered after the anchor links) and their redundancy. (Windowed fixes of
+    asynchronous ranges reuse a link's latest range in several windows, so ranges and fixes do not pair
+    off: there the anchor residuals alone are kept, which read 1.04x the noise on
+    ``tests/pipeline/test_solve_ranges.py``'s inter-node scene, against 1.14x pooled.)
+
+    A joint solve spends its unknowns on both kinds of range: with three anchors per tag, the anchor ranges
+    fix each tag almost exactly and the inter-tag ranges hold the redundancy, so the anchor residuals
+    alone read the noise a third of its size (``tests/cli/test_solve_track.py``'s three-anchor scene: 0.030
+    m for 0.1). Pooled, their mean square is the noise's times ``(L - p N) / L`` for L ranges and N placed
+    tag fixes of p unknowns each."""
+    k, m = len(tags), int(g.anchor.max(initial=0)) + 1
+    _, fix = range_fits(g, estimates, tags, used=True)
+    out = np.full(len(g.inter_r), np.nan)
+    ends: list[IntArray] = [fix[np.isfinite(resid)]]
+    base = 0
+    for est in estimates:
+        n_t, n_k = est.positions.shape[:2]
+        first, base = base, base + n_t * n_k
+        key = g.inter_key
+        if est.key != "epoch" or not len(key) or n_t == 0:
+            continue
+        col = np.full(k, -1)
+        col[np.searchsorted(tags, est.tag_ids)] = np.arange(n_k)
+        ja, jb = col[g.inter_a], col[g.inter_b]
+        idx = np.clip(np.searchsorted(est.times, key), 0, n_t - 1)
+        hit = (est.times[idx] == key) & (ja >= 0) & (jb >= 0)
+        pa = est.positions[idx, np.maximum(ja, 0)]
+        pb = est.positions[idx, np.maximum(jb, 0)]
+        r = g.inter_r - np.linalg.norm(pa - pb, axis=1)
+        good = hit & np.isfinite(r)
+        out[good] = r[good]
+        ends += [(first + idx * n_k + ja)[good], (first + idx * n_k + jb)[good]]
+    links = np.concatenate([g.tag * m + g.anchor, k * m + g.inter_a * k + g.inter_b])
+    both = np.concatenate([resid, out])
+    ranges = int(np.isfinite(both).sum())
+    placed = len(np.unique(np.concatenate(ends))) if ranges else 0
+    redundancy = (ranges - dims * placed) / ranges if ranges > dims * placed else 1.0
+    return both, links.astype(np.int64), redundancy
+
+
 def fit_redundancy(estimates: list[Estimates], dims: int) -> float:
     """The mean share of a fix's range variance its residuals keep, ``(n - p) / n`` over the fixes of
     ``estimates`` with more ranges than unknowns (1 without any): n ranges, p the unknowns its ranges see,
