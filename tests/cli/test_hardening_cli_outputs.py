@@ -279,6 +279,39 @@ def test_an_unwritable_folder_is_one_line(
     assert no_work == []
 
 
+@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root writes anywhere")
+@pytest.mark.parametrize("extra", [["--tum", "locked/tum"], ["--plot", "locked/p.png"]])
+def test_an_unwritable_tum_or_plot_output_is_refused_before_any_work(
+    extra: list[str],
+    inputs: Path,
+    no_work: list[str],
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """--tum and --plot are checked as -o is: a refusal after the solve left -o written and them not."""
+    monkeypatch.chdir(inputs)
+    locked = inputs / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        assert main([*_argv("solve", "est.csv"), *extra]) == 1
+    finally:
+        locked.chmod(0o700)
+    _one_error_line(capsys, "solve", "not writable")
+    assert no_work == [] and not (inputs / "est.csv").exists()
+
+
+def test_a_bag_output_in_a_folder_not_made_yet(inputs: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Its folders are made, as for every other output (it raised FileNotFoundError after the solve)."""
+    monkeypatch.chdir(inputs)
+    ranges = pd.read_csv("ranges.csv").assign(t=lambda f: 1.7e9 + f["epoch"]).drop(columns="epoch")
+    ranges.to_csv("timed.csv", index=False)
+    for out in ("new/a/est.db3", "new/b/est.bag"):
+        assert main(["solve", "--anchors", "anchors.csv", "--ranges", "timed.csv", "-o", out]) == 0
+    assert (inputs / "new" / "a" / "est" / "metadata.yaml").is_file()
+    assert (inputs / "new" / "b" / "est.bag").is_file()
+
+
 def test_crlb_and_decode_write_atomically(inputs: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(inputs)
     assert main(_argv("crlb", "b.csv")) == 0 and main(_argv("decode", "r.csv")) == 0

@@ -44,13 +44,19 @@ def check_plot_path(path: str | Path) -> Path:
     Raises
     ------
     ConfigError
-        Another suffix, or a parent folder that does not exist.
+        Another suffix, or a parent folder that does not exist or cannot be written.
     """
     p = Path(path)
     if p.suffix.lower() not in PLOT_SUFFIXES:
         raise ConfigError(f"--plot {p}: suffix {p.suffix!r}; expected one of {', '.join(PLOT_SUFFIXES)}")
     if not p.parent.is_dir():
         raise ConfigError(f"--plot {p}: folder {p.parent} does not exist")
+    from uwbswarm.io.outputs import check_parent
+
+    try:
+        check_parent(p)
+    except ConfigError as err:
+        raise ConfigError(f"--plot {err}") from None
     return p
 
 

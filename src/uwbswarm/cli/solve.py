@@ -408,8 +408,10 @@ def _run(args: argparse.Namespace) -> int:
     # Before any work: a bad -o fails at once, and no input or recording is ever written over.
     inputs = [args.ranges, args.inter_ranges, args.anchors, args.biases, args.at, args.x0, args.tag_offsets]
     check_output(args.output, inputs=[*inputs, getattr(args, "map", None)])
-    if args.tum is not None and Path(args.tum).exists() and not Path(args.tum).is_dir():
-        raise ConfigError(f"{args.tum}: exists and is not a folder")
+    if args.tum is not None:
+        from uwbswarm.io.outputs import check_folder_output
+
+        check_folder_output(args.tum)
     if args.plot is not None:
         from uwbswarm.analysis.run_plots import check_plot_path
 

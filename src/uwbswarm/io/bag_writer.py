@@ -132,6 +132,7 @@ def write_estimates_bag(
     # Written beside the target and moved into place when complete. A ROS 2 bag is written inside a hidden
     # folder under its own name: the writer names the storage file after the bag's folder, and
     # metadata.yaml lists that name, so a bag written as ".name.part" would keep it once moved.
+    target.parent.mkdir(parents=True, exist_ok=True)  # as every other output: missing folders are made
     staging = target.with_name(f".{target.name}.part")
     shutil.rmtree(staging, ignore_errors=True) if staging.is_dir() else staging.unlink(missing_ok=True)
     if use_ros2:

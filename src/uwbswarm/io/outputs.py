@@ -55,7 +55,7 @@ def check_folder_output(path: str | Path) -> Path:
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise ConfigError(f"{p}: exists and is not a folder (the output is a folder)")
-    check_parent(p)
+    check_parent(p / "file" if p.is_dir() else p)  # an existing folder must take files itself
     return p
 
 
