@@ -457,6 +457,22 @@ def test_a_missing_height_column_names_the_inter_node_table() -> None:
         solve_ranges(_anchors(), None, inter, SolveOptions(height_column=True), inter_source="net.csv")
 
 
+def test_a_tag_whose_tracks_cannot_start_is_said() -> None:
+    """Tag 2's links read long by metres against a stated 2 cm noise: no fix of it fits, so no track
+    starts; its rows are INCONSISTENT without a position, and the notes say why (they were silent)."""
+    rng = np.random.default_rng(14)
+    frame = _simulate(rng, duration=3.0)
+    two = frame["tag_id"] == 2
+    frame.loc[two, "range_m"] += frame.loc[two, "anchor_id"].map(lambda a: 0.8 * (a % 4)).to_numpy()
+    run = solve_ranges(_anchors(), RangeTable.from_frame(frame), None, SolveOptions(track="ekf", sigma=0.02))
+    est = run.estimates[0]
+    col = int(np.searchsorted(est.tag_ids, 2))
+    assert not np.isfinite(est.positions[:, col]).any()
+    assert (est.status[1:, col] == Status.INCONSISTENT).all()  # (the first: too few ranges yet)
+    assert any(n.startswith("tags [2]: no track started") for n in run.notes)
+    assert np.isfinite(est.positions[:, 1 - col]).any()
+
+
 def test_nothing_to_solve() -> None:
     with pytest.raises(ConfigError, match="nothing to solve"):
         solve_ranges(_anchors(), None, None)

@@ -591,6 +591,7 @@ def _track(
     from uwbswarm.tracking import DEFAULT_Q
     from uwbswarm.tracking.batch import track_stream
     from uwbswarm.tracking.stream import StreamOptions
+    from uwbswarm.tracking.windowed import START_MAX_RESIDUAL_SCALE
 
     k, mc = len(tags), len(block_anchors)
     if g.t is None:
@@ -677,6 +678,15 @@ def _track(
         notes.append(f"tracker process noise q {opts.q:g} m²/s³ for every tag (stated)")
     if not np.array_equal(keys, est.times):
         est = dataclasses.replace(est, times=keys)
+    placed = np.isfinite(est.positions).all(axis=-1).any(axis=0)
+    refused = ~placed & (est.status == Status.INCONSISTENT).any(axis=0)
+    if refused.any():
+        notes.append(
+            f"tags {tags[refused].tolist()}: no track started: the ranges of every fix that could start one "
+            f"disagree beyond {START_MAX_RESIDUAL_SCALE:g} noise sigmas (RMS) at the scale {sigma:.3g} m "
+            "(an anchor surveyed off, or links reading long: calibrate, or state --sigma); their rows are "
+            "INCONSISTENT"
+        )
     return est
 
 
