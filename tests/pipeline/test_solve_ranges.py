@@ -423,6 +423,7 @@ def test_inter_node_ranges_only(track: str) -> None:
     assert run.counts["anchor-anchor ranges (calibration only)"] == n_anchor_anchor
     assert run.counts["anchor ranges from the inter-node table"] == n_anchor_tag
     assert run.counts["ranges"] == n_anchor_tag
+    assert run.counts["tag-tag ranges"] == 40 and "invalid ranges (NaN, inf, <= 0; not used)" not in run.counts
     est = run.estimates[0]
     np.testing.assert_array_equal(est.tag_ids, [11, 12])
     assert run.asynchronous
@@ -430,6 +431,15 @@ def test_inter_node_ranges_only(track: str) -> None:
     assert est.ok.mean() >= WINDOW_OK_SHARE
     assert _rmse(_errors(est)[est.ok]) < (WINDOW_RMSE_M if track == "none" else TRACK_RMSE_M)
     _assert_covariances(est)
+
+
+def test_invalid_tag_tag_ranges_are_counted() -> None:
+    frame, _n, _m = _inter_only(np.random.default_rng(10))
+    tag_tag = (frame["node_a"] == 11) & (frame["node_b"] == 12)
+    frame.loc[frame.index[tag_tag][:3], "range_m"] = [np.nan, -1.0, 0.0]
+    run = solve_ranges(_anchors(), None, InterRangeTable.from_frame(frame), SolveOptions(sigma=SIGMA_M))
+    assert run.counts["invalid ranges (NaN, inf, <= 0; not used)"] == 3
+    assert run.counts["tag-tag ranges"] == 37
 
 
 def test_inter_node_ranges_with_a_known_height_hold_the_tags_at_it() -> None:

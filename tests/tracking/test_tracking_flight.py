@@ -10,6 +10,7 @@ import scipy.io as sio
 from tracking_scenes import BOX
 
 from uwbswarm.errors import ConfigError, GeometryError
+from uwbswarm.estimate import Status
 from uwbswarm.solvers import solve
 from uwbswarm.tracking import stale_mask, track_flight
 
@@ -56,6 +57,15 @@ def test_flight_smoother_beats_per_epoch_fixes_on_simulated_flight() -> None:
     est = track.anchor_bias - track.anchor_bias.mean()
     ref = anchor_bias - anchor_bias.mean()
     assert np.corrcoef(est.ravel(), ref.ravel())[0, 1] > 0.5
+
+
+def test_a_point_without_ranges_is_predicted_not_ok() -> None:
+    r, _truth, _a, _t = _simulated_flight(8)
+    r[12, 1] = r[11, 1]  # UAV 1's whole frame at point 12 repeats point 11's: every range stale
+    r[20, 2] = np.nan  # UAV 2 heard nothing at point 20
+    status = track_flight(BOX, r).to_estimates(np.arange(r.shape[0]), [1, 2, 3]).status
+    assert status[12, 1] == Status.PREDICTED and status[20, 2] == Status.PREDICTED
+    assert (status[11, 1], status[19, 2]) == (Status.OK, Status.OK)
 
 
 def test_flight_relaxes_a_motion_prior_the_ranges_contradict() -> None:

@@ -219,10 +219,13 @@ def solve_ranges(
         gross = np.isfinite(group.r) & (group.r > max_range)  # as read, before a stated --tag-bias
         group.r = group.r - (opts.tag_bias or 0.0)  # a stated --tag-bias; else it is estimated
         bad = ~(np.isfinite(group.r) & (group.r > 0))
-        if bad.any():
+        bad_inter = int((~(np.isfinite(group.inter_r) & (group.inter_r > 0))).sum())  # dropped by keep_rows
+        if bad.any() or bad_inter:
             counts["invalid ranges (NaN, inf, <= 0; not used)"] = counts.get(
                 "invalid ranges (NaN, inf, <= 0; not used)", 0
-            ) + int(bad.sum())
+            ) + int(bad.sum()) + bad_inter
+        if len(group.inter_r):
+            counts["tag-tag ranges"] = counts.get("tag-tag ranges", 0) + len(group.inter_r) - bad_inter
         gross &= ~bad
         if gross.any():
             name = f"ranges beyond the plausible maximum {max_range:.0f} m (not used)"

@@ -126,6 +126,8 @@ class FlightTrack:
         ok = np.isfinite(self.positions).all(axis=-1)
         status = np.where(ok, int(Status.OK), int(Status.TOO_FEW_RANGES)).astype(np.int64)
         status[ok & (2 * kept < used)] = int(Status.INCONSISTENT)
+        # A point without a range left (all missing or stale) is where the motion prior alone put it.
+        status[ok & (used == 0)] = int(Status.PREDICTED)
         return Estimates(
             key,
             np.asarray(times, dtype=np.float64),
