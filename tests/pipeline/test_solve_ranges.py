@@ -423,7 +423,8 @@ def test_inter_node_ranges_only(track: str) -> None:
     assert run.counts["anchor-anchor ranges (calibration only)"] == n_anchor_anchor
     assert run.counts["anchor ranges from the inter-node table"] == n_anchor_tag
     assert run.counts["ranges"] == n_anchor_tag
-    assert run.counts["tag-tag ranges"] == 40 and "invalid ranges (NaN, inf, <= 0; not used)" not in run.counts
+    assert run.counts["tag-tag ranges"] == 40
+    assert "invalid ranges (NaN, inf, <= 0; not used)" not in run.counts
     est = run.estimates[0]
     np.testing.assert_array_equal(est.tag_ids, [11, 12])
     assert run.asynchronous
