@@ -88,3 +88,13 @@ def test_ranges_at_their_own_times_are_never_stale() -> None:
     frame.loc[frame.epoch == 6, "range_m"] = frame.loc[frame.epoch == 5, "range_m"].to_numpy()
     timed = frame.assign(t=1.7e9 + frame["epoch"] + 0.01 * frame["anchor_id"]).drop(columns="epoch")
     assert STALE not in _solve(timed).counts
+
+
+def test_window_and_track_options_snapshots_do_not_use_are_said() -> None:
+    rng = np.random.default_rng(6)
+    frame = _snapshots(np.tile([[9.0, 6.0, 3.0]], (5, 1)), rng)
+    run = solve_ranges(
+        Anchors(np.arange(1, 9), BOX), RangeTable.from_frame(frame), None, SolveOptions(rate=5.0, max_gap=4.0)
+    )
+    assert any(n.startswith("--rate / --window / --max-age shape the time windows") for n in run.notes)
+    assert any(n.startswith("--max-gap restarts a track of --track ekf|smoother") for n in run.notes)

@@ -51,7 +51,7 @@ from uwbswarm.pipeline.inputs import (
     split_inter,
     stale_repeats,
 )
-from uwbswarm.pipeline.options import SolveOptions, TrackMode
+from uwbswarm.pipeline.options import DEFAULT_MAX_GAP_S, SolveOptions, TrackMode
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -309,6 +309,16 @@ def _solve_group(
     if opts.q is not None and opts.track in (TrackMode.NONE, TrackMode.FLIGHT):
         notes.append(
             f"--q is the process noise of --track ekf|smoother; --track {opts.track.value} does not use it"
+        )
+    if opts.max_gap != DEFAULT_MAX_GAP_S and opts.track in (TrackMode.NONE, TrackMode.FLIGHT):
+        notes.append(
+            f"--max-gap restarts a track of --track ekf|smoother; --track {opts.track.value} does not use it"
+        )
+    windows = opts.rate is not None or opts.max_age is not None
+    if not asynchronous and opts.track is TrackMode.NONE and windows:
+        notes.append(
+            "--rate / --window / --max-age shape the time windows of ranges at their own times; these are "
+            "snapshots, one fix per epoch: not used"
         )
     for channel, rows, col, copies in channel_blocks(g, opts.channels, len(anchors.ids)):
         block_anchors = np.tile(anchors.positions, (copies, 1))
