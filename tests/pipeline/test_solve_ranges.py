@@ -484,6 +484,12 @@ def test_a_tag_whose_tracks_cannot_start_is_said() -> None:
     assert np.isfinite(est.positions[:, 1 - col]).any()
 
 
+def test_a_max_range_that_leaves_no_range_is_one_clear_error() -> None:
+    table = RangeTable.from_frame(_simulate(np.random.default_rng(15), duration=1.0))
+    with pytest.raises(DatasetError, match=r"^r\.csv: no anchor range is left to solve with: \d+ ranges beyond"):
+        solve_ranges(_anchors(), table, options=SolveOptions(max_range=1.0), source="r.csv")
+
+
 def test_nothing_to_solve() -> None:
     with pytest.raises(ConfigError, match="nothing to solve"):
         solve_ranges(_anchors(), None, None)

@@ -236,6 +236,11 @@ def solve_ranges(
             name = "stale repeats (a range equal to the link's previous one while the tag moved; not used)"
             counts[name] = counts.get(name, 0) + int(stale.sum())
             keep_rows(group, ~stale)
+        if not len(group.r):
+            where = source if ranges is not None else inter_source
+            why = "; ".join(f"{v} {k}" for k, v in counts.items() if "not used" in k)
+            hint = " (--max-range is below the anchors' own extent)" if max_range < _extent(anchors) else ""
+            raise DatasetError(f"{where}: no anchor range is left to solve with: {why}{hint}")
         out, asynchronous, method, said = solve_honestly(group, tags, anchors, opts, notes, _solve_group)
         notes.extend(said)
         estimates.extend(out)
@@ -243,6 +248,12 @@ def solve_ranges(
     if len(runs) > 1:
         notes.append(f"{len(runs)} runs solved one at a time (column 'run')")
     return SolveRun(estimates, labels, method, key, asynchronous, _unique(notes), counts)
+
+
+def _extent(anchors: Anchors) -> float:
+    """The largest distance between two anchors, m."""
+    a = anchors.positions
+    return float(np.max(np.linalg.norm(a[:, None] - a[None], axis=-1))) if len(a) else 0.0
 
 
 def _unit_mismatch(r: FloatArray, anchors: FloatArray, anchors_source: str) -> list[str]:
