@@ -486,7 +486,8 @@ def test_a_tag_whose_tracks_cannot_start_is_said() -> None:
 
 def test_a_max_range_that_leaves_no_range_is_one_clear_error() -> None:
     table = RangeTable.from_frame(_simulate(np.random.default_rng(15), duration=1.0))
-    with pytest.raises(DatasetError, match=r"^r\.csv: no anchor range is left to solve with: \d+ ranges beyond"):
+    said = r"^r\.csv: no anchor range is left to solve with: \d+ ranges beyond"
+    with pytest.raises(DatasetError, match=said):
         solve_ranges(_anchors(), table, options=SolveOptions(max_range=1.0), source="r.csv")
 
 
