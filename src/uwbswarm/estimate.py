@@ -57,6 +57,7 @@ __all__ = [
     "OnlineNoiseScale",
     "Status",
     "bias_covariance",
+    "layout_extent",
     "noise_scale",
     "plausible_max_range",
     "position_columns",
@@ -388,11 +389,15 @@ def valley_bend(
     return extra.reshape(*lead, 3, 3), arc.reshape(lead)
 
 
+def layout_extent(anchors: FloatArray) -> float:
+    """The largest distance between two anchors, m (0 for fewer than two)."""
+    return float(np.max(np.linalg.norm(anchors[:, None] - anchors[None], axis=-1))) if len(anchors) else 0.0
+
+
 def plausible_max_range(anchors: FloatArray) -> float:
     """The longest range a tag can measure in this anchor layout: the module's rated range plus the
     layout's largest extent (a tag in range of one anchor is at most that much farther from another)."""
-    span = float(np.max(np.linalg.norm(anchors[:, None] - anchors[None], axis=-1))) if len(anchors) else 0.0
-    return RATED_RANGE_M + span
+    return RATED_RANGE_M + layout_extent(anchors)
 
 
 def seen_unknowns(positions: FloatArray, covariance: FloatArray, dims: int) -> FloatArray:

@@ -623,8 +623,10 @@ def test_gross_ranges_are_counted_and_never_shape_a_fix() -> None:
     assert run.counts[name] == len(frame.index[::50])
     est = run.estimates[0]
     assert np.nanmax(np.abs(est.positions)) < 100.0
-    tight = solve_ranges(_anchors(), RangeTable.from_frame(frame), options=SolveOptions(max_range=1.0))
-    assert sum(v for k, v in tight.counts.items() if "plausible maximum 1 m" in k) > len(frame) // 2
+    tight = SolveOptions(max_range=2.5)
+    frame.loc[frame.index[::50], "range_m"] = 2.0  # these alone are left under it
+    left = solve_ranges(_anchors(), RangeTable.from_frame(frame), options=tight)
+    assert sum(v for k, v in left.counts.items() if "plausible maximum 2 m" in k) > len(frame) // 2
 
 
 def test_an_anchor_far_beyond_any_local_frame_is_an_input_error() -> None:

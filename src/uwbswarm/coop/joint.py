@@ -79,11 +79,11 @@ _DIRECT_MAX_UNKNOWNS = 900
 _STALL_RTOL = 1e-12
 #: Converged also when the iterations run out with a last step whose squared Mahalanobis length
 #: ``dx^T H dx`` (H the information of the positions) is below this: the step is under 1/1000 of the
-#: estimate's own standard deviation. (A damped step understates the distance left; in tests it stayed
-#: under 0.005 sigma.) Along a flat valley (tags
-#: in the plane of coplanar anchors, where a range changes with the height only to second order) LM
-#: converges linearly and the step in metres stays above ``tol`` for hundreds of iterations: on the TIERS
-#: case-4 network 30 iterations left 99 % of the windows NOT_CONVERGED 0.05-1 mm from their limit.
+#: estimate's own standard deviation. Along a flat valley (tags in the plane of coplanar anchors, where a
+#: range changes with the height only to second order) LM converges linearly and the step in metres stays
+#: above ``tol`` for hundreds of iterations: on the TIERS case-4 network 30 iterations left 99 % of the
+#: windows NOT_CONVERGED 0.05-1 mm from their limit. (A damped step understates the distance left; in
+#: tests that stayed under 0.005 sigma.)
 _STEP_MAHAL2 = 1e-6
 #: Plain Gauss-Newton steps before Newton's H is tried: they are cheaper (no test that H is positive definite)
 #: and converge fast where the residuals are small, as in a warm-started epoch (bench_coop's 3 steps).
@@ -209,9 +209,9 @@ def solve_cluster(
     max_iter : int
         Maximum LM iterations (each one a Jacobian, a weight refresh and a sparse solve).
     tol : float, m
-        Converged when the step is below ``tol`` (max-norm over all coordinates), when its Mahalanobis
-        length is below 1/1000 of the estimate's standard deviation, or when an accepted step lowers the
-        cost by less than 1e-12 of it (rounding level).
+        Converged when the step is below ``tol`` (max-norm over all coordinates), or when an accepted step
+        lowers the cost by less than 1e-12 of it (rounding level); out of iterations, when the last step's
+        Mahalanobis length is below 1/1000 of the estimate's standard deviation.
     covariance : {"exact", "block", "none"}
     linear_solver : {"auto", "direct", "cg"}
     heights : (K,) float, m, optional
@@ -397,6 +397,7 @@ def residual_test(links: ClusterLinks, u: FloatArray, w: FloatArray, unknowns: I
     from uwbswarm.solvers.robust import DEFAULT_ALPHA
 
     k_count, la = links.n_uav, links.a_uav.size
+
     def per_uav(values: FloatArray) -> FloatArray:
         # (bincount of no weights is integer: float from the start)
         own = np.bincount(links.a_uav, values[:la], k_count).astype(np.float64)

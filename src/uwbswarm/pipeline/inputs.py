@@ -3,8 +3,8 @@
 :func:`group_ranges` turns the validated tables of one run into :class:`RangeGroup` (anchor and tag indices,
 times, ranges), :func:`split_inter` sorts inter-node rows by role (a node is an anchor when its id is in the
 anchors table and is not a tag of the range table), and :func:`is_asynchronous` tells snapshots from
-ranges that come at their own times; :func:`stale_repeats` finds the ranges of snapshots that repeat the
-previous epoch's value while the tag moved.
+ranges that come at their own times; :func:`stale_repeats` finds the ranges of snapshots that repeat their
+link's previous value while the tag moved.
 """
 
 from __future__ import annotations
@@ -39,11 +39,11 @@ __all__ = [
     "stale_repeats",
 ]
 
-#: A tag moved between two epochs when the median change of its ranges (same channel) exceeds this, m: the
-#: 0.1 m prior noise. A tag at rest changes its ranges by noise alone, about 0.95 sigma at the median (the
-#: difference of two draws): 0.03-0.05 m for LinkTrack modules in line of sight. A UAV flying between
-#: waypoints changes them by more: 0.27 m at the median in the real Zhang flights (points 0.5 m apart).
-#: Where a noisier radio at rest passes it, what is lost is the few ranges that quantisation repeats.
+#: A tag moved between two epochs when the median of its ranges' non-zero changes (same channel) exceeds
+#: this, m: the 0.1 m prior noise. A tag at rest changes its ranges by noise alone, about 0.95 sigma at the
+#: median (the difference of two draws): 0.03-0.05 m for LinkTrack modules in line of sight. A UAV flying
+#: between waypoints changes them by more: 0.27 m at the median in the real Zhang flights (points 0.5 m
+#: apart). Where a noisier radio at rest passes it, what is lost is the few ranges that quantisation repeats.
 STALE_MOVE_M = 0.1
 
 

@@ -197,8 +197,8 @@ def with_inter_residuals(
 
     A joint solve spends its unknowns on both kinds of range: with three anchors per tag, the anchor ranges
     fix each tag almost exactly and the inter-tag ranges hold the redundancy, so the anchor residuals
-    alone read the noise a third of its size (``tests/cli/test_solve_track.py``'s three-anchor scene: 0.030
-    m for 0.1). Pooled, their mean square is the noise's times ``(L - p N) / L`` for L ranges and N placed
+    alone read the noise half its size (``tests/pipeline/test_coop_noise.py``: 0.026 m for 0.05). Pooled,
+    their mean square is the noise's times ``(L - p N) / L`` for L ranges and N placed
     tag fixes of p unknowns each."""
     k, m = len(tags), int(g.anchor.max(initial=0)) + 1
     _, fix = range_fits(g, estimates, tags, used=True)

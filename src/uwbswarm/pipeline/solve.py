@@ -36,7 +36,7 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.errors import ConfigError, DatasetError
-from uwbswarm.estimate import RATED_RANGE_M, Estimates, Status, plausible_max_range
+from uwbswarm.estimate import RATED_RANGE_M, Estimates, Status, layout_extent, plausible_max_range
 from uwbswarm.pipeline.calibrate import calibrate_delays, calibrates
 from uwbswarm.pipeline.honest import flight_for_smoother, solve_honestly
 from uwbswarm.pipeline.inputs import (
@@ -239,7 +239,8 @@ def solve_ranges(
         if not len(group.r):
             where = source if ranges is not None else inter_source
             why = "; ".join(f"{v} {k}" for k, v in counts.items() if "not used" in k)
-            hint = " (--max-range is below the anchors' own extent)" if max_range < _extent(anchors) else ""
+            short = max_range < layout_extent(anchors.positions)
+            hint = " (--max-range is below the anchors' own extent)" if short else ""
             raise DatasetError(f"{where}: no anchor range is left to solve with: {why}{hint}")
         out, asynchronous, method, said = solve_honestly(group, tags, anchors, opts, notes, _solve_group)
         notes.extend(said)
@@ -248,12 +249,6 @@ def solve_ranges(
     if len(runs) > 1:
         notes.append(f"{len(runs)} runs solved one at a time (column 'run')")
     return SolveRun(estimates, labels, method, key, asynchronous, _unique(notes), counts)
-
-
-def _extent(anchors: Anchors) -> float:
-    """The largest distance between two anchors, m."""
-    a = anchors.positions
-    return float(np.max(np.linalg.norm(a[:, None] - a[None], axis=-1))) if len(a) else 0.0
 
 
 def _unit_mismatch(r: FloatArray, anchors: FloatArray, anchors_source: str) -> list[str]:
