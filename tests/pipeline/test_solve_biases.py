@@ -59,3 +59,33 @@ def test_inter_node_ranges_get_their_nodes_offsets() -> None:
     )
     run = solve_ranges(anchors, ranges, tags, SolveOptions(biases=RangeBiases.from_frame(table)))
     np.testing.assert_allclose(run.estimates[0].positions[0], truth, atol=1e-4)
+
+
+def _priors_said(run: object) -> str:
+    notes: list[str] = run.notes  # type: ignore[attr-defined]
+    return next(n for n in notes if n.startswith("covariances include range-bias priors"))
+
+
+def test_a_table_keeps_the_priors_of_what_it_does_not_name() -> None:
+    """A table of the tags' delays alone says nothing of the links: they keep their 0.1 m prior (it read
+    0, and TIERS case 2's smoother covered 13 % of its errors); rows of nodes the solve lacks count for
+    nothing and are said."""
+    rng = np.random.default_rng(3)
+    truth = rng.uniform([2, 2, 2], [16, 10, 6], (6, 3))
+    rows = [
+        (n, 1, m + 1, float(np.linalg.norm(truth[n] - BOX[m]) + 0.3 + rng.normal(0, 0.05)))
+        for n in range(6)
+        for m in range(8)
+    ]
+    ranges = RangeTable.from_frame(pd.DataFrame(rows, columns=["epoch", "tag_id", "anchor_id", "range_m"]))
+    rows_of = {"anchor_id": [pd.NA, 9], "tag_id": [1, pd.NA], "bias_m": [0.3, 0.1], "sigma_m": [0.02, 0.01]}
+    tags_only = RangeBiases.from_frame(pd.DataFrame(rows_of))
+    run = solve_ranges(Anchors(np.arange(1, 9), BOX), ranges, None, SolveOptions(biases=tags_only))
+    assert "range-bias priors of 0.1 m per link and 0.02 m per tag" in _priors_said(run)
+    removed = next(n for n in run.notes if n.startswith("range offsets removed"))
+    assert removed.endswith("1 rows of the bias table; 1 rows of nodes not in these ranges (not used)")
+    rows_of = {"anchor_id": list(range(1, 9)), "tag_id": [pd.NA] * 8, "bias_m": 0.0, "sigma_m": 0.03}
+    anchors_only = RangeBiases.from_frame(pd.DataFrame(rows_of))
+    run = solve_ranges(Anchors(np.arange(1, 9), BOX), ranges, None, SolveOptions(biases=anchors_only))
+    # The tags' delays are not in it: their common bias is still estimated (it was stated 0).
+    assert "range-bias priors of 0.03 m per link and the estimate's deviation per tag" in _priors_said(run)

@@ -74,6 +74,7 @@ from uwbswarm.pipeline.inputs import RangeGroup
 from uwbswarm.ranging.common_bias import DATA_SHARE_MIN, kept_prior
 
 if TYPE_CHECKING:
+    from uwbswarm.io.biases import RangeBiases
     from uwbswarm.pipeline.options import SolveOptions
     from uwbswarm.ranging.common_bias import CommonBiases
 
@@ -519,21 +520,40 @@ def with_near_mirror(
 
 def bias_priors(opts: SolveOptions) -> tuple[float, float]:
     """The standard deviations (m) of the range biases left, per link and common to a tag's links: the
-    priors, ``--bias-sigma``, or, calibrated, what the bias table says of its own rows."""
+    priors, or ``--bias-sigma`` (which :func:`uwbswarm.pipeline.solve_ranges` sets from a bias table with
+    :func:`table_bias_priors`)."""
     if opts.bias_sigma is not None:
         return opts.bias_sigma
-    if opts.biases is None:
-        return BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M
-    # Calibrated: what remains of the biases is the calibration's own uncertainty, per link from the
-    # anchors' rows and common to a tag's links from the tags' rows; a row the calibration kept at its
-    # prior is an uncalibrated radio, with this pipeline's prior.
-    b = opts.biases
-    sig = np.where(np.isfinite(b.sigma), b.sigma, 0.0)
-    per_anchor, per_tag = np.isfinite(b.anchor), np.isnan(b.anchor) & np.isfinite(b.tag)
-    sig = np.where(b.measured(), sig, np.where(per_tag, COMMON_BIAS_SIGMA_M, BIAS_SIGMA_M))
-    link = float(np.sqrt(np.mean(sig[per_anchor] ** 2))) if per_anchor.any() else 0.0
-    common = float(np.sqrt(np.mean(sig[per_tag] ** 2))) if per_tag.any() else 0.0
-    return link, common
+    return BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M
+
+
+def table_bias_priors(biases: RangeBiases, anchor_ids: IntArray, tag_ids: IntArray) -> tuple[float, float]:
+    """What remains of the biases after a bias table, per link and common to a tag's links, m.
+
+    Per link: the RMS over the solve's anchors of each one's own uncertainty, its rows' ``sigma_m`` (0 where
+    a row states none) where the table measured it, else this pipeline's prior (an anchor the table does
+    not name, or one a calibration kept at its prior, is an uncalibrated radio). Common to a tag's links:
+    the same over the solve's tags, from the tags' own rows. A table of the tags' delays alone leaves every
+    link at its prior (it said 0, and TIERS case 2's smoother covered 13 % of its errors instead of 100 %);
+    rows of nodes the solve does not have count for nothing."""
+    measured = biases.measured()
+    sigma = np.where(np.isfinite(biases.sigma), biases.sigma, 0.0)
+
+    def rms(ids: IntArray, own: npt.NDArray[np.bool_], column: FloatArray, prior: float) -> float:
+        if not len(ids):
+            return prior
+        each = []
+        for node in ids.tolist():
+            rows = own & measured & (column == node)
+            each.append(float(np.sqrt(np.mean(sigma[rows] ** 2))) if rows.any() else prior)
+        return float(np.sqrt(np.mean(np.square(each))))
+
+    per_anchor = np.isfinite(biases.anchor) & np.isnan(biases.tag)
+    per_tag = np.isnan(biases.anchor) & np.isfinite(biases.tag)
+    return (
+        rms(anchor_ids, per_anchor, biases.anchor, BIAS_SIGMA_M),
+        rms(tag_ids, per_tag, biases.tag, COMMON_BIAS_SIGMA_M),
+    )
 
 
 def finish_quality(

@@ -52,6 +52,7 @@ from uwbswarm.pipeline.inputs import (
     stale_repeats,
 )
 from uwbswarm.pipeline.options import DEFAULT_MAX_GAP_S, SolveOptions, TrackMode
+from uwbswarm.pipeline.quality import table_bias_priors
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -191,9 +192,22 @@ def solve_ranges(
         raise ConfigError(f"{inter_source}: no range involves an anchor of the anchors table")
     check_anchor_ids(frame, anchors, source, anchors_source)
     if opts.biases is not None:
-        frame, tag_tag, anchor_pairs = remove_biases(opts.biases, frame, tag_tag, anchor_pairs, anchors.ids)
-        notes.append(f"range offsets removed: {len(opts.biases.bias)} rows of the bias table")
-        if opts.biases.has_channels and "channel" not in frame.columns:
+        b = opts.biases
+        tag_ids = np.unique(frame["tag_id"].to_numpy(np.int64))
+        frame, tag_tag, anchor_pairs = remove_biases(b, frame, tag_tag, anchor_pairs, anchors.ids)
+        if opts.bias_sigma is None:
+            opts = dataclasses.replace(opts, bias_sigma=table_bias_priors(b, anchors.ids, tag_ids))
+        nodes = np.union1d(anchors.ids, tag_ids).astype(np.float64)
+        # A row names no node, or nodes of the solve (a tag-tag row's tag is in the inter-node table).
+        known = (np.isnan(b.anchor) | np.isin(b.anchor, nodes)) & (np.isnan(b.tag) | np.isin(b.tag, nodes))
+        kept = ~b.measured()
+        removed = f"range offsets removed: {int((known & ~kept).sum())} rows of the bias table"
+        if kept.any():
+            removed += f"; {int(kept.sum())} rows a calibration kept at its prior (those radios: the priors)"
+        if (~known).any():
+            removed += f"; {int((~known).sum())} rows of nodes not in these ranges (not used)"
+        notes.append(removed)
+        if b.has_channels and "channel" not in frame.columns:
             notes.append("the ranges have no channel column: the bias table's per-channel rows were not used")
     notes.extend(_unit_mismatch(frame["range_m"].to_numpy(np.float64), anchors.positions, anchors_source))
     key = "epoch" if "epoch" in frame.columns else "t"
