@@ -89,6 +89,13 @@ def test_flight_and_static_modes(tmp_path: Path, capsys: pytest.CaptureFixture[s
     solve = ["solve", "--anchors", str(tmp_path / "cal.csv"), "--biases", str(tmp_path / "b.csv")]
     solve += ["--ranges", str(tmp_path / "flight.csv"), "--channels", "each", "-o", str(tmp_path / "fix.csv")]
     assert main(solve) == 0
+    # A survey in millimetres against ranges in metres: said, as solve says it (it was silent).
+    mm = pd.read_csv(tmp_path / "anchors.csv").assign(x=lambda f: 1000 * f.x, y=lambda f: 1000 * f.y)
+    mm.assign(z=lambda f: 1000 * f.z).to_csv(tmp_path / "mm.csv", index=False)
+    capsys.readouterr()
+    mm_args = ["calibrate", "--anchors", str(tmp_path / "mm.csv"), "--ranges", str(tmp_path / "flight.csv")]
+    assert main([*mm_args, "-o", str(tmp_path / "mm_cal.csv")]) == 0
+    assert "(anchors in mm or cm, against ranges in m?)" in capsys.readouterr().out
     static = pd.DataFrame({"channel": [2] * 50, "true_m": 5.0, "range_m": 5.25 + rng.normal(0, 0.02, 50)})
     static.to_csv(tmp_path / "static.csv", index=False)
     assert (

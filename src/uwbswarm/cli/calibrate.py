@@ -240,6 +240,11 @@ def _flight(args: argparse.Namespace) -> dict[str, Any]:
         delays=not args.no_delays,
         source=str(args.ranges),
     )
+    import numpy as np
+
+    from uwbswarm.pipeline.solve import unit_mismatch
+
+    units = unit_mismatch(ranges.frame["range_m"].to_numpy(np.float64), anchors.positions, str(args.anchors))
     paths = _write(args, cal.anchors_frame(), cal.biases())
     return {
         "headline": (
@@ -252,7 +257,8 @@ def _flight(args: argparse.Namespace) -> dict[str, Any]:
         "output": paths,
         "sigma_m": round(cal.sigma, 4),
         "rms_m": round(cal.rms_m, 4),
-        "notes": cal.notes
+        "notes": units
+        + cal.notes
         + (
             [
                 "the flight determined nothing: the anchors table is the survey, and the bias table's rows "

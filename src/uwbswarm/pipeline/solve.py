@@ -60,7 +60,15 @@ if TYPE_CHECKING:
     from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable
     from uwbswarm.tracking.stream import RangeStream
 
-__all__ = ["RATED_RANGE_M", "SolveRun", "output_times", "plausible_max_range", "rate_and_age", "solve_ranges"]
+__all__ = [
+    "RATED_RANGE_M",
+    "SolveRun",
+    "output_times",
+    "plausible_max_range",
+    "rate_and_age",
+    "solve_ranges",
+    "unit_mismatch",
+]
 
 
 #: Window length in median link intervals (see the module docstring).
@@ -209,7 +217,7 @@ def solve_ranges(
         notes.append(removed)
         if b.has_channels and "channel" not in frame.columns:
             notes.append("the ranges have no channel column: the bias table's per-channel rows were not used")
-    notes.extend(_unit_mismatch(frame["range_m"].to_numpy(np.float64), anchors.positions, anchors_source))
+    notes.extend(unit_mismatch(frame["range_m"].to_numpy(np.float64), anchors.positions, anchors_source))
     key = "epoch" if "epoch" in frame.columns else "t"
     if opts.height_column and "height" not in frame.columns:
         where = source if ranges is not None else inter_source
@@ -265,7 +273,7 @@ def solve_ranges(
     return SolveRun(estimates, labels, method, key, asynchronous, _unique(notes), counts)
 
 
-def _unit_mismatch(r: FloatArray, anchors: FloatArray, anchors_source: str) -> list[str]:
+def unit_mismatch(r: FloatArray, anchors: FloatArray, anchors_source: str) -> list[str]:
     """A note when no range reaches two anchors at once: a tag r_i and r_j from two anchors d apart has
     r_i + r_j >= d, so with every range shorter than half the closest pair's distance no place is near
     two anchors (a track may still follow one anchor at a time, so this is said, not refused). Anchors in
