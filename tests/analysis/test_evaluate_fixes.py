@@ -334,3 +334,16 @@ def test_two_runs_ask_for_group_by_and_untested_covariances_are_said() -> None:
     est.loc[est.index[:3], "sigma_x"] = np.nan
     text = evaluation_text(evaluate_fixes(est, _truth()))
     assert "3 estimates with a position but an empty or singular covariance are not tested" in text
+
+
+def test_grouped_by_status_no_group_counts_the_others_fixes_as_missing() -> None:
+    """Epoch-keyed fixes grouped by a column of the fixes (status): a truth point no fix reached belongs
+    to no status, and each group counted the other status's fixes as its missing ones."""
+    truth = TruthTable.from_frame(
+        pd.DataFrame({"epoch": np.repeat(np.arange(1, 11), 2), "tag_id": np.tile([1, 2], 10), "x": 1.0,
+                      "y": 2.0, "z": 3.0})
+    )
+    fixes = truth.frame.assign(x=1.1, status=np.where(np.arange(20) % 4 == 0, "INCONSISTENT", "OK"))
+    ev = evaluate_fixes(fixes, truth, group_by=["status"])
+    counts = {g.key: (g.metrics.e3d.count, g.metrics.e3d.n_missing) for g in ev.groups}
+    assert counts == {(("status", "INCONSISTENT"),): (5, 0), (("status", "OK"),): (15, 0)}

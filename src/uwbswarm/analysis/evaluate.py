@@ -549,7 +549,10 @@ def evaluate_fixes(
     if dims is not None:
         samples["d2"] = rows["d2"]
 
-    exact = tcol == "epoch"
+    # A group of methods or runs is a whole estimate, which misses what it did not fix; a status is a part
+    # of one: a truth point no fix reached has none, so no status group owns it (each counted the other
+    # statuses' fixes as its missing ones).
+    exact = tcol == "epoch" and "status" not in groups
 
     def per(cols: list[str], restrict: Sequence[str]) -> tuple[GroupMetrics, ...]:
         if not cols:
