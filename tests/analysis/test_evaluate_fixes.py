@@ -347,3 +347,20 @@ def test_grouped_by_status_no_group_counts_the_others_fixes_as_missing() -> None
     ev = evaluate_fixes(fixes, truth, group_by=["status"])
     counts = {g.key: (g.metrics.e3d.count, g.metrics.e3d.n_missing) for g in ev.groups}
     assert counts == {(("status", "INCONSISTENT"),): (5, 0), (("status", "OK"),): (15, 0)}
+
+
+def test_se3_on_a_nearly_straight_track_says_the_rotation_is_weak() -> None:
+    t = T0 + np.arange(1.0, 9.0, 0.1)
+    s = t - T0
+    truth = TruthTable.from_frame(
+        pd.DataFrame({"t": t, "tag_id": 1, "x": 2.0 * s, "y": 0.02 * np.sin(s), "z": 1.0})
+    )
+    rng = np.random.default_rng(4)
+    noise = rng.normal(0.0, 0.1, (len(t), 2))
+    est = truth.frame.assign(y=truth.frame["y"] + noise[:, 0], z=truth.frame["z"] + noise[:, 1])
+    ev = evaluate_fixes(est, truth, align="se3")
+    assert ev.alignments[0].alignment.weak
+    assert "the rotation about it is weakly determined" in " ".join(evaluation_text(ev).split())
+    circle = pd.DataFrame({"t": t, "tag_id": 1, "x": np.cos(s), "y": np.sin(s), "z": 1.0 + 0.1 * s})
+    curved = evaluate_fixes(circle, TruthTable.from_frame(circle), align="se3")
+    assert not curved.alignments[0].alignment.weak

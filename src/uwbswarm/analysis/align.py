@@ -49,6 +49,7 @@ if TYPE_CHECKING:
 __all__ = [
     "DEFAULT_T_MAX_DIFF_INTERVALS",
     "OWNER_SHARE",
+    "WEAK_SPREAD",
     "AlignMode",
     "Alignment",
     "Overlap",
@@ -66,6 +67,10 @@ DEFAULT_T_MAX_DIFF_INTERVALS = 2.5
 # Below this ratio of the second to the first singular value of the centred estimates they are collinear and
 # the rotation about their line is undetermined.
 _COLLINEAR_RATIO = 1e-9
+#: Below this ratio the estimates lie in a band a tenth as wide as they are long: the rotation about its line
+#: is fitted to that small spread and turns to absorb their errors (a straight Zhang flight fitted 130-153
+#: degrees about its path and halved its RMSE). Said with the fit, not refused.
+WEAK_SPREAD = 0.1
 
 
 class AlignMode(Choice):
@@ -172,12 +177,21 @@ class Alignment:
         ``t``.
     count : int
         Matched estimate/truth pairs the motion was fitted on (0 for ``none``).
+    spread : float
+        The estimates' second over first singular value (centred), for ``se3``: how far they leave a line.
+        Under :data:`WEAK_SPREAD` the rotation about that line is weakly determined (:attr:`weak`).
     """
 
     mode: AlignMode
     rotation: FloatArray = field(default_factory=lambda: np.eye(3))
     translation: FloatArray = field(default_factory=lambda: np.zeros(3))
     count: int = 0
+    spread: float = 1.0
+
+    @property
+    def weak(self) -> bool:
+        """Whether a rotation was fitted to a nearly straight track (see ``spread``)."""
+        return self.mode is AlignMode.SE3 and self.spread < WEAK_SPREAD
 
     @property
     def angle(self) -> float:
@@ -219,6 +233,8 @@ class Alignment:
             "rotation": [[float(v) for v in row] for row in self.rotation],
             "angle_rad": self.angle,
             "axis": [float(v) for v in self.axis],
+            "spread": self.spread,
+            "weak": self.weak,
         }
 
 
@@ -265,7 +281,8 @@ def fit_alignment(estimate: npt.ArrayLike, truth: npt.ArrayLike, mode: str | Ali
     u, _, vt = np.linalg.svd(h)
     d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0  # Eq. 39-40: no reflection
     r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return Alignment(mode=m, rotation=r, translation=mu_q - r @ mu_p, count=len(p))
+    spread = float(s_p[1] / s_p[0])
+    return Alignment(mode=m, rotation=r, translation=mu_q - r @ mu_p, count=len(p), spread=spread)
 
 
 @dataclass(frozen=True, slots=True)

@@ -69,7 +69,13 @@ def _alignment_lines(evaluation: Evaluation) -> list[str]:
         if a.mode is AlignMode.SE3:
             axis = ", ".join(f"{round(float(v), 3) + 0.0:.3f}" for v in a.axis)
             rot = f"rotation {a.angle:.5f} rad ({np.degrees(a.angle):.3f} deg) about ({axis}), "
-        lines.append(f"  {ka.label}: {rot}translation ({t}) m, {a.count} estimates")
+        weak = (
+            f"; nearly straight (off its line {100 * a.spread:.1f} % of its length): the rotation about "
+            "it is weakly determined and absorbs errors"
+            if a.weak
+            else ""
+        )
+        lines.append(f"  {ka.label}: {rot}translation ({t}) m, {a.count} estimates{weak}")
     return lines
 
 
