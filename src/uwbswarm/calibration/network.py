@@ -346,7 +346,9 @@ def calibrate_network(
             t0 = float(np.min(np.asarray(t, dtype=np.float64)))
             when = ", ".join(f"{names[i]} at {moved_at[i] - t0:.1f} s" for i in np.flatnonzero(moving))
             notes.append(
-                f"nodes {listed(moving)} move (most of their links leave their starting level; {when} "
+                f"{'node' if moving.sum() == 1 else 'nodes'} {listed(moving)} "
+                f"{'moves (most of its' if moving.sum() == 1 else 'move (most of their'} links leave their "
+                f"starting level; {when} "
                 f"from the start): only the {int(np.isfinite(cut).sum())} links' ranges from before the "
                 f"motion are used ({int((~parts.keep).sum())} of {len(parts.keep)} ranges left out), and "
                 "the layout is the one at the start"

@@ -233,7 +233,8 @@ def _solve_active(
         cov_n[i] = sub
     dsig = np.zeros(n)
     has = lay.delay_index >= 0
-    dsig[has] = np.sqrt(np.diag(cov)[lay.delay_index[has]])
+    with np.errstate(invalid="ignore"):  # a negative variance (a layout the links barely fix) stays NaN
+        dsig[has] = np.sqrt(np.diag(cov)[lay.delay_index[has]])
     return None, x, d0, cov_n, dsig, g, tau, rejected, used
 
 
@@ -551,7 +552,8 @@ def _snoop(
         wo = 1.0 / _link_sd(s_all[out_idx], tau)
         jo = _jacobian(x, a_all[out_idx], b_all[out_idx], wo, lay).toarray()
         eo = _residual(x, d0, a_all[out_idx], b_all[out_idx], m_all[out_idx]) * wo
-        zo = eo / np.sqrt(1.0 + _leverage(jo, cov))
+        with np.errstate(invalid="ignore"):  # NaN where the covariance has lost definiteness: no fit
+            zo = eo / np.sqrt(1.0 + _leverage(jo, cov))
         fits = (zo <= limits[0]) & (zo >= -limits[1])
         # The best predicted first; each taken back only if the fit with it confirms the prediction: its
         # chi-square at this tau grows by less than a link's price (the long limit squared). Along a

@@ -195,7 +195,8 @@ def _network(args: argparse.Namespace) -> dict[str, Any]:
         "headline": (
             f"calibrated {len(frame)} of {len(cal.ids)} nodes in {cal.dim}-D from {len(cal.link_a)} links "
             f"(RMS residual {cal.rms_m:.3f} m, link scatter {cal.tau:.3f} m; "
-            f"{int(cal.rejected.sum())} links rejected, {int(moving.sum())} moving nodes)"
+            f"{int(cal.rejected.sum())} links rejected, {int(moving.sum())} moving "
+            f"node{'' if int(moving.sum()) == 1 else 's'})"
             + (f"; wrote {', '.join(paths)}" if paths else "")
         ),
         "output": paths,
@@ -205,7 +206,7 @@ def _network(args: argparse.Namespace) -> dict[str, Any]:
         "rejected links": pairs(cal.rejected),
         "moving nodes": [int(i) for i in cal.ids[moving]],
         "links cut at the motion": pairs(cut),
-        "ranges left out": cal.ranges_left_out,
+        "ranges not usable (not finite, <= 0 or too long)": cal.ranges_left_out,
         "not determined": [int(i) for i in cal.ids[~cal.determined]],
         "flip-ambiguous": [int(i) for i in cal.ids[cal.flip_ambiguous]],
         "notes": cal.notes,
