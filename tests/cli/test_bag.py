@@ -173,3 +173,17 @@ def test_solve_ranges_from_the_tiers_bag(tiers_root: Path, tmp_path: Path, kind:
     # truth), it says so: 190 of its 196 rows are ILL_CONDITIONED (the rest hold it inside 2.7 sigma_z).
     flat = fixes[fixes["z"] < 0.3]
     assert len(flat) > 100 and (flat["status"] != "OK").mean() > 0.95
+
+
+def test_calibrating_from_a_bag_with_a_survey_short_of_a_node_says_whom_it_took_for_tags(
+    tiers_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    found = sorted((tiers_root / CASE2 / "ros1").glob("*.bag"))
+    if len(found) != 1:
+        pytest.skip(f"no ros1 bag of {CASE2}")
+    survey = tmp_path / "three.csv"
+    survey.write_text("\n".join(CASE2_ANCHORS_CSV.strip().splitlines()[:-1]) + "\n")  # node 4 left out
+    argv = ["calibrate", "--anchors", str(survey), "--ranges", str(found[0]), "-o", str(tmp_path / "c.csv")]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert f"(the bag's nodes [4, 5, 6] are taken as tags: they are not in {survey})" in err

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from uwbswarm.cli.common import add_format_option
-from uwbswarm.errors import ConfigError
+from uwbswarm.errors import ConfigError, DatasetError
 
 __all__ = ["register"]
 
@@ -223,24 +223,33 @@ def _flight(args: argparse.Namespace) -> dict[str, Any]:
     if args.dim is not None or args.gauge is not None or args.delays != "auto":
         raise ConfigError("--dim, --gauge and --delays are options of --inter-ranges")
     anchors = read_anchors(args.anchors)
+    as_tags = ""
     if is_bag(args.ranges):
+        import numpy as np
+
         from uwbswarm.pipeline.inputs import split_inter
 
         inter = read_bag(args.ranges).inter
         extra, _, _ = split_inter(inter.frame, anchors.ids)
         ranges = RangeTable.from_frame(extra, source=str(args.ranges))
+        nodes = np.union1d(inter.frame["node_a"].to_numpy(), inter.frame["node_b"].to_numpy())
+        tags = np.setdiff1d(nodes, anchors.ids)
+        as_tags = f" (the bag's nodes {tags.tolist()} are taken as tags: they are not in {args.anchors})"
     else:
         ranges = RangeTable.read(args.ranges)
-    cal = calibrate_flight(
-        anchors,
-        ranges,
-        prior_sigma=DEFAULT_PRIOR_SIGMA_M if args.prior_sigma is None else args.prior_sigma,
-        share_channels=args.share_channels,
-        knot_period=args.knot_period,
-        anchor_axes=args.anchor_axes,
-        delays=not args.no_delays,
-        source=str(args.ranges),
-    )
+    try:
+        cal = calibrate_flight(
+            anchors,
+            ranges,
+            prior_sigma=DEFAULT_PRIOR_SIGMA_M if args.prior_sigma is None else args.prior_sigma,
+            share_channels=args.share_channels,
+            knot_period=args.knot_period,
+            anchor_axes=args.anchor_axes,
+            delays=not args.no_delays,
+            source=str(args.ranges),
+        )
+    except DatasetError as err:
+        raise DatasetError(f"{err}{as_tags}") from err
     import numpy as np
 
     from uwbswarm.pipeline.solve import unit_mismatch
