@@ -174,3 +174,18 @@ def test_a_replay_at_another_speed_gives_the_same_fixes(
     capsys.readouterr()
     assert main(["live", f"replay:{bag}", "--anchors", str(anchors), "--speed", "0"]) == 1
     assert "--speed 0.0: the replay speed must be > 0" in capsys.readouterr().err
+
+
+def test_a_replay_that_cannot_keep_its_speed_says_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--speed 1e6 asks a 2 s bag to play in 2 us: every range is still processed, and the summary says the
+    replay fell behind (it was silent)."""
+    bag = write_bag(tmp_path / "run.bag", _scene, "ros1")
+    anchors = tmp_path / "anchors.csv"
+    pd.DataFrame(
+        {"anchor_id": [1, 2, 3, 4], "x": ANCHORS[:, 0], "y": ANCHORS[:, 1], "z": ANCHORS[:, 2]}
+    ).to_csv(anchors, index=False)
+    argv = ["live", f"replay:{bag}", "--anchors", str(anchors), "--tag-bias", "0", "--speed", "1e6"]
+    assert main([*argv, "-o", str(tmp_path / "fast.ndjson")]) == 0
+    assert "not the asked --speed 1e+06: the pipeline could not keep up" in capsys.readouterr().err

@@ -498,7 +498,7 @@ def run_live(
         stages,
         pipeline.sigma_m,
         pipeline.sigma_measured,
-        pipeline.notes,
+        (*pipeline.notes, *([behind] if (behind := getattr(source, "behind", "")) else [])),
         stats.gross_ranges,
         pipeline.decoder_stats.anomalies(),
     )

@@ -229,6 +229,7 @@ class ReplayLink:
         if not self.path.is_file():
             raise DeviceError(f"replay capture {self.path} does not exist")
         self.speed = speed
+        self.behind = ""  # set at the end of the replay: whether it kept the asked speed (:func:`_pace`)
         self._source = ReplaySource(self.path, pacing=Pacing.LOCAL_TIME)
         start = time.monotonic()
         self._clock = clock if clock is not None else (lambda: time.monotonic() - start)
@@ -243,14 +244,16 @@ class ReplayLink:
     def events(self, stop: threading.Event) -> Iterator[Chunk | LinkStatus]:
         """Yield each frame's bytes at its due time, then ``ended``."""
         yield LinkStatus(self._clock(), LinkState.RUNNING, self.port, f"replaying {len(self)} frames")
-        t0 = time.monotonic()
+        t0, span = time.monotonic(), 0.0
         for item in self._source.frames():
             delay = t0 + item.time_s / self.speed - time.monotonic()
             if delay > 0 and stop.wait(delay):
                 return
             if stop.is_set():
                 return
+            span = item.time_s
             yield Chunk(item.data, time.perf_counter())
+        self.behind = _pace(t0, span, self.speed)
         yield LinkStatus(self._clock(), LinkState.ENDED, self.port, "end of capture")
 
 
@@ -296,6 +299,7 @@ class BagReplay:
             raise ConfigError(f"--speed {speed}: the replay speed must be > 0")
         self.port = f"{REPLAY_PREFIX}{path}"
         self.speed = speed
+        self.behind = ""  # set at the end of the replay: whether it kept the asked speed (:func:`_pace`)
         tables = read_bag(path)
         inter = tables.inter.frame
         parts = [inter[["t"]].assign(kind=1, a=inter["node_a"], b=inter["node_b"], r=inter["range_m"])]
@@ -344,7 +348,25 @@ class BagReplay:
                     b[inter],
                     r[inter],
                 )
+            self.behind = _pace(t0, float(self._t[-1] - first), self.speed)
         yield LinkStatus(self._clock(), LinkState.ENDED, self.port, "end of bag")
+
+
+#: A replay that took this much longer than ``span / speed`` says it fell behind.
+_BEHIND = 1.25
+
+
+def _pace(t0: float, span: float, speed: float) -> str:
+    """What a replay started at ``t0`` (monotonic) over ``span`` s of data says when it took more than
+    :data:`_BEHIND` times ``span / speed`` (the pipeline did not keep up; every frame was still processed);
+    else ""."""
+    took = time.monotonic() - t0
+    if span <= 0.0 or took <= _BEHIND * span / speed:
+        return ""
+    return (
+        f"the replay ran at {span / took:.2g} times real time, not the asked --speed {speed:g}: the pipeline "
+        "could not keep up (every frame was still processed)"
+    )
 
 
 def open_source(
