@@ -125,11 +125,21 @@ def _append(path: str, option: str, mode: str) -> Any:
         raise DeviceError(f"{option} {path}: cannot write: {err.strerror or err}") from err
 
 
+#: How a run ended (:attr:`RunSummary.reason`), in words.
+_ENDED = {
+    "duration": "ended at --duration",
+    "stopped": "stopped",
+    "ended": "the source ended",
+    "frames": "ended",
+}
+
+
 def _summary(summary: RunSummary) -> str:
     median, p99, worst = summary.latency_ms
     stages = ", ".join(f"{name} {ms:.2f}" for name, ms in summary.stages_ms.items())
     return (
-        f"uwbswarm live: {summary.reason} after {summary.elapsed_s:.1f} s: {summary.frames} frames, "
+        f"uwbswarm live: {_ENDED.get(summary.reason, summary.reason)} after {summary.elapsed_s:.1f} s: "
+        f"{summary.frames} frames, "
         f"{summary.fixes} fixes; latency median {median:.2f} ms, p99 {p99:.2f} ms, max {worst:.2f} ms; "
         f"stage medians (ms): {stages}{_scale(summary)}{_gross(summary)}"
         + (f"; {summary.stream}" if summary.stream else "")
