@@ -358,17 +358,15 @@ def _own_types(index: Ros1Index, msgtypes: set[str], standard: Any) -> Any:
 
     store = get_typestore(Stores.EMPTY)
     types: dict[str, Any] = {}
-    for msgtype in sorted(msgtypes):
-        if msgtype not in index.definitions:
-            types.update({k: v for k, v in standard.fielddefs.items() if k == msgtype})
-            continue
-        text, md5 = index.definitions[msgtype]
+    for msgtype in sorted(msgtypes & set(index.definitions)):
+        text, _md5 = index.definitions[msgtype]
         try:
             types.update(get_types_from_msg(text, msgtype))
         except TypesysError as err:
             what = f"{index.path}: the bag's definition of {msgtype} does not parse"
             raise DatasetError(f"{what}: {err}") from err
-    # What the definitions use and do not define (std_msgs/Header ...): the standard types.
+    # The types the bag does not define, and those its definitions use without defining them
+    # (std_msgs/Header ...): the standard ones.
     for name, fields in standard.fielddefs.items():
         types.setdefault(name, fields)
     store.register(types)
