@@ -94,7 +94,11 @@ def test_window_and_track_options_snapshots_do_not_use_are_said() -> None:
     rng = np.random.default_rng(6)
     frame = _snapshots(np.tile([[9.0, 6.0, 3.0]], (5, 1)), rng)
     run = solve_ranges(
-        Anchors(np.arange(1, 9), BOX), RangeTable.from_frame(frame), None, SolveOptions(rate=5.0, max_gap=4.0)
+        Anchors(np.arange(1, 9), BOX),
+        RangeTable.from_frame(frame),
+        None,
+        SolveOptions(rate=5.0, max_gap=4.0, channels="each"),
     )
+    assert "--channels each: the ranges have no channel column, so there is one channel" in run.notes
     assert any(n.startswith("--rate / --window / --max-age shape the time windows") for n in run.notes)
     assert any(n.startswith("--max-gap restarts a track of --track ekf|smoother") for n in run.notes)

@@ -51,7 +51,7 @@ from uwbswarm.pipeline.inputs import (
     split_inter,
     stale_repeats,
 )
-from uwbswarm.pipeline.options import DEFAULT_MAX_GAP_S, SolveOptions, TrackMode
+from uwbswarm.pipeline.options import DEFAULT_MAX_GAP_S, ChannelMode, SolveOptions, TrackMode
 from uwbswarm.pipeline.quality import table_bias_priors
 
 if TYPE_CHECKING:
@@ -342,6 +342,8 @@ def _solve_group(
         notes.append(
             f"--max-gap restarts a track of --track ekf|smoother; --track {opts.track.value} does not use it"
         )
+    if opts.channels is ChannelMode.EACH and g.channel is None:
+        notes.append("--channels each: the ranges have no channel column, so there is one channel")
     windows = opts.rate is not None or opts.max_age is not None
     if not asynchronous and opts.track is TrackMode.NONE and windows:
         notes.append(
