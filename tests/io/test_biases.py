@@ -74,7 +74,7 @@ def test_rows_a_calibration_did_not_determine_leave_the_radios_uncalibrated(tmp_
     bias's +0.2 m mean and 0.25 m deviation, 0.1 m per link); determined rows are a calibration (mean 0)."""
     from uwbswarm.estimate import BIAS_SIGMA_M, COMMON_BIAS_MEAN_M, COMMON_BIAS_SIGMA_M
     from uwbswarm.pipeline import SolveOptions
-    from uwbswarm.pipeline.quality import bias_priors, common_bias_prior
+    from uwbswarm.pipeline.quality import bias_priors, common_bias_prior, table_bias_priors
 
     frame = pd.DataFrame(
         {
@@ -91,9 +91,14 @@ def test_rows_a_calibration_did_not_determine_leave_the_radios_uncalibrated(tmp_
     assert "determined" in kept.to_frame().columns
     opts = SolveOptions(biases=kept)
     assert bias_priors(opts) == pytest.approx((BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M))
+    kept_priors = table_bias_priors(kept, np.array([1, 2]), np.array([5]))
+    assert kept_priors == pytest.approx((BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M))
     assert common_bias_prior(opts) == pytest.approx((COMMON_BIAS_MEAN_M, COMMON_BIAS_SIGMA_M))
     measured = RangeBiases.from_frame(frame.drop(columns="determined"))
     assert "determined" not in measured.to_frame().columns
-    assert common_bias_prior(SolveOptions(biases=measured)) == pytest.approx((0.0, 0.3))
+    # solve_ranges states the table's priors for the solve's radios (anchors 1 and 2, tag 5).
+    own = table_bias_priors(measured, np.array([1, 2]), np.array([5]))
+    assert own == pytest.approx((0.3, 0.3))
+    assert common_bias_prior(SolveOptions(biases=measured, bias_sigma=own)) == pytest.approx((0.0, 0.3))
     with pytest.raises(DatasetError, match="column 'determined' must be true or false; row 0 has 'maybe'"):
         RangeBiases.from_frame(frame.assign(determined="maybe"))
