@@ -301,6 +301,16 @@ def test_an_unwritable_tum_or_plot_output_is_refused_before_any_work(
     assert no_work == [] and not (inputs / "est.csv").exists()
 
 
+def test_a_bag_output_of_epoch_ranges_is_refused_before_any_work(
+    inputs: Path, no_work: list[str], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Bags need times: said before the solve (it was said after it)."""
+    monkeypatch.chdir(inputs)
+    assert main(_argv("solve", "est.bag")) == 1
+    _one_error_line(capsys, "solve", "est.bag: bags need times in seconds; the ranges are keyed by epoch")
+    assert no_work == [] and not (inputs / "est.bag").exists()
+
+
 def test_a_bag_output_in_a_folder_not_made_yet(inputs: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Its folders are made, as for every other output (it raised FileNotFoundError after the solve)."""
     monkeypatch.chdir(inputs)

@@ -303,8 +303,12 @@ def solve_files(
     options: SolveOptions,
     *,
     bag: argparse.Namespace | None = None,
+    timed_output: str | None = None,
 ) -> SolveRun:
     """Read the tables and run the pipeline (the library call behind the command).
+
+    ``timed_output``: an output that needs times (a bag), refused before the solve when the ranges are
+    keyed by epoch alone.
 
     ``ranges`` or ``inter`` may be a ROS bag (:func:`uwbswarm.io.bags.is_bag`), read with the bag options
     of ``bag`` (``--map``, ``--topic-pattern``, ``--time``): its Range links are inter-node ranges, so a link
@@ -352,6 +356,11 @@ def solve_files(
         i = InterRangeTable.from_frame(pd.concat([t.frame for t, _ in inter_parts]), source=inter_source)
     if i is not None and not len(i.frame):
         i = None
+    if timed_output is not None and all("t" not in t.frame.columns for t in (r, i) if t is not None):
+        raise ConfigError(
+            f"{timed_output}: bags need times in seconds; the ranges are keyed by epoch alone (write a "
+            "table, or give them a 't' column)"
+        )
     return solve_ranges(
         a,
         r,
@@ -417,7 +426,15 @@ def _run(args: argparse.Namespace) -> int:
 
         check_plot_path(args.plot)
     options = options_from_args(args)
-    run = solve_files(args.anchors, args.ranges, args.inter_ranges, options, bag=args)
+    is_bag_out = Path(args.output).suffix.lower() in (".bag", ".db3", ".mcap")
+    run = solve_files(
+        args.anchors,
+        args.ranges,
+        args.inter_ranges,
+        options,
+        bag=args,
+        timed_output=str(args.output) if is_bag_out else None,
+    )
     table = run.to_frame()
     paths = write_estimates(table, args.output)
     plotted = _plot(args, table) if args.plot is not None else None
