@@ -158,3 +158,18 @@ def test_the_origin_is_said_for_path_options_and_dotted_paths(
     (tmp_path / "e.toml").write_text('[emulate]\nreplay = "gone.bin"\n')
     assert main(["--config", "e.toml", "emulate"]) == 1
     assert capsys.readouterr().err.strip().endswith("(gone.bin is [emulate] replay of e.toml)")
+
+
+def test_a_value_error_from_the_file_names_its_table_and_key(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "a.csv").write_text("anchor_id,x,y,z\n1,0,0,0\n2,5,0,0\n3,0,5,0\n4,5,5,2\n")
+    ranges = "epoch,tag_id,anchor_id,range_m\n" + "".join(f"1,9,{a},3.0\n" for a in (1, 2, 3, 4))
+    (tmp_path / "r.csv").write_text(ranges)
+    (tmp_path / "u.toml").write_text("[solve]\nsigma = -1\n")
+    argv = ["--config", "u.toml", "solve", "--anchors", "a.csv", "--ranges", "r.csv", "-o", "x.csv"]
+    assert main(argv) == 1
+    assert capsys.readouterr().err.strip().endswith("(from [solve] sigma of u.toml)")
+    assert main([*argv, "--sigma", "-2"]) == 1  # the command line's own value: nothing added
+    assert "of u.toml" not in capsys.readouterr().err

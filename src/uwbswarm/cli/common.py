@@ -126,17 +126,21 @@ class ConfigDefaults:
     texts: tuple[tuple[str, str, str, tuple[str, ...]], ...] = ()
 
     def origin(self, args: argparse.Namespace, argv: Sequence[str], message: str) -> str:
-        """`` (X is [section] key of FILE)`` when ``message`` starts with a text value X the file gave and
-        the command line did not replace: an error about a missing ``anchors.csv`` then says where that
-        name came from. Empty otherwise."""
+        """Where the value an error is about came from, when the file gave it and the command line did
+        not replace it: `` (X is [section] key of FILE)`` for a message that starts with the value X (a
+        missing ``anchors.csv``), `` (from [section] key of FILE)`` for one that starts with its option
+        (``--sigma must be ...``). Empty otherwise."""
         for dest, where, text, options in self.texts:
             given = any(tok in options or tok.split("=", 1)[0] in options for tok in argv)
             value = getattr(args, dest, None)
             kept = str(value) == text or (isinstance(value, list) and text in map(str, value))
+            if given or not kept:
+                continue
             # A message names a path as Path prints it ("./a.csv" -> "a.csv").
-            named = {text, str(Path(text))} if text else set()
-            if not given and kept and any(message.startswith(f"{n}:") for n in named):
+            if text and any(message.startswith(f"{n}:") for n in {text, str(Path(text))}):
                 return f" ({text} is {where})"
+            if any(message.startswith(f"{o} ") or message.startswith(f"{o}:") for o in options):
+                return f" (from {where})"
         return ""
 
 
@@ -281,7 +285,7 @@ def apply_config(
     keys = _known_keys(leaf)
     defaults: dict[str, object] = {}
     lists: list[tuple[str, int, tuple[str, ...]]] = []
-    texts: list[tuple[str, str, str, tuple[str, ...]]] = []
+    said: dict[str, tuple[str, tuple[str, ...]]] = {}  # dest -> where in the file, its option strings
     for key, value in table.items():
         where = f"{path}: [{section}] {key}"
         action = keys.get(key)
@@ -290,10 +294,7 @@ def apply_config(
                 {a.option_strings[-1].lstrip("-") if a.option_strings else a.dest for a in keys.values()}
             )
             raise ConfigError(f"{where}: no such option; expected some of {valid}")
-        for text in value if isinstance(value, list) else [value]:
-            if isinstance(text, str):
-                said = f"[{section}] {key} of {path}"
-                texts.append((action.dest, said, text, tuple(action.option_strings)))
+        said[action.dest] = (f"[{section}] {key} of {path}", tuple(action.option_strings))
         if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
             if not isinstance(value, bool):
                 raise ConfigError(f"{where}: {value!r}; this flag takes true or false")
@@ -319,7 +320,12 @@ def apply_config(
             action.nargs = "?" if action.nargs is None else action.nargs
             action.default = defaults[action.dest]
     leaf.set_defaults(**defaults)
-    return ConfigDefaults(path, tuple(lists), tuple(texts))
+    texts = tuple(
+        (dest, said[dest][0], str(v), said[dest][1])
+        for dest, value in defaults.items()
+        for v in (value if isinstance(value, list) else [value])
+    )
+    return ConfigDefaults(path, tuple(lists), texts)
 
 
 def finish_config(args: argparse.Namespace, argv: Sequence[str], config: ConfigDefaults) -> None:
