@@ -255,3 +255,27 @@ def test_too_few_links_give_an_error_naming_the_input() -> None:
     cal = calibrate_network(a[keep], b[keep], r, 7, dim=2, delays="common")
     assert not cal.determined[6] and cal.determined[:6].all()
     assert any("6 has 1 links" in note for note in cal.notes)
+
+
+def test_a_3d_calibration_of_a_planar_network_says_its_heights_are_not_determined() -> None:
+    """Eight nodes on a floor, links biased by 0.05 m each: the 3-D fit lifts nodes off the plane to absorb
+    the biases, and a planar layout fits the links as well (an F-test says so); nodes at heights 0-4 m
+    are not said to be planar."""
+    import pandas as pd
+
+    from uwbswarm.calibration import calibrate_anchors
+    from uwbswarm.io.tables import InterRangeTable
+
+    rng = np.random.default_rng(0)
+    said = {}
+    for name, z in (("solid", rng.uniform(0.0, 4.0, 8)), ("flat", np.zeros(8))):
+        x = np.c_[rng.uniform(0.0, 10.0, (8, 2)), z]
+        a, b = np.triu_indices(8, 1)
+        aa, bb = np.repeat(a, 50), np.repeat(b, 50)
+        link_bias = np.repeat(rng.normal(0.0, 0.05, len(a)), 50)
+        r = np.linalg.norm(x[aa] - x[bb], axis=1) + 0.1 + link_bias + rng.normal(0.0, 0.05, len(aa))
+        cols = {"t": 0.01 * np.arange(len(aa)), "node_a": aa + 1, "node_b": bb + 1, "range_m": r}
+        table = pd.DataFrame(cols)
+        cal = calibrate_anchors(InterRangeTable.from_frame(table), dim=3)
+        said[name] = any(n.startswith("the heights are not determined") for n in cal.notes)
+    assert said == {"solid": False, "flat": True}

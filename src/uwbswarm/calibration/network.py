@@ -590,7 +590,53 @@ def calibrate_anchors(
             t=times,
             motion=motion,
         )
+        if out.dim == 3 and surveyed is None:
+            flat = calibrate_network(
+                a,
+                b,
+                f["range_m"].to_numpy(np.float64),
+                len(ids),
+                dim=2,
+                delays=delays,
+                ids=ids,
+                t=times,
+                motion=motion,
+            )
+            out.notes.extend(_planar_note(out, flat))
     except (GeometryError, ConfigError) as err:
         # One line that names the input: what was wrong with the ranges of which file.
         raise type(err)(f"{source}: {err}") from err
     return dataclasses.replace(out, gauge=tuple(int(ids[i]) for i in out.gauge))
+
+
+#: A 3-D layout whose heights a planar one fits as well as this (the F-test of the heights the gauge leaves
+#: free, against the 3-D fit's own residual scatter) has heights the links do not determine.
+PLANAR_ALPHA = 0.001
+
+
+def _planar_note(solid: NetworkCalibration, flat: NetworkCalibration) -> list[str]:
+    """A note when a planar layout fits the links as well as the 3-D one: then the heights are noise and
+    biases. Over a nearly coplanar network a height changes the ranges only to second order, so a link
+    biased long lifts its nodes off the plane: TIERS case 4, eight nodes on a floor, came out 1.2-3.3 m up
+    at sigmas of 0.5-0.9 m, and a planar fit is no worse (F = 1.1 on 5 and 9 degrees of freedom)."""
+    from scipy.special import fdtrc
+
+    keep = ~solid.rejected
+    rss3 = float(np.sum(solid.link_residual[keep] ** 2))
+    rss2 = float(np.sum(flat.link_residual[~flat.rejected] ** 2))
+    n = len(solid.ids)
+    d = solid.delays
+    n_delays = 0 if not np.any(d) else (1 if np.allclose(d, d[0]) else n)
+    heights = n - 3  # the 3-D gauge fixes three heights
+    left = int(keep.sum()) - (3 * n - 6 + n_delays)
+    if heights < 1 or left < 1 or rss3 <= 0.0:
+        return []
+    f = max(rss2 - rss3, 0.0) / heights / (rss3 / left)
+    p = float(fdtrc(heights, left, f))
+    if p < PLANAR_ALPHA:
+        return []
+    return [
+        f"the heights are not determined: a planar layout fits the links as well (RMS {flat.rms_m:.3f} m "
+        f"against {solid.rms_m:.3f} m; F = {f:.2g} on {heights} and {left} degrees of freedom, p = {p:.2g}): "
+        "heights off the plane are the links' biases; --dim 2, or surveyed heights, state them"
+    ]
