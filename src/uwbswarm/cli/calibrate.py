@@ -214,9 +214,12 @@ def _network(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _flight(args: argparse.Namespace) -> dict[str, Any]:
+    import numpy as np
+
     from uwbswarm.calibration import DEFAULT_PRIOR_SIGMA_M, calibrate_flight
     from uwbswarm.io.bags import is_bag, read_bag
     from uwbswarm.io.tables import RangeTable, read_anchors
+    from uwbswarm.pipeline.solve import unit_mismatch
 
     if args.anchors is None:
         raise ConfigError("--ranges calibrates a flight: give the surveyed --anchors too")
@@ -225,8 +228,6 @@ def _flight(args: argparse.Namespace) -> dict[str, Any]:
     anchors = read_anchors(args.anchors)
     as_tags = ""
     if is_bag(args.ranges):
-        import numpy as np
-
         from uwbswarm.pipeline.inputs import split_inter
 
         inter = read_bag(args.ranges).inter
@@ -250,10 +251,6 @@ def _flight(args: argparse.Namespace) -> dict[str, Any]:
         )
     except DatasetError as err:
         raise DatasetError(f"{err}{as_tags}") from err
-    import numpy as np
-
-    from uwbswarm.pipeline.solve import unit_mismatch
-
     units = unit_mismatch(ranges.frame["range_m"].to_numpy(np.float64), anchors.positions, str(args.anchors))
     paths = _write(args, cal.anchors_frame(), cal.biases())
     return {

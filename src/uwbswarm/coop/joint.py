@@ -322,11 +322,15 @@ def solve_cluster_links(
         # Gauss-Newton's alone converges only linearly where the residuals are large against that curvature
         # (tags near the plane of coplanar anchors, ranges with a common bias): 30+ alternating steps per
         # window on the TIERS case-4 network. Farther out, Gauss-Newton's H.
+        h_dense = None
         if use_direct and it > _GAUSS_NEWTON_STEPS:
             full = data + ne.curvature(x, u, w)
-            if positive_definite(ne.dense(full) if dense else ne.matrix(full), prior + pin):
+            h_full = ne.dense(full) if dense else ne.matrix(full)
+            if positive_definite(h_full, prior + pin):
                 data = full
-        h_dense = ne.dense(data) if dense else None
+                h_dense = h_full if dense else None  # the dense H tested is the one solved with
+        if dense and h_dense is None:
+            h_dense = ne.dense(data)
         for _ in range(8):
             # Marquardt damping: (H + lambda diag(H)) dx = -g
             damping = lam * diag + prior + pin + 1e-12
