@@ -257,6 +257,17 @@ def test_a_folder_output_that_is_a_file_is_one_line(
     assert no_work == [] and (inputs / "afile").read_text() == "a file, not a folder\n"
 
 
+def _in_a_locked_folder(inputs: Path, argv: list[str]) -> int:
+    """``main(argv)`` with ``inputs/locked`` a folder the user may read but not write."""
+    locked = inputs / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        return main(argv)
+    finally:
+        locked.chmod(0o700)
+
+
 @pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root writes anywhere")
 @pytest.mark.parametrize("command", ["solve", "crlb", "decode", "sweep", "tiers", "evaluate"])
 def test_an_unwritable_folder_is_one_line(
@@ -267,14 +278,8 @@ def test_an_unwritable_folder_is_one_line(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.chdir(inputs)
-    locked = inputs / "locked"
-    locked.mkdir()
-    locked.chmod(0o500)
-    try:
-        out = "locked/out.csv" if command in FILE_OUTPUTS else "locked/out"
-        assert main(_argv(command, out)) == 1
-    finally:
-        locked.chmod(0o700)
+    out = "locked/out.csv" if command in FILE_OUTPUTS else "locked/out"
+    assert _in_a_locked_folder(inputs, _argv(command, out)) == 1
     _one_error_line(capsys, command, "not writable")
     assert no_work == []
 
@@ -290,13 +295,7 @@ def test_an_unwritable_tum_or_plot_output_is_refused_before_any_work(
 ) -> None:
     """--tum and --plot are checked as -o is: a refusal after the solve left -o written and them not."""
     monkeypatch.chdir(inputs)
-    locked = inputs / "locked"
-    locked.mkdir()
-    locked.chmod(0o500)
-    try:
-        assert main([*_argv("solve", "est.csv"), *extra]) == 1
-    finally:
-        locked.chmod(0o700)
+    assert _in_a_locked_folder(inputs, [*_argv("solve", "est.csv"), *extra]) == 1
     _one_error_line(capsys, "solve", "not writable")
     assert no_work == [] and not (inputs / "est.csv").exists()
 

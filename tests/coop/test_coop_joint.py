@@ -268,6 +268,16 @@ FLOOR_ANCHORS = np.array([[0.4, -0.36, 0.16], [3.36, -0.39, 0.12], [0.62, 2.2, 0
 FLOOR_TAGS = np.array([[0.62, 4.95, 0.07], [6.02, 5.66, 0.06], [5.18, 0.53, 0.19], [0.9, 5.2, 0.3]])
 
 
+def _noisy(
+    rng: np.random.Generator, d: np.ndarray, q: np.ndarray, sigma: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Anchor and inter-UAV ranges with N(0, sigma²) noise, each UAV pair once (upper triangle, NaN below)."""
+    d = d + rng.normal(0.0, sigma, d.shape)
+    q = np.triu(q + rng.normal(0.0, sigma, q.shape), 1)
+    q[q == 0] = np.nan
+    return d, q
+
+
 def _floor_ranges(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Ranges of the floor scene read 0.25 m long, with a steady 0.08 m per link against a noise scale
     of 0.02 m: large residuals, which Gauss-Newton alone converges on only linearly."""
@@ -327,10 +337,7 @@ def test_known_heights_join_the_cluster() -> None:
 def test_a_uav_whose_ranges_do_not_fit_is_inconsistent() -> None:
     rng = np.random.default_rng(6)
     p = cluster(rng, 6)
-    d, q = exact_ranges(BOX, p)
-    d = d + rng.normal(0.0, 0.1, d.shape)
-    q = np.triu(q + rng.normal(0.0, 0.1, q.shape), 1)
-    q[q == 0] = np.nan
+    d, q = _noisy(rng, *exact_ranges(BOX, p), 0.1)
     x0 = p + rng.normal(0.0, 0.3, p.shape)
     assert np.all(solve_cluster(BOX, d, q, x0=x0).status == ClusterStatus.OK)
     d[2, :4] += 0.6  # four of UAV 2's eight ranges read long (NLOS): no position fits them
@@ -360,10 +367,7 @@ def test_curvature_is_the_rest_of_the_costs_hessian() -> None:
     differences of the gradient)."""
     rng = np.random.default_rng(8)
     p = cluster(rng, 4)
-    d, q = exact_ranges(BOX, p)
-    d = d + rng.normal(0.0, 0.3, d.shape)
-    q = np.triu(q + rng.normal(0.0, 0.3, q.shape), 1)
-    q[q == 0] = np.nan
+    d, q = _noisy(rng, *exact_ranges(BOX, p), 0.3)
     links = build_links(BOX, d, q, sigma=0.1)
     ne = NormalEquations(
         links.anchors, links.a_uav, links.a_anchor, links.a_range, links.a_sigma,
