@@ -1,4 +1,5 @@
-"""The noise scale of a joint (cluster) solve of snapshots: read from its anchor and inter-tag residuals."""
+"""A joint (cluster) solve of snapshots: its noise scale read from its anchor and inter-tag residuals, and the
+bias common to each radio taken off its anchor and tag-tag ranges."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import re
 import numpy as np
 import pandas as pd
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable
 from uwbswarm.pipeline import SolveOptions, solve_ranges
 
@@ -17,22 +19,30 @@ BOX = np.array(
 SIGMA_M = 0.05
 
 
-def test_three_anchors_per_tag_read_the_noise_from_the_inter_tag_ranges_too() -> None:
-    """With three anchors per tag, the anchor ranges place each tag almost exactly and the inter-tag ranges
-    hold the redundancy: their anchor residuals alone read the noise 20-70 % low."""
-    rng = np.random.default_rng(11)
-    n, k = 40, 6
+def _cluster(
+    rng: np.random.Generator,
+    n: int,
+    k: int,
+    delays: tuple[float, float] = (0.0, 0.0),
+    anchors_per_tag: int = 8,
+) -> tuple[FloatArray, RangeTable, InterRangeTable]:
+    """K tags drifting 2 m over N epochs inside BOX, ranging its anchors (each tag ``anchors_per_tag`` of
+    them) and each other with noise SIGMA_M; every radio (anchor or tag) adds a delay U(delays) to each of
+    its ranges. The truth (N, K, 3) and the two tables."""
     start = rng.uniform([3.0, 3.0, 1.5], [17.0, 17.0, 6.5], (k, 3))
     truth = start[None] + np.linspace(0.0, 2.0, n)[:, None, None]
+    d_anchor, d_tag = rng.uniform(*delays, 8), rng.uniform(*delays, k)
     r = np.linalg.norm(truth[:, :, None] - BOX[None, None], axis=-1) + rng.normal(0.0, SIGMA_M, (n, k, 8))
+    r += d_tag[None, :, None] + d_anchor[None, None, :]
     for kk in range(k):
-        r[:, kk, [(kk + j) % 8 for j in range(5)]] = np.nan
+        r[:, kk, [(kk + j) % 8 for j in range(8 - anchors_per_tag)]] = np.nan
     e, t, a = np.meshgrid(np.arange(1, n + 1), np.arange(101, 101 + k), np.arange(1, 9), indexing="ij")
     ranges = pd.DataFrame(
         {"epoch": e.ravel(), "tag_id": t.ravel(), "anchor_id": a.ravel(), "range_m": r.ravel()}
     )
     ia, ib = np.triu_indices(k, 1)
     q = np.linalg.norm(truth[:, ia] - truth[:, ib], axis=-1) + rng.normal(0.0, SIGMA_M, (n, len(ia)))
+    q += d_tag[ia] + d_tag[ib]
     inter = pd.DataFrame(
         {
             "epoch": np.repeat(np.arange(1, n + 1), len(ia)),
@@ -41,13 +51,38 @@ def test_three_anchors_per_tag_read_the_noise_from_the_inter_tag_ranges_too() ->
             "range_m": q.ravel(),
         }
     )
-    run = solve_ranges(
-        Anchors(np.arange(1, 9), BOX),
-        RangeTable.from_frame(ranges.dropna()),
-        InterRangeTable.from_frame(inter),
-        SolveOptions(),
-    )
+    return truth, RangeTable.from_frame(ranges.dropna()), InterRangeTable.from_frame(inter)
+
+
+def test_three_anchors_per_tag_read_the_noise_from_the_inter_tag_ranges_too() -> None:
+    """With three anchors per tag, the anchor ranges place each tag almost exactly and the inter-tag ranges
+    hold the redundancy: their anchor residuals alone read the noise 20-70 % low. (Radios stated calibrated:
+    three anchors do not determine a tag's bias, and the prior's mean taken off unbiased ranges would make
+    a fifth of the fixes INCONSISTENT, as it should.)"""
+    _, ranges, inter = _cluster(np.random.default_rng(11), 40, 6, anchors_per_tag=3)
+    run = solve_ranges(Anchors(np.arange(1, 9), BOX), ranges, inter, SolveOptions(tag_bias=0.0))
     said = next(x for x in run.notes if "range noise scale" in x)
     scale = float(re.search(r"range noise scale ([0-9.]+) m", said).group(1))  # type: ignore[union-attr]
     assert 0.9 * SIGMA_M <= scale <= 1.15 * SIGMA_M
-    assert run.status_counts().get("OK", 0) >= 0.9 * n * k
+    assert run.status_counts().get("OK", 0) >= 0.9 * 40 * 6
+
+
+def test_a_bias_common_to_every_radio_comes_off_anchor_and_tag_tag_ranges() -> None:
+    """Every radio adds 0.1-0.2 m to its ranges, so each link reads 0.2-0.4 m long, tag-tag links too. Eight
+    anchors about each tag determine its common bias; taken off its anchor ranges, and the mean of the two
+    tags' off each tag-tag range, the cluster's fixes are unbiased and their residual tests pass. Left in
+    (the bias stated 0), the fixes are off by about the bias and fail their tests. (What is left is the
+    anchors' delays about their mean, each link's own part.)"""
+    truth, ranges, inter = _cluster(np.random.default_rng(3), 30, 5, delays=(0.1, 0.2))
+    anchors = Anchors(np.arange(1, 9), BOX)
+    run = solve_ranges(anchors, ranges, inter, SolveOptions())
+    said = next(x for x in run.notes if "range bias common" in x)
+    assert "estimated from the per-fix residuals" in said and "not determined" not in said
+    est = run.estimates[0]
+    err = np.linalg.norm(est.positions - truth, axis=-1)
+    left = solve_ranges(anchors, ranges, inter, SolveOptions(tag_bias=0.0)).estimates[0]
+    err_left = np.linalg.norm(left.positions - truth, axis=-1)
+    assert np.sqrt(np.mean(err**2)) < 0.12 < 0.3 < np.sqrt(np.mean(err_left**2))  # 0.087 and 0.515 m
+    assert "mean of its two tags'" in said
+    assert run.status_counts().get("OK", 0) >= 0.95 * 30 * 5
+    assert (left.status == 0).mean() < 0.5

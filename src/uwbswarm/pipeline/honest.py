@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.estimate import DEFAULT_SIGMA_M, Estimates
 from uwbswarm.pipeline.calibrate import calibrates
-from uwbswarm.pipeline.inputs import RangeGroup, is_asynchronous, keep_rows
+from uwbswarm.pipeline.inputs import RangeGroup, is_asynchronous, keep_rows, without_inter
 from uwbswarm.pipeline.options import CalibrationMode, SolveOptions, TrackMode
 from uwbswarm.pipeline.quality import (
     BiasUnit,
@@ -56,12 +56,13 @@ def solve_honestly(
     ``solve_group`` is the pipeline's solve of one group with given options (``pipeline.solve``)."""
     said: list[str] = []
     if opts.tag_bias:
-        said.append(f"{opts.tag_bias:g} m taken off every anchor range (--tag-bias)")
+        also = " and tag-tag range" if len(g.inter_r) else ""
+        said.append(f"{opts.tag_bias:g} m taken off every anchor range{also} (--tag-bias)")
     dims = 2 if opts.two_d else 3
     sigma = DEFAULT_SIGMA_M if opts.sigma is None else opts.sigma
     measure_sigma = opts.sigma is None and opts.estimate_sigma
     prior_mean, prior_sigma = common_bias_prior(opts)
-    measure_bias = opts.tag_bias is None and prior_sigma > 0 and not fits_own_bias(g, opts, said)
+    measure_bias = opts.tag_bias is None and prior_sigma > 0 and not fits_own_bias(g, opts)
     # The smoother's delay calibration, which measures the delays from the ranges of known geometry.
     calibrating = calibrates(opts) and bool(len(g.pair_r) or opts.x0 is not None)
     tag_common: dict[BiasUnit, float] | None = None
@@ -90,10 +91,13 @@ def solve_honestly(
             # fixes use every range (Gauss-Newton): a fix that left some out (auto's fault exclusion, which
             # takes a large common bias for NLOS) does not fit the residuals it is compared with, and the
             # bias fit's own Huber weights answer for NLOS ranges.
+            # With tag-tag ranges too, per-tag fixes of the anchor ranges alone: a cluster's tag-tag ranges
+            # show its biases, so its joint fixes fail their residual tests and say nothing of them (only
+            # fixes whose status is OK speak). What is found comes off the tag-tag ranges too (radios alike).
             def plain_fixes(group: RangeGroup, scale: float) -> list[Estimates]:
-                return sided(solve_fixes(group, scale, Method.GN), scale)
+                return sided(solve_fixes(without_inter(group), scale, Method.GN), scale)
 
-            if opts.method is Method.GN:
+            if opts.method is Method.GN and not len(g.inter_r):
                 fixes = solve_fixes(g, sigma)
             first = sided(fixes, sigma) if fixes is not None else plain_fixes(g, sigma)
             g2, tag_common, note, changed = common_biases(
@@ -108,6 +112,8 @@ def solve_honestly(
                     "delay calibration measures the delays from the ranges of known geometry instead"
                 )
             else:
+                if changed and len(g.inter_r):
+                    note += "; from each tag-tag range the mean of its two tags' (radios alike)"
                 said.append(note)
             if changed:
                 g, fixes = g2, None
@@ -199,19 +205,11 @@ def anchor_misfits(resid: FloatArray, anchor: IntArray, link: IntArray, ids: Int
     ]
 
 
-def fits_own_bias(g: RangeGroup, opts: SolveOptions, said: list[str]) -> bool:
+def fits_own_bias(g: RangeGroup, opts: SolveOptions) -> bool:
     """Whether another step fits the ranges' biases, so that the common bias is not estimated here: the
-    flight smoother (each link's offset), or a cooperative solve (tag-tag ranges, which carry two tags'
-    biases)."""
+    flight smoother (each link's offset)."""
     dims = 2 if opts.two_d else 3
-    if opts.track is TrackMode.FLIGHT or flight_for_smoother(g, opts, is_asynchronous(g, dims)):
-        return True
-    if len(g.inter_r):
-        said.append(
-            "the bias common to each tag's links is not estimated with tag-tag ranges (--tag-bias states it)"
-        )
-        return True
-    return False
+    return opts.track is TrackMode.FLIGHT or flight_for_smoother(g, opts, is_asynchronous(g, dims))
 
 
 def drop_short(g: RangeGroup) -> list[str]:

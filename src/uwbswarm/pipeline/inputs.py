@@ -9,6 +9,7 @@ link's previous value while the tag moved.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -190,6 +191,20 @@ def keep_rows(g: RangeGroup, keep: npt.NDArray[np.bool_]) -> None:
     )
     if g.inter_t is not None:
         g.inter_t = g.inter_t[good]
+
+
+def without_inter(g: RangeGroup) -> RangeGroup:
+    """``g`` without its tag-tag ranges (``g`` itself when it has none)."""
+    if not len(g.inter_r):
+        return g
+    return dataclasses.replace(
+        g,
+        inter_key=g.inter_key[:0],
+        inter_t=None if g.inter_t is None else g.inter_t[:0],
+        inter_a=g.inter_a[:0],
+        inter_b=g.inter_b[:0],
+        inter_r=g.inter_r[:0],
+    )
 
 
 def is_asynchronous(g: RangeGroup, dims: int) -> bool:

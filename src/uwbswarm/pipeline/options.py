@@ -102,9 +102,10 @@ class SolveOptions:
         to every covariance (default :data:`uwbswarm.pipeline.quality.BIAS_SIGMA_M` and
         ``COMMON_BIAS_SIGMA_M``; 0, 0 after a calibration).
     tag_bias : float or None, m
-        A stated bias common to each tag's links (``--tag-bias``): removed from every anchor range, not
-        estimated. None (default): estimated per tag from the ranges where the anchors determine it, and
-        elsewhere the prior's mean taken off (:func:`uwbswarm.pipeline.quality.common_bias_prior`).
+        A stated bias common to each tag's links (``--tag-bias``): removed from every anchor range and
+        tag-tag range (alike radios), not estimated. None (default): estimated per tag from the ranges where
+        they determine it, and elsewhere the prior's mean taken off
+        (:func:`uwbswarm.pipeline.quality.common_bias_prior`).
     bias_mean : float or None, m
         The prior's mean of that bias where the anchors do not determine it (``--bias-mean``; default
         :data:`uwbswarm.estimate.COMMON_BIAS_MEAN_M`, or 0 once a bias table has calibrated the ranges; a

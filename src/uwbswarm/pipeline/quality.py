@@ -286,9 +286,9 @@ BiasUnit = tuple[int, int | None]
 
 def bias_units(g: RangeGroup, tags: IntArray) -> tuple[IntArray, list[BiasUnit]]:
     """Which common bias each range carries: one per tag, or per tag and channel when the ranges have
-    channels (a radio's delay differs by channel: 0.3 m on the Zhang static tests). The unit index of
-    each range (R,) and the units."""
-    if g.channel is None:
+    channels (a radio's delay differs by channel: 0.3 m on the Zhang static tests), but one per tag with
+    tag-tag ranges (which carry no channel's). The unit index of each range (R,) and the units."""
+    if g.channel is None or len(g.inter_r):
         return g.tag, [(int(t), None) for t in tags]
     channels = np.unique(g.channel)
     unit = g.tag * len(channels) + np.searchsorted(channels, g.channel)
@@ -386,7 +386,7 @@ def common_biases(
             shifted, probe, tags, anchors, sigma, prior_sigma, link, prior_mean=-removed, dims=dims
         )
         removed = removed + np.where(fit.data_share >= DATA_SHARE_MIN, fit.bias, 0.0)
-        shifted = dataclasses.replace(g, r=g.r - removed[unit])
+        shifted = _without_biases(g, removed, unit)
         if not (np.abs(fit.bias) > BIAS_RESOLVE_M).any() or (fit.data_share < DATA_SHARE_MIN).all():
             break
     trusted = fit.data_share >= DATA_SHARE_MIN
@@ -394,13 +394,27 @@ def common_biases(
     # is about it (its prior mean was -removed).
     removed = np.where(trusted, removed, removed + kept_prior(fit.bias, fit.data_share, prior_mean))
     changed = bool((np.abs(removed) > BIAS_RESOLVE_M).any())
-    shifted = dataclasses.replace(g, r=g.r - removed[unit]) if changed else g
+    shifted = _without_biases(g, removed, unit) if changed else g
     if not trusted.any():
         return shifted, None, bias_note(units, None, None, None, (prior_mean, prior_sigma)), changed
     sd = np.where(trusted, fit.sigma, prior_sigma)
     share = np.where(trusted, fit.data_share, 0.0)
     note = bias_note(units, removed, sd, share, (prior_mean, prior_sigma))
     return shifted, dict(zip(units, sd.tolist(), strict=True)), note, changed
+
+
+def _without_biases(g: RangeGroup, removed: FloatArray, unit: IntArray) -> RangeGroup:
+    """``g`` less each unit's bias ``removed``: from its anchor ranges, and from each tag-tag range the mean
+    of its two tags' (units are tags then, :func:`bias_units`).
+
+    A tag's common bias ``c_k = d_k + mean_m d_m`` holds its own delay and the anchors' mean (range units),
+    a tag-tag range ``d_i + d_j``: with radios alike (one make and model, as in a cluster) that is
+    ``(c_i + c_j) / 2``. TIERS case 4 against its mocap: tag-anchor links read +0.38 m long on average,
+    tag-tag links +0.38 m, anchor-anchor links +0.40 m."""
+    if not len(g.inter_r):
+        return dataclasses.replace(g, r=g.r - removed[unit])
+    both = 0.5 * (removed[g.inter_a] + removed[g.inter_b])
+    return dataclasses.replace(g, r=g.r - removed[unit], inter_r=g.inter_r - both)
 
 
 def bias_note(

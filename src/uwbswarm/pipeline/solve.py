@@ -240,6 +240,7 @@ def solve_ranges(
         counts["ranges"] = counts.get("ranges", 0) + len(part)
         gross = np.isfinite(group.r) & (group.r > max_range)  # as read, before a stated --tag-bias
         group.r = group.r - (opts.tag_bias or 0.0)  # a stated --tag-bias; else it is estimated
+        group.inter_r = group.inter_r - (opts.tag_bias or 0.0)  # alike radios: a tag-tag range's too
         bad = ~(np.isfinite(group.r) & (group.r > 0))
         bad_inter = int((~(np.isfinite(group.inter_r) & (group.inter_r > 0))).sum())  # dropped by keep_rows
         if bad.any() or bad_inter:
