@@ -259,8 +259,8 @@ def test_too_few_links_give_an_error_naming_the_input() -> None:
 
 def test_a_3d_calibration_of_a_planar_network_says_its_heights_are_not_determined() -> None:
     """Eight nodes on a floor, links biased by 0.05 m each: the 3-D fit lifts nodes off the plane to absorb
-    the biases, and a planar layout fits the links as well (an F-test says so); nodes at heights 0-4 m
-    are not said to be planar."""
+    the biases, and a planar layout fits the links as well (an F-test says so), so the plane is written;
+    nodes at heights 0-4 m are not said to be planar."""
     import pandas as pd
 
     from uwbswarm.calibration import calibrate_anchors
@@ -278,4 +278,11 @@ def test_a_3d_calibration_of_a_planar_network_says_its_heights_are_not_determine
         table = pd.DataFrame(cols)
         cal = calibrate_anchors(InterRangeTable.from_frame(table), dim=3)
         said[name] = any(n.startswith("the heights are not determined") for n in cal.notes)
+        if name == "flat":
+            # Written as the plane, each free height with the deviation its links would not notice.
+            assert cal.dim == 3 and np.all(cal.positions[:, 2] == 0.0)
+            gauge = np.searchsorted(cal.ids, cal.gauge)
+            free = np.setdiff1d(np.arange(8), gauge)
+            assert np.all((cal.sigma[free, 2] > 0.05) & (cal.sigma[free, 2] < 1.0))
+            assert np.all(cal.sigma[gauge, 2] == 0.0)
     assert said == {"solid": False, "flat": True}

@@ -122,12 +122,16 @@ def test_inter_ranges_locate_tags_that_see_three_anchors(tmp_path: Path) -> None
                 str(rpath),
                 "--inter-ranges",
                 str(ipath),
+                "--tag-bias",
+                "0",
                 "-o",
                 str(joint),
             ]
         )
         == 0
     )
+    # (--tag-bias 0: unbiased radios. Three anchors do not determine a tag's bias, and the prior's mean,
+    # +0.2 m, taken off these ranges puts the tags 0.55 m off, and says so: INCONSISTENT.)
     fixes = pd.read_csv(joint).sort_values(["epoch", "tag_id"])
     # Located through their neighbours; with 3 anchors per tag Gauss-Newton may still be creeping along a
     # flat valley after its iteration budget, which it reports as NOT_CONVERGED rather than hiding.

@@ -480,6 +480,8 @@ def test_mapping_fixed_anchors_solve_without_an_anchors_file(
                 str(path),
                 "--track",
                 "ekf",
+                "--tag-bias",
+                "0",  # exact ranges: four anchors do not determine a bias, and its prior's mean is +0.2 m
                 "-o",
                 str(out),
             ]

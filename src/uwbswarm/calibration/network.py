@@ -44,6 +44,7 @@ finite, not positive or beyond the rated range are left out and counted.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -552,7 +553,6 @@ def calibrate_anchors(
     NetworkCalibration
         With ``ids`` the node ids.
     """
-    import dataclasses
 
     f = inter.frame
     ids = np.unique(np.concatenate([f["node_a"].to_numpy(np.int64), f["node_b"].to_numpy(np.int64)]))
@@ -602,7 +602,7 @@ def calibrate_anchors(
                 t=times,
                 motion=motion,
             )
-            out.notes.extend(_planar_note(out, flat))
+            out = _planar_if_flat(out, flat)
     except (GeometryError, ConfigError) as err:
         # One line that names the input: what was wrong with the ranges of which file.
         raise type(err)(f"{source}: {err}") from err
@@ -614,11 +614,13 @@ def calibrate_anchors(
 PLANAR_ALPHA = 0.001
 
 
-def _planar_note(solid: NetworkCalibration, flat: NetworkCalibration) -> list[str]:
-    """A note when a planar layout fits the links as well as the 3-D one: then the heights are noise and
-    biases. Over a nearly coplanar network a height changes the ranges only to second order, so a link
-    biased long lifts its nodes off the plane: TIERS case 4, eight nodes on a floor, came out 1.2-3.3 m up
-    at sigmas of 0.5-0.9 m, and a planar fit is no worse (F = 1.1 on 5 and 9 degrees of freedom)."""
+def _planar_if_flat(solid: NetworkCalibration, flat: NetworkCalibration) -> NetworkCalibration:
+    """The planar layout ``flat`` in 3-D when it fits the links as well as the 3-D one ``solid`` (else
+    ``solid``): then the heights are noise and biases. Over a nearly coplanar network a height changes the
+    ranges only to second order, so a link biased long lifts its nodes off the plane: TIERS case 4, eight
+    nodes on a floor, came out 1.2-3.3 m up at sigmas of 0.5-0.9 m (2-4 sigma off), and a planar fit is no
+    worse (F = 1.1 on 5 and 9 degrees of freedom). Written as the plane instead (z = 0 in the gauge), each
+    node's height gets the deviation of :func:`_height_sigma`, the height its links would not notice."""
     from scipy.special import fdtrc
 
     keep = ~solid.rejected
@@ -630,13 +632,46 @@ def _planar_note(solid: NetworkCalibration, flat: NetworkCalibration) -> list[st
     heights = n - 3  # the 3-D gauge fixes three heights
     left = int(keep.sum()) - (3 * n - 6 + n_delays)
     if heights < 1 or left < 1 or rss3 <= 0.0:
-        return []
+        return solid
     f = max(rss2 - rss3, 0.0) / heights / (rss3 / left)
     p = float(fdtrc(heights, left, f))
     if p < PLANAR_ALPHA:
-        return []
-    return [
+        return solid
+    cov = flat.covariance.copy()
+    sz = _height_sigma(flat)
+    cov[:, 2, :] = 0.0
+    cov[:, :, 2] = 0.0
+    cov[:, 2, 2] = np.where(flat.determined, sz**2, np.nan)
+    positions = flat.positions.copy()
+    positions[flat.determined, 2] = 0.0
+    free = sz[np.isfinite(sz) & (sz > 0)]
+    note = (
         f"the heights are not determined: a planar layout fits the links as well (RMS {flat.rms_m:.3f} m "
-        f"against {solid.rms_m:.3f} m; F = {f:.2g} on {heights} and {left} degrees of freedom, p = {p:.2g}): "
-        "heights off the plane are the links' biases; --dim 2, or surveyed heights, state them"
-    ]
+        f"against {solid.rms_m:.3f} m in 3-D; F = {f:.2g} on {heights} and {left} degrees of freedom, "
+        f"p = {p:.2g}), so heights off the plane would be the links' biases. Written as the plane (z = 0 in "
+        f"the gauge), each sigma_z the height its links would not notice ({free.min(initial=0.0):.2f}-"
+        f"{free.max(initial=0.0):.2f} m); --dim 2, or surveyed heights, state them"
+    )
+    return dataclasses.replace(flat, dim=3, positions=positions, covariance=cov, notes=[*flat.notes, note])
+
+
+def _height_sigma(flat: NetworkCalibration) -> FloatArray:
+    """Per node of a planar layout, the deviation of a height its links would not notice: a node h off the
+    plane of its neighbours lengthens a link of length d by about ``h² / (2 d)``, so its links' chi-square
+    (at the planar fit's own link scatter s) grows by ``h⁴ sum 1 / (4 d² s²)``; the height at which that
+    reaches the 95 % point of chi-square(1), over 1.96. (A Gaussian in h stands for a quartic valley, the
+    best one can say of a height that moves the ranges only to second order.) Gauge nodes: 0 (their heights
+    fix the frame)."""
+    from scipy.special import chdtri
+
+    keep = ~flat.rejected & np.isfinite(flat.link_residual)
+    s2 = float(np.mean(flat.link_residual[keep] ** 2)) if keep.any() else np.nan
+    length = np.maximum(flat.link_mean, 1e-3)
+    w = np.where(keep, 1.0 / (4.0 * length**2), 0.0)
+    n = len(flat.ids)
+    per_node = np.bincount(flat.link_a, w, n) + np.bincount(flat.link_b, w, n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        h95 = (chdtri(1, 0.05) * s2 / per_node) ** 0.25
+    out = np.where(per_node > 0, h95 / 1.96, np.nan)
+    out[list(flat.gauge[:3])] = 0.0
+    return out
