@@ -48,7 +48,6 @@ from uwbswarm.calibration.network_model import (
     _layout,
     _link_sd,
     _links_needed,
-    _long_cauchy,
     _mds,
     _null_nodes,
     _residual,
@@ -87,6 +86,11 @@ FLIP_CHI2 = REJECT_Z**2
 #: Grid points per axis of the relocation search (a 40 x 40 grid puts a point within 1.8 % of the layout's
 #: extent of any place: inside the basin of the true place for the least-squares fit that follows).
 RELOCATE_GRID = 40
+#: In 3-D the 40³ grid cost 30 of the 41 s of a TIERS case-4 calibration: there a grid of this many points
+#: per axis is searched first, and the fine grid's spacing only about its RELOCATE_SEEDS best points (a
+#: basin narrower than the coarse spacing is still met by the links' sphere meets).
+RELOCATE_COARSE = 14
+RELOCATE_SEEDS = 8
 #: Most robust passes, each at the scatter tau the previous one left, or half the previous tau if that is
 #: more (tau shrinks as the far links lose their weight: from 0.1 m to the millimetre of a long link's mean
 #: in 7 halvings; it settles within a few more).
@@ -307,15 +311,20 @@ def _relocate(
     dim = x.shape[1]
     lo, hi = x.min(axis=0), x.max(axis=0)
     pad = 0.25 * (hi - lo) + 1e-9
-    axes = [np.linspace(lo[k] - pad[k], hi[k] + pad[k], RELOCATE_GRID) for k in range(dim)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, dim)
+    lo, hi = lo - pad, hi + pad
+    per_axis = RELOCATE_GRID if dim == 2 else RELOCATE_COARSE
+    grid = _grid(lo, hi, per_axis)
+    fine = (hi - lo) / (RELOCATE_GRID - 1)
+    # 3-D: the coarse grid's best points, each searched again on the fine grid's spacing around it.
+    reach = int(np.ceil((RELOCATE_GRID - 1) / (RELOCATE_COARSE - 1)))
+    local = _grid(-reach * fine, reach * fine, 2 * reach + 1)
     moved = False
     out = x.copy()
 
     def cost(points: FloatArray, i: int, sel: BoolArray) -> FloatArray:
         r = _node_residuals(points, out, d, i, a[sel], b[sel], m[sel], w[sel])
         if loss == ROBUST_LOSS:
-            rho = _long_cauchy(r)[0] ** 2
+            rho = np.where(r > 0, np.log1p(r**2), r**2)  # _long_cauchy's g², without its derivative
         else:
             rho = 2.0 * (np.sqrt(1.0 + r**2) - 1.0)
         return np.asarray(np.sum(rho, axis=1), dtype=np.float64)
@@ -328,11 +337,21 @@ def _relocate(
         other = np.where(a[sel] == i, b[sel], a[sel])
         points = np.concatenate([grid, _meets(out[other], m[sel] - d[i] - d[other])])
         c = cost(points, i, sel)
+        if dim == 3:
+            seeds = points[np.argsort(c)[:RELOCATE_SEEDS]]
+            points = np.concatenate([points, (seeds[:, None] + local[None]).reshape(-1, dim)])
+            c = np.concatenate([c, cost(points[len(c) :], i, sel)])
         best = int(np.argmin(c))
         if c[best] < here - FLIP_CHI2:
             out[i] = points[best]
             moved = True
     return out, moved
+
+
+def _grid(lo: FloatArray, hi: FloatArray, per_axis: int) -> FloatArray:
+    """The points (per_axis^D, D) of a regular grid from ``lo`` to ``hi`` (D,)."""
+    axes = [np.linspace(lo[k], hi[k], per_axis) for k in range(len(lo))]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(lo))
 
 
 def _leverage(j: FloatArray, cov: FloatArray) -> FloatArray:
