@@ -408,9 +408,9 @@ def calibrate_network(
         need = _links_needed(dim, delays)
         counts = ", ".join(f"{names[i]} has {deg[i]}" for i in np.flatnonzero(~active & linked))
         notes.append(
-            f"nodes {listed(~active & linked)} are not determined by the links and are left out: a "
-            f"{dim}-D place{' and a delay' if need > dim else ''} need {need} links to determined nodes, "
-            f"not on one line{' or plane' if dim == 3 else ''} ({counts} links in all)"
+            f"nodes {listed(~active & linked)} are not determined by the links and are left out: a node "
+            f"needs {need} links to placed nodes, not all on one line{' or plane' if dim == 3 else ''}, for "
+            f"its {dim}-D place{' and delay' if need > dim else ''} ({counts} links in all)"
         )
     a, b = links.a, links.b
     sd = _link_sd(links.std_error, tau)
