@@ -515,7 +515,9 @@ def _snapshots(
         )
         if not started.any():
             return out
-        flight = track_flight(base_anchors, dense[:, started], times)
+        # The stale repeats are out already (stale_repeats, which keeps a tag's chance repeats at rest): the
+        # smoother's own rule would drop those too.
+        flight = track_flight(base_anchors, dense[:, started], times, drop_stale=False)
         if flight.q > DEFAULT_Q:
             notes.append(
                 "the flight smoother's motion prior contradicted the ranges (the tags move more between "

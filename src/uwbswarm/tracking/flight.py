@@ -142,7 +142,9 @@ class FlightTrack:
 
 
 def stale_mask(ranges: npt.ArrayLike) -> BoolArray:
-    """Ranges equal to the previous epoch's on the same link (axis 0 is time), as a bool array."""
+    """Ranges equal to the previous epoch's on the same link (axis 0 is time), as a bool array. (Every such
+    repeat, a tag's at rest too: on range tables :func:`uwbswarm.pipeline.inputs.stale_repeats` keeps those,
+    and the pipeline's flight solve uses that rule instead.)"""
     r = np.asarray(ranges, dtype=np.float64)
     out = np.zeros(r.shape, dtype=bool)
     out[1:] = np.isfinite(r[1:]) & (r[1:] == r[:-1])
