@@ -200,23 +200,9 @@ def solve_ranges(
         raise ConfigError(f"{inter_source}: no range involves an anchor of the anchors table")
     check_anchor_ids(frame, anchors, source, anchors_source)
     if opts.biases is not None:
-        b = opts.biases
-        tag_ids = np.unique(frame["tag_id"].to_numpy(np.int64))
-        frame, tag_tag, anchor_pairs = remove_biases(b, frame, tag_tag, anchor_pairs, anchors.ids)
-        if opts.bias_sigma is None:
-            opts = dataclasses.replace(opts, bias_sigma=table_bias_priors(b, anchors.ids, tag_ids))
-        nodes = np.union1d(anchors.ids, tag_ids).astype(np.float64)
-        # A row names no node, or nodes of the solve (a tag-tag row's tag is in the inter-node table).
-        known = (np.isnan(b.anchor) | np.isin(b.anchor, nodes)) & (np.isnan(b.tag) | np.isin(b.tag, nodes))
-        kept = ~b.measured()
-        removed = f"range offsets removed: {int((known & ~kept).sum())} rows of the bias table"
-        if kept.any():
-            removed += f"; {int(kept.sum())} rows a calibration kept at its prior (those radios: the priors)"
-        if (~known).any():
-            removed += f"; {int((~known).sum())} rows of nodes not in these ranges (not used)"
-        notes.append(removed)
-        if b.has_channels and "channel" not in frame.columns:
-            notes.append("the ranges have no channel column: the bias table's per-channel rows were not used")
+        frame, tag_tag, anchor_pairs, opts = _with_bias_table(
+            frame, tag_tag, anchor_pairs, anchors, opts, notes
+        )
     notes.extend(unit_mismatch(frame["range_m"].to_numpy(np.float64), anchors.positions, anchors_source))
     key = "epoch" if "epoch" in frame.columns else "t"
     if opts.height_column and "height" not in frame.columns:
@@ -244,9 +230,9 @@ def solve_ranges(
         bad = ~(np.isfinite(group.r) & (group.r > 0))
         bad_inter = int((~(np.isfinite(group.inter_r) & (group.inter_r > 0))).sum())  # dropped by keep_rows
         if bad.any() or bad_inter:
-            counts["invalid ranges (NaN, inf, <= 0; not used)"] = counts.get(
-                "invalid ranges (NaN, inf, <= 0; not used)", 0
-            ) + int(bad.sum()) + bad_inter
+            counts["invalid ranges (NaN, inf, <= 0; not used)"] = (
+                counts.get("invalid ranges (NaN, inf, <= 0; not used)", 0) + int(bad.sum()) + bad_inter
+            )
         if len(group.inter_r):
             counts["tag-tag ranges"] = counts.get("tag-tag ranges", 0) + len(group.inter_r) - bad_inter
         gross &= ~bad
@@ -272,6 +258,37 @@ def solve_ranges(
     if len(runs) > 1:
         notes.append(f"{len(runs)} runs solved one at a time (column 'run')")
     return SolveRun(estimates, labels, method, key, asynchronous, _unique(notes), counts)
+
+
+def _with_bias_table(
+    frame: pd.DataFrame,
+    tag_tag: pd.DataFrame | None,
+    anchor_pairs: pd.DataFrame | None,
+    anchors: Anchors,
+    opts: SolveOptions,
+    notes: list[str],
+) -> tuple[pd.DataFrame, pd.DataFrame | None, pd.DataFrame | None, SolveOptions]:
+    """The ranges with ``opts.biases``' offsets removed, the options with the priors the table leaves
+    (:func:`table_bias_priors`, unless stated), and what was used said in ``notes``."""
+    b = opts.biases
+    assert b is not None
+    tag_ids = np.unique(frame["tag_id"].to_numpy(np.int64))
+    frame, tag_tag, anchor_pairs = remove_biases(b, frame, tag_tag, anchor_pairs, anchors.ids)
+    if opts.bias_sigma is None:
+        opts = dataclasses.replace(opts, bias_sigma=table_bias_priors(b, anchors.ids, tag_ids))
+    nodes = np.union1d(anchors.ids, tag_ids).astype(np.float64)
+    # A row names no node, or nodes of the solve (a tag-tag row's tag is in the inter-node table).
+    known = (np.isnan(b.anchor) | np.isin(b.anchor, nodes)) & (np.isnan(b.tag) | np.isin(b.tag, nodes))
+    kept = ~b.measured()
+    removed = f"range offsets removed: {int((known & ~kept).sum())} rows of the bias table"
+    if kept.any():
+        removed += f"; {int(kept.sum())} rows a calibration kept at its prior (those radios: the priors)"
+    if (~known).any():
+        removed += f"; {int((~known).sum())} rows of nodes not in these ranges (not used)"
+    notes.append(removed)
+    if b.has_channels and "channel" not in frame.columns:
+        notes.append("the ranges have no channel column: the bias table's per-channel rows were not used")
+    return frame, tag_tag, anchor_pairs, opts
 
 
 def unit_mismatch(r: FloatArray, anchors: FloatArray, anchors_source: str) -> list[str]:
