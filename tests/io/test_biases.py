@@ -87,7 +87,7 @@ def test_rows_a_calibration_did_not_determine_leave_the_radios_uncalibrated(tmp_
     )
     frame.to_csv(tmp_path / "kept.csv", index=False)
     kept = RangeBiases.read(tmp_path / "kept.csv")
-    assert kept.determined is not None and not kept.determined.any() and kept.undetermined(tags=True)
+    assert kept.determined is not None and not kept.determined.any() and kept.tag_delay_left() is None
     assert "determined" in kept.to_frame().columns
     opts = SolveOptions(biases=kept)
     assert bias_priors(opts) == pytest.approx((BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M))
@@ -102,3 +102,24 @@ def test_rows_a_calibration_did_not_determine_leave_the_radios_uncalibrated(tmp_
     assert common_bias_prior(SolveOptions(biases=measured, bias_sigma=own)) == pytest.approx((0.0, 0.3))
     with pytest.raises(DatasetError, match="column 'determined' must be true or false; row 0 has 'maybe'"):
         RangeBiases.from_frame(frame.assign(determined="maybe"))
+
+
+def test_a_table_of_the_anchors_delays_alone_leaves_each_tag_its_own() -> None:
+    """A network calibration's table names the anchors' delays only: each tag keeps its own delay, which
+    radios alike share with the anchors, so the common bias's prior mean is their mean (it was 0, as if the
+    tags were calibrated, under the uncalibrated deviation); a row naming a tag calibrates it (0)."""
+    from uwbswarm.estimate import COMMON_BIAS_SIGMA_M
+    from uwbswarm.pipeline import SolveOptions
+    from uwbswarm.pipeline.quality import common_bias_prior, table_bias_priors
+
+    anchors_only = RangeBiases.from_frame(pd.DataFrame({"anchor_id": [1, 2, 3], "bias_m": [0.1, 0.14, 0.18]}))
+    assert anchors_only.tag_delay_left() == pytest.approx(0.14)
+    priors = table_bias_priors(anchors_only, np.array([1, 2, 3]), np.array([5]))
+    assert priors[1] == pytest.approx(COMMON_BIAS_SIGMA_M)  # the tag is not calibrated: its deviation stands
+    opts = SolveOptions(biases=anchors_only, bias_sigma=priors)
+    assert common_bias_prior(opts) == pytest.approx((0.14, COMMON_BIAS_SIGMA_M))
+    with_tag = RangeBiases.from_frame(
+        pd.DataFrame({"anchor_id": [1, None], "tag_id": [None, 5], "bias_m": [0.1, 0.2]})
+    )
+    assert with_tag.tag_delay_left() == 0.0
+    assert RangeBiases.from_frame(pd.DataFrame({"tag_id": [5], "bias_m": [0.2]})).tag_delay_left() == 0.0

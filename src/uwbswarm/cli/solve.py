@@ -157,7 +157,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         default=None,
         metavar="M",
         help="prior mean (m) of the range bias common to a tag's links where the anchors do not determine "
-        f"it (default {COMMON_BIAS_MEAN_M:+g}, or 0 with --biases); its deviation is --bias-sigma's COMMON",
+        f"it (default {COMMON_BIAS_MEAN_M:+g}; with --biases 0, or the anchors' mean delay when the table "
+        "holds the anchors' alone); its deviation is --bias-sigma's COMMON",
     )
     add_bag_options(p)
     p.add_argument(

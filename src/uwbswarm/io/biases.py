@@ -87,15 +87,20 @@ class RangeBiases:
         """(B,) the rows that are measurements (not kept at a calibration's prior)."""
         return np.ones(len(self.bias), bool) if self.determined is None else self.determined
 
-    def undetermined(self, tags: bool) -> bool:
-        """Whether the table has rows of its tags' own delays (``tags``) or of its anchors' and not one of
-        them was determined: those radios are uncalibrated."""
-        own = (
-            (np.isnan(self.anchor) & np.isfinite(self.tag))
-            if tags
-            else (np.isfinite(self.anchor) & np.isnan(self.tag))
-        )
-        return bool(own.any() and not self.measured()[own].any())
+    def tag_delay_left(self) -> float | None:
+        """What a tag's links keep of their common bias once this table is taken off, m, or None when the
+        table leaves the tags uncalibrated (rows naming tags, none of them measured; or nothing measured).
+
+        0 when it measured a row naming a tag (its own delay, a link's or a channel's). A table of the
+        anchors' delays alone (a network calibration's) leaves each tag's own delay, and radios alike have
+        an anchor's: their mean. (Before, such a table left the tags "calibrated" at 0 with the uncalibrated
+        prior's deviation.)"""
+        measured = self.measured()
+        names_tag = np.isfinite(self.tag)
+        if names_tag.any():
+            return 0.0 if measured[names_tag].any() else None
+        anchor_rows = np.isfinite(self.anchor) & measured
+        return float(np.mean(self.bias[anchor_rows])) if anchor_rows.any() else None
 
     @classmethod
     def from_frame(cls, frame: pd.DataFrame, source: str = "biases") -> RangeBiases:

@@ -245,17 +245,15 @@ class Pipeline:
         self.anchor_ids = np.asarray(ids, dtype=np.int64)[order]
         self.anchor_positions = np.asarray(positions, dtype=np.float64)[order]
         cov = None if covariance is None else np.asarray(covariance, dtype=np.float64)[order]
-        # A bias table calibrated the ranges: no common bias is measured or taken off on top of it.
+        # A bias table calibrated the ranges: no common bias is measured on top of it, and what it leaves of
+        # the tags' is taken off (their own delays, when it holds the anchors' alone).
         if self._biases is not None and self.config.bias_mean is not None:
             raise ConfigError(
                 "--bias-mean with --biases: live measures no common bias on top of a bias table"
             )
-        calibrated = (
-            self._biases is not None
-            and self.config.tag_bias is None
-            and not self._biases.undetermined(tags=True)
-        )
-        config = dataclasses.replace(self.config, tag_bias=0.0) if calibrated else self.config
+        left = None if self._biases is None else self._biases.tag_delay_left()
+        calibrated = left is not None and self.config.tag_bias is None
+        config = dataclasses.replace(self.config, tag_bias=left) if calibrated else self.config
         self._estimator = Estimator(self.anchor_positions, config, anchor_covariance=cov)
         self._max_range = plausible_max_range(self.anchor_positions)
         for sink in self.sinks:

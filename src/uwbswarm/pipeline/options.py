@@ -108,9 +108,9 @@ class SolveOptions:
         (:func:`uwbswarm.pipeline.quality.common_bias_prior`).
     bias_mean : float or None, m
         The prior's mean of that bias where the anchors do not determine it (``--bias-mean``; default
-        :data:`uwbswarm.estimate.COMMON_BIAS_MEAN_M`, or 0 once a bias table has calibrated the ranges; a
-        stated mean stands on top of the table). With ``tag_bias`` or no common deviation nothing is
-        estimated, so a mean with either is an error.
+        :data:`uwbswarm.estimate.COMMON_BIAS_MEAN_M`, or what a bias table leaves of it,
+        :meth:`uwbswarm.io.biases.RangeBiases.tag_delay_left`; a stated mean stands on top of the table).
+        With ``tag_bias`` or no common deviation nothing is estimated, so a mean with either is an error.
     estimate_sigma : bool
         Without ``sigma``, measure the noise scale from per-fix residuals and run the estimator with it
         (:mod:`uwbswarm.pipeline.quality`).

@@ -268,16 +268,17 @@ def _used_index(
 def common_bias_prior(opts: SolveOptions) -> tuple[float, float]:
     """The prior (mean, standard deviation) of the bias common to each tag's links, m, that
     :func:`common_biases` estimates: the common deviation of :func:`bias_priors`, about
-    :data:`~uwbswarm.estimate.COMMON_BIAS_MEAN_M` (uncalibrated radios read long), or about 0 once a bias
-    table has calibrated the ranges or with no deviation; ``--bias-mean`` states another mean. A stated
+    :data:`~uwbswarm.estimate.COMMON_BIAS_MEAN_M` (uncalibrated radios read long), or about what a bias
+    table leaves of it (:meth:`~uwbswarm.io.biases.RangeBiases.tag_delay_left`: 0 once it calibrated the
+    tags), or 0 with no deviation; ``--bias-mean`` states another mean. A stated
     ``--tag-bias`` is not a prior: it is taken off and nothing is estimated."""
     common = bias_priors(opts)[1]
     if common <= 0:
         return 0.0, common
     if opts.bias_mean is not None:
         return opts.bias_mean, common
-    uncalibrated = opts.biases is None or opts.biases.undetermined(tags=True)
-    return (COMMON_BIAS_MEAN_M if uncalibrated else 0.0), common
+    left = None if opts.biases is None else opts.biases.tag_delay_left()
+    return (COMMON_BIAS_MEAN_M if left is None else left), common
 
 
 #: A unit of the common bias: a tag id, and the channel its ranges came on (None without channels).
