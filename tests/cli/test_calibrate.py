@@ -40,10 +40,11 @@ def test_network_round_trip(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     np.testing.assert_allclose(d, r - 0.3, atol=EXACT_M)
     biases = pd.read_csv(tmp_path / "biases.csv")
     np.testing.assert_allclose(biases["bias_m"], 0.15, atol=EXACT_M)
-    # The calibrated tables feed solve: a tag at a known place, ranges carrying the anchors' delays.
+    # The calibrated tables feed solve: a tag at a known place, ranges carrying the anchors' delays and the
+    # tag's own, a radio alike (the table's anchors' mean is its prior).
     tag = np.array([3.0, 2.0, 1.5])
     pos = anchors[["x", "y", "z"]].to_numpy()
-    rows = [(0, 9, i + 1, float(np.linalg.norm(tag - p)) + 0.15) for i, p in enumerate(pos)]
+    rows = [(0, 9, i + 1, float(np.linalg.norm(tag - p)) + 0.15 + 0.15) for i, p in enumerate(pos)]
     pd.DataFrame(rows, columns=["epoch", "tag_id", "anchor_id", "range_m"]).to_csv(
         tmp_path / "r.csv", index=False
     )

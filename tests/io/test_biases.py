@@ -123,3 +123,20 @@ def test_a_table_of_the_anchors_delays_alone_leaves_each_tag_its_own() -> None:
     )
     assert with_tag.tag_delay_left() == 0.0
     assert RangeBiases.from_frame(pd.DataFrame({"tag_id": [5], "bias_m": [0.2]})).tag_delay_left() == 0.0
+
+
+def test_a_network_calibrations_rows_of_nodes_that_range_as_tags_are_their_own_delays() -> None:
+    """A network calibration names every node in ``anchor_id``. Solved with nodes 1-2 as anchors and 5 as a
+    tag, node 5's row is the tag's own delay: its ranges take it, and the tags count as calibrated. An
+    anchor's row never reaches a tag of the same id (anchor 1 and tag 1 are two radios, as in the Zhang
+    flights)."""
+    table = RangeBiases.from_frame(pd.DataFrame({"anchor_id": [1, 2, 5], "bias_m": [0.1, 0.2, 0.3]}))
+    frame = pd.DataFrame({"tag_id": [5, 5, 1], "anchor_id": [1, 2, 2], "range_m": [3.0, 4.0, 5.0]})
+    out = table.correct_ranges(frame, np.array([1, 2]))
+    np.testing.assert_allclose(out["range_m"], [3.0 - 0.1 - 0.3, 4.0 - 0.2 - 0.3, 5.0 - 0.2])
+    assert table.tag_delay_left(np.array([1, 2])) == 0.0
+    # Without the solve's anchors, only the roles of the table count (node 5's row is an anchor's).
+    np.testing.assert_allclose(table.correct_ranges(frame)["range_m"], [2.9, 3.8, 4.8])
+    inter = pd.DataFrame({"node_a": [5], "node_b": [6], "range_m": [2.0]})
+    out = table.correct_inter(inter, np.array([], np.int64), np.array([1, 2]))
+    np.testing.assert_allclose(out["range_m"], [2.0 - 0.3])

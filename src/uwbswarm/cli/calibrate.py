@@ -196,8 +196,7 @@ def _network(args: argparse.Namespace) -> dict[str, Any]:
             f"calibrated {len(frame)} of {len(cal.ids)} nodes in {cal.dim}-D from {len(cal.link_a)} links "
             f"(RMS residual {cal.rms_m:.3f} m, link scatter {cal.tau:.3f} m; "
             f"{int(cal.rejected.sum())} links rejected, {int(moving.sum())} moving "
-            f"node{'' if int(moving.sum()) == 1 else 's'})"
-            + (f"; wrote {', '.join(paths)}" if paths else "")
+            f"node{'' if int(moving.sum()) == 1 else 's'})" + (f"; wrote {', '.join(paths)}" if paths else "")
         ),
         "output": paths,
         "dim": cal.dim,

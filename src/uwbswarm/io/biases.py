@@ -17,11 +17,12 @@ column          meaning
 ==============  ================================================================================
 
 A row with only ``anchor_id`` is that anchor's delay, added to every range of the anchor (to tags, and to
-other anchors); a row with only ``tag_id`` is the tag's; a row with both is the offset of that one link on
-top of the two nodes' own; a row with neither is common to every range. The correction of a range is the
-sum of every row that matches it, so one table holds node delays, link offsets and per-channel rows at
-once. A node of an inter-node range is taken in the role its id has there (an anchor of the anchors table,
-or a tag).
+other anchors); a row with only ``tag_id`` is the tag's (and so is an ``anchor_id`` row of a node that is
+not an anchor of the solve: a network calibration names every node it placed in ``anchor_id``); a row with
+both is the offset of that one link on top of the two nodes' own; a row with neither is common to every
+range. The correction of a range is the sum of every row that matches it, so one table holds node delays,
+link offsets and per-channel rows at once. A node of an inter-node range is taken in the role its id has
+there (an anchor of the anchors table, or a tag).
 """
 
 from __future__ import annotations
@@ -87,16 +88,26 @@ class RangeBiases:
         """(B,) the rows that are measurements (not kept at a calibration's prior)."""
         return np.ones(len(self.bias), bool) if self.determined is None else self.determined
 
-    def tag_delay_left(self) -> float | None:
+    def tags_own(self, anchor_ids: npt.ArrayLike | None = None) -> npt.NDArray[np.bool_]:
+        """(B,) the rows of a tag's own delay: tag rows, and node rows (one id) of nodes that are not anchors
+        of the solve (``anchor_ids``): a network calibration names every node in ``anchor_id``, and nodes it
+        placed may range as tags."""
+        own = np.isnan(self.anchor) & np.isfinite(self.tag)
+        if anchor_ids is None:
+            return own
+        others = np.isfinite(self.anchor) & np.isnan(self.tag) & ~np.isin(self.anchor, np.asarray(anchor_ids))
+        return np.asarray(own | others, dtype=bool)
+
+    def tag_delay_left(self, anchor_ids: npt.ArrayLike | None = None) -> float | None:
         """What a tag's links keep of their common bias once this table is taken off, m, or None when the
         table leaves the tags uncalibrated (rows naming tags, none of them measured; or nothing measured).
 
-        0 when it measured a row naming a tag (its own delay, a link's or a channel's). A table of the
-        anchors' delays alone (a network calibration's) leaves each tag's own delay, and radios alike have
-        an anchor's: their mean. (Before, such a table left the tags "calibrated" at 0 with the uncalibrated
-        prior's deviation.)"""
+        0 when it measured a row naming a tag (:meth:`tags_own`, a link's or a channel's). A table of the
+        anchors' delays alone (``anchor_ids``: the solve's) leaves each tag's own delay, and radios alike
+        have an anchor's: their mean. (Before, such a table left the tags "calibrated" at 0 with the
+        uncalibrated prior's deviation.)"""
         measured = self.measured()
-        names_tag = np.isfinite(self.tag)
+        names_tag = self.tags_own(anchor_ids) | np.isfinite(self.tag)
         if names_tag.any():
             return 0.0 if measured[names_tag].any() else None
         anchor_rows = np.isfinite(self.anchor) & measured
@@ -197,25 +208,45 @@ class RangeBiases:
         return np.asarray(np.isnan(column)[None, :] | (column[None, :] == v), dtype=bool)
 
     def link_correction(
-        self, tag_ids: npt.ArrayLike, anchor_ids: npt.ArrayLike, channels: npt.ArrayLike | None = None
+        self,
+        tag_ids: npt.ArrayLike,
+        anchor_ids: npt.ArrayLike,
+        channels: npt.ArrayLike | None = None,
+        solve_anchors: npt.ArrayLike | None = None,
     ) -> FloatArray:
-        """Offset (R,) m of anchor-tag ranges: the sum of every matching row.
+        """Offset (R,) m of anchor-tag ranges: the sum of every matching row (the link's, the two nodes' own,
+        the common rows).
 
         Parameters
         ----------
         tag_ids, anchor_ids : (R,) int
         channels : (R,) int, optional
             Without it only rows for every channel apply.
+        solve_anchors : (A,) int, optional
+            The solve's anchors: a node row of another id is a tag's own (:meth:`tags_own`).
         """
         t = np.asarray(tag_ids, dtype=np.float64).reshape(-1)
         a = np.asarray(anchor_ids, dtype=np.float64).reshape(-1)
+        link = np.isfinite(self.anchor) & np.isfinite(self.tag)
         hit = self._match(self.anchor, a) & self._match(self.tag, t) & self._match(self.channel, channels)
-        return np.asarray(hit @ self.bias, dtype=np.float64).reshape(-1) * np.ones(len(t))
+        links = np.asarray((hit & link[None, :]) @ self.bias, dtype=np.float64).reshape(-1) * np.ones(len(t))
+        return (
+            links
+            + self.common(channels, len(t))
+            + self.node_correction(a, np.ones(len(a), bool), channels)
+            + self.node_correction(t, np.zeros(len(t), bool), channels, solve_anchors)
+        )
 
     def node_correction(
-        self, ids: npt.ArrayLike, anchor_role: npt.ArrayLike, channels: npt.ArrayLike | None = None
+        self,
+        ids: npt.ArrayLike,
+        anchor_role: npt.ArrayLike,
+        channels: npt.ArrayLike | None = None,
+        solve_anchors: npt.ArrayLike | None = None,
     ) -> FloatArray:
-        """Own offset (R,) m of nodes: their anchor rows (role anchor) or tag rows (role tag), no link rows.
+        """Own offset (R,) m of nodes: their anchor rows (role anchor) or tag rows (role tag; with
+        ``solve_anchors``, also node rows of ids that are not anchors of the solve, :meth:`tags_own`), no
+        link rows.
 
         Parameters
         ----------
@@ -223,11 +254,14 @@ class RangeBiases:
         anchor_role : (R,) bool
             Whether each node is an anchor.
         channels : (R,) int, optional
+        solve_anchors : (A,) int, optional
         """
         v = np.asarray(ids, dtype=np.float64).reshape(-1, 1)
         role = np.asarray(anchor_role, dtype=bool).reshape(-1, 1)
         as_anchor = (self.anchor[None, :] == v) & np.isnan(self.tag)[None, :]
-        as_tag = (self.tag[None, :] == v) & np.isnan(self.anchor)[None, :]
+        own = self.tags_own(solve_anchors)
+        node = np.where(np.isfinite(self.tag), self.tag, self.anchor)
+        as_tag = (node[None, :] == v) & own[None, :]
         hit = np.where(role, as_anchor, as_tag) & self._match(self.channel, channels)
         return np.asarray(hit @ self.bias, dtype=np.float64).reshape(-1)
 
@@ -237,25 +271,30 @@ class RangeBiases:
         match = self._match(self.channel, channels) & hit[None, :]
         return np.asarray(match @ self.bias, dtype=np.float64).reshape(-1) * np.ones(n)
 
-    def correct_ranges(self, frame: pd.DataFrame) -> pd.DataFrame:
-        """A range-table frame (``tag_id``, ``anchor_id``, ``range_m`` [, ``channel``]) minus its offsets."""
+    def correct_ranges(self, frame: pd.DataFrame, solve_anchors: npt.ArrayLike | None = None) -> pd.DataFrame:
+        """A range-table frame (``tag_id``, ``anchor_id``, ``range_m`` [, ``channel``]) minus its offsets
+        (``solve_anchors``: see :meth:`link_correction`)."""
         if len(frame) == 0:
             return frame
         channels = frame["channel"].to_numpy() if "channel" in frame.columns else None
-        d = self.link_correction(frame["tag_id"].to_numpy(), frame["anchor_id"].to_numpy(), channels)
+        t, a = frame["tag_id"].to_numpy(), frame["anchor_id"].to_numpy()
+        d = self.link_correction(t, a, channels, solve_anchors)
         return frame.assign(range_m=frame["range_m"].to_numpy(np.float64) - d)
 
-    def correct_inter(self, frame: pd.DataFrame, anchor_ids: npt.ArrayLike) -> pd.DataFrame:
+    def correct_inter(
+        self, frame: pd.DataFrame, anchor_ids: npt.ArrayLike, solve_anchors: npt.ArrayLike | None = None
+    ) -> pd.DataFrame:
         """An inter-node frame (``node_a``, ``node_b``, ``range_m`` [, ``channel``]) with the two nodes' own
-        offsets and the common rows removed; a node is an anchor when its id is in ``anchor_ids``."""
+        offsets and the common rows removed; a node is an anchor when its id is in ``anchor_ids``
+        (``solve_anchors``: see :meth:`node_correction`)."""
         if len(frame) == 0:
             return frame
         channels = frame["channel"].to_numpy() if "channel" in frame.columns else None
         ids = np.asarray(anchor_ids)
         a, b = frame["node_a"].to_numpy(), frame["node_b"].to_numpy()
         d = (
-            self.node_correction(a, np.isin(a, ids), channels)
-            + self.node_correction(b, np.isin(b, ids), channels)
+            self.node_correction(a, np.isin(a, ids), channels, solve_anchors)
+            + self.node_correction(b, np.isin(b, ids), channels, solve_anchors)
             + self.common(channels, len(frame))
         )
         return frame.assign(range_m=frame["range_m"].to_numpy(np.float64) - d)

@@ -251,7 +251,7 @@ class Pipeline:
             raise ConfigError(
                 "--bias-mean with --biases: live measures no common bias on top of a bias table"
             )
-        left = None if self._biases is None else self._biases.tag_delay_left()
+        left = None if self._biases is None else self._biases.tag_delay_left(self.anchor_ids)
         calibrated = left is not None and self.config.tag_bias is None
         config = dataclasses.replace(self.config, tag_bias=left) if calibrated else self.config
         self._estimator = Estimator(self.anchor_positions, config, anchor_covariance=cov)
@@ -380,15 +380,16 @@ class Pipeline:
         assert self._biases is not None and self.anchor_ids is not None
         k, m = fr.ranges.shape
         tags = np.repeat(fr.tag_ids, m)
-        offsets = self._biases.link_correction(tags, np.tile(self.anchor_ids, k)).reshape(k, m)
+        offsets = self._biases.link_correction(tags, np.tile(self.anchor_ids, k), None, self.anchor_ids)
+        offsets = offsets.reshape(k, m)
         peers = fr.peers
         if peers:
             a = np.array([p[0] for p in peers])
             b = np.array([p[1] for p in peers])
             no = np.zeros(len(peers), dtype=bool)
             d = (
-                self._biases.node_correction(a, no)
-                + self._biases.node_correction(b, no)
+                self._biases.node_correction(a, no, None, self.anchor_ids)
+                + self._biases.node_correction(b, no, None, self.anchor_ids)
                 + self._biases.common(None, len(peers))
             )
             peers = tuple((p[0], p[1], p[2] - float(x)) for p, x in zip(peers, d, strict=True))

@@ -61,7 +61,7 @@ def solve_honestly(
     dims = 2 if opts.two_d else 3
     sigma = DEFAULT_SIGMA_M if opts.sigma is None else opts.sigma
     measure_sigma = opts.sigma is None and opts.estimate_sigma
-    prior_mean, prior_sigma = common_bias_prior(opts)
+    prior_mean, prior_sigma = common_bias_prior(opts, anchors.ids)
     measure_bias = opts.tag_bias is None and prior_sigma > 0 and not fits_own_bias(g, opts)
     # The smoother's delay calibration, which measures the delays from the ranges of known geometry.
     calibrating = calibrates(opts) and bool(len(g.pair_r) or opts.x0 is not None)

@@ -102,8 +102,8 @@ def remove_biases(
     """The anchor-tag, tag-tag and anchor-anchor rows with the bias table's offsets removed
     (:class:`uwbswarm.io.biases.RangeBiases`: node, link and per-channel rows)."""
     return (
-        biases.correct_ranges(frame),
-        None if tag_tag is None else biases.correct_inter(tag_tag, anchor_ids[:0]),
+        biases.correct_ranges(frame, anchor_ids),
+        None if tag_tag is None else biases.correct_inter(tag_tag, anchor_ids[:0], anchor_ids),
         None if pairs is None else biases.correct_inter(pairs, anchor_ids),
     )
 

@@ -265,7 +265,7 @@ def _used_index(
     return idx, inside & (times[idx] < following)
 
 
-def common_bias_prior(opts: SolveOptions) -> tuple[float, float]:
+def common_bias_prior(opts: SolveOptions, anchor_ids: IntArray | None = None) -> tuple[float, float]:
     """The prior (mean, standard deviation) of the bias common to each tag's links, m, that
     :func:`common_biases` estimates: the common deviation of :func:`bias_priors`, about
     :data:`~uwbswarm.estimate.COMMON_BIAS_MEAN_M` (uncalibrated radios read long), or about what a bias
@@ -277,7 +277,7 @@ def common_bias_prior(opts: SolveOptions) -> tuple[float, float]:
         return 0.0, common
     if opts.bias_mean is not None:
         return opts.bias_mean, common
-    left = None if opts.biases is None else opts.biases.tag_delay_left()
+    left = None if opts.biases is None else opts.biases.tag_delay_left(anchor_ids)
     return (COMMON_BIAS_MEAN_M if left is None else left), common
 
 
@@ -564,10 +564,11 @@ def table_bias_priors(biases: RangeBiases, anchor_ids: IntArray, tag_ids: IntArr
         return float(np.sqrt(np.mean(np.square(each))))
 
     per_anchor = np.isfinite(biases.anchor) & np.isnan(biases.tag)
-    per_tag = np.isnan(biases.anchor) & np.isfinite(biases.tag)
+    per_tag = biases.tags_own(anchor_ids)
+    node = np.where(np.isfinite(biases.tag), biases.tag, biases.anchor)
     return (
         rms(anchor_ids, per_anchor, biases.anchor, BIAS_SIGMA_M),
-        rms(tag_ids, per_tag, biases.tag, COMMON_BIAS_SIGMA_M),
+        rms(tag_ids, per_tag, node, COMMON_BIAS_SIGMA_M),
     )
 
 
