@@ -429,9 +429,9 @@ def bias_note(
     unit's estimate stands), and the prior (mean, deviation) the others keep."""
     mean, dev = prior
     kept = (
-        f"the prior {mean:+g} +- {dev:g} m taken off their ranges, less what they say against it"
+        f"the prior {mean:+.3g} +- {dev:.3g} m taken off their ranges, less what they say against it"
         if mean
-        else f"the prior 0 +- {dev:g} m stands"
+        else f"the prior 0 +- {dev:.3g} m stands"
     )
     hint = "--tag-bias M states it, --bias-sigma LINK,0 for calibrated radios"
     if bias is None or sd is None or share is None:
@@ -486,6 +486,35 @@ def _anchors_alone(est: Estimates) -> bool:
     return est.covariance.ndim == 4 and est.orientation is None and not est.method.startswith("cooperative")
 
 
+def _cluster_side(
+    est: Estimates, anchors: FloatArray, sigma: float, side: str | None, bias_sigma: float
+) -> tuple[Estimates, int, int, str | None]:
+    """:func:`with_near_mirror` for joint (cluster) fixes: over coplanar anchors, or anchors flat for these
+    radios (:func:`uwbswarm.solvers.mirror.track_mirror`), the mirror of a whole epoch's cluster across
+    their plane fits its anchor ranges as well, and its tag-tag ranges exactly (a reflection keeps every
+    distance). An epoch whose located tags lie on the wrong side of the prior on average has them all
+    reflected (one tag alone would break its tag-tag ranges). Without a prior nothing is moved: the
+    estimates' statuses stand, and their covariances hold the weak height."""
+    from uwbswarm.solvers.mirror import reflect_across, track_mirror
+
+    mirror = track_mirror(anchors, float(np.hypot(sigma, bias_sigma)), side)
+    if mirror is None or mirror.side is None or est.positions.ndim != 3:
+        return est, 0, 0, None
+    p: FloatArray = est.positions.copy()
+    cov: FloatArray = est.covariance.copy()
+    located = np.asarray(np.isfinite(p).all(axis=-1), dtype=bool)
+    heights: FloatArray = (np.where(located[..., None], p, 0.0) - mirror.point) @ mirror.normal
+    off = np.where(located, heights, 0.0)
+    count = located.sum(axis=1)
+    mean = np.divide(off.sum(axis=1), count, out=np.zeros(len(count)), where=count > 0)
+    wrong = (mean < 0) if str(mirror.side) == "above" else (mean > 0)
+    which = wrong[:, None] & located
+    reflect_across(mirror.point, mirror.normal, p, cov, which)
+    moved = int(which.sum())
+    out = dataclasses.replace(est, positions=p, covariance=cov) if moved else est
+    return out, moved, 0, str(mirror.side)
+
+
 def with_valley_bend(est: Estimates, anchors: FloatArray, *, dims: int = 3) -> tuple[Estimates, int]:
     """``est`` with the second-order bend of its weakest direction in the covariance, and OK estimates whose
     95 % region spans more than MAX_VALLEY_ARC_RAD of their valley ILL_CONDITIONED
@@ -517,6 +546,8 @@ def with_near_mirror(
     Estimates of tags against the anchors only (:func:`_anchors_alone`)."""
     from uwbswarm.solvers.mirror import near_mirror
 
+    if est.method.startswith("cooperative") and dims == 3:
+        return _cluster_side(est, anchors, sigma, side, bias_sigma)
     if not _anchors_alone(est):
         return est, 0, 0, None
     if dims == 2 and est.velocities is not None:
@@ -627,9 +658,10 @@ def finish_quality(
             for e in out
         ]
         what = "the estimate's deviation" if tag_common else f"{common:.3g} m"
+        hint = "(what the bias table leaves" if opts.biases is not None else "(--bias-sigma LINK,COMMON; 0,0"
         said.append(
             f"covariances include range-bias priors of {link:.3g} m per link and {what} per tag "
-            "(--bias-sigma LINK,COMMON; 0,0 once calibrated)"
+            f"{hint} once calibrated)"
             + (", and the anchors' own sigma columns" if anchor_covariance is not None else "")
         )
     bent = [with_valley_bend(e, anchors, dims=dims) for e in out]

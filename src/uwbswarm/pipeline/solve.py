@@ -225,14 +225,21 @@ def solve_ranges(
         group, tags = group_ranges(part, tt, anchors, key, opts, pairs)
         counts["ranges"] = counts.get("ranges", 0) + len(part)
         gross = np.isfinite(group.r) & (group.r > max_range)  # as read, before a stated --tag-bias
+        valid = np.isfinite(group.r) & (group.r > 0)
+        valid_inter = np.isfinite(group.inter_r) & (group.inter_r > 0)
         group.r = group.r - (opts.tag_bias or 0.0)  # a stated --tag-bias; else it is estimated
         group.inter_r = group.inter_r - (opts.tag_bias or 0.0)  # alike radios: a tag-tag range's too
         bad = ~(np.isfinite(group.r) & (group.r > 0))
         bad_inter = int((~(np.isfinite(group.inter_r) & (group.inter_r > 0))).sum())  # dropped by keep_rows
-        if bad.any() or bad_inter:
-            counts["invalid ranges (NaN, inf, <= 0; not used)"] = (
-                counts.get("invalid ranges (NaN, inf, <= 0; not used)", 0) + int(bad.sum()) + bad_inter
-            )
+        for name, n_bad in (
+            ("invalid ranges (NaN, inf, <= 0; not used)", int((~valid).sum() + (~valid_inter).sum())),
+            (
+                f"ranges at or below 0 m once --tag-bias {opts.tag_bias or 0.0:g} m is taken off (not used)",
+                int((bad & valid).sum() + (valid_inter & ~(group.inter_r > 0)).sum()),
+            ),
+        ):
+            if n_bad:
+                counts[name] = counts.get(name, 0) + n_bad
         if len(group.inter_r):
             counts["tag-tag ranges"] = counts.get("tag-tag ranges", 0) + len(group.inter_r) - bad_inter
         gross &= ~bad
