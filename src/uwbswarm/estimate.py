@@ -58,6 +58,7 @@ __all__ = [
     "Status",
     "bias_covariance",
     "layout_extent",
+    "link_spread",
     "noise_scale",
     "plausible_max_range",
     "position_columns",
@@ -446,6 +447,56 @@ def noise_scale(residuals: FloatArray, links: IntArray, redundancy: float = 1.0)
     kept = left[np.abs(left) <= NOISE_TRIM * robust]
     rms = float(np.sqrt(np.mean(kept**2))) if len(kept) else robust
     return max(MIN_SIGMA_M, rms / float(np.sqrt(max(redundancy, 1e-3))))
+
+
+#: Fewest links (of :data:`LINK_MIN_RESIDUALS` residuals or more) for :func:`link_spread` to speak.
+LINK_SPREAD_MIN_LINKS = 6
+#: Fewest residuals of a link for its level to count in :func:`link_spread`.
+LINK_MIN_RESIDUALS = 5
+
+
+def link_spread(
+    residuals: FloatArray, links: IntArray, tags: IntArray, redundancy: float = 1.0
+) -> float | None:
+    """The robust spread (m) of the links' steady levels about their tags' common level, from fit
+    residuals; None with too few links.
+
+    Each link's level is the median of its residuals (noise averages out; a steady bias stays); each tag's
+    mean level (its common bias, :mod:`uwbswarm.ranging.common_bias`) is taken out, with its degree of
+    freedom (``sqrt(n / (n - 1))`` over its n links); the spread is the root mean square of what is left
+    within :data:`NOISE_TRIM` robust deviations (a link seen through a wall is not a level), over the share
+    ``redundancy`` of a link's bias a fit leaves in its residuals (as :func:`noise_scale`). The estimators' floor of per-link biases (:func:`bias_covariance`) uses this
+    where it exceeds its prior.
+
+    Parameters
+    ----------
+    residuals : (R,) float, m
+    links, tags : (R,) int
+        Each residual's link, and the tag the link belongs to.
+    redundancy : float
+    """
+    ok = np.isfinite(residuals)
+    r, ln, tg = residuals[ok], links[ok], tags[ok]
+    ids, inv, counts = np.unique(ln, return_inverse=True, return_counts=True)
+    keep = counts >= LINK_MIN_RESIDUALS
+    if int(keep.sum()) < LINK_SPREAD_MIN_LINKS:
+        return None
+    level = np.array([np.median(r[inv == i]) for i in np.flatnonzero(keep)])
+    owner = np.zeros(len(ids), np.int64)
+    owner[inv] = tg
+    owner = owner[keep]
+    left = []
+    for t in np.unique(owner):
+        mine = level[owner == t]
+        if len(mine) > 1:
+            left.append((mine - mine.mean()) * np.sqrt(len(mine) / (len(mine) - 1.0)))
+    if not left or sum(len(x) for x in left) < LINK_SPREAD_MIN_LINKS:
+        return None
+    centred = np.concatenate(left)
+    robust = 1.4826 * float(np.median(np.abs(centred)))
+    kept = centred[np.abs(centred) <= NOISE_TRIM * robust]  # as noise_scale: a link seen through a wall
+    spread = float(np.sqrt(np.mean(kept**2))) if len(kept) else robust
+    return spread / float(np.sqrt(max(redundancy, 1e-3)))
 
 
 class OnlineNoiseScale:

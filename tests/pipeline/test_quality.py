@@ -270,3 +270,40 @@ def test_anchor_sigma_columns_are_read_and_checked(tmp_path) -> None:  # type: i
     frame.assign(sigma_x=[0.1, -0.2], sigma_y=0.1, sigma_z=0.3).to_csv(tmp_path / "bad.csv", index=False)
     with pytest.raises(DatasetError, match=r"bad.csv: row 1 \(line 3\): sigma_x -0.2 is not a sigma"):
         read_anchors(tmp_path / "bad.csv")
+
+
+def test_links_that_read_apart_more_than_the_prior_widen_the_floor() -> None:
+    """Links steadily 0.35 m apart (the prior says 0.1 m): their spread is measured from the per-fix
+    residuals and said, and the floor that takes it covers far more of the fixes (0.78 against 0.41)."""
+    from uwbswarm.estimate import link_spread
+
+    anchors = Anchors(np.arange(1, 9), BOX)
+
+    def coverage(stated: tuple[float, float] | None) -> tuple[float, list[str]]:
+        inside, count, notes = 0, 0, []
+        for seed in range(8):
+            frame = _flight(np.random.default_rng(100 + seed), 0.1, 0.35, 0.1)
+            run = solve_ranges(anchors, RangeTable.from_frame(frame), options=SolveOptions(bias_sigma=stated))
+            est = run.estimates[0]
+            ok = est.status[:, 0] == Status.OK
+            e = est.positions[ok, 0] - loop(est.times[ok])
+            d2 = np.einsum("ni,nij,nj->n", e, np.linalg.inv(est.covariance[ok, 0]), e)
+            inside += int((d2 <= chi2.ppf(0.95, 3)).sum())
+            count += int(ok.sum())
+            notes += run.notes
+        return inside / count, notes
+
+    measured, notes = coverage(None)
+    assert any("steady levels scatter" in n for n in notes)
+    prior, _ = coverage((0.1, 0.25))
+    # (The spread reads 0.20-0.50 m over these 8 draws of 8 links: one draw of levels is a small sample.)
+    assert measured >= 0.75 and prior < measured - 0.25, (measured, prior)
+    # The spread itself: levels N(0, 0.3) over 12 links of 3 tags, each tag's own level taken out.
+    rng = np.random.default_rng(0)
+    link = np.repeat(np.arange(12), 50)
+    resid = (
+        rng.normal(0.0, 0.3, 12)[link] + np.repeat([1.0, -2.0, 0.5], 200) + rng.normal(0.0, 0.1, link.size)
+    )
+    spread = link_spread(resid, link, link // 4)
+    assert spread is not None and 0.15 < spread < 0.5
+    assert link_spread(resid[:100], link[:100], link[:100] // 4) is None  # two links: too few

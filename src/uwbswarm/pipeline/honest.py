@@ -149,6 +149,9 @@ def solve_honestly(
                 at, fixes = scale, None
             if resid is not None:
                 said.extend(anchor_misfits(resid, g.anchor, g.tag * len(anchors.ids) + g.anchor, anchors.ids))
+                if opts.bias_sigma is None:
+                    opts, raised = _measured_link_prior(opts, resid, g, len(anchors.ids), redundancy)
+                    said.extend(raised)
             if at != sigma:
                 fixes = None  # made at another scale than the output's
             if scale is not None and abs(scale / DEFAULT_SIGMA_M - 1.0) > 0.1:
@@ -163,6 +166,27 @@ def solve_honestly(
         out = solve_group(g, tags, anchors, dataclasses.replace(opts, sigma=sigma), notes)[0]
     out, finished = finish_quality(out, anchors.positions, opts, sigma, tag_common, anchors.covariance)
     return out, is_asynchronous(g, dims), out[0].method if out else "", said + finished
+
+
+def _measured_link_prior(
+    opts: SolveOptions, resid: FloatArray, g: RangeGroup, n_anchors: int, redundancy: float
+) -> tuple[SolveOptions, list[str]]:
+    """``opts`` with the per-link bias prior raised to the links' measured spread
+    (:func:`uwbswarm.estimate.link_spread`) where that exceeds it, and the note saying so. The prior is a
+    population's; a scene whose links read steadily apart by more (multipath, antenna offsets from the
+    bodies' reference points) has fixes off by more than its floor covers: TIERS case 4's links scatter
+    0.13 m about their tags' levels against the mocap, and its cooperative OK fixes covered 0-15 %."""
+    from uwbswarm.estimate import link_spread
+
+    link, common = bias_priors(opts)
+    spread = link_spread(resid, g.tag * n_anchors + g.anchor, g.tag, redundancy)
+    if spread is None or spread <= link:
+        return opts, []
+    note = (
+        f"the links' steady levels scatter {spread:.3f} m about their tags' (from the per-fix residuals), "
+        f"more than the prior {link:g} m per link: the bias floor takes {spread:.3f} m (--bias-sigma sets it)"
+    )
+    return dataclasses.replace(opts, bias_sigma=(spread, common)), [note]
 
 
 #: An anchor whose ranges scatter about their links' levels this many times the anchors' median scatter is
