@@ -465,8 +465,8 @@ def link_spread(
     mean level (its common bias, :mod:`uwbswarm.ranging.common_bias`) is taken out, with its degree of
     freedom (``sqrt(n / (n - 1))`` over its n links); the spread is the root mean square of what is left
     within :data:`NOISE_TRIM` robust deviations (a link seen through a wall is not a level), over the share
-    ``redundancy`` of a link's bias a fit leaves in its residuals (as :func:`noise_scale`). The estimators' floor of per-link biases (:func:`bias_covariance`) uses this
-    where it exceeds its prior.
+    ``redundancy`` of a link's bias a fit leaves in its residuals (as :func:`noise_scale`). The
+    estimators' floor of per-link biases (:func:`bias_covariance`) uses this where it exceeds its prior.
 
     Parameters
     ----------

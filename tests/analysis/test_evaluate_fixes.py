@@ -340,8 +340,15 @@ def test_grouped_by_status_no_group_counts_the_others_fixes_as_missing() -> None
     """Epoch-keyed fixes grouped by a column of the fixes (status): a truth point no fix reached belongs
     to no status, and each group counted the other status's fixes as its missing ones."""
     truth = TruthTable.from_frame(
-        pd.DataFrame({"epoch": np.repeat(np.arange(1, 11), 2), "tag_id": np.tile([1, 2], 10), "x": 1.0,
-                      "y": 2.0, "z": 3.0})
+        pd.DataFrame(
+            {
+                "epoch": np.repeat(np.arange(1, 11), 2),
+                "tag_id": np.tile([1, 2], 10),
+                "x": 1.0,
+                "y": 2.0,
+                "z": 3.0,
+            }
+        )
     )
     fixes = truth.frame.assign(x=1.1, status=np.where(np.arange(20) % 4 == 0, "INCONSISTENT", "OK"))
     ev = evaluate_fixes(fixes, truth, group_by=["status"])

@@ -370,8 +370,16 @@ def test_curvature_is_the_rest_of_the_costs_hessian() -> None:
     d, q = _noisy(rng, *exact_ranges(BOX, p), 0.3)
     links = build_links(BOX, d, q, sigma=0.1)
     ne = NormalEquations(
-        links.anchors, links.a_uav, links.a_anchor, links.a_range, links.a_sigma,
-        links.i_uav, links.j_uav, links.i_range, links.i_sigma, links.n_uav,
+        links.anchors,
+        links.a_uav,
+        links.a_anchor,
+        links.a_range,
+        links.a_sigma,
+        links.i_uav,
+        links.j_uav,
+        links.i_range,
+        links.i_sigma,
+        links.n_uav,
     )
 
     def grad(x: np.ndarray) -> np.ndarray:

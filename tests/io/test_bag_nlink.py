@@ -615,8 +615,10 @@ def test_an_unindexed_bag_is_decoded_with_its_own_definitions(
                     local_time=1000 + 20 * k,
                     system_time=k,
                     voltage=4.7,
-                    nodes=[node(role=1, id=a, dis=_cm(3.0 + a + 0.01 * k), fp_rssi=-80.0, rx_rssi=-78.0)
-                           for a in range(4)],
+                    nodes=[
+                        node(role=1, id=a, dis=_cm(3.0 + a + 0.01 * k), fp_rssi=-80.0, rx_rssi=-78.0)
+                        for a in range(4)
+                    ],
                 ),
             )
             for k in range(N)
