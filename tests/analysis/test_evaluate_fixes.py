@@ -371,3 +371,29 @@ def test_se3_on_a_nearly_straight_track_says_the_rotation_is_weak() -> None:
     circle = pd.DataFrame({"t": t, "tag_id": 1, "x": np.cos(s), "y": np.sin(s), "z": 1.0 + 0.1 * s})
     curved = evaluate_fixes(circle, TruthTable.from_frame(circle), align="se3")
     assert not curved.alignments[0].alignment.weak
+
+
+@pytest.mark.parametrize("key", ["t", "epoch"])
+def test_a_truth_without_times_is_each_tags_place_at_rest(key: str) -> None:
+    """One place per tag, no time column (a network's mean mocap positions): the truth of every estimate of
+    its tag, whatever the key; a tag with two places is an error naming it."""
+    rng = np.random.default_rng(2)
+    times = T0 + np.arange(20) * 0.1 if key == "t" else np.arange(20)
+    place = {1: np.array([1.0, 2.0, 0.1]), 2: np.array([4.0, -1.0, 0.2])}
+    rows = [
+        {key: k, "tag_id": tag, **dict(zip("xyz", place[tag] + rng.normal(0.0, 0.05, 3), strict=True))}
+        for k in times
+        for tag in (1, 2)
+    ]
+    fixes = pd.DataFrame(rows)
+    truth = TruthTable.from_frame(
+        pd.DataFrame([{"tag_id": t, **dict(zip("xyz", p, strict=True))} for t, p in place.items()])
+    )
+    ev = evaluate_fixes(fixes, truth)
+    assert ev.overlap.n_matched == 40
+    assert ev.groups[0].metrics.e3d.rmse == pytest.approx(0.05 * np.sqrt(3), rel=0.35)
+    one = fixes[fixes["tag_id"] == 1].iloc[:1]  # a tag estimated once (t keys need two truth samples)
+    assert evaluate_fixes(one, truth).overlap.n_matched == 1
+    twice = pd.concat([truth.frame, truth.frame.iloc[:1]], ignore_index=True)
+    with pytest.raises(DatasetError, match=r"one place per tag .* tag 1 has 2 rows"):
+        evaluate_fixes(fixes, TruthTable.from_frame(twice))

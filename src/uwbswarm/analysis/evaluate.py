@@ -227,6 +227,28 @@ def _as_key(cols: Sequence[str], key: object) -> Key:
     return tuple((c, _py(v)) for c, v in zip(cols, kt, strict=True))
 
 
+def _at_rest(truth: TruthTable, fixes: pd.DataFrame, source: str, truth_source: str) -> TruthTable:
+    """A truth table without times (one place per tag: nodes at rest, as a network's surveyed or mean
+    mocap positions) as the truth at every key of the tag's estimates."""
+    f = truth.frame
+    counts = f["tag_id"].value_counts()
+    if (counts > 1).any():
+        tag = int(counts.index[counts > 1][0])
+        raise DatasetError(
+            f"{truth_source}: a truth table without 'epoch' or 't' holds one place per tag (nodes at rest); "
+            f"tag {tag} has {int(counts[tag])} rows"
+        )
+    key = time_column(fixes, source)
+    place = f.set_index("tag_id")[["x", "y", "z"]]
+    rows = fixes.loc[fixes["tag_id"].isin(place.index), [key, "tag_id"]].drop_duplicates()
+    if key == "t":
+        # Interpolation needs two samples per tag: a tag estimated at one time gets a second a second on.
+        one = rows.groupby("tag_id")[key].transform("nunique") == 1
+        rows = pd.concat([rows, rows[one].assign(t=rows.loc[one, "t"] + 1.0)], ignore_index=True)
+    out = rows.join(place, on="tag_id").sort_values([key, "tag_id"], kind="stable")
+    return TruthTable.from_frame(out.reset_index(drop=True), source=truth_source)
+
+
 def _key_column(fixes: pd.DataFrame, truth: pd.DataFrame, source: str, truth_source: str) -> str:
     """``epoch`` when both tables have it, else ``t`` when both have it; an error naming both otherwise."""
     have = [c for c in ("epoch", "t") if c in fixes.columns]
@@ -465,6 +487,8 @@ def evaluate_fixes(
         ``t_offset`` / ``t_max_diff`` with ``epoch`` keys, or a non-positive ``t_max_diff``.
     """
     mode = AlignMode.parse(align)
+    if not any(c in truth.frame.columns for c in ("epoch", "t")):
+        truth = _at_rest(truth, fixes, source, truth_source)
     tcol = _key_column(fixes, truth.frame, source, truth_source)
     if not np.isfinite(t_offset):
         raise ConfigError(f"t_offset (--t-offset) is {t_offset} s; expected a finite number")

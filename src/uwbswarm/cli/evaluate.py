@@ -58,7 +58,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--truth",
         required=True,
         action=_OneTruth,
-        help="truth table (.csv or .parquet), or a bag and its pose sources: "
+        help="truth table (.csv or .parquet; without a time column, one place per tag: nodes at rest), or a "
+        "bag and its pose sources: "
         "BAG:/vrpn_client_node/uwb_01/pose[=TAG][,SOURCE=TAG...] (a source without =TAG is the one "
         "estimated tag's, or among several the tag whose estimates lie clearly nearest it), or BAG with "
         "--map",

@@ -583,7 +583,9 @@ class InterRangeTable:
 
 @dataclass(frozen=True, slots=True)
 class TruthTable:
-    """True (or planned) positions: columns ``epoch`` or ``t``, ``tag_id``, ``x``, ``y``, ``z`` (m)."""
+    """True (or planned) positions: columns ``epoch`` or ``t``, ``tag_id``, ``x``, ``y``, ``z`` (m); or, with
+    no time column, one place per tag (nodes at rest: surveyed or mean mocap positions), which
+    :func:`uwbswarm.analysis.evaluate.evaluate_fixes` takes as the truth at every estimate's time."""
 
     frame: pd.DataFrame
 
@@ -591,7 +593,8 @@ class TruthTable:
     def from_frame(cls, frame: pd.DataFrame, source: str = "truth") -> TruthTable:
         """Validate columns and dtypes."""
         frame = frame.copy()
-        _coerce_keys(frame, source)
+        if any(c in frame.columns for c in _TIME_COLUMNS) or "tag_id" not in frame.columns:
+            _coerce_keys(frame, source)
         _require(frame, ("tag_id", "x", "y", "z"), source)
         _coerce(frame, "tag_id", "int64", source)
         for c in "xyz":
