@@ -202,3 +202,24 @@ def test_link_means_of_quantised_ranges_keep_their_spread() -> None:
     assert 0.015 <= lm.spread[0] <= 0.024
     assert lm.n[0] >= 245
     assert abs(lm.mean[0] - true) <= 4.0 * lm.std_error[0]
+
+
+def test_covariance_aligned_to_surveyed_points_is_the_surveyed_frames() -> None:
+    """Aligned onto four surveyed nodes, a layout's errors are measured from the survey, not the solve's
+    gauge: the gauge nodes' sigmas are no longer 0, and each node's error against its true place has a
+    mean squared Mahalanobis length near its 2 degrees of freedom (40 seeded calibrations)."""
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0.0, 10.0, (7, 2))
+    a, b = np.triu_indices(7, 1)
+    aa, bb = np.repeat(a, 20), np.repeat(b, 20)
+    surveyed = np.full((7, 3), np.nan)
+    surveyed[:4] = np.c_[x[:4], np.zeros(4)]
+    d2 = []
+    for seed in range(40):
+        r = np.linalg.norm(x[aa] - x[bb], axis=1) + np.random.default_rng(seed).normal(0.0, 0.05, len(aa))
+        cal = calibrate_network(aa, bb, r, 7, dim=2, delays="none", surveyed=surveyed)
+        assert (cal.sigma[:, :2] > 0.001).all()  # 0.004-0.011 m; the gauge nodes had 0
+        e = cal.positions[:, :2] - x
+        d2.append(np.einsum("ni,nij,nj->n", e, np.linalg.inv(cal.covariance[:, :2, :2]), e))
+    mean = np.mean(d2, axis=0)
+    assert 1.2 < mean[:4].mean() < 3.5 and 1.2 < mean[4:].mean() < 3.5, mean  # 2.95 and 2.48

@@ -437,7 +437,8 @@ def calibrate_network(
         pos[active, 2] = 0.0
     cov3 = np.full((n_nodes, 3, 3), np.nan)
     cov3[active] = 0.0
-    cov3[np.ix_(active, np.arange(dim), np.arange(dim))] = cov[active]
+    blocks = np.einsum("iaib->iab", cov)  # each node's own (D, D)
+    cov3[np.ix_(active, np.arange(dim), np.arange(dim))] = blocks[active]
     if dim == 2:
         cov3[active, 2, 2] = np.nan  # a 2-D layout says nothing about heights: z = 0 is the model's
     gn = [int(names[i]) for i in g]
@@ -452,7 +453,7 @@ def calibrate_network(
         )
     else:
         pos, cov3, reflected, align_rms = _align(
-            pos, cov3, np.asarray(surveyed, dtype=np.float64), dim, active
+            pos, cov3, np.asarray(surveyed, dtype=np.float64), dim, active, cov
         )
         aligned = True
         notes.append(
@@ -493,10 +494,18 @@ def calibrate_network(
 
 
 def _align(
-    pos: FloatArray, cov: FloatArray, surveyed: FloatArray, dim: int, active: BoolArray
+    pos: FloatArray, cov: FloatArray, surveyed: FloatArray, dim: int, active: BoolArray, joint: FloatArray
 ) -> tuple[FloatArray, FloatArray, bool, float]:
     """Rigid motion (reflection allowed) of the layout onto the surveyed points (Kabsch on the active
-    nodes with a survey): positions, rotated covariances, whether reflected, RMS residual."""
+    nodes with a survey): positions, their covariances in the surveyed frame, whether reflected, RMS
+    residual.
+
+    The solve's covariance ``joint`` (N, D, N, D) is that of its gauge (node a fixed, ...). In the surveyed
+    frame the fitted motion takes out the rigid part of every error, as the surveyed nodes see it:
+    ``dy = R S dx`` with ``S = I - G (G^T W G)^-1 G^T W``, G the layout's infinitesimal rigid motions and W
+    the surveyed nodes (the S-transformation of geodetic networks), so ``C = R S C_gauge S^T R^T``. The
+    gauge nodes' zero sigmas were the gauge's, not the survey's: TIERS case 4 aligned on nodes 1-4 put
+    node 1 at sigma 0 and 0.06 m from its mocap place."""
     if surveyed.shape != pos.shape:
         raise ConfigError(f"surveyed positions have shape {surveyed.shape}; expected {pos.shape}")
     have = active & np.isfinite(surveyed).all(axis=1)
@@ -513,10 +522,26 @@ def _align(
     out[:, :dim] = (pos[:, :dim] - pc) @ rot.T + qc
     if dim == 2:
         out[active, 2] = float(np.mean(surveyed[have, 2]))
+    n = len(pos)
+    x = np.where(active[:, None], pos[:, :dim], 0.0)
+    # G: D translations, then the rotations about the surveyed centroid (2-D: one; 3-D: three).
+    g = [np.tile(np.eye(dim)[k], n) for k in range(dim)]
+    centred = x - pc
+    if dim == 2:
+        g.append(np.column_stack([-centred[:, 1], centred[:, 0]]).ravel())
+    else:
+        for axis in np.eye(3):
+            g.append(np.cross(axis, centred).ravel())
+    gm = np.stack(g, axis=1) * np.repeat(active, dim)[:, None]
+    w = np.repeat(have, dim).astype(np.float64)
+    s_mat = np.eye(n * dim) - gm @ np.linalg.solve(gm.T @ (w[:, None] * gm), (w[:, None] * gm).T)
+    c = joint.reshape(n * dim, n * dim)
+    aligned = (s_mat @ c @ s_mat.T).reshape(n, dim, n, dim)
+    own = np.einsum("iaib->iab", aligned)
     cov_out = cov.copy()
-    cov_out[:, :dim, :dim] = np.einsum("ij,njk,lk->nil", rot, cov[:, :dim, :dim], rot)
+    cov_out[active, :dim, :dim] = np.einsum("ij,njk,lk->nil", rot, own[active], rot)
     if dim == 3:
-        cov_out[:, :, :] = np.einsum("ij,njk,lk->nil", rot, cov, rot)
+        cov_out[active] = np.einsum("ij,njk,lk->nil", rot, own[active], rot)
     rms = float(np.sqrt(np.mean(np.sum((out[have, :dim] - q) ** 2, axis=1))))
     return out, cov_out, reflected, rms
 

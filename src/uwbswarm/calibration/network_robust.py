@@ -149,7 +149,7 @@ def _solve_active(
     BoolArray,
     BoolArray,
 ]:
-    """One solve on the active nodes: (null-space nodes or None, x, delays, cov (N, D, D), delay sigma,
+    """One solve on the active nodes: (null-space nodes or None, x, delays, cov (N, D, N, D), delay sigma,
     gauge, tau, rejected links, links used). ``explain``: try the other explanations of
     :func:`_clean_explanation` when the links kept scatter beyond their own errors."""
     used = active[links.a] & active[links.b]
@@ -228,13 +228,14 @@ def _solve_active(
                 < _deletion_score(x, d0, links, used, rejected, at, limits)
             ):
                 return alt
-    cov_n = np.zeros((n, dim, dim))
+    # The joint covariance of every node's coordinates (N, D, N, D); 0 for those the gauge fixes.
+    joint = np.zeros((n * dim, n * dim))
+    flat = np.full(n * dim, -1)
     for i in np.flatnonzero(active):
-        idx = lay.index[i]
-        ok = idx >= 0
-        sub = np.zeros((dim, dim))
-        sub[np.ix_(ok, ok)] = cov[np.ix_(idx[ok], idx[ok])]
-        cov_n[i] = sub
+        flat[i * dim : (i + 1) * dim] = lay.index[i]
+    ok = flat >= 0
+    joint[np.ix_(ok, ok)] = cov[np.ix_(flat[ok], flat[ok])]
+    cov_n = joint.reshape(n, dim, n, dim)
     dsig = np.zeros(n)
     has = lay.delay_index >= 0
     with np.errstate(invalid="ignore"):  # a negative variance (a layout the links barely fix) stays NaN

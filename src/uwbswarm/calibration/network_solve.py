@@ -37,7 +37,8 @@ class Trial:
     """One robust solve of the network (what :func:`_solve` returns).
 
     Attributes: ``active`` (N,) the nodes placed; ``x`` (N, D) their positions, m; ``delays`` (N,) m;
-    ``cov`` (N, D, D) m²; ``delay_sigma`` (N,) m; ``gauge`` the gauge nodes; ``tau`` the links' extra
+    ``cov`` (N, D, N, D) m², the joint covariance of the coordinates (0 where the gauge fixes them);
+    ``delay_sigma`` (N,) m; ``gauge`` the gauge nodes; ``tau`` the links' extra
     scatter, m; ``rejected`` and ``used`` (L,) the links left out as NLOS and those between placed nodes;
     ``chi2`` the chi-square of the kept links at tau.
     """
