@@ -281,8 +281,38 @@ def test_a_3d_calibration_of_a_planar_network_says_its_heights_are_not_determine
         if name == "flat":
             # Written as the plane, each free height with the deviation its links would not notice.
             assert cal.dim == 3 and np.all(cal.positions[:, 2] == 0.0)
-            gauge = np.searchsorted(cal.ids, cal.gauge)
-            free = np.setdiff1d(np.arange(8), gauge)
-            assert np.all((cal.sigma[free, 2] > 0.05) & (cal.sigma[free, 2] < 1.0))
-            assert np.all(cal.sigma[gauge, 2] == 0.0)
+            assert np.all((cal.sigma[:, 2] > 0.05) & (cal.sigma[:, 2] < 1.0))  # the gauge's too
+            # A stated gauge holds for the plane written.
+            fixed = calibrate_anchors(InterRangeTable.from_frame(table), dim=3, gauge=(4, 6, 7))
+            assert fixed.gauge == (4, 6, 7) and np.allclose(fixed.positions[3], 0.0)
     assert said == {"solid": False, "flat": True}
+
+
+def test_heights_written_as_a_plane_lie_within_their_sigmas() -> None:
+    """Nodes 0-2 m apart in height over 10 x 10 m, links biased by 0.05 m: where the F-test writes the
+    plane, each node's true height off the nodes' best-fit plane is within 3 of its sigma_z (the quartic
+    bound alone, the other nodes held, left 27-34 % beyond 2 sigma)."""
+    import pandas as pd
+
+    from uwbswarm.calibration import calibrate_anchors
+    from uwbswarm.io.tables import InterRangeTable
+
+    ratios = []
+    for seed in range(8):
+        rng = np.random.default_rng(100 + seed)
+        x = np.c_[rng.uniform(0.0, 10.0, (8, 2)), rng.uniform(0.0, 2.0, 8)]
+        a, b = np.triu_indices(8, 1)
+        aa, bb = np.repeat(a, 50), np.repeat(b, 50)
+        r = np.linalg.norm(x[aa] - x[bb], axis=1) + 0.1 + np.repeat(rng.normal(0.0, 0.05, len(a)), 50)
+        r += rng.normal(0.0, 0.05, len(aa))
+        table = pd.DataFrame(
+            {"t": 0.01 * np.arange(len(aa)), "node_a": aa + 1, "node_b": bb + 1, "range_m": r}
+        )
+        cal = calibrate_anchors(InterRangeTable.from_frame(table), dim=3)
+        if not any("Written as the plane" in n for n in cal.notes):
+            continue
+        c = x - x.mean(axis=0)
+        h = np.abs(c @ np.linalg.svd(c)[2][2])
+        ratios.append(h / cal.sigma[:, 2])
+    assert ratios, "no calibration wrote the plane"
+    assert np.concatenate(ratios).max() < 3.0

@@ -622,6 +622,7 @@ def calibrate_anchors(
                 f["range_m"].to_numpy(np.float64),
                 len(ids),
                 dim=2,
+                gauge=g,
                 delays=delays,
                 ids=ids,
                 t=times,
@@ -644,15 +645,19 @@ def _planar_if_flat(solid: NetworkCalibration, flat: NetworkCalibration) -> Netw
     ``solid``): then the heights are noise and biases. Over a nearly coplanar network a height changes the
     ranges only to second order, so a link biased long lifts its nodes off the plane: TIERS case 4, eight
     nodes on a floor, came out 1.2-3.3 m up at sigmas of 0.5-0.9 m (2-4 sigma off), and a planar fit is no
-    worse (F = 1.1 on 5 and 9 degrees of freedom). Written as the plane instead (z = 0 in the gauge), each
-    node's height gets the deviation of :func:`_height_sigma`, the height its links would not notice."""
+    worse (F = 1.1 on 5 and 9 degrees of freedom). The test compares both fits on the links the 3-D one
+    kept (a plane that must reject a link to fit is no fit), with the degrees of freedom of the nodes it
+    placed. Written as the plane instead (z = 0), each node's height gets the deviation of
+    :func:`_height_sigma`, and what the 3-D solve found otherwise is said."""
     from scipy.special import fdtrc
 
-    keep = ~solid.rejected
+    if len(solid.link_a) != len(flat.link_a) or not np.array_equal(solid.determined, flat.determined):
+        return solid
+    keep = ~solid.rejected & np.isfinite(solid.link_residual) & np.isfinite(flat.link_residual)
     rss3 = float(np.sum(solid.link_residual[keep] ** 2))
-    rss2 = float(np.sum(flat.link_residual[~flat.rejected] ** 2))
-    n = len(solid.ids)
-    d = solid.delays
+    rss2 = float(np.sum(flat.link_residual[keep] ** 2))
+    n = int(solid.determined.sum())
+    d = solid.delays[solid.determined]
     n_delays = 0 if not np.any(d) else (1 if np.allclose(d, d[0]) else n)
     heights = n - 3  # the 3-D gauge fixes three heights
     left = int(keep.sum()) - (3 * n - 6 + n_delays)
@@ -663,30 +668,54 @@ def _planar_if_flat(solid: NetworkCalibration, flat: NetworkCalibration) -> Netw
     if p < PLANAR_ALPHA:
         return solid
     cov = flat.covariance.copy()
-    sz = _height_sigma(flat)
+    sz = _height_sigma(flat, solid)
     cov[:, 2, :] = 0.0
     cov[:, :, 2] = 0.0
     cov[:, 2, 2] = np.where(flat.determined, sz**2, np.nan)
     positions = flat.positions.copy()
     positions[flat.determined, 2] = 0.0
-    free = sz[np.isfinite(sz) & (sz > 0)]
-    note = (
+    free = sz[np.isfinite(sz)]
+    notes = [
+        *flat.notes,
         f"the heights are not determined: a planar layout fits the links as well (RMS {flat.rms_m:.3f} m "
         f"against {solid.rms_m:.3f} m in 3-D; F = {f:.2g} on {heights} and {left} degrees of freedom, "
-        f"p = {p:.2g}), so heights off the plane would be the links' biases. Written as the plane (z = 0 in "
-        f"the gauge), each sigma_z the height its links would not notice ({free.min(initial=0.0):.2f}-"
-        f"{free.max(initial=0.0):.2f} m); --dim 2, or surveyed heights, state them"
-    )
-    return dataclasses.replace(flat, dim=3, positions=positions, covariance=cov, notes=[*flat.notes, note])
+        f"p = {p:.2g}), so heights off the plane would be the links' biases. Written as the plane (z = 0), "
+        f"each sigma_z the larger of the height its links would not notice and its height in the 3-D fit "
+        f"({free.min():.2f}-{free.max():.2f} m); --dim 2, or surveyed heights, state them",
+    ]
+    names = solid.ids
+    said = []
+    if (solid.rejected & ~flat.rejected).any():
+        pairs = ", ".join(
+            f"{names[i]}-{names[j]}"
+            for i, j in zip(
+                solid.link_a[solid.rejected & ~flat.rejected],
+                solid.link_b[solid.rejected & ~flat.rejected],
+                strict=True,
+            )
+        )
+        said.append(f"rejected links {pairs}")
+    if solid.flip_ambiguous.any():
+        said.append(
+            f"nodes {', '.join(str(names[i]) for i in np.flatnonzero(solid.flip_ambiguous))} flip-ambiguous"
+        )
+    if said:
+        notes.append(f"the 3-D solve (not written) also found: {'; '.join(said)}")
+    return dataclasses.replace(flat, dim=3, positions=positions, covariance=cov, notes=notes)
 
 
-def _height_sigma(flat: NetworkCalibration) -> FloatArray:
-    """Per node of a planar layout, the deviation of a height its links would not notice: a node h off the
-    plane of its neighbours lengthens a link of length d by about ``h² / (2 d)``, so its links' chi-square
-    (at the planar fit's own link scatter s) grows by ``h⁴ sum 1 / (4 d² s²)``; the height at which that
-    reaches the 95 % point of chi-square(1), over 1.96. (A Gaussian in h stands for a quartic valley, the
-    best one can say of a height that moves the ranges only to second order.) Gauge nodes: 0 (their heights
-    fix the frame)."""
+def _height_sigma(flat: NetworkCalibration, solid: NetworkCalibration) -> FloatArray:
+    """Per node of a planar layout, the deviation of its height off the plane: the larger of
+
+    * the height its links would not notice: a node h off the plane lengthens a link of length d by about
+      ``h² / (2 d)``, so its links' chi-square (at the planar fit's own link scatter s) grows by
+      ``h⁴ sum 1 / (4 d² s²)``; the height at which that reaches the 95 % point of chi-square(1), over
+      1.96. (The other nodes held: a refit that lets them and the delays take some of it up notices less,
+      so this alone is too small; hence the second.)
+    * its distance from the best-fit plane of the 3-D layout, which fits the links as well: the data allow
+      it there.
+
+    Every node gets one, the 3-D gauge's too: the plane is the nodes' common one, not that of three."""
     from scipy.special import chdtri
 
     keep = ~flat.rejected & np.isfinite(flat.link_residual)
@@ -697,6 +726,12 @@ def _height_sigma(flat: NetworkCalibration) -> FloatArray:
     per_node = np.bincount(flat.link_a, w, n) + np.bincount(flat.link_b, w, n)
     with np.errstate(divide="ignore", invalid="ignore"):
         h95 = (chdtri(1, 0.05) * s2 / per_node) ** 0.25
-    out = np.where(per_node > 0, h95 / 1.96, np.nan)
-    out[list(flat.gauge[:3])] = 0.0
-    return out
+    quartic = np.where(per_node > 0, h95 / 1.96, np.nan)
+    placed = solid.determined & np.isfinite(solid.positions).all(axis=1)
+    lifted = np.full(n, np.nan)
+    if placed.sum() >= 3:
+        x = solid.positions[placed]
+        centre = x.mean(axis=0)
+        normal = np.linalg.svd(x - centre)[2][-1]
+        lifted[placed] = np.abs((x - centre) @ normal)
+    return np.asarray(np.fmax(quartic, lifted), dtype=np.float64)
