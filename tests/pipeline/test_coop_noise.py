@@ -83,6 +83,19 @@ def test_a_bias_common_to_every_radio_comes_off_anchor_and_tag_tag_ranges() -> N
     left = solve_ranges(anchors, ranges, inter, SolveOptions(tag_bias=0.0)).estimates[0]
     err_left = np.linalg.norm(left.positions - truth, axis=-1)
     assert np.sqrt(np.mean(err**2)) < 0.12 < 0.3 < np.sqrt(np.mean(err_left**2))  # 0.087 and 0.515 m
-    assert "mean of its two tags'" in said
+    assert any("mean of its two tags' common biases" in n for n in run.notes)
     assert run.status_counts().get("OK", 0) >= 0.95 * 30 * 5
     assert (left.status == 0).mean() < 0.5
+
+
+def test_tag_tag_ranges_the_bias_takes_to_zero_are_dropped_and_counted() -> None:
+    """Two tags 0.15 m apart on unbiased radios: once the prior's +0.2 m mean comes off, their tag-tag
+    ranges are at or below 0 m and say so, as anchor ranges do, instead of reaching the joint solve."""
+    _, ranges, inter = _cluster(np.random.default_rng(5), 10, 2, anchors_per_tag=3)
+    frame = inter.frame.copy()
+    frame["range_m"] = np.abs(np.random.default_rng(6).normal(0.15, 0.02, len(frame)))
+    run = solve_ranges(
+        Anchors(np.arange(1, 9), BOX), ranges, InterRangeTable.from_frame(frame), SolveOptions()
+    )
+    said = next(n for n in run.notes if "at or below 0 m once their tag's bias is taken off" in n)
+    assert int(said.split()[0]) >= len(frame) // 2

@@ -269,6 +269,11 @@ def _tau(e: FloatArray, s: FloatArray, redundancy: float, *, robust: bool = True
     return 0.5 * (lo + hi)
 
 
+def _long_cauchy_cost(z: FloatArray) -> FloatArray:
+    """:func:`_long_cauchy`'s g², without its derivative: z² where a link reads short, log(1 + z²) long."""
+    return np.asarray(np.where(z > 0, np.log1p(z**2), z**2), dtype=np.float64)
+
+
 def _long_cauchy(z: FloatArray) -> tuple[FloatArray, FloatArray]:
     """The one-sided robust residual g(z) and its derivative g'(z): g = z where a link reads short
     (quadratic cost: no path is shorter than the direct one), g = sqrt(log(1 + z²)) where it reads long

@@ -48,6 +48,7 @@ from uwbswarm.calibration.network_model import (
     _layout,
     _link_sd,
     _links_needed,
+    _long_cauchy_cost,
     _mds,
     _null_nodes,
     _residual,
@@ -325,7 +326,7 @@ def _relocate(
     def cost(points: FloatArray, i: int, sel: BoolArray) -> FloatArray:
         r = _node_residuals(points, out, d, i, a[sel], b[sel], m[sel], w[sel])
         if loss == ROBUST_LOSS:
-            rho = np.where(r > 0, np.log1p(r**2), r**2)  # _long_cauchy's g², without its derivative
+            rho = _long_cauchy_cost(r)
         else:
             rho = 2.0 * (np.sqrt(1.0 + r**2) - 1.0)
         return np.asarray(np.sum(rho, axis=1), dtype=np.float64)

@@ -147,7 +147,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         type=float,
         default=None,
         metavar="M",
-        help="a range bias common to each tag's links, m, removed instead of estimated (default: estimated "
+        help="a range bias common to each tag's links, m, removed instead of estimated (from tag-tag ranges "
+        "too: radios alike; default: estimated "
         "per tag from the ranges where the anchors determine it; elsewhere the prior's mean, "
         f"{COMMON_BIAS_MEAN_M:+g} m, is taken off, or 0 once calibrated; 0 states calibrated radios)",
     )

@@ -112,9 +112,11 @@ def solve_honestly(
                     "delay calibration measures the delays from the ranges of known geometry instead"
                 )
             else:
-                if changed and len(g.inter_r):
-                    note += "; from each tag-tag range the mean of its two tags' (radios alike)"
                 said.append(note)
+                if changed and len(g.inter_r):
+                    said.append(
+                        "from each tag-tag range, the mean of its two tags' common biases (radios alike)"
+                    )
             if changed:
                 g, fixes = g2, None
                 said.extend(drop_short(g))
@@ -237,12 +239,13 @@ def fits_own_bias(g: RangeGroup, opts: SolveOptions) -> bool:
 
 
 def drop_short(g: RangeGroup) -> list[str]:
-    """Ranges no longer than their tag's bias are not ranges: dropped from ``g``, and counted."""
-    short = ~(g.r > 0)
-    if not short.any():
+    """Ranges no longer than their tag's bias (tag-tag ranges: the two tags' mean) are not ranges: dropped
+    from ``g``, and counted."""
+    short = int((~(g.r > 0)).sum() + (~(g.inter_r > 0)).sum())
+    if not short:
         return []
-    keep_rows(g, ~short)
-    return [f"{int(short.sum())} ranges at or below 0 m once their tag's bias is taken off (not used)"]
+    keep_rows(g, g.r > 0)  # (and the tag-tag ranges above 0)
+    return [f"{short} ranges at or below 0 m once their tag's bias is taken off (not used)"]
 
 
 def flight_for_smoother(g: RangeGroup, opts: SolveOptions, asynchronous: bool) -> bool:
