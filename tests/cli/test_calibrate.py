@@ -90,13 +90,15 @@ def test_flight_and_static_modes(tmp_path: Path, capsys: pytest.CaptureFixture[s
     solve = ["solve", "--anchors", str(tmp_path / "cal.csv"), "--biases", str(tmp_path / "b.csv")]
     solve += ["--ranges", str(tmp_path / "flight.csv"), "--channels", "each", "-o", str(tmp_path / "fix.csv")]
     assert main(solve) == 0
-    # A survey in millimetres against ranges in metres: said, as solve says it (it was silent).
+    # A survey in millimetres against ranges in metres: refused before any work, as solve refuses it (it
+    # was silent, then said after the solve with the tables written).
     mm = pd.read_csv(tmp_path / "anchors.csv").assign(x=lambda f: 1000 * f.x, y=lambda f: 1000 * f.y)
     mm.assign(z=lambda f: 1000 * f.z).to_csv(tmp_path / "mm.csv", index=False)
     capsys.readouterr()
     mm_args = ["calibrate", "--anchors", str(tmp_path / "mm.csv"), "--ranges", str(tmp_path / "flight.csv")]
-    assert main([*mm_args, "-o", str(tmp_path / "mm_cal.csv")]) == 0
-    assert "(anchors in mm or cm, against ranges in m?)" in capsys.readouterr().out
+    assert main([*mm_args, "-o", str(tmp_path / "mm_cal.csv")]) == 1
+    assert "(anchors in mm or cm, against ranges in m?)" in capsys.readouterr().err
+    assert not (tmp_path / "mm_cal.csv").exists()
     static = pd.DataFrame({"channel": [2] * 50, "true_m": 5.0, "range_m": 5.25 + rng.normal(0, 0.02, 50)})
     static.to_csv(tmp_path / "static.csv", index=False)
     assert (

@@ -526,11 +526,21 @@ def test_a_tag_that_never_has_four_ranges_does_not_stop_the_flight_smoother() ->
     assert any("tags [2] never have 4 ranges in one epoch" in n for n in run.notes)
 
 
-def test_anchors_in_millimetres_are_said() -> None:
+def test_anchors_in_millimetres_are_refused_and_a_sparse_layout_said() -> None:
+    """Anchors 10x or more farther apart than the longest range are in other units: an error. Closer than
+    that (a tag could follow one anchor at a time), it is said."""
     table = RangeTable.from_frame(_simulate(np.random.default_rng(11), duration=1.0))
     said = "no range reaches two anchors at once"
     mm = Anchors(ANCHOR_IDS, ANCHORS_M * 1000.0)
-    assert any(said in n for n in solve_ranges(mm, table, options=SolveOptions(track="none")).notes)
+    with pytest.raises(DatasetError, match=said + r".*x apart: state both in metres"):
+        solve_ranges(mm, table, options=SolveOptions(track="none"))
+    far = Anchors(ANCHOR_IDS, ANCHORS_M * 8.0)
+    ranges = table.frame["range_m"].to_numpy()
+    spread = np.linalg.norm(far.positions[:, None] - far.positions[None], axis=-1)
+    assert (
+        2.0 * ranges.max() < spread[np.triu_indices(len(spread), 1)].min()
+    )  # the scene: nothing reaches two
+    assert any(said in n for n in solve_ranges(far, table, options=SolveOptions(track="none")).notes)
     plain = solve_ranges(_anchors(), table, options=SolveOptions(track="none"))
     assert not any(said in n for n in plain.notes)
 

@@ -237,6 +237,8 @@ def _flight(args: argparse.Namespace) -> dict[str, Any]:
         as_tags = f" (the bag's nodes {tags.tolist()} are taken as tags: they are not in {args.anchors})"
     else:
         ranges = RangeTable.read(args.ranges)
+    # Before the solve: anchors in other units than the ranges are an error, said at once.
+    units = unit_mismatch(ranges.frame["range_m"].to_numpy(np.float64), anchors.positions, str(args.anchors))
     try:
         cal = calibrate_flight(
             anchors,
@@ -250,7 +252,6 @@ def _flight(args: argparse.Namespace) -> dict[str, Any]:
         )
     except DatasetError as err:
         raise DatasetError(f"{err}{as_tags}") from err
-    units = unit_mismatch(ranges.frame["range_m"].to_numpy(np.float64), anchors.positions, str(args.anchors))
     paths = _write(args, cal.anchors_frame(), cal.biases())
     return {
         "headline": (

@@ -298,11 +298,19 @@ def _with_bias_table(
     return frame, tag_tag, anchor_pairs, opts
 
 
+#: A survey whose closest two anchors lie this many times the longest range apart, or more, is in other units
+#: than the ranges: a place within the longest range of one anchor is then at least 9x that from any other,
+#: which no layout of a tag among its anchors has (anchors in cm against ranges in m read 41x on the Zhang
+#: flights). Below it, a tag may still follow one anchor at a time (a corridor), and it is only said.
+UNIT_MISMATCH_RATIO = 10.0
+
+
 def unit_mismatch(r: FloatArray, anchors: FloatArray, anchors_source: str) -> list[str]:
     """A note when no range reaches two anchors at once: a tag r_i and r_j from two anchors d apart has
     r_i + r_j >= d, so with every range shorter than half the closest pair's distance no place is near
     two anchors (a track may still follow one anchor at a time, so this is said, not refused). Anchors in
-    millimetres or centimetres against ranges in metres read so."""
+    millimetres or centimetres against ranges in metres read so; :data:`UNIT_MISMATCH_RATIO` times apart
+    or more, that is an error (DatasetError)."""
     ok = r[np.isfinite(r) & (r > 0)]
     if len(anchors) < 2 or not len(ok):
         return []
@@ -310,10 +318,13 @@ def unit_mismatch(r: FloatArray, anchors: FloatArray, anchors_source: str) -> li
     closest, longest = float(d.min()), float(ok.max())
     if 2.0 * longest >= closest:
         return []
-    return [
+    said = (
         f"no range reaches two anchors at once: the longest is {longest:.3g} m, and the closest two anchors "
         f"of {anchors_source} are {closest:.3g} m apart (anchors in mm or cm, against ranges in m?)"
-    ]
+    )
+    if closest >= UNIT_MISMATCH_RATIO * longest:
+        raise DatasetError(f"{said}; {closest / longest:.0f}x apart: state both in metres")
+    return [said]
 
 
 def _default_side(anchors: Anchors, opts: SolveOptions, notes: list[str]) -> SolveOptions:
