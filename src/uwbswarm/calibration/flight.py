@@ -417,10 +417,18 @@ def calibrate_flight(
     anchors_failed = not repeats and free_anchor.any()
     if anchors_failed:
         moved_ids = anchors.ids[free_anchor.any(axis=1)]
+        apart = [
+            f"{int(i)} {d:.2f} m" for i, d in zip(anchors.ids, by, strict=True) if i in moved_ids and d >= 0.005
+        ]
+        # (Anchors that moved under 5 mm between the halves are not the misfit: their delays are.)
+        how = (
+            f"they put anchors {', '.join(apart)} apart in the layout's shape, beyond their sigmas"
+            if apart
+            else "their delays differ beyond their sigmas"
+        )
         notes.append(
-            "the two halves of the flight do not repeat its anchors and delays (they put anchors "
-            + ", ".join(f"{int(i)} {d:.2f} m" for i, d in zip(anchors.ids, by, strict=True) if i in moved_ids)
-            + " apart in the layout's shape, beyond their sigmas): the anchors are kept at the survey"
+            f"the two halves of the flight do not repeat its anchors and delays ({how}): the anchors are kept "
+            "at the survey"
         )
         free_anchor[:] = False
         settled = False
