@@ -418,7 +418,9 @@ def calibrate_flight(
     if anchors_failed:
         moved_ids = anchors.ids[free_anchor.any(axis=1)]
         apart = [
-            f"{int(i)} {d:.2f} m" for i, d in zip(anchors.ids, by, strict=True) if i in moved_ids and d >= 0.005
+            f"{int(i)} {d:.2f} m"
+            for i, d in zip(anchors.ids, by, strict=True)
+            if i in moved_ids and d >= 0.005
         ]
         # (Anchors that moved under 5 mm between the halves are not the misfit: their delays are.)
         how = (
