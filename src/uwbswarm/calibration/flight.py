@@ -429,8 +429,8 @@ def calibrate_flight(
             else "their delays differ beyond their sigmas"
         )
         notes.append(
-            f"the two halves of the flight do not repeat its anchors and delays ({how}): the anchors are kept "
-            "at the survey"
+            f"the two halves of the flight do not repeat its anchors and delays ({how}): the anchors are "
+            "kept at the survey"
         )
         free_anchor[:] = False
         settled = False
