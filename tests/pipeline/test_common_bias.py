@@ -299,13 +299,15 @@ def test_each_channel_has_its_own_bias() -> None:
     assert found.keys() == {2, 3} and abs(found[2] - 0.1) < 0.08 and abs(found[3] - 0.4) < 0.08, said
 
 
-def test_a_range_no_longer_than_the_stated_bias_is_invalid() -> None:
+def test_a_range_no_longer_than_the_stated_bias_is_not_used_and_counted_as_such() -> None:
     frame = _flight(BOX, 0.0, 4, (6.0, 4.5, 0.0))
     frame.loc[frame.index[:5], "range_m"] = 0.17
+    frame.loc[frame.index[5:7], "range_m"] = np.nan
     run = solve_ranges(
         Anchors(np.arange(1, 9), BOX), RangeTable.from_frame(frame), options=SolveOptions(tag_bias=0.5)
     )
-    assert run.counts["invalid ranges (NaN, inf, <= 0; not used)"] == 5
+    assert run.counts["ranges at or below 0 m once --tag-bias 0.5 m is taken off (not used)"] == 5
+    assert run.counts["invalid ranges (NaN, inf, <= 0; not used)"] == 2  # as read
 
 
 def test_known_height_solves_see_the_bias_too() -> None:

@@ -101,13 +101,25 @@ def calibrate_delays(
     if np.isfinite(e).sum() < MIN_CALIBRATION_RANGES:
         return est
     fit = fit_node_delays(np.concatenate(node_a), np.concatenate(node_b), e, mc + k, sigma=sigma)
-    d = fit.delays
+    d = fit.delays.copy()
+    # A node no range of known geometry reaches (a tag without a stated start) is not measured: with radios
+    # alike its delay is the measured ones' mean, not 0 (TIERS case 4: anchors +0.15 to +0.28 m, and the
+    # tags' +0.38 m links were solved as if their own delays were 0).
+    ranged = np.zeros(mc + k, bool)
+    finite = np.isfinite(e)
+    ranged[np.concatenate(node_a)[finite]] = True
+    ranged[np.concatenate(node_b)[finite]] = True
+    guessed = ~ranged
+    if guessed.any() and ranged.any():
+        d[guessed] = float(np.mean(d[ranged]))
     corrected = dataclasses.replace(stream, range_m=stream.range_m - d[mc + stream.tag] - d[stream.anchor])
     if inter is not None:
         ia, ib, ir = inter
         corrected = dataclasses.replace(corrected, inter_range_m=ir - d[mc + ia] - d[mc + ib])
     anchors_text = ", ".join(f"{v:+.2f}" for v in d[:mc])
     tags_text = ", ".join(f"{v:+.2f}" for v in d[mc:])
+    if guessed[mc:].any():
+        tags_text += " (" + ("those" if guessed[mc:].all() else "some") + " not measured: the measured mean)"
     notes.append(
         f"node delays calibrated on {int(np.isfinite(e).sum())} ranges of known geometry (m): anchors "
         f"{anchors_text}; tags {tags_text}"
