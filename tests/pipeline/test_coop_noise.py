@@ -83,7 +83,7 @@ def test_a_bias_common_to_every_radio_comes_off_anchor_and_tag_tag_ranges() -> N
     left = solve_ranges(anchors, ranges, inter, SolveOptions(tag_bias=0.0)).estimates[0]
     err_left = np.linalg.norm(left.positions - truth, axis=-1)
     assert np.sqrt(np.mean(err**2)) < 0.12 < 0.3 < np.sqrt(np.mean(err_left**2))  # 0.087 and 0.515 m
-    assert any("mean of its two tags' common biases" in n for n in run.notes)
+    assert any("mean of its two tags' common biases taken off" in n for n in run.notes)
     assert run.status_counts().get("OK", 0) >= 0.95 * 30 * 5
     assert (left.status == 0).mean() < 0.5
 

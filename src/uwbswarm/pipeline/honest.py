@@ -115,7 +115,8 @@ def solve_honestly(
                 said.append(note)
                 if changed and len(g.inter_r):
                     said.append(
-                        "from each tag-tag range, the mean of its two tags' common biases (radios alike)"
+                        "the mean of its two tags' common biases taken off each tag-tag range too "
+                        "(radios alike)"
                     )
             if changed:
                 g, fixes = g2, None
@@ -176,8 +177,8 @@ def _measured_link_prior(
     """``opts`` with the per-link bias prior raised to the links' measured spread
     (:func:`uwbswarm.estimate.link_spread`) where that exceeds it, and the note saying so. The prior is a
     population's; a scene whose links read steadily apart by more (multipath, antenna offsets from the
-    bodies' reference points) has fixes off by more than its floor covers: TIERS case 4's links scatter
-    0.13 m about their tags' levels against the mocap, and its cooperative OK fixes covered 0-15 %."""
+    bodies' reference points) has fixes off by more than its floor covers: the Zhang straight flight's
+    links read 0.255 m apart, and its per-fix coverage against the plan went from 40 to 68 %."""
     from uwbswarm.estimate import link_spread
 
     link, common = bias_priors(opts)
