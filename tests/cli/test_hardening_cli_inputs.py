@@ -85,6 +85,18 @@ def test_solve_duplicates(scene: pd.DataFrame, capsys: pytest.CaptureFixture[str
     _one_line(capsys, "solve", "r.csv", "duplicate measurement epoch=0, tag_id=1, anchor_id=4")
 
 
+def test_solve_names_an_empty_inter_table_and_anchors_without_ranges(
+    scene: pd.DataFrame, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pd.DataFrame(columns=["epoch", "node_a", "node_b", "range_m"]).to_csv("inter.csv", index=False)
+    assert main(["solve", "--anchors", "anchors.csv", "--inter-ranges", "inter.csv", "-o", "o.csv"]) == 1
+    _one_line(capsys, "solve", "inter.csv: no ranges (the table holds no rows)")
+    # An anchor no tag ranges (a mistyped id, out of reach) is said.
+    code, summary = _solve(capsys, scene[scene["anchor_id"] != 5])
+    assert code == 0
+    assert any("anchors 5 of anchors.csv have no ranges to a tag" in n for n in summary["notes"])
+
+
 @pytest.mark.parametrize(("column", "value"), [("epoch", 1.5), ("tag_id", 1.7), ("anchor_id", 1.5)])
 def test_solve_fractional_keys_are_errors(
     scene: pd.DataFrame, capsys: pytest.CaptureFixture[str], column: str, value: float

@@ -357,6 +357,8 @@ def solve_files(
         inter_source = " + ".join(src for _, src in inter_parts)
         i = InterRangeTable.from_frame(pd.concat([t.frame for t, _ in inter_parts]), source=inter_source)
     if i is not None and not len(i.frame):
+        if r is None:
+            raise DatasetError(f"{inter_source}: no ranges (the table holds no rows)")
         i = None
     if timed_output is not None and all("t" not in t.frame.columns for t in (r, i) if t is not None):
         raise ConfigError(

@@ -199,6 +199,13 @@ def solve_ranges(
             )
         raise ConfigError(f"{inter_source}: no range involves an anchor of the anchors table")
     check_anchor_ids(frame, anchors, source, anchors_source)
+    silent = np.setdiff1d(anchors.ids, frame["anchor_id"].to_numpy(np.int64))
+    if len(silent):
+        # An anchor no tag ranges: out of reach, or a mistyped id (a node then solved as a tag).
+        notes.append(
+            f"anchors {', '.join(map(str, silent.tolist()))} of {anchors_source} have no ranges to a tag "
+            "(out of reach, or ids that do not match the ranges')"
+        )
     if opts.biases is not None:
         frame, tag_tag, anchor_pairs, opts = _with_bias_table(
             frame, tag_tag, anchor_pairs, anchors, opts, notes
