@@ -99,3 +99,20 @@ def test_tag_tag_ranges_the_bias_takes_to_zero_are_dropped_and_counted() -> None
     )
     said = next(n for n in run.notes if "at or below 0 m once their tag's bias is taken off" in n)
     assert int(said.split()[0]) >= len(frame) // 2
+
+
+def test_joint_fixes_carry_the_bias_of_their_tag_tag_ranges_in_their_covariance() -> None:
+    """Three anchors per tag, radios 0.1-0.2 m each: a common bias moves the cluster through its tag-tag
+    ranges too, which a floor of each tag's anchors alone missed (OK fixes had a mean squared Mahalanobis
+    error of 6.9 and 8.4 for 3 on these seeds, a quarter of them beyond the 1 % point). The joint floor
+    holds them."""
+    anchors = Anchors(np.arange(1, 9), BOX)
+    for seed in (0, 2):
+        truth, ranges, inter = _cluster(
+            np.random.default_rng(seed), 30, 5, delays=(0.1, 0.2), anchors_per_tag=3
+        )
+        est = solve_ranges(anchors, ranges, inter, SolveOptions()).estimates[0]
+        ok = est.status == 0
+        d = est.positions - truth
+        d2 = np.einsum("...i,...ij,...j->...", d, np.linalg.pinv(est.covariance), d)[ok]
+        assert ok.sum() > 100 and d2.mean() < 3.0 and (d2 > 11.34).mean() < 0.01, (d2.mean(), ok.sum())

@@ -116,6 +116,7 @@ def solve_cluster_epochs(
     linear_solver: LinearSolver | str = LinearSolver.AUTO,
     warm_start: bool = True,
     heights: npt.ArrayLike | None = None,
+    bias_sigma: tuple[float, npt.ArrayLike] | None = None,
 ) -> ClusterSolution:
     """Joint solve of every epoch (the ``uwbswarm solve --inter-ranges`` path).
 
@@ -132,6 +133,8 @@ def solve_cluster_epochs(
         Start each epoch from the previous solution (UAVs it located), else from :func:`initial_positions`.
     heights : float or (N, K) float, m, optional
         Known heights (``--2d``; NaN: z free), as in :func:`uwbswarm.coop.solve_cluster`.
+    bias_sigma : (float, float or (K,) float), m, optional
+        Steady range biases' deviations, added to every covariance (:func:`uwbswarm.coop.joint.bias_floor`).
 
     Returns
     -------
@@ -178,6 +181,7 @@ def solve_cluster_epochs(
             covariance=covariance,
             linear_solver=linear_solver,
             heights=None if hz is None else hz[e],
+            bias_sigma=bias_sigma,
         )
         pos[e], cov[e], status[e] = fix.positions, fix.covariance, fix.status
         na[e], ni[e], its[e], conv[e] = fix.n_anchor, fix.n_inter, fix.iterations, fix.converged

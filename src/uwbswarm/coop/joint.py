@@ -63,6 +63,7 @@ __all__ = [
     "ClusterStatus",
     "CovarianceMode",
     "LinearSolver",
+    "bias_floor",
     "build_links",
     "cluster_jacobian",
     "cluster_residuals",
@@ -187,6 +188,7 @@ def solve_cluster(
     covariance: CovarianceMode | str = CovarianceMode.EXACT,
     linear_solver: LinearSolver | str = LinearSolver.AUTO,
     heights: npt.ArrayLike | None = None,
+    bias_sigma: tuple[float, npt.ArrayLike] | None = None,
 ) -> ClusterFix:
     """Solve the positions of K UAVs of one epoch jointly (sparse Levenberg-Marquardt, IRLS robust loss).
 
@@ -217,6 +219,10 @@ def solve_cluster(
     heights : (K,) float, m, optional
         Known heights (``--2d``): a UAV with a finite height is solved in x, y only, its z held at it (and
         its covariance's z row and column 0, as in 2-D per-UAV fixes). NaN: z free.
+    bias_sigma : (float, float or (K,) float), m, optional
+        Deviations of steady range biases, per link and common to each UAV's links, added to the
+        covariance through the joint geometry (:func:`bias_floor`); a tag-tag range carries the mean of its
+        two UAVs' common biases. None: the noise alone.
 
     Returns
     -------
@@ -233,6 +239,7 @@ def solve_cluster(
         covariance=covariance,
         linear_solver=linear_solver,
         heights=heights,
+        bias_sigma=bias_sigma,
     )
 
 
@@ -247,6 +254,7 @@ def solve_cluster_links(
     covariance: CovarianceMode | str = CovarianceMode.EXACT,
     linear_solver: LinearSolver | str = LinearSolver.AUTO,
     heights: npt.ArrayLike | None = None,
+    bias_sigma: tuple[float, npt.ArrayLike] | None = None,
 ) -> ClusterFix:
     """:func:`solve_cluster` on ranges already collected by :func:`build_links` / :func:`links_from_edges`."""
     lossv = Loss.parse(loss, among=IRLS_LOSSES)
@@ -381,11 +389,41 @@ def solve_cluster_links(
         # A known height is known: pinned in H, then its row and column of the covariance are 0.
         top = _PIN * (1.0 + float(np.einsum("kii->ki", data[slot]).max(initial=0.0)))
         data[slot[pinned], 2, 2] += top
-    cov = covariances(ne.dense(data) if dense else ne.matrix(data), k_count, obs, cov_mode.value)
+    h_final = ne.dense(data) if dense else ne.matrix(data)
+    cov = covariances(h_final, k_count, obs, cov_mode.value)
+    if bias_sigma is not None and cov_mode is not CovarianceMode.NONE and obs.any():
+        h_dense = h_final if isinstance(h_final, np.ndarray) else h_final.toarray()
+        cov = cov + bias_floor(links, x, w, h_dense + np.diag(prior), bias_sigma)
     if pinned.any():
         cov[pinned, 2, :] = 0.0
         cov[pinned, :, 2] = 0.0
     return _pack(links, x, u, w, cov, obs, it, converged, cost, np.where(pinned, 2, 3))
+
+
+def bias_floor(
+    links: ClusterLinks, x: FloatArray, w: FloatArray, h: FloatArray, bias_sigma: tuple[float, npt.ArrayLike]
+) -> FloatArray:
+    """Per-UAV covariance (K, 3, 3) that steady range biases add to a joint fix: ``G Cov(b) G^T``, G the
+    least-squares sensitivity of the positions to each range's bias (``H^-1 J^T W`` per metre, H the
+    information of the solve), ``Cov(b) = link² I + S diag(common²) S^T`` with S mapping each UAV's common
+    bias onto its ranges: 1 on its anchor ranges, 1/2 on each tag-tag range of it (the two radios' mean).
+    The per-UAV floor of the fixes (:func:`uwbswarm.estimate.bias_covariance`) sees a UAV's anchors alone;
+    here a common bias also moves the cluster through its tag-tag ranges, alike on both ends (3 anchors per
+    UAV, radios 0.1-0.2 m each: OK joint fixes had a mean squared Mahalanobis error of 7-8 for 3)."""
+    link, common = bias_sigma
+    k, la, li = links.n_uav, links.a_uav.size, links.i_uav.size
+    _u, jac = cluster_jacobian(x, links)  # rows already divided by their sigma
+    sig = np.concatenate([links.a_sigma, links.i_sigma])
+    jw = np.asarray(jac.multiply((w / sig)[:, None]).toarray())  # (R, 3K): per metre of each range
+    # (A pseudo-inverse: a direction no range observes, singular in H, moves with no bias.)
+    g = np.linalg.pinv(h, hermitian=True) @ jw.T  # (3K, R)
+    spread = np.zeros((la + li, k))
+    spread[np.arange(la), links.a_uav] = 1.0
+    spread[la + np.arange(li), links.i_uav] += 0.5
+    spread[la + np.arange(li), links.j_uav] += 0.5
+    gs = (g @ spread) * np.broadcast_to(np.asarray(common, dtype=np.float64), (k,))
+    full = float(link) ** 2 * (g @ g.T) + gs @ gs.T
+    return np.asarray(np.einsum("iaib->iab", full.reshape(k, 3, k, 3)), dtype=np.float64)
 
 
 def residual_test(links: ClusterLinks, u: FloatArray, w: FloatArray, unknowns: IntArray) -> BoolArray:

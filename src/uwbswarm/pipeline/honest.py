@@ -163,6 +163,11 @@ def solve_honestly(
                     f"range noise scale {scale:.3f} m, measured from the per-fix residuals (robust, per "
                     f"link; the prior was {DEFAULT_SIGMA_M} m; --sigma sets it)"
                 )
+    if len(g.inter_r) and tag_common:
+        # The joint solve's bias floor takes each tag's common deviation where its bias was estimated.
+        common = bias_priors(opts)[1]
+        each = tuple(float(tag_common.get((int(t), None), common)) for t in tags)
+        opts, fixes = dataclasses.replace(opts, tag_bias_sigma=each), None
     if per_fix_out and fixes is not None:
         out = fixes  # the probe is the output
     else:

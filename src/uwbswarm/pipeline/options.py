@@ -117,6 +117,10 @@ class SolveOptions:
     biases : RangeBiases or None
         Range offsets to remove before any estimator sees the ranges (``--biases``, the table
         ``uwbswarm calibrate`` writes; :mod:`uwbswarm.io.biases`).
+    tag_bias_sigma : tuple of float or None, m
+        Set by the pipeline for a joint (cluster) solve: the deviation of each tag's common bias (the group's
+        tags in order) once its estimate is taken off, for the joint bias floor
+        (:func:`uwbswarm.coop.joint.bias_floor`); None: the common prior.
     """
 
     method: Method = Method.AUTO
@@ -144,6 +148,7 @@ class SolveOptions:
     bias_mean: float | None = None
     estimate_sigma: bool = True
     biases: RangeBiases | None = None
+    tag_bias_sigma: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", Method.parse(self.method))

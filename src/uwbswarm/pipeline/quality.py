@@ -480,10 +480,15 @@ def with_bias_floor(
     return dataclasses.replace(est, covariance=cov)
 
 
+def _joint(est: Estimates) -> bool:
+    """Whether ``est`` are joint (cluster) fixes."""
+    return est.method.startswith("cooperative")
+
+
 def _anchors_alone(est: Estimates) -> bool:
     """Estimates of tags whose valleys and mirrors the anchors alone shape: not cooperative ones (ranges
     between tags shape theirs) nor rigid-body poses (so do the body's tag offsets)."""
-    return est.covariance.ndim == 4 and est.orientation is None and not est.method.startswith("cooperative")
+    return est.covariance.ndim == 4 and est.orientation is None and not _joint(est)
 
 
 def _cluster_side(
@@ -546,7 +551,7 @@ def with_near_mirror(
     Estimates of tags against the anchors only (:func:`_anchors_alone`)."""
     from uwbswarm.solvers.mirror import near_mirror
 
-    if est.method.startswith("cooperative") and dims == 3:
+    if _joint(est) and dims == 3:
         return _cluster_side(est, anchors, sigma, side, bias_sigma)
     if not _anchors_alone(est):
         return est, 0, 0, None
@@ -653,8 +658,17 @@ def finish_quality(
             "AMBIGUOUS" + ("" if dims == 2 else " (--side above|below resolves it)")
         )
     if link > 0 or common > 0 or anchor_covariance is not None:
+        # A joint (cluster) solve holds its bias floor already, through the tag-tag ranges too
+        # (:func:`uwbswarm.coop.joint.bias_floor`): only the anchors' own sigmas are added to it here.
         out = [
-            with_bias_floor(e, anchors, link, per_tag(e), dims=dims, anchor_covariance=anchor_covariance)
+            with_bias_floor(
+                e,
+                anchors,
+                0.0 if _joint(e) else link,
+                0.0 if _joint(e) else per_tag(e),
+                dims=dims,
+                anchor_covariance=anchor_covariance,
+            )
             for e in out
         ]
         what = "the estimate's deviation" if tag_common else f"{common:.3g} m"

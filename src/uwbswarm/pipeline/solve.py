@@ -587,7 +587,8 @@ def _snapshots(
         inter[ii[ok], g.inter_a[ok], g.inter_b[ok]] = g.inter_r[ok]
         inter[ii[ok], g.inter_b[ok], g.inter_a[ok]] = g.inter_r[ok]
         known = _known_heights(heights, opts)
-        sol = solve_cluster_epochs(block_anchors, dense, inter, sigma=sigma, heights=known)
+        floor = _cluster_floor(opts)
+        sol = solve_cluster_epochs(block_anchors, dense, inter, sigma=sigma, heights=known, bias_sigma=floor)
         return sol.to_estimates(keys, tags, g.key)
     if opts.bodies:
         from uwbswarm.pipeline.pose import poses_from_ranges
@@ -597,6 +598,19 @@ def _snapshots(
     return Estimates(
         g.key, keys, tags, pos, cov, used.astype(np.int64), status.astype(np.int64), None, None, name
     )
+
+
+def _cluster_floor(opts: SolveOptions) -> tuple[float, float | FloatArray] | None:
+    """The bias deviations a joint solve adds to its covariances through the joint geometry (per link, and
+    each tag's common: its estimate's deviation, else the prior), or None when there are none.
+    :func:`uwbswarm.pipeline.quality.finish_quality` then adds none of its own to joint fixes."""
+    from uwbswarm.pipeline.quality import bias_priors
+
+    link, common = bias_priors(opts)
+    per_tag = common if opts.tag_bias_sigma is None else np.asarray(opts.tag_bias_sigma, dtype=np.float64)
+    if link <= 0 and not np.any(np.asarray(per_tag) > 0):
+        return None
+    return link, per_tag
 
 
 def _known_heights(heights: FloatArray | None, opts: SolveOptions) -> FloatArray | float | None:
@@ -644,7 +658,8 @@ def _windowed(
         inter = latest_in_window(g.inter_t, il, g.inter_r, out_t, k * k, max_age).reshape(len(out_t), k, k)
         inter = np.fmin(inter, np.swapaxes(inter, 1, 2))
         known = _known_heights(heights, opts)
-        sol = solve_cluster_epochs(block_anchors, snap, inter, sigma=sigma, heights=known)
+        floor = _cluster_floor(opts)
+        sol = solve_cluster_epochs(block_anchors, snap, inter, sigma=sigma, heights=known, bias_sigma=floor)
         return sol.to_estimates(out_t, tags, "t", method="cooperative-window")
     if opts.bodies:
         from uwbswarm.pipeline.pose import poses_from_ranges
