@@ -158,3 +158,20 @@ def test_padded_text_cells_are_read_without_their_spaces(tmp_path: Path) -> None
     path.write_text("t, tag_id, x, status\n1.0, 5, 0.5, OK \n2.0, 5, , ILL_CONDITIONED \n3.0, 5, 0.7,\n")
     frame = read_table(path)
     assert frame["status"].tolist()[:2] == ["OK", "ILL_CONDITIONED"] and pd.isna(frame["status"].iloc[2])
+
+
+def test_a_last_line_cut_off_mid_write_is_left_out_and_said(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A recorder killed mid-write leaves a partial last line: every complete row is read, the partial one
+    is left out with a warning naming the file; a complete last line without a line end is kept."""
+    from uwbswarm.io.tables import read_table
+
+    path = tmp_path / "r.csv"
+    path.write_bytes(b"t,tag_id,anchor_id,range_m\n0.1,1,2,3.5\n0.2,1,3,4.25\n0.3,1,")
+    with caplog.at_level("WARNING"):
+        frame = read_table(path)
+    assert len(frame) == 2 and frame["range_m"].tolist() == [3.5, 4.25]
+    assert "r.csv: its last line is incomplete" in caplog.text
+    path.write_bytes(b"t,tag_id,anchor_id,range_m\n0.1,1,2,3.5\n0.2,1,3,4.25")
+    assert len(read_table(path)) == 2

@@ -33,6 +33,7 @@ second or so that importing pandas takes (issue 17).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -111,10 +112,31 @@ def read_table(path: str | Path) -> pd.DataFrame:
             import gzip
 
             data = gzip.decompress(data)
+        data, cut = _without_cut_line(data, "\t" if inner == ".tsv" else ",")
+        if cut is not None:
+            # A recorder killed mid-write leaves a partial last line: every complete one is kept.
+            logging.getLogger(__name__).warning(
+                "%s: its last line is incomplete (cut off mid-write?) and is left out: %r", path, cut
+            )
         frame = _read_text_table(data, "\t" if inner == ".tsv" else ",")
     except (OSError, ValueError, EOFError) as err:  # pandas' ParserError is a ValueError; gzip's BadGzipFile
         raise DatasetError(f"{path}: cannot read table: {err}") from err
     return frame
+
+
+def _without_cut_line(data: bytes, sep: str) -> tuple[bytes, str | None]:
+    """``data`` without a last line that has no line end and fewer fields than the header (a file cut off
+    mid-write), and that line (None when there is none)."""
+    if not data or data.endswith((b"\n", b"\r")):
+        return data, None
+    head, newline, last = data.rpartition(b"\n")
+    if not newline:
+        return data, None
+    header = data.split(b"\n", 1)[0]
+    used = next((s for s in (sep, "\t", ";") if s.encode() in header), sep).encode()
+    if last.count(used) >= header.count(used):
+        return data, None
+    return head + b"\n", last.decode("utf-8", "replace")
 
 
 def _read_text_table(data: bytes, sep: str) -> pd.DataFrame:
