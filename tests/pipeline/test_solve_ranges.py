@@ -421,7 +421,7 @@ def test_inter_node_ranges_only(track: str) -> None:
     inter = InterRangeTable.from_frame(frame)
     run = solve_ranges(_anchors(), None, inter, SolveOptions(sigma=SIGMA_M, track=track))
     assert run.counts["anchor-anchor ranges (calibration only)"] == n_anchor_anchor
-    assert run.counts["anchor ranges from the inter-node table"] == n_anchor_tag
+    assert run.counts["anchor-tag ranges among the inter-node ranges"] == n_anchor_tag
     assert run.counts["ranges"] == n_anchor_tag
     assert run.counts["tag-tag ranges"] == 40
     assert "invalid ranges (NaN, inf, <= 0; not used)" not in run.counts

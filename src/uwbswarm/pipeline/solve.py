@@ -183,7 +183,7 @@ def solve_ranges(
         if len(anchor_pairs):
             counts["anchor-anchor ranges (calibration only)"] = len(anchor_pairs)
         if len(extra):
-            counts["anchor ranges from the inter-node table"] = len(extra)
+            counts["anchor-tag ranges among the inter-node ranges"] = len(extra)
             frame = extra if frame is None else pd.concat([frame, extra], ignore_index=True)
         if frame is not None and tag_tag is not None:
             check_same_key(frame, tag_tag, source, inter_source)
