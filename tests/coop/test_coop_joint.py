@@ -75,18 +75,7 @@ def test_block_assembly_equals_sparse_product() -> None:
     q[0, 3] = q[3, 0] = np.nan
     links = build_links(BOX, d + rng.normal(0, 0.5, d.shape), q, sigma=0.1)
     x = p + rng.normal(0, 0.2, p.shape)
-    ne = NormalEquations(
-        links.anchors,
-        links.a_uav,
-        links.a_anchor,
-        links.a_range,
-        links.a_sigma,
-        links.i_uav,
-        links.j_uav,
-        links.i_range,
-        links.i_sigma,
-        links.n_uav,
-    )
+    ne = NormalEquations.from_links(links)
     u, ga, gi = ne.gradients(x)
     w = irls_weights(u, Loss.HUBER, 1.345)
     data, g = ne.assemble(u, ga, gi, w)
@@ -369,18 +358,7 @@ def test_curvature_is_the_rest_of_the_costs_hessian() -> None:
     p = cluster(rng, 4)
     d, q = _noisy(rng, *exact_ranges(BOX, p), 0.3)
     links = build_links(BOX, d, q, sigma=0.1)
-    ne = NormalEquations(
-        links.anchors,
-        links.a_uav,
-        links.a_anchor,
-        links.a_range,
-        links.a_sigma,
-        links.i_uav,
-        links.j_uav,
-        links.i_range,
-        links.i_sigma,
-        links.n_uav,
-    )
+    ne = NormalEquations.from_links(links)
 
     def grad(x: np.ndarray) -> np.ndarray:
         u, ga, gi = ne.gradients(x)

@@ -45,6 +45,7 @@ finite, not positive or beyond the rated range are left out and counted.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -601,34 +602,14 @@ def calibrate_anchors(
     times = f["t"].to_numpy(np.float64) if "t" in f.columns else None
     if times is None and motion:
         log.info("%s: no t column; every range is taken as measured in one layout", source)
+    r = f["range_m"].to_numpy(np.float64)
+    solve = functools.partial(
+        calibrate_network, a, b, r, len(ids), gauge=g, delays=delays, ids=ids, t=times, motion=motion
+    )
     try:
-        out = calibrate_network(
-            a,
-            b,
-            f["range_m"].to_numpy(np.float64),
-            len(ids),
-            dim=dim,
-            gauge=g,
-            surveyed=surv,
-            delays=delays,
-            ids=ids,
-            t=times,
-            motion=motion,
-        )
+        out = solve(dim=dim, surveyed=surv)
         if out.dim == 3 and surveyed is None:
-            flat = calibrate_network(
-                a,
-                b,
-                f["range_m"].to_numpy(np.float64),
-                len(ids),
-                dim=2,
-                gauge=g,
-                delays=delays,
-                ids=ids,
-                t=times,
-                motion=motion,
-            )
-            out = _planar_if_flat(out, flat)
+            out = _planar_if_flat(out, solve(dim=2))
     except (GeometryError, ConfigError) as err:
         # One line that names the input: what was wrong with the ranges of which file.
         raise type(err)(f"{source}: {err}") from err

@@ -12,10 +12,15 @@ Per anchor range with gradient row ``g`` (3,) and weight ``w``: ``H_kk += w g g^
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import scipy.sparse as sp
 
 from uwbswarm.arrays import FloatArray, IntArray
+
+if TYPE_CHECKING:
+    from uwbswarm.coop.links import ClusterLinks
 
 __all__ = ["NormalEquations"]
 
@@ -66,6 +71,22 @@ class NormalEquations:
         ends = np.concatenate([a_uav, i_uav, j_uav])
         self._bins9 = (ends[:, None] * 9 + np.arange(9)).ravel()
         self._bins3 = (ends[:, None] * 3 + np.arange(3)).ravel()
+
+    @classmethod
+    def from_links(cls, links: ClusterLinks) -> NormalEquations:
+        """The normal equations of the ranges :func:`uwbswarm.coop.links.build_links` collected."""
+        return cls(
+            links.anchors,
+            links.a_uav,
+            links.a_anchor,
+            links.a_range,
+            links.a_sigma,
+            links.i_uav,
+            links.j_uav,
+            links.i_range,
+            links.i_sigma,
+            links.n_uav,
+        )
 
     def residuals(self, x: FloatArray) -> FloatArray:
         """Normalised residuals (L_a + L_i,) at ``x`` (K, 3) m, anchor ranges first."""

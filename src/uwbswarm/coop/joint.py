@@ -301,18 +301,7 @@ def solve_cluster_links(
     lam, nu = 1e-4, 2.0
     converged = negligible = False
     it = 0
-    ne = NormalEquations(
-        links.anchors,
-        links.a_uav,
-        links.a_anchor,
-        links.a_range,
-        links.a_sigma,
-        links.i_uav,
-        links.j_uav,
-        links.i_range,
-        links.i_sigma,
-        k_count,
-    )
+    ne = NormalEquations.from_links(links)
     slot = ne.diag_slot
     u, ga, gi = ne.gradients(x)
     w = irls_weights(u, lossv, c)

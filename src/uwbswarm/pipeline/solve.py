@@ -52,7 +52,7 @@ from uwbswarm.pipeline.inputs import (
     stale_repeats,
 )
 from uwbswarm.pipeline.options import DEFAULT_MAX_GAP_S, ChannelMode, SolveOptions, TrackMode
-from uwbswarm.pipeline.quality import table_bias_priors
+from uwbswarm.pipeline.quality import bias_priors, table_bias_priors
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -604,8 +604,6 @@ def _cluster_floor(opts: SolveOptions) -> tuple[float, float | FloatArray] | Non
     """The bias deviations a joint solve adds to its covariances through the joint geometry (per link, and
     each tag's common: its estimate's deviation, else the prior), or None when there are none.
     :func:`uwbswarm.pipeline.quality.finish_quality` then adds none of its own to joint fixes."""
-    from uwbswarm.pipeline.quality import bias_priors
-
     link, common = bias_priors(opts)
     per_tag = common if opts.tag_bias_sigma is None else np.asarray(opts.tag_bias_sigma, dtype=np.float64)
     if link <= 0 and not np.any(np.asarray(per_tag) > 0):
