@@ -88,6 +88,11 @@ class RangeBiases:
         """(B,) the rows that are measurements (not kept at a calibration's prior)."""
         return np.ones(len(self.bias), bool) if self.determined is None else self.determined
 
+    @property
+    def node(self) -> FloatArray:
+        """(B,) each row's node for :meth:`tags_own`: its tag, else its anchor (NaN for a common row)."""
+        return np.asarray(np.where(np.isfinite(self.tag), self.tag, self.anchor), dtype=np.float64)
+
     def tags_own(self, anchor_ids: npt.ArrayLike | None = None) -> npt.NDArray[np.bool_]:
         """(B,) the rows of a tag's own delay: tag rows, and node rows (one id) of nodes that are not anchors
         of the solve (``anchor_ids``): a network calibration names every node in ``anchor_id``, and nodes it
@@ -260,8 +265,7 @@ class RangeBiases:
         role = np.asarray(anchor_role, dtype=bool).reshape(-1, 1)
         as_anchor = (self.anchor[None, :] == v) & np.isnan(self.tag)[None, :]
         own = self.tags_own(solve_anchors)
-        node = np.where(np.isfinite(self.tag), self.tag, self.anchor)
-        as_tag = (node[None, :] == v) & own[None, :]
+        as_tag = (self.node[None, :] == v) & own[None, :]
         hit = np.where(role, as_anchor, as_tag) & self._match(self.channel, channels)
         return np.asarray(hit @ self.bias, dtype=np.float64).reshape(-1)
 

@@ -601,10 +601,9 @@ def table_bias_priors(biases: RangeBiases, anchor_ids: IntArray, tag_ids: IntArr
 
     per_anchor = np.isfinite(biases.anchor) & np.isnan(biases.tag)
     per_tag = biases.tags_own(anchor_ids)
-    node = np.where(np.isfinite(biases.tag), biases.tag, biases.anchor)
     return (
         rms(anchor_ids, per_anchor, biases.anchor, BIAS_SIGMA_M),
-        rms(tag_ids, per_tag, node, COMMON_BIAS_SIGMA_M),
+        rms(tag_ids, per_tag, biases.node, COMMON_BIAS_SIGMA_M),
     )
 
 
