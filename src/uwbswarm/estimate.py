@@ -38,7 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from uwbswarm.arrays import FloatArray, IntArray
-from uwbswarm.errors import GeometryError
+from uwbswarm.errors import ConfigError, GeometryError
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -50,6 +50,7 @@ __all__ = [
     "COMMON_BIAS_SIGMA_M",
     "DEFAULT_SIGMA_M",
     "ESTIMATE_COLUMNS",
+    "MAX_STATED_BIAS_M",
     "MAX_VALLEY_ARC_RAD",
     "MIN_SIGMA_M",
     "RATED_RANGE_M",
@@ -57,6 +58,7 @@ __all__ = [
     "OnlineNoiseScale",
     "Status",
     "bias_covariance",
+    "check_stated_bias",
     "layout_extent",
     "link_spread",
     "noise_scale",
@@ -87,6 +89,11 @@ COMMON_BIAS_SIGMA_M = 0.25
 #: anchors toward their plane, which costs more than one below it by as much (``benchmarks/bench_honesty.py``,
 #: tripods: 1.13 m 3-D on unbiased ranges against 0.75 m with +0.25 m left in).
 COMMON_BIAS_MEAN_M = 0.2
+#: Largest magnitude of a stated bias common to a tag's links (``--tag-bias``, ``--bias-mean``), m: ten
+#: times the largest the real sets above show per tag (+0.44 m), and the bound a network calibration puts on
+#: a node's delay. Beyond it a stated value is a slip of unit or sign, and over coplanar anchors, whose
+#: ranges cannot contradict it, it would move every fix by as much with status OK.
+MAX_STATED_BIAS_M = 3.0
 
 #: Rated line-of-sight range of the UWB modules, m: two-way ranging radios of this class reach a few hundred
 #: metres at most (one vendor's data sheet gives 300 m at its longest-range setting); 500 m bounds them with
@@ -101,6 +108,16 @@ MIN_RESIDUALS = 30
 #: Gaussian loses 0.006 % of its mass there (a scale 0.0 % low), while NLOS ranges, decimetres to metres
 #: long, fall outside it; at 3 the Gaussian's own tails would cost 2.7 % of the variance.
 NOISE_TRIM = 4.0
+
+
+def check_stated_bias(option: str, value: float | None) -> None:
+    """Raise :class:`~uwbswarm.errors.ConfigError` naming ``option`` unless ``value`` (m) is None or a finite
+    bias within :data:`MAX_STATED_BIAS_M`."""
+    if value is not None and not (np.isfinite(value) and abs(value) <= MAX_STATED_BIAS_M):
+        raise ConfigError(
+            f"{option} must be a finite bias within ±{MAX_STATED_BIAS_M:g} m (the radios' delays are "
+            f"decimetres; a larger value is a unit or sign slip); got {value}"
+        )
 
 
 class Status(IntEnum):

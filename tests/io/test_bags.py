@@ -25,6 +25,7 @@ from bag_synthetic import (
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.bag_messages import read_messages
 from uwbswarm.io.bags import BagTables, TimeSource, bag_info, is_bag, merge_twins, read_bag, topic_regex
+from uwbswarm.io.tables import read_table
 
 #: Times are float seconds since 1970: float64 resolves them to ~0.24 us.
 ATOL_S = 1e-6
@@ -139,6 +140,20 @@ def test_missing_bags_name_the_path(tmp_path: Path, make: object, match: str) ->
     with pytest.raises(DatasetError, match=match) as err:
         read_bag(path)
     assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_the_folder_above_a_bag_names_the_bags_inside(tmp_path: Path, bags: dict[str, Path]) -> None:
+    (tmp_path / "ros2" / "run_1").mkdir(parents=True)
+    (tmp_path / "ros2" / "run_1" / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    with pytest.raises(DatasetError, match=r"not a ROS 2 bag; the bag inside it is .*ros2/run_1$"):
+        read_bag(tmp_path / "ros2")
+    (tmp_path / "ros2" / "run_2.bag").write_bytes(b"")
+    with pytest.raises(DatasetError, match=r"it holds 2 bags: run_1, run_2\.bag$"):
+        read_bag(tmp_path / "ros2")
+    with pytest.raises(
+        DatasetError, match=r"a folder, not a table .* it holds 3 bags: synthetic\.bag, synthetic_mcap"
+    ):
+        read_table(bags["ros1"].parent)
 
 
 def test_pattern_matching_nothing_names_file_pattern_and_topics(bags: dict[str, Path]) -> None:

@@ -222,7 +222,7 @@ def test_prior_mean_of_the_common_bias_over_anchors_in_one_plane() -> None:
     stated, notes = ranges(flat, bias_mean=0.45)
     np.testing.assert_allclose(read - stated, 0.45, atol=1e-9)
     assert any("its prior +0.45 +- 0.25 m" in n for n in notes)
-    with pytest.raises(ConfigError, match="--bias-mean nan m"):
+    with pytest.raises(ConfigError, match=r"--bias-mean must be a finite bias within ±3 m.*got nan"):
         EstimatorConfig(bias_mean=float("nan"))
     with pytest.raises(ConfigError, match="--bias-mean with --tag-bias"):
         EstimatorConfig(bias_mean=0.3, tag_bias=0.2)

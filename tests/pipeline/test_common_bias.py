@@ -14,6 +14,7 @@ from uwbswarm.cli.main import main
 from uwbswarm.errors import ConfigError
 from uwbswarm.estimate import COMMON_BIAS_MEAN_M, COMMON_BIAS_SIGMA_M, Estimates, Status
 from uwbswarm.io.tables import Anchors, RangeTable, write_anchors
+from uwbswarm.live.config import EstimatorConfig
 from uwbswarm.pipeline import SolveOptions, solve_ranges
 from uwbswarm.pipeline.quality import common_bias_prior
 from uwbswarm.ranging.common_bias import fit_common_biases
@@ -218,7 +219,12 @@ def test_a_stated_prior_mean_is_what_the_plate_keeps(tmp_path, capsys: pytest.Ca
     assert main([*base, "--bias-mean", "0.4", "-o", str(tmp_path / "a.csv")]) == 0
     assert "the prior +0.4 +- 0.25 m taken off" in capsys.readouterr().out
     assert main([*base, "--bias-mean", "inf", "-o", str(tmp_path / "b.csv")]) == 1
-    assert "--bias-mean must be finite (m); got inf" in capsys.readouterr().err
+    assert "--bias-mean must be a finite bias within ±3 m" in capsys.readouterr().err
+    # A slip of sign or unit: over these coplanar anchors the ranges could not contradict it.
+    assert main([*base, "--tag-bias", "-5", "-o", str(tmp_path / "b.csv")]) == 1
+    assert "--tag-bias must be a finite bias within ±3 m" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="--tag-bias must be a finite bias"):
+        EstimatorConfig(tag_bias=-5.0)
     assert main([*base, "--bias-mean", "0.4", "--tag-bias", "0.3", "-o", str(tmp_path / "b.csv")]) == 1
     assert "--bias-mean with --tag-bias" in capsys.readouterr().err
     assert not (tmp_path / "b.csv").exists()
@@ -237,7 +243,7 @@ def test_cli_states_the_bias(tmp_path, capsys: pytest.CaptureFixture[str]) -> No
     a, b = pd.read_csv(tmp_path / "a.csv"), pd.read_csv(tmp_path / "b.csv")
     assert np.nanmax(np.abs(a[["x", "y", "z"]].to_numpy() - b[["x", "y", "z"]].to_numpy())) < 0.05
     assert main([*base, "--tag-bias", "nan", "-o", str(tmp_path / "c.csv")]) == 1
-    assert "--tag-bias must be finite" in capsys.readouterr().err
+    assert "--tag-bias must be a finite bias" in capsys.readouterr().err
     assert not (tmp_path / "c.csv").exists()
 
 

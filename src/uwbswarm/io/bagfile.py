@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES, register_nlink
+from uwbswarm.io.tables import bags_inside
 
 if TYPE_CHECKING:
     from rosbags.highlevel import AnyReader
@@ -129,7 +130,7 @@ def bag_path(path: str | Path) -> Path:
     if p.name == "metadata.yaml":
         return p.parent
     if p.is_dir() and not (p / "metadata.yaml").is_file():
-        raise DatasetError(f"{p}: a folder without metadata.yaml is not a ROS 2 bag")
+        raise DatasetError(f"{p}: a folder without metadata.yaml is not a ROS 2 bag{bags_inside(p)}")
     return p
 
 

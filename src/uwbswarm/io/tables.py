@@ -74,6 +74,26 @@ GROUP_COLUMNS = ("run",)
 TABLE_SUFFIXES = (".csv", ".tsv", ".parquet", ".ndjson")
 
 
+def bags_inside(folder: Path) -> str:
+    """What an error about ``folder`` (not a bag) adds: the bags right inside it, if any ("; the bag inside
+    it is ..."), as a ROS 2 recording's parent folder (``ros2/``) holds its bag folder."""
+    try:
+        inside = sorted(
+            p
+            for p in folder.iterdir()
+            if (p.is_dir() and (p / "metadata.yaml").is_file())
+            or (p.is_file() and p.suffix.lower() == ".bag")
+        )
+    except OSError:
+        return ""
+    if not inside:
+        return ""
+    if len(inside) == 1:
+        return f"; the bag inside it is {inside[0]}"
+    shown = ", ".join(p.name for p in inside[:5]) + (", ..." if len(inside) > 5 else "")
+    return f"; it holds {len(inside)} bags: {shown}"
+
+
 def read_table(path: str | Path) -> pd.DataFrame:
     """Read a CSV, TSV, Parquet or NDJSON file into a DataFrame, by suffix; errors name the path. NDJSON is
     an estimate table as ``solve`` or ``live`` write it (:func:`uwbswarm.io.estimates.read_ndjson`).
@@ -91,7 +111,7 @@ def read_table(path: str | Path) -> pd.DataFrame:
             raise DatasetError(f"{path}: a ROS 2 bag, not a table ({listed})")
         raise DatasetError(
             f"{path}: a folder, not a table ({listed}); a ROS 2 bag folder holds a metadata.yaml, and this "
-            "one has none"
+            f"one has none{bags_inside(path)}"
         )
     if inner not in TABLE_SUFFIXES or (gz and inner not in (".csv", ".tsv")):
         raise DatasetError(f"{path}: unknown table format {path.suffix!r}; expected {listed} (or .csv.gz)")

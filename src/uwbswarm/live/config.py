@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from uwbswarm.errors import ConfigError
-from uwbswarm.estimate import BIAS_SIGMA_M, COMMON_BIAS_MEAN_M, COMMON_BIAS_SIGMA_M, DEFAULT_SIGMA_M
+from uwbswarm.estimate import (
+    BIAS_SIGMA_M,
+    COMMON_BIAS_MEAN_M,
+    COMMON_BIAS_SIGMA_M,
+    DEFAULT_SIGMA_M,
+    check_stated_bias,
+)
 from uwbswarm.pipeline.options import TrackMode
 from uwbswarm.solvers.methods import Method
 from uwbswarm.solvers.mirror import Side
@@ -105,11 +110,9 @@ class EstimatorConfig:
             raise ConfigError(f"track gap {self.max_gap_s} s; expected > 0")
         if not self.coop_window_s > 0:
             raise ConfigError(f"cooperative window {self.coop_window_s} s; expected > 0")
-        if self.tag_bias is not None and not math.isfinite(self.tag_bias):
-            raise ConfigError(f"--tag-bias {self.tag_bias} m; expected a finite value")
+        check_stated_bias("--tag-bias", self.tag_bias)
+        check_stated_bias("--bias-mean", self.bias_mean)
         if self.bias_mean is not None:
-            if not math.isfinite(self.bias_mean):
-                raise ConfigError(f"--bias-mean {self.bias_mean} m; expected a finite value")
             if self.tag_bias is not None:
                 raise ConfigError("--bias-mean with --tag-bias: a stated bias is taken off, not estimated")
             if len(self.bias_sigma) == 2 and self.bias_sigma[1] == 0:

@@ -10,6 +10,7 @@ import numpy.typing as npt
 
 from uwbswarm.choice import Choice
 from uwbswarm.errors import ConfigError
+from uwbswarm.estimate import check_stated_bias
 from uwbswarm.pipeline.pose import Body
 from uwbswarm.solvers.methods import Method
 from uwbswarm.solvers.mirror import Side
@@ -167,11 +168,9 @@ class SolveOptions:
             len(self.bias_sigma) == 2 and all(np.isfinite(v) and v >= 0 for v in self.bias_sigma)
         ):
             raise ConfigError(f"--bias-sigma must be LINK,COMMON in m, 0 or more; got {self.bias_sigma}")
-        if self.tag_bias is not None and not np.isfinite(self.tag_bias):
-            raise ConfigError(f"--tag-bias must be finite (m); got {self.tag_bias}")
+        check_stated_bias("--tag-bias", self.tag_bias)
+        check_stated_bias("--bias-mean", self.bias_mean)
         if self.bias_mean is not None:
-            if not np.isfinite(self.bias_mean):
-                raise ConfigError(f"--bias-mean must be finite (m); got {self.bias_mean}")
             if self.tag_bias is not None:
                 raise ConfigError("--bias-mean with --tag-bias: a stated bias is taken off, not estimated")
             if self.bias_sigma is not None and len(self.bias_sigma) == 2 and self.bias_sigma[1] == 0:
