@@ -135,7 +135,9 @@ class Status(IntEnum):
     INCONSISTENT = 6  #: the residuals fail the chi-square test at the assumed range noise
     GATED = 7  #: a track whose ranges since the last output were all rejected by the innovation gate
     PREDICTED = 8  #: a track predicted to this time with no range update since the last output
-    UNOBSERVABLE = 9  #: a joint (cluster) solve in which this tag's component reaches too few anchors
+    #: a direction of the position the ranges do not determine, so no finite covariance: a cluster's tag
+    #: whose component reaches too few anchors, or a fix in coplanar anchors' plane (no range sees its height)
+    UNOBSERVABLE = 9
 
     COPLANAR_AMBIGUOUS = 3  #: the former name of AMBIGUOUS (an alias: same value, same meaning)
 

@@ -307,3 +307,28 @@ def test_links_that_read_apart_more_than_the_prior_widen_the_floor() -> None:
     spread = link_spread(resid, link, link // 4)
     assert spread is not None and 0.15 < spread < 0.5
     assert link_spread(resid[:100], link[:100], link[:100] // 4) is None  # two links: too few
+
+
+def test_a_fix_held_in_coplanar_anchors_plane_is_unobservable_and_said() -> None:
+    # Ranges a little shorter than any point of the plate's plane allows: the plane is the fit's minimum
+    # across it, where no range sees the height, so the height has no finite variance.
+    plate = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=float)
+    tag = np.array([3.0, 0.4, 0.0])
+    n = 40
+    r = np.linalg.norm(tag - plate, axis=1) - 0.03
+    frame = pd.DataFrame(
+        {
+            "t": np.repeat(np.arange(n) * 0.1, 4),
+            "tag_id": 5,
+            "anchor_id": np.tile(np.arange(1, 5), n),
+            "range_m": np.tile(r, n),
+        }
+    )
+    opts = SolveOptions(track="none", sigma=0.05, tag_bias=0.0, bias_sigma=(0.0, 0.0))
+    run = solve_ranges(Anchors(np.arange(1, 5), plate), RangeTable.from_frame(frame), options=opts)
+    est = run.estimates[0]
+    unseen = est.status == Status.UNOBSERVABLE
+    assert unseen.all()
+    assert np.allclose(est.positions[unseen][:, 2], 0.0) and np.isnan(est.covariance[unseen]).all()
+    said = [note for note in run.notes if "UNOBSERVABLE" in note]
+    assert len(said) == 1 and said[0].startswith(f"{n} estimates UNOBSERVABLE") and "sigma columns" in said[0]

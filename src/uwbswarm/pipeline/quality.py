@@ -326,7 +326,7 @@ def tag_biases(
     # no range sees the height of (its covariance is not finite): there the height trades with the bias at
     # second order (h² / 2 rho), and such fixes had a tag in a ground robot's plane read its +0.09 m as
     # -0.05 m with 94 % "from the ranges" (benchmarks/bench_platform.py).
-    bent = [_unobserved(with_valley_bend(e, anchors, dims=dims)[0]) for e in probe if _fits_of(e)]
+    bent = [_unobserved(with_valley_bend(e, anchors, dims=dims)[0])[0] for e in probe if _fits_of(e)]
     status = np.concatenate([e.status.reshape(-1) for e in bent]) if bent else np.zeros(0, np.int64)
     sound = (fix >= 0) & (status[np.maximum(fix, 0)] == Status.OK) if len(status) else fix >= 0
     resid = np.where(sound, g.r - dist, np.nan)
@@ -685,16 +685,27 @@ def finish_quality(
             f"{MAX_VALLEY_ARC_RAD:g} rad of the curve of places that fit the ranges as well (clustered or "
             "nearly collinear anchors, or a tag near their plane)"
         )
-    return [_unobserved(b[0]) for b in bent], said
+    unseen = [_unobserved(b[0]) for b in bent]
+    count = sum(u[1] for u in unseen)
+    if count:
+        said.append(
+            f"{count} estimates UNOBSERVABLE: the ranges leave a direction of the position undetermined (a "
+            "tag in coplanar anchors' plane, where no range sees its height), so their covariance is not "
+            "finite and their sigma columns are empty"
+        )
+    return [u[0] for u in unseen], said
 
 
-def _unobserved(est: Estimates) -> Estimates:
-    """An OK position without a finite covariance is not OK: its geometry does not determine it."""
+def _unobserved(est: Estimates) -> tuple[Estimates, int]:
+    """An OK position without a finite covariance is not OK: its geometry does not determine it. Also how
+    many were OK."""
     if est.covariance.ndim != 4:
-        return est
+        return est, 0
     pos = np.isfinite(est.positions).all(axis=-1)
     cov = np.isfinite(est.covariance).all(axis=(-1, -2))
     bad = pos & ~cov & (est.status == Status.OK)
     if not bad.any():
-        return est
-    return dataclasses.replace(est, status=np.where(bad, int(Status.UNOBSERVABLE), est.status))
+        return est, 0
+    return dataclasses.replace(est, status=np.where(bad, int(Status.UNOBSERVABLE), est.status)), int(
+        bad.sum()
+    )
