@@ -332,3 +332,33 @@ def test_a_fix_held_in_coplanar_anchors_plane_is_unobservable_and_said() -> None
     assert np.allclose(est.positions[unseen][:, 2], 0.0) and np.isnan(est.covariance[unseen]).all()
     said = [note for note in run.notes if "UNOBSERVABLE" in note]
     assert len(said) == 1 and said[0].startswith(f"{n} estimates UNOBSERVABLE") and "sigma columns" in said[0]
+
+
+def test_a_bias_table_that_determined_nothing_leaves_the_measured_link_spread() -> None:
+    """A calibration that determined nothing writes every row at its prior: solving with that table must
+    give what solving without it gives, the links' measured spread in the floor included (it fell back to
+    the prior 0.1 m, and the Zhang straight flight's coverage against the plan from 54-59 % to 7-13 %)."""
+    from uwbswarm.io.biases import RangeBiases
+
+    anchors = Anchors(np.arange(1, 9), BOX)
+    table = RangeTable.from_frame(_flight(np.random.default_rng(102), 0.1, 0.35, 0.1))  # reads 0.29 m
+    kept = RangeBiases.from_frame(
+        pd.DataFrame(
+            {
+                "anchor_id": np.arange(1, 9),
+                "tag_id": np.nan,
+                "bias_m": 0.0,
+                "sigma_m": 0.3,
+                "determined": False,
+            }
+        ),
+        "kept.csv",
+    )
+    plain = solve_ranges(anchors, table)
+    tabled = solve_ranges(anchors, table, options=SolveOptions(biases=kept))
+    assert any("steady levels scatter" in n and "bias table leaves" in n for n in tabled.notes), tabled.notes
+    np.testing.assert_allclose(tabled.estimates[0].covariance, plain.estimates[0].covariance, rtol=1e-9)
+    np.testing.assert_allclose(tabled.estimates[0].positions, plain.estimates[0].positions, atol=1e-12)
+    # A deviation stated with --bias-sigma stands.
+    stated = solve_ranges(anchors, table, options=SolveOptions(biases=kept, bias_sigma=(0.1, 0.25)))
+    assert not any("steady levels scatter" in n for n in stated.notes)

@@ -152,7 +152,9 @@ def solve_honestly(
                 at, fixes = scale, None
             if resid is not None:
                 said.extend(anchor_misfits(resid, g.anchor, g.tag * len(anchors.ids) + g.anchor, anchors.ids))
-                if opts.bias_sigma is None:
+                if opts.bias_sigma is None or opts.bias_sigma_from_table:
+                    # A table's rows leave what they measured (or, where a calibration determined nothing,
+                    # the prior): the links' spread, measured after its offsets, may show more is left.
                     opts, raised = _measured_link_prior(opts, resid, g, len(anchors.ids), redundancy)
                     said.extend(raised)
             if at != sigma:
@@ -190,9 +192,11 @@ def _measured_link_prior(
     spread = link_spread(resid, g.tag * n_anchors + g.anchor, g.tag, redundancy)
     if spread is None or spread <= link:
         return opts, []
+    source = "bias table leaves" if opts.bias_sigma_from_table else "prior"
     note = (
         f"the links' steady levels scatter {spread:.3f} m about their tags' (from the per-fix residuals), "
-        f"more than the prior {link:g} m per link: the bias floor takes {spread:.3f} m (--bias-sigma sets it)"
+        f"more than the {source} {link:.3g} m per link: the bias floor takes {spread:.3f} m (--bias-sigma "
+        "sets it)"
     )
     return dataclasses.replace(opts, bias_sigma=(spread, common)), [note]
 

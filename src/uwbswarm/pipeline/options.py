@@ -122,6 +122,9 @@ class SolveOptions:
         Set by the pipeline for a joint (cluster) solve: the deviation of each tag's common bias (the group's
         tags in order) once its estimate is taken off, for the joint bias floor
         (:func:`uwbswarm.coop.joint.bias_floor`); None: the common prior.
+    bias_sigma_from_table : bool
+        Set by the pipeline: ``bias_sigma`` is what a bias table leaves (not stated), so the links' measured
+        spread may still raise its per-link part, as it raises the prior's.
     """
 
     method: Method = Method.AUTO
@@ -150,6 +153,7 @@ class SolveOptions:
     estimate_sigma: bool = True
     biases: RangeBiases | None = None
     tag_bias_sigma: tuple[float, ...] | None = None
+    bias_sigma_from_table: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", Method.parse(self.method))

@@ -289,7 +289,9 @@ def _with_bias_table(
     tag_ids = np.unique(frame["tag_id"].to_numpy(np.int64))
     frame, tag_tag, anchor_pairs = remove_biases(b, frame, tag_tag, anchor_pairs, anchors.ids)
     if opts.bias_sigma is None:
-        opts = dataclasses.replace(opts, bias_sigma=table_bias_priors(b, anchors.ids, tag_ids))
+        opts = dataclasses.replace(
+            opts, bias_sigma=table_bias_priors(b, anchors.ids, tag_ids), bias_sigma_from_table=True
+        )
     nodes = np.union1d(anchors.ids, tag_ids).astype(np.float64)
     # A row names no node, or nodes of the solve (a tag-tag row's tag is in the inter-node table).
     known = (np.isnan(b.anchor) | np.isin(b.anchor, nodes)) & (np.isnan(b.tag) | np.isin(b.tag, nodes))
