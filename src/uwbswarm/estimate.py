@@ -50,6 +50,7 @@ __all__ = [
     "COMMON_BIAS_SIGMA_M",
     "DEFAULT_SIGMA_M",
     "ESTIMATE_COLUMNS",
+    "MAX_SIGMA_M",
     "MAX_STATED_BIAS_M",
     "MAX_VALLEY_ARC_RAD",
     "MIN_SIGMA_M",
@@ -102,6 +103,12 @@ RATED_RANGE_M = 500.0
 
 #: The smallest noise scale taken from residuals, m: twice the 1 cm resolution of the ranges.
 MIN_SIGMA_M = 0.02
+#: The largest noise scale a run may measure from its residuals, m: that scale is robust and about each
+#: link's own level, so steady biases and NLOS bursts stay out of it, and real sets read 0.02-0.19 m (TIERS
+#: cases 4 and 2, the Zhang outdoor flights). Ten times the radios' rated 0.1 m says the ranges do not
+#: belong to these anchors (the tag and anchor columns swapped read 1.99 m on a Zhang flight, its fixes OK
+#: about 10 m off), and no covariance at that scale would be honest.
+MAX_SIGMA_M = 1.0
 #: Fewer residuals than this (after dropping links with one range) leave sigma at its prior.
 MIN_RESIDUALS = 30
 #: Residuals beyond this many robust deviations are outliers to the noise scale (:func:`noise_scale`): a

@@ -362,3 +362,20 @@ def test_a_bias_table_that_determined_nothing_leaves_the_measured_link_spread() 
     # A deviation stated with --bias-sigma stands.
     stated = solve_ranges(anchors, table, options=SolveOptions(biases=kept, bias_sigma=(0.1, 0.25)))
     assert not any("steady levels scatter" in n for n in stated.notes)
+
+
+def test_ranges_that_do_not_fit_the_anchors_at_all_are_an_error(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Ranges solved against another layout's anchors (ids mixed up, columns swapped) measure a noise scale
+    of metres: no covariance at that scale is honest, so the solve stops, naming the file and the scale."""
+    from uwbswarm.errors import DatasetError
+
+    frame = _flight(np.random.default_rng(3), 0.1, 0.0, 0.0)
+    mixed = Anchors(np.arange(1, 9), BOX[[1, 0, 3, 2, 5, 4, 7, 6]])  # reads 2.16 m
+    with pytest.raises(
+        DatasetError, match=r"^flight\.csv: the ranges do not fit the anchors: .* is \d"
+    ) as err:
+        solve_ranges(mixed, RangeTable.from_frame(frame), source="flight.csv")
+    assert "tag_id and anchor_id" in str(err.value) and "\n" not in str(err.value)
+    # A stated scale is not measured, and the same ranges with their own anchors solve.
+    solve_ranges(mixed, RangeTable.from_frame(frame), options=SolveOptions(sigma=0.1), source="flight.csv")
+    assert solve_ranges(Anchors(np.arange(1, 9), BOX), RangeTable.from_frame(frame)).estimates

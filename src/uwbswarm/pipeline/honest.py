@@ -11,7 +11,8 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from uwbswarm.arrays import FloatArray, IntArray
-from uwbswarm.estimate import DEFAULT_SIGMA_M, Estimates
+from uwbswarm.errors import DatasetError
+from uwbswarm.estimate import DEFAULT_SIGMA_M, MAX_SIGMA_M, Estimates
 from uwbswarm.pipeline.calibrate import calibrates
 from uwbswarm.pipeline.inputs import RangeGroup, is_asynchronous, keep_rows, without_inter
 from uwbswarm.pipeline.options import CalibrationMode, SolveOptions, TrackMode
@@ -48,12 +49,14 @@ def solve_honestly(
     opts: SolveOptions,
     notes: list[str],
     solve_group: SolveGroup,
+    source: str = "ranges",
 ) -> tuple[list[Estimates], bool, str, list[str]]:
     """Each tag's common range bias and the noise scale from the residuals of per-fix estimates, then the
     estimator asked for, once, on the corrected ranges at that scale, then :func:`finish_quality` (the side
     prior for mirrors of nearly coplanar anchors, the bias floor and the valley bend). Returns the
     estimates, whether the ranges are asynchronous, the method and what it says for the notes.
-    ``solve_group`` is the pipeline's solve of one group with given options (``pipeline.solve``)."""
+    ``solve_group`` is the pipeline's solve of one group with given options (``pipeline.solve``);
+    ``source`` names the ranges in an error (a noise scale beyond :data:`~uwbswarm.estimate.MAX_SIGMA_M`)."""
     said: list[str] = []
     if opts.tag_bias:
         also = " and tag-tag range" if len(g.inter_r) else ""
@@ -150,6 +153,13 @@ def solve_honestly(
                 if scale is None or abs(scale / at - 1.0) <= 0.1:
                     break
                 at, fixes = scale, None
+            if scale is not None and scale > MAX_SIGMA_M:
+                raise DatasetError(
+                    f"{source}: the ranges do not fit the anchors: their noise scale, measured from the "
+                    f"per-fix residuals, is {scale:.3g} m, beyond {MAX_SIGMA_M:g} m (ten times the radios' "
+                    "rated accuracy); check that tag_id and anchor_id are not swapped, that the anchors "
+                    "table and its ids are this run's, and that both are in metres (--sigma states a scale)"
+                )
             if resid is not None:
                 said.extend(anchor_misfits(resid, g.anchor, g.tag * len(anchors.ids) + g.anchor, anchors.ids))
                 if opts.bias_sigma is None or opts.bias_sigma_from_table:

@@ -259,13 +259,15 @@ def solve_ranges(
             name = "stale repeats (a range equal to the link's previous one while the tag moved; not used)"
             counts[name] = counts.get(name, 0) + int(stale.sum())
             keep_rows(group, ~stale)
+        where = source if ranges is not None else inter_source
         if not len(group.r):
-            where = source if ranges is not None else inter_source
             why = "; ".join(f"{v} {k}" for k, v in counts.items() if "not used" in k)
             short = max_range < layout_extent(anchors.positions)
             hint = " (--max-range is below the anchors' own extent)" if short else ""
             raise DatasetError(f"{where}: no anchor range is left to solve with: {why}{hint}")
-        out, asynchronous, method, said = solve_honestly(group, tags, anchors, opts, notes, _solve_group)
+        out, asynchronous, method, said = solve_honestly(
+            group, tags, anchors, opts, notes, _solve_group, where
+        )
         notes.extend(said)
         estimates.extend(out)
         labels.extend([run] * len(out))
