@@ -3,6 +3,8 @@ consistency, starts and restarts, 2-D, cooperative ranges, the coplanar mirror, 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import numpy.typing as npt
 import pytest
@@ -288,3 +290,26 @@ def test_a_fast_tag_with_good_anchors_stays_ok() -> None:
         ANCHORS, RangeStream(t, np.zeros(len(t), np.int64), m, r), out, 1, StreamOptions(max_age=0.2)
     )
     assert (res.filtered.status[:, 0] == Status.OK).mean() > 0.95
+
+
+def test_inter_tag_ranges_are_weighted_by_their_own_deviation() -> None:
+    # Tag-tag ranges 0.5 m long (biases no later floor adds to a track): at the noise sigma they pull both
+    # tracks; given a deviation that holds them (inter_sigma) they barely move the tracks from what the
+    # anchor ranges alone give, and the tracks keep their anchor-range accuracy.
+    rng = np.random.default_rng(12)
+    full = _async(rng, k=2)
+    biased = _with_inter(rng, full, np.ones(len(full.t), dtype=bool), 2, 30.0, 10.0)
+    assert biased.inter_range_m is not None
+    biased = dataclasses.replace(biased, inter_range_m=biased.inter_range_m + 0.5)
+    out = np.arange(1.0, 29.0, 0.1)
+    truth = np.stack([_truth(out, 0), _truth(out, 1)], axis=1)
+    alone = track_stream(ANCHORS, full, out, 2, StreamOptions(max_age=0.15)).filtered.positions
+    trusted = track_stream(ANCHORS, biased, out, 2, StreamOptions(max_age=0.15)).filtered.positions
+    weighed = track_stream(ANCHORS, biased, out, 2, StreamOptions(max_age=0.15, inter_sigma=0.5)).filtered
+    assert _rmse(weighed.positions, truth) < 1.1 * _rmse(alone, truth) < _rmse(trusted, truth), (
+        _rmse(alone, truth),
+        _rmse(weighed.positions, truth),
+        _rmse(trusted, truth),
+    )
+    with pytest.raises(ConfigError, match="inter_sigma must be positive"):
+        StreamOptions(inter_sigma=0.0)

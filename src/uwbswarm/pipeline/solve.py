@@ -615,6 +615,18 @@ def _cluster_floor(opts: SolveOptions) -> tuple[float, float | FloatArray] | Non
     return link, per_tag
 
 
+def _inter_sigma(opts: SolveOptions, sigma: float) -> float:
+    """The deviation a tracker gives a tag-tag range, m: its noise, its link's own steady part and the mean
+    of its two tags' common biases (a half of each; its variance half a tag's, for alike deviations). The
+    bias floor that :func:`uwbswarm.pipeline.quality.finish_quality` adds to a track sees the anchor ranges
+    alone, so these biases would otherwise not be in a track at all, and a track pulled to fit tag-tag
+    ranges read long by them said OK metres off (TIERS case 4 in 3-D: a floor tag 1.65 m up at sigma_z
+    0.35 m)."""
+    link, common = bias_priors(opts)
+    each = np.asarray(common if opts.tag_bias_sigma is None else opts.tag_bias_sigma, dtype=np.float64)
+    return float(np.sqrt(sigma**2 + link**2 + 0.5 * float(np.mean(each**2))))
+
+
 def _known_heights(heights: FloatArray | None, opts: SolveOptions) -> FloatArray | float | None:
     """The heights a joint solve holds its tags at: the table's column, else ``--height``; None in 3-D."""
     if not opts.two_d:
@@ -739,6 +751,7 @@ def _track(
         height=opts.height,
         side=opts.side,
         smooth=opts.track is TrackMode.SMOOTHER,
+        inter_sigma=_inter_sigma(opts, sigma) if len(g.inter_r) else None,
     )
     x0, x0_time, x0_sigma = _start_positions(opts, tags)
 

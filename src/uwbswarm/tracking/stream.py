@@ -130,6 +130,10 @@ class StreamOptions:
         (its normal pointing up, +z).
     smooth : bool
         Also run the RTS smoother.
+    inter_sigma : float or None, m
+        Standard deviation of an inter-tag range; None: ``sigma``. A tag-tag range carries its two radios'
+        steady biases, which no later floor adds to a track's covariance, so a caller that knows their
+        deviations gives them here (the pipeline: noise, per-link and the pair's mean common bias).
     """
 
     sigma: float = DEFAULT_SIGMA_M
@@ -141,10 +145,13 @@ class StreamOptions:
     height: float | None = None
     side: str | None = None
     smooth: bool = False
+    inter_sigma: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("sigma", "max_gap", "max_age"):
+        for name in ("sigma", "max_gap", "max_age", "inter_sigma"):
             value = getattr(self, name)
+            if name == "inter_sigma" and value is None:
+                continue
             if not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"tracker option {name} must be positive; got {value}")
         if self.q is not None and not (np.isfinite(self.q) and self.q >= 0):
@@ -372,7 +379,8 @@ class StreamTracker:
         ev_z = np.concatenate(
             [stream.range_m, none if n_inter == 0 else stream.inter_range_m, np.zeros(n_out * k)]
         )
-        ev_sig = np.concatenate([sig, np.full(n_inter, opts.sigma), np.zeros(n_out * k)])
+        inter_sig = opts.sigma if opts.inter_sigma is None else opts.inter_sigma
+        ev_sig = np.concatenate([sig, np.full(n_inter, inter_sig), np.zeros(n_out * k)])
         ev_h = np.concatenate([hgt, np.full(n_inter, np.nan), np.full(n_out * k, np.nan)])
         order = np.lexsort((ev_kind == kern.EV_OUTPUT, ev_t))  # by time; at equal times ranges first
         ev_t, ev_z, ev_sig, ev_h = (

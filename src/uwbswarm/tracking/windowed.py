@@ -163,7 +163,8 @@ class WindowedFixes:
         var = np.trace(p[nbrs, :3, :3], axis1=1, axis2=2) / 3.0
         anchors = np.concatenate([self.anchors, where])
         snap = np.concatenate([self._snapshot(k, np.array([t]))[0], [last[j] for j in nbrs.tolist()]])
-        sigma = np.concatenate([np.full(self.m, self.sigma), np.sqrt(self.sigma**2 + var)])
+        own = self.sigma if self.opts.inter_sigma is None else self.opts.inter_sigma
+        sigma = np.concatenate([np.full(self.m, self.sigma), np.sqrt(own**2 + var)])
         fix = solve(anchors, snap[None], sigma=sigma[None])
         good, cov, _ = _start_quality(fix, 3, self.opts.max_age, with_mirror=False)
         return (fix.positions[0].copy(), cov[0]) if good[0] else None
