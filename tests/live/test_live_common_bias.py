@@ -86,16 +86,25 @@ def test_online_bias_recovers_exact_residuals_and_refits_only_every_refresh() ->
     assert 5 not in online.standing() and online.bias([5]).tolist() == [0.0]
 
 
-def test_tag_tag_ranges_stop_the_measurement() -> None:
-    """Tag-tag ranges carry two tags' biases: from the first frame that brings them, no common bias is
-    measured or taken off, and the notes say so (as offline)."""
+def test_tag_tag_ranges_lose_the_mean_of_their_two_tags_biases() -> None:
+    """With tag-tag ranges the common bias is still measured from each tag's anchor ranges alone (as
+    offline), taken off them, and the mean of two tags' biases comes off their tag-tag range."""
     est = Estimator(PLATE, EstimatorConfig(track=TrackMode.EKF))
     assert est.common_bias is not None
     r = np.linalg.norm(np.array([0.5, 0.45, 1.2]) - PLATE, axis=1) + 0.3
+    seen: list[tuple[tuple[int, int, float], ...]] = []
+    track = est._track
+
+    def spy(*args: object) -> object:
+        seen.append(args[-1])  # type: ignore[arg-type]
+        return track(*args)  # type: ignore[arg-type]
+
+    est._track = spy  # type: ignore[method-assign]
     fixes, _, _ = est.estimate(np.array([4, 5]), np.stack([r, r]), t_arrival=0.0, peers=((4, 5, 1.0),))
-    fix = fixes[0]
-    assert est.common_bias is None and est.common_bias_off is not None
-    assert fix.ranges[0] == pytest.approx(r[0])  # nothing taken off
+    assert est.common_bias is not None  # still measured
+    bias = est.common_bias.bias([4, 5])
+    assert fixes[0].ranges[0] == pytest.approx(r[0] - bias[0])
+    assert seen and seen[0][0][2] == pytest.approx(1.0 - 0.5 * float(bias.sum()))
 
 
 def test_non_flat_anchors_start_at_zero_and_keep_the_prior_mean_after() -> None:

@@ -528,7 +528,8 @@ def test_a_tag_that_never_has_four_ranges_does_not_stop_the_flight_smoother() ->
 
 def test_anchors_in_millimetres_are_refused_and_a_sparse_layout_said() -> None:
     """Anchors 10x or more farther apart than the longest range are in other units: an error. Closer than
-    that (a tag could follow one anchor at a time), it is said."""
+    that (a tag could follow one anchor at a time), it is said, where the ranges' noise scale does not stop
+    the solve first."""
     table = RangeTable.from_frame(_simulate(np.random.default_rng(11), duration=1.0))
     said = "no range reaches two anchors at once"
     mm = Anchors(ANCHOR_IDS, ANCHORS_M * 1000.0)
@@ -540,7 +541,12 @@ def test_anchors_in_millimetres_are_refused_and_a_sparse_layout_said() -> None:
     assert (
         2.0 * ranges.max() < spread[np.triu_indices(len(spread), 1)].min()
     )  # the scene: nothing reaches two
-    assert any(said in n for n in solve_ranges(far, table, options=SolveOptions(track="none")).notes)
+    # Their noise scale reads metres (the ranges fit no place), which stops the solve; at a stated scale
+    # it goes on and says why.
+    with pytest.raises(DatasetError, match="the ranges do not fit the anchors"):
+        solve_ranges(far, table, options=SolveOptions(track="none"))
+    stated = SolveOptions(track="none", sigma=0.1)
+    assert any(said in n for n in solve_ranges(far, table, options=stated).notes)
     plain = solve_ranges(_anchors(), table, options=SolveOptions(track="none"))
     assert not any(said in n for n in plain.notes)
 

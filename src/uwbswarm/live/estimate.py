@@ -131,12 +131,15 @@ class Estimator:
         self.side_is_default = config.side is None and self.side is not None
         self._last_t: dict[int, float] = {}
         self._rate: dict[int, float] = {}
+        link, common = config.bias_sigma
         track_opts = StreamOptions(
             sigma=config.sigma_m,
             q=DEFAULT_Q if config.accel_psd is None else config.accel_psd,
             max_gap=config.max_gap_s,
             max_age=config.max_age_s,
             side=None if self.side is None else self.side.value,
+            # A tag-tag range's own deviation: no floor adds its biases to a track (solve's _inter_sigma).
+            inter_sigma=float(np.sqrt(config.sigma_m**2 + link**2 + 0.5 * common**2)),
         )
         tracking = config.track is TrackMode.EKF
         self._tracks = StreamTracker(self.anchors, track_opts) if tracking else None
@@ -146,14 +149,12 @@ class Estimator:
         )
         self._slot: dict[int, int] = {}
         self._noise = OnlineNoiseScale(config.sigma_m) if config.estimate_sigma else None
-        #: The bias common to each tag's links, measured as the run goes (None: stated, calibrated radios,
-        #: or tag-tag ranges, which carry two tags' biases: solve does not measure it with them either).
-        #: Before its first fit: the prior's mean over anchors in one plane, which never determine it, and 0
-        #: over anchors that may (they will within seconds; a guess would move every fix till then).
+        #: The bias common to each tag's links, measured as the run goes (None: stated, or calibrated
+        #: radios), from plain fixes of each tag's anchor ranges alone (as offline: a cluster's tag-tag
+        #: ranges hold its biases). Before its first fit: the prior's mean over anchors in one plane, which
+        #: never determine it, and 0 over anchors that may (they will within seconds; a guess would move
+        #: every fix till then). The mean of two tags' biases comes off their tag-tag range (radios alike).
         self.common_bias: OnlineCommonBias | None = None
-        #: Why no common bias is measured, for the notes (None: it is, or it is stated).
-        self.common_bias_off: str | None = None
-        link, common = config.bias_sigma
         if config.tag_bias is None and common > 0:
             flat = track_mirror(self.anchors, config.sigma_m, None) is not None
             self.common_bias = OnlineCommonBias(
@@ -163,8 +164,6 @@ class Estimator:
                 link_sigma=link,
                 start=None if flat else 0.0,
             )
-        if config.coop:
-            self._no_common_bias()
         # Noise-scale probes, with tracking: the tracker solves no tag itself.
         self._noise_probes = self._noise is not None and self._tracks is not None and not config.screen
         self._probed: dict[int, float] = {}
@@ -223,12 +222,6 @@ class Estimator:
         scaled = resid[ok] * np.sqrt(n[ok] / (n[ok] - p[ok]))[:, None]
         links = tag_ids[ok][:, None] * m + np.arange(m)
         self._noise.add(links.ravel(), scaled.ravel())
-
-    def _no_common_bias(self) -> None:
-        """Tag-tag ranges carry two tags' biases: the common bias is not measured with them (as offline)."""
-        if self.common_bias is not None:
-            self.common_bias = None
-            self.common_bias_off = "the bias common to each tag's links is not measured with tag-tag ranges"
 
     def _probe(self, tag_ids: IntArray, ranges: FloatArray, t: float, solved: BoolArray) -> None:
         """Solve each tag at most every :data:`_NOISE_PROBE_S`, with plain Gauss-Newton, for the noise scale
@@ -418,13 +411,16 @@ class Estimator:
             return (), 0.0, 0.0
         t = t_device if t_device is not None else t_arrival
         keys = list(range(len(self.anchors))) if anchor_ids is None else [int(i) for i in anchor_ids]
-        if peers:
-            self._no_common_bias()
         if self.common_bias is not None:
             # The common bias measured so far (a stated one is the caller's): a range no longer than it is
-            # no range.
+            # no range; a tag-tag range loses the mean of its two tags' (radios alike).
             ranges = ranges - self.common_bias.bias(tag_ids)[:, None]
             ranges = np.where(ranges > 0.0, ranges, np.nan)
+            if peers:
+                ends = self.common_bias.bias([v for a, b, _ in peers for v in (a, b)]).reshape(-1, 2)
+                peers = tuple(
+                    (a, b, z - 0.5 * float(e.sum())) for (a, b, z), e in zip(peers, ends, strict=True)
+                )
         start = time.perf_counter()
         if self._coop is not None:
             self._coop.remember(tag_ids, ranges, peers, t)

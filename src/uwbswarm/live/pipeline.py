@@ -219,8 +219,6 @@ class Pipeline:
                 f"its prior {common.prior_mean:+g} +- {common.prior_sigma:g} m less what they say against it "
                 "(--tag-bias states it)"
             )
-        elif self._estimator is not None and self._estimator.common_bias_off:
-            said.append(f"{self._estimator.common_bias_off} (--tag-bias states it)")
         learned = {} if self._estimator is None else self._estimator.learned_q()
         if learned:
             found = ", ".join(f"tag {t} {q:.2g}" for t, q in sorted(learned.items()))
@@ -354,6 +352,9 @@ class Pipeline:
             self._stats.gross_ranges += int(gross.sum())
         if gross.any() or bias:
             fr = dataclasses.replace(fr, ranges=np.where(gross, np.nan, stated))
+        if bias and fr.peers:
+            # Alike radios: a tag-tag range carries the stated bias too (as solve takes it off).
+            fr = dataclasses.replace(fr, peers=tuple((a, b, z - bias) for a, b, z in fr.peers))
         if self._biases is not None:
             fr = self._unbiased(fr)
         self._stats.dropped_ranges += fr.dropped
