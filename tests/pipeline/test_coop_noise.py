@@ -116,3 +116,37 @@ def test_joint_fixes_carry_the_bias_of_their_tag_tag_ranges_in_their_covariance(
         d = est.positions - truth
         d2 = np.einsum("...i,...ij,...j->...", d, np.linalg.pinv(est.covariance), d)[ok]
         assert ok.sum() > 100 and d2.mean() < 3.0 and (d2 > 11.34).mean() < 0.01, (d2.mean(), ok.sum())
+
+
+def test_a_track_starts_from_joint_fixes_where_no_tag_sees_enough_anchors() -> None:
+    """Asynchronous ranges of a cluster whose every tag reaches 3 anchors: no tag's own anchor ranges start
+    a track (3-D needs 4), but the joint fixes of anchor and tag-tag ranges place every tag, and the
+    smoother starts each track there and follows it with both."""
+    rng = np.random.default_rng(5)
+    k, duration = 4, 20.0
+    start = rng.uniform([4.0, 4.0, 2.0], [16.0, 16.0, 6.0], (k, 3))
+
+    def where(t: FloatArray, kk: int) -> FloatArray:
+        return start[kk] + np.stack([0.1 * t, 0.05 * t, 0.0 * t], axis=-1)
+
+    rows, inter = [], []
+    for kk in range(k):
+        for m in [(kk + j) % 8 for j in range(3)]:  # three anchors per tag
+            t = np.cumsum(rng.uniform(0.08, 0.12, int(duration * 10)))
+            r = np.linalg.norm(where(t, kk) - BOX[m], axis=1) + rng.normal(0.0, SIGMA_M, t.size)
+            rows.append(pd.DataFrame({"t": t, "tag_id": 101 + kk, "anchor_id": m + 1, "range_m": r}))
+        for other in range(kk + 1, k):
+            t = np.cumsum(rng.uniform(0.08, 0.12, int(duration * 10)))
+            q = np.linalg.norm(where(t, kk) - where(t, other), axis=1) + rng.normal(0.0, SIGMA_M, t.size)
+            inter.append(pd.DataFrame({"t": t, "node_a": 101 + kk, "node_b": 101 + other, "range_m": q}))
+    ranges = RangeTable.from_frame(pd.concat(rows))
+    links = InterRangeTable.from_frame(pd.concat(inter))
+    opts = SolveOptions(track="smoother", tag_bias=0.0, bias_sigma=(0.0, 0.0))
+    run = solve_ranges(Anchors(np.arange(1, 9), BOX), ranges, links, opts)
+    est = run.estimates[0]
+    assert any("tracks started from joint fixes" in n for n in run.notes), run.notes
+    after = est.times > 3.0
+    truth = np.stack([where(est.times, kk) for kk in range(k)], axis=1)
+    err = np.linalg.norm(est.positions - truth, axis=-1)[after]
+    assert np.isfinite(err).mean() > 0.95 and float(np.sqrt(np.nanmean(err**2))) < 0.3
+    assert (est.status[after] == 0).mean() > 0.8

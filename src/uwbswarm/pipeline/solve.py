@@ -57,6 +57,7 @@ from uwbswarm.pipeline.quality import bias_priors, table_bias_priors
 if TYPE_CHECKING:
     import pandas as pd
 
+    from uwbswarm.coop.epochs import ClusterSolution
     from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable
     from uwbswarm.tracking.stream import RangeStream
 
@@ -642,6 +643,39 @@ def _snapshot_times(g: RangeGroup, keys: FloatArray) -> FloatArray:
     return out
 
 
+def _joint_window(
+    g: RangeGroup,
+    rows: npt.NDArray[np.bool_],
+    col: IntArray,
+    block_anchors: FloatArray,
+    k: int,
+    opts: SolveOptions,
+    sigma: float,
+    out_t: FloatArray,
+    max_age: float,
+) -> ClusterSolution:
+    """Joint (cluster) fixes of the K tags at ``out_t`` from the latest anchor and tag-tag range of each
+    link within ``max_age``: the windowed cooperative solve, and the starts of tracks no tag's own anchor
+    ranges can give (:func:`_cluster_starts`)."""
+    from uwbswarm.coop import solve_cluster_epochs
+    from uwbswarm.solvers.window import latest_in_window
+
+    assert g.t is not None and g.inter_t is not None
+    mc = len(block_anchors)
+    t, links = g.t[rows], g.tag[rows] * mc + col[rows]
+    snap = latest_in_window(t, links, g.r[rows], out_t, k * mc, max_age).reshape(len(out_t), k, mc)
+    heights = None
+    if g.height is not None:
+        heights = latest_in_window(t, g.tag[rows], g.height[rows], out_t, k, 1e9).reshape(len(out_t), k)
+    il = g.inter_a * k + g.inter_b
+    inter = latest_in_window(g.inter_t, il, g.inter_r, out_t, k * k, max_age).reshape(len(out_t), k, k)
+    inter = np.fmin(inter, np.swapaxes(inter, 1, 2))
+    known = _known_heights(heights, opts)
+    return solve_cluster_epochs(
+        block_anchors, snap, inter, sigma=sigma, heights=known, bias_sigma=_cluster_floor(opts)
+    )
+
+
 def _windowed(
     g: RangeGroup,
     rows: npt.NDArray[np.bool_],
@@ -659,22 +693,14 @@ def _windowed(
     t, links = g.t[rows], g.tag[rows] * mc + col[rows]
     period, max_age = rate_and_age(t, links, opts, notes)
     out_t = output_times(t, period, opts)
+    if len(g.inter_r):
+        sol = _joint_window(g, rows, col, block_anchors, k, opts, sigma, out_t, max_age)
+        return sol.to_estimates(out_t, tags, "t", method="cooperative-window")
     snap = latest_in_window(t, links, g.r[rows], out_t, k * mc, max_age).reshape(len(out_t), k, mc)
     heights = None
     if g.height is not None:
         h = latest_in_window(t, g.tag[rows], g.height[rows], out_t, k, 1e9)
         heights = h.reshape(len(out_t), k)
-    if len(g.inter_r):
-        from uwbswarm.coop import solve_cluster_epochs
-
-        assert g.inter_t is not None
-        il = g.inter_a * k + g.inter_b
-        inter = latest_in_window(g.inter_t, il, g.inter_r, out_t, k * k, max_age).reshape(len(out_t), k, k)
-        inter = np.fmin(inter, np.swapaxes(inter, 1, 2))
-        known = _known_heights(heights, opts)
-        floor = _cluster_floor(opts)
-        sol = solve_cluster_epochs(block_anchors, snap, inter, sigma=sigma, heights=known, bias_sigma=floor)
-        return sol.to_estimates(out_t, tags, "t", method="cooperative-window")
     if opts.bodies:
         from uwbswarm.pipeline.pose import poses_from_ranges
 
@@ -782,6 +808,14 @@ def _track(
         return res.smoothed if res.smoothed is not None else res.filtered
 
     est = run(stream, first_q)
+    if len(g.inter_r) and asynchronous and x0 is None:
+        started = _cluster_starts(g, rows, col, block_anchors, tags, opts, sigma, out_t, max_age, est)
+        if started is not None:
+            x0, x0_time, x0_sigma, said = started
+            notes.append(said)
+            used_q.clear()
+            scored.clear()
+            est = run(stream, first_q)
     if known:
         est = calibrate_delays(g, block_anchors, stream, est, run, x0, sigma, notes)
     if first_q is not None and len(used_q) == 1:
@@ -806,6 +840,56 @@ def _track(
             "INCONSISTENT"
         )
     return est
+
+
+#: Output times the first joint solve for track starts covers (:func:`_cluster_starts`); then 4x as many.
+_CLUSTER_START_EPOCHS = 64
+
+
+def _cluster_starts(
+    g: RangeGroup,
+    rows: npt.NDArray[np.bool_],
+    col: IntArray,
+    block_anchors: FloatArray,
+    tags: IntArray,
+    opts: SolveOptions,
+    sigma: float,
+    out_t: FloatArray,
+    max_age: float,
+    est: Estimates,
+) -> tuple[FloatArray, FloatArray, FloatArray, str] | None:
+    """Starts (positions (K, 3), times (K,), sigmas (K,), the note) for the tags a track never placed,
+    from their first OK joint fix (anchor and tag-tag ranges together), or None when none has one.
+
+    A tracker starts a tag from a fix of its own anchor ranges, or from them and the tags already tracked
+    (:meth:`uwbswarm.tracking.windowed.WindowedFixes.cooperative_fix`); a cluster whose every tag sees too
+    few anchors (3 in 3-D) never starts, though the joint solve places it. The joint solve runs over the
+    first output times, then four times as many, until each such tag has its start. A start's sigma is its
+    covariance's largest axis."""
+    unplaced = ~np.isfinite(est.positions).all(axis=-1).any(axis=0)
+    if not unplaced.any():
+        return None
+    k = len(tags)
+    x0, t0, s0 = np.full((k, 3), np.nan), np.full(k, -np.inf), np.ones(k)
+    n = min(_CLUSTER_START_EPOCHS, len(out_t))
+    while True:
+        sol = _joint_window(g, rows, col, block_anchors, k, opts, sigma, out_t[:n], max_age)
+        ok = (sol.status == Status.OK) & np.isfinite(sol.positions).all(axis=-1)
+        if ok[:, unplaced].any(axis=0).all() or n == len(out_t):
+            break
+        n = min(4 * n, len(out_t))
+    found = [kk for kk in np.flatnonzero(unplaced).tolist() if ok[:, kk].any()]
+    if not found:
+        return None
+    for kk in found:
+        first = int(np.flatnonzero(ok[:, kk])[0])
+        x0[kk], t0[kk] = sol.positions[first, kk], out_t[first]
+        s0[kk] = float(np.sqrt(np.linalg.eigvalsh(sol.covariance[first, kk])[-1]))
+    note = (
+        f"tags {tags[found].tolist()}: tracks started from joint fixes of their anchor and tag-tag ranges "
+        "(their own anchor ranges start none)"
+    )
+    return x0, t0, s0, note
 
 
 def _start_positions(
