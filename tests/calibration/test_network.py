@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -83,6 +85,21 @@ def test_surveyed_points_resolve_the_reflection() -> None:
         del reflected
     flags = {calibrate_network(a, b, r, 6, dim=2, delays="none", surveyed=s).reflected for s in (x, mirrored)}
     assert flags == {True, False}
+
+
+def test_a_survey_far_off_the_layout_is_warned(caplog: pytest.LogCaptureFixture) -> None:
+    """Surveyed points of other nodes (the ids shuffled) fit the layout only metres off: that is warned in
+    one line, in the notes and the log, and a survey that fits is not (it was one RMS figure in a note)."""
+    x = layout(6, 2, seed=6)
+    a, b, r = all_pairs(x, np.zeros(6))
+    good = calibrate_network(a, b, r, 6, dim=2, delays="none", surveyed=x)
+    assert not any("do not fit the layout" in note for note in good.notes)
+    with caplog.at_level(logging.WARNING, logger="uwbswarm.calibration.network"):
+        cal = calibrate_network(a, b, r, 6, dim=2, delays="none", surveyed=x[[1, 0, 3, 2, 5, 4]])
+    assert cal.alignment_rms_m > 1.0
+    said = [note for note in cal.notes if "do not fit the layout" in note]
+    assert len(said) == 1 and "other nodes' points, another frame or other units?" in said[0]
+    assert [rec.getMessage() for rec in caplog.records] == said
 
 
 def test_a_bad_link_is_rejected_and_does_not_move_the_nodes() -> None:

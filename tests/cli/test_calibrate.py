@@ -67,6 +67,27 @@ def test_network_round_trip(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     np.testing.assert_allclose(fixes[["x", "y", "z"]].to_numpy()[0], tag, atol=1e-4)
 
 
+def test_network_survey_in_millimetres_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A survey in millimetres against inter-node ranges in metres: refused before any work, as solve and
+    the flight calibration refuse it (it was aligned onto at RMS 2259 m on TIERS case 4, nodes written at
+    x = 2049 with sigma 0.04 m, exit 0)."""
+    x = np.c_[np.random.default_rng(0).uniform(0, 8, (6, 2)), np.zeros(6)]
+    a, b = np.triu_indices(6, 1)
+    r = np.linalg.norm(x[a] - x[b], axis=1)
+    pd.DataFrame(
+        {"t": np.arange(len(a), dtype=float), "node_a": a + 1, "node_b": b + 1, "range_m": r}
+    ).to_csv(tmp_path / "inter.csv", index=False)
+    pd.DataFrame({"anchor_id": np.arange(1, 7), "x": 1000 * x[:, 0], "y": 1000 * x[:, 1], "z": 0.0}).to_csv(
+        tmp_path / "mm.csv", index=False
+    )
+    args = ["calibrate", "--inter-ranges", str(tmp_path / "inter.csv"), "--anchors", str(tmp_path / "mm.csv")]
+    assert main([*args, "--dim", "2", "-o", str(tmp_path / "c.csv")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"anchors of {tmp_path / 'mm.csv'} are" in err
+    assert "(anchors in mm or cm, against ranges in m?)" in err and "x apart: state both in metres" in err
+    assert not (tmp_path / "c.csv").exists()
+
+
 def test_flight_and_static_modes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     rng = np.random.default_rng(1)
     pd.DataFrame({"anchor_id": np.arange(1, 9), "x": BOX[:, 0], "y": BOX[:, 1], "z": BOX[:, 2]}).to_csv(

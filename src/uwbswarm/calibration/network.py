@@ -88,7 +88,13 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+#: An alignment onto surveyed points whose RMS is this fraction of the median link length, or more, is
+#: warned: a survey of these nodes misses by about the links' noise (0.13 m against 4.9 m links on TIERS case
+#: 4), while the points of other nodes miss by about the layout's size (2.7 to 3.8 m there, the ids shuffled).
+ALIGNMENT_WARN_FRACTION = 0.1
+
 __all__ = [
+    "ALIGNMENT_WARN_FRACTION",
     "FLIP_CHI2",
     "REJECT_ALPHA_LONG",
     "REJECT_ALPHA_SHORT",
@@ -446,6 +452,7 @@ def calibrate_network(
     gauge_text = f"node {gn[0]} at the origin, node {gn[1]} on +x, node {gn[2]} in the xy-plane at y > 0" + (
         f", node {gn[3]} at z > 0" if dim == 3 else ""
     )
+    rms = float(np.sqrt(np.mean(resid[kept] ** 2))) if kept.any() else float("nan")
     aligned, reflected, align_rms = False, False, float("nan")
     if surveyed is None:
         notes.append(
@@ -462,9 +469,17 @@ def calibrate_network(
             f"moved onto the surveyed points (RMS {align_rms:.3f} m"
             + (", with a reflection: the survey resolves the mirror)" if reflected else ")")
         )
+        scale = float(np.median(links.mean[kept])) if kept.any() else float("nan")
+        if align_rms > ALIGNMENT_WARN_FRACTION * scale:
+            said = (
+                f"the surveyed points do not fit the layout: aligned at RMS {align_rms:.3g} m, against links "
+                f"of median length {scale:.3g} m that fit to {rms:.3g} m RMS (other nodes' points, another "
+                "frame or other units?)"
+            )
+            notes.append(said)
+            log.warning("%s", said)
     dout = np.where(active, dvec, np.nan)
     dsig_out = np.where(active, dsig, np.nan)
-    rms = float(np.sqrt(np.mean(resid[kept] ** 2))) if kept.any() else float("nan")
     return NetworkCalibration(
         names,
         pos,

@@ -172,12 +172,19 @@ def _network(args: argparse.Namespace) -> dict[str, Any]:
     from uwbswarm.calibration import calibrate_anchors
     from uwbswarm.io.bags import is_bag, read_bag
     from uwbswarm.io.tables import InterRangeTable, read_anchors
+    from uwbswarm.pipeline.solve import unit_mismatch
 
     if args.prior_sigma is not None or args.no_delays or args.share_channels or args.knot_period is not None:
         raise ConfigError("--prior-sigma, --no-delays, --share-channels and --knot-period are flight options")
     path = args.inter_ranges
     inter = read_bag(path).inter if is_bag(path) else InterRangeTable.read(path)
     surveyed = read_anchors(args.anchors) if args.anchors is not None else None
+    # Before the solve, as for a flight: a survey in other units than the ranges is an error, said at once.
+    units = (
+        unit_mismatch(inter.frame["range_m"].to_numpy(np.float64), surveyed.positions, str(args.anchors))
+        if surveyed is not None
+        else []
+    )
     cal = calibrate_anchors(
         inter, dim=args.dim, gauge=_gauge(args.gauge), surveyed=surveyed, delays=args.delays, source=str(path)
     )
@@ -208,7 +215,7 @@ def _network(args: argparse.Namespace) -> dict[str, Any]:
         "ranges not usable (not finite, <= 0 or too long)": cal.ranges_left_out,
         "not determined": [int(i) for i in cal.ids[~cal.determined]],
         "flip-ambiguous": [int(i) for i in cal.ids[cal.flip_ambiguous]],
-        "notes": cal.notes,
+        "notes": units + cal.notes,
     }
 
 
