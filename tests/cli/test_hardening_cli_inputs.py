@@ -77,6 +77,18 @@ def test_solve_counts_implausible_inf_and_negative_ranges(
     assert code == 0 and not [k for k in summary["inputs"] if k.startswith("ranges beyond")]
 
 
+def test_solve_refuses_ranges_in_centimetres(scene: pd.DataFrame, capsys: pytest.CaptureFixture[str]) -> None:
+    """Most ranges beyond the plausible maximum are a unit slip, not gross ranges: one line with the units
+    hint, nothing written (the Zhang straight flight in cm wrote 35 rows of TOO_FEW_RANGES and SINGULAR,
+    6694 of its 6720 ranges counted beyond the maximum, exit 0). A few gross ranges stay counted (above)."""
+    code, _ = _solve(capsys, scene.assign(range_m=100 * scene["range_m"]))  # 12 of the 15 beyond 514 m
+    assert code == 1
+    beyond = "r.csv: 12 of 15 ranges lie beyond the plausible maximum 514 m"
+    hint = "ranges in cm or mm, against anchors in m?): state both in metres"
+    _one_line(capsys, "solve", beyond, "anchors.csv", hint)
+    assert not Path("o.csv").exists()
+
+
 def test_solve_duplicates(scene: pd.DataFrame, capsys: pytest.CaptureFixture[str]) -> None:
     code, summary = _solve(capsys, pd.concat([scene, scene.iloc[[3]]]))
     assert code == 0 and summary["inputs"]["duplicate rows merged"] == 1

@@ -251,6 +251,15 @@ def solve_ranges(
         if len(group.inter_r):
             counts["tag-tag ranges"] = counts.get("tag-tag ranges", 0) + len(group.inter_r) - bad_inter
         gross &= ~bad
+        usable = int((~bad).sum())
+        if opts.max_range is None and gross.sum() > UNIT_MISMATCH_GROSS_FRACTION * usable:
+            where = source if ranges is not None else inter_source
+            raise DatasetError(
+                f"{where}: {int(gross.sum())} of {usable} ranges lie beyond the plausible maximum "
+                f"{max_range:.0f} m, the rated range plus the extent of the anchors of {anchors_source} "
+                f"(median range {float(np.median(group.r[~bad])):.4g} m: ranges in cm or mm, against anchors "
+                "in m?): state both in metres"
+            )
         if gross.any():
             name = f"ranges beyond the plausible maximum {max_range:.0f} m (not used)"
             counts[name] = counts.get(name, 0) + int(gross.sum())
@@ -315,6 +324,12 @@ def _with_bias_table(
 #: which no layout of a tag among its anchors has (anchors in cm against ranges in m read 41x on the Zhang
 #: flights). Below it, a tag may still follow one anchor at a time (a corridor), and it is only said.
 UNIT_MISMATCH_RATIO = 10.0
+
+
+#: More than this fraction of the usable ranges beyond the plausible maximum is a unit slip (ranges in cm or
+#: mm, the anchors in m: 6694 of 6720 on the Zhang straight flight in cm), not gross ranges, which stay
+#: dropped and counted. Only the default maximum is held to it: a stated ``max_range`` is the user's.
+UNIT_MISMATCH_GROSS_FRACTION = 0.5
 
 
 def unit_mismatch(r: FloatArray, anchors: FloatArray, anchors_source: str) -> list[str]:
