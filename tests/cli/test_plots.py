@@ -57,7 +57,8 @@ def run(tmp_path: Path) -> dict[str, Path]:
 
 
 def test_evaluate_plot_png_has_the_three_panels(run: dict[str, Path], tmp_path: Path) -> None:
-    out = tmp_path / "ev.png"
+    # Into a folder that is not there yet: made, as solve -o makes its own (--plot refused it).
+    out = tmp_path / "new" / "sub" / "ev.png"
     args = ["-q", "evaluate", "--fixes", str(run["good"]), "--truth", str(run["truth"]), "--plot", str(out)]
     assert main(args) == 0
     assert out.read_bytes()[:8] == PNG_MAGIC and out.stat().st_size > 20000
@@ -94,7 +95,7 @@ def test_one_file_draws_one_curve_per_tag(run: dict[str, Path]) -> None:
     assert labels == ["tag 1", "tag 2"]
 
 
-@pytest.mark.parametrize("name", ["ev.jpg", "missing/ev.png"])
+@pytest.mark.parametrize("name", ["ev.jpg", "afile/ev.png", "adir.png"])
 def test_bad_plot_path_fails_before_any_work(
     run: dict[str, Path], tmp_path: Path, name: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -107,9 +108,14 @@ def test_bad_plot_path_fails_before_any_work(
         "--plot",
         str(tmp_path / name),
     ]
+    (tmp_path / "afile").write_text("a file, not a folder\n")
+    (tmp_path / "adir.png").mkdir()
     assert main(args) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--plot" in err[0]
+    said = {"ev.jpg": "suffix '.jpg'", "afile/ev.png": "afile is not a folder", "adir.png": "is a folder"}[
+        name
+    ]
+    assert len(err) == 1 and "--plot" in err[0] and said in err[0], err
 
 
 def test_solve_plot_without_truth(

@@ -241,7 +241,7 @@ def test_error_output_is_a_folder(
     folder = tmp_path / "est.csv"
     folder.mkdir()
     _one_line_error(main([*_base(files), "-o", str(folder)]), capsys, "is a folder")
-    _one_line_error(main([*_base(files), "-o", str(tmp_path)]), capsys, str(tmp_path))
+    _one_line_error(main([*_base(files), "-o", str(tmp_path)]), capsys, f"{tmp_path}: is a folder; expected")
 
 
 def test_error_rate_and_window(

@@ -162,7 +162,10 @@ def test_check_output_a_folder(tmp_path: Path) -> None:
     (tmp_path / "est.csv").mkdir()
     with pytest.raises(ConfigError, match="is a folder; expected a file name"):
         check_output(tmp_path / "est.csv")
-    with pytest.raises(ConfigError):
+    # A folder has no suffix: it is named a folder, not an "unknown output format ''".
+    with pytest.raises(
+        ConfigError, match=r"is a folder; expected a file name ending in \.csv, .*\.db3 or \.mcap\)$"
+    ):
         check_output(tmp_path)
 
 

@@ -39,18 +39,21 @@ PLOT_SUFFIXES = (".png", ".svg", ".pdf", ".html")
 
 
 def check_plot_path(path: str | Path) -> Path:
-    """The plot path, checked before any work: a known suffix and an existing parent folder.
+    """The plot path, checked before any work: a known suffix, not a folder, and a parent folder that is
+    there or can be made (:func:`save_plot` makes it, as every other output's writer does).
 
     Raises
     ------
     ConfigError
-        Another suffix, or a parent folder that does not exist or cannot be written.
+        Another suffix, a folder, or a parent that is a file or cannot be written.
     """
     p = Path(path)
+    if p.is_dir():
+        raise ConfigError(
+            f"--plot {p}: is a folder; expected a file name ending in {', '.join(PLOT_SUFFIXES)}"
+        )
     if p.suffix.lower() not in PLOT_SUFFIXES:
         raise ConfigError(f"--plot {p}: suffix {p.suffix!r}; expected one of {', '.join(PLOT_SUFFIXES)}")
-    if not p.parent.is_dir():
-        raise ConfigError(f"--plot {p}: folder {p.parent} does not exist")
     from uwbswarm.io.outputs import check_parent
 
     try:
@@ -219,6 +222,7 @@ def save_plot(fig: Figure, path: str | Path, title: str, caption: str, table: st
     """
     p = check_plot_path(path)
     try:
+        p.parent.mkdir(parents=True, exist_ok=True)
         if p.suffix.lower() != ".html":
             fig.savefig(p, dpi=110)
             return p

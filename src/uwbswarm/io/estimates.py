@@ -67,14 +67,17 @@ def check_output(
     none of the command's ``inputs``, and that a bag there (``.bag``, or the ROS 2 folder of ``.db3`` /
     ``.mcap``) is one uwbswarm wrote: a recording, or any other folder, is never replaced."""
     p = Path(path)
+    ros2 = p.suffix.lower() in ROS2_SUFFIXES
+    if p.is_dir() and not ros2:
+        # Before the suffix: a folder's name has none, and "unknown output format ''" hid what it was.
+        bag = [s for s in suffixes if s in ROS2_SUFFIXES]
+        hint = f" (a ROS 2 bag as that folder is named by its storage: {p}{' or '.join(bag)})" if bag else ""
+        raise ConfigError(f"{p}: is a folder; expected a file name ending in {', '.join(suffixes)}{hint}")
     if p.suffix.lower() not in suffixes:
         raise ConfigError(f"{p}: unknown output format {p.suffix!r}; expected one of {', '.join(suffixes)}")
-    target = p.with_suffix("") if p.suffix.lower() in ROS2_SUFFIXES else p
-    if p.suffix.lower() in ROS2_SUFFIXES:
-        if target.exists() and not target.is_dir():
-            raise ConfigError(f"{p}: the ROS 2 bag folder {target} exists and is not a folder")
-    elif p.is_dir():
-        raise ConfigError(f"{p}: is a folder; expected a file name")
+    target = p.with_suffix("") if ros2 else p
+    if ros2 and target.exists() and not target.is_dir():
+        raise ConfigError(f"{p}: the ROS 2 bag folder {target} exists and is not a folder")
     for given in inputs:
         if given is not None and target.exists() and Path(given).exists():
             source = Path(given).parent if Path(given).name == "metadata.yaml" else Path(given)
