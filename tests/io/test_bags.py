@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import re
 from pathlib import Path
 
 import numpy as np
@@ -239,6 +240,33 @@ def test_truncated_ros2_storage_names_the_bag(bags: dict[str, Path], tmp_path: P
     with pytest.raises(DatasetError, match="cannot read the bag") as err:
         read_bag(copy)
     assert str(copy) in str(err.value)
+
+
+@pytest.mark.parametrize("cut", ["mid-line", "at a line end", "a bad flow list"])
+def test_broken_ros2_metadata_is_one_line_naming_it(bags: dict[str, Path], tmp_path: Path, cut: str) -> None:
+    """A metadata.yaml cut short or mistyped: one line naming that file and, for a YAML error, its line (it
+    was the parser's dump over eight lines, naming no line of the file)."""
+    import shutil
+
+    copy = tmp_path / "meta_ros2"
+    shutil.copytree(bags["ros2"], copy)
+    meta = copy / "metadata.yaml"
+    text = meta.read_text()
+    lines = text.splitlines(keepends=True)
+    broken = {
+        "mid-line": "".join(lines[:13]) + lines[13][:6],  # in a key ("  message_count: 12")
+        "at a line end": "".join(lines[:3]),
+        "a bad flow list": "rosbag2_bagfile_information:\n  version: [5\n  storage_identifier: sqlite3\n",
+    }[cut]
+    meta.write_text(broken)
+    said = {
+        "mid-line": r"not valid YAML at line 14, column \d+: could not find expected ':'",
+        "at a line end": r"metadata key is missing",
+        "a bad flow list": r"not valid YAML at line 3, column 21: expected ',' or '\]'",
+    }[cut]
+    with pytest.raises(DatasetError, match=f"^{re.escape(str(meta))}: .*{said}") as err:
+        read_bag(copy)
+    assert "\n" not in str(err.value)
 
 
 # --- the shared TIERS recordings ------------------------------------------------------------------------

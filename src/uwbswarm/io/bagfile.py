@@ -134,6 +134,31 @@ def bag_path(path: str | Path) -> Path:
     return p
 
 
+def _metadata_problem(path: Path, err: Exception) -> str | None:
+    """One line for a ROS 2 bag whose ``metadata.yaml`` is broken, naming that file (and the line and column
+    of a YAML error): rosbags' own message is the parser's dump over several lines, or names no file. None
+    when the folder's metadata is not what failed."""
+    import yaml  # type: ignore[import-untyped]
+
+    meta = path / "metadata.yaml" if path.is_dir() else None
+    if meta is None or not meta.is_file():
+        return None
+    try:
+        yaml.load(meta.read_text(encoding="utf-8", errors="replace"), Loader=yaml.SafeLoader)
+    except yaml.MarkedYAMLError as bad:
+        mark = bad.problem_mark or bad.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        what = " ".join(str(bad.problem or bad.context or "").split())
+        return f"{meta}: not valid YAML{where}: {what} (cut short or edited by hand?)"
+    except yaml.YAMLError as bad:
+        return f"{meta}: not valid YAML: {' '.join(str(bad).split())}"
+    except OSError:
+        return None
+    if "metadata" in str(err):  # it parses, but rosbags misses a key ("A metadata key is missing ...")
+        return f"{meta}: {' '.join(str(err).split())} (cut short or edited by hand?)"
+    return None
+
+
 @contextmanager
 def open_bag(path: Path) -> Iterator[AnyReader]:
     """An open AnyReader; any failure of the container becomes one DatasetError naming the file."""
@@ -162,7 +187,7 @@ def open_bag(path: Path) -> Iterator[AnyReader]:
         reader = AnyReader([path], default_typestore=store)
         reader.open()
     except errors as err:
-        raise DatasetError(f"{path}: cannot read the bag: {err}") from err
+        raise DatasetError(_metadata_problem(path, err) or f"{path}: cannot read the bag: {err}") from err
     try:
         yield reader
     except errors as err:
