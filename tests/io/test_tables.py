@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -114,6 +115,24 @@ def test_inter_and_truth_tables(tmp_path: Path) -> None:
         TruthTable.from_frame(pd.DataFrame({"epoch": [1], "tag_id": [1], "x": [0.0]}))
     write_table(pd.DataFrame({"a": [1]}), tmp_path / "deep" / "a.csv")
     assert (tmp_path / "deep" / "a.csv").is_file()
+
+
+@pytest.mark.parametrize(
+    ("columns", "said"),
+    [
+        (
+            ["anchor_id", "x", "y", "z"],
+            r"no tag_id column \(anchor_id, x, y, z: it looks like an anchors table\)",
+        ),
+        (["t", "x", "y", "z"], r"no tag_id column; a truth table has tag_id, x, y, z"),
+    ],
+)
+def test_truth_without_tag_ids_names_that_column(columns: list[str], said: str) -> None:
+    """A truth table needs no time column (one place per tag at rest), so an anchors table given as the
+    truth lacks its tag_id, not a time: it said "no time column; expected 'epoch' or 't'"."""
+    frame = pd.DataFrame({c: [1.0, 2.0] for c in columns})
+    with pytest.raises(DatasetError, match=f"^anchors.csv: {said}.*found {re.escape(str(columns))}$"):
+        TruthTable.from_frame(frame, source="anchors.csv")
 
 
 @pytest.mark.parametrize(

@@ -635,7 +635,19 @@ class TruthTable:
     def from_frame(cls, frame: pd.DataFrame, source: str = "truth") -> TruthTable:
         """Validate columns and dtypes."""
         frame = frame.copy()
-        if any(c in frame.columns for c in _TIME_COLUMNS) or "tag_id" not in frame.columns:
+        if "tag_id" not in frame.columns:
+            # Said before the time column: a truth needs none (one place per tag at rest), so "no time
+            # column" named the wrong thing for an anchors table given as the truth.
+            looks = (
+                " (anchor_id, x, y, z: it looks like an anchors table)"
+                if "anchor_id" in frame.columns
+                else ""
+            )
+            raise DatasetError(
+                f"{source}: no tag_id column{looks}; a truth table has tag_id, x, y, z (m), with epoch or t "
+                f"for a path or without for one place per tag at rest; found {list(frame.columns)}"
+            )
+        if any(c in frame.columns for c in _TIME_COLUMNS):
             _coerce_keys(frame, source)
         _require(frame, ("tag_id", "x", "y", "z"), source)
         _coerce(frame, "tag_id", "int64", source)
