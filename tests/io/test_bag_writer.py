@@ -208,9 +208,22 @@ def test_bag_convert_of_a_bag_of_poses_alone_writes_its_truth(
     truth = pd.read_csv(out / "truth.csv")
     assert truth["tag_id"].tolist() == [6] * 5 and np.allclose(truth["x"], np.arange(5.0) + 6)
     capsys.readouterr()
-    # Without a pose source to read, no UWB topic is still an error; so is a topic pattern that matches none.
-    assert main(["bag", "convert", str(target), "-o", str(tmp_path / "none")]) == 1
-    assert "matches no topic" in capsys.readouterr().err
+    # Without a pose source named, the estimate topics are the truth of the tags their names carry (it was
+    # "topic pattern ... matches no topic", with no word of the pose topics or --truth).
+    assert main(["bag", "convert", str(target), "-o", str(tmp_path / "own")]) == 0
+    assert "truth from the bag's estimate topics: /uwbswarm/tag5/pose -> tag 5, " in capsys.readouterr().out
+    own = pd.read_csv(tmp_path / "own" / "truth.csv")
+    assert own.groupby("tag_id").size().to_dict() == {5: 4, 6: 5}  # the NaN row is not in the bag
+    # Several trajectories of a tag (one per channel): which is the truth is the user's, and the one error
+    # line names the pose topics and --truth.
+    channels = tmp_path / "channels.bag"
+    write_estimates_bag(pd.concat([_table().assign(channel=2), _table().assign(channel=3)]), channels)
+    assert main(["bag", "convert", str(channels), "-o", str(tmp_path / "none")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "matches no topic" in err and "/uwbswarm/ch2/tag5/pose, " in err
+    assert "(a bag of poses alone is read as truth with --truth TOPIC=ID)" in err
+    assert not (tmp_path / "none").exists()
+    # A topic pattern that matches none is still an error.
     argv = ["bag", "convert", str(target), "-o", str(tmp_path / "typo"), "--truth", "/uwbswarm/tag6/pose=6"]
     assert main([*argv, "--topic-pattern", "/typo/{a}/{b}"]) == 1
     assert "'/typo/{a}/{b}' matches no topic" in capsys.readouterr().err

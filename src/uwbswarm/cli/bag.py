@@ -136,6 +136,15 @@ def _run_convert(args: argparse.Namespace) -> int:
         from uwbswarm.errors import ConfigError
 
         raise ConfigError(f"{out}: exists and is not a folder")
+    own: dict[str, int] = {}
+    if not (args.truth or args.anchor or args.map or args.topic_pattern):
+        from uwbswarm.io.bag_estimates import estimate_truth_topics
+
+        # A bag of uwbswarm's estimates alone (solve -o fixes.bag) names its tags in its topics: those are
+        # its truth (it failed with "topic pattern ... matches no topic").
+        own = estimate_truth_topics(args.bag)
+        if own:
+            args = argparse.Namespace(**{**vars(args), "truth": list(own.items())})
     tables = read_bag_args(args, need_ranges=False)
     # Everything is read before anything is written, and the files go in together: a bad bag or a failed
     # write leaves the folder as it was.
@@ -167,9 +176,17 @@ def _run_convert(args: argparse.Namespace) -> int:
             f"{'them' if len(stale) > 1 else 'it'} or convert into an empty folder",
             file=sys.stderr,
         )
+    said = (
+        "truth from the bag's estimate topics: "
+        + ", ".join(f"{topic} -> tag {tag}" for topic, tag in own.items())
+        + " (--truth TOPIC=ID names others)"
+        if own
+        else ""
+    )
     summary = {
         "bag": str(tables.path),
         "output": [str(p) for p in written],
+        "notes": [said] if said else [],
         "time": tables.time.value,
         "range_messages": tables.n_messages,
         "measurements": len(tables.inter.frame),
@@ -207,6 +224,8 @@ def _run_convert(args: argparse.Namespace) -> int:
     for what, topics in groups.items():
         shown = ", ".join(topics[:3]) + (f" and {len(topics) - 3} more" if len(topics) > 3 else "")
         print(f"  header stamps disagree with the receive time on {shown}: {what}")
+    if said:
+        print(f"  {said}")
     return 0
 
 

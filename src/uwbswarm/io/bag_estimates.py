@@ -26,11 +26,12 @@ import pandas as pd
 
 from uwbswarm.errors import DatasetError
 from uwbswarm.io.bag_messages import bag_index, deserialized
+from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES
 from uwbswarm.io.bag_writer import STRING_TYPE
 from uwbswarm.io.bagcols import NS_PER_S, ns_to_seconds
-from uwbswarm.io.bagfile import bag_path, open_bag
+from uwbswarm.io.bagfile import RANGE_TYPE, bag_path, open_bag
 
-__all__ = ["read_estimates_bag"]
+__all__ = ["estimate_truth_topics", "read_estimates_bag"]
 
 POSE_COV_TYPE = "geometry_msgs/msg/PoseWithCovarianceStamped"
 _TOPIC = re.compile(r"^/uwbswarm/(?:run(?P<run>[^/]+)/)?(?:ch(?P<channel>-?\d+)/)?tag(?P<tag_id>-?\d+)/pose$")
@@ -76,6 +77,20 @@ def _messages(bag: Path) -> tuple[dict[str, str], Callable[[list[str]], list[tup
         return out
 
     return types, from_rosbags
+
+
+def estimate_truth_topics(path: str | Path) -> dict[str, int]:
+    """The pose topics of a bag of estimates alone (what ``solve -o fixes.bag`` writes), by the tag id their
+    names carry (``/uwbswarm/tag5/pose`` -> 5): the truth ``bag convert`` reads from such a bag when no pose
+    source is named. Empty when the bag holds a UWB topic (Range or nlink_parser: the ranges are what it
+    is for), or a tag has several trajectories (run or channel levels: which is the truth is the user's)."""
+    types, _ = _messages(bag_path(path))
+    if any(ty == RANGE_TYPE or ty in NLINK_RANGE_TYPES for ty in types.values()):
+        return {}
+    found = {t: m for t, ty in types.items() if ty == POSE_COV_TYPE and (m := _TOPIC.match(t)) is not None}
+    if any(m["run"] is not None or m["channel"] is not None for m in found.values()):
+        return {}
+    return {t: int(m["tag_id"]) for t, m in sorted(found.items())}
 
 
 def read_estimates_bag(path: str | Path) -> pd.DataFrame:

@@ -244,9 +244,17 @@ class _Plan:
         no_uwb = not found and not nlink and topic_pattern is None
         ranges_asked = not poses_only and (need_ranges or not no_uwb)
         if not matched and ranges_asked and (topic_pattern is not None or not nlink):
+            poses = sorted(t for t, ty in types.items() if ty in POSE_TYPES or ty == TF_TYPE)
+            # A bag of poses alone (mocap, or estimates): what it holds, and how it is read.
+            hint = (
+                f"; pose topics found: {', '.join(poses[:8])}{' ...' if len(poses) > 8 else ''} (a bag of "
+                "poses alone is read as truth with --truth TOPIC=ID)"
+                if poses and not found and not nlink
+                else ""
+            )
             raise DatasetError(
                 f"{bag}: topic pattern {topic_pattern or DEFAULT_TOPIC_PATTERN!r} matches no topic; Range "
-                f"topics found: {found or 'none'}; nlink_parser topics found: {nlink or 'none'}"
+                f"topics found: {found or 'none'}; nlink_parser topics found: {nlink or 'none'}{hint}"
             )
         wrong = sorted(f"{t} ({types[t]})" for t in matched if types[t] != RANGE_TYPE)
         if wrong:
