@@ -243,3 +243,23 @@ def test_prior_mean_of_the_common_bias_over_anchors_in_one_plane() -> None:
     box, notes = ranges(_table())
     np.testing.assert_allclose(box, ranges(_table(), tag_bias=0.0)[0], atol=1e-9)
     assert any("measured as the run goes" in n for n in notes)
+
+
+def test_anchors_in_millimetres_stop_the_run_within_the_first_ranges() -> None:
+    """As solve refuses them before solving: within its first 100 ranges live names the slip in one line,
+    rather than run on with every fix TOO_FEW_RANGES."""
+    from uwbswarm.errors import DatasetError
+    from uwbswarm.live.pipeline import UNITS_CHECK_RANGES
+
+    frames, _ = _scene_bytes(FrameKind.ANCHOR, tags=2, frames=40)
+    mm = Anchors(np.arange(1, 9, dtype=np.int64), ANCHORS_M * 1000.0)
+    pipe = Pipeline([Collect()], mm, EstimatorConfig(track="none"))
+    fed = 0
+    with pytest.raises(DatasetError, match=r"anchors table \(--anchors\) are .* apart: state both in metres"):
+        for data in frames:
+            pipe.feed(Chunk(data, 0.0))
+            fed += 1
+    assert fed * 2 * 8 <= 2 * UNITS_CHECK_RANGES  # within its first ranges (8 per tag and frame at most)
+    ok = Pipeline([Collect()], _table(), EstimatorConfig(track="none"))
+    for data in frames:
+        ok.feed(Chunk(data, 0.0))

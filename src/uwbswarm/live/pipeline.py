@@ -51,6 +51,10 @@ __all__ = ["Pipeline", "PipelineStats", "RunSummary", "run_live"]
 
 log = logging.getLogger(__name__)
 
+#: Ranges after which live checks its anchors' units against them, as solve does before solving: 100
+#: ranges come within the first second of a LinkTrack tag, and the longest of them tells metres from mm.
+UNITS_CHECK_RANGES = 100
+
 
 # Anchors reported by the device that differ from the table by more than this are logged (m).
 _ANCHOR_MISMATCH_M = 0.05
@@ -176,6 +180,8 @@ class Pipeline:
         self._table = anchors
         self._estimator: Estimator | None = None
         self._max_range = float("inf")
+        # The longest range so far and how many, for the units check (_check_units).
+        self._longest, self._seen = 0.0, 0
         self.anchor_ids: npt.NDArray[np.int64] | None = None
         self.anchor_positions: FloatArray | None = None
         if anchors is not None:
@@ -333,6 +339,23 @@ class Pipeline:
             return None
         return self._publish(fr, "bag", rows.arrival, rows.t, 0.0, t_ranges)
 
+    def _check_units(self, ranges: FloatArray) -> None:
+        """Once :data:`UNITS_CHECK_RANGES` ranges have come, the anchors against them as ``solve`` checks
+        them (:func:`uwbswarm.pipeline.solve.unit_mismatch`): anchors in mm against ranges in m stop the run
+        with one line, rather than run on with every fix TOO_FEW_RANGES."""
+        if self._seen >= UNITS_CHECK_RANGES or self.anchor_positions is None:
+            return
+        ok = ranges[np.isfinite(ranges) & (ranges > 0.0)]
+        if not ok.size:
+            return
+        self._longest, self._seen = max(self._longest, float(ok.max())), self._seen + int(ok.size)
+        if self._seen >= UNITS_CHECK_RANGES:
+            from uwbswarm.pipeline.solve import unit_mismatch
+
+            where = "the anchors table (--anchors)" if self._table is not None else "the device's anchors"
+            for said in unit_mismatch(np.array([self._longest]), self.anchor_positions, where):
+                log.warning("%s", said)
+
     def _publish(
         self,
         fr: FrameRanges,
@@ -343,6 +366,7 @@ class Pipeline:
         t_ranges: float,
     ) -> FixBatch:
         assert self._estimator is not None and self.anchor_ids is not None
+        self._check_units(fr.ranges)
         # A stated common bias first: a range no longer than it is no range either. (One measured as the run
         # goes is the estimator's.)
         bias = self.config.tag_bias or 0.0
