@@ -171,3 +171,13 @@ def test_fix_results_become_estimates() -> None:
         np.arange(4), key="t"
     )
     assert one.positions.shape == (4, 1, 3) and one.tag_ids.tolist() == [1]
+
+
+def test_a_tag_tag_range_carries_its_noise_link_and_the_pair_mean_of_common_biases() -> None:
+    from uwbswarm.estimate import inter_range_sigma
+
+    # Two tags alike at 0.2 m: their mean has variance 0.2² / 2.
+    assert inter_range_sigma(0.05, 0.1, 0.2) == pytest.approx(np.sqrt(0.05**2 + 0.1**2 + 0.02))
+    # One deviation per tag: the mean of their squares stands for a pair's.
+    assert inter_range_sigma(0.05, 0.0, np.array([0.1, 0.3])) == pytest.approx(np.sqrt(0.05**2 + 0.025))
+    assert inter_range_sigma(0.05, 0.0, 0.0) == pytest.approx(0.05)

@@ -60,6 +60,7 @@ __all__ = [
     "Status",
     "bias_covariance",
     "check_stated_bias",
+    "inter_range_sigma",
     "layout_extent",
     "link_spread",
     "noise_scale",
@@ -90,10 +91,11 @@ COMMON_BIAS_SIGMA_M = 0.25
 #: anchors toward their plane, which costs more than one below it by as much (``benchmarks/bench_honesty.py``,
 #: tripods: 1.13 m 3-D on unbiased ranges against 0.75 m with +0.25 m left in).
 COMMON_BIAS_MEAN_M = 0.2
-#: Largest magnitude of a stated bias common to a tag's links (``--tag-bias``, ``--bias-mean``), m: ten
-#: times the largest the real sets above show per tag (+0.44 m), and the bound a network calibration puts on
-#: a node's delay. Beyond it a stated value is a slip of unit or sign, and over coplanar anchors, whose
-#: ranges cannot contradict it, it would move every fix by as much with status OK.
+#: Largest magnitude of a stated bias common to a tag's links (``--tag-bias``, ``--bias-mean``), m: about
+#: seven times the largest the real sets above show per tag (+0.44 m), and the bound a network calibration
+#: puts on a node's delay (``calibration.network_model.MAX_DELAY_M``). Beyond it a stated value is a slip of
+#: unit or sign, and over coplanar anchors, whose ranges cannot contradict it, it would move every fix by as
+#: much with status OK.
 MAX_STATED_BIAS_M = 3.0
 
 #: Rated line-of-sight range of the UWB modules, m: two-way ranging radios of this class reach a few hundred
@@ -115,6 +117,17 @@ MIN_RESIDUALS = 30
 #: Gaussian loses 0.006 % of its mass there (a scale 0.0 % low), while NLOS ranges, decimetres to metres
 #: long, fall outside it; at 3 the Gaussian's own tails would cost 2.7 % of the variance.
 NOISE_TRIM = 4.0
+
+
+def inter_range_sigma(sigma: float, link: float, common: float | FloatArray) -> float:
+    """The deviation a tracker gives a tag-tag range, m: its noise ``sigma``, its link's own steady part
+    ``link`` and the mean of its two tags' common biases (a half of each: for alike deviations ``common``,
+    the variance ``common² / 2``; with one per tag, the mean of their squares). No bias floor adds those
+    biases to a track, which holds its anchor ranges' alone, so they are weighed into the range itself: a
+    track pulled to fit tag-tag ranges read long by them said OK metres off (TIERS case 4 in 3-D, a floor
+    tag 1.65 m up at sigma_z 0.35 m)."""
+    each = np.asarray(common, dtype=np.float64)
+    return float(np.sqrt(sigma**2 + link**2 + 0.5 * float(np.mean(each**2))))
 
 
 def check_stated_bias(option: str, value: float | None) -> None:

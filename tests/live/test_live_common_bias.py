@@ -86,11 +86,16 @@ def test_online_bias_recovers_exact_residuals_and_refits_only_every_refresh() ->
     assert 5 not in online.standing() and online.bias([5]).tolist() == [0.0]
 
 
-def test_tag_tag_ranges_lose_the_mean_of_their_two_tags_biases() -> None:
+def test_tag_tag_ranges_lose_the_mean_of_their_two_tags_biases(monkeypatch: pytest.MonkeyPatch) -> None:
     """With tag-tag ranges the common bias is still measured from each tag's anchor ranges alone (as
     offline), taken off them, and the mean of two tags' biases comes off their tag-tag range."""
     est = Estimator(PLATE, EstimatorConfig(track=TrackMode.EKF))
     assert est.common_bias is not None
+    # Two tags with biases of their own (as measured), so that their mean differs from either.
+    own = {4: 0.1, 5: 0.3}
+    monkeypatch.setattr(
+        type(est.common_bias), "bias", lambda self, ids: np.array([own[int(i)] for i in np.atleast_1d(ids)])
+    )
     r = np.linalg.norm(np.array([0.5, 0.45, 1.2]) - PLATE, axis=1) + 0.3
     seen: list[tuple[tuple[int, int, float], ...]] = []
     track = est._track
@@ -102,9 +107,8 @@ def test_tag_tag_ranges_lose_the_mean_of_their_two_tags_biases() -> None:
     est._track = spy  # type: ignore[method-assign]
     fixes, _, _ = est.estimate(np.array([4, 5]), np.stack([r, r]), t_arrival=0.0, peers=((4, 5, 1.0),))
     assert est.common_bias is not None  # still measured
-    bias = est.common_bias.bias([4, 5])
-    assert fixes[0].ranges[0] == pytest.approx(r[0] - bias[0])
-    assert seen and seen[0][0][2] == pytest.approx(1.0 - 0.5 * float(bias.sum()))
+    assert fixes[0].ranges[0] == pytest.approx(r[0] - 0.1)
+    assert seen and seen[0][0][2] == pytest.approx(1.0 - 0.2)  # the mean of 0.1 and 0.3
 
 
 def test_non_flat_anchors_start_at_zero_and_keep_the_prior_mean_after() -> None:

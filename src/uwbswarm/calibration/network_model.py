@@ -28,6 +28,7 @@ from scipy.optimize import least_squares
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.calibration.links import LinkMeans
 from uwbswarm.choice import Choice
+from uwbswarm.estimate import MAX_STATED_BIAS_M
 
 __all__ = ["DENSE_PARAMS", "FINAL_LOSS", "MAX_DELAY_M", "MDS_PASSES", "RANK_TOL", "ROBUST_LOSS", "DelayModel"]
 
@@ -41,9 +42,10 @@ FINAL_LOSS = "linear"
 #: pulling the fit at all, which soft-L1 (whose pull saturates but stays) does not give; quadratic on the
 #: short side, where no NLOS link lies (:func:`_long_cauchy`).
 ROBUST_LOSS = "long_cauchy"
-#: Largest delay magnitude a node may take, m: ten times the biases of uncalibrated radios (a few
-#: decimetres); a node that needs more is not determined by its links.
-MAX_DELAY_M = 3.0
+#: Largest delay magnitude a node may take, m: the bound on any stated bias
+#: (:data:`uwbswarm.estimate.MAX_STATED_BIAS_M`, ten times the biases of uncalibrated radios); a node that
+#: needs more is not determined by its links.
+MAX_DELAY_M = MAX_STATED_BIAS_M
 #: Parameters up to which the fit uses a dense Jacobian and the exact trust-region step.
 DENSE_PARAMS = 600
 

@@ -83,12 +83,19 @@ def estimate_truth_topics(path: str | Path) -> dict[str, int]:
     """The pose topics of a bag of estimates alone (what ``solve -o fixes.bag`` writes), by the tag id their
     names carry (``/uwbswarm/tag5/pose`` -> 5): the truth ``bag convert`` reads from such a bag when no pose
     source is named. Empty when the bag holds a UWB topic (Range or nlink_parser: the ranges are what it
-    is for), or a tag has several trajectories (run or channel levels: which is the truth is the user's)."""
+    is for), a tag has several trajectories (run or channel levels: which is the truth is the user's), or
+    the bag holds another pose source (mocap, tf: that would be the truth meant)."""
     types, _ = _messages(bag_path(path))
     if any(ty == RANGE_TYPE or ty in NLINK_RANGE_TYPES for ty in types.values()):
         return {}
     found = {t: m for t, ty in types.items() if ty == POSE_COV_TYPE and (m := _TOPIC.match(t)) is not None}
     if any(m["run"] is not None or m["channel"] is not None for m in found.values()):
+        return {}
+    # Another pose source (a mocap topic, tf) is the truth a user would mean: never the estimates instead.
+    if any(
+        t not in found and ("Pose" in ty or "Odom" in ty or ty.startswith("tf2_msgs"))
+        for t, ty in types.items()
+    ):
         return {}
     return {t: int(m["tag_id"]) for t, m in sorted(found.items())}
 

@@ -19,7 +19,6 @@ from typing import TYPE_CHECKING
 
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES, register_nlink
-from uwbswarm.io.tables import bags_inside
 
 if TYPE_CHECKING:
     from rosbags.highlevel import AnyReader
@@ -98,6 +97,32 @@ def is_bag(path: str | Path) -> bool:
     if p.name == "metadata.yaml":
         return True
     return p.is_dir() and (p / "metadata.yaml").is_file()
+
+
+def bags_inside(folder: Path) -> str:
+    """What an error about ``folder`` (not a bag) adds: the bags inside it, or one level further down when
+    none is (a recording's folder holds ``ros1/`` and ``ros2/``, and ``ros2/`` its bag folder): "; the bag
+    inside it is ...", or how many and the first names."""
+
+    def within(path: Path) -> list[Path]:
+        try:
+            return sorted(p for p in path.iterdir() if p.name != "metadata.yaml" and is_bag(p))
+        except OSError:
+            return []
+
+    inside = within(folder)
+    if not inside:
+        try:
+            subs = sorted(p for p in folder.iterdir() if p.is_dir())
+        except OSError:
+            return ""
+        inside = [b for sub in subs for b in within(sub)]
+    if not inside:
+        return ""
+    if len(inside) == 1:
+        return f"; the bag inside it is {inside[0]}"
+    shown = ", ".join(str(p.relative_to(folder)) for p in inside[:5]) + (", ..." if len(inside) > 5 else "")
+    return f"; it holds {len(inside)} bags: {shown}"
 
 
 def topic_regex(pattern: str) -> re.Pattern[str]:

@@ -74,26 +74,6 @@ GROUP_COLUMNS = ("run",)
 TABLE_SUFFIXES = (".csv", ".tsv", ".parquet", ".ndjson")
 
 
-def bags_inside(folder: Path) -> str:
-    """What an error about ``folder`` (not a bag) adds: the bags right inside it, if any ("; the bag inside
-    it is ..."), as a ROS 2 recording's parent folder (``ros2/``) holds its bag folder."""
-    try:
-        inside = sorted(
-            p
-            for p in folder.iterdir()
-            if (p.is_dir() and (p / "metadata.yaml").is_file())
-            or (p.is_file() and p.suffix.lower() == ".bag")
-        )
-    except OSError:
-        return ""
-    if not inside:
-        return ""
-    if len(inside) == 1:
-        return f"; the bag inside it is {inside[0]}"
-    shown = ", ".join(p.name for p in inside[:5]) + (", ..." if len(inside) > 5 else "")
-    return f"; it holds {len(inside)} bags: {shown}"
-
-
 def read_table(path: str | Path) -> pd.DataFrame:
     """Read a CSV, TSV, Parquet or NDJSON file into a DataFrame, by suffix; errors name the path. NDJSON is
     an estimate table as ``solve`` or ``live`` write it (:func:`uwbswarm.io.estimates.read_ndjson`).
@@ -109,6 +89,8 @@ def read_table(path: str | Path) -> pd.DataFrame:
     if path.is_dir():
         if (path / "metadata.yaml").is_file():
             raise DatasetError(f"{path}: a ROS 2 bag, not a table ({listed})")
+        from uwbswarm.io.bagfile import bags_inside  # here: reading a table need not load the bag modules
+
         raise DatasetError(
             f"{path}: a folder, not a table ({listed}); a ROS 2 bag folder holds a metadata.yaml, and this "
             f"one has none{bags_inside(path)}"

@@ -55,7 +55,7 @@ the filters use).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -67,6 +67,7 @@ from uwbswarm.estimate import (
     OnlineNoiseScale,
     Status,
     bias_covariance,
+    inter_range_sigma,
     seen_unknowns,
     status_names,
     valley_bend,
@@ -138,8 +139,8 @@ class Estimator:
             max_gap=config.max_gap_s,
             max_age=config.max_age_s,
             side=None if self.side is None else self.side.value,
-            # A tag-tag range's own deviation: no floor adds its biases to a track (solve's _inter_sigma).
-            inter_sigma=float(np.sqrt(config.sigma_m**2 + link**2 + 0.5 * common**2)),
+            # A tag-tag range's own deviation (at the prior scale here; each chunk's at the scale measured).
+            inter_sigma=inter_range_sigma(config.sigma_m, link, common),
         )
         tracking = config.track is TrackMode.EKF
         self._tracks = StreamTracker(self.anchors, track_opts) if tracking else None
@@ -526,6 +527,10 @@ class Estimator:
         if self.config.screen:
             use &= np.where(solved[:, None], fix.used, True)  # withhold what the robust solver excluded
         rows, cols = np.nonzero(use)
+        if self._noise is not None and pairs:
+            # Tag-tag ranges at the noise scale measured so far, as the anchor ranges get it.
+            link, common = self.config.bias_sigma
+            tr.opts = replace(tr.opts, inter_sigma=inter_range_sigma(self.sigma_m, link, common))
         chunk = RangeStream(
             np.full(len(rows), t),
             slots[rows],

@@ -156,9 +156,10 @@ def solve_honestly(
             if scale is not None and scale > MAX_SIGMA_M:
                 raise DatasetError(
                     f"{source}: the ranges do not fit the anchors: their noise scale, measured from the "
-                    f"per-fix residuals, is {scale:.3g} m, beyond {MAX_SIGMA_M:g} m (ten times the radios' "
-                    "rated accuracy); check that tag_id and anchor_id are not swapped, that the anchors "
-                    "table and its ids are this run's, and that both are in metres (--sigma states a scale)"
+                    f"per-fix residuals, is {scale:.3g} m, beyond {MAX_SIGMA_M:g} m "
+                    f"({MAX_SIGMA_M / DEFAULT_SIGMA_M:g} times the radios' rated accuracy); check that "
+                    "tag_id and anchor_id are not swapped, that the anchors table and its ids are this "
+                    "run's, and that both are in metres (--sigma states a scale)"
                 )
             if resid is not None:
                 said.extend(anchor_misfits(resid, g.anchor, g.tag * len(anchors.ids) + g.anchor, anchors.ids))

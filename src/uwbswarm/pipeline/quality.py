@@ -689,9 +689,9 @@ def finish_quality(
     count = sum(u[1] for u in unseen)
     if count:
         said.append(
-            f"{count} estimates UNOBSERVABLE: the ranges leave a direction of the position undetermined (a "
-            "tag in coplanar anchors' plane, where no range sees its height), so their covariance is not "
-            "finite and their sigma columns are empty"
+            f"{count} estimates UNOBSERVABLE: the ranges leave a direction of the position undetermined "
+            "(e.g. a tag in coplanar anchors' plane, where no range sees its height), so their covariance is "
+            "not finite and their sigma columns are empty"
         )
     return [u[0] for u in unseen], said
 

@@ -36,7 +36,14 @@ import numpy.typing as npt
 
 from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.errors import ConfigError, DatasetError
-from uwbswarm.estimate import RATED_RANGE_M, Estimates, Status, layout_extent, plausible_max_range
+from uwbswarm.estimate import (
+    RATED_RANGE_M,
+    Estimates,
+    Status,
+    inter_range_sigma,
+    layout_extent,
+    plausible_max_range,
+)
 from uwbswarm.pipeline.calibrate import calibrate_delays, calibrates
 from uwbswarm.pipeline.honest import flight_for_smoother, solve_honestly
 from uwbswarm.pipeline.inputs import (
@@ -335,7 +342,9 @@ UNIT_MISMATCH_GROSS_FRACTION = 0.5
 def unit_mismatch(r: FloatArray, anchors: FloatArray, anchors_source: str) -> list[str]:
     """A note when no range reaches two anchors at once: a tag r_i and r_j from two anchors d apart has
     r_i + r_j >= d, so with every range shorter than half the closest pair's distance no place is near
-    two anchors (a track may still follow one anchor at a time, so this is said, not refused). Anchors in
+    two anchors (a track may still follow one anchor at a time, so this is said, not refused here; the
+    noise scale such ranges measure usually stops the solve after, :data:`uwbswarm.estimate.MAX_SIGMA_M`,
+    unless ``--sigma`` states one). Anchors in
     millimetres or centimetres against ranges in metres read so; :data:`UNIT_MISMATCH_RATIO` times apart
     or more, that is an error (DatasetError)."""
     ok = r[np.isfinite(r) & (r > 0)]
@@ -632,15 +641,11 @@ def _cluster_floor(opts: SolveOptions) -> tuple[float, float | FloatArray] | Non
 
 
 def _inter_sigma(opts: SolveOptions, sigma: float) -> float:
-    """The deviation a tracker gives a tag-tag range, m: its noise, its link's own steady part and the mean
-    of its two tags' common biases (a half of each; its variance half a tag's, for alike deviations). The
-    bias floor that :func:`uwbswarm.pipeline.quality.finish_quality` adds to a track sees the anchor ranges
-    alone, so these biases would otherwise not be in a track at all, and a track pulled to fit tag-tag
-    ranges read long by them said OK metres off (TIERS case 4 in 3-D: a floor tag 1.65 m up at sigma_z
-    0.35 m)."""
+    """The deviation the trackers give a tag-tag range (:func:`uwbswarm.estimate.inter_range_sigma`), at
+    the bias priors (each tag's estimated deviation where its bias was estimated)."""
     link, common = bias_priors(opts)
-    each = np.asarray(common if opts.tag_bias_sigma is None else opts.tag_bias_sigma, dtype=np.float64)
-    return float(np.sqrt(sigma**2 + link**2 + 0.5 * float(np.mean(each**2))))
+    each = common if opts.tag_bias_sigma is None else np.asarray(opts.tag_bias_sigma, dtype=np.float64)
+    return inter_range_sigma(sigma, link, each)
 
 
 def _known_heights(heights: FloatArray | None, opts: SolveOptions) -> FloatArray | float | None:
@@ -823,6 +828,7 @@ def _track(
         return res.smoothed if res.smoothed is not None else res.filtered
 
     est = run(stream, first_q)
+    stated_x0 = x0  # places the user states: the delay calibration's known geometry (joint fixes are not)
     if len(g.inter_r) and asynchronous and x0 is None:
         started = _cluster_starts(g, rows, col, block_anchors, tags, opts, sigma, out_t, max_age, est)
         if started is not None:
@@ -832,7 +838,7 @@ def _track(
             scored.clear()
             est = run(stream, first_q)
     if known:
-        est = calibrate_delays(g, block_anchors, stream, est, run, x0, sigma, notes)
+        est = calibrate_delays(g, block_anchors, stream, est, run, stated_x0, sigma, notes)
     if first_q is not None and len(used_q) == 1:
         est = run(stream)  # nothing calibrated: the q from the innovations of the ranges as they are
     if opts.q is None and k:
@@ -879,8 +885,10 @@ def _cluster_starts(
     A tracker starts a tag from a fix of its own anchor ranges, or from them and the tags already tracked
     (:meth:`uwbswarm.tracking.windowed.WindowedFixes.cooperative_fix`); a cluster whose every tag sees too
     few anchors (3 in 3-D) never starts, though the joint solve places it. The joint solve runs over the
-    first output times, then four times as many, until each such tag has its start. A start's sigma is its
-    covariance's largest axis."""
+    first output times, then four times as many, until each such tag has its start (an OK fix with a finite
+    covariance, whose residual test it passed). A start's sigma is its covariance's largest axis, widened by
+    the motion inside the window as a tracker's own start fix is. These are starts, not known places: the
+    delay calibration never takes them for its known geometry (their ranges hold the biases it measures)."""
     unplaced = ~np.isfinite(est.positions).all(axis=-1).any(axis=0)
     if not unplaced.any():
         return None
@@ -889,17 +897,25 @@ def _cluster_starts(
     n = min(_CLUSTER_START_EPOCHS, len(out_t))
     while True:
         sol = _joint_window(g, rows, col, block_anchors, k, opts, sigma, out_t[:n], max_age)
-        ok = (sol.status == Status.OK) & np.isfinite(sol.positions).all(axis=-1)
+        ok = (
+            (sol.status == Status.OK)
+            & np.isfinite(sol.positions).all(axis=-1)
+            & np.isfinite(sol.covariance).all(axis=(-1, -2))
+        )
         if ok[:, unplaced].any(axis=0).all() or n == len(out_t):
             break
         n = min(4 * n, len(out_t))
     found = [kk for kk in np.flatnonzero(unplaced).tolist() if ok[:, kk].any()]
     if not found:
         return None
+    from uwbswarm.tracking.windowed import START_VELOCITY_SIGMA
+
+    motion = (START_VELOCITY_SIGMA * max_age) ** 2
     for kk in found:
         first = int(np.flatnonzero(ok[:, kk])[0])
         x0[kk], t0[kk] = sol.positions[first, kk], out_t[first]
-        s0[kk] = float(np.sqrt(np.linalg.eigvalsh(sol.covariance[first, kk])[-1]))
+        # Widened by the motion inside the window, as a tracker's own start fix is (tracking.windowed).
+        s0[kk] = float(np.sqrt(np.linalg.eigvalsh(sol.covariance[first, kk])[-1] + motion))
     note = (
         f"tags {tags[found].tolist()}: tracks started from joint fixes of their anchor and tag-tag ranges "
         "(their own anchor ranges start none)"
