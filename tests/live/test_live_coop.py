@@ -184,3 +184,21 @@ def test_cli_replay_with_coop(tmp_path: Path, capsys: pytest.CaptureFixture[str]
         assert np.linalg.norm([r["x"] - truth[n, SPARSE_TAG, 0], r["y"] - truth[n, SPARSE_TAG, 1],
                                r["z"] - truth[n, SPARSE_TAG, 2]]) < TOL_COOP_M  # fmt: skip
     assert {r["status"] for r in without if r["tag"] == SPARSE_TAG} == {"TOO_FEW_RANGES"}
+
+
+def test_a_region_wider_than_the_anchor_layout_is_not_ok(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With --coop no valley bend is taken (tag-tag ranges shape the valleys), but a track whose 95 % region
+    spans more than the anchors' whole layout has no determined place: ILL_CONDITIONED, not OK (a track's
+    first updates after a start from a barely observed joint fix said OK at sigmas of 1e5 m)."""
+    est = Estimator(ANCHORS_M, EstimatorConfig(track=TrackMode.EKF, coop=True))
+    sure, wide = np.diag([0.04, 0.04, 0.09]), np.eye(3) * 1e10
+
+    def tracked(tag_ids: np.ndarray, *_: object) -> tuple[np.ndarray, ...]:
+        k = len(tag_ids)
+        cov = np.stack([sure, wide][:k])
+        return np.tile([6.0, 4.0, 3.0], (k, 1)), cov, np.zeros((k, 3)), np.full(k, 8), np.zeros(k, np.int64)
+
+    monkeypatch.setattr(est, "_track", tracked)
+    row = np.linalg.norm(np.array([6.0, 4.0, 3.0]) - ANCHORS_M, axis=1)
+    fixes, _, _ = est.estimate(np.array([1, 2]), np.stack([row, row]), 0.0)
+    assert [f.status for f in fixes] == ["OK", "ILL_CONDITIONED"]

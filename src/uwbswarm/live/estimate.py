@@ -63,11 +63,13 @@ import numpy.typing as npt
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.errors import ConfigError
 from uwbswarm.estimate import (
+    CHI2_95,
     MAX_VALLEY_ARC_RAD,
     OnlineNoiseScale,
     Status,
     bias_covariance,
     inter_range_sigma,
+    layout_extent,
     seen_unknowns,
     status_names,
     valley_bend,
@@ -129,6 +131,7 @@ class Estimator:
         #: whether it is the default of one horizontal plane rather than the configured one.
         self.side: Side | None = Side.parse(config.side) if config.side else default_side(self.anchors)
         self._mirror_plane = mirror_plane(self.anchors)  # fixed anchors: once, not per frame
+        self._extent = layout_extent(self.anchors)
         self.side_is_default = config.side is None and self.side is not None
         self._last_t: dict[int, float] = {}
         self._rate: dict[int, float] = {}
@@ -469,6 +472,16 @@ class Estimator:
             covariances = covariances + extra
             codes = np.where(
                 (codes == Status.OK) & (arc > MAX_VALLEY_ARC_RAD), int(Status.ILL_CONDITIONED), codes
+            )
+        else:
+            # Joint fixes' valleys are their tag-tag ranges' too, so no bend is taken; but a 95 % region
+            # wider than the whole anchor layout is no determined place (a track's first updates after a
+            # start from a joint fix of a barely observed tag: sigmas of 1e5 m on TIERS case 4, said OK).
+            wide = np.sqrt(np.nan_to_num(np.linalg.eigvalsh(np.nan_to_num(covariances))[:, -1], nan=0.0))
+            codes = np.where(
+                (codes == Status.OK) & (np.sqrt(CHI2_95[3]) * wide > self._extent),
+                int(Status.ILL_CONDITIONED),
+                codes,
             )
         status = status_names(codes).tolist()
         done_track = time.perf_counter()
