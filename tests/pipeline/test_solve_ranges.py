@@ -692,3 +692,15 @@ def test_smoother_on_snapshots_without_times_is_the_flight_smoother() -> None:
     timed = frame.assign(t=frame["epoch"] * 0.05).drop(columns="epoch")
     run = solve_ranges(_anchors(), RangeTable.from_frame(timed), options=SolveOptions(track="smoother"))
     assert not any("as --track flight" in n for n in run.notes)
+
+
+def test_an_error_in_one_run_names_the_run() -> None:
+    rng = np.random.default_rng(7)
+    a = _simulate(rng, duration=3.0, run=0).assign(run="a")
+    b = _simulate(rng, duration=3.0, run=1).assign(run="b")
+    b["range_m"] *= 1000.0  # run b in mm
+    frame = pd.concat([a, b], ignore_index=True)
+    with pytest.raises(
+        DatasetError, match=r"^flight\.csv \(run b\): .* ranges lie beyond the plausible maximum"
+    ):
+        solve_ranges(_anchors(), RangeTable.from_frame(frame), source="flight.csv")

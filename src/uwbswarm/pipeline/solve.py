@@ -230,6 +230,9 @@ def solve_ranges(
     method = ""
     for run in runs:
         part = frame if run is None else frame[frame["run"] == run]
+        # What an error names: the table, and its run when it holds several.
+        where = source if ranges is not None else inter_source
+        where += "" if run is None or len(runs) < 2 else f" (run {run})"
         tt = None
         if tag_tag is not None:
             tt = tag_tag if run is None or "run" not in tag_tag.columns else tag_tag[tag_tag["run"] == run]
@@ -260,7 +263,6 @@ def solve_ranges(
         gross &= ~bad
         usable = int((~bad).sum())
         if opts.max_range is None and gross.sum() > UNIT_MISMATCH_GROSS_FRACTION * usable:
-            where = source if ranges is not None else inter_source
             raise DatasetError(
                 f"{where}: {int(gross.sum())} of {usable} ranges lie beyond the plausible maximum "
                 f"{max_range:.0f} m, the rated range plus the extent of the anchors of {anchors_source} "
@@ -276,7 +278,6 @@ def solve_ranges(
             name = "stale repeats (a range equal to the link's previous one while the tag moved; not used)"
             counts[name] = counts.get(name, 0) + int(stale.sum())
             keep_rows(group, ~stale)
-        where = source if ranges is not None else inter_source
         if not len(group.r):
             why = "; ".join(f"{v} {k}" for k, v in counts.items() if "not used" in k)
             short = max_range < layout_extent(anchors.positions)
