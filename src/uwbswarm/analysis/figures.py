@@ -251,18 +251,34 @@ def fig_error_histograms(
     ncols = min(ncols, max(1, len(labels)))
     fig = _figure(3.0 * ncols, 2.4 * nrows + 0.4, constrained=False)
     axes = fig.subplots(nrows, ncols, squeeze=False, sharex=True, sharey=True)
-    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.5 / (2.4 * nrows + 0.4) + 0.04, top=0.93, wspace=0.08)
+    # Room for the y labels, about half an inch whatever the width.
+    left = 0.55 / (3.0 * ncols) + 0.03
+    fig.subplots_adjust(left=left, right=0.98, bottom=0.5 / (2.4 * nrows + 0.4) + 0.04, top=0.93, wspace=0.08)
     fig.subplots_adjust(hspace=0.5)
     edges = shared_bins([np.asarray(errors[k]) for k in labels], lo_q=0.0, hi_q=98.0)
-    edges = edges - edges[0] if edges[0] > 0 else edges
+    if edges[0] > 0:
+        # Errors start at 0: the same number of bins from 0 to the same top edge (shifting the edges down
+        # instead cut the top of the span off, and its fixes piled into the last bar).
+        edges = np.linspace(0.0, edges[-1], len(edges))
     for idx, ax in enumerate(axes.ravel()):
         if idx >= len(labels):
             ax.set_visible(False)
             continue
         v = np.asarray(errors[labels[idx]], dtype=np.float64)
         v = v[np.isfinite(v)]
-        counts, _ = np.histogram(np.clip(v, edges[0], edges[-1]), bins=edges)
+        beyond = int(np.sum(v > edges[-1]))
+        counts, _ = np.histogram(v[v <= edges[-1]], bins=edges)
         ax.stairs(counts, edges, fill=True, color=_colors(1)[0], alpha=0.8)
+        if beyond:
+            # The tail past the shared span is counted, not piled into the last bar.
+            ax.text(
+                0.98,
+                0.92,
+                f"{beyond} beyond {edges[-1]:.2g} m",
+                transform=ax.transAxes,
+                ha="right",
+                fontsize=7,
+            )
         ax.set_title(f"{labels[idx]} (mean {np.mean(v) if v.size else np.nan:.2f} m)", fontsize=9)
         ax.grid(alpha=0.3)
         if idx + ncols >= len(labels):  # bottom-most panel of its column
