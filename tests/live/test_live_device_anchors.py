@@ -92,3 +92,19 @@ def test_emulate_says_which_anchors_it_uses_and_writes_them(
     anchors = read_anchors(out)
     assert anchors.ids.tolist() == list(range(1, 9))
     np.testing.assert_array_equal(anchors.positions, ZHANG_OUTDOOR_ANCHORS_M)
+
+
+def test_emulated_node_frames_write_their_anchors_by_module_id(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # NODE frames name an anchor by its module id: a table numbered 1..8 was refused by live ("ranges to
+    # anchor_id [0], which the anchors table does not have").
+    out = tmp_path / "anchors.csv"
+    _announce_scene(argparse.Namespace(tags=3, anchors_out=out, quiet=False), False, module_ids=True)
+    assert "anchor_id 0..7 = A0..A7, their module ids" in capsys.readouterr().err
+    assert read_anchors(out).ids.tolist() == list(range(8))
+    from uwbswarm.cli.main import main
+
+    rc = main(["emulate", "--replay", str(out), "--anchors-out", str(tmp_path / "b.csv")])
+    assert rc == 1 and "--anchors-out with --replay" in capsys.readouterr().err
+    assert not (tmp_path / "b.csv").exists()

@@ -30,6 +30,21 @@ __all__ = ["register"]
 
 def _run(args: argparse.Namespace) -> int:
     if args.replay is not None:
+        scene_only = [
+            name
+            for name, given in (
+                ("--anchors-out", args.anchors_out is not None),
+                ("--no-setting", args.no_setting),
+            )
+            if given
+        ]
+        if scene_only:
+            from uwbswarm.errors import ConfigError
+
+            raise ConfigError(
+                f"{', '.join(scene_only)} with --replay: the options of the built-in scene, which a replay "
+                f"does not use ({args.replay} holds its own frames)"
+            )
         emu = Emulator.from_capture(
             args.replay,
             rate_hz=args.rate,
@@ -51,7 +66,7 @@ def _run(args: argparse.Namespace) -> int:
             duration_s=args.duration,
             settings_every_s=_SETTING_PERIOD_S if announce else None,
         )
-        _announce_scene(args, announce)
+        _announce_scene(args, announce, module_ids=kind is not FrameKind.ANCHOR)
     emu.start()
     try:
         print(emu.path, flush=True)
@@ -76,10 +91,13 @@ def _run(args: argparse.Namespace) -> int:
 _SETTING_PERIOD_S = 1.0
 
 
-def _announce_scene(args: argparse.Namespace, setting: bool) -> None:
-    """Say which anchors the built-in scene uses (stderr), and write them with ``--anchors-out``."""
+def _announce_scene(args: argparse.Namespace, setting: bool, *, module_ids: bool = False) -> None:
+    """Say which anchors the built-in scene uses (stderr), and write them with ``--anchors-out``, numbered
+    as its frames name them: 1..8 for A0..A7 in ANCHOR_FRAME0, the module ids 0..7 in NODE frames (the
+    project's numbering; a table numbered otherwise is refused by ``live``)."""
     anchors = np.asarray(ZHANG_OUTDOOR_ANCHORS_M, dtype=np.float64)
-    ids = np.arange(1, len(anchors) + 1, dtype=np.int64)
+    first = 0 if module_ids else 1
+    ids = np.arange(first, first + len(anchors), dtype=np.int64)
     if args.anchors_out is not None:
         from uwbswarm.io.tables import Anchors, write_anchors
 
@@ -90,7 +108,9 @@ def _announce_scene(args: argparse.Namespace, setting: bool) -> None:
     lines = [
         f"uwbswarm emulate: built-in scene: {args.tags} tag(s) flying loops among the 8 anchors of the Zhang "
         "et al. 2025 outdoor box (18 x 12 m, 7.9 m high)",
-        f"uwbswarm emulate: anchors (anchor_id 1..8 = A0..A7, x, y, z in m): {where}",
+        f"uwbswarm emulate: anchors (anchor_id {ids[0]}..{ids[-1]} = A0..A7"
+        + (", their module ids" if module_ids else "")
+        + f", x, y, z in m): {where}",
     ]
     if setting:
         lines.append(
@@ -164,7 +184,8 @@ def register(sub: Any) -> None:
         type=Path,
         default=None,
         metavar="CSV",
-        help="scene: write its anchors (anchor_id 1..8, x, y, z in m) to this table for solve/live --anchors",
+        help="scene: write its anchors (anchor_id 1..8, or the module ids 0..7 with --frame node2|node3; "
+        "x, y, z in m) to this table for solve/live --anchors",
     )
     parser.add_argument(
         "--no-setting",
