@@ -44,3 +44,20 @@ def test_one_offset_per_channel_without_ids_and_nlos_left_out() -> None:
     assert any("NLOS" in n for n in cal.notes)
     with pytest.raises(DatasetError, match="true_m"):
         calibrate_static(frame.drop(columns="true_m"))
+
+
+def test_bad_values_are_named_and_what_is_left_out_or_pooled_is_said() -> None:
+    with pytest.raises(
+        DatasetError, match=r"^static\.csv: column 'true_m' must be float64; bad value \['abc'\]"
+    ):
+        calibrate_static(pd.DataFrame({"range_m": [3.1, 3.2], "true_m": ["3.0", "abc"]}), source="static.csv")
+    frame = pd.DataFrame(
+        {
+            "environment": ["Indoor"] * 20 + ["Outdoor"] * 20,
+            "true_m": 3.0,
+            "range_m": np.r_[np.full(20, 3.2), np.full(19, 3.1), [np.nan]],
+        }
+    )
+    cal = calibrate_static(frame, source="static.csv")
+    assert any("several environments pooled (Indoor, Outdoor)" in n for n in cal.notes)
+    assert any(n.startswith("1 ranges left out") for n in cal.notes)

@@ -79,8 +79,22 @@ def calibrate_static(frame: pd.DataFrame, *, source: str = "static test") -> Sta
         raise DatasetError(
             f"{source}: needs columns range_m and true_m (or distance_m); found {list(frame.columns)}"
         )
+    from uwbswarm.io.tables import coerce_column
+
     notes: list[str] = []
-    f = frame
+    f = frame.copy()
+    for column, dtype in (("range_m", "float64"), (truth, "float64"), ("channel", "int64")):
+        if column in f.columns:
+            coerce_column(f, column, dtype, source)
+    for column in ("tag_id", "anchor_id"):
+        if column in f.columns:
+            coerce_column(f, column, "int64", source)
+    if "environment" in f.columns and f["environment"].nunique() > 1:
+        places = ", ".join(map(str, f["environment"].unique()))
+        notes.append(
+            f"ranges of several environments pooled ({places}): one offset for all; give one environment's "
+            "rows to calibrate it alone"
+        )
     if "los" in f.columns:
         los = f["los"].astype(str).str.lower().isin(("true", "1", "yes"))
         if (~los).any():
@@ -88,6 +102,8 @@ def calibrate_static(frame: pd.DataFrame, *, source: str = "static test") -> Sta
         f = f[los.to_numpy()]
     e_all = f["range_m"].to_numpy(np.float64) - f[truth].to_numpy(np.float64)
     ok = np.isfinite(e_all) & (f["range_m"].to_numpy(np.float64) > 0)
+    if (~ok).any():
+        notes.append(f"{int((~ok).sum())} ranges left out (not finite, or <= 0)")
     f = f[ok]
     if len(f) == 0:
         raise DatasetError(f"{source}: no valid range at a known distance")

@@ -196,6 +196,12 @@ def _require(frame: pd.DataFrame, columns: tuple[str, ...], source: str) -> None
         )
 
 
+def coerce_column(frame: pd.DataFrame, column: str, dtype: str, source: str) -> None:
+    """Cast ``frame[column]`` to ``dtype`` in place, or raise DatasetError naming ``source``, the column, the
+    row (and CSV line) and the value (for tables read outside this module's readers)."""
+    _coerce(frame, column, dtype, source)
+
+
 def _coerce(frame: pd.DataFrame, column: str, dtype: str, source: str) -> None:
     """Cast a column; integer columns must hold whole numbers (1.5 is an error, not 1)."""
     import pandas as pd
