@@ -24,6 +24,7 @@ from uwbswarm.io import (
     save_mat_v73,
     write_dataset,
 )
+from uwbswarm.io.zhang.dataset import ProblemKind
 from uwbswarm.io.zhang.model import INTER_IS_MEASURED, cm_to_m, m_to_cm_uint16, pairwise_distances
 
 CM_ATOL_M = 0.005 + 1e-12  # ranges are rounded to whole centimetres
@@ -237,3 +238,16 @@ def test_writer_refuses_inconsistent_objects(tmp_path: Path, synthetic: ZhangDat
     twice = ZhangDataset(synthetic.environments, synthetic.static + synthetic.static[:1])
     with pytest.raises(DatasetError, match="same file"):
         write_dataset(tmp_path / "y", twice)
+
+
+def test_a_missing_point_folder_is_a_problem(synthetic_copy: Path) -> None:
+    """A point folder gone from a flight whose planned trajectory has it (a check said 0 problems, and
+    convert wrote the flight without that epoch)."""
+    flight = next(p for p in sorted((synthetic_copy / "Raw_data").glob("Environment*/*")) if p.is_dir())
+    point = sorted(flight.glob("Flying_point*"))[-1]
+    shutil.rmtree(point)
+    ds = read_dataset(synthetic_copy, strict=False)
+    said = [p.message for p in ds.problems if p.kind is ProblemKind.MISSING_FILE]
+    assert any(f"no {point.name} (1 of the planned trajectory's" in m for m in said), said
+    with pytest.raises(DatasetError, match=f"no {point.name}"):
+        read_dataset(synthetic_copy, strict=True)

@@ -472,6 +472,20 @@ class _Reader:
                 f"{tree.full(rel)}: Flying_point{max(points)} exists but the planned trajectory has "
                 f"{n_points} points",
             )
+        if n_points is not None and points:
+            missing = sorted(set(range(1, n_points + 1)) - set(points))
+            if missing:
+                rel = f"Raw_data/Environment{e}/{name}"
+                listed = ", ".join(f"Flying_point{p}" for p in missing[:5]) + (
+                    ", ..." if len(missing) > 5 else ""
+                )
+                tree.problem(
+                    ProblemKind.MISSING_FILE,
+                    rel,
+                    None,
+                    f"{tree.full(rel)}: no {listed} ({len(missing)} of the planned trajectory's {n_points} "
+                    "points have no folder)",
+                )
         measurements: dict[tuple[int, int], PointChannel] = {}
         for p in sorted(points):
             if channels_of[p] != set(channels):
