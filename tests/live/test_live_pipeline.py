@@ -263,3 +263,17 @@ def test_anchors_in_millimetres_stop_the_run_within_the_first_ranges() -> None:
     ok = Pipeline([Collect()], _table(), EstimatorConfig(track="none"))
     for data in frames:
         ok.feed(Chunk(data, 0.0))
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        EstimatorConfig(track=TrackMode.NONE),
+        EstimatorConfig(track=TrackMode.EKF),
+        EstimatorConfig(track=TrackMode.EKF, coop=True, side="below"),
+    ],
+)
+def test_the_loops_are_warmed_before_the_port_opens(config: EstimatorConfig) -> None:
+    from uwbswarm.live.estimate import warm_up
+
+    warm_up(config)  # a made-up frame through the whole estimator, whatever the options

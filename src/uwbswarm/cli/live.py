@@ -216,6 +216,10 @@ def _run(args: argparse.Namespace) -> int:
         net.append(
             MavlinkSink(args.mavlink, MavlinkMessage.parse(args.mavlink_message), _origin(args.origin))
         )
+    # The compiled loops before the port: a first use would hold the stream's first frames for seconds.
+    from uwbswarm.live.estimate import warm_up
+
+    warm_up(config)
     # The source first (a missing port is one error line, exit 1), then the outputs.
     source = open_source(
         args.port, baud=args.baud, stall_s=args.stall, clock=lambda: pipeline.elapsed(), speed=args.speed

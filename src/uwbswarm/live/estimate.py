@@ -91,7 +91,7 @@ from uwbswarm.tracking.batch import OnlineProcessNoise
 from uwbswarm.tracking.models import DEFAULT_Q
 from uwbswarm.tracking.stream import RangeStream, StreamOptions, StreamTracker
 
-__all__ = ["DEFAULT_COOP_WINDOW_S", "Estimator", "EstimatorConfig", "TrackMode"]
+__all__ = ["DEFAULT_COOP_WINDOW_S", "Estimator", "EstimatorConfig", "TrackMode", "warm_up"]
 
 
 # Weight of the newest interval in the per-tag rate estimate (exponential moving average).
@@ -595,3 +595,16 @@ class _Fixes:
         self.used[rows] = fix.used
         self.n_used[rows] = fix.n_used
         self.status[rows] = fix.status
+
+
+def warm_up(config: EstimatorConfig) -> None:
+    """Run the estimator once on a made-up frame, before any real one comes: numba compiles (or loads from
+    its cache) the solver and tracker loops on first use, and inside the real-time loop that first use held
+    a live stream for 6.7 s (a first ``live`` after an install). Loaded from the cache it takes about
+    0.75 s, before the port is opened, so no frame waits for it."""
+    anchors = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [10.0, 10.0, 0.0], [0.0, 10.0, 3.0]])
+    est = Estimator(anchors, replace(config, side=None))
+    where = np.array([4.0, 5.0, 1.5])
+    ranges = np.linalg.norm(where - anchors, axis=1)[None]
+    for i in range(3):  # a start, then updates
+        est.estimate(np.array([1]), ranges, 0.05 * i)
