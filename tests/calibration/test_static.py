@@ -61,3 +61,16 @@ def test_bad_values_are_named_and_what_is_left_out_or_pooled_is_said() -> None:
     cal = calibrate_static(frame, source="static.csv")
     assert any("several environments pooled (Indoor, Outdoor)" in n for n in cal.notes)
     assert any(n.startswith("1 ranges left out") for n in cal.notes)
+
+
+def test_an_offset_over_several_distances_is_known_to_their_spread() -> None:
+    # Each distance reads its own level (multipath, geometry): hundreds of ranges there are one sample of
+    # the offset, not hundreds.
+    rng = np.random.default_rng(4)
+    levels = {3.0: 0.10, 5.0: 0.30, 8.0: 0.05, 12.0: 0.25}
+    frame = pd.concat(
+        pd.DataFrame({"true_m": d, "range_m": d + v + rng.normal(0.0, 0.01, 300)}) for d, v in levels.items()
+    )
+    cal = calibrate_static(frame, source="static.csv")
+    want = np.std(list(levels.values()), ddof=1) / 2.0
+    assert cal.biases.sigma[0] == pytest.approx(want, rel=0.1)

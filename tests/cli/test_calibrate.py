@@ -136,6 +136,10 @@ def test_flight_and_static_modes(tmp_path: Path, capsys: pytest.CaptureFixture[s
         (["calibrate", "--ranges", "r.csv", "-o", "a.csv"], "surveyed --anchors"),
         (["calibrate", "--inter-ranges", "i.csv"], "nothing to write"),
         (["calibrate", "--static", "s.csv", "-o", "a.csv", "--biases-out", "b.csv"], "only offsets"),
+        (
+            ["calibrate", "--static", "s.csv", "--biases-out", "b.csv", "--dim", "2"],
+            "--dim: options of a network",
+        ),
         (["calibrate", "--inter-ranges", "i.csv", "-o", "a.txt"], "unknown table format"),
         # Outputs are checked before any work (the input here is not even a range table).
         (["calibrate", "--inter-ranges", "i.csv", "-o", "a.csv", "--biases-out", "dir.csv"], "is a folder"),

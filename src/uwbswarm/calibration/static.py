@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from uwbswarm.arrays import FloatArray
 from uwbswarm.calibration.links import MAX_RANGE_M, link_means
 from uwbswarm.errors import DatasetError
 
@@ -54,6 +55,19 @@ class StaticCalibration:
     n_ranges: int
     rms_m: float
     notes: list[str] = field(default_factory=list)
+
+
+def _between_distances(e: FloatArray, true_m: FloatArray) -> float:
+    """The deviation of one offset fitted to a test at several distances, m: the spread of the per-distance
+    medians over the root of their count. The ranges of one distance share its multipath and geometry, so
+    their errors are not independent: the Zhang captures hold hundreds of ranges at each of 7 distances,
+    whose medians differ by 0.01-0.47 m, while the independent-error deviation read 0.001 m. 0 with one
+    distance (nothing to compare)."""
+    distances = np.unique(true_m)
+    if len(distances) < 2:
+        return 0.0
+    medians = np.array([np.median(e[true_m == d]) for d in distances])
+    return float(np.std(medians, ddof=1) / np.sqrt(len(distances)))
 
 
 def calibrate_static(frame: pd.DataFrame, *, source: str = "static test") -> StaticCalibration:
@@ -138,7 +152,8 @@ def calibrate_static(frame: pd.DataFrame, *, source: str = "static test") -> Sta
             # Shifted by SHIFT_M so that the residuals pass as ranges (positive) through the robust mean.
             lm = link_means(np.zeros(len(e), np.int64), np.ones(len(e), np.int64), e + SHIFT_M, 2)
             offset = float(lm.mean[0]) - SHIFT_M
-            rows.append((np.nan, np.nan, chan, offset, float(lm.std_error[0])))
+            sd = max(float(lm.std_error[0]), _between_distances(e, part[truth].to_numpy(np.float64)))
+            rows.append((np.nan, np.nan, chan, offset, sd))
             resid = e - offset
             spread = float(lm.spread[0])
         left.extend(resid[np.abs(resid) <= 3.5 * max(float(spread), 1e-3)].tolist())

@@ -291,6 +291,25 @@ def _static(args: argparse.Namespace) -> dict[str, Any]:
 
     if args.output is not None:
         raise ConfigError("--static writes only offsets (--biases-out); -o is for anchors")
+    others = [
+        name
+        for name, given in (
+            ("--dim", args.dim is not None),
+            ("--gauge", args.gauge is not None),
+            ("--delays", args.delays != "auto"),
+            ("--prior-sigma", args.prior_sigma is not None),
+            ("--anchor-axes", args.anchor_axes != "xyz"),
+            ("--no-delays", args.no_delays),
+            ("--share-channels", args.share_channels),
+            ("--knot-period", args.knot_period is not None),
+        )
+        if given
+    ]
+    if others:
+        raise ConfigError(
+            f"{', '.join(others)}: options of a network (--inter-ranges) or flight (--ranges) calibration; a "
+            "static test (--static) takes none"
+        )
     cal = calibrate_static(read_table(args.static), source=str(args.static))
     paths = _write(args, None, cal.biases)
     return {
