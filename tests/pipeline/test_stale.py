@@ -102,3 +102,10 @@ def test_window_and_track_options_snapshots_do_not_use_are_said() -> None:
     assert "--channels each: the ranges have no channel column, so there is one channel" in run.notes
     assert any(n.startswith("--rate / --window / --max-age shape the time windows") for n in run.notes)
     assert any(n.startswith("--max-gap restarts a track of --track ekf|smoother") for n in run.notes)
+    flight = solve_ranges(
+        Anchors(np.arange(1, 9), BOX),
+        RangeTable.from_frame(frame),
+        None,
+        SolveOptions(rate=5.0, track="flight"),
+    )
+    assert any("snapshots, one smoothed place per epoch: not used" in n for n in flight.notes)

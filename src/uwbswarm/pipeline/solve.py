@@ -418,10 +418,12 @@ def _solve_group(
     if opts.channels is ChannelMode.EACH and g.channel is None:
         notes.append("--channels each: the ranges have no channel column, so there is one channel")
     windows = opts.rate is not None or opts.max_age is not None
-    if not asynchronous and opts.track is TrackMode.NONE and windows:
+    if not asynchronous and opts.track in (TrackMode.NONE, TrackMode.FLIGHT) and windows:
         notes.append(
             "--rate / --window / --max-age shape the time windows of ranges at their own times; these are "
-            "snapshots, one fix per epoch: not used"
+            "snapshots, one "
+            + ("fix" if opts.track is TrackMode.NONE else "smoothed place")
+            + " per epoch: not used"
         )
     for channel, rows, col, copies in channel_blocks(g, opts.channels, len(anchors.ids)):
         block_anchors = np.tile(anchors.positions, (copies, 1))
