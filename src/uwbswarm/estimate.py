@@ -574,6 +574,15 @@ class OnlineNoiseScale:
         """True once the scale comes from residuals."""
         return self._sigma is not None
 
+    def residuals(self) -> tuple[IntArray, FloatArray]:
+        """(links (R,), residuals (R,) m) held in the rings now (what :func:`noise_scale` pools)."""
+        if not self._rings:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        links = np.concatenate([np.full(self.window, k, dtype=np.int64) for k in self._rings])
+        values = np.concatenate(list(self._rings.values()))
+        keep = np.isfinite(values)
+        return links[keep], values[keep]
+
     def add(self, links: npt.ArrayLike, residuals: npt.ArrayLike) -> None:
         """Take residuals (m; NaN ignored), each of its link, already scaled for the fit's redundancy."""
         values = np.asarray(residuals, dtype=np.float64).tolist()

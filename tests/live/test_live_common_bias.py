@@ -116,3 +116,22 @@ def test_non_flat_anchors_start_at_zero_and_keep_the_prior_mean_after() -> None:
     assert online.bias([3]).tolist() == [0.0]  # before the first refit
     plate = OnlineCommonBias(PLATE, prior_mean=0.2, prior_sigma=0.25, link_sigma=0.1)
     assert plate.bias([3]).tolist() == [0.2]  # start defaults to the prior mean
+
+
+def test_live_names_an_anchor_whose_residuals_scatter_as_solve_does() -> None:
+    est = Estimator(BOX, EstimatorConfig(track=TrackMode.EKF))
+    assert est._noise is not None
+    rng = np.random.default_rng(3)
+    m = len(BOX)
+    links = np.tile(np.arange(m), 200)  # one tag (id 0): link = anchor
+    resid = rng.normal(0.0, 0.05, links.size) * np.where(links == 2, 6.0, 1.0)  # anchor 2 surveyed off
+    est._noise.add(links, resid)
+    ids = np.arange(1, m + 1)
+    said = est.anchor_misfits(ids)
+    assert len(said) == 1 and said[0].startswith("the ranges of anchor(s) 3 (")
+    assert (
+        Estimator(
+            BOX, EstimatorConfig(track=TrackMode.EKF, sigma_m=0.1, estimate_sigma=False)
+        ).anchor_misfits(ids)
+        == []
+    )

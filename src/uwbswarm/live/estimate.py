@@ -182,6 +182,18 @@ class Estimator:
             tol=_LIVE_TOL_M,
         )
 
+    def anchor_misfits(self, anchor_ids: IntArray) -> list[str]:
+        """The note naming anchors (by ``anchor_ids``, in column order) whose residuals scatter far beyond
+        the others', as ``solve`` names them (:func:`uwbswarm.pipeline.honest.anchor_misfits`), from the
+        residuals the noise scale holds now; none while the scale is not measured."""
+        if self._noise is None:
+            return []
+        from uwbswarm.pipeline.honest import anchor_misfits
+
+        links, resid = self._noise.residuals()
+        m = len(self.anchors)
+        return anchor_misfits(resid, links % m, links, np.asarray(anchor_ids))
+
     @property
     def sigma_m(self) -> float:
         """The range noise scale in use, m: measured from the residuals so far, or the configured one."""

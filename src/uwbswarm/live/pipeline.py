@@ -225,6 +225,8 @@ class Pipeline:
                 f"its prior {common.prior_mean:+g} +- {common.prior_sigma:g} m less what they say against it "
                 "(--tag-bias states it)"
             )
+        if self._estimator is not None and self.anchor_ids is not None:
+            said.extend(self._estimator.anchor_misfits(self.anchor_ids))
         learned = {} if self._estimator is None else self._estimator.learned_q()
         if learned:
             found = ", ".join(f"tag {t} {q:.2g}" for t, q in sorted(learned.items()))
