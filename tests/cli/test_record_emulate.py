@@ -155,7 +155,9 @@ def test_emulate_missing_replay_file_exits_1(tmp_path: Path, capsys: pytest.Capt
     assert len(err) == 1 and "nope.bin" in err[0]
 
 
-def test_record_ctrl_c_ends_cleanly(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_record_ctrl_c_ends_cleanly(tmp_path: Path, sig: signal.Signals) -> None:
+    # SIGTERM too (kill, a service manager): it ended the process at once, with no summary.
     out = tmp_path / "cap.bin"
     with Emulator.from_scene(tags=2) as emu:
         proc = subprocess.Popen(
@@ -169,7 +171,7 @@ def test_record_ctrl_c_ends_cleanly(tmp_path: Path) -> None:
             while not (out.exists() and out.stat().st_size >= 10 * 896):
                 assert time.monotonic() < deadline and proc.poll() is None
                 time.sleep(0.02)
-            proc.send_signal(signal.SIGINT)
+            proc.send_signal(sig)
             summary_text, _ = proc.communicate(timeout=WAIT_S)
         finally:
             if proc.poll() is None:

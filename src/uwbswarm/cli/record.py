@@ -1,17 +1,19 @@
 """``uwbswarm record PORT -o capture.bin``: save a LinkTrack serial stream, decoding it live.
 
 The live summary (refreshed about once a second) goes to stderr when it is a terminal; the final summary
-to stdout, as text or JSON. Ctrl-C ends the recording cleanly with the capture closed. A missing, busy or
-forbidden port is one line on stderr and exit code 1; so is a device that goes away during the recording
-(after the summary, with the capture kept), unless ``--reconnect`` waits for it to come back. An existing
-capture is never truncated: it is refused, or appended to with ``--force``.
+to stdout, as text or JSON. Ctrl-C or SIGTERM ends the recording cleanly with the capture closed. A
+missing, busy or forbidden port is one line on stderr and exit code 1; so is a device that goes away during
+the recording (after the summary, with the capture kept), unless ``--reconnect`` waits for it to come back.
+An existing capture is never truncated: it is refused, or appended to with ``--force``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -79,16 +81,30 @@ def _run(args: argparse.Namespace) -> int:
         sys.stderr.write("\r\x1b[2K" + format_live(summary))
         sys.stderr.flush()
 
-    result = record(
-        args.port,
-        args.output,
-        baud=args.baud,
-        duration_s=args.duration,
-        # The refreshed summary is for a terminal; off one, a failure stays the one line on stderr.
-        on_update=on_update if live and tty else None,
-        append=args.force,
-        reconnect_s=RECONNECT_S if args.reconnect else None,
+    def interrupt(*_: object) -> None:
+        raise KeyboardInterrupt  # the recorder ends on it as on Ctrl-C: the capture closed, the summary said
+
+    # SIGTERM (kill, a service manager) ends a recording as Ctrl-C does; it ended the process at once, with
+    # no summary (the capture itself was whole: it is written as it comes).
+    previous = (
+        signal.signal(signal.SIGTERM, interrupt)
+        if threading.current_thread() is threading.main_thread()
+        else None
     )
+    try:
+        result = record(
+            args.port,
+            args.output,
+            baud=args.baud,
+            duration_s=args.duration,
+            # The refreshed summary is for a terminal; off one, a failure stays the one line on stderr.
+            on_update=on_update if live and tty else None,
+            append=args.force,
+            reconnect_s=RECONNECT_S if args.reconnect else None,
+        )
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     if live and tty:
         sys.stderr.write("\n")
     if args.format == "json":
