@@ -273,7 +273,11 @@ class Pipeline:
             return
         if self._table is None:
             if self.anchor_positions is None or not np.array_equal(positions, self.anchor_positions):
-                log.info("anchors from SETTING_FRAME0: %s", ids.tolist())
+                log.info(
+                    "anchors from SETTING_FRAME0: %s (%d ranging frames before them not solved)",
+                    ids.tolist(),
+                    self._stats.frames_without_anchors,
+                )
                 self._set_anchors(ids, positions)
             return
         common, mine, theirs = np.intersect1d(self._table.ids, ids, return_indices=True)
@@ -312,9 +316,11 @@ class Pipeline:
         self._stats.ranging_frames += 1
         if self._estimator is None or self.anchor_ids is None:
             if self._stats.frames_without_anchors == 0:
-                log.warning(
-                    "ranging frames arrive but no anchor position is known: give an anchors table "
-                    "(--anchors) or let the device report them in SETTING_FRAME0"
+                # Information, not a warning: a device sends its SETTING_FRAME0 within a second or two, and
+                # when none comes the run stops with an error that says what to do.
+                log.info(
+                    "ranging frames arrive before any anchor position: waiting for the device's "
+                    "SETTING_FRAME0 (or give an anchors table, --anchors)"
                 )
             self._stats.frames_without_anchors += 1
             return None
