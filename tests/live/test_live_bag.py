@@ -14,7 +14,7 @@ from bag_synthetic import write_bag
 from uwbswarm.cli.main import main
 from uwbswarm.io.tables import Anchors
 from uwbswarm.live.config import EstimatorConfig, TrackMode
-from uwbswarm.live.pipeline import Pipeline
+from uwbswarm.live.pipeline import Pipeline, RunSummary
 from uwbswarm.live.ranges import rows_ranges
 from uwbswarm.live.sources import RangeRows
 
@@ -189,3 +189,14 @@ def test_a_replay_that_cannot_keep_its_speed_says_so(
     argv = ["live", f"replay:{bag}", "--anchors", str(anchors), "--tag-bias", "0", "--speed", "1e6"]
     assert main([*argv, "-o", str(tmp_path / "fast.ndjson")]) == 0
     assert "not the asked --speed 1e+06: the pipeline could not keep up" in capsys.readouterr().err
+
+
+def test_a_noise_scale_of_metres_is_said_in_the_live_summary() -> None:
+    from uwbswarm.cli.live import _scale
+
+    base = RunSummary.__new__(RunSummary)  # only the two fields _scale reads
+    object.__setattr__(base, "sigma_m", 1.9)
+    object.__setattr__(base, "sigma_measured", True)
+    assert "beyond 1 m: the ranges do not fit the anchors" in _scale(base)
+    object.__setattr__(base, "sigma_m", 0.19)
+    assert "beyond" not in _scale(base)

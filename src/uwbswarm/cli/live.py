@@ -37,7 +37,13 @@ from typing import TYPE_CHECKING, Any, BinaryIO, TextIO
 
 from uwbswarm.cli.common import two_floats
 from uwbswarm.errors import ConfigError, DeviceError
-from uwbswarm.estimate import BIAS_SIGMA_M, COMMON_BIAS_MEAN_M, COMMON_BIAS_SIGMA_M, DEFAULT_SIGMA_M
+from uwbswarm.estimate import (
+    BIAS_SIGMA_M,
+    COMMON_BIAS_MEAN_M,
+    COMMON_BIAS_SIGMA_M,
+    DEFAULT_SIGMA_M,
+    MAX_SIGMA_M,
+)
 from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, DEFAULT_MAX_AGE_S, EstimatorConfig, TrackMode
 from uwbswarm.live.mavlink import MavlinkMessage
 from uwbswarm.protocol.view import View, default_view
@@ -158,7 +164,14 @@ def _scale(summary: RunSummary) -> str:
     if not math.isfinite(summary.sigma_m):
         return ""
     how = "measured from the fixes' residuals" if summary.sigma_measured else "assumed"
-    return f"; range noise scale {summary.sigma_m:.3f} m ({how})"
+    said = f"; range noise scale {summary.sigma_m:.3f} m ({how})"
+    if summary.sigma_measured and summary.sigma_m > MAX_SIGMA_M:
+        # solve stops on such a scale; a live run goes on, and says it.
+        said += (
+            f", beyond {MAX_SIGMA_M:g} m: the ranges do not fit the anchors (their table or ids are not this "
+            "device's, or not in metres)"
+        )
+    return said
 
 
 def _run(args: argparse.Namespace) -> int:
