@@ -135,7 +135,6 @@ class Estimator:
         self.side_is_default = config.side is None and self.side is not None
         self._last_t: dict[int, float] = {}
         self._rate: dict[int, float] = {}
-        link, common = config.bias_sigma
         track_opts = StreamOptions(
             sigma=config.sigma_m,
             q=DEFAULT_Q if config.accel_psd is None else config.accel_psd,
@@ -143,7 +142,7 @@ class Estimator:
             max_age=config.max_age_s,
             side=None if self.side is None else self.side.value,
             # A tag-tag range's own deviation (at the prior scale here; each chunk's at the scale measured).
-            inter_sigma=inter_range_sigma(config.sigma_m, link, common),
+            inter_sigma=self._inter_sigma(config.sigma_m),
         )
         tracking = config.track is TrackMode.EKF
         self._tracks = StreamTracker(self.anchors, track_opts) if tracking else None
@@ -159,6 +158,7 @@ class Estimator:
         #: never determine it, and 0 over anchors that may (they will within seconds; a guess would move
         #: every fix till then). The mean of two tags' biases comes off their tag-tag range (radios alike).
         self.common_bias: OnlineCommonBias | None = None
+        link, common = config.bias_sigma
         if config.tag_bias is None and common > 0:
             flat = track_mirror(self.anchors, config.sigma_m, None) is not None
             self.common_bias = OnlineCommonBias(
@@ -181,6 +181,11 @@ class Estimator:
             sigma=config.sigma_m,
             tol=_LIVE_TOL_M,
         )
+
+    def _inter_sigma(self, sigma: float) -> float:
+        """The deviation the tracker gives a tag-tag range at range noise ``sigma`` (solve's rule,
+        :func:`uwbswarm.estimate.inter_range_sigma`, at the configured bias deviations)."""
+        return inter_range_sigma(sigma, *self.config.bias_sigma)
 
     def anchor_misfits(self, anchor_ids: IntArray) -> list[str]:
         """The note naming anchors (by ``anchor_ids``, in column order) whose residuals scatter far beyond
@@ -553,9 +558,11 @@ class Estimator:
             use &= np.where(solved[:, None], fix.used, True)  # withhold what the robust solver excluded
         rows, cols = np.nonzero(use)
         if self._noise is not None and pairs:
-            # Tag-tag ranges at the noise scale measured so far, as the anchor ranges get it.
-            link, common = self.config.bias_sigma
-            tr.opts = replace(tr.opts, inter_sigma=inter_range_sigma(self.sigma_m, link, common))
+            # Tag-tag ranges at the noise scale measured so far, as the anchor ranges get it (the options
+            # remade only when it moved: they are checked on every change).
+            inter = self._inter_sigma(self.sigma_m)
+            if inter != tr.opts.inter_sigma:
+                tr.opts = replace(tr.opts, inter_sigma=inter)
         chunk = RangeStream(
             np.full(len(rows), t),
             slots[rows],

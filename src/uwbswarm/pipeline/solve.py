@@ -632,12 +632,18 @@ def _snapshots(
     )
 
 
-def _cluster_floor(opts: SolveOptions) -> tuple[float, float | FloatArray] | None:
-    """The bias deviations a joint solve adds to its covariances through the joint geometry (per link, and
-    each tag's common: its estimate's deviation, else the prior), or None when there are none.
-    :func:`uwbswarm.pipeline.quality.finish_quality` then adds none of its own to joint fixes."""
+def _bias_deviations(opts: SolveOptions) -> tuple[float, float | FloatArray]:
+    """The bias deviations per link, and each tag's common: its estimate's deviation where its bias was
+    estimated (``opts.tag_bias_sigma``), else the prior."""
     link, common = bias_priors(opts)
-    per_tag = common if opts.tag_bias_sigma is None else np.asarray(opts.tag_bias_sigma, dtype=np.float64)
+    return link, common if opts.tag_bias_sigma is None else np.asarray(opts.tag_bias_sigma, dtype=np.float64)
+
+
+def _cluster_floor(opts: SolveOptions) -> tuple[float, float | FloatArray] | None:
+    """The bias deviations a joint solve adds to its covariances through the joint geometry
+    (:func:`_bias_deviations`), or None when there are none.
+    :func:`uwbswarm.pipeline.quality.finish_quality` then adds none of its own to joint fixes."""
+    link, per_tag = _bias_deviations(opts)
     if link <= 0 and not np.any(np.asarray(per_tag) > 0):
         return None
     return link, per_tag
@@ -645,10 +651,8 @@ def _cluster_floor(opts: SolveOptions) -> tuple[float, float | FloatArray] | Non
 
 def _inter_sigma(opts: SolveOptions, sigma: float) -> float:
     """The deviation the trackers give a tag-tag range (:func:`uwbswarm.estimate.inter_range_sigma`), at
-    the bias priors (each tag's estimated deviation where its bias was estimated)."""
-    link, common = bias_priors(opts)
-    each = common if opts.tag_bias_sigma is None else np.asarray(opts.tag_bias_sigma, dtype=np.float64)
-    return inter_range_sigma(sigma, link, each)
+    the bias deviations of :func:`_bias_deviations`."""
+    return inter_range_sigma(sigma, *_bias_deviations(opts))
 
 
 def _known_heights(heights: FloatArray | None, opts: SolveOptions) -> FloatArray | float | None:
