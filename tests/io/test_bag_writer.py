@@ -227,3 +227,19 @@ def test_bag_convert_of_a_bag_of_poses_alone_writes_its_truth(
     argv = ["bag", "convert", str(target), "-o", str(tmp_path / "typo"), "--truth", "/uwbswarm/tag6/pose=6"]
     assert main([*argv, "--topic-pattern", "/typo/{a}/{b}"]) == 1
     assert "'/typo/{a}/{b}' matches no topic" in capsys.readouterr().err
+
+
+def test_estimate_topics_are_never_the_truth_beside_another_pose_source(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import uwbswarm.io.bag_estimates as be
+
+    own = {"/uwbswarm/tag5/pose": "geometry_msgs/msg/PoseWithCovarianceStamped"}
+    monkeypatch.setattr(be, "bag_path", lambda p: p)
+    for other, ty in (
+        ({}, None),
+        ({"/vrpn_client_node/uwb_01/pose": "geometry_msgs/msg/PoseStamped"}, "mocap"),
+        ({"/tf": "tf2_msgs/msg/TFMessage"}, "tf"),
+    ):
+        monkeypatch.setattr(be, "_messages", lambda p, o=other: ({**own, **o}, None))
+        assert be.estimate_truth_topics("x.bag") == ({"/uwbswarm/tag5/pose": 5} if ty is None else {}), ty

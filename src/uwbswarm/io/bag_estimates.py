@@ -29,7 +29,7 @@ from uwbswarm.io.bag_messages import bag_index, deserialized
 from uwbswarm.io.bag_nlink import NLINK_RANGE_TYPES
 from uwbswarm.io.bag_writer import STRING_TYPE
 from uwbswarm.io.bagcols import NS_PER_S, ns_to_seconds
-from uwbswarm.io.bagfile import RANGE_TYPE, bag_path, open_bag
+from uwbswarm.io.bagfile import POSE_TYPES, RANGE_TYPE, TF_TYPE, bag_path, open_bag
 
 __all__ = ["estimate_truth_topics", "read_estimates_bag"]
 
@@ -92,10 +92,7 @@ def estimate_truth_topics(path: str | Path) -> dict[str, int]:
     if any(m["run"] is not None or m["channel"] is not None for m in found.values()):
         return {}
     # Another pose source (a mocap topic, tf) is the truth a user would mean: never the estimates instead.
-    if any(
-        t not in found and ("Pose" in ty or "Odom" in ty or ty.startswith("tf2_msgs"))
-        for t, ty in types.items()
-    ):
+    if any(t not in found and (ty in POSE_TYPES or ty == TF_TYPE) for t, ty in types.items()):
         return {}
     return {t: int(m["tag_id"]) for t, m in sorted(found.items())}
 
