@@ -198,12 +198,7 @@ def _require(frame: pd.DataFrame, columns: tuple[str, ...], source: str) -> None
 
 def coerce_column(frame: pd.DataFrame, column: str, dtype: str, source: str) -> None:
     """Cast ``frame[column]`` to ``dtype`` in place, or raise DatasetError naming ``source``, the column, the
-    row (and CSV line) and the value (for tables read outside this module's readers)."""
-    _coerce(frame, column, dtype, source)
-
-
-def _coerce(frame: pd.DataFrame, column: str, dtype: str, source: str) -> None:
-    """Cast a column; integer columns must hold whole numbers (1.5 is an error, not 1)."""
+    row (and CSV line) and the value; integer columns must hold whole numbers (1.5 is an error, not 1)."""
     import pandas as pd
 
     col = frame[column]
@@ -260,9 +255,9 @@ def _coerce_keys(frame: pd.DataFrame, source: str) -> None:
     """Cast whichever of ``epoch`` (int) and ``t`` (float s) the table has; at least one must be there."""
     time_column(frame, source)
     if "epoch" in frame.columns:
-        _coerce(frame, "epoch", "int64", source)
+        coerce_column(frame, "epoch", "int64", source)
     if "t" in frame.columns:
-        _coerce(frame, "t", "float64", source)
+        coerce_column(frame, "t", "float64", source)
         _check_times(frame, source)
 
 
@@ -332,9 +327,9 @@ class Anchors:
         """Validate a DataFrame with columns anchor_id, x, y, z (m)."""
         frame = frame.copy()
         _require(frame, ("anchor_id", "x", "y", "z"), source)
-        _coerce(frame, "anchor_id", "int64", source)
+        coerce_column(frame, "anchor_id", "int64", source)
         for c in "xyz":
-            _coerce(frame, c, "float64", source)
+            coerce_column(frame, c, "float64", source)
         pos = frame[["x", "y", "z"]].to_numpy(np.float64)
         if not np.isfinite(pos).all():
             row = int(np.flatnonzero(~np.isfinite(pos).all(axis=1))[0])
@@ -368,7 +363,7 @@ def _anchor_covariance(frame: pd.DataFrame, source: str) -> FloatArray | None:
         return None
     cov = np.zeros((len(frame), 3, 3))
     for i, name in enumerate(sigmas):
-        _coerce(frame, name, "float64", source)
+        coerce_column(frame, name, "float64", source)
         sig = frame[name].to_numpy(np.float64)
         bad = ~(np.isnan(sig) | (np.isfinite(sig) & (sig >= 0)))
         if bad.any():
@@ -379,7 +374,7 @@ def _anchor_covariance(frame: pd.DataFrame, source: str) -> FloatArray | None:
         cov[:, i, i] = np.nan_to_num(sig) ** 2
     for (i, j), name in (((0, 1), "cov_xy"), ((0, 2), "cov_xz"), ((1, 2), "cov_yz")):
         if name in frame.columns:
-            _coerce(frame, name, "float64", source)
+            coerce_column(frame, name, "float64", source)
             value = frame[name].to_numpy(np.float64)
             if np.isinf(value).any():
                 row = int(np.flatnonzero(np.isinf(value))[0])
@@ -422,14 +417,14 @@ class RangeTable:
         _coerce_keys(frame, source)
         _require(frame, ("tag_id", "anchor_id", "range_m"), source)
         for c in ("tag_id", "anchor_id"):
-            _coerce(frame, c, "int64", source)
-        _coerce(frame, "range_m", "float64", source)
+            coerce_column(frame, c, "int64", source)
+        coerce_column(frame, "range_m", "float64", source)
         for c in ("channel",):
             if c in frame.columns:
-                _coerce(frame, c, "int64", source)
+                coerce_column(frame, c, "int64", source)
         for c in ("fp_rssi_db", "rx_rssi_db", "height"):
             if c in frame.columns:
-                _coerce(frame, c, "float64", source)
+                coerce_column(frame, c, "float64", source)
         keys = [c for c in ("run", "epoch", "t") if c in frame.columns] + ["tag_id", "anchor_id"]
         keys += ["channel"] if "channel" in frame.columns else []
         frame, merged = _dedupe(frame, keys, source)
@@ -569,10 +564,10 @@ class InterRangeTable:
         _coerce_keys(frame, source)
         _require(frame, ("node_a", "node_b", "range_m"), source)
         for c in ("node_a", "node_b"):
-            _coerce(frame, c, "int64", source)
-        _coerce(frame, "range_m", "float64", source)
+            coerce_column(frame, c, "int64", source)
+        coerce_column(frame, "range_m", "float64", source)
         if "channel" in frame.columns:
-            _coerce(frame, "channel", "int64", source)
+            coerce_column(frame, "channel", "int64", source)
         same = frame["node_a"].to_numpy() == frame["node_b"].to_numpy()
         if same.any():
             row = int(np.flatnonzero(same)[0])
@@ -638,9 +633,9 @@ class TruthTable:
         if any(c in frame.columns for c in _TIME_COLUMNS):
             _coerce_keys(frame, source)
         _require(frame, ("tag_id", "x", "y", "z"), source)
-        _coerce(frame, "tag_id", "int64", source)
+        coerce_column(frame, "tag_id", "int64", source)
         for c in "xyz":
-            _coerce(frame, c, "float64", source)
+            coerce_column(frame, c, "float64", source)
         return cls(frame=frame.reset_index(drop=True))
 
     @classmethod
