@@ -490,22 +490,50 @@ def noise_scale(residuals: FloatArray, links: IntArray, redundancy: float = 1.0)
 
 #: Fewest links (of :data:`LINK_MIN_RESIDUALS` residuals or more) for :func:`link_spread` to speak.
 LINK_SPREAD_MIN_LINKS = 6
-#: Fewest residuals of a link for its level to count in :func:`link_spread`.
+#: Fewest residuals of a link (of a link in one :data:`LINK_SEGMENT_S` segment, with times) for its level
+#: to count in :func:`link_spread`.
 LINK_MIN_RESIDUALS = 5
+#: Length (s) of the time segments over which :func:`link_spread` takes a timed link's level. An error that
+#: changes slower than a tracker's memory is a bias to it: at the process noise the innovations give and
+#: 10-40 Hz links that memory is 0.2-0.5 s, so an anchor surveyed off its place, whose range error changes
+#: as the tag moves, is a bias to the tracks but not a steady one. Measured on the 4-anchor square of
+#: ``benchmarks/bench_honesty.py`` with one anchor 1 m off: the level scatter reads 0.14-0.15 m for segments
+#: of 0.5-2 s, 0.10 m at 0.25 s (too few ranges per median) and 0.11 m at 4 s (the change then falls inside
+#: a segment); with none off, 0.01-0.04 m.
+LINK_SEGMENT_S = 1.0
+
+
+def _group_medians(values: FloatArray, group: IntArray) -> tuple[FloatArray, IntArray, IntArray]:
+    """(median, size, group index of each value) of the groups ``group`` numbers, in sorted group order.
+    Sorted once, each median is read at its group's middle, where a loop of ``np.median`` over thousands of
+    link segments would not scale to long runs."""
+    _, inv, counts = np.unique(group, return_inverse=True, return_counts=True)
+    ordered = values[np.lexsort((values, inv))]
+    start = np.concatenate(([0], np.cumsum(counts)[:-1]))
+    median = 0.5 * (ordered[start + (counts - 1) // 2] + ordered[start + counts // 2])
+    return median, counts, inv
 
 
 def link_spread(
-    residuals: FloatArray, links: IntArray, tags: IntArray, redundancy: float = 1.0
+    residuals: FloatArray,
+    links: IntArray,
+    tags: IntArray,
+    redundancy: float = 1.0,
+    times: FloatArray | None = None,
 ) -> float | None:
-    """The robust spread (m) of the links' steady levels about their tags' common level, from fit
-    residuals; None with too few links.
+    """The robust spread (m) of the links' levels about their tags' common level, from fit residuals; None
+    with too few links.
 
-    Each link's level is the median of its residuals (noise averages out; a steady bias stays); each tag's
-    mean level (its common bias, :mod:`uwbswarm.ranging.common_bias`) is taken out, with its degree of
-    freedom (``sqrt(n / (n - 1))`` over its n links); the spread is the root mean square of what is left
-    within :data:`NOISE_TRIM` robust deviations (a link seen through a wall is not a level), over the share
-    ``redundancy`` of a link's bias a fit leaves in its residuals (as :func:`noise_scale`). The
-    estimators' floor of per-link biases (:func:`bias_covariance`) uses this where it exceeds its prior.
+    Each link's level is the median of its residuals (noise averages out; a bias stays); with ``times``,
+    the median over each :data:`LINK_SEGMENT_S` segment, so that a level which moves as the tag does (an
+    anchor surveyed off its place, multipath) counts as well as a steady one, and the segment medians' own
+    noise (``pi / 2`` times the variance of the residuals about them, over their count) is taken off the
+    mean square. Each tag's mean steady level (its common bias, :mod:`uwbswarm.ranging.common_bias`) is
+    taken out, with its degree of freedom (``sqrt(n / (n - 1))`` over its n links); the spread is the root
+    mean square of what is left within :data:`NOISE_TRIM` robust deviations (a link seen through a wall is
+    not a level), over the share ``redundancy`` of a link's bias a fit leaves in its residuals (as
+    :func:`noise_scale`). The estimators' floor of per-link biases (:func:`bias_covariance`) uses this
+    where it exceeds its prior.
 
     Parameters
     ----------
@@ -513,29 +541,52 @@ def link_spread(
     links, tags : (R,) int
         Each residual's link, and the tag the link belongs to.
     redundancy : float
+    times : (R,) float, s, optional
+        When each residual's range was measured.
     """
-    ok = np.isfinite(residuals)
+    ok = np.isfinite(residuals) if times is None else np.isfinite(residuals) & np.isfinite(times)
     r, ln, tg = residuals[ok], links[ok], tags[ok]
-    ids, inv, counts = np.unique(ln, return_inverse=True, return_counts=True)
-    keep = counts >= LINK_MIN_RESIDUALS
-    if int(keep.sum()) < LINK_SPREAD_MIN_LINKS:
+    if not len(r):
         return None
-    level = np.array([np.median(r[inv == i]) for i in np.flatnonzero(keep)])
-    owner = np.zeros(len(ids), np.int64)
+    steady, counts, inv = _group_medians(r, ln)
+    owner = np.zeros(len(steady), np.int64)
     owner[inv] = tg
-    owner = owner[keep]
-    left = []
-    for t in np.unique(owner):
-        mine = level[owner == t]
-        if len(mine) > 1:
-            left.append((mine - mine.mean()) * np.sqrt(len(mine) / (len(mine) - 1.0)))
-    if not left or sum(len(x) for x in left) < LINK_SPREAD_MIN_LINKS:
+    keep = counts >= LINK_MIN_RESIDUALS
+    if int(keep.sum()) < 2:
         return None
-    centred = np.concatenate(left)
+    # Each tag's common level over its kept links, and the factor for its degree of freedom.
+    mine = np.flatnonzero(keep)
+    _, tag_of = np.unique(owner[mine], return_inverse=True)
+    n_links = np.bincount(tag_of).astype(np.float64)
+    common = np.bincount(tag_of, weights=steady[mine]) / n_links
+    level_tag = np.full(len(steady), -1)
+    level_tag[mine] = tag_of
+    if times is None:
+        level, noise, of = steady[mine], np.zeros(len(mine)), tag_of
+    else:
+        t = times[ok]
+        seg = np.floor((t - t.min()) / LINK_SEGMENT_S).astype(np.int64)
+        level, seg_counts, seg_of = _group_medians(r, inv * (int(seg.max()) + 1) + seg)
+        within = r - level[seg_of]
+        seg_link = np.zeros(len(level), np.int64)
+        seg_link[seg_of] = inv
+        used = (seg_counts >= LINK_MIN_RESIDUALS) & keep[seg_link]
+        if not used.any():
+            return None
+        white = 1.4826 * float(np.median(np.abs(within[used[seg_of]])))
+        level, of = level[used], level_tag[seg_link[used]]
+        noise = 0.5 * np.pi * white**2 / seg_counts[used]
+    several = n_links[of] > 1  # a tag's one link has no level apart from its tag's
+    if int(several.sum()) < LINK_SPREAD_MIN_LINKS:  # links, or link segments with times
+        return None
+    of, noise = of[several], noise[several]
+    centred = (level[several] - common[of]) * np.sqrt(n_links[of] / (n_links[of] - 1.0))
     robust = 1.4826 * float(np.median(np.abs(centred)))
-    kept = centred[np.abs(centred) <= NOISE_TRIM * robust]  # as noise_scale: a link seen through a wall
-    spread = float(np.sqrt(np.mean(kept**2))) if len(kept) else robust
-    return spread / float(np.sqrt(max(redundancy, 1e-3)))
+    inside = np.abs(centred) <= NOISE_TRIM * robust  # as noise_scale: a link seen through a wall
+    if not inside.any():
+        inside[:] = True
+    square = float(np.mean(centred[inside] ** 2) - np.mean(noise[inside]))
+    return float(np.sqrt(max(square, 0.0))) / float(np.sqrt(max(redundancy, 1e-3)))
 
 
 class OnlineNoiseScale:

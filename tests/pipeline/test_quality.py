@@ -294,7 +294,7 @@ def test_links_that_read_apart_more_than_the_prior_widen_the_floor() -> None:
         return inside / count, notes
 
     measured, notes = coverage(None)
-    assert any("steady levels scatter" in n for n in notes)
+    assert any("levels (over each 1 s) scatter" in n for n in notes)
     prior, _ = coverage((0.1, 0.25))
     # (The spread reads 0.20-0.50 m over these 8 draws of 8 links: one draw of levels is a small sample.)
     assert measured >= 0.75 and prior < measured - 0.25, (measured, prior)
@@ -307,6 +307,49 @@ def test_links_that_read_apart_more_than_the_prior_widen_the_floor() -> None:
     spread = link_spread(resid, link, link // 4)
     assert spread is not None and 0.15 < spread < 0.5
     assert link_spread(resid[:100], link[:100], link[:100] // 4) is None  # two links: too few
+
+
+def test_an_anchor_surveyed_off_its_place_widens_the_tracks_floor() -> None:
+    """Four anchors, one surveyed 1.5 m off: its range error changes as the tag moves, no steady link level
+    shows it, and a tracker averages its noise but not that. The links' levels per second scatter, that is
+    measured and said, and the tracks' 95 % regions hold their errors (at the 0.1 m prior the EKF's held
+    67 %, the smoother's 43 %)."""
+    from uwbswarm.estimate import link_spread
+
+    surveyed = BOX[:4].copy()
+    surveyed[1] += [0.9, 1.2, 0.0]
+    inside, count, notes = 0, 0, []
+    for seed in range(3):
+        rng = np.random.default_rng(200 + seed)
+        rows = []
+        for m in range(4):
+            t = rng.uniform(0, 0.04) + 0.04 * np.arange(1000)
+            r = np.linalg.norm(loop(t) - BOX[m], axis=1) + rng.normal(0, 0.1, t.size)
+            rows.append(pd.DataFrame({"t": t, "tag_id": 1, "anchor_id": m + 1, "range_m": r}))
+        table = RangeTable.from_frame(pd.concat(rows, ignore_index=True))
+        run = solve_ranges(Anchors(np.arange(1, 5), surveyed), table, options=SolveOptions(track="ekf"))
+        est = run.estimates[0]
+        ok = (est.status[:, 0] == Status.OK) & (est.times > 5.0)
+        e = est.positions[ok, 0] - loop(est.times[ok])
+        d2 = np.einsum("ni,nij,nj->n", e, np.linalg.inv(est.covariance[ok, 0]), e)
+        inside += int((d2 <= chi2.ppf(0.95, 3)).sum())
+        count += int(ok.sum())
+        notes += run.notes
+    assert any("levels (over each 1 s) scatter" in n and "off its surveyed place" in n for n in notes), notes
+    assert count > 2000 and inside / count >= 0.9, inside / count
+    # The timed spread itself: 4 links whose levels swing +-0.3 m, a quarter period apart (their mean, the
+    # tag's level, stays 0), under white noise 0.1 m. Steady, each link's level is 0.
+    t = np.tile(np.arange(2000) * 0.01, 4)
+    link = np.repeat(np.arange(4), 2000)
+    swing = 0.3 * np.sin(t + 0.5 * np.pi * link)
+    resid = np.random.default_rng(1).normal(0.0, 0.1, t.size) + swing
+    assert link_spread(resid, link, np.zeros_like(link)) is None  # four links: too few levels to speak of
+    timed = link_spread(resid, link, np.zeros_like(link), times=t)
+    # The swing's root mean square over 1 s segments with the tag's degree of freedom taken back:
+    # 0.3 / sqrt(2) x sinc(0.5 rad) x sqrt(4 / 3) = 0.235 m.
+    assert timed is not None and 0.2 < timed < 0.27, timed
+    still = link_spread(np.random.default_rng(2).normal(0.0, 0.1, t.size), link, np.zeros_like(link), times=t)
+    assert still is not None and still < 0.03, still  # white noise alone: its segment medians' noise is off
 
 
 def test_a_fix_held_in_coplanar_anchors_plane_is_unobservable_and_said() -> None:
@@ -356,12 +399,14 @@ def test_a_bias_table_that_determined_nothing_leaves_the_measured_link_spread() 
     )
     plain = solve_ranges(anchors, table)
     tabled = solve_ranges(anchors, table, options=SolveOptions(biases=kept))
-    assert any("steady levels scatter" in n and "bias table leaves" in n for n in tabled.notes), tabled.notes
+    assert any("levels (over each 1 s) scatter" in n and "bias table leaves" in n for n in tabled.notes), (
+        tabled.notes
+    )
     np.testing.assert_allclose(tabled.estimates[0].covariance, plain.estimates[0].covariance, rtol=1e-9)
     np.testing.assert_allclose(tabled.estimates[0].positions, plain.estimates[0].positions, atol=1e-12)
     # A deviation stated with --bias-sigma stands.
     stated = solve_ranges(anchors, table, options=SolveOptions(biases=kept, bias_sigma=(0.1, 0.25)))
-    assert not any("steady levels scatter" in n for n in stated.notes)
+    assert not any("levels (over each 1 s) scatter" in n for n in stated.notes)
 
 
 def test_ranges_that_do_not_fit_the_anchors_at_all_are_an_error(tmp_path) -> None:  # type: ignore[no-untyped-def]

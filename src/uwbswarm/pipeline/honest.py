@@ -196,18 +196,22 @@ def _measured_link_prior(
     (:func:`uwbswarm.estimate.link_spread`) where that exceeds it, and the note saying so. The prior is a
     population's; a scene whose links read steadily apart by more (multipath, antenna offsets from the
     bodies' reference points) has fixes off by more than its floor covers: the Zhang straight flight's
-    links read 0.255 m apart, and its per-fix coverage against the plan went from 40 to 68 %."""
-    from uwbswarm.estimate import link_spread
+    links read 0.255 m apart, and its per-fix coverage against the plan went from 40 to 68 %. With times
+    the levels are taken per segment, so a level that moves with the tag counts too: one anchor of a
+    4-anchor square surveyed 1 (2) m off left the EKF's and smoother's coverage at 91 / 85 % (78 / 70 %),
+    nothing said; the floor at its measured 0.15 (0.25) m brings them to 99 / 99 % (98 / 99 %)."""
+    from uwbswarm.estimate import LINK_SEGMENT_S, link_spread
 
     link, common = bias_priors(opts)
-    spread = link_spread(resid, g.tag * n_anchors + g.anchor, g.tag, redundancy)
+    spread = link_spread(resid, g.tag * n_anchors + g.anchor, g.tag, redundancy, g.t)
     if spread is None or spread <= link:
         return opts, []
     source = "bias table leaves" if opts.bias_sigma_from_table else "prior"
+    how = "steady levels" if g.t is None else f"levels (over each {LINK_SEGMENT_S:g} s)"
     note = (
-        f"the links' steady levels scatter {spread:.3f} m about their tags' (from the per-fix residuals), "
-        f"more than the {source} {link:.3g} m per link: the bias floor takes {spread:.3f} m (--bias-sigma "
-        "sets it)"
+        f"the links' {how} scatter {spread:.3f} m about their tags' (from the per-fix residuals: link "
+        f"biases, or an anchor off its surveyed place), more than the {source} {link:.3g} m per link: the "
+        f"bias floor takes {spread:.3f} m (--bias-sigma sets it)"
     )
     return dataclasses.replace(opts, bias_sigma=(spread, common)), [note]
 
