@@ -520,20 +520,21 @@ def link_spread(
     tags: IntArray,
     redundancy: float = 1.0,
     times: FloatArray | None = None,
+    segment_s: float = LINK_SEGMENT_S,
 ) -> float | None:
     """The robust spread (m) of the links' levels about their tags' common level, from fit residuals; None
     with too few links.
 
     Each link's level is the median of its residuals (noise averages out; a bias stays); with ``times``,
-    the median over each :data:`LINK_SEGMENT_S` segment, so that a level which moves as the tag does (an
-    anchor surveyed off its place, multipath) counts as well as a steady one, and the segment medians' own
-    noise (``pi / 2`` times the variance of the residuals about them, over their count) is taken off the
-    mean square. Each tag's mean steady level (its common bias, :mod:`uwbswarm.ranging.common_bias`) is
-    taken out, with its degree of freedom (``sqrt(n / (n - 1))`` over its n links); the spread is the root
-    mean square of what is left within :data:`NOISE_TRIM` robust deviations (a link seen through a wall is
-    not a level), over the share ``redundancy`` of a link's bias a fit leaves in its residuals (as
-    :func:`noise_scale`). The estimators' floor of per-link biases (:func:`bias_covariance`) uses this
-    where it exceeds its prior.
+    the median over each ``segment_s`` segment (:data:`LINK_SEGMENT_S`), so that a level which moves as
+    the tag does (an anchor surveyed off its place, multipath) counts as well as a steady one, and the
+    segment medians' own noise (``pi / 2`` times the variance of the residuals about them, over their
+    count) is taken off the mean square. Each tag's mean steady level (its common bias,
+    :mod:`uwbswarm.ranging.common_bias`) is taken out, with its degree of freedom (``sqrt(n / (n - 1))``
+    over its n links); the spread is the root mean square of what is left within :data:`NOISE_TRIM` robust
+    deviations (a link seen through a wall is not a level), over the share ``redundancy`` of a link's bias
+    a fit leaves in its residuals (as :func:`noise_scale`). The estimators' floor of per-link biases
+    (:func:`bias_covariance`) uses this where it exceeds its prior.
 
     Parameters
     ----------
@@ -543,6 +544,7 @@ def link_spread(
     redundancy : float
     times : (R,) float, s, optional
         When each residual's range was measured.
+    segment_s : float, s
     """
     ok = np.isfinite(residuals) if times is None else np.isfinite(residuals) & np.isfinite(times)
     r, ln, tg = residuals[ok], links[ok], tags[ok]
@@ -565,7 +567,7 @@ def link_spread(
         level, noise, of = steady[mine], np.zeros(len(mine)), tag_of
     else:
         t = times[ok]
-        seg = np.floor((t - t.min()) / LINK_SEGMENT_S).astype(np.int64)
+        seg = np.floor((t - t.min()) / segment_s).astype(np.int64)
         level, seg_counts, seg_of = _group_medians(r, inv * (int(seg.max()) + 1) + seg)
         within = r - level[seg_of]
         seg_link = np.zeros(len(level), np.int64)
@@ -611,9 +613,12 @@ class OnlineNoiseScale:
         self.window = int(window)
         self.refresh = int(refresh)
         self._rings: dict[int, FloatArray] = {}
+        self._times: dict[int, FloatArray] = {}
         self._count: dict[int, int] = {}
         self._since = 0
         self._sigma: float | None = None
+        self._refreshes = 0
+        self._spread: tuple[int, float | None] = (-1, None)
 
     @property
     def sigma(self) -> float:
@@ -627,15 +632,22 @@ class OnlineNoiseScale:
 
     def residuals(self) -> tuple[IntArray, FloatArray]:
         """(links (R,), residuals (R,) m) held in the rings now (what :func:`noise_scale` pools)."""
+        links, values, _ = self._held()
+        return links, values
+
+    def _held(self) -> tuple[IntArray, FloatArray, FloatArray]:
+        """(links, residuals m, their ranges' times s), (R,) each, held in the rings now."""
         if not self._rings:
-            return np.zeros(0, dtype=np.int64), np.zeros(0)
+            return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0)
         links = np.concatenate([np.full(self.window, k, dtype=np.int64) for k in self._rings])
         values = np.concatenate(list(self._rings.values()))
+        times = np.concatenate([self._times[k] for k in self._rings])
         keep = np.isfinite(values)
-        return links[keep], values[keep]
+        return links[keep], values[keep], times[keep]
 
-    def add(self, links: npt.ArrayLike, residuals: npt.ArrayLike) -> None:
-        """Take residuals (m; NaN ignored), each of its link, already scaled for the fit's redundancy."""
+    def add(self, links: npt.ArrayLike, residuals: npt.ArrayLike, t: float = np.nan) -> None:
+        """Take residuals (m; NaN ignored), each of its link, already scaled for the fit's redundancy, of
+        ranges measured at ``t`` (s; for :meth:`link_spread`)."""
         values = np.asarray(residuals, dtype=np.float64).tolist()
         for link, r in zip(np.asarray(links).tolist(), values, strict=True):
             if r != r:  # NaN
@@ -643,14 +655,30 @@ class OnlineNoiseScale:
             ring = self._rings.get(link)
             if ring is None:
                 ring = self._rings[link] = np.full(self.window, np.nan)
+                self._times[link] = np.full(self.window, np.nan)
                 self._count[link] = 0
-            ring[self._count[link] % self.window] = r
+            slot = self._count[link] % self.window
+            ring[slot] = r
+            self._times[link][slot] = t
             self._count[link] += 1
             self._since += 1
         if self._since >= self.refresh or (self._sigma is None and self._since >= MIN_RESIDUALS):
             self._since = 0
+            self._refreshes += 1
             ids = list(self._rings)
             resid = np.concatenate([self._rings[i] for i in ids])
             scale = noise_scale(resid, np.repeat(np.array(ids, dtype=np.int64), self.window))
             if scale is not None:
                 self._sigma = scale
+
+    def link_spread(self, n_anchors: int, segment_s: float) -> float | None:
+        """:func:`link_spread` of the residuals in the rings now, by their times in ``segment_s`` segments
+        (links numbered ``tag * n_anchors + anchor``), recomputed once per refresh of the scale; None while
+        it does not speak."""
+        if self._spread[0] != self._refreshes:
+            links, values, times = self._held()
+            self._spread = (
+                self._refreshes,
+                link_spread(values, links, links // n_anchors, 1.0, times, segment_s),
+            )
+        return self._spread[1]

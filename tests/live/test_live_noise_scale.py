@@ -88,3 +88,41 @@ def test_live_learns_the_process_noise_unless_it_is_stated() -> None:
     stated, _, _ = _run(EstimatorConfig(track=TrackMode.EKF, accel_psd=2.0), 1)
     assert stated.q_learner is None and stated.learned_q() == {}
     assert stated._tracks is not None and stated._tracks.q_tags[0] == 2.0
+
+
+def test_live_floor_takes_the_level_scatter_of_an_anchor_surveyed_off_its_place() -> None:
+    """Four anchors, one surveyed 1.5 m off (as ``solve``'s test): its range error changes as the tag moves.
+    The live EKF measures the links' level scatter from its probes' residuals, its floor takes it, and the
+    95 % regions hold (at the 0.1 m prior they held 73 %); the summary says so. Stated, the prior stands."""
+    from uwbswarm.live.pipeline import Pipeline
+
+    surveyed = BOX[:4].copy()
+    surveyed[1] += [0.9, 1.2, 0.0]
+
+    def run(config: EstimatorConfig) -> tuple[Estimator, float]:
+        rng = np.random.default_rng(7)
+        est = Estimator(surveyed, config)
+        inside = count = 0
+        for t in 0.05 * np.arange(1200):
+            p = loop(np.array(t))
+            r = np.linalg.norm(p - BOX[:4], axis=1) + rng.normal(0.0, 0.1, 4)
+            (fix,), _, _ = est.estimate(np.array([1]), r[None], t_arrival=t)
+            if t < 10 or fix.status != "OK":
+                continue
+            e = np.asarray(fix.position) - p
+            inside += float(e @ np.linalg.solve(np.asarray(fix.covariance), e)) <= chi2.ppf(0.95, 3)
+            count += 1
+        assert count > 700
+        return est, inside / count
+
+    est, measured = run(EstimatorConfig(track=TrackMode.EKF))
+    assert est.link_sigma_measured and 0.12 < est.link_sigma < 0.4, est.link_sigma
+    assert measured >= 0.9, measured
+    pipeline = Pipeline([], None, EstimatorConfig())
+    pipeline._estimator, pipeline.anchor_ids = est, np.arange(1, 5)
+    assert any(
+        "levels (over each 2 s) scatter" in n and "off its surveyed place" in n for n in pipeline.notes
+    )
+    stated, prior = run(EstimatorConfig(track=TrackMode.EKF, estimate_link_sigma=False))
+    assert not stated.link_sigma_measured and stated.link_sigma == 0.1
+    assert prior < measured - 0.1, (prior, measured)

@@ -208,7 +208,8 @@ def _run(args: argparse.Namespace) -> int:
         track=TrackMode.parse(args.track),
         sigma_m=DEFAULT_SIGMA_M if args.sigma is None else args.sigma,
         estimate_sigma=args.sigma is None,
-        bias_sigma=args.bias_sigma,
+        bias_sigma=(BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M) if args.bias_sigma is None else args.bias_sigma,
+        estimate_link_sigma=args.bias_sigma is None,
         tag_bias=args.tag_bias,
         bias_mean=args.bias_mean,
         side=args.side,
@@ -396,10 +397,11 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--bias-sigma",
         type=two_floats,
-        default=(BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M),
+        default=None,
         metavar="LINK[,COMMON]",
         help="prior standard deviations (m) of steady range biases per link and common to a tag's links, "
-        f"added to every covariance (default {BIAS_SIGMA_M},{COMMON_BIAS_SIGMA_M}; 0 once calibrated)",
+        f"added to every covariance (default {BIAS_SIGMA_M},{COMMON_BIAS_SIGMA_M}, the per-link one raised "
+        "to the links' level scatter measured as the run goes where that is larger; 0 once calibrated)",
     )
     parser.add_argument(
         "--tag-bias",

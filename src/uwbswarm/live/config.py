@@ -65,6 +65,9 @@ class EstimatorConfig:
     bias_sigma : (float, float), m
         Prior standard deviations of steady range biases per link and common to a tag's links, added to
         every reported covariance (:func:`uwbswarm.estimate.bias_covariance`; 0, 0 once calibrated).
+    estimate_link_sigma : bool
+        Whether the per-link deviation is raised to the links' level scatter measured as the run goes,
+        where that is larger (with ``estimate_sigma``; False: ``bias_sigma`` was stated, and stands).
     tag_bias : float or None, m
         A stated bias common to each tag's links, taken off every anchor range (``live --tag-bias``). None:
         measured as the run goes (:class:`uwbswarm.ranging.common_bias.OnlineCommonBias`, as ``solve``
@@ -87,6 +90,7 @@ class EstimatorConfig:
     coop: bool = False
     coop_window_s: float = DEFAULT_COOP_WINDOW_S
     bias_sigma: tuple[float, float] = (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M)
+    estimate_link_sigma: bool = True
     side: str | None = None
     tag_bias: float | None = None
     bias_mean: float | None = None

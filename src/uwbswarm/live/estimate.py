@@ -106,6 +106,10 @@ _COOP_KEEP_WEIGHT = 0.5
 # per second and tag measure the scale within a few seconds (MIN_RESIDUALS ranges) and cost, at 0.3-0.6 ms
 # per fix, a tenth of the frames of a 50 Hz tag rather than all of them.
 _NOISE_PROBE_S = 0.2
+# Segments over which the links' levels are taken for the floor (uwbswarm.estimate.link_spread), s: within
+# the 0.5-2 s over which the level scatter of an anchor surveyed off its place reads the same, and long
+# enough for 10 of the probes' residuals per link.
+_LINK_SEGMENT_S = 2.0
 
 
 class Estimator:
@@ -200,6 +204,33 @@ class Estimator:
         return anchor_misfits(resid, links % m, links, np.asarray(anchor_ids))
 
     @property
+    def link_sigma(self) -> float:
+        """The per-link bias deviation of the floor, m: the configured one, or the links' level scatter
+        measured from the residuals so far (:meth:`OnlineNoiseScale.link_spread`) where that is larger, as
+        ``solve`` raises it (``pipeline.honest._measured_link_prior``). Over
+        :data:`_LINK_SEGMENT_S` segments: the probes' 5 fixes per second give 10 residuals per segment."""
+        link = self.config.bias_sigma[0]
+        if self._noise is None or not self.config.estimate_link_sigma:
+            return link
+        found = self._noise.link_spread(len(self.anchors), _LINK_SEGMENT_S)
+        return link if found is None or found <= link else found
+
+    @property
+    def link_sigma_measured(self) -> bool:
+        """True once :attr:`link_sigma` is the measured scatter, not the configured deviation."""
+        return self.link_sigma > self.config.bias_sigma[0]
+
+    def link_sigma_note(self) -> str:
+        """What the summary says of a measured :attr:`link_sigma` (``solve``'s note, live's segments)."""
+        found = self.link_sigma
+        return (
+            f"the links' levels (over each {_LINK_SEGMENT_S:g} s) scatter {found:.3f} m about their tags' "
+            "(from the fixes' residuals: link biases, or an anchor off its surveyed place), more than the "
+            f"prior {self.config.bias_sigma[0]:g} m per link: the bias floor takes {found:.3f} m "
+            "(--bias-sigma sets it)"
+        )
+
+    @property
     def sigma_m(self) -> float:
         """The range noise scale in use, m: measured from the residuals so far, or the configured one."""
         return self.config.sigma_m if self._noise is None else self._noise.sigma
@@ -219,7 +250,7 @@ class Estimator:
         return self._noise is not None and self._noise.measured
 
     def _learn(
-        self, tag_ids: IntArray, ranges: FloatArray, positions: FloatArray, covariance: FloatArray
+        self, tag_ids: IntArray, ranges: FloatArray, positions: FloatArray, covariance: FloatArray, t: float
     ) -> None:
         """Feed the noise scale with the residuals of per-tag fixes: every range of the frame, kept or
         excluded by the solver, minus the distance from the fix to its anchor, times ``sqrt(n / (n - p))``.
@@ -242,7 +273,7 @@ class Estimator:
             return
         scaled = resid[ok] * np.sqrt(n[ok] / (n[ok] - p[ok]))[:, None]
         links = tag_ids[ok][:, None] * m + np.arange(m)
-        self._noise.add(links.ravel(), scaled.ravel())
+        self._noise.add(links.ravel(), scaled.ravel(), t)
 
     def _probe(self, tag_ids: IntArray, ranges: FloatArray, t: float, solved: BoolArray) -> None:
         """Solve each tag at most every :data:`_NOISE_PROBE_S`, with plain Gauss-Newton, for the noise scale
@@ -262,7 +293,7 @@ class Estimator:
         fix = solve(self.anchors, ranges[due], method="gn", sigma=self.sigma_m, tol=_LIVE_TOL_M)
         rows = want[due]
         if rows.any():
-            self._learn(tag_ids[due][rows], ranges[due][rows], fix.positions[rows], fix.covariance[rows])
+            self._learn(tag_ids[due][rows], ranges[due][rows], fix.positions[rows], fix.covariance[rows], t)
         if self.common_bias is not None:
             # Only fixes the geometry determines speak (pipeline.quality.tag_biases).
             arc = valley_bend(fix.positions, fix.covariance, self.anchors)[1]
@@ -344,7 +375,7 @@ class Estimator:
                     self.anchors, fix.positions, fix.status, fix.used, self.side
                 )
             if self._noise is not None:
-                self._learn(tag_ids[group], ranges[group], fix.positions, fix.covariance)
+                self._learn(tag_ids[group], ranges[group], fix.positions, fix.covariance, t)
         return out, solved | joint
 
     def _solve_joint(self, tag_ids: IntArray, solved: BoolArray, t: float, out: _Fixes) -> BoolArray:
@@ -469,7 +500,7 @@ class Estimator:
                 self.sigma_m,
                 self.side,
                 velocities,
-                bias_sigma=self.config.bias_sigma[0],
+                bias_sigma=self.link_sigma,
                 plane=self._mirror_plane,
             )
             positions, covariances, velocities = near.positions, near.covariance, near.velocities
@@ -478,10 +509,10 @@ class Estimator:
             # The covariance of the ranges' steady biases, which no filtering shrinks (the common bias's
             # own deviation where it is measured), and of the anchors' positions where they are known to be
             # uncertain.
-            link, common = self.config.bias_sigma
+            common = self.config.bias_sigma[1]
             spread = common if self.common_bias is None else self.common_bias.sigma(tag_ids)
             covariances = covariances + bias_covariance(
-                positions, self.anchors, link, spread, anchor_covariance=self.anchor_covariance
+                positions, self.anchors, self.link_sigma, spread, anchor_covariance=self.anchor_covariance
             )
         if self._coop is None:
             # The bend of weak directions (pipeline.quality.with_valley_bend).

@@ -227,6 +227,8 @@ class Pipeline:
             )
         if self._estimator is not None and self.anchor_ids is not None:
             said.extend(self._estimator.anchor_misfits(self.anchor_ids))
+        if self._estimator is not None and self._estimator.link_sigma_measured:
+            said.append(self._estimator.link_sigma_note())
         learned = {} if self._estimator is None else self._estimator.learned_q()
         if learned:
             found = ", ".join(f"tag {t} {q:.2g}" for t, q in sorted(learned.items()))
