@@ -82,6 +82,26 @@ def test_flight_relaxes_a_motion_prior_the_ranges_contradict() -> None:
     assert track_flight(BOX, flown, covariance=False).q == 1.0
 
 
+def test_a_point_in_its_mirror_valley_is_started_again_from_its_neighbours() -> None:
+    """The first point's ranges to three anchors read as from its mirror across the vertical plane of four
+    others: the per-epoch robust fix then lies 16 m off, where seven of its eight ranges fit, and the motion
+    prior cannot pull it across. (It said OK there.) Started again from its neighbours' line, the flight's
+    cost falls and the point is where it flew."""
+    normal = np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)  # the plane of anchors 2, 4, 6, 8
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        n = 30
+        truth = (np.array([3.3, 5.4, 2.0]) + np.linspace(0, 1, n)[:, None] * [10.0, 2.0, 1.0])[:, None]
+        r = np.linalg.norm(truth[:, :, None] - BOX[None, None], axis=-1) + rng.normal(0, 0.1, (n, 1, 8))
+        mirror = truth[0, 0] - 2 * ((truth[0, 0] - BOX[1]) @ normal) * normal
+        r[0, 0, [0, 4, 6]] = np.linalg.norm(mirror - BOX[[0, 4, 6]], axis=1)
+        start = solve(BOX, r[0], method="robust", loss="cauchy").positions[0]
+        assert np.linalg.norm(start - mirror) < 0.5  # the per-epoch fix is in the mirror's valley
+        track = track_flight(BOX, r[:, :, None, :])
+        assert np.linalg.norm(track.positions[0, 0] - truth[0, 0]) < 0.5, track.positions[0, 0]
+        assert np.linalg.norm(track.positions[1:] - truth[1:], axis=-1).max() < 0.5
+
+
 def test_stale_mask_finds_exact_repeats() -> None:
     r = np.array([[1.0, 2.0], [1.0, 2.5], [1.2, 2.5], [np.nan, 2.5]])
     np.testing.assert_array_equal(stale_mask(r), [[0, 0], [1, 0], [0, 1], [0, 1]])

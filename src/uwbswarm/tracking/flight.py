@@ -23,7 +23,10 @@ next, and the Zhang 2025 data repeat 17-25 % of their ranges that way.
 
 The problem is solved by Gauss-Newton with IRLS on the sparse normal equations (SuperLU); it starts from
 per-epoch robust fixes of :func:`uwbswarm.solvers.solve` on the channel-fused ranges, interpolated over
-epochs without a fix.
+epochs without a fix. A point left far off the line of its neighbours is started again from that line and
+the whole problem solved once more, kept if its cost is lower: a robust fit cannot cross from one valley of
+a point's ranges to another (on the Zhang climb flight, channel 5, the first point of UAV 1 lay 6.4 m off in
+its mirror's valley across the plane of four anchors, where six of its eight ranges fit, and said OK).
 """
 
 from __future__ import annotations
@@ -289,36 +292,34 @@ def track_flight(
     if smooth and n > 1:
         x[n_pos : 2 * n_pos] = np.gradient(x0, t, axis=0).ravel() if np.all(np.diff(t) > 0) else 0.0
     motion = _motion_rows(t, k, q, n_pos, n_x) if smooth else sp.csr_matrix((0, n_x))
-    h_motion = (motion.T @ motion).tocsc()
-    prior = np.concatenate([np.full(n_pos + n_vel, 1e-9), np.full(n_b, 1.0 / bias_sigma**2)])
-    pidx = 3 * (en * k + ek)
-    scale, converged, it, w = 1.0, False, 0, np.ones(z.size + zi.size)
-    h = sp.csc_matrix((n_x, n_x))
-    while it < max_iter:
-        it += 1
-        p = x[:n_pos].reshape(-1, 3)
-        diff = p[en * k + ek] - a[em]
-        d = np.maximum(np.linalg.norm(diff, axis=1), _MIN_RANGE_M)
-        offs = sum((x[n_pos + n_vel + bc] for bc in bcols), np.zeros(z.size))
-        di = p[ii] - p[jj]
-        dd = np.maximum(np.linalg.norm(di, axis=1), _MIN_RANGE_M)
-        res = np.concatenate([d + offs - z, dd - zi])  # range residuals (m)
-        if it <= _SCALE_ITERATIONS:
-            scale = max(_MAD_TO_SIGMA * float(np.median(np.abs(res - np.median(res)))), 1e-3)
-        w = irls_weights(res, Loss.CAUCHY, CAUCHY_C * scale)  # Cauchy IRLS weights
-        jac = _range_jacobian(diff / d[:, None], pidx, bcols, n_pos + n_vel, di / dd[:, None], ii, jj, n_x)
-        wr = w / scale**2
-        h = (jac.T @ sp.diags(wr) @ jac + h_motion + sp.diags(prior)).tocsc()
-        g = (
-            jac.T @ (wr * res)
-            + h_motion @ x
-            + prior * np.concatenate([np.zeros(n_pos + n_vel), x[n_pos + n_vel :]])
-        )
-        step = spla.splu(h).solve(-g)
-        x = x + step
-        if float(np.max(np.abs(step))) < tol:
-            converged = True
-            break
+    fit = _Fit(
+        anchors=a,
+        z=z,
+        zi=zi,
+        point=en * k + ek,
+        anchor=em,
+        ii=ii,
+        jj=jj,
+        bcols=bcols,
+        n_pos=n_pos,
+        b0=n_pos + n_vel,
+        n_x=n_x,
+        h_motion=(motion.T @ motion).tocsc(),
+        prior=np.concatenate([np.full(n_pos + n_vel, 1e-9), np.full(n_b, 1.0 / bias_sigma**2)]),
+    )
+    x, h, w, scale, it, converged = fit.run(x, max_iter, tol)
+    if smooth and n > 2:
+        # A point the robust fit placed in another valley of its ranges than its neighbours' (two ranges
+        # of eight metres off can leave two places that fit six each; the motion prior cannot pull a point
+        # metres across): started again from the line of its neighbours, kept if the whole cost falls.
+        jumped = _off_the_line(x[:n_pos].reshape(n, k, 3), t)
+        if jumped.any():
+            p = x[:n_pos].reshape(n, k, 3)
+            again = x.copy()
+            again[:n_pos] = np.where(jumped[..., None], _neighbours_line(p, t), p).ravel()
+            other = fit.run(again, max_iter, tol, scale)
+            if fit.cost(other[0], scale) < fit.cost(x, scale):
+                x, h, w, _, it, converged = other
     cov = _position_covariance(h, n, k, n_vel) if covariance else np.full((n, k, 3, 3), np.nan)
     weights = np.full(r.shape, np.nan)
     weights[en, ek, ec, em] = w[: z.size]
@@ -361,6 +362,118 @@ def track_flight(
         iterations=it,
         converged=converged,
     )
+
+
+#: A point lies off its neighbours' line when it is this many times the flight's median distance from it,
+#: and at least :data:`JUMP_MIN_M` (:func:`_off_the_line`). These only choose where the fit is started again;
+#: whether the new start is kept is the whole cost's call, so they are generous: 1 m is ten times the
+#: radios' rated accuracy and beyond the 0.5-0.9 m the Zhang 2025 UAVs move between points.
+JUMP_FACTOR = 5.0
+JUMP_MIN_M = 1.0
+
+
+@dataclass(frozen=True)
+class _Fit:
+    """The flight's robust least squares (the module docstring's rows) for Gauss-Newton with IRLS.
+
+    ``point`` and ``anchor`` are each anchor range's position index (epoch x K + UAV) and anchor; ``ii`` and
+    ``jj`` each inter-UAV range's two position indices; ``bcols`` the offset columns of each anchor range
+    (from ``b0``); ``prior`` the inverse variances on the diagonal (offsets; a 1e-9 damping elsewhere)."""
+
+    anchors: FloatArray
+    z: FloatArray
+    zi: FloatArray
+    point: npt.NDArray[np.intp]
+    anchor: npt.NDArray[np.intp]
+    ii: npt.NDArray[np.int64]
+    jj: npt.NDArray[np.int64]
+    bcols: list[npt.NDArray[np.intp]]
+    n_pos: int
+    b0: int
+    n_x: int
+    h_motion: sp.csc_matrix
+    prior: FloatArray
+
+    def _rows(self, x: FloatArray) -> tuple[FloatArray, sp.csr_matrix]:
+        """Range residuals (m) at ``x`` and their Jacobian."""
+        p = x[: self.n_pos].reshape(-1, 3)
+        diff = p[self.point] - self.anchors[self.anchor]
+        d = np.maximum(np.linalg.norm(diff, axis=1), _MIN_RANGE_M)
+        offs = sum((x[self.b0 + bc] for bc in self.bcols), np.zeros(self.z.size))
+        di = p[self.ii] - p[self.jj]
+        dd = np.maximum(np.linalg.norm(di, axis=1), _MIN_RANGE_M)
+        res = np.concatenate([d + offs - self.z, dd - self.zi])
+        jac = _range_jacobian(
+            diff / d[:, None],
+            3 * self.point,
+            self.bcols,
+            self.b0,
+            di / dd[:, None],
+            self.ii,
+            self.jj,
+            self.n_x,
+        )
+        return res, jac
+
+    def cost(self, x: FloatArray, scale: float) -> float:
+        """The objective IRLS descends, at a fixed robust ``scale`` (m): the Cauchy loss of the range
+        residuals in units of ``scale`` squared, plus the motion and offset priors."""
+        res = self._rows(x)[0]
+        c = CAUCHY_C * scale
+        return float(
+            0.5 * c**2 * np.log1p((res / c) ** 2).sum() / scale**2
+            + 0.5 * x @ (self.h_motion @ x)
+            + 0.5 * (self.prior[self.b0 :] * x[self.b0 :] ** 2).sum()
+        )
+
+    def run(
+        self, x: FloatArray, max_iter: int, tol: float, scale: float | None = None
+    ) -> tuple[FloatArray, sp.csc_matrix, FloatArray, float, int, bool]:
+        """(x, normal matrix, final weights, scale, iterations, converged) from the start ``x``; the robust
+        scale re-estimated during the first iterations unless given."""
+        fixed = scale is not None
+        s = 1.0 if scale is None else scale
+        converged, it = False, 0
+        w = np.ones(self.z.size + self.zi.size)
+        h = sp.csc_matrix((self.n_x, self.n_x))
+        mask = np.concatenate([np.zeros(self.b0), np.ones(self.n_x - self.b0)])
+        while it < max_iter:
+            it += 1
+            res, jac = self._rows(x)
+            if not fixed and it <= _SCALE_ITERATIONS:
+                s = max(_MAD_TO_SIGMA * float(np.median(np.abs(res - np.median(res)))), 1e-3)
+            w = irls_weights(res, Loss.CAUCHY, CAUCHY_C * s)  # Cauchy IRLS weights
+            wr = w / s**2
+            h = (jac.T @ sp.diags(wr) @ jac + self.h_motion + sp.diags(self.prior)).tocsc()
+            g = jac.T @ (wr * res) + self.h_motion @ x + self.prior * mask * x
+            step = spla.splu(h).solve(-g)
+            x = x + step
+            if float(np.max(np.abs(step))) < tol:
+                converged = True
+                break
+        return x, h, w, s, it, converged
+
+
+def _neighbours_line(p: FloatArray, t: FloatArray) -> FloatArray:
+    """(N, K, 3): each point where the line through its two neighbours in time puts it (the first and last
+    points: the line through the next two, or the two before). Needs N >= 3."""
+    line = np.empty_like(p)
+    frac = ((t[1:-1] - t[:-2]) / np.maximum(t[2:] - t[:-2], 1e-12))[:, None, None]
+    line[1:-1] = p[:-2] + frac * (p[2:] - p[:-2])
+    for e, i, j in ((0, 1, 2), (-1, -2, -3)):
+        span = t[j] - t[i]
+        line[e] = p[i] + (p[j] - p[i]) * ((t[e] - t[i]) / span) if span != 0 else p[i]
+    return line
+
+
+def _off_the_line(p: FloatArray, t: FloatArray) -> BoolArray:
+    """(N, K) bool: the points farther from their neighbours' line (:func:`_neighbours_line`) than
+    :data:`JUMP_FACTOR` times the flight's median and :data:`JUMP_MIN_M`, and farther than both neighbours
+    (a point's neighbours lie off the line it bends)."""
+    d = np.linalg.norm(p - _neighbours_line(p, t), axis=-1)
+    far = d > max(JUMP_FACTOR * float(np.median(d)), JUMP_MIN_M)
+    padded = np.pad(d, ((1, 1), (0, 0)), constant_values=-np.inf)
+    return np.asarray(far & (d >= padded[:-2]) & (d >= padded[2:]), dtype=bool)
 
 
 def _range_jacobian(
