@@ -226,7 +226,8 @@ def _known_keys(parser: argparse.ArgumentParser) -> dict[str, argparse.Action]:
     for action in parser._actions:
         if isinstance(action, (argparse._HelpAction, argparse._VersionAction, argparse._SubParsersAction)):
             continue
-        if action.dest == argparse.SUPPRESS:
+        # -v / -q after a subcommand (uwbswarm.cli.main keeps them under "_" names) are not set from a file.
+        if action.dest == argparse.SUPPRESS or action.dest.startswith("_"):
             continue
         keys[action.dest] = action
         keys[action.dest.replace("_", "-")] = action

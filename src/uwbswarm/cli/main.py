@@ -8,6 +8,10 @@ and exit code 1 (usage errors exit 2 through argparse).
 A single-value option given twice is a usage error (:func:`uwbswarm.cli.common.once_each`), not the last
 one silently.
 
+``-v`` / ``-q`` may come before the subcommand or after it (``uwbswarm solve ... -q``): every subcommand
+takes them too, and :func:`main` adds them to the top level's (one ``-v`` each, ``-q`` and ``-v`` together
+still a usage error).
+
 ``--config FILE`` (anywhere on the line) reads option defaults from a TOML file, one table per command
 (``[solve]``, ``[live]``, ``[dataset.convert]`` ...): a lab keeps its anchors, scene, mapping and estimator
 settings in one file, and the command line takes precedence (:func:`uwbswarm.cli.common.apply_config`).
@@ -65,16 +69,67 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
         help="TOML file of option defaults, one table per command ([solve], [live] ...); the command line "
         "takes precedence",
     )
-    verbosity = parser.add_mutually_exclusive_group()
-    verbosity.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
-    verbosity.add_argument("-q", "--quiet", action="store_true", help="no progress bars, warnings only")
+    _add_verbosity(parser, 0)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     chosen = [a for a in (argv or ()) if a in COMMANDS][:1]
     for name in chosen or COMMANDS:
         module = importlib.import_module(f"uwbswarm.cli.{name}")
         module.register(sub)
+    _verbosity_below(parser)
     once_each(parser)
     return parser
+
+
+#: Destinations of ``-v`` / ``-q`` given after the subcommand at depth N (``_verbose_1`` ...): argparse
+#: parses a subcommand into a namespace of its own and copies it over the top level's, so under the top
+#: level's names a ``-v`` after the command would replace the count before it, and ``-q`` before it with
+#: ``-v`` after it would pass the mutual exclusion. :func:`_merge_verbosity` adds them up.
+_AFTER = ("_verbose_", "_quiet_")
+
+
+def _add_verbosity(parser: argparse.ArgumentParser, depth: int) -> None:
+    """``-v`` / ``-q`` on ``parser``: the top level's (depth 0), or a subcommand's at that depth, which set
+    nothing unless given (SUPPRESS), so that the top level's value stays."""
+    group = parser.add_mutually_exclusive_group()
+    if depth == 0:
+        group.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+        group.add_argument("-q", "--quiet", action="store_true", help="no progress bars, warnings only")
+        return
+    verbose, quiet = (f"{name}{depth}" for name in _AFTER)
+    group.add_argument(
+        "-v", "--verbose", dest=verbose, action="count", default=argparse.SUPPRESS, help="more log output"
+    )
+    group.add_argument(
+        "-q",
+        "--quiet",
+        dest=quiet,
+        action="store_true",
+        default=argparse.SUPPRESS,
+        help="no progress bars, warnings only",
+    )
+
+
+def _verbosity_below(parser: argparse.ArgumentParser, depth: int = 0) -> None:
+    """``-v`` / ``-q`` on every subcommand under ``parser``, at any depth (``bag convert ... -q``)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in dict.fromkeys(action.choices.values()):
+                _add_verbosity(sub, depth + 1)
+                _verbosity_below(sub, depth + 1)
+
+
+def _merge_verbosity(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Add the ``-v`` / ``-q`` given after subcommands to the top level's; both kinds at once is the usage
+    error that the top level's mutual exclusion gives (exit 2)."""
+    given = vars(args)
+    for key in [k for k in given if k.startswith(_AFTER)]:
+        value = given.pop(key)
+        if key.startswith("_verbose_"):
+            args.verbose += value
+        else:
+            args.quiet = args.quiet or value
+    if args.verbose and args.quiet:
+        parser.error("argument -q/--quiet: not allowed with argument -v/--verbose")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -89,6 +144,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     args = parser.parse_args(argv)
     vars(args).pop("_options_given", None)  # once_each's record, not an option
+    _merge_verbosity(parser, args)
     if config is not None:
         finish_config(args, argv, config)
     level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)
