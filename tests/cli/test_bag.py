@@ -68,11 +68,14 @@ def test_bag_convert_writes_the_tables(
     text = capsys.readouterr().out
     assert "7 range messages -> 4 measurements (3 twin pairs merged, 1 without a twin" in text
     assert f"header stamps disagree with the receive time on {ANCHOR}: every stamp is 0" in text
-    assert sorted(p.name for p in out.iterdir()) == ["anchors.csv", "inter_ranges.csv", "truth.csv"]
-    inter = pd.read_csv(out / "inter_ranges.csv")
-    assert list(inter.columns) == ["t", "node_a", "node_b", "range_m"]
-    np.testing.assert_allclose(inter["t"], [m[0] / NS for m in MEASUREMENTS], rtol=0, atol=ATOL_S)
-    assert inter["range_m"].tolist() == [m[4] for m in MEASUREMENTS]
+    # Node 1 is a named anchor: its link to node 5 is tag 5's anchor range (it went to inter_ranges.csv).
+    assert "4 of them between an anchor and a tag (ranges.csv)" in text
+    assert sorted(p.name for p in out.iterdir()) == ["anchors.csv", "ranges.csv", "truth.csv"]
+    ranges = pd.read_csv(out / "ranges.csv")
+    assert list(ranges.columns) == ["t", "tag_id", "anchor_id", "range_m"]
+    np.testing.assert_allclose(ranges["t"], [m[0] / NS for m in MEASUREMENTS], rtol=0, atol=ATOL_S)
+    assert ranges["range_m"].tolist() == [m[4] for m in MEASUREMENTS]
+    assert (ranges["tag_id"].tolist(), ranges["anchor_id"].tolist()) == ([5] * 4, [1] * 4)
     assert pd.read_csv(out / "anchors.csv").to_numpy().tolist() == [[1, 0.5, 0.25, 0.0]]
     assert pd.read_csv(out / "truth.csv")["tag_id"].tolist() == [5, 5, 5]
 
@@ -102,8 +105,28 @@ def test_bag_convert_into_a_used_folder_names_the_tables_not_from_this_bag(
     capsys.readouterr()
     assert main(argv) == 0
     err = capsys.readouterr().err
-    assert f"{out}: also holds anchors.csv, truth.csv, not from this bag" in err
-    assert sorted(p.name for p in out.iterdir()) == ["anchors.csv", "inter_ranges.csv", "truth.csv"]
+    assert f"{out}: also holds anchors.csv, ranges.csv, truth.csv, not from this bag" in err
+    assert sorted(p.name for p in out.iterdir()) == [
+        "anchors.csv",
+        "inter_ranges.csv",
+        "ranges.csv",
+        "truth.csv",
+    ]
+
+
+def test_bag_convert_keeps_links_of_no_named_anchor_inter_node(
+    bags: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """An anchor named (the mapping's fixed node 7) that no link touches: link 1-5 is between two other
+    nodes (tags), so it stays in inter_ranges.csv, and no ranges.csv is written."""
+    mapping = tmp_path / "map.toml"
+    mapping.write_text("[anchors]\n7 = [0.0, 0.0, 0.0]\n")
+    out = tmp_path / "tables"
+    assert main(["bag", "convert", str(bags["ros1"]), "-o", str(out), "--map", str(mapping)]) == 0
+    assert "between an anchor and a tag" not in capsys.readouterr().out
+    assert sorted(p.name for p in out.iterdir()) == ["anchors.csv", "inter_ranges.csv"]
+    inter = pd.read_csv(out / "inter_ranges.csv")
+    assert (inter["node_a"].tolist(), inter["node_b"].tolist()) == ([1] * 4, [5] * 4)
 
 
 def test_bag_convert_bad_pattern_is_one_line_and_writes_nothing(
@@ -173,6 +196,28 @@ def test_solve_ranges_from_the_tiers_bag(tiers_root: Path, tmp_path: Path, kind:
     # truth), it says so: 190 of its 196 rows are ILL_CONDITIONED (the rest hold it inside 2.7 sigma_z).
     flat = fixes[fixes["z"] < 0.3]
     assert len(flat) > 100 and (flat["status"] != "OK").mean() > 0.95
+
+
+def test_bag_convert_of_the_tiers_bag_writes_the_responders_links_as_anchor_ranges(
+    tiers_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Case 2 with its 4 responders named (nodes 1-4): the 8 responder-tag links are ranges.csv of tags 5
+    and 6, the rows solve --ranges BAG takes as anchor ranges; the bag has no tag-tag link."""
+    found = sorted((tiers_root / CASE2 / "ros1").glob("*.bag"))
+    if len(found) != 1:
+        pytest.skip(f"no ros1 bag of {CASE2}")
+    out = tmp_path / "tables"
+    argv = ["bag", "convert", str(found[0]), "-o", str(out), "--format", "json"]
+    for k in range(1, 5):
+        argv += ["--anchor", f"/platform_0{k}={k}"]
+    assert main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert (summary["measurements"], summary["anchor_links"], summary["anchor_ranges"]) == (4992, 4992, 4992)
+    assert sorted(p.name for p in out.iterdir()) == ["anchors.csv", "ranges.csv"]
+    ranges = pd.read_csv(out / "ranges.csv")
+    links = ranges.groupby(["tag_id", "anchor_id"]).size()
+    assert links.index.tolist() == [(tag, a) for tag in (5, 6) for a in (1, 2, 3, 4)]
+    assert links.sum() == 4992
 
 
 def test_calibrating_from_a_bag_with_a_survey_short_of_a_node_says_whom_it_took_for_tags(

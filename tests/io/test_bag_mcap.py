@@ -298,7 +298,7 @@ def test_tiers_mcap_bag_convert_writes_the_sqlite_twins_bytes(
         summary = capsys.readouterr().out.replace(str(bag), "BAG").replace(str(out), "OUT")
         outputs.append(({p.name: p.read_bytes() for p in out.iterdir()}, summary))
     (files_a, text_a), (files_b, text_b) = outputs
-    assert sorted(files_a) == ["anchors.csv", "inter_ranges.csv", "truth.csv"]
+    assert sorted(files_a) == ["anchors.csv", "ranges.csv", "truth.csv"]  # nodes 1-4 named: anchor ranges
     assert files_a == files_b
     assert text_a == text_b and '"measurements": 4992' in text_a
 

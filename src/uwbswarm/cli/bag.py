@@ -2,10 +2,17 @@
 
 - ``uwbswarm bag info BAG`` lists topics, types, counts, rates and the time span, and which topics uwbswarm
   can use and as what;
-- ``uwbswarm bag convert BAG -o DIR [--map map.toml]`` writes ``inter_ranges.csv`` (Range links, twins
-  merged, and the nlink_parser inter-node rows), ``ranges.csv`` (nlink_parser anchor ranges), ``truth.csv``
-  (``--truth SOURCE=ID`` or the mapping's tags), ``anchors.csv`` (static anchors), ``anchor_tracks.csv``
-  (moving anchors) and ``platform.csv`` (the mapping's platform pose), by :func:`uwbswarm.io.bags.read_bag`.
+- ``uwbswarm bag convert BAG -o DIR [--map map.toml]`` writes ``ranges.csv`` (anchor ranges: the Range
+  links between a named anchor and another node, and nlink_parser anchor ranges), ``inter_ranges.csv`` (the
+  other Range links, twins merged, and the nlink_parser inter-node rows), ``truth.csv`` (``--truth
+  SOURCE=ID`` or the mapping's tags), ``anchors.csv`` (static anchors), ``anchor_tracks.csv`` (moving
+  anchors) and ``platform.csv`` (the mapping's platform pose), by :func:`uwbswarm.io.bags.read_bag`.
+
+A Range link's two node ids are its two radios, so once anchors are named (``--anchor TOPIC=ID``, the
+mapping's ``[anchors]`` or ``[platform]``) the tables split the links as ``solve --ranges BAG`` does
+(:func:`uwbswarm.pipeline.inputs.split_inter`): anchor-tag links are the tag's anchor ranges, tag-tag and
+anchor-anchor links stay inter-node. An nlink_parser bag numbers its anchors and its tags apart, so its
+inter-node rows are not split.
 
 A bag is a ``.bag`` file, a ROS 2 bag folder or its ``metadata.yaml``.
 """
@@ -22,6 +29,8 @@ from typing import TYPE_CHECKING, Any
 from uwbswarm.cli.common import add_format_option
 
 if TYPE_CHECKING:  # the work's imports are inside the functions, so that --help starts at once
+    import pandas as pd
+
     from uwbswarm.io.bags import BagTables
     from uwbswarm.io.tables import TruthTable
 
@@ -128,6 +137,33 @@ def read_bag_args(
     )
 
 
+def _split_anchor_links(tables: BagTables) -> tuple[pd.DataFrame | None, pd.DataFrame | None, int]:
+    """The rows of ``inter_ranges.csv`` and of ``ranges.csv`` (None for none), and how many Range links
+    became anchor ranges: with anchors named, a link between an anchor (a static one or a moving one) and
+    another node is that node's anchor range (``t, tag_id, anchor_id, range_m``), as ``solve`` takes it."""
+    import numpy as np
+    import pandas as pd
+
+    from uwbswarm.pipeline.inputs import split_inter
+
+    inter = tables.inter.frame
+    ranges = None if tables.ranges is None else tables.ranges.frame
+    ids = set() if tables.anchors is None else set(tables.anchors.ids.tolist())
+    if tables.anchor_tracks is not None:
+        ids |= set(tables.anchor_tracks["anchor_id"].tolist())
+    if not ids or not len(inter) or tables.n_nlink:
+        return (inter if len(inter) else None), ranges, 0
+    links, tag_tag, pairs = split_inter(inter, np.array(sorted(ids), np.int64))
+    rest = pd.concat([f for f in (tag_tag, pairs) if f is not None and len(f)] or [inter.iloc[:0]])
+    rest = rest.sort_values("t", kind="stable", ignore_index=True)
+    if not len(links):
+        return (rest if len(rest) else None), ranges, 0
+    from uwbswarm.io.tables import RangeTable
+
+    anchor = RangeTable.from_frame(links[["t", "tag_id", "anchor_id", "range_m"]], source=str(tables.path))
+    return (rest if len(rest) else None), anchor.frame, len(links)
+
+
 def _run_convert(args: argparse.Namespace) -> int:
     from uwbswarm.io.tables import write_table
 
@@ -150,11 +186,12 @@ def _run_convert(args: argparse.Namespace) -> int:
     # write leaves the folder as it was.
     from uwbswarm.io.outputs import write_folder
 
+    inter, ranges, n_links = _split_anchor_links(tables)
     # Every table bag convert writes, under its name; None where the bag has none (a mocap-only bag has no
     # range to write).
     frames = {
-        "inter_ranges.csv": tables.inter.frame if len(tables.inter.frame) else None,
-        "ranges.csv": None if tables.ranges is None else tables.ranges.frame,
+        "ranges.csv": ranges,
+        "inter_ranges.csv": inter,
         "truth.csv": None if tables.truth is None else tables.truth.frame,
         "anchors.csv": None if tables.anchors is None else tables.anchors.to_frame(),
         "anchor_tracks.csv": tables.anchor_tracks,
@@ -194,7 +231,8 @@ def _run_convert(args: argparse.Namespace) -> int:
         "without_twin": tables.n_single,
         "conflicting": tables.n_conflict,
         "nlink_messages": tables.n_nlink,
-        "anchor_ranges": 0 if tables.ranges is None else len(tables.ranges.frame),
+        "anchor_ranges": 0 if ranges is None else len(ranges),
+        "anchor_links": n_links,
         "truth_rows": 0 if tables.truth is None else len(tables.truth.frame),
         "anchors": 0 if tables.anchors is None else len(tables.anchors.ids),
         "moving_anchors": 0
@@ -215,6 +253,11 @@ def _run_convert(args: argparse.Namespace) -> int:
         f"{tables.n_single} without a twin, {tables.n_conflict} conflicting){nlink}; "
         f"t is the {tables.time.value} time"
     )
+    if n_links:
+        rest = (
+            f", {len(inter)} between two tags or two anchors (inter_ranges.csv)" if inter is not None else ""
+        )
+        print(f"  {n_links} of them between an anchor and a tag (ranges.csv){rest}")
     # One line per kind of disagreement (a recording's clock offset is shared by all its topics).
     groups: dict[str, list[str]] = {}
     for t in tables.times:
