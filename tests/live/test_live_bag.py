@@ -89,6 +89,30 @@ def test_an_anchors_table_listing_every_node_is_an_error_in_live_and_solve(
     assert not (tmp_path / "f.csv").exists()
 
 
+def test_a_failed_live_run_leaves_its_fixes_output_as_it_found_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The run above fails after its outputs were opened: the -o file it made (status records, no fix) is
+    removed with the folders made for it, and one it appended to (--force) is cut back to its old bytes
+    (both were left behind, holding the run's anchors and status records)."""
+    bag = write_bag(tmp_path / "run.bag", _scene, "ros1")
+    anchors = tmp_path / "anchors.csv"
+    every = np.r_[ANCHORS, [[5.0, 5.0, 1.0]]]
+    pd.DataFrame({"anchor_id": [1, 2, 3, 4, 7], "x": every[:, 0], "y": every[:, 1], "z": every[:, 2]}).to_csv(
+        anchors, index=False
+    )
+    argv = ["-q", "live", f"replay:{bag}", "--anchors", str(anchors)]
+    made = tmp_path / "runs" / "today" / "live.ndjson"
+    assert main([*argv, "-o", str(made)]) == 1
+    assert not (tmp_path / "runs").exists()
+    kept = tmp_path / "kept.ndjson"
+    kept.write_text('{"old": 1}\n')
+    assert main([*argv, "-o", str(kept), "--force"]) == 1
+    assert kept.read_text() == '{"old": 1}\n'
+    errors = capsys.readouterr().err.splitlines()
+    assert len(errors) == 2 and all("every one between two nodes of the anchors table" in e for e in errors)
+
+
 def test_rows_split_by_the_anchors_table() -> None:
     z = np.zeros(0, np.int64)
     rows = RangeRows(

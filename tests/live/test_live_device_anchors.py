@@ -76,10 +76,16 @@ def test_live_without_any_anchors_is_an_error(tmp_path: Path, capsys: pytest.Cap
     source = SceneSource(MovingScene(n_tags=2), np.random.default_rng(0))  # no SETTING_FRAME0
     it = source.frames()
     capture.write_bytes(b"".join(next(it).data for _ in range(20)))
-    assert main(["-q", "live", f"replay:{capture}"]) == 1
+    out = tmp_path / "out" / "fixes.ndjson"
+    record = tmp_path / "again.bin"
+    assert main(["-q", "live", f"replay:{capture}", "-o", str(out), "--record", str(record)]) == 1
     err = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
     assert len(err) == 1
     assert "20 ranging frame(s)" in err[0] and "no anchor positions" in err[0] and "--anchors" in err[0]
+    # The fixes output it made is gone with its folder (it held the run's status records); the capture of
+    # the device's bytes stays, a replay for the next try with --anchors.
+    assert not out.parent.exists()
+    assert record.read_bytes() == capture.read_bytes()
 
 
 def test_emulate_says_which_anchors_it_uses_and_writes_them(

@@ -18,8 +18,10 @@ the run's summary goes to stderr.
 ``-o`` (fixes, NDJSON) and ``--record`` (raw capture) are streams, written and flushed as they come, so a
 killed run keeps every complete record and frame. They are checked before any work and opened only once the
 source is open; a file that already holds data is never truncated: it is refused, or appended to with
-``--force``. A port that cannot be opened at start-up is an error (exit 1); one that goes away later is
-reopened until it comes back.
+``--force``. A run that ends in an error (anchors that fit no range, no anchors at all) leaves the ``-o``
+file as it was: one it made is removed, with the folders made for it, one it appended to is cut back; the
+``--record`` capture is kept (the device's bytes, a replay for the next try). A port that cannot be opened
+at start-up is an error (exit 1); one that goes away later is reopened until it comes back.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO, TextIO
 
 from uwbswarm.cli.common import two_floats
-from uwbswarm.errors import ConfigError, DeviceError
+from uwbswarm.errors import ConfigError, DeviceError, UwbSwarmError
 from uwbswarm.estimate import (
     BIAS_SIGMA_M,
     COMMON_BIAS_MEAN_M,
@@ -114,12 +116,6 @@ def _stop_on_sigterm(stop: threading.Event) -> Iterator[None]:
         signal.signal(signal.SIGINT, previous_int)
 
 
-def _drop_if_empty(path: Path) -> None:
-    """Remove an output this run made and never wrote to (stopped or failed before its first record)."""
-    if path.is_file() and path.stat().st_size == 0:
-        path.unlink()
-
-
 def _append(path: str, option: str, mode: str) -> Any:
     """Open a stream output for appending (never truncated); unbuffered for bytes."""
     try:
@@ -129,6 +125,44 @@ def _append(path: str, option: str, mode: str) -> Any:
         return Path(path).open(mode, encoding="utf-8")
     except OSError as err:
         raise DeviceError(f"{option} {path}: cannot write: {err.strerror or err}") from err
+
+
+def _remove_made(path: Path, made: list[Path]) -> None:
+    """Remove the file ``path`` and the folders ``made`` for it (deepest first, only while empty)."""
+    with contextlib.suppress(OSError):
+        path.unlink()
+    for folder in made:
+        with contextlib.suppress(OSError):
+            folder.rmdir()
+
+
+@contextlib.contextmanager
+def _stream_output(path: str, option: str, mode: str, *, undo_on_error: bool) -> Iterator[Any]:
+    """A stream output (:func:`_append`) that a run leaves as it found it when it wrote nothing: a file it
+    made stays only once a record is in it, and the folders made for it go with it. With
+    ``undo_on_error``, a run that fails (a :class:`~uwbswarm.errors.UwbSwarmError`: anchors that fit no
+    range, no anchors at all) removes what it made, or cuts a file it appended to (``--force``) back to
+    its old length; an interrupt keeps every record, as a killed run does."""
+    p = Path(path)
+    made = [d for d in (p.parent, *p.parent.parents) if not d.exists()]  # deepest first
+    size = p.stat().st_size if p.is_file() else None
+    handle = _append(path, option, mode)
+    try:
+        yield handle
+    except UwbSwarmError:
+        handle.close()
+        if undo_on_error:
+            if size is None:
+                _remove_made(p, made)
+            else:
+                with contextlib.suppress(OSError), p.open("r+b") as fh:
+                    fh.truncate(size)
+        elif size is None and p.is_file() and p.stat().st_size == 0:
+            _remove_made(p, made)
+        raise
+    handle.close()
+    if size is None and p.is_file() and p.stat().st_size == 0:
+        _remove_made(p, made)
 
 
 #: How a run ended (:attr:`RunSummary.reason`), in words.
@@ -244,9 +278,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.json:
             sinks.append(NdjsonSink(sys.stdout))
         if args.output is not None:
-            if not Path(args.output).exists():  # a run stopped before its first record leaves no file
-                stack.callback(_drop_if_empty, Path(args.output))
-            handle: TextIO = stack.enter_context(_append(args.output, "-o", "a"))
+            handle: TextIO = stack.enter_context(_stream_output(args.output, "-o", "a", undo_on_error=True))
             sinks.append(NdjsonSink(handle))  # flushed per frame: a killed run keeps every complete record
         sinks += net
         table_stream = sys.stderr if args.json else sys.stdout
@@ -258,9 +290,8 @@ def _run(args: argparse.Namespace) -> int:
             sinks.append(view)
         record: BinaryIO | None = None
         if args.record is not None:
-            if not Path(args.record).exists():
-                stack.callback(_drop_if_empty, Path(args.record))
-            record = stack.enter_context(_append(args.record, "--record", "ab"))
+            # The capture is the device's bytes, as good a replay after a failed run as after any other.
+            record = stack.enter_context(_stream_output(args.record, "--record", "ab", undo_on_error=False))
         view = args.view if args.view is not None else default_view(args.port.removeprefix(REPLAY_PREFIX))
         biases = None
         if args.biases is not None:
@@ -284,13 +315,13 @@ def _run(args: argparse.Namespace) -> int:
                 "stream carried no SETTING_FRAME0 with anchors; give --anchors anchors.csv (uwbswarm "
                 "emulate --anchors-out writes the emulator's)"
             )
-    stats = pipeline.stats
-    if stats.anchor_pairs and stats.tag_ranges == 0:
-        raise ConfigError(
-            f"{args.port}: {stats.anchor_pairs} ranges in {summary.elapsed_s:.1f} s, every one between two "
-            f"nodes of the anchors table {args.anchors}, so no node is a tag: list only the anchors there "
-            "(the nodes not listed are the tags)"
-        )
+        stats = pipeline.stats
+        if stats.anchor_pairs and stats.tag_ranges == 0:  # raised inside: the outputs are undone
+            raise ConfigError(
+                f"{args.port}: {stats.anchor_pairs} ranges in {summary.elapsed_s:.1f} s, every one between "
+                f"two nodes of the anchors table {args.anchors}, so no node is a tag: list only the anchors "
+                "there (the nodes not listed are the tags)"
+            )
     print(_summary(summary), file=sys.stderr)
     return 0
 
