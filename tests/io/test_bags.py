@@ -25,6 +25,7 @@ from bag_synthetic import (
 )
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.io.bag_messages import read_messages
+from uwbswarm.io.bagfile import open_bag
 from uwbswarm.io.bags import BagTables, TimeSource, bag_info, is_bag, merge_twins, read_bag, topic_regex
 from uwbswarm.io.tables import read_table
 
@@ -261,12 +262,64 @@ def test_broken_ros2_metadata_is_one_line_naming_it(bags: dict[str, Path], tmp_p
     meta.write_text(broken)
     said = {
         "mid-line": r"not valid YAML at line 14, column \d+: could not find expected ':'",
-        "at a line end": r"metadata key is missing",
+        "at a line end": r"rosbag2_bagfile_information\.version is missing",
         "a bad flow list": r"not valid YAML at line 3, column 21: expected ',' or '\]'",
     }[cut]
     with pytest.raises(DatasetError, match=f"^{re.escape(str(meta))}: .*{said}") as err:
         read_bag(copy)
     assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("edit", "said"),
+    [
+        (
+            ("  version: ", "  version: six # "),
+            "rosbag2_bagfile_information.version is 'six'; expected a whole number",
+        ),
+        (
+            ("    nanoseconds: ", "    nanoseconds: soon # "),
+            "rosbag2_bagfile_information.duration.nanoseconds is 'soon'; expected a whole number",
+        ),
+        (
+            ("    topic_metadata:\n", "    topic_meta:\n"),
+            "rosbag2_bagfile_information.topics_with_message_count[0].topic_metadata is missing",
+        ),
+    ],
+)
+def test_a_bad_ros2_metadata_field_is_named_with_its_value(
+    bags: dict[str, Path], tmp_path: Path, edit: tuple[str, str], said: str
+) -> None:
+    """The field is found by reading metadata.yaml (it was told by the word "metadata" in rosbags'
+    message, which names no field; a duration of text was a TypeError traceback)."""
+    import shutil
+
+    copy = tmp_path / "field_ros2"
+    shutil.copytree(bags["ros2"], copy)
+    meta = copy / "metadata.yaml"
+    text = meta.read_text()
+    assert edit[0] in text
+    meta.write_text(text.replace(*edit, 1))
+    with pytest.raises(DatasetError) as err, open_bag(copy):
+        pass
+    assert str(err.value) == f"{meta}: {said} (cut short or edited by hand?)"
+
+
+def test_broken_storage_in_a_folder_named_metadata_is_not_blamed_on_metadata_yaml(
+    bags: dict[str, Path], tmp_path: Path
+) -> None:
+    """A sound metadata.yaml beside a cut .db3: the storage is what failed, whatever the folder is named
+    (a path holding "metadata" made the message blame metadata.yaml)."""
+    import shutil
+
+    copy = tmp_path / "metadata_copies" / "run"
+    shutil.copytree(bags["ros2"], copy)
+    db = next(copy.glob("*.db3"))
+    db.write_bytes(db.read_bytes()[:1000])
+    with pytest.raises(DatasetError) as err, open_bag(copy):
+        pass
+    assert str(err.value).startswith(f"{copy}: cannot read the bag: ")
+    assert "metadata.yaml" not in str(err.value) and "edited by hand" not in str(err.value)
 
 
 # --- the shared TIERS recordings ------------------------------------------------------------------------

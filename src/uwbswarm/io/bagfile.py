@@ -159,17 +159,61 @@ def bag_path(path: str | Path) -> Path:
     return p
 
 
-def _metadata_problem(path: Path, err: Exception) -> str | None:
-    """One line for a ROS 2 bag whose ``metadata.yaml`` is broken, naming that file (and the line and column
-    of a YAML error): rosbags' own message is the parser's dump over several lines, or names no file. None
-    when the folder's metadata is not what failed."""
+#: The fields of ``metadata.yaml`` that rosbags reads to open a ROS 2 bag, under
+#: ``rosbag2_bagfile_information``, and what each must hold; then the same of every entry of
+#: ``topics_with_message_count``.
+_METADATA_FIELDS: tuple[tuple[str, type], ...] = (
+    ("version", int),
+    ("storage_identifier", str),
+    ("relative_file_paths", list),
+    ("duration.nanoseconds", int),
+    ("starting_time.nanoseconds_since_epoch", int),
+    ("message_count", int),
+    ("topics_with_message_count", list),
+)
+_TOPIC_FIELDS: tuple[tuple[str, type], ...] = (
+    ("message_count", int),
+    ("topic_metadata.name", str),
+    ("topic_metadata.type", str),
+    ("topic_metadata.serialization_format", str),
+)
+_KINDS = {int: "a whole number", str: "a string", list: "a list", dict: "a mapping"}
+
+
+def _field_problem(node: object, fields: tuple[tuple[str, type], ...], prefix: str) -> str | None:
+    """The first of ``fields`` (dotted paths below ``node``) missing or of the wrong kind, in words."""
+    for dotted, kind in fields:
+        value = node
+        where = prefix
+        for key in dotted.split("."):
+            if not isinstance(value, dict):
+                return f"{where} is {value!r}; expected a mapping"
+            where = f"{where}.{key}"
+            if key not in value:
+                return f"{where} is missing"
+            value = value[key]
+        # YAML's true / false are bools, which Python counts as ints.
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            return f"{where} is {value!r}; expected {_KINDS[kind]}"
+    return None
+
+
+def _metadata_problem(path: Path) -> str | None:
+    """What is wrong with the ``metadata.yaml`` of the ROS 2 bag folder ``path``, in one line naming that
+    file, the field and the value (the line and column of a YAML error); None when it holds what a reader
+    needs, cannot be read, or ``path`` is no folder (a ROS 1 bag).
+
+    It is parsed here with PyYAML and checked field by field (:data:`_METADATA_FIELDS`), so what failed is
+    told by the file, not by the words of rosbags' message: that one is its parser's dump over several
+    lines, or a missing key without its place, and names no file.
+    """
     import yaml  # type: ignore[import-untyped]
 
     meta = path / "metadata.yaml" if path.is_dir() else None
     if meta is None or not meta.is_file():
         return None
     try:
-        yaml.load(meta.read_text(encoding="utf-8", errors="replace"), Loader=yaml.SafeLoader)
+        doc = yaml.load(meta.read_text(encoding="utf-8", errors="replace"), Loader=yaml.SafeLoader)
     except yaml.MarkedYAMLError as bad:
         mark = bad.problem_mark or bad.context_mark
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
@@ -179,9 +223,17 @@ def _metadata_problem(path: Path, err: Exception) -> str | None:
         return f"{meta}: not valid YAML: {' '.join(str(bad).split())}"
     except OSError:
         return None
-    if "metadata" in str(err):  # it parses, but rosbags misses a key ("A metadata key is missing ...")
-        return f"{meta}: {' '.join(str(err).split())} (cut short or edited by hand?)"
-    return None
+    top = "rosbag2_bagfile_information"
+    if not isinstance(doc, dict):
+        problem: str | None = f"holds {doc!r}; expected a mapping with {top}"
+    else:
+        problem = _field_problem(doc, ((top, dict),), "") or _field_problem(doc[top], _METADATA_FIELDS, top)
+    topics = doc[top]["topics_with_message_count"] if problem is None else []
+    for k, entry in enumerate(topics):
+        problem = problem or _field_problem(entry, _TOPIC_FIELDS, f"{top}.topics_with_message_count[{k}]")
+    if problem is None:
+        return None
+    return f"{meta}: {problem.lstrip('.')} (cut short or edited by hand?)"
 
 
 @contextmanager
@@ -198,6 +250,7 @@ def open_bag(path: Path) -> Iterator[AnyReader]:
         Ros2Error,
         OSError,
         ValueError,
+        TypeError,  # a metadata field of another type that rosbags does arithmetic on
         KeyError,
         IndexError,
         struct.error,
@@ -212,7 +265,8 @@ def open_bag(path: Path) -> Iterator[AnyReader]:
         reader = AnyReader([path], default_typestore=store)
         reader.open()
     except errors as err:
-        raise DatasetError(_metadata_problem(path, err) or f"{path}: cannot read the bag: {err}") from err
+        # Whether the metadata is what failed is told by reading it, not by rosbags' words.
+        raise DatasetError(_metadata_problem(path) or f"{path}: cannot read the bag: {err}") from err
     try:
         yield reader
     except errors as err:
