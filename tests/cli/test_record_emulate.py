@@ -142,11 +142,43 @@ def test_emulate_subprocess_prints_path_streams_and_ends_on_ctrl_c(tmp_path: Pat
 
 
 def test_emulate_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
-    for argv in (["emulate", "--frame", "node9"], ["emulate", "--tags", "31"], ["emulate", "--rate", "0"]):
+    for argv in (
+        ["emulate", "--frame", "node9"],
+        ["emulate", "--tags", "many"],
+        ["emulate", "--rate", "fast"],
+    ):
         with pytest.raises(SystemExit) as exc:
             main(argv)
         assert exc.value.code == 2
     capsys.readouterr()
+
+
+@pytest.mark.parametrize(
+    ("argv", "said"),
+    [
+        (["emulate", "--tags", "31"], "--tags 31; expected 1 to 30 tags"),
+        (["emulate", "--rate", "0"], "--rate 0 frames/s; expected a finite number > 0"),
+        (["emulate", "--duration", "nan"], "--duration nan s; expected a finite number > 0"),
+        (["emulate", "--count", "0"], "--count 0; expected a frame count >= 1"),
+        (
+            ["record", "/dev/nonexistent", "-o", "x.bin", "--duration", "-1"],
+            "--duration -1 s; expected a positive",
+        ),
+    ],
+)
+def test_a_value_out_of_its_range_is_one_error_line_and_exit_1(
+    argv: list[str],
+    said: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """As the README says (exit 2 is for a value that does not parse); these were argparse usage errors."""
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"uwbswarm {argv[0]}: error: {said}"), err
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_emulate_missing_replay_file_exits_1(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -29,6 +29,7 @@ __all__ = ["register"]
 
 
 def _run(args: argparse.Namespace) -> int:
+    _check_values(args)
     if args.replay is not None:
         scene_only = [
             name
@@ -122,25 +123,18 @@ def _announce_scene(args: argparse.Namespace, setting: bool, *, module_ids: bool
     print("\n".join(lines), file=sys.stderr, flush=True)
 
 
-def _count(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a frame count >= 1, got {text}")
-    return value
+def _check_values(args: argparse.Namespace) -> None:
+    """The numbers' ranges: a value out of its range is a uwbswarm error (exit 1), one that does not parse
+    a usage error (exit 2, argparse)."""
+    from uwbswarm.errors import ConfigError
 
-
-def _positive(text: str) -> float:
-    value = float(text)
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
-    return value
-
-
-def _tags(text: str) -> int:
-    value = int(text)
-    if not 1 <= value <= MAX_TAGS:
-        raise argparse.ArgumentTypeError(f"expected 1 to {MAX_TAGS} tags, got {text}")
-    return value
+    for option, value, unit in (("--rate", args.rate, "frames/s"), ("--duration", args.duration, "s")):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise ConfigError(f"{option} {value:g} {unit}; expected a finite number > 0")
+    if args.count is not None and args.count < 1:
+        raise ConfigError(f"--count {args.count}; expected a frame count >= 1")
+    if not 1 <= args.tags <= MAX_TAGS:
+        raise ConfigError(f"--tags {args.tags}; expected 1 to {MAX_TAGS} tags")
 
 
 def register(sub: Any) -> None:
@@ -154,9 +148,7 @@ def register(sub: Any) -> None:
         ),
     )
     parser.add_argument("--replay", type=Path, default=None, metavar="CAPTURE", help="replay this capture")
-    parser.add_argument(
-        "--rate", type=_positive, default=DEFAULT_RATE_HZ, help="frames per second (default 50)"
-    )
+    parser.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ, help="frames per second (default 50)")
     parser.add_argument(
         "--pacing",
         choices=[p.value for p in Pacing],
@@ -170,15 +162,13 @@ def register(sub: Any) -> None:
         default=FrameKind.ANCHOR.value,
         help="scene: ANCHOR_FRAME0 (all tags) or NODE_FRAME2/3 of tag 0",
     )
-    parser.add_argument("--tags", type=_tags, default=4, help=f"scene: number of tags, 1 to {MAX_TAGS}")
+    parser.add_argument("--tags", type=int, default=4, help=f"scene: number of tags, 1 to {MAX_TAGS}")
     parser.add_argument("--seed", type=int, default=0, help="scene: seed of the range noise")
     parser.add_argument(
         "--noise", type=float, default=0.05, metavar="M", help="scene: range noise std, metres"
     )
-    parser.add_argument(
-        "--duration", type=_positive, default=None, metavar="S", help="stop after S s of stream"
-    )
-    parser.add_argument("--count", type=_count, default=None, metavar="N", help="stop after N frames")
+    parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S s of stream")
+    parser.add_argument("--count", type=int, default=None, metavar="N", help="stop after N frames")
     parser.add_argument(
         "--anchors-out",
         type=Path,

@@ -20,7 +20,7 @@ from typing import Any
 from uwbswarm.cli.common import add_format_option
 from uwbswarm.device.recorder import RecordResult, RecordSummary, StopReason, record
 from uwbswarm.device.serial_port import DEFAULT_BAUD
-from uwbswarm.errors import DeviceError
+from uwbswarm.errors import ConfigError, DeviceError
 
 __all__ = ["format_live", "format_result", "register"]
 
@@ -74,6 +74,9 @@ def format_result(result: RecordResult) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
+    # Out of its range a value is a uwbswarm error (exit 1); one that does not parse is argparse's (exit 2).
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f"--duration {args.duration:g} s; expected a positive number of seconds")
     live = not args.quiet
     tty = sys.stderr.isatty()
 
@@ -120,13 +123,6 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text}")
-    return value
-
-
 def register(sub: Any) -> None:
     """Add the ``record`` subcommand."""
     parser = sub.add_parser(
@@ -141,7 +137,7 @@ def register(sub: Any) -> None:
     parser.add_argument("port", metavar="PORT", help="serial port, e.g. /dev/ttyUSB0, COM3, /dev/pts/4")
     parser.add_argument("-o", "--output", type=Path, required=True, help="capture file to write (raw bytes)")
     parser.add_argument("--baud", type=int, default=DEFAULT_BAUD, help=f"baud rate (default {DEFAULT_BAUD})")
-    parser.add_argument("--duration", type=_positive, default=None, metavar="S", help="stop after S seconds")
+    parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     parser.add_argument(
         "--force", action="store_true", help="append to a capture that already holds bytes (never truncated)"
     )
