@@ -252,6 +252,16 @@ def test_error_rate_and_window(
     assert not (tmp_path / "e.csv").exists()
 
 
+@pytest.mark.parametrize("window", ["inf", "nan", "0"])
+def test_error_window_out_of_range_names_window(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str], window: str
+) -> None:
+    # --window inf was said as "--rate must be a finite number > 0; got 0.0".
+    code = main([*_base(files), "--window", window, "-o", str(tmp_path / "e.csv")])
+    _one_line_error(code, capsys, f"--window must be a finite number > 0 (s); got {float(window)}")
+    assert not (tmp_path / "e.csv").exists()
+
+
 def test_error_x0_missing_column(
     files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

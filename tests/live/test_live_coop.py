@@ -164,7 +164,7 @@ def test_bad_coop_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     csv = write_anchors(Anchors(np.arange(8, dtype=np.int64), ANCHORS_M.copy()), tmp_path / "anchors.csv")
     code = main(["live", f"replay:{capture}", "--anchors", str(csv), "--coop", "--coop-window", "-0.5"])
     err = capsys.readouterr().err
-    assert code == 1 and "cooperative window -0.5 s; expected > 0" in err
+    assert code == 1 and "--coop-window: cooperative window -0.5 s; expected a finite value > 0" in err
 
 
 def test_cli_replay_with_coop(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -128,6 +128,22 @@ def test_bad_estimator_config() -> None:
         EstimatorConfig(sigma_m=0.0)
 
 
+@pytest.mark.parametrize(
+    ("option", "value", "said"),
+    [
+        ("bias_sigma", (-1.0, -1.0), r"--bias-sigma \(-1\.0, -1\.0\); expected LINK,COMMON"),  # it ran
+        ("bias_sigma", (float("nan"),) * 2, r"--bias-sigma \(nan, nan\)"),  # "inter_sigma must be positive"
+        ("sigma_m", float("inf"), r"^--sigma: range sigma inf m; expected a finite value > 0"),
+        ("max_age_s", float("inf"), r"^--max-age: window inf s"),  # "tracker option max_age must be ..."
+        ("max_gap_s", float("inf"), r"^--max-gap: track gap inf s"),
+        ("coop_window_s", float("inf"), r"^--coop-window: cooperative window inf s"),  # it ran
+    ],
+)
+def test_an_estimator_value_out_of_its_range_names_its_option(option: str, value: object, said: str) -> None:
+    with pytest.raises(ConfigError, match=said):
+        EstimatorConfig(**{option: value})  # type: ignore[arg-type]
+
+
 def test_a_table_numbered_like_the_modules_is_refused_for_anchor_frames() -> None:
     frames, _ = _scene_bytes(FrameKind.ANCHOR, tags=2, frames=2)
     pipe = Pipeline([Collect()], _table(FrameKind.NODE2), EstimatorConfig(track="none"))

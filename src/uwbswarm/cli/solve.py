@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -254,8 +255,8 @@ def options_from_args(args: argparse.Namespace) -> SolveOptions:
         raise ConfigError("give --rate or --window, not both")
     rate = args.rate
     if args.window is not None:
-        if not args.window > 0:
-            raise ConfigError(f"--window must be positive (s); got {args.window}")
+        if not (math.isfinite(args.window) and args.window > 0):  # inf was said as --rate 0.0
+            raise ConfigError(f"--window must be a finite number > 0 (s); got {args.window}")
         rate = 1.0 / args.window
     at = None
     if args.at is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from uwbswarm.errors import ConfigError
@@ -102,18 +103,24 @@ class EstimatorConfig:
         object.__setattr__(self, "track", TrackMode.parse(self.track))
         if self.track not in (TrackMode.NONE, TrackMode.EKF):
             raise ConfigError(f"live tracking is causal: --track none or ekf, not {self.track.value}")
-        if not self.max_age_s > 0:
-            raise ConfigError(f"window {self.max_age_s} s; expected > 0")
-        if not self.sigma_m > 0:
-            raise ConfigError(f"range sigma {self.sigma_m} m; expected > 0")
+        # Each value names its option; inf passed "> 0" and was refused by the tracker under its own names.
+        if not (math.isfinite(self.max_age_s) and self.max_age_s > 0):
+            raise ConfigError(f"--max-age: window {self.max_age_s} s; expected a finite value > 0")
+        if not (math.isfinite(self.sigma_m) and self.sigma_m > 0):
+            raise ConfigError(f"--sigma: range sigma {self.sigma_m} m; expected a finite value > 0")
         if self.accel_psd is not None and not 0 < self.accel_psd <= MAX_Q:
             raise ConfigError(
                 f"--q (tracker process noise) {self.accel_psd:g} m²/s³; expected > 0 and at most {MAX_Q:g}"
             )
-        if not self.max_gap_s > 0:
-            raise ConfigError(f"track gap {self.max_gap_s} s; expected > 0")
-        if not self.coop_window_s > 0:
-            raise ConfigError(f"cooperative window {self.coop_window_s} s; expected > 0")
+        if not (math.isfinite(self.max_gap_s) and self.max_gap_s > 0):
+            raise ConfigError(f"--max-gap: track gap {self.max_gap_s} s; expected a finite value > 0")
+        if not (math.isfinite(self.coop_window_s) and self.coop_window_s > 0):
+            raise ConfigError(
+                f"--coop-window: cooperative window {self.coop_window_s} s; expected a finite value > 0"
+            )
+        # As solve's (it was checked after a return, never: -1 ran).
+        if len(self.bias_sigma) != 2 or not all(math.isfinite(v) and v >= 0 for v in self.bias_sigma):
+            raise ConfigError(f"--bias-sigma {self.bias_sigma}; expected LINK,COMMON in m, finite, 0 or more")
         check_stated_bias("--tag-bias", self.tag_bias)
         check_stated_bias("--bias-mean", self.bias_mean)
         if self.bias_mean is not None:
@@ -129,5 +136,3 @@ class EstimatorConfig:
     def common_bias_mean(self) -> float:
         """The prior's mean of the common bias, m (``bias_mean``, or the library's)."""
         return COMMON_BIAS_MEAN_M if self.bias_mean is None else self.bias_mean
-        if len(self.bias_sigma) != 2 or not all(v >= 0 for v in self.bias_sigma):
-            raise ConfigError(f"--bias-sigma {self.bias_sigma}; expected LINK,COMMON in m, 0 or more")
