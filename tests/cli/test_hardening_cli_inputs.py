@@ -89,6 +89,36 @@ def test_solve_refuses_ranges_in_centimetres(scene: pd.DataFrame, capsys: pytest
     assert not Path("o.csv").exists()
 
 
+def test_solve_and_calibrate_refuse_times_in_milliseconds(
+    scene: pd.DataFrame, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Times in ms read as seconds put a 20 Hz link's ranges 50 "s" apart: solve wrote an output rate of
+    0.02 Hz (in ns, 3e-8 Hz) and exit 0, the smoother 3 OK rows of 954. One line naming the file, the
+    column and the period, nothing written; stated --rate and --max-age are the user's timing."""
+    t = np.repeat(np.arange(40) * 50.0, len(ANCHORS))  # 20 Hz in ms
+    timed = pd.concat([scene.iloc[:5]] * 40, ignore_index=True).drop(columns="epoch").assign(t=t)
+    code, _ = _solve(capsys, timed)
+    assert code == 1
+    _one_line(capsys, "solve", "r.csv: column 't'", "median 50 s apart", "t in ms, us or ns")
+    assert not Path("o.csv").exists()
+    assert _solve(capsys, timed, "--rate", "0.02", "--max-age", "75")[0] == 0
+    argv = [
+        "calibrate",
+        "--anchors",
+        "anchors.csv",
+        "--ranges",
+        "r.csv",
+        "-o",
+        "a.csv",
+        "--biases-out",
+        "b.csv",
+    ]
+    assert main(argv) == 1
+    _one_line(capsys, "calibrate", "r.csv: column 't'", "give --knot-period")
+    assert not Path("a.csv").exists() and not Path("b.csv").exists()
+    assert _solve(capsys, timed.assign(t=timed["t"] / 1e3))[0] == 0  # in seconds
+
+
 def test_solve_duplicates(scene: pd.DataFrame, capsys: pytest.CaptureFixture[str]) -> None:
     code, summary = _solve(capsys, pd.concat([scene, scene.iloc[[3]]]))
     assert code == 0 and summary["inputs"]["duplicate rows merged"] == 1

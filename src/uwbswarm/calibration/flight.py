@@ -73,6 +73,7 @@ from uwbswarm.calibration.bundle import (
 )
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.estimate import position_columns
+from uwbswarm.io.tables import check_link_period
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -208,7 +209,12 @@ class FlightCalibration:
 
 
 def _places(
-    frame: pd.DataFrame, key: str, share_channels: bool, knot_period: float | None, notes: list[str]
+    frame: pd.DataFrame,
+    key: str,
+    share_channels: bool,
+    knot_period: float | None,
+    notes: list[str],
+    source: str,
 ) -> IntArray:
     """Place index of every row: (run, key or knot, tag[, channel])."""
     cols: list[IntArray] = []
@@ -221,6 +227,7 @@ def _places(
         period = knot_period
         if period is None:
             period = _link_period(frame)
+            check_link_period(period, source, "--knot-period")
             notes.append(
                 f"ranges at their own times: one place per tag and knot of {period * 1e3:.0f} ms (one median "
                 "link period, in which the tag is taken as still); --knot-period overrides"
@@ -315,7 +322,7 @@ def calibrate_flight(
     if len(frame) == 0:
         raise DatasetError(f"{source}: no valid range")
     key = "epoch" if "epoch" in frame.columns else "t"
-    place = _places(frame, key, share_channels, knot_period, notes)
+    place = _places(frame, key, share_channels, knot_period, notes, source)
     order = np.argsort(anchors.ids)
     anchor = order[np.searchsorted(anchors.ids[order], frame["anchor_id"].to_numpy(np.int64))]
     tag_ids, tag = np.unique(frame["tag_id"].to_numpy(np.int64), return_inverse=True)

@@ -52,10 +52,12 @@ if TYPE_CHECKING:
 __all__ = [
     "GROUP_COLUMNS",
     "MAX_COORDINATE_M",
+    "MAX_LINK_PERIOD_S",
     "Anchors",
     "InterRangeTable",
     "RangeTable",
     "TruthTable",
+    "check_link_period",
     "read_anchors",
     "read_table",
     "time_column",
@@ -68,6 +70,22 @@ _TIME_COLUMNS = ("epoch", "t")
 MAX_COORDINATE_M = 1e7
 #: Names of a grouping column (several runs in one table): solved one group at a time, never merged.
 GROUP_COLUMNS = ("run",)
+#: A median time between a link's ranges longer than this (s) is a unit slip of ``t`` (milliseconds,
+#: microseconds or nanoseconds read as seconds: a 30 Hz link's ranges 33 "s" apart in ms), not a radio: UWB
+#: two-way ranging runs at 1 Hz or faster (LinkTrack 1-200 Hz), so 10 s is ten times the slowest.
+MAX_LINK_PERIOD_S = 10.0
+
+
+def check_link_period(period: float | None, where: str, stated: str) -> None:
+    """A :class:`DatasetError` naming ``where`` when a link's median period ``period`` (s) exceeds
+    :data:`MAX_LINK_PERIOD_S`: the table's times are in a unit finer than seconds. ``stated`` names the
+    options by which a user states the timing of a run that slow (the caller then skips the check)."""
+    if period is not None and period > MAX_LINK_PERIOD_S:
+        raise DatasetError(
+            f"{where}: column 't': a link's ranges lie a median {period:.4g} s apart, a rate of "
+            f"{1.0 / period:.3g} Hz no UWB radio ranges at (t in ms, us or ns, not seconds?): state t in "
+            f"seconds, or give {stated} for a run this slow"
+        )
 
 
 #: Table formats :func:`read_table` reads, by suffix (``.csv.gz`` and ``.tsv.gz`` too).

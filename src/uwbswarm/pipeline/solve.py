@@ -44,6 +44,7 @@ from uwbswarm.estimate import (
     layout_extent,
     plausible_max_range,
 )
+from uwbswarm.io.tables import check_link_period
 from uwbswarm.pipeline.calibrate import calibrate_delays, calibrates
 from uwbswarm.pipeline.honest import flight_for_smoother, solve_honestly
 from uwbswarm.pipeline.inputs import (
@@ -241,6 +242,7 @@ def solve_ranges(
             in_run = run is None or "run" not in anchor_pairs.columns
             pairs = anchor_pairs if in_run else anchor_pairs[anchor_pairs["run"] == run]
         group, tags = group_ranges(part, tt, anchors, key, opts, pairs)
+        _check_time_unit(group, len(anchors.ids), opts, where)
         counts["ranges"] = counts.get("ranges", 0) + len(part)
         gross = np.isfinite(group.r) & (group.r > max_range)  # as read, before a stated --tag-bias
         valid = np.isfinite(group.r) & (group.r > 0)
@@ -292,6 +294,13 @@ def solve_ranges(
     if len(runs) > 1:
         notes.append(f"{len(runs)} runs solved one at a time (column 'run')")
     return SolveRun(estimates, labels, method, key, asynchronous, _unique(notes), counts)
+
+
+def _check_time_unit(g: RangeGroup, n_anchors: int, opts: SolveOptions, where: str) -> None:
+    """The ranges' times in a unit finer than seconds are an error
+    (:func:`uwbswarm.io.tables.check_link_period`), unless ``--rate`` and ``--max-age`` state the timing."""
+    if g.t is not None and (opts.rate is None or opts.max_age is None):
+        check_link_period(_link_period(g.t, g.tag * n_anchors + g.anchor), where, "--rate and --max-age")
 
 
 def _with_bias_table(
