@@ -150,14 +150,41 @@ def test_nearly_collinear_anchors_give_no_ok_fix_far_off() -> None:
     ]
     table = RangeTable.from_frame(pd.concat(rows, ignore_index=True))
     for track in ("none", "ekf"):
-        est = solve_ranges(
-            Anchors(np.arange(1, 5), line), table, options=SolveOptions(track=track)
-        ).estimates[0]
+        run = solve_ranges(Anchors(np.arange(1, 5), line), table, options=SolveOptions(track=track))
+        est = run.estimates[0]
         ok = est.status[:, 0] == Status.OK
         assert ok.mean() < 0.05, (track, ok.mean())
         assert (est.status[~ok, 0] != Status.OK).all()
         # The positions are kept, with the bend in their covariance.
         assert np.isfinite(est.positions[:, 0]).mean() > 0.9
+        # The layout is said, and no side is offered as the cure (the circle about a line has no sides).
+        said = [n for n in run.notes if n.startswith("the anchors lie within 0.23 m of one line 12.0 m long")]
+        assert len(said) == 1 and "no side or height prior resolves" in said[0], run.notes
+        assert not any("--side above|below resolves it" in n for n in run.notes), run.notes
+
+
+def test_three_anchors_in_3d_say_what_would_place_a_tag() -> None:
+    """Three anchors cannot place a tag in 3-D: every row is TOO_FEW_RANGES, and the notes say that a
+    known height (``--2d --height``) or a fourth anchor would; with the height, the fixes are placed."""
+    three = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.5], [5.0, 8.0, 1.0]])
+    tag = np.array([4.0, 3.0, 1.2])
+    frame = pd.DataFrame(
+        {
+            "t": np.repeat(np.arange(50) * 0.05, 3),
+            "tag_id": 1,
+            "anchor_id": np.tile([1, 2, 3], 50),
+            "range_m": np.tile(np.linalg.norm(tag - three, axis=1), 50),
+        }
+    )
+    table = RangeTable.from_frame(frame)
+    run = solve_ranges(Anchors(np.arange(1, 4), three), table, options=SolveOptions(track="none"))
+    assert (run.estimates[0].status == Status.TOO_FEW_RANGES).all()
+    said = [n for n in run.notes if n.startswith("3 anchors: a 3-D fix needs 4 ranges")]
+    assert len(said) == 1 and "--2d with --height H" in said[0], run.notes
+    opts = SolveOptions(track="none", height=1.2, tag_bias=0.0, bias_sigma=(0.0, 0.0))
+    flat = solve_ranges(Anchors(np.arange(1, 4), three), table, options=opts)
+    placed = flat.estimates[0].status == Status.OK
+    assert placed.mean() > 0.9 and not any(n.startswith("3 anchors") for n in flat.notes)
 
 
 def _said_scale(notes: list[str]) -> float | None:

@@ -17,11 +17,17 @@ import numpy.typing as npt
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
 
-__all__ = ["COPLANAR_TOL", "AnchorFrame", "anchor_frame", "is_coplanar"]
+__all__ = ["COPLANAR_TOL", "LINE_RATIO", "AnchorFrame", "anchor_frame", "is_coplanar", "near_line"]
 
 #: Relative spread (smallest / largest singular value of the centred anchors) below which a direction is
 #: treated as missing. 1e-6 is far above rounding (1e-16) and far below any surveyed thickness.
 COPLANAR_TOL = 1e-6
+#: Anchors whose spread across their best-fit line is under this share of their spread along it lie near
+#: one line (:func:`near_line`): a tag's place turns about it at a range change of about twice the
+#: anchors' distance from it, so 0.05 of a 10 m layout, 0.15 m off it, is within 1.5 times the radios'
+#: 0.1 m noise of every place on the circle (``benchmarks/bench_honesty.py``'s "line 4": 0.1-0.2 m off a 12
+#: m line, no fix determined).
+LINE_RATIO = 0.05
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,3 +103,17 @@ def is_coplanar(anchors: npt.ArrayLike, tol: float = COPLANAR_TOL) -> bool:
     """True when (M, 3) anchors span fewer than 3 dimensions (mirror-ambiguous 3-D fixes)."""
     frame = anchor_frame(anchors, tol=tol)
     return bool(frame.rank < 3)
+
+
+def near_line(anchors: npt.ArrayLike) -> tuple[float, float] | None:
+    """(length m, largest distance m from it) of the anchors' best-fit line when they lie near one
+    (:data:`LINE_RATIO`), else None. Two anchors or fewer always do; in 2-D such a layout leaves the mirror
+    across the line, in 3-D the circle about it."""
+    a = np.asarray(anchors, dtype=np.float64)
+    frame = anchor_frame(a)
+    s = np.asarray(frame.singular_values, dtype=np.float64)
+    if len(a) > 2 and not s[1] < LINE_RATIO * s[0]:
+        return None
+    along = (a - frame.centroid) @ frame.axes[0]
+    across = (a - frame.centroid) - along[:, None] * frame.axes[0]
+    return float(np.ptp(along)), float(np.linalg.norm(across, axis=1).max())

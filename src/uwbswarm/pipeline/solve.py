@@ -177,6 +177,7 @@ def solve_ranges(
     counts: dict[str, int] = {}
     notes: list[str] = []
     opts = _default_side(anchors, opts, notes)
+    notes.extend(_layout_notes(anchors, opts))
     max_range = opts.max_range if opts.max_range is not None else plausible_max_range(anchors.positions)
     frame = ranges.frame if ranges is not None else None
     merged = (ranges.merged if ranges is not None else 0) + (inter.merged if inter is not None else 0)
@@ -382,6 +383,32 @@ def _default_side(anchors: Anchors, opts: SolveOptions, notes: list[str]) -> Sol
         return opts
     notes.append("all anchors lie in one horizontal plane: tags are taken above it (--side below overrides)")
     return dataclasses.replace(opts, side="above")
+
+
+def _layout_notes(anchors: Anchors, opts: SolveOptions) -> list[str]:
+    """What the anchors' layout alone leaves undetermined, said before any estimate: too few anchors for
+    a fix, or anchors near one line (:func:`uwbswarm.geometry.anchors.near_line`), which no side prior
+    resolves."""
+    from uwbswarm.geometry.anchors import near_line
+
+    dims = 2 if opts.two_d else 3
+    n = len(anchors.ids)
+    line = near_line(anchors.positions[:, :dims]) if n > 2 else None
+    if line is not None:
+        what = "mirror across it" if dims == 2 else "circle of places about it"
+        return [
+            f"the anchors lie within {line[1]:.2f} m of one line {line[0]:.1f} m long: a tag's {what} fits "
+            "the ranges about as well, which no side or height prior resolves; place an anchor off the line"
+        ]
+    if n <= dims:
+        known = (
+            " --2d with --height H (or a 'height' column) for tags at a known height, or" if dims == 3 else ""
+        )
+        return [
+            f"{n} anchors: a {dims}-D fix needs {dims + 1} ranges, so no estimate is placed from these "
+            f"alone; give{known} add an anchor"
+        ]
+    return []
 
 
 def _unique(notes: list[str]) -> list[str]:
