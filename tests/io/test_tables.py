@@ -160,6 +160,21 @@ def test_text_tables_as_spreadsheets_write_them(tmp_path: Path, name: str, text:
     np.testing.assert_array_equal(table.frame["anchor_id"], [1, 2])
 
 
+def test_a_decimal_comma_is_named_as_such(tmp_path: Path) -> None:
+    """A semicolon table from a spreadsheet in a decimal-comma locale: the error says what the value is."""
+    path = tmp_path / "semi.csv"
+    path.write_text("t;tag_id;anchor_id;range_m\n1,5;5;1;2,25\n")
+    with pytest.raises(
+        DatasetError, match=r"semi.csv: column 't' must be float64; bad value \['1,5'\] at row 0 "
+    ):
+        RangeTable.read(path)
+    with pytest.raises(DatasetError, match=r"\(a decimal comma\? write numbers with a decimal point\)$"):
+        RangeTable.read(path)
+    path.write_text("t;tag_id;anchor_id;range_m\n1.5;5;1;two\n")
+    with pytest.raises(DatasetError, match=r"bad value \['two'\] at row 0 \(line 2\)$"):
+        RangeTable.read(path)
+
+
 def test_unknown_and_damaged_text_tables_are_one_error(tmp_path: Path) -> None:
     (tmp_path / "r.xlsx").write_bytes(b"PK")
     with pytest.raises(DatasetError, match=r"r.xlsx: unknown table format '.xlsx'; expected .csv, .tsv"):

@@ -70,8 +70,16 @@ def _colors(n: int) -> list[Any]:
     return [cmap(i % cmap.N) for i in range(n)]
 
 
-def _time_label(column: str) -> str:
-    return "time (s)" if column == "t" else "epoch"
+def _time_origin(frame: pd.DataFrame, column: str) -> float:
+    """What the time axis counts from: the first ``t`` (Unix-epoch times would print as an offset of
+    1.7e9 above the axis), or 0 for epochs."""
+    return float(frame[column].min()) if column == "t" and len(frame) else 0.0
+
+
+def _time_label(column: str, origin: float = 0.0) -> str:
+    if column != "t":
+        return "epoch"
+    return f"time since t = {origin:.3f} s (s)" if origin else "time (s)"
 
 
 def _track_keys(frame: pd.DataFrame) -> list[str]:
@@ -112,6 +120,7 @@ def fig_evaluation(runs: Sequence[tuple[str, Evaluation]], metric: str = "3d") -
     fig = Figure(figsize=(13.0, 4.6), layout="constrained")
     ax_xy, ax_t, ax_cdf = fig.subplots(1, 3, width_ratios=(1.0, 1.3, 1.0))
     truth = runs[0][1].samples
+    t0 = _time_origin(truth, tcol)
     for _, part in truth.groupby("tag_id", sort=True):
         part = part.sort_values(tcol)
         ax_xy.plot(part["tx"], part["ty"], "-", color="k", linewidth=1.6, alpha=0.7)
@@ -121,7 +130,9 @@ def fig_evaluation(runs: Sequence[tuple[str, Evaluation]], metric: str = "3d") -
             ax_xy.plot(part["x"], part["y"], "-", color=color, linewidth=0.9, alpha=0.85)
         # The error per time, the mean over the tags when one curve holds several.
         per_t = s.groupby(tcol, sort=True)[col].mean()
-        ax_t.plot(per_t.index.to_numpy(np.float64), per_t.to_numpy(np.float64), color=color, linewidth=0.9)
+        ax_t.plot(
+            per_t.index.to_numpy(np.float64) - t0, per_t.to_numpy(np.float64), color=color, linewidth=0.9
+        )
         x, p = ecdf(s[col].to_numpy(np.float64))
         if x.size:
             ax_cdf.step(x, p, where="post", color=color, label=f"{label} (median {np.median(x):.3f} m)")
@@ -136,7 +147,7 @@ def fig_evaluation(runs: Sequence[tuple[str, Evaluation]], metric: str = "3d") -
         ],
         fontsize=7,
     )
-    ax_t.set_xlabel(_time_label(tcol))
+    ax_t.set_xlabel(_time_label(tcol, t0))
     ax_t.set_ylabel(f"{metric} error (m)")
     ax_t.set_ylim(bottom=0)
     ax_t.set_title("error against time" + (" (mean over the tags)" if len(runs) > 1 else ""))
@@ -179,6 +190,7 @@ def fig_estimates(table: pd.DataFrame, anchors: Any = None, title: str = "") -> 
     _anchor_marks(ax_xy, anchors, 0, 1)
     _anchor_marks(ax_xz, anchors, 0, 2)
     has_sigma = {"sigma_x", "sigma_y"} <= set(table.columns)
+    t0 = _time_origin(table, tcol)
     for color, tag in zip(colors, tags, strict=True):
         rows = table[table["tag_id"] == tag]
         for n, (_, part) in enumerate(rows.groupby(_track_keys(rows), sort=True)):
@@ -188,7 +200,7 @@ def fig_estimates(table: pd.DataFrame, anchors: Any = None, title: str = "") -> 
             ax_xz.plot(part["x"], part["z"], ".-", color=color, markersize=2, linewidth=0.8, label=label)
             if has_sigma:
                 sh = np.hypot(part["sigma_x"].to_numpy(np.float64), part["sigma_y"].to_numpy(np.float64))
-                ax_s.plot(part[tcol].to_numpy(np.float64), sh, color=color, linewidth=0.9, label=label)
+                ax_s.plot(part[tcol].to_numpy(np.float64) - t0, sh, color=color, linewidth=0.9, label=label)
     ax_xy.set_aspect("equal", adjustable="datalim")
     ax_xy.set_xlabel("x (m)")
     ax_xy.set_ylabel("y (m)")
@@ -197,8 +209,13 @@ def fig_estimates(table: pd.DataFrame, anchors: Any = None, title: str = "") -> 
     ax_xz.set_ylabel("z (m)")
     ax_xz.set_title("side view")
     ax_xy.legend(fontsize=7)
-    ax_s.set_xlabel(_time_label(tcol))
+    ax_s.set_xlabel(_time_label(tcol, t0))
     ax_s.set_ylabel("reported horizontal sigma sqrt(sx² + sy²) (m)")
+    if has_sigma:
+        sh = np.hypot(table["sigma_x"].to_numpy(np.float64), table["sigma_y"].to_numpy(np.float64))
+        sh = sh[np.isfinite(sh) & (sh > 0)]
+        if len(sh) and sh.max() > 100.0 * np.median(sh):
+            ax_s.set_yscale("log")  # one barely observed row (sigmas of metres to km) hides the rest
     ax_s.set_title("reported uncertainty" if has_sigma else "no sigma_x, sigma_y columns")
     for ax in (ax_xy, ax_xz, ax_s):
         ax.grid(alpha=0.3)
