@@ -27,6 +27,17 @@ def test_info_json_lists_dependencies(capsys: pytest.CaptureFixture[str]) -> Non
     assert "pytest" not in versions  # test extras are not runtime dependencies
 
 
+def test_an_error_with_format_json_is_json_on_stdout_too(capsys: pytest.CaptureFixture[str]) -> None:
+    """A script reading the JSON summary got nothing on stdout when the command failed."""
+    argv = ["solve", "--anchors", "nope.csv", "--ranges", "r.csv", "-o", "o.csv", "--format", "json"]
+    assert main(argv) == 1
+    out, err = capsys.readouterr()
+    assert json.loads(out) == {"command": "solve", "error": "nope.csv: no such file", "exit_code": 1}
+    assert err == "uwbswarm solve: error: nope.csv: no such file\n"
+    assert main(argv[:-2]) == 1
+    assert capsys.readouterr().out == ""  # text: the one line on stderr alone
+
+
 def test_no_command_is_usage_error() -> None:
     assert main([]) == 2
 

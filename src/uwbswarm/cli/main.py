@@ -3,7 +3,8 @@
 Each subcommand lives in its own module ``uwbswarm.cli.<name>`` with a ``register(subparsers)`` function that
 adds its parser and sets ``func`` (a callable taking the parsed namespace and returning an exit code). This
 module only wires them together and turns a :class:`~uwbswarm.errors.UwbSwarmError` into one line on stderr
-and exit code 1 (usage errors exit 2 through argparse).
+and exit code 1 (usage errors exit 2 through argparse); with ``--format json`` also into a JSON object on
+stdout, ``{"command", "error", "exit_code"}``, where the summary would have been.
 
 A single-value option given twice is a usage error (:func:`uwbswarm.cli.common.once_each`), not the last
 one silently.
@@ -157,6 +158,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UwbSwarmError as err:
         origin = config.origin(args, argv, str(err)) if config is not None else ""
         print(f"uwbswarm {args.command}: error: {err}{origin}", file=sys.stderr)
+        if getattr(args, "format", None) == "json":
+            # A script that reads the JSON summary gets the error there too (stdout held nothing).
+            import json
+
+            print(json.dumps({"command": args.command, "error": f"{err}{origin}", "exit_code": 1}))
         return 1
     except KeyboardInterrupt:
         print(f"uwbswarm {args.command}: interrupted", file=sys.stderr)
