@@ -243,3 +243,11 @@ def test_estimate_topics_are_never_the_truth_beside_another_pose_source(
     ):
         monkeypatch.setattr(be, "_messages", lambda p, o=other: ({**own, **o}, None))
         assert be.estimate_truth_topics("x.bag") == ({"/uwbswarm/tag5/pose": 5} if ty is None else {}), ty
+
+
+def test_a_tum_trajectory_is_not_read_back_and_says_what_is(tmp_path: Path) -> None:
+    (tmp_path / "f_tag5.tum").write_text("# timestamp tx ty tz qx qy qz qw\n1.0 0 0 0 0 0 0 1\n")
+    with pytest.raises(
+        DatasetError, match=r"f_tag5.tum: a TUM trajectory holds no tag, status or covariance"
+    ):
+        read_estimates(tmp_path / "f_tag5.tum")

@@ -245,6 +245,12 @@ def read_estimates(path: str | Path) -> pd.DataFrame:
         from uwbswarm.io.bag_estimates import read_estimates_bag
 
         return read_estimates_bag(path)
+    if p.suffix.lower() == ".tum":
+        raise DatasetError(
+            f"{path}: a TUM trajectory holds no tag, status or covariance, so it is not read back as "
+            "estimates; give the .csv, .parquet, .ndjson or bag that solve writes beside it (evo reads TUM: "
+            "evo_ape tum truth.tum est.tum)"
+        )
     from uwbswarm.io.tables import read_table
 
     return read_table(path)
