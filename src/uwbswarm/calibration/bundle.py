@@ -334,10 +334,14 @@ def _place_costs(
     g = p.n_places
     w2 = sw**2
     b = np.eye(3) if basis is None else basis
+    # Sums over each place's ranges as one sparse product (G, R): the normal equations' 9 + 3 sums of a
+    # step in two products rather than 9 bincounts (this loop is most of a flight calibration's time).
+    per_place = sp.csr_matrix((w2, (p.place, np.arange(len(p.place)))), shape=(g, len(p.place)))
+    wa = anchors[p.anchor]
 
     def place_cost(x: FloatArray) -> FloatArray:
-        e = r_corr - np.linalg.norm(x[p.place] - anchors[p.anchor], axis=1)
-        return np.asarray(np.bincount(p.place, w2 * e**2, g), dtype=np.float64)
+        e = r_corr - np.linalg.norm(x[p.place] - wa, axis=1)
+        return np.asarray(per_place @ e**2, dtype=np.float64)
 
     best = np.full(g, np.inf)
     for x0 in starts:
@@ -345,22 +349,19 @@ def _place_costs(
         c = place_cost(x)
         lam = np.full(g, 1e-3)
         for _it in range(PLACE_ITERATIONS):
-            diff = x[p.place] - anchors[p.anchor]
+            diff = x[p.place] - wa
             dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-9)
             un = diff / dist[:, None]
             e = r_corr - dist
-            hess = np.zeros((g, 3, 3))
-            grad = np.zeros((g, 3))
-            for i in range(3):
-                grad[:, i] = np.bincount(p.place, w2 * e * un[:, i], g)
-                for j in range(i, 3):
-                    hess[:, i, j] = hess[:, j, i] = np.bincount(p.place, w2 * un[:, i] * un[:, j], g)
-            hess_b = np.einsum("ia,gij,jb->gab", b, hess, b)
-            grad_b = grad @ b
+            grad = per_place @ (e[:, None] * un)
+            hess = (per_place @ (un[:, :, None] * un[:, None, :]).reshape(-1, 9)).reshape(g, 3, 3)
+            hess_b = hess if basis is None else np.einsum("ia,gij,jb->gab", b, hess, b)
+            grad_b = grad if basis is None else grad @ b
             # Marquardt's damping: lambda times the diagonal (and a floor for a direction no range sees).
             diag = np.diagonal(hess_b, axis1=1, axis2=2)[:, :, None] + 1e-9
             damp = lam[:, None, None] * diag * np.eye(b.shape[1])
-            step = np.linalg.solve(hess_b + damp, grad_b[:, :, None])[:, :, 0] @ b.T
+            step = np.linalg.solve(hess_b + damp, grad_b[:, :, None])[:, :, 0]
+            step = step if basis is None else step @ b.T
             trial = x + step
             c_new = place_cost(trial)
             better = c_new < c
