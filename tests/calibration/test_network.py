@@ -240,3 +240,9 @@ def test_covariance_aligned_to_surveyed_points_is_the_surveyed_frames() -> None:
         d2.append(np.einsum("ni,nij,nj->n", e, np.linalg.inv(cal.covariance[:, :2, :2]), e))
     mean = np.mean(d2, axis=0)
     assert 1.2 < mean[:4].mean() < 3.5 and 1.2 < mean[4:].mean() < 3.5, mean  # 2.95 and 2.48
+    # Surveyed at heights of their own, the 2-D layout is placed at their mean height, and each node's
+    # sigma_z is their scatter about it (it was empty: a height known exactly).
+    surveyed[:4, 2] = [0.10, 0.16, 0.20, 0.14]
+    cal = calibrate_network(aa, bb, r, 7, dim=2, delays="none", surveyed=surveyed)
+    np.testing.assert_allclose(cal.positions[:, 2], 0.15)
+    np.testing.assert_allclose(cal.sigma[:, 2], np.std([0.10, 0.16, 0.20, 0.14], ddof=1))

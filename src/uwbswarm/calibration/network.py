@@ -556,6 +556,10 @@ def _align(
     own = np.einsum("iaib->iab", aligned)
     cov_out = cov.copy()
     cov_out[active, :dim, :dim] = np.einsum("ij,njk,lk->nil", rot, own[active], rot)
+    if dim == 2 and have.sum() > 1 and np.ptp(surveyed[have, 2]) > 0:
+        # A 2-D layout puts every node at the surveyed nodes' mean height; how far their own heights lie
+        # from it is what a node's height may be off by (empty sigma_z claimed it known exactly).
+        cov_out[active, 2, 2] = float(np.var(surveyed[have, 2], ddof=1))
     if dim == 3:
         cov_out[active] = np.einsum("ij,njk,lk->nil", rot, own[active], rot)
     rms = float(np.sqrt(np.mean(np.sum((out[have, :dim] - q) ** 2, axis=1))))
