@@ -493,13 +493,13 @@ LINK_SPREAD_MIN_LINKS = 6
 #: Fewest residuals of a link (of a link in one :data:`LINK_SEGMENT_S` segment, with times) for its level
 #: to count in :func:`link_spread`.
 LINK_MIN_RESIDUALS = 5
-#: Length (s) of the time segments over which :func:`link_spread` takes a timed link's level. An error that
-#: changes slower than a tracker's memory is a bias to it: at the process noise the innovations give and
-#: 10-40 Hz links that memory is 0.2-0.5 s, so an anchor surveyed off its place, whose range error changes
-#: as the tag moves, is a bias to the tracks but not a steady one. Measured on the 4-anchor square of
-#: ``benchmarks/bench_honesty.py`` with one anchor 1 m off: the level scatter reads 0.14-0.15 m for segments
-#: of 0.5-2 s, 0.10 m at 0.25 s (too few ranges per median) and 0.11 m at 4 s (the change then falls inside
-#: a segment); with none off, 0.01-0.04 m.
+#: Length (s) of the time segments over which :func:`link_spread` takes a timed link's level (or
+#: :data:`LINK_MIN_RESIDUALS` link periods, if longer). An error that changes slower than a tracker's
+#: memory is a bias to it: at the process noise the innovations give and 10-40 Hz links that memory is
+#: 0.2-0.5 s, so an anchor surveyed off its place, whose range error changes as the tag moves, is a bias to
+#: the tracks but not a steady one. Measured on the 4-anchor square of ``benchmarks/bench_honesty.py`` with
+#: one anchor 1 m off: the level scatter reads 0.13-0.15 m for segments of 0.25-2 s and 0.11 m at 4 s (the
+#: change then falls inside a segment); with none off, 0.00-0.03 m.
 LINK_SEGMENT_S = 1.0
 
 
@@ -525,16 +525,15 @@ def link_spread(
     """The robust spread (m) of the links' levels about their tags' common level, from fit residuals; None
     with too few links.
 
-    Each link's level is the median of its residuals (noise averages out; a bias stays); with ``times``,
-    the median over each ``segment_s`` segment (:data:`LINK_SEGMENT_S`), so that a level which moves as
-    the tag does (an anchor surveyed off its place, multipath) counts as well as a steady one, and the
-    segment medians' own noise (``pi / 2`` times the variance of the residuals about them, over their
-    count) is taken off the mean square. Each tag's mean steady level (its common bias,
-    :mod:`uwbswarm.ranging.common_bias`) is taken out, with its degree of freedom (``sqrt(n / (n - 1))``
-    over its n links); the spread is the root mean square of what is left within :data:`NOISE_TRIM` robust
-    deviations (a link seen through a wall is not a level), over the share ``redundancy`` of a link's bias
-    a fit leaves in its residuals (as :func:`noise_scale`). The estimators' floor of per-link biases
-    (:func:`bias_covariance`) uses this where it exceeds its prior.
+    Each link's level is the median of its residuals (noise averages out; a bias stays), less its tag's
+    mean level (its common bias, :mod:`uwbswarm.ranging.common_bias`), with that mean's degree of freedom
+    (``sqrt(n / (n - 1))`` over the tag's n links); the spread is the root mean square of what is
+    left within :data:`NOISE_TRIM` robust deviations (a link seen through a wall is not a level), over the
+    share ``redundancy`` of a link's bias a fit leaves in its residuals (as :func:`noise_scale`). With
+    ``times`` (:func:`_timed_levels`) the levels are those of time segments, so that a level which moves
+    as the tag does (an anchor surveyed off its place, multipath) counts as well as a steady one; where
+    they say nothing (too few ranges per segment), the steady levels speak. The estimators' floor of
+    per-link biases (:func:`bias_covariance`) uses this where it exceeds its prior.
 
     Parameters
     ----------
@@ -545,44 +544,87 @@ def link_spread(
     times : (R,) float, s, optional
         When each residual's range was measured.
     segment_s : float, s
+        The shortest segment (:data:`LINK_SEGMENT_S`).
     """
-    ok = np.isfinite(residuals) if times is None else np.isfinite(residuals) & np.isfinite(times)
+    ok = np.isfinite(residuals)
+    if times is not None:
+        timed = _timed_levels(residuals[ok], links[ok], tags[ok], times[ok], segment_s)
+        if timed is not None:
+            return _spread(*timed, redundancy)
     r, ln, tg = residuals[ok], links[ok], tags[ok]
     if not len(r):
         return None
-    steady, counts, inv = _group_medians(r, ln)
-    owner = np.zeros(len(steady), np.int64)
+    level, counts, inv = _group_medians(r, ln)
+    owner = np.zeros(len(level), np.int64)
     owner[inv] = tg
     keep = counts >= LINK_MIN_RESIDUALS
-    if int(keep.sum()) < 2:
+    if int(keep.sum()) < LINK_SPREAD_MIN_LINKS:
         return None
-    # Each tag's common level over its kept links, and the factor for its degree of freedom.
-    mine = np.flatnonzero(keep)
-    _, tag_of = np.unique(owner[mine], return_inverse=True)
-    n_links = np.bincount(tag_of).astype(np.float64)
-    common = np.bincount(tag_of, weights=steady[mine]) / n_links
-    level_tag = np.full(len(steady), -1)
-    level_tag[mine] = tag_of
-    if times is None:
-        level, noise, of = steady[mine], np.zeros(len(mine)), tag_of
-    else:
-        t = times[ok]
-        seg = np.floor((t - t.min()) / segment_s).astype(np.int64)
-        level, seg_counts, seg_of = _group_medians(r, inv * (int(seg.max()) + 1) + seg)
-        within = r - level[seg_of]
-        seg_link = np.zeros(len(level), np.int64)
-        seg_link[seg_of] = inv
-        used = (seg_counts >= LINK_MIN_RESIDUALS) & keep[seg_link]
-        if not used.any():
-            return None
-        white = 1.4826 * float(np.median(np.abs(within[used[seg_of]])))
-        level, of = level[used], level_tag[seg_link[used]]
-        noise = 0.5 * np.pi * white**2 / seg_counts[used]
-    several = n_links[of] > 1  # a tag's one link has no level apart from its tag's
-    if int(several.sum()) < LINK_SPREAD_MIN_LINKS:  # links, or link segments with times
+    return _spread(
+        level[keep], owner[keep], np.arange(int(keep.sum())), np.zeros(int(keep.sum())), redundancy
+    )
+
+
+def _timed_levels(
+    r: FloatArray, links: IntArray, tags: IntArray, t: FloatArray, segment_s: float
+) -> tuple[FloatArray, IntArray, IntArray, FloatArray] | None:
+    """(level m, its tag, its link, its noise variance m²) of every link over each time segment, or None
+    when too few speak.
+
+    The white noise is read from successive residuals of a link (``1.4826 MAD / sqrt 2`` of their
+    differences: a level that moves slowly hardly changes between two ranges, where the spread about a
+    few ranges' own median reads 0.73 of the noise at 5 ranges). A segment spans ``segment_s`` or
+    :data:`LINK_MIN_RESIDUALS` link periods, whichever is longer (a 3 Hz link's 1 s held no level). A
+    level is the mean of its segment's ranges within :data:`NOISE_TRIM` noise deviations of their
+    median (one NLOS range does not move it), of variance ``noise² / n``. Each is taken about its tag's
+    mean over the run, as steady levels are: an anchor off its place moves its links' levels with the tag
+    and, through the fit, every other link's too, so about the tag's mean in each segment much of it
+    cancels (one of four anchors 2 m off: 0.10 m against 0.25 m), and a tag's common level that drifts,
+    which a track no more averages than a link's, counts with them."""
+    fin = np.isfinite(t)
+    r, links, tags, t = r[fin], links[fin], tags[fin], t[fin]
+    if len(r) < 2:
         return None
-    of, noise = of[several], noise[several]
-    centred = (level[several] - common[of]) * np.sqrt(n_links[of] / (n_links[of] - 1.0))
+    order = np.lexsort((t, links))
+    r, links, tags, t = r[order], links[order], tags[order], t[order]
+    same = links[1:] == links[:-1]
+    steps, gaps = np.diff(r)[same], np.diff(t)[same]
+    if len(steps) < LINK_MIN_RESIDUALS:
+        return None
+    white = 1.4826 * float(np.median(np.abs(steps - np.median(steps)))) / np.sqrt(2.0)
+    period = float(np.median(gaps[gaps > 0])) if (gaps > 0).any() else 0.0
+    span = max(segment_s, LINK_MIN_RESIDUALS * period)
+    seg = np.floor((t - t.min()) / span).astype(np.int64)
+    key = links * (int(seg.max()) + 1) + seg
+    median, _, of = _group_medians(r, key)
+    near = np.abs(r - median[of]) <= NOISE_TRIM * max(white, MIN_SIGMA_M)
+    ids, of, n = np.unique(key[near], return_inverse=True, return_counts=True)
+    level = np.bincount(of, weights=r[near]) / n
+    link_of = ids // (int(seg.max()) + 1)
+    tag_of = np.zeros(len(ids), np.int64)
+    tag_of[of] = tags[near]
+    used = n >= LINK_MIN_RESIDUALS
+    if len(np.unique(link_of[used])) < 3:
+        return None
+    return level[used], tag_of[used], link_of[used], white**2 / n[used]
+
+
+def _spread(
+    level: FloatArray, tag: IntArray, link: IntArray, noise: FloatArray, redundancy: float
+) -> float | None:
+    """:func:`link_spread` of levels (L,) of links ``link`` about their tags' means, each of noise variance
+    ``noise`` (L,) m²; None with fewer than :data:`LINK_SPREAD_MIN_LINKS` levels of tags with two links or
+    more (``link`` counts each tag's links for the degree of freedom its mean takes)."""
+    _, g, n = np.unique(tag, return_inverse=True, return_counts=True)
+    pairs = np.unique(np.c_[g, link], axis=0)
+    n_links = np.bincount(pairs[:, 0], minlength=len(n)).astype(np.float64)[g]
+    several = n_links > 1  # a tag's one link has no level apart from its tag's
+    if int(several.sum()) < LINK_SPREAD_MIN_LINKS:
+        return None
+    mean = np.bincount(g, weights=level) / n
+    dof = (n_links / np.maximum(n_links - 1.0, 1.0))[several]
+    centred = (level - mean[g])[several] * np.sqrt(dof)
+    noise = noise[several] * dof
     robust = 1.4826 * float(np.median(np.abs(centred)))
     inside = np.abs(centred) <= NOISE_TRIM * robust  # as noise_scale: a link seen through a wall
     if not inside.any():

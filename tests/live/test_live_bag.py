@@ -224,3 +224,17 @@ def test_a_noise_scale_of_metres_is_said_in_the_live_summary() -> None:
     assert "beyond 1 m: the ranges do not fit the anchors" in _scale(base)
     object.__setattr__(base, "sigma_m", 0.19)
     assert "beyond" not in _scale(base)
+
+
+@pytest.mark.parametrize("error", [KeyboardInterrupt, OSError])
+def test_a_stream_output_is_closed_and_not_left_empty_on_any_way_out(
+    tmp_path: Path, error: type[BaseException]
+) -> None:
+    """Not only a uwbswarm error: an interrupt or a disk error before any record leaves no empty file and
+    no folder made for it, and the handle is closed."""
+    from uwbswarm.cli.live import _stream_output
+
+    out = tmp_path / "new" / "fixes.ndjson"
+    with pytest.raises(error), _stream_output(str(out), "-o", "a", undo_on_error=True) as handle:
+        raise error()
+    assert handle.closed and not out.exists() and not out.parent.exists()

@@ -377,6 +377,17 @@ def test_an_anchor_surveyed_off_its_place_widens_the_tracks_floor() -> None:
     assert timed is not None and 0.2 < timed < 0.27, timed
     still = link_spread(np.random.default_rng(2).normal(0.0, 0.1, t.size), link, np.zeros_like(link), times=t)
     assert still is not None and still < 0.03, still  # white noise alone: its segment medians' noise is off
+    # Few ranges per segment: noise 0.3 m at 5 Hz reads no level (it read 0.14 m, the noise of 5-range
+    # medians taken off short), and steady levels of 3 Hz links still speak (1 s held too few ranges).
+    rng = np.random.default_rng(4)
+    slow_t = np.tile(np.arange(600) / 5.0, 8)
+    slow_link = np.repeat(np.arange(8), 600)
+    noisy = link_spread(rng.normal(0.0, 0.3, slow_t.size), slow_link, slow_link // 4, times=slow_t)
+    assert noisy is not None and noisy < 0.05, noisy
+    three, link3 = np.tile(np.arange(360) / 3.0, 8), np.repeat(np.arange(8), 360)
+    steady = rng.normal(0.0, 0.3, 8)[link3] + rng.normal(0.0, 0.1, three.size)
+    found = link_spread(steady, link3, link3 // 4, times=three)
+    assert found is not None and abs(found - link_spread(steady, link3, link3 // 4)) < 0.02, found
 
 
 def test_a_fix_held_in_coplanar_anchors_plane_is_unobservable_and_said() -> None:

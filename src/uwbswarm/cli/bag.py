@@ -151,6 +151,8 @@ def _split_anchor_links(tables: BagTables) -> tuple[pd.DataFrame | None, pd.Data
     ids = set() if tables.anchors is None else set(tables.anchors.ids.tolist())
     if tables.anchor_tracks is not None:
         ids |= set(tables.anchor_tracks["anchor_id"].tolist())
+    if ranges is not None:
+        ids -= set(ranges["tag_id"].tolist())  # a node that ranges as a tag is not an anchor (solve's rule)
     if not ids or not len(inter) or tables.n_nlink:
         return (inter if len(inter) else None), ranges, 0
     links, tag_tag, pairs = split_inter(inter, np.array(sorted(ids), np.int64))

@@ -147,22 +147,25 @@ def _stream_output(path: str, option: str, mode: str, *, undo_on_error: bool) ->
     made = [d for d in (p.parent, *p.parent.parents) if not d.exists()]  # deepest first
     size = p.stat().st_size if p.is_file() else None
     handle = _append(path, option, mode)
+    undone = False
     try:
         yield handle
     except UwbSwarmError:
         handle.close()
         if undo_on_error:
+            undone = True
             if size is None:
                 _remove_made(p, made)
             else:
                 with contextlib.suppress(OSError), p.open("r+b") as fh:
                     fh.truncate(size)
-        elif size is None and p.is_file() and p.stat().st_size == 0:
-            _remove_made(p, made)
         raise
-    handle.close()
-    if size is None and p.is_file() and p.stat().st_size == 0:
-        _remove_made(p, made)
+    finally:
+        # Every way out (an interrupt, a disk error, a bug too) closes the file and leaves none it made
+        # empty.
+        handle.close()
+        if not undone and size is None and p.is_file() and p.stat().st_size == 0:
+            _remove_made(p, made)
 
 
 #: How a run ended (:attr:`RunSummary.reason`), in words.

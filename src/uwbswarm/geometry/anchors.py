@@ -17,17 +17,18 @@ import numpy.typing as npt
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import GeometryError
 
-__all__ = ["COPLANAR_TOL", "LINE_RATIO", "AnchorFrame", "anchor_frame", "is_coplanar", "near_line"]
+__all__ = ["COPLANAR_TOL", "LINE_OFF_M", "AnchorFrame", "anchor_frame", "is_coplanar", "near_line"]
 
 #: Relative spread (smallest / largest singular value of the centred anchors) below which a direction is
 #: treated as missing. 1e-6 is far above rounding (1e-16) and far below any surveyed thickness.
 COPLANAR_TOL = 1e-6
-#: Anchors whose spread across their best-fit line is under this share of their spread along it lie near
-#: one line (:func:`near_line`): a tag's place turns about it at a range change of about twice the
-#: anchors' distance from it, so 0.05 of a 10 m layout, 0.15 m off it, is within 1.5 times the radios'
-#: 0.1 m noise of every place on the circle (``benchmarks/bench_honesty.py``'s "line 4": 0.1-0.2 m off a 12
-#: m line, no fix determined).
-LINE_RATIO = 0.05
+#: Anchors all within this distance (m) of their best-fit line lie near one line (:func:`near_line`): a
+#: tag's place turning about it changes its ranges by at most about twice their distance from it, and an
+#: uncalibrated radio's range is good to about 0.55 m at 95 % (noise 0.1 m, biases 0.1 m per link and
+#: 0.25 m per tag), so anchors under 0.3 m off leave the circle's places within that of each other
+#: (``benchmarks/bench_honesty.py``'s "line 4": 0.1-0.23 m off a 12 m line, no fix determined; a corridor
+#: of anchors 1-1.6 m off its axis places 83 % of its fixes).
+LINE_OFF_M = 0.3
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,14 +107,13 @@ def is_coplanar(anchors: npt.ArrayLike, tol: float = COPLANAR_TOL) -> bool:
 
 
 def near_line(anchors: npt.ArrayLike) -> tuple[float, float] | None:
-    """(length m, largest distance m from it) of the anchors' best-fit line when they lie near one
-    (:data:`LINE_RATIO`), else None. Two anchors or fewer always do; in 2-D such a layout leaves the mirror
-    across the line, in 3-D the circle about it."""
+    """(length m, largest distance m from it) of the anchors' best-fit line when they all lie within
+    :data:`LINE_OFF_M` of it, else None. Two anchors or fewer always do; in 2-D such a layout leaves the
+    mirror across the line, in 3-D the circle about it."""
     a = np.asarray(anchors, dtype=np.float64)
     frame = anchor_frame(a)
-    s = np.asarray(frame.singular_values, dtype=np.float64)
-    if len(a) > 2 and not s[1] < LINE_RATIO * s[0]:
-        return None
     along = (a - frame.centroid) @ frame.axes[0]
-    across = (a - frame.centroid) - along[:, None] * frame.axes[0]
-    return float(np.ptp(along)), float(np.linalg.norm(across, axis=1).max())
+    across = float(np.linalg.norm((a - frame.centroid) - along[:, None] * frame.axes[0], axis=1).max())
+    if len(a) > 2 and across >= LINE_OFF_M:
+        return None
+    return float(np.ptp(along)), across

@@ -66,9 +66,10 @@ class EstimatorConfig:
     bias_sigma : (float, float), m
         Prior standard deviations of steady range biases per link and common to a tag's links, added to
         every reported covariance (:func:`uwbswarm.estimate.bias_covariance`; 0, 0 once calibrated).
-    estimate_link_sigma : bool
+    estimate_link_sigma : bool or None
         Whether the per-link deviation is raised to the links' level scatter measured as the run goes,
-        where that is larger (with ``estimate_sigma``; False: ``bias_sigma`` was stated, and stands).
+        where that is larger (with ``estimate_sigma``). None: when ``bias_sigma`` is the library's prior
+        (a stated one stands, as ``solve``'s does).
     tag_bias : float or None, m
         A stated bias common to each tag's links, taken off every anchor range (``live --tag-bias``). None:
         measured as the run goes (:class:`uwbswarm.ranging.common_bias.OnlineCommonBias`, as ``solve``
@@ -91,13 +92,16 @@ class EstimatorConfig:
     coop: bool = False
     coop_window_s: float = DEFAULT_COOP_WINDOW_S
     bias_sigma: tuple[float, float] = (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M)
-    estimate_link_sigma: bool = True
+    estimate_link_sigma: bool | None = None
     side: str | None = None
     tag_bias: float | None = None
     bias_mean: float | None = None
 
     def __post_init__(self) -> None:
         Method.parse(self.method)
+        if self.estimate_link_sigma is None:
+            prior = tuple(self.bias_sigma) == (BIAS_SIGMA_M, COMMON_BIAS_SIGMA_M)
+            object.__setattr__(self, "estimate_link_sigma", prior)
         if self.side is not None:
             object.__setattr__(self, "side", Side.parse(self.side).value)
         object.__setattr__(self, "track", TrackMode.parse(self.track))

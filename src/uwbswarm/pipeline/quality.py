@@ -655,7 +655,7 @@ def finish_quality(
 
         where = "nearly collinear line (2-D)" if dims == 2 else "nearly coplanar plane"
         # Anchors near one line leave a circle in 3-D, not a mirror: no side resolves it (solve's note).
-        sided = dims == 3 and (len(anchors) < 3 or near_line(anchors) is None)
+        sided = dims == 3 and near_line(anchors) is None
         said.append(
             f"{ambiguous} estimates have a mirror across the anchors' {where} that fits the ranges as well: "
             "AMBIGUOUS" + (" (--side above|below resolves it)" if sided else "")

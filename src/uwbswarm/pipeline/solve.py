@@ -299,8 +299,10 @@ def solve_ranges(
 
 def _check_time_unit(g: RangeGroup, n_anchors: int, opts: SolveOptions, where: str) -> None:
     """The ranges' times in a unit finer than seconds are an error
-    (:func:`uwbswarm.io.tables.check_link_period`), unless ``--rate`` and ``--max-age`` state the timing."""
-    if g.t is not None and (opts.rate is None or opts.max_age is None):
+    (:func:`uwbswarm.io.tables.check_link_period`), where they time the solve (not snapshots keyed by
+    epoch) and ``--rate`` or ``--at`` with ``--max-age`` do not state the timing."""
+    stated = (opts.rate is not None or opts.at is not None) and opts.max_age is not None
+    if g.key == "t" and g.t is not None and not stated:
         check_link_period(_link_period(g.t, g.tag * n_anchors + g.anchor), where, "--rate and --max-age")
 
 

@@ -372,7 +372,7 @@ JUMP_FACTOR = 5.0
 JUMP_MIN_M = 1.0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class _Fit:
     """The flight's robust least squares (the module docstring's rows) for Gauss-Newton with IRLS.
 
@@ -462,7 +462,10 @@ def _neighbours_line(p: FloatArray, t: FloatArray) -> FloatArray:
     line[1:-1] = p[:-2] + frac * (p[2:] - p[:-2])
     for e, i, j in ((0, 1, 2), (-1, -2, -3)):
         span = t[j] - t[i]
-        line[e] = p[i] + (p[j] - p[i]) * ((t[e] - t[i]) / span) if span != 0 else p[i]
+        # Out along the line at most twice its span (times a hair apart would throw it far).
+        line[e] = (
+            p[i] + (p[j] - p[i]) * float(np.clip((t[e] - t[i]) / span, -2.0, 2.0)) if span != 0 else p[i]
+        )
     return line
 
 
