@@ -241,12 +241,14 @@ def _places(
 
 
 def _link_period(frame: pd.DataFrame) -> float:
+    from uwbswarm.solvers.window import median_link_period
+
     keys = ["tag_id", "anchor_id"] + (["channel"] if "channel" in frame.columns else [])
-    dt = frame.sort_values("t").groupby(keys)["t"].diff().to_numpy(np.float64)
-    dt = dt[np.isfinite(dt) & (dt > 0)]
-    if len(dt) == 0:
+    link = frame.groupby(keys, sort=False).ngroup().to_numpy(np.int64)
+    period = median_link_period(frame["t"].to_numpy(np.float64), link)
+    if period is None:
         raise DatasetError("ranges: no link has two ranges; give --knot-period")
-    return float(np.median(dt))
+    return period
 
 
 def _start(anchors: FloatArray, p: _Problem) -> tuple[FloatArray, BoolArray]:

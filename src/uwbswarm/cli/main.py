@@ -162,7 +162,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             # A script that reads the JSON summary gets the error there too (stdout held nothing).
             import json
 
-            print(json.dumps({"command": args.command, "error": f"{err}{origin}", "exit_code": 1}))
+            # The whole command, subcommand included (``bag convert``, ``simulate sweep``).
+            words = [args.command, getattr(args, "action", None), getattr(args, "simulate_command", None)]
+            command = " ".join(w for w in words if w)
+            print(json.dumps({"command": command, "error": f"{err}{origin}", "exit_code": 1}))
         return 1
     except KeyboardInterrupt:
         print(f"uwbswarm {args.command}: interrupted", file=sys.stderr)

@@ -72,7 +72,9 @@ MAX_COORDINATE_M = 1e7
 GROUP_COLUMNS = ("run",)
 #: A median time between a link's ranges longer than this (s) is a unit slip of ``t`` (milliseconds,
 #: microseconds or nanoseconds read as seconds: a 30 Hz link's ranges 33 "s" apart in ms), not a radio: UWB
-#: two-way ranging runs at 1 Hz or faster (LinkTrack 1-200 Hz), so 10 s is ten times the slowest.
+#: two-way ranging runs at 1 Hz or faster (LinkTrack 1-200 Hz), so 10 s is ten times the slowest. It catches
+#: microseconds and nanoseconds at any rate and milliseconds on links of 100 Hz or slower (faster ones read
+#: 5-10 "s" apart in ms, which some slow recording could be too).
 MAX_LINK_PERIOD_S = 10.0
 
 

@@ -61,6 +61,7 @@ from uwbswarm.pipeline.inputs import (
 )
 from uwbswarm.pipeline.options import DEFAULT_MAX_GAP_S, ChannelMode, SolveOptions, TrackMode
 from uwbswarm.pipeline.quality import bias_priors, table_bias_priors
+from uwbswarm.solvers.window import median_link_period
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -303,7 +304,8 @@ def _check_time_unit(g: RangeGroup, n_anchors: int, opts: SolveOptions, where: s
     epoch) and ``--rate`` or ``--at`` with ``--max-age`` do not state the timing."""
     stated = (opts.rate is not None or opts.at is not None) and opts.max_age is not None
     if g.key == "t" and g.t is not None and not stated:
-        check_link_period(_link_period(g.t, g.tag * n_anchors + g.anchor), where, "--rate and --max-age")
+        period = median_link_period(g.t, g.tag * n_anchors + g.anchor)
+        check_link_period(period, where, "--rate and --max-age")
 
 
 def _with_bias_table(
@@ -483,17 +485,9 @@ def _with_channel(est: Estimates, channel: int | None) -> Estimates:
     return dataclasses.replace(est, channel=channel)
 
 
-def _link_period(t: FloatArray, links: IntArray) -> float | None:
-    from uwbswarm.solvers.window import link_intervals
-
-    dt = link_intervals(t, links)
-    dt = dt[dt > 0]
-    return float(np.median(dt)) if len(dt) else None
-
-
 def rate_and_age(t: FloatArray, links: IntArray, opts: SolveOptions, notes: list[str]) -> tuple[float, float]:
     """(output period, window max age), from the options or the measured link period."""
-    period = _link_period(t, links)
+    period = median_link_period(t, links)
     if period is None and ((opts.rate is None and opts.at is None) or opts.max_age is None):
         raise ConfigError("cannot derive an output rate: no link has two ranges; give --rate and --max-age")
     if opts.at is not None:

@@ -15,7 +15,7 @@ import numpy.typing as npt
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
 
-__all__ = ["latest_in_window", "link_intervals"]
+__all__ = ["latest_in_window", "link_intervals", "median_link_period"]
 
 #: Query x link cells up to which :func:`latest_in_window` answers in one vectorised search (8 MB of
 #: float64 per array); larger calls (a long offline run's output grid) go link by link.
@@ -95,3 +95,10 @@ def link_intervals(times: npt.ArrayLike, links: npt.ArrayLike) -> FloatArray:
     t, ln = t[order], ln[order]
     same = ln[1:] == ln[:-1]
     return np.asarray(np.diff(t)[same], dtype=np.float64)
+
+
+def median_link_period(times: npt.ArrayLike, links: npt.ArrayLike) -> float | None:
+    """The median of the positive :func:`link_intervals` (s), or None when no link has two ranges apart."""
+    dt = link_intervals(times, links)
+    dt = dt[dt > 0]
+    return float(np.median(dt)) if len(dt) else None
