@@ -162,7 +162,18 @@ def test_emulate_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
         (["emulate", "--count", "0"], "--count 0; expected a frame count >= 1"),
         (
             ["record", "/dev/nonexistent", "-o", "x.bin", "--duration", "-1"],
-            "--duration -1 s; expected a positive",
+            "--duration -1 s; expected a finite number > 0",
+        ),
+        (["record", "/dev/nonexistent", "-o", "x.bin", "--duration", "inf"], "--duration inf s; expected"),
+        (["live", "replay:nope.bin", "--stall", "-1"], "--stall -1 s; expected a finite number > 0"),
+        (["live", "replay:nope.bin", "--baud", "0"], "--baud 0 baud; expected a finite number > 0"),
+        (
+            ["evaluate", "--fixes", "f.csv", "--truth", "t.csv", "--tolerance", "nan"],
+            "--tolerance nan m; expected a finite number > 0",
+        ),
+        (
+            ["evaluate", "--fixes", "f.csv", "--truth", "t.csv", "--min-separation", "-1"],
+            "--min-separation -1 m; expected a finite number >= 0",
         ),
     ],
 )

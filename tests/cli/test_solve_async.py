@@ -258,7 +258,7 @@ def test_error_window_out_of_range_names_window(
 ) -> None:
     # --window inf was said as "--rate must be a finite number > 0; got 0.0".
     code = main([*_base(files), "--window", window, "-o", str(tmp_path / "e.csv")])
-    _one_line_error(code, capsys, f"--window must be a finite number > 0 (s); got {float(window)}")
+    _one_line_error(code, capsys, f"--window {float(window):g} s; expected a finite number > 0")
     assert not (tmp_path / "e.csv").exists()
 
 

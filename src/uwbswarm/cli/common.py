@@ -18,6 +18,7 @@ __all__ = [
     "add_format_option",
     "apply_config",
     "bar_size",
+    "check_positive",
     "finish_config",
     "once_each",
     "progress",
@@ -348,3 +349,17 @@ def two_floats(text: str) -> tuple[float, float]:
     if len(values) not in (1, 2):
         raise argparse.ArgumentTypeError(f"{text!r}: expected LINK[,COMMON] in m, e.g. 0.1,0.25")
     return (values[0], values[-1])
+
+
+def check_positive(option: str, value: float | None, unit: str, *, least: float | None = None) -> None:
+    """A :class:`ConfigError` unless ``value`` (None: not given) is a finite number above 0, or at least
+    ``least``: an option's value out of its range is a uwbswarm error (exit 1, one line naming the option,
+    value and unit), one that does not parse is argparse's (exit 2)."""
+    import math
+
+    if value is None:
+        return
+    ok = math.isfinite(value) and (value >= least if least is not None else value > 0)
+    if not ok:
+        want = f"a finite number >= {least:g}" if least is not None else "a finite number > 0"
+        raise ConfigError(f"{option} {value:g} {unit}; expected {want}")

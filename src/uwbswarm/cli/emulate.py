@@ -126,11 +126,11 @@ def _announce_scene(args: argparse.Namespace, setting: bool, *, module_ids: bool
 def _check_values(args: argparse.Namespace) -> None:
     """The numbers' ranges: a value out of its range is a uwbswarm error (exit 1), one that does not parse
     a usage error (exit 2, argparse)."""
+    from uwbswarm.cli.common import check_positive
     from uwbswarm.errors import ConfigError
 
-    for option, value, unit in (("--rate", args.rate, "frames/s"), ("--duration", args.duration, "s")):
-        if value is not None and not (math.isfinite(value) and value > 0):
-            raise ConfigError(f"{option} {value:g} {unit}; expected a finite number > 0")
+    check_positive("--rate", args.rate, "frames/s")
+    check_positive("--duration", args.duration, "s")
     if args.count is not None and args.count < 1:
         raise ConfigError(f"--count {args.count}; expected a frame count >= 1")
     if not 1 <= args.tags <= MAX_TAGS:

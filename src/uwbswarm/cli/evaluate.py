@@ -18,7 +18,7 @@ from uwbswarm.analysis.align import DEFAULT_T_MAX_DIFF_INTERVALS, AlignMode
 from uwbswarm.analysis.formation_keeping import DEFAULT_MIN_SEPARATION_M, DEFAULT_TOLERANCE_M
 from uwbswarm.analysis.metrics import Metric
 from uwbswarm.cli.bag import add_bag_options
-from uwbswarm.cli.common import StoreOnce, add_format_option
+from uwbswarm.cli.common import StoreOnce, add_format_option, check_positive
 
 __all__ = ["register"]
 
@@ -134,6 +134,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    check_positive("--tolerance", args.tolerance, "m")
+    check_positive("--min-separation", args.min_separation, "m", least=0.0)
     # Imported here, not at the top, so that --help starts at once.
     from uwbswarm.analysis.report import to_jsonable
     from uwbswarm.cli.bag import split_bag_spec, truth_from_bag

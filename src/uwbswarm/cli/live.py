@@ -37,7 +37,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO, TextIO
 
-from uwbswarm.cli.common import two_floats
+from uwbswarm.cli.common import check_positive, two_floats
 from uwbswarm.errors import ConfigError, DeviceError, UwbSwarmError
 from uwbswarm.estimate import (
     BIAS_SIGMA_M,
@@ -212,6 +212,8 @@ def _scale(summary: RunSummary) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
+    check_positive("--stall", args.stall, "s")
+    check_positive("--baud", args.baud, "baud")
     if args.playback is not None:
         if args.port is not None:
             raise ConfigError("give either PORT or --playback FILE, not both")

@@ -17,10 +17,10 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from uwbswarm.cli.common import add_format_option
+from uwbswarm.cli.common import add_format_option, check_positive
 from uwbswarm.device.recorder import RecordResult, RecordSummary, StopReason, record
 from uwbswarm.device.serial_port import DEFAULT_BAUD
-from uwbswarm.errors import ConfigError, DeviceError
+from uwbswarm.errors import DeviceError
 
 __all__ = ["format_live", "format_result", "register"]
 
@@ -75,8 +75,7 @@ def format_result(result: RecordResult) -> str:
 
 def _run(args: argparse.Namespace) -> int:
     # Out of its range a value is a uwbswarm error (exit 1); one that does not parse is argparse's (exit 2).
-    if args.duration is not None and not args.duration > 0:
-        raise ConfigError(f"--duration {args.duration:g} s; expected a positive number of seconds")
+    check_positive("--duration", args.duration, "s")
     live = not args.quiet
     tty = sys.stderr.isatty()
 

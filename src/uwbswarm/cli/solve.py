@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from uwbswarm.cli.bag import add_bag_options
-from uwbswarm.cli.common import add_format_option, two_floats
+from uwbswarm.cli.common import add_format_option, check_positive, two_floats
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.estimate import COMMON_BIAS_MEAN_M
 from uwbswarm.pipeline.options import ChannelMode, SolveOptions, TrackMode
@@ -255,8 +254,7 @@ def options_from_args(args: argparse.Namespace) -> SolveOptions:
         raise ConfigError("give --rate or --window, not both")
     rate = args.rate
     if args.window is not None:
-        if not (math.isfinite(args.window) and args.window > 0):  # inf was said as --rate 0.0
-            raise ConfigError(f"--window must be a finite number > 0 (s); got {args.window}")
+        check_positive("--window", args.window, "s")  # inf was said as --rate 0.0
         rate = 1.0 / args.window
     at = None
     if args.at is not None:
