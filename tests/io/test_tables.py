@@ -168,7 +168,10 @@ def test_a_decimal_comma_is_named_as_such(tmp_path: Path) -> None:
         DatasetError, match=r"semi.csv: column 't' must be float64; bad value \['1,5'\] at row 0 "
     ):
         RangeTable.read(path)
-    with pytest.raises(DatasetError, match=r"\(a decimal comma\? write numbers with a decimal point\)$"):
+    with pytest.raises(
+        DatasetError,
+        match=r"\(a decimal comma or a thousands separator\? write plain numbers, a point for decimals\)$",
+    ):
         RangeTable.read(path)
     path.write_text("t;tag_id;anchor_id;range_m\n1.5;5;1;two\n")
     with pytest.raises(DatasetError, match=r"bad value \['two'\] at row 0 \(line 2\)$"):

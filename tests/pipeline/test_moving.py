@@ -130,3 +130,20 @@ def test_platform_from_tracks_recovers_the_rigid_motion() -> None:
                 0
             ]
             assert np.allclose(w, want, atol=1e-9)
+
+
+def test_moving_anchors_refuse_times_in_milliseconds() -> None:
+    """As solve's fixed anchors do: a 20 Hz link's ranges 50 "s" apart are t in ms, one error naming it."""
+    from uwbswarm.errors import DatasetError
+    from uwbswarm.io.tables import RangeTable
+    from uwbswarm.pipeline import SolveOptions
+    from uwbswarm.pipeline.moving import solve_moving
+
+    t = np.repeat(np.arange(40) * 50.0, 4)
+    frame = pd.DataFrame({"t": t, "tag_id": 9, "anchor_id": np.tile([1, 2, 3, 4], 40), "range_m": 3.0})
+    platform = pd.DataFrame(
+        {"t": [0.0, 2000.0], "x": 0.0, "y": 0.0, "z": 0.0, "qx": 0.0, "qy": 0.0, "qz": 0.0}
+    )
+    platform["qw"] = 1.0
+    with pytest.raises(DatasetError, match=r"^r.csv: column 't': a link's ranges lie a median 50 s apart"):
+        solve_moving(RangeTable.from_frame(frame), None, platform, OFFSETS, SolveOptions(), source="r.csv")

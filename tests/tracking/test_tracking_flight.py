@@ -88,10 +88,9 @@ def test_a_point_in_its_mirror_valley_is_started_again_from_its_neighbours() -> 
     prior cannot pull it across. (It said OK there.) Started again from its neighbours' line, the flight's
     cost falls and the point is where it flew."""
     normal = np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)  # the plane of anchors 2, 4, 6, 8
-    for seed in range(3):
+    for n, seed in ((30, 0), (30, 1), (30, 2), (4, 0), (3, 1)):  # short flights too: the jump is their median
         rng = np.random.default_rng(seed)
-        n = 30
-        truth = (np.array([3.3, 5.4, 2.0]) + np.linspace(0, 1, n)[:, None] * [10.0, 2.0, 1.0])[:, None]
+        truth = (np.array([3.3, 5.4, 2.0]) + np.linspace(0, 1, 30)[:n, None] * [10.0, 2.0, 1.0])[:, None]
         r = np.linalg.norm(truth[:, :, None] - BOX[None, None], axis=-1) + rng.normal(0, 0.1, (n, 1, 8))
         mirror = truth[0, 0] - 2 * ((truth[0, 0] - BOX[1]) @ normal) * normal
         r[0, 0, [0, 4, 6]] = np.linalg.norm(mirror - BOX[[0, 4, 6]], axis=1)

@@ -241,9 +241,14 @@ def coerce_column(frame: pd.DataFrame, column: str, dtype: str, source: str) -> 
             raise DatasetError(f"{source}: column {column!r} must be {dtype}: {err}") from err
         row = int(np.flatnonzero(bad)[0])
         value = col.iloc[row]
-        # A decimal comma (spreadsheets in many locales): the number is there, its separator is not ours.
+        # A decimal comma (spreadsheets in many locales) or a thousands separator: the number is there, its
+        # separator is not ours.
         comma = isinstance(value, str) and pd.notna(pd.to_numeric(value.replace(",", "."), errors="coerce"))
-        hint = " (a decimal comma? write numbers with a decimal point)" if comma else ""
+        hint = (
+            " (a decimal comma or a thousands separator? write plain numbers, a point for decimals)"
+            if comma
+            else ""
+        )
         raise DatasetError(
             f"{source}: column {column!r} must be {dtype}; bad value {[value]} at {_row(source, row)}{hint}"
         ) from err

@@ -471,10 +471,12 @@ def _neighbours_line(p: FloatArray, t: FloatArray) -> FloatArray:
 
 def _off_the_line(p: FloatArray, t: FloatArray) -> BoolArray:
     """(N, K) bool: the points farther from their neighbours' line (:func:`_neighbours_line`) than
-    :data:`JUMP_FACTOR` times the flight's median and :data:`JUMP_MIN_M`, and farther than both neighbours
-    (a point's neighbours lie off the line it bends)."""
+    :data:`JUMP_FACTOR` times the flight's median (over 5 points or more) and :data:`JUMP_MIN_M`, and
+    farther than both neighbours (a point's neighbours lie off the line it bends)."""
     d = np.linalg.norm(p - _neighbours_line(p, t), axis=-1)
-    far = d > max(JUMP_FACTOR * float(np.median(d)), JUMP_MIN_M)
+    # Over 3-4 points the jump is much of the median itself: there any point off by JUMP_MIN_M is tried.
+    typical = JUMP_FACTOR * float(np.median(d)) if len(p) > 4 else 0.0
+    far = d > max(typical, JUMP_MIN_M)
     padded = np.pad(d, ((1, 1), (0, 0)), constant_values=-np.inf)
     return np.asarray(far & (d >= padded[:-2]) & (d >= padded[2:]), dtype=bool)
 
