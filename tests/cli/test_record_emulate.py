@@ -166,6 +166,12 @@ def test_emulate_usage_errors(capsys: pytest.CaptureFixture[str]) -> None:
         ),
         (["record", "/dev/nonexistent", "-o", "x.bin", "--duration", "inf"], "--duration inf s; expected"),
         (["live", "replay:nope.bin", "--stall", "-1"], "--stall -1 s; expected a finite number > 0"),
+        (["emulate", "--seed", "-1"], "--seed -1; expected a finite number >= 0"),
+        (
+            ["simulate", "tiers", "-o", "t", "--seed", "-1", "--quick"],
+            "--seed -1; expected a finite number >= 0",
+        ),
+        (["crlb", "--anchors", "a.csv", "--points", "p.csv", "--sigma", "inf"], "--sigma inf m; expected a"),
         (["live", "replay:nope.bin", "--baud", "0"], "--baud 0 baud; expected a finite number > 0"),
         (
             ["evaluate", "--fixes", "f.csv", "--truth", "t.csv", "--tolerance", "nan"],

@@ -462,3 +462,26 @@ def test_ranges_that_do_not_fit_the_anchors_at_all_are_an_error(tmp_path) -> Non
     # A stated scale is not measured, and the same ranges with their own anchors solve.
     solve_ranges(mixed, RangeTable.from_frame(frame), options=SolveOptions(sigma=0.1), source="flight.csv")
     assert solve_ranges(Anchors(np.arange(1, 9), BOX), RangeTable.from_frame(frame)).estimates
+
+
+def test_the_default_side_of_anchors_at_ceiling_height_asks() -> None:
+    """Tags are taken above one horizontal plane of anchors; at 2.5 m the note asks about a ceiling (under
+    a ceiling of anchors that default put every OK fix on the wrong side, metres off), and the time note
+    asks about seconds when a link's ranges lie over a second apart."""
+    square = np.array([[0, 0, 2.5], [10, 0, 2.5], [10, 8, 2.5], [0, 8, 2.5]], dtype=float)
+    tag = np.array([4.0, 3.0, 1.2])
+    frame = pd.DataFrame(
+        {
+            "t": np.repeat(np.arange(20) * 2.0, 4) + np.tile([0.0, 0.3, 0.6, 0.9], 20),  # one link at a time
+            "tag_id": 1,
+            "anchor_id": np.tile([1, 2, 3, 4], 20),
+            "range_m": np.tile(np.linalg.norm(tag - square, axis=1), 20),
+        }
+    )
+    run = solve_ranges(Anchors(np.arange(1, 5), square), RangeTable.from_frame(frame))
+    assert any(n.endswith("(they are at z = 2.50 m: on a ceiling, give --side below)") for n in run.notes)
+    assert any("(slow for UWB ranging: is t in seconds?)" in n for n in run.notes), run.notes
+    below = solve_ranges(
+        Anchors(np.arange(1, 5), square), RangeTable.from_frame(frame), options=SolveOptions(side="below")
+    )
+    assert not any("on a ceiling" in n for n in below.notes)

@@ -362,4 +362,4 @@ def check_positive(option: str, value: float | None, unit: str, *, least: float 
     ok = math.isfinite(value) and (value >= least if least is not None else value > 0)
     if not ok:
         want = f"a finite number >= {least:g}" if least is not None else "a finite number > 0"
-        raise ConfigError(f"{option} {value:g} {unit}; expected {want}")
+        raise ConfigError(f"{option} {value:g}{' ' + unit if unit else ''}; expected {want}")

@@ -8,8 +8,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from uwbswarm.cli.common import add_format_option
-from uwbswarm.errors import ConfigError, DatasetError
+from uwbswarm.cli.common import add_format_option, check_positive
+from uwbswarm.errors import DatasetError
 from uwbswarm.estimate import DEFAULT_SIGMA_M
 
 if TYPE_CHECKING:  # the work's imports are inside the functions, so that --help starts at once
@@ -80,8 +80,7 @@ def _run(args: argparse.Namespace) -> int:
     from uwbswarm.io.estimates import check_output
     from uwbswarm.io.tables import write_table
 
-    if not args.sigma > 0:
-        raise ConfigError(f"--sigma must be positive (m); got {args.sigma}")
+    check_positive("--sigma", args.sigma, "m")
     if args.output:
         check_output(args.output, (".csv", ".parquet"))  # before any work: a bad -o fails at once
     table = bounds_frame(args.anchors, args.points, args.sigma, args.two_d)

@@ -130,6 +130,7 @@ def _check_values(args: argparse.Namespace) -> None:
     from uwbswarm.errors import ConfigError
 
     check_positive("--rate", args.rate, "frames/s")
+    check_positive("--seed", args.seed, "", least=0)
     check_positive("--duration", args.duration, "s")
     if args.count is not None and args.count < 1:
         raise ConfigError(f"--count {args.count}; expected a frame count >= 1")

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from uwbswarm.cli.common import add_format_option
+from uwbswarm.cli.common import add_format_option, check_positive
 
 __all__ = ["register"]
 
@@ -34,6 +34,7 @@ def _print(args: argparse.Namespace, summary: dict[str, Any], lines: list[str]) 
 
 
 def _run_zhang(args: argparse.Namespace) -> int:
+    check_positive("--seed", args.seed, "", least=0)  # numpy refuses a negative seed
     from uwbswarm.io.outputs import check_folder_output
     from uwbswarm.sim.zhang_synth import simulate_zhang_campaign, write_synthetic_dataset
 
@@ -75,6 +76,7 @@ def _run_zhang(args: argparse.Namespace) -> int:
 
 
 def _run_tiers(args: argparse.Namespace) -> int:
+    check_positive("--seed", args.seed, "", least=0)  # numpy refuses a negative seed
     from uwbswarm.io.outputs import check_folder_output
     from uwbswarm.sim.tiers_campaign import simulate_tiers, write_tiers
 
@@ -115,6 +117,7 @@ def _run_tiers(args: argparse.Namespace) -> int:
 
 
 def _run_sweep(args: argparse.Namespace) -> int:
+    check_positive("--seed", args.seed, "", least=0)  # numpy refuses a negative seed
     from uwbswarm.io.estimates import check_output
     from uwbswarm.io.tables import write_table
     from uwbswarm.sim.sweep import run_sweep, sweep_tasks

@@ -653,13 +653,18 @@ def finish_quality(
     if ambiguous:
         from uwbswarm.geometry.anchors import near_line
 
-        where = "nearly collinear line (2-D)" if dims == 2 else "nearly coplanar plane"
         # Anchors near one line leave a circle in 3-D, not a mirror: no side resolves it (solve's note).
-        sided = dims == 3 and near_line(anchors) is None
-        said.append(
-            f"{ambiguous} estimates have a mirror across the anchors' {where} that fits the ranges as well: "
-            "AMBIGUOUS" + (" (--side above|below resolves it)" if sided else "")
-        )
+        if dims == 3 and near_line(anchors) is not None:
+            said.append(
+                f"{ambiguous} estimates have other places on the circle about the anchors' line that fit "
+                "the ranges as well: AMBIGUOUS"
+            )
+        else:
+            where = "nearly collinear line (2-D)" if dims == 2 else "nearly coplanar plane"
+            said.append(
+                f"{ambiguous} estimates have a mirror across the anchors' {where} that fits the ranges as "
+                "well: AMBIGUOUS" + ("" if dims == 2 else " (--side above|below resolves it)")
+            )
     if link > 0 or common > 0 or anchor_covariance is not None:
         # A joint (cluster) solve holds its bias floor already, through the tag-tag ranges too
         # (:func:`uwbswarm.coop.joint.bias_floor`): only the anchors' own sigmas are added to it here.

@@ -378,6 +378,11 @@ def unit_mismatch(r: FloatArray, anchors: FloatArray, anchors_source: str) -> li
     return [said]
 
 
+#: Mean anchor height (m, the anchors table's z) above which the default side's note asks whether they hang
+#: from a ceiling: above head height (2 m) a floor-standing plate or tripod is rare.
+CEILING_Z_M = 2.0
+
+
 def _default_side(anchors: Anchors, opts: SolveOptions, notes: list[str]) -> SolveOptions:
     """With every anchor in one horizontal plane and no ``side`` given, tags are taken above it
     (:func:`uwbswarm.solvers.mirror.default_side`); said in the notes, and ``side`` overrides it."""
@@ -385,7 +390,14 @@ def _default_side(anchors: Anchors, opts: SolveOptions, notes: list[str]) -> Sol
 
     if opts.side is not None or opts.two_d or default_side(anchors.positions) is None:
         return opts
-    notes.append("all anchors lie in one horizontal plane: tags are taken above it (--side below overrides)")
+    height = float(np.mean(anchors.positions[:, 2]))
+    # Anchors well above a person's reach hang from a ceiling or a mast more often than they lie on a floor.
+    high = (
+        f" (they are at z = {height:.2f} m: on a ceiling, give --side below)" if height > CEILING_Z_M else ""
+    )
+    notes.append(
+        f"all anchors lie in one horizontal plane: tags are taken above it (--side below overrides){high}"
+    )
     return dataclasses.replace(opts, side="above")
 
 
@@ -496,9 +508,10 @@ def rate_and_age(t: FloatArray, links: IntArray, opts: SolveOptions, notes: list
         out_period = 1.0 / opts.rate
     else:
         out_period = float(period)  # type: ignore[arg-type]
+        slow = " (slow for UWB ranging: is t in seconds?)" if out_period > 1.0 else ""
         notes.append(
             f"output rate {1.0 / out_period:.4g} Hz "
-            f"(one row per median link period, {out_period * 1e3:.1f} ms)"
+            f"(one row per median link period, {out_period * 1e3:.1f} ms){slow}"
         )
     if opts.max_age is not None:
         max_age = opts.max_age
