@@ -232,3 +232,12 @@ def test_calibrating_from_a_bag_with_a_survey_short_of_a_node_says_whom_it_took_
     assert main(argv) == 1
     err = capsys.readouterr().err
     assert f"(the bag's nodes [4, 5, 6] are taken as tags: they are not in {survey})" in err
+
+
+def test_a_comma_list_of_pose_sources_asks_for_one_per_option(capsys: pytest.CaptureFixture[str]) -> None:
+    """evaluate --truth takes BAG:A=1,B=2; bag convert takes one TOPIC=ID per --truth (or --anchor), and
+    said the whole list was no pose topic of the bag."""
+    with pytest.raises(SystemExit) as exc:
+        main(["bag", "convert", "x.bag", "-o", "out", "--truth", "/a/pose=1,/b/pose=2"])
+    assert exc.value.code == 2
+    assert "one TOPIC=ID per option; repeat it" in capsys.readouterr().err

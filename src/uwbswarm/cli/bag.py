@@ -51,6 +51,10 @@ _UNNAMED_ID = 2**52
 def parse_topic_id(text: str) -> tuple[str, int]:
     """``TOPIC=ID`` -> (topic, id); argparse turns the error into a usage error (exit 2)."""
     topic, sep, value = text.rpartition("=")
+    if "," in text and sep:  # ROS names hold no comma: a list, as evaluate --truth BAG:A=1,B=2 takes
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: one TOPIC=ID per option; repeat it (--truth /a/pose=1 --truth /b/pose=2)"
+        )
     if not sep or not topic:
         raise argparse.ArgumentTypeError(f"{text!r}: expected TOPIC=ID, e.g. /vrpn_client_node/uwb_01/pose=5")
     try:
