@@ -107,7 +107,7 @@ _COOP_KEEP_WEIGHT = 0.5
 # per fix, a tenth of the frames of a 50 Hz tag rather than all of them.
 _NOISE_PROBE_S = 0.2
 # Segments over which the links' levels are taken for the floor (uwbswarm.estimate.link_spread), s: within
-# the 0.5-2 s over which the level scatter of an anchor surveyed off its place reads the same, and long
+# the 0.25-2 s over which the level scatter of an anchor surveyed off its place reads the same, and long
 # enough for 10 of the probes' residuals per link.
 _LINK_SEGMENT_S = 2.0
 

@@ -199,7 +199,7 @@ def _measured_link_prior(
     links read 0.255 m apart, and its per-fix coverage against the plan went from 40 to 68 %. With times
     the levels are taken per segment, so a level that moves with the tag counts too: one anchor of a
     4-anchor square surveyed 1 (2) m off left the EKF's and smoother's coverage at 91 / 85 % (78 / 70 %),
-    nothing said; the floor at its measured 0.15 (0.25) m brings them to 99 / 99 % (98 / 99 %)."""
+    nothing said; the floor at its measured 0.15 (0.25) m brings them to 99 / 99 % (98 / 98 %)."""
     from uwbswarm.estimate import LINK_SEGMENT_S, link_spread
 
     link, common = bias_priors(opts)
