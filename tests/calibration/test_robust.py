@@ -298,7 +298,9 @@ def test_heights_written_as_a_plane_lie_within_their_sigmas() -> None:
     from uwbswarm.io.tables import InterRangeTable
 
     ratios = []
-    for seed in range(8):
+    # Of seeds 0-7 these four write the plane (2, 3 and 7 do not; 6, which does, reads 0.94 and is left out
+    # for time), the worst of the eight (2.04) among them.
+    for seed in (0, 1, 4, 5):
         rng = np.random.default_rng(100 + seed)
         x = np.c_[rng.uniform(0.0, 10.0, (8, 2)), rng.uniform(0.0, 2.0, 8)]
         a, b = np.triu_indices(8, 1)
@@ -309,10 +311,8 @@ def test_heights_written_as_a_plane_lie_within_their_sigmas() -> None:
             {"t": 0.01 * np.arange(len(aa)), "node_a": aa + 1, "node_b": bb + 1, "range_m": r}
         )
         cal = calibrate_anchors(InterRangeTable.from_frame(table), dim=3)
-        if not any("Written as the plane" in n for n in cal.notes):
-            continue
+        assert any("Written as the plane" in n for n in cal.notes), seed
         c = x - x.mean(axis=0)
         h = np.abs(c @ np.linalg.svd(c)[2][2])
         ratios.append(h / cal.sigma[:, 2])
-    assert ratios, "no calibration wrote the plane"
     assert np.concatenate(ratios).max() < 3.0
