@@ -19,11 +19,10 @@ from scipy.spatial.transform import Rotation, Slerp
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.estimate import DEFAULT_SIGMA_M, Estimates
-from uwbswarm.io.tables import InterRangeTable, RangeTable, check_link_period
+from uwbswarm.io.tables import InterRangeTable, RangeTable
 from uwbswarm.pipeline.options import SolveOptions, TrackMode
-from uwbswarm.pipeline.solve import SolveRun, output_times, rate_and_age
+from uwbswarm.pipeline.solve import SolveRun, check_time_unit, output_times, rate_and_age
 from uwbswarm.solvers.mirror import Side
-from uwbswarm.solvers.window import median_link_period
 
 __all__ = ["platform_from_tracks", "solve_moving"]
 
@@ -151,8 +150,7 @@ def solve_moving(
         f"anchors {ids.tolist()} ride on a moving platform: fixes in its frame, then the world"
     ]
     links = k_of * len(ids) + col
-    if (opts.rate is None and opts.at is None) or opts.max_age is None:
-        check_link_period(median_link_period(t, links), source, "--rate and --max-age")
+    check_time_unit(t, links, opts, source)
     period, max_age = rate_and_age(t, links, opts, notes)
     out_t = output_times(t, period, opts)
     p_t = platform["t"].to_numpy(np.float64)

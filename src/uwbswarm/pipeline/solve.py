@@ -244,7 +244,8 @@ def solve_ranges(
             in_run = run is None or "run" not in anchor_pairs.columns
             pairs = anchor_pairs if in_run else anchor_pairs[anchor_pairs["run"] == run]
         group, tags = group_ranges(part, tt, anchors, key, opts, pairs)
-        _check_time_unit(group, len(anchors.ids), opts, where)
+        if group.key == "t" and group.t is not None:  # times that time the solve, not epoch snapshots
+            check_time_unit(group.t, group.tag * len(anchors.ids) + group.anchor, opts, where)
         counts["ranges"] = counts.get("ranges", 0) + len(part)
         gross = np.isfinite(group.r) & (group.r > max_range)  # as read, before a stated --tag-bias
         valid = np.isfinite(group.r) & (group.r > 0)
@@ -298,14 +299,13 @@ def solve_ranges(
     return SolveRun(estimates, labels, method, key, asynchronous, _unique(notes), counts)
 
 
-def _check_time_unit(g: RangeGroup, n_anchors: int, opts: SolveOptions, where: str) -> None:
-    """The ranges' times in a unit finer than seconds are an error
-    (:func:`uwbswarm.io.tables.check_link_period`), where they time the solve (not snapshots keyed by
-    epoch) and ``--rate`` or ``--at`` with ``--max-age`` do not state the timing."""
+def check_time_unit(t: FloatArray, links: IntArray, opts: SolveOptions, where: str) -> None:
+    """Ranges at times ``t`` (s) on ``links`` whose times read in a unit finer than seconds are an error
+    (:func:`uwbswarm.io.tables.check_link_period`), unless ``--rate`` or ``--at`` with ``--max-age`` state
+    the timing (the fixed and the moving anchors' windowed solves)."""
     stated = (opts.rate is not None or opts.at is not None) and opts.max_age is not None
-    if g.key == "t" and g.t is not None and not stated:
-        period = median_link_period(g.t, g.tag * n_anchors + g.anchor)
-        check_link_period(period, where, "--rate and --max-age")
+    if not stated:
+        check_link_period(median_link_period(t, links), where, "--rate and --max-age")
 
 
 def _with_bias_table(
