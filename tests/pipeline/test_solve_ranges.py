@@ -470,11 +470,12 @@ def test_a_missing_height_column_names_the_inter_node_table() -> None:
 
 def test_a_tag_whose_tracks_cannot_start_is_said() -> None:
     """Tag 2's links read long by metres against a stated 2 cm noise: no fix of it fits, so no track
-    starts; its rows are INCONSISTENT without a position, and the notes say why (they were silent)."""
+    starts; its rows are INCONSISTENT without a position, and the notes say why (they were silent). (Each
+    link reads long by its own amount: links that read alike would leave a subset that fits.)"""
     rng = np.random.default_rng(14)
     frame = _simulate(rng, duration=3.0)
     two = frame["tag_id"] == 2
-    frame.loc[two, "range_m"] += frame.loc[two, "anchor_id"].map(lambda a: 0.8 * (a % 4)).to_numpy()
+    frame.loc[two, "range_m"] += frame.loc[two, "anchor_id"].map(lambda a: 0.5 * a).to_numpy()
     run = solve_ranges(_anchors(), RangeTable.from_frame(frame), None, SolveOptions(track="ekf", sigma=0.02))
     est = run.estimates[0]
     col = int(np.searchsorted(est.tag_ids, 2))

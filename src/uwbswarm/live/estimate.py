@@ -79,6 +79,7 @@ from uwbswarm.live.config import DEFAULT_COOP_WINDOW_S, EstimatorConfig, TrackMo
 from uwbswarm.live.records import TagFix
 from uwbswarm.ranging.common_bias import OnlineCommonBias
 from uwbswarm.solvers import FixResult, solve
+from uwbswarm.solvers.minima import SidePrior, settle
 from uwbswarm.solvers.mirror import (
     Side,
     default_side,
@@ -369,11 +370,15 @@ class Estimator:
             fix = solve(
                 self.anchors, ranges[group], method=cfg.method, sigma=self.sigma_m, x0=start, tol=_LIVE_TOL_M
             )
-            out.fill(group, fix)
             if self.side is not None:
-                out.positions[group], out.status[group] = resolve_side(
-                    self.anchors, fix.positions, fix.status, fix.used, self.side
+                pos, status = resolve_side(self.anchors, fix.positions, fix.status, fix.used, self.side)
+                fix = replace(fix, positions=pos, status=status)
+            if self._tracks is None:  # the fixes are the output: as solve settles them
+                prior = SidePrior.of_layout(
+                    self.anchors, float(np.hypot(self.sigma_m, self.link_sigma)), self.side
                 )
+                fix = settle(self.anchors, ranges[group], fix, self.sigma_m, prior=prior).fix
+            out.fill(group, fix)
             if self._noise is not None:
                 self._learn(tag_ids[group], ranges[group], fix.positions, fix.covariance, t)
         return out, solved | joint

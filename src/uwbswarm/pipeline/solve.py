@@ -68,6 +68,7 @@ if TYPE_CHECKING:
 
     from uwbswarm.coop.epochs import ClusterSolution
     from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable
+    from uwbswarm.solvers.result import FixResult
     from uwbswarm.tracking.stream import RangeStream
 
 __all__ = [
@@ -532,21 +533,31 @@ def output_times(t: FloatArray, period: float, opts: SolveOptions) -> FloatArray
 
 
 def _fixes(
-    anchors: FloatArray, ranges: FloatArray, heights: FloatArray | None, opts: SolveOptions, sigma: float
+    anchors: FloatArray,
+    ranges: FloatArray,
+    heights: FloatArray | None,
+    opts: SolveOptions,
+    sigma: float,
+    notes: list[str] | None = None,
 ) -> tuple[FloatArray, FloatArray, IntArray, IntArray, str]:
-    """Per-fix solve of (N, K, M) ranges; with known heights (N, K) one solve per distinct height."""
-    from uwbswarm.solvers import FixResult, solve
-    from uwbswarm.solvers.mirror import resolve_side
+    """Per-fix solve of (N, K, M) ranges; with known heights (N, K) one solve per distinct height. Each
+    solve's fixes of little redundancy have their other minimum looked for (:func:`_settled`), and what it
+    found is said in ``notes``."""
+    from uwbswarm.solvers import solve
 
-    def sided(fix: FixResult) -> tuple[FloatArray, IntArray]:
-        if opts.side is None or opts.two_d:
-            return fix.positions, fix.status
-        return resolve_side(anchors, fix.positions, fix.status, fix.used, opts.side)
-
+    found = [0, 0, 0, 0]
     if heights is None:
-        fix = solve(anchors, ranges, method=opts.method, sigma=sigma, height=opts.height)
-        pos, status = sided(fix)
-        return pos, fix.covariance, fix.n_used, status, fix.method
+        fix = _settled(
+            anchors,
+            ranges,
+            solve(anchors, ranges, method=opts.method, sigma=sigma, height=opts.height),
+            opts,
+            sigma,
+            opts.height,
+            found,
+        )
+        _say_minima(found, notes)
+        return fix.positions, fix.covariance, fix.n_used, fix.status, fix.method
     n, k = ranges.shape[:2]
     levels = np.unique(heights[np.isfinite(heights)])
     if len(levels) > MAX_HEIGHT_LEVELS:
@@ -559,6 +570,7 @@ def _fixes(
     for h in levels:
         sel = heights == h
         fix = solve(anchors, ranges[sel], method=opts.method, sigma=sigma, height=float(h))
+        fix = _settled(anchors, ranges[sel], fix, opts, sigma, float(h), found)
         pos[sel], cov[sel], used[sel], status[sel], name = (
             fix.positions,
             fix.covariance,
@@ -566,7 +578,59 @@ def _fixes(
             fix.status,
             fix.method,
         )
+    _say_minima(found, notes)
     return pos, cov, used, status, name
+
+
+def _settled(
+    anchors: FloatArray,
+    ranges: FloatArray,
+    fix: FixResult,
+    opts: SolveOptions,
+    sigma: float,
+    height: float | None,
+    found: list[int],
+) -> FixResult:
+    """``fix`` with the side prior applied to the AMBIGUOUS fixes of coplanar anchors, then settled
+    (:func:`uwbswarm.solvers.minima.settle`): a fix of little redundancy moved to its other minimum where
+    that fits better and AMBIGUOUS where no range tells the two apart, and every covariance widened to
+    its cost's profile along the weakest direction. A side prior of the layout (stated, or the default
+    over a nearly flat horizontal one) rules out places on its other side. ``found`` counts the fixes
+    moved, made AMBIGUOUS, widened and made ILL_CONDITIONED."""
+    from uwbswarm.solvers.minima import SidePrior, settle
+    from uwbswarm.solvers.mirror import resolve_side
+
+    if opts.side is not None and not opts.two_d:
+        pos, status = resolve_side(anchors, fix.positions, fix.status, fix.used, opts.side)
+        fix = dataclasses.replace(fix, positions=pos, status=status)
+    spread = float(np.hypot(sigma, bias_priors(opts)[0]))
+    prior = None if height is not None else SidePrior.of_layout(anchors, spread, opts.side)
+    got = settle(anchors, ranges, fix, sigma, height, prior)
+    for i, count in enumerate((got.moved, got.ambiguous, got.widened, got.unbounded)):
+        found[i] += count
+    return got.fix
+
+
+def _say_minima(found: list[int], notes: list[str] | None) -> None:
+    moved, ambiguous, _, unbounded = found  # most covariances widen a little: not said
+    if notes is None:
+        return
+    if moved:
+        notes.append(
+            f"{moved} fixes moved to the other place that fits their ranges better (few ranges beyond the "
+            "minimum: Gauss-Newton had ended in the other valley)"
+        )
+    if ambiguous:
+        notes.append(
+            f"{ambiguous} fixes AMBIGUOUS: another place fits their ranges nearly as well (one or two ranges "
+            "beyond the minimum, to anchors near the plane of three others); more anchors heard, or a "
+            "track (--track ekf|smoother), resolve it"
+        )
+    if unbounded:
+        notes.append(
+            f"{unbounded} fixes ILL_CONDITIONED: the 95 % region of their ranges' cost runs past "
+            "4x the covariance's reach along their weakest direction"
+        )
 
 
 def _fixes_projected(
@@ -671,7 +735,7 @@ def _snapshots(
         from uwbswarm.pipeline.pose import poses_from_ranges
 
         return poses_from_ranges(g.key, keys, block_anchors, dense, tags, list(opts.bodies), opts.dof, sigma)
-    pos, cov, used, status, name = _fixes(block_anchors, dense, heights, opts, sigma)
+    pos, cov, used, status, name = _fixes(block_anchors, dense, heights, opts, sigma, notes)
     return Estimates(
         g.key, keys, tags, pos, cov, used.astype(np.int64), status.astype(np.int64), None, None, name
     )
@@ -777,7 +841,7 @@ def _windowed(
         from uwbswarm.pipeline.pose import poses_from_ranges
 
         return poses_from_ranges("t", out_t, block_anchors, snap, tags, list(opts.bodies), opts.dof, sigma)
-    pos, cov, used, status, name = _fixes(block_anchors, snap, heights, opts, sigma)
+    pos, cov, used, status, name = _fixes(block_anchors, snap, heights, opts, sigma, notes)
     return Estimates(
         "t",
         out_t,

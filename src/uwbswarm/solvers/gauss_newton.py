@@ -54,6 +54,7 @@ __all__ = [
     "range_jacobian",
     "range_residuals",
     "run_chunked_rows",
+    "settled",
     "solve_gauss_newton",
 ]
 
@@ -63,6 +64,13 @@ LAMBDA_MAX = 1e8
 #: Anchors whose spread off their best-fit plane is under this share of their largest spread are thin: the
 #: closed-form start of their fixes takes its height from the ranges instead (:func:`_thin_starts`).
 THIN_ANCHORS = 0.05
+
+#: A fix whose iteration limit ran out has still converged when the Gauss-Newton step left would lower its
+#: cost by less than this (chi-square units): the Newton decrement ``g^T (J^T W J)^-1 g``, g = J^T W r, is the
+#: squared length of that step in the fix's own standard deviations, so 1e-4 leaves it within 1 % of one.
+#: Far from zero residuals (0.3 m noise) Gauss-Newton converges linearly along a weakly seen height, and a
+#: step tolerance in metres left 22 % of 6-anchor fixes NOT_CONVERGED that more iterations moved by 0.2 mm.
+DECREMENT_TOL = 1e-4
 
 #: Weight function of IRLS: (residuals (n, M), sigma (n, M)) -> weights (n, M); None = plain least squares.
 WeightFn = Callable[[FloatArray, FloatArray], FloatArray]
@@ -253,6 +261,29 @@ def lm_iterate_cost(
     return x[:, : prob.dims], iters, conv, cost
 
 
+def settled(
+    prob: Problem, x: FloatArray, w: FloatArray, converged: npt.NDArray[np.bool_]
+) -> npt.NDArray[np.bool_]:
+    """``converged`` (B,) with the fixes whose remaining Gauss-Newton step is negligible added
+    (:data:`DECREMENT_TOL`); ``x`` (B, dims) internal unknowns, ``w`` (B, M) the weights they were fitted
+    with."""
+    out = np.asarray(converged, dtype=bool).copy()
+    rows = np.flatnonzero(~out & np.isfinite(x).all(axis=1))
+    if not len(rows):
+        return out
+    sub = prob.rows(rows)
+    xr, wr = x[rows], w[rows]
+    dist = model_distances(sub, xr)
+    t = np.nan_to_num(sub.d) - dist
+    t *= wr
+    t /= np.maximum(dist, MIN_DIST)  # w r / |x - a|
+    grad = (t @ np.ones(sub.m))[:, None] * xr - t @ sub.a  # sum w r u
+    inv, _ = inv_sym(information_matrix(sub, xr, wr, dist))
+    decrement = np.einsum("bi,bi->b", grad, np.nan_to_num(matvec(inv, grad), nan=np.inf))
+    out[rows] = decrement < DECREMENT_TOL
+    return out
+
+
 def _check_iter(max_iter: int, tol: float) -> None:
     if max_iter < 0:
         raise GeometryError(f"max_iter must be >= 0; got {max_iter}")
@@ -365,7 +396,9 @@ def solve_gauss_newton(
 
     def run(sub: Problem, rows: slice) -> FixResult:
         x_start, status = starting_points(sub, None if x_all is None else x_all[rows])
-        x, iters, conv = lm_iterate(sub, x_start, sub.weights(), max_iter, tol)
+        w = sub.weights()
+        x, iters, conv = lm_iterate(sub, x_start, w, max_iter, tol)
+        conv = settled(sub, x, w, conv)
         status[(status == FixStatus.OK) & ~conv & np.isfinite(x).all(axis=1)] = FixStatus.NOT_CONVERGED
         bad = np.asarray(~np.isfinite(x).all(axis=1), dtype=bool)
         return finish(sub, x, sub.valid & ~bad[:, None], status, "gn", iterations=iters, converged=conv)

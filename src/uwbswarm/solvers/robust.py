@@ -80,6 +80,7 @@ from uwbswarm.solvers.gauss_newton import (
     _check_iter,
     lm_iterate_cost,
     run_chunked_rows,
+    settled,
     starting_points,
 )
 from uwbswarm.solvers.linear import linear_initial, pattern_table
@@ -542,6 +543,7 @@ def _robust_chunk(prob: Problem, x0: FloatArray | None, o: _Options) -> FixResul
             used[fail] = ue
             conv[fail] = True
     finite = finite_rows(x)
+    conv = settled(prob, x, np.where(used, w, 0.0), conv)
     status[(status == _OK) & ~conv & finite] = FixStatus.NOT_CONVERGED
     return finish(
         prob, x, used & finite[:, None], status, f"robust-{o.kind.value}", iterations=iters, converged=conv
