@@ -60,6 +60,7 @@ __all__ = [
     "Status",
     "bias_covariance",
     "check_stated_bias",
+    "fitted_link_spread",
     "inter_range_sigma",
     "layout_extent",
     "link_spread",
@@ -631,6 +632,102 @@ def _spread(
         inside[:] = True
     square = float(np.mean(centred[inside] ** 2) - np.mean(noise[inside]))
     return float(np.sqrt(max(square, 0.0))) / float(np.sqrt(max(redundancy, 1e-3)))
+
+
+def fitted_link_spread(
+    residuals: FloatArray,
+    links: IntArray,
+    tags: IntArray,
+    fixes: IntArray,
+    directions: FloatArray,
+) -> float | None:
+    """The spread (m) of the links' steady levels about their tags' common level, the levels estimated
+    jointly with every fix's position; None with too few links.
+
+    A fix absorbs part of the biases of the links it used, and a different part at each place: its
+    residuals are ``P_k (b + e)``, with ``P_k = I - H_k (H_k^T H_k)^-1 H_k^T`` the projector off the
+    directions H_k (unit vectors from the anchors) of fix k, b the links' biases and e the noise. A link's
+    median residual (:func:`link_spread`) then reads its bias shrunk by the geometry and mixed with the
+    others' (0.3 m of link biases over 6 anchors read 0.16 m, and the smoother held 14 % of its errors).
+    The least-squares levels of all fixes at once, ``(sum_k P_k) b = sum_k P_k r_k`` (the linearised
+    bundle adjustment of positions and link biases), undo that mixing. Their noise, ``sigma² (sum P_k)^+``
+    with sigma from what the levels leave of the residuals, is taken out of their spread; the spread is
+    taken about each tag's mean with that mean's degree of freedom, and links more than
+    :data:`NOISE_TRIM` robust deviations out do not count, as in :func:`link_spread`. A common level that
+    the fixes do not determine (coplanar anchors) is no link's: only the spread about it is asked.
+
+    Parameters
+    ----------
+    residuals : (R,) float, m
+        Each range's residual at the fix that used it (NaN: none).
+    links, tags : (R,) int
+    fixes : (R,) int
+        Which fix each residual is of (-1: none).
+    directions : (R, 3) float
+        Unit vectors from each range's anchor to its fix.
+    """
+    ok = np.isfinite(residuals) & (fixes >= 0) & np.isfinite(directions).all(axis=1)
+    r, u = residuals[ok], directions[ok]
+    link_ids, li = np.unique(links[ok], return_inverse=True)
+    n_links = len(link_ids)
+    if n_links < LINK_SPREAD_MIN_LINKS:
+        return None
+    _, fi, per_fix = np.unique(fixes[ok], return_inverse=True, return_counts=True)
+    redundant = per_fix[fi] > 3
+    r, u, li, fi = r[redundant], u[redundant], li[redundant], fi[redundant]
+    if not len(r):
+        return None
+    _, fi = np.unique(fi, return_inverse=True)
+    n_fix = int(fi.max()) + 1
+    # Each fix's ranges as a padded (F, n) table of residual indices.
+    order = np.argsort(fi, kind="stable")
+    counts = np.bincount(fi, minlength=n_fix)
+    start = np.concatenate(([0], np.cumsum(counts)[:-1]))
+    width = int(counts.max())
+    slot = np.arange(len(r)) - np.repeat(start, counts)
+    table = np.full((n_fix, width), -1, np.int64)
+    table[fi[order], slot] = order
+    valid = table >= 0
+    idx = np.where(valid, table, 0)
+    h = np.where(valid[..., None], u[idx], 0.0)  # (F, n, 3)
+    gram = np.einsum("fni,fnj->fij", h, h)
+    inv = np.linalg.pinv(gram, hermitian=True)
+    proj = np.eye(width)[None] * valid[:, :, None] * valid[:, None, :] - np.einsum(
+        "fni,fij,fmj->fnm", h, inv, h
+    )
+    rr = np.where(valid, r[idx], 0.0)
+    lk = li[idx]
+    pair = valid[:, :, None] & valid[:, None, :]
+    rows = np.broadcast_to(lk[:, :, None], proj.shape)[pair]
+    cols = np.broadcast_to(lk[:, None, :], proj.shape)[pair]
+    normal = np.zeros((n_links, n_links))
+    np.add.at(normal, (rows, cols), proj[pair])
+    rhs = np.bincount(lk[valid], weights=np.einsum("fnm,fm->fn", proj, rr)[valid], minlength=n_links)
+    cov = np.linalg.pinv(normal, hermitian=True, rcond=1e-9)
+    level = cov @ rhs
+    # What the levels leave of the residuals: the noise (n_k - 3 degrees of freedom per fix, less the links').
+    left = rr - np.einsum("fnm,fm->fn", proj, np.where(valid, level[lk], 0.0))
+    dof = float(valid.sum() - 3 * n_fix - n_links)
+    if dof <= 0:
+        return None
+    sigma2 = float(np.sum(left[valid] ** 2)) / dof
+    owner = np.zeros(n_links, np.int64)
+    owner[li] = tags[ok][redundant]
+    _, g, n = np.unique(owner, return_inverse=True, return_counts=True)
+    several = n[g] > 1
+    if int(several.sum()) < LINK_SPREAD_MIN_LINKS:
+        return None
+    centre = np.eye(n_links) - (g[:, None] == g[None, :]) / n[g][:, None]
+    centred = centre @ level
+    noise = sigma2 * np.diag(centre @ cov @ centre.T)
+    dof_tag = (n / np.maximum(n - 1.0, 1.0))[g]
+    centred, noise = (centred * np.sqrt(dof_tag))[several], (noise * dof_tag)[several]
+    robust = 1.4826 * float(np.median(np.abs(centred)))
+    inside = np.abs(centred) <= NOISE_TRIM * robust
+    if not inside.any():
+        inside[:] = True
+    square = float(np.mean(centred[inside] ** 2) - np.mean(noise[inside]))
+    return float(np.sqrt(max(square, 0.0)))
 
 
 class OnlineNoiseScale:

@@ -321,7 +321,7 @@ def test_links_that_read_apart_more_than_the_prior_widen_the_floor() -> None:
         return inside / count, notes
 
     measured, notes = coverage(None)
-    assert any("levels (over each 1 s) scatter" in n for n in notes)
+    assert any("levels" in n and "scatter" in n for n in notes)
     prior, _ = coverage((0.1, 0.25))
     # (The spread reads 0.20-0.50 m over these 8 draws of 8 links: one draw of levels is a small sample.)
     assert measured >= 0.75 and prior < measured - 0.25, (measured, prior)
@@ -334,6 +334,57 @@ def test_links_that_read_apart_more_than_the_prior_widen_the_floor() -> None:
     spread = link_spread(resid, link, link // 4)
     assert spread is not None and 0.15 < spread < 0.5
     assert link_spread(resid[:100], link[:100], link[:100] // 4) is None  # two links: too few
+
+
+def test_steady_link_biases_are_read_with_the_fixes_that_absorb_them() -> None:
+    """A fix absorbs much of its links' biases, unevenly as it moves: 0.3 m of steady link biases over 6
+    anchors read 0.16 m from the links' median residuals, and the smoother's regions held 25 % of its
+    errors. Fitted with the fixes' positions (:func:`uwbswarm.estimate.fitted_link_spread`) they read
+    what they are, and the regions hold."""
+    from uwbswarm.estimate import fitted_link_spread, link_spread
+    from uwbswarm.solvers import solve_gauss_newton
+
+    # The spread itself, exact ranges: 300 places over 8 anchors, biases N(0, 0.3²) per link.
+    rng = np.random.default_rng(3)
+    places = loop(np.linspace(0.0, 40.0, 300))
+    bias = rng.normal(0.0, 0.3, 8)
+    for noise in (0.0, 0.1):
+        r = np.linalg.norm(places[:, None] - BOX[None], axis=2) + bias + rng.normal(0, noise, (300, 8))
+        fix = solve_gauss_newton(BOX, r, sigma=0.1)
+        resid = (r - np.linalg.norm(fix.positions[:, None] - BOX[None], axis=2)).ravel()
+        towards = (fix.positions[:, None] - BOX[None]).reshape(-1, 3)
+        towards /= np.linalg.norm(towards, axis=1, keepdims=True)
+        link = np.tile(np.arange(8), 300)
+        fixes = np.repeat(np.arange(300), 8)
+        want = float(np.std(bias - bias.mean(), ddof=1))
+        found = fitted_link_spread(resid, link, np.zeros_like(link), fixes, towards)
+        assert found is not None and abs(found - want) < 0.1 * want + noise / 10, (found, want)
+        medians = link_spread(resid, link, np.zeros_like(link), redundancy=5 / 8)
+        assert medians is not None and medians < found
+    # Noise alone reads no level.
+    r = np.linalg.norm(places[:, None] - BOX[None], axis=2) + rng.normal(0, 0.1, (300, 8))
+    fix = solve_gauss_newton(BOX, r, sigma=0.1)
+    resid = (r - np.linalg.norm(fix.positions[:, None] - BOX[None], axis=2)).ravel()
+    towards = (fix.positions[:, None] - BOX[None]).reshape(-1, 3)
+    towards /= np.linalg.norm(towards, axis=1, keepdims=True)
+    still = fitted_link_spread(resid, link, np.zeros_like(link), fixes, towards)
+    assert still is not None and still < 0.03, still
+    # Through solve: 6 anchors, link biases of 0.35 m spread, a smoothed track.
+    rows = []
+    rng = np.random.default_rng(400)
+    bias = rng.normal(0.0, 0.3, 6)
+    for m in range(6):
+        t = rng.uniform(0, 0.04) + 0.04 * np.arange(750)
+        r = np.linalg.norm(loop(t) - BOX[m], axis=1) + bias[m] + rng.normal(0, 0.1, t.size)
+        rows.append(pd.DataFrame({"t": t, "tag_id": 1, "anchor_id": m + 1, "range_m": r}))
+    table = RangeTable.from_frame(pd.concat(rows, ignore_index=True))
+    run = solve_ranges(Anchors(np.arange(1, 7), BOX[:6]), table, options=SolveOptions(track="smoother"))
+    assert any("steady levels (fitted with the fixes' positions) scatter" in n for n in run.notes), run.notes
+    est = run.estimates[0]
+    ok = (est.status[:, 0] == Status.OK) & (est.times > 5.0)
+    e = est.positions[ok, 0] - loop(est.times[ok])
+    d2 = np.einsum("ni,nij,nj->n", e, np.linalg.inv(est.covariance[ok, 0]), e)
+    assert ok.sum() > 500 and np.mean(d2 <= chi2.ppf(0.95, 3)) >= 0.9
 
 
 def test_an_anchor_surveyed_off_its_place_widens_the_tracks_floor() -> None:

@@ -24,6 +24,7 @@ from uwbswarm.pipeline.quality import (
     finish_quality,
     fit_redundancy,
     noise_scale,
+    range_fits,
     range_residuals,
     with_inter_residuals,
     with_near_mirror,
@@ -166,7 +167,9 @@ def solve_honestly(
                 if opts.bias_sigma is None or opts.bias_sigma_from_table:
                     # A table's rows leave what they measured (or, where a calibration determined nothing,
                     # the prior): the links' spread, measured after its offsets, may show more is left.
-                    opts, raised = _measured_link_prior(opts, resid, g, len(anchors.ids), redundancy)
+                    opts, raised = _measured_link_prior(
+                        opts, resid, g, anchors.positions, redundancy, probe, tags, dims
+                    )
                     said.extend(raised)
             if at != sigma:
                 fixes = None  # made at another scale than the output's
@@ -190,7 +193,14 @@ def solve_honestly(
 
 
 def _measured_link_prior(
-    opts: SolveOptions, resid: FloatArray, g: RangeGroup, n_anchors: int, redundancy: float
+    opts: SolveOptions,
+    resid: FloatArray,
+    g: RangeGroup,
+    anchors: FloatArray,
+    redundancy: float,
+    probe: list[Estimates],
+    tags: IntArray,
+    dims: int,
 ) -> tuple[SolveOptions, list[str]]:
     """``opts`` with the per-link bias prior raised to the links' measured spread
     (:func:`uwbswarm.estimate.link_spread`) where that exceeds it, and the note saying so. The prior is a
@@ -200,14 +210,26 @@ def _measured_link_prior(
     the levels are taken per segment, so a level that moves with the tag counts too: one anchor of a
     4-anchor square surveyed 1 (2) m off left the EKF's and smoother's coverage at 91 / 85 % (78 / 70 %),
     nothing said; the floor at its measured 0.15 (0.25) m brings them to 99 / 99 % (98 / 98 %)."""
-    from uwbswarm.estimate import LINK_SEGMENT_S, link_spread
+    import numpy as np
+
+    from uwbswarm.estimate import LINK_SEGMENT_S, fitted_link_spread, link_spread
 
     link, common = bias_priors(opts)
-    spread = link_spread(resid, g.tag * n_anchors + g.anchor, g.tag, redundancy, g.t)
+    links = g.tag * len(anchors) + g.anchor
+    spread = link_spread(resid, links, g.tag, redundancy, g.t)
+    how = "steady levels" if g.t is None else f"levels (over each {LINK_SEGMENT_S:g} s)"
+    if dims == 3:
+        # The steady levels fitted with the fixes' positions too: a fix absorbs much of its links' biases.
+        pos, fix = range_fits(g, probe, tags, used=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            towards = pos - anchors[g.anchor]
+            towards /= np.linalg.norm(towards, axis=1, keepdims=True)
+        fitted = fitted_link_spread(resid, links, g.tag, fix, towards)
+        if fitted is not None and (spread is None or fitted > spread):
+            spread, how = fitted, "steady levels (fitted with the fixes' positions)"
     if spread is None or spread <= link:
         return opts, []
     source = "bias table leaves" if opts.bias_sigma_from_table else "prior"
-    how = "steady levels" if g.t is None else f"levels (over each {LINK_SEGMENT_S:g} s)"
     note = (
         f"the links' {how} scatter {spread:.3f} m about their tags' (from the per-fix residuals: link "
         f"biases, or an anchor off its surveyed place), more than the {source} {link:.3g} m per link: the "
