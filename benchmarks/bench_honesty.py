@@ -160,7 +160,54 @@ def main(argv: list[str] | None = None) -> int:
                 )
     common_bias_table(seeds)
     live_bias_table(seeds)
+    minima_table(seeds)
     return 0
+
+
+def minima_table(seeds: range) -> None:
+    """Per-epoch fixes of a tag that hears 4, 5 or 6 of 6 anchors (``BOX[:6]`` of the test scene, a 12 x 9 m
+    room with anchors at 0.2-3.5 m), 0.3 m noise: the share of OK fixes whose other minimum fits nearly as
+    well (:func:`uwbswarm.solvers.minima.other_minima`, every redundancy searched) or better, and the
+    coverage of the OK fixes with the linear covariance (Gauss-Newton's, the baseline) against the settled
+    one (:func:`uwbswarm.solvers.minima.settle`: AMBIGUOUS where unresolved, widened to the profile)."""
+    import itertools
+
+    from uwbswarm.solvers import solve
+    from uwbswarm.solvers.minima import other_minima, settle
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from quality_scene import BOX, loop
+
+    print("\nper-epoch fixes with few ranges (6 anchors, 0.3 m noise): other minima and coverage of OK fixes")
+    print(f"   {'ranges':>6} {'OK fixes':>9} {'ambiguous':>10} {'moved':>7} {'linear':>8} {'settled':>8}")
+    anchors = BOX[:6]
+    for k in (4, 5, 6):
+        n = amb = moved = 0
+        inside = [0, 0]
+        counted = [0, 0]
+        for seed in seeds:
+            rng = np.random.default_rng(300 + seed)
+            truth = loop(np.linspace(0.0, 60.0, 1000))
+            for sub in itertools.combinations(range(6), k):
+                r = np.full((len(truth), 6), np.nan)
+                noisy = np.linalg.norm(truth[:, None] - anchors[None], axis=2) + rng.normal(0, 0.3, r.shape)
+                r[:, list(sub)] = noisy[:, list(sub)]
+                fix = solve(anchors, r, sigma=0.3)
+                ok = fix.status == Status.OK
+                found = other_minima(anchors, r, fix, sigma=0.3, max_redundancy=10)
+                n += int(ok.sum())
+                amb += int(found.ambiguous[ok].sum())
+                moved += int(found.moved[ok].sum())
+                for i, f in enumerate((fix, settle(anchors, r, fix, 0.3).fix)):
+                    good = f.status == Status.OK
+                    e = f.positions[good] - truth[good]
+                    d2 = np.einsum("ni,nij,nj->n", e, np.linalg.inv(f.covariance[good]), e)
+                    inside[i] += int(np.sum(d2 <= INSIDE))
+                    counted[i] += int(good.sum())
+        print(
+            f"   {k:6d} {n:9d} {100.0 * amb / n:9.1f}% {100.0 * moved / n:6.1f}% "
+            f"{100.0 * inside[0] / counted[0]:7.1f}% {100.0 * inside[1] / counted[1]:7.1f}%"
+        )
 
 
 def common_bias_table(seeds: range) -> None:

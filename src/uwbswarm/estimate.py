@@ -634,6 +634,10 @@ def _spread(
     return float(np.sqrt(max(square, 0.0))) / float(np.sqrt(max(redundancy, 1e-3)))
 
 
+#: False-alarm rate of :func:`fitted_link_spread`'s test that its levels scatter beyond their noise.
+FITTED_SPREAD_ALPHA = 0.01
+
+
 def fitted_link_spread(
     residuals: FloatArray,
     links: IntArray,
@@ -726,8 +730,15 @@ def fitted_link_spread(
     inside = np.abs(centred) <= NOISE_TRIM * robust
     if not inside.any():
         inside[:] = True
-    square = float(np.mean(centred[inside] ** 2) - np.mean(noise[inside]))
-    return float(np.sqrt(max(square, 0.0)))
+    # Levels that the noise alone would give 1 time in 100 are no spread: a few fixes (6 epochs of 8
+    # ranges) leave each link's level the noise of a handful of residuals, and half of them read above it.
+    from scipy.special import chdtri
+
+    dof_levels = max(int(inside.sum()) - 1, 1)
+    seen = float(np.mean(centred[inside] ** 2))
+    if seen <= float(np.mean(noise[inside])) * float(chdtri(dof_levels, FITTED_SPREAD_ALPHA)) / dof_levels:
+        return 0.0
+    return float(np.sqrt(max(seen - float(np.mean(noise[inside])), 0.0)))
 
 
 class OnlineNoiseScale:

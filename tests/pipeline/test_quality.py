@@ -488,7 +488,7 @@ def test_a_bias_table_that_determined_nothing_leaves_the_measured_link_spread() 
     )
     plain = solve_ranges(anchors, table)
     tabled = solve_ranges(anchors, table, options=SolveOptions(biases=kept))
-    assert any("levels (over each 1 s) scatter" in n and "bias table leaves" in n for n in tabled.notes), (
+    assert any("levels" in n and "scatter" in n and "bias table leaves" in n for n in tabled.notes), (
         tabled.notes
     )
     np.testing.assert_allclose(tabled.estimates[0].covariance, plain.estimates[0].covariance, rtol=1e-9)
@@ -536,3 +536,45 @@ def test_the_default_side_of_anchors_at_ceiling_height_asks() -> None:
         Anchors(np.arange(1, 5), square), RangeTable.from_frame(frame), options=SolveOptions(side="below")
     )
     assert not any("on a ceiling" in n for n in below.notes)
+
+
+def test_a_region_that_reaches_past_every_range_is_not_ok() -> None:
+    """A track after a responder moved 2 m was OK at z = 167 m with sigma_z 133 m: "covered" by its sigma
+    alone, though no range of the run was over 6 m. An OK region may not reach farther than the run's
+    longest range."""
+    from uwbswarm.pipeline.quality import finish_quality
+
+    plate = np.array([[0, 0, 0.2], [1, 0, 0.2], [1, 0.9, 0.2], [0, 0.9, 0.2]], dtype=float)
+    p = np.array([[[0.5, 0.4, 2.0]], [[0.4, 0.5, 167.0]]])
+    cov = np.zeros((2, 1, 3, 3))
+    cov[:, 0] = np.diag([0.04, 0.04, 0.09])
+    cov[1, 0, 2, 2] = 133.0**2
+    est = Estimates("t", np.arange(2.0), np.array([5]), p, cov, np.array([[4], [1]]), np.zeros((2, 1), int))
+    opts = SolveOptions(bias_sigma=(0.0, 0.0))
+    out, said = finish_quality([est], plate, opts, 0.1, reach=6.0)
+    assert out[0].status[:, 0].tolist() == [Status.OK, Status.ILL_CONDITIONED]
+    assert any("reaches farther than the longest range of the run (6 m)" in n for n in said), said
+    same, _ = finish_quality([est], plate, opts, 0.1)
+    assert (same[0].status == Status.OK).all()  # no reach given: as before
+
+
+def test_links_slower_than_the_default_window_are_named() -> None:
+    """Three links at 25 Hz, five at 5 Hz: the default window (1.5 median link periods, 60 ms) misses the
+    slow ones most of the time, so many rows are TOO_FEW_RANGES; the notes say which rate and what to do."""
+    rng = np.random.default_rng(9)
+    rows = []
+    for m in range(8):
+        period = 0.04 if m < 3 else 0.2
+        t = rng.uniform(0, period) + period * np.arange(int(20 / period))
+        r = np.linalg.norm(loop(t) - BOX[m], axis=1) + rng.normal(0, 0.1, t.size)
+        rows.append(pd.DataFrame({"t": t, "tag_id": 1, "anchor_id": m + 1, "range_m": r}))
+    table = RangeTable.from_frame(pd.concat(rows, ignore_index=True))
+    run = solve_ranges(Anchors(np.arange(1, 9), BOX), table, options=SolveOptions(track="none"))
+    status = run.estimates[0].status[:, 0]
+    assert np.mean(status == Status.TOO_FEW_RANGES) > 0.3
+    said = [n for n in run.notes if "links range every 200 ms, longer than the window's max age 60 ms" in n]
+    assert len(said) == 1 and "--max-age S" in said[0], run.notes
+    wide = SolveOptions(track="none", max_age=0.25)
+    wider = solve_ranges(Anchors(np.arange(1, 9), BOX), table, options=wide)
+    assert np.mean(wider.estimates[0].status[:, 0] == Status.TOO_FEW_RANGES) < 0.05
+    assert not any("links range every" in n for n in wider.notes)

@@ -137,6 +137,7 @@ class Estimator:
         self.side: Side | None = Side.parse(config.side) if config.side else default_side(self.anchors)
         self._mirror_plane = mirror_plane(self.anchors)  # fixed anchors: once, not per frame
         self._extent = layout_extent(self.anchors)
+        self._longest = 0.0  # the longest range so far, m: no OK region may reach farther
         self.side_is_default = config.side is None and self.side is not None
         self._last_t: dict[int, float] = {}
         self._rate: dict[int, float] = {}
@@ -519,23 +520,27 @@ class Estimator:
             covariances = covariances + bias_covariance(
                 positions, self.anchors, self.link_sigma, spread, anchor_covariance=self.anchor_covariance
             )
+        finite_ranges = ranges[np.isfinite(ranges)]
+        if finite_ranges.size:
+            self._longest = max(self._longest, float(finite_ranges.max()))
         if self._coop is None:
-            # The bend of weak directions (pipeline.quality.with_valley_bend).
+            # The bend of weak directions (pipeline.quality.with_valley_bend), and no 95 % region that
+            # reaches farther than the longest range so far (pipeline.quality._beyond_reach).
             extra, arc = valley_bend(positions, covariances, self.anchors)
             covariances = covariances + extra
             codes = np.where(
                 (codes == Status.OK) & (arc > MAX_VALLEY_ARC_RAD), int(Status.ILL_CONDITIONED), codes
             )
+            limit = self._longest if self._longest > 0 else np.inf
         else:
             # Joint fixes' valleys are their tag-tag ranges' too, so no bend is taken; but a 95 % region
             # wider than the whole anchor layout is no determined place (a track's first updates after a
             # start from a joint fix of a barely observed tag: sigmas of 1e5 m on TIERS case 4, said OK).
-            wide = np.sqrt(np.nan_to_num(np.linalg.eigvalsh(np.nan_to_num(covariances))[:, -1], nan=0.0))
-            codes = np.where(
-                (codes == Status.OK) & (np.sqrt(CHI2_95[3]) * wide > self._extent),
-                int(Status.ILL_CONDITIONED),
-                codes,
-            )
+            limit = self._extent
+        wide = np.sqrt(np.nan_to_num(np.linalg.eigvalsh(np.nan_to_num(covariances))[:, -1], nan=0.0))
+        codes = np.where(
+            (codes == Status.OK) & (np.sqrt(CHI2_95[3]) * wide > limit), int(Status.ILL_CONDITIONED), codes
+        )
         status = status_names(codes).tolist()
         done_track = time.perf_counter()
         # Plain Python lists from here: per-tag numpy indexing would cost more than the filters.

@@ -188,8 +188,20 @@ def solve_honestly(
         out = fixes  # the probe is the output
     else:
         out = solve_group(g, tags, anchors, dataclasses.replace(opts, sigma=sigma), notes)[0]
-    out, finished = finish_quality(out, anchors.positions, opts, sigma, tag_common, anchors.covariance)
+    reach = _longest_range(g)
+    out, finished = finish_quality(
+        out, anchors.positions, opts, sigma, tag_common, anchors.covariance, reach=reach
+    )
     return out, is_asynchronous(g, dims), out[0].method if out else "", said + finished
+
+
+def _longest_range(g: RangeGroup) -> float | None:
+    """The longest range of the group (anchor and tag-tag ranges), m; None without one."""
+    import numpy as np
+
+    r = np.concatenate([g.r, g.inter_r])
+    r = r[np.isfinite(r)]
+    return float(r.max()) if len(r) else None
 
 
 def _measured_link_prior(

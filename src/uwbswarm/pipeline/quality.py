@@ -59,6 +59,7 @@ import numpy.typing as npt
 from uwbswarm.arrays import FloatArray, IntArray
 from uwbswarm.estimate import (
     BIAS_SIGMA_M,
+    CHI2_95,
     COMMON_BIAS_MEAN_M,
     COMMON_BIAS_SIGMA_M,
     MAX_VALLEY_ARC_RAD,
@@ -614,6 +615,7 @@ def finish_quality(
     sigma: float,
     tag_common: dict[BiasUnit, float] | None = None,
     anchor_covariance: FloatArray | None = None,
+    reach: float | None = None,
 ) -> tuple[list[Estimates], list[str]]:
     """The pipeline's last step on every estimate, with what it says for the notes: the side prior for
     mirrors of nearly coplanar anchors (in 2-D: flags for mirrors of nearly collinear ones), the bias
@@ -621,7 +623,8 @@ def finish_quality(
     position without a finite covariance. ``sigma`` is the range noise scale the estimates were solved
     with; ``tag_common`` the deviation of each tag's (and channel's) common bias where it was estimated
     (m; the prior for the others); ``anchor_covariance`` (M, 3, 3) how well the anchors are known, where
-    their table says it."""
+    their table says it; ``reach`` the longest range of the run (m), beyond which no OK estimate's 95 %
+    region may reach (:func:`_beyond_reach`)."""
     said: list[str] = []
     dims = 2 if opts.two_d else 3
     link, common = bias_priors(opts)
@@ -694,6 +697,15 @@ def finish_quality(
             f"{MAX_VALLEY_ARC_RAD:g} rad of the curve of places that fit the ranges as well (clustered or "
             "nearly collinear anchors, or a tag near their plane)"
         )
+    if reach is not None:
+        wide = [_beyond_reach(b[0], reach, dims) for b in bent]
+        count = sum(w[1] for w in wide)
+        if count:
+            said.append(
+                f"{count} estimates ILL_CONDITIONED: their 95 % region reaches farther than the longest "
+                f"range of the run ({reach:.3g} m): the ranges do not place them"
+            )
+        bent = wide
     unseen = [_unobserved(b[0]) for b in bent]
     count = sum(u[1] for u in unseen)
     if count:
@@ -703,6 +715,25 @@ def finish_quality(
             "not finite and their sigma columns are empty"
         )
     return [u[0] for u in unseen], said
+
+
+def _beyond_reach(est: Estimates, reach: float, dims: int) -> tuple[Estimates, int]:
+    """OK estimates whose 95 % region (radius ``sqrt(chi2_D(0.95) lam_max)``) reaches farther than
+    ``reach``, the longest range measured, are ILL_CONDITIONED: the region holds places no range of the
+    run came near, so the ranges did not place them (a track after a responder moved 2 m: OK at z = 167 m,
+    sigma_z 133 m, covered by its sigma alone). Also how many were OK."""
+    if est.covariance.ndim != 4:
+        return est, 0
+    cov = est.covariance[..., :dims, :dims]
+    finite = np.isfinite(cov).all(axis=(-1, -2))
+    big = np.zeros(finite.shape)
+    if finite.any():
+        big[finite] = np.linalg.eigvalsh(cov[finite])[..., -1]
+    wide = finite & (est.status == Status.OK) & (np.sqrt(CHI2_95[dims] * np.maximum(big, 0.0)) > reach)
+    if not wide.any():
+        return est, 0
+    status = np.where(wide, int(Status.ILL_CONDITIONED), est.status)
+    return dataclasses.replace(est, status=status), int(wide.sum())
 
 
 def _unobserved(est: Estimates) -> tuple[Estimates, int]:

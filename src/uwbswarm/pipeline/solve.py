@@ -842,6 +842,8 @@ def _windowed(
 
         return poses_from_ranges("t", out_t, block_anchors, snap, tags, list(opts.bodies), opts.dof, sigma)
     pos, cov, used, status, name = _fixes(block_anchors, snap, heights, opts, sigma, notes)
+    if opts.max_age is None:
+        notes.extend(_slow_links(t, links, status, max_age))
     return Estimates(
         "t",
         out_t,
@@ -854,6 +856,36 @@ def _windowed(
         None,
         f"{name}-window",
     )
+
+
+#: Share of a windowed solve's rows TOO_FEW_RANGES beyond which its slow links are named.
+SLOW_LINKS_SHARE = 0.1
+
+
+def _slow_links(t: FloatArray, links: IntArray, status: IntArray, max_age: float) -> list[str]:
+    """A note when many windows lack ranges because some links range less often than the default window's
+    max age (1.5 median link periods, so the slower links of a mixed-rate run miss most windows: 1479 of
+    2656 rows TOO_FEW_RANGES); nothing otherwise."""
+    few = int(np.sum(status == Status.TOO_FEW_RANGES))
+    if few <= SLOW_LINKS_SHARE * status.size:
+        return []
+    order = np.lexsort((t, links))
+    ts, ls = t[order], links[order]
+    same = ls[1:] == ls[:-1]
+    gap, owner = np.diff(ts)[same], ls[1:][same]
+    ids, inv = np.unique(owner, return_inverse=True)
+    period = np.array([np.median(gap[inv == i]) for i in range(len(ids))])
+    slow = period > max_age
+    if not slow.any():
+        return []
+    lo, hi = 1e3 * float(period[slow].min()), 1e3 * float(period[slow].max())
+    every = f"{lo:.0f} ms" if round(lo) == round(hi) else f"{lo:.0f}-{hi:.0f} ms"
+    return [
+        f"{few} of {status.size} rows TOO_FEW_RANGES: {int(slow.sum())} of {len(ids)} links range every "
+        f"{every}, longer than the window's max age {max_age * 1e3:.0f} ms, so most windows miss them; "
+        "--max-age S takes them in (a range up to S old, stale by S at the tag's speed), and --track "
+        "ekf|smoother takes every range at its own time"
+    ]
 
 
 def _track(

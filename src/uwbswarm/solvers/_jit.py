@@ -2,8 +2,9 @@
 small batches, the threading layer and its lock, and the one-time notice of a first compile.
 
 The loops themselves are in :mod:`uwbswarm.solvers._kernels` (the per-fix solver loops),
-:mod:`uwbswarm.solvers._elementwise` (array passes) and :mod:`uwbswarm.solvers._exclusion` (the subset
-rounds); tests and benchmarks set :data:`SERIAL_BELOW` here to choose the build.
+:mod:`uwbswarm.solvers._elementwise` (array passes), :mod:`uwbswarm.solvers._exclusion` (the subset
+rounds) and :mod:`uwbswarm.solvers._profile` (the cost-profile scan); tests and benchmarks set
+:data:`SERIAL_BELOW` here to choose the build.
 """
 
 from __future__ import annotations

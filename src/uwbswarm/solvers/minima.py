@@ -31,6 +31,7 @@ from scipy.special import chdtri
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.estimate import Status
 from uwbswarm.geometry import SigmaLike
+from uwbswarm.solvers._profile import profile_kernel
 from uwbswarm.solvers.gauss_newton import lm_iterate_cost
 from uwbswarm.solvers.linear import mask_patterns
 from uwbswarm.solvers.result import FixResult, Problem, finish, prepare
@@ -48,10 +49,10 @@ __all__ = [
     "settle",
 ]
 
-#: Fixes with at most this many ranges beyond the minimum (dims + 1) are searched. From the simulation in
-#: ``benchmarks/bench_honesty.py`` (section "other minima"): 6 anchors in a 12 x 9 m room, 0.3 m noise, 4-6
-#: of them heard; a second minimum within the likelihood ratio below was found for 1 in 7 fixes with 4
-#: ranges, 1 in 60 with 5 and 1 in 1,000 with 6.
+#: Fixes with at most this many ranges beyond the minimum (dims + 1) are searched. From the last table of
+#: ``benchmarks/bench_honesty.py`` (a tag hearing 4, 5 or 6 of 6 anchors in a 12 x 9 m room, 0.3 m noise,
+#: every redundancy searched): a second minimum within the likelihood ratio below was found for 27 % of the
+#: OK fixes with 4 ranges, 8.4 % with 5 and 0.9 % with 6; a search of 6 ranges costs 20 refits per fix.
 MAX_REDUNDANCY = 2
 
 #: The better of two minima is trusted when it is 99 times likelier than the other: their chi-square costs
@@ -166,6 +167,12 @@ def other_minima(
         Limits of each image's refinement.
     """
     prob = prepare(anchors, ranges, sigma, height)
+    return _other_minima(prob, fix, prior, max_redundancy, max_iter, tol)
+
+
+def _other_minima(
+    prob: Problem, fix: FixResult, prior: SidePrior | None, max_redundancy: int, max_iter: int, tol: float
+) -> OtherMinima:
     b, dims = prob.b, prob.dims
     pos = fix.positions.reshape(b, 3)
     cov = fix.covariance.reshape(b, 3, 3)
@@ -308,9 +315,12 @@ def profile_widened(
     v^T``), so a quadratic cost changes nothing. Fixes whose region runs past PROFILE_REACH linear
     half-widths are ILL_CONDITIONED (the scan does not say how far it runs).
     """
+    return _profile_widened(prepare(anchors, ranges, sigma, height), fix)
+
+
+def _profile_widened(prob: Problem, fix: FixResult) -> Widened:
     from uwbswarm.estimate import CHI2_95
 
-    prob = prepare(anchors, ranges, sigma, height)
     b, dims, m = prob.b, prob.dims, prob.m
     shape = fix.status.shape
     pos = fix.positions.reshape(b, 3)
@@ -329,47 +339,17 @@ def profile_widened(
     across = vec[:, :, :-1]  # (R, dims, dims - 1)
     big = np.clip(lam[:, -1], 0.0, None)
     half = np.sqrt(limit * big)
-    x0 = prob.from_world(pos[rows])
+    x0 = np.ascontiguousarray(prob.from_world(pos[rows]))
     d = np.where(used[rows], np.nan_to_num(prob.d[rows]), 0.0)
     w = np.where(used[rows], prob.weights()[rows], 0.0)
-    a, off = prob.a, prob.offset
-
-    def fit(s: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Re-fit across v at ``x0 + s v``: (y, cost) after PROFILE_ITER Gauss-Newton steps from y."""
-        for it in range(PROFILE_ITER + 1):
-            p = x0 + s[:, None] * v + np.einsum("rij,rj->ri", across, y)
-            diff = p[:, None, :] - a[None]
-            dist = np.sqrt(np.einsum("rmi,rmi->rm", diff, diff) + off)
-            res = d - dist
-            c = np.einsum("rm,rm->r", w * res, res)
-            if it == PROFILE_ITER:
-                return y, c
-            jac = np.einsum("rmi,rik->rmk", diff / np.maximum(dist, 1e-9)[..., None], across)
-            info = np.einsum("rm,rmk,rml->rkl", w, jac, jac)
-            grad = np.einsum("rm,rmk,rm->rk", w, jac, res)
-            y = y + _solve_small(info, grad)
-        raise AssertionError  # the loop returns
-
-    c0 = fix.cost.reshape(b)[rows]
-    reach = np.zeros(len(rows))
-    open_end = np.zeros(len(rows), dtype=bool)
-    for sign in (1.0, -1.0):
-        y = np.zeros((len(rows), dims - 1))
-        prev_s = np.zeros(len(rows))
-        prev_c = c0.copy()
-        done = np.zeros(len(rows), dtype=bool)
-        ends = np.full(len(rows), np.nan)
-        for k in range(1, PROFILE_STEPS + 1):
-            s = sign * half * PROFILE_REACH * k / PROFILE_STEPS
-            y, c = fit(s, y)
-            cross = ~done & (c - c0 >= limit)
-            # The end by linear interpolation between the last two steps.
-            frac = np.clip((c0 + limit - prev_c) / np.where(c != prev_c, c - prev_c, np.inf), 0.0, 1.0)
-            ends[cross] = np.abs(prev_s + frac * (s - prev_s))[cross]
-            done |= cross
-            prev_s, prev_c = s, c
-        open_end |= ~done
-        reach = np.maximum(reach, np.where(done, ends, np.abs(prev_s)))
+    reach = np.empty(len(rows))
+    open_end = np.empty(len(rows), dtype=bool)
+    c0 = np.ascontiguousarray(fix.cost.reshape(b)[rows])
+    profile_kernel(
+        *(x0, np.ascontiguousarray(v), np.ascontiguousarray(across), half, c0, d, w),
+        *(np.ascontiguousarray(prob.a), np.ascontiguousarray(prob.offset), float(limit)),
+        *(PROFILE_STEPS, PROFILE_REACH, PROFILE_ITER, reach, open_end),
+    )
     grow = np.maximum(reach**2 / limit - big, 0.0)
     wide = (grow > 0.0) & ~open_end
     widened = none.copy()
@@ -387,18 +367,6 @@ def profile_widened(
     new_status[rows[open_end]] = int(Status.ILL_CONDITIONED)
     out = replace(fix, covariance=new_cov.reshape(fix.covariance.shape), status=new_status.reshape(shape))
     return Widened(out, widened.reshape(shape), unbounded.reshape(shape))
-
-
-def _solve_small(info: FloatArray, grad: FloatArray) -> FloatArray:
-    """(R, k) solutions of the (R, k, k) positive (semi)definite systems; 0 where one is singular."""
-    if info.shape[1] == 1:
-        return np.where(info[:, 0] > 0, grad / np.where(info[:, 0] > 0, info[:, 0], 1.0), 0.0)
-    det = info[:, 0, 0] * info[:, 1, 1] - info[:, 0, 1] * info[:, 1, 0]
-    ok = np.abs(det) > 1e-12 * np.maximum(info[:, 0, 0] * info[:, 1, 1], 1e-300)
-    safe = np.where(ok, det, 1.0)
-    s0 = (info[:, 1, 1] * grad[:, 0] - info[:, 0, 1] * grad[:, 1]) / safe
-    s1 = (info[:, 0, 0] * grad[:, 1] - info[:, 1, 0] * grad[:, 0]) / safe
-    return np.where(ok[:, None], np.column_stack([s0, s1]), 0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -423,8 +391,9 @@ def settle(
 ) -> Settled:
     """:func:`other_minima`, then :func:`profile_widened`: per-epoch fixes whose status and covariance say
     what their ranges' cost says beyond its quadratic part. The estimators that output fixes call this."""
-    got = other_minima(anchors, ranges, fix, sigma, height, prior=prior)
-    wide = profile_widened(anchors, ranges, got.fix, sigma, height)
+    prob = prepare(anchors, ranges, sigma, height)
+    got = _other_minima(prob, fix, prior, MAX_REDUNDANCY, 20, 1e-6)
+    wide = _profile_widened(prob, got.fix)
     return Settled(
         wide.fix,
         int(got.moved.sum()),
