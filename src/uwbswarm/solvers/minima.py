@@ -345,10 +345,24 @@ def _profile_widened(prob: Problem, fix: FixResult) -> Widened:
     reach = np.empty(len(rows))
     open_end = np.empty(len(rows), dtype=bool)
     c0 = np.ascontiguousarray(fix.cost.reshape(b)[rows])
+    v, across = np.ascontiguousarray(v), np.ascontiguousarray(across)
+    a, off = np.ascontiguousarray(prob.a), np.ascontiguousarray(prob.offset)
     profile_kernel(
-        *(x0, np.ascontiguousarray(v), np.ascontiguousarray(across), half, c0, d, w),
-        *(np.ascontiguousarray(prob.a), np.ascontiguousarray(prob.offset), float(limit)),
-        *(PROFILE_STEPS, PROFILE_REACH, PROFILE_ITER, reach, open_end),
+        x0,
+        v,
+        across,
+        half,
+        c0,
+        d,
+        w,
+        a,
+        off,
+        float(limit),
+        PROFILE_STEPS,
+        PROFILE_REACH,
+        PROFILE_ITER,
+        reach,
+        open_end,
     )
     grow = np.maximum(reach**2 / limit - big, 0.0)
     wide = (grow > 0.0) & ~open_end
