@@ -578,3 +578,38 @@ def test_links_slower_than_the_default_window_are_named() -> None:
     wider = solve_ranges(Anchors(np.arange(1, 9), BOX), table, options=wide)
     assert np.mean(wider.estimates[0].status[:, 0] == Status.TOO_FEW_RANGES) < 0.05
     assert not any("links range every" in n for n in wider.notes)
+
+
+def test_a_channel_that_the_other_channels_contradict_is_inconsistent() -> None:
+    """Per-channel estimates of one place: the one that most others lie off beyond both regions is
+    INCONSISTENT (on simulated Zhang flights the flight smoother per channel had OK rows 1-2.3 m off at
+    sigmas of 0.1-0.4 m); a lone pair that disagrees is marked whole; estimates that agree are left."""
+    from uwbswarm.pipeline.quality import with_channel_agreement
+
+    def channel(c: int, z: float, status: int = 0) -> Estimates:
+        p = np.array([[[1.0, 2.0, 1.5]], [[3.0, 1.0, z]]])
+        cov = np.tile(np.diag([0.01, 0.01, 0.04]), (2, 1, 1, 1))
+        return Estimates(
+            "epoch",
+            np.array([1.0, 2.0]),
+            np.array([4]),
+            p,
+            cov,
+            np.full((2, 1), 8),
+            np.full((2, 1), status),
+            channel=c,
+        )
+
+    out, marked = with_channel_agreement([channel(2, 4.0), channel(3, 1.5), channel(4, 1.6), channel(5, 1.4)])
+    assert marked == 1
+    assert out[0].status[:, 0].tolist() == [Status.OK, Status.INCONSISTENT]
+    assert all((e.status == Status.OK).all() for e in out[1:])
+    # Two channels left OK that disagree: nothing says which is right.
+    pair, marked = with_channel_agreement(
+        [channel(2, 4.0), channel(3, 1.5), channel(4, 1.6, int(Status.GATED))]
+    )
+    assert marked == 2 and pair[0].status[1, 0] == pair[1].status[1, 0] == Status.INCONSISTENT
+    assert pair[2].status[1, 0] == Status.GATED
+    given = [channel(2, 1.55), channel(3, 1.5), channel(4, 1.6)]
+    same, marked = with_channel_agreement(given)
+    assert marked == 0 and all(s is e for s, e in zip(same, given, strict=True))

@@ -707,6 +707,13 @@ def finish_quality(
             )
         bent = wide
     unseen = [_unobserved(b[0]) for b in bent]
+    agreed, count = with_channel_agreement([u[0] for u in unseen])
+    if count:
+        said.append(
+            f"{count} per-channel estimates INCONSISTENT: most other channels' estimates of the same tag "
+            f"and epoch lie off them beyond both regions (chi-square(3) {1 - CHANNELS_ALPHA:.1%})"
+        )
+        unseen = [(a, u[1]) for a, u in zip(agreed, unseen, strict=True)]
     count = sum(u[1] for u in unseen)
     if count:
         said.append(
@@ -715,6 +722,72 @@ def finish_quality(
             "not finite and their sigma columns are empty"
         )
     return [u[0] for u in unseen], said
+
+
+#: False-alarm rate of :func:`with_channel_agreement`'s test of a channel against the others.
+CHANNELS_ALPHA = 0.001
+
+
+def with_channel_agreement(out: list[Estimates]) -> tuple[list[Estimates], int]:
+    """Per-channel estimates (``--channels each``) checked against each other: an OK estimate that most of
+    the other channels' OK estimates of the same tag at the same time (or epoch) lie off, beyond both
+    regions, is INCONSISTENT; with the count so marked.
+
+    The channels measure one place through their own ranges, so their errors are independent: two
+    estimates (covariances P, Q) differ by d of covariance ``P + Q``, and they disagree when its Mahalanobis
+    distance² exceeds chi-square(3) at :data:`CHANNELS_ALPHA`. Each disagreement counts against both; an
+    estimate is marked when more of the others disagree with it than agree (so a lone pair that disagrees
+    is marked whole: nothing says which is right). On simulated Zhang flights the flight smoother per
+    channel had 14-26 OK rows 1-2.3 m off at sigmas of 0.1-0.4 m, where its fused estimate had none."""
+    from scipy.special import chdtri
+
+    chans = [i for i, e in enumerate(out) if e.channel is not None and e.covariance.ndim == 4]
+    if len(chans) < 2:
+        return out, 0
+    limit = float(chdtri(3, CHANNELS_ALPHA))
+    keys = np.unique(np.concatenate([out[i].times for i in chans]))
+    tags = np.unique(np.concatenate([out[i].tag_ids for i in chans]))
+    c, n_t, n_k = len(chans), len(keys), len(tags)
+    pos = np.zeros((c, n_t, n_k, 3))
+    cov = np.tile(np.eye(3), (c, n_t, n_k, 1, 1))
+    ok = np.zeros((c, n_t, n_k), dtype=bool)
+    where = []
+    for j, i in enumerate(chans):
+        e = out[i]
+        ti, ki = np.searchsorted(keys, e.times), np.searchsorted(tags, e.tag_ids)
+        where.append((ti, ki))
+        good = (
+            (e.status == Status.OK)
+            & np.isfinite(e.positions).all(axis=-1)
+            & np.isfinite(e.covariance).all(axis=(-1, -2))
+        )
+        ok[j][np.ix_(ti, ki)] = good
+        pos[j][np.ix_(ti, ki)] = np.where(good[..., None], e.positions, 0.0)
+        cov[j][np.ix_(ti, ki)] = np.where(good[..., None, None], e.covariance, np.eye(3))
+    agree = np.zeros((c, n_t, n_k), dtype=np.int64)
+    differ = np.zeros((c, n_t, n_k), dtype=np.int64)
+    for j in range(c):
+        for o in range(j + 1, c):
+            both = ok[j] & ok[o]
+            if not both.any():
+                continue
+            d = pos[j][both] - pos[o][both]
+            joint = cov[j][both] + cov[o][both]
+            off = np.zeros(both.shape, dtype=bool)
+            off[both] = np.einsum("ni,nij,nj->n", d, np.linalg.pinv(joint, hermitian=True), d) > limit
+            for a in (j, o):
+                differ[a] += off
+                agree[a] += both & ~off
+    marked = 0
+    result = list(out)
+    for j, i in enumerate(chans):
+        ti, ki = where[j]
+        bad = (ok[j] & (differ[j] > agree[j]))[np.ix_(ti, ki)]
+        if bad.any():
+            e = out[i]
+            result[i] = dataclasses.replace(e, status=np.where(bad, int(Status.INCONSISTENT), e.status))
+            marked += int(bad.sum())
+    return result, marked
 
 
 def _beyond_reach(est: Estimates, reach: float, dims: int) -> tuple[Estimates, int]:
