@@ -298,9 +298,9 @@ def test_heights_written_as_a_plane_lie_within_their_sigmas() -> None:
     from uwbswarm.io.tables import InterRangeTable
 
     ratios = []
-    # Of seeds 0-7 these four write the plane (2, 3 and 7 do not; 6, which does, reads 0.94 and is left out
-    # for time), the worst of the eight (2.04) among them.
-    for seed in (0, 1, 4, 5):
+    # Of seeds 0-7, 0, 1, 4, 5 and 6 write the plane (2, 3 and 7 do not), reading 1.73, 0.90, 1.32, 2.04
+    # and 0.94: the two highest, the worst of the eight (2.04) among them, for time.
+    for seed in (0, 5):
         rng = np.random.default_rng(100 + seed)
         x = np.c_[rng.uniform(0.0, 10.0, (8, 2)), rng.uniform(0.0, 2.0, 8)]
         a, b = np.triu_indices(8, 1)

@@ -541,7 +541,7 @@ def test_the_default_side_of_anchors_at_ceiling_height_asks() -> None:
 def test_a_region_that_reaches_past_every_range_is_not_ok() -> None:
     """A track after a responder moved 2 m was OK at z = 167 m with sigma_z 133 m: "covered" by its sigma
     alone, though no range of the run was over 6 m. An OK region may not reach farther than the run's
-    longest range."""
+    ranges do."""
     from uwbswarm.pipeline.quality import finish_quality
 
     plate = np.array([[0, 0, 0.2], [1, 0, 0.2], [1, 0.9, 0.2], [0, 0.9, 0.2]], dtype=float)
@@ -553,7 +553,9 @@ def test_a_region_that_reaches_past_every_range_is_not_ok() -> None:
     opts = SolveOptions(bias_sigma=(0.0, 0.0))
     out, said = finish_quality([est], plate, opts, 0.1, reach=6.0)
     assert out[0].status[:, 0].tolist() == [Status.OK, Status.ILL_CONDITIONED]
-    assert any("reaches farther than the longest range of the run (6 m)" in n for n in said), said
+    assert any("reaches farther than the run's ranges (6 m with the anchors' extent)" in n for n in said), (
+        said
+    )
     same, _ = finish_quality([est], plate, opts, 0.1)
     assert (same[0].status == Status.OK).all()  # no reach given: as before
 

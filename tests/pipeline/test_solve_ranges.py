@@ -470,8 +470,8 @@ def test_a_missing_height_column_names_the_inter_node_table() -> None:
 
 def test_a_tag_whose_tracks_cannot_start_is_said() -> None:
     """Tag 2's links read long by metres against a stated 2 cm noise: no fix of it fits, so no track
-    starts; its rows are INCONSISTENT without a position, and the notes say why (they were silent). (Each
-    link reads long by its own amount: links that read alike would leave a subset that fits.)"""
+    starts; its rows are INCONSISTENT without a position, and the notes say why (they were silent). Each
+    link reads long by its own amount: links that read alike leave subsets that fit (below)."""
     rng = np.random.default_rng(14)
     frame = _simulate(rng, duration=3.0)
     two = frame["tag_id"] == 2
@@ -483,6 +483,15 @@ def test_a_tag_whose_tracks_cannot_start_is_said() -> None:
     assert (est.status[1:, col] == Status.INCONSISTENT).all()  # (the first: too few ranges yet)
     assert any(n.startswith("tags [2]: no track started") for n in run.notes)
     assert np.isfinite(est.positions[:, 1 - col]).any()
+    # Links that read long by 0, 0.8, 1.6 or 2.4 m by anchor: the fault exclusion finds windows where five
+    # of them fit together (cost per degree of freedom 1.4), and a track starts there; none of its rows
+    # is OK, for its other checks contradict it.
+    frame = _simulate(np.random.default_rng(14), duration=3.0)
+    frame.loc[two, "range_m"] += frame.loc[two, "anchor_id"].map(lambda a: 0.8 * (a % 4)).to_numpy()
+    run = solve_ranges(_anchors(), RangeTable.from_frame(frame), None, SolveOptions(track="ekf", sigma=0.02))
+    est = run.estimates[0]
+    assert not (est.status[:, col] == Status.OK).any()
+    assert (est.status[1:, col] == Status.INCONSISTENT).all()
 
 
 def test_a_max_range_that_leaves_no_range_is_one_clear_error() -> None:

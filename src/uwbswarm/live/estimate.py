@@ -137,7 +137,7 @@ class Estimator:
         self.side: Side | None = Side.parse(config.side) if config.side else default_side(self.anchors)
         self._mirror_plane = mirror_plane(self.anchors)  # fixed anchors: once, not per frame
         self._extent = layout_extent(self.anchors)
-        self._longest = 0.0  # the longest range so far, m: no OK region may reach farther
+        self._side_prior_at: tuple[float, SidePrior | None] | None = None  # (spread, prior): _side_prior
         self.side_is_default = config.side is None and self.side is not None
         self._last_t: dict[int, float] = {}
         self._rate: dict[int, float] = {}
@@ -371,18 +371,25 @@ class Estimator:
             fix = solve(
                 self.anchors, ranges[group], method=cfg.method, sigma=self.sigma_m, x0=start, tol=_LIVE_TOL_M
             )
+            placed = None
             if self.side is not None:
+                placed = fix.status == Status.AMBIGUOUS  # as solve: placed by the side prior
                 pos, status = resolve_side(self.anchors, fix.positions, fix.status, fix.used, self.side)
                 fix = replace(fix, positions=pos, status=status)
             if self._tracks is None:  # the fixes are the output: as solve settles them
-                prior = SidePrior.of_layout(
-                    self.anchors, float(np.hypot(self.sigma_m, self.link_sigma)), self.side
-                )
-                fix = settle(self.anchors, ranges[group], fix, self.sigma_m, prior=prior).fix
+                prior = self._side_prior(float(np.hypot(self.sigma_m, self.link_sigma)))
+                fix = settle(self.anchors, ranges[group], fix, self.sigma_m, prior=prior, skip=placed).fix
             out.fill(group, fix)
             if self._noise is not None:
                 self._learn(tag_ids[group], ranges[group], fix.positions, fix.covariance, t)
         return out, solved | joint
+
+    def _side_prior(self, spread: float) -> SidePrior | None:
+        """:meth:`SidePrior.of_layout` of the anchors at range deviation ``spread``, m (kept while the
+        deviation stays: the anchors are fixed)."""
+        if self._side_prior_at is None or self._side_prior_at[0] != spread:
+            self._side_prior_at = (spread, SidePrior.of_layout(self.anchors, spread, self.side))
+        return self._side_prior_at[1]
 
     def _solve_joint(self, tag_ids: IntArray, solved: BoolArray, t: float, out: _Fixes) -> BoolArray:
         """Joint fixes of the solved tags that have fresh inter-UAV links; returns which rows it filled."""
@@ -520,18 +527,18 @@ class Estimator:
             covariances = covariances + bias_covariance(
                 positions, self.anchors, self.link_sigma, spread, anchor_covariance=self.anchor_covariance
             )
-        finite_ranges = ranges[np.isfinite(ranges)]
-        if finite_ranges.size:
-            self._longest = max(self._longest, float(finite_ranges.max()))
         if self._coop is None:
             # The bend of weak directions (pipeline.quality.with_valley_bend), and no 95 % region that
-            # reaches farther than the longest range so far (pipeline.quality._beyond_reach).
+            # reaches farther than the tag's ranges allow (pipeline.quality._beyond_reach).
             extra, arc = valley_bend(positions, covariances, self.anchors)
             covariances = covariances + extra
             codes = np.where(
                 (codes == Status.OK) & (arc > MAX_VALLEY_ARC_RAD), int(Status.ILL_CONDITIONED), codes
             )
-            limit = self._longest if self._longest > 0 else np.inf
+            # Each tag's longest range in this frame, plus the layout's extent (offline: the run's ranges).
+            heard = np.isfinite(ranges).any(axis=1)
+            longest = np.max(np.where(np.isfinite(ranges), ranges, 0.0), axis=1)
+            limit: FloatArray | float = np.where(heard, longest + self._extent, np.inf)
         else:
             # Joint fixes' valleys are their tag-tag ranges' too, so no bend is taken; but a 95 % region
             # wider than the whole anchor layout is no determined place (a track's first updates after a

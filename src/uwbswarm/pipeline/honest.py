@@ -72,12 +72,16 @@ def solve_honestly(
     tag_common: dict[BiasUnit, float] | None = None
     per_fix_out = opts.track is TrackMode.NONE
     fixes: list[Estimates] | None = None  # per-fix estimates of ``g`` at ``sigma``, with the asked method
+    probe_notes: list[str] = []  # what the latest probe of the asked method said (the output's, if it is)
     if (measure_sigma or measure_bias) and not opts.bodies:
         link = bias_priors(opts)[0]
 
         def solve_fixes(group: RangeGroup, scale: float, method: Method | None = None) -> list[Estimates]:
             plain = dataclasses.replace(opts, track=TrackMode.NONE, sigma=scale, method=method or opts.method)
-            own = notes if per_fix_out and method is None else []  # the output's notes, when it may be
+            own: list[str] = []
+            if per_fix_out and method is None:  # the latest such probe may be the output: its notes kept
+                probe_notes.clear()
+                own = probe_notes
             return solve_group(group, tags, anchors, plain, own)[0]
 
         def sided(estimates: list[Estimates], scale: float) -> list[Estimates]:
@@ -186,22 +190,31 @@ def solve_honestly(
         opts, fixes = dataclasses.replace(opts, tag_bias_sigma=each), None
     if per_fix_out and fixes is not None:
         out = fixes  # the probe is the output
+        notes.extend(probe_notes)
     else:
         out = solve_group(g, tags, anchors, dataclasses.replace(opts, sigma=sigma), notes)[0]
-    reach = _longest_range(g)
+    reach = _reach(g, anchors.positions)
     out, finished = finish_quality(
         out, anchors.positions, opts, sigma, tag_common, anchors.covariance, reach=reach
     )
     return out, is_asynchronous(g, dims), out[0].method if out else "", said + finished
 
 
-def _longest_range(g: RangeGroup) -> float | None:
-    """The longest range of the group (anchor and tag-tag ranges), m; None without one."""
+#: The percentile of a run's anchor ranges taken as its longest (one gross range does not set the reach).
+REACH_PERCENTILE = 99.0
+
+
+def _reach(g: RangeGroup, anchors: FloatArray) -> float | None:
+    """How far the run's ranges reach, m: the REACH_PERCENTILE-th percentile of its anchor ranges plus the
+    anchors' largest extent (a place within that range of one anchor is at most that much farther from
+    another); None without a range. No OK region may be wider (:func:`uwbswarm.pipeline.quality.
+    _beyond_reach`)."""
     import numpy as np
 
-    r = np.concatenate([g.r, g.inter_r])
-    r = r[np.isfinite(r)]
-    return float(r.max()) if len(r) else None
+    from uwbswarm.estimate import layout_extent
+
+    r = g.r[np.isfinite(g.r)]
+    return float(np.percentile(r, REACH_PERCENTILE)) + layout_extent(anchors) if len(r) else None
 
 
 def _measured_link_prior(

@@ -623,8 +623,8 @@ def finish_quality(
     position without a finite covariance. ``sigma`` is the range noise scale the estimates were solved
     with; ``tag_common`` the deviation of each tag's (and channel's) common bias where it was estimated
     (m; the prior for the others); ``anchor_covariance`` (M, 3, 3) how well the anchors are known, where
-    their table says it; ``reach`` the longest range of the run (m), beyond which no OK estimate's 95 %
-    region may reach (:func:`_beyond_reach`)."""
+    their table says it; ``reach`` how far the run's ranges reach (m), beyond which no OK estimate's 95 %
+    region may (:func:`_beyond_reach`)."""
     said: list[str] = []
     dims = 2 if opts.two_d else 3
     link, common = bias_priors(opts)
@@ -702,8 +702,8 @@ def finish_quality(
         count = sum(w[1] for w in wide)
         if count:
             said.append(
-                f"{count} estimates ILL_CONDITIONED: their 95 % region reaches farther than the longest "
-                f"range of the run ({reach:.3g} m): the ranges do not place them"
+                f"{count} estimates ILL_CONDITIONED: their 95 % region reaches farther than the run's ranges "
+                f"({reach:.3g} m with the anchors' extent): the ranges do not place them"
             )
         bent = wide
     unseen = [_unobserved(b[0]) for b in bent]
@@ -792,9 +792,9 @@ def with_channel_agreement(out: list[Estimates]) -> tuple[list[Estimates], int]:
 
 def _beyond_reach(est: Estimates, reach: float, dims: int) -> tuple[Estimates, int]:
     """OK estimates whose 95 % region (radius ``sqrt(chi2_D(0.95) lam_max)``) reaches farther than
-    ``reach``, the longest range measured, are ILL_CONDITIONED: the region holds places no range of the
-    run came near, so the ranges did not place them (a track after a responder moved 2 m: OK at z = 167 m,
-    sigma_z 133 m, covered by its sigma alone). Also how many were OK."""
+    ``reach``, how far the run's ranges reach (m), are ILL_CONDITIONED: the region holds places no range of
+    the run came near, so the ranges did not place them (a track after a responder moved 2 m: OK at
+    z = 167 m, sigma_z 133 m, covered by its sigma alone). Also how many were OK."""
     if est.covariance.ndim != 4:
         return est, 0
     cov = est.covariance[..., :dims, :dims]

@@ -600,18 +600,23 @@ def _settled(
     from uwbswarm.solvers.minima import SidePrior, settle
     from uwbswarm.solvers.mirror import resolve_side
 
+    placed = None
     if opts.side is not None and not opts.two_d:
+        # Fixes over coplanar anchors of their own: the side prior places them, and their mirror across
+        # those anchors is no other minimum to look for.
+        placed = fix.status == Status.AMBIGUOUS
         pos, status = resolve_side(anchors, fix.positions, fix.status, fix.used, opts.side)
         fix = dataclasses.replace(fix, positions=pos, status=status)
     spread = float(np.hypot(sigma, bias_priors(opts)[0]))
     prior = None if height is not None else SidePrior.of_layout(anchors, spread, opts.side)
-    got = settle(anchors, ranges, fix, sigma, height, prior)
+    got = settle(anchors, ranges, fix, sigma, height, prior, placed)
     for i, count in enumerate((got.moved, got.ambiguous, got.widened, got.unbounded)):
         found[i] += count
     return got.fix
 
 
 def _say_minima(found: list[int], notes: list[str] | None) -> None:
+    """What :func:`_settled` did, in ``notes``."""
     moved, ambiguous, _, unbounded = found  # most covariances widen a little: not said
     if notes is None:
         return

@@ -11,12 +11,13 @@ it (the anchors are not coplanar) nor can a residual test at one degree of freed
 :func:`other_minima` looks for it where it can hide: each OK fix with at most MAX_REDUNDANCY ranges beyond
 the minimum is reflected across the plane of every triple (2-D: pair) of the anchors it used, and each
 image is refined by Levenberg-Marquardt on the same ranges. A refined image outside the fix's own region
-(Mahalanobis distance² above DISTINCT_D2) is another minimum. When one fits better the fix moves there;
-when the better of the two is not LIKELIER times likelier than the other (their chi-square costs differ by
-less than ``2 ln LIKELIER``), no range resolves them and the fix is AMBIGUOUS.
+(Mahalanobis distance² beyond chi-square's DISTINCT_ALPHA point) is another minimum. When one fits better
+the fix moves there; when the better of the two is not LIKELIER times likelier than the other (their
+chi-square costs differ by less than ``2 ln LIKELIER``), no range resolves them and the fix is AMBIGUOUS.
 
-This is a search that no library does for a batch of small problems (scipy's optimisers return one
-minimum per start); it reuses the solvers' own compiled Levenberg-Marquardt loop.
+Written here rather than taken from a library: scipy's optimisers solve one problem per call from one start
+and return one minimum, and these are thousands of 3-unknown problems with a few starts each; the search
+reuses the solvers' own compiled Levenberg-Marquardt loop.
 """
 
 from __future__ import annotations
@@ -32,12 +33,12 @@ from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.estimate import Status
 from uwbswarm.geometry import SigmaLike
 from uwbswarm.solvers._profile import profile_kernel
-from uwbswarm.solvers.gauss_newton import lm_iterate_cost
+from uwbswarm.solvers.gauss_newton import lm_iterate_cost, settled
 from uwbswarm.solvers.linear import mask_patterns
 from uwbswarm.solvers.result import FixResult, Problem, finish, prepare
 
 __all__ = [
-    "DISTINCT_D2",
+    "DISTINCT_ALPHA",
     "LIKELIER",
     "MAX_REDUNDANCY",
     "OtherMinima",
@@ -59,9 +60,9 @@ MAX_REDUNDANCY = 2
 #: differ by at least ``2 ln 99 = 9.19`` (equal prior odds; a wrong choice 1 in 100).
 LIKELIER = 99.0
 
-#: A refined image is another minimum when it lies outside the fix's own 99.9 % region (chi-square(3)); inside
-#: it the covariance already holds it.
-DISTINCT_D2 = float(chdtri(3, 0.001))
+#: A refined image is another minimum when it lies outside the fix's own 99.9 % region (chi-square with
+#: the fix's unknowns as degrees of freedom); inside it the covariance already holds it.
+DISTINCT_ALPHA = 0.001
 
 #: A triple of anchors spans a plane when the area of their triangle is above this (m²); a nearly collinear
 #: triple has no mirror to give.
@@ -143,6 +144,7 @@ def other_minima(
     height: float | None = None,
     *,
     prior: SidePrior | None = None,
+    skip: npt.ArrayLike | None = None,
     max_redundancy: int = MAX_REDUNDANCY,
     max_iter: int = 20,
     tol: float = 1e-6,
@@ -161,17 +163,26 @@ def other_minima(
     prior : SidePrior, optional
         A stated side: images on the other side are not looked at, nor are fixes there (the side prior of
         the caller moves those).
+    skip : (...,) bool, optional
+        Fixes not to search: those a side prior already placed (their anchors coplanar, the mirror across
+        them ruled out by it).
     max_redundancy : int
         Fixes with more ranges beyond the minimum are taken as they are.
     max_iter, tol
         Limits of each image's refinement.
     """
     prob = prepare(anchors, ranges, sigma, height)
-    return _other_minima(prob, fix, prior, max_redundancy, max_iter, tol)
+    return _other_minima(prob, fix, prior, skip, max_redundancy, max_iter, tol)
 
 
 def _other_minima(
-    prob: Problem, fix: FixResult, prior: SidePrior | None, max_redundancy: int, max_iter: int, tol: float
+    prob: Problem,
+    fix: FixResult,
+    prior: SidePrior | None,
+    skip: npt.ArrayLike | None,
+    max_redundancy: int,
+    max_iter: int,
+    tol: float,
 ) -> OtherMinima:
     b, dims = prob.b, prob.dims
     pos = fix.positions.reshape(b, 3)
@@ -186,6 +197,8 @@ def _other_minima(
     look &= (redundancy >= 1) & (redundancy <= max_redundancy)
     if prior is not None:
         look &= prior.allows(np.nan_to_num(pos))
+    if skip is not None:
+        look &= ~np.asarray(skip, dtype=bool).reshape(b)
     rows = np.flatnonzero(look)
     if not len(rows):
         return OtherMinima(fix, none.reshape(fix.status.shape), none.reshape(fix.status.shape), distance)
@@ -208,12 +221,13 @@ def _other_minima(
     sub = prob.rows(rows[own])
     w = np.where(used[rows[own]], sub.weights(), 0.0)
     xi, _, conv, ci = lm_iterate_cost(sub, start, w, max_iter, tol)
+    conv = settled(sub, xi, w, conv)
     # Another minimum: a converged image outside the fix's own region (the cost is flat there, so an image
     # that came back to the fix ends inside it).
     diff = xi - x[own]
     inner = np.linalg.pinv(cov[rows[own], :dims, :dims], hermitian=True)
     d2 = np.einsum("ci,cij,cj->c", diff, inner, diff)
-    other = conv & np.isfinite(ci) & (d2 > DISTINCT_D2)
+    other = conv & np.isfinite(ci) & (d2 > float(chdtri(dims, DISTINCT_ALPHA)))
     if prior is not None:
         other &= prior.allows(prob.to_world(xi))
     if not other.any():
@@ -249,13 +263,14 @@ def _other_minima(
 
 def _moved_to(prob: Problem, fix: FixResult, rows: IntArray, x: FloatArray) -> FixResult:
     """``fix`` with the fixes ``rows`` (flat) re-finished at the internal points ``x``: their residuals,
-    cost, covariance and condition from there."""
+    cost, covariance, condition and condition-judged status from there (the residual test passed at the
+    higher cost it had, so it passes here)."""
     b, m = prob.b, prob.m
     sub = prob.rows(rows)
     used = fix.used.reshape(b, m)[rows]
     again = finish(sub, x, used, fix.status.reshape(b)[rows].copy(), fix.method)
     fields = {}
-    for name in ("positions", "covariance", "residuals", "cost", "condition", "n_used"):
+    for name in ("positions", "covariance", "residuals", "cost", "condition", "n_used", "status"):
         whole = getattr(fix, name)
         flat = whole.reshape(b, *whole.shape[len(fix.status.shape) :]).copy()
         flat[rows] = getattr(again, name).reshape(len(rows), *flat.shape[1:])
@@ -306,10 +321,11 @@ def profile_widened(
     see a direction weakly (the height, with anchors spread little in height against their distance) the
     information changes across the region itself: a fix above the anchors' heights sees its height better
     than a place among them, so the ellipse at a fix that noise lifted by 2 m is 0.4 m tall and the truth is
-    5 sigma off (6 anchors in a 12 x 9 m room, 0.3 m noise: the linear ellipse held 85 % of the errors, the
-    likelihood region 94.5 %). So the cost's profile is scanned along the weakest direction v (the largest
-    eigenvalue lam of the covariance): at each step s the place is re-fitted across v (PROFILE_ITER
-    Gauss-Newton steps), and the region ends where the cost exceeds the fix's by chi2_D(0.95). The
+    5 sigma off (6 anchors in a 12 x 9 m room, 0.3 m noise, tests/solvers/test_minima.py: the linear
+    ellipse held 90.7 % of the errors, the widened one 95.1 %). So the cost's profile is scanned along the
+    weakest direction v (the largest eigenvalue lam of the covariance): at each step s the place is
+    re-fitted across v (PROFILE_ITER Gauss-Newton steps), and the region ends where the cost exceeds the
+    fix's by chi2_D(0.95). The
     projection of a Gaussian's region on v has half-width ``sqrt(chi2_D(0.95) lam)``; where the profile's
     farther side reaches e beyond that, lam becomes ``e² / chi2_D(0.95)`` (covariance ``+= (that - lam) v
     v^T``), so a quadratic cost changes nothing. Fixes whose region runs past PROFILE_REACH linear
@@ -402,11 +418,13 @@ def settle(
     sigma: SigmaLike | None = None,
     height: float | None = None,
     prior: SidePrior | None = None,
+    skip: npt.ArrayLike | None = None,
 ) -> Settled:
-    """:func:`other_minima`, then :func:`profile_widened`: per-epoch fixes whose status and covariance say
-    what their ranges' cost says beyond its quadratic part. The estimators that output fixes call this."""
+    """:func:`other_minima` (``prior``, ``skip`` as there), then :func:`profile_widened`: per-epoch fixes
+    whose status and covariance say what their ranges' cost says beyond its quadratic part. ``solve``'s
+    windowed and epoch fixes and ``live``'s fixes are settled so."""
     prob = prepare(anchors, ranges, sigma, height)
-    got = _other_minima(prob, fix, prior, MAX_REDUNDANCY, 20, 1e-6)
+    got = _other_minima(prob, fix, prior, skip, MAX_REDUNDANCY, 20, 1e-6)
     wide = _profile_widened(prob, got.fix)
     return Settled(
         wide.fix,

@@ -543,7 +543,8 @@ def _robust_chunk(prob: Problem, x0: FloatArray | None, o: _Options) -> FixResul
             used[fail] = ue
             conv[fail] = True
     finite = finite_rows(x)
-    conv = settled(prob, x, np.where(used, w, 0.0), conv)
+    if o.kind is Loss.AUTO:  # least squares: its cost is the one the decrement measures (not an IRLS loss)
+        conv = settled(prob, x, np.where(used, w, 0.0), conv)
     status[(status == _OK) & ~conv & finite] = FixStatus.NOT_CONVERGED
     return finish(
         prob, x, used & finite[:, None], status, f"robust-{o.kind.value}", iterations=iters, converged=conv
