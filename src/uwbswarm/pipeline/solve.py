@@ -22,7 +22,8 @@ in :attr:`SolveRun.notes`:
 * output rate of asynchronous input: one row per median interval between two ranges of the same link (the
   rate at which the slowest part of the problem is renewed);
 * window ``max_age``: 1.5 median link intervals, so that each link is in the window once despite a jitter of
-  up to half a period.
+  up to half a period; or, for irregular or mixed-rate links, the age within which each link's latest range
+  lies 95 % of the time (at most 5 median intervals).
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ from uwbswarm.pipeline.inputs import (
 )
 from uwbswarm.pipeline.options import DEFAULT_MAX_GAP_S, ChannelMode, SolveOptions, TrackMode
 from uwbswarm.pipeline.quality import bias_priors, table_bias_priors
-from uwbswarm.solvers.window import median_link_period
+from uwbswarm.solvers.window import latest_age, median_link_period
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -84,6 +85,12 @@ __all__ = [
 
 #: Window length in median link intervals (see the module docstring).
 MAX_AGE_PERIODS = 1.5
+#: ... or, where links range irregularly or at mixed rates, the age within which a link's latest range lies
+#: this share of the time (:func:`uwbswarm.solvers.window.latest_age`), up to MAX_AGE_CAP_PERIODS median
+#: periods: windows of 1.5 median periods held every anchor of 4 in 11 % of rows under Poisson timing, and
+#: 1 of 1483 where two of four links ranged at 5 Hz and two at 25 Hz (a track then had no fix to check it).
+WINDOW_SHARE = 0.95
+MAX_AGE_CAP_PERIODS = 5.0
 #: Distinct known heights of a 2-D per-fix solve up to which each height is solved exactly on its own; more
 #: (a barometer's heights) are solved at once on horizontal distances (see ``_fixes_projected``).
 MAX_HEIGHT_LEVELS = 16
@@ -517,8 +524,17 @@ def rate_and_age(t: FloatArray, links: IntArray, opts: SolveOptions, notes: list
     if opts.max_age is not None:
         max_age = opts.max_age
     else:
-        max_age = MAX_AGE_PERIODS * float(period)  # type: ignore[arg-type]
-        notes.append(f"window max age {max_age * 1e3:.0f} ms ({MAX_AGE_PERIODS} median link periods)")
+        assert period is not None  # (checked above)
+        max_age = MAX_AGE_PERIODS * period
+        held = latest_age(t, links, WINDOW_SHARE, MAX_AGE_CAP_PERIODS * period)
+        if held is not None and held > max_age:
+            max_age = held
+            notes.append(
+                f"window max age {max_age * 1e3:.0f} ms (each link's latest range that young "
+                f"{WINDOW_SHARE:.0%} of the time: irregular or mixed link rates)"
+            )
+        else:
+            notes.append(f"window max age {max_age * 1e3:.0f} ms ({MAX_AGE_PERIODS} median link periods)")
     return out_period, max_age
 
 
@@ -561,7 +577,9 @@ def _fixes(
     n, k = ranges.shape[:2]
     levels = np.unique(heights[np.isfinite(heights)])
     if len(levels) > MAX_HEIGHT_LEVELS:
-        return _fixes_projected(anchors, ranges, heights, opts, sigma)
+        out = _fixes_projected(anchors, ranges, heights, opts, sigma, found)
+        _say_minima(found, notes)
+        return out
     pos = np.full((n, k, 3), np.nan)
     cov = np.full((n, k, 3, 3), np.nan)
     used = np.zeros((n, k), np.int64)
@@ -587,7 +605,7 @@ def _settled(
     ranges: FloatArray,
     fix: FixResult,
     opts: SolveOptions,
-    sigma: float,
+    sigma: float | FloatArray,
     height: float | None,
     found: list[int],
 ) -> FixResult:
@@ -607,8 +625,9 @@ def _settled(
         placed = fix.status == Status.AMBIGUOUS
         pos, status = resolve_side(anchors, fix.positions, fix.status, fix.used, opts.side)
         fix = dataclasses.replace(fix, positions=pos, status=status)
-    spread = float(np.hypot(sigma, bias_priors(opts)[0]))
-    prior = None if height is not None else SidePrior.of_layout(anchors, spread, opts.side)
+    prior = None
+    if height is None:
+        prior = SidePrior.of_layout(anchors, float(np.hypot(sigma, bias_priors(opts)[0])), opts.side)
     got = settle(anchors, ranges, fix, sigma, height, prior, placed)
     for i, count in enumerate((got.moved, got.ambiguous, got.widened, got.unbounded)):
         found[i] += count
@@ -639,14 +658,20 @@ def _say_minima(found: list[int], notes: list[str] | None) -> None:
 
 
 def _fixes_projected(
-    anchors: FloatArray, ranges: FloatArray, heights: FloatArray, opts: SolveOptions, sigma: float
+    anchors: FloatArray,
+    ranges: FloatArray,
+    heights: FloatArray,
+    opts: SolveOptions,
+    sigma: float,
+    found: list[int],
 ) -> tuple[FloatArray, FloatArray, IntArray, IntArray, str]:
     """2-D fixes with a known height per fix in one batched solve.
 
     With the height h known, a range r to anchor a carries the horizontal distance
     ``rho = sqrt(r² - (h - a_z)²)`` to the anchor's foot point; to first order its noise is ``sigma r / rho``.
     Solving the horizontal problem (anchors at z = 0, height 0) with those sigmas is the 2-D fix of every
-    row at once, whatever its height (a loop over distinct heights would call the solver once per fix).
+    row at once, whatever its height (a loop over distinct heights would call the solver once per fix);
+    its fixes are settled as the others (:func:`_settled`; ``found`` counts).
     """
     from uwbswarm.solvers import solve
 
@@ -657,6 +682,7 @@ def _fixes_projected(
         sig = np.where(np.isfinite(rho), sigma * ranges / np.maximum(rho, 1e-3), sigma)
     flat = np.column_stack([anchors[:, :2], np.zeros(len(anchors))])
     fix = solve(flat, rho, method=opts.method, sigma=sig, height=0.0)
+    fix = _settled(flat, rho, fix, dataclasses.replace(opts, side=None), sig, 0.0, found)
     pos = fix.positions.copy()
     pos[..., 2] = np.where(np.isfinite(pos[..., 0]), heights, np.nan)
     return pos, fix.covariance, fix.n_used, fix.status, fix.method

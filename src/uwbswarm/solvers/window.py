@@ -15,7 +15,7 @@ import numpy.typing as npt
 from uwbswarm.arrays import FloatArray
 from uwbswarm.errors import ConfigError
 
-__all__ = ["latest_in_window", "link_intervals", "median_link_period"]
+__all__ = ["latest_age", "latest_in_window", "link_intervals", "median_link_period"]
 
 #: Query x link cells up to which :func:`latest_in_window` answers in one vectorised search (8 MB of
 #: float64 per array); larger calls (a long offline run's output grid) go link by link.
@@ -102,3 +102,29 @@ def median_link_period(times: npt.ArrayLike, links: npt.ArrayLike) -> float | No
     dt = link_intervals(times, links)
     dt = dt[dt > 0]
     return float(np.median(dt)) if len(dt) else None
+
+
+def latest_age(times: npt.ArrayLike, links: npt.ArrayLike, share: float, cap: float) -> float | None:
+    """The age (s) within which a link's latest range lies at a ``share`` of all instants, pooled over the
+    links, but at most ``cap``; None when no link has two ranges apart.
+
+    At a random instant inside a gap g since the last range, the latest range is younger than a with chance
+    ``min(a, g) / g``; over a run of gaps g_i, the share of time its latest range is older than a is
+    ``sum_i max(g_i - a, 0) / sum_i g_i`` (the backward recurrence time of the ranges' renewal process).
+    Regular links give ``a = share x period``; Poisson ones ``-ln(1 - share)`` mean gaps (3.0 at 95 %, or
+    4.3 median gaps, where a window of 1.5 median gaps misses a link 35 % of the time); a slow link among
+    fast ones counts for its share of the time. The cap keeps outages (gaps of seconds) from setting it.
+    """
+    gaps = link_intervals(times, links)
+    gaps = gaps[gaps > 0]
+    if not len(gaps):
+        return None
+    total = float(gaps.sum())
+    lo, hi = 0.0, float(gaps.max())
+    for _ in range(60):  # bisection on the monotone share older than a
+        mid = 0.5 * (lo + hi)
+        if float(np.maximum(gaps - mid, 0.0).sum()) / total > 1.0 - share:
+            lo = mid
+        else:
+            hi = mid
+    return min(hi, cap)

@@ -17,6 +17,7 @@ import numpy.typing as npt
 from uwbswarm.arrays import BoolArray, FloatArray, IntArray
 from uwbswarm.estimate import Status
 from uwbswarm.solvers import FixResult, solve
+from uwbswarm.solvers.minima import SidePrior, other_minima
 from uwbswarm.solvers.mirror import TrackMirror, reflect_across, resolve_side
 from uwbswarm.solvers.window import latest_in_window
 
@@ -69,6 +70,11 @@ class WindowedFixes:
         # the tracker's :func:`track_mirror` of these anchors and options.
         self.mirror = mirror
         self.flat = self.mirror is not None
+        self._prior = (
+            None
+            if mirror is None or mirror.side is None
+            else SidePrior(mirror.point, mirror.normal, 1.0 if mirror.side == "above" else -1.0)
+        )
         self.per_tag = [np.flatnonzero(stream.tag == k) for k in range(n_tags)]
         self.stream = stream
         # First fixes found, by (tag, time from): trackers at other q that share these fixes ask again.
@@ -110,6 +116,16 @@ class WindowedFixes:
         for h in np.unique(heights) if heights is not None else [None]:
             sel = np.ones(n, bool) if h is None else heights == h
             fix = solve(self.anchors, snap[sel], sigma=self.sigma, height=None if h is None else float(h))
+            # A start of few ranges may sit in the other valley (a window of 4 of 6 anchors, the tag near the
+            # plane of three): moved to the better one, or AMBIGUOUS, as solve's fixes are.
+            fix = other_minima(
+                self.anchors,
+                snap[sel],
+                fix,
+                self.sigma,
+                None if h is None else float(h),
+                prior=self._prior if h is None else None,
+            ).fix
             good, fcov, bad = _start_quality(fix, 2 if h is not None else 3, opts.max_age, with_mirror=True)
             p, status = fix.positions, fix.status
             if opts.side is not None:
