@@ -636,6 +636,11 @@ def _spread(
     return float(np.sqrt(max(square, 0.0))) / float(np.sqrt(max(redundancy, 1e-3)))
 
 
+#: Fewest links :func:`fitted_link_spread` reads a spread from: four anchors of one tag. What it reads is
+#: these links' own levels, whose spread the floor needs (not a population's, which four links would tell
+#: poorly); the whitened test says whether the levels are there at all. (With 4 anchors and links 0.3 m
+#: apart the smoother's regions held 48 % of the errors, nothing said, at the 0.1 m floor.)
+FITTED_MIN_LINKS = 4
 #: False-alarm rate of :func:`fitted_link_spread`'s test that its levels scatter beyond their noise.
 FITTED_SPREAD_ALPHA = 0.01
 #: Fixes per chunk of :func:`fitted_link_spread`'s projectors (a chunk holds F x n² of them: 4096 fixes of
@@ -683,7 +688,7 @@ def fitted_link_spread(
     r, u = residuals[ok][keep], directions[ok][keep]
     link_ids, li = np.unique(links[ok][keep], return_inverse=True)
     n_links = len(link_ids)
-    if n_links < LINK_SPREAD_MIN_LINKS:
+    if n_links < FITTED_MIN_LINKS:
         return None
     _, fi = np.unique(fi[keep], return_inverse=True)
     n_fix = int(fi.max()) + 1
@@ -729,7 +734,7 @@ def fitted_link_spread(
     owner[li] = tags[ok][keep]
     _, g, n = np.unique(owner, return_inverse=True, return_counts=True)
     several = n[g] > 1
-    if int(several.sum()) < LINK_SPREAD_MIN_LINKS:
+    if int(several.sum()) < FITTED_MIN_LINKS:
         return None
     centre = np.eye(n_links) - (g[:, None] == g[None, :]) / n[g][:, None]
     centred = centre @ level

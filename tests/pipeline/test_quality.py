@@ -413,7 +413,7 @@ def test_an_anchor_surveyed_off_its_place_widens_the_tracks_floor() -> None:
         inside += int((d2 <= chi2.ppf(0.95, 3)).sum())
         count += int(ok.sum())
         notes += run.notes
-    assert any("levels (over each 1 s) scatter" in n and "off its surveyed place" in n for n in notes), notes
+    assert any("levels" in n and "scatter" in n and "off its surveyed place" in n for n in notes), notes
     assert count > 2000 and inside / count >= 0.9, inside / count
     # The timed spread itself: 4 links whose levels swing +-0.3 m, a quarter period apart (their mean, the
     # tag's level, stays 0), under white noise 0.1 m. Steady, each link's level is 0.
@@ -561,25 +561,30 @@ def test_a_region_that_reaches_past_every_range_is_not_ok() -> None:
 
 
 def test_links_slower_than_the_default_window_are_named() -> None:
-    """Three links at 25 Hz, five at 5 Hz: the default window (1.5 median link periods, 60 ms) misses the
-    slow ones most of the time, so many rows are TOO_FEW_RANGES; the notes say which rate and what to do."""
+    """Three links at 25 Hz, five at 5 Hz: windows of 1.5 median link periods (60 ms) missed the slow ones,
+    and most rows were TOO_FEW_RANGES; the default window now holds each link's latest range 95 % of the
+    time and says so. Links at 1 Hz are beyond its cap (5 median periods): the notes name their rate."""
     rng = np.random.default_rng(9)
-    rows = []
-    for m in range(8):
-        period = 0.04 if m < 3 else 0.2
-        t = rng.uniform(0, period) + period * np.arange(int(20 / period))
-        r = np.linalg.norm(loop(t) - BOX[m], axis=1) + rng.normal(0, 0.1, t.size)
-        rows.append(pd.DataFrame({"t": t, "tag_id": 1, "anchor_id": m + 1, "range_m": r}))
-    table = RangeTable.from_frame(pd.concat(rows, ignore_index=True))
-    run = solve_ranges(Anchors(np.arange(1, 9), BOX), table, options=SolveOptions(track="none"))
+
+    def table(slow: float) -> RangeTable:
+        rows = []
+        for m in range(8):
+            period = 0.04 if m < 3 else slow
+            t = rng.uniform(0, period) + period * np.arange(int(20 / period))
+            r = np.linalg.norm(loop(t) - BOX[m], axis=1) + rng.normal(0, 0.1, t.size)
+            rows.append(pd.DataFrame({"t": t, "tag_id": 1, "anchor_id": m + 1, "range_m": r}))
+        return RangeTable.from_frame(pd.concat(rows, ignore_index=True))
+
+    anchors = Anchors(np.arange(1, 9), BOX)
+    run = solve_ranges(anchors, table(0.2), options=SolveOptions(track="none"))
+    assert np.mean(run.estimates[0].status[:, 0] == Status.TOO_FEW_RANGES) < 0.05
+    assert any("latest range that young 95% of the time" in n for n in run.notes), run.notes
+    assert not any("links range every" in n for n in run.notes)
+    run = solve_ranges(anchors, table(1.0), options=SolveOptions(track="none"))
     status = run.estimates[0].status[:, 0]
     assert np.mean(status == Status.TOO_FEW_RANGES) > 0.3
-    said = [n for n in run.notes if "links range every 200 ms, longer than the window's max age 60 ms" in n]
+    said = [n for n in run.notes if "links range every 1000 ms, longer than the window's max age 200 ms" in n]
     assert len(said) == 1 and "--max-age S" in said[0], run.notes
-    wide = SolveOptions(track="none", max_age=0.25)
-    wider = solve_ranges(Anchors(np.arange(1, 9), BOX), table, options=wide)
-    assert np.mean(wider.estimates[0].status[:, 0] == Status.TOO_FEW_RANGES) < 0.05
-    assert not any("links range every" in n for n in wider.notes)
 
 
 def test_a_channel_that_the_other_channels_contradict_is_inconsistent() -> None:
