@@ -562,7 +562,7 @@ def test_a_region_that_reaches_past_every_range_is_not_ok() -> None:
 
 def test_links_slower_than_the_default_window_are_named() -> None:
     """Three links at 25 Hz, five at 5 Hz: windows of 1.5 median link periods (60 ms) missed the slow ones,
-    and most rows were TOO_FEW_RANGES; the default window now holds each link's latest range 95 % of the
+    and most rows were TOO_FEW_RANGES; the default window now holds each link's latest range 90 % of the
     time and says so. Links at 1 Hz are beyond its cap (5 median periods): the notes name their rate."""
     rng = np.random.default_rng(9)
 
@@ -578,7 +578,7 @@ def test_links_slower_than_the_default_window_are_named() -> None:
     anchors = Anchors(np.arange(1, 9), BOX)
     run = solve_ranges(anchors, table(0.2), options=SolveOptions(track="none"))
     assert np.mean(run.estimates[0].status[:, 0] == Status.TOO_FEW_RANGES) < 0.05
-    assert any("latest range that young 95% of the time" in n for n in run.notes), run.notes
+    assert any("latest range that young 90% of the time" in n for n in run.notes), run.notes
     assert not any("links range every" in n for n in run.notes)
     run = solve_ranges(anchors, table(1.0), options=SolveOptions(track="none"))
     status = run.estimates[0].status[:, 0]

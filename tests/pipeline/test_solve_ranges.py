@@ -18,6 +18,7 @@ from uwbswarm.errors import ConfigError, DatasetError
 from uwbswarm.estimate import Estimates, Status
 from uwbswarm.io.tables import Anchors, InterRangeTable, RangeTable
 from uwbswarm.pipeline import SolveOptions, SolveRun, solve_ranges
+from uwbswarm.solvers.window import latest_age
 
 ANCHORS_M = np.array(
     [
@@ -153,7 +154,12 @@ def test_windowed_fixes_at_the_derived_rate(scene: tuple[pd.DataFrame, dict[str,
     assert hz == pytest.approx(1.0 / period, rel=1e-3)
     window_note = next(n for n in run.notes if "window" in n and "ms" in n and "max age" in n)
     ms = float(re.search(r"([0-9.]+) ms", window_note).group(1))  # type: ignore[union-attr]
-    assert ms == pytest.approx(1.5 * period * 1e3, abs=0.5)
+    # 1.5 median link periods, or (jittered links with dropouts) the age within which each link's latest
+    # range lies 90 % of the time.
+    links = frame["tag_id"].to_numpy() * 100 + frame["anchor_id"].to_numpy()
+    held = latest_age(frame["t"].to_numpy(), links, 0.9, 5.0 * period)
+    assert held is not None
+    assert ms == pytest.approx(max(1.5 * period, held) * 1e3, abs=0.5)
     assert run.counts["ranges"] == len(frame)
 
 

@@ -23,7 +23,7 @@ in :attr:`SolveRun.notes`:
   rate at which the slowest part of the problem is renewed);
 * window ``max_age``: 1.5 median link intervals, so that each link is in the window once despite a jitter of
   up to half a period; or, for irregular or mixed-rate links, the age within which each link's latest range
-  lies 95 % of the time (at most 5 median intervals).
+  lies 90 % of the time (at most 5 median intervals).
 """
 
 from __future__ import annotations
@@ -88,8 +88,10 @@ MAX_AGE_PERIODS = 1.5
 #: ... or, where links range irregularly or at mixed rates, the age within which a link's latest range lies
 #: this share of the time (:func:`uwbswarm.solvers.window.latest_age`), up to MAX_AGE_CAP_PERIODS median
 #: periods: windows of 1.5 median periods held every anchor of 4 in 11 % of rows under Poisson timing, and
-#: 1 of 1483 where two of four links ranged at 5 Hz and two at 25 Hz (a track then had no fix to check it).
-WINDOW_SHARE = 0.95
+#: 1 of 1483 where two of four links ranged at 5 Hz and two at 25 Hz (a track then had no fix to check it);
+#: now 66 % and 63 %. At 95 % jittered links with 10 % dropouts got windows of 2 periods, whose staler ranges
+#: failed more residual tests; 90 % keeps them at 1.5.
+WINDOW_SHARE = 0.9
 MAX_AGE_CAP_PERIODS = 5.0
 #: Distinct known heights of a 2-D per-fix solve up to which each height is solved exactly on its own; more
 #: (a barometer's heights) are solved at once on horizontal distances (see ``_fixes_projected``).
