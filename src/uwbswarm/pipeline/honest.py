@@ -243,8 +243,13 @@ def _measured_link_prior(
     links = g.tag * len(anchors) + g.anchor
     spread = link_spread(resid, links, g.tag, redundancy, g.t)
     how = "steady levels" if g.t is None else f"levels (over each {LINK_SEGMENT_S:g} s)"
-    if dims == 3:
+    from uwbswarm.solvers.mirror import track_mirror
+
+    if dims == 3 and track_mirror(anchors, float(np.hypot(DEFAULT_SIGMA_M, link)), None) is None:
         # The steady levels fitted with the fixes' positions too: a fix absorbs much of its links' biases.
+        # Not over coplanar or nearly flat anchors: there a bias common to the links is nearly the height's
+        # own pattern, the levels' common part is barely determined, and the floor over 4 floor anchors
+        # read 0.35 m for links 0.1 m apart.
         pos, fix = range_fits(g, probe, tags, used=True)
         with np.errstate(invalid="ignore", divide="ignore"):
             towards = pos - anchors[g.anchor]
