@@ -536,6 +536,8 @@ def test_the_default_side_of_anchors_at_ceiling_height_asks() -> None:
         Anchors(np.arange(1, 5), square), RangeTable.from_frame(frame), options=SolveOptions(side="below")
     )
     assert not any("on a ceiling" in n for n in below.notes)
+    # A stated side is said too: nothing in the ranges checks it.
+    assert any("tags are taken below it, as --side states" in n for n in below.notes), below.notes
 
 
 def test_a_region_that_reaches_past_every_range_is_not_ok() -> None:

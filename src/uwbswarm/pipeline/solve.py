@@ -395,9 +395,18 @@ CEILING_Z_M = 2.0
 
 def _default_side(anchors: Anchors, opts: SolveOptions, notes: list[str]) -> SolveOptions:
     """With every anchor in one horizontal plane and no ``side`` given, tags are taken above it
-    (:func:`uwbswarm.solvers.mirror.default_side`); said in the notes, and ``side`` overrides it."""
-    from uwbswarm.solvers.mirror import default_side
+    (:func:`uwbswarm.solvers.mirror.default_side`); said in the notes, and ``side`` overrides it (said
+    too: nothing in the ranges checks it)."""
+    from uwbswarm.solvers.mirror import Side, default_side
 
+    if opts.side is not None and not opts.two_d and default_side(anchors.positions) is not None:
+        # A stated side decides every mirror of this layout, and the ranges cannot check it: say so.
+        notes.append(
+            f"all anchors lie in one horizontal plane: tags are taken {Side.parse(opts.side).value} it, as "
+            "--side states "
+            "(the ranges cannot tell the sides apart)"
+        )
+        return opts
     if opts.side is not None or opts.two_d or default_side(anchors.positions) is None:
         return opts
     height = float(np.mean(anchors.positions[:, 2]))
