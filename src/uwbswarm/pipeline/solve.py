@@ -403,8 +403,7 @@ def _default_side(anchors: Anchors, opts: SolveOptions, notes: list[str]) -> Sol
         # A stated side decides every mirror of this layout, and the ranges cannot check it: say so.
         notes.append(
             f"all anchors lie in one horizontal plane: tags are taken {Side.parse(opts.side).value} it, as "
-            "--side states "
-            "(the ranges cannot tell the sides apart)"
+            "--side states (the ranges cannot tell the sides apart)"
         )
         return opts
     if opts.side is not None or opts.two_d or default_side(anchors.positions) is None:

@@ -192,6 +192,7 @@ def _other_minima(
     cost = fix.cost.reshape(b)
     none = np.zeros(b, dtype=bool)
     distance = np.full(b, np.nan)
+    unchanged = OtherMinima(fix, none.reshape(fix.status.shape), none.reshape(fix.status.shape), distance)
     redundancy = used.sum(axis=1) - dims
     look = (status == Status.OK) & np.isfinite(pos).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
     look &= (redundancy >= 1) & (redundancy <= max_redundancy)
@@ -201,7 +202,7 @@ def _other_minima(
         look &= ~np.asarray(skip, dtype=bool).reshape(b)
     rows = np.flatnonzero(look)
     if not len(rows):
-        return OtherMinima(fix, none.reshape(fix.status.shape), none.reshape(fix.status.shape), distance)
+        return unchanged
     x = prob.from_world(pos[rows])
     pats, inv = mask_patterns(used[rows])
     owner, images = [], []
@@ -215,7 +216,7 @@ def _other_minima(
         owner.append(np.repeat(mine, len(point)))
         images.append(image.reshape(-1, dims))
     if not owner:
-        return OtherMinima(fix, none.reshape(fix.status.shape), none.reshape(fix.status.shape), distance)
+        return unchanged
     own = np.concatenate(owner)
     start = np.concatenate(images)
     sub = prob.rows(rows[own])
@@ -231,7 +232,7 @@ def _other_minima(
     if prior is not None:
         other &= prior.allows(prob.to_world(xi))
     if not other.any():
-        return OtherMinima(fix, none.reshape(fix.status.shape), none.reshape(fix.status.shape), distance)
+        return unchanged
     # The best other minimum of each fix.
     best = np.full(len(rows), np.inf)
     np.minimum.at(best, own[other], ci[other])
@@ -325,11 +326,11 @@ def profile_widened(
     ellipse held 90.7 % of the errors, the widened one 95.1 %). So the cost's profile is scanned along the
     weakest direction v (the largest eigenvalue lam of the covariance): at each step s the place is
     re-fitted across v (PROFILE_ITER Gauss-Newton steps), and the region ends where the cost exceeds the
-    fix's by chi2_D(0.95). The
-    projection of a Gaussian's region on v has half-width ``sqrt(chi2_D(0.95) lam)``; where the profile's
-    farther side reaches e beyond that, lam becomes ``e² / chi2_D(0.95)`` (covariance ``+= (that - lam) v
-    v^T``), so a quadratic cost changes nothing. Fixes whose region runs past PROFILE_REACH linear
-    half-widths are ILL_CONDITIONED (the scan does not say how far it runs).
+    fix's by chi2_D(0.95). The projection of a Gaussian's region on v has half-width
+    ``sqrt(chi2_D(0.95) lam)``; where the profile's farther side reaches e beyond that, lam becomes
+    ``e² / chi2_D(0.95)`` (covariance ``+= (that - lam) v v^T``), so a quadratic cost changes nothing.
+    Fixes whose region runs past PROFILE_REACH linear half-widths are ILL_CONDITIONED (the scan does not
+    say how far it runs).
     """
     return _profile_widened(prepare(anchors, ranges, sigma, height), fix)
 
