@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -36,6 +37,9 @@ from uwbswarm.solvers._profile import profile_kernel
 from uwbswarm.solvers.gauss_newton import lm_iterate_cost, settled
 from uwbswarm.solvers.linear import mask_patterns
 from uwbswarm.solvers.result import FixResult, Problem, finish, prepare
+
+if TYPE_CHECKING:
+    from uwbswarm.solvers.mirror import TrackMirror
 
 __all__ = [
     "DISTINCT_ALPHA",
@@ -83,12 +87,19 @@ class SidePrior:
         """The side prior that resolves the anchors' own mirror (:func:`uwbswarm.solvers.mirror.track_mirror`
         at range deviation ``sigma``, m): the stated side of coplanar or nearly flat anchors, or ABOVE a
         nearly flat horizontal layout; None where there is none."""
-        from uwbswarm.solvers.mirror import Side, track_mirror
+        from uwbswarm.solvers.mirror import track_mirror
 
-        mirror = track_mirror(anchors, sigma, side)
+        return cls.of_mirror(track_mirror(anchors, sigma, side))
+
+    @classmethod
+    def of_mirror(cls, mirror: TrackMirror | None) -> SidePrior | None:
+        """The side prior of a tracker's mirror (:class:`uwbswarm.solvers.mirror.TrackMirror`), or None
+        where it has no side (or there is no mirror)."""
+        from uwbswarm.solvers.mirror import Side
+
         if mirror is None or mirror.side is None:
             return None
-        return cls(mirror.point, mirror.normal, 1.0 if mirror.side is Side.ABOVE else -1.0)
+        return cls(mirror.point, mirror.normal, 1.0 if Side.parse(mirror.side) is Side.ABOVE else -1.0)
 
     def allows(self, positions: FloatArray) -> BoolArray:
         """(B,) bool: positions (B, 3) on the stated side (or on the plane)."""

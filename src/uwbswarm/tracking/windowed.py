@@ -70,11 +70,7 @@ class WindowedFixes:
         # the tracker's :func:`track_mirror` of these anchors and options.
         self.mirror = mirror
         self.flat = self.mirror is not None
-        self._prior = (
-            None
-            if mirror is None or mirror.side is None
-            else SidePrior(mirror.point, mirror.normal, 1.0 if mirror.side == "above" else -1.0)
-        )
+        self._prior = SidePrior.of_mirror(mirror)
         self.per_tag = [np.flatnonzero(stream.tag == k) for k in range(n_tags)]
         self.stream = stream
         # First fixes found, by (tag, time from): trackers at other q that share these fixes ask again.
