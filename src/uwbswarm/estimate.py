@@ -627,13 +627,18 @@ def _spread(
     mean = np.bincount(g, weights=level) / n
     dof = (n_links / np.maximum(n_links - 1.0, 1.0))[several]
     centred = (level - mean[g])[several] * np.sqrt(dof)
-    noise = noise[several] * dof
+    return _trimmed_spread(centred, noise[several] * dof) / float(np.sqrt(max(redundancy, 1e-3)))
+
+
+def _trimmed_spread(centred: FloatArray, noise: FloatArray) -> float:
+    """The root mean square of levels ``centred`` about their tags' (L,) m, less their noise variances
+    ``noise`` (L,) m², over those within :data:`NOISE_TRIM` robust deviations (as :func:`noise_scale`: a
+    link seen through a wall is not a level); 0 where the noise holds it all."""
     robust = 1.4826 * float(np.median(np.abs(centred)))
-    inside = np.abs(centred) <= NOISE_TRIM * robust  # as noise_scale: a link seen through a wall
+    inside = np.abs(centred) <= NOISE_TRIM * robust
     if not inside.any():
         inside[:] = True
-    square = float(np.mean(centred[inside] ** 2) - np.mean(noise[inside]))
-    return float(np.sqrt(max(square, 0.0))) / float(np.sqrt(max(redundancy, 1e-3)))
+    return float(np.sqrt(max(float(np.mean(centred[inside] ** 2) - np.mean(noise[inside])), 0.0)))
 
 
 #: Fewest links :func:`fitted_link_spread` reads a spread from: four anchors of one tag. What it reads is
@@ -750,12 +755,7 @@ def fitted_link_spread(
         return 0.0
     noise = np.diag(spread_cov)
     dof_tag = (n / np.maximum(n - 1.0, 1.0))[g]
-    centred, noise = (centred * np.sqrt(dof_tag))[several], (noise * dof_tag)[several]
-    robust = 1.4826 * float(np.median(np.abs(centred)))
-    inside = np.abs(centred) <= NOISE_TRIM * robust
-    if not inside.any():
-        inside[:] = True
-    return float(np.sqrt(max(float(np.mean(centred[inside] ** 2) - np.mean(noise[inside])), 0.0)))
+    return _trimmed_spread((centred * np.sqrt(dof_tag))[several], (noise * dof_tag)[several])
 
 
 class OnlineNoiseScale:

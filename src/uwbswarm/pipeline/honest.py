@@ -148,7 +148,8 @@ def solve_honestly(
                 if fixes is None:
                     fixes = solve_fixes(g, at)
                 probe = sided(fixes, at)
-                resid = range_residuals(g, probe, tags, anchors.positions)
+                fits = range_fits(g, probe, tags, used=True)
+                resid = range_residuals(g, probe, tags, anchors.positions, fits)
                 pooled, links = resid, g.tag * len(anchors.ids) + g.anchor
                 if len(g.inter_r) and g.key == "epoch":  # a joint solve: its inter-tag ranges hold redundancy
                     pooled, links, redundancy = with_inter_residuals(g, probe, tags, resid, dims)
@@ -172,7 +173,7 @@ def solve_honestly(
                     # A table's rows leave what they measured (or, where a calibration determined nothing,
                     # the prior): the links' spread, measured after its offsets, may show more is left.
                     opts, raised = _measured_link_prior(
-                        opts, resid, g, anchors.positions, redundancy, probe, tags, dims
+                        opts, resid, g, anchors.positions, redundancy, fits, dims
                     )
                     said.extend(raised)
             if at != sigma:
@@ -223,8 +224,7 @@ def _measured_link_prior(
     g: RangeGroup,
     anchors: FloatArray,
     redundancy: float,
-    probe: list[Estimates],
-    tags: IntArray,
+    fits: tuple[FloatArray, IntArray],
     dims: int,
 ) -> tuple[SolveOptions, list[str]]:
     """``opts`` with the per-link bias prior raised to the links' measured spread
@@ -250,7 +250,7 @@ def _measured_link_prior(
         # Not over coplanar or nearly flat anchors: there a bias common to the links is nearly the height's
         # own pattern, the levels' common part is barely determined, and the floor over 4 floor anchors
         # read 0.35 m for links 0.1 m apart.
-        pos, fix = range_fits(g, probe, tags, used=True)
+        pos, fix = fits  # (range_fits of the residuals' fixes)
         with np.errstate(invalid="ignore", divide="ignore"):
             towards = pos - anchors[g.anchor]
             towards /= np.linalg.norm(towards, axis=1, keepdims=True)

@@ -170,7 +170,11 @@ def range_fits(
 
 
 def range_residuals(
-    g: RangeGroup, estimates: list[Estimates], tags: IntArray, anchors: FloatArray
+    g: RangeGroup,
+    estimates: list[Estimates],
+    tags: IntArray,
+    anchors: FloatArray,
+    fits: tuple[FloatArray, npt.NDArray[np.int64]] | None = None,
 ) -> FloatArray:
     """Measured range minus the distance from the estimate that used it to its anchor, (R,) m (NaN: none).
 
@@ -181,8 +185,9 @@ def range_residuals(
     it for the bias, a range meets fixes that did not use it, and the correction inflated its whole error by
     ``sqrt(n / (n - 3))``: the scale read 1.25x the truth with 8 anchors and 1.6-1.9x with 4
     (``benchmarks/bench_honesty.py`` flights, noise 0.1-0.15 m); now 0.98-1.01x, and 0.95-1.0x over a ground
-    robot's coplanar responders (``benchmarks/bench_platform.py`` scenes, with :func:`fit_redundancy`)."""
-    pos, _ = range_fits(g, estimates, tags, used=True)
+    robot's coplanar responders (``benchmarks/bench_platform.py`` scenes, with :func:`fit_redundancy`).
+    ``fits``: :func:`range_fits` with ``used=True`` of these estimates, where the caller has them."""
+    pos, _ = range_fits(g, estimates, tags, used=True) if fits is None else fits
     out: FloatArray = g.r - np.linalg.norm(pos - anchors[g.anchor], axis=1)
     return out
 

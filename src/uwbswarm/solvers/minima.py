@@ -68,6 +68,10 @@ LIKELIER = 99.0
 #: the fix's unknowns as degrees of freedom); inside it the covariance already holds it.
 DISTINCT_ALPHA = 0.001
 
+#: Limits of each image's Levenberg-Marquardt refit: the solvers' own defaults (iterations, step in m).
+REFIT_ITER = 20
+REFIT_TOL_M = 1e-6
+
 #: A triple of anchors spans a plane when the area of their triangle is above this (m²); a nearly collinear
 #: triple has no mirror to give.
 MIN_AREA_M2 = 1e-3
@@ -157,8 +161,8 @@ def other_minima(
     prior: SidePrior | None = None,
     skip: npt.ArrayLike | None = None,
     max_redundancy: int = MAX_REDUNDANCY,
-    max_iter: int = 20,
-    tol: float = 1e-6,
+    max_iter: int = REFIT_ITER,
+    tol: float = REFIT_TOL_M,
 ) -> OtherMinima:
     """The fixes of ``ranges`` with their other minimum looked for (see the module docstring).
 
@@ -436,7 +440,7 @@ def settle(
     whose status and covariance say what their ranges' cost says beyond its quadratic part. ``solve``'s
     windowed and epoch fixes and ``live``'s fixes are settled so."""
     prob = prepare(anchors, ranges, sigma, height)
-    got = _other_minima(prob, fix, prior, skip, MAX_REDUNDANCY, 20, 1e-6)
+    got = _other_minima(prob, fix, prior, skip, MAX_REDUNDANCY, REFIT_ITER, REFIT_TOL_M)
     wide = _profile_widened(prob, got.fix)
     return Settled(
         wide.fix,
